@@ -1,0 +1,3 @@
+from dwl_cli.cli import main
+
+main()

@@ -1,0 +1,195 @@
+"""The `dwl` command line: thin typer commands over :mod:`dwl_cli.workflows`.
+
+Data goes to stdout (a table, or JSON Lines with ``--json``); progress and
+errors go to stderr.  A :class:`~dwl_cli.errors.DwlError` becomes one line on
+stderr and exit code 2 (bad input) or 1 (failed work); Ctrl-C exits 130.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+from contextlib import contextmanager
+from enum import Enum
+from pathlib import Path
+from typing import Any, Iterator, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+from typer.core import TyperGroup
+
+from dwl_cli import __version__, workflows
+from dwl_cli.errors import DwlError
+
+
+class _Group(TyperGroup):
+    """Turns dwl errors into one stderr line and an exit code; lists commands in definition order."""
+
+    def list_commands(self, ctx: typer.Context) -> list[str]:
+        return list(self.commands)
+
+    def invoke(self, ctx: typer.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except DwlError as e:
+            typer.echo(f"dwl: error: {e}", err=True)
+            raise typer.Exit(e.exit_code) from None
+        except KeyboardInterrupt:
+            typer.echo("dwl: interrupted; finished work was kept.", err=True)
+            raise typer.Exit(130) from None
+
+
+app = typer.Typer(
+    cls=_Group,
+    help="Demonstration Weight Learning: learn to drive a racetrack from demonstration sources of unequal reliability.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=True,
+)
+
+StoreOpt = typer.Option(Path("dwl.h5"), "--store", envvar="DWL_STORE", help="The experiment's HDF5 store ($DWL_STORE).")
+JsonOpt = typer.Option(False, "--json", help="JSON Lines on stdout instead of a table.")
+QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bar.")
+LockOpt = typer.Option(30.0, "--lock-timeout", min=0.0, help="Seconds to wait for another dwl process's lock.")
+SeedOpt = typer.Option(0, "--seed", min=0, help="Seed; run i draws its numbers from (seed, i).")
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"dwl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """Demonstration Weight Learning (Argall, Browning and Veloso, ICRA 2009)."""
+
+
+# ---------------------------------------------------------------- output helpers
+def _plain(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    return v
+
+
+def _emit(rows: list[dict], as_json: bool, title: str, columns: list[tuple[str, str]]) -> None:
+    """Rows to stdout: JSON Lines, or a rich table of ``columns`` ((key, header) pairs)."""
+    if as_json:
+        for r in rows:
+            sys.stdout.write(json.dumps({k: _plain(v) for k, v in r.items()}) + "\n")
+        return
+    table = Table(title=title, title_justify="left")
+    for key, head in columns:
+        numeric = bool(rows) and isinstance(rows[0].get(key), (int, float))
+        table.add_column(head, justify="right" if numeric else "left")
+    for r in rows:
+        table.add_row(*(_cell(r.get(k)) for k, _ in columns))
+    _out().print(table)
+
+
+def _out() -> Console:
+    """stdout for tables: the terminal's width, or wide enough not to cut cells when piped."""
+    c = Console(soft_wrap=True)
+    return c if c.is_terminal else Console(soft_wrap=True, width=160)
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    return str(v)
+
+
+@contextmanager
+def _progress(label: str, quiet: bool) -> Iterator[Any]:
+    """A progress callback drawing on stderr, only on a terminal and without --quiet."""
+    console = Console(stderr=True)
+    if quiet or not console.is_terminal:
+        yield None
+        return
+    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console, transient=True) as bar:
+        task = bar.add_task(label, total=None)
+
+        def update(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield update
+
+
+# ---------------------------------------------------------------- commands
+class TeacherKind(str, Enum):
+    scripted = "scripted"
+    file = "file"
+
+
+@app.command()
+def demonstrate(
+    store: Path = StoreOpt,
+    source: str = typer.Option("T", "--source", help="Source tag of the demonstration data."),
+    teacher: TeacherKind = typer.Option(TeacherKind.scripted, "--teacher", help="scripted, or file (with --teacher-file)."),
+    profile: str = typer.Option("novice", "--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file."),
+    teacher_file: Optional[Path] = typer.Option(None, "--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV) to import."),
+    runs: int = typer.Option(1, "--runs", min=1, help="Number of demonstration runs."),
+    track: Optional[str] = typer.Option(None, "--track", help="Track: a name in tracks/ or a path (default: the store's, or paper)."),
+    seed: int = SeedOpt,
+    robot: Optional[str] = typer.Option(None, "--robot", help="Robot settings TOML, when the store is created."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", min=1e-6, help="Kernel bandwidth h, when the store is created."),
+    lock_timeout: float = LockOpt,
+    as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
+) -> None:
+    """Record teacher demonstrations into the store (created when absent)."""
+    with _progress("demonstrating", quiet) as bar:
+        rows = workflows.demonstrate(
+            store, source=source, teacher=teacher.value, profile=profile, teacher_file=teacher_file, runs=runs,
+            track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, lock_timeout=lock_timeout, progress=bar,
+        )
+    _emit(
+        [dataclasses.asdict(r) for r in rows], as_json, f"demonstrations -> {store}",
+        [("run", "Run"), ("source", "Source"), ("driver", "Driver"), ("outcome", "Outcome"), ("steps", "Steps"),
+         ("distance", "Distance m"), ("mean_speed", "Mean speed m/s"), ("reward", "Reward")],
+    )
+
+
+@app.command()
+def info(store: Path = StoreOpt, as_json: bool = JsonOpt) -> None:
+    """Summarise a store: track, sources with point counts and weights, runs."""
+    s = workflows.info(store)
+    if as_json:
+        sys.stdout.write(json.dumps(s) + "\n")
+        return
+    out = _out()
+    t = s["track"]
+    runs = ", ".join(f"{k} {v}" for k, v in s["runs"].items() if k != "total") or "none"
+    out.print(f"[bold]{s['store']}[/bold]  schema {s['schema_version']}, written by dwl {s['dwl_version']}")
+    out.print(f"track {t['name']}: {t['length_m']:.3f} m, width {t['width_m']} m; bandwidth {s['policy']['bandwidth']}")
+    out.print(f"runs: {s['runs']['total']} ({runs})")
+    table = Table(title="sources", title_justify="left")
+    for head in ("Source", "Kind", "Points", "Share", "log w", "Description"):
+        table.add_column(head)
+    for src in s["sources"]:
+        table.add_row(src["name"], src["kind"], str(src["points"]), f"{src['share']:.2f}", f"{src['log_weight']:.3f}", src["description"])
+    out.print(table)
+
+
+def main() -> None:
+    """Entry point of the `dwl` script."""
+    if os.environ.get("DWL_DEBUG"):
+        app()
+        return
+    try:
+        app()
+    except DwlError as e:  # raised outside a command (e.g. while parsing)
+        print(f"dwl: error: {e}", file=sys.stderr)
+        sys.exit(e.exit_code)
+    except Exception as e:  # noqa: BLE001 - the user sees one line, never a traceback
+        print(f"dwl: internal error: {type(e).__name__}: {e} (set DWL_DEBUG=1 for a traceback; please report it)", file=sys.stderr)
+        sys.exit(1)

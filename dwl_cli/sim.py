@@ -1,0 +1,176 @@
+"""The racetrack simulator, batched over B robots (B = 1 is one run).
+
+Spec (DESIGN §1; every number comes from :class:`~dwl_cli.config.RobotConfig`):
+
+* State ``(x, y, heading, v)``; action ``(v_target, omega)`` clipped to
+  ``[0, v_max] x [-omega_max, omega_max]``.
+* Each step of ``dt``: the speed moves toward ``v_target`` by at most
+  ``accel * dt``; the executed speed is that speed times ``1 + speed_noise * n1``
+  (never negative); the heading changes by ``omega * dt * (1 + turn_noise * n2)``;
+  the robot moves at the executed speed along the mean of the old and new heading.
+* Sensors: three range finders at ``sensor_angles_deg`` (left, centre, right)
+  of the heading, cast exactly against the borders, times
+  ``1 + sensor_noise * n``, clipped to ``[0, max_range]``.
+* Observation ``z = (lr, cr, rr, clip(lr / rr, 0, ratio_max), flag)``, flag 1 if
+  the centre ray first hits the left border, 0 the right, 0.5 nothing in range.
+* End: success when progress reaches the track length; out of bounds when the
+  distance to the centerline exceeds half the width; time limit otherwise.
+* Metrics: distance = progress at the end (m, at most the length); mean speed =
+  mean executed speed; reward = 0.5 distance/length + 0.5 mean_speed/v_max.
+
+Randomness: run ``i`` of seed ``s`` draws its noise from its own generator
+(:func:`run_generators`), in chunks of whole steps, so a robot's numbers do not
+depend on which or how many robots are stepped with it.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from dwl_cli.config import RobotConfig
+from dwl_cli.sim_types import Episode, Outcome
+from dwl_cli.track import Location, Track
+
+NOISE_PER_STEP = 5  # speed, turn, three sensors
+_CHUNK = 256
+SIM_STREAM, DRIVER_STREAM = 0, 1
+
+
+def run_generators(seed: int, run_index: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """The (simulator noise, driver) generators of run ``run_index`` under ``seed``.
+
+    Derived with ``SeedSequence(seed, spawn_key=(run_index, stream))`` so that a
+    run's numbers depend only on (seed, run index), whatever the batching.
+    """
+    return tuple(  # type: ignore[return-value]
+        np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(run_index, k))))
+        for k in (SIM_STREAM, DRIVER_STREAM)
+    )
+
+
+def dynamics(state: np.ndarray, action: np.ndarray, noise: np.ndarray, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
+    """One step of the unicycle for a batch.
+
+    state: (B, 4) float64 (x, y, heading, v); action: (B, 2) float64 (v_target, omega);
+    noise: (B, 2) float64 standard normals (speed, turn).
+    Returns the next state (B, 4) and the executed speed (B,).
+    """
+    v_target = np.clip(action[:, 0], 0.0, robot.v_max)
+    omega = np.clip(action[:, 1], -robot.omega_max, robot.omega_max)
+    dv_max = robot.accel * robot.dt
+    v = state[:, 3] + np.clip(v_target - state[:, 3], -dv_max, dv_max)
+    v_exec = np.maximum(v * (1.0 + robot.speed_noise * noise[:, 0]), 0.0)
+    dtheta = omega * robot.dt * (1.0 + robot.turn_noise * noise[:, 1])
+    mid = state[:, 2] + 0.5 * dtheta
+    out = np.empty_like(state)
+    out[:, 0] = state[:, 0] + v_exec * robot.dt * np.cos(mid)
+    out[:, 1] = state[:, 1] + v_exec * robot.dt * np.sin(mid)
+    out[:, 2] = state[:, 2] + dtheta
+    out[:, 3] = v
+    return out, v_exec
+
+
+def observe(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """The 5-D observation of a batch: state (B, 4), noise (B, 3) standard normals -> z (B, 5)."""
+    angles = state[:, 2:3] + np.radians(np.asarray(robot.sensor_angles_deg))[None, :]
+    dist, side = track.cast(state[:, 0], state[:, 1], angles, robot.max_range)
+    ranges = np.clip(dist * (1.0 + robot.sensor_noise * noise), 0.0, robot.max_range)
+    z = np.empty((state.shape[0], 5))
+    z[:, :3] = ranges
+    z[:, 3] = np.clip(ranges[:, 0] / np.maximum(ranges[:, 2], 1e-9), 0.0, robot.ratio_max)
+    z[:, 4] = side[:, 1]
+    return z
+
+
+def reward(distance: float, mean_speed: float, length: float, v_max: float) -> float:
+    """r = 0.5 distance/length + 0.5 mean_speed/v_max, in [0, 1]."""
+    return float(0.5 * min(distance / length, 1.0) + 0.5 * min(mean_speed / v_max, 1.0))
+
+
+class Driver(Protocol):
+    """Chooses the actions of the active robots of a batch at each step."""
+
+    def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc: Location) -> np.ndarray:
+        """rows: (b,) int batch indices of the active robots; obs (b, 5); state (b, 4) -> actions (b, 2)."""
+        ...
+
+
+def start_state(track: Track, n: int) -> np.ndarray:
+    """n robots at the track's start pose, at rest: (n, 4) float64."""
+    s = track.config.start
+    return np.tile([s.x, s.y, np.radians(s.heading_deg), 0.0], (n, 1)).astype(float)
+
+
+def simulate(
+    track: Track,
+    robot: RobotConfig,
+    driver: Driver,
+    noise_rngs: Sequence[np.random.Generator],
+    max_steps: int | None = None,
+) -> list[Episode]:
+    """Run B = ``len(noise_rngs)`` robots from the start until each one ends.
+
+    Robot ``b`` draws its noise from ``noise_rngs[b]`` only; the driver sees the
+    active robots' rows, observations, true states and locations.
+    """
+    B = len(noise_rngs)
+    T = robot.max_steps if max_steps is None else int(max_steps)
+    state = start_state(track, B)
+    loc = track.locate(state[:, 0], state[:, 1])
+    cap = min(T, 1024)
+    rec_obs, rec_act = np.zeros((B, cap, 5)), np.zeros((B, cap, 2))
+    rec_pose, rec_speed, rec_prog = np.zeros((B, cap, 3)), np.zeros((B, cap)), np.zeros((B, cap))
+    steps = np.zeros(B, dtype=int)
+    outcome: list[Outcome] = ["time_limit"] * B
+    active = np.arange(B)
+    noise = np.zeros((B, _CHUNK, NOISE_PER_STEP))
+    for t in range(T):
+        if active.size == 0:
+            break
+        if t % _CHUNK == 0:
+            for b in active:
+                noise[b] = noise_rngs[b].standard_normal((_CHUNK, NOISE_PER_STEP))
+        if t >= cap:
+            grow = min(T, 2 * cap) - cap
+            rec_obs, rec_act, rec_pose, rec_speed, rec_prog = (
+                np.concatenate([a, np.zeros((B, grow) + a.shape[2:])], axis=1)
+                for a in (rec_obs, rec_act, rec_pose, rec_speed, rec_prog)
+            )
+            cap += grow
+        n = noise[active, t % _CHUNK]
+        s = state[active]
+        z = observe(track, robot, s, n[:, 2:])
+        sub = Location(*(getattr(loc, f)[active] for f in ("progress", "lateral", "offset", "tangent", "piece")))
+        a = np.asarray(driver.act(active, t, z, s, sub), dtype=float)
+        a = np.column_stack([np.clip(a[:, 0], 0.0, robot.v_max), np.clip(a[:, 1], -robot.omega_max, robot.omega_max)])
+        s2, v_exec = dynamics(s, a, n[:, :2], robot)
+        state[active] = s2
+        new = track.locate(s2[:, 0], s2[:, 1])
+        for f in ("progress", "lateral", "offset", "tangent", "piece"):
+            getattr(loc, f)[active] = getattr(new, f)
+        rec_obs[active, t], rec_act[active, t], rec_pose[active, t] = z, a, s[:, :3]
+        rec_speed[active, t], rec_prog[active, t] = v_exec, new.progress
+        steps[active] = t + 1
+        won = new.progress >= track.length
+        lost = ~won & (new.offset > track.half_width)
+        for b in active[won]:
+            outcome[b] = "success"
+        for b in active[lost]:
+            outcome[b] = "out_of_bounds"
+        active = active[~(won | lost)]
+    episodes = []
+    for b in range(B):
+        k = steps[b]
+        distance = float(min(rec_prog[b, k - 1], track.length)) if k else 0.0
+        mean_speed = float(rec_speed[b, :k].mean()) if k else 0.0
+        episodes.append(
+            Episode(
+                obs=rec_obs[b, :k].copy(), act=rec_act[b, :k].copy(), pose=rec_pose[b, :k].copy(),
+                speed=rec_speed[b, :k].copy(), progress=rec_prog[b, :k].copy(), outcome=outcome[b],
+                distance=distance, mean_speed=mean_speed,
+                reward=reward(distance, mean_speed, track.length, robot.v_max),
+            )
+        )
+    return episodes

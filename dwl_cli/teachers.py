@@ -1,0 +1,265 @@
+"""Teachers: the scripted teleoperating teacher and file-supplied demonstrations.
+
+The paper's teacher drives by keyboard: it can only press speed up/down and
+turn left/right, each press moving a set-point by a fixed step, and the
+recorded action is the current set-points.  :class:`ScriptedTeacher` does the
+same from the true state (lateral offset, heading error, curvature ahead,
+braking before tight turns), through the reaction delay, perception noise,
+press rate and press steps of a :class:`~dwl_cli.config.TeacherProfile`.
+
+File-supplied demonstrations:
+
+* a *teleop log* (JSON Lines): an optional header line
+  ``{"format": "dwl-teleop", "speed_step": 0.05, "turn_step": 0.05}`` and then
+  one line per step, ``{"keys": ["up", "left"]}``, replayed in the simulator;
+* *recorded pairs* (JSON Lines ``{"z": [5 numbers], "a": [2 numbers]}`` or CSV
+  with the header ``lr,cr,rr,ratio,flag,v_target,omega``), imported as they are.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from dwl_cli.config import ACT_NAMES, OBS_NAMES, PolicyConfig, RobotConfig, TeacherProfile
+from dwl_cli.errors import InputError
+from dwl_cli.sim import Episode, run_generators, simulate
+from dwl_cli.track import Location, Track, wrap_angle
+
+KEYS = ("up", "down", "left", "right")
+_AHEAD = np.linspace(0.0, 1.0, 11)  # fractions of the braking horizon sampled for curvature
+
+
+class ScriptedTeacher:
+    """A keyboard teleoperator for a batch of robots, each with its own generator.
+
+    ``rngs[b]`` drives robot ``b``'s perception noise.  ``keys[b]`` collects the
+    keys pressed at each of its steps ("" when none), the teleop log of the run.
+    """
+
+    def __init__(self, profile: TeacherProfile, track: Track, robot: RobotConfig, rngs: Sequence[np.random.Generator]):
+        self.p, self.track, self.robot, self.rngs = profile, track, robot, list(rngs)
+        B = len(self.rngs)
+        self.delay = int(round(profile.reaction_delay / robot.dt))
+        self.interval = max(1, int(round(1.0 / (profile.press_rate * robot.dt))))
+        self.setpoint = np.zeros((B, 2))
+        self.seen = np.zeros((B, self.delay + 1, 4))  # ring buffer of (progress, lateral, heading error, v)
+        self.keys: list[list[str]] = [[] for _ in range(B)]
+
+    def desired(self, progress: np.ndarray, lateral: np.ndarray, heading_err: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Desired (v_target, omega) of a perceived state; each input (b,) -> (b, 2)."""
+        p, r, tr = self.p, self.robot, self.track
+        v_top = p.speed_factor * r.v_max
+        brake = 0.8 * r.accel
+        horizon = v_top**2 / (2 * brake) + p.brake_distance
+        ahead = progress[:, None] + horizon * _AHEAD[None, :]
+        kappa = np.abs(tr.curvature_at(ahead.ravel())).reshape(ahead.shape)
+        v_curve = np.minimum(v_top, p.corner_factor * r.omega_max / np.maximum(kappa, 1e-9))
+        dist_to = np.maximum(horizon * _AHEAD[None, :] - p.brake_distance, 0.0)
+        v_des = np.min(np.sqrt(v_curve**2 + 2 * brake * dist_to), axis=1)
+        k_ff = tr.curvature_at(progress + p.lookahead * np.maximum(v, 0.2))
+        omega = k_ff * np.maximum(v, 0.05) - p.heading_gain * heading_err - p.lateral_gain * lateral
+        return np.column_stack([v_des, np.clip(omega, -r.omega_max, r.omega_max)])
+
+    def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc: Location) -> np.ndarray:
+        now = np.column_stack([loc.progress, loc.lateral, wrap_angle(state[:, 2] - loc.tangent), state[:, 3]])
+        if t == 0:
+            self.seen[rows] = now[:, None, :]
+        self.seen[rows, t % (self.delay + 1)] = now
+        seen = self.seen[rows, (t + 1) % (self.delay + 1)] if self.delay else now
+        if self.p.noise > 0:
+            eps = np.array([self.rngs[b].standard_normal(2) for b in rows])
+            seen = seen.copy()
+            seen[:, 1] += self.p.noise * eps[:, 0]
+            seen[:, 2] += self.p.noise * eps[:, 1]
+        want = self.desired(seen[:, 0], seen[:, 1], seen[:, 2], seen[:, 3])
+        sp = self.setpoint[rows]
+        pressed = [""] * len(rows)
+        if t % self.interval == 0:
+            step = np.array([self.p.speed_step, self.p.turn_step])
+            gap = want - sp
+            press = np.where(np.abs(gap) > 0.5 * step, np.sign(gap), 0.0)
+            sp = sp + press * step
+            sp[:, 0] = np.clip(sp[:, 0], 0.0, self.robot.v_max)
+            sp[:, 1] = np.clip(sp[:, 1], -self.robot.omega_max, self.robot.omega_max)
+            self.setpoint[rows] = sp
+            names = (("down", "", "up"), ("right", "", "left"))
+            pressed = [
+                "+".join(k for k in (names[0][int(pv) + 1], names[1][int(pw) + 1]) if k) for pv, pw in press
+            ]
+        for b, k in zip(rows, pressed):
+            self.keys[b].append(k)
+        return sp.copy()
+
+
+class ReplayTeleop:
+    """Replays a teleop key log: each step's keys move the set-points; after the log ends they are held."""
+
+    def __init__(self, keys: Sequence[Sequence[str]], speed_step: float, turn_step: float, robot: RobotConfig):
+        self.keys, self.robot = keys, robot
+        self.step = np.array([speed_step, turn_step])
+        self.setpoint = np.zeros(2)
+
+    def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc: Location) -> np.ndarray:
+        if t < len(self.keys):
+            for k in self.keys[t]:
+                axis, sign = {"up": (0, 1), "down": (0, -1), "left": (1, 1), "right": (1, -1)}[k]
+                self.setpoint[axis] += sign * self.step[axis]
+            self.setpoint = np.clip(self.setpoint, [0.0, -self.robot.omega_max], [self.robot.v_max, self.robot.omega_max])
+        return np.tile(self.setpoint, (len(rows), 1))
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    """One demonstration run: the episode, its generator index and its key log."""
+
+    episode: Episode
+    run_index: int
+    keys: tuple[str, ...]
+
+
+def demonstrate_scripted(
+    profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int, run_indices: Sequence[int]
+) -> list[Demonstration]:
+    """Run the scripted teacher once per run index, all stepped together as one batch."""
+    gens = [run_generators(seed, i) for i in run_indices]
+    teacher = ScriptedTeacher(profile, track, robot, [g[1] for g in gens])
+    episodes = simulate(track, robot, teacher, [g[0] for g in gens])
+    return [Demonstration(e, i, tuple(k[: e.steps])) for e, i, k in zip(episodes, run_indices, teacher.keys)]
+
+
+# ---------------------------------------------------------------- files
+@dataclass(frozen=True)
+class TeleopLog:
+    """A parsed teleop log: per-step key lists and the press steps."""
+
+    keys: tuple[tuple[str, ...], ...]
+    speed_step: float
+    turn_step: float
+
+
+def _lines(path: Path) -> list[str]:
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory, expected a file.")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file. Check the path.") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: is not UTF-8 text.") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot be read ({e.strerror}).") from None
+    if not text.strip():
+        raise InputError(f"{path}: is empty, expected at least one line.")
+    return text.splitlines()
+
+
+def _json_line(path: Path, n: int, line: str) -> object:
+    def refuse(c: str) -> float:
+        raise InputError(f"{path}: line {n}: {c} is not allowed, expected finite numbers.")
+
+    try:
+        return json.loads(line, parse_constant=refuse)
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: line {n}: not valid JSON ({e.msg}).") from None
+
+
+def _positive(path: Path, n: int, obj: dict, key: str, default: float) -> float:
+    v = obj.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 < v <= 10:
+        raise InputError(f"{path}: line {n}: field '{key}': expected a number in (0, 10], got {v!r}.")
+    return float(v)
+
+
+def load_teleop_log(path: Path) -> TeleopLog:
+    """Parse a teleop log (JSON Lines); see the module docstring for the format."""
+    keys: list[tuple[str, ...]] = []
+    speed_step, turn_step = 0.05, 0.05
+    for n, line in enumerate(_lines(path), start=1):
+        if not line.strip():
+            continue
+        obj = _json_line(path, n, line)
+        if not isinstance(obj, dict):
+            raise InputError(f"{path}: line {n}: expected a JSON object like {{\"keys\": [\"up\"]}}.")
+        if "format" in obj:
+            if n != 1 or obj["format"] != "dwl-teleop":
+                raise InputError(f"{path}: line {n}: field 'format': expected \"dwl-teleop\" on the first line only.")
+            speed_step = _positive(path, n, obj, "speed_step", speed_step)
+            turn_step = _positive(path, n, obj, "turn_step", turn_step)
+            continue
+        ks = obj.get("keys")
+        if not isinstance(ks, list) or any(k not in KEYS for k in ks) or set(obj) - {"keys", "t", "step"}:
+            raise InputError(
+                f"{path}: line {n}: field 'keys': expected a list of {', '.join(KEYS)} "
+                f"(and no other fields but 't'), got {line.strip()[:60]}."
+            )
+        keys.append(tuple(ks))
+    if not keys:
+        raise InputError(f"{path}: has no step lines, expected lines like {{\"keys\": [\"up\"]}}.")
+    return TeleopLog(tuple(keys), speed_step, turn_step)
+
+
+def replay_teleop(log: TeleopLog, track: Track, robot: RobotConfig, seed: int, run_index: int) -> Demonstration:
+    """Replay a teleop log in the simulator with run ``run_index``'s noise."""
+    noise, _ = run_generators(seed, run_index)
+    ep = simulate(track, robot, ReplayTeleop(log.keys, log.speed_step, log.turn_step, robot), [noise])[0]
+    flat = tuple("+".join(k) for k in log.keys[: ep.steps])
+    return Demonstration(ep, run_index, flat + ("",) * (ep.steps - len(flat)))
+
+
+def load_pairs(path: Path, policy: PolicyConfig, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Recorded (z, a) pairs from JSON Lines or CSV: obs (n, 5) float64, act (n, 2) float64.
+
+    Observations must lie within the policy's observation bounds and actions
+    within the robot's action bounds.
+    """
+    lines = _lines(path)
+    rows: list[tuple[int, list[object]]] = []
+    if path.suffix.lower() == ".csv":
+        reader = csv.reader(io.StringIO("\n".join(lines)))
+        header = [h.strip() for h in next(reader)]
+        want = list(OBS_NAMES + ACT_NAMES)
+        if header != want:
+            raise InputError(f"{path}: line 1: expected the CSV header {','.join(want)}, got {','.join(header)}.")
+        for n, rec in enumerate(reader, start=2):
+            if not rec:
+                continue
+            if len(rec) != 7:
+                raise InputError(f"{path}: line {n}: expected 7 values, got {len(rec)}.")
+            try:
+                rows.append((n, [float(v) for v in rec]))
+            except ValueError:
+                raise InputError(f"{path}: line {n}: expected 7 numbers, got {','.join(rec)[:60]}.") from None
+    else:
+        for n, line in enumerate(lines, start=1):
+            if not line.strip():
+                continue
+            obj = _json_line(path, n, line)
+            if not isinstance(obj, dict) or set(obj) != {"z", "a"}:
+                raise InputError(f"{path}: line {n}: expected an object {{\"z\": [5 numbers], \"a\": [2 numbers]}}.")
+            z, a = obj["z"], obj["a"]
+            if not (isinstance(z, list) and len(z) == 5 and isinstance(a, list) and len(a) == 2):
+                raise InputError(f"{path}: line {n}: fields 'z' and 'a': expected 5 and 2 numbers.")
+            rows.append((n, list(z) + list(a)))
+    if not rows:
+        raise InputError(f"{path}: has no data lines.")
+    names = OBS_NAMES + ACT_NAMES
+    low = np.array(policy.obs_low + (0.0, -robot.omega_max))
+    high = np.array(policy.obs_high + (robot.v_max, robot.omega_max))
+    for n, vals in rows:
+        for name, v, lo, hi in zip(names, vals, low, high):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise InputError(f"{path}: line {n}: field '{name}': expected a number, got {v!r}.")
+            if not math.isfinite(v):
+                raise InputError(f"{path}: line {n}: field '{name}': {v} is not allowed, expected a finite number.")
+            if not lo <= v <= hi:
+                raise InputError(f"{path}: line {n}: field '{name}': {v} is outside [{lo:g}, {hi:g}].")
+    data = np.array([vals for _, vals in rows], dtype=float)
+    return data[:, :5].copy(), data[:, 5:].copy()

@@ -1,0 +1,255 @@
+"""Track geometry: centerline pieces -> borders, progress, curvature, ray casting.
+
+A track is an open corridor of constant ``width`` around a centerline made of
+straight pieces and circular arcs, joined with a continuous heading.  Every
+border is a line segment or a circular arc, so a ray meets it in closed form
+(a 2x2 solve or a quadratic) and a position projects onto a piece exactly.
+
+Conventions: positions in metres, headings in radians counter-clockwise from
++x, the lateral offset is positive to the left of the centerline.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dwl_cli.config import Arc, TrackConfig
+from dwl_cli.errors import InputError
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi)."""
+    return (a + math.pi) % TWO_PI - math.pi
+
+
+@dataclass(frozen=True)
+class Location:
+    """Where B positions are relative to the centerline.
+
+    progress: (B,) float64  arc length along the centerline of the nearest point, m (clipped at 0)
+    lateral:  (B,) float64  signed offset from the centerline, positive to the left, m
+    offset:   (B,) float64  distance to the centerline (|lateral| inside a piece), m
+    tangent:  (B,) float64  heading of the centerline at the nearest point, rad
+    piece:    (B,) int64    index of the nearest piece
+    """
+
+    progress: np.ndarray
+    lateral: np.ndarray
+    offset: np.ndarray
+    tangent: np.ndarray
+    piece: np.ndarray
+
+
+class Track:
+    """The geometry of a :class:`~dwl_cli.config.TrackConfig`, validated on construction.
+
+    Raises :class:`InputError` (naming ``source``) for an arc tighter than half
+    the width or a corridor that overlaps itself.
+    """
+
+    def __init__(self, config: TrackConfig, source: str = "track") -> None:
+        self.config = config
+        self.name = config.name
+        self.width = float(config.width)
+        self.half_width = 0.5 * self.width
+        n = len(config.pieces)
+        px, py, th = np.zeros(n), np.zeros(n), np.zeros(n)
+        s0, length = np.zeros(n), np.zeros(n)
+        is_arc = np.zeros(n, dtype=bool)
+        radius, sign, sweep = np.full(n, np.inf), np.zeros(n), np.zeros(n)
+        x, y = config.start.x, config.start.y
+        h = math.radians(config.start.heading_deg)
+        s = 0.0
+        for i, p in enumerate(config.pieces):
+            px[i], py[i], th[i], s0[i] = x, y, h, s
+            if isinstance(p, Arc):
+                if p.radius <= self.half_width:
+                    raise InputError(
+                        f"{source}: field 'pieces[{i}].radius': {p.radius} m is not more than half the "
+                        f"width ({self.half_width} m), so the corridor folds over itself. "
+                        "Use a larger radius or a narrower track."
+                    )
+                is_arc[i], radius[i] = True, p.radius
+                sign[i] = 1.0 if p.direction == "left" else -1.0
+                sweep[i] = math.radians(p.angle_deg)
+                length[i] = p.radius * sweep[i]
+                cx, cy = x - sign[i] * p.radius * math.sin(h), y + sign[i] * p.radius * math.cos(h)
+                h2 = h + sign[i] * sweep[i]
+                x, y = cx + sign[i] * p.radius * math.sin(h2), cy - sign[i] * p.radius * math.cos(h2)
+                h = h2
+            else:
+                length[i] = p.length
+                x, y = x + p.length * math.cos(h), y + p.length * math.sin(h)
+            s += length[i]
+        self.px, self.py, self.heading0, self.s0, self.piece_length = px, py, th, s0, length
+        self.is_arc, self.radius, self.sign, self.sweep = is_arc, radius, sign, sweep
+        self.length = float(s)
+        self.end = (x, y, h)
+        # arc centres and start angles (phi of the start point seen from the centre)
+        self.cx = np.where(is_arc, px - sign * np.where(is_arc, radius, 0) * np.sin(th), 0.0)
+        self.cy = np.where(is_arc, py + sign * np.where(is_arc, radius, 0) * np.cos(th), 0.0)
+        self.phi0 = th - sign * (math.pi / 2)
+        self._build_borders()
+        self._check_overlap(source)
+
+    # ------------------------------------------------------------ geometry
+    def point_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centerline (x, y, heading) at arc lengths ``s`` ((n,) float64, clipped to [0, length])."""
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        i = np.clip(np.searchsorted(self.s0, s, side="right") - 1, 0, len(self.s0) - 1)
+        d = s - self.s0[i]
+        arc = self.is_arc[i]
+        r = np.where(arc, self.radius[i], 1.0)
+        ang = np.where(arc, self.sign[i] * d / r, 0.0)
+        h = self.heading0[i] + ang
+        xs = self.px[i] + d * np.cos(self.heading0[i])
+        ys = self.py[i] + d * np.sin(self.heading0[i])
+        xa = self.cx[i] + self.sign[i] * r * np.sin(h)
+        ya = self.cy[i] - self.sign[i] * r * np.cos(h)
+        return np.where(arc, xa, xs), np.where(arc, ya, ys), h
+
+    def curvature_at(self, s: np.ndarray) -> np.ndarray:
+        """Signed curvature (1/m, positive turning left) at arc lengths ``s`` ((n,) float64)."""
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        i = np.clip(np.searchsorted(self.s0, s, side="right") - 1, 0, len(self.s0) - 1)
+        return np.where(self.is_arc[i], self.sign[i] / self.radius[i], 0.0)
+
+    def locate(self, x: np.ndarray, y: np.ndarray) -> Location:
+        """Project positions ``x, y`` ((B,) float64) onto the nearest piece of the centerline."""
+        x = np.asarray(x, dtype=float)[:, None]
+        y = np.asarray(y, dtype=float)[:, None]
+        L = self.piece_length[None, :]
+        # straight pieces: local frame at the start point
+        c, s = np.cos(self.heading0), np.sin(self.heading0)
+        dx, dy = x - self.px, y - self.py
+        s_str = dx * c + dy * s
+        lat_str = -dx * s + dy * c
+        # arcs: angle swept from the start angle, in the turning direction
+        fx, fy = x - self.cx, y - self.cy
+        rho = np.hypot(fx, fy)
+        alpha = np.arctan2(fy, fx)
+        half = 0.5 * self.sweep
+        delta = wrap_angle(self.sign * (alpha - self.phi0) - half) + half
+        r = np.where(self.is_arc, self.radius, 1.0)
+        s_arc = r * delta
+        lat_arc = self.sign * (r - rho)
+        s_loc = np.where(self.is_arc, s_arc, s_str)
+        lat = np.where(self.is_arc, lat_arc, lat_str)
+        inside = (s_loc >= 0.0) & (s_loc <= L)
+        # outside a piece's extent: distance to its nearer end point
+        ex, ey = self._end_x, self._end_y
+        d_start = np.hypot(x - self.px, y - self.py)
+        d_end = np.hypot(x - ex, y - ey)
+        dist = np.where(inside, np.abs(lat), np.minimum(d_start, d_end))
+        k = np.argmin(dist, axis=1)
+        rows = np.arange(x.shape[0])
+        sl = s_loc[rows, k]
+        last = len(self.s0) - 1
+        sl = np.where(k == last, np.maximum(sl, 0.0), np.clip(sl, 0.0, self.piece_length[k]))
+        progress = np.maximum(self.s0[k] + sl, 0.0)
+        tangent = self.heading0[k] + np.where(self.is_arc[k], self.sign[k] * np.clip(sl, 0, self.piece_length[k]) / r[k], 0.0)
+        return Location(progress, lat[rows, k], dist[rows, k], tangent, k)
+
+    # ------------------------------------------------------------ borders and rays
+    def _build_borders(self) -> None:
+        ex, ey, _ = self.point_at(self.s0 + self.piece_length - 1e-12)
+        # exact piece ends (point_at clips the last one at the track length)
+        self._end_x, self._end_y = ex, ey
+        hw = self.half_width
+        seg, arcs = [], []
+        for i in range(len(self.s0)):
+            for side, off in ((1, hw), (0, -hw)):  # side 1 = left border, 0 = right border
+                if self.is_arc[i]:
+                    r = self.radius[i] - self.sign[i] * off
+                    arcs.append((self.cx[i], self.cy[i], r, self.phi0[i], self.sign[i] * self.sweep[i], side))
+                else:
+                    nx, ny = -math.sin(self.heading0[i]), math.cos(self.heading0[i])
+                    ax, ay = self.px[i] + off * nx, self.py[i] + off * ny
+                    L = self.piece_length[i]
+                    dx, dy = L * math.cos(self.heading0[i]), L * math.sin(self.heading0[i])
+                    seg.append((ax, ay, dx, dy, side))
+        self._seg = np.array(seg, dtype=float).reshape(-1, 5)
+        self._arc = np.array(arcs, dtype=float).reshape(-1, 6)
+
+    def cast(self, ox: np.ndarray, oy: np.ndarray, angle: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
+        """Cast rays against the borders.
+
+        ox, oy: (B,) float64 ray origins; angle: (B, R) float64 absolute ray headings.
+        Returns ``dist`` (B, R) float64, the distance to the first border hit, capped at
+        ``max_range``; and ``side`` (B, R) float64: 1 if that hit is on the left
+        border, 0 on the right, 0.5 if nothing is within range.
+        """
+        ux, uy = np.cos(angle)[..., None], np.sin(angle)[..., None]  # (B,R,1)
+        oxe, oye = ox[:, None, None], oy[:, None, None]
+        best = np.full(angle.shape, np.inf)
+        side = np.full(angle.shape, 0.5)
+        if len(self._seg):
+            ax, ay, dx, dy, sd = (self._seg[:, j] for j in range(5))
+            wx, wy = ax - oxe, ay - oye
+            den = ux * dy - uy * dx
+            ok = np.abs(den) > 1e-12
+            den = np.where(ok, den, 1.0)
+            t = (wx * dy - wy * dx) / den
+            u = (wx * uy - wy * ux) / den
+            t = np.where(ok & (t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
+            k = np.argmin(t, axis=-1)
+            tmin = np.take_along_axis(t, k[..., None], -1)[..., 0]
+            better = tmin < best
+            best = np.where(better, tmin, best)
+            side = np.where(better, sd[k], side)
+        if len(self._arc):
+            cx, cy, r, phi0, sw, sd = (self._arc[:, j] for j in range(6))
+            fx, fy = oxe - cx, oye - cy
+            b = ux * fx + uy * fy
+            c = fx * fx + fy * fy - r * r
+            disc = b * b - c
+            sq = np.sqrt(np.maximum(disc, 0.0))
+            tmin_all = np.full(disc.shape, np.inf)
+            for t in (-b - sq, -b + sq):
+                hx, hy = fx + t * ux, fy + t * uy
+                rel = (np.sign(sw) * (np.arctan2(hy, hx) - phi0)) % TWO_PI
+                hit = (disc >= 0) & (t >= 0) & (rel <= np.abs(sw) + 1e-12)
+                tmin_all = np.minimum(tmin_all, np.where(hit, t, np.inf))
+            k = np.argmin(tmin_all, axis=-1)
+            tmin = np.take_along_axis(tmin_all, k[..., None], -1)[..., 0]
+            better = tmin < best
+            best = np.where(better, tmin, best)
+            side = np.where(better, sd[k], side)
+        far = best > max_range
+        return np.where(far, max_range, best), np.where(far, 0.5, side)
+
+    # ------------------------------------------------------------ validation
+    def _check_overlap(self, source: str) -> None:
+        """Refuse a corridor that overlaps itself away from its own bends.
+
+        Two centerline points further apart along the track than a half circle
+        of radius width/2 (pi * width / 2) must be at least one width apart.
+        """
+        step = min(0.05, self.width / 4)
+        n = max(2, int(math.ceil(self.length / step)) + 1)
+        s = np.linspace(0.0, self.length, n)
+        x, y, _ = self.point_at(s)
+        gap = math.pi * self.width / 2 + 2 * step
+        pairs = cKDTree(np.column_stack([x, y])).query_pairs(self.width - 1e-9, output_type="ndarray")
+        if len(pairs):
+            far = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > gap
+            if far.any():
+                i, j = pairs[far][0]
+                d = math.hypot(x[i] - x[j], y[i] - y[j])
+                raise InputError(
+                    f"{source}: field 'pieces': the corridor overlaps itself: the centerline at "
+                    f"{min(s[i], s[j]):.2f} m and at {max(s[i], s[j]):.2f} m is {d:.2f} m apart, less than "
+                    f"the width {self.width} m. Change the pieces or narrow the track."
+                )
+
+    def polyline(self, ds: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+        """Centerline sampled every ``ds`` m: x, y, each (n,) float64 (for plots and checks)."""
+        s = np.linspace(0.0, self.length, max(2, int(math.ceil(self.length / ds)) + 1))
+        x, y, _ = self.point_at(s)
+        return x, y

@@ -1,0 +1,180 @@
+"""The command line, end to end on tmp_path stores: exit codes, stdout, stderr and the store on disk."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from dwl_cli import __version__, store
+from dwl_cli.cli import app
+
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def dwl(*args: str, env: dict | None = None):
+    return runner.invoke(app, [str(a) for a in args], env=env)
+
+
+@pytest.fixture
+def demo_store(tmp_path: Path) -> Path:
+    path = tmp_path / "dwl.h5"
+    r = dwl("demonstrate", "--store", path, "--profile", "expert", "--runs", "2", "--seed", "3")
+    assert r.exit_code == 0, r.stderr
+    return path
+
+
+def test_version_and_help_list_every_command():
+    r = dwl("--version")
+    assert r.exit_code == 0 and r.stdout.strip() == f"dwl {__version__}"
+    r = dwl("--help")
+    assert r.exit_code == 0
+    for name in ("demonstrate", "info"):
+        assert name in r.stdout
+
+
+def test_python_dash_m_works():
+    r = subprocess.run([sys.executable, "-m", "dwl_cli", "--version"], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0 and r.stdout.strip() == f"dwl {__version__}"
+
+
+def test_demonstrate_creates_store_and_prints_one_line_per_run(tmp_path: Path):
+    path = tmp_path / "s.h5"
+    r = dwl("demonstrate", "--store", path, "--profile", "expert", "--runs", "3", "--seed", "1", "--json")
+    assert r.exit_code == 0, r.stderr
+    rows = [json.loads(line) for line in r.stdout.splitlines()]
+    assert [row["run"] for row in rows] == [1, 2, 3]
+    assert all(row["outcome"] == "success" and row["source"] == "T" for row in rows)
+    assert all(abs(row["distance"] - 10.34) < 1e-3 for row in rows)
+    s = store.read_summary(path)
+    assert s.track.name == "paper" and [x.name for x in s.sources] == ["T"]
+    assert s.sources[0].n_points == sum(row["steps"] for row in rows)
+    assert [x.run_id for x in s.runs] == [1, 2, 3]
+    trace = store.read_run(path, 2)
+    assert trace.kind == "demonstration" and trace.seed == 1 and trace.run_index == 2
+    assert trace.episode.obs.shape == (rows[1]["steps"], 5) and len(trace.keys) == rows[1]["steps"]
+
+
+def test_demonstrate_appends_and_continues_numbering(demo_store: Path):
+    r = dwl("demonstrate", "--store", demo_store, "--profile", "sloppy", "--source", "S", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert json.loads(r.stdout)["run"] == 3
+    s = store.read_summary(demo_store)
+    assert [x.name for x in s.sources] == ["T", "S"]
+
+
+def test_same_seed_same_numbers(tmp_path: Path):
+    outs = []
+    for name in ("a.h5", "b.h5"):
+        r = dwl("demonstrate", "--store", tmp_path / name, "--profile", "sloppy", "--runs", "2", "--seed", "9", "--json")
+        outs.append(r.stdout)
+    assert outs[0] == outs[1]
+    r = dwl("demonstrate", "--store", tmp_path / "c.h5", "--profile", "sloppy", "--runs", "2", "--seed", "10", "--json")
+    assert r.stdout != outs[0]
+
+
+def test_table_output_goes_to_stdout(demo_store: Path):
+    r = dwl("info", "--store", demo_store)
+    assert r.exit_code == 0
+    assert "paper" in r.stdout and "teacher" in r.stdout and r.stderr == ""
+    r = dwl("info", "--store", demo_store, "--json")
+    info = json.loads(r.stdout)
+    assert info["runs"] == {"total": 2, "demonstration": 2}
+    assert info["sources"][0]["name"] == "T" and info["sources"][0]["points"] > 0
+
+
+def test_store_from_env(demo_store: Path):
+    r = dwl("info", "--json", env={"DWL_STORE": str(demo_store)})
+    assert r.exit_code == 0 and json.loads(r.stdout)["store"] == str(demo_store)
+
+
+def test_teleop_log_replay_and_pairs_import(tmp_path: Path):
+    path = tmp_path / "f.h5"
+    r = dwl("demonstrate", "--store", path, "--teacher-file", ROOT / "teachers/example-teleop.jsonl", "--source", "T2", "--json")
+    assert r.exit_code == 0, r.stderr
+    row = json.loads(r.stdout)
+    assert row["driver"] == "teleop:example-teleop.jsonl" and row["outcome"] == "success"
+    for f, src in (("example-pairs.jsonl", "P1"), ("example-pairs.csv", "P2")):
+        r = dwl("demonstrate", "--store", path, "--teacher-file", ROOT / "teachers" / f, "--source", src, "--json")
+        assert r.exit_code == 0, r.stderr
+        assert json.loads(r.stdout)["points"] == 40
+    obs1, act1 = store.read_points(path, "P1")
+    obs2, act2 = store.read_points(path, "P2")
+    assert obs1.shape == (40, 5) and act1.shape == (40, 2)
+    assert abs(obs1 - obs2).max() < 1e-3 and abs(act1 - act2).max() < 1e-3
+
+
+def test_user_track_file_works(tmp_path: Path):
+    track = tmp_path / "oval.toml"
+    track.write_text(
+        'name = "mine"\nwidth = 1.0\n[[pieces]]\ntype = "straight"\nlength = 2.0\n'
+        '[[pieces]]\ntype = "arc"\nradius = 1.5\nangle_deg = 90\ndirection = "left"\n'
+    )
+    r = dwl("demonstrate", "--store", tmp_path / "m.h5", "--track", track, "--profile", "expert", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert json.loads(r.stdout)["outcome"] == "success"
+    assert store.read_summary(tmp_path / "m.h5").track.name == "mine"
+
+
+# ---------------------------------------------------------------- bad input: exit 2, one line, store untouched
+def _assert_refused(r, *words: str) -> None:
+    assert r.exit_code == 2, (r.exit_code, r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dwl: error: "), r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def _bad(tmp_path: Path, name: str, text: str) -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    "args_fn, words",
+    [
+        (lambda d: ["--track", "nosuch"], ["unknown track 'nosuch'", "paper"]),
+        (lambda d: ["--profile", "nosuch"], ["unknown teacher profile 'nosuch'", "expert"]),
+        (lambda d: ["--track", _bad(d, "t.toml", "width = [1\n")], ["t.toml", "not valid TOML"]),
+        (lambda d: ["--track", _bad(d, "t.toml", 'width = nan\n[[pieces]]\ntype="straight"\nlength=1\n')], ["t.toml", "width"]),
+        (lambda d: ["--track", _bad(d, "t.toml", 'width = 1\n[[pieces]]\ntype="arc"\nradius=-1\nangle_deg=90\ndirection="left"\n')], ["t.toml", "pieces[0].radius"]),
+        (lambda d: ["--profile", _bad(d, "p.toml", 'press_rate = inf\nspeed_step=0.1\nturn_step=0.1\nspeed_factor=1\n')], ["p.toml", "press_rate"]),
+        (lambda d: ["--teacher-file", _bad(d, "log.jsonl", '{"keys": ["up"]}\n{"keys": ["jump"]}\n')], ["log.jsonl", "line 2", "keys"]),
+        (lambda d: ["--teacher-file", _bad(d, "log.jsonl", '{"format": "dwl-teleop", "speed_step": NaN}\n')], ["log.jsonl", "line 1", "NaN"]),
+        (lambda d: ["--teacher-file", _bad(d, "pairs.jsonl", '{"z": [1, 1, 1, 1, 0], "a": [0.5, NaN]}\n')], ["pairs.jsonl", "line 1", "NaN"]),
+        (lambda d: ["--teacher-file", _bad(d, "pairs.csv", "lr,cr,rr,ratio,flag,v_target,omega\n1,1,1,1,0,0.5,inf\n")], ["pairs.csv", "line 2", "omega"]),
+        (lambda d: ["--teacher-file", _bad(d, "empty.jsonl", "")], ["empty.jsonl", "empty"]),
+        (lambda d: ["--teacher-file", d], [str("is a directory")]),
+        (lambda d: ["--track", "chicane"], ["made for track 'paper'"]),
+        (lambda d: ["--source", "a b"], ["--source", "not a valid source name"]),
+    ],
+)
+def test_bad_input_leaves_store_untouched(demo_store: Path, tmp_path: Path, args_fn, words):
+    before = demo_store.read_bytes()
+    r = dwl("demonstrate", "--store", demo_store, *args_fn(tmp_path))
+    _assert_refused(r, *words)
+    assert demo_store.read_bytes() == before
+    assert sorted(p.name for p in demo_store.parent.iterdir() if p.name.startswith(".")) == []
+
+
+def test_bad_input_creates_no_store(tmp_path: Path):
+    r = dwl("demonstrate", "--store", tmp_path / "new.h5", "--track", "nosuch")
+    _assert_refused(r, "nosuch")
+    assert not (tmp_path / "new.h5").exists()
+
+
+def test_missing_store_and_not_a_store(tmp_path: Path):
+    _assert_refused(dwl("info", "--store", tmp_path / "none.h5"), "none.h5", "no such store")
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"\x89HDF\r\n garbage" * 10)
+    before = junk.read_bytes()
+    _assert_refused(dwl("info", "--store", junk), "junk.h5", "not a dwl store")
+    _assert_refused(dwl("demonstrate", "--store", junk, "--profile", "expert"), "junk.h5", "not a dwl store")
+    assert junk.read_bytes() == before

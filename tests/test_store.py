@@ -1,0 +1,284 @@
+"""The HDF5 store: round trips, atomic transactions, locking and refusing what is not a store."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.errors import InputError, LockTimeout, StoreError
+from dwl_cli.sim_types import Episode, RunTrace
+from dwl_cli.store import (
+    SCHEMA_VERSION, read_all_points, read_points, read_records, read_run, read_summary, store_exists, transaction,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+TRACK = TrackConfig.model_validate({"name": "t", "width": 1.0, "pieces": [{"type": "straight", "length": 5.0}]})
+CREATE = (TRACK, RobotConfig(), PolicyConfig(bandwidth=0.1))
+
+
+def make_trace(k: int = 4, full: bool = True, seed: int = 7) -> RunTrace:
+    """A run of ``k`` steps; ``full`` fills every optional learner field and a key log."""
+    rng = np.random.default_rng(seed)
+    ep = Episode(obs=rng.random((k, 5)), act=rng.random((k, 2)), pose=rng.random((k, 3)), speed=rng.random(k),
+                 progress=np.cumsum(rng.random(k)), outcome="out_of_bounds", distance=1.25, mean_speed=0.5,
+                 reward=-3.5)
+    if not full:
+        return RunTrace(kind="demonstration", episode=ep, seed=seed, run_index=0, track="t", source="alice",
+                        driver="expert")
+    names = ("alice", "bob")
+    return RunTrace(kind="practice", episode=ep, seed=2**100 + seed, run_index=3, track="t", driver="learner",
+                    chosen=np.array([0, 1, -1, 1][:k], dtype=np.int16), p=rng.random((k, 2)), source_names=names,
+                    log_weights_before=np.array([0.0, -0.5]), log_weights_after=np.array([0.1, -0.7]),
+                    keys=("up", "", "left ü", "up+left")[:k], extra={"note": "x"})
+
+
+def assert_trace_equal(got: RunTrace, want: RunTrace) -> None:
+    for name in ("obs", "act", "pose", "speed", "progress"):
+        np.testing.assert_array_equal(getattr(got.episode, name), getattr(want.episode, name))
+    for name in ("outcome", "distance", "mean_speed", "reward"):
+        assert getattr(got.episode, name) == getattr(want.episode, name)
+    for name in ("chosen", "p", "log_weights_before", "log_weights_after"):
+        g, w = getattr(got, name), getattr(want, name)
+        assert (g is None) == (w is None)
+        if w is not None:
+            np.testing.assert_array_equal(g, w)
+    for name in ("kind", "seed", "run_index", "track", "source", "driver", "source_names", "keys", "extra"):
+        assert getattr(got, name) == getattr(want, name)
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Path:
+    path = tmp_path / "dwl.h5"
+    with transaction(path, create=CREATE) as txn:
+        txn.add_source("alice", "teacher", "expert teacher")
+    return path
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    path = tmp_path / "dwl.h5"
+    rng = np.random.default_rng(0)
+    obs, act = rng.normal(size=(6, 5)), rng.normal(size=(6, 2))
+    full, plain = make_trace(4), make_trace(3, full=False)
+    assert not store_exists(path)
+    with transaction(path, create=CREATE) as txn:
+        txn.add_source("alice", "teacher", "expert teacher")
+        txn.add_source("bob", "advice", "corrections", introduced_run=1, log_weight=-0.5)
+        assert txn.add_run(full) == 1
+        assert txn.add_run(plain) == 2
+        txn.add_points("alice", obs[:4], act[:4], run_id=1, steps=np.arange(4))
+        txn.add_points("alice", obs[4:], act[4:])
+        assert txn.summary.sources[0].n_points == 6
+    assert store_exists(path)
+
+    s = read_summary(path)
+    assert (s.schema_version, s.track, s.robot, s.policy) == (SCHEMA_VERSION, TRACK, RobotConfig(), CREATE[2])
+    assert s.source_names == ("alice", "bob")
+    assert s.log_weights == {"alice": 0.0, "bob": -0.5}
+    assert [(x.kind, x.description, x.introduced_run, x.n_points) for x in s.sources] == [
+        ("teacher", "expert teacher", None, 6), ("advice", "corrections", 1, 0)]
+    r1, r2 = s.runs
+    assert (r1.run_id, r1.kind, r1.source, r1.seed, r1.run_index, r1.steps) == (1, "practice", None, 2**100 + 7, 3, 4)
+    assert (r2.run_id, r2.source, r2.driver, r2.outcome, r2.distance, r2.mean_speed, r2.reward) == (
+        2, "alice", "expert", "out_of_bounds", 1.25, 0.5, -3.5)
+
+    got_obs, got_act = read_points(path, "alice")
+    np.testing.assert_array_equal(got_obs, obs)
+    np.testing.assert_array_equal(got_act, act)
+    assert got_obs.dtype == np.float64 and got_act.shape == (6, 2)
+    everything = read_all_points(path)
+    assert list(everything) == ["alice", "bob"] and everything["bob"][0].shape == (0, 5)
+    assert_trace_equal(read_run(path, 1), full)
+    assert_trace_equal(read_run(path, 2), plain)
+    with h5py.File(path, "r") as f:
+        np.testing.assert_array_equal(f["sources/alice/origin_run"][()], [1, 1, 1, 1, -1, -1])
+        np.testing.assert_array_equal(f["sources/alice/origin_step"][()], [0, 1, 2, 3, -1, -1])
+
+
+def test_run_ids_continue_and_weights_and_records(store: Path) -> None:
+    with transaction(store) as txn:
+        assert [txn.add_run(make_trace(2, full=False)) for _ in range(2)] == [1, 2]
+        assert txn.put_record("evaluation", {"mean": 1.5, "runs": [1, 2]}) == 1
+    with transaction(store, create=CREATE) as txn:  # create on an existing store just opens it
+        assert txn.add_run(make_trace(2, full=False)) == 3
+        txn.set_log_weights({"alice": -2.25})
+        assert txn.summary.log_weights == {"alice": -2.25}
+        assert txn.put_record("evaluation", {"mean": 2.0}) == 2
+    s = read_summary(store)
+    assert [r.run_id for r in s.runs] == [1, 2, 3]
+    assert s.log_weights == {"alice": -2.25}
+    assert read_records(store, "evaluation") == [{"mean": 1.5, "runs": [1, 2]}, {"mean": 2.0}]
+    assert read_records(store, "relearn") == []
+    with pytest.raises(InputError, match="no run 4"):
+        read_run(store, 4)
+    with pytest.raises(InputError, match="no source 'carol'"):
+        read_points(store, "carol")
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(0, 40), split=st.integers(0, 40), data=st.data())
+def test_points_round_trip(store: Path, n: int, split: int, data: st.DataObject) -> None:
+    finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+    obs = data.draw(arrays(np.float64, (n, 5), elements=finite))
+    act = data.draw(arrays(np.float64, (n, 2), elements=finite))
+    name = f"s{len(read_summary(store).sources)}"
+    with transaction(store) as txn:
+        txn.add_source(name, "confirmation")
+        txn.add_points(name, obs[:split], act[:split])
+        txn.add_points(name, obs[split:], act[split:])
+    got_obs, got_act = read_points(store, name)
+    np.testing.assert_array_equal(got_obs, obs)
+    np.testing.assert_array_equal(got_act, act)
+
+
+def test_exception_leaves_store_identical(store: Path) -> None:
+    before = store.read_bytes()
+    with pytest.raises(RuntimeError, match="boom"):
+        with transaction(store) as txn:
+            txn.add_source("bob", "advice")
+            txn.add_points("alice", np.ones((100, 5)), np.ones((100, 2)))
+            txn.add_run(make_trace())
+            raise RuntimeError("boom")
+    assert store.read_bytes() == before
+    assert sorted(p.name for p in store.parent.iterdir()) == ["dwl.h5", "dwl.h5.lock"]
+
+
+@pytest.mark.parametrize(
+    ("write", "field"),
+    [
+        (lambda t: t.add_points("alice", np.array([[0, 1, np.nan, 0, 0]]), np.zeros((1, 2))), "obs"),
+        (lambda t: t.add_points("alice", np.zeros((2, 5)), np.array([[0, 0], [np.inf, 0]])), "act"),
+        (lambda t: t.set_log_weights({"alice": float("nan")}), "log-weight"),
+        (lambda t: t.add_source("bob", "advice", log_weight=float("-inf")), "log_weight"),
+        (lambda t: t.add_run(RunTrace(kind="practice", episode=Episode(
+            obs=np.zeros((2, 5)), act=np.zeros((2, 2)), pose=np.zeros((2, 3)), speed=np.array([0.0, np.nan]),
+            progress=np.zeros(2), outcome="success", distance=0, mean_speed=0, reward=0), seed=1, run_index=0,
+            track="t")), "speed"),
+        (lambda t: t.put_record("evaluation", {"x": float("nan")}), "NaN"),
+    ],
+)
+def test_non_finite_refused_and_store_unchanged(store: Path, write, field: str) -> None:
+    before = store.read_bytes()
+    with pytest.raises(InputError, match=field):
+        with transaction(store) as txn:
+            write(txn)
+    assert store.read_bytes() == before
+
+
+def test_bad_writes_refused(store: Path) -> None:
+    with transaction(store) as txn:
+        with pytest.raises(InputError, match="already has a source 'alice'"):
+            txn.add_source("alice", "teacher")
+        with pytest.raises(InputError, match="kind"):
+            txn.add_source("bob", "oracle")
+        with pytest.raises(InputError, match=r"shape \(n, 5\)"):
+            txn.add_points("alice", np.zeros((3, 4)), np.zeros((3, 2)))
+        with pytest.raises(InputError, match="not a stored run"):
+            txn.add_points("alice", np.zeros((1, 5)), np.zeros((1, 2)), run_id=9)
+        with pytest.raises(InputError, match="no source 'bob'"):
+            txn.set_log_weights({"bob": 1.0})
+
+
+CHILD = """
+import sys
+from pathlib import Path
+from dwl_cli.store import transaction
+with transaction(Path(sys.argv[1])):
+    print("locked", flush=True)
+    sys.stdin.readline()
+"""
+
+
+@pytest.mark.parametrize(("method", "suffix"), [("flock", ".lock"), ("lockfile", ".lck")])
+def test_lock_held_by_another_process(store: Path, monkeypatch: pytest.MonkeyPatch, method: str, suffix: str) -> None:
+    monkeypatch.setenv("DWL_LOCK", method)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(store)], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, env=env)
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == b"locked"
+        t0 = time.monotonic()
+        with pytest.raises(LockTimeout, match=rf"more than 0.3 s \(lock file .*dwl.h5{suffix}\).*--lock-timeout"):
+            with transaction(store, lock_timeout=0.3):
+                pass
+        assert time.monotonic() - t0 >= 0.3
+    finally:
+        child.communicate(b"\n", timeout=20)
+    assert child.returncode == 0
+    with transaction(store, lock_timeout=1.0) as txn:  # released
+        txn.add_source("bob", "advice")
+    assert read_summary(store).source_names == ("alice", "bob")
+    assert (store.parent / f"dwl.h5{suffix}").exists() == (method == "flock")
+
+
+def _random_bytes(p: Path) -> None:
+    p.write_bytes(np.random.default_rng(1).bytes(4096))
+
+
+def _hdf5_without_attrs(p: Path) -> None:
+    with h5py.File(p, "w") as f:
+        f.create_dataset("x", data=np.arange(3))
+
+
+def _version_99(p: Path) -> None:
+    with h5py.File(p, "w") as f:
+        f.attrs.update(format="dwl-store", schema_version=99)
+
+
+def _truncated(p: Path) -> None:
+    with transaction(p, create=CREATE) as txn:
+        txn.add_source("alice", "teacher")
+        txn.add_points("alice", np.ones((5000, 5)), np.ones((5000, 2)))
+    p.write_bytes(p.read_bytes()[:30000])
+
+
+@pytest.mark.parametrize(
+    ("make", "words"),
+    [
+        (_random_bytes, "not a dwl store (not an HDF5 file)"),
+        (Path.touch, "not a dwl store (not an HDF5 file)"),
+        (Path.mkdir, "is a directory"),
+        (_hdf5_without_attrs, "not a dwl store (no schema_version attribute)"),
+        (_version_99, "schema version 99, but this dwl (0.1.0) reads schema versions 1"),
+        (_truncated, "damaged dwl store"),
+    ],
+)
+def test_not_a_store(tmp_path: Path, make, words: str) -> None:
+    path = tmp_path / "bad.h5"
+    make(path)
+    before = None if path.is_dir() else path.read_bytes()
+    for attempt in (read_summary, lambda p: read_points(p, "alice"), lambda p: read_run(p, 1),
+                    lambda p: transaction(p).__enter__(), lambda p: transaction(p, create=CREATE).__enter__()):
+        with pytest.raises(StoreError) as err:
+            attempt(path)
+        assert words in str(err.value) and str(path) in str(err.value)
+    if before is not None:
+        assert path.read_bytes() == before
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_missing_store(tmp_path: Path) -> None:
+    path = tmp_path / "none.h5"
+    for attempt in (read_summary, lambda p: transaction(p).__enter__()):
+        with pytest.raises(StoreError, match="no such store. Create one with `dwl demonstrate --store"):
+            attempt(path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_new_store_gets_the_usual_file_mode(tmp_path: Path) -> None:
+    path = tmp_path / "dwl.h5"
+    with transaction(path, create=CREATE):
+        pass
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
