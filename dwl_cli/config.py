@@ -37,7 +37,7 @@ class Straight(BaseModel):
 
     model_config = _STRICT
     type: Literal["straight"]
-    length: float = Field(gt=0, le=1e4)
+    length: float = Field(strict=True, gt=0, le=1e4)
 
 
 class Arc(BaseModel):
@@ -45,8 +45,8 @@ class Arc(BaseModel):
 
     model_config = _STRICT
     type: Literal["arc"]
-    radius: float = Field(gt=0, le=1e4)
-    angle_deg: float = Field(gt=0, lt=360)
+    radius: float = Field(strict=True, gt=0, le=1e4)
+    angle_deg: float = Field(strict=True, gt=0, lt=360)
     direction: Literal["left", "right"]
 
 
@@ -57,9 +57,9 @@ class StartPose(BaseModel):
     """Where the centerline (and the robot) starts: position in m, heading in degrees (0 = +x, ccw)."""
 
     model_config = _STRICT
-    x: float = Field(default=0.0, ge=-1e4, le=1e4)
-    y: float = Field(default=0.0, ge=-1e4, le=1e4)
-    heading_deg: float = Field(default=0.0, ge=-360, le=360)
+    x: float = Field(strict=True, default=0.0, ge=-1e4, le=1e4)
+    y: float = Field(strict=True, default=0.0, ge=-1e4, le=1e4)
+    heading_deg: float = Field(strict=True, default=0.0, ge=-360, le=360)
 
 
 class TrackConfig(BaseModel):
@@ -68,7 +68,7 @@ class TrackConfig(BaseModel):
     model_config = _STRICT
     name: str = Field(min_length=1, max_length=100)
     description: str = ""
-    width: float = Field(gt=0, le=100)
+    width: float = Field(strict=True, gt=0, le=100)
     start: StartPose = StartPose()
     pieces: list[Piece] = Field(min_length=1, max_length=1000)
 
@@ -87,17 +87,17 @@ class RobotConfig(BaseModel):
     """The robot, its sensors and the episode rules (DESIGN §1 defaults)."""
 
     model_config = _STRICT
-    dt: float = Field(default=1 / 30, gt=0, le=1)
-    v_max: float = Field(default=1.0, gt=0, le=100)
-    omega_max: float = Field(default=0.52, gt=0, le=100)
-    accel: float = Field(default=0.6, gt=0, le=1000, description="m/s^2 bound on the change of speed")
-    speed_noise: float = Field(default=0.05, ge=0, le=1)
-    turn_noise: float = Field(default=0.05, ge=0, le=1)
-    sensor_noise: float = Field(default=0.05, ge=0, le=1)
+    dt: float = Field(strict=True, default=1 / 30, gt=0, le=1)
+    v_max: float = Field(strict=True, default=1.0, gt=0, le=100)
+    omega_max: float = Field(strict=True, default=0.52, gt=0, le=100)
+    accel: float = Field(strict=True, default=0.6, gt=0, le=1000, description="m/s^2 bound on the change of speed")
+    speed_noise: float = Field(strict=True, default=0.05, ge=0, le=1)
+    turn_noise: float = Field(strict=True, default=0.05, ge=0, le=1)
+    sensor_noise: float = Field(strict=True, default=0.05, ge=0, le=1)
     sensor_angles_deg: tuple[float, float, float] = (45.0, 0.0, -45.0)
-    max_range: float = Field(default=3.0, gt=0, le=1e3)
-    ratio_max: float = Field(default=10.0, gt=0, le=1e6)
-    time_limit: float = Field(default=120.0, gt=0, le=1e5)
+    max_range: float = Field(strict=True, default=3.0, gt=0, le=1e3)
+    ratio_max: float = Field(strict=True, default=10.0, gt=0, le=1e6)
+    time_limit: float = Field(strict=True, default=120.0, gt=0, le=1e5)
 
     @field_validator("sensor_angles_deg")
     @classmethod
@@ -120,7 +120,7 @@ class PolicyConfig(BaseModel):
     """Kernel regression settings kept in the store: bandwidth ``h`` on observations scaled to [0, 1]."""
 
     model_config = _STRICT
-    bandwidth: float = Field(default=0.05, gt=0, le=100)
+    bandwidth: float = Field(strict=True, default=0.05, gt=0, le=100)
     obs_low: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     obs_high: tuple[float, float, float, float, float] = (3.0, 3.0, 3.0, 10.0, 1.0)
 
@@ -146,17 +146,17 @@ class TeacherProfile(BaseModel):
     model_config = _STRICT
     name: str = Field(min_length=1, max_length=100)
     description: str = ""
-    press_rate: float = Field(gt=0, le=1000, description="presses per second, per axis")
-    speed_step: float = Field(gt=0, le=10, description="m/s per speed key press")
-    turn_step: float = Field(gt=0, le=10, description="rad/s per turn key press")
-    speed_factor: float = Field(gt=0, le=1, description="fraction of v_max it drives at on a straight")
-    corner_factor: float = Field(default=0.9, gt=0, le=1, description="fraction of the turn-rate limit it uses in curves")
-    reaction_delay: float = Field(default=0.0, ge=0, le=10, description="seconds between seeing and acting")
-    noise: float = Field(default=0.0, ge=0, le=10, description="perception noise (std of lateral error, m; heading error, rad)")
-    lateral_gain: float = Field(default=2.0, ge=0, le=100)
-    heading_gain: float = Field(default=2.0, ge=0, le=100)
-    lookahead: float = Field(default=0.6, ge=0, le=100, description="metres ahead it looks for curvature")
-    brake_distance: float = Field(default=0.8, ge=0, le=100, description="metres before a tight turn it starts slowing")
+    press_rate: float = Field(strict=True, gt=0, le=1000, description="presses per second, per axis")
+    speed_step: float = Field(strict=True, gt=0, le=10, description="m/s per speed key press")
+    turn_step: float = Field(strict=True, gt=0, le=10, description="rad/s per turn key press")
+    speed_factor: float = Field(strict=True, gt=0, le=1, description="fraction of v_max it drives at on a straight")
+    corner_factor: float = Field(strict=True, default=0.9, gt=0, le=1, description="fraction of the turn-rate limit it uses in curves")
+    reaction_delay: float = Field(strict=True, default=0.0, ge=0, le=10, description="seconds between seeing and acting")
+    noise: float = Field(strict=True, default=0.0, ge=0, le=10, description="perception noise (std of lateral error, m; heading error, rad)")
+    lateral_gain: float = Field(strict=True, default=2.0, ge=0, le=100)
+    heading_gain: float = Field(strict=True, default=2.0, ge=0, le=100)
+    lookahead: float = Field(strict=True, default=0.6, ge=0, le=100, description="seconds (times speed) ahead it looks for the curvature it steers into")
+    brake_distance: float = Field(strict=True, default=0.8, ge=0, le=100, description="metres before a turn by which it has slowed to the turn's speed")
 
 
 # ---------------------------------------------------------------- loading
@@ -224,7 +224,7 @@ def resolve(kind: str, name_or_path: str, suffix: str = ".toml", what: str | Non
     a path; otherwise it is looked up among the shipped files of ``kind``.
     """
     p = Path(name_or_path)
-    if p.exists() or "/" in name_or_path or "\\" in name_or_path or p.suffix:
+    if p.is_file() or "/" in name_or_path or "\\" in name_or_path or p.suffix:
         if not p.exists():
             raise InputError(f"{name_or_path}: no such file. Check the path.")
         return p

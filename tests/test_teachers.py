@@ -1,0 +1,321 @@
+"""Teachers: the scripted teleoperator, its profiles, teleop logs and recorded pairs."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dwl_cli.config import PolicyConfig, RobotConfig, load_profile, load_track, shipped_names
+from dwl_cli.errors import InputError
+from dwl_cli.sim import run_generators, simulate
+from dwl_cli.teachers import (
+    ReplayTeleop,
+    ScriptedTeacher,
+    demonstrate_scripted,
+    load_pairs,
+    load_teleop_log,
+    replay_teleop,
+)
+from dwl_cli.track import Location, Track
+
+ROBOT = RobotConfig()
+POLICY = PolicyConfig.for_robot(ROBOT)
+PAPER = Track(load_track("paper"))
+PROFILES = ("expert", "cautious", "sloppy", "novice")
+
+
+@pytest.fixture(scope="module")
+def paper_demos():
+    """Seed 0, runs 0-9 of every shipped profile on the paper track."""
+    return {name: demonstrate_scripted(load_profile(name), PAPER, ROBOT, 0, range(10)) for name in PROFILES}
+
+
+def summary(demos):
+    ok = sum(d.episode.outcome == "success" for d in demos) / len(demos)
+    return ok, float(np.mean([d.episode.mean_speed for d in demos]))
+
+
+# ---------------------------------------------------------------- profiles on tracks
+@pytest.mark.parametrize("track", shipped_names("tracks"))
+@pytest.mark.parametrize("seed", [0, 1])
+def test_expert_completes_every_run(track, seed, paper_demos):
+    tr = Track(load_track(track))
+    demos = paper_demos["expert"] if (track, seed) == ("paper", 0) else demonstrate_scripted(
+        load_profile("expert"), tr, ROBOT, seed, range(10))
+    assert [d.run_index for d in demos] == list(range(10))
+    for d in demos:
+        ep = d.episode
+        assert ep.outcome == "success", (track, seed, d.run_index)
+        assert ep.distance == tr.length
+        assert ep.progress[-1] >= tr.length
+        assert ep.mean_speed > 0.45
+        assert ep.reward > 0.7
+
+
+def test_cautious_completes_but_slower_than_expert(paper_demos):
+    ok_c, v_c = summary(paper_demos["cautious"])
+    ok_e, v_e = summary(paper_demos["expert"])
+    assert ok_c == ok_e == 1.0
+    assert v_c < v_e - 0.05
+    # it never asks for more than 60% of top speed
+    assert max(d.episode.act[:, 0].max() for d in paper_demos["cautious"]) <= 0.6 + 1e-9
+
+
+@pytest.mark.parametrize("name", ["sloppy", "novice"])
+def test_sloppy_and_novice_are_worse_than_expert(name, paper_demos):
+    ok, v = summary(paper_demos[name])
+    ok_e, v_e = summary(paper_demos["expert"])
+    assert ok < ok_e or v < v_e - 0.02, (name, ok, v, ok_e, v_e)
+    # each is worse in its own way: sloppy crashes, novice is timid
+    if name == "sloppy":
+        assert ok <= 0.9
+    else:
+        assert v < v_e - 0.05
+
+
+def test_mirrored_track_gives_the_mirrored_drive():
+    # the expert (no perception noise) on the mirrored track: y, heading and omega flip, speeds equal
+    prof = load_profile("expert")
+    a = demonstrate_scripted(prof, PAPER, ROBOT, 4, [0, 1])
+    b = demonstrate_scripted(prof, Track(load_track("paper-mirrored")), ROBOT, 4, [0, 1])
+    flip = {"left": "right", "right": "left", "up": "up", "down": "down"}
+    for da, db in zip(a, b):
+        ea, eb = da.episode, db.episode
+        assert ea.steps == eb.steps
+        np.testing.assert_allclose(eb.pose[:, 0], ea.pose[:, 0], atol=1e-9)
+        np.testing.assert_allclose(eb.pose[:, 1:], -ea.pose[:, 1:], atol=1e-9)
+        np.testing.assert_allclose(eb.act * [1, -1], ea.act, atol=1e-12)
+        np.testing.assert_allclose(eb.speed, ea.speed, atol=1e-12)
+        assert db.keys == tuple("+".join(flip[k] for k in ks.split("+") if k) for ks in da.keys)
+
+
+# ---------------------------------------------------------------- the recorded action is the set-point
+@pytest.mark.parametrize("name", PROFILES)
+def test_action_is_the_keyed_set_point(name, paper_demos):
+    prof = load_profile(name)
+    interval = max(1, round(1.0 / (prof.press_rate * ROBOT.dt)))
+    step = np.array([prof.speed_step, prof.turn_step])
+    for d in paper_demos[name][:3]:
+        ep = d.episode
+        assert len(d.keys) == ep.steps
+        sp = np.zeros(2)
+        for t, ks in enumerate(d.keys):
+            pressed = ks.split("+") if ks else []
+            assert set(pressed) <= {"up", "down", "left", "right"}
+            assert not ({"up", "down"} <= set(pressed) or {"left", "right"} <= set(pressed))
+            if t % interval:
+                assert ks == ""  # presses only at the press rate
+            sp = sp + step * [("up" in pressed) - ("down" in pressed), ("left" in pressed) - ("right" in pressed)]
+            sp = np.clip(sp, [0.0, -ROBOT.omega_max], [ROBOT.v_max, ROBOT.omega_max])
+            np.testing.assert_allclose(ep.act[t], sp, atol=1e-12)
+        # every change of the set-point is one press step (or a clip at a bound)
+        diff = np.diff(np.vstack([[0.0, 0.0], ep.act]), axis=0) / step
+        at_bound = (np.abs(ep.act[:, 1:]) >= ROBOT.omega_max - 1e-12) | (ep.act[:, :1] >= ROBOT.v_max - 1e-12)
+        on_grid = np.isclose(diff, np.round(diff), atol=1e-9) & (np.abs(np.round(diff)) <= 1)
+        assert (on_grid | at_bound).all()
+
+
+def test_scripted_teacher_desired_by_hand():
+    t = ScriptedTeacher(load_profile("expert"), PAPER, ROBOT, [np.random.default_rng(0)])
+    # at the start, centred and aligned at 1 m/s: braking for the first arc (R 1.2) can wait: (1, 0)
+    z = np.zeros(1)
+    np.testing.assert_allclose(t.desired(z, z, z, np.ones(1)), [[1.0, 0.0]], atol=1e-12)
+    # 0.1 m left of the centerline steers right by lateral gain 2: -0.2 rad/s; so does 0.1 rad of heading
+    np.testing.assert_allclose(t.desired(z, z + 0.1, z, np.ones(1))[0, 1], -0.2, atol=1e-12)
+    np.testing.assert_allclose(t.desired(z, z, z + 0.1, np.ones(1))[0, 1], -0.2, atol=1e-12)
+    np.testing.assert_allclose(t.desired(z, z + 0.3, z, np.ones(1))[0, 1], -0.52, atol=1e-12)  # clipped
+    # at the hairpin apex (R 0.75, right): 90% of the turn-rate limit is a speed of 0.9*0.52*0.75 = 0.351
+    # m/s, and the feed-forward turn rate at that speed is -0.351/0.75 = -0.468 rad/s
+    s_apex = 2.0 + 1.35 * math.pi - 0.75 * math.pi / 2
+    v = 0.9 * 0.52 * 0.75
+    np.testing.assert_allclose(t.desired(z + s_apex, z, z, z + v), [[v, -v / 0.75]], atol=1e-12)
+
+
+def _loc(lat: float) -> Location:
+    return Location(np.array([0.5]), np.array([lat]), np.array([abs(lat)]), np.zeros(1), np.zeros(1, dtype=int))
+
+
+@pytest.mark.parametrize("delay,first", [(0.0, 5), (0.1, 8), (0.3, 14)])
+def test_reaction_delay(delay, first):
+    # the robot is put 0.2 m left of the centerline at step 5; a teacher with a delay of D steps
+    # presses "right" first at step 5 + D
+    prof = load_profile("expert").model_copy(update={"reaction_delay": delay})
+    t = ScriptedTeacher(prof, PAPER, ROBOT, [np.random.default_rng(0)])
+    rows, state = np.array([0]), np.array([[0.5, 0.0, 0.0, 0.0]])
+    omegas = [t.act(rows, k, np.zeros((1, 5)), state, _loc(0.2 if k >= 5 else 0.0))[0, 1] for k in range(20)]
+    assert omegas[first - 1] == 0.0 and omegas[first] == pytest.approx(-0.02, abs=1e-15)
+    assert "right" in t.keys[0][first] and all("right" not in k for k in t.keys[0][:first])
+
+
+# ---------------------------------------------------------------- teleop logs
+def write_log(path, lines, header=None):
+    rows = ([json.dumps(header)] if header else []) + [json.dumps(x) if not isinstance(x, str) else x for x in lines]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_teleop_log_parses(tmp_path):
+    p = write_log(tmp_path / "log.jsonl", [{"keys": ["up"]}, {"keys": []}, "", {"keys": ["up", "left"], "t": 2}],
+                  header={"format": "dwl-teleop", "speed_step": 0.1, "turn_step": 0.04})
+    log = load_teleop_log(p)
+    assert log.keys == (("up",), (), ("up", "left"))
+    assert (log.speed_step, log.turn_step) == (0.1, 0.04)
+    # without a header the steps default to 0.05
+    log = load_teleop_log(write_log(tmp_path / "b.jsonl", [{"keys": ["down"]}]))
+    assert (log.keys, log.speed_step, log.turn_step) == ((("down",),), 0.05, 0.05)
+
+
+@pytest.mark.parametrize("text,where", [
+    ('{"keys": ["up"]}\n{"keys": ["jump"]}\n', "line 2"),
+    ('{"keys": ["up"]}\n{"keys": "up"}\n', "line 2"),
+    ('{"keys": ["up"]}\n{"keys": ["up"], "speed": 1}\n', "line 2"),
+    ('{"keys": ["up"]}\n{"keys": ["up"\n', "line 2"),
+    ('{"keys": ["up"]}\n["up"]\n', "line 2"),
+    ('{"format": "dwl-teleop", "speed_step": NaN}\n{"keys": []}\n', "line 1"),
+    ('{"format": "dwl-teleop", "turn_step": Infinity}\n{"keys": []}\n', "line 1"),
+    ('{"format": "dwl-teleop", "speed_step": -0.1}\n{"keys": []}\n', "line 1"),
+    ('{"format": "dwl-teleop", "speed_step": true}\n{"keys": []}\n', "line 1"),
+    ('{"format": "other"}\n{"keys": []}\n', "line 1"),
+    ('{"keys": []}\n{"format": "dwl-teleop"}\n', "line 2"),
+    ('{"format": "dwl-teleop"}\n', "no step lines"),
+    ("", "empty"),
+    ("\n  \n", "empty"),
+])
+def test_bad_teleop_log(tmp_path, text, where):
+    p = tmp_path / "log.jsonl"
+    p.write_text(text)
+    with pytest.raises(InputError) as ei:
+        load_teleop_log(p)
+    assert str(p) in str(ei.value) and where in str(ei.value), str(ei.value)
+    assert ei.value.exit_code == 2
+
+
+def test_teleop_log_missing_or_directory(tmp_path):
+    for p in (tmp_path / "absent.jsonl", tmp_path):
+        with pytest.raises(InputError, match="no such file|directory"):
+            load_teleop_log(p)
+
+
+def test_replay_holds_the_set_points_after_the_log(tmp_path):
+    keys = [["up"], ["up"], [], ["left"], ["up", "left"], ["down"]] + [["right"]] * 12 + [["down"]] * 5
+    drv = ReplayTeleop(keys, 0.05, 0.1, ROBOT)
+    ep = simulate(PAPER, ROBOT, drv, [run_generators(0, 0)[0]], max_steps=30)[0]
+    want = [[0.05, 0], [0.1, 0], [0.1, 0], [0.1, 0.1], [0.15, 0.2], [0.1, 0.2]]
+    w = 0.2
+    for _ in range(12):  # twelve "right" presses of 0.1 from 0.2, clipped at -0.52
+        w = max(w - 0.1, -0.52)
+        want.append([0.1, w])
+    want += [[0.05, -0.52], [0.0, -0.52], [0.0, -0.52], [0.0, -0.52], [0.0, -0.52]]  # clipped at 0
+    want += [[0.0, -0.52]] * 7  # held after the log ends
+    np.testing.assert_allclose(ep.act, want, atol=1e-12)
+
+
+def test_replaying_the_experts_key_log_reproduces_its_actions(tmp_path):
+    prof = load_profile("expert")
+    demo = demonstrate_scripted(prof, PAPER, ROBOT, 5, [2])[0]
+    header = {"format": "dwl-teleop", "speed_step": prof.speed_step, "turn_step": prof.turn_step}
+    p = write_log(tmp_path / "expert.jsonl", [{"keys": k.split("+") if k else []} for k in demo.keys], header)
+    log = load_teleop_log(p)
+    assert len(log.keys) == demo.episode.steps
+    again = replay_teleop(log, PAPER, ROBOT, 5, 2)
+    assert again.run_index == 2
+    assert again.keys == demo.keys
+    np.testing.assert_array_equal(again.episode.act, demo.episode.act)
+    np.testing.assert_array_equal(again.episode.pose, demo.episode.pose)
+    np.testing.assert_array_equal(again.episode.obs, demo.episode.obs)
+    assert (again.episode.outcome, again.episode.distance) == ("success", PAPER.length)
+    # another run index has other noise: the same keys drive differently
+    other = replay_teleop(log, PAPER, ROBOT, 5, 3)
+    assert not np.array_equal(other.episode.speed[:100], demo.episode.speed[:100])
+
+
+# ---------------------------------------------------------------- recorded pairs
+PAIRS = [
+    ([0.5, 1.5, 0.25, 2.0, 1.0], [0.4, -0.1]),
+    ([3.0, 3.0, 3.0, 10.0, 0.5], [1.0, 0.52]),
+    ([0.0, 0.0, 0.0, 0.0, 0.0], [0.0, -0.52]),
+]
+
+
+def test_pairs_from_json_lines(tmp_path):
+    p = tmp_path / "pairs.jsonl"
+    p.write_text("\n".join(json.dumps({"z": z, "a": a}) for z, a in PAIRS) + "\n\n")
+    obs, act = load_pairs(p, POLICY, ROBOT)
+    assert obs.shape == (3, 5) and act.shape == (3, 2)
+    assert obs.dtype == act.dtype == np.float64
+    np.testing.assert_array_equal(obs, [z for z, _ in PAIRS])
+    np.testing.assert_array_equal(act, [a for _, a in PAIRS])
+
+
+def test_pairs_from_csv(tmp_path):
+    p = tmp_path / "pairs.csv"
+    p.write_text("lr,cr,rr,ratio,flag,v_target,omega\n" + "\n".join(",".join(map(str, z + a)) for z, a in PAIRS))
+    obs, act = load_pairs(p, POLICY, ROBOT)
+    assert obs.shape == (3, 5) and act.shape == (3, 2)
+    np.testing.assert_array_equal(obs, [z for z, _ in PAIRS])
+    np.testing.assert_array_equal(act, [a for _, a in PAIRS])
+
+
+HEADER = "lr,cr,rr,ratio,flag,v_target,omega\n"
+
+
+@pytest.mark.parametrize("name,text,where", [
+    ("p.csv", HEADER + "0.5,1,1,1,1,0.5,0\n3.5,1,1,1,1,0.5,0\n", "line 3: field 'lr'"),
+    ("p.csv", HEADER + "0.5,1,1,11,1,0.5,0\n", "line 2: field 'ratio'"),
+    ("p.csv", HEADER + "0.5,1,1,1,1.5,0.5,0\n", "line 2: field 'flag'"),
+    ("p.csv", HEADER + "0.5,1,1,1,1,1.2,0\n", "line 2: field 'v_target'"),
+    ("p.csv", HEADER + "0.5,1,1,1,1,0.5,-0.6\n", "line 2: field 'omega'"),
+    ("p.csv", HEADER + "0.5,1,1,1,1,nan,0\n", "line 2: field 'v_target'"),
+    ("p.csv", HEADER + "0.5,1,1,1,1,0.5,inf\n", "line 2: field 'omega'"),
+    ("p.csv", HEADER + "0.5,1,1,1,1,0.5\n", "line 2: expected 7 values"),
+    ("p.csv", HEADER + "0.5,1,1,1,1,0.5,x\n", "line 2"),
+    ("p.csv", "lr,cr,rr,flag,ratio,v_target,omega\n0.5,1,1,1,1,0.5,0\n", "line 1"),
+    ("p.csv", HEADER, "no data lines"),
+    ("p.jsonl", '{"z": [1, 1, 1, 1, 1], "a": [0.5, 0]}\n{"z": [1, 1, 1, 1], "a": [0.5, 0]}\n', "line 2"),
+    ("p.jsonl", '{"z": [1, 1, 1, 1, 1], "a": [0.5, 0, 0]}\n', "line 1"),
+    ("p.jsonl", '{"z": [1, 1, 1, 1, 1], "a": [0.5, NaN]}\n', "line 1"),
+    ("p.jsonl", '{"z": [1, 1, 1, 1, 1], "a": [0.5, 1e400]}\n', "line 1: field 'omega'"),
+    ("p.jsonl", '{"z": [1, 1, -1, 1, 1], "a": [0.5, 0]}\n', "line 1: field 'rr'"),
+    ("p.jsonl", '{"z": [1, 1, 1, 1, true], "a": [0.5, 0]}\n', "line 1: field 'flag'"),
+    ("p.jsonl", '{"z": [1, 1, 1, 1, "1"], "a": [0.5, 0]}\n', "line 1: field 'flag'"),
+    ("p.jsonl", '{"z": [1, 1, 1, 1, 1], "a": [0.5, 0], "w": 1}\n', "line 1"),
+    ("p.jsonl", '{"z": [1, 1, 1, 1, 1], "a": [0.5, 0]\n', "line 1"),
+    ("p.jsonl", "", "empty"),
+])
+def test_bad_pairs(tmp_path, name, text, where):
+    p = tmp_path / name
+    p.write_text(text)
+    with pytest.raises(InputError) as ei:
+        load_pairs(p, POLICY, ROBOT)
+    assert str(p) in str(ei.value) and where in str(ei.value), str(ei.value)
+
+
+# ---------------------------------------------------------------- press rate
+def presses_in_one_second(rate: float) -> int:
+    # tiny speed steps: the set-point trails the wanted speed, so every chance to press "up" is taken
+    prof = load_profile("expert").model_copy(update={"press_rate": rate, "speed_step": 0.001})
+    t = ScriptedTeacher(prof, PAPER, ROBOT, [np.random.default_rng(0)])
+    state = np.array([[0.5, 0.0, 0.0, 0.0]])
+    for k in range(30):  # 1 s at 30 Hz
+        t.act(np.array([0]), k, np.zeros((1, 5)), state, _loc(0.0))
+    return sum("up" in k for k in t.keys[0])
+
+
+@pytest.mark.parametrize("rate", [30.0, 15.0, 10.0, 6.0])
+def test_shipped_press_rates_are_exact(rate):
+    assert presses_in_one_second(rate) == rate
+
+
+@pytest.mark.parametrize("rate", [7.0, 12.0, 25.0])
+def test_press_rate_is_an_upper_bound(rate):
+    assert presses_in_one_second(rate) <= rate
+
+
+def test_teleop_header_with_an_unknown_field_is_refused(tmp_path):
+    p = write_log(tmp_path / "log.jsonl", [{"keys": ["left"]}],
+                  header={"format": "dwl-teleop", "speed_step": 0.1, "turn_stpe": 0.1})
+    with pytest.raises(InputError, match="turn_stpe"):
+        load_teleop_log(p)
