@@ -37,6 +37,24 @@ KEYS = ("up", "down", "left", "right")
 _AHEAD = np.linspace(0.0, 1.0, 11)  # fractions of the braking horizon sampled for curvature
 
 
+def press_interval(profile: TeacherProfile, robot: RobotConfig) -> int:
+    """Steps between two key presses on one axis (at least 1)."""
+    return max(1, math.ceil(1.0 / (profile.press_rate * robot.dt) - 1e-9))
+
+
+def press_keys(setpoint: np.ndarray, want: np.ndarray, profile: TeacherProfile, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
+    """One round of key presses: each axis moves one press step toward ``want`` if the gap exceeds half a step.
+
+    setpoint, want: (b, 2) float64 (v_target, omega).  Returns the new set-points
+    (b, 2), clipped to the action bounds, and the presses (b, 2) in {-1, 0, 1}.
+    """
+    step = np.array([profile.speed_step, profile.turn_step])
+    gap = want - setpoint
+    press = np.where(np.abs(gap) > 0.5 * step, np.sign(gap), 0.0)
+    low, high = np.array([0.0, -robot.omega_max]), np.array([robot.v_max, robot.omega_max])
+    return np.clip(setpoint + press * step, low, high), press
+
+
 class ScriptedTeacher:
     """A keyboard teleoperator for a batch of robots, each with its own generator.
 
@@ -48,7 +66,7 @@ class ScriptedTeacher:
         self.p, self.track, self.robot, self.rngs = profile, track, robot, list(rngs)
         B = len(self.rngs)
         self.delay = int(round(profile.reaction_delay / robot.dt))
-        self.interval = max(1, int(round(1.0 / (profile.press_rate * robot.dt))))
+        self.interval = press_interval(profile, robot)
         self.setpoint = np.zeros((B, 2))
         self.seen = np.zeros((B, self.delay + 1, 4))  # ring buffer of (progress, lateral, heading error, v)
         self.keys: list[list[str]] = [[] for _ in range(B)]
@@ -83,12 +101,7 @@ class ScriptedTeacher:
         sp = self.setpoint[rows]
         pressed = [""] * len(rows)
         if t % self.interval == 0:
-            step = np.array([self.p.speed_step, self.p.turn_step])
-            gap = want - sp
-            press = np.where(np.abs(gap) > 0.5 * step, np.sign(gap), 0.0)
-            sp = sp + press * step
-            sp[:, 0] = np.clip(sp[:, 0], 0.0, self.robot.v_max)
-            sp[:, 1] = np.clip(sp[:, 1], -self.robot.omega_max, self.robot.omega_max)
+            sp, press = press_keys(sp, want, self.p, self.robot)
             self.setpoint[rows] = sp
             names = (("down", "", "up"), ("right", "", "left"))
             pressed = [
@@ -189,8 +202,11 @@ def load_teleop_log(path: Path) -> TeleopLog:
         if not isinstance(obj, dict):
             raise InputError(f"{path}: line {n}: expected a JSON object like {{\"keys\": [\"up\"]}}.")
         if "format" in obj:
-            if n != 1 or obj["format"] != "dwl-teleop":
-                raise InputError(f"{path}: line {n}: field 'format': expected \"dwl-teleop\" on the first line only.")
+            if keys or obj["format"] != "dwl-teleop":
+                raise InputError(f"{path}: line {n}: field 'format': expected \"dwl-teleop\" in a header before the first step line.")
+            unknown = set(obj) - {"format", "speed_step", "turn_step"}
+            if unknown:
+                raise InputError(f"{path}: line {n}: unknown header field(s) {', '.join(sorted(unknown))}; expected format, speed_step, turn_step.")
             speed_step = _positive(path, n, obj, "speed_step", speed_step)
             turn_step = _positive(path, n, obj, "turn_step", turn_step)
             continue
@@ -198,7 +214,7 @@ def load_teleop_log(path: Path) -> TeleopLog:
         if not isinstance(ks, list) or any(k not in KEYS for k in ks) or set(obj) - {"keys", "t", "step"}:
             raise InputError(
                 f"{path}: line {n}: field 'keys': expected a list of {', '.join(KEYS)} "
-                f"(and no other fields but 't'), got {line.strip()[:60]}."
+                f"(and no other fields but 't' or 'step'), got {line.strip()[:60]}."
             )
         keys.append(tuple(ks))
     if not keys:
@@ -223,13 +239,13 @@ def load_pairs(path: Path, policy: PolicyConfig, robot: RobotConfig) -> tuple[np
     lines = _lines(path)
     rows: list[tuple[int, list[object]]] = []
     if path.suffix.lower() == ".csv":
-        reader = csv.reader(io.StringIO("\n".join(lines)))
+        reader = csv.reader(io.StringIO("\n".join(lines).lstrip("\ufeff")))
         header = [h.strip() for h in next(reader)]
         want = list(OBS_NAMES + ACT_NAMES)
         if header != want:
             raise InputError(f"{path}: line 1: expected the CSV header {','.join(want)}, got {','.join(header)}.")
         for n, rec in enumerate(reader, start=2):
-            if not rec:
+            if not any(c.strip() for c in rec):
                 continue
             if len(rec) != 7:
                 raise InputError(f"{path}: line {n}: expected 7 values, got {len(rec)}.")
