@@ -24,7 +24,7 @@ from rich.table import Table
 from typer.core import TyperGroup
 
 from dwl_cli import __version__, workflows
-from dwl_cli.errors import DwlError
+from dwl_cli.errors import DwlError, InputError
 
 
 class _Group(TyperGroup):
@@ -178,6 +178,91 @@ def info(store: Path = StoreOpt, as_json: bool = JsonOpt) -> None:
     for src in s["sources"]:
         table.add_row(src["name"], src["kind"], str(src["points"]), f"{src['share']:.2f}", f"{src['log_weight']:.3f}", src["description"])
     out.print(table)
+
+
+class UpdateRule(str, Enum):
+    paper = "paper"
+    baseline = "baseline"
+    normalized = "normalized"
+
+
+class Advisor(str, Enum):
+    scripted = "scripted"
+    none = "none"
+
+
+class Entry(str, Enum):
+    mean = "mean"
+    one = "one"
+
+
+def _practice_line(row: workflows.PracticeRow, as_json: bool, header: bool) -> None:
+    """One practice run as a JSON line, or an aligned text line (with a header before the first)."""
+    d = dataclasses.asdict(row)
+    if as_json:
+        sys.stdout.write(json.dumps(d) + "\n")
+        sys.stdout.flush()
+        return
+    names = list(row.weights)
+    if header:
+        typer.echo(f"{'run':>4} {'outcome':<13} {'dist m':>7} {'speed':>6} {'reward':>6}  "
+                   + "  ".join(f"{'w ' + n:>7} {'share':>5}" for n in names) + "  new points")
+    new = ", ".join(f"{k} +{v}" for k, v in row.new_points.items()) or "-"
+    typer.echo(f"{row.run:>4} {row.outcome:<13} {row.distance:>7.3f} {row.mean_speed:>6.3f} {row.reward:>6.3f}  "
+               + "  ".join(f"{row.weights[n]:>7.3f} {row.share.get(n, 0.0):>5.2f}" for n in names) + f"  {new}")
+
+
+@app.command()
+def practice(
+    store: Path = StoreOpt,
+    runs: int = typer.Option(23, "--runs", min=1, help="Number of practice runs."),
+    advisor: Advisor = typer.Option(Advisor.scripted, "--advisor", help="scripted: the teacher's feedback after each run; none: add no data (advise later)."),
+    judge: str = typer.Option("expert", "--judge", help="Profile whose eye the scripted advisor judges with."),
+    update: UpdateRule = typer.Option(UpdateRule.paper, "--update", help="Weight update rule: paper (Eq. 3-7), baseline, normalized."),
+    eta: float = typer.Option(1.0, "--eta", help="Learning rate of the weight update."),
+    entry: Entry = typer.Option(Entry.mean, "--entry-weight", help="Weight of a source entering the data: mean of the others, or one."),
+    confirm_source: str = typer.Option("C", "--confirm-source", help="Source tag of confirmed data."),
+    advice_source: str = typer.Option("A", "--advice-source", help="Source tag of advice-corrected data."),
+    seed: int = SeedOpt,
+    lock_timeout: float = LockOpt,
+    as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
+) -> None:
+    """Practice: execute, advisor feedback, adapt the weights, add the data (paper Fig. 1)."""
+    shown: list[list[str]] = [[]]
+
+    def line(row: workflows.PracticeRow) -> None:
+        _practice_line(row, as_json, list(row.weights) != shown[0])
+        shown[0] = list(row.weights)
+
+    with _progress("practising", quiet) as bar:
+        workflows.practice(
+            store, runs=runs, advisor=advisor.value, judge=judge, seed=seed, rule=update.value, eta=eta,
+            entry=entry.value, confirm_source=confirm_source, advice_source=advice_source,
+            lock_timeout=lock_timeout, progress=bar, on_run=line,
+        )
+
+
+@app.command()
+def advise(
+    store: Path = StoreOpt,
+    run: int = typer.Option(..., "--run", help="The practice run to advise."),
+    file: Optional[Path] = typer.Option(None, "--file", help="A person's advice: JSON list of stretches (see teachers/example-advice.json)."),
+    advisor: Optional[Advisor] = typer.Option(None, "--advisor", help="scripted: let the scripted advisor judge the run instead of a file."),
+    judge: str = typer.Option("expert", "--judge", help="Profile whose eye the scripted advisor judges with."),
+    confirm_source: str = typer.Option("C", "--confirm-source", help="Source tag of confirmed data."),
+    advice_source: str = typer.Option("A", "--advice-source", help="Source tag of advice-corrected data."),
+    lock_timeout: float = LockOpt,
+    as_json: bool = JsonOpt,
+) -> None:
+    """Apply advice to a stored practice run and add the resulting C and A data."""
+    if (file is None) == (advisor is None or advisor == Advisor.none):
+        raise InputError("advise: give exactly one of --file PATH or --advisor scripted.")
+    row = workflows.advise(
+        store, run_id=run, advice_file=file, judge=judge, confirm_source=confirm_source,
+        advice_source=advice_source, lock_timeout=lock_timeout,
+    )
+    _practice_line(row, as_json, True)
 
 
 def main() -> None:

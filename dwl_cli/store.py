@@ -280,32 +280,44 @@ def read_points(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]:
 def read_all_points(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """``{source: (obs (n, 5), act (n, 2))}`` for every source, in insertion order."""
     with _reading(Path(path)) as f:
-        return {name: (g["obs"][()], g["act"][()]) for name, g in _sources(f)}
+        return _all_points(f)
+
+
+def _all_points(f: h5py.File) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    return {name: (g["obs"][()], g["act"][()]) for name, g in _sources(f)}
 
 
 def read_run(path: Path, run_id: int) -> RunTrace:
     """The full trace of run ``run_id``, as it was given to :meth:`Transaction.add_run`."""
     with _reading(Path(path)) as f:
-        if (key := f"{int(run_id):06d}") not in f["runs"]:
-            raise InputError(f"{path}: no run {run_id} (the store has {len(f['runs'])} runs). Check the run id.")
-        g = f["runs"][key]
-        s, a = _run_summary(g.attrs), g.attrs
-        opt = {name: g[name][()] for name in ("chosen", "p", "log_weights_before", "log_weights_after") if name in g}
-        episode = Episode(obs=g["obs"][()], act=g["act"][()], pose=g["pose"][()], speed=g["speed"][()],
-                          progress=g["progress"][()], outcome=s.outcome,  # type: ignore[arg-type]
-                          distance=s.distance, mean_speed=s.mean_speed, reward=s.reward)
-        return RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
-                        track=str(a["track"]), source=s.source, driver=s.driver,
-                        source_names=tuple(json.loads(a["source_names"])), extra=json.loads(a["extra"]),
-                        keys=tuple(map(str, g["keys"].asstr()[()])) if "keys" in g else None, **opt)
+        return _read_run(f, Path(path), run_id)
+
+
+def _read_run(f: h5py.File, path: Path, run_id: int) -> RunTrace:
+    if (key := f"{int(run_id):06d}") not in f["runs"]:
+        raise InputError(f"{path}: no run {run_id} (the store has {len(f['runs'])} runs). Check the run id.")
+    g = f["runs"][key]
+    s, a = _run_summary(g.attrs), g.attrs
+    opt = {name: g[name][()] for name in ("chosen", "p", "log_weights_before", "log_weights_after") if name in g}
+    episode = Episode(obs=g["obs"][()], act=g["act"][()], pose=g["pose"][()], speed=g["speed"][()],
+                      progress=g["progress"][()], outcome=s.outcome,  # type: ignore[arg-type]
+                      distance=s.distance, mean_speed=s.mean_speed, reward=s.reward)
+    return RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
+                    track=str(a["track"]), source=s.source, driver=s.driver,
+                    source_names=tuple(json.loads(a["source_names"])), extra=json.loads(a["extra"]),
+                    keys=tuple(map(str, g["keys"].asstr()[()])) if "keys" in g else None, **opt)
 
 
 def read_records(path: Path, kind: str) -> list[dict]:
     """The payloads of the records of ``kind``, in the order they were put (``[]`` if none)."""
     _name("record kind", kind)
     with _reading(Path(path)) as f:
-        g = f["records"].get(kind, {})
-        return [json.loads(g[n].attrs["payload"]) for n in sorted(g, key=int)]
+        return _records(f, kind)
+
+
+def _records(f: h5py.File, kind: str) -> list[dict]:
+    g = f["records"].get(kind, {})
+    return [json.loads(g[n].attrs["payload"]) for n in sorted(g, key=int)]
 
 
 # ---------------------------------------------------------------- writing
@@ -325,6 +337,22 @@ class Transaction:
         """The state inside the transaction, including the writes made so far."""
         with _guard(self._path):
             return _summary(self._f, self._path)
+
+    def points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """``{source: (obs (n, 5), act (n, 2))}`` inside the transaction, in insertion order."""
+        with _guard(self._path):
+            return _all_points(self._f)
+
+    def run(self, run_id: int) -> RunTrace:
+        """The full trace of run ``run_id`` inside the transaction."""
+        with _guard(self._path):
+            return _read_run(self._f, self._path, run_id)
+
+    def records(self, kind: str) -> list[dict]:
+        """The payloads of the records of ``kind`` inside the transaction."""
+        _name("record kind", kind)
+        with _guard(self._path):
+            return _records(self._f, kind)
 
     def add_source(self, name: str, kind: str, description: str = "", introduced_run: int | None = None,
                    log_weight: float = 0.0) -> None:

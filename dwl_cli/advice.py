@@ -1,0 +1,400 @@
+"""Advice: advice operators, the scripted advisor and file-supplied advice (DESIGN §2).
+
+After a learner execution the teacher marks stretches of it (paper §IV-B):
+
+* a **confirm** stretch went well: its executed (z, a) become C data;
+* an **advice** stretch went badly: an *advice operator* rewrites its executed
+  actions with a bounded correction and the corrected (z, a') become A data.
+
+Operators (``c_v = step * v_max``, ``c_w = step * omega_max``, ``step`` =
+:data:`ADVICE_STEP` unless given), applied per step and clipped to the action
+bounds, so no component moves by more than ``2 c``:
+
+=========  =========  ======================================================
+operator   direction  correction of (v_target, omega)
+=========  =========  ======================================================
+turn       more       ``|omega| + c_w``, sign kept (an omega of 0 takes the
+                      sign of the stretch's mean omega; unchanged if that is 0)
+turn       less       ``|omega| - min(c_w, |omega|)``
+turn       none       omega toward 0 by at most ``2 c_w``
+speed      more       ``v_target + c_v``
+speed      less       ``v_target - c_v`` (not below 0)
+speed      none       v_target toward that step's executed speed by at most ``c_v``
+curve      more       tighter: turn more, and ``v_target - c_v / 2``
+curve      less       wider: turn less, and ``v_target + c_v / 2``
+=========  =========  ======================================================
+
+The **scripted advisor** (:func:`scripted_advice`) compares the executed
+actions with a judge profile's key-press set-points at the same true states,
+confirms what went well in a successful run and advises what went badly,
+always including the last steps before a failure.
+
+**File-supplied advice** is a JSON file holding a list of entries, each one
+stretch of one stored run (``end`` exclusive, steps counted from 0; entries
+are counted from 1 in error messages)::
+
+    [
+      {"run": 2, "start": 0, "end": 120, "confirm": true},
+      {"run": 2, "start": 150, "end": 200, "operator": "curve", "direction": "less"},
+      {"run": 2, "start": 260, "end": 300, "operator": "speed", "direction": "more"}
+    ]
+
+No other keys are allowed; the stretches of one run must not overlap, and
+:func:`check_against_run` checks them against the run's length.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Optional
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from dwl_cli.config import RobotConfig, TeacherProfile, validation_message
+from dwl_cli.errors import InputError
+from dwl_cli.sim_types import Outcome
+from dwl_cli.teachers import ScriptedTeacher, press_keys
+from dwl_cli.track import Track, wrap_angle
+
+ADVICE_STEP = 0.25  # correction bound, as a fraction of the action range
+OPERATORS: dict[str, tuple[str, ...]] = {
+    "turn": ("less", "more", "none"),
+    "speed": ("less", "more", "none"),
+    "curve": ("less", "more"),
+}
+KINDS = ("confirm", "advice")
+_VALID = "; ".join(f"{op}: {', '.join(dirs)}" for op, dirs in OPERATORS.items())
+
+
+def check_operator(operator: object, direction: object) -> None:
+    """Refuse an (operator, direction) pair that is not in :data:`OPERATORS`."""
+    if operator not in OPERATORS or direction not in OPERATORS[operator]:  # type: ignore[index]
+        raise InputError(
+            f"unknown advice operator '{operator}' with direction '{direction}': expected one of ({_VALID})."
+        )
+
+
+# ---------------------------------------------------------------- operators
+def _turn(omega: np.ndarray, direction: str, c_w: float) -> np.ndarray:
+    """omega (k,) after turning ``direction`` by the bound ``c_w``."""
+    mag = np.abs(omega)
+    if direction == "more":
+        mean_sign = np.sign(omega.mean()) if omega.size else 0.0
+        return omega + np.where(omega != 0, np.sign(omega), mean_sign) * c_w
+    shrink = np.minimum(c_w if direction == "less" else 2 * c_w, mag)
+    return omega - np.sign(omega) * shrink
+
+
+def apply_operator(
+    operator: str, direction: str, act: np.ndarray, speed: np.ndarray, robot: RobotConfig, step: float = ADVICE_STEP
+) -> np.ndarray:
+    """Corrected actions of an executed stretch (see the table in the module docstring).
+
+    act: (k, 2) float64 executed (v_target, omega); speed: (k,) float64 executed
+    speeds. Returns (k, 2) float64 within ``[0, v_max] x [-omega_max, omega_max]``.
+    """
+    check_operator(operator, direction)
+    act = np.asarray(act, dtype=float)
+    c_v, c_w = step * robot.v_max, step * robot.omega_max
+    v, w = act[:, 0], act[:, 1]
+    if operator == "turn":
+        w = _turn(w, direction, c_w)
+    elif operator == "speed":
+        if direction == "none":
+            v = v + np.clip(np.asarray(speed, dtype=float) - v, -c_v, c_v)
+        else:
+            v = v + (c_v if direction == "more" else -c_v)
+    else:  # curve: tighter turns slower, wider turns faster
+        w = _turn(w, direction, c_w)
+        v = v + (-0.5 * c_v if direction == "more" else 0.5 * c_v)
+    return np.column_stack([np.clip(v, 0.0, robot.v_max), np.clip(w, -robot.omega_max, robot.omega_max)])
+
+
+# ---------------------------------------------------------------- feedback
+@dataclass(frozen=True)
+class Stretch:
+    """Steps ``start <= t < end`` of one execution, confirmed or advised.
+
+    ``entry`` is the 1-based entry of the advice file it came from (for
+    messages; not part of equality), ``None`` for a scripted advisor's.
+    """
+
+    start: int
+    end: int
+    kind: Literal["confirm", "advice"]
+    operator: Optional[str] = None
+    direction: Optional[str] = None
+    entry: Optional[int] = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.start < self.end:
+            raise InputError(f"stretch {self.start}-{self.end}: expected 0 <= start < end.")
+        if self.kind not in KINDS:
+            raise InputError(f"stretch kind '{self.kind}': expected one of {', '.join(KINDS)}.")
+        if self.kind == "advice":
+            check_operator(self.operator, self.direction)
+        elif self.operator is not None or self.direction is not None:
+            raise InputError(f"stretch {self.start}-{self.end}: a confirmation takes no operator or direction.")
+
+
+Data = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """The teacher's feedback on one execution: non-overlapping stretches, kept sorted by start."""
+
+    stretches: tuple[Stretch, ...] = ()
+
+    def __post_init__(self) -> None:
+        s = tuple(sorted(self.stretches, key=lambda x: x.start))
+        for a, b in zip(s, s[1:]):
+            if b.start < a.end:
+                raise InputError(f"stretches {a.start}-{a.end} and {b.start}-{b.end} overlap: expected disjoint stretches.")
+        object.__setattr__(self, "stretches", s)
+
+    def data(self, obs: np.ndarray, act: np.ndarray, speed: np.ndarray, robot: RobotConfig) -> tuple[Data, Data]:
+        """The new C and A data of an execution of k steps.
+
+        obs (k, 5), act (k, 2), speed (k,) float64 as executed. Returns
+        ``((obs_C (n, 5), act_C (n, 2), steps_C (n,) int64), (obs_A, act_A, steps_A))``:
+        C the executed pairs of the confirm stretches, A the pairs of the
+        advice stretches with their actions corrected by the operator.
+        """
+        k = obs.shape[0]
+        out: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {kind: ([], []) for kind in KINDS}
+        for s in self.stretches:
+            if s.end > k:
+                raise InputError(f"stretch {s.start}-{s.end} is past the end of the execution ({k} steps).")
+            a = act[s.start : s.end]
+            if s.kind == "advice":
+                a = apply_operator(s.operator, s.direction, a, speed[s.start : s.end], robot)  # type: ignore[arg-type]
+            out[s.kind][0].append(np.arange(s.start, s.end))
+            out[s.kind][1].append(a)
+
+        def pack(steps: list[np.ndarray], acts: list[np.ndarray]) -> Data:
+            t = np.concatenate(steps) if steps else np.zeros(0, dtype=np.int64)
+            return obs[t].copy(), (np.concatenate(acts) if acts else np.zeros((0, 2))), t.astype(np.int64)
+
+        return pack(*out["confirm"]), pack(*out["advice"])
+
+
+# ---------------------------------------------------------------- scripted advisor
+def judge_actions(pose: np.ndarray, speed: np.ndarray, track: Track, robot: RobotConfig, judge: TeacherProfile) -> np.ndarray:
+    """The judge's key-press set-points along an executed trajectory: (k, 2) float64.
+
+    pose (k, 3) true (x, y, heading) and speed (k,) executed speed of each step.
+    At each step the judge wants ``ScriptedTeacher.desired`` of the true state
+    (no reaction delay or perception noise: it judges in hindsight), and moves
+    its set-points toward it as its own keyboard would (``speed_step``,
+    ``turn_step``, ``press_rate``; a press when the gap passes half a step, as
+    in ``ScriptedTeacher.act``), starting at rest.  Judged against its
+    instantaneous wish, the expert's own runs on the paper track had six bad
+    stretches each (the start and every turn entry) and 65% of steps within
+    0.08; against its set-points, none and at least 96%.
+    """
+    teacher = ScriptedTeacher(judge, track, robot, rngs=[])
+    loc = track.locate(pose[:, 0], pose[:, 1])
+    want = teacher.desired(loc.progress, loc.lateral, wrap_angle(pose[:, 2] - loc.tangent), np.asarray(speed, float))
+    out, sp = np.empty_like(want), np.zeros((1, 2))
+    for t in range(want.shape[0]):
+        if t % teacher.interval == 0:
+            sp, _ = press_keys(sp, want[t : t + 1], judge, robot)
+        out[t] = sp[0]
+    return out
+
+
+def _runs(mask: np.ndarray, min_len: int) -> list[tuple[int, int]]:
+    """Maximal runs [start, end) of True in mask (k,) bool, of length >= min_len."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_len]
+
+
+def _merge(spans: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Sorted spans [start, end) with overlapping or touching ones merged."""
+    out: list[tuple[int, int]] = []
+    for a, b in sorted(spans):
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
+def _best_operator(
+    act: np.ndarray, speed: np.ndarray, target: np.ndarray, robot: RobotConfig
+) -> tuple[str, str] | None:
+    """The (operator, direction) whose correction of act (k, 2) comes closest to target (k, 2), if any improves."""
+    scale = np.array([robot.v_max, robot.omega_max])
+
+    def err(a: np.ndarray) -> float:
+        return float(np.mean(np.sum(((a - target) / scale) ** 2, axis=1)))
+
+    best, best_err = None, err(act)
+    for op, dirs in OPERATORS.items():
+        for d in dirs:
+            e = err(apply_operator(op, d, act, speed, robot))
+            if e < best_err:
+                best, best_err = (op, d), e
+    return best
+
+
+def scripted_advice(
+    obs: np.ndarray,
+    act: np.ndarray,
+    pose: np.ndarray,
+    speed: np.ndarray,
+    outcome: Outcome,
+    track: Track,
+    robot: RobotConfig,
+    judge: TeacherProfile,
+    *,
+    good_tol: float = 0.08,
+    bad_tol: float = 0.15,
+    min_len: int = 10,
+    fail_window: int = 45,
+) -> Feedback:
+    """The scripted advisor's feedback on one execution of k steps, judged with ``judge``'s eye.
+
+    obs (k, 5), act (k, 2), pose (k, 3), speed (k,) as the simulator recorded
+    them. The discrepancy of step t is ``e_t = max(|v_t - v*_t| / v_max,
+    |w_t - w*_t| / omega_max)`` against the judge's set-points
+    (:func:`judge_actions`).
+
+    * Bad: maximal runs of ``e_t > bad_tol`` of at least ``min_len`` steps, and,
+      after an ``out_of_bounds`` end, the last ``fail_window`` steps (merged
+      with any bad run they touch). Each gets the operator whose correction is
+      closest to the judge (mean squared error scaled by the action ranges),
+      or nothing if no operator improves on the executed actions.
+    * Good: maximal runs of ``e_t <= good_tol`` of at least ``min_len`` steps,
+      confirmed only in a run that ended in ``success`` (so they never come
+      near a failure, and cannot overlap a bad run since ``good_tol <= bad_tol``).
+    * A success with no bad run and ``e_t <= good_tol`` on at least 95% of the
+      steps gets no feedback: the teacher has nothing to add.
+    """
+    if not 0 <= good_tol <= bad_tol:
+        raise InputError(f"advisor tolerances: expected 0 <= good_tol <= bad_tol, got {good_tol} and {bad_tol}.")
+    if min_len < 1 or fail_window < 0:
+        raise InputError(f"advisor: expected min_len >= 1 and fail_window >= 0, got {min_len} and {fail_window}.")
+    k = act.shape[0]
+    if not obs.shape[0] == pose.shape[0] == speed.shape[0] == k:
+        raise InputError(f"advisor: obs, act, pose and speed must have the same number of steps ({k}).")
+    target = judge_actions(pose, speed, track, robot, judge)
+    e = np.max(np.abs(act - target) / np.array([robot.v_max, robot.omega_max]), axis=1)
+    bad = _runs(e > bad_tol, min_len)
+    if outcome == "out_of_bounds" and k and fail_window:
+        bad = _merge(bad + [(max(0, k - fail_window), k)])
+    if outcome == "success" and not bad and np.mean(e <= good_tol) >= 0.95:
+        return Feedback(())
+    stretches = []
+    for a, b in bad:
+        best = _best_operator(act[a:b], speed[a:b], target[a:b], robot)
+        if best is not None:
+            stretches.append(Stretch(a, b, "advice", *best))
+    if outcome == "success":
+        stretches += [Stretch(a, b, "confirm") for a, b in _runs(e <= good_tol, min_len)]
+    return Feedback(tuple(stretches))
+
+
+# ---------------------------------------------------------------- advice files
+class AdviceEntry(BaseModel):
+    """One entry of an advice file: a confirmation or an operator over steps [start, end) of a run."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    run: int = Field(ge=0)
+    start: int = Field(ge=0)
+    end: int = Field(ge=1)
+    operator: Optional[Literal["turn", "speed", "curve"]] = None
+    direction: Optional[Literal["less", "more", "none"]] = None
+    confirm: Optional[bool] = None  # strict: only true or false; false is refused
+
+
+def _entry_stretch(path: Path, i: int, obj: object) -> tuple[int, Stretch]:
+    """(run, stretch) of entry ``i`` (1-based) of an advice file, or an InputError naming it."""
+    where = f"{path}: entry {i}"
+
+    def refuse(text: str) -> InputError:
+        return InputError(f"{where}: {text} Fix the file and run again.")
+
+    if not isinstance(obj, dict):
+        raise refuse('expected an object like {"run": 2, "start": 0, "end": 40, "confirm": true}.')
+    try:
+        m = AdviceEntry.model_validate(obj)
+    except ValidationError as exc:
+        raise InputError(validation_message(where, exc)) from None
+    if m.start >= m.end:
+        raise refuse(f"field 'end': expected more than start ({m.start}), got {m.end}.")
+    if m.confirm is False:
+        raise refuse("field 'confirm': expected true (leave it out for advice), got false.")
+    if m.confirm and (m.operator is not None or m.direction is not None):
+        raise refuse('expected either "confirm": true or an operator and a direction, not both.')
+    if m.confirm:
+        return m.run, Stretch(m.start, m.end, "confirm", entry=i)
+    for key in ("operator", "direction"):
+        if getattr(m, key) is None:
+            raise refuse(f"field '{key}': missing; expected \"confirm\": true or an operator ({_VALID}).")
+    dirs = OPERATORS[m.operator]  # type: ignore[index]
+    if m.direction not in dirs:
+        raise refuse(f"field 'direction': {m.operator} takes {' or '.join(dirs)}, got '{m.direction}'.")
+    return m.run, Stretch(m.start, m.end, "advice", m.operator, m.direction, entry=i)
+
+
+def _read_json(path: Path) -> object:
+    """The parsed JSON of ``path`` (NaN and Infinity parse to floats, refused per entry)."""
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory, expected a JSON advice file.")
+    try:
+        return json.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file. Check the path.") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: is not UTF-8 text, expected a JSON advice file.") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot be read ({e.strerror}).") from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON (line {e.lineno}: {e.msg}). Fix the file and run again.") from None
+
+
+def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Stretch]]:
+    """The stretches of an advice file by run, each run's sorted by start (format: module docstring).
+
+    With ``run_id``, only that run's entries (an error if it has none).
+    """
+    path = Path(path)
+    data = _read_json(path)
+    if not isinstance(data, list):
+        raise InputError(
+            f"{path}: expected a JSON list of advice entries, got a {type(data).__name__}. See teachers/example-advice.json."
+        )
+    runs: dict[int, list[Stretch]] = {}
+    for i, obj in enumerate(data, start=1):
+        run, s = _entry_stretch(path, i, obj)
+        runs.setdefault(run, []).append(s)
+    for run, stretches in runs.items():
+        stretches.sort(key=lambda s: s.start)
+        for a, b in zip(stretches, stretches[1:]):
+            if b.start < a.end:
+                raise InputError(
+                    f"{path}: entry {b.entry}: field 'start': steps {b.start}-{b.end} of run {run} overlap "
+                    f"entry {a.entry} ({a.start}-{a.end}); expected the stretches of a run not to overlap. "
+                    "Fix the file and run again."
+                )
+    if run_id is None:
+        return runs
+    if run_id not in runs:
+        have = ", ".join(map(str, sorted(runs))) or "none"
+        raise InputError(f"{path}: has no entries for run {run_id} (it has runs: {have}). Pick one of those runs.")
+    return {run_id: runs[run_id]}
+
+
+def check_against_run(stretches: list[Stretch], run_id: int, steps: int, path: Path) -> None:
+    """Refuse a stretch of an advice file that ends after run ``run_id``'s ``steps`` steps."""
+    for s in stretches:
+        if s.end > steps:
+            raise InputError(
+                f"{path}: entry {s.entry}: field 'end': end {s.end} is past the end of run {run_id} ({steps} steps). "
+                "Check the run number and the steps."
+            )

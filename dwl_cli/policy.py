@@ -1,0 +1,147 @@
+"""Per-source kernel regression, source support and source selection (paper Eq. 1 and 6).
+
+For a query z and a source i with points (z_j, a_j):
+
+* log-kernel  l_j = -||S (z_j - z)||^2 / (2 h^2), S scaling each observation
+  dimension to [0, 1] by the policy's fixed bounds, h the bandwidth;
+* prediction  a_i(z) = sum_j softmax(l)_j a_j  (Eq. 1, Nadaraya-Watson), computed
+  as a log-sum-exp with the largest log-kernel subtracted, so that far from all
+  data it tends to the nearest point's action and is never 0/0;
+* support     log support_i(z) = max_j l_j  (the kernel of the nearest point: the
+  paper's "min_j h_j" of Eq. 6);
+* selection   p_i(z) = w_i support_i(z) / sum_k w_k support_k(z), evaluated
+  in log space (log w_i + log support_i, softmax over i).  A source with no data
+  or weight 0 (log w = -inf) is never selected.
+
+Points are processed in blocks of at most ``block`` columns so that the
+temporaries stay bounded whatever the size of a source.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dwl_cli.config import PolicyConfig
+
+BLOCK = 8192
+
+
+@dataclass(frozen=True)
+class SourcePrediction:
+    """Predictions of every source for B queries.
+
+    act:         (B, m, 2) float64 each source's Eq. 1 prediction (0 for a source without data)
+    log_support: (B, m)    float64 log of each source's support (-inf without data)
+    """
+
+    act: np.ndarray
+    log_support: np.ndarray
+
+
+def scale(obs: np.ndarray, config: PolicyConfig) -> np.ndarray:
+    """Observations (n, 5) scaled by S to [0, 1] per dimension: (n, 5) float64."""
+    low = np.asarray(config.obs_low)
+    return (np.asarray(obs, dtype=float) - low) / (np.asarray(config.obs_high) - low)
+
+
+def kernel_regression(
+    queries: np.ndarray, points: np.ndarray, actions: np.ndarray, bandwidth: float, block: int = BLOCK
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nadaraya-Watson regression with a Gaussian kernel, in scaled coordinates.
+
+    queries: (B, d), points: (n, d) with n >= 1, actions: (n, q).
+    Returns the predictions (B, q) and the log-support max_j l_j (B,).
+    """
+    q = np.asarray(queries, dtype=float)
+    B = q.shape[0]
+    inv = 1.0 / (2.0 * bandwidth * bandwidth)
+    qq = np.einsum("ij,ij->i", q, q)[:, None]
+    run_max = np.full(B, -np.inf)
+    run_sum = np.zeros(B)
+    run_act = np.zeros((B, actions.shape[1]))
+    for lo in range(0, points.shape[0], block):
+        x = points[lo : lo + block]
+        d2 = qq + np.einsum("ij,ij->i", x, x)[None, :] - 2.0 * (q @ x.T)
+        logk = -np.maximum(d2, 0.0) * inv
+        m = logk.max(axis=1)
+        new_max = np.maximum(run_max, m)
+        shrink = np.exp(run_max - new_max)
+        w = np.exp(logk - new_max[:, None])
+        run_sum = run_sum * shrink + w.sum(axis=1)
+        run_act = run_act * shrink[:, None] + w @ actions[lo : lo + block]
+        run_max = new_max
+    return run_act / run_sum[:, None], run_max
+
+
+class KernelPolicy:
+    """The DWL policy over named sources, fit once and queried for batches.
+
+    ``sources`` maps a source name to (obs (n, 5), act (n, 2)); the order of the
+    names is the order of every per-source axis (``names``).
+    """
+
+    def __init__(self, config: PolicyConfig, sources: dict[str, tuple[np.ndarray, np.ndarray]]):
+        self.config = config
+        self.names: tuple[str, ...] = tuple(sources)
+        self._points = [scale(o, config) if len(o) else None for o, _ in sources.values()]
+        self._actions = [np.asarray(a, dtype=float) for _, a in sources.values()]
+
+    @property
+    def has_data(self) -> np.ndarray:
+        """(m,) bool: which sources have at least one point."""
+        return np.array([p is not None for p in self._points], dtype=bool)
+
+    def predict(self, obs: np.ndarray) -> SourcePrediction:
+        """Every source's prediction and support for observations (B, 5)."""
+        zq = scale(np.atleast_2d(obs), self.config)
+        B, m = zq.shape[0], len(self.names)
+        act = np.zeros((B, m, 2))
+        logs = np.full((B, m), -np.inf)
+        for i, (x, a) in enumerate(zip(self._points, self._actions)):
+            if x is not None:
+                act[:, i], logs[:, i] = kernel_regression(zq, x, a, self.config.bandwidth)
+        return SourcePrediction(act, logs)
+
+
+def selection_probabilities(log_weights: np.ndarray, log_support: np.ndarray) -> np.ndarray:
+    """p_i(z) = w_i support_i / sum_k w_k support_k (Eq. 6, normalised), in log space.
+
+    log_weights: (m,) float64 (-inf for a source without weight);
+    log_support: (B, m) float64.  Returns (B, m) float64 rows summing to 1.
+    """
+    s = np.asarray(log_weights, dtype=float)[None, :] + log_support
+    top = np.max(s, axis=1, keepdims=True)
+    if not np.all(np.isfinite(top)):
+        raise ValueError("no source has both data and a weight")
+    e = np.exp(s - top)
+    return e / e.sum(axis=1, keepdims=True)
+
+
+class DwlDriver:
+    """Drives a batch with the DWL policy: at each step sample a source from p(z), execute its prediction.
+
+    ``rngs[b]`` samples robot ``b``'s sources.  ``only`` restricts selection to
+    some sources (evaluation conditions).  After the run, ``chosen[b]`` ((k,)
+    int) and ``probs[b]`` ((k, m) float64) hold robot b's choices and p(z_t).
+    """
+
+    def __init__(self, policy: KernelPolicy, log_weights: np.ndarray, rngs: list[np.random.Generator]):
+        self.policy = policy
+        lw = np.asarray(log_weights, dtype=float)
+        self.log_weights = np.where(policy.has_data, lw, -np.inf)
+        self.rngs = rngs
+        self.chosen: list[list[int]] = [[] for _ in rngs]
+        self.probs: list[list[np.ndarray]] = [[] for _ in rngs]
+
+    def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
+        pred = self.policy.predict(obs)
+        p = selection_probabilities(self.log_weights, pred.log_support)
+        cum = np.cumsum(p, axis=1)
+        u = np.array([self.rngs[b].random() for b in rows])
+        pick = np.minimum((cum < u[:, None]).sum(axis=1), p.shape[1] - 1)
+        for j, b in enumerate(rows):
+            self.chosen[b].append(int(pick[j]))
+            self.probs[b].append(p[j])
+        return pred.act[np.arange(len(rows)), pick]

@@ -1,0 +1,173 @@
+"""Learner executions and the practice loop of the paper's Fig. 1 (returns data, never writes).
+
+One practice run: execute the DWL policy (sample a source per step from p(z),
+execute its prediction) -> advisor feedback (confirmed stretches become C data,
+advice-corrected stretches A data) -> adapt the weights (also when no data is
+added) -> add the new data (a new source enters at the entry weight).  The
+caller commits the result and rederives the policy from the store.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Sequence
+
+import numpy as np
+
+from dwl_cli.advice import Feedback, scripted_advice
+from dwl_cli.config import PolicyConfig, RobotConfig, TeacherProfile
+from dwl_cli.policy import DwlDriver, KernelPolicy
+from dwl_cli.sim import run_generators, simulate
+from dwl_cli.sim_types import Episode, RunKind, RunTrace
+from dwl_cli.track import Track
+from dwl_cli.weights import Rule, entry_log_weight, update_log_weights
+
+Points = dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class Execution:
+    """A learner execution: the episode, each step's chosen source (k,) int16 and p(z_t) (k, m) float64."""
+
+    episode: Episode
+    chosen: np.ndarray
+    p: np.ndarray
+    run_index: int
+
+
+def execute(
+    policy: KernelPolicy,
+    log_weights: np.ndarray,
+    track: Track,
+    robot: RobotConfig,
+    seed: int,
+    run_indices: Sequence[int],
+) -> list[Execution]:
+    """Execute the policy once per run index, all runs stepped together as one batch.
+
+    ``log_weights`` (m,) follows ``policy.names``; a source with -inf is never chosen.
+    """
+    gens = [run_generators(seed, i) for i in run_indices]
+    driver = DwlDriver(policy, log_weights, [g[1] for g in gens])
+    episodes = simulate(track, robot, driver, [g[0] for g in gens])
+    m = len(policy.names)
+    return [
+        Execution(
+            ep,
+            np.asarray(driver.chosen[b], dtype=np.int16),
+            np.asarray(driver.probs[b], dtype=float).reshape(-1, m),
+            i,
+        )
+        for b, (ep, i) in enumerate(zip(episodes, run_indices))
+    ]
+
+
+@dataclass(frozen=True)
+class Update:
+    """How the weights are adapted after a run."""
+
+    rule: Rule = "paper"
+    eta: float = 1.0
+    entry: Literal["mean", "one"] = "mean"
+
+
+@dataclass(frozen=True)
+class PracticeResult:
+    """A finished practice run, ready to commit.
+
+    ``new_data`` maps a source name to (obs (n, 5), act (n, 2), steps (n,) int);
+    ``new_sources`` lists (name, kind) of sources that enter the data with this run;
+    ``log_weights`` holds every source's log-weight after the run.
+    """
+
+    trace: RunTrace
+    feedback: Feedback
+    new_data: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
+    new_sources: tuple[tuple[str, str], ...]
+    log_weights: dict[str, float] = field(default_factory=dict)
+
+
+def adapt(
+    names: Sequence[str],
+    log_weights: dict[str, float],
+    execution: Execution,
+    previous_rewards: Sequence[float],
+    update: Update,
+) -> np.ndarray:
+    """The log-weights (m,) over ``names`` after ``execution`` (Eq. 3-5, 7)."""
+    lw = np.array([log_weights[n] for n in names], dtype=float)
+    return update_log_weights(
+        lw, execution.chosen, execution.p, execution.episode.reward,
+        previous_rewards=previous_rewards, rule=update.rule, eta=update.eta,
+    )
+
+
+def incorporate(
+    names: Sequence[str],
+    log_weights_after: np.ndarray,
+    points: Points,
+    feedback_data: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    kinds: dict[str, str],
+    update: Update,
+) -> tuple[dict[str, float], tuple[tuple[str, str], ...]]:
+    """Weights after adding the feedback data: a source that gets its first points enters at the entry weight."""
+    weights = dict(zip(names, map(float, log_weights_after)))
+    has = [len(points.get(n, ((),))[0]) > 0 for n in names]
+    entry = entry_log_weight(log_weights_after, has, update.entry)
+    entering = []
+    for name, (obs, _, _) in feedback_data.items():
+        if len(obs) and not len(points.get(name, ((), ()))[0]):
+            weights[name] = entry
+            entering.append((name, kinds[name]))
+    return weights, tuple(entering)
+
+
+def practice_run(
+    config: PolicyConfig,
+    points: Points,
+    log_weights: dict[str, float],
+    track: Track,
+    robot: RobotConfig,
+    *,
+    seed: int,
+    run_index: int,
+    judge: TeacherProfile | None,
+    previous_rewards: Sequence[float] = (),
+    update: Update = Update(),
+    confirm_source: str = "C",
+    advice_source: str = "A",
+    kind: RunKind = "practice",
+) -> PracticeResult:
+    """One iteration of Fig. 1 on the current data; ``judge`` None means no advisor feedback."""
+    names = tuple(points)
+    policy = KernelPolicy(config, points)
+    before = np.array([log_weights[n] for n in names], dtype=float)
+    ex = execute(policy, before, track, robot, seed, [run_index])[0]
+    ep = ex.episode
+    after = adapt(names, log_weights, ex, previous_rewards, update)
+    if judge is None:
+        feedback = Feedback(())
+    else:
+        feedback = scripted_advice(ep.obs, ep.act, ep.pose, ep.speed, ep.outcome, track, robot, judge)
+    new_data = feedback_data(feedback, ep, robot, confirm_source, advice_source)
+    kinds = {confirm_source: "confirmation", advice_source: "advice"}
+    weights, entering = incorporate(names, after, points, new_data, kinds, update)
+    trace = RunTrace(
+        kind=kind, episode=ep, seed=seed, run_index=run_index, track=track.name, driver="dwl",
+        chosen=ex.chosen, p=ex.p, source_names=names, log_weights_before=before, log_weights_after=after,
+        extra={"rule": update.rule, "eta": repr(update.eta), "entry": update.entry},
+    )
+    return PracticeResult(trace, feedback, new_data, entering, weights)
+
+
+def feedback_data(
+    feedback: Feedback, ep: Episode, robot: RobotConfig, confirm_source: str, advice_source: str
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The feedback's C and A points keyed by source name, only the non-empty ones."""
+    (oc, ac, sc), (oa, aa, sa) = feedback.data(ep.obs, ep.act, ep.speed, robot)
+    out = {}
+    if len(oc):
+        out[confirm_source] = (oc, ac, sc)
+    if len(oa):
+        out[advice_source] = (oa, aa, sa)
+    return out
