@@ -21,13 +21,8 @@ are refused in everything written.
 Writes happen only inside :func:`transaction`: under an inter-process lock the store is copied to
 a temporary file beside it, changed there, fsynced and ``os.replace``-d over the store, and the
 directory is fsynced.  A failed or killed command leaves the old store.  Readers take no lock:
-they see the old or the new file, never a half-written one.  The lock is chosen by ``DWL_LOCK``:
-
-* ``flock`` (default): an exclusive ``fcntl.flock`` on ``<store>.lock`` (created if missing, never
-  deleted); the kernel releases it if the process dies.
-* ``lockfile``: a file ``<store>.lck`` made with ``O_CREAT | O_EXCL`` holding the owner's pid, for
-  network file systems where flock is unreliable; removed on release.  A process killed by
-  SIGKILL leaves it behind: delete it by hand once no dwl process uses the store.
+they see the old or the new file, never a half-written one.  The lock is described in
+:mod:`dwl_cli.locking`.
 
 HDF5's own file locking is off (``locking=False``): it fails on many cluster file systems, and
 the protocol above does not need it.
@@ -35,12 +30,10 @@ the protocol above does not need it.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import shutil
 import tempfile
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -54,7 +47,8 @@ from pydantic import BaseModel, ValidationError
 
 from dwl_cli import __version__
 from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, to_json
-from dwl_cli.errors import InputError, LockTimeout, StoreError
+from dwl_cli.errors import InputError, StoreError
+from dwl_cli.locking import fsync_path, store_lock
 from dwl_cli.sim_types import Episode, Outcome, RunKind, RunTrace
 
 SCHEMA_VERSION = 1
@@ -67,7 +61,6 @@ _POINT_SETS = {"obs": ((5,), "f8"), "act": ((2,), "f8"), "origin_run": ((), "i8"
 _RUN_SCALARS = {"run_id": int, "kind": str, "driver": str, "seed": int, "run_index": int, "outcome": str,
                 "steps": int, "distance": float, "mean_speed": float, "reward": float}
 _CHUNK = 4096
-_POLL = 0.05
 
 
 @dataclass(frozen=True)
@@ -438,55 +431,6 @@ def _init(file: Path, track: TrackConfig, robot: RobotConfig, policy: PolicyConf
 
 
 @contextmanager
-def _lock(path: Path, timeout: float) -> Iterator[None]:
-    """Hold the store's inter-process lock (``DWL_LOCK`` = flock | lockfile), polling until ``timeout`` s."""
-    method = os.environ.get("DWL_LOCK") or "flock"
-    if method not in ("flock", "lockfile"):
-        raise InputError(f"DWL_LOCK: expected 'flock' or 'lockfile', got {method!r}.")
-    lock_path = path.with_name(path.name + (".lock" if method == "flock" else ".lck"))
-    fd = -1
-
-    def attempt() -> bool:
-        nonlocal fd
-        try:
-            if method == "lockfile":
-                fd = os.open(lock_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-                os.write(fd, f"{os.getpid()}\n".encode())
-            else:
-                fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666) if fd < 0 else fd
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return True
-        except (FileExistsError, BlockingIOError):
-            return False
-        except OSError as e:
-            raise StoreError(f"{lock_path}: cannot take the store's lock ({e.strerror}). Check that the directory "
-                             "exists and is writable; on a network file system try DWL_LOCK=lockfile.") from None
-
-    deadline = time.monotonic() + timeout
-    try:
-        while not attempt():
-            if (left := deadline - time.monotonic()) <= 0:
-                hint = " If no dwl process uses the store, delete the lock file." if method == "lockfile" else ""
-                raise LockTimeout(f"{path}: another dwl process has held the store's lock for more than {timeout:g} s "
-                                  f"(lock file {lock_path}). Wait for it to finish or raise --lock-timeout.{hint}")
-            time.sleep(min(_POLL, left))
-        yield
-    finally:
-        if fd >= 0:
-            if method == "lockfile":
-                lock_path.unlink(missing_ok=True)
-            os.close(fd)  # releases the flock
-
-
-def _fsync(p: Path, flags: int) -> None:
-    fd = os.open(p, flags)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-@contextmanager
 def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None,
                 lock_timeout: float = 30.0) -> Iterator[Transaction]:
     """Open the store for one atomic change; with ``create``, make it first if it does not exist.
@@ -497,7 +441,7 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
     path = Path(path)
     if create is None or path.is_dir():
         _check_path(path)
-    with _lock(path, lock_timeout):
+    with store_lock(path, lock_timeout):
         exists = path.exists()
         if not exists and create is None:
             _check_path(path)  # removed while we waited for the lock
@@ -517,9 +461,9 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
                 with _guard(path):
                     _summary(f, path)  # refuse a damaged store before any work is done
                 yield Transaction(f, path)
-            _fsync(tmp, os.O_RDWR)
+            fsync_path(tmp, os.O_RDWR)
             os.replace(tmp, path)
-            _fsync(path.parent, os.O_RDONLY)
+            fsync_path(path.parent, os.O_RDONLY)
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise

@@ -1,0 +1,103 @@
+"""Kernel regression (Eq. 1), support and source selection (Eq. 6), against hand-worked numbers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from dwl_cli.config import PolicyConfig
+from dwl_cli.policy import DwlDriver, KernelPolicy, kernel_regression, scale, selection_probabilities
+
+UNIT = PolicyConfig(bandwidth=1.0, obs_low=(0.0,) * 5, obs_high=(1.0,) * 5)
+Z3 = np.array([[0, 0, 0, 0, 0], [1, 0, 0, 0, 0], [0, 1, 0, 0, 0]], dtype=float)
+A3 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+
+
+def test_three_points_hand_worked():
+    # query at z1: squared distances 0, 1, 1 -> kernels 1, e^-1/2, e^-1/2 (h = 1)
+    pol = KernelPolicy(UNIT, {"T": (Z3, A3)})
+    pred = pol.predict(np.zeros((1, 5)))
+    k = math.exp(-0.5)
+    assert pred.act[0, 0] == pytest.approx([1 / (1 + 2 * k), 0.0], abs=1e-12)
+    assert pred.log_support[0, 0] == pytest.approx(0.0)
+    # query at (0.5, 0.5, 0, 0, 0): distances^2 0.5, 0.5, 0.5 -> equal weights
+    pred = pol.predict(np.array([[0.5, 0.5, 0, 0, 0]]))
+    assert pred.act[0, 0] == pytest.approx(A3.mean(axis=0), abs=1e-12)
+    assert pred.log_support[0, 0] == pytest.approx(-0.25)
+
+
+def test_bandwidth_and_scaling_enter_the_exponent():
+    cfg = PolicyConfig(bandwidth=0.5, obs_low=(0.0,) * 5, obs_high=(2.0,) * 5)
+    pol = KernelPolicy(cfg, {"T": (Z3 * 2, A3)})  # scaled back to Z3
+    pred = pol.predict(np.zeros((1, 5)))
+    k = math.exp(-1 / (2 * 0.25))
+    assert pred.act[0, 0, 0] == pytest.approx(1 / (1 + 2 * k))
+    assert scale(np.array([[3.0, 3.0, 1.5, 5.0, 0.5]]), PolicyConfig())[0] == pytest.approx([1, 1, 0.5, 0.5, 0.5])
+
+
+def test_far_from_data_tends_to_nearest_point_never_nan():
+    pol = KernelPolicy(PolicyConfig(bandwidth=0.01), {"T": (Z3, A3)})
+    pred = pol.predict(np.array([[3.0, 0.0, 0.0, 10.0, 1.0], [0.0, 3.0, 0.0, 0.0, 0.0]]))
+    assert np.all(np.isfinite(pred.act)) and np.all(np.isfinite(pred.log_support))
+    assert pred.act[0, 0] == pytest.approx(A3[1])
+    assert pred.act[1, 0] == pytest.approx(A3[2])
+    assert pred.log_support[0, 0] < -1e3
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    pts=arrays(np.float64, st.tuples(st.integers(1, 30), st.just(5)), elements=st.floats(0, 1)),
+    acts=st.data(),
+    q=arrays(np.float64, (4, 5), elements=st.floats(-1, 2)),
+    h=st.floats(0.005, 2.0),
+)
+def test_prediction_is_a_convex_combination(pts, acts, q, h):
+    a = acts.draw(arrays(np.float64, (pts.shape[0], 2), elements=st.floats(-5, 5)))
+    pred, logs = kernel_regression(q, pts, a, h, block=7)
+    assert np.all(np.isfinite(pred)) and np.all(logs <= 1e-12)
+    assert np.all(pred >= a.min(axis=0) - 1e-9) and np.all(pred <= a.max(axis=0) + 1e-9)
+
+
+def test_blockwise_equals_one_block():
+    rng = np.random.default_rng(0)
+    x, a, q = rng.random((1000, 5)), rng.random((1000, 2)), rng.random((20, 5))
+    p1, l1 = kernel_regression(q, x, a, 0.05, block=64)
+    p2, l2 = kernel_regression(q, x, a, 0.05, block=100_000)
+    np.testing.assert_allclose(p1, p2, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(l1, l2, rtol=0, atol=1e-12)
+
+
+def test_selection_probabilities_hand_worked():
+    # w = (2, 1), support = (0.5, 1): w*s = (1, 1) -> p = (0.5, 0.5)
+    p = selection_probabilities(np.log([2.0, 1.0]), np.log([[0.5, 1.0], [1.0, 1.0]]))
+    assert p[0] == pytest.approx([0.5, 0.5])
+    assert p[1] == pytest.approx([2 / 3, 1 / 3])
+    # a source with weight 0 is never selected; tiny supports do not underflow
+    p = selection_probabilities(np.array([-np.inf, 0.0, 0.0]), np.array([[0.0, -2000.0, -2001.0]]))
+    assert p[0] == pytest.approx([0.0, 1 / (1 + math.exp(-1)), math.exp(-1) / (1 + math.exp(-1))])
+
+
+def test_source_without_data_is_never_chosen():
+    pol = KernelPolicy(UNIT, {"T": (Z3, A3), "C": (np.zeros((0, 5)), np.zeros((0, 2)))})
+    assert pol.has_data.tolist() == [True, False]
+    drv = DwlDriver(pol, np.zeros(2), [np.random.default_rng(i) for i in range(3)])
+    act = drv.act(np.arange(3), 0, np.zeros((3, 5)), np.zeros((3, 4)), None)
+    assert all(c == [0] for c in drv.chosen)
+    assert np.allclose(act, pol.predict(np.zeros((3, 5))).act[:, 0])
+    assert all(p[0][1] == 0.0 for p in drv.probs)
+
+
+def test_driver_samples_sources_in_proportion_to_p():
+    # two sources with identical support and weights 3:1 -> chosen about 75% / 25%
+    pol = KernelPolicy(UNIT, {"T": (Z3, A3), "A": (Z3, -A3)})
+    drv = DwlDriver(pol, np.log([3.0, 1.0]), [np.random.default_rng(5)])
+    for t in range(4000):
+        drv.act(np.array([0]), t, np.zeros((1, 5)), np.zeros((1, 4)), None)
+    share = np.mean(np.array(drv.chosen[0]) == 0)
+    assert share == pytest.approx(0.75, abs=0.03)
+    assert drv.probs[0][0] == pytest.approx([0.75, 0.25])

@@ -1,0 +1,183 @@
+"""The practice loop (Fig. 1), the human-in-the-loop advise path, and traces that explain themselves."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dwl_cli import store
+from dwl_cli.cli import app
+from dwl_cli.config import PolicyConfig, RobotConfig, load_track
+from dwl_cli.weights import update_log_weights
+
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def dwl(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def practised(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("p") / "dwl.h5"
+    assert dwl("demonstrate", "--store", path, "--seed", "4").exit_code == 0
+    r = dwl("practice", "--store", path, "--runs", "4", "--seed", "4", "--json")
+    assert r.exit_code == 0, r.stderr
+    return path
+
+
+def json_lines(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines()]
+
+
+def test_practice_prints_one_json_line_per_run(practised: Path):
+    s = store.read_summary(practised)
+    practice = [r for r in s.runs if r.kind == "practice"]
+    assert [r.run_id for r in practice] == [2, 3, 4, 5]
+    assert {x.name for x in s.sources} >= {"T", "A"}
+    for src in s.sources:
+        if src.name != "T":
+            assert src.introduced_run in (2, 3, 4, 5)
+
+
+def test_practice_continues_numbering_and_json_is_clean(tmp_path: Path):
+    path = tmp_path / "s.h5"
+    dwl("demonstrate", "--store", path, "--seed", "1")
+    r1 = dwl("practice", "--store", path, "--runs", "2", "--seed", "1", "--json")
+    r2 = dwl("practice", "--store", path, "--runs", "1", "--seed", "1", "--json")
+    rows = json_lines(r1.stdout) + json_lines(r2.stdout)
+    assert [row["run"] for row in rows] == [2, 3, 4]
+    for row in rows:
+        assert set(row) == {"run", "outcome", "steps", "distance", "mean_speed", "reward", "weights", "share", "new_points"}
+        assert sum(row["weights"].values()) == pytest.approx(1.0)
+        assert sum(row["share"].values()) == pytest.approx(1.0)
+
+
+def test_weight_update_recomputed_from_the_stored_trace(practised: Path):
+    s = store.read_summary(practised)
+    previous: list[float] = []
+    for run in (r for r in s.runs if r.kind == "practice"):
+        t = store.read_run(practised, run.run_id)
+        k = t.episode.steps
+        assert t.chosen.shape == (k,) and t.p.shape == (k, len(t.source_names))
+        assert np.allclose(t.p.sum(axis=1), 1.0)
+        assert t.episode.pose.shape == (k, 3) and t.episode.speed.shape == (k,)
+        again = update_log_weights(t.log_weights_before, t.chosen, t.p, t.episode.reward,
+                                   previous_rewards=previous, rule=t.extra["rule"], eta=float(t.extra["eta"]))
+        np.testing.assert_allclose(again, t.log_weights_after, rtol=0, atol=1e-12)
+        previous.append(t.episode.reward)
+    # the store's weights are the last run's, plus entry weights of sources introduced by it
+    last = store.read_run(practised, s.runs[-1].run_id)
+    for name, lw in zip(last.source_names, last.log_weights_after):
+        assert s.log_weights[name] == pytest.approx(lw)
+
+
+def test_same_seed_same_practice(tmp_path: Path):
+    out = []
+    for name in ("a.h5", "b.h5"):
+        dwl("demonstrate", "--store", tmp_path / name, "--seed", "2")
+        out.append(dwl("practice", "--store", tmp_path / name, "--runs", "2", "--seed", "2", "--json").stdout)
+    assert out[0] == out[1]
+
+
+@pytest.mark.parametrize("rule", ["baseline", "normalized"])
+def test_other_rules_run_and_are_recorded(tmp_path: Path, rule: str):
+    path = tmp_path / "s.h5"
+    dwl("demonstrate", "--store", path)
+    r = dwl("practice", "--store", path, "--runs", "2", "--update", rule, "--json")
+    assert r.exit_code == 0, r.stderr
+    assert store.read_run(path, 2).extra["rule"] == rule
+
+
+def test_human_in_the_loop_advise_from_file(tmp_path: Path):
+    path = tmp_path / "h.h5"
+    dwl("demonstrate", "--store", path)
+    r = dwl("practice", "--store", path, "--runs", "1", "--advisor", "none", "--json")
+    assert r.exit_code == 0 and json_lines(r.stdout)[0]["new_points"] == {}
+    assert [x.name for x in store.read_summary(path).sources] == ["T"]
+    r = dwl("advise", "--store", path, "--run", "2", "--file", ROOT / "teachers/example-advice.json", "--json")
+    assert r.exit_code == 0, r.stderr
+    row = json.loads(r.stdout)
+    advice = json.loads((ROOT / "teachers/example-advice.json").read_text())
+    n_confirm = sum(e["end"] - e["start"] for e in advice if e.get("confirm"))
+    n_advice = sum(e["end"] - e["start"] for e in advice if "operator" in e)
+    assert row["new_points"] == {"C": n_confirm, "A": n_advice}
+    s = store.read_summary(path)
+    assert {x.name: x.n_points for x in s.sources if x.name != "T"} == {"C": n_confirm, "A": n_advice}
+    # confirmed points are the executed (z, a) of the stretch
+    trace = store.read_run(path, 2)
+    obs_c, act_c = store.read_points(path, "C")
+    first = next(e for e in advice if e.get("confirm"))
+    np.testing.assert_array_equal(obs_c[: first["end"] - first["start"]], trace.episode.obs[first["start"]:first["end"]])
+    # advising the same run twice would add its data twice: refused, store untouched
+    before = path.read_bytes()
+    r = dwl("advise", "--store", path, "--run", "2", "--advisor", "scripted")
+    assert r.exit_code == 2 and "already has feedback" in r.stderr
+    assert path.read_bytes() == before
+
+
+def test_advise_with_scripted_advisor(tmp_path: Path):
+    path = tmp_path / "h.h5"
+    dwl("demonstrate", "--store", path)
+    dwl("practice", "--store", path, "--runs", "1", "--advisor", "none")
+    r = dwl("advise", "--store", path, "--run", "2", "--advisor", "scripted", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert sum(json.loads(r.stdout)["new_points"].values()) > 0
+
+
+# ---------------------------------------------------------------- bad input
+@pytest.fixture
+def unadvised(tmp_path: Path) -> Path:
+    path = tmp_path / "u.h5"
+    dwl("demonstrate", "--store", path)
+    dwl("practice", "--store", path, "--runs", "1", "--advisor", "none")
+    return path
+
+
+def _advice(tmp_path: Path, entries) -> Path:
+    p = tmp_path / "advice.json"
+    p.write_text(json.dumps(entries))
+    return p
+
+
+@pytest.mark.parametrize(
+    "make_args, words",
+    [
+        (lambda d: ["--run", "2", "--file", _advice(d, [{"run": 2, "start": 10, "end": 99999, "operator": "turn", "direction": "more"}])], ["advice.json", "past the end of run 2"]),
+        (lambda d: ["--run", "2", "--file", _advice(d, [{"run": 2, "start": 0, "end": 5, "operator": "warp", "direction": "more"}])], ["advice.json", "warp"]),
+        (lambda d: ["--run", "99", "--advisor", "scripted"], ["no run 99"]),
+        (lambda d: ["--run", "1", "--advisor", "scripted"], ["run 1 is a demonstration run"]),
+        (lambda d: ["--run", "2"], ["exactly one of --file"]),
+    ],
+)
+def test_advise_bad_input(unadvised: Path, tmp_path: Path, make_args, words):
+    before = unadvised.read_bytes()
+    r = dwl("advise", "--store", unadvised, *make_args(tmp_path))
+    assert r.exit_code == 2, (r.stdout, r.stderr)
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    for w in words:
+        assert w in r.stderr
+    assert unadvised.read_bytes() == before
+
+
+def test_practice_on_a_store_without_data(tmp_path: Path):
+    path = tmp_path / "empty.h5"
+    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig())):
+        pass
+    before = path.read_bytes()
+    r = dwl("practice", "--store", path, "--runs", "1")
+    assert r.exit_code == 2 and "no demonstration data" in r.stderr
+    assert path.read_bytes() == before
+
+
+def test_practice_bad_options(unadvised: Path):
+    before = unadvised.read_bytes()
+    for args in (["--runs", "0"], ["--eta", "-1"], ["--judge", "nosuch"], ["--confirm-source", "T"]):
+        r = dwl("practice", "--store", unadvised, *args)
+        assert r.exit_code == 2, (args, r.stderr)
+    assert unadvised.read_bytes() == before

@@ -1,0 +1,68 @@
+"""The weight update of Eq. 3-5 and 7, for each rule, on a hand-worked 4-step trace over 3 sources."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from dwl_cli.weights import credited_reward, entry_log_weight, execution_stats, normalized_weights, update_log_weights
+
+# 4 steps choosing sources 0, 0, 1, 2 with these p(z_t)
+CHOSEN = np.array([0, 0, 1, 2])
+P = np.array([[0.5, 0.3, 0.2], [0.6, 0.2, 0.2], [0.4, 0.4, 0.2], [0.5, 0.25, 0.25]])
+R = 0.8
+
+
+def test_execution_stats():
+    s = execution_stats(CHOSEN, P)
+    assert s.k == 4 and s.k_i.tolist() == [2, 1, 1]
+    assert s.P == pytest.approx([0.5, 0.2875, 0.2125])
+
+
+def test_paper_rule_hand_worked():
+    # r_i = 0.8 * (2, 1, 1) / 4 = (0.4, 0.2, 0.2); delta = r_i / P_i
+    lw = update_log_weights(np.zeros(3), CHOSEN, P, R)
+    assert lw == pytest.approx([0.4 / 0.5, 0.2 / 0.2875, 0.2 / 0.2125])
+    assert lw == pytest.approx([0.8, 0.6956522, 0.9411765], abs=1e-7)
+
+
+def test_baseline_rule_hand_worked():
+    # r' = 0.8 - mean(0.6, 0.7) = 0.15
+    lw = update_log_weights(np.ones(3), CHOSEN, P, R, previous_rewards=[0.6, 0.7], rule="baseline")
+    assert lw == pytest.approx(1 + np.array([0.075 / 0.5, 0.0375 / 0.2875, 0.0375 / 0.2125]))
+    assert update_log_weights(np.ones(3), CHOSEN, P, R, rule="baseline") == pytest.approx(np.ones(3))
+
+
+def test_normalized_rule_hand_worked():
+    # r' = (0.8 - 0.65) / std(0.6, 0.7) = 0.15 / 0.05 = 3
+    lw = update_log_weights(np.zeros(3), CHOSEN, P, R, previous_rewards=[0.6, 0.7], rule="normalized")
+    assert lw == pytest.approx([1.5 / 0.5, 0.75 / 0.2875, 0.75 / 0.2125])
+    assert credited_reward(R, [0.6], "normalized") == 0.0
+    assert credited_reward(0.7, [0.7, 0.7], "normalized") == 0.0
+
+
+def test_unused_source_and_eta():
+    chosen = np.array([0, 0, 1, 1])
+    lw = update_log_weights(np.array([0.0, 0.0, -1.0]), chosen, P, 1.0, eta=0.5)
+    assert lw[2] == -1.0
+    assert lw[:2] == pytest.approx([0.5 * 0.5 / 0.5, 0.5 * 0.5 / 0.2875])
+    with pytest.raises(ValueError):
+        credited_reward(1.0, [], "bogus")  # type: ignore[arg-type]
+
+
+def test_entry_weight_is_the_mean_weight_of_the_others():
+    lw = np.array([0.0, math.log(3.0), -np.inf])
+    assert entry_log_weight(lw, [True, True, False]) == pytest.approx(math.log(2.0))
+    assert entry_log_weight(lw, [True, True, False], "one") == 0.0
+    assert entry_log_weight(np.array([-np.inf]), [False]) == 0.0
+
+
+@given(st.lists(st.floats(-50, 50), min_size=1, max_size=6), st.floats(-100, 100))
+def test_normalized_weights_sum_to_one_and_ignore_shifts(lw, shift):
+    w = normalized_weights(np.array(lw))
+    assert w.sum() == pytest.approx(1.0) and np.all(w >= 0)
+    assert normalized_weights(np.array(lw) + shift) == pytest.approx(w, abs=1e-9)
