@@ -224,10 +224,19 @@ def _merge(spans: list[tuple[int, int]]) -> list[tuple[int, int]]:
     return out
 
 
+# A turn-rate difference counts half as much as a speed difference (each relative to its
+# range): the judge's turn rate carries its own feedback gains, which a learner need not share.
+_TOL_SCALE = np.array([1.0, 2.0])
+_SPEEDING = {("speed", "more"), ("curve", "less")}
+
+
 def _best_operator(
-    act: np.ndarray, speed: np.ndarray, target: np.ndarray, robot: RobotConfig
+    act: np.ndarray, speed: np.ndarray, target: np.ndarray, robot: RobotConfig, exclude: set[tuple[str, str]] = set()
 ) -> tuple[str, str] | None:
-    """The (operator, direction) whose correction of act (k, 2) comes closest to target (k, 2), if any improves."""
+    """The (operator, direction) whose correction of act (k, 2) comes closest to target (k, 2), if any improves.
+
+    ``exclude`` leaves some pairs out (before a failure: none that speeds up).
+    """
     scale = np.array([robot.v_max, robot.omega_max])
 
     def err(a: np.ndarray) -> float:
@@ -236,6 +245,8 @@ def _best_operator(
     best, best_err = None, err(act)
     for op, dirs in OPERATORS.items():
         for d in dirs:
+            if (op, d) in exclude:
+                continue
             e = err(apply_operator(op, d, act, speed, robot))
             if e < best_err:
                 best, best_err = (op, d), e
@@ -252,26 +263,30 @@ def scripted_advice(
     robot: RobotConfig,
     judge: TeacherProfile,
     *,
-    good_tol: float = 0.08,
-    bad_tol: float = 0.15,
+    good_tol: float = 0.1,
+    bad_tol: float = 0.12,
     min_len: int = 10,
     fail_window: int = 45,
+    confirm_min: float = 0.35,
 ) -> Feedback:
     """The scripted advisor's feedback on one execution of k steps, judged with ``judge``'s eye.
 
     obs (k, 5), act (k, 2), pose (k, 3), speed (k,) as the simulator recorded
     them. The discrepancy of step t is ``e_t = max(|v_t - v*_t| / v_max,
-    |w_t - w*_t| / omega_max)`` against the judge's set-points
+    |w_t - w*_t| / (2 omega_max))`` against the judge's set-points
     (:func:`judge_actions`).
 
     * Bad: maximal runs of ``e_t > bad_tol`` of at least ``min_len`` steps, and,
       after an ``out_of_bounds`` end, the last ``fail_window`` steps (merged
       with any bad run they touch). Each gets the operator whose correction is
-      closest to the judge (mean squared error scaled by the action ranges),
-      or nothing if no operator improves on the executed actions.
+      closest to the judge (mean squared error scaled by the action ranges;
+      before a failure, none that speeds the robot up), or nothing if no
+      operator improves on the executed actions.
     * Good: maximal runs of ``e_t <= good_tol`` of at least ``min_len`` steps,
-      confirmed only in a run that ended in ``success`` (so they never come
-      near a failure, and cannot overlap a bad run since ``good_tol <= bad_tol``).
+      confirmed only in a run that ended in ``success`` with ``e_t <= good_tol``
+      on at least ``confirm_min`` of its steps: the learner must drive well
+      enough overall to earn confirmation (so confirmations never come near a
+      failure, and cannot overlap a bad run since ``good_tol <= bad_tol``).
     * A success with no bad run and ``e_t <= good_tol`` on at least 95% of the
       steps gets no feedback: the teacher has nothing to add.
     """
@@ -283,7 +298,7 @@ def scripted_advice(
     if not obs.shape[0] == pose.shape[0] == speed.shape[0] == k:
         raise InputError(f"advisor: obs, act, pose and speed must have the same number of steps ({k}).")
     target = judge_actions(pose, speed, track, robot, judge)
-    e = np.max(np.abs(act - target) / np.array([robot.v_max, robot.omega_max]), axis=1)
+    e = np.max(np.abs(act - target) / (np.array([robot.v_max, robot.omega_max]) * _TOL_SCALE), axis=1)
     bad = _runs(e > bad_tol, min_len)
     if outcome == "out_of_bounds" and k and fail_window:
         bad = _merge(bad + [(max(0, k - fail_window), k)])
@@ -291,10 +306,11 @@ def scripted_advice(
         return Feedback(())
     stretches = []
     for a, b in bad:
-        best = _best_operator(act[a:b], speed[a:b], target[a:b], robot)
+        crash = outcome == "out_of_bounds" and b == k
+        best = _best_operator(act[a:b], speed[a:b], target[a:b], robot, _SPEEDING if crash else set())
         if best is not None:
             stretches.append(Stretch(a, b, "advice", *best))
-    if outcome == "success":
+    if outcome == "success" and np.mean(e <= good_tol) >= confirm_min:
         stretches += [Stretch(a, b, "confirm") for a, b in _runs(e <= good_tol, min_len)]
     return Feedback(tuple(stretches))
 

@@ -98,6 +98,8 @@ class RobotConfig(BaseModel):
     max_range: float = Field(strict=True, default=3.0, gt=0, le=1e3)
     ratio_max: float = Field(strict=True, default=10.0, gt=0, le=1e6)
     time_limit: float = Field(strict=True, default=120.0, gt=0, le=1e5)
+    start_lateral_std: float = Field(strict=True, default=0.0, ge=0, le=10, description="m, std of the start pose's sideways offset")
+    start_heading_std_deg: float = Field(strict=True, default=0.0, ge=0, le=90, description="std of the start heading, degrees")
 
     @field_validator("sensor_angles_deg")
     @classmethod

@@ -118,6 +118,13 @@ def simulate(
     B = len(noise_rngs)
     T = robot.max_steps if max_steps is None else int(max_steps)
     state = start_state(track, B)
+    if robot.start_lateral_std > 0 or robot.start_heading_std_deg > 0:
+        for b in range(B):
+            side, turn = noise_rngs[b].standard_normal(2)
+            h = state[b, 2]
+            state[b, 0] -= np.sin(h) * robot.start_lateral_std * side
+            state[b, 1] += np.cos(h) * robot.start_lateral_std * side
+            state[b, 2] += np.radians(robot.start_heading_std_deg) * turn
     loc = track.locate(state[:, 0], state[:, 1])
     cap = min(T, 1024)
     rec_obs, rec_act = np.zeros((B, cap, 5)), np.zeros((B, cap, 2))

@@ -84,7 +84,7 @@ def test_shipped_track_by_name():
     cfg = load_track("paper")
     assert isinstance(cfg, TrackConfig)
     assert cfg.name == "paper"
-    assert cfg.width == 0.8
+    assert cfg.width == 0.6
     assert (cfg.start.x, cfg.start.y, cfg.start.heading_deg) == (0.0, 0.0, 0.0)
     assert [p.type for p in cfg.pieces] == ["straight", "arc", "straight", "arc", "straight", "arc", "straight"]
     assert cfg.pieces[3] == Arc(type="arc", radius=0.75, angle_deg=180, direction="right")

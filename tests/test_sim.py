@@ -19,7 +19,8 @@ R2 = math.sqrt(2.0)
 DT = 1 / 30
 ROBOT = RobotConfig()
 QUIET = RobotConfig(speed_noise=0.0, turn_noise=0.0, sensor_noise=0.0)
-PAPER = Track(load_track("paper"))
+# The hand-worked numbers below are for the paper's geometry in a 0.8 m corridor.
+PAPER = Track(TrackConfig.model_validate({**load_track("paper").model_dump(), "width": 0.8}))
 
 
 class Const:

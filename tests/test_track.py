@@ -18,7 +18,8 @@ R2 = math.sqrt(2.0)
 
 @pytest.fixture(scope="module")
 def paper() -> Track:
-    return Track(load_track("paper"))
+    """The paper's geometry in a 0.8 m corridor: the hand-worked numbers below assume that width."""
+    return Track(TrackConfig.model_validate({**load_track("paper").model_dump(), "width": 0.8}))
 
 
 TRACKS = {name: Track(load_track(name)) for name in shipped_names("tracks")}
