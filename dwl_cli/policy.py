@@ -108,10 +108,10 @@ class KernelPolicy:
 def selection_probabilities(log_weights: np.ndarray, log_support: np.ndarray) -> np.ndarray:
     """p_i(z) = w_i support_i / sum_k w_k support_k (Eq. 6, normalised), in log space.
 
-    log_weights: (m,) float64 (-inf for a source without weight);
+    log_weights: (m,) or (B, m) float64 (-inf for a source without weight);
     log_support: (B, m) float64.  Returns (B, m) float64 rows summing to 1.
     """
-    s = np.asarray(log_weights, dtype=float)[None, :] + log_support
+    s = np.asarray(log_weights, dtype=float) + log_support
     top = np.max(s, axis=1, keepdims=True)
     if not np.all(np.isfinite(top)):
         raise ValueError("no source has both data and a weight")
@@ -122,22 +122,22 @@ def selection_probabilities(log_weights: np.ndarray, log_support: np.ndarray) ->
 class DwlDriver:
     """Drives a batch with the DWL policy: at each step sample a source from p(z), execute its prediction.
 
-    ``rngs[b]`` samples robot ``b``'s sources.  ``only`` restricts selection to
-    some sources (evaluation conditions).  After the run, ``chosen[b]`` ((k,)
+    ``rngs[b]`` samples robot ``b``'s sources; ``log_weights`` is (m,) for all
+    robots or (B, m), one row per robot.  After the run, ``chosen[b]`` ((k,)
     int) and ``probs[b]`` ((k, m) float64) hold robot b's choices and p(z_t).
     """
 
     def __init__(self, policy: KernelPolicy, log_weights: np.ndarray, rngs: list[np.random.Generator]):
         self.policy = policy
-        lw = np.asarray(log_weights, dtype=float)
-        self.log_weights = np.where(policy.has_data, lw, -np.inf)
+        lw = np.broadcast_to(np.asarray(log_weights, dtype=float), (len(rngs), len(policy.names)))
+        self.log_weights = np.where(policy.has_data[None, :], lw, -np.inf)  # (B, m): one row per robot
         self.rngs = rngs
         self.chosen: list[list[int]] = [[] for _ in rngs]
         self.probs: list[list[np.ndarray]] = [[] for _ in rngs]
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
         pred = self.policy.predict(obs)
-        p = selection_probabilities(self.log_weights, pred.log_support)
+        p = selection_probabilities(self.log_weights[rows], pred.log_support)
         cum = np.cumsum(p, axis=1)
         u = np.array([self.rngs[b].random() for b in rows])
         pick = np.minimum((cum < u[:, None]).sum(axis=1), p.shape[1] - 1)

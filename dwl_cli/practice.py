@@ -42,12 +42,14 @@ def execute(
     robot: RobotConfig,
     seed: int,
     run_indices: Sequence[int],
+    namespace: int = 0,
 ) -> list[Execution]:
     """Execute the policy once per run index, all runs stepped together as one batch.
 
-    ``log_weights`` (m,) follows ``policy.names``; a source with -inf is never chosen.
+    ``log_weights`` (m,) or (B, m) follows ``policy.names``; a source with -inf
+    is never chosen.  Run ``i`` draws its numbers from (seed, namespace, i).
     """
-    gens = [run_generators(seed, i) for i in run_indices]
+    gens = [run_generators(seed, i, namespace) for i in run_indices]
     driver = DwlDriver(policy, log_weights, [g[1] for g in gens])
     episodes = simulate(track, robot, driver, [g[0] for g in gens])
     m = len(policy.names)

@@ -36,16 +36,19 @@ from dwl_cli.track import Location, Track
 NOISE_PER_STEP = 5  # speed, turn, three sensors
 _CHUNK = 256
 SIM_STREAM, DRIVER_STREAM = 0, 1
+STORE_RUNS, EVALUATION_RUNS, RELEARN_RUNS = 0, 1, 2
 
 
-def run_generators(seed: int, run_index: int) -> tuple[np.random.Generator, np.random.Generator]:
+def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.random.Generator, np.random.Generator]:
     """The (simulator noise, driver) generators of run ``run_index`` under ``seed``.
 
-    Derived with ``SeedSequence(seed, spawn_key=(run_index, stream))`` so that a
-    run's numbers depend only on (seed, run index), whatever the batching.
+    Derived with ``SeedSequence(seed, spawn_key=(namespace, run_index, stream))`` so
+    that a run's numbers depend only on (seed, namespace, run index), whatever the
+    batching, worker or shard.  Namespaces keep kinds of runs apart: the store's
+    own runs (0), evaluation runs (1) and relearning runs (2).
     """
     return tuple(  # type: ignore[return-value]
-        np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(run_index, k))))
+        np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(namespace, run_index, k))))
         for k in (SIM_STREAM, DRIVER_STREAM)
     )
 

@@ -276,6 +276,12 @@ def read_all_points(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         return _all_points(f)
 
 
+def read_origins(path: Path) -> dict[str, np.ndarray]:
+    """``{source: origin_run (n,) int64}``: the run each point was taken from (-1 for none)."""
+    with _reading(Path(path)) as f:
+        return {name: g["origin_run"][()] for name, g in _sources(f)}
+
+
 def _all_points(f: h5py.File) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return {name: (g["obs"][()], g["act"][()]) for name, g in _sources(f)}
 

@@ -1,0 +1,155 @@
+"""The paper's Section V experiments as pure functions: evaluation conditions and relearning.
+
+* :func:`evaluate`: test executions with a subset of the sources and learned or
+  equal weights, adding no data (Fig. 5).  Every condition runs the same run
+  indices, so the conditions meet the same noise (common random numbers).
+* :func:`relearn`: from the final data and equal weights, no new data, the
+  weights learned over ``runs`` executions, repeated ``repeats`` times (Fig. 6).
+  The repeats are stepped together as one batch, each with its own weights.
+
+Run ``i`` draws its numbers from (seed, namespace, i) with the namespaces of
+:mod:`dwl_cli.sim`, so a result does not depend on batching or sharding.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+import numpy as np
+
+from dwl_cli.config import PolicyConfig, RobotConfig
+from dwl_cli.errors import InputError
+from dwl_cli.policy import KernelPolicy
+from dwl_cli.practice import Points, Update, execute
+from dwl_cli.sim import EVALUATION_RUNS, RELEARN_RUNS
+from dwl_cli.track import Track
+from dwl_cli.weights import normalized_weights, update_log_weights
+
+WeightsKind = Literal["learned", "equal"]
+
+
+@dataclass(frozen=True)
+class Condition:
+    """An evaluation condition: which sources the policy may use, with which weights."""
+
+    name: str
+    sources: tuple[str, ...]
+    weights: WeightsKind
+
+
+def paper_conditions(names: Sequence[str]) -> list[Condition]:
+    """Fig. 5's conditions: each source alone, all with equal weights, all with learned weights."""
+    out = [Condition(n, (n,), "equal") for n in names]
+    return out + [Condition("all-equal", tuple(names), "equal"), Condition("all-learned", tuple(names), "learned")]
+
+
+def summary_stats(x: Sequence[float]) -> dict[str, float]:
+    """Mean, sample variance and standard deviation (0 for a single value)."""
+    a = np.asarray(x, dtype=float)
+    var = float(a.var(ddof=1)) if a.size > 1 else 0.0
+    return {"mean": float(a.mean()), "var": var, "std": float(np.sqrt(var))}
+
+
+def check_sources(points: Points, sources: Sequence[str], where: str = "--sources") -> None:
+    """Refuse an unknown source or one without data."""
+    for s in sources:
+        if s not in points:
+            raise InputError(f"{where}: no source '{s}' in the store (it has {', '.join(points) or 'none'}).")
+        if not len(points[s][0]):
+            raise InputError(f"{where}: source '{s}' has no data points yet.")
+
+
+def evaluate(
+    config: PolicyConfig,
+    points: Points,
+    learned: dict[str, float],
+    track: Track,
+    robot: RobotConfig,
+    *,
+    seed: int,
+    conditions: Sequence[Condition],
+    run_indices: Sequence[int],
+) -> list[dict]:
+    """Execute every condition once per run index; per condition its runs and statistics."""
+    results = []
+    for cond in conditions:
+        check_sources(points, cond.sources)
+        sub = {s: points[s] for s in cond.sources}
+        lw = np.array([learned[s] if cond.weights == "learned" else 0.0 for s in cond.sources])
+        runs = execute(KernelPolicy(config, sub), lw, track, robot, seed, run_indices, EVALUATION_RUNS)
+        per_run = [
+            {"run": int(i), "outcome": ex.episode.outcome, "distance": ex.episode.distance,
+             "mean_speed": ex.episode.mean_speed, "reward": ex.episode.reward}
+            for i, ex in zip(run_indices, runs)
+        ]
+        results.append({"name": cond.name, "sources": list(cond.sources), "weights": cond.weights, "per_run": per_run})
+    return [with_stats(r) for r in results]
+
+
+def with_stats(result: dict) -> dict:
+    """A condition's result with n, success rate and distance / speed statistics from its runs."""
+    runs = sorted(result["per_run"], key=lambda r: r["run"])
+    return {
+        **result, "per_run": runs, "n": len(runs),
+        "success_rate": float(np.mean([r["outcome"] == "success" for r in runs])),
+        "distance": summary_stats([r["distance"] for r in runs]),
+        "mean_speed": summary_stats([r["mean_speed"] for r in runs]),
+    }
+
+
+def relearn(
+    config: PolicyConfig,
+    points: Points,
+    track: Track,
+    robot: RobotConfig,
+    *,
+    seed: int,
+    runs: int,
+    repeats: Sequence[int],
+    update: Update = Update(),
+) -> dict:
+    """Relearn the weights from equal ones over ``runs`` executions, once per repeat index.
+
+    Returns the source names, each repeat's final normalized weights and reward
+    history, and the statistics over the repeats (:func:`relearn_stats`).
+    """
+    names = tuple(n for n, (o, _) in points.items() if len(o))
+    if not names:
+        raise InputError("relearn-weights: the store has no data points.")
+    policy = KernelPolicy(config, {n: points[n] for n in names})
+    R = len(repeats)
+    lw = np.zeros((R, len(names)))
+    rewards: list[list[float]] = [[] for _ in range(R)]
+    trajectory = [normalized_rows(lw)]
+    for j in range(runs):
+        ex = execute(policy, lw, track, robot, seed, [r * runs + j for r in repeats], RELEARN_RUNS)
+        for b, e in enumerate(ex):
+            lw[b] = update_log_weights(lw[b], e.chosen, e.p, e.episode.reward, previous_rewards=rewards[b],
+                                       rule=update.rule, eta=update.eta)
+            rewards[b].append(e.episode.reward)
+        trajectory.append(normalized_rows(lw))
+    return relearn_stats({
+        "sources": list(names), "runs": runs, "seed": seed, "rule": update.rule, "eta": update.eta,
+        "repeats": [int(r) for r in repeats], "final_weights": normalized_rows(lw).tolist(),
+        "rewards": rewards, "trajectory": np.stack(trajectory, axis=1).tolist(),
+    })
+
+
+def normalized_rows(lw: np.ndarray) -> np.ndarray:
+    """Each row of log-weights (R, m) as weights summing to 1."""
+    return np.array([normalized_weights(row) for row in lw])
+
+
+def relearn_stats(record: dict) -> dict:
+    """Mean, variance and ranking agreement of the final weights over the repeats."""
+    w = np.asarray(record["final_weights"], dtype=float)
+    names = record["sources"]
+    ranks = [tuple(names[i] for i in np.argsort(-row, kind="stable")) for row in w]
+    modal, count = Counter(ranks).most_common(1)[0]
+    ddof = 1 if len(w) > 1 else 0
+    return {
+        **record, "n_repeats": int(len(w)), "mean": w.mean(axis=0).tolist(), "var": w.var(axis=0, ddof=ddof).tolist(),
+        "std": w.std(axis=0, ddof=ddof).tolist(), "ranking": list(modal), "ranking_agreement": count / len(w),
+    }

@@ -1,0 +1,298 @@
+"""Headless figures of the paper's Section V (Figs. 3-6) and of single runs.
+
+Every function takes plain data (the shapes other modules produce), writes
+exactly the file ``out`` and returns None.  The format follows the suffix of
+``out`` (.png at 150 dpi, .svg, .pdf); the parent directory must exist.
+Figures use matplotlib's object-oriented API on an Agg canvas: no pyplot and
+no global state.  Each source name keeps one colour in every figure: T, C and
+A have fixed colours, other names take the next palette colours in the order
+they first appear.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from matplotlib.ticker import MaxNLocator
+
+from dwl_cli.errors import InputError
+from dwl_cli.sim_types import RunTrace
+from dwl_cli.track import Track
+
+SUFFIXES = (".png", ".svg", ".pdf")
+DPI = 150
+CORE_COLOURS = {"T": "#1f77b4", "C": "#2ca02c", "A": "#d62728"}
+EXTRA_COLOURS = ("#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22")
+NEUTRAL = "#7f7f7f"
+INK = "#333333"
+OUTCOME_MARKERS = {"success": "*", "out_of_bounds": "X", "time_limit": "s"}
+
+
+# ---------------------------------------------------------------- shared helpers
+def ordered_sources(names: Iterable[str]) -> list[str]:
+    """Distinct ``names``: T, C, A first (those present), then the others in order of appearance."""
+    seen = list(dict.fromkeys(names))
+    return [n for n in CORE_COLOURS if n in seen] + [n for n in seen if n not in CORE_COLOURS]
+
+
+def source_colours(names: Iterable[str]) -> dict[str, str]:
+    """A colour per source: fixed for T, C, A; the extra palette, cycled, for the others in order."""
+    extras = [n for n in ordered_sources(names) if n not in CORE_COLOURS]
+    colours = dict(CORE_COLOURS)
+    colours.update({n: EXTRA_COLOURS[i % len(EXTRA_COLOURS)] for i, n in enumerate(extras)})
+    return colours
+
+
+def check_out(out: Path) -> Path:
+    """``out`` as a Path, refusing an unknown suffix or a missing parent directory."""
+    out = Path(out)
+    if out.suffix.lower() not in SUFFIXES:
+        raise InputError(
+            f"{out}: unknown figure format '{out.suffix}'; the file name must end in one of "
+            f"{', '.join(SUFFIXES)}."
+        )
+    if not out.parent.is_dir():
+        raise InputError(f"{out}: the directory '{out.parent}' does not exist; create it first or choose another path.")
+    return out
+
+
+def _new_figure(width: float, height: float) -> Figure:
+    fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, out: Path) -> None:
+    fig.savefig(out, format=out.suffix.lower()[1:], dpi=DPI)
+
+
+def _style(ax: Axes) -> None:
+    ax.grid(True, color="#e0e0e0", linewidth=0.6)
+    ax.set_axisbelow(True)
+    for side in ("top", "right"):
+        ax.spines[side].set_visible(False)
+
+
+def _require(items: list, out: Path, what: str) -> None:
+    if not items:
+        raise InputError(f"{out}: nothing to plot: {what} is empty.")
+
+
+# ---------------------------------------------------------------- Figs. 3 and 4: practice
+def plot_weights(history: list[dict], out: Path) -> None:
+    """Fig. 3: each source's normalized weight (solid) and data share (dashed) per practice run.
+
+    A source missing from an entry is not yet introduced there: weight 0, share 0.
+    """
+    out = check_out(out)
+    _require(history, out, "the practice history")
+    names = ordered_sources(n for h in history for n in [*h["weights"], *h["share"]])
+    colours = source_colours(names)
+    runs = [h["run"] for h in history]
+    fig = _new_figure(7.0, 4.2)
+    ax = fig.add_subplot()
+    for n in names:
+        w = [h["weights"].get(n, 0.0) for h in history]
+        share = [h["share"].get(n, 0.0) for h in history]
+        ax.plot(runs, w, color=colours[n], linewidth=2.0, marker="o", markersize=3)
+        ax.plot(runs, share, color=colours[n], linewidth=1.4, linestyle="--")
+    handles = [Line2D([], [], color=colours[n], linewidth=2.0, label=f"source {n}") for n in names]
+    handles += [
+        Line2D([], [], color=INK, linewidth=2.0, label="weight (solid)"),
+        Line2D([], [], color=INK, linewidth=1.4, linestyle="--", label="data share (dashed)"),
+    ]
+    fig.legend(handles=handles, loc="outside right center", frameon=False)
+    ax.set_ylim(-0.02, 1.02)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("practice run")
+    ax.set_ylabel("normalized weight / fraction of data points")
+    ax.set_title(f"Data source weights and data share during practice ({len(history)} runs)")
+    _style(ax)
+    _save(fig, out)
+
+
+def plot_performance(history: list[dict], out: Path) -> None:
+    """Fig. 4: running mean of mean speed (top) and distance (bottom) over the practice runs."""
+    out = check_out(out)
+    _require(history, out, "the practice history")
+    runs = np.array([h["run"] for h in history])
+    fig = _new_figure(7.0, 5.5)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    for ax, key, label in ((top, "mean_speed", "mean speed (m/s)"), (bottom, "distance", "distance (m)")):
+        v = np.array([h[key] for h in history], dtype=float)
+        running = np.cumsum(v) / np.arange(1, len(v) + 1)
+        ax.plot(runs, v, linestyle="none", marker="o", markersize=4, color=INK, alpha=0.3, label="per run")
+        ax.plot(runs, running, color=INK, linewidth=2.0, label="running mean")
+        ax.set_ylabel(label)
+        ax.set_ylim(bottom=0.0)
+        _style(ax)
+    top.legend(loc="lower right", frameon=False)
+    bottom.xaxis.set_major_locator(MaxNLocator(integer=True))
+    bottom.set_xlabel("practice run")
+    top.set_title(f"Execution performance during practice (running average, {len(history)} runs)")
+    _save(fig, out)
+
+
+# ---------------------------------------------------------------- Figs. 5 and 6: evaluation, relearning
+def plot_evaluation(record: dict, out: Path) -> None:
+    """Fig. 5: mean speed (top) and distance (bottom) per test condition, variance error bars.
+
+    Single-source conditions are solid bars in the source's colour; multi-source
+    conditions are hatched: grey "//" for equal weights, white "\\\\" for learned.
+    """
+    out = check_out(out)
+    conds = record["conditions"]
+    _require(conds, out, "the list of conditions")
+    colours = source_colours(s for c in conds for s in c["sources"])
+    styles = {
+        "single": dict(hatch=None, label="one source only (solid, the source's colour)"),
+        "equal": dict(facecolor="#d0d0d0", hatch="//", label="several sources, equal weights"),
+        "learned": dict(facecolor="white", hatch="\\\\", label="several sources, learned weights"),
+    }
+    kinds = ["single" if len(c["sources"]) == 1 else c["weights"] for c in conds]
+    faces = [colours[c["sources"][0]] if k == "single" else styles[k]["facecolor"] for c, k in zip(conds, kinds)]
+    x = np.arange(len(conds))
+    fig = _new_figure(max(6.0, 1.1 * len(conds) + 2.5), 6.0)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    for ax, key, label in ((top, "mean_speed", "mean speed (m/s)"), (bottom, "distance", "distance (m)")):
+        mean = [c[key]["mean"] for c in conds]
+        var = [c[key]["var"] for c in conds]
+        bars = ax.bar(x, mean, width=0.65, color=faces, edgecolor=INK, linewidth=0.8)
+        for bar, k in zip(bars, kinds):
+            bar.set_hatch(styles[k]["hatch"])
+        ax.errorbar(x, mean, yerr=var, fmt="none", ecolor="black", elinewidth=1.0, capsize=4)
+        ax.set_ylabel(f"{label}\n(error bars: variance)")
+        ax.set_ylim(bottom=0.0)
+        _style(ax)
+        ax.grid(False, axis="x")
+    bottom.set_xticks(x, [f"{c['name']}\n{c['success_rate']:.0%} success, n={c['n']}" for c in conds], fontsize=8)
+    handles = [
+        Patch(facecolor=faces[kinds.index(k)] if k == "single" else styles[k]["facecolor"], edgecolor=INK,
+              hatch=styles[k]["hatch"], label=styles[k]["label"])
+        for k in styles if k in kinds
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False, fontsize=8)
+    top.set_title(f"Test set executions on track '{record['track']}' (mean of {record['runs']} runs, variance error bars)")
+    _save(fig, out)
+
+
+def plot_relearn(record: dict, out: Path) -> None:
+    """Fig. 6: the mean relearned weight of each source, variance error bars."""
+    out = check_out(out)
+    names, mean, var = record["sources"], record["mean"], record["var"]
+    _require(names, out, "the list of sources")
+    if not len(names) == len(mean) == len(var):
+        raise InputError(f"{out}: 'sources', 'mean' and 'var' have different lengths ({len(names)}, {len(mean)}, {len(var)}).")
+    colours = source_colours(names)
+    x = np.arange(len(names))
+    fig = _new_figure(max(5.0, 1.0 * len(names) + 3.0), 4.2)
+    ax = fig.add_subplot()
+    ax.bar(x, mean, width=0.6, color=[colours[n] for n in names], edgecolor=INK, linewidth=0.8)
+    ax.errorbar(x, mean, yerr=var, fmt="none", ecolor="black", elinewidth=1.0, capsize=5)
+    ax.set_xticks(x, [f"{n}\n{m:.3f} ± {v:.3f}" for n, m, v in zip(names, mean, var)])
+    ax.set_xlabel("data source (mean ± variance)")
+    ax.set_ylabel("normalized weight (error bars: variance)")
+    ax.set_ylim(0.0, max(1.0, max(m + v for m, v in zip(mean, var)) * 1.05))
+    ax.set_title(
+        f"Relearned data source weights\n{record['repeats']} repeats of {record['runs']} runs, rule '{record['rule']}'"
+    )
+    _style(ax)
+    ax.grid(False, axis="x")
+    _save(fig, out)
+
+
+# ---------------------------------------------------------------- one run on the track
+def _borders(track: Track) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centerline, left and right border, each (n, 2), from the sampled centerline."""
+    x, y = track.polyline()
+    heading = np.arctan2(np.gradient(y), np.gradient(x))
+    centre = np.column_stack([x, y])
+    normal = np.column_stack([-np.sin(heading), np.cos(heading)])
+    return centre, centre + track.half_width * normal, centre - track.half_width * normal
+
+
+def _step_colours(trace: RunTrace, out: Path) -> tuple[np.ndarray, list[Line2D]]:
+    """The colour of each step of ``trace`` (its chosen source, grey for none) and legend handles."""
+    k = trace.episode.steps
+    if trace.chosen is None:
+        colour = source_colours([trace.source])[trace.source] if trace.source else NEUTRAL
+        label = f"source {trace.source}" if trace.source else "path"
+        return np.full(k, colour), [Line2D([], [], color=colour, linewidth=2.5, label=label)]
+    chosen = np.asarray(trace.chosen, dtype=int)
+    if chosen.shape != (k,):
+        raise InputError(f"{out}: run {trace.run_index} has {k} steps but {chosen.size} chosen-source entries.")
+    names = list(trace.source_names)
+    colours = source_colours(names)
+    none = (chosen < 0) | (chosen >= len(names))
+    palette = np.array([colours[n] for n in names] + [NEUTRAL])
+    handles = [
+        Line2D([], [], color=colours[n], linewidth=2.5, label=f"{n} ({int(np.sum(chosen == j))} steps)")
+        for j, n in enumerate(names)
+    ]
+    if none.any():
+        handles.append(Line2D([], [], color=NEUTRAL, linewidth=2.5, label=f"no source ({int(none.sum())} steps)"))
+    return palette[np.where(none, len(names), chosen)], handles
+
+
+def plot_run(track: Track, trace: RunTrace, out: Path, every: int = 30) -> None:
+    """One run's path on the track, coloured by the source chosen at each step.
+
+    Steps (counted from 0, as in advice files) are marked every ``every`` steps;
+    the start is a white circle, the end a marker for the outcome.  A
+    demonstration (``chosen`` is None) is drawn in the colour of its source.
+    """
+    out = check_out(out)
+    if every < 1:
+        raise InputError(f"{out}: the step-mark interval must be at least 1, not {every}.")
+    ep = trace.episode
+    xy = np.asarray(ep.pose, dtype=float)[:, :2]
+    centre, left, right = _borders(track)
+    pts = np.vstack([left, right, xy])
+    lo, hi = pts.min(axis=0) - 0.2, pts.max(axis=0) + 0.2
+    width, height = hi - lo
+    fig = _new_figure(9.5, float(np.clip(6.5 * height / width, 3.0, 9.0)) + 1.2)
+    ax = fig.add_subplot()
+    ax.fill(np.r_[left[:, 0], right[::-1, 0]], np.r_[left[:, 1], right[::-1, 1]], color="#f2f2f2", zorder=0)
+    for border in (left, right):
+        ax.plot(border[:, 0], border[:, 1], color=INK, linewidth=1.5, zorder=1)
+    ax.plot(centre[:, 0], centre[:, 1], color="#b0b0b0", linewidth=0.8, linestyle="--", zorder=1)
+    for i in (0, -1):  # start and finish lines
+        ax.plot([left[i, 0], right[i, 0]], [left[i, 1], right[i, 1]], color=INK, linewidth=2.5, zorder=1)
+
+    step_colour, handles = _step_colours(trace, out)
+    if len(xy):
+        segments = np.stack([xy[:-1], xy[1:]], axis=1)
+        ax.add_collection(LineCollection(segments, colors=step_colour[:-1], linewidths=2.5, capstyle="round", zorder=3))
+        marks = np.arange(every, len(xy), every)
+        ax.scatter(xy[marks, 0], xy[marks, 1], s=10, color="black", zorder=4)
+        for k in marks:
+            ax.annotate(str(k), xy[k], xytext=(3, 3), textcoords="offset points", fontsize=7, zorder=5)
+        ax.plot(*xy[0], marker="o", markersize=9, markerfacecolor="white", markeredgecolor="black", linestyle="none", zorder=6)
+        ax.plot(*xy[-1], marker=OUTCOME_MARKERS[ep.outcome], markersize=12, color="black", linestyle="none", zorder=6)
+    outcome = ep.outcome.replace("_", " ")
+    handles += [
+        Line2D([], [], marker="o", markersize=8, markerfacecolor="white", markeredgecolor="black", linestyle="none", label="start"),
+        Line2D([], [], marker=OUTCOME_MARKERS[ep.outcome], markersize=9, color="black", linestyle="none",
+               label=f"end: {outcome} (step {max(len(xy) - 1, 0)})"),
+        Line2D([], [], marker="o", markersize=3, color="black", linestyle="none", label=f"step number, every {every}"),
+    ]
+    fig.legend(handles=handles, loc="outside right center", frameon=False, fontsize=8)
+    ax.set_aspect("equal")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(
+        f"{trace.kind} run {trace.run_index} on '{trace.track}': {outcome}\n"
+        f"distance {ep.distance:.2f} m of {track.length:.2f} m, mean speed {ep.mean_speed:.2f} m/s, {ep.steps} steps"
+    )
+    _style(ax)
+    _save(fig, out)

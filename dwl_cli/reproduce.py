@@ -1,0 +1,198 @@
+"""`dwl reproduce`: the paper's Section V end to end, on the embedded defaults, with a report.
+
+Per seed: one demonstration by the default profile, 23 practice runs with the
+scripted advisor, Fig. 5's five conditions x 20 test runs, relearning x 50
+executions (10 repeats); the four figures; and, for each claim of the paper,
+whether it held here and with which numbers.  With several seeds, the report
+adds the claims' hit rates and means with 95% confidence intervals across seeds.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from scipy import stats
+
+from dwl_cli import workflows
+from dwl_cli.errors import InputError
+
+Progress = Callable[[str], None]
+FIGURE_FILES = {"weights": "fig3-weights.png", "performance": "fig4-performance.png",
+                "evaluation": "fig5-evaluation.png", "relearn": "fig6-relearn.png"}
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What one reproduction runs (the paper's numbers by default)."""
+
+    profile: str = "novice"
+    track: str = "paper"
+    practice_runs: int = 23
+    eval_runs: int = 20
+    relearn_runs: int = 50
+    relearn_repeats: int = 10
+    rule: str = "paper"
+
+
+def claims(evaluation: dict, relearn: dict, length: float) -> list[dict]:
+    """The paper's four claims checked on one seed's evaluation and relearn records."""
+    conds = {c["name"]: c for c in evaluation["conditions"]}
+    single = [c for c in evaluation["conditions"] if len(c["sources"]) == 1]
+    eq, le = conds["all-equal"], conds["all-learned"]
+
+    def values(c: dict, key: str) -> np.ndarray:
+        return np.array([r[key] for r in c["per_run"]])
+
+    pvals = {}
+    for key in ("mean_speed", "distance"):
+        ordered = sorted(single, key=lambda c: c[key]["mean"])
+        lo, hi = values(ordered[0], key), values(ordered[-1], key)
+        pvals[key] = _welch_p(lo, hi)
+    best_speed = max(single, key=lambda c: c["mean_speed"]["mean"])
+    best_dist = max(single, key=lambda c: c["distance"]["mean"])
+    d_speed = le["mean_speed"]["mean"] - eq["mean_speed"]["mean"]
+    d_dist = le["distance"]["mean"] - eq["distance"]["mean"]
+    gap_speed = le["mean_speed"]["mean"] - best_speed["mean_speed"]["mean"]
+    gap_dist = le["distance"]["mean"] - best_dist["distance"]["mean"]
+    spread = ", ".join(f"{c['name']} {c['mean_speed']['mean']:.3f} m/s / {c['distance']['mean']:.2f} m" for c in single)
+    return [
+        {"claim": "a", "text": "the sources are unequally reliable (single-source conditions differ)",
+         "held": bool(min(pvals.values()) < 0.05),
+         "numbers": f"{spread}; Welch p (best vs worst): speed {pvals['mean_speed']:.2g}, distance {pvals['distance']:.2g}"},
+        {"claim": "b", "text": "learned weights give a mean speed at least that of equal weights, with similar distance",
+         "held": bool(d_speed >= 0 and abs(d_dist) <= 0.05 * length),
+         "numbers": f"speed learned - equal = {d_speed:+.4f} m/s; distance learned - equal = {d_dist:+.2f} m"},
+        {"claim": "c", "text": "learned weights perform close to the best single source (within 5%)",
+         "held": bool(gap_speed >= -0.05 * best_speed["mean_speed"]["mean"] and gap_dist >= -0.05 * length),
+         "numbers": f"speed learned - best ({best_speed['name']}) = {gap_speed:+.4f} m/s; "
+                    f"distance learned - best ({best_dist['name']}) = {gap_dist:+.2f} m"},
+        {"claim": "d", "text": "relearned weights are consistent across repeats (same ranking in >= 80%)",
+         "held": bool(relearn["ranking_agreement"] >= 0.8),
+         "numbers": f"ranking {'>'.join(relearn['ranking'])} in {relearn['ranking_agreement']:.0%} of "
+                    f"{relearn['n_repeats']} repeats; weights " + ", ".join(
+                        f"{n} {m:.3f}±{s:.3f}" for n, m, s in zip(relearn["sources"], relearn["mean"], relearn["std"]))},
+    ]
+
+
+def _welch_p(a: np.ndarray, b: np.ndarray) -> float:
+    """Welch's t-test p-value; for two (near-)constant samples, 0 if they differ and 1 if not."""
+    if a.std() < 1e-9 and b.std() < 1e-9:
+        return 0.0 if not math.isclose(a.mean(), b.mean(), abs_tol=1e-9) else 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # one near-constant sample: the test still applies
+        return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+
+
+def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None = None) -> dict:
+    """One seed's reproduction into ``out`` (a store and four figures); returns its numbers and claims."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "dwl.h5"
+    if path.exists():
+        raise InputError(f"{path}: exists already; reproduce writes a new experiment. Use another --out or remove it.")
+    say = progress or (lambda msg: None)
+    say(f"seed {seed}: demonstration ({settings.profile})")
+    demo = workflows.demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track)
+    say(f"seed {seed}: {settings.practice_runs} practice runs")
+    practice = workflows.practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule)
+    say(f"seed {seed}: evaluation, 5 conditions x {settings.eval_runs} runs")
+    evaluation = workflows.evaluate(path, conditions="paper", runs=settings.eval_runs, seed=seed)
+    say(f"seed {seed}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats")
+    relearn = workflows.relearn_weights(path, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
+                                        seed=seed, rule=settings.rule)
+    for figure, name in FIGURE_FILES.items():
+        workflows.plot(path, figure=figure, out=out / name)
+    length = workflows.store.read_summary(path).track.length
+    return {"seed": seed, "dir": str(out), "demo": demo[0].__dict__, "practice": [r.__dict__ for r in practice],
+            "evaluation": evaluation, "relearn": relearn, "claims": claims(evaluation, relearn, length)}
+
+
+def mean_ci(x: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95% t confidence interval (0 for one value)."""
+    a = np.asarray(x, dtype=float)
+    if a.size < 2:
+        return float(a.mean()), 0.0
+    return float(a.mean()), float(stats.t.ppf(0.975, a.size - 1) * a.std(ddof=1) / math.sqrt(a.size))
+
+
+def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = Settings(),
+              progress: Progress | None = None) -> dict:
+    """Section V for seeds ``seed .. seed + seeds - 1`` into ``out``; writes report.md and summary.json."""
+    if seeds < 1:
+        raise InputError(f"--seeds: expected at least 1, got {seeds}.")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {out} is a file, expected a directory.")
+    results = [run_seed(out if seeds == 1 else out / f"seed-{s}", s, settings, progress)
+               for s in range(seed, seed + seeds)]
+    summary = {"settings": settings.__dict__, "seeds": [r["seed"] for r in results], "results": results}
+    (out / "summary.json").write_text(_json(summary))
+    (out / "report.md").write_text(report(summary))
+    return summary
+
+
+def _json(obj: dict) -> str:
+    import json
+
+    return json.dumps(obj, indent=1, default=float)
+
+
+def _fmt(vals: list[float], digits: int = 3) -> str:
+    m, h = mean_ci(vals)
+    return f"{m:.{digits}f}" if len(vals) < 2 else f"{m:.{digits}f} ± {h:.{digits}f}"
+
+
+def report(summary: dict) -> str:
+    """report.md: claims, practice, evaluation and relearning tables, and the figures."""
+    from dwl_cli import __version__
+
+    res, st = summary["results"], summary["settings"]
+    k = len(res)
+    ci = " (mean ± 95% CI over seeds)" if k > 1 else ""
+    lines = [
+        "# dwl reproduce: Argall, Browning & Veloso (ICRA 2009), Section V", "",
+        f"dwl {__version__}; track `{st['track']}`; demonstration by profile `{st['profile']}`; "
+        f"{st['practice_runs']} practice runs; 5 conditions x {st['eval_runs']} test runs; relearning "
+        f"{st['relearn_runs']} runs x {st['relearn_repeats']} repeats; update rule `{st['rule']}`; "
+        f"seed{'s' if k > 1 else ''} {', '.join(map(str, summary['seeds']))}.", "",
+        "## The paper's claims", "", "| claim | held | numbers (first seed) |", "|---|---|---|",
+    ]
+    for i, c in enumerate(res[0]["claims"]):
+        held = sum(r["claims"][i]["held"] for r in res)
+        verdict = ("yes" if held else "no") if k == 1 else f"{held} of {k} seeds"
+        lines.append(f"| ({c['claim']}) {c['text']} | {verdict} | {c['numbers']} |")
+    lines += ["", "## Practice (Figs. 3 and 4)", "", f"| measure | first 5 runs | last 5 runs |", "|---|---|---|"]
+    for key, label in (("distance", "distance m"), ("mean_speed", "mean speed m/s")):
+        first = [float(np.mean([p[key] for p in r["practice"][:5]])) for r in res]
+        last = [float(np.mean([p[key] for p in r["practice"][-5:]])) for r in res]
+        lines.append(f"| {label}{ci} | {_fmt(first)} | {_fmt(last)} |")
+    intro = []
+    for r in res:
+        first_run = {}
+        for p in r["practice"]:
+            for name in p["new_points"]:
+                first_run.setdefault(name, p["run"])
+        intro.append(", ".join(f"{n} at run {v}" for n, v in sorted(first_run.items(), key=lambda kv: kv[1])) or "none")
+    lines += ["", "Sources introduced (first seed): " + intro[0] + ".", ""]
+    lines += ["## Evaluation (Fig. 5)", "", f"| condition | success | distance m{ci} | var | mean speed m/s{ci} | var |",
+              "|---|---|---|---|---|---|"]
+    for i, c in enumerate(res[0]["evaluation"]["conditions"]):
+        cs = [r["evaluation"]["conditions"][i] for r in res]
+        lines.append(f"| {c['name']} | {_fmt([x['success_rate'] for x in cs], 2)} | {_fmt([x['distance']['mean'] for x in cs], 2)} "
+                     f"| {_fmt([x['distance']['var'] for x in cs], 4)} | {_fmt([x['mean_speed']['mean'] for x in cs])} "
+                     f"| {_fmt([x['mean_speed']['var'] for x in cs], 5)} |")
+    lines += ["", "## Relearned weights (Fig. 6)", "", f"| source | mean weight{ci} | variance over repeats |", "|---|---|---|"]
+    for i, name in enumerate(res[0]["relearn"]["sources"]):
+        ws = [r["relearn"]["mean"][i] for r in res if name in r["relearn"]["sources"]]
+        vs = [r["relearn"]["var"][i] for r in res if name in r["relearn"]["sources"]]
+        lines.append(f"| {name} | {_fmt(ws)} | {_fmt(vs, 4)} |")
+    agree = [r["relearn"]["ranking_agreement"] for r in res]
+    lines += ["", f"Ranking agreement across repeats: {_fmt(agree, 2)}.", "", "## Figures", ""]
+    fig_dir = "" if k == 1 else f"seed-{res[0]['seed']}/"
+    for figure, name in FIGURE_FILES.items():
+        lines.append(f"![{figure}]({fig_dir}{name})")
+    return "\n".join(lines) + "\n"

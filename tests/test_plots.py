@@ -1,0 +1,202 @@
+"""Figures: each one in each format from small hand-made inputs, and the refusals."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.collections import LineCollection
+from matplotlib.colors import to_hex
+
+from dwl_cli import plots
+from dwl_cli.config import load_track
+from dwl_cli.errors import InputError
+from dwl_cli.sim_types import Episode, RunTrace
+from dwl_cli.track import Track
+
+MAGIC = {".png": (b"\x89PNG",), ".svg": (b"<?xml", b"<svg"), ".pdf": (b"%PDF",)}
+TRACK = Track(load_track("paper"))
+
+
+def _stats(mean: float, var: float) -> dict:
+    return {"mean": mean, "var": var, "std": var**0.5}
+
+
+def _history() -> list[dict]:
+    """Five practice runs: A appears at run 2, C at run 4 (absent from the earlier entries)."""
+    rows = []
+    for run in range(1, 6):
+        w, share = {"T": 1.0}, {"T": 1.0}
+        if run >= 2:
+            w, share = {"T": 0.7, "A": 0.3}, {"T": 0.8, "A": 0.2}
+        if run >= 4:
+            w, share = {"T": 0.5, "A": 0.2, "C": 0.3}, {"T": 0.6, "A": 0.3, "C": 0.1}
+        rows.append({"run": run, "weights": w, "share": share, "distance": 2.0 * run, "mean_speed": 0.3 + 0.02 * run})
+    return rows
+
+
+def _evaluation() -> dict:
+    conds = [
+        {"name": n, "sources": [n], "weights": "learned", "n": 4, "success_rate": sr,
+         "distance": _stats(d, 0.4), "mean_speed": _stats(v, 0.002)}
+        for n, sr, d, v in (("T", 0.75, 9.0, 0.40), ("C", 0.5, 7.5, 0.42), ("A", 0.25, 6.0, 0.30))
+    ]
+    conds += [
+        {"name": f"T,C,A {w}", "sources": ["T", "C", "A"], "weights": w, "n": 4, "success_rate": 1.0,
+         "distance": _stats(10.3, 0.01), "mean_speed": _stats(0.43, 0.001)}
+        for w in ("equal", "learned")
+    ]
+    return {"track": "paper", "runs": 4, "conditions": conds}
+
+
+def _relearn() -> dict:
+    return {"sources": ["T", "C", "A"], "mean": [0.5, 0.3, 0.2], "var": [0.01, 0.02, 0.005],
+            "runs": 10, "repeats": 3, "rule": "ratio"}
+
+
+def _trace(chosen: np.ndarray | None, source: str | None = None, kind: str = "practice") -> RunTrace:
+    """A 90-step path along the first 4 m of the paper track, weaving a little."""
+    s = np.linspace(0.0, 4.0, 90)
+    x, y, h = TRACK.point_at(s)
+    pose = np.column_stack([x, y + 0.05 * np.sin(3 * s), h])
+    k = len(s)
+    ep = Episode(obs=np.zeros((k, 5)), act=np.zeros((k, 2)), pose=pose, speed=np.full(k, 0.4), progress=s,
+                 outcome="out_of_bounds", distance=4.0, mean_speed=0.4, reward=0.4)
+    return RunTrace(kind=kind, episode=ep, seed=1, run_index=3, track="paper", source=source,
+                    chosen=chosen, source_names=("T", "C", "A") if chosen is not None else ())
+
+
+CHOSEN = np.repeat(np.array([0, 2, -1, 1, 0], dtype=np.int16), 18)
+
+FIGURES = {
+    "weights": lambda out: plots.plot_weights(_history(), out),
+    "performance": lambda out: plots.plot_performance(_history(), out),
+    "evaluation": lambda out: plots.plot_evaluation(_evaluation(), out),
+    "relearn": lambda out: plots.plot_relearn(_relearn(), out),
+    "run": lambda out: plots.plot_run(TRACK, _trace(CHOSEN), out, every=20),
+    "demonstration": lambda out: plots.plot_run(TRACK, _trace(None, source="T", kind="demonstration"), out),
+}
+
+
+@pytest.fixture
+def figures(monkeypatch) -> list:
+    """The figures saved during a test, in order."""
+    saved = []
+    real = plots._save
+
+    def keep(fig, out):
+        saved.append(fig)
+        real(fig, out)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    return saved
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    return struct.unpack(">II", path.read_bytes()[16:24])
+
+
+# ---------------------------------------------------------------- every figure, every format
+@pytest.mark.parametrize("suffix", sorted(MAGIC))
+@pytest.mark.parametrize("name", sorted(FIGURES))
+def test_each_figure_in_each_format(tmp_path, name, suffix):
+    out = tmp_path / f"{name}{suffix}"
+    assert FIGURES[name](out) is None
+    assert [p.name for p in tmp_path.iterdir()] == [out.name]
+    assert out.read_bytes().startswith(MAGIC[suffix])
+    if suffix == ".png":
+        w, h = _png_size(out)
+        assert 600 <= w <= 2500 and 300 <= h <= 2000
+
+
+def test_png_is_150_dpi(tmp_path):
+    out = tmp_path / "w.png"
+    plots.plot_weights(_history(), out)
+    assert _png_size(out) == (1050, 630)  # 7.0 x 4.2 in at 150 dpi
+
+
+def test_suffix_is_case_insensitive(tmp_path):
+    out = tmp_path / "w.PNG"
+    plots.plot_weights(_history(), out)
+    assert out.read_bytes().startswith(b"\x89PNG")
+
+
+# ---------------------------------------------------------------- refusals
+@pytest.mark.parametrize("name", sorted(FIGURES))
+def test_bad_suffix_is_refused(tmp_path, name):
+    out = tmp_path / "figure.jpg"
+    with pytest.raises(InputError, match=r"figure\.jpg.*\.png, \.svg, \.pdf"):
+        FIGURES[name](out)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("name", sorted(FIGURES))
+def test_missing_parent_dir_is_refused(tmp_path, name):
+    out = tmp_path / "nowhere" / "figure.png"
+    with pytest.raises(InputError, match="does not exist"):
+        FIGURES[name](out)
+    assert not out.parent.exists()
+
+
+def test_empty_inputs_and_bad_step_interval_are_refused(tmp_path):
+    out = tmp_path / "f.png"
+    with pytest.raises(InputError, match="empty"):
+        plots.plot_weights([], out)
+    with pytest.raises(InputError, match="empty"):
+        plots.plot_evaluation({"track": "paper", "runs": 1, "conditions": []}, out)
+    with pytest.raises(InputError, match="different lengths"):
+        plots.plot_relearn({**_relearn(), "var": [0.1]}, out)
+    with pytest.raises(InputError, match="at least 1"):
+        plots.plot_run(TRACK, _trace(CHOSEN), out, every=0)
+    assert not out.exists()
+
+
+# ---------------------------------------------------------------- content
+def test_source_missing_from_early_entries_is_zero_there(tmp_path, figures):
+    plots.plot_weights(_history(), tmp_path / "w.svg")
+    ax = figures[0].axes[0]
+    c = to_hex(plots.CORE_COLOURS["C"])
+    lines = [ln for ln in ax.get_lines() if to_hex(ln.get_color()) == c]
+    weight, share = (ln for ln in lines if ln.get_linestyle() == "-"), (ln for ln in lines if ln.get_linestyle() == "--")
+    assert list(next(weight).get_ydata()) == [0.0, 0.0, 0.0, 0.3, 0.3]
+    assert list(next(share).get_ydata()) == [0.0, 0.0, 0.0, 0.1, 0.1]
+    assert list(lines[0].get_xdata()) == [1, 2, 3, 4, 5]
+
+
+def test_running_mean_is_the_cumulative_average(tmp_path, figures):
+    plots.plot_performance(_history(), tmp_path / "p.svg")
+    distance_axis = figures[0].axes[1]
+    per_run, running = distance_axis.get_lines()
+    assert list(per_run.get_ydata()) == [2.0, 4.0, 6.0, 8.0, 10.0]
+    assert list(running.get_ydata()) == pytest.approx([2.0, 3.0, 4.0, 5.0, 6.0])
+
+
+def test_evaluation_bars_colours_and_hatches(tmp_path, figures):
+    plots.plot_evaluation(_evaluation(), tmp_path / "e.svg")
+    bars = figures[0].axes[0].patches
+    assert [to_hex(b.get_facecolor()) for b in bars[:3]] == [plots.CORE_COLOURS[n] for n in "TCA"]
+    assert [b.get_hatch() for b in bars] == [None, None, None, "//", "\\\\"]
+    assert to_hex(bars[4].get_facecolor()) == "#ffffff"
+
+
+def test_run_path_is_coloured_by_chosen_source(tmp_path, figures):
+    plots.plot_run(TRACK, _trace(CHOSEN), tmp_path / "r.svg")
+    (path,) = [c for c in figures[0].axes[0].collections if isinstance(c, LineCollection)]
+    colours = [to_hex(c) for c in path.get_colors()]
+    assert len(colours) == len(CHOSEN) - 1
+    expected = [plots.CORE_COLOURS["T"], plots.CORE_COLOURS["A"], plots.NEUTRAL, plots.CORE_COLOURS["C"]]
+    assert [colours[i] for i in (0, 18, 36, 54)] == expected
+
+
+def test_palette_is_fixed_for_core_names_and_ordered_for_others():
+    assert plots.ordered_sources(["X", "A", "T", "X", "Y"]) == ["T", "A", "X", "Y"]
+    colours = plots.source_colours(["Y", "T", "X"])
+    assert colours["T"] == plots.CORE_COLOURS["T"]
+    assert (colours["Y"], colours["X"]) == plots.EXTRA_COLOURS[:2]
+
+
+def test_chosen_of_the_wrong_length_is_refused(tmp_path):
+    with pytest.raises(InputError, match="90 steps but 10"):
+        plots.plot_run(TRACK, _trace(CHOSEN[:10]), tmp_path / "r.png")
