@@ -142,6 +142,7 @@ def demonstrate(
     seed: int = SeedOpt,
     robot: Optional[str] = typer.Option(None, "--robot", help="Robot settings TOML, when the store is created."),
     bandwidth: Optional[float] = typer.Option(None, "--bandwidth", min=1e-6, help="Kernel bandwidth h, when the store is created."),
+    retry_failed: int = typer.Option(0, "--retry-failed", min=0, help="Redo up to this many runs that fail (kept as discarded runs, without data)."),
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
@@ -150,7 +151,8 @@ def demonstrate(
     with _progress("demonstrating", quiet) as bar:
         rows = workflows.demonstrate(
             store, source=source, teacher=teacher.value, profile=profile, teacher_file=teacher_file, runs=runs,
-            track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, lock_timeout=lock_timeout, progress=bar,
+            track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, retry_failed=retry_failed,
+            lock_timeout=lock_timeout, progress=bar,
         )
     _emit(
         [dataclasses.asdict(r) for r in rows], as_json, f"demonstrations -> {store}",

@@ -72,17 +72,28 @@ def evaluate(
     conditions: Sequence[Condition],
     run_indices: Sequence[int],
 ) -> list[dict]:
-    """Execute every condition once per run index; per condition its runs and statistics."""
-    results = []
+    """Execute every condition once per run index; per condition its runs and statistics.
+
+    All conditions are stepped together as one batch over the union of their
+    sources: a condition's rows give the sources it may not use weight 0
+    (log w = -inf), which selects exactly as a policy of its own sources would.
+    """
+    names = tuple(dict.fromkeys(s for c in conditions for s in c.sources))
+    check_sources(points, names)
+    policy = KernelPolicy(config, {s: points[s] for s in names})
+    rows, indices = [], []
     for cond in conditions:
-        check_sources(points, cond.sources)
-        sub = {s: points[s] for s in cond.sources}
-        lw = np.array([learned[s] if cond.weights == "learned" else 0.0 for s in cond.sources])
-        runs = execute(KernelPolicy(config, sub), lw, track, robot, seed, run_indices, EVALUATION_RUNS)
+        lw = [(learned[s] if cond.weights == "learned" else 0.0) if s in cond.sources else -np.inf for s in names]
+        rows += [lw] * len(run_indices)
+        indices += list(run_indices)
+    runs = execute(policy, np.array(rows), track, robot, seed, indices, EVALUATION_RUNS)
+    results = []
+    for c, cond in enumerate(conditions):
+        mine = runs[c * len(run_indices) : (c + 1) * len(run_indices)]
         per_run = [
             {"run": int(i), "outcome": ex.episode.outcome, "distance": ex.episode.distance,
              "mean_speed": ex.episode.mean_speed, "reward": ex.episode.reward}
-            for i, ex in zip(run_indices, runs)
+            for i, ex in zip(run_indices, mine)
         ]
         results.append({"name": cond.name, "sources": list(cond.sources), "weights": cond.weights, "per_run": per_run})
     return [with_stats(r) for r in results]

@@ -22,6 +22,7 @@ from dwl_cli import workflows
 from dwl_cli.errors import InputError
 
 Progress = Callable[[str], None]
+DEMO_RETRIES = 10  # a teacher redoes a demonstration that went off the track
 FIGURE_FILES = {"weights": "fig3-weights.png", "performance": "fig4-performance.png",
                 "evaluation": "fig5-evaluation.png", "relearn": "fig6-relearn.png"}
 
@@ -96,7 +97,8 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None
         raise InputError(f"{path}: exists already; reproduce writes a new experiment. Use another --out or remove it.")
     say = progress or (lambda msg: None)
     say(f"seed {seed}: demonstration ({settings.profile})")
-    demo = workflows.demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track)
+    demo = [d for d in workflows.demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
+                                             retry_failed=DEMO_RETRIES) if d.points]
     say(f"seed {seed}: {settings.practice_runs} practice runs")
     practice = workflows.practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule)
     say(f"seed {seed}: evaluation, 5 conditions x {settings.eval_runs} runs")
@@ -146,6 +148,11 @@ def _fmt(vals: list[float], digits: int = 3) -> str:
     return f"{m:.{digits}f}" if len(vals) < 2 else f"{m:.{digits}f} ± {h:.{digits}f}"
 
 
+def _union(groups) -> list[str]:
+    """Names of dicts across groups, in first-seen order."""
+    return list(dict.fromkeys(d["name"] for g in groups for d in g))
+
+
 def report(summary: dict) -> str:
     """report.md: claims, practice, evaluation and relearning tables, and the figures."""
     from dwl_cli import __version__
@@ -180,16 +187,17 @@ def report(summary: dict) -> str:
     lines += ["", "Sources introduced (first seed): " + intro[0] + ".", ""]
     lines += ["## Evaluation (Fig. 5)", "", f"| condition | success | distance m{ci} | var | mean speed m/s{ci} | var |",
               "|---|---|---|---|---|---|"]
-    for i, c in enumerate(res[0]["evaluation"]["conditions"]):
-        cs = [r["evaluation"]["conditions"][i] for r in res]
-        lines.append(f"| {c['name']} | {_fmt([x['success_rate'] for x in cs], 2)} | {_fmt([x['distance']['mean'] for x in cs], 2)} "
+    for name in _union(r["evaluation"]["conditions"] for r in res):
+        cs = [c for r in res for c in r["evaluation"]["conditions"] if c["name"] == name]
+        label = name if len(cs) == k else f"{name} ({len(cs)} of {k} seeds)"
+        lines.append(f"| {label} | {_fmt([x['success_rate'] for x in cs], 2)} | {_fmt([x['distance']['mean'] for x in cs], 2)} "
                      f"| {_fmt([x['distance']['var'] for x in cs], 4)} | {_fmt([x['mean_speed']['mean'] for x in cs])} "
                      f"| {_fmt([x['mean_speed']['var'] for x in cs], 5)} |")
     lines += ["", "## Relearned weights (Fig. 6)", "", f"| source | mean weight{ci} | variance over repeats |", "|---|---|---|"]
-    for i, name in enumerate(res[0]["relearn"]["sources"]):
-        ws = [r["relearn"]["mean"][i] for r in res if name in r["relearn"]["sources"]]
-        vs = [r["relearn"]["var"][i] for r in res if name in r["relearn"]["sources"]]
-        lines.append(f"| {name} | {_fmt(ws)} | {_fmt(vs, 4)} |")
+    for name in _union([{"name": n} for n in r["relearn"]["sources"]] for r in res):
+        idx = [(r, r["relearn"]["sources"].index(name)) for r in res if name in r["relearn"]["sources"]]
+        label = name if len(idx) == k else f"{name} ({len(idx)} of {k} seeds)"
+        lines.append(f"| {label} | {_fmt([r['relearn']['mean'][i] for r, i in idx])} | {_fmt([r['relearn']['var'][i] for r, i in idx], 4)} |")
     agree = [r["relearn"]["ranking_agreement"] for r in res]
     lines += ["", f"Ranking agreement across repeats: {_fmt(agree, 2)}.", "", "## Figures", ""]
     fig_dir = "" if k == 1 else f"seed-{res[0]['seed']}/"

@@ -90,6 +90,7 @@ def demonstrate(
     seed: int = 0,
     robot_file: str | None = None,
     bandwidth: float | None = None,
+    retry_failed: int = 0,
     lock_timeout: float = 30.0,
     progress: Progress | None = None,
 ) -> list[DemoRow]:
@@ -98,8 +99,12 @@ def demonstrate(
     Scripted: ``runs`` runs of the teacher ``profile``.  File: a teleop log
     (replayed ``runs`` times, each with its own noise) or recorded (z, a) pairs
     (imported once, as they are).  Run ``i`` of the store draws its noise from
-    (``seed``, ``i``).
+    (``seed``, ``i``).  With ``retry_failed`` R, up to R runs that fail are
+    stored as discarded (their points are not added) and replaced by a new run,
+    as a teacher redoes a demonstration that went off the track.
     """
+    if retry_failed < 0:
+        raise InputError(f"--retry-failed: expected 0 or more, got {retry_failed}.")
     _check_source_name(source)
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}.")
@@ -122,10 +127,11 @@ def demonstrate(
             if progress:
                 progress(1, 1)
             return rows
-        first = max((r.run_id for r in tx.summary.runs), default=0) + 1
-        indices = list(range(first, first + runs))
-        for start in range(0, runs, _BATCH):
-            chunk = indices[start : start + _BATCH]
+        next_index = max((r.run_id for r in tx.summary.runs), default=0) + 1
+        kept, retries = 0, retry_failed
+        while kept < runs:
+            chunk = list(range(next_index, next_index + min(_BATCH, runs - kept)))
+            next_index += len(chunk)
             if kind == "scripted":
                 demos = demonstrate_scripted(loaded, geometry, robot, seed, chunk)
                 driver = f"scripted:{loaded.name}"
@@ -134,15 +140,20 @@ def demonstrate(
                 driver = f"teleop:{teacher_file.name}"
             for d in demos:
                 ep = d.episode
+                discard = ep.outcome != "success" and retries > 0
+                retries -= discard
                 trace = RunTrace(
                     kind="demonstration", episode=ep, seed=seed, run_index=d.run_index, track=track_cfg.name,
-                    source=source, driver=driver, keys=d.keys,
+                    source=source, driver=driver, keys=d.keys, extra={"discarded": "retried"} if discard else {},
                 )
                 run_id = tx.add_run(trace)
-                tx.add_points(source, ep.obs, ep.act, run_id=run_id, steps=np.arange(ep.steps))
-                rows.append(DemoRow(run_id, source, driver, ep.outcome, ep.steps, ep.steps, ep.distance, ep.mean_speed, ep.reward))
+                if not discard:
+                    tx.add_points(source, ep.obs, ep.act, run_id=run_id, steps=np.arange(ep.steps))
+                    kept += 1
+                rows.append(DemoRow(run_id, source, driver, ep.outcome, ep.steps, 0 if discard else ep.steps,
+                                    ep.distance, ep.mean_speed, ep.reward))
                 if progress:
-                    progress(len(rows), runs)
+                    progress(kept, runs)
     return rows
 
 
