@@ -53,26 +53,32 @@ def kernel_regression(
 
     queries: (B, d), points: (n, d) with n >= 1, actions: (n, q).
     Returns the predictions (B, q) and the log-support max_j l_j (B,).
+
+    l_j = -||x_j - z||^2 / (2h^2) = (z.x_j - ||x_j||^2 / 2) / h^2 - ||z||^2 / (2h^2); the
+    last term is the same for every j, so the weights are computed from the
+    first (one matrix product per block) and it is added back only to the support.
+    Temporaries are (B, block) at most.
     """
     q = np.asarray(queries, dtype=float)
     B = q.shape[0]
-    inv = 1.0 / (2.0 * bandwidth * bandwidth)
-    qq = np.einsum("ij,ij->i", q, q)[:, None]
+    inv = 1.0 / (bandwidth * bandwidth)
+    half_qq = 0.5 * np.einsum("ij,ij->i", q, q) * inv
     run_max = np.full(B, -np.inf)
     run_sum = np.zeros(B)
     run_act = np.zeros((B, actions.shape[1]))
     for lo in range(0, points.shape[0], block):
         x = points[lo : lo + block]
-        d2 = qq + np.einsum("ij,ij->i", x, x)[None, :] - 2.0 * (q @ x.T)
-        logk = -np.maximum(d2, 0.0) * inv
-        m = logk.max(axis=1)
+        g = q @ (x.T * inv)
+        g -= 0.5 * inv * np.einsum("ij,ij->i", x, x)
+        m = g.max(axis=1)
         new_max = np.maximum(run_max, m)
         shrink = np.exp(run_max - new_max)
-        w = np.exp(logk - new_max[:, None])
-        run_sum = run_sum * shrink + w.sum(axis=1)
-        run_act = run_act * shrink[:, None] + w @ actions[lo : lo + block]
+        g -= new_max[:, None]
+        np.exp(g, out=g)
+        run_sum = run_sum * shrink + g.sum(axis=1)
+        run_act = run_act * shrink[:, None] + g @ actions[lo : lo + block]
         run_max = new_max
-    return run_act / run_sum[:, None], run_max
+    return run_act / run_sum[:, None], np.minimum(run_max - half_qq, 0.0)
 
 
 class KernelPolicy:
