@@ -56,8 +56,9 @@ def kernel_regression(
 
     l_j = -||x_j - z||^2 / (2h^2) = (z.x_j - ||x_j||^2 / 2) / h^2 - ||z||^2 / (2h^2); the
     last term is the same for every j, so the weights are computed from the
-    first (one matrix product per block) and it is added back only to the support.
-    Temporaries are (B, block) at most.
+    first and it is added back only to the support.  Temporaries are (B, block)
+    at most.  The products are einsum loops, not BLAS, so that a query's result
+    is the same to the last bit whatever else is in the batch.
     """
     q = np.asarray(queries, dtype=float)
     B = q.shape[0]
@@ -68,7 +69,7 @@ def kernel_regression(
     run_act = np.zeros((B, actions.shape[1]))
     for lo in range(0, points.shape[0], block):
         x = points[lo : lo + block]
-        g = q @ (x.T * inv)
+        g = np.einsum("ik,jk->ij", q, x) * inv  # not BLAS: its rounding depends on the batch size
         g -= 0.5 * inv * np.einsum("ij,ij->i", x, x)
         m = g.max(axis=1)
         new_max = np.maximum(run_max, m)
@@ -76,7 +77,7 @@ def kernel_regression(
         g -= new_max[:, None]
         np.exp(g, out=g)
         run_sum = run_sum * shrink + g.sum(axis=1)
-        run_act = run_act * shrink[:, None] + g @ actions[lo : lo + block]
+        run_act = run_act * shrink[:, None] + np.einsum("ij,jk->ik", g, actions[lo : lo + block])
         run_max = new_max
     return run_act / run_sum[:, None], np.minimum(run_max - half_qq, 0.0)
 

@@ -129,8 +129,12 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out: {out} is a file, expected a directory.")
-    results = [run_seed(out if seeds == 1 else out / f"seed-{s}", s, settings, progress)
-               for s in range(seed, seed + seeds)]
+    dirs = [out] if seeds == 1 else [out / f"seed-{s}" for s in range(seed, seed + seeds)]
+    taken = [p for p in [*(d / "dwl.h5" for d in dirs), out / "report.md", out / "summary.json"] if p.exists()]
+    if taken:
+        raise InputError(f"--out: {taken[0]} exists already; reproduce writes a new experiment. "
+                         "Use another --out or remove the old one.")
+    results = [run_seed(d, s, settings, progress) for d, s in zip(dirs, range(seed, seed + seeds))]
     summary = {"settings": settings.__dict__, "seeds": [r["seed"] for r in results], "results": results}
     (out / "summary.json").write_text(_json(summary))
     (out / "report.md").write_text(report(summary))

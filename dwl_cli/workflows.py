@@ -481,6 +481,8 @@ def relearn_weights(
 
     if runs < 1 or repeats < 1:
         raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
+    if not (eta > 0 and np.isfinite(eta)):
+        raise InputError(f"--eta: expected a positive finite number, got {eta}.")
     if rule not in RULES:
         raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{rule}'.")
     s = store.read_summary(path)

@@ -1,0 +1,485 @@
+"""The paper's Section V experiments: evaluation conditions, relearning, and their commands.
+
+Library functions are checked on hand-worked numbers; determinism across
+batches (what shards rely on) and common random numbers across conditions on a
+real store; the `evaluate`, `relearn-weights` and `plot` commands end to end on
+tmp_path stores (exit code, stdout, stderr, the store on disk).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dwl_cli import store
+from dwl_cli.cli import app
+from dwl_cli.config import PolicyConfig, RobotConfig, load_track
+from dwl_cli.errors import InputError
+from dwl_cli.experiments import (
+    Condition,
+    check_sources,
+    evaluate,
+    paper_conditions,
+    relearn,
+    relearn_stats,
+    summary_stats,
+    with_stats,
+)
+from dwl_cli.policy import KernelPolicy
+from dwl_cli.practice import Update, execute
+from dwl_cli.sim import RELEARN_RUNS
+from dwl_cli.track import Track
+from dwl_cli.weights import normalized_weights
+
+runner = CliRunner()
+PNG = b"\x89PNG\r\n\x1a\n"
+EVAL_KEYS = {"condition", "sources", "weights", "n", "success_rate", "distance_mean", "distance_var", "distance_std",
+             "speed_mean", "speed_var", "speed_std", "track", "record"}
+RELEARN_KEYS = {"source", "mean", "var", "std", "runs", "repeats", "rule", "ranking", "ranking_agreement", "saved", "record"}
+
+
+def dwl(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def json_lines(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines()]
+
+
+def _assert_refused(r, *words: str) -> None:
+    assert r.exit_code == 2, (r.exit_code, r.stdout, r.stderr, r.exception)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dwl: error: "), r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def _copy(src: Path, dst_dir: Path, name: str = "dwl.h5") -> Path:
+    dst = dst_dir / name
+    shutil.copyfile(src, dst)
+    return dst
+
+
+# ---------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def base(tmp_path_factory) -> Path:
+    """demonstrate --seed 0, practice --runs 3 --seed 0: sources T, A (and C for some seeds). Never modified."""
+    path = tmp_path_factory.mktemp("base") / "dwl.h5"
+    r = dwl("demonstrate", "--store", path, "--seed", "0")
+    assert r.exit_code == 0, r.stderr
+    r = dwl("practice", "--store", path, "--runs", "3", "--seed", "0", "--json", "--quiet")
+    assert r.exit_code == 0, r.stderr
+    return path
+
+
+@pytest.fixture(scope="module")
+def names(base: Path) -> tuple[str, ...]:
+    points = store.read_all_points(base)
+    out = tuple(n for n, (o, _) in points.items() if len(o))
+    assert out[:2] == ("T", "A")
+    return out
+
+
+@pytest.fixture(scope="module")
+def inputs(base: Path):
+    s = store.read_summary(base)
+    return s, store.read_all_points(base), Track(s.track)
+
+
+@pytest.fixture(scope="module")
+def experimented(base: Path, tmp_path_factory) -> dict:
+    """A copy of the base store after `evaluate --conditions paper --runs 4` and `relearn-weights --runs 4 --repeats 3`."""
+    path = _copy(base, tmp_path_factory.mktemp("exp"))
+    weights_before = store.read_summary(path).log_weights
+    ev = dwl("evaluate", "--store", path, "--conditions", "paper", "--runs", "4", "--json")
+    assert ev.exit_code == 0, ev.stderr
+    records_after_eval = store.read_records(path, "evaluation")
+    rl = dwl("relearn-weights", "--store", path, "--runs", "4", "--repeats", "3", "--json", "--quiet")
+    assert rl.exit_code == 0, rl.stderr
+    return {"path": path, "eval": ev, "relearn": rl, "weights_before": weights_before,
+            "records_after_eval": records_after_eval}
+
+
+# ---------------------------------------------------------------- library: pure helpers
+def test_paper_conditions_in_order():
+    conds = paper_conditions(["T", "A", "C"])
+    assert [c.name for c in conds] == ["T", "A", "C", "all-equal", "all-learned"]
+    assert [c.sources for c in conds] == [("T",), ("A",), ("C",), ("T", "A", "C"), ("T", "A", "C")]
+    assert [c.weights for c in conds] == ["equal", "equal", "equal", "equal", "learned"]
+
+
+def test_summary_stats_hand_worked():
+    s = summary_stats([1.0, 2.0, 4.0])
+    # mean 7/3; deviations -4/3, -1/3, 5/3 -> squares 16/9 + 1/9 + 25/9 = 42/9; / (n - 1) = 7/3
+    assert s["mean"] == pytest.approx(7 / 3)
+    assert s["var"] == pytest.approx(7 / 3)
+    assert s["std"] == pytest.approx(math.sqrt(7 / 3))
+    assert summary_stats([2.0, 2.0]) == {"mean": 2.0, "var": 0.0, "std": 0.0}
+    assert summary_stats([5.5]) == {"mean": 5.5, "var": 0.0, "std": 0.0}
+
+
+def test_with_stats_success_rate_and_sorted_runs():
+    per_run = [
+        {"run": 3, "outcome": "out_of_bounds", "distance": 4.0, "mean_speed": 0.5, "reward": 0.4},
+        {"run": 0, "outcome": "success", "distance": 10.0, "mean_speed": 0.4, "reward": 0.7},
+        {"run": 1, "outcome": "success", "distance": 10.0, "mean_speed": 0.6, "reward": 0.8},
+        {"run": 2, "outcome": "time_limit", "distance": 8.0, "mean_speed": 0.1, "reward": 0.4},
+    ]
+    r = with_stats({"name": "x", "sources": ["T"], "weights": "equal", "per_run": per_run})
+    assert r["n"] == 4 and r["success_rate"] == 0.5
+    assert [x["run"] for x in r["per_run"]] == [0, 1, 2, 3]
+    assert r["distance"]["mean"] == pytest.approx(8.0)
+    assert r["distance"]["var"] == pytest.approx((4 + 4 + 0 + 16) / 3)  # deviations 2, 2, 0, -4
+    assert r["mean_speed"]["mean"] == pytest.approx(0.4)
+    assert r["mean_speed"]["var"] == pytest.approx((0.01 + 0.0 + 0.04 + 0.09) / 3)
+    assert r["name"] == "x" and r["sources"] == ["T"]
+
+
+def test_relearn_stats_ranking_and_agreement_hand_made():
+    rec = relearn_stats({"sources": ["T", "A", "C"],
+                         "final_weights": [[0.5, 0.3, 0.2], [0.5, 0.3, 0.2], [0.2, 0.3, 0.5]]})
+    assert rec["n_repeats"] == 3
+    assert rec["ranking"] == ["T", "A", "C"]
+    assert rec["ranking_agreement"] == pytest.approx(2 / 3)
+    np.testing.assert_allclose(rec["mean"], [0.4, 0.3, 0.3])
+    # T: 0.5, 0.5, 0.2 -> deviations .1, .1, -.2 -> 0.06 / 2
+    np.testing.assert_allclose(rec["var"], [0.03, 0.0, 0.03], atol=1e-15)
+    np.testing.assert_allclose(rec["std"], np.sqrt([0.03, 0.0, 0.03]), atol=1e-15)
+    one = relearn_stats({"sources": ["T", "A"], "final_weights": [[0.3, 0.7]]})
+    assert one["ranking"] == ["A", "T"] and one["ranking_agreement"] == 1.0
+    assert one["var"] == [0.0, 0.0] and one["mean"] == [0.3, 0.7]
+
+
+def test_check_sources_refuses_unknown_and_empty():
+    points = {"T": (np.zeros((3, 5)), np.zeros((3, 2))), "E": (np.zeros((0, 5)), np.zeros((0, 2)))}
+    check_sources(points, ["T"])
+    with pytest.raises(InputError, match=r"--sources: no source 'Z' in the store \(it has T, E\)"):
+        check_sources(points, ["T", "Z"])
+    with pytest.raises(InputError, match="source 'E' has no data points yet"):
+        check_sources(points, ["E"])
+
+
+# ---------------------------------------------------------------- library: determinism and common random numbers
+def _same_runs(a: list[dict], b: list[dict], rel: float = 1e-12) -> None:
+    """Same runs and outcomes, the same numbers to ``rel`` (BLAS rounding differs with the batch size)."""
+    assert [(r["run"], r["outcome"]) for r in a] == [(r["run"], r["outcome"]) for r in b]
+    for x, y in zip(a, b):
+        for k in ("distance", "mean_speed", "reward"):
+            assert x[k] == pytest.approx(y[k], rel=rel, abs=1e-15), (k, x, y)
+
+
+@pytest.fixture(scope="module")
+def batched_evaluations(inputs, names):
+    s, points, track = inputs
+    kw = dict(seed=0, conditions=paper_conditions(names))
+    return [evaluate(s.policy, points, s.log_weights, track, s.robot, run_indices=ix, **kw)
+            for ix in ([0, 1, 2, 3], [0, 1], [2, 3])]
+
+
+def test_evaluate_is_independent_of_batching(batched_evaluations, inputs, names):
+    whole, first, second = batched_evaluations
+    assert [c["name"] for c in whole] == [*names, "all-equal", "all-learned"]
+    for w, a, b in zip(whole, first, second):
+        _same_runs(w["per_run"], a["per_run"] + b["per_run"])
+        merged = with_stats({k: w[k] for k in ("name", "sources", "weights")} | {"per_run": b["per_run"] + a["per_run"]})
+        assert merged["n"] == 4 and merged["success_rate"] == w["success_rate"]
+        for key in ("distance", "mean_speed"):
+            assert merged[key]["mean"] == pytest.approx(w[key]["mean"], rel=1e-12)
+            assert merged[key]["var"] == pytest.approx(w[key]["var"], rel=1e-6, abs=1e-15)
+    # a different seed meets different noise
+    s, points, track = inputs
+    other = evaluate(s.policy, points, s.log_weights, track, s.robot, run_indices=[0, 1], seed=1,
+                     conditions=paper_conditions(names)[:1])
+    assert [r["mean_speed"] for r in other[0]["per_run"]] != pytest.approx([r["mean_speed"] for r in first[0]["per_run"]])
+
+
+def test_evaluate_is_bit_identical_across_batches(batched_evaluations):
+    whole, first, second = batched_evaluations
+    for w, a, b in zip(whole, first, second):
+        assert w["per_run"] == a["per_run"] + b["per_run"]
+
+
+def test_conditions_share_noise(inputs, names):
+    s, points, track = inputs
+    same = [Condition("x", names, "equal"), Condition("y", names, "equal"),
+            Condition("T", ("T",), "equal"), Condition("T learned", ("T",), "learned")]
+    res = evaluate(s.policy, points, s.log_weights, track, s.robot, seed=0, conditions=same, run_indices=[0, 1, 2])
+    _same_runs(res[0]["per_run"], res[1]["per_run"])
+    assert res[0]["distance"]["mean"] == pytest.approx(res[1]["distance"]["mean"], rel=1e-12)
+    assert res[0]["mean_speed"]["mean"] == pytest.approx(res[1]["mean_speed"]["mean"], rel=1e-12)
+    # one source: its weight cannot matter
+    _same_runs(res[2]["per_run"], res[3]["per_run"])
+    # the runs differ from each other (there is noise) and T alone differs from the mixture
+    assert len({r["mean_speed"] for r in res[0]["per_run"]}) == 3
+    assert res[2]["per_run"] != res[0]["per_run"]
+
+
+@pytest.fixture(scope="module")
+def batched_relearns(inputs):
+    s, points, track = inputs
+    return [relearn(s.policy, points, track, s.robot, seed=0, runs=3, repeats=rep) for rep in ([0, 1, 2], [0], [1, 2])]
+
+
+def test_relearn_is_independent_of_batching(batched_relearns, names):
+    whole, a, b = batched_relearns
+    assert whole["sources"] == list(names) and whole["repeats"] == [0, 1, 2]
+    assert a["repeats"] == [0] and b["repeats"] == [1, 2]
+    np.testing.assert_allclose(whole["final_weights"], a["final_weights"] + b["final_weights"], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(whole["rewards"], a["rewards"] + b["rewards"], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(whole["trajectory"], a["trajectory"] + b["trajectory"], rtol=1e-12, atol=0)
+    # repeats are independent: not all the same
+    assert len({tuple(np.round(w, 9)) for w in whole["final_weights"]}) == 3
+
+
+def test_relearn_is_bit_identical_across_batches(batched_relearns):
+    whole, a, b = batched_relearns
+    assert whole["final_weights"] == a["final_weights"] + b["final_weights"]
+
+
+def test_relearn_paper_rule_from_equal_weights_first_update_by_hand(inputs, names):
+    s, points, track = inputs
+    runs, m = 3, len(names)
+    rec = relearn(s.policy, points, track, s.robot, seed=0, runs=runs, repeats=[0, 1], update=Update(rule="paper"))
+    traj = np.asarray(rec["trajectory"])
+    assert traj.shape == (2, runs + 1, m)
+    np.testing.assert_allclose(traj[:, 0], 1 / m)  # from equal weights
+    np.testing.assert_allclose(traj.sum(axis=2), 1.0)
+    np.testing.assert_allclose(traj[:, -1], rec["final_weights"])
+    assert rec["rule"] == "paper" and rec["eta"] == 1.0 and rec["runs"] == runs
+    assert np.asarray(rec["rewards"]).shape == (2, runs)
+    # repeat r's execution j is run r * runs + j of the relearn namespace; recompute each first update by hand
+    policy = KernelPolicy(s.policy, {n: points[n] for n in names})
+    for r in (0, 1):
+        ex = execute(policy, np.zeros(m), track, s.robot, 0, [r * runs], RELEARN_RUNS)[0]
+        k = len(ex.chosen)
+        k_i = np.bincount(ex.chosen, minlength=m)
+        P = ex.p.mean(axis=0)
+        lw = np.zeros(m)
+        for i in range(m):
+            if k_i[i]:
+                lw[i] += ex.episode.reward * (k_i[i] / k) / P[i]  # Eq. 3-5, 7 with eta = 1
+        np.testing.assert_allclose(traj[r, 1], normalized_weights(lw), rtol=0, atol=1e-12)
+        assert rec["rewards"][r][0] == pytest.approx(ex.episode.reward, rel=1e-12)
+
+
+# ---------------------------------------------------------------- CLI: evaluate
+def test_evaluate_paper_conditions_json(experimented: dict, names):
+    r = experimented["eval"]
+    rows = json_lines(r.stdout)  # every stdout line is JSON
+    assert [row["condition"] for row in rows] == [*names, "all-equal", "all-learned"]
+    assert [row["weights"] for row in rows] == ["equal"] * (len(names) + 1) + ["learned"]
+    recs = experimented["records_after_eval"]
+    assert len(recs) == 1
+    rec = recs[0]
+    assert rec["track"] == "paper" and rec["runs"] == 4 and rec["seed"] == 0
+    assert rec["learned_log_weights"] == experimented["weights_before"]
+    for row, cond in zip(rows, rec["conditions"]):
+        assert set(row) >= EVAL_KEYS
+        assert row["n"] == 4 and row["track"] == "paper" and row["record"] == 1
+        assert [p["run"] for p in cond["per_run"]] == [0, 1, 2, 3]
+        dist = [p["distance"] for p in cond["per_run"]]
+        speed = [p["mean_speed"] for p in cond["per_run"]]
+        assert row["success_rate"] == pytest.approx(np.mean([p["outcome"] == "success" for p in cond["per_run"]]))
+        assert row["distance_mean"] == pytest.approx(np.mean(dist))
+        assert row["distance_var"] == pytest.approx(np.var(dist, ddof=1), abs=1e-15)
+        assert row["distance_std"] == pytest.approx(math.sqrt(row["distance_var"]), abs=1e-12)
+        assert row["speed_mean"] == pytest.approx(np.mean(speed))
+        assert row["speed_var"] == pytest.approx(np.var(speed, ddof=1), abs=1e-15)
+        assert row["speed_std"] == pytest.approx(math.sqrt(row["speed_var"]))
+        assert 0 < row["distance_mean"] <= 10.34 + 1e-6 and 0 < row["speed_mean"] <= 1.0
+    # T's demonstrations complete the track; the all-source conditions use every source
+    assert rows[0]["sources"] == "T" and rows[-1]["sources"] == ",".join(names)
+    assert r.stderr == ""
+
+
+def test_evaluate_single_condition_meets_the_same_noise(experimented: dict, base: Path, tmp_path: Path, names):
+    path = _copy(base, tmp_path)
+    paper = experimented["records_after_eval"][0]["conditions"]
+    r = dwl("evaluate", "--store", path, "--sources", "T", "--weights", "equal", "--runs", "4", "--json")
+    assert r.exit_code == 0, r.stderr
+    (row,) = json_lines(r.stdout)
+    assert row["condition"] == "T" and row["sources"] == "T" and row["weights"] == "equal" and row["n"] == 4
+    (rec,) = store.read_records(path, "evaluation")
+    _same_runs(rec["conditions"][0]["per_run"], paper[0]["per_run"])  # same run indices, same noise as Fig. 5's T
+    # all sources with the learned weights (the default) is Fig. 5's all-learned
+    r = dwl("evaluate", "--store", path, "--runs", "4", "--json")
+    assert r.exit_code == 0, r.stderr
+    (row,) = json_lines(r.stdout)
+    assert row["condition"] == ",".join(names) + " (learned)" and row["record"] == 2
+    _same_runs(store.read_records(path, "evaluation")[1]["conditions"][0]["per_run"], paper[-1]["per_run"])
+
+
+def test_evaluate_on_the_held_out_track(base: Path, tmp_path: Path):
+    path = _copy(base, tmp_path)
+    r = dwl("evaluate", "--store", path, "--sources", "T", "--runs", "2", "--track", "chicane", "--json")
+    assert r.exit_code == 0, r.stderr
+    (row,) = json_lines(r.stdout)
+    assert row["track"] == "chicane" and row["n"] == 2
+    (rec,) = store.read_records(path, "evaluation")
+    assert rec["track"] == "chicane"
+    length = Track(load_track("chicane")).length
+    assert all(0 < p["distance"] <= length + 1e-9 for p in rec["conditions"][0]["per_run"])
+    assert store.read_summary(path).track.name == "paper"  # the store keeps its track
+
+
+def test_evaluate_table_output(base: Path, tmp_path: Path):
+    path = _copy(base, tmp_path)
+    r = dwl("evaluate", "--store", path, "--sources", "T", "--runs", "2")
+    assert r.exit_code == 0, r.stderr
+    assert "evaluation 1 on paper (2 runs per condition, seed 0)" in r.stdout and r.stderr == ""
+
+
+# ---------------------------------------------------------------- CLI: relearn-weights
+def test_relearn_weights_json_and_store_unchanged_without_save(experimented: dict, names):
+    r = experimented["relearn"]
+    rows = json_lines(r.stdout)
+    assert [row["source"] for row in rows] == list(names)
+    assert sum(row["mean"] for row in rows) == pytest.approx(1.0)
+    (rec,) = store.read_records(experimented["path"], "relearn")
+    assert rec["runs"] == 4 and rec["n_repeats"] == 3 and rec["repeats"] == [0, 1, 2] and rec["saved"] is False
+    w = np.asarray(rec["final_weights"])
+    assert w.shape == (3, len(names))
+    np.testing.assert_allclose(w.sum(axis=1), 1.0)
+    ranking = ">".join(rec["ranking"])
+    for i, row in enumerate(rows):
+        assert set(row) >= RELEARN_KEYS
+        assert row["runs"] == 4 and row["repeats"] == 3 and row["rule"] == "paper" and row["saved"] is False
+        assert row["record"] == 1 and row["ranking"] == ranking
+        assert row["mean"] == pytest.approx(w[:, i].mean())
+        assert row["var"] == pytest.approx(w[:, i].var(ddof=1), abs=1e-15)
+        assert row["std"] == pytest.approx(math.sqrt(row["var"]), abs=1e-12)
+        assert row["ranking_agreement"] in (pytest.approx(1 / 3), pytest.approx(2 / 3), 1.0)
+    assert sorted(rec["ranking"]) == sorted(names)
+    assert store.read_summary(experimented["path"]).log_weights == experimented["weights_before"]
+
+
+def test_relearn_weights_save_sets_the_store_weights(base: Path, tmp_path: Path, names):
+    path = _copy(base, tmp_path)
+    before = store.read_summary(path).log_weights
+    r = dwl("relearn-weights", "--store", path, "--runs", "2", "--repeats", "2", "--save", "--json", "--quiet")
+    assert r.exit_code == 0, r.stderr
+    rows = json_lines(r.stdout)
+    assert all(row["saved"] is True for row in rows)
+    after = store.read_summary(path).log_weights
+    assert after != before and list(after) == list(names)
+    w = normalized_weights(np.array([after[n] for n in names]))
+    np.testing.assert_allclose(w, [row["mean"] for row in rows], rtol=1e-12)
+    assert store.read_records(path, "relearn")[0]["saved"] is True
+
+
+def test_relearn_skips_a_source_without_data(base: Path, tmp_path: Path, names):
+    path = _copy(base, tmp_path)
+    with store.transaction(path) as tx:
+        tx.add_source("E", "advice")
+    r = dwl("relearn-weights", "--store", path, "--runs", "1", "--repeats", "1", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert [row["source"] for row in json_lines(r.stdout)] == list(names)
+
+
+# ---------------------------------------------------------------- CLI: plot
+@pytest.mark.parametrize("figure, extra", [("weights", []), ("performance", []), ("evaluation", []),
+                                           ("relearn", []), ("run", ["--run", "2"])])
+def test_plot_writes_a_png(experimented: dict, tmp_path: Path, figure: str, extra: list[str]):
+    out = tmp_path / f"{figure}.png"
+    r = dwl("plot", "--store", experimented["path"], "--figure", figure, "--out", out, *extra)
+    assert r.exit_code == 0, r.stderr
+    assert r.stdout.strip() == str(out) and r.stderr == ""
+    data = out.read_bytes()
+    assert data[:8] == PNG and len(data) > 5000
+
+
+@pytest.fixture(scope="module")
+def demo_only(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("demo") / "dwl.h5"
+    r = dwl("demonstrate", "--store", path, "--seed", "0")
+    assert r.exit_code == 0, r.stderr
+    return path
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--figure", "bogus", "--out", "{d}/f.png"], ["--figure", "bogus", "weights"]),
+        (["--figure", "weights", "--out", "{d}/f.txt"], ["f.txt", "unknown figure format '.txt'"]),
+        (["--figure", "run", "--out", "{d}/f.png"], ["--figure run needs --run"]),
+        (["--figure", "run", "--run", "99", "--out", "{d}/f.png"], ["no run 99"]),
+        (["--figure", "weights", "--out", "{d}/f.png"], ["no practice runs yet", "dwl practice"]),
+        (["--figure", "performance", "--out", "{d}/f.png"], ["no practice runs yet"]),
+        (["--figure", "evaluation", "--out", "{d}/f.png"], ["no evaluation record yet", "dwl evaluate"]),
+        (["--figure", "relearn", "--out", "{d}/f.png"], ["no relearn record yet", "dwl relearn-weights"]),
+        (["--figure", "weights", "--out", "{d}/nosuchdir/f.png"], ["does not exist"]),
+    ],
+)
+def test_plot_refusals(demo_only: Path, tmp_path: Path, args: list[str], words: list[str]):
+    before = demo_only.read_bytes()
+    r = dwl("plot", "--store", demo_only, *[a.format(d=tmp_path) for a in args])
+    _assert_refused(r, *words)
+    assert demo_only.read_bytes() == before
+    assert not (tmp_path / "f.png").exists() and not (tmp_path / "f.txt").exists()
+
+
+# ---------------------------------------------------------------- bad input for evaluate / relearn-weights
+@pytest.fixture(scope="module")
+def with_empty_source(base: Path, tmp_path_factory) -> Path:
+    path = _copy(base, tmp_path_factory.mktemp("empty"))
+    with store.transaction(path) as tx:
+        tx.add_source("E", "advice", "no points")
+    return path
+
+
+@pytest.fixture(scope="module")
+def no_data(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("nodata") / "dwl.h5"
+    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig())) as tx:
+        tx.add_source("T", "teacher", "never demonstrated")
+    return path
+
+
+@pytest.mark.parametrize(
+    "which, args, words",
+    [
+        ("empty", ["evaluate", "--sources", "Z"], ["--sources", "no source 'Z'", "T, A"]),
+        ("empty", ["evaluate", "--sources", "T,Z", "--runs", "2"], ["no source 'Z'"]),
+        ("empty", ["evaluate", "--sources", "E"], ["source 'E' has no data points yet"]),
+        ("empty", ["evaluate", "--sources", " , "], ["--sources", "comma-separated"]),
+        ("empty", ["evaluate", "--runs", "0"], ["--runs", "at least 1", "got 0"]),
+        ("empty", ["evaluate", "--runs", "-3", "--conditions", "paper"], ["--runs", "got -3"]),
+        ("empty", ["evaluate", "--conditions", "bogus"], ["--conditions", "'paper'", "bogus"]),
+        ("empty", ["evaluate", "--track", "nosuch"], ["unknown track 'nosuch'"]),
+        ("empty", ["relearn-weights", "--runs", "0"], ["--runs", "got 0"]),
+        ("empty", ["relearn-weights", "--repeats", "0"], ["--repeats", "got 50 and 0"]),
+        ("nodata", ["evaluate"], ["no data points to evaluate", "dwl demonstrate"]),
+        ("nodata", ["evaluate", "--conditions", "paper"], ["no data points"]),
+        ("nodata", ["relearn-weights", "--runs", "1", "--repeats", "1"], ["no data points"]),
+        ("nodata", ["plot", "--figure", "weights", "--out", "{d}/f.png"], ["no practice runs yet"]),
+    ],
+)
+def test_bad_input_exit_2_store_unchanged(with_empty_source: Path, no_data: Path, tmp_path: Path,
+                                          which: str, args: list[str], words: list[str]):
+    path = with_empty_source if which == "empty" else no_data
+    before = path.read_bytes()
+    r = dwl(args[0], "--store", path, *[a.format(d=tmp_path) for a in args[1:]])
+    _assert_refused(r, *words)
+    assert path.read_bytes() == before
+    assert not [p.name for p in path.parent.iterdir() if p.name.startswith(".")]  # no temp copy left behind
+
+
+def test_missing_store_is_refused(tmp_path: Path):
+    for cmd in (["evaluate"], ["relearn-weights"], ["plot", "--figure", "weights", "--out", tmp_path / "f.png"]):
+        _assert_refused(dwl(cmd[0], "--store", tmp_path / "none.h5", *cmd[1:]), "none.h5", "no such store")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("eta", ["-5", "0", "nan"])
+def test_relearn_refuses_a_bad_eta(with_empty_source: Path, eta: str):
+    before = with_empty_source.read_bytes()
+    r = dwl("relearn-weights", "--store", with_empty_source, "--runs", "2", "--repeats", "1", "--eta", eta)
+    assert with_empty_source.read_bytes() == before
+    _assert_refused(r, "--eta")
