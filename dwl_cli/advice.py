@@ -53,7 +53,7 @@ from typing import Literal, Optional
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from dwl_cli.config import RobotConfig, TeacherProfile, validation_message
+from dwl_cli.config import RobotConfig, TeacherProfile, read_text, validation_message
 from dwl_cli.errors import InputError
 from dwl_cli.sim_types import Outcome
 from dwl_cli.teachers import ScriptedTeacher, press_keys
@@ -360,16 +360,9 @@ def _entry_stretch(path: Path, i: int, obj: object) -> tuple[int, Stretch]:
 
 def _read_json(path: Path) -> object:
     """The parsed JSON of ``path`` (NaN and Infinity parse to floats, refused per entry)."""
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory, expected a JSON advice file.")
+    text = read_text(path, "a JSON advice file")
     try:
-        return json.loads(path.read_bytes().decode("utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file. Check the path.") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: is not UTF-8 text, expected a JSON advice file.") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot be read ({e.strerror}).") from None
+        return json.loads(text)
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: not valid JSON (line {e.lineno}: {e.msg}). Fix the file and run again.") from None
 

@@ -188,20 +188,26 @@ def validation_message(source: str, exc: ValidationError) -> str:
     return f"{source}: field '{field}': {msg}{got_s}{tail}. Fix the file and run again."
 
 
-def read_toml(path: Path) -> dict[str, Any]:
-    """Parse a TOML file, turning every failure into an InputError naming it."""
+def read_text(path: Path, expected: str = "a text file") -> str:
+    """The UTF-8 text of ``path``; a directory, a missing, unreadable or binary file is an InputError."""
+    path = Path(path)
     if path.is_dir():
-        raise InputError(f"{path}: is a directory, expected a TOML file.")
+        raise InputError(f"{path}: is a directory, expected {expected}.")
     try:
-        data = path.read_bytes()
+        return path.read_bytes().decode("utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file. Check the path.") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: is not UTF-8 text, expected {expected}.") from None
     except OSError as e:
         raise InputError(f"{path}: cannot be read ({e.strerror}).") from None
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Parse a TOML file, turning every failure into an InputError naming it."""
+    text = read_text(path, "a TOML file")
     try:
-        return tomllib.loads(data.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: is not UTF-8 text, expected a TOML file.") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: not valid TOML: {e}. Fix the file and run again.") from None
 

@@ -28,7 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
-from dwl_cli.config import ACT_NAMES, OBS_NAMES, PolicyConfig, RobotConfig, TeacherProfile
+from dwl_cli.config import ACT_NAMES, OBS_NAMES, PolicyConfig, RobotConfig, TeacherProfile, read_text
 from dwl_cli.errors import InputError
 from dwl_cli.sim import Episode, run_generators, simulate
 from dwl_cli.track import Location, Track, wrap_angle
@@ -159,16 +159,7 @@ class TeleopLog:
 
 
 def _lines(path: Path) -> list[str]:
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory, expected a file.")
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file. Check the path.") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: is not UTF-8 text.") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot be read ({e.strerror}).") from None
+    text = read_text(path, "a JSON Lines or CSV file")
     if not text.strip():
         raise InputError(f"{path}: is empty, expected at least one line.")
     return text.splitlines()

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from dwl_cli import __version__, store
 from dwl_cli.cli import app
+from helpers import assert_refused
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,13 +123,6 @@ def test_user_track_file_works(tmp_path: Path):
 
 
 # ---------------------------------------------------------------- bad input: exit 2, one line, store untouched
-def _assert_refused(r, *words: str) -> None:
-    assert r.exit_code == 2, (r.exit_code, r.stdout, r.stderr)
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("dwl: error: "), r.stderr
-    assert "Traceback" not in r.stderr and r.stdout == ""
-    for w in words:
-        assert w in lines[0], (w, lines[0])
 
 
 def _bad(tmp_path: Path, name: str, text: str) -> Path:
@@ -159,22 +153,22 @@ def _bad(tmp_path: Path, name: str, text: str) -> Path:
 def test_bad_input_leaves_store_untouched(demo_store: Path, tmp_path: Path, args_fn, words):
     before = demo_store.read_bytes()
     r = dwl("demonstrate", "--store", demo_store, *args_fn(tmp_path))
-    _assert_refused(r, *words)
+    assert_refused(r, *words)
     assert demo_store.read_bytes() == before
     assert sorted(p.name for p in demo_store.parent.iterdir() if p.name.startswith(".")) == []
 
 
 def test_bad_input_creates_no_store(tmp_path: Path):
     r = dwl("demonstrate", "--store", tmp_path / "new.h5", "--track", "nosuch")
-    _assert_refused(r, "nosuch")
+    assert_refused(r, "nosuch")
     assert not (tmp_path / "new.h5").exists()
 
 
 def test_missing_store_and_not_a_store(tmp_path: Path):
-    _assert_refused(dwl("info", "--store", tmp_path / "none.h5"), "none.h5", "no such store")
+    assert_refused(dwl("info", "--store", tmp_path / "none.h5"), "none.h5", "no such store")
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"\x89HDF\r\n garbage" * 10)
     before = junk.read_bytes()
-    _assert_refused(dwl("info", "--store", junk), "junk.h5", "not a dwl store")
-    _assert_refused(dwl("demonstrate", "--store", junk, "--profile", "expert"), "junk.h5", "not a dwl store")
+    assert_refused(dwl("info", "--store", junk), "junk.h5", "not a dwl store")
+    assert_refused(dwl("demonstrate", "--store", junk, "--profile", "expert"), "junk.h5", "not a dwl store")
     assert junk.read_bytes() == before

@@ -36,6 +36,7 @@ from dwl_cli.practice import Update, execute
 from dwl_cli.sim import RELEARN_RUNS
 from dwl_cli.track import Track
 from dwl_cli.weights import normalized_weights
+from helpers import assert_refused, json_lines
 
 runner = CliRunner()
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -46,19 +47,6 @@ RELEARN_KEYS = {"source", "mean", "var", "std", "runs", "repeats", "rule", "rank
 
 def dwl(*args):
     return runner.invoke(app, [str(a) for a in args])
-
-
-def json_lines(text: str) -> list[dict]:
-    return [json.loads(line) for line in text.splitlines()]
-
-
-def _assert_refused(r, *words: str) -> None:
-    assert r.exit_code == 2, (r.exit_code, r.stdout, r.stderr, r.exception)
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("dwl: error: "), r.stderr
-    assert "Traceback" not in r.stderr and r.stdout == ""
-    for w in words:
-        assert w in lines[0], (w, lines[0])
 
 
 def _copy(src: Path, dst_dir: Path, name: str = "dwl.h5") -> Path:
@@ -420,7 +408,7 @@ def demo_only(tmp_path_factory) -> Path:
 def test_plot_refusals(demo_only: Path, tmp_path: Path, args: list[str], words: list[str]):
     before = demo_only.read_bytes()
     r = dwl("plot", "--store", demo_only, *[a.format(d=tmp_path) for a in args])
-    _assert_refused(r, *words)
+    assert_refused(r, *words)
     assert demo_only.read_bytes() == before
     assert not (tmp_path / "f.png").exists() and not (tmp_path / "f.txt").exists()
 
@@ -466,14 +454,14 @@ def test_bad_input_exit_2_store_unchanged(with_empty_source: Path, no_data: Path
     path = with_empty_source if which == "empty" else no_data
     before = path.read_bytes()
     r = dwl(args[0], "--store", path, *[a.format(d=tmp_path) for a in args[1:]])
-    _assert_refused(r, *words)
+    assert_refused(r, *words)
     assert path.read_bytes() == before
     assert not [p.name for p in path.parent.iterdir() if p.name.startswith(".")]  # no temp copy left behind
 
 
 def test_missing_store_is_refused(tmp_path: Path):
     for cmd in (["evaluate"], ["relearn-weights"], ["plot", "--figure", "weights", "--out", tmp_path / "f.png"]):
-        _assert_refused(dwl(cmd[0], "--store", tmp_path / "none.h5", *cmd[1:]), "none.h5", "no such store")
+        assert_refused(dwl(cmd[0], "--store", tmp_path / "none.h5", *cmd[1:]), "none.h5", "no such store")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -482,4 +470,4 @@ def test_relearn_refuses_a_bad_eta(with_empty_source: Path, eta: str):
     before = with_empty_source.read_bytes()
     r = dwl("relearn-weights", "--store", with_empty_source, "--runs", "2", "--repeats", "1", "--eta", eta)
     assert with_empty_source.read_bytes() == before
-    _assert_refused(r, "--eta")
+    assert_refused(r, "--eta")

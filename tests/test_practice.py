@@ -13,6 +13,7 @@ from dwl_cli import store
 from dwl_cli.cli import app
 from dwl_cli.config import PolicyConfig, RobotConfig, load_track
 from dwl_cli.weights import update_log_weights
+from helpers import json_lines
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,10 +30,6 @@ def practised(tmp_path_factory) -> Path:
     r = dwl("practice", "--store", path, "--runs", "4", "--seed", "4", "--json")
     assert r.exit_code == 0, r.stderr
     return path
-
-
-def json_lines(text: str) -> list[dict]:
-    return [json.loads(line) for line in text.splitlines()]
 
 
 def test_practice_prints_one_json_line_per_run(practised: Path):

@@ -17,6 +17,7 @@ from dwl_cli import store
 from dwl_cli.cli import app
 from dwl_cli.errors import InputError
 from dwl_cli.experiments import relearn_stats, with_stats
+from helpers import assert_refused
 
 runner = CliRunner()
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -31,15 +32,6 @@ def dwl(*args):
 
 def snapshot(d: Path) -> dict[str, bytes]:
     return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
-
-
-def _assert_refused(r, *words: str) -> None:
-    assert r.exit_code == 2, (r.exit_code, r.stdout, r.stderr, r.exception)
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("dwl: error: "), r.stderr
-    assert "Traceback" not in r.stderr and r.stdout == ""
-    for w in words:
-        assert w in lines[0], (w, lines[0])
 
 
 def claim_rows(report: str) -> list[list[str]]:
@@ -136,16 +128,16 @@ def test_reproduce_again_into_the_same_dir_is_refused(single: dict):
     out = single["out"]
     before = snapshot(out)
     r = dwl("reproduce", "--out", out, *SMALL)
-    _assert_refused(r, "dwl.h5", "exists already")
+    assert_refused(r, "dwl.h5", "exists already")
     assert snapshot(out) == before
 
 
 def test_reproduce_refuses_a_file_and_zero_seeds(tmp_path: Path):
     f = tmp_path / "results"
     f.write_text("not a directory")
-    _assert_refused(dwl("reproduce", "--out", f, *SMALL), "--out", "is a file")
+    assert_refused(dwl("reproduce", "--out", f, *SMALL), "--out", "is a file")
     assert f.read_text() == "not a directory"
-    _assert_refused(dwl("reproduce", "--out", tmp_path / "new", "--seeds", "0", *SMALL), "--seeds", "got 0")
+    assert_refused(dwl("reproduce", "--out", tmp_path / "new", "--seeds", "0", *SMALL), "--seeds", "got 0")
     assert not (tmp_path / "new").exists()
 
 
