@@ -178,3 +178,26 @@ def test_practice_bad_options(unadvised: Path):
         r = dwl("practice", "--store", unadvised, *args)
         assert r.exit_code == 2, (args, r.stderr)
     assert unadvised.read_bytes() == before
+
+
+def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
+    """README 'Practice': from one novice demonstration, 23 practice runs with the scripted advisor.
+
+    T-only is clearly slower than the expert (0.532 m/s, README teacher table); A data
+    appears before C data; the last 5 runs are faster than the first 5 and no shorter.
+    """
+    path = tmp_path / "pin.h5"
+    assert dwl("demonstrate", "--store", path, "--seed", "3", "--retry-failed", "10").exit_code == 0
+    r = dwl("practice", "--store", path, "--runs", "23", "--seed", "3", "--json")
+    assert r.exit_code == 0, r.stderr
+    rows = json_lines(r.stdout)
+    first_data = {}
+    for row in rows:
+        for name in row["new_points"]:
+            first_data.setdefault(name, row["run"])
+    assert rows[0]["new_points"] == {"A": rows[0]["new_points"]["A"]} and first_data["A"] < first_data["C"]
+    assert rows[0]["mean_speed"] < 0.532 * 0.9  # the T-only run
+    dist = [row["distance"] for row in rows]
+    speed = [row["mean_speed"] for row in rows]
+    assert np.mean(speed[-5:]) > np.mean(speed[:5])
+    assert np.mean(dist[-5:]) >= np.mean(dist[:5])
