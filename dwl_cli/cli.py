@@ -57,6 +57,11 @@ JsonOpt = typer.Option(False, "--json", help="JSON Lines on stdout instead of a 
 QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bar.")
 LockOpt = typer.Option(30.0, "--lock-timeout", min=0.0, help="Seconds to wait for another dwl process's lock.")
 SeedOpt = typer.Option(0, "--seed", min=0, help="Seed; run i draws its numbers from (seed, i).")
+WorkersOpt = typer.Option(1, "--workers", help="Local processes to spread the independent runs over (same numbers).")
+SchedulerOpt = typer.Option(None, "--scheduler", help="Send the runs to a Dask scheduler, e.g. tcp://host:8786 (pip install 'dwl\\[dask]').")
+ShardOpt = typer.Option(None, "--shard", help="Run only shard I/N and write a shard file for `dwl merge` "
+                        "(default: $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT; 'none' ignores them).")
+ShardOutOpt = typer.Option(None, "--shard-out", help="The shard file to write (default: <store>.shard-I-of-N.json).")
 
 
 def _version(value: bool) -> None:
@@ -281,12 +286,21 @@ def evaluate(
     runs: int = typer.Option(20, "--runs", help="Test executions per condition."),
     track: Optional[str] = typer.Option(None, "--track", help="Evaluate on another track (a name in tracks/ or a path)."),
     seed: int = SeedOpt,
+    workers: int = WorkersOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+    shard: Optional[str] = ShardOpt,
+    shard_out: Optional[Path] = ShardOutOpt,
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
 ) -> None:
     """Test executions per condition (no data added): distance, speed, success (Fig. 5)."""
     rec = workflows.evaluate(store, sources=sources, weights=weights.value, conditions=conditions, runs=runs,
-                             track=track, seed=seed, lock_timeout=lock_timeout)
+                             track=track, seed=seed, workers=workers, scheduler=scheduler, shard=shard,
+                             shard_out=shard_out, lock_timeout=lock_timeout)
+    (_show_shard if "shard_file" in rec else _show_evaluation)(rec, as_json)
+
+
+def _show_evaluation(rec: dict, as_json: bool) -> None:
     rows = [
         {"condition": c["name"], "sources": ",".join(c["sources"]), "weights": c["weights"], "n": c["n"],
          "success_rate": c["success_rate"], "distance_mean": c["distance"]["mean"], "distance_var": c["distance"]["var"],
@@ -294,9 +308,20 @@ def evaluate(
          "speed_std": c["mean_speed"]["std"], "track": rec["track"], "record": rec["record"]}
         for c in rec["conditions"]
     ]
-    _emit(rows, as_json, f"evaluation {rec['record']} on {rec['track']} ({runs} runs per condition, seed {seed})",
+    _emit(rows, as_json, f"evaluation {rec['record']} on {rec['track']} ({rec['runs']} runs per condition, seed {rec['seed']})",
           [("condition", "Condition"), ("weights", "Weights"), ("n", "Runs"), ("success_rate", "Success"),
            ("distance_mean", "Distance m"), ("distance_var", "var"), ("speed_mean", "Speed m/s"), ("speed_var", "var")])
+
+
+def _show_shard(res: dict, as_json: bool) -> None:
+    """A shard file written: where, which share, and how to merge."""
+    if as_json:
+        sys.stdout.write(json.dumps(res) + "\n")
+        return
+    what = next(k for k in ("runs", "repeats", "seeds") if k in res)
+    i, n = res["shard"]
+    typer.echo(f"shard {i}/{n} ({res['kind']}, {what} {', '.join(map(str, res[what]))}) -> {res['shard_file']}; "
+               f"when all {n} shards are written, combine them with `dwl merge`.")
 
 
 @app.command("relearn-weights")
@@ -308,13 +333,23 @@ def relearn_weights(
     eta: float = typer.Option(1.0, "--eta", help="Learning rate of the weight update."),
     save: bool = typer.Option(False, "--save", help="Make the mean relearned weights the store's weights."),
     seed: int = SeedOpt,
+    workers: int = WorkersOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+    shard: Optional[str] = ShardOpt,
+    shard_out: Optional[Path] = ShardOutOpt,
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
     """Relearn the weights from the final data and equal weights, adding no data (Fig. 6)."""
     rec = workflows.relearn_weights(store, runs=runs, repeats=repeats, seed=seed, rule=update.value, eta=eta,
-                                    save=save, lock_timeout=lock_timeout)
+                                    save=save, workers=workers, scheduler=scheduler, shard=shard,
+                                    shard_out=shard_out, lock_timeout=lock_timeout)
+    (_show_shard if "shard_file" in rec else _show_relearn)(rec, as_json)
+
+
+def _show_relearn(rec: dict, as_json: bool) -> None:
+    runs, repeats = rec["runs"], rec["n_repeats"]
     rows = [{"source": n, "mean": m, "var": v, "std": s, "runs": runs, "repeats": repeats, "rule": rec["rule"],
              "ranking": ">".join(rec["ranking"]), "ranking_agreement": rec["ranking_agreement"], "saved": rec["saved"],
              "record": rec["record"]}
@@ -336,7 +371,12 @@ def reproduce(
     eval_runs: int = typer.Option(20, "--eval-runs", min=2, help="Test runs per condition (paper: 20)."),
     relearn_runs: int = typer.Option(50, "--relearn-runs", min=1, help="Relearning executions (paper: 50)."),
     relearn_repeats: int = typer.Option(10, "--relearn-repeats", min=1, help="Relearning repeats."),
+    workers: int = WorkersOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+    shard: Optional[str] = ShardOpt,
+    shard_out: Optional[Path] = typer.Option(None, "--shard-out", help="The shard file to write (default: <out>/shard-I-of-N.json)."),
     quiet: bool = QuietOpt,
+    as_json: bool = JsonOpt,
 ) -> None:
     """The paper's Section V end to end on the embedded defaults: store, figures and report.md."""
     from dwl_cli.reproduce import Settings, reproduce as run
@@ -345,13 +385,41 @@ def reproduce(
     say = None if quiet else (lambda msg: console.print(f"[dim]dwl reproduce:[/dim] {msg}"))
     settings = Settings(profile=profile, track=track, practice_runs=practice_runs, eval_runs=eval_runs,
                         relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update.value)
-    summary = run(out, seed=seed, seeds=seeds, settings=settings, progress=say)
+    summary = run(out, seed=seed, seeds=seeds, settings=settings, progress=say, workers=workers, scheduler=scheduler,
+                  shard=shard, shard_out=shard_out)
+    if "shard_file" in summary:
+        _show_shard(summary, as_json)
+    else:
+        _show_claims(summary, out, as_json)
+
+
+def _show_claims(summary: dict, out: Path, as_json: bool) -> None:
     rows = []
     for i, c in enumerate(summary["results"][0]["claims"]):
         held = sum(r["claims"][i]["held"] for r in summary["results"])
         rows.append({"claim": c["claim"], "text": c["text"], "held": f"{held}/{len(summary['results'])}",
                      "numbers": c["numbers"]})
-    _emit(rows, False, f"claims ({out / 'report.md'})", [("claim", "Claim"), ("text", "What"), ("held", "Held"), ("numbers", "Numbers (first seed)")])
+    _emit(rows, as_json, f"claims ({out / 'report.md'})", [("claim", "Claim"), ("text", "What"), ("held", "Held"), ("numbers", "Numbers (first seed)")])
+
+
+@app.command()
+def merge(
+    files: list[Path] = typer.Argument(..., metavar="SHARD", help="The shard files of one sharded command, all N of them."),
+    store: Path = StoreOpt,
+    out: Optional[Path] = typer.Option(None, "--out", help="For reproduce shards: where report.md and summary.json go (default: the shards' directory)."),
+    lock_timeout: float = LockOpt,
+    as_json: bool = JsonOpt,
+) -> None:
+    """Combine the shard files of `--shard I/N` runs into one store record (or reproduce's report)."""
+    from dwl_cli.shards import merge as run
+
+    res = run(files, store_path=store, out=out, lock_timeout=lock_timeout)
+    if res["kind"] == "evaluation":
+        _show_evaluation(res["record"], as_json)
+    elif res["kind"] == "relearn":
+        _show_relearn(res["record"], as_json)
+    else:
+        _show_claims(res["summary"], out or files[0].parent, as_json)
 
 
 @app.command()

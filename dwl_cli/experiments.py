@@ -164,3 +164,43 @@ def relearn_stats(record: dict) -> dict:
         **record, "n_repeats": int(len(w)), "mean": w.mean(axis=0).tolist(), "var": w.var(axis=0, ddof=ddof).tolist(),
         "std": w.std(axis=0, ddof=ddof).tolist(), "ranking": list(modal), "ranking_agreement": count / len(w),
     }
+
+
+# ---------------------------------------------------------------- chunks (dwl_cli.parallel) and their merge
+def evaluate_chunk(config: PolicyConfig, points: Points, learned: dict[str, float], track: Track, robot: RobotConfig,
+                   seed: int, conditions: Sequence[Condition], run_indices: Sequence[int]) -> list[dict]:
+    """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.parallel.run_chunks`)."""
+    return evaluate(config, points, learned, track, robot, seed=seed, conditions=conditions, run_indices=run_indices)
+
+
+def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
+    """Per condition, the runs of every part together (in run order) with their statistics recomputed.
+
+    Bit-identical to one :func:`evaluate` over all the run indices: each run's
+    numbers do not depend on the batch, and the statistics see them in run order.
+    """
+    out = []
+    for c, cond in enumerate(parts[0]):
+        if any(part[c]["name"] != cond["name"] for part in parts):
+            raise ValueError(f"condition {c} is not '{cond['name']}' in every part")
+        per_run = [r for part in parts for r in part[c]["per_run"]]
+        out.append(with_stats({k: cond[k] for k in ("name", "sources", "weights")} | {"per_run": per_run}))
+    return out
+
+
+def relearn_chunk(config: PolicyConfig, points: Points, track: Track, robot: RobotConfig, seed: int, runs: int,
+                  update: Update, repeats: Sequence[int]) -> dict:
+    """:func:`relearn` over some repeat indices, positionally (for :func:`dwl_cli.parallel.run_chunks`)."""
+    return relearn(config, points, track, robot, seed=seed, runs=runs, repeats=repeats, update=update)
+
+
+def merge_relearn(parts: Sequence[dict]) -> dict:
+    """The repeats of every part together (in repeat order) with :func:`relearn_stats` recomputed."""
+    first = parts[0]
+    if any(part["sources"] != first["sources"] for part in parts):
+        raise ValueError("the parts relearned different sources")
+    rows = sorted((row for part in parts for row in zip(part["repeats"], part["final_weights"], part["rewards"],
+                                                        part["trajectory"], strict=True)), key=lambda row: row[0])
+    base = {k: first[k] for k in ("sources", "runs", "seed", "rule", "eta")}
+    return relearn_stats({**base, "repeats": [int(r[0]) for r in rows], "final_weights": [r[1] for r in rows],
+                          "rewards": [r[2] for r in rows], "trajectory": [r[3] for r in rows]})

@@ -9,7 +9,9 @@ adds the claims' hit rates and means with 95% confidence intervals across seeds.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,11 +20,13 @@ from typing import Callable
 import numpy as np
 from scipy import stats
 
-from dwl_cli import workflows
+from dwl_cli import parallel, shards, workflows
+from dwl_cli.config import load_profile, load_track, to_json
 from dwl_cli.errors import InputError
 
 Progress = Callable[[str], None]
 DEMO_RETRIES = 10  # a teacher redoes a demonstration that went off the track
+_NO_SHARD = shards.NONE  # a seed's own evaluation and relearning are never sharded
 FIGURE_FILES = {"weights": "fig3-weights.png", "performance": "fig4-performance.png",
                 "evaluation": "fig5-evaluation.png", "relearn": "fig6-relearn.png"}
 
@@ -89,8 +93,12 @@ def _welch_p(a: np.ndarray, b: np.ndarray) -> float:
         return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
 
 
-def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None = None) -> dict:
-    """One seed's reproduction into ``out`` (a store and four figures); returns its numbers and claims."""
+def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None = None, workers: int = 1,
+             scheduler: str | None = None) -> dict:
+    """One seed's reproduction into ``out`` (a store and four figures); returns its numbers and claims.
+
+    ``workers`` / ``scheduler`` spread its evaluation runs and relearning repeats.
+    """
     out.mkdir(parents=True, exist_ok=True)
     path = out / "dwl.h5"
     if path.exists():
@@ -102,10 +110,12 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None
     say(f"seed {seed}: {settings.practice_runs} practice runs")
     practice = workflows.practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule)
     say(f"seed {seed}: evaluation, 5 conditions x {settings.eval_runs} runs")
-    evaluation = workflows.evaluate(path, conditions="paper", runs=settings.eval_runs, seed=seed)
+    evaluation = workflows.evaluate(path, conditions="paper", runs=settings.eval_runs, seed=seed, workers=workers,
+                                    scheduler=scheduler, shard=_NO_SHARD)
     say(f"seed {seed}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats")
     relearn = workflows.relearn_weights(path, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
-                                        seed=seed, rule=settings.rule)
+                                        seed=seed, rule=settings.rule, workers=workers, scheduler=scheduler,
+                                        shard=_NO_SHARD)
     for figure, name in FIGURE_FILES.items():
         workflows.plot(path, figure=figure, out=out / name)
     length = workflows.store.read_summary(path).track.length
@@ -122,28 +132,79 @@ def mean_ci(x: list[float]) -> tuple[float, float]:
 
 
 def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = Settings(),
-              progress: Progress | None = None) -> dict:
-    """Section V for seeds ``seed .. seed + seeds - 1`` into ``out``; writes report.md and summary.json."""
+              progress: Progress | None = None, workers: int = 1, scheduler: str | None = None,
+              shard: str | None = None, shard_out: Path | None = None) -> dict:
+    """Section V for seeds ``seed .. seed + seeds - 1`` into ``out``; writes report.md and summary.json.
+
+    Several seeds run in parallel over ``workers`` processes or a Dask ``scheduler``
+    (whose workers must see ``out``); one seed spreads its evaluation and
+    relearning instead.  With ``shard`` ("I/N", or a Slurm array's environment)
+    only the I-th, (I+N)-th, ... seeds run, into ``out/seed-K``, and
+    ``out/shard-I-of-N.json`` is written instead of the report (`dwl merge` makes it).
+    """
     if seeds < 1:
         raise InputError(f"--seeds: expected at least 1, got {seeds}.")
+    sh = shards.options(workers, scheduler, shard, shard_out)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out: {out} is a file, expected a directory.")
-    dirs = [out] if seeds == 1 else [out / f"seed-{s}" for s in range(seed, seed + seeds)]
-    taken = [p for p in [*(d / "dwl.h5" for d in dirs), out / "report.md", out / "summary.json"] if p.exists()]
+    mine = sh.take(range(seed, seed + seeds), "seeds") if sh else list(range(seed, seed + seeds))
+    dirs = [out] if seeds == 1 and not sh else [out / f"seed-{s}" for s in mine]
+    ends = [shard_out or out / f"{sh.tag}.json"] if sh else [out / "report.md", out / "summary.json"]
+    taken = [p for p in [*(d / "dwl.h5" for d in dirs), *ends] if p.exists()]
     if taken:
         raise InputError(f"--out: {taken[0]} exists already; reproduce writes a new experiment. "
                          "Use another --out or remove the old one.")
-    results = [run_seed(d, s, settings, progress) for d, s in zip(dirs, range(seed, seed + seeds))]
+    if sh and not Path(ends[0]).parent.is_dir() and Path(ends[0]).parent != out:
+        raise InputError(f"--shard-out: directory {Path(ends[0]).parent} does not exist; create it or pick another.")
+    if sh:
+        params = {"settings": settings.__dict__, "seed": seed, "seeds": seeds, "track": to_json(load_track(settings.track)),
+                  "profile": to_json(load_profile(settings.profile))}
+    if len(mine) == 1 or (workers == 1 and scheduler is None):
+        results = [run_seed(d, s, settings, progress, workers, scheduler) for d, s in zip(dirs, mine)]
+    else:
+        say = progress or (lambda msg: None)
+        say(f"seeds {', '.join(map(str, mine))} on {'the Dask scheduler' if scheduler else f'{workers} worker(s)'}")
+        jobs = [(str(d.resolve()), s) for d, s in zip(dirs, mine)]
+        results = [r for part in parallel.run_chunks(_run_seeds, jobs, workers, scheduler, args=(settings,)) for r in part]
+        for r, d in zip(results, dirs):
+            r["dir"] = str(d)  # as given, not where the worker ran it
+    if sh:
+        return shards.write(Path(ends[0]), "reproduce", sh, {}, params, json.loads(_json(results)))
     summary = {"settings": settings.__dict__, "seeds": [r["seed"] for r in results], "results": results}
     (out / "summary.json").write_text(_json(summary))
     (out / "report.md").write_text(report(summary))
     return summary
 
 
-def _json(obj: dict) -> str:
-    import json
+def _run_seeds(settings: Settings, jobs: list[tuple[str, int]]) -> list[dict]:
+    """Some seeds' reproductions, one after the other (a chunk for :func:`dwl_cli.parallel.run_chunks`)."""
+    return [run_seed(Path(d), s, settings) for d, s in jobs]
 
+
+def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths: list[Path]) -> dict:
+    """The report.md and summary.json of reproduce shards (checked by :func:`dwl_cli.shards.merge`) in ``out``."""
+    parents = {Path(p).resolve().parent for p in paths}
+    if out is None:
+        if len(parents) > 1:
+            raise InputError("--out: the shard files are in different directories; give --out DIR for the report.")
+        out = Path(paths[0]).parent
+    out = Path(out)
+    if not out.is_dir():
+        raise InputError(f"--out: {out} is not a directory; give the directory the shards ran into.")
+    taken = [p for p in (out / "report.md", out / "summary.json") if p.exists()]
+    if taken:
+        raise InputError(f"--out: {taken[0]} exists already; merge writes a new report. Remove it or use another --out.")
+    results = sorted((r for part in parts for r in part), key=lambda r: r["seed"])
+    summary = {"settings": params["settings"], "seeds": [r["seed"] for r in results], "results": results}
+    rel = os.path.relpath(results[0]["dir"], out)
+    text = report(summary, fig_dir="" if rel == "." else rel.replace(os.sep, "/") + "/")
+    (out / "summary.json").write_text(_json(summary))
+    (out / "report.md").write_text(text)
+    return summary
+
+
+def _json(obj) -> str:
     return json.dumps(obj, indent=1, default=float)
 
 
@@ -157,8 +218,8 @@ def _union(groups) -> list[str]:
     return list(dict.fromkeys(d["name"] for g in groups for d in g))
 
 
-def report(summary: dict) -> str:
-    """report.md: claims, practice, evaluation and relearning tables, and the figures."""
+def report(summary: dict, fig_dir: str | None = None) -> str:
+    """report.md: claims, practice, evaluation and relearning tables, and the figures (in ``fig_dir``)."""
     from dwl_cli import __version__
 
     res, st = summary["results"], summary["settings"]
@@ -204,7 +265,8 @@ def report(summary: dict) -> str:
         lines.append(f"| {label} | {_fmt([r['relearn']['mean'][i] for r, i in idx])} | {_fmt([r['relearn']['var'][i] for r, i in idx], 4)} |")
     agree = [r["relearn"]["ranking_agreement"] for r in res]
     lines += ["", f"Ranking agreement across repeats: {_fmt(agree, 2)}.", "", "## Figures", ""]
-    fig_dir = "" if k == 1 else f"seed-{res[0]['seed']}/"
+    if fig_dir is None:
+        fig_dir = "" if k == 1 else f"seed-{res[0]['seed']}/"
     for figure, name in FIGURE_FILES.items():
         lines.append(f"![{figure}]({fig_dir}{name})")
     return "\n".join(lines) + "\n"

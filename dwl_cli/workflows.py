@@ -15,7 +15,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from dwl_cli import store
+from dwl_cli import parallel, shards, store
 from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, load_profile, load_robot, load_track, to_json
 from dwl_cli.errors import InputError
 from dwl_cli.sim_types import RunTrace
@@ -421,19 +421,27 @@ def evaluate(
     runs: int = 20,
     track: str | None = None,
     seed: int = 0,
+    workers: int = 1,
+    scheduler: str | None = None,
+    shard: str | None = None,
+    shard_out: Path | None = None,
     lock_timeout: float = 30.0,
 ) -> dict:
     """Test executions (no data added) per condition; the evaluation is kept as a store record.
 
     ``conditions='paper'`` runs Fig. 5's conditions; otherwise one condition of
-    ``sources`` (default: all) with ``weights`` learned or equal.
+    ``sources`` (default: all) with ``weights`` learned or equal.  The run indices
+    are spread over ``workers`` processes or a Dask ``scheduler``; with ``shard``
+    ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
+    shard file is written instead of the record (:mod:`dwl_cli.shards`).
     """
-    from dwl_cli.experiments import Condition, evaluate as run_evaluation, paper_conditions
+    from dwl_cli.experiments import Condition, check_sources, evaluate_chunk, merge_evaluations, paper_conditions
 
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}.")
     if weights not in ("learned", "equal"):
         raise InputError(f"--weights: expected learned or equal, got '{weights}'.")
+    sh = shards.options(workers, scheduler, shard, shard_out)
     s = store.read_summary(path)
     points = store.read_all_points(path)
     with_data = [n for n, (o, _) in points.items() if len(o)]
@@ -448,10 +456,18 @@ def evaluate(
         label = ",".join(names) + ("" if len(names) == 1 else f" ({weights})")
         conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
     test_track = load_track(track) if track else s.track
-    results = run_evaluation(
-        s.policy, points, s.log_weights, Track(test_track), s.robot, seed=seed, conditions=conds,
-        run_indices=range(runs),
-    )
+    check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
+    indices = sh.take(range(runs), "runs") if sh else list(range(runs))
+    if sh:
+        out = shards.check_out(shard_out or shards.default_out(path, sh))
+    job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds)
+    results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job))
+    if sh:
+        params = {"seed": seed, "runs": runs, "track": to_json(test_track), "track_name": test_track.name,
+                  "conditions": [{"name": c.name, "sources": list(c.sources), "weights": c.weights} for c in conds],
+                  "learned_log_weights": s.log_weights}
+        per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
+        return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
     record = {"track": test_track.name, "seed": seed, "runs": runs, "conditions": results,
               "learned_log_weights": s.log_weights}
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
@@ -468,14 +484,20 @@ def relearn_weights(
     rule: str = "paper",
     eta: float = 1.0,
     save: bool = False,
+    workers: int = 1,
+    scheduler: str | None = None,
+    shard: str | None = None,
+    shard_out: Path | None = None,
     lock_timeout: float = 30.0,
 ) -> dict:
     """Relearn the weights from the store's data with equal initial weights and no new data.
 
     Kept as a store record; with ``save`` the mean relearned weights become the
-    store's weights.
+    store's weights.  The repeats are spread over ``workers`` / a Dask
+    ``scheduler``; with ``shard`` only repeats ``r % N == I`` run, into a shard
+    file (``save`` then happens at `dwl merge`).
     """
-    from dwl_cli.experiments import relearn
+    from dwl_cli.experiments import merge_relearn, relearn_chunk
     from dwl_cli.practice import Update
     from dwl_cli.weights import RULES
 
@@ -485,10 +507,20 @@ def relearn_weights(
         raise InputError(f"--eta: expected a positive finite number, got {eta}.")
     if rule not in RULES:
         raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{rule}'.")
+    sh = shards.options(workers, scheduler, shard, shard_out)
     s = store.read_summary(path)
     points = store.read_all_points(path)
-    record = relearn(s.policy, points, Track(s.track), s.robot, seed=seed, runs=runs, repeats=range(repeats),
-                     update=Update(rule=rule, eta=eta))  # type: ignore[arg-type]
+    if not any(len(o) for o, _ in points.values()):
+        raise InputError("relearn-weights: the store has no data points.")
+    indices = sh.take(range(repeats), "repeats") if sh else list(range(repeats))
+    if sh:
+        out = shards.check_out(shard_out or shards.default_out(path, sh))
+    job = (s.policy, points, Track(s.track), s.robot, seed, runs, Update(rule=rule, eta=eta))  # type: ignore[arg-type]
+    record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, workers, scheduler, args=job))
+    if sh:
+        params = {"seed": seed, "runs": runs, "repeats": repeats, "rule": rule, "eta": eta, "save": save}
+        results = {k: record[k] for k in ("sources", "repeats", "final_weights", "rewards", "trajectory")}
+        return shards.write(out, "relearn", sh, shards.store_identity(s, points), params, results)
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
         if save:
             tx.set_log_weights({n: float(np.log(max(w, 1e-300))) for n, w in zip(record["sources"], record["mean"])})

@@ -1,0 +1,386 @@
+"""--workers, --scheduler, --shard and `dwl merge`: the same numbers on every executor and split.
+
+Every parallel or sharded result is compared with ``==`` to the serial one (the
+store records, the JSON lines printed, reproduce's summary.json and report.md),
+never with a tolerance.  Dask runs on a LocalCluster bound to 127.0.0.1 only.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from dwl_cli import parallel, shards, store
+from dwl_cli.cli import app
+from dwl_cli.errors import InputError
+
+runner = CliRunner()
+NO_SLURM = {"SLURM_ARRAY_TASK_ID": None, "SLURM_ARRAY_TASK_COUNT": None}
+EVAL = ["evaluate", "--conditions", "paper", "--runs", "4", "--json"]
+RELEARN = ["relearn-weights", "--runs", "2", "--repeats", "3", "--json", "--quiet"]
+SMALL = ["--seeds", "2", "--practice-runs", "1", "--eval-runs", "2", "--relearn-runs", "1", "--relearn-repeats", "2",
+         "--quiet"]
+
+
+def dwl(*args, env: dict | None = None):
+    return runner.invoke(app, [str(a) for a in args], env={**NO_SLURM, **(env or {})})
+
+
+def ok(r) -> str:
+    assert r.exit_code == 0, (r.exit_code, r.stderr, r.exception)
+    return r.stdout
+
+
+def refused(r, *words: str, code: int = 2) -> str:
+    assert r.exit_code == code, (r.exit_code, r.stdout, r.stderr, r.exception)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dwl: error: "), r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
+
+
+def copy(src: Path, d: Path, name: str = "dwl.h5") -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, d / name)
+    return d / name
+
+
+# ---------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def base(tmp_path_factory) -> Path:
+    """demonstrate --seed 0 and practice --runs 2: a store with sources to evaluate. Never modified."""
+    path = tmp_path_factory.mktemp("base") / "dwl.h5"
+    ok(dwl("demonstrate", "--store", path, "--seed", "0"))
+    ok(dwl("practice", "--store", path, "--runs", "2", "--json", "--quiet"))
+    return path
+
+
+@pytest.fixture(scope="module")
+def serial(base: Path, tmp_path_factory) -> dict:
+    """The serial evaluation and relearning: what every other executor must equal."""
+    path = copy(base, tmp_path_factory.mktemp("serial"))
+    ev, rl = ok(dwl(*EVAL, "--store", path)), ok(dwl(*RELEARN, "--store", path))
+    return {"eval_out": ev, "relearn_out": rl, "evaluation": store.read_records(path, "evaluation"),
+            "relearn": store.read_records(path, "relearn")}
+
+
+def local_cluster(processes: bool):
+    """One worker with one thread; the scheduler, worker and their HTTP servers on 127.0.0.1 only."""
+    distributed = pytest.importorskip("distributed")
+    loopback = "127.0.0.1:0"  # a free port on the loopback interface (None would still bind port 8787)
+    return distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=processes, protocol="tcp",
+                                    host="127.0.0.1", dashboard_address=loopback, worker_dashboard_address=loopback)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with local_cluster(processes=False) as c:
+        assert c.scheduler_address.startswith("tcp://127.0.0.1:")
+        yield c.scheduler_address
+
+
+def _same_as_serial(path: Path, serial: dict, ev: str | None, rl: str | None) -> None:
+    if ev is not None:
+        assert ev == serial["eval_out"]
+        assert store.read_records(path, "evaluation") == serial["evaluation"]
+    if rl is not None:
+        assert rl == serial["relearn_out"]
+        assert store.read_records(path, "relearn") == serial["relearn"]
+
+
+# ---------------------------------------------------------------- the helpers
+def test_split_is_contiguous_and_even():
+    assert parallel.split(range(10), 3) == [[0, 1, 2, 3], [4, 5, 6], [7, 8, 9]]
+    assert parallel.split([5, 6], 4) == [[5], [6]]
+    assert parallel.split([1, 2, 3], 1) == [[1, 2, 3]]
+    assert parallel.split([], 3) == []
+
+
+def test_run_chunks_serial_processes_and_refusals():
+    assert parallel.run_chunks(sum, range(10)) == [45]
+    assert parallel.run_chunks(sum, range(10), workers=2) == [10, 35]  # two spawned processes
+    assert parallel.run_chunks(sum, [], workers=2) == []
+    for bad in (0, -1):
+        with pytest.raises(InputError, match="--workers: expected a whole number of processes, at least 1"):
+            parallel.run_chunks(sum, [1], workers=bad)
+
+
+@pytest.mark.parametrize("text", ["3/2", "x", "0/0", "2/2", "-1/2", "1", "1/2/3", "a/b", ""])
+def test_parse_shard_refuses(text: str):
+    with pytest.raises(InputError, match=r"--shard: expected I/N with 0 <= I < N"):
+        shards.parse(text)
+
+
+def test_shard_take_and_resolve():
+    s = shards.parse("1/3")
+    assert (s.index, s.count, s.tag) == (1, 3, "shard-1-of-3")
+    assert s.take(range(7), "runs") == [1, 4]
+    with pytest.raises(InputError, match="--shard 1/3: 3 shards for 2 runs"):
+        s.take(range(2), "runs")
+    env = {"SLURM_ARRAY_TASK_ID": "2", "SLURM_ARRAY_TASK_COUNT": "4"}
+    assert shards.resolve(None, {}) is None
+    assert shards.resolve(None, env) == shards.Shard(2, 4)
+    assert shards.resolve("0/2", env) == shards.Shard(0, 2)  # --shard wins
+    assert shards.resolve("none", env) is None
+    assert shards.resolve(None, {**env, "SLURM_ARRAY_TASK_ID": "3", "SLURM_ARRAY_TASK_MIN": "1"}) == shards.Shard(2, 4)
+    assert shards.resolve(None, {"SLURM_ARRAY_TASK_ID": "4", "SLURM_ARRAY_TASK_COUNT": "3", "SLURM_ARRAY_TASK_MIN": "0",
+                                 "SLURM_ARRAY_TASK_STEP": "2"}) == shards.Shard(2, 3)
+    with pytest.raises(InputError, match="SLURM_ARRAY_TASK_ID"):
+        shards.resolve(None, {"SLURM_ARRAY_TASK_ID": "5", "SLURM_ARRAY_TASK_COUNT": "4"})
+    with pytest.raises(InputError, match="SLURM_ARRAY_TASK_ID"):
+        shards.resolve(None, {"SLURM_ARRAY_TASK_ID": "x", "SLURM_ARRAY_TASK_COUNT": "4"})
+
+
+def test_fingerprint_follows_the_experiment(base: Path):
+    s, points = store.read_summary(base), store.read_all_points(base)
+    ident = shards.store_identity(s, points)
+    assert ident == shards.store_identity(store.read_summary(base), store.read_all_points(base))
+    params = {"seed": 0, "runs": 4}
+    fp = shards.fingerprint("evaluation", ident, params)
+    assert len(fp) == 64 and fp == shards.fingerprint("evaluation", ident, dict(params))
+    assert fp != shards.fingerprint("relearn", ident, params)
+    assert fp != shards.fingerprint("evaluation", ident, {**params, "seed": 1})
+    assert fp != shards.fingerprint("evaluation", {**ident, "log_weights": {"T": 1.0}}, params)
+
+
+# ---------------------------------------------------------------- --workers
+def test_workers_give_the_serial_numbers(base: Path, serial: dict, tmp_path: Path):
+    path = copy(base, tmp_path)
+    _same_as_serial(path, serial, ok(dwl(*EVAL, "--store", path, "--workers", "3")),
+                    ok(dwl(*RELEARN, "--store", path, "--workers", "2")))
+
+
+def test_scheduler_without_dask_says_what_to_install(base: Path, tmp_path: Path, monkeypatch):
+    import sys
+
+    for name in ("distributed", "distributed.comm"):
+        monkeypatch.setitem(sys.modules, name, None)  # import fails as if not installed
+    path = copy(base, tmp_path)
+    for cmd in (EVAL, RELEARN):
+        refused(dwl(*cmd, "--store", path, "--scheduler", "tcp://127.0.0.1:8786"), "--scheduler",
+                "pip install 'dwl[dask]'")
+    refused(dwl("reproduce", "--out", tmp_path / "r", "--scheduler", "tcp://127.0.0.1:8786", *SMALL), "dwl[dask]")
+    assert not (tmp_path / "r").exists()
+
+
+# ---------------------------------------------------------------- --scheduler (Dask)
+def test_dask_scheduler_gives_the_serial_numbers(base: Path, serial: dict, cluster: str, tmp_path: Path):
+    path = copy(base, tmp_path)
+    _same_as_serial(path, serial, ok(dwl(*EVAL, "--store", path, "--scheduler", cluster)),
+                    ok(dwl(*RELEARN, "--store", path, "--scheduler", cluster, "--workers", "3")))
+
+
+def test_dask_worker_processes_give_the_serial_numbers(base: Path, serial: dict, tmp_path: Path):
+    with local_cluster(processes=True) as c:
+        assert c.scheduler_address.startswith("tcp://127.0.0.1:")
+        path = copy(base, tmp_path)
+        _same_as_serial(path, serial, None, ok(dwl(*RELEARN, "--store", path, "--scheduler", c.scheduler_address)))
+
+
+def test_unreachable_scheduler_is_a_work_error(base: Path, tmp_path: Path, monkeypatch):
+    pytest.importorskip("distributed")
+    monkeypatch.setattr(parallel, "CONNECT_TIMEOUT", "1s")
+    with socket.socket() as s:  # a loopback port with nobody listening
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    path = copy(base, tmp_path)
+    before = path.read_bytes()
+    refused(dwl(*EVAL, "--store", path, "--scheduler", f"tcp://127.0.0.1:{port}"), "--scheduler",
+            "cannot reach the Dask scheduler", f"127.0.0.1:{port}", code=1)
+    refused(dwl(*EVAL, "--store", path, "--scheduler", "nohost"), "--scheduler", "'nohost'", "tcp://host:8786")
+    assert path.read_bytes() == before
+
+
+# ---------------------------------------------------------------- --shard and merge: evaluation, relearn
+@pytest.fixture(scope="module")
+def sharded(base: Path, tmp_path_factory) -> dict:
+    """evaluate in 3 shards (one from a Slurm array's environment), relearn in 2; not merged yet."""
+    path = copy(base, tmp_path_factory.mktemp("sharded"))
+    before = path.read_bytes()
+    outs = [ok(dwl(*EVAL, "--store", path, "--shard", "0/3")),
+            ok(dwl(*EVAL, "--store", path, env={"SLURM_ARRAY_TASK_ID": "1", "SLURM_ARRAY_TASK_COUNT": "3"})),
+            ok(dwl(*EVAL, "--store", path, "--shard", "2/3", "--workers", "2"))]
+    rl = [ok(dwl(*RELEARN, "--store", path, "--shard", f"{i}/2", "--shard-out", path.parent / f"rl-{i}.json"))
+          for i in range(2)]
+    assert path.read_bytes() == before  # a shard never writes the store
+    return {"path": path, "eval": [path.parent / f"dwl.h5.shard-{i}-of-3.json" for i in range(3)],
+            "relearn": [path.parent / f"rl-{i}.json" for i in range(2)], "eval_out": outs, "relearn_out": rl}
+
+
+def test_shard_files_hold_their_share(sharded: dict):
+    for i, (f, printed) in enumerate(zip(sharded["eval"], sharded["eval_out"])):
+        doc = json.loads(f.read_text())
+        assert doc["format"] == "dwl-shard" and doc["kind"] == "evaluation" and doc["shard"] == [i, 3]
+        runs = [r for r in range(4) if r % 3 == i]
+        assert all([r["run"] for r in c["per_run"]] == runs for c in doc["results"])
+        assert doc["params"]["seed"] == 0 and doc["params"]["runs"] == 4
+        assert json.loads(printed) == {"shard_file": str(f), "kind": "evaluation", "shard": [i, 3],
+                                       "fingerprint": doc["fingerprint"], "runs": runs}
+    fps = {json.loads(f.read_text())["fingerprint"] for f in sharded["eval"] + sharded["relearn"]}
+    assert len(fps) == 2  # one experiment per kind
+    doc = json.loads(sharded["relearn"][1].read_text())
+    assert doc["kind"] == "relearn" and doc["results"]["repeats"] == [1]
+
+
+def test_merge_equals_the_unsharded_record(sharded: dict, serial: dict, tmp_path: Path):
+    path = copy(sharded["path"], tmp_path)
+    ev = ok(dwl("merge", *reversed(sharded["eval"]), "--store", path, "--json"))
+    rl = ok(dwl("merge", *sharded["relearn"], "--store", path, "--json"))
+    _same_as_serial(path, serial, ev, rl)
+
+
+def test_merge_with_save_sets_the_same_weights(base: Path, sharded: dict, tmp_path: Path):
+    one = copy(base, tmp_path / "one")
+    ok(dwl(*RELEARN, "--store", one, "--save"))
+    two = copy(base, tmp_path / "two")
+    files = [ok(dwl(*RELEARN, "--store", two, "--save", "--shard", f"{i}/3")) for i in range(3)]
+    assert store.read_summary(two).log_weights == store.read_summary(base).log_weights
+    ok(dwl("merge", *[json.loads(f)["shard_file"] for f in files], "--store", two))
+    assert store.read_summary(two).log_weights == store.read_summary(one).log_weights != store.read_summary(base).log_weights
+    assert store.read_records(two, "relearn") == store.read_records(one, "relearn")
+
+
+def _edit(src: Path, dst: Path, change) -> Path:
+    doc = json.loads(src.read_text())
+    change(doc)
+    dst.write_text(json.dumps(doc))
+    return dst
+
+
+@pytest.mark.parametrize("case, words", [
+    ("missing", ["shard 1 of 3 is missing", "--shard 1/3"]),
+    ("missing two", ["shards 0, 2 of 3 are missing"]),
+    ("duplicate", ["copy.json", "dwl.h5.shard-1-of-3.json", "both shard 1/3"]),
+    ("twice", ["dwl.h5.shard-1-of-3.json is given twice"]),
+    ("mixed N", ["dwl.h5.shard-0-of-3.json is shard 0/3", "half.json is 1/2"]),
+    ("mixed kinds", ["kind evaluation", "r.json is of kind relearn"]),
+    ("other experiment", ["different experiments"]),
+    ("other store", ["another experiment than store"]),
+    ("not json", ["not a complete dwl shard file", "not JSON"]),
+    ("not a shard", ["not a complete dwl shard file", "'format'"]),
+    ("runs missing", ["results malformed"]),
+    ("no file", ["no such shard file"]),
+    ("reproduce out", ["--out", "only reproduce shards"]),
+])
+def test_merge_refusals_leave_the_store_untouched(case: str, words: list[str], sharded: dict, tmp_path: Path):
+    path = copy(sharded["path"], tmp_path)
+    e, r = sharded["eval"], sharded["relearn"]
+    extra: list = []
+    if case == "missing":
+        files = [e[0], e[2]]
+    elif case == "missing two":
+        files = [e[1]]
+    elif case == "duplicate":
+        files = [*e, shutil.copyfile(e[1], tmp_path / "copy.json")]
+    elif case == "twice":
+        files = [*e, e[1]]
+    elif case == "mixed N":
+        ok(dwl("evaluate", "--store", path, *EVAL[1:], "--shard", "1/2", "--shard-out", tmp_path / "half.json"))
+        files = [e[0], tmp_path / "half.json"]
+    elif case == "mixed kinds":
+        ok(dwl("relearn-weights", "--store", path, *RELEARN[1:], "--shard", "2/3", "--shard-out", tmp_path / "r.json"))
+        files = [e[0], e[1], tmp_path / "r.json"]
+    elif case == "other experiment":
+        files = [_edit(e[0], tmp_path / "e0.json", lambda d: d.update(fingerprint="0" * 64)), e[1], e[2]]
+    elif case == "other store":
+        with store.transaction(path) as tx:
+            tx.set_log_weights({"T": 0.5})
+        files = e
+    elif case == "not json":
+        (tmp_path / "bad.json").write_text("{not json")
+        files = [tmp_path / "bad.json"]
+    elif case == "not a shard":
+        files = [_edit(e[0], tmp_path / "x.json", lambda d: d.update(format="other")), e[1], e[2]]
+    elif case == "runs missing":
+        files = [_edit(e[0], tmp_path / "x.json", lambda d: d["results"][0]["per_run"].pop()), e[1], e[2]]
+    elif case == "no file":
+        files = [tmp_path / "nothing.json"]
+    else:
+        files, extra = e, ["--out", tmp_path]
+    before = path.read_bytes()
+    refused(dwl("merge", *files, "--store", path, *extra), *words)
+    assert path.read_bytes() == before
+    assert not [p.name for p in path.parent.iterdir() if p.name.startswith(".")]
+
+
+# ---------------------------------------------------------------- bad options
+@pytest.mark.parametrize("args, words", [
+    (["--workers", "0"], ["--workers", "at least 1", "got 0"]),
+    (["--workers", "-2"], ["--workers", "got -2"]),
+    (["--shard", "3/2"], ["--shard", "0 <= I < N", "'3/2'"]),
+    (["--shard", "x"], ["--shard", "'x'"]),
+    (["--shard", "0/0"], ["--shard", "'0/0'"]),
+    (["--shard", "4/5"], ["--shard 4/5", "5 shards for"]),
+    (["--shard-out", "{d}/s.json"], ["--shard-out", "needs --shard"]),
+    (["--shard", "0/2", "--shard-out", "{d}/nodir/s.json"], ["--shard-out", "does not exist"]),
+])
+@pytest.mark.parametrize("cmd", [["evaluate", "--runs", "4"], ["relearn-weights", "--runs", "1", "--repeats", "4"]])
+def test_bad_parallel_options_exit_2(base: Path, tmp_path: Path, cmd: list[str], args: list[str], words: list[str]):
+    path = copy(base, tmp_path)
+    before = path.read_bytes()
+    refused(dwl(*cmd, "--store", path, *[a.format(d=tmp_path) for a in args]), *words)
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["dwl.h5"]
+
+
+def test_a_shard_file_is_never_overwritten(base: Path, tmp_path: Path):
+    path = copy(base, tmp_path)
+    (tmp_path / "dwl.h5.shard-0-of-2.json").write_text("old")
+    refused(dwl("evaluate", "--store", path, "--runs", "2", "--shard", "0/2"), "shard-0-of-2.json", "exists already")
+    assert (tmp_path / "dwl.h5.shard-0-of-2.json").read_text() == "old"
+
+
+@pytest.mark.parametrize("args, words", [(["--workers", "0"], ["--workers"]), (["--shard", "3/2"], ["--shard"]),
+                                         (["--shard", "2/3"], ["3 shards for 2 seeds"])])
+def test_reproduce_bad_parallel_options(tmp_path: Path, args: list[str], words: list[str]):
+    refused(dwl("reproduce", "--out", tmp_path / "r", *SMALL, *args), *words)
+    assert not (tmp_path / "r").exists()
+
+
+# ---------------------------------------------------------------- reproduce
+def _summary(out: Path) -> dict:
+    s = json.loads((out / "summary.json").read_text())
+    for r in s["results"]:
+        assert Path(r.pop("dir")) == out / f"seed-{r['seed']}"
+    return s
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("rep") / "serial"
+    ok(dwl("reproduce", "--out", out, *SMALL))
+    return out
+
+
+def test_reproduce_seeds_on_workers_and_dask_equal_serial(reproduced: Path, cluster: str, tmp_path: Path):
+    for name, extra in (("workers", ["--workers", "2"]), ("dask", ["--scheduler", cluster])):
+        out = tmp_path / name
+        ok(dwl("reproduce", "--out", out, *SMALL, *extra))
+        assert _summary(out) == _summary(reproduced)
+        assert (out / "report.md").read_text() == (reproduced / "report.md").read_text()
+        for k in (0, 1):
+            assert store.read_records(out / f"seed-{k}" / "dwl.h5", "evaluation") == \
+                store.read_records(reproduced / f"seed-{k}" / "dwl.h5", "evaluation")
+
+
+def test_reproduce_shards_merge_into_the_serial_report(reproduced: Path, tmp_path: Path):
+    out = tmp_path / "sharded"
+    printed = [json.loads(ok(dwl("reproduce", "--out", out, *SMALL, "--shard", f"{i}/2", "--json"))) for i in (1, 0)]
+    assert [p["seeds"] for p in printed] == [[1], [0]]
+    assert sorted(p.name for p in out.iterdir()) == ["seed-0", "seed-1", "shard-0-of-2.json", "shard-1-of-2.json"]
+    shard_files = [out / "shard-0-of-2.json", out / "shard-1-of-2.json"]
+    refused(dwl("merge", shard_files[0]), "shard 1 of 2 is missing")
+    assert "claims" in ok(dwl("merge", *shard_files))
+    assert _summary(out) == _summary(reproduced)
+    assert (out / "report.md").read_text() == (reproduced / "report.md").read_text()
+    refused(dwl("merge", *shard_files), "report.md", "exists already")
+    # a shard of a reproduction with other settings is another experiment
+    other = tmp_path / "other"
+    ok(dwl("reproduce", "--out", other, *SMALL, "--profile", "expert", "--shard", "1/2"))
+    refused(dwl("merge", shard_files[0], other / "shard-1-of-2.json", "--out", tmp_path), "different experiments")
