@@ -122,6 +122,9 @@ def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, ar
         return client.gather(futures)
     except DwlError:
         raise
+    except ImportError as err:
+        raise WorkError(f"--scheduler: a Dask worker at {address} cannot import dwl ({err}); install the same "
+                        "dwl version on every worker.") from None
     except (OSError, TimeoutError) as err:
         raise WorkError(f"--scheduler: lost the Dask scheduler at {address} ({err}); nothing was written. "
                         "Retry when it is back.") from None

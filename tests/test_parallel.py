@@ -150,6 +150,15 @@ def test_fingerprint_follows_the_experiment(base: Path):
     assert fp != shards.fingerprint("evaluation", {**ident, "log_weights": {"T": 1.0}}, params)
 
 
+def test_merge_relearn_of_interleaved_repeats_is_the_whole(base: Path):
+    from dwl_cli.experiments import merge_relearn, relearn
+    from dwl_cli.track import Track
+
+    s, points = store.read_summary(base), store.read_all_points(base)
+    run = lambda reps: relearn(s.policy, points, Track(s.track), s.robot, seed=3, runs=2, repeats=reps)  # noqa: E731
+    assert merge_relearn([run([1]), run([0, 2])]) == run([0, 1, 2])
+
+
 # ---------------------------------------------------------------- --workers
 def test_workers_give_the_serial_numbers(base: Path, serial: dict, tmp_path: Path):
     path = copy(base, tmp_path)
@@ -384,3 +393,14 @@ def test_reproduce_shards_merge_into_the_serial_report(reproduced: Path, tmp_pat
     other = tmp_path / "other"
     ok(dwl("reproduce", "--out", other, *SMALL, "--profile", "expert", "--shard", "1/2"))
     refused(dwl("merge", shard_files[0], other / "shard-1-of-2.json", "--out", tmp_path), "different experiments")
+
+
+def test_one_seed_spreads_its_evaluation_and_relearning(tmp_path: Path):
+    one = ["--seeds", "1", *SMALL[2:]]
+    runs = {}
+    for name, extra in (("serial", []), ("workers", ["--workers", "2"])):
+        ok(dwl("reproduce", "--out", tmp_path / name, *one, *extra))
+        s = json.loads((tmp_path / name / "summary.json").read_text())
+        assert s["results"][0].pop("dir") == str(tmp_path / name)
+        runs[name] = (s, (tmp_path / name / "report.md").read_text())
+    assert runs["serial"] == runs["workers"]
