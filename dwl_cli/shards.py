@@ -228,7 +228,9 @@ def _check_results(f: ShardFile) -> None:
             if [r["run"] for r in c["per_run"]] != mine:
                 raise ValueError(f"condition {c['name']!r} has runs other than {mine}")
             for r in c["per_run"]:
-                [float(r[k]) for k in ("distance", "mean_speed", "reward")] and str(r["outcome"])
+                if not isinstance(r["outcome"], str) or not all(isinstance(r[k], (int, float))
+                                                                for k in ("distance", "mean_speed", "reward")):
+                    raise ValueError(f"run {r['run']} of {c['name']!r} lacks its outcome or numbers")
     elif f.kind == "relearn":
         mine = f.shard.take(range(int(p["repeats"])), "repeats")
         if list(res["repeats"]) != mine:
@@ -245,7 +247,9 @@ def _check_results(f: ShardFile) -> None:
         if [r["seed"] for r in res] != mine:
             raise ValueError(f"seeds other than {mine}")
         for r in res:
-            (r["claims"], r["practice"], r["evaluation"]["conditions"], r["relearn"]["sources"])
+            if not all(isinstance(x, list) for x in (r["claims"], r["practice"], r["evaluation"]["conditions"],
+                                                     r["relearn"]["sources"])):
+                raise ValueError(f"seed {r['seed']} lacks its claims, practice, evaluation or relearning")
 
 
 def check_set(files: Sequence[ShardFile]) -> None:
