@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 from scipy import stats
 
-from dwl_cli import parallel, shards, workflows
+from dwl_cli import parallel, shards, store, workflows
 from dwl_cli.config import load_profile, load_track, to_json
 from dwl_cli.errors import InputError
 
@@ -118,7 +118,7 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None
                                         shard=_NO_SHARD)
     for figure, name in FIGURE_FILES.items():
         workflows.plot(path, figure=figure, out=out / name)
-    length = workflows.store.read_summary(path).track.length
+    length = store.read_summary(path).track.length
     return {"seed": seed, "dir": str(out), "demo": demo[0].__dict__, "practice": [r.__dict__ for r in practice],
             "evaluation": evaluation, "relearn": relearn, "claims": claims(evaluation, relearn, length)}
 
@@ -237,7 +237,7 @@ def report(summary: dict, fig_dir: str | None = None) -> str:
         held = sum(r["claims"][i]["held"] for r in res)
         verdict = ("yes" if held else "no") if k == 1 else f"{held} of {k} seeds"
         lines.append(f"| ({c['claim']}) {c['text']} | {verdict} | {c['numbers']} |")
-    lines += ["", "## Practice (Figs. 3 and 4)", "", f"| measure | first 5 runs | last 5 runs |", "|---|---|---|"]
+    lines += ["", "## Practice (Figs. 3 and 4)", "", "| measure | first 5 runs | last 5 runs |", "|---|---|---|"]
     for key, label in (("distance", "distance m"), ("mean_speed", "mean speed m/s")):
         first = [float(np.mean([p[key] for p in r["practice"][:5]])) for r in res]
         last = [float(np.mean([p[key] for p in r["practice"][-5:]])) for r in res]

@@ -8,7 +8,6 @@ tmp_path stores (exit code, stdout, stderr, the store on disk).
 
 from __future__ import annotations
 
-import json
 import math
 import shutil
 from pathlib import Path

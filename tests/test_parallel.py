@@ -280,7 +280,7 @@ def _edit(src: Path, dst: Path, change) -> Path:
 ])
 def test_merge_refusals_leave_the_store_untouched(case: str, words: list[str], sharded: dict, tmp_path: Path):
     path = copy(sharded["path"], tmp_path)
-    e, r = sharded["eval"], sharded["relearn"]
+    e = sharded["eval"]
     extra: list = []
     if case == "missing":
         files = [e[0], e[2]]

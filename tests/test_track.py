@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from dwl_cli.config import Arc, Straight, TrackConfig, load_track, shipped_names
+from dwl_cli.config import Arc, TrackConfig, load_track, shipped_names
 from dwl_cli.track import Track, wrap_angle
 
 PI = math.pi

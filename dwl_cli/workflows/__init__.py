@@ -1,0 +1,14 @@
+"""One library function per command: load the inputs, run the work, commit it.
+
+Each function here is what a CLI command calls.  It validates every input
+before it touches the store, runs the simulation through the pure modules,
+and commits the result in one store transaction (practice: one per run).  It
+returns plain data (dataclasses, dicts) for the CLI to print.
+"""
+
+from dwl_cli.workflows.demonstrations import DemoRow, demonstrate, info
+from dwl_cli.workflows.experiments import FIGURES, evaluate, plot, practice_history, relearn_weights
+from dwl_cli.workflows.learning import PracticeRow, advise, practice
+
+__all__ = ["DemoRow", "FIGURES", "PracticeRow", "advise", "demonstrate", "evaluate", "info", "plot",
+           "practice", "practice_history", "relearn_weights"]

@@ -1,0 +1,215 @@
+"""Demonstrations and the store summary: `dwl demonstrate` and `dwl info`."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Literal
+
+import numpy as np
+
+from dwl_cli import store
+from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, load_profile, load_robot, load_track, to_json
+from dwl_cli.errors import InputError
+from dwl_cli.sim_types import RunTrace
+from dwl_cli.teachers import demonstrate_scripted, load_pairs, load_teleop_log, replay_teleop
+from dwl_cli.track import Track
+
+Progress = Callable[[int, int], None]
+
+SOURCE_KINDS = ("teacher", "confirmation", "advice")
+_BATCH = 32
+
+
+@dataclass(frozen=True)
+class DemoRow:
+    """One line of `dwl demonstrate` output."""
+
+    run: int | None
+    source: str
+    driver: str
+    outcome: str
+    steps: int
+    points: int
+    distance: float
+    mean_speed: float
+    reward: float
+
+
+def check_source_name(name: str) -> str:
+    if not name or len(name) > 64 or not all(c.isalnum() or c in "-_." for c in name) or name.startswith("."):
+        raise InputError(
+            f"--source: '{name}' is not a valid source name; expected 1-64 letters, digits, '-', '_' or '.'."
+        )
+    return name
+
+
+def _store_track(path: Path, track_arg: str | None) -> tuple[store.StoreSummary | None, TrackConfig]:
+    """The store's summary (None if absent) and the track to use, refusing a mismatch."""
+    summary = store.read_summary(path) if store.store_exists(path) else None
+    if summary is None:
+        return None, load_track(track_arg or "paper")
+    if track_arg is not None:
+        wanted = load_track(track_arg)
+        if to_json(wanted) != to_json(summary.track):
+            raise InputError(
+                f"{path}: this store was made for track '{summary.track.name}', not '{wanted.name}' "
+                f"({track_arg}). Use another --store for another track."
+            )
+    return summary, summary.track
+
+
+def _ensure_source(tx: store.Transaction, name: str, kind: str, description: str) -> None:
+    current = {s.name: s for s in tx.summary.sources}
+    if name in current:
+        if current[name].kind != kind:
+            raise InputError(
+                f"--source: source '{name}' in the store is of kind '{current[name].kind}', not '{kind}'. "
+                "Pick another source name."
+            )
+        return
+    others = [s.log_weight for s in current.values() if s.n_points > 0]
+    tx.add_source(name, kind, description, log_weight=float(np.mean(others)) if others else 0.0)
+
+
+def demonstrate(
+    path: Path,
+    *,
+    source: str = "T",
+    teacher: Literal["scripted", "file"] = "scripted",
+    profile: str = "novice",
+    teacher_file: Path | None = None,
+    runs: int = 1,
+    track: str | None = None,
+    seed: int = 0,
+    robot_file: str | None = None,
+    bandwidth: float | None = None,
+    retry_failed: int = 0,
+    lock_timeout: float = 30.0,
+    progress: Progress | None = None,
+) -> list[DemoRow]:
+    """Record demonstrations as source ``source`` in the store at ``path`` (created when absent).
+
+    Scripted: ``runs`` runs of the teacher ``profile``.  File: a teleop log
+    (replayed ``runs`` times, each with its own noise) or recorded (z, a) pairs
+    (imported once, as they are).  Run ``i`` of the store draws its noise from
+    (``seed``, ``i``).  With ``retry_failed`` R, up to R runs that fail are
+    stored as discarded (their points are not added) and replaced by a new run,
+    as a teacher redoes a demonstration that went off the track.
+    """
+    if retry_failed < 0:
+        raise InputError(f"--retry-failed: expected 0 or more, got {retry_failed}.")
+    check_source_name(source)
+    if runs < 1:
+        raise InputError(f"--runs: expected at least 1, got {runs}.")
+    summary, track_cfg = _store_track(path, track)
+    if summary is not None and (robot_file is not None or bandwidth is not None):
+        raise InputError(f"{path}: --robot and --bandwidth only apply when a store is created; this one exists.")
+    robot = summary.robot if summary else load_robot(robot_file)
+    policy = summary.policy if summary else PolicyConfig.for_robot(robot, bandwidth)
+    geometry = Track(track_cfg)
+    kind, loaded = _load_teacher(teacher, profile, teacher_file, policy, robot)
+    rows: list[DemoRow] = []
+    create = None if summary else (track_cfg, robot, policy)
+    with store.transaction(path, create=create, lock_timeout=lock_timeout) as tx:
+        _ensure_source(tx, source, "teacher", _describe(kind, profile, teacher_file))
+        if kind == "pairs":
+            obs, act = loaded
+            tx.add_points(source, obs, act)
+            tx.put_record("import", {"source": source, "file": str(teacher_file), "points": int(len(obs))})
+            rows.append(DemoRow(None, source, f"file:{teacher_file.name}", "imported", 0, len(obs), 0.0, 0.0, 0.0))
+            if progress:
+                progress(1, 1)
+            return rows
+        next_index = max((r.run_id for r in tx.summary.runs), default=0) + 1
+        kept, retries = 0, retry_failed
+        while kept < runs:
+            chunk = list(range(next_index, next_index + min(_BATCH, runs - kept)))
+            next_index += len(chunk)
+            if kind == "scripted":
+                demos = demonstrate_scripted(loaded, geometry, robot, seed, chunk)
+                driver = f"scripted:{loaded.name}"
+            else:
+                demos = [replay_teleop(loaded, geometry, robot, seed, i) for i in chunk]
+                driver = f"teleop:{teacher_file.name}"
+            for d in demos:
+                ep = d.episode
+                discard = ep.outcome != "success" and retries > 0
+                retries -= discard
+                trace = RunTrace(
+                    kind="demonstration", episode=ep, seed=seed, run_index=d.run_index, track=track_cfg.name,
+                    source=source, driver=driver, keys=d.keys, extra={"discarded": "retried"} if discard else {},
+                )
+                run_id = tx.add_run(trace)
+                if not discard:
+                    tx.add_points(source, ep.obs, ep.act, run_id=run_id, steps=np.arange(ep.steps))
+                    kept += 1
+                rows.append(DemoRow(run_id, source, driver, ep.outcome, ep.steps, 0 if discard else ep.steps,
+                                    ep.distance, ep.mean_speed, ep.reward))
+                if progress:
+                    progress(kept, runs)
+    return rows
+
+
+def _describe(kind: str, profile: str, teacher_file: Path | None) -> str:
+    if kind == "scripted":
+        return f"scripted teleoperating teacher, profile {profile}"
+    return f"demonstration from {teacher_file}"
+
+
+def _load_teacher(teacher: str, profile: str, teacher_file: Path | None, policy: PolicyConfig, robot: RobotConfig):
+    """('scripted', TeacherProfile) | ('teleop', TeleopLog) | ('pairs', (obs, act))."""
+    if teacher_file is None:
+        if teacher != "scripted":
+            raise InputError("--teacher file needs --teacher-file PATH.")
+        return "scripted", load_profile(profile)
+    p = Path(teacher_file)
+    if p.suffix.lower() == ".csv":
+        return "pairs", load_pairs(p, policy, robot)
+    if _looks_like_pairs(p):
+        return "pairs", load_pairs(p, policy, robot)
+    return "teleop", load_teleop_log(p)
+
+
+def _looks_like_pairs(p: Path) -> bool:
+    """A JSON Lines file whose first object has a 'z' field holds recorded pairs."""
+    try:
+        with p.open("rb") as fh:
+            for raw in fh:
+                if raw.strip():
+                    obj = json.loads(raw)
+                    return isinstance(obj, dict) and "z" in obj
+    except (OSError, ValueError):
+        return False  # the teleop loader reports what is wrong
+    return False
+
+
+def info(path: Path) -> dict:
+    """A summary of the store: track, robot, policy, sources with point counts and weights, runs."""
+    s = store.read_summary(path)
+    by_kind: dict[str, int] = {}
+    for r in s.runs:
+        by_kind[r.kind] = by_kind.get(r.kind, 0) + 1
+    total = sum(src.n_points for src in s.sources) or 1
+    return {
+        "store": str(path),
+        "schema_version": s.schema_version,
+        "dwl_version": s.dwl_version,
+        "created": s.created,
+        "track": {"name": s.track.name, "length_m": round(s.track.length, 6), "width_m": s.track.width},
+        "policy": {"bandwidth": s.policy.bandwidth},
+        "sources": [
+            {
+                "name": src.name,
+                "kind": src.kind,
+                "points": src.n_points,
+                "share": src.n_points / total,
+                "log_weight": src.log_weight,
+                "introduced_run": src.introduced_run,
+                "description": src.description,
+            }
+            for src in s.sources
+        ],
+        "runs": {"total": len(s.runs), **by_kind},
+    }

@@ -1,0 +1,185 @@
+"""The paper's Section V and its figures: `dwl evaluate`, `dwl relearn-weights` and `dwl plot`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dwl_cli import parallel, shards, store
+from dwl_cli.config import load_track, to_json
+from dwl_cli.errors import InputError
+from dwl_cli.track import Track
+
+
+def _parse_sources(text: str) -> tuple[str, ...]:
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    if not names:
+        raise InputError(f"--sources: expected a comma-separated list of source names, got '{text}'.")
+    return names
+
+
+def evaluate(
+    path: Path,
+    *,
+    sources: str | None = None,
+    weights: str = "learned",
+    conditions: str | None = None,
+    runs: int = 20,
+    track: str | None = None,
+    seed: int = 0,
+    workers: int = 1,
+    scheduler: str | None = None,
+    shard: str | None = None,
+    shard_out: Path | None = None,
+    lock_timeout: float = 30.0,
+) -> dict:
+    """Test executions (no data added) per condition; the evaluation is kept as a store record.
+
+    ``conditions='paper'`` runs Fig. 5's conditions; otherwise one condition of
+    ``sources`` (default: all) with ``weights`` learned or equal.  The run indices
+    are spread over ``workers`` processes or a Dask ``scheduler``; with ``shard``
+    ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
+    shard file is written instead of the record (:mod:`dwl_cli.shards`).
+    """
+    from dwl_cli.experiments import Condition, check_sources, evaluate_chunk, merge_evaluations, paper_conditions
+
+    if runs < 1:
+        raise InputError(f"--runs: expected at least 1, got {runs}.")
+    if weights not in ("learned", "equal"):
+        raise InputError(f"--weights: expected learned or equal, got '{weights}'.")
+    sh = shards.options(workers, scheduler, shard, shard_out)
+    s = store.read_summary(path)
+    points = store.read_all_points(path)
+    with_data = [n for n, (o, _) in points.items() if len(o)]
+    if not with_data:
+        raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
+    if conditions is not None:
+        if conditions != "paper":
+            raise InputError(f"--conditions: the only named set is 'paper', got '{conditions}'.")
+        conds = paper_conditions(with_data)
+    else:
+        names = _parse_sources(sources) if sources else tuple(with_data)
+        label = ",".join(names) + ("" if len(names) == 1 else f" ({weights})")
+        conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
+    test_track = load_track(track) if track else s.track
+    check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
+    indices = sh.take(range(runs), "runs") if sh else list(range(runs))
+    if sh:
+        out = shards.check_out(shard_out or shards.default_out(path, sh))
+    job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds)
+    results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job))
+    if sh:
+        params = {"seed": seed, "runs": runs, "track": to_json(test_track), "track_name": test_track.name,
+                  "conditions": [{"name": c.name, "sources": list(c.sources), "weights": c.weights} for c in conds],
+                  "learned_log_weights": s.log_weights}
+        per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
+        return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
+    record = {"track": test_track.name, "seed": seed, "runs": runs, "conditions": results,
+              "learned_log_weights": s.log_weights}
+    with store.transaction(path, lock_timeout=lock_timeout) as tx:
+        record["record"] = tx.put_record("evaluation", record)
+    return record
+
+
+def relearn_weights(
+    path: Path,
+    *,
+    runs: int = 50,
+    repeats: int = 10,
+    seed: int = 0,
+    rule: str = "paper",
+    eta: float = 1.0,
+    save: bool = False,
+    workers: int = 1,
+    scheduler: str | None = None,
+    shard: str | None = None,
+    shard_out: Path | None = None,
+    lock_timeout: float = 30.0,
+) -> dict:
+    """Relearn the weights from the store's data with equal initial weights and no new data.
+
+    Kept as a store record; with ``save`` the mean relearned weights become the
+    store's weights.  The repeats are spread over ``workers`` / a Dask
+    ``scheduler``; with ``shard`` only repeats ``r % N == I`` run, into a shard
+    file (``save`` then happens at `dwl merge`).
+    """
+    from dwl_cli.experiments import merge_relearn, relearn_chunk
+    from dwl_cli.practice import Update
+    from dwl_cli.weights import RULES
+
+    if runs < 1 or repeats < 1:
+        raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
+    if not (eta > 0 and np.isfinite(eta)):
+        raise InputError(f"--eta: expected a positive finite number, got {eta}.")
+    if rule not in RULES:
+        raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{rule}'.")
+    sh = shards.options(workers, scheduler, shard, shard_out)
+    s = store.read_summary(path)
+    points = store.read_all_points(path)
+    if not any(len(o) for o, _ in points.values()):
+        raise InputError("relearn-weights: the store has no data points.")
+    indices = sh.take(range(repeats), "repeats") if sh else list(range(repeats))
+    if sh:
+        out = shards.check_out(shard_out or shards.default_out(path, sh))
+    job = (s.policy, points, Track(s.track), s.robot, seed, runs, Update(rule=rule, eta=eta))  # type: ignore[arg-type]
+    record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, workers, scheduler, args=job))
+    if sh:
+        params = {"seed": seed, "runs": runs, "repeats": repeats, "rule": rule, "eta": eta, "save": save}
+        results = {k: record[k] for k in ("sources", "repeats", "final_weights", "rewards", "trajectory")}
+        return shards.write(out, "relearn", sh, shards.store_identity(s, points), params, results)
+    with store.transaction(path, lock_timeout=lock_timeout) as tx:
+        if save:
+            tx.set_log_weights({n: float(np.log(max(w, 1e-300))) for n, w in zip(record["sources"], record["mean"])})
+        record["saved"] = save
+        record["record"] = tx.put_record("relearn", record)
+    return record
+
+
+# ---------------------------------------------------------------- figures
+def practice_history(path: Path) -> list[dict]:
+    """Per practice run: weights after it (normalized), each source's data share, distance, mean speed."""
+    from dwl_cli.weights import normalized_weights
+
+    s = store.read_summary(path)
+    origins = store.read_origins(path)
+    practice_runs = [r for r in s.runs if r.kind == "practice"]
+    out = []
+    for r in practice_runs:
+        t = store.read_run(path, r.run_id)
+        w = normalized_weights(np.asarray(t.log_weights_after))
+        counts = {n: int(np.sum(o <= r.run_id)) for n, o in origins.items()}
+        total = sum(counts.values()) or 1
+        out.append({"run": r.run_id, "weights": dict(zip(t.source_names, map(float, w))),
+                    "share": {n: c / total for n, c in counts.items() if c}, "distance": r.distance,
+                    "mean_speed": r.mean_speed, "outcome": r.outcome})
+    return out
+
+
+FIGURES = ("weights", "performance", "evaluation", "relearn", "run")
+
+
+def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None) -> Path:
+    """Draw one of the paper's figures (or one run on the track) from the store into ``out``."""
+    from dwl_cli import plots
+
+    if figure not in FIGURES:
+        raise InputError(f"--figure: expected one of {', '.join(FIGURES)}, got '{figure}'.")
+    plots.check_out(Path(out))
+    if figure in ("weights", "performance"):
+        history = practice_history(path)
+        if not history:
+            raise InputError(f"{path}: no practice runs yet; figure '{figure}' needs `dwl practice` first.")
+        (plots.plot_weights if figure == "weights" else plots.plot_performance)(history, Path(out))
+    elif figure in ("evaluation", "relearn"):
+        records = store.read_records(path, figure)
+        if not records:
+            cmd = "evaluate" if figure == "evaluation" else "relearn-weights"
+            raise InputError(f"{path}: no {figure} record yet; figure '{figure}' needs `dwl {cmd}` first.")
+        (plots.plot_evaluation if figure == "evaluation" else plots.plot_relearn)(records[-1], Path(out))
+    else:
+        if run_id is None:
+            raise InputError("--figure run needs --run ID.")
+        trace = store.read_run(path, run_id)
+        plots.plot_run(Track(store.read_summary(path).track), trace, Path(out))
+    return Path(out)

@@ -1,0 +1,198 @@
+"""The learner's practice (paper Fig. 1) and the human advice path: `dwl practice` and `dwl advise`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Literal
+
+import numpy as np
+
+from dwl_cli import store
+from dwl_cli.config import load_profile
+from dwl_cli.errors import InputError
+from dwl_cli.track import Track
+from dwl_cli.workflows.demonstrations import Progress, check_source_name
+
+
+@dataclass(frozen=True)
+class PracticeRow:
+    """One line of `dwl practice` / `dwl advise` output."""
+
+    run: int
+    outcome: str
+    steps: int
+    distance: float
+    mean_speed: float
+    reward: float
+    weights: dict[str, float]
+    share: dict[str, float]
+    new_points: dict[str, int]
+
+
+def _learner_inputs(tx: store.Transaction, path: Path) -> tuple[store.StoreSummary, dict, dict[str, float]]:
+    s = tx.summary
+    points = tx.points()
+    if not any(len(o) for o, _ in points.values()):
+        raise InputError(f"{path}: the store has no demonstration data yet. Add some with `dwl demonstrate --store {path}`.")
+    return s, points, s.log_weights
+
+
+def _check_kind(s: store.StoreSummary, name: str, kind: str, option: str) -> None:
+    for src in s.sources:
+        if src.name == name and src.kind != kind:
+            raise InputError(f"{option}: source '{name}' is of kind '{src.kind}' in the store, not '{kind}'. Pick another name.")
+
+
+def _commit_feedback(tx: store.Transaction, run_id: int, new_data: dict, kinds: dict[str, str], weights: dict[str, float]) -> dict[str, int]:
+    """Add the feedback points (creating sources as they are introduced) and the weights."""
+    present = set(tx.summary.source_names)
+    for name, (obs, act, steps) in new_data.items():
+        if name not in present:
+            tx.add_source(name, kinds[name], _KIND_TEXT[kinds[name]], introduced_run=run_id, log_weight=weights[name])
+        tx.add_points(name, obs, act, run_id=run_id, steps=steps)
+    tx.set_log_weights({k: v for k, v in weights.items() if k in set(tx.summary.source_names)})
+    return {name: int(len(v[0])) for name, v in new_data.items()}
+
+
+_KIND_TEXT = {
+    "confirmation": "teacher-confirmed stretches of the learner's executions",
+    "advice": "learner executions corrected by advice operators",
+    "teacher": "teacher demonstrations",
+}
+
+
+def _row(tx: store.Transaction, run_id: int, ep, new_points: dict[str, int]) -> PracticeRow:
+    from dwl_cli.weights import normalized_weights
+
+    s = tx.summary
+    names = s.source_names
+    w = normalized_weights(np.array([s.log_weights[n] for n in names]))
+    total = sum(x.n_points for x in s.sources) or 1
+    return PracticeRow(
+        run_id, ep.outcome, ep.steps, ep.distance, ep.mean_speed, ep.reward,
+        dict(zip(names, map(float, w))), {x.name: x.n_points / total for x in s.sources}, new_points,
+    )
+
+
+def practice(
+    path: Path,
+    *,
+    runs: int = 23,
+    advisor: Literal["scripted", "none"] = "scripted",
+    judge: str = "expert",
+    seed: int = 0,
+    rule: str = "paper",
+    eta: float = 1.0,
+    entry: Literal["mean", "one"] = "mean",
+    confirm_source: str = "C",
+    advice_source: str = "A",
+    lock_timeout: float = 30.0,
+    progress: Progress | None = None,
+    on_run: Callable[[PracticeRow], None] | None = None,
+) -> list[PracticeRow]:
+    """Practice ``runs`` times (paper Fig. 1), committing each run as it finishes.
+
+    An interrupted practice keeps its finished runs; running it again continues
+    the numbering.  Run ``i`` of the store draws its numbers from (``seed``, ``i``).
+    """
+    from dwl_cli.practice import Update, practice_run
+    from dwl_cli.weights import RULES
+
+    if runs < 1:
+        raise InputError(f"--runs: expected at least 1, got {runs}.")
+    if rule not in RULES:
+        raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{rule}'.")
+    if not (eta > 0 and np.isfinite(eta)):
+        raise InputError(f"--eta: expected a positive finite number, got {eta}.")
+    for name, option in ((confirm_source, "--confirm-source"), (advice_source, "--advice-source")):
+        check_source_name(name)
+    if confirm_source == advice_source:
+        raise InputError("--confirm-source and --advice-source must differ.")
+    s0 = store.read_summary(path)
+    _check_kind(s0, confirm_source, "confirmation", "--confirm-source")
+    _check_kind(s0, advice_source, "advice", "--advice-source")
+    judge_profile = load_profile(judge) if advisor == "scripted" else None
+    geometry = Track(s0.track)
+    update = Update(rule=rule, eta=eta, entry=entry)  # type: ignore[arg-type]
+    kinds = {confirm_source: "confirmation", advice_source: "advice"}
+    rows: list[PracticeRow] = []
+    for _ in range(runs):
+        with store.transaction(path, lock_timeout=lock_timeout) as tx:
+            s, points, log_w = _learner_inputs(tx, path)
+            run_id = max((r.run_id for r in s.runs), default=0) + 1
+            previous = [r.reward for r in s.runs if r.kind == "practice"]
+            res = practice_run(
+                s.policy, points, log_w, geometry, s.robot, seed=seed, run_index=run_id, judge=judge_profile,
+                previous_rewards=previous, update=update, confirm_source=confirm_source, advice_source=advice_source,
+            )
+            got = tx.add_run(res.trace)
+            assert got == run_id
+            new_points = _commit_feedback(tx, run_id, res.new_data, kinds, res.log_weights)
+            tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [_stretch_json(x) for x in res.feedback.stretches]})
+            row = _row(tx, run_id, res.trace.episode, new_points)
+        rows.append(row)
+        if on_run:
+            on_run(row)
+        if progress:
+            progress(len(rows), runs)
+    return rows
+
+
+def _stretch_json(x) -> dict:
+    d = {"start": int(x.start), "end": int(x.end)}
+    if x.kind == "confirm":
+        d["confirm"] = True
+    else:
+        d.update(operator=x.operator, direction=x.direction)
+    return d
+
+
+def advise(
+    path: Path,
+    *,
+    run_id: int,
+    advice_file: Path | None = None,
+    judge: str = "expert",
+    confirm_source: str = "C",
+    advice_source: str = "A",
+    lock_timeout: float = 30.0,
+) -> PracticeRow:
+    """Apply a person's advice file (or the scripted advisor) to stored practice run ``run_id``.
+
+    Adds the resulting C and A data; the weights were already adapted when the
+    run was practised, so only sources entering the data get a weight.
+    """
+    from dwl_cli.advice import Feedback, check_against_run, load_advice, scripted_advice
+    from dwl_cli.practice import Update, feedback_data, incorporate
+
+    for name in (confirm_source, advice_source):
+        check_source_name(name)
+    s0 = store.read_summary(path)
+    _check_kind(s0, confirm_source, "confirmation", "--confirm-source")
+    _check_kind(s0, advice_source, "advice", "--advice-source")
+    stretches = load_advice(Path(advice_file), run_id)[run_id] if advice_file is not None else None
+    judge_profile = load_profile(judge) if advice_file is None else None
+    kinds = {confirm_source: "confirmation", advice_source: "advice"}
+    with store.transaction(path, lock_timeout=lock_timeout) as tx:
+        trace = tx.run(run_id)
+        if trace.kind != "practice":
+            raise InputError(f"--run: run {run_id} is a {trace.kind} run; advice applies to the learner's practice runs.")
+        done = [r for r in tx.records("feedback") if r["run"] == run_id and r["stretches"]]
+        if done:
+            raise InputError(f"--run: run {run_id} already has feedback ({len(done[0]['stretches'])} stretches); advising it again would add its data twice.")
+        ep = trace.episode
+        s = tx.summary
+        if stretches is not None:
+            check_against_run(stretches, run_id, ep.steps, Path(advice_file))
+            feedback = Feedback(tuple(stretches))
+        else:
+            feedback = scripted_advice(ep.obs, ep.act, ep.pose, ep.speed, ep.outcome, Track(s.track), s.robot, judge_profile)
+        new_data = feedback_data(feedback, ep, s.robot, confirm_source, advice_source)
+        points = tx.points()
+        names = s.source_names
+        lw = np.array([s.log_weights[n] for n in names])
+        weights, _ = incorporate(names, lw, points, new_data, kinds, Update())
+        new_points = _commit_feedback(tx, run_id, new_data, kinds, weights)
+        tx.put_record("feedback", {"run": run_id, "advisor": "file" if advice_file else "scripted", "stretches": [_stretch_json(x) for x in feedback.stretches]})
+        return _row(tx, run_id, ep, new_points)
