@@ -26,6 +26,7 @@ import numpy as np
 from dwl_cli.config import PolicyConfig
 
 BLOCK = 8192
+_ROWS = 8  # BLAS tile rows: queries are padded to a multiple of this
 
 
 @dataclass(frozen=True)
@@ -57,19 +58,24 @@ def kernel_regression(
     l_j = -||x_j - z||^2 / (2h^2) = (z.x_j - ||x_j||^2 / 2) / h^2 - ||z||^2 / (2h^2); the
     last term is the same for every j, so the weights are computed from the
     first and it is added back only to the support.  Temporaries are (B, block)
-    at most.  The products are einsum loops, not BLAS, so that a query's result
-    is the same to the last bit whatever else is in the batch.
+    at most.  A query's result is the same to the last bit whatever else is in
+    the batch: the distance products go through BLAS with the queries padded to
+    full tiles, and the weighted sums are einsum loops, one row at a time.
     """
     q = np.asarray(queries, dtype=float)
     B = q.shape[0]
     inv = 1.0 / (bandwidth * bandwidth)
     half_qq = 0.5 * np.einsum("ij,ij->i", q, q) * inv
+    # BLAS rounds an output element the same way only when it lies in a full tile:
+    # queries are padded to a multiple of _ROWS rows so that every row does.
+    qp = np.zeros((-(-B // _ROWS) * _ROWS, q.shape[1]))
+    qp[:B] = q * inv
     run_max = np.full(B, -np.inf)
     run_sum = np.zeros(B)
     run_act = np.zeros((B, actions.shape[1]))
     for lo in range(0, points.shape[0], block):
         x = points[lo : lo + block]
-        g = np.einsum("ik,jk->ij", q, x) * inv  # not BLAS: its rounding depends on the batch size
+        g = (qp @ x.T)[:B]
         g -= 0.5 * inv * np.einsum("ij,ij->i", x, x)
         m = g.max(axis=1)
         new_max = np.maximum(run_max, m)
@@ -77,7 +83,8 @@ def kernel_regression(
         g -= new_max[:, None]
         np.exp(g, out=g)
         run_sum = run_sum * shrink + g.sum(axis=1)
-        run_act = run_act * shrink[:, None] + np.einsum("ij,jk->ik", g, actions[lo : lo + block])
+        weighted = [np.einsum("ij,j->i", g, np.ascontiguousarray(actions[lo : lo + block, k])) for k in range(actions.shape[1])]
+        run_act = run_act * shrink[:, None] + np.column_stack(weighted)
         run_max = new_max
     return run_act / run_sum[:, None], np.minimum(run_max - half_qq, 0.0)
 
