@@ -22,11 +22,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from dwl_cli.config import PolicyConfig
 
 BLOCK = 8192
-_ROWS = 8  # BLAS tile rows: queries are padded to a multiple of this
+
+# One BLAS thread: how BLAS splits a product between threads changes its rounding,
+# and dwl's parallelism is over processes (--workers, Dask, shards), not threads.
+threadpool_limits(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -59,23 +63,23 @@ def kernel_regression(
     last term is the same for every j, so the weights are computed from the
     first and it is added back only to the support.  Temporaries are (B, block)
     at most.  A query's result is the same to the last bit whatever else is in
-    the batch: the distance products go through BLAS with the queries padded to
-    full tiles, and the weighted sums are einsum loops, one row at a time.
+    the batch: its distance products are one single-threaded BLAS matrix-vector
+    product of its own (a matrix-matrix product rounds an element differently
+    with the matrix's size), and the weighted sums are einsum loops, row by row.
     """
     q = np.asarray(queries, dtype=float)
     B = q.shape[0]
     inv = 1.0 / (bandwidth * bandwidth)
     half_qq = 0.5 * np.einsum("ij,ij->i", q, q) * inv
-    # BLAS rounds an output element the same way only when it lies in a full tile:
-    # queries are padded to a multiple of _ROWS rows so that every row does.
-    qp = np.zeros((-(-B // _ROWS) * _ROWS, q.shape[1]))
-    qp[:B] = q * inv
+    qs = q * inv
     run_max = np.full(B, -np.inf)
     run_sum = np.zeros(B)
     run_act = np.zeros((B, actions.shape[1]))
     for lo in range(0, points.shape[0], block):
         x = points[lo : lo + block]
-        g = (qp @ x.T)[:B]
+        g = np.empty((B, x.shape[0]))
+        for b in range(B):  # one matrix-vector product per query: its rounding cannot depend on the others
+            np.dot(x, qs[b], out=g[b])
         g -= 0.5 * inv * np.einsum("ij,ij->i", x, x)
         m = g.max(axis=1)
         new_max = np.maximum(run_max, m)
