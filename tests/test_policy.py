@@ -101,3 +101,23 @@ def test_driver_samples_sources_in_proportion_to_p():
     share = np.mean(np.array(drv.chosen[0]) == 0)
     assert share == pytest.approx(0.75, abs=0.03)
     assert drv.probs[0][0] == pytest.approx([0.75, 0.25])
+
+
+def test_a_query_gets_the_same_bits_whatever_the_batch():
+    """Batches of 1 to 33 queries give each query exactly its own result (shards and workers rely on it)."""
+    from dwl_cli.config import RobotConfig, load_profile, load_track
+    from dwl_cli.teachers import demonstrate_scripted
+    from dwl_cli.track import Track
+
+    demos = demonstrate_scripted(load_profile("expert"), Track(load_track("paper")), RobotConfig(), 0, range(1, 5))
+    obs = np.concatenate([d.episode.obs for d in demos])
+    act = np.concatenate([d.episode.act for d in demos])
+    x = scale(obs, PolicyConfig())
+    queries = x[::41][:40] + 1e-3
+    alone = [kernel_regression(queries[i : i + 1], x, act, 0.05) for i in range(len(queries))]
+    for size in (2, 3, 8, 9, 10, 16, 17, 33):
+        for start in range(0, len(queries) - size, 5):
+            pred, logs = kernel_regression(queries[start : start + size], x, act, 0.05)
+            for j in range(size):
+                assert np.array_equal(pred[j], alone[start + j][0][0])
+                assert logs[j] == alone[start + j][1][0]
