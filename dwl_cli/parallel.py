@@ -76,7 +76,7 @@ def run_chunks(fn: Callable[..., Any], items: Sequence[Any], workers: int = 1, s
 
 
 def _one_thread() -> None:
-    """Worker start-up: one BLAS/OpenMP thread per process (the kernel uses einsum; harmless)."""
+    """Worker start-up: one BLAS/OpenMP thread per process (processes, not threads, are the parallelism)."""
     for name in _THREAD_VARS:
         os.environ.setdefault(name, "1")
 
