@@ -140,26 +140,49 @@ def selection_probabilities(log_weights: np.ndarray, log_support: np.ndarray) ->
 class DwlDriver:
     """Drives a batch with the DWL policy: at each step sample a source from p(z), execute its prediction.
 
-    ``rngs[b]`` samples robot ``b``'s sources; ``log_weights`` is (m,) for all
-    robots or (B, m), one row per robot.  After the run, ``chosen[b]`` ((k,)
-    int) and ``probs[b]`` ((k, m) float64) hold robot b's choices and p(z_t).
+    ``rngs[b]`` samples robot ``b``'s sources (uniforms drawn in chunks of
+    ``_CHUNK`` steps, the same numbers as one draw a step); ``log_weights`` is
+    (m,) for all robots or (B, m), one row per robot.  All robots start at step
+    0, so a robot's k steps are steps 0..k-1 of the batch; after the run
+    ``chosen[b]`` ((k,) int16) and ``probs[b]`` ((k, m) float64) hold robot b's
+    choices and p(z_t).
     """
+
+    _CHUNK = 256
 
     def __init__(self, policy: KernelPolicy, log_weights: np.ndarray, rngs: list[np.random.Generator]):
         self.policy = policy
-        lw = np.broadcast_to(np.asarray(log_weights, dtype=float), (len(rngs), len(policy.names)))
+        B, m = len(rngs), len(policy.names)
+        lw = np.broadcast_to(np.asarray(log_weights, dtype=float), (B, m))
         self.log_weights = np.where(policy.has_data[None, :], lw, -np.inf)  # (B, m): one row per robot
         self.rngs = rngs
-        self.chosen: list[list[int]] = [[] for _ in rngs]
-        self.probs: list[list[np.ndarray]] = [[] for _ in rngs]
+        self._u = np.zeros((B, self._CHUNK))
+        self._pick = np.zeros((self._CHUNK, B), dtype=np.int16)  # (steps so far, B), grown as needed
+        self._p = np.zeros((self._CHUNK, B, m))
+        self._steps = np.zeros(B, dtype=np.int64)
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
         pred = self.policy.predict(obs)
         p = selection_probabilities(self.log_weights[rows], pred.log_support)
-        cum = np.cumsum(p, axis=1)
-        u = np.array([self.rngs[b].random() for b in rows])
-        pick = np.minimum((cum < u[:, None]).sum(axis=1), p.shape[1] - 1)
-        for j, b in enumerate(rows):
-            self.chosen[b].append(int(pick[j]))
-            self.probs[b].append(p[j])
+        if t % self._CHUNK == 0:
+            for b in rows:
+                self._u[b] = self.rngs[b].random(self._CHUNK)
+        if t >= len(self._pick):
+            self._pick = np.concatenate([self._pick, np.zeros_like(self._pick)])
+            self._p = np.concatenate([self._p, np.zeros_like(self._p)])
+        u = self._u[rows, t % self._CHUNK]
+        pick = np.minimum((np.cumsum(p, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
+        self._pick[t, rows] = pick
+        self._p[t, rows] = p
+        self._steps[rows] += 1
         return pred.act[np.arange(len(rows)), pick]
+
+    @property
+    def chosen(self) -> list[np.ndarray]:
+        """Per robot, the source chosen at each of its steps: (k,) int16."""
+        return [self._pick[: k, b].copy() for b, k in enumerate(self._steps)]
+
+    @property
+    def probs(self) -> list[np.ndarray]:
+        """Per robot, p(z_t) at each of its steps: (k, m) float64."""
+        return [self._p[: k, b].copy() for b, k in enumerate(self._steps)]

@@ -52,15 +52,9 @@ def execute(
     gens = [run_generators(seed, i, namespace) for i in run_indices]
     driver = DwlDriver(policy, log_weights, [g[1] for g in gens])
     episodes = simulate(track, robot, driver, [g[0] for g in gens])
-    m = len(policy.names)
     return [
-        Execution(
-            ep,
-            np.asarray(driver.chosen[b], dtype=np.int16),
-            np.asarray(driver.probs[b], dtype=float).reshape(-1, m),
-            i,
-        )
-        for b, (ep, i) in enumerate(zip(episodes, run_indices))
+        Execution(ep, chosen, p, i)
+        for ep, chosen, p, i in zip(episodes, driver.chosen, driver.probs, run_indices)
     ]
 
 
