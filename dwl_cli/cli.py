@@ -64,6 +64,19 @@ ShardOpt = typer.Option(None, "--shard", help="Run only shard I/N and write a sh
 ShardOutOpt = typer.Option(None, "--shard-out", help="The shard file to write (default: <store>.shard-I-of-N.json).")
 
 
+class UpdateRule(str, Enum):
+    paper = "paper"
+    baseline = "baseline"
+    normalized = "normalized"
+
+
+UpdateOpt = typer.Option(UpdateRule.paper, "--update", help="Weight update rule: paper (Eq. 3-7), baseline, normalized.")
+EtaOpt = typer.Option(1.0, "--eta", help="Learning rate of the weight update.")
+JudgeOpt = typer.Option("expert", "--judge", help="Profile whose eye the scripted advisor judges with.")
+ConfirmSourceOpt = typer.Option("C", "--confirm-source", help="Source tag of confirmed data.")
+AdviceSourceOpt = typer.Option("A", "--advice-source", help="Source tag of advice-corrected data.")
+
+
 def _version(value: bool) -> None:
     if value:
         typer.echo(f"dwl {__version__}")
@@ -187,12 +200,6 @@ def info(store: Path = StoreOpt, as_json: bool = JsonOpt) -> None:
     out.print(table)
 
 
-class UpdateRule(str, Enum):
-    paper = "paper"
-    baseline = "baseline"
-    normalized = "normalized"
-
-
 class Advisor(str, Enum):
     scripted = "scripted"
     none = "none"
@@ -224,12 +231,12 @@ def practice(
     store: Path = StoreOpt,
     runs: int = typer.Option(23, "--runs", min=1, help="Number of practice runs."),
     advisor: Advisor = typer.Option(Advisor.scripted, "--advisor", help="scripted: the teacher's feedback after each run; none: add no data (advise later)."),
-    judge: str = typer.Option("expert", "--judge", help="Profile whose eye the scripted advisor judges with."),
-    update: UpdateRule = typer.Option(UpdateRule.paper, "--update", help="Weight update rule: paper (Eq. 3-7), baseline, normalized."),
-    eta: float = typer.Option(1.0, "--eta", help="Learning rate of the weight update."),
+    judge: str = JudgeOpt,
+    update: UpdateRule = UpdateOpt,
+    eta: float = EtaOpt,
     entry: Entry = typer.Option(Entry.mean, "--entry-weight", help="Weight of a source entering the data: mean of the others, or one."),
-    confirm_source: str = typer.Option("C", "--confirm-source", help="Source tag of confirmed data."),
-    advice_source: str = typer.Option("A", "--advice-source", help="Source tag of advice-corrected data."),
+    confirm_source: str = ConfirmSourceOpt,
+    advice_source: str = AdviceSourceOpt,
     seed: int = SeedOpt,
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
@@ -256,9 +263,9 @@ def advise(
     run: int = typer.Option(..., "--run", help="The practice run to advise."),
     file: Optional[Path] = typer.Option(None, "--file", help="A person's advice: JSON list of stretches (see teachers/example-advice.json)."),
     advisor: Optional[Advisor] = typer.Option(None, "--advisor", help="scripted: let the scripted advisor judge the run instead of a file."),
-    judge: str = typer.Option("expert", "--judge", help="Profile whose eye the scripted advisor judges with."),
-    confirm_source: str = typer.Option("C", "--confirm-source", help="Source tag of confirmed data."),
-    advice_source: str = typer.Option("A", "--advice-source", help="Source tag of advice-corrected data."),
+    judge: str = JudgeOpt,
+    confirm_source: str = ConfirmSourceOpt,
+    advice_source: str = AdviceSourceOpt,
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
 ) -> None:
@@ -329,8 +336,8 @@ def relearn_weights(
     store: Path = StoreOpt,
     runs: int = typer.Option(50, "--runs", help="Executions per repeat."),
     repeats: int = typer.Option(10, "--repeats", help="Independent repeats from equal weights."),
-    update: UpdateRule = typer.Option(UpdateRule.paper, "--update", help="Weight update rule."),
-    eta: float = typer.Option(1.0, "--eta", help="Learning rate of the weight update."),
+    update: UpdateRule = UpdateOpt,
+    eta: float = EtaOpt,
     save: bool = typer.Option(False, "--save", help="Make the mean relearned weights the store's weights."),
     seed: int = SeedOpt,
     workers: int = WorkersOpt,
@@ -364,7 +371,7 @@ def reproduce(
     out: Path = typer.Option(Path("results"), "--out", help="Directory for the store(s), figures, report.md and summary.json."),
     seed: int = SeedOpt,
     seeds: int = typer.Option(1, "--seeds", help="Repeat the whole experiment over this many seeds (seed, seed+1, ...)."),
-    update: UpdateRule = typer.Option(UpdateRule.paper, "--update", help="Weight update rule for practice and relearning."),
+    update: UpdateRule = UpdateOpt,
     profile: str = typer.Option("novice", "--profile", help="Teacher profile of the demonstration."),
     track: str = typer.Option("paper", "--track", help="Track (a name in tracks/ or a path)."),
     practice_runs: int = typer.Option(23, "--practice-runs", min=1, help="Practice runs (paper: 23)."),

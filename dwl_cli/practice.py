@@ -20,7 +20,8 @@ from dwl_cli.policy import DwlDriver, KernelPolicy
 from dwl_cli.sim import run_generators, simulate
 from dwl_cli.sim_types import Episode, RunKind, RunTrace
 from dwl_cli.track import Track
-from dwl_cli.weights import Rule, entry_log_weight, update_log_weights
+from dwl_cli.errors import InputError
+from dwl_cli.weights import RULES, Rule, entry_log_weight, update_log_weights
 
 Points = dict[str, tuple[np.ndarray, np.ndarray]]
 
@@ -60,11 +61,19 @@ def execute(
 
 @dataclass(frozen=True)
 class Update:
-    """How the weights are adapted after a run."""
+    """How the weights are adapted after a run (checked on construction: an InputError names the option)."""
 
     rule: Rule = "paper"
     eta: float = 1.0
     entry: Literal["mean", "one"] = "mean"
+
+    def __post_init__(self) -> None:
+        if self.rule not in RULES:
+            raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{self.rule}'.")
+        if not (self.eta > 0 and np.isfinite(self.eta)):
+            raise InputError(f"--eta: expected a positive finite number, got {self.eta}.")
+        if self.entry not in ("mean", "one"):
+            raise InputError(f"--entry-weight: expected mean or one, got '{self.entry}'.")
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,13 @@ def _parse_sources(text: str) -> tuple[str, ...]:
     return names
 
 
+def _shard_plan(sh, n: int, what: str, path: Path, shard_out: Path | None) -> tuple[list[int], Path | None]:
+    """The indices 0..n-1 this process runs (a shard's share, or all) and the shard file to write (or None)."""
+    if sh is None:
+        return list(range(n)), None
+    return sh.take(range(n), what), shards.check_out(shard_out or shards.default_out(path, sh))
+
+
 def evaluate(
     path: Path,
     *,
@@ -64,9 +71,7 @@ def evaluate(
         conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
     test_track = load_track(track) if track else s.track
     check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
-    indices = sh.take(range(runs), "runs") if sh else list(range(runs))
-    if sh:
-        out = shards.check_out(shard_out or shards.default_out(path, sh))
+    indices, out = _shard_plan(sh, runs, "runs", path, shard_out)
     job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds)
     results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job))
     if sh:
@@ -106,23 +111,17 @@ def relearn_weights(
     """
     from dwl_cli.experiments import merge_relearn, relearn_chunk
     from dwl_cli.practice import Update
-    from dwl_cli.weights import RULES
 
     if runs < 1 or repeats < 1:
         raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
-    if not (eta > 0 and np.isfinite(eta)):
-        raise InputError(f"--eta: expected a positive finite number, got {eta}.")
-    if rule not in RULES:
-        raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{rule}'.")
+    update = Update(rule=rule, eta=eta)  # type: ignore[arg-type]
     sh = shards.options(workers, scheduler, shard, shard_out)
     s = store.read_summary(path)
     points = store.read_all_points(path)
     if not any(len(o) for o, _ in points.values()):
         raise InputError("relearn-weights: the store has no data points.")
-    indices = sh.take(range(repeats), "repeats") if sh else list(range(repeats))
-    if sh:
-        out = shards.check_out(shard_out or shards.default_out(path, sh))
-    job = (s.policy, points, Track(s.track), s.robot, seed, runs, Update(rule=rule, eta=eta))  # type: ignore[arg-type]
+    indices, out = _shard_plan(sh, repeats, "repeats", path, shard_out)
+    job = (s.policy, points, Track(s.track), s.robot, seed, runs, update)
     record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, workers, scheduler, args=job))
     if sh:
         params = {"seed": seed, "runs": runs, "repeats": repeats, "rule": rule, "eta": eta, "save": save}

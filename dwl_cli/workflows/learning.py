@@ -97,15 +97,11 @@ def practice(
     the numbering.  Run ``i`` of the store draws its numbers from (``seed``, ``i``).
     """
     from dwl_cli.practice import Update, practice_run
-    from dwl_cli.weights import RULES
 
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}.")
-    if rule not in RULES:
-        raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{rule}'.")
-    if not (eta > 0 and np.isfinite(eta)):
-        raise InputError(f"--eta: expected a positive finite number, got {eta}.")
-    for name, option in ((confirm_source, "--confirm-source"), (advice_source, "--advice-source")):
+    update = Update(rule=rule, eta=eta, entry=entry)  # type: ignore[arg-type]
+    for name in (confirm_source, advice_source):
         check_source_name(name)
     if confirm_source == advice_source:
         raise InputError("--confirm-source and --advice-source must differ.")
@@ -114,7 +110,6 @@ def practice(
     _check_kind(s0, advice_source, "advice", "--advice-source")
     judge_profile = load_profile(judge) if advisor == "scripted" else None
     geometry = Track(s0.track)
-    update = Update(rule=rule, eta=eta, entry=entry)  # type: ignore[arg-type]
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     rows: list[PracticeRow] = []
     for _ in range(runs):
