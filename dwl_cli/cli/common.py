@@ -1,0 +1,141 @@
+"""The typer app, its shared options and the output helpers of every command."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from contextlib import contextmanager
+from enum import Enum
+from pathlib import Path
+from typing import Any, Iterator
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
+from rich.table import Table
+from typer.core import TyperGroup
+
+from dwl_cli import __version__
+from dwl_cli.errors import DwlError
+
+
+class _Group(TyperGroup):
+    """Turns dwl errors into one stderr line and an exit code; lists commands in definition order."""
+
+    def list_commands(self, ctx: typer.Context) -> list[str]:
+        return list(self.commands)
+
+    def invoke(self, ctx: typer.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except DwlError as e:
+            typer.echo(f"dwl: error: {e}", err=True)
+            raise typer.Exit(e.exit_code) from None
+        except KeyboardInterrupt:
+            typer.echo("dwl: interrupted; finished work was kept.", err=True)
+            raise typer.Exit(130) from None
+
+
+app = typer.Typer(
+    cls=_Group,
+    help="Demonstration Weight Learning: learn to drive a racetrack from demonstration sources of unequal reliability.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=True,
+)
+
+StoreOpt = typer.Option(Path("dwl.h5"), "--store", envvar="DWL_STORE", help="The experiment's HDF5 store ($DWL_STORE).")
+JsonOpt = typer.Option(False, "--json", help="JSON Lines on stdout instead of a table.")
+QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bar.")
+LockOpt = typer.Option(30.0, "--lock-timeout", min=0.0, help="Seconds to wait for another dwl process's lock.")
+SeedOpt = typer.Option(0, "--seed", min=0, help="Seed; run i draws its numbers from (seed, i).")
+WorkersOpt = typer.Option(1, "--workers", help="Local processes to spread the independent runs over (same numbers).")
+SchedulerOpt = typer.Option(None, "--scheduler", help="Send the runs to a Dask scheduler, e.g. tcp://host:8786 (pip install 'dwl\\[dask]').")
+ShardOpt = typer.Option(None, "--shard", help="Run only shard I/N and write a shard file for `dwl merge` "
+                        "(default: $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT; 'none' ignores them).")
+ShardOutOpt = typer.Option(None, "--shard-out", help="The shard file to write (default: <store>.shard-I-of-N.json).")
+
+
+class UpdateRule(str, Enum):
+    paper = "paper"
+    baseline = "baseline"
+    normalized = "normalized"
+
+
+UpdateOpt = typer.Option(UpdateRule.paper, "--update", help="Weight update rule: paper (Eq. 3-7), baseline, normalized.")
+EtaOpt = typer.Option(1.0, "--eta", help="Learning rate of the weight update.")
+JudgeOpt = typer.Option("expert", "--judge", help="Profile whose eye the scripted advisor judges with.")
+ConfirmSourceOpt = typer.Option("C", "--confirm-source", help="Source tag of confirmed data.")
+AdviceSourceOpt = typer.Option("A", "--advice-source", help="Source tag of advice-corrected data.")
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"dwl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """Demonstration Weight Learning (Argall, Browning and Veloso, ICRA 2009)."""
+
+
+# ---------------------------------------------------------------- output helpers
+def plain(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    return v
+
+
+def emit_rows(rows: list[dict], as_json: bool, title: str, columns: list[tuple[str, str]]) -> None:
+    """Rows to stdout: JSON Lines, or a rich table of ``columns`` ((key, header) pairs)."""
+    if as_json:
+        for r in rows:
+            sys.stdout.write(json.dumps({k: plain(v) for k, v in r.items()}) + "\n")
+        return
+    table = Table(title=title, title_justify="left")
+    for key, head in columns:
+        numeric = bool(rows) and isinstance(rows[0].get(key), (int, float))
+        table.add_column(head, justify="right" if numeric else "left")
+    for r in rows:
+        table.add_row(*(cell(r.get(k)) for k, _ in columns))
+    stdout_console().print(table)
+
+
+def stdout_console() -> Console:
+    """stdout for tables: the terminal's width, or wide enough not to cut cells when piped."""
+    c = Console(soft_wrap=True)
+    return c if c.is_terminal else Console(soft_wrap=True, width=160)
+
+
+def cell(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    return str(v)
+
+
+@contextmanager
+def progress_bar(label: str, quiet: bool) -> Iterator[Any]:
+    """A progress callback drawing on stderr, only on a terminal and without --quiet."""
+    console = Console(stderr=True)
+    if quiet or not console.is_terminal:
+        yield None
+        return
+    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console, transient=True) as bar:
+        task = bar.add_task(label, total=None)
+
+        def update(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield update
