@@ -172,3 +172,14 @@ def test_missing_store_and_not_a_store(tmp_path: Path):
     assert_refused(dwl("info", "--store", junk), "junk.h5", "not a dwl store")
     assert_refused(dwl("demonstrate", "--store", junk, "--profile", "expert"), "junk.h5", "not a dwl store")
     assert junk.read_bytes() == before
+
+
+@pytest.mark.parametrize("args, words", [
+    (["demonstrate", "--runs", "0"], ["--runs", "dwl demonstrate --help"]),
+    (["demonstrate", "--bogus"], ["--bogus"]),
+    (["evaluate", "--workers", "x"], ["--workers"]),
+    (["nosuch"], ["nosuch"]),
+])
+def test_usage_errors_are_one_line(tmp_path: Path, args, words):
+    r = dwl(*args)
+    assert_refused(r, *words)

@@ -26,6 +26,9 @@ from dwl_cli import __version__
 from dwl_cli.errors import DwlError
 
 
+_UsageError = typer.BadParameter.__mro__[1]  # click's UsageError, which typer does not export by name
+
+
 class _Group(TyperGroup):
     """Turns dwl errors into one stderr line and an exit code; lists commands in definition order."""
 
@@ -38,6 +41,11 @@ class _Group(TyperGroup):
         except DwlError as e:
             typer.echo(f"dwl: error: {e}", err=True)
             raise typer.Exit(e.exit_code) from None
+        except _UsageError as e:  # a bad option of a command: one line too, not a framed box
+            where = f"dwl {e.ctx.info_name}" if e.ctx is not None and e.ctx.parent is not None else "dwl"
+            message = " ".join(e.format_message().split())
+            typer.echo(f"dwl: error: {message} (see '{where} --help')", err=True)
+            raise typer.Exit(2) from None
         except KeyboardInterrupt:
             typer.echo("dwl: interrupted; finished work was kept.", err=True)
             raise typer.Exit(130) from None
