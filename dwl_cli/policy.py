@@ -4,8 +4,9 @@ For a query z and a source i with points (z_j, a_j):
 
 * log-kernel  l_j = -||S (z_j - z)||^2 / (2 h^2), S scaling each observation
   dimension to [0, 1] by the policy's fixed bounds, h the bandwidth;
-* prediction  a_i(z) = sum_j softmax(l)_j a_j  (Eq. 1, Nadaraya-Watson), computed
-  as a log-sum-exp with the largest log-kernel subtracted, so that far from all
+* prediction  a_i(z) = sum_j softmax(l)_j a_j  (Eq. 1, Nadaraya-Watson); the
+  kernels are summed as they are while the nearest point's is above e^-600, and
+  relative to the nearest point's beyond (a log-sum-exp), so that far from all
   data it tends to the nearest point's action and is never 0/0;
 * support     log support_i(z) = max_j l_j  (the kernel of the nearest point: the
   paper's "min_j h_j" of Eq. 6);
@@ -13,12 +14,23 @@ For a query z and a source i with points (z_j, a_j):
   in log space (log w_i + log support_i, softmax over i).  A source with no data
   or weight 0 (log w = -inf) is never selected.
 
-Points are processed in blocks of at most ``block`` columns so that the
-temporaries stay bounded whatever the size of a source.
+Each source is prepared once (:class:`SourceKernel`): its points are augmented
+so that one matrix-vector product per query gives every log-kernel, the exact
+sums are taken in blocks of at most ``block`` points so that temporaries stay
+bounded, and a **cut-off** on the border-side flag (observation dimension 4)
+skips the points whose flag alone puts them so far from the query that their
+total kernel mass is below ``CUTOFF_BOUND`` times the mass kept.  The stated
+bound: a cut-off prediction differs from the dense one by at most
+``CUTOFF_BOUND`` x (max - min of the source's actions) per component, and the
+support is exact; a query for which this cannot be guaranteed (far from every
+point on its side) is computed densely.  At the default bandwidth a flag
+mismatch of 0.5 weighs e^-50 per point, so on this domain a query only visits
+the points on its own side of the track.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +39,12 @@ from threadpoolctl import threadpool_limits
 from dwl_cli.config import PolicyConfig
 
 BLOCK = 8192
+CUTOFF_BOUND = 1e-12
+"""The cut-off neglects at most this fraction of a query's kernel mass."""
+FLAG_DIM = 4
+"""The observation dimension the cut-off sorts a source by (the border-side flag)."""
+_MIN_KEPT_LOG = math.log(1e-3)  # the cut-off is sized for queries whose kept mass is at least this
+_SHIFT_BELOW = -600.0  # below this largest log-kernel, weights are summed relative to the largest
 
 # One BLAS thread: how BLAS splits a product between threads changes its rounding,
 # and dwl's parallelism is over processes (--workers, Dask, shards), not threads.
@@ -51,46 +69,112 @@ def scale(obs: np.ndarray, config: PolicyConfig) -> np.ndarray:
     return (np.asarray(obs, dtype=float) - low) / (np.asarray(config.obs_high) - low)
 
 
+class SourceKernel:
+    """One source's points, prepared for Eq. 1 and Eq. 6 queries in batches.
+
+    points: (n, d) float64 scaled observations, n >= 1; actions: (n, q) float64.
+
+    l_j = -||x_j - z||^2 / (2h^2) is one dot product of the augmented point
+    [x_j, ||x_j||^2, 1] with the augmented query [z/h^2, -1/(2h^2), -||z||^2/(2h^2)].
+    A query's result is the same to the last bit whatever else is in the batch:
+    its products are matrix-vector products of its own (numpy's stacked matmul,
+    one BLAS call per query; a matrix-matrix product would round an element
+    differently with the matrix's size), its slice of points depends on its own
+    flag, and blocks are summed in a fixed order.
+    """
+
+    def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float,
+                 block: int = BLOCK, cutoff: bool = True):
+        x = np.asarray(points, dtype=float)
+        a = np.asarray(actions, dtype=float)
+        if x.ndim != 2 or x.shape[0] < 1 or a.shape[0] != x.shape[0]:
+            raise ValueError(f"points {x.shape} and actions {a.shape} must be (n, d) and (n, q) with n >= 1")
+        n, d = x.shape
+        self.n, self.q, self.block, self.bandwidth = n, a.shape[1], block, float(bandwidth)
+        self._inv = 1.0 / (self.bandwidth * self.bandwidth)
+        self._cut_dim = FLAG_DIM if d > FLAG_DIM else d - 1
+        order = np.argsort(x[:, self._cut_dim], kind="stable") if cutoff else np.arange(n)
+        x, a = x[order], a[order]
+        self._flags = x[:, self._cut_dim].copy()
+        # (d + 2, n): columns [x_j; ||x_j||^2; 1]
+        self._xa = np.ascontiguousarray(np.vstack([x.T, np.einsum("ij,ij->i", x, x)[None], np.ones((1, n))]))
+        self._a1 = np.ascontiguousarray(np.hstack([a, np.ones((n, 1))]))  # (n, q + 1): [a_j, 1]
+        self._span = (a.max(axis=0) - a.min(axis=0)) if n else np.zeros(self.q)
+        # the cut-off half-width: n e^(-delta^2 / 2h^2) <= CUTOFF_BOUND * e^_MIN_KEPT_LOG
+        log_edge = math.log(CUTOFF_BOUND) + _MIN_KEPT_LOG - math.log(n)
+        self._log_edge = log_edge
+        self._delta = self.bandwidth * math.sqrt(-2.0 * log_edge)
+        self._cut = cutoff and (self._flags[-1] - self._flags[0]) > self._delta
+
+    def _augment(self, z: np.ndarray) -> np.ndarray:
+        """Queries (B, d) -> (B, 1, d + 2) so that ``za @ xa`` is the log-kernel."""
+        inv = self._inv
+        B = z.shape[0]
+        za = np.empty((B, 1, z.shape[1] + 2))
+        za[:, 0, :-2] = z * inv
+        za[:, 0, -2] = -0.5 * inv
+        za[:, 0, -1] = -0.5 * inv * np.einsum("ij,ij->i", z, z)
+        return za
+
+    def _sums(self, za: np.ndarray, lo: int, hi: int, shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Over points lo..hi-1: (B, q + 1) sums of [w a, w] and the (B,) largest log-kernel.
+
+        w = exp(l - shift) (shift 0 when None).
+        """
+        B = za.shape[0]
+        acc = np.zeros((B, self.q + 1))
+        top = np.full(B, -np.inf)
+        for s in range(lo, hi, self.block):
+            e = min(s + self.block, hi)
+            g = np.matmul(za, self._xa[:, s:e])  # (B, 1, b): one matrix-vector product per query
+            np.maximum(top, g.max(axis=2)[:, 0], out=top)
+            if shift is not None:
+                g -= shift[:, None, None]
+            np.exp(g, out=g)
+            acc += np.matmul(g, self._a1[s:e])[:, 0]
+        return acc, top
+
+    def predict(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predictions (B, q) and log-supports max_j l_j (B,) for scaled queries (B, d)."""
+        z = np.asarray(queries, dtype=float)
+        B, n = z.shape[0], self.n
+        za = self._augment(z)
+        lo, hi = np.zeros(B, dtype=np.int64), np.full(B, n, dtype=np.int64)
+        if self._cut:
+            f = z[:, self._cut_dim]
+            lo = np.searchsorted(self._flags, f - self._delta, side="left")
+            hi = np.searchsorted(self._flags, f + self._delta, side="right")
+        acc = np.empty((B, self.q + 1))
+        top = np.empty(B)
+        keys = lo * (n + 1) + hi
+        for key in np.unique(keys):
+            rows = np.flatnonzero(keys == key)
+            acc[rows], top[rows] = self._sums(za[rows], *divmod(int(key), n + 1))
+        # the bound: the neglected points weigh at most e^log_edge each
+        neglected = (n - (hi - lo)) * math.exp(self._log_edge)
+        kept_ok = (top >= self._log_edge) & (neglected <= CUTOFF_BOUND * acc[:, -1])
+        dense = np.flatnonzero(((hi - lo) < n) & ~kept_ok)
+        if dense.size:
+            lo[dense], hi[dense] = 0, n
+            acc[dense], top[dense] = self._sums(za[dense], 0, n)
+        tiny = np.flatnonzero(top < _SHIFT_BELOW)  # far from every point: sum relative to the nearest
+        for r in tiny:
+            acc[r : r + 1] = self._sums(za[r : r + 1], int(lo[r]), int(hi[r]), shift=top[r : r + 1])[0]
+        return acc[:, :-1] / acc[:, -1:], np.minimum(top, 0.0)
+
+
 def kernel_regression(
-    queries: np.ndarray, points: np.ndarray, actions: np.ndarray, bandwidth: float, block: int = BLOCK
+    queries: np.ndarray, points: np.ndarray, actions: np.ndarray, bandwidth: float,
+    block: int = BLOCK, cutoff: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Nadaraya-Watson regression with a Gaussian kernel, in scaled coordinates.
 
     queries: (B, d), points: (n, d) with n >= 1, actions: (n, q).
     Returns the predictions (B, q) and the log-support max_j l_j (B,).
-
-    l_j = -||x_j - z||^2 / (2h^2) = (z.x_j - ||x_j||^2 / 2) / h^2 - ||z||^2 / (2h^2); the
-    last term is the same for every j, so the weights are computed from the
-    first and it is added back only to the support.  Temporaries are (B, block)
-    at most.  A query's result is the same to the last bit whatever else is in
-    the batch: its distance products are one single-threaded BLAS matrix-vector
-    product of its own (a matrix-matrix product rounds an element differently
-    with the matrix's size), and the weighted sums are einsum loops, row by row.
+    ``cutoff=False`` is the dense reference; with the cut-off a prediction is
+    within CUTOFF_BOUND x the actions' range of it.  See :class:`SourceKernel`.
     """
-    q = np.asarray(queries, dtype=float)
-    B = q.shape[0]
-    inv = 1.0 / (bandwidth * bandwidth)
-    half_qq = 0.5 * np.einsum("ij,ij->i", q, q) * inv
-    qs = q * inv
-    run_max = np.full(B, -np.inf)
-    run_sum = np.zeros(B)
-    run_act = np.zeros((B, actions.shape[1]))
-    for lo in range(0, points.shape[0], block):
-        x = points[lo : lo + block]
-        g = np.empty((B, x.shape[0]))
-        for b in range(B):  # one matrix-vector product per query: its rounding cannot depend on the others
-            np.dot(x, qs[b], out=g[b])
-        g -= 0.5 * inv * np.einsum("ij,ij->i", x, x)
-        m = g.max(axis=1)
-        new_max = np.maximum(run_max, m)
-        shrink = np.exp(run_max - new_max)
-        g -= new_max[:, None]
-        np.exp(g, out=g)
-        run_sum = run_sum * shrink + g.sum(axis=1)
-        weighted = [np.einsum("ij,j->i", g, np.ascontiguousarray(actions[lo : lo + block, k])) for k in range(actions.shape[1])]
-        run_act = run_act * shrink[:, None] + np.column_stack(weighted)
-        run_max = new_max
-    return run_act / run_sum[:, None], np.minimum(run_max - half_qq, 0.0)
+    return SourceKernel(points, actions, bandwidth, block=block, cutoff=cutoff).predict(queries)
 
 
 class KernelPolicy:
@@ -103,13 +187,13 @@ class KernelPolicy:
     def __init__(self, config: PolicyConfig, sources: dict[str, tuple[np.ndarray, np.ndarray]]):
         self.config = config
         self.names: tuple[str, ...] = tuple(sources)
-        self._points = [scale(o, config) if len(o) else None for o, _ in sources.values()]
-        self._actions = [np.asarray(a, dtype=float) for _, a in sources.values()]
+        self._kernels = [SourceKernel(scale(o, config), a, config.bandwidth) if len(o) else None
+                         for o, a in sources.values()]
 
     @property
     def has_data(self) -> np.ndarray:
         """(m,) bool: which sources have at least one point."""
-        return np.array([p is not None for p in self._points], dtype=bool)
+        return np.array([k is not None for k in self._kernels], dtype=bool)
 
     def predict(self, obs: np.ndarray) -> SourcePrediction:
         """Every source's prediction and support for observations (B, 5)."""
@@ -117,9 +201,9 @@ class KernelPolicy:
         B, m = zq.shape[0], len(self.names)
         act = np.zeros((B, m, 2))
         logs = np.full((B, m), -np.inf)
-        for i, (x, a) in enumerate(zip(self._points, self._actions)):
-            if x is not None:
-                act[:, i], logs[:, i] = kernel_regression(zq, x, a, self.config.bandwidth)
+        for i, kern in enumerate(self._kernels):
+            if kern is not None:
+                act[:, i], logs[:, i] = kern.predict(zq)
         return SourcePrediction(act, logs)
 
 

@@ -121,3 +121,63 @@ def test_a_query_gets_the_same_bits_whatever_the_batch():
             for j in range(size):
                 assert np.array_equal(pred[j], alone[start + j][0][0])
                 assert logs[j] == alone[start + j][1][0]
+
+
+# --- the kernel cut-off on the border-side flag -------------------------------------------------
+
+flag_points = st.integers(2, 60).flatmap(
+    lambda n: st.tuples(
+        arrays(np.float64, (n, 4), elements=st.floats(0, 1)),
+        arrays(np.float64, (n,), elements=st.sampled_from([0.0, 0.5, 1.0])),
+        arrays(np.float64, (n, 2), elements=st.floats(-1, 1)),
+    )
+)
+
+
+@settings(max_examples=80, deadline=None)
+@given(data=flag_points, q=arrays(np.float64, (6, 4), elements=st.floats(-0.5, 1.5)),
+       qflag=arrays(np.float64, (6,), elements=st.sampled_from([0.0, 0.5, 1.0, 0.3])),
+       h=st.floats(0.01, 0.4))
+def test_cutoff_is_within_its_stated_bound_of_the_dense_kernel(data, q, qflag, h):
+    from dwl_cli.policy import CUTOFF_BOUND
+
+    ranges, flags, a = data
+    x = np.column_stack([ranges, flags])
+    z = np.column_stack([q, qflag])
+    cut, cut_logs = kernel_regression(z, x, a, h, cutoff=True)
+    dense, dense_logs = kernel_regression(z, x, a, h, cutoff=False)
+    span = a.max(axis=0) - a.min(axis=0)
+    assert np.all(np.abs(cut - dense) <= CUTOFF_BOUND * span + 1e-13)
+    np.testing.assert_allclose(cut_logs, dense_logs, rtol=1e-12, atol=1e-12)
+
+
+def test_a_query_visits_only_the_points_on_its_side():
+    """Flags 0 and 1 are e^-200 apart at h = 0.05: the cut-off result is the kernel over one side alone."""
+    from dwl_cli.policy import SourceKernel
+
+    rng = np.random.default_rng(3)
+    left = np.column_stack([rng.random((300, 4)), np.zeros(300)])
+    right = np.column_stack([rng.random((200, 4)), np.ones(200)])
+    a_left, a_right = rng.random((300, 2)), rng.random((200, 2)) + 5.0
+    kern = SourceKernel(np.concatenate([right, left]), np.concatenate([a_right, a_left]), 0.05)
+    z = np.column_stack([rng.random((5, 4)), np.zeros(5)])
+    got, logs = kern.predict(z)
+    own, own_logs = kernel_regression(z, left, a_left, 0.05, cutoff=False)
+    np.testing.assert_array_equal(got, own)  # same points, same order: the same bits
+    np.testing.assert_array_equal(logs, own_logs)
+    assert np.all(got < 1.0)  # nothing of the other side (actions near 5) leaks in
+
+
+def test_a_query_far_from_its_side_falls_back_to_the_dense_kernel():
+    """Its own side's only point is far (l = -100), the other side's near (l = -50): it is computed densely."""
+    from dwl_cli.policy import SourceKernel
+
+    x = np.array([[0.5, 0.5, 0, 0, 0.0], [0.0, 0, 0, 0, 0.5]])
+    a = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    z = np.zeros((1, 5))
+    assert SourceKernel(x, a, 0.05)._cut  # flags 0.5 apart are beyond the cut-off's half-width
+    cut, logs = kernel_regression(z, x, a, 0.05)
+    dense, dense_logs = kernel_regression(z, x, a, 0.05, cutoff=False)
+    np.testing.assert_allclose(cut, dense, rtol=0, atol=1e-15)
+    assert cut[0] == pytest.approx([-1.0, 0.0])  # the other side's point, as the dense kernel says
+    assert logs[0] == pytest.approx(-50.0)
