@@ -103,6 +103,7 @@ class SourceKernel:
         # the cut-off half-width: n e^(-delta^2 / 2h^2) <= CUTOFF_BOUND * e^_MIN_KEPT_LOG
         log_edge = math.log(CUTOFF_BOUND) + _MIN_KEPT_LOG - math.log(n)
         self._log_edge = log_edge
+        self._edge = math.exp(log_edge)
         self._delta = self.bandwidth * math.sqrt(-2.0 * log_edge)
         self._cut = cutoff and (self._flags[-1] - self._flags[0]) > self._delta
 
@@ -119,19 +120,25 @@ class SourceKernel:
     def _sums(self, za: np.ndarray, lo: int, hi: int, shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Over points lo..hi-1: (B, q + 1) sums of [w a, w] and the (B,) largest log-kernel.
 
-        w = exp(l - shift) (shift 0 when None).
+        w = exp(l - shift) (shift 0 when None).  Blocks are added in order, so
+        one block gives the same bits as the loop would.
         """
-        B = za.shape[0]
-        acc = np.zeros((B, self.q + 1))
-        top = np.full(B, -np.inf)
+        if hi <= lo:  # no point in the slice: nothing kept, so the bound check sends the query to the dense sum
+            return np.zeros((za.shape[0], self.q + 1)), np.full(za.shape[0], -np.inf)
+        acc = top = None
         for s in range(lo, hi, self.block):
             e = min(s + self.block, hi)
             g = np.matmul(za, self._xa[:, s:e])  # (B, 1, b): one matrix-vector product per query
-            np.maximum(top, g.max(axis=2)[:, 0], out=top)
+            m = g.max(axis=2)[:, 0]
             if shift is not None:
                 g -= shift[:, None, None]
             np.exp(g, out=g)
-            acc += np.matmul(g, self._a1[s:e])[:, 0]
+            part = np.matmul(g, self._a1[s:e])[:, 0]
+            if acc is None:
+                acc, top = part, m
+            else:
+                acc += part
+                np.maximum(top, m, out=top)
         return acc, top
 
     def predict(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -139,27 +146,33 @@ class SourceKernel:
         z = np.asarray(queries, dtype=float)
         B, n = z.shape[0], self.n
         za = self._augment(z)
-        lo, hi = np.zeros(B, dtype=np.int64), np.full(B, n, dtype=np.int64)
-        if self._cut:
+        if not self._cut:
+            acc, top = self._sums(za, 0, n)
+            lo = hi = None
+        else:
             f = z[:, self._cut_dim]
             lo = np.searchsorted(self._flags, f - self._delta, side="left")
             hi = np.searchsorted(self._flags, f + self._delta, side="right")
-        acc = np.empty((B, self.q + 1))
-        top = np.empty(B)
-        keys = lo * (n + 1) + hi
-        for key in np.unique(keys):
-            rows = np.flatnonzero(keys == key)
-            acc[rows], top[rows] = self._sums(za[rows], *divmod(int(key), n + 1))
-        # the bound: the neglected points weigh at most e^log_edge each
-        neglected = (n - (hi - lo)) * math.exp(self._log_edge)
-        kept_ok = (top >= self._log_edge) & (neglected <= CUTOFF_BOUND * acc[:, -1])
-        dense = np.flatnonzero(((hi - lo) < n) & ~kept_ok)
-        if dense.size:
-            lo[dense], hi[dense] = 0, n
-            acc[dense], top[dense] = self._sums(za[dense], 0, n)
-        tiny = np.flatnonzero(top < _SHIFT_BELOW)  # far from every point: sum relative to the nearest
-        for r in tiny:
-            acc[r : r + 1] = self._sums(za[r : r + 1], int(lo[r]), int(hi[r]), shift=top[r : r + 1])[0]
+            keys = lo * (n + 1) + hi
+            if B == 1:
+                acc, top = self._sums(za, int(lo[0]), int(hi[0]))
+            else:
+                acc, top = np.empty((B, self.q + 1)), np.empty(B)
+                uniq, group = np.unique(keys, return_inverse=True)
+                for k, key in enumerate(uniq):
+                    rows = np.flatnonzero(group == k)
+                    acc[rows], top[rows] = self._sums(za[rows], *divmod(int(key), n + 1))
+            # the bound: each neglected point weighs at most e^log_edge
+            ok = (top >= self._log_edge) & ((n - (hi - lo)) * self._edge <= CUTOFF_BOUND * acc[:, -1])
+            if not ok.all():
+                dense = np.flatnonzero(~ok & ((hi - lo) < n))
+                if dense.size:
+                    lo[dense], hi[dense] = 0, n
+                    acc[dense], top[dense] = self._sums(za[dense], 0, n)
+        if top.min() < _SHIFT_BELOW:  # far from every point: sum relative to the nearest
+            for r in np.flatnonzero(top < _SHIFT_BELOW):
+                a, b = (0, n) if lo is None else (int(lo[r]), int(hi[r]))
+                acc[r : r + 1] = self._sums(za[r : r + 1], a, b, shift=top[r : r + 1])[0]
         return acc[:, :-1] / acc[:, -1:], np.minimum(top, 0.0)
 
 

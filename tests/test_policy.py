@@ -136,7 +136,7 @@ flag_points = st.integers(2, 60).flatmap(
 
 @settings(max_examples=80, deadline=None)
 @given(data=flag_points, q=arrays(np.float64, (6, 4), elements=st.floats(-0.5, 1.5)),
-       qflag=arrays(np.float64, (6,), elements=st.sampled_from([0.0, 0.5, 1.0, 0.3])),
+       qflag=arrays(np.float64, (6,), elements=st.sampled_from([0.0, 0.5, 1.0, 0.3]) | st.floats(-0.2, 1.2)),
        h=st.floats(0.01, 0.4))
 def test_cutoff_is_within_its_stated_bound_of_the_dense_kernel(data, q, qflag, h):
     from dwl_cli.policy import CUTOFF_BOUND
@@ -166,6 +166,17 @@ def test_a_query_visits_only_the_points_on_its_side():
     np.testing.assert_array_equal(got, own)  # same points, same order: the same bits
     np.testing.assert_array_equal(logs, own_logs)
     assert np.all(got < 1.0)  # nothing of the other side (actions near 5) leaks in
+
+
+def test_a_query_with_no_point_near_its_flag_is_computed_densely():
+    x = np.array([[0.1, 0.2, 0.3, 0.4, 0.0], [0.5, 0.5, 0.5, 0.5, 1.0]])
+    a = np.array([[1.0, 0.0], [0.0, 1.0]])
+    z = np.array([[0.1, 0.2, 0.3, 0.4, 0.5], [0.1, 0.2, 0.3, 0.4, 0.0]])
+    for h in (0.01, 0.05):
+        cut, logs = kernel_regression(z, x, a, h)
+        dense, dense_logs = kernel_regression(z, x, a, h, cutoff=False)
+        np.testing.assert_allclose(cut, dense, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(logs, dense_logs, rtol=1e-12, atol=1e-12)
 
 
 def test_a_query_far_from_its_side_falls_back_to_the_dense_kernel():
