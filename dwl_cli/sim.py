@@ -34,7 +34,7 @@ from dwl_cli.sim_types import Episode, Outcome
 from dwl_cli.track import Location, Track
 
 NOISE_PER_STEP = 5  # speed, turn, three sensors
-_CHUNK = 256
+CHUNK = 256
 SIM_STREAM, DRIVER_STREAM = 0, 1
 STORE_RUNS, EVALUATION_RUNS, RELEARN_RUNS = 0, 1, 2
 
@@ -89,7 +89,18 @@ def observe(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarr
 
 def reward(distance: float, mean_speed: float, length: float, v_max: float) -> float:
     """r = 0.5 distance/length + 0.5 mean_speed/v_max, in [0, 1]."""
-    return float(0.5 * min(distance / length, 1.0) + 0.5 * min(mean_speed / v_max, 1.0))
+    return float(rewards(np.float64(distance), np.float64(mean_speed), length, v_max))
+
+
+def rewards(distance: np.ndarray, mean_speed: np.ndarray, length: float, v_max: float) -> np.ndarray:
+    """:func:`reward` of a batch: distance (B,), mean_speed (B,) -> (B,) (the same numbers)."""
+    return 0.5 * np.minimum(distance / length, 1.0) + 0.5 * np.minimum(mean_speed / v_max, 1.0)
+
+
+def episode_end(track: Track, loc: Location) -> tuple[np.ndarray, np.ndarray]:
+    """(won, lost) of a batch after a step, each (B,) bool: the track's end reached; off the corridor."""
+    won = loc.progress >= track.length
+    return won, ~won & (loc.offset > track.half_width)
 
 
 class Driver(Protocol):
@@ -106,6 +117,24 @@ def start_state(track: Track, n: int) -> np.ndarray:
     return np.tile([s.x, s.y, np.radians(s.heading_deg), 0.0], (n, 1)).astype(float)
 
 
+def start_states(track: Track, robot: RobotConfig, noise_rngs: Sequence[np.random.Generator]) -> np.ndarray:
+    """The start states (B, 4) of B robots, each perturbed by its own generator's first draws (if set)."""
+    state = start_state(track, len(noise_rngs))
+    if robot.start_lateral_std > 0 or robot.start_heading_std_deg > 0:
+        for b, rng in enumerate(noise_rngs):
+            side, turn = rng.standard_normal(2)
+            h = state[b, 2]
+            state[b, 0] -= np.sin(h) * robot.start_lateral_std * side
+            state[b, 1] += np.cos(h) * robot.start_lateral_std * side
+            state[b, 2] += np.radians(robot.start_heading_std_deg) * turn
+    return state
+
+
+def draw_noise(rng: np.random.Generator) -> np.ndarray:
+    """The next chunk of one robot's noise: (CHUNK, NOISE_PER_STEP) standard normals, one row a step."""
+    return rng.standard_normal((CHUNK, NOISE_PER_STEP))
+
+
 def simulate(
     track: Track,
     robot: RobotConfig,
@@ -120,14 +149,7 @@ def simulate(
     """
     B = len(noise_rngs)
     T = robot.max_steps if max_steps is None else int(max_steps)
-    state = start_state(track, B)
-    if robot.start_lateral_std > 0 or robot.start_heading_std_deg > 0:
-        for b in range(B):
-            side, turn = noise_rngs[b].standard_normal(2)
-            h = state[b, 2]
-            state[b, 0] -= np.sin(h) * robot.start_lateral_std * side
-            state[b, 1] += np.cos(h) * robot.start_lateral_std * side
-            state[b, 2] += np.radians(robot.start_heading_std_deg) * turn
+    state = start_states(track, robot, noise_rngs)
     loc = track.locate(state[:, 0], state[:, 1])
     cap = min(T, 1024)
     rec_obs, rec_act = np.zeros((B, cap, 5)), np.zeros((B, cap, 2))
@@ -135,13 +157,13 @@ def simulate(
     steps = np.zeros(B, dtype=int)
     outcome: list[Outcome] = ["time_limit"] * B
     active = np.arange(B)
-    noise = np.zeros((B, _CHUNK, NOISE_PER_STEP))
+    noise = np.zeros((B, CHUNK, NOISE_PER_STEP))
     for t in range(T):
         if active.size == 0:
             break
-        if t % _CHUNK == 0:
+        if t % CHUNK == 0:
             for b in active:
-                noise[b] = noise_rngs[b].standard_normal((_CHUNK, NOISE_PER_STEP))
+                noise[b] = draw_noise(noise_rngs[b])
         if t >= cap:
             grow = min(T, 2 * cap) - cap
             rec_obs, rec_act, rec_pose, rec_speed, rec_prog = (
@@ -149,7 +171,7 @@ def simulate(
                 for a in (rec_obs, rec_act, rec_pose, rec_speed, rec_prog)
             )
             cap += grow
-        n = noise[active, t % _CHUNK]
+        n = noise[active, t % CHUNK]
         s = state[active]
         z = observe(track, robot, s, n[:, 2:])
         sub = Location(*(getattr(loc, f)[active] for f in ("progress", "lateral", "offset", "tangent", "piece")))
@@ -163,8 +185,7 @@ def simulate(
         rec_obs[active, t], rec_act[active, t], rec_pose[active, t] = z, a, s[:, :3]
         rec_speed[active, t], rec_prog[active, t] = v_exec, new.progress
         steps[active] = t + 1
-        won = new.progress >= track.length
-        lost = ~won & (new.offset > track.half_width)
+        won, lost = episode_end(track, new)
         for b in active[won]:
             outcome[b] = "success"
         for b in active[lost]:

@@ -1,0 +1,286 @@
+"""dwl's racetrack as a Gymnasium environment, ``dwl/Racetrack-v0`` (registered on import).
+
+Needs the optional extra ``pip install 'dwl[gym]'``; nothing else in dwl imports this module, so
+dwl works without gymnasium.  ::
+
+    import gymnasium as gym
+    import dwl_cli.gym  # registers dwl/Racetrack-v0
+
+    env = gym.make("dwl/Racetrack-v0", track="paper")          # a shipped name, a path or a track dict
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    envs = gym.make_vec("dwl/Racetrack-v0", num_envs=8, vectorization_mode="vector_entry_point")
+
+The physics is the project's one simulator: every step calls :func:`dwl_cli.sim.dynamics`,
+:func:`dwl_cli.sim.observe`, :meth:`Track.locate <dwl_cli.track.Track.locate>` and
+:func:`dwl_cli.sim.episode_end` on a batch of robots (B = 1 for :class:`RacetrackEnv`, B =
+``num_envs`` for :class:`RacetrackVectorEnv`; both use :class:`_Robots`), drawing each robot's
+noise in the same chunks as :func:`dwl_cli.sim.simulate`.
+
+Spaces (DESIGN §1, from the robot settings): observation ``Box((5,), float64)`` = (lr, cr, rr in
+[0, max_range], lr/rr in [0, ratio_max], flag in [0, 1]); action ``Box((2,), float64)`` =
+(v_target in [0, v_max], omega in [-omega_max, omega_max]); actions outside are clipped, as in
+dwl.  An episode terminates on success (progress reaches the track length) or leaving the
+corridor, and is truncated at the robot's time limit (120 s = 3600 steps by default).
+
+Reward: DESIGN gives one reward per execution, r = 0.5 distance/length + 0.5 mean_speed/v_max.
+The step reward is its increment, ``R_t - R_{t-1}``, where ``R_t`` is that formula for the
+execution as if it ended after step t (distance = progress so far, capped at the length; mean
+speed of the t executed speeds) and ``R_0 = 0``.  So the rewards of an episode sum to dwl's
+execution reward (``info["execution_reward"]`` is ``R_t``); a step's reward can be negative when
+the mean speed falls.
+
+Seeds: ``reset(seed=s)`` seeds ``env.np_random`` the Gymnasium way,
+``Generator(PCG64(SeedSequence(s)))``, and the noise is drawn from it; ``reset()`` without a seed
+goes on with the same generator.  dwl's own runs draw from
+``SeedSequence(s, spawn_key=(namespace, i, 0))`` (:func:`dwl_cli.sim.run_generators`), so the two
+streams differ; ``reset(seed=s, options={"run_index": i})`` (optionally ``"namespace"``: 0 store
+runs, 1 evaluation, 2 relearning) draws from dwl's generator of run ``i`` instead, and the same
+actions then give exactly the observations dwl recorded for that run.  ``options={"track": ...}``
+switches the track at a reset.  The vector env seeds sub-env b with ``s + b`` (as Gymnasium's
+``SyncVectorEnv``) or with dwl's run ``i + b`` under ``options={"run_index": i}``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+try:
+    import gymnasium
+    from gymnasium import spaces
+    from gymnasium.utils import seeding
+    from gymnasium.vector import AutoresetMode, VectorEnv
+    from gymnasium.vector.utils import batch_space
+except ImportError as e:  # pragma: no cover - exercised only without the extra
+    raise ImportError("dwl_cli.gym needs gymnasium: pip install 'dwl[gym]'") from e
+
+from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, load_robot, load_track
+from dwl_cli.sim import CHUNK, NOISE_PER_STEP, draw_noise, dynamics, episode_end, observe, rewards, run_generators, start_states
+from dwl_cli.track import Track
+
+ENV_ID = "dwl/Racetrack-v0"
+_OUTCOMES = ("running", "success", "out_of_bounds", "time_limit")
+
+__all__ = ["ENV_ID", "RacetrackEnv", "RacetrackVectorEnv", "env_kwargs", "spaces_for"]
+
+
+def _track(track: str | Path | dict | TrackConfig) -> Track:
+    if isinstance(track, TrackConfig):
+        cfg = track
+    elif isinstance(track, dict):
+        cfg = TrackConfig.model_validate(track)
+    else:
+        cfg = load_track(str(track))
+    return Track(cfg)
+
+
+def _robot(robot: str | Path | dict | RobotConfig | None) -> RobotConfig:
+    if robot is None or isinstance(robot, RobotConfig):
+        return robot or RobotConfig()
+    if isinstance(robot, dict):
+        return RobotConfig.model_validate(robot)
+    return load_robot(str(robot))
+
+
+def spaces_for(robot: RobotConfig) -> tuple[spaces.Box, spaces.Box]:
+    """The (observation, action) Box spaces of one robot: shapes (5,) and (2,), float64."""
+    policy = PolicyConfig.for_robot(robot)
+    obs = spaces.Box(np.array(policy.obs_low), np.array(policy.obs_high), dtype=np.float64)
+    act = spaces.Box(np.array([0.0, -robot.omega_max]), np.array([robot.v_max, robot.omega_max]), dtype=np.float64)
+    return obs, act
+
+
+def env_kwargs(track: TrackConfig, robot: RobotConfig) -> dict[str, Any]:
+    """JSON-able ``gym.make`` keyword arguments that rebuild exactly this track and robot."""
+    return {"track": track.model_dump(mode="json"), "robot": robot.model_dump(mode="json")}
+
+
+class _Robots:
+    """B robots on one track, stepped as arrays; robot b draws its noise from its own generator.
+
+    state (B, 4) (x, y, heading, v); noise (B, CHUNK, 5) the current chunk of each robot;
+    t (B,) steps taken; speed_sum (B,) sum of executed speeds; so_far (B,) execution reward R_t.
+    """
+
+    def __init__(self, track: Track, robot: RobotConfig, n: int) -> None:
+        self.track, self.robot, self.n = track, robot, n
+        self.state = np.zeros((n, 4))
+        self.noise = np.zeros((n, CHUNK, NOISE_PER_STEP))
+        self.t = np.zeros(n, dtype=np.int64)
+        self.speed_sum = np.zeros(n)
+        self.progress = np.zeros(n)
+        self.so_far = np.zeros(n)
+        self.outcome = np.zeros(n, dtype=np.int8)  # index into _OUTCOMES
+        self.rngs: list[np.random.Generator | None] = [None] * n
+
+    def start(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        """Put ``rows`` (b,) at the start, drawing from ``rngs`` (b generators); their observations (b, 5)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        self.state[rows] = start_states(self.track, self.robot, rngs)  # start-pose noise first, as simulate
+        for b, rng in zip(rows, rngs):
+            self.rngs[b] = rng
+            self.noise[b] = draw_noise(rng)
+        self.t[rows] = 0
+        self.speed_sum[rows] = 0.0
+        self.so_far[rows] = 0.0
+        self.outcome[rows] = 0
+        self.progress[rows] = self.track.locate(self.state[rows, 0], self.state[rows, 1]).progress
+        return self.observe(rows)
+
+    def observe(self, rows: np.ndarray) -> np.ndarray:
+        """Observations (b, 5) of ``rows`` with their current noise rows."""
+        return observe(self.track, self.robot, self.state[rows], self.noise[rows, self.t[rows] % CHUNK, 2:])
+
+    def step(self, rows: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One step of ``rows`` (b,) with actions (b, 2): (observations (b, 5), rewards (b,),
+        terminated (b,) bool, truncated (b,) bool)."""
+        r = self.robot
+        a = np.asarray(action, dtype=np.float64).reshape(len(rows), 2)
+        a = np.column_stack([np.clip(a[:, 0], 0.0, r.v_max), np.clip(a[:, 1], -r.omega_max, r.omega_max)])
+        noise = self.noise[rows, self.t[rows] % CHUNK]
+        s2, v_exec = dynamics(self.state[rows], a, noise[:, :2], r)
+        self.state[rows] = s2
+        self.t[rows] += 1
+        self.speed_sum[rows] += v_exec
+        loc = self.track.locate(s2[:, 0], s2[:, 1])
+        self.progress[rows] = loc.progress
+        won, lost = episode_end(self.track, loc)
+        truncated = ~(won | lost) & (self.t[rows] >= r.max_steps)
+        self.outcome[rows] = np.select([won, lost, truncated], [1, 2, 3], 0)
+        total = rewards(np.minimum(loc.progress, self.track.length), self.speed_sum[rows] / self.t[rows],
+                        self.track.length, r.v_max)
+        reward = total - self.so_far[rows]
+        self.so_far[rows] = total
+        for b in rows[self.t[rows] % CHUNK == 0]:
+            self.noise[b] = draw_noise(self.rngs[b])  # type: ignore[arg-type]
+        return self.observe(rows), reward, won | lost, truncated
+
+    def info(self, b: int) -> dict[str, Any]:
+        return {"progress": float(self.progress[b]), "steps": int(self.t[b]),
+                "execution_reward": float(self.so_far[b]), "outcome": _OUTCOMES[self.outcome[b]]}
+
+
+def _dwl_generators(seed: Any, options: dict, n: int) -> list[np.random.Generator] | None:
+    """dwl's run generators for runs ``run_index .. run_index + n - 1`` if ``options`` asks for them."""
+    if "run_index" not in options:
+        return None
+    if seed is None or isinstance(seed, (list, tuple)):
+        raise ValueError("reset(options={'run_index': i}) needs one integer seed: reset(seed=s, options=...)")
+    i0, ns = int(options["run_index"]), int(options.get("namespace", 0))
+    return [run_generators(int(seed), i0 + b, ns)[0] for b in range(n)]
+
+
+class RacetrackEnv(gymnasium.Env):
+    """One robot on a dwl track (see the module docstring for spaces, reward and seeds).
+
+    track: a shipped track name, a path to a track TOML, a track dict or a TrackConfig (default
+    ``paper``); robot: a robot TOML path, a dict or a RobotConfig (default DESIGN §1).
+    """
+
+    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 30}
+
+    def __init__(self, track: str | Path | dict | TrackConfig = "paper",
+                 robot: str | Path | dict | RobotConfig | None = None, render_mode: str | None = None) -> None:
+        if render_mode is not None:
+            raise ValueError(f"dwl/Racetrack-v0 has no render modes (got render_mode={render_mode!r}); "
+                             "draw runs with `dwl plot --figure run`.")
+        self.robot = _robot(robot)
+        self._robots = _Robots(_track(track), self.robot, 1)
+        self.observation_space, self.action_space = spaces_for(self.robot)
+        self.render_mode = None
+
+    @property
+    def track(self) -> Track:
+        return self._robots.track
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        if "track" in options:
+            self._robots.track = _track(options["track"])
+        rngs = _dwl_generators(seed, options, 1) or [self.np_random]
+        obs = self._robots.start(np.array([0]), rngs)
+        return obs[0], self._robots.info(0)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, terminated, truncated = self._robots.step(np.array([0]), action)
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._robots.info(0)
+
+
+class RacetrackVectorEnv(VectorEnv):
+    """``num_envs`` robots on one track stepped as arrays by the batched simulator.
+
+    Autoreset mode ``NEXT_STEP`` (Gymnasium's default): the step after a sub-env terminates or is
+    truncated resets it (its action is ignored, reward 0, not terminated or truncated) and
+    returns its first observation.  Sub-env b gives the numbers of a :class:`RacetrackEnv` reset
+    with seed ``s + b`` and stepped with the same actions.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, track: str | Path | dict | TrackConfig = "paper",
+                 robot: str | Path | dict | RobotConfig | None = None, render_mode: str | None = None) -> None:
+        if render_mode is not None:
+            raise ValueError(f"dwl/Racetrack-v0 has no render modes (got render_mode={render_mode!r}).")
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        self.num_envs = int(num_envs)
+        self.robot = _robot(robot)
+        self._robots = _Robots(_track(track), self.robot, self.num_envs)
+        self.single_observation_space, self.single_action_space = spaces_for(self.robot)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.render_mode = None
+        self._gens: list[np.random.Generator | None] = [None] * self.num_envs
+        self._done = np.zeros(self.num_envs, dtype=bool)
+
+    @property
+    def track(self) -> Track:
+        return self._robots.track
+
+    def reset(self, *, seed: int | list[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        options = dict(options or {})
+        if "track" in options:
+            self._robots.track = _track(options["track"])
+        n = self.num_envs
+        gens = _dwl_generators(seed, options, n)
+        if gens is None:
+            seeds = [None if seed is None else seed + b for b in range(n)] if not isinstance(seed, (list, tuple)) else list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"reset(seed=[...]) needs {n} seeds, got {len(seeds)}")
+            gens = [seeding.np_random(s)[0] if s is not None or g is None else g for s, g in zip(seeds, self._gens)]
+        if isinstance(seed, int):
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+        self._gens = list(gens)
+        self._done[:] = False
+        obs = self._robots.start(np.arange(n), self._gens)
+        return obs, self._infos()
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        n = self.num_envs
+        actions = np.asarray(actions, dtype=np.float64).reshape(n, 2)
+        obs = np.zeros((n, 5))
+        reward = np.zeros(n)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        again, going = np.flatnonzero(self._done), np.flatnonzero(~self._done)
+        if again.size:
+            obs[again] = self._robots.start(again, [self._gens[b] for b in again])  # type: ignore[misc]
+        if going.size:
+            obs[going], reward[going], terminated[going], truncated[going] = self._robots.step(going, actions[going])
+        self._done = terminated | truncated
+        return obs, reward, terminated, truncated, self._infos()
+
+    def _infos(self) -> dict[str, Any]:
+        r, mask = self._robots, np.ones(self.num_envs, dtype=bool)
+        return {"progress": r.progress.copy(), "_progress": mask, "steps": r.t.copy(), "_steps": mask,
+                "execution_reward": r.so_far.copy(), "_execution_reward": mask.copy()}
+
+
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(id=ENV_ID, entry_point="dwl_cli.gym:RacetrackEnv",
+                       vector_entry_point="dwl_cli.gym:RacetrackVectorEnv")
