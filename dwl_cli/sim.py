@@ -97,6 +97,16 @@ def rewards(distance: np.ndarray, mean_speed: np.ndarray, length: float, v_max: 
     return 0.5 * np.minimum(distance / length, 1.0) + 0.5 * np.minimum(mean_speed / v_max, 1.0)
 
 
+def rewards_so_far(progress: np.ndarray, speed: np.ndarray, length: float, v_max: float) -> np.ndarray:
+    """R_t of a k-step execution: the reward it would get had it ended after step t, (k,).
+
+    progress (k,) after each step, speed (k,) executed speeds.  The per-step rewards of the
+    Gymnasium env and of the exports are its increments (R_0 = 0), so they sum to the reward.
+    """
+    steps = np.arange(1, len(speed) + 1)
+    return rewards(np.minimum(progress, length), np.cumsum(speed) / steps, length, v_max)
+
+
 def episode_end(track: Track, loc: Location) -> tuple[np.ndarray, np.ndarray]:
     """(won, lost) of a batch after a step, each (B,) bool: the track's end reached; off the corridor."""
     won = loc.progress >= track.length

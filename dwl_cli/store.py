@@ -1,4 +1,7 @@
-"""The HDF5 store of one experiment and its transactions (the only module that imports h5py).
+"""The HDF5 store of one experiment and its transactions.
+
+Only this module and :mod:`dwl_cli.interop` (the robomimic and Minari files, which are not the
+store) import h5py.
 
 Layout (schema version 1)::
 
@@ -280,6 +283,12 @@ def read_origins(path: Path) -> dict[str, np.ndarray]:
     """``{source: origin_run (n,) int64}``: the run each point was taken from (-1 for none)."""
     with _reading(Path(path)) as f:
         return {name: g["origin_run"][()] for name, g in _sources(f)}
+
+
+def read_point_origins(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{source: (origin_run (n,) int64, origin_step (n,) int64)}``: where each point was taken (-1 = none)."""
+    with _reading(Path(path)) as f:
+        return {name: (g["origin_run"][()], g["origin_step"][()]) for name, g in _sources(f)}
 
 
 def _all_points(f: h5py.File) -> dict[str, tuple[np.ndarray, np.ndarray]]:

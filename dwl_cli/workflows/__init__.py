@@ -7,8 +7,9 @@ returns plain data (dataclasses, dicts) for the CLI to print.
 """
 
 from dwl_cli.workflows.demonstrations import DemoRow, demonstrate, info
+from dwl_cli.workflows.exports import ExportRow, export
 from dwl_cli.workflows.experiments import FIGURES, evaluate, plot, practice_history, relearn_weights
 from dwl_cli.workflows.learning import PracticeRow, advise, practice
 
-__all__ = ["DemoRow", "FIGURES", "PracticeRow", "advise", "demonstrate", "evaluate", "info", "plot",
+__all__ = ["DemoRow", "ExportRow", "FIGURES", "PracticeRow", "advise", "demonstrate", "evaluate", "export", "info", "plot",
            "practice", "practice_history", "relearn_weights"]

@@ -9,7 +9,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from dwl_cli import store
+from dwl_cli import interop, store
 from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, load_profile, load_robot, load_track, to_json
 from dwl_cli.errors import InputError
 from dwl_cli.sim_types import RunTrace
@@ -113,6 +113,11 @@ def demonstrate(
     rows: list[DemoRow] = []
     create = None if summary else (track_cfg, robot, policy)
     with store.transaction(path, create=create, lock_timeout=lock_timeout) as tx:
+        if kind == "dataset":
+            rows += _import_dataset(tx, loaded, source)
+            if progress:
+                progress(1, 1)
+            return rows
         _ensure_source(tx, source, "teacher", _describe(kind, profile, teacher_file))
         if kind == "pairs":
             obs, act = loaded
@@ -152,6 +157,32 @@ def demonstrate(
     return rows
 
 
+def _import_dataset(tx: store.Transaction, data: interop.Imported, default: str) -> list[DemoRow]:
+    """Add a robomimic file's or Minari dataset's points, each to the source the file names."""
+    rows = []
+    for s in data.sources:
+        name, kind = s.name or default, s.kind or "teacher"
+        if s.name is not None and not _valid_source_name(s.name):
+            raise InputError(f"{data.path}: source '{s.name}' (from the file's {'filter keys' if data.format == 'robomimic' else 'episodes'}) "
+                             "is not a valid source name; expected 1-64 letters, digits, '-', '_' or '.'.")
+        if kind not in SOURCE_KINDS:
+            raise InputError(f"{data.path}: source '{name}': kind '{kind}' is not one of {', '.join(SOURCE_KINDS)}.")
+        _ensure_source(tx, name, kind, f"imported from {data.format} {data.path}")
+        tx.add_points(name, s.obs, s.act)
+        tx.put_record("import", {"source": name, "file": str(data.path), "format": data.format,
+                                 "episodes": s.episodes, "points": int(len(s.obs))})
+        rows.append(DemoRow(None, name, f"{data.format}:{data.path.name}", "imported", 0, len(s.obs), 0.0, 0.0, 0.0))
+    return rows
+
+
+def _valid_source_name(name: str) -> bool:
+    try:
+        check_source_name(name)
+    except InputError:
+        return False
+    return True
+
+
 def _describe(kind: str, profile: str, teacher_file: Path | None) -> str:
     if kind == "scripted":
         return f"scripted teleoperating teacher, profile {profile}"
@@ -159,12 +190,16 @@ def _describe(kind: str, profile: str, teacher_file: Path | None) -> str:
 
 
 def _load_teacher(teacher: str, profile: str, teacher_file: Path | None, policy: PolicyConfig, robot: RobotConfig):
-    """('scripted', TeacherProfile) | ('teleop', TeleopLog) | ('pairs', (obs, act))."""
+    """('scripted', TeacherProfile) | ('teleop', TeleopLog) | ('pairs', (obs, act)) | ('dataset', Imported)."""
     if teacher_file is None:
         if teacher != "scripted":
             raise InputError("--teacher file needs --teacher-file PATH.")
         return "scripted", load_profile(profile)
     p = Path(teacher_file)
+    if interop.detect(p) is not None:
+        data = interop.read_dataset(p)
+        interop.check_ranges(data, policy, robot)
+        return "dataset", data
     if p.suffix.lower() == ".csv":
         return "pairs", load_pairs(p, policy, robot)
     if _looks_like_pairs(p):

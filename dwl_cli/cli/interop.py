@@ -1,0 +1,33 @@
+"""`dwl export`: the store's sources in the layouts of robomimic and Minari."""
+
+from __future__ import annotations
+
+import dataclasses
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from dwl_cli import workflows
+from dwl_cli.cli.common import JsonOpt, StoreOpt, app, emit_rows
+
+
+class ExportFormat(str, Enum):
+    robomimic = "robomimic"
+    minari = "minari"
+
+
+@app.command()
+def export(
+    out: Path = typer.Argument(..., metavar="OUT", help="robomimic: the HDF5 file to write; minari: the dataset directory (OUT/data/...)."),
+    fmt: ExportFormat = typer.Option(..., "--format", help="robomimic (data/demo_N, mask/<source>) or minari (metadata.json, main_data.hdf5)."),
+    store: Path = StoreOpt,
+    dataset_id: Optional[str] = typer.Option(None, "--dataset-id", help="Minari dataset id (default: dwl/<track>-v0)."),
+    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Export the store's sources for robomimic or Minari: one episode per stretch of a source's points."""
+    rows = workflows.export(store, fmt=fmt.value, out=out, dataset_id=dataset_id, force=force)
+    emit_rows([dataclasses.asdict(r) for r in rows], as_json, f"{fmt.value} export -> {out}",
+              [("source", "Source"), ("kind", "Kind"), ("episodes", "Episodes"), ("steps", "Steps")])

@@ -1,0 +1,76 @@
+"""`dwl export`: a store's sources as a robomimic file or a Minari dataset."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dwl_cli import interop, store
+from dwl_cli.errors import InputError
+from dwl_cli.sim import rewards_so_far
+from dwl_cli.sim_types import RunTrace
+
+
+@dataclass(frozen=True)
+class ExportRow:
+    """One line of `dwl export` output: what was written of one source."""
+
+    format: str
+    out: str
+    source: str
+    kind: str
+    episodes: int
+    steps: int
+
+
+def export_data(path: Path) -> interop.ExportData:
+    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.interop`), sources in store order."""
+    summary = store.read_summary(path)
+    points = store.read_all_points(path)
+    origins = store.read_point_origins(path)
+    length, v_max = summary.track.length, summary.robot.v_max
+    runs: dict[int, tuple[RunTrace, np.ndarray]] = {}
+    episodes = []
+    for src in summary.sources:
+        obs, act = points[src.name]
+        run_of, step_of = origins[src.name]
+        for s, e in interop.stretches(run_of, step_of):
+            run_id, steps = int(run_of[s]), step_of[s:e]
+            if run_id < 0 or steps.min() < 0:
+                episodes.append(interop.Episode(src.name, src.kind, run_id, -1, obs[s:e], act[s:e], np.zeros(e - s),
+                                                obs[e - 1].copy(), False))
+                continue
+            if run_id not in runs:
+                t = store.read_run(path, run_id)
+                increments = np.diff(rewards_so_far(t.episode.progress, t.episode.speed, length, v_max), prepend=0.0)
+                runs[run_id] = (t, increments)
+            trace, increments = runs[run_id]
+            k, last = trace.episode.steps, int(steps[-1])
+            final = trace.episode.obs[last + 1] if last + 1 < k else obs[e - 1]
+            ends_run = last == k - 1 and trace.episode.outcome in ("success", "out_of_bounds")
+            episodes.append(interop.Episode(src.name, src.kind, run_id, int(steps[0]), obs[s:e], act[s:e],
+                                            increments[steps], final.copy(), bool(ends_run)))
+    return interop.ExportData(tuple((s.name, s.kind) for s in summary.sources), tuple(episodes),
+                              summary.track, summary.robot)
+
+
+def export(path: Path, *, fmt: str, out: Path, dataset_id: str | None = None, force: bool = False) -> list[ExportRow]:
+    """Write the store's sources to ``out`` as ``fmt`` ('robomimic': one HDF5 file; 'minari': a
+    dataset directory), atomically (a temporary beside ``out``, then renamed); one row per source."""
+    if fmt not in interop.FORMATS:
+        raise InputError(f"--format: '{fmt}' is not one of {', '.join(interop.FORMATS)}.")
+    if dataset_id is not None and fmt != "minari":
+        raise InputError("--dataset-id: only applies to --format minari.")
+    if dataset_id is not None:
+        interop.check_dataset_id(dataset_id)
+    data = export_data(path)
+    if not data.episodes:
+        raise InputError(f"{path}: the store has no points to export; record some with `dwl demonstrate` first.")
+    if fmt == "robomimic":
+        interop.write_robomimic(out, data, force=force)
+    else:
+        interop.write_minari(out, data, dataset_id or interop.default_dataset_id(data.track), force=force)
+    return [ExportRow(fmt, str(out), name, kind, sum(e.source == name for e in data.episodes),
+                      sum(e.steps for e in data.episodes if e.source == name)) for name, kind in data.sources]
