@@ -442,7 +442,8 @@ def _read_minari(path: Path) -> Imported:
     data = path / "data" if (path / "data" / "metadata.json").is_file() else path
     meta_file = data / "metadata.json"
     if not meta_file.is_file():
-        raise InputError(f"{path}: no metadata.json (nor data/metadata.json); expected a Minari dataset directory.")
+        raise InputError(f"{path}: is a directory without metadata.json or data/metadata.json; expected a Minari "
+                         "dataset directory, a robomimic HDF5 file, a teleop log or recorded pairs.")
     try:
         meta = json.loads(meta_file.read_text())
     except (OSError, ValueError) as e:

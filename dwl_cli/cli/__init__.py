@@ -21,10 +21,10 @@ __all__ = ["app", "main"]
 def main() -> None:
     """Entry point of the `dwl` script."""
     if os.environ.get("DWL_DEBUG"):
-        app()
+        app(prog_name="dwl")
         return
     try:
-        app()
+        app(prog_name="dwl")  # also under `python -m dwl_cli`: usage lines and completion say dwl
     except DwlError as e:  # raised outside a command (e.g. while parsing)
         print(f"dwl: error: {e}", file=sys.stderr)
         sys.exit(e.exit_code)

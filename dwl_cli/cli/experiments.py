@@ -187,7 +187,11 @@ def plot(
     figure: str = typer.Option(..., "--figure", help="weights (Fig. 3), performance (Fig. 4), evaluation (Fig. 5), relearn (Fig. 6), or run."),
     out: Path = typer.Option(..., "--out", help="Output file: .png, .svg or .pdf."),
     run: Optional[int] = typer.Option(None, "--run", help="With --figure run: the run to draw."),
+    as_json: bool = JsonOpt,
 ) -> None:
     """Draw a figure of the paper from the store, or one run on the track."""
     written = workflows.plot(store, figure=figure, out=out, run_id=run)
+    if as_json:
+        sys.stdout.write(json.dumps({"figure": figure, "run": run, "out": str(written)}) + "\n")
+        return
     typer.echo(str(written))
