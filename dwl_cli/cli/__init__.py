@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 
-from dwl_cli.cli import data, experiments  # noqa: F401  (registers the commands on app)
+from dwl_cli.cli import data, experiments, interop  # noqa: F401  (registers the commands on app)
 from dwl_cli.cli.common import app
 from dwl_cli.errors import DwlError
 
@@ -21,10 +21,10 @@ __all__ = ["app", "main"]
 def main() -> None:
     """Entry point of the `dwl` script."""
     if os.environ.get("DWL_DEBUG"):
-        app()
+        app(prog_name="dwl")
         return
     try:
-        app()
+        app(prog_name="dwl")  # also under `python -m dwl_cli`: usage lines and completion say dwl
     except DwlError as e:  # raised outside a command (e.g. while parsing)
         print(f"dwl: error: {e}", file=sys.stderr)
         sys.exit(e.exit_code)
