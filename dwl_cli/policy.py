@@ -69,6 +69,16 @@ def scale(obs: np.ndarray, config: PolicyConfig) -> np.ndarray:
     return (np.asarray(obs, dtype=float) - low) / (np.asarray(config.obs_high) - low)
 
 
+def augment_queries(z: np.ndarray, bandwidth: float) -> np.ndarray:
+    """Scaled queries (B, d) -> (B, 1, d + 2) so that ``za @ [x; ||x||^2; 1]`` is the log-kernel."""
+    inv = 1.0 / (bandwidth * bandwidth)
+    za = np.empty((z.shape[0], 1, z.shape[1] + 2))
+    za[:, 0, :-2] = z * inv
+    za[:, 0, -2] = -0.5 * inv
+    za[:, 0, -1] = -0.5 * inv * np.einsum("ij,ij->i", z, z)
+    return za
+
+
 class SourceKernel:
     """One source's points, prepared for Eq. 1 and Eq. 6 queries in batches.
 
@@ -91,7 +101,6 @@ class SourceKernel:
             raise ValueError(f"points {x.shape} and actions {a.shape} must be (n, d) and (n, q) with n >= 1")
         n, d = x.shape
         self.n, self.q, self.block, self.bandwidth = n, a.shape[1], block, float(bandwidth)
-        self._inv = 1.0 / (self.bandwidth * self.bandwidth)
         self._cut_dim = FLAG_DIM if d > FLAG_DIM else d - 1
         order = np.argsort(x[:, self._cut_dim], kind="stable") if cutoff else np.arange(n)
         x, a = x[order], a[order]
@@ -106,16 +115,6 @@ class SourceKernel:
         self._edge = math.exp(log_edge)
         self._delta = self.bandwidth * math.sqrt(-2.0 * log_edge)
         self._cut = cutoff and (self._flags[-1] - self._flags[0]) > self._delta
-
-    def _augment(self, z: np.ndarray) -> np.ndarray:
-        """Queries (B, d) -> (B, 1, d + 2) so that ``za @ xa`` is the log-kernel."""
-        inv = self._inv
-        B = z.shape[0]
-        za = np.empty((B, 1, z.shape[1] + 2))
-        za[:, 0, :-2] = z * inv
-        za[:, 0, -2] = -0.5 * inv
-        za[:, 0, -1] = -0.5 * inv * np.einsum("ij,ij->i", z, z)
-        return za
 
     def _sums(self, za: np.ndarray, lo: int, hi: int, shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Over points lo..hi-1: (B, q + 1) sums of [w a, w] and the (B,) largest log-kernel.
@@ -141,11 +140,15 @@ class SourceKernel:
                 np.maximum(top, m, out=top)
         return acc, top
 
-    def predict(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Predictions (B, q) and log-supports max_j l_j (B,) for scaled queries (B, d)."""
+    def predict(self, queries: np.ndarray, za: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Predictions (B, q) and log-supports max_j l_j (B,) for scaled queries (B, d).
+
+        ``za``: the queries' :func:`augment_queries` at this bandwidth, if already made.
+        """
         z = np.asarray(queries, dtype=float)
         B, n = z.shape[0], self.n
-        za = self._augment(z)
+        if za is None:
+            za = augment_queries(z, self.bandwidth)
         if not self._cut:
             acc, top = self._sums(za, 0, n)
             lo = hi = None
@@ -154,7 +157,7 @@ class SourceKernel:
             lo = np.searchsorted(self._flags, f - self._delta, side="left")
             hi = np.searchsorted(self._flags, f + self._delta, side="right")
             keys = lo * (n + 1) + hi
-            if B == 1:
+            if B == 1 or keys.min() == keys.max():  # one slice for all
                 acc, top = self._sums(za, int(lo[0]), int(hi[0]))
             else:
                 acc, top = np.empty((B, self.q + 1)), np.empty(B)
@@ -214,9 +217,10 @@ class KernelPolicy:
         B, m = zq.shape[0], len(self.names)
         act = np.zeros((B, m, 2))
         logs = np.full((B, m), -np.inf)
+        za = augment_queries(zq, self.config.bandwidth)  # one bandwidth for every source
         for i, kern in enumerate(self._kernels):
             if kern is not None:
-                act[:, i], logs[:, i] = kern.predict(zq)
+                act[:, i], logs[:, i] = kern.predict(zq, za)
         return SourcePrediction(act, logs)
 
 

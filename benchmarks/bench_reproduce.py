@@ -1,0 +1,75 @@
+"""Wall time of `dwl reproduce` (one seed, all of Section V) with 1 and 2 worker processes.
+
+    python benchmarks/bench_reproduce.py [--workers 1 2] [--repeat 1]
+
+Each timing is a fresh `dwl reproduce --out DIR --workers W` process (interpreter
+start and imports included), on the embedded defaults, into a temporary
+directory.  Also prints the phases' shares from one in-process run: the
+demonstration, 23 practice runs, Fig. 5's evaluation and Fig. 6's relearning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def timed_reproduce(workers: int) -> float:
+    out = Path(tempfile.mkdtemp(prefix="dwl-bench-")) / "results"
+    try:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "dwl_cli", "reproduce", "--out", str(out), "--workers", str(workers),
+                        "--quiet", "--json"], check=True, stdout=subprocess.DEVNULL)
+        return time.perf_counter() - t0
+    finally:
+        shutil.rmtree(out.parent, ignore_errors=True)
+
+
+def phase_times() -> dict[str, float]:
+    """Seconds per phase of one seed, run in this process (the same calls `dwl reproduce` makes)."""
+    from dwl_cli import workflows
+    from dwl_cli.reproduce import Settings
+
+    s = Settings()
+    tmp = Path(tempfile.mkdtemp(prefix="dwl-bench-"))
+    path = tmp / "store.h5"
+    times = {}
+    try:
+        t = time.perf_counter()
+        workflows.demonstrate(path, profile=s.profile, track=s.track, runs=1, seed=0, retry_failed=10)
+        times["demonstrate"] = time.perf_counter() - t
+        t = time.perf_counter()
+        workflows.practice(path, runs=s.practice_runs, seed=0)
+        times["practice (23 runs)"] = time.perf_counter() - t
+        t = time.perf_counter()
+        workflows.evaluate(path, conditions="paper", runs=s.eval_runs, seed=0)
+        times["evaluate (5 conditions x 20 runs)"] = time.perf_counter() - t
+        t = time.perf_counter()
+        workflows.relearn_weights(path, runs=s.relearn_runs, repeats=s.relearn_repeats, seed=0)
+        times["relearn (10 repeats x 50 runs)"] = time.perf_counter() - t
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return times
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--repeat", type=int, default=1)
+    args = ap.parse_args()
+    for w in args.workers:
+        best = min(timed_reproduce(w) for _ in range(args.repeat))
+        print(f"dwl reproduce, one seed, --workers {w}: {best:.1f} s")
+    times = phase_times()
+    total = sum(times.values())
+    for name, t in times.items():
+        print(f"  {name}: {t:.1f} s ({100 * t / total:.0f}%)")
+
+
+if __name__ == "__main__":
+    main()
