@@ -124,6 +124,19 @@ def test_quiet_is_accepted_by_every_command_with_progress(copy: Path):
         assert r.exit_code == 0 and r.stderr == "", (args, r.stderr)
 
 
+def test_every_command_takes_quiet_and_json():
+    """Scripts can pass -q and --json to any command (those without a progress bar accept and ignore -q)."""
+    import typer.main
+
+    group = typer.main.get_command(app)
+    for name, cmd in group.commands.items():
+        opts = {o for p in cmd.params for o in getattr(p, "opts", [])}
+        assert {"--quiet", "-q"} <= opts, name
+        assert "--json" in opts, name
+    r = dwl("evaluate", "--store", "missing.h5", "-q")
+    assert r.exit_code == 2 and "No such option" not in r.stderr
+
+
 def test_shell_completion():
     r = dwl("--help")
     assert "--install-completion" in r.stdout and "--show-completion" in r.stdout

@@ -70,8 +70,9 @@ def demonstrate(
 
 
 @app.command()
-def info(store: Path = StoreOpt, as_json: bool = JsonOpt) -> None:
+def info(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = QuietOpt) -> None:
     """Summarise a store: track, sources with point counts and weights, runs."""
+    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     s = workflows.info(store)
     if as_json:
         sys.stdout.write(json.dumps(s) + "\n")
@@ -158,8 +159,10 @@ def advise(
     advice_source: str = AdviceSourceOpt,
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
 ) -> None:
     """Apply advice to a stored practice run and add the resulting C and A data."""
+    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     if (file is None) == (advisor is None or advisor == Advisor.none):
         raise InputError("advise: give exactly one of --file PATH or --advisor scripted.")
     row = workflows.advise(

@@ -50,8 +50,10 @@ def evaluate(
     shard_out: Optional[Path] = ShardOutOpt,
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
 ) -> None:
     """Test executions per condition (no data added): distance, speed, success (Fig. 5)."""
+    del quiet  # one batch, no progress to hide; taken so that scripts can pass -q to every command
     rec = workflows.evaluate(store, sources=sources, weights=weights.value, conditions=conditions, runs=runs,
                              track=track, seed=seed, workers=workers, scheduler=scheduler, shard=shard,
                              shard_out=shard_out, lock_timeout=lock_timeout)
@@ -168,8 +170,10 @@ def merge(
     out: Optional[Path] = typer.Option(None, "--out", help="For reproduce shards: where report.md and summary.json go (default: the shards' directory)."),
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
 ) -> None:
     """Combine the shard files of `--shard I/N` runs into one store record (or reproduce's report)."""
+    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.shards import merge as run
 
     res = run(files, store_path=store, out=out, lock_timeout=lock_timeout)
@@ -188,8 +192,10 @@ def plot(
     out: Path = typer.Option(..., "--out", help="Output file: .png, .svg or .pdf."),
     run: Optional[int] = typer.Option(None, "--run", help="With --figure run: the run to draw."),
     as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
 ) -> None:
     """Draw a figure of the paper from the store, or one run on the track."""
+    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     written = workflows.plot(store, figure=figure, out=out, run_id=run)
     if as_json:
         sys.stdout.write(json.dumps({"figure": figure, "run": run, "out": str(written)}) + "\n")

@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 
 from dwl_cli import workflows
-from dwl_cli.cli.common import JsonOpt, StoreOpt, app, emit_rows
+from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, app, emit_rows
 
 
 class ExportFormat(str, Enum):
@@ -26,8 +26,10 @@ def export(
     dataset_id: Optional[str] = typer.Option(None, "--dataset-id", help="Minari dataset id (default: dwl/<track>-v0)."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
     as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
 ) -> None:
     """Export the store's sources for robomimic or Minari: one episode per stretch of a source's points."""
+    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     rows = workflows.export(store, fmt=fmt.value, out=out, dataset_id=dataset_id, force=force)
     emit_rows([dataclasses.asdict(r) for r in rows], as_json, f"{fmt.value} export -> {out}",
               [("source", "Source"), ("kind", "Kind"), ("episodes", "Episodes"), ("steps", "Steps")])
