@@ -3,7 +3,9 @@
 Layout (schema version 1)::
 
     /                    attrs: format="dwl-store", schema_version, dwl_version (of the dwl that
-                         created it), created (ISO UTC), track, robot, policy (JSON)
+                         created it), written_by (the dwl version of the last write; absent in
+                         stores written before it was added), created (ISO UTC), track, robot,
+                         policy (JSON)
     /sources/<name>      attrs: kind, description, introduced_run (-1 = none), log_weight, order
         obs (n,5) f8  act (n,2) f8  origin_run (n,) i8  origin_step (n,) i8
                          (chunked, resizable; -1 = not taken from a stored run / step)
@@ -22,7 +24,14 @@ Writes happen only inside :func:`transaction`: under an inter-process lock the s
 a temporary file beside it, changed there, fsynced and ``os.replace``-d over the store, and the
 directory is fsynced.  A failed or killed command leaves the old store.  Readers take no lock:
 they see the old or the new file, never a half-written one.  The lock is described in
-:mod:`dwl_cli.locking`.
+:mod:`dwl_cli.locking`.  A writer killed mid-transaction leaves its temporary file
+(``.<store>.XXXXXXXX.tmp``) behind: readers never look at it, and the next writer removes it
+under the lock (any such file then belongs to a writer that is gone).
+
+Reading refuses what no dwl writer produces (NaN or infinity, wrong shapes or dtypes of the
+points and runs) with a :class:`StoreError` naming the store and the field, so a hand-edited or
+damaged store fails as bad input, never deep inside a computation.  :func:`read_raw` reads the
+store without those checks, for ``dwl check`` (:mod:`dwl_cli.check`).
 
 HDF5's own file locking is off (``locking=False``): it fails on many cluster file systems, and
 the protocol above does not need it.
@@ -32,8 +41,10 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -105,6 +116,7 @@ class StoreSummary:
     policy: PolicyConfig
     sources: tuple[SourceInfo, ...]
     runs: tuple[RunSummary, ...]
+    written_by: str = ""
 
     @property
     def source_names(self) -> tuple[str, ...]:
@@ -122,7 +134,8 @@ def _name(what: str, name: str) -> str:
     return name
 
 
-def _array(field: str, a: Any, shape: tuple[int | None, ...], ints: bool = False) -> np.ndarray:
+def _array(field: str, a: Any, shape: tuple[int | None, ...], ints: bool = False,
+           tail: str = "; nothing was stored.") -> np.ndarray:
     """``a`` as a float64 (or int64) array of ``shape`` (None = any length), all values finite."""
     want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
     try:
@@ -138,7 +151,7 @@ def _array(field: str, a: Any, shape: tuple[int | None, ...], ints: bool = False
     bad = ~np.isfinite(arr)
     if bad.any():
         at = f" (first at index {tuple(int(i) for i in np.argwhere(bad)[0])})" if arr.ndim else ""
-        raise InputError(f"{field}: contains NaN or infinity{at}; nothing was stored.")
+        raise InputError(f"{field}: contains NaN or infinity{at}{tail}")
     return arr
 
 
@@ -223,6 +236,19 @@ def _config(model: type[BaseModel], f: h5py.File, name: str, path: Path) -> Any:
         raise StoreError(f"{path}: stored {name} settings are invalid ({e.errors()[0]['msg']}); start a new store.") from None
 
 
+def _damaged(path: Path, what: str) -> StoreError:
+    return StoreError(f"{path}: damaged dwl store: {what}; no dwl writes that. "
+                      f"Run `dwl check --store {path}` for the full list, and restore the store from a backup.")
+
+
+def _stored(path: Path, field: str, a: Any, shape: tuple[int | None, ...], ints: bool = False) -> np.ndarray:
+    """A stored array checked like a written one (shape, dtype, finite), as a StoreError naming ``path``."""
+    try:
+        return _array(field, a, shape, ints, tail="")
+    except InputError as e:
+        raise _damaged(path, str(e).rstrip(".")) from None
+
+
 def _sources(f: h5py.File) -> list[tuple[str, h5py.Group]]:
     return sorted(f["sources"].items(), key=lambda kv: int(kv[1].attrs["order"]))
 
@@ -237,18 +263,24 @@ def _run_summary(a: h5py.AttributeManager) -> RunSummary:
     return RunSummary(source=str(a["source"]) or None, **{k: t(a[k]) for k, t in _RUN_SCALARS.items()})
 
 
+def _source_info(name: str, g: h5py.Group, path: Path) -> SourceInfo:
+    n = g["obs"].shape[0] if len(g["obs"].shape) else -1
+    for ds, (row, _) in _POINT_SETS.items():
+        if g[ds].shape != (n, *row):
+            raise _damaged(path, f"source '{name}': {ds} has shape {g[ds].shape}, expected {(n, *row)}")
+    return SourceInfo(name=name, kind=str(g.attrs["kind"]), description=str(g.attrs["description"]),
+                      introduced_run=None if (r := int(g.attrs["introduced_run"])) < 0 else r, n_points=int(n),
+                      log_weight=_stored(path, f"source '{name}': log_weight", g.attrs["log_weight"], ()).item())
+
+
 def _summary(f: h5py.File, path: Path) -> StoreSummary:
-    sources = tuple(
-        SourceInfo(name=name, kind=str(g.attrs["kind"]), description=str(g.attrs["description"]),
-                   introduced_run=None if (r := int(g.attrs["introduced_run"])) < 0 else r,
-                   n_points=int(g["obs"].shape[0]), log_weight=float(g.attrs["log_weight"]))
-        for name, g in _sources(f)
-    )
+    sources = tuple(_source_info(name, g, path) for name, g in _sources(f))
     return StoreSummary(
         path=path, schema_version=int(f.attrs["schema_version"]), dwl_version=str(f.attrs["dwl_version"]),
         created=str(f.attrs["created"]), track=_config(TrackConfig, f, "track", path),
         robot=_config(RobotConfig, f, "robot", path), policy=_config(PolicyConfig, f, "policy", path),
         sources=sources, runs=tuple(_run_summary(f["runs"][k].attrs) for k in sorted(f["runs"], key=int)),
+        written_by=str(f.attrs.get("written_by", "")),
     )
 
 
@@ -266,14 +298,13 @@ def read_summary(path: Path) -> StoreSummary:
 def read_points(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]:
     """The points of ``source``: obs (n, 5) float64 and act (n, 2) float64."""
     with _reading(Path(path)) as f:
-        g = _source(f, source, Path(path))
-        return g["obs"][()], g["act"][()]
+        return _points(f, source, _source(f, source, Path(path)), Path(path))
 
 
 def read_all_points(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """``{source: (obs (n, 5), act (n, 2))}`` for every source, in insertion order."""
     with _reading(Path(path)) as f:
-        return _all_points(f)
+        return _all_points(f, Path(path))
 
 
 def read_origins(path: Path) -> dict[str, np.ndarray]:
@@ -282,8 +313,13 @@ def read_origins(path: Path) -> dict[str, np.ndarray]:
         return {name: g["origin_run"][()] for name, g in _sources(f)}
 
 
-def _all_points(f: h5py.File) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    return {name: (g["obs"][()], g["act"][()]) for name, g in _sources(f)}
+def _points(f: h5py.File, name: str, g: h5py.Group, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    obs = _stored(path, f"source '{name}': obs", g["obs"][()], (None, 5))
+    return obs, _stored(path, f"source '{name}': act", g["act"][()], (obs.shape[0], 2))
+
+
+def _all_points(f: h5py.File, path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    return {name: _points(f, name, g, path) for name, g in _sources(f)}
 
 
 def read_run(path: Path, run_id: int) -> RunTrace:
@@ -301,10 +337,15 @@ def _read_run(f: h5py.File, path: Path, run_id: int) -> RunTrace:
     episode = Episode(obs=g["obs"][()], act=g["act"][()], pose=g["pose"][()], speed=g["speed"][()],
                       progress=g["progress"][()], outcome=s.outcome,  # type: ignore[arg-type]
                       distance=s.distance, mean_speed=s.mean_speed, reward=s.reward)
-    return RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
-                    track=str(a["track"]), source=s.source, driver=s.driver,
-                    source_names=tuple(json.loads(a["source_names"])), extra=json.loads(a["extra"]),
-                    keys=tuple(map(str, g["keys"].asstr()[()])) if "keys" in g else None, **opt)
+    trace = RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
+                     track=str(a["track"]), source=s.source, driver=s.driver,
+                     source_names=tuple(json.loads(a["source_names"])), extra=json.loads(a["extra"]),
+                     keys=tuple(map(str, g["keys"].asstr()[()])) if "keys" in g else None, **opt)
+    try:
+        _run_arrays(trace)  # what a writer checks, checked again on the way in
+    except InputError as e:
+        raise _damaged(path, f"stored run {run_id}: {str(e).removesuffix('; nothing was stored.').rstrip('.')}") from None
+    return trace
 
 
 def read_records(path: Path, kind: str) -> list[dict]:
@@ -317,6 +358,44 @@ def read_records(path: Path, kind: str) -> list[dict]:
 def _records(f: h5py.File, kind: str) -> list[dict]:
     g = f["records"].get(kind, {})
     return [json.loads(g[n].attrs["payload"]) for n in sorted(g, key=int)]
+
+
+@dataclass(frozen=True)
+class RawGroup:
+    """One HDF5 group as plain data: its attributes, its datasets (arrays; strings as ``str`` objects)
+    and its subgroups, by name."""
+
+    attrs: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+    groups: dict[str, "RawGroup"]
+
+
+def _raw(g: h5py.Group) -> RawGroup:
+    arrays, groups = {}, {}
+    for name, item in g.items():
+        if isinstance(item, h5py.Group):
+            groups[name] = _raw(item)
+        elif h5py.check_string_dtype(item.dtype) is not None:
+            arrays[name] = np.array(item.asstr()[()], dtype=object)
+        else:
+            arrays[name] = item[()]
+    return RawGroup(attrs=dict(g.attrs), arrays=arrays, groups=groups)
+
+
+def read_raw(path: Path) -> RawGroup:
+    """The whole store as plain data, without the checks of the other readers (for ``dwl check``).
+
+    Refuses (StoreError) only what cannot be read at all: a missing path, a directory, a file that
+    is not HDF5 or not a dwl store, a schema version this dwl does not read, unreadable HDF5.
+    """
+    with _reading(Path(path)) as f:
+        return _raw(f)
+
+
+def temp_files(path: Path) -> list[Path]:
+    """Temp files a killed writer left beside the store (removed by the next write)."""
+    pattern = _orphan_pattern(Path(path))
+    return sorted(p for p in Path(path).parent.iterdir() if pattern.fullmatch(p.name))
 
 
 # ---------------------------------------------------------------- writing
@@ -340,7 +419,7 @@ class Transaction:
     def points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """``{source: (obs (n, 5), act (n, 2))}`` inside the transaction, in insertion order."""
         with _guard(self._path):
-            return _all_points(self._f)
+            return _all_points(self._f, self._path)
 
     def run(self, run_id: int) -> RunTrace:
         """The full trace of run ``run_id`` inside the transaction."""
@@ -436,6 +515,42 @@ def _init(file: Path, track: TrackConfig, robot: RobotConfig, policy: PolicyConf
             f.create_group(name)
 
 
+_PAUSED: dict[str, int] = {}
+TRANSACTION_STAGES = ("locked", "copied", "written", "synced", "replaced")
+
+
+def _test_pause(stage: str) -> None:
+    """Crash-test hook; does nothing unless ``DWL_TEST_PAUSE`` is set (only the tests set it).
+
+    With ``DWL_TEST_PAUSE="<stage>:<n>:<marker path>"`` the n-th transaction of this process that
+    reaches ``stage`` (one of :data:`TRANSACTION_STAGES`) creates the marker file and sleeps for
+    60 s, so that a test can kill it exactly there: ``locked`` (lock held, no temp file yet),
+    ``copied`` (temp copy made), ``written`` (changes written, the HDF5 file still open),
+    ``synced`` (temp file closed and fsynced, not yet renamed), ``replaced`` (renamed over the
+    store, directory not yet fsynced).
+    """
+    spec = os.environ.get("DWL_TEST_PAUSE")
+    if not spec:
+        return
+    want, n, marker = spec.split(":", 2)
+    if want != stage:
+        return
+    _PAUSED[stage] = _PAUSED.get(stage, 0) + 1
+    if _PAUSED[stage] == int(n):
+        Path(marker).write_text(f"{os.getpid()} {stage}\n")
+        time.sleep(60)
+
+
+def _orphan_pattern(path: Path) -> re.Pattern[str]:
+    return re.compile(rf"\.{re.escape(path.name)}\.[a-z0-9_]{{8}}\.tmp")  # the names mkstemp gives
+
+
+def _remove_orphans(path: Path) -> None:
+    """Delete temp files of writers that died mid-transaction (call with the lock held)."""
+    for p in temp_files(path):
+        p.unlink(missing_ok=True)
+
+
 @contextmanager
 def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None,
                 lock_timeout: float = 30.0) -> Iterator[Transaction]:
@@ -451,6 +566,8 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
         exists = path.exists()
         if not exists and create is None:
             _check_path(path)  # removed while we waited for the lock
+        _test_pause("locked")
+        _remove_orphans(path)
         fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         os.close(fd)
         tmp = Path(tmp_name)
@@ -463,12 +580,17 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
             else:
                 shutil.copyfile(path, tmp)
                 shutil.copymode(path, tmp)
+            _test_pause("copied")
             with _opened(tmp, "r+", path) as f:
                 with _guard(path):
                     _summary(f, path)  # refuse a damaged store before any work is done
                 yield Transaction(f, path)
+                f.attrs["written_by"] = __version__
+                _test_pause("written")
             fsync_path(tmp, os.O_RDWR)
+            _test_pause("synced")
             os.replace(tmp, path)
+            _test_pause("replaced")
             fsync_path(path.parent, os.O_RDONLY)
         except BaseException:
             tmp.unlink(missing_ok=True)

@@ -282,3 +282,63 @@ def test_new_store_gets_the_usual_file_mode(tmp_path: Path) -> None:
     umask = os.umask(0)
     os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_orphaned_temp_files_ignored_by_readers_and_removed_by_the_next_writer(store: Path) -> None:
+    orphan = store.parent / ".dwl.h5.ab12cd_9.tmp"  # as mkstemp names them; a killed writer's
+    orphan.write_bytes(b"half-written")
+    other = store.parent / ".dwl.h5.x.ab12cd_9.tmp"  # another store's (dwl.h5.x), kept
+    other.write_bytes(b"not ours")
+    assert read_summary(store).source_names == ("alice",)
+    with transaction(store) as txn:
+        txn.add_source("bob", "advice")
+    assert not orphan.exists() and other.read_bytes() == b"not ours"
+    assert sorted(p.name for p in store.parent.iterdir()) == [".dwl.h5.x.ab12cd_9.tmp", "dwl.h5", "dwl.h5.lock"]
+
+
+def test_every_write_records_the_dwl_version(store: Path) -> None:
+    with h5py.File(store, "r+") as f:
+        f.attrs["written_by"] = "0.0.1"
+    assert read_summary(store).written_by == "0.0.1"
+    with transaction(store):
+        pass
+    s = read_summary(store)
+    assert (s.dwl_version, s.written_by) == ("0.1.0", "0.1.0")
+
+
+_SUMMARY = (read_summary, lambda p: transaction(p).__enter__())
+
+
+@pytest.mark.parametrize(
+    ("edit", "readers", "words"),
+    [
+        (lambda f: f["sources/alice"].attrs.__setitem__("log_weight", np.nan), _SUMMARY,
+         "source 'alice': log_weight: contains NaN"),
+        (lambda f: f["sources/alice"].attrs.__setitem__("log_weight", "heavy"), _SUMMARY,
+         "source 'alice': log_weight: expected numbers"),
+        (lambda f: f["sources/alice/obs"].resize((4, 5)), (*_SUMMARY, read_all_points),
+         "source 'alice': act"),
+        (lambda f: f["sources/alice/act"].__setitem__(1, np.inf), (read_all_points, lambda p: read_points(p, "alice")),
+         "source 'alice': act: contains NaN or infinity (first at index (1, 0))"),
+    ],
+)
+def test_reading_refuses_what_no_writer_writes(store: Path, edit, readers, words: str) -> None:
+    with transaction(store) as txn:
+        txn.add_points("alice", np.zeros((3, 5)), np.zeros((3, 2)))
+    with h5py.File(store, "r+") as f:
+        edit(f)
+    before = store.read_bytes()
+    for attempt in readers:
+        with pytest.raises(StoreError, match="damaged dwl store") as err:
+            attempt(store)
+        assert str(store) in str(err.value) and "dwl check --store" in str(err.value) and words in str(err.value)
+    assert store.read_bytes() == before
+
+
+def test_reading_a_run_refuses_nan(store: Path) -> None:
+    with transaction(store) as txn:
+        txn.add_run(make_trace())
+    with h5py.File(store, "r+") as f:
+        f["runs/000001/speed"][2] = np.nan
+    with pytest.raises(StoreError, match=r"stored run 1: .*speed: contains NaN or infinity \(first at index \(2,\)\)"):
+        read_run(store, 1)
