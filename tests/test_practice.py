@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from dwl_cli import store
 from dwl_cli.cli import app
 from dwl_cli.config import PolicyConfig, RobotConfig, load_track
-from dwl_cli.weights import update_log_weights
+from dwl_cli.check import recomputed_log_weights
 from helpers import json_lines
 
 runner = CliRunner()
@@ -64,8 +64,7 @@ def test_weight_update_recomputed_from_the_stored_trace(practised: Path):
         assert t.chosen.shape == (k,) and t.p.shape == (k, len(t.source_names))
         assert np.allclose(t.p.sum(axis=1), 1.0)
         assert t.episode.pose.shape == (k, 3) and t.episode.speed.shape == (k,)
-        again = update_log_weights(t.log_weights_before, t.chosen, t.p, t.episode.reward,
-                                   previous_rewards=previous, rule=t.extra["rule"], eta=float(t.extra["eta"]))
+        again = recomputed_log_weights(t, previous)  # the update dwl check recomputes, from the trace alone
         np.testing.assert_allclose(again, t.log_weights_after, rtol=0, atol=1e-12)
         previous.append(t.episode.reward)
     # the store's weights are the last run's, plus entry weights of sources introduced by it

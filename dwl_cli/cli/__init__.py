@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 
-from dwl_cli.cli import data, experiments  # noqa: F401  (registers the commands on app)
+from dwl_cli.cli import data, experiments, maintenance  # noqa: F401  (registers the commands on app)
 from dwl_cli.cli.common import app
 from dwl_cli.errors import DwlError
 

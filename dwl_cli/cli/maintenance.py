@@ -1,0 +1,36 @@
+"""Commands that look after a store: check."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import typer
+
+from dwl_cli.check import check_store
+from dwl_cli.cli.common import JsonOpt, StoreOpt, app
+from dwl_cli.errors import WorkError
+
+
+@app.command()
+def check(store: Path = StoreOpt, as_json: bool = JsonOpt) -> None:
+    """Verify a store: schema, shapes, dtypes, finite values, sources, weights, run numbering, every weight update."""
+    r = check_store(store)
+    if as_json:
+        d = {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(r).items()}
+        sys.stdout.write(json.dumps({**d, "ok": r.ok}) + "\n")
+    else:
+        typer.echo(f"{r.path}: schema {r.schema_version}, created by dwl {r.dwl_version}"
+                   + (f", last written by dwl {r.written_by}" if r.written_by else "")
+                   + f"; {r.sources} sources, {r.points} points, {r.runs} runs, {r.records} records; "
+                   f"{r.updates_checked} weight updates recomputed"
+                   + (f"; {r.temp_files} temp files of a killed writer (the next write removes them)" if r.temp_files else ""))
+        for problem in r.problems:
+            typer.echo(f"problem: {problem}")
+        if r.ok:
+            typer.echo("ok: the store is sound")
+    if not r.ok:
+        raise WorkError(f"{r.path}: {len(r.problems)} problem(s) found (listed on stdout); "
+                        "restore the store from a backup or start a new one.")

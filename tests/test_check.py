@@ -1,0 +1,141 @@
+"""`dwl check` (dwl_cli.check): a sound store passes; each kind of damage is found, named and exits 1."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dwl_cli import check, store
+from dwl_cli.cli import app
+from helpers import assert_refused
+
+runner = CliRunner()
+
+
+def dwl(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def sound(tmp_path_factory) -> Path:
+    """A demonstration (run 1), a practice run without advice (2), advised, and two practice runs (3, 4)."""
+    path = tmp_path_factory.mktemp("c") / "dwl.h5"
+    assert dwl("demonstrate", "--store", path, "--seed", "5").exit_code == 0
+    assert dwl("practice", "--store", path, "--runs", "1", "--advisor", "none", "--seed", "5").exit_code == 0
+    assert dwl("advise", "--store", path, "--run", "2", "--advisor", "scripted").exit_code == 0
+    r = dwl("practice", "--store", path, "--runs", "2", "--seed", "5", "--update", "baseline")
+    assert r.exit_code == 0, r.stderr
+    return path
+
+
+@pytest.fixture
+def copy(sound: Path, tmp_path: Path) -> Path:
+    p = tmp_path / "copy.h5"
+    shutil.copyfile(sound, p)
+    return p
+
+
+def test_sound_store_passes(sound: Path):
+    r = dwl("check", "--store", sound, "--json")
+    assert r.exit_code == 0, r.stdout + r.stderr
+    d = json.loads(r.stdout)
+    s = store.read_summary(sound)
+    assert d["ok"] and d["problems"] == []
+    assert (d["runs"], d["sources"], d["points"]) == (4, len(s.sources), sum(x.n_points for x in s.sources))
+    assert d["updates_checked"] == 3  # runs 2, 3 and 4 recomputed
+    assert d["schema_version"] == store.SCHEMA_VERSION and d["dwl_version"] == d["written_by"] == "0.1.0"
+    r = dwl("check", "--store", sound)
+    assert r.exit_code == 0 and r.stdout.strip().endswith("ok: the store is sound") and r.stderr == ""
+
+
+def test_recomputed_update_is_what_practice_stored(sound: Path):
+    previous = []
+    for run in (x for x in store.read_summary(sound).runs if x.kind == "practice"):
+        t = store.read_run(sound, run.run_id)
+        np.testing.assert_array_equal(check.recomputed_log_weights(t, previous), t.log_weights_after)
+        previous.append(t.episode.reward)
+
+
+def _set(name: str, value):
+    def edit(f: h5py.File) -> None:
+        group, _, attr = name.rpartition("@")
+        f[group].attrs[attr] = value
+    return edit
+
+
+def _replace(name: str, fn):
+    def edit(f: h5py.File) -> None:
+        data = fn(f[name][()])
+        del f[name]
+        f.create_dataset(name, data=data)
+    return edit
+
+
+def _move_run(f: h5py.File) -> None:
+    f.move("runs/000003", "runs/000009")
+
+
+def _nan_at(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    a.flat[7] = np.nan
+    return a
+
+
+def _shift(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    a[0] += 0.01
+    return a
+
+
+@pytest.mark.parametrize(
+    ("edit", "words"),
+    [
+        (_replace("runs/000003/log_weights_after", lambda a: a + 0.01), ["run 3", "log_weights_after", "update of the stored trace gives"]),
+        (_replace("runs/000002/p", lambda a: a * 0.9), ["run 2", "p: expected probabilities", "summing to 1"]),
+        (_move_run, ["runs: numbered", "without gaps", "missing [3"]),
+        (_replace("runs/000001/obs", lambda a: a.astype(np.float32)), ["run 1", "obs has dtype float32, expected float64"]),
+        (_replace("runs/000001/speed", _nan_at), ["run 1", "speed contains NaN or infinity (first at index (7,))"]),
+        (_replace("runs/000001/act", lambda a: np.zeros((len(a), 3))), ["run 1", "act has shape", "expected (n, 2)"]),
+        (_set("runs/000004@reward", 0.123), ["run 4", "reward is 0.123, but the trace gives"]),
+        (_set("runs/000004@run_index", 7), ["run 4", "run_index is 7, expected the run number 4"]),
+        (_set("runs/000004@source_names", '["T", "Z"]'), ["run 4", "source_names lists ['Z']"]),
+        (_set("sources/T@kind", "oracle"), ["source 'T'", "kind is 'oracle'"]),
+        (_set("sources/T@log_weight", 3.0), ["source 'T'", "log_weight is 3.0, expected", "last practice run (4)"]),
+        (_set("sources/T@log_weight", np.inf), ["source 'T'", "log_weight: expected a finite number, got inf"]),
+        (_replace("sources/T/obs", _shift), ["source 'T'", "points taken from run 1 differ from that run's observations"]),
+        (_replace("sources/T/act", lambda a: a * 0 + 5.0), ["source 'T'", "act: values outside the robot's action bounds"]),
+        (_set("records/feedback/000001@payload", '{"run": NaN}'), ["record feedback 000001", "NaN is not allowed"]),
+        (_set("/@policy", '{"bandwidth": -1}'), ["policy settings", "bandwidth"]),
+    ],
+)
+def test_damage_is_found(copy: Path, edit, words):
+    with h5py.File(copy, "r+") as f:
+        edit(f)
+    before = copy.read_bytes()
+    r = dwl("check", "--store", copy)
+    assert r.exit_code == 1, r.stdout + r.stderr
+    problems = [line for line in r.stdout.splitlines() if line.startswith("problem: ")]
+    assert problems, r.stdout
+    assert any(all(w in line for w in words) for line in problems), (words, problems)
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("dwl: error: ") and f"{len(problems)} problem(s) found" in err[0]
+    assert copy.read_bytes() == before  # check never writes
+
+
+def test_other_schema_version_refused(copy: Path):
+    with h5py.File(copy, "r+") as f:
+        f.attrs["schema_version"] = 2
+    r = dwl("check", "--store", copy)
+    assert_refused(r, str(copy), "schema version 2", "reads schema versions 1")
+
+
+def test_missing_and_not_a_store(tmp_path: Path):
+    assert_refused(dwl("check", "--store", tmp_path / "none.h5"), "no such store")
+    (tmp_path / "x.h5").write_bytes(b"hello")
+    assert_refused(dwl("check", "--store", tmp_path / "x.h5"), "not a dwl store")
