@@ -1,0 +1,264 @@
+"""Crash safety and concurrent writers: SIGKILL at 20 moments of a practice, Ctrl-C, 8 writers at once, lock timeouts.
+
+Every subprocess runs ``sys.executable -m dwl_cli`` on a short track so that runs take a tenth of a
+second.  Kills inside a commit use the store's test hook (``DWL_TEST_PAUSE``, see
+:func:`dwl_cli.store._test_pause`): the writer stops at a chosen stage of its n-th transaction and
+is killed there.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dwl_cli import store
+from dwl_cli.cli import app
+from dwl_cli.locking import store_lock
+from helpers import json_lines
+
+runner = CliRunner()
+SHORT_TRACK = """
+name = "short"
+width = 0.8
+[[pieces]]
+type = "straight"
+length = 1.0
+[[pieces]]
+type = "arc"
+radius = 1.0
+angle_deg = 60
+direction = "left"
+[[pieces]]
+type = "straight"
+length = 0.5
+"""
+TOTAL = 30  # practice runs the killed practice must end up with
+
+
+def dwl(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DWL_")}
+    return {**env, "DWL_LOCK": "flock", **extra}
+
+
+def start(*args, **env: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "dwl_cli", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=_env(**env), text=True)
+
+
+def practice(path: Path, runs: int, **env: str) -> subprocess.Popen:
+    return start("practice", "--store", path, "--runs", runs, "--seed", 3, "--json", "--quiet", **env)
+
+
+def wait_for(p: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not p.exists():
+        assert proc.poll() is None, ("writer ended before the kill point", proc.communicate())
+        assert time.monotonic() < deadline, "kill point never reached"
+        time.sleep(0.005)
+
+
+def practice_ids(path: Path) -> list[int]:
+    return [r.run_id for r in store.read_summary(path).runs if r.kind == "practice"]
+
+
+def assert_sound(path: Path) -> None:
+    """`dwl check` passes, having recomputed the weight update of every practice run."""
+    r = dwl("check", "--store", path, "--json")
+    assert r.exit_code == 0, r.stdout + r.stderr
+    assert json.loads(r.stdout)["updates_checked"] == len(practice_ids(path))
+
+
+@pytest.fixture(scope="module")
+def demo_store(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("hard")
+    (d / "short.toml").write_text(SHORT_TRACK)
+    path = d / "base.h5"
+    r = dwl("demonstrate", "--store", path, "--track", d / "short.toml", "--seed", 3)
+    assert r.exit_code == 0, r.stderr
+    return path
+
+
+@pytest.fixture
+def fresh(demo_store: Path, tmp_path: Path) -> Path:
+    path = tmp_path / "dwl.h5"
+    shutil.copyfile(demo_store, path)
+    return path
+
+
+# ---------------------------------------------------------------- SIGKILL
+STAGES = store.TRANSACTION_STAGES
+# (stage of a commit, which commit of the process) for kills inside a transaction, and
+# (lines printed, then seconds) for kills at a moment of the work (startup, a run, a commit).
+COMMIT_KILLS = [(stage, n) for n in (1, 2) for stage in STAGES]
+TIMED_KILLS = [(0, 0.05), (0, 0.3), (1, 0.0), (1, 0.03), (2, 0.06), (1, 0.09), (2, 0.12), (1, 0.15), (3, 0.02), (2, 0.2)]
+
+
+def test_sigkill_at_20_moments_loses_nothing_and_shows_nothing_half_written(fresh: Path):
+    reference = fresh.with_name("reference.h5")
+    shutil.copyfile(fresh, reference)
+    plan = [("commit", k) for k in COMMIT_KILLS] + [("timed", k) for k in TIMED_KILLS]
+    plan = [plan[i] for i in np.random.default_rng(6).permutation(len(plan))]  # interleaved
+    assert len(plan) == 20
+    marker = fresh.with_name("paused")
+    for how, (a, b) in plan:
+        before = practice_ids(fresh)
+        done = len(before)
+        assert before == list(range(2, 2 + done))
+        if how == "commit":
+            marker.unlink(missing_ok=True)
+            left_over = len(store.temp_files(fresh))  # by an earlier kill; removed under the next lock
+            proc = practice(fresh, TOTAL - done, DWL_TEST_PAUSE=f"{a}:{b}:{marker}")
+            wait_for(marker, proc)
+            proc.send_signal(signal.SIGKILL)
+            out, _ = proc.communicate(timeout=30)
+            finished = b if a == "replaced" else b - 1  # renamed over the store = committed
+            assert len(json_lines(out)) == b - 1
+            assert practice_ids(fresh) == list(range(2, 2 + done + finished)), (a, b)
+            orphans = store.temp_files(fresh)
+            kept = left_over if (a, b) == ("locked", 1) else 0
+            assert len(orphans) == kept + (a in ("copied", "written", "synced")), (a, b, orphans)
+        else:
+            proc = practice(fresh, TOTAL - done)
+            watchdog = threading.Timer(60, proc.kill)
+            watchdog.start()
+            for _ in range(a):
+                assert proc.stdout.readline()
+            time.sleep(b)
+            proc.send_signal(signal.SIGKILL)
+            out, _ = proc.communicate(timeout=30)
+            watchdog.cancel()
+            printed = a + len(json_lines(out))
+            now = practice_ids(fresh)
+            # every run it printed is there, at most one more (committed, killed before printing)
+            assert now[: done + printed] == list(range(2, 2 + done + printed)) and len(now) - done - printed in (0, 1)
+        assert proc.returncode == -signal.SIGKILL
+        assert_sound(fresh)
+    # practice continues the numbering; the temp files of killed writers are gone
+    proc = practice(fresh, TOTAL - len(practice_ids(fresh)))
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert practice_ids(fresh) == list(range(2, 2 + TOTAL))
+    assert store.temp_files(fresh) == []
+    assert_sound(fresh)
+    # and the store is the one an uninterrupted practice makes: same runs, weights and data
+    r = dwl("practice", "--store", reference, "--runs", TOTAL, "--seed", 3, "--json")
+    assert r.exit_code == 0, r.stderr
+    got, want = store.read_summary(fresh), store.read_summary(reference)
+    assert got.runs == want.runs and got.log_weights == want.log_weights
+    for (name, (o1, a1)), (name2, (o2, a2)) in zip(store.read_all_points(fresh).items(), store.read_all_points(reference).items()):
+        assert name == name2
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(a1, a2)
+
+
+def test_stale_lockfile_of_a_killed_writer_times_out_clearly_then_recovers(fresh: Path):
+    marker = fresh.with_name("paused")
+    proc = start("demonstrate", "--store", fresh, "--seed", 3, "--quiet", DWL_LOCK="lockfile",
+                 DWL_TEST_PAUSE=f"written:1:{marker}")
+    wait_for(marker, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    lck = fresh.with_name(fresh.name + ".lck")
+    assert lck.exists() and len(store.temp_files(fresh)) == 1
+    before = fresh.read_bytes()
+    later = start("demonstrate", "--store", fresh, "--lock-timeout", 0.3, "--quiet", DWL_LOCK="lockfile")
+    out, err = later.communicate(timeout=60)
+    assert later.returncode == 1 and out == ""
+    assert err.count("\n") == 1 and str(lck) in err and "delete the lock file" in err and "Traceback" not in err
+    assert fresh.read_bytes() == before
+    lck.unlink()
+    ok = start("demonstrate", "--store", fresh, "--quiet", DWL_LOCK="lockfile")
+    assert ok.wait(timeout=60) == 0
+    assert [r.run_id for r in store.read_summary(fresh).runs] == [1, 2] and store.temp_files(fresh) == []
+    assert_sound(fresh)
+
+
+# ---------------------------------------------------------------- Ctrl-C
+def test_sigint_during_a_run_exits_130_and_keeps_finished_runs(fresh: Path):
+    proc = practice(fresh, TOTAL)
+    for _ in range(2):
+        assert proc.stdout.readline()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert err == "dwl: interrupted; finished work was kept.\n"
+    printed = 2 + len(json_lines(out))
+    assert practice_ids(fresh)[:printed] == list(range(2, 2 + printed)) and len(practice_ids(fresh)) - printed in (0, 1)
+    assert store.temp_files(fresh) == []
+    assert_sound(fresh)
+
+
+def test_sigint_inside_a_commit_leaves_the_store_before_it(fresh: Path):
+    marker = fresh.with_name("paused")
+    proc = practice(fresh, TOTAL, DWL_TEST_PAUSE=f"written:3:{marker}")
+    wait_for(marker, proc)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err == "dwl: interrupted; finished work was kept.\n"
+    assert len(json_lines(out)) == 2 and practice_ids(fresh) == [2, 3]
+    assert store.temp_files(fresh) == []  # the interrupted transaction removed its temp file
+    assert_sound(fresh)
+
+
+# ---------------------------------------------------------------- concurrent writers
+WRITERS = 8
+
+
+def test_8_concurrent_demonstrations_create_one_store_with_all_8(tmp_path: Path, demo_store: Path):
+    path = tmp_path / "new.h5"  # created by whichever writer gets the lock first
+    track = demo_store.with_name("short.toml")
+    procs = [start("demonstrate", "--store", path, "--track", track, "--seed", 9, "--quiet", "--json")
+             for _ in range(WRITERS)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0] * WRITERS, [e for _, e in outs]
+    rows = [json_lines(o)[0] for o, _ in outs]
+    assert sorted(r["run"] for r in rows) == list(range(1, WRITERS + 1))
+    s = store.read_summary(path)
+    assert [r.run_id for r in s.runs] == list(range(1, WRITERS + 1))
+    assert [r.run_index for r in s.runs] == list(range(1, WRITERS + 1))  # each its own seed stream
+    assert s.source_names == ("T",) and s.sources[0].n_points == sum(r["points"] for r in rows)
+    assert store.temp_files(path) == []
+    assert_sound(path)
+
+
+def test_8_concurrent_practices_with_lockfile_locks_all_commit(fresh: Path):
+    procs = [start("practice", "--store", fresh, "--runs", 1, "--quiet", "--json", DWL_LOCK="lockfile")
+             for _ in range(WRITERS)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0] * WRITERS, [e for _, e in outs]
+    assert sorted(json_lines(o)[0]["run"] for o, _ in outs) == list(range(2, 2 + WRITERS))
+    assert practice_ids(fresh) == list(range(2, 2 + WRITERS))
+    assert not fresh.with_name(fresh.name + ".lck").exists()
+    assert_sound(fresh)  # each practice run's update chained on the weights the one before committed
+
+
+@pytest.mark.parametrize(("method", "suffix"), [("flock", ".lock"), ("lockfile", ".lck")])
+def test_lock_held_too_long_is_a_clear_error_and_no_change(fresh: Path, monkeypatch: pytest.MonkeyPatch,
+                                                            method: str, suffix: str):
+    monkeypatch.setenv("DWL_LOCK", method)
+    before = fresh.read_bytes()
+    with store_lock(fresh, 1.0):  # another dwl process, as far as the lock can tell
+        t0 = time.monotonic()
+        r = dwl("practice", "--store", fresh, "--runs", 1, "--lock-timeout", 0.4)
+        waited = time.monotonic() - t0
+    assert r.exit_code == 1 and r.stdout == ""
+    line = r.stderr.strip()
+    assert "\n" not in line and line.startswith("dwl: error: ") and str(fresh) in line
+    assert f"more than 0.4 s (lock file {fresh}{suffix})" in line and "raise --lock-timeout" in line
+    assert waited >= 0.4
+    assert fresh.read_bytes() == before and store.temp_files(fresh) == []
