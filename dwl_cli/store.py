@@ -30,7 +30,9 @@ under the lock (any such file then belongs to a writer that is gone).
 
 Reading refuses what no dwl writer produces (NaN or infinity, wrong shapes or dtypes of the
 points and runs) with a :class:`StoreError` naming the store and the field, so a hand-edited or
-damaged store fails as bad input, never deep inside a computation.  :func:`read_raw` reads the
+damaged store fails as bad input, never deep inside a computation.  A transaction checks the
+summary, every point and every run before it starts, so damage is never carried into a new
+version of the store.  :func:`read_raw` reads the
 store without those checks, for ``dwl check`` (:mod:`dwl_cli.check`).
 
 HDF5's own file locking is off (``locking=False``): it fails on many cluster file systems, and
@@ -144,7 +146,8 @@ def _array(field: str, a: Any, shape: tuple[int | None, ...], ints: bool = False
         raise InputError(f"{field}: expected an array of shape {want}, got a ragged sequence.") from None
     if arr.size and not (np.issubdtype(arr.dtype, np.integer) or (not ints and np.issubdtype(arr.dtype, np.floating))):
         what = "integers" if ints else "numbers"
-        raise InputError(f"{field}: expected {what}, got {a!r:.60}.")
+        got = f"dtype {arr.dtype}" if isinstance(a, np.ndarray) else f"{a!r:.60}"
+        raise InputError(f"{field}: expected {what}, got {got}.")
     if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
         raise InputError(f"{field}: expected an array of shape {want}, got shape {arr.shape}.")
     arr = arr.astype(np.int64 if ints else np.float64)
@@ -583,7 +586,10 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
             _test_pause("copied")
             with _opened(tmp, "r+", path) as f:
                 with _guard(path):
-                    _summary(f, path)  # refuse a damaged store before any work is done
+                    _summary(f, path)  # refuse a damaged store before any work is done: never copy
+                    _all_points(f, path)  # NaN, infinity or wrong shapes on into a new version
+                    for key in f["runs"]:
+                        _read_run(f, path, int(key))
                 yield Transaction(f, path)
                 f.attrs["written_by"] = __version__
                 _test_pause("written")

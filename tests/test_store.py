@@ -328,7 +328,7 @@ def test_reading_refuses_what_no_writer_writes(store: Path, edit, readers, words
     with h5py.File(store, "r+") as f:
         edit(f)
     before = store.read_bytes()
-    for attempt in readers:
+    for attempt in (*readers, lambda p: transaction(p).__enter__()):
         with pytest.raises(StoreError, match="damaged dwl store") as err:
             attempt(store)
         assert str(store) in str(err.value) and "dwl check --store" in str(err.value) and words in str(err.value)
