@@ -12,7 +12,8 @@ the environment variable ``DWL_LOCK``:
 
 On a network file system (NFS, Lustre, GPFS) ``flock`` may be local to one
 client or unsupported; use ``DWL_LOCK=lockfile`` there, or better, give each
-cluster job its own store or shard file and merge them afterwards.
+cluster job its own store or shard file and merge them afterwards.  The two
+kinds do not see each other: every process writing one store must use the same.
 """
 
 from __future__ import annotations
