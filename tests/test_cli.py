@@ -87,6 +87,10 @@ def test_table_output_goes_to_stdout(demo_store: Path):
     info = json.loads(r.stdout)
     assert info["runs"] == {"total": 2, "demonstration": 2}
     assert info["sources"][0]["name"] == "T" and info["sources"][0]["points"] > 0
+    from dwl_cli import __version__
+
+    assert info["dwl_version"] == info["written_by"] == __version__
+    assert f"last written by dwl {__version__}" in dwl("info", "--store", demo_store).stdout
 
 
 def test_store_from_env(demo_store: Path):

@@ -231,6 +231,7 @@ def info(path: Path) -> dict:
         "store": str(path),
         "schema_version": s.schema_version,
         "dwl_version": s.dwl_version,
+        "written_by": s.written_by or s.dwl_version,
         "created": s.created,
         "track": {"name": s.track.name, "length_m": round(s.track.length, 6), "width_m": s.track.width},
         "policy": {"bandwidth": s.policy.bandwidth},
