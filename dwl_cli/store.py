@@ -279,13 +279,16 @@ def _source_info(name: str, g: h5py.Group, path: Path) -> SourceInfo:
                       log_weight=_stored(path, f"source '{name}': log_weight", g.attrs["log_weight"], ()).item())
 
 
-def _summary(f: h5py.File, path: Path) -> StoreSummary:
+def _summary(f: h5py.File, path: Path, runs: tuple[RunSummary, ...] | None = None) -> StoreSummary:
+    """The store's summary; ``runs``, when given, stands for reading every run's attributes again."""
     sources = tuple(_source_info(name, g, path) for name, g in _sources(f))
+    if runs is None:
+        runs = tuple(_run_summary(f["runs"][k].attrs) for k in sorted(f["runs"], key=int))
     return StoreSummary(
         path=path, schema_version=int(f.attrs["schema_version"]), dwl_version=str(f.attrs["dwl_version"]),
         created=str(f.attrs["created"]), track=_config(TrackConfig, f, "track", path),
         robot=_config(RobotConfig, f, "robot", path), policy=_config(PolicyConfig, f, "policy", path),
-        sources=sources, runs=tuple(_run_summary(f["runs"][k].attrs) for k in sorted(f["runs"], key=int)),
+        sources=sources, runs=runs,
         written_by=str(f.attrs.get("written_by", "")),
     )
 
@@ -421,12 +424,15 @@ class Transaction:
     def __init__(self, f: h5py.File, path: Path) -> None:
         self._f = f
         self._path = path
+        self._runs: tuple[RunSummary, ...] | None = None  # run attributes change only by add_run
 
     @property
     def summary(self) -> StoreSummary:
         """The state inside the transaction, including the writes made so far."""
         with _guard(self._path):
-            return _summary(self._f, self._path)
+            s = _summary(self._f, self._path, self._runs)
+        self._runs = s.runs
+        return s
 
     def points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """``{source: (obs (n, 5), act (n, 2))}`` inside the transaction, in insertion order."""
@@ -495,6 +501,8 @@ class Transaction:
             g.create_dataset(name, data=values)
         if trace.keys is not None:
             g.create_dataset("keys", data=list(trace.keys), dtype=h5py.string_dtype())
+        if self._runs is not None:
+            self._runs = (*self._runs, _run_summary(g.attrs))
         return run_id
 
     def set_log_weights(self, weights: dict[str, float]) -> None:

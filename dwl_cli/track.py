@@ -176,6 +176,10 @@ class Track:
                     seg.append((ax, ay, dx, dy, side))
         self._seg = np.array(seg, dtype=float).reshape(-1, 5)
         self._arc = np.array(arcs, dtype=float).reshape(-1, 6)
+        # per-border constants of cast(), as contiguous rows
+        self._seg_cols = tuple(np.ascontiguousarray(self._seg[:, j]) for j in range(5))
+        cx, cy, r, phi0, sw, sd = (np.ascontiguousarray(self._arc[:, j]) for j in range(6))
+        self._arc_cols = (cx, cy, r * r, phi0, np.sign(sw), np.abs(sw) + 1e-12, sd)
 
     def cast(self, ox: np.ndarray, oy: np.ndarray, angle: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
         """Cast rays against the borders.
@@ -190,7 +194,7 @@ class Track:
         best = np.full(angle.shape, np.inf)
         side = np.full(angle.shape, 0.5)
         if len(self._seg):
-            ax, ay, dx, dy, sd = (self._seg[:, j] for j in range(5))
+            ax, ay, dx, dy, sd = self._seg_cols
             wx, wy = ax - oxe, ay - oye
             den = ux * dy - uy * dx
             ok = np.abs(den) > 1e-12
@@ -199,25 +203,25 @@ class Track:
             u = (wx * uy - wy * ux) / den
             t = np.where(ok & (t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
             k = np.argmin(t, axis=-1)
-            tmin = np.take_along_axis(t, k[..., None], -1)[..., 0]
+            tmin = t.min(axis=-1)
             better = tmin < best
             best = np.where(better, tmin, best)
             side = np.where(better, sd[k], side)
         if len(self._arc):
-            cx, cy, r, phi0, sw, sd = (self._arc[:, j] for j in range(6))
+            cx, cy, r2, phi0, turn, reach, sd = self._arc_cols
             fx, fy = oxe - cx, oye - cy
             b = ux * fx + uy * fy
-            c = fx * fx + fy * fy - r * r
+            c = fx * fx + fy * fy - r2
             disc = b * b - c
             sq = np.sqrt(np.maximum(disc, 0.0))
             tmin_all = np.full(disc.shape, np.inf)
             for t in (-b - sq, -b + sq):
                 hx, hy = fx + t * ux, fy + t * uy
-                rel = (np.sign(sw) * (np.arctan2(hy, hx) - phi0)) % TWO_PI
-                hit = (disc >= 0) & (t >= 0) & (rel <= np.abs(sw) + 1e-12)
+                rel = (turn * (np.arctan2(hy, hx) - phi0)) % TWO_PI
+                hit = (disc >= 0) & (t >= 0) & (rel <= reach)
                 tmin_all = np.minimum(tmin_all, np.where(hit, t, np.inf))
             k = np.argmin(tmin_all, axis=-1)
-            tmin = np.take_along_axis(tmin_all, k[..., None], -1)[..., 0]
+            tmin = tmin_all.min(axis=-1)
             better = tmin < best
             best = np.where(better, tmin, best)
             side = np.where(better, sd[k], side)

@@ -110,7 +110,9 @@ def test_run_ids_continue_and_weights_and_records(store: Path) -> None:
         assert [txn.add_run(make_trace(2, full=False)) for _ in range(2)] == [1, 2]
         assert txn.put_record("evaluation", {"mean": 1.5, "runs": [1, 2]}) == 1
     with transaction(store, create=CREATE) as txn:  # create on an existing store just opens it
+        assert [r.run_id for r in txn.summary.runs] == [1, 2]
         assert txn.add_run(make_trace(2, full=False)) == 3
+        assert [(r.run_id, r.steps) for r in txn.summary.runs] == [(1, 2), (2, 2), (3, 2)]  # the cache sees it
         txn.set_log_weights({"alice": -2.25})
         assert txn.summary.log_weights == {"alice": -2.25}
         assert txn.put_record("evaluation", {"mean": 2.0}) == 2
