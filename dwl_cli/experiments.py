@@ -22,7 +22,7 @@ import numpy as np
 from dwl_cli.config import PolicyConfig, RobotConfig
 from dwl_cli.errors import InputError
 from dwl_cli.policy import KernelPolicy
-from dwl_cli.practice import Points, Update, execute
+from dwl_cli.practice import Batch, Points, Update, execute_batches
 from dwl_cli.sim import EVALUATION_RUNS, RELEARN_RUNS
 from dwl_cli.track import Track
 from dwl_cli.weights import normalized_weights, update_log_weights
@@ -61,6 +61,17 @@ def check_sources(points: Points, sources: Sequence[str], where: str = "--source
             raise InputError(f"{where}: source '{s}' has no data points yet.")
 
 
+@dataclass(frozen=True)
+class EvaluationJob:
+    """One store's evaluation: its policy config, points, learned log-weights, seed and conditions."""
+
+    config: PolicyConfig
+    points: Points
+    learned: dict[str, float]
+    seed: int
+    conditions: Sequence[Condition]
+
+
 def evaluate(
     config: PolicyConfig,
     points: Points,
@@ -78,15 +89,30 @@ def evaluate(
     sources: a condition's rows give the sources it may not use weight 0
     (log w = -inf), which selects exactly as a policy of its own sources would.
     """
-    names = tuple(dict.fromkeys(s for c in conditions for s in c.sources))
-    check_sources(points, names)
-    policy = KernelPolicy(config, {s: points[s] for s in names})
-    rows, indices = [], []
-    for cond in conditions:
-        lw = [(learned[s] if cond.weights == "learned" else 0.0) if s in cond.sources else -np.inf for s in names]
-        rows += [lw] * len(run_indices)
-        indices += list(run_indices)
-    runs = execute(policy, np.array(rows), track, robot, seed, indices, EVALUATION_RUNS)
+    job = EvaluationJob(config, points, learned, seed, conditions)
+    return evaluate_many([job], track, robot, run_indices=run_indices)[0]
+
+
+def evaluate_many(jobs: Sequence[EvaluationJob], track: Track, robot: RobotConfig, *,
+                  run_indices: Sequence[int]) -> list[list[dict]]:
+    """:func:`evaluate` for several stores (seeds) at once, all their runs stepped together as one batch."""
+    batches = []
+    for job in jobs:
+        names = tuple(dict.fromkeys(s for c in job.conditions for s in c.sources))
+        check_sources(job.points, names)
+        policy = KernelPolicy(job.config, {s: job.points[s] for s in names})
+        rows, indices = [], []
+        for cond in job.conditions:
+            lw = [(job.learned[s] if cond.weights == "learned" else 0.0) if s in cond.sources else -np.inf
+                  for s in names]
+            rows += [lw] * len(run_indices)
+            indices += list(run_indices)
+        batches.append(Batch(policy, np.array(rows), job.seed, indices, EVALUATION_RUNS))
+    return [_evaluation_results(job.conditions, run_indices, runs)
+            for job, runs in zip(jobs, execute_batches(batches, track, robot))]
+
+
+def _evaluation_results(conditions: Sequence[Condition], run_indices: Sequence[int], runs: list) -> list[dict]:
     results = []
     for c, cond in enumerate(conditions):
         mine = runs[c * len(run_indices) : (c + 1) * len(run_indices)]
@@ -110,6 +136,16 @@ def with_stats(result: dict) -> dict:
     }
 
 
+@dataclass(frozen=True)
+class RelearnJob:
+    """One store's relearning: its policy config, points, seed and repeat indices."""
+
+    config: PolicyConfig
+    points: Points
+    seed: int
+    repeats: Sequence[int]
+
+
 def relearn(
     config: PolicyConfig,
     points: Points,
@@ -126,26 +162,34 @@ def relearn(
     Returns the source names, each repeat's final normalized weights and reward
     history, and the statistics over the repeats (:func:`relearn_stats`).
     """
-    names = tuple(n for n, (o, _) in points.items() if len(o))
-    if not names:
-        raise InputError("relearn-weights: the store has no data points.")
-    policy = KernelPolicy(config, {n: points[n] for n in names})
-    R = len(repeats)
-    lw = np.zeros((R, len(names)))
-    rewards: list[list[float]] = [[] for _ in range(R)]
-    trajectory = [normalized_rows(lw)]
+    return relearn_many([RelearnJob(config, points, seed, repeats)], track, robot, runs=runs, update=update)[0]
+
+
+def relearn_many(jobs: Sequence[RelearnJob], track: Track, robot: RobotConfig, *, runs: int,
+                 update: Update = Update()) -> list[dict]:
+    """:func:`relearn` for several stores (seeds) at once: run j of every repeat of every store is one batch."""
+    states = []
+    for job in jobs:
+        names = tuple(n for n, (o, _) in job.points.items() if len(o))
+        if not names:
+            raise InputError("relearn-weights: the store has no data points.")
+        policy = KernelPolicy(job.config, {n: job.points[n] for n in names})
+        lw = np.zeros((len(job.repeats), len(names)))
+        states.append((names, policy, lw, [[] for _ in job.repeats], [normalized_rows(lw)]))
     for j in range(runs):
-        ex = execute(policy, lw, track, robot, seed, [r * runs + j for r in repeats], RELEARN_RUNS)
-        for b, e in enumerate(ex):
-            lw[b] = update_log_weights(lw[b], e.chosen, e.p, e.episode.reward, previous_rewards=rewards[b],
-                                       rule=update.rule, eta=update.eta)
-            rewards[b].append(e.episode.reward)
-        trajectory.append(normalized_rows(lw))
-    return relearn_stats({
-        "sources": list(names), "runs": runs, "seed": seed, "rule": update.rule, "eta": update.eta,
-        "repeats": [int(r) for r in repeats], "final_weights": normalized_rows(lw).tolist(),
+        batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS)
+                   for job, (_, policy, lw, _, _) in zip(jobs, states)]
+        for (names, _, lw, rewards, trajectory), ex in zip(states, execute_batches(batches, track, robot)):
+            for b, e in enumerate(ex):
+                lw[b] = update_log_weights(lw[b], e.chosen, e.p, e.episode.reward, previous_rewards=rewards[b],
+                                           rule=update.rule, eta=update.eta)
+                rewards[b].append(e.episode.reward)
+            trajectory.append(normalized_rows(lw))
+    return [relearn_stats({
+        "sources": list(names), "runs": runs, "seed": job.seed, "rule": update.rule, "eta": update.eta,
+        "repeats": [int(r) for r in job.repeats], "final_weights": normalized_rows(lw).tolist(),
         "rewards": rewards, "trajectory": np.stack(trajectory, axis=1).tolist(),
-    })
+    }) for job, (names, _, lw, rewards, trajectory) in zip(jobs, states)]
 
 
 def normalized_rows(lw: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -287,3 +288,28 @@ class DwlDriver:
     def probs(self) -> list[np.ndarray]:
         """Per robot, p(z_t) at each of its steps: (k, m) float64."""
         return [self._p[: k, b].copy() for b, k in enumerate(self._steps)]
+
+
+class GroupedDriver:
+    """Drives one batch whose rows belong to several :class:`DwlDriver` s in turn (one policy each).
+
+    Rows ``0 .. b0-1`` are the first driver's robots, the next ``b1`` the second's, and
+    so on.  Each driver sees only its own rows, renumbered from 0, and a query's
+    prediction does not depend on the rest of its batch, so each robot does exactly
+    what it would do in its driver's batch alone: several seeds' policies step together.
+    """
+
+    def __init__(self, drivers: Sequence[DwlDriver]):
+        self.drivers = list(drivers)
+        sizes = [len(d.rngs) for d in self.drivers]
+        self._offset = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self._group = np.repeat(np.arange(len(sizes)), sizes)
+
+    def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
+        out = np.empty((len(rows), 2))
+        group = self._group[rows]
+        for k, drv in enumerate(self.drivers):
+            sel = np.flatnonzero(group == k)
+            if sel.size:
+                out[sel] = drv.act(rows[sel] - self._offset[k], t, obs[sel], state[sel], None)
+        return out

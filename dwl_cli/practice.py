@@ -16,7 +16,7 @@ import numpy as np
 
 from dwl_cli.advice import Feedback, scripted_advice
 from dwl_cli.config import PolicyConfig, RobotConfig, TeacherProfile
-from dwl_cli.policy import DwlDriver, KernelPolicy
+from dwl_cli.policy import DwlDriver, GroupedDriver, KernelPolicy
 from dwl_cli.sim import run_generators, simulate
 from dwl_cli.sim_types import Episode, RunKind, RunTrace
 from dwl_cli.track import Track
@@ -36,6 +36,42 @@ class Execution:
     run_index: int
 
 
+@dataclass(frozen=True)
+class Batch:
+    """One policy's runs in a lockstep execution (see :func:`execute_batches`).
+
+    log_weights: (m,) or (b, m) float64 following ``policy.names``; run ``i`` of
+    ``run_indices`` draws its numbers from (seed, namespace, i).
+    """
+
+    policy: KernelPolicy
+    log_weights: np.ndarray
+    seed: int
+    run_indices: Sequence[int]
+    namespace: int = 0
+
+
+def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig) -> list[list[Execution]]:
+    """Every batch's runs stepped together in one simulation; per batch, its executions in order.
+
+    Batches of different policies (several seeds' stores) share the simulator's
+    steps; a run gives the same numbers as in its batch alone.
+    """
+    drivers, sim_rngs = [], []
+    for bt in batches:
+        gens = [run_generators(bt.seed, i, bt.namespace) for i in bt.run_indices]
+        drivers.append(DwlDriver(bt.policy, bt.log_weights, [g[1] for g in gens]))
+        sim_rngs += [g[0] for g in gens]
+    driver = drivers[0] if len(drivers) == 1 else GroupedDriver(drivers)
+    episodes = simulate(track, robot, driver, sim_rngs)
+    out, start = [], 0
+    for bt, drv in zip(batches, drivers):
+        mine = episodes[start : start + len(bt.run_indices)]
+        out.append([Execution(ep, c, p, i) for ep, c, p, i in zip(mine, drv.chosen, drv.probs, bt.run_indices)])
+        start += len(bt.run_indices)
+    return out
+
+
 def execute(
     policy: KernelPolicy,
     log_weights: np.ndarray,
@@ -50,13 +86,7 @@ def execute(
     ``log_weights`` (m,) or (B, m) follows ``policy.names``; a source with -inf
     is never chosen.  Run ``i`` draws its numbers from (seed, namespace, i).
     """
-    gens = [run_generators(seed, i, namespace) for i in run_indices]
-    driver = DwlDriver(policy, log_weights, [g[1] for g in gens])
-    episodes = simulate(track, robot, driver, [g[0] for g in gens])
-    return [
-        Execution(ep, chosen, p, i)
-        for ep, chosen, p, i in zip(episodes, driver.chosen, driver.probs, run_indices)
-    ]
+    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace)], track, robot)[0]
 
 
 @dataclass(frozen=True)
