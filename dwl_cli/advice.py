@@ -267,7 +267,7 @@ def scripted_advice(
     bad_tol: float = 0.12,
     min_len: int = 10,
     fail_window: int = 45,
-    confirm_min: float = 0.35,
+    confirm_min: float = 0.25,
 ) -> Feedback:
     """The scripted advisor's feedback on one execution of k steps, judged with ``judge``'s eye.
 
@@ -287,6 +287,8 @@ def scripted_advice(
       on at least ``confirm_min`` of its steps: the learner must drive well
       enough overall to earn confirmation (so confirmations never come near a
       failure, and cannot overlap a bad run since ``good_tol <= bad_tol``).
+      ``confirm_min`` = 0.25 is tuned with the default bandwidth (README,
+      "Practice"): at 0.35, in 3 of 10 seeds no practice run was ever confirmed.
     * A success with no bad run and ``e_t <= good_tol`` on at least 95% of the
       steps gets no feedback: the teacher has nothing to add.
     """

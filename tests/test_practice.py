@@ -183,8 +183,9 @@ def test_practice_bad_options(unadvised: Path):
 def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
     """README 'Practice': from one novice demonstration, 23 practice runs with the scripted advisor.
 
-    T-only is clearly slower than the expert (0.532 m/s, README teacher table); A data
-    appears before C data; the last 5 runs are faster than the first 5 and no shorter.
+    Seed 3 (`python benchmarks/practice_table.py`): the T-only policy leaves the track at the
+    hairpin (practice run 2, and 14 of its 20 test runs); A data comes first (run 2), C data
+    from run 3; the last 5 runs are longer (every one completes) and faster than the first 5.
     """
     path = tmp_path / "pin.h5"
     assert dwl("demonstrate", "--store", path, "--seed", "3", "--retry-failed", "10").exit_code == 0
@@ -195,9 +196,16 @@ def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
     for row in rows:
         for name in row["new_points"]:
             first_data.setdefault(name, row["run"])
-    assert rows[0]["new_points"] == {"A": rows[0]["new_points"]["A"]} and first_data["A"] < first_data["C"]
-    assert rows[0]["mean_speed"] < 0.532 * 0.9  # the T-only run
+    assert first_data == {"A": 2, "C": 3}
+    assert rows[0]["outcome"] == "out_of_bounds" and rows[0]["distance"] == pytest.approx(5.95, abs=0.01)
+    assert rows[0]["mean_speed"] < 0.532 * 0.9  # the T-only run, against the expert's 0.532 m/s
+    assert all(row["outcome"] == "success" for row in rows[1:])
     dist = [row["distance"] for row in rows]
     speed = [row["mean_speed"] for row in rows]
-    assert np.mean(speed[-5:]) > np.mean(speed[:5])
-    assert np.mean(dist[-5:]) >= np.mean(dist[:5])
+    assert np.mean(dist[:5]) == pytest.approx(9.46, abs=0.005) and np.mean(dist[-5:]) == pytest.approx(10.34, abs=0.005)
+    assert np.mean(speed[:5]) == pytest.approx(0.455, abs=0.0005) and np.mean(speed[-5:]) == pytest.approx(0.471, abs=0.0005)
+    assert np.mean(dist[-5:]) > np.mean(dist[:5]) and np.mean(speed[-5:]) > np.mean(speed[:5])
+    # the T-only policy alone: 6 of 20 test runs complete
+    r = dwl("evaluate", "--store", path, "--sources", "T", "--runs", "20", "--seed", "3", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert json_lines(r.stdout)[0]["success_rate"] == pytest.approx(0.3)

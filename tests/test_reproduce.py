@@ -203,8 +203,9 @@ def test_multi_seed_tables_match_conditions_and_sources_by_name(multi: dict):
         ws = [r["relearn"]["mean"][r["relearn"]["sources"].index(name)] for r in res if name in r["relearn"]["sources"]]
         label = name if len(ws) == 2 else f"{name} (1 of 2 seeds)"
         assert relearned[label][0] == (_ci(ws, 3) if len(ws) == 2 else f"{ws[0]:.3f}")
-    # all-equal and all-learned exist in every seed; they complete the track in both here
-    assert evaluation["all-equal"][0] == _ci([1.0, 1.0], 2) == "1.00 ± 0.00"
+    # all-equal and all-learned exist in every seed; after only 3 practice runs all-equal completes
+    # 1 and 2 of its 3 test runs here (t with 1 degree of freedom: a wide interval)
+    assert evaluation["all-equal"][0] == _ci([1 / 3, 2 / 3], 2) == "0.50 ± 2.12"
 
 
 def test_reproduce_never_overwrites_a_previous_report(single: dict, tmp_path: Path):
