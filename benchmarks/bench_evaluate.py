@@ -38,17 +38,20 @@ def dataset(total: int, track: Track, robot: RobotConfig, names: str = "TAC") ->
     return out
 
 
-def timed_evaluate(points: dict, track: Track, robot: RobotConfig, runs: int, batched: bool) -> float:
+REFERENCE_STEPS_PER_S = 1200  # DESIGN §7: a straightforward one-run-at-a-time implementation at 10k points
+
+
+def timed_evaluate(points: dict, track: Track, robot: RobotConfig, runs: int, batched: bool) -> tuple[float, int]:
+    """Wall seconds and robot-steps of Fig. 5's conditions x ``runs``, as one batch or one run at a time."""
     conds = paper_conditions(list(points))
     learned = {n: 0.0 for n in points}
     t0 = time.perf_counter()
     if batched:
-        evaluate(PolicyConfig(), points, learned, track, robot, seed=0, conditions=conds, run_indices=range(runs))
+        res = evaluate(PolicyConfig(), points, learned, track, robot, seed=0, conditions=conds, run_indices=range(runs))
     else:
-        for c in conds:
-            for i in range(runs):
-                evaluate(PolicyConfig(), points, learned, track, robot, seed=0, conditions=[c], run_indices=[i])
-    return time.perf_counter() - t0
+        res = [evaluate(PolicyConfig(), points, learned, track, robot, seed=0, conditions=[c], run_indices=[i])[0]
+               for c in conds for i in range(runs)]
+    return time.perf_counter() - t0, sum(r["steps"] for c in res for r in c["per_run"])
 
 
 def peak_memory_child(points: int) -> None:
@@ -71,10 +74,13 @@ def main() -> None:
         return
     track, robot = Track(load_track("paper")), RobotConfig()
     points = dataset(args.points, track, robot)
-    rows = [timed_evaluate(points, track, robot, args.runs, batched) for batched in (True, False)]
-    steps_note = "5 conditions x %d runs, %d points in all" % (args.runs, args.points)
-    print(f"evaluation ({steps_note}): batched {rows[0]:.1f} s, one run at a time {rows[1]:.1f} s, "
-          f"speed-up {rows[1] / rows[0]:.1f}x")
+    (tb, sb), (t1, s1) = (timed_evaluate(points, track, robot, args.runs, batched) for batched in (True, False))
+    assert sb == s1, "the batched and one-at-a-time evaluations simulated different runs"
+    note = f"{len(points) + 2} conditions x {args.runs} runs, {args.points:,} points in all, h = {PolicyConfig().bandwidth}"
+    print(f"evaluation ({note}): {sb:,} robot-steps")
+    print(f"  batched:           {tb:.2f} s, {sb / tb:,.0f} steps/s, {sb / tb / REFERENCE_STEPS_PER_S:.0f}x the "
+          f"straightforward reference ({REFERENCE_STEPS_PER_S:,} steps/s)")
+    print(f"  one run at a time: {t1:.2f} s, {s1 / t1:,.0f} steps/s; batched is {t1 / tb:.1f}x faster")
     out = subprocess.run([sys.executable, __file__, "--child", str(args.big)], capture_output=True, text=True, check=True)
     print(f"peak memory, one source of {args.big:,} points, 20 runs batched: {float(out.stdout.strip()):,.0f} MiB")
 

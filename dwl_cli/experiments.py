@@ -117,7 +117,7 @@ def _evaluation_results(conditions: Sequence[Condition], run_indices: Sequence[i
     for c, cond in enumerate(conditions):
         mine = runs[c * len(run_indices) : (c + 1) * len(run_indices)]
         per_run = [
-            {"run": int(i), "outcome": ex.episode.outcome, "distance": ex.episode.distance,
+            {"run": int(i), "outcome": ex.episode.outcome, "steps": ex.episode.steps, "distance": ex.episode.distance,
              "mean_speed": ex.episode.mean_speed, "reward": ex.episode.reward}
             for i, ex in zip(run_indices, mine)
         ]

@@ -93,22 +93,41 @@ def _welch_p(a: np.ndarray, b: np.ndarray) -> float:
         return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
 
 
+LOCKSTEP_SEEDS = 8
+"""Seeds whose evaluations and relearning step together in one batch (memory grows with the batch)."""
+
+
+def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress) -> tuple[Path, list, list]:
+    """A seed's store in ``out``: one demonstration and the practice runs (sequential by nature)."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "dwl.h5"
+    if path.exists():
+        raise InputError(f"{path}: exists already; reproduce writes a new experiment. Use another --out or remove it.")
+    say(f"seed {seed}: demonstration ({settings.profile})")
+    demo = [d for d in workflows.demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
+                                             retry_failed=DEMO_RETRIES) if d.points]
+    say(f"seed {seed}: {settings.practice_runs} practice runs")
+    practice = workflows.practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule)
+    return path, demo, practice
+
+
+def _finish_seed(out: Path, seed: int, path: Path, demo: list, practice: list, evaluation: dict, relearn: dict) -> dict:
+    """A seed's figures, numbers and claims."""
+    for figure, name in FIGURE_FILES.items():
+        workflows.plot(path, figure=figure, out=out / name)
+    length = store.read_summary(path).track.length
+    return {"seed": seed, "dir": str(out), "demo": demo[0].__dict__, "practice": [r.__dict__ for r in practice],
+            "evaluation": evaluation, "relearn": relearn, "claims": claims(evaluation, relearn, length)}
+
+
 def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None = None, workers: int = 1,
              scheduler: str | None = None) -> dict:
     """One seed's reproduction into ``out`` (a store and four figures); returns its numbers and claims.
 
     ``workers`` / ``scheduler`` spread its evaluation runs and relearning repeats.
     """
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "dwl.h5"
-    if path.exists():
-        raise InputError(f"{path}: exists already; reproduce writes a new experiment. Use another --out or remove it.")
     say = progress or (lambda msg: None)
-    say(f"seed {seed}: demonstration ({settings.profile})")
-    demo = [d for d in workflows.demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
-                                             retry_failed=DEMO_RETRIES) if d.points]
-    say(f"seed {seed}: {settings.practice_runs} practice runs")
-    practice = workflows.practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule)
+    path, demo, practice = _prepare_seed(out, seed, settings, say)
     say(f"seed {seed}: evaluation, 5 conditions x {settings.eval_runs} runs")
     evaluation = workflows.evaluate(path, conditions="paper", runs=settings.eval_runs, seed=seed, workers=workers,
                                     scheduler=scheduler, shard=_NO_SHARD)
@@ -116,11 +135,28 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None
     relearn = workflows.relearn_weights(path, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
                                         seed=seed, rule=settings.rule, workers=workers, scheduler=scheduler,
                                         shard=_NO_SHARD)
-    for figure, name in FIGURE_FILES.items():
-        workflows.plot(path, figure=figure, out=out / name)
-    length = store.read_summary(path).track.length
-    return {"seed": seed, "dir": str(out), "demo": demo[0].__dict__, "practice": [r.__dict__ for r in practice],
-            "evaluation": evaluation, "relearn": relearn, "claims": claims(evaluation, relearn, length)}
+    return _finish_seed(out, seed, path, demo, practice, evaluation, relearn)
+
+
+def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: Progress | None = None) -> list[dict]:
+    """Several seeds' reproductions: each seed's practice in turn, then the evaluations of up to
+    :data:`LOCKSTEP_SEEDS` seeds stepped together as one batch, and their relearning likewise.
+    Every number is the one :func:`run_seed` gives the seed alone."""
+    say = progress or (lambda msg: None)
+    results = []
+    for k in range(0, len(seeds), LOCKSTEP_SEEDS):
+        group, where = seeds[k : k + LOCKSTEP_SEEDS], dirs[k : k + LOCKSTEP_SEEDS]
+        prepared = [_prepare_seed(d, s, settings, say) for d, s in zip(where, group)]
+        paths = [p for p, _, _ in prepared]
+        names = ", ".join(map(str, group))
+        say(f"seeds {names}: evaluation, 5 conditions x {settings.eval_runs} runs each, in one batch")
+        evaluations = workflows.evaluate_stores(paths, group, runs=settings.eval_runs)
+        say(f"seeds {names}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats each, in one batch")
+        relearns = workflows.relearn_stores(paths, group, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
+                                            rule=settings.rule)
+        results += [_finish_seed(d, s, p, demo, prac, ev, rl)
+                    for d, s, (p, demo, prac), ev, rl in zip(where, group, prepared, evaluations, relearns)]
+    return results
 
 
 def mean_ci(x: list[float]) -> tuple[float, float]:
@@ -160,8 +196,10 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     if sh:
         params = {"settings": settings.__dict__, "seed": seed, "seeds": seeds, "track": to_json(load_track(settings.track)),
                   "profile": to_json(load_profile(settings.profile))}
-    if len(mine) == 1 or (workers == 1 and scheduler is None):
-        results = [run_seed(d, s, settings, progress, workers, scheduler) for d, s in zip(dirs, mine)]
+    if len(mine) == 1:
+        results = [run_seed(dirs[0], mine[0], settings, progress, workers, scheduler)]
+    elif workers == 1 and scheduler is None:
+        results = run_seeds(dirs, mine, settings, progress)
     else:
         say = progress or (lambda msg: None)
         say(f"seeds {', '.join(map(str, mine))} on {'the Dask scheduler' if scheduler else f'{workers} worker(s)'}")
@@ -178,8 +216,8 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
 
 
 def _run_seeds(settings: Settings, jobs: list[tuple[str, int]]) -> list[dict]:
-    """Some seeds' reproductions, one after the other (a chunk for :func:`dwl_cli.parallel.run_chunks`)."""
-    return [run_seed(Path(d), s, settings) for d, s in jobs]
+    """Some seeds' reproductions (a chunk for :func:`dwl_cli.parallel.run_chunks`), stepped together."""
+    return run_seeds([Path(d) for d, _ in jobs], [s for _, s in jobs], settings)
 
 
 def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths: list[Path]) -> dict:

@@ -150,6 +150,12 @@ def multi(tmp_path_factory) -> dict:
             "report": (out / "report.md").read_text()}
 
 
+def _reproduce_alone(out: Path, seed: str) -> Path:
+    r = dwl("reproduce", "--out", out, "--seed", seed, *SMALL)
+    assert r.exit_code == 0, (r.stderr, r.exception)
+    return out / "summary.json"
+
+
 def test_seeds_write_one_directory_each_and_count_claims(multi: dict, single: dict):
     out, summary, report = multi["out"], multi["summary"], multi["report"]
     assert sorted(p.name for p in out.iterdir()) == ["report.md", "seed-0", "seed-1", "summary.json"]
@@ -171,6 +177,11 @@ def test_seeds_write_one_directory_each_and_count_claims(multi: dict, single: di
     assert first["relearn"]["final_weights"] == one["relearn"]["final_weights"]
     assert first["claims"] == one["claims"]
     assert second["practice"] != first["practice"]
+    # seeds 0 and 1 stepped together: seed 1 too is its one-seed reproduction (a shared batch changes nothing)
+    alone = json.loads(_reproduce_alone(out.parent / "seed1-alone", "1").read_text())["results"][0]
+    assert second["evaluation"]["conditions"] == alone["evaluation"]["conditions"]
+    assert second["relearn"]["final_weights"] == alone["relearn"]["final_weights"]
+    assert second["relearn"]["rewards"] == alone["relearn"]["rewards"]
     # the CLI's table counts the same
     assert f"{sum(r['claims'][0]['held'] for r in summary['results'])}/2" in multi["r"].stdout
 

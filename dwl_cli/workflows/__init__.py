@@ -8,8 +8,9 @@ returns plain data (dataclasses, dicts) for the CLI to print.
 
 from dwl_cli.workflows.demonstrations import DemoRow, demonstrate, info
 from dwl_cli.workflows.exports import ExportRow, export
-from dwl_cli.workflows.experiments import FIGURES, evaluate, plot, practice_history, relearn_weights
+from dwl_cli.workflows.experiments import (FIGURES, evaluate, evaluate_stores, plot, practice_history, relearn_stores,
+                                          relearn_weights)
 from dwl_cli.workflows.learning import PracticeRow, advise, practice
 
 __all__ = ["DemoRow", "ExportRow", "FIGURES", "PracticeRow", "advise", "demonstrate", "evaluate", "export", "info", "plot",
-           "practice", "practice_history", "relearn_weights"]
+           "practice", "practice_history", "relearn_weights", "evaluate_stores", "relearn_stores"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -80,11 +81,45 @@ def evaluate(
                   "learned_log_weights": s.log_weights}
         per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
         return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
-    record = {"track": test_track.name, "seed": seed, "runs": runs, "conditions": results,
-              "learned_log_weights": s.log_weights}
+    return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout)
+
+
+def _save_evaluation(path: Path, track_name: str, seed: int, runs: int, results: list[dict],
+                     learned: dict[str, float], lock_timeout: float) -> dict:
+    record = {"track": track_name, "seed": seed, "runs": runs, "conditions": results, "learned_log_weights": learned}
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
         record["record"] = tx.put_record("evaluation", record)
     return record
+
+
+def _same_domain(paths: Sequence[Path]) -> list[tuple[store.StoreSummary, dict]]:
+    """Each store's summary and points; refuses stores of different tracks or robots (they cannot step together)."""
+    out = [(store.read_summary(p), store.read_all_points(p)) for p in paths]
+    for p, (s, _) in zip(paths, out):
+        if (s.track, s.robot) != (out[0][0].track, out[0][0].robot):
+            raise InputError(f"{p}: its track or robot differs from {paths[0]}'s; evaluate them separately.")
+    return out
+
+
+def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 20,
+                    lock_timeout: float = 30.0) -> list[dict]:
+    """Fig. 5's conditions on several stores (one seed each) at once: all their runs step together as one batch.
+
+    Each store gets the record :func:`evaluate` with ``conditions='paper'`` would give it, number for number.
+    """
+    from dwl_cli.experiments import EvaluationJob, evaluate_many, paper_conditions
+
+    loaded = _same_domain(paths)
+    jobs = []
+    for p, seed, (s, points) in zip(paths, seeds, loaded):
+        with_data = [n for n, (o, _) in points.items() if len(o)]
+        if not with_data:
+            raise InputError(f"{p}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
+        jobs.append(EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data)))
+    s0 = loaded[0][0]
+    results = evaluate_many(jobs, Track(s0.track), s0.robot, run_indices=range(runs))
+    return [_save_evaluation(p, s0.track.name, seed, runs, res, s.log_weights, lock_timeout)
+            for p, seed, (s, _), res in zip(paths, seeds, loaded, results)]
 
 
 def relearn_weights(
@@ -127,12 +162,33 @@ def relearn_weights(
         params = {"seed": seed, "runs": runs, "repeats": repeats, "rule": rule, "eta": eta, "save": save}
         results = {k: record[k] for k in ("sources", "repeats", "final_weights", "rewards", "trajectory")}
         return shards.write(out, "relearn", sh, shards.store_identity(s, points), params, results)
+    return _save_relearn(path, record, save, lock_timeout)
+
+
+def _save_relearn(path: Path, record: dict, save: bool, lock_timeout: float) -> dict:
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
         if save:
             tx.set_log_weights({n: float(np.log(max(w, 1e-300))) for n, w in zip(record["sources"], record["mean"])})
         record["saved"] = save
         record["record"] = tx.put_record("relearn", record)
     return record
+
+
+def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 50, repeats: int = 10,
+                   rule: str = "paper", eta: float = 1.0, lock_timeout: float = 30.0) -> list[dict]:
+    """:func:`relearn_weights` on several stores (one seed each) at once: run j of every repeat of every
+    store steps together.  Each store gets the record relearn_weights would give it, number for number."""
+    from dwl_cli.experiments import RelearnJob, relearn_many
+    from dwl_cli.practice import Update
+
+    if runs < 1 or repeats < 1:
+        raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
+    update = Update(rule=rule, eta=eta)  # type: ignore[arg-type]
+    loaded = _same_domain(paths)
+    jobs = [RelearnJob(s.policy, points, seed, range(repeats)) for seed, (s, points) in zip(seeds, loaded)]
+    s0 = loaded[0][0]
+    records = relearn_many(jobs, Track(s0.track), s0.robot, runs=runs, update=update)
+    return [_save_relearn(p, rec, False, lock_timeout) for p, rec in zip(paths, records)]
 
 
 # ---------------------------------------------------------------- figures
