@@ -186,6 +186,7 @@ def load_teleop_log(path: Path) -> TeleopLog:
     """Parse a teleop log (JSON Lines); see the module docstring for the format."""
     keys: list[tuple[str, ...]] = []
     speed_step, turn_step = 0.05, 0.05
+    header = False
     for n, line in enumerate(_lines(path), start=1):
         if not line.strip():
             continue
@@ -193,8 +194,10 @@ def load_teleop_log(path: Path) -> TeleopLog:
         if not isinstance(obj, dict):
             raise InputError(f"{path}: line {n}: expected a JSON object like {{\"keys\": [\"up\"]}}.")
         if "format" in obj:
-            if keys or obj["format"] != "dwl-teleop":
-                raise InputError(f"{path}: line {n}: field 'format': expected \"dwl-teleop\" in a header before the first step line.")
+            if keys or header or obj["format"] != "dwl-teleop":
+                raise InputError(f"{path}: line {n}: field 'format': expected \"dwl-teleop\" in one header line, "
+                                 "before the first step line.")
+            header = True
             unknown = set(obj) - {"format", "speed_step", "turn_step"}
             if unknown:
                 raise InputError(f"{path}: line {n}: unknown header field(s) {', '.join(sorted(unknown))}; expected format, speed_step, turn_step.")

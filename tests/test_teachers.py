@@ -180,6 +180,7 @@ def test_teleop_log_parses(tmp_path):
     ('{"format": "dwl-teleop", "speed_step": true}\n{"keys": []}\n', "line 1"),
     ('{"format": "other"}\n{"keys": []}\n', "line 1"),
     ('{"keys": []}\n{"format": "dwl-teleop"}\n', "line 2"),
+    ('{"format": "dwl-teleop"}\n{"format": "dwl-teleop", "speed_step": 0.1}\n{"keys": []}\n', "line 2"),  # found by fuzzing
     ('{"format": "dwl-teleop"}\n', "no step lines"),
     ("", "empty"),
     ("\n  \n", "empty"),
