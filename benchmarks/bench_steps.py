@@ -46,15 +46,18 @@ def steps_per_second(policy: KernelPolicy, track: Track, robot: RobotConfig, bat
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
+    ap.add_argument("--bandwidth", type=float, default=PolicyConfig().bandwidth,
+                    help="kernel bandwidth h (default: dwl's; at 0.05 the flag cut-off applies)")
     args = ap.parse_args()
     track = Track(load_track("paper"))
     sizes = [1_000, 10_000] if args.quick else [1_000, 10_000, 100_000]
     batches = [1, 20] if args.quick else [1, 20, 200]
+    print(f"h = {args.bandwidth}")
     print("| N points per source | " + " | ".join(f"B = {b} steps/s" for b in batches) + " | batched / B=1 |")
     print("|---|" + "---|" * (len(batches) + 1))
     for n in sizes:
         robot = RobotConfig(time_limit=8.0 if n < 100_000 else 3.0)  # fixed-length runs
-        policy = KernelPolicy(PolicyConfig(), sources(n, track, robot))
+        policy = KernelPolicy(PolicyConfig(bandwidth=args.bandwidth), sources(n, track, robot))
         rates = [steps_per_second(policy, track, robot, b, robot.max_steps) for b in batches]
         print(f"| {n:,} | " + " | ".join(f"{r:,.0f}" for r in rates) + f" | {rates[-1] / rates[0]:.1f}x |", flush=True)
 

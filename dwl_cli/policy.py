@@ -23,9 +23,10 @@ total kernel mass is below ``CUTOFF_BOUND`` times the mass kept.  The stated
 bound: a cut-off prediction differs from the dense one by at most
 ``CUTOFF_BOUND`` x (max - min of the source's actions) per component, and the
 support is exact; a query for which this cannot be guaranteed (far from every
-point on its side) is computed densely.  At the default bandwidth a flag
-mismatch of 0.5 weighs e^-50 per point, so on this domain a query only visits
-the points on its own side of the track.
+point on its side) is computed densely.  At h = 0.05 a flag mismatch of 0.5
+weighs e^-50 per point, so a query only visits the points on its own side of
+the track (about 3x fewer); at the default h = 0.15 it weighs e^-5.6, the flag
+never separates points by enough, and every query is dense.
 """
 
 from __future__ import annotations
