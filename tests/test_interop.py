@@ -1,4 +1,4 @@
-"""dwl_cli.interop and `dwl export`: robomimic and Minari files, written, read back by their tools, imported."""
+"""dwl_cli.store.interop and `dwl export`: robomimic and Minari files, written, read back by their tools, imported."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from dwl_cli import interop, store
+from dwl_cli import store
+from dwl_cli.store import interop
 from dwl_cli.cli import app
 from helpers import assert_refused, json_lines
 

@@ -9,7 +9,8 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from dwl_cli import interop, store
+from dwl_cli import store
+from dwl_cli.store import interop
 from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, load_profile, load_robot, load_track, to_json
 from dwl_cli.errors import InputError
 from dwl_cli.sim_types import RunTrace

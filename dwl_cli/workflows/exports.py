@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dwl_cli import interop, store
+from dwl_cli import store
+from dwl_cli.store import interop
 from dwl_cli.errors import InputError
 from dwl_cli.sim import rewards_so_far
 from dwl_cli.sim_types import RunTrace
@@ -26,7 +27,7 @@ class ExportRow:
 
 
 def export_data(path: Path) -> interop.ExportData:
-    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.interop`), sources in store order."""
+    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.store.interop`), sources in store order."""
     summary = store.read_summary(path)
     points = store.read_all_points(path)
     origins = store.read_point_origins(path)

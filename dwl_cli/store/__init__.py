@@ -1,7 +1,7 @@
 """The HDF5 store of one experiment and its transactions.
 
-Only this module and :mod:`dwl_cli.interop` (the robomimic and Minari files, which are not the
-store) import h5py.
+Only this package imports h5py: this module for the store, :mod:`dwl_cli.store.interop` for the
+robomimic and Minari files (which are not the store).
 
 Layout (schema version 1)::
 

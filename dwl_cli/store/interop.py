@@ -1,7 +1,7 @@
 """Files of the ecosystem: robomimic HDF5 and Minari datasets, written and read.
 
-These files are not the store: :mod:`dwl_cli.store` and this module are the only ones that
-import h5py.  Nothing here touches a store; :mod:`dwl_cli.workflows.exports` turns a store into
+These files are not the store, but they are dwl's other HDF5 files, so they live in the store
+package, the only one that imports h5py.  Nothing here touches a store; :mod:`dwl_cli.workflows.exports` turns a store into
 :class:`Episode` s and :mod:`dwl_cli.workflows.demonstrations` adds what is read to one.
 
 **Episodes.**  A source's points are cut into episodes where they stop being consecutive steps of
