@@ -236,6 +236,9 @@ def test_import_refusals_leave_the_store_untouched(tcap: Path, tmp_path: Path):
     meta["observation_space"] = interop.box_json(np.zeros(3), np.ones(3))
     meta_file.write_text(json.dumps(meta))
     assert_refused(dwl("demonstrate", "--teacher-file", bad_space, "--store", path), "metadata.json", "observation_space", "(5,)")
+    fake = tmp_path / "fake.hdf5"
+    fake.write_text("not hdf5")
+    assert_refused(dwl("demonstrate", "--teacher-file", fake, "--store", path), "fake.hdf5", "not an HDF5 file", "robomimic")
     assert path.read_bytes() == before
 
 

@@ -306,9 +306,15 @@ def detect(path: Path) -> str | None:
         return "minari"
     try:
         with path.open("rb") as fh:
-            return "robomimic" if fh.read(len(_HDF5_SIGNATURE)) == _HDF5_SIGNATURE else None
+            head = fh.read(len(_HDF5_SIGNATURE))
     except OSError:
         return None
+    if head == _HDF5_SIGNATURE:
+        return "robomimic"
+    if path.suffix.lower() in (".hdf5", ".h5", ".he5"):
+        raise InputError(f"{path}: not an HDF5 file (its first bytes are not HDF5's signature); expected a "
+                         "robomimic file (data/demo_N), a Minari dataset directory, a teleop log or recorded pairs.")
+    return None
 
 
 def read_dataset(path: Path) -> Imported:
