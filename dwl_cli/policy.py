@@ -110,7 +110,6 @@ class SourceKernel:
         # (d + 2, n): columns [x_j; ||x_j||^2; 1]
         self._xa = np.ascontiguousarray(np.vstack([x.T, np.einsum("ij,ij->i", x, x)[None], np.ones((1, n))]))
         self._a1 = np.ascontiguousarray(np.hstack([a, np.ones((n, 1))]))  # (n, q + 1): [a_j, 1]
-        self._span = (a.max(axis=0) - a.min(axis=0)) if n else np.zeros(self.q)
         # the cut-off half-width: n e^(-delta^2 / 2h^2) <= CUTOFF_BOUND * e^_MIN_KEPT_LOG
         log_edge = math.log(CUTOFF_BOUND) + _MIN_KEPT_LOG - math.log(n)
         self._log_edge = log_edge
