@@ -344,3 +344,20 @@ def test_reading_a_run_refuses_nan(store: Path) -> None:
         f["runs/000001/speed"][2] = np.nan
     with pytest.raises(StoreError, match=r"stored run 1: .*speed: contains NaN or infinity \(first at index \(2,\)\)"):
         read_run(store, 1)
+
+
+def test_ctrl_c_while_the_temp_file_is_made_arrives_after_it_is_named() -> None:
+    """The transaction's temp file is made with SIGINT held, so the cleanup always knows its name."""
+    import os
+    import signal
+
+    from dwl_cli.store import _signals_deferred
+
+    reached = []
+    with pytest.raises(KeyboardInterrupt):
+        with _signals_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the signal is caught now, and held
+            reached.append("end of block")
+    assert reached == ["end of block"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -48,7 +48,9 @@ import json
 import os
 import re
 import shutil
+import signal
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -576,6 +578,26 @@ def _remove_orphans(path: Path) -> None:
 
 
 @contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) for the block and deliver it when the block ends (main thread only).
+
+    A handler swap, not a signal mask: a SIGINT that the interpreter has already caught but not
+    yet acted on is then held too.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    before = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before if before is not None else signal.SIG_DFL)
+        if caught and callable(before):
+            before(signal.SIGINT, None)  # the default handler raises KeyboardInterrupt here
+
+
+@contextmanager
 def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None,
                 lock_timeout: float = 30.0) -> Iterator[Transaction]:
     """Open the store for one atomic change; with ``create``, make it first if it does not exist.
@@ -592,10 +614,12 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
             _check_path(path)  # removed while we waited for the lock
         _test_pause("locked")
         _remove_orphans(path)
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        tmp = Path(tmp_name)
+        tmp: Path | None = None
         try:
+            with _signals_deferred():  # Ctrl-C cannot fall between making the temp file and naming it in tmp
+                fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+                tmp = Path(tmp_name)
+                os.close(fd)
             if create is not None and not exists:
                 umask = os.umask(0)
                 os.umask(umask)
@@ -620,5 +644,6 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
             _test_pause("replaced")
             fsync_path(path.parent, os.O_RDONLY)
         except BaseException:
-            tmp.unlink(missing_ok=True)
+            if tmp is not None:
+                tmp.unlink(missing_ok=True)
             raise
