@@ -205,6 +205,28 @@ def _robomimic_file(path: Path, masks: dict[str, list[str]], n_demos: int = 3, s
     return path
 
 
+@pytest.mark.parametrize("fmt", ["robomimic", "minari"])
+def test_a_new_store_takes_the_track_the_file_records(tmp_path: Path, fmt: str):
+    made = tmp_path / "chicane.h5"
+    assert dwl("demonstrate", "--track", "chicane", "--profile", "expert", "--store", made).exit_code == 0
+    out = tmp_path / ("x.hdf5" if fmt == "robomimic" else "x")
+    assert dwl("export", "--format", fmt, out, "--store", made).exit_code == 0
+    assert dwl("demonstrate", "--teacher-file", out, "--store", tmp_path / "a.h5").exit_code == 0
+    assert store.read_summary(tmp_path / "a.h5").track == store.read_summary(made).track  # not the default paper
+    assert dwl("demonstrate", "--teacher-file", out, "--store", tmp_path / "b.h5", "--track", "paper").exit_code == 0
+    assert store.read_summary(tmp_path / "b.h5").track.name == "paper"  # --track still decides
+
+
+def test_a_recorded_track_that_is_not_valid_is_refused(tmp_path: Path):
+    src = _robomimic_file(tmp_path / "odd.hdf5", {})
+    with h5py.File(src, "r+") as f:
+        f["data"].attrs["env_args"] = json.dumps({"env_name": "dwl/Racetrack-v0", "type": 2,
+                                                  "env_kwargs": {"track": {"name": "t", "width": -1, "pieces": []}}})
+    assert_refused(dwl("demonstrate", "--teacher-file", src, "--store", tmp_path / "s.h5"),
+                   "odd.hdf5", "env_args", "--track")
+    assert not (tmp_path / "s.h5").exists()
+
+
 def test_import_takes_sources_from_filter_keys(tmp_path: Path):
     src = _robomimic_file(tmp_path / "other.hdf5", {"expert": ["demo_0", "demo_2"], "novice": ["demo_1"]}, n_demos=4)
     path = tmp_path / "s.h5"

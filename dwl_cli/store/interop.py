@@ -63,7 +63,9 @@ import h5py
 import numpy as np
 
 from dwl_cli import __version__
-from dwl_cli.config import ACT_NAMES, OBS_NAMES, PolicyConfig, RobotConfig, TrackConfig
+from pydantic import ValidationError
+
+from dwl_cli.config import ACT_NAMES, OBS_NAMES, PolicyConfig, RobotConfig, TrackConfig, validation_message
 from dwl_cli.errors import InputError
 
 ENV_ID = "dwl/Racetrack-v0"
@@ -480,6 +482,38 @@ def _read_minari(path: Path) -> Imported:
             kind = (kinds.get(name) if name else None) or _attr_str(g.attrs, "kind")
             _group(sources, order, name, kind, obs[:-1], act)
         return _collect(path, "minari", sources, order)
+
+
+def recorded_env(path: Path) -> tuple[TrackConfig, RobotConfig] | None:
+    """The track and robot a robomimic file's ``env_args`` or a Minari dataset's ``env_spec`` records
+    (as dwl's exports write them), or None when it records none."""
+    path = Path(path)
+    if detect(path) == "minari":
+        data = path / "data" if (path / "data" / "metadata.json").is_file() else path
+        where = data / "metadata.json"
+        try:
+            text = json.loads(where.read_text()).get("env_spec")
+        except (OSError, ValueError, AttributeError):
+            return None  # read_dataset names the problem
+        field_name = "env_spec"
+    else:
+        where, field_name = path, "data.attrs['env_args']"
+        with _h5(path, "a robomimic file") as f:
+            text = f["data"].attrs.get("env_args") if "data" in f and isinstance(f["data"], h5py.Group) else None
+    if isinstance(text, bytes):
+        text = text.decode()
+    try:
+        spec = json.loads(text) if isinstance(text, str) else None
+    except ValueError:
+        spec = None
+    kwargs = (spec.get("env_kwargs") or spec.get("kwargs")) if isinstance(spec, dict) else None
+    if not isinstance(kwargs, dict) or "track" not in kwargs:
+        return None
+    try:
+        return TrackConfig.model_validate(kwargs["track"]), RobotConfig.model_validate(kwargs.get("robot") or {})
+    except ValidationError as e:
+        raise InputError(validation_message(f"{where}: {field_name}: the recorded track or robot", e)
+                         + " Or pass --track (and --robot) to choose them.") from None
 
 
 def check_ranges(imported: Imported, policy: PolicyConfig, robot: RobotConfig) -> None:

@@ -107,7 +107,12 @@ def demonstrate(
     summary, track_cfg = _store_track(path, track)
     if summary is not None and (robot_file is not None or bandwidth is not None):
         raise InputError(f"{path}: --robot and --bandwidth only apply when a store is created; this one exists.")
-    robot = summary.robot if summary else load_robot(robot_file)
+    recorded = None  # a new store from a robomimic or Minari file takes the track and robot the file records
+    if summary is None and teacher_file is not None and interop.detect(Path(teacher_file)) is not None:
+        recorded = interop.recorded_env(Path(teacher_file))
+    if recorded is not None and track is None:
+        track_cfg = recorded[0]
+    robot = summary.robot if summary else (recorded[1] if recorded and robot_file is None else load_robot(robot_file))
     policy = summary.policy if summary else PolicyConfig.for_robot(robot, bandwidth)
     geometry = Track(track_cfg)
     kind, loaded = _load_teacher(teacher, profile, teacher_file, policy, robot)
