@@ -4,6 +4,17 @@ from __future__ import annotations
 
 import json
 
+from typer.testing import CliRunner
+
+from dwl_cli.cli import app
+
+_runner = CliRunner()
+
+
+def dwl(*args, env: dict | None = None):
+    """``dwl ARGS...`` through typer's CliRunner (arguments made strings; ``env`` added to the environment)."""
+    return _runner.invoke(app, [str(a) for a in args], env=env)
+
 
 def assert_refused(r, *words: str) -> None:
     """Exit code 2, one `dwl: error:` line on stderr containing ``words``, nothing on stdout, no traceback."""

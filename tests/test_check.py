@@ -9,17 +9,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 from dwl_cli import check, store
-from dwl_cli.cli import app
-from helpers import assert_refused
-
-runner = CliRunner()
+from helpers import assert_refused, dwl
 
 
-def dwl(*args):
-    return runner.invoke(app, [str(a) for a in args])
+
 
 
 @pytest.fixture(scope="module")

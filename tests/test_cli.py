@@ -8,18 +8,13 @@ import sys
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
 from dwl_cli import __version__, store
-from dwl_cli.cli import app
-from helpers import assert_refused
+from helpers import assert_refused, dwl
 
-runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def dwl(*args: str, env: dict | None = None):
-    return runner.invoke(app, [str(a) for a in args], env=env)
 
 
 @pytest.fixture

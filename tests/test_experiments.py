@@ -14,10 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 from dwl_cli import store
-from dwl_cli.cli import app
 from dwl_cli.config import PolicyConfig, RobotConfig, load_track
 from dwl_cli.errors import InputError
 from dwl_cli.experiments import (
@@ -35,17 +33,14 @@ from dwl_cli.practice import Update, execute
 from dwl_cli.sim import RELEARN_RUNS
 from dwl_cli.track import Track
 from dwl_cli.weights import normalized_weights
-from helpers import assert_refused, json_lines
+from helpers import assert_refused, dwl, json_lines
 
-runner = CliRunner()
 PNG = b"\x89PNG\r\n\x1a\n"
 EVAL_KEYS = {"condition", "sources", "weights", "n", "success_rate", "distance_mean", "distance_var", "distance_std",
              "speed_mean", "speed_var", "speed_std", "track", "record"}
 RELEARN_KEYS = {"source", "mean", "var", "std", "runs", "repeats", "rule", "ranking", "ranking_agreement", "saved", "record"}
 
 
-def dwl(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def _copy(src: Path, dst_dir: Path, name: str = "dwl.h5") -> Path:

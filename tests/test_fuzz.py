@@ -22,10 +22,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from typer.testing import CliRunner
 
-from dwl_cli.cli import app
-from helpers import assert_refused
+from helpers import assert_refused, dwl
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -33,7 +31,6 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
-runner = CliRunner()
 FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 SHORT_TRACK = {"name": "short", "width": 0.8, "start": {"x": 0.0, "y": 0.0, "heading_deg": 0.0},
                "pieces": [{"type": "straight", "length": 1.0},
@@ -44,8 +41,6 @@ BAD_NUMBERS = [math.nan, math.inf, -math.inf, 1e308, -1e308, 1e300, "1.5", True,
 _names = itertools.count()
 
 
-def dwl(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 @pytest.fixture(scope="module")

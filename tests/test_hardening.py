@@ -20,14 +20,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 from dwl_cli import store
-from dwl_cli.cli import app
 from dwl_cli.locking import store_lock
-from helpers import json_lines
+from helpers import dwl, json_lines
 
-runner = CliRunner()
 SHORT_TRACK = """
 name = "short"
 width = 0.8
@@ -46,8 +43,6 @@ length = 0.5
 TOTAL = 30  # practice runs the killed practice must end up with
 
 
-def dwl(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def _env(**extra: str) -> dict[str, str]:

@@ -9,19 +9,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 from dwl_cli import store
 from dwl_cli.store import interop
-from dwl_cli.cli import app
-from helpers import assert_refused, json_lines
+from helpers import assert_refused, dwl, json_lines
 
-runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def dwl(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 @pytest.fixture(scope="module")

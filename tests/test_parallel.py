@@ -13,13 +13,11 @@ import socket
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
 from dwl_cli import parallel, shards, store
-from dwl_cli.cli import app
+import helpers
 from dwl_cli.errors import InputError
 
-runner = CliRunner()
 NO_SLURM = {"SLURM_ARRAY_TASK_ID": None, "SLURM_ARRAY_TASK_COUNT": None}
 EVAL = ["evaluate", "--conditions", "paper", "--runs", "4", "--json"]
 RELEARN = ["relearn-weights", "--runs", "2", "--repeats", "3", "--json", "--quiet"]
@@ -28,7 +26,7 @@ SMALL = ["--seeds", "2", "--practice-runs", "1", "--eval-runs", "2", "--relearn-
 
 
 def dwl(*args, env: dict | None = None):
-    return runner.invoke(app, [str(a) for a in args], env={**NO_SLURM, **(env or {})})
+    return helpers.dwl(*args, env={**NO_SLURM, **(env or {})})
 
 
 def ok(r) -> str:

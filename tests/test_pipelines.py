@@ -11,17 +11,14 @@ import sys
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
 from dwl_cli.cli import app
+from helpers import dwl
 
-runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
 DWL = [sys.executable, "-m", "dwl_cli"]
 
 
-def dwl(*args, env: dict | None = None):
-    return runner.invoke(app, [str(a) for a in args], env=env)
 
 
 @pytest.fixture(scope="module")

@@ -7,20 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 from dwl_cli import store
-from dwl_cli.cli import app
 from dwl_cli.config import PolicyConfig, RobotConfig, load_track
 from dwl_cli.check import recomputed_log_weights
-from helpers import json_lines
+from helpers import dwl, json_lines
 
-runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def dwl(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 @pytest.fixture(scope="module")

@@ -9,24 +9,19 @@ import shutil
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
 from dwl_cli import reproduce as rp
 from dwl_cli import store
-from dwl_cli.cli import app
 from dwl_cli.errors import InputError
 from dwl_cli.experiments import relearn_stats, with_stats
-from helpers import assert_refused
+from helpers import assert_refused, dwl
 
-runner = CliRunner()
 PNG = b"\x89PNG\r\n\x1a\n"
 FIGS = ("fig3-weights.png", "fig4-performance.png", "fig5-evaluation.png", "fig6-relearn.png")
 SMALL = ["--practice-runs", "3", "--eval-runs", "3", "--relearn-runs", "2", "--relearn-repeats", "2", "--quiet"]
 T975_2 = 4.302652729749462  # t(0.975, 2 degrees of freedom)
 
 
-def dwl(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def snapshot(d: Path) -> dict[str, bytes]:
