@@ -15,9 +15,10 @@ For a query z and a source i with points (z_j, a_j):
   or weight 0 (log w = -inf) is never selected.
 
 Each source is prepared once (:class:`SourceKernel`): its points are augmented
-so that one matrix-vector product per query gives every log-kernel, the exact
-sums are taken in blocks of at most ``block`` points so that temporaries stay
-bounded, and a **cut-off** on the border-side flag (observation dimension 4)
+so that one matrix product of ``ROWS`` queries gives their log-kernels, the exact
+sums are taken in blocks of at most ``block`` points and chunks of about
+``_CHUNK_VALUES`` log-kernels, so that temporaries stay bounded and in cache, and
+a **cut-off** on the border-side flag (observation dimension 4)
 skips the points whose flag alone puts them so far from the query that their
 total kernel mass is below ``CUTOFF_BOUND`` times the mass kept.  The stated
 bound: a cut-off prediction differs from the dense one by at most
@@ -48,9 +49,38 @@ FLAG_DIM = 4
 _MIN_KEPT_LOG = math.log(1e-3)  # the cut-off is sized for queries whose kept mass is at least this
 _SHIFT_BELOW = -600.0  # below this largest log-kernel, weights are summed relative to the largest
 
+_CHUNK_VALUES = 1 << 17  # log-kernels computed at a time (1 MiB), so that they stay in cache
+
 # One BLAS thread: how BLAS splits a product between threads changes its rounding,
 # and dwl's parallelism is over processes (--workers, Dask, shards), not threads.
 threadpool_limits(limits=1, user_api="blas")
+
+
+def _rows_are_independent(rows: int) -> bool:
+    """Whether this BLAS computes each row of a ``rows``-row product to the same bits whatever the other rows.
+
+    A product's rounding may depend on its shape, never on its values, and BLAS
+    kernels treat the rows of a small block alike; this checks it, once, on
+    the shapes dwl uses, with a query at every row among different neighbours.
+    """
+    rng = np.random.default_rng(12345)
+    for n in (1, 5, 64, 1000, BLOCK):
+        x = rng.standard_normal((7, n))
+        q = rng.standard_normal((rows, 7))
+        ref = np.matmul(q, x)
+        for r in range(rows):
+            other = rng.standard_normal((rows, 7))
+            for pos in (0, rows - 1 - r):
+                other[pos] = q[r]
+                if not np.array_equal(np.matmul(other, x)[pos], ref[r]):
+                    return False
+    return True
+
+
+ROWS = 4 if _rows_are_independent(4) else 1
+"""Queries per BLAS product of the log-kernels: 8-row matrix products (4x fewer passes over the
+points than a matrix-vector product a query), or 1 where this BLAS cannot be trusted to give a
+row the same bits whatever its neighbours (then each query has its own matrix-vector product)."""
 
 
 @dataclass(frozen=True)
@@ -89,10 +119,12 @@ class SourceKernel:
     l_j = -||x_j - z||^2 / (2h^2) is one dot product of the augmented point
     [x_j, ||x_j||^2, 1] with the augmented query [z/h^2, -1/(2h^2), -||z||^2/(2h^2)].
     A query's result is the same to the last bit whatever else is in the batch:
-    its products are matrix-vector products of its own (numpy's stacked matmul,
-    one BLAS call per query; a matrix-matrix product would round an element
-    differently with the matrix's size), its slice of points depends on its own
-    flag, and blocks are summed in a fixed order.
+    its log-kernels come from a product of always ``ROWS`` rows (the batch padded
+    with zero rows; a product's rounding depends on its shape, and the rows of one
+    small product are computed alike, which :func:`_rows_are_independent` checks
+    at import), its weighted sums from a matrix-vector product of its own
+    (numpy's stacked matmul), its slice of points depends on its own flag, and
+    blocks are summed in a fixed order.
     """
 
     def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float,
@@ -120,20 +152,31 @@ class SourceKernel:
     def _sums(self, za: np.ndarray, lo: int, hi: int, shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Over points lo..hi-1: (B, q + 1) sums of [w a, w] and the (B,) largest log-kernel.
 
-        w = exp(l - shift) (shift 0 when None).  Blocks are added in order, so
-        one block gives the same bits as the loop would.
+        za: (B, 1, d + 2) augmented queries; w = exp(l - shift) (shift 0 when None).
+        Point blocks are added in order, and a query's sums do not depend on which
+        queries share its chunk, so any chunking gives the same bits.
         """
+        B = za.shape[0]
         if hi <= lo:  # no point in the slice: nothing kept, so the bound check sends the query to the dense sum
-            return np.zeros((za.shape[0], self.q + 1)), np.full(za.shape[0], -np.inf)
+            return np.zeros((B, self.q + 1)), np.full(B, -np.inf)
+        R, d2 = ROWS, za.shape[2]
+        nb = -(-B // R)
+        zp = np.zeros((nb, R, d2))
+        zp.reshape(nb * R, d2)[:B] = za[:, 0]
         acc = top = None
         for s in range(lo, hi, self.block):
             e = min(s + self.block, hi)
-            g = np.matmul(za, self._xa[:, s:e])  # (B, 1, b): one matrix-vector product per query
-            m = g.max(axis=2)[:, 0]
-            if shift is not None:
-                g -= shift[:, None, None]
-            np.exp(g, out=g)
-            part = np.matmul(g, self._a1[s:e])[:, 0]
+            per = max(1, _CHUNK_VALUES // (R * (e - s)))  # R-row products per chunk, so that g stays in cache
+            sums, tops = [], []
+            for k in range(0, nb, per):
+                g = np.matmul(zp[k : k + per], self._xa[:, s:e])  # (chunk, R, b): one R x (d+2) x b product each
+                g = g.reshape(-1, e - s)[: min(B - k * R, per * R)]  # the chunk's real queries, (r, b)
+                tops.append(np.maximum.reduce(g, axis=1))
+                if shift is not None:
+                    g -= shift[k * R : k * R + len(g), None]
+                np.exp(g, out=g)
+                sums.append(np.matmul(g[:, None, :], self._a1[s:e])[:, 0])  # one matrix-vector product a query
+            part, m = (sums[0], tops[0]) if len(sums) == 1 else (np.concatenate(sums), np.concatenate(tops))
             if acc is None:
                 acc, top = part, m
             else:
@@ -173,7 +216,7 @@ class SourceKernel:
                 if dense.size:
                     lo[dense], hi[dense] = 0, n
                     acc[dense], top[dense] = self._sums(za[dense], 0, n)
-        if top.min() < _SHIFT_BELOW:  # far from every point: sum relative to the nearest
+        if np.minimum.reduce(top) < _SHIFT_BELOW:  # far from every point: sum relative to the nearest
             for r in np.flatnonzero(top < _SHIFT_BELOW):
                 a, b = (0, n) if lo is None else (int(lo[r]), int(hi[r]))
                 acc[r : r + 1] = self._sums(za[r : r + 1], a, b, shift=top[r : r + 1])[0]
@@ -212,16 +255,29 @@ class KernelPolicy:
         """(m,) bool: which sources have at least one point."""
         return np.array([k is not None for k in self._kernels], dtype=bool)
 
-    def predict(self, obs: np.ndarray) -> SourcePrediction:
-        """Every source's prediction and support for observations (B, 5)."""
+    def predict(self, obs: np.ndarray, need: np.ndarray | None = None) -> SourcePrediction:
+        """Every source's prediction and support for observations (B, 5).
+
+        ``need``: (B, m) bool, the (query, source) pairs to compute (default all); a
+        pair left out gets act 0 and log-support -inf, as a source without data.  A
+        query's results do not depend on the other pairs computed.
+        """
         zq = scale(np.atleast_2d(obs), self.config)
         B, m = zq.shape[0], len(self.names)
         act = np.zeros((B, m, 2))
         logs = np.full((B, m), -np.inf)
         za = augment_queries(zq, self.config.bandwidth)  # one bandwidth for every source
+        every = some = [True] * m
+        if need is not None:
+            every, some = np.logical_and.reduce(need, axis=0).tolist(), np.logical_or.reduce(need, axis=0).tolist()
         for i, kern in enumerate(self._kernels):
-            if kern is not None:
+            if kern is None or not some[i]:
+                continue
+            if every[i]:
                 act[:, i], logs[:, i] = kern.predict(zq, za)
+            else:
+                rows = np.flatnonzero(need[:, i])
+                act[rows, i], logs[rows, i] = kern.predict(zq[rows], za[rows])
         return SourcePrediction(act, logs)
 
 
@@ -264,8 +320,9 @@ class DwlDriver:
         self._steps = np.zeros(B, dtype=np.int64)
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
-        pred = self.policy.predict(obs)
-        p = selection_probabilities(self.log_weights[rows], pred.log_support)
+        lw = self.log_weights[rows]
+        pred = self.policy.predict(obs, need=np.isfinite(lw))  # a source of weight 0 is never chosen: skip it
+        p = selection_probabilities(lw, pred.log_support)
         if t % self._CHUNK == 0:
             for b in rows:
                 self._u[b] = self.rngs[b].random(self._CHUNK)

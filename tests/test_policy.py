@@ -103,24 +103,90 @@ def test_driver_samples_sources_in_proportion_to_p():
     assert drv.probs[0][0] == pytest.approx([0.75, 0.25])
 
 
-def test_a_query_gets_the_same_bits_whatever_the_batch():
-    """Batches of 1 to 33 queries give each query exactly its own result (shards and workers rely on it)."""
+def _expert_points():
     from dwl_cli.config import RobotConfig, load_profile, load_track
     from dwl_cli.teachers import demonstrate_scripted
     from dwl_cli.track import Track
 
     demos = demonstrate_scripted(load_profile("expert"), Track(load_track("paper")), RobotConfig(), 0, range(1, 5))
     obs = np.concatenate([d.episode.obs for d in demos])
-    act = np.concatenate([d.episode.act for d in demos])
-    x = scale(obs, PolicyConfig())
+    return scale(obs, PolicyConfig()), np.concatenate([d.episode.act for d in demos])
+
+
+@pytest.mark.parametrize("rows", [1, 4])
+@pytest.mark.parametrize("h", [0.05, 0.15])
+def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, rows, h):
+    """Batches of 1 to 33 queries give each query exactly its own result (shards and workers rely on it).
+
+    With 4-row products (what this BLAS passes, see ``policy.ROWS``) and with the
+    1-row fallback; chunks of 3 products and blocks of 500 points, so that a batch
+    spans several chunks and blocks.
+    """
+    from dwl_cli import policy
+
+    monkeypatch.setattr(policy, "ROWS", rows)
+    monkeypatch.setattr(policy, "_CHUNK_VALUES", 3 * rows * 500)
+    x, act = _expert_points()
     queries = x[::41][:40] + 1e-3
-    alone = [kernel_regression(queries[i : i + 1], x, act, 0.05) for i in range(len(queries))]
-    for size in (2, 3, 8, 9, 10, 16, 17, 33):
+    alone = [kernel_regression(queries[i : i + 1], x, act, h, block=500) for i in range(len(queries))]
+    for size in (2, 3, 4, 5, 8, 9, 13, 17, 33):
         for start in range(0, len(queries) - size, 5):
-            pred, logs = kernel_regression(queries[start : start + size], x, act, 0.05)
+            pred, logs = kernel_regression(queries[start : start + size], x, act, h, block=500)
             for j in range(size):
                 assert np.array_equal(pred[j], alone[start + j][0][0])
                 assert logs[j] == alone[start + j][1][0]
+
+
+def test_this_blas_passes_the_row_check_dwl_relies_on():
+    """dwl uses 4-row products only where each row's bits do not depend on its neighbours."""
+    from dwl_cli import policy
+
+    assert policy.ROWS in (1, 4)
+    assert policy._rows_are_independent(1)
+    assert policy._rows_are_independent(policy.ROWS)
+    # the numbers do not depend on which path is taken beyond rounding
+    x, act = _expert_points()
+    q = x[::97] + 1e-3
+    fast = kernel_regression(q, x, act, 0.15)
+    policy_rows, policy.ROWS = policy.ROWS, 1
+    try:
+        slow = kernel_regression(q, x, act, 0.15)
+    finally:
+        policy.ROWS = policy_rows
+    np.testing.assert_allclose(fast[0], slow[0], rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(fast[1], slow[1], rtol=1e-12, atol=1e-12)
+
+
+def test_sources_left_out_by_need_are_skipped_and_the_rest_keep_their_bits():
+    x, act = _expert_points()
+    cfg = PolicyConfig()
+    obs = np.asarray(cfg.obs_low) + x * (np.asarray(cfg.obs_high) - np.asarray(cfg.obs_low))
+    pol = KernelPolicy(cfg, {"T": (obs[::2], act[::2]), "A": (obs[1::2], act[1::2]), "C": (obs[::3], -act[::3])})
+    q = obs[::53][:12]
+    need = np.zeros((12, 3), dtype=bool)
+    need[:, 0] = True
+    need[::2, 1] = True  # source A for every other query, C for none
+    full, part = pol.predict(q), pol.predict(q, need=need)
+    np.testing.assert_array_equal(part.act[need], full.act[need])
+    np.testing.assert_array_equal(part.log_support[need], full.log_support[need])
+    assert np.all(part.act[~need] == 0.0) and np.all(part.log_support[~need] == -np.inf)
+
+
+def test_a_driver_with_a_weightless_source_acts_as_if_it_computed_it():
+    """DwlDriver skips a source of weight 0 (it is never chosen): same choices, p and actions."""
+    x, act = _expert_points()
+    cfg = PolicyConfig()
+    obs = np.asarray(cfg.obs_low) + x * (np.asarray(cfg.obs_high) - np.asarray(cfg.obs_low))
+    pol = KernelPolicy(cfg, {"T": (obs[::2], act[::2]), "A": (obs[1::2], act[1::2])})
+    lw = np.array([[0.0, -np.inf], [0.0, 0.0], [-np.inf, 0.2]])
+    drv = DwlDriver(pol, lw, [np.random.default_rng(i) for i in range(3)])
+    q = obs[::300][:3]
+    got = drv.act(np.arange(3), 0, q, np.zeros((3, 4)), None)
+    full = pol.predict(q)
+    p = selection_probabilities(lw, full.log_support)
+    np.testing.assert_array_equal(np.vstack(drv.probs), p)
+    np.testing.assert_array_equal(got, full.act[np.arange(3), np.concatenate(drv.chosen)])
+    assert np.concatenate(drv.chosen).tolist()[0] == 0 and np.concatenate(drv.chosen).tolist()[2] == 1
 
 
 # --- the kernel cut-off on the border-side flag -------------------------------------------------
