@@ -179,7 +179,12 @@ class Track:
         # per-border constants of cast(), as contiguous rows
         self._seg_cols = tuple(np.ascontiguousarray(self._seg[:, j]) for j in range(5))
         cx, cy, r, phi0, sw, sd = (np.ascontiguousarray(self._arc[:, j]) for j in range(6))
-        self._arc_cols = (cx, cy, r * r, phi0, np.sign(sw), np.abs(sw) + 1e-12, sd)
+        # a point h (from the centre) on the circle is on the arc iff its angle from the arc's middle
+        # direction m is at most half the sweep: h . m >= r cos(half), less a margin that keeps the
+        # end points (where the next border starts) inside
+        mid = phi0 + 0.5 * sw
+        lim = r * np.cos(0.5 * np.abs(sw)) - 1e-12 * r
+        self._arc_cols = (cx, cy, r * r, np.cos(mid), np.sin(mid), lim, sd)
 
     def cast(self, ox: np.ndarray, oy: np.ndarray, angle: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
         """Cast rays against the borders.
@@ -203,25 +208,24 @@ class Track:
             u = (wx * uy - wy * ux) / den
             t = np.where(ok & (t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
             k = np.argmin(t, axis=-1)
-            tmin = t.min(axis=-1)
-            better = tmin < best
-            best = np.where(better, tmin, best)
-            side = np.where(better, sd[k], side)
+            best = np.take_along_axis(t, k[..., None], axis=-1)[..., 0]
+            side = np.where(best < np.inf, sd[k], side)
         if len(self._arc):
-            cx, cy, r2, phi0, turn, reach, sd = self._arc_cols
-            fx, fy = oxe - cx, oye - cy
+            cx, cy, r2, mx, my, lim, sd = self._arc_cols
+            fx, fy = oxe - cx, oye - cy  # (B,1,A)
             b = ux * fx + uy * fy
-            c = fx * fx + fy * fy - r2
-            disc = b * b - c
+            disc = b * b - (fx * fx + fy * fy - r2)
             sq = np.sqrt(np.maximum(disc, 0.0))
-            tmin_all = np.full(disc.shape, np.inf)
-            for t in (-b - sq, -b + sq):
-                hx, hy = fx + t * ux, fy + t * uy
-                rel = (turn * (np.arctan2(hy, hx) - phi0)) % TWO_PI
-                hit = (disc >= 0) & (t >= 0) & (rel <= reach)
-                tmin_all = np.minimum(tmin_all, np.where(hit, t, np.inf))
-            k = np.argmin(tmin_all, axis=-1)
-            tmin = tmin_all.min(axis=-1)
+            # along the ray h = f + t u, so h . m = f . m + t (u . m)
+            fm, um = fx * mx + fy * my, ux * mx + uy * my
+            miss = disc < 0
+            t = np.empty((2,) + disc.shape)
+            np.subtract(-b, sq, out=t[0])
+            np.subtract(sq, b, out=t[1])
+            t[miss | (t < 0) | (fm + t * um < lim)] = np.inf
+            t = np.minimum(t[0], t[1])
+            k = np.argmin(t, axis=-1)
+            tmin = np.take_along_axis(t, k[..., None], axis=-1)[..., 0]
             better = tmin < best
             best = np.where(better, tmin, best)
             side = np.where(better, sd[k], side)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from dwl_cli.config import Arc, TrackConfig, load_track, shipped_names
+from dwl_cli.config import Arc, Straight, TrackConfig, load_track, shipped_names
 from dwl_cli.track import Track, wrap_angle
 
 PI = math.pi
@@ -190,6 +190,21 @@ def test_cast_by_hand_on_paper(paper):
     # straight across the corridor
     assert (dist[0, 4], side[0, 4]) == (pytest.approx(0.4, abs=1e-12), 1.0)
     assert (dist[0, 5], side[0, 5]) == (pytest.approx(0.4, abs=1e-12), 0.0)
+
+
+def test_cast_ignores_the_part_of_a_circle_that_is_not_on_its_arc():
+    """A straight then a 90 deg left arc of radius 1 about (1, 1), in a 0.6 m corridor."""
+    bend = Track(TrackConfig(name="bend", width=0.6, pieces=[
+        Straight(type="straight", length=1.0), Arc(type="arc", radius=1.0, angle_deg=90, direction="left")]))
+    # from the centre: west the rays cross both border circles at 180 deg, outside the arcs' -90..0 deg
+    angles = np.array([[PI, -PI / 2, 0.0, -PI / 4]])
+    dist, side = bend.cast(np.array([1.0]), np.array([1.0]), angles, 3.0)
+    assert (dist[0, 0], side[0, 0]) == (3.0, 0.5)
+    # south: the left border at its seam with the straight's (1, 0.3); east: the arc's other end (1.7, 1)
+    assert (dist[0, 1], side[0, 1]) == (pytest.approx(0.7, abs=1e-12), 1.0)
+    assert (dist[0, 2], side[0, 2]) == (pytest.approx(0.7, abs=1e-12), 1.0)
+    # south-east: mid-arc, inner border first
+    assert (dist[0, 3], side[0, 3]) == (pytest.approx(0.7, abs=1e-12), 1.0)
 
 
 def test_cast_caps_at_max_range_and_batches(paper):
