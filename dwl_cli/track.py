@@ -208,7 +208,7 @@ class Track:
             u = (wx * uy - wy * ux) / den
             t = np.where(ok & (t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
             k = np.argmin(t, axis=-1)
-            best = np.take_along_axis(t, k[..., None], axis=-1)[..., 0]
+            best = np.minimum.reduce(t, axis=-1)
             side = np.where(best < np.inf, sd[k], side)
         if len(self._arc):
             cx, cy, r2, mx, my, lim, sd = self._arc_cols
@@ -225,7 +225,7 @@ class Track:
             t[miss | (t < 0) | (fm + t * um < lim)] = np.inf
             t = np.minimum(t[0], t[1])
             k = np.argmin(t, axis=-1)
-            tmin = np.take_along_axis(t, k[..., None], axis=-1)[..., 0]
+            tmin = np.minimum.reduce(t, axis=-1)
             better = tmin < best
             best = np.where(better, tmin, best)
             side = np.where(better, sd[k], side)
