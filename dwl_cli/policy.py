@@ -77,10 +77,12 @@ def _rows_are_independent(rows: int) -> bool:
     return True
 
 
-ROWS = 4 if _rows_are_independent(4) else 1
-"""Queries per BLAS product of the log-kernels: 8-row matrix products (4x fewer passes over the
-points than a matrix-vector product a query), or 1 where this BLAS cannot be trusted to give a
-row the same bits whatever its neighbours (then each query has its own matrix-vector product)."""
+ROWS = 2 if _rows_are_independent(2) else 1
+"""Queries per BLAS product of the log-kernels.  A 2-row matrix product reads the points once
+for two queries (about 2.5x faster per query than a matrix-vector product in a batch) and costs
+no more than one for a single query; 4 or 8 rows gain under 10% more in a batch but slow the
+single run (practice) down by 10-20%.  1 where this BLAS cannot be trusted to give a row the
+same bits whatever its neighbour (then each query has its own matrix-vector product)."""
 
 
 @dataclass(frozen=True)

@@ -113,12 +113,12 @@ def _expert_points():
     return scale(obs, PolicyConfig()), np.concatenate([d.episode.act for d in demos])
 
 
-@pytest.mark.parametrize("rows", [1, 4])
+@pytest.mark.parametrize("rows", [1, 2, 4])
 @pytest.mark.parametrize("h", [0.05, 0.15])
 def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, rows, h):
     """Batches of 1 to 33 queries give each query exactly its own result (shards and workers rely on it).
 
-    With 4-row products (what this BLAS passes, see ``policy.ROWS``) and with the
+    With 2-row products (what this BLAS passes, see ``policy.ROWS``), 4-row ones and the
     1-row fallback; chunks of 3 products and blocks of 500 points, so that a batch
     spans several chunks and blocks.
     """
@@ -138,10 +138,10 @@ def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, rows, h):
 
 
 def test_this_blas_passes_the_row_check_dwl_relies_on():
-    """dwl uses 4-row products only where each row's bits do not depend on its neighbours."""
+    """dwl uses 2-row products only where each row's bits do not depend on its neighbours."""
     from dwl_cli import policy
 
-    assert policy.ROWS in (1, 4)
+    assert policy.ROWS in (1, 2)
     assert policy._rows_are_independent(1)
     assert policy._rows_are_independent(policy.ROWS)
     # the numbers do not depend on which path is taken beyond rounding
