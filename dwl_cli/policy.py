@@ -57,22 +57,25 @@ threadpool_limits(limits=1, user_api="blas")
 
 
 def _rows_are_independent(rows: int) -> bool:
-    """Whether this BLAS computes each row of a ``rows``-row product to the same bits whatever the other rows.
+    """Whether this BLAS computes each query of a ``rows``-query product to the same bits whatever the others.
 
     A product's rounding may depend on its shape, never on its values, and BLAS
-    kernels treat the rows of a small block alike; this checks it, once, on
-    the shapes dwl uses, with a query at every row among different neighbours.
+    kernels treat the rows (columns) of a small block alike; this checks it, once,
+    on the shapes dwl uses, with a query at every position among different
+    neighbours: the log-kernels (rows, d + 2) @ (d + 2, b) and the weighted sums
+    (q + 1, b) @ (b, rows).
     """
     rng = np.random.default_rng(12345)
     for n in (1, 5, 64, 1000, BLOCK):
-        x = rng.standard_normal((7, n))
-        q = rng.standard_normal((rows, 7))
-        ref = np.matmul(q, x)
+        x, a = rng.standard_normal((7, n)), rng.standard_normal((3, n))
+        q, w = rng.standard_normal((rows, 7)), rng.standard_normal((n, rows))
+        ref, wref = np.matmul(q, x), np.matmul(a, w)
         for r in range(rows):
-            other = rng.standard_normal((rows, 7))
             for pos in (0, rows - 1 - r):
-                other[pos] = q[r]
-                if not np.array_equal(np.matmul(other, x)[pos], ref[r]):
+                other, wother = rng.standard_normal((rows, 7)), rng.standard_normal((n, rows))
+                other[pos], wother[:, pos] = q[r], w[:, r]
+                if not (np.array_equal(np.matmul(other, x)[pos], ref[r])
+                        and np.array_equal(np.matmul(a, wother)[:, pos], wref[:, r])):
                     return False
     return True
 
@@ -143,7 +146,7 @@ class SourceKernel:
         self._flags = x[:, self._cut_dim].copy()
         # (d + 2, n): columns [x_j; ||x_j||^2; 1]
         self._xa = np.ascontiguousarray(np.vstack([x.T, np.einsum("ij,ij->i", x, x)[None], np.ones((1, n))]))
-        self._a1 = np.ascontiguousarray(np.hstack([a, np.ones((n, 1))]))  # (n, q + 1): [a_j, 1]
+        self._a1t = np.ascontiguousarray(np.vstack([a.T, np.ones((1, n))]))  # (q + 1, n): columns [a_j; 1]
         # the cut-off half-width: n e^(-delta^2 / 2h^2) <= CUTOFF_BOUND * e^_MIN_KEPT_LOG
         log_edge = math.log(CUTOFF_BOUND) + _MIN_KEPT_LOG - math.log(n)
         self._log_edge = log_edge
@@ -161,24 +164,28 @@ class SourceKernel:
         B = za.shape[0]
         if hi <= lo:  # no point in the slice: nothing kept, so the bound check sends the query to the dense sum
             return np.zeros((B, self.q + 1)), np.full(B, -np.inf)
-        R, d2 = ROWS, za.shape[2]
+        R, d2, q1 = ROWS, za.shape[2], self.q + 1
         nb = -(-B // R)
-        zp = np.zeros((nb, R, d2))
+        zp = np.zeros((nb, R, d2))  # padded with zero rows (l = 0) to whole R-row products
         zp.reshape(nb * R, d2)[:B] = za[:, 0]
+        if shift is not None:
+            sp = np.zeros((nb, R, 1))
+            sp.reshape(nb * R)[:B] = shift
         acc = top = None
         for s in range(lo, hi, self.block):
             e = min(s + self.block, hi)
             per = max(1, _CHUNK_VALUES // (R * (e - s)))  # R-row products per chunk, so that g stays in cache
             sums, tops = [], []
             for k in range(0, nb, per):
-                g = np.matmul(zp[k : k + per], self._xa[:, s:e])  # (chunk, R, b): one R x (d+2) x b product each
-                g = g.reshape(-1, e - s)[: min(B - k * R, per * R)]  # the chunk's real queries, (r, b)
-                tops.append(np.maximum.reduce(g, axis=1))
+                g = np.matmul(zp[k : k + per], self._xa[:, s:e])  # (c, R, b): one (R, d+2) @ (d+2, b) product each
+                tops.append(np.maximum.reduce(g, axis=2).reshape(-1))
                 if shift is not None:
-                    g -= shift[k * R : k * R + len(g), None]
+                    g -= sp[k : k + per]
                 np.exp(g, out=g)
-                sums.append(np.matmul(g[:, None, :], self._a1[s:e])[:, 0])  # one matrix-vector product a query
+                w = np.matmul(self._a1t[:, s:e], g.transpose(0, 2, 1))  # (c, q+1, R): one (q+1, b) @ (b, R) each
+                sums.append(w.transpose(0, 2, 1).reshape(-1, q1))
             part, m = (sums[0], tops[0]) if len(sums) == 1 else (np.concatenate(sums), np.concatenate(tops))
+            part, m = part[:B], m[:B]
             if acc is None:
                 acc, top = part, m
             else:
