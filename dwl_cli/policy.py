@@ -124,12 +124,11 @@ class SourceKernel:
     l_j = -||x_j - z||^2 / (2h^2) is one dot product of the augmented point
     [x_j, ||x_j||^2, 1] with the augmented query [z/h^2, -1/(2h^2), -||z||^2/(2h^2)].
     A query's result is the same to the last bit whatever else is in the batch:
-    its log-kernels come from a product of always ``ROWS`` rows (the batch padded
-    with zero rows; a product's rounding depends on its shape, and the rows of one
-    small product are computed alike, which :func:`_rows_are_independent` checks
-    at import), its weighted sums from a matrix-vector product of its own
-    (numpy's stacked matmul), its slice of points depends on its own flag, and
-    blocks are summed in a fixed order.
+    its log-kernels and its weighted sums come from products of always ``ROWS``
+    queries (the batch padded with zero rows; a product's rounding depends on its
+    shape, and the queries of one small product are computed alike, which
+    :func:`_rows_are_independent` checks at import), its slice of points depends
+    on its own flag, and blocks are summed in a fixed order.
     """
 
     def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float,
