@@ -328,7 +328,8 @@ class DwlDriver:
         self._steps = np.zeros(B, dtype=np.int64)
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
-        lw = self.log_weights[rows]
+        ix = slice(None) if len(rows) == len(self.rngs) else rows  # every robot of the batch: a slice, cheaper
+        lw = self.log_weights[ix]
         pred = self.policy.predict(obs, need=np.isfinite(lw))  # a source of weight 0 is never chosen: skip it
         p = selection_probabilities(lw, pred.log_support)
         if t % self._CHUNK == 0:
@@ -337,11 +338,11 @@ class DwlDriver:
         if t >= len(self._pick):
             self._pick = np.concatenate([self._pick, np.zeros_like(self._pick)])
             self._p = np.concatenate([self._p, np.zeros_like(self._p)])
-        u = self._u[rows, t % self._CHUNK]
+        u = self._u[ix, t % self._CHUNK]
         pick = np.minimum((np.cumsum(p, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
-        self._pick[t, rows] = pick
-        self._p[t, rows] = p
-        self._steps[rows] += 1
+        self._pick[t, ix] = pick
+        self._p[t, ix] = p
+        self._steps[ix] += 1
         return pred.act[np.arange(len(rows)), pick]
 
     @property

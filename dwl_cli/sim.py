@@ -34,6 +34,7 @@ from dwl_cli.sim_types import Episode, Outcome
 from dwl_cli.track import Location, Track
 
 NOISE_PER_STEP = 5  # speed, turn, three sensors
+_LOCATION_FIELDS = ("progress", "lateral", "offset", "tangent", "piece")
 CHUNK = 256
 SIM_STREAM, DRIVER_STREAM = 0, 1
 STORE_RUNS, EVALUATION_RUNS, RELEARN_RUNS = 0, 1, 2
@@ -181,20 +182,24 @@ def simulate(
                 for a in (rec_obs, rec_act, rec_pose, rec_speed, rec_prog)
             )
             cap += grow
-        n = noise[active, t % CHUNK]
-        s = state[active]
+        ix = slice(None) if active.size == B else active  # a slice while every robot runs: the same rows, cheaper
+        n = noise[ix, t % CHUNK]
+        s = state[ix]
         z = observe(track, robot, s, n[:, 2:])
-        sub = Location(*(getattr(loc, f)[active] for f in ("progress", "lateral", "offset", "tangent", "piece")))
+        sub = loc if active.size == B else Location(*(getattr(loc, f)[ix] for f in _LOCATION_FIELDS))
         a = np.asarray(driver.act(active, t, z, s, sub), dtype=float)
         a = np.column_stack([np.clip(a[:, 0], 0.0, robot.v_max), np.clip(a[:, 1], -robot.omega_max, robot.omega_max)])
         s2, v_exec = dynamics(s, a, n[:, :2], robot)
-        state[active] = s2
         new = track.locate(s2[:, 0], s2[:, 1])
-        for f in ("progress", "lateral", "offset", "tangent", "piece"):
-            getattr(loc, f)[active] = getattr(new, f)
-        rec_obs[active, t], rec_act[active, t], rec_pose[active, t] = z, a, s[:, :3]
-        rec_speed[active, t], rec_prog[active, t] = v_exec, new.progress
-        steps[active] = t + 1
+        if active.size == B:  # s is a view of state: replace state, do not write into it
+            state, loc = s2, new
+        else:
+            state[ix] = s2
+            for f in _LOCATION_FIELDS:
+                getattr(loc, f)[ix] = getattr(new, f)
+        rec_obs[ix, t], rec_act[ix, t], rec_pose[ix, t] = z, a, s[:, :3]
+        rec_speed[ix, t], rec_prog[ix, t] = v_exec, new.progress
+        steps[ix] = t + 1
         won, lost = episode_end(track, new)
         for b in active[won]:
             outcome[b] = "success"
