@@ -321,6 +321,7 @@ class DwlDriver:
         B, m = len(rngs), len(policy.names)
         lw = np.broadcast_to(np.asarray(log_weights, dtype=float), (B, m))
         self.log_weights = np.where(policy.has_data[None, :], lw, -np.inf)  # (B, m): one row per robot
+        self._need = np.isfinite(self.log_weights)  # (B, m): a source of weight 0 is never chosen, so never computed
         self.rngs = rngs
         self._u = np.zeros((B, self._CHUNK))
         self._pick = np.zeros((self._CHUNK, B), dtype=np.int16)  # (steps so far, B), grown as needed
@@ -329,9 +330,8 @@ class DwlDriver:
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
         ix = slice(None) if len(rows) == len(self.rngs) else rows  # every robot of the batch: a slice, cheaper
-        lw = self.log_weights[ix]
-        pred = self.policy.predict(obs, need=np.isfinite(lw))  # a source of weight 0 is never chosen: skip it
-        p = selection_probabilities(lw, pred.log_support)
+        pred = self.policy.predict(obs, need=self._need[ix])
+        p = selection_probabilities(self.log_weights[ix], pred.log_support)
         if t % self._CHUNK == 0:
             for b in rows:
                 self._u[b] = self.rngs[b].random(self._CHUNK)
