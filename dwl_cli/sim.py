@@ -61,10 +61,11 @@ def dynamics(state: np.ndarray, action: np.ndarray, noise: np.ndarray, robot: Ro
     noise: (B, 2) float64 standard normals (speed, turn).
     Returns the next state (B, 4) and the executed speed (B,).
     """
-    v_target = np.clip(action[:, 0], 0.0, robot.v_max)
-    omega = np.clip(action[:, 1], -robot.omega_max, robot.omega_max)
+    action = np.asarray(action, dtype=float)
+    v_target = action[:, 0].clip(0.0, robot.v_max)
+    omega = action[:, 1].clip(-robot.omega_max, robot.omega_max)
     dv_max = robot.accel * robot.dt
-    v = state[:, 3] + np.clip(v_target - state[:, 3], -dv_max, dv_max)
+    v = state[:, 3] + (v_target - state[:, 3]).clip(-dv_max, dv_max)
     v_exec = np.maximum(v * (1.0 + robot.speed_noise * noise[:, 0]), 0.0)
     dtheta = omega * robot.dt * (1.0 + robot.turn_noise * noise[:, 1])
     mid = state[:, 2] + 0.5 * dtheta
@@ -80,10 +81,10 @@ def observe(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarr
     """The 5-D observation of a batch: state (B, 4), noise (B, 3) standard normals -> z (B, 5)."""
     angles = state[:, 2:3] + np.radians(np.asarray(robot.sensor_angles_deg))[None, :]
     dist, side = track.cast(state[:, 0], state[:, 1], angles, robot.max_range)
-    ranges = np.clip(dist * (1.0 + robot.sensor_noise * noise), 0.0, robot.max_range)
+    ranges = (dist * (1.0 + robot.sensor_noise * noise)).clip(0.0, robot.max_range)
     z = np.empty((state.shape[0], 5))
     z[:, :3] = ranges
-    z[:, 3] = np.clip(ranges[:, 0] / np.maximum(ranges[:, 2], 1e-9), 0.0, robot.ratio_max)
+    z[:, 3] = (ranges[:, 0] / np.maximum(ranges[:, 2], 1e-9)).clip(0.0, robot.ratio_max)
     z[:, 4] = side[:, 1]
     return z
 
@@ -188,7 +189,7 @@ def simulate(
         z = observe(track, robot, s, n[:, 2:])
         sub = loc if active.size == B else Location(*(getattr(loc, f)[ix] for f in _LOCATION_FIELDS))
         a = np.asarray(driver.act(active, t, z, s, sub), dtype=float)
-        a = np.column_stack([np.clip(a[:, 0], 0.0, robot.v_max), np.clip(a[:, 1], -robot.omega_max, robot.omega_max)])
+        a = np.column_stack([a[:, 0].clip(0.0, robot.v_max), a[:, 1].clip(-robot.omega_max, robot.omega_max)])
         s2, v_exec = dynamics(s, a, n[:, :2], robot)
         new = track.locate(s2[:, 0], s2[:, 1])
         if active.size == B:  # s is a view of state: replace state, do not write into it

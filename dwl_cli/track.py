@@ -95,6 +95,8 @@ class Track:
         self.cx = np.where(is_arc, px - sign * np.where(is_arc, radius, 0) * np.sin(th), 0.0)
         self.cy = np.where(is_arc, py + sign * np.where(is_arc, radius, 0) * np.cos(th), 0.0)
         self.phi0 = th - sign * (math.pi / 2)
+        # per-piece constants of locate(): heading cos / sin, half sweep, radius (1 for straights)
+        self._locate_cols = (np.cos(th), np.sin(th), 0.5 * sweep, np.where(is_arc, radius, 1.0))
         self._build_borders()
         self._check_overlap(source)
 
@@ -125,8 +127,8 @@ class Track:
         x = np.asarray(x, dtype=float)[:, None]
         y = np.asarray(y, dtype=float)[:, None]
         L = self.piece_length[None, :]
+        c, s, half, r = self._locate_cols
         # straight pieces: local frame at the start point
-        c, s = np.cos(self.heading0), np.sin(self.heading0)
         dx, dy = x - self.px, y - self.py
         s_str = dx * c + dy * s
         lat_str = -dx * s + dy * c
@@ -134,9 +136,7 @@ class Track:
         fx, fy = x - self.cx, y - self.cy
         rho = np.hypot(fx, fy)
         alpha = np.arctan2(fy, fx)
-        half = 0.5 * self.sweep
         delta = wrap_angle(self.sign * (alpha - self.phi0) - half) + half
-        r = np.where(self.is_arc, self.radius, 1.0)
         s_arc = r * delta
         lat_arc = self.sign * (r - rho)
         s_loc = np.where(self.is_arc, s_arc, s_str)
@@ -144,16 +144,16 @@ class Track:
         inside = (s_loc >= 0.0) & (s_loc <= L)
         # outside a piece's extent: distance to its nearer end point
         ex, ey = self._end_x, self._end_y
-        d_start = np.hypot(x - self.px, y - self.py)
+        d_start = np.hypot(dx, dy)
         d_end = np.hypot(x - ex, y - ey)
         dist = np.where(inside, np.abs(lat), np.minimum(d_start, d_end))
         k = np.argmin(dist, axis=1)
         rows = np.arange(x.shape[0])
         sl = s_loc[rows, k]
         last = len(self.s0) - 1
-        sl = np.where(k == last, np.maximum(sl, 0.0), np.clip(sl, 0.0, self.piece_length[k]))
+        sl = np.where(k == last, np.maximum(sl, 0.0), sl.clip(0.0, self.piece_length[k]))
         progress = np.maximum(self.s0[k] + sl, 0.0)
-        tangent = self.heading0[k] + np.where(self.is_arc[k], self.sign[k] * np.clip(sl, 0, self.piece_length[k]) / r[k], 0.0)
+        tangent = self.heading0[k] + np.where(self.is_arc[k], self.sign[k] * sl.clip(0, self.piece_length[k]) / r[k], 0.0)
         return Location(progress, lat[rows, k], dist[rows, k], tangent, k)
 
     # ------------------------------------------------------------ borders and rays
