@@ -19,10 +19,11 @@ import time
 
 import numpy as np
 
-from dwl_cli.config import PolicyConfig, RobotConfig, load_profile, load_track
-from dwl_cli.experiments import evaluate, paper_conditions
-from dwl_cli.teachers import demonstrate_scripted
-from dwl_cli.track import Track
+from dwl_cli.core.experiments import evaluate, paper_conditions
+from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.track import Track
+from dwl_cli.io.loaders import load_profile, load_track
 
 
 def dataset(total: int, track: Track, robot: RobotConfig, names: str = "TAC") -> dict:

@@ -32,8 +32,8 @@ def timed_reproduce(workers: int) -> float:
 
 def phase_times() -> dict[str, float]:
     """Seconds per phase of one seed, run in this process (the same calls `dwl reproduce` makes)."""
-    from dwl_cli import workflows
-    from dwl_cli.reproduce import Settings
+    from dwl_cli import app as workflows
+    from dwl_cli.app.reproduce import Settings
 
     s = Settings()
     tmp = Path(tempfile.mkdtemp(prefix="dwl-bench-"))

@@ -16,11 +16,12 @@ import time
 
 import numpy as np
 
-from dwl_cli.config import PolicyConfig, RobotConfig, load_profile, load_track
-from dwl_cli.policy import KernelPolicy
-from dwl_cli.practice import execute
-from dwl_cli.teachers import demonstrate_scripted
-from dwl_cli.track import Track
+from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.policy import KernelPolicy
+from dwl_cli.core.rollout import execute
+from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.track import Track
+from dwl_cli.io.loaders import load_profile, load_track
 
 
 def sources(n: int, track: Track, robot: RobotConfig) -> dict[str, tuple[np.ndarray, np.ndarray]]:

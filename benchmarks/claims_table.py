@@ -10,8 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-
-from dwl_cli.reproduce import mean_ci
+from dwl_cli.core.stats import mean_ci
 
 
 def fmt(vals: list[float], digits: int = 3) -> str:

@@ -24,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dwl_cli.config import RobotConfig, load_profile, load_track
-from dwl_cli.teachers import demonstrate_scripted
-from dwl_cli.track import Track
-from dwl_cli.workflows import demonstrate, evaluate, practice
+from dwl_cli.app import demonstrate, evaluate, practice
+from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.track import Track
+from dwl_cli.io.loaders import load_profile, load_track
 
 
 def one_seed(path: Path, seed: int, runs: int, eval_runs: int, window: int) -> dict:

@@ -12,9 +12,10 @@ import argparse
 
 import numpy as np
 
-from dwl_cli.config import RobotConfig, load_profile, load_track, shipped_names
-from dwl_cli.teachers import demonstrate_scripted
-from dwl_cli.track import Track
+from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.track import Track
+from dwl_cli.io.loaders import load_profile, load_track, shipped_names
 
 
 def main() -> None:

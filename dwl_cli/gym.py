@@ -57,9 +57,20 @@ try:
 except ImportError as e:  # pragma: no cover - exercised only without the extra
     raise ImportError("dwl_cli.gym needs gymnasium: pip install 'dwl[gym]'") from e
 
-from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, load_robot, load_track
-from dwl_cli.sim import CHUNK, NOISE_PER_STEP, draw_noise, dynamics, episode_end, observe, rewards, run_generators, start_states
-from dwl_cli.track import Track
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.sim import (
+    CHUNK,
+    NOISE_PER_STEP,
+    draw_noise,
+    dynamics,
+    episode_end,
+    observe,
+    rewards,
+    run_generators,
+    start_states,
+)
+from dwl_cli.core.track import Track
+from dwl_cli.io.loaders import load_robot, load_track
 
 ENV_ID = "dwl/Racetrack-v0"
 _OUTCOMES = ("running", "success", "out_of_bounds", "time_limit")

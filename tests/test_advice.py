@@ -15,21 +15,21 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from dwl_cli.advice import (
+from dwl_cli.core.advice import (
     ADVICE_STEP,
     OPERATORS,
     Feedback,
     Stretch,
     apply_operator,
-    check_against_run,
     judge_actions,
-    load_advice,
     scripted_advice,
 )
-from dwl_cli.config import RobotConfig, load_profile, load_track
+from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.teachers import demonstrate_scripted
-from dwl_cli.track import Track
+from dwl_cli.io.advice import check_against_run, load_advice
+from dwl_cli.io.loaders import load_profile, load_track
 
 ROBOT = RobotConfig()
 C_V, C_W = 0.25, 0.13

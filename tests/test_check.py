@@ -9,12 +9,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-
-from dwl_cli import check, store
 from helpers import assert_refused, dwl
 
-
-
+from dwl_cli import store
+from dwl_cli.app import check
 
 
 @pytest.fixture(scope="module")

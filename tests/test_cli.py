@@ -8,9 +8,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import assert_refused, dwl
 
 from dwl_cli import __version__, store
-from helpers import assert_refused, dwl
 
 ROOT = Path(__file__).resolve().parents[1]
 

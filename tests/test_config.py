@@ -12,19 +12,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dwl_cli.config import (
-    Arc,
-    RobotConfig,
-    Straight,
-    TeacherProfile,
-    TrackConfig,
-    load_profile,
-    load_robot,
-    load_track,
-    shipped_names,
-)
+from dwl_cli.core.models import Arc, RobotConfig, Straight, TeacherProfile, TrackConfig
+from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.track import Track
+from dwl_cli.io.loaders import load_profile, load_robot, load_track, shipped_names
 
 GOOD_TRACK = """\
 name = "mine"

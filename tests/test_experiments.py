@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import assert_refused, dwl, json_lines
 
 from dwl_cli import store
-from dwl_cli.config import PolicyConfig, RobotConfig, load_track
-from dwl_cli.errors import InputError
-from dwl_cli.experiments import (
+from dwl_cli.core.experiments import (
     Condition,
     check_sources,
     evaluate,
@@ -28,12 +27,15 @@ from dwl_cli.experiments import (
     summary_stats,
     with_stats,
 )
-from dwl_cli.policy import KernelPolicy
-from dwl_cli.practice import Update, execute
-from dwl_cli.sim import RELEARN_RUNS
-from dwl_cli.track import Track
-from dwl_cli.weights import normalized_weights
-from helpers import assert_refused, dwl, json_lines
+from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.policy import KernelPolicy
+from dwl_cli.core.practice import Update
+from dwl_cli.core.rollout import execute
+from dwl_cli.core.sim import RELEARN_RUNS
+from dwl_cli.core.track import Track
+from dwl_cli.core.weights import normalized_weights
+from dwl_cli.errors import InputError
+from dwl_cli.io.loaders import load_track
 
 PNG = b"\x89PNG\r\n\x1a\n"
 EVAL_KEYS = {"condition", "sources", "weights", "n", "success_rate", "distance_mean", "distance_var", "distance_std",

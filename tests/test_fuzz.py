@@ -20,10 +20,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from helpers import assert_refused, dwl
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from helpers import assert_refused, dwl
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -14,9 +14,10 @@ gym = pytest.importorskip("gymnasium")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import dwl_cli.gym as dgym  # noqa: E402
-from dwl_cli.config import RobotConfig, load_profile, load_track  # noqa: E402
-from dwl_cli.teachers import demonstrate_scripted  # noqa: E402
-from dwl_cli.track import Track  # noqa: E402
+from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.teachers import demonstrate_scripted  # noqa: E402
+from dwl_cli.core.track import Track  # noqa: E402
+from dwl_cli.io.loaders import load_profile, load_track  # noqa: E402
 
 SHORT = {"time_limit": 1.0}  # 30 steps: quick truncations
 
@@ -122,7 +123,7 @@ def test_bad_options_are_refused():
 
 def test_dwl_imports_without_gymnasium():
     """Importing dwl and its CLI never imports gymnasium (gym.py is for users only)."""
-    code = ("import sys; sys.modules['gymnasium'] = None; import dwl_cli, dwl_cli.cli, dwl_cli.store.interop, "
-            "dwl_cli.workflows; print('ok')")
+    code = ("import sys; sys.modules['gymnasium'] = None; import dwl_cli, dwl_cli.cli, dwl_cli.io.formats.interop, "
+            "dwl_cli.app; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import dwl, json_lines
 
 from dwl_cli import store
-from dwl_cli.locking import store_lock
-from helpers import dwl, json_lines
+from dwl_cli.store.locking import store_lock
 
 SHORT_TRACK = """
 name = "short"

@@ -9,10 +9,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from helpers import assert_refused, dwl, json_lines
 
 from dwl_cli import store
-from dwl_cli.store import interop
-from helpers import assert_refused, dwl, json_lines
+from dwl_cli.io.formats import interop
 
 ROOT = Path(__file__).resolve().parents[1]
 

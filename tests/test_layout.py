@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "dwl_cli"
-ALLOWED = {"typer": "cli", "rich": "cli", "click": None, "h5py": "store", "gymnasium": "gym.py", "minari": None}
+ALLOWED = {"typer": ("cli",), "rich": ("cli",), "click": None, "h5py": ("store", "io/formats"), "gymnasium": ("gym.py",), "minari": None}
 
 
 def imported_top_levels(path: Path) -> set[str]:
@@ -28,4 +28,4 @@ def test_heavy_imports_stay_in_their_module(path: Path):
     rel = path.relative_to(PACKAGE)
     for name in imported_top_levels(path) & set(ALLOWED):
         home = ALLOWED[name]
-        assert home is not None and rel.parts[0] == home, f"dwl_cli/{rel} imports {name}"
+        assert home is not None and any(rel.as_posix().startswith(h) for h in home), f"dwl_cli/{rel} imports {name}"

@@ -12,11 +12,13 @@ import shutil
 import socket
 from pathlib import Path
 
+import helpers
 import pytest
 
-from dwl_cli import parallel, shards, store
-import helpers
+from dwl_cli import store
+from dwl_cli.app import parallel
 from dwl_cli.errors import InputError
+from dwl_cli.io import shards
 
 NO_SLURM = {"SLURM_ARRAY_TASK_ID": None, "SLURM_ARRAY_TASK_COUNT": None}
 EVAL = ["evaluate", "--conditions", "paper", "--runs", "4", "--json"]
@@ -149,8 +151,8 @@ def test_fingerprint_follows_the_experiment(base: Path):
 
 
 def test_merge_relearn_of_interleaved_repeats_is_the_whole(base: Path):
-    from dwl_cli.experiments import merge_relearn, relearn
-    from dwl_cli.track import Track
+    from dwl_cli.core.experiments import merge_relearn, relearn
+    from dwl_cli.core.track import Track
 
     s, points = store.read_summary(base), store.read_all_points(base)
     run = lambda reps: relearn(s.policy, points, Track(s.track), s.robot, seed=3, runs=2, repeats=reps)  # noqa: E731

@@ -11,9 +11,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import dwl
 
 from dwl_cli.cli import app
-from helpers import dwl
 
 ROOT = Path(__file__).resolve().parents[1]
 DWL = [sys.executable, "-m", "dwl_cli"]

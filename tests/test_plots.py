@@ -10,11 +10,11 @@ import pytest
 from matplotlib.collections import LineCollection
 from matplotlib.colors import to_hex
 
-from dwl_cli import plots
-from dwl_cli.config import load_track
+from dwl_cli.core.track import Track
+from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.sim_types import Episode, RunTrace
-from dwl_cli.track import Track
+from dwl_cli.io import figures as plots
+from dwl_cli.io.loaders import load_track
 
 MAGIC = {".png": (b"\x89PNG",), ".svg": (b"<?xml", b"<svg"), ".pdf": (b"%PDF",)}
 TRACK = Track(load_track("paper"))

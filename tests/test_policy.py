@@ -10,8 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dwl_cli.config import PolicyConfig
-from dwl_cli.policy import DwlDriver, KernelPolicy, kernel_regression, scale, selection_probabilities
+from dwl_cli.core.models import PolicyConfig
+from dwl_cli.core.policy import (
+    DwlDriver,
+    KernelPolicy,
+    kernel_regression,
+    scale,
+    selection_probabilities,
+)
 
 UNIT = PolicyConfig(bandwidth=1.0, obs_low=(0.0,) * 5, obs_high=(1.0,) * 5)
 Z3 = np.array([[0, 0, 0, 0, 0], [1, 0, 0, 0, 0], [0, 1, 0, 0, 0]], dtype=float)
@@ -104,9 +110,10 @@ def test_driver_samples_sources_in_proportion_to_p():
 
 
 def _expert_points():
-    from dwl_cli.config import RobotConfig, load_profile, load_track
-    from dwl_cli.teachers import demonstrate_scripted
-    from dwl_cli.track import Track
+    from dwl_cli.core.models import RobotConfig
+    from dwl_cli.core.teachers import demonstrate_scripted
+    from dwl_cli.core.track import Track
+    from dwl_cli.io.loaders import load_profile, load_track
 
     demos = demonstrate_scripted(load_profile("expert"), Track(load_track("paper")), RobotConfig(), 0, range(1, 5))
     obs = np.concatenate([d.episode.obs for d in demos])
@@ -122,7 +129,7 @@ def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, rows, h):
     1-row fallback; chunks of 3 products and blocks of 500 points, so that a batch
     spans several chunks and blocks.
     """
-    from dwl_cli import policy
+    from dwl_cli.core import policy
 
     monkeypatch.setattr(policy, "ROWS", rows)
     monkeypatch.setattr(policy, "_CHUNK_VALUES", 3 * rows * 500)
@@ -139,7 +146,7 @@ def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, rows, h):
 
 def test_this_blas_passes_the_row_check_dwl_relies_on():
     """dwl uses 2-row products only where each row's bits do not depend on its neighbours."""
-    from dwl_cli import policy
+    from dwl_cli.core import policy
 
     assert policy.ROWS in (1, 2)
     assert policy._rows_are_independent(1)
@@ -205,7 +212,7 @@ flag_points = st.integers(2, 60).flatmap(
        qflag=arrays(np.float64, (6,), elements=st.sampled_from([0.0, 0.5, 1.0, 0.3]) | st.floats(-0.2, 1.2)),
        h=st.floats(0.01, 0.4))
 def test_cutoff_is_within_its_stated_bound_of_the_dense_kernel(data, q, qflag, h):
-    from dwl_cli.policy import CUTOFF_BOUND
+    from dwl_cli.core.policy import CUTOFF_BOUND
 
     ranges, flags, a = data
     x = np.column_stack([ranges, flags])
@@ -219,7 +226,7 @@ def test_cutoff_is_within_its_stated_bound_of_the_dense_kernel(data, q, qflag, h
 
 def test_a_query_visits_only_the_points_on_its_side():
     """Flags 0 and 1 are e^-200 apart at h = 0.05: the cut-off result is the kernel over one side alone."""
-    from dwl_cli.policy import SourceKernel
+    from dwl_cli.core.policy import SourceKernel
 
     rng = np.random.default_rng(3)
     left = np.column_stack([rng.random((300, 4)), np.zeros(300)])
@@ -247,7 +254,7 @@ def test_a_query_with_no_point_near_its_flag_is_computed_densely():
 
 def test_a_query_far_from_its_side_falls_back_to_the_dense_kernel():
     """Its own side's only point is far (l = -100), the other side's near (l = -50): it is computed densely."""
-    from dwl_cli.policy import SourceKernel
+    from dwl_cli.core.policy import SourceKernel
 
     x = np.array([[0.5, 0.5, 0, 0, 0.0], [0.0, 0, 0, 0, 0.5]])
     a = np.array([[1.0, 0.0], [-1.0, 0.0]])

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import dwl, json_lines
 
 from dwl_cli import store
-from dwl_cli.config import PolicyConfig, RobotConfig, load_track
-from dwl_cli.check import recomputed_log_weights
-from helpers import dwl, json_lines
+from dwl_cli.app.check import recomputed_log_weights
+from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.io.loaders import load_track
 
 ROOT = Path(__file__).resolve().parents[1]
 

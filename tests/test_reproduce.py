@@ -9,12 +9,13 @@ import shutil
 from pathlib import Path
 
 import pytest
-
-from dwl_cli import reproduce as rp
-from dwl_cli import store
-from dwl_cli.errors import InputError
-from dwl_cli.experiments import relearn_stats, with_stats
 from helpers import assert_refused, dwl
+
+from dwl_cli import store
+from dwl_cli.app import reproduce as rp
+from dwl_cli.core import stats as claim_stats
+from dwl_cli.core.experiments import relearn_stats, with_stats
+from dwl_cli.errors import InputError
 
 PNG = b"\x89PNG\r\n\x1a\n"
 FIGS = ("fig3-weights.png", "fig4-performance.png", "fig5-evaluation.png", "fig6-relearn.png")
@@ -90,7 +91,7 @@ def test_summary_json_holds_the_numbers_and_claims(single: dict):
     assert stored_ev["conditions"] == ev["conditions"]
     assert stored_rl["final_weights"] == rl["final_weights"]
     length = store.read_summary(out / "dwl.h5").track.length
-    assert rp.claims(ev, rl, length) == claims
+    assert claim_stats.claims(ev, rl, length) == claims
     # claim (d) is exactly the relearn record's agreement
     assert claims[3]["held"] == (rl["ranking_agreement"] >= 0.8)
 
@@ -182,7 +183,7 @@ def test_seeds_write_one_directory_each_and_count_claims(multi: dict, single: di
 
 
 def _ci(vals: list[float], digits: int) -> str:
-    m, h = rp.mean_ci(vals)
+    m, h = claim_stats.mean_ci(vals)
     return f"{m:.{digits}f} ± {h:.{digits}f}"
 
 
@@ -249,7 +250,7 @@ def relearned(agree: int, of: int) -> dict:
 
 
 def by_claim(ev: dict, rl: dict) -> dict[str, dict]:
-    return {c["claim"]: c for c in rp.claims(ev, rl, LENGTH)}
+    return {c["claim"]: c for c in claim_stats.claims(ev, rl, LENGTH)}
 
 
 def test_claim_a_sources_unequal():
@@ -289,12 +290,12 @@ def test_claim_d_ranking_agreement_at_least_80_percent():
 
 
 def test_mean_ci_hand_worked():
-    m, h = rp.mean_ci([1.0, 2.0, 3.0])
+    m, h = claim_stats.mean_ci([1.0, 2.0, 3.0])
     assert m == 2.0
     assert h == pytest.approx(T975_2 * 1.0 / math.sqrt(3), rel=1e-12)  # sample std 1
     assert h == pytest.approx(2.48413771, rel=1e-8)
-    assert rp.mean_ci([5.0]) == (5.0, 0.0)
-    m, h = rp.mean_ci([0.0, 0.0, 0.0, 0.0])
+    assert claim_stats.mean_ci([5.0]) == (5.0, 0.0)
+    m, h = claim_stats.mean_ci([0.0, 0.0, 0.0, 0.0])
     assert (m, h) == (0.0, 0.0)
 
 

@@ -9,10 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dwl_cli.config import RobotConfig, Straight, TrackConfig, load_profile, load_track
-from dwl_cli.sim import dynamics, observe, reward, run_generators, simulate, start_state
-from dwl_cli.teachers import demonstrate_scripted
-from dwl_cli.track import Track
+from dwl_cli.core.models import RobotConfig, Straight, TrackConfig
+from dwl_cli.core.sim import (
+    dynamics,
+    observe,
+    reward,
+    run_generators,
+    simulate,
+    start_state,
+)
+from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.track import Track
+from dwl_cli.io.loaders import load_profile, load_track
 
 PI = math.pi
 R2 = math.sqrt(2.0)

@@ -15,11 +15,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError, LockTimeout, StoreError
-from dwl_cli.sim_types import Episode, RunTrace
 from dwl_cli.store import (
-    SCHEMA_VERSION, read_all_points, read_points, read_records, read_run, read_summary, store_exists, transaction,
+    SCHEMA_VERSION,
+    read_all_points,
+    read_points,
+    read_records,
+    read_run,
+    read_summary,
+    store_exists,
+    transaction,
 )
 
 REPO = Path(__file__).resolve().parents[1]

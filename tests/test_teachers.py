@@ -8,18 +8,18 @@ import math
 import numpy as np
 import pytest
 
-from dwl_cli.config import PolicyConfig, RobotConfig, load_profile, load_track, shipped_names
-from dwl_cli.errors import InputError
-from dwl_cli.sim import run_generators, simulate
-from dwl_cli.teachers import (
+from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.sim import run_generators, simulate
+from dwl_cli.core.teachers import (
     ReplayTeleop,
     ScriptedTeacher,
     demonstrate_scripted,
-    load_pairs,
-    load_teleop_log,
     replay_teleop,
 )
-from dwl_cli.track import Location, Track
+from dwl_cli.core.track import Location, Track
+from dwl_cli.errors import InputError
+from dwl_cli.io.loaders import load_profile, load_track, shipped_names
+from dwl_cli.io.teleop import load_pairs, load_teleop_log
 
 ROBOT = RobotConfig()
 POLICY = PolicyConfig.for_robot(ROBOT)

@@ -9,7 +9,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dwl_cli.weights import credited_reward, entry_log_weight, execution_stats, normalized_weights, update_log_weights
+from dwl_cli.core.weights import (
+    credited_reward,
+    entry_log_weight,
+    execution_stats,
+    normalized_weights,
+    update_log_weights,
+)
 
 # 4 steps choosing sources 0, 0, 1, 2 with these p(z_t)
 CHOSEN = np.array([0, 0, 1, 2])

@@ -25,7 +25,6 @@ from typer.core import TyperGroup
 from dwl_cli import __version__
 from dwl_cli.errors import DwlError
 
-
 _UsageError = typer.BadParameter.__mro__[1]  # click's UsageError, which typer does not export by name
 
 

@@ -12,7 +12,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from dwl_cli import workflows
+from dwl_cli import app as workflows
 from dwl_cli.cli.common import (
     AdviceSourceOpt,
     ConfirmSourceOpt,

@@ -11,7 +11,7 @@ from typing import Optional
 import typer
 from rich.console import Console
 
-from dwl_cli import workflows
+from dwl_cli import app as workflows
 from dwl_cli.cli.common import (
     EtaOpt,
     JsonOpt,
@@ -139,8 +139,8 @@ def reproduce(
     as_json: bool = JsonOpt,
 ) -> None:
     """The paper's Section V end to end on the embedded defaults: store, figures and report.md."""
-    from dwl_cli.reproduce import Settings
-    from dwl_cli.reproduce import reproduce as run
+    from dwl_cli.app.reproduce import Settings
+    from dwl_cli.app.reproduce import reproduce as run
 
     console = Console(stderr=True)
     say = None if quiet else (lambda msg: console.print(f"[dim]dwl reproduce:[/dim] {msg}"))
@@ -174,7 +174,7 @@ def merge(
 ) -> None:
     """Combine the shard files of `--shard I/N` runs into one store record (or reproduce's report)."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
-    from dwl_cli.shards import merge as run
+    from dwl_cli.app.merge import merge as run
 
     res = run(files, store_path=store, out=out, lock_timeout=lock_timeout)
     if res["kind"] == "evaluation":

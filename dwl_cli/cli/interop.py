@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from dwl_cli import workflows
+from dwl_cli import app as workflows
 from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, app, emit_rows
 
 

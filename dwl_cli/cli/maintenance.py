@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from dwl_cli.check import check_store
+from dwl_cli.app.check import check_store
 from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, app
 from dwl_cli.errors import WorkError
 

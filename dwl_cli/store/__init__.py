@@ -64,10 +64,10 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from dwl_cli import __version__
-from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, to_json
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
+from dwl_cli.core.types import Episode, Outcome, RunKind, RunTrace
 from dwl_cli.errors import InputError, StoreError
-from dwl_cli.locking import fsync_path, store_lock
-from dwl_cli.sim_types import Episode, Outcome, RunKind, RunTrace
+from dwl_cli.store.locking import fsync_path, store_lock
 
 SCHEMA_VERSION = 1
 SUPPORTED_VERSIONS = (1,)

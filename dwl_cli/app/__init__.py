@@ -6,11 +6,18 @@ and commits the result in one store transaction (practice: one per run).  It
 returns plain data (dataclasses, dicts) for the CLI to print.
 """
 
-from dwl_cli.workflows.demonstrations import DemoRow, demonstrate, info
-from dwl_cli.workflows.exports import ExportRow, export
-from dwl_cli.workflows.experiments import (FIGURES, evaluate, evaluate_stores, plot, practice_history, relearn_stores,
-                                          relearn_weights)
-from dwl_cli.workflows.learning import PracticeRow, advise, practice
+from dwl_cli.app.demonstrations import DemoRow, demonstrate, info
+from dwl_cli.app.experiments import (
+                                     FIGURES,
+                                     evaluate,
+                                     evaluate_stores,
+                                     plot,
+                                     practice_history,
+                                     relearn_stores,
+                                     relearn_weights,
+)
+from dwl_cli.app.export import ExportRow, export
+from dwl_cli.app.learning import PracticeRow, advise, practice
 
 __all__ = ["DemoRow", "ExportRow", "FIGURES", "PracticeRow", "advise", "demonstrate", "evaluate", "export", "info", "plot",
            "practice", "practice_history", "relearn_weights", "evaluate_stores", "relearn_stores"]

@@ -45,19 +45,16 @@ No other keys are allowed; the stretches of one run must not overlap, and
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal, Optional
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from dwl_cli.config import RobotConfig, TeacherProfile, read_text, validation_message
+from dwl_cli.core.models import RobotConfig, TeacherProfile
+from dwl_cli.core.teachers import ScriptedTeacher, press_keys
+from dwl_cli.core.track import Track, wrap_angle
+from dwl_cli.core.types import Outcome
 from dwl_cli.errors import InputError
-from dwl_cli.sim_types import Outcome
-from dwl_cli.teachers import ScriptedTeacher, press_keys
-from dwl_cli.track import Track, wrap_angle
 
 ADVICE_STEP = 0.25  # correction bound, as a fraction of the action range
 OPERATORS: dict[str, tuple[str, ...]] = {
@@ -317,95 +314,3 @@ def scripted_advice(
     return Feedback(tuple(stretches))
 
 
-# ---------------------------------------------------------------- advice files
-class AdviceEntry(BaseModel):
-    """One entry of an advice file: a confirmation or an operator over steps [start, end) of a run."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-    run: int = Field(ge=0)
-    start: int = Field(ge=0)
-    end: int = Field(ge=1)
-    operator: Optional[Literal["turn", "speed", "curve"]] = None
-    direction: Optional[Literal["less", "more", "none"]] = None
-    confirm: Optional[bool] = None  # strict: only true or false; false is refused
-
-
-def _entry_stretch(path: Path, i: int, obj: object) -> tuple[int, Stretch]:
-    """(run, stretch) of entry ``i`` (1-based) of an advice file, or an InputError naming it."""
-    where = f"{path}: entry {i}"
-
-    def refuse(text: str) -> InputError:
-        return InputError(f"{where}: {text} Fix the file and run again.")
-
-    if not isinstance(obj, dict):
-        raise refuse('expected an object like {"run": 2, "start": 0, "end": 40, "confirm": true}.')
-    try:
-        m = AdviceEntry.model_validate(obj)
-    except ValidationError as exc:
-        raise InputError(validation_message(where, exc)) from None
-    if m.start >= m.end:
-        raise refuse(f"field 'end': expected more than start ({m.start}), got {m.end}.")
-    if m.confirm is False:
-        raise refuse("field 'confirm': expected true (leave it out for advice), got false.")
-    if m.confirm and (m.operator is not None or m.direction is not None):
-        raise refuse('expected either "confirm": true or an operator and a direction, not both.')
-    if m.confirm:
-        return m.run, Stretch(m.start, m.end, "confirm", entry=i)
-    for key in ("operator", "direction"):
-        if getattr(m, key) is None:
-            raise refuse(f"field '{key}': missing; expected \"confirm\": true or an operator ({_VALID}).")
-    dirs = OPERATORS[m.operator]  # type: ignore[index]
-    if m.direction not in dirs:
-        raise refuse(f"field 'direction': {m.operator} takes {' or '.join(dirs)}, got '{m.direction}'.")
-    return m.run, Stretch(m.start, m.end, "advice", m.operator, m.direction, entry=i)
-
-
-def _read_json(path: Path) -> object:
-    """The parsed JSON of ``path`` (NaN and Infinity parse to floats, refused per entry)."""
-    text = read_text(path, "a JSON advice file")
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON (line {e.lineno}: {e.msg}). Fix the file and run again.") from None
-
-
-def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Stretch]]:
-    """The stretches of an advice file by run, each run's sorted by start (format: module docstring).
-
-    With ``run_id``, only that run's entries (an error if it has none).
-    """
-    path = Path(path)
-    data = _read_json(path)
-    if not isinstance(data, list):
-        raise InputError(
-            f"{path}: expected a JSON list of advice entries, got a {type(data).__name__}. See teachers/example-advice.json."
-        )
-    runs: dict[int, list[Stretch]] = {}
-    for i, obj in enumerate(data, start=1):
-        run, s = _entry_stretch(path, i, obj)
-        runs.setdefault(run, []).append(s)
-    for run, stretches in runs.items():
-        stretches.sort(key=lambda s: s.start)
-        for a, b in zip(stretches, stretches[1:]):
-            if b.start < a.end:
-                raise InputError(
-                    f"{path}: entry {b.entry}: field 'start': steps {b.start}-{b.end} of run {run} overlap "
-                    f"entry {a.entry} ({a.start}-{a.end}); expected the stretches of a run not to overlap. "
-                    "Fix the file and run again."
-                )
-    if run_id is None:
-        return runs
-    if run_id not in runs:
-        have = ", ".join(map(str, sorted(runs))) or "none"
-        raise InputError(f"{path}: has no entries for run {run_id} (it has runs: {have}). Pick one of those runs.")
-    return {run_id: runs[run_id]}
-
-
-def check_against_run(stretches: list[Stretch], run_id: int, steps: int, path: Path) -> None:
-    """Refuse a stretch of an advice file that ends after run ``run_id``'s ``steps`` steps."""
-    for s in stretches:
-        if s.end > steps:
-            raise InputError(
-                f"{path}: entry {s.entry}: field 'end': end {s.end} is past the end of run {run_id} ({steps} steps). "
-                "Check the run number and the steps."
-            )

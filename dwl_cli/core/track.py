@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dwl_cli.config import Arc, TrackConfig
+from dwl_cli.core.models import Arc, TrackConfig
 from dwl_cli.errors import InputError
 
 TWO_PI = 2.0 * math.pi

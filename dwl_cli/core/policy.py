@@ -39,7 +39,7 @@ from typing import Sequence
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from dwl_cli.config import PolicyConfig
+from dwl_cli.core.models import PolicyConfig
 
 BLOCK = 8192
 CUTOFF_BOUND = 1e-12

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.store import interop
+from dwl_cli.core.sim import rewards_so_far
+from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.sim import rewards_so_far
-from dwl_cli.sim_types import RunTrace
+from dwl_cli.io.formats import interop
 
 
 @dataclass(frozen=True)

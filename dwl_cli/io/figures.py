@@ -23,9 +23,9 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 
+from dwl_cli.core.track import Track
+from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.sim_types import RunTrace
-from dwl_cli.track import Track
 
 SUFFIXES = (".png", ".svg", ".pdf")
 DPI = 150

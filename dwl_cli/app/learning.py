@@ -9,10 +9,10 @@ from typing import Callable, Literal
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.config import load_profile
+from dwl_cli.app.demonstrations import Progress, check_source_name
+from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.track import Track
-from dwl_cli.workflows.demonstrations import Progress, check_source_name
+from dwl_cli.io.loaders import load_profile
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ _KIND_TEXT = {
 
 
 def _row(tx: store.Transaction, run_id: int, ep, new_points: dict[str, int]) -> PracticeRow:
-    from dwl_cli.weights import normalized_weights
+    from dwl_cli.core.weights import normalized_weights
 
     s = tx.summary
     names = s.source_names
@@ -96,7 +96,7 @@ def practice(
     An interrupted practice keeps its finished runs; running it again continues
     the numbering.  Run ``i`` of the store draws its numbers from (``seed``, ``i``).
     """
-    from dwl_cli.practice import Update, practice_run
+    from dwl_cli.core.practice import Update, practice_run
 
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}.")
@@ -158,8 +158,9 @@ def advise(
     Adds the resulting C and A data; the weights were already adapted when the
     run was practised, so only sources entering the data get a weight.
     """
-    from dwl_cli.advice import Feedback, check_against_run, load_advice, scripted_advice
-    from dwl_cli.practice import Update, feedback_data, incorporate
+    from dwl_cli.core.advice import Feedback, scripted_advice
+    from dwl_cli.core.practice import Update, feedback_data, incorporate
+    from dwl_cli.io.advice import check_against_run, load_advice
 
     for name in (confirm_source, advice_source):
         check_source_name(name)

@@ -61,12 +61,18 @@ from typing import Any
 
 import h5py
 import numpy as np
-
-from dwl_cli import __version__
 from pydantic import ValidationError
 
-from dwl_cli.config import ACT_NAMES, OBS_NAMES, PolicyConfig, RobotConfig, TrackConfig, validation_message
+from dwl_cli import __version__
+from dwl_cli.core.models import (
+    ACT_NAMES,
+    OBS_NAMES,
+    PolicyConfig,
+    RobotConfig,
+    TrackConfig,
+)
 from dwl_cli.errors import InputError
+from dwl_cli.io.loaders import validation_message
 
 ENV_ID = "dwl/Racetrack-v0"
 ROBOMIMIC_GYM_TYPE = 2  # robomimic.envs.env_base.EnvType.GYM_TYPE

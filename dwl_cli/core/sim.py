@@ -29,9 +29,9 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from dwl_cli.config import RobotConfig
-from dwl_cli.sim_types import Episode, Outcome
-from dwl_cli.track import Location, Track
+from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.track import Location, Track
+from dwl_cli.core.types import Episode, Outcome
 
 NOISE_PER_STEP = 5  # speed, turn, three sensors
 _LOCATION_FIELDS = ("progress", "lateral", "offset", "tangent", "piece")

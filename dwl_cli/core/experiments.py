@@ -19,13 +19,14 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from dwl_cli.config import PolicyConfig, RobotConfig
+from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.policy import KernelPolicy
+from dwl_cli.core.practice import Points, Update
+from dwl_cli.core.rollout import Batch, execute_batches
+from dwl_cli.core.sim import EVALUATION_RUNS, RELEARN_RUNS
+from dwl_cli.core.track import Track
+from dwl_cli.core.weights import normalized_weights, update_log_weights
 from dwl_cli.errors import InputError
-from dwl_cli.policy import KernelPolicy
-from dwl_cli.practice import Batch, Points, Update, execute_batches
-from dwl_cli.sim import EVALUATION_RUNS, RELEARN_RUNS
-from dwl_cli.track import Track
-from dwl_cli.weights import normalized_weights, update_log_weights
 
 WeightsKind = Literal["learned", "equal"]
 

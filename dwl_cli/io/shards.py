@@ -32,7 +32,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from dwl_cli.errors import InputError
-from dwl_cli.locking import fsync_path
+from dwl_cli.store.locking import fsync_path
 
 FORMAT, VERSION = "dwl-shard", 1
 KINDS = ("evaluation", "relearn", "reproduce")
@@ -99,7 +99,7 @@ def resolve(text: str | None, environ: Mapping[str, str] = os.environ) -> Shard 
 
 def options(workers: int, scheduler: str | None, shard: str | None, shard_out: Path | None) -> Shard | None:
     """Check --workers, --scheduler and --shard-out; the shard to run (None: all of it)."""
-    from dwl_cli import parallel
+    from dwl_cli.app import parallel
 
     parallel.check_workers(workers)
     if scheduler is not None:
@@ -128,7 +128,7 @@ def check_out(out: Path, option: str = "--shard-out") -> Path:
 # ---------------------------------------------------------------- fingerprint
 def store_identity(summary: Any, points: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> dict:
     """What makes a store the same experiment: configs, sources with point counts and digest, log-weights."""
-    from dwl_cli.config import to_json
+    from dwl_cli.core.models import to_json
 
     digest = hashlib.sha256()
     for name in sorted(points):
@@ -281,43 +281,3 @@ def check_set(files: Sequence[ShardFile]) -> None:
                          "and merge all of them.")
 
 
-# ---------------------------------------------------------------- merging
-def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, lock_timeout: float = 30.0) -> dict:
-    """Combine shard files: evaluation / relearn into one record of ``store_path``; reproduce into ``out``.
-
-    Returns ``{"kind": ..., "record": ...}`` (``"summary"`` for reproduce).  Nothing is
-    written unless every shard is present, well-formed and of the store's experiment.
-    """
-    if not paths:
-        raise InputError("merge: give the shard files to merge, e.g. `dwl merge dwl.h5.shard-*.json`.")
-    files = sorted((read(p) for p in paths), key=lambda f: f.shard.index)
-    check_set(files)
-    kind, p = files[0].kind, files[0].params
-    if kind == "reproduce":
-        from dwl_cli.reproduce import merge_shards
-
-        return {"kind": kind, "summary": merge_shards([f.results for f in files], p, out, [f.path for f in files])}
-    if out is not None:
-        raise InputError(f"--out: only reproduce shards merge into a directory; {kind} shards merge into --store.")
-    from dwl_cli import store
-    from dwl_cli.experiments import merge_evaluations, merge_relearn
-
-    try:
-        if kind == "evaluation":
-            record = {"track": p["track_name"], "seed": p["seed"], "runs": p["runs"],
-                      "conditions": merge_evaluations([f.results for f in files]),
-                      "learned_log_weights": p["learned_log_weights"]}
-        else:
-            base = {k: p[k] for k in ("runs", "seed", "rule", "eta")}
-            record = {**merge_relearn([{**f.results, **base} for f in files]), "saved": bool(p["save"])}
-    except (KeyError, TypeError, ValueError) as err:
-        raise _bad(files[0].path, f"parameters malformed: {type(err).__name__} {err}") from None
-    with store.transaction(store_path, lock_timeout=lock_timeout) as tx:
-        if fingerprint(kind, store_identity(tx.summary, tx.points()), p) != files[0].fingerprint:
-            raise InputError(f"{files[0].path}: these shards were made from another experiment than store {store_path} "
-                             "(fingerprint differs: another store, or its data, weights or configs changed since); "
-                             "merge into the store the shards were run on.")
-        if kind == "relearn" and record["saved"]:
-            tx.set_log_weights({n: float(np.log(max(w, 1e-300))) for n, w in zip(record["sources"], record["mean"])})
-        record["record"] = tx.put_record(kind, record)
-    return {"kind": kind, "record": record}

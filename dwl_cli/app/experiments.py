@@ -7,10 +7,13 @@ from typing import Sequence
 
 import numpy as np
 
-from dwl_cli import parallel, shards, store
-from dwl_cli.config import load_track, to_json
+from dwl_cli import store
+from dwl_cli.app import parallel
+from dwl_cli.core.models import to_json
+from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.track import Track
+from dwl_cli.io import shards
+from dwl_cli.io.loaders import load_track
 
 
 def _parse_sources(text: str) -> tuple[str, ...]:
@@ -50,7 +53,13 @@ def evaluate(
     ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
     shard file is written instead of the record (:mod:`dwl_cli.shards`).
     """
-    from dwl_cli.experiments import Condition, check_sources, evaluate_chunk, merge_evaluations, paper_conditions
+    from dwl_cli.core.experiments import (
+        Condition,
+        check_sources,
+        evaluate_chunk,
+        merge_evaluations,
+        paper_conditions,
+    )
 
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}.")
@@ -107,7 +116,7 @@ def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 
 
     Each store gets the record :func:`evaluate` with ``conditions='paper'`` would give it, number for number.
     """
-    from dwl_cli.experiments import EvaluationJob, evaluate_many, paper_conditions
+    from dwl_cli.core.experiments import EvaluationJob, evaluate_many, paper_conditions
 
     loaded = _same_domain(paths)
     jobs = []
@@ -144,8 +153,8 @@ def relearn_weights(
     ``scheduler``; with ``shard`` only repeats ``r % N == I`` run, into a shard
     file (``save`` then happens at `dwl merge`).
     """
-    from dwl_cli.experiments import merge_relearn, relearn_chunk
-    from dwl_cli.practice import Update
+    from dwl_cli.core.experiments import merge_relearn, relearn_chunk
+    from dwl_cli.core.practice import Update
 
     if runs < 1 or repeats < 1:
         raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
@@ -178,8 +187,8 @@ def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 5
                    rule: str = "paper", eta: float = 1.0, lock_timeout: float = 30.0) -> list[dict]:
     """:func:`relearn_weights` on several stores (one seed each) at once: run j of every repeat of every
     store steps together.  Each store gets the record relearn_weights would give it, number for number."""
-    from dwl_cli.experiments import RelearnJob, relearn_many
-    from dwl_cli.practice import Update
+    from dwl_cli.core.experiments import RelearnJob, relearn_many
+    from dwl_cli.core.practice import Update
 
     if runs < 1 or repeats < 1:
         raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
@@ -194,7 +203,7 @@ def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 5
 # ---------------------------------------------------------------- figures
 def practice_history(path: Path) -> list[dict]:
     """Per practice run: weights after it (normalized), each source's data share, distance, mean speed."""
-    from dwl_cli.weights import normalized_weights
+    from dwl_cli.core.weights import normalized_weights
 
     s = store.read_summary(path)
     origins = store.read_origins(path)
@@ -216,7 +225,7 @@ FIGURES = ("weights", "performance", "evaluation", "relearn", "run")
 
 def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None) -> Path:
     """Draw one of the paper's figures (or one run on the track) from the store into ``out``."""
-    from dwl_cli import plots
+    from dwl_cli.io import figures as plots
 
     if figure not in FIGURES:
         raise InputError(f"--figure: expected one of {', '.join(FIGURES)}, got '{figure}'.")

@@ -10,12 +10,14 @@ from typing import Callable, Literal
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.store import interop
-from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, load_profile, load_robot, load_track, to_json
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
+from dwl_cli.core.teachers import demonstrate_scripted, replay_teleop
+from dwl_cli.core.track import Track
+from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.sim_types import RunTrace
-from dwl_cli.teachers import demonstrate_scripted, load_pairs, load_teleop_log, replay_teleop
-from dwl_cli.track import Track
+from dwl_cli.io.formats import interop
+from dwl_cli.io.loaders import load_profile, load_robot, load_track
+from dwl_cli.io.teleop import load_pairs, load_teleop_log
 
 Progress = Callable[[int, int], None]
 

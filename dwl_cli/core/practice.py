@@ -14,79 +14,16 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from dwl_cli.advice import Feedback, scripted_advice
-from dwl_cli.config import PolicyConfig, RobotConfig, TeacherProfile
-from dwl_cli.policy import DwlDriver, GroupedDriver, KernelPolicy
-from dwl_cli.sim import run_generators, simulate
-from dwl_cli.sim_types import Episode, RunKind, RunTrace
-from dwl_cli.track import Track
+from dwl_cli.core.advice import Feedback, scripted_advice
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
+from dwl_cli.core.policy import KernelPolicy
+from dwl_cli.core.rollout import Execution, execute
+from dwl_cli.core.track import Track
+from dwl_cli.core.types import Episode, RunKind, RunTrace
+from dwl_cli.core.weights import RULES, Rule, entry_log_weight, update_log_weights
 from dwl_cli.errors import InputError
-from dwl_cli.weights import RULES, Rule, entry_log_weight, update_log_weights
 
 Points = dict[str, tuple[np.ndarray, np.ndarray]]
-
-
-@dataclass(frozen=True)
-class Execution:
-    """A learner execution: the episode, each step's chosen source (k,) int16 and p(z_t) (k, m) float64."""
-
-    episode: Episode
-    chosen: np.ndarray
-    p: np.ndarray
-    run_index: int
-
-
-@dataclass(frozen=True)
-class Batch:
-    """One policy's runs in a lockstep execution (see :func:`execute_batches`).
-
-    log_weights: (m,) or (b, m) float64 following ``policy.names``; run ``i`` of
-    ``run_indices`` draws its numbers from (seed, namespace, i).
-    """
-
-    policy: KernelPolicy
-    log_weights: np.ndarray
-    seed: int
-    run_indices: Sequence[int]
-    namespace: int = 0
-
-
-def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig) -> list[list[Execution]]:
-    """Every batch's runs stepped together in one simulation; per batch, its executions in order.
-
-    Batches of different policies (several seeds' stores) share the simulator's
-    steps; a run gives the same numbers as in its batch alone.
-    """
-    drivers, sim_rngs = [], []
-    for bt in batches:
-        gens = [run_generators(bt.seed, i, bt.namespace) for i in bt.run_indices]
-        drivers.append(DwlDriver(bt.policy, bt.log_weights, [g[1] for g in gens]))
-        sim_rngs += [g[0] for g in gens]
-    driver = drivers[0] if len(drivers) == 1 else GroupedDriver(drivers)
-    episodes = simulate(track, robot, driver, sim_rngs)
-    out, start = [], 0
-    for bt, drv in zip(batches, drivers):
-        mine = episodes[start : start + len(bt.run_indices)]
-        out.append([Execution(ep, c, p, i) for ep, c, p, i in zip(mine, drv.chosen, drv.probs, bt.run_indices)])
-        start += len(bt.run_indices)
-    return out
-
-
-def execute(
-    policy: KernelPolicy,
-    log_weights: np.ndarray,
-    track: Track,
-    robot: RobotConfig,
-    seed: int,
-    run_indices: Sequence[int],
-    namespace: int = 0,
-) -> list[Execution]:
-    """Execute the policy once per run index, all runs stepped together as one batch.
-
-    ``log_weights`` (m,) or (B, m) follows ``policy.names``; a source with -inf
-    is never chosen.  Run ``i`` draws its numbers from (seed, namespace, i).
-    """
-    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace)], track, robot)[0]
 
 
 @dataclass(frozen=True)

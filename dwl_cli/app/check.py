@@ -35,11 +35,12 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from dwl_cli import store
-from dwl_cli.config import PolicyConfig, RobotConfig, TrackConfig, validation_message
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.sim import reward as reward_of
+from dwl_cli.core.types import Outcome, RunKind, RunTrace
+from dwl_cli.core.weights import RULES, update_log_weights
 from dwl_cli.errors import DwlError
-from dwl_cli.sim import reward as reward_of
-from dwl_cli.sim_types import Outcome, RunKind, RunTrace
-from dwl_cli.weights import RULES, update_log_weights
+from dwl_cli.io.loaders import validation_message
 
 SOURCE_KINDS = ("teacher", "confirmation", "advice")
 _EXACT_ACT_KINDS = ("teacher", "confirmation")  # their points are executed actions, as they were
@@ -173,7 +174,7 @@ def _check_root(p: _Problems, raw: store.RawGroup) -> tuple[TrackConfig | None, 
     robot = _config(p, a, "robot", RobotConfig)
     policy = _config(p, a, "policy", PolicyConfig)
     if track is not None:
-        from dwl_cli.track import Track
+        from dwl_cli.core.track import Track
 
         try:
             Track(track, source="stored track")
@@ -324,7 +325,7 @@ def _float_text(v: Any) -> float | None:
 
 
 def _episode(arrays: dict, scalars: dict):
-    from dwl_cli.sim_types import Episode
+    from dwl_cli.core.types import Episode
 
     return Episode(outcome="success", **arrays, **scalars)  # type: ignore[arg-type]
 
@@ -348,7 +349,7 @@ def _check_metrics(p: _Problems, where: str, a: dict, scalars: dict, arrays: dic
 def _check_sources(p: _Problems, raw: store.RawGroup, runs: dict[int, _Run], n_runs: int,
                    policy: PolicyConfig | None, robot: RobotConfig | None) -> tuple[dict[str, str], dict[str, float], int]:
     """Returns {name: kind}, {name: log_weight} and the number of points."""
-    from dwl_cli.workflows.demonstrations import check_source_name
+    from dwl_cli.app.demonstrations import check_source_name
 
     g_sources = raw.groups.get("sources", store.RawGroup({}, {}, {}))
     kinds: dict[str, str] = {}

@@ -1,0 +1,75 @@
+"""`dwl merge`: combine shard files into one record of the store, or into one reproduce report.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from dwl_cli import store
+from dwl_cli.app.report import _json, report
+from dwl_cli.core.experiments import merge_evaluations, merge_relearn
+from dwl_cli.errors import InputError
+from dwl_cli.io.shards import _bad, check_set, fingerprint, read, store_identity
+
+
+# ---------------------------------------------------------------- merging
+def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, lock_timeout: float = 30.0) -> dict:
+    """Combine shard files: evaluation / relearn into one record of ``store_path``; reproduce into ``out``.
+
+    Returns ``{"kind": ..., "record": ...}`` (``"summary"`` for reproduce).  Nothing is
+    written unless every shard is present, well-formed and of the store's experiment.
+    """
+    if not paths:
+        raise InputError("merge: give the shard files to merge, e.g. `dwl merge dwl.h5.shard-*.json`.")
+    files = sorted((read(p) for p in paths), key=lambda f: f.shard.index)
+    check_set(files)
+    kind, p = files[0].kind, files[0].params
+    if kind == "reproduce":
+        return {"kind": kind, "summary": merge_shards([f.results for f in files], p, out, [f.path for f in files])}
+    if out is not None:
+        raise InputError(f"--out: only reproduce shards merge into a directory; {kind} shards merge into --store.")
+    try:
+        if kind == "evaluation":
+            record = {"track": p["track_name"], "seed": p["seed"], "runs": p["runs"],
+                      "conditions": merge_evaluations([f.results for f in files]),
+                      "learned_log_weights": p["learned_log_weights"]}
+        else:
+            base = {k: p[k] for k in ("runs", "seed", "rule", "eta")}
+            record = {**merge_relearn([{**f.results, **base} for f in files]), "saved": bool(p["save"])}
+    except (KeyError, TypeError, ValueError) as err:
+        raise _bad(files[0].path, f"parameters malformed: {type(err).__name__} {err}") from None
+    with store.transaction(store_path, lock_timeout=lock_timeout) as tx:
+        if fingerprint(kind, store_identity(tx.summary, tx.points()), p) != files[0].fingerprint:
+            raise InputError(f"{files[0].path}: these shards were made from another experiment than store {store_path} "
+                             "(fingerprint differs: another store, or its data, weights or configs changed since); "
+                             "merge into the store the shards were run on.")
+        if kind == "relearn" and record["saved"]:
+            tx.set_log_weights({n: float(np.log(max(w, 1e-300))) for n, w in zip(record["sources"], record["mean"])})
+        record["record"] = tx.put_record(kind, record)
+    return {"kind": kind, "record": record}
+
+
+def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths: list[Path]) -> dict:
+    """The report.md and summary.json of reproduce shards (checked by :func:`dwl_cli.shards.merge`) in ``out``."""
+    parents = {Path(p).resolve().parent for p in paths}
+    if out is None:
+        if len(parents) > 1:
+            raise InputError("--out: the shard files are in different directories; give --out DIR for the report.")
+        out = Path(paths[0]).parent
+    out = Path(out)
+    if not out.is_dir():
+        raise InputError(f"--out: {out} is not a directory; give the directory the shards ran into.")
+    taken = [p for p in (out / "report.md", out / "summary.json") if p.exists()]
+    if taken:
+        raise InputError(f"--out: {taken[0]} exists already; merge writes a new report. Remove it or use another --out.")
+    results = sorted((r for part in parts for r in part), key=lambda r: r["seed"])
+    summary = {"settings": params["settings"], "seeds": [r["seed"] for r in results], "results": results}
+    rel = os.path.relpath(results[0]["dir"], out)
+    text = report(summary, fig_dir="" if rel == "." else rel.replace(os.sep, "/") + "/")
+    (out / "summary.json").write_text(_json(summary))
+    (out / "report.md").write_text(text)
+    return summary
