@@ -69,6 +69,7 @@ from dwl_cli.core.sim import (
     run_generators,
     start_states,
 )
+from dwl_cli.core.spaces import action_bounds, clip_action
 from dwl_cli.core.track import Track
 from dwl_cli.io.loaders import load_robot, load_track
 
@@ -100,7 +101,7 @@ def spaces_for(robot: RobotConfig) -> tuple[spaces.Box, spaces.Box]:
     """The (observation, action) Box spaces of one robot: shapes (5,) and (2,), float64."""
     policy = PolicyConfig.for_robot(robot)
     obs = spaces.Box(np.array(policy.obs_low), np.array(policy.obs_high), dtype=np.float64)
-    act = spaces.Box(np.array([0.0, -robot.omega_max]), np.array([robot.v_max, robot.omega_max]), dtype=np.float64)
+    act = spaces.Box(*action_bounds(robot), dtype=np.float64)
     return obs, act
 
 
@@ -150,7 +151,7 @@ class _Robots:
         terminated (b,) bool, truncated (b,) bool)."""
         r = self.robot
         a = np.asarray(action, dtype=np.float64).reshape(len(rows), 2)
-        a = np.column_stack([np.clip(a[:, 0], 0.0, r.v_max), np.clip(a[:, 1], -r.omega_max, r.omega_max)])
+        a = clip_action(a, r)
         noise = self.noise[rows, self.t[rows] % CHUNK]
         s2, v_exec = dynamics(self.state[rows], a, noise[:, :2], r)
         self.state[rows] = s2

@@ -37,12 +37,12 @@ from pydantic import BaseModel, ValidationError
 from dwl_cli import store
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.sim import reward as reward_of
-from dwl_cli.core.types import Outcome, RunKind, RunTrace
+from dwl_cli.core.spaces import action_bounds
+from dwl_cli.core.types import SOURCE_KINDS, Outcome, RunKind, RunTrace
 from dwl_cli.core.weights import RULES, update_log_weights
 from dwl_cli.errors import DwlError
 from dwl_cli.io.loaders import validation_message
 
-SOURCE_KINDS = ("teacher", "confirmation", "advice")
 _EXACT_ACT_KINDS = ("teacher", "confirmation")  # their points are executed actions, as they were
 _RUN_ARRAYS = {"obs": (5,), "act": (2,), "pose": (3,), "speed": (), "progress": ()}
 _METRIC_TOL = 1e-9
@@ -393,7 +393,7 @@ def _check_sources(p: _Problems, raw: store.RawGroup, runs: dict[int, _Run], n_r
             if ((obs < low) | (obs > high)).any():
                 p.add(where, f"obs: values outside the policy's observation bounds {list(low)}..{list(high)}")
         if act is not None and robot is not None:
-            low, high = np.array([0.0, -robot.omega_max]), np.array([robot.v_max, robot.omega_max])
+            low, high = action_bounds(robot)
             if ((act < low) | (act > high)).any():
                 p.add(where, f"act: values outside the robot's action bounds {list(low)}..{list(high)}")
         if o_run is None or o_step is None:

@@ -13,7 +13,7 @@ from dwl_cli import store
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
 from dwl_cli.core.teachers import demonstrate_scripted, replay_teleop
 from dwl_cli.core.track import Track
-from dwl_cli.core.types import RunTrace
+from dwl_cli.core.types import SOURCE_KINDS, RunTrace
 from dwl_cli.errors import InputError
 from dwl_cli.io.formats import interop
 from dwl_cli.io.loaders import load_profile, load_robot, load_track
@@ -21,7 +21,6 @@ from dwl_cli.io.teleop import load_pairs, load_teleop_log
 
 Progress = Callable[[int, int], None]
 
-SOURCE_KINDS = ("teacher", "confirmation", "advice")
 _BATCH = 32
 
 

@@ -51,6 +51,7 @@ from typing import Literal, Optional
 import numpy as np
 
 from dwl_cli.core.models import RobotConfig, TeacherProfile
+from dwl_cli.core.spaces import clip_action
 from dwl_cli.core.teachers import ScriptedTeacher, press_keys
 from dwl_cli.core.track import Track, wrap_angle
 from dwl_cli.core.types import Outcome
@@ -107,7 +108,7 @@ def apply_operator(
     else:  # curve: tighter turns slower, wider turns faster
         w = _turn(w, direction, c_w)
         v = v + (-0.5 * c_v if direction == "more" else 0.5 * c_v)
-    return np.column_stack([np.clip(v, 0.0, robot.v_max), np.clip(w, -robot.omega_max, robot.omega_max)])
+    return clip_action(np.column_stack([v, w]), robot)
 
 
 # ---------------------------------------------------------------- feedback

@@ -111,10 +111,6 @@ class RobotConfig(BaseModel):
 
 
 # ---------------------------------------------------------------- policy
-OBS_NAMES = ("lr", "cr", "rr", "ratio", "flag")
-ACT_NAMES = ("v_target", "omega")
-
-
 class PolicyConfig(BaseModel):
     """Kernel regression settings kept in the store: bandwidth ``h`` on observations scaled to [0, 1].
 

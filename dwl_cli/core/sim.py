@@ -30,6 +30,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.spaces import clip_action
 from dwl_cli.core.track import Location, Track
 from dwl_cli.core.types import Episode, Outcome
 
@@ -189,7 +190,7 @@ def simulate(
         z = observe(track, robot, s, n[:, 2:])
         sub = loc if active.size == B else Location(*(getattr(loc, f)[ix] for f in _LOCATION_FIELDS))
         a = np.asarray(driver.act(active, t, z, s, sub), dtype=float)
-        a = np.column_stack([a[:, 0].clip(0.0, robot.v_max), a[:, 1].clip(-robot.omega_max, robot.omega_max)])
+        a = clip_action(a, robot)
         s2, v_exec = dynamics(s, a, n[:, :2], robot)
         new = track.locate(s2[:, 0], s2[:, 1])
         if active.size == B:  # s is a view of state: replace state, do not write into it

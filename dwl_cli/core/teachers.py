@@ -29,6 +29,7 @@ from dwl_cli.core.models import (
     TeacherProfile,
 )
 from dwl_cli.core.sim import run_generators, simulate
+from dwl_cli.core.spaces import action_bounds, clip_action
 from dwl_cli.core.track import Location, Track, wrap_angle
 from dwl_cli.core.types import Episode
 
@@ -50,7 +51,7 @@ def press_keys(setpoint: np.ndarray, want: np.ndarray, profile: TeacherProfile, 
     step = np.array([profile.speed_step, profile.turn_step])
     gap = want - setpoint
     press = np.where(np.abs(gap) > 0.5 * step, np.sign(gap), 0.0)
-    low, high = np.array([0.0, -robot.omega_max]), np.array([robot.v_max, robot.omega_max])
+    low, high = action_bounds(robot)
     return np.clip(setpoint + press * step, low, high), press
 
 
@@ -124,7 +125,7 @@ class ReplayTeleop:
             for k in self.keys[t]:
                 axis, sign = {"up": (0, 1), "down": (0, -1), "left": (1, 1), "right": (1, -1)}[k]
                 self.setpoint[axis] += sign * self.step[axis]
-            self.setpoint = np.clip(self.setpoint, [0.0, -self.robot.omega_max], [self.robot.v_max, self.robot.omega_max])
+            self.setpoint = clip_action(self.setpoint, self.robot)
         return np.tile(self.setpoint, (len(rows), 1))
 
 

@@ -18,11 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from dwl_cli.core.models import (
-    ACT_NAMES,
-    OBS_NAMES,
     PolicyConfig,
     RobotConfig,
 )
+from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
 from dwl_cli.core.teachers import KEYS, TeleopLog
 from dwl_cli.errors import InputError
 from dwl_cli.io.loaders import read_text
@@ -124,8 +123,8 @@ def load_pairs(path: Path, policy: PolicyConfig, robot: RobotConfig) -> tuple[np
     if not rows:
         raise InputError(f"{path}: has no data lines.")
     names = OBS_NAMES + ACT_NAMES
-    low = np.array(policy.obs_low + (0.0, -robot.omega_max))
-    high = np.array(policy.obs_high + (robot.v_max, robot.omega_max))
+    low = np.concatenate([obs_bounds(policy)[0], action_bounds(robot)[0]])
+    high = np.concatenate([obs_bounds(policy)[1], action_bounds(robot)[1]])
     for n, vals in rows:
         for name, v, lo, hi in zip(names, vals, low, high):
             if isinstance(v, bool) or not isinstance(v, (int, float)):

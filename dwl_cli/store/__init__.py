@@ -65,16 +65,15 @@ from pydantic import BaseModel, ValidationError
 
 from dwl_cli import __version__
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
-from dwl_cli.core.types import Episode, Outcome, RunKind, RunTrace
+from dwl_cli.core.types import SOURCE_KINDS, Episode, Outcome, RunKind, RunTrace
 from dwl_cli.errors import InputError, StoreError
+from dwl_cli.io.files import HDF5_SIGNATURE, current_umask, read_signature
 from dwl_cli.store.locking import fsync_path, store_lock
 
 SCHEMA_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
 
 _FORMAT = "dwl-store"
-_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
-_SOURCE_KINDS = ("teacher", "confirmation", "advice")
 _POINT_SETS = {"obs": ((5,), "f8"), "act": ((2,), "f8"), "origin_run": ((), "i8"), "origin_step": ((), "i8")}
 _RUN_SCALARS = {"run_id": int, "kind": str, "driver": str, "seed": int, "run_index": int, "outcome": str,
                 "steps": int, "distance": float, "mean_speed": float, "reward": float}
@@ -211,11 +210,10 @@ def _opened(file: Path, mode: str, path: Path) -> Iterator[h5py.File]:
     """``file`` (the store, or its temp copy) open and version-checked; errors name ``path``."""
     _check_path(file)
     try:
-        with open(file, "rb") as fh:
-            head = fh.read(len(_HDF5_SIGNATURE))
+        head = read_signature(file)
     except OSError as e:
         raise StoreError(f"{path}: cannot be read ({e.strerror}).") from None
-    if head != _HDF5_SIGNATURE:
+    if head != HDF5_SIGNATURE:
         raise StoreError(f"{path}: not a dwl store (not an HDF5 file). Check the path or pass --store.")
     with _guard(path):
         f = h5py.File(file, mode, locking=False)
@@ -457,8 +455,8 @@ class Transaction:
         """Add an empty source; a name already in the store is refused."""
         if _name("source", name) in self._f["sources"]:
             raise InputError(f"{self._path}: already has a source '{name}'; choose another source name.")
-        if kind not in _SOURCE_KINDS:
-            raise InputError(f"source '{name}': kind {kind!r} must be one of {', '.join(_SOURCE_KINDS)}.")
+        if kind not in SOURCE_KINDS:
+            raise InputError(f"source '{name}': kind {kind!r} must be one of {', '.join(SOURCE_KINDS)}.")
         if introduced_run is not None and (not isinstance(introduced_run, int) or introduced_run < 0):
             raise InputError(f"source '{name}': introduced_run must be a run id (>= 0) or None.")
         w = _finite(f"source '{name}': log_weight", log_weight)
@@ -621,9 +619,7 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
                 tmp = Path(tmp_name)
                 os.close(fd)
             if create is not None and not exists:
-                umask = os.umask(0)
-                os.umask(umask)
-                os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; a new store gets the usual mode
+                os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes it 0600; a new store gets the usual mode
                 _init(tmp, *create)
             else:
                 shutil.copyfile(path, tmp)

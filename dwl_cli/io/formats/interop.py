@@ -65,20 +65,19 @@ from pydantic import ValidationError
 
 from dwl_cli import __version__
 from dwl_cli.core.models import (
-    ACT_NAMES,
-    OBS_NAMES,
     PolicyConfig,
     RobotConfig,
     TrackConfig,
 )
+from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
 from dwl_cli.errors import InputError
+from dwl_cli.io.files import HDF5_SIGNATURE, current_umask, read_signature
 from dwl_cli.io.loaders import validation_message
 
 ENV_ID = "dwl/Racetrack-v0"
 ROBOMIMIC_GYM_TYPE = 2  # robomimic.envs.env_base.EnvType.GYM_TYPE
 MINARI_VERSION = "0.5.4"  # the minari whose on-disk format this writes (checked by the tests)
 FORMATS = ("robomimic", "minari")
-_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 _DATASET_ID = re.compile(r"^(?:[-_\w][-_\w/]*[-_\w]+/)?[-_\w]+?(?:-v\d+)?$")
 
 
@@ -198,7 +197,7 @@ def _env_kwargs(track: TrackConfig, robot: RobotConfig) -> dict[str, Any]:
 def _spaces(robot: RobotConfig) -> tuple[str, str]:
     policy = PolicyConfig.for_robot(robot)
     return (box_json(np.array(policy.obs_low), np.array(policy.obs_high)),
-            box_json(np.array([0.0, -robot.omega_max]), np.array([robot.v_max, robot.omega_max])))
+            box_json(*action_bounds(robot)))
 
 
 def _next_obs(e: Episode) -> np.ndarray:
@@ -223,19 +222,13 @@ def _replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
     try:
         yield target
         if directory:
-            os.chmod(tmp, 0o777 & ~_umask())
+            os.chmod(tmp, 0o777 & ~current_umask())
         if out.exists():
             shutil.rmtree(out) if directory else out.unlink()
         os.replace(target, out)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_robomimic(out: Path, data: ExportData, *, force: bool = False) -> None:
@@ -313,11 +306,10 @@ def detect(path: Path) -> str | None:
     if path.is_dir():
         return "minari"
     try:
-        with path.open("rb") as fh:
-            head = fh.read(len(_HDF5_SIGNATURE))
+        head = read_signature(path)
     except OSError:
         return None
-    if head == _HDF5_SIGNATURE:
+    if head == HDF5_SIGNATURE:
         return "robomimic"
     if path.suffix.lower() in (".hdf5", ".h5", ".he5"):
         raise InputError(f"{path}: not an HDF5 file (its first bytes are not HDF5's signature); expected a "
@@ -524,8 +516,8 @@ def recorded_env(path: Path) -> tuple[TrackConfig, RobotConfig] | None:
 
 def check_ranges(imported: Imported, policy: PolicyConfig, robot: RobotConfig) -> None:
     """Refuse (naming the file, source, row and field) values that are not finite or out of bounds."""
-    low = np.array(policy.obs_low + (0.0, -robot.omega_max))
-    high = np.array(policy.obs_high + (robot.v_max, robot.omega_max))
+    low = np.concatenate([obs_bounds(policy)[0], action_bounds(robot)[0]])
+    high = np.concatenate([obs_bounds(policy)[1], action_bounds(robot)[1]])
     names = OBS_NAMES + ACT_NAMES
     for s in imported.sources:
         rows = np.column_stack([s.obs, s.act])

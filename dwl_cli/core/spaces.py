@@ -1,0 +1,35 @@
+"""The observation and action spaces: their names, their bounds, and the one clip of an action.
+
+An observation z is ``(lr, cr, rr, ratio, flag)`` within the policy's ``[obs_low, obs_high]``; an
+action a is ``(v_target, omega)`` within ``[0, v_max] x [-omega_max, omega_max]`` of the robot.
+Every module that bounds, clips or describes these (the simulator, the teachers, the advice
+operators, the file readers, the exports, ``dwl check`` and the Gymnasium env) asks here.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # models imports nothing from here; the hint only
+    from dwl_cli.core.models import PolicyConfig, RobotConfig
+
+OBS_NAMES = ("lr", "cr", "rr", "ratio", "flag")
+ACT_NAMES = ("v_target", "omega")
+
+
+def action_bounds(robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of an action, each (2,) float64: ``(0, -omega_max)`` and ``(v_max, omega_max)``."""
+    return np.array([0.0, -robot.omega_max]), np.array([robot.v_max, robot.omega_max])
+
+
+def obs_bounds(policy: PolicyConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of an observation, each (5,) float64, from the policy's scaling bounds."""
+    return np.array(policy.obs_low, dtype=float), np.array(policy.obs_high, dtype=float)
+
+
+def clip_action(action: np.ndarray, robot: RobotConfig) -> np.ndarray:
+    """Actions (..., 2) clipped to the robot's bounds, as a new float64 array of the same shape."""
+    low, high = action_bounds(robot)
+    return np.asarray(action, dtype=float).clip(low, high)
