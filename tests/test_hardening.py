@@ -1,9 +1,10 @@
 """Crash safety and concurrent writers: SIGKILL at 20 moments of a practice, Ctrl-C, 8 writers at once, lock timeouts.
 
 Every subprocess runs ``sys.executable -m dwl_cli`` on a short track so that runs take a tenth of a
-second.  Kills inside a commit use the store's test hook (``DWL_TEST_PAUSE``, see
-:func:`dwl_cli.store._test_pause`): the writer stops at a chosen stage of its n-th transaction and
-is killed there.
+second.  Kills inside a commit run dwl through the test launcher ``tests/launch_dwl.py``, which sets the
+store's stage observer (:data:`dwl_cli.store.commit.on_stage`): with ``--pause STAGE:N:MARKER`` the
+writer stops at a chosen stage of its n-th transaction and is killed there; with ``--slow S`` every
+commit takes S seconds more.
 """
 
 from __future__ import annotations
@@ -50,13 +51,19 @@ def _env(**extra: str) -> dict[str, str]:
     return {**env, "DWL_LOCK": "flock", **extra}
 
 
-def start(*args, **env: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "dwl_cli", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=_env(**env), text=True)
+LAUNCHER = Path(__file__).resolve().with_name("launch_dwl.py")
 
 
-def practice(path: Path, runs: int, **env: str) -> subprocess.Popen:
-    return start("practice", "--store", path, "--runs", runs, "--seed", 3, "--json", "--quiet", **env)
+def start(*args, pause: str | None = None, slow: float | None = None, **env: str) -> subprocess.Popen:
+    """``dwl ARGS...`` in a subprocess; with ``pause`` or ``slow``, through the launcher's stage observer."""
+    hooks = [*(["--pause", pause] if pause else []), *(["--slow", str(slow)] if slow else [])]
+    cmd = [sys.executable, str(LAUNCHER), *hooks, "--"] if hooks else [sys.executable, "-m", "dwl_cli"]
+    return subprocess.Popen([*cmd, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=_env(**env), text=True)
+
+
+def practice(path: Path, runs: int, **kw) -> subprocess.Popen:
+    return start("practice", "--store", path, "--runs", runs, "--seed", 3, "--json", "--quiet", **kw)
 
 
 def wait_for(p: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
@@ -117,7 +124,7 @@ def test_sigkill_at_20_moments_loses_nothing_and_shows_nothing_half_written(fres
         if how == "commit":
             marker.unlink(missing_ok=True)
             left_over = len(store.temp_files(fresh))  # by an earlier kill; removed under the next lock
-            proc = practice(fresh, TOTAL - done, DWL_TEST_PAUSE=f"{a}:{b}:{marker}")
+            proc = practice(fresh, TOTAL - done, pause=f"{a}:{b}:{marker}")
             wait_for(marker, proc)
             proc.send_signal(signal.SIGKILL)
             out, _ = proc.communicate(timeout=30)
@@ -128,7 +135,7 @@ def test_sigkill_at_20_moments_loses_nothing_and_shows_nothing_half_written(fres
             kept = left_over if (a, b) == ("locked", 1) else 0
             assert len(orphans) == kept + (a in ("copied", "written", "synced")), (a, b, orphans)
         else:
-            proc = practice(fresh, TOTAL - done, DWL_TEST_SLOW="0.05")  # runs take ms: keep it at work
+            proc = practice(fresh, TOTAL - done, slow=0.05)  # runs take ms: keep it at work
             watchdog = threading.Timer(60, proc.kill)
             watchdog.start()
             for _ in range(a):
@@ -164,7 +171,7 @@ def test_sigkill_at_20_moments_loses_nothing_and_shows_nothing_half_written(fres
 def test_stale_lockfile_of_a_killed_writer_times_out_clearly_then_recovers(fresh: Path):
     marker = fresh.with_name("paused")
     proc = start("demonstrate", "--store", fresh, "--seed", 3, "--quiet", DWL_LOCK="lockfile",
-                 DWL_TEST_PAUSE=f"written:1:{marker}")
+                 pause=f"written:1:{marker}")
     wait_for(marker, proc)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=30)
@@ -200,7 +207,7 @@ def test_sigint_during_a_run_exits_130_and_keeps_finished_runs(fresh: Path):
 
 def test_sigint_inside_a_commit_leaves_the_store_before_it(fresh: Path):
     marker = fresh.with_name("paused")
-    proc = practice(fresh, TOTAL, DWL_TEST_PAUSE=f"written:3:{marker}")
+    proc = practice(fresh, TOTAL, pause=f"written:3:{marker}")
     wait_for(marker, proc)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
@@ -257,3 +264,13 @@ def test_lock_held_too_long_is_a_clear_error_and_no_change(fresh: Path, monkeypa
     assert f"more than 0.4 s (lock file {fresh}{suffix})" in line and "raise --lock-timeout" in line
     assert waited >= 0.4
     assert fresh.read_bytes() == before and store.temp_files(fresh) == []
+
+
+# ---------------------------------------------------------------- the crash hooks stay in the tests
+def test_production_reads_no_test_hook_and_sets_no_stage_observer():
+    from dwl_cli.store import commit
+
+    package = Path(store.__file__).resolve().parents[1]
+    assert not [p for p in package.rglob("*.py") if "DWL_TEST" in p.read_text()]
+    assert commit.on_stage is None  # only tests/launch_dwl.py sets it, in its own process
+    assert store.TRANSACTION_STAGES == ("locked", "copied", "written", "synced", "replaced")

@@ -358,11 +358,11 @@ def test_ctrl_c_while_the_temp_file_is_made_arrives_after_it_is_named() -> None:
     import os
     import signal
 
-    from dwl_cli.store import _signals_deferred
+    from dwl_cli.store.signals import sigint_deferred
 
     reached = []
     with pytest.raises(KeyboardInterrupt):
-        with _signals_deferred():
+        with sigint_deferred():
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.05)  # the signal is caught now, and held
             reached.append("end of block")

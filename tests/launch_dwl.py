@@ -1,0 +1,65 @@
+"""Test-only launcher: ``dwl`` with a crash-test observer on the store's transactions.
+
+    python tests/launch_dwl.py [--pause STAGE:N:MARKER] [--slow SECONDS] -- DWL-ARGS...
+
+installs an observer as :data:`dwl_cli.store.commit.on_stage` (production never sets it) and then
+runs ``dwl DWL-ARGS...`` exactly as ``python -m dwl_cli`` does (:func:`dwl_cli.cli.main`):
+
+* ``--pause STAGE:N:MARKER``: the N-th transaction of this process that reaches STAGE (one of
+  :data:`dwl_cli.store.TRANSACTION_STAGES`) creates the file MARKER (holding "<pid> <stage>") and
+  sleeps for 60 s, so that a test can kill it exactly there;
+* ``--slow SECONDS``: every transaction sleeps that long at ``written``, so that timed kills land in
+  a process still at work.
+
+The dwl_cli next to this tests directory is imported, whatever is installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from dwl_cli.cli import main
+from dwl_cli.store import TRANSACTION_STAGES, commit
+
+
+def observer(pause: str | None, slow: float | None):
+    """The stage observer the flags ask for."""
+    reached: dict[str, int] = {}
+    want, n, marker = pause.split(":", 2) if pause else (None, 0, "")
+    if want is not None and want not in TRANSACTION_STAGES:
+        raise SystemExit(f"launch_dwl: --pause: unknown stage {want!r}; expected one of {', '.join(TRANSACTION_STAGES)}")
+
+    def on_stage(stage: str) -> None:
+        if slow and stage == "written":  # every commit takes this long
+            time.sleep(slow)
+        if stage != want:
+            return
+        reached[stage] = reached.get(stage, 0) + 1
+        if reached[stage] == int(n):
+            Path(marker).write_text(f"{os.getpid()} {stage}\n")
+            time.sleep(60)
+
+    return on_stage
+
+
+def launch(argv: list[str]) -> None:
+    if "--" not in argv:
+        raise SystemExit("launch_dwl: usage: launch_dwl.py [--pause STAGE:N:MARKER] [--slow SECONDS] -- DWL-ARGS...")
+    split = argv.index("--")
+    parser = argparse.ArgumentParser(prog="launch_dwl.py")
+    parser.add_argument("--pause", metavar="STAGE:N:MARKER")
+    parser.add_argument("--slow", type=float, metavar="SECONDS")
+    flags = parser.parse_args(argv[:split])
+    commit.on_stage = observer(flags.pause, flags.slow)
+    sys.argv = ["dwl", *argv[split + 1:]]
+    main()
+
+
+if __name__ == "__main__":
+    launch(sys.argv[1:])
