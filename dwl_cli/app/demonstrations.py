@@ -18,6 +18,7 @@ from dwl_cli.errors import InputError
 from dwl_cli.io.formats import interop
 from dwl_cli.io.loaders import load_profile, load_robot, load_track
 from dwl_cli.io.teleop import load_pairs, load_teleop_log
+from dwl_cli.store.schema import check_source_name
 
 Progress = Callable[[int, int], None]
 
@@ -37,14 +38,6 @@ class DemoRow:
     distance: float
     mean_speed: float
     reward: float
-
-
-def check_source_name(name: str) -> str:
-    if not name or len(name) > 64 or not all(c.isalnum() or c in "-_." for c in name) or name.startswith("."):
-        raise InputError(
-            f"--source: '{name}' is not a valid source name; expected 1-64 letters, digits, '-', '_' or '.'."
-        )
-    return name
 
 
 def _store_track(path: Path, track_arg: str | None) -> tuple[store.StoreSummary | None, TrackConfig]:
