@@ -1,13 +1,10 @@
-"""`dwl merge`: combine shard files into one record of the store, or into one reproduce report.
-"""
+"""`dwl merge`: combine shard files into one record of the store, or into one reproduce report."""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
-
-import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app.report import _json, report
@@ -48,7 +45,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
                              "(fingerprint differs: another store, or its data, weights or configs changed since); "
                              "merge into the store the shards were run on.")
         if kind == "relearn" and record["saved"]:
-            tx.set_log_weights({n: float(np.log(max(w, 1e-300))) for n, w in zip(record["sources"], record["mean"])})
+            tx.save_mean_weights(record["sources"], record["mean"])
         record["record"] = tx.put_record(kind, record)
     return {"kind": kind, "record": record}
 
