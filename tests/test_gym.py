@@ -123,7 +123,7 @@ def test_bad_options_are_refused():
 
 def test_dwl_imports_without_gymnasium():
     """Importing dwl and its CLI never imports gymnasium (gym.py is for users only)."""
-    code = ("import sys; sys.modules['gymnasium'] = None; import dwl_cli, dwl_cli.cli, dwl_cli.io.formats.interop, "
+    code = ("import sys; sys.modules['gymnasium'] = None; import dwl_cli, dwl_cli.cli, dwl_cli.io.formats, "
             "dwl_cli.app; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr

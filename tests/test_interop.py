@@ -1,4 +1,4 @@
-"""dwl_cli.store.interop and `dwl export`: robomimic and Minari files, written, read back by their tools, imported."""
+"""dwl_cli.io.formats (registry, robomimic, minari) and `dwl export`: files written, read back by their tools, imported."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ import pytest
 from helpers import assert_refused, dwl, json_lines
 
 from dwl_cli import store
-from dwl_cli.io.formats import interop
+from dwl_cli.io.formats import detect, stretches
+from dwl_cli.io.formats.common import box_json
+from dwl_cli.io.formats.minari import MINARI_VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -154,7 +156,7 @@ def test_minari_export_matches_what_minari_itself_writes(exported, tmp_path, mon
     theirs = json.loads((ref_dir / "metadata.json").read_text())
     ours = json.loads((exported["minari"] / "data" / "metadata.json").read_text())
     assert set(theirs) <= set(ours)
-    assert ours["minari_version"] == minari.__version__ == interop.MINARI_VERSION
+    assert ours["minari_version"] == minari.__version__ == MINARI_VERSION
     with h5py.File(ref_dir / "main_data.hdf5", "r") as a, h5py.File(exported["minari"] / "data" / "main_data.hdf5", "r") as b:
         ra, rb = a["episode_0"], b["episode_0"]
         assert set(ra.attrs) <= set(rb.attrs)
@@ -250,7 +252,7 @@ def test_import_refusals_leave_the_store_untouched(tcap: Path, tmp_path: Path):
     bad_space = _minari_copy(tcap, tmp_path)
     meta_file = bad_space / "data" / "metadata.json"
     meta = json.loads(meta_file.read_text())
-    meta["observation_space"] = interop.box_json(np.zeros(3), np.ones(3))
+    meta["observation_space"] = box_json(np.zeros(3), np.ones(3))
     meta_file.write_text(json.dumps(meta))
     assert_refused(dwl("demonstrate", "--teacher-file", bad_space, "--store", path), "metadata.json", "observation_space", "(5,)")
     fake = tmp_path / "fake.hdf5"
@@ -273,7 +275,7 @@ def test_export_refuses_an_existing_output_unless_forced(tcap: Path, tmp_path: P
     assert out.read_text() == "keep me"
     r = dwl("export", "--format", "robomimic", out, "--store", tcap, "--force")
     assert r.exit_code == 0, r.stderr
-    assert interop.detect(out) == "robomimic"
+    assert detect(out) == "robomimic"
     assert [p.name for p in tmp_path.iterdir()] == ["x.hdf5"]  # no temporary left beside it
 
 
@@ -294,5 +296,5 @@ def test_export_of_a_missing_store(tmp_path: Path):
 def test_stretches_cut_at_runs_and_gaps():
     run = np.array([1, 1, 1, 2, 2, 2, -1, -1])
     step = np.array([0, 1, 5, 3, 4, 5, -1, -1])
-    assert interop.stretches(run, step) == [(0, 2), (2, 3), (3, 6), (6, 8)]
-    assert interop.stretches(np.zeros(0, int), np.zeros(0, int)) == []
+    assert stretches(run, step) == [(0, 2), (2, 3), (3, 6), (6, 8)]
+    assert stretches(np.zeros(0, int), np.zeros(0, int)) == []

@@ -15,7 +15,7 @@ from dwl_cli.core.teachers import demonstrate_scripted, replay_teleop
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import SOURCE_KINDS, RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.io.formats import interop
+from dwl_cli.io import formats
 from dwl_cli.io.loaders import load_profile, load_robot, load_track
 from dwl_cli.io.teleop import load_pairs, load_teleop_log
 
@@ -109,8 +109,8 @@ def demonstrate(
     if summary is not None and (robot_file is not None or bandwidth is not None):
         raise InputError(f"{path}: --robot and --bandwidth only apply when a store is created; this one exists.")
     recorded = None  # a new store from a robomimic or Minari file takes the track and robot the file records
-    if summary is None and teacher_file is not None and interop.detect(Path(teacher_file)) is not None:
-        recorded = interop.recorded_env(Path(teacher_file))
+    if summary is None and teacher_file is not None and formats.detect(Path(teacher_file)) is not None:
+        recorded = formats.recorded_env(Path(teacher_file))
     if recorded is not None and track is None:
         track_cfg = recorded[0]
     robot = summary.robot if summary else (recorded[1] if recorded and robot_file is None else load_robot(robot_file))
@@ -164,13 +164,13 @@ def demonstrate(
     return rows
 
 
-def _import_dataset(tx: store.Transaction, data: interop.Imported, default: str) -> list[DemoRow]:
+def _import_dataset(tx: store.Transaction, data: formats.Imported, default: str) -> list[DemoRow]:
     """Add a robomimic file's or Minari dataset's points, each to the source the file names."""
     rows = []
     for s in data.sources:
         name, kind = s.name or default, s.kind or "teacher"
         if s.name is not None and not _valid_source_name(s.name):
-            raise InputError(f"{data.path}: source '{s.name}' (from the file's {'filter keys' if data.format == 'robomimic' else 'episodes'}) "
+            raise InputError(f"{data.path}: source '{s.name}' (from the file's {data.named_by}) "
                              "is not a valid source name; expected 1-64 letters, digits, '-', '_' or '.'.")
         if kind not in SOURCE_KINDS:
             raise InputError(f"{data.path}: source '{name}': kind '{kind}' is not one of {', '.join(SOURCE_KINDS)}.")
@@ -203,9 +203,9 @@ def _load_teacher(teacher: str, profile: str, teacher_file: Path | None, policy:
             raise InputError("--teacher file needs --teacher-file PATH.")
         return "scripted", load_profile(profile)
     p = Path(teacher_file)
-    if interop.detect(p) is not None:
-        data = interop.read_dataset(p)
-        interop.check_ranges(data, policy, robot)
+    if formats.detect(p) is not None:
+        data = formats.read_dataset(p)
+        formats.check_ranges(data, policy, robot)
         return "dataset", data
     if p.suffix.lower() == ".csv":
         return "pairs", load_pairs(p, policy, robot)

@@ -1,4 +1,8 @@
-"""`dwl export`: a store's sources as a robomimic file or a Minari dataset."""
+"""`dwl export`: a store's sources cut into episodes and written in a registered format.
+
+The formats (robomimic, Minari, ...) are :data:`dwl_cli.io.formats.REGISTRY`'s; this module
+asks the registry and names no format.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,8 @@ from dwl_cli import store
 from dwl_cli.core.sim import rewards_so_far
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.io.formats import interop
+from dwl_cli.io import formats
+from dwl_cli.io.formats import ExportData, ExportEpisode
 
 
 @dataclass(frozen=True)
@@ -26,8 +31,8 @@ class ExportRow:
     steps: int
 
 
-def export_data(path: Path) -> interop.ExportData:
-    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.store.interop`), sources in store order."""
+def export_data(path: Path) -> ExportData:
+    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.io.formats.common`), sources in store order."""
     summary = store.read_summary(path)
     points = store.read_all_points(path)
     origins = store.read_point_origins(path)
@@ -37,11 +42,11 @@ def export_data(path: Path) -> interop.ExportData:
     for src in summary.sources:
         obs, act = points[src.name]
         run_of, step_of = origins[src.name]
-        for s, e in interop.stretches(run_of, step_of):
+        for s, e in formats.stretches(run_of, step_of):
             run_id, steps = int(run_of[s]), step_of[s:e]
             if run_id < 0 or steps.min() < 0:
-                episodes.append(interop.Episode(src.name, src.kind, run_id, -1, obs[s:e], act[s:e], np.zeros(e - s),
-                                                obs[e - 1].copy(), False))
+                episodes.append(ExportEpisode(src.name, src.kind, run_id, -1, obs[s:e], act[s:e], np.zeros(e - s),
+                                              obs[e - 1].copy(), False))
                 continue
             if run_id not in runs:
                 t = store.read_run(path, run_id)
@@ -51,27 +56,32 @@ def export_data(path: Path) -> interop.ExportData:
             k, last = trace.episode.steps, int(steps[-1])
             final = trace.episode.obs[last + 1] if last + 1 < k else obs[e - 1]
             ends_run = last == k - 1 and trace.episode.outcome in ("success", "out_of_bounds")
-            episodes.append(interop.Episode(src.name, src.kind, run_id, int(steps[0]), obs[s:e], act[s:e],
-                                            increments[steps], final.copy(), bool(ends_run)))
-    return interop.ExportData(tuple((s.name, s.kind) for s in summary.sources), tuple(episodes),
-                              summary.track, summary.robot)
+            episodes.append(ExportEpisode(src.name, src.kind, run_id, int(steps[0]), obs[s:e], act[s:e],
+                                          increments[steps], final.copy(), bool(ends_run)))
+    return ExportData(tuple((s.name, s.kind) for s in summary.sources), tuple(episodes), summary.track, summary.robot)
 
 
-def export(path: Path, *, fmt: str, out: Path, dataset_id: str | None = None, force: bool = False) -> list[ExportRow]:
-    """Write the store's sources to ``out`` as ``fmt`` ('robomimic': one HDF5 file; 'minari': a
-    dataset directory), atomically (a temporary beside ``out``, then renamed); one row per source."""
-    if fmt not in interop.FORMATS:
-        raise InputError(f"--format: '{fmt}' is not one of {', '.join(interop.FORMATS)}.")
-    if dataset_id is not None and fmt != "minari":
-        raise InputError("--dataset-id: only applies to --format minari.")
-    if dataset_id is not None:
-        interop.check_dataset_id(dataset_id)
+def export(path: Path, *, fmt: str, out: Path, force: bool = False, **options: str | None) -> list[ExportRow]:
+    """Write the store's sources to ``out`` as ``fmt`` (a name of :data:`dwl_cli.io.formats.FORMATS`),
+    atomically (a temporary beside ``out``, then renamed); one row per source.
+
+    ``options``: the format's own write options (Minari's ``dataset_id``), None = not given; one
+    given to a format that does not take it is refused, naming its option (``--dataset-id``).
+    """
+    if fmt not in formats.FORMATS:
+        raise InputError(f"--format: '{fmt}' is not one of {', '.join(formats.FORMATS)}.")
+    target = formats.writer(fmt)
+    given = {key: value for key, value in options.items() if value is not None}
+    for key in given:
+        if key not in target.OPTIONS:
+            takers = formats.taking(key)
+            if not takers:
+                raise TypeError(f"export() got an unexpected keyword argument '{key}'")
+            raise InputError(f"--{key.replace('_', '-')}: only applies to --format {' or '.join(takers)}.")
+    target.check_options(**given)
     data = export_data(path)
     if not data.episodes:
         raise InputError(f"{path}: the store has no points to export; record some with `dwl demonstrate` first.")
-    if fmt == "robomimic":
-        interop.write_robomimic(out, data, force=force)
-    else:
-        interop.write_minari(out, data, dataset_id or interop.default_dataset_id(data.track), force=force)
+    target.write(out, data, force=force, **given)
     return [ExportRow(fmt, str(out), name, kind, sum(e.source == name for e in data.episodes),
                       sum(e.steps for e in data.episodes if e.source == name)) for name, kind in data.sources]

@@ -1,0 +1,308 @@
+"""What every dataset format shares: the episode types, the :class:`Format` protocol and the helpers.
+
+Nothing here knows a format by name; :mod:`dwl_cli.io.formats` registers the format modules
+(:mod:`~dwl_cli.io.formats.robomimic`, :mod:`~dwl_cli.io.formats.minari`) and dispatches to them.
+Nothing here touches a store either: :mod:`dwl_cli.app.export` turns a store into
+:class:`ExportEpisode` s and :mod:`dwl_cli.app.demonstrations` adds what is read to one.
+
+**Episodes.**  A source's points are cut into episodes where they stop being consecutive steps of
+one stored run (:func:`stretches`): a demonstration run is one episode, each confirmed or advised
+stretch of a practice run is one, and points imported without a run form one episode per block.
+An episode of n points has the points' observations (n, 5) and actions (n, 2) (for advice data,
+the corrected actions), the per-step rewards of the run it was taken from (the increments of
+:func:`dwl_cli.core.sim.rewards_so_far`, so a whole run's sum to its reward; 0 without a run), and
+a final observation: the run's next one, or, when the episode ends the run (the simulator keeps no
+observation after the last step) or has no run, its last observation repeated.  It *terminates*
+when it ends a run that succeeded or left the corridor, and is *truncated* otherwise.
+
+An :class:`ExportEpisode` is such a stretch of points, not a simulated run: that is
+:class:`dwl_cli.core.types.Episode`, whose run an exported episode may be cut from.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import h5py
+import numpy as np
+from pydantic import ValidationError
+
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
+from dwl_cli.errors import InputError
+from dwl_cli.io.files import current_umask
+from dwl_cli.io.loaders import validation_message
+
+ENV_ID = "dwl/Racetrack-v0"
+
+
+# ---------------------------------------------------------------- the types
+@dataclass(frozen=True)
+class ExportEpisode:
+    """One exported episode: n consecutive points of one source (a stretch, not a simulated run).
+
+    obs (n, 5) f8, act (n, 2) f8, rewards (n,) f8, final_obs (5,) f8 (the observation after the
+    last step); run: the stored run the points were taken from (-1 = none), start_step its step
+    of the first point (-1 = none).
+    """
+
+    source: str
+    kind: str
+    run: int
+    start_step: int
+    obs: np.ndarray
+    act: np.ndarray
+    rewards: np.ndarray
+    final_obs: np.ndarray
+    terminated: bool
+
+    @property
+    def steps(self) -> int:
+        return int(self.obs.shape[0])
+
+
+@dataclass(frozen=True)
+class ExportData:
+    """Everything an export writes: the episodes in store order and the store's configs.
+
+    sources: (name, kind) of every source in insertion order, including those with no points.
+    """
+
+    sources: tuple[tuple[str, str], ...]
+    episodes: tuple[ExportEpisode, ...]
+    track: TrackConfig
+    robot: RobotConfig
+
+
+@dataclass(frozen=True)
+class SourcePoints:
+    """Points read from a file for one source: obs (n, 5) f8, act (n, 2) f8.
+
+    name None = the caller's default source; kind None = not said by the file (teacher).
+    """
+
+    name: str | None
+    kind: str | None
+    obs: np.ndarray
+    act: np.ndarray
+    episodes: int
+
+
+@dataclass(frozen=True)
+class Imported:
+    """What a format's ``read`` found: its format and the points per source, in file order.
+
+    named_by: where the file names each episode's source ('filter keys', 'episodes'), for messages.
+    """
+
+    path: Path
+    format: str
+    sources: tuple[SourcePoints, ...]
+    named_by: str
+
+
+class Format(Protocol):
+    """A dataset format: one module under ``io/formats/`` with these names, registered in
+    :data:`dwl_cli.io.formats.REGISTRY`.
+
+    NAME: the ``--format`` value; WHAT: what a file of it is, for messages ('a robomimic HDF5
+    file'); DIRECTORY: whether it is written as a directory (else one file); LAYOUT: a few words
+    of its layout, for help texts; OUT: what ``OUT`` is for it, for help texts; OPTIONS: the
+    keyword options its ``write`` takes beyond ``out``, ``data`` and ``force`` (``dataset_id``
+    -> ``--dataset-id``).
+    """
+
+    NAME: str
+    WHAT: str
+    DIRECTORY: bool
+    LAYOUT: str
+    OUT: str
+    OPTIONS: tuple[str, ...]
+
+    def check_options(self, **options: Any) -> None:
+        """Refuse bad option values before anything is read (the options given, None left out)."""
+
+    def write(self, out: Path, data: ExportData, *, force: bool = False, **options: Any) -> None:
+        """Write ``data`` to ``out`` atomically (see :func:`replacing`); ``out`` exists: refused unless ``force``."""
+
+    def sniff(self, path: Path) -> bool:
+        """Whether ``path`` is in this format (cheap: a signature, a directory); InputError when it
+        claims to be (by its name) but is not."""
+
+    def read(self, path: Path) -> Imported:
+        """The points per source of ``path`` (not yet range-checked: see :func:`check_ranges`)."""
+
+    def recorded_env(self, path: Path) -> tuple[TrackConfig, RobotConfig] | None:
+        """The track and robot ``path`` records (as dwl's exports write them), or None."""
+
+
+# ---------------------------------------------------------------- cutting a source into episodes
+def stretches(origin_run: np.ndarray, origin_step: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, end)`` index ranges of consecutive steps of one run, from (n,) origin arrays.
+
+    A new range starts where the run changes or the step is not the previous step + 1; points
+    without a run (-1) that follow each other form one range.
+    """
+    n = len(origin_run)
+    if n == 0:
+        return []
+    run, step = np.asarray(origin_run), np.asarray(origin_step)
+    has_step = (run[1:] >= 0) & (step[1:] >= 0)
+    cut = (run[1:] != run[:-1]) | (has_step & (step[1:] != step[:-1] + 1))
+    starts = np.concatenate([[0], np.flatnonzero(cut) + 1])
+    ends = np.concatenate([starts[1:], [n]])
+    return [(int(s), int(e)) for s, e in zip(starts, ends)]
+
+
+# ---------------------------------------------------------------- what the files record of the env
+def box_json(low: np.ndarray, high: np.ndarray) -> str:
+    """A float64 Box as minari's ``serialize_space`` writes it."""
+    low, high = np.asarray(low, float), np.asarray(high, float)
+    return json.dumps({"type": "Box", "dtype": "float64", "shape": list(low.shape),
+                       "low": low.tolist(), "high": high.tolist()})
+
+
+def env_kwargs(track: TrackConfig, robot: RobotConfig) -> dict[str, Any]:
+    """The keyword arguments of ``gym.make(ENV_ID, ...)`` for this track and robot."""
+    return {"track": track.model_dump(mode="json"), "robot": robot.model_dump(mode="json")}
+
+
+def env_spec_json(track: TrackConfig, robot: RobotConfig) -> str:
+    """Gymnasium's ``EnvSpec.to_json`` of dwl/Racetrack-v0 on this track and robot."""
+    return json.dumps({
+        "id": ENV_ID, "entry_point": "dwl_cli.gym:RacetrackEnv", "reward_threshold": None,
+        "nondeterministic": False, "max_episode_steps": None, "order_enforce": True,
+        "disable_env_checker": False, "kwargs": env_kwargs(track, robot), "additional_wrappers": [],
+        "vector_entry_point": "dwl_cli.gym:RacetrackVectorEnv",
+    })
+
+
+def env_from_spec(text: Any, where: Path, field_name: str) -> tuple[TrackConfig, RobotConfig] | None:
+    """The track and robot of a recorded env: JSON ``text`` with ``env_kwargs`` (robomimic) or
+    ``kwargs`` (Gymnasium's EnvSpec) holding ``track`` (and ``robot``); None without one."""
+    if isinstance(text, bytes):
+        text = text.decode()
+    try:
+        spec = json.loads(text) if isinstance(text, str) else None
+    except ValueError:
+        spec = None
+    kwargs = (spec.get("env_kwargs") or spec.get("kwargs")) if isinstance(spec, dict) else None
+    if not isinstance(kwargs, dict) or "track" not in kwargs:
+        return None
+    try:
+        return TrackConfig.model_validate(kwargs["track"]), RobotConfig.model_validate(kwargs.get("robot") or {})
+    except ValidationError as e:
+        raise InputError(validation_message(f"{where}: {field_name}: the recorded track or robot", e)
+                         + " Or pass --track (and --robot) to choose them.") from None
+
+
+# ---------------------------------------------------------------- writing (atomically)
+@contextmanager
+def replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
+    """A temporary path beside ``out``, put in its place when the block ends normally."""
+    out = Path(out)
+    if out.exists() and not force:
+        raise InputError(f"{out}: already exists; pass --force to replace it, or choose another path.")
+    if out.exists() and out.is_dir() != directory:
+        raise InputError(f"{out}: exists and is {'a file' if directory else 'a directory'}; "
+                         f"expected {'a directory' if directory else 'a file'} path.")
+    if not out.parent.is_dir():
+        raise InputError(f"{out}: the directory {out.parent} does not exist; create it first.")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    target = tmp if directory else tmp / out.name
+    try:
+        yield target
+        if directory:
+            os.chmod(tmp, 0o777 & ~current_umask())
+        if out.exists():
+            shutil.rmtree(out) if directory else out.unlink()
+        os.replace(target, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+# ---------------------------------------------------------------- reading
+@contextmanager
+def open_h5(path: Path, what: str) -> Iterator[h5py.File]:
+    """``path`` opened read-only; a file that cannot be opened, or whose layout fails while the
+    block reads it, is refused as ``what`` (e.g. 'a robomimic file')."""
+    try:
+        f = h5py.File(path, "r", locking=False)
+    except OSError as e:
+        raise InputError(f"{path}: cannot be read as {what} ({e}).") from None
+    with f:
+        try:
+            yield f
+        except (KeyError, ValueError, TypeError, OSError) as e:
+            raise InputError(f"{path}: damaged {what} ({e}); expected the layout in `dwl export --help`.") from None
+
+
+def rows(path: Path, where: str, a: Any, width: int) -> np.ndarray:
+    """``a`` as (n, width) float64; anything else is refused, naming ``where`` in ``path``."""
+    arr = np.asarray(a)
+    if arr.ndim != 2 or arr.shape[1] != width or not np.issubdtype(arr.dtype, np.number):
+        raise InputError(f"{path}: {where}: expected numbers of shape (n, {width}), got {arr.dtype} {arr.shape}.")
+    return arr.astype(np.float64)
+
+
+def attr_str(attrs: h5py.AttributeManager, key: str) -> str | None:
+    """An HDF5 attribute as text (bytes decoded), None when absent."""
+    v = attrs.get(key)
+    if v is None:
+        return None
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def source_kinds(text: Any) -> dict[str, str]:
+    """name -> kind of the sources dwl's exports list (JSON ``[{name, kind}]``); {} when unreadable."""
+    try:
+        return {d["name"]: d["kind"] for d in (json.loads(text) if isinstance(text, (str, bytes)) else text or [])}
+    except (ValueError, TypeError, KeyError):
+        return {}
+
+
+class SourceGroups:
+    """The points read so far, per source in file order: first the sources the file lists (even
+    those with no points), then the others as their first episode comes."""
+
+    def __init__(self, kinds: dict[str, str]):
+        self._sources: dict[str | None, dict] = {n: {"kind": k, "obs": [], "act": []} for n, k in kinds.items()}
+
+    def add(self, name: str | None, kind: str | None, obs: np.ndarray, act: np.ndarray) -> None:
+        """One episode's obs (n, 5) and act (n, 2) for source ``name`` (None = the caller's default)."""
+        s = self._sources.setdefault(name, {"kind": kind, "obs": [], "act": []})
+        s["obs"].append(obs)
+        s["act"].append(act)
+
+    def imported(self, path: Path, fmt: str, unit: str, named_by: str) -> Imported:
+        """The sources with points; a file with none is refused (``unit``: what it calls an episode)."""
+        out = [SourcePoints(name, s["kind"], np.concatenate(s["obs"]), np.concatenate(s["act"]), len(s["obs"]))
+               for name, s in self._sources.items() if s["obs"]]
+        if not out:
+            raise InputError(f"{path}: has no {unit} with data.")
+        return Imported(path, fmt, tuple(out), named_by)
+
+
+def check_ranges(imported: Imported, policy: PolicyConfig, robot: RobotConfig) -> None:
+    """Refuse (naming the file, source, row and field) values that are not finite or out of bounds."""
+    low = np.concatenate([obs_bounds(policy)[0], action_bounds(robot)[0]])
+    high = np.concatenate([obs_bounds(policy)[1], action_bounds(robot)[1]])
+    names = OBS_NAMES + ACT_NAMES
+    for s in imported.sources:
+        both = np.column_stack([s.obs, s.act])
+        bad = ~np.isfinite(both) | (both < low) | (both > high)
+        if bad.any():
+            i, j = (int(x) for x in np.argwhere(bad)[0])
+            raise InputError(
+                f"{imported.path}: source {s.name or '(default)'}, point {i}: field '{names[j]}': {both[i, j]} is "
+                f"outside [{low[j]:g}, {high[j]:g}]; nothing was stored."
+            )

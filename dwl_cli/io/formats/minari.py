@@ -1,0 +1,206 @@
+"""The Minari format: a dataset directory (metadata.json + main_data.hdf5), written from a store and read into one.
+
+Layout (what ``minari.create_dataset_from_buffers`` of minari 0.5.4 writes, HDF5 format;
+episodes as in :mod:`dwl_cli.io.formats.common`)::
+
+    DIR/data/metadata.json    dataset_id, total_episodes, total_steps, data_format "hdf5",
+                              observation_space, action_space (minari's JSON of a Box),
+                              env_spec (JSON, so that recover_environment() makes the env),
+                              minari_version, author, algorithm_name, description, ...
+    DIR/data/main_data.hdf5   episode_N  attrs: id, total_steps, source, kind, run, start_step
+        observations (n+1,5) f8  actions (n,2) f8  rewards (n,) f8  terminations (n,) b  truncations (n,) b
+
+``minari.MinariDataset("DIR/data")`` loads it; exported to ``$MINARI_DATASETS_PATH/<dataset_id>``,
+``minari.load_dataset(dataset_id)`` does.  The one option, ``dataset_id``, defaults to
+``dwl/<track name>-v0``.
+
+**Import**: a dataset with Box (5,) observations and Box (2,) actions, each episode's source from
+its ``source`` attribute (else the caller's default), the final observation dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from dwl_cli import __version__
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.spaces import action_bounds
+from dwl_cli.errors import InputError
+from dwl_cli.io.formats.common import (
+    ExportData,
+    Imported,
+    SourceGroups,
+    attr_str,
+    box_json,
+    env_from_spec,
+    env_spec_json,
+    open_h5,
+    replacing,
+    rows,
+    source_kinds,
+)
+
+NAME = "minari"
+WHAT = "a Minari dataset directory"
+DIRECTORY = True
+LAYOUT = "metadata.json, main_data.hdf5"
+OUT = "the dataset directory (OUT/data/...)"
+OPTIONS = ("dataset_id",)
+MINARI_VERSION = "0.5.4"  # the minari whose on-disk format this writes (checked by the tests)
+_DATASET_ID = re.compile(r"^(?:[-_\w][-_\w/]*[-_\w]+/)?[-_\w]+?(?:-v\d+)?$")
+
+
+# ---------------------------------------------------------------- writing
+def check_dataset_id(dataset_id: str) -> str:
+    if not _DATASET_ID.match(dataset_id):
+        raise InputError(
+            f"--dataset-id: '{dataset_id}' is not a Minari dataset id; expected (namespace/)name(-vN) "
+            "of letters, digits, '-' and '_', e.g. dwl/paper-v0."
+        )
+    return dataset_id
+
+
+def check_options(*, dataset_id: str | None = None) -> None:
+    """Refuse a dataset id Minari would not take."""
+    if dataset_id is not None:
+        check_dataset_id(dataset_id)
+
+
+def default_dataset_id(track: TrackConfig) -> str:
+    """``dwl/<track name>-v0``, the name made of Minari's allowed characters."""
+    return f"dwl/{re.sub(r'[^-_A-Za-z0-9]', '-', track.name).strip('-') or 'track'}-v0"
+
+
+def _spaces(robot: RobotConfig) -> tuple[str, str]:
+    policy = PolicyConfig.for_robot(robot)
+    return (box_json(np.array(policy.obs_low), np.array(policy.obs_high)),
+            box_json(*action_bounds(robot)))
+
+
+def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str | None = None) -> None:
+    """Write ``data`` as the Minari dataset directory ``out`` (``out/data/...``); ``dataset_id``
+    None = :func:`default_dataset_id` of the store's track."""
+    dataset_id = check_dataset_id(dataset_id or default_dataset_id(data.track))
+    obs_space, act_space = _spaces(data.robot)
+    with replacing(out, force, directory=DIRECTORY) as tmp:
+        (tmp / "data").mkdir()
+        with h5py.File(tmp / "data" / "main_data.hdf5", "w", locking=False, track_order=True) as f:
+            for i, e in enumerate(data.episodes):
+                g = f.create_group(f"episode_{i}")
+                g.attrs.update(id=i, total_steps=e.steps, source=e.source, kind=e.kind, run=e.run,
+                               start_step=e.start_step)
+                g.create_dataset("observations", data=np.concatenate([e.obs, e.final_obs[None, :]]))
+                g.create_dataset("actions", data=e.act)
+                g.create_dataset("rewards", data=e.rewards)
+                g.create_dataset("terminations", data=np.arange(e.steps) == e.steps - 1 if e.terminated
+                                 else np.zeros(e.steps, dtype=bool))
+                g.create_dataset("truncations", data=np.zeros(e.steps, dtype=bool) if e.terminated
+                                 else np.arange(e.steps) == e.steps - 1)
+        sources = ", ".join(f"{n} ({k})" for n, k in data.sources)
+        metadata = {
+            "total_episodes": len(data.episodes),
+            "total_steps": int(sum(e.steps for e in data.episodes)),
+            "data_format": "hdf5",
+            "jpeg_encoding": False,
+            "observation_space": obs_space,
+            "action_space": act_space,
+            "env_spec": env_spec_json(data.track, data.robot),
+            "dataset_id": dataset_id,
+            "algorithm_name": "dwl (Demonstration Weight Learning, Argall et al. 2009)",
+            "author": ["dwl"],
+            "author_email": [""],
+            "code_permalink": "",
+            "description": (f"dwl store exported on track {data.track.name}: one episode per stretch of a "
+                            f"source's points; episode attribute 'source' names it. Sources: {sources}."),
+            "requirements": [f"dwl[gym]=={__version__}"],
+            "minari_version": MINARI_VERSION,
+            "dwl_sources": [{"name": n, "kind": k} for n, k in data.sources],
+        }
+        size = (tmp / "data" / "main_data.hdf5").stat().st_size
+        metadata["dataset_size"] = round(size / 1e6, 1)
+        (tmp / "data" / "metadata.json").write_text(json.dumps(metadata))
+
+
+# ---------------------------------------------------------------- reading
+def sniff(path: Path) -> bool:
+    """A directory (read then names what is missing in it)."""
+    return Path(path).is_dir()
+
+
+def _data_dir(path: Path) -> Path:
+    """DIR/data when it holds metadata.json (an exported DIR), else DIR itself (minari's data_path)."""
+    return path / "data" if (path / "data" / "metadata.json").is_file() else path
+
+
+def _box(path: Path, field: str, text: Any, width: int) -> None:
+    try:
+        space = json.loads(text) if isinstance(text, str) else text
+        ok = space["type"] == "Box" and list(space["shape"]) == [width]
+    except (ValueError, TypeError, KeyError):
+        ok = False
+    if not ok:
+        raise InputError(
+            f"{path}: metadata.json: {field}: expected a Box of shape ({width},) (dwl's "
+            f"{'observations' if width == 5 else 'actions'}), got {str(text)[:80]}."
+        )
+
+
+def _metadata(path: Path) -> tuple[Path, dict]:
+    """The data directory and its metadata.json, checked to be HDF5 with dwl's spaces."""
+    data = _data_dir(path)
+    meta_file = data / "metadata.json"
+    if not meta_file.is_file():
+        raise InputError(f"{path}: is a directory without metadata.json or data/metadata.json; expected a Minari "
+                         "dataset directory, a robomimic HDF5 file, a teleop log or recorded pairs.")
+    try:
+        meta = json.loads(meta_file.read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"{meta_file}: not readable JSON ({e}).") from None
+    if not isinstance(meta, dict) or meta.get("data_format", "hdf5") != "hdf5":
+        raise InputError(f"{meta_file}: data_format: expected 'hdf5', got {meta.get('data_format') if isinstance(meta, dict) else meta!r}; "
+                         "re-create the dataset with data_format='hdf5'.")
+    _box(meta_file, "observation_space", meta.get("observation_space"), 5)
+    _box(meta_file, "action_space", meta.get("action_space"), 2)
+    return data, meta
+
+
+def read(path: Path) -> Imported:
+    """The points per source of a Minari dataset directory (see the module docstring)."""
+    path = Path(path)
+    data, meta = _metadata(path)
+    kinds = source_kinds(meta.get("dwl_sources"))
+    main = data / "main_data.hdf5"
+    if not main.is_file():
+        raise InputError(f"{path}: no main_data.hdf5 beside metadata.json; expected a Minari dataset in HDF5 format.")
+    with open_h5(main, "a Minari data file") as f:
+        episodes = sorted((k for k in f if re.fullmatch(r"episode_\d+", k)), key=lambda k: int(k[8:]))
+        groups = SourceGroups(kinds)
+        for ep in episodes:
+            g = f[ep]
+            if "observations" not in g or "actions" not in g:
+                raise InputError(f"{main}: {ep}: expected datasets 'observations' and 'actions'.")
+            obs = rows(main, f"{ep}/observations", g["observations"][()], 5)
+            act = rows(main, f"{ep}/actions", g["actions"][()], 2)
+            if len(obs) != len(act) + 1:
+                raise InputError(f"{main}: {ep}: {len(obs)} observations for {len(act)} actions; expected one more "
+                                 "observation than actions (the final one).")
+            name = attr_str(g.attrs, "source")
+            kind = (kinds.get(name) if name else None) or attr_str(g.attrs, "kind")
+            groups.add(name, kind, obs[:-1], act)
+        return groups.imported(path, NAME, "episodes", "episodes")
+
+
+def recorded_env(path: Path) -> tuple[TrackConfig, RobotConfig] | None:
+    """The track and robot metadata.json's ``env_spec`` records (as dwl's export writes it), or None."""
+    where = _data_dir(Path(path)) / "metadata.json"
+    try:
+        text = json.loads(where.read_text()).get("env_spec")
+    except (OSError, ValueError, AttributeError):
+        return None  # read names the problem
+    return env_from_spec(text, where, "env_spec")
