@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import types
 from pathlib import Path
 
 import h5py
@@ -12,6 +13,9 @@ import pytest
 from helpers import assert_refused, dwl, json_lines
 
 from dwl_cli import store
+from dwl_cli.app.export import export
+from dwl_cli.errors import InputError
+from dwl_cli.io import formats
 from dwl_cli.io.formats import detect, stretches
 from dwl_cli.io.formats.common import box_json
 from dwl_cli.io.formats.minari import MINARI_VERSION
@@ -298,3 +302,19 @@ def test_stretches_cut_at_runs_and_gaps():
     step = np.array([0, 1, 5, 3, 4, 5, -1, -1])
     assert stretches(run, step) == [(0, 2), (2, 3), (3, 6), (6, 8)]
     assert stretches(np.zeros(0, int), np.zeros(0, int)) == []
+
+
+def test_a_registered_format_is_exported_through_the_registry(tcap: Path, tmp_path: Path, monkeypatch):
+    """A new format is one module plus one registration line: export finds it, passes its option, refuses others'."""
+    written = {}
+    fake = types.SimpleNamespace(
+        NAME="fake", WHAT="a fake file", DIRECTORY=False, LAYOUT="x", OUT="a file", OPTIONS=("level",),
+        check_options=lambda **o: None, write=lambda out, data, *, force=False, **o: written.update(o, n=len(data.episodes)),
+        sniff=lambda p: False, read=None, recorded_env=None)
+    monkeypatch.setitem(formats.REGISTRY, "fake", fake)
+    monkeypatch.setattr(formats, "FORMATS", (*formats.FORMATS, "fake"))
+    rows = export(tcap, fmt="fake", out=tmp_path / "o", level="3", dataset_id=None)
+    assert [r.source for r in rows] == ["T", "C", "A", "P"] and written == {"level": "3", "n": sum(r.episodes for r in rows)}
+    with pytest.raises(InputError, match="--level: only applies to --format fake"):
+        export(tcap, fmt="robomimic", out=tmp_path / "o.hdf5", level="3")
+    assert formats.format_help().endswith(" or fake (x).")
