@@ -11,11 +11,10 @@ dwl works without gymnasium.  ::
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     envs = gym.make_vec("dwl/Racetrack-v0", num_envs=8, vectorization_mode="vector_entry_point")
 
-The physics is the project's one simulator: every step calls :func:`dwl_cli.sim.dynamics`,
-:func:`dwl_cli.sim.observe`, :meth:`Track.locate <dwl_cli.track.Track.locate>` and
-:func:`dwl_cli.sim.episode_end` on a batch of robots (B = 1 for :class:`RacetrackEnv`, B =
-``num_envs`` for :class:`RacetrackVectorEnv`; both use :class:`_Robots`), drawing each robot's
-noise in the same chunks as :func:`dwl_cli.sim.simulate`.
+The physics is the project's one simulator: every step calls :func:`dwl_cli.core.sim.step` (the
+step :func:`dwl_cli.core.sim.simulate` takes) and :func:`dwl_cli.core.sim.observe` on a batch of
+robots (B = 1 for :class:`RacetrackEnv`, B = ``num_envs`` for :class:`RacetrackVectorEnv`; both
+use :class:`_Robots`), drawing each robot's noise in the same chunks as ``simulate``.
 
 Spaces (DESIGN §1, from the robot settings): observation ``Box((5,), float64)`` = (lr, cr, rr in
 [0, max_range], lr/rr in [0, ratio_max], flag in [0, 1]); action ``Box((2,), float64)`` =
@@ -58,18 +57,8 @@ except ImportError as e:  # pragma: no cover - exercised only without the extra
     raise ImportError("dwl_cli.gym needs gymnasium: pip install 'dwl[gym]'") from e
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
-from dwl_cli.core.sim import (
-    CHUNK,
-    NOISE_PER_STEP,
-    draw_noise,
-    dynamics,
-    episode_end,
-    observe,
-    rewards,
-    run_generators,
-    start_states,
-)
-from dwl_cli.core.spaces import action_bounds, clip_action
+from dwl_cli.core.sim import CHUNK, NOISE_PER_STEP, draw_noise, observe, rewards, run_generators, start_states, step
+from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
 from dwl_cli.io.loaders import load_robot, load_track
 
@@ -151,15 +140,13 @@ class _Robots:
         terminated (b,) bool, truncated (b,) bool)."""
         r = self.robot
         a = np.asarray(action, dtype=np.float64).reshape(len(rows), 2)
-        a = clip_action(a, r)
         noise = self.noise[rows, self.t[rows] % CHUNK]
-        s2, v_exec = dynamics(self.state[rows], a, noise[:, :2], r)
-        self.state[rows] = s2
+        res = step(self.track, r, self.state[rows], a, noise[:, :2])
+        loc, won, lost = res.loc, res.won, res.lost
+        self.state[rows] = res.state
         self.t[rows] += 1
-        self.speed_sum[rows] += v_exec
-        loc = self.track.locate(s2[:, 0], s2[:, 1])
+        self.speed_sum[rows] += res.v_exec
         self.progress[rows] = loc.progress
-        won, lost = episode_end(self.track, loc)
         truncated = ~(won | lost) & (self.t[rows] >= r.max_steps)
         self.outcome[rows] = np.select([won, lost, truncated], [1, 2, 3], 0)
         total = rewards(np.minimum(loc.progress, self.track.length), self.speed_sum[rows] / self.t[rows],

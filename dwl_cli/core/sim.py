@@ -18,6 +18,9 @@ Spec (DESIGN §1; every number comes from :class:`~dwl_cli.config.RobotConfig`):
 * Metrics: distance = progress at the end (m, at most the length); mean speed =
   mean executed speed; reward = 0.5 distance/length + 0.5 mean_speed/v_max.
 
+One step (:func:`step`: clip the action once, move, locate, end?) serves both :func:`simulate`
+and the Gymnasium env (``dwl_cli.gym``), so the two cannot drift apart.
+
 Randomness: run ``i`` of seed ``s`` draws its noise from its own generator
 (:func:`run_generators`), in chunks of whole steps, so a robot's numbers do not
 depend on which or how many robots are stepped with it.
@@ -25,6 +28,7 @@ depend on which or how many robots are stepped with it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol, Sequence
 
 import numpy as np
@@ -56,15 +60,18 @@ def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.ra
 
 
 def dynamics(state: np.ndarray, action: np.ndarray, noise: np.ndarray, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
-    """One step of the unicycle for a batch.
+    """One step of the unicycle for a batch, any action clipped to the robot's bounds first.
 
     state: (B, 4) float64 (x, y, heading, v); action: (B, 2) float64 (v_target, omega);
     noise: (B, 2) float64 standard normals (speed, turn).
     Returns the next state (B, 4) and the executed speed (B,).
     """
-    action = np.asarray(action, dtype=float)
-    v_target = action[:, 0].clip(0.0, robot.v_max)
-    omega = action[:, 1].clip(-robot.omega_max, robot.omega_max)
+    return _move(state, clip_action(action, robot), noise, robot)
+
+
+def _move(state: np.ndarray, action: np.ndarray, noise: np.ndarray, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`dynamics` of an action already within the bounds (the one clip is the caller's)."""
+    v_target, omega = action[:, 0], action[:, 1]
     dv_max = robot.accel * robot.dt
     v = state[:, 3] + (v_target - state[:, 3]).clip(-dv_max, dv_max)
     v_exec = np.maximum(v * (1.0 + robot.speed_noise * noise[:, 0]), 0.0)
@@ -76,6 +83,42 @@ def dynamics(state: np.ndarray, action: np.ndarray, noise: np.ndarray, robot: Ro
     out[:, 2] = state[:, 2] + dtheta
     out[:, 3] = v
     return out, v_exec
+
+
+def episode_end(track: Track, loc: Location) -> tuple[np.ndarray, np.ndarray]:
+    """(won, lost) of a batch after a step, each (B,) bool: the track's end reached; off the corridor."""
+    won = loc.progress >= track.length
+    return won, ~won & (loc.offset > track.half_width)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One step of b robots (:func:`step`).
+
+    state:  (b, 4) float64 the next states;  action: (b, 2) float64 the action executed (clipped);
+    v_exec: (b,) float64 the executed speeds; loc: the next states' :class:`Location`;
+    won, lost: (b,) bool the track's end reached; off the corridor (:func:`episode_end`).
+    """
+
+    state: np.ndarray
+    action: np.ndarray
+    v_exec: np.ndarray
+    loc: Location
+    won: np.ndarray
+    lost: np.ndarray
+
+
+def step(track: Track, robot: RobotConfig, state: np.ndarray, action: np.ndarray, noise: np.ndarray) -> StepResult:
+    """The one step of the simulator, shared by :func:`simulate` and the Gymnasium env.
+
+    state (b, 4), action (b, 2) (clipped here, once), noise (b, 2) standard normals (speed, turn)
+    -> the :class:`StepResult`: the new states, where they are and whether each run ended.
+    """
+    a = clip_action(action, robot)
+    s2, v_exec = _move(state, a, noise, robot)
+    loc = track.locate(s2[:, 0], s2[:, 1])
+    won, lost = episode_end(track, loc)
+    return StepResult(s2, a, v_exec, loc, won, lost)
 
 
 def observe(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarray) -> np.ndarray:
@@ -108,12 +151,6 @@ def rewards_so_far(progress: np.ndarray, speed: np.ndarray, length: float, v_max
     """
     steps = np.arange(1, len(speed) + 1)
     return rewards(np.minimum(progress, length), np.cumsum(speed) / steps, length, v_max)
-
-
-def episode_end(track: Track, loc: Location) -> tuple[np.ndarray, np.ndarray]:
-    """(won, lost) of a batch after a step, each (B,) bool: the track's end reached; off the corridor."""
-    won = loc.progress >= track.length
-    return won, ~won & (loc.offset > track.half_width)
 
 
 class Driver(Protocol):
@@ -189,20 +226,18 @@ def simulate(
         s = state[ix]
         z = observe(track, robot, s, n[:, 2:])
         sub = loc if active.size == B else Location(*(getattr(loc, f)[ix] for f in _LOCATION_FIELDS))
-        a = np.asarray(driver.act(active, t, z, s, sub), dtype=float)
-        a = clip_action(a, robot)
-        s2, v_exec = dynamics(s, a, n[:, :2], robot)
-        new = track.locate(s2[:, 0], s2[:, 1])
+        res = step(track, robot, s, driver.act(active, t, z, s, sub), n[:, :2])
+        s2, new = res.state, res.loc
         if active.size == B:  # s is a view of state: replace state, do not write into it
             state, loc = s2, new
         else:
             state[ix] = s2
             for f in _LOCATION_FIELDS:
                 getattr(loc, f)[ix] = getattr(new, f)
-        rec_obs[ix, t], rec_act[ix, t], rec_pose[ix, t] = z, a, s[:, :3]
-        rec_speed[ix, t], rec_prog[ix, t] = v_exec, new.progress
+        rec_obs[ix, t], rec_act[ix, t], rec_pose[ix, t] = z, res.action, s[:, :3]
+        rec_speed[ix, t], rec_prog[ix, t] = res.v_exec, new.progress
         steps[ix] = t + 1
-        won, lost = episode_end(track, new)
+        won, lost = res.won, res.lost
         for b in active[won]:
             outcome[b] = "success"
         for b in active[lost]:
