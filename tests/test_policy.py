@@ -125,13 +125,13 @@ def _expert_points():
 def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, rows, h):
     """Batches of 1 to 33 queries give each query exactly its own result (shards and workers rely on it).
 
-    With 2-row products (what this BLAS passes, see ``policy.ROWS``), 4-row ones and the
+    With 2-row products (what this BLAS passes, see ``policy.product_rows``), 4-row ones and the
     1-row fallback; chunks of 3 products and blocks of 500 points, so that a batch
     spans several chunks and blocks.
     """
     from dwl_cli.core import policy
 
-    monkeypatch.setattr(policy, "ROWS", rows)
+    monkeypatch.setattr(policy, "product_rows", lambda: rows)
     monkeypatch.setattr(policy, "_CHUNK_VALUES", 3 * rows * 500)
     x, act = _expert_points()
     queries = x[::41][:40] + 1e-3
@@ -144,22 +144,20 @@ def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, rows, h):
                 assert logs[j] == alone[start + j][1][0]
 
 
-def test_this_blas_passes_the_row_check_dwl_relies_on():
+def test_this_blas_passes_the_row_check_dwl_relies_on(monkeypatch):
     """dwl uses 2-row products only where each row's bits do not depend on its neighbours."""
     from dwl_cli.core import policy
 
-    assert policy.ROWS in (1, 2)
+    assert policy.product_rows() in (1, 2)
     assert policy._rows_are_independent(1)
-    assert policy._rows_are_independent(policy.ROWS)
+    assert policy._rows_are_independent(policy.product_rows())
     # the numbers do not depend on which path is taken beyond rounding
     x, act = _expert_points()
     q = x[::97] + 1e-3
     fast = kernel_regression(q, x, act, 0.15)
-    policy_rows, policy.ROWS = policy.ROWS, 1
-    try:
+    with monkeypatch.context() as m:
+        m.setattr(policy, "product_rows", lambda: 1)
         slow = kernel_regression(q, x, act, 0.15)
-    finally:
-        policy.ROWS = policy_rows
     np.testing.assert_allclose(fast[0], slow[0], rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(fast[1], slow[1], rtol=1e-12, atol=1e-12)
 
@@ -265,3 +263,25 @@ def test_a_query_far_from_its_side_falls_back_to_the_dense_kernel():
     np.testing.assert_allclose(cut, dense, rtol=0, atol=1e-15)
     assert cut[0] == pytest.approx([-1.0, 0.0])  # the other side's point, as the dense kernel says
     assert logs[0] == pytest.approx(-50.0)
+
+
+def test_importing_policy_changes_no_process_state_and_probes_nothing():
+    """The BLAS thread limit and the row probe happen on the first computation, not at import."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy, threadpoolctl, sys\n"
+        "before = [i['num_threads'] for i in threadpoolctl.threadpool_info()]\n"
+        "import dwl_cli.core.policy as p\n"
+        "after = [i['num_threads'] for i in threadpoolctl.threadpool_info()]\n"
+        "assert before == after, (before, after)\n"
+        "assert p.product_rows.cache_info().currsize == 0\n"
+        "assert 'scipy.spatial' not in sys.modules\n"
+        "import dwl_cli.core.track\n"
+        "assert 'scipy.spatial' not in sys.modules\n"
+        "p.kernel_regression(__import__('numpy').zeros((1, 5)), __import__('numpy').ones((3, 5)), "
+        "__import__('numpy').ones((3, 2)), 0.15)\n"
+        "assert all(i['num_threads'] == 1 for i in threadpoolctl.threadpool_info() if i['user_api'] == 'blas')\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -15,7 +15,7 @@ For a query z and a source i with points (z_j, a_j):
   or weight 0 (log w = -inf) is never selected.
 
 Each source is prepared once (:class:`SourceKernel`): its points are augmented
-so that one matrix product of ``ROWS`` queries gives their log-kernels, the exact
+so that one matrix product of :func:`product_rows` queries gives their log-kernels, the exact
 sums are taken in blocks of at most ``block`` points and chunks of about
 ``_CHUNK_VALUES`` log-kernels, so that temporaries stay bounded and in cache, and
 a **cut-off** on the border-side flag (observation dimension 4)
@@ -28,16 +28,25 @@ point on its side) is computed densely.  At h = 0.05 a flag mismatch of 0.5
 weighs e^-50 per point, so a query only visits the points on its own side of
 the track (about 3x fewer); at the default h = 0.15 it weighs e^-5.6, the flag
 never separates points by enough, and every query is dense.
+
+Importing this module changes no process-wide state and probes nothing (``dwl --help`` and
+the modules that only name these classes stay fast and leave the caller's BLAS alone).  The
+first computation (:meth:`SourceKernel._sums`, through :func:`product_rows`) limits BLAS to one
+thread for the process (:func:`single_blas_thread`) and then checks, once, how many queries a
+product may hold; every product is computed after both, so the numbers are those of a single
+BLAS thread, as when the limit was set at import.  Setting the limit around each call instead
+(threadpoolctl's context manager) would cost more than a step's products; setting it only at
+the CLI entry would leave library callers with multi-threaded, differently rounded products.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from dwl_cli.core.models import PolicyConfig
 
@@ -51,9 +60,18 @@ _SHIFT_BELOW = -600.0  # below this largest log-kernel, weights are summed relat
 
 _CHUNK_VALUES = 1 << 17  # log-kernels computed at a time (1 MiB), so that they stay in cache
 
-# One BLAS thread: how BLAS splits a product between threads changes its rounding,
-# and dwl's parallelism is over processes (--workers, Dask, shards), not threads.
-threadpool_limits(limits=1, user_api="blas")
+
+
+@functools.cache
+def single_blas_thread() -> None:
+    """Limit BLAS to one thread, process-wide, once (the first computation calls it, not the import).
+
+    How BLAS splits a product between threads changes its rounding, and dwl's parallelism is
+    over processes (--workers, Dask, shards), not threads.
+    """
+    from threadpoolctl import threadpool_limits  # lazy: start-up time, and no process-wide change at import
+
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def _rows_are_independent(rows: int) -> bool:
@@ -80,12 +98,18 @@ def _rows_are_independent(rows: int) -> bool:
     return True
 
 
-ROWS = 2 if _rows_are_independent(2) else 1
-"""Queries per BLAS product of the log-kernels.  A 2-row matrix product reads the points once
-for two queries (about 2.5x faster per query than a matrix-vector product in a batch) and costs
-no more than one for a single query; 4 or 8 rows gain under 10% more in a batch but slow the
-single run (practice) down by 10-20%.  1 where this BLAS cannot be trusted to give a row the
-same bits whatever its neighbour (then each query has its own matrix-vector product)."""
+@functools.cache
+def product_rows() -> int:
+    """Queries per BLAS product of the log-kernels, decided on first use (after :func:`single_blas_thread`).
+
+    A 2-row matrix product reads the points once for two queries (about 2.5x faster per query
+    than a matrix-vector product in a batch) and costs no more than one for a single query; 4 or
+    8 rows gain under 10% more in a batch but slow the single run (practice) down by 10-20%.  1
+    where this BLAS cannot be trusted to give a row the same bits whatever its neighbour (then
+    each query has its own matrix-vector product).
+    """
+    single_blas_thread()
+    return 2 if _rows_are_independent(2) else 1
 
 
 @dataclass(frozen=True)
@@ -124,10 +148,10 @@ class SourceKernel:
     l_j = -||x_j - z||^2 / (2h^2) is one dot product of the augmented point
     [x_j, ||x_j||^2, 1] with the augmented query [z/h^2, -1/(2h^2), -||z||^2/(2h^2)].
     A query's result is the same to the last bit whatever else is in the batch:
-    its log-kernels and its weighted sums come from products of always ``ROWS``
+    its log-kernels and its weighted sums come from products of always :func:`product_rows`
     queries (the batch padded with zero rows; a product's rounding depends on its
     shape, and the queries of one small product are computed alike, which
-    :func:`_rows_are_independent` checks at import), its slice of points depends
+    :func:`_rows_are_independent` checks on first use), its slice of points depends
     on its own flag, and blocks are summed in a fixed order.
     """
 
@@ -163,7 +187,7 @@ class SourceKernel:
         B = za.shape[0]
         if hi <= lo:  # no point in the slice: nothing kept, so the bound check sends the query to the dense sum
             return np.zeros((B, self.q + 1)), np.full(B, -np.inf)
-        R, d2, q1 = ROWS, za.shape[2], self.q + 1
+        R, d2, q1 = product_rows(), za.shape[2], self.q + 1
         nb = -(-B // R)
         zp = np.zeros((nb, R, d2))  # padded with zero rows (l = 0) to whole R-row products
         zp.reshape(nb * R, d2)[:B] = za[:, 0]

@@ -15,7 +15,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from dwl_cli.core.models import Arc, TrackConfig
 from dwl_cli.errors import InputError
@@ -244,6 +243,8 @@ class Track:
         s = np.linspace(0.0, self.length, n)
         x, y, _ = self.point_at(s)
         gap = math.pi * self.width / 2 + 2 * step
+        from scipy.spatial import cKDTree  # lazy: start-up time (scipy.spatial is slow to import)
+
         pairs = cKDTree(np.column_stack([x, y])).query_pairs(self.width - 1e-9, output_type="ndarray")
         if len(pairs):
             far = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > gap
