@@ -16,6 +16,7 @@ from dwl_cli.core.weights import (
     normalized_weights,
     update_log_weights,
 )
+from dwl_cli.errors import InputError
 
 # 4 steps choosing sources 0, 0, 1, 2 with these p(z_t)
 CHOSEN = np.array([0, 0, 1, 2])
@@ -56,8 +57,8 @@ def test_unused_source_and_eta():
     lw = update_log_weights(np.array([0.0, 0.0, -1.0]), chosen, P, 1.0, eta=0.5)
     assert lw[2] == -1.0
     assert lw[:2] == pytest.approx([0.5 * 0.5 / 0.5, 0.5 * 0.5 / 0.2875])
-    with pytest.raises(ValueError):
-        credited_reward(1.0, [], "bogus")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="update rule 'bogus': expected one of paper, baseline, normalized"):
+        credited_reward(1.0, [], "bogus")
 
 
 def test_entry_weight_is_the_mean_weight_of_the_others():
@@ -72,3 +73,31 @@ def test_normalized_weights_sum_to_one_and_ignore_shifts(lw, shift):
     w = normalized_weights(np.array(lw))
     assert w.sum() == pytest.approx(1.0) and np.all(w >= 0)
     assert normalized_weights(np.array(lw) + shift) == pytest.approx(w, abs=1e-9)
+
+
+def test_the_rules_registry_names_each_rule_and_update_log_weights_applies_it():
+    from dwl_cli.core.rules import RULES, RuleInput
+
+    assert list(RULES) == ["paper", "baseline", "normalized"]
+    run = RuleInput(CHOSEN, P, R, (0.6, 0.7), 0.5)
+    for name, rule in RULES.items():
+        assert rule.name == name and rule.summary
+        ref = update_log_weights(np.ones(3), CHOSEN, P, R, previous_rewards=[0.6, 0.7], rule=name, eta=0.5)
+        assert np.array_equal(rule.update(np.ones(3), run), ref)
+
+
+def test_a_new_rule_is_one_object_in_the_registry(monkeypatch):
+    """A rule sees the execution as a RuleInput (here its per-step progress) and returns new log-weights."""
+    from dwl_cli.core import rules
+
+    class Furthest:
+        name, summary = "furthest", "credit the source chosen at the furthest step"
+
+        def update(self, log_weights, run):
+            lw = np.array(log_weights, dtype=float)
+            lw[run.chosen[int(np.argmax(run.progress))]] += run.eta
+            return lw
+
+    monkeypatch.setitem(rules.RULES, "furthest", Furthest())
+    lw = update_log_weights(np.zeros(3), CHOSEN, P, R, rule="furthest", progress=np.array([0.1, 0.4, 0.3, 0.2]))
+    assert lw.tolist() == [1.0, 0.0, 0.0]

@@ -20,7 +20,7 @@ from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.rollout import Execution, execute
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode, RunKind, RunTrace
-from dwl_cli.core.weights import RULES, Rule, entry_log_weight, update_log_weights
+from dwl_cli.core.weights import RULES, entry_log_weight, update_log_weights
 from dwl_cli.errors import InputError
 
 Points = dict[str, tuple[np.ndarray, np.ndarray]]
@@ -30,7 +30,7 @@ Points = dict[str, tuple[np.ndarray, np.ndarray]]
 class Update:
     """How the weights are adapted after a run (checked on construction: an InputError names the option)."""
 
-    rule: Rule = "paper"
+    rule: str = "paper"
     eta: float = 1.0
     entry: Literal["mean", "one"] = "mean"
 

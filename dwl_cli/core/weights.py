@@ -1,12 +1,12 @@
-"""The DWL weight update (paper Eq. 3-5 and 7), as pure functions on arrays.
+"""The DWL weight update as pure functions on arrays: apply a rule, the entry weight, normalise.
 
-After an execution of k steps with reward r, for each source i:
+After an execution of k steps with reward r, for each source i (paper Eq. 3-5 and 7):
 
 * k_i = number of steps that chose i;           r_i = r' * k_i / k       (Eq. 5)
 * P_i = mean over the steps of p_i(z_t)                                  (Eq. 7)
 * for each source with k_i > 0:  log w_i += eta * r_i / P_i              (Eq. 3, 4)
 
-where r' is the reward the rule credits:
+where r' is the reward the rule credits (the rules and their registry: :mod:`dwl_cli.core.rules`):
 
 * ``paper``      r' = r (the paper, the default);
 * ``baseline``   r' = r - mean of the previous rewards (0 before any);
@@ -19,45 +19,24 @@ same constant to every log-weight changes no probability.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Literal, Sequence
 
 import numpy as np
 
-Rule = Literal["paper", "baseline", "normalized"]
-RULES: tuple[str, ...] = ("paper", "baseline", "normalized")
-STD_FLOOR = 1e-6
+from dwl_cli.core.rules import RULES, Rule, RuleInput, get_rule
+from dwl_cli.core.rules.base import CreditedRewardRule, ExecutionStats, execution_stats
+from dwl_cli.core.rules.normalized import STD_FLOOR
+
+__all__ = ["RULES", "STD_FLOOR", "ExecutionStats", "Rule", "RuleInput", "credited_reward", "entry_log_weight",
+           "execution_stats", "normalized_weights", "update_log_weights"]
 
 
-@dataclass(frozen=True)
-class ExecutionStats:
-    """k_i (m,) int64, k, P_i (m,) float64 of one execution."""
-
-    k_i: np.ndarray
-    k: int
-    P: np.ndarray
-
-
-def execution_stats(chosen: np.ndarray, p: np.ndarray) -> ExecutionStats:
-    """Counts and mean selection probabilities: chosen (k,) int in [0, m), p (k, m) float64."""
-    p = np.asarray(p, dtype=float)
-    m = p.shape[1]
-    counts = np.bincount(np.asarray(chosen, dtype=np.int64), minlength=m)[:m]
-    return ExecutionStats(counts, int(p.shape[0]), p.mean(axis=0) if p.shape[0] else np.zeros(m))
-
-
-def credited_reward(reward: float, previous: Sequence[float], rule: Rule) -> float:
-    """The reward r' the rule credits, given the rewards of earlier executions."""
-    if rule == "paper":
-        return float(reward)
-    prev = np.asarray(previous, dtype=float)
-    if rule == "baseline":
-        return float(reward - prev.mean()) if prev.size else 0.0
-    if rule == "normalized":
-        if prev.size < 2:
-            return 0.0
-        return float((reward - prev.mean()) / max(prev.std(), STD_FLOOR))
-    raise ValueError(f"unknown update rule {rule!r}; expected one of {', '.join(RULES)}")
+def credited_reward(reward: float, previous: Sequence[float], rule: str) -> float:
+    """The reward r' a credited-reward rule (paper, baseline, normalized) credits, given the earlier rewards."""
+    r = get_rule(rule)
+    if not isinstance(r, CreditedRewardRule):
+        raise ValueError(f"update rule {rule!r} credits no single reward")
+    return r.credited(reward, previous)
 
 
 def update_log_weights(
@@ -67,19 +46,16 @@ def update_log_weights(
     reward: float,
     *,
     previous_rewards: Sequence[float] = (),
-    rule: Rule = "paper",
+    rule: str = "paper",
     eta: float = 1.0,
+    progress: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The log-weights (m,) after one execution (chosen (k,), p (k, m)); see the module docstring."""
-    lw = np.array(log_weights, dtype=float)
-    stats = execution_stats(chosen, p)
-    if stats.k == 0:
-        return lw
-    r = credited_reward(reward, previous_rewards, rule)
-    used = stats.k_i > 0
-    r_i = r * stats.k_i[used] / stats.k
-    lw[used] += eta * r_i / stats.P[used]
-    return lw
+    """The log-weights (m,) after one execution (chosen (k,), p (k, m)) under the rule named ``rule``.
+
+    ``progress`` (k,) per-step progress, for the rules that use it.  See the module docstring.
+    """
+    run = RuleInput(chosen, p, reward, previous_rewards, eta, progress)
+    return get_rule(rule).update(log_weights, run)
 
 
 def entry_log_weight(log_weights: np.ndarray, has_data: np.ndarray, how: Literal["mean", "one"] = "mean") -> float:
