@@ -312,3 +312,19 @@ def test_check_against_run_refuses_a_stretch_past_the_end(tmp_path):
         check_against_run(stretches, 3, 612, path)
     msg = str(ei.value)
     assert str(path) in msg and "entry 2" in msg and "900" in msg and "run 3 (612 steps)" in msg
+
+
+# ---------------------------------------------------------------- advisors
+def test_advisors_registry_scripted_wraps_the_scripted_advice_and_none_gives_nothing(paper, expert):
+    from dwl_cli.core.advisors import ADVISORS, make_advisor, needs_judge
+
+    assert list(ADVISORS) == ["scripted", "none"]
+    assert needs_judge("scripted") and not needs_judge("none")
+    ep = demonstrate_scripted(load_profile("cautious"), paper, ROBOT, 0, [1])[0].episode
+    assert make_advisor("scripted", expert).feedback(ep, paper, ROBOT).stretches
+    assert make_advisor("scripted", expert).feedback(ep, paper, ROBOT) == advise(ep, paper, expert)
+    assert make_advisor("none").feedback(ep, paper, ROBOT) == Feedback(())
+    with pytest.raises(InputError, match="advisor 'oracle': expected one of scripted, none"):
+        make_advisor("oracle")
+    with pytest.raises(InputError, match="advisor 'scripted': it needs a judge profile"):
+        make_advisor("scripted")

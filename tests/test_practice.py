@@ -204,3 +204,23 @@ def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
     r = dwl("evaluate", "--store", path, "--sources", "T", "--runs", "20", "--seed", "3", "--json")
     assert r.exit_code == 0, r.stderr
     assert json_lines(r.stdout)[0]["success_rate"] == pytest.approx(0.3)
+
+
+def test_practice_run_takes_an_advisor_and_the_older_judge_gives_the_same_run():
+    from dwl_cli.core.advisors import NoAdvisor, ScriptedAdvisor
+    from dwl_cli.core.practice import practice_run
+    from dwl_cli.core.teachers import demonstrate_scripted
+    from dwl_cli.core.track import Track
+    from dwl_cli.io.loaders import load_profile
+
+    track, robot, expert = Track(load_track("paper")), RobotConfig(), load_profile("expert")
+    ep = demonstrate_scripted(load_profile("novice"), track, robot, 0, [1])[0].episode
+    points, lw = {"T": (ep.obs, ep.act)}, {"T": 0.0}
+
+    def run(**kw):
+        return practice_run(PolicyConfig(), points, lw, track, robot, seed=3, run_index=2, **kw)
+
+    new, old = run(advisor=ScriptedAdvisor(expert)), run(judge=expert)
+    assert new.feedback == old.feedback and new.new_sources == old.new_sources
+    assert np.array_equal(new.trace.episode.act, old.trace.episode.act)
+    assert run(advisor=NoAdvisor()).feedback.stretches == () == run().feedback.stretches

@@ -1,10 +1,11 @@
 """Learner executions and the practice loop of the paper's Fig. 1 (returns data, never writes).
 
 One practice run: execute the DWL policy (sample a source per step from p(z),
-execute its prediction) -> advisor feedback (confirmed stretches become C data,
-advice-corrected stretches A data) -> adapt the weights (also when no data is
-added) -> add the new data (a new source enters at the entry weight).  The
-caller commits the result and rederives the policy from the store.
+execute its prediction) -> an advisor's feedback (:mod:`dwl_cli.core.advisors`:
+confirmed stretches become C data, advice-corrected stretches A data) -> adapt the
+weights (also when no data is added) -> add the new data (a new source enters at
+the entry weight).  The caller commits the result and rederives the policy from
+the store.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from dwl_cli.core.advice import Feedback, scripted_advice
+from dwl_cli.core.advice import Feedback
+from dwl_cli.core.advisors import Advisor, NoAdvisor, ScriptedAdvisor
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.rollout import Execution, execute
@@ -103,24 +105,30 @@ def practice_run(
     *,
     seed: int,
     run_index: int,
-    judge: TeacherProfile | None,
+    advisor: Advisor | None = None,
+    judge: TeacherProfile | None = None,
     previous_rewards: Sequence[float] = (),
     update: Update = Update(),
     confirm_source: str = "C",
     advice_source: str = "A",
     kind: RunKind = "practice",
 ) -> PracticeResult:
-    """One iteration of Fig. 1 on the current data; ``judge`` None means no advisor feedback."""
+    """One iteration of Fig. 1 on the current data, with ``advisor``'s feedback on the execution.
+
+    ``judge`` is the older spelling of ``advisor=ScriptedAdvisor(judge)``; with neither, there is
+    no feedback (as ``advisor=NoAdvisor()``).
+    """
+    if advisor is None:
+        advisor = NoAdvisor() if judge is None else ScriptedAdvisor(judge)
+    elif judge is not None:
+        raise TypeError("practice_run: give an advisor or a judge, not both")
     names = tuple(points)
     policy = KernelPolicy(config, points)
     before = np.array([log_weights[n] for n in names], dtype=float)
     ex = execute(policy, before, track, robot, seed, [run_index])[0]
     ep = ex.episode
     after = adapt(names, log_weights, ex, previous_rewards, update)
-    if judge is None:
-        feedback = Feedback(())
-    else:
-        feedback = scripted_advice(ep.obs, ep.act, ep.pose, ep.speed, ep.outcome, track, robot, judge)
+    feedback = advisor.feedback(ep, track, robot)
     new_data = feedback_data(feedback, ep, robot, confirm_source, advice_source)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     weights, entering = incorporate(names, after, points, new_data, kinds, update)
