@@ -324,7 +324,7 @@ def test_advisors_registry_scripted_wraps_the_scripted_advice_and_none_gives_not
     assert make_advisor("scripted", expert).feedback(ep, paper, ROBOT).stretches
     assert make_advisor("scripted", expert).feedback(ep, paper, ROBOT) == advise(ep, paper, expert)
     assert make_advisor("none").feedback(ep, paper, ROBOT) == Feedback(())
-    with pytest.raises(InputError, match="advisor 'oracle': expected one of scripted, none"):
+    with pytest.raises(InputError, match="^advisor: expected one of scripted, none, got 'oracle'"):
         make_advisor("oracle")
-    with pytest.raises(InputError, match="advisor 'scripted': it needs a judge profile"):
+    with pytest.raises(InputError, match="^judge: the scripted advisor needs a judge profile"):
         make_advisor("scripted")

@@ -144,10 +144,32 @@ def test_relearn_stats_ranking_and_agreement_hand_made():
 def test_check_sources_refuses_unknown_and_empty():
     points = {"T": (np.zeros((3, 5)), np.zeros((3, 2))), "E": (np.zeros((0, 5)), np.zeros((0, 2)))}
     check_sources(points, ["T"])
-    with pytest.raises(InputError, match=r"--sources: no source 'Z' in the store \(it has T, E\)"):
+    with pytest.raises(InputError, match=r"^sources: no source 'Z' in the store \(it has T, E\)"):
         check_sources(points, ["T", "Z"])
-    with pytest.raises(InputError, match="source 'E' has no data points yet"):
+    with pytest.raises(InputError, match="^sources: source 'E' has no data points yet"):
         check_sources(points, ["E"])
+
+
+def test_the_core_speaks_of_values_and_the_caller_names_its_option():
+    from dwl_cli.core.practice import Update
+    from dwl_cli.core.values import BadValue, naming
+
+    for kw, message in (({"rule": "x"}, "update rule: expected one of paper, baseline, normalized, got 'x'."),
+                        ({"eta": 0.0}, "eta: expected a positive finite number, got 0.0."),
+                        ({"entry": "x"}, "entry weight: expected mean or one, got 'x'.")):
+        with pytest.raises(BadValue) as e:
+            Update(**kw)
+        assert str(e.value) == message
+    options = {"update rule": "--update", "eta": "--eta", "entry weight": "--entry-weight"}
+    with pytest.raises(InputError) as e, naming(options):
+        Update(eta=float("nan"))
+    assert str(e.value) == "--eta: expected a positive finite number, got nan."
+    with pytest.raises(BadValue, match="^sources:"), naming(options):  # not one of the named values: as it was
+        check_sources({}, ["T"])
+    import pickle
+
+    err = pickle.loads(pickle.dumps(BadValue("eta", "expected a positive finite number, got 0.")))
+    assert (err.subject, str(err.named("--eta"))) == ("eta", "--eta: expected a positive finite number, got 0.")
 
 
 # ---------------------------------------------------------------- library: determinism and common random numbers

@@ -57,7 +57,7 @@ def test_unused_source_and_eta():
     lw = update_log_weights(np.array([0.0, 0.0, -1.0]), chosen, P, 1.0, eta=0.5)
     assert lw[2] == -1.0
     assert lw[:2] == pytest.approx([0.5 * 0.5 / 0.5, 0.5 * 0.5 / 0.2875])
-    with pytest.raises(InputError, match="update rule 'bogus': expected one of paper, baseline, normalized"):
+    with pytest.raises(InputError, match="^update rule: expected one of paper, baseline, normalized, got 'bogus'"):
         credited_reward(1.0, [], "bogus")
 
 

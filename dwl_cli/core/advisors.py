@@ -23,7 +23,7 @@ from dwl_cli.core.advice import Feedback, scripted_advice
 from dwl_cli.core.models import RobotConfig, TeacherProfile
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode
-from dwl_cli.errors import InputError
+from dwl_cli.core.values import BadValue
 
 
 class Advisor(Protocol):
@@ -73,11 +73,11 @@ def needs_judge(name: str) -> bool:
 
 
 def make_advisor(name: str, judge: TeacherProfile | None = None) -> Advisor:
-    """The advisor called ``name``; an :class:`InputError` about the value for an unknown name or a
-    missing judge profile."""
+    """The advisor called ``name``; a :class:`BadValue` about the ``advisor`` for an unknown name, or
+    about the ``judge`` when it needs one and gets none."""
     factory = _factory(name)
     if getattr(factory, "needs_judge", False) and judge is None:
-        raise InputError(f"advisor '{name}': it needs a judge profile, got none.")
+        raise BadValue("judge", f"the {name} advisor needs a judge profile, got none.")
     return factory(judge=judge)
 
 
@@ -85,4 +85,4 @@ def _factory(name: str) -> Callable[..., Advisor]:
     try:
         return ADVISORS[name]
     except (KeyError, TypeError):
-        raise InputError(f"advisor {name!r}: expected one of {', '.join(ADVISORS)}.") from None
+        raise BadValue("advisor", f"expected one of {', '.join(ADVISORS)}, got '{name}'.") from None

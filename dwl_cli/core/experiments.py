@@ -25,8 +25,8 @@ from dwl_cli.core.practice import Points, Update
 from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.sim import EVALUATION_RUNS, RELEARN_RUNS
 from dwl_cli.core.track import Track
+from dwl_cli.core.values import BadValue
 from dwl_cli.core.weights import normalized_weights, update_log_weights
-from dwl_cli.errors import InputError
 
 WeightsKind = Literal["learned", "equal"]
 
@@ -53,13 +53,13 @@ def summary_stats(x: Sequence[float]) -> dict[str, float]:
     return {"mean": float(a.mean()), "var": var, "std": float(np.sqrt(var))}
 
 
-def check_sources(points: Points, sources: Sequence[str], where: str = "--sources") -> None:
-    """Refuse an unknown source or one without data."""
+def check_sources(points: Points, sources: Sequence[str]) -> None:
+    """Refuse an unknown source or one without data: a :class:`BadValue` about the ``sources``."""
     for s in sources:
         if s not in points:
-            raise InputError(f"{where}: no source '{s}' in the store (it has {', '.join(points) or 'none'}).")
+            raise BadValue("sources", f"no source '{s}' in the store (it has {', '.join(points) or 'none'}).")
         if not len(points[s][0]):
-            raise InputError(f"{where}: source '{s}' has no data points yet.")
+            raise BadValue("sources", f"source '{s}' has no data points yet.")
 
 
 @dataclass(frozen=True)
@@ -173,7 +173,7 @@ def relearn_many(jobs: Sequence[RelearnJob], track: Track, robot: RobotConfig, *
     for job in jobs:
         names = tuple(n for n, (o, _) in job.points.items() if len(o))
         if not names:
-            raise InputError("relearn-weights: the store has no data points.")
+            raise BadValue("sources", "no source has data points.")
         policy = KernelPolicy(job.config, {n: job.points[n] for n in names})
         lw = np.zeros((len(job.repeats), len(names)))
         states.append((names, policy, lw, [[] for _ in job.repeats], [normalized_rows(lw)]))

@@ -20,29 +20,30 @@ from dwl_cli.core.advisors import Advisor, NoAdvisor, ScriptedAdvisor
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.rollout import Execution, execute
+from dwl_cli.core.rules import get_rule
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode, RunKind, RunTrace
-from dwl_cli.core.weights import RULES, entry_log_weight, update_log_weights
-from dwl_cli.errors import InputError
+from dwl_cli.core.values import BadValue
+from dwl_cli.core.weights import entry_log_weight, update_log_weights
 
 Points = dict[str, tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
 class Update:
-    """How the weights are adapted after a run (checked on construction: an InputError names the option)."""
+    """How the weights are adapted after a run, checked on construction: a
+    :class:`~dwl_cli.core.values.BadValue` about the ``update rule``, the ``eta`` or the ``entry weight``."""
 
     rule: str = "paper"
     eta: float = 1.0
     entry: Literal["mean", "one"] = "mean"
 
     def __post_init__(self) -> None:
-        if self.rule not in RULES:
-            raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{self.rule}'.")
+        get_rule(self.rule)
         if not (self.eta > 0 and np.isfinite(self.eta)):
-            raise InputError(f"--eta: expected a positive finite number, got {self.eta}.")
+            raise BadValue("eta", f"expected a positive finite number, got {self.eta}.")
         if self.entry not in ("mean", "one"):
-            raise InputError(f"--entry-weight: expected mean or one, got '{self.entry}'.")
+            raise BadValue("entry weight", f"expected mean or one, got '{self.entry}'.")
 
 
 @dataclass(frozen=True)

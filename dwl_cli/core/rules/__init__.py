@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dwl_cli.core.rules import baseline, normalized, paper
 from dwl_cli.core.rules.base import Rule, RuleInput
-from dwl_cli.errors import InputError
+from dwl_cli.core.values import BadValue
 
 RULES: dict[str, Rule] = {m.RULE.name: m.RULE for m in (paper, baseline, normalized)}
 
@@ -20,8 +20,8 @@ __all__ = ["RULES", "Rule", "RuleInput", "get_rule"]
 
 
 def get_rule(name: str) -> Rule:
-    """The rule called ``name``; an :class:`InputError` about the value for an unknown one."""
+    """The rule called ``name``; a :class:`BadValue` about the ``update rule`` for an unknown one."""
     try:
         return RULES[name]
     except (KeyError, TypeError):
-        raise InputError(f"update rule {name!r}: expected one of {', '.join(RULES)}.") from None
+        raise BadValue("update rule", f"expected one of {', '.join(RULES)}, got '{name}'.") from None

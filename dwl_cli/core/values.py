@@ -1,0 +1,43 @@
+"""Errors about values: the core says which value is wrong and why; the app layer names the option.
+
+A :class:`BadValue` is an :class:`~dwl_cli.errors.InputError` whose ``subject`` names the value
+("eta", "update rule", "sources"), never a command-line option, and reads ``"<subject>:
+<problem>"``.  The layer that knows where the value came from restates it for its option with
+:meth:`BadValue.named` or, for several values at once, :func:`naming`::
+
+    with naming({"update rule": "--update", "eta": "--eta"}):
+        update = Update(rule=rule, eta=eta)        # "--eta: expected a positive finite number, got 0.0."
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from typing import Iterator, Mapping
+
+from dwl_cli.errors import InputError
+
+
+class BadValue(InputError):
+    """A value the core refuses: ``subject`` (what the value is), ``problem`` (what was expected, what came)."""
+
+    def __init__(self, subject: str, problem: str) -> None:
+        self.subject, self.problem = subject, problem
+        super().__init__(f"{subject}: {problem}")
+
+    def __reduce__(self):  # pickles across worker processes with its fields
+        return (type(self), (self.subject, self.problem))
+
+    def named(self, option: str) -> InputError:
+        """The same problem, said of ``option`` (e.g. ``--eta: expected a positive finite number, got 0.0.``)."""
+        return InputError(f"{option}: {self.problem}")
+
+
+@contextmanager
+def naming(options: Mapping[str, str]) -> Iterator[None]:
+    """Restate a :class:`BadValue` raised inside for its option, if its subject is in ``options``."""
+    try:
+        yield
+    except BadValue as e:
+        if e.subject not in options:
+            raise
+        raise e.named(options[e.subject]) from None
