@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from dwl_cli.core.models import Arc, Straight, TrackConfig
 from dwl_cli.core.track import Track, wrap_angle
+from dwl_cli.errors import InputError
 from dwl_cli.io.loaders import load_track, shipped_names
 
 PI = math.pi
@@ -275,3 +276,36 @@ def test_cast_matches_brute_force_polyline(name, frac, lat, ang):
         assert side[0, 0] == bs
     elif bd >= 3.0:
         assert dist[0, 0] == 3.0
+
+
+def test_a_piece_type_is_its_primitives_and_the_track_is_built_from_them():
+    """A piece made of two arcs (not registered: built without validation) gives exactly the track
+    of the two arc pieces written out; piece_of maps its primitives back to it."""
+    from typing import Literal
+
+    from pydantic import BaseModel
+
+    from dwl_cli.core.pieces import PIECES, STRICT
+    from dwl_cli.core.pieces.base import arc
+
+    assert list(PIECES) == ["straight", "arc"]
+
+    class SBend(BaseModel):
+        model_config = STRICT
+        type: Literal["s_bend"]
+        radius: float
+
+        def primitives(self):
+            return (arc(self.radius, 45.0, "left"), arc(self.radius, 45.0, "right"))
+
+    start = [Straight(type="straight", length=1.0)]
+    written = TrackConfig(name="s", width=0.6, pieces=start + [Arc(type="arc", radius=1.0, angle_deg=45.0, direction=d)
+                                                              for d in ("left", "right")])
+    bend = TrackConfig.model_construct(name="s", description="", width=0.6, start=written.start,
+                                       pieces=start + [SBend(type="s_bend", radius=1.0)])
+    a, b = Track(written), Track(bend)
+    assert bend.length == written.length == a.length == b.length
+    assert np.array_equal(a._seg, b._seg) and np.array_equal(a._arc, b._arc) and a.end == b.end
+    assert a.piece_of.tolist() == [0, 1, 2] and b.piece_of.tolist() == [0, 1, 1]
+    with pytest.raises(InputError, match=r"field 'pieces\[1\].radius'"):
+        Track(bend.model_copy(update={"pieces": start + [SBend(type="s_bend", radius=0.2)]}))

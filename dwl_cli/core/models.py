@@ -1,55 +1,29 @@
-"""Pydantic models of every file and setting a user writes, and their loaders.
+"""Pydantic models of every file and setting a user writes: track, teacher profile, robot, policy.
 
-Files: track (TOML, ``tracks/``), teacher profile (TOML, ``teachers/``),
-robot settings (TOML, optional).  Every loader turns a parse or validation
-failure into one :class:`~dwl_cli.errors.InputError` line naming the file, the
-field, what was expected and what to do.  NaN and infinity are refused
-everywhere (``allow_inf_nan=False``).
-
-Shipped files are found by name (``paper``, ``expert``) in the package data of
-an installed wheel, or in the source tree's ``tracks/`` and ``teachers/``; any
-other value is taken as a path to the user's own file.
+Files: track (TOML, ``tracks/``; its piece types live in :mod:`dwl_cli.core.pieces`), teacher
+profile (TOML, ``teachers/``), robot settings (TOML, optional).  NaN and infinity are refused
+everywhere (``allow_inf_nan=False``); unknown keys too.  Reading and finding the files, and
+turning a validation failure into one message naming the file and the field, is
+:mod:`dwl_cli.io.loaders`' job.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import sys
-from typing import Annotated, Any, Literal, Union
+from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, Field, field_validator
 
-if sys.version_info >= (3, 11):
-    pass
-else:  # pragma: no cover
-    pass
+from dwl_cli.core.pieces import STRICT, Arc, Piece, Straight
 
-_STRICT = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+_STRICT = STRICT
+
+__all__ = ["Arc", "Piece", "PolicyConfig", "RobotConfig", "StartPose", "Straight", "TeacherProfile", "TrackConfig",
+           "to_json"]
 
 
 # ---------------------------------------------------------------- tracks
-class Straight(BaseModel):
-    """A straight piece of centerline, ``length`` metres long."""
-
-    model_config = _STRICT
-    type: Literal["straight"]
-    length: float = Field(strict=True, gt=0, le=1e4)
-
-
-class Arc(BaseModel):
-    """A circular arc of centerline: ``radius`` m, ``angle_deg`` degrees, turning ``direction``."""
-
-    model_config = _STRICT
-    type: Literal["arc"]
-    radius: float = Field(strict=True, gt=0, le=1e4)
-    angle_deg: float = Field(strict=True, gt=0, lt=360)
-    direction: Literal["left", "right"]
-
-
-Piece = Annotated[Union[Straight, Arc], Field(discriminator="type")]
-
-
 class StartPose(BaseModel):
     """Where the centerline (and the robot) starts: position in m, heading in degrees (0 = +x, ccw)."""
 
@@ -72,11 +46,7 @@ class TrackConfig(BaseModel):
     @property
     def length(self) -> float:
         """Centerline length in metres."""
-        return float(sum(_piece_length(p) for p in self.pieces))
-
-
-def _piece_length(p: Straight | Arc) -> float:
-    return p.length if isinstance(p, Straight) else p.radius * math.radians(p.angle_deg)
+        return float(sum(q.length for p in self.pieces for q in p.primitives()))
 
 
 # ---------------------------------------------------------------- robot

@@ -1,9 +1,13 @@
-"""Track geometry: centerline pieces -> borders, progress, curvature, ray casting.
+"""Track geometry: centerline primitives -> borders, progress, curvature, ray casting.
 
 A track is an open corridor of constant ``width`` around a centerline made of
-straight pieces and circular arcs, joined with a continuous heading.  Every
-border is a line segment or a circular arc, so a ray meets it in closed form
-(a 2x2 solve or a quadratic) and a position projects onto a piece exactly.
+straight lines and circular arcs, joined with a continuous heading: the
+``primitives()`` of its pieces (:mod:`dwl_cli.core.pieces`; one per piece for
+the shipped ``straight`` and ``arc``).  Every border is a line segment or a
+circular arc, so a ray meets it in closed form (a 2x2 solve or a quadratic) and
+a position projects onto a primitive exactly.  The per-"piece" arrays below
+(``s0``, ``piece_length``, ``is_arc``, ... and ``Location.piece``) are indexed
+by primitive; ``piece_of`` maps a primitive to its piece in the track file.
 
 Conventions: positions in metres, headings in radians counter-clockwise from
 +x, the lateral offset is positive to the left of the centerline.
@@ -16,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dwl_cli.core.models import Arc, TrackConfig
+from dwl_cli.core.models import TrackConfig
+from dwl_cli.core.pieces import ArcPrimitive
 from dwl_cli.errors import InputError
 
 TWO_PI = 2.0 * math.pi
@@ -35,7 +40,7 @@ class Location:
     lateral:  (B,) float64  signed offset from the centerline, positive to the left, m
     offset:   (B,) float64  distance to the centerline (|lateral| inside a piece), m
     tangent:  (B,) float64  heading of the centerline at the nearest point, rad
-    piece:    (B,) int64    index of the nearest piece
+    piece:    (B,) int64    index of the nearest primitive (``Track.piece_of`` gives its piece)
     """
 
     progress: np.ndarray
@@ -57,7 +62,9 @@ class Track:
         self.name = config.name
         self.width = float(config.width)
         self.half_width = 0.5 * self.width
-        n = len(config.pieces)
+        # the track is built from its pieces' primitives (lines and arcs): piece_of[j] is primitive j's piece
+        prims = [(i, q) for i, p in enumerate(config.pieces) for q in p.primitives()]
+        n = len(prims)
         px, py, th = np.zeros(n), np.zeros(n), np.zeros(n)
         s0, length = np.zeros(n), np.zeros(n)
         is_arc = np.zeros(n, dtype=bool)
@@ -65,27 +72,29 @@ class Track:
         x, y = config.start.x, config.start.y
         h = math.radians(config.start.heading_deg)
         s = 0.0
-        for i, p in enumerate(config.pieces):
-            px[i], py[i], th[i], s0[i] = x, y, h, s
-            if isinstance(p, Arc):
-                if p.radius <= self.half_width:
+        for j, (i, q) in enumerate(prims):
+            px[j], py[j], th[j], s0[j] = x, y, h, s
+            if isinstance(q, ArcPrimitive):
+                if q.radius <= self.half_width:
+                    field = f"pieces[{i}].radius" if hasattr(config.pieces[i], "radius") else f"pieces[{i}]"
                     raise InputError(
-                        f"{source}: field 'pieces[{i}].radius': {p.radius} m is not more than half the "
+                        f"{source}: field '{field}': {q.radius} m is not more than half the "
                         f"width ({self.half_width} m), so the corridor folds over itself. "
                         "Use a larger radius or a narrower track."
                     )
-                is_arc[i], radius[i] = True, p.radius
-                sign[i] = 1.0 if p.direction == "left" else -1.0
-                sweep[i] = math.radians(p.angle_deg)
-                length[i] = p.radius * sweep[i]
-                cx, cy = x - sign[i] * p.radius * math.sin(h), y + sign[i] * p.radius * math.cos(h)
-                h2 = h + sign[i] * sweep[i]
-                x, y = cx + sign[i] * p.radius * math.sin(h2), cy - sign[i] * p.radius * math.cos(h2)
+                is_arc[j], radius[j] = True, q.radius
+                sign[j] = q.sign
+                sweep[j] = q.sweep
+                length[j] = q.radius * sweep[j]
+                cx, cy = x - sign[j] * q.radius * math.sin(h), y + sign[j] * q.radius * math.cos(h)
+                h2 = h + sign[j] * sweep[j]
+                x, y = cx + sign[j] * q.radius * math.sin(h2), cy - sign[j] * q.radius * math.cos(h2)
                 h = h2
             else:
-                length[i] = p.length
-                x, y = x + p.length * math.cos(h), y + p.length * math.sin(h)
-            s += length[i]
+                length[j] = q.length
+                x, y = x + q.length * math.cos(h), y + q.length * math.sin(h)
+            s += length[j]
+        self.piece_of = np.array([i for i, _ in prims], dtype=np.int64)
         self.px, self.py, self.heading0, self.s0, self.piece_length = px, py, th, s0, length
         self.is_arc, self.radius, self.sign, self.sweep = is_arc, radius, sign, sweep
         self.length = float(s)

@@ -21,6 +21,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 from dwl_cli.core.models import RobotConfig, TeacherProfile, TrackConfig
+from dwl_cli.core.pieces import PIECES
 
 
 # ---------------------------------------------------------------- loading
@@ -29,7 +30,7 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in ("straight", "arc"):  # discriminator tags
+        elif part in PIECES:  # a piece's discriminator tag
             continue
         else:
             out += ("." if out else "") + str(part)
