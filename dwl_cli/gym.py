@@ -32,7 +32,7 @@ the mean speed falls.
 Seeds: ``reset(seed=s)`` seeds ``env.np_random`` the Gymnasium way,
 ``Generator(PCG64(SeedSequence(s)))``, and the noise is drawn from it; ``reset()`` without a seed
 goes on with the same generator.  dwl's own runs draw from
-``SeedSequence(s, spawn_key=(namespace, i, 0))`` (:func:`dwl_cli.sim.run_generators`), so the two
+``SeedSequence(s, spawn_key=(namespace, i, 0))`` (:func:`dwl_cli.core.sim.run_generators`), so the two
 streams differ; ``reset(seed=s, options={"run_index": i})`` (optionally ``"namespace"``: 0 store
 runs, 1 evaluation, 2 relearning) draws from dwl's generator of run ``i`` instead, and the same
 actions then give exactly the observations dwl recorded for that run.  ``options={"track": ...}``

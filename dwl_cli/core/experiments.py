@@ -8,7 +8,7 @@
   The repeats are stepped together as one batch, each with its own weights.
 
 Run ``i`` draws its numbers from (seed, namespace, i) with the namespaces of
-:mod:`dwl_cli.sim`, so a result does not depend on batching or sharding.
+:mod:`dwl_cli.core.sim`, so a result does not depend on batching or sharding.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The racetrack simulator, batched over B robots (B = 1 is one run).
 
-Spec (DESIGN §1; every number comes from :class:`~dwl_cli.config.RobotConfig`):
+Spec (DESIGN §1; every number comes from :class:`~dwl_cli.core.models.RobotConfig`):
 
 * State ``(x, y, heading, v)``; action ``(v_target, omega)`` clipped to
   ``[0, v_max] x [-omega_max, omega_max]``.

@@ -5,7 +5,7 @@ turn left/right, each press moving a set-point by a fixed step, and the
 recorded action is the current set-points.  :class:`ScriptedTeacher` does the
 same from the true state (lateral offset, heading error, curvature ahead,
 braking before tight turns), through the reaction delay, perception noise,
-press rate and press steps of a :class:`~dwl_cli.config.TeacherProfile`.
+press rate and press steps of a :class:`~dwl_cli.core.models.TeacherProfile`.
 
 File-supplied demonstrations:
 

@@ -51,7 +51,7 @@ class Location:
 
 
 class Track:
-    """The geometry of a :class:`~dwl_cli.config.TrackConfig`, validated on construction.
+    """The geometry of a :class:`~dwl_cli.core.models.TrackConfig`, validated on construction.
 
     Raises :class:`InputError` (naming ``source``) for an arc tighter than half
     the width or a corridor that overlaps itself.
