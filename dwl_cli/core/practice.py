@@ -1,10 +1,11 @@
 """Learner executions and the practice loop of the paper's Fig. 1 (returns data, never writes).
 
 One practice run: execute the DWL policy (sample a source per step from p(z),
-execute its prediction) -> advisor feedback (confirmed stretches become C data,
-advice-corrected stretches A data) -> adapt the weights (also when no data is
-added) -> add the new data (a new source enters at the entry weight).  The
-caller commits the result and rederives the policy from the store.
+execute its prediction) -> an advisor's feedback (:mod:`dwl_cli.core.advisors`:
+confirmed stretches become C data, advice-corrected stretches A data) -> adapt the
+weights (also when no data is added) -> add the new data (a new source enters at
+the entry weight).  The caller commits the result and rederives the policy from
+the store.
 """
 
 from __future__ import annotations
@@ -14,33 +15,35 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from dwl_cli.core.advice import Feedback, scripted_advice
+from dwl_cli.core.advice import Feedback
+from dwl_cli.core.advisors import Advisor, NoAdvisor, ScriptedAdvisor
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.rollout import Execution, execute
+from dwl_cli.core.rules import get_rule
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode, RunKind, RunTrace
-from dwl_cli.core.weights import RULES, Rule, entry_log_weight, update_log_weights
-from dwl_cli.errors import InputError
+from dwl_cli.core.values import BadValue
+from dwl_cli.core.weights import entry_log_weight, update_log_weights
 
 Points = dict[str, tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
 class Update:
-    """How the weights are adapted after a run (checked on construction: an InputError names the option)."""
+    """How the weights are adapted after a run, checked on construction: a
+    :class:`~dwl_cli.core.values.BadValue` about the ``update rule``, the ``eta`` or the ``entry weight``."""
 
-    rule: Rule = "paper"
+    rule: str = "paper"
     eta: float = 1.0
     entry: Literal["mean", "one"] = "mean"
 
     def __post_init__(self) -> None:
-        if self.rule not in RULES:
-            raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{self.rule}'.")
+        get_rule(self.rule)
         if not (self.eta > 0 and np.isfinite(self.eta)):
-            raise InputError(f"--eta: expected a positive finite number, got {self.eta}.")
+            raise BadValue("eta", f"expected a positive finite number, got {self.eta}.")
         if self.entry not in ("mean", "one"):
-            raise InputError(f"--entry-weight: expected mean or one, got '{self.entry}'.")
+            raise BadValue("entry weight", f"expected mean or one, got '{self.entry}'.")
 
 
 @dataclass(frozen=True)
@@ -103,24 +106,30 @@ def practice_run(
     *,
     seed: int,
     run_index: int,
-    judge: TeacherProfile | None,
+    advisor: Advisor | None = None,
+    judge: TeacherProfile | None = None,
     previous_rewards: Sequence[float] = (),
     update: Update = Update(),
     confirm_source: str = "C",
     advice_source: str = "A",
     kind: RunKind = "practice",
 ) -> PracticeResult:
-    """One iteration of Fig. 1 on the current data; ``judge`` None means no advisor feedback."""
+    """One iteration of Fig. 1 on the current data, with ``advisor``'s feedback on the execution.
+
+    ``judge`` is the older spelling of ``advisor=ScriptedAdvisor(judge)``; with neither, there is
+    no feedback (as ``advisor=NoAdvisor()``).
+    """
+    if advisor is None:
+        advisor = NoAdvisor() if judge is None else ScriptedAdvisor(judge)
+    elif judge is not None:
+        raise TypeError("practice_run: give an advisor or a judge, not both")
     names = tuple(points)
     policy = KernelPolicy(config, points)
     before = np.array([log_weights[n] for n in names], dtype=float)
     ex = execute(policy, before, track, robot, seed, [run_index])[0]
     ep = ex.episode
     after = adapt(names, log_weights, ex, previous_rewards, update)
-    if judge is None:
-        feedback = Feedback(())
-    else:
-        feedback = scripted_advice(ep.obs, ep.act, ep.pose, ep.speed, ep.outcome, track, robot, judge)
+    feedback = advisor.feedback(ep, track, robot)
     new_data = feedback_data(feedback, ep, robot, confirm_source, advice_source)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     weights, entering = incorporate(names, after, points, new_data, kinds, update)
