@@ -35,6 +35,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from dwl_cli import store
+from dwl_cli.app.common import check_source_name
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.sim import reward as reward_of
 from dwl_cli.core.spaces import action_bounds
@@ -349,8 +350,6 @@ def _check_metrics(p: _Problems, where: str, a: dict, scalars: dict, arrays: dic
 def _check_sources(p: _Problems, raw: store.RawGroup, runs: dict[int, _Run], n_runs: int,
                    policy: PolicyConfig | None, robot: RobotConfig | None) -> tuple[dict[str, str], dict[str, float], int]:
     """Returns {name: kind}, {name: log_weight} and the number of points."""
-    from dwl_cli.app.demonstrations import check_source_name
-
     g_sources = raw.groups.get("sources", store.RawGroup({}, {}, {}))
     kinds: dict[str, str] = {}
     weights: dict[str, float] = {}

@@ -13,6 +13,9 @@ from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
 from dwl_cli.io.formats import interop
 
+FORMATS: tuple[str, ...] = tuple(interop.FORMATS)
+"""``--format``: the export formats the format registry knows."""
+
 
 @dataclass(frozen=True)
 class ExportRow:
@@ -27,7 +30,7 @@ class ExportRow:
 
 
 def export_data(path: Path) -> interop.ExportData:
-    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.store.interop`), sources in store order."""
+    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.io.formats.interop`), sources in store order."""
     summary = store.read_summary(path)
     points = store.read_all_points(path)
     origins = store.read_point_origins(path)
@@ -60,8 +63,8 @@ def export_data(path: Path) -> interop.ExportData:
 def export(path: Path, *, fmt: str, out: Path, dataset_id: str | None = None, force: bool = False) -> list[ExportRow]:
     """Write the store's sources to ``out`` as ``fmt`` ('robomimic': one HDF5 file; 'minari': a
     dataset directory), atomically (a temporary beside ``out``, then renamed); one row per source."""
-    if fmt not in interop.FORMATS:
-        raise InputError(f"--format: '{fmt}' is not one of {', '.join(interop.FORMATS)}.")
+    if fmt not in FORMATS:
+        raise InputError(f"--format: '{fmt}' is not one of {', '.join(FORMATS)}.")
     if dataset_id is not None and fmt != "minari":
         raise InputError("--dataset-id: only applies to --format minari.")
     if dataset_id is not None:

@@ -20,6 +20,7 @@ result is bit-identical to the serial one whatever the executor or chunking.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -65,8 +66,6 @@ def run_chunks(fn: Callable[..., Any], items: Sequence[Any], workers: int = 1, s
         return [fn(*args, items)]
     chunks = split(items, workers)
     try:
-        import multiprocessing
-
         with ProcessPoolExecutor(max_workers=len(chunks), mp_context=multiprocessing.get_context("spawn"),
                                  initializer=_one_thread) as pool:
             return list(pool.map(_call, [fn] * len(chunks), [args] * len(chunks), chunks))
@@ -88,7 +87,7 @@ def _call(fn: Callable[..., Any], args: tuple, chunk: list) -> Any:
 def check_scheduler(address: str) -> str:
     """Refuse a scheduler address that is not ``[scheme://]host:port``, or dask not being installed."""
     try:
-        from distributed.comm import parse_address, parse_host_port
+        from distributed.comm import parse_address, parse_host_port  # lazy: optional, and slow at start-up time
     except ImportError:
         raise InputError("--scheduler: needs Dask distributed, which is not installed; "
                          "run `pip install 'dwl[dask]'` or drop --scheduler.") from None
@@ -104,7 +103,7 @@ def check_scheduler(address: str) -> str:
 
 def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, args: tuple) -> list[Any]:
     check_scheduler(address)
-    from distributed import Client
+    from distributed import Client  # lazy: optional, and slow at start-up time
 
     try:
         client = Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)

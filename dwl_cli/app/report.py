@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 
+from dwl_cli import __version__
 from dwl_cli.core.stats import mean_ci
 
 FIGURE_FILES = {"weights": "fig3-weights.png", "performance": "fig4-performance.png",
@@ -29,8 +30,6 @@ def _union(groups) -> list[str]:
 
 def report(summary: dict, fig_dir: str | None = None) -> str:
     """report.md: claims, practice, evaluation and relearning tables, and the figures (in ``fig_dir``)."""
-    from dwl_cli import __version__
-
     res, st = summary["results"], summary["settings"]
     k = len(res)
     ci = " (mean ± 95% CI over seeds)" if k > 1 else ""

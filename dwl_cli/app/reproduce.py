@@ -14,9 +14,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from dwl_cli import app as workflows
 from dwl_cli import store
 from dwl_cli.app import parallel
+from dwl_cli.app.common import parallel_options, shard_items
+from dwl_cli.app.demonstrate import demonstrate
+from dwl_cli.app.evaluate import evaluate, evaluate_stores
+from dwl_cli.app.plot import plot
+from dwl_cli.app.practice import practice
+from dwl_cli.app.relearn import relearn_stores, relearn_weights
 from dwl_cli.app.report import FIGURE_FILES, _json, report
 from dwl_cli.core.models import to_json
 from dwl_cli.core.stats import claims
@@ -53,17 +58,17 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress) -> tu
     if path.exists():
         raise InputError(f"{path}: exists already; reproduce writes a new experiment. Use another --out or remove it.")
     say(f"seed {seed}: demonstration ({settings.profile})")
-    demo = [d for d in workflows.demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
-                                             retry_failed=DEMO_RETRIES) if d.points]
+    demo = [d for d in demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
+                                  retry_failed=DEMO_RETRIES) if d.points]
     say(f"seed {seed}: {settings.practice_runs} practice runs")
-    practice = workflows.practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule)
-    return path, demo, practice
+    practised = practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule)
+    return path, demo, practised
 
 
 def _finish_seed(out: Path, seed: int, path: Path, demo: list, practice: list, evaluation: dict, relearn: dict) -> dict:
     """A seed's figures, numbers and claims."""
     for figure, name in FIGURE_FILES.items():
-        workflows.plot(path, figure=figure, out=out / name)
+        plot(path, figure=figure, out=out / name)
     length = store.read_summary(path).track.length
     return {"seed": seed, "dir": str(out), "demo": demo[0].__dict__, "practice": [r.__dict__ for r in practice],
             "evaluation": evaluation, "relearn": relearn, "claims": claims(evaluation, relearn, length)}
@@ -78,12 +83,12 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None
     say = progress or (lambda msg: None)
     path, demo, practice = _prepare_seed(out, seed, settings, say)
     say(f"seed {seed}: evaluation, 5 conditions x {settings.eval_runs} runs")
-    evaluation = workflows.evaluate(path, conditions="paper", runs=settings.eval_runs, seed=seed, workers=workers,
-                                    scheduler=scheduler, shard=_NO_SHARD)
+    evaluation = evaluate(path, conditions="paper", runs=settings.eval_runs, seed=seed, workers=workers,
+                          scheduler=scheduler, shard=_NO_SHARD)
     say(f"seed {seed}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats")
-    relearn = workflows.relearn_weights(path, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
+    relearn = relearn_weights(path, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
                                         seed=seed, rule=settings.rule, workers=workers, scheduler=scheduler,
-                                        shard=_NO_SHARD)
+                              shard=_NO_SHARD)
     return _finish_seed(out, seed, path, demo, practice, evaluation, relearn)
 
 
@@ -99,10 +104,10 @@ def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: 
         paths = [p for p, _, _ in prepared]
         names = ", ".join(map(str, group))
         say(f"seeds {names}: evaluation, 5 conditions x {settings.eval_runs} runs each, in one batch")
-        evaluations = workflows.evaluate_stores(paths, group, runs=settings.eval_runs)
+        evaluations = evaluate_stores(paths, group, runs=settings.eval_runs)
         say(f"seeds {names}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats each, in one batch")
-        relearns = workflows.relearn_stores(paths, group, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
-                                            rule=settings.rule)
+        relearns = relearn_stores(paths, group, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
+                                  rule=settings.rule)
         results += [_finish_seed(d, s, p, demo, prac, ev, rl)
                     for d, s, (p, demo, prac), ev, rl in zip(where, group, prepared, evaluations, relearns)]
     return results
@@ -121,11 +126,11 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     """
     if seeds < 1:
         raise InputError(f"--seeds: expected at least 1, got {seeds}.")
-    sh = shards.options(workers, scheduler, shard, shard_out)
+    sh = parallel_options(workers, scheduler, shard, shard_out)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out: {out} is a file, expected a directory.")
-    mine = sh.take(range(seed, seed + seeds), "seeds") if sh else list(range(seed, seed + seeds))
+    mine = shard_items(sh, range(seed, seed + seeds), "seeds") if sh else list(range(seed, seed + seeds))
     dirs = [out] if seeds == 1 and not sh else [out / f"seed-{s}" for s in mine]
     ends = [shard_out or out / f"{sh.tag}.json"] if sh else [out / "report.md", out / "summary.json"]
     taken = [p for p in [*(d / "dwl.h5" for d in dirs), *ends] if p.exists()]
@@ -157,7 +162,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
 
 
 def _run_seeds(settings: Settings, jobs: list[tuple[str, int]]) -> list[dict]:
-    """Some seeds' reproductions (a chunk for :func:`dwl_cli.parallel.run_chunks`), stepped together."""
+    """Some seeds' reproductions (a chunk for :func:`dwl_cli.app.parallel.run_chunks`), stepped together."""
     return run_seeds([Path(d) for d, _ in jobs], [s for _, s in jobs], settings)
 
 

@@ -1,21 +1,41 @@
-"""The `dwl` command line: thin typer commands over :mod:`dwl_cli.workflows`.
+"""The `dwl` command line: one typer module per command, over the library calls of :mod:`dwl_cli.app`.
 
-Data goes to stdout (a table, or JSON Lines with ``--json``); progress and
-errors go to stderr.  A :class:`~dwl_cli.errors.DwlError` becomes one line on
-stderr and exit code 2 (bad input) or 1 (failed work); Ctrl-C exits 130.
-Commands are listed in the order their modules define them.
+:data:`COMMANDS` registers every command, in the order `dwl --help` lists them: a new command is one
+module here (defining ``command``, a typer function) and one line in :data:`COMMANDS`.  Data goes to
+stdout (a table, or JSON Lines with ``--json``); progress and errors go to stderr.  A
+:class:`~dwl_cli.errors.DwlError` becomes one line on stderr and exit code 2 (bad input) or 1 (failed
+work); Ctrl-C exits 130.  The command modules import their app module inside ``command``, so that
+`dwl --help` imports neither the core nor the store (start-up time).
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 
-from dwl_cli.cli import data, experiments, interop, maintenance  # noqa: F401  (registers the commands on app)
 from dwl_cli.cli.common import app
 from dwl_cli.errors import DwlError
 
-__all__ = ["app", "main"]
+__all__ = ["COMMANDS", "app", "main"]
+
+COMMANDS: tuple[tuple[str, str], ...] = (
+    # (command, module of dwl_cli.cli defining it)
+    ("demonstrate", "demonstrate"),
+    ("info", "info"),
+    ("practice", "practice"),
+    ("advise", "advise"),
+    ("evaluate", "evaluate"),
+    ("relearn-weights", "relearn"),
+    ("reproduce", "reproduce"),
+    ("merge", "merge"),
+    ("plot", "plot"),
+    ("export", "export"),
+    ("check", "check"),
+)
+
+for _name, _module in COMMANDS:
+    app.command(_name)(importlib.import_module(f"{__name__}.{_module}").command)
 
 
 def main() -> None:

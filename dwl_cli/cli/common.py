@@ -1,4 +1,9 @@
-"""The typer app, its shared options and the output helpers of every command."""
+"""The typer app, the options several commands share, and the output helpers of every command.
+
+Option values with a fixed set of names (update rules, advisors, formats, figures...) are
+:class:`Names`: a choice whose names are read from their one home in the core or app layer when a
+command first needs them, so that `dwl --help` imports neither the core nor the store.
+"""
 
 from __future__ import annotations
 
@@ -6,26 +11,18 @@ import json
 import math
 import sys
 from contextlib import contextmanager
-from enum import Enum
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 import typer
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-)
-from rich.table import Table
 from typer.core import TyperGroup
 
 from dwl_cli import __version__
 from dwl_cli.errors import DwlError
 
-_UsageError = typer.BadParameter.__mro__[1]  # click's UsageError, which typer does not export by name
+_UsageError = typer.BadParameter.__mro__[1]  # click's UsageError (typer's own click), which typer does not export by name
+
 
 
 class _Group(TyperGroup):
@@ -70,13 +67,47 @@ ShardOpt = typer.Option(None, "--shard", help="Run only shard I/N and write a sh
 ShardOutOpt = typer.Option(None, "--shard-out", help="The shard file to write (default: <store>.shard-I-of-N.json).")
 
 
-class UpdateRule(str, Enum):
-    paper = "paper"
-    baseline = "baseline"
-    normalized = "normalized"
+class Names:
+    """An option's value that must be one of a set of names kept in the core or app layer.
+
+    ``load()`` returns the names; it imports their home inside itself and is called only when a value
+    is parsed or completed, so that building the command line (and `dwl --help`) imports neither the
+    core nor the store (start-up time).  Use it through :func:`choice`.
+    """
+
+    def __init__(self, load: Callable[[], Iterable[str]]) -> None:
+        self._load = load
+        self._names: tuple[str, ...] | None = None
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        if self._names is None:
+            self._names = tuple(self._load())
+        return self._names
+
+    def __call__(self, value: str) -> str:
+        if value not in self.names:
+            raise typer.BadParameter(f"'{value}' is not one of {', '.join(repr(n) for n in self.names)}.")
+        return value
+
+    def complete(self, incomplete: str) -> list[str]:
+        return [n for n in self.names if n.startswith(incomplete)]
 
 
-UpdateOpt = typer.Option(UpdateRule.paper, "--update", help="Weight update rule: paper (Eq. 3-7), baseline, normalized.")
+def choice(default: Any, *decls: str, names: Callable[[], Iterable[str]], metavar: str, help: str) -> Any:
+    """A typer option whose value is one of ``names()`` (checked when parsed, completed in the shell)."""
+    n = Names(names)
+    return typer.Option(default, *decls, parser=n, autocompletion=n.complete, metavar=metavar, help=help)
+
+
+def _rules() -> tuple[str, ...]:
+    from dwl_cli.core.weights import RULES  # lazy: start-up time
+
+    return tuple(RULES)
+
+
+UpdateOpt = choice("paper", "--update", names=_rules, metavar="RULE",
+                   help="Weight update rule: paper (Eq. 3-7), baseline, normalized.")
 EtaOpt = typer.Option(1.0, "--eta", help="Learning rate of the weight update.")
 JudgeOpt = typer.Option("expert", "--judge", help="Profile whose eye the scripted advisor judges with.")
 ConfirmSourceOpt = typer.Option("C", "--confirm-source", help="Source tag of confirmed data.")
@@ -109,6 +140,8 @@ def emit_rows(rows: list[dict], as_json: bool, title: str, columns: list[tuple[s
         for r in rows:
             sys.stdout.write(json.dumps({k: plain(v) for k, v in r.items()}) + "\n")
         return
+    from rich.table import Table  # lazy: start-up time
+
     table = Table(title=title, title_justify="left")
     for key, head in columns:
         numeric = bool(rows) and isinstance(rows[0].get(key), (int, float))
@@ -139,6 +172,14 @@ def progress_bar(label: str, quiet: bool) -> Iterator[Any]:
     if quiet or not console.is_terminal:
         yield None
         return
+    from rich.progress import (  # lazy: start-up time
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+    )
+
     with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console, transient=True) as bar:
         task = bar.add_task(label, total=None)
 
@@ -146,3 +187,14 @@ def progress_bar(label: str, quiet: bool) -> Iterator[Any]:
             bar.update(task, completed=done, total=total)
 
         yield update
+
+
+def show_shard(res: dict, as_json: bool) -> None:
+    """A shard file written (evaluate, relearn-weights, reproduce): where, which share, and how to merge."""
+    if as_json:
+        sys.stdout.write(json.dumps(res) + "\n")
+        return
+    what = next(k for k in ("runs", "repeats", "seeds") if k in res)
+    i, n = res["shard"]
+    typer.echo(f"shard {i}/{n} ({res['kind']}, {what} {', '.join(map(str, res[what]))}) -> {res['shard_file']}; "
+               f"when all {n} shards are written, combine them with `dwl merge`.")

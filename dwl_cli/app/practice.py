@@ -1,18 +1,28 @@
-"""The learner's practice (paper Fig. 1) and the human advice path: `dwl practice` and `dwl advise`."""
+"""`dwl practice`: the learner's practice (paper Fig. 1), one store transaction per run.
+
+Also what practice shares with `dwl advise` (:mod:`dwl_cli.app.advise`): the output row, the check of a
+feedback source's kind and the commit of feedback data.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Callable, Literal, get_args
 
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.app.demonstrations import Progress, check_source_name
+from dwl_cli.app.common import Progress, check_source_name, check_update, next_run_id
+from dwl_cli.core.practice import practice_run
 from dwl_cli.core.track import Track
+from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
 from dwl_cli.io.loaders import load_profile
+
+Advisor = Literal["scripted", "none"]
+ADVISORS: tuple[str, ...] = get_args(Advisor)
+"""``--advisor``: the scripted advisor judges each run, or none (advise later with `dwl advise`)."""
 
 
 @dataclass(frozen=True)
@@ -38,13 +48,13 @@ def _learner_inputs(tx: store.Transaction, path: Path) -> tuple[store.StoreSumma
     return s, points, s.log_weights
 
 
-def _check_kind(s: store.StoreSummary, name: str, kind: str, option: str) -> None:
+def check_kind(s: store.StoreSummary, name: str, kind: str, option: str) -> None:
     for src in s.sources:
         if src.name == name and src.kind != kind:
             raise InputError(f"{option}: source '{name}' is of kind '{src.kind}' in the store, not '{kind}'. Pick another name.")
 
 
-def _commit_feedback(tx: store.Transaction, run_id: int, new_data: dict, kinds: dict[str, str], weights: dict[str, float]) -> dict[str, int]:
+def commit_feedback(tx: store.Transaction, run_id: int, new_data: dict, kinds: dict[str, str], weights: dict[str, float]) -> dict[str, int]:
     """Add the feedback points (creating sources as they are introduced) and the weights."""
     present = set(tx.summary.source_names)
     for name, (obs, act, steps) in new_data.items():
@@ -62,9 +72,7 @@ _KIND_TEXT = {
 }
 
 
-def _row(tx: store.Transaction, run_id: int, ep, new_points: dict[str, int]) -> PracticeRow:
-    from dwl_cli.core.weights import normalized_weights
-
+def practice_row(tx: store.Transaction, run_id: int, ep, new_points: dict[str, int]) -> PracticeRow:
     s = tx.summary
     names = s.source_names
     w = normalized_weights(np.array([s.log_weights[n] for n in names]))
@@ -79,12 +87,12 @@ def practice(
     path: Path,
     *,
     runs: int = 23,
-    advisor: Literal["scripted", "none"] = "scripted",
+    advisor: Advisor = "scripted",
     judge: str = "expert",
     seed: int = 0,
     rule: str = "paper",
     eta: float = 1.0,
-    entry: Literal["mean", "one"] = "mean",
+    entry: str = "mean",
     confirm_source: str = "C",
     advice_source: str = "A",
     lock_timeout: float = 30.0,
@@ -96,18 +104,18 @@ def practice(
     An interrupted practice keeps its finished runs; running it again continues
     the numbering.  Run ``i`` of the store draws its numbers from (``seed``, ``i``).
     """
-    from dwl_cli.core.practice import Update, practice_run
-
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}.")
-    update = Update(rule=rule, eta=eta, entry=entry)  # type: ignore[arg-type]
-    for name in (confirm_source, advice_source):
-        check_source_name(name)
+    if advisor not in ADVISORS:
+        raise InputError(f"--advisor: expected one of {', '.join(ADVISORS)}, got '{advisor}'.")
+    update = check_update(rule, eta, entry)
+    check_source_name(confirm_source, "--confirm-source")
+    check_source_name(advice_source, "--advice-source")
     if confirm_source == advice_source:
         raise InputError("--confirm-source and --advice-source must differ.")
     s0 = store.read_summary(path)
-    _check_kind(s0, confirm_source, "confirmation", "--confirm-source")
-    _check_kind(s0, advice_source, "advice", "--advice-source")
+    check_kind(s0, confirm_source, "confirmation", "--confirm-source")
+    check_kind(s0, advice_source, "advice", "--advice-source")
     judge_profile = load_profile(judge) if advisor == "scripted" else None
     geometry = Track(s0.track)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
@@ -115,7 +123,7 @@ def practice(
     for _ in range(runs):
         with store.transaction(path, lock_timeout=lock_timeout) as tx:
             s, points, log_w = _learner_inputs(tx, path)
-            run_id = max((r.run_id for r in s.runs), default=0) + 1
+            run_id = next_run_id(s)
             previous = [r.reward for r in s.runs if r.kind == "practice"]
             res = practice_run(
                 s.policy, points, log_w, geometry, s.robot, seed=seed, run_index=run_id, judge=judge_profile,
@@ -123,9 +131,9 @@ def practice(
             )
             got = tx.add_run(res.trace)
             assert got == run_id
-            new_points = _commit_feedback(tx, run_id, res.new_data, kinds, res.log_weights)
-            tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [_stretch_json(x) for x in res.feedback.stretches]})
-            row = _row(tx, run_id, res.trace.episode, new_points)
+            new_points = commit_feedback(tx, run_id, res.new_data, kinds, res.log_weights)
+            tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [stretch_json(x) for x in res.feedback.stretches]})
+            row = practice_row(tx, run_id, res.trace.episode, new_points)
         rows.append(row)
         if on_run:
             on_run(row)
@@ -134,61 +142,10 @@ def practice(
     return rows
 
 
-def _stretch_json(x) -> dict:
+def stretch_json(x) -> dict:
     d = {"start": int(x.start), "end": int(x.end)}
     if x.kind == "confirm":
         d["confirm"] = True
     else:
         d.update(operator=x.operator, direction=x.direction)
     return d
-
-
-def advise(
-    path: Path,
-    *,
-    run_id: int,
-    advice_file: Path | None = None,
-    judge: str = "expert",
-    confirm_source: str = "C",
-    advice_source: str = "A",
-    lock_timeout: float = 30.0,
-) -> PracticeRow:
-    """Apply a person's advice file (or the scripted advisor) to stored practice run ``run_id``.
-
-    Adds the resulting C and A data; the weights were already adapted when the
-    run was practised, so only sources entering the data get a weight.
-    """
-    from dwl_cli.core.advice import Feedback, scripted_advice
-    from dwl_cli.core.practice import Update, feedback_data, incorporate
-    from dwl_cli.io.advice import check_against_run, load_advice
-
-    for name in (confirm_source, advice_source):
-        check_source_name(name)
-    s0 = store.read_summary(path)
-    _check_kind(s0, confirm_source, "confirmation", "--confirm-source")
-    _check_kind(s0, advice_source, "advice", "--advice-source")
-    stretches = load_advice(Path(advice_file), run_id)[run_id] if advice_file is not None else None
-    judge_profile = load_profile(judge) if advice_file is None else None
-    kinds = {confirm_source: "confirmation", advice_source: "advice"}
-    with store.transaction(path, lock_timeout=lock_timeout) as tx:
-        trace = tx.run(run_id)
-        if trace.kind != "practice":
-            raise InputError(f"--run: run {run_id} is a {trace.kind} run; advice applies to the learner's practice runs.")
-        done = [r for r in tx.records("feedback") if r["run"] == run_id and r["stretches"]]
-        if done:
-            raise InputError(f"--run: run {run_id} already has feedback ({len(done[0]['stretches'])} stretches); advising it again would add its data twice.")
-        ep = trace.episode
-        s = tx.summary
-        if stretches is not None:
-            check_against_run(stretches, run_id, ep.steps, Path(advice_file))
-            feedback = Feedback(tuple(stretches))
-        else:
-            feedback = scripted_advice(ep.obs, ep.act, ep.pose, ep.speed, ep.outcome, Track(s.track), s.robot, judge_profile)
-        new_data = feedback_data(feedback, ep, s.robot, confirm_source, advice_source)
-        points = tx.points()
-        names = s.source_names
-        lw = np.array([s.log_weights[n] for n in names])
-        weights, _ = incorporate(names, lw, points, new_data, kinds, Update())
-        new_points = _commit_feedback(tx, run_id, new_data, kinds, weights)
-        tx.put_record("feedback", {"run": run_id, "advisor": "file" if advice_file else "scripted", "stretches": [_stretch_json(x) for x in feedback.stretches]})
-        return _row(tx, run_id, ep, new_points)

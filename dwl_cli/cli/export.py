@@ -1,27 +1,25 @@
-"""`dwl export`: the store's sources in the layouts of robomimic and Minari."""
+"""`dwl export`: the store's sources in the layouts of robomimic and Minari (over :mod:`dwl_cli.app.export`)."""
 
 from __future__ import annotations
 
 import dataclasses
-from enum import Enum
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from dwl_cli import app as workflows
-from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, app, emit_rows
+from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, choice, emit_rows
 
 
-class ExportFormat(str, Enum):
-    robomimic = "robomimic"
-    minari = "minari"
+def _formats() -> tuple[str, ...]:
+    from dwl_cli.app.export import FORMATS  # lazy: start-up time
+
+    return FORMATS
 
 
-@app.command()
-def export(
+def command(
     out: Path = typer.Argument(..., metavar="OUT", help="robomimic: the HDF5 file to write; minari: the dataset directory (OUT/data/...)."),
-    fmt: ExportFormat = typer.Option(..., "--format", help="robomimic (data/demo_N, mask/<source>) or minari (metadata.json, main_data.hdf5)."),
+    fmt: str = choice(..., "--format", names=_formats, metavar="FORMAT", help="robomimic (data/demo_N, mask/<source>) or minari (metadata.json, main_data.hdf5)."),
     store: Path = StoreOpt,
     dataset_id: Optional[str] = typer.Option(None, "--dataset-id", help="Minari dataset id (default: dwl/<track>-v0)."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
@@ -30,6 +28,8 @@ def export(
 ) -> None:
     """Export the store's sources for robomimic or Minari: one episode per stretch of a source's points."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
-    rows = workflows.export(store, fmt=fmt.value, out=out, dataset_id=dataset_id, force=force)
-    emit_rows([dataclasses.asdict(r) for r in rows], as_json, f"{fmt.value} export -> {out}",
+    from dwl_cli.app.export import export  # lazy: start-up time
+
+    rows = export(store, fmt=fmt, out=out, dataset_id=dataset_id, force=force)
+    emit_rows([dataclasses.asdict(r) for r in rows], as_json, f"{fmt} export -> {out}",
               [("source", "Source"), ("kind", "Kind"), ("episodes", "Episodes"), ("steps", "Steps")])

@@ -1,4 +1,4 @@
-"""Commands that look after a store: check."""
+"""`dwl check`: verify a store and list every problem found (over :mod:`dwl_cli.app.check`)."""
 
 from __future__ import annotations
 
@@ -9,15 +9,15 @@ from pathlib import Path
 
 import typer
 
-from dwl_cli.app.check import check_store
-from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, app
+from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt
 from dwl_cli.errors import WorkError
 
 
-@app.command()
-def check(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = QuietOpt) -> None:
+def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = QuietOpt) -> None:
     """Verify a store: schema, shapes, dtypes, finite values, sources, weights, run numbering, every weight update."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
+    from dwl_cli.app.check import check_store  # lazy: start-up time
+
     r = check_store(store)
     if as_json:
         d = {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(r).items()}

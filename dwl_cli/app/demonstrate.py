@@ -1,25 +1,35 @@
-"""Demonstrations and the store summary: `dwl demonstrate` and `dwl info`."""
+"""`dwl demonstrate`: teacher demonstrations into the store (scripted, a teleop log, recorded pairs, or a
+robomimic / Minari file), created when absent."""
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Literal, get_args
 
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
+from dwl_cli.app.common import (
+    Progress,
+    check_source_name,
+    next_run_id,
+    store_track,
+    valid_source_name,
+)
+from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.teachers import demonstrate_scripted, replay_teleop
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import SOURCE_KINDS, RunTrace
 from dwl_cli.errors import InputError
 from dwl_cli.io.formats import interop
-from dwl_cli.io.loaders import load_profile, load_robot, load_track
+from dwl_cli.io.loaders import load_profile, load_robot
 from dwl_cli.io.teleop import load_pairs, load_teleop_log
 
-Progress = Callable[[int, int], None]
+Teacher = Literal["scripted", "file"]
+TEACHERS: tuple[str, ...] = get_args(Teacher)
+"""``--teacher``: the scripted teleoperating teacher, or a file (``--teacher-file``)."""
 
 _BATCH = 32
 
@@ -39,29 +49,6 @@ class DemoRow:
     reward: float
 
 
-def check_source_name(name: str) -> str:
-    if not name or len(name) > 64 or not all(c.isalnum() or c in "-_." for c in name) or name.startswith("."):
-        raise InputError(
-            f"--source: '{name}' is not a valid source name; expected 1-64 letters, digits, '-', '_' or '.'."
-        )
-    return name
-
-
-def _store_track(path: Path, track_arg: str | None) -> tuple[store.StoreSummary | None, TrackConfig]:
-    """The store's summary (None if absent) and the track to use, refusing a mismatch."""
-    summary = store.read_summary(path) if store.store_exists(path) else None
-    if summary is None:
-        return None, load_track(track_arg or "paper")
-    if track_arg is not None:
-        wanted = load_track(track_arg)
-        if to_json(wanted) != to_json(summary.track):
-            raise InputError(
-                f"{path}: this store was made for track '{summary.track.name}', not '{wanted.name}' "
-                f"({track_arg}). Use another --store for another track."
-            )
-    return summary, summary.track
-
-
 def _ensure_source(tx: store.Transaction, name: str, kind: str, description: str) -> None:
     current = {s.name: s for s in tx.summary.sources}
     if name in current:
@@ -79,7 +66,7 @@ def demonstrate(
     path: Path,
     *,
     source: str = "T",
-    teacher: Literal["scripted", "file"] = "scripted",
+    teacher: Teacher = "scripted",
     profile: str = "novice",
     teacher_file: Path | None = None,
     runs: int = 1,
@@ -100,12 +87,14 @@ def demonstrate(
     stored as discarded (their points are not added) and replaced by a new run,
     as a teacher redoes a demonstration that went off the track.
     """
+    if teacher not in TEACHERS:
+        raise InputError(f"--teacher: expected one of {', '.join(TEACHERS)}, got '{teacher}'.")
     if retry_failed < 0:
         raise InputError(f"--retry-failed: expected 0 or more, got {retry_failed}.")
     check_source_name(source)
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}.")
-    summary, track_cfg = _store_track(path, track)
+    summary, track_cfg = store_track(path, track)
     if summary is not None and (robot_file is not None or bandwidth is not None):
         raise InputError(f"{path}: --robot and --bandwidth only apply when a store is created; this one exists.")
     recorded = None  # a new store from a robomimic or Minari file takes the track and robot the file records
@@ -134,7 +123,7 @@ def demonstrate(
             if progress:
                 progress(1, 1)
             return rows
-        next_index = max((r.run_id for r in tx.summary.runs), default=0) + 1
+        next_index = next_run_id(tx.summary)
         kept, retries = 0, retry_failed
         while kept < runs:
             chunk = list(range(next_index, next_index + min(_BATCH, runs - kept)))
@@ -169,7 +158,7 @@ def _import_dataset(tx: store.Transaction, data: interop.Imported, default: str)
     rows = []
     for s in data.sources:
         name, kind = s.name or default, s.kind or "teacher"
-        if s.name is not None and not _valid_source_name(s.name):
+        if s.name is not None and not valid_source_name(s.name):
             raise InputError(f"{data.path}: source '{s.name}' (from the file's {'filter keys' if data.format == 'robomimic' else 'episodes'}) "
                              "is not a valid source name; expected 1-64 letters, digits, '-', '_' or '.'.")
         if kind not in SOURCE_KINDS:
@@ -180,14 +169,6 @@ def _import_dataset(tx: store.Transaction, data: interop.Imported, default: str)
                                  "episodes": s.episodes, "points": int(len(s.obs))})
         rows.append(DemoRow(None, name, f"{data.format}:{data.path.name}", "imported", 0, len(s.obs), 0.0, 0.0, 0.0))
     return rows
-
-
-def _valid_source_name(name: str) -> bool:
-    try:
-        check_source_name(name)
-    except InputError:
-        return False
-    return True
 
 
 def _describe(kind: str, profile: str, teacher_file: Path | None) -> str:
@@ -225,34 +206,3 @@ def _looks_like_pairs(p: Path) -> bool:
     except (OSError, ValueError):
         return False  # the teleop loader reports what is wrong
     return False
-
-
-def info(path: Path) -> dict:
-    """A summary of the store: track, robot, policy, sources with point counts and weights, runs."""
-    s = store.read_summary(path)
-    by_kind: dict[str, int] = {}
-    for r in s.runs:
-        by_kind[r.kind] = by_kind.get(r.kind, 0) + 1
-    total = sum(src.n_points for src in s.sources) or 1
-    return {
-        "store": str(path),
-        "schema_version": s.schema_version,
-        "dwl_version": s.dwl_version,
-        "written_by": s.written_by or s.dwl_version,
-        "created": s.created,
-        "track": {"name": s.track.name, "length_m": round(s.track.length, 6), "width_m": s.track.width},
-        "policy": {"bandwidth": s.policy.bandwidth},
-        "sources": [
-            {
-                "name": src.name,
-                "kind": src.kind,
-                "points": src.n_points,
-                "share": src.n_points / total,
-                "log_weight": src.log_weight,
-                "introduced_run": src.introduced_run,
-                "description": src.description,
-            }
-            for src in s.sources
-        ],
-        "runs": {"total": len(s.runs), **by_kind},
-    }

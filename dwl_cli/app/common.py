@@ -1,0 +1,140 @@
+"""What every command's library call shares: the progress type, option checks and store look-ups.
+
+The core raises errors about values; this module names the options.  Each check
+here refuses a bad option value with an :class:`~dwl_cli.errors.InputError` that
+starts with the option (``--update: ...``) before the core is called:
+
+* :func:`check_source_name` (``--source``, ``--confirm-source``, ``--advice-source``);
+* :func:`check_update` (``--update``, ``--eta``, ``--entry-weight``) -> a core :class:`Update`;
+* :func:`check_sources` (``--sources``: known sources with data);
+* :func:`parallel_options` and :func:`shard_plan` (``--workers``, ``--scheduler``, ``--shard``, ``--shard-out``).
+
+And the store look-ups more than one command makes: :func:`store_track`,
+:func:`same_domain`, :func:`next_run_id`, :func:`mean_log_weights`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable, Mapping, Sequence, get_args, get_type_hints
+
+import numpy as np
+
+from dwl_cli import store
+from dwl_cli.app import parallel
+from dwl_cli.core.models import TrackConfig, to_json
+from dwl_cli.core.practice import Update
+from dwl_cli.core.weights import RULES
+from dwl_cli.errors import InputError
+from dwl_cli.io import shards
+from dwl_cli.io.loaders import load_track
+
+Progress = Callable[[int, int], None]
+"""``progress(done, total)``: called as work finishes (the CLI draws a bar with it)."""
+
+ENTRY_WEIGHTS: tuple[str, ...] = get_args(get_type_hints(Update)["entry"])
+"""``--entry-weight`` (the core's :class:`Update` names them): how a source entering the data is weighted."""
+
+
+# ---------------------------------------------------------------- option checks
+def valid_source_name(name: str) -> bool:
+    """1-64 letters, digits, '-', '_' or '.', not starting with '.'."""
+    return bool(name) and len(name) <= 64 and all(c.isalnum() or c in "-_." for c in name) and not name.startswith(".")
+
+
+def check_source_name(name: str, option: str = "--source") -> str:
+    """Refuse a source name that is not :func:`valid_source_name`."""
+    if not valid_source_name(name):
+        raise InputError(f"{option}: '{name}' is not a valid source name; expected 1-64 letters, digits, '-', '_' or '.'.")
+    return name
+
+
+def check_update(rule: str = "paper", eta: float = 1.0, entry: str = "mean") -> Update:
+    """``--update``, ``--eta`` and ``--entry-weight`` as the core's :class:`Update`."""
+    if rule not in RULES:
+        raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{rule}'.")
+    if not (eta > 0 and math.isfinite(eta)):
+        raise InputError(f"--eta: expected a positive finite number, got {eta}.")
+    if entry not in ENTRY_WEIGHTS:
+        raise InputError(f"--entry-weight: expected {' or '.join(ENTRY_WEIGHTS)}, got '{entry}'.")
+    return Update(rule=rule, eta=eta, entry=entry)  # type: ignore[arg-type]
+
+
+def check_sources(points: Mapping[str, tuple[np.ndarray, np.ndarray]], names: Sequence[str],
+                  option: str = "--sources") -> None:
+    """Refuse a source the store does not have, or one without data points."""
+    for s in names:
+        if s not in points:
+            raise InputError(f"{option}: no source '{s}' in the store (it has {', '.join(points) or 'none'}).")
+        if not len(points[s][0]):
+            raise InputError(f"{option}: source '{s}' has no data points yet.")
+
+
+def parallel_options(workers: int, scheduler: str | None, shard: str | None,
+                     shard_out: Path | None) -> shards.Shard | None:
+    """Check ``--workers``, ``--scheduler``, ``--shard`` and ``--shard-out``; the shard to run (None: all of it)."""
+    parallel.check_workers(workers)
+    if scheduler is not None:
+        parallel.check_scheduler(scheduler)
+    if shard is not None and shard != shards.NONE:
+        try:
+            shards.parse(shard)
+        except InputError:
+            raise InputError(f"--shard: expected I/N with 0 <= I < N (e.g. 0/4 is the first of 4 shards), "
+                             f"got '{shard}'.") from None
+    sh = shards.resolve(shard)
+    if shard_out is not None and sh is None:
+        raise InputError("--shard-out: needs --shard I/N (or a Slurm array's SLURM_ARRAY_TASK_ID and _COUNT).")
+    return sh
+
+
+def shard_items(sh: shards.Shard, items: Sequence, what: str) -> list:
+    """The shard's share of ``items``; refuses (naming ``--shard``) a split that would leave a shard empty."""
+    if sh.count > len(items):
+        raise InputError(f"--shard {sh.label}: {sh.count} shards for {len(items)} {what} would leave "
+                         f"some empty; use at most {len(items)} shards.")
+    return sh.take(items, what)
+
+
+def shard_plan(sh: shards.Shard | None, n: int, what: str, path: Path,
+               shard_out: Path | None) -> tuple[list[int], Path | None]:
+    """The indices 0..n-1 this process runs (a shard's share, or all) and the shard file to write (or None)."""
+    if sh is None:
+        return list(range(n)), None
+    return shard_items(sh, range(n), what), shards.check_out(shard_out or shards.default_out(path, sh))
+
+
+# ---------------------------------------------------------------- store look-ups
+def store_track(path: Path, track_arg: str | None) -> tuple[store.StoreSummary | None, TrackConfig]:
+    """The store's summary (None if absent) and the track to use, refusing a mismatch."""
+    summary = store.read_summary(path) if store.store_exists(path) else None
+    if summary is None:
+        return None, load_track(track_arg or "paper")
+    if track_arg is not None:
+        wanted = load_track(track_arg)
+        if to_json(wanted) != to_json(summary.track):
+            raise InputError(
+                f"{path}: this store was made for track '{summary.track.name}', not '{wanted.name}' "
+                f"({track_arg}). Use another --store for another track."
+            )
+    return summary, summary.track
+
+
+def same_domain(paths: Sequence[Path]) -> list[tuple[store.StoreSummary, dict]]:
+    """Each store's summary and points; refuses stores of different tracks or robots (they cannot step together)."""
+    out = [(store.read_summary(p), store.read_all_points(p)) for p in paths]
+    for p, (s, _) in zip(paths, out):
+        if (s.track, s.robot) != (out[0][0].track, out[0][0].robot):
+            raise InputError(f"{p}: its track or robot differs from {paths[0]}'s; evaluate them separately.")
+    return out
+
+
+def next_run_id(summary: store.StoreSummary) -> int:
+    """The number the store's next run gets: runs are numbered 1, 2, ... without gaps."""
+    return max((r.run_id for r in summary.runs), default=0) + 1
+
+
+def mean_log_weights(sources: Sequence[str], mean: Sequence[float]) -> dict[str, float]:
+    """Relearned mean weights as the store's log-weights (a weight of 0 becomes log 1e-300)."""
+    return {n: float(np.log(max(w, 1e-300))) for n, w in zip(sources, mean)}

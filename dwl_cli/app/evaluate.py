@@ -1,0 +1,122 @@
+"""`dwl evaluate`: test executions per condition (paper Fig. 5), no data added; kept as a store record.
+
+:func:`evaluate` is one store's evaluation (spread over workers, a Dask scheduler or shards);
+:func:`evaluate_stores` steps several stores' evaluations together as one batch (`dwl reproduce --seeds`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence, get_args
+
+from dwl_cli import store
+from dwl_cli.app import parallel
+from dwl_cli.app.common import check_sources, parallel_options, same_domain, shard_plan
+from dwl_cli.core.experiments import (
+    Condition,
+    EvaluationJob,
+    WeightsKind,
+    evaluate_chunk,
+    evaluate_many,
+    merge_evaluations,
+    paper_conditions,
+)
+from dwl_cli.core.models import to_json
+from dwl_cli.core.track import Track
+from dwl_cli.errors import InputError
+from dwl_cli.io import shards
+from dwl_cli.io.loaders import load_track
+
+WEIGHTS: tuple[str, ...] = get_args(WeightsKind)
+"""``--weights``: the store's learned weights, or equal weights."""
+CONDITIONS = ("paper",)
+"""``--conditions``: the named sets of conditions (paper: Fig. 5's)."""
+
+
+def _parse_sources(text: str) -> tuple[str, ...]:
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    if not names:
+        raise InputError(f"--sources: expected a comma-separated list of source names, got '{text}'.")
+    return names
+
+
+def evaluate(
+    path: Path,
+    *,
+    sources: str | None = None,
+    weights: str = "learned",
+    conditions: str | None = None,
+    runs: int = 20,
+    track: str | None = None,
+    seed: int = 0,
+    workers: int = 1,
+    scheduler: str | None = None,
+    shard: str | None = None,
+    shard_out: Path | None = None,
+    lock_timeout: float = 30.0,
+) -> dict:
+    """Test executions (no data added) per condition; the evaluation is kept as a store record.
+
+    ``conditions='paper'`` runs Fig. 5's conditions; otherwise one condition of
+    ``sources`` (default: all) with ``weights`` learned or equal.  The run indices
+    are spread over ``workers`` processes or a Dask ``scheduler``; with ``shard``
+    ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
+    shard file is written instead of the record (:mod:`dwl_cli.io.shards`).
+    """
+    if runs < 1:
+        raise InputError(f"--runs: expected at least 1, got {runs}.")
+    if weights not in WEIGHTS:
+        raise InputError(f"--weights: expected {' or '.join(WEIGHTS)}, got '{weights}'.")
+    sh = parallel_options(workers, scheduler, shard, shard_out)
+    s = store.read_summary(path)
+    points = store.read_all_points(path)
+    with_data = [n for n, (o, _) in points.items() if len(o)]
+    if not with_data:
+        raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
+    if conditions is not None:
+        if conditions not in CONDITIONS:
+            raise InputError(f"--conditions: the only named set is 'paper', got '{conditions}'.")
+        conds = paper_conditions(with_data)
+    else:
+        names = _parse_sources(sources) if sources else tuple(with_data)
+        label = ",".join(names) + ("" if len(names) == 1 else f" ({weights})")
+        conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
+    test_track = load_track(track) if track else s.track
+    check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
+    indices, out = shard_plan(sh, runs, "runs", path, shard_out)
+    job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds)
+    results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job))
+    if sh:
+        params = {"seed": seed, "runs": runs, "track": to_json(test_track), "track_name": test_track.name,
+                  "conditions": [{"name": c.name, "sources": list(c.sources), "weights": c.weights} for c in conds],
+                  "learned_log_weights": s.log_weights}
+        per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
+        return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
+    return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout)
+
+
+def _save_evaluation(path: Path, track_name: str, seed: int, runs: int, results: list[dict],
+                     learned: dict[str, float], lock_timeout: float) -> dict:
+    record = {"track": track_name, "seed": seed, "runs": runs, "conditions": results, "learned_log_weights": learned}
+    with store.transaction(path, lock_timeout=lock_timeout) as tx:
+        record["record"] = tx.put_record("evaluation", record)
+    return record
+
+
+def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 20,
+                    lock_timeout: float = 30.0) -> list[dict]:
+    """Fig. 5's conditions on several stores (one seed each) at once: all their runs step together as one batch.
+
+    Each store gets the record :func:`evaluate` with ``conditions='paper'`` would give it, number for number.
+    """
+    loaded = same_domain(paths)
+    jobs = []
+    for p, seed, (s, points) in zip(paths, seeds, loaded):
+        with_data = [n for n, (o, _) in points.items() if len(o)]
+        if not with_data:
+            raise InputError(f"{p}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
+        jobs.append(EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data)))
+    s0 = loaded[0][0]
+    results = evaluate_many(jobs, Track(s0.track), s0.robot, run_indices=range(runs))
+    return [_save_evaluation(p, s0.track.name, seed, runs, res, s.log_weights, lock_timeout)
+            for p, seed, (s, _), res in zip(paths, seeds, loaded, results)]

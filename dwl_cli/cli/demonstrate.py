@@ -1,0 +1,58 @@
+"""`dwl demonstrate`: record teacher demonstrations into the store (over :mod:`dwl_cli.app.demonstrate`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from dwl_cli.cli.common import (
+    JsonOpt,
+    LockOpt,
+    QuietOpt,
+    SeedOpt,
+    StoreOpt,
+    choice,
+    emit_rows,
+    progress_bar,
+)
+
+
+def _teachers() -> tuple[str, ...]:
+    from dwl_cli.app.demonstrate import TEACHERS  # lazy: start-up time
+
+    return TEACHERS
+
+
+def command(
+    store: Path = StoreOpt,
+    source: str = typer.Option("T", "--source", help="Source tag of the demonstration data."),
+    teacher: str = choice("scripted", "--teacher", names=_teachers, metavar="KIND", help="scripted, or file (with --teacher-file)."),
+    profile: str = typer.Option("novice", "--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file."),
+    teacher_file: Optional[Path] = typer.Option(None, "--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV) to import."),
+    runs: int = typer.Option(1, "--runs", min=1, help="Number of demonstration runs."),
+    track: Optional[str] = typer.Option(None, "--track", help="Track: a name in tracks/ or a path (default: the store's, or paper)."),
+    seed: int = SeedOpt,
+    robot: Optional[str] = typer.Option(None, "--robot", help="Robot settings TOML, when the store is created."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", min=1e-6, help="Kernel bandwidth h, when the store is created."),
+    retry_failed: int = typer.Option(0, "--retry-failed", min=0, help="Redo up to this many runs that fail (kept as discarded runs, without data)."),
+    lock_timeout: float = LockOpt,
+    as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
+) -> None:
+    """Record teacher demonstrations into the store (created when absent)."""
+    from dwl_cli.app.demonstrate import demonstrate  # lazy: start-up time
+
+    with progress_bar("demonstrating", quiet) as bar:
+        rows = demonstrate(
+            store, source=source, teacher=teacher, profile=profile, teacher_file=teacher_file, runs=runs,
+            track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, retry_failed=retry_failed,
+            lock_timeout=lock_timeout, progress=bar,
+        )
+    emit_rows(
+        [dataclasses.asdict(r) for r in rows], as_json, f"demonstrations -> {store}",
+        [("run", "Run"), ("source", "Source"), ("driver", "Driver"), ("outcome", "Outcome"), ("steps", "Steps"),
+         ("distance", "Distance m"), ("mean_speed", "Mean speed m/s"), ("reward", "Reward")],
+    )

@@ -1,0 +1,34 @@
+"""`dwl info`: a store's summary as text or JSON (over :mod:`dwl_cli.app.info`)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, stdout_console
+
+
+def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = QuietOpt) -> None:
+    """Summarise a store: track, sources with point counts and weights, runs."""
+    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
+    from rich.table import Table  # lazy: start-up time
+
+    from dwl_cli.app.info import info  # lazy: start-up time
+
+    s = info(store)
+    if as_json:
+        sys.stdout.write(json.dumps(s) + "\n")
+        return
+    out = stdout_console()
+    t = s["track"]
+    runs = ", ".join(f"{k} {v}" for k, v in s["runs"].items() if k != "total") or "none"
+    out.print(f"[bold]{s['store']}[/bold]  schema {s['schema_version']}, created by dwl {s['dwl_version']}, last written by dwl {s['written_by']}")
+    out.print(f"track {t['name']}: {t['length_m']:.3f} m, width {t['width_m']} m; bandwidth {s['policy']['bandwidth']}")
+    out.print(f"runs: {s['runs']['total']} ({runs})")
+    table = Table(title="sources", title_justify="left")
+    for head in ("Source", "Kind", "Points", "Share", "log w", "Description"):
+        table.add_column(head)
+    for src in s["sources"]:
+        table.add_row(src["name"], src["kind"], str(src["points"]), f"{src['share']:.2f}", f"{src['log_weight']:.3f}", src["description"])
+    out.print(table)

@@ -1,0 +1,34 @@
+"""`dwl merge`: combine shard files, shown as the command they came from would (over :mod:`dwl_cli.app.merge`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from dwl_cli.cli.common import JsonOpt, LockOpt, QuietOpt, StoreOpt
+from dwl_cli.cli.evaluate import show_evaluation
+from dwl_cli.cli.relearn import show_relearn
+from dwl_cli.cli.reproduce import show_claims
+
+
+def command(
+    files: list[Path] = typer.Argument(..., metavar="SHARD", help="The shard files of one sharded command, all N of them."),
+    store: Path = StoreOpt,
+    out: Optional[Path] = typer.Option(None, "--out", help="For reproduce shards: where report.md and summary.json go (default: the shards' directory)."),
+    lock_timeout: float = LockOpt,
+    as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
+) -> None:
+    """Combine the shard files of `--shard I/N` runs into one store record (or reproduce's report)."""
+    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
+    from dwl_cli.app.merge import merge  # lazy: start-up time
+
+    res = merge(files, store_path=store, out=out, lock_timeout=lock_timeout)
+    if res["kind"] == "evaluation":
+        show_evaluation(res["record"], as_json)
+    elif res["kind"] == "relearn":
+        show_relearn(res["record"], as_json)
+    else:
+        show_claims(res["summary"], out or files[0].parent, as_json)

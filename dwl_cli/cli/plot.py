@@ -1,0 +1,37 @@
+"""`dwl plot`: draw a figure of the paper, or one run, into a file (over :mod:`dwl_cli.app.plot`)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, choice
+
+
+def _figures() -> tuple[str, ...]:
+    from dwl_cli.app.plot import FIGURES  # lazy: start-up time
+
+    return FIGURES
+
+
+def command(
+    store: Path = StoreOpt,
+    figure: str = choice(..., "--figure", names=_figures, metavar="FIGURE", help="weights (Fig. 3), performance (Fig. 4), evaluation (Fig. 5), relearn (Fig. 6), or run."),
+    out: Path = typer.Option(..., "--out", help="Output file: .png, .svg or .pdf."),
+    run: Optional[int] = typer.Option(None, "--run", help="With --figure run: the run to draw."),
+    as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
+) -> None:
+    """Draw a figure of the paper from the store, or one run on the track."""
+    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
+    from dwl_cli.app.plot import plot  # lazy: start-up time
+
+    written = plot(store, figure=figure, out=out, run_id=run)
+    if as_json:
+        sys.stdout.write(json.dumps({"figure": figure, "run": run, "out": str(written)}) + "\n")
+        return
+    typer.echo(str(written))

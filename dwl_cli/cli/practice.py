@@ -1,0 +1,92 @@
+"""`dwl practice`: the learner's practice runs, one output line each (over :mod:`dwl_cli.app.practice`).
+
+Also the line format of a practice run and the ``--advisor`` choice, which `dwl advise` shares.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import typer
+
+from dwl_cli.cli.common import (
+    AdviceSourceOpt,
+    ConfirmSourceOpt,
+    EtaOpt,
+    JsonOpt,
+    JudgeOpt,
+    LockOpt,
+    QuietOpt,
+    SeedOpt,
+    StoreOpt,
+    UpdateOpt,
+    choice,
+    progress_bar,
+)
+
+if TYPE_CHECKING:
+    from dwl_cli.app.practice import PracticeRow
+
+
+def advisors() -> tuple[str, ...]:
+    from dwl_cli.app.practice import ADVISORS  # lazy: start-up time
+
+    return ADVISORS
+
+
+def _entry_weights() -> tuple[str, ...]:
+    from dwl_cli.app.common import ENTRY_WEIGHTS  # lazy: start-up time
+
+    return ENTRY_WEIGHTS
+
+
+def practice_line(row: PracticeRow, as_json: bool, header: bool) -> None:
+    """One practice run as a JSON line, or an aligned text line (with a header before the first)."""
+    d = dataclasses.asdict(row)
+    if as_json:
+        sys.stdout.write(json.dumps(d) + "\n")
+        sys.stdout.flush()
+        return
+    names = list(row.weights)
+    if header:
+        typer.echo(f"{'run':>4} {'outcome':<13} {'dist m':>7} {'speed':>6} {'reward':>6}  "
+                   + "  ".join(f"{'w ' + n:>7} {'share':>5}" for n in names) + "  new points")
+    new = ", ".join(f"{k} +{v}" for k, v in row.new_points.items()) or "-"
+    typer.echo(f"{row.run:>4} {row.outcome:<13} {row.distance:>7.3f} {row.mean_speed:>6.3f} {row.reward:>6.3f}  "
+               + "  ".join(f"{row.weights[n]:>7.3f} {row.share.get(n, 0.0):>5.2f}" for n in names) + f"  {new}")
+
+
+def command(
+    store: Path = StoreOpt,
+    runs: int = typer.Option(23, "--runs", min=1, help="Number of practice runs."),
+    advisor: str = choice("scripted", "--advisor", names=advisors, metavar="ADVISOR", help="scripted: the teacher's feedback after each run; none: add no data (advise later)."),
+    judge: str = JudgeOpt,
+    update: str = UpdateOpt,
+    eta: float = EtaOpt,
+    entry: str = choice("mean", "--entry-weight", names=_entry_weights, metavar="ENTRY", help="Weight of a source entering the data: mean of the others, or one."),
+    confirm_source: str = ConfirmSourceOpt,
+    advice_source: str = AdviceSourceOpt,
+    seed: int = SeedOpt,
+    lock_timeout: float = LockOpt,
+    as_json: bool = JsonOpt,
+    quiet: bool = QuietOpt,
+) -> None:
+    """Practice: execute, advisor feedback, adapt the weights, add the data (paper Fig. 1)."""
+    from dwl_cli.app.practice import practice  # lazy: start-up time
+
+    shown: list[list[str]] = [[]]
+
+    def line(row: Any) -> None:
+        practice_line(row, as_json, list(row.weights) != shown[0])
+        shown[0] = list(row.weights)
+
+    with progress_bar("practising", quiet) as bar:
+        practice(
+            store, runs=runs, advisor=advisor, judge=judge, seed=seed, rule=update, eta=eta,
+            entry=entry, confirm_source=confirm_source, advice_source=advice_source,
+            lock_timeout=lock_timeout, progress=bar, on_run=line,
+        )
