@@ -32,7 +32,10 @@ def timed_reproduce(workers: int) -> float:
 
 def phase_times() -> dict[str, float]:
     """Seconds per phase of one seed, run in this process (the same calls `dwl reproduce` makes)."""
-    from dwl_cli import app as workflows
+    from dwl_cli.app.demonstrate import demonstrate
+    from dwl_cli.app.evaluate import evaluate
+    from dwl_cli.app.practice import practice
+    from dwl_cli.app.relearn import relearn_weights
     from dwl_cli.app.reproduce import Settings
 
     s = Settings()
@@ -41,16 +44,16 @@ def phase_times() -> dict[str, float]:
     times = {}
     try:
         t = time.perf_counter()
-        workflows.demonstrate(path, profile=s.profile, track=s.track, runs=1, seed=0, retry_failed=10)
+        demonstrate(path, profile=s.profile, track=s.track, runs=1, seed=0, retry_failed=10)
         times["demonstrate"] = time.perf_counter() - t
         t = time.perf_counter()
-        workflows.practice(path, runs=s.practice_runs, seed=0)
+        practice(path, runs=s.practice_runs, seed=0)
         times["practice (23 runs)"] = time.perf_counter() - t
         t = time.perf_counter()
-        workflows.evaluate(path, conditions="paper", runs=s.eval_runs, seed=0)
+        evaluate(path, conditions="paper", runs=s.eval_runs, seed=0)
         times["evaluate (5 conditions x 20 runs)"] = time.perf_counter() - t
         t = time.perf_counter()
-        workflows.relearn_weights(path, runs=s.relearn_runs, repeats=s.relearn_repeats, seed=0)
+        relearn_weights(path, runs=s.relearn_runs, repeats=s.relearn_repeats, seed=0)
         times["relearn (10 repeats x 50 runs)"] = time.perf_counter() - t
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -3,7 +3,7 @@
     python benchmarks/practice_table.py [--seeds 10] [--runs 23] [--eval-runs 20]
 
 Per seed S in 0..N-1, the README's protocol through the library functions the
-CLI calls (``dwl_cli.workflows``), each seed in its own temporary store:
+CLI calls (``dwl_cli.app``), each seed in its own temporary store:
 
     dwl demonstrate --store s.h5 --seed S --retry-failed 10   # one novice demonstration
     dwl practice --store s.h5 --runs 23 --seed S              # scripted advisor
@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dwl_cli.app import demonstrate, evaluate, practice
+from dwl_cli.app.demonstrate import demonstrate
+from dwl_cli.app.evaluate import evaluate
+from dwl_cli.app.practice import practice
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
