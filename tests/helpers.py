@@ -1,12 +1,15 @@
-"""Shared assertions of the CLI tests (imported as ``from helpers import ...``)."""
+"""Shared helpers of the tests (imported as ``from helpers import ...``): run `dwl`, check a refusal, parse JSON Lines."""
 
 from __future__ import annotations
 
 import json
+from typing import Any, Callable
 
+import pytest
 from typer.testing import CliRunner
 
 from dwl_cli.cli import app
+from dwl_cli.errors import DwlError
 
 _runner = CliRunner()
 
@@ -16,14 +19,41 @@ def dwl(*args, env: dict | None = None):
     return _runner.invoke(app, [str(a) for a in args], env=env)
 
 
-def assert_refused(r, *words: str) -> None:
-    """Exit code 2, one `dwl: error:` line on stderr containing ``words``, nothing on stdout, no traceback."""
-    assert r.exit_code == 2, (r.exit_code, r.stdout, r.stderr, r.exception)
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("dwl: error: "), r.stderr
-    assert "Traceback" not in r.stderr and r.stdout == ""
-    for w in words:
-        assert w in lines[0], (w, lines[0])
+def refused(result_or_exc: Any, *fragments: str, code: int = 2) -> str:
+    """Check a refusal and return its message.
+
+    ``result_or_exc`` is the result of :func:`dwl` (exit ``code``, one `dwl: error:` line on stderr,
+    nothing on stdout, no traceback) or a :class:`~dwl_cli.errors.DwlError` (or pytest's ExceptionInfo
+    of one; see :func:`raised`) whose message is one line and whose exit code is ``code``.  Every
+    fragment must be in the message.
+    """
+    if isinstance(result_or_exc, pytest.ExceptionInfo):
+        result_or_exc = result_or_exc.value
+    if isinstance(result_or_exc, BaseException):
+        assert isinstance(result_or_exc, DwlError), repr(result_or_exc)
+        msg = str(result_or_exc)
+        assert "\n" not in msg, f"an error is one line: {msg!r}"
+        assert result_or_exc.exit_code == code, (result_or_exc.exit_code, msg)
+    else:
+        r = result_or_exc
+        assert r.exit_code == code, (r.exit_code, r.stdout, r.stderr, r.exception)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("dwl: error: "), r.stderr
+        assert "Traceback" not in r.stderr and r.stdout == ""
+        msg = lines[0]
+    for f in fragments:
+        assert f in msg, (f, msg)
+    return msg
+
+
+def raised(expected: type[DwlError], fn: Callable[..., Any], *args: Any, **kw: Any) -> DwlError:
+    """The ``expected`` error ``fn(*args, **kw)`` raises (the test fails if it raises none), for :func:`refused`."""
+    with pytest.raises(expected) as ei:
+        fn(*args, **kw)
+    return ei.value
+
+
+assert_refused = refused  # the older name, still used by test files not yet moved to `refused`
 
 
 def json_lines(text: str) -> list[dict]:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import raised, refused
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -268,18 +269,14 @@ def write(tmp_path: Path, text: str) -> Path:
     return p
 
 
-def refused(path: Path, **kw) -> str:
-    with pytest.raises(InputError) as ei:
-        load_advice(path, **kw)
-    msg = str(ei.value)
-    assert "\n" not in msg and ei.value.exit_code == 2
-    assert str(path) in msg
-    return msg
+def load_refused(path: Path, **kw) -> str:
+    """``load_advice(path, **kw)`` refused with a one-line InputError naming the file; its message."""
+    return refused(raised(InputError, load_advice, path, **kw), str(path))
 
 
 @pytest.mark.parametrize("entry, what", MALFORMED)
 def test_a_malformed_entry_is_refused_naming_file_entry_and_field(tmp_path, entry, what):
-    msg = refused(write(tmp_path, json.dumps([GOOD, entry])))
+    msg = load_refused(write(tmp_path, json.dumps([GOOD, entry])))
     assert "entry 2" in msg and what in msg
 
 
@@ -288,11 +285,11 @@ def test_a_malformed_entry_is_refused_naming_file_entry_and_field(tmp_path, entr
     [("[{\"run\": 3,", "not valid JSON"), ("{\"run\": 3}", "expected a JSON list"), ("", "not valid JSON")],
 )
 def test_a_file_that_is_not_a_list_of_entries_is_refused(tmp_path, text, what):
-    assert what in refused(write(tmp_path, text))
+    assert what in load_refused(write(tmp_path, text))
 
 
 def test_a_missing_file_is_refused(tmp_path):
-    assert "no such file" in refused(tmp_path / "nope.json")
+    assert "no such file" in load_refused(tmp_path / "nope.json")
 
 
 def test_entries_of_other_runs_may_overlap_and_run_id_selects(tmp_path):
@@ -301,7 +298,7 @@ def test_entries_of_other_runs_may_overlap_and_run_id_selects(tmp_path):
     runs = load_advice(path)
     assert sorted(runs) == [3, 4]
     assert load_advice(path, run_id=4) == {4: [Stretch(5, 30, "advice", "turn", "more")]}
-    assert "run 7" in refused(path, run_id=7)
+    assert "run 7" in load_refused(path, run_id=7)
 
 
 def test_check_against_run_refuses_a_stretch_past_the_end(tmp_path):

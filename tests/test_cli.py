@@ -8,21 +8,18 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import assert_refused, dwl
+from helpers import dwl, refused
 
 from dwl_cli import __version__, store
+from dwl_cli.cli import COMMANDS, app
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-
-
 @pytest.fixture
-def demo_store(tmp_path: Path) -> Path:
-    path = tmp_path / "dwl.h5"
-    r = dwl("demonstrate", "--store", path, "--profile", "expert", "--runs", "2", "--seed", "3")
-    assert r.exit_code == 0, r.stderr
-    return path
+def demo_store(expert_demonstrated: Path, copy_store) -> Path:
+    """Two expert demonstrations (seed 3), copied for the test to write to."""
+    return copy_store(expert_demonstrated)
 
 
 def test_version_and_help_list_every_command():
@@ -30,8 +27,23 @@ def test_version_and_help_list_every_command():
     assert r.exit_code == 0 and r.stdout.strip() == f"dwl {__version__}"
     r = dwl("--help")
     assert r.exit_code == 0
-    for name in ("demonstrate", "info"):
-        assert name in r.stdout
+    listed = [line.split()[1] for line in r.stdout.splitlines() if line.startswith("│ ") and len(line.split()) > 2]
+    assert [n for n in listed if n in dict(COMMANDS)] == [name for name, _ in COMMANDS]
+
+
+def test_the_registry_is_every_command():
+    import typer
+
+    group = typer.main.get_command(app)
+    assert list(group.commands) == [name for name, _ in COMMANDS]
+
+
+@pytest.mark.parametrize("name", [name for name, _ in COMMANDS])
+def test_every_registered_command_takes_help_quiet_and_json(name: str):
+    r = dwl(name, "--help")
+    assert r.exit_code == 0, r.stderr
+    for option in ("--quiet", "--json", "--help"):
+        assert option in r.stdout, (name, option)
 
 
 def test_python_dash_m_works():
@@ -152,24 +164,24 @@ def _bad(tmp_path: Path, name: str, text: str) -> Path:
 def test_bad_input_leaves_store_untouched(demo_store: Path, tmp_path: Path, args_fn, words):
     before = demo_store.read_bytes()
     r = dwl("demonstrate", "--store", demo_store, *args_fn(tmp_path))
-    assert_refused(r, *words)
+    refused(r, *words)
     assert demo_store.read_bytes() == before
     assert sorted(p.name for p in demo_store.parent.iterdir() if p.name.startswith(".")) == []
 
 
 def test_bad_input_creates_no_store(tmp_path: Path):
     r = dwl("demonstrate", "--store", tmp_path / "new.h5", "--track", "nosuch")
-    assert_refused(r, "nosuch")
+    refused(r, "nosuch")
     assert not (tmp_path / "new.h5").exists()
 
 
 def test_missing_store_and_not_a_store(tmp_path: Path):
-    assert_refused(dwl("info", "--store", tmp_path / "none.h5"), "none.h5", "no such store")
+    refused(dwl("info", "--store", tmp_path / "none.h5"), "none.h5", "no such store")
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"\x89HDF\r\n garbage" * 10)
     before = junk.read_bytes()
-    assert_refused(dwl("info", "--store", junk), "junk.h5", "not a dwl store")
-    assert_refused(dwl("demonstrate", "--store", junk, "--profile", "expert"), "junk.h5", "not a dwl store")
+    refused(dwl("info", "--store", junk), "junk.h5", "not a dwl store")
+    refused(dwl("demonstrate", "--store", junk, "--profile", "expert"), "junk.h5", "not a dwl store")
     assert junk.read_bytes() == before
 
 
@@ -181,4 +193,4 @@ def test_missing_store_and_not_a_store(tmp_path: Path):
 ])
 def test_usage_errors_are_one_line(tmp_path: Path, args, words):
     r = dwl(*args)
-    assert_refused(r, *words)
+    refused(r, *words)

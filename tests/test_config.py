@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 
 import pytest
+from helpers import raised, refused
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -56,13 +57,9 @@ def write(tmp_path: Path, text: str, name: str = "t.toml") -> Path:
     return p
 
 
-def refused(loader, path: Path) -> str:
-    with pytest.raises(InputError) as ei:
-        loader(str(path))
-    msg = str(ei.value)
-    assert "\n" not in msg, "an error is one line"
-    assert ei.value.exit_code == 2
-    return msg
+def load_refused(loader, path: Path) -> str:
+    """``loader(path)`` refused with a one-line InputError (exit code 2); its message."""
+    return refused(raised(InputError, loader, str(path)))
 
 
 # ---------------------------------------------------------------- shipped files
@@ -150,29 +147,29 @@ def test_unknown_name_lists_shipped_names(loader, kind, names):
 
 
 def test_missing_path_is_refused(tmp_path):
-    msg = refused(load_track, tmp_path / "absent.toml")
+    msg = load_refused(load_track, tmp_path / "absent.toml")
     assert str(tmp_path / "absent.toml") in msg and "no such file" in msg
 
 
 def test_directory_instead_of_file(tmp_path):
     d = tmp_path / "tracks.toml"
     d.mkdir()
-    msg = refused(load_track, d)
+    msg = load_refused(load_track, d)
     assert str(d) in msg and "directory" in msg
-    msg = refused(load_profile, d)
+    msg = load_refused(load_profile, d)
     assert str(d) in msg and "directory" in msg
 
 
 def test_malformed_toml(tmp_path):
     p = write(tmp_path, 'name = "x"\nwidth = [0.8\n')
-    msg = refused(load_track, p)
+    msg = load_refused(load_track, p)
     assert str(p) in msg and "TOML" in msg
 
 
 def test_non_utf8_file(tmp_path):
     p = tmp_path / "t.toml"
     p.write_bytes(b'name = "\xff\xfe"\n')
-    msg = refused(load_track, p)
+    msg = load_refused(load_track, p)
     assert str(p) in msg and "UTF-8" in msg
 
 
@@ -217,7 +214,7 @@ def arc_file(**kw) -> str:
 ])
 def test_bad_track_field_names_file_and_field(tmp_path, text, field):
     p = write(tmp_path, text)
-    msg = refused(load_track, p)
+    msg = load_refused(load_track, p)
     assert str(p) in msg
     assert f"'{field}'" in msg, msg
 
@@ -232,16 +229,16 @@ def test_bad_track_field_names_file_and_field(tmp_path, text, field):
 ])
 def test_bad_profile_field_names_file_and_field(tmp_path, text, field):
     p = write(tmp_path, text)
-    msg = refused(load_profile, p)
+    msg = load_refused(load_profile, p)
     assert str(p) in msg and f"'{field}'" in msg, msg
 
 
 def test_bad_robot_field_names_file_and_field(tmp_path):
     p = write(tmp_path, "dt = nan\n", "robot.toml")
-    msg = refused(load_robot, p)
+    msg = load_refused(load_robot, p)
     assert str(p) in msg and "'dt'" in msg
     p = write(tmp_path, "sensor_angles_deg = [45.0, 0.0, 400.0]\n", "robot.toml")
-    msg = refused(load_robot, p)
+    msg = load_refused(load_robot, p)
     assert str(p) in msg and "sensor_angles_deg" in msg
 
 
@@ -253,14 +250,14 @@ def test_bad_robot_field_names_file_and_field(tmp_path):
 ], ids=["track-width-bool", "track-radius-string", "profile-bool", "robot-bool"])
 def test_wrong_type_bool_or_numeric_string_is_refused(tmp_path, loader, text, field):
     p = write(tmp_path, text)
-    msg = refused(loader, p)
+    msg = load_refused(loader, p)
     assert f"'{field}'" in msg
 
 
 # ---------------------------------------------------------------- geometry refusals
 def test_arc_radius_at_half_width_is_refused(tmp_path):
     p = write(tmp_path, arc_file(radius="0.4"))  # half of 0.8
-    msg = refused(load_track, p)
+    msg = load_refused(load_track, p)
     assert str(p) in msg and "'pieces[1].radius'" in msg and "half the width" in msg
 
 
@@ -276,7 +273,7 @@ LOOP = "width = 0.8\n" + "".join(
 def test_self_overlapping_corridor_is_refused(tmp_path):
     # four left quarter circles of radius 1 close a circle; the straight then runs back over the start
     p = write(tmp_path, LOOP)
-    msg = refused(load_track, p)
+    msg = load_refused(load_track, p)
     assert str(p) in msg and "'pieces'" in msg and "overlaps itself" in msg
 
 
@@ -293,7 +290,7 @@ def test_return_leg_closer_than_width_is_refused(tmp_path):
     end_y = Track(cfg).end[1]
     assert end_y == pytest.approx(math.cos(math.radians(20)) - 0.3 * math.sin(math.radians(20)), abs=1e-9)
     p = write(tmp_path, text.format(L=1.0), "b.toml")
-    msg = refused(load_track, p)
+    msg = load_refused(load_track, p)
     assert str(p) in msg and "overlaps itself" in msg
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import assert_refused, dwl
+from helpers import dwl, refused
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -74,7 +74,7 @@ def assert_refused_unchanged(work: Path, args_fn, content: bytes | None, suffix:
     before = path.read_bytes()
     bad = write_input(work, content, suffix)
     r = dwl(*args_fn(path, bad))
-    assert_refused(r, str(bad))
+    refused(r, str(bad))
     assert path.read_bytes() == before
     assert [p.name for p in work.iterdir() if p.name.endswith(".tmp")] == []
 
@@ -308,7 +308,7 @@ def test_fuzzed_store_bytes(work: Path, kind: str, n: int, command):
     content = _bytes_store(kind, n, (work / "base.h5").read_bytes())
     path = write_input(work, content, ".h5")
     r = dwl(*command, "--store", path)
-    assert_refused(r, str(path))
+    refused(r, str(path))
     if content is not None:
         assert path.read_bytes() == content
     assert [p.name for p in work.iterdir() if p.name.endswith(".tmp")] == []
@@ -352,7 +352,7 @@ def test_fuzzed_store_contents(work: Path, tamper, i: int, command):
         _tamper(f, *tamper, i)
     before = path.read_bytes()
     r = dwl(*command, "--store", path)
-    assert_refused(r, str(path))
+    refused(r, str(path))
     r = dwl("check", "--store", path)
     assert r.exit_code in (1, 2) and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     if r.exit_code == 1:

@@ -1,31 +1,158 @@
-"""The direction of imports (DESIGN §8): typer and rich only in the cli package, h5py only in the store package,
-gymnasium only in dwl_cli/gym.py."""
+"""The layers of the package (DESIGN §8), read from the source with ast: every import statement, lazy or not.
+
+* The layers point down: core < io < store < app < cli (gym.py uses core and io only); ``dwl_cli``,
+  ``dwl_cli.errors`` sit below every layer.
+* h5py only in store/ and io/formats/; typer, rich and click only in cli/; gymnasium only in gym.py.
+* No import cycle among dwl_cli's modules, counting function-local imports.
+* A function-local import exists only for start-up time, and says so in a comment.
+"""
 
 from __future__ import annotations
 
 import ast
+import re
+from functools import cache
 from pathlib import Path
 
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "dwl_cli"
-ALLOWED = {"typer": ("cli",), "rich": ("cli",), "click": None, "h5py": ("store", "io/formats"), "gymnasium": ("gym.py",), "minari": None}
+MODULES = sorted(PACKAGE.rglob("*.py"))
+ALLOWED = {"typer": ("cli",), "rich": ("cli",), "click": ("cli",), "h5py": ("store", "io/formats"),
+           "gymnasium": ("gym.py",), "minari": ()}
+BASE = {"dwl_cli", "dwl_cli.errors"}  # below every layer
+LAYERS = {  # layer -> the layers it may import from (besides BASE)
+    "core": {"core"},
+    "io": {"core", "io"},
+    "store": {"core", "io", "store"},
+    "app": {"core", "io", "store", "app"},
+    "cli": {"core", "io", "store", "app", "cli"},
+    "gym": {"core", "io", "gym"},
+    "main": {"cli"},
+}
+LAZY_REASON = re.compile(r"start-?up", re.IGNORECASE)
+# Imports in modules other helpers of issue 12 own, not yet moved; the lead removes an entry when merging
+# their change (a listed import that is gone fails the test, so that the list only shrinks).
+PENDING = {
+    ("io/shards.py", "dwl_cli.app.parallel"),  # shards.options checks --workers: the app's job (app.common does it)
+    ("io/shards.py", "dwl_cli.store.locking"),  # fsync_path: a file helper that belongs in io/files
+    ("io/shards.py", "dwl_cli.core.models"),  # lazy without a reason
+    ("io/loaders.py", "dwl_cli.core.track"),  # a lazy import that hid the config <-> track cycle
+    ("app/check.py", "dwl_cli.core.track"),  # lazy without a reason
+    ("app/check.py", "dwl_cli.core.types"),  # lazy without a reason
+}
 
 
-def imported_top_levels(path: Path) -> set[str]:
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def layer(name: str) -> str | None:
+    if name in BASE:
+        return None
+    if name == "dwl_cli.__main__":
+        return "main"
+    if name == "dwl_cli.gym":
+        return "gym"
+    return name.split(".")[1]
+
+
+def resolve(path: Path, node: ast.ImportFrom) -> str:
+    """The absolute module of a ``from ... import`` (relative imports resolved)."""
+    if node.level == 0:
+        return node.module or ""
+    base = module_name(path).split(".")
+    if path.name != "__init__.py":
+        base = base[:-1]
+    base = base[: len(base) - node.level + 1]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+@cache
+def imports(path: Path) -> tuple[tuple[str, ast.stmt, bool], ...]:
+    """Every import in ``path``: (imported module, statement, inside a function?).
+
+    ``from pkg import name`` imports the module ``pkg.name`` when that is a module of dwl_cli, else ``pkg``.
+    """
     tree = ast.parse(path.read_text(), filename=str(path))
-    names = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module.split(".")[0])
-    return names
+    out = []
+
+    def visit(node: ast.AST, in_function: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            local = in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+            if isinstance(child, ast.Import):
+                out.extend((a.name, child, in_function) for a in child.names)
+            elif isinstance(child, ast.ImportFrom):
+                mod = resolve(path, child)
+                for a in child.names:
+                    sub = f"{mod}.{a.name}"
+                    out.append((sub if sub in KNOWN else mod, child, in_function))
+            visit(child, local)
+
+    visit(tree, False)
+    return tuple(out)
 
 
-@pytest.mark.parametrize("path", sorted(PACKAGE.rglob("*.py")), ids=lambda p: str(p.relative_to(PACKAGE)))
+KNOWN = {module_name(p) for p in MODULES}
+
+
+def rel(path: Path) -> str:
+    return path.relative_to(PACKAGE).as_posix()
+
+
+@pytest.mark.parametrize("path", MODULES, ids=rel)
 def test_heavy_imports_stay_in_their_module(path: Path):
-    rel = path.relative_to(PACKAGE)
-    for name in imported_top_levels(path) & set(ALLOWED):
-        home = ALLOWED[name]
-        assert home is not None and any(rel.as_posix().startswith(h) for h in home), f"dwl_cli/{rel} imports {name}"
+    for name, node, _ in imports(path):
+        top = name.split(".")[0]
+        if top in ALLOWED:
+            assert any(rel(path).startswith(h) for h in ALLOWED[top]), f"dwl_cli/{rel(path)}:{node.lineno} imports {name}"
+
+
+@pytest.mark.parametrize("path", MODULES, ids=rel)
+def test_layers_point_down(path: Path):
+    me = layer(module_name(path))
+    for name, node, _ in imports(path):
+        if not name.startswith("dwl_cli") or name in BASE or (rel(path), name) in PENDING:
+            continue
+        if me is None:
+            pytest.fail(f"dwl_cli/{rel(path)}:{node.lineno} imports {name}; it sits below every layer")
+        assert layer(name) in LAYERS[me], f"dwl_cli/{rel(path)}:{node.lineno} ({me}) imports {name} ({layer(name)})"
+
+
+def test_pending_exceptions_still_exist():
+    found = {(rel(p), name) for p in MODULES for name, _, _ in imports(p)}
+    assert PENDING <= found, f"fixed, remove from PENDING: {sorted(PENDING - found)}"
+
+
+@pytest.mark.parametrize("path", MODULES, ids=rel)
+def test_every_function_local_import_says_it_is_for_start_up_time(path: Path):
+    lines = path.read_text().splitlines()
+    for name, node, in_function in imports(path):
+        if not in_function or (rel(path), name) in PENDING:
+            continue
+        near = lines[max(0, node.lineno - 2): node.end_lineno]  # the statement and the line above it
+        assert any(LAZY_REASON.search(line) for line in near), (
+            f"dwl_cli/{rel(path)}:{node.lineno}: a function-local import without a comment saying it is for "
+            "start-up time (e.g. '# lazy: start-up time'); import it at the top of the module")
+
+
+def test_no_import_cycles():
+    graph = {module_name(p): {n for n, _, _ in imports(p) if n in KNOWN} for p in MODULES}
+    state: dict[str, int] = {}  # 1: on the path, 2: done
+    path: list[str] = []
+
+    def walk(m: str) -> None:
+        state[m] = 1
+        path.append(m)
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                pytest.fail("import cycle: " + " -> ".join(path[path.index(n):] + [n]))
+            if n not in state:
+                walk(n)
+        path.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            walk(m)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import helpers
 import pytest
+from helpers import refused
 
 from dwl_cli import store
 from dwl_cli.app import parallel
@@ -36,16 +37,6 @@ def ok(r) -> str:
     return r.stdout
 
 
-def refused(r, *words: str, code: int = 2) -> str:
-    assert r.exit_code == code, (r.exit_code, r.stdout, r.stderr, r.exception)
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("dwl: error: "), r.stderr
-    assert "Traceback" not in r.stderr and r.stdout == ""
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-    return lines[0]
-
-
 def copy(src: Path, d: Path, name: str = "dwl.h5") -> Path:
     d.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(src, d / name)
@@ -54,12 +45,9 @@ def copy(src: Path, d: Path, name: str = "dwl.h5") -> Path:
 
 # ---------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
-def base(tmp_path_factory) -> Path:
-    """demonstrate --seed 0 and practice --runs 2: a store with sources to evaluate. Never modified."""
-    path = tmp_path_factory.mktemp("base") / "dwl.h5"
-    ok(dwl("demonstrate", "--store", path, "--seed", "0"))
-    ok(dwl("practice", "--store", path, "--runs", "2", "--json", "--quiet"))
-    return path
+def base(practiced: Path) -> Path:
+    """demonstrate --seed 0 and practice --runs 2 (conftest's session store): sources to evaluate. Never modified."""
+    return practiced
 
 
 @pytest.fixture(scope="module")

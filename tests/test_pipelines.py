@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -22,20 +21,14 @@ DWL = [sys.executable, "-m", "dwl_cli"]
 
 
 @pytest.fixture(scope="module")
-def base(tmp_path_factory) -> Path:
-    """A demonstration (run 1) and one practice run without feedback (run 2)."""
-    path = tmp_path_factory.mktemp("pipes") / "dwl.h5"
-    for args in (("demonstrate", "--runs", "1"), ("practice", "--runs", "1", "--advisor", "none")):
-        r = dwl(*args, "--store", path, "-q")
-        assert r.exit_code == 0, r.stderr
-    return path
+def base(unadvised: Path) -> Path:
+    """A demonstration (run 1) and one practice run without feedback (run 2): conftest's session store."""
+    return unadvised
 
 
 @pytest.fixture
-def copy(base: Path, tmp_path: Path) -> Path:
-    path = tmp_path / "dwl.h5"
-    shutil.copyfile(base, path)
-    return path
+def copy(base: Path, copy_store) -> Path:
+    return copy_store(base)
 
 
 def only_json_lines(text: str) -> list[dict]:
