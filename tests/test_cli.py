@@ -8,10 +8,14 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import dwl, refused
+import numpy as np
+from helpers import dwl, raised, refused
 
 from dwl_cli import __version__, store
+from dwl_cli.app.common import check_source_name, check_sources, check_update, parallel_options, shard_items
 from dwl_cli.cli import COMMANDS, app
+from dwl_cli.errors import InputError
+from dwl_cli.io.shards import Shard
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -194,3 +198,21 @@ def test_missing_store_and_not_a_store(tmp_path: Path):
 def test_usage_errors_are_one_line(tmp_path: Path, args, words):
     r = dwl(*args)
     refused(r, *words)
+
+
+# ---------------------------------------------------------------- the app layer names the options, not the core
+@pytest.mark.parametrize("call, words", [
+    (lambda: check_update(rule="sideways"), ["--update", "'sideways'", "paper, baseline, normalized"]),
+    (lambda: check_update(eta=float("nan")), ["--eta", "positive finite"]),
+    (lambda: check_update(eta=0.0), ["--eta"]),
+    (lambda: check_update(entry="two"), ["--entry-weight", "mean or one", "'two'"]),
+    (lambda: check_sources({"T": (np.zeros((3, 5)), np.zeros((3, 2))), "E": (np.zeros((0, 5)), np.zeros((0, 2)))}, ["Z"]),
+     ["--sources", "no source 'Z'", "T, E"]),
+    (lambda: check_sources({"E": (np.zeros((0, 5)), np.zeros((0, 2)))}, ["E"]), ["--sources", "'E' has no data points"]),
+    (lambda: parallel_options(1, None, "3/2", None), ["--shard", "0 <= I < N", "'3/2'"]),
+    (lambda: parallel_options(0, None, None, None), ["--workers"]),
+    (lambda: shard_items(Shard(1, 3), range(2), "runs"), ["--shard 1/3", "3 shards for 2 runs"]),
+    (lambda: check_source_name("a b", "--confirm-source"), ["--confirm-source", "'a b'"]),
+])
+def test_the_app_layer_names_the_option(call, words):
+    refused(raised(InputError, call), *words)
