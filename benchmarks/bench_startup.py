@@ -31,7 +31,7 @@ def heavy_imports() -> list[str]:
     """The heavy modules `dwl --help` imports (from ``python -X importtime``)."""
     err = subprocess.run([sys.executable, "-X", "importtime", *HELP[1:]], capture_output=True, text=True).stderr
     names = {line.rsplit("|", 1)[-1].strip() for line in err.splitlines() if line.startswith("import time:")}
-    return sorted(n for n in names if any(n == h or n.startswith(h + ".") for h in HEAVY))
+    return sorted(h for h in HEAVY if any(n == h or n.startswith(h + ".") for n in names))
 
 
 def main() -> None:

@@ -50,6 +50,16 @@ def test_every_registered_command_takes_help_quiet_and_json(name: str):
         assert option in r.stdout, (name, option)
 
 
+def test_help_imports_neither_the_core_nor_the_store():
+    """`dwl --help` starts fast: the command modules import their app module inside the command."""
+    code = ("import sys\nfrom dwl_cli.cli import main\nsys.argv = ['dwl', '--help']\ntry:\n    main()\n"
+            "except SystemExit:\n    pass\nprint(' '.join(sorted(sys.modules)), file=sys.stderr)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    loaded = set(r.stderr.split())
+    heavy = {"numpy", "scipy", "h5py", "matplotlib", "pydantic", "dwl_cli.store", "dwl_cli.core.policy", "dwl_cli.app"}
+    assert "dwl_cli.cli" in loaded and not heavy & loaded, sorted(heavy & loaded)
+
+
 def test_python_dash_m_works():
     r = subprocess.run([sys.executable, "-m", "dwl_cli", "--version"], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0 and r.stdout.strip() == f"dwl {__version__}"
