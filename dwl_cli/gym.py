@@ -57,7 +57,16 @@ except ImportError as e:  # pragma: no cover - exercised only without the extra
     raise ImportError("dwl_cli.gym needs gymnasium: pip install 'dwl[gym]'") from e
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
-from dwl_cli.core.sim import CHUNK, NOISE_PER_STEP, draw_noise, observe, rewards, run_generators, start_states, step
+from dwl_cli.core.sim import (
+    CHUNK,
+    NOISE_PER_STEP,
+    draw_noise,
+    observe,
+    rewards,
+    run_generators,
+    start_states,
+    step,
+)
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
 from dwl_cli.io.loaders import load_robot, load_track

@@ -18,6 +18,9 @@ from dwl_cli.errors import InputError
 from dwl_cli.io import formats
 from dwl_cli.io.formats import ExportData, ExportEpisode
 
+FORMATS: tuple[str, ...] = formats.FORMATS
+"""``--format``: the export formats the format registry knows."""
+
 
 @dataclass(frozen=True)
 class ExportRow:

@@ -69,7 +69,9 @@ def single_blas_thread() -> None:
     How BLAS splits a product between threads changes its rounding, and dwl's parallelism is
     over processes (--workers, Dask, shards), not threads.
     """
-    from threadpoolctl import threadpool_limits  # lazy: start-up time, and no process-wide change at import
+    from threadpoolctl import (
+        threadpool_limits,  # lazy: start-up time, and no process-wide change at import
+    )
 
     threadpool_limits(limits=1, user_api="blas")
 

@@ -252,7 +252,9 @@ class Track:
         s = np.linspace(0.0, self.length, n)
         x, y, _ = self.point_at(s)
         gap = math.pi * self.width / 2 + 2 * step
-        from scipy.spatial import cKDTree  # lazy: start-up time (scipy.spatial is slow to import)
+        from scipy.spatial import (
+            cKDTree,  # lazy: start-up time (scipy.spatial is slow to import)
+        )
 
         pairs = cKDTree(np.column_stack([x, y])).query_pairs(self.width - 1e-9, output_type="ndarray")
         if len(pairs):

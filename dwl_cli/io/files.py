@@ -1,4 +1,4 @@
-"""Small facts about files shared by every writer and reader: the HDF5 signature and the process umask."""
+"""Small facts about files shared by every writer and reader: the HDF5 signature, the process umask, fsync."""
 
 from __future__ import annotations
 
@@ -20,3 +20,12 @@ def current_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def fsync_path(p: Path, flags: int) -> None:
+    """fsync a file (``os.O_RDWR``) or a directory (``os.O_RDONLY``)."""
+    fd = os.open(p, flags)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -22,6 +22,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 from dwl_cli.core.models import RobotConfig, TeacherProfile, TrackConfig
 from dwl_cli.core.pieces import PIECES
+from dwl_cli.core.track import Track
 
 
 # ---------------------------------------------------------------- loading
@@ -123,11 +124,7 @@ def load_track(name_or_path: str) -> TrackConfig:
     data = read_toml(path)
     data.setdefault("name", path.stem)
     cfg = _load_model(TrackConfig, path, data)
-    from dwl_cli.core.track import (
-        Track,  # geometry check; track imports config, not the reverse at import time
-    )
-
-    Track(cfg, source=str(path))
+    Track(cfg, source=str(path))  # the geometry check
     return cfg
 
 

@@ -31,8 +31,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from dwl_cli.core.models import to_json
 from dwl_cli.errors import InputError
-from dwl_cli.store.locking import fsync_path
+from dwl_cli.io.files import fsync_path
 
 FORMAT, VERSION = "dwl-shard", 1
 KINDS = ("evaluation", "relearn", "reproduce")
@@ -97,19 +98,6 @@ def resolve(text: str | None, environ: Mapping[str, str] = os.environ) -> Shard 
     return parse(f"{index}/{count}", where)
 
 
-def options(workers: int, scheduler: str | None, shard: str | None, shard_out: Path | None) -> Shard | None:
-    """Check --workers, --scheduler and --shard-out; the shard to run (None: all of it)."""
-    from dwl_cli.app import parallel
-
-    parallel.check_workers(workers)
-    if scheduler is not None:
-        parallel.check_scheduler(scheduler)
-    sh = resolve(shard)
-    if shard_out is not None and sh is None:
-        raise InputError("--shard-out: needs --shard I/N (or a Slurm array's SLURM_ARRAY_TASK_ID and _COUNT).")
-    return sh
-
-
 def default_out(base: Path, shard: Shard) -> Path:
     """``<store>.shard-I-of-N.json`` beside the store."""
     return base.with_name(f"{base.name}.{shard.tag}.json")
@@ -128,8 +116,6 @@ def check_out(out: Path, option: str = "--shard-out") -> Path:
 # ---------------------------------------------------------------- fingerprint
 def store_identity(summary: Any, points: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> dict:
     """What makes a store the same experiment: configs, sources with point counts and digest, log-weights."""
-    from dwl_cli.core.models import to_json
-
     digest = hashlib.sha256()
     for name in sorted(points):
         for a in points[name]:

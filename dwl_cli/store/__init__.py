@@ -37,12 +37,11 @@ from dwl_cli.store.reader import (
 from dwl_cli.store.schema import (
     SCHEMA_VERSION,
     SUPPORTED_VERSIONS,
-    check_source_name,
     valid_source_name,
 )
 from dwl_cli.store.writer import Transaction
 
 __all__ = ["SCHEMA_VERSION", "SUPPORTED_VERSIONS", "TRANSACTION_STAGES", "RawGroup", "RunSummary", "SourceInfo",
-           "StoreSummary", "Transaction", "check_source_name", "read_all_points", "read_origins", "read_point_origins",
+           "StoreSummary", "Transaction", "read_all_points", "read_origins", "read_point_origins",
            "read_points", "read_raw", "read_records", "read_run", "read_summary", "store_exists", "temp_files",
            "transaction", "valid_source_name"]

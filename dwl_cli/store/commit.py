@@ -29,8 +29,8 @@ import h5py
 
 from dwl_cli import __version__
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
-from dwl_cli.io.files import current_umask
-from dwl_cli.store.locking import fsync_path, store_lock
+from dwl_cli.io.files import current_umask, fsync_path
+from dwl_cli.store.locking import store_lock
 from dwl_cli.store.reader import (
     check_path,
     guard,

@@ -69,12 +69,3 @@ def store_lock(path: Path, timeout: float) -> Iterator[None]:
             if method == "lockfile":
                 lock_path.unlink(missing_ok=True)
             os.close(fd)  # releases the flock
-
-
-def fsync_path(p: Path, flags: int) -> None:
-    """fsync a file (``os.O_RDWR``) or a directory (``os.O_RDONLY``)."""
-    fd = os.open(p, flags)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -32,7 +32,6 @@ from typing import get_args
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.types import SOURCE_KINDS, Outcome, RunKind
-from dwl_cli.errors import InputError
 
 FORMAT = "dwl-store"
 """The root attribute ``format`` of every dwl store."""
@@ -132,15 +131,7 @@ def valid_source_name(name: str) -> bool:
     return bool(name) and len(name) <= 64 and all(c.isalnum() or c in "-_." for c in name) and not name.startswith(".")
 
 
-def check_source_name(name: str) -> str:
-    """``name`` if it is a valid source name (:func:`valid_source_name`), else an InputError."""
-    if not valid_source_name(name):
-        raise InputError(f"--source: '{name}' is not a valid source name; expected {SOURCE_NAME_RULE}.")
-    return name
-
-
 __all__ = ["CHUNK", "CONFIGS", "EXACT_ACTION_KINDS", "FORMAT", "GROUPS", "KEYS", "LEARNER_ARRAYS", "NO_RUN",
            "NUMBER_DIGITS", "OUTCOMES", "PAYLOAD", "POINT_SETS", "RECORD_KINDS", "ROOT_TEXT_ATTRS", "RUN_ARRAYS",
            "RUN_JSON_ATTRS", "RUN_KINDS", "RUN_METRICS", "RUN_SCALARS", "RUN_TEXT_ATTRS", "SCHEMA_VERSION",
-           "SOURCE_ATTRS", "SOURCE_KINDS", "SOURCE_NAME_RULE", "SUPPORTED_VERSIONS", "Array", "check_source_name",
-           "is_number_key", "next_number", "number_key", "valid_source_name"]
+           "SOURCE_ATTRS", "SOURCE_KINDS", "SOURCE_NAME_RULE", "SUPPORTED_VERSIONS", "Array", "is_number_key", "next_number", "number_key", "valid_source_name"]

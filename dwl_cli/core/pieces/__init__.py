@@ -16,7 +16,13 @@ from pydantic import BaseModel, Field
 
 from dwl_cli.core.pieces import arc, straight
 from dwl_cli.core.pieces.arc import Arc
-from dwl_cli.core.pieces.base import STRICT, ArcPrimitive, LinePrimitive, PieceType, Primitive
+from dwl_cli.core.pieces.base import (
+    STRICT,
+    ArcPrimitive,
+    LinePrimitive,
+    PieceType,
+    Primitive,
+)
 from dwl_cli.core.pieces.straight import Straight
 
 

@@ -1,0 +1,152 @@
+"""`dwl practice`: the learner's practice (paper Fig. 1), one store transaction per run.
+
+Also what practice shares with `dwl advise` (:mod:`dwl_cli.app.advise`): the output row, the check of a
+feedback source's kind and the commit of feedback data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from dwl_cli import store
+from dwl_cli.app.common import Progress, check_source_name, check_update
+from dwl_cli.core.advisors import ADVISORS as advisor_registry
+from dwl_cli.core.advisors import make_advisor, needs_judge
+from dwl_cli.core.practice import practice_run
+from dwl_cli.core.track import Track
+from dwl_cli.core.weights import normalized_weights
+from dwl_cli.errors import InputError
+from dwl_cli.io.loaders import load_profile
+
+ADVISORS: tuple[str, ...] = tuple(advisor_registry)
+"""``--advisor``: the names of the advisor registry (:data:`dwl_cli.core.advisors.ADVISORS`)."""
+
+
+@dataclass(frozen=True)
+class PracticeRow:
+    """One line of `dwl practice` / `dwl advise` output."""
+
+    run: int
+    outcome: str
+    steps: int
+    distance: float
+    mean_speed: float
+    reward: float
+    weights: dict[str, float]
+    share: dict[str, float]
+    new_points: dict[str, int]
+
+
+def _learner_inputs(tx: store.Transaction, path: Path) -> tuple[store.StoreSummary, dict, dict[str, float]]:
+    s = tx.summary
+    points = tx.points()
+    if not any(len(o) for o, _ in points.values()):
+        raise InputError(f"{path}: the store has no demonstration data yet. Add some with `dwl demonstrate --store {path}`.")
+    return s, points, s.log_weights
+
+
+def check_kind(s: store.StoreSummary, name: str, kind: str, option: str) -> None:
+    for src in s.sources:
+        if src.name == name and src.kind != kind:
+            raise InputError(f"{option}: source '{name}' is of kind '{src.kind}' in the store, not '{kind}'. Pick another name.")
+
+
+def commit_feedback(tx: store.Transaction, run_id: int, new_data: dict, kinds: dict[str, str], weights: dict[str, float]) -> dict[str, int]:
+    """Add the feedback points (creating sources as they are introduced) and the weights."""
+    present = set(tx.summary.source_names)
+    for name, (obs, act, steps) in new_data.items():
+        if name not in present:
+            tx.add_source(name, kinds[name], _KIND_TEXT[kinds[name]], introduced_run=run_id, log_weight=weights[name])
+        tx.add_points(name, obs, act, run_id=run_id, steps=steps)
+    tx.set_log_weights({k: v for k, v in weights.items() if k in set(tx.summary.source_names)})
+    return {name: int(len(v[0])) for name, v in new_data.items()}
+
+
+_KIND_TEXT = {
+    "confirmation": "teacher-confirmed stretches of the learner's executions",
+    "advice": "learner executions corrected by advice operators",
+    "teacher": "teacher demonstrations",
+}
+
+
+def practice_row(tx: store.Transaction, run_id: int, ep, new_points: dict[str, int]) -> PracticeRow:
+    s = tx.summary
+    names = s.source_names
+    w = normalized_weights(np.array([s.log_weights[n] for n in names]))
+    total = sum(x.n_points for x in s.sources) or 1
+    return PracticeRow(
+        run_id, ep.outcome, ep.steps, ep.distance, ep.mean_speed, ep.reward,
+        dict(zip(names, map(float, w))), {x.name: x.n_points / total for x in s.sources}, new_points,
+    )
+
+
+def practice(
+    path: Path,
+    *,
+    runs: int = 23,
+    advisor: str = "scripted",
+    judge: str = "expert",
+    seed: int = 0,
+    rule: str = "paper",
+    eta: float = 1.0,
+    entry: str = "mean",
+    confirm_source: str = "C",
+    advice_source: str = "A",
+    lock_timeout: float = 30.0,
+    progress: Progress | None = None,
+    on_run: Callable[[PracticeRow], None] | None = None,
+) -> list[PracticeRow]:
+    """Practice ``runs`` times (paper Fig. 1), committing each run as it finishes.
+
+    An interrupted practice keeps its finished runs; running it again continues
+    the numbering.  Run ``i`` of the store draws its numbers from (``seed``, ``i``).
+    """
+    if runs < 1:
+        raise InputError(f"--runs: expected at least 1, got {runs}.")
+    if advisor not in ADVISORS:
+        raise InputError(f"--advisor: expected one of {', '.join(ADVISORS)}, got '{advisor}'.")
+    update = check_update(rule, eta, entry)
+    check_source_name(confirm_source, "--confirm-source")
+    check_source_name(advice_source, "--advice-source")
+    if confirm_source == advice_source:
+        raise InputError("--confirm-source and --advice-source must differ.")
+    s0 = store.read_summary(path)
+    check_kind(s0, confirm_source, "confirmation", "--confirm-source")
+    check_kind(s0, advice_source, "advice", "--advice-source")
+    advice_giver = make_advisor(advisor, load_profile(judge) if needs_judge(advisor) else None)
+    geometry = Track(s0.track)
+    kinds = {confirm_source: "confirmation", advice_source: "advice"}
+    rows: list[PracticeRow] = []
+    for _ in range(runs):
+        with store.transaction(path, lock_timeout=lock_timeout) as tx:
+            s, points, log_w = _learner_inputs(tx, path)
+            run_id = tx.next_run_id()
+            previous = [r.reward for r in s.runs if r.kind == "practice"]
+            res = practice_run(
+                s.policy, points, log_w, geometry, s.robot, seed=seed, run_index=run_id, advisor=advice_giver,
+                previous_rewards=previous, update=update, confirm_source=confirm_source, advice_source=advice_source,
+            )
+            got = tx.add_run(res.trace)
+            assert got == run_id
+            new_points = commit_feedback(tx, run_id, res.new_data, kinds, res.log_weights)
+            tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [stretch_json(x) for x in res.feedback.stretches]})
+            row = practice_row(tx, run_id, res.trace.episode, new_points)
+        rows.append(row)
+        if on_run:
+            on_run(row)
+        if progress:
+            progress(len(rows), runs)
+    return rows
+
+
+def stretch_json(x) -> dict:
+    d = {"start": int(x.start), "end": int(x.end)}
+    if x.kind == "confirm":
+        d["confirm"] = True
+    else:
+        d.update(operator=x.operator, direction=x.direction)
+    return d
