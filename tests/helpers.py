@@ -53,7 +53,6 @@ def raised(expected: type[DwlError], fn: Callable[..., Any], *args: Any, **kw: A
     return ei.value
 
 
-assert_refused = refused  # the older name, still used by test files not yet moved to `refused`
 
 
 def json_lines(text: str) -> list[dict]:

@@ -1,4 +1,4 @@
-"""`dwl check` (dwl_cli.check): a sound store passes; each kind of damage is found, named and exits 1."""
+"""`dwl check` (dwl_cli.app.check): a sound store passes; each kind of damage is found, named and exits 1."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import assert_refused, dwl
+from helpers import dwl, refused
 
 from dwl_cli import store
 from dwl_cli.app import check
@@ -125,10 +125,10 @@ def test_other_schema_version_refused(copy: Path):
     with h5py.File(copy, "r+") as f:
         f.attrs["schema_version"] = 2
     r = dwl("check", "--store", copy)
-    assert_refused(r, str(copy), "schema version 2", "reads schema versions 1")
+    refused(r, str(copy), "schema version 2", "reads schema versions 1")
 
 
 def test_missing_and_not_a_store(tmp_path: Path):
-    assert_refused(dwl("check", "--store", tmp_path / "none.h5"), "no such store")
+    refused(dwl("check", "--store", tmp_path / "none.h5"), "no such store")
     (tmp_path / "x.h5").write_bytes(b"hello")
-    assert_refused(dwl("check", "--store", tmp_path / "x.h5"), "not a dwl store")
+    refused(dwl("check", "--store", tmp_path / "x.h5"), "not a dwl store")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import assert_refused, dwl, json_lines
+from helpers import dwl, json_lines, refused
 
 from dwl_cli import store
 from dwl_cli.core.experiments import (
@@ -426,7 +426,7 @@ def demo_only(tmp_path_factory) -> Path:
 def test_plot_refusals(demo_only: Path, tmp_path: Path, args: list[str], words: list[str]):
     before = demo_only.read_bytes()
     r = dwl("plot", "--store", demo_only, *[a.format(d=tmp_path) for a in args])
-    assert_refused(r, *words)
+    refused(r, *words)
     assert demo_only.read_bytes() == before
     assert not (tmp_path / "f.png").exists() and not (tmp_path / "f.txt").exists()
 
@@ -472,14 +472,14 @@ def test_bad_input_exit_2_store_unchanged(with_empty_source: Path, no_data: Path
     path = with_empty_source if which == "empty" else no_data
     before = path.read_bytes()
     r = dwl(args[0], "--store", path, *[a.format(d=tmp_path) for a in args[1:]])
-    assert_refused(r, *words)
+    refused(r, *words)
     assert path.read_bytes() == before
     assert not [p.name for p in path.parent.iterdir() if p.name.startswith(".")]  # no temp copy left behind
 
 
 def test_missing_store_is_refused(tmp_path: Path):
     for cmd in (["evaluate"], ["relearn-weights"], ["plot", "--figure", "weights", "--out", tmp_path / "f.png"]):
-        assert_refused(dwl(cmd[0], "--store", tmp_path / "none.h5", *cmd[1:]), "none.h5", "no such store")
+        refused(dwl(cmd[0], "--store", tmp_path / "none.h5", *cmd[1:]), "none.h5", "no such store")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -488,4 +488,4 @@ def test_relearn_refuses_a_bad_eta(with_empty_source: Path, eta: str):
     before = with_empty_source.read_bytes()
     r = dwl("relearn-weights", "--store", with_empty_source, "--runs", "2", "--repeats", "1", "--eta", eta)
     assert with_empty_source.read_bytes() == before
-    assert_refused(r, "--eta")
+    refused(r, "--eta")

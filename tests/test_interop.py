@@ -10,7 +10,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import assert_refused, dwl, json_lines
+from helpers import dwl, json_lines, refused
 
 from dwl_cli import store
 from dwl_cli.app.export import export
@@ -223,7 +223,7 @@ def test_a_recorded_track_that_is_not_valid_is_refused(tmp_path: Path):
     with h5py.File(src, "r+") as f:
         f["data"].attrs["env_args"] = json.dumps({"env_name": "dwl/Racetrack-v0", "type": 2,
                                                   "env_kwargs": {"track": {"name": "t", "width": -1, "pieces": []}}})
-    assert_refused(dwl("demonstrate", "--teacher-file", src, "--store", tmp_path / "s.h5"),
+    refused(dwl("demonstrate", "--teacher-file", src, "--store", tmp_path / "s.h5"),
                    "odd.hdf5", "env_args", "--track")
     assert not (tmp_path / "s.h5").exists()
 
@@ -248,20 +248,20 @@ def test_import_refusals_leave_the_store_untouched(tcap: Path, tmp_path: Path):
     shutil.copyfile(tcap, path)
     before = path.read_bytes()
     overlap = _robomimic_file(tmp_path / "overlap.hdf5", {"train": ["demo_0", "demo_1"], "half": ["demo_1"]})
-    assert_refused(dwl("demonstrate", "--teacher-file", overlap, "--store", path), "overlap.hdf5", "mask/train", "demo_1", "disjoint")
+    refused(dwl("demonstrate", "--teacher-file", overlap, "--store", path), "overlap.hdf5", "mask/train", "demo_1", "disjoint")
     far = _robomimic_file(tmp_path / "far.hdf5", {}, split_obs=False)
     with h5py.File(far, "r+") as f:
         f["data/demo_1/obs/z"][2, 1] = 7.5
-    assert_refused(dwl("demonstrate", "--teacher-file", far, "--store", path), "far.hdf5", "point 6", "'cr'", "outside [0, 3]")
+    refused(dwl("demonstrate", "--teacher-file", far, "--store", path), "far.hdf5", "point 6", "'cr'", "outside [0, 3]")
     bad_space = _minari_copy(tcap, tmp_path)
     meta_file = bad_space / "data" / "metadata.json"
     meta = json.loads(meta_file.read_text())
     meta["observation_space"] = box_json(np.zeros(3), np.ones(3))
     meta_file.write_text(json.dumps(meta))
-    assert_refused(dwl("demonstrate", "--teacher-file", bad_space, "--store", path), "metadata.json", "observation_space", "(5,)")
+    refused(dwl("demonstrate", "--teacher-file", bad_space, "--store", path), "metadata.json", "observation_space", "(5,)")
     fake = tmp_path / "fake.hdf5"
     fake.write_text("not hdf5")
-    assert_refused(dwl("demonstrate", "--teacher-file", fake, "--store", path), "fake.hdf5", "not an HDF5 file", "robomimic")
+    refused(dwl("demonstrate", "--teacher-file", fake, "--store", path), "fake.hdf5", "not an HDF5 file", "robomimic")
     assert path.read_bytes() == before
 
 
@@ -275,7 +275,7 @@ def _minari_copy(tcap: Path, tmp_path: Path) -> Path:
 def test_export_refuses_an_existing_output_unless_forced(tcap: Path, tmp_path: Path):
     out = tmp_path / "x.hdf5"
     out.write_text("keep me")
-    assert_refused(dwl("export", "--format", "robomimic", out, "--store", tcap), "x.hdf5", "already exists", "--force")
+    refused(dwl("export", "--format", "robomimic", out, "--store", tcap), "x.hdf5", "already exists", "--force")
     assert out.read_text() == "keep me"
     r = dwl("export", "--format", "robomimic", out, "--store", tcap, "--force")
     assert r.exit_code == 0, r.stderr
@@ -289,12 +289,12 @@ def test_export_refuses_an_existing_output_unless_forced(tcap: Path, tmp_path: P
     (("--format", "parquet"), ("--format", "parquet")),
 ])
 def test_export_bad_options(tcap: Path, tmp_path: Path, args, words):
-    assert_refused(dwl("export", tmp_path / "o", "--store", tcap, *args), *words)
+    refused(dwl("export", tmp_path / "o", "--store", tcap, *args), *words)
     assert not (tmp_path / "o").exists()
 
 
 def test_export_of_a_missing_store(tmp_path: Path):
-    assert_refused(dwl("export", "--format", "robomimic", tmp_path / "o.hdf5", "--store", tmp_path / "none.h5"), "none.h5", "no such store")
+    refused(dwl("export", "--format", "robomimic", tmp_path / "o.hdf5", "--store", tmp_path / "none.h5"), "none.h5", "no such store")
 
 
 def test_stretches_cut_at_runs_and_gaps():

@@ -9,7 +9,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from helpers import assert_refused, dwl
+from helpers import dwl, refused
 
 from dwl_cli import store
 from dwl_cli.app import reproduce as rp
@@ -123,16 +123,16 @@ def test_reproduce_again_into_the_same_dir_is_refused(single: dict):
     out = single["out"]
     before = snapshot(out)
     r = dwl("reproduce", "--out", out, *SMALL)
-    assert_refused(r, "dwl.h5", "exists already")
+    refused(r, "dwl.h5", "exists already")
     assert snapshot(out) == before
 
 
 def test_reproduce_refuses_a_file_and_zero_seeds(tmp_path: Path):
     f = tmp_path / "results"
     f.write_text("not a directory")
-    assert_refused(dwl("reproduce", "--out", f, *SMALL), "--out", "is a file")
+    refused(dwl("reproduce", "--out", f, *SMALL), "--out", "is a file")
     assert f.read_text() == "not a directory"
-    assert_refused(dwl("reproduce", "--out", tmp_path / "new", "--seeds", "0", *SMALL), "--seeds", "got 0")
+    refused(dwl("reproduce", "--out", tmp_path / "new", "--seeds", "0", *SMALL), "--seeds", "got 0")
     assert not (tmp_path / "new").exists()
 
 

@@ -51,7 +51,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
 
 
 def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths: list[Path]) -> dict:
-    """The report.md and summary.json of reproduce shards (checked by :func:`dwl_cli.shards.merge`) in ``out``."""
+    """The report.md and summary.json of reproduce shards (checked by :func:`merge`) in ``out``."""
     parents = {Path(p).resolve().parent for p in paths}
     if out is None:
         if len(parents) > 1:

@@ -211,10 +211,10 @@ def relearn_stats(record: dict) -> dict:
     }
 
 
-# ---------------------------------------------------------------- chunks (dwl_cli.parallel) and their merge
+# ---------------------------------------------------------------- chunks (dwl_cli.app.parallel) and their merge
 def evaluate_chunk(config: PolicyConfig, points: Points, learned: dict[str, float], track: Track, robot: RobotConfig,
                    seed: int, conditions: Sequence[Condition], run_indices: Sequence[int]) -> list[dict]:
-    """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.parallel.run_chunks`)."""
+    """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
     return evaluate(config, points, learned, track, robot, seed=seed, conditions=conditions, run_indices=run_indices)
 
 
@@ -235,7 +235,7 @@ def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
 
 def relearn_chunk(config: PolicyConfig, points: Points, track: Track, robot: RobotConfig, seed: int, runs: int,
                   update: Update, repeats: Sequence[int]) -> dict:
-    """:func:`relearn` over some repeat indices, positionally (for :func:`dwl_cli.parallel.run_chunks`)."""
+    """:func:`relearn` over some repeat indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
     return relearn(config, points, track, robot, seed=seed, runs=runs, repeats=repeats, update=update)
 
 
