@@ -5,7 +5,9 @@ turn left/right, each press moving a set-point by a fixed step, and the
 recorded action is the current set-points.  :class:`ScriptedTeacher` does the
 same from the true state (lateral offset, heading error, curvature ahead,
 braking before tight turns), through the reaction delay, perception noise,
-press rate and press steps of a :class:`~dwl_cli.core.models.TeacherProfile`.
+press rate and press steps of a :class:`~dwl_cli.core.models.TeacherProfile`;
+it plans its turn rate within reach of the turns ahead (issue 13, see
+:meth:`ScriptedTeacher.desired`).
 
 File-supplied demonstrations:
 
@@ -35,6 +37,7 @@ from dwl_cli.core.types import Episode
 
 KEYS = ("up", "down", "left", "right")
 _AHEAD = np.linspace(0.0, 1.0, 11)  # fractions of the braking horizon sampled for curvature
+_PREVIEW = np.linspace(0.0, 1.0, 21)[1:]  # fractions (1/20 .. 1) of one full turn-rate slew's time, sampled ahead
 
 
 def press_interval(profile: TeacherProfile, robot: RobotConfig) -> int:
@@ -72,19 +75,60 @@ class ScriptedTeacher:
         self.keys: list[list[str]] = [[] for _ in range(B)]
 
     def desired(self, progress: np.ndarray, lateral: np.ndarray, heading_err: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Desired (v_target, omega) of a perceived state; each input (b,) -> (b, 2)."""
+        """Desired (v_target, omega) of a perceived state; each input (b,) -> (b, 2).
+
+        The perceived state is ``reaction_delay`` old, so the teacher looks ahead from where the
+        robot is now, ``now`` = perceived progress + delay x speed, for its braking and its turn
+        feed-forward alike.  Its speed: the slowest of the curve speeds ahead, each raised by what
+        braking can shed before it.  Its turn rate: the feed-forward of :meth:`feed_forward` plus
+        the heading and lateral corrections.
+        """
         p, r, tr = self.p, self.robot, self.track
         v_top = p.speed_factor * r.v_max
         brake = 0.8 * r.accel
+        now = progress + self.delay * r.dt * np.maximum(v, 0.0)
         horizon = v_top**2 / (2 * brake) + p.brake_distance
-        ahead = progress[:, None] + horizon * _AHEAD[None, :]
+        ahead = now[:, None] + horizon * _AHEAD[None, :]
         kappa = np.abs(tr.curvature_at(ahead.ravel())).reshape(ahead.shape)
         v_curve = np.minimum(v_top, p.corner_factor * r.omega_max / np.maximum(kappa, 1e-9))
         dist_to = np.maximum(horizon * _AHEAD[None, :] - p.brake_distance, 0.0)
         v_des = np.min(np.sqrt(v_curve**2 + 2 * brake * dist_to), axis=1)
-        k_ff = tr.curvature_at(progress + p.lookahead * np.maximum(v, 0.2))
-        omega = k_ff * np.maximum(v, 0.05) - p.heading_gain * heading_err - p.lateral_gain * lateral
+        omega = self.feed_forward(now, np.maximum(v, 0.05)) - p.heading_gain * heading_err - p.lateral_gain * lateral
         return np.column_stack([v_des, np.clip(omega, -r.omega_max, r.omega_max)])
+
+    def feed_forward(self, now: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The feed-forward turn rate (b,) at true progress ``now`` (b,) and speed ``v`` (b,), > 0.
+
+        The turn rate the track asks for at progress s is w_req(s) = curvature(s) x v.  The
+        teacher's set-point moves at most ``slew`` = turn_step / press interval (rad/s per
+        second), so a change of curvature cannot be met when the robot gets there; the teacher
+        plans its turn rate as it plans its speed.  Its wish, the turn rate ``lookahead`` seconds
+        ahead, is kept within reach of every upcoming requirement: for the point t seconds ahead,
+        |omega - w_req| <= 2 slew t, i.e. the set-point is at least half-way there when the robot
+        arrives.  The points are sampled every 1/20 of T = omega_max / slew up to T.  When the
+        bounds contradict each other (a reversal of the curvature closer than the slew allows)
+        it takes the middle of the tightest lower and upper bound, which is zero just at a
+        symmetric reversal.  Without a change of curvature within v T the wish is unchanged.
+
+        Issue 13, the defect this fixes: the novice (slew 0.08 x 6 = 0.48 rad/s^2, 0.3 s late)
+        steered into the curvature at perceived progress + 0.3 s x v, i.e. about where the robot
+        already was, so it began to reverse its turn only at the chicane's S-bend reversal, needed
+        2 s to swing from -0.48 to +0.48 rad/s and left the track there in 9/10 seeds; its braking
+        had the same stale position.  The fix was chosen on seeds 0-9 of the paper track (and the
+        diagnosis of one chicane demonstration, seed 1), with the profiles unchanged.  The study's
+        version also bounded the turn rate at t = 0 (|omega - w_req(now)| <= 0), which pins the
+        wish to w_req(now) and leaves ``lookahead`` without effect; sampling from T/20 keeps it
+        (on those seeds: every profile's mean |lateral| is smaller, sloppy completes 8/10, not 7).
+        """
+        p, r, tr = self.p, self.robot, self.track
+        slew = p.turn_step / (self.interval * r.dt)
+        t = (r.omega_max / slew) * _PREVIEW  # (k,) seconds ahead
+        s = now[:, None] + v[:, None] * t[None, :]
+        w_req = tr.curvature_at(s.ravel()).reshape(s.shape) * v[:, None]
+        band = 2.0 * slew * t[None, :]
+        lo, hi = np.max(w_req - band, axis=1), np.min(w_req + band, axis=1)
+        wish = tr.curvature_at(now + p.lookahead * np.maximum(v, 0.2)) * v
+        return np.where(lo <= hi, np.clip(wish, lo, hi), 0.5 * (lo + hi))
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc: Location) -> np.ndarray:
         now = np.column_stack([loc.progress, loc.lateral, wrap_angle(state[:, 2] - loc.tangent), state[:, 3]])
