@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.models import Arc, PolicyConfig, RobotConfig, Straight, TrackConfig
 from dwl_cli.core.sim import run_generators, simulate
 from dwl_cli.core.teachers import (
     ReplayTeleop,
@@ -132,6 +132,95 @@ def test_scripted_teacher_desired_by_hand():
     s_apex = 2.0 + 1.35 * math.pi - 0.75 * math.pi / 2
     v = 0.9 * 0.52 * 0.75
     np.testing.assert_allclose(t.desired(z + s_apex, z, z, z + v), [[v, -v / 0.75]], atol=1e-12)
+
+
+# ---------------------------------------------------------------- the turn feed-forward (issue 13)
+# 2 m straight, a 90 deg left arc of R 1 (w_req = +v), then a 90 deg right arc of R 1 (w_req = -v)
+BEND = Track(TrackConfig(name="bend-s", width=0.6, pieces=[
+    Straight(type="straight", length=2.0),
+    Arc(type="arc", radius=1.0, angle_deg=90, direction="left"),
+    Arc(type="arc", radius=1.0, angle_deg=90, direction="right"),
+]))
+REVERSAL = 2.0 + math.pi / 2
+
+
+def _bend_teacher(lookahead: float = 0.0, delay: float = 0.0) -> ScriptedTeacher:
+    # 10 presses/s (every 3rd step) of 0.05 rad/s: slew 0.5 rad/s^2, T = 0.52 / 0.5 = 1.04 s, so the points
+    # ahead are t_k = 0.052 k s (k = 1..20), each allowed |omega - w_req| <= 2 x 0.5 x t_k = 0.052 k rad/s;
+    # at v = 0.4 m/s they lie s_k = 0.0208 k m ahead
+    prof = load_profile("expert").model_copy(update={
+        "press_rate": 10.0, "turn_step": 0.05, "lookahead": lookahead, "reaction_delay": delay})
+    return ScriptedTeacher(prof, BEND, ROBOT, [np.random.default_rng(0)])
+
+
+def _omega(teacher: ScriptedTeacher, progress: float, v: float = 0.4) -> float:
+    z = np.zeros(1)
+    return float(teacher.desired(z + progress, z, z, z + v)[0, 1])
+
+
+@pytest.mark.parametrize("before,want", [
+    (0.5, 0.0),      # the arc is beyond one slew (0.416 m): straight on
+    (0.155, 0.0),    # first point in the arc k = 8: lower bound 0.4 - 0.416 < 0
+    (0.135, 0.036),  # k = 7: lower bound 0.4 - 0.364 = 0.036, upper 0 + 0.052 from k = 1: turn 0.036 already
+    (0.11, 0.070),   # k = 6: lower 0.4 - 0.312 = 0.088 > upper 0.052: the middle, 0.070
+    (0.01, 0.348),   # every point in the arc: within 0.052 of 0.4
+])
+def test_feed_forward_starts_turning_before_a_curve(before, want):
+    # the old controller (curvature where the robot is, lookahead 0) kept 0 until the arc began
+    assert _omega(_bend_teacher(), 2.0 - before) == pytest.approx(want, abs=1e-12)
+    assert _omega(_bend_teacher(), 2.5) == pytest.approx(0.4, abs=1e-12)  # in the arc, away from its ends
+
+
+def test_lookahead_is_the_wish_within_the_bounds():
+    # 0.135 m before the arc the bounds are [0.036, 0.052]: a wish of 0 (lookahead 0) gives 0.036; a lookahead
+    # of 0.5 s (0.2 m, in the arc: wish 0.4) gives 0.052; where the bounds contradict, the wish does not count
+    assert _omega(_bend_teacher(0.5), 2.0 - 0.135) == pytest.approx(0.052, abs=1e-12)
+    assert _omega(_bend_teacher(0.5), 2.0 - 0.11) == pytest.approx(0.070, abs=1e-12)
+    assert _omega(_bend_teacher(0.5), 2.0 - 0.6) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("before,want", [
+    (0.5, 0.4),     # the reversal beyond one slew: the left arc's 0.4
+    (0.2, 0.234),   # first right point k = 10: upper -0.4 + 0.52 = 0.12 < lower 0.4 - 0.052: the middle
+    (0.03, 0.026),  # k = 2: upper -0.4 + 0.104, lower 0.348: the middle, about zero
+    (0.01, -0.348),  # every point past the reversal: within 0.052 of -0.4
+])
+def test_feed_forward_anticipates_a_curvature_reversal(before, want):
+    assert _omega(_bend_teacher(), REVERSAL - before) == pytest.approx(want, abs=1e-12)
+    # mirrored: after the reversal the right arc's -0.4
+    assert _omega(_bend_teacher(), REVERSAL + 0.5) == pytest.approx(-0.4, abs=1e-12)
+
+
+def test_a_late_teacher_looks_ahead_from_where_the_robot_is_now():
+    # a reaction delay of 0.3 s at 0.4 m/s: the robot is 0.12 m past what it perceives
+    late, prompt = _bend_teacher(delay=0.3), _bend_teacher()
+    for s in (1.5, 1.8, 1.88, 1.95, 2.3, REVERSAL - 0.3, REVERSAL - 0.1):
+        assert _omega(late, s) == pytest.approx(_omega(prompt, s + 0.12), abs=1e-12), s
+    np.testing.assert_allclose(late.desired(np.array([1.0]), *np.zeros((2, 1)), np.array([0.4]))[0, 0],
+                               prompt.desired(np.array([1.12]), *np.zeros((2, 1)), np.array([0.4]))[0, 0])
+
+
+HELD_OUT = range(110, 120)  # the defaults were chosen on seeds 0-9 of the paper track
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    """Run 1 (as `dwl demonstrate --seed S` records it) of seeds 110-119, novice and expert, every track."""
+    return {(name, t): [demonstrate_scripted(load_profile(name), Track(load_track(t)), ROBOT, s, [1])[0]
+                        for s in HELD_OUT]
+            for name in ("novice", "expert") for t in shipped_names("tracks")}
+
+
+@pytest.mark.parametrize("track", shipped_names("tracks"))
+def test_novice_completes_every_track_slower_and_coarser_than_the_expert(track, held_out):
+    novice, expert = held_out["novice", track], held_out["expert", track]
+    assert sum(d.episode.outcome == "success" for d in novice) >= 9
+    assert all(d.episode.outcome == "success" for d in expert)
+    assert np.mean([d.episode.mean_speed for d in novice]) < np.mean([d.episode.mean_speed for d in expert]) - 0.05
+
+    def presses_per_second(d):
+        return sum(len(k.split("+")) for k in d.keys if k) / (d.episode.steps * ROBOT.dt)
+    assert max(map(presses_per_second, novice)) < min(map(presses_per_second, expert))
 
 
 def _loc(lat: float) -> Location:

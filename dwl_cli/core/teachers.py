@@ -107,18 +107,21 @@ class ScriptedTeacher:
         |omega - w_req| <= 2 slew t, i.e. the set-point is at least half-way there when the robot
         arrives.  The points are sampled every 1/20 of T = omega_max / slew up to T.  When the
         bounds contradict each other (a reversal of the curvature closer than the slew allows)
-        it takes the middle of the tightest lower and upper bound, which is zero just at a
-        symmetric reversal.  Without a change of curvature within v T the wish is unchanged.
+        it takes the middle of the tightest lower and upper bound: about zero one sample (T/20)
+        before a symmetric reversal.  Without a change of curvature within v T the wish is unchanged.
 
         Issue 13, the defect this fixes: the novice (slew 0.08 x 6 = 0.48 rad/s^2, 0.3 s late)
         steered into the curvature at perceived progress + 0.3 s x v, i.e. about where the robot
         already was, so it began to reverse its turn only at the chicane's S-bend reversal, needed
-        2 s to swing from -0.48 to +0.48 rad/s and left the track there in 9/10 seeds; its braking
-        had the same stale position.  The fix was chosen on seeds 0-9 of the paper track (and the
-        diagnosis of one chicane demonstration, seed 1), with the profiles unchanged.  The study's
-        version also bounded the turn rate at t = 0 (|omega - w_req(now)| <= 0), which pins the
-        wish to w_req(now) and leaves ``lookahead`` without effect; sampling from T/20 keeps it
-        (on those seeds: every profile's mean |lateral| is smaller, sloppy completes 8/10, not 7).
+        2 s to swing from -0.48 to +0.48 rad/s and left the track just after it (it completed
+        0/10 chicane demonstrations of seeds 100-109); its braking had the same stale position.
+        The fix was chosen on seeds 0-9 of the paper track (novice: 9/10 -> 10/10 completed, mean
+        |lateral| 0.052 -> 0.014 m; expert's speed unchanged) and the diagnosis of one chicane
+        demonstration (seed 1), with the profiles unchanged.  The study's version also bounded
+        the turn rate at t = 0 (|omega - w_req(now)| <= 0), which pins the wish to w_req(now) and
+        leaves ``lookahead`` without effect; sampling from T/20 keeps it (on those seeds every
+        profile's mean |lateral| is smaller than with the study's version, and sloppy completes
+        8/10, not 7/10).
         """
         p, r, tr = self.p, self.robot, self.track
         slew = p.turn_step / (self.interval * r.dt)
