@@ -188,7 +188,10 @@ def _ci(vals: list[float], digits: int) -> str:
 
 
 def test_multi_seed_tables_match_conditions_and_sources_by_name(multi: dict):
-    """Seeds can end with different sources (here T,A and T,A,C): rows pair conditions and sources by name."""
+    """Seeds can end with different sources: rows pair conditions and sources by name.
+
+    (Since issue 13's teacher fix both seeds here end with T,A, so the "1 of 2 seeds" rows are not exercised.)
+    """
     res = multi["summary"]["results"]
     evaluation = table(multi["report"], "## Evaluation (Fig. 5)")
     names = list(dict.fromkeys(c["name"] for r in res for c in r["evaluation"]["conditions"]))
@@ -211,8 +214,8 @@ def test_multi_seed_tables_match_conditions_and_sources_by_name(multi: dict):
         label = name if len(ws) == 2 else f"{name} (1 of 2 seeds)"
         assert relearned[label][0] == (_ci(ws, 3) if len(ws) == 2 else f"{ws[0]:.3f}")
     # all-equal and all-learned exist in every seed; after only 3 practice runs all-equal completes
-    # 1 and 2 of its 3 test runs here (t with 1 degree of freedom: a wide interval)
-    assert evaluation["all-equal"][0] == _ci([1 / 3, 2 / 3], 2) == "0.50 ± 2.12"
+    # 3 and 0 of its 3 test runs here (t with 1 degree of freedom: a wide interval)
+    assert evaluation["all-equal"][0] == _ci([1.0, 0.0], 2) == "0.50 ± 6.35"
 
 
 def test_reproduce_never_overwrites_a_previous_report(single: dict, tmp_path: Path):
