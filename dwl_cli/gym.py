@@ -56,7 +56,7 @@ try:
 except ImportError as e:  # pragma: no cover - exercised only without the extra
     raise ImportError("dwl_cli.gym needs gymnasium: pip install 'dwl[gym]'") from e
 
-from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.models import ObsScaling, RobotConfig, TrackConfig
 from dwl_cli.core.sim import (
     CHUNK,
     NOISE_PER_STEP,
@@ -97,7 +97,7 @@ def _robot(robot: str | Path | dict | RobotConfig | None) -> RobotConfig:
 
 def spaces_for(robot: RobotConfig) -> tuple[spaces.Box, spaces.Box]:
     """The (observation, action) Box spaces of one robot: shapes (5,) and (2,), float64."""
-    policy = PolicyConfig.for_robot(robot)
+    policy = ObsScaling.for_robot(robot)
     obs = spaces.Box(np.array(policy.obs_low), np.array(policy.obs_high), dtype=np.float64)
     act = spaces.Box(*action_bounds(robot), dtype=np.float64)
     return obs, act

@@ -5,6 +5,30 @@ from __future__ import annotations
 from pathlib import Path
 
 from dwl_cli import store
+from dwl_cli.core.models import PolicyConfig
+
+
+def _window(w: str | int) -> str:
+    return "leave-one-run-out" if w == "run" else f"+-{w} step" + ("s" if w != 1 else "")
+
+
+def selection(policy: PolicyConfig) -> dict:
+    """How the store's h was chosen: method, and for "cv" the grid, the CV minimum, the windows, each
+    source's argmin; ``text`` says it in one line (method "not recorded" for a config made in code)."""
+    sel = policy.selection
+    if sel is None:
+        return {"method": "not recorded", "text": "not recorded"}
+    if sel.method == "fixed":
+        return {"method": "fixed", "text": "fixed (--bandwidth)"}
+    windows = sorted({_window(c.window) for c in sel.sources.values()})
+    cv_min = min(sel.curve)
+    per = {name: {"argmin": c.argmin, "window": _window(c.window), "points": c.points, "curve": list(c.curve)}
+           for name, c in sel.sources.items()}
+    text = (f"auto: CV over {len(sel.grid)} values in [{min(sel.grid):.3g}, {max(sel.grid):.3g}], "
+            f"{' / '.join(windows)}, {sel.points} points, CV minimum {cv_min:.4g}; per-source argmin "
+            + ", ".join(f"{n} {c.argmin:.4g}" for n, c in sel.sources.items()))
+    return {"method": "cv", "text": text, "grid": list(sel.grid), "curve": list(sel.curve), "cv_min": cv_min,
+            "points": sel.points, "windows": windows, "sources": per}
 
 
 def info(path: Path) -> dict:
@@ -21,7 +45,7 @@ def info(path: Path) -> dict:
         "written_by": s.written_by or s.dwl_version,
         "created": s.created,
         "track": {"name": s.track.name, "length_m": round(s.track.length, 6), "width_m": s.track.width},
-        "policy": {"bandwidth": s.policy.bandwidth},
+        "policy": {"bandwidth": s.policy.bandwidth, "selection": selection(s.policy)},
         "sources": [
             {
                 "name": src.name,

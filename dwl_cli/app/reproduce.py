@@ -17,7 +17,7 @@ from typing import Callable
 from dwl_cli import store
 from dwl_cli.app import parallel
 from dwl_cli.app.common import parallel_options, shard_items
-from dwl_cli.app.demonstrate import demonstrate
+from dwl_cli.app.demonstrate import demonstrate, parse_bandwidth
 from dwl_cli.app.evaluate import evaluate, evaluate_stores
 from dwl_cli.app.plot import plot
 from dwl_cli.app.practice import practice
@@ -45,6 +45,7 @@ class Settings:
     relearn_runs: int = 50
     relearn_repeats: int = 10
     rule: str = "paper"
+    bandwidth: str | float = "auto"  # h of each seed's new store: "auto" (cross-validation) or a number
 
 
 LOCKSTEP_SEEDS = 8
@@ -59,7 +60,7 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress) -> tu
         raise InputError(f"{path}: exists already; reproduce writes a new experiment. Use another --out or remove it.")
     say(f"seed {seed}: demonstration ({settings.profile})")
     demo = [d for d in demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
-                                  retry_failed=DEMO_RETRIES) if d.points]
+                                  retry_failed=DEMO_RETRIES, bandwidth=settings.bandwidth) if d.points]
     say(f"seed {seed}: {settings.practice_runs} practice runs")
     practised = practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule)
     return path, demo, practised
@@ -126,6 +127,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     """
     if seeds < 1:
         raise InputError(f"--seeds: expected at least 1, got {seeds}.")
+    parse_bandwidth(settings.bandwidth)  # a bad --bandwidth is refused before any store is made
     sh = parallel_options(workers, scheduler, shard, shard_out)
     out = Path(out)
     if out.exists() and not out.is_dir():

@@ -36,7 +36,7 @@ def command(
     track: Optional[str] = typer.Option(None, "--track", help="Track: a name in tracks/ or a path (default: the store's, or paper)."),
     seed: int = SeedOpt,
     robot: Optional[str] = typer.Option(None, "--robot", help="Robot settings TOML, when the store is created."),
-    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", min=1e-6, help="Kernel bandwidth h, when the store is created."),
+    bandwidth: Optional[str] = typer.Option(None, "--bandwidth", metavar="auto|H", help="Kernel bandwidth h when the store is created: auto (default: cross-validation on the data recorded) or a number."),
     retry_failed: int = typer.Option(0, "--retry-failed", min=0, help="Redo up to this many runs that fail (kept as discarded runs, without data)."),
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,

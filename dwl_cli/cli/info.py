@@ -24,7 +24,8 @@ def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = Quiet
     t = s["track"]
     runs = ", ".join(f"{k} {v}" for k, v in s["runs"].items() if k != "total") or "none"
     out.print(f"[bold]{s['store']}[/bold]  schema {s['schema_version']}, created by dwl {s['dwl_version']}, last written by dwl {s['written_by']}")
-    out.print(f"track {t['name']}: {t['length_m']:.3f} m, width {t['width_m']} m; bandwidth {s['policy']['bandwidth']}")
+    out.print(f"track {t['name']}: {t['length_m']:.3f} m, width {t['width_m']} m; bandwidth {s['policy']['bandwidth']:.4g}")
+    out.print(f"bandwidth chosen: {s['policy']['selection']['text']}", markup=False)
     out.print(f"runs: {s['runs']['total']} ({runs})")
     table = Table(title="sources", title_justify="left")
     for head in ("Source", "Kind", "Points", "Share", "log w", "Description"):

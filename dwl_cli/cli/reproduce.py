@@ -32,6 +32,7 @@ def command(
     eval_runs: int = typer.Option(20, "--eval-runs", min=2, help="Test runs per condition (paper: 20)."),
     relearn_runs: int = typer.Option(50, "--relearn-runs", min=1, help="Relearning executions (paper: 50)."),
     relearn_repeats: int = typer.Option(10, "--relearn-repeats", min=1, help="Relearning repeats."),
+    bandwidth: str = typer.Option("auto", "--bandwidth", metavar="auto|H", help="Kernel bandwidth h of each seed's store: auto (cross-validation on its demonstration) or a number."),
     workers: int = WorkersOpt,
     scheduler: Optional[str] = SchedulerOpt,
     shard: Optional[str] = ShardOpt,
@@ -45,7 +46,7 @@ def command(
     console = Console(stderr=True)
     say = None if quiet else (lambda msg: console.print(f"[dim]dwl reproduce:[/dim] {msg}"))
     settings = Settings(profile=profile, track=track, practice_runs=practice_runs, eval_runs=eval_runs,
-                        relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update)
+                        relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update, bandwidth=bandwidth)
     summary = reproduce(out, seed=seed, seeds=seeds, settings=settings, progress=say, workers=workers,
                         scheduler=scheduler, shard=shard, shard_out=shard_out)
     if "shard_file" in summary:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
+from typing import Literal
 
 from pydantic import BaseModel, Field, field_validator
 
@@ -19,8 +19,8 @@ from dwl_cli.core.pieces import STRICT, Arc, Piece, Straight
 
 _STRICT = STRICT
 
-__all__ = ["Arc", "Piece", "PolicyConfig", "RobotConfig", "StartPose", "Straight", "TeacherProfile", "TrackConfig",
-           "to_json"]
+__all__ = ["Arc", "BandwidthSelection", "ObsScaling", "Piece", "PolicyConfig", "RobotConfig", "SourceCurve",
+           "StartPose", "Straight", "TeacherProfile", "TrackConfig", "to_json"]
 
 
 # ---------------------------------------------------------------- tracks
@@ -81,28 +81,66 @@ class RobotConfig(BaseModel):
 
 
 # ---------------------------------------------------------------- policy
-class PolicyConfig(BaseModel):
-    """Kernel regression settings kept in the store: bandwidth ``h`` on observations scaled to [0, 1].
-
-    The default h = 0.15 is tuned (README, "Practice on the default experiment"):
-    it blurs a single novice demonstration's braking and turning at the hairpin
-    with its neighbouring data, so that the T-only policy fails there in most
-    seeds and the advisor's corrections have something to fix; at h = 0.05 every
-    T-only run completed and practice could not raise the distance.
-    """
+class ObsScaling(BaseModel):
+    """The fixed bounds S scales each observation dimension by, to [0, 1] (DESIGN §3)."""
 
     model_config = _STRICT
-    bandwidth: float = Field(strict=True, default=0.15, gt=0, le=100)
     obs_low: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     obs_high: tuple[float, float, float, float, float] = (3.0, 3.0, 3.0, 10.0, 1.0)
 
     @classmethod
-    def for_robot(cls, robot: RobotConfig, bandwidth: float | None = None) -> "PolicyConfig":
+    def for_robot(cls, robot: RobotConfig) -> "ObsScaling":
         r = robot.max_range
-        kw: dict[str, Any] = {"obs_high": (r, r, r, robot.ratio_max, 1.0)}
-        if bandwidth is not None:
-            kw["bandwidth"] = bandwidth
-        return cls(**kw)
+        return cls(obs_high=(r, r, r, robot.ratio_max, 1.0))
+
+
+class SourceCurve(BaseModel):
+    """One source's cross-validation curve: CV(h) on the selection's grid, its argmin, how it left points out.
+
+    ``window`` is "run" (leave-one-run-out) or the half-width k of the +-k steps left out around a point;
+    ``points`` the number of points that had data left to be predicted from (the weight of the curve).
+    """
+
+    model_config = _STRICT
+    curve: tuple[float, ...]
+    argmin: float = Field(strict=True, gt=0)
+    window: Literal["run"] | int
+    points: int = Field(strict=True, ge=1)
+
+
+class BandwidthSelection(BaseModel):
+    """How the store's bandwidth was chosen (:mod:`dwl_cli.core.bandwidth`).
+
+    ``method`` "cv": h is the argmin over ``grid`` of ``curve``, the point-weighted mean of the
+    ``sources``' CV curves (one h for all sources: Eq. 6 compares their kernel values); ``points``
+    the points predicted.  "fixed": given by the user (``--bandwidth FLOAT``); no curve.
+    """
+
+    model_config = _STRICT
+    method: Literal["cv", "fixed"]
+    grid: tuple[float, ...] = ()
+    curve: tuple[float, ...] = ()
+    sources: dict[str, SourceCurve] = {}
+    points: int = Field(strict=True, default=0, ge=0)
+
+
+class PolicyConfig(ObsScaling):
+    """Kernel regression settings kept in the store: bandwidth ``h`` on observations scaled to [0, 1].
+
+    ``bandwidth`` has no default: a store records the h its policy uses, chosen when the store
+    was created either by cross-validation on the demonstration that created it (``--bandwidth
+    auto``, the default; :mod:`dwl_cli.core.bandwidth`) or given (``--bandwidth FLOAT``), and
+    ``selection`` records how (None: not recorded, e.g. a config made in code).  h is not tuned to
+    make any learner fail: a policy from one complete expert demonstration drives its track.
+    """
+
+    bandwidth: float = Field(strict=True, gt=0, le=100)
+    selection: BandwidthSelection | None = None
+
+    @classmethod
+    def for_robot(cls, robot: RobotConfig, bandwidth: float,  # type: ignore[override]
+                  selection: BandwidthSelection | None = None) -> "PolicyConfig":
+        return cls(obs_high=ObsScaling.for_robot(robot).obs_high, bandwidth=bandwidth, selection=selection)
 
 
 # ---------------------------------------------------------------- teachers

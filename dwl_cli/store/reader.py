@@ -158,7 +158,10 @@ def _config(model: type[BaseModel], f: h5py.File, name: str, path: Path) -> Any:
     try:
         return model.model_validate(json.loads(f.attrs[name]))
     except ValidationError as e:
-        raise StoreError(f"{path}: stored {name} settings are invalid ({e.errors()[0]['msg']}); start a new store.") from None
+        err = e.errors()[0]
+        where = ".".join(map(str, err["loc"]))
+        raise StoreError(f"{path}: stored {name} settings are invalid ({where + ': ' if where else ''}{err['msg']}); "
+                         "start a new store.") from None
 
 
 def _damaged(path: Path, what: str) -> StoreError:

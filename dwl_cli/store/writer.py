@@ -14,6 +14,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from dwl_cli.core.models import PolicyConfig, to_json
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
 from dwl_cli.store.reader import (
@@ -79,6 +80,11 @@ class Transaction:
         """The id :meth:`add_run` gives the next run: one past the highest stored (1 in an empty store)."""
         with guard(self._path):
             return next_number(self._f["runs"])
+
+    def set_policy(self, policy: PolicyConfig) -> None:
+        """Record the policy settings: the command that creates the store, once its data are in (the
+        bandwidth chosen from them)."""
+        self._f.attrs["policy"] = to_json(policy)
 
     def add_source(self, name: str, kind: str, description: str = "", introduced_run: int | None = None,
                    log_weight: float = 0.0) -> None:

@@ -29,7 +29,7 @@ import h5py
 import numpy as np
 
 from dwl_cli import __version__
-from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.models import ObsScaling, RobotConfig, TrackConfig
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.errors import InputError
 from dwl_cli.io.formats.common import (
@@ -78,7 +78,7 @@ def default_dataset_id(track: TrackConfig) -> str:
 
 
 def _spaces(robot: RobotConfig) -> tuple[str, str]:
-    policy = PolicyConfig.for_robot(robot)
+    policy = ObsScaling.for_robot(robot)
     return (box_json(np.array(policy.obs_low), np.array(policy.obs_high)),
             box_json(*action_bounds(robot)))
 
