@@ -69,7 +69,7 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=10_000)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--big", type=int, default=1_000_000)
-    ap.add_argument("--bandwidth", type=float, default=PolicyConfig().bandwidth, help="kernel bandwidth h (default: dwl's)")
+    ap.add_argument("--bandwidth", type=float, default=0.15, help="kernel bandwidth h (default: 0.15, the fixed h the benchmark figures were measured at)")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     config = PolicyConfig(bandwidth=args.bandwidth)

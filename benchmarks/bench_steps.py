@@ -47,8 +47,8 @@ def steps_per_second(policy: KernelPolicy, track: Track, robot: RobotConfig, bat
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
-    ap.add_argument("--bandwidth", type=float, default=PolicyConfig().bandwidth,
-                    help="kernel bandwidth h (default: dwl's; at 0.05 the flag cut-off applies)")
+    ap.add_argument("--bandwidth", type=float, default=0.15,
+                    help="kernel bandwidth h (default 0.15, the h the figures were measured at; at 0.05 the flag cut-off applies)")
     args = ap.parse_args()
     track = Track(load_track("paper"))
     sizes = [1_000, 10_000] if args.quick else [1_000, 10_000, 100_000]

@@ -443,7 +443,7 @@ def with_empty_source(base: Path, tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def no_data(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("nodata") / "dwl.h5"
-    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig())) as tx:
+    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig(bandwidth=0.15))) as tx:
         tx.add_source("T", "teacher", "never demonstrated")
     return path
 

@@ -43,7 +43,7 @@ def test_bandwidth_and_scaling_enter_the_exponent():
     pred = pol.predict(np.zeros((1, 5)))
     k = math.exp(-1 / (2 * 0.25))
     assert pred.act[0, 0, 0] == pytest.approx(1 / (1 + 2 * k))
-    assert scale(np.array([[3.0, 3.0, 1.5, 5.0, 0.5]]), PolicyConfig())[0] == pytest.approx([1, 1, 0.5, 0.5, 0.5])
+    assert scale(np.array([[3.0, 3.0, 1.5, 5.0, 0.5]]), PolicyConfig(bandwidth=0.15))[0] == pytest.approx([1, 1, 0.5, 0.5, 0.5])
 
 
 def test_far_from_data_tends_to_nearest_point_never_nan():
@@ -117,7 +117,7 @@ def _expert_points():
 
     demos = demonstrate_scripted(load_profile("expert"), Track(load_track("paper")), RobotConfig(), 0, range(1, 5))
     obs = np.concatenate([d.episode.obs for d in demos])
-    return scale(obs, PolicyConfig()), np.concatenate([d.episode.act for d in demos])
+    return scale(obs, PolicyConfig(bandwidth=0.15)), np.concatenate([d.episode.act for d in demos])
 
 
 @pytest.mark.parametrize("rows", [1, 2, 4])
@@ -164,7 +164,7 @@ def test_this_blas_passes_the_row_check_dwl_relies_on(monkeypatch):
 
 def test_sources_left_out_by_need_are_skipped_and_the_rest_keep_their_bits():
     x, act = _expert_points()
-    cfg = PolicyConfig()
+    cfg = PolicyConfig(bandwidth=0.15)
     obs = np.asarray(cfg.obs_low) + x * (np.asarray(cfg.obs_high) - np.asarray(cfg.obs_low))
     pol = KernelPolicy(cfg, {"T": (obs[::2], act[::2]), "A": (obs[1::2], act[1::2]), "C": (obs[::3], -act[::3])})
     q = obs[::53][:12]
@@ -180,7 +180,7 @@ def test_sources_left_out_by_need_are_skipped_and_the_rest_keep_their_bits():
 def test_a_driver_with_a_weightless_source_acts_as_if_it_computed_it():
     """DwlDriver skips a source of weight 0 (it is never chosen): same choices, p and actions."""
     x, act = _expert_points()
-    cfg = PolicyConfig()
+    cfg = PolicyConfig(bandwidth=0.15)
     obs = np.asarray(cfg.obs_low) + x * (np.asarray(cfg.obs_high) - np.asarray(cfg.obs_low))
     pol = KernelPolicy(cfg, {"T": (obs[::2], act[::2]), "A": (obs[1::2], act[1::2])})
     lw = np.array([[0.0, -np.inf], [0.0, 0.0], [-np.inf, 0.2]])

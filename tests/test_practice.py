@@ -159,7 +159,7 @@ def test_advise_bad_input(unadvised: Path, tmp_path: Path, make_args, words):
 
 def test_practice_on_a_store_without_data(tmp_path: Path):
     path = tmp_path / "empty.h5"
-    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig())):
+    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig(bandwidth=0.15))):
         pass
     before = path.read_bytes()
     r = dwl("practice", "--store", path, "--runs", "1")
@@ -218,7 +218,7 @@ def test_practice_run_takes_an_advisor_and_the_older_judge_gives_the_same_run():
     points, lw = {"T": (ep.obs, ep.act)}, {"T": 0.0}
 
     def run(**kw):
-        return practice_run(PolicyConfig(), points, lw, track, robot, seed=3, run_index=2, **kw)
+        return practice_run(PolicyConfig(bandwidth=0.15), points, lw, track, robot, seed=3, run_index=2, **kw)
 
     new, old = run(advisor=ScriptedAdvisor(expert)), run(judge=expert)
     assert new.feedback == old.feedback and new.new_sources == old.new_sources

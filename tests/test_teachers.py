@@ -22,7 +22,7 @@ from dwl_cli.io.loaders import load_profile, load_track, shipped_names
 from dwl_cli.io.teleop import load_pairs, load_teleop_log
 
 ROBOT = RobotConfig()
-POLICY = PolicyConfig.for_robot(ROBOT)
+POLICY = PolicyConfig.for_robot(ROBOT, 0.15)
 PAPER = Track(load_track("paper"))
 PROFILES = ("expert", "cautious", "sloppy", "novice")
 
