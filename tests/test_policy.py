@@ -219,7 +219,33 @@ def test_cutoff_is_within_its_stated_bound_of_the_dense_kernel(data, q, qflag, h
     dense, dense_logs = kernel_regression(z, x, a, h, cutoff=False)
     span = a.max(axis=0) - a.min(axis=0)
     assert np.all(np.abs(cut - dense) <= CUTOFF_BOUND * span + 1e-13)
-    np.testing.assert_allclose(cut_logs, dense_logs, rtol=1e-12, atol=1e-12)
+    # the log-support: the same nearest points, each log-kernel within its stated rounding bound of the exact one
+    from dwl_cli.core.policy import log_kernel_error
+
+    bound = log_kernel_error(z, x, h)
+    exact = np.array([-np.min(np.sum((x - zz) ** 2, axis=1)) / (2 * h * h) for zz in z])
+    exact_err = log_kernel_error(z, x, h) / 4  # the direct difference's own rounding, far smaller
+    assert np.all(np.abs(cut_logs - dense_logs) <= 2 * bound)
+    assert np.all(np.abs(dense_logs - np.minimum(exact, 0.0)) <= bound + exact_err)
+    assert np.all(np.abs(cut_logs - np.minimum(exact, 0.0)) <= bound + exact_err)
+
+
+def test_the_log_kernel_rounding_bound_is_met_and_not_vacuous():
+    """h = 0.01, duplicate points, queries near them: the expanded log-kernel is off by ~1e-12 (cancellation)."""
+    from dwl_cli.core.policy import log_kernel_error
+
+    rng = np.random.default_rng(5)
+    x = np.column_stack([rng.random((40, 4)), np.repeat([0.0, 1.0], 20)])
+    x[20:] = x[:20]
+    z = x[:10] + rng.normal(0, 1e-3, (10, 5))
+    worst = 0.0
+    for cutoff in (True, False):
+        _, logs = kernel_regression(z, x, rng.random((40, 2)), 0.01, cutoff=cutoff)
+        exact = np.array([-np.min(np.sum((x - zz) ** 2, axis=1)) / (2e-4) for zz in z])
+        err = np.abs(logs - exact)
+        assert np.all(err <= log_kernel_error(z, x, 0.01))
+        worst = max(worst, err.max())
+    assert log_kernel_error(z, x, 0.01).max() < 2e-10 and worst > 0  # rounding is real, and bounded
 
 
 def test_a_query_visits_only_the_points_on_its_side():

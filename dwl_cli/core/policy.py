@@ -22,12 +22,23 @@ a **cut-off** on the border-side flag (observation dimension 4)
 skips the points whose flag alone puts them so far from the query that their
 total kernel mass is below ``CUTOFF_BOUND`` times the mass kept.  The stated
 bound: a cut-off prediction differs from the dense one by at most
-``CUTOFF_BOUND`` x (max - min of the source's actions) per component, and the
-support is exact; a query for which this cannot be guaranteed (far from every
-point on its side) is computed densely.  At h = 0.05 a flag mismatch of 0.5
+``CUTOFF_BOUND`` x (max - min of the source's actions) per component; a query
+for which this cannot be guaranteed (far from every point on its side) is
+computed densely.  The support is the same max over the same nearest points, but
+not always the same bits: each l_j is the expanded dot product
+z.x_j/h^2 - ||x_j||^2/(2h^2) - ||z||^2/(2h^2), whose terms are up to
+(||z|| + ||x_j||)^2/(2h^2) and cancel near the data, and a BLAS product may round
+a column differently by its position (the cut-off sorts the points by flag and
+takes a slice).  Against the exact log-kernel, every computed l_j (so the
+log-support) is within :func:`log_kernel_error` = 16 u (||z|| + max_j ||x_j||)^2 / (2h^2),
+u = 2^-53 (the standard bound of a sum of 2d + 6 rounded terms, d = 5), so cut-off
+and dense log-supports differ by at most twice that: about 1e-10 at h = 0.01 for
+scaled queries in [0, 1]^5, 4e-13 at h = 0.15 (measured: 2.7e-12 at h = 0.01 with
+duplicate points).  That is a relative error of the support itself, e^(1e-10) - 1.  At h = 0.05 a flag mismatch of 0.5
 weighs e^-50 per point, so a query only visits the points on its own side of
-the track (about 3x fewer); at the default h = 0.15 it weighs e^-5.6, the flag
-never separates points by enough, and every query is dense.
+the track (about 3x fewer), and more so at the h of 0.01-0.02 that cross-validation
+picks; at h = 0.15 it weighs e^-5.6, the flag never separates points by enough,
+and every query is dense.
 
 Importing this module changes no process-wide state and probes nothing (``dwl --help`` and
 the modules that only name these classes stay fast and leave the caller's BLAS alone).  The
@@ -130,6 +141,14 @@ def scale(obs: np.ndarray, config: PolicyConfig) -> np.ndarray:
     """Observations (n, 5) scaled by S to [0, 1] per dimension: (n, 5) float64."""
     low = np.asarray(config.obs_low)
     return (np.asarray(obs, dtype=float) - low) / (np.asarray(config.obs_high) - low)
+
+
+def log_kernel_error(z: np.ndarray, points: np.ndarray, bandwidth: float) -> np.ndarray:
+    """The bound on |computed - exact| of every log-kernel (and log-support) of queries z (B, d)
+    against points (n, d), scaled: (B,) float64 (module docstring)."""
+    zn = np.sqrt(np.einsum("ij,ij->i", z, z))
+    xn = float(np.sqrt(np.einsum("ij,ij->i", points, points).max()))
+    return 16 * 2.0**-53 * (zn + xn) ** 2 / (2 * bandwidth * bandwidth)
 
 
 def augment_queries(z: np.ndarray, bandwidth: float) -> np.ndarray:
