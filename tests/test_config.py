@@ -321,3 +321,27 @@ def test_file_in_cwd_without_suffix_is_a_path(tmp_path, monkeypatch):
     (tmp_path / "mytrack").write_text(GOOD_TRACK)
     monkeypatch.chdir(tmp_path)
     assert load_track("mytrack").name == "mine"
+
+
+# ---------------------------------------------------------------- the policy settings
+
+def test_the_policy_has_no_default_bandwidth_and_its_selection_round_trips():
+    import json
+
+    from pydantic import ValidationError
+
+    from dwl_cli.core.models import BandwidthSelection, PolicyConfig, SourceCurve, to_json
+
+    with pytest.raises(ValidationError, match="bandwidth"):
+        PolicyConfig()
+    for bad in (0.0, -1.0, math.inf, math.nan, 101.0):
+        with pytest.raises(ValidationError):
+            PolicyConfig(bandwidth=bad)
+    sel = BandwidthSelection(method="cv", grid=(0.01, 0.02), curve=(0.3, 0.1 + 1e-17), points=7,
+                             sources={"T": SourceCurve(curve=(0.3, 0.1), argmin=0.02, window=1, points=5),
+                                      "C": SourceCurve(curve=(0.2, 0.4), argmin=0.01, window="run", points=2)})
+    cfg = PolicyConfig.for_robot(RobotConfig(), 0.02, sel)
+    assert PolicyConfig.model_validate(json.loads(to_json(cfg))) == cfg
+    assert PolicyConfig.model_validate(json.loads(to_json(PolicyConfig(bandwidth=0.15)))).selection is None
+    with pytest.raises(ValidationError):
+        BandwidthSelection(method="guess")

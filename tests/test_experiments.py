@@ -56,7 +56,7 @@ def _copy(src: Path, dst_dir: Path, name: str = "dwl.h5") -> Path:
 def base(tmp_path_factory) -> Path:
     """demonstrate --seed 0, practice --runs 3 --seed 0: sources T, A (and C for some seeds). Never modified."""
     path = tmp_path_factory.mktemp("base") / "dwl.h5"
-    r = dwl("demonstrate", "--store", path, "--seed", "0")
+    r = dwl("demonstrate", "--store", path, "--seed", "0", "--bandwidth", "0.15")
     assert r.exit_code == 0, r.stderr
     r = dwl("practice", "--store", path, "--runs", "3", "--seed", "0", "--json", "--quiet")
     assert r.exit_code == 0, r.stderr
@@ -404,7 +404,7 @@ def test_plot_writes_a_png(experimented: dict, tmp_path: Path, figure: str, extr
 @pytest.fixture(scope="module")
 def demo_only(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("demo") / "dwl.h5"
-    r = dwl("demonstrate", "--store", path, "--seed", "0")
+    r = dwl("demonstrate", "--store", path, "--seed", "0", "--bandwidth", "0.15")
     assert r.exit_code == 0, r.stderr
     return path
 

@@ -183,7 +183,7 @@ def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
     from run 3; the last 5 runs are longer (every one completes) and faster than the first 5.
     """
     path = tmp_path / "pin.h5"
-    assert dwl("demonstrate", "--store", path, "--seed", "3", "--retry-failed", "10").exit_code == 0
+    assert dwl("demonstrate", "--store", path, "--seed", "3", "--retry-failed", "10", "--bandwidth", "0.15").exit_code == 0
     r = dwl("practice", "--store", path, "--runs", "23", "--seed", "3", "--json")
     assert r.exit_code == 0, r.stderr
     rows = json_lines(r.stdout)

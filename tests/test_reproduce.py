@@ -19,7 +19,8 @@ from dwl_cli.errors import InputError
 
 PNG = b"\x89PNG\r\n\x1a\n"
 FIGS = ("fig3-weights.png", "fig4-performance.png", "fig5-evaluation.png", "fig6-relearn.png")
-SMALL = ["--practice-runs", "3", "--eval-runs", "3", "--relearn-runs", "2", "--relearn-repeats", "2", "--quiet"]
+SMALL = ["--practice-runs", "3", "--eval-runs", "3", "--relearn-runs", "2", "--relearn-repeats", "2", "--quiet",
+         "--bandwidth", "0.15"]  # the numbers pinned below are at h = 0.15 (test_parallel reproduces at auto)
 T975_2 = 4.302652729749462  # t(0.975, 2 degrees of freedom)
 
 
@@ -74,7 +75,8 @@ def test_summary_json_holds_the_numbers_and_claims(single: dict):
     summary, out = single["summary"], single["out"]
     assert summary["seeds"] == [0]
     assert summary["settings"] == {"profile": "novice", "track": "paper", "practice_runs": 3, "eval_runs": 3,
-                                   "relearn_runs": 2, "relearn_repeats": 2, "rule": "paper"}
+                                   "relearn_runs": 2, "relearn_repeats": 2, "rule": "paper",
+                                   "bandwidth": "0.15"}
     (res,) = summary["results"]
     assert res["seed"] == 0 and len(res["practice"]) == 3
     claims = res["claims"]

@@ -56,7 +56,7 @@ def report(summary: dict, fig_dir: str | None = None) -> str:
         for p in r["practice"]:
             for name in p["new_points"]:
                 first_run.setdefault(name, p["run"])
-        intro.append(", ".join(f"{n} at run {v}" for n, v in sorted(first_run.items(), key=lambda kv: kv[1])) or "none")
+        intro.append(", ".join(f"{n} at run {v}" for n, v in sorted(first_run.items(), key=lambda kv: (kv[1], kv[0]))) or "none")
     lines += ["", "Sources introduced (first seed): " + intro[0] + ".", ""]
     lines += ["## Evaluation (Fig. 5)", "", f"| condition | success | distance m{ci} | var | mean speed m/s{ci} | var |",
               "|---|---|---|---|---|---|"]
