@@ -16,7 +16,14 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from dwl_cli import store
-from dwl_cli.core.bandwidth import GRID, WINDOW, CVData, cv_curve, select_bandwidth, window_of
+from dwl_cli.core.bandwidth import (
+    GRID,
+    WINDOW,
+    CVData,
+    cv_curve,
+    select_bandwidth,
+    window_of,
+)
 from dwl_cli.core.models import ObsScaling, PolicyConfig, RobotConfig
 from dwl_cli.core.policy import SourceKernel, kernel_regression, scale
 from dwl_cli.core.values import BadValue
@@ -172,6 +179,7 @@ def test_auto_is_the_default_and_is_recorded(tmp_path: Path):
     obs, act = store.read_points(path, "T")
     curve, used = cv_curve(CVData(obs, act), pol, (1.0, 0.52))
     np.testing.assert_array_equal(sel.curve, curve)  # the JSON round trip keeps every bit
+    assert used == sel.points == sel.sources["T"].points == len(obs)
     assert pol.bandwidth == GRID[int(np.argmin(curve))] == sel.sources["T"].argmin and 0.01 <= pol.bandwidth < 0.05
     with h5py.File(path, "r") as f:
         assert PolicyConfig.model_validate(json.loads(f.attrs["policy"])) == pol

@@ -35,7 +35,7 @@ pick h ~ 0.1-0.16, which blurs the hairpin.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 

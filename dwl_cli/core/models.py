@@ -89,7 +89,7 @@ class ObsScaling(BaseModel):
     obs_high: tuple[float, float, float, float, float] = (3.0, 3.0, 3.0, 10.0, 1.0)
 
     @classmethod
-    def for_robot(cls, robot: RobotConfig) -> "ObsScaling":
+    def for_robot(cls, robot: RobotConfig) -> ObsScaling:
         r = robot.max_range
         return cls(obs_high=(r, r, r, robot.ratio_max, 1.0))
 
@@ -139,7 +139,7 @@ class PolicyConfig(ObsScaling):
 
     @classmethod
     def for_robot(cls, robot: RobotConfig, bandwidth: float,  # type: ignore[override]
-                  selection: BandwidthSelection | None = None) -> "PolicyConfig":
+                  selection: BandwidthSelection | None = None) -> PolicyConfig:
         return cls(obs_high=ObsScaling.for_robot(robot).obs_high, bandwidth=bandwidth, selection=selection)
 
 
