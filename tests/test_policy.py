@@ -43,7 +43,7 @@ def test_bandwidth_and_scaling_enter_the_exponent():
     pred = pol.predict(np.zeros((1, 5)))
     k = math.exp(-1 / (2 * 0.25))
     assert pred.act[0, 0, 0] == pytest.approx(1 / (1 + 2 * k))
-    assert scale(np.array([[3.0, 3.0, 1.5, 5.0, 0.5]]), PolicyConfig())[0] == pytest.approx([1, 1, 0.5, 0.5, 0.5])
+    assert scale(np.array([[3.0, 3.0, 1.5, 5.0, 0.5]]), PolicyConfig(bandwidth=0.15))[0] == pytest.approx([1, 1, 0.5, 0.5, 0.5])
 
 
 def test_far_from_data_tends_to_nearest_point_never_nan():
@@ -117,7 +117,7 @@ def _expert_points():
 
     demos = demonstrate_scripted(load_profile("expert"), Track(load_track("paper")), RobotConfig(), 0, range(1, 5))
     obs = np.concatenate([d.episode.obs for d in demos])
-    return scale(obs, PolicyConfig()), np.concatenate([d.episode.act for d in demos])
+    return scale(obs, PolicyConfig(bandwidth=0.15)), np.concatenate([d.episode.act for d in demos])
 
 
 @pytest.mark.parametrize("rows", [1, 2, 4])
@@ -164,7 +164,7 @@ def test_this_blas_passes_the_row_check_dwl_relies_on(monkeypatch):
 
 def test_sources_left_out_by_need_are_skipped_and_the_rest_keep_their_bits():
     x, act = _expert_points()
-    cfg = PolicyConfig()
+    cfg = PolicyConfig(bandwidth=0.15)
     obs = np.asarray(cfg.obs_low) + x * (np.asarray(cfg.obs_high) - np.asarray(cfg.obs_low))
     pol = KernelPolicy(cfg, {"T": (obs[::2], act[::2]), "A": (obs[1::2], act[1::2]), "C": (obs[::3], -act[::3])})
     q = obs[::53][:12]
@@ -180,7 +180,7 @@ def test_sources_left_out_by_need_are_skipped_and_the_rest_keep_their_bits():
 def test_a_driver_with_a_weightless_source_acts_as_if_it_computed_it():
     """DwlDriver skips a source of weight 0 (it is never chosen): same choices, p and actions."""
     x, act = _expert_points()
-    cfg = PolicyConfig()
+    cfg = PolicyConfig(bandwidth=0.15)
     obs = np.asarray(cfg.obs_low) + x * (np.asarray(cfg.obs_high) - np.asarray(cfg.obs_low))
     pol = KernelPolicy(cfg, {"T": (obs[::2], act[::2]), "A": (obs[1::2], act[1::2])})
     lw = np.array([[0.0, -np.inf], [0.0, 0.0], [-np.inf, 0.2]])
@@ -219,7 +219,33 @@ def test_cutoff_is_within_its_stated_bound_of_the_dense_kernel(data, q, qflag, h
     dense, dense_logs = kernel_regression(z, x, a, h, cutoff=False)
     span = a.max(axis=0) - a.min(axis=0)
     assert np.all(np.abs(cut - dense) <= CUTOFF_BOUND * span + 1e-13)
-    np.testing.assert_allclose(cut_logs, dense_logs, rtol=1e-12, atol=1e-12)
+    # the log-support: the same nearest points, each log-kernel within its stated rounding bound of the exact one
+    from dwl_cli.core.policy import log_kernel_error
+
+    bound = log_kernel_error(z, x, h)
+    exact = np.array([-np.min(np.sum((x - zz) ** 2, axis=1)) / (2 * h * h) for zz in z])
+    exact_err = log_kernel_error(z, x, h) / 4  # the direct difference's own rounding, far smaller
+    assert np.all(np.abs(cut_logs - dense_logs) <= 2 * bound)
+    assert np.all(np.abs(dense_logs - np.minimum(exact, 0.0)) <= bound + exact_err)
+    assert np.all(np.abs(cut_logs - np.minimum(exact, 0.0)) <= bound + exact_err)
+
+
+def test_the_log_kernel_rounding_bound_is_met_and_not_vacuous():
+    """h = 0.01, duplicate points, queries near them: the expanded log-kernel is off by ~1e-12 (cancellation)."""
+    from dwl_cli.core.policy import log_kernel_error
+
+    rng = np.random.default_rng(5)
+    x = np.column_stack([rng.random((40, 4)), np.repeat([0.0, 1.0], 20)])
+    x[20:] = x[:20]
+    z = x[:10] + rng.normal(0, 1e-3, (10, 5))
+    worst = 0.0
+    for cutoff in (True, False):
+        _, logs = kernel_regression(z, x, rng.random((40, 2)), 0.01, cutoff=cutoff)
+        exact = np.array([-np.min(np.sum((x - zz) ** 2, axis=1)) / (2e-4) for zz in z])
+        err = np.abs(logs - exact)
+        assert np.all(err <= log_kernel_error(z, x, 0.01))
+        worst = max(worst, err.max())
+    assert log_kernel_error(z, x, 0.01).max() < 2e-10 and worst > 0  # rounding is real, and bounded
 
 
 def test_a_query_visits_only_the_points_on_its_side():

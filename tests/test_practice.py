@@ -159,7 +159,7 @@ def test_advise_bad_input(unadvised: Path, tmp_path: Path, make_args, words):
 
 def test_practice_on_a_store_without_data(tmp_path: Path):
     path = tmp_path / "empty.h5"
-    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig())):
+    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig(bandwidth=0.15))):
         pass
     before = path.read_bytes()
     r = dwl("practice", "--store", path, "--runs", "1")
@@ -185,7 +185,7 @@ def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
     h = 0.15 its policy stops at the hairpin, 5.43 m, as the expert's does.)
     """
     path = tmp_path / "pin.h5"
-    assert dwl("demonstrate", "--store", path, "--seed", "3", "--retry-failed", "10").exit_code == 0
+    assert dwl("demonstrate", "--store", path, "--seed", "3", "--retry-failed", "10", "--bandwidth", "0.15").exit_code == 0
     r = dwl("practice", "--store", path, "--runs", "23", "--seed", "3", "--json")
     assert r.exit_code == 0, r.stderr
     rows = json_lines(r.stdout)
@@ -220,7 +220,7 @@ def test_practice_run_takes_an_advisor_and_the_older_judge_gives_the_same_run():
     points, lw = {"T": (ep.obs, ep.act)}, {"T": 0.0}
 
     def run(**kw):
-        return practice_run(PolicyConfig(), points, lw, track, robot, seed=3, run_index=2, **kw)
+        return practice_run(PolicyConfig(bandwidth=0.15), points, lw, track, robot, seed=3, run_index=2, **kw)
 
     new, old = run(advisor=ScriptedAdvisor(expert)), run(judge=expert)
     assert new.feedback == old.feedback and new.new_sources == old.new_sources
