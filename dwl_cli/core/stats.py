@@ -1,66 +1,214 @@
-"""The statistics of the paper's claims: per-seed checks, tests and confidence intervals (pure functions)."""
+"""Statistics a reviewer accepts (pure functions): paired comparisons with 95% t intervals and sign tests,
+the chance level of a ranking's agreement, intervals kept inside a quantity's bounds, error bars.
+
+The paper's claims built from these live in :mod:`dwl_cli.core.claims`.  Every interval is a two-sided
+95% interval and every p value two-sided.  Results are plain floats (or None where a statistic does not
+exist, e.g. the interval of one value), so that they go into summary.json as they are.
+"""
 
 from __future__ import annotations
 
 import math
-import warnings
+from dataclasses import asdict, dataclass
+from fractions import Fraction
+from functools import lru_cache
+from typing import Sequence
 
 import numpy as np
 from scipy import stats
 
+from dwl_cli.core.values import BadValue
 
-def claims(evaluation: dict, relearn: dict, length: float) -> list[dict]:
-    """The paper's four claims checked on one seed's evaluation and relearn records."""
-    conds = {c["name"]: c for c in evaluation["conditions"]}
-    single = [c for c in evaluation["conditions"] if len(c["sources"]) == 1]
-    eq, le = conds["all-equal"], conds["all-learned"]
-
-    def values(c: dict, key: str) -> np.ndarray:
-        return np.array([r[key] for r in c["per_run"]])
-
-    pvals = {}
-    for key in ("mean_speed", "distance"):
-        ordered = sorted(single, key=lambda c: c[key]["mean"])
-        lo, hi = values(ordered[0], key), values(ordered[-1], key)
-        pvals[key] = _welch_p(lo, hi)
-    best_speed = max(single, key=lambda c: c["mean_speed"]["mean"])
-    best_dist = max(single, key=lambda c: c["distance"]["mean"])
-    d_speed = le["mean_speed"]["mean"] - eq["mean_speed"]["mean"]
-    d_dist = le["distance"]["mean"] - eq["distance"]["mean"]
-    gap_speed = le["mean_speed"]["mean"] - best_speed["mean_speed"]["mean"]
-    gap_dist = le["distance"]["mean"] - best_dist["distance"]["mean"]
-    spread = ", ".join(f"{c['name']} {c['mean_speed']['mean']:.3f} m/s / {c['distance']['mean']:.2f} m" for c in single)
-    return [
-        {"claim": "a", "text": "the sources are unequally reliable (single-source conditions differ)",
-         "held": bool(min(pvals.values()) < 0.05),
-         "numbers": f"{spread}; Welch p (best vs worst): speed {pvals['mean_speed']:.2g}, distance {pvals['distance']:.2g}"},
-        {"claim": "b", "text": "learned weights give a mean speed at least that of equal weights, with similar distance",
-         "held": bool(d_speed >= 0 and abs(d_dist) <= 0.05 * length),
-         "numbers": f"speed learned - equal = {d_speed:+.4f} m/s; distance learned - equal = {d_dist:+.2f} m"},
-        {"claim": "c", "text": "learned weights perform close to the best single source (within 5%)",
-         "held": bool(gap_speed >= -0.05 * best_speed["mean_speed"]["mean"] and gap_dist >= -0.05 * length),
-         "numbers": f"speed learned - best ({best_speed['name']}) = {gap_speed:+.4f} m/s; "
-                    f"distance learned - best ({best_dist['name']}) = {gap_dist:+.2f} m"},
-        {"claim": "d", "text": "relearned weights are consistent across repeats (same ranking in >= 80%)",
-         "held": bool(relearn["ranking_agreement"] >= 0.8),
-         "numbers": f"ranking {'>'.join(relearn['ranking'])} in {relearn['ranking_agreement']:.0%} of "
-                    f"{relearn['n_repeats']} repeats; weights " + ", ".join(
-                        f"{n} {m:.3f}±{s:.3f}" for n, m, s in zip(relearn["sources"], relearn["mean"], relearn["std"]))},
-    ]
+Z95 = 1.959963984540054  # the standard normal's 97.5% point
+TIE = 1e-12  # a difference within this of 0 is a tie
 
 
-def _welch_p(a: np.ndarray, b: np.ndarray) -> float:
-    """Welch's t-test p-value; for two (near-)constant samples, 0 if they differ and 1 if not."""
-    if a.std() < 1e-9 and b.std() < 1e-9:
-        return 0.0 if not math.isclose(a.mean(), b.mean(), abs_tol=1e-9) else 1.0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # one near-constant sample: the test still applies
-        return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+def t975(df: int) -> float:
+    """The 97.5% point of Student's t with ``df`` degrees of freedom."""
+    return float(stats.t.ppf(0.975, df))
 
 
-def mean_ci(x: list[float]) -> tuple[float, float]:
+def sign_test(wins: int, losses: int) -> float:
+    """Two-sided exact sign test of ``wins`` against ``losses`` (ties left out): binomial(n, 1/2) p value."""
+    n = wins + losses
+    return float(stats.binomtest(wins, n, 0.5).pvalue) if n else 1.0
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """a - b over paired units (seeds, or runs that share their noise): n, mean difference, its 95% t
+    interval, paired-t p, sign-test p and wins / ties / losses of a.  ci_low / ci_high / t_p are None for n < 2."""
+
+    n: int
+    mean: float
+    ci_low: float | None
+    ci_high: float | None
+    t_p: float | None
+    sign_p: float
+    wins: int
+    ties: int
+    losses: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def paired(a: Sequence[float], b: Sequence[float], bound: float = math.inf) -> PairedComparison:
+    """Paired comparison of ``a`` and ``b`` ((n,) each, one value per unit): t interval, t test and sign test of a - b.
+
+    A difference within :data:`TIE` of 0 is a tie (left out of the sign test).  With all differences
+    equal the interval is the point and the t test's p is 1 if they are 0, else 0.  The interval is kept
+    inside [-bound, bound] (a difference of two values in [0, bound] lies there).
+    """
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if d.shape != np.shape(b) or d.ndim != 1 or not d.size:
+        raise BadValue("paired", f"expected two equally long, non-empty lists of numbers, got {np.shape(a)} and {np.shape(b)}.")
+    n = int(d.size)
+    wins, losses = int((d > TIE).sum()), int((d < -TIE).sum())
+    sign_p, m = sign_test(wins, losses), float(d.mean())
+    if n < 2:
+        return PairedComparison(n, m, None, None, None, sign_p, wins, n - wins - losses, losses)
+    sd = float(d.std(ddof=1))
+    if sd <= TIE:
+        return PairedComparison(n, m, m, m, 1.0 if abs(m) <= TIE else 0.0, sign_p, wins, n - wins - losses, losses)
+    se = sd / math.sqrt(n)
+    h = t975(n - 1) * se
+    t_p = float(2 * stats.t.sf(abs(m) / se, n - 1))
+    lo, hi = bounded_interval(m, h, -bound, bound)
+    return PairedComparison(n, m, lo, hi, t_p, sign_p, wins, n - wins - losses, losses)
+
+
+def mean_ci(x: Sequence[float]) -> tuple[float, float]:
     """Mean and the half-width of its 95% t confidence interval (0 for one value)."""
     a = np.asarray(x, dtype=float)
     if a.size < 2:
         return float(a.mean()), 0.0
-    return float(a.mean()), float(stats.t.ppf(0.975, a.size - 1) * a.std(ddof=1) / math.sqrt(a.size))
+    return float(a.mean()), t975(a.size - 1) * float(a.std(ddof=1)) / math.sqrt(a.size)
+
+
+def describe(x: Sequence[float], low: float = -math.inf, high: float = math.inf) -> dict:
+    """n, mean, std and the 95% t interval of the mean of ``x`` kept inside [low, high] (None for one value)."""
+    a = np.asarray(x, dtype=float)
+    m, h = mean_ci(a)
+    sd = float(a.std(ddof=1)) if a.size > 1 else 0.0
+    lo, hi = bounded_interval(m, h, low, high) if a.size > 1 else (None, None)
+    return {"n": int(a.size), "mean": m, "std": sd, "ci_low": lo, "ci_high": hi}
+
+
+def bounded_interval(mean: float, half: float, low: float, high: float) -> tuple[float, float]:
+    """The interval mean ± half clipped to a quantity's bounds [low, high]."""
+    return max(low, mean - half), min(high, mean + half)
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score 95% interval of a success rate ``successes`` / ``n`` (inside [0, 1] by construction)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    lo, hi = max(0.0, centre - half), min(1.0, centre + half)
+    return (0.0 if successes == 0 else lo), (1.0 if successes == n else hi)  # exact at the ends
+
+
+# ---------------------------------------------------------------- error bars of the figures
+ERROR_BARS = ("std", "ci", "var")
+"""``--error-bars``: one standard deviation (default), the 95% t interval of the mean, or the variance (the paper's)."""
+
+ERROR_BAR_LABELS = {"std": "mean ± 1 standard deviation", "ci": "mean with its 95% confidence interval",
+                    "var": "mean ± variance (the paper's bars)"}
+
+
+def error_bar(mean: float, std: float, n: int, kind: str, low: float = -math.inf,
+              high: float = math.inf) -> tuple[float, float]:
+    """The ends of an error bar of ``kind`` (:data:`ERROR_BARS`) around ``mean``, inside [low, high].
+
+    ``std`` is the sample standard deviation of the ``n`` values the mean is of.
+    """
+    if kind not in ERROR_BARS:
+        raise BadValue("error_bars", f"expected one of {', '.join(ERROR_BARS)}, got '{kind}'.")
+    half = {"std": std, "var": std * std, "ci": t975(n - 1) * std / math.sqrt(n) if n > 1 else 0.0}[kind]
+    return bounded_interval(mean, half, low, high)
+
+
+# ---------------------------------------------------------------- rankings
+def _p_max_at_most(k: int, r: int, c: int) -> Fraction:
+    """P(the largest count <= c) when ``r`` draws fall uniformly into ``k`` cells:
+    r! / k^r [x^r] (sum_{j<=c} x^j / j!)^k, exactly."""
+    if c >= r:
+        return Fraction(1)
+    base = [Fraction(1, math.factorial(j)) for j in range(c + 1)]
+    result, power, e = [Fraction(1)], base, k
+    while e:  # exponentiation by squaring, truncated at degree r
+        if e & 1:
+            result = _mul(result, power, r)
+        power = _mul(power, power, r)
+        e >>= 1
+    coef = result[r] if len(result) > r else Fraction(0)
+    return coef * math.factorial(r) / Fraction(k) ** r
+
+
+def _mul(a: list[Fraction], b: list[Fraction], deg: int) -> list[Fraction]:
+    out = [Fraction(0)] * min(len(a) + len(b) - 1, deg + 1)
+    for i, x in enumerate(a[: deg + 1]):
+        if x:
+            for j, y in enumerate(b[: deg - i + 1]):
+                out[i + j] += x * y
+    return out
+
+
+def _check_ranking(m: int, repeats: int) -> None:
+    if m < 1:
+        raise BadValue("sources", f"a ranking needs at least 1 source, got {m}.")
+    if repeats < 1:
+        raise BadValue("repeats", f"expected at least 1, got {repeats}.")
+
+
+@lru_cache(maxsize=256)
+def ranking_chance_level(m: int, repeats: int) -> float:
+    """The ranking agreement (share of ``repeats`` that give the most common ranking) expected when each
+    repeat ranks ``m`` sources by an independent uniform draw from the m! orders: E[max count] / repeats.
+
+    Exact: E[max] = sum_{c=0}^{R-1} (1 - P(max <= c)) (see :func:`_p_max_at_most`).  It lies in
+    [1/m!, 1] (at least one repeat agrees with itself).  m = 2, R = 10: 0.623046875; m = 3, R = 10: 0.3445.
+    """
+    _check_ranking(m, repeats)
+    k = math.factorial(m)
+    if k == 1:
+        return 1.0
+    e_max = sum((1 - _p_max_at_most(k, repeats, c) for c in range(repeats)), Fraction(0))
+    return float(e_max / repeats)
+
+
+@lru_cache(maxsize=1024)
+def ranking_agreement_p(m: int, repeats: int, count: int) -> float:
+    """P(the most common of ``repeats`` uniform rankings of ``m`` sources occurs ``count`` times or more):
+    the exact p value of an observed agreement against chance (1 for one source)."""
+    _check_ranking(m, repeats)
+    k = math.factorial(m)
+    if k == 1 or count <= 1:
+        return 1.0
+    return float(1 - _p_max_at_most(k, repeats, count - 1))
+
+
+def weight_spread(final_weights: Sequence[Sequence[float]], names: Sequence[str]) -> dict:
+    """How far apart the relearned weights are: ``final_weights`` (R, m), one row of weights per repeat.
+
+    The mean weights' range, and for each pair of adjacent ranks (by mean weight) their difference and its
+    standard error over the repeats (paired: both weights come from the same repeat); a pair is separated if
+    the difference is more than twice its standard error (about a 95% interval that excludes 0).  A ranking
+    whose adjacent weights are not separated is not a ranking.
+    """
+    w = np.asarray(final_weights, dtype=float)
+    mean = w.mean(axis=0)
+    order = np.argsort(-mean, kind="stable")
+    adjacent = []
+    for hi, lo in zip(order[:-1], order[1:]):
+        d = w[:, hi] - w[:, lo]
+        se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else None
+        diff = float(d.mean())
+        adjacent.append({"higher": names[hi], "lower": names[lo], "diff": diff, "se": se,
+                         "separated": bool(se is not None and diff > 2 * se)})
+    return {"order": [names[i] for i in order], "range": float(mean.max() - mean.min()) if mean.size else 0.0,
+            "adjacent": adjacent, "separated": bool(adjacent) and all(a["separated"] for a in adjacent)}
