@@ -200,3 +200,52 @@ def test_palette_is_fixed_for_core_names_and_ordered_for_others():
 def test_chosen_of_the_wrong_length_is_refused(tmp_path):
     with pytest.raises(InputError, match="90 steps but 10"):
         plots.plot_run(TRACK, _trace(CHOSEN[:10]), tmp_path / "r.png")
+
+
+# ---------------------------------------------------------------- error bars: labelled, of the kind asked, inside bounds
+def _bar_ends(ax) -> list[tuple[float, float]]:
+    (bars,) = [c for c in ax.collections if isinstance(c, LineCollection)]
+    return [(float(seg[0][1]), float(seg[1][1])) for seg in bars.get_segments()]
+
+
+@pytest.mark.parametrize("kind, label", [("std", "± 1 std"), ("ci", "95% CI of the mean"), ("var", "± variance")])
+def test_evaluation_error_bars_are_what_their_label_says(tmp_path, figures, kind, label):
+    plots.plot_evaluation(_evaluation(), tmp_path / "e.svg", error_bars=kind, bounds={"distance": 10.34, "mean_speed": 1.0})
+    speed, distance = figures[0].axes
+    assert label in speed.get_ylabel() and label in distance.get_ylabel()
+    assert plots.ERROR_BAR_LABELS[kind] in speed.get_title()
+    # T: distance 9.0 with variance 0.4 over n = 4 runs; the all-sources rows 10.3 with variance 0.01
+    sd = 0.4**0.5
+    half = {"std": sd, "var": 0.4, "ci": 3.182446305284263 * sd / 2}[kind]
+    lo, hi = _bar_ends(distance)[0]
+    assert (lo, hi) == (pytest.approx(9.0 - half), pytest.approx(min(10.34, 9.0 + half)))
+    assert all(0.0 <= a <= b <= 10.34 for a, b in _bar_ends(distance))  # never past the track's length
+    assert all(0.0 <= a <= b <= 1.0 for a, b in _bar_ends(speed))
+    ticks = [t.get_text() for t in distance.get_xticklabels()]
+    assert ticks[0] == "T\n75% success\n[30%, 95%], n=4"  # Wilson 95% interval of 3 of 4
+
+
+def test_distance_bar_is_clipped_at_the_track_length(tmp_path, figures):
+    plots.plot_evaluation(_evaluation(), tmp_path / "e.svg", error_bars="std", bounds={"distance": 10.34})
+    lo, hi = _bar_ends(figures[0].axes[1])[3]  # all-equal: 10.3 ± 0.1 would reach 10.4
+    assert (lo, hi) == (pytest.approx(10.2), pytest.approx(10.34))
+
+
+@pytest.mark.parametrize("kind", ["std", "ci", "var"])
+def test_relearn_error_bars_stay_inside_0_1_and_say_what_they_are(tmp_path, figures, kind):
+    rec = {**_relearn(), "mean": [0.9, 0.08, 0.02], "var": [0.04, 0.01, 0.0025]}
+    plots.plot_relearn(rec, tmp_path / "r.svg", error_bars=kind)
+    ax = figures[0].axes[0]
+    assert plots.BAR_NAMES[kind] in ax.get_ylabel() and plots.ERROR_BAR_LABELS[kind] in ax.get_title()
+    assert all(0.0 <= a <= b <= 1.0 for a, b in _bar_ends(ax))
+    assert "3 repeats of 10 runs" in ax.get_title()
+    if kind == "std":
+        assert _bar_ends(ax)[0] == (pytest.approx(0.7), pytest.approx(1.0))
+
+
+def test_practice_axes_count_practice_runs(tmp_path, figures):
+    plots.plot_weights(_history(), tmp_path / "w.svg")
+    plots.plot_performance(_history(), tmp_path / "p.svg")
+    assert figures[0].axes[0].get_xlabel().startswith("practice run (1 = the first after the demonstration)")
+    assert figures[1].axes[1].get_xlabel().startswith("practice run")
+    assert list(figures[1].axes[1].get_lines()[0].get_xdata()) == [1, 2, 3, 4, 5]

@@ -13,6 +13,8 @@ from helpers import dwl, refused
 
 from dwl_cli import store
 from dwl_cli.app import reproduce as rp
+from dwl_cli.app.plot import practice_history
+from dwl_cli.core import claims as claim_mod
 from dwl_cli.core import stats as claim_stats
 from dwl_cli.core.experiments import relearn_stats, with_stats
 from dwl_cli.errors import InputError
@@ -37,7 +39,10 @@ def claim_rows(report: str) -> list[list[str]]:
 def table(report: str, heading: str) -> dict[str, list[str]]:
     """The rows of the table after ``heading``, keyed by their first cell."""
     lines = report.splitlines()
-    i = lines.index(heading) + 4  # heading, blank, header, ---
+    i = lines.index(heading)
+    while not lines[i].startswith("|"):  # heading, blank, "From seed ...", blank
+        i += 1
+    i += 2  # header, ---
     out = {}
     while i < len(lines) and lines[i].startswith("|"):
         cells = [c.strip() for c in lines[i].strip("|").split("|")]
@@ -74,12 +79,12 @@ def test_summary_json_holds_the_numbers_and_claims(single: dict):
     summary, out = single["summary"], single["out"]
     assert summary["seeds"] == [0]
     assert summary["settings"] == {"profile": "novice", "track": "paper", "practice_runs": 3, "eval_runs": 3,
-                                   "relearn_runs": 2, "relearn_repeats": 2, "rule": "paper"}
+                                   "relearn_runs": 2, "relearn_repeats": 2, "rule": "paper", "error_bars": "std"}
     (res,) = summary["results"]
     assert res["seed"] == 0 and len(res["practice"]) == 3
     claims = res["claims"]
     assert [c["claim"] for c in claims] == ["a", "b", "c", "d"]
-    assert all(isinstance(c["held"], bool) and c["text"] and c["numbers"] for c in claims)
+    assert all(isinstance(c["held"], bool) and c["text"] and c["numbers"] and c["stats"] for c in claims)
     ev, rl = res["evaluation"], res["relearn"]
     names = [c["name"] for c in ev["conditions"]]
     assert names[-2:] == ["all-equal", "all-learned"] and names[0] == "T"
@@ -90,10 +95,14 @@ def test_summary_json_holds_the_numbers_and_claims(single: dict):
     (stored_rl,) = store.read_records(out / "dwl.h5", "relearn")
     assert stored_ev["conditions"] == ev["conditions"]
     assert stored_rl["final_weights"] == rl["final_weights"]
-    length = store.read_summary(out / "dwl.h5").track.length
-    assert claim_stats.claims(ev, rl, length) == claims
-    # claim (d) is exactly the relearn record's agreement
-    assert claims[3]["held"] == (rl["ranking_agreement"] >= 0.8)
+    s = store.read_summary(out / "dwl.h5")
+    assert (res["track_length"], res["v_max"]) == (s.track.length, s.robot.v_max)
+    assert claim_mod.claims(ev, rl, s.track.length, s.robot.v_max) == claims
+    # claim (d) is the relearn record's agreement against its chance level (m = 3 sources, R = 2 repeats: 7/12)
+    d = claims[3]["stats"]
+    assert d["agreement"] == rl["ranking_agreement"] and (d["m"], d["repeats"]) == (len(rl["sources"]), 2)
+    assert d["chance"] == pytest.approx(claim_stats.ranking_chance_level(d["m"], 2))
+    assert claims[3]["held"] == (d["p"] < 0.05 and d["spread"]["separated"])
 
 
 def test_report_has_the_claims_and_tables(single: dict):
@@ -117,6 +126,60 @@ def test_report_has_the_claims_and_tables(single: dict):
     assert "## Practice (Figs. 3 and 4)" in report
     for name in FIGS:
         assert f"]({name})" in report
+
+
+def test_summary_and_report_carry_the_statistics(single: dict):
+    """Per seed (paired over the shared runs) and across seeds: n, mean, ci_low, ci_high, p values, chance, spread."""
+    summary, report = single["summary"], single["report"]
+    (res,) = summary["results"]
+    a, b, c, d = (x["stats"] for x in res["claims"])
+    assert a["unit"] == b["unit"] == c["unit"] == "runs" and d["unit"] == "repeats"
+    for diff in (*b["learned_minus_equal"].values(), *c["learned_minus_best"].values(), a["best_minus_worst"]):
+        assert set(diff) >= {"n", "mean", "ci_low", "ci_high", "t_p", "sign_p"} and diff["n"] == 3
+        assert diff["ci_low"] <= diff["mean"] <= diff["ci_high"]
+    assert set(b["learned_minus_equal"]) == {"reward", "mean_speed", "distance", "success"}
+    for k, hi in (("reward", 1.0), ("success", 1.0), ("distance", res["track_length"]), ("mean_speed", res["v_max"])):
+        assert -hi <= b["learned_minus_equal"][k]["ci_low"] and b["learned_minus_equal"][k]["ci_high"] <= hi
+    assert a["pairs"] == math.comb(len(a["per_source"]), 2) and a["false_alarm"] == 0.05
+    for src in a["per_source"].values():
+        assert 0.0 <= src["success_ci"][0] <= src["success_rate"] <= src["success_ci"][1] <= 1.0
+    # the best single source completes at least once, or the comparison is flagged
+    ev = {x["name"]: x for x in res["evaluation"]["conditions"]}
+    assert ev[c["best"]]["success_rate"] > 0 or c["flagged"]
+    assert 1 / math.factorial(d["m"]) <= d["chance"] <= 1.0 and 0.0 <= d["p"] <= 1.0
+    assert {"range", "adjacent", "separated"} <= set(d["spread"])
+    stats = summary["statistics"]
+    assert stats["seeds"] == [0] and stats["n"] == 1
+    for name in "abcd":
+        assert stats[name]["held"] is None  # no test across one seed
+        assert stats[name]["held_per_seed"] == int(res["claims"]["abcd".index(name)]["held"])
+    # report.md says which seed each table comes from, and what the tests and the bars are
+    assert report.count("From seed 0") >= 7
+    for fragment in ("paired over its test runs", "95% CI", "Bonferroni", "chance (m, R)", "adjacent separated",
+                     "property of the scripted advisor, not a finding", "confirm_min",
+                     "Error bars: mean ± 1 standard deviation."):
+        assert fragment in report, fragment
+
+
+def test_practice_axis_counts_practice_runs_not_store_ids(single: dict):
+    history = practice_history(single["out"] / "dwl.h5")
+    assert [h["run"] for h in history] == [1, 2, 3]  # store run 1 is the demonstration
+    assert [h["run_id"] for h in history] == [2, 3, 4]
+    assert "at practice run" in single["report"]
+
+
+def test_error_bars_option_reaches_the_settings_and_report(tmp_path: Path):
+    out = tmp_path / "var"
+    r = dwl("reproduce", "--out", out, "--error-bars", "var", "--practice-runs", "1", "--eval-runs", "2",
+            "--relearn-runs", "1", "--relearn-repeats", "1", "--quiet")
+    assert r.exit_code == 0, (r.stderr, r.exception)
+    assert json.loads((out / "summary.json").read_text())["settings"]["error_bars"] == "var"
+    assert "Error bars: mean ± variance (the paper's bars)." in (out / "report.md").read_text()
+    refused(dwl("reproduce", "--out", tmp_path / "bad", "--error-bars", "sem", *SMALL), "--error-bars", "sem")
+    assert not (tmp_path / "bad").exists()
+    with pytest.raises(InputError, match="--error-bars: expected one of std, ci, var"):
+        rp.reproduce(tmp_path / "bad2", settings=rp.Settings(error_bars="sem"))
+    assert not (tmp_path / "bad2").exists()
 
 
 def test_reproduce_again_into_the_same_dir_is_refused(single: dict):
@@ -164,8 +227,22 @@ def test_seeds_write_one_directory_each_and_count_claims(multi: dict, single: di
     assert len(rows) == 4
     for i, row in enumerate(rows):
         held = sum(r["claims"][i]["held"] for r in summary["results"])
-        assert row[1] == f"{held} of 2 seeds"
-    assert "seeds 0, 1." in report and "(mean ± 95% CI over seeds)" in report
+        across = summary["statistics"]["abcd"[i]]
+        assert row[1] == ("yes" if across["held"] else "no") and row[2] == f"{held} of 2 seeds"
+        assert across["held_per_seed"] == held
+    assert "seeds 0, 1 (2 seeds)." in report and "(mean [95% CI] over seeds)" in report
+    assert "From seeds 0, 1 (2 seeds), paired over seeds." in report
+    # across seeds: paired over the two seeds' means
+    st = summary["statistics"]
+    assert st["seeds"] == [0, 1] and st["n"] == 2
+    diff = st["b"]["learned_minus_equal"]["reward"]
+    per_seed = [claim_mod.mean_of({c["name"]: c for c in r["evaluation"]["conditions"]}["all-learned"], "reward")
+                - claim_mod.mean_of({c["name"]: c for c in r["evaluation"]["conditions"]}["all-equal"], "reward")
+                for r in summary["results"]]
+    assert diff["n"] == 2 and diff["mean"] == pytest.approx(sum(per_seed) / 2)
+    assert -1.0 <= diff["ci_low"] <= diff["ci_high"] <= 1.0
+    assert st["d"]["beats_chance"] == sum(r["claims"][3]["stats"]["agreement"] > r["claims"][3]["stats"]["chance"]
+                                          for r in summary["results"])
     assert "](seed-0/fig3-weights.png)" in report
     # seed 0 of several seeds is the one-seed reproduction, number for number; seed 1 is another experiment
     one, first, second = single["summary"]["results"][0], summary["results"][0], summary["results"][1]
@@ -182,9 +259,9 @@ def test_seeds_write_one_directory_each_and_count_claims(multi: dict, single: di
     assert f"{sum(r['claims'][0]['held'] for r in summary['results'])}/2" in multi["r"].stdout
 
 
-def _ci(vals: list[float], digits: int) -> str:
-    m, h = claim_stats.mean_ci(vals)
-    return f"{m:.{digits}f} ± {h:.{digits}f}"
+def _ci(vals: list[float], digits: int, low: float = -math.inf, high: float = math.inf) -> str:
+    d = claim_stats.describe(vals, low, high)
+    return f"{d['mean']:.{digits}f} [{d['ci_low']:.{digits}f}, {d['ci_high']:.{digits}f}]"
 
 
 def test_multi_seed_tables_match_conditions_and_sources_by_name(multi: dict):
@@ -198,9 +275,9 @@ def test_multi_seed_tables_match_conditions_and_sources_by_name(multi: dict):
         label = name if len(conds) == 2 else f"{name} (1 of 2 seeds)"
         success, dist, dist_var, speed, _ = evaluation[label]
         if len(conds) == 2:
-            assert success == _ci([c["success_rate"] for c in conds], 2)
-            assert dist == _ci([c["distance"]["mean"] for c in conds], 2)
-            assert speed == _ci([c["mean_speed"]["mean"] for c in conds], 3)
+            assert success == _ci([c["success_rate"] for c in conds], 2, 0, 1)
+            assert dist == _ci([c["distance"]["mean"] for c in conds], 2, 0, 10.34)
+            assert speed == _ci([c["mean_speed"]["mean"] for c in conds], 3, 0, 1.0)
         else:
             assert success == f"{conds[0]['success_rate']:.2f}" and dist == f"{conds[0]['distance']['mean']:.2f}"
     relearned = table(multi["report"], "## Relearned weights (Fig. 6)")
@@ -209,10 +286,10 @@ def test_multi_seed_tables_match_conditions_and_sources_by_name(multi: dict):
     for name in sources:
         ws = [r["relearn"]["mean"][r["relearn"]["sources"].index(name)] for r in res if name in r["relearn"]["sources"]]
         label = name if len(ws) == 2 else f"{name} (1 of 2 seeds)"
-        assert relearned[label][0] == (_ci(ws, 3) if len(ws) == 2 else f"{ws[0]:.3f}")
+        assert relearned[label][0] == (_ci(ws, 3, 0, 1) if len(ws) == 2 else f"{ws[0]:.3f}")
     # all-equal and all-learned exist in every seed; after only 3 practice runs all-equal completes
-    # 1 and 2 of its 3 test runs here (t with 1 degree of freedom: a wide interval)
-    assert evaluation["all-equal"][0] == _ci([1 / 3, 2 / 3], 2) == "0.50 ± 2.12"
+    # 1 and 2 of its 3 test runs here (t with 1 degree of freedom: 0.50 ± 2.12, kept inside [0, 1])
+    assert evaluation["all-equal"][0] == _ci([1 / 3, 2 / 3], 2, 0, 1) == "0.50 [0.00, 1.00]"
 
 
 def test_reproduce_never_overwrites_a_previous_report(single: dict, tmp_path: Path):
@@ -227,21 +304,29 @@ def test_reproduce_never_overwrites_a_previous_report(single: dict, tmp_path: Pa
 
 # ---------------------------------------------------------------- the claims on hand-made records
 LENGTH = 10.34
+V_MAX = 1.0
 
 
-def cond(name: str, sources: list[str], dist: list[float], speed: list[float], weights: str = "equal") -> dict:
-    per_run = [{"run": i, "outcome": "success" if d >= LENGTH else "out_of_bounds", "distance": d, "mean_speed": v,
-                "reward": 0.0} for i, (d, v) in enumerate(zip(dist, speed))]
+def cond(name: str, sources: list[str], rewards: list[float], success: list[bool] | None = None,
+         weights: str = "equal") -> dict:
+    """A condition whose runs have the given rewards (distance and speed made to match: r = 0.5 d/L + 0.5 v)."""
+    success = success if success is not None else [True] * len(rewards)
+    per_run = []
+    for i, (r, ok) in enumerate(zip(rewards, success)):
+        d = LENGTH if ok else 0.5 * LENGTH
+        v = 2 * r - d / LENGTH
+        per_run.append({"run": i, "outcome": "success" if ok else "out_of_bounds", "distance": d, "mean_speed": v,
+                        "reward": r})
     return with_stats({"name": name, "sources": sources, "weights": weights, "per_run": per_run})
 
 
-def evaluation(learned_dist=(10.34, 10.34, 10.34), learned_speed=(0.46, 0.47, 0.48),
-               t=((10.34,) * 3, (0.40, 0.41, 0.42)), a=((5.0, 5.1, 4.9), (0.50, 0.51, 0.52))) -> dict:
-    return {"conditions": [
-        cond("T", ["T"], *t), cond("A", ["A"], *a),
-        cond("all-equal", ["T", "A"], [10.34] * 3, [0.45, 0.46, 0.47]),
-        cond("all-learned", ["T", "A"], list(learned_dist), list(learned_speed), "learned"),
-    ]}
+def evaluation(t=(0.90, 0.91, 0.95), a=(0.50, 0.50, 0.52), equal=(0.80, 0.80, 0.80), learned=(0.81, 0.82, 0.83),
+               t_ok=None, a_ok=None, c=None) -> dict:
+    conds = [cond("T", ["T"], list(t), t_ok), cond("A", ["A"], list(a), a_ok)]
+    if c is not None:
+        conds.append(cond("C", ["C"], list(c)))
+    return {"conditions": conds + [cond("all-equal", ["T", "A"], list(equal)),
+                                   cond("all-learned", ["T", "A"], list(learned), weights="learned")]}
 
 
 def relearned(agree: int, of: int) -> dict:
@@ -250,43 +335,107 @@ def relearned(agree: int, of: int) -> dict:
 
 
 def by_claim(ev: dict, rl: dict) -> dict[str, dict]:
-    return {c["claim"]: c for c in claim_stats.claims(ev, rl, LENGTH)}
+    return {c["claim"]: c for c in claim_mod.claims(ev, rl, LENGTH, V_MAX)}
 
 
-def test_claim_a_sources_unequal():
-    c = by_claim(evaluation(), relearned(5, 5))["a"]
-    assert c["held"] is True
-    assert c["numbers"].startswith("T 0.410 m/s / 10.34 m, A 0.510 m/s / 5.00 m; Welch p")
-    same = ((10.34,) * 3, (0.45,) * 3)
-    assert by_claim(evaluation(t=same, a=same), relearned(5, 5))["a"]["held"] is False  # constant and equal: p = 1
+def _t_ci(d: list[float], df_t: float) -> tuple[float, float, float]:
+    """Mean and the ends of the 95% t interval of ``d``, by hand (df_t: the t quantile)."""
+    n, m = len(d), sum(d) / len(d)
+    s = math.sqrt(sum((x - m) ** 2 for x in d) / (n - 1))
+    return m, m - df_t * s / math.sqrt(n), m + df_t * s / math.sqrt(n)
 
 
-def test_claim_b_learned_at_least_equal_speed_with_similar_distance():
+def test_claim_a_best_minus_worst_paired_over_runs_with_bonferroni():
+    a = by_claim(evaluation(), relearned(5, 5))["a"]
+    st = a["stats"]
+    assert (st["best"], st["worst"], st["pairs"]) == ("T", "A", 1)
+    m, lo, hi = _t_ci([0.40, 0.41, 0.43], T975_2)  # T - A run by run
+    d = st["best_minus_worst"]
+    assert (d["mean"], d["ci_low"], d["ci_high"]) == (pytest.approx(m), pytest.approx(lo), pytest.approx(hi))
+    assert a["held"] is True and st["t_p_adjusted"] == d["t_p"] < 0.05
+    # three sources: three pairs, p multiplied by 3 (the worst pair is picked by the data)
+    three = by_claim(evaluation(c=(0.7, 0.7, 0.71)), relearned(5, 5))["a"]["stats"]
+    assert three["pairs"] == 3 and three["t_p_adjusted"] == pytest.approx(min(1.0, 3 * three["best_minus_worst"]["t_p"]))
+    same = by_claim(evaluation(t=(0.5, 0.6, 0.7), a=(0.5, 0.6, 0.7)), relearned(5, 5))["a"]
+    assert same["held"] is False and same["stats"]["best_minus_worst"]["t_p"] == 1.0
+
+
+def test_claim_b_learned_minus_equal_paired_over_the_shared_runs():
     b = by_claim(evaluation(), relearned(5, 5))["b"]
-    assert b["held"] is True
-    assert b["numbers"] == "speed learned - equal = +0.0100 m/s; distance learned - equal = +0.00 m"
-    assert by_claim(evaluation(learned_speed=(0.45, 0.46, 0.47)), relearned(5, 5))["b"]["held"] is True  # same speed
-    assert by_claim(evaluation(learned_speed=(0.44, 0.45, 0.46)), relearned(5, 5))["b"]["held"] is False  # slower
-    # faster but going 0.84 m less far (more than 5% of 10.34 m): not similar distance
-    assert by_claim(evaluation(learned_dist=(9.5,) * 3), relearned(5, 5))["b"]["held"] is False
-    assert by_claim(evaluation(learned_dist=(9.84,) * 3), relearned(5, 5))["b"]["held"] is True  # 0.50 m < 0.517 m
+    d = b["stats"]["learned_minus_equal"]["reward"]
+    m, lo, hi = _t_ci([0.01, 0.02, 0.03], T975_2)  # 0.02 ± 4.303 * 0.01 / sqrt 3: the interval holds 0
+    assert (d["mean"], d["ci_low"], d["ci_high"]) == (pytest.approx(m), pytest.approx(lo), pytest.approx(hi))
+    assert lo < 0 < hi and b["held"] is False
+    assert (d["wins"], d["ties"], d["losses"], d["sign_p"]) == (3, 0, 0, 0.25)
+    better = by_claim(evaluation(learned=(0.82, 0.82, 0.83)), relearned(5, 5))["b"]
+    assert better["stats"]["learned_minus_equal"]["reward"]["ci_low"] == pytest.approx(_t_ci([0.02, 0.02, 0.03], T975_2)[1])
+    assert better["held"] is True
+    assert better["numbers"].startswith("learned - equal over 3 shared runs: reward +0.023 [+0.009, +0.038]")
+    # same success in every run: the success difference is exactly 0, an interval of one point
+    s = better["stats"]["learned_minus_equal"]["success"]
+    assert (s["mean"], s["ci_low"], s["ci_high"], s["t_p"], s["ties"]) == (0.0, 0.0, 0.0, 1.0, 3)
 
 
-def test_claim_c_close_to_the_best_single_source():
-    # best speed A 0.51: learned 0.47 is 0.04 below, more than 5% (0.0255)
+def test_claim_c_best_single_source_completes_first():
+    # A has the higher reward but never completes; T completes 1 of 3: T is the best single source
+    ev = evaluation(t=(0.6, 0.6, 0.62), t_ok=[False, False, True], a=(0.7, 0.7, 0.7), a_ok=[False] * 3,
+                    learned=(0.85, 0.86, 0.87))
+    c = by_claim(ev, relearned(5, 5))["c"]
+    assert (c["stats"]["best"], c["stats"]["flagged"]) == ("T", False)
+    assert c["stats"]["margin"] == pytest.approx(0.05 * 1.82 / 3)  # 5% of T's mean reward
+    assert c["held"] is True  # learned - T: 0.25, 0.26, 0.25
+    # no single source completes: the best by reward (A), flagged, and never "close to the best"
+    none = by_claim(evaluation(t=(0.6,) * 3, t_ok=[False] * 3, a=(0.7,) * 3, a_ok=[False] * 3, learned=(0.9,) * 3),
+                    relearned(5, 5))["c"]
+    assert (none["stats"]["best"], none["stats"]["flagged"], none["held"]) == ("A", True, False)
+    assert none["numbers"].startswith("no single source completes: compared with the best by reward, A (flagged)")
+    # both complete every run: T (reward 0.92) is best; learned 0.82 is 0.10 below, more than 5% of 0.92
     c = by_claim(evaluation(), relearned(5, 5))["c"]
-    assert c["held"] is False
-    assert "learned - best (A) = -0.0400 m/s" in c["numbers"] and "learned - best (T) = +0.00 m" in c["numbers"]
-    assert by_claim(evaluation(learned_speed=(0.49, 0.50, 0.51)), relearned(5, 5))["c"]["held"] is True
+    assert c["stats"]["best"] == "T" and c["held"] is False
+    close = by_claim(evaluation(learned=(0.89, 0.90, 0.94)), relearned(5, 5))["c"]
+    assert close["held"] is True  # learned - T: -0.01, -0.01, -0.01 > -0.046
 
 
-def test_claim_d_ranking_agreement_at_least_80_percent():
-    d = by_claim(evaluation(), relearned(4, 5))["d"]
-    assert d["held"] is True
-    assert d["numbers"].startswith("ranking T>A in 80% of 5 repeats; weights T 0.540±")
-    assert by_claim(evaluation(), relearned(7, 10))["d"]["held"] is False
-    assert by_claim(evaluation(), relearned(8, 10))["d"]["held"] is True
-    assert by_claim(evaluation(), relearned(1, 1))["d"]["held"] is True
+def test_claim_d_agreement_against_its_chance_level_and_the_spread():
+    d = by_claim(evaluation(), relearned(10, 10))["d"]
+    st = d["stats"]
+    assert (st["m"], st["repeats"], st["count"]) == (2, 10, 10)
+    assert st["chance"] == 0.623046875 and st["p"] == pytest.approx(2 / 2**10)
+    assert st["spread"]["range"] == pytest.approx(0.2) and st["spread"]["separated"] is True
+    assert d["held"] is True and "chance 62%" in d["numbers"]
+    # 8 of 10 with m = 2 is no evidence: P(max >= 8) = 2 (45 + 10 + 1) / 1024 = 0.109
+    eight = by_claim(evaluation(), relearned(8, 10))["d"]
+    assert eight["stats"]["p"] == pytest.approx(112 / 1024) and eight["held"] is False
+    # weights that differ by 0.001 in every repeat are separated (no spread at all), but one that swaps is not
+    tiny = relearn_stats({"sources": ["T", "A"], "final_weights": [[0.5005, 0.4995], [0.4995, 0.5005]] * 5})
+    t = by_claim(evaluation(), tiny)["d"]["stats"]
+    assert t["spread"]["separated"] is False and t["spread"]["range"] == pytest.approx(0.0)
+
+
+def _seed(seed: int, learned_gain: float) -> dict:
+    ev = evaluation(learned=tuple(0.80 + learned_gain for _ in range(3)))
+    rl = relearned(10, 10)
+    return {"seed": seed, "evaluation": ev, "relearn": rl, "claims": claim_mod.claims(ev, rl, LENGTH, V_MAX),
+            "track_length": LENGTH, "v_max": V_MAX}
+
+
+def test_across_seeds_pairs_the_seeds_means():
+    """Four seeds whose learned - equal reward is 0.01, 0.02, 0.03, 0.06: the 4-number paired t by hand."""
+    res = [_seed(s, g) for s, g in zip((100, 101, 102, 103), (0.01, 0.02, 0.03, 0.06))]
+    st = claim_mod.across_seeds(res)
+    assert st["seeds"] == [100, 101, 102, 103] and st["n"] == 4
+    b = st["b"]["learned_minus_equal"]["reward"]
+    se = math.sqrt(14 / 3) / 2 / 100  # the differences 1, 2, 3, 6 of test_stats, scaled by 1/100
+    assert b["mean"] == pytest.approx(0.03) and b["ci_low"] == pytest.approx(0.03 - 3.182446305284263 * se)
+    assert b["ci_low"] < 0 and st["b"]["held"] is False  # per seed each gain is a constant: held in every seed
+    assert st["b"]["held_per_seed"] == 4
+    assert st["a"]["best"] == "T" and st["a"]["pairs"] == 1 and st["a"]["held"] is True
+    assert st["c"]["best_per_seed"] == ["T"] * 4 and st["c"]["seeds_used"] == 4
+    d = st["d"]
+    assert d["beats_chance"] == 4 and d["significant"] == 4 and d["separated"] == 4 and d["held"] is True
+    assert d["agreement_minus_chance"]["mean"] == pytest.approx(1 - 0.623046875)
+    one = claim_mod.across_seeds(res[:1])
+    assert all(one[k]["held"] is None for k in "abcd")  # no test across one seed
 
 
 def test_mean_ci_hand_worked():
@@ -303,3 +452,15 @@ def test_library_reproduce_refuses_zero_seeds(tmp_path: Path):
     with pytest.raises(InputError, match="--seeds"):
         rp.reproduce(tmp_path / "r", seeds=0)
     assert not (tmp_path / "r").exists()
+
+
+def test_dwl_plot_error_bars_option(single: dict, tmp_path: Path):
+    h5 = single["out"] / "dwl.h5"
+    before = snapshot(single["out"])
+    r = dwl("plot", "--store", h5, "--figure", "evaluation", "--error-bars", "ci", "--out", tmp_path / "e.png", "--json")
+    assert r.exit_code == 0, (r.stderr, r.exception)
+    assert json.loads(r.stdout) == {"figure": "evaluation", "run": None, "error_bars": "ci", "out": str(tmp_path / "e.png")}
+    assert (tmp_path / "e.png").read_bytes()[:8] == PNG
+    refused(dwl("plot", "--store", h5, "--figure", "relearn", "--error-bars", "sem", "--out", tmp_path / "r.png"),
+            "--error-bars", "sem")
+    assert not (tmp_path / "r.png").exists() and snapshot(single["out"]) == before

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from dwl_cli import store
-from dwl_cli.app.report import _json, report
+from dwl_cli.app.report import _json, report, summarize
 from dwl_cli.core.experiments import merge_evaluations, merge_relearn
 from dwl_cli.errors import InputError
 from dwl_cli.io.shards import _bad, check_set, fingerprint, read, store_identity
@@ -64,7 +64,7 @@ def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths:
     if taken:
         raise InputError(f"--out: {taken[0]} exists already; merge writes a new report. Remove it or use another --out.")
     results = sorted((r for part in parts for r in part), key=lambda r: r["seed"])
-    summary = {"settings": params["settings"], "seeds": [r["seed"] for r in results], "results": results}
+    summary = summarize(params["settings"], results)
     rel = os.path.relpath(results[0]["dir"], out)
     text = report(summary, fig_dir="" if rel == "." else rel.replace(os.sep, "/") + "/")
     (out / "summary.json").write_text(_json(summary))

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from dwl_cli import store
+from dwl_cli.core.stats import ERROR_BARS
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
@@ -14,17 +15,19 @@ from dwl_cli.io import figures as plots
 
 
 def practice_history(path: Path) -> list[dict]:
-    """Per practice run: weights after it (normalized), each source's data share, distance, mean speed."""
+    """Per practice run: its number among the practice runs (``run``: 1..N; a store's run 1 is the
+    demonstration), its store run ID (``run_id``), the weights after it (normalized), each source's data
+    share, distance, mean speed and outcome."""
     s = store.read_summary(path)
     origins = store.read_origins(path)
     practice_runs = [r for r in s.runs if r.kind == "practice"]
     out = []
-    for r in practice_runs:
+    for k, r in enumerate(practice_runs, start=1):
         t = store.read_run(path, r.run_id)
         w = normalized_weights(np.asarray(t.log_weights_after))
         counts = {n: int(np.sum(o <= r.run_id)) for n, o in origins.items()}
         total = sum(counts.values()) or 1
-        out.append({"run": r.run_id, "weights": dict(zip(t.source_names, map(float, w))),
+        out.append({"run": k, "run_id": r.run_id, "weights": dict(zip(t.source_names, map(float, w))),
                     "share": {n: c / total for n, c in counts.items() if c}, "distance": r.distance,
                     "mean_speed": r.mean_speed, "outcome": r.outcome})
     return out
@@ -34,10 +37,21 @@ FIGURES = ("weights", "performance", "evaluation", "relearn", "run")
 """``--figure``: Fig. 3 (weights), Fig. 4 (performance), Fig. 5 (evaluation), Fig. 6 (relearn), or one run."""
 
 
-def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None) -> Path:
-    """Draw one of the paper's figures (or one run on the track) from the store into ``out``."""
+def check_error_bars(error_bars: str) -> None:
+    """Refuse an ``--error-bars`` that is not one of :data:`dwl_cli.core.stats.ERROR_BARS`."""
+    if error_bars not in ERROR_BARS:
+        raise InputError(f"--error-bars: expected one of {', '.join(ERROR_BARS)}, got '{error_bars}'.")
+
+
+def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error_bars: str = "std") -> Path:
+    """Draw one of the paper's figures (or one run on the track) from the store into ``out``.
+
+    ``error_bars`` (Figs. 5 and 6): std (default), ci (95% interval of the mean) or var (the paper's);
+    every bar is kept inside its quantity's bounds (distance: [0, track length], speed: [0, v_max], weights: [0, 1]).
+    """
     if figure not in FIGURES:
         raise InputError(f"--figure: expected one of {', '.join(FIGURES)}, got '{figure}'.")
+    check_error_bars(error_bars)
     plots.check_out(Path(out))
     if figure in ("weights", "performance"):
         history = practice_history(path)
@@ -49,7 +63,12 @@ def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None) -> Pa
         if not records:
             cmd = "evaluate" if figure == "evaluation" else "relearn-weights"
             raise InputError(f"{path}: no {figure} record yet; figure '{figure}' needs `dwl {cmd}` first.")
-        (plots.plot_evaluation if figure == "evaluation" else plots.plot_relearn)(records[-1], Path(out))
+        if figure == "evaluation":
+            s = store.read_summary(path)
+            plots.plot_evaluation(records[-1], Path(out), error_bars=error_bars,
+                                  bounds={"distance": s.track.length, "mean_speed": s.robot.v_max})
+        else:
+            plots.plot_relearn(records[-1], Path(out), error_bars=error_bars)
     else:
         if run_id is None:
             raise InputError("--figure run needs --run ID.")

@@ -19,12 +19,12 @@ from dwl_cli.app import parallel
 from dwl_cli.app.common import parallel_options, shard_items
 from dwl_cli.app.demonstrate import demonstrate
 from dwl_cli.app.evaluate import evaluate, evaluate_stores
-from dwl_cli.app.plot import plot
+from dwl_cli.app.plot import check_error_bars, plot
 from dwl_cli.app.practice import practice
 from dwl_cli.app.relearn import relearn_stores, relearn_weights
-from dwl_cli.app.report import FIGURE_FILES, _json, report
+from dwl_cli.app.report import FIGURE_FILES, _json, report, summarize
 from dwl_cli.core.models import to_json
-from dwl_cli.core.stats import claims
+from dwl_cli.core.claims import claims
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
 from dwl_cli.io.loaders import load_profile, load_track
@@ -45,6 +45,7 @@ class Settings:
     relearn_runs: int = 50
     relearn_repeats: int = 10
     rule: str = "paper"
+    error_bars: str = "std"  # of the figures: std, ci or var (dwl_cli.core.stats.ERROR_BARS)
 
 
 LOCKSTEP_SEEDS = 8
@@ -65,13 +66,16 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress) -> tu
     return path, demo, practised
 
 
-def _finish_seed(out: Path, seed: int, path: Path, demo: list, practice: list, evaluation: dict, relearn: dict) -> dict:
-    """A seed's figures, numbers and claims."""
+def _finish_seed(out: Path, seed: int, path: Path, demo: list, practice: list, evaluation: dict, relearn: dict,
+                 error_bars: str = "std") -> dict:
+    """A seed's figures, numbers and claims (and the bounds of its distance and speed: track length, v_max)."""
     for figure, name in FIGURE_FILES.items():
-        plot(path, figure=figure, out=out / name)
-    length = store.read_summary(path).track.length
+        plot(path, figure=figure, out=out / name, error_bars=error_bars)
+    s = store.read_summary(path)
+    length = s.track.length
     return {"seed": seed, "dir": str(out), "demo": demo[0].__dict__, "practice": [r.__dict__ for r in practice],
-            "evaluation": evaluation, "relearn": relearn, "claims": claims(evaluation, relearn, length)}
+            "evaluation": evaluation, "relearn": relearn, "claims": claims(evaluation, relearn, length, s.robot.v_max),
+            "track_length": float(length), "v_max": float(s.robot.v_max)}
 
 
 def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None = None, workers: int = 1,
@@ -89,7 +93,7 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None
     relearn = relearn_weights(path, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
                                         seed=seed, rule=settings.rule, workers=workers, scheduler=scheduler,
                               shard=_NO_SHARD)
-    return _finish_seed(out, seed, path, demo, practice, evaluation, relearn)
+    return _finish_seed(out, seed, path, demo, practice, evaluation, relearn, settings.error_bars)
 
 
 def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: Progress | None = None) -> list[dict]:
@@ -108,7 +112,7 @@ def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: 
         say(f"seeds {names}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats each, in one batch")
         relearns = relearn_stores(paths, group, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
                                   rule=settings.rule)
-        results += [_finish_seed(d, s, p, demo, prac, ev, rl)
+        results += [_finish_seed(d, s, p, demo, prac, ev, rl, settings.error_bars)
                     for d, s, (p, demo, prac), ev, rl in zip(where, group, prepared, evaluations, relearns)]
     return results
 
@@ -126,6 +130,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     """
     if seeds < 1:
         raise InputError(f"--seeds: expected at least 1, got {seeds}.")
+    check_error_bars(settings.error_bars)
     sh = parallel_options(workers, scheduler, shard, shard_out)
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -155,7 +160,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
             r["dir"] = str(d)  # as given, not where the worker ran it
     if sh:
         return shards.write(Path(ends[0]), "reproduce", sh, {}, params, json.loads(_json(results)))
-    summary = {"settings": settings.__dict__, "seeds": [r["seed"] for r in results], "results": results}
+    summary = summarize(settings.__dict__, results)
     (out / "summary.json").write_text(_json(summary))
     (out / "report.md").write_text(report(summary))
     return summary

@@ -18,11 +18,23 @@ def _figures() -> tuple[str, ...]:
     return FIGURES
 
 
+def _error_bars() -> tuple[str, ...]:
+    from dwl_cli.core.stats import ERROR_BARS  # lazy: start-up time
+
+    return ERROR_BARS
+
+
+ErrorBarsOpt = choice("std", "--error-bars", names=_error_bars, metavar="KIND",
+                      help="Error bars of Figs. 5 and 6: std (one standard deviation), ci (95% interval of the mean) "
+                           "or var (variance, the paper's choice).")
+
+
 def command(
     store: Path = StoreOpt,
     figure: str = choice(..., "--figure", names=_figures, metavar="FIGURE", help="weights (Fig. 3), performance (Fig. 4), evaluation (Fig. 5), relearn (Fig. 6), or run."),
     out: Path = typer.Option(..., "--out", help="Output file: .png, .svg or .pdf."),
     run: Optional[int] = typer.Option(None, "--run", help="With --figure run: the run to draw."),
+    error_bars: str = ErrorBarsOpt,
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -30,8 +42,8 @@ def command(
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.plot import plot  # lazy: start-up time
 
-    written = plot(store, figure=figure, out=out, run_id=run)
+    written = plot(store, figure=figure, out=out, run_id=run, error_bars=error_bars)
     if as_json:
-        sys.stdout.write(json.dumps({"figure": figure, "run": run, "out": str(written)}) + "\n")
+        sys.stdout.write(json.dumps({"figure": figure, "run": run, "error_bars": error_bars, "out": str(written)}) + "\n")
         return
     typer.echo(str(written))

@@ -19,6 +19,7 @@ from dwl_cli.cli.common import (
     emit_rows,
     show_shard,
 )
+from dwl_cli.cli.plot import ErrorBarsOpt
 
 
 def command(
@@ -32,6 +33,7 @@ def command(
     eval_runs: int = typer.Option(20, "--eval-runs", min=2, help="Test runs per condition (paper: 20)."),
     relearn_runs: int = typer.Option(50, "--relearn-runs", min=1, help="Relearning executions (paper: 50)."),
     relearn_repeats: int = typer.Option(10, "--relearn-repeats", min=1, help="Relearning repeats."),
+    error_bars: str = ErrorBarsOpt,
     workers: int = WorkersOpt,
     scheduler: Optional[str] = SchedulerOpt,
     shard: Optional[str] = ShardOpt,
@@ -45,7 +47,8 @@ def command(
     console = Console(stderr=True)
     say = None if quiet else (lambda msg: console.print(f"[dim]dwl reproduce:[/dim] {msg}"))
     settings = Settings(profile=profile, track=track, practice_runs=practice_runs, eval_runs=eval_runs,
-                        relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update)
+                        relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update,
+                        error_bars=error_bars)
     summary = reproduce(out, seed=seed, seeds=seeds, settings=settings, progress=say, workers=workers,
                         scheduler=scheduler, shard=shard, shard_out=shard_out)
     if "shard_file" in summary:
@@ -56,9 +59,11 @@ def command(
 
 def show_claims(summary: dict, out: Path, as_json: bool) -> None:
     """The paper's claims (of `dwl reproduce` or `dwl merge`): whether each held, over the seeds."""
-    rows = []
+    rows, across = [], summary.get("statistics", {})
     for i, c in enumerate(summary["results"][0]["claims"]):
         held = sum(r["claims"][i]["held"] for r in summary["results"])
+        verdict = across.get(c["claim"], {}).get("held")
         rows.append({"claim": c["claim"], "text": c["text"], "held": f"{held}/{len(summary['results'])}",
-                     "numbers": c["numbers"]})
-    emit_rows(rows, as_json, f"claims ({out / 'report.md'})", [("claim", "Claim"), ("text", "What"), ("held", "Held"), ("numbers", "Numbers (first seed)")])
+                     "across": "n/a" if verdict is None else "yes" if verdict else "no", "numbers": c["numbers"]})
+    emit_rows(rows, as_json, f"claims ({out / 'report.md'})", [("claim", "Claim"), ("text", "What"), ("held", "Held per seed"),
+                                                              ("across", "Held across seeds"), ("numbers", "Numbers (first seed)")])

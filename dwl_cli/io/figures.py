@@ -23,6 +23,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 
+from dwl_cli.core.stats import ERROR_BAR_LABELS, error_bar, wilson
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
@@ -90,6 +91,8 @@ def _require(items: list, out: Path, what: str) -> None:
 def plot_weights(history: list[dict], out: Path) -> None:
     """Fig. 3: each source's normalized weight (solid) and data share (dashed) per practice run.
 
+    ``history[i]["run"]`` is the practice run's number, 1..N (not its store run ID).
+
     A source missing from an entry is not yet introduced there: weight 0, share 0.
     """
     out = check_out(out)
@@ -112,7 +115,7 @@ def plot_weights(history: list[dict], out: Path) -> None:
     fig.legend(handles=handles, loc="outside right center", frameon=False)
     ax.set_ylim(-0.02, 1.02)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_xlabel("practice run")
+    ax.set_xlabel("practice run (1 = the first after the demonstration)")
     ax.set_ylabel("normalized weight / fraction of data points")
     ax.set_title(f"Data source weights and data share during practice ({len(history)} runs)")
     _style(ax)
@@ -136,14 +139,26 @@ def plot_performance(history: list[dict], out: Path) -> None:
         _style(ax)
     top.legend(loc="lower right", frameon=False)
     bottom.xaxis.set_major_locator(MaxNLocator(integer=True))
-    bottom.set_xlabel("practice run")
+    bottom.set_xlabel("practice run (1 = the first after the demonstration)")
     top.set_title(f"Execution performance during practice (running average, {len(history)} runs)")
     _save(fig, out)
 
 
 # ---------------------------------------------------------------- Figs. 5 and 6: evaluation, relearning
-def plot_evaluation(record: dict, out: Path) -> None:
-    """Fig. 5: mean speed (top) and distance (bottom) per test condition, variance error bars.
+BAR_NAMES = {"std": "± 1 std", "ci": "95% CI of the mean", "var": "± variance"}
+"""Short names of the error bars (:data:`dwl_cli.core.stats.ERROR_BARS`) for axis labels and titles."""
+
+
+def _bars(mean: list[float], std: list[float], n: list[int], kind: str, high: float) -> np.ndarray:
+    """yerr (2, k) for ``errorbar``: each bar of ``kind`` kept inside [0, high]."""
+    ends = np.array([error_bar(m, s, k, kind, 0.0, high) for m, s, k in zip(mean, std, n)]).reshape(-1, 2)
+    return np.vstack([np.asarray(mean) - ends[:, 0], ends[:, 1] - np.asarray(mean)])
+
+
+def plot_evaluation(record: dict, out: Path, error_bars: str = "std", bounds: dict | None = None) -> None:
+    """Fig. 5: mean speed (top) and distance (bottom) per test condition, with error bars of ``error_bars``
+    (std, ci or var: :data:`dwl_cli.core.stats.ERROR_BARS`) kept inside ``bounds`` ({"distance": track
+    length, "mean_speed": v_max}; 0 below), and each condition's success rate with its Wilson 95% interval.
 
     Single-source conditions are solid bars in the source's colour; multi-source
     conditions are hatched: grey "//" for equal weights, white "\\\\" for learned.
@@ -151,6 +166,7 @@ def plot_evaluation(record: dict, out: Path) -> None:
     out = check_out(out)
     conds = record["conditions"]
     _require(conds, out, "the list of conditions")
+    bounds = bounds or {}
     colours = source_colours(s for c in conds for s in c["sources"])
     styles = {
         "single": dict(hatch=None, label="one source only (solid, the source's colour)"),
@@ -164,45 +180,58 @@ def plot_evaluation(record: dict, out: Path) -> None:
     top, bottom = fig.subplots(2, 1, sharex=True)
     for ax, key, label in ((top, "mean_speed", "mean speed (m/s)"), (bottom, "distance", "distance (m)")):
         mean = [c[key]["mean"] for c in conds]
-        var = [c[key]["var"] for c in conds]
+        std = [c[key].get("std", c[key]["var"] ** 0.5) for c in conds]
         bars = ax.bar(x, mean, width=0.65, color=faces, edgecolor=INK, linewidth=0.8)
         for bar, k in zip(bars, kinds):
             bar.set_hatch(styles[k]["hatch"])
-        ax.errorbar(x, mean, yerr=var, fmt="none", ecolor="black", elinewidth=1.0, capsize=4)
-        ax.set_ylabel(f"{label}\n(error bars: variance)")
+        yerr = _bars(mean, std, [c["n"] for c in conds], error_bars, bounds.get(key, np.inf))
+        ax.errorbar(x, mean, yerr=yerr, fmt="none", ecolor="black", elinewidth=1.0, capsize=4)
+        ax.set_ylabel(f"{label}\n(error bars: {BAR_NAMES[error_bars]})")
         ax.set_ylim(bottom=0.0)
         _style(ax)
         ax.grid(False, axis="x")
-    bottom.set_xticks(x, [f"{c['name']}\n{c['success_rate']:.0%} success, n={c['n']}" for c in conds], fontsize=8)
+    ticks = []
+    for c in conds:
+        lo, hi = wilson(round(c["success_rate"] * c["n"]), c["n"])
+        ticks.append(f"{c['name']}\n{c['success_rate']:.0%} success\n[{lo:.0%}, {hi:.0%}], n={c['n']}")
+    bottom.set_xticks(x, ticks, fontsize=8)
     handles = [
         Patch(facecolor=faces[kinds.index(k)] if k == "single" else styles[k]["facecolor"], edgecolor=INK,
               hatch=styles[k]["hatch"], label=styles[k]["label"])
         for k in styles if k in kinds
     ]
     fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False, fontsize=8)
-    top.set_title(f"Test set executions on track '{record['track']}' (mean of {record['runs']} runs, variance error bars)")
+    top.set_title(f"Test set executions on track '{record['track']}' (mean of {record['runs']} runs; "
+                  f"error bars: {ERROR_BAR_LABELS[error_bars]};\nsuccess rates with their Wilson 95% interval)",
+                  fontsize=10)
     _save(fig, out)
 
 
-def plot_relearn(record: dict, out: Path) -> None:
-    """Fig. 6: the mean relearned weight of each source, variance error bars."""
+def plot_relearn(record: dict, out: Path, error_bars: str = "std") -> None:
+    """Fig. 6: the mean relearned weight of each source over the repeats, with error bars of ``error_bars``
+    (std, ci or var) kept inside [0, 1]."""
     out = check_out(out)
     names, mean, var = record["sources"], record["mean"], record["var"]
     _require(names, out, "the list of sources")
     if not len(names) == len(mean) == len(var):
         raise InputError(f"{out}: 'sources', 'mean' and 'var' have different lengths ({len(names)}, {len(mean)}, {len(var)}).")
+    repeats = record.get("n_repeats", record.get("repeats"))
+    repeats = len(repeats) if isinstance(repeats, list) else int(repeats)
+    std = record.get("std") or [v**0.5 for v in var]
     colours = source_colours(names)
     x = np.arange(len(names))
     fig = _new_figure(max(5.0, 1.0 * len(names) + 3.0), 4.2)
     ax = fig.add_subplot()
     ax.bar(x, mean, width=0.6, color=[colours[n] for n in names], edgecolor=INK, linewidth=0.8)
-    ax.errorbar(x, mean, yerr=var, fmt="none", ecolor="black", elinewidth=1.0, capsize=5)
-    ax.set_xticks(x, [f"{n}\n{m:.3f} ± {v:.3f}" for n, m, v in zip(names, mean, var)])
-    ax.set_xlabel("data source (mean ± variance)")
-    ax.set_ylabel("normalized weight (error bars: variance)")
-    ax.set_ylim(0.0, max(1.0, max(m + v for m, v in zip(mean, var)) * 1.05))
+    yerr = _bars(mean, std, [repeats] * len(names), error_bars, 1.0)
+    ax.errorbar(x, mean, yerr=yerr, fmt="none", ecolor="black", elinewidth=1.0, capsize=5)
+    ax.set_xticks(x, [f"{n}\n{m:.3f} [{m - lo:.3f}, {m + hi:.3f}]" for n, m, lo, hi in zip(names, mean, *yerr)])
+    ax.set_xlabel(f"data source (mean [{BAR_NAMES[error_bars]}])")
+    ax.set_ylabel(f"normalized weight (error bars: {BAR_NAMES[error_bars]})")
+    ax.set_ylim(0.0, 1.05)
     ax.set_title(
-        f"Relearned data source weights\n{record['repeats']} repeats of {record['runs']} runs, rule '{record['rule']}'"
+        f"Relearned data source weights ({ERROR_BAR_LABELS[error_bars]})\n"
+        f"{repeats} repeats of {record['runs']} runs, rule '{record['rule']}'"
     )
     _style(ax)
     ax.grid(False, axis="x")
