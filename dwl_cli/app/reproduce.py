@@ -3,8 +3,9 @@
 Per seed: one demonstration by the default profile, 23 practice runs with the
 scripted advisor, Fig. 5's five conditions x 20 test runs, relearning x 50
 executions (10 repeats); the four figures; and, for each claim of the paper,
-whether it held here and with which numbers.  With several seeds, the report
-adds the claims' hit rates and means with 95% confidence intervals across seeds.
+its test over the seed's shared test runs (:mod:`dwl_cli.core.claims`).  With
+several seeds, the report adds the same tests paired over seeds, with 95%
+confidence intervals (summary.json's ``statistics``).
 """
 
 from __future__ import annotations
