@@ -176,16 +176,17 @@ def test_practice_bad_options(unadvised: Path):
 
 
 def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
-    """README 'Practice': from one novice demonstration, 23 practice runs with the scripted advisor.
+    """README 'Practice': from one novice demonstration, 23 practice runs with the scripted advisor,
+    at the default bandwidth (cross-validated on the demonstration: h = 0.0158 for seed 3).
 
-    Seed 3 (`python benchmarks/practice_table.py`): the T-only policy leaves the track at the
-    hairpin (practice run 2, and all 20 of its test runs); A data comes first (run 2), C data
-    from run 4; the last 5 runs are longer (every one completes) and faster than the first 5.
-    (Issue 13's teacher fix: the novice's demonstration now keeps to the centerline, and at
-    h = 0.15 its policy stops at the hairpin, 5.43 m, as the expert's does.)
+    Seed 3 (a tuning seed, pinned as a regression test, not a claim): the T-only policy reproduces
+    its teacher (20 of 20 test runs complete, at about the novice's own speed), every practice run
+    completes, A and C data both enter with the first practice run, and the last 5 runs are a little
+    faster than the first 5 (0.468 -> 0.475 m/s): the practice story of the paper shrinks to a small
+    speed gain once the learner is not crippled (issue 13; README "Practice").
     """
     path = tmp_path / "pin.h5"
-    assert dwl("demonstrate", "--store", path, "--seed", "3", "--retry-failed", "10", "--bandwidth", "0.15").exit_code == 0
+    assert dwl("demonstrate", "--store", path, "--seed", "3", "--retry-failed", "10").exit_code == 0
     r = dwl("practice", "--store", path, "--runs", "23", "--seed", "3", "--json")
     assert r.exit_code == 0, r.stderr
     rows = json_lines(r.stdout)
@@ -193,19 +194,16 @@ def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
     for row in rows:
         for name in row["new_points"]:
             first_data.setdefault(name, row["run"])
-    assert first_data == {"A": 2, "C": 4}
-    assert rows[0]["outcome"] == "out_of_bounds" and rows[0]["distance"] == pytest.approx(5.43, abs=0.01)
-    assert rows[0]["mean_speed"] < 0.532 * 0.9  # the T-only run, against the expert's 0.532 m/s
-    assert all(row["outcome"] == "success" for row in rows[1:])
+    assert first_data == {"A": 2, "C": 2}
+    assert all(row["outcome"] == "success" for row in rows)
     dist = [row["distance"] for row in rows]
     speed = [row["mean_speed"] for row in rows]
-    assert np.mean(dist[:5]) == pytest.approx(9.36, abs=0.005) and np.mean(dist[-5:]) == pytest.approx(10.34, abs=0.005)
-    assert np.mean(speed[:5]) == pytest.approx(0.442, abs=0.0005) and np.mean(speed[-5:]) == pytest.approx(0.456, abs=0.0005)
-    assert np.mean(dist[-5:]) > np.mean(dist[:5]) and np.mean(speed[-5:]) > np.mean(speed[:5])
-    # the T-only policy alone: none of 20 test runs completes
+    assert np.mean(dist[:5]) == pytest.approx(10.34, abs=0.005) and np.mean(dist[-5:]) == pytest.approx(10.34, abs=0.005)
+    assert np.mean(speed[:5]) == pytest.approx(0.4685, abs=0.0005) and np.mean(speed[-5:]) == pytest.approx(0.4754, abs=0.0005)
+    # the T-only policy alone reproduces the teacher: every test run completes
     r = dwl("evaluate", "--store", path, "--sources", "T", "--runs", "20", "--seed", "3", "--json")
     assert r.exit_code == 0, r.stderr
-    assert json_lines(r.stdout)[0]["success_rate"] == pytest.approx(0.0)
+    assert json_lines(r.stdout)[0]["success_rate"] == pytest.approx(1.0)
 
 
 def test_practice_run_takes_an_advisor_and_the_older_judge_gives_the_same_run():

@@ -285,8 +285,10 @@ def scripted_advice(
       on at least ``confirm_min`` of its steps: the learner must drive well
       enough overall to earn confirmation (so confirmations never come near a
       failure, and cannot overlap a bad run since ``good_tol <= bad_tol``).
-      ``confirm_min`` = 0.25 is tuned with the default bandwidth (README,
-      "Practice"): at 0.35, in 3 of 10 seeds no practice run was ever confirmed.
+      ``confirm_min`` = 0.25 was chosen on seeds 0-9 of the paper track (issue 3,
+      then at h = 0.15: at 0.35, in 3 of 10 seeds no practice run was ever
+      confirmed) and is kept as it was.  It makes "advice before confirmation"
+      a property of this advisor, not a finding of the learner.
     * A success with no bad run and ``e_t <= good_tol`` on at least 95% of the
       steps gets no feedback: the teacher has nothing to add.
     """
