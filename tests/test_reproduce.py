@@ -469,3 +469,19 @@ def test_dwl_plot_error_bars_option(single: dict, tmp_path: Path):
     refused(dwl("plot", "--store", h5, "--figure", "relearn", "--error-bars", "sem", "--out", tmp_path / "r.png"),
             "--error-bars", "sem")
     assert not (tmp_path / "r.png").exists() and snapshot(single["out"]) == before
+
+
+@pytest.mark.parametrize("track", ["paper-mirrored", "chicane"])
+def test_reproduce_runs_on_every_shipped_track_with_the_same_defaults(track: str, tmp_path: Path):
+    """`dwl reproduce --track NAME` on the other shipped tracks, at the default (cross-validated) bandwidth:
+    the novice's demonstration completes, every claim is checked and the report names the track."""
+    out = tmp_path / track
+    r = dwl("reproduce", "--track", track, "--seed", "100", "--out", out, "--practice-runs", "2", "--eval-runs", "2",
+            "--relearn-runs", "2", "--relearn-repeats", "2", "--quiet", "--json")
+    assert r.exit_code == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    (res,) = summary["results"]
+    assert summary["settings"]["track"] == track and summary["settings"]["bandwidth"] == "auto"
+    assert res["demo"]["outcome"] == "success" and [c["claim"] for c in res["claims"]] == ["a", "b", "c", "d"]
+    assert store.read_summary(out / "dwl.h5").track.name == track
+    assert store.read_summary(out / "dwl.h5").policy.selection.method == "cv"
