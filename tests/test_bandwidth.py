@@ -276,3 +276,28 @@ def test_a_policy_from_one_expert_demonstration_drives_its_track(tmp_path: Path,
 def test_robot_bounds_scale_the_cv(tmp_path: Path):
     robot = RobotConfig()
     assert PolicyConfig.for_robot(robot, 0.1).obs_high == ObsScaling.for_robot(robot).obs_high == (3.0, 3.0, 3.0, 10.0, 1.0)
+
+
+def test_a_large_source_is_cross_validated_on_evenly_spaced_queries_and_references(monkeypatch: pytest.MonkeyPatch):
+    """Past MAX_QUERIES / MAX_REFERENCES points the CV predicts evenly spaced query points from evenly spaced
+    reference points: the same numbers as the full CV of those points, each left out with its +-1 step."""
+    from dwl_cli.core import bandwidth
+
+    rng = np.random.default_rng(7)
+    obs, act = rng.uniform(0, 1, (40, 5)) * [3, 3, 3, 10, 1], rng.uniform(0, 1, (40, 2))
+    monkeypatch.setattr(bandwidth, "MAX_QUERIES", 8)
+    monkeypatch.setattr(bandwidth, "MAX_REFERENCES", 20)
+    got, used = bandwidth.cv_curve(bandwidth.CVData(obs, act), ObsScaling(), (1.0, 0.52), grid=(0.05, 0.2))
+    q, r = bandwidth._evenly(40, 8), bandwidth._evenly(40, 20)
+    assert len(q) == 8 and len(r) == 20 and q[0] == r[0] == 0 and q[-1] == r[-1] == 39
+    x = scale(obs, ObsScaling())
+    want = []
+    for h in (0.05, 0.2):
+        errs = []
+        for i in q:
+            keep = [j for j in r if abs(j - i) > 1]
+            lk = -np.sum((x[keep] - x[i]) ** 2, axis=1) / (2 * h * h)
+            w = np.exp(lk - lk.max())
+            errs.append(np.sum(((w @ act[keep] / w.sum() - act[i]) / [1.0, 0.52]) ** 2))
+        want.append(np.mean(errs))
+    assert used == 8 and np.allclose(got, want, rtol=1e-10, atol=0)

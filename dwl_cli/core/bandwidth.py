@@ -21,7 +21,13 @@ N(i) leaves them out with it:
 The grid is ``GRID`` = ``np.geomspace(0.01, 0.5, 18)``.  **One global h** is the
 argmin of the point-weighted mean of the sources' curves (Eq. 6 compares kernel
 values across sources, so they share h); each source's own curve and argmin are
-recorded too.  Cost: O(n^2 x len(GRID)) per source, in blocks of ``_BLOCK`` rows.
+recorded too.  Cost: O(q x r x len(GRID)) per source, in blocks of about ``_BLOCK_VALUES``
+kernel values: every point is predicted (q = n) from every point (r = n) up to
+``MAX_QUERIES`` = 1000 points; a larger source is cross-validated on ``MAX_QUERIES``
+evenly spaced query points (an unbiased estimate of the same CV(h)), predicted from at most
+``MAX_REFERENCES`` = 20000 evenly spaced points (thinning a very large source's references
+biases h a little upward; a few seconds however large the source).  One demonstration has
+600-900 points, so its CV is exact.
 
 How the window and grid were chosen: on seeds 0-9 of the paper track only
 (study of issue 13, ``method_choice.txt``), by the regret of the chosen h against
@@ -47,7 +53,11 @@ GRID: tuple[float, ...] = tuple(float(h) for h in np.geomspace(0.01, 0.5, 18))
 """The bandwidths tried (chosen on paper seeds 0-9, see the module docstring)."""
 WINDOW = 1
 """Steps left out either side of a point when its source has a single run."""
-_BLOCK = 512
+MAX_QUERIES = 1000
+"""A source with more points is cross-validated on this many evenly spaced query points."""
+MAX_REFERENCES = 20000
+"""A source with more points predicts its queries from this many evenly spaced points."""
+_BLOCK_VALUES = 1 << 19  # kernel values computed at a time (4 MiB per temporary)
 
 
 @dataclass(frozen=True)
@@ -76,6 +86,13 @@ def _labels(n: int, runs: np.ndarray | None, steps: np.ndarray | None) -> tuple[
     return g, t
 
 
+def _evenly(n: int, most: int) -> np.ndarray:
+    """Indices of ``min(n, most)`` evenly spaced points of ``n`` (all of them when n <= most), (k,) int64."""
+    if n <= most:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, most).round().astype(np.int64))
+
+
 def window_of(runs: np.ndarray | None) -> str | int:
     """"run" (leave-one-run-out) when ``runs`` holds 2 or more labels, else :data:`WINDOW`."""
     return "run" if runs is not None and len(np.unique(runs)) >= 2 else WINDOW
@@ -95,23 +112,26 @@ def cv_curve(data: CVData, scaling: ObsScaling, act_scale: Sequence[float], grid
     s = np.asarray(act_scale, dtype=float)
     h2 = 2.0 * np.asarray(grid, dtype=float) ** 2
     sse, used = np.zeros(len(h2)), 0
-    sq = np.einsum("ij,ij->i", x, x)
-    for lo in range(0, n, _BLOCK):
-        hi = min(lo + _BLOCK, n)
-        d2 = np.maximum(sq[lo:hi, None] + sq[None, :] - 2.0 * (x[lo:hi] @ x.T), 0.0)  # (b, n)
-        out = g[lo:hi, None] == g[None, :]
+    qi, ri = _evenly(n, MAX_QUERIES), _evenly(n, MAX_REFERENCES)
+    xr, ar, gr, tr = x[ri], a[ri], g[ri], t[ri]
+    sq, sqr = np.einsum("ij,ij->i", x, x), np.einsum("ij,ij->i", xr, xr)
+    block = max(1, _BLOCK_VALUES // len(ri))
+    for lo in range(0, len(qi), block):
+        q = qi[lo:lo + block]
+        d2 = np.maximum(sq[q, None] + sqr[None, :] - 2.0 * (x[q] @ xr.T), 0.0)  # (b, r)
+        out = g[q, None] == gr[None, :]
         if win != "run":
-            out &= np.abs(t[lo:hi, None] - t[None, :]) <= int(win)
+            out &= np.abs(t[q, None] - tr[None, :]) <= int(win)
         d2[out] = np.inf
         near = d2.min(axis=1)
         ok = np.isfinite(near)
         if not ok.any():
             continue
-        rel, err_a = d2[ok] - near[ok, None], a[lo:hi][ok]
+        rel, err_a = d2[ok] - near[ok, None], a[q][ok]
         used += int(ok.sum())
         for k, w2 in enumerate(h2):
-            w = np.exp(-rel / w2)  # (b', n), 1 at the nearest kept point, 0 where left out
-            pred = (w @ a) / w.sum(axis=1, keepdims=True)
+            w = np.exp(-rel / w2)  # (b', r), 1 at the nearest kept point, 0 where left out
+            pred = (w @ ar) / w.sum(axis=1, keepdims=True)
             sse[k] += float(np.sum(((pred - err_a) / s) ** 2))
     return (sse / used if used else np.full(len(h2), np.nan)), used
 
