@@ -160,3 +160,12 @@ def test_weight_spread_by_hand():
     assert tc["separated"] is False and ca["separated"] is False and s["separated"] is False
     clean = stats.weight_spread([[0.6, 0.4], [0.61, 0.39], [0.59, 0.41]], ["T", "A"])
     assert clean["separated"] is True and clean["adjacent"][0]["diff"] == pytest.approx(0.2)
+
+
+@given(st.floats(-2.0, 12.0), st.floats(0.0, 5.0), st.floats(0.0, 10.34))
+def test_a_bounded_interval_always_holds_its_mean(mean: float, half: float, high: float):
+    """Even a mean a rounding past its bound (10.339999972538568 over a length of 10.339999972538564) gets
+    a bar of length >= 0 on each side: the interval contains the mean and, where it can, stays in bounds."""
+    lo, hi = stats.bounded_interval(mean, half, 0.0, high)
+    assert lo <= mean <= hi
+    assert lo >= min(0.0, mean) and hi <= max(high, mean)

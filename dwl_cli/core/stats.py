@@ -96,8 +96,10 @@ def describe(x: Sequence[float], low: float = -math.inf, high: float = math.inf)
 
 
 def bounded_interval(mean: float, half: float, low: float, high: float) -> tuple[float, float]:
-    """The interval mean ± half clipped to a quantity's bounds [low, high]."""
-    return max(low, mean - half), min(high, mean + half)
+    """The interval mean ± half clipped to a quantity's bounds [low, high]; it always contains the mean
+    (a mean a rounding past its bound, e.g. a distance 1e-9 m over a track length computed another
+    way, keeps a bar of length 0 on that side, never a negative one)."""
+    return min(mean, max(low, mean - half)), max(mean, min(high, mean + half))
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
