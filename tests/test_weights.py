@@ -101,3 +101,44 @@ def test_a_new_rule_is_one_object_in_the_registry(monkeypatch):
     monkeypatch.setitem(rules.RULES, "furthest", Furthest())
     lw = update_log_weights(np.zeros(3), CHOSEN, P, R, rule="furthest", progress=np.array([0.1, 0.4, 0.3, 0.2]))
     assert lw.tolist() == [1.0, 0.0, 0.0]
+
+
+def test_the_papers_credit_factor_has_expectation_one_for_every_source():
+    """Why the paper's rule cannot rank sources (DESIGN §3, issue 14): with per-step selection a step
+    chooses source i with probability p_i(z_t), so E[k_i] = E[sum_t p_i(z_t)] and the credited factor
+    (k_i/k)/P_i of Eq. 5 and 7 is 1 in expectation for every used source, good or bad.
+
+    Three teachers of unequal skill (expert, novice, sloppy: one demonstration each, seed 0 of the paper
+    track) at h = 0.016 and equal weights, 40 executions: for each source the mean of (k_i/k)/P_i is within
+    its 99% t interval of 1, and so is the mean of the exact martingale (k_i - sum_t p_i(z_t)) / sqrt(k)
+    of 0.  The factor does not follow the run's reward either (|correlation| < 0.5)."""
+    from scipy import stats
+
+    from dwl_cli.core.models import PolicyConfig, RobotConfig
+    from dwl_cli.core.policy import KernelPolicy
+    from dwl_cli.core.rollout import execute
+    from dwl_cli.core.teachers import demonstrate_scripted
+    from dwl_cli.core.track import Track
+    from dwl_cli.io.loaders import load_profile, load_track
+
+    track, robot = Track(load_track("paper")), RobotConfig()
+    points = {}
+    for name in ("expert", "novice", "sloppy"):
+        ep = demonstrate_scripted(load_profile(name), track, robot, 0, [0])[0].episode
+        points[name] = (ep.obs, ep.act)
+    policy = KernelPolicy(PolicyConfig.for_robot(robot, 0.016), points)
+    runs = execute(policy, np.zeros(3), track, robot, seed=0, run_indices=range(40), namespace=3)
+    ratio = np.full((len(runs), 3), np.nan)
+    mart = np.zeros((len(runs), 3))
+    for r, ex in enumerate(runs):
+        s = execution_stats(ex.chosen, ex.p)
+        used = s.P > 0
+        ratio[r, used] = (s.k_i[used] / s.k) / s.P[used]
+        mart[r] = (s.k_i - ex.p.sum(axis=0)) / math.sqrt(s.k)
+    rewards = np.array([ex.episode.reward for ex in runs])
+    for i in range(3):
+        x = ratio[~np.isnan(ratio[:, i]), i]
+        assert len(x) >= 30
+        assert stats.ttest_1samp(x, 1.0).pvalue > 0.01, (i, x.mean())
+        assert stats.ttest_1samp(mart[:, i], 0.0).pvalue > 0.01, (i, mart[:, i].mean())
+        assert abs(np.corrcoef(x, rewards[~np.isnan(ratio[:, i])])[0, 1]) < 0.5
