@@ -15,7 +15,6 @@ And the store look-ups more than one command makes: :func:`store_track`,
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Callable, Mapping, Sequence, get_args, get_type_hints
 
@@ -23,9 +22,10 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app import parallel
+from dwl_cli.core.experiments import check_sources as core_check_sources
 from dwl_cli.core.models import TrackConfig, to_json
 from dwl_cli.core.practice import Update
-from dwl_cli.core.weights import RULES
+from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
 from dwl_cli.io.loaders import load_track
@@ -47,24 +47,16 @@ def check_source_name(name: str, option: str = "--source") -> str:
 
 
 def check_update(rule: str = "paper", eta: float = 1.0, entry: str = "mean") -> Update:
-    """``--update``, ``--eta`` and ``--entry-weight`` as the core's :class:`Update`."""
-    if rule not in RULES:
-        raise InputError(f"--update: expected one of {', '.join(RULES)}, got '{rule}'.")
-    if not (eta > 0 and math.isfinite(eta)):
-        raise InputError(f"--eta: expected a positive finite number, got {eta}.")
-    if entry not in ENTRY_WEIGHTS:
-        raise InputError(f"--entry-weight: expected {' or '.join(ENTRY_WEIGHTS)}, got '{entry}'.")
-    return Update(rule=rule, eta=eta, entry=entry)  # type: ignore[arg-type]
+    """``--update``, ``--eta`` and ``--entry-weight`` as the core's :class:`Update` (its checks, said of the options)."""
+    with naming({"update rule": "--update", "eta": "--eta", "entry weight": "--entry-weight"}):
+        return Update(rule=rule, eta=eta, entry=entry)  # type: ignore[arg-type]
 
 
 def check_sources(points: Mapping[str, tuple[np.ndarray, np.ndarray]], names: Sequence[str],
                   option: str = "--sources") -> None:
-    """Refuse a source the store does not have, or one without data points."""
-    for s in names:
-        if s not in points:
-            raise InputError(f"{option}: no source '{s}' in the store (it has {', '.join(points) or 'none'}).")
-        if not len(points[s][0]):
-            raise InputError(f"{option}: source '{s}' has no data points yet.")
+    """Refuse a source the store does not have, or one without data points (the core's check, said of ``option``)."""
+    with naming({"sources": option}):
+        core_check_sources(points, names)
 
 
 def parallel_options(workers: int, scheduler: str | None, shard: str | None,

@@ -14,7 +14,15 @@ import math
 import numpy as np
 
 from dwl_cli import __version__
-from dwl_cli.core.claims import DIGITS, LABELS, MEASURES, MARGIN, across_seeds, fmt_paired, mean_of
+from dwl_cli.core.claims import (
+    DIGITS,
+    LABELS,
+    MARGIN,
+    MEASURES,
+    across_seeds,
+    fmt_paired,
+    mean_of,
+)
 from dwl_cli.core.stats import ERROR_BAR_LABELS, describe, wilson
 
 FIGURE_FILES = {"weights": "fig3-weights.png", "performance": "fig4-performance.png",

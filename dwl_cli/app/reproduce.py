@@ -24,8 +24,8 @@ from dwl_cli.app.plot import check_error_bars, plot
 from dwl_cli.app.practice import practice
 from dwl_cli.app.relearn import relearn_stores, relearn_weights
 from dwl_cli.app.report import FIGURE_FILES, _json, report, summarize
-from dwl_cli.core.models import to_json
 from dwl_cli.core.claims import claims
+from dwl_cli.core.models import to_json
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
 from dwl_cli.io.loaders import load_profile, load_track

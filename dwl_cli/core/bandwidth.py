@@ -40,8 +40,8 @@ pick h ~ 0.1-0.16, which blurs the hairpin.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 

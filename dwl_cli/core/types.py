@@ -9,7 +9,6 @@ import numpy as np
 
 Outcome = Literal["success", "out_of_bounds", "time_limit"]
 RunKind = Literal["demonstration", "practice", "evaluation", "relearn"]
-SourceKind = Literal["teacher", "confirmation", "advice"]
 SOURCE_KINDS: tuple[str, ...] = ("teacher", "confirmation", "advice")
 """The kinds of a source (DESIGN §2): teacher demonstrations, confirmed stretches, advice-corrected stretches."""
 
