@@ -52,7 +52,7 @@ def test_recomputed_update_is_what_practice_stored(sound: Path):
     for run in (x for x in store.read_summary(sound).runs if x.kind == "practice"):
         t = store.read_run(sound, run.run_id)
         np.testing.assert_array_equal(check.recomputed_log_weights(t, previous), t.log_weights_after)
-        previous.append(t.episode.reward)
+        previous.append(run.history_entry())
 
 
 def _set(name: str, value):

@@ -53,7 +53,7 @@ def test_practice_continues_numbering_and_json_is_clean(tmp_path: Path):
 
 def test_weight_update_recomputed_from_the_stored_trace(practised: Path):
     s = store.read_summary(practised)
-    previous: list[float] = []
+    previous = []
     for run in (r for r in s.runs if r.kind == "practice"):
         t = store.read_run(practised, run.run_id)
         k = t.episode.steps
@@ -62,7 +62,7 @@ def test_weight_update_recomputed_from_the_stored_trace(practised: Path):
         assert t.episode.pose.shape == (k, 3) and t.episode.speed.shape == (k,)
         again = recomputed_log_weights(t, previous)  # the update dwl check recomputes, from the trace alone
         np.testing.assert_allclose(again, t.log_weights_after, rtol=0, atol=1e-12)
-        previous.append(t.episode.reward)
+        previous.append(run.history_entry())
     # the store's weights are the last run's, plus entry weights of sources introduced by it
     last = store.read_run(practised, s.runs[-1].run_id)
     for name, lw in zip(last.source_names, last.log_weights_after):

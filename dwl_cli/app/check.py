@@ -34,6 +34,8 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.rules import RunOutcome
+from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.sim import reward as reward_of
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
@@ -69,18 +71,21 @@ class CheckReport:
         return not self.problems
 
 
-def recomputed_log_weights(trace: RunTrace, previous_rewards: Sequence[float]) -> np.ndarray:
+def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome]) -> np.ndarray:
     """The log-weights (m,) after a practice run, recomputed from its stored trace.
 
-    Applies the rule and eta the run recorded (``extra``) to its log-weights before (m,), chosen
-    sources (k,) and selection probabilities (k, m), with ``previous_rewards`` the rewards of the
-    store's earlier practice runs, in order.
+    Applies the rule, eta and source selection the run recorded (``extra``) to its log-weights
+    before (m,), chosen sources (k,) and selection probabilities (k, m), with ``history`` the
+    store's earlier practice runs (reward, success, driver), in order.
     """
     if trace.chosen is None or trace.p is None or trace.log_weights_before is None:
         raise ValueError("a practice trace needs chosen, p and log_weights_before")
+    x = trace.extra
+    selection = SourceSelection(parse_hold(x.get("select", "step")), float(x.get("gamma", "0.0")))
     return update_log_weights(trace.log_weights_before, trace.chosen, trace.p, trace.episode.reward,
-                              previous_rewards=list(previous_rewards), rule=trace.extra["rule"],
-                              eta=float(trace.extra["eta"]))
+                              previous_rewards=[o.reward for o in history], rule=x["rule"], eta=float(x["eta"]),
+                              progress=trace.episode.progress, success=trace.episode.outcome == "success",
+                              names=trace.source_names, history=list(history), selection=selection)
 
 
 def _check_root(p: Problems, raw: store.RawGroup) -> tuple[TrackConfig | None, RobotConfig | None, PolicyConfig | None]:
@@ -111,7 +116,7 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
     runs_g = group(raw, "runs")
     sound: dict[int, _Run] = {}
     practice: list[tuple[int, np.ndarray, tuple]] = []
-    previous: list[float] = []
+    previous: list[RunOutcome] = []
     updates = 0
     for run_id in verify.run_ids(p, runs_g):
         g = runs_g.groups[number_key(run_id)]
@@ -133,11 +138,16 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
                 p.add(where, f"extra: expected the update rule (one of {', '.join(RULES)}) and a positive eta, "
                              f"got rule {rule!r}, eta {show((extra or {}).get('eta'))}")
             elif all(v is not None for v in opt.values()) and scalars["reward"] is not None:
-                trace = RunTrace(kind="practice", episode=Episode(outcome="success", **arrays, **scalars),
+                outcome = str(a.get("outcome", ""))
+                trace = RunTrace(kind="practice", episode=Episode(outcome=outcome, **arrays, **scalars),  # type: ignore[arg-type]
                                  seed=0, run_index=run_id, track="", chosen=opt["chosen"], p=opt["p"],
                                  source_names=names, log_weights_before=opt["log_weights_before"],
                                  log_weights_after=opt["log_weights_after"], extra=extra)
-                again = recomputed_log_weights(trace, previous)
+                try:
+                    again = recomputed_log_weights(trace, previous)
+                except (DwlError, ValueError) as e:
+                    p.add(where, f"extra: the recorded update cannot be recomputed ({e})")
+                    again = trace.log_weights_after
                 updates += 1
                 if not np.allclose(again, trace.log_weights_after, rtol=1e-12, atol=_UPDATE_TOL):
                     i = int(np.argmax(np.abs(again - trace.log_weights_after)))
@@ -145,7 +155,8 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
                                  f"{rule} update of the stored trace gives {show(again[i])}")
                 practice.append((run_id, trace.log_weights_after, names))
             if scalars["reward"] is not None:
-                previous.append(scalars["reward"])
+                previous.append(RunOutcome(scalars["reward"], str(a.get("outcome", "")) == "success",
+                                           (extra or {}).get("driver") or None))
         sound[run_id] = _Run(run_id, kind or "", arrays["obs"], arrays["act"])
     return sound, updates, practice
 

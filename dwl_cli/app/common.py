@@ -5,7 +5,7 @@ here refuses a bad option value with an :class:`~dwl_cli.errors.InputError` that
 starts with the option (``--update: ...``) before the core is called:
 
 * :func:`check_source_name` (``--source``, ``--confirm-source``, ``--advice-source``);
-* :func:`check_update` (``--update``, ``--eta``, ``--entry-weight``) -> a core :class:`Update`;
+* :func:`check_update` (``--update``, ``--eta``, ``--entry-weight``, ``--select``, ``--gamma``) -> a core :class:`Update`;
 * :func:`check_sources` (``--sources``: known sources with data);
 * :func:`parallel_options` and :func:`shard_plan` (``--workers``, ``--scheduler``, ``--shard``, ``--shard-out``).
 
@@ -25,6 +25,8 @@ from dwl_cli.app import parallel
 from dwl_cli.core.experiments import check_sources as core_check_sources
 from dwl_cli.core.models import TrackConfig, to_json
 from dwl_cli.core.practice import Update
+from dwl_cli.core.rules import get_rule
+from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
@@ -46,10 +48,20 @@ def check_source_name(name: str, option: str = "--source") -> str:
     return name
 
 
-def check_update(rule: str = "paper", eta: float = 1.0, entry: str = "mean") -> Update:
-    """``--update``, ``--eta`` and ``--entry-weight`` as the core's :class:`Update` (its checks, said of the options)."""
-    with naming({"update rule": "--update", "eta": "--eta", "entry weight": "--entry-weight"}):
-        return Update(rule=rule, eta=eta, entry=entry)  # type: ignore[arg-type]
+def check_update(rule: str = "paper", eta: float | None = None, entry: str = "mean", select: str | None = None,
+                 gamma: float | None = None) -> Update:
+    """``--update``, ``--eta``, ``--entry-weight``, ``--select`` and ``--gamma`` as the core's
+    :class:`Update` (its checks, said of the options).  ``eta``, ``select`` or ``gamma`` left at None
+    are the rule's own."""
+    names = {"update rule": "--update", "eta": "--eta", "entry weight": "--entry-weight",
+             "source selection": "--select", "gamma": "--gamma"}
+    with naming(names):
+        selection = None
+        if select is not None or gamma is not None:
+            own = get_rule(rule).selection
+            hold = own.hold if select is None else parse_hold(select)
+            selection = SourceSelection(hold, own.gamma if gamma is None else float(gamma))
+        return Update(rule=rule, eta=eta, entry=entry, selection=selection)  # type: ignore[arg-type]
 
 
 def check_sources(points: Mapping[str, tuple[np.ndarray, np.ndarray]], names: Sequence[str],

@@ -22,8 +22,10 @@ from dwl_cli.core.experiments import (
     paper_conditions,
 )
 from dwl_cli.core.models import to_json
+from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.track import Track
-from dwl_cli.errors import InputError
+from dwl_cli.core.values import naming
+from dwl_cli.errors import DwlError, InputError
 from dwl_cli.io import shards
 from dwl_cli.io.loaders import load_track
 
@@ -49,6 +51,7 @@ def evaluate(
     runs: int = 20,
     track: str | None = None,
     seed: int = 0,
+    select: str | None = None,
     workers: int = 1,
     scheduler: str | None = None,
     shard: str | None = None,
@@ -61,7 +64,9 @@ def evaluate(
     ``sources`` (default: all) with ``weights`` learned or equal.  The run indices
     are spread over ``workers`` processes or a Dask ``scheduler``; with ``shard``
     ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
-    shard file is written instead of the record (:mod:`dwl_cli.io.shards`).
+    shard file is written instead of the record (:mod:`dwl_cli.io.shards`).  ``select`` (step,
+    segment:N or run) says how the policy picks its source; by default as the store's weights were
+    learned (:func:`learned_selection`), without exploration.
     """
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}.")
@@ -69,6 +74,7 @@ def evaluate(
         raise InputError(f"--weights: expected {' or '.join(WEIGHTS)}, got '{weights}'.")
     sh = parallel_options(workers, scheduler, shard, shard_out)
     s = store.read_summary(path)
+    selection = learned_selection(s) if select is None else check_selection(select)
     points = store.read_all_points(path)
     with_data = [n for n, (o, _) in points.items() if len(o)]
     if not with_data:
@@ -84,20 +90,39 @@ def evaluate(
     test_track = load_track(track) if track else s.track
     check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
     indices, out = shard_plan(sh, runs, "runs", path, shard_out)
-    job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds)
+    job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds, selection)
     results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job))
     if sh:
         params = {"seed": seed, "runs": runs, "track": to_json(test_track), "track_name": test_track.name,
                   "conditions": [{"name": c.name, "sources": list(c.sources), "weights": c.weights} for c in conds],
-                  "learned_log_weights": s.log_weights}
+                  "learned_log_weights": s.log_weights, "select": selection.label}
         per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
         return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
-    return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout)
+    return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout, selection.label)
+
+
+def learned_selection(s: store.StoreSummary) -> SourceSelection:
+    """How the store's weights were learned: the selection its last practice run recorded (per step if
+    none), deployed without exploration."""
+    practised = [r for r in s.runs if r.kind == "practice"]
+    text = practised[-1].extra.get("select", "step") if practised else "step"
+    try:
+        return SourceSelection(parse_hold(text))
+    except DwlError:
+        raise InputError(f"{s.path}: run {practised[-1].run_id} recorded select '{text}', expected step, segment:N "
+                         "or run; give --select.") from None
+
+
+def check_selection(text: str) -> SourceSelection:
+    """``--select`` (step, segment:N, run) as a selection without exploration."""
+    with naming({"source selection": "--select"}):
+        return SourceSelection(parse_hold(text))
 
 
 def _save_evaluation(path: Path, track_name: str, seed: int, runs: int, results: list[dict],
-                     learned: dict[str, float], lock_timeout: float) -> dict:
-    record = {"track": track_name, "seed": seed, "runs": runs, "conditions": results, "learned_log_weights": learned}
+                     learned: dict[str, float], lock_timeout: float, select: str = "step") -> dict:
+    record = {"track": track_name, "seed": seed, "runs": runs, "select": select, "conditions": results,
+              "learned_log_weights": learned}
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
         record["record"] = tx.put_record("evaluation", record)
     return record
@@ -115,8 +140,9 @@ def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 
         with_data = [n for n, (o, _) in points.items() if len(o)]
         if not with_data:
             raise InputError(f"{p}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
-        jobs.append(EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data)))
+        jobs.append(EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data),
+                                  learned_selection(s)))
     s0 = loaded[0][0]
     results = evaluate_many(jobs, Track(s0.track), s0.robot, run_indices=range(runs))
-    return [_save_evaluation(p, s0.track.name, seed, runs, res, s.log_weights, lock_timeout)
-            for p, seed, (s, _), res in zip(paths, seeds, loaded, results)]
+    return [_save_evaluation(p, s0.track.name, seed, runs, res, s.log_weights, lock_timeout, job.selection.label)
+            for p, seed, (s, _), res, job in zip(paths, seeds, loaded, results, jobs)]

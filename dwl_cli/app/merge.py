@@ -31,11 +31,11 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
         raise InputError(f"--out: only reproduce shards merge into a directory; {kind} shards merge into --store.")
     try:
         if kind == "evaluation":
-            record = {"track": p["track_name"], "seed": p["seed"], "runs": p["runs"],
+            record = {"track": p["track_name"], "seed": p["seed"], "runs": p["runs"], "select": p.get("select", "step"),
                       "conditions": merge_evaluations([f.results for f in files]),
                       "learned_log_weights": p["learned_log_weights"]}
         else:
-            base = {k: p[k] for k in ("runs", "seed", "rule", "eta")}
+            base = {k: p[k] for k in ("runs", "seed", "rule", "eta", "select", "gamma") if k in p}
             record = {**merge_relearn([{**f.results, **base} for f in files]), "saved": bool(p["save"])}
     except (KeyError, TypeError, ValueError) as err:
         raise _bad(files[0].path, f"parameters malformed: {type(err).__name__} {err}") from None

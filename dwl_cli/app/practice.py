@@ -92,8 +92,10 @@ def practice(
     judge: str = "expert",
     seed: int = 0,
     rule: str = "paper",
-    eta: float = 1.0,
+    eta: float | None = None,
     entry: str = "mean",
+    select: str | None = None,
+    gamma: float | None = None,
     confirm_source: str = "C",
     advice_source: str = "A",
     lock_timeout: float = 30.0,
@@ -103,13 +105,14 @@ def practice(
     """Practice ``runs`` times (paper Fig. 1), committing each run as it finishes.
 
     An interrupted practice keeps its finished runs; running it again continues
-    the numbering.  Run ``i`` of the store draws its numbers from (``seed``, ``i``).
+    the numbering.  Run ``i`` of the store draws its numbers from (``seed``, ``i``).  ``eta``,
+    ``select`` and ``gamma`` left at None are the rule's own (:mod:`dwl_cli.core.rules`).
     """
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}.")
     if advisor not in ADVISORS:
         raise InputError(f"--advisor: expected one of {', '.join(ADVISORS)}, got '{advisor}'.")
-    update = check_update(rule, eta, entry)
+    update = check_update(rule, eta, entry, select, gamma)
     check_source_name(confirm_source, "--confirm-source")
     check_source_name(advice_source, "--advice-source")
     if confirm_source == advice_source:
@@ -125,10 +128,10 @@ def practice(
         with store.transaction(path, lock_timeout=lock_timeout) as tx:
             s, points, log_w = _learner_inputs(tx, path)
             run_id = tx.next_run_id()
-            previous = [r.reward for r in s.runs if r.kind == "practice"]
+            history = [r.history_entry() for r in s.runs if r.kind == "practice"]
             res = practice_run(
                 s.policy, points, log_w, geometry, s.robot, seed=seed, run_index=run_id, advisor=advice_giver,
-                previous_rewards=previous, update=update, confirm_source=confirm_source, advice_source=advice_source,
+                history=history, update=update, confirm_source=confirm_source, advice_source=advice_source,
             )
             got = tx.add_run(res.trace)
             assert got == run_id

@@ -35,7 +35,9 @@ def relearn_weights(
     repeats: int = 10,
     seed: int = 0,
     rule: str = "paper",
-    eta: float = 1.0,
+    eta: float | None = None,
+    select: str | None = None,
+    gamma: float | None = None,
     save: bool = False,
     workers: int = 1,
     scheduler: str | None = None,
@@ -52,7 +54,7 @@ def relearn_weights(
     """
     if runs < 1 or repeats < 1:
         raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
-    update = check_update(rule, eta)
+    update = check_update(rule, eta, select=select, gamma=gamma)
     sh = parallel_options(workers, scheduler, shard, shard_out)
     s = store.read_summary(path)
     points = store.read_all_points(path)
@@ -62,7 +64,8 @@ def relearn_weights(
     job = (s.policy, points, Track(s.track), s.robot, seed, runs, update)
     record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, workers, scheduler, args=job))
     if sh:
-        params = {"seed": seed, "runs": runs, "repeats": repeats, "rule": rule, "eta": eta, "save": save}
+        params = {"seed": seed, "runs": runs, "repeats": repeats, "rule": rule, "eta": update.eta,
+                  "select": update.selection.label, "gamma": update.selection.gamma, "save": save}
         results = {k: record[k] for k in ("sources", "repeats", "final_weights", "rewards", "trajectory")}
         return shards.write(out, "relearn", sh, shards.store_identity(s, points), params, results)
     return _save_relearn(path, record, save, lock_timeout)
@@ -78,12 +81,13 @@ def _save_relearn(path: Path, record: dict, save: bool, lock_timeout: float) -> 
 
 
 def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 50, repeats: int = 10,
-                   rule: str = "paper", eta: float = 1.0, lock_timeout: float = 30.0) -> list[dict]:
+                   rule: str = "paper", eta: float | None = None, select: str | None = None,
+                   gamma: float | None = None, lock_timeout: float = 30.0) -> list[dict]:
     """:func:`relearn_weights` on several stores (one seed each) at once: run j of every repeat of every
     store steps together.  Each store gets the record relearn_weights would give it, number for number."""
     if runs < 1 or repeats < 1:
         raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
-    update = check_update(rule, eta)
+    update = check_update(rule, eta, select=select, gamma=gamma)
     loaded = same_domain(paths)
     jobs = [RelearnJob(s.policy, points, seed, range(repeats)) for seed, (s, points) in zip(seeds, loaded)]
     s0 = loaded[0][0]

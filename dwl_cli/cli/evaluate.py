@@ -37,6 +37,8 @@ def command(
     runs: int = typer.Option(20, "--runs", help="Test executions per condition."),
     track: Optional[str] = typer.Option(None, "--track", help="Evaluate on another track (a name in tracks/ or a path)."),
     seed: int = SeedOpt,
+    select: Optional[str] = typer.Option(None, "--select", metavar="step|segment:N|run", show_default=False,
+                                         help="When the policy draws its source [default: as the store's weights were learned (its last practice run), else step]."),
     workers: int = WorkersOpt,
     scheduler: Optional[str] = SchedulerOpt,
     shard: Optional[str] = ShardOpt,
@@ -49,7 +51,7 @@ def command(
     del quiet  # one batch, no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.evaluate import evaluate  # lazy: start-up time
 
-    rec = evaluate(store, sources=sources, weights=weights, conditions=conditions, runs=runs, track=track, seed=seed,
+    rec = evaluate(store, sources=sources, weights=weights, conditions=conditions, runs=runs, track=track, seed=seed, select=select,
                    workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out, lock_timeout=lock_timeout)
     (show_shard if "shard_file" in rec else show_evaluation)(rec, as_json)
 
@@ -63,6 +65,11 @@ def show_evaluation(rec: dict, as_json: bool) -> None:
          "speed_std": c["mean_speed"]["std"], "track": rec["track"], "record": rec["record"]}
         for c in rec["conditions"]
     ]
-    emit_rows(rows, as_json, f"evaluation {rec['record']} on {rec['track']} ({rec['runs']} runs per condition, seed {rec['seed']})",
+    emit_rows(rows, as_json, f"evaluation {rec['record']} on {rec['track']} ({rec['runs']} runs per condition, seed {rec['seed']}{_selection(rec)})",
               [("condition", "Condition"), ("weights", "Weights"), ("n", "Runs"), ("success_rate", "Success"),
                ("distance_mean", "Distance m"), ("distance_var", "var"), ("speed_mean", "Speed m/s"), ("speed_var", "var")])
+
+
+def _selection(rec: dict) -> str:
+    sel = rec.get("select", "step")
+    return "" if sel == "step" else f", one source per {sel}" if sel == "run" else f", {sel} selection"

@@ -9,7 +9,7 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Optional
 
 import typer
 
@@ -17,11 +17,13 @@ from dwl_cli.cli.common import (
     AdviceSourceOpt,
     ConfirmSourceOpt,
     EtaOpt,
+    GammaOpt,
     JsonOpt,
     JudgeOpt,
     LockOpt,
     QuietOpt,
     SeedOpt,
+    SelectOpt,
     StoreOpt,
     UpdateOpt,
     choice,
@@ -66,7 +68,9 @@ def command(
     advisor: str = choice("scripted", "--advisor", names=advisors, metavar="ADVISOR", help="scripted: the teacher's feedback after each run; none: add no data (advise later)."),
     judge: str = JudgeOpt,
     update: str = UpdateOpt,
-    eta: float = EtaOpt,
+    eta: Optional[float] = EtaOpt,
+    select: Optional[str] = SelectOpt,
+    gamma: Optional[float] = GammaOpt,
     entry: str = choice("mean", "--entry-weight", names=_entry_weights, metavar="ENTRY", help="Weight of a source entering the data: mean of the others, or one."),
     confirm_source: str = ConfirmSourceOpt,
     advice_source: str = AdviceSourceOpt,
@@ -87,6 +91,6 @@ def command(
     with progress_bar("practising", quiet) as bar:
         practice(
             store, runs=runs, advisor=advisor, judge=judge, seed=seed, rule=update, eta=eta,
-            entry=entry, confirm_source=confirm_source, advice_source=advice_source,
+            select=select, gamma=gamma, entry=entry, confirm_source=confirm_source, advice_source=advice_source,
             lock_timeout=lock_timeout, progress=bar, on_run=line,
         )

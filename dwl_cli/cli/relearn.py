@@ -9,12 +9,14 @@ import typer
 
 from dwl_cli.cli.common import (
     EtaOpt,
+    GammaOpt,
     JsonOpt,
     LockOpt,
     QuietOpt,
     SchedulerOpt,
     SeedOpt,
     ShardOpt,
+    SelectOpt,
     ShardOutOpt,
     StoreOpt,
     UpdateOpt,
@@ -29,7 +31,9 @@ def command(
     runs: int = typer.Option(50, "--runs", help="Executions per repeat."),
     repeats: int = typer.Option(10, "--repeats", help="Independent repeats from equal weights."),
     update: str = UpdateOpt,
-    eta: float = EtaOpt,
+    eta: Optional[float] = EtaOpt,
+    select: Optional[str] = SelectOpt,
+    gamma: Optional[float] = GammaOpt,
     save: bool = typer.Option(False, "--save", help="Make the mean relearned weights the store's weights."),
     seed: int = SeedOpt,
     workers: int = WorkersOpt,
@@ -43,7 +47,7 @@ def command(
     """Relearn the weights from the final data and equal weights, adding no data (Fig. 6)."""
     from dwl_cli.app.relearn import relearn_weights  # lazy: start-up time
 
-    rec = relearn_weights(store, runs=runs, repeats=repeats, seed=seed, rule=update, eta=eta, save=save,
+    rec = relearn_weights(store, runs=runs, repeats=repeats, seed=seed, rule=update, eta=eta, select=select, gamma=gamma, save=save,
                           workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out,
                           lock_timeout=lock_timeout)
     (show_shard if "shard_file" in rec else show_relearn)(rec, as_json)
@@ -56,6 +60,6 @@ def show_relearn(rec: dict, as_json: bool) -> None:
              "ranking": ">".join(rec["ranking"]), "ranking_agreement": rec["ranking_agreement"], "saved": rec["saved"],
              "record": rec["record"]}
             for n, m, v, s in zip(rec["sources"], rec["mean"], rec["var"], rec["std"])]
-    emit_rows(rows, as_json, f"relearned weights, record {rec['record']} ({runs} runs x {repeats} repeats, rule {rec['rule']}; "
+    emit_rows(rows, as_json, f"relearned weights, record {rec['record']} ({runs} runs x {repeats} repeats, rule {rec['rule']}, {rec.get('select', 'step')}; "
               f"ranking {'>'.join(rec['ranking'])} in {rec['ranking_agreement']:.0%} of repeats)",
               [("source", "Source"), ("mean", "Mean weight"), ("var", "var"), ("std", "std")])

@@ -21,12 +21,13 @@ import numpy as np
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
-from dwl_cli.core.practice import Points, Update
+from dwl_cli.core.practice import Points, Update, adapt, outcome_of
 from dwl_cli.core.rollout import Batch, execute_batches
+from dwl_cli.core.selection import STEP, SourceSelection
 from dwl_cli.core.sim import EVALUATION_RUNS, RELEARN_RUNS
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import BadValue
-from dwl_cli.core.weights import normalized_weights, update_log_weights
+from dwl_cli.core.weights import normalized_weights
 
 WeightsKind = Literal["learned", "equal"]
 
@@ -64,13 +65,15 @@ def check_sources(points: Points, sources: Sequence[str]) -> None:
 
 @dataclass(frozen=True)
 class EvaluationJob:
-    """One store's evaluation: its policy config, points, learned log-weights, seed and conditions."""
+    """One store's evaluation: its policy config, points, learned log-weights, seed, conditions and the
+    source selection every condition runs with (the paper's, per step, unless told)."""
 
     config: PolicyConfig
     points: Points
     learned: dict[str, float]
     seed: int
     conditions: Sequence[Condition]
+    selection: SourceSelection = STEP
 
 
 def evaluate(
@@ -83,6 +86,7 @@ def evaluate(
     seed: int,
     conditions: Sequence[Condition],
     run_indices: Sequence[int],
+    selection: SourceSelection = STEP,
 ) -> list[dict]:
     """Execute every condition once per run index; per condition its runs and statistics.
 
@@ -90,7 +94,7 @@ def evaluate(
     sources: a condition's rows give the sources it may not use weight 0
     (log w = -inf), which selects exactly as a policy of its own sources would.
     """
-    job = EvaluationJob(config, points, learned, seed, conditions)
+    job = EvaluationJob(config, points, learned, seed, conditions, selection)
     return evaluate_many([job], track, robot, run_indices=run_indices)[0]
 
 
@@ -108,7 +112,7 @@ def evaluate_many(jobs: Sequence[EvaluationJob], track: Track, robot: RobotConfi
                   for s in names]
             rows += [lw] * len(run_indices)
             indices += list(run_indices)
-        batches.append(Batch(policy, np.array(rows), job.seed, indices, EVALUATION_RUNS))
+        batches.append(Batch(policy, np.array(rows), job.seed, indices, EVALUATION_RUNS, job.selection))
     return [_evaluation_results(job.conditions, run_indices, runs)
             for job, runs in zip(jobs, execute_batches(batches, track, robot))]
 
@@ -178,19 +182,19 @@ def relearn_many(jobs: Sequence[RelearnJob], track: Track, robot: RobotConfig, *
         lw = np.zeros((len(job.repeats), len(names)))
         states.append((names, policy, lw, [[] for _ in job.repeats], [normalized_rows(lw)]))
     for j in range(runs):
-        batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS)
+        batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS, update.selection)
                    for job, (_, policy, lw, _, _) in zip(jobs, states)]
-        for (names, _, lw, rewards, trajectory), ex in zip(states, execute_batches(batches, track, robot)):
+        for (names, _, lw, history, trajectory), ex in zip(states, execute_batches(batches, track, robot)):
             for b, e in enumerate(ex):
-                lw[b] = update_log_weights(lw[b], e.chosen, e.p, e.episode.reward, previous_rewards=rewards[b],
-                                           rule=update.rule, eta=update.eta)
-                rewards[b].append(e.episode.reward)
+                lw[b] = adapt(names, lw[b], e, history[b], update)
+                history[b].append(outcome_of(e, names, update.selection))
             trajectory.append(normalized_rows(lw))
     return [relearn_stats({
         "sources": list(names), "runs": runs, "seed": job.seed, "rule": update.rule, "eta": update.eta,
+        "select": update.selection.label, "gamma": update.selection.gamma,
         "repeats": [int(r) for r in job.repeats], "final_weights": normalized_rows(lw).tolist(),
-        "rewards": rewards, "trajectory": np.stack(trajectory, axis=1).tolist(),
-    }) for job, (names, _, lw, rewards, trajectory) in zip(jobs, states)]
+        "rewards": [[o.reward for o in h] for h in history], "trajectory": np.stack(trajectory, axis=1).tolist(),
+    }) for job, (names, _, lw, history, trajectory) in zip(jobs, states)]
 
 
 def normalized_rows(lw: np.ndarray) -> np.ndarray:
@@ -213,9 +217,11 @@ def relearn_stats(record: dict) -> dict:
 
 # ---------------------------------------------------------------- chunks (dwl_cli.app.parallel) and their merge
 def evaluate_chunk(config: PolicyConfig, points: Points, learned: dict[str, float], track: Track, robot: RobotConfig,
-                   seed: int, conditions: Sequence[Condition], run_indices: Sequence[int]) -> list[dict]:
+                   seed: int, conditions: Sequence[Condition], selection: SourceSelection,
+                   run_indices: Sequence[int]) -> list[dict]:
     """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
-    return evaluate(config, points, learned, track, robot, seed=seed, conditions=conditions, run_indices=run_indices)
+    return evaluate(config, points, learned, track, robot, seed=seed, conditions=conditions, run_indices=run_indices,
+                    selection=selection)
 
 
 def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
@@ -246,6 +252,6 @@ def merge_relearn(parts: Sequence[dict]) -> dict:
         raise ValueError("the parts relearned different sources")
     rows = sorted((row for part in parts for row in zip(part["repeats"], part["final_weights"], part["rewards"],
                                                         part["trajectory"], strict=True)), key=lambda row: row[0])
-    base = {k: first[k] for k in ("sources", "runs", "seed", "rule", "eta")}
+    base = {k: first[k] for k in ("sources", "runs", "seed", "rule", "eta", "select", "gamma") if k in first}
     return relearn_stats({**base, "repeats": [int(r[0]) for r in rows], "final_weights": [r[1] for r in rows],
                           "rewards": [r[2] for r in rows], "trajectory": [r[3] for r in rows]})

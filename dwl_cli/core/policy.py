@@ -60,6 +60,7 @@ from typing import Sequence
 import numpy as np
 
 from dwl_cli.core.models import PolicyConfig
+from dwl_cli.core.selection import STEP, SourceSelection
 
 BLOCK = 8192
 CUTOFF_BOUND = 1e-12
@@ -357,12 +358,20 @@ class DwlDriver:
     0, so a robot's k steps are steps 0..k-1 of the batch; after the run
     ``chosen[b]`` ((k,) int16) and ``probs[b]`` ((k, m) float64) hold robot b's
     choices and p(z_t).
+
+    ``selection`` (:class:`~dwl_cli.core.selection.SourceSelection`) says when a source is drawn: at
+    every step (the paper), every N steps, or once per run, each draw from
+    q(z) = (1 - gamma) p(z) + gamma / m' over the m' sources with data and weight.
+    ``decision_probs[b]`` ((k, m)) holds, at each step, the q of the draw that chose its source.  With
+    the paper's selection this draws exactly the numbers it always has.
     """
 
     _CHUNK = 256
 
-    def __init__(self, policy: KernelPolicy, log_weights: np.ndarray, rngs: list[np.random.Generator]):
+    def __init__(self, policy: KernelPolicy, log_weights: np.ndarray, rngs: list[np.random.Generator],
+                 selection: SourceSelection = STEP):
         self.policy = policy
+        self.selection = selection
         B, m = len(rngs), len(policy.names)
         lw = np.broadcast_to(np.asarray(log_weights, dtype=float), (B, m))
         self.log_weights = np.where(policy.has_data[None, :], lw, -np.inf)  # (B, m): one row per robot
@@ -371,6 +380,9 @@ class DwlDriver:
         self._u = np.zeros((B, self._CHUNK))
         self._pick = np.zeros((self._CHUNK, B), dtype=np.int16)  # (steps so far, B), grown as needed
         self._p = np.zeros((self._CHUNK, B, m))
+        self._q = np.zeros((self._CHUNK, B, m))
+        self._held = np.zeros(B, dtype=np.int64)  # (B,): the source each robot's last draw chose
+        self._held_q = np.zeros((B, m))  # (B, m): the q of that draw
         self._steps = np.zeros(B, dtype=np.int64)
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
@@ -383,10 +395,20 @@ class DwlDriver:
         if t >= len(self._pick):
             self._pick = np.concatenate([self._pick, np.zeros_like(self._pick)])
             self._p = np.concatenate([self._p, np.zeros_like(self._p)])
-        u = self._u[ix, t % self._CHUNK]
-        pick = np.minimum((np.cumsum(p, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
+            self._q = np.concatenate([self._q, np.zeros_like(self._q)])
+        hold, gamma = self.selection.hold, self.selection.gamma
+        if (t == 0) if hold == 0 else (t % hold == 0):
+            q = p
+            if gamma > 0:
+                avail = self._need[ix]
+                q = (1 - gamma) * p + gamma * avail / avail.sum(axis=1, keepdims=True)
+            u = self._u[ix, t % self._CHUNK]
+            self._held[ix] = np.minimum((np.cumsum(q, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
+            self._held_q[ix] = q
+        pick = self._held[ix]
         self._pick[t, ix] = pick
         self._p[t, ix] = p
+        self._q[t, ix] = self._held_q[ix]
         self._steps[ix] += 1
         return pred.act[np.arange(len(rows)), pick]
 
@@ -399,6 +421,11 @@ class DwlDriver:
     def probs(self) -> list[np.ndarray]:
         """Per robot, p(z_t) at each of its steps: (k, m) float64."""
         return [self._p[: k, b].copy() for b, k in enumerate(self._steps)]
+
+    @property
+    def decision_probs(self) -> list[np.ndarray]:
+        """Per robot, the q(z) of the draw that chose each step's source: (k, m) float64 (p(z_t) per step)."""
+        return [self._q[: k, b].copy() for b, k in enumerate(self._steps)]
 
 
 class GroupedDriver:

@@ -1,7 +1,7 @@
 """Learner executions and the practice loop of the paper's Fig. 1 (returns data, never writes).
 
-One practice run: execute the DWL policy (sample a source per step from p(z),
-execute its prediction) -> an advisor's feedback (:mod:`dwl_cli.core.advisors`:
+One practice run: execute the DWL policy (sample a source from p(z), per step or
+as the update's selection says, execute its prediction) -> an advisor's feedback (:mod:`dwl_cli.core.advisors`:
 confirmed stretches become C data, advice-corrected stretches A data) -> adapt the
 weights (also when no data is added) -> add the new data (a new source enters at
 the entry weight).  The caller commits the result and rederives the policy from
@@ -20,7 +20,8 @@ from dwl_cli.core.advisors import Advisor, NoAdvisor, ScriptedAdvisor
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.rollout import Execution, execute
-from dwl_cli.core.rules import get_rule
+from dwl_cli.core.rules import RunOutcome, get_rule
+from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode, RunKind, RunTrace
 from dwl_cli.core.values import BadValue
@@ -32,18 +33,44 @@ Points = dict[str, tuple[np.ndarray, np.ndarray]]
 @dataclass(frozen=True)
 class Update:
     """How the weights are adapted after a run, checked on construction: a
-    :class:`~dwl_cli.core.values.BadValue` about the ``update rule``, the ``eta`` or the ``entry weight``."""
+    :class:`~dwl_cli.core.values.BadValue` about the ``update rule``, the ``eta``, the ``entry weight``
+    or the ``source selection``.
+
+    ``eta`` and ``selection`` left at None become the rule's own (its ``eta`` and ``selection``).
+    A rule that credits whole runs (``per_run``) refuses any selection but run.
+    """
 
     rule: str = "paper"
-    eta: float = 1.0
+    eta: float | None = None
     entry: Literal["mean", "one"] = "mean"
+    selection: SourceSelection | None = None
 
     def __post_init__(self) -> None:
-        get_rule(self.rule)
-        if not (self.eta > 0 and np.isfinite(self.eta)):
+        r = get_rule(self.rule)
+        if self.eta is None:
+            object.__setattr__(self, "eta", float(r.eta))
+        if self.selection is None:
+            object.__setattr__(self, "selection", r.selection)
+        if not (isinstance(self.eta, (int, float)) and self.eta > 0 and np.isfinite(self.eta)):
             raise BadValue("eta", f"expected a positive finite number, got {self.eta}.")
         if self.entry not in ("mean", "one"):
             raise BadValue("entry weight", f"expected mean or one, got '{self.entry}'.")
+        if r.per_run and not self.selection.per_run:
+            raise BadValue("source selection", f"the {r.name} rule credits the source that drove a whole run, "
+                                               f"so it needs run; got {self.selection.label}.")
+
+    @property
+    def record(self) -> dict[str, str]:
+        """What a practice run records of its update (a run trace's ``extra``)."""
+        return {"rule": self.rule, "eta": repr(self.eta), "entry": self.entry, "select": self.selection.label,
+                "gamma": repr(self.selection.gamma)}
+
+
+def outcome_of(execution: Execution, names: Sequence[str], selection: SourceSelection) -> RunOutcome:
+    """An execution as the next one's rule history sees it (its driver only under run selection)."""
+    ep = execution.episode
+    driver = names[execution.driver] if selection.per_run and execution.driver >= 0 else None
+    return RunOutcome(float(ep.reward), ep.outcome == "success", driver)
 
 
 @dataclass(frozen=True)
@@ -64,16 +91,19 @@ class PracticeResult:
 
 def adapt(
     names: Sequence[str],
-    log_weights: dict[str, float],
+    log_weights: dict[str, float] | np.ndarray,
     execution: Execution,
-    previous_rewards: Sequence[float],
+    history: Sequence[RunOutcome],
     update: Update,
 ) -> np.ndarray:
-    """The log-weights (m,) over ``names`` after ``execution`` (Eq. 3-5, 7)."""
-    lw = np.array([log_weights[n] for n in names], dtype=float)
+    """The log-weights (m,) over ``names`` after ``execution`` (Eq. 3-5, 7, or the update's rule),
+    given the earlier executions' ``history`` (oldest first)."""
+    lw = np.array([log_weights[n] for n in names] if isinstance(log_weights, dict) else log_weights, dtype=float)
+    ep = execution.episode
     return update_log_weights(
-        lw, execution.chosen, execution.p, execution.episode.reward,
-        previous_rewards=previous_rewards, rule=update.rule, eta=update.eta,
+        lw, execution.chosen, execution.p, ep.reward, previous_rewards=[o.reward for o in history],
+        rule=update.rule, eta=update.eta, progress=ep.progress, success=ep.outcome == "success", names=names,
+        history=history, selection=update.selection,
     )
 
 
@@ -108,7 +138,7 @@ def practice_run(
     run_index: int,
     advisor: Advisor | None = None,
     judge: TeacherProfile | None = None,
-    previous_rewards: Sequence[float] = (),
+    history: Sequence[RunOutcome] = (),
     update: Update = Update(),
     confirm_source: str = "C",
     advice_source: str = "A",
@@ -117,7 +147,8 @@ def practice_run(
     """One iteration of Fig. 1 on the current data, with ``advisor``'s feedback on the execution.
 
     ``judge`` is the older spelling of ``advisor=ScriptedAdvisor(judge)``; with neither, there is
-    no feedback (as ``advisor=NoAdvisor()``).
+    no feedback (as ``advisor=NoAdvisor()``).  ``history`` holds the store's earlier practice runs
+    (:func:`outcome_of`), oldest first; the source is selected as ``update.selection`` says.
     """
     if advisor is None:
         advisor = NoAdvisor() if judge is None else ScriptedAdvisor(judge)
@@ -126,9 +157,9 @@ def practice_run(
     names = tuple(points)
     policy = KernelPolicy(config, points)
     before = np.array([log_weights[n] for n in names], dtype=float)
-    ex = execute(policy, before, track, robot, seed, [run_index])[0]
+    ex = execute(policy, before, track, robot, seed, [run_index], selection=update.selection)[0]
     ep = ex.episode
-    after = adapt(names, log_weights, ex, previous_rewards, update)
+    after = adapt(names, log_weights, ex, history, update)
     feedback = advisor.feedback(ep, track, robot)
     new_data = feedback_data(feedback, ep, robot, confirm_source, advice_source)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
@@ -136,7 +167,7 @@ def practice_run(
     trace = RunTrace(
         kind=kind, episode=ep, seed=seed, run_index=run_index, track=track.name, driver="dwl",
         chosen=ex.chosen, p=ex.p, source_names=names, log_weights_before=before, log_weights_after=after,
-        extra={"rule": update.rule, "eta": repr(update.eta), "entry": update.entry},
+        extra={**update.record, **({"driver": d} if (d := outcome_of(ex, names, update.selection).driver) else {})},
     )
     return PracticeResult(trace, feedback, new_data, entering, weights)
 

@@ -1,6 +1,6 @@
 """Lockstep execution of DWL policies: several policies' runs stepped together in one simulation.
 
-Each run samples a source per step from p(z) and executes its prediction; a run gives the same numbers
+Each run samples a source from p(z) (every step, or as its selection says) and executes its prediction; a run gives the same numbers
 whatever the batch it is stepped in (its generators come from (seed, namespace, run index)).
 """
 
@@ -13,6 +13,7 @@ import numpy as np
 
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.policy import DwlDriver, GroupedDriver, KernelPolicy
+from dwl_cli.core.selection import STEP, SourceSelection
 from dwl_cli.core.sim import run_generators, simulate
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode
@@ -20,12 +21,20 @@ from dwl_cli.core.types import Episode
 
 @dataclass(frozen=True)
 class Execution:
-    """A learner execution: the episode, each step's chosen source (k,) int16 and p(z_t) (k, m) float64."""
+    """A learner execution: the episode, each step's chosen source (k,) int16, p(z_t) (k, m) float64 and
+    q (k, m) float64, the probabilities of the draw that chose each step's source (p itself under the
+    paper's selection; :mod:`dwl_cli.core.selection`)."""
 
     episode: Episode
     chosen: np.ndarray
     p: np.ndarray
     run_index: int
+    q: np.ndarray | None = None
+
+    @property
+    def driver(self) -> int:
+        """The source that chose step 0 (under run selection, the one that drove the whole run); -1 for no step."""
+        return int(self.chosen[0]) if len(self.chosen) else -1
 
 
 @dataclass(frozen=True)
@@ -33,7 +42,7 @@ class Batch:
     """One policy's runs in a lockstep execution (see :func:`execute_batches`).
 
     log_weights: (m,) or (b, m) float64 following ``policy.names``; run ``i`` of
-    ``run_indices`` draws its numbers from (seed, namespace, i).
+    ``run_indices`` draws its numbers from (seed, namespace, i); ``selection`` says when a source is drawn.
     """
 
     policy: KernelPolicy
@@ -41,6 +50,7 @@ class Batch:
     seed: int
     run_indices: Sequence[int]
     namespace: int = 0
+    selection: SourceSelection = STEP
 
 
 def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig) -> list[list[Execution]]:
@@ -52,14 +62,15 @@ def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig) 
     drivers, sim_rngs = [], []
     for bt in batches:
         gens = [run_generators(bt.seed, i, bt.namespace) for i in bt.run_indices]
-        drivers.append(DwlDriver(bt.policy, bt.log_weights, [g[1] for g in gens]))
+        drivers.append(DwlDriver(bt.policy, bt.log_weights, [g[1] for g in gens], bt.selection))
         sim_rngs += [g[0] for g in gens]
     driver = drivers[0] if len(drivers) == 1 else GroupedDriver(drivers)
     episodes = simulate(track, robot, driver, sim_rngs)
     out, start = [], 0
     for bt, drv in zip(batches, drivers):
         mine = episodes[start : start + len(bt.run_indices)]
-        out.append([Execution(ep, c, p, i) for ep, c, p, i in zip(mine, drv.chosen, drv.probs, bt.run_indices)])
+        out.append([Execution(ep, c, p, i, q) for ep, c, p, i, q in
+                    zip(mine, drv.chosen, drv.probs, bt.run_indices, drv.decision_probs)])
         start += len(bt.run_indices)
     return out
 
@@ -72,10 +83,11 @@ def execute(
     seed: int,
     run_indices: Sequence[int],
     namespace: int = 0,
+    selection: SourceSelection = STEP,
 ) -> list[Execution]:
     """Execute the policy once per run index, all runs stepped together as one batch.
 
     ``log_weights`` (m,) or (B, m) follows ``policy.names``; a source with -inf
     is never chosen.  Run ``i`` draws its numbers from (seed, namespace, i).
     """
-    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace)], track, robot)[0]
+    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace, selection)], track, robot)[0]

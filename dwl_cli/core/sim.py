@@ -42,7 +42,7 @@ NOISE_PER_STEP = 5  # speed, turn, three sensors
 _LOCATION_FIELDS = ("progress", "lateral", "offset", "tangent", "piece")
 CHUNK = 256
 SIM_STREAM, DRIVER_STREAM = 0, 1
-STORE_RUNS, EVALUATION_RUNS, RELEARN_RUNS = 0, 1, 2
+STORE_RUNS, EVALUATION_RUNS, RELEARN_RUNS, BENCHMARK_RUNS = 0, 1, 2, 3
 
 
 def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.random.Generator, np.random.Generator]:

@@ -13,6 +13,9 @@ where r' is the reward the rule credits (the rules and their registry: :mod:`dwl
 * ``normalized`` r' = (r - mean) / std of the previous rewards (0 before two;
   the std is floored at ``STD_FLOOR``).
 
+The run-level rules (``softmax-mean``, ``exp3-task``: :mod:`dwl_cli.core.rules.bandit`) credit the
+source that drove a whole run instead.
+
 Weights live in log space; a source without data has log w = -inf.  Adding the
 same constant to every log-weight changes no probability.
 """
@@ -23,11 +26,12 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from dwl_cli.core.rules import RULES, Rule, RuleInput, get_rule
+from dwl_cli.core.rules import RULES, Rule, RuleInput, RunOutcome, get_rule
 from dwl_cli.core.rules.base import CreditedRewardRule, ExecutionStats, execution_stats
 from dwl_cli.core.rules.normalized import STD_FLOOR
+from dwl_cli.core.selection import STEP, SourceSelection
 
-__all__ = ["RULES", "STD_FLOOR", "ExecutionStats", "Rule", "RuleInput", "credited_reward", "entry_log_weight",
+__all__ = ["RULES", "STD_FLOOR", "ExecutionStats", "Rule", "RuleInput", "RunOutcome", "credited_reward", "entry_log_weight",
            "execution_stats", "normalized_weights", "update_log_weights"]
 
 
@@ -49,12 +53,19 @@ def update_log_weights(
     rule: str = "paper",
     eta: float = 1.0,
     progress: np.ndarray | None = None,
+    success: bool = False,
+    names: Sequence[str] = (),
+    history: Sequence[RunOutcome] = (),
+    selection: SourceSelection = STEP,
 ) -> np.ndarray:
     """The log-weights (m,) after one execution (chosen (k,), p (k, m)) under the rule named ``rule``.
 
-    ``progress`` (k,) per-step progress, for the rules that use it.  See the module docstring.
+    ``progress`` (k,) per-step progress, ``success``, the sources' ``names`` (m,), the earlier
+    executions' ``history`` and the ``selection`` the execution ran with, for the rules that use
+    them (:class:`~dwl_cli.core.rules.base.RuleInput`).  See the module docstring.
     """
-    run = RuleInput(chosen, p, reward, previous_rewards, eta, progress)
+    run = RuleInput(chosen, p, reward, previous_rewards, eta, progress, bool(success), tuple(names),
+                    tuple(history), selection)
     return get_rule(rule).update(log_weights, run)
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,7 @@ from pydantic import BaseModel, ValidationError
 
 from dwl_cli import __version__
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.rules.base import RunOutcome
 from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError, StoreError
 from dwl_cli.io.files import HDF5_SIGNATURE, read_signature
@@ -69,6 +70,12 @@ class RunSummary:
     distance: float
     mean_speed: float
     reward: float
+    extra: dict[str, str] = field(default_factory=dict, compare=False)
+    """A learner run's record of its update (rule, eta, entry, select, gamma; driver under run selection)."""
+
+    def history_entry(self) -> RunOutcome:
+        """This run as a weight rule's history sees it (:class:`~dwl_cli.core.rules.RunOutcome`)."""
+        return RunOutcome(self.reward, self.outcome == "success", self.extra.get("driver") or None)
 
 
 @dataclass(frozen=True)
@@ -191,7 +198,12 @@ def source_group(f: h5py.File, name: str, path: Path) -> h5py.Group:
 
 def run_summary(a: h5py.AttributeManager) -> RunSummary:
     """The summary of a run from its group's attributes."""
-    return RunSummary(source=str(a["source"]) or None, **{k: t(a[k]) for k, t in RUN_SCALARS.items()})
+    try:
+        extra = json.loads(a["extra"]) if "extra" in a else {}
+    except (TypeError, ValueError):
+        extra = {}
+    return RunSummary(source=str(a["source"]) or None, **{k: t(a[k]) for k, t in RUN_SCALARS.items()},
+                      extra=extra if isinstance(extra, dict) else {})
 
 
 def _source_info(name: str, g: h5py.Group, path: Path) -> SourceInfo:

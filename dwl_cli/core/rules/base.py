@@ -12,6 +12,8 @@ from typing import Optional, Protocol, Sequence
 
 import numpy as np
 
+from dwl_cli.core.selection import STEP, SourceSelection
+
 
 @dataclass(frozen=True)
 class RuleInput:
@@ -23,6 +25,10 @@ class RuleInput:
     previous_rewards: (j,)       float64 the rewards of the earlier executions, oldest first
     eta:              float      the step size (> 0)
     progress:         (k,)       float64 progress after each step, m (None when the caller has none)
+    success:          bool       the execution completed the track
+    names:            (m,)       str the sources' names, in the order of the weights
+    history:          (j,)       :class:`RunOutcome` of the earlier executions, oldest first
+    selection:        the :class:`~dwl_cli.core.selection.SourceSelection` the execution ran with
 
     Fields are only ever added (with defaults), so a rule written against these keeps working.
     """
@@ -33,14 +39,51 @@ class RuleInput:
     previous_rewards: Sequence[float] = ()
     eta: float = 1.0
     progress: Optional[np.ndarray] = None
+    success: bool = False
+    names: tuple[str, ...] = ()
+    history: Sequence[RunOutcome] = ()
+    selection: SourceSelection = STEP
+
+    @property
+    def driver(self) -> str | None:
+        """The name of the source that drove the whole execution (run selection), else None."""
+        if not self.selection.per_run or not len(self.chosen) or not self.names:
+            return None
+        return self.names[int(self.chosen[0])]
+
+    @property
+    def outcome(self) -> RunOutcome:
+        """This execution as the next one's history sees it."""
+        return RunOutcome(float(self.reward), bool(self.success), self.driver)
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """What a rule remembers of an earlier execution: its reward r, whether it completed the track,
+    and the source that drove all of it (``driver``; None unless one source drove the whole run)."""
+
+    reward: float
+    success: bool = False
+    driver: str | None = None
+
+    @property
+    def utility(self) -> float:
+        """u = r + 1[success]: completion first, then reward (r is in [0, 1])."""
+        return float(self.reward) + (1.0 if self.success else 0.0)
 
 
 class Rule(Protocol):
     """A weight rule: ``name`` (the value users give, e.g. ``--update paper``), a one-line
-    ``summary``, and ``update(log_weights (m,), run) -> new log-weights (m,)`` (a new array)."""
+    ``summary``, its default step size ``eta`` and source ``selection`` (the ``--eta`` and
+    ``--select`` / ``--gamma`` it runs with unless told), ``per_run`` (True: it credits the source
+    that drove a whole run, so it needs run selection), and
+    ``update(log_weights (m,), run) -> new log-weights (m,)`` (a new array)."""
 
     name: str
     summary: str
+    eta: float
+    selection: SourceSelection
+    per_run: bool
 
     def update(self, log_weights: np.ndarray, run: RuleInput) -> np.ndarray:
         ...
@@ -75,6 +118,9 @@ class CreditedRewardRule:
 
     name: str = ""
     summary: str = ""
+    eta: float = 1.0
+    selection: SourceSelection = STEP
+    per_run: bool = False
 
     def credited(self, reward: float, previous: Sequence[float]) -> float:
         """The reward r' credited, given the rewards of the earlier executions."""

@@ -1,0 +1,102 @@
+"""Run-level bandit rules (issue 14): one source drives each whole execution, and the execution's
+outcome is credited to that source alone.
+
+Why: the paper's rule spreads one scalar per execution over the sources in proportion to their use,
+and E[k_i | trajectory] = k P_i, so the credited factor (k_i / k) / P_i has expectation 1 for every
+source whatever it did (DESIGN §3; ``tests/test_weights.py``).  When one source drives a run
+(``--select run``), the run's outcome measures that source: a multi-armed bandit with the sources
+as arms and executions as pulls.
+
+Both rules score an execution by its utility u = r + 1[success] (r in [0, 1], so a completed run
+always beats an incomplete one: the task's own order) and draw the run's source at its start
+observation z_0 from Exp3's mixture q_i = (1 - gamma) p_i(z_0) + gamma / m', with
+p_i(z_0) ∝ w_i support_i(z_0) (Eq. 6) over the m' sources with data (Auer, Cesa-Bianchi, Freund,
+Schapire 2002, "The nonstochastic multiarmed bandit problem", SIAM J. Comput. 32(1)).
+
+* ``softmax-mean`` (recommended)   log w_i = eta * mean{u_t : source i drove run t}
+  with a source not yet tried at the mean u of all runs so far: Boltzmann (softmax) exploration over
+  empirical means (Sutton & Barto 2018, *Reinforcement Learning*, §2.3; Cesa-Bianchi, Gentile,
+  Lugosi, Neu 2017, "Boltzmann exploration done right", NeurIPS), with Exp3's gamma-mixing.
+* ``exp3-task``                     log w_i += eta * (u - ubar) / q_i      for the source i that drove
+  (ubar = the mean u of the earlier runs; no change before any): Exp3's importance-weighted update
+  on advantages, a baseline subtracted as in REINFORCE (Williams 1992).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dwl_cli.core.rules.base import RuleInput
+from dwl_cli.core.selection import SourceSelection
+
+RUN = SourceSelection(hold=0, gamma=0.3)
+"""Both rules' default selection: one source per run, gamma = 0.3 (chosen on the paper track, seeds 0-9)."""
+
+
+def decision_probabilities(p0: np.ndarray, log_weights: np.ndarray, gamma: float) -> np.ndarray:
+    """q (m,) of the draw at z_0: (1 - gamma) p(z_0) + gamma / m' over the m' sources with a finite log-weight."""
+    avail = np.isfinite(np.asarray(log_weights, dtype=float))
+    return (1 - gamma) * np.asarray(p0, dtype=float) + gamma * avail / max(int(avail.sum()), 1)
+
+
+def _check_run(run: RuleInput, name: str) -> None:
+    if not run.selection.per_run:
+        raise ValueError(f"the {name} rule credits the source that drove a whole run; it needs run selection, "
+                         f"got {run.selection.label}")
+
+
+class SoftmaxMean:
+    """log w_i = eta * (mean u of the runs source i drove); an untried source: the mean u of all runs.
+
+    u = r + 1[success].  Needs run selection (``per_run``): ``run.history`` holds the earlier runs'
+    outcomes and drivers, and the execution itself is the newest.  The weights depend on the runs
+    only through each source's mean, so the order of the runs does not matter.
+    """
+
+    name = "softmax-mean"
+    summary = "one source per run; log w_i = eta x the mean of r + 1[success] over the runs i drove"
+    eta = 30.0
+    selection = RUN
+    per_run = True
+
+    def update(self, log_weights: np.ndarray, run: RuleInput) -> np.ndarray:
+        lw = np.array(log_weights, dtype=float)
+        if not len(run.chosen):
+            return lw
+        _check_run(run, self.name)
+        outcomes = [*run.history, run.outcome]
+        u = np.array([o.utility for o in outcomes])
+        drove = [o.driver for o in outcomes]
+        for j in np.flatnonzero(np.isfinite(lw)):
+            mine = [x for x, d in zip(u, drove) if d == run.names[j]]
+            lw[j] = run.eta * (np.mean(mine) if mine else u.mean())
+        return lw
+
+
+class Exp3Task:
+    """log w_i += eta (u - ubar) / q_i for the source i that drove the run (Exp3 on advantages).
+
+    u = r + 1[success]; ubar the mean u of ``run.history`` (no change before any); q from
+    :func:`decision_probabilities` at the run's start with the run's gamma.
+    """
+
+    name = "exp3-task"
+    summary = "one source per run; Exp3: log w_i += eta (u - mean u) / q_i, u = r + 1[success]"
+    eta = 2.0
+    selection = RUN
+    per_run = True
+
+    def update(self, log_weights: np.ndarray, run: RuleInput) -> np.ndarray:
+        lw = np.array(log_weights, dtype=float)
+        if not len(run.chosen) or not len(run.history):
+            return lw
+        _check_run(run, self.name)
+        i = int(run.chosen[0])
+        q = decision_probabilities(np.asarray(run.p)[0], lw, run.selection.gamma)
+        ubar = float(np.mean([o.utility for o in run.history]))
+        lw[i] += run.eta * (run.outcome.utility - ubar) / q[i]
+        return lw
+
+
+SOFTMAX_MEAN = SoftmaxMean()
+EXP3_TASK = Exp3Task()

@@ -1,0 +1,80 @@
+"""How the DWL policy picks the source that acts (``--select``, ``--gamma``; issue 14).
+
+The paper samples a source at every step from p(z) ∝ w_i support_i(z) (Eq. 6).  A rule that credits
+whole runs needs the source held longer, so that a run's outcome is caused by the source that drove
+it.  :class:`SourceSelection` says when a new source is drawn and how much the draw explores:
+
+* ``step``       a new source at every step (``hold`` = 1, the paper);
+* ``segment:N``  a new source at steps 0, N, 2N, ..., kept for N steps (``hold`` = N);
+* ``run``        one source drawn at step 0 and kept for the whole run (``hold`` = 0).
+
+At a decision step the source is drawn from q(z) = (1 - gamma) p(z) + gamma / m', Exp3's uniform
+mixing over the m' sources that have data and weight (Auer, Cesa-Bianchi, Freund, Schapire 2002).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from dwl_cli.core.values import BadValue
+
+FORMS = "step, segment:N (N >= 1 steps) or run"
+
+
+@dataclass(frozen=True)
+class SourceSelection:
+    """When a source is drawn (``hold``: 1 every step, N every N steps, 0 once a run) and the
+    exploration ``gamma`` in [0, 1) mixed into each draw; a :class:`BadValue` about the
+    ``source selection`` or the ``gamma`` on construction."""
+
+    hold: int = 1
+    gamma: float = 0.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.hold, bool) or not isinstance(self.hold, int) or self.hold < 0:
+            raise BadValue("source selection", f"expected {FORMS}, got hold {self.hold!r}.")
+        if not (isinstance(self.gamma, (int, float)) and math.isfinite(self.gamma) and 0 <= self.gamma < 1):
+            raise BadValue("gamma", f"expected a number in [0, 1), got {self.gamma!r}.")
+
+    @property
+    def label(self) -> str:
+        """``step``, ``segment:N`` or ``run``: how ``--select`` spells it."""
+        return "run" if self.hold == 0 else "step" if self.hold == 1 else f"segment:{self.hold}"
+
+    @property
+    def per_run(self) -> bool:
+        """One source drives each whole run."""
+        return self.hold == 0
+
+    def deployed(self) -> SourceSelection:
+        """The same holding without exploration (how learned weights are executed to be evaluated)."""
+        return SourceSelection(self.hold, 0.0)
+
+
+STEP = SourceSelection()
+"""The paper's selection: a source sampled from p(z) at every step, no mixing."""
+
+
+def parse_hold(text: str) -> int:
+    """``step`` -> 1, ``segment:N`` -> N (N >= 1), ``run`` -> 0; a :class:`BadValue` about the ``source selection``."""
+    t = str(text).strip().lower()
+    if t == "step":
+        return 1
+    if t == "run":
+        return 0
+    head, _, n = t.partition(":")
+    if head == "segment":
+        try:
+            hold = int(n)
+        except ValueError:
+            hold = 0
+        if hold >= 1:
+            return hold
+        raise BadValue("source selection", f"a segment is at least 1 step: expected segment:N with N >= 1, got '{text}'.")
+    raise BadValue("source selection", f"expected {FORMS}, got '{text}'.")
+
+
+def parse_selection(text: str, gamma: float = 0.0) -> SourceSelection:
+    """``--select`` and ``--gamma`` as a :class:`SourceSelection`."""
+    return SourceSelection(parse_hold(text), float(gamma))
