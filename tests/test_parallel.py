@@ -392,3 +392,31 @@ def test_one_seed_spreads_its_evaluation_and_relearning(tmp_path: Path):
         assert s["results"][0].pop("dir") == str(tmp_path / name)
         runs[name] = (s, (tmp_path / name / "report.md").read_text())
     assert runs["serial"] == runs["workers"]
+
+
+# ---------------------------------------------------------------- reproduce --scenario (issue 14)
+SCENARIOS = ["--scenario", "teachers,corrupted", "--rules", "paper,softmax-mean", "--seeds", "3", "--practice-runs", "2",
+             "--scenario-eval-runs", "2", "--bandwidth", "0.05", "--quiet"]
+
+
+def _scenario_summary(out: Path) -> dict:
+    s = json.loads((out / "summary.json").read_text())
+    for r in s["results"]:
+        r.pop("dir")
+    return s
+
+
+def test_scenarios_give_the_same_numbers_however_split(cluster: str, tmp_path: Path):
+    """Serial, on 2 workers, on a Dask cluster and in 3 shards merged: the same summary.json and report.md."""
+    outs = {}
+    for name, extra in (("serial", []), ("workers", ["--workers", "2"]), ("dask", ["--scheduler", cluster])):
+        ok(dwl("reproduce", "--out", tmp_path / name, *SCENARIOS, *extra))
+        outs[name] = _scenario_summary(tmp_path / name), (tmp_path / name / "report.md").read_text()
+    sharded = tmp_path / "sharded"
+    for i in (2, 0, 1):
+        ok(dwl("reproduce", "--out", sharded, *SCENARIOS, "--shard", f"{i}/3"))
+    ok(dwl("merge", *sorted(sharded.glob("shard-*.json"))))
+    outs["sharded"] = _scenario_summary(sharded), (sharded / "report.md").read_text()
+    assert outs["serial"][0]["rules"]["softmax-mean"]["corrupted"]["n_seeds"] == 3
+    for name in ("workers", "dask", "sharded"):
+        assert outs[name] == outs["serial"], name

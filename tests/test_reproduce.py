@@ -81,7 +81,10 @@ def test_summary_json_holds_the_numbers_and_claims(single: dict):
     assert summary["seeds"] == [0]
     assert summary["settings"] == {"profile": "novice", "track": "paper", "practice_runs": 3, "eval_runs": 3,
                                    "relearn_runs": 2, "relearn_repeats": 2, "rule": "paper", "error_bars": "std",
-                                   "bandwidth": "0.15"}
+                                   "bandwidth": "0.15", "scenario": "paper",
+                                   "rules": ["paper", "baseline", "normalized", "softmax-mean", "exp3-task"],
+                                   "teachers": ["expert", "novice", "sloppy"], "good_teacher": "expert",
+                                   "scenario_eval_runs": 10, "select": None, "gamma": None}
     (res,) = summary["results"]
     assert res["seed"] == 0 and len(res["practice"]) == 3
     claims = res["claims"]

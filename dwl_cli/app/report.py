@@ -23,6 +23,7 @@ from dwl_cli.core.claims import (
     fmt_paired,
     mean_of,
 )
+from dwl_cli.app.scenario_report import rules_section, scenario_summary
 from dwl_cli.core.stats import ERROR_BAR_LABELS, describe, wilson
 
 FIGURE_FILES = {"weights": "fig3-weights.png", "performance": "fig4-performance.png",
@@ -34,9 +35,12 @@ def _json(obj) -> str:
 
 
 def summarize(settings: dict, results: list[dict]) -> dict:
-    """summary.json's content: the settings, the seeds, each seed's results and the claims across seeds."""
+    """summary.json's content: the settings, the seeds, each seed's results, the claims across seeds
+    (the paper scenario) and, per rule and scenario, the rules' scores (:mod:`dwl_cli.app.scenario_report`)."""
+    paper = all("claims" in r for r in results)
+    rules, scenarios = scenario_summary(results, settings.get("rules", ()))
     return {"settings": settings, "seeds": [r["seed"] for r in results], "results": results,
-            "statistics": across_seeds(results)}
+            "statistics": across_seeds(results) if paper else {}, "rules": rules, "scenarios": scenarios}
 
 
 def _fmt(vals: list[float], digits: int = 3, low: float = -math.inf, high: float = math.inf) -> str:
@@ -201,6 +205,11 @@ def _ranking(res: list[dict], st: dict) -> list[str]:
 def report(summary: dict, fig_dir: str | None = None) -> str:
     """report.md: the claims with their tests, practice, evaluation and relearning tables, and the figures (in ``fig_dir``)."""
     res, st = summary["results"], summary["settings"]
+    if not all("claims" in r for r in res):
+        return "\n".join(["# dwl reproduce: which source to trust", "",
+                           f"dwl {__version__}; track `{st['track']}`; scenarios {', '.join(summary.get('scenarios', {}))}; "
+                           f"{st['practice_runs']} practice runs per rule; {st.get('scenario_eval_runs', 10)} test runs "
+                           f"per condition; {_seeds(res)}.", "", *rules_section(summary)]) + "\n"
     stats = summary.get("statistics") or across_seeds(res)
     k = len(res)
     ci = " (mean [95% CI] over seeds)" if k > 1 else ""
@@ -247,6 +256,7 @@ def report(summary: dict, fig_dir: str | None = None) -> str:
         label = name if len(idx) == k else f"{name} ({len(idx)} of {k} seeds)"
         lines.append(f"| {label} | {_fmt([r['relearn']['mean'][i] for r, i in idx], 3, 0, 1)} "
                      f"| {_fmt([r['relearn']['var'][i] for r, i in idx], 4, 0)} |")
+    lines += ["", *rules_section(summary)]
     bars = ERROR_BAR_LABELS[st.get("error_bars", "std")]
     lines += ["", "## Figures", "", f"Error bars: {bars}" + (f" (of seed {res[0]['seed']})." if k > 1 else "."), ""]
     if fig_dir is None:

@@ -17,15 +17,20 @@ from typing import Callable
 
 from dwl_cli import store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import parallel_options, shard_items
+from dwl_cli.app.common import check_update, parallel_options, shard_items
 from dwl_cli.app.demonstrate import demonstrate, parse_bandwidth
 from dwl_cli.app.evaluate import evaluate, evaluate_stores
 from dwl_cli.app.plot import check_error_bars, plot
 from dwl_cli.app.practice import practice
 from dwl_cli.app.relearn import relearn_stores, relearn_weights
 from dwl_cli.app.report import FIGURE_FILES, _json, report, summarize
+from dwl_cli.app.scenarios import check_rules, check_scenarios, check_teachers, paper_rules, run_scenario
 from dwl_cli.core.claims import claims
-from dwl_cli.core.models import to_json
+from dwl_cli.core.benchmark import TEACHERS
+from dwl_cli.core.models import RobotConfig, to_json
+from dwl_cli.core.practice import Update
+from dwl_cli.core.rules import RULES
+from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
 from dwl_cli.io.loaders import load_profile, load_track
@@ -48,6 +53,36 @@ class Settings:
     rule: str = "paper"
     bandwidth: str | float = "auto"  # h of each seed's new store: "auto" (cross-validation) or a number
     error_bars: str = "std"  # of the figures: std, ci or var (dwl_cli.core.stats.ERROR_BARS)
+    scenario: str = "paper"  # paper, teachers, corrupted, all (or several, comma-separated)
+    rules: tuple[str, ...] = tuple(RULES)  # the rules compared in every scenario
+    teachers: tuple[str, ...] = TEACHERS  # the teachers scenario's profiles, one source each
+    good_teacher: str = "expert"  # the corrupted scenario's good source G
+    scenario_eval_runs: int = 10  # evaluation runs per condition in teachers and corrupted
+    select: str | None = None  # the reproduction's source selection (None: the rule's own)
+    gamma: float | None = None
+
+    @property
+    def scenarios(self) -> tuple[str, ...]:
+        return check_scenarios(self.scenario)
+
+    @property
+    def update(self) -> Update:
+        """The reproduction's own update (``--update``, ``--select``, ``--gamma``)."""
+        return check_update(self.rule, None, "mean", self.select, self.gamma)
+
+    def check(self) -> None:
+        """Refuse bad settings before anything is written (an InputError naming the option)."""
+        parse_bandwidth(self.bandwidth)
+        check_error_bars(self.error_bars)
+        scenarios = self.scenarios
+        self.update  # noqa: B018 (checks --update, --select, --gamma)
+        check_rules(self.rules)
+        if "teachers" in scenarios:
+            check_teachers(self.teachers)
+        if "corrupted" in scenarios:
+            load_profile(self.good_teacher)
+        if self.scenario_eval_runs < 2:
+            raise InputError(f"--scenario-eval-runs: expected at least 2, got {self.scenario_eval_runs}.")
 
 
 LOCKSTEP_SEEDS = 8
@@ -64,7 +99,8 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress) -> tu
     demo = [d for d in demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
                                   retry_failed=DEMO_RETRIES, bandwidth=settings.bandwidth) if d.points]
     say(f"seed {seed}: {settings.practice_runs} practice runs")
-    practised = practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule)
+    practised = practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule, select=settings.select,
+                         gamma=settings.gamma)
     return path, demo, practised
 
 
@@ -82,30 +118,40 @@ def _finish_seed(out: Path, seed: int, path: Path, demo: list, practice: list, e
 
 def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None = None, workers: int = 1,
              scheduler: str | None = None) -> dict:
-    """One seed's reproduction into ``out`` (a store and four figures); returns its numbers and claims.
+    """One seed's reproduction into ``out`` (a store and four figures) and its scenarios; returns its
+    numbers, claims and, per scenario, each rule's scores.
 
     ``workers`` / ``scheduler`` spread its evaluation runs and relearning repeats.
     """
     say = progress or (lambda msg: None)
+    if "paper" not in settings.scenarios:
+        return _with_scenarios({"seed": seed, "dir": str(out)}, [seed], settings, say, None)[0]
     path, demo, practice = _prepare_seed(out, seed, settings, say)
     say(f"seed {seed}: evaluation, 5 conditions x {settings.eval_runs} runs")
     evaluation = evaluate(path, conditions="paper", runs=settings.eval_runs, seed=seed, workers=workers,
                           scheduler=scheduler, shard=_NO_SHARD)
     say(f"seed {seed}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats")
+    u = settings.update
     relearn = relearn_weights(path, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
-                                        seed=seed, rule=settings.rule, workers=workers, scheduler=scheduler,
-                              shard=_NO_SHARD)
-    return _finish_seed(out, seed, path, demo, practice, evaluation, relearn, settings.error_bars)
+                              seed=seed, rule=settings.rule, select=settings.select, gamma=settings.gamma,
+                              workers=workers, scheduler=scheduler, shard=_NO_SHARD)
+    result = _finish_seed(out, seed, path, demo, practice, evaluation, relearn, settings.error_bars)
+    return _with_scenarios(result, [seed], settings, say, [(path, relearn, u)])[0]
 
 
 def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: Progress | None = None) -> list[dict]:
     """Several seeds' reproductions: each seed's practice in turn, then the evaluations of up to
-    :data:`LOCKSTEP_SEEDS` seeds stepped together as one batch, and their relearning likewise.
+    :data:`LOCKSTEP_SEEDS` seeds stepped together as one batch, and their relearning likewise; then
+    the scenarios, the seeds' executions again stepped together.
     Every number is the one :func:`run_seed` gives the seed alone."""
     say = progress or (lambda msg: None)
     results = []
     for k in range(0, len(seeds), LOCKSTEP_SEEDS):
         group, where = seeds[k : k + LOCKSTEP_SEEDS], dirs[k : k + LOCKSTEP_SEEDS]
+        if "paper" not in settings.scenarios:
+            results += _with_scenarios([{"seed": s, "dir": str(d)} for d, s in zip(where, group)], group, settings,
+                                       say, None)
+            continue
         prepared = [_prepare_seed(d, s, settings, say) for d, s in zip(where, group)]
         paths = [p for p, _, _ in prepared]
         names = ", ".join(map(str, group))
@@ -113,9 +159,46 @@ def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: 
         evaluations = evaluate_stores(paths, group, runs=settings.eval_runs)
         say(f"seeds {names}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats each, in one batch")
         relearns = relearn_stores(paths, group, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
-                                  rule=settings.rule)
-        results += [_finish_seed(d, s, p, demo, prac, ev, rl, settings.error_bars)
-                    for d, s, (p, demo, prac), ev, rl in zip(where, group, prepared, evaluations, relearns)]
+                                  rule=settings.rule, select=settings.select, gamma=settings.gamma)
+        done = [_finish_seed(d, s, p, demo, prac, ev, rl, settings.error_bars)
+                for d, s, (p, demo, prac), ev, rl in zip(where, group, prepared, evaluations, relearns)]
+        u = settings.update
+        results += _with_scenarios(done, group, settings, say, [(p, rl, u) for p, rl in zip(paths, relearns)])
+    return results
+
+
+def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Settings, say: Progress,
+                    stores: list[tuple[Path, dict, Update]] | None) -> list[dict]:
+    """The seeds' results with ``scenarios``: per scenario, the seed's ground truth and each rule's scores.
+
+    ``stores`` (the paper scenario): each seed's store, its Fig. 6 relearn record and the update that made it.
+    """
+    results = [results] if isinstance(results, dict) else results
+    track, robot = Track(load_track(settings.track)), None
+    updates = check_rules(settings.rules)
+    names = ", ".join(map(str, seeds))
+    for r in results:
+        r["scenarios"] = {}
+    if stores is not None:
+        summaries = [store.read_summary(p) for p, _, _ in stores]
+        robot = summaries[0].robot
+        own = {u.rule: [rl for _, rl, _ in stores] for u in [stores[0][2]] if u in updates}
+        say(f"seeds {names}: paper scenario, relearning with each of {len(updates)} rules")
+        per_seed = paper_rules([(s.policy, store.read_all_points(p), seed) for (p, _, _), s, seed
+                                in zip(stores, summaries, seeds)], Track(summaries[0].track), robot, updates,
+                               runs=settings.relearn_runs, repeats=settings.relearn_repeats,
+                               eval_runs=settings.eval_runs, reuse=own)
+        for r, x in zip(results, per_seed):
+            r["scenarios"]["paper"] = x
+    robot = robot or RobotConfig()
+    teachers = check_teachers(settings.teachers) if "teachers" in settings.scenarios else {}
+    for scenario in (s for s in settings.scenarios if s != "paper"):
+        say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs")
+        per_seed = run_scenario(scenario, seeds, track, robot, updates, teachers=teachers,
+                                good_teacher=settings.good_teacher, bandwidth=settings.bandwidth,
+                                practice_runs=settings.practice_runs, eval_runs=settings.scenario_eval_runs)
+        for r, x in zip(results, per_seed):
+            r["scenarios"][scenario] = x
     return results
 
 
@@ -132,8 +215,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     """
     if seeds < 1:
         raise InputError(f"--seeds: expected at least 1, got {seeds}.")
-    parse_bandwidth(settings.bandwidth)  # a bad --bandwidth is refused before any store is made
-    check_error_bars(settings.error_bars)
+    settings.check()  # bad settings are refused before any store is made
     sh = parallel_options(workers, scheduler, shard, shard_out)
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -141,7 +223,8 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     mine = shard_items(sh, range(seed, seed + seeds), "seeds") if sh else list(range(seed, seed + seeds))
     dirs = [out] if seeds == 1 and not sh else [out / f"seed-{s}" for s in mine]
     ends = [shard_out or out / f"{sh.tag}.json"] if sh else [out / "report.md", out / "summary.json"]
-    taken = [p for p in [*(d / "dwl.h5" for d in dirs), *ends] if p.exists()]
+    stores = [d / "dwl.h5" for d in dirs] if "paper" in settings.scenarios else []
+    taken = [p for p in [*stores, *ends] if p.exists()]
     if taken:
         raise InputError(f"--out: {taken[0]} exists already; reproduce writes a new experiment. "
                          "Use another --out or remove the old one.")
@@ -149,7 +232,9 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
         raise InputError(f"--shard-out: directory {Path(ends[0]).parent} does not exist; create it or pick another.")
     if sh:
         params = {"settings": settings.__dict__, "seed": seed, "seeds": seeds, "track": to_json(load_track(settings.track)),
-                  "profile": to_json(load_profile(settings.profile))}
+                  "profile": to_json(load_profile(settings.profile)),
+                  "teachers": {n: to_json(load_profile(n)) for n in settings.teachers},
+                  "good_teacher": to_json(load_profile(settings.good_teacher))}
     if len(mine) == 1:
         results = [run_seed(dirs[0], mine[0], settings, progress, workers, scheduler)]
     elif workers == 1 and scheduler is None:
@@ -161,6 +246,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
         results = [r for part in parallel.run_chunks(_run_seeds, jobs, workers, scheduler, args=(settings,)) for r in part]
         for r, d in zip(results, dirs):
             r["dir"] = str(d)  # as given, not where the worker ran it
+    out.mkdir(parents=True, exist_ok=True)
     if sh:
         return shards.write(Path(ends[0]), "reproduce", sh, {}, params, json.loads(_json(results)))
     summary = summarize(settings.__dict__, results)

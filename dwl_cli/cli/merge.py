@@ -10,7 +10,7 @@ import typer
 from dwl_cli.cli.common import JsonOpt, LockOpt, QuietOpt, StoreOpt
 from dwl_cli.cli.evaluate import show_evaluation
 from dwl_cli.cli.relearn import show_relearn
-from dwl_cli.cli.reproduce import show_claims
+from dwl_cli.cli.reproduce import show_results
 
 
 def command(
@@ -31,4 +31,4 @@ def command(
     elif res["kind"] == "relearn":
         show_relearn(res["record"], as_json)
     else:
-        show_claims(res["summary"], out or files[0].parent, as_json)
+        show_results(res["summary"], out or files[0].parent, as_json)

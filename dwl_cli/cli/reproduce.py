@@ -9,10 +9,12 @@ import typer
 from rich.console import Console
 
 from dwl_cli.cli.common import (
+    GammaOpt,
     JsonOpt,
     QuietOpt,
     SchedulerOpt,
     SeedOpt,
+    SelectOpt,
     ShardOpt,
     UpdateOpt,
     WorkersOpt,
@@ -27,6 +29,16 @@ def command(
     seed: int = SeedOpt,
     seeds: int = typer.Option(1, "--seeds", help="Repeat the whole experiment over this many seeds (seed, seed+1, ...)."),
     update: str = UpdateOpt,
+    select: Optional[str] = SelectOpt,
+    gamma: Optional[float] = GammaOpt,
+    scenario: str = typer.Option("paper", "--scenario", metavar="paper|teachers|corrupted|all",
+                                 help="paper: Section V; teachers: several teacher profiles as sources; corrupted: a good "
+                                      "source and a corrupted copy; all: the three (or several, comma-separated). Every "
+                                      "scenario compares the --rules."),
+    rules: str = typer.Option("all", "--rules", metavar="RULE,...", help="The update rules compared in each scenario (all: every rule)."),
+    teachers: str = typer.Option("expert,novice,sloppy", "--teachers", metavar="PROFILE,...", help="The teachers scenario's profiles (names in teachers/ or paths), one source each."),
+    good_teacher: str = typer.Option("expert", "--good-teacher", metavar="PROFILE", help="The corrupted scenario's good source."),
+    scenario_eval_runs: int = typer.Option(10, "--scenario-eval-runs", min=2, help="Test runs per condition in teachers and corrupted."),
     profile: str = typer.Option("novice", "--profile", help="Teacher profile of the demonstration."),
     track: str = typer.Option("paper", "--track", help="Track (a name in tracks/ or a path)."),
     practice_runs: int = typer.Option(23, "--practice-runs", min=1, help="Practice runs (paper: 23)."),
@@ -49,13 +61,51 @@ def command(
     say = None if quiet else (lambda msg: console.print(f"[dim]dwl reproduce:[/dim] {msg}"))
     settings = Settings(profile=profile, track=track, practice_runs=practice_runs, eval_runs=eval_runs,
                         relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update,
-                        error_bars=error_bars, bandwidth=bandwidth)
+                        error_bars=error_bars, bandwidth=bandwidth, scenario=scenario,
+                        rules=split_rules(rules), teachers=tuple(t.strip() for t in teachers.split(",") if t.strip()),
+                        good_teacher=good_teacher, scenario_eval_runs=scenario_eval_runs, select=select, gamma=gamma)
     summary = reproduce(out, seed=seed, seeds=seeds, settings=settings, progress=say, workers=workers,
                         scheduler=scheduler, shard=shard, shard_out=shard_out)
     if "shard_file" in summary:
         show_shard(summary, as_json)
     else:
+        show_results(summary, out, as_json)
+
+
+def split_rules(text: str) -> tuple[str, ...]:
+    """``--rules``: ``all`` -> every registered rule; else the comma-separated names (checked by the app)."""
+    if text.strip() == "all":
+        from dwl_cli.core.rules import RULES  # lazy: start-up time
+
+        return tuple(RULES)
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
+def show_results(summary: dict, out: Path, as_json: bool) -> None:
+    """The claims (the paper scenario) and the rules' table per scenario (of `dwl reproduce` or `dwl merge`)."""
+    if all("claims" in r for r in summary["results"]):
         show_claims(summary, out, as_json)
+    if summary.get("rules"):
+        show_rules(summary, out, as_json)
+
+
+def show_rules(summary: dict, out: Path, as_json: bool) -> None:
+    """Per scenario and rule: rank correlation, worst lowest, learned - equal reward, gap (report.md has more)."""
+    rows = []
+    for rule, by_scenario in summary["rules"].items():
+        for scenario, st in by_scenario.items():
+            d = st["d_reward"]
+            ci = "" if d["ci_low"] is None else f" [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}]"
+            row = {"scenario": scenario, "rule": rule, "select": st["select"], "rho": round(st["rho"]["mean"], 3),
+                   "worst_lowest": f"{st['worst_lowest']}/{st['n_seeds']}", "d_reward": f"{d['mean']:+.3f}{ci}",
+                   "gap": round(st["gap"]["mean"], 3)}
+            if "ranking_agreement" in st:
+                row["agreement"] = f"{st['ranking_agreement']['mean']:.2f} (chance {st['chance']:.2f})"
+            rows.append(row)
+    emit_rows(rows, as_json, f"rules by scenario ({out / 'report.md'})",
+              [("scenario", "Scenario"), ("rule", "Rule"), ("select", "Select"), ("rho", "rho"),
+               ("worst_lowest", "Worst lowest"), ("d_reward", "Learned - equal reward [95% CI]"), ("gap", "Gap"),
+               ("agreement", "Ranking agreement")])
 
 
 def show_claims(summary: dict, out: Path, as_json: bool) -> None:

@@ -232,10 +232,14 @@ def _check_results(f: ShardFile) -> None:
         mine = f.shard.take(seeds, "seeds")
         if [r["seed"] for r in res] != mine:
             raise ValueError(f"seeds other than {mine}")
+        scenarios = [x.strip() for x in str(p["settings"].get("scenario", "paper")).split(",")]
+        paper = "paper" in scenarios or "all" in scenarios
         for r in res:
-            if not all(isinstance(x, list) for x in (r["claims"], r["practice"], r["evaluation"]["conditions"],
-                                                     r["relearn"]["sources"])):
+            if paper and not all(isinstance(x, list) for x in (r["claims"], r["practice"], r["evaluation"]["conditions"],
+                                                               r["relearn"]["sources"])):
                 raise ValueError(f"seed {r['seed']} lacks its claims, practice, evaluation or relearning")
+            if not all(isinstance(x["rules"], dict) for x in r.get("scenarios", {}).values()):
+                raise ValueError(f"seed {r['seed']} lacks its scenarios' rules")
 
 
 def check_set(files: Sequence[ShardFile]) -> None:

@@ -1,0 +1,188 @@
+"""`dwl reproduce --scenario`: the benchmark whose answer is known, and the rules compared on it (issue 14).
+
+* ``teachers`` / ``corrupted``: sources built in memory per seed (:mod:`dwl_cli.core.benchmark`), each
+  rule practising from equal weights in its own selection, scored against each source alone.
+* ``paper``: the reproduction's own store per seed; each rule relearns the weights (Fig. 6) from its
+  final data, so every rule sees the same data, and its mean relearned weights are scored likewise
+  against Fig. 5's single-source conditions, with the ranking agreement beside its chance level.
+
+Every function returns per-seed dicts that do not depend on which seeds ran together, so sharded and
+merged runs give the same numbers.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from dwl_cli.app.common import check_update
+from dwl_cli.app.demonstrate import choose_policy, parse_bandwidth
+from dwl_cli.core import benchmark as bench
+from dwl_cli.core.bandwidth import CVData
+from dwl_cli.core.experiments import RelearnJob, relearn_many
+from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.practice import Update
+from dwl_cli.core.rules import RULES
+from dwl_cli.core.selection import STEP, SourceSelection
+from dwl_cli.core.stats import describe, paired, ranking_chance_level
+from dwl_cli.core.track import Track
+from dwl_cli.errors import InputError
+from dwl_cli.io.loaders import load_profile
+
+CHOICES: tuple[str, ...] = (*bench.SCENARIOS, "all")
+"""``--scenario``'s values."""
+
+
+def check_scenarios(text: str) -> tuple[str, ...]:
+    """``--scenario``: one of :data:`CHOICES`, or several joined by commas -> the scenarios, in the order of
+    :data:`~dwl_cli.core.benchmark.SCENARIOS`."""
+    asked = [t.strip() for t in str(text).split(",") if t.strip()]
+    bad = [t for t in asked if t not in CHOICES]
+    if bad or not asked:
+        raise InputError(f"--scenario: expected one of {', '.join(CHOICES)} (or several, comma-separated), "
+                         f"got '{bad[0] if bad else text}'.")
+    return bench.SCENARIOS if "all" in asked else tuple(s for s in bench.SCENARIOS if s in asked)
+
+
+def check_rules(names: Sequence[str]) -> tuple[Update, ...]:
+    """``--rules``: the rules compared, each with its own eta and selection; refuses an unknown or repeated one."""
+    if not names:
+        raise InputError(f"--rules: expected one or more of {', '.join(RULES)}, got none.")
+    if len(set(names)) != len(names):
+        raise InputError(f"--rules: a rule is named twice in '{','.join(names)}'; name each once.")
+    out = []
+    for n in names:
+        if n not in RULES:
+            raise InputError(f"--rules: expected rules among {', '.join(RULES)}, got '{n}'.")
+        out.append(check_update(n))
+    return tuple(out)
+
+
+def check_teachers(names: Sequence[str]) -> dict:
+    """``--teachers``: at least two distinct profiles (names in teachers/ or paths), loaded."""
+    if len(names) < 2:
+        raise InputError(f"--teachers: the teachers scenario compares at least 2 teacher profiles as separate "
+                         f"sources, got {len(names)} ({','.join(names) or 'none'}). Give two or more, e.g. "
+                         f"--teachers {','.join(bench.TEACHERS)}.")
+    if len(set(names)) != len(names):
+        raise InputError(f"--teachers: a profile is named twice in '{','.join(names)}'; each source is one teacher.")
+    return {n: load_profile(n) for n in names}
+
+
+def source_name(profile: str) -> str:
+    """A teacher profile's source name: its file stem for a path (``teachers/my.toml`` -> ``my``)."""
+    stem = profile.replace("\\", "/").rsplit("/", 1)[-1]
+    return stem.rsplit(".", 1)[0] if stem.endswith(".toml") else stem
+
+
+def _config(robot: RobotConfig, bandwidth: str | float, points: dict, cv_sources: Sequence[str]) -> PolicyConfig:
+    """The scenario's policy: h given, or cross-validated on ``cv_sources``' demonstrations (one run each)."""
+    data = {n: CVData(*points[n]) for n in cv_sources}
+    return choose_policy(robot, parse_bandwidth(bandwidth), data)
+
+
+def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, *, teachers: dict,
+                  good_teacher: str, bandwidth: str | float) -> list[bench.ScenarioJob]:
+    """Per seed, the sources of ``scenario`` (teachers or corrupted) and their policy config."""
+    jobs = []
+    for seed in seeds:
+        if scenario == "teachers":
+            pts = bench.teachers_sources({source_name(k): v for k, v in teachers.items()}, track, robot, seed)
+            cv = list(pts)
+        else:
+            pts = bench.corrupted_sources(load_profile(good_teacher), track, robot, seed)
+            cv = ["G"]  # X is G's own observations with corrupted actions
+        jobs.append(bench.ScenarioJob(_config(robot, bandwidth, pts, cv), pts, seed))
+    return jobs
+
+
+def run_scenario(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, updates: Sequence[Update], *,
+                 teachers: dict, good_teacher: str, bandwidth: str | float, practice_runs: int,
+                 eval_runs: int) -> list[dict]:
+    """Per seed, :func:`dwl_cli.core.benchmark.benchmark` of ``scenario``: ground truth and each rule's scores."""
+    jobs = scenario_jobs(scenario, seeds, track, robot, teachers=teachers, good_teacher=good_teacher,
+                         bandwidth=bandwidth)
+    return bench.benchmark(jobs, updates, track, robot, practice_runs=practice_runs, eval_runs=eval_runs)
+
+
+def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, robot: RobotConfig,
+                updates: Sequence[Update], *, runs: int, repeats: int, eval_runs: int,
+                reuse: dict[str, list[dict]] | None = None) -> list[dict]:
+    """Per store (config, points, seed): each rule's relearning from its final data and equal weights (runs x
+    repeats, RELEARN_RUNS namespace), scored as :func:`dwl_cli.core.benchmark.score_rule` with the mean
+    relearned weights, plus the ranking agreement and its chance level.  ``reuse[rule]`` gives relearn
+    records already made with that rule's own update (the reproduction's Fig. 6)."""
+    withdata = [(cfg, {n: v for n, v in pts.items() if len(v[0])}, seed) for cfg, pts, seed in stores]
+    jobs = [RelearnJob(cfg, pts, seed, range(repeats)) for cfg, pts, seed in withdata]
+    records = {}
+    for u in updates:
+        got = (reuse or {}).get(u.rule)
+        records[u.rule] = got if got is not None else relearn_many(jobs, track, robot, runs=runs, update=u)
+    sjobs = [bench.ScenarioJob(cfg, pts, seed) for cfg, pts, seed in withdata]
+    learned = [[np.log(np.maximum(records[u.rule][k]["mean"], 1e-300)) for u in updates] for k in range(len(sjobs))]
+    selections = [u.selection for u in updates]
+    step_eval = [s.hold != 1 for s in selections]
+    all_sel = selections + [STEP for s in step_eval if s]
+    all_learned = [lw + [x for x, s in zip(lw, step_eval) if s] for lw in learned]
+    truth, ev = bench.evaluate_weights(sjobs, all_learned, all_sel, track, robot, eval_runs)
+    out = []
+    for k, (job, gt) in enumerate(zip(sjobs, truth)):
+        names = list(job.points)
+        rules, extra = {}, iter(ev[k][len(updates):])
+        for b, u in enumerate(updates):
+            rec = records[u.rule][k]
+            step = next(extra) if step_eval[b] else ev[k][b]
+            scores = bench.score_rule(names, rec["mean"], gt["single"], ev[k][b], gt["equal"][u.selection.hold],
+                                      step, gt["equal"][1])
+            m = len(rec["sources"])
+            rules[u.rule] = {"select": u.selection.label, "gamma": u.selection.gamma, "eta": u.eta, **scores,
+                             "ranking": rec["ranking"], "ranking_agreement": rec["ranking_agreement"],
+                             "chance": ranking_chance_level(m, rec["n_repeats"]) if m > 1 else 1.0,
+                             "relearn_std": rec["std"]}
+        out.append({"seed": job.seed, "sources": names, "bandwidth": job.config.bandwidth,
+                    "points": {n: int(len(o)) for n, (o, _) in job.points.items()},
+                    "ground_truth": {"single": gt["single"], "ranking": bench.ranking(gt["single"]),
+                                     "equal": {SourceSelection(h).label: v for h, v in gt["equal"].items()}},
+                    "rules": rules})
+    return out
+
+
+def rule_statistics(per_seed: Sequence[dict], rules: Sequence[str]) -> dict[str, dict]:
+    """Per rule, :func:`dwl_cli.core.benchmark.rule_statistics` over the seeds of one scenario (and, for the
+    paper scenario, the mean ranking agreement and chance level)."""
+    out = {}
+    for rule in rules:
+        rows = [s["rules"][rule] for s in per_seed if rule in s["rules"]]
+        if not rows:
+            continue
+        m = min(len(s["sources"]) for s in per_seed)
+        st = bench.rule_statistics(rows, m)
+        if all("ranking_agreement" in r for r in rows):
+            st["ranking_agreement"] = describe([r["ranking_agreement"] for r in rows], 0.0, 1.0)
+            st["chance"] = float(np.mean([r["chance"] for r in rows]))
+            st["agreement_minus_chance"] = paired([r["ranking_agreement"] for r in rows],
+                                                  [r["chance"] for r in rows], 1.0).as_dict()
+        st["select"] = rows[0]["select"]
+        st["eta"] = rows[0]["eta"]
+        st["gamma"] = rows[0]["gamma"]
+        out[rule] = st
+    return out
+
+
+def ground_truth_table(per_seed: Sequence[dict]) -> dict[str, dict]:
+    """Per source: mean success rate and reward over seeds, and in how many seeds it was best / worst."""
+    names = list(dict.fromkeys(n for s in per_seed for n in s["sources"]))
+    out = {}
+    for n in names:
+        rows = [s for s in per_seed if n in s["ground_truth"]["single"]]
+        out[n] = {"seeds": len(rows),
+                  "success_rate": float(np.mean([s["ground_truth"]["single"][n]["success_rate"] for s in rows])),
+                  "reward": float(np.mean([s["ground_truth"]["single"][n]["reward"] for s in rows])),
+                  "best_in": sum(s["ground_truth"]["ranking"][0] == n for s in rows),
+                  "worst_in": sum(s["ground_truth"]["ranking"][-1] == n for s in rows)}
+    for label in dict.fromkeys(k for s in per_seed for k in s["ground_truth"]["equal"]):
+        rows = [s["ground_truth"]["equal"][label] for s in per_seed if label in s["ground_truth"]["equal"]]
+        out[f"equal ({label})"] = {"seeds": len(rows), "success_rate": float(np.mean([r["success_rate"] for r in rows])),
+                                   "reward": float(np.mean([r["reward"] for r in rows])), "best_in": None, "worst_in": None}
+    return out

@@ -1,0 +1,248 @@
+"""A benchmark whose answer is known (issue 14): sources of measured reliability, and how well each
+weight rule learns to rank them from practice alone.
+
+Scenarios (:data:`SCENARIOS`; ``paper`` is the reproduction itself, :mod:`dwl_cli.app.reproduce`):
+
+* ``teachers``   one scripted demonstration by each of several teacher profiles (default
+  :data:`TEACHERS`: expert, novice, sloppy), each its own source: the same amount of data each
+  (one run, store-run namespace, run 0); no advisor.
+* ``corrupted``  ``G``, one demonstration by a good teacher, and ``X``, a copy of it whose turn
+  command omega changes sign on blocks of :data:`CORRUPT_BLOCK` consecutive steps, each block flipped
+  with probability :data:`CORRUPT_FRACTION` (generator ``default_rng([seed, 14])``).  Both have the same
+  support, so selection tells them apart by weight alone.
+
+The ground truth is measured, not assumed: each source alone, ``eval_runs`` evaluation runs, ranked by
+success rate first and mean reward second (:func:`ranking`).  Each rule then practises ``practice_runs``
+times from equal weights (no new data; run ``j`` draws from (seed, :data:`BENCHMARK_RUNS`, j)), in its
+own source selection, and its final weights are scored against the ground truth
+(:func:`score_rule`).  Every rule and every condition meets the same demonstrations and the same
+evaluation runs (common random numbers), so that differences come from the rule alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy import stats as sp_stats
+
+from dwl_cli.core.experiments import Condition, EvaluationJob, evaluate_many
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
+from dwl_cli.core.policy import KernelPolicy
+from dwl_cli.core.practice import Points, Update, adapt, outcome_of
+from dwl_cli.core.rollout import Batch, execute_batches
+from dwl_cli.core.selection import STEP, SourceSelection
+from dwl_cli.core.sim import BENCHMARK_RUNS
+from dwl_cli.core.stats import describe, paired
+from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.track import Track
+from dwl_cli.core.values import BadValue
+from dwl_cli.core.weights import normalized_weights
+
+SCENARIOS: tuple[str, ...] = ("paper", "teachers", "corrupted")
+"""``dwl reproduce --scenario``'s values (and ``all``)."""
+TEACHERS: tuple[str, ...] = ("expert", "novice", "sloppy")
+"""The teachers scenario's default profiles."""
+CORRUPT_FRACTION = 0.2
+CORRUPT_BLOCK = 15
+CORRUPT_STREAM = 14
+
+
+# ---------------------------------------------------------------- scenarios
+def teachers_sources(profiles: Mapping[str, TeacherProfile], track: Track, robot: RobotConfig, seed: int) -> Points:
+    """``{name: (obs (n, 5), act (n, 2))}``: one scripted demonstration per profile (run 0 of ``seed``)."""
+    if len(profiles) < 2:
+        raise BadValue("teachers", f"the teachers scenario compares at least 2 teacher profiles, got {len(profiles)}.")
+    out = {}
+    for name, profile in profiles.items():
+        ep = demonstrate_scripted(profile, track, robot, seed, [0])[0].episode
+        out[name] = (ep.obs, ep.act)
+    return out
+
+
+def corrupt_turns(act: np.ndarray, rng: np.random.Generator, fraction: float = CORRUPT_FRACTION,
+                  block: int = CORRUPT_BLOCK) -> tuple[np.ndarray, np.ndarray]:
+    """(act' (n, 2), flipped (n,) bool): omega's sign flipped on blocks of ``block`` steps, each w.p. ``fraction``."""
+    n = len(act)
+    flipped = np.repeat(rng.random(-(-n // block)) < fraction, block)[:n]
+    out = np.array(act, dtype=float)
+    out[flipped, 1] = -out[flipped, 1]
+    return out, flipped
+
+
+def corrupted_sources(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int) -> Points:
+    """``{"G": demonstration, "X": its corrupted copy}`` (:func:`corrupt_turns`, generator [seed, 14])."""
+    ep = demonstrate_scripted(profile, track, robot, seed, [0])[0].episode
+    act, _ = corrupt_turns(ep.act, np.random.default_rng([seed, CORRUPT_STREAM]))
+    return {"G": (ep.obs, ep.act), "X": (ep.obs.copy(), act)}
+
+
+# ---------------------------------------------------------------- ground truth and scores
+def ranking(single: Mapping[str, Mapping[str, float]]) -> list[str]:
+    """Source names best first: by success rate, then mean reward (``single[name]`` has both)."""
+    return sorted(single, key=lambda n: (-single[n]["success_rate"], -single[n]["reward"]))
+
+
+def rank_correlation(weights: Sequence[float], order: Sequence[int]) -> float:
+    """Spearman's rho of the weights (m,) with the ground truth, ``order[i]`` = source i's place (0 best).
+
+    For two sources it is +1 if the better source has the larger weight, -1 if the smaller, 0 on a tie;
+    an undefined rho (all weights equal) is 0.
+    """
+    w, quality = np.asarray(weights, dtype=float), -np.asarray(order, dtype=float)
+    if len(w) == 2:
+        return float(np.sign((w[0] - w[1]) * (quality[0] - quality[1])))
+    if np.ptp(w) == 0 or np.ptp(quality) == 0:
+        return 0.0
+    rho = sp_stats.spearmanr(w, quality).statistic
+    return float(rho) if np.isfinite(rho) else 0.0
+
+
+def score_rule(names: Sequence[str], weights: Sequence[float], single: Mapping[str, Mapping[str, float]],
+               learned: Mapping[str, float], equal: Mapping[str, float], learned_step: Mapping[str, float] | None = None,
+               equal_step: Mapping[str, float] | None = None) -> dict:
+    """One seed's scores of a rule's final ``weights`` (m,) over ``names``.
+
+    ``single``: each source alone (success_rate, reward); ``learned`` / ``equal``: the learned and the
+    equal weights executed in the rule's own selection; ``*_step``: the same under per-step selection.
+    """
+    best_first = ranking(single)
+    order = [best_first.index(n) for n in names]
+    w = np.asarray(weights, dtype=float)
+    best = single[best_first[0]]["reward"]
+    out = {"weights": dict(zip(names, map(float, w))), "rho": rank_correlation(w, order),
+           "worst_lowest": bool(names[int(np.argmin(w))] == best_first[-1] and np.ptp(w) > 0),
+           "best_highest": bool(names[int(np.argmax(w))] == best_first[0] and np.ptp(w) > 0),
+           "learned": dict(learned), "equal": dict(equal),
+           "d_reward": learned["reward"] - equal["reward"], "d_success": learned["success_rate"] - equal["success_rate"],
+           "gap": (best - learned["reward"]) / best if best > 0 else 0.0}
+    if learned_step is not None and equal_step is not None:
+        out.update(learned_step=dict(learned_step), equal_step=dict(equal_step),
+                   d_reward_step=learned_step["reward"] - equal_step["reward"],
+                   gap_step=(best - learned_step["reward"]) / best if best > 0 else 0.0)
+    return out
+
+
+def rule_statistics(per_seed: Sequence[dict], m: int) -> dict:
+    """A rule's scores over seeds (``per_seed``: :func:`score_rule` dicts), with the chance levels of m sources.
+
+    Learned minus equal is paired over seeds (95% t interval, sign test); the rank correlation and
+    the gap are described by their mean and 95% interval.
+    """
+    n = len(per_seed)
+    get = lambda k: [float(s[k]) for s in per_seed]  # noqa: E731
+    out = {"n_seeds": n, "sources": m, "rho": describe(get("rho"), -1.0, 1.0),
+           "worst_lowest": sum(s["worst_lowest"] for s in per_seed), "best_highest": sum(s["best_highest"] for s in per_seed),
+           "chance_lowest": 1.0 / m, "chance_rho": 0.0,
+           "d_reward": paired(get("d_reward"), [0.0] * n, 1.0).as_dict(),
+           "d_success": paired(get("d_success"), [0.0] * n, 1.0).as_dict(),
+           "gap": describe(get("gap"))}
+    if all("d_reward_step" in s for s in per_seed):
+        out["d_reward_step"] = paired(get("d_reward_step"), [0.0] * n, 1.0).as_dict()
+        out["gap_step"] = describe(get("gap_step"))
+    return out
+
+
+# ---------------------------------------------------------------- the benchmark
+@dataclass(frozen=True)
+class ScenarioJob:
+    """One seed of a scenario: the policy config, the sources' points and the seed."""
+
+    config: PolicyConfig
+    points: Points
+    seed: int
+
+
+def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig,
+                   runs: int) -> list[list[dict]]:
+    """Per job, per update: ``runs`` practice executions from equal weights (no new data) in the update's
+    selection.  Run ``j`` of every (job, update) steps in one batch.  Each entry has the final
+    normalized weights (m,) and the runs' rewards, outcomes and drivers."""
+    policies = [KernelPolicy(job.config, job.points) for job in jobs]
+    state = [[np.zeros(len(job.points)) for _ in updates] for job in jobs]
+    history: list[list[list]] = [[[] for _ in updates] for _ in jobs]
+    for j in range(runs):
+        batches = [Batch(policies[a], state[a][b], job.seed, [j], BENCHMARK_RUNS, u.selection)
+                   for a, job in enumerate(jobs) for b, u in enumerate(updates)]
+        done = execute_batches(batches, track, robot)
+        for k, ex in enumerate(done):
+            a, b = divmod(k, len(updates))
+            names = tuple(jobs[a].points)
+            state[a][b] = adapt(names, state[a][b], ex[0], history[a][b], updates[b])
+            history[a][b].append(outcome_of(ex[0], names, updates[b].selection))
+    return [[{"log_weights": state[a][b].tolist(), "final_weights": normalized_weights(state[a][b]).tolist(),
+              "rewards": [o.reward for o in history[a][b]], "successes": [o.success for o in history[a][b]],
+              "drivers": [o.driver for o in history[a][b]]} for b in range(len(updates))] for a in range(len(jobs))]
+
+
+def _means(result: dict) -> dict[str, float]:
+    return {"success_rate": float(result["success_rate"]),
+            "reward": float(np.mean([r["reward"] for r in result["per_run"]]))}
+
+
+def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.ndarray]], selections: Sequence[SourceSelection],
+                     track: Track, robot: RobotConfig, eval_runs: int) -> tuple[list[dict], list[list[dict]]]:
+    """Per job: each source alone and (per selection's holding) equal weights; per job and entry of
+    ``learned`` (log-weights (m,), with ``selections[b]``): the learned weights.  All in one batch,
+    on evaluation runs 0..eval_runs-1, deployed without exploration."""
+    holds = sorted({s.hold for s in selections} | {1})
+    ev_jobs: list[EvaluationJob] = []
+    for job in jobs:
+        names = tuple(job.points)
+        zero = {n: 0.0 for n in names}
+        ev_jobs.append(EvaluationJob(job.config, job.points, zero, job.seed,
+                                     [Condition(n, (n,), "equal") for n in names]))
+        ev_jobs += [EvaluationJob(job.config, job.points, zero, job.seed, [Condition("equal", names, "equal")],
+                                  SourceSelection(h)) for h in holds]
+    for job, rows in zip(jobs, learned):
+        names = tuple(job.points)
+        ev_jobs += [EvaluationJob(job.config, job.points, dict(zip(names, map(float, lw))), job.seed,
+                                  [Condition("learned", names, "learned")], sel.deployed())
+                    for lw, sel in zip(rows, selections)]
+    res = evaluate_many(ev_jobs, track, robot, run_indices=range(eval_runs))
+    per_job, k = [], 0
+    for _ in jobs:
+        single = {c["name"]: _means(c) for c in res[k]}
+        equal = {h: _means(res[k + 1 + i][0]) for i, h in enumerate(holds)}
+        per_job.append({"single": single, "equal": equal})
+        k += 1 + len(holds)
+    learned_out = []
+    for _ in jobs:
+        learned_out.append([_means(res[k + b][0]) for b in range(len(selections))])
+        k += len(selections)
+    return per_job, learned_out
+
+
+def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig, *,
+              practice_runs: int = 23, eval_runs: int = 10) -> list[dict]:
+    """Per job (seed): its ground truth and, per update rule, the practised weights and their scores.
+
+    Each rule's learned weights are evaluated in the rule's own selection (deployed, gamma 0) and
+    per step (Eq. 6, the paper's policy), each against equal weights in the same selection.
+    """
+    practised = practise_rules(jobs, updates, track, robot, practice_runs)
+    selections = [u.selection for u in updates]
+    step_eval = [s.hold != 1 for s in selections]
+    learned = [[np.asarray(p["log_weights"]) for p in row] for row in practised]
+    # the learned weights once in their own selection and, for the rules that hold a source, once per step
+    all_sel = selections + [STEP for s in step_eval if s]
+    all_learned = [lw + [x for x, s in zip(lw, step_eval) if s] for lw in learned]
+    truth, learned_eval = evaluate_weights(jobs, all_learned, all_sel, track, robot, eval_runs)
+    out = []
+    for job, gt, prac, ev in zip(jobs, truth, practised, learned_eval):
+        names = list(job.points)
+        rules, extra = {}, iter(ev[len(updates):])
+        for u, p, own, s in zip(updates, prac, ev, step_eval):
+            step = next(extra) if s else own
+            scores = score_rule(names, p["final_weights"], gt["single"], own, gt["equal"][u.selection.hold],
+                                step, gt["equal"][1])
+            rules[u.rule] = {"select": u.selection.label, "gamma": u.selection.gamma, "eta": u.eta, **scores,
+                             "practice_rewards": p["rewards"], "practice_successes": p["successes"],
+                             "practice_drivers": p["drivers"]}
+        out.append({"seed": job.seed, "sources": names, "bandwidth": job.config.bandwidth,
+                    "points": {n: int(len(o)) for n, (o, _) in job.points.items()},
+                    "ground_truth": {"single": gt["single"], "ranking": ranking(gt["single"]),
+                                     "equal": {SourceSelection(h).label: v for h, v in gt["equal"].items()}},
+                    "rules": rules})
+    return out

@@ -1,0 +1,116 @@
+"""`dwl reproduce --scenario` and the rules' options from the command line (issue 14): what they write,
+and the refusals that leave everything untouched."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from helpers import dwl, refused
+
+from dwl_cli import store
+
+TINY = ["--practice-runs", "2", "--scenario-eval-runs", "2", "--eval-runs", "2", "--relearn-runs", "2",
+        "--relearn-repeats", "2", "--bandwidth", "0.05", "--quiet"]
+
+
+def ok(r) -> str:
+    assert r.exit_code == 0, (r.stderr, r.exception)
+    return r.stdout
+
+
+@pytest.fixture(scope="module")
+def benchmarked(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("scenarios") / "all"
+    ok(dwl("reproduce", "--out", out, "--scenario", "all", "--rules", "paper,softmax-mean", "--seeds", "2", *TINY))
+    return out
+
+
+def test_all_scenarios_go_to_summary_rules_and_report(benchmarked: Path):
+    s = json.loads((benchmarked / "summary.json").read_text())
+    assert list(s["scenarios"]) == ["paper", "teachers", "corrupted"] and list(s["rules"]) == ["paper", "softmax-mean"]
+    for by_scenario in s["rules"].values():
+        assert list(by_scenario) == ["paper", "teachers", "corrupted"]
+        for st in by_scenario.values():
+            assert st["n_seeds"] == 2 and {"rho", "worst_lowest", "best_highest", "d_reward", "d_success", "gap"} <= set(st)
+            assert st["d_reward"]["ci_low"] <= st["d_reward"]["mean"] <= st["d_reward"]["ci_high"]
+        assert 0 <= by_scenario["paper"]["chance"] <= 1 and "ranking_agreement" in by_scenario["paper"]
+    assert s["rules"]["softmax-mean"]["teachers"]["select"] == "run" and s["rules"]["paper"]["teachers"]["select"] == "step"
+    gt = s["scenarios"]["teachers"]["ground_truth"]
+    assert {"expert", "novice", "sloppy", "equal (step)", "equal (run)"} == set(gt)
+    assert sum(g["worst_in"] for n, g in gt.items() if n in ("expert", "novice", "sloppy")) == 2
+    seed0 = s["results"][0]["scenarios"]["corrupted"]
+    assert seed0["sources"] == ["G", "X"] and seed0["bandwidth"] == 0.05
+    assert seed0["rules"]["softmax-mean"]["practice_drivers"][0] in ("G", "X")
+    text = (benchmarked / "report.md").read_text()
+    for fragment in ("## Which source to trust", "### Scenario `teachers`", "### Scenario `corrupted`",
+                     "| `softmax-mean` | run |", "ranking agreement (chance)"):
+        assert fragment in text
+    assert (benchmarked / "seed-0" / "dwl.h5").exists()  # the paper scenario's stores
+
+
+def test_a_scenario_without_paper_writes_no_store(tmp_path: Path):
+    out = tmp_path / "c"
+    printed = ok(dwl("reproduce", "--out", out, "--scenario", "corrupted", "--rules", "softmax-mean", *TINY, "--json"))
+    rows = [json.loads(line) for line in printed.splitlines()]
+    assert [(r["scenario"], r["rule"]) for r in rows] == [("corrupted", "softmax-mean")]
+    assert sorted(p.name for p in out.iterdir()) == ["report.md", "summary.json"]
+    assert "# dwl reproduce: which source to trust" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--scenario", "nope"], ["--scenario: expected one of paper, teachers, corrupted, all", "got 'nope'"]),
+    (["--rules", "paper,nope"], ["--rules: expected rules among", "got 'nope'"]),
+    (["--rules", "paper,paper"], ["--rules: a rule is named twice"]),
+    (["--scenario", "teachers", "--teachers", "expert"], ["--teachers:", "at least 2 teacher profiles", "got 1"]),
+    (["--scenario", "teachers", "--teachers", "expert,nobody"], ["nobody"]),
+    (["--update", "softmax-mean", "--select", "step"], ["--select: the softmax-mean rule credits the source that "
+                                                         "drove a whole run", "got step"]),
+    (["--select", "segment:0"], ["--select:", "segment:N with N >= 1", "segment:0"]),
+    (["--gamma", "1.5"], ["--gamma: expected a number in [0, 1)"]),
+])
+def test_reproduce_refuses_bad_scenario_input_and_writes_nothing(tmp_path: Path, args: list[str], words: list[str]):
+    refused(dwl("reproduce", "--out", tmp_path / "r", *args, *TINY), *words)
+    assert not (tmp_path / "r").exists()
+
+
+def _snapshot(path: Path) -> bytes:
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("cmd, args, words", [
+    ("practice", ["--select", "segment:0"], ["--select:", "segment:N with N >= 1"]),
+    ("practice", ["--update", "nope"], ["--update", "nope"]),
+    ("practice", ["--update", "exp3-task", "--select", "segment:30"], ["--select: the exp3-task rule", "got segment:30"]),
+    ("relearn-weights", ["--select", "walk"], ["--select: expected step, segment:N (N >= 1 steps) or run, got 'walk'"]),
+    ("relearn-weights", ["--update", "softmax-mean", "--gamma", "-1"], ["--gamma:"]),
+    ("evaluate", ["--select", "segment:0"], ["--select:", "segment:N with N >= 1"]),
+])
+def test_store_commands_refuse_a_bad_selection_and_leave_the_store(practiced: Path, copy_store, cmd, args, words):
+    path = copy_store(practiced)
+    before = _snapshot(path)
+    refused(dwl(cmd, "--store", path, *args), *words)
+    assert _snapshot(path) == before
+
+
+def test_practice_with_the_recommended_rule_holds_a_source_per_run_and_checks(demonstrated: Path, copy_store):
+    path = copy_store(demonstrated)
+    out = ok(dwl("practice", "--store", path, "--runs", "3", "--advisor", "none", "--update", "softmax-mean", "--json"))
+    assert len(out.splitlines()) == 3
+    s = store.read_summary(path)
+    runs = [r for r in s.runs if r.kind == "practice"]
+    assert [r.extra["select"] for r in runs] == ["run"] * 3 and all(r.extra["driver"] == "T" for r in runs)
+    assert runs[0].extra["rule"] == "softmax-mean" and runs[0].extra["eta"] == "30.0" and runs[0].extra["gamma"] == "0.3"
+    trace = store.read_run(path, runs[-1].run_id)
+    assert (trace.chosen == trace.chosen[0]).all()
+    ok(dwl("check", "--store", path))  # the updates, recomputed from the stored traces, agree
+    ok(dwl("evaluate", "--store", path, "--runs", "2", "--json"))
+    assert store.read_records(path, "evaluation")[-1]["select"] == "run"  # deployed as learned
+
+
+def test_relearn_with_a_run_rule_records_its_selection(practiced: Path, copy_store):
+    path = copy_store(practiced)
+    ok(dwl("relearn-weights", "--store", path, "--runs", "3", "--repeats", "2", "--update", "exp3-task", "--json"))
+    rec = store.read_records(path, "relearn")[-1]
+    assert (rec["rule"], rec["select"], rec["gamma"], rec["eta"]) == ("exp3-task", "run", 0.3, 2.0)
