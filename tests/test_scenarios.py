@@ -35,6 +35,7 @@ def test_all_scenarios_go_to_summary_rules_and_report(benchmarked: Path):
         for st in by_scenario.values():
             assert st["n_seeds"] == 2 and {"rho", "worst_lowest", "best_highest", "d_reward", "d_success", "gap"} <= set(st)
             assert st["d_reward"]["ci_low"] <= st["d_reward"]["mean"] <= st["d_reward"]["ci_high"]
+            assert {"d_reward_step", "d_reward_vs_step_equal", "d_success_vs_step_equal"} <= set(st)
         assert 0 <= by_scenario["paper"]["chance"] <= 1 and "ranking_agreement" in by_scenario["paper"]
     assert s["rules"]["softmax-mean"]["teachers"]["select"] == "run" and s["rules"]["paper"]["teachers"]["select"] == "step"
     gt = s["scenarios"]["teachers"]["ground_truth"]
@@ -45,7 +46,8 @@ def test_all_scenarios_go_to_summary_rules_and_report(benchmarked: Path):
     assert seed0["rules"]["softmax-mean"]["practice_drivers"][0] in ("G", "X")
     text = (benchmarked / "report.md").read_text()
     for fragment in ("## Which source to trust", "### Scenario `teachers`", "### Scenario `corrupted`",
-                     "| `softmax-mean` | run |", "ranking agreement (chance)"):
+                     "| `softmax-mean` | run |", "ranking agreement (chance)",
+                     "vs the paper's policy"):
         assert fragment in text
     assert (benchmarked / "seed-0" / "dwl.h5").exists()  # the paper scenario's stores
 

@@ -61,7 +61,8 @@ def rules_section(summary: dict) -> list[str]:
              "better source has the larger weight); chance level 0. Worst lowest / best highest: seeds where the "
              "worst source ends with the lowest weight / the best with the highest; chance 1/m of the seeds. "
              "Learned - equal: the learned weights against equal weights, both executed in the rule's own source "
-             "selection without exploration, paired over seeds (95% t CI); per step: both per step (Eq. 6). "
+             "selection without exploration, paired over seeds (95% t CI); per step: both per step (Eq. 6); "
+             "vs the paper's policy: the learned weights in the rule's own selection against equal weights per step. "
              "Gap: the shortfall of the learned weights' reward from the best single source's, as a fraction.", ""]
     for sc, info in scenarios.items():
         seeds = info["seeds"]
@@ -74,18 +75,19 @@ def rules_section(summary: dict) -> list[str]:
             lines.append(f"| {name} | {g['success_rate']:.2f} | {g['reward']:.3f} | {best} | {worst} |")
         paper = sc == "paper"
         head = ("| rule | selection | rho [95% CI] | worst lowest | best highest | learned - equal reward | "
-                "learned - equal success | gap | learned - equal reward, per step |")
+                "learned - equal success | gap | learned - equal reward, per step | learned - equal reward, vs the paper's policy |")
         lines += ["", head + (" ranking agreement (chance) |" if paper else ""),
-                  "|---|---|---|---|---|---|---|---|---|" + ("---|" if paper else "")]
+                  "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if paper else "")]
         for rule, by_sc in rules.items():
             st = by_sc.get(sc)
             if st is None:
                 continue
             n, chance = st["n_seeds"], st["chance_lowest"]
-            step = _ci(st["d_reward_step"]) if "d_reward_step" in st else "(same)"
+            step = _ci(st["d_reward_step"]) if "d_reward_step" in st else "-"
+            vs = _ci(st["d_reward_vs_step_equal"]) if "d_reward_vs_step_equal" in st else "-"
             row = (f"| `{rule}` | {st['select']} | {_mean_ci(st['rho'])} | {st['worst_lowest']}/{n} (chance {chance:.2f}) "
                    f"| {st['best_highest']}/{n} | {_ci(st['d_reward'])} | {_ci(st['d_success'], 2)} "
-                   f"| {st['gap']['mean']:.3f} | {step} |")
+                   f"| {st['gap']['mean']:.3f} | {step} | {vs} |")
             if paper:
                 row += f" {_mean_ci(st['ranking_agreement'])} ({st['chance']:.3f}) |"
             lines.append(row)

@@ -127,8 +127,10 @@ def score_rule(names: Sequence[str], weights: Sequence[float], single: Mapping[s
 def rule_statistics(per_seed: Sequence[dict], m: int) -> dict:
     """A rule's scores over seeds (``per_seed``: :func:`score_rule` dicts), with the chance levels of m sources.
 
-    Learned minus equal is paired over seeds (95% t interval, sign test); the rank correlation and
-    the gap are described by their mean and 95% interval.
+    Learned minus equal is paired over seeds (95% t interval, sign test): in the rule's own selection
+    (``d_reward``, ``d_success``), per step (``d_reward_step``), and the learned weights in the rule's
+    own selection against equal weights per step, the paper's policy (``d_reward_vs_step_equal``).
+    The rank correlation and the gap are described by their mean and 95% interval.
     """
     n = len(per_seed)
     get = lambda k: [float(s[k]) for s in per_seed]  # noqa: E731
@@ -141,6 +143,11 @@ def rule_statistics(per_seed: Sequence[dict], m: int) -> dict:
     if all("d_reward_step" in s for s in per_seed):
         out["d_reward_step"] = paired(get("d_reward_step"), [0.0] * n, 1.0).as_dict()
         out["gap_step"] = describe(get("gap_step"))
+        # the learned weights in the rule's own selection against the paper's policy with equal weights
+        learned = [s["learned"]["reward"] for s in per_seed]
+        out["d_reward_vs_step_equal"] = paired(learned, [s["equal_step"]["reward"] for s in per_seed], 1.0).as_dict()
+        out["d_success_vs_step_equal"] = paired([s["learned"]["success_rate"] for s in per_seed],
+                                                [s["equal_step"]["success_rate"] for s in per_seed], 1.0).as_dict()
     return out
 
 
