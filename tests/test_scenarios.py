@@ -107,6 +107,9 @@ def test_practice_with_the_recommended_rule_holds_a_source_per_run_and_checks(de
     trace = store.read_run(path, runs[-1].run_id)
     assert (trace.chosen == trace.chosen[0]).all()
     ok(dwl("check", "--store", path))  # the updates, recomputed from the stored traces, agree
+    assert "weights last adapted: rule softmax-mean, eta 30.0, select run, gamma 0.3" in ok(dwl("info", "--store", path))
+    learned = json.loads(ok(dwl("info", "--store", path, "--json")))["learning"]
+    assert (learned["rule"], learned["select"], learned["run"]) == ("softmax-mean", "run", runs[-1].run_id)
     ok(dwl("evaluate", "--store", path, "--runs", "2", "--json"))
     assert store.read_records(path, "evaluation")[-1]["select"] == "run"  # deployed as learned
 

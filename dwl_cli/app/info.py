@@ -59,4 +59,18 @@ def info(path: Path) -> dict:
             for src in s.sources
         ],
         "runs": {"total": len(s.runs), **by_kind},
+        "learning": learning(s),
     }
+
+
+def learning(s: store.StoreSummary) -> dict | None:
+    """How the weights were last adapted: the last practice run's rule, eta and source selection (None before any)."""
+    practised = [r for r in s.runs if r.kind == "practice"]
+    if not practised:
+        return None
+    x = practised[-1].extra
+    out = {"run": practised[-1].run_id, **{k: x.get(k) for k in ("rule", "eta", "select", "gamma")}}
+    out["select"] = out["select"] or "step"
+    out["text"] = (f"rule {out['rule']}, eta {out['eta']}, select {out['select']}"
+                   + (f", gamma {out['gamma']}" if out["gamma"] not in (None, "0.0") else "") + f" (run {out['run']})")
+    return out

@@ -27,6 +27,8 @@ def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = Quiet
     out.print(f"track {t['name']}: {t['length_m']:.3f} m, width {t['width_m']} m; bandwidth {s['policy']['bandwidth']:.4g}")
     out.print(f"bandwidth chosen: {s['policy']['selection']['text']}", markup=False)
     out.print(f"runs: {s['runs']['total']} ({runs})")
+    if s["learning"]:
+        out.print(f"weights last adapted: {s['learning']['text']}", markup=False)
     table = Table(title="sources", title_justify="left")
     for head in ("Source", "Kind", "Points", "Share", "log w", "Description"):
         table.add_column(head)
