@@ -50,6 +50,13 @@ def test_exp3_task_is_the_importance_weighted_advantage_of_the_driver():
     np.testing.assert_array_equal(first, np.zeros(3))  # no baseline yet: no change
 
 
+def test_exp3_task_uses_the_recorded_draw_when_there_is_one():
+    run = run_input(1, 0.4, False, 2.0)
+    q = np.tile([0.2, 0.5, 0.3], (4, 1))
+    lw = RULES["exp3-task"].update(np.zeros(3), RuleInput(**{**run.__dict__, "q": q}))
+    np.testing.assert_allclose(lw, [0.0, 2 * (0.4 - 0.9) / 0.5, 0.0], rtol=1e-14)
+
+
 def test_the_mixing_spreads_over_the_sources_with_data_only():
     np.testing.assert_allclose(decision_probabilities([0.6, 0.4, 0.0], [0.0, 1.0, -np.inf], 0.5), [0.55, 0.45, 0.0])
 

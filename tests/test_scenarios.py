@@ -11,6 +11,7 @@ from helpers import dwl, refused
 
 from dwl_cli import store
 
+EXPERT_FILE = Path(__file__).resolve().parents[1] / "teachers" / "expert.toml"
 TINY = ["--practice-runs", "2", "--scenario-eval-runs", "2", "--eval-runs", "2", "--relearn-runs", "2",
         "--relearn-repeats", "2", "--bandwidth", "0.05", "--quiet"]
 
@@ -71,6 +72,9 @@ def test_a_scenario_without_paper_writes_no_store(tmp_path: Path):
                                                          "drove a whole run", "got step"]),
     (["--select", "segment:0"], ["--select:", "segment:N with N >= 1", "segment:0"]),
     (["--gamma", "1.5"], ["--gamma: expected a number in [0, 1)"]),
+    (["--scenario", "all", "--teachers", f"expert,{EXPERT_FILE}"], ["--teachers:", "both be source 'expert'"]),
+    (["--profile", "nobody"], ["nobody"]),
+    (["--track", "nowhere"], ["nowhere"]),
 ])
 def test_reproduce_refuses_bad_scenario_input_and_writes_nothing(tmp_path: Path, args: list[str], words: list[str]):
     refused(dwl("reproduce", "--out", tmp_path / "r", *args, *TINY), *words)
@@ -109,7 +113,7 @@ def test_practice_with_the_recommended_rule_holds_a_source_per_run_and_checks(de
     ok(dwl("check", "--store", path))  # the updates, recomputed from the stored traces, agree
     assert "weights last adapted: rule softmax-mean, eta 30.0, select run, gamma 0.3" in ok(dwl("info", "--store", path))
     learned = json.loads(ok(dwl("info", "--store", path, "--json")))["learning"]
-    assert (learned["rule"], learned["select"], learned["run"]) == ("softmax-mean", "run", runs[-1].run_id)
+    assert (learned["rule"], learned["select"], learned["from"]) == ("softmax-mean", "run", f"practice run {runs[-1].run_id}")
     ok(dwl("evaluate", "--store", path, "--runs", "2", "--json"))
     assert store.read_records(path, "evaluation")[-1]["select"] == "run"  # deployed as learned
 
@@ -119,3 +123,19 @@ def test_relearn_with_a_run_rule_records_its_selection(practiced: Path, copy_sto
     ok(dwl("relearn-weights", "--store", path, "--runs", "3", "--repeats", "2", "--update", "exp3-task", "--json"))
     rec = store.read_records(path, "relearn")[-1]
     assert (rec["rule"], rec["select"], rec["gamma"], rec["eta"]) == ("exp3-task", "run", 0.3, 2.0)
+    ok(dwl("evaluate", "--store", path, "--runs", "2", "--json"))
+    assert store.read_records(path, "evaluation")[-1]["select"] == "step"  # not saved: the practice's selection
+    ok(dwl("relearn-weights", "--store", path, "--runs", "3", "--repeats", "2", "--update", "softmax-mean", "--save",
+           "--json"))
+    ok(dwl("evaluate", "--store", path, "--runs", "2", "--json"))
+    assert store.read_records(path, "evaluation")[-1]["select"] == "run"  # saved: deployed as relearned
+    assert "softmax-mean" in json.loads(ok(dwl("info", "--store", path, "--json")))["learning"]["text"]
+
+
+def test_exp3_task_practice_records_its_draw_and_checks(demonstrated: Path, copy_store):
+    path = copy_store(demonstrated)
+    ok(dwl("practice", "--store", path, "--runs", "3", "--advisor", "scripted", "--update", "exp3-task", "-q"))
+    runs = [r for r in store.read_summary(path).runs if r.kind == "practice"]
+    q = json.loads(runs[-1].extra["q"])
+    assert len(q) == len(store.read_run(path, runs[-1].run_id).source_names) and abs(sum(q) - 1) < 1e-12
+    ok(dwl("check", "--store", path))

@@ -26,6 +26,7 @@ is refused with a :class:`~dwl_cli.errors.StoreError` as by every other command.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,10 +83,16 @@ def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome]) -> np
         raise ValueError("a practice trace needs chosen, p and log_weights_before")
     x = trace.extra
     selection = SourceSelection(parse_hold(x.get("select", "step")), float(x.get("gamma", "0.0")))
+    q = None
+    if "q" in x:  # the recorded draw of a run held by one source
+        q0 = np.asarray(json.loads(x["q"]), dtype=float)
+        if q0.shape != (len(trace.source_names),) or not np.all(np.isfinite(q0)):
+            raise ValueError(f"recorded q {x['q']!r} is not one probability per source")
+        q = np.broadcast_to(q0, trace.p.shape)
     return update_log_weights(trace.log_weights_before, trace.chosen, trace.p, trace.episode.reward,
                               previous_rewards=[o.reward for o in history], rule=x["rule"], eta=float(x["eta"]),
                               progress=trace.episode.progress, success=trace.episode.outcome == "success",
-                              names=trace.source_names, history=list(history), selection=selection)
+                              names=trace.source_names, history=list(history), selection=selection, q=q)
 
 
 def _check_root(p: Problems, raw: store.RawGroup) -> tuple[TrackConfig | None, RobotConfig | None, PolicyConfig | None]:

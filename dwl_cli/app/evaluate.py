@@ -11,7 +11,7 @@ from typing import Sequence, get_args
 
 from dwl_cli import store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import check_sources, parallel_options, same_domain, shard_plan
+from dwl_cli.app.common import check_sources, last_learning, parallel_options, same_domain, shard_plan
 from dwl_cli.core.experiments import (
     Condition,
     EvaluationJob,
@@ -74,7 +74,7 @@ def evaluate(
         raise InputError(f"--weights: expected {' or '.join(WEIGHTS)}, got '{weights}'.")
     sh = parallel_options(workers, scheduler, shard, shard_out)
     s = store.read_summary(path)
-    selection = learned_selection(s) if select is None else check_selection(select)
+    selection = learned_selection(path, s) if select is None else check_selection(select)
     points = store.read_all_points(path)
     with_data = [n for n, (o, _) in points.items() if len(o)]
     if not with_data:
@@ -101,16 +101,16 @@ def evaluate(
     return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout, selection.label)
 
 
-def learned_selection(s: store.StoreSummary) -> SourceSelection:
-    """How the store's weights were learned: the selection its last practice run recorded (per step if
-    none), deployed without exploration."""
-    practised = [r for r in s.runs if r.kind == "practice"]
-    text = practised[-1].extra.get("select", "step") if practised else "step"
+def learned_selection(path: Path, s: store.StoreSummary) -> SourceSelection:
+    """How the store's weights were learned (:func:`~dwl_cli.app.common.last_learning`: its last practice
+    run, or a later saved relearning; per step if neither), deployed without exploration."""
+    how = last_learning(path, s)
+    text = how["select"] if how else "step"
     try:
         return SourceSelection(parse_hold(text))
     except DwlError:
-        raise InputError(f"{s.path}: run {practised[-1].run_id} recorded select '{text}', expected step, segment:N "
-                         "or run; give --select.") from None
+        raise InputError(f"{path}: {how['from'] if how else 'the store'} recorded select '{text}', expected step, "
+                         "segment:N or run; give --select.") from None
 
 
 def check_selection(text: str) -> SourceSelection:
@@ -141,7 +141,7 @@ def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 
         if not with_data:
             raise InputError(f"{p}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
         jobs.append(EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data),
-                                  learned_selection(s)))
+                                  learned_selection(p, s)))
     s0 = loaded[0][0]
     results = evaluate_many(jobs, Track(s0.track), s0.robot, run_indices=range(runs))
     return [_save_evaluation(p, s0.track.name, seed, runs, res, s.log_weights, lock_timeout, job.selection.label)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dwl_cli import store
+from dwl_cli.app.common import last_learning
 from dwl_cli.core.models import PolicyConfig
 
 
@@ -59,18 +60,15 @@ def info(path: Path) -> dict:
             for src in s.sources
         ],
         "runs": {"total": len(s.runs), **by_kind},
-        "learning": learning(s),
+        "learning": learning(path, s),
     }
 
 
-def learning(s: store.StoreSummary) -> dict | None:
-    """How the weights were last adapted: the last practice run's rule, eta and source selection (None before any)."""
-    practised = [r for r in s.runs if r.kind == "practice"]
-    if not practised:
+def learning(path: Path, s: store.StoreSummary) -> dict | None:
+    """How the weights were last set (:func:`~dwl_cli.app.common.last_learning`), with a ``text`` line."""
+    out = last_learning(path, s)
+    if out is None:
         return None
-    x = practised[-1].extra
-    out = {"run": practised[-1].run_id, **{k: x.get(k) for k in ("rule", "eta", "select", "gamma")}}
-    out["select"] = out["select"] or "step"
     out["text"] = (f"rule {out['rule']}, eta {out['eta']}, select {out['select']}"
-                   + (f", gamma {out['gamma']}" if out["gamma"] not in (None, "0.0") else "") + f" (run {out['run']})")
+                   + (f", gamma {out['gamma']}" if out["gamma"] not in (None, "0.0") else "") + f" ({out['from']})")
     return out

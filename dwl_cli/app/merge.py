@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from dwl_cli import store
+from dwl_cli.app.common import last_run_id
 from dwl_cli.app.report import _json, report, summarize
 from dwl_cli.core.experiments import merge_evaluations, merge_relearn
 from dwl_cli.errors import InputError
@@ -46,6 +47,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
                              "merge into the store the shards were run on.")
         if kind == "relearn" and record["saved"]:
             tx.save_mean_weights(record["sources"], record["mean"])
+            record["after_run"] = last_run_id(tx.summary)
         record["record"] = tx.put_record(kind, record)
     return {"kind": kind, "record": record}
 

@@ -13,6 +13,7 @@ from dwl_cli import store
 from dwl_cli.app import parallel
 from dwl_cli.app.common import (
     check_update,
+    last_run_id,
     parallel_options,
     same_domain,
     shard_plan,
@@ -75,6 +76,7 @@ def _save_relearn(path: Path, record: dict, save: bool, lock_timeout: float) -> 
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
         if save:
             tx.save_mean_weights(record["sources"], record["mean"])
+            record["after_run"] = last_run_id(tx.summary)
         record["saved"] = save
         record["record"] = tx.put_record("relearn", record)
     return record

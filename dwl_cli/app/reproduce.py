@@ -74,6 +74,8 @@ class Settings:
         """Refuse bad settings before anything is written (an InputError naming the option)."""
         parse_bandwidth(self.bandwidth)
         check_error_bars(self.error_bars)
+        load_track(self.track)
+        load_profile(self.profile)
         scenarios = self.scenarios
         self.update  # noqa: B018 (checks --update, --select, --gamma)
         check_rules(self.rules)
@@ -233,8 +235,10 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     if sh:
         params = {"settings": settings.__dict__, "seed": seed, "seeds": seeds, "track": to_json(load_track(settings.track)),
                   "profile": to_json(load_profile(settings.profile)),
-                  "teachers": {n: to_json(load_profile(n)) for n in settings.teachers},
-                  "good_teacher": to_json(load_profile(settings.good_teacher))}
+                  **({"teachers": {n: to_json(load_profile(n)) for n in settings.teachers}}
+                     if "teachers" in settings.scenarios else {}),
+                  **({"good_teacher": to_json(load_profile(settings.good_teacher))}
+                     if "corrupted" in settings.scenarios else {})}
     if len(mine) == 1:
         results = [run_seed(dirs[0], mine[0], settings, progress, workers, scheduler)]
     elif workers == 1 and scheduler is None:

@@ -65,8 +65,11 @@ def check_teachers(names: Sequence[str]) -> dict:
         raise InputError(f"--teachers: the teachers scenario compares at least 2 teacher profiles as separate "
                          f"sources, got {len(names)} ({','.join(names) or 'none'}). Give two or more, e.g. "
                          f"--teachers {','.join(bench.TEACHERS)}.")
-    if len(set(names)) != len(names):
-        raise InputError(f"--teachers: a profile is named twice in '{','.join(names)}'; each source is one teacher.")
+    sources = [source_name(n) for n in names]
+    if len(set(sources)) != len(sources):
+        twice = next(s for s in sources if sources.count(s) > 1)
+        raise InputError(f"--teachers: two profiles in '{','.join(names)}' would both be source '{twice}'; "
+                         "each source is one teacher (rename a profile file).")
     return {n: load_profile(n) for n in names}
 
 

@@ -10,6 +10,7 @@ the store.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Literal, Sequence
 
@@ -89,6 +90,14 @@ class PracticeResult:
     log_weights: dict[str, float] = field(default_factory=dict)
 
 
+def drive_record(execution: Execution, names: Sequence[str], selection: SourceSelection) -> dict[str, str]:
+    """Under run selection, what a trace records of the draw: the ``driver`` and its probabilities ``q``
+    (JSON, over ``names``), from which `dwl check` recomputes a run rule's update."""
+    if not selection.per_run or execution.driver < 0 or execution.q is None:
+        return {}
+    return {"driver": names[execution.driver], "q": json.dumps(execution.q[0].tolist())}
+
+
 def adapt(
     names: Sequence[str],
     log_weights: dict[str, float] | np.ndarray,
@@ -103,7 +112,7 @@ def adapt(
     return update_log_weights(
         lw, execution.chosen, execution.p, ep.reward, previous_rewards=[o.reward for o in history],
         rule=update.rule, eta=update.eta, progress=ep.progress, success=ep.outcome == "success", names=names,
-        history=history, selection=update.selection,
+        history=history, selection=update.selection, q=execution.q,
     )
 
 
@@ -167,7 +176,7 @@ def practice_run(
     trace = RunTrace(
         kind=kind, episode=ep, seed=seed, run_index=run_index, track=track.name, driver="dwl",
         chosen=ex.chosen, p=ex.p, source_names=names, log_weights_before=before, log_weights_after=after,
-        extra={**update.record, **({"driver": d} if (d := outcome_of(ex, names, update.selection).driver) else {})},
+        extra={**update.record, **drive_record(ex, names, update.selection)},
     )
     return PracticeResult(trace, feedback, new_data, entering, weights)
 

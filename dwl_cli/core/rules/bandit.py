@@ -76,8 +76,9 @@ class SoftmaxMean:
 class Exp3Task:
     """log w_i += eta (u - ubar) / q_i for the source i that drove the run (Exp3 on advantages).
 
-    u = r + 1[success]; ubar the mean u of ``run.history`` (no change before any); q from
-    :func:`decision_probabilities` at the run's start with the run's gamma.
+    u = r + 1[success]; ubar the mean u of ``run.history`` (no change before any); q the draw's
+    probabilities at the run's start (``run.q[0]``; when not recorded, :func:`decision_probabilities`
+    with the run's gamma).
     """
 
     name = "exp3-task"
@@ -92,7 +93,8 @@ class Exp3Task:
             return lw
         _check_run(run, self.name)
         i = int(run.chosen[0])
-        q = decision_probabilities(np.asarray(run.p)[0], lw, run.selection.gamma)
+        q = (np.asarray(run.q)[0] if run.q is not None
+             else decision_probabilities(np.asarray(run.p)[0], lw, run.selection.gamma))
         ubar = float(np.mean([o.utility for o in run.history]))
         lw[i] += run.eta * (run.outcome.utility - ubar) / q[i]
         return lw

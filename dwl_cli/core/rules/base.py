@@ -29,6 +29,8 @@ class RuleInput:
     names:            (m,)       str the sources' names, in the order of the weights
     history:          (j,)       :class:`RunOutcome` of the earlier executions, oldest first
     selection:        the :class:`~dwl_cli.core.selection.SourceSelection` the execution ran with
+    q:                (k, m)     float64 the probabilities of the draw that chose each step's source
+                                 (None: not recorded; a rule then derives them from p and the selection)
 
     Fields are only ever added (with defaults), so a rule written against these keeps working.
     """
@@ -43,6 +45,7 @@ class RuleInput:
     names: tuple[str, ...] = ()
     history: Sequence[RunOutcome] = ()
     selection: SourceSelection = STEP
+    q: Optional[np.ndarray] = None
 
     @property
     def driver(self) -> str | None:
