@@ -82,7 +82,7 @@ def test_summary_json_holds_the_numbers_and_claims(single: dict):
     assert summary["settings"] == {"profile": "novice", "track": "paper", "practice_runs": 3, "eval_runs": 3,
                                    "relearn_runs": 2, "relearn_repeats": 2, "rule": "paper", "error_bars": "std",
                                    "bandwidth": "0.15", "scenario": "paper",
-                                   "rules": ["paper", "baseline", "normalized", "softmax-mean", "exp3-task"],
+                                   "rules": ["paper", "softmax-mean"],
                                    "teachers": ["expert", "novice", "sloppy"], "good_teacher": "expert",
                                    "scenario_eval_runs": 10, "select": None, "gamma": None}
     (res,) = summary["results"]

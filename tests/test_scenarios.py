@@ -53,6 +53,17 @@ def test_all_scenarios_go_to_summary_rules_and_report(benchmarked: Path):
     assert (benchmarked / "seed-0" / "dwl.h5").exists()  # the paper scenario's stores
 
 
+def test_the_default_rules_are_every_rule_except_for_the_paper_scenario_alone():
+    from dwl_cli.app.reproduce import Settings
+    from dwl_cli.core.rules import RULES
+
+    assert Settings().rules == ("paper", "softmax-mean")
+    assert Settings(rule="exp3-task").rules == ("exp3-task", "softmax-mean")
+    assert Settings(rule="softmax-mean").rules == ("softmax-mean",)
+    assert Settings(scenario="all").rules == Settings(scenario="paper,corrupted").rules == tuple(RULES)
+    assert Settings(rules=["baseline"]).rules == ("baseline",)
+
+
 def test_a_scenario_without_paper_writes_no_store(tmp_path: Path):
     out = tmp_path / "c"
     printed = ok(dwl("reproduce", "--out", out, "--scenario", "corrupted", "--rules", "softmax-mean", *TINY, "--json"))

@@ -29,7 +29,7 @@ from dwl_cli.core.claims import claims
 from dwl_cli.core.benchmark import TEACHERS
 from dwl_cli.core.models import RobotConfig, to_json
 from dwl_cli.core.practice import Update
-from dwl_cli.core.rules import RULES
+from dwl_cli.core.rules import RECOMMENDED, RULES
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
@@ -54,12 +54,18 @@ class Settings:
     bandwidth: str | float = "auto"  # h of each seed's new store: "auto" (cross-validation) or a number
     error_bars: str = "std"  # of the figures: std, ci or var (dwl_cli.core.stats.ERROR_BARS)
     scenario: str = "paper"  # paper, teachers, corrupted, all (or several, comma-separated)
-    rules: tuple[str, ...] = tuple(RULES)  # the rules compared in every scenario
+    rules: tuple[str, ...] | None = None  # the rules compared in every scenario (None: default_rules)
     teachers: tuple[str, ...] = TEACHERS  # the teachers scenario's profiles, one source each
     good_teacher: str = "expert"  # the corrupted scenario's good source G
     scenario_eval_runs: int = 10  # evaluation runs per condition in teachers and corrupted
     select: str | None = None  # the reproduction's source selection (None: the rule's own)
     gamma: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.rules is None:
+            object.__setattr__(self, "rules", default_rules(self.scenario, self.rule))
+        else:
+            object.__setattr__(self, "rules", tuple(self.rules))
 
     @property
     def scenarios(self) -> tuple[str, ...]:
@@ -85,6 +91,16 @@ class Settings:
             load_profile(self.good_teacher)
         if self.scenario_eval_runs < 2:
             raise InputError(f"--scenario-eval-runs: expected at least 2, got {self.scenario_eval_runs}.")
+
+
+def default_rules(scenario: str, rule: str) -> tuple[str, ...]:
+    """``--rules`` left out: every rule when teachers or corrupted runs; for the paper scenario alone (the
+    default reproduction, which relearns once per rule) the reproduction's rule and the recommended one."""
+    try:
+        alone = check_scenarios(scenario) == ("paper",)
+    except InputError:
+        return tuple(RULES)  # the bad --scenario is refused by Settings.check
+    return tuple(dict.fromkeys([rule, RECOMMENDED])) if alone else tuple(RULES)
 
 
 LOCKSTEP_SEEDS = 8

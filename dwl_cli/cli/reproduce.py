@@ -35,7 +35,8 @@ def command(
                                  help="paper: Section V; teachers: several teacher profiles as sources; corrupted: a good "
                                       "source and a corrupted copy; all: the three (or several, comma-separated). Every "
                                       "scenario compares the --rules."),
-    rules: str = typer.Option("all", "--rules", metavar="RULE,...", help="The update rules compared in each scenario (all: every rule)."),
+    rules: Optional[str] = typer.Option(None, "--rules", metavar="RULE,...|all", show_default=False,
+                                        help="The update rules compared in each scenario (all: every rule) [default: all; with --scenario paper alone, the --update rule and the recommended softmax-mean]."),
     teachers: str = typer.Option("expert,novice,sloppy", "--teachers", metavar="PROFILE,...", help="The teachers scenario's profiles (names in teachers/ or paths), one source each."),
     good_teacher: str = typer.Option("expert", "--good-teacher", metavar="PROFILE", help="The corrupted scenario's good source."),
     scenario_eval_runs: int = typer.Option(10, "--scenario-eval-runs", min=2, help="Test runs per condition in teachers and corrupted."),
@@ -62,7 +63,7 @@ def command(
     settings = Settings(profile=profile, track=track, practice_runs=practice_runs, eval_runs=eval_runs,
                         relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update,
                         error_bars=error_bars, bandwidth=bandwidth, scenario=scenario,
-                        rules=split_rules(rules), teachers=tuple(t.strip() for t in teachers.split(",") if t.strip()),
+                        rules=None if rules is None else split_rules(rules), teachers=tuple(t.strip() for t in teachers.split(",") if t.strip()),
                         good_teacher=good_teacher, scenario_eval_runs=scenario_eval_runs, select=select, gamma=gamma)
     summary = reproduce(out, seed=seed, seeds=seeds, settings=settings, progress=say, workers=workers,
                         scheduler=scheduler, shard=shard, shard_out=shard_out)
