@@ -32,6 +32,7 @@ from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.practice import Points, Update, adapt, outcome_of
 from dwl_cli.core.rollout import Batch, execute_batches
+from dwl_cli.core.rules import get_rule
 from dwl_cli.core.selection import STEP, SourceSelection
 from dwl_cli.core.sim import BENCHMARK_RUNS
 from dwl_cli.core.stats import describe, paired
@@ -170,7 +171,8 @@ def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track
     state = [[np.zeros(len(job.points)) for _ in updates] for job in jobs]
     history: list[list[list]] = [[[] for _ in updates] for _ in jobs]
     for j in range(runs):
-        batches = [Batch(policies[a], state[a][b], job.seed, [j], BENCHMARK_RUNS, u.selection)
+        batches = [Batch(policies[a], state[a][b], job.seed, [j], BENCHMARK_RUNS, u.selection,
+                         lean=get_rule(u.rule).per_run)
                    for a, job in enumerate(jobs) for b, u in enumerate(updates)]
         done = execute_batches(batches, track, robot)
         for k, ex in enumerate(done):

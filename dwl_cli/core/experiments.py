@@ -22,6 +22,7 @@ import numpy as np
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.practice import Points, Update, adapt, outcome_of
+from dwl_cli.core.rules import get_rule
 from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.selection import STEP, SourceSelection
 from dwl_cli.core.sim import EVALUATION_RUNS, RELEARN_RUNS
@@ -112,7 +113,7 @@ def evaluate_many(jobs: Sequence[EvaluationJob], track: Track, robot: RobotConfi
                   for s in names]
             rows += [lw] * len(run_indices)
             indices += list(run_indices)
-        batches.append(Batch(policy, np.array(rows), job.seed, indices, EVALUATION_RUNS, job.selection))
+        batches.append(Batch(policy, np.array(rows), job.seed, indices, EVALUATION_RUNS, job.selection, lean=True))
     return [_evaluation_results(job.conditions, run_indices, runs)
             for job, runs in zip(jobs, execute_batches(batches, track, robot))]
 
@@ -182,7 +183,8 @@ def relearn_many(jobs: Sequence[RelearnJob], track: Track, robot: RobotConfig, *
         lw = np.zeros((len(job.repeats), len(names)))
         states.append((names, policy, lw, [[] for _ in job.repeats], [normalized_rows(lw)]))
     for j in range(runs):
-        batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS, update.selection)
+        batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS, update.selection,
+                         lean=get_rule(update.rule).per_run)
                    for job, (_, policy, lw, _, _) in zip(jobs, states)]
         for (names, _, lw, history, trajectory), ex in zip(states, execute_batches(batches, track, robot)):
             for b, e in enumerate(ex):

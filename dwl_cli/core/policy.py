@@ -363,15 +363,18 @@ class DwlDriver:
     every step (the paper), every N steps, or once per run, each draw from
     q(z) = (1 - gamma) p(z) + gamma / m' over the m' sources with data and weight.
     ``decision_probs[b]`` ((k, m)) holds, at each step, the q of the draw that chose its source.  With
-    the paper's selection this draws exactly the numbers it always has.
+    the paper's selection this draws exactly the numbers it always has.  ``lean``: between draws only
+    the held source's prediction is computed, so that ``probs`` there is 1 for it and 0 elsewhere
+    rather than p(z_t); the robots do exactly the same (for callers that use p only at the draws).
     """
 
     _CHUNK = 256
 
     def __init__(self, policy: KernelPolicy, log_weights: np.ndarray, rngs: list[np.random.Generator],
-                 selection: SourceSelection = STEP):
+                 selection: SourceSelection = STEP, lean: bool = False):
         self.policy = policy
         self.selection = selection
+        self.lean = lean
         B, m = len(rngs), len(policy.names)
         lw = np.broadcast_to(np.asarray(log_weights, dtype=float), (B, m))
         self.log_weights = np.where(policy.has_data[None, :], lw, -np.inf)  # (B, m): one row per robot
@@ -387,7 +390,13 @@ class DwlDriver:
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
         ix = slice(None) if len(rows) == len(self.rngs) else rows  # every robot of the batch: a slice, cheaper
-        pred = self.policy.predict(obs, need=self._need[ix])
+        hold, gamma = self.selection.hold, self.selection.gamma
+        decide = (t == 0) if hold == 0 else (t % hold == 0)
+        need = self._need[ix]
+        if self.lean and not decide:  # only the held source acts: compute its prediction alone
+            need = np.zeros_like(need)
+            need[np.arange(len(rows)), self._held[ix]] = True
+        pred = self.policy.predict(obs, need=need)
         p = selection_probabilities(self.log_weights[ix], pred.log_support)
         if t % self._CHUNK == 0:
             for b in rows:
@@ -396,8 +405,7 @@ class DwlDriver:
             self._pick = np.concatenate([self._pick, np.zeros_like(self._pick)])
             self._p = np.concatenate([self._p, np.zeros_like(self._p)])
             self._q = np.concatenate([self._q, np.zeros_like(self._q)])
-        hold, gamma = self.selection.hold, self.selection.gamma
-        if (t == 0) if hold == 0 else (t % hold == 0):
+        if decide:
             q = p
             if gamma > 0:
                 avail = self._need[ix]

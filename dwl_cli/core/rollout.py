@@ -51,6 +51,7 @@ class Batch:
     run_indices: Sequence[int]
     namespace: int = 0
     selection: SourceSelection = STEP
+    lean: bool = False  # p(z_t) computed only where a source is drawn (see DwlDriver): the same runs, cheaper
 
 
 def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig) -> list[list[Execution]]:
@@ -62,7 +63,7 @@ def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig) 
     drivers, sim_rngs = [], []
     for bt in batches:
         gens = [run_generators(bt.seed, i, bt.namespace) for i in bt.run_indices]
-        drivers.append(DwlDriver(bt.policy, bt.log_weights, [g[1] for g in gens], bt.selection))
+        drivers.append(DwlDriver(bt.policy, bt.log_weights, [g[1] for g in gens], bt.selection, bt.lean))
         sim_rngs += [g[0] for g in gens]
     driver = drivers[0] if len(drivers) == 1 else GroupedDriver(drivers)
     episodes = simulate(track, robot, driver, sim_rngs)

@@ -79,7 +79,7 @@ class Rule(Protocol):
     """A weight rule: ``name`` (the value users give, e.g. ``--update paper``), a one-line
     ``summary``, its default step size ``eta`` and source ``selection`` (the ``--eta`` and
     ``--select`` / ``--gamma`` it runs with unless told), ``per_run`` (True: it credits the source
-    that drove a whole run, so it needs run selection), and
+    that drove a whole run, so it needs run selection, and reads p only at the run's first step), and
     ``update(log_weights (m,), run) -> new log-weights (m,)`` (a new array)."""
 
     name: str
