@@ -87,3 +87,21 @@ def test_a_run_gives_the_same_numbers_whatever_its_batch(two_teachers):
     batch = execute(policy, np.zeros(2), track, robot, 9, [0, 1, 2, 3], selection=sel)[3]
     np.testing.assert_array_equal(alone.chosen, batch.chosen)
     np.testing.assert_array_equal(alone.episode.progress, batch.episode.progress)
+
+
+def test_lean_execution_does_the_same_runs_and_skips_p_between_draws(two_teachers):
+    """Lean (evaluation, run rules): only the held source is computed between draws; the runs are bit-identical."""
+    from dwl_cli.core.rollout import Batch, execute_batches
+
+    policy, track, robot = two_teachers
+    for sel in (SourceSelection(0, 0.3), SourceSelection(20, 0.0), STEP):
+        full, lean = (execute_batches([Batch(policy, np.zeros(2), 5, range(3), 1, sel, lean=x)], track, robot)[0]
+                      for x in (False, True))
+        for a, b in zip(full, lean):
+            np.testing.assert_array_equal(a.chosen, b.chosen)
+            np.testing.assert_array_equal(a.episode.progress, b.episode.progress)
+            np.testing.assert_array_equal(a.q, b.q)
+            t = np.arange(len(a.chosen))
+            draws = t == 0 if sel.hold == 0 else t % sel.hold == 0
+            np.testing.assert_array_equal(a.p[draws], b.p[draws])
+            assert (b.p[~draws, a.chosen[~draws]] == 1).all() and draws.sum() < len(t) or sel.hold == 1
