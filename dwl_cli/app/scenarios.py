@@ -24,7 +24,6 @@ from dwl_cli.core.experiments import RelearnJob, relearn_many
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RULES
-from dwl_cli.core.selection import STEP, SourceSelection
 from dwl_cli.core.stats import describe, paired, ranking_chance_level
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
@@ -123,31 +122,16 @@ def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, 
         got = (reuse or {}).get(u.rule)
         records[u.rule] = got if got is not None else relearn_many(jobs, track, robot, runs=runs, update=u)
     sjobs = [bench.ScenarioJob(cfg, pts, seed) for cfg, pts, seed in withdata]
-    learned = [[np.log(np.maximum(records[u.rule][k]["mean"], 1e-300)) for u in updates] for k in range(len(sjobs))]
-    selections = [u.selection for u in updates]
-    step_eval = [s.hold != 1 for s in selections]
-    all_sel = selections + [STEP for s in step_eval if s]
-    all_learned = [lw + [x for x, s in zip(lw, step_eval) if s] for lw in learned]
-    truth, ev = bench.evaluate_weights(sjobs, all_learned, all_sel, track, robot, eval_runs)
-    out = []
-    for k, (job, gt) in enumerate(zip(sjobs, truth)):
-        names = list(job.points)
-        rules, extra = {}, iter(ev[k][len(updates):])
-        for b, u in enumerate(updates):
+    means = [[records[u.rule][k]["mean"] for u in updates] for k in range(len(sjobs))]
+    out = bench.score_weights(sjobs, updates, [[np.log(np.maximum(w, 1e-300)) for w in row] for row in means], means,
+                              track, robot, eval_runs)
+    for k, seed in enumerate(out):
+        for u in updates:
             rec = records[u.rule][k]
-            step = next(extra) if step_eval[b] else ev[k][b]
-            scores = bench.score_rule(names, rec["mean"], gt["single"], ev[k][b], gt["equal"][u.selection.hold],
-                                      step, gt["equal"][1])
             m = len(rec["sources"])
-            rules[u.rule] = {"select": u.selection.label, "gamma": u.selection.gamma, "eta": u.eta, **scores,
-                             "ranking": rec["ranking"], "ranking_agreement": rec["ranking_agreement"],
-                             "chance": ranking_chance_level(m, rec["n_repeats"]) if m > 1 else 1.0,
-                             "relearn_std": rec["std"]}
-        out.append({"seed": job.seed, "sources": names, "bandwidth": job.config.bandwidth,
-                    "points": {n: int(len(o)) for n, (o, _) in job.points.items()},
-                    "ground_truth": {"single": gt["single"], "ranking": bench.ranking(gt["single"]),
-                                     "equal": {SourceSelection(h).label: v for h, v in gt["equal"].items()}},
-                    "rules": rules})
+            seed["rules"][u.rule].update(ranking=rec["ranking"], ranking_agreement=rec["ranking_agreement"],
+                                         chance=ranking_chance_level(m, rec["n_repeats"]) if m > 1 else 1.0,
+                                         relearn_std=rec["std"])
     return out
 
 

@@ -231,24 +231,33 @@ def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Tra
     per step (Eq. 6, the paper's policy), each against equal weights in the same selection.
     """
     practised = practise_rules(jobs, updates, track, robot, practice_runs)
+    out = score_weights(jobs, updates, [[np.asarray(p["log_weights"]) for p in row] for row in practised],
+                        [[p["final_weights"] for p in row] for row in practised], track, robot, eval_runs)
+    for seed, prac in zip(out, practised):
+        for u, p in zip(updates, prac):
+            seed["rules"][u.rule].update(practice_rewards=p["rewards"], practice_successes=p["successes"],
+                                         practice_drivers=p["drivers"])
+    return out
+
+
+def score_weights(jobs: Sequence[ScenarioJob], updates: Sequence[Update], log_weights: Sequence[Sequence[np.ndarray]],
+                  weights: Sequence[Sequence[Sequence[float]]], track: Track, robot: RobotConfig,
+                  eval_runs: int) -> list[dict]:
+    """Per job (seed): its ground truth and, per update, :func:`score_rule` of ``weights[k][b]`` ((m,), summing to 1),
+    executed as ``log_weights[k][b]`` in the update's own selection and, if that holds a source, per step too."""
     selections = [u.selection for u in updates]
     step_eval = [s.hold != 1 for s in selections]
-    learned = [[np.asarray(p["log_weights"]) for p in row] for row in practised]
-    # the learned weights once in their own selection and, for the rules that hold a source, once per step
     all_sel = selections + [STEP for s in step_eval if s]
-    all_learned = [lw + [x for x, s in zip(lw, step_eval) if s] for lw in learned]
+    all_learned = [list(lw) + [x for x, s in zip(lw, step_eval) if s] for lw in log_weights]
     truth, learned_eval = evaluate_weights(jobs, all_learned, all_sel, track, robot, eval_runs)
     out = []
-    for job, gt, prac, ev in zip(jobs, truth, practised, learned_eval):
+    for job, gt, w, ev in zip(jobs, truth, weights, learned_eval):
         names = list(job.points)
         rules, extra = {}, iter(ev[len(updates):])
-        for u, p, own, s in zip(updates, prac, ev, step_eval):
+        for u, wb, own, s in zip(updates, w, ev, step_eval):
             step = next(extra) if s else own
-            scores = score_rule(names, p["final_weights"], gt["single"], own, gt["equal"][u.selection.hold],
-                                step, gt["equal"][1])
-            rules[u.rule] = {"select": u.selection.label, "gamma": u.selection.gamma, "eta": u.eta, **scores,
-                             "practice_rewards": p["rewards"], "practice_successes": p["successes"],
-                             "practice_drivers": p["drivers"]}
+            scores = score_rule(names, wb, gt["single"], own, gt["equal"][u.selection.hold], step, gt["equal"][1])
+            rules[u.rule] = {"select": u.selection.label, "gamma": u.selection.gamma, "eta": u.eta, **scores}
         out.append({"seed": job.seed, "sources": names, "bandwidth": job.config.bandwidth,
                     "points": {n: int(len(o)) for n, (o, _) in job.points.items()},
                     "ground_truth": {"single": gt["single"], "ranking": ranking(gt["single"]),
