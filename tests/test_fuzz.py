@@ -90,7 +90,16 @@ def garbage(valid: bytes, toml: bool = False) -> st.SearchStrategy[bytes | None]
     keep = last.index(b"=") + 1 if toml else len(last) - 1
     cut = st.integers(1, max(1, keep)).map(lambda k: head + b"\n" + last[:k])
     noise = st.binary(min_size=1, max_size=200).filter(lambda b: not _parses(b, toml))
-    return st.one_of(noise, st.sampled_from([b"", b"\n\n  \n", None]), cut)
+    return st.one_of(noise, st.sampled_from([b"", b"\n\n  \n", None]), cut, st.sampled_from(past_limits(toml)))
+
+
+def past_limits(toml: bool) -> list[bytes]:
+    """Text past what a parser can take: nesting deeper than Python's recursion limit, and an integer past
+    its digit limit (both parse errors of a kind, not a crash)."""
+    deep, digits = "[" * 50_000 + "]" * 50_000, "1" * (sys.get_int_max_str_digits() + 1)
+    if toml:
+        return [f"name = 'x'\nwidth = {deep}\n".encode(), f"name = 'x'\nwidth = {digits}\n".encode()]
+    return [deep.encode(), f"[{digits}]".encode(), f'{{"run": {digits}}}'.encode()]
 
 
 def _parses(b: bytes, toml: bool) -> bool:
@@ -332,6 +341,8 @@ def _tamper(f: h5py.File, kind: str, value, i: int) -> None:
         a[i % a.shape[0]] = np.nan if i % 2 else -np.inf
     elif kind == "missing attribute":
         del (f["sources/T"] if value.startswith("source") else f).attrs[value.split(" ")[-1]]
+    elif kind == "JSON past the parser's limits":
+        f.attrs[value] = past_limits(toml=False)[i % 2].decode()
 
 
 TAMPERING = st.one_of(
@@ -340,6 +351,7 @@ TAMPERING = st.one_of(
     st.tuples(st.sampled_from(["obs", "act"]), st.sampled_from([math.nan, math.inf, -math.inf, "short rows", "short column", "strings"])),
     st.tuples(st.just("run array"), st.sampled_from(["obs", "act", "pose", "speed", "progress", "p", "log_weights_after"])),
     st.tuples(st.just("missing attribute"), st.sampled_from(["source kind", "source log_weight", "store track", "store policy"])),
+    st.tuples(st.just("JSON past the parser's limits"), st.sampled_from(["track", "robot", "policy"])),
 )
 
 
@@ -358,3 +370,40 @@ def test_fuzzed_store_contents(work: Path, tamper, i: int, command):
     if r.exit_code == 1:
         assert any(line.startswith("problem: ") for line in r.stdout.splitlines())
     assert path.read_bytes() == before
+
+
+# ---------------------------------------------------------------- values past the models' sane bounds, and counts
+TINY_NUMBERS = [1e-12, 5e-324, 0.0099]
+LONG_THIN = {**SHORT_TRACK, "width": 0.01, "pieces": [{"type": "straight", "length": 1e4}] * 20}
+
+
+@pytest.mark.parametrize("content", [
+    *(to_toml(with_field(SHORT_TRACK, ("width",), v)) for v in TINY_NUMBERS),
+    to_toml(LONG_THIN),  # a corridor that narrow over 200 km: more overlap-check points than MAX_CHECK_POINTS
+])
+def test_a_corridor_too_thin_for_its_length_is_refused_with_its_bound(work: Path, content: str):
+    assert_refused_unchanged(work, lambda s, f: ["demonstrate", "--store", s, "--track", f], content.encode(), ".toml")
+
+
+@pytest.mark.parametrize("rate", TINY_NUMBERS[:2])
+def test_a_press_rate_near_zero_is_refused_with_its_bound(work: Path, rate: float):
+    content = to_toml(with_field(NOVICE, ("press_rate",), rate)).encode()
+    assert_refused_unchanged(work, lambda s, f: ["demonstrate", "--store", s, "--profile", f], content, ".toml")
+
+
+@pytest.mark.parametrize("args", [
+    ["evaluate", "--runs", 10**12], ["practice", "--runs", 10**6], ["demonstrate", "--runs", 10**6],
+    ["relearn-weights", "--runs", 1, "--repeats", 10**9], ["relearn-weights", "--runs", 10**9],
+    ["evaluate", "--sources", ""],
+])
+def test_counts_past_what_one_command_runs_are_refused(work: Path, args: list):
+    path = store_copy(work)
+    before = path.read_bytes()
+    refused(dwl(args[0], "--store", path, *args[1:]), "expected")
+    assert path.read_bytes() == before
+
+
+def test_reproduce_refuses_counts_past_its_bound(tmp_path: Path):
+    for option in ("--seeds", "--practice-runs", "--eval-runs", "--relearn-runs", "--relearn-repeats"):
+        refused(dwl("reproduce", "--out", tmp_path / "r", option, 10**7), option, "expected at most 10000")
+    assert not (tmp_path / "r").exists()

@@ -263,6 +263,8 @@ def _edit(src: Path, dst: Path, change) -> Path:
     ("not json", ["not a complete dwl shard file", "not JSON"]),
     ("not a shard", ["not a complete dwl shard file", "'format'"]),
     ("runs missing", ["results malformed"]),
+    ("runs past the bound", ["results malformed", "'runs' is 1000000000000, expected 1 to 10000"]),
+    ("nested too deeply", ["not a complete dwl shard file", "nested too deeply"]),
     ("no file", ["no such shard file"]),
     ("reproduce out", ["--out", "only reproduce shards"]),
 ])
@@ -297,6 +299,11 @@ def test_merge_refusals_leave_the_store_untouched(case: str, words: list[str], s
         files = [_edit(e[0], tmp_path / "x.json", lambda d: d.update(format="other")), e[1], e[2]]
     elif case == "runs missing":
         files = [_edit(e[0], tmp_path / "x.json", lambda d: d["results"][0]["per_run"].pop()), e[1], e[2]]
+    elif case == "runs past the bound":
+        files = [_edit(e[0], tmp_path / "x.json", lambda d: d["params"].update(runs=10**12)), e[1], e[2]]
+    elif case == "nested too deeply":
+        (tmp_path / "deep.json").write_text("[" * 50_000 + "]" * 50_000)
+        files = [tmp_path / "deep.json", e[1], e[2]]
     elif case == "no file":
         files = [tmp_path / "nothing.json"]
     else:

@@ -27,6 +27,7 @@ from dwl_cli.core.models import TrackConfig, to_json
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import get_rule
 from dwl_cli.core.selection import SourceSelection, parse_hold
+from dwl_cli.core.sim import MAX_RUNS
 from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
@@ -41,6 +42,16 @@ ENTRY_WEIGHTS: tuple[str, ...] = get_args(get_type_hints(Update)["entry"])
 
 
 # ---------------------------------------------------------------- option checks
+def check_count(n: int, option: str, least: int = 1, most: int = MAX_RUNS) -> int:
+    """A count of runs, repeats or seeds in [least, most]; an InputError naming ``option`` otherwise."""
+    if n < least:
+        raise InputError(f"{option}: expected at least {least}, got {n}.")
+    if n > most:
+        raise InputError(f"{option}: expected at most {most}, got {n}; split a bigger experiment with --shard or "
+                         "over several commands.")
+    return n
+
+
 def check_source_name(name: str, option: str = "--source") -> str:
     """Refuse a source name that the store does not take (:func:`dwl_cli.store.schema.valid_source_name`)."""
     if not valid_source_name(name):

@@ -14,6 +14,7 @@ import numpy as np
 from dwl_cli import store
 from dwl_cli.app.common import (
     Progress,
+    check_count,
     check_source_name,
     store_track,
 )
@@ -123,8 +124,7 @@ def demonstrate(
         raise InputError(f"--retry-failed: expected 0 or more, got {retry_failed}.")
     check_source_name(source)
     fixed = parse_bandwidth(bandwidth)
-    if runs < 1:
-        raise InputError(f"--runs: expected at least 1, got {runs}.")
+    check_count(runs, "--runs")
     summary, track_cfg = store_track(path, track)
     if summary is not None and (robot_file is not None or bandwidth is not None):
         raise InputError(f"{path}: --robot and --bandwidth only apply when a store is created; this one exists.")
@@ -257,6 +257,6 @@ def _looks_like_pairs(p: Path) -> bool:
                 if raw.strip():
                     obj = json.loads(raw)
                     return isinstance(obj, dict) and "z" in obj
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return False  # the teleop loader reports what is wrong
     return False

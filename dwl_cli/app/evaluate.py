@@ -11,7 +11,7 @@ from typing import Sequence, get_args
 
 from dwl_cli import store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import check_sources, last_learning, parallel_options, same_domain, shard_plan
+from dwl_cli.app.common import check_count, check_sources, last_learning, parallel_options, same_domain, shard_plan
 from dwl_cli.core.experiments import (
     Condition,
     EvaluationJob,
@@ -68,8 +68,7 @@ def evaluate(
     segment:N or run) says how the policy picks its source; by default as the store's weights were
     learned (:func:`learned_selection`), without exploration.
     """
-    if runs < 1:
-        raise InputError(f"--runs: expected at least 1, got {runs}.")
+    check_count(runs, "--runs")
     if weights not in WEIGHTS:
         raise InputError(f"--weights: expected {' or '.join(WEIGHTS)}, got '{weights}'.")
     sh = parallel_options(workers, scheduler, shard, shard_out)
@@ -84,7 +83,7 @@ def evaluate(
             raise InputError(f"--conditions: the only named set is 'paper', got '{conditions}'.")
         conds = paper_conditions(with_data)
     else:
-        names = _parse_sources(sources) if sources else tuple(with_data)
+        names = _parse_sources(sources) if sources is not None else tuple(with_data)
         label = ",".join(names) + ("" if len(names) == 1 else f" ({weights})")
         conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
     test_track = load_track(track) if track else s.track

@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.app.common import Progress, check_source_name, check_update
+from dwl_cli.app.common import Progress, check_count, check_source_name, check_update
 from dwl_cli.core.advisors import ADVISORS as advisor_registry
 from dwl_cli.core.advisors import make_advisor, needs_judge
 from dwl_cli.core.practice import practice_run
@@ -108,8 +108,7 @@ def practice(
     the numbering.  Run ``i`` of the store draws its numbers from (``seed``, ``i``).  ``eta``,
     ``select`` and ``gamma`` left at None are the rule's own (:mod:`dwl_cli.core.rules`).
     """
-    if runs < 1:
-        raise InputError(f"--runs: expected at least 1, got {runs}.")
+    check_count(runs, "--runs")
     if advisor not in ADVISORS:
         raise InputError(f"--advisor: expected one of {', '.join(ADVISORS)}, got '{advisor}'.")
     update = check_update(rule, eta, entry, select, gamma)

@@ -12,6 +12,7 @@ from typing import Sequence
 from dwl_cli import store
 from dwl_cli.app import parallel
 from dwl_cli.app.common import (
+    check_count,
     check_update,
     last_run_id,
     parallel_options,
@@ -55,6 +56,8 @@ def relearn_weights(
     """
     if runs < 1 or repeats < 1:
         raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
+    check_count(runs, "--runs")
+    check_count(repeats, "--repeats")
     update = check_update(rule, eta, select=select, gamma=gamma)
     sh = parallel_options(workers, scheduler, shard, shard_out)
     s = store.read_summary(path)
@@ -89,6 +92,8 @@ def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 5
     store steps together.  Each store gets the record relearn_weights would give it, number for number."""
     if runs < 1 or repeats < 1:
         raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
+    check_count(runs, "--runs")
+    check_count(repeats, "--repeats")
     update = check_update(rule, eta, select=select, gamma=gamma)
     loaded = same_domain(paths)
     jobs = [RelearnJob(s.policy, points, seed, range(repeats)) for seed, (s, points) in zip(seeds, loaded)]

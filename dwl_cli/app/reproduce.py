@@ -17,7 +17,7 @@ from typing import Callable
 
 from dwl_cli import store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import check_update, parallel_options, shard_items
+from dwl_cli.app.common import check_count, check_update, parallel_options, shard_items
 from dwl_cli.app.demonstrate import demonstrate, parse_bandwidth
 from dwl_cli.app.evaluate import evaluate, evaluate_stores
 from dwl_cli.app.plot import check_error_bars, plot
@@ -89,8 +89,10 @@ class Settings:
             check_teachers(self.teachers)
         if "corrupted" in scenarios:
             load_profile(self.good_teacher)
-        if self.scenario_eval_runs < 2:
-            raise InputError(f"--scenario-eval-runs: expected at least 2, got {self.scenario_eval_runs}.")
+        check_count(self.scenario_eval_runs, "--scenario-eval-runs", least=2)
+        for n, option in ((self.practice_runs, "--practice-runs"), (self.eval_runs, "--eval-runs"),
+                          (self.relearn_runs, "--relearn-runs"), (self.relearn_repeats, "--relearn-repeats")):
+            check_count(n, option)
 
 
 def default_rules(scenario: str, rule: str) -> tuple[str, ...]:
@@ -231,8 +233,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     only the I-th, (I+N)-th, ... seeds run, into ``out/seed-K``, and
     ``out/shard-I-of-N.json`` is written instead of the report (`dwl merge` makes it).
     """
-    if seeds < 1:
-        raise InputError(f"--seeds: expected at least 1, got {seeds}.")
+    check_count(seeds, "--seeds")
     settings.check()  # bad settings are refused before any store is made
     sh = parallel_options(workers, scheduler, shard, shard_out)
     out = Path(out)

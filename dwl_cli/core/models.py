@@ -39,7 +39,7 @@ class TrackConfig(BaseModel):
     model_config = _STRICT
     name: str = Field(min_length=1, max_length=100)
     description: str = ""
-    width: float = Field(strict=True, gt=0, le=100)
+    width: float = Field(strict=True, ge=0.01, le=100)
     start: StartPose = StartPose()
     pieces: list[Piece] = Field(min_length=1, max_length=1000)
 
@@ -156,7 +156,7 @@ class TeacherProfile(BaseModel):
     model_config = _STRICT
     name: str = Field(min_length=1, max_length=100)
     description: str = ""
-    press_rate: float = Field(strict=True, gt=0, le=1000, description="presses per second, per axis")
+    press_rate: float = Field(strict=True, ge=0.01, le=1000, description="presses per second, per axis")
     speed_step: float = Field(strict=True, gt=0, le=10, description="m/s per speed key press")
     turn_step: float = Field(strict=True, gt=0, le=10, description="rad/s per turn key press")
     speed_factor: float = Field(strict=True, gt=0, le=1, description="fraction of v_max it drives at on a straight")

@@ -43,6 +43,8 @@ _LOCATION_FIELDS = ("progress", "lateral", "offset", "tangent", "piece")
 CHUNK = 256
 SIM_STREAM, DRIVER_STREAM = 0, 1
 STORE_RUNS, EVALUATION_RUNS, RELEARN_RUNS, BENCHMARK_RUNS = 0, 1, 2, 3
+MAX_RUNS = 10_000
+"""The most runs (or repeats, or seeds) one command executes: a batch's arrays grow with it (bigger: shards)."""
 
 
 def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.random.Generator, np.random.Generator]:

@@ -26,6 +26,9 @@ from dwl_cli.errors import InputError
 
 TWO_PI = 2.0 * math.pi
 
+MAX_CHECK_POINTS = 4_000_000
+"""The most centerline points the overlap check samples (32 MB a coordinate): bounds a track's length per width."""
+
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped to [-pi, pi)."""
@@ -249,6 +252,12 @@ class Track:
         """
         step = min(0.05, self.width / 4)
         n = max(2, int(math.ceil(self.length / step)) + 1)
+        if n > MAX_CHECK_POINTS:
+            raise InputError(
+                f"{source}: field 'width': a corridor {self.width} m wide on a {self.length:.6g} m centerline needs "
+                f"{n} points to check for overlaps, more than {MAX_CHECK_POINTS}; use a track at most "
+                f"{MAX_CHECK_POINTS * step:.6g} m long at this width, or a wider corridor."
+            )
         s = np.linspace(0.0, self.length, n)
         x, y, _ = self.point_at(s)
         gap = math.pi * self.width / 2 + 2 * step

@@ -12,7 +12,7 @@ A :class:`BadValue` is an :class:`~dwl_cli.errors.InputError` whose ``subject`` 
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Iterator, Mapping
+from typing import Iterable, Iterator, Mapping
 
 from dwl_cli.errors import InputError
 
@@ -41,3 +41,10 @@ def naming(options: Mapping[str, str]) -> Iterator[None]:
         if e.subject not in options:
             raise
         raise e.named(options[e.subject]) from None
+
+
+def listing(items: Iterable[object], most: int = 10) -> str:
+    """Items for a one-line message: ``1, 2, 3`` or, past ``most``, ``1, 2, ..., 10 and 999990 more``."""
+    items = list(items)
+    shown = ", ".join(map(str, items[:most]))
+    return shown if len(items) <= most else f"{shown} and {len(items) - most} more"

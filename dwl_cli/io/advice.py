@@ -21,8 +21,9 @@ from typing import Literal, Optional
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from dwl_cli.core.advice import _VALID, OPERATORS, Stretch
+from dwl_cli.core.values import listing
 from dwl_cli.errors import InputError
-from dwl_cli.io.loaders import read_text, validation_message
+from dwl_cli.io.loaders import parser_limit, read_text, validation_message
 
 
 # ---------------------------------------------------------------- advice files
@@ -75,6 +76,10 @@ def _read_json(path: Path) -> object:
         return json.loads(text)
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: not valid JSON (line {e.lineno}: {e.msg}). Fix the file and run again.") from None
+    except (RecursionError, ValueError) as e:
+        if (why := parser_limit(e)) is None:
+            raise
+        raise InputError(f"{path}: {why}. Fix the file and run again.") from None
 
 
 def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Stretch]]:
@@ -104,7 +109,7 @@ def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Stretch
     if run_id is None:
         return runs
     if run_id not in runs:
-        have = ", ".join(map(str, sorted(runs))) or "none"
+        have = listing(sorted(runs)) or "none"
         raise InputError(f"{path}: has no entries for run {run_id} (it has runs: {have}). Pick one of those runs.")
     return {run_id: runs[run_id]}
 

@@ -67,6 +67,16 @@ def read_text(path: Path, expected: str = "a text file") -> str:
         raise InputError(f"{path}: cannot be read ({e.strerror}).") from None
 
 
+def parser_limit(err: BaseException) -> str | None:
+    """What a parser ran into that no valid dwl file needs, said for a user, or None for another error:
+    nesting past Python's recursion limit, or an integer past its digit limit."""
+    if isinstance(err, RecursionError):
+        return "is nested too deeply to parse (no dwl file nests more than a few levels)"
+    if isinstance(err, ValueError) and "digits" in str(err) and "limit" in str(err):
+        return f"holds an integer of more than {sys.get_int_max_str_digits()} digits"
+    return None
+
+
 def read_toml(path: Path) -> dict[str, Any]:
     """Parse a TOML file, turning every failure into an InputError naming it."""
     text = read_text(path, "a TOML file")
@@ -74,6 +84,10 @@ def read_toml(path: Path) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: not valid TOML: {e}. Fix the file and run again.") from None
+    except (RecursionError, ValueError) as e:
+        if (why := parser_limit(e)) is None:
+            raise
+        raise InputError(f"{path}: {why}. Fix the file and run again.") from None
 
 
 def _data_dirs(kind: str) -> list[Path]:

@@ -32,8 +32,11 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from dwl_cli.core.models import to_json
+from dwl_cli.core.sim import MAX_RUNS
+from dwl_cli.core.values import listing
 from dwl_cli.errors import InputError
 from dwl_cli.io.files import fsync_path
+from dwl_cli.io.loaders import parser_limit
 
 FORMAT, VERSION = "dwl-shard", 1
 KINDS = ("evaluation", "relearn", "reproduce")
@@ -183,6 +186,10 @@ def read(path: Path) -> ShardFile:
         raise InputError(f"{path}: no such shard file; give the files the sharded runs wrote.") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise _bad(path, f"not JSON: {err}") from None
+    except (RecursionError, ValueError) as err:
+        if (why := parser_limit(err)) is None:
+            raise
+        raise _bad(path, f"it {why}") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise _bad(path, f"'format' is not '{FORMAT}'")
     if doc.get("version") != VERSION:
@@ -204,34 +211,42 @@ def read(path: Path) -> ShardFile:
     return f
 
 
+def _count(p: dict, key: str) -> int:
+    """A shard's run, repeat or seed count, within what one command runs (:data:`~dwl_cli.core.sim.MAX_RUNS`)."""
+    n = int(p[key])
+    if not 1 <= n <= MAX_RUNS:
+        raise ValueError(f"'{key}' is {n}, expected 1 to {MAX_RUNS}")
+    return n
+
+
 def _check_results(f: ShardFile) -> None:
     p, res = f.params, f.results
     if f.kind == "evaluation":
-        mine = f.shard.take(range(int(p["runs"])), "runs")
+        mine = f.shard.take(range(_count(p, "runs")), "runs")
         if [(c["name"], c["sources"], c["weights"]) for c in res] != [(c["name"], c["sources"], c["weights"]) for c in p["conditions"]]:
             raise ValueError("conditions differ from the parameters")
         for c in res:
             if [r["run"] for r in c["per_run"]] != mine:
-                raise ValueError(f"condition {c['name']!r} has runs other than {mine}")
+                raise ValueError(f"condition {c['name']!r} has runs other than {listing(mine)}")
             for r in c["per_run"]:
                 if not isinstance(r["outcome"], str) or not all(isinstance(r[k], (int, float))
                                                                 for k in ("distance", "mean_speed", "reward")):
                     raise ValueError(f"run {r['run']} of {c['name']!r} lacks its outcome or numbers")
     elif f.kind == "relearn":
-        mine = f.shard.take(range(int(p["repeats"])), "repeats")
+        mine = f.shard.take(range(_count(p, "repeats")), "repeats")
         if list(res["repeats"]) != mine:
-            raise ValueError(f"repeats other than {mine}")
-        m, runs = len(res["sources"]), int(p["runs"])
+            raise ValueError(f"repeats other than {listing(mine)}")
+        m, runs = len(res["sources"]), _count(p, "runs")
         for fw, rw, tr in zip(res["final_weights"], res["rewards"], res["trajectory"], strict=True):
             if len(fw) != m or len(rw) != runs or len(tr) != runs + 1 or any(len(t) != m for t in tr):
                 raise ValueError("a repeat's weights, rewards or trajectory has the wrong length")
         if len(res["final_weights"]) != len(mine):
             raise ValueError("one result per repeat expected")
     else:
-        seeds = list(range(int(p["seed"]), int(p["seed"]) + int(p["seeds"])))
+        seeds = list(range(int(p["seed"]), int(p["seed"]) + _count(p, "seeds")))
         mine = f.shard.take(seeds, "seeds")
         if [r["seed"] for r in res] != mine:
-            raise ValueError(f"seeds other than {mine}")
+            raise ValueError(f"seeds other than {listing(mine)}")
         scenarios = [x.strip() for x in str(p["settings"].get("scenario", "paper")).split(",")]
         paper = "paper" in scenarios or "all" in scenarios
         for r in res:
@@ -265,7 +280,7 @@ def check_set(files: Sequence[ShardFile]) -> None:
     n = first.shard.count
     missing = [i for i in range(n) if i not in seen]
     if missing:
-        raise InputError(f"shard{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))} of {n} "
+        raise InputError(f"shard{'s' if len(missing) > 1 else ''} {listing(missing)} of {n} "
                          f"{'are' if len(missing) > 1 else 'is'} missing; run "
                          f"{' and '.join(f'--shard {i}/{n}' for i in missing[:3])}{' ...' if len(missing) > 3 else ''} "
                          "and merge all of them.")

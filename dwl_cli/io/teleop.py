@@ -24,7 +24,7 @@ from dwl_cli.core.models import (
 from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
 from dwl_cli.core.teachers import KEYS, TeleopLog
 from dwl_cli.errors import InputError
-from dwl_cli.io.loaders import read_text
+from dwl_cli.io.loaders import parser_limit, read_text
 
 
 def _lines(path: Path) -> list[str]:
@@ -42,6 +42,10 @@ def _json_line(path: Path, n: int, line: str) -> object:
         return json.loads(line, parse_constant=refuse)
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: line {n}: not valid JSON ({e.msg}).") from None
+    except (RecursionError, ValueError) as e:
+        if (why := parser_limit(e)) is None:
+            raise
+        raise InputError(f"{path}: line {n}: {why}.") from None
 
 
 def _positive(path: Path, n: int, obj: dict, key: str, default: float) -> float:

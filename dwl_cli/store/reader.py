@@ -30,6 +30,7 @@ from dwl_cli.core.rules.base import RunOutcome
 from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError, StoreError
 from dwl_cli.io.files import HDF5_SIGNATURE, read_signature
+from dwl_cli.io.loaders import parser_limit
 from dwl_cli.store.schema import (
     CONFIGS,
     FORMAT,
@@ -161,9 +162,17 @@ def _reading(path: Path) -> Iterator[h5py.File]:
 
 
 # ---------------------------------------------------------------- the parts of an open store
+def _json(path: Path, what: str, text: Any) -> Any:
+    """A stored JSON attribute parsed; a damaged-store StoreError naming it if it is not JSON dwl can read."""
+    try:
+        return json.loads(text)
+    except (RecursionError, ValueError, TypeError) as e:
+        raise _damaged(path, f"{what} is not readable JSON ({parser_limit(e) or type(e).__name__})") from None
+
+
 def _config(model: type[BaseModel], f: h5py.File, name: str, path: Path) -> Any:
     try:
-        return model.model_validate(json.loads(f.attrs[name]))
+        return model.model_validate(_json(path, f"attribute {name}", f.attrs[name]))
     except ValidationError as e:
         err = e.errors()[0]
         where = ".".join(map(str, err["loc"]))
@@ -200,7 +209,7 @@ def run_summary(a: h5py.AttributeManager) -> RunSummary:
     """The summary of a run from its group's attributes."""
     try:
         extra = json.loads(a["extra"]) if "extra" in a else {}
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, RecursionError):
         extra = {}
     return RunSummary(source=str(a["source"]) or None, **{k: t(a[k]) for k, t in RUN_SCALARS.items()},
                       extra=extra if isinstance(extra, dict) else {})
@@ -251,7 +260,8 @@ def run_of(f: h5py.File, path: Path, run_id: int) -> RunTrace:
                       distance=s.distance, mean_speed=s.mean_speed, reward=s.reward)
     trace = RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
                      track=str(a["track"]), source=s.source, driver=s.driver,
-                     source_names=tuple(json.loads(a["source_names"])), extra=json.loads(a["extra"]),
+                     source_names=tuple(_json(path, f"run {run_id} source_names", a["source_names"])),
+                     extra=_json(path, f"run {run_id} extra", a["extra"]),
                      keys=tuple(map(str, g["keys"].asstr()[()])) if "keys" in g else None, **opt)
     try:
         run_arrays(trace)  # what a writer checks, checked again on the way in

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from dwl_cli.io.loaders import validation_message
+from dwl_cli.io.loaders import parser_limit, validation_message
 from dwl_cli.store.reader import RawGroup
 from dwl_cli.store.schema import (
     CONFIGS,
@@ -96,7 +96,10 @@ def parse_json(v: Any) -> Any:
 
     if not isinstance(v, str):
         raise ValueError(f"expected JSON text, got {type(v).__name__}")
-    return json.loads(v, parse_constant=refuse)
+    try:
+        return json.loads(v, parse_constant=refuse)
+    except RecursionError:
+        raise ValueError(parser_limit(RecursionError())) from None
 
 
 def group(raw: RawGroup, name: str) -> RawGroup:
