@@ -132,3 +132,23 @@ def test_missing_and_not_a_store(tmp_path: Path):
     refused(dwl("check", "--store", tmp_path / "none.h5"), "no such store")
     (tmp_path / "x.h5").write_bytes(b"hello")
     refused(dwl("check", "--store", tmp_path / "x.h5"), "not a dwl store")
+
+
+def test_check_finds_a_run_driven_on_another_track(tmp_path: Path):
+    """A run recorded on another track (as a lost create race once wrote): its track name and its poses off the corridor."""
+    from dwl_cli.core.models import RobotConfig
+    from dwl_cli.core.teachers import demonstrate_scripted
+    from dwl_cli.core.track import Track
+    from dwl_cli.core.types import RunTrace
+    from dwl_cli.io.loaders import load_profile, load_track
+
+    path = tmp_path / "dwl.h5"
+    assert dwl("demonstrate", "--store", path, "--track", "paper", "--bandwidth", "0.05", "-q").exit_code == 0
+    ep = demonstrate_scripted(load_profile("expert"), Track(load_track("chicane")), RobotConfig(), 0, [0])[0].episode
+    with store.transaction(path) as tx:
+        tx.add_run(RunTrace(kind="demonstration", episode=ep, seed=0, run_index=2, track="chicane", source="T",
+                            driver="scripted:expert"))
+    r = dwl("check", "--store", path)
+    assert r.exit_code == 1
+    assert "run 2: recorded on track 'chicane', but the store's track is 'paper'" in r.stdout
+    assert "outside the store's track 'paper'" in r.stdout and "not driven on this track" in r.stdout

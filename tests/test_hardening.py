@@ -238,6 +238,24 @@ def test_8_concurrent_demonstrations_create_one_store_with_all_8(tmp_path: Path,
     assert_sound(path)
 
 
+def test_a_create_race_between_two_tracks_keeps_one_and_refuses_the_other(tmp_path: Path, demo_store: Path):
+    """Two demonstrations creating one new store for different tracks, started together (issue 15, item 1):
+    whoever comes second, before or after the store appears, is refused; the store holds one track's run."""
+    short = demo_store.with_name("short.toml")
+    for k in range(3):
+        path = tmp_path / f"new{k}.h5"
+        procs = [start("demonstrate", "--store", path, "--track", t, "--seed", 9, "--quiet", "--json") for t in (short, "paper")]
+        outs = [p.communicate(timeout=120) for p in procs]
+        codes = sorted(p.returncode for p in procs)
+        assert codes == [0, 2], outs
+        loser = next(e for p, (_, e) in zip(procs, outs) if p.returncode == 2)
+        assert loser.count("\n") == 1 and "track" in loser
+        s = store.read_summary(path)
+        assert len(s.runs) == 1 and s.runs[0].run_id == 1
+        assert store.read_run(path, 1).track == s.track.name
+        assert_sound(path)
+
+
 def test_8_concurrent_practices_with_lockfile_locks_all_commit(fresh: Path):
     procs = [start("practice", "--store", fresh, "--runs", 1, "--quiet", "--json", DWL_LOCK="lockfile")
              for _ in range(WRITERS)]

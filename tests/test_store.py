@@ -368,3 +368,24 @@ def test_ctrl_c_while_the_temp_file_is_made_arrives_after_it_is_named() -> None:
             reached.append("end of block")
     assert reached == ["end of block"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_store_another_process_created_meanwhile_is_appended_to_only_for_its_own_track(tmp_path: Path):
+    """The loser of a create race (issue 15, item 1) sees the winner's store: refused for another track or
+    robot, an append like any other for the same (and then it does not choose the store's policy)."""
+    from dwl_cli.io.loaders import load_track
+
+    path = tmp_path / "new.h5"
+    robot = RobotConfig()
+    paper, chicane = load_track("paper"), load_track("chicane")
+    with transaction(path, create=(paper, robot, PolicyConfig(bandwidth=0.05))) as tx:  # the winner
+        assert tx.created
+    before = path.read_bytes()
+    for track, bot in ((chicane, robot), (paper, RobotConfig(v_max=2.0))):
+        with pytest.raises(InputError, match="another process created this store while this one waited") as e:
+            with transaction(path, create=(track, bot, PolicyConfig(bandwidth=0.05))):
+                pass
+        assert "track 'paper'" in str(e.value) and "\n" not in str(e.value)
+        assert path.read_bytes() == before
+    with transaction(path, create=(paper, robot, PolicyConfig(bandwidth=0.05))) as tx:  # the same domain: an append
+        assert not tx.created

@@ -124,6 +124,7 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
     sound: dict[int, _Run] = {}
     practice: list[tuple[int, np.ndarray, tuple]] = []
     previous: list[RunOutcome] = []
+    geometry = _geometry(track)
     updates = 0
     for run_id in verify.run_ids(p, runs_g):
         g = runs_g.groups[number_key(run_id)]
@@ -135,6 +136,7 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
             continue
         k = arrays["obs"].shape[0]
         _check_metrics(p, where, a, scalars, arrays, k, track, robot)
+        _check_poses(p, where, arrays["pose"], geometry)
         opt = verify.learner_arrays(p, where, g, k, None if names is None else len(names))
         if kind == "practice":
             need = [n for n in LEARNER_ARRAYS if n not in opt]
@@ -168,8 +170,32 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
     return sound, updates, practice
 
 
+def _geometry(track: TrackConfig | None) -> Track | None:
+    try:
+        return None if track is None else Track(track, source="stored track")
+    except DwlError:
+        return None  # the root check reports it
+
+
+POSE_TOLERANCE = 1e-6  # m past the corridor's border a recorded pose may lie (rounding)
+
+
+def _check_poses(p: Problems, where: str, pose: np.ndarray, geometry: Track | None) -> None:
+    """Every pose at which a run saw its observations lies inside the store's corridor (a run driven on
+    another track does not)."""
+    if geometry is None or not len(pose) or pose.ndim != 2 or pose.shape[1] != 3:
+        return
+    off = geometry.locate(pose[:, 0], pose[:, 1]).offset - geometry.half_width
+    if (bad := np.flatnonzero(off > POSE_TOLERANCE)).size:
+        t = int(bad[0])
+        p.add(where, f"{bad.size} pose(s) lie outside the store's track '{geometry.name}', the first at step {t} "
+                     f"({off[t]:.3g} m past its border): the run was not driven on this track")
+
+
 def _check_metrics(p: Problems, where: str, a: dict, scalars: dict, arrays: dict, k: int,
                    track: TrackConfig | None, robot: RobotConfig | None) -> None:
+    if track is not None and a.get("track") not in (None, track.name):
+        p.add(where, f"recorded on track '{a.get('track')}', but the store's track is '{track.name}'")
     r = scalars["reward"]
     if r is not None and not 0 <= r <= 1:
         p.add(where, f"reward is {r}, expected a number in [0, 1]")

@@ -142,9 +142,12 @@ def demonstrate(
     create = None if summary else (track_cfg, robot, policy)
     recorded_points: dict[str, list[CVData]] = {}
     with store.transaction(path, create=create, lock_timeout=lock_timeout) as tx:
+        if create is not None and not tx.created and (robot_file is not None or bandwidth is not None):
+            raise InputError(f"{path}: another process created this store while this one waited for its lock; "
+                             "--robot and --bandwidth only apply when a store is created. Nothing was written.")
         rows += _record(tx, kind, loaded, source, profile, teacher_file, runs, seed, retry_failed, geometry, robot,
                         track_cfg.name, recorded_points, progress)
-        if create is not None:
+        if tx.created:  # a store another process made meanwhile keeps its own h
             data = {k: CVData(np.concatenate([d.obs for d in v]), np.concatenate([d.act for d in v]),
                               None if v[0].runs is None else np.concatenate([d.runs for d in v]),
                               None if v[0].steps is None else np.concatenate([d.steps for d in v]))

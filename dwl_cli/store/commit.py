@@ -29,6 +29,7 @@ import h5py
 
 from dwl_cli import __version__
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
+from dwl_cli.errors import InputError
 from dwl_cli.io.files import current_umask, fsync_path
 from dwl_cli.store.locking import store_lock
 from dwl_cli.store.reader import (
@@ -87,6 +88,17 @@ def _init(file: Path, track: TrackConfig, robot: RobotConfig, policy: PolicyConf
             f.create_group(name)
 
 
+def _made_meanwhile(path: Path, s, track: TrackConfig, robot: RobotConfig) -> None:
+    """The store another process created while this one waited to create it: appending to it is an append
+    like any other, refused unless it is for the same track and robot."""
+    if to_json(s.track) != to_json(track) or to_json(s.robot) != to_json(robot):
+        what = "track" if to_json(s.track) != to_json(track) else "robot"
+        raise InputError(f"{path}: another process created this store while this one waited for its lock, for "
+                         f"track '{s.track.name}'; this run is for track '{track.name}'"
+                         + (" with another robot" if what == "robot" else "")
+                         + ". Nothing was written; use another --store for another track or robot.")
+
+
 @contextmanager
 def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None,
                 lock_timeout: float = 30.0) -> Iterator[Transaction]:
@@ -119,11 +131,13 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
             _stage("copied")
             with opened(tmp, "r+", path) as f:
                 with guard(path):
-                    summary_of(f, path)  # refuse a damaged store before any work is done: never copy
+                    s = summary_of(f, path)  # refuse a damaged store before any work is done: never copy
                     points_of(f, path)  # NaN, infinity or wrong shapes on into a new version
                     for key in f["runs"]:
                         run_of(f, path, int(key))
-                yield Transaction(f, path)
+                if create is not None and exists:
+                    _made_meanwhile(path, s, create[0], create[1])
+                yield Transaction(f, path, created=create is not None and not exists)
                 f.attrs["written_by"] = __version__
                 _stage("written")
             fsync_path(tmp, os.O_RDWR)

@@ -47,9 +47,11 @@ WEIGHT_FLOOR = 1e-300
 class Transaction:
     """The store open for writing inside :func:`transaction`; every write goes to a temp copy."""
 
-    def __init__(self, f: h5py.File, path: Path) -> None:
+    def __init__(self, f: h5py.File, path: Path, created: bool = False) -> None:
         self._f = f
         self._path = path
+        self.created = created
+        """This transaction makes the store (it did not exist when the lock was taken)."""
         self._runs: tuple[RunSummary, ...] | None = None  # run attributes change only by add_run
 
     @property
