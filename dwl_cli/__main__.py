@@ -1,5 +1,11 @@
 """`python -m dwl_cli`: the same as the `dwl` command."""
 
-from dwl_cli.cli import main
+import sys
+
+try:
+    from dwl_cli.entry import main
+except KeyboardInterrupt:  # a Ctrl-C while the entry point itself is imported
+    print("dwl: interrupted before any work was done.", file=sys.stderr)
+    sys.exit(130)
 
 main()

@@ -292,3 +292,18 @@ def test_production_reads_no_test_hook_and_sets_no_stage_observer():
     assert not [p for p in package.rglob("*.py") if "DWL_TEST" in p.read_text()]
     assert commit.on_stage is None  # only tests/launch_dwl.py sets it, in its own process
     assert store.TRANSACTION_STAGES == ("locked", "copied", "written", "synced", "replaced")
+
+
+def test_ctrl_c_while_dwl_starts_up_is_one_line_and_exit_130():
+    """A Ctrl-C that lands while the command line is still being imported (issue 15, item 2): no traceback.
+    Deterministic: the import of dwl_cli.cli is made to raise KeyboardInterrupt, as a signal landing there would."""
+    code = ("import sys, importlib.abc\n"
+            "class Interrupt(importlib.abc.MetaPathFinder):\n"
+            "    def find_spec(self, name, path, target=None):\n"
+            "        if name == 'dwl_cli.cli':\n"
+            "            raise KeyboardInterrupt\n"
+            "sys.meta_path.insert(0, Interrupt())\n"
+            "from dwl_cli.entry import main\n"
+            "main()\n")
+    r = subprocess.run([sys.executable, "-c", code, "info"], capture_output=True, text=True, timeout=60, env=_env())
+    assert r.returncode == 130 and r.stderr == "dwl: interrupted before any work was done.\n" and r.stdout == ""

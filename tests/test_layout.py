@@ -28,7 +28,8 @@ LAYERS = {  # layer -> the layers it may import from (besides BASE)
     "app": {"core", "io", "store", "app"},
     "cli": {"core", "io", "store", "app", "cli"},
     "gym": {"core", "io", "gym"},
-    "main": {"cli"},
+    "main": {"cli", "entry"},
+    "entry": {"cli"},  # dwl_cli/entry.py: the script's entry point, above the command line
 }
 LAZY_REASON = re.compile(r"start-?up", re.IGNORECASE)
 # Imports in modules other helpers of issue 12 own, not yet moved; the lead removes an entry when merging
@@ -43,6 +44,8 @@ def layer(name: str) -> str | None:
         return None
     if name == "dwl_cli.__main__":
         return "main"
+    if name == "dwl_cli.entry":
+        return "entry"
     if name == "dwl_cli.gym":
         return "gym"
     return name.split(".")[1]

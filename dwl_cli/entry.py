@@ -1,0 +1,19 @@
+"""The `dwl` script's entry point (and `python -m dwl_cli`'s): a Ctrl-C that lands while dwl is still
+starting up (importing the command line, numpy, h5py) is one line on stderr and exit 130, as one
+during a command is, never a traceback."""
+
+from __future__ import annotations
+
+import sys
+
+INTERRUPTED = "dwl: interrupted before any work was done."
+
+
+def main() -> None:
+    try:
+        from dwl_cli.cli import main as run  # lazy: start-up time (a Ctrl-C may land while importing it)
+
+        run()
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        sys.exit(130)
