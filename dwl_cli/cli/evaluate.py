@@ -38,7 +38,7 @@ def command(
     track: Optional[str] = typer.Option(None, "--track", help="Evaluate on another track (a name in tracks/ or a path)."),
     seed: int = SeedOpt,
     select: Optional[str] = typer.Option(None, "--select", metavar="step|segment:N|run", show_default=False,
-                                         help="When the policy draws its source [default: as the store's weights were learned (its last practice run), else step]."),
+                                         help="When the policy draws its source (default: as the store's weights were learned (its last practice run), else step)."),
     workers: int = WorkersOpt,
     scheduler: Optional[str] = SchedulerOpt,
     shard: Optional[str] = ShardOpt,

@@ -36,7 +36,7 @@ def command(
                                       "source and a corrupted copy; all: the three (or several, comma-separated). Every "
                                       "scenario compares the --rules."),
     rules: Optional[str] = typer.Option(None, "--rules", metavar="RULE,...|all", show_default=False,
-                                        help="The update rules compared in each scenario (all: every rule) [default: all; with --scenario paper alone, the --update rule and the recommended softmax-mean]."),
+                                        help="The update rules compared in each scenario (all: every rule) (default: all; with --scenario paper alone, the --update rule and the recommended softmax-mean)."),
     teachers: str = typer.Option("expert,novice,sloppy", "--teachers", metavar="PROFILE,...", help="The teachers scenario's profiles (names in teachers/ or paths), one source each."),
     good_teacher: str = typer.Option("expert", "--good-teacher", metavar="PROFILE", help="The corrupted scenario's good source."),
     scenario_eval_runs: int = typer.Option(10, "--scenario-eval-runs", min=2, help="Test runs per condition in teachers and corrupted."),
