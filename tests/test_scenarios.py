@@ -150,3 +150,10 @@ def test_exp3_task_practice_records_its_draw_and_checks(demonstrated: Path, copy
     q = json.loads(runs[-1].extra["q"])
     assert len(q) == len(store.read_run(path, runs[-1].run_id).source_names) and abs(sum(q) - 1) < 1e-12
     ok(dwl("check", "--store", path))
+
+
+def test_the_help_says_each_rules_own_defaults():
+    text = " ".join(ok(dwl("practice", "--help")).replace("│", " ").split())
+    assert "30 for softmax-mean" in text and "run for softmax-mean" in text and "0.3 for softmax-mean" in text
+    text = " ".join(ok(dwl("reproduce", "--help")).replace("│", " ").split())
+    assert "the --update rule and the recommended softmax-mean" in text
