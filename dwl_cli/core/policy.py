@@ -383,9 +383,7 @@ class DwlDriver:
         self._u = np.zeros((B, self._CHUNK))
         self._pick = np.zeros((self._CHUNK, B), dtype=np.int16)  # (steps so far, B), grown as needed
         self._p = np.zeros((self._CHUNK, B, m))
-        self._q = np.zeros((self._CHUNK, B, m))
         self._held = np.zeros(B, dtype=np.int64)  # (B,): the source each robot's last draw chose
-        self._held_q = np.zeros((B, m))  # (B, m): the q of that draw
         self._steps = np.zeros(B, dtype=np.int64)
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
@@ -404,19 +402,13 @@ class DwlDriver:
         if t >= len(self._pick):
             self._pick = np.concatenate([self._pick, np.zeros_like(self._pick)])
             self._p = np.concatenate([self._p, np.zeros_like(self._p)])
-            self._q = np.concatenate([self._q, np.zeros_like(self._q)])
         if decide:
-            q = p
-            if gamma > 0:
-                avail = self._need[ix]
-                q = (1 - gamma) * p + gamma * avail / avail.sum(axis=1, keepdims=True)
+            q = self._mixed(p, self._need[ix]) if gamma > 0 else p
             u = self._u[ix, t % self._CHUNK]
             self._held[ix] = np.minimum((np.cumsum(q, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
-            self._held_q[ix] = q
         pick = self._held[ix]
         self._pick[t, ix] = pick
         self._p[t, ix] = p
-        self._q[t, ix] = self._held_q[ix]
         self._steps[ix] += 1
         return pred.act[np.arange(len(rows)), pick]
 
@@ -430,10 +422,21 @@ class DwlDriver:
         """Per robot, p(z_t) at each of its steps: (k, m) float64."""
         return [self._p[: k, b].copy() for b, k in enumerate(self._steps)]
 
+    def _mixed(self, p: np.ndarray, avail: np.ndarray) -> np.ndarray:
+        """q = (1 - gamma) p + gamma / m' over the m' available sources: p, avail (B, m)."""
+        g = self.selection.gamma
+        return (1 - g) * p + g * avail / avail.sum(axis=1, keepdims=True)
+
     @property
     def decision_probs(self) -> list[np.ndarray]:
-        """Per robot, the q(z) of the draw that chose each step's source: (k, m) float64 (p(z_t) per step)."""
-        return [self._q[: k, b].copy() for b, k in enumerate(self._steps)]
+        """Per robot, the q(z) of the draw that chose each step's source: (k, m) float64 (p(z_t) per step
+        under the paper's selection).  Derived from p at the draws, so the step loop keeps no copy of it."""
+        hold, out = self.selection.hold, []
+        for b, k in enumerate(self._steps):
+            t = np.arange(k)
+            p = self._p[(np.zeros(k, dtype=np.int64) if hold == 0 else t - t % hold), b]
+            out.append(self._mixed(p, np.broadcast_to(self._need[b], p.shape)) if self.selection.gamma > 0 else p)
+        return out
 
 
 class GroupedDriver:

@@ -39,13 +39,20 @@ def decision_probabilities(p0: np.ndarray, log_weights: np.ndarray, gamma: float
     return (1 - gamma) * np.asarray(p0, dtype=float) + gamma * avail / max(int(avail.sum()), 1)
 
 
-def _check_run(run: RuleInput, name: str) -> None:
-    if not run.selection.per_run:
-        raise ValueError(f"the {name} rule credits the source that drove a whole run; it needs run selection, "
-                         f"got {run.selection.label}")
+class RunRule:
+    """What both rules share: one source per run by default (:data:`RUN`), and a refusal of any other selection."""
+
+    selection = RUN
+    per_run = True
+    name = ""
+
+    def check(self, run: RuleInput) -> None:
+        if not run.selection.per_run:
+            raise ValueError(f"the {self.name} rule credits the source that drove a whole run; it needs run "
+                             f"selection, got {run.selection.label}")
 
 
-class SoftmaxMean:
+class SoftmaxMean(RunRule):
     """log w_i = eta * (mean u of the runs source i drove); an untried source: the mean u of all runs.
 
     u = r + 1[success].  Needs run selection (``per_run``): ``run.history`` holds the earlier runs'
@@ -56,14 +63,12 @@ class SoftmaxMean:
     name = "softmax-mean"
     summary = "one source per run; log w_i = eta x the mean of r + 1[success] over the runs i drove"
     eta = 30.0
-    selection = RUN
-    per_run = True
 
     def update(self, log_weights: np.ndarray, run: RuleInput) -> np.ndarray:
         lw = np.array(log_weights, dtype=float)
         if not len(run.chosen):
             return lw
-        _check_run(run, self.name)
+        self.check(run)
         outcomes = [*run.history, run.outcome]
         u = np.array([o.utility for o in outcomes])
         drove = [o.driver for o in outcomes]
@@ -73,7 +78,7 @@ class SoftmaxMean:
         return lw
 
 
-class Exp3Task:
+class Exp3Task(RunRule):
     """log w_i += eta (u - ubar) / q_i for the source i that drove the run (Exp3 on advantages).
 
     u = r + 1[success]; ubar the mean u of ``run.history`` (no change before any); q the draw's
@@ -84,14 +89,12 @@ class Exp3Task:
     name = "exp3-task"
     summary = "one source per run; Exp3: log w_i += eta (u - mean u) / q_i, u = r + 1[success]"
     eta = 2.0
-    selection = RUN
-    per_run = True
 
     def update(self, log_weights: np.ndarray, run: RuleInput) -> np.ndarray:
         lw = np.array(log_weights, dtype=float)
         if not len(run.chosen) or not len(run.history):
             return lw
-        _check_run(run, self.name)
+        self.check(run)
         i = int(run.chosen[0])
         q = (np.asarray(run.q)[0] if run.q is not None
              else decision_probabilities(np.asarray(run.p)[0], lw, run.selection.gamma))
