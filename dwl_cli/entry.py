@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import sys
 
-INTERRUPTED = "dwl: interrupted before any work was done."
+from dwl_cli.cancel import BEFORE_WORK
 
 
 def main() -> None:
@@ -15,5 +15,5 @@ def main() -> None:
 
         run()
     except KeyboardInterrupt:
-        print(INTERRUPTED, file=sys.stderr)
+        print(BEFORE_WORK, file=sys.stderr)
         sys.exit(130)

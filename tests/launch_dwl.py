@@ -1,13 +1,15 @@
 """Test-only launcher: ``dwl`` with a crash-test observer on the store's transactions.
 
-    python tests/launch_dwl.py [--pause STAGE:N:MARKER] [--slow SECONDS] -- DWL-ARGS...
+    python tests/launch_dwl.py [--pause STAGE:N:MARKER [--hold]] [--slow SECONDS] -- DWL-ARGS...
 
 installs an observer as :data:`dwl_cli.store.commit.on_stage` (production never sets it) and then
 runs ``dwl DWL-ARGS...`` exactly as ``python -m dwl_cli`` does (:func:`dwl_cli.cli.main`):
 
 * ``--pause STAGE:N:MARKER``: the N-th transaction of this process that reaches STAGE (one of
   :data:`dwl_cli.store.TRANSACTION_STAGES`) creates the file MARKER (holding "<pid> <stage>") and
-  sleeps for 60 s, so that a test can kill it exactly there;
+  sleeps for 60 s, so that a test can kill it exactly there (a first Ctrl-C ends the sleep and
+  the transaction goes on, as a commit does under :mod:`dwl_cli.cancel`; with ``--hold`` it does not:
+  the file MARKER.interrupted says the Ctrl-C was seen, and a second one raises in the sleep);
 * ``--slow SECONDS``: every transaction sleeps that long at ``written``, so that timed kills land in
   a process still at work.
 
@@ -24,11 +26,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from dwl_cli import cancel
 from dwl_cli.cli import main
 from dwl_cli.store import TRANSACTION_STAGES, commit
 
 
-def observer(pause: str | None, slow: float | None):
+def observer(pause: str | None, slow: float | None, hold: bool = False):
     """The stage observer the flags ask for."""
     reached: dict[str, int] = {}
     want, n, marker = pause.split(":", 2) if pause else (None, 0, "")
@@ -43,20 +46,28 @@ def observer(pause: str | None, slow: float | None):
         reached[stage] = reached.get(stage, 0) + 1
         if reached[stage] == int(n):
             Path(marker).write_text(f"{os.getpid()} {stage}\n")
-            time.sleep(60)
+            deadline, told = time.monotonic() + 60, False
+            while time.monotonic() < deadline:
+                if cancel.requested() and not told:
+                    if not hold:
+                        break  # the first Ctrl-C ends the pause, as it would the work the pause stands for
+                    Path(marker + ".interrupted").write_text("1\n")  # held: a stuck commit, for a second Ctrl-C
+                    told = True
+                time.sleep(0.01)
 
     return on_stage
 
 
 def launch(argv: list[str]) -> None:
     if "--" not in argv:
-        raise SystemExit("launch_dwl: usage: launch_dwl.py [--pause STAGE:N:MARKER] [--slow SECONDS] -- DWL-ARGS...")
+        raise SystemExit("launch_dwl: usage: launch_dwl.py [--pause STAGE:N:MARKER [--hold]] [--slow SECONDS] -- DWL-ARGS...")
     split = argv.index("--")
     parser = argparse.ArgumentParser(prog="launch_dwl.py")
     parser.add_argument("--pause", metavar="STAGE:N:MARKER")
     parser.add_argument("--slow", type=float, metavar="SECONDS")
+    parser.add_argument("--hold", action="store_true")
     flags = parser.parse_args(argv[:split])
-    commit.on_stage = observer(flags.pause, flags.slow)
+    commit.on_stage = observer(flags.pause, flags.slow, flags.hold)
     sys.argv = ["dwl", *argv[split + 1:]]
     main()
 

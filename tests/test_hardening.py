@@ -54,9 +54,9 @@ def _env(**extra: str) -> dict[str, str]:
 LAUNCHER = Path(__file__).resolve().with_name("launch_dwl.py")
 
 
-def start(*args, pause: str | None = None, slow: float | None = None, **env: str) -> subprocess.Popen:
+def start(*args, pause: str | None = None, slow: float | None = None, hold: bool = False, **env: str) -> subprocess.Popen:
     """``dwl ARGS...`` in a subprocess; with ``pause`` or ``slow``, through the launcher's stage observer."""
-    hooks = [*(["--pause", pause] if pause else []), *(["--slow", str(slow)] if slow else [])]
+    hooks = [*(["--pause", pause] if pause else []), *(["--hold"] if hold else []), *(["--slow", str(slow)] if slow else [])]
     cmd = [sys.executable, str(LAUNCHER), *hooks, "--"] if hooks else [sys.executable, "-m", "dwl_cli"]
     return subprocess.Popen([*cmd, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             env=_env(**env), text=True)
@@ -205,16 +205,68 @@ def test_sigint_during_a_run_exits_130_and_keeps_finished_runs(fresh: Path):
     assert_sound(fresh)
 
 
-def test_sigint_inside_a_commit_leaves_the_store_before_it(fresh: Path):
+def test_sigint_inside_a_commit_lets_it_finish_then_stops(fresh: Path):
+    """Cooperative cancellation (dwl_cli.cancel): a run whose commit has begun is committed, and no later run starts."""
     marker = fresh.with_name("paused")
     proc = practice(fresh, TOTAL, pause=f"written:3:{marker}")
     wait_for(marker, proc)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and err == "dwl: interrupted; finished work was kept.\n"
+    assert len(json_lines(out)) == 3 and practice_ids(fresh) == [2, 3, 4]
+    assert store.temp_files(fresh) == []
+    assert_sound(fresh)
+
+
+def test_a_second_sigint_inside_a_stuck_commit_leaves_the_store_before_it(fresh: Path):
+    marker = fresh.with_name("paused")
+    proc = practice(fresh, TOTAL, pause=f"written:3:{marker}", hold=True)
+    wait_for(marker, proc)
+    proc.send_signal(signal.SIGINT)
+    wait_for(marker.with_name("paused.interrupted"), proc)  # the first was seen: the commit goes on being stuck
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err == "dwl: interrupted; finished work was kept.\n"
     assert len(json_lines(out)) == 2 and practice_ids(fresh) == [2, 3]
     assert store.temp_files(fresh) == []  # the interrupted transaction removed its temp file
     assert_sound(fresh)
+
+
+def pool_workers(pid: int) -> list[int]:
+    """The live multiprocessing workers of process ``pid`` (not its resource tracker), read from /proc."""
+    kids = [int(c) for t in Path(f"/proc/{pid}/task").iterdir() for c in proc_file(t / "children").split()]
+    return [k for k in kids if alive(k) and "spawn_main" in proc_file(Path(f"/proc/{k}/cmdline"))]
+
+
+def alive(pid: int) -> bool:
+    status = proc_file(Path(f"/proc/{pid}/status"))
+    return bool(status) and "zombie" not in status
+
+
+def proc_file(p: Path) -> str:
+    """A /proc file's text, or "" for a process (or thread) that has gone meanwhile."""
+    try:
+        return p.read_bytes().decode(errors="replace")
+    except (FileNotFoundError, ProcessLookupError):
+        return ""
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc to see the worker processes")
+def test_sigint_while_workers_run_stops_them_and_writes_nothing(fresh: Path):
+    """The parent, waiting for its workers, passes the Ctrl-C on: they stop between two steps, all exit."""
+    before = fresh.read_bytes()
+    proc = start("evaluate", "--store", fresh, "--runs", 2000, "--workers", 2, "--quiet")
+    deadline = time.monotonic() + 60
+    while len(pool_workers(proc.pid)) < 2:  # the pool's two workers are up
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(1.0)  # the workers are stepping runs
+    workers = pool_workers(proc.pid)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert (proc.returncode, out, err) == (130, "", "dwl: interrupted; finished work was kept.\n")
+    assert len(workers) == 2 and not [w for w in workers if alive(w)]
+    assert fresh.read_bytes() == before
 
 
 # ---------------------------------------------------------------- concurrent writers
@@ -307,3 +359,16 @@ def test_ctrl_c_while_dwl_starts_up_is_one_line_and_exit_130():
             "main()\n")
     r = subprocess.run([sys.executable, "-c", code, "info"], capture_output=True, text=True, timeout=60, env=_env())
     assert r.returncode == 130 and r.stderr == "dwl: interrupted before any work was done.\n" and r.stdout == ""
+
+
+def test_ctrl_c_while_the_command_line_is_parsed_is_one_line_and_exit_130(monkeypatch: pytest.MonkeyPatch):
+    """typer turns a Ctrl-C that lands while it parses (and lazily imports its own modules) into a silent exit
+    130; dwl says what happened, as at start-up."""
+    from typer.core import TyperGroup
+
+    def interrupted(self, *args, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(TyperGroup, "make_context", interrupted)
+    r = dwl("info")
+    assert (r.exit_code, r.stdout, r.stderr) == (130, "", "dwl: interrupted before any work was done.\n")

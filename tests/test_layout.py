@@ -20,7 +20,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "dwl_cli"
 MODULES = sorted(PACKAGE.rglob("*.py"))
 ALLOWED = {"typer": ("cli",), "rich": ("cli",), "click": ("cli",), "h5py": ("store", "io/formats"),
            "gymnasium": ("gym.py",), "minari": ()}
-BASE = {"dwl_cli", "dwl_cli.errors"}  # below every layer
+BASE = {"dwl_cli", "dwl_cli.errors", "dwl_cli.cancel"}  # below every layer
 LAYERS = {  # layer -> the layers it may import from (besides BASE)
     "core": {"core"},
     "io": {"core", "io"},

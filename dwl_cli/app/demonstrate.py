@@ -11,7 +11,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from dwl_cli import store
+from dwl_cli import cancel, store
 from dwl_cli.app.common import (
     Progress,
     check_count,
@@ -90,6 +90,7 @@ def _ensure_source(tx: store.Transaction, name: str, kind: str, description: str
     tx.add_source(name, kind, description, log_weight=float(np.mean(others)) if others else 0.0)
 
 
+@cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
 def demonstrate(
     path: Path,
     *,
@@ -179,6 +180,7 @@ def _record(tx: store.Transaction, kind: str, loaded, source: str, profile: str,
     next_index = tx.next_run_id()
     kept, retries = 0, retry_failed
     while kept < runs:
+        cancel.check()
         chunk = list(range(next_index, next_index + min(_BATCH, runs - kept)))
         next_index += len(chunk)
         if kind == "scripted":

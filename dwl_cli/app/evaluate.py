@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence, get_args
 
-from dwl_cli import store
+from dwl_cli import cancel, store
 from dwl_cli.app import parallel
 from dwl_cli.app.common import check_count, check_sources, last_learning, parallel_options, same_domain, shard_plan
 from dwl_cli.core.experiments import (
@@ -42,6 +42,7 @@ def _parse_sources(text: str) -> tuple[str, ...]:
     return names
 
 
+@cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
 def evaluate(
     path: Path,
     *,

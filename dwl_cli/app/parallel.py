@@ -22,15 +22,19 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
+import signal
+import time
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Sequence, TypeVar
 
+from dwl_cli import cancel
 from dwl_cli.errors import DwlError, InputError, WorkError
 
 T = TypeVar("T")
 CONNECT_TIMEOUT = "5s"  # how long to try to reach a scheduler
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_POLL = 0.1  # seconds between two looks for a Ctrl-C while waiting for workers
 
 
 def check_workers(workers: int) -> int:
@@ -67,17 +71,35 @@ def run_chunks(fn: Callable[..., Any], items: Sequence[Any], workers: int = 1, s
     chunks = split(items, workers)
     try:
         with ProcessPoolExecutor(max_workers=len(chunks), mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_one_thread) as pool:
-            return list(pool.map(_call, [fn] * len(chunks), [args] * len(chunks), chunks))
+                                 initializer=_worker_start) as pool:
+            return _results([pool.submit(_call, fn, args, c) for c in chunks])
     except BrokenProcessPool:
         raise WorkError(f"--workers {workers}: a worker process died (out of memory or killed?); "
                         "nothing was written. Retry with fewer --workers.") from None
 
 
-def _one_thread() -> None:
-    """Worker start-up: one BLAS/OpenMP thread per process (processes, not threads, are the parallelism)."""
+def _worker_start() -> None:
+    """Worker start-up: one BLAS/OpenMP thread per process (processes, not threads, are the parallelism),
+    and a cooperative Ctrl-C (:mod:`dwl_cli.cancel`), which stops the worker's runs between two steps."""
     for name in _THREAD_VARS:
         os.environ.setdefault(name, "1")
+    cancel.install()
+
+
+def _results(futures: list) -> list[Any]:
+    """The local workers' results in order.  A Ctrl-C while waiting is passed on to the workers, which stop
+    between two steps (a store they are committing is committed first); then it is raised here."""
+    try:
+        while wait(futures, timeout=_POLL, return_when=FIRST_EXCEPTION).not_done:
+            cancel.check()
+        cancel.check()
+    except KeyboardInterrupt:
+        for f in futures:
+            f.cancel()
+        for child in multiprocessing.active_children():
+            os.kill(child.pid, signal.SIGINT)
+        raise
+    return [f.result() for f in futures]
 
 
 def _call(fn: Callable[..., Any], args: tuple, chunk: list) -> Any:
@@ -121,6 +143,13 @@ def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, ar
         chunks = split(items, max(workers, threads))
         shared = client.scatter(list(args), hash=False) if args else []
         futures = client.map(_call, [fn] * len(chunks), [shared] * len(chunks), chunks, pure=False)
+        try:
+            while not all(f.done() for f in futures):
+                cancel.check()
+                time.sleep(_POLL)
+        except KeyboardInterrupt:
+            client.cancel(futures)
+            raise
         return client.gather(futures)
     except DwlError:
         raise

@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from dwl_cli import store
+from dwl_cli import cancel, store
 from dwl_cli.app.common import Progress, check_count, check_source_name, check_update
 from dwl_cli.core.advisors import ADVISORS as advisor_registry
 from dwl_cli.core.advisors import make_advisor, needs_judge
@@ -84,6 +84,7 @@ def practice_row(tx: store.Transaction, run_id: int, ep, new_points: dict[str, i
     )
 
 
+@cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
 def practice(
     path: Path,
     *,
@@ -124,6 +125,7 @@ def practice(
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     rows: list[PracticeRow] = []
     for _ in range(runs):
+        cancel.check()
         with store.transaction(path, lock_timeout=lock_timeout) as tx:
             s, points, log_w = _learner_inputs(tx, path)
             run_id = tx.next_run_id()

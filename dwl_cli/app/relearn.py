@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-from dwl_cli import store
+from dwl_cli import cancel, store
 from dwl_cli.app import parallel
 from dwl_cli.app.common import (
     check_count,
@@ -30,6 +30,7 @@ from dwl_cli.errors import InputError
 from dwl_cli.io import shards
 
 
+@cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
 def relearn_weights(
     path: Path,
     *,

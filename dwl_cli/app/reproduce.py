@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from dwl_cli import store
+from dwl_cli import cancel, store
 from dwl_cli.app import parallel
 from dwl_cli.app.common import check_count, check_update, parallel_options, shard_items
 from dwl_cli.app.demonstrate import demonstrate, parse_bandwidth
@@ -222,6 +222,7 @@ def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Sett
     return results
 
 
+@cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
 def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = Settings(),
               progress: Progress | None = None, workers: int = 1, scheduler: str | None = None,
               shard: str | None = None, shard_out: Path | None = None) -> dict:

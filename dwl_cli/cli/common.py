@@ -19,6 +19,7 @@ from rich.console import Console
 from typer.core import TyperGroup
 
 from dwl_cli import __version__
+from dwl_cli.cancel import BEFORE_WORK, WORK_KEPT
 from dwl_cli.errors import DwlError
 
 _UsageError = typer.BadParameter.__mro__[1]  # click's UsageError (typer's own click), which typer does not export by name
@@ -43,7 +44,17 @@ class _Group(TyperGroup):
             typer.echo(f"dwl: error: {message} (see '{where} --help')", err=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
-            typer.echo("dwl: interrupted; finished work was kept.", err=True)
+            typer.echo(WORK_KEPT, err=True)
+            raise typer.Exit(130) from None
+
+    def make_context(self, info_name: str | None, args: list[str], parent: typer.Context | None = None,
+                     **extra: Any) -> typer.Context:
+        """Parsing the command line (which imports typer's own modules lazily): a Ctrl-C here is one line too,
+        where typer would exit 130 without a word."""
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except KeyboardInterrupt:
+            typer.echo(BEFORE_WORK, err=True)
             raise typer.Exit(130) from None
 
 

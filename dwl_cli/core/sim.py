@@ -33,6 +33,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from dwl_cli import cancel
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.spaces import clip_action
 from dwl_cli.core.track import Location, Track
@@ -213,6 +214,7 @@ def simulate(
     for t in range(T):
         if active.size == 0:
             break
+        cancel.check()  # a Ctrl-C stops the run here, between two steps (dwl_cli.cancel)
         if t % CHUNK == 0:
             for b in active:
                 noise[b] = draw_noise(noise_rngs[b])
