@@ -255,7 +255,7 @@ def proc_file(p: Path) -> str:
 def test_sigint_while_workers_run_stops_them_and_writes_nothing(fresh: Path):
     """The parent, waiting for its workers, passes the Ctrl-C on: they stop between two steps, all exit."""
     before = fresh.read_bytes()
-    proc = start("evaluate", "--store", fresh, "--runs", 2000, "--workers", 2, "--quiet")
+    proc = start("evaluate", "--store", fresh, "--runs", 10_000, "--workers", 2, "--quiet")  # some 15 s of work
     deadline = time.monotonic() + 60
     while len(pool_workers(proc.pid)) < 2:  # the pool's two workers are up
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()

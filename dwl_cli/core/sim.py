@@ -56,6 +56,7 @@ def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.ra
     batching, worker or shard.  Namespaces keep kinds of runs apart: the store's
     own runs (0), evaluation runs (1) and relearning runs (2).
     """
+    cancel.check()  # made per run, tens of thousands at a time: a Ctrl-C stops here too
     return tuple(  # type: ignore[return-value]
         np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(namespace, run_index, k))))
         for k in (SIM_STREAM, DRIVER_STREAM)
@@ -217,6 +218,7 @@ def simulate(
         cancel.check()  # a Ctrl-C stops the run here, between two steps (dwl_cli.cancel)
         if t % CHUNK == 0:
             for b in active:
+                cancel.check()
                 noise[b] = draw_noise(noise_rngs[b])
         if t >= cap:
             grow = min(T, 2 * cap) - cap
@@ -249,6 +251,7 @@ def simulate(
         active = active[~(won | lost)]
     episodes = []
     for b in range(B):
+        cancel.check()
         k = steps[b]
         distance = float(min(rec_prog[b, k - 1], track.length)) if k else 0.0
         mean_speed = float(rec_speed[b, :k].mean()) if k else 0.0
