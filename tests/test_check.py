@@ -70,6 +70,47 @@ def _replace(name: str, fn):
     return edit
 
 
+def _external(name: str):
+    """Dataset ``name`` rewritten with its data in a raw file beside the store (h5py's ``external=``)."""
+    def edit(f: h5py.File) -> None:
+        data = f[name][()]
+        del f[name]
+        f.create_dataset(name, data=data, external=[(str(Path(f.filename).with_name("outside.raw")), 0, h5py.h5f.UNLIMITED)])
+    return edit
+
+
+def _virtual(name: str):
+    """Dataset ``name`` made a virtual dataset over a copy of its values in another file."""
+    def edit(f: h5py.File) -> None:
+        data = f[name][()]
+        source = Path(f.filename).with_name("source.h5")
+        with h5py.File(source, "w") as s:
+            s.create_dataset("x", data=data)
+        layout = h5py.VirtualLayout(shape=data.shape, dtype=data.dtype)
+        layout[...] = h5py.VirtualSource(str(source), "x", shape=data.shape)
+        del f[name]
+        f.create_virtual_dataset(name, layout)
+    return edit
+
+
+def _linked(name: str, external: bool):
+    """Member ``name`` moved to another file (an external link in its place) or elsewhere in the store (a soft link)."""
+    def edit(f: h5py.File) -> None:
+        if external:
+            with h5py.File(Path(f.filename).with_name("other.h5"), "w") as o:
+                f.copy(f[name], o, "x")
+            del f[name]
+            f[name] = h5py.ExternalLink("other.h5", "x")
+        else:
+            f.move(name, "/elsewhere")
+            f[name] = h5py.SoftLink("/elsewhere")
+    return edit
+
+
+def _contiguous(name: str):
+    return _replace(name, lambda a: a)  # create_dataset without maxshape: not chunked, cannot grow
+
+
 def _move_run(f: h5py.File) -> None:
     f.move("runs/000003", "runs/000009")
 
@@ -105,6 +146,20 @@ def _shift(a: np.ndarray) -> np.ndarray:
         (_replace("sources/T/act", lambda a: a * 0 + 5.0), ["source 'T'", "act: values outside the robot's action bounds"]),
         (_set("records/feedback/000001@payload", '{"run": NaN}'), ["record feedback 000001", "NaN is not allowed"]),
         (_set("/@policy", '{"bandwidth": -1}'), ["policy settings", "bandwidth"]),
+        # issue 15, item 6: what a writer refuses, check lists
+        (_external("sources/T/obs"), ["source 'T'", "obs keeps its data in external files", "outside.raw", "expected them in the store file"]),
+        (_virtual("runs/000001/speed"), ["run 1", "speed keeps its data in the source files of a virtual dataset"]),
+        (_linked("runs/000002/act", external=False), ["run 2", "act is a soft link to '/elsewhere', expected a dataset"]),
+        (_linked("sources/T/act", external=True), ["source 'T'", "act is an external link to 'x' in 'other.h5', expected a dataset"]),
+        (_linked("records", external=True), ["store", "/records is an external link to 'x' in 'other.h5', expected a group"]),
+        (_contiguous("sources/T/origin_step"), ["source 'T'", "origin_step is not chunked with unlimited rows", "resizable"]),
+        (_replace("sources/T/origin_run", lambda a: a.astype(np.float64)), ["source 'T'", "origin_run has dtype float64, expected int64"]),
+        (_replace("runs/000002/chosen", lambda a: a.astype(np.int64)), ["run 2", "chosen has dtype int64, expected int16"]),
+        (_set("sources/T@order", 0.0), ["source 'T'", "attribute order: expected an integer, got 0.0"]),
+        (_set("runs/000003@steps", 12.0), ["run 3", "attribute steps: expected an integer, got 12.0"]),
+        (lambda f: f["runs"].create_dataset("000005", data=[1]), ["/runs", "000005 is a dataset, expected a group"]),
+        (lambda f: f["records"].__setitem__("feedback2", f["records/feedback"]), ["/records", "feedback2 is another name of the group '/records/feedback'"]),
+        (lambda f: f["runs"].__setitem__("000009", f["runs"]), ["/runs", "000009 is another name of the group '/runs'"]),  # a cycle
     ],
 )
 def test_damage_is_found(copy: Path, edit, words):

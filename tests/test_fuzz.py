@@ -372,6 +372,52 @@ def test_fuzzed_store_contents(work: Path, tamper, i: int, command):
     assert path.read_bytes() == before
 
 
+@pytest.fixture(scope="module")
+def small_store(tmp_path_factory) -> Path:
+    """A store made as ``work``'s base.h5 is, with chunks of 16 points instead of 4096: a 90 kB file that is
+    mostly HDF5's own structures (object headers, attributes, B-trees, heaps), so that random bytes hit them."""
+    d = tmp_path_factory.mktemp("small")
+    (d / "short.toml").write_text(to_toml(SHORT_TRACK))
+    path = d / "small.h5"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("dwl_cli.store.writer.CHUNK", 16)
+        assert dwl("demonstrate", "--store", path, "--track", d / "short.toml", "--seed", 1).exit_code == 0
+        assert dwl("practice", "--store", path, "--runs", 1, "--advisor", "none").exit_code == 0
+    assert dwl("check", "--store", path).exit_code == 0 and path.stat().st_size < 150_000
+    return path
+
+
+FLIPS = 40
+
+
+def test_check_and_info_never_crash_on_flipped_bytes(small_store: Path, tmp_path: Path):
+    """Issue 15, item 6: 32 random bytes at a random offset, 40 times (seeded): `dwl check` lists problems (exit 1)
+    or refuses the file in one line (exit 2), `dwl info` reads it or refuses it; neither ever raises."""
+    base = small_store.read_bytes()
+    rng = np.random.default_rng(15)
+    seen = set()
+    for i in range(FLIPS):
+        at = int(rng.integers(0, len(base) - 32))
+        content = base[:at] + rng.bytes(32) + base[at + 32:]
+        path = tmp_path / f"flip-{i}.h5"
+        path.write_bytes(content)
+        for command in ("check", "info"):
+            r = dwl(command, "--store", path)
+            where = (i, at, command, r.stderr)
+            assert r.exception is None or isinstance(r.exception, SystemExit), (*where, repr(r.exception))
+            assert r.exit_code in ((0, 1, 2) if command == "check" else (0, 2)), where
+            assert "Traceback" not in r.stderr and "internal error" not in r.stderr, where
+            if r.exit_code == 2:  # not a readable dwl store: one line naming it
+                refused(r, str(path))
+            elif r.exit_code == 1:  # check: the problems on stdout, one line on stderr
+                assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("dwl: error: "), where
+                assert any(line.startswith("problem: ") for line in r.stdout.splitlines()), where
+            seen.add((command, r.exit_code))
+        assert path.read_bytes() == content
+        path.unlink()
+    assert {("check", 1), ("check", 2), ("info", 2)} <= seen  # the flips reached more than the points
+
+
 # ---------------------------------------------------------------- values past the models' sane bounds, and counts
 TINY_NUMBERS = [1e-12, 5e-324, 0.0099]
 LONG_THIN = {**SHORT_TRACK, "width": 0.01, "pieces": [{"type": "straight", "length": 1e4}] * 20}

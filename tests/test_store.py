@@ -11,6 +11,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from helpers import raised
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -28,6 +29,7 @@ from dwl_cli.store import (
     store_exists,
     transaction,
 )
+from dwl_cli.store.schema import LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, RUN_SCALARS
 
 REPO = Path(__file__).resolve().parents[1]
 TRACK = TrackConfig.model_validate({"name": "t", "width": 1.0, "pieces": [{"type": "straight", "length": 5.0}]})
@@ -322,9 +324,9 @@ _SUMMARY = (read_summary, lambda p: transaction(p).__enter__())
     ("edit", "readers", "words"),
     [
         (lambda f: f["sources/alice"].attrs.__setitem__("log_weight", np.nan), _SUMMARY,
-         "source 'alice': log_weight: contains NaN"),
+         "source 'alice': attribute log_weight: expected a finite number, got nan"),
         (lambda f: f["sources/alice"].attrs.__setitem__("log_weight", "heavy"), _SUMMARY,
-         "source 'alice': log_weight: expected numbers"),
+         "source 'alice': attribute log_weight: expected a finite number, got 'heavy'"),
         (lambda f: f["sources/alice/obs"].resize((4, 5)), (*_SUMMARY, read_all_points),
          "source 'alice': act"),
         (lambda f: f["sources/alice/act"].__setitem__(1, np.inf), (read_all_points, lambda p: read_points(p, "alice")),
@@ -389,3 +391,188 @@ def test_a_store_another_process_created_meanwhile_is_appended_to_only_for_its_o
         assert path.read_bytes() == before
     with transaction(path, create=(paper, robot, PolicyConfig(bandwidth=0.05))) as tx:  # the same domain: an append
         assert not tx.created
+
+
+# ---------------------------------------------------------------- a damaged store is refused by writers, not copied forward
+SHORT_TRACK = """name = "short"
+width = 0.8
+[start]
+x = 0.0
+y = 0.0
+heading_deg = 0.0
+[[pieces]]
+type = "straight"
+length = 1.0
+[[pieces]]
+type = "arc"
+radius = 1.0
+angle_deg = 60.0
+direction = "left"
+[[pieces]]
+type = "straight"
+length = 0.5
+"""
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory) -> Path:
+    """Made by the command line on a short track: a demonstration by source T (run 1, with a key log) and a
+    practice run without advice (run 2, with the learner's datasets) and its empty feedback record."""
+    from helpers import dwl
+
+    d = tmp_path_factory.mktemp("made")
+    (d / "short.toml").write_text(SHORT_TRACK)
+    path = d / "dwl.h5"
+    assert dwl("demonstrate", "--store", path, "--track", d / "short.toml", "--seed", 1, "-q").exit_code == 0
+    assert dwl("practice", "--store", path, "--runs", 1, "--advisor", "none", "-q").exit_code == 0
+    with h5py.File(path, "r") as f:
+        assert {"keys", "chosen", "p"} <= {*f["runs/000001"], *f["runs/000002"]} and "feedback" in f["records"]
+    return path
+
+
+@pytest.fixture
+def damaged_copy(made: Path, tmp_path: Path):
+    """``damaged_copy(edit)``: a copy of ``made`` changed by ``edit(h5py.File)``, and its bytes."""
+    def make(edit) -> tuple[Path, bytes]:
+        path = tmp_path / "dwl.h5"
+        path.write_bytes(made.read_bytes())
+        with h5py.File(path, "r+") as f:
+            edit(f)
+        return path, path.read_bytes()
+    return make
+
+
+def _retyped(name: str, dtype: str):
+    """Dataset ``name`` rewritten with another dtype, chunked and resizable as a writer makes it."""
+    def edit(f: h5py.File) -> None:
+        data = f[name][()]
+        del f[name]
+        data = np.zeros(data.shape) if data.dtype == object else data.astype(dtype)  # keys: numbers
+        f.create_dataset(name, data=data, chunks=True, maxshape=(None, *data.shape[1:]))
+    return edit
+
+
+def _attr(group: str, name: str, value):
+    return lambda f: f[group].attrs.__setitem__(name, value)
+
+
+def _delete(name: str):
+    return lambda f: f.__delitem__(name)
+
+
+def _as_dataset(name: str):
+    def edit(f: h5py.File) -> None:
+        del f[name]
+        f.create_dataset(name, data=np.zeros(3))
+    return edit
+
+
+def _contiguous(name: str):
+    """Dataset ``name`` rewritten with the same values, not chunked (so it cannot grow)."""
+    def edit(f: h5py.File) -> None:
+        data = f[name][()]
+        del f[name]
+        f.create_dataset(name, data=data)
+    return edit
+
+
+def _external(name: str):
+    """Dataset ``name`` rewritten with its data in a raw file beside the store (h5py's ``external=``)."""
+    def edit(f: h5py.File) -> None:
+        data = f[name][()]
+        del f[name]
+        raw = Path(f.filename).with_name(name.replace("/", "_") + ".raw")
+        f.create_dataset(name, data=data, external=[(str(raw), 0, h5py.h5f.UNLIMITED)])
+    return edit
+
+
+def _soft_link(name: str):
+    """Dataset ``name`` moved to /elsewhere, with a soft link to it in its place."""
+    def edit(f: h5py.File) -> None:
+        f.move(name, "/elsewhere")
+        f[name] = h5py.SoftLink("/elsewhere")
+    return edit
+
+
+WRITERS = {
+    "practice": ["practice", "--runs", 1, "-q"],
+    "demonstrate": ["demonstrate", "-q"],
+    "advise": ["advise", "--run", 2, "--advisor", "scripted", "-q"],
+    "relearn-weights --save": ["relearn-weights", "--runs", 1, "--repeats", 1, "--save", "-q"],
+    "evaluate": ["evaluate", "--runs", 1, "-q"],
+}
+DAMAGE = {
+    "point dataset of another dtype": (_retyped("sources/T/origin_run", "f8"),
+                                       "source 'T': origin_run has dtype float64, expected int64"),
+    "run dataset of another dtype": (_retyped("runs/000002/p", "f4"), "run 2: p has dtype float32, expected float64"),
+    "float where an integer attribute": (_attr("sources/T", "order", 0.0),
+                                         "source 'T': attribute order: expected an integer, got 0.0"),
+    "float run attribute": (_attr("runs/000001", "run_index", 1.0),
+                            "run 1: attribute run_index: expected an integer, got 1.0"),
+    "missing group": (_delete("records"), "store: group /records is missing"),
+    "group replaced by a dataset": (_as_dataset("sources"), "store: /sources is a dataset, expected a group"),
+    "points in external storage": (_external("sources/T/obs"), "source 'T': obs keeps its data in external files"),
+    "unchunked dataset a writer resizes": (_contiguous("sources/T/act"),
+                                           "source 'T': act is not chunked with unlimited rows"),
+    "soft link where a dataset should be": (_soft_link("runs/000001/obs"),
+                                            "run 1: obs is a soft link to '/elsewhere', expected a dataset"),
+}
+
+
+@pytest.mark.parametrize("damage", DAMAGE)
+@pytest.mark.parametrize("writer", WRITERS)
+def test_every_writer_refuses_a_damaged_store_and_leaves_it_as_it_was(damaged_copy, writer: str, damage: str) -> None:
+    """Issue 15, item 6: exit 2, one line naming the store and the field (and `dwl check`), nothing written."""
+    from helpers import dwl, refused
+
+    edit, words = DAMAGE[damage]
+    path, before = damaged_copy(edit)
+    refused(dwl(*WRITERS[writer][:1], "--store", path, *WRITERS[writer][1:]), str(path), "damaged dwl store", words,
+            f"`dwl check --store {path}`")
+    assert path.read_bytes() == before
+    assert not [p for p in path.parent.iterdir() if p.name.endswith(".tmp")]
+
+
+def _dtype_elsewhere(name: str) -> str:
+    return "f8" if name in ("origin_run", "origin_step", "chosen", "keys") else "f4"
+
+
+SCHEMA_DATASETS = [("sources/T", "source 'T'", n) for n in POINT_SETS] + [
+    ("runs/000002", "run 2", n) for n in (*RUN_ARRAYS, *LEARNER_ARRAYS)] + [("runs/000001", "run 1", "keys")]
+
+
+@pytest.mark.parametrize(("group", "where", "name"), SCHEMA_DATASETS, ids=[f"{g}/{n}" for g, _, n in SCHEMA_DATASETS])
+def test_every_dataset_of_the_schema_of_another_dtype_is_refused_and_listed_by_check(
+        damaged_copy, group: str, where: str, name: str) -> None:
+    """Every dataset of the schema (:mod:`dwl_cli.store.schema`), stored with another dtype: a transaction refuses
+    the store before it yields, and `dwl check` lists the same problem (the two share the check)."""
+    from helpers import refused
+
+    from dwl_cli.app.check import check_store
+
+    path, before = damaged_copy(_retyped(f"{group}/{name}", _dtype_elsewhere(name)))
+    with pytest.raises(StoreError) as err:
+        with transaction(path):
+            pytest.fail("the transaction yielded")
+    refused(err, str(path), f"{where}: {name} has dtype")
+    assert path.read_bytes() == before
+    problem = str(err.value).split("damaged dwl store: ")[1].split("; no dwl writes that")[0]
+    assert problem in check_store(path).problems
+
+
+INT_ATTRS = [("sources/T", "source 'T'", "order"), ("sources/T", "source 'T'", "introduced_run")] + [
+    ("runs/000001", "run 1", n) for n, t in RUN_SCALARS.items() if t is int and n != "seed"]
+
+
+@pytest.mark.parametrize(("group", "where", "name"), INT_ATTRS, ids=[f"{g}@{n}" for g, _, n in INT_ATTRS])
+def test_a_float_where_the_schema_has_an_integer_attribute_is_refused_and_listed_by_check(
+        damaged_copy, group: str, where: str, name: str) -> None:
+    from helpers import refused
+
+    from dwl_cli.app.check import check_store
+
+    path, before = damaged_copy(lambda f: f[group].attrs.__setitem__(name, float(f[group].attrs[name])))
+    for attempt in (read_summary, lambda p: transaction(p).__enter__()):
+        refused(raised(StoreError, attempt, path), str(path), f"{where}: attribute {name}: expected an integer, got")
+    assert path.read_bytes() == before
+    assert any(p.startswith(f"{where}: attribute {name}: expected an integer") for p in check_store(path).problems)

@@ -45,7 +45,7 @@ from dwl_cli.core.weights import RULES, update_log_weights
 from dwl_cli.errors import DwlError
 from dwl_cli.store import verify
 from dwl_cli.store.schema import EXACT_ACTION_KINDS, LEARNER_ARRAYS, NO_RUN, number_key
-from dwl_cli.store.verify import Problems, float_text, group, show
+from dwl_cli.store.verify import Problems, as_text, float_text, group, show
 
 _METRIC_TOL = 1e-9
 _UPDATE_TOL = 1e-9
@@ -57,6 +57,7 @@ class CheckReport:
 
     path: Path
     schema_version: int
+    """0 if the root's attributes cannot be read (a problem then says so)."""
     dwl_version: str
     written_by: str
     sources: int
@@ -96,6 +97,7 @@ def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome]) -> np
 
 
 def _check_root(p: Problems, raw: store.RawGroup) -> tuple[TrackConfig | None, RobotConfig | None, PolicyConfig | None]:
+    verify.unreadable(p, raw)
     track, robot, policy = verify.root(p, raw)
     if track is not None:
         try:
@@ -194,12 +196,12 @@ def _check_poses(p: Problems, where: str, pose: np.ndarray, geometry: Track | No
 
 def _check_metrics(p: Problems, where: str, a: dict, scalars: dict, arrays: dict, k: int,
                    track: TrackConfig | None, robot: RobotConfig | None) -> None:
-    if track is not None and a.get("track") not in (None, track.name):
+    if track is not None and as_text(a.get("track")) not in (None, track.name):
         p.add(where, f"recorded on track '{a.get('track')}', but the store's track is '{track.name}'")
     r = scalars["reward"]
     if r is not None and not 0 <= r <= 1:
         p.add(where, f"reward is {r}, expected a number in [0, 1]")
-    if track is None or robot is None or a.get("track") != track.name or any(v is None for v in scalars.values()):
+    if track is None or robot is None or as_text(a.get("track")) != track.name or any(v is None for v in scalars.values()):
         return
     distance = float(min(arrays["progress"][-1], track.length)) if k else 0.0
     mean_speed = float(arrays["speed"].mean()) if k else 0.0
@@ -276,7 +278,7 @@ def check_store(path: Path) -> CheckReport:
     p = Problems()
     track, robot, policy = _check_root(p, raw)
     n_runs = len(group(raw, "runs").groups)
-    kinds_pre = {name: g.attrs.get("kind") for name, g in group(raw, "sources").groups.items()}
+    kinds_pre = {name: as_text(g.attrs.get("kind")) for name, g in group(raw, "sources").groups.items()}
     runs, updates, practice = _check_runs(p, raw, kinds_pre, track, robot)
     _, weights, n_points = _check_sources(p, raw, runs, n_runs, policy, robot)
     n_records, saved = verify.records(p, raw, {run_id for run_id, _, _ in practice})
@@ -288,7 +290,8 @@ def check_store(path: Path) -> CheckReport:
                                           f"the last practice run ({run_id})")
     a = raw.attrs
     return CheckReport(
-        path=path, schema_version=int(a["schema_version"]), dwl_version=str(a.get("dwl_version", "")),
+        path=path, schema_version=int(a["schema_version"]) if "schema_version" in a else 0,
+        dwl_version=str(a.get("dwl_version", "")),
         written_by=str(a.get("written_by", "")), sources=len(kinds_pre), points=n_points, runs=n_runs,
         records=n_records, updates_checked=updates, temp_files=len(store.temp_files(path)), problems=tuple(p.items),
     )

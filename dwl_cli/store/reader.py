@@ -2,10 +2,17 @@
 the raw view ``dwl check`` reads.
 
 Readers take no lock: a transaction replaces the store file whole, so they see the old or the new
-file, never a half-written one.  Reading refuses what no dwl writer produces (NaN or infinity,
-wrong shapes or dtypes of the points and runs) with a :class:`StoreError` naming the store and the
-field, so a hand-edited or damaged store fails as bad input, never deep inside a computation.
-:func:`read_raw` reads the store without those checks, for ``dwl check`` (:mod:`dwl_cli.app.check`).
+file, never a half-written one.  Reading refuses what no dwl writer produces with a
+:class:`StoreError` naming the store and the field, so a hand-edited or damaged store fails as bad
+input, never deep inside a computation: a group or dataset missing, of the other kind, or not kept
+in the store file (a soft or external link, external storage, a virtual dataset); a shape, dtype or
+attribute type other than the schema's; NaN or infinity.  A store open for writing (a transaction's
+temp copy) must also be extendable: the datasets of the sources chunked with unlimited rows.  As a
+transaction reads the summary, every point and every run before it yields (:mod:`~dwl_cli.store.commit`),
+every writer refuses such a store before it writes anything.  The checks are
+:mod:`dwl_cli.store.values`' (which ``dwl check`` applies too).  :func:`read_raw` reads the store
+without them, as plain data (:func:`dwl_cli.store.verify.raw_group`), for ``dwl check``
+(:mod:`dwl_cli.app.check`).
 
 HDF5's own file locking is off (``locking=False``): it fails on many cluster file systems, and the
 store's protocol (:mod:`dwl_cli.store.commit`) does not need it.
@@ -13,7 +20,6 @@ store's protocol (:mod:`dwl_cli.store.commit`) does not need it.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -30,18 +36,41 @@ from dwl_cli.core.rules.base import RunOutcome
 from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError, StoreError
 from dwl_cli.io.files import HDF5_SIGNATURE, read_signature
-from dwl_cli.io.loaders import parser_limit
 from dwl_cli.store.schema import (
     CONFIGS,
     FORMAT,
+    GROUPS,
+    KEYS,
     LEARNER_ARRAYS,
     PAYLOAD,
     POINT_SETS,
+    RUN_ARRAYS,
     RUN_SCALARS,
     SUPPORTED_VERSIONS,
+    Array,
+    is_number_key,
     number_key,
 )
-from dwl_cli.store.values import NOTHING_STORED, checked_array, checked_name, run_arrays
+from dwl_cli.store.values import (
+    H5_ERRORS,
+    NOTHING_STORED,
+    Problems,
+    RunAttrs,
+    as_text,
+    checked_array,
+    checked_name,
+    kind_of_member,
+    layout_problem,
+    member_of,
+    member_problem,
+    parse_json,
+    root_schema,
+    run_arrays,
+    run_schema,
+    source_schema,
+    stored_of,
+)
+from dwl_cli.store.verify import RawGroup, raw_group
 
 
 @dataclass(frozen=True)
@@ -103,16 +132,6 @@ class StoreSummary:
         return {s.name: s.log_weight for s in self.sources}
 
 
-@dataclass(frozen=True)
-class RawGroup:
-    """One HDF5 group as plain data: its attributes, its datasets (arrays; strings as ``str`` objects)
-    and its subgroups, by name."""
-
-    attrs: dict[str, Any]
-    arrays: dict[str, np.ndarray]
-    groups: dict[str, RawGroup]
-
-
 # ---------------------------------------------------------------- opening
 def check_path(path: Path) -> None:
     """Refuse a directory or a missing path with a StoreError saying what to pass instead."""
@@ -127,7 +146,7 @@ def guard(path: Path) -> Iterator[None]:
     """Turn what h5py, json and pydantic raise on a damaged store into one StoreError."""
     try:
         yield
-    except (OSError, KeyError, ValueError, TypeError) as e:
+    except H5_ERRORS as e:
         raise StoreError(f"{path}: damaged dwl store ({e}). Restore it from a backup or start a new store.") from None
 
 
@@ -161,13 +180,13 @@ def _reading(path: Path) -> Iterator[h5py.File]:
         yield f
 
 
-# ---------------------------------------------------------------- the parts of an open store
+# ---------------------------------------------------------------- refusals
 def _json(path: Path, what: str, text: Any) -> Any:
     """A stored JSON attribute parsed; a damaged-store StoreError naming it if it is not JSON dwl can read."""
     try:
-        return json.loads(text)
-    except (RecursionError, ValueError, TypeError) as e:
-        raise _damaged(path, f"{what} is not readable JSON ({parser_limit(e) or type(e).__name__})") from None
+        return parse_json(text)
+    except ValueError as e:
+        raise _damaged(path, f"{what} is not readable JSON ({e})") from None
 
 
 def _config(model: type[BaseModel], f: h5py.File, name: str, path: Path) -> Any:
@@ -185,51 +204,136 @@ def _damaged(path: Path, what: str) -> StoreError:
                       f"Run `dwl check --store {path}` for the full list, and restore the store from a backup.")
 
 
-def _stored(path: Path, field: str, a: Any, shape: tuple[int | None, ...], ints: bool = False) -> np.ndarray:
-    """A stored array checked like a written one (shape, dtype, finite), as a StoreError naming ``path``."""
+def _refuse(path: Path, p: Problems) -> None:
+    """A damaged-store StoreError naming the first of the problems found, if any."""
+    if p.items:
+        raise _damaged(path, p.items[0] + (f" (and {len(p.items) - 1} more)" if len(p.items) > 1 else ""))
+
+
+def _values(path: Path, field: str, a: Any, shape: tuple[int | None, ...]) -> np.ndarray:
+    """Stored numbers checked like written ones (shape, finite), as a StoreError naming ``path``."""
     try:
-        return checked_array(field, a, shape, ints, tail="")
+        return checked_array(field, a, shape, tail="")
     except InputError as e:
         raise _damaged(path, str(e).rstrip(".")) from None
 
 
-def source_groups(f: h5py.File) -> list[tuple[str, h5py.Group]]:
-    """The source groups, in insertion order."""
-    return sorted(f["sources"].items(), key=lambda kv: int(kv[1].attrs["order"]))
+# ---------------------------------------------------------------- members and layouts, checked
+def _want(path: Path, where: str, g: h5py.Group, name: str, want: str) -> Any:
+    """Member ``name`` of ``g``, a ``want`` ("group" or "dataset") in this file; else a StoreError naming it."""
+    item = member_of(g, name)
+    if problem := member_problem(f"/{name}" if g.name == "/" else name, kind_of_member(item), want):
+        raise _damaged(path, f"{where}: {problem}")
+    return item
+
+
+def _dataset(path: Path, where: str, g: h5py.Group, name: str, spec: Array, extendable: bool = False,
+             **lengths: int | None) -> h5py.Dataset:
+    """Dataset ``name`` of ``g``, stored as ``spec`` says (:func:`~dwl_cli.store.values.layout_problem`)."""
+    ds = _want(path, where, g, name, "dataset")
+    if problem := layout_problem(name, stored_of(ds), spec, extendable, **lengths):
+        raise _damaged(path, f"{where}: {problem}")
+    return ds
+
+
+def _has(g: h5py.Group, name: str) -> bool:
+    return g.get(name, getlink=True) is not None
+
+
+def _group(f: h5py.File, path: Path, name: str) -> h5py.Group:
+    """The group ``name`` of :data:`~dwl_cli.store.schema.GROUPS` under the root."""
+    return _want(path, "store", f, name, "group")
+
+
+def _members(path: Path, g: h5py.Group) -> list[tuple[str, h5py.Group]]:
+    """The members of ``g`` (/sources, /runs, /records or a kind of record), each a group in this file."""
+    out = []
+    for name in g:
+        if as_text(name) is None:
+            raise _damaged(path, f"{g.name}: the name {name!r} is not UTF-8 text")
+        out.append((name, _want(path, g.name, g, name, "group")))
+    return out
+
+
+def _numbered(path: Path, g: h5py.Group, what: str) -> list[tuple[int, h5py.Group]]:
+    """The members of ``g`` (/runs, or a kind of record) by number: groups named by six-digit numbers."""
+    out = []
+    for key, member in _members(path, g):
+        if not is_number_key(key):
+            raise _damaged(path, f"{g.name}: {key!r} is not a six-digit {what} number")
+        out.append((int(key), member))
+    return sorted(out, key=lambda t: t[0])
+
+
+# ---------------------------------------------------------------- the parts of an open store
+def _sources(f: h5py.File, path: Path) -> list[tuple[str, h5py.Group, tuple]]:
+    """(name, group, (kind, order, introduced_run, log_weight)) of every source, in insertion order."""
+    out = []
+    for name, g in _members(path, _group(f, path, "sources")):
+        attrs = source_schema(p := Problems(), f"source '{name}'", dict(g.attrs))
+        _refuse(path, p)
+        out.append((name, g, attrs))
+    return sorted(out, key=lambda t: t[2][1])
+
+
+def source_groups(f: h5py.File, path: Path) -> list[tuple[str, h5py.Group]]:
+    """The source groups, in insertion order, their attributes checked."""
+    return [(name, g) for name, g, _ in _sources(f, path)]
 
 
 def source_group(f: h5py.File, name: str, path: Path) -> h5py.Group:
     """The group of source ``name``; an InputError listing the sources if there is none."""
-    if name not in f["sources"]:
-        raise InputError(f"{path}: no source '{name}' (the store has: {', '.join(f['sources']) or 'none'}).")
-    return f["sources"][name]
+    sources = _group(f, path, "sources")
+    if not _has(sources, name):
+        raise InputError(f"{path}: no source '{name}' (the store has: {', '.join(sources) or 'none'}).")
+    return _want(path, "/sources", sources, name, "group")
 
 
-def run_summary(a: h5py.AttributeManager) -> RunSummary:
-    """The summary of a run from its group's attributes."""
-    try:
-        extra = json.loads(a["extra"]) if "extra" in a else {}
-    except (TypeError, ValueError, RecursionError):
-        extra = {}
-    return RunSummary(source=str(a["source"]) or None, **{k: t(a[k]) for k, t in RUN_SCALARS.items()},
-                      extra=extra if isinstance(extra, dict) else {})
+def _run_attrs(g: h5py.Group, path: Path, run_id: int) -> tuple[dict[str, Any], RunAttrs]:
+    """The attributes of run ``run_id``, their types checked (:func:`~dwl_cli.store.values.run_schema`)."""
+    a = dict(g.attrs)
+    attrs = run_schema(p := Problems(), f"run {run_id}", a)
+    _refuse(path, p)
+    return a, attrs
 
 
-def _source_info(name: str, g: h5py.Group, path: Path) -> SourceInfo:
-    n = g["obs"].shape[0] if len(g["obs"].shape) else -1
+def _summary(a: dict[str, Any], attrs: RunAttrs) -> RunSummary:
+    return RunSummary(source=a["source"] or None, **{k: t(a[k]) for k, t in RUN_SCALARS.items()},
+                      extra=attrs.extra or {})
+
+
+def run_summary(g: h5py.Group, path: Path, run_id: int) -> RunSummary:
+    """The summary of run ``run_id`` from its group's attributes."""
+    return _summary(*_run_attrs(g, path, run_id))
+
+
+def _source_info(name: str, g: h5py.Group, attrs: tuple, path: Path, extendable: bool) -> SourceInfo:
+    where = f"source '{name}'"
+    n = _dataset(path, where, g, "obs", POINT_SETS["obs"], extendable).shape[0]
     for ds, spec in POINT_SETS.items():
-        if g[ds].shape != (want := spec.shape_for(n=n)):
-            raise _damaged(path, f"source '{name}': {ds} has shape {g[ds].shape}, expected {want}")
-    return SourceInfo(name=name, kind=str(g.attrs["kind"]), description=str(g.attrs["description"]),
-                      introduced_run=None if (r := int(g.attrs["introduced_run"])) < 0 else r, n_points=int(n),
-                      log_weight=_stored(path, f"source '{name}': log_weight", g.attrs["log_weight"], ()).item())
+        _dataset(path, where, g, ds, spec, extendable, n=n)
+    kind, _, intro, w = attrs
+    return SourceInfo(name=name, kind=kind, description=g.attrs["description"],
+                      introduced_run=None if intro < 0 else intro, n_points=int(n), log_weight=w)
 
 
 def summary_of(f: h5py.File, path: Path, runs: tuple[RunSummary, ...] | None = None) -> StoreSummary:
-    """The store's summary; ``runs``, when given, stands for reading every run's attributes again."""
-    infos = tuple(_source_info(name, g, path) for name, g in source_groups(f))
+    """The store's summary; ``runs``, when given, stands for reading every run's attributes again.
+
+    Checks the layout against the schema first: the groups, every source's attributes and datasets,
+    and (unless ``runs`` is given) every run's attributes and the records' groups; in a store open for
+    writing, that the sources' datasets can be extended.
+    """
+    root_schema(p := Problems(), dict(f.attrs))
+    _refuse(path, p)
+    for name in GROUPS:
+        _group(f, path, name)
+    extendable = f.mode != "r"
+    infos = tuple(_source_info(name, g, attrs, path, extendable) for name, g, attrs in _sources(f, path))
     if runs is None:
-        runs = tuple(run_summary(f["runs"][k].attrs) for k in sorted(f["runs"], key=int))
+        runs = tuple(run_summary(g, path, run_id) for run_id, g in _numbered(path, f["runs"], "run"))
+        for _, g in _members(path, f["records"]):
+            _numbered(path, g, "record")  # what put_record extends
     track, robot, policy = (_config(model, f, name, path) for name, model in CONFIGS.items())
     return StoreSummary(
         path=path, schema_version=int(f.attrs["schema_version"]), dwl_version=str(f.attrs["dwl_version"]),
@@ -239,30 +343,43 @@ def summary_of(f: h5py.File, path: Path, runs: tuple[RunSummary, ...] | None = N
 
 
 def _points(name: str, g: h5py.Group, path: Path) -> tuple[np.ndarray, np.ndarray]:
-    obs = _stored(path, f"source '{name}': obs", g["obs"][()], POINT_SETS["obs"].shape_for())
-    return obs, _stored(path, f"source '{name}': act", g["act"][()], POINT_SETS["act"].shape_for(n=obs.shape[0]))
+    where = f"source '{name}'"
+    obs = _dataset(path, where, g, "obs", POINT_SETS["obs"])[()]
+    act = _dataset(path, where, g, "act", POINT_SETS["act"], n=obs.shape[0])[()]
+    return (_values(path, f"{where}: obs", obs, POINT_SETS["obs"].shape_for()),
+            _values(path, f"{where}: act", act, POINT_SETS["act"].shape_for(n=obs.shape[0])))
+
+
+def _origins(name: str, g: h5py.Group, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    where = f"source '{name}'"
+    run = _dataset(path, where, g, "origin_run", POINT_SETS["origin_run"])[()]
+    return run, _dataset(path, where, g, "origin_step", POINT_SETS["origin_step"], n=run.shape[0])[()]
 
 
 def points_of(f: h5py.File, path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """``{source: (obs (n, 5), act (n, 2))}`` for every source, checked, in insertion order."""
-    return {name: _points(name, g, path) for name, g in source_groups(f)}
+    return {name: _points(name, g, path) for name, g in source_groups(f, path)}
 
 
 def run_of(f: h5py.File, path: Path, run_id: int) -> RunTrace:
     """The full trace of run ``run_id``, checked as a writer checks it."""
-    if (key := number_key(run_id)) not in f["runs"]:
-        raise InputError(f"{path}: no run {run_id} (the store has {len(f['runs'])} runs). Check the run id.")
-    g = f["runs"][key]
-    s, a = run_summary(g.attrs), g.attrs
-    opt = {name: g[name][()] for name in LEARNER_ARRAYS if name in g}
-    episode = Episode(obs=g["obs"][()], act=g["act"][()], pose=g["pose"][()], speed=g["speed"][()],
-                      progress=g["progress"][()], outcome=s.outcome,  # type: ignore[arg-type]
-                      distance=s.distance, mean_speed=s.mean_speed, reward=s.reward)
+    runs = _group(f, path, "runs")
+    if not _has(runs, key := number_key(run_id)):
+        raise InputError(f"{path}: no run {run_id} (the store has {len(runs)} runs). Check the run id.")
+    g, where = _want(path, "/runs", runs, key, "group"), f"run {run_id}"
+    a, attrs = _run_attrs(g, path, run_id)
+    s = _summary(a, attrs)
+    k = _dataset(path, where, g, "obs", RUN_ARRAYS["obs"]).shape[0]
+    arrays = {name: _dataset(path, where, g, name, spec, k=k)[()] for name, spec in RUN_ARRAYS.items()}
+    names = attrs.names or ()
+    opt = {name: _dataset(path, where, g, name, spec, k=k, m=len(names))[()]
+           for name, spec in LEARNER_ARRAYS.items() if _has(g, name)}
+    keys = _dataset(path, where, g, "keys", KEYS, k=k).asstr()[()] if _has(g, "keys") else None
+    episode = Episode(**arrays, outcome=s.outcome, distance=s.distance, mean_speed=s.mean_speed,  # type: ignore[arg-type]
+                      reward=s.reward)
     trace = RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
-                     track=str(a["track"]), source=s.source, driver=s.driver,
-                     source_names=tuple(_json(path, f"run {run_id} source_names", a["source_names"])),
-                     extra=_json(path, f"run {run_id} extra", a["extra"]),
-                     keys=tuple(map(str, g["keys"].asstr()[()])) if "keys" in g else None, **opt)
+                     track=a["track"], source=s.source, driver=s.driver, source_names=names, extra=attrs.extra or {},
+                     keys=None if keys is None else tuple(map(str, keys)), **opt)
     try:
         run_arrays(trace)  # what a writer checks, checked again on the way in
     except InputError as e:
@@ -270,22 +387,13 @@ def run_of(f: h5py.File, path: Path, run_id: int) -> RunTrace:
     return trace
 
 
-def records_of(f: h5py.File, kind: str) -> list[dict]:
+def records_of(f: h5py.File, path: Path, kind: str) -> list[dict]:
     """The payloads of the records of ``kind``, in the order they were put."""
-    g = f["records"].get(kind, {})
-    return [json.loads(g[n].attrs[PAYLOAD]) for n in sorted(g, key=int)]
-
-
-def _raw(g: h5py.Group) -> RawGroup:
-    arrays, groups = {}, {}
-    for name, item in g.items():
-        if isinstance(item, h5py.Group):
-            groups[name] = _raw(item)
-        elif h5py.check_string_dtype(item.dtype) is not None:
-            arrays[name] = np.array(item.asstr()[()], dtype=object)
-        else:
-            arrays[name] = item[()]
-    return RawGroup(attrs=dict(g.attrs), arrays=arrays, groups=groups)
+    records = _group(f, path, "records")
+    if not _has(records, kind):
+        return []
+    return [_json(path, f"record {kind} {number_key(n)}: attribute {PAYLOAD}", g.attrs.get(PAYLOAD))
+            for n, g in _numbered(path, _want(path, "/records", records, kind, "group"), "record")]
 
 
 # ---------------------------------------------------------------- the public readers
@@ -315,13 +423,13 @@ def read_all_points(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 def read_origins(path: Path) -> dict[str, np.ndarray]:
     """``{source: origin_run (n,) int64}``: the run each point was taken from (-1 for none)."""
     with _reading(Path(path)) as f:
-        return {name: g["origin_run"][()] for name, g in source_groups(f)}
+        return {name: _origins(name, g, Path(path))[0] for name, g in source_groups(f, Path(path))}
 
 
 def read_point_origins(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """``{source: (origin_run (n,) int64, origin_step (n,) int64)}``: where each point was taken (-1 = none)."""
     with _reading(Path(path)) as f:
-        return {name: (g["origin_run"][()], g["origin_step"][()]) for name, g in source_groups(f)}
+        return {name: _origins(name, g, Path(path)) for name, g in source_groups(f, Path(path))}
 
 
 def read_run(path: Path, run_id: int) -> RunTrace:
@@ -334,7 +442,7 @@ def read_records(path: Path, kind: str) -> list[dict]:
     """The payloads of the records of ``kind``, in the order they were put (``[]`` if none)."""
     checked_name("record kind", kind)
     with _reading(Path(path)) as f:
-        return records_of(f, kind)
+        return records_of(f, Path(path), kind)
 
 
 def read_raw(path: Path) -> RawGroup:
@@ -344,4 +452,4 @@ def read_raw(path: Path) -> RawGroup:
     is not HDF5 or not a dwl store, a schema version this dwl does not read, unreadable HDF5.
     """
     with _reading(Path(path)) as f:
-        return _raw(f)
+        return raw_group(f["/"])

@@ -1,19 +1,45 @@
-"""Values checked against the schema (:mod:`dwl_cli.store.schema`) before they are written, and again
-when they are read: names, finite arrays of the right shape and dtype, the arrays of a run.
+"""Values checked against the schema (:mod:`dwl_cli.store.schema`): before they are written (names,
+finite arrays of the right shape and dtype, the arrays of a run), and as they are stored (what a
+member of a group is, how a dataset is laid out, the types of the root's, a source's and a run's
+attributes).
 
-Every refusal is an :class:`~dwl_cli.errors.InputError` naming the field; the reader turns those it
-meets in a stored value into a StoreError naming the store.
+The checks of what is stored are shared: the reader (:mod:`dwl_cli.store.reader`) applies them to
+the open file, so that every reader and every writer refuses a store they fail on before using or
+extending it, and ``dwl check`` (:mod:`dwl_cli.store.verify`) applies them to the raw store and lists
+every problem.  They take plain data (:class:`Stored`: how the file keeps a dataset, read by
+:func:`stored_of`; what a member is, found by :func:`member_of`) and add what they find to a
+:class:`Problems` list.
+
+Every refusal of a value to write is an :class:`~dwl_cli.errors.InputError` naming the field; the
+reader turns those it meets in a stored value into a StoreError naming the store.
 """
 
 from __future__ import annotations
 
+import json
+import math
+from dataclasses import dataclass, field
+from datetime import datetime
 from typing import Any
 
+import h5py
 import numpy as np
 
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.store.schema import LEARNER_ARRAYS, OUTCOMES, RUN_ARRAYS, RUN_KINDS
+from dwl_cli.io.loaders import parser_limit
+from dwl_cli.store.schema import (
+    LEARNER_ARRAYS,
+    OUTCOMES,
+    ROOT_TEXT_ATTRS,
+    RUN_ARRAYS,
+    RUN_KINDS,
+    RUN_METRICS,
+    RUN_SCALARS,
+    RUN_TEXT_ATTRS,
+    SOURCE_KINDS,
+    Array,
+)
 
 NOTHING_STORED = "; nothing was stored."
 
@@ -74,3 +100,240 @@ def run_arrays(t: RunTrace) -> dict[str, np.ndarray]:
     if t.keys is not None and len(t.keys) != k:
         raise InputError(f"{f}: keys has {len(t.keys)} entries for {k} steps.")
     return out
+
+
+# ---------------------------------------------------------------- what is stored
+@dataclass
+class Problems:
+    """Every problem found, as ``"<where>: <text>"`` lines in the order found."""
+
+    items: list[str] = field(default_factory=list)
+
+    def add(self, where: str, text: str) -> None:
+        self.items.append(f"{where}: {text}")
+
+
+def show(v: Any) -> str:
+    """``repr`` of a stored value, numpy scalars shown as Python numbers."""
+    return repr(v.item() if isinstance(v, np.generic) else v)
+
+
+def as_int(v: Any) -> int | None:
+    """``v`` as an int if it is an integer (numpy or Python, not bool), else None."""
+    if isinstance(v, (bool, np.bool_)):
+        return None
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    return None
+
+
+def as_float(v: Any) -> float | None:
+    """``v`` as a finite float if it is a real number, else None."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        return None
+    return float(v) if math.isfinite(float(v)) else None
+
+
+def as_text(v: Any) -> str | None:
+    """``v`` if it is a string of UTF-8 text, else None (h5py decodes stored bytes that are not UTF-8 to lone
+    surrogates, which no output can print)."""
+    if not isinstance(v, str):
+        return None
+    try:
+        v.encode("utf-8")
+    except UnicodeEncodeError:
+        return None
+    return v
+
+
+def parse_json(v: Any) -> Any:
+    """JSON text parsed, refusing NaN and infinity (ValueError)."""
+    def refuse(c: str) -> None:
+        raise ValueError(f"{c} is not allowed")
+
+    if as_text(v) is None:
+        raise ValueError(f"expected JSON text, got {type(v).__name__ if not isinstance(v, str) else 'bytes that are not UTF-8'}")
+    try:
+        return json.loads(v, parse_constant=refuse)
+    except (RecursionError, ValueError) as e:
+        raise ValueError(parser_limit(e) or str(e)) from None
+
+
+COMPRESSION_BOUND = 1000
+"""A compressed dataset may claim at most this many times the bytes it has stored (a damaged shape can
+claim exabytes; reading it would exhaust memory)."""
+
+
+@dataclass(frozen=True)
+class Stored:
+    """How the store file keeps a dataset, apart from its values."""
+
+    dtype: str
+    """numpy's name of the dtype in native byte order (``float64``, ``int64``, ...), or ``str`` for HDF5 strings."""
+    shape: tuple[int, ...]
+    chunked: bool = False
+    maxshape: tuple[int | None, ...] | None = None
+    outside: str = ""
+    """Where the data are if the store file does not hold them (external raw files, a virtual dataset's
+    sources), as text; "" when it holds them."""
+    nbytes: int = 0
+    """The bytes its shape and dtype need in memory."""
+    stored_bytes: int = 0
+    """The bytes the file has allocated to it."""
+    compressed: bool = False
+
+    @property
+    def readable(self) -> bool:
+        """Whether the store file holds the data, in no fewer bytes than they need (or, compressed, at most
+        :data:`COMPRESSION_BOUND` times fewer): what can be read without reading elsewhere or exhausting memory."""
+        return not self.outside and self.nbytes <= self.stored_bytes * (COMPRESSION_BOUND if self.compressed else 1)
+
+
+H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError, MemoryError)
+"""What h5py (and json, pydantic, numpy) raise on a damaged file: HDF5 errors are OSError, RuntimeError,
+KeyError, ValueError or TypeError; a damaged shape can claim more memory than there is."""
+
+
+def stored_of(ds: h5py.Dataset) -> Stored:
+    """How the file keeps ``ds``: its dtype, shape, chunking, the bytes it has, and whether its data are
+    outside the file."""
+    outside = ("in the source files of a virtual dataset" if ds.is_virtual
+               else f"in external files ({', '.join(repr(str(e[0])) for e in ds.external)})" if ds.external else "")
+    dtype = "str" if h5py.check_string_dtype(ds.dtype) is not None else ds.dtype.newbyteorder("=").name
+    return Stored(dtype=dtype, shape=ds.shape, chunked=ds.chunks is not None, maxshape=ds.maxshape, outside=outside,
+                  nbytes=ds.size * ds.dtype.itemsize, stored_bytes=ds.id.get_storage_size(),
+                  compressed=ds.id.get_create_plist().get_nfilters() > 0)
+
+
+def member_of(g: h5py.Group, name: str) -> h5py.Group | h5py.Dataset | str | None:
+    """Member ``name`` of ``g`` if it is a group or dataset linked by name in this file; else what it is, as
+    text (a soft or external link, which is not followed); None if there is none."""
+    link = g.get(name, getlink=True)
+    if link is None:
+        return None
+    if isinstance(link, h5py.SoftLink):
+        return f"a soft link to {link.path!r}"
+    if isinstance(link, h5py.ExternalLink):
+        return f"an external link to {link.path!r} in {link.filename!r}"
+    item = g.get(name)
+    return item if isinstance(item, (h5py.Group, h5py.Dataset)) else "a named datatype" if item is not None else "unreadable"
+
+
+def kind_of_member(item: h5py.Group | h5py.Dataset | str | None) -> str | None:
+    """What :func:`member_of` found, as :func:`member_problem` takes it."""
+    return "group" if isinstance(item, h5py.Group) else "dataset" if isinstance(item, h5py.Dataset) else item
+
+
+def member_problem(name: str, kind: str | None, want: str) -> str | None:
+    """What is wrong with member ``name``, of ``kind`` (:func:`kind_of`), where the schema has a ``want``
+    (``"group"`` or ``"dataset"`` linked by name in the store file); None if nothing."""
+    if kind == want:
+        return None
+    if kind is None:
+        return f"{want} {name} is missing"
+    return f"{name} is {'a ' + kind if kind in ('group', 'dataset') else kind}, expected a {want}"
+
+
+def _dtype_name(spec: Array) -> str:
+    return "str" if spec.dtype == "str" else np.dtype(spec.dtype).name
+
+
+def layout_problem(name: str, s: Stored, spec: Array, extendable: bool = False, **lengths: int | None) -> str | None:
+    """What is wrong with how dataset ``name`` is stored, against ``spec`` (lengths not given: any); None if
+    nothing.  Its data must be in the store file and fit in the bytes it has there, its shape and dtype
+    those of ``spec``; a dataset writers extend (``extendable``) :func:`extend_problem` too."""
+    if s.outside:
+        return f"{name} keeps its data {s.outside}, expected them in the store file"
+    if not s.readable:
+        return f"{name} claims shape {s.shape} ({s.nbytes} bytes) but holds {s.stored_bytes} bytes"
+    shape = spec.shape_for(**lengths)
+    want = "(" + ", ".join("n" if d is None else str(d) for d in shape) + (",)" if len(shape) == 1 else ")")
+    if len(s.shape) != len(shape) or any(d is not None and d != n for d, n in zip(shape, s.shape)):
+        return f"{name} has shape {s.shape}, expected {want}"
+    if s.dtype != _dtype_name(spec):
+        return f"{name} has dtype {s.dtype}, expected {_dtype_name(spec)}"
+    return extend_problem(name, s) if extendable else None
+
+
+def extend_problem(name: str, s: Stored) -> str | None:
+    """What keeps writers from appending rows to dataset ``name`` (None if nothing): it must be chunked,
+    with unlimited rows."""
+    if s.chunked and s.maxshape and s.maxshape[0] is None:
+        return None
+    return f"{name} is not chunked with unlimited rows (maxshape {s.maxshape}), expected resizable, as writers append to it"
+
+
+def root_schema(p: Problems, a: dict) -> None:
+    """The types of the root's text attributes (the settings' JSON is read by their models)."""
+    for name in ROOT_TEXT_ATTRS:
+        if not as_text(a.get(name)):
+            p.add("store", f"attribute {name}: expected a non-empty string, got {show(a.get(name))}")
+    if "written_by" in a and not as_text(a["written_by"]):
+        p.add("store", f"attribute written_by: expected a dwl version, got {show(a['written_by'])}")
+    try:
+        datetime.fromisoformat(str(a.get("created")))
+    except ValueError:
+        p.add("store", f"attribute created: expected an ISO date and time, got {show(a.get('created'))}")
+
+
+def source_schema(p: Problems, where: str, a: dict) -> tuple[str | None, int | None, int | None, float | None]:
+    """The types of a source's attributes; returns its kind, order, entry run and log-weight (None where invalid)."""
+    if (kind := as_text(a.get("kind"))) not in SOURCE_KINDS:
+        p.add(where, f"attribute kind is {show(a.get('kind'))}, expected one of {', '.join(SOURCE_KINDS)}")
+        kind = None
+    if as_text(a.get("description")) is None:
+        p.add(where, f"attribute description: expected a string, got {show(a.get('description'))}")
+    if (order := as_int(a.get("order"))) is None:
+        p.add(where, f"attribute order: expected an integer, got {show(a.get('order'))}")
+    if (intro := as_int(a.get("introduced_run"))) is None:
+        p.add(where, f"attribute introduced_run: expected an integer, got {show(a.get('introduced_run'))}")
+    if (w := as_float(a.get("log_weight"))) is None:
+        p.add(where, f"attribute log_weight: expected a finite number, got {show(a.get('log_weight'))}")
+    return kind, order, intro, w
+
+
+@dataclass(frozen=True)
+class RunAttrs:
+    """What a run's attributes say, None where a check failed."""
+
+    kind: str | None
+    scalars: dict[str, float | None]
+    names: tuple[str, ...] | None
+    extra: dict | None
+
+
+def run_schema(p: Problems, where: str, a: dict) -> RunAttrs:
+    """The types of a run's attributes (:data:`~dwl_cli.store.schema.RUN_SCALARS` and the JSON ones)."""
+    kind = as_text(a.get("kind"))
+    if kind not in RUN_KINDS:
+        p.add(where, f"attribute kind is {show(a.get('kind'))}, expected one of {', '.join(RUN_KINDS)}")
+    if as_text(a.get("outcome")) not in OUTCOMES:
+        p.add(where, f"attribute outcome is {show(a.get('outcome'))}, expected one of {', '.join(OUTCOMES)}")
+    for name in RUN_TEXT_ATTRS:
+        if as_text(a.get(name)) is None:
+            p.add(where, f"attribute {name}: expected a string, got {show(a.get(name))}")
+    seed = as_text(a.get("seed"))
+    if seed is None or not (seed.isascii() and seed.isdigit()):
+        p.add(where, f"attribute seed: expected a decimal string of a seed >= 0, got {show(a.get('seed'))}")
+    for name in (n for n, t in RUN_SCALARS.items() if t is int and n != "seed"):
+        if as_int(a.get(name)) is None:
+            p.add(where, f"attribute {name}: expected an integer, got {show(a.get(name))}")
+    scalars = {name: as_float(a.get(name)) for name in RUN_METRICS}
+    for name, v in scalars.items():
+        if v is None:
+            p.add(where, f"attribute {name}: expected a finite number, got {show(a.get(name))}")
+    try:
+        names = tuple(parse_json(a.get("source_names")))
+        if not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
+            raise ValueError("expected distinct source names")
+    except (ValueError, TypeError) as e:
+        p.add(where, f"attribute source_names: expected a JSON list of source names ({e})")
+        names = None
+    try:
+        extra = parse_json(a.get("extra"))
+        if not isinstance(extra, dict):
+            raise ValueError("expected a JSON object")
+    except (ValueError, TypeError) as e:
+        p.add(where, f"attribute extra: {e}")
+        extra = None
+    return RunAttrs(kind, scalars, names, extra)

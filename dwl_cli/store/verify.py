@@ -1,6 +1,16 @@
-"""The structural checks of ``dwl check`` on a raw store (:func:`dwl_cli.store.read_raw`): that every
-attribute has its type, every dataset the shape, dtype and finite values :mod:`dwl_cli.store.schema`
-gives it, and runs and records are numbered as a writer numbers them.
+"""The raw view of a store (:class:`RawGroup`, read by :func:`dwl_cli.store.read_raw`) and the structural
+checks of ``dwl check`` on it: that every group and dataset is what :mod:`dwl_cli.store.schema` says
+and is kept in the store file, every attribute has its type, every dataset the shape, dtype and
+finite values the schema gives it, and runs and records are numbered as a writer numbers them.
+The raw view reads what it can and says what it cannot (a damaged attribute table, an unreadable
+member, a link, which it does not follow), so that a damaged store is listed as problems.
+
+The checks of one member, one dataset's layout or one group's attributes are
+:mod:`dwl_cli.store.values`' (:func:`~dwl_cli.store.values.member_problem`,
+:func:`~dwl_cli.store.values.layout_problem`, :func:`~dwl_cli.store.values.source_schema`,
+:func:`~dwl_cli.store.values.run_schema`), which every reader and writer applies to the open file:
+``dwl check`` lists every problem a writer would refuse the store for, and adds what the values must
+agree on (numbering, entry runs, source names).
 
 Each check adds what it finds to a :class:`Problems` list and returns what it read soundly (None
 for what it could not), so that :mod:`dwl_cli.app.check` can go on to what the values mean (the
@@ -9,75 +19,105 @@ track's geometry, metrics, weight updates, bounds, where points came from).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
-from datetime import datetime
 from typing import Any
 
+import h5py
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from dwl_cli.io.loaders import parser_limit, validation_message
-from dwl_cli.store.reader import RawGroup
+from dwl_cli.io.loaders import validation_message
 from dwl_cli.store.schema import (
     CONFIGS,
     GROUPS,
     KEYS,
     LEARNER_ARRAYS,
     NO_RUN,
-    OUTCOMES,
     PAYLOAD,
     POINT_SETS,
-    ROOT_TEXT_ATTRS,
     RUN_ARRAYS,
-    RUN_KINDS,
-    RUN_METRICS,
-    RUN_TEXT_ATTRS,
-    SOURCE_KINDS,
     SOURCE_NAME_RULE,
     Array,
     is_number_key,
     number_key,
     valid_source_name,
 )
+from dwl_cli.store.values import (
+    H5_ERRORS,
+    Problems,
+    RunAttrs,
+    Stored,
+    as_int,
+    as_text,
+    extend_problem,
+    layout_problem,
+    member_of,
+    member_problem,
+    parse_json,
+    root_schema,
+    run_schema,
+    show,
+    source_schema,
+    stored_of,
+)
+
+__all__ = ["EMPTY", "Problems", "RawGroup", "RunAttrs", "as_text", "dataset", "float_text", "group", "groups", "kind_of",
+           "learner_arrays", "members", "point_arrays", "raw_group", "records", "root", "run_arrays", "run_attrs", "run_ids",
+           "show", "source_attrs", "unreadable"]
+
+# ---------------------------------------------------------------- the raw view
+@dataclass(frozen=True)
+class RawGroup:
+    """One HDF5 group as plain data: its attributes, its datasets (arrays; strings as ``str`` objects)
+    and its subgroups, by name.
+
+    ``stored`` describes every dataset; ``arrays`` holds the values of those the store file holds
+    (not of one kept outside it, or one claiming more bytes than it has).  ``others`` are the members
+    that are neither a group nor a dataset, by what they are (``"a soft link to '/x'"``,
+    ``"unreadable (...)"``); links are not followed.  ``attr_error`` says why the attributes could not
+    be read ("" when they were).
+    """
+
+    attrs: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+    groups: dict[str, RawGroup]
+    stored: dict[str, Stored] = field(default_factory=dict)
+    others: dict[str, str] = field(default_factory=dict)
+    attr_error: str = ""
+
+
+def raw_group(g: h5py.Group, seen: dict[int, str] | None = None) -> RawGroup:
+    """``g`` as plain data (links not followed, each group read once: ``seen`` maps the groups read to their
+    names); what cannot be read is said so."""
+    seen = {} if seen is None else seen
+    seen[hash(g.id)] = g.name
+    try:
+        attrs, attr_error = dict(g.attrs), ""
+    except H5_ERRORS as e:
+        attrs, attr_error = {}, str(e) or type(e).__name__
+    arrays, groups, stored, others = {}, {}, {}, {}
+    for name in g:
+        try:
+            item = member_of(g, name)
+            if isinstance(item, h5py.Group):
+                if (first := seen.get(hash(item.id))) is not None:
+                    others[name] = f"another name of the group {first!r}"
+                else:
+                    groups[name] = raw_group(item, seen)
+            elif isinstance(item, h5py.Dataset):
+                s = stored_of(item)
+                if s.readable:
+                    arrays[name] = np.array(item.asstr()[()], dtype=object) if s.dtype == "str" else item[()]
+                stored[name] = s
+            else:
+                others[name] = item or "unreadable"
+        except H5_ERRORS as e:
+            others[name] = f"unreadable ({str(e) or type(e).__name__})"
+    return RawGroup(attrs=attrs, arrays=arrays, groups=groups, stored=stored, others=others, attr_error=attr_error)
+
 
 EMPTY = RawGroup({}, {}, {})
-
-
-@dataclass
-class Problems:
-    """Every problem found, as ``"<where>: <text>"`` lines in the order found."""
-
-    items: list[str] = field(default_factory=list)
-
-    def add(self, where: str, text: str) -> None:
-        self.items.append(f"{where}: {text}")
-
-
-def show(v: Any) -> str:
-    """``repr`` of a stored value, numpy scalars shown as Python numbers."""
-    return repr(v.item() if isinstance(v, np.generic) else v)
-
-
-def as_int(v: Any) -> int | None:
-    """``v`` as an int if it is an integer (numpy or Python, not bool), else None."""
-    if isinstance(v, (bool, np.bool_)):
-        return None
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    return None
-
-
-def as_float(v: Any) -> float | None:
-    """``v`` as a finite float if it is a real number, else None."""
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
-        return None
-    return float(v) if math.isfinite(float(v)) else None
-
-
-def as_text(v: Any) -> str | None:
-    return v if isinstance(v, str) else None
 
 
 def float_text(v: Any) -> float | None:
@@ -89,47 +129,56 @@ def float_text(v: Any) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def parse_json(v: Any) -> Any:
-    """JSON text parsed, refusing NaN and infinity (ValueError)."""
-    def refuse(c: str) -> None:
-        raise ValueError(f"{c} is not allowed")
-
-    if not isinstance(v, str):
-        raise ValueError(f"expected JSON text, got {type(v).__name__}")
-    try:
-        return json.loads(v, parse_constant=refuse)
-    except RecursionError:
-        raise ValueError(parser_limit(RecursionError())) from None
-
-
 def group(raw: RawGroup, name: str) -> RawGroup:
     """Subgroup ``name`` of ``raw`` (empty if missing: :func:`root` reports that)."""
     return raw.groups.get(name, EMPTY)
 
 
-def dataset(p: Problems, where: str, arrays: dict, name: str, spec: Array, **lengths: int | None) -> np.ndarray | None:
-    """Dataset ``name`` if it has the shape of ``spec`` (lengths not given: any), its dtype (f8, or any
-    integers) and finite values."""
-    shape = spec.shape_for(**lengths)
-    if name not in arrays:
-        p.add(where, f"dataset {name} is missing")
+def kind_of(g: RawGroup, name: str) -> str | None:
+    """What member ``name`` of ``g`` is: ``"group"``, ``"dataset"`` (kept in the file or not), what else it is
+    as text (``"a soft link to '/x'"``), or None if there is none."""
+    if name in g.groups:
+        return "group"
+    if name in g.stored:
+        return "dataset"
+    return g.others.get(name)
+
+
+# ---------------------------------------------------------------- the checks of `dwl check` on the raw store
+def dataset(p: Problems, where: str, g: RawGroup, name: str, spec: Array, extendable: bool = False,
+            **lengths: int | None) -> np.ndarray | None:
+    """Dataset ``name`` of ``g`` if it is stored as ``spec`` says (:func:`layout_problem`) and its values are
+    finite (numbers) or text (strings); else None.  One writers cannot extend (``extendable``: they must)
+    is listed, and its values checked all the same."""
+    if problem := member_problem(name, kind_of(g, name), "dataset") or layout_problem(
+            name, g.stored[name], spec, **lengths):
+        p.add(where, problem)
         return None
-    a = np.asarray(arrays[name])
-    want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-        p.add(where, f"{name} has shape {a.shape}, expected {want}")
-        return None
-    if not spec.ints and a.dtype != np.float64:
-        p.add(where, f"{name} has dtype {a.dtype}, expected float64")
-        return None
-    if spec.ints and a.dtype.kind not in "iu":
-        p.add(where, f"{name} has dtype {a.dtype}, expected integers")
-        return None
-    if not spec.ints and not np.isfinite(a).all():
+    if extendable and (problem := extend_problem(name, g.stored[name])):
+        p.add(where, problem)
+    a = g.arrays[name]
+    if spec.dtype.startswith("f") and not np.isfinite(a).all():
         at = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
         p.add(where, f"{name} contains NaN or infinity (first at index {at})")
         return None
+    if spec.dtype == "str" and not all(as_text(x) is not None for x in a.flat):
+        p.add(where, f"{name}: expected strings of UTF-8 text")
+        return None
     return a
+
+
+def members(p: Problems, where: str, g: RawGroup) -> None:
+    """Every member of ``g`` (/sources, /runs, /records or a kind of record) is a group kept in the store file."""
+    for name in (*g.stored, *g.others):
+        p.add(where, member_problem(name, kind_of(g, name), "group") or "")
+
+
+def unreadable(p: Problems, raw: RawGroup, at: str = "") -> None:
+    """Every group whose attributes could not be read, anywhere in ``raw``."""
+    if raw.attr_error:
+        p.add(at or "/", f"attributes cannot be read ({raw.attr_error})")
+    for name, g in raw.groups.items():
+        unreadable(p, g, f"{at}/{name}")
 
 
 # ---------------------------------------------------------------- the root
@@ -145,37 +194,20 @@ def _config(p: Problems, attrs: dict, name: str, model: type[BaseModel]) -> Any:
 
 def root(p: Problems, raw: RawGroup) -> tuple[Any, ...]:
     """The root's attributes; returns the settings (track, robot, policy), None where invalid."""
-    a = raw.attrs
-    for name in ROOT_TEXT_ATTRS:
-        if not as_text(a.get(name)):
-            p.add("store", f"attribute {name}: expected a non-empty string, got {show(a.get(name))}")
-    if "written_by" in a and not as_text(a["written_by"]):
-        p.add("store", f"attribute written_by: expected a dwl version, got {show(a['written_by'])}")
-    try:
-        datetime.fromisoformat(str(a.get("created")))
-    except ValueError:
-        p.add("store", f"attribute created: expected an ISO date and time, got {show(a.get('created'))}")
-    return tuple(_config(p, a, name, model) for name, model in CONFIGS.items())
+    root_schema(p, raw.attrs)
+    return tuple(_config(p, raw.attrs, name, model) for name, model in CONFIGS.items())
 
 
 def groups(p: Problems, raw: RawGroup) -> None:
-    """The groups under the root are there."""
+    """The groups under the root are there, kept in the store file, and hold only groups."""
     for name in GROUPS:
-        if name not in raw.groups:
-            p.add("store", f"group /{name} is missing")
+        if problem := member_problem(f"/{name}", kind_of(raw, name), "group"):
+            p.add("store", f"{problem}")
+        else:
+            members(p, f"/{name}", raw.groups[name])
 
 
 # ---------------------------------------------------------------- runs
-@dataclass(frozen=True)
-class RunAttrs:
-    """What a run's attributes say, None where a check failed."""
-
-    kind: str | None
-    scalars: dict[str, float | None]
-    names: tuple[str, ...] | None
-    extra: dict | None
-
-
 def run_ids(p: Problems, runs: RawGroup) -> list[int]:
     """The stored run numbers, sorted; they must be 1, 2, ... without gaps."""
     ids = []
@@ -192,66 +224,36 @@ def run_ids(p: Problems, runs: RawGroup) -> list[int]:
 
 
 def run_attrs(p: Problems, where: str, a: dict, run_id: int, source_kinds: dict) -> RunAttrs:
-    """The attributes of run ``run_id``; ``source_kinds`` are the store's sources' kinds by name."""
-    if as_int(a.get("run_id")) != run_id:
-        p.add(where, f"attribute run_id is {show(a.get('run_id'))}, expected {run_id}")
-    kind = as_text(a.get("kind"))
-    if kind not in RUN_KINDS:
-        p.add(where, f"attribute kind is {show(a.get('kind'))}, expected one of {', '.join(RUN_KINDS)}")
-    if a.get("outcome") not in OUTCOMES:
-        p.add(where, f"attribute outcome is {show(a.get('outcome'))}, expected one of {', '.join(OUTCOMES)}")
-    for name in RUN_TEXT_ATTRS:
-        if as_text(a.get(name)) is None:
-            p.add(where, f"attribute {name}: expected a string, got {show(a.get(name))}")
-    seed = as_text(a.get("seed"))
-    if seed is None or not seed.isdigit():
-        p.add(where, f"attribute seed: expected a decimal string of a seed >= 0, got {show(a.get('seed'))}")
+    """The attributes of run ``run_id`` (:func:`run_schema`, then what they must agree on); ``source_kinds``
+    are the store's sources' kinds by name."""
+    attrs = run_schema(p, where, a)
+    if (stored_id := as_int(a.get("run_id"))) is not None and stored_id != run_id:
+        p.add(where, f"attribute run_id is {stored_id}, expected {run_id}")
     run_index = as_int(a.get("run_index"))
-    if run_index is None:
-        p.add(where, f"attribute run_index: expected an integer, got {show(a.get('run_index'))}")
-    elif kind in ("demonstration", "practice") and run_index != run_id:
+    if attrs.kind in ("demonstration", "practice") and run_index is not None and run_index != run_id:
         p.add(where, f"run_index is {run_index}, expected the run number {run_id} (run i draws its numbers from (seed, i))")
-    src = a.get("source")
-    if kind == "demonstration" and src and (src not in source_kinds or source_kinds[src] != "teacher"):
+    src = as_text(a.get("source"))
+    if attrs.kind == "demonstration" and src and (src not in source_kinds or source_kinds[src] != "teacher"):
         p.add(where, f"attribute source: {src!r} is not a teacher source of the store")
-    scalars = {name: as_float(a.get(name)) for name in RUN_METRICS}
-    for name, v in scalars.items():
-        if v is None:
-            p.add(where, f"attribute {name}: expected a finite number, got {show(a.get(name))}")
-    try:
-        names = tuple(parse_json(a.get("source_names")))
-        if not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
-            raise ValueError("expected distinct source names")
-    except (ValueError, TypeError) as e:
-        p.add(where, f"attribute source_names: expected a JSON list of source names ({e})")
-        names = None
-    try:
-        extra = parse_json(a.get("extra"))
-        if not isinstance(extra, dict):
-            raise ValueError("expected a JSON object")
-    except (ValueError, TypeError) as e:
-        p.add(where, f"attribute extra: {e}")
-        extra = None
-    if names is not None and (unknown := [n for n in names if n not in source_kinds]):
+    if attrs.names is not None and (unknown := [n for n in attrs.names if n not in source_kinds]):
         p.add(where, f"source_names lists {unknown}, which the store has no sources of")
-    return RunAttrs(kind, scalars, names, extra)
+    return attrs
 
 
 def run_arrays(p: Problems, where: str, g: RawGroup) -> dict[str, np.ndarray] | None:
     """The datasets every run has, all with one row per step (None if any is unsound); ``steps`` and
     ``keys`` agree with them."""
-    arrays = {name: dataset(p, where, g.arrays, name, spec) for name, spec in RUN_ARRAYS.items()}
+    arrays = {name: dataset(p, where, g, name, spec) for name, spec in RUN_ARRAYS.items()}
     if arrays["obs"] is None or any(v is None for v in arrays.values()):
         return None
     k = arrays["obs"].shape[0]
     if any(v.shape[0] != k for v in arrays.values()):
         p.add(where, f"arrays have {[v.shape[0] for v in arrays.values()]} rows, expected {k} each")
         return None
-    if as_int(g.attrs.get("steps")) != k:
-        p.add(where, f"attribute steps is {show(g.attrs.get('steps'))}, expected {k} (the rows of obs)")
-    if "keys" in g.arrays and (np.asarray(g.arrays["keys"]).shape != KEYS.shape_for(k=k)
-                               or not all(isinstance(x, str) for x in g.arrays["keys"])):
-        p.add(where, f"keys: expected {k} strings")
+    if (steps := as_int(g.attrs.get("steps"))) is not None and steps != k:
+        p.add(where, f"attribute steps is {steps}, expected {k} (the rows of obs)")
+    if kind_of(g, "keys") is not None:
+        dataset(p, where, g, "keys", KEYS, k=k)
     return arrays
 
 
@@ -261,10 +263,10 @@ def learner_arrays(p: Problems, where: str, g: RawGroup, k: int, m: int | None) 
     the chosen source with p > 0)."""
     opt = {}
     for name, spec in LEARNER_ARRAYS.items():
-        if name in g.arrays:
+        if kind_of(g, name) is not None:
             if m is None:
                 continue
-            opt[name] = dataset(p, where, g.arrays, name, spec, k=k, m=m)
+            opt[name] = dataset(p, where, g, name, spec, k=k, m=m)
     if opt.get("chosen") is not None and opt.get("p") is not None:
         c, pr = opt["chosen"], opt["p"]
         if c.size and (c.min() < -1 or c.max() >= m):
@@ -279,32 +281,24 @@ def learner_arrays(p: Problems, where: str, g: RawGroup, k: int, m: int | None) 
 
 # ---------------------------------------------------------------- sources
 def source_attrs(p: Problems, where: str, name: str, a: dict, n_runs: int) -> tuple[str | None, int | None, float | None]:
-    """The attributes of source ``name``; returns its kind, order and log-weight (None where invalid)."""
+    """The attributes of source ``name`` (:func:`source_schema`, its name, its entry run a stored run);
+    returns its kind, order and log-weight (None where invalid)."""
     if not valid_source_name(name):
         p.add(where, f"expected a name of {SOURCE_NAME_RULE}")
-    kind = a.get("kind")
-    if kind not in SOURCE_KINDS:
-        p.add(where, f"attribute kind is {kind!r}, expected one of {', '.join(SOURCE_KINDS)}")
-        kind = None
-    if as_text(a.get("description")) is None:
-        p.add(where, f"attribute description: expected a string, got {show(a.get('description'))}")
-    if (order := as_int(a.get("order"))) is None:
-        p.add(where, f"attribute order: expected an integer, got {show(a.get('order'))}")
-    intro = as_int(a.get("introduced_run"))
-    if intro is None or not (intro == NO_RUN or 1 <= intro <= n_runs):
-        p.add(where, f"attribute introduced_run is {show(a.get('introduced_run'))}, expected -1 or a stored run (1..{n_runs})")
-    if (w := as_float(a.get("log_weight"))) is None:
-        p.add(where, f"attribute log_weight: expected a finite number, got {show(a.get('log_weight'))}")
+    kind, order, intro, w = source_schema(p, where, a)
+    if intro is not None and not (intro == NO_RUN or 1 <= intro <= n_runs):
+        p.add(where, f"attribute introduced_run is {intro}, expected -1 or a stored run (1..{n_runs})")
     return kind, order, w
 
 
 def point_arrays(p: Problems, where: str, g: RawGroup) -> dict[str, np.ndarray | None] | None:
-    """The datasets of a source by name, one row per point (None where unsound; None for all without obs)."""
-    obs = dataset(p, where, g.arrays, "obs", POINT_SETS["obs"])
+    """The datasets of a source by name, one row per point, resizable (None where unsound; None for all
+    without obs)."""
+    obs = dataset(p, where, g, "obs", POINT_SETS["obs"], extendable=True)
     if obs is None:
         return None
     n = obs.shape[0]
-    return {"obs": obs, **{name: dataset(p, where, g.arrays, name, spec, n=n)
+    return {"obs": obs, **{name: dataset(p, where, g, name, spec, extendable=True, n=n)
                            for name, spec in POINT_SETS.items() if name != "obs"}}
 
 
@@ -314,6 +308,7 @@ def records(p: Problems, raw: RawGroup, practice_ids: set[int]) -> tuple[int, bo
     practice run.  Returns the number of records, and whether relearned weights were saved."""
     total, saved = 0, False
     for kind, g in group(raw, "records").groups.items():
+        members(p, f"records '{kind}'", g)
         keys = sorted(g.groups)
         if not all(is_number_key(n) for n in keys) or keys != [number_key(i) for i in range(1, len(keys) + 1)]:
             p.add(f"records '{kind}'", f"numbered {keys[:5]}, expected 000001, 000002, ... without gaps")

@@ -2,7 +2,9 @@
 :func:`dwl_cli.store.transaction` (:mod:`dwl_cli.store.commit` makes it durable).
 
 Every write is checked (:mod:`dwl_cli.store.values`) before anything is written, so a refused write
-changes nothing; the layout written is :mod:`dwl_cli.store.schema`'s.
+changes nothing; the layout written is :mod:`dwl_cli.store.schema`'s.  The store a transaction
+extends was checked against that layout when it was opened (the summary, every point and every run:
+:mod:`dwl_cli.store.reader`), so a damaged store is refused, never extended.
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ class Transaction:
         """The payloads of the records of ``kind`` inside the transaction."""
         checked_name("record kind", kind)
         with guard(self._path):
-            return records_of(self._f, kind)
+            return records_of(self._f, self._path, kind)
 
     def next_run_id(self) -> int:
         """The id :meth:`add_run` gives the next run: one past the highest stored (1 in an empty store)."""
@@ -142,7 +144,7 @@ class Transaction:
         if trace.keys is not None:
             g.create_dataset("keys", data=list(trace.keys), dtype=h5py.string_dtype())
         if self._runs is not None:
-            self._runs = (*self._runs, run_summary(g.attrs))
+            self._runs = (*self._runs, run_summary(g, self._path, run_id))
         return run_id
 
     def set_log_weights(self, weights: dict[str, float]) -> None:
