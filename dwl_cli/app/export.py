@@ -16,6 +16,7 @@ from dwl_cli.core.sim import rewards_so_far
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
 from dwl_cli.io import formats
+from dwl_cli.io.files import replaces
 from dwl_cli.io.formats import ExportData, ExportEpisode
 
 FORMATS: tuple[str, ...] = formats.FORMATS
@@ -66,7 +67,9 @@ def export_data(path: Path) -> ExportData:
 
 def export(path: Path, *, fmt: str, out: Path, force: bool = False, **options: str | None) -> list[ExportRow]:
     """Write the store's sources to ``out`` as ``fmt`` (a name of :data:`dwl_cli.io.formats.FORMATS`),
-    atomically (a temporary beside ``out``, then renamed); one row per source.
+    atomically (a temporary beside ``out``, then renamed); one row per source.  An existing ``out`` is
+    refused unless ``force`` (a symlink ``out`` is then replaced, not written through); an ``out`` that
+    is the store, or a directory holding it, is always refused.
 
     ``options``: the format's own write options (Minari's ``dataset_id``), None = not given; one
     given to a format that does not take it is refused, naming its option (``--dataset-id``).
@@ -82,6 +85,9 @@ def export(path: Path, *, fmt: str, out: Path, force: bool = False, **options: s
                 raise TypeError(f"export() got an unexpected keyword argument '{key}'")
             raise InputError(f"--{key.replace('_', '-')}: only applies to --format {' or '.join(takers)}.")
     target.check_options(**given)
+    if replaces(out, path):
+        raise InputError(f"{out}: is the store {path}{' or holds it' if target.DIRECTORY else ''}; exporting there "
+                         "would replace the store. Choose another OUT.")
     data = export_data(path)
     if not data.episodes:
         raise InputError(f"{path}: the store has no points to export; record some with `dwl demonstrate` first.")

@@ -11,6 +11,7 @@ from dwl_cli.app.common import last_run_id
 from dwl_cli.app.report import _json, report, summarize
 from dwl_cli.core.experiments import merge_evaluations, merge_relearn
 from dwl_cli.errors import InputError
+from dwl_cli.io.files import publish
 from dwl_cli.io.shards import _bad, check_set, fingerprint, read, store_identity
 
 
@@ -69,6 +70,6 @@ def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths:
     summary = summarize(params["settings"], results)
     rel = os.path.relpath(results[0]["dir"], out)
     text = report(summary, fig_dir="" if rel == "." else rel.replace(os.sep, "/") + "/")
-    (out / "summary.json").write_text(_json(summary))
-    (out / "report.md").write_text(text)
+    publish(out / "summary.json", _json(summary).encode(), "the summary")  # whole or not at all; OSError: one line
+    publish(out / "report.md", text.encode(), "the report")
     return summary

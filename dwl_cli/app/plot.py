@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from dwl_cli.core.track import Track
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
 from dwl_cli.io import figures as plots
+from dwl_cli.io.files import replaces
 
 
 def practice_history(path: Path) -> list[dict]:
@@ -43,8 +45,13 @@ def check_error_bars(error_bars: str) -> None:
         raise InputError(f"--error-bars: expected one of {', '.join(ERROR_BARS)}, got '{error_bars}'.")
 
 
-def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error_bars: str = "std") -> Path:
+def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error_bars: str = "std",
+         force: bool = False) -> Path:
     """Draw one of the paper's figures (or one run on the track) from the store into ``out``.
+
+    An existing ``out`` (a symlink too) is refused unless ``force``; with it, ``out`` is replaced (a
+    symlink itself, never written through); the store itself is always refused.  The figure is
+    written whole or not at all (see :mod:`dwl_cli.io.figures`).
 
     ``error_bars`` (Figs. 5 and 6): std (default), ci (95% interval of the mean) or var (the paper's);
     every bar is kept inside its quantity's bounds (distance: [0, track length], speed: [0, v_max], weights: [0, 1]).
@@ -53,6 +60,10 @@ def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error
         raise InputError(f"--figure: expected one of {', '.join(FIGURES)}, got '{figure}'.")
     check_error_bars(error_bars)
     plots.check_out(Path(out))
+    if replaces(out, path):
+        raise InputError(f"--out: {out} is the store {path}; drawing there would replace the store. Choose another path.")
+    if os.path.lexists(out) and not force:
+        raise InputError(f"{out}: already exists; pass --force to replace it, or choose another path.")
     if figure in ("weights", "performance"):
         history = practice_history(path)
         if not history:

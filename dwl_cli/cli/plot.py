@@ -35,6 +35,7 @@ def command(
     out: Path = typer.Option(..., "--out", help="Output file: .png, .svg or .pdf."),
     run: Optional[int] = typer.Option(None, "--run", help="With --figure run: the run to draw."),
     error_bars: str = ErrorBarsOpt,
+    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -42,7 +43,7 @@ def command(
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.plot import plot  # lazy: start-up time
 
-    written = plot(store, figure=figure, out=out, run_id=run, error_bars=error_bars)
+    written = plot(store, figure=figure, out=out, run_id=run, error_bars=error_bars, force=force)
     if as_json:
         sys.stdout.write(json.dumps({"figure": figure, "run": run, "error_bars": error_bars, "out": str(written)}) + "\n")
         return

@@ -1,7 +1,9 @@
 """Headless figures of the paper's Section V (Figs. 3-6) and of single runs.
 
 Every function takes plain data (the shapes other modules produce), writes
-exactly the file ``out`` and returns None.  The format follows the suffix of
+exactly the file ``out`` and returns None: rendered in memory, then written to a
+temporary file beside ``out`` and renamed over it (an existing ``out`` is
+replaced; ``dwl plot`` refuses one without ``--force``).  The format follows the suffix of
 ``out`` (.png at 150 dpi, .svg, .pdf); the parent directory must exist.
 Figures use matplotlib's object-oriented API on an Agg canvas: no pyplot and
 no global state.  Each source name keeps one colour in every figure: T, C and
@@ -11,6 +13,7 @@ they first appear.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -27,6 +30,7 @@ from dwl_cli.core.stats import ERROR_BAR_LABELS, error_bar, wilson
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
+from dwl_cli.io.files import publish
 
 SUFFIXES = (".png", ".svg", ".pdf")
 DPI = 150
@@ -53,7 +57,7 @@ def source_colours(names: Iterable[str]) -> dict[str, str]:
 
 
 def check_out(out: Path) -> Path:
-    """``out`` as a Path, refusing an unknown suffix or a missing parent directory."""
+    """``out`` as a Path, refusing an unknown suffix, a missing parent directory or a directory ``out``."""
     out = Path(out)
     if out.suffix.lower() not in SUFFIXES:
         raise InputError(
@@ -62,6 +66,8 @@ def check_out(out: Path) -> Path:
         )
     if not out.parent.is_dir():
         raise InputError(f"{out}: the directory '{out.parent}' does not exist; create it first or choose another path.")
+    if out.is_dir() and not out.is_symlink():
+        raise InputError(f"{out}: is a directory; expected the path of a figure file.")
     return out
 
 
@@ -72,7 +78,11 @@ def _new_figure(width: float, height: float) -> Figure:
 
 
 def _save(fig: Figure, out: Path) -> None:
-    fig.savefig(out, format=out.suffix.lower()[1:], dpi=DPI)
+    """Render ``fig`` in memory and write it as ``out`` all at once (:func:`dwl_cli.io.files.publish`:
+    a temporary file beside it, renamed over it), so a failed write leaves no partial figure."""
+    image = io.BytesIO()
+    fig.savefig(image, format=out.suffix.lower()[1:], dpi=DPI)
+    publish(out, image.getbuffer(), "the figure")
 
 
 def _style(ax: Axes) -> None:

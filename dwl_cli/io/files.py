@@ -1,20 +1,109 @@
-"""Small facts about files shared by every writer and reader: the HDF5 signature, the process umask, fsync."""
+"""Small facts about files shared by every writer and reader: the HDF5 signature, the process umask,
+fsync, the one guarded way to read a user's input file, and the one way to write an output file.
+
+**Reading.**  A user's input (a track, a teacher file, an advice file, a shard, a store's first bytes)
+is opened by :func:`open_regular`: anything but a regular file (a FIFO, a device such as
+``/dev/zero``, a socket) is refused before it is read, and it is opened with ``O_NONBLOCK`` so that
+a FIFO cannot block the open.  :func:`read_input` also caps what is read (:data:`TEXT_LIMIT` for
+text), so no input reads without bound.
+
+**Writing.**  An output file is written in full to a temporary file beside it (``.<name>.XXXXXXXX.tmp``,
+made with ``O_EXCL``, so never through a planted symlink), fsynced and renamed over the target
+(:func:`publish`): a failed write leaves no partial file.  Free space is checked first
+(:func:`check_space`), and every ``OSError`` on the way becomes one :class:`~dwl_cli.errors.WorkError`
+line naming the path, the reason and what to do (:func:`write_failed`).
+"""
 
 from __future__ import annotations
 
+import errno
 import os
+import stat
+import tempfile
 from pathlib import Path
+
+from dwl_cli.errors import InputError, WorkError
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 """The first eight bytes of every HDF5 file (at offset 0, where h5py writes it)."""
 
+TEXT_LIMIT = 256 * 2**20
+"""The most bytes dwl reads from a text input (TOML, JSON, JSON Lines, CSV): 256 MiB."""
 
-def read_signature(path: Path) -> bytes:
-    """The first bytes of ``path``, as many as the HDF5 signature has (fewer for a short file); OSError passes."""
-    with open(path, "rb") as fh:
+
+# ---------------------------------------------------------------- reading a user's file
+def file_kind(mode: int) -> str:
+    """What a file of ``st_mode`` is, in words ('a directory', 'a named pipe (FIFO)', ...)."""
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISLNK, "a symbolic link")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def not_regular(path: Path, mode: int, expected: str) -> InputError:
+    """The refusal of a path that exists and is not a regular file."""
+    return InputError(f"{path}: is {file_kind(mode)}, not a regular file; expected {expected}. Check the path.")
+
+
+def open_regular(path: Path, expected: str = "a regular file") -> int:
+    """A read-only file descriptor of ``path``, which must be a regular file (checked before and after
+    the open, which does not block on a FIFO); a non-regular file is an InputError, other OSErrors pass."""
+    path = Path(path)
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        raise not_regular(path, st.st_mode, expected)
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):  # replaced between the stat and the open
+            raise not_regular(path, st.st_mode, expected)
+        os.set_blocking(fd, True)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.1f} MiB" if n >= 2**20 else f"{n} bytes"
+
+
+def read_input(path: Path, expected: str, limit: int = TEXT_LIMIT) -> bytes:
+    """The bytes of a user's input file ``path``, at most ``limit`` of them: a non-regular or larger
+    file is an InputError naming the path and the bound; other OSErrors pass."""
+    path = Path(path)
+    fd = open_regular(path, expected)
+    with os.fdopen(fd, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        data = fh.read(limit + 1) if size <= limit else b""
+    if size > limit or len(data) > limit:
+        raise InputError(f"{path}: is {_mib(max(size, len(data)))}, more than the {_mib(limit)} dwl reads from "
+                         f"{expected}. Check the path, or split the file.")
+    return data
+
+
+def read_signature(path: Path, expected: str = "an HDF5 file (a dwl store or a dataset)") -> bytes:
+    """The first bytes of ``path``, as many as the HDF5 signature has (fewer for a short file); a
+    non-regular file (a FIFO, a device) is an InputError, other OSErrors pass."""
+    with os.fdopen(open_regular(path, expected), "rb") as fh:
         return fh.read(len(HDF5_SIGNATURE))
 
 
+def replaces(out: Path, keep: Path) -> bool:
+    """Whether writing ``out`` would replace or remove ``keep``: the same file by any path (a symlink,
+    a hard link, ``./``) or a directory holding it."""
+    try:
+        if os.path.exists(out) and os.path.exists(keep) and os.path.samefile(out, keep):
+            return True
+        real_out, real_keep = Path(out).resolve(), Path(keep).resolve()
+    except (OSError, RuntimeError):  # a symlink loop: nothing to replace there
+        return False
+    return real_out == real_keep or real_out in real_keep.parents
+
+
+# ---------------------------------------------------------------- facts of the process and the disk
 def current_umask() -> int:
     """The process umask (read by setting and restoring it), for files made 0600 by mkstemp that should get the usual mode."""
     mask = os.umask(0)
@@ -29,3 +118,126 @@ def fsync_path(p: Path, flags: int) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def free_bytes(directory: Path) -> int | None:
+    """The bytes an unprivileged process may still write in ``directory``'s file system (``df``'s Avail),
+    or None when the file system does not say (it reports no blocks at all, as some FUSE mounts do)."""
+    st = os.statvfs(directory)
+    return st.f_bavail * st.f_frsize if st.f_blocks else None
+
+
+def check_space(directory: Path, need: int, target: Path, what: str) -> None:
+    """Refuse, before anything is written, to write ``what`` (about ``need`` bytes) for ``target`` when
+    ``directory`` has less free space; a file system that cannot say is not refused."""
+    try:
+        free = free_bytes(directory)
+    except OSError:
+        return
+    if free is not None and free < need:
+        raise WorkError(f"{target}: not enough free space to write {what}: it needs about {_mib(need)} in "
+                        f"{os.path.abspath(directory)}, which has {_mib(free)} free. Nothing was changed; free some space "
+                        "(or use another directory) and run again.")
+
+
+# ---------------------------------------------------------------- writing
+_HINTS = {
+    errno.ENOSPC: "free some space (or use another directory) and run again",
+    errno.EDQUOT: "free some space within your disk quota (or use another directory) and run again",
+    errno.EROFS: "the file system is mounted read-only: use another directory",
+    errno.EACCES: "make the file and its directory writable (or use another path) and run again",
+    errno.EPERM: "the file or its directory may be immutable (lsattr) or not yours: make it writable "
+                 "(or use another path) and run again",
+    errno.EISDIR: "a directory is in the way: move it or use another path",
+    errno.ENOTDIR: "a part of the path is not a directory: check the path",
+    errno.ELOOP: "a symbolic link is in the way: remove it or use another path",
+    errno.EIO: "the disk reported an I/O error: check it (dmesg) and run again",
+}
+
+
+def write_failed(target: Path, err: OSError, what: str, kept: str = "nothing was changed") -> WorkError:
+    """One line for an OSError while writing ``what`` for ``target``: the path, the reason, what was kept
+    and what to do."""
+    reason = err.strerror or type(err).__name__
+    where = f" ({err.filename})" if err.filename and Path(str(err.filename)).name != Path(target).name else ""
+    hint = _HINTS.get(err.errno or 0, "check the disk and the path and run again")
+    return WorkError(f"{target}: cannot write {what}: {reason}{where}; {kept}. To fix: {hint}.")
+
+
+def write_all(fd: int, data: bytes | bytearray | memoryview) -> None:
+    """Write every byte of ``data`` to ``fd`` (os.write may write fewer at a time)."""
+    view = memoryview(data).cast("B")
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def write_new(path: Path, data: bytes | bytearray | memoryview) -> None:
+    """Create the file ``path`` (which must not exist: O_EXCL, so never through a symlink), write
+    ``data`` and fsync it; OSError passes.  For files inside a temporary directory (see
+    :func:`dwl_cli.io.formats.common.replacing`).  A file system with less free space than ``data``
+    is an OSError (ENOSPC) before anything is written."""
+    try:
+        free = free_bytes(Path(path).parent)
+    except OSError:
+        free = None
+    if free is not None and free < memoryview(data).nbytes:
+        raise OSError(errno.ENOSPC, f"not enough free space ({_mib(memoryview(data).nbytes)} needed, {_mib(free)} free)")
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o666)
+    try:
+        write_all(fd, data)
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def temp_beside(target: Path) -> tuple[int, Path]:
+    """A new temporary file beside ``target`` (``.<name>.XXXXXXXX.tmp``, created with O_EXCL), open for writing."""
+    fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    return fd, Path(name)
+
+
+def publish(out: Path, data: bytes | bytearray | memoryview, what: str, mode: int | None = None) -> None:
+    """Write ``data`` as the file ``out`` all at once: a temporary file beside it, written, fsynced,
+    given ``mode`` (default: 0666 less the umask) and renamed over ``out`` (a symlink ``out`` is
+    replaced, never written through).  On any failure the temporary file is removed and ``out`` is as
+    it was; an OSError is one WorkError line (see :func:`write_failed`)."""
+    out = Path(out)
+    tmp: Path | None = None
+    try:
+        check_space(out.parent, memoryview(data).nbytes, out, what)
+        fd, tmp = temp_beside(out)
+        try:
+            write_all(fd, data)
+            os.fsync(fd)
+            os.fchmod(fd, (0o666 & ~current_umask()) if mode is None else mode)
+        finally:
+            os.close(fd)
+        os.replace(tmp, out)
+        tmp = None
+    except OSError as e:
+        raise write_failed(out, e, what) from None
+    finally:
+        if tmp is not None:
+            discard(tmp)
+    sync_directory(out.parent, out, what)
+
+
+def discard(tmp: Path) -> None:
+    """Remove a temporary file after a failure; one that cannot be removed is left (and named by the
+    error being raised), so that the cleanup never hides that error."""
+    try:
+        tmp.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+def sync_directory(directory: Path, target: Path, what: str) -> None:
+    """fsync ``directory`` after a rename into it (a file system that cannot fsync a directory is let
+    be); a failure says that ``what`` was written but may not survive a crash."""
+    try:
+        fsync_path(directory, os.O_RDONLY)
+    except OSError as e:
+        if e.errno in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+            return
+        raise write_failed(target, e, what, kept=f"{what} was written, but may be lost if the machine crashes "
+                           "now") from None

@@ -15,6 +15,7 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from dwl_cli.errors import InputError
+from dwl_cli.io.files import read_input
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -53,12 +54,14 @@ def validation_message(source: str, exc: ValidationError) -> str:
 
 
 def read_text(path: Path, expected: str = "a text file") -> str:
-    """The UTF-8 text of ``path``; a directory, a missing, unreadable or binary file is an InputError."""
+    """The UTF-8 text of a user's input file ``path`` (the one home of reading one, over
+    :func:`dwl_cli.io.files.read_input`): a directory, a missing, unreadable, binary or non-regular file
+    (a FIFO, ``/dev/zero``) or one past :data:`~dwl_cli.io.files.TEXT_LIMIT` is an InputError."""
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{path}: is a directory, expected {expected}.")
     try:
-        return path.read_bytes().decode("utf-8")
+        return read_input(path, expected).decode("utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file. Check the path.") from None
     except UnicodeDecodeError:

@@ -24,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -35,7 +34,7 @@ from dwl_cli.core.models import to_json
 from dwl_cli.core.sim import MAX_RUNS
 from dwl_cli.core.values import listing
 from dwl_cli.errors import InputError
-from dwl_cli.io.files import fsync_path
+from dwl_cli.io.files import publish, read_input
 from dwl_cli.io.loaders import parser_limit
 
 FORMAT, VERSION = "dwl-shard", 1
@@ -109,7 +108,7 @@ def default_out(base: Path, shard: Shard) -> Path:
 def check_out(out: Path, option: str = "--shard-out") -> Path:
     """Refuse to overwrite a shard file or to write into a missing directory."""
     out = Path(out)
-    if out.exists():
+    if os.path.lexists(out):
         raise InputError(f"{option}: {out} exists already; a shard file is never overwritten. Remove it or pick another --shard-out.")
     if not out.parent.is_dir():
         raise InputError(f"{option}: directory {out.parent} does not exist; create it or pick another --shard-out.")
@@ -139,16 +138,7 @@ def write(out: Path, kind: str, shard: Shard, identity: dict, params: dict, resu
     doc = {"format": FORMAT, "version": VERSION, "kind": kind, "shard": [shard.index, shard.count],
            "fingerprint": fingerprint(kind, identity, params), "params": params, "results": results}
     text = json.dumps(doc, sort_keys=True, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        fsync_path(Path(tmp), os.O_RDWR)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    fsync_path(out.parent, os.O_RDONLY)
+    publish(out, text.encode(), "the shard file")  # temp file, fsync, rename; an OSError is one WorkError line
     return {"shard_file": str(out), "kind": kind, "shard": [shard.index, shard.count],
             "fingerprint": doc["fingerprint"], ITEMS[kind]: _items(kind, results)}
 
@@ -181,7 +171,7 @@ def read(path: Path) -> ShardFile:
     """One shard file, refusing anything that is not a well-formed shard."""
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(read_input(path, "a dwl shard file").decode("utf-8"))
     except FileNotFoundError:
         raise InputError(f"{path}: no such shard file; give the files the sharded runs wrote.") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:

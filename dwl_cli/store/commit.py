@@ -1,14 +1,29 @@
 """The transaction protocol: how a change becomes the store, all of it or none of it.
 
 Writes happen only inside :func:`transaction`: under an inter-process lock
-(:mod:`dwl_cli.store.locking`) the store is copied to a temporary file beside it, changed there
-(:class:`~dwl_cli.store.writer.Transaction`), fsynced and ``os.replace``-d over the store, and the
-directory is fsynced.  A failed or killed command leaves the old store.  Readers take no lock: they
-see the old or the new file, never a half-written one.  A writer killed mid-transaction leaves its
-temporary file (``.<store>.XXXXXXXX.tmp``, :func:`temp_files`) behind: readers never look at it,
-and the next writer removes it under the lock (any such file then belongs to a writer that is gone).
-A transaction checks the summary, every point and every run before it starts, so damage is never
-carried into a new version of the store.
+(:mod:`dwl_cli.store.locking`) the store is read into memory and changed there
+(:class:`~dwl_cli.store.writer.Transaction`); the finished image is written to a temporary file beside
+the store, fsynced and ``os.replace``-d over the store, and the directory is fsynced.  A failed or
+killed command leaves the old store.  Readers take no lock: they see the old or the new file, never a
+half-written one.  A writer killed mid-transaction leaves its temporary file
+(``.<store>.XXXXXXXX.tmp``, :func:`temp_files`) behind: readers never look at it, and the next writer
+removes it under the lock (any such file then belongs to a writer that is gone; anything else under
+such a name is refused, never deleted).  A transaction checks the summary, every point and every run
+before it starts, so damage is never carried into a new version of the store.
+
+**Faults.**  HDF5 itself never writes to the disk: when a disk fills under it, HDF5 fails to close
+the file and may crash the process (SIGSEGV), so the store's new version is built in memory and
+written with plain ``os.write``.  Before the lock is taken, a store path that exists and is not a
+regular file (``/dev/null``, a FIFO) is refused, and so are a read-only store and a read-only
+directory.  Before any work, the store's directory must have the store's size plus
+:data:`SPACE_MARGIN` free; before the image is written, its exact size.  Every OSError on the way (a
+full disk, an immutable file, a failed fsync) is one :class:`~dwl_cli.errors.WorkError` line (exit 1),
+and the store is as it was.
+
+**Symlinks.**  A store path that is a symlink is written through: the lock, the temp file and the
+rename are those of the link's target, so the link stays a link to the new version, as git and SQLite
+users expect (``os.replace`` on the link itself would turn it into a regular file and part the two
+paths silently).
 
 The protocol passes five stages (:data:`TRANSACTION_STAGES`); :data:`on_stage`, an observer that
 only the crash tests set (``tests/launch_dwl.py``), is called with each.
@@ -16,10 +31,10 @@ only the crash tests set (``tests/launch_dwl.py``), is called with each.
 
 from __future__ import annotations
 
+import io
 import os
 import re
-import shutil
-import tempfile
+import stat
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -29,8 +44,17 @@ import h5py
 
 from dwl_cli import __version__
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
-from dwl_cli.errors import InputError
-from dwl_cli.io.files import current_umask, fsync_path
+from dwl_cli.errors import InputError, StoreError, WorkError
+from dwl_cli.io.files import (
+    check_space,
+    current_umask,
+    discard,
+    file_kind,
+    sync_directory,
+    temp_beside,
+    write_all,
+    write_failed,
+)
 from dwl_cli.store.locking import store_lock
 from dwl_cli.store.reader import (
     check_path,
@@ -44,10 +68,15 @@ from dwl_cli.store.schema import FORMAT, GROUPS, SCHEMA_VERSION
 from dwl_cli.store.signals import sigint_deferred
 from dwl_cli.store.writer import Transaction
 
+SPACE_MARGIN = 4 * 2**20
+"""Free space a transaction needs beyond the store's size before it starts (4 MiB): a disk that cannot
+hold the store's new version is refused before any work is done."""
+
 TRANSACTION_STAGES = ("locked", "copied", "written", "synced", "replaced")
 """The stages of a transaction, in order: ``locked`` (lock held, no temp file yet), ``copied`` (temp
-copy made), ``written`` (changes written, the HDF5 file still open), ``synced`` (temp file closed and
-fsynced, not yet renamed), ``replaced`` (renamed over the store, directory not yet fsynced)."""
+file made, the store read into memory), ``written`` (changes written, the in-memory HDF5 file still
+open), ``synced`` (the new version written to the temp file and fsynced, not yet renamed), ``replaced``
+(renamed over the store, directory not yet fsynced)."""
 
 on_stage: Callable[[str], None] | None = None
 """Called with each stage name of :data:`TRANSACTION_STAGES` as a transaction reaches it, if set.
@@ -67,19 +96,31 @@ def _orphan_pattern(path: Path) -> re.Pattern[str]:
 
 
 def temp_files(path: Path) -> list[Path]:
-    """Temp files a killed writer left beside the store (removed by the next write)."""
-    pattern = _orphan_pattern(Path(path))
-    return sorted(p for p in Path(path).parent.iterdir() if pattern.fullmatch(p.name))
+    """Temp files a killed writer left beside the store (removed by the next write); for a symlinked
+    store, beside its target."""
+    real = _real_path(Path(path))
+    pattern = _orphan_pattern(real)
+    return sorted(p for p in real.parent.iterdir() if pattern.fullmatch(p.name))
 
 
-def _remove_orphans(path: Path) -> None:
-    """Delete temp files of writers that died mid-transaction (call with the lock held)."""
+def _remove_orphans(path: Path, shown: Path) -> None:
+    """Delete temp files of writers that died mid-transaction (call with the lock held); something else
+    under such a name (a directory, a symlink) is not dwl's to delete, and is refused."""
     for p in temp_files(path):
-        p.unlink(missing_ok=True)
+        try:
+            st = os.lstat(p)
+            if not stat.S_ISREG(st.st_mode):
+                raise WorkError(f"{shown}: {p} has the name of a dwl temp file but is {file_kind(st.st_mode)}; dwl "
+                                "deletes only its own temp files, so nothing was written. Move or remove it and run again.")
+            p.unlink()
+        except FileNotFoundError:
+            continue
+        except OSError as e:
+            raise write_failed(shown, e, "the store (removing a killed writer's temp file)") from None
 
 
-def _init(file: Path, track: TrackConfig, robot: RobotConfig, policy: PolicyConfig) -> None:
-    """Write an empty store to ``file``."""
+def _init(file: Path | io.BytesIO, track: TrackConfig, robot: RobotConfig, policy: PolicyConfig) -> None:
+    """Write an empty store to ``file`` (a path, or an in-memory image)."""
     with h5py.File(file, "w", locking=False) as f:
         f.attrs.update(format=FORMAT, schema_version=SCHEMA_VERSION, dwl_version=__version__,
                        created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -99,37 +140,106 @@ def _made_meanwhile(path: Path, s, track: TrackConfig, robot: RobotConfig) -> No
                          + ". Nothing was written; use another --store for another track or robot.")
 
 
+def _real_path(path: Path) -> Path:
+    """Where the store's bytes live: ``path`` with every symlink resolved, so that a transaction writes
+    through a symlinked store to its target (locks it, puts its temp file beside it and replaces it),
+    as git and SQLite do, and the link stays a link.  (A symlinked directory on the way needs nothing:
+    the temp file is made in the same directory either way.)"""
+    return Path(os.path.realpath(path)) if path.is_symlink() else path
+
+
+def _read_only(p: Path) -> bool:
+    """Whether ``p`` may not be written: no write permission for this process (also a read-only mount
+    or an immutable file), or no write bit at all (so a store made read-only with ``chmod a-w`` is kept
+    read-only even for root, who has every permission)."""
+    return not os.access(p, os.W_OK) or not os.stat(p).st_mode & 0o222
+
+
+def _check_writable(path: Path, real: Path, exists: bool) -> None:
+    """Refuse, before any lock or temp file is made, a store path that is not a regular file, a
+    read-only store and a read-only directory (each one line naming what to do)."""
+    if exists:
+        st = os.stat(real)
+        if not stat.S_ISREG(st.st_mode):
+            raise StoreError(f"{path}: is {file_kind(st.st_mode)}, not a dwl store file; nothing was written. "
+                             "Pass the store file with --store.")
+        if _read_only(real):
+            mode = stat.filemode(st.st_mode)
+            why = (f"mode {mode}" if not st.st_mode & 0o222 else
+                   f"not writable by this user (mode {mode}), immutable (lsattr) or on a read-only file system")
+            raise WorkError(f"{path}: the store is read-only ({why}{'' if real == path else f'; the file {real}'}); "
+                            "nothing was written. Make it writable (chmod u+w) to change it, or copy it; reading it "
+                            "works as it is.")
+    parent = real.parent
+    if not parent.is_dir():
+        raise StoreError(f"{path}: the directory {parent} does not exist; create it first or pass another --store.")
+    if _read_only(parent):
+        raise WorkError(f"{path}: the store's directory {parent} is read-only; dwl writes the store's lock and each "
+                        "new version of the store beside it, so nothing was written. Make the directory writable, "
+                        "or copy the store to a writable directory.")
+
+
+def _write_image(path: Path, fd: int, tmp: Path, image: memoryview, mode: int) -> None:
+    """Write the finished store image into the temp file ``tmp`` (open as ``fd``), fsync it and give it
+    ``mode``; a full disk is refused before a byte is written, when the file system says so."""
+    check_space(tmp.parent, image.nbytes, path, "the store's new version")
+    write_all(fd, image)
+    os.fsync(fd)
+    os.fchmod(fd, mode)
+
+
 @contextmanager
 def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None,
                 lock_timeout: float = 30.0) -> Iterator[Transaction]:
     """Open the store for one atomic change; with ``create``, make it first if it does not exist.
 
     Everything written through the yielded :class:`Transaction` becomes visible at once when the
-    ``with`` block ends normally; an exception leaves the store byte-for-byte as it was.
+    ``with`` block ends normally; an exception leaves the store byte-for-byte as it was.  The
+    change is made on a copy of the store in memory (HDF5 never writes to the disk itself: when a
+    disk fills under it, HDF5 fails to close the file and may crash the process); the finished image
+    is then written to the temp file, fsynced and renamed over the store.  Any OSError on the way (a
+    full disk, a read-only or immutable file or directory) is one :class:`WorkError` line, and the
+    store is as it was.
     """
     path = Path(path)
     if create is None or path.is_dir():
         check_path(path)
-    with store_lock(path, lock_timeout):
-        exists = path.exists()
+    real = _real_path(path)
+    _check_writable(path, real, real.exists())
+    with store_lock(real, lock_timeout):
+        exists = real.exists()
         if not exists and create is None:
             check_path(path)  # removed while we waited for the lock
+        if exists:
+            _check_writable(path, real, True)  # replaced while we waited
         _stage("locked")
-        _remove_orphans(path)
+        _remove_orphans(real, path)
+        size = real.stat().st_size if exists else 0
+        check_space(real.parent, size + SPACE_MARGIN, path, "the store's new version")
         tmp: Path | None = None
+        fd = -1
         try:
             with sigint_deferred():  # Ctrl-C cannot fall between making the temp file and naming it in tmp
-                fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-                tmp = Path(tmp_name)
-                os.close(fd)
+                try:
+                    fd, tmp = temp_beside(real)
+                except OSError as e:
+                    raise write_failed(path, e, "the store's temp file") from None
+            image = io.BytesIO()
             if create is not None and not exists:
-                os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes it 0600; a new store gets the usual mode
-                _init(tmp, *create)
+                mode = 0o666 & ~current_umask()  # mkstemp makes it 0600; a new store gets the usual mode
+                _init(image, *create)
             else:
-                shutil.copyfile(path, tmp)
-                shutil.copymode(path, tmp)
+                mode = stat.S_IMODE(os.stat(real).st_mode)
+                with opened(real, "r", path):  # the signature, the format and the schema version
+                    pass
+                try:
+                    image = io.BytesIO(real.read_bytes())
+                except OSError as e:
+                    raise StoreError(f"{path}: cannot be read ({e.strerror}).") from None
             _stage("copied")
-            with opened(tmp, "r+", path) as f:
+            with guard(path):
+                f = h5py.File(image, "r+", locking=False)
+            with f:
                 with guard(path):
                     s = summary_of(f, path)  # refuse a damaged store before any work is done: never copy
                     points_of(f, path)  # NaN, infinity or wrong shapes on into a new version
@@ -140,12 +250,25 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
                 yield Transaction(f, path, created=create is not None and not exists)
                 f.attrs["written_by"] = __version__
                 _stage("written")
-            fsync_path(tmp, os.O_RDWR)
+            try:
+                _write_image(path, fd, tmp, image.getbuffer(), mode)
+            except OSError as e:
+                raise write_failed(path, e, "the store's new version") from None
+            finally:
+                os.close(fd)
+                fd = -1
+            del image
             _stage("synced")
-            os.replace(tmp, path)
+            try:
+                os.replace(tmp, real)
+            except OSError as e:
+                raise write_failed(path, e, "the store's new version") from None
+            tmp = None
             _stage("replaced")
-            fsync_path(path.parent, os.O_RDONLY)
+            sync_directory(real.parent, path, "the store's new version")
         except BaseException:
+            if fd >= 0:
+                os.close(fd)
             if tmp is not None:
-                tmp.unlink(missing_ok=True)
+                discard(tmp)
             raise

@@ -21,6 +21,7 @@ An :class:`ExportEpisode` is such a stretch of points, not a simulated run: that
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -38,7 +39,7 @@ from pydantic import ValidationError
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
 from dwl_cli.errors import InputError
-from dwl_cli.io.files import current_umask
+from dwl_cli.io.files import current_umask, sync_directory, write_failed, write_new
 from dwl_cli.io.loaders import validation_message
 
 ENV_ID = "dwl/Racetrack-v0"
@@ -207,27 +208,75 @@ def env_from_spec(text: Any, where: Path, field_name: str) -> tuple[TrackConfig,
 # ---------------------------------------------------------------- writing (atomically)
 @contextmanager
 def replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
-    """A temporary path beside ``out``, put in its place when the block ends normally."""
+    """A temporary path beside ``out``, put in its place when the block ends normally.
+
+    ``out`` existing (a symlink too, even a dangling one) is refused unless ``force``; with it, ``out``
+    is replaced, a symlink itself (never written through).  A failure (an OSError becomes one
+    :class:`~dwl_cli.errors.WorkError` line: a full disk, a read-only directory) removes the temporary
+    path and leaves ``out`` as it was.
+    """
     out = Path(out)
-    if out.exists() and not force:
+    exists, link = os.path.lexists(out), out.is_symlink()
+    if exists and not force:
         raise InputError(f"{out}: already exists; pass --force to replace it, or choose another path.")
-    if out.exists() and out.is_dir() != directory:
+    if exists and not link and out.is_dir() != directory:
         raise InputError(f"{out}: exists and is {'a file' if directory else 'a directory'}; "
                          f"expected {'a directory' if directory else 'a file'} path.")
     if not out.parent.is_dir():
         raise InputError(f"{out}: the directory {out.parent} does not exist; create it first.")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    target = tmp if directory else tmp / out.name
+    what = "the dataset directory" if directory else "the dataset file"
+    tmp: Path | None = None
     try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+        target = tmp if directory else tmp / out.name
         yield target
         if directory:
             os.chmod(tmp, 0o777 & ~current_umask())
-        if out.exists():
-            shutil.rmtree(out) if directory else out.unlink()
-        os.replace(target, out)
+            _swap_directory(tmp, out, exists and not link)
+        else:
+            os.replace(target, out)  # over a file or a symlink: atomic
+        sync_directory(out.parent, out, what)
+    except OSError as e:
+        raise write_failed(out, e, what) from None
     finally:
-        if tmp.exists():
+        if tmp is not None and tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _swap_directory(new: Path, out: Path, old_is_dir: bool) -> None:
+    """Rename the directory ``new`` to ``out``; an old directory ``out`` is moved aside first (and put
+    back if the rename fails) and removed after; a symlink ``out`` is removed."""
+    if not os.path.lexists(out):
+        os.rename(new, out)
+        return
+    if not old_is_dir:
+        os.unlink(out)
+        os.rename(new, out)
+        return
+    aside = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        os.rename(out, aside / "old")
+        try:
+            os.rename(new, out)
+        except OSError:
+            os.rename(aside / "old", out)
+            raise
+    finally:
+        shutil.rmtree(aside, ignore_errors=True)
+
+
+@contextmanager
+def h5_file(target: Path, **options: Any) -> Iterator[h5py.File]:
+    """A new HDF5 file built in memory, written to ``target`` (a new file, fsynced) when the block ends.
+
+    HDF5 never writes to the disk itself: when a disk fills under it, HDF5 (2.0) fails to close the
+    file and may crash the process (SIGSEGV); in memory it cannot fail, and the one write of the
+    finished image fails with a plain OSError (see :func:`replacing`).
+    """
+    image = io.BytesIO()
+    with h5py.File(image, "w", locking=False, **options) as f:
+        yield f
+    write_new(target, image.getbuffer())
 
 
 # ---------------------------------------------------------------- reading

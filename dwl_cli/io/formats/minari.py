@@ -25,13 +25,13 @@ import re
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 
 from dwl_cli import __version__
 from dwl_cli.core.models import ObsScaling, RobotConfig, TrackConfig
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.errors import InputError
+from dwl_cli.io.files import read_input, write_new
 from dwl_cli.io.formats.common import (
     ExportData,
     Imported,
@@ -40,6 +40,7 @@ from dwl_cli.io.formats.common import (
     box_json,
     env_from_spec,
     env_spec_json,
+    h5_file,
     open_h5,
     replacing,
     rows,
@@ -90,7 +91,7 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
     obs_space, act_space = _spaces(data.robot)
     with replacing(out, force, directory=DIRECTORY) as tmp:
         (tmp / "data").mkdir()
-        with h5py.File(tmp / "data" / "main_data.hdf5", "w", locking=False, track_order=True) as f:
+        with h5_file(tmp / "data" / "main_data.hdf5", track_order=True) as f:
             for i, e in enumerate(data.episodes):
                 g = f.create_group(f"episode_{i}")
                 g.attrs.update(id=i, total_steps=e.steps, source=e.source, kind=e.kind, run=e.run,
@@ -124,7 +125,7 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
         }
         size = (tmp / "data" / "main_data.hdf5").stat().st_size
         metadata["dataset_size"] = round(size / 1e6, 1)
-        (tmp / "data" / "metadata.json").write_text(json.dumps(metadata))
+        write_new(tmp / "data" / "metadata.json", json.dumps(metadata).encode())
 
 
 # ---------------------------------------------------------------- reading
@@ -159,7 +160,7 @@ def _metadata(path: Path) -> tuple[Path, dict]:
         raise InputError(f"{path}: is a directory without metadata.json or data/metadata.json; expected a Minari "
                          "dataset directory, a robomimic HDF5 file, a teleop log or recorded pairs.")
     try:
-        meta = json.loads(meta_file.read_text())
+        meta = json.loads(read_input(meta_file, "a Minari metadata.json"))
     except (OSError, ValueError) as e:
         raise InputError(f"{meta_file}: not readable JSON ({e}).") from None
     if not isinstance(meta, dict) or meta.get("data_format", "hdf5") != "hdf5":
@@ -200,7 +201,7 @@ def recorded_env(path: Path) -> tuple[TrackConfig, RobotConfig] | None:
     """The track and robot metadata.json's ``env_spec`` records (as dwl's export writes it), or None."""
     where = _data_dir(Path(path)) / "metadata.json"
     try:
-        text = json.loads(where.read_text()).get("env_spec")
-    except (OSError, ValueError, AttributeError):
+        text = json.loads(read_input(where, "a Minari metadata.json")).get("env_spec")
+    except (OSError, ValueError, AttributeError, InputError):
         return None  # read names the problem
     return env_from_spec(text, where, "env_spec")

@@ -43,6 +43,7 @@ from dwl_cli.io.formats.common import (
     attr_str,
     env_from_spec,
     env_kwargs,
+    h5_file,
     open_h5,
     replacing,
     rows,
@@ -74,7 +75,7 @@ def write(out: Path, data: ExportData, *, force: bool = False, **options: Any) -
     """Write ``data`` to ``out`` in robomimic's layout (see the module docstring)."""
     del options
     env_args = {"env_name": ENV_ID, "type": ROBOMIMIC_GYM_TYPE, "env_kwargs": env_kwargs(data.track, data.robot)}
-    with replacing(out, force, directory=DIRECTORY) as tmp, h5py.File(tmp, "w", locking=False) as f:
+    with replacing(out, force, directory=DIRECTORY) as tmp, h5_file(tmp) as f:
         g = f.create_group("data")
         g.attrs["total"] = int(sum(e.steps for e in data.episodes))
         g.attrs["env_args"] = json.dumps(env_args)
@@ -103,7 +104,7 @@ def sniff(path: Path) -> bool:
     if path.is_dir():
         return False
     try:
-        head = read_signature(path)
+        head = read_signature(path, "a teacher file (a dataset, a teleop log or recorded pairs)")
     except OSError:
         return False
     if head == HDF5_SIGNATURE:
