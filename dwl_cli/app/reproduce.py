@@ -33,6 +33,7 @@ from dwl_cli.core.rules import RECOMMENDED, RULES
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
+from dwl_cli.io.files import publish
 from dwl_cli.io.loaders import load_profile, load_track
 
 Progress = Callable[[str], None]
@@ -272,8 +273,8 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     if sh:
         return shards.write(Path(ends[0]), "reproduce", sh, {}, params, json.loads(_json(results)))
     summary = summarize(settings.__dict__, results)
-    (out / "summary.json").write_text(_json(summary))
-    (out / "report.md").write_text(report(summary))
+    publish(out / "summary.json", _json(summary).encode(), "the summary")  # whole or not at all; OSError: one line
+    publish(out / "report.md", report(summary).encode(), "the report")
     return summary
 
 
