@@ -11,7 +11,8 @@ being computed is dropped with its transaction, and the command stops.  A second
 
 :class:`Cancelled` is a :class:`KeyboardInterrupt`: everything that cleans up after a Ctrl-C (the
 store's transaction, the command line's one line and exit code 130) handles it unchanged.  Outside
-:func:`cooperative` (the library called from Python, the short commands) a Ctrl-C is Python's own.
+:func:`cooperative` (the library called from Python, the short commands) a Ctrl-C is Python's own, and a
+process that ignores SIGINT (started by ``nohup`` or as a background job of a shell) goes on ignoring it.
 """
 
 from __future__ import annotations
@@ -56,10 +57,11 @@ def _on_sigint(signum: int, frame: FrameType | None) -> None:
 
 
 def install() -> None:
-    """Make Ctrl-C cooperative for the rest of the process (a worker process's start-up)."""
+    """Make Ctrl-C cooperative for the rest of the process (a worker process's start-up), unless it is ignored."""
     global _requested
     _requested = False
-    signal.signal(signal.SIGINT, _on_sigint)
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, _on_sigint)
 
 
 @contextmanager
@@ -70,7 +72,8 @@ def cooperative() -> Iterator[None]:
     its end: the work finished, and the command still reports the interruption (exit 130).
     """
     global _requested
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is _on_sigint:
+    current = signal.getsignal(signal.SIGINT) if threading.current_thread() is threading.main_thread() else None
+    if current in (None, _on_sigint, signal.SIG_IGN):  # not the main thread; nested; or Ctrl-C ignored (nohup, &)
         yield
         return
     before = signal.signal(signal.SIGINT, _on_sigint)

@@ -27,6 +27,14 @@ def ctrl_c() -> None:
     os.kill(os.getpid(), signal.SIGINT)
 
 
+@pytest.fixture(autouse=True)
+def pythons_own_sigint():
+    """Each test starts with Python's own Ctrl-C handler, even under a runner that ignores SIGINT."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
 def test_a_first_ctrl_c_only_sets_the_flag_and_check_raises():
     with pytest.raises(cancel.Cancelled):
         with cancel.cooperative():
@@ -145,3 +153,17 @@ def test_practice_stops_between_runs_keeping_the_finished_ones(practiced: Path, 
     assert rows == [4, 5]
     assert [r.run_id for r in store.read_summary(path).runs if r.kind == "practice"] == [2, 3, 4, 5]
     assert dwl("check", "--store", path).exit_code == 0
+
+
+def test_a_process_that_ignores_ctrl_c_goes_on_ignoring_it():
+    """Started by nohup or as a shell's background job, SIGINT is ignored: dwl does not make it act."""
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with cancel.cooperative():
+            ctrl_c()
+            assert not cancel.requested() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        cancel.install()
+        ctrl_c()
+        assert not cancel.requested() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)

@@ -59,7 +59,13 @@ def start(*args, pause: str | None = None, slow: float | None = None, hold: bool
     hooks = [*(["--pause", pause] if pause else []), *(["--hold"] if hold else []), *(["--slow", str(slow)] if slow else [])]
     cmd = [sys.executable, str(LAUNCHER), *hooks, "--"] if hooks else [sys.executable, "-m", "dwl_cli"]
     return subprocess.Popen([*cmd, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env=_env(**env), text=True)
+                            env=_env(**env), text=True, preexec_fn=_default_sigint)
+
+
+def _default_sigint() -> None:
+    """In the child: Ctrl-C acts, even when the test runner ignores SIGINT (a CI job in the background),
+    which every child would inherit and dwl respects."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def practice(path: Path, runs: int, **kw) -> subprocess.Popen:

@@ -193,7 +193,7 @@ def env_from_spec(text: Any, where: Path, field_name: str) -> tuple[TrackConfig,
         text = text.decode()
     try:
         spec = json.loads(text) if isinstance(text, str) else None
-    except ValueError:
+    except (ValueError, RecursionError):  # RecursionError: nested past Python's limit (io.loaders.parser_limit)
         spec = None
     kwargs = (spec.get("env_kwargs") or spec.get("kwargs")) if isinstance(spec, dict) else None
     if not isinstance(kwargs, dict) or "track" not in kwargs:
@@ -315,7 +315,7 @@ def source_kinds(text: Any) -> dict[str, str]:
     """name -> kind of the sources dwl's exports list (JSON ``[{name, kind}]``); {} when unreadable."""
     try:
         return {d["name"]: d["kind"] for d in (json.loads(text) if isinstance(text, (str, bytes)) else text or [])}
-    except (ValueError, TypeError, KeyError):
+    except (ValueError, TypeError, KeyError, RecursionError):
         return {}
 
 

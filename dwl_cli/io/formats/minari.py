@@ -32,6 +32,7 @@ from dwl_cli.core.models import ObsScaling, RobotConfig, TrackConfig
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.errors import InputError
 from dwl_cli.io.files import read_input, write_new
+from dwl_cli.io.loaders import parser_limit
 from dwl_cli.io.formats.common import (
     ExportData,
     Imported,
@@ -143,7 +144,7 @@ def _box(path: Path, field: str, text: Any, width: int) -> None:
     try:
         space = json.loads(text) if isinstance(text, str) else text
         ok = space["type"] == "Box" and list(space["shape"]) == [width]
-    except (ValueError, TypeError, KeyError):
+    except (ValueError, TypeError, KeyError, RecursionError):
         ok = False
     if not ok:
         raise InputError(
@@ -161,8 +162,8 @@ def _metadata(path: Path) -> tuple[Path, dict]:
                          "dataset directory, a robomimic HDF5 file, a teleop log or recorded pairs.")
     try:
         meta = json.loads(read_input(meta_file, "a Minari metadata.json"))
-    except (OSError, ValueError) as e:
-        raise InputError(f"{meta_file}: not readable JSON ({e}).") from None
+    except (OSError, ValueError, RecursionError) as e:
+        raise InputError(f"{meta_file}: {parser_limit(e) or f'not readable JSON ({e})'}.") from None
     if not isinstance(meta, dict) or meta.get("data_format", "hdf5") != "hdf5":
         raise InputError(f"{meta_file}: data_format: expected 'hdf5', got {meta.get('data_format') if isinstance(meta, dict) else meta!r}; "
                          "re-create the dataset with data_format='hdf5'.")
@@ -202,6 +203,6 @@ def recorded_env(path: Path) -> tuple[TrackConfig, RobotConfig] | None:
     where = _data_dir(Path(path)) / "metadata.json"
     try:
         text = json.loads(read_input(where, "a Minari metadata.json")).get("env_spec")
-    except (OSError, ValueError, AttributeError, InputError):
+    except (OSError, ValueError, AttributeError, InputError, RecursionError):
         return None  # read names the problem
     return env_from_spec(text, where, "env_spec")
