@@ -1,64 +1,78 @@
-"""Batched against one-run-at-a-time evaluation, and the peak memory of a large source.
+"""Batched evaluation (Fig. 5's conditions) against the plain baseline running the same runs one at a time.
 
-    python benchmarks/bench_evaluate.py [--points 10000] [--runs 20] [--big 1000000]
+    python benchmarks/bench_evaluate.py [--quick] [--points 10000] [--runs 20] [--rounds 7] [--big 1000000]
 
-1. Fig. 5's five conditions x ``--runs`` test runs on a policy of three sources
-   with ``--points`` points in all, once as one batch (what `dwl evaluate` does)
-   and once one run at a time (B = 1): wall time, robot-steps/s and the speed-up.
-2. One source of ``--big`` points evaluating 20 runs for 2 s of simulated time,
-   in a child process: its peak resident memory.
+1. Fig. 5's five conditions (T, A, C alone, all with equal weights, all with learned weights) x
+   ``--runs`` test runs on a policy of three sources with ``--points`` points in all (novice
+   demonstrations, jittered), at bandwidth h, three programs run alternately in this process
+   (``sidebyside``: one BLAS thread, ``--rounds`` rounds):
+
+   * dwl: ``dwl_cli.core.experiments.evaluate`` of every condition and run as one batch (what
+     `dwl evaluate` does);
+   * the baseline (``benchmarks/baseline.py``): each condition's policy of its own sources, each
+     run one at a time, on the same random numbers (so the same runs, to rounding: the robot-steps
+     are printed);
+   * dwl one run at a time: ``evaluate`` of one condition and one run per call (not with --quick).
+
+   Printed: robot-steps/s of each as a ratio to the baseline's, median over the rounds (min).
+2. One source of ``--big`` points evaluating 20 runs for 2 s of simulated time, in a child
+   process: its peak resident memory (not with --quick, or with --big 0).
 """
 
 from __future__ import annotations
+
+import sidebyside as sbs  # first: one BLAS thread, before numpy is imported
+
+# isort: split
 
 import argparse
 import resource
 import subprocess
 import sys
-import time
 
-import numpy as np
+import baseline as plain
 
 from dwl_cli.core.experiments import evaluate, paper_conditions
 from dwl_cli.core.models import PolicyConfig, RobotConfig
-from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.sim import EVALUATION_RUNS
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.io.loaders import load_track
 
 
-def dataset(total: int, track: Track, robot: RobotConfig, names: str = "TAC") -> dict:
-    """``total`` points split over the sources: novice demonstrations, jittered and repeated."""
-    demos = demonstrate_scripted(load_profile("novice"), track, robot, 0, range(1, 1 + len(names)))
-    rng = np.random.default_rng(0)
-    n = total // len(names)
-    out = {}
-    for name, d in zip(names, demos):
-        reps = int(np.ceil(n / d.episode.steps))
-        obs = np.tile(d.episode.obs, (reps, 1))[:n] * (1 + 0.01 * rng.standard_normal((n, 5)))
-        out[name] = (np.clip(obs, 0, [3, 3, 3, 10, 1]), np.tile(d.episode.act, (reps, 1))[:n])
-    return out
-
-
-REFERENCE_STEPS_PER_S = 1200  # DESIGN §7: a straightforward one-run-at-a-time implementation at 10k points
-
-
-def timed_evaluate(points: dict, track: Track, robot: RobotConfig, runs: int, batched: bool,
-                   config: PolicyConfig) -> tuple[float, int]:
-    """Wall seconds and robot-steps of Fig. 5's conditions x ``runs``, as one batch or one run at a time."""
+def programs(points: dict, track: Track, robot: RobotConfig, runs: int, config: PolicyConfig,
+             one_at_a_time: bool) -> tuple[dict, dict]:
     conds = paper_conditions(list(points))
     learned = {n: 0.0 for n in points}
-    t0 = time.perf_counter()
-    if batched:
+    ptrack = plain.PlainTrack(sbs.TRACKS / "paper.toml")
+    policies = [plain.PlainPolicy({s: points[s] for s in c.sources}, config.bandwidth,
+                                  learned if c.weights == "learned" else None) for c in conds]
+    steps: dict[str, int] = {}
+
+    def batched() -> int:
         res = evaluate(config, points, learned, track, robot, seed=0, conditions=conds, run_indices=range(runs))
-    else:
+        steps["dwl"] = sum(r["steps"] for c in res for r in c["per_run"])
+        return steps["dwl"]
+
+    def base() -> int:
+        steps["baseline"] = sum(plain.run_episode(pol, ptrack, *plain.generators(0, i, EVALUATION_RUNS))["steps"]
+                                for pol in policies for i in range(runs))
+        return steps["baseline"]
+
+    def single() -> int:
         res = [evaluate(config, points, learned, track, robot, seed=0, conditions=[c], run_indices=[i])[0]
                for c in conds for i in range(runs)]
-    return time.perf_counter() - t0, sum(r["steps"] for c in res for r in c["per_run"])
+        steps["dwl one at a time"] = sum(r["steps"] for c in res for r in c["per_run"])
+        return steps["dwl one at a time"]
+
+    progs = {"dwl": batched, "baseline": base}
+    if one_at_a_time:
+        progs["dwl one at a time"] = single
+    return progs, steps
 
 
 def peak_memory_child(points: int, config: PolicyConfig) -> None:
     track, robot = Track(load_track("paper")), RobotConfig(time_limit=2.0)
-    data = dataset(points, track, robot, names="T")
+    data = sbs.sources(points, "novice", track, names="T")
     evaluate(config, data, {"T": 0.0}, track, robot, seed=0, conditions=paper_conditions(["T"])[:1],
              run_indices=range(20))
     print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
@@ -66,28 +80,41 @@ def peak_memory_child(points: int, config: PolicyConfig) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=10_000)
-    ap.add_argument("--runs", type=int, default=20)
-    ap.add_argument("--big", type=int, default=1_000_000)
-    ap.add_argument("--bandwidth", type=float, default=0.15, help="kernel bandwidth h (default: 0.15, the fixed h the benchmark figures were measured at)")
+    ap.add_argument("--quick", action="store_true", help="4 runs a condition, 3 rounds, no one-at-a-time dwl, "
+                    "no memory: under 30 s")
+    ap.add_argument("--points", type=int, default=10_000, help="points in all, split over the three sources")
+    ap.add_argument("--runs", type=int, help="test runs per condition (default 20; --quick 4)")
+    ap.add_argument("--rounds", type=int, help="rounds of each program, alternating (default 7; --quick 3)")
+    ap.add_argument("--big", type=int, help="points of the memory measurement's source (default 1,000,000; "
+                    "--quick or 0: skipped)")
+    ap.add_argument("--bandwidth", type=float, default=0.15, help="kernel bandwidth h (default 0.15)")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     config = PolicyConfig(bandwidth=args.bandwidth)
     if args.child:
         peak_memory_child(args.child, config)
         return
+    runs = args.runs or (4 if args.quick else 20)
+    rounds = args.rounds or (3 if args.quick else 7)
+    big = args.big if args.big is not None else (0 if args.quick else 1_000_000)
     track, robot = Track(load_track("paper")), RobotConfig()
-    points = dataset(args.points, track, robot)
-    (tb, sb), (t1, s1) = (timed_evaluate(points, track, robot, args.runs, batched, config) for batched in (True, False))
-    assert sb == s1, "the batched and one-at-a-time evaluations simulated different runs"
-    note = f"{len(points) + 2} conditions x {args.runs} runs, {args.points:,} points in all, h = {config.bandwidth}"
-    print(f"evaluation ({note}): {sb:,} robot-steps")
-    print(f"  batched:           {tb:.2f} s, {sb / tb:,.0f} steps/s, {sb / tb / REFERENCE_STEPS_PER_S:.0f}x the "
-          f"straightforward reference ({REFERENCE_STEPS_PER_S:,} steps/s)")
-    print(f"  one run at a time: {t1:.2f} s, {s1 / t1:,.0f} steps/s; batched is {t1 / tb:.1f}x faster")
-    out = subprocess.run([sys.executable, __file__, "--child", str(args.big), "--bandwidth", str(config.bandwidth)],
-                         capture_output=True, text=True, check=True)
-    print(f"peak memory, one source of {args.big:,} points, 20 runs batched: {float(out.stdout.strip()):,.0f} MiB")
+    points = sbs.sources(args.points // 3, "novice", track)
+    sbs.header(f"bench_evaluate.py{' --quick' if args.quick else ''}: Fig. 5's 5 conditions x {runs} runs, "
+               f"{args.points:,} points in all (3 sources), h = {args.bandwidth}, paper track, {rounds} rounds")
+    progs, steps = programs(points, track, robot, runs, config, one_at_a_time=not args.quick)
+    t = sbs.alternate(progs, rounds, sample=0.0)
+    print("| program | robot-steps | s per round (median) | speed / baseline's speed |")
+    print("|---|---|---|---|")
+    for name in progs:
+        print(f"| {name} | {steps[name]:,} | {sbs.med(t[name]) * steps[name]:.2f} "
+              f"| **{sbs.fmt_ratio(t['baseline'], t[name])}** |")
+    if "dwl one at a time" in progs:
+        print(f"\nbatched dwl / dwl one run at a time: {sbs.fmt_ratio(t['dwl one at a time'], t['dwl'])}")
+    if big:
+        out = subprocess.run([sys.executable, __file__, "--child", str(big), "--bandwidth", str(args.bandwidth)],
+                             capture_output=True, text=True, check=True)
+        print(f"\npeak memory, one source of {big:,} points, 20 runs batched: {float(out.stdout.strip()):,.0f} MiB "
+              f"(target: within 2 GB)")
 
 
 if __name__ == "__main__":

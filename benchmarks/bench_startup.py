@@ -1,6 +1,6 @@
 """How long `dwl --help` takes to start, against a bare ``python -c 'import numpy'`` (issue 12: within 4x).
 
-    python benchmarks/bench_startup.py [--runs 10]
+    python benchmarks/bench_startup.py [--quick] [--runs 10]
 
 Runs the two side by side, alternating, ``--runs`` times each (fresh processes, output discarded), and
 prints min and median wall seconds of each and their ratio.  Also lists what `dwl --help` imports that
@@ -16,6 +16,8 @@ import subprocess
 import sys
 import time
 
+from machine import machine
+
 HELP = [sys.executable, "-m", "dwl_cli", "--help"]
 NUMPY = [sys.executable, "-c", "import numpy"]
 HEAVY = ("numpy", "scipy", "h5py", "matplotlib", "pydantic", "dwl_cli.store", "dwl_cli.core.policy")
@@ -29,18 +31,22 @@ def seconds(cmd: list[str]) -> float:
 
 def heavy_imports() -> list[str]:
     """The heavy modules `dwl --help` imports (from ``python -X importtime``)."""
-    err = subprocess.run([sys.executable, "-X", "importtime", *HELP[1:]], capture_output=True, text=True).stderr
+    err = subprocess.run([sys.executable, "-X", "importtime", *HELP[1:]], capture_output=True, text=True,
+                         check=False).stderr
     names = {line.rsplit("|", 1)[-1].strip() for line in err.splitlines() if line.startswith("import time:")}
     return sorted(h for h in HEAVY if any(n == h or n.startswith(h + ".") for n in names))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=10, help="runs of each command (alternating)")
+    ap.add_argument("--runs", type=int, help="runs of each command, alternating (default 10; --quick 3)")
+    ap.add_argument("--quick", action="store_true", help="3 runs of each")
     args = ap.parse_args()
+    runs = args.runs or (3 if args.quick else 10)
+    print(f"bench_startup.py: {machine()}")
     seconds(HELP), seconds(NUMPY)  # warm the file cache
     help_t, numpy_t = [], []
-    for _ in range(args.runs):
+    for _ in range(runs):
         help_t.append(seconds(HELP))
         numpy_t.append(seconds(NUMPY))
     for label, ts in (("dwl --help", help_t), ("python -c 'import numpy'", numpy_t)):

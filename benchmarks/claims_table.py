@@ -25,7 +25,7 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.core.models import RobotConfig
-from dwl_cli.core.stats import describe, paired
+from dwl_cli.core.stats import paired
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
 from dwl_cli.io.loaders import load_profile, load_track
