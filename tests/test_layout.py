@@ -2,7 +2,8 @@
 
 * The layers point down: core < io < store < app < cli (gym.py uses core and io only); ``dwl_cli``,
   ``dwl_cli.errors`` sit below every layer.
-* h5py only in store/ and io/formats/; typer, rich and click only in cli/; gymnasium only in gym.py.
+* h5py only in store/ and io/formats/; typer, rich and click only in cli/; gymnasium only in gym.py;
+  numba (and its llvmlite) only in core/jit.py, the compiled loops.
 * No import cycle among dwl_cli's modules, counting function-local imports.
 * A function-local import exists only for start-up time, and says so in a comment.
 """
@@ -19,7 +20,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "dwl_cli"
 MODULES = sorted(PACKAGE.rglob("*.py"))
 ALLOWED = {"typer": ("cli",), "rich": ("cli",), "click": ("cli",), "h5py": ("store", "io/formats"),
-           "gymnasium": ("gym.py",), "minari": ()}
+           "gymnasium": ("gym.py",), "minari": (), "numba": ("core/jit.py",), "llvmlite": ("core/jit.py",)}
 BASE = {"dwl_cli", "dwl_cli.errors", "dwl_cli.cancel"}  # below every layer
 LAYERS = {  # layer -> the layers it may import from (besides BASE)
     "core": {"core"},

@@ -64,18 +64,25 @@ def test_far_from_data_tends_to_nearest_point_never_nan():
 )
 def test_prediction_is_a_convex_combination(pts, acts, q, h):
     a = acts.draw(arrays(np.float64, (pts.shape[0], 2), elements=st.floats(-5, 5)))
-    pred, logs = kernel_regression(q, pts, a, h, block=7)
+    pred, logs = kernel_regression(q, pts, a, h)
     assert np.all(np.isfinite(pred)) and np.all(logs <= 1e-12)
     assert np.all(pred >= a.min(axis=0) - 1e-9) and np.all(pred <= a.max(axis=0) + 1e-9)
 
 
-def test_blockwise_equals_one_block():
+def test_a_slice_is_summed_in_lanes_whatever_its_length():
+    """Sources of 1 to 200 points (partial blocks of 64): compiled and numpy agree bit for bit, and with a
+    plain sum to rounding."""
+    from dwl_cli.core.policy import SourceKernel
+
     rng = np.random.default_rng(0)
-    x, a, q = rng.random((1000, 5)), rng.random((1000, 2)), rng.random((20, 5))
-    p1, l1 = kernel_regression(q, x, a, 0.05, block=64)
-    p2, l2 = kernel_regression(q, x, a, 0.05, block=100_000)
-    np.testing.assert_allclose(p1, p2, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(l1, l2, rtol=0, atol=1e-12)
+    for n in (1, 2, 63, 64, 65, 127, 128, 129, 200):
+        x, a, q = rng.random((n, 5)), rng.random((n, 2)), rng.random((7, 5))
+        kern = SourceKernel(x, a, 0.3, cutoff=False)
+        got, logs = kern.predict(q)
+        twin, twin_logs = kern._predict_numpy(q)
+        assert np.array_equal(got, twin) and np.array_equal(logs, twin_logs)
+        w = np.exp(-((q[:, None, :] - x[None]) ** 2).sum(axis=2) / (2 * 0.09))
+        np.testing.assert_allclose(got, (w @ a) / w.sum(axis=1, keepdims=True), rtol=1e-13, atol=1e-14)
 
 
 def test_selection_probabilities_hand_worked():
@@ -120,46 +127,27 @@ def _expert_points():
     return scale(obs, PolicyConfig(bandwidth=0.15)), np.concatenate([d.episode.act for d in demos])
 
 
-@pytest.mark.parametrize("rows", [1, 2, 4])
-@pytest.mark.parametrize("h", [0.05, 0.15])
-def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, rows, h):
+@pytest.mark.parametrize("h", [0.0126, 0.05, 0.15])
+@pytest.mark.parametrize("twin", [False, True], ids=["compiled", "numpy"])
+def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, h, twin):
     """Batches of 1 to 33 queries give each query exactly its own result (shards and workers rely on it).
 
-    With 2-row products (what this BLAS passes, see ``policy.product_rows``), 4-row ones and the
-    1-row fallback; chunks of 3 products and blocks of 500 points, so that a batch
-    spans several chunks and blocks.
+    Compiled and numpy (whose chunks of queries are made small here, so that a batch spans several).
     """
     from dwl_cli.core import policy
 
-    monkeypatch.setattr(policy, "product_rows", lambda: rows)
-    monkeypatch.setattr(policy, "_CHUNK_VALUES", 3 * rows * 500)
+    monkeypatch.setattr(policy, "_CHUNK_VALUES", 3 * 500)
     x, act = _expert_points()
     queries = x[::41][:40] + 1e-3
-    alone = [kernel_regression(queries[i : i + 1], x, act, h, block=500) for i in range(len(queries))]
+    kern = policy.SourceKernel(x, act, h)
+    run = kern._predict_numpy if twin else kern.predict
+    alone = [run(queries[i : i + 1]) for i in range(len(queries))]
     for size in (2, 3, 4, 5, 8, 9, 13, 17, 33):
         for start in range(0, len(queries) - size, 5):
-            pred, logs = kernel_regression(queries[start : start + size], x, act, h, block=500)
+            pred, logs = run(np.ascontiguousarray(queries[start : start + size]))
             for j in range(size):
                 assert np.array_equal(pred[j], alone[start + j][0][0])
                 assert logs[j] == alone[start + j][1][0]
-
-
-def test_this_blas_passes_the_row_check_dwl_relies_on(monkeypatch):
-    """dwl uses 2-row products only where each row's bits do not depend on its neighbours."""
-    from dwl_cli.core import policy
-
-    assert policy.product_rows() in (1, 2)
-    assert policy._rows_are_independent(1)
-    assert policy._rows_are_independent(policy.product_rows())
-    # the numbers do not depend on which path is taken beyond rounding
-    x, act = _expert_points()
-    q = x[::97] + 1e-3
-    fast = kernel_regression(q, x, act, 0.15)
-    with monkeypatch.context() as m:
-        m.setattr(policy, "product_rows", lambda: 1)
-        slow = kernel_regression(q, x, act, 0.15)
-    np.testing.assert_allclose(fast[0], slow[0], rtol=1e-12, atol=1e-13)
-    np.testing.assert_allclose(fast[1], slow[1], rtol=1e-12, atol=1e-12)
 
 
 def test_sources_left_out_by_need_are_skipped_and_the_rest_keep_their_bits():
@@ -219,33 +207,23 @@ def test_cutoff_is_within_its_stated_bound_of_the_dense_kernel(data, q, qflag, h
     dense, dense_logs = kernel_regression(z, x, a, h, cutoff=False)
     span = a.max(axis=0) - a.min(axis=0)
     assert np.all(np.abs(cut - dense) <= CUTOFF_BOUND * span + 1e-13)
-    # the log-support: the same nearest points, each log-kernel within its stated rounding bound of the exact one
-    from dwl_cli.core.policy import log_kernel_error
-
-    bound = log_kernel_error(z, x, h)
+    # the log-support: the same nearest point, each l_j computed alike in any slice: the same bits
+    assert np.array_equal(cut_logs, dense_logs)
     exact = np.array([-np.min(np.sum((x - zz) ** 2, axis=1)) / (2 * h * h) for zz in z])
-    exact_err = log_kernel_error(z, x, h) / 4  # the direct difference's own rounding, far smaller
-    assert np.all(np.abs(cut_logs - dense_logs) <= 2 * bound)
-    assert np.all(np.abs(dense_logs - np.minimum(exact, 0.0)) <= bound + exact_err)
-    assert np.all(np.abs(cut_logs - np.minimum(exact, 0.0)) <= bound + exact_err)
+    np.testing.assert_allclose(dense_logs, np.minimum(exact, 0.0), rtol=32 * 2.0**-53, atol=1e-300)
 
 
-def test_the_log_kernel_rounding_bound_is_met_and_not_vacuous():
-    """h = 0.01, duplicate points, queries near them: the expanded log-kernel is off by ~1e-12 (cancellation)."""
-    from dwl_cli.core.policy import log_kernel_error
-
+def test_the_log_kernel_has_only_a_relative_rounding_error():
+    """h = 0.01, duplicate points, queries near them: the direct difference (x_j - z) loses nothing to
+    cancellation (the expanded dot product a BLAS product needs was off by up to 1e-10 here)."""
     rng = np.random.default_rng(5)
     x = np.column_stack([rng.random((40, 4)), np.repeat([0.0, 1.0], 20)])
     x[20:] = x[:20]
     z = x[:10] + rng.normal(0, 1e-3, (10, 5))
-    worst = 0.0
     for cutoff in (True, False):
         _, logs = kernel_regression(z, x, rng.random((40, 2)), 0.01, cutoff=cutoff)
         exact = np.array([-np.min(np.sum((x - zz) ** 2, axis=1)) / (2e-4) for zz in z])
-        err = np.abs(logs - exact)
-        assert np.all(err <= log_kernel_error(z, x, 0.01))
-        worst = max(worst, err.max())
-    assert log_kernel_error(z, x, 0.01).max() < 2e-10 and worst > 0  # rounding is real, and bounded
+        assert np.all(np.abs(logs - exact) <= 32 * 2.0**-53 * np.abs(exact))
 
 
 def test_a_query_visits_only_the_points_on_its_side():
@@ -292,7 +270,7 @@ def test_a_query_far_from_its_side_falls_back_to_the_dense_kernel():
 
 
 def test_importing_policy_changes_no_process_state_and_probes_nothing():
-    """The BLAS thread limit and the row probe happen on the first computation, not at import."""
+    """The BLAS thread limit happens on the first computation, not at import; numba only then too."""
     import subprocess
     import sys
 
@@ -302,10 +280,9 @@ def test_importing_policy_changes_no_process_state_and_probes_nothing():
         "import dwl_cli.core.policy as p\n"
         "after = [i['num_threads'] for i in threadpoolctl.threadpool_info()]\n"
         "assert before == after, (before, after)\n"
-        "assert p.product_rows.cache_info().currsize == 0\n"
         "assert 'scipy.spatial' not in sys.modules\n"
-        "import dwl_cli.core.track\n"
-        "assert 'scipy.spatial' not in sys.modules\n"
+        "import dwl_cli.core.track, dwl_cli.core.sim, dwl_cli.core.rollout\n"
+        "assert 'scipy.spatial' not in sys.modules and 'numba' not in sys.modules\n"
         "p.kernel_regression(__import__('numpy').zeros((1, 5)), __import__('numpy').ones((3, 5)), "
         "__import__('numpy').ones((3, 2)), 0.15)\n"
         "assert all(i['num_threads'] == 1 for i in threadpoolctl.threadpool_info() if i['user_api'] == 'blas')\n"

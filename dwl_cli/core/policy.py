@@ -14,40 +14,35 @@ For a query z and a source i with points (z_j, a_j):
   in log space (log w_i + log support_i, softmax over i).  A source with no data
   or weight 0 (log w = -inf) is never selected.
 
-Each source is prepared once (:class:`SourceKernel`): its points are augmented
-so that one matrix product of :func:`product_rows` queries gives their log-kernels, the exact
-sums are taken in blocks of at most ``block`` points and chunks of about
-``_CHUNK_VALUES`` log-kernels, so that temporaries stay bounded and in cache, and
-a **cut-off** on the border-side flag (observation dimension 4)
-skips the points whose flag alone puts them so far from the query that their
-total kernel mass is below ``CUTOFF_BOUND`` times the mass kept.  The stated
-bound: a cut-off prediction differs from the dense one by at most
-``CUTOFF_BOUND`` x (max - min of the source's actions) per component; a query
-for which this cannot be guaranteed (far from every point on its side) is
-computed densely.  The support is the same max over the same nearest points, but
-not always the same bits: each l_j is the expanded dot product
-z.x_j/h^2 - ||x_j||^2/(2h^2) - ||z||^2/(2h^2), whose terms are up to
-(||z|| + ||x_j||)^2/(2h^2) and cancel near the data, and a BLAS product may round
-a column differently by its position (the cut-off sorts the points by flag and
-takes a slice).  Against the exact log-kernel, every computed l_j (so the
-log-support) is within :func:`log_kernel_error` = 16 u (||z|| + max_j ||x_j||)^2 / (2h^2),
-u = 2^-53 (the standard bound of a sum of 2d + 6 rounded terms, d = 5), so cut-off
-and dense log-supports differ by at most twice that: about 1e-10 at h = 0.01 for
-scaled queries in [0, 1]^5, 4e-13 at h = 0.15 (measured: 2.7e-12 at h = 0.01 with
-duplicate points).  That is a relative error of the support itself, e^(1e-10) - 1.  At h = 0.05 a flag mismatch of 0.5
-weighs e^-50 per point, so a query only visits the points on its own side of
-the track (about 3x fewer), and more so at the h of 0.01-0.02 that cross-validation
-picks; at h = 0.15 it weighs e^-5.6, the flag never separates points by enough,
-and every query is dense.
+Each source is prepared once (:class:`SourceKernel`): its points sorted by the border-side flag
+(observation dimension 4) and stored by dimension.  The sums are defined operation by operation in
+:mod:`dwl_cli.core.kernel_math` (the direct difference x_j - z for l_j, the weight's exponential,
+the order of the sums) and computed by compiled loops (:func:`dwl_cli.core.jit.source_predict`) or
+their numpy twin (:meth:`SourceKernel._predict_numpy`), which give the same bits
+(:mod:`dwl_cli.core.compiled`).  A query's numbers are computed from its own points alone, so they
+are the same whatever else is in its batch.
 
-Importing this module changes no process-wide state and probes nothing (``dwl --help`` and
-the modules that only name these classes stay fast and leave the caller's BLAS alone).  The
-first computation (:meth:`SourceKernel._sums`, through :func:`product_rows`) limits BLAS to one
-thread for the process (:func:`single_blas_thread`) and then checks, once, how many queries a
-product may hold; every product is computed after both, so the numbers are those of a single
-BLAS thread, as when the limit was set at import.  Setting the limit around each call instead
-(threadpoolctl's context manager) would cost more than a step's products; setting it only at
-the CLI entry would leave library callers with multi-threaded, differently rounded products.
+A **cut-off** on the flag skips the points whose flag alone puts them so far from the query that
+their total kernel mass is below ``CUTOFF_BOUND`` times the mass kept.  The stated bound: a cut-off
+prediction differs from the dense one by at most ``CUTOFF_BOUND`` x (max - min of the source's
+actions) per component; a query for which this cannot be guaranteed (far from every point on its
+side) is computed densely.  Each l_j is computed the same way whatever slice it is in, so a cut-off
+log-support is the dense one, bit for bit (the nearest point is always kept).  At h = 0.05 a flag
+mismatch of 0.5 weighs e^-50 per point, so a query only visits the points on its own side of the
+track (about 3x fewer), and more so at the h of 0.01-0.02 that cross-validation picks; at h = 0.15
+it weighs e^-5.6, the flag never separates points by enough, and every query is dense.  At those
+small h most points' weights are below e^-708, which counts as 0 (:mod:`dwl_cli.core.kernel_math`),
+and the compiled loop skips every block of 64 points whose weights all are.
+
+Rounding: l_j = fl(sum_k fl(fl(x_jk - z_k)^2)) * c is within (d + 3) u |l_j| of the exact log-kernel
+of the scaled points, u = 2^-53 (a relative error: none of the cancellation of the expanded dot
+product z.x_j - ||x_j||^2/2 - ||z||^2/2 that a BLAS product needs, which reached 1e-10 at h = 0.01),
+and each weight within 2 ulp of e^l.
+
+Importing this module changes no process-wide state (``dwl --help`` and the modules that only name
+these classes stay fast and leave the caller's BLAS alone).  The first computation limits BLAS to
+one thread for the process (:func:`single_blas_thread`): dwl's other BLAS products (the bandwidth's
+cross-validation) round differently on several threads, and dwl's parallelism is over processes.
 """
 
 from __future__ import annotations
@@ -59,19 +54,17 @@ from typing import Sequence
 
 import numpy as np
 
+from dwl_cli.core import compiled
+from dwl_cli.core.kernel_math import SHIFT_BELOW, exp_weights, slice_sums
 from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.selection import STEP, SourceSelection
 
-BLOCK = 8192
 CUTOFF_BOUND = 1e-12
 """The cut-off neglects at most this fraction of a query's kernel mass."""
 FLAG_DIM = 4
 """The observation dimension the cut-off sorts a source by (the border-side flag)."""
 _MIN_KEPT_LOG = math.log(1e-3)  # the cut-off is sized for queries whose kept mass is at least this
-_SHIFT_BELOW = -600.0  # below this largest log-kernel, weights are summed relative to the largest
-
-_CHUNK_VALUES = 1 << 17  # log-kernels computed at a time (1 MiB), so that they stay in cache
-
+_CHUNK_VALUES = 1 << 17  # the numpy twin computes at most about this many log-kernels at a time (1 MiB)
 
 
 @functools.cache
@@ -86,44 +79,6 @@ def single_blas_thread() -> None:
     )
 
     threadpool_limits(limits=1, user_api="blas")
-
-
-def _rows_are_independent(rows: int) -> bool:
-    """Whether this BLAS computes each query of a ``rows``-query product to the same bits whatever the others.
-
-    A product's rounding may depend on its shape, never on its values, and BLAS
-    kernels treat the rows (columns) of a small block alike; this checks it, once,
-    on the shapes dwl uses, with a query at every position among different
-    neighbours: the log-kernels (rows, d + 2) @ (d + 2, b) and the weighted sums
-    (q + 1, b) @ (b, rows).
-    """
-    rng = np.random.default_rng(12345)
-    for n in (1, 5, 64, 1000, BLOCK):
-        x, a = rng.standard_normal((7, n)), rng.standard_normal((3, n))
-        q, w = rng.standard_normal((rows, 7)), rng.standard_normal((n, rows))
-        ref, wref = np.matmul(q, x), np.matmul(a, w)
-        for r in range(rows):
-            for pos in (0, rows - 1 - r):
-                other, wother = rng.standard_normal((rows, 7)), rng.standard_normal((n, rows))
-                other[pos], wother[:, pos] = q[r], w[:, r]
-                if not (np.array_equal(np.matmul(other, x)[pos], ref[r])
-                        and np.array_equal(np.matmul(a, wother)[:, pos], wref[:, r])):
-                    return False
-    return True
-
-
-@functools.cache
-def product_rows() -> int:
-    """Queries per BLAS product of the log-kernels, decided on first use (after :func:`single_blas_thread`).
-
-    A 2-row matrix product reads the points once for two queries (about 2.5x faster per query
-    than a matrix-vector product in a batch) and costs no more than one for a single query; 4 or
-    8 rows gain under 10% more in a batch but slow the single run (practice) down by 10-20%.  1
-    where this BLAS cannot be trusted to give a row the same bits whatever its neighbour (then
-    each query has its own matrix-vector product).
-    """
-    single_blas_thread()
-    return 2 if _rows_are_independent(2) else 1
 
 
 @dataclass(frozen=True)
@@ -144,142 +99,87 @@ def scale(obs: np.ndarray, config: PolicyConfig) -> np.ndarray:
     return (np.asarray(obs, dtype=float) - low) / (np.asarray(config.obs_high) - low)
 
 
-def log_kernel_error(z: np.ndarray, points: np.ndarray, bandwidth: float) -> np.ndarray:
-    """The bound on |computed - exact| of every log-kernel (and log-support) of queries z (B, d)
-    against points (n, d), scaled: (B,) float64 (module docstring)."""
-    zn = np.sqrt(np.einsum("ij,ij->i", z, z))
-    xn = float(np.sqrt(np.einsum("ij,ij->i", points, points).max()))
-    return 16 * 2.0**-53 * (zn + xn) ** 2 / (2 * bandwidth * bandwidth)
-
-
-def augment_queries(z: np.ndarray, bandwidth: float) -> np.ndarray:
-    """Scaled queries (B, d) -> (B, 1, d + 2) so that ``za @ [x; ||x||^2; 1]`` is the log-kernel."""
-    inv = 1.0 / (bandwidth * bandwidth)
-    za = np.empty((z.shape[0], 1, z.shape[1] + 2))
-    za[:, 0, :-2] = z * inv
-    za[:, 0, -2] = -0.5 * inv
-    za[:, 0, -1] = -0.5 * inv * np.einsum("ij,ij->i", z, z)
-    return za
-
-
 class SourceKernel:
     """One source's points, prepared for Eq. 1 and Eq. 6 queries in batches.
 
-    points: (n, d) float64 scaled observations, n >= 1; actions: (n, q) float64.
-
-    l_j = -||x_j - z||^2 / (2h^2) is one dot product of the augmented point
-    [x_j, ||x_j||^2, 1] with the augmented query [z/h^2, -1/(2h^2), -||z||^2/(2h^2)].
-    A query's result is the same to the last bit whatever else is in the batch:
-    its log-kernels and its weighted sums come from products of always :func:`product_rows`
-    queries (the batch padded with zero rows; a product's rounding depends on its
-    shape, and the queries of one small product are computed alike, which
-    :func:`_rows_are_independent` checks on first use), its slice of points depends
-    on its own flag, and blocks are summed in a fixed order.
+    points: (n, d) float64 scaled observations, n >= 1; actions: (n, q) float64.  Kept sorted by
+    the flag (stable), by dimension: x (d, n), a (q, n); c = -1 / (2 h^2) the log-kernel's factor.
     """
 
-    def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float,
-                 block: int = BLOCK, cutoff: bool = True):
+    def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True):
         x = np.asarray(points, dtype=float)
         a = np.asarray(actions, dtype=float)
-        if x.ndim != 2 or x.shape[0] < 1 or a.shape[0] != x.shape[0]:
+        if x.ndim != 2 or x.shape[0] < 1 or a.ndim != 2 or a.shape[0] != x.shape[0]:
             raise ValueError(f"points {x.shape} and actions {a.shape} must be (n, d) and (n, q) with n >= 1")
         n, d = x.shape
-        self.n, self.q, self.block, self.bandwidth = n, a.shape[1], block, float(bandwidth)
+        self.n, self.q, self.bandwidth = n, a.shape[1], float(bandwidth)
         self._cut_dim = FLAG_DIM if d > FLAG_DIM else d - 1
         order = np.argsort(x[:, self._cut_dim], kind="stable") if cutoff else np.arange(n)
         x, a = x[order], a[order]
-        self._flags = x[:, self._cut_dim].copy()
-        # (d + 2, n): columns [x_j; ||x_j||^2; 1]
-        self._xa = np.ascontiguousarray(np.vstack([x.T, np.einsum("ij,ij->i", x, x)[None], np.ones((1, n))]))
-        self._a1t = np.ascontiguousarray(np.vstack([a.T, np.ones((1, n))]))  # (q + 1, n): columns [a_j; 1]
+        self._flags = np.ascontiguousarray(x[:, self._cut_dim])
+        self._x = np.ascontiguousarray(x.T)  # (d, n)
+        self._a = np.ascontiguousarray(a.T)  # (q, n)
+        self._c = -0.5 / (self.bandwidth * self.bandwidth)
         # the cut-off half-width: n e^(-delta^2 / 2h^2) <= CUTOFF_BOUND * e^_MIN_KEPT_LOG
         log_edge = math.log(CUTOFF_BOUND) + _MIN_KEPT_LOG - math.log(n)
         self._log_edge = log_edge
         self._edge = math.exp(log_edge)
         self._delta = self.bandwidth * math.sqrt(-2.0 * log_edge)
-        self._cut = cutoff and (self._flags[-1] - self._flags[0]) > self._delta
+        self._cut = bool(cutoff and (self._flags[-1] - self._flags[0]) > self._delta)
 
-    def _sums(self, za: np.ndarray, lo: int, hi: int, shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Over points lo..hi-1: (B, q + 1) sums of [w a, w] and the (B,) largest log-kernel.
+    def predict(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predictions (B, q) and log-supports max_j l_j (B,) for scaled queries (B, d)."""
+        z = np.ascontiguousarray(queries, dtype=float)
+        jit = compiled.kernels()
+        if jit is None:
+            single_blas_thread()
+            return self._predict_numpy(z)
+        act, logs = np.empty((z.shape[0], 1, self.q)), np.empty((z.shape[0], 1))
+        jit.source_predict(self._x, self._a, self._flags, z, self._c, self._cut, self._cut_dim, self._delta,
+                           self._log_edge, self._edge, CUTOFF_BOUND, act, logs)
+        single_blas_thread()  # after numba's first call, which loads scipy's own BLAS: limited too
+        return act[:, 0], logs[:, 0]
 
-        za: (B, 1, d + 2) augmented queries; w = exp(l - shift) (shift 0 when None).
-        Point blocks are added in order, and a query's sums do not depend on which
-        queries share its chunk, so any chunking gives the same bits.
-        """
-        B = za.shape[0]
-        if hi <= lo:  # no point in the slice: nothing kept, so the bound check sends the query to the dense sum
-            return np.zeros((B, self.q + 1)), np.full(B, -np.inf)
-        R, d2, q1 = product_rows(), za.shape[2], self.q + 1
-        nb = -(-B // R)
-        zp = np.zeros((nb, R, d2))  # padded with zero rows (l = 0) to whole R-row products
-        zp.reshape(nb * R, d2)[:B] = za[:, 0]
-        if shift is not None:
-            sp = np.zeros((nb, R, 1))
-            sp.reshape(nb * R)[:B] = shift
-        acc = top = None
-        for s in range(lo, hi, self.block):
-            e = min(s + self.block, hi)
-            per = max(1, _CHUNK_VALUES // (R * (e - s)))  # R-row products per chunk, so that g stays in cache
-            sums, tops = [], []
-            for k in range(0, nb, per):
-                g = np.matmul(zp[k : k + per], self._xa[:, s:e])  # (c, R, b): one (R, d+2) @ (d+2, b) product each
-                tops.append(np.maximum.reduce(g, axis=2).reshape(-1))
-                if shift is not None:
-                    g -= sp[k : k + per]
-                np.exp(g, out=g)
-                w = np.matmul(self._a1t[:, s:e], g.transpose(0, 2, 1))  # (c, q+1, R): one (q+1, b) @ (b, R) each
-                sums.append(w.transpose(0, 2, 1).reshape(-1, q1))
-            part, m = (sums[0], tops[0]) if len(sums) == 1 else (np.concatenate(sums), np.concatenate(tops))
-            part, m = part[:B], m[:B]
-            if acc is None:
-                acc, top = part, m
-            else:
-                acc += part
-                np.maximum(top, m, out=top)
-        return acc, top
+    def _sums(self, z: np.ndarray, lo: int, hi: int, shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(B, q + 1) sums of [w a, w] over points lo..hi-1 and the (B,) largest log-kernel, in chunks of queries."""
+        per = max(1, _CHUNK_VALUES // max(1, hi - lo))
+        x, a = self._x[:, lo:hi], self._a[:, lo:hi]
+        parts = [slice_sums(z[k : k + per], x, a, self._c, None if shift is None else shift[k : k + per])
+                 for k in range(0, len(z), per)]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
-    def predict(self, queries: np.ndarray, za: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Predictions (B, q) and log-supports max_j l_j (B,) for scaled queries (B, d).
-
-        ``za``: the queries' :func:`augment_queries` at this bandwidth, if already made.
-        """
-        z = np.asarray(queries, dtype=float)
+    def _predict_numpy(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict` in numpy (the twin of :func:`dwl_cli.core.jit.source_predict`)."""
         B, n = z.shape[0], self.n
-        if za is None:
-            za = augment_queries(z, self.bandwidth)
-        if not self._cut:
-            acc, top = self._sums(za, 0, n)
-            lo = hi = None
-        else:
+        if self._cut:
             f = z[:, self._cut_dim]
             lo = np.searchsorted(self._flags, f - self._delta, side="left")
             hi = np.searchsorted(self._flags, f + self._delta, side="right")
-            keys = lo * (n + 1) + hi
-            if B == 1 or keys.min() == keys.max():  # one slice for all
-                acc, top = self._sums(za, int(lo[0]), int(hi[0]))
-            else:
-                acc, top = np.empty((B, self.q + 1)), np.empty(B)
-                uniq, group = np.unique(keys, return_inverse=True)
-                for k, key in enumerate(uniq):
-                    rows = np.flatnonzero(group == k)
-                    acc[rows], top[rows] = self._sums(za[rows], *divmod(int(key), n + 1))
-            # the bound: each neglected point weighs at most e^log_edge
+        else:
+            lo, hi = np.zeros(B, dtype=np.int64), np.full(B, n, dtype=np.int64)
+
+        def by_slice(rows: np.ndarray, shift: np.ndarray | None = None) -> None:
+            keys = lo[rows] * (n + 1) + hi[rows]
+            for key in np.unique(keys):
+                r = rows[keys == key]
+                acc[r], top[r] = self._sums(z[r], *divmod(int(key), n + 1), None if shift is None else shift[r])
+
+        acc, top = np.empty((B, self.q + 1)), np.empty(B)
+        by_slice(np.arange(B))
+        if self._cut:  # the bound: each neglected point weighs at most e^log_edge
             ok = (top >= self._log_edge) & ((n - (hi - lo)) * self._edge <= CUTOFF_BOUND * acc[:, -1])
-            if not ok.all():
-                dense = np.flatnonzero(~ok & ((hi - lo) < n))
-                if dense.size:
-                    lo[dense], hi[dense] = 0, n
-                    acc[dense], top[dense] = self._sums(za[dense], 0, n)
-        if np.minimum.reduce(top) < _SHIFT_BELOW:  # far from every point: sum relative to the nearest
-            for r in np.flatnonzero(top < _SHIFT_BELOW):
-                a, b = (0, n) if lo is None else (int(lo[r]), int(hi[r]))
-                acc[r : r + 1] = self._sums(za[r : r + 1], a, b, shift=top[r : r + 1])[0]
+            dense = np.flatnonzero(~ok & ((hi - lo) < n))
+            if dense.size:
+                lo[dense], hi[dense] = 0, n
+                by_slice(dense)
+        far = np.flatnonzero(top < SHIFT_BELOW)
+        if far.size:  # far from every point: weights relative to the nearest
+            by_slice(far, top.copy())
         return acc[:, :-1] / acc[:, -1:], np.minimum(top, 0.0)
 
 
 def kernel_regression(
-    queries: np.ndarray, points: np.ndarray, actions: np.ndarray, bandwidth: float,
-    block: int = BLOCK, cutoff: bool = True,
+    queries: np.ndarray, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Nadaraya-Watson regression with a Gaussian kernel, in scaled coordinates.
 
@@ -288,7 +188,7 @@ def kernel_regression(
     ``cutoff=False`` is the dense reference; with the cut-off a prediction is
     within CUTOFF_BOUND x the actions' range of it.  See :class:`SourceKernel`.
     """
-    return SourceKernel(points, actions, bandwidth, block=block, cutoff=cutoff).predict(queries)
+    return SourceKernel(points, actions, bandwidth, cutoff=cutoff).predict(queries)
 
 
 class KernelPolicy:
@@ -303,6 +203,16 @@ class KernelPolicy:
         self.names: tuple[str, ...] = tuple(sources)
         self._kernels = [SourceKernel(scale(o, config), a, config.bandwidth) if len(o) else None
                          for o, a in sources.values()]
+        # the sources side by side, for one compiled call a step (jit.policy_predict); a source without data is empty
+        ks = [k for k in self._kernels if k is not None]
+        d = ks[0]._x.shape[0] if ks else 5
+        self._offsets = np.concatenate([[0], np.cumsum([0 if k is None else k.n for k in self._kernels])]).astype(np.int64)
+        self._x_all = np.ascontiguousarray(np.hstack([k._x for k in ks]) if ks else np.zeros((d, 0)))
+        self._a_all = np.ascontiguousarray(np.hstack([k._a for k in ks]) if ks else np.zeros((2, 0)))
+        self._flags_all = np.ascontiguousarray(np.concatenate([k._flags for k in ks]) if ks else np.zeros(0))
+        self._params = np.array([[1.0, 0, 0, 0, 0] if k is None else [k._c, k._cut_dim, k._delta, k._log_edge, k._edge]
+                                 for k in self._kernels], dtype=float).reshape(-1, 5)
+        self._cuts = np.array([k is not None and k._cut for k in self._kernels], dtype=bool)
 
     @property
     def has_data(self) -> np.ndarray:
@@ -316,11 +226,18 @@ class KernelPolicy:
         pair left out gets act 0 and log-support -inf, as a source without data.  A
         query's results do not depend on the other pairs computed.
         """
-        zq = scale(np.atleast_2d(obs), self.config)
+        zq = np.ascontiguousarray(scale(np.atleast_2d(obs), self.config))
         B, m = zq.shape[0], len(self.names)
         act = np.zeros((B, m, 2))
         logs = np.full((B, m), -np.inf)
-        za = augment_queries(zq, self.config.bandwidth)  # one bandwidth for every source
+        jit = compiled.kernels()
+        if jit is not None and m:
+            has = self.has_data
+            pairs = np.broadcast_to(has, (B, m)) if need is None else (need & has)
+            jit.policy_predict(self._x_all, self._a_all, self._flags_all, self._offsets, self._params, self._cuts, zq,
+                               np.ascontiguousarray(pairs), CUTOFF_BOUND, act, logs)
+            single_blas_thread()
+            return SourcePrediction(act, logs)
         every = some = [True] * m
         if need is not None:
             every, some = np.logical_and.reduce(need, axis=0).tolist(), np.logical_or.reduce(need, axis=0).tolist()
@@ -328,11 +245,14 @@ class KernelPolicy:
             if kern is None or not some[i]:
                 continue
             if every[i]:
-                act[:, i], logs[:, i] = kern.predict(zq, za)
+                act[:, i], logs[:, i] = kern.predict(zq)
             else:
                 rows = np.flatnonzero(need[:, i])
-                act[rows, i], logs[rows, i] = kern.predict(zq[rows], za[rows])
+                act[rows, i], logs[rows, i] = kern.predict(zq[rows])
         return SourcePrediction(act, logs)
+
+
+NO_SOURCE = "no source has both data and a weight"
 
 
 def selection_probabilities(log_weights: np.ndarray, log_support: np.ndarray) -> np.ndarray:
@@ -342,11 +262,14 @@ def selection_probabilities(log_weights: np.ndarray, log_support: np.ndarray) ->
     log_support: (B, m) float64.  Returns (B, m) float64 rows summing to 1.
     """
     s = np.asarray(log_weights, dtype=float) + log_support
-    top = np.max(s, axis=1, keepdims=True)
+    top = np.maximum.reduce(s, axis=1)[:, None]
     if not np.all(np.isfinite(top)):
-        raise ValueError("no source has both data and a weight")
-    e = np.exp(s - top)
-    return e / e.sum(axis=1, keepdims=True)
+        raise ValueError(NO_SOURCE)
+    e = exp_weights(s - top)  # the kernel weights' exponential, so that the compiled jit.drive gives the same bits
+    total = e[:, 0]
+    for i in range(1, e.shape[1]):  # added in source order, as jit.drive does
+        total = total + e[:, i]
+    return e / total[:, None]
 
 
 class DwlDriver:
@@ -394,23 +317,38 @@ class DwlDriver:
         if self.lean and not decide:  # only the held source acts: compute its prediction alone
             need = np.zeros_like(need)
             need[np.arange(len(rows)), self._held[ix]] = True
-        pred = self.policy.predict(obs, need=need)
-        p = selection_probabilities(self.log_weights[ix], pred.log_support)
         if t % self._CHUNK == 0:
             for b in rows:
                 self._u[b] = self.rngs[b].random(self._CHUNK)
         if t >= len(self._pick):
             self._pick = np.concatenate([self._pick, np.zeros_like(self._pick)])
             self._p = np.concatenate([self._p, np.zeros_like(self._p)])
-        if decide:
-            q = self._mixed(p, self._need[ix]) if gamma > 0 else p
-            u = self._u[ix, t % self._CHUNK]
-            self._held[ix] = np.minimum((np.cumsum(q, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
-        pick = self._held[ix]
-        self._pick[t, ix] = pick
+        u = self._u[ix, t % self._CHUNK]
+        jit = compiled.kernels()
+        if jit is not None:  # the whole step in one compiled call: the same bits as the numpy path below
+            pol, cfg = self.policy, self.policy.config
+            held = np.ascontiguousarray(self._held[ix])
+            p, a = np.empty((len(rows), len(pol.names))), np.empty((len(rows), 2))
+            ok = jit.drive(np.ascontiguousarray(obs, dtype=float), np.asarray(cfg.obs_low, dtype=float),
+                           np.asarray(cfg.obs_high, dtype=float), pol._x_all, pol._a_all, pol._flags_all,
+                           pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need), CUTOFF_BOUND,
+                           np.ascontiguousarray(self.log_weights[ix]), np.ascontiguousarray(self._need[ix]),
+                           np.ascontiguousarray(u), float(gamma), bool(decide), held, p, a)
+            single_blas_thread()
+            if not ok:
+                raise ValueError(NO_SOURCE)
+            self._held[ix] = held
+        else:
+            pred = self.policy.predict(obs, need=need)
+            p = selection_probabilities(self.log_weights[ix], pred.log_support)
+            if decide:
+                q = self._mixed(p, self._need[ix]) if gamma > 0 else p
+                self._held[ix] = np.minimum((np.cumsum(q, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
+            a = pred.act[np.arange(len(rows)), self._held[ix]]
+        self._pick[t, ix] = self._held[ix]
         self._p[t, ix] = p
         self._steps[ix] += 1
-        return pred.act[np.arange(len(rows)), pick]
+        return a
 
     @property
     def chosen(self) -> list[np.ndarray]:

@@ -19,7 +19,10 @@ Spec (DESIGN §1; every number comes from :class:`~dwl_cli.core.models.RobotConf
   mean executed speed; reward = 0.5 distance/length + 0.5 mean_speed/v_max.
 
 One step (:func:`step`: clip the action once, move, locate, end?) serves both :func:`simulate`
-and the Gymnasium env (``dwl_cli.gym``), so the two cannot drift apart.
+and the Gymnasium env (``dwl_cli.gym``), so the two cannot drift apart.  :func:`step` and
+:func:`observe` run compiled loops (:func:`dwl_cli.core.jit.step`, :func:`dwl_cli.core.jit.observe`)
+or their numpy twins (``_step_numpy``, ``_observe_numpy``: :func:`dynamics`, ``Track.locate``,
+``Track.cast``), which give the same bits (:mod:`dwl_cli.core.compiled`).
 
 Randomness: run ``i`` of seed ``s`` draws its noise from its own generator
 (:func:`run_generators`), in chunks of whole steps, so a robot's numbers do not
@@ -34,8 +37,9 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from dwl_cli import cancel
+from dwl_cli.core import compiled
 from dwl_cli.core.models import RobotConfig
-from dwl_cli.core.spaces import clip_action
+from dwl_cli.core.spaces import action_bounds, clip_action
 from dwl_cli.core.track import Location, Track
 from dwl_cli.core.types import Episode, Outcome
 
@@ -117,17 +121,52 @@ def step(track: Track, robot: RobotConfig, state: np.ndarray, action: np.ndarray
     state (b, 4), action (b, 2) (clipped here, once), noise (b, 2) standard normals (speed, turn)
     -> the :class:`StepResult`: the new states, where they are and whether each run ended.
     """
+    jit = compiled.kernels()
+    if jit is None:
+        return _step_numpy(track, robot, state, action, noise)
+    state = np.ascontiguousarray(state, dtype=float)
+    B = state.shape[0]
+    low, high = action_bounds(robot)
+    s2, a = np.empty((B, 4)), np.empty((B, 2))
+    f = np.empty((5, B))
+    piece = np.empty(B, dtype=np.int64)
+    won, lost = np.empty(B, dtype=bool), np.empty(B, dtype=bool)
+    jit.step(state, np.ascontiguousarray(action, dtype=float), np.ascontiguousarray(noise, dtype=float), low, high,
+             float(robot.dt), float(robot.accel), float(robot.speed_noise), float(robot.turn_noise),
+             track._piece_table, track.length, track.half_width, s2, a, f[0], f[1], f[2], f[3], f[4], piece, won, lost)
+    return StepResult(s2, a, f[0], Location(f[1], f[2], f[3], f[4], piece), won, lost)
+
+
+def _step_numpy(track: Track, robot: RobotConfig, state: np.ndarray, action: np.ndarray, noise: np.ndarray) -> StepResult:
+    """:func:`step` in numpy."""
     a = clip_action(action, robot)
     s2, v_exec = _move(state, a, noise, robot)
-    loc = track.locate(s2[:, 0], s2[:, 1])
+    loc = track._locate_numpy(s2[:, 0], s2[:, 1])
     won, lost = episode_end(track, loc)
     return StepResult(s2, a, v_exec, loc, won, lost)
 
 
 def observe(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarray) -> np.ndarray:
     """The 5-D observation of a batch: state (B, 4), noise (B, 3) standard normals -> z (B, 5)."""
+    jit = compiled.kernels()
+    if jit is None:
+        return _observe_numpy(track, robot, state, noise)
+    z = np.empty((state.shape[0], 5))
+    jit.observe(np.ascontiguousarray(state, dtype=float), np.ascontiguousarray(noise, dtype=float),
+                _sensor_radians(robot), track._seg_table, track._arc_table, float(robot.max_range),
+                float(robot.sensor_noise), float(robot.ratio_max), z)
+    return z
+
+
+def _sensor_radians(robot: RobotConfig) -> np.ndarray:
+    """The sensors' angles from the heading, (R,) float64 rad (as numpy computes them)."""
+    return np.radians(np.asarray(robot.sensor_angles_deg))
+
+
+def _observe_numpy(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """:func:`observe` in numpy."""
     angles = state[:, 2:3] + np.radians(np.asarray(robot.sensor_angles_deg))[None, :]
-    dist, side = track.cast(state[:, 0], state[:, 1], angles, robot.max_range)
+    dist, side = track._cast_numpy(state[:, 0], state[:, 1], angles, robot.max_range)
     ranges = (dist * (1.0 + robot.sensor_noise * noise)).clip(0.0, robot.max_range)
     z = np.empty((state.shape[0], 5))
     z[:, :3] = ranges

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dwl_cli.core import compiled
 from dwl_cli.core.models import TrackConfig
 from dwl_cli.core.pieces import ArcPrimitive
 from dwl_cli.errors import InputError
@@ -33,6 +34,16 @@ MAX_CHECK_POINTS = 4_000_000
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped to [-pi, pi)."""
     return (a + math.pi) % TWO_PI - math.pi
+
+
+def atan2_libm(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """atan2 of arrays as the C library computes it (math.atan2, and the compiled loops'), same shape.
+
+    ``numpy.arctan2`` has SIMD loops of its own that differ from libm's in the last bit for about 8%
+    of arguments; the compiled :func:`dwl_cli.core.jit.locate` calls libm, so its numpy twin does too.
+    """
+    y, x = np.broadcast_arrays(np.asarray(y, dtype=float), np.asarray(x, dtype=float))
+    return np.array(list(map(math.atan2, y.ravel().tolist(), x.ravel().tolist())), dtype=float).reshape(y.shape)
 
 
 @dataclass(frozen=True)
@@ -109,6 +120,10 @@ class Track:
         # per-piece constants of locate(): heading cos / sin, half sweep, radius (1 for straights)
         self._locate_cols = (np.cos(th), np.sin(th), 0.5 * sweep, np.where(is_arc, radius, 1.0))
         self._build_borders()
+        # the compiled locate()'s piece table (16, P), rows as in jit._locate_one
+        self._piece_table = np.ascontiguousarray(np.vstack([
+            px, py, *self._locate_cols[:2], self._locate_cols[2], self._locate_cols[3], self.cx, self.cy, sign,
+            self.phi0, is_arc.astype(float), length, self._end_x, self._end_y, s0, th]))
         self._check_overlap(source)
 
     # ------------------------------------------------------------ geometry
@@ -134,7 +149,24 @@ class Track:
         return np.where(self.is_arc[i], self.sign[i] / self.radius[i], 0.0)
 
     def locate(self, x: np.ndarray, y: np.ndarray) -> Location:
-        """Project positions ``x, y`` ((B,) float64) onto the nearest piece of the centerline."""
+        """Project positions ``x, y`` ((B,) float64) onto the nearest piece of the centerline.
+
+        Compiled (:func:`dwl_cli.core.jit.locate`) or numpy (:meth:`_locate_numpy`), the same bits
+        (:mod:`dwl_cli.core.compiled`).
+        """
+        jit = compiled.kernels()
+        if jit is None:
+            return self._locate_numpy(x, y)
+        x = np.ascontiguousarray(x, dtype=float)
+        y = np.ascontiguousarray(y, dtype=float)
+        B = x.shape[0]
+        out = np.empty((4, B))
+        piece = np.empty(B, dtype=np.int64)
+        jit.locate(x, y, self._piece_table, out[0], out[1], out[2], out[3], piece)
+        return Location(out[0], out[1], out[2], out[3], piece)
+
+    def _locate_numpy(self, x: np.ndarray, y: np.ndarray) -> Location:
+        """:meth:`locate` in numpy: every position against every piece at once."""
         x = np.asarray(x, dtype=float)[:, None]
         y = np.asarray(y, dtype=float)[:, None]
         L = self.piece_length[None, :]
@@ -146,7 +178,7 @@ class Track:
         # arcs: angle swept from the start angle, in the turning direction
         fx, fy = x - self.cx, y - self.cy
         rho = np.hypot(fx, fy)
-        alpha = np.arctan2(fy, fx)
+        alpha = atan2_libm(fy, fx)
         delta = wrap_angle(self.sign * (alpha - self.phi0) - half) + half
         s_arc = r * delta
         lat_arc = self.sign * (r - rho)
@@ -196,6 +228,8 @@ class Track:
         mid = phi0 + 0.5 * sw
         lim = r * np.cos(0.5 * np.abs(sw)) - 1e-12 * r
         self._arc_cols = (cx, cy, r * r, np.cos(mid), np.sin(mid), lim, sd)
+        self._arc_table = np.ascontiguousarray(np.column_stack(self._arc_cols)).reshape(-1, 7)  # for jit.cast
+        self._seg_table = np.ascontiguousarray(self._seg)
 
     def cast(self, ox: np.ndarray, oy: np.ndarray, angle: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
         """Cast rays against the borders.
@@ -203,8 +237,20 @@ class Track:
         ox, oy: (B,) float64 ray origins; angle: (B, R) float64 absolute ray headings.
         Returns ``dist`` (B, R) float64, the distance to the first border hit, capped at
         ``max_range``; and ``side`` (B, R) float64: 1 if that hit is on the left
-        border, 0 on the right, 0.5 if nothing is within range.
+        border, 0 on the right, 0.5 if nothing is within range.  Compiled
+        (:func:`dwl_cli.core.jit.cast`) or numpy (:meth:`_cast_numpy`), the same bits.
         """
+        jit = compiled.kernels()
+        if jit is None:
+            return self._cast_numpy(ox, oy, angle, max_range)
+        angle = np.ascontiguousarray(angle, dtype=float)
+        dist, side = np.empty(angle.shape), np.empty(angle.shape)
+        jit.cast(np.ascontiguousarray(ox, dtype=float), np.ascontiguousarray(oy, dtype=float), angle,
+                 self._seg_table, self._arc_table, float(max_range), dist, side)
+        return dist, side
+
+    def _cast_numpy(self, ox: np.ndarray, oy: np.ndarray, angle: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`cast` in numpy: every ray against every border at once."""
         ux, uy = np.cos(angle)[..., None], np.sin(angle)[..., None]  # (B,R,1)
         oxe, oye = ox[:, None, None], oy[:, None, None]
         best = np.full(angle.shape, np.inf)

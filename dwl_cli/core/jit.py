@@ -1,0 +1,437 @@
+"""The compiled inner loops (numba): the simulator's step and observation, and the kernel sums.
+
+Imported only through :func:`dwl_cli.core.compiled.kernels` (lazily: numba takes about half a
+second to import, and ``dwl --help`` or ``dwl info`` never need it).  Every function here is the
+compiled twin of a numpy function that states the same computation (named in its docstring), and
+does the same float64 operations in the same order: numba's ``fastmath`` is off (no fused
+multiply-add, no reassociation), ``cos``, ``sin``, ``atan2``, ``hypot`` and ``sqrt`` are libm's as
+numpy's are, and every sum is taken in the order its numpy twin takes it.  So the two give the
+same bits, which tests/test_compiled.py checks with ``==`` on random inputs and whole episodes.
+
+``cache=True``: a function is compiled on its first call and the machine code kept beside this file
+(``__pycache__``), or in numba's cache directory (``NUMBA_CACHE_DIR``) when that is not writable, so
+later processes load it in milliseconds.  Only the functions a command calls are compiled.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
+
+from dwl_cli.core.kernel_math import (
+    C2, C3, C4, C5, C6, C7, C8, C9, C10, C11, C12, C13, CLAMP, LANES, LN2_HI, LN2_LO, LOG2E, ROUND, SHIFT_BELOW,
+    UNDERFLOW,
+)
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _njit(fn):
+    """Compiled lazily on the first call, cached on disk where numba finds a writable place, else not cached."""
+    options = dict(fastmath=False, error_model="numpy", nogil=True)
+    try:
+        return numba.njit(cache=True, **options)(fn)
+    except RuntimeError:  # no writable cache directory (numba: "no locator available"): compile every process
+        return numba.njit(cache=False, **options)(fn)
+
+
+@intrinsic
+def _float_from_bits(typingctx, bits):
+    """The float64 whose IEEE bits are the int64 ``bits``."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
+@numba.njit(inline="always", fastmath=False)
+def exp_weight(x):
+    """e^x for x <= 0: :func:`dwl_cli.core.kernel_math.exp_weights`, one scalar at a time."""
+    xc = x if x >= CLAMP else CLAMP
+    kf = (xc * LOG2E + ROUND) - ROUND
+    r = (xc - kf * LN2_HI) - kf * LN2_LO
+    r2 = r * r
+    r4 = r2 * r2
+    r8 = r4 * r4
+    q0 = (1.0 + r) + r2 * (C2 + C3 * r)
+    q1 = (C4 + C5 * r) + r2 * (C6 + C7 * r)
+    q2 = (C8 + C9 * r) + r2 * (C10 + C11 * r)
+    q3 = C12 + C13 * r
+    p = (q0 + r4 * q1) + r8 * (q2 + r4 * q3)
+    scale = _float_from_bits((np.int64(kf) + 1023) << 52)
+    return 0.0 if x < UNDERFLOW else p * scale
+
+
+# ------------------------------------------------------------------ kernel sums
+@_njit
+def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
+    """:func:`dwl_cli.core.kernel_math.slice_sums` over points lo..hi-1: the lane sums of [w a_0, ...,
+    w a_{q-1}, w], w = exp(l - shift), into ``lanes`` (q + 1, LANES); returns max_j l_j (-inf for
+    no point).  lb, mx (LANES,) scratch.  A block of LANES points none of whose l - shift reaches the
+    underflow would add only zeros (w = 0), so it is skipped: the same sums.  The loops over a block
+    are elementwise (the compiler vectorizes them); d = 5 and q = 2, the policy's, have their own
+    loops, the same operations fused."""
+    d, q = X.shape[0], A.shape[0]
+    lanes[:] = 0.0
+    mx[:] = -np.inf
+    for m0 in range(lo, hi, LANES):
+        cnt = min(LANES, hi - m0)
+        alive = 0
+        if d == 5:
+            x0, x1, x2, x3, x4 = X[0], X[1], X[2], X[3], X[4]
+            z0, z1, z2, z3, z4 = z[0], z[1], z[2], z[3], z[4]
+            for p in range(cnt):
+                j = m0 + p
+                e = x0[j] - z0
+                s = e * e
+                e = x1[j] - z1
+                s = s + e * e
+                e = x2[j] - z2
+                s = s + e * e
+                e = x3[j] - z3
+                s = s + e * e
+                e = x4[j] - z4
+                s = s + e * e
+                v = s * c
+                lb[p] = v
+                mx[p] = v if v > mx[p] else mx[p]
+                alive += 1 if v - shift >= UNDERFLOW else 0
+        else:
+            x0 = X[0]
+            z0 = z[0]
+            for p in range(cnt):
+                e = x0[m0 + p] - z0
+                lb[p] = e * e
+            for k in range(1, d):
+                xk = X[k]
+                zk = z[k]
+                for p in range(cnt):
+                    e = xk[m0 + p] - zk
+                    lb[p] = lb[p] + e * e
+            for p in range(cnt):
+                v = lb[p] * c
+                lb[p] = v
+                mx[p] = v if v > mx[p] else mx[p]
+                alive += 1 if v - shift >= UNDERFLOW else 0
+        if alive == 0:
+            continue
+        if q == 2:
+            a0, a1 = A[0], A[1]
+            l0, l1, lw = lanes[0], lanes[1], lanes[2]
+            for p in range(cnt):
+                j = m0 + p
+                w = exp_weight(lb[p] - shift)
+                l0[p] = l0[p] + w * a0[j]
+                l1[p] = l1[p] + w * a1[j]
+                lw[p] = lw[p] + w
+        else:
+            for p in range(cnt):
+                lb[p] = exp_weight(lb[p] - shift)
+            for a in range(q):
+                ak = A[a]
+                la = lanes[a]
+                for p in range(cnt):
+                    la[p] = la[p] + lb[p] * ak[m0 + p]
+            lw = lanes[q]
+            for p in range(cnt):
+                lw[p] = lw[p] + lb[p]
+    top = -np.inf
+    for p in range(LANES):
+        top = mx[p] if mx[p] > top else top
+    return top
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _fold(lanes, tot):
+    """tot[a] = the sum of lane row a, by halves (:func:`dwl_cli.core.kernel_math.fold_lanes`); lanes is overwritten."""
+    for a in range(lanes.shape[0]):
+        row = lanes[a]
+        w = LANES
+        while w > 1:
+            w //= 2
+            for p in range(w):
+                row[p] = row[p] + row[p + w]
+        tot[a] = row[0]
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot, act, logs, b, i):
+    """One query z of one source, the columns off..off+n-1 of X and A (flags (n,) its own):
+    act[b, i] (q,) and logs[b, i] (see :func:`source_predict`)."""
+    n, q = flags.shape[0], A.shape[0]
+    lo, hi = 0, n
+    if cut:
+        f = z[cut_dim]
+        lo = np.searchsorted(flags, f - delta, side="left")
+        hi = np.searchsorted(flags, f + delta, side="right")
+    top = _slice_sums(X, A, z, c, off + lo, off + hi, 0.0, lanes, lb, mx)
+    _fold(lanes, tot)
+    if cut:  # the bound: each neglected point weighs at most e^log_edge
+        ok = (top >= log_edge) and ((n - (hi - lo)) * edge <= bound * tot[q])
+        if not ok and hi - lo < n:
+            lo, hi = 0, n
+            top = _slice_sums(X, A, z, c, off + lo, off + hi, 0.0, lanes, lb, mx)
+            _fold(lanes, tot)
+    if top < SHIFT_BELOW:  # far from every point: weights relative to the nearest
+        _slice_sums(X, A, z, c, off + lo, off + hi, top, lanes, lb, mx)
+        _fold(lanes, tot)
+    for a in range(q):
+        act[b, i, a] = tot[a] / tot[q]
+    logs[b, i] = top if top <= 0.0 else 0.0
+
+
+@_njit
+def source_predict(X, A, flags, Z, c, cut, cut_dim, delta, log_edge, edge, bound, act, logs):
+    """:meth:`dwl_cli.core.policy.SourceKernel.predict` (numpy twin: ``SourceKernel._predict_numpy``).
+
+    X (d, n), A (q, n): the source's scaled points and actions, sorted by their flag (flags (n,),
+    dimension ``cut_dim``); Z (B, d) scaled queries; c = -1 / (2 h^2); the cut-off's half-width
+    ``delta``, ``log_edge``, ``edge`` and ``bound``.  Writes act (B, 1, q) and the log-supports logs (B, 1).
+    """
+    q = A.shape[0]
+    lanes = np.empty((q + 1, LANES))
+    lb, mx, tot = np.empty(LANES), np.empty(LANES), np.empty(q + 1)
+    for b in range(Z.shape[0]):
+        _query(X, A, 0, flags, Z[b], c, cut, cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot, act, logs, b, 0)
+
+
+@_njit
+def policy_predict(X, A, flags, offsets, params, cut, Z, need, bound, act, logs):
+    """:meth:`dwl_cli.core.policy.KernelPolicy.predict`: every needed (query, source) pair in one call.
+
+    The m sources' arrays side by side: source i is columns offsets[i]..offsets[i+1]-1 of X (d, N),
+    A (q, N) and flags (N,); params (m, 5): c, cut_dim, delta, log_edge, edge; cut (m,) bool.
+    Z (B, d); need (B, m) bool.  Writes act (B, m, q) and logs (B, m) of the needed pairs.
+    """
+    q = A.shape[0]
+    lanes = np.empty((q + 1, LANES))
+    lb, mx, tot = np.empty(LANES), np.empty(LANES), np.empty(q + 1)
+    for i in range(offsets.shape[0] - 1):
+        off = offsets[i]
+        fl = flags[off : offsets[i + 1]]
+        c, cut_dim, delta, log_edge, edge = params[i, 0], np.int64(params[i, 1]), params[i, 2], params[i, 3], params[i, 4]
+        for b in range(Z.shape[0]):
+            if need[b, i]:
+                _query(X, A, off, fl, Z[b], c, cut[i], cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot,
+                       act, logs, b, i)
+
+
+@_njit
+def drive(obs, low, high, X, A, flags, offsets, params, cut, need, bound, log_weights, avail, u, gamma, decide,
+          held, p, act):
+    """One step of :meth:`dwl_cli.core.policy.DwlDriver.act` for B robots (numpy twin: its numpy path).
+
+    obs (B, d) observations, scaled here by low, high (d,); the sources as in :func:`policy_predict`;
+    need (B, m) the sources to compute; log_weights (B, m); avail (B, m) the sources with data and
+    weight; u (B,) this step's uniforms; gamma the exploration; at a ``decide`` step held (B,) is
+    drawn anew from q = (1 - gamma) p + gamma avail / #avail.  Writes p (B, m) and the actions act
+    (B, q) of the held sources.  Returns False if a robot has no source with both data and weight.
+    """
+    B, m, d, q = obs.shape[0], log_weights.shape[1], obs.shape[1], A.shape[0]
+    lanes = np.empty((q + 1, LANES))
+    lb, mx, tot = np.empty(LANES), np.empty(LANES), np.empty(q + 1)
+    z = np.empty((1, d))
+    pa = np.zeros((1, m, q))
+    ls = np.empty((1, m))
+    e = np.empty(m)
+    for b in range(B):
+        for k in range(d):
+            z[0, k] = (obs[b, k] - low[k]) / (high[k] - low[k])  # policy.scale
+        for i in range(m):
+            pa[0, i] = 0.0
+            ls[0, i] = -np.inf
+            if need[b, i]:
+                off = offsets[i]
+                _query(X, A, off, flags[off : offsets[i + 1]], z[0], params[i, 0], cut[i], np.int64(params[i, 1]),
+                       params[i, 2], params[i, 3], params[i, 4], bound, lanes, lb, mx, tot, pa, ls, 0, i)
+        # selection_probabilities
+        top = -np.inf
+        for i in range(m):
+            e[i] = log_weights[b, i] + ls[0, i]
+            top = e[i] if e[i] > top else top
+        if not np.isfinite(top):
+            return False
+        for i in range(m):
+            e[i] = exp_weight(e[i] - top)
+        s = e[0]
+        for i in range(1, m):
+            s = s + e[i]
+        for i in range(m):
+            p[b, i] = e[i] / s
+        if decide:  # the draw: the number of cumulative q below u
+            navail = 0
+            for i in range(m):
+                navail += 1 if avail[b, i] else 0
+            count, c = 0, 0.0
+            for i in range(m):
+                qi = p[b, i]
+                if gamma > 0:
+                    qi = (1.0 - gamma) * qi + (gamma * (1.0 if avail[b, i] else 0.0)) / navail
+                c = qi if i == 0 else c + qi
+                count += 1 if c < u[b] else 0
+            held[b] = count if count < m - 1 else m - 1
+        for k in range(q):
+            act[b, k] = pa[0, held[b], k]
+    return True
+
+
+# ------------------------------------------------------------------ track
+@numba.njit(inline="always", fastmath=False)
+def _max(a, b):
+    return a if a >= b else b  # numpy.maximum
+
+
+@numba.njit(inline="always", fastmath=False)
+def _min(a, b):
+    return a if a <= b else b  # numpy.minimum
+
+
+@numba.njit(inline="always", fastmath=False)
+def _clip(x, lo, hi):
+    m = x if x > lo else lo  # numpy.clip
+    return m if m < hi else hi
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _locate_one(x, y, T, last):
+    """One position's (progress, lateral, offset, tangent, piece) against the piece table T (16, P)."""
+    P = T.shape[1]
+    best, k = np.inf, 0
+    best_s, best_lat = 0.0, 0.0
+    for i in range(P):
+        px, py, c, s, half, r = T[0, i], T[1, i], T[2, i], T[3, i], T[4, i], T[5, i]
+        dx, dy = x - px, y - py
+        if T[10, i] != 0.0:  # an arc
+            fx, fy = x - T[6, i], y - T[7, i]
+            rho = math.hypot(fx, fy)
+            alpha = math.atan2(fy, fx)
+            a = T[8, i] * (alpha - T[9, i]) - half
+            delta = ((a + math.pi) % _TWO_PI - math.pi) + half
+            s_loc = r * delta
+            lat = T[8, i] * (r - rho)
+        else:
+            s_loc = dx * c + dy * s
+            lat = -dx * s + dy * c
+        if s_loc >= 0.0 and s_loc <= T[11, i]:
+            dist = abs(lat)
+        else:
+            dist = _min(math.hypot(dx, dy), math.hypot(x - T[12, i], y - T[13, i]))
+        if dist < best or i == 0:
+            best, k, best_s, best_lat = dist, i, s_loc, lat
+    L = T[11, k]
+    sl = _max(best_s, 0.0) if k == last else _clip(best_s, 0.0, L)
+    progress = _max(T[14, k] + sl, 0.0)
+    turn = T[8, k] * _clip(sl, 0.0, L) / T[5, k] if T[10, k] != 0.0 else 0.0
+    return progress, best_lat, best, T[15, k] + turn, k
+
+
+@_njit
+def locate(xs, ys, T, progress, lateral, offset, tangent, piece):
+    """:meth:`dwl_cli.core.track.Track.locate` (numpy: ``Track._locate_numpy``): xs, ys (B,) -> the outputs (B,)."""
+    last = T.shape[1] - 1
+    for b in range(xs.shape[0]):
+        progress[b], lateral[b], offset[b], tangent[b], piece[b] = _locate_one(xs[b], ys[b], T, last)
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _cast_one(ox, oy, ang, seg, arc, max_range):
+    """One ray's (distance, side) (:meth:`dwl_cli.core.track.Track.cast`)."""
+    ux, uy = math.cos(ang), math.sin(ang)
+    best, side = np.inf, 0.5
+    if seg.shape[0]:
+        tmin, k = np.inf, 0
+        for i in range(seg.shape[0]):
+            wx, wy = seg[i, 0] - ox, seg[i, 1] - oy
+            dx, dy = seg[i, 2], seg[i, 3]
+            den = ux * dy - uy * dx
+            ok = abs(den) > 1e-12
+            if not ok:
+                den = 1.0
+            t = (wx * dy - wy * dx) / den
+            u = (wx * uy - wy * ux) / den
+            if not (ok and t >= 0 and u >= 0 and u <= 1):
+                t = np.inf
+            if t < tmin:
+                tmin, k = t, i
+        best = tmin
+        if best < np.inf:
+            side = seg[k, 4]
+    if arc.shape[0]:
+        tmin, k = np.inf, 0
+        for i in range(arc.shape[0]):
+            fx, fy = ox - arc[i, 0], oy - arc[i, 1]
+            b = ux * fx + uy * fy
+            disc = b * b - (fx * fx + fy * fy - arc[i, 2])
+            sq = math.sqrt(_max(disc, 0.0))
+            fm, um = fx * arc[i, 3] + fy * arc[i, 4], ux * arc[i, 3] + uy * arc[i, 4]
+            miss = disc < 0
+            lim = arc[i, 5]
+            t0, t1 = -b - sq, sq - b
+            if miss or t0 < 0 or fm + t0 * um < lim:
+                t0 = np.inf
+            if miss or t1 < 0 or fm + t1 * um < lim:
+                t1 = np.inf
+            t = _min(t0, t1)
+            if t < tmin:
+                tmin, k = t, i
+        if tmin < best:
+            best, side = tmin, arc[k, 6]
+    if best > max_range:
+        return max_range, 0.5
+    return best, side
+
+
+@_njit
+def cast(ox, oy, angle, seg, arc, max_range, dist, side):
+    """:meth:`dwl_cli.core.track.Track.cast` (numpy: ``Track._cast_numpy``): ox, oy (B,), angle (B, R) -> dist, side (B, R)."""
+    for b in range(angle.shape[0]):
+        for j in range(angle.shape[1]):
+            dist[b, j], side[b, j] = _cast_one(ox[b], oy[b], angle[b, j], seg, arc, max_range)
+
+
+# ------------------------------------------------------------------ simulator
+@_njit
+def observe(state, noise, rad, seg, arc, max_range, sensor_noise, ratio_max, z):
+    """:func:`dwl_cli.core.sim.observe` (numpy: ``sim._observe_numpy``): state (B, 4), noise (B, R) -> z (B, 5)."""
+    R = rad.shape[0]
+    for b in range(state.shape[0]):
+        x, y, h = state[b, 0], state[b, 1], state[b, 2]
+        for j in range(R):
+            dist, side = _cast_one(x, y, h + rad[j], seg, arc, max_range)
+            z[b, j] = _clip(dist * (1.0 + sensor_noise * noise[b, j]), 0.0, max_range)
+            if j == 1:
+                z[b, 4] = side
+        z[b, 3] = _clip(z[b, 0] / _max(z[b, 2], 1e-9), 0.0, ratio_max)
+
+
+@_njit
+def step(state, action, noise, low, high, dt, accel, speed_noise, turn_noise, T, length, half_width,
+         out, act, v_exec, progress, lateral, offset, tangent, piece, won, lost):
+    """:func:`dwl_cli.core.sim.step` (numpy: ``sim._step_numpy``): clip, move, locate, end, for B robots.
+
+    state (B, 4), action (B, 2), noise (B, 2); low, high (2,) the action bounds; T the track's piece
+    table.  Writes the next states ``out`` (B, 4), the clipped actions ``act`` (B, 2) and the rest (B,).
+    """
+    dv_max = accel * dt
+    last = T.shape[1] - 1
+    for b in range(state.shape[0]):
+        vt = _clip(action[b, 0], low[0], high[0])
+        om = _clip(action[b, 1], low[1], high[1])
+        act[b, 0], act[b, 1] = vt, om
+        v0 = state[b, 3]
+        v = v0 + _clip(vt - v0, -dv_max, dv_max)
+        ve = _max(v * (1.0 + speed_noise * noise[b, 0]), 0.0)
+        dth = om * dt * (1.0 + turn_noise * noise[b, 1])
+        mid = state[b, 2] + 0.5 * dth
+        x = state[b, 0] + ve * dt * math.cos(mid)
+        y = state[b, 1] + ve * dt * math.sin(mid)
+        out[b, 0], out[b, 1], out[b, 2], out[b, 3] = x, y, state[b, 2] + dth, v
+        v_exec[b] = ve
+        p, lat, off, tan, k = _locate_one(x, y, T, last)
+        progress[b], lateral[b], offset[b], tangent[b], piece[b] = p, lat, off, tan, k
+        won[b] = p >= length
+        lost[b] = (not won[b]) and off > half_width
