@@ -69,76 +69,44 @@ def exp_weight(x):
 # ------------------------------------------------------------------ kernel sums
 @_njit
 def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
-    """:func:`dwl_cli.core.kernel_math.slice_sums` over points lo..hi-1: the lane sums of [w a_0, ...,
-    w a_{q-1}, w], w = exp(l - shift), into ``lanes`` (q + 1, LANES); returns max_j l_j (-inf for
-    no point).  lb, mx (LANES,) scratch.  A block of LANES points none of whose l - shift reaches the
-    underflow would add only zeros (w = 0), so it is skipped: the same sums.  The loops over a block
-    are elementwise (the compiler vectorizes them); d = 5 and q = 2, the policy's, have their own
-    loops, the same operations fused."""
-    d, q = X.shape[0], A.shape[0]
+    """:func:`dwl_cli.core.kernel_math.slice_sums` over points lo..hi-1, for the policy's shapes (X (5, n)
+    observations, A (2, n) actions): the lane sums of [w a_0, w a_1, w], w = exp(l - shift), into
+    ``lanes`` (3, LANES); returns max_j l_j (-inf for no point).  lb, mx (LANES,) scratch.  A block
+    of LANES points none of whose l - shift reaches the underflow would add only zeros (w = 0), so it
+    is skipped: the same sums.  Both loops over a block are elementwise (the compiler vectorizes them)."""
     lanes[:] = 0.0
     mx[:] = -np.inf
+    x0, x1, x2, x3, x4 = X[0], X[1], X[2], X[3], X[4]
+    z0, z1, z2, z3, z4 = z[0], z[1], z[2], z[3], z[4]
+    a0, a1 = A[0], A[1]
+    l0, l1, lw = lanes[0], lanes[1], lanes[2]
     for m0 in range(lo, hi, LANES):
         cnt = min(LANES, hi - m0)
         alive = 0
-        if d == 5:
-            x0, x1, x2, x3, x4 = X[0], X[1], X[2], X[3], X[4]
-            z0, z1, z2, z3, z4 = z[0], z[1], z[2], z[3], z[4]
-            for p in range(cnt):
-                j = m0 + p
-                e = x0[j] - z0
-                s = e * e
-                e = x1[j] - z1
-                s = s + e * e
-                e = x2[j] - z2
-                s = s + e * e
-                e = x3[j] - z3
-                s = s + e * e
-                e = x4[j] - z4
-                s = s + e * e
-                v = s * c
-                lb[p] = v
-                mx[p] = v if v > mx[p] else mx[p]
-                alive += 1 if v - shift >= UNDERFLOW else 0
-        else:
-            x0 = X[0]
-            z0 = z[0]
-            for p in range(cnt):
-                e = x0[m0 + p] - z0
-                lb[p] = e * e
-            for k in range(1, d):
-                xk = X[k]
-                zk = z[k]
-                for p in range(cnt):
-                    e = xk[m0 + p] - zk
-                    lb[p] = lb[p] + e * e
-            for p in range(cnt):
-                v = lb[p] * c
-                lb[p] = v
-                mx[p] = v if v > mx[p] else mx[p]
-                alive += 1 if v - shift >= UNDERFLOW else 0
+        for p in range(cnt):
+            j = m0 + p
+            e = x0[j] - z0
+            s = e * e
+            e = x1[j] - z1
+            s = s + e * e
+            e = x2[j] - z2
+            s = s + e * e
+            e = x3[j] - z3
+            s = s + e * e
+            e = x4[j] - z4
+            s = s + e * e
+            v = s * c
+            lb[p] = v
+            mx[p] = v if v > mx[p] else mx[p]
+            alive += 1 if v - shift >= UNDERFLOW else 0
         if alive == 0:
             continue
-        if q == 2:
-            a0, a1 = A[0], A[1]
-            l0, l1, lw = lanes[0], lanes[1], lanes[2]
-            for p in range(cnt):
-                j = m0 + p
-                w = exp_weight(lb[p] - shift)
-                l0[p] = l0[p] + w * a0[j]
-                l1[p] = l1[p] + w * a1[j]
-                lw[p] = lw[p] + w
-        else:
-            for p in range(cnt):
-                lb[p] = exp_weight(lb[p] - shift)
-            for a in range(q):
-                ak = A[a]
-                la = lanes[a]
-                for p in range(cnt):
-                    la[p] = la[p] + lb[p] * ak[m0 + p]
-            lw = lanes[q]
-            for p in range(cnt):
-                lw[p] = lw[p] + lb[p]
+        for p in range(cnt):
+            j = m0 + p
+            w = exp_weight(lb[p] - shift)
+            l0[p] = l0[p] + w * a0[j]
+            l1[p] = l1[p] + w * a1[j]
+            lw[p] = lw[p] + w
     top = -np.inf
     for p in range(LANES):
         top = mx[p] if mx[p] > top else top
@@ -160,8 +128,8 @@ def _fold(lanes, tot):
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot, act, logs, b, i):
-    """One query z of one source, the columns off..off+n-1 of X and A (flags (n,) its own):
-    act[b, i] (q,) and logs[b, i] (see :func:`source_predict`)."""
+    """One query z of one source, the columns off..off+n-1 of X and A (flags (n,) its own): act[b, i]
+    (q,) and logs[b, i] (:meth:`dwl_cli.core.policy.SourceKernel._predict_numpy` is its numpy twin)."""
     n, q = flags.shape[0], A.shape[0]
     lo, hi = 0, n
     if cut:
@@ -185,23 +153,9 @@ def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, l
 
 
 @_njit
-def source_predict(X, A, flags, Z, c, cut, cut_dim, delta, log_edge, edge, bound, act, logs):
-    """:meth:`dwl_cli.core.policy.SourceKernel.predict` (numpy twin: ``SourceKernel._predict_numpy``).
-
-    X (d, n), A (q, n): the source's scaled points and actions, sorted by their flag (flags (n,),
-    dimension ``cut_dim``); Z (B, d) scaled queries; c = -1 / (2 h^2); the cut-off's half-width
-    ``delta``, ``log_edge``, ``edge`` and ``bound``.  Writes act (B, 1, q) and the log-supports logs (B, 1).
-    """
-    q = A.shape[0]
-    lanes = np.empty((q + 1, LANES))
-    lb, mx, tot = np.empty(LANES), np.empty(LANES), np.empty(q + 1)
-    for b in range(Z.shape[0]):
-        _query(X, A, 0, flags, Z[b], c, cut, cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot, act, logs, b, 0)
-
-
-@_njit
 def policy_predict(X, A, flags, offsets, params, cut, Z, need, bound, act, logs):
-    """:meth:`dwl_cli.core.policy.KernelPolicy.predict`: every needed (query, source) pair in one call.
+    """:meth:`dwl_cli.core.policy.KernelPolicy.predict` (and ``SourceKernel.predict``, a policy of one
+    source): every needed (query, source) pair in one call.
 
     The m sources' arrays side by side: source i is columns offsets[i]..offsets[i+1]-1 of X (d, N),
     A (q, N) and flags (N,); params (m, 5): c, cut_dim, delta, log_edge, edge; cut (m,) bool.

@@ -130,15 +130,20 @@ class SourceKernel:
     def predict(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predictions (B, q) and log-supports max_j l_j (B,) for scaled queries (B, d)."""
         z = np.ascontiguousarray(queries, dtype=float)
-        jit = compiled.kernels()
+        jit = compiled.kernels() if self._x.shape[0] == 5 and self.q == 2 else None  # the compiled loop's shapes
         if jit is None:
             single_blas_thread()
             return self._predict_numpy(z)
-        act, logs = np.empty((z.shape[0], 1, self.q)), np.empty((z.shape[0], 1))
-        jit.source_predict(self._x, self._a, self._flags, z, self._c, self._cut, self._cut_dim, self._delta,
-                           self._log_edge, self._edge, CUTOFF_BOUND, act, logs)
+        B = z.shape[0]
+        act, logs = np.empty((B, 1, 2)), np.empty((B, 1))
+        jit.policy_predict(self._x, self._a, self._flags, np.array([0, self.n]), self._params()[None, :],
+                           np.array([self._cut]), z, np.ones((B, 1), dtype=bool), CUTOFF_BOUND, act, logs)
         single_blas_thread()  # after numba's first call, which loads scipy's own BLAS: limited too
         return act[:, 0], logs[:, 0]
+
+    def _params(self) -> np.ndarray:
+        """(5,) float64: c, the flag's dimension, the cut-off's delta, log_edge and edge (jit.policy_predict's row)."""
+        return np.array([self._c, self._cut_dim, self._delta, self._log_edge, self._edge])
 
     def _sums(self, z: np.ndarray, lo: int, hi: int, shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(B, q + 1) sums of [w a, w] over points lo..hi-1 and the (B,) largest log-kernel, in chunks of queries."""
@@ -210,8 +215,7 @@ class KernelPolicy:
         self._x_all = np.ascontiguousarray(np.hstack([k._x for k in ks]) if ks else np.zeros((d, 0)))
         self._a_all = np.ascontiguousarray(np.hstack([k._a for k in ks]) if ks else np.zeros((2, 0)))
         self._flags_all = np.ascontiguousarray(np.concatenate([k._flags for k in ks]) if ks else np.zeros(0))
-        self._params = np.array([[1.0, 0, 0, 0, 0] if k is None else [k._c, k._cut_dim, k._delta, k._log_edge, k._edge]
-                                 for k in self._kernels], dtype=float).reshape(-1, 5)
+        self._params = np.array([np.zeros(5) if k is None else k._params() for k in self._kernels]).reshape(-1, 5)
         self._cuts = np.array([k is not None and k._cut for k in self._kernels], dtype=bool)
 
     @property
@@ -230,8 +234,8 @@ class KernelPolicy:
         B, m = zq.shape[0], len(self.names)
         act = np.zeros((B, m, 2))
         logs = np.full((B, m), -np.inf)
-        jit = compiled.kernels()
-        if jit is not None and m:
+        jit = compiled.kernels() if zq.shape[1] == 5 and m else None  # the compiled loop's shapes (and 2 actions)
+        if jit is not None:
             has = self.has_data
             pairs = np.broadcast_to(has, (B, m)) if need is None else (need & has)
             jit.policy_predict(self._x_all, self._a_all, self._flags_all, self._offsets, self._params, self._cuts, zq,
@@ -324,7 +328,7 @@ class DwlDriver:
             self._pick = np.concatenate([self._pick, np.zeros_like(self._pick)])
             self._p = np.concatenate([self._p, np.zeros_like(self._p)])
         u = self._u[ix, t % self._CHUNK]
-        jit = compiled.kernels()
+        jit = compiled.kernels() if np.shape(obs)[-1] == 5 else None
         if jit is not None:  # the whole step in one compiled call: the same bits as the numpy path below
             pol, cfg = self.policy, self.policy.config
             held = np.ascontiguousarray(self._held[ix])
