@@ -363,18 +363,18 @@ def observe(state, noise, rad, seg, arc, max_range, sensor_noise, ratio_max, z):
 
 
 @_njit
-def step(state, action, noise, low, high, dt, accel, speed_noise, turn_noise, T, length, half_width,
+def step(state, action, noise, v_max, omega_max, dt, accel, speed_noise, turn_noise, T, length, half_width,
          out, act, v_exec, progress, lateral, offset, tangent, piece, won, lost):
     """:func:`dwl_cli.core.sim.step` (numpy: ``sim._step_numpy``): clip, move, locate, end, for B robots.
 
-    state (B, 4), action (B, 2), noise (B, 2); low, high (2,) the action bounds; T the track's piece
-    table.  Writes the next states ``out`` (B, 4), the clipped actions ``act`` (B, 2) and the rest (B,).
+    state (B, 4), action (B, 2), noise (B, 2); the action bounds [0, v_max] x [-omega_max, omega_max]
+    (:func:`dwl_cli.core.spaces.action_bounds`); T the track's piece table.  Writes the next states ``out`` (B, 4), the clipped actions ``act`` (B, 2) and the rest (B,).
     """
     dv_max = accel * dt
     last = T.shape[1] - 1
     for b in range(state.shape[0]):
-        vt = _clip(action[b, 0], low[0], high[0])
-        om = _clip(action[b, 1], low[1], high[1])
+        vt = _clip(action[b, 0], 0.0, v_max)
+        om = _clip(action[b, 1], -omega_max, omega_max)
         act[b, 0], act[b, 1] = vt, om
         v0 = state[b, 3]
         v = v0 + _clip(vt - v0, -dv_max, dv_max)

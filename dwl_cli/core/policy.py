@@ -312,6 +312,8 @@ class DwlDriver:
         self._p = np.zeros((self._CHUNK, B, m))
         self._held = np.zeros(B, dtype=np.int64)  # (B,): the source each robot's last draw chose
         self._steps = np.zeros(B, dtype=np.int64)
+        self._obs_low = np.asarray(policy.config.obs_low, dtype=float)  # for jit.drive's scaling
+        self._obs_high = np.asarray(policy.config.obs_high, dtype=float)
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
         ix = slice(None) if len(rows) == len(self.rngs) else rows  # every robot of the batch: a slice, cheaper
@@ -330,18 +332,18 @@ class DwlDriver:
         u = self._u[ix, t % self._CHUNK]
         jit = compiled.kernels() if np.shape(obs)[-1] == 5 else None
         if jit is not None:  # the whole step in one compiled call: the same bits as the numpy path below
-            pol, cfg = self.policy, self.policy.config
-            held = np.ascontiguousarray(self._held[ix])
+            pol = self.policy
+            held = self._held if isinstance(ix, slice) else self._held[ix]  # every robot: drawn in place
             p, a = np.empty((len(rows), len(pol.names))), np.empty((len(rows), 2))
-            ok = jit.drive(np.ascontiguousarray(obs, dtype=float), np.asarray(cfg.obs_low, dtype=float),
-                           np.asarray(cfg.obs_high, dtype=float), pol._x_all, pol._a_all, pol._flags_all,
-                           pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need), CUTOFF_BOUND,
-                           np.ascontiguousarray(self.log_weights[ix]), np.ascontiguousarray(self._need[ix]),
+            ok = jit.drive(np.ascontiguousarray(obs, dtype=float), self._obs_low, self._obs_high, pol._x_all,
+                           pol._a_all, pol._flags_all, pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need),
+                           CUTOFF_BOUND, np.ascontiguousarray(self.log_weights[ix]), np.ascontiguousarray(self._need[ix]),
                            np.ascontiguousarray(u), float(gamma), bool(decide), held, p, a)
             single_blas_thread()
             if not ok:
                 raise ValueError(NO_SOURCE)
-            self._held[ix] = held
+            if held is not self._held:
+                self._held[ix] = held
         else:
             pred = self.policy.predict(obs, need=need)
             p = selection_probabilities(self.log_weights[ix], pred.log_support)

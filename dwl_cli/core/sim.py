@@ -31,6 +31,7 @@ depend on which or how many robots are stepped with it.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Protocol, Sequence
 
@@ -39,7 +40,7 @@ import numpy as np
 from dwl_cli import cancel
 from dwl_cli.core import compiled
 from dwl_cli.core.models import RobotConfig
-from dwl_cli.core.spaces import action_bounds, clip_action
+from dwl_cli.core.spaces import clip_action
 from dwl_cli.core.track import Location, Track
 from dwl_cli.core.types import Episode, Outcome
 
@@ -126,13 +127,12 @@ def step(track: Track, robot: RobotConfig, state: np.ndarray, action: np.ndarray
         return _step_numpy(track, robot, state, action, noise)
     state = np.ascontiguousarray(state, dtype=float)
     B = state.shape[0]
-    low, high = action_bounds(robot)
     s2, a = np.empty((B, 4)), np.empty((B, 2))
     f = np.empty((5, B))
     piece = np.empty(B, dtype=np.int64)
     won, lost = np.empty(B, dtype=bool), np.empty(B, dtype=bool)
-    jit.step(state, np.ascontiguousarray(action, dtype=float), np.ascontiguousarray(noise, dtype=float), low, high,
-             float(robot.dt), float(robot.accel), float(robot.speed_noise), float(robot.turn_noise),
+    jit.step(state, np.ascontiguousarray(action, dtype=float), np.ascontiguousarray(noise, dtype=float),
+             float(robot.v_max), float(robot.omega_max), float(robot.dt), float(robot.accel), float(robot.speed_noise), float(robot.turn_noise),
              track._piece_table, track.length, track.half_width, s2, a, f[0], f[1], f[2], f[3], f[4], piece, won, lost)
     return StepResult(s2, a, f[0], Location(f[1], f[2], f[3], f[4], piece), won, lost)
 
@@ -153,14 +153,17 @@ def observe(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarr
         return _observe_numpy(track, robot, state, noise)
     z = np.empty((state.shape[0], 5))
     jit.observe(np.ascontiguousarray(state, dtype=float), np.ascontiguousarray(noise, dtype=float),
-                _sensor_radians(robot), track._seg_table, track._arc_table, float(robot.max_range),
+                _sensor_radians(robot.sensor_angles_deg), track._seg_table, track._arc_table, float(robot.max_range),
                 float(robot.sensor_noise), float(robot.ratio_max), z)
     return z
 
 
-def _sensor_radians(robot: RobotConfig) -> np.ndarray:
-    """The sensors' angles from the heading, (R,) float64 rad (as numpy computes them)."""
-    return np.radians(np.asarray(robot.sensor_angles_deg))
+@functools.lru_cache(maxsize=16)
+def _sensor_radians(degrees: tuple[float, ...]) -> np.ndarray:
+    """The sensors' angles from the heading, (R,) float64 rad, as :func:`_observe_numpy` computes them (read only)."""
+    out = np.radians(np.asarray(degrees))
+    out.setflags(write=False)
+    return out
 
 
 def _observe_numpy(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarray) -> np.ndarray:
@@ -281,11 +284,13 @@ def simulate(
         rec_speed[ix, t], rec_prog[ix, t] = res.v_exec, new.progress
         steps[ix] = t + 1
         won, lost = res.won, res.lost
-        for b in active[won]:
-            outcome[b] = "success"
-        for b in active[lost]:
-            outcome[b] = "out_of_bounds"
-        active = active[~(won | lost)]
+        ended = won | lost
+        if ended.any():
+            for b in active[won]:
+                outcome[b] = "success"
+            for b in active[lost]:
+                outcome[b] = "out_of_bounds"
+            active = active[~ended]
     episodes = []
     for b in range(B):
         k = steps[b]
