@@ -119,3 +119,33 @@ def test_the_benchmark_scores_every_rule_on_the_same_runs(paper):
     assert one["rules"]["paper"]["equal"] == one["ground_truth"]["equal"]["step"] == sm["equal_step"]
     alone = bench.benchmark([job], [Update("softmax-mean")], track, robot, practice_runs=3, eval_runs=2)[0]
     assert alone["rules"]["softmax-mean"] == sm  # a rule's numbers do not depend on the rules beside it
+
+
+def test_the_ground_truth_takes_fig5s_runs_where_they_are_its_own(paper):
+    """Fig. 5's conditions (each source alone, all with equal weights) on the same store, seed and runs are the
+    ground truth's own runs: score_weights given them (known_truth) measures the rest and gives the same scores, ==."""
+    from dwl_cli.core.experiments import evaluate, paper_conditions
+    from dwl_cli.core.selection import SourceSelection
+
+    track, robot = paper
+    pts = bench.corrupted_sources(load_profile("novice"), track, robot, 2)
+    config = PolicyConfig.for_robot(robot, 0.05)
+    job = bench.ScenarioJob(config, pts, 2)
+    updates = [Update("paper"), Update("softmax-mean")]
+    lw = [[np.log([0.3, 0.7]), np.log([0.6, 0.4])]]
+    w = [[[0.3, 0.7], [0.6, 0.4]]]
+
+    def fig5(seed=2, runs=3, selection=SourceSelection()):
+        conds = evaluate(config, pts, {"G": 0.1, "X": -0.2}, track, robot, seed=seed, conditions=paper_conditions(["G", "X"]),
+                         run_indices=range(runs), selection=selection)
+        return {"seed": seed, "runs": runs, "select": selection.label, "conditions": conds}
+
+    whole = bench.score_weights([job], updates, lw, w, track, robot, 3)
+    known = bench.known_truth(fig5(), ["G", "X"], 2, 3)
+    assert set(known["single"]) == {"G", "X"} and set(known["equal"]) == {1}
+    assert bench.score_weights([job], updates, lw, w, track, robot, 3, [known]) == whole
+    by_run = bench.known_truth(fig5(selection=SourceSelection(0)), ["G", "X"], 2, 3)  # alone per step only
+    assert by_run["single"] is None and set(by_run["equal"]) == {0}
+    assert bench.score_weights([job], updates, lw, w, track, robot, 3, [by_run]) == whole
+    assert bench.known_truth(fig5(seed=3), ["G", "X"], 2, 3) is None  # other runs: nothing is the same
+    assert bench.known_truth(fig5(runs=2), ["G", "X"], 2, 3) is None

@@ -17,15 +17,24 @@ import pytest
 from helpers import dwl, json_lines, refused
 
 from dwl_cli import store
+from dwl_cli.app import parallel
 from dwl_cli.core.experiments import (
     Condition,
+    EvaluationJob,
+    RelearnJob,
+    StoreWork,
     check_sources,
     evaluate,
+    merge_work,
     paper_conditions,
     relearn,
+    relearn_many,
     relearn_stats,
+    relearn_tasks,
     summary_stats,
     with_stats,
+    work_chunk,
+    work_items,
 )
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
@@ -247,6 +256,39 @@ def test_relearn_is_independent_of_batching(batched_relearns, names):
 def test_relearn_is_bit_identical_across_batches(batched_relearns):
     whole, a, b = batched_relearns
     assert whole["final_weights"] == a["final_weights"] + b["final_weights"]
+
+
+def test_rules_relearned_together_give_each_rules_own_numbers(inputs):
+    """relearn_tasks steps several (store, rule) pairs together: each record is the one relearn gives alone, ==."""
+    s, points, track = inputs
+    rules = [Update("paper"), Update("softmax-mean"), Update("exp3-task")]
+    job = RelearnJob(s.policy, points, 0, [0, 1])
+    other = RelearnJob(s.policy, points, 5, [2])
+    together = relearn_tasks([(job, u) for u in rules] + [(other, rules[1])], track, s.robot, runs=3)
+    alone = [relearn_many([j], track, s.robot, runs=3, update=u)[0] for j, u in [(job, u) for u in rules] + [(other, rules[1])]]
+    assert together == alone
+    assert [r["rule"] for r in together] == ["paper", "softmax-mean", "exp3-task", "softmax-mean"]
+
+
+@pytest.mark.parametrize("chunks", [1, 2, 3, 7])
+def test_a_stores_evaluation_and_relearnings_in_chunks_are_the_whole(inputs, names, chunks):
+    """work_items split into any number of contiguous chunks, run apart and merged: the records one call of
+    evaluate and relearn gives, == (what `dwl reproduce --workers` and the Dask scheduler rely on)."""
+    s, points, track = inputs
+    rules = (Update("paper"), Update("softmax-mean"))
+    works = [StoreWork(EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(names)), 3,
+                       tuple((RelearnJob(s.policy, points, seed, range(3)), u) for u in rules)) for seed in (0, 4)]
+    items = work_items(works)
+    assert sorted(items) == sorted([(w, -1, i) for w in (0, 1) for i in range(3)]
+                                   + [(w, t, r) for w in (0, 1) for t in (0, 1) for r in range(3)])
+    parts = [work_chunk(works, track, s.robot, 2, c) for c in parallel.split(items, chunks)]
+    got = merge_work(works, parts)
+    for work, (ev, records) in zip(works, got):
+        job = work.evaluation
+        assert ev == evaluate(job.config, points, job.learned, track, s.robot, seed=job.seed, conditions=job.conditions,
+                              run_indices=range(3))
+        assert records == [relearn(s.policy, points, track, s.robot, seed=job.seed, runs=2, repeats=range(3), update=u)
+                           for u in rules]
 
 
 def test_relearn_paper_rule_from_equal_weights_first_update_by_hand(inputs, names):

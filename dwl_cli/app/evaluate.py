@@ -135,14 +135,21 @@ def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 
     Each store gets the record :func:`evaluate` with ``conditions='paper'`` would give it, number for number.
     """
     loaded = same_domain(paths)
-    jobs = []
-    for p, seed, (s, points) in zip(paths, seeds, loaded):
-        with_data = [n for n, (o, _) in points.items() if len(o)]
-        if not with_data:
-            raise InputError(f"{p}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
-        jobs.append(EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data),
-                                  learned_selection(p, s)))
+    jobs = [paper_job(p, s, points, seed) for p, seed, (s, points) in zip(paths, seeds, loaded)]
     s0 = loaded[0][0]
     results = evaluate_many(jobs, Track(s0.track), s0.robot, run_indices=range(runs))
-    return [_save_evaluation(p, s0.track.name, seed, runs, res, s.log_weights, lock_timeout, job.selection.label)
-            for p, seed, (s, _), res, job in zip(paths, seeds, loaded, results, jobs)]
+    return [save_paper_evaluation(p, s, job, runs, res, lock_timeout) for p, (s, _), res, job in zip(paths, loaded, results, jobs)]
+
+
+def paper_job(path: Path, s: store.StoreSummary, points: dict, seed: int) -> EvaluationJob:
+    """Fig. 5's conditions on a store (its summary ``s`` and ``points``), as `dwl evaluate --conditions paper` runs them."""
+    with_data = [n for n, (o, _) in points.items() if len(o)]
+    if not with_data:
+        raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
+    return EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data), learned_selection(path, s))
+
+
+def save_paper_evaluation(path: Path, s: store.StoreSummary, job: EvaluationJob, runs: int, results: list[dict],
+                          lock_timeout: float = 30.0) -> dict:
+    """:func:`paper_job`'s results over runs 0..runs-1 kept as the store's evaluation record (as `dwl evaluate` keeps it)."""
+    return _save_evaluation(path, s.track.name, job.seed, runs, results, s.log_weights, lock_timeout, job.selection.label)

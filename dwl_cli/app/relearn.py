@@ -73,10 +73,11 @@ def relearn_weights(
                   "select": update.selection.label, "gamma": update.selection.gamma, "save": save}
         results = {k: record[k] for k in ("sources", "repeats", "final_weights", "rewards", "trajectory")}
         return shards.write(out, "relearn", sh, shards.store_identity(s, points), params, results)
-    return _save_relearn(path, record, save, lock_timeout)
+    return save_relearn(path, record, save, lock_timeout)
 
 
-def _save_relearn(path: Path, record: dict, save: bool, lock_timeout: float) -> dict:
+def save_relearn(path: Path, record: dict, save: bool = False, lock_timeout: float = 30.0) -> dict:
+    """The relearn ``record`` kept as a store record (with ``save``, its mean weights become the store's)."""
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
         if save:
             tx.save_mean_weights(record["sources"], record["mean"])
@@ -100,4 +101,4 @@ def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 5
     jobs = [RelearnJob(s.policy, points, seed, range(repeats)) for seed, (s, points) in zip(seeds, loaded)]
     s0 = loaded[0][0]
     records = relearn_many(jobs, Track(s0.track), s0.robot, runs=runs, update=update)
-    return [_save_relearn(p, rec, False, lock_timeout) for p, rec in zip(paths, records)]
+    return [save_relearn(p, rec, False, lock_timeout) for p, rec in zip(paths, records)]

@@ -17,16 +17,17 @@ from typing import Callable
 
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import check_count, check_update, parallel_options, shard_items
+from dwl_cli.app.common import check_count, check_update, parallel_options, same_domain, shard_items
 from dwl_cli.app.demonstrate import demonstrate, parse_bandwidth
-from dwl_cli.app.evaluate import evaluate, evaluate_stores
+from dwl_cli.app.evaluate import paper_job, save_paper_evaluation
 from dwl_cli.app.plot import check_error_bars, plot
 from dwl_cli.app.practice import practice
-from dwl_cli.app.relearn import relearn_stores, relearn_weights
+from dwl_cli.app.relearn import save_relearn
 from dwl_cli.app.report import FIGURE_FILES, _json, report, summarize
 from dwl_cli.app.scenarios import check_rules, check_scenarios, check_teachers, paper_rules, run_scenario
 from dwl_cli.core.claims import claims
 from dwl_cli.core.benchmark import TEACHERS
+from dwl_cli.core.experiments import RelearnJob, StoreWork, merge_work, work_chunk, work_items
 from dwl_cli.core.models import RobotConfig, to_json
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RECOMMENDED, RULES
@@ -126,11 +127,11 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress) -> tu
 
 
 def _finish_seed(out: Path, seed: int, path: Path, demo: list, practice: list, evaluation: dict, relearn: dict,
-                 error_bars: str = "std") -> dict:
-    """A seed's figures, numbers and claims (and the bounds of its distance and speed: track length, v_max)."""
+                 error_bars: str, s: store.StoreSummary) -> dict:
+    """A seed's figures, numbers and claims (and the bounds of its distance and speed: track length, v_max;
+    ``s`` its store's summary)."""
     for figure, name in FIGURE_FILES.items():
         plot(path, figure=figure, out=out / name, error_bars=error_bars)
-    s = store.read_summary(path)
     length = s.track.length
     return {"seed": seed, "dir": str(out), "demo": demo[0].__dict__, "practice": [r.__dict__ for r in practice],
             "evaluation": evaluation, "relearn": relearn, "claims": claims(evaluation, relearn, length, s.robot.v_max),
@@ -147,17 +148,7 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None
     say = progress or (lambda msg: None)
     if "paper" not in settings.scenarios:
         return _with_scenarios({"seed": seed, "dir": str(out)}, [seed], settings, say, None)[0]
-    path, demo, practice = _prepare_seed(out, seed, settings, say)
-    say(f"seed {seed}: evaluation, 5 conditions x {settings.eval_runs} runs")
-    evaluation = evaluate(path, conditions="paper", runs=settings.eval_runs, seed=seed, workers=workers,
-                          scheduler=scheduler, shard=_NO_SHARD)
-    say(f"seed {seed}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats")
-    u = settings.update
-    relearn = relearn_weights(path, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
-                              seed=seed, rule=settings.rule, select=settings.select, gamma=settings.gamma,
-                              workers=workers, scheduler=scheduler, shard=_NO_SHARD)
-    result = _finish_seed(out, seed, path, demo, practice, evaluation, relearn, settings.error_bars)
-    return _with_scenarios(result, [seed], settings, say, [(path, relearn, u)])[0]
+    return _paper_group([out], [seed], settings, say, workers, scheduler)[0]
 
 
 def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: Progress | None = None) -> list[dict]:
@@ -173,42 +164,64 @@ def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: 
             results += _with_scenarios([{"seed": s, "dir": str(d)} for d, s in zip(where, group)], group, settings,
                                        say, None)
             continue
-        prepared = [_prepare_seed(d, s, settings, say) for d, s in zip(where, group)]
-        paths = [p for p, _, _ in prepared]
-        names = ", ".join(map(str, group))
-        say(f"seeds {names}: evaluation, 5 conditions x {settings.eval_runs} runs each, in one batch")
-        evaluations = evaluate_stores(paths, group, runs=settings.eval_runs)
-        say(f"seeds {names}: relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats each, in one batch")
-        relearns = relearn_stores(paths, group, runs=settings.relearn_runs, repeats=settings.relearn_repeats,
-                                  rule=settings.rule, select=settings.select, gamma=settings.gamma)
-        done = [_finish_seed(d, s, p, demo, prac, ev, rl, settings.error_bars)
-                for d, s, (p, demo, prac), ev, rl in zip(where, group, prepared, evaluations, relearns)]
-        u = settings.update
-        results += _with_scenarios(done, group, settings, say, [(p, rl, u) for p, rl in zip(paths, relearns)])
+        results += _paper_group(where, group, settings, say)
     return results
 
 
+def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Progress, workers: int = 1,
+               scheduler: str | None = None) -> list[dict]:
+    """Some seeds' reproductions, the paper scenario with them: each seed's demonstration and practice in turn;
+    then every seed's Fig. 5 evaluation runs (one batch) and its relearning with the reproduction's rule
+    (Fig. 6) and with every other rule the paper scenario scores (one lockstep), spread over ``workers`` /
+    ``scheduler``; then the figures, and the paper scenario's scores, which take the Fig. 5
+    runs that are their own ground truth's (:func:`dwl_cli.core.benchmark.known_truth`)."""
+    prepared = [_prepare_seed(d, s, settings, say) for d, s in zip(dirs, seeds)]
+    paths = [p for p, _, _ in prepared]
+    loaded = same_domain(paths)  # each store read once, after its practice
+    own, updates = settings.update, check_rules(settings.rules)
+    relearned = [own, *(u for u in updates if u != own)]  # Fig. 6's update first, then the other rules'
+    works = [StoreWork(paper_job(p, s, points, seed), settings.eval_runs,
+                       tuple((RelearnJob(s.policy, points, seed, range(settings.relearn_repeats)), u) for u in relearned))
+             for p, seed, (s, points) in zip(paths, seeds, loaded)]
+    names = ", ".join(map(str, seeds))
+    say(f"seed{'s' if len(seeds) > 1 else ''} {names}: evaluation, 5 conditions x {settings.eval_runs} runs; relearning, "
+        f"{settings.relearn_runs} runs x {settings.relearn_repeats} repeats, with each of {len(relearned)} rules")
+    s0 = loaded[0][0]
+    track = Track(s0.track)
+    parts = parallel.run_chunks(work_chunk, work_items(works), workers, scheduler,
+                                args=(works, track, s0.robot, settings.relearn_runs))
+    done, paper = [], []
+    for d, seed, (path, demo, prac), (s, points), work, (ev, records) in zip(dirs, seeds, prepared, loaded, works,
+                                                                          merge_work(works, parts)):
+        evaluation = save_paper_evaluation(path, s, work.evaluation, settings.eval_runs, ev)
+        relearn = save_relearn(path, records[0])
+        done.append(_finish_seed(d, seed, path, demo, prac, evaluation, relearn, settings.error_bars, s))
+        by_rule = {u.rule: records[relearned.index(u)] for u in updates}
+        paper.append(((s.policy, points, seed), by_rule, evaluation))
+    return _with_scenarios(done, seeds, settings, say, paper, track, s0.robot)
+
+
 def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Settings, say: Progress,
-                    stores: list[tuple[Path, dict, Update]] | None) -> list[dict]:
+                    paper: list[tuple[tuple, dict, dict]] | None, paper_track: Track | None = None,
+                    robot: RobotConfig | None = None) -> list[dict]:
     """The seeds' results with ``scenarios``: per scenario, the seed's ground truth and each rule's scores.
 
-    ``stores`` (the paper scenario): each seed's store, its Fig. 6 relearn record and the update that made it.
+    ``paper`` (the paper scenario): per seed, its store's (config, points, seed), the relearn record of each
+    rule of ``settings.rules`` by name and its Fig. 5 evaluation record; ``paper_track`` and ``robot`` the stores'.
     """
     results = [results] if isinstance(results, dict) else results
-    track, robot = Track(load_track(settings.track)), None
+    track = Track(load_track(settings.track))
     updates = check_rules(settings.rules)
     names = ", ".join(map(str, seeds))
     for r in results:
         r["scenarios"] = {}
-    if stores is not None:
-        summaries = [store.read_summary(p) for p, _, _ in stores]
-        robot = summaries[0].robot
-        own = {u.rule: [rl for _, rl, _ in stores] for u in [stores[0][2]] if u in updates}
-        say(f"seeds {names}: paper scenario, relearning with each of {len(updates)} rules")
-        per_seed = paper_rules([(s.policy, store.read_all_points(p), seed) for (p, _, _), s, seed
-                                in zip(stores, summaries, seeds)], Track(summaries[0].track), robot, updates,
+    if paper is not None:
+        say(f"seeds {names}: paper scenario, scoring each of {len(updates)} rules")
+        per_seed = paper_rules([job for job, _, _ in paper], paper_track, robot, updates,
                                runs=settings.relearn_runs, repeats=settings.relearn_repeats,
-                               eval_runs=settings.eval_runs, reuse=own)
+                               eval_runs=settings.eval_runs,
+                               reuse={u.rule: [rules[u.rule] for _, rules, _ in paper] for u in updates},
+                               evaluations=[ev for _, _, ev in paper])
         for r, x in zip(results, per_seed):
             r["scenarios"]["paper"] = x
     robot = robot or RobotConfig()

@@ -20,7 +20,7 @@ from dwl_cli.app.common import check_update
 from dwl_cli.app.demonstrate import choose_policy, parse_bandwidth
 from dwl_cli.core import benchmark as bench
 from dwl_cli.core.bandwidth import CVData
-from dwl_cli.core.experiments import RelearnJob, relearn_many
+from dwl_cli.core.experiments import RelearnJob, relearn_tasks
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RULES
@@ -110,21 +110,28 @@ def run_scenario(scenario: str, seeds: Sequence[int], track: Track, robot: Robot
 
 def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, robot: RobotConfig,
                 updates: Sequence[Update], *, runs: int, repeats: int, eval_runs: int,
-                reuse: dict[str, list[dict]] | None = None) -> list[dict]:
+                reuse: dict[str, list[dict]] | None = None, evaluations: Sequence[dict | None] | None = None) -> list[dict]:
     """Per store (config, points, seed): each rule's relearning from its final data and equal weights (runs x
     repeats, RELEARN_RUNS namespace), scored as :func:`dwl_cli.core.benchmark.score_rule` with the mean
     relearned weights, plus the ranking agreement and its chance level.  ``reuse[rule]`` gives relearn
-    records already made with that rule's own update (the reproduction's Fig. 6)."""
+    records already made with that rule's own update (the reproduction's Fig. 6; the rules without one
+    relearn together, :func:`~dwl_cli.core.experiments.relearn_tasks`).  ``evaluations[k]``: store k's Fig. 5
+    evaluation record, whose runs the ground truth takes where they are its own
+    (:func:`~dwl_cli.core.benchmark.known_truth`)."""
     withdata = [(cfg, {n: v for n, v in pts.items() if len(v[0])}, seed) for cfg, pts, seed in stores]
     jobs = [RelearnJob(cfg, pts, seed, range(repeats)) for cfg, pts, seed in withdata]
-    records = {}
-    for u in updates:
-        got = (reuse or {}).get(u.rule)
-        records[u.rule] = got if got is not None else relearn_many(jobs, track, robot, runs=runs, update=u)
+    records = {u.rule: (reuse or {}).get(u.rule) for u in updates}
+    todo = [u for u in updates if records[u.rule] is None]
+    done = relearn_tasks([(job, u) for u in todo for job in jobs], track, robot, runs=runs) if todo else []
+    for b, u in enumerate(todo):
+        records[u.rule] = done[b * len(jobs) : (b + 1) * len(jobs)]
     sjobs = [bench.ScenarioJob(cfg, pts, seed) for cfg, pts, seed in withdata]
+    known = None if evaluations is None else [
+        None if ev is None else bench.known_truth(ev, list(pts), seed, eval_runs)
+        for ev, (_, pts, seed) in zip(evaluations, withdata)]
     means = [[records[u.rule][k]["mean"] for u in updates] for k in range(len(sjobs))]
     out = bench.score_weights(sjobs, updates, [[np.log(np.maximum(w, 1e-300)) for w in row] for row in means], means,
-                              track, robot, eval_runs)
+                              track, robot, eval_runs, known)
     for k, seed in enumerate(out):
         for u in updates:
             rec = records[u.rule][k]

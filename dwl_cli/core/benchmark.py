@@ -33,7 +33,7 @@ from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.practice import Points, Update, adapt, outcome_of
 from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.rules import get_rule
-from dwl_cli.core.selection import STEP, SourceSelection
+from dwl_cli.core.selection import STEP, SourceSelection, parse_hold
 from dwl_cli.core.sim import BENCHMARK_RUNS
 from dwl_cli.core.stats import describe, paired
 from dwl_cli.core.teachers import demonstrate_scripted
@@ -185,41 +185,74 @@ def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track
               "drivers": [o.driver for o in history[a][b]]} for b in range(len(updates))] for a in range(len(jobs))]
 
 
-def _means(result: dict) -> dict[str, float]:
+def condition_means(result: dict) -> dict[str, float]:
+    """An evaluated condition's success rate and mean reward (what the ground truth and the scores use)."""
     return {"success_rate": float(result["success_rate"]),
             "reward": float(np.mean([r["reward"] for r in result["per_run"]]))}
 
 
+Known = Mapping[str, Mapping]
+"""A job's ground truth measured already on its evaluation runs: ``single`` (each source alone per step, by
+name, or None) and ``equal`` (by hold: equal weights), as :func:`evaluate_weights` would measure them."""
+
+
+def known_truth(evaluation: dict, names: Sequence[str], seed: int, eval_runs: int) -> Known | None:
+    """What an evaluation record of Fig. 5's conditions (`dwl evaluate --conditions paper`: each source alone and
+    all with equal weights, in the record's ``select``) has measured of the ground truth of the same store's
+    sources ``names``, when it ran ``seed``'s evaluation runs 0..eval_runs-1: the same runs, so the same numbers.
+    Each source alone only if it ran per step (the ground truth's selection); None if nothing is the same."""
+    conds = evaluation.get("conditions", [])
+    if evaluation.get("seed") != seed or evaluation.get("runs") != eval_runs or not conds or any(
+            [r["run"] for r in c["per_run"]] != list(range(eval_runs)) for c in conds):
+        return None
+    hold = parse_hold(evaluation.get("select", "step"))
+    by = {(tuple(c["sources"]), c["weights"]): c for c in conds}
+    singles = [by.get(((n,), "equal")) for n in names]
+    equal = by.get((tuple(names), "equal"))
+    known = {"single": {n: condition_means(c) for n, c in zip(names, singles)} if hold == 1 and all(singles) else None,
+             "equal": {hold: condition_means(equal)} if equal else {}}
+    return known if known["single"] or known["equal"] else None
+
+
 def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.ndarray]], selections: Sequence[SourceSelection],
-                     track: Track, robot: RobotConfig, eval_runs: int) -> tuple[list[dict], list[list[dict]]]:
+                     track: Track, robot: RobotConfig, eval_runs: int,
+                     known: Sequence[Known | None] | None = None) -> tuple[list[dict], list[list[dict]]]:
     """Per job: each source alone and (per selection's holding) equal weights; per job and entry of
     ``learned`` (log-weights (m,), with ``selections[b]``): the learned weights.  All in one batch,
-    on evaluation runs 0..eval_runs-1, deployed without exploration."""
+    on evaluation runs 0..eval_runs-1, deployed without exploration.  ``known[k]``: what job k's ground
+    truth has measured already on the same runs (:data:`Known`); only the rest is run."""
     holds = sorted({s.hold for s in selections} | {1})
     ev_jobs: list[EvaluationJob] = []
-    for job in jobs:
+    keys: list[tuple] = []
+    for k, job in enumerate(jobs):
         names = tuple(job.points)
         zero = {n: 0.0 for n in names}
-        ev_jobs.append(EvaluationJob(job.config, job.points, zero, job.seed,
-                                     [Condition(n, (n,), "equal") for n in names]))
-        ev_jobs += [EvaluationJob(job.config, job.points, zero, job.seed, [Condition("equal", names, "equal")],
-                                  SourceSelection(h)) for h in holds]
-    for job, rows in zip(jobs, learned):
+        have = known[k] if known is not None else None
+        if have is None or have.get("single") is None:
+            ev_jobs.append(EvaluationJob(job.config, job.points, zero, job.seed,
+                                         [Condition(n, (n,), "equal") for n in names]))
+            keys.append((k, "single", None))
+        for h in holds:
+            if have is None or h not in have.get("equal", {}):
+                ev_jobs.append(EvaluationJob(job.config, job.points, zero, job.seed,
+                                             [Condition("equal", names, "equal")], SourceSelection(h)))
+                keys.append((k, "equal", h))
+    for k, (job, rows) in enumerate(zip(jobs, learned)):
         names = tuple(job.points)
-        ev_jobs += [EvaluationJob(job.config, job.points, dict(zip(names, map(float, lw))), job.seed,
-                                  [Condition("learned", names, "learned")], sel.deployed())
-                    for lw, sel in zip(rows, selections)]
-    res = evaluate_many(ev_jobs, track, robot, run_indices=range(eval_runs))
-    per_job, k = [], 0
-    for _ in jobs:
-        single = {c["name"]: _means(c) for c in res[k]}
-        equal = {h: _means(res[k + 1 + i][0]) for i, h in enumerate(holds)}
+        for b, (lw, sel) in enumerate(zip(rows, selections)):
+            ev_jobs.append(EvaluationJob(job.config, job.points, dict(zip(names, map(float, lw))), job.seed,
+                                         [Condition("learned", names, "learned")], sel.deployed()))
+            keys.append((k, "learned", b))
+    res = dict(zip(keys, evaluate_many(ev_jobs, track, robot, run_indices=range(eval_runs))))
+    per_job, learned_out = [], []
+    for k, job in enumerate(jobs):
+        have = (known[k] if known is not None else None) or {}
+        single = ({n: dict(have["single"][n]) for n in job.points} if (k, "single", None) not in res
+                  else {c["name"]: condition_means(c) for c in res[(k, "single", None)]})
+        equal = {h: dict(have["equal"][h]) if (k, "equal", h) not in res else condition_means(res[(k, "equal", h)][0])
+                 for h in holds}
         per_job.append({"single": single, "equal": equal})
-        k += 1 + len(holds)
-    learned_out = []
-    for _ in jobs:
-        learned_out.append([_means(res[k + b][0]) for b in range(len(selections))])
-        k += len(selections)
+        learned_out.append([condition_means(res[(k, "learned", b)][0]) for b in range(len(selections))])
     return per_job, learned_out
 
 
@@ -242,14 +275,15 @@ def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Tra
 
 def score_weights(jobs: Sequence[ScenarioJob], updates: Sequence[Update], log_weights: Sequence[Sequence[np.ndarray]],
                   weights: Sequence[Sequence[Sequence[float]]], track: Track, robot: RobotConfig,
-                  eval_runs: int) -> list[dict]:
+                  eval_runs: int, known: Sequence[Known | None] | None = None) -> list[dict]:
     """Per job (seed): its ground truth and, per update, :func:`score_rule` of ``weights[k][b]`` ((m,), summing to 1),
-    executed as ``log_weights[k][b]`` in the update's own selection and, if that holds a source, per step too."""
+    executed as ``log_weights[k][b]`` in the update's own selection and, if that holds a source, per step too.
+    ``known``: the ground truth measured already (:func:`evaluate_weights`)."""
     selections = [u.selection for u in updates]
     step_eval = [s.hold != 1 for s in selections]
     all_sel = selections + [STEP for s in step_eval if s]
     all_learned = [list(lw) + [x for x, s in zip(lw, step_eval) if s] for lw in log_weights]
-    truth, learned_eval = evaluate_weights(jobs, all_learned, all_sel, track, robot, eval_runs)
+    truth, learned_eval = evaluate_weights(jobs, all_learned, all_sel, track, robot, eval_runs, known)
     out = []
     for job, gt, w, ev in zip(jobs, truth, weights, learned_eval):
         names = list(job.points)

@@ -102,8 +102,14 @@ def evaluate(
 def evaluate_many(jobs: Sequence[EvaluationJob], track: Track, robot: RobotConfig, *,
                   run_indices: Sequence[int]) -> list[list[dict]]:
     """:func:`evaluate` for several stores (seeds) at once, all their runs stepped together as one batch."""
+    return evaluate_runs(jobs, [run_indices] * len(jobs), track, robot)
+
+
+def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[int]], track: Track,
+                  robot: RobotConfig) -> list[list[dict]]:
+    """:func:`evaluate_many` with each job's own run indices (``run_indices[k]`` for ``jobs[k]``)."""
     batches = []
-    for job in jobs:
+    for job, ix in zip(jobs, run_indices):
         names = tuple(dict.fromkeys(s for c in job.conditions for s in c.sources))
         check_sources(job.points, names)
         policy = KernelPolicy(job.config, {s: job.points[s] for s in names})
@@ -111,11 +117,11 @@ def evaluate_many(jobs: Sequence[EvaluationJob], track: Track, robot: RobotConfi
         for cond in job.conditions:
             lw = [(job.learned[s] if cond.weights == "learned" else 0.0) if s in cond.sources else -np.inf
                   for s in names]
-            rows += [lw] * len(run_indices)
-            indices += list(run_indices)
+            rows += [lw] * len(ix)
+            indices += list(ix)
         batches.append(Batch(policy, np.array(rows), job.seed, indices, EVALUATION_RUNS, job.selection, lean=True))
-    return [_evaluation_results(job.conditions, run_indices, runs)
-            for job, runs in zip(jobs, execute_batches(batches, track, robot))]
+    return [_evaluation_results(job.conditions, ix, runs)
+            for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, track, robot))]
 
 
 def _evaluation_results(conditions: Sequence[Condition], run_indices: Sequence[int], runs: list) -> list[dict]:
@@ -174,19 +180,30 @@ def relearn(
 def relearn_many(jobs: Sequence[RelearnJob], track: Track, robot: RobotConfig, *, runs: int,
                  update: Update = Update()) -> list[dict]:
     """:func:`relearn` for several stores (seeds) at once: run j of every repeat of every store is one batch."""
-    states = []
-    for job in jobs:
+    return relearn_tasks([(job, update) for job in jobs], track, robot, runs=runs)
+
+
+def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robot: RobotConfig, *,
+                  runs: int) -> list[dict]:
+    """:func:`relearn` of several (store, update) pairs at once, one record each: run j of every repeat of
+    every pair is one batch, so that several rules' relearnings of one store step together (each pair's
+    runs give the numbers they give alone: :func:`~dwl_cli.core.rollout.execute_batches`).  Pairs of one
+    store (the same config and points objects) share its policy."""
+    states, policies = [], {}
+    for job, update in tasks:
         names = tuple(n for n, (o, _) in job.points.items() if len(o))
         if not names:
             raise BadValue("sources", "no source has data points.")
-        policy = KernelPolicy(job.config, {n: job.points[n] for n in names})
+        key = (id(job.config), id(job.points))
+        if key not in policies:
+            policies[key] = KernelPolicy(job.config, {n: job.points[n] for n in names})
         lw = np.zeros((len(job.repeats), len(names)))
-        states.append((names, policy, lw, [[] for _ in job.repeats], [normalized_rows(lw)]))
+        states.append((names, policies[key], lw, [[] for _ in job.repeats], [normalized_rows(lw)]))
     for j in range(runs):
         batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS, update.selection,
                          lean=get_rule(update.rule).per_run)
-                   for job, (_, policy, lw, _, _) in zip(jobs, states)]
-        for (names, _, lw, history, trajectory), ex in zip(states, execute_batches(batches, track, robot)):
+                   for (job, update), (_, policy, lw, _, _) in zip(tasks, states)]
+        for (_, update), (names, _, lw, history, trajectory), ex in zip(tasks, states, execute_batches(batches, track, robot)):
             for b, e in enumerate(ex):
                 lw[b] = adapt(names, lw[b], e, history[b], update)
                 history[b].append(outcome_of(e, names, update.selection))
@@ -196,7 +213,7 @@ def relearn_many(jobs: Sequence[RelearnJob], track: Track, robot: RobotConfig, *
         "select": update.selection.label, "gamma": update.selection.gamma,
         "repeats": [int(r) for r in job.repeats], "final_weights": normalized_rows(lw).tolist(),
         "rewards": [[o.reward for o in h] for h in history], "trajectory": np.stack(trajectory, axis=1).tolist(),
-    }) for job, (names, _, lw, history, trajectory) in zip(jobs, states)]
+    }) for (job, update), (names, _, lw, history, trajectory) in zip(tasks, states)]
 
 
 def normalized_rows(lw: np.ndarray) -> np.ndarray:
@@ -257,3 +274,61 @@ def merge_relearn(parts: Sequence[dict]) -> dict:
     base = {k: first[k] for k in ("sources", "runs", "seed", "rule", "eta", "select", "gamma") if k in first}
     return relearn_stats({**base, "repeats": [int(r[0]) for r in rows], "final_weights": [r[1] for r in rows],
                           "rewards": [r[2] for r in rows], "trajectory": [r[3] for r in rows]})
+
+
+# ---------------------------------------------------------------- a store's Fig. 5 and Fig. 6 work, in chunks
+@dataclass(frozen=True)
+class StoreWork:
+    """One store's evaluation (Fig. 5: ``evaluation`` on runs 0..eval_runs-1) and relearnings (Fig. 6 and the
+    paper scenario's rules: ``tasks``, each (job with every repeat, update)), to be split into chunks."""
+
+    evaluation: EvaluationJob
+    eval_runs: int
+    tasks: tuple[tuple[RelearnJob, Update], ...]
+
+
+WorkItem = tuple[int, int, int]
+"""(store, task, index): task -1 is the store's evaluation and index a run index; task t >= 0 is its relearning
+``tasks[t]`` and index a repeat."""
+
+
+def work_items(works: Sequence[StoreWork]) -> list[WorkItem]:
+    """Every evaluation run and relearning repeat of ``works``, ordered so that contiguous chunks of the list
+    (:func:`dwl_cli.app.parallel.split`) each hold about the same share of every kind of work: by the
+    item's place within its own list (run i of n at i/n), then store and task."""
+    items = []
+    for w, work in enumerate(works):
+        items += [((i / work.eval_runs), w, -1, i) for i in range(work.eval_runs)]
+        for t, (job, _) in enumerate(work.tasks):
+            items += [(k / len(job.repeats), w, t, r) for k, r in enumerate(job.repeats)]
+    return [(w, t, i) for _, w, t, i in sorted(items)]
+
+
+def work_chunk(works: Sequence[StoreWork], track: Track, robot: RobotConfig, runs: int,
+               items: Sequence[WorkItem]) -> tuple[dict[int, list[dict]], dict[tuple[int, int], dict]]:
+    """Some of ``works``' items (for :func:`dwl_cli.app.parallel.run_chunks`): every evaluation run among them in
+    one batch, every relearning repeat in one lockstep of ``runs`` runs (:func:`relearn_tasks`).  Returns the
+    evaluations by store (:func:`evaluate`'s results over its runs here) and the relearn records by (store, task)."""
+    runs_of: dict[int, list[int]] = {}
+    reps_of: dict[tuple[int, int], list[int]] = {}
+    for w, t, i in items:
+        (runs_of.setdefault(w, []) if t < 0 else reps_of.setdefault((w, t), [])).append(i)
+    evaluated = dict(zip(runs_of, evaluate_runs([works[w].evaluation for w in runs_of], list(runs_of.values()),
+                                                track, robot))) if runs_of else {}
+    tasks = []
+    for (w, t), reps in reps_of.items():
+        job, update = works[w].tasks[t]
+        tasks.append((RelearnJob(job.config, job.points, job.seed, reps), update))
+    return evaluated, dict(zip(reps_of, relearn_tasks(tasks, track, robot, runs=runs)))
+
+
+def merge_work(works: Sequence[StoreWork], parts: Sequence[tuple[dict, dict]]) -> list[tuple[list[dict], list[dict]]]:
+    """Per store, its evaluation (:func:`merge_evaluations`) and its tasks' relearn records (:func:`merge_relearn`)
+    from the chunks' ``parts`` (in chunk order), each the record one chunk of everything would give."""
+    out = []
+    for w, work in enumerate(works):
+        evaluation = merge_evaluations([p[0][w] for p in parts if w in p[0]])
+        records = [merge_relearn([p[1][(w, t)] for p in parts if (w, t) in p[1]]) for t in range(len(work.tasks))]
+        out.append((evaluation, records))
+    return out
+
