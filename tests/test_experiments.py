@@ -35,6 +35,7 @@ from dwl_cli.core.experiments import (
     with_stats,
     work_chunk,
     work_items,
+    work_weights,
 )
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
@@ -281,8 +282,15 @@ def test_a_stores_evaluation_and_relearnings_in_chunks_are_the_whole(inputs, nam
     items = work_items(works)
     assert sorted(items) == sorted([(w, -1, i) for w in (0, 1) for i in range(3)]
                                    + [(w, t, r) for w in (0, 1) for t in (0, 1) for r in range(3)])
-    parts = [work_chunk(works, track, s.robot, 2, c) for c in parallel.split(items, chunks)]
-    got = merge_work(works, parts)
+    weights = work_weights(works, items, 2)
+    assert weights[:3] == [len(names) * 2 + len(names)] * 3  # an evaluation run: Fig. 5's conditions, once each
+    assert set(weights[3:6]) == {2.0} and set(weights[6:9]) == {2.0 * len(names)}  # a held source; every source
+    for split in (parallel.split(items, chunks), parallel.split(items, chunks, weights)):
+        parts = [work_chunk(works, track, s.robot, 2, c) for c in split]
+        _whole(works, merge_work(works, parts), points, track, s, rules)
+
+
+def _whole(works, got, points, track, s, rules):
     for work, (ev, records) in zip(works, got):
         job = work.evaluation
         assert ev == evaluate(job.config, points, job.learned, track, s.robot, seed=job.seed, conditions=job.conditions,

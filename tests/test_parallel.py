@@ -91,6 +91,50 @@ def test_split_is_contiguous_and_even():
     assert parallel.split([], 3) == []
 
 
+def test_split_by_weight_is_contiguous_and_balanced():
+    assert parallel.split(range(6), 2, [1, 1, 1, 1, 1, 5]) == [[0, 1, 2, 3, 4], [5]]
+    assert parallel.split(range(6), 2, [5, 1, 1, 1, 1, 1]) == [[0], [1, 2, 3, 4, 5]]
+    assert parallel.split(range(4), 3, [1, 1, 1, 1]) == [[0], [1, 2], [3]]
+    assert parallel.split(range(3), 5, [1, 1, 1]) == [[0], [1], [2]]
+    assert parallel.split([7], 2, [3.0]) == [[7]]
+    for n in (1, 2, 3, 7):  # every item once, in order, whatever the weights
+        chunks = parallel.split(range(20), n, [(i * 7) % 5 + 0.5 for i in range(20)])
+        assert [i for c in chunks for i in c] == list(range(20)) and all(chunks)
+
+
+def test_cpu_meter_counts_other_programs_only(monkeypatch):
+    """Busy time on the machine less this process's and its helpers': another program's core is seen, one's own
+    work is not; without /proc/stat it cannot tell and says spare."""
+    monkeypatch.setattr(parallel.os, "cpu_count", lambda: 2)
+    samples = iter([(100.0, 10.0, 0.0), (103.0, 11.0, 2.0), (103.0, 11.0, 2.0), (103.0, 11.0, 2.0)])
+    meter = parallel.CpuMeter(lambda: next(samples))  # (machine busy s, own CPU s, clock s)
+    assert meter.others(helpers_cpu=1.0) == pytest.approx(0.5)  # (3 busy - 1 own - 1 helper) / 2 s
+    assert meter.spare(2, helpers_cpu=1.0)  # others used 0.5 core: 2 cores for 2 processes, just
+    assert not meter.spare(2, helpers_cpu=0.0)  # others used 1 core: none for a second process
+    blind = parallel.CpuMeter(lambda: (None, 1.0, 1.0))
+    assert blind.others() is None and blind.spare(2)
+    assert parallel.CpuMeter().others() is None or parallel._busy_seconds() > 0  # the real one reads /proc/stat
+
+
+def _slow_sum(chunk):
+    return sum(chunk)
+
+
+def test_helpers_share_work_when_it_pays_and_else_do_none(monkeypatch):
+    """Helpers started ahead: one chunk here and one on each helper when they are ready and a core is spare
+    (forced here); all of it here when not (the same results either way)."""
+    with parallel.Helpers(1) as h:
+        while not h.ready():
+            pass
+        monkeypatch.setattr(parallel, "SPARE", 99.0)  # whatever else runs on the machine
+        assert h.pays()
+        assert parallel.run_chunks(_slow_sum, range(10), workers=2, helpers=h) == [10, 35]
+        assert parallel.run_chunks(_slow_sum, range(6), workers=2, helpers=h, weights=[1, 1, 1, 1, 1, 5]) == [10, 5]
+        monkeypatch.setattr(parallel, "SPARE", -99.0)  # no core to spare
+        assert not h.pays()
+        assert parallel.run_chunks(_slow_sum, range(10), workers=2, helpers=h) == [45]
+
+
 def test_run_chunks_serial_processes_and_refusals():
     assert parallel.run_chunks(sum, range(10)) == [45]
     assert parallel.run_chunks(sum, range(10), workers=2) == [10, 35]  # two spawned processes
@@ -390,15 +434,39 @@ def test_reproduce_shards_merge_into_the_serial_report(reproduced: Path, tmp_pat
     refused(dwl("merge", shard_files[0], other / "shard-1-of-2.json", "--out", tmp_path), "different experiments")
 
 
-def test_one_seed_spreads_its_evaluation_and_relearning(tmp_path: Path):
-    one = ["--seeds", "1", *SMALL[2:]]
+def test_one_seed_spreads_its_evaluation_and_relearning(tmp_path: Path, monkeypatch):
+    """One seed on 2 workers: a helper started after the demonstration (if a core is spare) shares the evaluation
+    and relearning when it pays; forced to share (waiting for the helper), or left with no core to spare (no
+    helper is started), the same numbers as serial."""
+    one = ["--seeds", "1", *SMALL[2:4], "--eval-runs", "3", "--relearn-runs", "2", "--relearn-repeats", "3", "--quiet"]
+    shared, started = [], []
+    pays, init = parallel.Helpers.pays, parallel.Helpers.__init__
+
+    def always(self) -> bool:
+        while not self.ready():
+            pass
+        shared.append(pays(self))
+        return shared[-1]
+
+    def counted(self, *a, **k) -> None:
+        started.append(a[0])
+        init(self, *a, **k)
+
+    monkeypatch.setattr(parallel.Helpers, "__init__", counted)
+
     runs = {}
-    for name, extra in (("serial", []), ("workers", ["--workers", "2"])):
+    for name, extra, spare in (("serial", [], None), ("workers", ["--workers", "2"], None),
+                               ("shared", ["--workers", "2"], 99.0), ("unshared", ["--workers", "2"], -99.0)):
+        if spare is not None:
+            monkeypatch.setattr(parallel, "SPARE", spare)
+            monkeypatch.setattr(parallel.Helpers, "pays", always)
         ok(dwl("reproduce", "--out", tmp_path / name, *one, *extra))
         s = json.loads((tmp_path / name / "summary.json").read_text())
         assert s["results"][0].pop("dir") == str(tmp_path / name)
         runs[name] = (s, (tmp_path / name / "report.md").read_text())
-    assert runs["serial"] == runs["workers"]
+    assert shared == [True] and started[-1:] == [1] and len(started) <= 2  # the unshared run started none
+    for name in ("workers", "shared", "unshared"):
+        assert runs[name] == runs["serial"], name
 
 
 # ---------------------------------------------------------------- reproduce --scenario (issue 14)

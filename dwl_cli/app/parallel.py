@@ -44,10 +44,22 @@ def check_workers(workers: int) -> int:
     return workers
 
 
-def split(items: Sequence[T], parts: int) -> list[list[T]]:
-    """``items`` as at most ``parts`` contiguous, non-empty chunks of near-equal size, in order."""
+def split(items: Sequence[T], parts: int, weights: Sequence[float] | None = None) -> list[list[T]]:
+    """``items`` as at most ``parts`` contiguous, non-empty chunks of near-equal size (or, given ``weights``, one
+    per item, of near-equal total weight), in order."""
     items = list(items)
     parts = max(1, min(parts, len(items)))
+    if weights is not None:
+        cum = [0.0]
+        for w in weights:
+            cum.append(cum[-1] + float(w))
+        bounds = [0]
+        for k in range(1, parts):
+            target = cum[-1] * k / parts
+            i = min(range(bounds[-1] + 1, len(items)), key=lambda j: abs(cum[j] - target), default=len(items))
+            bounds.append(i)
+        bounds.append(len(items))
+        return [items[a:b] for a, b in zip(bounds, bounds[1:]) if b > a]
     size, extra = divmod(len(items), parts)
     out, start = [], 0
     for k in range(parts):
@@ -58,24 +70,147 @@ def split(items: Sequence[T], parts: int) -> list[list[T]]:
 
 
 def run_chunks(fn: Callable[..., Any], items: Sequence[Any], workers: int = 1, scheduler: str | None = None,
-               args: tuple = ()) -> list[Any]:
-    """``[fn(*args, chunk) for chunk in chunks]``, the chunks of ``items`` run on the chosen executor."""
+               args: tuple = (), helpers: Helpers | None = None, weights: Sequence[float] | None = None) -> list[Any]:
+    """``[fn(*args, chunk) for chunk in chunks]``, the chunks of ``items`` (contiguous; of near-equal total
+    ``weights`` if given, one per item) run on the chosen executor.
+
+    With ``helpers`` (processes started ahead, :class:`Helpers`) instead of ``workers``: one chunk here and one
+    on each helper if :meth:`Helpers.pays`, else all of it here."""
     check_workers(workers)
     items = list(items)
     if not items:
         return []
     if scheduler is not None:
-        return _on_dask(fn, items, workers, scheduler, args)
+        return _on_dask(fn, items, workers, scheduler, args, weights)
+    if helpers is not None:
+        return helpers.run(fn, items, args, weights) if helpers.pays() else [fn(*args, items)]
     if workers == 1:
         return [fn(*args, items)]
-    chunks = split(items, workers)
+    chunks = split(items, workers, weights)
     try:
         with ProcessPoolExecutor(max_workers=len(chunks), mp_context=multiprocessing.get_context("spawn"),
                                  initializer=_worker_start) as pool:
             return _results([pool.submit(_call, fn, args, c) for c in chunks])
     except BrokenProcessPool:
-        raise WorkError(f"--workers {workers}: a worker process died (out of memory or killed?); "
-                        "nothing was written. Retry with fewer --workers.") from None
+        raise _died(workers) from None
+
+
+def _died(workers: int) -> WorkError:
+    return WorkError(f"--workers {workers}: a worker process died (out of memory or killed?); "
+                     "nothing was written. Retry with fewer --workers.")
+
+
+SPARE = 0.5
+"""How much of one core other programs may have used, on average, for this process and its helpers to have a
+core each: processes that take turns on a core do the work of one, and a split's own cost is a loss."""
+
+
+class CpuMeter:
+    """How much CPU the machine's other programs have used since the meter was made, in cores: the machine's
+    busy time (``/proc/stat``; Linux) less this process's and its helpers' own, over the time passed."""
+
+    def __init__(self, sample: Callable[[], tuple[float | None, float, float]] | None = None) -> None:
+        self._sample = sample or _sample  # (machine busy s, this process's CPU s, a clock's s)
+        self._start = self._sample()
+
+    def others(self, helpers_cpu: float = 0.0) -> float | None:
+        """Cores used by other programs on average since the meter was made (``helpers_cpu``: the CPU seconds
+        of this process's helpers in that time); None where it cannot be measured."""
+        busy, own, t = self._sample()
+        if busy is None or self._start[0] is None or t <= self._start[2]:
+            return None
+        return max(0.0, (busy - self._start[0]) - (own - self._start[1]) - helpers_cpu) / (t - self._start[2])
+
+    def spare(self, processes: int, helpers_cpu: float = 0.0) -> bool:
+        """Whether the machine has had a core for each of ``processes`` (other programs' use at most
+        cores - processes + :data:`SPARE`); True where it cannot tell."""
+        others = self.others(helpers_cpu)
+        return others is None or others <= (os.cpu_count() or 1) - processes + SPARE
+
+
+def _sample() -> tuple[float | None, float, float]:
+    return _busy_seconds(), time.process_time(), time.monotonic()
+
+
+def _busy_seconds() -> float | None:
+    """The machine's busy CPU time so far, in seconds over all cores (``/proc/stat``); None without it."""
+    try:
+        with open("/proc/stat", "rb") as f:
+            fields = f.readline().split()
+        if fields[0] != b"cpu":
+            return None
+        t = [float(x) for x in fields[1:9]]  # user nice system idle iowait irq softirq steal (guest is in user)
+        return (sum(t) - t[3] - t[4]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class Helpers:
+    """``count`` local worker processes (``spawn``) started ahead of the work they will share: each imports dwl
+    and runs ``warm`` (e.g. a tiny run that loads the compiled loops) while this process goes on with its own
+    work, so that their start-up (about 1 s each) is not waited for.  :func:`run_chunks` with ``helpers`` runs
+    one chunk in this process and one on each helper when that pays (:meth:`pays`).  A context manager:
+    leaving it stops the processes."""
+
+    def __init__(self, count: int, warm: tuple[Callable[..., Any], tuple] | None = None):
+        self.count = count
+        self._meter = CpuMeter()
+        self._pool = ProcessPoolExecutor(max_workers=count, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_worker_start)
+        fn, args = warm or (_nothing, ())
+        self._warm = [self._pool.submit(_warm, fn, args) for _ in range(count)]  # each: its CPU seconds
+
+    def __enter__(self) -> Helpers:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def ready(self) -> bool:
+        """Whether every helper has started and warmed up (a failed warm-up counts as not ready)."""
+        return all(f.done() and not f.cancelled() and f.exception() is None for f in self._warm)
+
+    def pays(self) -> bool:
+        """Whether sharing work now pays: every helper is ready (waiting for a start-up would not pay), and the
+        machine has had a core for each process since they started (:meth:`CpuMeter.spare`)."""
+        return self.ready() and self._meter.spare(self.count + 1, sum(f.result() for f in self._warm))
+
+    def run(self, fn: Callable[..., Any], items: list, args: tuple = (),
+            weights: Sequence[float] | None = None) -> list[Any]:
+        """``fn(*args, chunk)`` of ``count + 1`` chunks of ``items`` (:func:`split`): the first here, the others on
+        the helpers."""
+        chunks = split(items, self.count + 1, weights)
+        try:
+            futures = [self._pool.submit(_call, fn, args, c) for c in chunks[1:]]
+            try:
+                mine = fn(*args, chunks[0])
+            except BaseException:
+                _stop(futures)
+                raise
+            return [mine, *_results(futures)]
+        except BrokenProcessPool:
+            raise _died(self.count + 1) from None
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _nothing() -> None:
+    return None
+
+
+def _warm(fn: Callable[..., Any], args: tuple) -> float:
+    """A helper's warm-up: ``fn(*args)``; returns the helper's CPU seconds so far (its start-up)."""
+    fn(*args)
+    return time.process_time()
+
+
+def _stop(futures: list) -> None:
+    """Cancel the futures not started and tell the workers to stop (a cooperative Ctrl-C: between two steps)."""
+    for f in futures:
+        f.cancel()
+    for child in multiprocessing.active_children():
+        os.kill(child.pid, signal.SIGINT)
 
 
 def _worker_start() -> None:
@@ -94,10 +229,7 @@ def _results(futures: list) -> list[Any]:
             cancel.check()
         cancel.check()
     except KeyboardInterrupt:
-        for f in futures:
-            f.cancel()
-        for child in multiprocessing.active_children():
-            os.kill(child.pid, signal.SIGINT)
+        _stop(futures)
         raise
     return [f.result() for f in futures]
 
@@ -126,7 +258,8 @@ def check_scheduler(address: str) -> str:
     return address
 
 
-def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, args: tuple) -> list[Any]:
+def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, args: tuple,
+             weights: Sequence[float] | None = None) -> list[Any]:
     check_scheduler(address)
     from distributed import Client  # lazy: optional, and slow at start-up time
 
@@ -140,7 +273,7 @@ def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, ar
         if not threads:
             raise WorkError(f"--scheduler: the Dask scheduler at {address} has no workers; start some "
                             f"(`dask worker {address}`) and retry.")
-        chunks = split(items, max(workers, threads))
+        chunks = split(items, max(workers, threads), weights)
         shared = client.scatter(list(args), hash=False) if args else []
         futures = client.map(_call, [fn] * len(chunks), [shared] * len(chunks), chunks, pure=False)
         try:

@@ -11,6 +11,7 @@ confidence intervals (summary.json's ``statistics``).
 from __future__ import annotations
 
 import json
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -27,7 +28,7 @@ from dwl_cli.app.report import FIGURE_FILES, _json, report, summarize
 from dwl_cli.app.scenarios import check_rules, check_scenarios, check_teachers, paper_rules, run_scenario
 from dwl_cli.core.claims import claims
 from dwl_cli.core.benchmark import TEACHERS
-from dwl_cli.core.experiments import RelearnJob, StoreWork, merge_work, work_chunk, work_items
+from dwl_cli.core.experiments import RelearnJob, StoreWork, merge_work, warm_up, work_chunk, work_items, work_weights
 from dwl_cli.core.models import RobotConfig, to_json
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RECOMMENDED, RULES
@@ -111,8 +112,10 @@ LOCKSTEP_SEEDS = 8
 """Seeds whose evaluations and relearning step together in one batch (memory grows with the batch)."""
 
 
-def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress) -> tuple[Path, list, list]:
-    """A seed's store in ``out``: one demonstration and the practice runs (sequential by nature)."""
+def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress,
+                  demonstrated: Callable[[], None] | None = None) -> tuple[Path, list, list]:
+    """A seed's store in ``out``: one demonstration and the practice runs (sequential by nature);
+    ``demonstrated()`` is called between them."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "dwl.h5"
     if path.exists():
@@ -120,6 +123,8 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress) -> tu
     say(f"seed {seed}: demonstration ({settings.profile})")
     demo = [d for d in demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
                                   retry_failed=DEMO_RETRIES, bandwidth=settings.bandwidth) if d.points]
+    if demonstrated is not None:
+        demonstrated()
     say(f"seed {seed}: {settings.practice_runs} practice runs")
     practised = practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule, select=settings.select,
                          gamma=settings.gamma)
@@ -143,12 +148,24 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None
     """One seed's reproduction into ``out`` (a store and four figures) and its scenarios; returns its
     numbers, claims and, per scenario, each rule's scores.
 
-    ``workers`` / ``scheduler`` spread its evaluation runs and relearning repeats.
+    ``workers`` / ``scheduler`` spread its evaluation runs and relearning repeats.  Local workers: if a core
+    was spare during the demonstration, ``workers - 1`` processes are started then (their start-up overlaps
+    the practice) and share that work with this one if they are ready for it and a core was spare meanwhile
+    (:meth:`~dwl_cli.app.parallel.Helpers.pays`); else this process does it all, as with one worker.
     """
     say = progress or (lambda msg: None)
     if "paper" not in settings.scenarios:
         return _with_scenarios({"seed": seed, "dir": str(out)}, [seed], settings, say, None)[0]
-    return _paper_group([out], [seed], settings, say, workers, scheduler)[0]
+    if workers == 1 or scheduler is not None:
+        return _paper_group([out], [seed], settings, say, workers, scheduler)[0]
+    meter = parallel.CpuMeter()
+    with ExitStack() as stack:
+        def start() -> parallel.Helpers | None:  # after the demonstration: it shows whether a core is spare
+            if not meter.spare(workers):
+                return None
+            track = Track(load_track(settings.track))  # the store's: demonstrate made it for this track
+            return stack.enter_context(parallel.Helpers(workers - 1, (warm_up, (track, RobotConfig()))))
+        return _paper_group([out], [seed], settings, say, workers, None, start)[0]
 
 
 def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: Progress | None = None) -> list[dict]:
@@ -169,13 +186,21 @@ def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: 
 
 
 def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Progress, workers: int = 1,
-               scheduler: str | None = None) -> list[dict]:
+               scheduler: str | None = None,
+               start_helpers: Callable[[], parallel.Helpers | None] | None = None) -> list[dict]:
     """Some seeds' reproductions, the paper scenario with them: each seed's demonstration and practice in turn;
     then every seed's Fig. 5 evaluation runs (one batch) and its relearning with the reproduction's rule
     (Fig. 6) and with every other rule the paper scenario scores (one lockstep), spread over ``workers`` /
-    ``scheduler``; then the figures, and the paper scenario's scores, which take the Fig. 5
-    runs that are their own ground truth's (:func:`dwl_cli.core.benchmark.known_truth`)."""
-    prepared = [_prepare_seed(d, s, settings, say) for d, s in zip(dirs, seeds)]
+    ``scheduler`` / the helpers ``start_helpers`` gives after the first demonstration; then the figures, and the
+    paper scenario's scores, which take the Fig. 5 runs that are their own ground truth's
+    (:func:`dwl_cli.core.benchmark.known_truth`)."""
+    helpers: list[parallel.Helpers | None] = []
+
+    def demonstrated() -> None:
+        if start_helpers is not None and not helpers:
+            helpers.append(start_helpers())
+
+    prepared = [_prepare_seed(d, s, settings, say, demonstrated) for d, s in zip(dirs, seeds)]
     paths = [p for p, _, _ in prepared]
     loaded = same_domain(paths)  # each store read once, after its practice
     own, updates = settings.update, check_rules(settings.rules)
@@ -188,8 +213,10 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Pr
         f"{settings.relearn_runs} runs x {settings.relearn_repeats} repeats, with each of {len(relearned)} rules")
     s0 = loaded[0][0]
     track = Track(s0.track)
-    parts = parallel.run_chunks(work_chunk, work_items(works), workers, scheduler,
-                                args=(works, track, s0.robot, settings.relearn_runs))
+    items = work_items(works)
+    parts = parallel.run_chunks(work_chunk, items, workers, scheduler, args=(works, track, s0.robot, settings.relearn_runs),
+                                helpers=helpers[0] if helpers else None,
+                                weights=work_weights(works, items, settings.relearn_runs))
     done, paper = [], []
     for d, seed, (path, demo, prac), (s, points), work, (ev, records) in zip(dirs, seeds, prepared, loaded, works,
                                                                           merge_work(works, parts)):

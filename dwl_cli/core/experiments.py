@@ -293,15 +293,38 @@ WorkItem = tuple[int, int, int]
 
 
 def work_items(works: Sequence[StoreWork]) -> list[WorkItem]:
-    """Every evaluation run and relearning repeat of ``works``, ordered so that contiguous chunks of the list
-    (:func:`dwl_cli.app.parallel.split`) each hold about the same share of every kind of work: by the
-    item's place within its own list (run i of n at i/n), then store and task."""
+    """Every evaluation run and relearning repeat of ``works``: per store its evaluation runs, then its tasks'
+    repeats, the cheaper tasks first (:func:`work_weights`), so that a chunk of near-equal weight cut from the
+    list (:func:`dwl_cli.app.parallel.split`) splits at most the dearest task's repeats."""
     items = []
     for w, work in enumerate(works):
-        items += [((i / work.eval_runs), w, -1, i) for i in range(work.eval_runs)]
-        for t, (job, _) in enumerate(work.tasks):
-            items += [(k / len(job.repeats), w, t, r) for k, r in enumerate(job.repeats)]
-    return [(w, t, i) for _, w, t, i in sorted(items)]
+        items += [(w, -1, i) for i in range(work.eval_runs)]
+        order = sorted(range(len(work.tasks)), key=lambda t: _per_step(work, t))
+        for t in order:
+            items += [(w, t, r) for r in work.tasks[t][0].repeats]
+    return items
+
+
+def work_weights(works: Sequence[StoreWork], items: Sequence[WorkItem], runs: int) -> list[float]:
+    """Each item's estimated cost, in episodes x sources predicted per step: an evaluation run executes each
+    condition once, a relearning repeat ``runs`` times; a per-step draw predicts every source it may draw at
+    every step, a held source alone is predicted between draws (``lean``)."""
+    out = []
+    for w, t, _ in items:
+        work = works[w]
+        if t < 0:
+            hold = work.evaluation.selection.hold
+            out.append(float(sum(len(c.sources) if hold == 1 else 1 for c in work.evaluation.conditions)))
+        else:
+            out.append(float(runs * _per_step(work, t)))
+    return out
+
+
+def _per_step(work: StoreWork, t: int) -> int:
+    """Sources that task t's relearning predicts at a step: all with data, or one between draws (lean)."""
+    job, update = work.tasks[t]
+    m = sum(1 for o, _ in job.points.values() if len(o))
+    return 1 if get_rule(update.rule).per_run and update.selection.hold != 1 else m
 
 
 def work_chunk(works: Sequence[StoreWork], track: Track, robot: RobotConfig, runs: int,
@@ -332,3 +355,16 @@ def merge_work(works: Sequence[StoreWork], parts: Sequence[tuple[dict, dict]]) -
         out.append((evaluation, records))
     return out
 
+
+def warm_up(track: Track, robot: RobotConfig) -> None:
+    """Two steps of a toy relearning and evaluation on ``track``: loads the compiled loops (their on-disk cache)
+    that a process's relearning and evaluation run, so that a worker started ahead does it before its work."""
+    rng = np.random.default_rng(0)
+    config = PolicyConfig(bandwidth=0.05)
+    low, high = np.asarray(config.obs_low), np.asarray(config.obs_high)
+    points = {n: (low + rng.random((8, len(low))) * (high - low), rng.random((8, 2))) for n in ("a", "b")}
+    short = robot.model_copy(update={"time_limit": 2 * robot.dt})
+    job = RelearnJob(config, points, 0, [0])
+    relearn_tasks([(job, Update())], track, short, runs=1)
+    evaluate(job.config, points, {"a": 0.0, "b": 0.0}, track, short, seed=0, conditions=paper_conditions(["a", "b"]),
+             run_indices=[0])
