@@ -165,6 +165,34 @@ def test_sources_left_out_by_need_are_skipped_and_the_rest_keep_their_bits():
     assert np.all(part.act[~need] == 0.0) and np.all(part.log_support[~need] == -np.inf)
 
 
+def test_the_policy_keeps_one_copy_of_the_points_and_each_source_predicts_as_alone():
+    """A big store's points are most of an evaluation's memory: the policy's side-by-side arrays hold
+    them once (each source's kernel a view of them), scaled and sorted as a kernel of its own source."""
+    from dwl_cli.core.policy import SourceKernel
+
+    x, act = _expert_points()
+    cfg = PolicyConfig(bandwidth=0.05)
+    obs = np.asarray(cfg.obs_low) + x * (np.asarray(cfg.obs_high) - np.asarray(cfg.obs_low))
+    sources = {"T": (obs[::2], act[::2]), "E": (np.zeros((0, 5)), np.zeros((0, 2))), "A": (obs[1::2], act[1::2])}
+    pol = KernelPolicy(cfg, sources)
+    for i, (o, a) in enumerate(sources.values()):
+        kern = pol._kernels[i]
+        if kern is None:
+            continue
+        assert np.shares_memory(kern._x, pol._x_all) and np.shares_memory(kern._a, pol._a_all)
+        alone = SourceKernel(scale(o, cfg), a, cfg.bandwidth)
+        np.testing.assert_array_equal(kern._x, alone._x)
+        np.testing.assert_array_equal(kern._a, alone._a)
+        np.testing.assert_array_equal(kern._flags, alone._flags)
+        q = scale(obs[::37], cfg)
+        for got, want in zip(kern.predict(q), alone.predict(q)):
+            np.testing.assert_array_equal(got, want)
+    assert np.shares_memory(pol._flags_all, pol._x_all)
+    assert pol._x_all.flags.c_contiguous and pol._a_all.flags.c_contiguous and pol._flags_all.flags.c_contiguous
+    with pytest.raises(ValueError):
+        KernelPolicy(cfg, {"T": (obs, act), "A": (obs[:, :4], act)})
+
+
 def test_a_driver_with_a_weightless_source_acts_as_if_it_computed_it():
     """DwlDriver skips a source of weight 0 (it is never chosen): same choices, p and actions."""
     x, act = _expert_points()

@@ -104,9 +104,15 @@ class SourceKernel:
 
     points: (n, d) float64 scaled observations, n >= 1; actions: (n, q) float64.  Kept sorted by
     the flag (stable), by dimension: x (d, n), a (q, n); c = -1 / (2 h^2) the log-kernel's factor.
+
+    For :class:`KernelPolicy`, which keeps one copy of the points (a big store's points are most of
+    its memory): ``config`` says the points are raw observations, scaled here one dimension at a time
+    (:func:`scale`'s numbers, without a scaled (n, d) copy), and ``out`` (x (d, n), a (q, n)) are the
+    arrays to keep the sorted points in (views of the policy's side-by-side arrays).
     """
 
-    def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True):
+    def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True, *,
+                 config: PolicyConfig | None = None, out: tuple[np.ndarray, np.ndarray] | None = None):
         x = np.asarray(points, dtype=float)
         a = np.asarray(actions, dtype=float)
         if x.ndim != 2 or x.shape[0] < 1 or a.ndim != 2 or a.shape[0] != x.shape[0]:
@@ -114,11 +120,23 @@ class SourceKernel:
         n, d = x.shape
         self.n, self.q, self.bandwidth = n, a.shape[1], float(bandwidth)
         self._cut_dim = FLAG_DIM if d > FLAG_DIM else d - 1
-        order = np.argsort(x[:, self._cut_dim], kind="stable") if cutoff else np.arange(n)
-        x, a = x[order], a[order]
-        self._flags = np.ascontiguousarray(x[:, self._cut_dim])
-        self._x = np.ascontiguousarray(x.T)  # (d, n)
-        self._a = np.ascontiguousarray(a.T)  # (q, n)
+        if config is None:
+            def column(k: int) -> np.ndarray:
+                return x[:, k]
+        else:
+            low = np.asarray(config.obs_low)
+            span = np.asarray(config.obs_high) - low
+
+            def column(k: int) -> np.ndarray:
+                return (x[:, k] - low[k]) / span[k]  # scale(x)[:, k], the same numbers
+        order = np.argsort(column(self._cut_dim), kind="stable") if cutoff else np.arange(n)
+        xs, acts = out if out is not None else (np.empty((d, n)), np.empty((self.q, n)))
+        for k in range(d):
+            np.take(column(k), order, out=xs[k])
+        for k in range(self.q):
+            np.take(a[:, k], order, out=acts[k])
+        self._x, self._a = xs, acts  # (d, n), (q, n)
+        self._flags = xs[self._cut_dim]  # a row: contiguous
         self._c = -0.5 / (self.bandwidth * self.bandwidth)
         # the cut-off half-width: n e^(-delta^2 / 2h^2) <= CUTOFF_BOUND * e^_MIN_KEPT_LOG
         log_edge = math.log(CUTOFF_BOUND) + _MIN_KEPT_LOG - math.log(n)
@@ -136,8 +154,9 @@ class SourceKernel:
             return self._predict_numpy(z)
         B = z.shape[0]
         act, logs = np.empty((B, 1, 2)), np.empty((B, 1))
-        jit.policy_predict(self._x, self._a, self._flags, np.array([0, self.n]), self._params()[None, :],
-                           np.array([self._cut]), z, np.ones((B, 1), dtype=bool), CUTOFF_BOUND, act, logs)
+        x, a = np.ascontiguousarray(self._x), np.ascontiguousarray(self._a)  # a copy only for a policy's kernel
+        jit.policy_predict(x, a, self._flags, np.array([0, self.n]), self._params()[None, :], np.array([self._cut]), z,
+                           np.ones((B, 1), dtype=bool), CUTOFF_BOUND, act, logs)
         single_blas_thread()  # after numba's first call, which loads scipy's own BLAS: limited too
         return act[:, 0], logs[:, 0]
 
@@ -206,15 +225,21 @@ class KernelPolicy:
     def __init__(self, config: PolicyConfig, sources: dict[str, tuple[np.ndarray, np.ndarray]]):
         self.config = config
         self.names: tuple[str, ...] = tuple(sources)
-        self._kernels = [SourceKernel(scale(o, config), a, config.bandwidth) if len(o) else None
-                         for o, a in sources.values()]
-        # the sources side by side, for one compiled call a step (jit.policy_predict); a source without data is empty
+        # the sources side by side, for one compiled call a step (jit.policy_predict); a source without data is
+        # empty.  The points are kept once: each source's kernel holds views of these arrays.
+        sizes = [len(o) for o, _ in sources.values()]
+        dims = {(np.shape(o)[1:], np.shape(a)[1:]) for o, a in sources.values() if len(o)}
+        if len(dims) > 1:
+            raise ValueError(f"every source's points must have the same dimensions, got {sorted(dims)}")
+        (dx, da), = dims or {((5,), (2,))}
+        d, q = (dx[0] if len(dx) == 1 else 0), (da[0] if len(da) == 1 else 0)  # else SourceKernel refuses them
+        self._offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self._x_all, self._a_all = np.empty((d, self._offsets[-1])), np.empty((q, self._offsets[-1]))
+        self._kernels = [SourceKernel(o, a, config.bandwidth, config=config,
+                                      out=(self._x_all[:, lo:hi], self._a_all[:, lo:hi])) if len(o) else None
+                         for (o, a), lo, hi in zip(sources.values(), self._offsets[:-1], self._offsets[1:])]
         ks = [k for k in self._kernels if k is not None]
-        d = ks[0]._x.shape[0] if ks else 5
-        self._offsets = np.concatenate([[0], np.cumsum([0 if k is None else k.n for k in self._kernels])]).astype(np.int64)
-        self._x_all = np.ascontiguousarray(np.hstack([k._x for k in ks]) if ks else np.zeros((d, 0)))
-        self._a_all = np.ascontiguousarray(np.hstack([k._a for k in ks]) if ks else np.zeros((2, 0)))
-        self._flags_all = np.ascontiguousarray(np.concatenate([k._flags for k in ks]) if ks else np.zeros(0))
+        self._flags_all = self._x_all[ks[0]._cut_dim] if ks else np.zeros(0)  # each kernel's flags, side by side
         self._params = np.array([np.zeros(5) if k is None else k._params() for k in self._kernels]).reshape(-1, 5)
         self._cuts = np.array([k is not None and k._cut for k in self._kernels], dtype=bool)
 

@@ -212,6 +212,9 @@ def _refuse(path: Path, p: Problems) -> None:
 
 def _values(path: Path, field: str, a: Any, shape: tuple[int | None, ...]) -> np.ndarray:
     """Stored numbers checked like written ones (shape, finite), as a StoreError naming ``path``."""
+    if (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == len(shape)
+            and all(s is None or s == d for s, d in zip(shape, a.shape)) and np.isfinite(a).all()):
+        return a  # what checked_array gives, without its copy (a big store's points are read once)
     try:
         return checked_array(field, a, shape, tail="")
     except InputError as e:
