@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dwl_cli.core.models import Arc, PolicyConfig, RobotConfig, Straight, TrackConfig
 from dwl_cli.core.sim import run_generators, simulate
@@ -381,6 +383,118 @@ def test_bad_pairs(tmp_path, name, text, where):
     with pytest.raises(InputError) as ei:
         load_pairs(p, POLICY, ROBOT)
     assert str(p) in str(ei.value) and where in str(ei.value), str(ei.value)
+
+
+def _load_pairs_whole(path, policy, robot):
+    """load_pairs as it was before it read a block at a time (every line a Python list): the reference."""
+    import csv
+    import io
+
+    from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
+    from dwl_cli.io.teleop import _json_line, _lines
+
+    lines = _lines(path)
+    rows = []
+    if path.suffix.lower() == ".csv":
+        reader = csv.reader(io.StringIO("\n".join(lines).lstrip("\ufeff")))
+        header = [h.strip() for h in next(reader, [])]
+        want = list(OBS_NAMES + ACT_NAMES)
+        if header != want:
+            raise InputError(f"{path}: line 1: expected the CSV header {','.join(want)}, got {','.join(header)}.")
+        for n, rec in enumerate(reader, start=2):
+            if not any(c.strip() for c in rec):
+                continue
+            if len(rec) != 7:
+                raise InputError(f"{path}: line {n}: expected 7 values, got {len(rec)}.")
+            try:
+                rows.append((n, [float(v) for v in rec]))
+            except ValueError:
+                raise InputError(f"{path}: line {n}: expected 7 numbers, got {','.join(rec)[:60]}.") from None
+    else:
+        for n, line in enumerate(lines, start=1):
+            if not line.strip():
+                continue
+            obj = _json_line(path, n, line)
+            if not isinstance(obj, dict) or set(obj) != {"z", "a"}:
+                raise InputError(f"{path}: line {n}: expected an object {{\"z\": [5 numbers], \"a\": [2 numbers]}}.")
+            z, a = obj["z"], obj["a"]
+            if not (isinstance(z, list) and len(z) == 5 and isinstance(a, list) and len(a) == 2):
+                raise InputError(f"{path}: line {n}: fields 'z' and 'a': expected 5 and 2 numbers.")
+            rows.append((n, list(z) + list(a)))
+    if not rows:
+        raise InputError(f"{path}: has no data lines.")
+    low = np.concatenate([obs_bounds(policy)[0], action_bounds(robot)[0]])
+    high = np.concatenate([obs_bounds(policy)[1], action_bounds(robot)[1]])
+    for n, vals in rows:
+        for name, v, lo, hi in zip(OBS_NAMES + ACT_NAMES, vals, low, high):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise InputError(f"{path}: line {n}: field '{name}': expected a number, got {v!r}.")
+            if not math.isfinite(v):
+                raise InputError(f"{path}: line {n}: field '{name}': {v} is not allowed, expected a finite number.")
+            if not lo <= v <= hi:
+                raise InputError(f"{path}: line {n}: field '{name}': {v} is outside [{lo:g}, {hi:g}].")
+    data = np.array([vals for _, vals in rows], dtype=float)
+    return data[:, :5].copy(), data[:, 5:].copy()
+
+
+def _outcome(load, path):
+    try:
+        obs, act = load(path, POLICY, ROBOT)
+    except Exception as e:  # noqa: BLE001 - the reference's crashes too must be the same
+        return type(e).__name__, str(e)
+    return obs.tobytes(), act.tobytes(), obs.shape, act.shape, obs.flags.c_contiguous, act.flags.c_contiguous
+
+
+_CELLS = ["0.5", "1", "3", "3.0000001", "-0", "nan", "inf", "1e400", "x", "", " 0.25 ", '"0.5"', '"1\n2"', "true",
+          "0x1p3", "1_0", "\ufeff1"]
+_ENDS = ["\n", "\r\n", "\r", "\x0b", "\u2028", "\x85"]
+_JSON = [
+    '{"z": [1, 1, 1, 1, 1], "a": [0.5, 0]}', '{"z": [1, 1, 1, 1, 0.5], "a": [1, -0.52]}',
+    '{"z": [3, 3, 3, 10, 1], "a": [0.5, 0.6]}', '{"z": [1, 1, 1, 1, true], "a": [0.5, 0]}',
+    '{"z": [1, 1, 1, 1, "1"], "a": [0.5, 0]}', '{"z": [1, 1, 1, 1, 1], "a": [0.5, 1e400]}',
+    '{"z": [1, 1, 1, 1, 1], "a": [0.5, ' + "9" * 400 + "]}", '{"z": [1, 1, 1, 1], "a": [0.5, 0]}',
+    '{"z": [1, 1, 1, 1, 1], "a": [0.5, NaN]}', "{broken", "", "  ", "[1]", '{"z": [1, 1, 1, 1, 1], "a": [0.5, -1]}',
+    '{"z": [0, 0, 0, 0, 0], "a": [0, 0]}',
+]
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_pairs_read_a_block_at_a_time_as_they_were_read_whole(tmp_path_factory, data):
+    """The same arrays, or the same refusal (message and all), as the whole-file reader, on fuzzed CSV and
+    JSON Lines files: line ends of every kind, byte-order marks, quoted cells, blocks of 1 to 4 pairs
+    and of 1 to 40 characters of text."""
+    from dwl_cli.io import teleop
+
+    csv_file = data.draw(st.booleans())
+    if csv_file:
+        header = data.draw(st.sampled_from([HEADER.strip(), "\ufeff" + HEADER.strip(), "lr,cr,rr,ratio,flag,v_target",
+                                            "", "\ufeff"]))
+        cells = st.lists(st.sampled_from(_CELLS), min_size=6, max_size=8).map(",".join)
+        body = data.draw(st.lists(st.one_of(cells, st.just("0.5,1,1,1,1,0.5,0"), st.just("")), max_size=10))
+        lines = [header, *body]
+    else:
+        lines = data.draw(st.lists(st.sampled_from(_JSON), max_size=10))
+    text = "".join(line + data.draw(st.sampled_from(_ENDS)) for line in lines)
+    if lines and data.draw(st.booleans()):
+        text = text.rstrip("\n\r\x0b\u2028\x85")
+    p = tmp_path_factory.mktemp("pairs") / ("p.csv" if csv_file else "p.jsonl")
+    p.write_text(text, encoding="utf-8", newline="")
+    blocks = (teleop._BLOCK, teleop._TEXT_BLOCK)
+    teleop._BLOCK, teleop._TEXT_BLOCK = data.draw(st.integers(1, 4)), data.draw(st.integers(1, 40))
+    try:
+        assert _outcome(load_pairs, p) == _outcome(_load_pairs_whole, p)
+    finally:
+        teleop._BLOCK, teleop._TEXT_BLOCK = blocks
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 5, 8, 13, 1 << 20])
+def test_pairs_files_are_split_into_lines_a_block_at_a_time_as_splitlines_does(monkeypatch, size):
+    from dwl_cli.io import teleop
+
+    monkeypatch.setattr(teleop, "_TEXT_BLOCK", size)
+    for text in ("a\r\nb\rc\n\nd\u2028e\x85" * 5 + "f\r" + "\n" * 3 + "g", "\n", "x", "\r\n\r\n", "ab\r"):
+        assert list(teleop._split_lines(text)) == text.splitlines()
 
 
 # ---------------------------------------------------------------- press rate
