@@ -297,3 +297,30 @@ def test_same_seed_and_index_repeat_and_other_index_differs(sloppy_batch):
     other_seed = demonstrate_scripted(prof, PAPER, ROBOT, 12, [0])[0].episode
     k = min(a.steps, other_seed.steps)
     assert not np.array_equal(a.speed[:k], other_seed.speed[:k])
+
+
+def test_the_recording_holds_the_steps_taken_each_episode_contiguous(sloppy_batch, monkeypatch):
+    """The time-major recording (blocks of CHUNK steps of the robots still running) gives each robot exactly
+    its k steps, as C-contiguous float64 arrays, the same as the robot alone, with blocks of any size."""
+    from dwl_cli.core import sim
+
+    prof = load_profile("sloppy")
+    steps = sorted(d.episode.steps for d in sloppy_batch)
+    assert len(set(steps)) > 1 and steps[-1] > 256  # robots end at different steps, inside blocks
+    for d in sloppy_batch:
+        ep = d.episode
+        for arr, width in zip(episode_arrays(ep), (5, 2, 3, None, None)):
+            assert arr.dtype == np.float64 and arr.flags.c_contiguous
+            assert arr.shape == ((ep.steps, width) if width else (ep.steps,))
+    assert not any(np.shares_memory(a.episode.obs, b.episode.obs) for a in sloppy_batch for b in sloppy_batch if a is not b)
+    # the recording's own blocks (noise is drawn a CHUNK at a time too: its numbers do not depend on the chunk)
+    monkeypatch.setattr(sim, "CHUNK", 37)
+    again = demonstrate_scripted(prof, PAPER, ROBOT, 11, list(range(6)))
+    for a, b in zip(again, sloppy_batch):
+        assert_same_episode(a.episode, b.episode)
+
+
+def test_a_time_limit_of_zero_steps_records_empty_episodes():
+    eps = simulate(PAPER, ROBOT, Const(0.5, 0.0), [run_generators(1, i)[0] for i in range(2)], max_steps=0)
+    assert [(e.steps, e.outcome, e.distance, e.mean_speed) for e in eps] == [(0, "time_limit", 0.0, 0.0)] * 2
+    assert eps[0].obs.shape == (0, 5) and eps[0].speed.shape == (0,)

@@ -32,6 +32,7 @@ depend on which or how many robots are stepped with it.
 from __future__ import annotations
 
 import functools
+import itertools
 from dataclasses import dataclass
 from typing import Protocol, Sequence
 
@@ -231,6 +232,10 @@ def draw_noise(rng: np.random.Generator) -> np.ndarray:
     return rng.standard_normal((CHUNK, NOISE_PER_STEP))
 
 
+_RECORD = ((0, 5), (5, 7), (7, 10), (10, 11), (11, 12))
+"""Where each of an episode's arrays (obs, act, pose, speed, progress) lies in a row of the recording."""
+
+
 def simulate(
     track: Track,
     robot: RobotConfig,
@@ -242,14 +247,16 @@ def simulate(
 
     Robot ``b`` draws its noise from ``noise_rngs[b]`` only; the driver sees the
     active robots' rows, observations, true states and locations.
+
+    The recording is time-major, in blocks of ``CHUNK`` steps of the robots still running when the
+    block starts (the memory of the steps taken, not of B x the longest run), and the episodes'
+    arrays are views of one array per field holding every robot's steps one after another (:func:`_episodes`).
     """
     B = len(noise_rngs)
     T = robot.max_steps if max_steps is None else int(max_steps)
     state = start_states(track, robot, noise_rngs)
     loc = track.locate(state[:, 0], state[:, 1])
-    cap = min(T, 1024)
-    rec_obs, rec_act = np.zeros((B, cap, 5)), np.zeros((B, cap, 2))
-    rec_pose, rec_speed, rec_prog = np.zeros((B, cap, 3)), np.zeros((B, cap)), np.zeros((B, cap))
+    blocks: list[tuple[np.ndarray, np.ndarray]] = []  # (robots, record (steps, robots, 12)) per CHUNK steps
     steps = np.zeros(B, dtype=int)
     outcome: list[Outcome] = ["time_limit"] * B
     active = np.arange(B)
@@ -262,13 +269,9 @@ def simulate(
             for b in active:
                 cancel.check()
                 noise[b] = draw_noise(noise_rngs[b])
-        if t >= cap:
-            grow = min(T, 2 * cap) - cap
-            rec_obs, rec_act, rec_pose, rec_speed, rec_prog = (
-                np.concatenate([a, np.zeros((B, grow) + a.shape[2:])], axis=1)
-                for a in (rec_obs, rec_act, rec_pose, rec_speed, rec_prog)
-            )
-            cap += grow
+            rec = np.empty((min(CHUNK, T - t), active.size, 12))
+            blocks.append((active, rec))
+            at: slice | np.ndarray = slice(None)  # the active robots' rows of rec: all of them, until one ends
         ix = slice(None) if active.size == B else active  # a slice while every robot runs: the same rows, cheaper
         n = noise[ix, t % CHUNK]
         s = state[ix]
@@ -282,8 +285,9 @@ def simulate(
             state[ix] = s2
             for f in _LOCATION_FIELDS:
                 getattr(loc, f)[ix] = getattr(new, f)
-        rec_obs[ix, t], rec_act[ix, t], rec_pose[ix, t] = z, res.action, s[:, :3]
-        rec_speed[ix, t], rec_prog[ix, t] = res.v_exec, new.progress
+        row = rec[t % CHUNK]
+        row[at, 0:5], row[at, 5:7], row[at, 7:10] = z, res.action, s[:, :3]
+        row[at, 10], row[at, 11] = res.v_exec, new.progress
         steps[ix] = t + 1
         won, lost = res.won, res.lost
         ended = won | lost
@@ -293,18 +297,44 @@ def simulate(
             for b in active[lost]:
                 outcome[b] = "out_of_bounds"
             active = active[~ended]
+            at = np.arange(len(ended))[~ended] if isinstance(at, slice) else at[~ended]
+    rec = row = None  # the blocks are _episodes' to drop, one at a time
     episodes = []
-    for b in range(B):
+    for b, (obs, act, pose, speed, prog) in enumerate(_episodes(blocks, steps)):
         cancel.check()
         k = steps[b]
-        distance = float(min(rec_prog[b, k - 1], track.length)) if k else 0.0
-        mean_speed = float(rec_speed[b, :k].mean()) if k else 0.0
+        distance = float(min(prog[k - 1], track.length)) if k else 0.0
+        mean_speed = float(speed.mean()) if k else 0.0
         episodes.append(
             Episode(
-                obs=rec_obs[b, :k].copy(), act=rec_act[b, :k].copy(), pose=rec_pose[b, :k].copy(),
-                speed=rec_speed[b, :k].copy(), progress=rec_prog[b, :k].copy(), outcome=outcome[b],
+                obs=obs, act=act, pose=pose, speed=speed, progress=prog, outcome=outcome[b],
                 distance=distance, mean_speed=mean_speed,
                 reward=reward(distance, mean_speed, track.length, robot.v_max),
             )
         )
     return episodes
+
+
+def _episodes(blocks: list[tuple[np.ndarray, np.ndarray]], steps: np.ndarray) -> list[tuple[np.ndarray, ...]]:
+    """Each robot's (obs (k, 5), act (k, 2), pose (k, 3), speed (k,), progress (k,)) from the time-major blocks.
+
+    The robots' steps go one after another into one array per field (robot b's at ``offsets[b]``), a block
+    at a time, each block dropped once copied; each robot's arrays are contiguous views of them.
+    """
+    offsets = np.concatenate([[0], np.cumsum(steps)])
+    total = int(offsets[-1])
+    fields = [np.empty((total, hi - lo) if hi - lo > 1 else total) for lo, hi in _RECORD]
+    t0 = 0
+    while blocks:
+        robots, rec = blocks.pop(0)
+        length = rec.shape[0]
+        tt = np.arange(length)[None, :]
+        taken = tt < (steps[robots] - t0)[:, None]  # (robots, steps): the steps each robot took in this block
+        dest = (offsets[robots][:, None] + t0 + tt)[taken]  # ascending: written in order
+        values = rec.transpose(1, 0, 2)[taken]
+        del rec
+        for f, (lo, hi) in zip(fields, _RECORD):
+            f[dest] = values[:, lo:hi] if f.ndim == 2 else values[:, lo]
+        t0 += length
+    obs, act, pose, speed, prog = fields
+    return [(obs[a:b], act[a:b], pose[a:b], speed[a:b], prog[a:b]) for a, b in itertools.pairwise(offsets)]
