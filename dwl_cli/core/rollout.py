@@ -54,25 +54,45 @@ class Batch:
     lean: bool = False  # p(z_t) computed only where a source is drawn (see DwlDriver): the same runs, cheaper
 
 
+MAX_LOCKSTEP = 1024
+"""The most runs stepped together in one simulation.  More are stepped in consecutive groups of this many
+(a run's numbers do not depend on its group), so that the simulator's and the drivers' records of the steps
+in flight stay bounded however many runs a command executes."""
+
+
 def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig) -> list[list[Execution]]:
-    """Every batch's runs stepped together in one simulation; per batch, its executions in order.
+    """Every batch's runs stepped together in one simulation (in groups of :data:`MAX_LOCKSTEP` runs);
+    per batch, its executions in order.
 
     Batches of different policies (several seeds' stores) share the simulator's
     steps; a run gives the same numbers as in its batch alone.
     """
-    drivers, sim_rngs = [], []
-    for bt in batches:
-        gens = [run_generators(bt.seed, i, bt.namespace) for i in bt.run_indices]
-        drivers.append(DwlDriver(bt.policy, bt.log_weights, [g[1] for g in gens], bt.selection, bt.lean))
-        sim_rngs += [g[0] for g in gens]
-    driver = drivers[0] if len(drivers) == 1 else GroupedDriver(drivers)
-    episodes = simulate(track, robot, driver, sim_rngs)
-    out, start = [], 0
-    for bt, drv in zip(batches, drivers):
-        mine = episodes[start : start + len(bt.run_indices)]
-        out.append([Execution(ep, c, p, i, q) for ep, c, p, i, q in
-                    zip(mine, drv.chosen, drv.probs, bt.run_indices, drv.decision_probs)])
-        start += len(bt.run_indices)
+    rows = [(k, j) for k, bt in enumerate(batches) for j in range(len(bt.run_indices))]
+    out: list[list[Execution]] = [[] for _ in batches]
+    for g in range(0, len(rows), MAX_LOCKSTEP):
+        parts: dict[int, list[int]] = {}  # batch -> its runs (positions in run_indices) in this group
+        for k, j in rows[g : g + MAX_LOCKSTEP]:
+            parts.setdefault(k, []).append(j)
+        drivers, sim_rngs = [], []
+        for k, js in parts.items():
+            bt = batches[k]
+            gens = [run_generators(bt.seed, bt.run_indices[j], bt.namespace) for j in js]
+            lw = np.asarray(bt.log_weights, dtype=float)
+            if lw.ndim == 2 and len(lw) == len(bt.run_indices):  # one row per run: this group's rows
+                lw = lw[js[0] : js[-1] + 1]
+            drivers.append(DwlDriver(bt.policy, lw, [x[1] for x in gens], bt.selection, bt.lean))
+            sim_rngs += [x[0] for x in gens]
+        driver = drivers[0] if len(drivers) == 1 else GroupedDriver(drivers)
+        episodes = simulate(track, robot, driver, sim_rngs)
+        start = 0
+        for (k, js), drv in zip(parts.items(), drivers):
+            mine = episodes[start : start + len(js)]
+            indices = [batches[k].run_indices[j] for j in js]
+            sel = batches[k].selection
+            probs = drv.probs
+            qs = probs if sel.hold == 1 and sel.gamma == 0 else drv.decision_probs  # per step, q is p: not copied
+            out[k] += [Execution(ep, c, p, i, q) for ep, c, p, i, q in zip(mine, drv.chosen, probs, indices, qs)]
+            start += len(js)
     return out
 
 
