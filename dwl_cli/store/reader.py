@@ -364,6 +364,21 @@ def points_of(f: h5py.File, path: Path) -> dict[str, tuple[np.ndarray, np.ndarra
     return {name: _points(name, g, path) for name, g in source_groups(f, path)}
 
 
+_CHECK_ROWS = 1 << 16  # points read at a time by check_points
+
+
+def check_points(f: h5py.File, path: Path) -> None:
+    """Refuse what :func:`points_of` refuses (the same StoreError), reading at most ``_CHECK_ROWS`` points of
+    a source at a time instead of every point at once (for a writer's check of a big store)."""
+    for name, g in source_groups(f, path):
+        where = f"source '{name}'"
+        obs = _dataset(path, where, g, "obs", POINT_SETS["obs"])
+        act = _dataset(path, where, g, "act", POINT_SETS["act"], n=obs.shape[0])
+        for lo in range(0, obs.shape[0], _CHECK_ROWS):
+            if not (np.isfinite(obs[lo : lo + _CHECK_ROWS]).all() and np.isfinite(act[lo : lo + _CHECK_ROWS]).all()):
+                _points(name, g, path)  # raises, naming the first bad value as it does
+
+
 def run_of(f: h5py.File, path: Path, run_id: int) -> RunTrace:
     """The full trace of run ``run_id``, checked as a writer checks it."""
     runs = _group(f, path, "runs")
