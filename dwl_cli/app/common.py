@@ -22,6 +22,7 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app import parallel
+from dwl_cli.app.learning import last_learning  # noqa: F401 - re-exported: the commands import it from here
 from dwl_cli.core.experiments import check_sources as core_check_sources
 from dwl_cli.core.models import TrackConfig, to_json
 from dwl_cli.core.practice import Update
@@ -135,22 +136,6 @@ def store_track(path: Path, track_arg: str | None) -> tuple[store.StoreSummary |
 def last_run_id(s: store.StoreSummary) -> int:
     """The store's newest run id (0 with no run)."""
     return max((r.run_id for r in s.runs), default=0)
-
-
-def last_learning(path: Path, s: store.StoreSummary) -> dict | None:
-    """How the store's weights were last set: by its last practice run (rule, eta, select, gamma from the
-    run's record) or by a later `relearn-weights --save`; None if neither happened.  ``from`` says which."""
-    best = None
-    practised = [r for r in s.runs if r.kind == "practice"]
-    if practised:
-        r = practised[-1]
-        best = {"from": f"practice run {r.run_id}", "after_run": r.run_id, "rule": r.extra.get("rule"),
-                "eta": r.extra.get("eta"), "select": r.extra.get("select") or "step", "gamma": r.extra.get("gamma")}
-    for i, rec in enumerate(store.read_records(path, "relearn"), start=1):
-        if rec.get("saved") and rec.get("after_run", -1) >= (best["after_run"] if best else -1):
-            best = {"from": f"relearn record {i} (saved)", "after_run": rec["after_run"], "rule": rec.get("rule"),
-                    "eta": repr(rec.get("eta")), "select": rec.get("select") or "step", "gamma": repr(rec.get("gamma", 0.0))}
-    return best
 
 
 def same_domain(paths: Sequence[Path]) -> list[tuple[store.StoreSummary, dict]]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dwl_cli import store
-from dwl_cli.app.common import last_learning
+from dwl_cli.app.learning import last_learning  # not from app.common: start-up time
 from dwl_cli.core.models import PolicyConfig
 
 
@@ -65,7 +65,7 @@ def info(path: Path) -> dict:
 
 
 def learning(path: Path, s: store.StoreSummary) -> dict | None:
-    """How the weights were last set (:func:`~dwl_cli.app.common.last_learning`), with a ``text`` line."""
+    """How the weights were last set (:func:`~dwl_cli.app.learning.last_learning`), with a ``text`` line."""
     out = last_learning(path, s)
     if out is None:
         return None

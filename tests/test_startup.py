@@ -1,0 +1,31 @@
+"""Start-up: `dwl info` reads a store without importing what only the experiments need (issue 16, item 6)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from helpers import dwl
+
+ROOT = Path(__file__).resolve().parents[1]
+CODE = """
+import sys
+from dwl_cli.cli import main
+sys.argv = ['dwl'] + sys.argv[1:]
+try:
+    main()
+except SystemExit:
+    pass
+print('heavy:', *sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'scipy', 'matplotlib')
+              or m.startswith(('dwl_cli.core.experiments', 'dwl_cli.core.policy', 'dwl_cli.core.sim',
+                               'dwl_cli.core.rollout', 'dwl_cli.core.teachers', 'dwl_cli.io.shards'))), file=sys.stderr)
+"""
+
+
+def test_dwl_info_imports_neither_numba_scipy_nor_the_experiments(tmp_path: Path):
+    store = tmp_path / "s.h5"
+    assert dwl("demonstrate", "--store", store, "--runs", 1, "--bandwidth", 0.05).exit_code == 0
+    for args in (["info", "--store", str(store)], ["info", "--store", str(store), "--json"]):
+        r = subprocess.run([sys.executable, "-c", CODE, *args], capture_output=True, text=True, cwd=ROOT, check=True)
+        assert r.stdout.strip() and r.stderr.splitlines()[-1] == "heavy:", r.stderr
