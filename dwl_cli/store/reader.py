@@ -212,6 +212,9 @@ def _refuse(path: Path, p: Problems) -> None:
 
 def _values(path: Path, field: str, a: Any, shape: tuple[int | None, ...]) -> np.ndarray:
     """Stored numbers checked like written ones (shape, finite), as a StoreError naming ``path``."""
+    if (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == len(shape)
+            and all(s is None or s == d for s, d in zip(shape, a.shape)) and np.isfinite(a).all()):
+        return a  # what checked_array gives, without its copy (a big store's points are read once)
     try:
         return checked_array(field, a, shape, tail="")
     except InputError as e:
@@ -359,6 +362,21 @@ def _origins(name: str, g: h5py.Group, path: Path) -> tuple[np.ndarray, np.ndarr
 def points_of(f: h5py.File, path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """``{source: (obs (n, 5), act (n, 2))}`` for every source, checked, in insertion order."""
     return {name: _points(name, g, path) for name, g in source_groups(f, path)}
+
+
+_CHECK_ROWS = 1 << 16  # points read at a time by check_points
+
+
+def check_points(f: h5py.File, path: Path) -> None:
+    """Refuse what :func:`points_of` refuses (the same StoreError), reading at most ``_CHECK_ROWS`` points of
+    a source at a time instead of every point at once (for a writer's check of a big store)."""
+    for name, g in source_groups(f, path):
+        where = f"source '{name}'"
+        obs = _dataset(path, where, g, "obs", POINT_SETS["obs"])
+        act = _dataset(path, where, g, "act", POINT_SETS["act"], n=obs.shape[0])
+        for lo in range(0, obs.shape[0], _CHECK_ROWS):
+            if not (np.isfinite(obs[lo : lo + _CHECK_ROWS]).all() and np.isfinite(act[lo : lo + _CHECK_ROWS]).all()):
+                _points(name, g, path)  # raises, naming the first bad value as it does
 
 
 def run_of(f: h5py.File, path: Path, run_id: int) -> RunTrace:
