@@ -73,7 +73,9 @@ def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
     observations, A (2, n) actions): the lane sums of [w a_0, w a_1, w], w = exp(l - shift), into
     ``lanes`` (3, LANES); returns max_j l_j (-inf for no point).  lb, mx (LANES,) scratch.  A block
     of LANES points none of whose l - shift reaches the underflow would add only zeros (w = 0), so it
-    is skipped: the same sums.  Both loops over a block are elementwise (the compiler vectorizes them)."""
+    is skipped: the same sums.  Both loops over a block are elementwise, and their indices unsigned: a
+    signed index makes numba wrap negative ones around, a select at every access that keeps the compiler
+    from vectorizing the loops (the same operations, a third faster)."""
     lanes[:] = 0.0
     mx[:] = -np.inf
     x0, x1, x2, x3, x4 = X[0], X[1], X[2], X[3], X[4]
@@ -81,10 +83,11 @@ def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
     a0, a1 = A[0], A[1]
     l0, l1, lw = lanes[0], lanes[1], lanes[2]
     for m0 in range(lo, hi, LANES):
-        cnt = min(LANES, hi - m0)
+        cnt = np.uint64(min(LANES, hi - m0))
+        base = np.uint64(m0)
         alive = 0
         for p in range(cnt):
-            j = m0 + p
+            j = base + p
             e = x0[j] - z0
             s = e * e
             e = x1[j] - z1
@@ -102,7 +105,7 @@ def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
         if alive == 0:
             continue
         for p in range(cnt):
-            j = m0 + p
+            j = base + p
             w = exp_weight(lb[p] - shift)
             l0[p] = l0[p] + w * a0[j]
             l1[p] = l1[p] + w * a1[j]
