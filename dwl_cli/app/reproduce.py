@@ -209,14 +209,21 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Pr
                        tuple((RelearnJob(s.policy, points, seed, range(settings.relearn_repeats)), u) for u in relearned))
              for p, seed, (s, points) in zip(paths, seeds, loaded)]
     names = ", ".join(map(str, seeds))
+    helper = helpers[0] if helpers else None
+    share = helper is not None and helper.pays()  # decided once: ready, and a core spare for it meanwhile
+    where = (f" shared with {helper.count} helper process(es)" if share else
+             " in this process (no spare core for a helper)" if start_helpers is not None else
+             " on the Dask scheduler" if scheduler else "")
     say(f"seed{'s' if len(seeds) > 1 else ''} {names}: evaluation, 5 conditions x {settings.eval_runs} runs; relearning, "
-        f"{settings.relearn_runs} runs x {settings.relearn_repeats} repeats, with each of {len(relearned)} rules")
+        f"{settings.relearn_runs} runs x {settings.relearn_repeats} repeats, with each of {len(relearned)} rules{where}")
     s0 = loaded[0][0]
     track = Track(s0.track)
     items = work_items(works)
-    parts = parallel.run_chunks(work_chunk, items, workers, scheduler, args=(works, track, s0.robot, settings.relearn_runs),
-                                helpers=helpers[0] if helpers else None,
-                                weights=work_weights(works, items, settings.relearn_runs))
+    args, weights = (works, track, s0.robot, settings.relearn_runs), work_weights(works, items, settings.relearn_runs)
+    if share:
+        parts = helper.run(work_chunk, items, args, weights)
+    else:  # one chunk here, or a scheduler's (the helpers, if any, were not worth it)
+        parts = parallel.run_chunks(work_chunk, items, 1 if start_helpers else workers, scheduler, args, weights=weights)
     done, paper = [], []
     for d, seed, (path, demo, prac), (s, points), work, (ev, records) in zip(dirs, seeds, prepared, loaded, works,
                                                                           merge_work(works, parts)):
