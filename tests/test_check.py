@@ -177,10 +177,11 @@ def test_damage_is_found(copy: Path, edit, words):
 
 
 def test_other_schema_version_refused(copy: Path):
+    other = max(store.SUPPORTED_VERSIONS) + 1
     with h5py.File(copy, "r+") as f:
-        f.attrs["schema_version"] = 2
+        f.attrs["schema_version"] = other
     r = dwl("check", "--store", copy)
-    refused(r, str(copy), "schema version 2", "reads schema versions 1")
+    refused(r, str(copy), f"schema version {other}", "reads schema versions 1, 2")
 
 
 def test_missing_and_not_a_store(tmp_path: Path):

@@ -346,7 +346,7 @@ def _tamper(f: h5py.File, kind: str, value, i: int) -> None:
 
 
 TAMPERING = st.one_of(
-    st.tuples(st.just("schema_version"), st.sampled_from([0, 2, 99, -1])),
+    st.tuples(st.just("schema_version"), st.sampled_from([0, 3, 99, -1])),  # versions this dwl does not read
     st.tuples(st.just("log_weight"), st.sampled_from([math.nan, math.inf, -math.inf, "heavy"])),
     st.tuples(st.sampled_from(["obs", "act"]), st.sampled_from([math.nan, math.inf, -math.inf, "short rows", "short column", "strings"])),
     st.tuples(st.just("run array"), st.sampled_from(["obs", "act", "pose", "speed", "progress", "p", "log_weights_after"])),

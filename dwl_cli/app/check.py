@@ -18,6 +18,8 @@ what it means.  Together they check
   stored log-weights after the run follow from those before it by the weight update
   (:func:`recomputed_log_weights`), and that the store's weights are the last practice run's
   (unless relearned weights were saved since);
+* the run index (schema version 2): resizable, one row per run, each row typed as a run's attributes
+  are and saying what that run's group says;
 * every record: numbering, JSON payload without NaN or infinity; feedback names a practice run.
 
 A store that cannot be opened at all (missing, not HDF5, not a dwl store, another schema version)
@@ -45,6 +47,7 @@ from dwl_cli.core.weights import RULES, update_log_weights
 from dwl_cli.errors import DwlError
 from dwl_cli.store import verify
 from dwl_cli.store.schema import EXACT_ACTION_KINDS, LEARNER_ARRAYS, NO_RUN, number_key
+from dwl_cli.store.values import as_int
 from dwl_cli.store.verify import Problems, as_text, float_text, group, show
 
 _METRIC_TOL = 1e-9
@@ -73,12 +76,14 @@ class CheckReport:
         return not self.problems
 
 
-def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome]) -> np.ndarray:
+def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome],
+                           previous_rewards: Sequence[float] | None = None) -> np.ndarray:
     """The log-weights (m,) after a practice run, recomputed from its stored trace.
 
     Applies the rule, eta and source selection the run recorded (``extra``) to its log-weights
     before (m,), chosen sources (k,) and selection probabilities (k, m), with ``history`` the
-    store's earlier practice runs (reward, success, driver), in order.
+    store's earlier practice runs (reward, success, driver), in order (``previous_rewards``: their
+    rewards, when the caller keeps them).
     """
     if trace.chosen is None or trace.p is None or trace.log_weights_before is None:
         raise ValueError("a practice trace needs chosen, p and log_weights_before")
@@ -90,8 +95,9 @@ def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome]) -> np
         if q0.shape != (len(trace.source_names),) or not np.all(np.isfinite(q0)):
             raise ValueError(f"recorded q {x['q']!r} is not one probability per source")
         q = np.broadcast_to(q0, trace.p.shape)
+    rewards = [o.reward for o in history] if previous_rewards is None else previous_rewards
     return update_log_weights(trace.log_weights_before, trace.chosen, trace.p, trace.episode.reward,
-                              previous_rewards=[o.reward for o in history], rule=x["rule"], eta=float(x["eta"]),
+                              previous_rewards=rewards, rule=x["rule"], eta=float(x["eta"]),
                               progress=trace.episode.progress, success=trace.episode.outcome == "success",
                               names=trace.source_names, history=list(history), selection=selection, q=q)
 
@@ -126,7 +132,8 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
     sound: dict[int, _Run] = {}
     practice: list[tuple[int, np.ndarray, tuple]] = []
     previous: list[RunOutcome] = []
-    geometry = _geometry(track)
+    rewards: list[float] = []
+    poses: list[tuple[str, np.ndarray]] = []
     updates = 0
     for run_id in verify.run_ids(p, runs_g):
         g = runs_g.groups[number_key(run_id)]
@@ -138,7 +145,7 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
             continue
         k = arrays["obs"].shape[0]
         _check_metrics(p, where, a, scalars, arrays, k, track, robot)
-        _check_poses(p, where, arrays["pose"], geometry)
+        poses.append((where, arrays["pose"]))
         opt = verify.learner_arrays(p, where, g, k, None if names is None else len(names))
         if kind == "practice":
             need = [n for n in LEARNER_ARRAYS if n not in opt]
@@ -155,7 +162,7 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
                                  source_names=names, log_weights_before=opt["log_weights_before"],
                                  log_weights_after=opt["log_weights_after"], extra=extra)
                 try:
-                    again = recomputed_log_weights(trace, previous)
+                    again = recomputed_log_weights(trace, previous, rewards)
                 except (DwlError, ValueError) as e:
                     p.add(where, f"extra: the recorded update cannot be recomputed ({e})")
                     again = trace.log_weights_after
@@ -168,7 +175,9 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
             if scalars["reward"] is not None:
                 previous.append(RunOutcome(scalars["reward"], str(a.get("outcome", "")) == "success",
                                            (extra or {}).get("driver") or None))
+                rewards.append(scalars["reward"])
         sound[run_id] = _Run(run_id, kind or "", arrays["obs"], arrays["act"])
+    _check_poses(p, poses, _geometry(track))
     return sound, updates, practice
 
 
@@ -182,16 +191,20 @@ def _geometry(track: TrackConfig | None) -> Track | None:
 POSE_TOLERANCE = 1e-6  # m past the corridor's border a recorded pose may lie (rounding)
 
 
-def _check_poses(p: Problems, where: str, pose: np.ndarray, geometry: Track | None) -> None:
+def _check_poses(p: Problems, poses: list[tuple[str, np.ndarray]], geometry: Track | None) -> None:
     """Every pose at which a run saw its observations lies inside the store's corridor (a run driven on
-    another track does not)."""
-    if geometry is None or not len(pose) or pose.ndim != 2 or pose.shape[1] != 3:
+    another track does not); ``poses`` are (where, pose (k, 3)) of the runs, located all at once."""
+    poses = [(where, pose) for where, pose in poses if len(pose) and pose.ndim == 2 and pose.shape[1] == 3]
+    if geometry is None or not poses:
         return
-    off = geometry.locate(pose[:, 0], pose[:, 1]).offset - geometry.half_width
-    if (bad := np.flatnonzero(off > POSE_TOLERANCE)).size:
-        t = int(bad[0])
-        p.add(where, f"{bad.size} pose(s) lie outside the store's track '{geometry.name}', the first at step {t} "
-                     f"({off[t]:.3g} m past its border): the run was not driven on this track")
+    every = np.concatenate([pose for _, pose in poses])
+    off = geometry.locate(every[:, 0], every[:, 1]).offset - geometry.half_width
+    starts = np.cumsum([0] + [len(pose) for _, pose in poses])
+    for (where, _), a, b in zip(poses, starts[:-1], starts[1:]):
+        if (bad := np.flatnonzero(off[a:b] > POSE_TOLERANCE)).size:
+            t = int(bad[0])
+            p.add(where, f"{bad.size} pose(s) lie outside the store's track '{geometry.name}', the first at step {t} "
+                         f"({off[a + t]:.3g} m past its border): the run was not driven on this track")
 
 
 def _check_metrics(p: Problems, where: str, a: dict, scalars: dict, arrays: dict, k: int,
@@ -250,18 +263,20 @@ def _check_sources(p: Problems, raw: store.RawGroup, runs: dict[int, _Run], n_ru
 def _check_origins(p: Problems, where: str, kind: str | None, obs: np.ndarray, act: np.ndarray | None,
                    o_run: np.ndarray, o_step: np.ndarray, runs: dict[int, _Run], n_runs: int) -> None:
     """Points taken from a run (origin_run (n,), origin_step (n,)) are that run's observations (and actions)."""
-    bad = sorted({int(r) for r in o_run if r != NO_RUN and not 1 <= r <= n_runs})
+    bad = np.unique(o_run[(o_run != NO_RUN) & ((o_run < 1) | (o_run > n_runs))]).tolist()
     if bad:
         p.add(where, f"origin_run names runs {bad[:5]} that are not stored")
         return
     if ((o_run == NO_RUN) & (o_step != NO_RUN)).any() or (o_step < NO_RUN).any():
         p.add(where, "origin_step: expected -1 for a point not taken from a run, or a step >= 0")
         return
-    for run_id in np.unique(o_run[o_step >= 0]):
+    taken = np.flatnonzero(o_step >= 0)
+    taken = taken[np.argsort(o_run[taken], kind="stable")]  # the points taken from runs, grouped by run
+    ids, starts = np.unique(o_run[taken], return_index=True)
+    for run_id, rows in zip(ids, np.split(taken, starts[1:])):
         run = runs.get(int(run_id))
         if run is None:
             continue  # the run's own problems are listed
-        rows = (o_run == run_id) & (o_step >= 0)
         steps = o_step[rows]
         if steps.max() >= run.obs.shape[0]:
             p.add(where, f"origin_step: step {int(steps.max())} is past the end of run {run_id} ({run.obs.shape[0]} steps)")
@@ -280,6 +295,8 @@ def check_store(path: Path) -> CheckReport:
     n_runs = len(group(raw, "runs").groups)
     kinds_pre = {name: as_text(g.attrs.get("kind")) for name, g in group(raw, "sources").groups.items()}
     runs, updates, practice = _check_runs(p, raw, kinds_pre, track, robot)
+    if as_int(raw.attrs.get("schema_version")) not in (None, 1):
+        verify.run_index(p, raw, n_runs)
     _, weights, n_points = _check_sources(p, raw, runs, n_runs, policy, robot)
     n_records, saved = verify.records(p, raw, {run_id for run_id, _, _ in practice})
     if practice and not saved:

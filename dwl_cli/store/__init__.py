@@ -31,6 +31,7 @@ from dwl_cli.store.reader import (
     read_raw,
     read_records,
     read_run,
+    read_runs,
     read_summary,
     store_exists,
 )
@@ -43,5 +44,5 @@ from dwl_cli.store.writer import Transaction
 
 __all__ = ["SCHEMA_VERSION", "SUPPORTED_VERSIONS", "TRANSACTION_STAGES", "RawGroup", "RunSummary", "SourceInfo",
            "StoreSummary", "Transaction", "read_all_points", "read_origins", "read_point_origins",
-           "read_points", "read_raw", "read_records", "read_run", "read_summary", "store_exists", "temp_files",
+           "read_points", "read_raw", "read_records", "read_run", "read_runs", "read_summary", "store_exists", "temp_files",
            "transaction", "valid_source_name"]

@@ -1,22 +1,37 @@
 """The transaction protocol: how a change becomes the store, all of it or none of it.
 
 Writes happen only inside :func:`transaction`: under an inter-process lock
-(:mod:`dwl_cli.store.locking`) the store is read into memory and changed there
-(:class:`~dwl_cli.store.writer.Transaction`); the finished image is written to a temporary file beside
-the store, fsynced and ``os.replace``-d over the store, and the directory is fsynced.  A failed or
-killed command leaves the old store.  Readers take no lock: they see the old or the new file, never a
-half-written one.  A writer killed mid-transaction leaves its temporary file
-(``.<store>.XXXXXXXX.tmp``, :func:`temp_files`) behind: readers never look at it, and the next writer
-removes it under the lock (any such file then belongs to a writer that is gone; anything else under
-such a name is refused, never deleted).  A transaction checks the summary, every point and every run
-before it starts, so damage is never carried into a new version of the store.
+(:mod:`dwl_cli.store.locking`) the store is opened through an :class:`~dwl_cli.store.overlay.Overlay`
+(HDF5 reads the store file; its writes are kept in memory, as the pages they change) and changed there
+(:class:`~dwl_cli.store.writer.Transaction`).  Meanwhile a temp file beside the store is made a copy
+of it (:class:`~dwl_cli.store.overlay.Copier`: the file system's clone where it has one, else a copy
+in the kernel) and fsynced; the changed pages are then written over the copy, which is fsynced again
+and ``os.replace``-d over the store, and the directory is fsynced.  A failed or killed command leaves
+the old store: the store file itself is never written.  Readers take no lock: they see the old or the
+new file, never a half-written one.  The last step seals the new file (:mod:`dwl_cli.store.seal`).
+
+A writer killed mid-transaction leaves its temporary file (``.<store>.XXXXXXXX.tmp``,
+:func:`temp_files`) behind: readers never look at it, and the next writer removes it under the lock
+(any such file then belongs to a writer that is gone; anything else under such a name is refused,
+never deleted).
+
+**What a transaction checks.**  A store its last commit sealed (nothing has written to the file since)
+was sound when it was written, so a transaction checks what it reads and extends: the root, the
+sources' attributes and layouts and the run index before it yields, the points, runs and records it
+reads as it reads them, and everything it writes before it is written.  Any other store (edited by
+hand or by another tool, copied, of version 1) is checked in full before the transaction yields, as
+before: the summary from every run group (and the index against them), every point and every run, so
+damage is never carried into a new version of the store.  A version-1 store gets its run index there
+and becomes version 2.  A commit therefore costs what it reads and writes, plus the copy of the file,
+which costs nothing where the file system clones and is otherwise made while the transaction works.
 
 **Faults.**  HDF5 itself never writes to the disk: when a disk fills under it, HDF5 fails to close
-the file and may crash the process (SIGSEGV), so the store's new version is built in memory and
-written with plain ``os.write``.  Before the lock is taken, a store path that exists and is not a
+the file and may crash the process (SIGSEGV), so the store's new version is made in memory and
+written with plain ``os.write`` (a new store: its whole image; an existing one: the changed pages).
+Before the lock is taken, a store path that exists and is not a
 regular file (``/dev/null``, a FIFO) is refused, and so are a read-only store and a read-only
 directory.  Before any work, the store's directory must have the store's size plus
-:data:`SPACE_MARGIN` free; before the image is written, its exact size.  Every OSError on the way (a
+:data:`SPACE_MARGIN` free; before the changes are written, what they add.  Every OSError on the way (a
 full disk, an immutable file, a failed fsync) is one :class:`~dwl_cli.errors.WorkError` line (exit 1),
 and the store is as it was.
 
@@ -35,6 +50,7 @@ import io
 import os
 import re
 import stat
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -55,16 +71,22 @@ from dwl_cli.io.files import (
     write_all,
     write_failed,
 )
+from dwl_cli.store import index
 from dwl_cli.store.locking import store_lock
+from dwl_cli.store.overlay import Copier, Overlay, patch
 from dwl_cli.store.reader import (
     check_path,
+    damaged,
     guard,
     opened,
     points_of,
     run_of,
     summary_of,
+    trusted,
+    version_of,
 )
-from dwl_cli.store.schema import FORMAT, GROUPS, SCHEMA_VERSION
+from dwl_cli.store.schema import FORMAT, GROUPS, SCHEMA_VERSION, number_key
+from dwl_cli.store.seal import write_seal
 from dwl_cli.store.signals import sigint_deferred
 from dwl_cli.store.writer import Transaction
 
@@ -74,9 +96,9 @@ hold the store's new version is refused before any work is done."""
 
 TRANSACTION_STAGES = ("locked", "copied", "written", "synced", "replaced")
 """The stages of a transaction, in order: ``locked`` (lock held, no temp file yet), ``copied`` (temp
-file made, the store read into memory), ``written`` (changes written, the in-memory HDF5 file still
-open), ``synced`` (the new version written to the temp file and fsynced, not yet renamed), ``replaced``
-(renamed over the store, directory not yet fsynced)."""
+file made and its copy of the store begun, the store opened), ``written`` (changes made, the HDF5 file
+still open), ``synced`` (the new version written to the temp file and fsynced, not yet renamed),
+``replaced`` (renamed over the store, directory not yet fsynced, not yet sealed)."""
 
 on_stage: Callable[[str], None] | None = None
 """Called with each stage name of :data:`TRANSACTION_STAGES` as a transaction reaches it, if set.
@@ -127,6 +149,29 @@ def _init(file: Path | io.BytesIO, track: TrackConfig, robot: RobotConfig, polic
                        track=to_json(track), robot=to_json(robot), policy=to_json(policy))
         for name in GROUPS:
             f.create_group(name)
+        index.create(f, [])
+
+
+def _migrate(f: h5py.File, path: Path) -> None:
+    """Give a version-1 store (checked in full) its run index and make it version 2."""
+    keys = sorted(f["runs"])
+    if keys != [number_key(i) for i in range(1, len(keys) + 1)]:
+        raise damaged(path, f"/runs: numbered {keys[:3]}...{keys[-3:]}, expected 1, 2, ... without gaps")
+    index.create(f, (index.row_text(dict(f["runs"][key].attrs)) for key in keys))
+    f.attrs["schema_version"] = SCHEMA_VERSION
+
+
+def _close_later(fd: int) -> None:
+    """Close ``fd`` in a thread: closing the last descriptor of a replaced store frees its blocks, which takes
+    time in proportion to its size (and a TRIM on a disk mounted with ``discard``)."""
+    threading.Thread(target=os.close, args=(fd,), name="dwl-store-release", daemon=True).start()
+
+
+def _check_in_full(f: h5py.File, path: Path) -> None:
+    """What a transaction checks of a store it cannot trust, beyond the summary: every point and every run."""
+    points_of(f, path)
+    for key in f["runs"]:
+        run_of(f, path, int(key))
 
 
 def _made_meanwhile(path: Path, s, track: TrackConfig, robot: RobotConfig) -> None:
@@ -217,41 +262,58 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
         size = real.stat().st_size if exists else 0
         check_space(real.parent, size + SPACE_MARGIN, path, "the store's new version")
         tmp: Path | None = None
-        fd = -1
+        fd = base = -1
+        copier: Copier | None = None
         try:
             with sigint_deferred():  # Ctrl-C cannot fall between making the temp file and naming it in tmp
                 try:
                     fd, tmp = temp_beside(real)
                 except OSError as e:
                     raise write_failed(path, e, "the store's temp file") from None
-            image = io.BytesIO()
+            st = None
             if create is not None and not exists:
                 mode = 0o666 & ~current_umask()  # mkstemp makes it 0600; a new store gets the usual mode
+                image: io.BytesIO | Overlay = io.BytesIO()
                 _init(image, *create)
             else:
                 mode = stat.S_IMODE(os.stat(real).st_mode)
                 with opened(real, "r", path):  # the signature, the format and the schema version
                     pass
                 try:
-                    image = io.BytesIO(real.read_bytes())
+                    base = os.open(real, os.O_RDONLY)
+                    st = os.fstat(base)
                 except OSError as e:
                     raise StoreError(f"{path}: cannot be read ({e.strerror}).") from None
+                copier = Copier(fd, base, st.st_size)
+                image = Overlay(base, st.st_size)
             _stage("copied")
             with guard(path):
                 f = h5py.File(image, "r+", locking=False)
             with f:
                 with guard(path):
-                    s = summary_of(f, path)  # refuse a damaged store before any work is done: never copy
-                    points_of(f, path)  # NaN, infinity or wrong shapes on into a new version
-                    for key in f["runs"]:
-                        run_of(f, path, int(key))
+                    sealed = trusted(f, real, st)
+                    s = summary_of(f, path, sealed=sealed)  # refuse a damaged store before any work is done:
+                    if not sealed:  # never copy NaN, infinity or wrong shapes on into a new version
+                        _check_in_full(f, path)
+                        if version_of(f) < SCHEMA_VERSION:
+                            _migrate(f, path)
                 if create is not None and exists:
                     _made_meanwhile(path, s, create[0], create[1])
-                yield Transaction(f, path, created=create is not None and not exists)
+                yield Transaction(f, path, created=create is not None and not exists, runs=s.runs)
                 f.attrs["written_by"] = __version__
                 _stage("written")
             try:
-                _write_image(path, fd, tmp, image.getbuffer(), mode)
+                if isinstance(image, Overlay):
+                    assert copier is not None
+                    copier.wait()
+                    copier = None
+                    check_space(tmp.parent, image.size - image.kept + image.changed_bytes, path,
+                                "the store's new version")
+                    patch(fd, image)
+                    os.fsync(fd)
+                    os.fchmod(fd, mode)
+                else:
+                    _write_image(path, fd, tmp, image.getbuffer(), mode)
             except OSError as e:
                 raise write_failed(path, e, "the store's new version") from None
             finally:
@@ -264,11 +326,19 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
             except OSError as e:
                 raise write_failed(path, e, "the store's new version") from None
             tmp = None
+            if base >= 0:  # the old version's last name is gone: freeing its blocks is the last close's work,
+                _close_later(base)  # which need not hold up the commit
+                base = -1
             _stage("replaced")
             sync_directory(real.parent, path, "the store's new version")
+            write_seal(real)
         except BaseException:
+            if copier is not None:
+                copier.cancel()  # before its descriptors are closed
             if fd >= 0:
                 os.close(fd)
+            if base >= 0:
+                os.close(base)
             if tmp is not None:
                 discard(tmp)
             raise

@@ -7,10 +7,16 @@ file, never a half-written one.  Reading refuses what no dwl writer produces wit
 input, never deep inside a computation: a group or dataset missing, of the other kind, or not kept
 in the store file (a soft or external link, external storage, a virtual dataset); a shape, dtype or
 attribute type other than the schema's; NaN or infinity.  A store open for writing (a transaction's
-temp copy) must also be extendable: the datasets of the sources chunked with unlimited rows.  As a
-transaction reads the summary, every point and every run before it yields (:mod:`~dwl_cli.store.commit`),
-every writer refuses such a store before it writes anything.  The checks are
-:mod:`dwl_cli.store.values`' (which ``dwl check`` applies too).  :func:`read_raw` reads the store
+temp copy) must also be extendable: the datasets of the sources chunked with unlimited rows.  The checks
+are :mod:`dwl_cli.store.values`' (which ``dwl check`` applies too).
+
+**What is checked when.**  A store sealed by its last commit (:mod:`dwl_cli.store.seal`: nothing has
+written to the file since) is read as sound where it is not read: its summary is the root, the sources
+and the run index (:mod:`dwl_cli.store.index`), each checked; points, a run's arrays and records are
+checked when they are read.  Any other store (edited, copied, of version 1) is checked in full: its
+summary reads every run group's attributes (and, in version 2, checks the index against them) and every
+record group, and a transaction also reads every point and every run before it yields
+(:mod:`~dwl_cli.store.commit`), so every writer refuses such a store before it writes anything.  :func:`read_raw` reads the store
 without them, as plain data (:func:`dwl_cli.store.verify.raw_group`), for ``dwl check``
 (:mod:`dwl_cli.app.check`).
 
@@ -20,7 +26,9 @@ store's protocol (:mod:`dwl_cli.store.commit`) does not need it.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import json
+import os
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,15 +44,18 @@ from dwl_cli.core.rules.base import RunOutcome
 from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError, StoreError
 from dwl_cli.io.files import HDF5_SIGNATURE, read_signature
+from dwl_cli.store import index
 from dwl_cli.store.schema import (
     CONFIGS,
     FORMAT,
     GROUPS,
+    INDEX,
     KEYS,
     LEARNER_ARRAYS,
     PAYLOAD,
     POINT_SETS,
     RUN_ARRAYS,
+    RUN_INDEX,
     RUN_SCALARS,
     SUPPORTED_VERSIONS,
     Array,
@@ -57,8 +68,10 @@ from dwl_cli.store.values import (
     Problems,
     RunAttrs,
     as_text,
+    attributes,
     checked_array,
     checked_name,
+    has_member,
     kind_of_member,
     layout_problem,
     member_of,
@@ -69,7 +82,9 @@ from dwl_cli.store.values import (
     run_schema,
     source_schema,
     stored_of,
+    values_of,
 )
+from dwl_cli.store.seal import is_sealed
 from dwl_cli.store.verify import RawGroup, raw_group
 
 
@@ -174,10 +189,36 @@ def opened(file: Path, mode: str, path: Path) -> Iterator[h5py.File]:
         yield f
 
 
+def version_of(f: h5py.File) -> int:
+    """The schema version of an open store (checked by :func:`opened`)."""
+    return int(f.attrs["schema_version"])
+
+
+def trusted(f: h5py.File, real: Path, st: os.stat_result | None) -> bool:
+    """Whether the open store ``f``, the file ``real`` as ``fstat`` gave ``st``, is sealed by its last commit
+    (:mod:`dwl_cli.store.seal`) and has a run index: then it is read as sound where it is not read."""
+    return st is not None and version_of(f) >= 2 and is_sealed(real, st)
+
+
+def _opened_stat(f: h5py.File) -> os.stat_result | None:
+    """``fstat`` of the file HDF5 opened (None if the driver does not say)."""
+    try:
+        return os.fstat(f.id.get_vfd_handle())
+    except (OSError, TypeError, ValueError, RuntimeError):
+        return None
+
+
 @contextmanager
 def _reading(path: Path) -> Iterator[h5py.File]:
     with opened(path, "r", path) as f, guard(path):
         yield f
+
+
+@contextmanager
+def _reading_trusted(path: Path) -> Iterator[tuple[h5py.File, bool]]:
+    """The store open for reading, and whether it is sealed (:func:`trusted`)."""
+    with _reading(path) as f:
+        yield f, trusted(f, Path(os.path.realpath(path)), _opened_stat(f))
 
 
 # ---------------------------------------------------------------- refusals
@@ -202,6 +243,9 @@ def _config(model: type[BaseModel], f: h5py.File, name: str, path: Path) -> Any:
 def _damaged(path: Path, what: str) -> StoreError:
     return StoreError(f"{path}: damaged dwl store: {what}; no dwl writes that. "
                       f"Run `dwl check --store {path}` for the full list, and restore the store from a backup.")
+
+
+damaged = _damaged
 
 
 def _refuse(path: Path, p: Problems) -> None:
@@ -236,8 +280,16 @@ def _dataset(path: Path, where: str, g: h5py.Group, name: str, spec: Array, exte
     return ds
 
 
+def _array(path: Path, where: str, g: h5py.Group, name: str, spec: Array, **lengths: int | None) -> np.ndarray:
+    """The values of dataset ``name`` of ``g``, stored as ``spec`` says (as :func:`_dataset` checks it)."""
+    ds = _want(path, where, g, name, "dataset")
+    if problem := layout_problem(name, stored := stored_of(ds), spec, False, **lengths):
+        raise _damaged(path, f"{where}: {problem}")
+    return values_of(ds, stored)
+
+
 def _has(g: h5py.Group, name: str) -> bool:
-    return g.get(name, getlink=True) is not None
+    return has_member(g, name)
 
 
 def _group(f: h5py.File, path: Path, name: str) -> h5py.Group:
@@ -270,7 +322,7 @@ def _sources(f: h5py.File, path: Path) -> list[tuple[str, h5py.Group, tuple]]:
     """(name, group, (kind, order, introduced_run, log_weight)) of every source, in insertion order."""
     out = []
     for name, g in _members(path, _group(f, path, "sources")):
-        attrs = source_schema(p := Problems(), f"source '{name}'", dict(g.attrs))
+        attrs = source_schema(p := Problems(), f"source '{name}'", attributes(g))
         _refuse(path, p)
         out.append((name, g, attrs))
     return sorted(out, key=lambda t: t[2][1])
@@ -291,7 +343,7 @@ def source_group(f: h5py.File, name: str, path: Path) -> h5py.Group:
 
 def _run_attrs(g: h5py.Group, path: Path, run_id: int) -> tuple[dict[str, Any], RunAttrs]:
     """The attributes of run ``run_id``, their types checked (:func:`~dwl_cli.store.values.run_schema`)."""
-    a = dict(g.attrs)
+    a = attributes(g)
     attrs = run_schema(p := Problems(), f"run {run_id}", a)
     _refuse(path, p)
     return a, attrs
@@ -317,12 +369,71 @@ def _source_info(name: str, g: h5py.Group, attrs: tuple, path: Path, extendable:
                       introduced_run=None if intro < 0 else intro, n_points=int(n), log_weight=w)
 
 
-def summary_of(f: h5py.File, path: Path, runs: tuple[RunSummary, ...] | None = None) -> StoreSummary:
+def _index_rows(f: h5py.File, path: Path) -> list[tuple[dict, RunAttrs]]:
+    """The rows of the run index, each checked (:func:`~dwl_cli.store.index.row_problems`), in run order."""
+    ds = _dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")
+    out = []
+    for i, text in enumerate(ds[()]):
+        try:
+            row = index.parse_row(text)
+        except ValueError as e:
+            raise _damaged(path, f"run_index row {i}: not a JSON object ({e})") from None
+        attrs = index.row_problems(p := Problems(), i + 1, row)
+        _refuse(path, p)
+        out.append((row, attrs))
+    return out
+
+
+def _sealed_runs(f: h5py.File, path: Path) -> tuple[RunSummary, ...]:
+    """The summaries of every run from the run index of a sealed store, whose rows were checked as they were
+    written: parsed in one go, only what cannot be read refused (a store damaged under its seal)."""
+    texts = _dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")[()]
+    try:
+        rows = json.loads(b"[" + b",".join(t if isinstance(t, bytes) else str(t).encode() for t in texts) + b"]")
+        extras = json.loads("[" + ",".join(row["extra"] for row in rows) + "]")
+        runs = tuple(RunSummary(row["run_id"], row["kind"], row["source"] or None, row["driver"], int(row["seed"]),
+                                row["run_index"], row["outcome"], row["steps"], float(row["distance"]),
+                                float(row["mean_speed"]), float(row["reward"]), extra)
+                     for row, extra in zip(rows, extras))
+        if not all(isinstance(x, dict) for x in extras):
+            raise TypeError("an extra is not a JSON object")
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise _damaged(path, f"run_index cannot be read ({type(e).__name__}: {e})") from None
+    if [r.run_id for r in runs] != list(range(1, len(runs) + 1)):
+        raise _damaged(path, "run_index: rows not numbered 1, 2, ...")
+    return runs
+
+
+def run_summaries(f: h5py.File, path: Path, sealed: bool = False) -> tuple[RunSummary, ...]:
+    """The summaries of every run, by id.
+
+    ``sealed`` (:func:`trusted`): from the run index alone.  Otherwise from every run group's attributes,
+    checked, with the records' groups (what put_record extends); in version 2 the index must say what
+    the run groups say, each row checked as a run's attributes are.
+    """
+    if sealed:
+        return _sealed_runs(f, path)
+    groups = [(run_id, *_run_attrs(g, path, run_id)) for run_id, g in _numbered(path, f["runs"], "run")]
+    for _, g in _members(path, f["records"]):
+        _numbered(path, g, "record")
+    if version_of(f) >= 2:
+        rows = _index_rows(f, path)
+        if len(rows) != len(groups) or [a["run_id"] for _, a, _ in groups] != list(range(1, len(rows) + 1)):
+            raise _damaged(path, f"run_index has {len(rows)} rows for runs {[run_id for run_id, _, _ in groups][:5]}..., "
+                                 "expected one row per run, runs numbered 1, 2, ...")
+        for (row, _), (run_id, a, _) in zip(rows, groups):
+            if differs := index.disagreement(row, a):
+                raise _damaged(path, f"run {run_id}: {differs}")
+    return tuple(_summary(a, attrs) for _, a, attrs in groups)
+
+
+def summary_of(f: h5py.File, path: Path, runs: tuple[RunSummary, ...] | None = None,
+               sealed: bool = False) -> StoreSummary:
     """The store's summary; ``runs``, when given, stands for reading every run's attributes again.
 
     Checks the layout against the schema first: the groups, every source's attributes and datasets,
-    and (unless ``runs`` is given) every run's attributes and the records' groups; in a store open for
-    writing, that the sources' datasets can be extended.
+    and (unless ``runs`` is given) the runs as :func:`run_summaries` reads them (``sealed``: the run index
+    alone); in a store open for writing, that the sources' datasets can be extended.
     """
     root_schema(p := Problems(), dict(f.attrs))
     _refuse(path, p)
@@ -331,9 +442,7 @@ def summary_of(f: h5py.File, path: Path, runs: tuple[RunSummary, ...] | None = N
     extendable = f.mode != "r"
     infos = tuple(_source_info(name, g, attrs, path, extendable) for name, g, attrs in _sources(f, path))
     if runs is None:
-        runs = tuple(run_summary(g, path, run_id) for run_id, g in _numbered(path, f["runs"], "run"))
-        for _, g in _members(path, f["records"]):
-            _numbered(path, g, "record")  # what put_record extends
+        runs = run_summaries(f, path, sealed)
     track, robot, policy = (_config(model, f, name, path) for name, model in CONFIGS.items())
     return StoreSummary(
         path=path, schema_version=int(f.attrs["schema_version"]), dwl_version=str(f.attrs["dwl_version"]),
@@ -344,16 +453,16 @@ def summary_of(f: h5py.File, path: Path, runs: tuple[RunSummary, ...] | None = N
 
 def _points(name: str, g: h5py.Group, path: Path) -> tuple[np.ndarray, np.ndarray]:
     where = f"source '{name}'"
-    obs = _dataset(path, where, g, "obs", POINT_SETS["obs"])[()]
-    act = _dataset(path, where, g, "act", POINT_SETS["act"], n=obs.shape[0])[()]
+    obs = _array(path, where, g, "obs", POINT_SETS["obs"])
+    act = _array(path, where, g, "act", POINT_SETS["act"], n=obs.shape[0])
     return (_values(path, f"{where}: obs", obs, POINT_SETS["obs"].shape_for()),
             _values(path, f"{where}: act", act, POINT_SETS["act"].shape_for(n=obs.shape[0])))
 
 
 def _origins(name: str, g: h5py.Group, path: Path) -> tuple[np.ndarray, np.ndarray]:
     where = f"source '{name}'"
-    run = _dataset(path, where, g, "origin_run", POINT_SETS["origin_run"])[()]
-    return run, _dataset(path, where, g, "origin_step", POINT_SETS["origin_step"], n=run.shape[0])[()]
+    run = _array(path, where, g, "origin_run", POINT_SETS["origin_run"])
+    return run, _array(path, where, g, "origin_step", POINT_SETS["origin_step"], n=run.shape[0])
 
 
 def points_of(f: h5py.File, path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -369,10 +478,12 @@ def run_of(f: h5py.File, path: Path, run_id: int) -> RunTrace:
     g, where = _want(path, "/runs", runs, key, "group"), f"run {run_id}"
     a, attrs = _run_attrs(g, path, run_id)
     s = _summary(a, attrs)
-    k = _dataset(path, where, g, "obs", RUN_ARRAYS["obs"]).shape[0]
-    arrays = {name: _dataset(path, where, g, name, spec, k=k)[()] for name, spec in RUN_ARRAYS.items()}
+    obs = _array(path, where, g, "obs", RUN_ARRAYS["obs"])
+    k = obs.shape[0]
+    arrays = {"obs": obs} | {name: _array(path, where, g, name, spec, k=k)
+                             for name, spec in RUN_ARRAYS.items() if name != "obs"}
     names = attrs.names or ()
-    opt = {name: _dataset(path, where, g, name, spec, k=k, m=len(names))[()]
+    opt = {name: _array(path, where, g, name, spec, k=k, m=len(names))
            for name, spec in LEARNER_ARRAYS.items() if _has(g, name)}
     keys = _dataset(path, where, g, "keys", KEYS, k=k).asstr()[()] if _has(g, "keys") else None
     episode = Episode(**arrays, outcome=s.outcome, distance=s.distance, mean_speed=s.mean_speed,  # type: ignore[arg-type]
@@ -404,8 +515,8 @@ def store_exists(path: Path) -> bool:
 
 def read_summary(path: Path) -> StoreSummary:
     """Configs, sources and run summaries of the store at ``path``."""
-    with _reading(Path(path)) as f:
-        return summary_of(f, Path(path))
+    with _reading_trusted(Path(path)) as (f, sealed):
+        return summary_of(f, Path(path), sealed=sealed)
 
 
 def read_points(path: Path, source_name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -436,6 +547,12 @@ def read_run(path: Path, run_id: int) -> RunTrace:
     """The full trace of run ``run_id``, as it was given to :meth:`Transaction.add_run`."""
     with _reading(Path(path)) as f:
         return run_of(f, Path(path), run_id)
+
+
+def read_runs(path: Path, run_ids: Iterable[int]) -> dict[int, RunTrace]:
+    """The full traces of runs ``run_ids`` (each checked as :func:`read_run` checks it), read in one opening."""
+    with _reading(Path(path)) as f:
+        return {run_id: run_of(f, Path(path), run_id) for run_id in dict.fromkeys(run_ids)}
 
 
 def read_records(path: Path, kind: str) -> list[dict]:

@@ -1,4 +1,4 @@
-"""The layout of a dwl store (schema version 1), defined once, as data the reader, the writer and
+"""The layout of a dwl store (schema version 2), defined once, as data the reader, the writer and
 ``dwl check`` (:mod:`dwl_cli.store.verify`, :mod:`dwl_cli.app.check`) read.
 
 Layout::
@@ -16,7 +16,15 @@ Layout::
         obs (k,5) f8  act (k,2) f8  pose (k,3) f8  speed (k,) f8  progress (k,) f8
         optional: chosen (k,) i2, p (k,m) f8, log_weights_before (m,) f8,
                   log_weights_after (m,) f8, keys (k,) utf-8 strings
+    /run_index (r,) utf-8 strings (chunked, resizable): row i is the attributes of run i + 1 as one
+                         JSON object, written with the run (version 2; a version-1 store has none
+                         and gets it at its next write)
     /records/<kind>/<n:06d>  attrs: payload (JSON)
+
+The run index is what the store's summary reads instead of every run group (:mod:`dwl_cli.store.index`):
+a commit costs what it adds, not what is stored.  Its rows must say what the run groups' attributes say;
+``dwl check`` compares them, and so does every reader of a store that the last commit did not seal
+(:mod:`dwl_cli.store.seal`).
 
 Sources are listed in insertion order (``order``), runs and records by number (1, 2, ... after the
 highest stored: :func:`next_number`).  NaN and infinity are refused in everything written.
@@ -35,10 +43,10 @@ from dwl_cli.core.types import SOURCE_KINDS, Outcome, RunKind
 
 FORMAT = "dwl-store"
 """The root attribute ``format`` of every dwl store."""
-SCHEMA_VERSION = 1
-"""The schema version this dwl writes."""
-SUPPORTED_VERSIONS = (1,)
-"""The schema versions this dwl reads."""
+SCHEMA_VERSION = 2
+"""The schema version this dwl writes (2: with the run index)."""
+SUPPORTED_VERSIONS = (1, 2)
+"""The schema versions this dwl reads (a version-1 store becomes version 2 at its next write)."""
 
 GROUPS = ("sources", "runs", "records")
 """The groups under the root."""
@@ -97,6 +105,14 @@ LEARNER_ARRAYS = {"chosen": Array(("k",), "i2"), "p": Array(("k", "m"), "f8"),
 """The optional datasets of a learner's run; a practice run has all four."""
 KEYS = Array(("k",), "str")
 """The optional dataset ``keys`` of a run: the teleop key log of a demonstration."""
+RUN_INDEX = "run_index"
+"""The root dataset of the run index (version 2): one JSON object per run, its attributes, in run order."""
+INDEX = Array(("r",), "str")
+"""The run index: ``r`` rows, one per run (chunked and resizable along ``r``)."""
+INDEX_CHUNK = 256
+"""Rows per chunk of the run index."""
+RUN_ATTRS = (*RUN_SCALARS, "source", "track", *RUN_JSON_ATTRS)
+"""Every attribute of a run, as a row of the run index holds them."""
 
 RECORD_KINDS = {"import": "points imported from a file", "feedback": "advice on a practice run (``run``)",
                 "evaluation": "an evaluation of the learned weights",
@@ -131,7 +147,7 @@ def valid_source_name(name: str) -> bool:
     return bool(name) and len(name) <= 64 and all(c.isalnum() or c in "-_." for c in name) and not name.startswith(".")
 
 
-__all__ = ["CHUNK", "CONFIGS", "EXACT_ACTION_KINDS", "FORMAT", "GROUPS", "KEYS", "LEARNER_ARRAYS", "NO_RUN",
+__all__ = ["CHUNK", "CONFIGS", "EXACT_ACTION_KINDS", "FORMAT", "GROUPS", "INDEX", "INDEX_CHUNK", "KEYS", "LEARNER_ARRAYS", "NO_RUN",
            "NUMBER_DIGITS", "OUTCOMES", "PAYLOAD", "POINT_SETS", "RECORD_KINDS", "ROOT_TEXT_ATTRS", "RUN_ARRAYS",
-           "RUN_JSON_ATTRS", "RUN_KINDS", "RUN_METRICS", "RUN_SCALARS", "RUN_TEXT_ATTRS", "SCHEMA_VERSION",
+           "RUN_ATTRS", "RUN_INDEX", "RUN_JSON_ATTRS", "RUN_KINDS", "RUN_METRICS", "RUN_SCALARS", "RUN_TEXT_ATTRS", "SCHEMA_VERSION",
            "SOURCE_ATTRS", "SOURCE_KINDS", "SOURCE_NAME_RULE", "SUPPORTED_VERSIONS", "Array", "is_number_key", "next_number", "number_key", "valid_source_name"]

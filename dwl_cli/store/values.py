@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
@@ -65,9 +66,9 @@ def checked_array(field: str, a: Any, shape: tuple[int | None, ...], ints: bool 
         raise InputError(f"{field}: expected {what}, got {got}.")
     if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
         raise InputError(f"{field}: expected an array of shape {want}, got shape {arr.shape}.")
-    arr = arr.astype(np.int64 if ints else np.float64)
-    bad = ~np.isfinite(arr)
-    if bad.any():
+    arr = arr.astype(np.int64 if ints else np.float64, copy=False)
+    if not np.isfinite(arr).all():
+        bad = ~np.isfinite(arr)
         at = f" (first at index {tuple(int(i) for i in np.argwhere(bad)[0])})" if arr.ndim else ""
         raise InputError(f"{field}: contains NaN or infinity{at}{tail}")
     return arr
@@ -194,29 +195,97 @@ H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError, MemoryError
 KeyError, ValueError or TypeError; a damaged shape can claim more memory than there is."""
 
 
-def stored_of(ds: h5py.Dataset) -> Stored:
-    """How the file keeps ``ds``: its dtype, shape, chunking, the bytes it has, and whether its data are
-    outside the file."""
-    outside = ("in the source files of a virtual dataset" if ds.is_virtual
-               else f"in external files ({', '.join(repr(str(e[0])) for e in ds.external)})" if ds.external else "")
-    dtype = "str" if h5py.check_string_dtype(ds.dtype) is not None else ds.dtype.newbyteorder("=").name
-    return Stored(dtype=dtype, shape=ds.shape, chunked=ds.chunks is not None, maxshape=ds.maxshape, outside=outside,
-                  nbytes=ds.size * ds.dtype.itemsize, stored_bytes=ds.id.get_storage_size(),
-                  compressed=ds.id.get_create_plist().get_nfilters() > 0)
+def stored_of(ds: h5py.Dataset | h5py.h5d.DatasetID) -> Stored:
+    """How the file keeps ``ds`` (a dataset, or its low-level id): its dtype, shape, chunking, the bytes it
+    has, and whether its data are outside the file (what h5py's ``is_virtual``, ``external``, ``chunks``,
+    ``maxshape`` say, read with one creation property list)."""
+    dsid = ds.id if isinstance(ds, h5py.Dataset) else ds
+    dcpl = dsid.get_create_plist()
+    layout = dcpl.get_layout()
+    n_external = dcpl.get_external_count()
+    outside = ("in the source files of a virtual dataset" if layout == h5py.h5d.VIRTUAL
+               else f"in external files ({', '.join(repr(os.fsdecode(dcpl.get_external(i)[0])) for i in range(n_external))})"
+               if n_external else "")
+    dt = dsid.dtype
+    dtype = "str" if h5py.check_string_dtype(dt) is not None else dt.newbyteorder("=").name
+    space = dsid.get_space()
+    shape = space.shape
+    dims = space.get_simple_extent_dims(True) if shape is not None else None
+    maxshape = None if dims is None else tuple(None if d == h5py.h5s.UNLIMITED else d for d in dims)
+    return Stored(dtype=dtype, shape=shape, chunked=layout == h5py.h5d.CHUNKED, maxshape=maxshape, outside=outside,
+                  nbytes=math.prod(shape) * dt.itemsize if shape is not None else 0,
+                  stored_bytes=dsid.get_storage_size(), compressed=dcpl.get_nfilters() > 0)
 
 
 def member_of(g: h5py.Group, name: str) -> h5py.Group | h5py.Dataset | str | None:
     """Member ``name`` of ``g`` if it is a group or dataset linked by name in this file; else what it is, as
-    text (a soft or external link, which is not followed); None if there is none."""
-    link = g.get(name, getlink=True)
-    if link is None:
+    text (a soft or external link, which is not followed); None if there is none.
+
+    A hard link is opened with h5py's low-level calls (its high-level lookups cost tens of microseconds
+    each, and a store has several objects per run)."""
+    key = name.encode("utf-8", "surrogateescape")
+    if not g.id.links.exists(key):
         return None
+    if g.id.links.get_info(key).type == h5py.h5l.TYPE_HARD:
+        obj = h5py.h5o.open(g.id, key)
+        if isinstance(obj, h5py.h5g.GroupID):
+            return h5py.Group(obj)
+        if isinstance(obj, h5py.h5d.DatasetID):
+            return h5py.Dataset(obj)
+        return "a named datatype"
+    link = g.get(name, getlink=True)
     if isinstance(link, h5py.SoftLink):
         return f"a soft link to {link.path!r}"
     if isinstance(link, h5py.ExternalLink):
         return f"an external link to {link.path!r} in {link.filename!r}"
-    item = g.get(name)
-    return item if isinstance(item, (h5py.Group, h5py.Dataset)) else "a named datatype" if item is not None else "unreadable"
+    return "unreadable"
+
+
+def has_member(g: h5py.Group, name: str) -> bool:
+    """Whether ``g`` has a link named ``name`` (of any kind)."""
+    return g.id.links.exists(name.encode("utf-8", "surrogateescape"))
+
+
+def values_of(ds: h5py.Dataset, s: Stored | None = None) -> np.ndarray:
+    """``ds[()]``, the same values, read faster: strings as ``str`` objects, numbers straight into an array."""
+    s = stored_of(ds) if s is None else s
+    if s.dtype == "str":
+        return np.array(ds.asstr()[()], dtype=object)
+    dsid = ds.id
+    if not s.shape or not s.nbytes or dsid.dtype.kind not in "iuf":
+        return ds[()]
+    out = np.empty(s.shape, dtype=dsid.dtype)
+    dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
+    return out
+
+
+_TEXT = h5py.string_dtype()
+_TEXT_TYPE = h5py.h5t.py_create(_TEXT)
+
+
+def attributes(obj: h5py.Group | h5py.Dataset) -> dict[str, Any]:
+    """``dict(obj.attrs)``, the same values, read faster: scalars of the types dwl writes (UTF-8 text,
+    little-endian 64-bit integers and floats) with low-level calls, any other attribute as h5py reads it."""
+    oid, out = obj.id, {}
+    for i in range(h5py.h5a.get_num_attrs(oid)):
+        aid = h5py.h5a.open(oid, index=i)
+        name = aid.name.decode("utf-8", "surrogateescape")
+        tid, arr = aid.get_type(), None
+        if aid.get_space().get_simple_extent_type() == h5py.h5s.SCALAR:
+            cls = tid.get_class()
+            if cls == h5py.h5t.STRING and tid.is_variable_str() and tid.get_cset() == h5py.h5t.CSET_UTF8:
+                arr = np.zeros((), dtype=_TEXT)
+                aid.read(arr, mtype=_TEXT_TYPE)
+                out[name] = arr[()].decode("utf-8", "surrogateescape")
+                continue
+            if tid.get_size() == 8 and tid.get_order() == h5py.h5t.ORDER_LE and (
+                    cls == h5py.h5t.FLOAT or (cls == h5py.h5t.INTEGER and tid.get_sign() == h5py.h5t.SGN_2)):
+                arr = np.zeros((), dtype="<f8" if cls == h5py.h5t.FLOAT else "<i8")
+                aid.read(arr)
+                out[name] = arr[()]
+                continue
+        out[name] = obj.attrs[name]
+    return out
 
 
 def kind_of_member(item: h5py.Group | h5py.Dataset | str | None) -> str | None:

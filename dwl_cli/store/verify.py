@@ -28,15 +28,18 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from dwl_cli.io.loaders import validation_message
+from dwl_cli.store.index import disagreement, parse_row, row_problems
 from dwl_cli.store.schema import (
     CONFIGS,
     GROUPS,
+    INDEX,
     KEYS,
     LEARNER_ARRAYS,
     NO_RUN,
     PAYLOAD,
     POINT_SETS,
     RUN_ARRAYS,
+    RUN_INDEX,
     SOURCE_NAME_RULE,
     Array,
     is_number_key,
@@ -49,6 +52,7 @@ from dwl_cli.store.values import (
     RunAttrs,
     Stored,
     as_int,
+    attributes,
     as_text,
     extend_problem,
     layout_problem,
@@ -60,10 +64,12 @@ from dwl_cli.store.values import (
     show,
     source_schema,
     stored_of,
+    values_of,
 )
 
 __all__ = ["EMPTY", "Problems", "RawGroup", "RunAttrs", "as_text", "dataset", "float_text", "group", "groups", "kind_of",
            "learner_arrays", "members", "point_arrays", "raw_group", "records", "root", "run_arrays", "run_attrs", "run_ids",
+           "run_index",
            "show", "source_attrs", "unreadable"]
 
 # ---------------------------------------------------------------- the raw view
@@ -89,28 +95,38 @@ class RawGroup:
 
 def raw_group(g: h5py.Group, seen: dict[int, str] | None = None) -> RawGroup:
     """``g`` as plain data (links not followed, each group read once: ``seen`` maps the groups read to their
-    names); what cannot be read is said so."""
+    names); what cannot be read is said so.
+
+    Read with h5py's low-level calls where a store has one object per run (its groups, their datasets
+    and attributes): the high-level objects cost tens of microseconds each.  What is not a hard link to
+    a group or dataset, and attributes of other types than dwl writes, are read as h5py reads them.
+    """
     seen = {} if seen is None else seen
     seen[hash(g.id)] = g.name
     try:
-        attrs, attr_error = dict(g.attrs), ""
+        attrs, attr_error = attributes(g), ""
     except H5_ERRORS as e:
         attrs, attr_error = {}, str(e) or type(e).__name__
     arrays, groups, stored, others = {}, {}, {}, {}
-    for name in g:
+    gid = g.id
+    for key in gid:
+        name = key.decode("utf-8", "surrogateescape")
         try:
-            item = member_of(g, name)
-            if isinstance(item, h5py.Group):
-                if (first := seen.get(hash(item.id))) is not None:
+            obj = h5py.h5o.open(gid, key) if gid.links.get_info(key).type == h5py.h5l.TYPE_HARD else None
+            if isinstance(obj, h5py.h5g.GroupID):
+                if (first := seen.get(hash(obj))) is not None:
                     others[name] = f"another name of the group {first!r}"
                 else:
-                    groups[name] = raw_group(item, seen)
-            elif isinstance(item, h5py.Dataset):
-                s = stored_of(item)
+                    groups[name] = raw_group(h5py.Group(obj), seen)
+            elif isinstance(obj, h5py.h5d.DatasetID):
+                s = stored_of(obj)
                 if s.readable:
-                    arrays[name] = np.array(item.asstr()[()], dtype=object) if s.dtype == "str" else item[()]
+                    arrays[name] = values_of(h5py.Dataset(obj), s)
                 stored[name] = s
             else:
+                item = member_of(g, name)
+                if isinstance(item, (h5py.Group, h5py.Dataset)):  # pragma: no cover - a hard link, handled above
+                    raise TypeError(f"unexpected {type(item).__name__}")
                 others[name] = item or "unreadable"
         except H5_ERRORS as e:
             others[name] = f"unreadable ({str(e) or type(e).__name__})"
@@ -221,6 +237,27 @@ def run_ids(p: Problems, runs: RawGroup) -> list[int]:
         missing = sorted(set(range(1, max(ids, default=0) + 1)) - set(ids))
         p.add("runs", f"numbered {ids[:3]}...{ids[-3:]}, expected 1..{len(ids)} without gaps (missing {missing[:5]})")
     return ids
+
+
+def run_index(p: Problems, raw: RawGroup, n_runs: int) -> None:
+    """The run index of a version-2 store: resizable, one row per run, each row a run's attributes
+    (:func:`~dwl_cli.store.index.row_problems`) saying what that run's group says."""
+    texts = dataset(p, "store", raw, RUN_INDEX, INDEX, extendable=True)
+    if texts is None:
+        return
+    runs = group(raw, "runs")
+    if len(texts) != n_runs:
+        p.add("run_index", f"has {len(texts)} rows for {n_runs} runs, expected one row per run")
+    for i, text in enumerate(texts):
+        try:
+            row = parse_row(text)
+        except ValueError as e:
+            p.add(f"run_index row {i}", f"not a JSON object ({e})")
+            continue
+        row_problems(p, i + 1, row)
+        g = runs.groups.get(number_key(i + 1))
+        if g is not None and (differs := disagreement(row, g.attrs)):
+            p.add(f"run {i + 1}", f"the run index disagrees: {differs}")
 
 
 def run_attrs(p: Problems, where: str, a: dict, run_id: int, source_kinds: dict) -> RunAttrs:

@@ -3,8 +3,10 @@
 
 Every write is checked (:mod:`dwl_cli.store.values`) before anything is written, so a refused write
 changes nothing; the layout written is :mod:`dwl_cli.store.schema`'s.  The store a transaction
-extends was checked against that layout when it was opened (the summary, every point and every run:
-:mod:`dwl_cli.store.reader`), so a damaged store is refused, never extended.
+extends was checked against that layout when it was opened (:mod:`dwl_cli.store.reader`: a store its
+last commit sealed, as far as the transaction reads or extends it; any other store in full), so a
+damaged store is refused, never extended.  A run is written with its row of the run index
+(:mod:`dwl_cli.store.index`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from dwl_cli.core.models import PolicyConfig, to_json
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
+from dwl_cli.store import index
 from dwl_cli.store.reader import (
     RunSummary,
     StoreSummary,
@@ -49,12 +52,13 @@ WEIGHT_FLOOR = 1e-300
 class Transaction:
     """The store open for writing inside :func:`transaction`; every write goes to a temp copy."""
 
-    def __init__(self, f: h5py.File, path: Path, created: bool = False) -> None:
+    def __init__(self, f: h5py.File, path: Path, created: bool = False,
+                 runs: tuple[RunSummary, ...] | None = None) -> None:
         self._f = f
         self._path = path
         self.created = created
         """This transaction makes the store (it did not exist when the lock was taken)."""
-        self._runs: tuple[RunSummary, ...] | None = None  # run attributes change only by add_run
+        self._runs = runs  # the runs as the transaction was opened with them: they change only by add_run
 
     @property
     def summary(self) -> StoreSummary:
@@ -82,6 +86,8 @@ class Transaction:
 
     def next_run_id(self) -> int:
         """The id :meth:`add_run` gives the next run: one past the highest stored (1 in an empty store)."""
+        if self._runs is not None:
+            return max((r.run_id for r in self._runs), default=0) + 1
         with guard(self._path):
             return next_number(self._f["runs"])
 
@@ -133,12 +139,15 @@ class Transaction:
             extra = json.dumps(dict(trace.extra), sort_keys=True)
         except (TypeError, ValueError) as err:
             raise InputError(f"run: extra is not JSON-serialisable ({err}).") from None
-        run_id = next_number(self._f["runs"])
+        run_id = self.next_run_id()
+        attrs = dict(run_id=run_id, kind=trace.kind, source=trace.source or "", driver=trace.driver,
+                     seed=str(int(trace.seed)), run_index=int(trace.run_index), track=trace.track,
+                     outcome=e.outcome, steps=int(arrays["obs"].shape[0]), extra=extra,
+                     source_names=json.dumps(list(trace.source_names)), **scalars)
+        row = index.row_text(attrs)
         g = self._f["runs"].create_group(number_key(run_id))
-        g.attrs.update(run_id=run_id, kind=trace.kind, source=trace.source or "", driver=trace.driver,
-                       seed=str(int(trace.seed)), run_index=int(trace.run_index), track=trace.track,
-                       outcome=e.outcome, steps=arrays["obs"].shape[0], extra=extra,
-                       source_names=json.dumps(list(trace.source_names)), **scalars)
+        g.attrs.update(attrs)
+        index.append(self._f, row)
         for name, values in arrays.items():
             g.create_dataset(name, data=values)
         if trace.keys is not None:
