@@ -41,21 +41,23 @@ def export_data(path: Path) -> ExportData:
     points = store.read_all_points(path)
     origins = store.read_point_origins(path)
     length, v_max = summary.track.length, summary.robot.v_max
+    cuts = [(src, [(s, e) for s, e in formats.stretches(*origins[src.name])]) for src in summary.sources]
+    wanted = sorted({int(origins[src.name][0][s]) for src, spans in cuts for s, e in spans
+                     if origins[src.name][0][s] >= 0 and origins[src.name][1][s:e].min() >= 0})
     runs: dict[int, tuple[RunTrace, np.ndarray]] = {}
+    for run_id, t in store.read_runs(path, wanted).items():  # every run a stretch was taken from, in one opening
+        increments = np.diff(rewards_so_far(t.episode.progress, t.episode.speed, length, v_max), prepend=0.0)
+        runs[run_id] = (t, increments)
     episodes = []
-    for src in summary.sources:
+    for src, spans in cuts:
         obs, act = points[src.name]
         run_of, step_of = origins[src.name]
-        for s, e in formats.stretches(run_of, step_of):
+        for s, e in spans:
             run_id, steps = int(run_of[s]), step_of[s:e]
             if run_id < 0 or steps.min() < 0:
                 episodes.append(ExportEpisode(src.name, src.kind, run_id, -1, obs[s:e], act[s:e], np.zeros(e - s),
                                               obs[e - 1].copy(), False))
                 continue
-            if run_id not in runs:
-                t = store.read_run(path, run_id)
-                increments = np.diff(rewards_so_far(t.episode.progress, t.episode.speed, length, v_max), prepend=0.0)
-                runs[run_id] = (t, increments)
             trace, increments = runs[run_id]
             k, last = trace.episode.steps, int(steps[-1])
             final = trace.episode.obs[last + 1] if last + 1 < k else obs[e - 1]
