@@ -111,6 +111,13 @@ def _contiguous(name: str):
     return _replace(name, lambda a: a)  # create_dataset without maxshape: not chunked, cannot grow
 
 
+def _index_row(i: int, **values):
+    """Row ``i`` of the run index with ``values`` instead of what it holds."""
+    def edit(f: h5py.File) -> None:
+        f["run_index"][i] = json.dumps({**json.loads(f["run_index"][i]), **values})
+    return edit
+
+
 def _move_run(f: h5py.File) -> None:
     f.move("runs/000003", "runs/000009")
 
@@ -160,6 +167,11 @@ def _shift(a: np.ndarray) -> np.ndarray:
         (lambda f: f["runs"].create_dataset("000005", data=[1]), ["/runs", "000005 is a dataset, expected a group"]),
         (lambda f: f["records"].__setitem__("feedback2", f["records/feedback"]), ["/records", "feedback2 is another name of the group '/records/feedback'"]),
         (lambda f: f["runs"].__setitem__("000009", f["runs"]), ["/runs", "000009 is another name of the group '/runs'"]),  # a cycle
+        # issue 16, item 4: the run index says what the runs say
+        (_index_row(2, reward=0.5), ["run 3: the run index disagrees", "reward is 0.5 in the index"]),
+        (_index_row(1, steps=1.0), ["run_index row 1", "attribute steps: expected an integer, got 1.0"]),
+        (lambda f: f["run_index"].resize((3,)), ["run_index", "has 3 rows for 4 runs"]),
+        (lambda f: f.__delitem__("run_index"), ["store", "dataset run_index is missing"]),
     ],
 )
 def test_damage_is_found(copy: Path, edit, words):

@@ -11,7 +11,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import raised
+from helpers import raised, refused
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -576,3 +576,175 @@ def test_a_float_where_the_schema_has_an_integer_attribute_is_refused_and_listed
         refused(raised(StoreError, attempt, path), str(path), f"{where}: attribute {name}: expected an integer, got")
     assert path.read_bytes() == before
     assert any(p.startswith(f"{where}: attribute {name}: expected an integer") for p in check_store(path).problems)
+
+
+# ---------------------------------------------------------------- a commit costs what it reads and writes (issue 16, item 4)
+def _sealed(path: Path) -> bool:
+    """Whether readers trust ``path`` as its last commit left it (:mod:`dwl_cli.store.seal`)."""
+    from dwl_cli.store import reader
+
+    with h5py.File(path, "r", locking=False) as f:
+        return reader.trusted(f, Path(os.path.realpath(path)), os.fstat(f.id.get_vfd_handle()))
+
+
+def test_a_commit_seals_the_store_and_any_other_change_breaks_the_seal(store: Path, tmp_path: Path) -> None:
+    import shutil
+
+    assert _sealed(store) and (store.parent / "dwl.h5.lock").read_text().startswith("dwl-seal 1 ")
+    with h5py.File(store, "r+") as f:
+        f.attrs["written_by"] = f.attrs["written_by"]  # the same value, written by another program
+    assert not _sealed(store)
+    with transaction(store):
+        pass
+    assert _sealed(store)
+    copy = tmp_path / "copy.h5"
+    shutil.copyfile(store, copy)
+    assert not _sealed(copy)
+    os.chmod(store, 0o640)  # changes the file's ctime, as any write does
+    assert not _sealed(store)
+    with transaction(store):
+        pass
+    (store.parent / "dwl.h5.lock").write_text("dwl-seal 1 0 0 0 0 0\n")
+    assert not _sealed(store)
+
+
+def test_a_commit_on_a_sealed_store_reads_only_what_it_uses(store: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No run group is opened for the summary of a sealed store, and a commit reads no run it does not ask
+    for; a store changed by another program is checked in full again, every run read."""
+    from dwl_cli.store import commit, reader
+
+    with transaction(store) as txn:
+        for i in range(5):
+            txn.add_run(make_trace(seed=i))
+    calls: list[str] = []
+    run_attrs, run_of = reader._run_attrs, commit.run_of
+    monkeypatch.setattr(reader, "_run_attrs", lambda *a: calls.append("attrs") or run_attrs(*a))
+    monkeypatch.setattr(commit, "run_of", lambda *a: calls.append("run") or run_of(*a))
+    assert [r.run_id for r in read_summary(store).runs] == [1, 2, 3, 4, 5]
+    with transaction(store) as txn:
+        assert txn.next_run_id() == 6 and len(txn.summary.runs) == 5
+        txn.put_record("evaluation", {"runs": 5})
+        txn.add_run(make_trace(seed=9))
+    assert calls == []
+    assert read_summary(store).runs[-1].run_id == 6 and read_records(store, "evaluation") == [{"runs": 5}]
+    with h5py.File(store, "r+") as f:
+        f.attrs["written_by"] = f.attrs["written_by"]
+    with transaction(store):
+        pass
+    assert calls.count("run") == 6 and calls.count("attrs") >= 6
+
+
+def test_the_run_index_says_what_the_runs_say(store: Path) -> None:
+    import json
+
+    from dwl_cli.app.check import check_store
+
+    with transaction(store) as txn:
+        txn.add_run(make_trace())
+    with h5py.File(store, "r") as f:
+        row = json.loads(f["run_index"][0])
+        assert row == {k: v.item() if isinstance(v, np.generic) else v for k, v in f["runs/000001"].attrs.items()}
+    assert row["seed"] == str(2**100 + 7) and row["reward"] == -3.5 and json.loads(row["extra"]) == {"note": "x"}
+    with h5py.File(store, "r+") as f:
+        f["run_index"][0] = json.dumps({**row, "reward": -3.25})
+    before = store.read_bytes()
+    for attempt in (read_summary, lambda p: transaction(p).__enter__()):
+        refused(raised(StoreError, attempt, store), "damaged dwl store",
+                "run 1: reward is -3.25 in the index, -3.5 in the run's group")
+    assert store.read_bytes() == before
+    assert "run 1: the run index disagrees: reward is -3.25 in the index, -3.5 in the run's group" in check_store(store).problems
+
+
+def _index_problems(problems) -> list[str]:
+    return [p for p in problems if p.startswith("run_index") or "run index" in p or "dataset run_index" in p]
+
+
+def test_a_version_1_store_is_read_and_gets_its_run_index_at_its_next_write(store: Path) -> None:
+    from dwl_cli.app.check import check_store
+
+    with transaction(store) as txn:
+        txn.add_run(make_trace())
+        txn.add_run(make_trace(seed=8))
+    with h5py.File(store, "r+") as f:  # the store as a dwl of schema version 1 wrote it
+        del f["run_index"]
+        f.attrs["schema_version"] = 1
+    s = read_summary(store)
+    assert s.schema_version == 1 and [r.run_id for r in s.runs] == [1, 2]
+    assert not _index_problems(check_store(store).problems)
+    with transaction(store) as txn:
+        assert txn.add_run(make_trace(seed=9)) == 3
+    s = read_summary(store)
+    assert s.schema_version == SCHEMA_VERSION == 2 and [r.run_id for r in s.runs] == [1, 2, 3] and _sealed(store)
+    assert not _index_problems(check_store(store).problems)
+    with h5py.File(store, "r") as f:
+        assert f["run_index"].shape == (3,) and f["run_index"].maxshape == (None,)
+
+
+_OPS = st.lists(st.one_of(
+    st.tuples(st.just("write"), st.integers(0, 30_000), st.binary(min_size=1, max_size=9000)),
+    st.tuples(st.just("read"), st.integers(0, 30_000), st.integers(0, 9000)),
+    st.tuples(st.just("truncate"), st.integers(0, 30_000), st.just(0)),
+), max_size=25)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(base=st.binary(max_size=20_000), ops=_OPS)
+def test_the_overlay_is_the_store_file_with_the_writes_on_top(tmp_path: Path, base: bytes, ops) -> None:
+    """What HDF5 reads through the overlay is what a file would hold, and the commit's copy of the store file
+    with the overlay's pages written over it is that file (:mod:`dwl_cli.store.overlay`)."""
+    from dwl_cli.store.overlay import Copier, Overlay, patch
+
+    src, ref = tmp_path / "store", tmp_path / "reference"
+    src.write_bytes(base)
+    ref.write_bytes(base)
+    fd = os.open(src, os.O_RDONLY)
+    try:
+        over, want = Overlay(fd, len(base)), open(ref, "r+b", buffering=0)  # a file: truncate may extend it
+        for op, pos, arg in ops:
+            over.seek(pos)
+            want.seek(pos)
+            if op == "write":
+                assert over.write(arg) == want.write(arg)
+            elif op == "read":
+                buf = bytearray(arg)
+                n = over.readinto(buf)
+                assert bytes(buf[:n]) == want.read(arg)
+            else:
+                over.truncate(pos)
+                want.truncate(pos)
+            assert over.size == os.fstat(want.fileno()).st_size
+        want.close()
+        dst = tmp_path / "copy"
+        out = os.open(dst, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
+        try:
+            Copier(out, fd, len(base)).wait()
+            patch(out, over)
+        finally:
+            os.close(out)
+        assert dst.read_bytes() == ref.read_bytes() and src.read_bytes() == base
+    finally:
+        os.close(fd)
+
+
+@pytest.mark.parametrize("how", ["copy_file_range", "read/write"])
+def test_the_copy_falls_back_where_the_file_system_cannot_clone(tmp_path: Path, monkeypatch, how: str) -> None:
+    import errno
+
+    from dwl_cli.store import overlay
+
+    data = np.random.default_rng(1).bytes(3 * overlay._STEP // 2)
+    (tmp_path / "a").write_bytes(data)
+    monkeypatch.setattr(overlay, "_clone", lambda dst, src: False)
+    if how == "read/write":
+        def no_range(*a):
+            raise OSError(errno.EXDEV, os.strerror(errno.EXDEV))
+
+        monkeypatch.setattr(os, "copy_file_range", no_range)
+    src = os.open(tmp_path / "a", os.O_RDONLY)
+    dst = os.open(tmp_path / "b", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        assert overlay.Copier(dst, src, len(data)).wait() == how
+    finally:
+        os.close(src)
+        os.close(dst)
+    assert (tmp_path / "b").read_bytes() == data

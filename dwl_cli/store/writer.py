@@ -29,7 +29,6 @@ from dwl_cli.store.reader import (
     points_of,
     records_of,
     run_of,
-    run_summary,
     source_group,
     summary_of,
 )
@@ -39,6 +38,7 @@ from dwl_cli.store.schema import (
     PAYLOAD,
     POINT_SETS,
     RUN_METRICS,
+    RUN_SCALARS,
     SOURCE_KINDS,
     next_number,
     number_key,
@@ -152,8 +152,9 @@ class Transaction:
             g.create_dataset(name, data=values)
         if trace.keys is not None:
             g.create_dataset("keys", data=list(trace.keys), dtype=h5py.string_dtype())
-        if self._runs is not None:
-            self._runs = (*self._runs, run_summary(g, self._path, run_id))
+        if self._runs is not None:  # what a reader makes of the attributes just written
+            self._runs = (*self._runs, RunSummary(source=attrs["source"] or None, extra=json.loads(extra),
+                                                  **{k: t(attrs[k]) for k, t in RUN_SCALARS.items()}))
         return run_id
 
     def set_log_weights(self, weights: dict[str, float]) -> None:
