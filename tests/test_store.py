@@ -581,10 +581,10 @@ def test_a_float_where_the_schema_has_an_integer_attribute_is_refused_and_listed
 # ---------------------------------------------------------------- a commit costs what it reads and writes (issue 16, item 4)
 def _sealed(path: Path) -> bool:
     """Whether readers trust ``path`` as its last commit left it (:mod:`dwl_cli.store.seal`)."""
-    from dwl_cli.store import reader
+    from dwl_cli.store import access
 
     with h5py.File(path, "r", locking=False) as f:
-        return reader.trusted(f, Path(os.path.realpath(path)), os.fstat(f.id.get_vfd_handle()))
+        return access.trusted(f, Path(os.path.realpath(path)), os.fstat(f.id.get_vfd_handle()))
 
 
 def test_a_commit_seals_the_store_and_any_other_change_breaks_the_seal(store: Path, tmp_path: Path) -> None:

@@ -7,7 +7,11 @@ store) import h5py.  The package is cut by what each module owns:
   shapes and dtypes, record kinds, source names, numbering), read by everything below and by
   ``dwl check``;
 * :mod:`~dwl_cli.store.values`: values checked against the schema before they are written;
-* :mod:`~dwl_cli.store.reader`: opening a store (every h5py call guarded) and the readers;
+* :mod:`~dwl_cli.store.access`: opening a store and looking into it, every h5py call guarded;
+* :mod:`~dwl_cli.store.reader`: the readers: the summary, points, runs, records and the raw view;
+* :mod:`~dwl_cli.store.index`: the run index, what the summary reads instead of every run;
+* :mod:`~dwl_cli.store.seal`: the seal of a commit, what lets a reader trust a store without checking every run;
+* :mod:`~dwl_cli.store.overlay`: the new version of a store made without reading or writing what does not change;
 * :mod:`~dwl_cli.store.writer`: :class:`Transaction`, the writes of one transaction;
 * :mod:`~dwl_cli.store.commit`: :func:`transaction`, the lock / copy / fsync / replace protocol;
 * :mod:`~dwl_cli.store.signals`: Ctrl-C held where the protocol must not be cut;

@@ -74,17 +74,8 @@ from dwl_cli.io.files import (
 from dwl_cli.store import index
 from dwl_cli.store.locking import store_lock
 from dwl_cli.store.overlay import Copier, Overlay, patch
-from dwl_cli.store.reader import (
-    check_path,
-    damaged,
-    guard,
-    opened,
-    points_of,
-    run_of,
-    summary_of,
-    trusted,
-    version_of,
-)
+from dwl_cli.store.access import check_path, damaged, guard, opened, trusted, version_of
+from dwl_cli.store.reader import points_of, run_of, summary_of
 from dwl_cli.store.schema import FORMAT, GROUPS, SCHEMA_VERSION, number_key
 from dwl_cli.store.seal import write_seal
 from dwl_cli.store.signals import sigint_deferred

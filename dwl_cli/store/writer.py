@@ -22,10 +22,10 @@ from dwl_cli.core.models import PolicyConfig, to_json
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
 from dwl_cli.store import index
+from dwl_cli.store.access import guard
 from dwl_cli.store.reader import (
     RunSummary,
     StoreSummary,
-    guard,
     points_of,
     records_of,
     run_of,
