@@ -1,7 +1,7 @@
 """What a store costs as it grows (issue 16, item 4): a practice commit, `dwl check`, `dwl export` and
 `dwl info` at 10, 100 and 1,000 stored runs.
 
-    python benchmarks/bench_commit.py [--quick] [--sizes 10 100 1000] [--repeat 5]
+    python benchmarks/bench_commit.py [--quick] [--sizes 10 100 1000] [--repeat 5] [--dir DIR] [--only TASK...]
 
 The stores are built fast, not practised: a seed store is made by `dwl demonstrate` and one `dwl
 practice` run with the scripted advisor (the paper's track: about 600-700 steps a run, with its
@@ -15,6 +15,11 @@ feedback points and record and the new weights, and reads the summary for the ou
 :func:`dwl_cli.app.practice.practice`'s loop, with a finished :class:`~dwl_cli.core.practice.PracticeResult`.
 Also timed on its own: the whole-file part of it (reading the store's bytes into memory and writing them
 to a temp file with fsync), which is O(the store's bytes) however the rest is done.
+
+**The practice commit as practice sees it**: one `dwl practice` run in this process (the library call,
+:func:`dwl_cli.app.practice.practice`), less the time of its simulation (``practice_run``, timed inside):
+what practice spends on the store around a run.  Its transaction holds the simulation, so the copy of the
+store file, made beside the transaction's work, costs it nothing where the simulation takes longer.
 
 `check`, `export` (robomimic, to a temp file) and `info` are the library calls behind the commands
 (:func:`~dwl_cli.app.check.check_store`, :func:`~dwl_cli.app.export.export`,
@@ -109,6 +114,29 @@ def commit(path: Path, res) -> None:
         practice_row(tx, run_id, res.trace.episode, new_points)
 
 
+def practice_rest(path: Path) -> float:
+    """Seconds of one `dwl practice` run (library call) outside its simulation."""
+    from dwl_cli.app import practice as app
+
+    inside: list[float] = []
+    real = app.practice_run
+
+    def timed(*a, **k):
+        t = time.perf_counter()
+        try:
+            return real(*a, **k)
+        finally:
+            inside.append(time.perf_counter() - t)
+
+    app.practice_run = timed
+    try:
+        t = time.perf_counter()
+        app.practice(path, runs=1, seed=1)
+        return time.perf_counter() - t - sum(inside)
+    finally:
+        app.practice_run = real
+
+
 def whole_file(path: Path) -> None:
     """The O(bytes) floor of a copy-on-write commit: the store read into memory, written to a temp file, fsynced."""
     image = path.read_bytes()
@@ -152,8 +180,26 @@ def info_process(path: Path) -> None:
 
 def seconds(fn, *args) -> float:
     t = time.perf_counter()
-    fn(*args)
-    return time.perf_counter() - t
+    out = fn(*args)
+    return out if isinstance(out, float) else time.perf_counter() - t
+
+
+def copy_method(d: Path) -> str:
+    """How this dwl makes a commit's copy of the store file in ``d`` (FICLONE or a copy), if it says."""
+    try:
+        from dwl_cli.store import overlay
+    except ImportError:
+        return "the store read into memory and written whole (this dwl has no overlay)"
+    a, b = d / ".probe-a", d / ".probe-b"
+    a.write_bytes(b"x" * 4096)
+    src, dst = os.open(a, os.O_RDONLY), os.open(b, os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        return "FICLONE (the file system clones)" if overlay._clone(dst, src) else "copy_file_range (no clone here)"
+    finally:
+        os.close(src)
+        os.close(dst)
+        a.unlink()
+        b.unlink()
 
 
 def main() -> None:
@@ -162,14 +208,16 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--repeat", type=int, default=5, help="rounds (samples per figure)")
     ap.add_argument("--keep", type=Path, default=None, help="build the stores in this directory and keep them")
+    ap.add_argument("--dir", type=Path, default=None, help="build the stores in a temp directory under DIR "
+                    "(another file system: e.g. one that clones)")
     ap.add_argument("--only", nargs="+", default=None, metavar="TASK",
-                    help="time only these (commit, whole-file copy, check, export, info, 'info (process)')")
+                    help="time only these (commit, 'practice - its run', 'whole-file copy', check, export, info, 'info (process)')")
     args = ap.parse_args()
     sizes, rounds = ([10, 100], 2) if args.quick else (sorted(args.sizes), args.repeat)
     import dwl_cli
 
     print(f"bench_commit: dwl from {Path(dwl_cli.__file__).parent}\n{machine()}\n")
-    d = args.keep or Path(tempfile.mkdtemp(prefix="dwl-bench-commit-"))
+    d = args.keep or Path(tempfile.mkdtemp(prefix="dwl-bench-commit-", dir=args.dir))
     d.mkdir(parents=True, exist_ok=True)
     try:
         t = time.perf_counter()
@@ -181,8 +229,9 @@ def main() -> None:
               f"{sum(len(v[0]) for v in res.new_data.values())} feedback points a run)")
         for n, p in stores.items():
             print(f"  {n:5d} runs: {p.stat().st_size / 2**20:7.1f} MiB")
-        tasks = {"commit": lambda p: commit(p, res), "whole-file copy": whole_file, "check": check, "export": export,
-                 "info": info, "info (process)": info_process}
+        print(f"  a commit's copy of the store file: {copy_method(d)}")
+        tasks = {"commit": lambda p: commit(p, res), "practice - its run": practice_rest, "whole-file copy": whole_file,
+                 "check": check, "export": export, "info": info, "info (process)": info_process}
         if args.only:
             tasks = {k: v for k, v in tasks.items() if k in args.only}
         times: dict[str, dict[int, list[float]]] = {k: {n: [] for n in sizes} for k in tasks}
@@ -199,10 +248,11 @@ def main() -> None:
             print(f"{name:18s}" + "".join(f"{statistics.median(v):11.3f} ({min(v):6.3f})" for v in times[name].values()))
         small, big = sizes[0], sizes[-1]
         print()
-        if "commit" in tasks:
-            ratio = [b / a for a, b in zip(times["commit"][small], times["commit"][big])]
-            print(f"commit at {big} runs / at {small} runs: {statistics.median(ratio):.2f}x (min {min(ratio):.2f}x); "
-                  f"target within {TARGETS['commit ratio']:g}x")
+        for name in ("commit", "practice - its run"):
+            if name in tasks:
+                ratio = [b / a for a, b in zip(times[name][small], times[name][big])]
+                print(f"{name} at {big} runs / at {small} runs: {statistics.median(ratio):.2f}x "
+                      f"(min {min(ratio):.2f}x); target within {TARGETS['commit ratio']:g}x")
         for name in ("check", "export", "info", "info (process)"):
             if name in tasks:
                 m = statistics.median(times[name][big])
