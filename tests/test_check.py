@@ -143,9 +143,9 @@ def _shift(a: np.ndarray) -> np.ndarray:
         (_replace("runs/000001/obs", lambda a: a.astype(np.float32)), ["run 1", "obs has dtype float32, expected float64"]),
         (_replace("runs/000001/speed", _nan_at), ["run 1", "speed contains NaN or infinity (first at index (7,))"]),
         (_replace("runs/000001/act", lambda a: np.zeros((len(a), 3))), ["run 1", "act has shape", "expected (n, 2)"]),
-        (_set("runs/000004@reward", 0.123), ["run 4", "reward is 0.123, but the trace gives"]),
-        (_set("runs/000004@run_index", 7), ["run 4", "run_index is 7, expected the run number 4"]),
-        (_set("runs/000004@source_names", '["T", "Z"]'), ["run 4", "source_names lists ['Z']"]),
+        (_index_row(3, reward=0.123), ["run 4", "reward is 0.123, but the trace gives"]),
+        (_index_row(3, run_index=7), ["run 4", "run_index is 7, expected the run number 4"]),
+        (_index_row(3, source_names='["T", "Z"]'), ["run 4", "source_names lists ['Z']"]),
         (_set("sources/T@kind", "oracle"), ["source 'T'", "kind is 'oracle'"]),
         (_set("sources/T@log_weight", 3.0), ["source 'T'", "log_weight is 3.0, expected", "last practice run (4)"]),
         (_set("sources/T@log_weight", np.inf), ["source 'T'", "log_weight: expected a finite number, got inf"]),
@@ -163,15 +163,16 @@ def _shift(a: np.ndarray) -> np.ndarray:
         (_replace("sources/T/origin_run", lambda a: a.astype(np.float64)), ["source 'T'", "origin_run has dtype float64, expected int64"]),
         (_replace("runs/000002/chosen", lambda a: a.astype(np.int64)), ["run 2", "chosen has dtype int64, expected int16"]),
         (_set("sources/T@order", 0.0), ["source 'T'", "attribute order: expected an integer, got 0.0"]),
-        (_set("runs/000003@steps", 12.0), ["run 3", "attribute steps: expected an integer, got 12.0"]),
+        (_index_row(2, steps=12.0), ["run 3", "attribute steps: expected an integer, got 12.0"]),
         (lambda f: f["runs"].create_dataset("000005", data=[1]), ["/runs", "000005 is a dataset, expected a group"]),
         (lambda f: f["records"].__setitem__("feedback2", f["records/feedback"]), ["/records", "feedback2 is another name of the group '/records/feedback'"]),
         (lambda f: f["runs"].__setitem__("000009", f["runs"]), ["/runs", "000009 is another name of the group '/runs'"]),  # a cycle
-        # issue 16, item 4: the run index says what the runs say
-        (_index_row(2, reward=0.5), ["run 3: the run index disagrees", "reward is 0.5 in the index"]),
-        (_index_row(1, steps=1.0), ["run_index row 1", "attribute steps: expected an integer, got 1.0"]),
+        # issue 16, item 4: the run index, the runs' attributes
+        (_index_row(1, run_id=5), ["run 2", "attribute run_id is 5, expected 2"]),
         (lambda f: f["run_index"].resize((3,)), ["run_index", "has 3 rows for 4 runs"]),
+        (lambda f: f["run_index"].__setitem__(0, "[1, 2]"), ["run_index row 0", "not a JSON object"]),
         (lambda f: f.__delitem__("run_index"), ["store", "dataset run_index is missing"]),
+        (_set("runs/000002@kind", "practice"), ["run 2", "its group has attributes ['kind']"]),
     ],
 )
 def test_damage_is_found(copy: Path, edit, words):

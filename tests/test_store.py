@@ -456,6 +456,18 @@ def _attr(group: str, name: str, value):
     return lambda f: f[group].attrs.__setitem__(name, value)
 
 
+def set_run_attr(f: h5py.File, run_id: int, name: str, value) -> None:
+    """Set attribute ``name`` of run ``run_id`` (kept in its row of the run index) by hand."""
+    import json
+
+    row = json.loads(f["run_index"][run_id - 1])
+    f["run_index"][run_id - 1] = json.dumps({**row, name: value(row[name]) if callable(value) else value})
+
+
+def _run_attr(run_id: int, name: str, value):
+    return lambda f: set_run_attr(f, run_id, name, value)
+
+
 def _delete(name: str):
     return lambda f: f.__delitem__(name)
 
@@ -507,7 +519,7 @@ DAMAGE = {
     "run dataset of another dtype": (_retyped("runs/000002/p", "f4"), "run 2: p has dtype float32, expected float64"),
     "float where an integer attribute": (_attr("sources/T", "order", 0.0),
                                          "source 'T': attribute order: expected an integer, got 0.0"),
-    "float run attribute": (_attr("runs/000001", "run_index", 1.0),
+    "float run attribute": (_run_attr(1, "run_index", 1.0),
                             "run 1: attribute run_index: expected an integer, got 1.0"),
     "missing group": (_delete("records"), "store: group /records is missing"),
     "group replaced by a dataset": (_as_dataset("sources"), "store: /sources is a dataset, expected a group"),
@@ -561,7 +573,7 @@ def test_every_dataset_of_the_schema_of_another_dtype_is_refused_and_listed_by_c
 
 
 INT_ATTRS = [("sources/T", "source 'T'", "order"), ("sources/T", "source 'T'", "introduced_run")] + [
-    ("runs/000001", "run 1", n) for n, t in RUN_SCALARS.items() if t is int and n != "seed"]
+    ("runs/000001", "run 1", n) for n, t in RUN_SCALARS.items() if t is int and n != "seed"]  # a run's: its index row
 
 
 @pytest.mark.parametrize(("group", "where", "name"), INT_ATTRS, ids=[f"{g}@{n}" for g, _, n in INT_ATTRS])
@@ -571,7 +583,13 @@ def test_a_float_where_the_schema_has_an_integer_attribute_is_refused_and_listed
 
     from dwl_cli.app.check import check_store
 
-    path, before = damaged_copy(lambda f: f[group].attrs.__setitem__(name, float(f[group].attrs[name])))
+    def edit(f: h5py.File) -> None:
+        if group.startswith("runs/"):
+            set_run_attr(f, int(group[5:]), name, float)
+        else:
+            f[group].attrs[name] = float(f[group].attrs[name])
+
+    path, before = damaged_copy(edit)
     for attempt in (read_summary, lambda p: transaction(p).__enter__()):
         refused(raised(StoreError, attempt, path), str(path), f"{where}: attribute {name}: expected an integer, got")
     assert path.read_bytes() == before
@@ -634,7 +652,9 @@ def test_a_commit_on_a_sealed_store_reads_only_what_it_uses(store: Path, monkeyp
     assert calls.count("run") == 6 and calls.count("attrs") >= 6
 
 
-def test_the_run_index_says_what_the_runs_say(store: Path) -> None:
+def test_the_run_index_holds_the_runs_attributes(store: Path) -> None:
+    """Version 2: a run's attributes are its row of the run index, and only there; a row edited by hand is
+    read as it says when no dwl writer refuses it, and refused (and listed by check) when no dwl writes it."""
     import json
 
     from dwl_cli.app.check import check_store
@@ -643,16 +663,22 @@ def test_the_run_index_says_what_the_runs_say(store: Path) -> None:
         txn.add_run(make_trace())
     with h5py.File(store, "r") as f:
         row = json.loads(f["run_index"][0])
-        assert row == {k: v.item() if isinstance(v, np.generic) else v for k, v in f["runs/000001"].attrs.items()}
+        assert dict(f["runs/000001"].attrs) == {}
     assert row["seed"] == str(2**100 + 7) and row["reward"] == -3.5 and json.loads(row["extra"]) == {"note": "x"}
+    assert sorted(row) == sorted([*RUN_SCALARS, "extra", "source", "source_names", "track"])
     with h5py.File(store, "r+") as f:
-        f["run_index"][0] = json.dumps({**row, "reward": -3.25})
+        set_run_attr(f, 1, "reward", -3.25)
+    assert read_summary(store).runs[0].reward == read_run(store, 1).episode.reward == -3.25
+    with h5py.File(store, "r+") as f:
+        set_run_attr(f, 1, "steps", 4.0)
+        f["runs/000001"].attrs["steps"] = 4
     before = store.read_bytes()
-    for attempt in (read_summary, lambda p: transaction(p).__enter__()):
-        refused(raised(StoreError, attempt, store), "damaged dwl store",
-                "run 1: reward is -3.25 in the index, -3.5 in the run's group")
+    for attempt in (read_summary, lambda p: read_run(p, 1), lambda p: transaction(p).__enter__()):
+        refused(raised(StoreError, attempt, store), "damaged dwl store", "run 1: attribute steps: expected an integer, got 4.0")
     assert store.read_bytes() == before
-    assert "run 1: the run index disagrees: reward is -3.25 in the index, -3.5 in the run's group" in check_store(store).problems
+    problems = check_store(store).problems
+    assert "run 1: attribute steps: expected an integer, got 4.0" in problems
+    assert "run 1: its group has attributes ['steps'], which version 2 keeps in the run index" in problems
 
 
 def _index_problems(problems) -> list[str]:
@@ -660,12 +686,16 @@ def _index_problems(problems) -> list[str]:
 
 
 def test_a_version_1_store_is_read_and_gets_its_run_index_at_its_next_write(store: Path) -> None:
+    import json
+
     from dwl_cli.app.check import check_store
 
     with transaction(store) as txn:
         txn.add_run(make_trace())
         txn.add_run(make_trace(seed=8))
     with h5py.File(store, "r+") as f:  # the store as a dwl of schema version 1 wrote it
+        for i, text in enumerate(f["run_index"][()]):
+            f[f"runs/{i + 1:06d}"].attrs.update(json.loads(text))
         del f["run_index"]
         f.attrs["schema_version"] = 1
     s = read_summary(store)
@@ -678,6 +708,7 @@ def test_a_version_1_store_is_read_and_gets_its_run_index_at_its_next_write(stor
     assert not _index_problems(check_store(store).problems)
     with h5py.File(store, "r") as f:
         assert f["run_index"].shape == (3,) and f["run_index"].maxshape == (None,)
+        assert [dict(f[f"runs/{k}"].attrs) for k in f["runs"]] == [{}, {}, {}]  # the attributes moved
 
 
 _OPS = st.lists(st.one_of(

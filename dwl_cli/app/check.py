@@ -12,14 +12,13 @@ what it means.  Together they check
   from a run is that run's observation at that step (and, for teacher and confirmation data, its
   action);
 * every run: numbering 1, 2, ... without gaps, each run's seed stream (run_index) its number; its
-  attributes and their types; the shapes, dtypes and finiteness of its arrays; chosen sources and
+  attributes (its row of the run index; in schema version 1, its group's) and their types; the shapes, dtypes and finiteness of its arrays; chosen sources and
   selection probabilities (rows in [0, 1] summing to 1, the chosen source with p > 0); its
   distance, mean speed and reward as they follow from the trace; for a practice run, that the
   stored log-weights after the run follow from those before it by the weight update
   (:func:`recomputed_log_weights`), and that the store's weights are the last practice run's
   (unless relearned weights were saved since);
-* the run index (schema version 2): resizable, one row per run, each row typed as a run's attributes
-  are and saying what that run's group says;
+* the run index (schema version 2): resizable, one row per run, each a JSON object;
 * every record: numbering, JSON payload without NaN or infinity; feedback names a practice run.
 
 A store that cannot be opened at all (missing, not HDF5, not a dwl store, another schema version)
@@ -125,9 +124,11 @@ class _Run:
 
 
 def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackConfig | None,
-                robot: RobotConfig | None) -> tuple[dict[int, _Run], int, list[tuple[int, np.ndarray, tuple]]]:
+                robot: RobotConfig | None, rows: list[dict | None] | None,
+                ) -> tuple[dict[int, _Run], int, list[tuple[int, np.ndarray, tuple]]]:
     """Returns the sound runs by id, the number of weight updates recomputed, and (id, log_weights_after,
-    source_names) of each practice run."""
+    source_names) of each practice run.  ``rows``: the run index, where the runs' attributes are (None in
+    version 1: on the run groups)."""
     runs_g = group(raw, "runs")
     sound: dict[int, _Run] = {}
     practice: list[tuple[int, np.ndarray, tuple]] = []
@@ -138,6 +139,12 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
     for run_id in verify.run_ids(p, runs_g):
         g = runs_g.groups[number_key(run_id)]
         where, a = f"run {run_id}", g.attrs
+        if rows is not None:
+            if g.attrs:
+                p.add(where, f"its group has attributes {sorted(g.attrs)[:4]}, which version 2 keeps in the run index")
+            if not (a := rows[run_id - 1] if run_id <= len(rows) else None):
+                p.add(where, "has no row in the run index (or its row is not a JSON object)")
+                continue
         attrs = verify.run_attrs(p, where, a, run_id, sources)
         kind, scalars, names, extra = attrs.kind, attrs.scalars, attrs.names, attrs.extra
         arrays = verify.run_arrays(p, where, g)
@@ -294,9 +301,8 @@ def check_store(path: Path) -> CheckReport:
     track, robot, policy = _check_root(p, raw)
     n_runs = len(group(raw, "runs").groups)
     kinds_pre = {name: as_text(g.attrs.get("kind")) for name, g in group(raw, "sources").groups.items()}
-    runs, updates, practice = _check_runs(p, raw, kinds_pre, track, robot)
-    if as_int(raw.attrs.get("schema_version")) not in (None, 1):
-        verify.run_index(p, raw, n_runs)
+    rows = verify.run_index(p, raw, n_runs) if as_int(raw.attrs.get("schema_version")) not in (None, 1) else None
+    runs, updates, practice = _check_runs(p, raw, kinds_pre, track, robot, rows)
     _, weights, n_points = _check_sources(p, raw, runs, n_runs, policy, robot)
     n_records, saved = verify.records(p, raw, {run_id for run_id, _, _ in practice})
     if practice and not saved:

@@ -13,7 +13,7 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.core.sim import rewards_so_far
-from dwl_cli.core.types import RunTrace
+from dwl_cli.core.types import Episode
 from dwl_cli.errors import InputError
 from dwl_cli.io import formats
 from dwl_cli.io.files import replaces
@@ -44,10 +44,10 @@ def export_data(path: Path) -> ExportData:
     cuts = [(src, [(s, e) for s, e in formats.stretches(*origins[src.name])]) for src in summary.sources]
     wanted = sorted({int(origins[src.name][0][s]) for src, spans in cuts for s, e in spans
                      if origins[src.name][0][s] >= 0 and origins[src.name][1][s:e].min() >= 0})
-    runs: dict[int, tuple[RunTrace, np.ndarray]] = {}
-    for run_id, t in store.read_runs(path, wanted).items():  # every run a stretch was taken from, in one opening
-        increments = np.diff(rewards_so_far(t.episode.progress, t.episode.speed, length, v_max), prepend=0.0)
-        runs[run_id] = (t, increments)
+    runs: dict[int, tuple[Episode, np.ndarray]] = {}
+    for run_id, (_, ep) in store.read_episodes(path, wanted).items():  # every run a stretch came from, one opening
+        increments = np.diff(rewards_so_far(ep.progress, ep.speed, length, v_max), prepend=0.0)
+        runs[run_id] = (ep, increments)
     episodes = []
     for src, spans in cuts:
         obs, act = points[src.name]
@@ -58,10 +58,10 @@ def export_data(path: Path) -> ExportData:
                 episodes.append(ExportEpisode(src.name, src.kind, run_id, -1, obs[s:e], act[s:e], np.zeros(e - s),
                                               obs[e - 1].copy(), False))
                 continue
-            trace, increments = runs[run_id]
-            k, last = trace.episode.steps, int(steps[-1])
-            final = trace.episode.obs[last + 1] if last + 1 < k else obs[e - 1]
-            ends_run = last == k - 1 and trace.episode.outcome in ("success", "out_of_bounds")
+            episode, increments = runs[run_id]
+            k, last = episode.steps, int(steps[-1])
+            final = episode.obs[last + 1] if last + 1 < k else obs[e - 1]
+            ends_run = last == k - 1 and episode.outcome in ("success", "out_of_bounds")
             episodes.append(ExportEpisode(src.name, src.kind, run_id, int(steps[0]), obs[s:e], act[s:e],
                                           increments[steps], final.copy(), bool(ends_run)))
     return ExportData(tuple((s.name, s.kind) for s in summary.sources), tuple(episodes), summary.track, summary.robot)

@@ -29,6 +29,7 @@ from dwl_cli.store.reader import (
     SourceInfo,
     StoreSummary,
     read_all_points,
+    read_episodes,
     read_origins,
     read_point_origins,
     read_points,
@@ -47,6 +48,6 @@ from dwl_cli.store.schema import (
 from dwl_cli.store.writer import Transaction
 
 __all__ = ["SCHEMA_VERSION", "SUPPORTED_VERSIONS", "TRANSACTION_STAGES", "RawGroup", "RunSummary", "SourceInfo",
-           "StoreSummary", "Transaction", "read_all_points", "read_origins", "read_point_origins",
+           "StoreSummary", "Transaction", "read_all_points", "read_episodes", "read_origins", "read_point_origins",
            "read_points", "read_raw", "read_records", "read_run", "read_runs", "read_summary", "store_exists", "temp_files",
            "transaction", "valid_source_name"]

@@ -145,9 +145,19 @@ def stored_values(path: Path, field: str, a: Any, shape: tuple[int | None, ...])
 def want(path: Path, where: str, g: h5py.Group, name: str, want: str) -> Any:
     """Member ``name`` of ``g``, a ``want`` ("group" or "dataset") in this file; else a StoreError naming it."""
     item = member_of(g, name)
-    if problem := member_problem(f"/{name}" if g.name == "/" else name, kind_of_member(item), want):
-        raise damaged(path, f"{where}: {problem}")
+    if (kind := kind_of_member(item)) != want:
+        raise damaged(path, f"{where}: {member_problem(f'/{name}' if g.name == '/' else name, kind, want)}")
     return item
+
+
+def _dataset_id(g: h5py.Group, name: str) -> h5py.h5d.DatasetID | None:
+    """Member ``name`` of ``g`` as a low-level dataset id if it is a hard link to a dataset, else None (for
+    :func:`want` to say what it is instead)."""
+    key = name.encode("utf-8", "surrogateescape")
+    if not g.id.links.exists(key) or g.id.links.get_info(key).type != h5py.h5l.TYPE_HARD:
+        return None
+    obj = h5py.h5o.open(g.id, key)
+    return obj if isinstance(obj, h5py.h5d.DatasetID) else None
 
 
 def dataset(path: Path, where: str, g: h5py.Group, name: str, spec: Array, extendable: bool = False,
@@ -160,8 +170,8 @@ def dataset(path: Path, where: str, g: h5py.Group, name: str, spec: Array, exten
 
 
 def array(path: Path, where: str, g: h5py.Group, name: str, spec: Array, **lengths: int | None) -> np.ndarray:
-    """The values of dataset ``name`` of ``g``, stored as ``spec`` says (as :func:`_dataset` checks it)."""
-    ds = want(path, where, g, name, "dataset")
+    """The values of dataset ``name`` of ``g``, stored as ``spec`` says (as :func:`dataset` checks it)."""
+    ds = _dataset_id(g, name) or want(path, where, g, name, "dataset")
     if problem := layout_problem(name, stored := stored_of(ds), spec, False, **lengths):
         raise damaged(path, f"{where}: {problem}")
     return values_of(ds, stored)

@@ -79,6 +79,7 @@ from dwl_cli.store.reader import points_of, run_of, summary_of
 from dwl_cli.store.schema import FORMAT, GROUPS, SCHEMA_VERSION, number_key
 from dwl_cli.store.seal import write_seal
 from dwl_cli.store.signals import sigint_deferred
+from dwl_cli.store.values import attributes
 from dwl_cli.store.writer import Transaction
 
 SPACE_MARGIN = 4 * 2**20
@@ -144,11 +145,17 @@ def _init(file: Path | io.BytesIO, track: TrackConfig, robot: RobotConfig, polic
 
 
 def _migrate(f: h5py.File, path: Path) -> None:
-    """Give a version-1 store (checked in full) its run index and make it version 2."""
+    """Make a version-1 store (checked in full) version 2: its run groups' attributes move to the run index."""
     keys = sorted(f["runs"])
     if keys != [number_key(i) for i in range(1, len(keys) + 1)]:
         raise damaged(path, f"/runs: numbered {keys[:3]}...{keys[-3:]}, expected 1, 2, ... without gaps")
-    index.create(f, (index.row_text(dict(f["runs"][key].attrs)) for key in keys))
+    rows = []
+    for key in keys:
+        g = f["runs"][key]
+        rows.append(index.row_text(attributes(g)))
+        for name in list(g.attrs):
+            del g.attrs[name]
+    index.create(f, rows)
     f.attrs["schema_version"] = SCHEMA_VERSION
 
 

@@ -1,14 +1,12 @@
-"""The run index (schema version 2): every run's attributes in one dataset, ``/run_index``, so that the
-store's summary is one read, not one group per run.
+"""The run index (schema version 2): every run's attributes in one dataset, ``/run_index``, their one
+home, so that the store's summary is one read, not one group per run.
 
-Row ``i`` is the attributes of run ``i + 1`` as one JSON object (:data:`~dwl_cli.store.schema.RUN_ATTRS`,
-the values as the run group holds them: integers, finite numbers, strings; ``seed``, ``source_names``
-and ``extra`` as the strings they are stored as).  :meth:`~dwl_cli.store.writer.Transaction.add_run`
-writes the row with the run, in the same transaction; a version-1 store gets its index at its next
-write (:func:`create`).  A row is checked as the run's attributes are (:func:`row_problems`:
-:func:`~dwl_cli.store.values.run_schema`, and its run id), and ``dwl check`` and every reader of an
-unsealed store (:mod:`dwl_cli.store.seal`) check that the rows say what the run groups say
-(:func:`disagreement`).
+Row ``i`` is the attributes of run ``i + 1`` as one JSON object (:data:`~dwl_cli.store.schema.RUN_ATTRS`:
+integers, finite numbers, strings; ``seed``, ``source_names`` and ``extra`` as the strings a version-1
+run group holds them as).  :meth:`~dwl_cli.store.writer.Transaction.add_run` writes the row with the
+run's group (its arrays), in the same transaction; a version-1 store's run groups give their attributes
+to the index at its next write (:func:`create`).  A row is checked as a run's attributes are
+(:func:`row_problems`: :func:`~dwl_cli.store.values.run_schema`, and its run id).
 """
 
 from __future__ import annotations
@@ -21,7 +19,7 @@ import h5py
 import numpy as np
 
 from dwl_cli.store.schema import INDEX, INDEX_CHUNK, RUN_ATTRS, RUN_INDEX
-from dwl_cli.store.values import Problems, RunAttrs, as_int, run_schema, show
+from dwl_cli.store.values import Problems, RunAttrs, as_int, run_schema
 
 
 def _plain(v: Any) -> Any:
@@ -54,22 +52,13 @@ def parse_row(text: Any) -> dict:
 
 def row_problems(p: Problems, run_id: int, row: dict) -> RunAttrs:
     """What is wrong with the index row of run ``run_id``: the types of a run's attributes, its run id."""
-    where = f"run_index row {run_id - 1}"
+    where = f"run {run_id}"
     if unknown := sorted(set(row) - set(RUN_ATTRS)):
         p.add(where, f"unknown attributes {unknown}")
     attrs = run_schema(p, where, row)
     if (stored := as_int(row.get("run_id"))) is not None and stored != run_id:
-        p.add(where, f"run_id is {stored}, expected {run_id} (row i is run i + 1)")
+        p.add(where, f"attribute run_id is {stored}, expected {run_id} (row {run_id - 1} of the run index)")
     return attrs
-
-
-def disagreement(row: dict, attrs: Mapping[str, Any]) -> str | None:
-    """The first attribute on which an index row and its run group's attributes differ (None if none)."""
-    for k in RUN_ATTRS:
-        a, b = row.get(k), _plain(attrs.get(k))
-        if type(a) is not type(b) or a != b:
-            return f"{k} is {show(a)} in the index, {show(b)} in the run's group"
-    return None
 
 
 def create(f: h5py.File, texts: Iterable[str]) -> None:

@@ -40,7 +40,7 @@ import numpy as np
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.rules.base import RunOutcome
 from dwl_cli.core.types import Episode, RunTrace
-from dwl_cli.errors import InputError
+from dwl_cli.errors import InputError, StoreError
 from dwl_cli.store import index
 from dwl_cli.store.access import (
     array,
@@ -185,22 +185,43 @@ def source_group(f: h5py.File, name: str, path: Path) -> h5py.Group:
     return want(path, "/sources", sources, name, "group")
 
 
-def _run_attrs(g: h5py.Group, path: Path, run_id: int) -> tuple[dict[str, Any], RunAttrs]:
-    """The attributes of run ``run_id``, their types checked (:func:`~dwl_cli.store.values.run_schema`)."""
+def _run_attrs(f: h5py.File, g: h5py.Group, path: Path, run_id: int,
+               rows: Any = None) -> tuple[dict[str, Any], RunAttrs]:
+    """The attributes of run ``run_id`` (its row of the run index, from ``rows`` when the caller has read
+    them; in version 1, its group's attributes), their types checked (:func:`~dwl_cli.store.values.run_schema`)."""
+    if version_of(f) >= 2:
+        if rows is not None:
+            if not 1 <= run_id <= len(rows):
+                raise damaged(path, f"run {run_id}: no row in the run index, which has {len(rows)}")
+            return _checked_row(path, run_id, rows[run_id - 1])
+        return _index_row(f, path, run_id)
     a = attributes(g)
     attrs = run_schema(p := Problems(), f"run {run_id}", a)
     refuse(path, p)
     return a, attrs
 
 
+def _index_row(f: h5py.File, path: Path, run_id: int) -> tuple[dict, RunAttrs]:
+    """Run ``run_id``'s row of the run index, checked."""
+    ds = dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")
+    if not 1 <= run_id <= ds.shape[0]:
+        raise damaged(path, f"run {run_id}: no row in the run index, which has {ds.shape[0]}")
+    return _checked_row(path, run_id, ds[run_id - 1])
+
+
+def _checked_row(path: Path, run_id: int, text: Any) -> tuple[dict, RunAttrs]:
+    try:
+        row = index.parse_row(text)
+    except ValueError as e:
+        raise damaged(path, f"run_index row {run_id - 1}: not a JSON object ({e})") from None
+    attrs = index.row_problems(p := Problems(), run_id, row)
+    refuse(path, p)
+    return row, attrs
+
+
 def _summary(a: dict[str, Any], attrs: RunAttrs) -> RunSummary:
     return RunSummary(source=a["source"] or None, **{k: t(a[k]) for k, t in RUN_SCALARS.items()},
                       extra=attrs.extra or {})
-
-
-def run_summary(g: h5py.Group, path: Path, run_id: int) -> RunSummary:
-    """The summary of run ``run_id`` from its group's attributes."""
-    return _summary(*_run_attrs(g, path, run_id))
 
 
 def _source_info(name: str, g: h5py.Group, attrs: tuple, path: Path, extendable: bool) -> SourceInfo:
@@ -215,17 +236,8 @@ def _source_info(name: str, g: h5py.Group, attrs: tuple, path: Path, extendable:
 
 def _index_rows(f: h5py.File, path: Path) -> list[tuple[dict, RunAttrs]]:
     """The rows of the run index, each checked (:func:`~dwl_cli.store.index.row_problems`), in run order."""
-    ds = dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")
-    out = []
-    for i, text in enumerate(ds[()]):
-        try:
-            row = index.parse_row(text)
-        except ValueError as e:
-            raise damaged(path, f"run_index row {i}: not a JSON object ({e})") from None
-        attrs = index.row_problems(p := Problems(), i + 1, row)
-        refuse(path, p)
-        out.append((row, attrs))
-    return out
+    texts = dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")[()]
+    return [_checked_row(path, i + 1, text) for i, text in enumerate(texts)]
 
 
 def _sealed_runs(f: h5py.File, path: Path) -> tuple[RunSummary, ...]:
@@ -249,26 +261,24 @@ def _sealed_runs(f: h5py.File, path: Path) -> tuple[RunSummary, ...]:
 
 
 def run_summaries(f: h5py.File, path: Path, sealed: bool = False) -> tuple[RunSummary, ...]:
-    """The summaries of every run, by id.
+    """The summaries of every run, by id: the rows of the run index (in version 1, the run groups' attributes).
 
-    ``sealed`` (:func:`trusted`): from the run index alone.  Otherwise from every run group's attributes,
-    checked, with the records' groups (what put_record extends); in version 2 the index must say what
-    the run groups say, each row checked as a run's attributes are.
+    ``sealed`` (:func:`trusted`): from the run index alone, read in one go.  Otherwise every row is
+    checked as a run's attributes are, and so are the groups under /runs and the records' groups (what
+    add_run and put_record extend): groups named by six-digit numbers, the runs' 1, 2, ... one per row.
     """
     if sealed:
         return _sealed_runs(f, path)
-    groups = [(run_id, *_run_attrs(g, path, run_id)) for run_id, g in numbered(path, f["runs"], "run")]
+    groups = numbered(path, f["runs"], "run")
     for _, g in members(path, f["records"]):
         numbered(path, g, "record")
-    if version_of(f) >= 2:
-        rows = _index_rows(f, path)
-        if len(rows) != len(groups) or [a["run_id"] for _, a, _ in groups] != list(range(1, len(rows) + 1)):
-            raise damaged(path, f"run_index has {len(rows)} rows for runs {[run_id for run_id, _, _ in groups][:5]}..., "
-                                 "expected one row per run, runs numbered 1, 2, ...")
-        for (row, _), (run_id, a, _) in zip(rows, groups):
-            if differs := index.disagreement(row, a):
-                raise damaged(path, f"run {run_id}: {differs}")
-    return tuple(_summary(a, attrs) for _, a, attrs in groups)
+    if version_of(f) < 2:
+        return tuple(_summary(*_run_attrs(f, g, path, run_id)) for run_id, g in groups)
+    rows = _index_rows(f, path)
+    if (ids := [run_id for run_id, _ in groups]) != list(range(1, len(rows) + 1)):
+        raise damaged(path, f"/runs: runs {ids[:3]}...{ids[-3:]} for the {len(rows)} rows of the run index, "
+                            "expected runs 1, 2, ... one per row")
+    return tuple(_summary(row, attrs) for row, attrs in rows)
 
 
 def summary_of(f: h5py.File, path: Path, runs: tuple[RunSummary, ...] | None = None,
@@ -314,32 +324,51 @@ def points_of(f: h5py.File, path: Path) -> dict[str, tuple[np.ndarray, np.ndarra
     return {name: _points(name, g, path) for name, g in source_groups(f, path)}
 
 
-def run_of(f: h5py.File, path: Path, run_id: int) -> RunTrace:
-    """The full trace of run ``run_id``, checked as a writer checks it."""
+def _run_group(f: h5py.File, path: Path, run_id: int) -> h5py.Group:
     runs = group(f, path, "runs")
     if not has(runs, key := number_key(run_id)):
         raise InputError(f"{path}: no run {run_id} (the store has {len(runs)} runs). Check the run id.")
-    g, where = want(path, "/runs", runs, key, "group"), f"run {run_id}"
-    a, attrs = _run_attrs(g, path, run_id)
-    s = _summary(a, attrs)
+    return want(path, "/runs", runs, key, "group")
+
+
+def _episode(path: Path, g: h5py.Group, where: str, s: RunSummary) -> Episode:
+    """The episode of a run group (the arrays every run has), each array checked as it is read."""
     obs = array(path, where, g, "obs", RUN_ARRAYS["obs"])
     k = obs.shape[0]
     arrays = {"obs": obs} | {name: array(path, where, g, name, spec, k=k)
                              for name, spec in RUN_ARRAYS.items() if name != "obs"}
-    names = attrs.names or ()
+    return Episode(**arrays, outcome=s.outcome, distance=s.distance, mean_speed=s.mean_speed,  # type: ignore[arg-type]
+                   reward=s.reward)
+
+
+def _refused_run(path: Path, run_id: int, e: InputError) -> StoreError:
+    return damaged(path, f"stored run {run_id}: {str(e).removesuffix(NOTHING_STORED).rstrip('.')}")
+
+
+def run_of(f: h5py.File, path: Path, run_id: int, rows: Any = None) -> RunTrace:
+    """The full trace of run ``run_id``, checked as a writer checks it (``rows``: the run index, if the caller
+    has read it)."""
+    g, where = _run_group(f, path, run_id), f"run {run_id}"
+    a, attrs = _run_attrs(f, g, path, run_id, rows)
+    s = _summary(a, attrs)
+    episode = _episode(path, g, where, s)
+    k, names = episode.obs.shape[0], attrs.names or ()
     opt = {name: array(path, where, g, name, spec, k=k, m=len(names))
            for name, spec in LEARNER_ARRAYS.items() if has(g, name)}
     keys = dataset(path, where, g, "keys", KEYS, k=k).asstr()[()] if has(g, "keys") else None
-    episode = Episode(**arrays, outcome=s.outcome, distance=s.distance, mean_speed=s.mean_speed,  # type: ignore[arg-type]
-                      reward=s.reward)
     trace = RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
                      track=a["track"], source=s.source, driver=s.driver, source_names=names, extra=attrs.extra or {},
                      keys=None if keys is None else tuple(map(str, keys)), **opt)
     try:
         run_arrays(trace)  # what a writer checks, checked again on the way in
     except InputError as e:
-        raise damaged(path, f"stored run {run_id}: {str(e).removesuffix(NOTHING_STORED).rstrip('.')}") from None
+        raise _refused_run(path, run_id, e) from None
     return trace
+
+
+def _index_texts(f: h5py.File, path: Path) -> Any:
+    """Every row of the run index as stored (None in version 1), for reading many runs."""
+    return dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")[()] if version_of(f) >= 2 else None
 
 
 def records_of(f: h5py.File, path: Path, kind: str) -> list[dict]:
@@ -396,7 +425,26 @@ def read_run(path: Path, run_id: int) -> RunTrace:
 def read_runs(path: Path, run_ids: Iterable[int]) -> dict[int, RunTrace]:
     """The full traces of runs ``run_ids`` (each checked as :func:`read_run` checks it), read in one opening."""
     with reading(Path(path)) as f:
-        return {run_id: run_of(f, Path(path), run_id) for run_id in dict.fromkeys(run_ids)}
+        rows = _index_texts(f, Path(path))
+        return {run_id: run_of(f, Path(path), run_id, rows) for run_id in dict.fromkeys(run_ids)}
+
+
+def read_episodes(path: Path, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
+    """The summary and episode (the arrays every run has, not the learner's) of runs ``run_ids``, each checked
+    as it is read, in one opening (what `dwl export` needs of the runs its stretches come from)."""
+    with reading(Path(path)) as f:
+        rows, out = _index_texts(f, Path(path)), {}
+        for run_id in dict.fromkeys(run_ids):
+            g = _run_group(f, Path(path), run_id)
+            s = _summary(*_run_attrs(f, g, Path(path), run_id, rows))
+            episode = _episode(Path(path), g, f"run {run_id}", s)
+            try:
+                run_arrays(RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
+                                    track="", source=s.source, driver=s.driver))
+            except InputError as e:
+                raise _refused_run(Path(path), run_id, e) from None
+            out[run_id] = (s, episode)
+        return out
 
 
 def read_records(path: Path, kind: str) -> list[dict]:

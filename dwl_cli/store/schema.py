@@ -10,21 +10,20 @@ Layout::
     /sources/<name>      attrs: kind, description, introduced_run (-1 = none), log_weight, order
         obs (n,5) f8  act (n,2) f8  origin_run (n,) i8  origin_step (n,) i8
                          (chunked, resizable; -1 = not taken from a stored run / step)
-    /runs/<run_id:06d>   attrs: run_id, kind, source ("" = none), driver, seed (decimal string, as
-                         seeds may exceed 64 bits), run_index, track, outcome, steps, distance,
-                         mean_speed, reward, source_names (JSON list), extra (JSON dict)
+    /run_index (r,) utf-8 strings (chunked, resizable): row i is the attributes of run i + 1 as one
+                         JSON object: run_id, kind, source ("" = none), driver, seed (decimal
+                         string, as seeds may exceed 64 bits), run_index, track, outcome, steps,
+                         distance, mean_speed, reward, source_names (JSON list), extra (JSON dict)
+    /runs/<run_id:06d>   (no attributes: they are the run's row of /run_index)
         obs (k,5) f8  act (k,2) f8  pose (k,3) f8  speed (k,) f8  progress (k,) f8
         optional: chosen (k,) i2, p (k,m) f8, log_weights_before (m,) f8,
                   log_weights_after (m,) f8, keys (k,) utf-8 strings
-    /run_index (r,) utf-8 strings (chunked, resizable): row i is the attributes of run i + 1 as one
-                         JSON object, written with the run (version 2; a version-1 store has none
-                         and gets it at its next write)
     /records/<kind>/<n:06d>  attrs: payload (JSON)
 
-The run index is what the store's summary reads instead of every run group (:mod:`dwl_cli.store.index`):
-a commit costs what it adds, not what is stored.  Its rows must say what the run groups' attributes say;
-``dwl check`` compares them, and so does every reader of a store that the last commit did not seal
-(:mod:`dwl_cli.store.seal`).
+Version 1 had no run index: each run group held its attributes itself.  A version-1 store is read as it
+is, and its next write moves the attributes into the index (:mod:`dwl_cli.store.index`).  The index is
+what the store's summary reads instead of every run group: a commit costs what it adds, not what is
+stored.
 
 Sources are listed in insertion order (``order``), runs and records by number (1, 2, ... after the
 highest stored: :func:`next_number`).  NaN and infinity are refused in everything written.

@@ -17,6 +17,7 @@ reader turns those it meets in a stored value into a StoreError naming the store
 from __future__ import annotations
 
 import json
+import functools
 import math
 import os
 from dataclasses import dataclass, field
@@ -195,26 +196,42 @@ H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError, MemoryError
 KeyError, ValueError or TypeError; a damaged shape can claim more memory than there is."""
 
 
+_DTYPE_NAMES: dict[np.dtype, str] = {}
+
+
+def _dtype_name_of(dt: np.dtype) -> str:
+    """numpy's name of ``dt`` in native byte order, or ``str`` for HDF5 strings (kept: numpy's ``name`` is slow)."""
+    name = _DTYPE_NAMES.get(dt)
+    if name is None:
+        name = _DTYPE_NAMES[dt] = "str" if h5py.check_string_dtype(dt) is not None else dt.newbyteorder("=").name
+    return name
+
+
 def stored_of(ds: h5py.Dataset | h5py.h5d.DatasetID) -> Stored:
     """How the file keeps ``ds`` (a dataset, or its low-level id): its dtype, shape, chunking, the bytes it
     has, and whether its data are outside the file (what h5py's ``is_virtual``, ``external``, ``chunks``,
-    ``maxshape`` say, read with one creation property list)."""
+    ``maxshape`` say, read with one creation property list; only a chunked or virtual dataset can have
+    a maxshape other than its shape, and only a chunked one filters)."""
     dsid = ds.id if isinstance(ds, h5py.Dataset) else ds
     dcpl = dsid.get_create_plist()
     layout = dcpl.get_layout()
-    n_external = dcpl.get_external_count()
+    n_external = dcpl.get_external_count() if layout == h5py.h5d.CONTIGUOUS else 0
     outside = ("in the source files of a virtual dataset" if layout == h5py.h5d.VIRTUAL
                else f"in external files ({', '.join(repr(os.fsdecode(dcpl.get_external(i)[0])) for i in range(n_external))})"
                if n_external else "")
     dt = dsid.dtype
-    dtype = "str" if h5py.check_string_dtype(dt) is not None else dt.newbyteorder("=").name
     space = dsid.get_space()
     shape = space.shape
-    dims = space.get_simple_extent_dims(True) if shape is not None else None
-    maxshape = None if dims is None else tuple(None if d == h5py.h5s.UNLIMITED else d for d in dims)
-    return Stored(dtype=dtype, shape=shape, chunked=layout == h5py.h5d.CHUNKED, maxshape=maxshape, outside=outside,
+    if shape is None:
+        maxshape = None
+    elif layout in (h5py.h5d.CHUNKED, h5py.h5d.VIRTUAL):
+        maxshape = tuple(None if d == h5py.h5s.UNLIMITED else d for d in space.get_simple_extent_dims(True))
+    else:
+        maxshape = shape
+    chunked = layout == h5py.h5d.CHUNKED
+    return Stored(dtype=_dtype_name_of(dt), shape=shape, chunked=chunked, maxshape=maxshape, outside=outside,
                   nbytes=math.prod(shape) * dt.itemsize if shape is not None else 0,
-                  stored_bytes=dsid.get_storage_size(), compressed=dcpl.get_nfilters() > 0)
+                  stored_bytes=dsid.get_storage_size(), compressed=chunked and dcpl.get_nfilters() > 0)
 
 
 def member_of(g: h5py.Group, name: str) -> h5py.Group | h5py.Dataset | str | None:
@@ -246,14 +263,15 @@ def has_member(g: h5py.Group, name: str) -> bool:
     return g.id.links.exists(name.encode("utf-8", "surrogateescape"))
 
 
-def values_of(ds: h5py.Dataset, s: Stored | None = None) -> np.ndarray:
-    """``ds[()]``, the same values, read faster: strings as ``str`` objects, numbers straight into an array."""
-    s = stored_of(ds) if s is None else s
+def values_of(ds: h5py.Dataset | h5py.h5d.DatasetID, s: Stored | None = None) -> np.ndarray:
+    """``ds[()]`` (``ds`` a dataset or its low-level id), the same values, read faster: strings as ``str``
+    objects, numbers straight into an array."""
+    dsid = ds.id if isinstance(ds, h5py.Dataset) else ds
+    s = stored_of(dsid) if s is None else s
     if s.dtype == "str":
-        return np.array(ds.asstr()[()], dtype=object)
-    dsid = ds.id
+        return np.array(h5py.Dataset(dsid).asstr()[()], dtype=object)
     if not s.shape or not s.nbytes or dsid.dtype.kind not in "iuf":
-        return ds[()]
+        return h5py.Dataset(dsid)[()]
     out = np.empty(s.shape, dtype=dsid.dtype)
     dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
     return out
@@ -303,6 +321,7 @@ def member_problem(name: str, kind: str | None, want: str) -> str | None:
     return f"{name} is {'a ' + kind if kind in ('group', 'dataset') else kind}, expected a {want}"
 
 
+@functools.lru_cache(maxsize=None)
 def _dtype_name(spec: Array) -> str:
     return "str" if spec.dtype == "str" else np.dtype(spec.dtype).name
 

@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from dwl_cli.io.loaders import validation_message
-from dwl_cli.store.index import disagreement, parse_row, row_problems
+from dwl_cli.store.index import parse_row
 from dwl_cli.store.schema import (
     CONFIGS,
     GROUPS,
@@ -121,7 +121,7 @@ def raw_group(g: h5py.Group, seen: dict[int, str] | None = None) -> RawGroup:
             elif isinstance(obj, h5py.h5d.DatasetID):
                 s = stored_of(obj)
                 if s.readable:
-                    arrays[name] = values_of(h5py.Dataset(obj), s)
+                    arrays[name] = values_of(obj, s)
                 stored[name] = s
             else:
                 item = member_of(g, name)
@@ -239,25 +239,23 @@ def run_ids(p: Problems, runs: RawGroup) -> list[int]:
     return ids
 
 
-def run_index(p: Problems, raw: RawGroup, n_runs: int) -> None:
-    """The run index of a version-2 store: resizable, one row per run, each row a run's attributes
-    (:func:`~dwl_cli.store.index.row_problems`) saying what that run's group says."""
+def run_index(p: Problems, raw: RawGroup, n_runs: int) -> list[dict | None]:
+    """The run index of a version-2 store (resizable, one row per run, each a JSON object); returns the rows,
+    None where a row is not a JSON object (their attributes are checked as the runs' attributes:
+    :func:`run_attrs`)."""
     texts = dataset(p, "store", raw, RUN_INDEX, INDEX, extendable=True)
     if texts is None:
-        return
-    runs = group(raw, "runs")
+        return []
     if len(texts) != n_runs:
         p.add("run_index", f"has {len(texts)} rows for {n_runs} runs, expected one row per run")
+    rows: list[dict | None] = []
     for i, text in enumerate(texts):
         try:
-            row = parse_row(text)
+            rows.append(parse_row(text))
         except ValueError as e:
             p.add(f"run_index row {i}", f"not a JSON object ({e})")
-            continue
-        row_problems(p, i + 1, row)
-        g = runs.groups.get(number_key(i + 1))
-        if g is not None and (differs := disagreement(row, g.attrs)):
-            p.add(f"run {i + 1}", f"the run index disagrees: {differs}")
+            rows.append(None)
+    return rows
 
 
 def run_attrs(p: Problems, where: str, a: dict, run_id: int, source_kinds: dict) -> RunAttrs:
@@ -309,7 +307,7 @@ def learner_arrays(p: Problems, where: str, g: RawGroup, k: int, m: int | None) 
         if c.size and (c.min() < -1 or c.max() >= m):
             p.add(where, f"chosen: expected source indices in -1..{m - 1}, got {c.min()}..{c.max()}")
             opt["chosen"] = None
-        elif pr.size and ((pr < 0).any() or (pr > 1).any() or not np.allclose(pr.sum(axis=1), 1.0, rtol=0, atol=1e-9)):
+        elif pr.size and ((pr < 0).any() or (pr > 1).any() or np.abs(pr.sum(axis=1) - 1.0).max() > 1e-9):
             p.add(where, "p: expected probabilities in [0, 1] with every row summing to 1")
         elif c.size and (pr[np.arange(k)[c >= 0], c[c >= 0]] <= 0).any():
             p.add(where, "chosen: a step chose a source whose probability p was 0")

@@ -146,8 +146,7 @@ class Transaction:
                      source_names=json.dumps(list(trace.source_names)), **scalars)
         row = index.row_text(attrs)
         g = self._f["runs"].create_group(number_key(run_id))
-        g.attrs.update(attrs)
-        index.append(self._f, row)
+        index.append(self._f, row)  # the run's attributes: their one home
         for name, values in arrays.items():
             g.create_dataset(name, data=values)
         if trace.keys is not None:
