@@ -23,7 +23,9 @@ store file, made beside the transaction's work, costs it nothing where the simul
 
 `check`, `export` (robomimic, to a temp file) and `info` are the library calls behind the commands
 (:func:`~dwl_cli.app.check.check_store`, :func:`~dwl_cli.app.export.export`,
-:func:`~dwl_cli.app.info.info`), in this process; `info` is also timed as a fresh `dwl info --json`
+:func:`~dwl_cli.app.info.info`), in this process; ``export (read)`` is export's reading alone (the store
+cut into episodes, about 14 per run here, each of which the robomimic file holds as a group of 5
+datasets); `info` is also timed as a fresh `dwl info --json`
 process (interpreter start and imports included).
 
 Every figure is the median (and min) of ``--repeat`` samples, the sizes measured in turn within each
@@ -167,6 +169,13 @@ def export(path: Path) -> None:
     out.unlink()
 
 
+def export_read(path: Path) -> None:
+    """What export reads: the store cut into episodes (:func:`dwl_cli.app.export.export_data`), nothing written."""
+    from dwl_cli.app.export import export_data
+
+    assert export_data(path).episodes
+
+
 def info(path: Path) -> None:
     from dwl_cli.app.info import info as info_of
 
@@ -231,7 +240,8 @@ def main() -> None:
             print(f"  {n:5d} runs: {p.stat().st_size / 2**20:7.1f} MiB")
         print(f"  a commit's copy of the store file: {copy_method(d)}")
         tasks = {"commit": lambda p: commit(p, res), "practice - its run": practice_rest, "whole-file copy": whole_file,
-                 "check": check, "export": export, "info": info, "info (process)": info_process}
+                 "check": check, "export (read)": export_read, "export": export, "info": info,
+                 "info (process)": info_process}
         if args.only:
             tasks = {k: v for k, v in tasks.items() if k in args.only}
         times: dict[str, dict[int, list[float]]] = {k: {n: [] for n in sizes} for k in tasks}
@@ -253,7 +263,7 @@ def main() -> None:
                 ratio = [b / a for a, b in zip(times[name][small], times[name][big])]
                 print(f"{name} at {big} runs / at {small} runs: {statistics.median(ratio):.2f}x "
                       f"(min {min(ratio):.2f}x); target within {TARGETS['commit ratio']:g}x")
-        for name in ("check", "export", "info", "info (process)"):
+        for name in ("check", "export (read)", "export", "info", "info (process)"):
             if name in tasks:
                 m = statistics.median(times[name][big])
                 target = TARGETS[name.split()[0]]
