@@ -13,6 +13,7 @@ from helpers import dwl, refused
 
 from dwl_cli import store
 from dwl_cli.app import check
+from dwl_cli.store import index
 
 
 @pytest.fixture(scope="module")
@@ -111,10 +112,12 @@ def _contiguous(name: str):
     return _replace(name, lambda a: a)  # create_dataset without maxshape: not chunked, cannot grow
 
 
-def _index_row(i: int, **values):
-    """Row ``i`` of the run index with ``values`` instead of what it holds."""
+def _index_row(i: int, text: str | None = None, **values):
+    """Row ``i`` of the run index with ``values`` instead of what it holds (or with ``text``)."""
     def edit(f: h5py.File) -> None:
-        f["run_index"][i] = json.dumps({**json.loads(f["run_index"][i]), **values})
+        rows = index.rows(f)
+        rows[i] = (text or json.dumps({**json.loads(rows[i]), **values})).encode()
+        index.rewrite(f, rows)
     return edit
 
 
@@ -169,8 +172,9 @@ def _shift(a: np.ndarray) -> np.ndarray:
         (lambda f: f["runs"].__setitem__("000009", f["runs"]), ["/runs", "000009 is another name of the group '/runs'"]),  # a cycle
         # issue 16, item 4: the run index, the runs' attributes
         (_index_row(1, run_id=5), ["run 2", "attribute run_id is 5, expected 2"]),
-        (lambda f: f["run_index"].resize((3,)), ["run_index", "has 3 rows for 4 runs"]),
-        (lambda f: f["run_index"].__setitem__(0, "[1, 2]"), ["run_index row 0", "not a JSON object"]),
+        (lambda f: index.rewrite(f, index.rows(f)[:3]), ["run_index", "has 3 rows for 4 runs"]),
+        (_index_row(0, "[1, 2]"), ["run_index row 0", "not a JSON object"]),
+        (lambda f: f["run_index"].resize((5,)), ["run_index", "expected lines of UTF-8 text"]),
         (lambda f: f.__delitem__("run_index"), ["store", "dataset run_index is missing"]),
         (_set("runs/000002@kind", "practice"), ["run 2", "its group has attributes ['kind']"]),
     ],

@@ -460,8 +460,12 @@ def set_run_attr(f: h5py.File, run_id: int, name: str, value) -> None:
     """Set attribute ``name`` of run ``run_id`` (kept in its row of the run index) by hand."""
     import json
 
-    row = json.loads(f["run_index"][run_id - 1])
-    f["run_index"][run_id - 1] = json.dumps({**row, name: value(row[name]) if callable(value) else value})
+    from dwl_cli.store import index
+
+    rows = index.rows(f)
+    row = json.loads(rows[run_id - 1])
+    rows[run_id - 1] = json.dumps({**row, name: value(row[name]) if callable(value) else value}).encode()
+    index.rewrite(f, rows)
 
 
 def _run_attr(run_id: int, name: str, value):
@@ -658,11 +662,12 @@ def test_the_run_index_holds_the_runs_attributes(store: Path) -> None:
     import json
 
     from dwl_cli.app.check import check_store
+    from dwl_cli.store import index
 
     with transaction(store) as txn:
         txn.add_run(make_trace())
     with h5py.File(store, "r") as f:
-        row = json.loads(f["run_index"][0])
+        row = json.loads(index.rows(f)[0])
         assert dict(f["runs/000001"].attrs) == {}
     assert row["seed"] == str(2**100 + 7) and row["reward"] == -3.5 and json.loads(row["extra"]) == {"note": "x"}
     assert sorted(row) == sorted([*RUN_SCALARS, "extra", "source", "source_names", "track"])
@@ -689,12 +694,13 @@ def test_a_version_1_store_is_read_and_gets_its_run_index_at_its_next_write(stor
     import json
 
     from dwl_cli.app.check import check_store
+    from dwl_cli.store import index
 
     with transaction(store) as txn:
         txn.add_run(make_trace())
         txn.add_run(make_trace(seed=8))
     with h5py.File(store, "r+") as f:  # the store as a dwl of schema version 1 wrote it
-        for i, text in enumerate(f["run_index"][()]):
+        for i, text in enumerate(index.rows(f)):
             f[f"runs/{i + 1:06d}"].attrs.update(json.loads(text))
         del f["run_index"]
         f.attrs["schema_version"] = 1
@@ -707,7 +713,7 @@ def test_a_version_1_store_is_read_and_gets_its_run_index_at_its_next_write(stor
     assert s.schema_version == SCHEMA_VERSION == 2 and [r.run_id for r in s.runs] == [1, 2, 3] and _sealed(store)
     assert not _index_problems(check_store(store).problems)
     with h5py.File(store, "r") as f:
-        assert f["run_index"].shape == (3,) and f["run_index"].maxshape == (None,)
+        assert len(index.rows(f)) == 3 and f["run_index"].maxshape == (None,)
         assert [dict(f[f"runs/{k}"].attrs) for k in f["runs"]] == [{}, {}, {}]  # the attributes moved
 
 

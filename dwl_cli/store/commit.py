@@ -50,7 +50,6 @@ import io
 import os
 import re
 import stat
-import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -73,7 +72,7 @@ from dwl_cli.io.files import (
 )
 from dwl_cli.store import index
 from dwl_cli.store.locking import store_lock
-from dwl_cli.store.overlay import Copier, Overlay, patch
+from dwl_cli.store.overlay import Copier, Overlay, patch, release
 from dwl_cli.store.access import check_path, damaged, guard, opened, trusted, version_of
 from dwl_cli.store.reader import points_of, run_of, summary_of
 from dwl_cli.store.schema import FORMAT, GROUPS, SCHEMA_VERSION, number_key
@@ -157,12 +156,6 @@ def _migrate(f: h5py.File, path: Path) -> None:
             del g.attrs[name]
     index.create(f, rows)
     f.attrs["schema_version"] = SCHEMA_VERSION
-
-
-def _close_later(fd: int) -> None:
-    """Close ``fd`` in a thread: closing the last descriptor of a replaced store frees its blocks, which takes
-    time in proportion to its size (and a TRIM on a disk mounted with ``discard``)."""
-    threading.Thread(target=os.close, args=(fd,), name="dwl-store-release", daemon=True).start()
 
 
 def _check_in_full(f: h5py.File, path: Path) -> None:
@@ -325,7 +318,7 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
                 raise write_failed(path, e, "the store's new version") from None
             tmp = None
             if base >= 0:  # the old version's last name is gone: freeing its blocks is the last close's work,
-                _close_later(base)  # which need not hold up the commit
+                release(base)  # which need not hold up the commit
                 base = -1
             _stage("replaced")
             sync_directory(real.parent, path, "the store's new version")

@@ -1,12 +1,15 @@
 """The run index (schema version 2): every run's attributes in one dataset, ``/run_index``, their one
 home, so that the store's summary is one read, not one group per run.
 
-Row ``i`` is the attributes of run ``i + 1`` as one JSON object (:data:`~dwl_cli.store.schema.RUN_ATTRS`:
+The index is UTF-8 JSON lines in one byte dataset: line ``i`` (a row) is the attributes of run ``i + 1`` as
+one JSON object (:data:`~dwl_cli.store.schema.RUN_ATTRS`:
 integers, finite numbers, strings; ``seed``, ``source_names`` and ``extra`` as the strings a version-1
 run group holds them as).  :meth:`~dwl_cli.store.writer.Transaction.add_run` writes the row with the
 run's group (its arrays), in the same transaction; a version-1 store's run groups give their attributes
 to the index at its next write (:func:`create`).  A row is checked as a run's attributes are
-(:func:`row_problems`: :func:`~dwl_cli.store.values.run_schema`, and its run id).
+(:func:`row_problems`: :func:`~dwl_cli.store.values.run_schema`, and its run id).  Bytes, not a dataset of
+strings: HDF5 keeps each appended string in a heap of its own, so a string per commit would make the
+index a thousand small reads after a thousand commits.
 """
 
 from __future__ import annotations
@@ -61,16 +64,46 @@ def row_problems(p: Problems, run_id: int, row: dict) -> RunAttrs:
     return attrs
 
 
-def create(f: h5py.File, texts: Iterable[str]) -> None:
-    """Write the run index of ``f`` with ``texts``, one row per run in order (a version-1 store's migration)."""
-    rows = list(texts)
-    f.create_dataset(RUN_INDEX, data=np.array(rows, dtype=object), dtype=h5py.string_dtype(),
-                     shape=INDEX.shape_for(r=len(rows)), maxshape=INDEX.shape_for(), chunks=(INDEX_CHUNK,))
+def rows_of(data: Any) -> list[bytes]:
+    """The rows (JSON lines, without their newlines) of the run index's bytes ``data`` (ValueError if the
+    bytes are not lines of UTF-8 text)."""
+    raw = np.asarray(data, dtype=np.uint8).tobytes()
+    if not raw:
+        return []
+    if not raw.endswith(b"\n"):
+        raise ValueError("the last line does not end with a newline")
+    raw.decode("utf-8")  # UnicodeDecodeError is a ValueError
+    return raw[:-1].split(b"\n")
+
+
+def _bytes(texts: Iterable[str | bytes]) -> np.ndarray:
+    return np.frombuffer(b"".join((t.encode() if isinstance(t, str) else t) + b"\n" for t in texts), dtype=np.uint8)
+
+
+def create(f: h5py.File, texts: Iterable[str | bytes]) -> None:
+    """Write the run index of ``f`` with ``texts``, one row per run in order (a new store, a version-1 store's
+    migration)."""
+    data = _bytes(texts)
+    f.create_dataset(RUN_INDEX, data=data, shape=INDEX.shape_for(b=len(data)), maxshape=INDEX.shape_for(),
+                     chunks=(INDEX_CHUNK,), dtype=INDEX.dtype)
 
 
 def append(f: h5py.File, text: str) -> None:
     """Add the row of the next run to the run index of ``f``."""
-    ds = f[RUN_INDEX]
+    ds, data = f[RUN_INDEX], _bytes([text])
     n = ds.shape[0]
-    ds.resize(n + 1, axis=0)
-    ds[n] = text
+    ds.resize(n + len(data), axis=0)
+    ds[n:] = data
+
+
+def rows(f: h5py.File) -> list[bytes]:
+    """The rows of the run index of ``f``, as stored (for tools and tests that edit it by hand)."""
+    return rows_of(f[RUN_INDEX][()])
+
+
+def rewrite(f: h5py.File, texts: Iterable[str | bytes]) -> None:
+    """Replace the run index of ``f`` with ``texts`` (for tools and tests that edit it by hand)."""
+    data = _bytes(texts)
+    ds = f[RUN_INDEX]
+    ds.resize(len(data), axis=0)
+    ds[:] = data

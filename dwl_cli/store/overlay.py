@@ -22,6 +22,7 @@ import errno
 import fcntl
 import io
 import os
+import queue
 import threading
 from collections.abc import Iterator
 
@@ -120,12 +121,18 @@ class Overlay(io.RawIOBase):
         """Bytes of the store file at the start of the new version (the rest is new or zeros)."""
         return self._base
 
-    def changes(self) -> Iterator[tuple[int, memoryview]]:
-        """(offset, bytes) of every changed page, in order, cut at the new size."""
-        for page in self._order:
-            start = page * PAGE
-            if start < self._size:
-                yield start, memoryview(self._pages[page])[:min(PAGE, self._size - start)]
+    def changes(self) -> Iterator[tuple[int, bytes]]:
+        """(offset, bytes) of every run of changed pages, in order, cut at the new size."""
+        run: list[int] = []
+        for page in [*self._order, None]:
+            if run and (page is None or page != run[-1] + 1):
+                start = run[0] * PAGE
+                if start < self._size:
+                    data = b"".join(self._pages[q] for q in run)
+                    yield start, data[:self._size - start]
+                run = []
+            if page is not None:
+                run.append(page)
 
     @property
     def changed_bytes(self) -> int:
@@ -211,20 +218,46 @@ def _copy(dst: int, src: int, size: int, stop: threading.Event) -> str:
     return how
 
 
+class _Worker:
+    """A daemon thread that runs jobs in turn, started once per process (starting a thread for every commit
+    costs it a scheduler slice on a busy machine: the new thread must be scheduled before ``start`` returns)."""
+
+    def __init__(self, name: str) -> None:
+        self._name = name
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+
+    def submit(self, job) -> None:
+        with self._lock:
+            if self._thread is None or not self._thread.is_alive():  # the first job, or a forked child
+                self._thread = threading.Thread(target=self._serve, name=self._name, daemon=True)
+                self._thread.start()
+        self._jobs.put(job)
+
+    def _serve(self) -> None:
+        while True:
+            self._jobs.get()()
+
+
+_COPIES = _Worker("dwl-store-copy")
+_RELEASES = _Worker("dwl-store-release")
+
+
 class Copier:
     """Copies the store file ``src`` (``size`` bytes) into the temp file ``dst`` and fsyncs it, in a thread.
 
     :meth:`wait` returns once the copy is on the disk (raising the copy's OSError, if any);
-    :meth:`cancel` stops it at the next step and waits for the thread, so that the caller may close
-    the descriptors.
+    :meth:`cancel` stops it at the next step and waits for it, so that the caller may close the
+    descriptors.
     """
 
     def __init__(self, dst: int, src: int, size: int) -> None:
         self._stop = threading.Event()
+        self._done = threading.Event()
         self._error: BaseException | None = None
         self.how = ""
-        self._thread = threading.Thread(target=self._run, args=(dst, src, size), name="dwl-store-copy", daemon=True)
-        self._thread.start()
+        _COPIES.submit(lambda: self._run(dst, src, size))
 
     def _run(self, dst: int, src: int, size: int) -> None:
         try:
@@ -233,16 +266,24 @@ class Copier:
                 os.fsync(dst)
         except BaseException as e:  # handed to the caller by wait()
             self._error = e
+        finally:
+            self._done.set()
 
     def wait(self) -> str:
-        self._thread.join()
+        self._done.wait()
         if self._error is not None:
             raise self._error
         return self.how
 
     def cancel(self) -> None:
         self._stop.set()
-        self._thread.join()
+        self._done.wait()
+
+
+def release(fd: int) -> None:
+    """Close ``fd`` in a thread: closing the last descriptor of a replaced store frees its blocks, which takes
+    time in proportion to its size (and a TRIM on a disk mounted with ``discard``)."""
+    _RELEASES.submit(lambda: os.close(fd))
 
 
 def patch(fd: int, overlay: Overlay) -> None:

@@ -84,6 +84,7 @@ from dwl_cli.store.values import (
     run_arrays,
     run_schema,
     source_schema,
+    values_of,
 )
 from dwl_cli.store.verify import RawGroup, raw_group
 
@@ -203,10 +204,10 @@ def _run_attrs(f: h5py.File, g: h5py.Group, path: Path, run_id: int,
 
 def _index_row(f: h5py.File, path: Path, run_id: int) -> tuple[dict, RunAttrs]:
     """Run ``run_id``'s row of the run index, checked."""
-    ds = dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")
-    if not 1 <= run_id <= ds.shape[0]:
-        raise damaged(path, f"run {run_id}: no row in the run index, which has {ds.shape[0]}")
-    return _checked_row(path, run_id, ds[run_id - 1])
+    texts = _index_texts(f, path)
+    if not 1 <= run_id <= len(texts):
+        raise damaged(path, f"run {run_id}: no row in the run index, which has {len(texts)}")
+    return _checked_row(path, run_id, texts[run_id - 1])
 
 
 def _checked_row(path: Path, run_id: int, text: Any) -> tuple[dict, RunAttrs]:
@@ -236,16 +237,15 @@ def _source_info(name: str, g: h5py.Group, attrs: tuple, path: Path, extendable:
 
 def _index_rows(f: h5py.File, path: Path) -> list[tuple[dict, RunAttrs]]:
     """The rows of the run index, each checked (:func:`~dwl_cli.store.index.row_problems`), in run order."""
-    texts = dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")[()]
-    return [_checked_row(path, i + 1, text) for i, text in enumerate(texts)]
+    return [_checked_row(path, i + 1, text) for i, text in enumerate(_index_texts(f, path))]
 
 
 def _sealed_runs(f: h5py.File, path: Path) -> tuple[RunSummary, ...]:
     """The summaries of every run from the run index of a sealed store, whose rows were checked as they were
     written: parsed in one go, only what cannot be read refused (a store damaged under its seal)."""
-    texts = dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")[()]
+    texts = _index_texts(f, path)
     try:
-        rows = json.loads(b"[" + b",".join(t if isinstance(t, bytes) else str(t).encode() for t in texts) + b"]")
+        rows = json.loads(b"[" + b",".join(texts) + b"]")
         extras = json.loads("[" + ",".join(row["extra"] for row in rows) + "]")
         runs = tuple(RunSummary(row["run_id"], row["kind"], row["source"] or None, row["driver"], int(row["seed"]),
                                 row["run_index"], row["outcome"], row["steps"], float(row["distance"]),
@@ -366,9 +366,15 @@ def run_of(f: h5py.File, path: Path, run_id: int, rows: Any = None) -> RunTrace:
     return trace
 
 
-def _index_texts(f: h5py.File, path: Path) -> Any:
-    """Every row of the run index as stored (None in version 1), for reading many runs."""
-    return dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r")[()] if version_of(f) >= 2 else None
+def _index_texts(f: h5py.File, path: Path) -> list[bytes] | None:
+    """Every row of the run index, as stored (None in version 1): one read of its bytes, its lines split."""
+    if version_of(f) < 2:
+        return None
+    data = values_of(dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r"))
+    try:
+        return index.rows_of(data)
+    except ValueError as e:
+        raise damaged(path, f"run_index: not lines of UTF-8 text ({e})") from None
 
 
 def records_of(f: h5py.File, path: Path, kind: str) -> list[dict]:

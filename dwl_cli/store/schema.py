@@ -10,8 +10,8 @@ Layout::
     /sources/<name>      attrs: kind, description, introduced_run (-1 = none), log_weight, order
         obs (n,5) f8  act (n,2) f8  origin_run (n,) i8  origin_step (n,) i8
                          (chunked, resizable; -1 = not taken from a stored run / step)
-    /run_index (r,) utf-8 strings (chunked, resizable): row i is the attributes of run i + 1 as one
-                         JSON object: run_id, kind, source ("" = none), driver, seed (decimal
+    /run_index (b,) u1   (chunked, resizable) UTF-8 JSON lines: line i is the attributes of run i + 1
+                         as one JSON object: run_id, kind, source ("" = none), driver, seed (decimal
                          string, as seeds may exceed 64 bits), run_index, track, outcome, steps,
                          distance, mean_speed, reward, source_names (JSON list), extra (JSON dict)
     /runs/<run_id:06d>   (no attributes: they are the run's row of /run_index)
@@ -57,8 +57,8 @@ CONFIGS = {"track": TrackConfig, "robot": RobotConfig, "policy": PolicyConfig}
 
 @dataclass(frozen=True)
 class Array:
-    """A dataset: its shape, with symbols for the lengths (``n`` points, ``k`` steps, ``m`` sources),
-    and its dtype (``f8``, ``i8``, ``i2`` or ``str`` for UTF-8 strings)."""
+    """A dataset: its shape, with symbols for the lengths (``n`` points, ``k`` steps, ``m`` sources, ``b``
+    bytes), and its dtype (``f8``, ``i8``, ``i2``, ``u1`` or ``str`` for UTF-8 strings)."""
 
     shape: tuple[int | str, ...]
     dtype: str
@@ -105,11 +105,12 @@ LEARNER_ARRAYS = {"chosen": Array(("k",), "i2"), "p": Array(("k", "m"), "f8"),
 KEYS = Array(("k",), "str")
 """The optional dataset ``keys`` of a run: the teleop key log of a demonstration."""
 RUN_INDEX = "run_index"
-"""The root dataset of the run index (version 2): one JSON object per run, its attributes, in run order."""
-INDEX = Array(("r",), "str")
-"""The run index: ``r`` rows, one per run (chunked and resizable along ``r``)."""
-INDEX_CHUNK = 256
-"""Rows per chunk of the run index."""
+"""The root dataset of the run index (version 2): one JSON line per run, its attributes, in run order."""
+INDEX = Array(("b",), "u1")
+"""The run index: ``b`` bytes of UTF-8 JSON lines (chunked and resizable along ``b``: a commit appends its
+runs' lines, so that the index stays a few contiguous chunks, one read)."""
+INDEX_CHUNK = 2**16
+"""Bytes per chunk of the run index."""
 RUN_ATTRS = (*RUN_SCALARS, "source", "track", *RUN_JSON_ATTRS)
 """Every attribute of a run, as a row of the run index holds them."""
 

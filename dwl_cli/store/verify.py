@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from dwl_cli.io.loaders import validation_message
-from dwl_cli.store.index import parse_row
+from dwl_cli.store.index import parse_row, rows_of
 from dwl_cli.store.schema import (
     CONFIGS,
     GROUPS,
@@ -243,8 +243,13 @@ def run_index(p: Problems, raw: RawGroup, n_runs: int) -> list[dict | None]:
     """The run index of a version-2 store (resizable, one row per run, each a JSON object); returns the rows,
     None where a row is not a JSON object (their attributes are checked as the runs' attributes:
     :func:`run_attrs`)."""
-    texts = dataset(p, "store", raw, RUN_INDEX, INDEX, extendable=True)
-    if texts is None:
+    data = dataset(p, "store", raw, RUN_INDEX, INDEX, extendable=True)
+    if data is None:
+        return []
+    try:
+        texts = rows_of(data)
+    except ValueError as e:
+        p.add("run_index", f"expected lines of UTF-8 text ({e})")
         return []
     if len(texts) != n_runs:
         p.add("run_index", f"has {len(texts)} rows for {n_runs} runs, expected one row per run")
