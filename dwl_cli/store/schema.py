@@ -109,7 +109,7 @@ RUN_INDEX = "run_index"
 INDEX = Array(("b",), "u1")
 """The run index: ``b`` bytes of UTF-8 JSON lines (chunked and resizable along ``b``: a commit appends its
 runs' lines, so that the index stays a few contiguous chunks, one read)."""
-INDEX_CHUNK = 2**16
+INDEX_CHUNK = 2**13
 """Bytes per chunk of the run index."""
 RUN_ATTRS = (*RUN_SCALARS, "source", "track", *RUN_JSON_ATTRS)
 """Every attribute of a run, as a row of the run index holds them."""
