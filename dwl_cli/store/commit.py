@@ -231,11 +231,11 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
 
     Everything written through the yielded :class:`Transaction` becomes visible at once when the
     ``with`` block ends normally; an exception leaves the store byte-for-byte as it was.  The
-    change is made on a copy of the store in memory (HDF5 never writes to the disk itself: when a
-    disk fills under it, HDF5 fails to close the file and may crash the process); the finished image
-    is then written to the temp file, fsynced and renamed over the store.  Any OSError on the way (a
-    full disk, a read-only or immutable file or directory) is one :class:`WorkError` line, and the
-    store is as it was.
+    change is made in memory, over the store file opened read-only (HDF5 never writes to the disk
+    itself: when a disk fills under it, HDF5 fails to close the file and may crash the process); the
+    changed pages are then written over the temp file's copy of the store, which is fsynced and
+    renamed over the store, and sealed.  Any OSError on the way (a full disk, a read-only or
+    immutable file or directory) is one :class:`WorkError` line, and the store is as it was.
     """
     path = Path(path)
     if create is None or path.is_dir():
@@ -308,6 +308,8 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
             except OSError as e:
                 raise write_failed(path, e, "the store's new version") from None
             finally:
+                if copier is not None:
+                    copier.cancel()  # interrupted while waiting for it: it must not write into a closed fd
                 os.close(fd)
                 fd = -1
             del image
