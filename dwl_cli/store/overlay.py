@@ -7,12 +7,13 @@ disk fills under it, HDF5 fails to close the file and may crash the process).  T
 written: readers keep seeing it whole.
 
 :class:`Copier` makes the temp file that becomes the new version: a copy of the store file, made at the
-start of the transaction in a thread beside it (the kernel copies, Python waits: ``FICLONE`` shares the
+start of the transaction on a thread beside it (the kernel copies, Python waits: ``FICLONE`` shares the
 blocks where the file system can (Btrfs, XFS, bcachefs: no bytes copied), else ``copy_file_range`` copies
 them in the kernel, else plain reads and writes), and fsynced there, so that by the time the transaction
 has finished its work the bytes of the old version are on the disk.  :func:`patch` then writes the
 overlay's pages over the copy, and the commit fsyncs it again (only those pages are dirty) and renames it
-over the store.
+over the store; :func:`release` closes the replaced file on another thread (its blocks are freed at that
+last close).  Both threads are started once per process and serve every commit in turn.
 """
 
 from __future__ import annotations
