@@ -15,7 +15,9 @@ against the index, and a writer also checks every point and every run before it 
 
 Any write to the file changes its change time (ctime), which no program can set; the writer waits until
 the system's coarse clock has passed the new file's ctime before it writes the seal, so that a change
-made after the seal cannot carry the same ctime even where the file system keeps coarse timestamps.
+made after the seal cannot carry the same ctime even where the file system keeps timestamps to the
+clock's tick.  A file system whose times are whole multiples of 10 ms (FAT, ext3, some NFS servers)
+gets no seal: every command there checks the store in full, as before.
 A change made by another program *during* a commit (between the rename and the seal) is not detected:
 no dwl writer runs then, as they all wait for the lock.  The seal is a cache: losing it costs one full
 check, never correctness, so it is written without fsync and a failure to write it is ignored.
@@ -33,6 +35,8 @@ _COARSE = getattr(time, "CLOCK_REALTIME_COARSE", 5 if hasattr(time, "clock_getti
 """Linux's CLOCK_REALTIME_COARSE (5), the clock file systems take timestamps from."""
 _MAX_WAIT = 0.05
 """The longest a writer waits for the coarse clock to pass the new file's ctime (one tick is 1-10 ms)."""
+_COARSE_FS = 10_000_000
+"""Times that are whole multiples of this many ns come from a file system too coarse to seal on."""
 
 
 def seal_path(real: Path) -> Path:
@@ -73,6 +77,8 @@ def write_seal(real: Path) -> None:
     """
     try:
         st = os.stat(real)
+        if st.st_ctime_ns % _COARSE_FS == 0 and st.st_mtime_ns % _COARSE_FS == 0:
+            return  # a file system that keeps times to 10 ms or coarser (FAT, ext3, some NFS servers): no seal
         wait_past(st)
         if _stamp(os.stat(real)) != _stamp(st):  # changed while we waited: leave it unsealed
             return
