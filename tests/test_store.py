@@ -11,7 +11,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import raised
+from helpers import raised, refused
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -456,6 +456,22 @@ def _attr(group: str, name: str, value):
     return lambda f: f[group].attrs.__setitem__(name, value)
 
 
+def set_run_attr(f: h5py.File, run_id: int, name: str, value) -> None:
+    """Set attribute ``name`` of run ``run_id`` (kept in its row of the run index) by hand."""
+    import json
+
+    from dwl_cli.store import index
+
+    rows = index.rows(f)
+    row = json.loads(rows[run_id - 1])
+    rows[run_id - 1] = json.dumps({**row, name: value(row[name]) if callable(value) else value}).encode()
+    index.rewrite(f, rows)
+
+
+def _run_attr(run_id: int, name: str, value):
+    return lambda f: set_run_attr(f, run_id, name, value)
+
+
 def _delete(name: str):
     return lambda f: f.__delitem__(name)
 
@@ -507,7 +523,7 @@ DAMAGE = {
     "run dataset of another dtype": (_retyped("runs/000002/p", "f4"), "run 2: p has dtype float32, expected float64"),
     "float where an integer attribute": (_attr("sources/T", "order", 0.0),
                                          "source 'T': attribute order: expected an integer, got 0.0"),
-    "float run attribute": (_attr("runs/000001", "run_index", 1.0),
+    "float run attribute": (_run_attr(1, "run_index", 1.0),
                             "run 1: attribute run_index: expected an integer, got 1.0"),
     "missing group": (_delete("records"), "store: group /records is missing"),
     "group replaced by a dataset": (_as_dataset("sources"), "store: /sources is a dataset, expected a group"),
@@ -561,7 +577,7 @@ def test_every_dataset_of_the_schema_of_another_dtype_is_refused_and_listed_by_c
 
 
 INT_ATTRS = [("sources/T", "source 'T'", "order"), ("sources/T", "source 'T'", "introduced_run")] + [
-    ("runs/000001", "run 1", n) for n, t in RUN_SCALARS.items() if t is int and n != "seed"]
+    ("runs/000001", "run 1", n) for n, t in RUN_SCALARS.items() if t is int and n != "seed"]  # a run's: its index row
 
 
 @pytest.mark.parametrize(("group", "where", "name"), INT_ATTRS, ids=[f"{g}@{n}" for g, _, n in INT_ATTRS])
@@ -571,8 +587,201 @@ def test_a_float_where_the_schema_has_an_integer_attribute_is_refused_and_listed
 
     from dwl_cli.app.check import check_store
 
-    path, before = damaged_copy(lambda f: f[group].attrs.__setitem__(name, float(f[group].attrs[name])))
+    def edit(f: h5py.File) -> None:
+        if group.startswith("runs/"):
+            set_run_attr(f, int(group[5:]), name, float)
+        else:
+            f[group].attrs[name] = float(f[group].attrs[name])
+
+    path, before = damaged_copy(edit)
     for attempt in (read_summary, lambda p: transaction(p).__enter__()):
         refused(raised(StoreError, attempt, path), str(path), f"{where}: attribute {name}: expected an integer, got")
     assert path.read_bytes() == before
     assert any(p.startswith(f"{where}: attribute {name}: expected an integer") for p in check_store(path).problems)
+
+
+# ---------------------------------------------------------------- a commit costs what it reads and writes (issue 16, item 4)
+def _sealed(path: Path) -> bool:
+    """Whether readers trust ``path`` as its last commit left it (:mod:`dwl_cli.store.seal`)."""
+    from dwl_cli.store import access
+
+    with h5py.File(path, "r", locking=False) as f:
+        return access.trusted(f, Path(os.path.realpath(path)), os.fstat(f.id.get_vfd_handle()))
+
+
+def test_a_commit_seals_the_store_and_any_other_change_breaks_the_seal(store: Path, tmp_path: Path) -> None:
+    import shutil
+
+    assert _sealed(store) and (store.parent / "dwl.h5.lock").read_text().startswith("dwl-seal 1 ")
+    with h5py.File(store, "r+") as f:
+        f.attrs["written_by"] = f.attrs["written_by"]  # the same value, written by another program
+    assert not _sealed(store)
+    with transaction(store):
+        pass
+    assert _sealed(store)
+    copy = tmp_path / "copy.h5"
+    shutil.copyfile(store, copy)
+    assert not _sealed(copy)
+    os.chmod(store, 0o640)  # changes the file's ctime, as any write does
+    assert not _sealed(store)
+    with transaction(store):
+        pass
+    (store.parent / "dwl.h5.lock").write_text("dwl-seal 1 0 0 0 0 0\n")
+    assert not _sealed(store)
+
+
+def test_a_commit_on_a_sealed_store_reads_only_what_it_uses(store: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No run group is opened for the summary of a sealed store, and a commit reads no run it does not ask
+    for; a store changed by another program is checked in full again, every run read."""
+    from dwl_cli.store import commit, reader
+
+    with transaction(store) as txn:
+        for i in range(5):
+            txn.add_run(make_trace(seed=i))
+    calls: list[str] = []
+    run_attrs, run_of = reader._run_attrs, commit.run_of
+    monkeypatch.setattr(reader, "_run_attrs", lambda *a: calls.append("attrs") or run_attrs(*a))
+    monkeypatch.setattr(commit, "run_of", lambda *a: calls.append("run") or run_of(*a))
+    assert [r.run_id for r in read_summary(store).runs] == [1, 2, 3, 4, 5]
+    with transaction(store) as txn:
+        assert txn.next_run_id() == 6 and len(txn.summary.runs) == 5
+        txn.put_record("evaluation", {"runs": 5})
+        txn.add_run(make_trace(seed=9))
+    assert calls == []
+    assert read_summary(store).runs[-1].run_id == 6 and read_records(store, "evaluation") == [{"runs": 5}]
+    with h5py.File(store, "r+") as f:
+        f.attrs["written_by"] = f.attrs["written_by"]
+    with transaction(store):
+        pass
+    assert calls.count("run") == 6 and calls.count("attrs") >= 6
+
+
+def test_the_run_index_holds_the_runs_attributes(store: Path) -> None:
+    """Version 2: a run's attributes are its row of the run index, and only there; a row edited by hand is
+    read as it says when no dwl writer refuses it, and refused (and listed by check) when no dwl writes it."""
+    import json
+
+    from dwl_cli.app.check import check_store
+    from dwl_cli.store import index
+
+    with transaction(store) as txn:
+        txn.add_run(make_trace())
+    with h5py.File(store, "r") as f:
+        row = json.loads(index.rows(f)[0])
+        assert dict(f["runs/000001"].attrs) == {}
+    assert row["seed"] == str(2**100 + 7) and row["reward"] == -3.5 and json.loads(row["extra"]) == {"note": "x"}
+    assert sorted(row) == sorted([*RUN_SCALARS, "extra", "source", "source_names", "track"])
+    with h5py.File(store, "r+") as f:
+        set_run_attr(f, 1, "reward", -3.25)
+    assert read_summary(store).runs[0].reward == read_run(store, 1).episode.reward == -3.25
+    with h5py.File(store, "r+") as f:
+        set_run_attr(f, 1, "steps", 4.0)
+        f["runs/000001"].attrs["steps"] = 4
+    before = store.read_bytes()
+    for attempt in (read_summary, lambda p: read_run(p, 1), lambda p: transaction(p).__enter__()):
+        refused(raised(StoreError, attempt, store), "damaged dwl store", "run 1: attribute steps: expected an integer, got 4.0")
+    assert store.read_bytes() == before
+    problems = check_store(store).problems
+    assert "run 1: attribute steps: expected an integer, got 4.0" in problems
+    assert "run 1: its group has attributes ['steps'], which version 2 keeps in the run index" in problems
+
+
+def _index_problems(problems) -> list[str]:
+    return [p for p in problems if p.startswith("run_index") or "run index" in p or "dataset run_index" in p]
+
+
+def test_a_version_1_store_is_read_and_gets_its_run_index_at_its_next_write(store: Path) -> None:
+    import json
+
+    from dwl_cli.app.check import check_store
+    from dwl_cli.store import index
+
+    with transaction(store) as txn:
+        txn.add_run(make_trace())
+        txn.add_run(make_trace(seed=8))
+    with h5py.File(store, "r+") as f:  # the store as a dwl of schema version 1 wrote it
+        for i, text in enumerate(index.rows(f)):
+            f[f"runs/{i + 1:06d}"].attrs.update(json.loads(text))
+        del f["run_index"]
+        f.attrs["schema_version"] = 1
+    s = read_summary(store)
+    assert s.schema_version == 1 and [r.run_id for r in s.runs] == [1, 2]
+    assert not _index_problems(check_store(store).problems)
+    with transaction(store) as txn:
+        assert txn.add_run(make_trace(seed=9)) == 3
+    s = read_summary(store)
+    assert s.schema_version == SCHEMA_VERSION == 2 and [r.run_id for r in s.runs] == [1, 2, 3] and _sealed(store)
+    assert not _index_problems(check_store(store).problems)
+    with h5py.File(store, "r") as f:
+        assert len(index.rows(f)) == 3 and f["run_index"].maxshape == (None,)
+        assert [dict(f[f"runs/{k}"].attrs) for k in f["runs"]] == [{}, {}, {}]  # the attributes moved
+
+
+_OPS = st.lists(st.one_of(
+    st.tuples(st.just("write"), st.integers(0, 30_000), st.binary(min_size=1, max_size=9000)),
+    st.tuples(st.just("read"), st.integers(0, 30_000), st.integers(0, 9000)),
+    st.tuples(st.just("truncate"), st.integers(0, 30_000), st.just(0)),
+), max_size=25)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(base=st.binary(max_size=20_000), ops=_OPS)
+def test_the_overlay_is_the_store_file_with_the_writes_on_top(tmp_path: Path, base: bytes, ops) -> None:
+    """What HDF5 reads through the overlay is what a file would hold, and the commit's copy of the store file
+    with the overlay's pages written over it is that file (:mod:`dwl_cli.store.overlay`)."""
+    from dwl_cli.store.overlay import Copier, Overlay, patch
+
+    src, ref = tmp_path / "store", tmp_path / "reference"
+    src.write_bytes(base)
+    ref.write_bytes(base)
+    fd = os.open(src, os.O_RDONLY)
+    try:
+        over, want = Overlay(fd, len(base)), open(ref, "r+b", buffering=0)  # a file: truncate may extend it
+        for op, pos, arg in ops:
+            over.seek(pos)
+            want.seek(pos)
+            if op == "write":
+                assert over.write(arg) == want.write(arg)
+            elif op == "read":
+                buf = bytearray(arg)
+                n = over.readinto(buf)
+                assert bytes(buf[:n]) == want.read(arg)
+            else:
+                over.truncate(pos)
+                want.truncate(pos)
+            assert over.size == os.fstat(want.fileno()).st_size
+        want.close()
+        dst = tmp_path / "copy"
+        out = os.open(dst, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
+        try:
+            Copier(out, fd, len(base)).wait()
+            patch(out, over)
+        finally:
+            os.close(out)
+        assert dst.read_bytes() == ref.read_bytes() and src.read_bytes() == base
+    finally:
+        os.close(fd)
+
+
+@pytest.mark.parametrize("how", ["copy_file_range", "read/write"])
+def test_the_copy_falls_back_where_the_file_system_cannot_clone(tmp_path: Path, monkeypatch, how: str) -> None:
+    import errno
+
+    from dwl_cli.store import overlay
+
+    data = np.random.default_rng(1).bytes(3 * overlay._STEP // 2)
+    (tmp_path / "a").write_bytes(data)
+    monkeypatch.setattr(overlay, "_clone", lambda dst, src: False)
+    if how == "read/write":
+        def no_range(*a):
+            raise OSError(errno.EXDEV, os.strerror(errno.EXDEV))
+
+        monkeypatch.setattr(os, "copy_file_range", no_range)
+    src = os.open(tmp_path / "a", os.O_RDONLY)
+    dst = os.open(tmp_path / "b", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        assert overlay.Copier(dst, src, len(data)).wait() == how
+    finally:
+        os.close(src)
+        os.close(dst)
+    assert (tmp_path / "b").read_bytes() == data

@@ -7,7 +7,11 @@ store) import h5py.  The package is cut by what each module owns:
   shapes and dtypes, record kinds, source names, numbering), read by everything below and by
   ``dwl check``;
 * :mod:`~dwl_cli.store.values`: values checked against the schema before they are written;
-* :mod:`~dwl_cli.store.reader`: opening a store (every h5py call guarded) and the readers;
+* :mod:`~dwl_cli.store.access`: opening a store and looking into it, every h5py call guarded;
+* :mod:`~dwl_cli.store.reader`: the readers: the summary, points, runs, records and the raw view;
+* :mod:`~dwl_cli.store.index`: the run index, what the summary reads instead of every run;
+* :mod:`~dwl_cli.store.seal`: the seal of a commit, what lets a reader trust a store without checking every run;
+* :mod:`~dwl_cli.store.overlay`: the new version of a store made without reading or writing what does not change;
 * :mod:`~dwl_cli.store.writer`: :class:`Transaction`, the writes of one transaction;
 * :mod:`~dwl_cli.store.commit`: :func:`transaction`, the lock / copy / fsync / replace protocol;
 * :mod:`~dwl_cli.store.signals`: Ctrl-C held where the protocol must not be cut;
@@ -25,12 +29,14 @@ from dwl_cli.store.reader import (
     SourceInfo,
     StoreSummary,
     read_all_points,
+    read_episodes,
     read_origins,
     read_point_origins,
     read_points,
     read_raw,
     read_records,
     read_run,
+    read_runs,
     read_summary,
     store_exists,
 )
@@ -42,6 +48,6 @@ from dwl_cli.store.schema import (
 from dwl_cli.store.writer import Transaction
 
 __all__ = ["SCHEMA_VERSION", "SUPPORTED_VERSIONS", "TRANSACTION_STAGES", "RawGroup", "RunSummary", "SourceInfo",
-           "StoreSummary", "Transaction", "read_all_points", "read_origins", "read_point_origins",
-           "read_points", "read_raw", "read_records", "read_run", "read_summary", "store_exists", "temp_files",
+           "StoreSummary", "Transaction", "read_all_points", "read_episodes", "read_origins", "read_point_origins",
+           "read_points", "read_raw", "read_records", "read_run", "read_runs", "read_summary", "store_exists", "temp_files",
            "transaction", "valid_source_name"]

@@ -28,15 +28,18 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from dwl_cli.io.loaders import validation_message
+from dwl_cli.store.index import parse_row, rows_of
 from dwl_cli.store.schema import (
     CONFIGS,
     GROUPS,
+    INDEX,
     KEYS,
     LEARNER_ARRAYS,
     NO_RUN,
     PAYLOAD,
     POINT_SETS,
     RUN_ARRAYS,
+    RUN_INDEX,
     SOURCE_NAME_RULE,
     Array,
     is_number_key,
@@ -49,6 +52,7 @@ from dwl_cli.store.values import (
     RunAttrs,
     Stored,
     as_int,
+    attributes,
     as_text,
     extend_problem,
     layout_problem,
@@ -60,10 +64,12 @@ from dwl_cli.store.values import (
     show,
     source_schema,
     stored_of,
+    values_of,
 )
 
 __all__ = ["EMPTY", "Problems", "RawGroup", "RunAttrs", "as_text", "dataset", "float_text", "group", "groups", "kind_of",
            "learner_arrays", "members", "point_arrays", "raw_group", "records", "root", "run_arrays", "run_attrs", "run_ids",
+           "run_index",
            "show", "source_attrs", "unreadable"]
 
 # ---------------------------------------------------------------- the raw view
@@ -89,28 +95,38 @@ class RawGroup:
 
 def raw_group(g: h5py.Group, seen: dict[int, str] | None = None) -> RawGroup:
     """``g`` as plain data (links not followed, each group read once: ``seen`` maps the groups read to their
-    names); what cannot be read is said so."""
+    names); what cannot be read is said so.
+
+    Read with h5py's low-level calls where a store has one object per run (its groups, their datasets
+    and attributes): the high-level objects cost tens of microseconds each.  What is not a hard link to
+    a group or dataset, and attributes of other types than dwl writes, are read as h5py reads them.
+    """
     seen = {} if seen is None else seen
     seen[hash(g.id)] = g.name
     try:
-        attrs, attr_error = dict(g.attrs), ""
+        attrs, attr_error = attributes(g), ""
     except H5_ERRORS as e:
         attrs, attr_error = {}, str(e) or type(e).__name__
     arrays, groups, stored, others = {}, {}, {}, {}
-    for name in g:
+    gid = g.id
+    for key in gid:
+        name = key.decode("utf-8", "surrogateescape")
         try:
-            item = member_of(g, name)
-            if isinstance(item, h5py.Group):
-                if (first := seen.get(hash(item.id))) is not None:
+            obj = h5py.h5o.open(gid, key) if gid.links.get_info(key).type == h5py.h5l.TYPE_HARD else None
+            if isinstance(obj, h5py.h5g.GroupID):
+                if (first := seen.get(hash(obj))) is not None:
                     others[name] = f"another name of the group {first!r}"
                 else:
-                    groups[name] = raw_group(item, seen)
-            elif isinstance(item, h5py.Dataset):
-                s = stored_of(item)
+                    groups[name] = raw_group(h5py.Group(obj), seen)
+            elif isinstance(obj, h5py.h5d.DatasetID):
+                s = stored_of(obj)
                 if s.readable:
-                    arrays[name] = np.array(item.asstr()[()], dtype=object) if s.dtype == "str" else item[()]
+                    arrays[name] = values_of(obj, s)
                 stored[name] = s
             else:
+                item = member_of(g, name)
+                if isinstance(item, (h5py.Group, h5py.Dataset)):  # pragma: no cover - a hard link, handled above
+                    raise TypeError(f"unexpected {type(item).__name__}")
                 others[name] = item or "unreadable"
         except H5_ERRORS as e:
             others[name] = f"unreadable ({str(e) or type(e).__name__})"
@@ -223,6 +239,30 @@ def run_ids(p: Problems, runs: RawGroup) -> list[int]:
     return ids
 
 
+def run_index(p: Problems, raw: RawGroup, n_runs: int) -> list[dict | None]:
+    """The run index of a version-2 store (resizable, one row per run, each a JSON object); returns the rows,
+    None where a row is not a JSON object (their attributes are checked as the runs' attributes:
+    :func:`run_attrs`)."""
+    data = dataset(p, "store", raw, RUN_INDEX, INDEX, extendable=True)
+    if data is None:
+        return []
+    try:
+        texts = rows_of(data)
+    except ValueError as e:
+        p.add("run_index", f"expected lines of UTF-8 text ({e})")
+        return []
+    if len(texts) != n_runs:
+        p.add("run_index", f"has {len(texts)} rows for {n_runs} runs, expected one row per run")
+    rows: list[dict | None] = []
+    for i, text in enumerate(texts):
+        try:
+            rows.append(parse_row(text))
+        except ValueError as e:
+            p.add(f"run_index row {i}", f"not a JSON object ({e})")
+            rows.append(None)
+    return rows
+
+
 def run_attrs(p: Problems, where: str, a: dict, run_id: int, source_kinds: dict) -> RunAttrs:
     """The attributes of run ``run_id`` (:func:`run_schema`, then what they must agree on); ``source_kinds``
     are the store's sources' kinds by name."""
@@ -272,7 +312,7 @@ def learner_arrays(p: Problems, where: str, g: RawGroup, k: int, m: int | None) 
         if c.size and (c.min() < -1 or c.max() >= m):
             p.add(where, f"chosen: expected source indices in -1..{m - 1}, got {c.min()}..{c.max()}")
             opt["chosen"] = None
-        elif pr.size and ((pr < 0).any() or (pr > 1).any() or not np.allclose(pr.sum(axis=1), 1.0, rtol=0, atol=1e-9)):
+        elif pr.size and ((pr < 0).any() or (pr > 1).any() or np.abs(pr.sum(axis=1) - 1.0).max() > 1e-9):
             p.add(where, "p: expected probabilities in [0, 1] with every row summing to 1")
         elif c.size and (pr[np.arange(k)[c >= 0], c[c >= 0]] <= 0).any():
             p.add(where, "chosen: a step chose a source whose probability p was 0")
