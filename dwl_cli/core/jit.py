@@ -23,10 +23,8 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-from dwl_cli.core.kernel_math import (
-    C2, C3, C4, C5, C6, C7, C8, C9, C10, C11, C12, C13, CLAMP, LANES, LN2_HI, LN2_LO, LOG2E, ROUND, SHIFT_BELOW,
-    UNDERFLOW,
-)
+from dwl_cli.core import kernel_math
+from dwl_cli.core.kernel_math import CLAMP, LANES, SHIFT_BELOW, UNDERFLOW
 
 _TWO_PI = 2.0 * math.pi
 
@@ -48,20 +46,13 @@ def _float_from_bits(typingctx, bits):
     return types.float64(types.int64), codegen
 
 
+_exp_reduced = numba.njit(inline="always", fastmath=False)(kernel_math.exp_reduced)
+
+
 @numba.njit(inline="always", fastmath=False)
 def exp_weight(x):
     """e^x for x <= 0: :func:`dwl_cli.core.kernel_math.exp_weights`, one scalar at a time."""
-    xc = x if x >= CLAMP else CLAMP
-    kf = (xc * LOG2E + ROUND) - ROUND
-    r = (xc - kf * LN2_HI) - kf * LN2_LO
-    r2 = r * r
-    r4 = r2 * r2
-    r8 = r4 * r4
-    q0 = (1.0 + r) + r2 * (C2 + C3 * r)
-    q1 = (C4 + C5 * r) + r2 * (C6 + C7 * r)
-    q2 = (C8 + C9 * r) + r2 * (C10 + C11 * r)
-    q3 = C12 + C13 * r
-    p = (q0 + r4 * q1) + r8 * (q2 + r4 * q3)
+    kf, p = _exp_reduced(x if x >= CLAMP else CLAMP)
     scale = _float_from_bits((np.int64(kf) + 1023) << 52)
     return 0.0 if x < UNDERFLOW else p * scale
 

@@ -15,8 +15,8 @@ these numpy functions give the same bits:
 **The exponential.**
 
 The kernel weights ``e^l`` (l <= 0, :mod:`dwl_cli.core.policy`) are computed by this one
-definition, written twice: here with numpy ufuncs, and in :mod:`dwl_cli.core.jit` as a scalar
-function the compiler vectorizes.  Both do the same float64 operations in the same order (no
+definition: :func:`exp_reduced`, run here on numpy arrays and compiled by :mod:`dwl_cli.core.jit` into a
+scalar function the compiler vectorizes.  Both do the same float64 operations in the same order (no
 fused multiply-add, no reassociation: numba's ``fastmath`` is off), so they give the same bits
 on every machine; ``numpy.exp`` does not (its SIMD loops differ by an ulp from libm's and from
 one CPU to another), and a scalar call of libm's exp in a compiled loop is 5x slower.
@@ -52,10 +52,11 @@ CLAMP = -720.0  # arguments are clamped here first, so that 2^k's bits stay in r
 C2, C3, C4, C5, C6, C7, C8, C9, C10, C11, C12, C13 = (1.0 / math.factorial(i) for i in range(2, 14))
 
 
-def exp_weights(x: np.ndarray) -> np.ndarray:
-    """e^x of an array of x <= 0 by the definition above: any shape, float64 -> the same shape."""
-    x = np.asarray(x, dtype=float)
-    xc = np.maximum(x, CLAMP)
+def exp_reduced(xc):
+    """(k, p) with e^xc = p * 2^k for a clamped argument xc: the reduction and the polynomial above.
+
+    Elementwise float64 operations only, so that one definition serves numpy arrays here and scalars
+    in the compiled loops (:func:`dwl_cli.core.jit.exp_weight` compiles this very function)."""
     kf = (xc * LOG2E + ROUND) - ROUND
     r = (xc - kf * LN2_HI) - kf * LN2_LO
     r2 = r * r
@@ -65,7 +66,13 @@ def exp_weights(x: np.ndarray) -> np.ndarray:
     q1 = (C4 + C5 * r) + r2 * (C6 + C7 * r)
     q2 = (C8 + C9 * r) + r2 * (C10 + C11 * r)
     q3 = C12 + C13 * r
-    p = (q0 + r4 * q1) + r8 * (q2 + r4 * q3)
+    return kf, (q0 + r4 * q1) + r8 * (q2 + r4 * q3)
+
+
+def exp_weights(x: np.ndarray) -> np.ndarray:
+    """e^x of an array of x <= 0 by the definition above: any shape, float64 -> the same shape."""
+    x = np.asarray(x, dtype=float)
+    kf, p = exp_reduced(np.maximum(x, CLAMP))
     scale = ((kf.astype(np.int64) + 1023) << 52).view(np.float64)
     return np.where(x < UNDERFLOW, 0.0, p * scale)
 
