@@ -428,6 +428,9 @@ def test_reproduce_shards_merge_into_the_serial_report(reproduced: Path, tmp_pat
     assert _summary(out) == _summary(reproduced)
     assert (out / "report.md").read_text() == (reproduced / "report.md").read_text()
     refused(dwl("merge", *shard_files), "report.md", "exists already")
+    (out / "report.md").write_text("an old report")
+    assert "claims" in ok(dwl("merge", *shard_files, "--force"))
+    assert (out / "report.md").read_text() == (reproduced / "report.md").read_text()
     # a shard of a reproduction with other settings is another experiment
     other = tmp_path / "other"
     ok(dwl("reproduce", "--out", other, *SMALL, "--profile", "expert", "--shard", "1/2"))

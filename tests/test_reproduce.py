@@ -195,6 +195,32 @@ def test_reproduce_again_into_the_same_dir_is_refused(single: dict):
     assert snapshot(out) == before
 
 
+def test_reproduce_force_replaces_the_experiment_and_nothing_but_a_dwl_store(single: dict, tmp_path: Path):
+    out = tmp_path / "again"
+    shutil.copytree(single["out"], out)
+    (out / "fig3-weights.png").write_bytes(b"an old figure")
+    old_inode = (out / "dwl.h5").stat().st_ino
+    r = dwl("reproduce", "--out", out, *SMALL, "--force")
+    assert r.exit_code == 0, (r.stderr, r.exception)
+    def numbers(d: Path) -> dict:
+        summary = json.loads((d / "summary.json").read_text())
+        return {**summary, "results": [{**r, "dir": None} for r in summary["results"]]}
+
+    assert numbers(out) == numbers(single["out"])  # the same seed, anew
+    assert (out / "report.md").read_text() == single["report"]
+    assert (out / "fig3-weights.png").read_bytes().startswith(b"\x89PNG")
+    assert (out / "dwl.h5").stat().st_ino != old_inode
+    assert store.read_summary(out / "dwl.h5").runs == store.read_summary(single["out"] / "dwl.h5").runs
+    # --force deletes only a dwl store: another file under the store's name is refused, and kept
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "dwl.h5").write_text("my notes, not a store")
+    (other / "report.md").write_text("my report")
+    refused(dwl("reproduce", "--out", other, *SMALL, "--force"), "dwl.h5")
+    assert (other / "dwl.h5").read_text() == "my notes, not a store"
+    assert (other / "report.md").read_text() == "my report"
+
+
 def test_reproduce_refuses_a_file_and_zero_seeds(tmp_path: Path):
     f = tmp_path / "results"
     f.write_text("not a directory")

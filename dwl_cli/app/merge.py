@@ -16,10 +16,12 @@ from dwl_cli.io.shards import _bad, check_set, fingerprint, read, store_identity
 
 
 # ---------------------------------------------------------------- merging
-def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, lock_timeout: float = 30.0) -> dict:
+def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, lock_timeout: float = 30.0,
+          force: bool = False) -> dict:
     """Combine shard files: evaluation / relearn into one record of ``store_path``; reproduce into ``out``.
 
-    Returns ``{"kind": ..., "record": ...}`` (``"summary"`` for reproduce).  Nothing is
+    Returns ``{"kind": ..., "record": ...}`` (``"summary"`` for reproduce; an old report.md and
+    summary.json in ``out`` are refused unless ``force``, then replaced).  Nothing is
     written unless every shard is present, well-formed and of the store's experiment.
     """
     if not paths:
@@ -28,7 +30,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
     check_set(files)
     kind, p = files[0].kind, files[0].params
     if kind == "reproduce":
-        return {"kind": kind, "summary": merge_shards([f.results for f in files], p, out, [f.path for f in files])}
+        return {"kind": kind, "summary": merge_shards([f.results for f in files], p, out, [f.path for f in files], force)}
     if out is not None:
         raise InputError(f"--out: only reproduce shards merge into a directory; {kind} shards merge into --store.")
     try:
@@ -53,7 +55,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
     return {"kind": kind, "record": record}
 
 
-def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths: list[Path]) -> dict:
+def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths: list[Path], force: bool = False) -> dict:
     """The report.md and summary.json of reproduce shards (checked by :func:`merge`) in ``out``."""
     parents = {Path(p).resolve().parent for p in paths}
     if out is None:
@@ -64,8 +66,9 @@ def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths:
     if not out.is_dir():
         raise InputError(f"--out: {out} is not a directory; give the directory the shards ran into.")
     taken = [p for p in (out / "report.md", out / "summary.json") if p.exists()]
-    if taken:
-        raise InputError(f"--out: {taken[0]} exists already; merge writes a new report. Remove it or use another --out.")
+    if taken and not force:
+        raise InputError(f"--out: {taken[0]} exists already; merge writes a new report. Remove it, use another --out, "
+                         "or pass --force to replace it.")
     results = sorted((r for part in parts for r in part), key=lambda r: r["seed"])
     summary = summarize(params["settings"], results)
     rel = os.path.relpath(results[0]["dir"], out)

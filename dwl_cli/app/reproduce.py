@@ -33,7 +33,7 @@ from dwl_cli.core.models import RobotConfig, to_json
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RECOMMENDED, RULES
 from dwl_cli.core.track import Track
-from dwl_cli.errors import InputError
+from dwl_cli.errors import InputError, WorkError
 from dwl_cli.io import shards
 from dwl_cli.io.files import publish
 from dwl_cli.io.loaders import load_profile, load_track
@@ -273,8 +273,12 @@ def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Sett
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
 def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = Settings(),
               progress: Progress | None = None, workers: int = 1, scheduler: str | None = None,
-              shard: str | None = None, shard_out: Path | None = None) -> dict:
+              shard: str | None = None, shard_out: Path | None = None, force: bool = False) -> dict:
     """Section V for seeds ``seed .. seed + seeds - 1`` into ``out``; writes report.md and summary.json.
+
+    An experiment already in ``out`` (a store, report.md, summary.json or a shard file where this one
+    writes its own) is refused, unless ``force``: then it is deleted first, with its figures (a store
+    under its lock, and only a dwl store), once the settings have been checked.
 
     Several seeds run in parallel over ``workers`` processes or a Dask ``scheduler``
     (whose workers must see ``out``); one seed spreads its evaluation and
@@ -293,9 +297,9 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     ends = [shard_out or out / f"{sh.tag}.json"] if sh else [out / "report.md", out / "summary.json"]
     stores = [d / "dwl.h5" for d in dirs] if "paper" in settings.scenarios else []
     taken = [p for p in [*stores, *ends] if p.exists()]
-    if taken:
+    if taken and not force:
         raise InputError(f"--out: {taken[0]} exists already; reproduce writes a new experiment. "
-                         "Use another --out or remove the old one.")
+                         "Use another --out, remove the old one, or pass --force to replace it.")
     if sh and not Path(ends[0]).parent.is_dir() and Path(ends[0]).parent != out:
         raise InputError(f"--shard-out: directory {Path(ends[0]).parent} does not exist; create it or pick another.")
     if sh:
@@ -305,6 +309,8 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
                      if "teachers" in settings.scenarios else {}),
                   **({"good_teacher": to_json(load_profile(settings.good_teacher))}
                      if "corrupted" in settings.scenarios else {})}
+    if taken:
+        _remove_experiment(stores, ends, dirs)
     if len(mine) == 1:
         results = [run_seed(dirs[0], mine[0], settings, progress, workers, scheduler)]
     elif workers == 1 and scheduler is None:
@@ -323,6 +329,21 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     publish(out / "summary.json", _json(summary).encode(), "the summary")  # whole or not at all; OSError: one line
     publish(out / "report.md", report(summary).encode(), "the report")
     return summary
+
+
+def _remove_experiment(stores: list[Path], ends: list[Path], dirs: list[Path]) -> None:
+    """``--force``: the stores (each under its lock), the report, summary or shard file and the figures
+    where this reproduction writes its own."""
+    for p in stores:
+        if p.exists():
+            store.remove(p)
+    for p in [*ends, *(d / name for d in dirs for name in FIGURE_FILES.values())]:
+        try:
+            if p.is_file() or p.is_symlink():
+                p.unlink()
+        except OSError as e:
+            raise WorkError(f"--force: cannot remove {p} ({e.strerror}); the new experiment was not started. "
+                            "Remove it yourself, or use another --out.") from None
 
 
 def _run_seeds(settings: Settings, jobs: list[tuple[str, int]]) -> list[dict]:

@@ -17,6 +17,7 @@ def command(
     files: list[Path] = typer.Argument(..., metavar="SHARD", help="The shard files of one sharded command, all N of them."),
     store: Path = StoreOpt,
     out: Optional[Path] = typer.Option(None, "--out", help="For reproduce shards: where report.md and summary.json go (default: the shards' directory)."),
+    force: bool = typer.Option(False, "--force", help="For reproduce shards: replace a report.md and summary.json already in --out."),
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
@@ -25,7 +26,7 @@ def command(
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.merge import merge  # lazy: start-up time
 
-    res = merge(files, store_path=store, out=out, lock_timeout=lock_timeout)
+    res = merge(files, store_path=store, out=out, lock_timeout=lock_timeout, force=force)
     if res["kind"] == "evaluation":
         show_evaluation(res["record"], as_json)
     elif res["kind"] == "relearn":

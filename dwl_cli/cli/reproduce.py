@@ -52,6 +52,7 @@ def command(
     scheduler: Optional[str] = SchedulerOpt,
     shard: Optional[str] = ShardOpt,
     shard_out: Optional[Path] = typer.Option(None, "--shard-out", help="The shard file to write (default: <out>/shard-I-of-N.json)."),
+    force: bool = typer.Option(False, "--force", help="Replace an experiment already in --out: its stores, figures, report.md and summary.json are deleted first."),
     quiet: bool = QuietOpt,
     as_json: bool = JsonOpt,
 ) -> None:
@@ -66,7 +67,7 @@ def command(
                         rules=None if rules is None else split_rules(rules), teachers=tuple(t.strip() for t in teachers.split(",") if t.strip()),
                         good_teacher=good_teacher, scenario_eval_runs=scenario_eval_runs, select=select, gamma=gamma)
     summary = reproduce(out, seed=seed, seeds=seeds, settings=settings, progress=say, workers=workers,
-                        scheduler=scheduler, shard=shard, shard_out=shard_out)
+                        scheduler=scheduler, shard=shard, shard_out=shard_out, force=force)
     if "shard_file" in summary:
         show_shard(summary, as_json)
     else:

@@ -22,7 +22,7 @@ Callers use the names re-exported here: ``from dwl_cli import store; store.read_
 ``with store.transaction(path) as tx: tx.add_run(trace)``.
 """
 
-from dwl_cli.store.commit import TRANSACTION_STAGES, temp_files, transaction
+from dwl_cli.store.commit import TRANSACTION_STAGES, remove, temp_files, transaction
 from dwl_cli.store.reader import (
     RawGroup,
     RunSummary,
@@ -49,5 +49,5 @@ from dwl_cli.store.writer import Transaction
 
 __all__ = ["SCHEMA_VERSION", "SUPPORTED_VERSIONS", "TRANSACTION_STAGES", "RawGroup", "RunSummary", "SourceInfo",
            "StoreSummary", "Transaction", "read_all_points", "read_episodes", "read_origins", "read_point_origins",
-           "read_points", "read_raw", "read_records", "read_run", "read_runs", "read_summary", "store_exists", "temp_files",
+           "read_points", "read_raw", "read_records", "read_run", "read_runs", "read_summary", "remove", "store_exists", "temp_files",
            "transaction", "valid_source_name"]

@@ -224,6 +224,27 @@ def _write_image(path: Path, fd: int, tmp: Path, image: memoryview, mode: int) -
     os.fchmod(fd, mode)
 
 
+def remove(path: Path, *, lock_timeout: float = 30.0) -> None:
+    """Delete the store at ``path`` (`dwl reproduce --force`) under its lock, so that no transaction of
+    another process is cut short; a symlinked store loses its link, not the link's target.  An OSError
+    is one :class:`WorkError` line."""
+    path = Path(path)
+    check_path(path)
+    real = _real_path(path)
+    _check_writable(path, real, True)
+    with store_lock(real, lock_timeout):
+        with opened(real, "r", path):  # a dwl store (its signature, format and version): nothing else is deleted
+            pass
+        _remove_orphans(real, path)
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            return
+        except OSError as e:
+            raise write_failed(path, e, "the store (removing it)") from None
+        sync_directory(path.parent, path, "the store's removal")
+
+
 @contextmanager
 def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None,
                 lock_timeout: float = 30.0) -> Iterator[Transaction]:
