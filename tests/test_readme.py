@@ -1,0 +1,85 @@
+"""The README's examples, run as written: the human-in-the-loop block from an empty directory, and
+what the README says of every command's options."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+from helpers import dwl
+
+from dwl_cli import store
+from dwl_cli.cli import app
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _block(heading: str) -> str:
+    """The first ```bash block after ``heading`` in the README."""
+    text = README.read_text()
+    rest = text[text.index(heading):]
+    return re.search(r"```bash\n(.*?)```", rest, re.S).group(1)
+
+
+def _run(block: str, cwd: Path) -> list[str]:
+    """Each `dwl ...` line of a shell block run through the CLI in ``cwd`` (heredocs written as files);
+    the commands run, in order."""
+    lines, ran = iter(block.splitlines()), []
+    for line in lines:
+        if m := re.match(r"cat > (\S+) <<'EOF'$", line):
+            body = []
+            for inner in lines:
+                if inner == "EOF":
+                    break
+                body.append(inner)
+            (cwd / m.group(1)).write_text("\n".join(body) + "\n")
+            continue
+        words = shlex.split(line, comments=True)
+        if not words:
+            continue
+        assert words[0] == "dwl", f"the block has a line this test cannot run: {line!r}"
+        r = dwl(*words[1:])
+        assert r.exit_code == 0, (line, r.stderr, r.exception)
+        ran.append(" ".join(words))
+    return ran
+
+
+def test_the_human_in_the_loop_block_works_as_written_from_an_empty_directory(tmp_path: Path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("DWL_STORE", raising=False)
+    ran = _run(_block("### The human in the loop"), tmp_path)
+    assert any(c.startswith("dwl advise --run 2 --file") for c in ran)
+    path = tmp_path / "dwl.h5"
+    s = store.read_summary(path)
+    assert [r.kind for r in s.runs] == ["demonstration", "practice", "practice"]
+    points = {src.name: src.n_points for src in s.sources}
+    assert list(points) == ["T", "C", "A"] and points["A"] > 0
+    origins = store.read_origins(path)
+    assert (origins["C"] == 2).sum() == 120  # the confirmed stretch of run 2: steps 0 to 119 (the end is excluded)
+    assert {2, 3} <= set(origins["A"].tolist())  # the advice file's operators on run 2, the scripted advisor's on 3
+    assert (tmp_path / "run2.png").read_bytes().startswith(b"\x89PNG")
+
+
+def _options(name: str) -> set[str]:
+    import typer.main
+
+    cmd = typer.main.get_command(app).commands[name]
+    return {opt for p in cmd.params for opt in getattr(p, "opts", [])}
+
+
+@pytest.mark.parametrize("name", ["demonstrate", "practice", "advise", "evaluate", "relearn-weights", "merge", "plot",
+                                  "info", "export", "check"])
+def test_every_command_on_a_store_takes_store(name: str):
+    assert "--store" in _options(name)
+
+
+@pytest.mark.parametrize("name", ["demonstrate", "practice", "evaluate", "relearn-weights", "reproduce"])
+def test_every_command_that_draws_random_numbers_takes_seed(name: str):
+    assert "--seed" in _options(name)
+
+
+@pytest.mark.parametrize("name", ["reproduce", "merge", "plot", "export"])
+def test_every_command_that_writes_an_out_path_takes_force(name: str):
+    assert "--force" in _options(name)
