@@ -1,6 +1,6 @@
 """dwl's racetrack as a Gymnasium environment, ``dwl/Racetrack-v0`` (registered on import).
 
-Needs the optional extra ``pip install 'dwl[gym]'``; nothing else in dwl imports this module, so
+Needs the optional extra ``gym`` (``pip install '.[gym]'`` from a clone of dwl); nothing else in dwl imports this module, so
 dwl works without gymnasium.  ::
 
     import gymnasium as gym
@@ -47,6 +47,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from dwl_cli import install_extra
+
 try:
     import gymnasium
     from gymnasium import spaces
@@ -54,7 +56,7 @@ try:
     from gymnasium.vector import AutoresetMode, VectorEnv
     from gymnasium.vector.utils import batch_space
 except ImportError as e:  # pragma: no cover - exercised only without the extra
-    raise ImportError("dwl_cli.gym needs gymnasium: pip install 'dwl[gym]'") from e
+    raise ImportError(f"dwl_cli.gym needs gymnasium: {install_extra('gym')}, or pip install gymnasium") from e
 
 from dwl_cli.core.models import ObsScaling, RobotConfig, TrackConfig
 from dwl_cli.core.sim import (

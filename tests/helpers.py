@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 from typing import Any, Callable
 
 import pytest
@@ -12,6 +14,7 @@ from dwl_cli.cli import app
 from dwl_cli.errors import DwlError
 
 _runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def dwl(*args, env: dict | None = None):
@@ -58,3 +61,16 @@ def raised(expected: type[DwlError], fn: Callable[..., Any], *args: Any, **kw: A
 def json_lines(text: str) -> list[dict]:
     """Every line of ``text`` parsed as JSON."""
     return [json.loads(line) for line in text.splitlines()]
+
+
+def dist_info(where: Path) -> Path:
+    """The distribution's metadata as a wheel built from this tree installs it: the ``.dist-info``
+    directory that the build backend's PEP 517 hook (hatchling's ``prepare_metadata_for_build_wheel``)
+    writes into ``where``.  Put ``where`` on ``sys.path`` and ``importlib.metadata`` finds it."""
+    build = pytest.importorskip("hatchling.build")
+    here = os.getcwd()
+    os.chdir(ROOT)  # the hook reads pyproject.toml from the working directory
+    try:
+        return Path(where) / build.prepare_metadata_for_build_wheel(str(where))
+    finally:
+        os.chdir(here)

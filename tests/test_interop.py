@@ -10,9 +10,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import dwl, json_lines, refused
+from helpers import dist_info, dwl, json_lines, refused
 
-from dwl_cli import store
+from dwl_cli import __version__, store
 from dwl_cli.app.export import export
 from dwl_cli.errors import InputError
 from dwl_cli.io import formats
@@ -139,6 +139,22 @@ def test_minari_loads_the_export(tcap: Path, exported, monkeypatch):
             np.testing.assert_array_equal(np.concatenate([e.actions for e in eps]), points[source][1])
         assert got["T"][0].terminations[-1] and got["C"][0].truncations[-1]
     env = ds.recover_environment()
+    assert env.observation_space.contains(env.reset(seed=1)[0])
+
+
+def test_minari_requirements_name_dwl_lfd_and_minari_finds_it_installed(exported, tmp_path, monkeypatch):
+    """The export's `requirements` name the distribution dwl-lfd (not the index's unrelated `dwl`), and
+    minari's recover_environment, which looks each one up with importlib.metadata.version, finds it."""
+    minari = pytest.importorskip("minari")
+    import warnings
+
+    meta = json.loads((exported["minari"] / "data" / "metadata.json").read_text())
+    assert meta["requirements"] == [f"dwl-lfd[gym]=={__version__}"]
+    monkeypatch.syspath_prepend(str(tmp_path))  # the metadata a wheel of this tree installs
+    dist_info(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # minari warns "Package ... is not installed" or a version mismatch
+        env = minari.MinariDataset(exported["minari"] / "data").recover_environment()
     assert env.observation_space.contains(env.reset(seed=1)[0])
 
 

@@ -206,8 +206,8 @@ def test_scheduler_without_dask_says_what_to_install(base: Path, tmp_path: Path,
     path = copy(base, tmp_path)
     for cmd in (EVAL, RELEARN):
         refused(dwl(*cmd, "--store", path, "--scheduler", "tcp://127.0.0.1:8786"), "--scheduler",
-                "pip install 'dwl[dask]'")
-    refused(dwl("reproduce", "--out", tmp_path / "r", "--scheduler", "tcp://127.0.0.1:8786", *SMALL), "dwl[dask]")
+                "pip install '.[dask]' in a clone of dwl (the extra 'dask' of dwl-lfd)")
+    refused(dwl("reproduce", "--out", tmp_path / "r", "--scheduler", "tcp://127.0.0.1:8786", *SMALL), "'.[dask]'")
     assert not (tmp_path / "r").exists()
 
 

@@ -9,7 +9,7 @@ items (run indices, repeat indices or seeds) into contiguous chunks, calls
   of fresh (``spawn``) processes, so nothing of the parent's threads or open
   files is inherited.
 * ``scheduler=ADDRESS``: the chunks go to a running Dask distributed scheduler
-  (``pip install 'dwl[dask]'``), as many as the cluster has threads (or
+  (the ``dask`` extra: ``pip install '.[dask]'`` from a clone), as many as the cluster has threads (or
   ``workers``, whichever is larger).  The cluster's workers must be able to
   import ``dwl_cli`` and, for ``reproduce``, to reach the output directory.
 
@@ -28,7 +28,7 @@ from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Sequence, TypeVar
 
-from dwl_cli import cancel
+from dwl_cli import cancel, install_extra
 from dwl_cli.errors import DwlError, InputError, WorkError
 
 T = TypeVar("T")
@@ -247,7 +247,7 @@ def check_scheduler(address: str) -> str:
         )
     except ImportError:
         raise InputError("--scheduler: needs Dask distributed, which is not installed; "
-                         "run `pip install 'dwl[dask]'` or drop --scheduler.") from None
+                         f"run `{install_extra('dask')}` or drop --scheduler.") from None
     try:
         scheme, loc = parse_address(address)
         if scheme in ("tcp", "tls", "ws", "wss"):

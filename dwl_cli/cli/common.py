@@ -18,7 +18,7 @@ import typer
 from rich.console import Console
 from typer.core import TyperGroup
 
-from dwl_cli import __version__
+from dwl_cli import __version__, install_extra
 from dwl_cli.cancel import BEFORE_WORK, WORK_KEPT
 from dwl_cli.errors import DwlError
 
@@ -72,7 +72,8 @@ QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bar on stderr 
 LockOpt = typer.Option(30.0, "--lock-timeout", min=0.0, help="Seconds to wait for another dwl process's lock.")
 SeedOpt = typer.Option(0, "--seed", min=0, help="Seed; run i draws its numbers from (seed, i).")
 WorkersOpt = typer.Option(1, "--workers", help="Local processes to spread the independent runs over (same numbers).")
-SchedulerOpt = typer.Option(None, "--scheduler", help="Send the runs to a Dask scheduler, e.g. tcp://host:8786 (pip install 'dwl\\[dask]').")
+SchedulerOpt = typer.Option(None, "--scheduler", help="Send the runs to a Dask scheduler, e.g. tcp://host:8786 "
+                            f"(needs {install_extra('dask')})".replace("[", "\\[") + ".")
 ShardOpt = typer.Option(None, "--shard", help="Run only shard I/N and write a shard file for `dwl merge` "
                         "(default: $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT; 'none' ignores them).")
 ShardOutOpt = typer.Option(None, "--shard-out", help="The shard file to write (default: <store>.shard-I-of-N.json).")

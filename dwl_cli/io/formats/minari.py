@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from dwl_cli import __version__
+from dwl_cli import DISTRIBUTION, __version__
 from dwl_cli.core.models import ObsScaling, RobotConfig, TrackConfig
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.errors import InputError
@@ -120,7 +120,7 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
             "code_permalink": "",
             "description": (f"dwl store exported on track {data.track.name}: one episode per stretch of a "
                             f"source's points; episode attribute 'source' names it. Sources: {sources}."),
-            "requirements": [f"dwl[gym]=={__version__}"],
+            "requirements": [f"{DISTRIBUTION}[gym]=={__version__}"],
             "minari_version": MINARI_VERSION,
             "dwl_sources": [{"name": n, "kind": k} for n, k in data.sources],
         }
