@@ -71,12 +71,23 @@ from dwl_cli.core.sim import (
 )
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
+from dwl_cli.errors import InputError
 from dwl_cli.io.loaders import load_robot, load_track
 
 ENV_ID = "dwl/Racetrack-v0"
 _OUTCOMES = ("running", "success", "out_of_bounds", "time_limit")
+RENDER_MODES = ("rgb_array",)
+MAX_EPISODE_STEPS = RobotConfig().max_steps
+"""The registration's ``max_episode_steps``: the default robot's time limit in steps (120 s / dt = 3600).
+A robot of another time limit truncates its episodes itself; pass ``max_episode_steps=`` to
+``gym.make`` too, or Gymnasium's TimeLimit truncates at 3600."""
 
-__all__ = ["ENV_ID", "RacetrackEnv", "RacetrackVectorEnv", "env_kwargs", "spaces_for"]
+__all__ = ["ENV_ID", "EnvArgumentError", "RacetrackEnv", "RacetrackVectorEnv", "env_kwargs", "spaces_for"]
+
+
+class EnvArgumentError(InputError, ValueError):
+    """A bad argument to the env (an action, a render mode, reset options): a ValueError to Gymnasium
+    code, an InputError to dwl's."""
 
 
 def _track(track: str | Path | dict | TrackConfig) -> Track:
@@ -115,10 +126,13 @@ class _Robots:
 
     state (B, 4) (x, y, heading, v); noise (B, CHUNK, 5) the current chunk of each robot;
     t (B,) steps taken; speed_sum (B,) sum of executed speeds; so_far (B,) execution reward R_t.
+    An episode is truncated after ``limit`` steps: the robot's time limit in steps (outcome
+    ``time_limit``), or ``max_steps`` if that is smaller (outcome ``running``, as under TimeLimit).
     """
 
-    def __init__(self, track: Track, robot: RobotConfig, n: int) -> None:
+    def __init__(self, track: Track, robot: RobotConfig, n: int, max_steps: int | None = None) -> None:
         self.track, self.robot, self.n = track, robot, n
+        self.limit = robot.max_steps if max_steps is None or max_steps < 0 else min(robot.max_steps, int(max_steps))
         self.state = np.zeros((n, 4))
         self.noise = np.zeros((n, CHUNK, NOISE_PER_STEP))
         self.t = np.zeros(n, dtype=np.int64)
@@ -158,8 +172,8 @@ class _Robots:
         self.t[rows] += 1
         self.speed_sum[rows] += res.v_exec
         self.progress[rows] = loc.progress
-        truncated = ~(won | lost) & (self.t[rows] >= r.max_steps)
-        self.outcome[rows] = np.select([won, lost, truncated], [1, 2, 3], 0)
+        truncated = ~(won | lost) & (self.t[rows] >= self.limit)
+        self.outcome[rows] = np.select([won, lost, truncated & (self.t[rows] >= r.max_steps)], [1, 2, 3], 0)
         total = rewards(np.minimum(loc.progress, self.track.length), self.speed_sum[rows] / self.t[rows],
                         self.track.length, r.v_max)
         reward = total - self.so_far[rows]
@@ -173,12 +187,35 @@ class _Robots:
                 "execution_reward": float(self.so_far[b]), "outcome": _OUTCOMES[self.outcome[b]]}
 
 
+def _checked_actions(action: Any, robot: RobotConfig, n: int, where: str) -> np.ndarray:
+    """``action`` as (n, 2) float64 actions, refusing another size or a NaN or infinite number (values
+    outside the bounds are clipped later, as in dwl; NaN cannot be, and would poison the episode)."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        a = None
+    rows = "2 finite numbers" if n == 1 else f"({n}, 2) finite numbers, one row per sub-env"
+    expected = (f"expected {rows}: (v_target in [0, {robot.v_max}] m/s, omega in [-{robot.omega_max}, "
+                f"{robot.omega_max}] rad/s; values outside are clipped)")
+    if a is None or a.size != 2 * n:
+        size = "not numbers" if a is None else f"{a.size} number{'s' if a.size != 1 else ''}"
+        raise EnvArgumentError(f"{where}: got the action {action!r} ({size}); {expected}.")
+    a = a.reshape(n, 2)
+    bad = ~np.isfinite(a).all(axis=1)
+    if bad.any():
+        what = (f"the action {a[0].tolist()} has" if n == 1 else
+                f"the actions of sub-env {', '.join(map(str, np.flatnonzero(bad)))} ({a[bad].tolist()}) have")
+        raise EnvArgumentError(f"{where}: {what} a NaN or infinite number; {expected}. "
+                               f"{'The env was not stepped' if n == 1 else 'No sub-env was stepped'}; check the policy's output.")
+    return a
+
+
 def _dwl_generators(seed: Any, options: dict, n: int) -> list[np.random.Generator] | None:
     """dwl's run generators for runs ``run_index .. run_index + n - 1`` if ``options`` asks for them."""
     if "run_index" not in options:
         return None
     if seed is None or isinstance(seed, (list, tuple)):
-        raise ValueError("reset(options={'run_index': i}) needs one integer seed: reset(seed=s, options=...)")
+        raise EnvArgumentError("reset(options={'run_index': i}) needs one integer seed: reset(seed=s, options=...)")
     i0, ns = int(options["run_index"]), int(options.get("namespace", 0))
     return [run_generators(int(seed), i0 + b, ns)[0] for b in range(n)]
 
@@ -188,19 +225,28 @@ class RacetrackEnv(gymnasium.Env):
 
     track: a shipped track name, a path to a track TOML, a track dict or a TrackConfig (default
     ``paper``); robot: a robot TOML path, a dict or a RobotConfig (default DESIGN §1).
+
+    ``render_mode="rgb_array"``: :meth:`render` returns the image (H, W, 3) uint8 of the track and
+    the robot as ``dwl plot --figure run`` draws them (:class:`dwl_cli.io.figures.RunFrames`: the path
+    since the reset, the robot as a triangle along its heading, the outcome's marker and a caption
+    once the episode is over), 640 pixels along the track's longer side; ``render_fps`` is 1/dt
+    (30).  About 3 ms a frame.
     """
 
-    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 30}
+    metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 30}
 
     def __init__(self, track: str | Path | dict | TrackConfig = "paper",
                  robot: str | Path | dict | RobotConfig | None = None, render_mode: str | None = None) -> None:
-        if render_mode is not None:
-            raise ValueError(f"dwl/Racetrack-v0 has no render modes (got render_mode={render_mode!r}); "
-                             "draw runs with `dwl plot --figure run`.")
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise EnvArgumentError(f"dwl/Racetrack-v0: unknown render_mode={render_mode!r}; expected None or one of "
+                                   f"{', '.join(RENDER_MODES)} (gym.make applies HumanRendering for 'human').")
         self.robot = _robot(robot)
         self._robots = _Robots(_track(track), self.robot, 1)
         self.observation_space, self.action_space = spaces_for(self.robot)
-        self.render_mode = None
+        self.metadata = {**type(self).metadata, "render_fps": round(1.0 / self.robot.dt, 6)}
+        self.render_mode = render_mode
+        self._frames: Any = None  # RunFrames of the current track, made at the first render
+        self._path: list[np.ndarray] = []  # positions (2,) since the reset, kept only when rendering
 
     @property
     def track(self) -> Track:
@@ -211,13 +257,38 @@ class RacetrackEnv(gymnasium.Env):
         options = dict(options or {})
         if "track" in options:
             self._robots.track = _track(options["track"])
+            self._frames = None
         rngs = _dwl_generators(seed, options, 1) or [self.np_random]
         obs = self._robots.start(np.array([0]), rngs)
+        self._path = [self._robots.state[0, :2].copy()] if self.render_mode else []
         return obs[0], self._robots.info(0)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        obs, reward, terminated, truncated = self._robots.step(np.array([0]), action)
+        a = _checked_actions(action, self.robot, 1, "RacetrackEnv.step")
+        obs, reward, terminated, truncated = self._robots.step(np.array([0]), a)
+        if self.render_mode:
+            self._path.append(self._robots.state[0, :2].copy())
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._robots.info(0)
+
+    def render(self) -> np.ndarray | None:
+        """The current frame (H, W, 3) uint8 under ``render_mode="rgb_array"``; None (with Gymnasium's
+        warning) without a render mode."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("RacetrackEnv.render() without a render mode: make the env with "
+                                  "render_mode='rgb_array'.")
+            return None
+        if not self._path:
+            raise gymnasium.error.ResetNeeded("RacetrackEnv.render(): call reset() before render().")
+        if self._frames is None:
+            from dwl_cli.io.figures import RunFrames  # lazy: start-up time (matplotlib), only when rendering
+
+            self._frames = RunFrames(self.track)
+        r, info = self._robots, self._robots.info(0)
+        outcome = info["outcome"]
+        # a caption only once the episode is over: text is most of a frame's cost (6 of 9 ms for 34 characters)
+        caption = "" if outcome == "running" else (f"{outcome.replace('_', ' ')} at step {info['steps']}: "
+                                                   f"{info['progress']:.2f} of {self.track.length:.2f} m")
+        return self._frames.frame(np.array(self._path), float(r.state[0, 2]), outcome, caption)
 
 
 class RacetrackVectorEnv(VectorEnv):
@@ -226,20 +297,26 @@ class RacetrackVectorEnv(VectorEnv):
     Autoreset mode ``NEXT_STEP`` (Gymnasium's default): the step after a sub-env terminates or is
     truncated resets it (its action is ignored, reward 0, not terminated or truncated) and
     returns its first observation.  Sub-env b gives the numbers of a :class:`RacetrackEnv` reset
-    with seed ``s + b`` and stepped with the same actions.
+    with seed ``s + b`` and stepped with the same actions.  ``max_episode_steps`` (``gym.make_vec``
+    passes the registration's, 3600) truncates an episode earlier than the robot's time limit would
+    (None or -1: the robot's alone) and leaves its outcome ``running``, as Gymnasium's TimeLimit
+    does to :class:`RacetrackEnv`.
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, track: str | Path | dict | TrackConfig = "paper",
-                 robot: str | Path | dict | RobotConfig | None = None, render_mode: str | None = None) -> None:
+                 robot: str | Path | dict | RobotConfig | None = None, render_mode: str | None = None,
+                 max_episode_steps: int | None = None) -> None:
         if render_mode is not None:
-            raise ValueError(f"dwl/Racetrack-v0 has no render modes (got render_mode={render_mode!r}).")
+            raise EnvArgumentError(f"RacetrackVectorEnv has no render modes (got render_mode={render_mode!r}); "
+                                   "render sub-envs with gym.make_vec(..., vectorization_mode='sync', "
+                                   "render_mode='rgb_array').")
         if int(num_envs) < 1:
-            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+            raise EnvArgumentError(f"num_envs must be at least 1, got {num_envs}")
         self.num_envs = int(num_envs)
         self.robot = _robot(robot)
-        self._robots = _Robots(_track(track), self.robot, self.num_envs)
+        self._robots = _Robots(_track(track), self.robot, self.num_envs, max_episode_steps)
         self.single_observation_space, self.single_action_space = spaces_for(self.robot)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -261,7 +338,7 @@ class RacetrackVectorEnv(VectorEnv):
         if gens is None:
             seeds = [None if seed is None else seed + b for b in range(n)] if not isinstance(seed, (list, tuple)) else list(seed)
             if len(seeds) != n:
-                raise ValueError(f"reset(seed=[...]) needs {n} seeds, got {len(seeds)}")
+                raise EnvArgumentError(f"reset(seed=[...]) needs {n} seeds, got {len(seeds)}")
             gens = [seeding.np_random(s)[0] if s is not None or g is None else g for s, g in zip(seeds, self._gens)]
         if isinstance(seed, int):
             self._np_random, self._np_random_seed = seeding.np_random(seed)
@@ -272,7 +349,7 @@ class RacetrackVectorEnv(VectorEnv):
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         n = self.num_envs
-        actions = np.asarray(actions, dtype=np.float64).reshape(n, 2)
+        actions = _checked_actions(actions, self.robot, n, "RacetrackVectorEnv.step")
         obs = np.zeros((n, 5))
         reward = np.zeros(n)
         terminated = np.zeros(n, dtype=bool)
@@ -287,10 +364,11 @@ class RacetrackVectorEnv(VectorEnv):
 
     def _infos(self) -> dict[str, Any]:
         r, mask = self._robots, np.ones(self.num_envs, dtype=bool)
-        return {"progress": r.progress.copy(), "_progress": mask, "steps": r.t.copy(), "_steps": mask,
-                "execution_reward": r.so_far.copy(), "_execution_reward": mask.copy()}
+        return {"progress": r.progress.copy(), "_progress": mask, "steps": r.t.copy(), "_steps": mask.copy(),
+                "execution_reward": r.so_far.copy(), "_execution_reward": mask.copy(),
+                "outcome": np.array([_OUTCOMES[o] for o in r.outcome], dtype=object), "_outcome": mask.copy()}
 
 
 if ENV_ID not in gymnasium.registry:
     gymnasium.register(id=ENV_ID, entry_point="dwl_cli.gym:RacetrackEnv",
-                       vector_entry_point="dwl_cli.gym:RacetrackVectorEnv")
+                       vector_entry_point="dwl_cli.gym:RacetrackVectorEnv", max_episode_steps=MAX_EPISODE_STEPS)

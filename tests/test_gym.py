@@ -23,11 +23,13 @@ SHORT = {"time_limit": 1.0}  # 30 steps: quick truncations
 
 
 def test_registered_and_passes_the_env_checker():
-    env = gym.make(dgym.ENV_ID, track="paper")
+    env = gym.make(dgym.ENV_ID, track="paper", render_mode="rgb_array")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped, skip_render_check=True)
+        check_env(env.unwrapped)  # with its render check
+        check_env(gym.make(dgym.ENV_ID).unwrapped)
     assert not [w for w in caught if "dwl" in str(w.filename)]
+    assert env.spec.max_episode_steps == dgym.MAX_EPISODE_STEPS == RobotConfig().max_steps == 3600
     assert env.observation_space.shape == (5,) and env.action_space.shape == (2,)
     assert env.observation_space.dtype == np.float64
     np.testing.assert_array_equal(env.observation_space.high, [3.0, 3.0, 3.0, 10.0, 1.0])
@@ -102,6 +104,7 @@ def test_vector_env_equals_single_envs_and_autoresets_next_step():
             done[b] = te or tu
             np.testing.assert_array_equal(obs[b], want)
             assert (reward[b], terminated[b], truncated[b]) == (r, te, tu)
+            assert info["outcome"][b] == s._robots.info(0)["outcome"]
     assert resets >= n  # every sub-env was truncated at 30 steps and reset at least once
     assert info["steps"].shape == (n,)
 
@@ -117,8 +120,10 @@ def test_vector_env_with_dwl_run_indices_matches_dwl_runs():
 def test_bad_options_are_refused():
     with pytest.raises(ValueError, match="needs one integer seed"):
         dgym.RacetrackEnv().reset(options={"run_index": 1})
-    with pytest.raises(ValueError, match="render"):
+    with pytest.raises(ValueError, match="render_mode='human'.*rgb_array"):
         dgym.RacetrackEnv(render_mode="human")
+    with pytest.raises(ValueError, match="no render modes.*sync"):
+        dgym.RacetrackVectorEnv(2, render_mode="rgb_array")
 
 
 def test_dwl_imports_without_gymnasium():
@@ -127,3 +132,140 @@ def test_dwl_imports_without_gymnasium():
             "dwl_cli.app; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+# ---------------------------------------------------------------- the time limit in the spec
+def test_max_episode_steps_in_the_spec_and_both_envs_truncate_alike():
+    """The registration's max_episode_steps is the time limit in steps; a smaller one given to gym.make
+    (TimeLimit) and to gym.make_vec (the native vector env) truncates both at the same step, outcome running."""
+    assert gym.spec(dgym.ENV_ID).max_episode_steps == 3600
+    env = gym.make(dgym.ENV_ID, robot=SHORT, max_episode_steps=20)
+    venv = gym.make_vec(dgym.ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", robot=SHORT,
+                        max_episode_steps=20)
+    assert env.spec.max_episode_steps == 20
+    env.reset(seed=3)
+    venv.reset(seed=3)
+    a = np.array([0.6, 0.05])
+    for t in range(20):
+        _, _, te, tu, info = env.step(a)
+        _, _, vte, vtu, vinfo = venv.step(np.stack([a, a]))
+        assert (te, tu) == (False, t == 19) and (vte[0], vtu[0]) == (te, tu)
+    assert info["outcome"] == vinfo["outcome"][0] == "running" and info["steps"] == 20
+    full = gym.make(dgym.ENV_ID, robot=SHORT)  # the robot's own 30 steps come first: outcome time_limit
+    full.reset(seed=3)
+    for _ in range(30):
+        _, _, te, tu, info = full.step(a)
+    assert tu and info["outcome"] == "time_limit"
+
+
+def test_native_vector_infos_equal_sync_vector_envs_including_outcome():
+    kw = dict(num_envs=3, robot={"time_limit": 2.0})  # 60 steps: resets inside the loop
+    sync = gym.make_vec(dgym.ENV_ID, vectorization_mode="sync", **kw)
+    native = gym.make_vec(dgym.ENV_ID, vectorization_mode="vector_entry_point", **kw)
+    rng = np.random.default_rng(1)
+    si, ni = sync.reset(seed=2)[1], native.reset(seed=2)[1]
+    assert list(ni["outcome"]) == list(si["outcome"]) == ["running"] * 3
+    seen = set()
+    for _ in range(70):
+        a = rng.uniform([0.0, -0.52], [1.0, 0.52], (3, 2))
+        a[2] = [1.0, 0.52]  # sub-env 2 leaves the corridor (after about 45 steps)
+        *_, si = sync.step(a)
+        *_, ni = native.step(a)
+        assert sorted(si) == sorted(ni)
+        for k in si:
+            np.testing.assert_array_equal(ni[k], si[k], err_msg=k)
+        assert ni["outcome"].dtype == object
+        seen.update(ni["outcome"])
+    assert {"running", "time_limit", "out_of_bounds"} <= seen
+
+
+# ---------------------------------------------------------------- NaN and infinite actions
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_action_is_refused_and_the_episode_goes_on_untouched(bad):
+    from dwl_cli.errors import InputError
+
+    env, twin = gym.make(dgym.ENV_ID), gym.make(dgym.ENV_ID)
+    env.reset(seed=8)
+    twin.reset(seed=8)
+    for e in (env, twin):
+        e.step(np.array([0.7, 0.1]))
+    with pytest.raises(ValueError, match=r"RacetrackEnv.step: the action \[.*\] has a NaN or infinite number; "
+                                         r"expected 2 finite numbers: \(v_target in \[0, 1.0\] m/s") as caught:
+        env.step(np.array([0.5, bad]))
+    assert isinstance(caught.value, InputError) and caught.value.exit_code == 2
+    for _ in range(5):
+        a = np.array([0.8, -0.2])
+        np.testing.assert_array_equal(env.step(a)[0], twin.step(a)[0])
+    with pytest.raises(ValueError, match=r"got the action \[0.5\] \(1 number\); expected 2 finite numbers"):
+        env.step([0.5])
+
+
+def test_a_non_finite_action_in_the_vector_env_names_the_sub_env_and_steps_none():
+    venv, twin = dgym.RacetrackVectorEnv(3), dgym.RacetrackVectorEnv(3)
+    venv.reset(seed=4)
+    twin.reset(seed=4)
+    a = np.full((3, 2), 0.5)
+    bad = a.copy()
+    bad[1, 0] = np.nan
+    with pytest.raises(dgym.EnvArgumentError, match=r"the actions of sub-env 1 \(\[\[nan, 0.5\]\]\) have a NaN "
+                                                     r"or infinite number; expected \(3, 2\) finite numbers.*No sub-env was stepped"):
+        venv.step(bad)
+    np.testing.assert_array_equal(venv.step(a)[0], twin.step(a)[0])
+    np.testing.assert_array_equal(venv._robots.t, [1, 1, 1])
+    with pytest.raises(ValueError, match=r"\(4 numbers\); expected \(3, 2\)"):
+        venv.step(np.zeros((2, 2)))
+
+
+# ---------------------------------------------------------------- rgb_array rendering
+def _pixel(frames, xy: np.ndarray) -> tuple[int, int]:
+    """(row, column) of the point ``xy`` (2,) (metres) in a frame of ``frames``."""
+    (x0, y0), (x1, y1) = frames.view
+    return int((y1 - xy[1]) / (y1 - y0) * frames.height), int((xy[0] - x0) / (x1 - x0) * frames.width)
+
+
+def test_rgb_array_frames_show_the_robot_where_it_is():
+    env = gym.make(dgym.ENV_ID, render_mode="rgb_array")
+    assert env.metadata["render_modes"] == ["rgb_array"] and env.metadata["render_fps"] == 30
+    env.reset(seed=0)
+    first = env.render()
+    u = env.unwrapped
+    start = u._robots.state[0, :2].copy()
+    assert first.shape == (384, 640, 3) and first.dtype == np.uint8  # paper track, 640 px its longer side
+    for _ in range(45):
+        env.step(np.array([1.0, 0.0]))
+    frame = env.render()
+    here = u._robots.state[0, :2]
+    assert np.linalg.norm(here - start) > 0.5
+    ink = (51, 51, 51)  # the robot's triangle (figures.INK)
+    assert tuple(frame[_pixel(u._frames, here)]) == ink and tuple(first[_pixel(u._frames, here)]) != ink
+    assert tuple(first[_pixel(u._frames, start)]) == ink
+    np.testing.assert_array_equal(env.render(), frame)  # rendering twice draws the same
+    again = gym.make(dgym.ENV_ID, render_mode="rgb_array")
+    again.reset(seed=0)
+    np.testing.assert_array_equal(again.render(), first)  # the same seed draws the same frames
+    again.reset(seed=0, options={"track": "chicane"})
+    assert again.render().shape == (544, 640, 3)  # the new track's frames
+    plain = gym.make(dgym.ENV_ID)
+    plain.reset(seed=0)
+    assert plain.render() is None  # no render mode: None (and Gymnasium's warning), as Gymnasium's envs
+
+
+def test_record_video_writes_an_episode_of_frames(tmp_path):
+    """RecordVideo (needs moviepy, in the test extra) writes one video per episode: 1 + 30 frames at 30 fps."""
+    pytest.importorskip("moviepy")
+    from moviepy import VideoFileClip
+
+    env = gym.wrappers.RecordVideo(gym.make(dgym.ENV_ID, render_mode="rgb_array", robot=SHORT), str(tmp_path / "v"),
+                                   episode_trigger=lambda e: True, name_prefix="dwl")
+    for episode in range(2):
+        env.reset(seed=episode)
+        done = False
+        while not done:
+            *_, terminated, truncated, _ = env.step(np.array([0.8, 0.1]))
+            done = terminated or truncated
+    env.close()
+    videos = sorted(p.name for p in (tmp_path / "v").iterdir())
+    assert videos == ["dwl-episode-0.mp4", "dwl-episode-1.mp4"]
+    with VideoFileClip(str(tmp_path / "v" / videos[0])) as clip:
+        assert clip.fps == 30 and tuple(clip.size) == (640, 384)
+        assert clip.duration == pytest.approx(31 / 30, abs=0.05)

@@ -156,6 +156,7 @@ def test_minari_requirements_name_dwl_lfd_and_minari_finds_it_installed(exported
         warnings.simplefilter("error")  # minari warns "Package ... is not installed" or a version mismatch
         env = minari.MinariDataset(exported["minari"] / "data").recover_environment()
     assert env.observation_space.contains(env.reset(seed=1)[0])
+    assert env.spec.max_episode_steps == 3600  # the exported robot's time limit in steps
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")  # minari's: no env_spec / eval_env for its reference dataset

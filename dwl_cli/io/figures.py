@@ -1,7 +1,8 @@
 """Headless figures of the paper's Section V (Figs. 3-6) and of single runs.
 
 Every function takes plain data (the shapes other modules produce), writes
-exactly the file ``out`` and returns None: rendered in memory, then written to a
+exactly the file ``out`` and returns None (:class:`RunFrames` instead returns
+images of a robot driving, for the Gymnasium env's ``rgb_array`` rendering): rendered in memory, then written to a
 temporary file beside ``out`` and renamed over it (an existing ``out`` is
 replaced; ``dwl plot`` refuses one without ``--force``).  The format follows the suffix of
 ``out`` (.png at 150 dpi, .svg, .pdf); the parent directory must exist.
@@ -23,7 +24,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
+from matplotlib.patches import Patch, Polygon
 from matplotlib.ticker import MaxNLocator
 
 from dwl_cli.core.stats import ERROR_BAR_LABELS, error_bar, wilson
@@ -258,6 +259,25 @@ def _borders(track: Track) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return centre, centre + track.half_width * normal, centre - track.half_width * normal
 
 
+def _extent(track: Track, xy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The lower-left and upper-right corners (2,) of the track's borders and the points ``xy`` (n, 2),
+    with a margin of 0.2 m."""
+    _, left, right = _borders(track)
+    pts = np.vstack([left, right] if xy is None else [left, right, xy])
+    return pts.min(axis=0) - 0.2, pts.max(axis=0) + 0.2
+
+
+def _draw_track(ax: Axes, track: Track) -> None:
+    """The corridor (filled), its borders, the dashed centerline and the start and finish lines."""
+    centre, left, right = _borders(track)
+    ax.fill(np.r_[left[:, 0], right[::-1, 0]], np.r_[left[:, 1], right[::-1, 1]], color="#f2f2f2", zorder=0)
+    for border in (left, right):
+        ax.plot(border[:, 0], border[:, 1], color=INK, linewidth=1.5, zorder=1)
+    ax.plot(centre[:, 0], centre[:, 1], color="#b0b0b0", linewidth=0.8, linestyle="--", zorder=1)
+    for i in (0, -1):  # start and finish lines
+        ax.plot([left[i, 0], right[i, 0]], [left[i, 1], right[i, 1]], color=INK, linewidth=2.5, zorder=1)
+
+
 def _step_colours(trace: RunTrace, out: Path) -> tuple[np.ndarray, list[Line2D]]:
     """The colour of each step of ``trace`` (its chosen source, grey for none) and legend handles."""
     k = trace.episode.steps
@@ -293,18 +313,11 @@ def plot_run(track: Track, trace: RunTrace, out: Path, every: int = 30) -> None:
         raise InputError(f"{out}: the step-mark interval must be at least 1, not {every}.")
     ep = trace.episode
     xy = np.asarray(ep.pose, dtype=float)[:, :2]
-    centre, left, right = _borders(track)
-    pts = np.vstack([left, right, xy])
-    lo, hi = pts.min(axis=0) - 0.2, pts.max(axis=0) + 0.2
+    lo, hi = _extent(track, xy)
     width, height = hi - lo
     fig = _new_figure(9.5, float(np.clip(6.5 * height / width, 3.0, 9.0)) + 1.2)
     ax = fig.add_subplot()
-    ax.fill(np.r_[left[:, 0], right[::-1, 0]], np.r_[left[:, 1], right[::-1, 1]], color="#f2f2f2", zorder=0)
-    for border in (left, right):
-        ax.plot(border[:, 0], border[:, 1], color=INK, linewidth=1.5, zorder=1)
-    ax.plot(centre[:, 0], centre[:, 1], color="#b0b0b0", linewidth=0.8, linestyle="--", zorder=1)
-    for i in (0, -1):  # start and finish lines
-        ax.plot([left[i, 0], right[i, 0]], [left[i, 1], right[i, 1]], color=INK, linewidth=2.5, zorder=1)
+    _draw_track(ax, track)
 
     step_colour, handles = _step_colours(trace, out)
     if len(xy):
@@ -335,3 +348,69 @@ def plot_run(track: Track, trace: RunTrace, out: Path, every: int = 30) -> None:
     )
     _style(ax)
     _save(fig, out)
+
+
+# ---------------------------------------------------------------- frames of a robot driving (Gymnasium's rgb_array)
+class RunFrames:
+    """Images of one robot driving ``track``, drawn as :func:`plot_run` draws a run: the corridor,
+    borders, centerline and start and finish lines, the path so far (grey, as a run without a source)
+    with a dot every ``every`` steps, the start as a white circle, the end marker of the outcome once
+    the run is over, and the robot itself as a triangle pointing along its heading; the track's name
+    top left and a caption top right.
+
+    The track is drawn once on an Agg canvas; each :meth:`frame` restores that background and draws
+    only the moving parts (blitting).  Frames are ``size`` pixels along the track's longer side and
+    both sides are multiples of 16 (what video encoders want), e.g. 640 x 384 for the paper track.
+    """
+
+    def __init__(self, track: Track, size: int = 640, every: int = 30, dpi: int = 100) -> None:
+        if size < 64 or every < 1:
+            raise InputError(f"RunFrames: size must be at least 64 pixels and every at least 1, got {size}, {every}.")
+        self.track, self.every = track, every
+        lo, hi = _extent(track)
+        span = hi - lo
+        self.width, self.height = (max(16, 16 * round(v / 16)) for v in size * span / span.max())
+        view = span.max() / size * np.array([self.width, self.height])  # metres across the canvas: >= span
+        lo, hi = lo - (view - span) / 2, hi + (view - span) / 2  # centred, the same scale on both axes
+        self.view = (lo, hi)  # the lower-left and upper-right corners (2,) shown, in metres
+        fig = Figure(figsize=(self.width / dpi, self.height / dpi), dpi=dpi)
+        self._canvas = FigureCanvasAgg(fig)
+        ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+        ax.set_axis_off()
+        _draw_track(ax, track)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        self._ax = ax
+        self._path, = ax.plot([], [], color=NEUTRAL, linewidth=2.5, solid_capstyle="round", zorder=3, animated=True)
+        self._marks, = ax.plot([], [], "o", markersize=2.5, color="black", zorder=4, animated=True)
+        self._start, = ax.plot([], [], "o", markersize=8, markerfacecolor="white", markeredgecolor="black",
+                               zorder=6, animated=True)
+        self._end, = ax.plot([], [], "*", markersize=11, color="black", markeredgecolor="white", zorder=8,
+                             animated=True)
+        self._robot = ax.add_patch(Polygon(np.zeros((3, 2)), closed=True, facecolor=INK, edgecolor="white",
+                                           linewidth=0.8, zorder=7, animated=True))
+        ax.text(0.01, 0.99, f"'{track.name}'", transform=ax.transAxes, va="top", ha="left", fontsize=9, color=INK)
+        self._caption = ax.text(0.99, 0.99, "", transform=ax.transAxes, va="top", ha="right", fontsize=9,
+                                color=INK, zorder=8, animated=True)
+        length = 1.2 * track.half_width  # the robot's triangle: length along the heading, 0.6 of that wide
+        self._shape = np.array([[0.6, 0.0], [-0.4, 0.3], [-0.4, -0.3]]) * length
+        self._canvas.draw()
+        self._background = self._canvas.copy_from_bbox(fig.bbox)
+
+    def frame(self, path: np.ndarray, heading: float, outcome: str = "running", caption: str = "") -> np.ndarray:
+        """The image (H, W, 3) uint8 of a robot at the last point of ``path`` (k, 2) (the positions
+        from the start, k >= 1) heading ``heading`` (rad), after a run of ``outcome``."""
+        xy = np.asarray(path, dtype=float).reshape(-1, 2)
+        self._canvas.restore_region(self._background)
+        self._path.set_data(xy[:, 0], xy[:, 1])
+        self._marks.set_data(xy[self.every::self.every, 0], xy[self.every::self.every, 1])
+        self._start.set_data(xy[:1, 0], xy[:1, 1])
+        over = outcome in OUTCOME_MARKERS
+        self._end.set_marker(OUTCOME_MARKERS.get(outcome, "*"))
+        self._end.set_data(xy[-1:, 0] if over else [], xy[-1:, 1] if over else [])
+        c, s = np.cos(heading), np.sin(heading)
+        self._robot.set_xy(xy[-1] + self._shape @ np.array([[c, s], [-s, c]]))
+        self._caption.set_text(caption)
+        for artist in (self._path, self._marks, self._start, self._robot, self._end, self._caption):
+            self._ax.draw_artist(artist)
+        return np.asarray(self._canvas.buffer_rgba())[:, :, :3].copy()

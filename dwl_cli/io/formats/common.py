@@ -180,7 +180,7 @@ def env_spec_json(track: TrackConfig, robot: RobotConfig) -> str:
     """Gymnasium's ``EnvSpec.to_json`` of dwl/Racetrack-v0 on this track and robot."""
     return json.dumps({
         "id": ENV_ID, "entry_point": "dwl_cli.gym:RacetrackEnv", "reward_threshold": None,
-        "nondeterministic": False, "max_episode_steps": None, "order_enforce": True,
+        "nondeterministic": False, "max_episode_steps": robot.max_steps, "order_enforce": True,
         "disable_env_checker": False, "kwargs": env_kwargs(track, robot), "additional_wrappers": [],
         "vector_entry_point": "dwl_cli.gym:RacetrackVectorEnv",
     })
