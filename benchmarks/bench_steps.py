@@ -22,8 +22,10 @@ teacher) repeated and jittered by 1%, on the paper track, at bandwidth h.
    projection on the centerline, the end test): at B = 1 and per robot at B = 20 and 100.
 4. The full step (policy + simulator: dwl_cli.core.rollout.execute of B runs for a fixed number
    of steps) at B = 1, 20, 100, against the baseline running the same runs one at a time.
-5. Where dwl's B = 1 step goes: the driver, Track.cast, Track.locate and the rest, each clocked
-   inside real executions; and what a lone query costs against a call with two.
+5. Where dwl's B = 1 step goes: the driver, observe, step (and Track.cast, Track.locate and
+   KernelPolicy.predict where they are called: the compiled loops do their work inside the driver
+   and the simulator) and the rest, each clocked inside real executions; and what a lone query
+   costs against a call with two.
 6. The targets of issue 16: the simulator step at B = 1 under 20 us; the full B = 1 step
    within 1.5x the floor.
 """
@@ -41,7 +43,7 @@ import baseline as plain
 import numpy as np
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig
-from dwl_cli.core.policy import DwlDriver, KernelPolicy, augment_queries, scale
+from dwl_cli.core.policy import DwlDriver, KernelPolicy, scale
 from dwl_cli.core.rollout import execute
 from dwl_cli.core.sim import observe, step
 from dwl_cli.core.track import Track
@@ -50,6 +52,12 @@ from dwl_cli.io.loaders import load_track
 BLOCK = 32  # queries or steps per call of a timed program
 SIM_TARGET_US = 20.0
 FLOOR_TARGET = 1.5
+
+
+def augmented_queries(z: np.ndarray, bandwidth: float) -> np.ndarray:
+    """Scaled queries (Q, d) -> (Q, d + 2) [z/h^2, -1/(2h^2), -|z|^2/(2h^2)]: ``za @ [x; |x|^2; 1]`` is the log-kernel."""
+    inv = 1.0 / (bandwidth * bandwidth)
+    return np.ascontiguousarray(np.column_stack([z * inv, np.full(len(z), -0.5 * inv), -0.5 * inv * (z * z).sum(axis=1)]))
 
 
 class Floor:
@@ -72,7 +80,7 @@ class Floor:
                 self.a1.append(np.ascontiguousarray(a1[:, s : s + block]))
         self.buf = [np.empty(xa.shape[1]) for xa in self.xa]
         self.out = [np.empty(3) for _ in self.xa]
-        self.za = np.ascontiguousarray(augment_queries(scale(queries, config), config.bandwidth)[:, 0])  # (Q, 7)
+        self.za = augmented_queries(scale(queries, config), config.bandwidth)  # (Q, 7)
         self.src = [np.dot(self.za[0], xa) for xa in self.xa]  # realistic log-kernels for the exponentials alone
 
     def query(self) -> int:
@@ -336,14 +344,17 @@ def main() -> None:
     bd.run(1)  # warm up
     shares = [bd.run(2 if args.quick else 5) for _ in range(rounds)]
     m = {k: sbs.med([s[k] for s in shares]) for k in shares[0]}
-    parts = {
-        "policy: the 3 sources' kernels (KernelPolicy.predict)": m["kernels"],
-        "policy: the rest of DwlDriver.act (p(z), the draw, its records)": m["policy"] - m["kernels"],
-        "Track.cast (3 rays, in observe)": m["cast"],
-        "observe, the rest (noise, clip, ratio, flag)": m["observe"] - m["cast"],
-        "Track.locate (in step)": m["locate"],
-        "sim.step, the rest (clip, unicycle, end test)": m["sim.step"] - m["locate"],
-    }
+    # With the compiled loops a driver's step is one compiled call (kernels, p(z) and the draw) and the simulator's
+    # observe and step call compiled loops, not Track.cast / Track.locate: a part that is never called is left out.
+    parts = {"policy: DwlDriver.act, the whole (the kernels, p(z), the draw)": m["policy"]}
+    if m.get("kernels"):
+        parts["  of it, the 3 sources' kernels (KernelPolicy.predict)"] = m["kernels"]
+    parts["observe (3 rays, noise, clip, ratio, flag)"] = m["observe"]
+    if m.get("cast"):
+        parts["  of it, Track.cast"] = m["cast"]
+    parts["sim.step (clip, unicycle, projection on the centerline, end test)"] = m["sim.step"]
+    if m.get("locate"):
+        parts["  of it, Track.locate"] = m["locate"]
     parts["simulate's loop and execute, the rest (noise draws, recording, run set-up and results)"] = (
         m["whole"] - m["policy"] - m["observe"] - m["sim.step"])
     print(f"**Where dwl's B = 1 step goes** (N = {n_b:,} per source, runs of 300 steps, each part clocked inside "
@@ -351,14 +362,14 @@ def main() -> None:
     print("| part | us | share |")
     print("|---|---|---|")
     for k, v in parts.items():
-        print(f"| {k} | {v:.1f} | {100 * v / m['whole']:.0f}% |")
+        print(f"| {k} | {v:.1f} | {100 * v / m['whole']:.0f}% |")  # an "of it" row is within the row above
     print(f"| the whole step | {m['whole']:.1f} | 100% |")
     print(f"| (the floor of the kernel arithmetic, 1) | {floor_us[n_b]:.1f} | {100 * floor_us[n_b] / m['whole']:.0f}% |")
     queries = pols[n_b][3]
     calls = {b: (lambda b=b: pols[n_b][0].predict(queries[:b]) and 1) for b in (1, 2)}
     t = sbs.alternate(calls, 10 * rounds, 0.02)  # many short rounds: the ratio is near 1 and the machine bursty
     print(f"\nKernelPolicy.predict of one query takes {sbs.fmt_ratio(t[1], t[2])} the time of a call with two "
-          f"({10 * rounds} rounds; the kernel products take queries two at a time, a lone query padded with a zero row)\n")
+          f"({10 * rounds} rounds; near 0.5x when a call's cost is its queries', near 1x when it is the call's own)\n")
 
     # ---- 6: targets
     print("**Targets** (issue 16):\n")
