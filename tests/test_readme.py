@@ -83,3 +83,18 @@ def test_every_command_that_draws_random_numbers_takes_seed(name: str):
 @pytest.mark.parametrize("name", ["reproduce", "merge", "plot", "export"])
 def test_every_command_that_writes_an_out_path_takes_force(name: str):
     assert "--force" in _options(name)
+
+
+def test_the_python_api_block_runs_as_a_doctest(tmp_path: Path, monkeypatch):
+    import doctest
+
+    monkeypatch.chdir(tmp_path)
+    text = README.read_text()
+    section = text[text.index("## Python API"):]
+    section = section[: section.index("\n## ", 1)]
+    block = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    test = doctest.DocTestParser().get_doctest(block, {}, "README.md: Python API", str(README), 0)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+    runner.run(test)
+    assert runner.summarize(verbose=False).failed == 0
+    assert (tmp_path / "api.h5").exists()
