@@ -277,14 +277,17 @@ def test_sigint_while_workers_run_stops_them_and_writes_nothing(fresh: Path):
 
 # ---------------------------------------------------------------- concurrent writers
 WRITERS = 8
+LONG_WAIT = 600
+"""The writers' --lock-timeout: each waits for the others' transactions (a practice holds the lock for its
+run), which on a loaded 2-core machine took more than the default 30 s for the eighth."""
 
 
 def test_8_concurrent_demonstrations_create_one_store_with_all_8(tmp_path: Path, demo_store: Path):
     path = tmp_path / "new.h5"  # created by whichever writer gets the lock first
     track = demo_store.with_name("short.toml")
-    procs = [start("demonstrate", "--store", path, "--track", track, "--seed", 9, "--quiet", "--json")
-             for _ in range(WRITERS)]
-    outs = [p.communicate(timeout=120) for p in procs]
+    procs = [start("demonstrate", "--store", path, "--track", track, "--seed", 9, "--quiet", "--json",
+                   "--lock-timeout", LONG_WAIT) for _ in range(WRITERS)]
+    outs = [p.communicate(timeout=2 * LONG_WAIT) for p in procs]
     assert [p.returncode for p in procs] == [0] * WRITERS, [e for _, e in outs]
     rows = [json_lines(o)[0] for o, _ in outs]
     assert sorted(r["run"] for r in rows) == list(range(1, WRITERS + 1))
@@ -315,9 +318,9 @@ def test_a_create_race_between_two_tracks_keeps_one_and_refuses_the_other(tmp_pa
 
 
 def test_8_concurrent_practices_with_lockfile_locks_all_commit(fresh: Path):
-    procs = [start("practice", "--store", fresh, "--runs", 1, "--quiet", "--json", DWL_LOCK="lockfile")
-             for _ in range(WRITERS)]
-    outs = [p.communicate(timeout=120) for p in procs]
+    procs = [start("practice", "--store", fresh, "--runs", 1, "--quiet", "--json", "--lock-timeout", LONG_WAIT,
+                   DWL_LOCK="lockfile") for _ in range(WRITERS)]
+    outs = [p.communicate(timeout=2 * LONG_WAIT) for p in procs]
     assert [p.returncode for p in procs] == [0] * WRITERS, [e for _, e in outs]
     assert sorted(json_lines(o)[0]["run"] for o, _ in outs) == list(range(2, 2 + WRITERS))
     assert practice_ids(fresh) == list(range(2, 2 + WRITERS))

@@ -75,29 +75,31 @@ def evaluate(
     sh = parallel_options(workers, scheduler, shard, shard_out)
     s = store.read_summary(path)
     selection = learned_selection(path, s) if select is None else check_selection(select)
-    points = store.read_all_points(path)
-    with_data = [n for n, (o, _) in points.items() if len(o)]
-    if not with_data:
-        raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
-    if conditions is not None:
-        if conditions not in CONDITIONS:
-            raise InputError(f"--conditions: the only named set is 'paper', got '{conditions}'.")
-        conds = paper_conditions(with_data)
-    else:
-        names = _parse_sources(sources) if sources is not None else tuple(with_data)
-        label = ",".join(names) + ("" if len(names) == 1 else f" ({weights})")
-        conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
-    test_track = load_track(track) if track else s.track
-    check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
-    indices, out = shard_plan(sh, runs, "runs", path, shard_out)
-    job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds, selection)
-    results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job))
-    if sh:
-        params = {"seed": seed, "runs": runs, "track": to_json(test_track), "track_name": test_track.name,
-                  "conditions": [{"name": c.name, "sources": list(c.sources), "weights": c.weights} for c in conds],
-                  "learned_log_weights": s.log_weights, "select": selection.label}
-        per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
-        return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
+    # the points where they lie in the store: the policy reads them a column at a time into its own arrays
+    # (store.points), so that a big store's evaluation holds one copy of its points, not two
+    with store.stored_points(path) as points:
+        with_data = [n for n, (o, _) in points.items() if len(o)]
+        if not with_data:
+            raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
+        if conditions is not None:
+            if conditions not in CONDITIONS:
+                raise InputError(f"--conditions: the only named set is 'paper', got '{conditions}'.")
+            conds = paper_conditions(with_data)
+        else:
+            names = _parse_sources(sources) if sources is not None else tuple(with_data)
+            label = ",".join(names) + ("" if len(names) == 1 else f" ({weights})")
+            conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
+        test_track = load_track(track) if track else s.track
+        check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
+        indices, out = shard_plan(sh, runs, "runs", path, shard_out)
+        job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds, selection)
+        results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job))
+        if sh:
+            params = {"seed": seed, "runs": runs, "track": to_json(test_track), "track_name": test_track.name,
+                      "conditions": [{"name": c.name, "sources": list(c.sources), "weights": c.weights} for c in conds],
+                      "learned_log_weights": s.log_weights, "select": selection.label}
+            per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
+            return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
     return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout, selection.label)
 
 

@@ -50,7 +50,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -99,6 +99,11 @@ def scale(obs: np.ndarray, config: PolicyConfig) -> np.ndarray:
     return (np.asarray(obs, dtype=float) - low) / (np.asarray(config.obs_high) - low)
 
 
+def _column(x: Any, k: int) -> np.ndarray:
+    """Column ``k`` of an (n, d) array, or of an object read a column at a time (``column(k)``)."""
+    return x.column(k) if hasattr(x, "column") else x[:, k]
+
+
 class SourceKernel:
     """One source's points, prepared for Eq. 1 and Eq. 6 queries in batches.
 
@@ -108,13 +113,16 @@ class SourceKernel:
     For :class:`KernelPolicy`, which keeps one copy of the points (a big store's points are most of
     its memory): ``config`` says the points are raw observations, scaled here one dimension at a time
     (:func:`scale`'s numbers, without a scaled (n, d) copy), and ``out`` (x (d, n), a (q, n)) are the
-    arrays to keep the sorted points in (views of the policy's side-by-side arrays).
+    arrays to keep the sorted points in (views of the policy's side-by-side arrays).  ``points`` and
+    ``actions`` may also be read a column at a time: any object with ``shape`` (n, d) and ``column(k)``
+    -> (n,) float64 (a store's points where they lie, :mod:`dwl_cli.store.points`), so that the policy's
+    copy is the only one.
     """
 
     def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True, *,
                  config: PolicyConfig | None = None, out: tuple[np.ndarray, np.ndarray] | None = None):
-        x = np.asarray(points, dtype=float)
-        a = np.asarray(actions, dtype=float)
+        x = points if hasattr(points, "column") else np.asarray(points, dtype=float)
+        a = actions if hasattr(actions, "column") else np.asarray(actions, dtype=float)
         if x.ndim != 2 or x.shape[0] < 1 or a.ndim != 2 or a.shape[0] != x.shape[0]:
             raise ValueError(f"points {x.shape} and actions {a.shape} must be (n, d) and (n, q) with n >= 1")
         n, d = x.shape
@@ -122,19 +130,19 @@ class SourceKernel:
         self._cut_dim = FLAG_DIM if d > FLAG_DIM else d - 1
         if config is None:
             def column(k: int) -> np.ndarray:
-                return x[:, k]
+                return _column(x, k)
         else:
             low = np.asarray(config.obs_low)
             span = np.asarray(config.obs_high) - low
 
             def column(k: int) -> np.ndarray:
-                return (x[:, k] - low[k]) / span[k]  # scale(x)[:, k], the same numbers
+                return (_column(x, k) - low[k]) / span[k]  # scale(x)[:, k], the same numbers
         order = np.argsort(column(self._cut_dim), kind="stable") if cutoff else np.arange(n)
         xs, acts = out if out is not None else (np.empty((d, n)), np.empty((self.q, n)))
         for k in range(d):
             np.take(column(k), order, out=xs[k])
         for k in range(self.q):
-            np.take(a[:, k], order, out=acts[k])
+            np.take(_column(a, k), order, out=acts[k])
         self._x, self._a = xs, acts  # (d, n), (q, n)
         self._flags = xs[self._cut_dim]  # a row: contiguous
         self._c = -0.5 / (self.bandwidth * self.bandwidth)

@@ -9,6 +9,7 @@ store) import h5py.  The package is cut by what each module owns:
 * :mod:`~dwl_cli.store.values`: values checked against the schema before they are written;
 * :mod:`~dwl_cli.store.access`: opening a store and looking into it, every h5py call guarded;
 * :mod:`~dwl_cli.store.reader`: the readers: the summary, points, runs, records and the raw view;
+* :mod:`~dwl_cli.store.points`: a store's points read where they lie, a column at a time (a big store's policy);
 * :mod:`~dwl_cli.store.index`: the run index, what the summary reads instead of every run;
 * :mod:`~dwl_cli.store.seal`: the seal of a commit, what lets a reader trust a store without checking every run;
 * :mod:`~dwl_cli.store.overlay`: the new version of a store made without reading or writing what does not change;
@@ -40,6 +41,7 @@ from dwl_cli.store.reader import (
     read_summary,
     store_exists,
 )
+from dwl_cli.store.points import StoredArray, stored_points
 from dwl_cli.store.schema import (
     SCHEMA_VERSION,
     SUPPORTED_VERSIONS,
@@ -48,6 +50,6 @@ from dwl_cli.store.schema import (
 from dwl_cli.store.writer import Transaction
 
 __all__ = ["SCHEMA_VERSION", "SUPPORTED_VERSIONS", "TRANSACTION_STAGES", "RawGroup", "RunSummary", "SourceInfo",
-           "StoreSummary", "Transaction", "read_all_points", "read_episodes", "read_origins", "read_point_origins",
-           "read_points", "read_raw", "read_records", "read_run", "read_runs", "read_summary", "remove", "store_exists", "temp_files",
+           "StoreSummary", "StoredArray", "Transaction", "read_all_points", "read_episodes", "read_origins", "read_point_origins",
+           "read_points", "read_raw", "read_records", "read_run", "read_runs", "read_summary", "remove", "store_exists", "stored_points", "temp_files",
            "transaction", "valid_source_name"]
