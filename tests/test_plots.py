@@ -14,6 +14,7 @@ from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError
 from dwl_cli.io import figures as plots
+from dwl_cli.io.colours import CORE_COLOURS, NEUTRAL
 from dwl_cli.io.loaders import load_track
 
 MAGIC = {".png": (b"\x89PNG",), ".svg": (b"<?xml", b"<svg"), ".pdf": (b"%PDF",)}
@@ -157,7 +158,7 @@ def test_empty_inputs_and_bad_step_interval_are_refused(tmp_path):
 def test_source_missing_from_early_entries_is_zero_there(tmp_path, figures):
     plots.plot_weights(_history(), tmp_path / "w.svg")
     ax = figures[0].axes[0]
-    c = to_hex(plots.CORE_COLOURS["C"])
+    c = to_hex(CORE_COLOURS["C"])
     lines = [ln for ln in ax.get_lines() if to_hex(ln.get_color()) == c]
     weight, share = (ln for ln in lines if ln.get_linestyle() == "-"), (ln for ln in lines if ln.get_linestyle() == "--")
     assert list(next(weight).get_ydata()) == [0.0, 0.0, 0.0, 0.3, 0.3]
@@ -176,7 +177,7 @@ def test_running_mean_is_the_cumulative_average(tmp_path, figures):
 def test_evaluation_bars_colours_and_hatches(tmp_path, figures):
     plots.plot_evaluation(_evaluation(), tmp_path / "e.svg")
     bars = figures[0].axes[0].patches
-    assert [to_hex(b.get_facecolor()) for b in bars[:3]] == [plots.CORE_COLOURS[n] for n in "TCA"]
+    assert [to_hex(b.get_facecolor()) for b in bars[:3]] == [CORE_COLOURS[n] for n in "TCA"]
     assert [b.get_hatch() for b in bars] == [None, None, None, "//", "\\\\"]
     assert to_hex(bars[4].get_facecolor()) == "#ffffff"
 
@@ -186,15 +187,8 @@ def test_run_path_is_coloured_by_chosen_source(tmp_path, figures):
     (path,) = [c for c in figures[0].axes[0].collections if isinstance(c, LineCollection)]
     colours = [to_hex(c) for c in path.get_colors()]
     assert len(colours) == len(CHOSEN) - 1
-    expected = [plots.CORE_COLOURS["T"], plots.CORE_COLOURS["A"], plots.NEUTRAL, plots.CORE_COLOURS["C"]]
+    expected = [CORE_COLOURS["T"], CORE_COLOURS["A"], NEUTRAL, CORE_COLOURS["C"]]
     assert [colours[i] for i in (0, 18, 36, 54)] == expected
-
-
-def test_palette_is_fixed_for_core_names_and_ordered_for_others():
-    assert plots.ordered_sources(["X", "A", "T", "X", "Y"]) == ["T", "A", "X", "Y"]
-    colours = plots.source_colours(["Y", "T", "X"])
-    assert colours["T"] == plots.CORE_COLOURS["T"]
-    assert (colours["Y"], colours["X"]) == plots.EXTRA_COLOURS[:2]
 
 
 def test_chosen_of_the_wrong_length_is_refused(tmp_path):

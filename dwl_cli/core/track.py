@@ -323,6 +323,15 @@ class Track:
                     f"the width {self.width} m. Change the pieces or narrow the track."
                 )
 
+    def borders(self, ds: float = 0.02) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centerline, left and right border, each (n, 2) float64, from the centerline sampled every ``ds``
+        m (for drawing: the figures and the terminal screens)."""
+        x, y = self.polyline(ds)
+        heading = np.arctan2(np.gradient(y), np.gradient(x))
+        centre = np.column_stack([x, y])
+        normal = np.column_stack([-np.sin(heading), np.cos(heading)])
+        return centre, centre + self.half_width * normal, centre - self.half_width * normal
+
     def polyline(self, ds: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
         """Centerline sampled every ``ds`` m: x, y, each (n,) float64 (for plots and checks)."""
         s = np.linspace(0.0, self.length, max(2, int(math.ceil(self.length / ds)) + 1))

@@ -6,9 +6,8 @@ temporary file beside ``out`` and renamed over it (an existing ``out`` is
 replaced; ``dwl plot`` refuses one without ``--force``).  The format follows the suffix of
 ``out`` (.png at 150 dpi, .svg, .pdf); the parent directory must exist.
 Figures use matplotlib's object-oriented API on an Agg canvas: no pyplot and
-no global state.  Each source name keeps one colour in every figure: T, C and
-A have fixed colours, other names take the next palette colours in the order
-they first appear.
+no global state.  Each source name keeps one colour in every figure (and on the
+terminal screens): :mod:`dwl_cli.io.colours`.
 """
 
 from __future__ import annotations
@@ -30,32 +29,16 @@ from dwl_cli.core.stats import ERROR_BAR_LABELS, error_bar, wilson
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
+from dwl_cli.io.colours import NEUTRAL, ordered_sources, source_colours
 from dwl_cli.io.files import publish
 
 SUFFIXES = (".png", ".svg", ".pdf")
 DPI = 150
-CORE_COLOURS = {"T": "#1f77b4", "C": "#2ca02c", "A": "#d62728"}
-EXTRA_COLOURS = ("#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22")
-NEUTRAL = "#7f7f7f"
 INK = "#333333"
 OUTCOME_MARKERS = {"success": "*", "out_of_bounds": "X", "time_limit": "s"}
 
 
 # ---------------------------------------------------------------- shared helpers
-def ordered_sources(names: Iterable[str]) -> list[str]:
-    """Distinct ``names``: T, C, A first (those present), then the others in order of appearance."""
-    seen = list(dict.fromkeys(names))
-    return [n for n in CORE_COLOURS if n in seen] + [n for n in seen if n not in CORE_COLOURS]
-
-
-def source_colours(names: Iterable[str]) -> dict[str, str]:
-    """A colour per source: fixed for T, C, A; the extra palette, cycled, for the others in order."""
-    extras = [n for n in ordered_sources(names) if n not in CORE_COLOURS]
-    colours = dict(CORE_COLOURS)
-    colours.update({n: EXTRA_COLOURS[i % len(EXTRA_COLOURS)] for i, n in enumerate(extras)})
-    return colours
-
-
 def check_out(out: Path) -> Path:
     """``out`` as a Path, refusing an unknown suffix, a missing parent directory or a directory ``out``."""
     out = Path(out)
@@ -249,15 +232,6 @@ def plot_relearn(record: dict, out: Path, error_bars: str = "std") -> None:
 
 
 # ---------------------------------------------------------------- one run on the track
-def _borders(track: Track) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centerline, left and right border, each (n, 2), from the sampled centerline."""
-    x, y = track.polyline()
-    heading = np.arctan2(np.gradient(y), np.gradient(x))
-    centre = np.column_stack([x, y])
-    normal = np.column_stack([-np.sin(heading), np.cos(heading)])
-    return centre, centre + track.half_width * normal, centre - track.half_width * normal
-
-
 def _step_colours(trace: RunTrace, out: Path) -> tuple[np.ndarray, list[Line2D]]:
     """The colour of each step of ``trace`` (its chosen source, grey for none) and legend handles."""
     k = trace.episode.steps
@@ -293,7 +267,7 @@ def plot_run(track: Track, trace: RunTrace, out: Path, every: int = 30) -> None:
         raise InputError(f"{out}: the step-mark interval must be at least 1, not {every}.")
     ep = trace.episode
     xy = np.asarray(ep.pose, dtype=float)[:, :2]
-    centre, left, right = _borders(track)
+    centre, left, right = track.borders()
     pts = np.vstack([left, right, xy])
     lo, hi = pts.min(axis=0) - 0.2, pts.max(axis=0) + 0.2
     width, height = hi - lo
