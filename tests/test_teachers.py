@@ -13,15 +13,18 @@ from hypothesis import strategies as st
 from dwl_cli.core.models import Arc, PolicyConfig, RobotConfig, Straight, TrackConfig
 from dwl_cli.core.sim import run_generators, simulate
 from dwl_cli.core.teachers import (
+    KEYS,
     ReplayTeleop,
     ScriptedTeacher,
+    TeleopLog,
     demonstrate_scripted,
+    drive_teleop,
     replay_teleop,
 )
 from dwl_cli.core.track import Location, Track
 from dwl_cli.errors import InputError
 from dwl_cli.io.loaders import load_profile, load_track, shipped_names
-from dwl_cli.io.teleop import load_pairs, load_teleop_log
+from dwl_cli.io.teleop import load_pairs, load_teleop_log, teleop_log_text, write_teleop_log
 
 ROBOT = RobotConfig()
 POLICY = PolicyConfig.for_robot(ROBOT, 0.15)
@@ -303,6 +306,52 @@ def test_replay_holds_the_set_points_after_the_log(tmp_path):
     want += [[0.05, -0.52], [0.0, -0.52], [0.0, -0.52], [0.0, -0.52], [0.0, -0.52]]  # clipped at 0
     want += [[0.0, -0.52]] * 7  # held after the log ends
     np.testing.assert_allclose(ep.act, want, atol=1e-12)
+
+
+def test_stop_sets_both_set_points_to_zero_in_its_place_among_the_step_keys():
+    keys = [["up", "up", "left"], ["stop", "up"], ["left", "stop"], ["right"]]
+    ep = simulate(PAPER, ROBOT, ReplayTeleop(keys, 0.1, 0.08, ROBOT), [run_generators(0, 0)[0]], max_steps=5)[0]
+    np.testing.assert_array_equal(ep.act, [[0.2, 0.08], [0.1, 0.0], [0.0, 0.0], [0.0, -0.08], [0.0, -0.08]])
+
+
+_STEP_KEYS = st.lists(st.sampled_from(KEYS), max_size=3).map(tuple)
+
+
+@settings(max_examples=15, deadline=None)
+@given(script=st.dictionaries(st.integers(0, 59), _STEP_KEYS, max_size=25), seed=st.integers(0, 50),
+       run=st.integers(1, 5), steps=st.sampled_from([(0.1, 0.08), (0.05, 0.05), (0.3, 0.2)]))
+def test_a_live_drive_replays_bit_for_bit_from_its_key_log(tmp_path_factory, script, seed, run, steps):
+    """Keys that come step by step (LiveTeleop), written as a teleop log and read back, replay as the same run."""
+    robot = RobotConfig(time_limit=2.0)
+    seen = []
+
+    def keys_at(t, obs, state, progress, setpoint):
+        seen.append((t, obs.copy(), state.copy(), progress, setpoint.copy()))
+        return script.get(t, ())
+
+    demo, log = drive_teleop(keys_at, *steps, PAPER, robot, seed, run)
+    assert [t for t, *_ in seen] == list(range(demo.episode.steps))
+    np.testing.assert_array_equal(np.array([o for _, o, *_ in seen]), demo.episode.obs)  # it sees z_t before step t
+    np.testing.assert_array_equal(np.array([s[:3] for _, _, s, *_ in seen]), demo.episode.pose)
+    np.testing.assert_array_equal(np.array([sp for *_, sp in seen[1:]]), demo.episode.act[:-1])  # the set-points so far
+    assert log.keys == tuple(script.get(t, ()) for t in range(demo.episode.steps))
+    path = tmp_path_factory.mktemp("log") / "drive.jsonl"
+    write_teleop_log(path, log)
+    again = replay_teleop(load_teleop_log(path), PAPER, robot, seed, run)
+    assert again.keys == demo.keys and again.run_index == run
+    for f in ("obs", "act", "pose", "speed", "progress"):
+        np.testing.assert_array_equal(getattr(again.episode, f), getattr(demo.episode, f))
+    assert (again.episode.outcome, again.episode.reward) == (demo.episode.outcome, demo.episode.reward)
+
+
+def test_a_written_teleop_log_has_a_header_and_one_numbered_line_a_step(tmp_path):
+    log = TeleopLog((("up", "up"), (), ("stop",), ("left", "right")), 0.1, 1 / 3)
+    lines = [json.loads(x) for x in teleop_log_text(log).splitlines()]
+    assert lines[0] == {"format": "dwl-teleop", "speed_step": 0.1, "turn_step": 1 / 3}
+    assert lines[1:] == [{"keys": ["up", "up"], "step": 0}, {"keys": [], "step": 1}, {"keys": ["stop"], "step": 2},
+                         {"keys": ["left", "right"], "step": 3}]
+    write_teleop_log(tmp_path / "k.jsonl", log)
+    assert load_teleop_log(tmp_path / "k.jsonl") == log  # 1/3 round-trips exactly
 
 
 def test_replaying_the_experts_key_log_reproduces_its_actions(tmp_path):

@@ -13,7 +13,8 @@ File-supplied demonstrations:
 
 * a *teleop log* (JSON Lines): an optional header line
   ``{"format": "dwl-teleop", "speed_step": 0.05, "turn_step": 0.05}`` and then
-  one line per step, ``{"keys": ["up", "left"]}``, replayed in the simulator;
+  one line per step, ``{"keys": ["up", "left"]}``, replayed in the simulator
+  (:class:`ReplayTeleop`; :class:`LiveTeleop` writes one as a person drives);
 * *recorded pairs* (JSON Lines ``{"z": [5 numbers], "a": [2 numbers]}`` or CSV
   with the header ``lr,cr,rr,ratio,flag,v_target,omega``), imported as they are.
 """
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
@@ -35,7 +36,11 @@ from dwl_cli.core.spaces import action_bounds, clip_action
 from dwl_cli.core.track import Location, Track, wrap_angle
 from dwl_cli.core.types import Episode
 
-KEYS = ("up", "down", "left", "right")
+KEYS = ("up", "down", "left", "right", "stop")
+"""The keys of a teleop log.  Each press of up / down moves the speed set-point by ``speed_step``, of
+left / right the turn set-point by ``turn_step``; ``stop`` sets both to 0 (the keyboard teacher's space
+bar).  A step's keys act in order, and the set-points are then clipped to the action bounds once."""
+_PRESS = {"up": (0, 1.0), "down": (0, -1.0), "left": (1, 1.0), "right": (1, -1.0)}
 _AHEAD = np.linspace(0.0, 1.0, 11)  # fractions of the braking horizon sampled for curvature
 _PREVIEW = np.linspace(0.0, 1.0, 21)[1:]  # fractions (1/20 .. 1) of one full turn-rate slew's time, sampled ahead
 
@@ -160,7 +165,8 @@ class ScriptedTeacher:
 
 
 class ReplayTeleop:
-    """Replays a teleop key log: each step's keys move the set-points; after the log ends they are held."""
+    """Replays a teleop key log: each step's keys move the set-points (:data:`KEYS`); after the log ends
+    they are held."""
 
     def __init__(self, keys: Sequence[Sequence[str]], speed_step: float, turn_step: float, robot: RobotConfig):
         self.keys, self.robot = keys, robot
@@ -170,10 +176,42 @@ class ReplayTeleop:
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc: Location) -> np.ndarray:
         if t < len(self.keys):
             for k in self.keys[t]:
-                axis, sign = {"up": (0, 1), "down": (0, -1), "left": (1, 1), "right": (1, -1)}[k]
+                if k == "stop":
+                    self.setpoint[:] = 0.0
+                    continue
+                axis, sign = _PRESS[k]
                 self.setpoint[axis] += sign * self.step[axis]
             self.setpoint = clip_action(self.setpoint, self.robot)
         return np.tile(self.setpoint, (len(rows), 1))
+
+
+class KeysAt(Protocol):
+    """Where a live drive's keys come from: called once before each step of one robot."""
+
+    def __call__(self, t: int, obs: np.ndarray, state: np.ndarray, progress: float, setpoint: np.ndarray) -> Sequence[str]:
+        """The keys (of :data:`KEYS`) that take effect at step ``t``, seen z_t (5,), true state (4,), progress
+        (m) and the set-points (2,) before the step; may block (a person's time) or raise (an abort)."""
+        ...
+
+
+class LiveTeleop(ReplayTeleop):
+    """A teleop log written as it is driven (one robot): before step t, ``keys_at`` gives step t's keys,
+    appended to :attr:`keys`, and the step is driven exactly as :class:`ReplayTeleop` drives that log.
+
+    So the log replayed (:func:`replay_teleop`, the same run's noise) gives the same run, bit for bit,
+    whenever and however fast the keys came: each key is stamped with the step it took effect at.
+    """
+
+    def __init__(self, keys_at: KeysAt, speed_step: float, turn_step: float, robot: RobotConfig):
+        super().__init__([], speed_step, turn_step, robot)
+        self.keys_at = keys_at
+
+    def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc: Location) -> np.ndarray:
+        pressed = tuple(self.keys_at(t, obs[0], state[0], float(loc.progress[0]), self.setpoint.copy()))
+        if any(k not in KEYS for k in pressed):
+            raise ValueError(f"keys_at gave {pressed!r}; expected keys of {KEYS}")
+        self.keys.append(pressed)
+        return super().act(rows, t, obs, state, loc)
 
 
 @dataclass(frozen=True)
@@ -209,7 +247,23 @@ def replay_teleop(log: TeleopLog, track: Track, robot: RobotConfig, seed: int, r
     """Replay a teleop log in the simulator with run ``run_index``'s noise."""
     noise, _ = run_generators(seed, run_index)
     ep = simulate(track, robot, ReplayTeleop(log.keys, log.speed_step, log.turn_step, robot), [noise])[0]
-    flat = tuple("+".join(k) for k in log.keys[: ep.steps])
-    return Demonstration(ep, run_index, flat + ("",) * (ep.steps - len(flat)))
+    return Demonstration(ep, run_index, _flat_keys(log.keys, ep.steps))
+
+
+def drive_teleop(keys_at: KeysAt, speed_step: float, turn_step: float, track: Track, robot: RobotConfig, seed: int,
+                 run_index: int) -> tuple[Demonstration, TeleopLog]:
+    """A live drive with run ``run_index``'s noise (:class:`LiveTeleop`): the demonstration and its key log,
+    one line per step, which :func:`replay_teleop` (same seed and run index) turns into the same run."""
+    noise, _ = run_generators(seed, run_index)
+    driver = LiveTeleop(keys_at, speed_step, turn_step, robot)
+    ep = simulate(track, robot, driver, [noise])[0]
+    log = TeleopLog(tuple(driver.keys), speed_step, turn_step)
+    return Demonstration(ep, run_index, _flat_keys(log.keys, ep.steps)), log
+
+
+def _flat_keys(keys: Sequence[Sequence[str]], steps: int) -> tuple[str, ...]:
+    """A run's stored key log, (steps,) strings: each step's keys joined by '+' ('' for none, and after the log)."""
+    flat = tuple("+".join(k) for k in keys[:steps])
+    return flat + ("",) * (steps - len(flat))
 
 

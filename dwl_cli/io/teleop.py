@@ -2,7 +2,9 @@
 
 * a *teleop log*: an optional header line
   ``{"format": "dwl-teleop", "speed_step": 0.05, "turn_step": 0.05}`` and then
-  one line per step, ``{"keys": ["up", "left"]}``, replayed in the simulator;
+  one line per step, ``{"keys": ["up", "left"]}`` (keys of :data:`~dwl_cli.core.teachers.KEYS`; a line
+  may also hold the step's number, ``"step"``, or time, ``"t"``, which are not read), replayed in the
+  simulator; :func:`write_teleop_log` writes one (the keyboard teacher's);
 * *recorded pairs*: JSON Lines ``{"z": [5 numbers], "a": [2 numbers]}`` or CSV
   with the header ``lr,cr,rr,ratio,flag,v_target,omega``, imported as they are.
 """
@@ -24,7 +26,11 @@ from dwl_cli.core.models import (
 from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
 from dwl_cli.core.teachers import KEYS, TeleopLog
 from dwl_cli.errors import InputError
+from dwl_cli.io.files import publish
 from dwl_cli.io.loaders import parser_limit, read_text
+
+FORMAT = "dwl-teleop"
+"""The header line's ``format``."""
 
 
 def _lines(path: Path) -> list[str]:
@@ -67,7 +73,7 @@ def load_teleop_log(path: Path) -> TeleopLog:
         if not isinstance(obj, dict):
             raise InputError(f"{path}: line {n}: expected a JSON object like {{\"keys\": [\"up\"]}}.")
         if "format" in obj:
-            if keys or header or obj["format"] != "dwl-teleop":
+            if keys or header or obj["format"] != FORMAT:
                 raise InputError(f"{path}: line {n}: field 'format': expected \"dwl-teleop\" in one header line, "
                                  "before the first step line.")
             header = True
@@ -88,6 +94,18 @@ def load_teleop_log(path: Path) -> TeleopLog:
         raise InputError(f"{path}: has no step lines, expected lines like {{\"keys\": [\"up\"]}}.")
     return TeleopLog(tuple(keys), speed_step, turn_step)
 
+
+def teleop_log_text(log: TeleopLog) -> str:
+    """The JSON Lines of ``log``: the header with its press steps, then one line per step with its keys and
+    its number, ``{"keys": ["up"], "step": 12}``.  :func:`load_teleop_log` reads back the same log (the
+    steps are written with ``repr``, which round-trips every float exactly)."""
+    head = json.dumps({"format": FORMAT, "speed_step": log.speed_step, "turn_step": log.turn_step})
+    return "\n".join([head, *(json.dumps({"keys": list(k), "step": t}) for t, k in enumerate(log.keys))]) + "\n"
+
+
+def write_teleop_log(path: Path, log: TeleopLog) -> None:
+    """Write ``log`` as the file ``path``, whole or not at all (:func:`dwl_cli.io.files.publish`)."""
+    publish(Path(path), teleop_log_text(log).encode(), "the teleop key log")
 
 
 _BLOCK = 1 << 16  # pairs converted to an array at a time (a few MB of Python floats at most)
