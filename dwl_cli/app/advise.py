@@ -13,14 +13,13 @@ from dwl_cli.app.practice import (
     check_kind,
     commit_feedback,
     practice_row,
-    stretch_json,
 )
 from dwl_cli.core.advice import Feedback
 from dwl_cli.core.advisors import make_advisor
 from dwl_cli.core.practice import Update, feedback_data, incorporate
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.io.advice import check_against_run, load_advice
+from dwl_cli.io.advice import check_against_run, load_advice, stretch_json
 from dwl_cli.io.loaders import load_profile
 
 

@@ -20,6 +20,7 @@ from dwl_cli.core.practice import practice_run
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
+from dwl_cli.io.advice import stretch_json
 from dwl_cli.io.loaders import load_profile
 
 ADVISORS: tuple[str, ...] = tuple(advisor_registry)
@@ -145,12 +146,3 @@ def practice(
         if progress:
             progress(len(rows), runs)
     return rows
-
-
-def stretch_json(x) -> dict:
-    d = {"start": int(x.start), "end": int(x.end)}
-    if x.kind == "confirm":
-        d["confirm"] = True
-    else:
-        d.update(operator=x.operator, direction=x.direction)
-    return d

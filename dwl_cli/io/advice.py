@@ -9,7 +9,10 @@ are counted from 1 in error messages)::
     ]
 
 No other keys are allowed; the stretches of one run must not overlap, and
-:func:`check_against_run` checks them against the run's length.
+:func:`check_against_run` checks them against the run's length.  The interactive advice screen
+(`dwl advise --interactive`) checks the stretches a person marks with the same functions
+(:func:`advice_from_json`, :func:`check_against_run`) and writes them as such a file
+(:func:`advice_text`).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from dwl_cli.core.advice import _VALID, OPERATORS, Stretch
 from dwl_cli.core.values import listing
 from dwl_cli.errors import InputError
+from dwl_cli.io.files import publish
 from dwl_cli.io.loaders import parser_limit, read_text, validation_message
 
 
@@ -39,12 +43,16 @@ class AdviceEntry(BaseModel):
     confirm: Optional[bool] = None  # strict: only true or false; false is refused
 
 
-def _entry_stretch(path: Path, i: int, obj: object) -> tuple[int, Stretch]:
+FIX = "Fix the file and run again."
+"""What an advice file's refusal says to do."""
+
+
+def _entry_stretch(path: Path | str, i: int, obj: object, fix: str = FIX) -> tuple[int, Stretch]:
     """(run, stretch) of entry ``i`` (1-based) of an advice file, or an InputError naming it."""
     where = f"{path}: entry {i}"
 
     def refuse(text: str) -> InputError:
-        return InputError(f"{where}: {text} Fix the file and run again.")
+        return InputError(f"{where}: {text} {fix}")
 
     if not isinstance(obj, dict):
         raise refuse('expected an object like {"run": 2, "start": 0, "end": 40, "confirm": true}.')
@@ -88,14 +96,18 @@ def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Stretch
     With ``run_id``, only that run's entries (an error if it has none).
     """
     path = Path(path)
-    data = _read_json(path)
+    return advice_from_json(_read_json(path), path, run_id)
+
+
+def advice_from_json(data: object, path: Path | str, run_id: int | None = None, fix: str = FIX) -> dict[int, list[Stretch]]:
+    """:func:`load_advice` of the parsed JSON ``data``; ``path`` names it in messages, which end with ``fix``."""
     if not isinstance(data, list):
         raise InputError(
             f"{path}: expected a JSON list of advice entries, got a {type(data).__name__}. See teachers/example-advice.json."
         )
     runs: dict[int, list[Stretch]] = {}
     for i, obj in enumerate(data, start=1):
-        run, s = _entry_stretch(path, i, obj)
+        run, s = _entry_stretch(path, i, obj, fix)
         runs.setdefault(run, []).append(s)
     for run, stretches in runs.items():
         stretches.sort(key=lambda s: s.start)
@@ -103,8 +115,7 @@ def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Stretch
             if b.start < a.end:
                 raise InputError(
                     f"{path}: entry {b.entry}: field 'start': steps {b.start}-{b.end} of run {run} overlap "
-                    f"entry {a.entry} ({a.start}-{a.end}); expected the stretches of a run not to overlap. "
-                    "Fix the file and run again."
+                    f"entry {a.entry} ({a.start}-{a.end}); expected the stretches of a run not to overlap. {fix}"
                 )
     if run_id is None:
         return runs
@@ -114,11 +125,37 @@ def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Stretch
     return {run_id: runs[run_id]}
 
 
-def check_against_run(stretches: list[Stretch], run_id: int, steps: int, path: Path) -> None:
+def check_against_run(stretches: list[Stretch], run_id: int, steps: int, path: Path | str,
+                      fix: str = "Check the run number and the steps.") -> None:
     """Refuse a stretch of an advice file that ends after run ``run_id``'s ``steps`` steps."""
     for s in stretches:
         if s.end > steps:
             raise InputError(
-                f"{path}: entry {s.entry}: field 'end': end {s.end} is past the end of run {run_id} ({steps} steps). "
-                "Check the run number and the steps."
+                f"{path}: entry {s.entry}: field 'end': end {s.end} is past the end of run {run_id} ({steps} steps). {fix}"
             )
+
+
+def stretch_json(x: Stretch) -> dict:
+    """The fields of an advice entry that say what a stretch is: start, end and confirm, or operator and direction."""
+    d: dict = {"start": int(x.start), "end": int(x.end)}
+    if x.kind == "confirm":
+        d["confirm"] = True
+    else:
+        d.update(operator=x.operator, direction=x.direction)
+    return d
+
+
+def advice_entries(run_id: int, stretches: list[Stretch]) -> list[dict]:
+    """The advice file's entries of run ``run_id``'s ``stretches``, in order."""
+    return [{"run": int(run_id), **stretch_json(x)} for x in stretches]
+
+
+def advice_text(run_id: int, stretches: list[Stretch]) -> str:
+    """An advice file of run ``run_id``'s ``stretches``, one entry a line, which :func:`load_advice` reads back."""
+    rows = [json.dumps(e) for e in advice_entries(run_id, stretches)]
+    return "[\n" + ",\n".join(f"  {r}" for r in rows) + "\n]\n" if rows else "[]\n"
+
+
+def write_advice(path: Path, run_id: int, stretches: list[Stretch]) -> None:
+    """Write :func:`advice_text` as the file ``path``, whole or not at all (:func:`dwl_cli.io.files.publish`)."""
+    publish(Path(path), advice_text(run_id, stretches).encode(), "the advice file")

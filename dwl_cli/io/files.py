@@ -103,6 +103,17 @@ def replaces(out: Path, keep: Path) -> bool:
     return real_out == real_keep or real_out in real_keep.parents
 
 
+def check_new_file(out: Path, option: str, what: str, keep: Path) -> None:
+    """Refuse ``out`` (given as ``option``) as the path of a new file ``what`` that a person's session
+    writes: an existing path (such a file is never replaced), a missing directory, or the store ``keep``."""
+    if os.path.lexists(out):
+        raise InputError(f"{option}: {out} already exists; {what} is never replaced. Choose another path or delete it.")
+    if not Path(out).parent.is_dir():
+        raise InputError(f"{option}: {Path(out).parent} is not a directory; {what} is written in an existing directory.")
+    if replaces(out, keep):
+        raise InputError(f"{option}: {out} is the store {keep}. Choose another path.")
+
+
 # ---------------------------------------------------------------- facts of the process and the disk
 def current_umask() -> int:
     """The process umask (read by setting and restoring it), for files made 0600 by mkstemp that should get the usual mode."""
