@@ -1,0 +1,77 @@
+"""What the two full-screen sessions share: the smallest terminal, the track drawn on a canvas, the styles.
+
+The keyboard teacher (:mod:`dwl_cli.app.drive`) and the interactive advice (:mod:`dwl_cli.app.advice_screen`)
+lay out frames of :mod:`dwl_cli.io.screen` lines for any terminal of at least :data:`MIN_COLS` x
+:data:`MIN_ROWS`; a larger one gives the track more room.  A window made smaller than that during a
+session shows :func:`too_small` until it is enlarged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dwl_cli.core.track import Track
+from dwl_cli.errors import InputError
+from dwl_cli.io.screen import Canvas, Line, Style, View, frame, line
+from dwl_cli.io.terminal import Screen
+
+MIN_COLS, MIN_ROWS = 80, 24
+"""The smallest terminal the screens are laid out for (they grow with a larger one)."""
+
+BORDER = Style(fg="#d0d0d0")
+FINISH = Style(fg="#ffffff", bold=True)
+ROBOT = Style(fg="#ffffff", bold=True, reverse=True)
+TITLE = Style(bold=True)
+HELP = Style(dim=True)
+GOOD, BAD, ASK = Style(fg="#5faf5f", bold=True), Style(fg="#d75f5f", bold=True), Style(fg="#ffd75f", bold=True)
+
+
+def check_size(cols: int, rows: int, what: str) -> None:
+    """Refuse a terminal smaller than :data:`MIN_COLS` x :data:`MIN_ROWS` (before a session starts)."""
+    if cols < MIN_COLS or rows < MIN_ROWS:
+        raise InputError(f"{what}: the terminal is {cols}x{rows}; the screen needs at least {MIN_COLS}x{MIN_ROWS}. "
+                         "Enlarge the window and run again.")
+
+
+def too_small(cols: int, rows: int) -> list[Line]:
+    """The frame shown while a window is smaller than the screens need (the session waits)."""
+    msg = [line((f"window {cols}x{rows}: enlarge it to {MIN_COLS}x{MIN_ROWS}", ASK)), line(("q quits", HELP))]
+    return frame(msg, cols, rows)
+
+
+def fits(screen: Screen) -> tuple[int, int] | None:
+    """The screen's (columns, rows), or None after drawing :func:`too_small` on it."""
+    cols, rows = screen.size()
+    if cols >= MIN_COLS and rows >= MIN_ROWS:
+        return cols, rows
+    screen.draw(too_small(cols, rows))
+    return None
+
+
+class TrackDrawing:
+    """A track drawn on a canvas (the last size asked for kept): its borders, start and finish lines.
+
+    ``extra`` (n, 2) m: points that must be in view too (a run's path, which may leave the track).
+    """
+
+    def __init__(self, track: Track, extra: np.ndarray | None = None) -> None:
+        self.track = track
+        _, left, right = track.borders()
+        self.left, self.right = left, right
+        pts = np.vstack([left, right] + ([extra] if extra is not None and len(extra) else []))
+        self.lo, self.hi = pts.min(axis=0) - 0.05, pts.max(axis=0) + 0.05
+        self._cache: dict[tuple[int, int], tuple[Canvas, View]] = {}
+
+    def canvas(self, cols: int, rows: int) -> tuple[Canvas, View]:
+        """A new canvas of ``cols`` x ``rows`` cells with the track on it, and its view."""
+        if (cols, rows) not in self._cache:
+            v = View.fit(self.lo, self.hi, cols, rows)
+            c = Canvas(cols, rows)
+            for border in (self.left, self.right):
+                c.polyline(*v.dots(border[:, 0], border[:, 1]), BORDER)
+            for i in (0, -1):
+                c.polyline(*v.dots(np.array([self.left[i, 0], self.right[i, 0]]),
+                                   np.array([self.left[i, 1], self.right[i, 1]])), FINISH)
+            self._cache = {(cols, rows): (c, v)}
+        c, v = self._cache[(cols, rows)]
+        return c.copy(), v
