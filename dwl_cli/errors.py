@@ -41,3 +41,9 @@ class WorkError(DwlError):
     """The work itself failed (exit 1)."""
 
     exit_code = 1
+
+
+class Aborted(DwlError):
+    """The person at the keyboard stopped the command (q, or a run not kept): nothing was stored (exit 1)."""
+
+    exit_code = 1

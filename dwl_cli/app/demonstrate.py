@@ -1,10 +1,11 @@
-"""`dwl demonstrate`: teacher demonstrations into the store (scripted, a teleop log, recorded pairs, or a
-robomimic / Minari file), created when absent."""
+"""`dwl demonstrate`: teacher demonstrations into the store (scripted, a person at the keyboard, a teleop
+log, recorded pairs, or a robomimic / Minari file), created when absent."""
 
 from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, get_args
@@ -12,6 +13,7 @@ from typing import Literal, get_args
 import numpy as np
 
 from dwl_cli import cancel, store
+from dwl_cli.app import drive
 from dwl_cli.app.common import (
     Progress,
     check_count,
@@ -20,19 +22,21 @@ from dwl_cli.app.common import (
 )
 from dwl_cli.core.bandwidth import GRID, CVData, select_bandwidth
 from dwl_cli.core.models import BandwidthSelection, PolicyConfig, RobotConfig
-from dwl_cli.core.teachers import demonstrate_scripted, replay_teleop
+from dwl_cli.core.teachers import Demonstration, TeleopLog, demonstrate_scripted, replay_teleop
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import SOURCE_KINDS, RunTrace
 from dwl_cli.core.values import naming
-from dwl_cli.errors import InputError
+from dwl_cli.errors import Aborted, DwlError, InputError, WorkError
 from dwl_cli.io import formats
+from dwl_cli.io.files import check_new_file
 from dwl_cli.io.loaders import load_profile, load_robot
-from dwl_cli.io.teleop import load_pairs, load_teleop_log
+from dwl_cli.io.teleop import load_pairs, load_teleop_log, write_teleop_log
 from dwl_cli.store.schema import valid_source_name
 
-Teacher = Literal["scripted", "file"]
+Teacher = Literal["scripted", "keyboard", "file"]
 TEACHERS: tuple[str, ...] = get_args(Teacher)
-"""``--teacher``: the scripted teleoperating teacher, or a file (``--teacher-file``)."""
+"""``--teacher``: the scripted teleoperating teacher, a person driving live in the terminal
+(:mod:`dwl_cli.app.drive`), or a file (``--teacher-file``)."""
 
 _BATCH = 32
 AUTO = "auto"
@@ -106,6 +110,10 @@ def demonstrate(
     retry_failed: int = 0,
     lock_timeout: float = 30.0,
     progress: Progress | None = None,
+    pace: float | None = None,
+    log: Path | None = None,
+    speed_step: float | None = None,
+    turn_step: float | None = None,
 ) -> list[DemoRow]:
     """Record demonstrations as source ``source`` in the store at ``path`` (created when absent).
 
@@ -118,9 +126,16 @@ def demonstrate(
 
     ``bandwidth`` (a new store only): a number, or None / "auto" for h by cross-validation on the
     points this call records (:mod:`dwl_cli.core.bandwidth`), recorded in the store's policy.
+
+    Keyboard (:mod:`dwl_cli.app.drive`): one run driven live in the terminal at ``pace`` (default 1,
+    real time), with the press steps ``speed_step`` and ``turn_step`` (default: the ``profile``'s).  Only
+    a run the person keeps is stored, after its key log is written to ``log`` (default
+    :func:`~dwl_cli.app.drive.default_log`), the teleop log that ``teacher_file`` replays as the same run.
+    The store is not locked while the person drives.
     """
     if teacher not in TEACHERS:
         raise InputError(f"--teacher: expected one of {', '.join(TEACHERS)}, got '{teacher}'.")
+    live = _check_keyboard(path, teacher, teacher_file, runs, retry_failed, pace, log, speed_step, turn_step)
     if retry_failed < 0:
         raise InputError(f"--retry-failed: expected 0 or more, got {retry_failed}.")
     check_source_name(source)
@@ -138,16 +153,36 @@ def demonstrate(
     # a new store's h is chosen once its data are in (inside the transaction: never visible before)
     policy = summary.policy if summary else PolicyConfig.for_robot(robot, fixed or GRID[0])
     geometry = Track(track_cfg)
-    kind, loaded = _load_teacher(teacher, profile, teacher_file, policy, robot)
-    rows: list[DemoRow] = []
+    if live:
+        kind, loaded = "keyboard", _drive(path, summary, geometry, robot, profile, seed, pace, log, speed_step, turn_step,
+                                          source)
+        teacher_file = loaded[2]
+    else:
+        kind, loaded = _load_teacher(teacher, profile, teacher_file, policy, robot)
     create = None if summary else (track_cfg, robot, policy)
+    try:
+        return _commit(path, create, lock_timeout, kind, loaded, source, profile, teacher_file, runs, seed,
+                       retry_failed, geometry, robot, track_cfg.name, robot_file, bandwidth, fixed, progress)
+    except DwlError as e:
+        if live and str(teacher_file) not in str(e):  # the drive is not lost: its key log is written
+            e.args = (f"{e} Your drive's key log is {teacher_file}; `dwl demonstrate --teacher-file {teacher_file}` "
+                      "replays it.",)
+        raise
+
+
+def _commit(path: Path, create, lock_timeout: float, kind: str, loaded, source: str, profile: str,
+            teacher_file: Path | None, runs: int, seed: int, retry_failed: int, geometry: Track, robot: RobotConfig,
+            track_name: str, robot_file: str | None, bandwidth: str | float | None, fixed: float | None,
+            progress: Progress | None) -> list[DemoRow]:
+    """The demonstrations recorded in one transaction (the store created with ``create`` if absent)."""
+    rows: list[DemoRow] = []
     recorded_points: dict[str, list[CVData]] = {}
     with store.transaction(path, create=create, lock_timeout=lock_timeout) as tx:
         if create is not None and not tx.created and (robot_file is not None or bandwidth is not None):
             raise InputError(f"{path}: another process created this store while this one waited for its lock; "
                              "--robot and --bandwidth only apply when a store is created. Nothing was written.")
         rows += _record(tx, kind, loaded, source, profile, teacher_file, runs, seed, retry_failed, geometry, robot,
-                        track_cfg.name, recorded_points, progress)
+                        track_name, recorded_points, progress)
         if tx.created:  # a store another process made meanwhile keeps its own h
             data = {k: CVData(np.concatenate([d.obs for d in v]), np.concatenate([d.act for d in v]),
                               None if v[0].runs is None else np.concatenate([d.runs for d in v]),
@@ -186,6 +221,14 @@ def _record(tx: store.Transaction, kind: str, loaded, source: str, profile: str,
         if kind == "scripted":
             demos = demonstrate_scripted(loaded, geometry, robot, seed, chunk)
             driver = f"scripted:{loaded.name}"
+        elif kind == "keyboard":
+            if chunk != [loaded[0].run_index]:
+                raise WorkError(
+                    f"{tx.summary.path}: another process added runs while you drove run {loaded[0].run_index}, so it "
+                    f"would be run {chunk[0]}, with other noise; nothing was stored. Your key log is {teacher_file}: "
+                    f"`dwl demonstrate --teacher-file {teacher_file}` stores it as the next run (that run's noise).")
+            demos = [loaded[0]]
+            driver = f"keyboard:{teacher_file.name}"
         else:
             demos = [replay_teleop(loaded, geometry, robot, seed, i) for i in chunk]
             driver = f"teleop:{teacher_file.name}"
@@ -233,7 +276,55 @@ def _import_dataset(tx: store.Transaction, data: formats.Imported, default: str,
 def _describe(kind: str, profile: str, teacher_file: Path | None) -> str:
     if kind == "scripted":
         return f"scripted teleoperating teacher, profile {profile}"
+    if kind == "keyboard":
+        return f"a person at the keyboard (key log {teacher_file})"
     return f"demonstration from {teacher_file}"
+
+
+def _check_keyboard(path: Path, teacher: str, teacher_file: Path | None, runs: int, retry_failed: int,
+                    pace: float | None, log: Path | None, speed_step: float | None, turn_step: float | None) -> bool:
+    """Whether the keyboard teacher drives, refusing its options without it and its bad values with it."""
+    if teacher != "keyboard":
+        given = [o for o, v in (("--pace", pace), ("--log", log), ("--speed-step", speed_step),
+                                ("--turn-step", turn_step)) if v is not None]
+        if given:
+            raise InputError(f"{', '.join(given)}: only apply with --teacher keyboard.")
+        return False
+    if teacher_file is not None:
+        raise InputError("--teacher keyboard drives live; --teacher-file replays a file. Give one of them.")
+    if runs != 1 or retry_failed:
+        raise InputError("--teacher keyboard drives one run at a time; leave out --runs and --retry-failed.")
+    if pace is not None:
+        drive.check_pace(pace)
+    for name, v in (("--speed-step", speed_step), ("--turn-step", turn_step)):
+        if v is not None and not (math.isfinite(v) and 0 < v <= 10):
+            raise InputError(f"{name}: expected a number in (0, 10] (set-point change per key press), got {v}.")
+    if log is not None:
+        check_new_file(Path(log), "--log", "a key log", path)
+    return True
+
+
+def _drive(path: Path, summary: store.StoreSummary | None, geometry: Track, robot: RobotConfig, profile: str, seed: int,
+           pace: float | None, log: Path | None, speed_step: float | None, turn_step: float | None, source: str,
+           ) -> tuple[Demonstration, TeleopLog, Path]:
+    """A run driven live and kept, its key log written (before the store is: a store that cannot be written
+    then leaves the log to replay); :class:`~dwl_cli.errors.Aborted` for one aborted or not kept."""
+    run_index = (max((r.run_id for r in summary.runs), default=0) if summary else 0) + 1
+    out = Path(log) if log is not None else drive.default_log(path, run_index)
+    if log is None:
+        check_new_file(out, "--log", "a key log", path)
+    steps = load_profile(profile) if speed_step is None or turn_step is None else None
+    ss = speed_step if speed_step is not None else steps.speed_step  # type: ignore[union-attr]
+    ts = turn_step if turn_step is not None else steps.turn_step  # type: ignore[union-attr]
+    title = (f"dwl demonstrate · keyboard · track {geometry.name} · run {run_index} · "
+             f"seed {seed} · pace {pace or 1:g}x")
+    kept = drive.drive(geometry, robot, seed, run_index, ss, ts, 1.0 if pace is None else pace, title, source)
+    if kept is None:
+        raise Aborted(f"demonstration not kept (run {run_index} driven); nothing was stored.")
+    if os.path.lexists(out):  # made while the person drove
+        raise InputError(f"--log: {out} appeared while you drove; nothing was stored. Move it away and drive again.")
+    write_teleop_log(out, kept[1])
+    return kept[0], kept[1], out
 
 
 def _load_teacher(teacher: str, profile: str, teacher_file: Path | None, policy: PolicyConfig, robot: RobotConfig):

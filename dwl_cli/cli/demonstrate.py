@@ -29,8 +29,10 @@ def _teachers() -> tuple[str, ...]:
 def command(
     store: Path = StoreOpt,
     source: str = typer.Option("T", "--source", help="Source tag of the demonstration data."),
-    teacher: str = choice("scripted", "--teacher", names=_teachers, metavar="KIND", help="scripted, or file (with --teacher-file)."),
-    profile: str = typer.Option("novice", "--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file."),
+    teacher: str = choice("scripted", "--teacher", names=_teachers, metavar="KIND",
+                          help="scripted; keyboard (you drive, live in this terminal: arrow keys, space stops, q aborts); "
+                               "or file (with --teacher-file)."),
+    profile: str = typer.Option("novice", "--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file (with --teacher keyboard: its press steps)."),
     teacher_file: Optional[Path] = typer.Option(None, "--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV) to import."),
     runs: int = typer.Option(1, "--runs", min=1, help="Number of demonstration runs."),
     track: Optional[str] = typer.Option(None, "--track", help="Track: a name in tracks/ or a path (default: the store's, or paper)."),
@@ -38,6 +40,10 @@ def command(
     robot: Optional[str] = typer.Option(None, "--robot", help="Robot settings TOML, when the store is created."),
     bandwidth: Optional[str] = typer.Option(None, "--bandwidth", metavar="auto|H", help="Kernel bandwidth h when the store is created: auto (default: cross-validation on the data recorded) or a number."),
     retry_failed: int = typer.Option(0, "--retry-failed", min=0, help="Redo up to this many runs that fail (kept as discarded runs, without data)."),
+    pace: Optional[float] = typer.Option(None, "--pace", show_default=False, help="--teacher keyboard: simulated seconds per second (default 1: real time, 30 steps a second; 0.5 for slower hands; up to 1000)."),
+    log: Optional[Path] = typer.Option(None, "--log", help="--teacher keyboard: where the key log (a teleop JSONL file for --teacher-file) is written (default: <store>-run<ID>.teleop.jsonl beside the store)."),
+    speed_step: Optional[float] = typer.Option(None, "--speed-step", show_default=False, help="--teacher keyboard: m/s per up/down press (default: the profile's)."),
+    turn_step: Optional[float] = typer.Option(None, "--turn-step", show_default=False, help="--teacher keyboard: rad/s per left/right press (default: the profile's)."),
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
@@ -45,12 +51,18 @@ def command(
     """Record teacher demonstrations into the store (created when absent)."""
     from dwl_cli.app.demonstrate import demonstrate  # lazy: start-up time
 
-    with progress_bar("demonstrating", quiet) as bar:
+    live = teacher == "keyboard"
+    with progress_bar("demonstrating", quiet or live) as bar:  # no bar over the live screen
         rows = demonstrate(
             store, source=source, teacher=teacher, profile=profile, teacher_file=teacher_file, runs=runs,
             track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, retry_failed=retry_failed,
-            lock_timeout=lock_timeout, progress=bar,
+            lock_timeout=lock_timeout, progress=bar, pace=pace, log=log, speed_step=speed_step, turn_step=turn_step,
         )
+    if live and not quiet:
+        from dwl_cli.app.drive import default_log  # lazy: start-up time
+
+        written = log if log is not None else default_log(store, rows[0].run)
+        typer.echo(f"key log -> {written}; `dwl demonstrate --teacher-file {written}` replays the run.", err=True)
     emit_rows(
         [dataclasses.asdict(r) for r in rows], as_json, f"demonstrations -> {store}",
         [("run", "Run"), ("source", "Source"), ("driver", "Driver"), ("outcome", "Outcome"), ("steps", "Steps"),
