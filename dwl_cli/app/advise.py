@@ -1,4 +1,5 @@
-"""`dwl advise`: a person's advice file (or the scripted advisor) applied to a stored practice run."""
+"""`dwl advise`: a person's advice (a file, or marked on the screen) or the scripted advisor's, applied to a
+stored practice run."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from dwl_cli import store
+from dwl_cli.app.advice_screen import AdviceScreen, advice_session
 from dwl_cli.app.common import check_source_name
 from dwl_cli.app.practice import (
     PracticeRow,
@@ -14,13 +16,17 @@ from dwl_cli.app.practice import (
     commit_feedback,
     practice_row,
 )
-from dwl_cli.core.advice import Feedback
+from dwl_cli.app.screens import check_size
+from dwl_cli.core.advice import Feedback, Stretch
 from dwl_cli.core.advisors import make_advisor
 from dwl_cli.core.practice import Update, feedback_data, incorporate
 from dwl_cli.core.track import Track
-from dwl_cli.errors import InputError
-from dwl_cli.io.advice import check_against_run, load_advice, stretch_json
+from dwl_cli.core.types import RunTrace
+from dwl_cli.errors import Aborted, DwlError, InputError
+from dwl_cli.io.advice import check_against_run, load_advice, stretch_json, write_advice
+from dwl_cli.io.files import check_new_file
 from dwl_cli.io.loaders import load_profile
+from dwl_cli.io.terminal import Terminal, require_terminal
 
 
 def advise(
@@ -38,25 +44,88 @@ def advise(
     Adds the resulting C and A data; the weights were already adapted when the
     run was practised, so only sources entering the data get a weight.
     """
+    _check_sources(path, confirm_source, advice_source)
+    stretches = load_advice(Path(advice_file), run_id)[run_id] if advice_file is not None else None
+    judge_profile = load_profile(judge) if advice_file is None else None
+    return _apply(path, run_id, stretches, advice_file, "file" if advice_file else "scripted", judge_profile,
+                  confirm_source, advice_source, lock_timeout)
+
+
+def advise_interactive(
+    path: Path,
+    *,
+    run_id: int,
+    advice_file: Path | None = None,
+    save: Path | None = None,
+    confirm_source: str = "C",
+    advice_source: str = "A",
+    lock_timeout: float = 30.0,
+) -> PracticeRow:
+    """A person marks the stretches of practice run ``run_id`` on the terminal (:mod:`dwl_cli.app.advice_screen`),
+    starting from ``advice_file``'s if given; Enter applies them exactly as :func:`advise` applies a file's,
+    after writing them as the advice file ``save`` (if given), which `dwl advise --file` replays.
+
+    Nothing is written if the person quits (:class:`~dwl_cli.errors.Aborted`).  The store is not locked
+    while the person looks.
+    """
+    _check_sources(path, confirm_source, advice_source)
+    if save is not None:
+        save = Path(save)
+        check_new_file(save, "--save", "an advice file", path)
+    trace = store.read_run(path, run_id)
+    _check_advisable(trace, run_id, store.read_records(path, "feedback"))
+    initial: list[Stretch] = []
+    if advice_file is not None:
+        initial = load_advice(Path(advice_file), run_id)[run_id]
+        check_against_run(initial, run_id, trace.episode.steps, Path(advice_file))
+    require_terminal("--interactive", "Scripts apply an advice file instead: dwl advise --run ID --file PATH.")
+    term = Terminal()
+    check_size(*term.size(), "--interactive")
+    view = AdviceScreen(trace, Track(store.read_summary(path).track), run_id, initial)
+    with term:
+        stretches = advice_session(term, view)
+    if stretches is None:
+        raise Aborted(f"advice on run {run_id} not applied (q); nothing was written.")
+    if save is not None:
+        write_advice(save, run_id, stretches)
+    try:
+        return _apply(path, run_id, stretches, save or "the marked stretches", "interactive", None, confirm_source,
+                      advice_source, lock_timeout)
+    except DwlError as e:
+        if save is not None:  # the marks are not lost
+            e.args = (f"{e} The stretches are in {save}; `dwl advise --run {run_id} --file {save}` applies them.",)
+        raise
+
+
+def _check_sources(path: Path, confirm_source: str, advice_source: str) -> None:
     check_source_name(confirm_source, "--confirm-source")
     check_source_name(advice_source, "--advice-source")
     s0 = store.read_summary(path)
     check_kind(s0, confirm_source, "confirmation", "--confirm-source")
     check_kind(s0, advice_source, "advice", "--advice-source")
-    stretches = load_advice(Path(advice_file), run_id)[run_id] if advice_file is not None else None
-    judge_profile = load_profile(judge) if advice_file is None else None
+
+
+def _check_advisable(trace: RunTrace, run_id: int, feedback: list[dict]) -> None:
+    """Refuse advice on a run that is not a practice run, or that has feedback already."""
+    if trace.kind != "practice":
+        raise InputError(f"--run: run {run_id} is a {trace.kind} run; advice applies to the learner's practice runs.")
+    done = [r for r in feedback if r["run"] == run_id and r["stretches"]]
+    if done:
+        raise InputError(f"--run: run {run_id} already has feedback ({len(done[0]['stretches'])} stretches); advising it again would add its data twice.")
+
+
+def _apply(path: Path, run_id: int, stretches: list[Stretch] | None, label: Path | str | None, advisor: str,
+           judge_profile, confirm_source: str, advice_source: str, lock_timeout: float) -> PracticeRow:
+    """The feedback (``stretches``, named ``label`` in messages; or the scripted advisor's) on run ``run_id``
+    added in one transaction, recorded as from ``advisor``."""
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
         trace = tx.run(run_id)
-        if trace.kind != "practice":
-            raise InputError(f"--run: run {run_id} is a {trace.kind} run; advice applies to the learner's practice runs.")
-        done = [r for r in tx.records("feedback") if r["run"] == run_id and r["stretches"]]
-        if done:
-            raise InputError(f"--run: run {run_id} already has feedback ({len(done[0]['stretches'])} stretches); advising it again would add its data twice.")
+        _check_advisable(trace, run_id, tx.records("feedback"))
         ep = trace.episode
         s = tx.summary
         if stretches is not None:
-            check_against_run(stretches, run_id, ep.steps, Path(advice_file))
+            check_against_run(stretches, run_id, ep.steps, label)  # type: ignore[arg-type]
             feedback = Feedback(tuple(stretches))
         else:
             feedback = make_advisor("scripted", judge_profile).feedback(ep, Track(s.track), s.robot)
@@ -66,5 +135,5 @@ def advise(
         lw = np.array([s.log_weights[n] for n in names])
         weights, _ = incorporate(names, lw, points, new_data, kinds, Update())
         new_points = commit_feedback(tx, run_id, new_data, kinds, weights)
-        tx.put_record("feedback", {"run": run_id, "advisor": "file" if advice_file else "scripted", "stretches": [stretch_json(x) for x in feedback.stretches]})
+        tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [stretch_json(x) for x in feedback.stretches]})
         return practice_row(tx, run_id, ep, new_points)

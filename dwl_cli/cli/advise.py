@@ -1,4 +1,5 @@
-"""`dwl advise`: advice on a stored practice run, from a file or the scripted advisor (over :mod:`dwl_cli.app.advise`)."""
+"""`dwl advise`: advice on a stored practice run, from a file, marked on the screen or from the scripted advisor
+(over :mod:`dwl_cli.app.advise`)."""
 
 from __future__ import annotations
 
@@ -26,6 +27,8 @@ def command(
     run: int = typer.Option(..., "--run", help="The practice run to advise."),
     file: Optional[Path] = typer.Option(None, "--file", help="A person's advice: JSON list of stretches (see teachers/example-advice.json)."),
     advisor: Optional[str] = choice(None, "--advisor", names=advisors, metavar="ADVISOR", help="scripted: let the scripted advisor judge the run instead of a file."),
+    interactive: bool = typer.Option(False, "--interactive", help="Mark the stretches yourself on the run drawn in this terminal (starting from --file's, if given); Enter applies them."),
+    save: Optional[Path] = typer.Option(None, "--save", help="--interactive: also write the stretches applied as an advice file, which --file replays."),
     judge: str = JudgeOpt,
     confirm_source: str = ConfirmSourceOpt,
     advice_source: str = AdviceSourceOpt,
@@ -35,12 +38,25 @@ def command(
 ) -> None:
     """Apply advice to a stored practice run and add the resulting C and A data."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
-    if (file is None) == (advisor is None or advisor == "none"):
-        raise InputError("advise: give exactly one of --file PATH or --advisor scripted.")
-    from dwl_cli.app.advise import advise  # lazy: start-up time
+    scripted = not (advisor is None or advisor == "none")
+    if interactive:
+        if scripted:
+            raise InputError("advise: --interactive is your own advice; leave out --advisor.")
+        from dwl_cli.app.advise import advise_interactive  # lazy: start-up time
 
-    row = advise(
-        store, run_id=run, advice_file=file, judge=judge, confirm_source=confirm_source,
-        advice_source=advice_source, lock_timeout=lock_timeout,
-    )
+        row = advise_interactive(store, run_id=run, advice_file=file, save=save, confirm_source=confirm_source,
+                                 advice_source=advice_source, lock_timeout=lock_timeout)
+        if save is not None:
+            typer.echo(f"advice file -> {save}; `dwl advise --run {run} --file {save}` replays it.", err=True)
+    else:
+        if save is not None:
+            raise InputError("--save: only applies with --interactive (an advice file is already a file).")
+        if (file is None) == (not scripted):
+            raise InputError("advise: give exactly one of --file PATH, --interactive or --advisor scripted.")
+        from dwl_cli.app.advise import advise  # lazy: start-up time
+
+        row = advise(
+            store, run_id=run, advice_file=file, judge=judge, confirm_source=confirm_source,
+            advice_source=advice_source, lock_timeout=lock_timeout,
+        )
     practice_line(row, as_json, True)
