@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -54,6 +55,44 @@ def test_every_registered_command_takes_help_quiet_and_json(name: str):
     assert r.exit_code == 0, r.stderr
     for option in ("--quiet", "--json", "--help"):
         assert option in r.stdout, (name, option)
+
+
+@pytest.mark.parametrize("name", [None] + [name for name, _ in COMMANDS])
+def test_help_shows_no_type_for_flags(name: str | None):
+    """A flag takes no value: --json, --quiet, --force, --help ... show no ``<bool>`` in the type column."""
+    r = dwl(*([name] if name else []), "--help")
+    assert r.exit_code == 0 and "--help" in r.stdout
+    assert "<bool>" not in r.stdout, name
+
+
+def _option_rows(text: str, option: str) -> list[str]:
+    """The type column of ``option``'s row in a `--help` table, over the lines it takes (up to the next option)."""
+    lines = [line.strip("│ ") for line in text.splitlines()]
+    i = next(k for k, line in enumerate(lines) if option in line.split()[:2])
+    rows = [lines[i].split(option, 1)[1].split()[0]]
+    for line in lines[i + 1 :]:
+        if line.startswith(("-", "*")) or not line.strip():
+            break
+        rows.append(line.split()[0])
+    return rows
+
+
+def test_help_lists_the_choices_of_a_choice_option():
+    from dwl_cli.app.plot import FIGURES
+    from dwl_cli.core.stats import ERROR_BARS
+
+    r = dwl("plot", "--help", env={"COLUMNS": "80"})
+    figure = _option_rows(r.stdout, "--figure")
+    assert "".join(figure[:3]) == "|".join(FIGURES) and all(len(x) <= 20 for x in figure[:3]), figure
+    assert _option_rows(r.stdout, "--error-bars")[0] == "|".join(ERROR_BARS)
+    assert _option_rows(dwl("evaluate", "--help").stdout, "--weights")[0] == "learned|equal"
+
+
+def test_merge_help_names_its_arguments_plainly():
+    r = dwl("merge", "--help")
+    assert r.exit_code == 0
+    assert re.search(r"merge \[OPTIONS\] SHARD\.\.\. *$", r.stdout, re.M) and "{SHARD}" not in r.stdout
+    assert "list[Path]" not in r.stdout and "SHARD..." in r.stdout.split("Arguments")[1]
 
 
 def test_help_imports_neither_the_core_nor_the_store():

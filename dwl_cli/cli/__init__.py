@@ -14,7 +14,7 @@ import importlib
 import os
 import sys
 
-from dwl_cli.cli.common import app
+from dwl_cli.cli.common import Command, app
 from dwl_cli.errors import DwlError
 
 __all__ = ["COMMANDS", "app", "main"]
@@ -35,7 +35,7 @@ COMMANDS: tuple[tuple[str, str], ...] = (
 )
 
 for _name, _module in COMMANDS:
-    app.command(_name)(importlib.import_module(f"{__name__}.{_module}").command)
+    app.command(_name, cls=Command)(importlib.import_module(f"{__name__}.{_module}").command)
 
 
 def main() -> None:

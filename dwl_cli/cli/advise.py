@@ -25,7 +25,7 @@ def command(
     store: Path = StoreOpt,
     run: int = typer.Option(..., "--run", help="The practice run to advise."),
     file: Optional[Path] = typer.Option(None, "--file", help="A person's advice: JSON list of stretches (see teachers/example-advice.json)."),
-    advisor: Optional[str] = choice(None, "--advisor", names=advisors, metavar="ADVISOR", help="scripted: let the scripted advisor judge the run instead of a file."),
+    advisor: Optional[str] = choice(None, "--advisor", names=advisors, help="scripted: let the scripted advisor judge the run instead of a file."),
     judge: str = JudgeOpt,
     confirm_source: str = ConfirmSourceOpt,
     advice_source: str = AdviceSourceOpt,

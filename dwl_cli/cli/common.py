@@ -16,7 +16,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 import typer
 from rich.console import Console
-from typer.core import TyperGroup
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from dwl_cli import __version__
 from dwl_cli.cancel import BEFORE_WORK, WORK_KEPT
@@ -26,7 +26,71 @@ _UsageError = typer.BadParameter.__mro__[1]  # click's UsageError (typer's own c
 
 
 
-class _Group(TyperGroup):
+class _Option(TyperOption):
+    """An option as `--help` shows it: a flag without a type (it takes no value), a :class:`Names` choice
+    without a metavar of its own by its names (read from their home only when the help is drawn)."""
+
+    def display_type_rich(self, ctx: typer.Context) -> str | None:
+        if self.is_flag:
+            return None
+        names = getattr(getattr(self.type_descriptor, "parameter_info", None), "parser", None)
+        if isinstance(names, Names) and self.metavar is None:
+            return _lines("|".join(names.names), "|")
+        return super().display_type_rich(ctx)
+
+
+def _lines(text: str, sep: str, width: int = 20) -> str:
+    """``text`` broken after ``sep`` into lines of at most ``width`` characters where it can be (a narrow
+    help column then wraps between two names, not inside one)."""
+    lines = [""]
+    for part in text.split(sep):
+        piece = part if lines[-1] == "" else sep + part
+        if lines[-1] and len(lines[-1]) + len(piece) > width:
+            lines[-1] += sep
+            lines.append(part)
+        else:
+            lines[-1] += piece
+    return "\n".join(lines)
+
+
+class _Argument(TyperArgument):
+    """An argument as `--help` shows it: by its metavar alone (``SHARD...``), not by a Python type
+    (``<list[Path]>``), and in the usage line without braces (``dwl merge [OPTIONS] SHARD...``)."""
+
+    def display_type_rich(self, ctx: typer.Context) -> str | None:
+        return None if self.metavar else super().display_type_rich(ctx)
+
+    def get_usage_pieces(self, ctx: typer.Context) -> list[str]:
+        name = self.metavar or (self.name or "").upper()
+        if self.nargs != 1 and not name.endswith("..."):
+            name += "..."
+        return [name if self.required else f"[{name}]"]
+
+
+def _shown_plainly(params: Iterable[Any]) -> None:
+    """Make typer's options and arguments :class:`_Option` and :class:`_Argument` (how help shows them)."""
+    for p in params:
+        if type(p) is TyperOption:
+            p.__class__ = _Option
+        elif type(p) is TyperArgument:
+            p.__class__ = _Argument
+
+
+class _Plain:
+    """Help of a command or of the group: its options and arguments (--help and typer's completion options
+    too) shown by :func:`_shown_plainly`."""
+
+    def get_params(self, ctx: typer.Context) -> list[Any]:
+        params = super().get_params(ctx)  # type: ignore[misc]
+        _shown_plainly(params)
+        return params
+
+
+class Command(_Plain, TyperCommand):
+    """Every dwl command's class (:data:`dwl_cli.cli.COMMANDS` registers them with it)."""
+
+
+class _Group(_Plain, TyperGroup):
     """Turns dwl errors into one stderr line and an exit code; lists commands in definition order."""
 
     def list_commands(self, ctx: typer.Context) -> list[str]:
@@ -105,8 +169,9 @@ class Names:
         return [n for n in self.names if n.startswith(incomplete)]
 
 
-def choice(default: Any, *decls: str, names: Callable[[], Iterable[str]], metavar: str, help: str) -> Any:
-    """A typer option whose value is one of ``names()`` (checked when parsed, completed in the shell)."""
+def choice(default: Any, *decls: str, names: Callable[[], Iterable[str]], help: str, metavar: str | None = None) -> Any:
+    """A typer option whose value is one of ``names()`` (checked when parsed, completed in the shell);
+    `--help` lists the names (``a|b|c``) unless a ``metavar`` is given (for a long list its help text gives)."""
     n = Names(names)
     return typer.Option(default, *decls, parser=n, autocompletion=n.complete, metavar=metavar, help=help)
 

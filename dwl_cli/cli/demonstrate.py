@@ -29,7 +29,7 @@ def _teachers() -> tuple[str, ...]:
 def command(
     store: Path = StoreOpt,
     source: str = typer.Option("T", "--source", help="Source tag of the demonstration data."),
-    teacher: str = choice("scripted", "--teacher", names=_teachers, metavar="KIND", help="scripted, or file (with --teacher-file)."),
+    teacher: str = choice("scripted", "--teacher", names=_teachers, help="scripted, or file (with --teacher-file)."),
     profile: str = typer.Option("novice", "--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file."),
     teacher_file: Optional[Path] = typer.Option(None, "--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV) to import."),
     runs: int = typer.Option(1, "--runs", min=1, help="Number of demonstration runs."),

@@ -32,7 +32,7 @@ def _weights() -> tuple[str, ...]:
 def command(
     store: Path = StoreOpt,
     sources: Optional[str] = typer.Option(None, "--sources", help="Comma-separated sources the policy may use (default: all)."),
-    weights: str = choice("learned", "--weights", names=_weights, metavar="WEIGHTS", help="The store's learned weights, or equal weights."),
+    weights: str = choice("learned", "--weights", names=_weights, help="The store's learned weights, or equal weights."),
     conditions: Optional[str] = typer.Option(None, "--conditions", help="'paper': each source alone, all equal, all learned (Fig. 5)."),
     runs: int = typer.Option(20, "--runs", help="Test executions per condition."),
     track: Optional[str] = typer.Option(None, "--track", help="Evaluate on another track (a name in tracks/ or a path)."),

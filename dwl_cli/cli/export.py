@@ -19,7 +19,7 @@ def _formats() -> tuple[str, ...]:
 
 def command(
     out: Path = typer.Argument(..., metavar="OUT", help="robomimic: the HDF5 file to write; minari: the dataset directory (OUT/data/...)."),
-    fmt: str = choice(..., "--format", names=_formats, metavar="FORMAT", help="robomimic (data/demo_N, mask/<source>) or minari (metadata.json, main_data.hdf5)."),
+    fmt: str = choice(..., "--format", names=_formats, help="robomimic (data/demo_N, mask/<source>) or minari (metadata.json, main_data.hdf5)."),
     store: Path = StoreOpt,
     dataset_id: Optional[str] = typer.Option(None, "--dataset-id", help="Minari dataset id (default: dwl/<track>-v0)."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),

@@ -14,7 +14,7 @@ from dwl_cli.cli.reproduce import show_results
 
 
 def command(
-    files: list[Path] = typer.Argument(..., metavar="SHARD", help="The shard files of one sharded command, all N of them."),
+    files: list[Path] = typer.Argument(..., metavar="SHARD...", help="The shard files of one sharded command, all N of them."),
     store: Path = StoreOpt,
     out: Optional[Path] = typer.Option(None, "--out", help="For reproduce shards: where report.md and summary.json go (default: the shards' directory)."),
     lock_timeout: float = LockOpt,

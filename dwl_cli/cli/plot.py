@@ -24,14 +24,14 @@ def _error_bars() -> tuple[str, ...]:
     return ERROR_BARS
 
 
-ErrorBarsOpt = choice("std", "--error-bars", names=_error_bars, metavar="KIND",
+ErrorBarsOpt = choice("std", "--error-bars", names=_error_bars,
                       help="Error bars of Figs. 5 and 6: std (one standard deviation), ci (95% interval of the mean) "
                            "or var (variance, the paper's choice).")
 
 
 def command(
     store: Path = StoreOpt,
-    figure: str = choice(..., "--figure", names=_figures, metavar="FIGURE", help="weights (Fig. 3), performance (Fig. 4), evaluation (Fig. 5), relearn (Fig. 6), or run."),
+    figure: str = choice(..., "--figure", names=_figures, help="weights (Fig. 3), performance (Fig. 4), evaluation (Fig. 5), relearn (Fig. 6), or run."),
     out: Path = typer.Option(..., "--out", help="Output file: .png, .svg or .pdf."),
     run: Optional[int] = typer.Option(None, "--run", help="With --figure run: the run to draw."),
     error_bars: str = ErrorBarsOpt,
