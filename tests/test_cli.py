@@ -159,6 +159,23 @@ def test_table_output_goes_to_stdout(demo_store: Path):
     assert f"last written by dwl {__version__}" in dwl("info", "--store", demo_store).stdout
 
 
+def test_info_shows_normalized_weights_beside_log_w(practiced: Path):
+    """Each source's weight w_i / sum_k w_k next to its log w, in the table and in --json."""
+    sources = json.loads(dwl("info", "--store", practiced, "--json").stdout)["sources"]
+    lw = np.array([src["log_weight"] for src in sources])
+    assert len(sources) == 3 and np.ptp(lw) > 0
+    expected = np.exp(lw) / np.exp(lw).sum()
+    assert [src["weight"] for src in sources] == pytest.approx(expected.tolist(), abs=1e-12)
+    assert sum(src["weight"] for src in sources) == pytest.approx(1.0)
+    text = dwl("info", "--store", practiced).stdout
+    head = next(line for line in text.splitlines() if "Source" in line)
+    assert head.index("log w") < head.index("Weight")
+    for src, w in zip(sources, expected):
+        row = next(line for line in text.splitlines() if line.startswith(f"│ {src['name']} "))
+        cells = [c.strip() for c in row.strip("│").split("│")]
+        assert cells[4:6] == [f"{src['log_weight']:.3f}", f"{w:.3f}"], row
+
+
 def test_store_from_env(demo_store: Path):
     r = dwl("info", "--json", env={"DWL_STORE": str(demo_store)})
     assert r.exit_code == 0 and json.loads(r.stdout)["store"] == str(demo_store)

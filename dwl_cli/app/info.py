@@ -7,6 +7,7 @@ from pathlib import Path
 from dwl_cli import store
 from dwl_cli.app.learning import last_learning  # not from app.common: start-up time
 from dwl_cli.core.models import PolicyConfig
+from dwl_cli.core.weights import normalized_weights
 
 
 def _window(w: str | int) -> str:
@@ -33,8 +34,12 @@ def selection(policy: PolicyConfig) -> dict:
 
 
 def info(path: Path) -> dict:
-    """A summary of the store: track, robot, policy, sources with point counts and weights, runs."""
+    """A summary of the store: track, robot, policy, sources with point counts and weights, runs.
+
+    Each source's ``weight`` is its normalized weight w_i / sum_k w_k (from the store's log-weights; a source
+    at log w = -inf has 0): the factor of its support in the selection probability p_i(z) (Eq. 6)."""
     s = store.read_summary(path)
+    weights = normalized_weights([src.log_weight for src in s.sources]) if s.sources else []
     by_kind: dict[str, int] = {}
     for r in s.runs:
         by_kind[r.kind] = by_kind.get(r.kind, 0) + 1
@@ -54,10 +59,11 @@ def info(path: Path) -> dict:
                 "points": src.n_points,
                 "share": src.n_points / total,
                 "log_weight": src.log_weight,
+                "weight": float(w),
                 "introduced_run": src.introduced_run,
                 "description": src.description,
             }
-            for src in s.sources
+            for src, w in zip(s.sources, weights)
         ],
         "runs": {"total": len(s.runs), **by_kind},
         "learning": learning(path, s),

@@ -10,7 +10,7 @@ from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, stdout_console
 
 
 def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = QuietOpt) -> None:
-    """Summarise a store: track, sources with point counts and weights, runs."""
+    """Summarise a store: track, sources with point counts, log-weights and normalized weights, runs."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from rich.table import Table  # lazy: start-up time
 
@@ -30,8 +30,10 @@ def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = Quiet
     if s["learning"]:
         out.print(f"weights last adapted: {s['learning']['text']}", markup=False)
     table = Table(title="sources", title_justify="left")
-    for head in ("Source", "Kind", "Points", "Share", "log w", "Description"):
-        table.add_column(head)
+    for head, justify in (("Source", "left"), ("Kind", "left"), ("Points", "right"), ("Share", "right"), ("log w", "right"),
+                          ("Weight", "right"), ("Description", "left")):
+        table.add_column(head, justify=justify)  # type: ignore[arg-type]
     for src in s["sources"]:
-        table.add_row(src["name"], src["kind"], str(src["points"]), f"{src['share']:.2f}", f"{src['log_weight']:.3f}", src["description"])
+        table.add_row(src["name"], src["kind"], str(src["points"]), f"{src['share']:.2f}", f"{src['log_weight']:.3f}",
+                      f"{src['weight']:.3f}", src["description"])
     out.print(table)
