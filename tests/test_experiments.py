@@ -385,11 +385,35 @@ def test_evaluate_on_the_held_out_track(base: Path, tmp_path: Path):
     assert store.read_summary(path).track.name == "paper"  # the store keeps its track
 
 
+def _table(text: str) -> list[list[str]]:
+    """The header and the rows of a rich table in ``text``, as lists of cells."""
+    return [[c.strip() for c in line.strip()[1:-1].replace("┃", "│").split("│")]
+            for line in text.splitlines() if line.startswith(("│", "┃"))]
+
+
 def test_evaluate_table_output(base: Path, tmp_path: Path):
+    """The table shows each mean with the standard deviation over the runs, to 4 decimals (not the variance,
+    which for speeds is ~1e-5 and read 0.000)."""
     path = _copy(base, tmp_path)
-    r = dwl("evaluate", "--store", path, "--sources", "T", "--runs", "2")
+    r = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "3")
     assert r.exit_code == 0, r.stderr
-    assert "evaluation 1 on paper (2 runs per condition, seed 0)" in r.stdout and r.stderr == ""
+    assert "evaluation 1 on paper (3 runs per condition, seed 0)" in r.stdout and r.stderr == ""
+    head, row = _table(r.stdout)
+    assert head == ["Condition", "Weights", "Runs", "Success", "Distance m", "± std", "Speed m/s", "± std"]
+    (cond,) = store.read_records(path, "evaluation")[0]["conditions"]
+    assert 0 < cond["mean_speed"]["std"] < 0.05
+    assert row[4:] == [f"{cond['distance']['mean']:.3f}", f"{cond['distance']['std']:.4f}",
+                       f"{cond['mean_speed']['mean']:.3f}", f"{cond['mean_speed']['std']:.4f}"]
+
+
+def test_relearn_table_shows_the_std(base: Path, tmp_path: Path):
+    path = _copy(base, tmp_path)
+    r = dwl("relearn-weights", "--store", path, "--runs", "2", "--repeats", "3")
+    assert r.exit_code == 0, r.stderr
+    head, *rows = _table(r.stdout)
+    assert head == ["Source", "Mean weight", "± std"]
+    rec = store.read_records(path, "relearn")[0]
+    assert rows == [[n, f"{m:.3f}", f"{sd:.4f}"] for n, m, sd in zip(rec["sources"], rec["mean"], rec["std"])]
 
 
 # ---------------------------------------------------------------- CLI: relearn-weights

@@ -214,8 +214,9 @@ def plain(v: Any) -> Any:
     return v
 
 
-def emit_rows(rows: list[dict], as_json: bool, title: str, columns: list[tuple[str, str]]) -> None:
-    """Rows to stdout: JSON Lines, or a rich table of ``columns`` ((key, header) pairs)."""
+def emit_rows(rows: list[dict], as_json: bool, title: str, columns: list[tuple[str, ...]]) -> None:
+    """Rows to stdout: JSON Lines (every key of each row), or a rich table of ``columns``: (key, header) or
+    (key, header, format spec of its numbers; default :func:`cell`'s)."""
     if as_json:
         for r in rows:
             sys.stdout.write(json.dumps({k: plain(v) for k, v in r.items()}) + "\n")
@@ -223,11 +224,11 @@ def emit_rows(rows: list[dict], as_json: bool, title: str, columns: list[tuple[s
     from rich.table import Table  # lazy: start-up time
 
     table = Table(title=title, title_justify="left")
-    for key, head in columns:
+    for key, head, *_ in columns:
         numeric = bool(rows) and isinstance(rows[0].get(key), (int, float))
         table.add_column(head, justify="right" if numeric else "left")
     for r in rows:
-        table.add_row(*(cell(r.get(k)) for k, _ in columns))
+        table.add_row(*(cell(r.get(key), *spec) for key, _, *spec in columns))
     stdout_console().print(table)
 
 
@@ -237,12 +238,18 @@ def stdout_console() -> Console:
     return c if c.is_terminal else Console(soft_wrap=True, width=160)
 
 
-def cell(v: Any) -> str:
+def cell(v: Any, spec: str = ".3f") -> str:
+    """A table cell: a float by ``spec``, None as "-"."""
     if v is None:
         return "-"
     if isinstance(v, float):
-        return f"{v:.3f}"
+        return f"{v:{spec}}"
     return str(v)
+
+
+STD = ".4f"
+"""How the tables show a standard deviation (the spread columns): one more decimal than the means, so that a
+spread of a few thousandths (speeds over test runs: about 0.002 m/s) keeps two significant digits."""
 
 
 @contextmanager

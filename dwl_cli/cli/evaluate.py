@@ -12,6 +12,7 @@ from dwl_cli.cli.common import (
     LockOpt,
     QuietOpt,
     SchedulerOpt,
+    STD,
     SeedOpt,
     ShardOpt,
     ShardOutOpt,
@@ -57,7 +58,10 @@ def command(
 
 
 def show_evaluation(rec: dict, as_json: bool) -> None:
-    """An evaluation record (of `dwl evaluate` or `dwl merge`): one row per condition."""
+    """An evaluation record (of `dwl evaluate` or `dwl merge`): one row per condition.
+
+    The table shows each mean with its standard deviation over the runs (in the mean's unit; --json has the
+    variances too): a variance of speeds is about 1e-5 (m/s)^2, nothing at the table's three decimals."""
     rows = [
         {"condition": c["name"], "sources": ",".join(c["sources"]), "weights": c["weights"], "n": c["n"],
          "success_rate": c["success_rate"], "distance_mean": c["distance"]["mean"], "distance_var": c["distance"]["var"],
@@ -67,7 +71,8 @@ def show_evaluation(rec: dict, as_json: bool) -> None:
     ]
     emit_rows(rows, as_json, f"evaluation {rec['record']} on {rec['track']} ({rec['runs']} runs per condition, seed {rec['seed']}{_selection(rec)})",
               [("condition", "Condition"), ("weights", "Weights"), ("n", "Runs"), ("success_rate", "Success"),
-               ("distance_mean", "Distance m"), ("distance_var", "var"), ("speed_mean", "Speed m/s"), ("speed_var", "var")])
+               ("distance_mean", "Distance m"), ("distance_std", "± std", STD), ("speed_mean", "Speed m/s"),
+               ("speed_std", "± std", STD)])
 
 
 def _selection(rec: dict) -> str:

@@ -14,6 +14,7 @@ from dwl_cli.cli.common import (
     LockOpt,
     QuietOpt,
     SchedulerOpt,
+    STD,
     SeedOpt,
     ShardOpt,
     SelectOpt,
@@ -54,7 +55,8 @@ def command(
 
 
 def show_relearn(rec: dict, as_json: bool) -> None:
-    """A relearn record (of `dwl relearn-weights` or `dwl merge`): one row per source."""
+    """A relearn record (of `dwl relearn-weights` or `dwl merge`): one row per source, its mean weight over the
+    repeats with their standard deviation (--json has the variance too)."""
     runs, repeats = rec["runs"], rec["n_repeats"]
     rows = [{"source": n, "mean": m, "var": v, "std": s, "runs": runs, "repeats": repeats, "rule": rec["rule"],
              "ranking": ">".join(rec["ranking"]), "ranking_agreement": rec["ranking_agreement"], "saved": rec["saved"],
@@ -62,4 +64,4 @@ def show_relearn(rec: dict, as_json: bool) -> None:
             for n, m, v, s in zip(rec["sources"], rec["mean"], rec["var"], rec["std"])]
     emit_rows(rows, as_json, f"relearned weights, record {rec['record']} ({runs} runs x {repeats} repeats, rule {rec['rule']}, {rec.get('select', 'step')}; "
               f"ranking {'>'.join(rec['ranking'])} in {rec['ranking_agreement']:.0%} of repeats)",
-              [("source", "Source"), ("mean", "Mean weight"), ("var", "var"), ("std", "std")])
+              [("source", "Source"), ("mean", "Mean weight"), ("std", "± std", STD)])
