@@ -406,6 +406,24 @@ def test_evaluate_table_output(base: Path, tmp_path: Path):
                        f"{cond['mean_speed']['mean']:.3f}", f"{cond['mean_speed']['std']:.4f}"]
 
 
+def test_evaluate_no_record_leaves_the_store_byte_for_byte(base: Path, tmp_path: Path):
+    """--no-record: the same numbers as a recorded evaluation, printed only; the store file, its mtime and its
+    directory stay as they were (no record, no lock or temporary file)."""
+    path = _copy(base, tmp_path)
+    before, stat, listing = path.read_bytes(), path.stat(), sorted(tmp_path.iterdir())
+    r = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "2", "--no-record", "--json")
+    assert r.exit_code == 0, r.stderr
+    (row,) = json_lines(r.stdout)
+    assert row["record"] is None and row["n"] == 2
+    table = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "2", "--no-record")
+    assert table.exit_code == 0 and "evaluation (not recorded) on paper" in table.stdout
+    assert path.read_bytes() == before and path.stat().st_mtime_ns == stat.st_mtime_ns
+    assert sorted(tmp_path.iterdir()) == listing and store.read_records(path, "evaluation") == []
+    recorded = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "2", "--json")
+    assert {**json_lines(recorded.stdout)[0], "record": None} == row  # the same numbers, kept this time
+    assert len(store.read_records(path, "evaluation")) == 1 and path.read_bytes() != before
+
+
 def test_relearn_table_shows_the_std(base: Path, tmp_path: Path):
     path = _copy(base, tmp_path)
     r = dwl("relearn-weights", "--store", path, "--runs", "2", "--repeats", "3")

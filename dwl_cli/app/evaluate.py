@@ -58,8 +58,10 @@ def evaluate(
     shard: str | None = None,
     shard_out: Path | None = None,
     lock_timeout: float = 30.0,
+    record: bool = True,
 ) -> dict:
-    """Test executions (no data added) per condition; the evaluation is kept as a store record.
+    """Test executions (no data added) per condition; the evaluation is kept as a store record, or with
+    ``record=False`` only returned (its ``record`` None; the store is not written at all).
 
     ``conditions='paper'`` runs Fig. 5's conditions; otherwise one condition of
     ``sources`` (default: all) with ``weights`` learned or equal.  The run indices
@@ -98,7 +100,8 @@ def evaluate(
                   "learned_log_weights": s.log_weights, "select": selection.label}
         per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
         return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
-    return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout, selection.label)
+    return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout, selection.label,
+                            record)
 
 
 def learned_selection(path: Path, s: store.StoreSummary) -> SourceSelection:
@@ -120,9 +123,12 @@ def check_selection(text: str) -> SourceSelection:
 
 
 def _save_evaluation(path: Path, track_name: str, seed: int, runs: int, results: list[dict],
-                     learned: dict[str, float], lock_timeout: float, select: str = "step") -> dict:
+                     learned: dict[str, float], lock_timeout: float, select: str = "step", keep: bool = True) -> dict:
+    """The evaluation record, kept in the store (its number in ``record``) unless not ``keep`` (``record`` None)."""
     record = {"track": track_name, "seed": seed, "runs": runs, "select": select, "conditions": results,
               "learned_log_weights": learned}
+    if not keep:
+        return {**record, "record": None}
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
         record["record"] = tx.put_record("evaluation", record)
     return record

@@ -45,6 +45,9 @@ def command(
     shard: Optional[str] = ShardOpt,
     shard_out: Optional[Path] = ShardOutOpt,
     lock_timeout: float = LockOpt,
+    record: bool = typer.Option(True, "--record/--no-record",
+                                help="Keep the evaluation as a store record (for `dwl plot --figure evaluation`); "
+                                     "--no-record only prints it and leaves the store as it was, byte for byte."),
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -53,7 +56,8 @@ def command(
     from dwl_cli.app.evaluate import evaluate  # lazy: start-up time
 
     rec = evaluate(store, sources=sources, weights=weights, conditions=conditions, runs=runs, track=track, seed=seed, select=select,
-                   workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out, lock_timeout=lock_timeout)
+                   workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out, lock_timeout=lock_timeout,
+                   record=record)
     (show_shard if "shard_file" in rec else show_evaluation)(rec, as_json)
 
 
@@ -69,7 +73,8 @@ def show_evaluation(rec: dict, as_json: bool) -> None:
          "speed_std": c["mean_speed"]["std"], "track": rec["track"], "record": rec["record"]}
         for c in rec["conditions"]
     ]
-    emit_rows(rows, as_json, f"evaluation {rec['record']} on {rec['track']} ({rec['runs']} runs per condition, seed {rec['seed']}{_selection(rec)})",
+    number = "(not recorded)" if rec["record"] is None else rec["record"]
+    emit_rows(rows, as_json, f"evaluation {number} on {rec['track']} ({rec['runs']} runs per condition, seed {rec['seed']}{_selection(rec)})",
               [("condition", "Condition"), ("weights", "Weights"), ("n", "Runs"), ("success_rate", "Success"),
                ("distance_mean", "Distance m"), ("distance_std", "± std", STD), ("speed_mean", "Speed m/s"),
                ("speed_std", "± std", STD)])
