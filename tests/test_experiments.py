@@ -494,6 +494,44 @@ def test_plot_writes_a_png(experimented: dict, tmp_path: Path, figure: str, extr
 
 
 @pytest.fixture(scope="module")
+def two_evaluations(base: Path, tmp_path_factory) -> Path:
+    """The base store with evaluation record 1 (sources T, 3 runs) and record 2 (T,A equal, 2 runs)."""
+    path = _copy(base, tmp_path_factory.mktemp("two"))
+    for args in (["--sources", "T", "--runs", "3"], ["--sources", "T,A", "--weights", "equal", "--runs", "2"]):
+        assert dwl("evaluate", "--store", path, *args, "-q").exit_code == 0
+    return path
+
+
+@pytest.mark.parametrize("number, runs, conditions", [(None, 2, ["T,A (equal)"]), (1, 3, ["T"]), (2, 2, ["T,A (equal)"])])
+def test_plot_record_picks_the_evaluation(two_evaluations: Path, tmp_path: Path, monkeypatch, number, runs, conditions):
+    """--record N draws evaluation record N (default: the newest); the title says which."""
+    from dwl_cli.io import figures
+
+    drawn = []
+    monkeypatch.setattr(figures, "_save", lambda fig, out: drawn.append(fig))
+    extra = [] if number is None else ["--record", number]
+    r = dwl("plot", "--store", two_evaluations, "--figure", "evaluation", "--out", tmp_path / "e.png", *extra, "--json")
+    assert r.exit_code == 0, r.stderr
+    assert json_lines(r.stdout)[0]["record"] == number
+    speed, distance = drawn[0].axes
+    title = speed.get_title().replace("\n", " ")
+    assert title.startswith(f"Evaluation record {number or 2}: test set") and f"mean of {runs} runs" in title
+    assert [t.get_text().split("\n")[0] for t in distance.get_xticklabels()] == conditions
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--figure", "evaluation", "--record", "3"], ["--record", "evaluation records 1 to 2, not 3", "dwl evaluate"]),
+    (["--figure", "evaluation", "--record", "0"], ["--record", "not 0"]),
+    (["--figure", "relearn", "--record", "1"], ["no relearn record yet", "dwl relearn-weights"]),
+    (["--figure", "weights", "--record", "1"], ["--record", "only --figure evaluation or relearn", "'weights'"]),
+])
+def test_plot_record_refusals(two_evaluations: Path, tmp_path: Path, args: list[str], words: list[str]):
+    before = two_evaluations.read_bytes()
+    refused(dwl("plot", "--store", two_evaluations, *args, "--out", tmp_path / "f.png"), *words)
+    assert two_evaluations.read_bytes() == before and not (tmp_path / "f.png").exists()
+
+
+@pytest.fixture(scope="module")
 def demo_only(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("demo") / "dwl.h5"
     r = dwl("demonstrate", "--store", path, "--seed", "0", "--bandwidth", "0.15")

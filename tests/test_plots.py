@@ -213,7 +213,7 @@ def test_evaluation_error_bars_are_what_their_label_says(tmp_path, figures, kind
     plots.plot_evaluation(_evaluation(), tmp_path / "e.svg", error_bars=kind, bounds={"distance": 10.34, "mean_speed": 1.0})
     speed, distance = figures[0].axes
     assert label in speed.get_ylabel() and label in distance.get_ylabel()
-    assert plots.ERROR_BAR_LABELS[kind] in speed.get_title()
+    assert plots.ERROR_BAR_LABELS[kind] in speed.get_title().replace("\n", " ")  # wrapped to the figure's width
     # T: distance 9.0 with variance 0.4 over n = 4 runs; the all-sources rows 10.3 with variance 0.01
     sd = 0.4**0.5
     half = {"std": sd, "var": 0.4, "ci": 3.182446305284263 * sd / 2}[kind]
@@ -236,7 +236,7 @@ def test_relearn_error_bars_stay_inside_0_1_and_say_what_they_are(tmp_path, figu
     rec = {**_relearn(), "mean": [0.9, 0.08, 0.02], "var": [0.04, 0.01, 0.0025]}
     plots.plot_relearn(rec, tmp_path / "r.svg", error_bars=kind)
     ax = figures[0].axes[0]
-    assert plots.BAR_NAMES[kind] in ax.get_ylabel() and plots.ERROR_BAR_LABELS[kind] in ax.get_title()
+    assert plots.BAR_NAMES[kind] in ax.get_ylabel() and plots.ERROR_BAR_LABELS[kind] in ax.get_title().replace("\n", " ")
     assert all(0.0 <= a <= b <= 1.0 for a, b in _bar_ends(ax))
     assert "3 repeats of 10 runs" in ax.get_title()
     if kind == "std":
@@ -249,3 +249,57 @@ def test_practice_axes_count_practice_runs(tmp_path, figures):
     assert figures[0].axes[0].get_xlabel().startswith("practice run (1 = the first after the demonstration)")
     assert figures[1].axes[1].get_xlabel().startswith("practice run")
     assert list(figures[1].axes[1].get_lines()[0].get_xdata()) == [1, 2, 3, 4, 5]
+
+
+# ---------------------------------------------------------------- nothing cut off, nothing drawn over its neighbour
+def _condition(name: str, sources: list[str], weights: str, n: int = 20) -> dict:
+    return {"name": name, "sources": sources, "weights": weights, "n": n, "success_rate": 0.85,
+            "distance": _stats(9.0, 0.4), "mean_speed": _stats(0.4, 0.002)}
+
+
+def _texts_inside(fig) -> None:
+    """Every text of ``fig`` (titles, labels, ticks, legend) lies inside the figure, and the x tick labels of
+    each axes do not overlap."""
+    from matplotlib.text import Text
+
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    drawn, page = fig.get_tightbbox(renderer), fig.bbox_inches  # inches: all that was drawn, the figure
+    tol = 1 / fig.dpi
+    assert (page.x0 - tol <= drawn.x0 and drawn.x1 <= page.x1 + tol and page.y0 - tol <= drawn.y0
+            and drawn.y1 <= page.y1 + tol), (drawn, page, [t.get_text() for t in fig.findobj(Text)])
+    for ax in fig.axes:
+        spans = sorted((e.x0, e.x1) for e in (t.get_window_extent(renderer) for t in ax.get_xticklabels()
+                                               if t.get_visible() and t.get_text()))
+        assert all(a[1] <= b[0] for a, b in zip(spans, spans[1:])), spans
+
+
+LONG = ["expert-teleop-2024", "novice-keyboard", "sloppy-joystick"]
+EVALUATIONS = {
+    "one condition": [_condition("T,C (equal)", ["T", "C"], "equal")],
+    "one source, paper conditions": [_condition("T", ["T"], "equal"), _condition("all-equal", ["T"], "equal"),
+                                     _condition("all-learned", ["T"], "learned")],
+    "long source names": [_condition(n, [n], "equal") for n in LONG]
+    + [_condition(f"{','.join(LONG)} ({w})", LONG, w) for w in ("equal", "learned")],
+    "seven conditions": [_condition(n, [n], "equal") for n in ("T", "C", "A", "expert", "novice")]
+    + [_condition("all-equal", ["T", "C", "A", "expert", "novice"], "equal"),
+       _condition("all-learned", ["T", "C", "A", "expert", "novice"], "learned")],
+}
+
+
+@pytest.mark.parametrize("case", sorted(EVALUATIONS))
+def test_evaluation_labels_are_not_clipped(tmp_path, figures, case):
+    record = {"track": "a-track-with-a-rather-long-name-v2", "runs": 20, "conditions": EVALUATIONS[case], "record": 12}
+    plots.plot_evaluation(record, tmp_path / "e.png")
+    _texts_inside(figures[0])
+    assert figures[0].axes[0].get_title().startswith("Evaluation record 12:")
+
+
+@pytest.mark.parametrize("names", [["T"], ["T", "C", "A"], [*LONG, "T", "C", "A"]])
+def test_relearn_labels_are_not_clipped(tmp_path, figures, names):
+    m = len(names)
+    rec = {"sources": names, "mean": [1 / m] * m, "var": [0.01] * m, "runs": 50, "repeats": 10, "rule": "softmax-mean",
+           "record": 3}
+    plots.plot_relearn(rec, tmp_path / "r.png")
+    _texts_inside(figures[0])
+    assert "record 3, 10 repeats of 50 runs" in figures[0].axes[0].get_title().replace("\n", " ")

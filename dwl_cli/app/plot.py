@@ -45,8 +45,27 @@ def check_error_bars(error_bars: str) -> None:
         raise InputError(f"--error-bars: expected one of {', '.join(ERROR_BARS)}, got '{error_bars}'.")
 
 
+RECORD_FIGURES = {"evaluation": "evaluate", "relearn": "relearn-weights"}
+"""The figures that draw one store record (Fig. 5, Fig. 6), with the command that makes their records."""
+
+
+def pick_record(path: Path, kind: str, number: int | None) -> dict:
+    """Record ``number`` (1, 2, ... in the order they were made, as the commands print them) of ``kind``, or
+    the newest (None), with its ``record`` number; an InputError naming ``--record`` for one the store lacks."""
+    records = store.read_records(path, kind)
+    if not records:
+        raise InputError(f"{path}: no {kind} record yet; figure '{kind}' needs `dwl {RECORD_FIGURES[kind]}` first.")
+    if number is None:
+        number = len(records)
+    elif not 1 <= number <= len(records):
+        have = "1" if len(records) == 1 else f"1 to {len(records)}"
+        raise InputError(f"--record: {path} has {kind} record{'s' if len(records) > 1 else ''} {have}, not {number}; "
+                         f"pick one of them (`dwl {RECORD_FIGURES[kind]}` prints the number of the record it makes).")
+    return {**records[number - 1], "record": number}
+
+
 def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error_bars: str = "std",
-         force: bool = False) -> Path:
+         force: bool = False, record: int | None = None) -> Path:
     """Draw one of the paper's figures (or one run on the track) from the store into ``out``.
 
     An existing ``out`` (a symlink too) is refused unless ``force``; with it, ``out`` is replaced (a
@@ -55,9 +74,12 @@ def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error
 
     ``error_bars`` (Figs. 5 and 6): std (default), ci (95% interval of the mean) or var (the paper's);
     every bar is kept inside its quantity's bounds (distance: [0, track length], speed: [0, v_max], weights: [0, 1]).
+    ``record`` (Figs. 5 and 6): the evaluation or relearn record to draw (:func:`pick_record`; default the newest).
     """
     if figure not in FIGURES:
         raise InputError(f"--figure: expected one of {', '.join(FIGURES)}, got '{figure}'.")
+    if record is not None and figure not in RECORD_FIGURES:
+        raise InputError(f"--record: only --figure {' or '.join(RECORD_FIGURES)} draws a record, not '{figure}'.")
     check_error_bars(error_bars)
     plots.check_out(Path(out))
     if replaces(out, path):
@@ -69,17 +91,14 @@ def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error
         if not history:
             raise InputError(f"{path}: no practice runs yet; figure '{figure}' needs `dwl practice` first.")
         (plots.plot_weights if figure == "weights" else plots.plot_performance)(history, Path(out))
-    elif figure in ("evaluation", "relearn"):
-        records = store.read_records(path, figure)
-        if not records:
-            cmd = "evaluate" if figure == "evaluation" else "relearn-weights"
-            raise InputError(f"{path}: no {figure} record yet; figure '{figure}' needs `dwl {cmd}` first.")
+    elif figure in RECORD_FIGURES:
+        chosen = pick_record(path, figure, record)
         if figure == "evaluation":
             s = store.read_summary(path)
-            plots.plot_evaluation(records[-1], Path(out), error_bars=error_bars,
+            plots.plot_evaluation(chosen, Path(out), error_bars=error_bars,
                                   bounds={"distance": s.track.length, "mean_speed": s.robot.v_max})
         else:
-            plots.plot_relearn(records[-1], Path(out), error_bars=error_bars)
+            plots.plot_relearn(chosen, Path(out), error_bars=error_bars)
     else:
         if run_id is None:
             raise InputError("--figure run needs --run ID.")

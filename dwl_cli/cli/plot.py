@@ -34,6 +34,9 @@ def command(
     figure: str = choice(..., "--figure", names=_figures, help="weights (Fig. 3), performance (Fig. 4), evaluation (Fig. 5), relearn (Fig. 6), or run."),
     out: Path = typer.Option(..., "--out", help="Output file: .png, .svg or .pdf."),
     run: Optional[int] = typer.Option(None, "--run", help="With --figure run: the run to draw."),
+    record: Optional[int] = typer.Option(None, "--record", metavar="N", show_default=False,
+                                         help="With --figure evaluation or relearn: the record to draw, 1, 2, ... as "
+                                              "`dwl evaluate` / `dwl relearn-weights` numbered it (default: the newest)."),
     error_bars: str = ErrorBarsOpt,
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
     as_json: bool = JsonOpt,
@@ -43,8 +46,9 @@ def command(
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.plot import plot  # lazy: start-up time
 
-    written = plot(store, figure=figure, out=out, run_id=run, error_bars=error_bars, force=force)
+    written = plot(store, figure=figure, out=out, run_id=run, error_bars=error_bars, force=force, record=record)
     if as_json:
-        sys.stdout.write(json.dumps({"figure": figure, "run": run, "error_bars": error_bars, "out": str(written)}) + "\n")
+        sys.stdout.write(json.dumps({"figure": figure, "run": run, "record": record, "error_bars": error_bars,
+                                     "out": str(written)}) + "\n")
         return
     typer.echo(str(written))

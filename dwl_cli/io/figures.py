@@ -14,6 +14,7 @@ they first appear.
 from __future__ import annotations
 
 import io
+import re
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -22,8 +23,10 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
+from matplotlib.font_manager import FontProperties
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from matplotlib.textpath import TextToPath
 from matplotlib.ticker import MaxNLocator
 
 from dwl_cli.core.stats import ERROR_BAR_LABELS, error_bar, wilson
@@ -90,6 +93,45 @@ def _style(ax: Axes) -> None:
     ax.set_axisbelow(True)
     for side in ("top", "right"):
         ax.spines[side].set_visible(False)
+
+
+_TOKENS = re.compile(r"[^,\s]+,?\s*|,\s*|\s+")
+"""The pieces :func:`_fit` wraps between: words, each with the comma and spaces after it ("T,C,A (learned)"
+-> "T,", "C,", "A ", "(learned)")."""
+
+
+def _inches(text: str, fontsize: float) -> float:
+    """The width of ``text`` (one line) in the figures' font at ``fontsize`` points, in inches."""
+    width, _, _ = TextToPath().get_text_width_height_descent(text, FontProperties(size=fontsize), ismath=False)
+    return width / 72
+
+
+def _fit(text: str, inches: float, fontsize: float) -> str:
+    """``text`` with each line wrapped (between words, or after a comma) to at most ``inches`` at ``fontsize``
+    points where it can be, so that a title or label is not cut at the figure's edge nor drawn over its
+    neighbour's; a word wider than ``inches`` keeps a line of its own."""
+    out = []
+    for part in text.split("\n"):
+        line = ""
+        for token in _TOKENS.findall(part):
+            if line.strip() and _inches((line + token).rstrip(), fontsize) > inches:
+                out.append(line.rstrip())
+                line = token.lstrip()
+            else:
+                line += token
+        out.append(line.rstrip())
+    return "\n".join(out)
+
+
+def _legend_columns(labels: list[str], inches: float, fontsize: float) -> int:
+    """How many legend entries (a patch and its label each) fit side by side in ``inches``."""
+    used, n = 0.0, 0
+    for label in labels:
+        used += 0.6 + _inches(label, fontsize)  # the patch and the gaps, then the text
+        if used > inches and n:
+            break
+        n += 1
+    return n or 1
 
 
 def _require(items: list, out: Path, what: str) -> None:
@@ -171,7 +213,8 @@ def plot_evaluation(record: dict, out: Path, error_bars: str = "std", bounds: di
     length, "mean_speed": v_max}; 0 below), and each condition's success rate with its Wilson 95% interval.
 
     Single-source conditions are solid bars in the source's colour; multi-source
-    conditions are hatched: grey "//" for equal weights, white "\\\\" for learned.
+    conditions are hatched: grey "//" for equal weights, white "\\\\" for learned.  The title names the
+    record's ``record`` number if it has one; the title, tick labels and legend are wrapped to the figure.
     """
     out = check_out(out)
     conds = record["conditions"]
@@ -186,7 +229,8 @@ def plot_evaluation(record: dict, out: Path, error_bars: str = "std", bounds: di
     kinds = ["single" if len(c["sources"]) == 1 else c["weights"] for c in conds]
     faces = [colours[c["sources"][0]] if k == "single" else styles[k]["facecolor"] for c, k in zip(conds, kinds)]
     x = np.arange(len(conds))
-    fig = _new_figure(max(6.0, 1.1 * len(conds) + 2.5), 6.0)
+    width = max(6.0, 1.1 * len(conds) + 2.5)
+    fig = _new_figure(width, 6.0)
     top, bottom = fig.subplots(2, 1, sharex=True)
     for ax, key, label in ((top, "mean_speed", "mean speed (m/s)"), (bottom, "distance", "distance (m)")):
         mean = [c[key]["mean"] for c in conds]
@@ -201,19 +245,22 @@ def plot_evaluation(record: dict, out: Path, error_bars: str = "std", bounds: di
         _style(ax)
         ax.grid(False, axis="x")
     ticks = []
+    slot = 0.9 * (width - 1.4) / len(conds)  # inches of x axis per condition (the y labels take ~1.4 in)
     for c in conds:
         lo, hi = wilson(round(c["success_rate"] * c["n"]), c["n"])
-        ticks.append(f"{c['name']}\n{c['success_rate']:.0%} success\n[{lo:.0%}, {hi:.0%}], n={c['n']}")
+        ticks.append(_fit(f"{c['name']}\n{c['success_rate']:.0%} success\n[{lo:.0%}, {hi:.0%}], n={c['n']}", slot, 8))
     bottom.set_xticks(x, ticks, fontsize=8)
     handles = [
         Patch(facecolor=faces[kinds.index(k)] if k == "single" else styles[k]["facecolor"], edgecolor=INK,
               hatch=styles[k]["hatch"], label=styles[k]["label"])
         for k in styles if k in kinds
     ]
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False, fontsize=8)
-    top.set_title(f"Test set executions on track '{record['track']}' (mean of {record['runs']} runs; "
-                  f"error bars: {ERROR_BAR_LABELS[error_bars]};\nsuccess rates with their Wilson 95% interval)",
-                  fontsize=10)
+    ncols = _legend_columns([h.get_label() for h in handles], width - 0.4, 8)
+    fig.legend(handles=handles, loc="outside lower center", ncols=ncols, frameon=False, fontsize=8)
+    what = f"Evaluation record {record['record']}: test set" if record.get("record") is not None else "Test set"
+    top.set_title(_fit(f"{what} executions on track '{record['track']}' (mean of {record['runs']} runs; "
+                       f"error bars: {ERROR_BAR_LABELS[error_bars]}; success rates with their Wilson 95% interval)",
+                       width - 1.6, 10), fontsize=10)  # centred over the axes: the y labels take ~1.4 in
     _save(fig, out)
 
 
@@ -230,19 +277,21 @@ def plot_relearn(record: dict, out: Path, error_bars: str = "std") -> None:
     std = record.get("std") or [v**0.5 for v in var]
     colours = source_colours(names)
     x = np.arange(len(names))
-    fig = _new_figure(max(5.0, 1.0 * len(names) + 3.0), 4.2)
+    width = max(5.0, 1.7 * len(names) + 1.5)  # a tick label "0.341 [0.269, 0.413]" is ~1.6 in at 10 pt
+    fig = _new_figure(width, 4.2)
     ax = fig.add_subplot()
     ax.bar(x, mean, width=0.6, color=[colours[n] for n in names], edgecolor=INK, linewidth=0.8)
     yerr = _bars(mean, std, [repeats] * len(names), error_bars, 1.0)
     ax.errorbar(x, mean, yerr=yerr, fmt="none", ecolor="black", elinewidth=1.0, capsize=5)
-    ax.set_xticks(x, [f"{n}\n{m:.3f} [{m - lo:.3f}, {m + hi:.3f}]" for n, m, lo, hi in zip(names, mean, *yerr)])
+    slot = 0.9 * (width - 1.0) / len(names)
+    ax.set_xticks(x, [_fit(f"{n}\n{m:.3f} [{m - lo:.3f}, {m + hi:.3f}]", slot, 10) for n, m, lo, hi in zip(names, mean, *yerr)])
     ax.set_xlabel(f"data source (mean [{BAR_NAMES[error_bars]}])")
     ax.set_ylabel(f"normalized weight (error bars: {BAR_NAMES[error_bars]})")
     ax.set_ylim(0.0, 1.05)
-    ax.set_title(
+    number = f"record {record['record']}, " if record.get("record") is not None else ""
+    ax.set_title(_fit(
         f"Relearned data source weights ({ERROR_BAR_LABELS[error_bars]})\n"
-        f"{repeats} repeats of {record['runs']} runs, rule '{record['rule']}'"
-    )
+        f"{number}{repeats} repeats of {record['runs']} runs, rule '{record['rule']}'", width - 1.2, 12))
     _style(ax)
     ax.grid(False, axis="x")
     _save(fig, out)
