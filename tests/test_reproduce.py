@@ -488,3 +488,29 @@ def test_reproduce_runs_on_every_shipped_track_with_the_same_defaults(track: str
     assert res["demo"]["outcome"] == "success" and [c["claim"] for c in res["claims"]] == ["a", "b", "c", "d"]
     assert store.read_summary(out / "dwl.h5").track.name == track
     assert store.read_summary(out / "dwl.h5").policy.selection.method == "cv"
+
+
+def test_every_phase_reports_its_progress_and_changes_no_number(single: dict, tmp_path: Path):
+    """progress(message) announces each phase and its callback runs monotonically to the phase's total; the
+    summary is the one `dwl reproduce` without a watcher wrote (the same settings: SMALL)."""
+    phases: list[tuple[str, list[tuple[float, float]]]] = []
+
+    def phase(message: str):
+        phases.append((message, []))
+        return lambda done, total: phases[-1][1].append((done, total))
+
+    settings = rp.Settings(practice_runs=3, eval_runs=3, relearn_runs=2, relearn_repeats=2, bandwidth=0.15)
+    summary = rp.reproduce(tmp_path / "r", settings=settings, progress=phase)
+    assert [m for m, _ in phases] == [
+        "seed 0: demonstration (novice)", "seed 0: 3 practice runs",
+        "seed 0: evaluation, 5 conditions x 3 runs; relearning, 2 runs x 2 repeats, with each of 2 rules",
+        "seed 0: records and figures", "seeds 0: paper scenario, scoring each of 2 rules"]
+    for message, calls in phases:
+        done = [d for d, _ in calls]
+        assert calls and len({t for _, t in calls}) == 1, message
+        assert all(a <= b + 1e-12 for a, b in zip(done, done[1:])) and done[-1] == pytest.approx(calls[-1][1]), message
+
+    def numbers(s: dict) -> str:
+        return json.dumps([{k: v for k, v in r.items() if k != "dir"} for r in s["results"]], sort_keys=True)
+
+    assert numbers(summary) == numbers(single["summary"])

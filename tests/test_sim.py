@@ -268,6 +268,22 @@ def test_constant_driver_batch_equals_single_runs():
         assert_same_episode(batch[i], one)
 
 
+def test_progress_counts_ended_robots_and_the_track_covered_and_changes_nothing():
+    """``progress(done, B)`` every PROGRESS_STEPS steps, never backwards, ending at (B, B); the episodes are
+    those of a run without it."""
+    from dwl_cli.core.sim import PROGRESS_STEPS
+
+    rngs = lambda: [run_generators(9, i)[0] for i in range(3)]  # noqa: E731
+    calls = []
+    watched = simulate(PAPER, ROBOT, Const(0.6, 0.1), rngs(), max_steps=300, progress=lambda d, t: calls.append((d, t)))
+    for a, b in zip(watched, simulate(PAPER, ROBOT, Const(0.6, 0.1), rngs(), max_steps=300)):
+        assert_same_episode(a, b)
+    longest = max(ep.steps for ep in watched)
+    assert len(calls) == longest // PROGRESS_STEPS + 1 and calls[-1] == (3, 3)
+    done = [d for d, _ in calls]
+    assert all(0 < a <= b <= 3 for a, b in zip(done, done[1:])) and {t for _, t in calls} == {3}
+
+
 @pytest.fixture(scope="module")
 def sloppy_batch():
     # sloppy: perception noise and delay; some runs fail early, so the batch shrinks as it goes,

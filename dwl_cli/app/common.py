@@ -1,4 +1,4 @@
-"""What every command's library call shares: the progress type, option checks and store look-ups.
+"""What every command's library call shares: the progress types, option checks and store look-ups.
 
 The core raises errors about values; this module names the options.  Each check
 here refuses a bad option value with an :class:`~dwl_cli.errors.InputError` that
@@ -26,6 +26,7 @@ from dwl_cli.app.learning import last_learning  # noqa: F401 - re-exported: the 
 from dwl_cli.core.experiments import check_sources as core_check_sources
 from dwl_cli.core.models import TrackConfig, to_json
 from dwl_cli.core.practice import Update
+from dwl_cli.core.progress import Progress  # noqa: F401 - re-exported: the commands' progress callbacks
 from dwl_cli.core.rules import get_rule
 from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.sim import MAX_RUNS
@@ -35,8 +36,9 @@ from dwl_cli.io import shards
 from dwl_cli.io.loaders import load_track
 from dwl_cli.store.schema import SOURCE_NAME_RULE, valid_source_name
 
-Progress = Callable[[int, int], None]
-"""``progress(done, total)``: called as work finishes (the CLI draws a bar with it)."""
+Phases = Callable[[str], Progress | None]
+"""``phases(message)``: a long command's next phase begins (`dwl reproduce`: "seed 0: 23 practice runs");
+returns the phase's :data:`~dwl_cli.core.progress.Progress` callback, or None if nobody draws it."""
 
 ENTRY_WEIGHTS: tuple[str, ...] = get_args(get_type_hints(Update)["entry"])
 """``--entry-weight`` (the core's :class:`Update` names them): how a source entering the data is weighted."""

@@ -179,6 +179,8 @@ def _record(tx: store.Transaction, kind: str, loaded, source: str, profile: str,
         return rows
     next_index = tx.next_run_id()
     kept, retries = 0, retry_failed
+    if progress:
+        progress(0, runs)
     while kept < runs:
         cancel.check()
         chunk = list(range(next_index, next_index + min(_BATCH, runs - kept)))

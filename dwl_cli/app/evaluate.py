@@ -11,7 +11,15 @@ from typing import Sequence, get_args
 
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import check_count, check_sources, last_learning, parallel_options, same_domain, shard_plan
+from dwl_cli.app.common import (
+    Progress,
+    check_count,
+    check_sources,
+    last_learning,
+    parallel_options,
+    same_domain,
+    shard_plan,
+)
 from dwl_cli.core.experiments import (
     Condition,
     EvaluationJob,
@@ -59,6 +67,7 @@ def evaluate(
     shard_out: Path | None = None,
     lock_timeout: float = 30.0,
     record: bool = True,
+    progress: Progress | None = None,
 ) -> dict:
     """Test executions (no data added) per condition; the evaluation is kept as a store record, or with
     ``record=False`` only returned (its ``record`` None; the store is not written at all).
@@ -69,7 +78,7 @@ def evaluate(
     ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
     shard file is written instead of the record (:mod:`dwl_cli.io.shards`).  ``select`` (step,
     segment:N or run) says how the policy picks its source; by default as the store's weights were
-    learned (:func:`learned_selection`), without exploration.
+    learned (:func:`learned_selection`), without exploration.  ``progress(done, total)`` as the runs go on.
     """
     check_count(runs, "--runs")
     if weights not in WEIGHTS:
@@ -93,7 +102,8 @@ def evaluate(
     check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
     indices, out = shard_plan(sh, runs, "runs", path, shard_out)
     job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds, selection)
-    results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job))
+    results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job,
+                                                    progress=progress))
     if sh:
         params = {"seed": seed, "runs": runs, "track": to_json(test_track), "track_name": test_track.name,
                   "conditions": [{"name": c.name, "sources": list(c.sources), "weights": c.weights} for c in conds],

@@ -16,10 +16,15 @@ items (run indices, repeat indices or seeds) into contiguous chunks, calls
 A run draws its numbers from (seed, namespace, run index) only, so the merged
 result is bit-identical to the serial one whatever the executor or chunking.
 ``fn`` must be a top-level (picklable) function.
+
+Given a ``progress`` callback (:mod:`dwl_cli.core.progress`), :func:`run_chunks` reports in units of the
+items' weights (one each by default): the chunk running in this process as it reports itself (``fn`` is
+then called with ``progress=``), a chunk running elsewhere whole when it has finished.
 """
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import os
 import signal
@@ -29,6 +34,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Sequence, TypeVar
 
 from dwl_cli import cancel
+from dwl_cli.core.progress import Progress
 from dwl_cli.errors import DwlError, InputError, WorkError
 
 T = TypeVar("T")
@@ -70,29 +76,70 @@ def split(items: Sequence[T], parts: int, weights: Sequence[float] | None = None
 
 
 def run_chunks(fn: Callable[..., Any], items: Sequence[Any], workers: int = 1, scheduler: str | None = None,
-               args: tuple = (), helpers: Helpers | None = None, weights: Sequence[float] | None = None) -> list[Any]:
+               args: tuple = (), helpers: Helpers | None = None, weights: Sequence[float] | None = None,
+               progress: Progress | None = None) -> list[Any]:
     """``[fn(*args, chunk) for chunk in chunks]``, the chunks of ``items`` (contiguous; of near-equal total
     ``weights`` if given, one per item) run on the chosen executor.
 
     With ``helpers`` (processes started ahead, :class:`Helpers`) instead of ``workers``: one chunk here and one
-    on each helper if :meth:`Helpers.pays`, else all of it here."""
+    on each helper if :meth:`Helpers.pays`, else all of it here.  ``progress``: see the module's docstring."""
     check_workers(workers)
     items = list(items)
     if not items:
         return []
     if scheduler is not None:
-        return _on_dask(fn, items, workers, scheduler, args, weights)
-    if helpers is not None:
-        return helpers.run(fn, items, args, weights) if helpers.pays() else [fn(*args, items)]
-    if workers == 1:
-        return [fn(*args, items)]
+        return _on_dask(fn, items, workers, scheduler, args, weights, progress)
+    if helpers is not None and helpers.pays():
+        return helpers.run(fn, items, args, weights, progress)
+    if workers == 1 or helpers is not None:
+        return [_here(fn, args, items, progress)]
     chunks = split(items, workers, weights)
+    tally = _Tally(chunks, weights, progress)
     try:
         with ProcessPoolExecutor(max_workers=len(chunks), mp_context=multiprocessing.get_context("spawn"),
                                  initializer=_worker_start) as pool:
-            return _results([pool.submit(_call, fn, args, c) for c in chunks])
+            return _results(tally.watch([pool.submit(_call, fn, args, c) for c in chunks]), tally)
     except BrokenProcessPool:
         raise _died(workers) from None
+
+
+def _here(fn: Callable[..., Any], args: tuple, chunk: list, progress: Progress | None) -> Any:
+    """``fn(*args, chunk)`` in this process, reporting to ``progress`` if there is one."""
+    return fn(*args, chunk) if progress is None else fn(*args, chunk, progress=progress)
+
+
+class _Tally:
+    """The progress of chunks of work, in units of their items' weights: a chunk that runs elsewhere counts when
+    its future is done (:meth:`report`, called while waiting), the chunk that runs here as it reports (:meth:`here`)."""
+
+    def __init__(self, chunks: list[list], weights: Sequence[float] | None, progress: Progress | None):
+        ends = list(itertools.accumulate(len(c) for c in chunks))  # the chunks are contiguous (split)
+        per_item = [1.0] * ends[-1] if weights is None else [float(w) for w in weights]
+        self._sizes = [sum(per_item[e - len(c) : e]) for c, e in zip(chunks, ends)]
+        self._total = sum(self._sizes)
+        self._progress = progress
+        self._futures: list[tuple[int, Any]] = []
+        self._mine = 0.0  # units done by the chunk running here
+
+    def watch(self, futures: list, first: int = 0) -> list:
+        """Count ``futures`` (of chunks ``first``, ``first + 1``, ...) when they are done; returns them."""
+        self._futures = [(first + k, f) for k, f in enumerate(futures)]
+        return futures
+
+    def here(self, k: int) -> Progress | None:
+        """The progress callback for chunk ``k`` running in this process."""
+        if self._progress is None:
+            return None
+
+        def mine(done: float, total: float) -> None:
+            self._mine = self._sizes[k] * (min(done / total, 1.0) if total > 0 else 1.0)
+            self.report()
+
+        return mine
+
+    def report(self) -> None:
+        if self._progress is not None:
+            self._progress(self._mine + sum(self._sizes[k] for k, f in self._futures if f.done()), self._total)
 
 
 def _died(workers: int) -> WorkError:
@@ -176,18 +223,19 @@ class Helpers:
         return self.ready() and self._meter.spare(self.count + 1, sum(f.result() for f in self._warm))
 
     def run(self, fn: Callable[..., Any], items: list, args: tuple = (),
-            weights: Sequence[float] | None = None) -> list[Any]:
+            weights: Sequence[float] | None = None, progress: Progress | None = None) -> list[Any]:
         """``fn(*args, chunk)`` of ``count + 1`` chunks of ``items`` (:func:`split`): the first here, the others on
-        the helpers."""
+        the helpers.  ``progress``: see the module's docstring."""
         chunks = split(items, self.count + 1, weights)
+        tally = _Tally(chunks, weights, progress)
         try:
-            futures = [self._pool.submit(_call, fn, args, c) for c in chunks[1:]]
+            futures = tally.watch([self._pool.submit(_call, fn, args, c) for c in chunks[1:]], first=1)
             try:
-                mine = fn(*args, chunks[0])
+                mine = _here(fn, args, chunks[0], tally.here(0))
             except BaseException:
                 _stop(futures)
                 raise
-            return [mine, *_results(futures)]
+            return [mine, *_results(futures, tally)]
         except BrokenProcessPool:
             raise _died(self.count + 1) from None
 
@@ -221,13 +269,18 @@ def _worker_start() -> None:
     cancel.install()
 
 
-def _results(futures: list) -> list[Any]:
-    """The local workers' results in order.  A Ctrl-C while waiting is passed on to the workers, which stop
-    between two steps (a store they are committing is committed first); then it is raised here."""
+def _results(futures: list, tally: _Tally | None = None) -> list[Any]:
+    """The local workers' results in order (each reported to ``tally`` as it is done).  A Ctrl-C while waiting
+    is passed on to the workers, which stop between two steps (a store they are committing is committed
+    first); then it is raised here."""
     try:
         while wait(futures, timeout=_POLL, return_when=FIRST_EXCEPTION).not_done:
             cancel.check()
+            if tally is not None:
+                tally.report()
         cancel.check()
+        if tally is not None:
+            tally.report()
     except KeyboardInterrupt:
         _stop(futures)
         raise
@@ -259,7 +312,7 @@ def check_scheduler(address: str) -> str:
 
 
 def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, args: tuple,
-             weights: Sequence[float] | None = None) -> list[Any]:
+             weights: Sequence[float] | None = None, progress: Progress | None = None) -> list[Any]:
     check_scheduler(address)
     from distributed import Client  # lazy: optional, and slow at start-up time
 
@@ -276,10 +329,14 @@ def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, ar
         chunks = split(items, max(workers, threads), weights)
         shared = client.scatter(list(args), hash=False) if args else []
         futures = client.map(_call, [fn] * len(chunks), [shared] * len(chunks), chunks, pure=False)
+        tally = _Tally(chunks, weights, progress)
+        tally.watch(futures)
         try:
             while not all(f.done() for f in futures):
                 cancel.check()
+                tally.report()
                 time.sleep(_POLL)
+            tally.report()
         except KeyboardInterrupt:
             client.cancel(futures)
             raise

@@ -124,6 +124,8 @@ def practice(
     geometry = Track(s0.track)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     rows: list[PracticeRow] = []
+    if progress:
+        progress(0, runs)
     for _ in range(runs):
         cancel.check()
         with store.transaction(path, lock_timeout=lock_timeout) as tx:

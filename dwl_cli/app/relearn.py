@@ -12,6 +12,7 @@ from typing import Sequence
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
 from dwl_cli.app.common import (
+    Progress,
     check_count,
     check_update,
     last_run_id,
@@ -47,13 +48,14 @@ def relearn_weights(
     shard: str | None = None,
     shard_out: Path | None = None,
     lock_timeout: float = 30.0,
+    progress: Progress | None = None,
 ) -> dict:
     """Relearn the weights from the store's data with equal initial weights and no new data.
 
     Kept as a store record; with ``save`` the mean relearned weights become the
     store's weights.  The repeats are spread over ``workers`` / a Dask
     ``scheduler``; with ``shard`` only repeats ``r % N == I`` run, into a shard
-    file (``save`` then happens at `dwl merge`).
+    file (``save`` then happens at `dwl merge`).  ``progress(done, total)`` as the repeats' runs go on.
     """
     if runs < 1 or repeats < 1:
         raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
@@ -67,7 +69,7 @@ def relearn_weights(
         raise InputError("relearn-weights: the store has no data points.")
     indices, out = shard_plan(sh, repeats, "repeats", path, shard_out)
     job = (s.policy, points, Track(s.track), s.robot, seed, runs, update)
-    record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, workers, scheduler, args=job))
+    record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, workers, scheduler, args=job, progress=progress))
     if sh:
         params = {"seed": seed, "runs": runs, "repeats": repeats, "rule": rule, "eta": update.eta,
                   "select": update.selection.label, "gamma": update.selection.gamma, "save": save}

@@ -18,7 +18,7 @@ from typing import Callable
 
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import check_count, check_update, parallel_options, same_domain, shard_items
+from dwl_cli.app.common import Phases, check_count, check_update, parallel_options, same_domain, shard_items
 from dwl_cli.app.demonstrate import demonstrate, parse_bandwidth
 from dwl_cli.app.evaluate import paper_job, save_paper_evaluation
 from dwl_cli.app.plot import check_error_bars, plot
@@ -38,7 +38,6 @@ from dwl_cli.io import shards
 from dwl_cli.io.files import publish
 from dwl_cli.io.loaders import load_profile, load_track
 
-Progress = Callable[[str], None]
 DEMO_RETRIES = 10  # a teacher redoes a demonstration that went off the track
 _NO_SHARD = shards.NONE  # a seed's own evaluation and relearning are never sharded
 
@@ -112,7 +111,7 @@ LOCKSTEP_SEEDS = 8
 """Seeds whose evaluations and relearning step together in one batch (memory grows with the batch)."""
 
 
-def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress,
+def _prepare_seed(out: Path, seed: int, settings: Settings, say: Phases,
                   demonstrated: Callable[[], None] | None = None) -> tuple[Path, list, list]:
     """A seed's store in ``out``: one demonstration and the practice runs (sequential by nature);
     ``demonstrated()`` is called between them."""
@@ -120,14 +119,14 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Progress,
     path = out / "dwl.h5"
     if path.exists():
         raise InputError(f"{path}: exists already; reproduce writes a new experiment. Use another --out or remove it.")
-    say(f"seed {seed}: demonstration ({settings.profile})")
+    bar = say(f"seed {seed}: demonstration ({settings.profile})")
     demo = [d for d in demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
-                                  retry_failed=DEMO_RETRIES, bandwidth=settings.bandwidth) if d.points]
+                                  retry_failed=DEMO_RETRIES, bandwidth=settings.bandwidth, progress=bar) if d.points]
     if demonstrated is not None:
         demonstrated()
-    say(f"seed {seed}: {settings.practice_runs} practice runs")
+    bar = say(f"seed {seed}: {settings.practice_runs} practice runs")
     practised = practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule, select=settings.select,
-                         gamma=settings.gamma)
+                         gamma=settings.gamma, progress=bar)
     return path, demo, practised
 
 
@@ -143,7 +142,7 @@ def _finish_seed(out: Path, seed: int, path: Path, demo: list, practice: list, e
             "track_length": float(length), "v_max": float(s.robot.v_max)}
 
 
-def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None = None, workers: int = 1,
+def run_seed(out: Path, seed: int, settings: Settings, progress: Phases | None = None, workers: int = 1,
              scheduler: str | None = None) -> dict:
     """One seed's reproduction into ``out`` (a store and four figures) and its scenarios; returns its
     numbers, claims and, per scenario, each rule's scores.
@@ -168,7 +167,7 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Progress | None
         return _paper_group([out], [seed], settings, say, workers, None, start)[0]
 
 
-def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: Progress | None = None) -> list[dict]:
+def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: Phases | None = None) -> list[dict]:
     """Several seeds' reproductions: each seed's practice in turn, then the evaluations of up to
     :data:`LOCKSTEP_SEEDS` seeds stepped together as one batch, and their relearning likewise; then
     the scenarios, the seeds' executions again stepped together.
@@ -185,7 +184,7 @@ def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: 
     return results
 
 
-def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Progress, workers: int = 1,
+def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Phases, workers: int = 1,
                scheduler: str | None = None,
                start_helpers: Callable[[], parallel.Helpers | None] | None = None) -> list[dict]:
     """Some seeds' reproductions, the paper scenario with them: each seed's demonstration and practice in turn;
@@ -214,28 +213,35 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Pr
     where = (f" shared with {helper.count} helper process(es)" if share else
              " in this process (no spare core for a helper)" if start_helpers is not None else
              " on the Dask scheduler" if scheduler else "")
-    say(f"seed{'s' if len(seeds) > 1 else ''} {names}: evaluation, 5 conditions x {settings.eval_runs} runs; relearning, "
-        f"{settings.relearn_runs} runs x {settings.relearn_repeats} repeats, with each of {len(relearned)} rules{where}")
+    bar = say(f"seed{'s' if len(seeds) > 1 else ''} {names}: evaluation, 5 conditions x {settings.eval_runs} runs; "
+              f"relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats, with each of "
+              f"{len(relearned)} rules{where}")
     s0 = loaded[0][0]
     track = Track(s0.track)
     items = work_items(works)
     args, weights = (works, track, s0.robot, settings.relearn_runs), work_weights(works, items, settings.relearn_runs)
     if share:
-        parts = helper.run(work_chunk, items, args, weights)
+        parts = helper.run(work_chunk, items, args, weights, progress=bar)
     else:  # one chunk here, or a scheduler's (the helpers, if any, were not worth it)
-        parts = parallel.run_chunks(work_chunk, items, 1 if start_helpers else workers, scheduler, args, weights=weights)
+        parts = parallel.run_chunks(work_chunk, items, 1 if start_helpers else workers, scheduler, args, weights=weights,
+                                    progress=bar)
+    bar = say(f"seed{'s' if len(seeds) > 1 else ''} {names}: records and figures")
+    if bar is not None:
+        bar(0, len(seeds))
     done, paper = [], []
     for d, seed, (path, demo, prac), (s, points), work, (ev, records) in zip(dirs, seeds, prepared, loaded, works,
                                                                           merge_work(works, parts)):
         evaluation = save_paper_evaluation(path, s, work.evaluation, settings.eval_runs, ev)
         relearn = save_relearn(path, records[0])
         done.append(_finish_seed(d, seed, path, demo, prac, evaluation, relearn, settings.error_bars, s))
+        if bar is not None:
+            bar(len(done), len(seeds))
         by_rule = {u.rule: records[relearned.index(u)] for u in updates}
         paper.append(((s.policy, points, seed), by_rule, evaluation))
     return _with_scenarios(done, seeds, settings, say, paper, track, s0.robot)
 
 
-def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Settings, say: Progress,
+def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Settings, say: Phases,
                     paper: list[tuple[tuple, dict, dict]] | None, paper_track: Track | None = None,
                     robot: RobotConfig | None = None) -> list[dict]:
     """The seeds' results with ``scenarios``: per scenario, the seed's ground truth and each rule's scores.
@@ -250,21 +256,22 @@ def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Sett
     for r in results:
         r["scenarios"] = {}
     if paper is not None:
-        say(f"seeds {names}: paper scenario, scoring each of {len(updates)} rules")
+        bar = say(f"seeds {names}: paper scenario, scoring each of {len(updates)} rules")
         per_seed = paper_rules([job for job, _, _ in paper], paper_track, robot, updates,
                                runs=settings.relearn_runs, repeats=settings.relearn_repeats,
                                eval_runs=settings.eval_runs,
                                reuse={u.rule: [rules[u.rule] for _, rules, _ in paper] for u in updates},
-                               evaluations=[ev for _, _, ev in paper])
+                               evaluations=[ev for _, _, ev in paper], progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"]["paper"] = x
     robot = robot or RobotConfig()
     teachers = check_teachers(settings.teachers) if "teachers" in settings.scenarios else {}
     for scenario in (s for s in settings.scenarios if s != "paper"):
-        say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs")
+        bar = say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs")
         per_seed = run_scenario(scenario, seeds, track, robot, updates, teachers=teachers,
                                 good_teacher=settings.good_teacher, bandwidth=settings.bandwidth,
-                                practice_runs=settings.practice_runs, eval_runs=settings.scenario_eval_runs)
+                                practice_runs=settings.practice_runs, eval_runs=settings.scenario_eval_runs,
+                                progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"][scenario] = x
     return results
@@ -272,7 +279,7 @@ def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Sett
 
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
 def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = Settings(),
-              progress: Progress | None = None, workers: int = 1, scheduler: str | None = None,
+              progress: Phases | None = None, workers: int = 1, scheduler: str | None = None,
               shard: str | None = None, shard_out: Path | None = None) -> dict:
     """Section V for seeds ``seed .. seed + seeds - 1`` into ``out``; writes report.md and summary.json.
 
@@ -281,6 +288,9 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     relearning instead.  With ``shard`` ("I/N", or a Slurm array's environment)
     only the I-th, (I+N)-th, ... seeds run, into ``out/seed-K``, and
     ``out/shard-I-of-N.json`` is written instead of the report (`dwl merge` makes it).
+    ``progress(message)`` announces each phase (a seed's demonstration, its practice, the evaluation and
+    relearning, the figures, each scenario) and returns that phase's progress callback, or None
+    (:data:`~dwl_cli.app.common.Phases`).
     """
     check_count(seeds, "--seeds")
     settings.check()  # bad settings are refused before any store is made
@@ -311,9 +321,10 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
         results = run_seeds(dirs, mine, settings, progress)
     else:
         say = progress or (lambda msg: None)
-        say(f"seeds {', '.join(map(str, mine))} on {'the Dask scheduler' if scheduler else f'{workers} worker(s)'}")
+        bar = say(f"seeds {', '.join(map(str, mine))} on {'the Dask scheduler' if scheduler else f'{workers} worker(s)'}")
         jobs = [(str(d.resolve()), s) for d, s in zip(dirs, mine)]
-        results = [r for part in parallel.run_chunks(_run_seeds, jobs, workers, scheduler, args=(settings,)) for r in part]
+        results = [r for part in parallel.run_chunks(_run_seeds, jobs, workers, scheduler, args=(settings,), progress=bar)
+                   for r in part]
         for r, d in zip(results, dirs):
             r["dir"] = str(d)  # as given, not where the worker ran it
     out.mkdir(parents=True, exist_ok=True)

@@ -16,13 +16,14 @@ from typing import Sequence
 
 import numpy as np
 
-from dwl_cli.app.common import check_update
+from dwl_cli.app.common import Progress, check_update
 from dwl_cli.app.demonstrate import choose_policy, parse_bandwidth
 from dwl_cli.core import benchmark as bench
 from dwl_cli.core.bandwidth import CVData
 from dwl_cli.core.experiments import RelearnJob, relearn_tasks
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.practice import Update
+from dwl_cli.core.progress import stages
 from dwl_cli.core.rules import RULES
 from dwl_cli.core.stats import describe, paired, ranking_chance_level
 from dwl_cli.core.track import Track
@@ -85,10 +86,11 @@ def _config(robot: RobotConfig, bandwidth: str | float, points: dict, cv_sources
 
 
 def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, *, teachers: dict,
-                  good_teacher: str, bandwidth: str | float) -> list[bench.ScenarioJob]:
-    """Per seed, the sources of ``scenario`` (teachers or corrupted) and their policy config."""
+                  good_teacher: str, bandwidth: str | float, progress: Progress | None = None) -> list[bench.ScenarioJob]:
+    """Per seed, the sources of ``scenario`` (teachers or corrupted) and their policy config; ``progress(done,
+    seeds)``."""
     jobs = []
-    for seed in seeds:
+    for k, seed in enumerate(seeds):
         if scenario == "teachers":
             pts = bench.teachers_sources({source_name(k): v for k, v in teachers.items()}, track, robot, seed)
             cv = list(pts)
@@ -96,33 +98,43 @@ def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: Robo
             pts = bench.corrupted_sources(load_profile(good_teacher), track, robot, seed)
             cv = ["G"]  # X is G's own observations with corrupted actions
         jobs.append(bench.ScenarioJob(_config(robot, bandwidth, pts, cv), pts, seed))
+        if progress is not None:
+            progress(k + 1, len(seeds))
     return jobs
 
 
 def run_scenario(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, updates: Sequence[Update], *,
                  teachers: dict, good_teacher: str, bandwidth: str | float, practice_runs: int,
-                 eval_runs: int) -> list[dict]:
-    """Per seed, :func:`dwl_cli.core.benchmark.benchmark` of ``scenario``: ground truth and each rule's scores."""
+                 eval_runs: int, progress: Progress | None = None) -> list[dict]:
+    """Per seed, :func:`dwl_cli.core.benchmark.benchmark` of ``scenario``: ground truth and each rule's scores.
+    ``progress``: the sources' demonstrations (and bandwidths), then the benchmark (the larger share)."""
+    building, running = stages(progress, [1, 4])
     jobs = scenario_jobs(scenario, seeds, track, robot, teachers=teachers, good_teacher=good_teacher,
-                         bandwidth=bandwidth)
-    return bench.benchmark(jobs, updates, track, robot, practice_runs=practice_runs, eval_runs=eval_runs)
+                         bandwidth=bandwidth, progress=building)
+    return bench.benchmark(jobs, updates, track, robot, practice_runs=practice_runs, eval_runs=eval_runs,
+                           progress=running)
 
 
 def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, robot: RobotConfig,
                 updates: Sequence[Update], *, runs: int, repeats: int, eval_runs: int,
-                reuse: dict[str, list[dict]] | None = None, evaluations: Sequence[dict | None] | None = None) -> list[dict]:
+                reuse: dict[str, list[dict]] | None = None, evaluations: Sequence[dict | None] | None = None,
+                progress: Progress | None = None) -> list[dict]:
     """Per store (config, points, seed): each rule's relearning from its final data and equal weights (runs x
     repeats, RELEARN_RUNS namespace), scored as :func:`dwl_cli.core.benchmark.score_rule` with the mean
     relearned weights, plus the ranking agreement and its chance level.  ``reuse[rule]`` gives relearn
     records already made with that rule's own update (the reproduction's Fig. 6; the rules without one
     relearn together, :func:`~dwl_cli.core.experiments.relearn_tasks`).  ``evaluations[k]``: store k's Fig. 5
     evaluation record, whose runs the ground truth takes where they are its own
-    (:func:`~dwl_cli.core.benchmark.known_truth`)."""
+    (:func:`~dwl_cli.core.benchmark.known_truth`).  ``progress``: the relearnings still to do, then the
+    evaluation of every rule's weights, in proportion to their executions."""
     withdata = [(cfg, {n: v for n, v in pts.items() if len(v[0])}, seed) for cfg, pts, seed in stores]
     jobs = [RelearnJob(cfg, pts, seed, range(repeats)) for cfg, pts, seed in withdata]
     records = {u.rule: (reuse or {}).get(u.rule) for u in updates}
     todo = [u for u in updates if records[u.rule] is None]
-    done = relearn_tasks([(job, u) for u in todo for job in jobs], track, robot, runs=runs) if todo else []
+    m = max((len(pts) for _, pts, _ in withdata), default=1)
+    relearning, scoring = stages(progress, [runs * repeats * len(todo), eval_runs * (m + 2 + 2 * len(updates))])
+    done = relearn_tasks([(job, u) for u in todo for job in jobs], track, robot, runs=runs,
+                         progress=relearning) if todo else []
     for b, u in enumerate(todo):
         records[u.rule] = done[b * len(jobs) : (b + 1) * len(jobs)]
     sjobs = [bench.ScenarioJob(cfg, pts, seed) for cfg, pts, seed in withdata]
@@ -131,7 +143,7 @@ def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, 
         for ev, (_, pts, seed) in zip(evaluations, withdata)]
     means = [[records[u.rule][k]["mean"] for u in updates] for k in range(len(sjobs))]
     out = bench.score_weights(sjobs, updates, [[np.log(np.maximum(w, 1e-300)) for w in row] for row in means], means,
-                              track, robot, eval_runs, known)
+                              track, robot, eval_runs, known, progress=scoring)
     for k, seed in enumerate(out):
         for u in updates:
             rec = records[u.rule][k]

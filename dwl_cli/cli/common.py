@@ -10,9 +10,8 @@ from __future__ import annotations
 import json
 import math
 import sys
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any, Callable, Iterable
 
 import typer
 from rich.console import Console
@@ -250,30 +249,6 @@ def cell(v: Any, spec: str = ".3f") -> str:
 STD = ".4f"
 """How the tables show a standard deviation (the spread columns): one more decimal than the means, so that a
 spread of a few thousandths (speeds over test runs: about 0.002 m/s) keeps two significant digits."""
-
-
-@contextmanager
-def progress_bar(label: str, quiet: bool) -> Iterator[Any]:
-    """A progress callback drawing on stderr, only on a terminal and without --quiet."""
-    console = Console(stderr=True)
-    if quiet or not console.is_terminal:
-        yield None
-        return
-    from rich.progress import (  # lazy: start-up time
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-    )
-
-    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console, transient=True) as bar:
-        task = bar.add_task(label, total=None)
-
-        def update(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
-        yield update
 
 
 def show_shard(res: dict, as_json: bool) -> None:

@@ -16,7 +16,6 @@ from dwl_cli.cli.common import (
     StoreOpt,
     choice,
     emit_rows,
-    progress_bar,
 )
 
 
@@ -44,12 +43,13 @@ def command(
 ) -> None:
     """Record teacher demonstrations into the store (created when absent)."""
     from dwl_cli.app.demonstrate import demonstrate  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    with progress_bar("demonstrating", quiet) as bar:
+    with progress_bar("demonstrating", quiet, unit="runs") as bar:
         rows = demonstrate(
             store, source=source, teacher=teacher, profile=profile, teacher_file=teacher_file, runs=runs,
             track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, retry_failed=retry_failed,
-            lock_timeout=lock_timeout, progress=bar,
+            lock_timeout=lock_timeout, progress=bar.progress,
         )
     emit_rows(
         [dataclasses.asdict(r) for r in rows], as_json, f"demonstrations -> {store}",

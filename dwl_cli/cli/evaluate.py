@@ -52,12 +52,13 @@ def command(
     quiet: bool = QuietOpt,
 ) -> None:
     """Test executions per condition (no data added): distance, speed, success (Fig. 5)."""
-    del quiet  # one batch, no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.evaluate import evaluate  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    rec = evaluate(store, sources=sources, weights=weights, conditions=conditions, runs=runs, track=track, seed=seed, select=select,
-                   workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out, lock_timeout=lock_timeout,
-                   record=record)
+    with progress_bar("evaluating", quiet) as bar:
+        rec = evaluate(store, sources=sources, weights=weights, conditions=conditions, runs=runs, track=track, seed=seed,
+                       select=select, workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out,
+                       lock_timeout=lock_timeout, record=record, progress=bar.progress)
     (show_shard if "shard_file" in rec else show_evaluation)(rec, as_json)
 
 

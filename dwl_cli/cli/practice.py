@@ -27,7 +27,6 @@ from dwl_cli.cli.common import (
     StoreOpt,
     UpdateOpt,
     choice,
-    progress_bar,
 )
 
 if TYPE_CHECKING:
@@ -81,16 +80,18 @@ def command(
 ) -> None:
     """Practice: execute, advisor feedback, adapt the weights, add the data (paper Fig. 1)."""
     from dwl_cli.app.practice import practice  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
     shown: list[list[str]] = [[]]
+    with progress_bar("practising", quiet, unit="runs") as bar:
 
-    def line(row: Any) -> None:
-        practice_line(row, as_json, list(row.weights) != shown[0])
-        shown[0] = list(row.weights)
+        def line(row: Any) -> None:
+            with bar.paused():  # the line above the bar, never inside it
+                practice_line(row, as_json, list(row.weights) != shown[0])
+            shown[0] = list(row.weights)
 
-    with progress_bar("practising", quiet) as bar:
         practice(
             store, runs=runs, advisor=advisor, judge=judge, seed=seed, rule=update, eta=eta,
             select=select, gamma=gamma, entry=entry, confirm_source=confirm_source, advice_source=advice_source,
-            lock_timeout=lock_timeout, progress=bar, on_run=line,
+            lock_timeout=lock_timeout, progress=bar.progress, on_run=line,
         )

@@ -47,10 +47,12 @@ def command(
 ) -> None:
     """Relearn the weights from the final data and equal weights, adding no data (Fig. 6)."""
     from dwl_cli.app.relearn import relearn_weights  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    rec = relearn_weights(store, runs=runs, repeats=repeats, seed=seed, rule=update, eta=eta, select=select, gamma=gamma, save=save,
-                          workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out,
-                          lock_timeout=lock_timeout)
+    with progress_bar("relearning", quiet) as bar:
+        rec = relearn_weights(store, runs=runs, repeats=repeats, seed=seed, rule=update, eta=eta, select=select,
+                              gamma=gamma, save=save, workers=workers, scheduler=scheduler, shard=shard,
+                              shard_out=shard_out, lock_timeout=lock_timeout, progress=bar.progress)
     (show_shard if "shard_file" in rec else show_relearn)(rec, as_json)
 
 

@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.console import Console
 
 from dwl_cli.cli.common import (
     GammaOpt,
@@ -57,16 +56,16 @@ def command(
 ) -> None:
     """The paper's Section V end to end on the embedded defaults: store, figures and report.md."""
     from dwl_cli.app.reproduce import Settings, reproduce  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    console = Console(stderr=True)
-    say = None if quiet else (lambda msg: console.print(f"[dim]dwl reproduce:[/dim] {msg}"))
     settings = Settings(profile=profile, track=track, practice_runs=practice_runs, eval_runs=eval_runs,
                         relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update,
                         error_bars=error_bars, bandwidth=bandwidth, scenario=scenario,
                         rules=None if rules is None else split_rules(rules), teachers=tuple(t.strip() for t in teachers.split(",") if t.strip()),
                         good_teacher=good_teacher, scenario_eval_runs=scenario_eval_runs, select=select, gamma=gamma)
-    summary = reproduce(out, seed=seed, seeds=seeds, settings=settings, progress=say, workers=workers,
-                        scheduler=scheduler, shard=shard, shard_out=shard_out)
+    with progress_bar(None, quiet, log="dwl reproduce") as bar:
+        summary = reproduce(out, seed=seed, seeds=seeds, settings=settings, progress=bar.phase, workers=workers,
+                            scheduler=scheduler, shard=shard, shard_out=shard_out)
     if "shard_file" in summary:
         show_shard(summary, as_json)
     else:

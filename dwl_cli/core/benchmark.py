@@ -31,6 +31,7 @@ from dwl_cli.core.experiments import Condition, EvaluationJob, evaluate_many
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.practice import Points, Update, adapt, outcome_of
+from dwl_cli.core.progress import Progress, scaled, stages
 from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.rules import get_rule
 from dwl_cli.core.selection import STEP, SourceSelection, parse_hold
@@ -163,10 +164,10 @@ class ScenarioJob:
 
 
 def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig,
-                   runs: int) -> list[list[dict]]:
+                   runs: int, progress: Progress | None = None) -> list[list[dict]]:
     """Per job, per update: ``runs`` practice executions from equal weights (no new data) in the update's
     selection.  Run ``j`` of every (job, update) steps in one batch.  Each entry has the final
-    normalized weights (m,) and the runs' rewards, outcomes and drivers."""
+    normalized weights (m,) and the runs' rewards, outcomes and drivers.  ``progress(done, runs)``."""
     policies = [KernelPolicy(job.config, job.points) for job in jobs]
     state = [[np.zeros(len(job.points)) for _ in updates] for job in jobs]
     history: list[list[list]] = [[[] for _ in updates] for _ in jobs]
@@ -174,7 +175,7 @@ def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track
         batches = [Batch(policies[a], state[a][b], job.seed, [j], BENCHMARK_RUNS, u.selection,
                          lean=get_rule(u.rule).per_run)
                    for a, job in enumerate(jobs) for b, u in enumerate(updates)]
-        done = execute_batches(batches, track, robot)
+        done = execute_batches(batches, track, robot, scaled(progress, j, 1, runs))
         for k, ex in enumerate(done):
             a, b = divmod(k, len(updates))
             names = tuple(jobs[a].points)
@@ -215,12 +216,13 @@ def known_truth(evaluation: dict, names: Sequence[str], seed: int, eval_runs: in
 
 
 def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.ndarray]], selections: Sequence[SourceSelection],
-                     track: Track, robot: RobotConfig, eval_runs: int,
-                     known: Sequence[Known | None] | None = None) -> tuple[list[dict], list[list[dict]]]:
+                     track: Track, robot: RobotConfig, eval_runs: int, known: Sequence[Known | None] | None = None,
+                     progress: Progress | None = None) -> tuple[list[dict], list[list[dict]]]:
     """Per job: each source alone and (per selection's holding) equal weights; per job and entry of
     ``learned`` (log-weights (m,), with ``selections[b]``): the learned weights.  All in one batch,
     on evaluation runs 0..eval_runs-1, deployed without exploration.  ``known[k]``: what job k's ground
-    truth has measured already on the same runs (:data:`Known`); only the rest is run."""
+    truth has measured already on the same runs (:data:`Known`); only the rest is run.  ``progress`` as the
+    batch goes on."""
     holds = sorted({s.hold for s in selections} | {1})
     ev_jobs: list[EvaluationJob] = []
     keys: list[tuple] = []
@@ -243,7 +245,7 @@ def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.
             ev_jobs.append(EvaluationJob(job.config, job.points, dict(zip(names, map(float, lw))), job.seed,
                                          [Condition("learned", names, "learned")], sel.deployed()))
             keys.append((k, "learned", b))
-    res = dict(zip(keys, evaluate_many(ev_jobs, track, robot, run_indices=range(eval_runs))))
+    res = dict(zip(keys, evaluate_many(ev_jobs, track, robot, run_indices=range(eval_runs), progress=progress)))
     per_job, learned_out = [], []
     for k, job in enumerate(jobs):
         have = (known[k] if known is not None else None) or {}
@@ -257,15 +259,20 @@ def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.
 
 
 def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig, *,
-              practice_runs: int = 23, eval_runs: int = 10) -> list[dict]:
+              practice_runs: int = 23, eval_runs: int = 10, progress: Progress | None = None) -> list[dict]:
     """Per job (seed): its ground truth and, per update rule, the practised weights and their scores.
 
     Each rule's learned weights are evaluated in the rule's own selection (deployed, gamma 0) and
     per step (Eq. 6, the paper's policy), each against equal weights in the same selection.
+    ``progress``: the practice, then the evaluation, in proportion to their executions.
     """
-    practised = practise_rules(jobs, updates, track, robot, practice_runs)
+    m = max((len(job.points) for job in jobs), default=1)
+    practising, scoring = stages(progress, [practice_runs * len(updates),
+                                            eval_runs * (m + 2 + 2 * len(updates))])  # executions per job
+    practised = practise_rules(jobs, updates, track, robot, practice_runs, practising)
     out = score_weights(jobs, updates, [[np.asarray(p["log_weights"]) for p in row] for row in practised],
-                        [[p["final_weights"] for p in row] for row in practised], track, robot, eval_runs)
+                        [[p["final_weights"] for p in row] for row in practised], track, robot, eval_runs,
+                        progress=scoring)
     for seed, prac in zip(out, practised):
         for u, p in zip(updates, prac):
             seed["rules"][u.rule].update(practice_rewards=p["rewards"], practice_successes=p["successes"],
@@ -275,15 +282,17 @@ def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Tra
 
 def score_weights(jobs: Sequence[ScenarioJob], updates: Sequence[Update], log_weights: Sequence[Sequence[np.ndarray]],
                   weights: Sequence[Sequence[Sequence[float]]], track: Track, robot: RobotConfig,
-                  eval_runs: int, known: Sequence[Known | None] | None = None) -> list[dict]:
+                  eval_runs: int, known: Sequence[Known | None] | None = None,
+                  progress: Progress | None = None) -> list[dict]:
     """Per job (seed): its ground truth and, per update, :func:`score_rule` of ``weights[k][b]`` ((m,), summing to 1),
     executed as ``log_weights[k][b]`` in the update's own selection and, if that holds a source, per step too.
-    ``known``: the ground truth measured already (:func:`evaluate_weights`)."""
+    ``known``: the ground truth measured already (:func:`evaluate_weights`).  ``progress`` as the evaluation
+    goes on."""
     selections = [u.selection for u in updates]
     step_eval = [s.hold != 1 for s in selections]
     all_sel = selections + [STEP for s in step_eval if s]
     all_learned = [list(lw) + [x for x, s in zip(lw, step_eval) if s] for lw in log_weights]
-    truth, learned_eval = evaluate_weights(jobs, all_learned, all_sel, track, robot, eval_runs, known)
+    truth, learned_eval = evaluate_weights(jobs, all_learned, all_sel, track, robot, eval_runs, known, progress)
     out = []
     for job, gt, w, ev in zip(jobs, truth, weights, learned_eval):
         names = list(job.points)

@@ -22,6 +22,7 @@ import numpy as np
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.practice import Points, Update, adapt, outcome_of
+from dwl_cli.core.progress import Progress, scaled, stages
 from dwl_cli.core.rules import get_rule
 from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.selection import STEP, SourceSelection
@@ -88,25 +89,27 @@ def evaluate(
     conditions: Sequence[Condition],
     run_indices: Sequence[int],
     selection: SourceSelection = STEP,
+    progress: Progress | None = None,
 ) -> list[dict]:
     """Execute every condition once per run index; per condition its runs and statistics.
 
     All conditions are stepped together as one batch over the union of their
     sources: a condition's rows give the sources it may not use weight 0
     (log w = -inf), which selects exactly as a policy of its own sources would.
+    ``progress(done, executions)`` as the batch goes on.
     """
     job = EvaluationJob(config, points, learned, seed, conditions, selection)
-    return evaluate_many([job], track, robot, run_indices=run_indices)[0]
+    return evaluate_many([job], track, robot, run_indices=run_indices, progress=progress)[0]
 
 
 def evaluate_many(jobs: Sequence[EvaluationJob], track: Track, robot: RobotConfig, *,
-                  run_indices: Sequence[int]) -> list[list[dict]]:
+                  run_indices: Sequence[int], progress: Progress | None = None) -> list[list[dict]]:
     """:func:`evaluate` for several stores (seeds) at once, all their runs stepped together as one batch."""
-    return evaluate_runs(jobs, [run_indices] * len(jobs), track, robot)
+    return evaluate_runs(jobs, [run_indices] * len(jobs), track, robot, progress)
 
 
 def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[int]], track: Track,
-                  robot: RobotConfig) -> list[list[dict]]:
+                  robot: RobotConfig, progress: Progress | None = None) -> list[list[dict]]:
     """:func:`evaluate_many` with each job's own run indices (``run_indices[k]`` for ``jobs[k]``)."""
     batches = []
     for job, ix in zip(jobs, run_indices):
@@ -121,7 +124,7 @@ def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[
             indices += list(ix)
         batches.append(Batch(policy, np.array(rows), job.seed, indices, EVALUATION_RUNS, job.selection, lean=True))
     return [_evaluation_results(job.conditions, ix, runs)
-            for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, track, robot))]
+            for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, track, robot, progress))]
 
 
 def _evaluation_results(conditions: Sequence[Condition], run_indices: Sequence[int], runs: list) -> list[dict]:
@@ -168,27 +171,31 @@ def relearn(
     runs: int,
     repeats: Sequence[int],
     update: Update = Update(),
+    progress: Progress | None = None,
 ) -> dict:
     """Relearn the weights from equal ones over ``runs`` executions, once per repeat index.
 
     Returns the source names, each repeat's final normalized weights and reward
-    history, and the statistics over the repeats (:func:`relearn_stats`).
+    history, and the statistics over the repeats (:func:`relearn_stats`).  ``progress(done, runs)``
+    as the runs go on.
     """
-    return relearn_many([RelearnJob(config, points, seed, repeats)], track, robot, runs=runs, update=update)[0]
+    return relearn_many([RelearnJob(config, points, seed, repeats)], track, robot, runs=runs, update=update,
+                        progress=progress)[0]
 
 
 def relearn_many(jobs: Sequence[RelearnJob], track: Track, robot: RobotConfig, *, runs: int,
-                 update: Update = Update()) -> list[dict]:
+                 update: Update = Update(), progress: Progress | None = None) -> list[dict]:
     """:func:`relearn` for several stores (seeds) at once: run j of every repeat of every store is one batch."""
-    return relearn_tasks([(job, update) for job in jobs], track, robot, runs=runs)
+    return relearn_tasks([(job, update) for job in jobs], track, robot, runs=runs, progress=progress)
 
 
 def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robot: RobotConfig, *,
-                  runs: int) -> list[dict]:
+                  runs: int, progress: Progress | None = None) -> list[dict]:
     """:func:`relearn` of several (store, update) pairs at once, one record each: run j of every repeat of
     every pair is one batch, so that several rules' relearnings of one store step together (each pair's
     runs give the numbers they give alone: :func:`~dwl_cli.core.rollout.execute_batches`).  Pairs of one
-    store (the same config and points objects) share its policy."""
+    store (the same config and points objects) share its policy.  ``progress(done, runs)``: run j is
+    done when its batch is (fractions while it runs)."""
     states, policies = [], {}
     for job, update in tasks:
         names = tuple(n for n, (o, _) in job.points.items() if len(o))
@@ -203,7 +210,8 @@ def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robo
         batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS, update.selection,
                          lean=get_rule(update.rule).per_run)
                    for (job, update), (_, policy, lw, _, _) in zip(tasks, states)]
-        for (_, update), (names, _, lw, history, trajectory), ex in zip(tasks, states, execute_batches(batches, track, robot)):
+        executed = execute_batches(batches, track, robot, scaled(progress, j, 1, runs))
+        for (_, update), (names, _, lw, history, trajectory), ex in zip(tasks, states, executed):
             for b, e in enumerate(ex):
                 lw[b] = adapt(names, lw[b], e, history[b], update)
                 history[b].append(outcome_of(e, names, update.selection))
@@ -237,10 +245,10 @@ def relearn_stats(record: dict) -> dict:
 # ---------------------------------------------------------------- chunks (dwl_cli.app.parallel) and their merge
 def evaluate_chunk(config: PolicyConfig, points: Points, learned: dict[str, float], track: Track, robot: RobotConfig,
                    seed: int, conditions: Sequence[Condition], selection: SourceSelection,
-                   run_indices: Sequence[int]) -> list[dict]:
+                   run_indices: Sequence[int], progress: Progress | None = None) -> list[dict]:
     """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
     return evaluate(config, points, learned, track, robot, seed=seed, conditions=conditions, run_indices=run_indices,
-                    selection=selection)
+                    selection=selection, progress=progress)
 
 
 def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
@@ -259,9 +267,10 @@ def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
 
 
 def relearn_chunk(config: PolicyConfig, points: Points, track: Track, robot: RobotConfig, seed: int, runs: int,
-                  update: Update, repeats: Sequence[int]) -> dict:
+                  update: Update, repeats: Sequence[int], progress: Progress | None = None) -> dict:
     """:func:`relearn` over some repeat indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
-    return relearn(config, points, track, robot, seed=seed, runs=runs, repeats=repeats, update=update)
+    return relearn(config, points, track, robot, seed=seed, runs=runs, repeats=repeats, update=update,
+                   progress=progress)
 
 
 def merge_relearn(parts: Sequence[dict]) -> dict:
@@ -328,21 +337,26 @@ def _per_step(work: StoreWork, t: int) -> int:
 
 
 def work_chunk(works: Sequence[StoreWork], track: Track, robot: RobotConfig, runs: int,
-               items: Sequence[WorkItem]) -> tuple[dict[int, list[dict]], dict[tuple[int, int], dict]]:
+               items: Sequence[WorkItem], progress: Progress | None = None
+               ) -> tuple[dict[int, list[dict]], dict[tuple[int, int], dict]]:
     """Some of ``works``' items (for :func:`dwl_cli.app.parallel.run_chunks`): every evaluation run among them in
     one batch, every relearning repeat in one lockstep of ``runs`` runs (:func:`relearn_tasks`).  Returns the
-    evaluations by store (:func:`evaluate`'s results over its runs here) and the relearn records by (store, task)."""
+    evaluations by store (:func:`evaluate`'s results over its runs here) and the relearn records by (store, task).
+    ``progress`` goes through the two stages in proportion to their items' :func:`work_weights`."""
     runs_of: dict[int, list[int]] = {}
     reps_of: dict[tuple[int, int], list[int]] = {}
     for w, t, i in items:
         (runs_of.setdefault(w, []) if t < 0 else reps_of.setdefault((w, t), [])).append(i)
+    weights = work_weights(works, items, runs)
+    evaluating, relearning = stages(progress, [sum(x for x, (_, t, _) in zip(weights, items) if t < 0),
+                                               sum(x for x, (_, t, _) in zip(weights, items) if t >= 0)])
     evaluated = dict(zip(runs_of, evaluate_runs([works[w].evaluation for w in runs_of], list(runs_of.values()),
-                                                track, robot))) if runs_of else {}
+                                                track, robot, evaluating))) if runs_of else {}
     tasks = []
     for (w, t), reps in reps_of.items():
         job, update = works[w].tasks[t]
         tasks.append((RelearnJob(job.config, job.points, job.seed, reps), update))
-    return evaluated, dict(zip(reps_of, relearn_tasks(tasks, track, robot, runs=runs)))
+    return evaluated, dict(zip(reps_of, relearn_tasks(tasks, track, robot, runs=runs, progress=relearning)))
 
 
 def merge_work(works: Sequence[StoreWork], parts: Sequence[tuple[dict, dict]]) -> list[tuple[list[dict], list[dict]]]:

@@ -13,6 +13,7 @@ import numpy as np
 
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.policy import DwlDriver, GroupedDriver, KernelPolicy
+from dwl_cli.core.progress import Progress, scaled
 from dwl_cli.core.selection import STEP, SourceSelection
 from dwl_cli.core.sim import run_generators, simulate
 from dwl_cli.core.track import Track
@@ -60,16 +61,19 @@ MAX_LOCKSTEP = 1024
 in flight stay bounded however many runs a command executes."""
 
 
-def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig) -> list[list[Execution]]:
+def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig,
+                    progress: Progress | None = None) -> list[list[Execution]]:
     """Every batch's runs stepped together in one simulation (in groups of :data:`MAX_LOCKSTEP` runs);
     per batch, its executions in order.
 
     Batches of different policies (several seeds' stores) share the simulator's
-    steps; a run gives the same numbers as in its batch alone.
+    steps; a run gives the same numbers as in its batch alone.  ``progress(done, runs)`` as the runs go on
+    (:func:`~dwl_cli.core.sim.simulate`'s measure).
     """
     rows = [(k, j) for k, bt in enumerate(batches) for j in range(len(bt.run_indices))]
     out: list[list[Execution]] = [[] for _ in batches]
     for g in range(0, len(rows), MAX_LOCKSTEP):
+        group_progress = scaled(progress, g, min(MAX_LOCKSTEP, len(rows) - g), len(rows))
         parts: dict[int, list[int]] = {}  # batch -> its runs (positions in run_indices) in this group
         for k, j in rows[g : g + MAX_LOCKSTEP]:
             parts.setdefault(k, []).append(j)
@@ -83,7 +87,7 @@ def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig) 
             drivers.append(DwlDriver(bt.policy, lw, [x[1] for x in gens], bt.selection, bt.lean))
             sim_rngs += [x[0] for x in gens]
         driver = drivers[0] if len(drivers) == 1 else GroupedDriver(drivers)
-        episodes = simulate(track, robot, driver, sim_rngs)
+        episodes = simulate(track, robot, driver, sim_rngs, progress=group_progress)
         start = 0
         for (k, js), drv in zip(parts.items(), drivers):
             mine = episodes[start : start + len(js)]

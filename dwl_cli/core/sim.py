@@ -41,6 +41,7 @@ import numpy as np
 from dwl_cli import cancel
 from dwl_cli.core import compiled
 from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.progress import Progress
 from dwl_cli.core.spaces import clip_action
 from dwl_cli.core.track import Location, Track
 from dwl_cli.core.types import Episode, Outcome
@@ -50,6 +51,8 @@ _LOCATION_FIELDS = ("progress", "lateral", "offset", "tangent", "piece")
 CHUNK = 256
 SIM_STREAM, DRIVER_STREAM = 0, 1
 STORE_RUNS, EVALUATION_RUNS, RELEARN_RUNS, BENCHMARK_RUNS = 0, 1, 2, 3
+PROGRESS_STEPS = 30
+"""How often (in steps: one simulated second) :func:`simulate` reports its progress, if asked."""
 MAX_RUNS = 10_000
 """The most runs (or repeats, or seeds) one command executes: a batch's arrays grow with it (bigger: shards)."""
 
@@ -242,8 +245,12 @@ def simulate(
     driver: Driver,
     noise_rngs: Sequence[np.random.Generator],
     max_steps: int | None = None,
+    progress: Progress | None = None,
 ) -> list[Episode]:
     """Run B = ``len(noise_rngs)`` robots from the start until each one ends.
+
+    ``progress(done, B)`` is called every :data:`PROGRESS_STEPS` steps and at the end: a robot that has
+    ended counts 1, one still running the larger of its share of the track and of the time limit.
 
     Robot ``b`` draws its noise from ``noise_rngs[b]`` only; the driver sees the
     active robots' rows, observations, true states and locations.
@@ -261,6 +268,7 @@ def simulate(
     outcome: list[Outcome] = ["time_limit"] * B
     active = np.arange(B)
     noise = np.zeros((B, CHUNK, NOISE_PER_STEP))
+    done = 0.0  # of the robots, for progress
     for t in range(T):
         if active.size == 0:
             break
@@ -298,6 +306,12 @@ def simulate(
                 outcome[b] = "out_of_bounds"
             active = active[~ended]
             at = np.arange(len(ended))[~ended] if isinstance(at, slice) else at[~ended]
+        if progress is not None and t % PROGRESS_STEPS == PROGRESS_STEPS - 1:
+            done = max(done, B - active.size + float(np.minimum(
+                np.maximum(loc.progress[active] / track.length, (t + 1) / T), 1.0).sum()))
+            progress(done, B)
+    if progress is not None:
+        progress(B, B)
     rec = row = None  # the blocks are _episodes' to drop, one at a time
     episodes = []
     for b, (obs, act, pose, speed, prog) in enumerate(_episodes(blocks, steps)):
