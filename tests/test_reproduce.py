@@ -467,7 +467,8 @@ def test_dwl_plot_error_bars_option(single: dict, tmp_path: Path):
     before = snapshot(single["out"])
     r = dwl("plot", "--store", h5, "--figure", "evaluation", "--error-bars", "ci", "--out", tmp_path / "e.png", "--json")
     assert r.exit_code == 0, (r.stderr, r.exception)
-    assert json.loads(r.stdout) == {"figure": "evaluation", "run": None, "error_bars": "ci", "out": str(tmp_path / "e.png")}
+    assert json.loads(r.stdout) == {"figure": "evaluation", "run": None, "record": None, "error_bars": "ci",
+                                    "out": str(tmp_path / "e.png")}
     assert (tmp_path / "e.png").read_bytes()[:8] == PNG
     refused(dwl("plot", "--store", h5, "--figure", "relearn", "--error-bars", "sem", "--out", tmp_path / "r.png"),
             "--error-bars", "sem")
