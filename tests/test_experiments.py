@@ -385,11 +385,53 @@ def test_evaluate_on_the_held_out_track(base: Path, tmp_path: Path):
     assert store.read_summary(path).track.name == "paper"  # the store keeps its track
 
 
+def _table(text: str) -> list[list[str]]:
+    """The header and the rows of a rich table in ``text``, as lists of cells."""
+    return [[c.strip() for c in line.strip()[1:-1].replace("┃", "│").split("│")]
+            for line in text.splitlines() if line.startswith(("│", "┃"))]
+
+
 def test_evaluate_table_output(base: Path, tmp_path: Path):
+    """The table shows each mean with the standard deviation over the runs, to 4 decimals (not the variance,
+    which for speeds is ~1e-5 and read 0.000)."""
     path = _copy(base, tmp_path)
-    r = dwl("evaluate", "--store", path, "--sources", "T", "--runs", "2")
+    r = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "3")
     assert r.exit_code == 0, r.stderr
-    assert "evaluation 1 on paper (2 runs per condition, seed 0)" in r.stdout and r.stderr == ""
+    assert "evaluation 1 on paper (3 runs per condition, seed 0)" in r.stdout and r.stderr == ""
+    head, row = _table(r.stdout)
+    assert head == ["Condition", "Weights", "Runs", "Success", "Distance m", "± std", "Speed m/s", "± std"]
+    (cond,) = store.read_records(path, "evaluation")[0]["conditions"]
+    assert 0 < cond["mean_speed"]["std"] < 0.05
+    assert row[4:] == [f"{cond['distance']['mean']:.3f}", f"{cond['distance']['std']:.4f}",
+                       f"{cond['mean_speed']['mean']:.3f}", f"{cond['mean_speed']['std']:.4f}"]
+
+
+def test_evaluate_no_record_leaves_the_store_byte_for_byte(base: Path, tmp_path: Path):
+    """--no-record: the same numbers as a recorded evaluation, printed only; the store file, its mtime and its
+    directory stay as they were (no record, no lock or temporary file)."""
+    path = _copy(base, tmp_path)
+    before, stat, listing = path.read_bytes(), path.stat(), sorted(tmp_path.iterdir())
+    r = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "2", "--no-record", "--json")
+    assert r.exit_code == 0, r.stderr
+    (row,) = json_lines(r.stdout)
+    assert row["record"] is None and row["n"] == 2
+    table = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "2", "--no-record")
+    assert table.exit_code == 0 and "evaluation (not recorded) on paper" in table.stdout
+    assert path.read_bytes() == before and path.stat().st_mtime_ns == stat.st_mtime_ns
+    assert sorted(tmp_path.iterdir()) == listing and store.read_records(path, "evaluation") == []
+    recorded = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "2", "--json")
+    assert {**json_lines(recorded.stdout)[0], "record": None} == row  # the same numbers, kept this time
+    assert len(store.read_records(path, "evaluation")) == 1 and path.read_bytes() != before
+
+
+def test_relearn_table_shows_the_std(base: Path, tmp_path: Path):
+    path = _copy(base, tmp_path)
+    r = dwl("relearn-weights", "--store", path, "--runs", "2", "--repeats", "3")
+    assert r.exit_code == 0, r.stderr
+    head, *rows = _table(r.stdout)
+    assert head == ["Source", "Mean weight", "± std"]
+    rec = store.read_records(path, "relearn")[0]
+    assert rows == [[n, f"{m:.3f}", f"{sd:.4f}"] for n, m, sd in zip(rec["sources"], rec["mean"], rec["std"])]
 
 
 # ---------------------------------------------------------------- CLI: relearn-weights
@@ -449,6 +491,44 @@ def test_plot_writes_a_png(experimented: dict, tmp_path: Path, figure: str, extr
     assert r.stdout.strip() == str(out) and r.stderr == ""
     data = out.read_bytes()
     assert data[:8] == PNG and len(data) > 5000
+
+
+@pytest.fixture(scope="module")
+def two_evaluations(base: Path, tmp_path_factory) -> Path:
+    """The base store with evaluation record 1 (sources T, 3 runs) and record 2 (T,A equal, 2 runs)."""
+    path = _copy(base, tmp_path_factory.mktemp("two"))
+    for args in (["--sources", "T", "--runs", "3"], ["--sources", "T,A", "--weights", "equal", "--runs", "2"]):
+        assert dwl("evaluate", "--store", path, *args, "-q").exit_code == 0
+    return path
+
+
+@pytest.mark.parametrize("number, runs, conditions", [(None, 2, ["T,A (equal)"]), (1, 3, ["T"]), (2, 2, ["T,A (equal)"])])
+def test_plot_record_picks_the_evaluation(two_evaluations: Path, tmp_path: Path, monkeypatch, number, runs, conditions):
+    """--record N draws evaluation record N (default: the newest); the title says which."""
+    from dwl_cli.io import figures
+
+    drawn = []
+    monkeypatch.setattr(figures, "_save", lambda fig, out: drawn.append(fig))
+    extra = [] if number is None else ["--record", number]
+    r = dwl("plot", "--store", two_evaluations, "--figure", "evaluation", "--out", tmp_path / "e.png", *extra, "--json")
+    assert r.exit_code == 0, r.stderr
+    assert json_lines(r.stdout)[0]["record"] == number
+    speed, distance = drawn[0].axes
+    title = speed.get_title().replace("\n", " ")
+    assert title.startswith(f"Evaluation record {number or 2}: test set") and f"mean of {runs} runs" in title
+    assert [t.get_text().split("\n")[0] for t in distance.get_xticklabels()] == conditions
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--figure", "evaluation", "--record", "3"], ["--record", "evaluation records 1 to 2, not 3", "dwl evaluate"]),
+    (["--figure", "evaluation", "--record", "0"], ["--record", "not 0"]),
+    (["--figure", "relearn", "--record", "1"], ["no relearn record yet", "dwl relearn-weights"]),
+    (["--figure", "weights", "--record", "1"], ["--record", "only --figure evaluation or relearn", "'weights'"]),
+])
+def test_plot_record_refusals(two_evaluations: Path, tmp_path: Path, args: list[str], words: list[str]):
+    before = two_evaluations.read_bytes()
+    refused(dwl("plot", "--store", two_evaluations, *args, "--out", tmp_path / "f.png"), *words)
+    assert two_evaluations.read_bytes() == before and not (tmp_path / "f.png").exists()
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ def command(
     store: Path = StoreOpt,
     run: int = typer.Option(..., "--run", help="The practice run to advise."),
     file: Optional[Path] = typer.Option(None, "--file", help="A person's advice: JSON list of stretches (see teachers/example-advice.json)."),
-    advisor: Optional[str] = choice(None, "--advisor", names=advisors, metavar="ADVISOR", help="scripted: let the scripted advisor judge the run instead of a file."),
+    advisor: Optional[str] = choice(None, "--advisor", names=advisors, help="scripted: let the scripted advisor judge the run instead of a file."),
     interactive: bool = typer.Option(False, "--interactive", help="Mark the stretches yourself on the run drawn in this terminal (starting from --file's, if given); Enter applies them."),
     save: Optional[Path] = typer.Option(None, "--save", help="--interactive: also write the stretches applied as an advice file, which --file replays."),
     judge: str = JudgeOpt,

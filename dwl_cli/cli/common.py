@@ -10,13 +10,12 @@ from __future__ import annotations
 import json
 import math
 import sys
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any, Callable, Iterable
 
 import typer
 from rich.console import Console
-from typer.core import TyperGroup
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from dwl_cli import __version__, install_extra
 from dwl_cli.cancel import BEFORE_WORK, WORK_KEPT
@@ -26,7 +25,71 @@ _UsageError = typer.BadParameter.__mro__[1]  # click's UsageError (typer's own c
 
 
 
-class _Group(TyperGroup):
+class _Option(TyperOption):
+    """An option as `--help` shows it: a flag without a type (it takes no value), a :class:`Names` choice
+    without a metavar of its own by its names (read from their home only when the help is drawn)."""
+
+    def display_type_rich(self, ctx: typer.Context) -> str | None:
+        if self.is_flag:
+            return None
+        names = getattr(getattr(self.type_descriptor, "parameter_info", None), "parser", None)
+        if isinstance(names, Names) and self.metavar is None:
+            return _lines("|".join(names.names), "|")
+        return super().display_type_rich(ctx)
+
+
+def _lines(text: str, sep: str, width: int = 20) -> str:
+    """``text`` broken after ``sep`` into lines of at most ``width`` characters where it can be (a narrow
+    help column then wraps between two names, not inside one)."""
+    lines = [""]
+    for part in text.split(sep):
+        piece = part if lines[-1] == "" else sep + part
+        if lines[-1] and len(lines[-1]) + len(piece) > width:
+            lines[-1] += sep
+            lines.append(part)
+        else:
+            lines[-1] += piece
+    return "\n".join(lines)
+
+
+class _Argument(TyperArgument):
+    """An argument as `--help` shows it: by its metavar alone (``SHARD...``), not by a Python type
+    (``<list[Path]>``), and in the usage line without braces (``dwl merge [OPTIONS] SHARD...``)."""
+
+    def display_type_rich(self, ctx: typer.Context) -> str | None:
+        return None if self.metavar else super().display_type_rich(ctx)
+
+    def get_usage_pieces(self, ctx: typer.Context) -> list[str]:
+        name = self.metavar or (self.name or "").upper()
+        if self.nargs != 1 and not name.endswith("..."):
+            name += "..."
+        return [name if self.required else f"[{name}]"]
+
+
+def _shown_plainly(params: Iterable[Any]) -> None:
+    """Make typer's options and arguments :class:`_Option` and :class:`_Argument` (how help shows them)."""
+    for p in params:
+        if type(p) is TyperOption:
+            p.__class__ = _Option
+        elif type(p) is TyperArgument:
+            p.__class__ = _Argument
+
+
+class _Plain:
+    """Help of a command or of the group: its options and arguments (--help and typer's completion options
+    too) shown by :func:`_shown_plainly`."""
+
+    def get_params(self, ctx: typer.Context) -> list[Any]:
+        params = super().get_params(ctx)  # type: ignore[misc]
+        _shown_plainly(params)
+        return params
+
+
+class Command(_Plain, TyperCommand):
+    """Every dwl command's class (:data:`dwl_cli.cli.COMMANDS` registers them with it)."""
+
+
+class _Group(_Plain, TyperGroup):
     """Turns dwl errors into one stderr line and an exit code; lists commands in definition order."""
 
     def list_commands(self, ctx: typer.Context) -> list[str]:
@@ -106,8 +169,9 @@ class Names:
         return [n for n in self.names if n.startswith(incomplete)]
 
 
-def choice(default: Any, *decls: str, names: Callable[[], Iterable[str]], metavar: str, help: str) -> Any:
-    """A typer option whose value is one of ``names()`` (checked when parsed, completed in the shell)."""
+def choice(default: Any, *decls: str, names: Callable[[], Iterable[str]], help: str, metavar: str | None = None) -> Any:
+    """A typer option whose value is one of ``names()`` (checked when parsed, completed in the shell);
+    `--help` lists the names (``a|b|c``) unless a ``metavar`` is given (for a long list its help text gives)."""
     n = Names(names)
     return typer.Option(default, *decls, parser=n, autocompletion=n.complete, metavar=metavar, help=help)
 
@@ -150,8 +214,9 @@ def plain(v: Any) -> Any:
     return v
 
 
-def emit_rows(rows: list[dict], as_json: bool, title: str, columns: list[tuple[str, str]]) -> None:
-    """Rows to stdout: JSON Lines, or a rich table of ``columns`` ((key, header) pairs)."""
+def emit_rows(rows: list[dict], as_json: bool, title: str, columns: list[tuple[str, ...]]) -> None:
+    """Rows to stdout: JSON Lines (every key of each row), or a rich table of ``columns``: (key, header) or
+    (key, header, format spec of its numbers; default :func:`cell`'s)."""
     if as_json:
         for r in rows:
             sys.stdout.write(json.dumps({k: plain(v) for k, v in r.items()}) + "\n")
@@ -159,11 +224,11 @@ def emit_rows(rows: list[dict], as_json: bool, title: str, columns: list[tuple[s
     from rich.table import Table  # lazy: start-up time
 
     table = Table(title=title, title_justify="left")
-    for key, head in columns:
+    for key, head, *_ in columns:
         numeric = bool(rows) and isinstance(rows[0].get(key), (int, float))
         table.add_column(head, justify="right" if numeric else "left")
     for r in rows:
-        table.add_row(*(cell(r.get(k)) for k, _ in columns))
+        table.add_row(*(cell(r.get(key), *spec) for key, _, *spec in columns))
     stdout_console().print(table)
 
 
@@ -173,36 +238,18 @@ def stdout_console() -> Console:
     return c if c.is_terminal else Console(soft_wrap=True, width=160)
 
 
-def cell(v: Any) -> str:
+def cell(v: Any, spec: str = ".3f") -> str:
+    """A table cell: a float by ``spec``, None as "-"."""
     if v is None:
         return "-"
     if isinstance(v, float):
-        return f"{v:.3f}"
+        return f"{v:{spec}}"
     return str(v)
 
 
-@contextmanager
-def progress_bar(label: str, quiet: bool) -> Iterator[Any]:
-    """A progress callback drawing on stderr, only on a terminal and without --quiet."""
-    console = Console(stderr=True)
-    if quiet or not console.is_terminal:
-        yield None
-        return
-    from rich.progress import (  # lazy: start-up time
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-    )
-
-    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console, transient=True) as bar:
-        task = bar.add_task(label, total=None)
-
-        def update(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
-        yield update
+STD = ".4f"
+"""How the tables show a standard deviation (the spread columns): one more decimal than the means, so that a
+spread of a few thousandths (speeds over test runs: about 0.002 m/s) keeps two significant digits."""
 
 
 def show_shard(res: dict, as_json: bool) -> None:

@@ -16,7 +16,6 @@ from dwl_cli.cli.common import (
     StoreOpt,
     choice,
     emit_rows,
-    progress_bar,
 )
 
 
@@ -29,7 +28,7 @@ def _teachers() -> tuple[str, ...]:
 def command(
     store: Path = StoreOpt,
     source: str = typer.Option("T", "--source", help="Source tag of the demonstration data."),
-    teacher: str = choice("scripted", "--teacher", names=_teachers, metavar="KIND",
+    teacher: str = choice("scripted", "--teacher", names=_teachers,
                           help="scripted; keyboard (you drive, live in this terminal: arrow keys, space stops, q aborts); "
                                "or file (with --teacher-file)."),
     profile: str = typer.Option("novice", "--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file (with --teacher keyboard: its press steps)."),
@@ -50,13 +49,14 @@ def command(
 ) -> None:
     """Record teacher demonstrations into the store (created when absent)."""
     from dwl_cli.app.demonstrate import demonstrate  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
     live = teacher == "keyboard"
-    with progress_bar("demonstrating", quiet or live) as bar:  # no bar over the live screen
+    with progress_bar("demonstrating", quiet or live, unit="runs") as bar:  # no bar over the live screen
         rows = demonstrate(
             store, source=source, teacher=teacher, profile=profile, teacher_file=teacher_file, runs=runs,
             track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, retry_failed=retry_failed,
-            lock_timeout=lock_timeout, progress=bar, pace=pace, log=log, speed_step=speed_step, turn_step=turn_step,
+            lock_timeout=lock_timeout, progress=bar.progress, pace=pace, log=log, speed_step=speed_step, turn_step=turn_step,
         )
     if live and not quiet:
         from dwl_cli.app.drive import default_log  # lazy: start-up time

@@ -12,6 +12,7 @@ from dwl_cli.cli.common import (
     LockOpt,
     QuietOpt,
     SchedulerOpt,
+    STD,
     SeedOpt,
     ShardOpt,
     ShardOutOpt,
@@ -32,7 +33,7 @@ def _weights() -> tuple[str, ...]:
 def command(
     store: Path = StoreOpt,
     sources: Optional[str] = typer.Option(None, "--sources", help="Comma-separated sources the policy may use (default: all)."),
-    weights: str = choice("learned", "--weights", names=_weights, metavar="WEIGHTS", help="The store's learned weights, or equal weights."),
+    weights: str = choice("learned", "--weights", names=_weights, help="The store's learned weights, or equal weights."),
     conditions: Optional[str] = typer.Option(None, "--conditions", help="'paper': each source alone, all equal, all learned (Fig. 5)."),
     runs: int = typer.Option(20, "--runs", help="Test executions per condition."),
     track: Optional[str] = typer.Option(None, "--track", help="Evaluate on another track (a name in tracks/ or a path)."),
@@ -44,20 +45,28 @@ def command(
     shard: Optional[str] = ShardOpt,
     shard_out: Optional[Path] = ShardOutOpt,
     lock_timeout: float = LockOpt,
+    record: bool = typer.Option(True, "--record/--no-record",
+                                help="Keep the evaluation as a store record (for `dwl plot --figure evaluation`); "
+                                     "--no-record only prints it and leaves the store as it was, byte for byte."),
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
     """Test executions per condition (no data added): distance, speed, success (Fig. 5)."""
-    del quiet  # one batch, no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.evaluate import evaluate  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    rec = evaluate(store, sources=sources, weights=weights, conditions=conditions, runs=runs, track=track, seed=seed, select=select,
-                   workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out, lock_timeout=lock_timeout)
+    with progress_bar("evaluating", quiet) as bar:
+        rec = evaluate(store, sources=sources, weights=weights, conditions=conditions, runs=runs, track=track, seed=seed,
+                       select=select, workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out,
+                       lock_timeout=lock_timeout, record=record, progress=bar.progress)
     (show_shard if "shard_file" in rec else show_evaluation)(rec, as_json)
 
 
 def show_evaluation(rec: dict, as_json: bool) -> None:
-    """An evaluation record (of `dwl evaluate` or `dwl merge`): one row per condition."""
+    """An evaluation record (of `dwl evaluate` or `dwl merge`): one row per condition.
+
+    The table shows each mean with its standard deviation over the runs (in the mean's unit; --json has the
+    variances too): a variance of speeds is about 1e-5 (m/s)^2, nothing at the table's three decimals."""
     rows = [
         {"condition": c["name"], "sources": ",".join(c["sources"]), "weights": c["weights"], "n": c["n"],
          "success_rate": c["success_rate"], "distance_mean": c["distance"]["mean"], "distance_var": c["distance"]["var"],
@@ -65,9 +74,11 @@ def show_evaluation(rec: dict, as_json: bool) -> None:
          "speed_std": c["mean_speed"]["std"], "track": rec["track"], "record": rec["record"]}
         for c in rec["conditions"]
     ]
-    emit_rows(rows, as_json, f"evaluation {rec['record']} on {rec['track']} ({rec['runs']} runs per condition, seed {rec['seed']}{_selection(rec)})",
+    number = "(not recorded)" if rec["record"] is None else rec["record"]
+    emit_rows(rows, as_json, f"evaluation {number} on {rec['track']} ({rec['runs']} runs per condition, seed {rec['seed']}{_selection(rec)})",
               [("condition", "Condition"), ("weights", "Weights"), ("n", "Runs"), ("success_rate", "Success"),
-               ("distance_mean", "Distance m"), ("distance_var", "var"), ("speed_mean", "Speed m/s"), ("speed_var", "var")])
+               ("distance_mean", "Distance m"), ("distance_std", "± std", STD), ("speed_mean", "Speed m/s"),
+               ("speed_std", "± std", STD)])
 
 
 def _selection(rec: dict) -> str:
