@@ -10,7 +10,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import dwl, json_lines, refused
+from helpers import dwl, json_lines, raised, refused
 
 from dwl_cli import store
 from dwl_cli.app.export import export
@@ -76,7 +76,9 @@ def test_robomimic_layout_reads_back_as_robomimic_reads_it(tcap: Path, exported)
     assert env_meta["env_name"] == "dwl/Racetrack-v0" and env_meta["type"] == 2  # EnvType.GYM_TYPE
     assert env_meta["env_kwargs"]["track"]["name"] == "paper"
     points = store.read_all_points(tcap)
-    assert set(by_key) == set(points)
+    splits = {"train", "valid"} | {f"{s}_{part}" for s in points for part in ("train", "valid")}
+    assert set(by_key) == set(points) | splits
+    by_key = {k: v for k, v in by_key.items() if k in points}
     names = [d["name"] for demos in by_key.values() for d in demos]
     assert len(names) == len(set(names))  # filter keys are disjoint ...
     with h5py.File(exported["robomimic"], "r") as f:
@@ -184,12 +186,13 @@ def test_export_then_import_gives_the_same_points_per_source(tcap: Path, exporte
     assert kinds == {"T": "teacher", "C": "confirmation", "A": "advice", "P": "teacher"}
 
 
-def _robomimic_file(path: Path, masks: dict[str, list[str]], n_demos: int = 3, split_obs: bool = True) -> Path:
+def _robomimic_file(path: Path, masks: dict[str, list[str]], n_demos: int = 3, split_obs: bool = True,
+                    env_name: str = "") -> Path:
     """A robomimic file as another tool writes it: obs/lr ... obs/flag, no dwl attributes."""
     rng = np.random.default_rng(0)
     with h5py.File(path, "w") as f:
         g = f.create_group("data")
-        g.attrs["env_args"] = json.dumps({"env_name": "x", "type": 2, "env_kwargs": {}})
+        g.attrs["env_args"] = json.dumps({"env_name": env_name, "type": 2, "env_kwargs": {}})
         for i in range(n_demos):
             d = g.create_group(f"demo_{i}")
             d.attrs["num_samples"] = 4
@@ -247,8 +250,9 @@ def test_import_refusals_leave_the_store_untouched(tcap: Path, tmp_path: Path):
     path = tmp_path / "s.h5"
     shutil.copyfile(tcap, path)
     before = path.read_bytes()
-    overlap = _robomimic_file(tmp_path / "overlap.hdf5", {"train": ["demo_0", "demo_1"], "half": ["demo_1"]})
-    refused(dwl("demonstrate", "--teacher-file", overlap, "--store", path), "overlap.hdf5", "mask/train", "demo_1", "disjoint")
+    overlap = _robomimic_file(tmp_path / "overlap.hdf5", {"all": ["demo_0", "demo_1"], "half": ["demo_1"]})
+    refused(dwl("demonstrate", "--teacher-file", overlap, "--store", path), "overlap.hdf5", "mask/all", "demo_1",
+            "disjoint", "--source-keys")
     far = _robomimic_file(tmp_path / "far.hdf5", {}, split_obs=False)
     with h5py.File(far, "r+") as f:
         f["data/demo_1/obs/z"][2, 1] = 7.5
@@ -318,3 +322,277 @@ def test_a_registered_format_is_exported_through_the_registry(tcap: Path, tmp_pa
     with pytest.raises(InputError, match="--level: only applies to --format fake"):
         export(tcap, fmt="robomimic", out=tmp_path / "o.hdf5", level="3")
     assert formats.format_help().endswith(" or fake (x).")
+
+
+# ---------------------------------------------------------------- robomimic: the train/valid split
+def robomimic_masks(path: Path) -> dict[str, list[str]]:
+    """mask/<key> -> its demos, as robomimic reads them (byte strings decoded)."""
+    with h5py.File(path, "r") as f:
+        assert all(f[f"mask/{k}"].dtype.kind == "S" for k in f["mask"])  # arrays of b"demo_N"
+        return {k: [d.decode("utf-8") for d in np.array(f[f"mask/{k}"][:])] for k in f["mask"]}
+
+
+def split_train_val(path: Path, ratio: float = 0.1, filter_key: str | None = None) -> None:
+    """robomimic 0.3.0's scripts/split_train_val.py (np.random.seed(0), then split_train_val_from_hdf5 and
+    FileUtils.create_hdf5_filter_key), as it reads and writes the file."""
+    np.random.seed(0)
+    with h5py.File(path, "r") as f:
+        demos = (sorted([elem.decode("utf-8") for elem in np.array(f[f"mask/{filter_key}"])]) if filter_key
+                 else sorted(list(f["data"].keys())))
+    mask = np.zeros(len(demos))
+    mask[:int(ratio * len(demos))] = 1.0
+    np.random.shuffle(mask)
+    mask = mask.astype(int)
+    names = ("train", "valid") if filter_key is None else (f"{filter_key}_train", f"{filter_key}_valid")
+    for name, inds in zip(names, ((1 - mask).nonzero()[0], mask.nonzero()[0])):
+        with h5py.File(path, "a") as f:
+            if f"mask/{name}" in f:
+                del f[f"mask/{name}"]
+            f[f"mask/{name}"] = np.array([demos[i] for i in inds], dtype="S")
+
+
+def test_robomimic_export_writes_a_seeded_split_per_source(tcap: Path, tmp_path: Path):
+    out = tmp_path / "split.hdf5"
+    assert dwl("export", "--format", "robomimic", out, "--store", tcap, "--valid-fraction", "0.5", "--seed", "3").exit_code == 0
+    masks = robomimic_masks(out)
+    sources = ["T", "C", "A", "P"]
+    with h5py.File(out, "r") as f:
+        every = sorted(f["data"], key=lambda k: int(k[5:]))
+    assert sorted(masks["train"] + masks["valid"], key=lambda k: int(k[5:])) == every
+    assert not set(masks["train"]) & set(masks["valid"])
+    for s in sources:
+        n = len(masks[s])
+        assert sorted(masks[f"{s}_train"] + masks[f"{s}_valid"]) == sorted(masks[s])
+        assert len(masks[f"{s}_valid"]) == int(0.5 * n)  # split_train_val.py's count, per source
+        assert set(masks[f"{s}_valid"]) <= set(masks["valid"])
+    assert masks["A_valid"] and not masks["T_valid"]  # 2 A demos: one valid; 1 T demo: none
+    again = tmp_path / "again.hdf5"
+    assert dwl("export", "--format", "robomimic", again, "--store", tcap, "--valid-fraction", "0.5", "--seed", "3").exit_code == 0
+    assert robomimic_masks(again) == masks
+    with h5py.File(out, "r") as f:
+        assert f["data"].attrs["total"] == sum(len(store.read_points(tcap, s)[0]) for s in sources)
+    bare = tmp_path / "bare.hdf5"
+    assert dwl("export", "--format", "robomimic", bare, "--store", tcap, "--valid-fraction", "0").exit_code == 0
+    assert set(robomimic_masks(bare)) == set(sources)
+
+
+def test_the_split_is_robomimics_count_per_source_and_follows_the_seed():
+    from dwl_cli.io.formats.robomimic import split
+
+    demos = {"A": list(range(0, 40)), "B": list(range(40, 47)), "E": []}
+    keys = split(demos, 0.25, seed=0)
+    assert [len(keys[f"{s}_valid"]) for s in demos] == [10, 1, 0]
+    assert keys["valid"] == sorted(keys["A_valid"] + keys["B_valid"]) and len(keys["train"]) == 47 - 11
+    assert split(demos, 0.25, seed=0) == keys and split(demos, 0.25, seed=1)["A_valid"] != keys["A_valid"]
+    assert split(demos, 0.0, seed=0) == {}
+
+
+@pytest.mark.parametrize("args, words", [
+    (("--format", "robomimic", "--valid-fraction", "1"), ("--valid-fraction", "[0, 1)")),
+    (("--format", "robomimic", "--valid-fraction", "-0.1"), ("--valid-fraction",)),
+    (("--format", "minari", "--seed", "1"), ("--seed", "robomimic")),
+    (("--format", "minari", "--valid-fraction", "0.2"), ("--valid-fraction", "robomimic")),
+])
+def test_export_split_options_are_checked(tcap: Path, tmp_path: Path, args, words):
+    refused(dwl("export", tmp_path / "o", "--store", tcap, *args), *words)
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_source_named_like_a_split_key_needs_no_split(tmp_path: Path):
+    path = tmp_path / "s.h5"
+    assert dwl("demonstrate", "--store", path, "--source", "train").exit_code == 0
+    out = tmp_path / "o.hdf5"
+    refused(dwl("export", "--format", "robomimic", out, "--store", path), "source 'train'", "--valid-fraction 0")
+    assert not out.exists()
+    assert dwl("export", "--format", "robomimic", out, "--store", path, "--valid-fraction", "0").exit_code == 0
+    assert robomimic_masks(out) == {"train": ["demo_0"]}
+    back = tmp_path / "back.h5"  # train is a split by default: the demo takes its source attribute, train
+    r = dwl("demonstrate", "--teacher-file", out, "--store", back, "--source-keys", "train", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert [row["source"] for row in json_lines(r.stdout)] == ["train"]
+
+
+@pytest.mark.parametrize("filter_key", [None, "A"])
+def test_export_then_robomimics_split_then_import(tcap: Path, exported, tmp_path: Path, filter_key):
+    """The round trip export -> split_train_val.py (which replaces mask/train and mask/valid, or writes
+    mask/A_train and mask/A_valid) -> import: the splits are not sources, every source comes back."""
+    path = tmp_path / "split.hdf5"
+    shutil.copyfile(exported["robomimic"], path)
+    split_train_val(path, 0.5, filter_key)
+    masks = robomimic_masks(path)
+    assert len(masks["train" if filter_key is None else "A_train"]) > 0
+    back = tmp_path / "back.h5"
+    r = dwl("demonstrate", "--teacher-file", path, "--store", back, "--json")
+    assert r.exit_code == 0, r.stderr
+    assert [row["source"] for row in json_lines(r.stdout)] == ["T", "C", "A", "P"]
+    for name, (obs, act) in store.read_all_points(tcap).items():
+        got = store.read_points(back, name)
+        np.testing.assert_array_equal(got[0], obs)
+        np.testing.assert_array_equal(got[1], act)
+
+
+def test_source_keys_choose_the_sources(tmp_path: Path):
+    masks = {"expert": ["demo_0", "demo_2"], "novice": ["demo_1"], "20_percent": ["demo_0"],
+             "20_percent_train": ["demo_0"], "train": ["demo_0", "demo_1", "demo_2"], "valid": ["demo_3"]}
+    src = _robomimic_file(tmp_path / "keys.hdf5", masks, n_demos=4)
+    path = tmp_path / "s.h5"
+    refused(dwl("demonstrate", "--teacher-file", src, "--store", path), "mask/20_percent", "mask/expert",
+            "--source-keys")  # 20_percent (not a split: no key is its base) overlaps expert
+    r = dwl("demonstrate", "--teacher-file", src, "--store", path, "--source-keys", "expert, novice", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert {row["source"]: row["points"] for row in json_lines(r.stdout)} == {"expert": 8, "novice": 4, "T": 4}
+    other = tmp_path / "o.h5"
+    refused(dwl("demonstrate", "--teacher-file", src, "--store", other, "--source-keys", "expert,nope"),
+            "--source-keys", "nope", "keys.hdf5", "20_percent_train")
+    refused(dwl("demonstrate", "--store", other, "--source-keys", "expert"), "--source-keys", "robomimic")
+    refused(dwl("demonstrate", "--store", other, "--source-keys", " , "), "--source-keys")
+    assert not other.exists()
+
+
+def test_robomimic_observations_as_flat_and_unknown_keys_refused(tmp_path: Path):
+    src = _robomimic_file(tmp_path / "flat.hdf5", {}, split_obs=False)
+    with h5py.File(src, "r+") as f:
+        want = np.concatenate([f[f"data/demo_{i}/obs/z"][()] for i in range(3)])
+        for i in range(3):
+            f.move(f"data/demo_{i}/obs/z", f"data/demo_{i}/obs/flat")  # robomimic's EnvGym key
+    path = tmp_path / "s.h5"
+    assert dwl("demonstrate", "--teacher-file", src, "--store", path).exit_code == 0
+    np.testing.assert_array_equal(store.read_points(path, "T")[0], want)
+    with h5py.File(src, "r+") as f:
+        f["data/demo_1/obs/robot0_eef_pos"] = np.zeros((4, 3))
+    refused(dwl("demonstrate", "--teacher-file", src, "--store", tmp_path / "x.h5"),
+            "flat.hdf5", "data/demo_1/obs", "robot0_eef_pos", "another robot")
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_a_robomimic_file_of_another_env_is_refused(tmp_path: Path):
+    lift = _robomimic_file(tmp_path / "lift.hdf5", {}, split_obs=False, env_name="Lift")
+    before = None
+    path = tmp_path / "s.h5"
+    assert dwl("demonstrate", "--store", path).exit_code == 0
+    before = path.read_bytes()
+    refused(dwl("demonstrate", "--teacher-file", lift, "--store", path), "lift.hdf5", "env_args", "'Lift'",
+            "dwl/Racetrack-v0")
+    assert path.read_bytes() == before
+
+
+# ---------------------------------------------------------------- Minari: step infos, combining, other tools' datasets
+def test_minari_step_infos_carry_outcome_progress_and_source(tcap: Path, exported, monkeypatch, tmp_path: Path):
+    minari = pytest.importorskip("minari")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    ds = minari.MinariDataset(exported["minari"] / "data")
+    eps = list(ds.iterate_episodes())
+    for ep in eps:
+        assert set(ep.infos) == {"progress", "steps", "execution_reward", "outcome", "source", "kind", "run"}
+        assert all(len(v) == len(ep.observations) for v in ep.infos.values())  # one per observation, as DataCollector
+    t, c = eps[0], eps[1]
+    run = store.read_run(tcap, int(t.infos["run"][0])).episode
+    assert t.infos["source"][0] == b"T" and list(t.infos["steps"]) == list(range(run.steps + 1))
+    np.testing.assert_array_equal(t.infos["progress"], np.concatenate([[0.0], run.progress]))
+    assert t.infos["execution_reward"][-1] == pytest.approx(run.reward)
+    assert [o.decode() for o in t.infos["outcome"]] == ["running"] * run.steps + [run.outcome]
+    practice = store.read_run(tcap, 2).episode
+    s = int(c.infos["steps"][0])
+    np.testing.assert_array_equal(c.infos["progress"], np.concatenate([[0.0], practice.progress])[s:s + len(c.actions) + 1])
+    assert {o.decode() for o in c.infos["outcome"]} == {"running"}  # the run goes on after the stretch
+    assert set(eps[-1].infos["outcome"]) == {b"unknown"} and np.isnan(eps[-1].infos["progress"]).all()  # P: no run
+    advised = ds.filter_episodes(lambda ep: ep.infos["source"][0] == b"A")  # Minari's own selection
+    assert advised.total_episodes == 2 and {e.infos["kind"][0] for e in advised.iterate_episodes()} == {b"advice"}
+
+
+def test_minari_combine_datasets_keeps_what_dwl_needs(tcap: Path, tmp_path: Path, monkeypatch):
+    minari = pytest.importorskip("minari")
+    root = tmp_path / "root"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    for name in ("a", "b"):
+        assert dwl("export", "--format", "minari", root / "dwl" / f"{name}-v0", "--store", tcap,
+                   "--dataset-id", f"dwl/{name}-v0").exit_code == 0
+    combined = minari.combine_datasets([minari.load_dataset("dwl/a-v0"), minari.load_dataset("dwl/b-v0")], "dwl/ab-v0")
+    assert combined.total_episodes == 2 * minari.load_dataset("dwl/a-v0").total_episodes
+    back = tmp_path / "back.h5"
+    r = dwl("demonstrate", "--teacher-file", root / "dwl" / "ab-v0", "--store", back, "--json")
+    assert r.exit_code == 0, r.stderr
+    assert [row["source"] for row in json_lines(r.stdout)] == ["T", "C", "A", "P"]
+    assert {s.name: s.kind for s in store.read_summary(back).sources} == {
+        "T": "teacher", "C": "confirmation", "A": "advice", "P": "teacher"}
+    assert store.read_summary(back).track == store.read_summary(tcap).track  # env_spec survives the combination
+    for name, (obs, act) in store.read_all_points(tcap).items():
+        got = store.read_points(back, name)
+        np.testing.assert_array_equal(got[0], np.concatenate([obs, obs]))
+        np.testing.assert_array_equal(got[1], np.concatenate([act, act]))
+
+
+def test_minari_export_makes_missing_directories_on_a_fresh_machine(tcap: Path, tmp_path: Path, monkeypatch):
+    """The README's example with no ~/.minari: `dwl export --format minari $ROOT/dwl/paper-v0` then load_dataset."""
+    minari = pytest.importorskip("minari")
+    root = tmp_path / "fresh" / ".minari" / "datasets"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    r = dwl("export", "--format", "minari", root / "dwl" / "paper-v0", "--store", tcap)
+    assert r.exit_code == 0, r.stderr
+    assert minari.load_dataset("dwl/paper-v0").total_episodes == 5
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    refused(dwl("export", "--format", "minari", blocker / "dwl" / "paper-v0", "--store", tcap), "afile", "not a directory")
+
+
+@pytest.mark.filterwarnings("ignore:`eval_env` is set to None")
+def test_a_dataset_recorded_with_minaris_data_collector_makes_a_store(tmp_path: Path, monkeypatch):
+    """minari.DataCollector(gym.make("dwl/Racetrack-v0", track=...)) records the env's keyword arguments (a
+    track name); a new store takes that track, or --track / --robot."""
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("jax")  # DataCollector's episode buffers need minari[create]
+    gym = pytest.importorskip("gymnasium")
+    import dwl_cli.gym  # noqa: F401
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "root"))
+    env = minari.DataCollector(gym.make("dwl/Racetrack-v0", track="chicane"), record_infos=True)
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        for _ in range(30):
+            if any(env.step(np.array([0.6, 0.05]))[2:4]):
+                break
+    ds = env.create_dataset("tests/chicane-v0", algorithm_name="constant", author="t", author_email="t@example.org",
+                            code_permalink="https://example.org", description="two short episodes")
+    eps = list(ds.iterate_episodes())
+    assert "outcome" in eps[0].infos  # the env's info, recorded
+    path = tmp_path / "from-minari.h5"
+    r = dwl("demonstrate", "--teacher-file", Path(ds.spec.data_path), "--store", path, "--json")
+    assert r.exit_code == 0, r.stderr
+    assert store.read_summary(path).track.name == "chicane"
+    obs, act = store.read_points(path, "T")
+    np.testing.assert_array_equal(obs, np.concatenate([e.observations[:-1] for e in eps]))
+    np.testing.assert_array_equal(act, np.concatenate([e.actions for e in eps]))
+    given = tmp_path / "given.h5"
+    robot = tmp_path / "robot.toml"
+    robot.write_text("v_max = 1.0\n")
+    r = dwl("demonstrate", "--teacher-file", Path(ds.spec.data_path), "--store", given, "--track", "paper", "--robot", robot)
+    assert r.exit_code == 0, r.stderr
+    assert store.read_summary(given).track.name == "paper"
+
+
+def test_a_minari_dataset_of_another_env_is_refused(tcap: Path, tmp_path: Path):
+    ds = _minari_copy(tcap, tmp_path)
+    meta_file = ds / "data" / "metadata.json"
+    meta = json.loads(meta_file.read_text())
+    spec = json.loads(meta["env_spec"])
+    meta["env_spec"] = json.dumps(dict(spec, id="CartPole-v1", entry_point="gymnasium.envs.classic_control:CartPoleEnv"))
+    meta_file.write_text(json.dumps(meta))
+    refused(dwl("demonstrate", "--teacher-file", ds, "--store", tmp_path / "s.h5"), "metadata.json", "'CartPole-v1'",
+            "dwl/Racetrack-v0")
+    assert not (tmp_path / "s.h5").exists()
+    refused(dwl("demonstrate", "--teacher-file", ds, "--store", tmp_path / "s.h5", "--source-keys", "A"),
+            "--source-keys", "robomimic")
+
+
+def test_a_recorded_env_names_its_track_and_robot_as_gym_make_takes_them(tmp_path: Path):
+    from dwl_cli.core.models import RobotConfig
+    from dwl_cli.io.formats.common import env_from_spec
+
+    where = tmp_path / "metadata.json"
+    track, robot = env_from_spec({"id": "dwl/Racetrack-v0", "kwargs": {"track": "chicane"}}, where, "env_spec")
+    assert track.name == "chicane" and robot == RobotConfig()
+    assert env_from_spec({"id": "dwl/Racetrack-v0", "kwargs": {}}, where, "env_spec")[0].name == "paper"  # the env's default
+    assert env_from_spec({"id": "dwl/Racetrack-v0", "kwargs": {"track": "nowhere"}}, where, "env_spec", track=False) == (None, RobotConfig())
+    assert env_from_spec({"env_name": "", "env_kwargs": {}}, where, "env_args") is None
+    refused(raised(InputError, env_from_spec, {"id": "dwl/Racetrack-v0", "kwargs": {"track": "nowhere"}}, where,
+                   "env_spec"), "metadata.json", "env_spec", "nowhere", "--track")

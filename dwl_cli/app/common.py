@@ -32,7 +32,7 @@ from dwl_cli.core.sim import MAX_RUNS
 from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
-from dwl_cli.io.loaders import load_track
+from dwl_cli.io.loaders import DEFAULT_TRACK, load_track
 from dwl_cli.store.schema import SOURCE_NAME_RULE, valid_source_name
 
 Progress = Callable[[int, int], None]
@@ -122,7 +122,7 @@ def store_track(path: Path, track_arg: str | None) -> tuple[store.StoreSummary |
     """The store's summary (None if absent) and the track to use, refusing a mismatch."""
     summary = store.read_summary(path) if store.store_exists(path) else None
     if summary is None:
-        return None, load_track(track_arg or "paper")
+        return None, load_track(track_arg or DEFAULT_TRACK)
     if track_arg is not None:
         wanted = load_track(track_arg)
         if to_json(wanted) != to_json(summary.track):

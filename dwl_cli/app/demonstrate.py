@@ -104,6 +104,7 @@ def demonstrate(
     robot_file: str | None = None,
     bandwidth: str | float | None = None,
     retry_failed: int = 0,
+    source_keys: str | None = None,
     lock_timeout: float = 30.0,
     progress: Progress | None = None,
 ) -> list[DemoRow]:
@@ -118,6 +119,11 @@ def demonstrate(
 
     ``bandwidth`` (a new store only): a number, or None / "auto" for h by cross-validation on the
     points this call records (:mod:`dwl_cli.core.bandwidth`), recorded in the store's policy.
+
+    ``source_keys`` (a robomimic file only): "K1,K2", the filter keys that name sources (default:
+    every key but the train/valid splits; see :mod:`dwl_cli.io.formats.robomimic`).  A new store
+    made from a robomimic or Minari file takes the track and robot it records, unless ``track`` /
+    ``robot_file`` are given.
     """
     if teacher not in TEACHERS:
         raise InputError(f"--teacher: expected one of {', '.join(TEACHERS)}, got '{teacher}'.")
@@ -129,16 +135,18 @@ def demonstrate(
     summary, track_cfg = store_track(path, track)
     if summary is not None and (robot_file is not None or bandwidth is not None):
         raise InputError(f"{path}: --robot and --bandwidth only apply when a store is created; this one exists.")
+    keys = parse_source_keys(source_keys)
     recorded = None  # a new store from a robomimic or Minari file takes the track and robot the file records
-    if summary is None and teacher_file is not None and formats.detect(Path(teacher_file)) is not None:
-        recorded = formats.recorded_env(Path(teacher_file))
-    if recorded is not None and track is None:
+    if (summary is None and teacher_file is not None and (track is None or robot_file is None)
+            and formats.detect(Path(teacher_file)) is not None):
+        recorded = formats.recorded_env(Path(teacher_file), track=track is None, robot=robot_file is None)
+    if recorded is not None and recorded[0] is not None:
         track_cfg = recorded[0]
-    robot = summary.robot if summary else (recorded[1] if recorded and robot_file is None else load_robot(robot_file))
+    robot = summary.robot if summary else (recorded[1] if recorded and recorded[1] else load_robot(robot_file))
     # a new store's h is chosen once its data are in (inside the transaction: never visible before)
     policy = summary.policy if summary else PolicyConfig.for_robot(robot, fixed or GRID[0])
     geometry = Track(track_cfg)
-    kind, loaded = _load_teacher(teacher, profile, teacher_file, policy, robot)
+    kind, loaded = _load_teacher(teacher, profile, teacher_file, policy, robot, keys)
     rows: list[DemoRow] = []
     create = None if summary else (track_cfg, robot, policy)
     recorded_points: dict[str, list[CVData]] = {}
@@ -236,17 +244,32 @@ def _describe(kind: str, profile: str, teacher_file: Path | None) -> str:
     return f"demonstration from {teacher_file}"
 
 
-def _load_teacher(teacher: str, profile: str, teacher_file: Path | None, policy: PolicyConfig, robot: RobotConfig):
+def parse_source_keys(value: str | None) -> tuple[str, ...] | None:
+    """``--source-keys K1,K2`` -> ("K1", "K2"); None when not given."""
+    if value is None:
+        return None
+    keys = tuple(k.strip() for k in value.split(",") if k.strip())
+    if not keys:
+        raise InputError(f"--source-keys: expected filter keys separated by commas (e.g. expert,novice), got '{value}'.")
+    return keys
+
+
+def _load_teacher(teacher: str, profile: str, teacher_file: Path | None, policy: PolicyConfig, robot: RobotConfig,
+                  source_keys: tuple[str, ...] | None = None):
     """('scripted', TeacherProfile) | ('teleop', TeleopLog) | ('pairs', (obs, act)) | ('dataset', Imported)."""
     if teacher_file is None:
+        if source_keys is not None:
+            raise InputError("--source-keys: only applies to a robomimic file given as --teacher-file.")
         if teacher != "scripted":
             raise InputError("--teacher file needs --teacher-file PATH.")
         return "scripted", load_profile(profile)
     p = Path(teacher_file)
     if formats.detect(p) is not None:
-        data = formats.read_dataset(p)
+        data = formats.read_dataset(p, source_keys=source_keys)
         formats.check_ranges(data, policy, robot)
         return "dataset", data
+    if source_keys is not None:
+        raise InputError(f"--source-keys: only applies to a robomimic file; {p} is not one.")
     if p.suffix.lower() == ".csv":
         return "pairs", load_pairs(p, policy, robot)
     if _looks_like_pairs(p):

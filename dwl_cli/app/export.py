@@ -18,6 +18,7 @@ from dwl_cli.errors import InputError
 from dwl_cli.io import formats
 from dwl_cli.io.files import replaces
 from dwl_cli.io.formats import ExportData, ExportEpisode
+from dwl_cli.io.formats.common import RUNNING, UNKNOWN
 
 FORMATS: tuple[str, ...] = formats.FORMATS
 """``--format``: the export formats the format registry knows."""
@@ -44,10 +45,13 @@ def export_data(path: Path) -> ExportData:
     cuts = [(src, [(s, e) for s, e in formats.stretches(*origins[src.name])]) for src in summary.sources]
     wanted = sorted({int(origins[src.name][0][s]) for src, spans in cuts for s, e in spans
                      if origins[src.name][0][s] >= 0 and origins[src.name][1][s:e].min() >= 0})
-    runs: dict[int, tuple[Episode, np.ndarray]] = {}
+    runs: dict[int, tuple[Episode, np.ndarray, np.ndarray, np.ndarray]] = {}
     for run_id, (_, ep) in store.read_episodes(path, wanted).items():  # every run a stretch came from, one opening
-        increments = np.diff(rewards_so_far(ep.progress, ep.speed, length, v_max), prepend=0.0)
-        runs[run_id] = (ep, increments)
+        so_far = rewards_so_far(ep.progress, ep.speed, length, v_max)
+        # at each observation t = 0 .. k (k: the one after the last step): progress and R_t; a run starts
+        # where the centerline does, so its first observation's progress is 0 (the env's reset info too)
+        at_obs = np.concatenate([[0.0], ep.progress]), np.concatenate([[0.0], so_far])
+        runs[run_id] = (ep, np.diff(so_far, prepend=0.0), *at_obs)
     episodes = []
     for src, spans in cuts:
         obs, act = points[src.name]
@@ -55,26 +59,30 @@ def export_data(path: Path) -> ExportData:
         for s, e in spans:
             run_id, steps = int(run_of[s]), step_of[s:e]
             if run_id < 0 or steps.min() < 0:
+                nan = np.full(e - s + 1, np.nan)
                 episodes.append(ExportEpisode(src.name, src.kind, run_id, -1, obs[s:e], act[s:e], np.zeros(e - s),
-                                              obs[e - 1].copy(), False))
+                                              obs[e - 1].copy(), False, nan, nan, UNKNOWN))
                 continue
-            episode, increments = runs[run_id]
-            k, last = episode.steps, int(steps[-1])
+            episode, increments, progress, so_far = runs[run_id]
+            k, first, last = episode.steps, int(steps[0]), int(steps[-1])
             final = episode.obs[last + 1] if last + 1 < k else obs[e - 1]
-            ends_run = last == k - 1 and episode.outcome in ("success", "out_of_bounds")
-            episodes.append(ExportEpisode(src.name, src.kind, run_id, int(steps[0]), obs[s:e], act[s:e],
-                                          increments[steps], final.copy(), bool(ends_run)))
+            ends = last == k - 1
+            episodes.append(ExportEpisode(
+                src.name, src.kind, run_id, first, obs[s:e], act[s:e], increments[steps], final.copy(),
+                ends and episode.outcome in ("success", "out_of_bounds"),
+                progress[first:last + 2], so_far[first:last + 2], episode.outcome if ends else RUNNING))
     return ExportData(tuple((s.name, s.kind) for s in summary.sources), tuple(episodes), summary.track, summary.robot)
 
 
-def export(path: Path, *, fmt: str, out: Path, force: bool = False, **options: str | None) -> list[ExportRow]:
+def export(path: Path, *, fmt: str, out: Path, force: bool = False, **options: object) -> list[ExportRow]:
     """Write the store's sources to ``out`` as ``fmt`` (a name of :data:`dwl_cli.io.formats.FORMATS`),
     atomically (a temporary beside ``out``, then renamed); one row per source.  An existing ``out`` is
     refused unless ``force`` (a symlink ``out`` is then replaced, not written through); an ``out`` that
     is the store, or a directory holding it, is always refused.
 
-    ``options``: the format's own write options (Minari's ``dataset_id``), None = not given; one
-    given to a format that does not take it is refused, naming its option (``--dataset-id``).
+    ``options``: the format's own write options (Minari's ``dataset_id``; robomimic's ``valid_fraction``
+    and ``seed`` of its train/valid split), None = not given; one given to a format that does not take
+    it is refused, naming its option (``--dataset-id``).
     """
     if fmt not in formats.FORMATS:
         raise InputError(f"--format: '{fmt}' is not one of {', '.join(formats.FORMATS)}.")

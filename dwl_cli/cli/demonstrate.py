@@ -31,13 +31,14 @@ def command(
     source: str = typer.Option("T", "--source", help="Source tag of the demonstration data."),
     teacher: str = choice("scripted", "--teacher", names=_teachers, metavar="KIND", help="scripted, or file (with --teacher-file)."),
     profile: str = typer.Option("novice", "--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file."),
-    teacher_file: Optional[Path] = typer.Option(None, "--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV) to import."),
+    teacher_file: Optional[Path] = typer.Option(None, "--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV), a robomimic HDF5 file or a Minari dataset directory to import."),
     runs: int = typer.Option(1, "--runs", min=1, help="Number of demonstration runs."),
     track: Optional[str] = typer.Option(None, "--track", help="Track: a name in tracks/ or a path (default: the store's, or paper)."),
     seed: int = SeedOpt,
     robot: Optional[str] = typer.Option(None, "--robot", help="Robot settings TOML, when the store is created."),
     bandwidth: Optional[str] = typer.Option(None, "--bandwidth", metavar="auto|H", help="Kernel bandwidth h when the store is created: auto (default: cross-validation on the data recorded) or a number."),
     retry_failed: int = typer.Option(0, "--retry-failed", min=0, help="Redo up to this many runs that fail (kept as discarded runs, without data)."),
+    source_keys: Optional[str] = typer.Option(None, "--source-keys", metavar="K1,K2", help="robomimic file: the filter keys that are sources (default: all but train, valid and <key>_train/<key>_valid)."),
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
@@ -49,7 +50,7 @@ def command(
         rows = demonstrate(
             store, source=source, teacher=teacher, profile=profile, teacher_file=teacher_file, runs=runs,
             track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, retry_failed=retry_failed,
-            lock_timeout=lock_timeout, progress=bar,
+            source_keys=source_keys, lock_timeout=lock_timeout, progress=bar,
         )
     emit_rows(
         [dataclasses.asdict(r) for r in rows], as_json, f"demonstrations -> {store}",

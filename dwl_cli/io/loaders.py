@@ -135,6 +135,10 @@ def _load_model(model: type[BaseModel], path: Path, data: dict[str, Any]) -> Any
         raise InputError(validation_message(str(path), e)) from None
 
 
+DEFAULT_TRACK = "paper"
+"""The track of a new store, and of ``gym.make("dwl/Racetrack-v0")``, when none is named."""
+
+
 def load_track(name_or_path: str) -> TrackConfig:
     """Load and validate a track by shipped name or path (geometry is checked by ``track.Track``)."""
     path = resolve("tracks", name_or_path)

@@ -9,12 +9,13 @@ outside this registry tests a format's name.
 
 **A new format is one new module plus one registration line.**  Write
 ``dwl_cli/io/formats/<name>.py`` with the names of the ``Format`` protocol (``NAME``,
-``WHAT``, ``DIRECTORY``, ``LAYOUT``, ``OUT``, ``OPTIONS``, ``check_options``, ``write``, ``sniff``,
-``read``, ``recorded_env``), using the shared types and helpers of
+``WHAT``, ``DIRECTORY``, ``LAYOUT``, ``OUT``, ``OPTIONS``, ``READ_OPTIONS``, ``check_options``,
+``write``, ``sniff``, ``read``, ``recorded_env``), using the shared types and helpers of
 :mod:`~dwl_cli.io.formats.common` (:class:`ExportData`, :func:`replacing`, :class:`SourceGroups`,
 ...), and add its line to :data:`REGISTRY` below (with its import).  A write option
 (``OPTIONS``, e.g. Minari's ``dataset_id``) reaches ``write`` as a keyword; the command refuses
-it for the formats that do not list it.  Only this package and the store import h5py.
+it for the formats that do not list it; a read option (``READ_OPTIONS``, robomimic's
+``source_keys``) reaches ``read`` the same way.  Only this package and the store import h5py.
 """
 
 from __future__ import annotations
@@ -60,9 +61,9 @@ def writer(name: str) -> Format:
         raise InputError(f"'{name}' is not one of {', '.join(FORMATS)}.") from None
 
 
-def taking(option: str) -> list[str]:
-    """The names of the formats whose ``write`` takes ``option``."""
-    return [name for name, f in REGISTRY.items() if option in f.OPTIONS]
+def taking(option: str, reading: bool = False) -> list[str]:
+    """The names of the formats whose ``write`` (``reading``: ``read``) takes ``option``."""
+    return [name for name, f in REGISTRY.items() if option in (f.READ_OPTIONS if reading else f.OPTIONS)]
 
 
 def format_help() -> str:
@@ -83,17 +84,29 @@ def detect(path: Path) -> str | None:
     return next((name for name, f in REGISTRY.items() if f.sniff(path)), None)
 
 
-def read_dataset(path: Path) -> Imported:
-    """The points per source of a file in one of the formats (not yet range-checked: :func:`check_ranges`)."""
+def read_dataset(path: Path, **options: object) -> Imported:
+    """The points per source of a file in one of the formats (not yet range-checked: :func:`check_ranges`).
+
+    ``options``: the format's read options (robomimic's ``source_keys``), None = not given; one given
+    for a file of a format that does not take it is refused, naming its option (``--source-keys``)."""
     path = Path(path)
     name = detect(path)
     if name is None:
         raise InputError(f"{path}: not {_either([f.WHAT for f in REGISTRY.values()])}.")
-    return REGISTRY[name].read(path)
+    fmt = REGISTRY[name]
+    given = {key: value for key, value in options.items() if value is not None}
+    for key in given:
+        if key not in fmt.READ_OPTIONS:
+            takers = [REGISTRY[t].WHAT for t in taking(key, reading=True)]
+            raise InputError(f"--{key.replace('_', '-')}: only applies to {_either(takers) if takers else 'no file'}; "
+                             f"{path} is {fmt.WHAT}.")
+    return fmt.read(path, **given)
 
 
-def recorded_env(path: Path) -> tuple[TrackConfig, RobotConfig] | None:
-    """The track and robot a dataset file records (as dwl's exports write them), or None when it
-    records none or is in no format."""
+def recorded_env(path: Path, *, track: bool = True,
+                 robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
+    """The track and robot a dataset file records (as dwl's exports and Gymnasium's env spec write
+    them), or None when it records none or is in no format; ``track`` / ``robot`` False: that part is
+    not wanted, not read (None in its place)."""
     name = detect(Path(path))
-    return None if name is None else REGISTRY[name].recorded_env(Path(path))
+    return None if name is None else REGISTRY[name].recorded_env(Path(path), track=track, robot=robot)

@@ -15,13 +15,18 @@ a final observation: the run's next one, or, when the episode ends the run (the 
 observation after the last step) or has no run, its last observation repeated.  It *terminates*
 when it ends a run that succeeded or left the corridor, and is *truncated* otherwise.
 
+Beside each of its n + 1 observations an episode keeps what the Gymnasium env's ``info`` says
+there (:mod:`dwl_cli.gym`): the progress along the centerline (m), the steps taken in the run and
+the execution reward so far, and the outcome: ``running`` until the observation after a run's
+last step, which has the run's outcome (``success``, ``out_of_bounds``, ``time_limit``).  Points
+without a run have progress and reward NaN, steps -1 and outcome ``unknown``.
+
 An :class:`ExportEpisode` is such a stretch of points, not a simulated run: that is
 :class:`dwl_cli.core.types.Episode`, whose run an exported episode may be cut from.
 """
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import shutil
@@ -39,10 +44,12 @@ from pydantic import ValidationError
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
 from dwl_cli.errors import InputError
-from dwl_cli.io.files import current_umask, sync_directory, write_failed, write_new
-from dwl_cli.io.loaders import validation_message
+from dwl_cli.io.files import current_umask, sync_directory, write_failed
+from dwl_cli.io.loaders import DEFAULT_TRACK, load_robot, load_track, validation_message
 
 ENV_ID = "dwl/Racetrack-v0"
+RUNNING, UNKNOWN = "running", "unknown"
+"""The outcome info of an observation before a run's end, and of points without a run."""
 
 
 # ---------------------------------------------------------------- the types
@@ -52,7 +59,9 @@ class ExportEpisode:
 
     obs (n, 5) f8, act (n, 2) f8, rewards (n,) f8, final_obs (5,) f8 (the observation after the
     last step); run: the stored run the points were taken from (-1 = none), start_step its step
-    of the first point (-1 = none).
+    of the first point (-1 = none).  At each of the n + 1 observations (the final one last):
+    progress (n + 1,) f8 and so_far (n + 1,) f8, the execution reward so far (NaN without a run);
+    outcome: the outcome at the final observation (see the module docstring), ``running`` before it.
     """
 
     source: str
@@ -64,10 +73,24 @@ class ExportEpisode:
     rewards: np.ndarray
     final_obs: np.ndarray
     terminated: bool
+    progress: np.ndarray
+    so_far: np.ndarray
+    outcome: str
 
     @property
     def steps(self) -> int:
         return int(self.obs.shape[0])
+
+    def infos(self) -> dict[str, np.ndarray]:
+        """The env's ``info`` at each of the n + 1 observations, key -> (n + 1,) array (outcome: str),
+        with the episode's ``source``, ``kind`` and ``run``, so that tools that keep step infos and
+        drop attributes (``minari.combine_datasets``) keep them too."""
+        n = self.steps
+        steps = np.full(n + 1, -1, np.int64) if self.start_step < 0 else self.start_step + np.arange(n + 1)
+        outcome = np.array([UNKNOWN if self.start_step < 0 else RUNNING] * n + [self.outcome], dtype=object)
+        return {"progress": self.progress, "steps": steps, "execution_reward": self.so_far, "outcome": outcome,
+                "source": np.array([self.source] * (n + 1), dtype=object),
+                "kind": np.array([self.kind] * (n + 1), dtype=object), "run": np.full(n + 1, self.run, np.int64)}
 
 
 @dataclass(frozen=True)
@@ -118,7 +141,8 @@ class Format(Protocol):
     file'); DIRECTORY: whether it is written as a directory (else one file); LAYOUT: a few words
     of its layout, for help texts; OUT: what ``OUT`` is for it, for help texts; OPTIONS: the
     keyword options its ``write`` takes beyond ``out``, ``data`` and ``force`` (``dataset_id``
-    -> ``--dataset-id``).
+    -> ``--dataset-id``); READ_OPTIONS: the keyword options its ``read`` takes beyond ``path``
+    (``source_keys`` -> ``--source-keys``).
     """
 
     NAME: str
@@ -127,6 +151,7 @@ class Format(Protocol):
     LAYOUT: str
     OUT: str
     OPTIONS: tuple[str, ...]
+    READ_OPTIONS: tuple[str, ...]
 
     def check_options(self, **options: Any) -> None:
         """Refuse bad option values before anything is read (the options given, None left out)."""
@@ -138,11 +163,13 @@ class Format(Protocol):
         """Whether ``path`` is in this format (cheap: a signature, a directory); InputError when it
         claims to be (by its name) but is not."""
 
-    def read(self, path: Path) -> Imported:
-        """The points per source of ``path`` (not yet range-checked: see :func:`check_ranges`)."""
+    def read(self, path: Path, **options: Any) -> Imported:
+        """The points per source of ``path`` (not yet range-checked: see :func:`check_ranges`); a file
+        recorded in another environment is refused (:func:`check_env_name`)."""
 
-    def recorded_env(self, path: Path) -> tuple[TrackConfig, RobotConfig] | None:
-        """The track and robot ``path`` records (as dwl's exports write them), or None."""
+    def recorded_env(self, path: Path, *, track: bool = True,
+                     robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
+        """The track and robot ``path`` records (see :func:`env_from_spec`), or None."""
 
 
 # ---------------------------------------------------------------- cutting a source into episodes
@@ -186,23 +213,62 @@ def env_spec_json(track: TrackConfig, robot: RobotConfig) -> str:
     })
 
 
-def env_from_spec(text: Any, where: Path, field_name: str) -> tuple[TrackConfig, RobotConfig] | None:
-    """The track and robot of a recorded env: JSON ``text`` with ``env_kwargs`` (robomimic) or
-    ``kwargs`` (Gymnasium's EnvSpec) holding ``track`` (and ``robot``); None without one."""
+def env_spec(text: Any) -> dict | None:
+    """A recorded env as a dict: JSON ``text`` (robomimic's ``env_args``, Gymnasium's ``EnvSpec.to_json``),
+    None when absent or not a JSON object."""
     if isinstance(text, bytes):
-        text = text.decode()
+        text = text.decode(errors="replace")
     try:
         spec = json.loads(text) if isinstance(text, str) else None
     except (ValueError, RecursionError):  # RecursionError: nested past Python's limit (io.loaders.parser_limit)
         spec = None
-    kwargs = (spec.get("env_kwargs") or spec.get("kwargs")) if isinstance(spec, dict) else None
-    if not isinstance(kwargs, dict) or "track" not in kwargs:
+    return spec if isinstance(spec, dict) else None
+
+
+def check_env_name(name: Any, where: Path, field_name: str, what: str) -> None:
+    """Refuse a file recorded in another environment than dwl's (``name`` not empty and not ENV_ID)."""
+    if name not in (None, "", ENV_ID):
+        raise InputError(
+            f"{where}: {field_name}: the file was recorded in the environment '{str(name)[:80]}', not {ENV_ID}, so its "
+            f"observations and actions are not dwl's. Import {what} recorded on dwl's racetrack, or write the (z, a) "
+            "pairs as CSV and import them as recorded pairs."
+        )
+
+
+def env_from_spec(spec: dict | None, where: Path, field_name: str, *, track: bool = True,
+                  robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
+    """The track and robot of a recorded env (:func:`env_spec`): ``env_kwargs`` (robomimic) or ``kwargs``
+    (Gymnasium's EnvSpec) holding ``track`` and ``robot`` as ``gym.make(ENV_ID, ...)`` takes them (a dict,
+    a shipped name or a path; absent: the env's defaults, track paper).  None when the spec records no
+    dwl env (no env name and no track).  ``track`` / ``robot`` False: that part is not wanted (the
+    caller has --track / --robot), so it is neither read nor checked (None in its place)."""
+    if spec is None:
         return None
+    named = (spec.get("env_name") or spec.get("id")) == ENV_ID
+    kwargs = spec.get("env_kwargs") if "env_kwargs" in spec else spec.get("kwargs")
+    kwargs = kwargs if isinstance(kwargs, dict) else {}
+    if not named and "track" not in kwargs:
+        return None
+    hint = " Or pass --track (and --robot) to choose them."
     try:
-        return TrackConfig.model_validate(kwargs["track"]), RobotConfig.model_validate(kwargs.get("robot") or {})
+        got_track = _recorded(TrackConfig, load_track, kwargs.get("track", DEFAULT_TRACK)) if track else None
+        got_robot = _recorded(RobotConfig, load_robot, kwargs.get("robot")) if robot else None
     except ValidationError as e:
-        raise InputError(validation_message(f"{where}: {field_name}: the recorded track or robot", e)
-                         + " Or pass --track (and --robot) to choose them.") from None
+        raise InputError(validation_message(f"{where}: {field_name}: the recorded track or robot", e) + hint) from None
+    except InputError as e:
+        raise InputError(f"{where}: {field_name}: the recorded track or robot: {e}{hint}") from None
+    return got_track, got_robot
+
+
+def _recorded(model: type, load: Any, value: Any) -> Any:
+    """A recorded track or robot: a dict validated as ``model``, a name or path loaded by ``load``, None = defaults."""
+    if isinstance(value, dict):
+        return model.model_validate(value)
+    if value is None and model is RobotConfig:
+        return RobotConfig()
+    if isinstance(value, str):
+        return load(value)
+    raise InputError(f"expected a {model.__name__} dict, a name or a path, got {type(value).__name__}")
 
 
 # ---------------------------------------------------------------- writing (atomically)
@@ -211,9 +277,10 @@ def replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
     """A temporary path beside ``out``, put in its place when the block ends normally.
 
     ``out`` existing (a symlink too, even a dangling one) is refused unless ``force``; with it, ``out``
-    is replaced, a symlink itself (never written through).  A failure (an OSError becomes one
-    :class:`~dwl_cli.errors.WorkError` line: a full disk, a read-only directory) removes the temporary
-    path and leaves ``out`` as it was.
+    is replaced, a symlink itself (never written through).  Missing parent directories are created
+    (as ``mkdir -p``: Minari's datasets live in ``$MINARI_DATASETS_PATH/<namespace>/<name>``, which a
+    fresh machine does not have).  A failure (an OSError becomes one :class:`~dwl_cli.errors.WorkError`
+    line: a full disk, a read-only directory) removes the temporary path and leaves ``out`` as it was.
     """
     out = Path(out)
     exists, link = os.path.lexists(out), out.is_symlink()
@@ -222,9 +289,14 @@ def replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
     if exists and not link and out.is_dir() != directory:
         raise InputError(f"{out}: exists and is {'a file' if directory else 'a directory'}; "
                          f"expected {'a directory' if directory else 'a file'} path.")
-    if not out.parent.is_dir():
-        raise InputError(f"{out}: the directory {out.parent} does not exist; create it first.")
     what = "the dataset directory" if directory else "the dataset file"
+    if not out.parent.is_dir():
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):
+            raise InputError(f"{out}: a part of {out.parent} is a file, not a directory; check the path.") from None
+        except OSError as e:
+            raise write_failed(out, e, what) from None
     tmp: Path | None = None
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
@@ -265,20 +337,6 @@ def _swap_directory(new: Path, out: Path, old_is_dir: bool) -> None:
         shutil.rmtree(aside, ignore_errors=True)
 
 
-@contextmanager
-def h5_file(target: Path, **options: Any) -> Iterator[h5py.File]:
-    """A new HDF5 file built in memory, written to ``target`` (a new file, fsynced) when the block ends.
-
-    HDF5 never writes to the disk itself: when a disk fills under it, HDF5 (2.0) fails to close the
-    file and may crash the process (SIGSEGV); in memory it cannot fail, and the one write of the
-    finished image fails with a plain OSError (see :func:`replacing`).
-    """
-    image = io.BytesIO()
-    with h5py.File(image, "w", locking=False, **options) as f:
-        yield f
-    write_new(target, image.getbuffer())
-
-
 # ---------------------------------------------------------------- reading
 @contextmanager
 def open_h5(path: Path, what: str) -> Iterator[h5py.File]:
@@ -303,12 +361,15 @@ def rows(path: Path, where: str, a: Any, width: int) -> np.ndarray:
     return arr.astype(np.float64)
 
 
+def text(v: Any) -> str:
+    """An HDF5 string (bytes from a dataset or a fixed-length attribute, str from h5py) as str."""
+    return v.decode(errors="replace") if isinstance(v, bytes) else str(v)
+
+
 def attr_str(attrs: h5py.AttributeManager, key: str) -> str | None:
     """An HDF5 attribute as text (bytes decoded), None when absent."""
     v = attrs.get(key)
-    if v is None:
-        return None
-    return v.decode() if isinstance(v, bytes) else str(v)
+    return None if v is None else text(v)
 
 
 def source_kinds(text: Any) -> dict[str, str]:

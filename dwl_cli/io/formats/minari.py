@@ -9,13 +9,22 @@ episodes as in :mod:`dwl_cli.io.formats.common`)::
                               minari_version, author, algorithm_name, description, ...
     DIR/data/main_data.hdf5   episode_N  attrs: id, total_steps, source, kind, run, start_step
         observations (n+1,5) f8  actions (n,2) f8  rewards (n,) f8  terminations (n,) b  truncations (n,) b
+        infos/  (n+1,) each: progress f8, steps i8, execution_reward f8, outcome str (the env's
+                info, as ``DataCollector(..., record_infos=True)`` records it), source str, kind str, run i8
 
-``minari.MinariDataset("DIR/data")`` loads it; exported to ``$MINARI_DATASETS_PATH/<dataset_id>``,
-``minari.load_dataset(dataset_id)`` does.  The one option, ``dataset_id``, defaults to
-``dwl/<track name>-v0``.
+``minari.MinariDataset("DIR/data")`` loads it; exported to ``$MINARI_DATASETS_PATH/<dataset_id>``
+(missing directories are made), ``minari.load_dataset(dataset_id)`` does.  The one option,
+``dataset_id``, defaults to ``dwl/<track name>-v0``.  The step infos carry each episode's source
+too, so Minari's own tools select by it (``dataset.filter_episodes(lambda ep: ep.infos["source"][0]
+== b"A")``) and ``minari.combine_datasets``, which keeps step infos but not episode attributes or
+dwl's metadata, keeps it.
 
-**Import**: a dataset with Box (5,) observations and Box (2,) actions, each episode's source from
-its ``source`` attribute (else the caller's default), the final observation dropped.
+**Import**: a dataset with Box (5,) observations and Box (2,) actions whose ``env_spec`` (if any)
+is dwl/Racetrack-v0 (another env is refused), the final observation dropped.  Each episode's source
+is its ``source`` attribute, else its ``infos/source`` (a combined dataset), else the caller's
+default; its kind likewise (``dwl_sources``, ``kind``, ``infos/kind``).  A dataset recorded with
+``minari.DataCollector(gym.make("dwl/Racetrack-v0", track=...))`` records the env's keyword
+arguments (a track name, a path or a dict), which a new store takes as its track and robot.
 """
 
 from __future__ import annotations
@@ -39,14 +48,17 @@ from dwl_cli.io.formats.common import (
     SourceGroups,
     attr_str,
     box_json,
+    check_env_name,
     env_from_spec,
+    env_spec,
     env_spec_json,
-    h5_file,
     open_h5,
     replacing,
     rows,
     source_kinds,
+    text,
 )
+from dwl_cli.io.formats.h5image import H5Image
 
 NAME = "minari"
 WHAT = "a Minari dataset directory"
@@ -54,6 +66,7 @@ DIRECTORY = True
 LAYOUT = "metadata.json, main_data.hdf5"
 OUT = "the dataset directory (OUT/data/...)"
 OPTIONS = ("dataset_id",)
+READ_OPTIONS: tuple[str, ...] = ()
 MINARI_VERSION = "0.5.4"  # the minari whose on-disk format this writes (checked by the tests)
 _DATASET_ID = re.compile(r"^(?:[-_\w][-_\w/]*[-_\w]+/)?[-_\w]+?(?:-v\d+)?$")
 
@@ -92,18 +105,20 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
     obs_space, act_space = _spaces(data.robot)
     with replacing(out, force, directory=DIRECTORY) as tmp:
         (tmp / "data").mkdir()
-        with h5_file(tmp / "data" / "main_data.hdf5", track_order=True) as f:
+        with H5Image(track_order=True) as f:
             for i, e in enumerate(data.episodes):
-                g = f.create_group(f"episode_{i}")
-                g.attrs.update(id=i, total_steps=e.steps, source=e.source, kind=e.kind, run=e.run,
-                               start_step=e.start_step)
-                g.create_dataset("observations", data=np.concatenate([e.obs, e.final_obs[None, :]]))
-                g.create_dataset("actions", data=e.act)
-                g.create_dataset("rewards", data=e.rewards)
-                g.create_dataset("terminations", data=np.arange(e.steps) == e.steps - 1 if e.terminated
-                                 else np.zeros(e.steps, dtype=bool))
-                g.create_dataset("truncations", data=np.zeros(e.steps, dtype=bool) if e.terminated
-                                 else np.arange(e.steps) == e.steps - 1)
+                g = f.group(f.root, f"episode_{i}")
+                f.attrs(g, id=i, total_steps=e.steps, source=e.source, kind=e.kind, run=e.run, start_step=e.start_step)
+                f.dataset(g, "observations", np.concatenate([e.obs, e.final_obs[None, :]]))
+                f.dataset(g, "actions", e.act)
+                f.dataset(g, "rewards", e.rewards)
+                last = np.arange(e.steps) == e.steps - 1
+                f.dataset(g, "terminations", last if e.terminated else np.zeros(e.steps, dtype=bool))
+                f.dataset(g, "truncations", np.zeros(e.steps, dtype=bool) if e.terminated else last)
+                infos = f.group(g, "infos")
+                for key, values in e.infos().items():
+                    f.dataset(infos, key, values, strings=values.dtype == object)
+            f.write(tmp / "data" / "main_data.hdf5")
         sources = ", ".join(f"{n} ({k})" for n, k in data.sources)
         metadata = {
             "total_episodes": len(data.episodes),
@@ -119,7 +134,8 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
             "author_email": [""],
             "code_permalink": "",
             "description": (f"dwl store exported on track {data.track.name}: one episode per stretch of a "
-                            f"source's points; episode attribute 'source' names it. Sources: {sources}."),
+                            f"source's points; episode attribute 'source' and step info 'source' name it. "
+                            f"Sources: {sources}."),
             "requirements": [f"dwl[gym]=={__version__}"],
             "minari_version": MINARI_VERSION,
             "dwl_sources": [{"name": n, "kind": k} for n, k in data.sources],
@@ -167,9 +183,24 @@ def _metadata(path: Path) -> tuple[Path, dict]:
     if not isinstance(meta, dict) or meta.get("data_format", "hdf5") != "hdf5":
         raise InputError(f"{meta_file}: data_format: expected 'hdf5', got {meta.get('data_format') if isinstance(meta, dict) else meta!r}; "
                          "re-create the dataset with data_format='hdf5'.")
+    spec = env_spec(meta.get("env_spec"))
+    check_env_name(spec.get("id") if spec else None, meta_file, "env_spec id", "Minari datasets")
     _box(meta_file, "observation_space", meta.get("observation_space"), 5)
     _box(meta_file, "action_space", meta.get("action_space"), 2)
     return data, meta
+
+
+def _named(main: Path, ep: str, g: Any, key: str) -> str | None:
+    """An episode's source or kind: its attribute ``key``, else its step infos' ``key`` (one value for
+    every step: what ``minari.combine_datasets`` keeps), else None."""
+    name = attr_str(g.attrs, key)
+    if name is not None or "infos" not in g or key not in g["infos"]:
+        return name
+    values = {text(v) for v in np.asarray(g["infos"][key][()]).reshape(-1)}
+    if len(values) > 1:
+        raise InputError(f"{main}: {ep}/infos/{key}: the steps of one episode name {len(values)} different values "
+                         f"({', '.join(sorted(values)[:4])}); expected one {key} per episode.")
+    return values.pop() if values else None
 
 
 def read(path: Path) -> Imported:
@@ -192,17 +223,19 @@ def read(path: Path) -> Imported:
             if len(obs) != len(act) + 1:
                 raise InputError(f"{main}: {ep}: {len(obs)} observations for {len(act)} actions; expected one more "
                                  "observation than actions (the final one).")
-            name = attr_str(g.attrs, "source")
-            kind = (kinds.get(name) if name else None) or attr_str(g.attrs, "kind")
+            name = _named(main, ep, g, "source")
+            kind = (kinds.get(name) if name else None) or _named(main, ep, g, "kind")
             groups.add(name, kind, obs[:-1], act)
         return groups.imported(path, NAME, "episodes", "episodes")
 
 
-def recorded_env(path: Path) -> tuple[TrackConfig, RobotConfig] | None:
-    """The track and robot metadata.json's ``env_spec`` records (as dwl's export writes it), or None."""
+def recorded_env(path: Path, *, track: bool = True,
+                 robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
+    """The track and robot metadata.json's ``env_spec`` records (its ``kwargs``: as dwl's export and
+    ``DataCollector`` write them), or None."""
     where = _data_dir(Path(path)) / "metadata.json"
     try:
-        text = json.loads(read_input(where, "a Minari metadata.json")).get("env_spec")
+        spec = env_spec(json.loads(read_input(where, "a Minari metadata.json")).get("env_spec"))
     except (OSError, ValueError, AttributeError, InputError, RecursionError):
         return None  # read names the problem
-    return env_from_spec(text, where, "env_spec")
+    return env_from_spec(spec, where, "env_spec", track=track, robot=robot)
