@@ -10,6 +10,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from helpers import dwl, json_lines, raised, refused
 
 from dwl_cli import store
@@ -376,7 +378,26 @@ def test_robomimic_export_writes_a_seeded_split_per_source(tcap: Path, tmp_path:
     assert set(robomimic_masks(bare)) == set(sources)
 
 
-def test_the_split_is_robomimics_count_per_source_and_follows_the_seed():
+@settings(max_examples=60, deadline=None)
+@given(sizes=st.lists(st.integers(0, 30), min_size=1, max_size=4), fraction=st.floats(0, 0.99), seed=st.integers(0, 2**32))
+def test_the_split_covers_each_source_once_with_robomimics_count(sizes, fraction, seed):
+    from dwl_cli.io.formats.robomimic import split
+
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    demos = {f"s{i}": list(range(starts[i], starts[i + 1])) for i in range(len(sizes))}
+    keys = split(demos, fraction, seed)
+    if fraction == 0:
+        assert keys == {}
+        return
+    for name, numbers in demos.items():
+        train, valid = keys[f"{name}_train"], keys[f"{name}_valid"]
+        assert sorted(train + valid) == numbers and not set(train) & set(valid)
+        assert len(valid) == int(fraction * len(numbers)) and train == sorted(train) and valid == sorted(valid)
+    assert sorted(keys["train"] + keys["valid"]) == list(range(starts[-1])) and keys["valid"] == sorted(keys["valid"])
+    assert split(demos, fraction, seed) == keys
+
+
+def test_the_split_follows_the_seed():
     from dwl_cli.io.formats.robomimic import split
 
     demos = {"A": list(range(0, 40)), "B": list(range(40, 47)), "E": []}
