@@ -11,7 +11,7 @@ outside this registry tests a format's name.
 ``dwl_cli/io/formats/<name>.py`` with the names of the ``Format`` protocol (``NAME``,
 ``WHAT``, ``DIRECTORY``, ``LAYOUT``, ``OUT``, ``OPTIONS``, ``READ_OPTIONS``, ``check_options``,
 ``write``, ``sniff``, ``read``, ``recorded_env``), using the shared types and helpers of
-:mod:`~dwl_cli.io.formats.common` (:class:`ExportData`, :func:`replacing`, :class:`SourceGroups`,
+:mod:`~dwl_cli.io.formats.common` and :mod:`~dwl_cli.io.formats.reading` (:class:`ExportData`, :func:`replacing`, :class:`SourceGroups`,
 ...), and add its line to :data:`REGISTRY` below (with its import).  A write option
 (``OPTIONS``, e.g. Minari's ``dataset_id``) reaches ``write`` as a keyword; the command refuses
 it for the formats that do not list it; a read option (``READ_OPTIONS``, robomimic's
@@ -31,8 +31,10 @@ from dwl_cli.io.formats.common import (
     Format,
     Imported,
     SourcePoints,
-    check_ranges,
     stretches,
+)
+from dwl_cli.io.formats.reading import (
+    check_ranges,
 )
 
 REGISTRY: dict[str, Format] = {

@@ -41,24 +41,26 @@ from dwl_cli.core.models import ObsScaling, RobotConfig, TrackConfig
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.errors import InputError
 from dwl_cli.io.files import read_input, write_new
-from dwl_cli.io.loaders import parser_limit
 from dwl_cli.io.formats.common import (
     ExportData,
     Imported,
-    SourceGroups,
-    attr_str,
     box_json,
     check_env_name,
     env_from_spec,
     env_spec,
     env_spec_json,
-    open_h5,
     replacing,
+)
+from dwl_cli.io.formats.h5image import H5Image
+from dwl_cli.io.formats.reading import (
+    SourceGroups,
+    attr_str,
+    open_h5,
     rows,
     source_kinds,
     text,
 )
-from dwl_cli.io.formats.h5image import H5Image
+from dwl_cli.io.loaders import parser_limit
 
 NAME = "minari"
 WHAT = "a Minari dataset directory"
@@ -134,8 +136,7 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
             "author_email": [""],
             "code_permalink": "",
             "description": (f"dwl store exported on track {data.track.name}: one episode per stretch of a "
-                            f"source's points; episode attribute 'source' and step info 'source' name it. "
-                            f"Sources: {sources}."),
+                            f"source's points; episode attribute 'source' names it. Sources: {sources}."),
             "requirements": [f"dwl[gym]=={__version__}"],
             "minari_version": MINARI_VERSION,
             "dwl_sources": [{"name": n, "kind": k} for n, k in data.sources],

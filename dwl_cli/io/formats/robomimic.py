@@ -40,7 +40,6 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
-from typing import Any
 
 import h5py
 import numpy as np
@@ -55,19 +54,21 @@ from dwl_cli.io.formats.common import (
     ExportData,
     ExportEpisode,
     Imported,
-    SourceGroups,
-    attr_str,
     check_env_name,
     env_from_spec,
     env_kwargs,
     env_spec,
-    open_h5,
     replacing,
+)
+from dwl_cli.io.formats.h5image import H5Image
+from dwl_cli.io.formats.reading import (
+    SourceGroups,
+    attr_str,
+    open_h5,
     rows,
     source_kinds,
     text,
 )
-from dwl_cli.io.formats.h5image import H5Image
 
 NAME = "robomimic"
 WHAT = "a robomimic HDF5 file"
