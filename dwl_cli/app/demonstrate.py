@@ -108,6 +108,7 @@ def demonstrate(
     robot_file: str | None = None,
     bandwidth: str | float | None = None,
     retry_failed: int = 0,
+    source_keys: str | None = None,
     lock_timeout: float = 30.0,
     progress: Progress | None = None,
     pace: float | None = None,
@@ -132,6 +133,11 @@ def demonstrate(
     a run the person keeps is stored, after its key log is written to ``log`` (default
     :func:`~dwl_cli.app.drive.default_log`), the teleop log that ``teacher_file`` replays as the same run.
     The store is not locked while the person drives.
+
+    ``source_keys`` (a robomimic file only): "K1,K2", the filter keys that name sources (default:
+    every key but the train/valid splits; see :mod:`dwl_cli.io.formats.robomimic`).  A new store
+    made from a robomimic or Minari file takes the track and robot it records, unless ``track`` /
+    ``robot_file`` are given.
     """
     if teacher not in TEACHERS:
         raise InputError(f"--teacher: expected one of {', '.join(TEACHERS)}, got '{teacher}'.")
@@ -144,12 +150,14 @@ def demonstrate(
     summary, track_cfg = store_track(path, track)
     if summary is not None and (robot_file is not None or bandwidth is not None):
         raise InputError(f"{path}: --robot and --bandwidth only apply when a store is created; this one exists.")
+    keys = parse_source_keys(source_keys)
     recorded = None  # a new store from a robomimic or Minari file takes the track and robot the file records
-    if summary is None and teacher_file is not None and formats.detect(Path(teacher_file)) is not None:
-        recorded = formats.recorded_env(Path(teacher_file))
-    if recorded is not None and track is None:
+    if (summary is None and teacher_file is not None and (track is None or robot_file is None)
+            and formats.detect(Path(teacher_file)) is not None):
+        recorded = formats.recorded_env(Path(teacher_file), track=track is None, robot=robot_file is None)
+    if recorded is not None and recorded[0] is not None:
         track_cfg = recorded[0]
-    robot = summary.robot if summary else (recorded[1] if recorded and robot_file is None else load_robot(robot_file))
+    robot = summary.robot if summary else (recorded[1] if recorded and recorded[1] else load_robot(robot_file))
     # a new store's h is chosen once its data are in (inside the transaction: never visible before)
     policy = summary.policy if summary else PolicyConfig.for_robot(robot, fixed or GRID[0])
     geometry = Track(track_cfg)
@@ -158,7 +166,7 @@ def demonstrate(
                                           source)
         teacher_file = loaded[2]
     else:
-        kind, loaded = _load_teacher(teacher, profile, teacher_file, policy, robot)
+        kind, loaded = _load_teacher(teacher, profile, teacher_file, policy, robot, keys)
     create = None if summary else (track_cfg, robot, policy)
     try:
         return _commit(path, create, lock_timeout, kind, loaded, source, profile, teacher_file, runs, seed,
@@ -329,17 +337,32 @@ def _drive(path: Path, summary: store.StoreSummary | None, geometry: Track, robo
     return kept[0], kept[1], out
 
 
-def _load_teacher(teacher: str, profile: str, teacher_file: Path | None, policy: PolicyConfig, robot: RobotConfig):
+def parse_source_keys(value: str | None) -> tuple[str, ...] | None:
+    """``--source-keys K1,K2`` -> ("K1", "K2"); None when not given."""
+    if value is None:
+        return None
+    keys = tuple(k.strip() for k in value.split(",") if k.strip())
+    if not keys:
+        raise InputError(f"--source-keys: expected filter keys separated by commas (e.g. expert,novice), got '{value}'.")
+    return keys
+
+
+def _load_teacher(teacher: str, profile: str, teacher_file: Path | None, policy: PolicyConfig, robot: RobotConfig,
+                  source_keys: tuple[str, ...] | None = None):
     """('scripted', TeacherProfile) | ('teleop', TeleopLog) | ('pairs', (obs, act)) | ('dataset', Imported)."""
     if teacher_file is None:
+        if source_keys is not None:
+            raise InputError("--source-keys: only applies to a robomimic file given as --teacher-file.")
         if teacher != "scripted":
             raise InputError("--teacher file needs --teacher-file PATH.")
         return "scripted", load_profile(profile)
     p = Path(teacher_file)
     if formats.detect(p) is not None:
-        data = formats.read_dataset(p)
+        data = formats.read_dataset(p, source_keys=source_keys)
         formats.check_ranges(data, policy, robot)
         return "dataset", data
+    if source_keys is not None:
+        raise InputError(f"--source-keys: only applies to a robomimic file; {p} is not one.")
     if p.suffix.lower() == ".csv":
         return "pairs", load_pairs(p, policy, robot)
     if _looks_like_pairs(p):

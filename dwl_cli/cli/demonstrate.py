@@ -32,7 +32,7 @@ def command(
                           help="scripted; keyboard (you drive, live in this terminal: arrow keys, space stops, q aborts); "
                                "or file (with --teacher-file)."),
     profile: str = typer.Option("novice", "--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file (with --teacher keyboard: its press steps)."),
-    teacher_file: Optional[Path] = typer.Option(None, "--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV) to import."),
+    teacher_file: Optional[Path] = typer.Option(None, "--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV), a robomimic HDF5 file or a Minari dataset directory to import."),
     runs: int = typer.Option(1, "--runs", min=1, help="Number of demonstration runs."),
     track: Optional[str] = typer.Option(None, "--track", help="Track: a name in tracks/ or a path (default: the store's, or paper)."),
     seed: int = SeedOpt,
@@ -43,6 +43,7 @@ def command(
     log: Optional[Path] = typer.Option(None, "--log", help="--teacher keyboard: where the key log (a teleop JSONL file for --teacher-file) is written (default: <store>-run<ID>.teleop.jsonl beside the store)."),
     speed_step: Optional[float] = typer.Option(None, "--speed-step", show_default=False, help="--teacher keyboard: m/s per up/down press (default: the profile's)."),
     turn_step: Optional[float] = typer.Option(None, "--turn-step", show_default=False, help="--teacher keyboard: rad/s per left/right press (default: the profile's)."),
+    source_keys: Optional[str] = typer.Option(None, "--source-keys", metavar="K1,K2", help="robomimic file: the filter keys that are sources (default: all but train, valid and <key>_train/<key>_valid)."),
     lock_timeout: float = LockOpt,
     as_json: bool = JsonOpt,
     quiet: bool = QuietOpt,
@@ -56,7 +57,8 @@ def command(
         rows = demonstrate(
             store, source=source, teacher=teacher, profile=profile, teacher_file=teacher_file, runs=runs,
             track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, retry_failed=retry_failed,
-            lock_timeout=lock_timeout, progress=bar.progress, pace=pace, log=log, speed_step=speed_step, turn_step=turn_step,
+            source_keys=source_keys, lock_timeout=lock_timeout, progress=bar.progress, pace=pace, log=log,
+            speed_step=speed_step, turn_step=turn_step,
         )
     if live and not quiet:
         from dwl_cli.app.drive import default_log  # lazy: start-up time
