@@ -75,7 +75,7 @@ def test_every_command_on_a_store_takes_store(name: str):
     assert "--store" in _options(name)
 
 
-@pytest.mark.parametrize("name", ["demonstrate", "practice", "evaluate", "relearn-weights", "reproduce"])
+@pytest.mark.parametrize("name", ["demonstrate", "practice", "evaluate", "relearn-weights", "reproduce", "export"])
 def test_every_command_that_draws_random_numbers_takes_seed(name: str):
     assert "--seed" in _options(name)
 
