@@ -94,7 +94,8 @@ def side_by_side(trees: list[tuple[str, str]], workers: list[int], rounds: int, 
                 env = {**os.environ, "PYTHONPATH": str(Path(path).resolve())}
                 cpu0, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
                 subprocess.run([sys.executable, "-m", "dwl_cli", "reproduce", "--out", str(out), "--seed", str(seed),
-                                "--workers", str(w), "--quiet", "--json"], check=True, stdout=subprocess.DEVNULL, env=env)
+                                "--workers", str(w), "--quiet", "--json"], check=True, stdout=subprocess.DEVNULL, env=env,
+                               cwd=tmp)  # not a source tree: `python -m` puts the working directory before PYTHONPATH
                 wall, cpu1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
                 cpu = cpu1.ru_utime - cpu0.ru_utime + cpu1.ru_stime - cpu0.ru_stime
                 times[(name, w)].append((wall, cpu))
