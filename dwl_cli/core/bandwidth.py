@@ -74,7 +74,9 @@ class CVData:
     steps: np.ndarray | None = None
 
 
-def _labels(n: int, runs: np.ndarray | None, steps: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def point_labels(n: int, runs: np.ndarray | None, steps: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(run label (n,) int64, step (n,) int64) of n points: ``runs`` (None: one run) and ``steps`` (None or
+    negative: the order within each run)."""
     g = np.zeros(n, np.int64) if runs is None else np.asarray(runs, np.int64)
     if steps is None or np.any(np.asarray(steps) < 0):
         t = np.empty(n, np.int64)
@@ -98,6 +100,16 @@ def window_of(runs: np.ndarray | None) -> str | int:
     return "run" if runs is not None and len(np.unique(runs)) >= 2 else WINDOW
 
 
+def left_out(gq: np.ndarray, tq: np.ndarray, gr: np.ndarray, tr: np.ndarray, window: str | int) -> np.ndarray:
+    """(b, r) bool: reference point k is left out with query point j (N(j) of the module docstring) -- the
+    same run, and with ``window`` an int k also within +-k steps; ``gq``, ``tq`` (b,) and ``gr``, ``tr`` (r,)
+    run labels and steps of the same source (:func:`point_labels`)."""
+    out = gq[:, None] == gr[None, :]
+    if window != "run":
+        out &= np.abs(tq[:, None] - tr[None, :]) <= int(window)
+    return out
+
+
 def cv_curve(data: CVData, scaling: ObsScaling, act_scale: Sequence[float], grid: Sequence[float] = GRID,
              window: str | int | None = None) -> tuple[np.ndarray, int]:
     """(CV(h) for each h of ``grid``: (G,) float64, n' the points predicted); n' = 0 gives NaNs.
@@ -108,7 +120,7 @@ def cv_curve(data: CVData, scaling: ObsScaling, act_scale: Sequence[float], grid
     a = np.asarray(data.act, dtype=float)
     n = len(x)
     win = window_of(data.runs) if window is None else window
-    g, t = _labels(n, data.runs, data.steps)
+    g, t = point_labels(n, data.runs, data.steps)
     s = np.asarray(act_scale, dtype=float)
     h2 = 2.0 * np.asarray(grid, dtype=float) ** 2
     sse, used = np.zeros(len(h2)), 0
@@ -119,9 +131,7 @@ def cv_curve(data: CVData, scaling: ObsScaling, act_scale: Sequence[float], grid
     for lo in range(0, len(qi), block):
         q = qi[lo:lo + block]
         d2 = np.maximum(sq[q, None] + sqr[None, :] - 2.0 * (x[q] @ xr.T), 0.0)  # (b, r)
-        out = g[q, None] == gr[None, :]
-        if win != "run":
-            out &= np.abs(t[q, None] - tr[None, :]) <= int(win)
+        out = left_out(g[q], t[q], gr, tr, win)
         d2[out] = np.inf
         near = d2.min(axis=1)
         ok = np.isfinite(near)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal, Mapping, Sequence
 
 import numpy as np
 
@@ -30,16 +30,27 @@ from dwl_cli.core.track import Track
 from dwl_cli.core.values import BadValue
 from dwl_cli.core.weights import normalized_weights
 
-WeightsKind = Literal["learned", "equal"]
+WeightsKind = Literal["learned", "equal", "record"]
 
 
 @dataclass(frozen=True)
 class Condition:
-    """An evaluation condition: which sources the policy may use, with which weights."""
+    """An evaluation condition: which sources the policy may use, with which weights: the store's learned
+    ones, equal ones, or (``record``) the ``given`` log-weights ((source, log w) pairs, -inf for weight 0) of a
+    weights record (`dwl weigh`)."""
 
     name: str
     sources: tuple[str, ...]
     weights: WeightsKind
+    given: tuple[tuple[str, float], ...] | None = None
+
+    def log_weight(self, source: str, learned: Mapping[str, float]) -> float:
+        """The log-weight this condition executes ``source`` with (-inf: not one of its sources)."""
+        if source not in self.sources:
+            return -np.inf
+        if self.weights == "record":
+            return dict(self.given or ())[source]
+        return learned[source] if self.weights == "learned" else 0.0
 
 
 def paper_conditions(names: Sequence[str]) -> list[Condition]:
@@ -66,8 +77,9 @@ def check_sources(points: Points, sources: Sequence[str]) -> None:
 
 @dataclass(frozen=True)
 class EvaluationJob:
-    """One store's evaluation: its policy config, points, learned log-weights, seed, conditions and the
-    source selection every condition runs with (the paper's, per step, unless told)."""
+    """One store's evaluation: its policy config, points, learned log-weights, seed, conditions, the
+    source selection every condition runs with (the paper's, per step, unless told) and the namespace of
+    its runs (:mod:`dwl_cli.core.sim`: test runs, or a weighting method's own)."""
 
     config: PolicyConfig
     points: Points
@@ -75,6 +87,7 @@ class EvaluationJob:
     seed: int
     conditions: Sequence[Condition]
     selection: SourceSelection = STEP
+    namespace: int = EVALUATION_RUNS
 
 
 def evaluate(
@@ -88,6 +101,7 @@ def evaluate(
     conditions: Sequence[Condition],
     run_indices: Sequence[int],
     selection: SourceSelection = STEP,
+    namespace: int = EVALUATION_RUNS,
 ) -> list[dict]:
     """Execute every condition once per run index; per condition its runs and statistics.
 
@@ -95,7 +109,7 @@ def evaluate(
     sources: a condition's rows give the sources it may not use weight 0
     (log w = -inf), which selects exactly as a policy of its own sources would.
     """
-    job = EvaluationJob(config, points, learned, seed, conditions, selection)
+    job = EvaluationJob(config, points, learned, seed, conditions, selection, namespace)
     return evaluate_many([job], track, robot, run_indices=run_indices)[0]
 
 
@@ -115,11 +129,10 @@ def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[
         policy = KernelPolicy(job.config, {s: job.points[s] for s in names})
         rows, indices = [], []
         for cond in job.conditions:
-            lw = [(job.learned[s] if cond.weights == "learned" else 0.0) if s in cond.sources else -np.inf
-                  for s in names]
+            lw = [cond.log_weight(s, job.learned) for s in names]
             rows += [lw] * len(ix)
             indices += list(ix)
-        batches.append(Batch(policy, np.array(rows), job.seed, indices, EVALUATION_RUNS, job.selection, lean=True))
+        batches.append(Batch(policy, np.array(rows), job.seed, indices, job.namespace, job.selection, lean=True))
     return [_evaluation_results(job.conditions, ix, runs)
             for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, track, robot))]
 
@@ -237,10 +250,10 @@ def relearn_stats(record: dict) -> dict:
 # ---------------------------------------------------------------- chunks (dwl_cli.app.parallel) and their merge
 def evaluate_chunk(config: PolicyConfig, points: Points, learned: dict[str, float], track: Track, robot: RobotConfig,
                    seed: int, conditions: Sequence[Condition], selection: SourceSelection,
-                   run_indices: Sequence[int]) -> list[dict]:
+                   run_indices: Sequence[int], namespace: int = EVALUATION_RUNS) -> list[dict]:
     """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
     return evaluate(config, points, learned, track, robot, seed=seed, conditions=conditions, run_indices=run_indices,
-                    selection=selection)
+                    selection=selection, namespace=namespace)
 
 
 def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:

@@ -49,7 +49,7 @@ NOISE_PER_STEP = 5  # speed, turn, three sensors
 _LOCATION_FIELDS = ("progress", "lateral", "offset", "tangent", "piece")
 CHUNK = 256
 SIM_STREAM, DRIVER_STREAM = 0, 1
-STORE_RUNS, EVALUATION_RUNS, RELEARN_RUNS, BENCHMARK_RUNS = 0, 1, 2, 3
+STORE_RUNS, EVALUATION_RUNS, RELEARN_RUNS, BENCHMARK_RUNS, WEIGHING_RUNS = 0, 1, 2, 3, 4
 MAX_RUNS = 10_000
 """The most runs (or repeats, or seeds) one command executes: a batch's arrays grow with it (bigger: shards)."""
 
@@ -60,7 +60,9 @@ def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.ra
     Derived with ``SeedSequence(seed, spawn_key=(namespace, run_index, stream))`` so
     that a run's numbers depend only on (seed, namespace, run index), whatever the
     batching, worker or shard.  Namespaces keep kinds of runs apart: the store's
-    own runs (0), evaluation runs (1) and relearning runs (2).
+    own runs (0), evaluation runs (1), relearning runs (2), the benchmark's practice runs (3) and the
+    evaluation runs a weighting method spends on its own estimates (4: `dwl weigh`,
+    :mod:`dwl_cli.core.weighing`), which are never the test runs that score it.
     """
     cancel.check()  # made per run, tens of thousands at a time: a Ctrl-C stops here too
     return tuple(  # type: ignore[return-value]
