@@ -21,7 +21,7 @@ evaluation runs (common random numbers), so that differences come from the rule 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -107,14 +107,15 @@ def score_rule(names: Sequence[str], weights: Sequence[float], single: Mapping[s
 
     ``single``: each source alone (success_rate, reward); ``learned`` / ``equal``: the learned and the
     equal weights executed in the rule's own selection; ``*_step``: the same under per-step selection.
+    Worst lowest / best highest need the source's weight to be the lowest / highest alone (a tie is neither).
     """
     best_first = ranking(single)
     order = [best_first.index(n) for n in names]
     w = np.asarray(weights, dtype=float)
     best = single[best_first[0]]["reward"]
     out = {"weights": dict(zip(names, map(float, w))), "rho": rank_correlation(w, order),
-           "worst_lowest": bool(names[int(np.argmin(w))] == best_first[-1] and np.ptp(w) > 0),
-           "best_highest": bool(names[int(np.argmax(w))] == best_first[0] and np.ptp(w) > 0),
+           "worst_lowest": _alone_at(w, names.index(best_first[-1]), np.min),
+           "best_highest": _alone_at(w, names.index(best_first[0]), np.max),
            "learned": dict(learned), "equal": dict(equal),
            "d_reward": learned["reward"] - equal["reward"], "d_success": learned["success_rate"] - equal["success_rate"],
            "gap": (best - learned["reward"]) / best if best > 0 else 0.0}
@@ -123,6 +124,12 @@ def score_rule(names: Sequence[str], weights: Sequence[float], single: Mapping[s
                    d_reward_step=learned_step["reward"] - equal_step["reward"],
                    gap_step=(best - learned_step["reward"]) / best if best > 0 else 0.0)
     return out
+
+
+def _alone_at(w: np.ndarray, i: int, extreme) -> bool:
+    """Whether w[i] is the ``extreme`` (np.min or np.max) of the weights w (m,) and no other weight ties it
+    (a method that gives two sources weight 0 has not put either lowest)."""
+    return bool(w[i] == extreme(w) and np.sum(w == w[i]) == 1)
 
 
 def rule_statistics(per_seed: Sequence[dict], m: int) -> dict:
@@ -252,8 +259,25 @@ def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.
         equal = {h: dict(have["equal"][h]) if (k, "equal", h) not in res else condition_means(res[(k, "equal", h)][0])
                  for h in holds}
         per_job.append({"single": single, "equal": equal})
-        learned_out.append([condition_means(res[(k, "learned", b)][0]) for b in range(len(selections))])
+        learned_out.append([condition_means(res[(k, "learned", b)][0]) for b in range(len(learned[k]))])
     return per_job, learned_out
+
+
+@dataclass(frozen=True)
+class Entry:
+    """What :func:`score_weights` scores: a ``name``, the ``selection`` its weights are deployed in, what the
+    tables say of it (``meta``), and the ``group`` of each seed's results it goes to ("rules": a DWL rule,
+    "methods": a weighting method, :mod:`dwl_cli.core.comparison`)."""
+
+    name: str
+    selection: SourceSelection
+    meta: dict = field(default_factory=dict)
+    group: str = "rules"
+
+
+def rule_entry(u: Update) -> Entry:
+    """A rule's :class:`Entry`: its own selection, and its select, gamma and eta for the tables."""
+    return Entry(u.rule, u.selection, {"select": u.selection.label, "gamma": u.selection.gamma, "eta": u.eta})
 
 
 def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig, *,
@@ -264,8 +288,18 @@ def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Tra
     per step (Eq. 6, the paper's policy), each against equal weights in the same selection.
     """
     practised = practise_rules(jobs, updates, track, robot, practice_runs)
-    out = score_weights(jobs, updates, [[np.asarray(p["log_weights"]) for p in row] for row in practised],
-                        [[p["final_weights"] for p in row] for row in practised], track, robot, eval_runs)
+    out = score_weights(jobs, updates, *practised_weights(practised), track, robot, eval_runs)
+    return with_practice(out, updates, practised)
+
+
+def practised_weights(practised: Sequence[Sequence[dict]]) -> tuple[list[list[np.ndarray]], list[list[list[float]]]]:
+    """(log-weights, weights) per job and rule of :func:`practise_rules`' results, as :func:`score_weights` takes them."""
+    return ([[np.asarray(p["log_weights"]) for p in row] for row in practised],
+            [[p["final_weights"] for p in row] for row in practised])
+
+
+def with_practice(out: list[dict], updates: Sequence[Update], practised: Sequence[Sequence[dict]]) -> list[dict]:
+    """:func:`score_weights`' per-seed results with each rule's practice runs (rewards, successes, drivers)."""
     for seed, prac in zip(out, practised):
         for u, p in zip(updates, prac):
             seed["rules"][u.rule].update(practice_rewards=p["rewards"], practice_successes=p["successes"],
@@ -273,13 +307,15 @@ def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Tra
     return out
 
 
-def score_weights(jobs: Sequence[ScenarioJob], updates: Sequence[Update], log_weights: Sequence[Sequence[np.ndarray]],
+def score_weights(jobs: Sequence[ScenarioJob], entries: Sequence[Entry | Update], log_weights: Sequence[Sequence[np.ndarray]],
                   weights: Sequence[Sequence[Sequence[float]]], track: Track, robot: RobotConfig,
                   eval_runs: int, known: Sequence[Known | None] | None = None) -> list[dict]:
-    """Per job (seed): its ground truth and, per update, :func:`score_rule` of ``weights[k][b]`` ((m,), summing to 1),
-    executed as ``log_weights[k][b]`` in the update's own selection and, if that holds a source, per step too.
+    """Per job (seed): its ground truth and, per entry (an :class:`Entry`, or an update rule: :func:`rule_entry`),
+    :func:`score_rule` of ``weights[k][b]`` ((m,), summing to 1), executed as ``log_weights[k][b]`` in the entry's
+    selection and, if that holds a source, per step too; each under the entry's group ("rules" or "methods").
     ``known``: the ground truth measured already (:func:`evaluate_weights`)."""
-    selections = [u.selection for u in updates]
+    entries = [e if isinstance(e, Entry) else rule_entry(e) for e in entries]
+    selections = [e.selection for e in entries]
     step_eval = [s.hold != 1 for s in selections]
     all_sel = selections + [STEP for s in step_eval if s]
     all_learned = [list(lw) + [x for x, s in zip(lw, step_eval) if s] for lw in log_weights]
@@ -287,14 +323,15 @@ def score_weights(jobs: Sequence[ScenarioJob], updates: Sequence[Update], log_we
     out = []
     for job, gt, w, ev in zip(jobs, truth, weights, learned_eval):
         names = list(job.points)
-        rules, extra = {}, iter(ev[len(updates):])
-        for u, wb, own, s in zip(updates, w, ev, step_eval):
+        groups: dict[str, dict] = {"rules": {}}
+        extra = iter(ev[len(entries):])
+        for e, wb, own, s in zip(entries, w, ev, step_eval):
             step = next(extra) if s else own
-            scores = score_rule(names, wb, gt["single"], own, gt["equal"][u.selection.hold], step, gt["equal"][1])
-            rules[u.rule] = {"select": u.selection.label, "gamma": u.selection.gamma, "eta": u.eta, **scores}
+            scores = score_rule(names, wb, gt["single"], own, gt["equal"][e.selection.hold], step, gt["equal"][1])
+            groups.setdefault(e.group, {})[e.name] = {**dict(e.meta), **scores}
         out.append({"seed": job.seed, "sources": names, "bandwidth": job.config.bandwidth,
                     "points": {n: int(len(o)) for n, (o, _) in job.points.items()},
                     "ground_truth": {"single": gt["single"], "ranking": ranking(gt["single"]),
                                      "equal": {SourceSelection(h).label: v for h, v in gt["equal"].items()}},
-                    "rules": rules})
+                    **groups})
     return out
