@@ -10,7 +10,8 @@ starts with the option (``--update: ...``) before the core is called:
 * :func:`parallel_options` and :func:`shard_plan` (``--workers``, ``--scheduler``, ``--shard``, ``--shard-out``).
 
 And the store look-ups more than one command makes: :func:`store_track`,
-:func:`same_domain`.
+:func:`same_domain`, :func:`source_data`, :func:`store_trusted`, and a weights record of `dwl weigh`
+(:func:`weights_record`, :func:`record_log_weights`).
 """
 
 from __future__ import annotations
@@ -29,11 +30,12 @@ from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import get_rule
 from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.sim import MAX_RUNS
+from dwl_cli.core.weighing import METHODS, SourceData
 from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
 from dwl_cli.io.loaders import load_track
-from dwl_cli.store.schema import SOURCE_NAME_RULE, valid_source_name
+from dwl_cli.store.schema import SOURCE_NAME_RULE, WEIGHTS_RECORD, valid_source_name
 
 Progress = Callable[[int, int], None]
 """``progress(done, total)``: called as work finishes (the CLI draws a bar with it)."""
@@ -147,3 +149,50 @@ def same_domain(paths: Sequence[Path]) -> list[tuple[store.StoreSummary, dict]]:
     return out
 
 
+def source_data(path: Path, s: store.StoreSummary, points: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, SourceData]:
+    """A store's sources with data as the weighting methods read them (:mod:`dwl_cli.core.weighing`): their
+    points, kind and where each point came from (origin run and step)."""
+    origins = store.read_point_origins(path)
+    kinds = {src.name: src.kind for src in s.sources}
+    return {n: SourceData(o, a, kinds[n], origins[n][0], origins[n][1]) for n, (o, a) in points.items() if len(o)}
+
+
+def store_trusted(kinds: Mapping[str, str]) -> str | None:
+    """A store's trusted source by default: its only ``teacher``-kind source with data (None: none or several)."""
+    teachers = [n for n, k in kinds.items() if k == "teacher"]
+    return teachers[0] if len(teachers) == 1 else None
+
+
+def weights_record(path: Path, text: str) -> tuple[int, dict]:
+    """``--weights RECORD``: a weights record by its number (as `dwl weigh` printed it) or by method name (its
+    latest record) -> (number, record)."""
+    records = store.read_records(path, WEIGHTS_RECORD)
+    if text.strip().isdigit():
+        n = int(text)
+        if not 1 <= n <= len(records):
+            have = f"weights records 1-{len(records)}" if records else "no weights record"
+            raise InputError(f"--weights {text}: {path} has {have}; make one with `dwl weigh --method NAME`.")
+        return n, records[n - 1]
+    if text in METHODS:
+        mine = [i for i, r in enumerate(records, start=1) if r.get("method") == text]
+        if not mine:
+            raise InputError(f"--weights {text}: {path} has no weights record of method {text}; make one with "
+                             f"`dwl weigh --method {text}`.")
+        return mine[-1], records[mine[-1] - 1]
+    raise InputError(f"--weights: expected learned, equal, a weights record's number or a method of `dwl weigh` "
+                     f"({', '.join(METHODS)}), got '{text}'.")
+
+
+def record_log_weights(n: int, record: dict, sources: tuple[str, ...]) -> tuple[tuple[str, float], ...]:
+    """The (source, log w) pairs record ``n`` gives ``sources`` (-inf for weight 0); refuses a source it did not weigh,
+    or sources it gave no weight at all."""
+    w = record.get("weights", {})
+    missing = [s for s in sources if s not in w]
+    if missing:
+        raise InputError(f"--weights {n}: weights record {n} ({record.get('method')}) weighs {', '.join(w)}, not "
+                         f"{', '.join(missing)}; give --sources among those, or weigh again with `dwl weigh`.")
+    if not any(w[s] > 0 for s in sources):
+        raise InputError(f"--weights {n}: weights record {n} ({record.get('method')}) gives {', '.join(sources)} no weight; "
+                         "give --sources with some weight.")
+    with np.errstate(divide="ignore"):
+        return tuple((s, float(np.log(w[s]))) for s in sources)

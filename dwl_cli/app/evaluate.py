@@ -11,7 +11,16 @@ from typing import Sequence, get_args
 
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import check_count, check_sources, last_learning, parallel_options, same_domain, shard_plan
+from dwl_cli.app.common import (
+    check_count,
+    check_sources,
+    last_learning,
+    parallel_options,
+    record_log_weights,
+    same_domain,
+    shard_plan,
+    weights_record,
+)
 from dwl_cli.core.experiments import (
     Condition,
     EvaluationJob,
@@ -29,8 +38,8 @@ from dwl_cli.errors import DwlError, InputError
 from dwl_cli.io import shards
 from dwl_cli.io.loaders import load_track
 
-WEIGHTS: tuple[str, ...] = get_args(WeightsKind)
-"""``--weights``: the store's learned weights, or equal weights."""
+WEIGHTS: tuple[str, ...] = tuple(w for w in get_args(WeightsKind) if w != "record")
+"""``--weights``'s names: the store's learned weights, or equal weights (or else a weights record, `dwl weigh`)."""
 CONDITIONS = ("paper",)
 """``--conditions``: the named sets of conditions (paper: Fig. 5's)."""
 
@@ -62,7 +71,9 @@ def evaluate(
     """Test executions (no data added) per condition; the evaluation is kept as a store record.
 
     ``conditions='paper'`` runs Fig. 5's conditions; otherwise one condition of
-    ``sources`` (default: all) with ``weights`` learned or equal.  The run indices
+    ``sources`` (default: all) with ``weights`` learned, equal, or a weights record of `dwl weigh` (its number,
+    or a method's name for its latest record: :func:`~dwl_cli.app.common.weights_record`), executed per step
+    unless ``select`` says otherwise.  The run indices
     are spread over ``workers`` processes or a Dask ``scheduler``; with ``shard``
     ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
     shard file is written instead of the record (:mod:`dwl_cli.io.shards`).  ``select`` (step,
@@ -70,11 +81,15 @@ def evaluate(
     learned (:func:`learned_selection`), without exploration.
     """
     check_count(runs, "--runs")
-    if weights not in WEIGHTS:
-        raise InputError(f"--weights: expected {' or '.join(WEIGHTS)}, got '{weights}'.")
+    given = None if weights in WEIGHTS else weights_record(path, weights)
     sh = parallel_options(workers, scheduler, shard, shard_out)
     s = store.read_summary(path)
-    selection = learned_selection(path, s) if select is None else check_selection(select)
+    if select is not None:
+        selection = check_selection(select)
+    elif given is not None:
+        selection = check_selection(given[1].get("select", "step"))
+    else:
+        selection = learned_selection(path, s)
     points = store.read_all_points(path)
     with_data = [n for n, (o, _) in points.items() if len(o)]
     if not with_data:
@@ -85,20 +100,30 @@ def evaluate(
         conds = paper_conditions(with_data)
     else:
         names = _parse_sources(sources) if sources is not None else tuple(with_data)
-        label = ",".join(names) + ("" if len(names) == 1 else f" ({weights})")
-        conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
+        if given is not None:
+            n, rec = given
+            check_sources(points, names)
+            conds = [Condition(f"{','.join(names)} (weights {n}: {rec.get('method')})", names, "record",
+                               record_log_weights(n, rec, names))]
+        else:
+            label = ",".join(names) + ("" if len(names) == 1 else f" ({weights})")
+            conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
     test_track = load_track(track) if track else s.track
     check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
     indices, out = shard_plan(sh, runs, "runs", path, shard_out)
     job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds, selection)
     results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job))
+    used = None if given is None else {"record": given[0], "method": given[1].get("method"),
+                                       "oracle": bool(given[1].get("oracle")), "weights": given[1].get("weights")}
     if sh:
         params = {"seed": seed, "runs": runs, "track": to_json(test_track), "track_name": test_track.name,
                   "conditions": [{"name": c.name, "sources": list(c.sources), "weights": c.weights} for c in conds],
-                  "learned_log_weights": s.log_weights, "select": selection.label}
+                  "learned_log_weights": s.log_weights, "select": selection.label,
+                  **({"weights_record": used} if used else {})}
         per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
         return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
-    return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout, selection.label)
+    return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout, selection.label,
+                            used)
 
 
 def learned_selection(path: Path, s: store.StoreSummary) -> SourceSelection:
@@ -120,9 +145,10 @@ def check_selection(text: str) -> SourceSelection:
 
 
 def _save_evaluation(path: Path, track_name: str, seed: int, runs: int, results: list[dict],
-                     learned: dict[str, float], lock_timeout: float, select: str = "step") -> dict:
+                     learned: dict[str, float], lock_timeout: float, select: str = "step",
+                     weights_record: dict | None = None) -> dict:
     record = {"track": track_name, "seed": seed, "runs": runs, "select": select, "conditions": results,
-              "learned_log_weights": learned}
+              "learned_log_weights": learned, **({"weights_record": weights_record} if weights_record else {})}
     with store.transaction(path, lock_timeout=lock_timeout) as tx:
         record["record"] = tx.put_record("evaluation", record)
     return record

@@ -1,4 +1,4 @@
-"""`dwl info`: a store's summary as plain data (track, policy, sources with points and weights, runs)."""
+"""`dwl info`: a store's summary as plain data (track, policy, sources with points and weights, runs, weights records)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from pathlib import Path
 from dwl_cli import store
 from dwl_cli.app.learning import last_learning  # not from app.common: start-up time
 from dwl_cli.core.models import PolicyConfig
+from dwl_cli.store.schema import WEIGHTS_RECORD
 
 
 def _window(w: str | int) -> str:
@@ -61,7 +62,15 @@ def info(path: Path) -> dict:
         ],
         "runs": {"total": len(s.runs), **by_kind},
         "learning": learning(path, s),
+        "weights_records": weights_records(path),
     }
+
+
+def weights_records(path: Path) -> list[dict]:
+    """The store's weights records (`dwl weigh`): number, method, whether an oracle, the weights, the last run then."""
+    return [{"record": i, "method": r.get("method"), "oracle": bool(r.get("oracle")), "weights": {n: r["weights"][n] for n in r.get("sources", r.get("weights", {}))},
+             "after_run": r.get("after_run")}
+            for i, r in enumerate(store.read_records(path, WEIGHTS_RECORD), start=1)]
 
 
 def learning(path: Path, s: store.StoreSummary) -> dict | None:

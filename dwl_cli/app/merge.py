@@ -35,7 +35,8 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
         if kind == "evaluation":
             record = {"track": p["track_name"], "seed": p["seed"], "runs": p["runs"], "select": p.get("select", "step"),
                       "conditions": merge_evaluations([f.results for f in files]),
-                      "learned_log_weights": p["learned_log_weights"]}
+                      "learned_log_weights": p["learned_log_weights"],
+                      **({"weights_record": p["weights_record"]} if "weights_record" in p else {})}
         else:
             base = {k: p[k] for k in ("runs", "seed", "rule", "eta", "select", "gamma") if k in p}
             record = {**merge_relearn([{**f.results, **base} for f in files]), "saved": bool(p["save"])}

@@ -27,6 +27,7 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("advise", "advise"),
     ("evaluate", "evaluate"),
     ("relearn-weights", "relearn"),
+    ("weigh", "weigh"),
     ("reproduce", "reproduce"),
     ("merge", "merge"),
     ("plot", "plot"),

@@ -17,22 +17,16 @@ from dwl_cli.cli.common import (
     ShardOutOpt,
     StoreOpt,
     WorkersOpt,
-    choice,
     emit_rows,
     show_shard,
 )
 
 
-def _weights() -> tuple[str, ...]:
-    from dwl_cli.app.evaluate import WEIGHTS  # lazy: start-up time
-
-    return WEIGHTS
-
-
 def command(
     store: Path = StoreOpt,
     sources: Optional[str] = typer.Option(None, "--sources", help="Comma-separated sources the policy may use (default: all)."),
-    weights: str = choice("learned", "--weights", names=_weights, metavar="WEIGHTS", help="The store's learned weights, or equal weights."),
+    weights: str = typer.Option("learned", "--weights", metavar="learned|equal|RECORD",
+                                help="The store's learned weights, equal weights, or a weights record of `dwl weigh` (its number, or a method's name for its latest record; executed per step unless --select)."),
     conditions: Optional[str] = typer.Option(None, "--conditions", help="'paper': each source alone, all equal, all learned (Fig. 5)."),
     runs: int = typer.Option(20, "--runs", help="Test executions per condition."),
     track: Optional[str] = typer.Option(None, "--track", help="Evaluate on another track (a name in tracks/ or a path)."),

@@ -35,3 +35,7 @@ def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = Quiet
     for src in s["sources"]:
         table.add_row(src["name"], src["kind"], str(src["points"]), f"{src['share']:.2f}", f"{src['log_weight']:.3f}", src["description"])
     out.print(table)
+    for w in s["weights_records"]:
+        weights = ", ".join(f"{n} {v:.3f}" for n, v in w["weights"].items())
+        out.print(f"weights record {w['record']}: {w['method']}{' (oracle)' if w['oracle'] else ''}: {weights} "
+                  f"(after run {w['after_run']}; `dwl evaluate --weights {w['record']}`)", markup=False)

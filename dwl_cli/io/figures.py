@@ -171,7 +171,8 @@ def plot_evaluation(record: dict, out: Path, error_bars: str = "std", bounds: di
     length, "mean_speed": v_max}; 0 below), and each condition's success rate with its Wilson 95% interval.
 
     Single-source conditions are solid bars in the source's colour; multi-source
-    conditions are hatched: grey "//" for equal weights, white "\\\\" for learned.
+    conditions are hatched: grey "//" for equal weights, white "\\\\" for learned, sand "xx" for the
+    weights of a `dwl weigh` record.
     """
     out = check_out(out)
     conds = record["conditions"]
@@ -182,6 +183,7 @@ def plot_evaluation(record: dict, out: Path, error_bars: str = "std", bounds: di
         "single": dict(hatch=None, label="one source only (solid, the source's colour)"),
         "equal": dict(facecolor="#d0d0d0", hatch="//", label="several sources, equal weights"),
         "learned": dict(facecolor="white", hatch="\\\\", label="several sources, learned weights"),
+        "record": dict(facecolor="#f3e3c3", hatch="xx", label="several sources, a `dwl weigh` record's weights"),
     }
     kinds = ["single" if len(c["sources"]) == 1 else c["weights"] for c in conds]
     faces = [colours[c["sources"][0]] if k == "single" else styles[k]["facecolor"] for c, k in zip(conds, kinds)]

@@ -116,8 +116,11 @@ RUN_ATTRS = (*RUN_SCALARS, "source", "track", *RUN_JSON_ATTRS)
 
 RECORD_KINDS = {"import": "points imported from a file", "feedback": "advice on a practice run (``run``)",
                 "evaluation": "an evaluation of the learned weights",
-                "relearn": "relearned weights (``saved``: whether their mean became the store's)"}
+                "relearn": "relearned weights (``saved``: whether their mean became the store's)",
+                "weights": "source weights of a weighting method (`dwl weigh`; the store's own are unchanged)"}
 """The kinds of record dwl writes, under /records/<kind>."""
+WEIGHTS_RECORD = "weights"
+"""The record kind of a weighing (`dwl weigh`)."""
 PAYLOAD = "payload"
 """The attribute of a record holding its JSON payload."""
 NUMBER_DIGITS = 6
@@ -150,4 +153,4 @@ def valid_source_name(name: str) -> bool:
 __all__ = ["CHUNK", "CONFIGS", "EXACT_ACTION_KINDS", "FORMAT", "GROUPS", "INDEX", "INDEX_CHUNK", "KEYS", "LEARNER_ARRAYS", "NO_RUN",
            "NUMBER_DIGITS", "OUTCOMES", "PAYLOAD", "POINT_SETS", "RECORD_KINDS", "ROOT_TEXT_ATTRS", "RUN_ARRAYS",
            "RUN_ATTRS", "RUN_INDEX", "RUN_JSON_ATTRS", "RUN_KINDS", "RUN_METRICS", "RUN_SCALARS", "RUN_TEXT_ATTRS", "SCHEMA_VERSION",
-           "SOURCE_ATTRS", "SOURCE_KINDS", "SOURCE_NAME_RULE", "SUPPORTED_VERSIONS", "Array", "is_number_key", "next_number", "number_key", "valid_source_name"]
+           "SOURCE_ATTRS", "SOURCE_KINDS", "SOURCE_NAME_RULE", "SUPPORTED_VERSIONS", "WEIGHTS_RECORD", "Array", "is_number_key", "next_number", "number_key", "valid_source_name"]

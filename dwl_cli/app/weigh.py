@@ -1,0 +1,98 @@
+"""`dwl weigh --method NAME`: source weights from a store by a weighting method of the literature (issue 19),
+kept as a ``weights`` record; `dwl evaluate --weights RECORD` executes them.
+
+The methods are :mod:`dwl_cli.core.weighing`'s (each module's docstring: equation, citation, what it needs,
+the adaptation).  This module checks the options, measures what a method needs (each source alone on the
+test runs for the ``best-single`` oracle; subsets' values on the weighing namespace for ``leave-one-out``
+and ``shapley``), calls the method and stores its record:
+
+``method``, ``family``, ``summary``, ``oracle``, ``needs``; ``sources`` and ``weights`` (name -> weight,
+summing to 1; 0 means never selected); ``detail`` (the method's intermediate numbers); ``seed``, ``runs``
+(evaluation runs per condition), ``trusted``; ``cost`` (evaluation runs and seconds); ``select`` ("step":
+static weights for Eq. 6); ``after_run`` (the store's last run then) and ``points`` per source.  The store's
+own weights are not changed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from time import perf_counter
+
+from dwl_cli import store
+from dwl_cli.app.common import check_count, last_run_id, source_data, store_trusted
+from dwl_cli.core.benchmark import condition_means
+from dwl_cli.core.experiments import Condition, evaluate
+from dwl_cli.core.track import Track
+from dwl_cli.core.values import naming
+from dwl_cli.core.weighing import WeighInput, get_method
+from dwl_cli.core.weighing.values import ValueJob, measure_values, subset_label
+from dwl_cli.errors import InputError
+from dwl_cli.store.schema import WEIGHTS_RECORD
+
+
+def weigh(path: Path, *, method: str, runs: int = 20, seed: int = 0, trusted: str | None = None, force: bool = False,
+          lock_timeout: float = 30.0) -> dict:
+    """Weigh the store's sources with ``method`` and keep the result as a ``weights`` record (module docstring).
+
+    ``runs``: evaluation runs per condition for the methods that execute (best-single, leave-one-out,
+    shapley), of ``seed``; ``trusted``: the trusted source (dwbc; default the store's only teacher-kind
+    source); ``force``: let shapley run on more than 4 sources.  Bad input is refused before any run.
+    """
+    with naming({"weighting method": "--method"}):
+        m = get_method(method)
+    s = store.read_summary(path)
+    points = {n: v for n, v in store.read_all_points(path).items() if len(v[0])}
+    if not points:
+        raise InputError(f"{path}: the store has no data points to weigh. Run `dwl demonstrate` first.")
+    names = tuple(points)
+    if m.max_sources is not None and len(names) > m.max_sources and not force:
+        raise InputError(f"--method {m.name}: exact over all 2^m - 1 subsets, at most {m.max_sources} sources without "
+                         f"--force; {path} has {len(names)} sources with data ({', '.join(names)}). Give --force (it "
+                         f"costs {(2 ** len(names) - 1)} x --runs evaluation runs) or use leave-one-out.")
+    data = source_data(path, s, points)
+    who = _trusted(path, m.name, trusted, {n: d.kind for n, d in data.items()}) if m.needs.trusted else None
+    executes = m.needs.singles or m.needs.subsets is not None
+    if executes:
+        check_count(runs, "--runs")
+    track = Track(s.track)
+    start = perf_counter()
+    values, singles, measured = None, None, {}
+    if m.needs.subsets is not None:
+        subsets = m.subsets(names)
+        got = measure_values([ValueJob(s.policy, points, seed, subsets)], track, s.robot, runs)[0]
+        values = {k: v["u"] for k, v in got.items()}
+        measured = {subset_label(k, names): v for k, v in got.items()}
+    if m.needs.singles:
+        res = evaluate(s.policy, points, {n: 0.0 for n in names}, track, s.robot, seed=seed,
+                       conditions=[Condition(n, (n,), "equal") for n in names], run_indices=range(runs))
+        singles = {c["name"]: condition_means(c) for c in res}
+    inp = WeighInput(names, data, s.policy, (s.robot.v_max, s.robot.omega_max), values, singles, who)
+    out = m.fn(inp)
+    seconds = perf_counter() - start
+    detail = {**out.detail, **({"subset_values": measured} if measured else {})}
+    record = {"method": m.name, "family": m.family, "summary": m.summary, "oracle": m.oracle, "needs": m.needs.text(),
+              "sources": list(names), "weights": {n: float(w) for n, w in zip(names, out.weights)}, "detail": detail,
+              "seed": seed if executes else None, "runs": runs if executes else None, "trusted": who, "select": "step",
+              "cost": {"evaluation_runs": m.evaluation_runs(len(names), runs) if executes else 0,
+                       "runs_are": "test runs of --seed (oracle)" if m.needs.singles else
+                                   "weighing runs of --seed" if executes else "none",
+                       "seconds": float(seconds)},
+              "after_run": last_run_id(s), "points": {n: int(len(points[n][0])) for n in names}}
+    with store.transaction(path, lock_timeout=lock_timeout) as tx:
+        record["record"] = tx.put_record(WEIGHTS_RECORD, record)
+    return record
+
+
+def _trusted(path: Path, method: str, given: str | None, kinds: dict[str, str]) -> str:
+    """The trusted source: ``--trusted`` if it is a source with data, else the store's only teacher-kind source."""
+    if given is not None:
+        if given not in kinds:
+            raise InputError(f"--trusted: no source '{given}' with data in {path} (it has {', '.join(kinds)}).")
+        return given
+    found = store_trusted(kinds)
+    if found is None:
+        teachers = [n for n, k in kinds.items() if k == "teacher"]
+        has = f"{len(teachers)} teacher-kind sources ({', '.join(teachers)})" if teachers else "no teacher-kind source"
+        raise InputError(f"--method {method}: needs a trusted source and {path} has {has}; give --trusted NAME "
+                         f"(one of {', '.join(kinds)}).")
+    return found
