@@ -495,3 +495,23 @@ def test_scenarios_give_the_same_numbers_however_split(cluster: str, tmp_path: P
     assert outs["serial"][0]["rules"]["softmax-mean"]["corrupted"]["n_seeds"] == 3
     for name in ("workers", "dask", "sharded"):
         assert outs[name] == outs["serial"], name
+
+
+def _without_seconds(d):
+    if isinstance(d, dict):
+        return {k: _without_seconds(v) for k, v in d.items() if k != "seconds"}
+    return [_without_seconds(v) for v in d] if isinstance(d, list) else d
+
+
+def test_methods_give_the_same_numbers_however_split(tmp_path: Path):
+    """--methods (issue 19): serial and 2 shards merged give the same summary but for the seconds, which are timed."""
+    args = ["--scenario", "corrupted", "--rules", "softmax-mean", "--seeds", "3", "--practice-runs", "2",
+            "--scenario-eval-runs", "2", "--bandwidth", "0.05", "--quiet", "--methods", "uniform,leave-one-out,noise-em,dwbc"]
+    ok(dwl("reproduce", "--out", tmp_path / "serial", *args))
+    sharded = tmp_path / "sharded"
+    for i in (1, 0):
+        ok(dwl("reproduce", "--out", sharded, *args, "--shard", f"{i}/2"))
+    ok(dwl("merge", *sorted(sharded.glob("shard-*.json"))))
+    serial, merged = _scenario_summary(tmp_path / "serial"), _scenario_summary(sharded)
+    assert merged["methods"]["leave-one-out"]["corrupted"]["n_seeds"] == 3
+    assert _without_seconds(merged) == _without_seconds(serial)

@@ -53,6 +53,73 @@ def test_all_scenarios_go_to_summary_rules_and_report(benchmarked: Path):
     assert (benchmarked / "seed-0" / "dwl.h5").exists()  # the paper scenario's stores
 
 
+@pytest.fixture(scope="module")
+def weighed(tmp_path_factory) -> Path:
+    """``benchmarked`` again with every weighting method of issue 19 beside the rules."""
+    out = tmp_path_factory.mktemp("scenarios") / "methods"
+    ok(dwl("reproduce", "--out", out, "--scenario", "all", "--rules", "paper,softmax-mean", "--methods", "all",
+           "--seeds", "2", *TINY))
+    return out
+
+
+def _without_cost(d):
+    if isinstance(d, dict):
+        return {k: _without_cost(v) for k, v in d.items() if k != "cost"}
+    return [_without_cost(v) for v in d] if isinstance(d, list) else d
+
+
+def test_methods_sit_beside_the_rules_without_changing_a_rules_number(benchmarked: Path, weighed: Path):
+    """The methods meet the same demonstrations and test runs: the rules' numbers are the same with or without them."""
+    with_m = json.loads((weighed / "summary.json").read_text())
+    without = json.loads((benchmarked / "summary.json").read_text())
+    assert _without_cost(with_m["rules"]) == without["rules"] and with_m["scenarios"] == without["scenarios"]
+    for a, b in zip(with_m["results"], without["results"]):
+        for sc in ("paper", "teachers", "corrupted"):
+            assert _without_cost(a["scenarios"][sc]["rules"]) == b["scenarios"][sc]["rules"]
+            assert a["scenarios"][sc]["ground_truth"] == b["scenarios"][sc]["ground_truth"]
+    methods = with_m["methods"]
+    assert list(methods) == ["uniform", "proportional", "best-single", "leave-one-out", "shapley", "sirius", "noise-em", "dwbc"]
+    for name, by_sc in methods.items():
+        assert list(by_sc) == ["paper", "teachers", "corrupted"], name
+        for sc, st in by_sc.items():
+            assert st["n_seeds"] == 2 and st["select"] == "step" and {"rho", "worst_lowest", "d_reward", "gap"} <= set(st)
+    corrupted = methods["best-single"]["corrupted"]
+    assert corrupted["oracle"] and corrupted["best_highest"] == 2 and corrupted["cost"]["evaluation_runs"] == 2 * 2
+    assert methods["shapley"]["corrupted"]["cost"]["evaluation_runs"] == 3 * 2  # 2^2 - 1 subsets x 2 runs
+    assert methods["leave-one-out"]["teachers"]["cost"]["evaluation_runs"] == 4 * 2
+    assert methods["noise-em"]["teachers"]["cost"]["evaluation_runs"] == 0
+    assert with_m["rules"]["softmax-mean"]["teachers"]["cost"]["practice_runs"] == 2
+    assert with_m["rules"]["paper"]["paper"]["cost"]["practice_runs"] == 2 * 2  # relearning: runs x repeats
+    # sirius cannot tell teachers apart (one kind): it is proportional there
+    seed0 = with_m["results"][0]["scenarios"]
+    assert seed0["teachers"]["methods"]["sirius"]["weights"] == seed0["teachers"]["methods"]["proportional"]["weights"]
+    assert seed0["corrupted"]["methods"]["dwbc"]["detail"]["trusted"] == "G"
+    assert seed0["teachers"]["methods"]["dwbc"]["detail"]["trusted"] == "expert"
+    assert seed0["paper"]["methods"]["dwbc"]["detail"]["trusted"] == "T"
+    text = (weighed / "report.md").read_text()
+    for fragment in ("| `best-single` (oracle) | step |", "| `shapley` | step |", "evaluation runs | seconds |",
+                     "(+2 practice runs)", "(the test runs)"):
+        assert fragment in text, fragment
+
+
+def test_a_method_without_what_it_needs_is_skipped_in_that_scenario(tmp_path: Path):
+    out = tmp_path / "t"
+    ok(dwl("reproduce", "--out", out, "--scenario", "teachers", "--teachers", "novice,sloppy", "--rules", "softmax-mean",
+           "--methods", "dwbc,uniform", *TINY))
+    s = json.loads((out / "summary.json").read_text())
+    assert s["methods"]["dwbc"]["teachers"] == {"skipped": "needs a trusted source; this scenario has none", "n_seeds": 1}
+    assert "| `dwbc` | skipped: needs a trusted source" in (out / "report.md").read_text()
+
+
+def test_shapley_on_five_teachers_needs_force(tmp_path: Path):
+    fifth = tmp_path / "fifth.toml"
+    fifth.write_text(EXPERT_FILE.read_text().replace('name = "expert"', 'name = "fifth"'))
+    five = ["--scenario", "teachers", "--teachers", f"expert,novice,sloppy,cautious,{fifth}", "--methods", "shapley"]
+    refused(dwl("reproduce", "--out", tmp_path / "r", *five, *TINY), "--methods: shapley takes at most 4 sources",
+            "has 5 (--teachers)", "--force")
+    assert not (tmp_path / "r").exists()
+
+
 def test_the_default_rules_are_every_rule_except_for_the_paper_scenario_alone():
     from dwl_cli.app.reproduce import Settings
     from dwl_cli.core.rules import RULES
@@ -85,6 +152,8 @@ def test_a_scenario_without_paper_writes_no_store(tmp_path: Path):
     (["--gamma", "1.5"], ["--gamma: expected a number in [0, 1)"]),
     (["--scenario", "all", "--teachers", f"expert,{EXPERT_FILE}"], ["--teachers:", "both be source 'expert'"]),
     (["--profile", "nobody"], ["nobody"]),
+    (["--methods", "uniform,bogus"], ["--methods: expected methods among uniform", "got 'bogus'"]),
+    (["--methods", "uniform,uniform"], ["--methods: a method is named twice"]),
     (["--track", "nowhere"], ["nowhere"]),
 ])
 def test_reproduce_refuses_bad_scenario_input_and_writes_nothing(tmp_path: Path, args: list[str], words: list[str]):

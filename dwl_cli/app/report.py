@@ -23,7 +23,7 @@ from dwl_cli.core.claims import (
     fmt_paired,
     mean_of,
 )
-from dwl_cli.app.scenario_report import rules_section, scenario_summary
+from dwl_cli.app.scenario_report import method_summary, rules_section, scenario_summary
 from dwl_cli.core.stats import ERROR_BAR_LABELS, describe, wilson
 
 FIGURE_FILES = {"weights": "fig3-weights.png", "performance": "fig4-performance.png",
@@ -36,11 +36,14 @@ def _json(obj) -> str:
 
 def summarize(settings: dict, results: list[dict]) -> dict:
     """summary.json's content: the settings, the seeds, each seed's results, the claims across seeds
-    (the paper scenario) and, per rule and scenario, the rules' scores (:mod:`dwl_cli.app.scenario_report`)."""
+    (the paper scenario) and, per rule and scenario, the rules' scores (and with ``--methods`` the weighting
+    methods': :mod:`dwl_cli.app.scenario_report`)."""
     paper = all("claims" in r for r in results)
     rules, scenarios = scenario_summary(results, settings.get("rules", ()))
+    methods = method_summary(results, settings.get("methods") or ())
     return {"settings": settings, "seeds": [r["seed"] for r in results], "results": results,
-            "statistics": across_seeds(results) if paper else {}, "rules": rules, "scenarios": scenarios}
+            "statistics": across_seeds(results) if paper else {}, "rules": rules, "scenarios": scenarios,
+            **({"methods": methods} if methods else {})}
 
 
 def _fmt(vals: list[float], digits: int = 3, low: float = -math.inf, high: float = math.inf) -> str:

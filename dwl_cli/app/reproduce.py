@@ -18,14 +18,21 @@ from typing import Callable
 
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import check_count, check_update, parallel_options, same_domain, shard_items
+from dwl_cli.app.common import check_count, check_update, parallel_options, same_domain, shard_items, source_data
 from dwl_cli.app.demonstrate import demonstrate, parse_bandwidth
 from dwl_cli.app.evaluate import paper_job, save_paper_evaluation
 from dwl_cli.app.plot import check_error_bars, plot
 from dwl_cli.app.practice import practice
 from dwl_cli.app.relearn import save_relearn
 from dwl_cli.app.report import FIGURE_FILES, _json, report, summarize
-from dwl_cli.app.scenarios import check_rules, check_scenarios, check_teachers, paper_rules, run_scenario
+from dwl_cli.app.scenarios import (
+    check_methods,
+    check_rules,
+    check_scenarios,
+    check_teachers,
+    paper_rules,
+    run_scenario,
+)
 from dwl_cli.core.claims import claims
 from dwl_cli.core.benchmark import TEACHERS
 from dwl_cli.core.experiments import RelearnJob, StoreWork, merge_work, warm_up, work_chunk, work_items, work_weights
@@ -63,12 +70,15 @@ class Settings:
     scenario_eval_runs: int = 10  # evaluation runs per condition in teachers and corrupted
     select: str | None = None  # the reproduction's source selection (None: the rule's own)
     gamma: float | None = None
+    methods: tuple[str, ...] = ()  # the weighting methods compared beside the rules (dwl_cli.core.weighing)
+    force: bool = False  # let a method past its most sources (shapley beyond 4)
 
     def __post_init__(self) -> None:
         if self.rules is None:
             object.__setattr__(self, "rules", default_rules(self.scenario, self.rule))
         else:
             object.__setattr__(self, "rules", tuple(self.rules))
+        object.__setattr__(self, "methods", tuple(self.methods))
 
     @property
     def scenarios(self) -> tuple[str, ...]:
@@ -88,8 +98,14 @@ class Settings:
         scenarios = self.scenarios
         self.update  # noqa: B018 (checks --update, --select, --gamma)
         check_rules(self.rules)
+        methods = check_methods(self.methods)
         if "teachers" in scenarios:
             check_teachers(self.teachers)
+            for m in methods:
+                if m.max_sources is not None and len(self.teachers) > m.max_sources and not self.force:
+                    raise InputError(f"--methods: {m.name} takes at most {m.max_sources} sources (its runs double with each "
+                                     f"source); the teachers scenario has {len(self.teachers)} (--teachers). Give --force "
+                                     f"to run it anyway, or leave {m.name} out.")
         if "corrupted" in scenarios:
             load_profile(self.good_teacher)
         check_count(self.scenario_eval_runs, "--scenario-eval-runs", least=2)
@@ -231,7 +247,7 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Pr
         relearn = save_relearn(path, records[0])
         done.append(_finish_seed(d, seed, path, demo, prac, evaluation, relearn, settings.error_bars, s))
         by_rule = {u.rule: records[relearned.index(u)] for u in updates}
-        paper.append(((s.policy, points, seed), by_rule, evaluation))
+        paper.append(((s.policy, points, seed), by_rule, evaluation, source_data(path, s, points) if settings.methods else None))
     return _with_scenarios(done, seeds, settings, say, paper, track, s0.robot)
 
 
@@ -241,30 +257,34 @@ def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Sett
     """The seeds' results with ``scenarios``: per scenario, the seed's ground truth and each rule's scores.
 
     ``paper`` (the paper scenario): per seed, its store's (config, points, seed), the relearn record of each
-    rule of ``settings.rules`` by name and its Fig. 5 evaluation record; ``paper_track`` and ``robot`` the stores'.
+    rule of ``settings.rules`` by name, its Fig. 5 evaluation record and (with ``settings.methods``) its sources'
+    :class:`~dwl_cli.core.weighing.SourceData`; ``paper_track`` and ``robot`` the stores'.
     """
     results = [results] if isinstance(results, dict) else results
     track = Track(load_track(settings.track))
-    updates = check_rules(settings.rules)
+    updates, methods = check_rules(settings.rules), check_methods(settings.methods)
     names = ", ".join(map(str, seeds))
+    also = f" and {len(methods)} weighting methods" if methods else ""
     for r in results:
         r["scenarios"] = {}
     if paper is not None:
-        say(f"seeds {names}: paper scenario, scoring each of {len(updates)} rules")
-        per_seed = paper_rules([job for job, _, _ in paper], paper_track, robot, updates,
+        say(f"seeds {names}: paper scenario, scoring each of {len(updates)} rules{also}")
+        per_seed = paper_rules([job for job, _, _, _ in paper], paper_track, robot, updates,
                                runs=settings.relearn_runs, repeats=settings.relearn_repeats,
                                eval_runs=settings.eval_runs,
-                               reuse={u.rule: [rules[u.rule] for _, rules, _ in paper] for u in updates},
-                               evaluations=[ev for _, _, ev in paper])
+                               reuse={u.rule: [rules[u.rule] for _, rules, _, _ in paper] for u in updates},
+                               evaluations=[ev for _, _, ev, _ in paper], methods=methods,
+                               data=[d for _, _, _, d in paper], force=settings.force)
         for r, x in zip(results, per_seed):
             r["scenarios"]["paper"] = x
     robot = robot or RobotConfig()
     teachers = check_teachers(settings.teachers) if "teachers" in settings.scenarios else {}
     for scenario in (s for s in settings.scenarios if s != "paper"):
-        say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs")
+        say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs{also}")
         per_seed = run_scenario(scenario, seeds, track, robot, updates, teachers=teachers,
                                 good_teacher=settings.good_teacher, bandwidth=settings.bandwidth,
-                                practice_runs=settings.practice_runs, eval_runs=settings.scenario_eval_runs)
+                                practice_runs=settings.practice_runs, eval_runs=settings.scenario_eval_runs,
+                                methods=methods, force=settings.force)
         for r, x in zip(results, per_seed):
             r["scenarios"][scenario] = x
     return results

@@ -12,13 +12,15 @@ merged runs give the same numbers.
 
 from __future__ import annotations
 
-from typing import Sequence
+from time import perf_counter
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from dwl_cli.app.common import check_update
+from dwl_cli.app.common import check_update, store_trusted
 from dwl_cli.app.demonstrate import choose_policy, parse_bandwidth
 from dwl_cli.core import benchmark as bench
+from dwl_cli.core import comparison
 from dwl_cli.core.bandwidth import CVData
 from dwl_cli.core.experiments import RelearnJob, relearn_tasks
 from dwl_cli.core.models import PolicyConfig, RobotConfig
@@ -26,6 +28,7 @@ from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RULES
 from dwl_cli.core.stats import describe, paired, ranking_chance_level
 from dwl_cli.core.track import Track
+from dwl_cli.core.weighing import METHODS, Method, SourceData
 from dwl_cli.errors import InputError
 from dwl_cli.io.loaders import load_profile
 
@@ -56,6 +59,17 @@ def check_rules(names: Sequence[str]) -> tuple[Update, ...]:
             raise InputError(f"--rules: expected rules among {', '.join(RULES)}, got '{n}'.")
         out.append(check_update(n))
     return tuple(out)
+
+
+def check_methods(names: Sequence[str]) -> tuple[Method, ...]:
+    """``--methods``: the weighting methods compared beside the rules (:mod:`dwl_cli.core.weighing`); refuses an
+    unknown or repeated one."""
+    if len(set(names)) != len(names):
+        raise InputError(f"--methods: a method is named twice in '{','.join(names)}'; name each once.")
+    bad = [n for n in names if n not in METHODS]
+    if bad:
+        raise InputError(f"--methods: expected methods among {', '.join(METHODS)} (or all), got '{bad[0]}'.")
+    return tuple(METHODS[n] for n in names)
 
 
 def check_teachers(names: Sequence[str]) -> dict:
@@ -101,23 +115,59 @@ def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: Robo
 
 def run_scenario(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, updates: Sequence[Update], *,
                  teachers: dict, good_teacher: str, bandwidth: str | float, practice_runs: int,
-                 eval_runs: int) -> list[dict]:
-    """Per seed, :func:`dwl_cli.core.benchmark.benchmark` of ``scenario``: ground truth and each rule's scores."""
+                 eval_runs: int, methods: Sequence[Method] = (), force: bool = False) -> list[dict]:
+    """Per seed, :func:`dwl_cli.core.benchmark.benchmark` of ``scenario``: ground truth and each rule's scores;
+    with ``methods``, each method's too (:func:`dwl_cli.core.comparison.score_with_methods`), on the same
+    demonstrations and test runs, and every rule's and method's cost."""
     jobs = scenario_jobs(scenario, seeds, track, robot, teachers=teachers, good_teacher=good_teacher,
                          bandwidth=bandwidth)
-    return bench.benchmark(jobs, updates, track, robot, practice_runs=practice_runs, eval_runs=eval_runs)
+    if not methods:
+        return bench.benchmark(jobs, updates, track, robot, practice_runs=practice_runs, eval_runs=eval_runs)
+    start = perf_counter()
+    practised = bench.practise_rules(jobs, updates, track, robot, practice_runs)
+    seconds = (perf_counter() - start) / (len(jobs) * len(updates))
+    data = [{n: SourceData(o, a, "teacher") for n, (o, a) in job.points.items()} for job in jobs]
+    trusted = [scenario_trusted(scenario, list(job.points), good_teacher) for job in jobs]
+    out = comparison.score_with_methods(jobs, [bench.rule_entry(u) for u in updates], *bench.practised_weights(practised),
+                                        methods, data, trusted, track, robot, eval_runs, force=force)
+    return _with_rule_cost(bench.with_practice(out, updates, practised), updates, practice_runs, "practice runs", seconds)
+
+
+def scenario_trusted(scenario: str, names: Sequence[str], good_teacher: str) -> str | None:
+    """The source a method that needs a trusted one (``dwbc``) is given: in ``corrupted`` G (the demonstration
+    X is a corrupted copy of), in ``teachers`` the ``--good-teacher`` profile if it is one of the teachers (else
+    none: the method is skipped).  The paper scenario's is its one teacher-kind source (:func:`store_trusted`)."""
+    if scenario == "corrupted":
+        return "G"
+    name = source_name(good_teacher)
+    return name if name in names else None
+
+
+def _with_rule_cost(per_seed: list[dict], updates: Sequence[Update], runs: int, what: str,
+                    seconds: float | None) -> list[dict]:
+    """Each rule's cost beside the methods' (:mod:`dwl_cli.core.comparison`): no evaluation runs of its own,
+    ``runs`` executions while it learns (``what``), and its share of their batch's seconds (None: not timed)."""
+    for seed in per_seed:
+        for u in updates:
+            seed["rules"][u.rule]["cost"] = {"evaluation_runs": 0, "practice_runs": runs, "runs_are": what,
+                                             "seconds": seconds}
+    return per_seed
 
 
 def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, robot: RobotConfig,
                 updates: Sequence[Update], *, runs: int, repeats: int, eval_runs: int,
-                reuse: dict[str, list[dict]] | None = None, evaluations: Sequence[dict | None] | None = None) -> list[dict]:
+                reuse: dict[str, list[dict]] | None = None, evaluations: Sequence[dict | None] | None = None,
+                methods: Sequence[Method] = (), data: Sequence[Mapping[str, SourceData]] | None = None,
+                force: bool = False) -> list[dict]:
     """Per store (config, points, seed): each rule's relearning from its final data and equal weights (runs x
     repeats, RELEARN_RUNS namespace), scored as :func:`dwl_cli.core.benchmark.score_rule` with the mean
     relearned weights, plus the ranking agreement and its chance level.  ``reuse[rule]`` gives relearn
     records already made with that rule's own update (the reproduction's Fig. 6; the rules without one
     relearn together, :func:`~dwl_cli.core.experiments.relearn_tasks`).  ``evaluations[k]``: store k's Fig. 5
     evaluation record, whose runs the ground truth takes where they are its own
-    (:func:`~dwl_cli.core.benchmark.known_truth`)."""
+    (:func:`~dwl_cli.core.benchmark.known_truth`).  With ``methods``, each method weighs store k's sources
+    ``data[k]`` (their points, kinds and origins) and is scored beside the rules
+    (:func:`dwl_cli.core.comparison.score_with_methods`)."""
     withdata = [(cfg, {n: v for n, v in pts.items() if len(v[0])}, seed) for cfg, pts, seed in stores]
     jobs = [RelearnJob(cfg, pts, seed, range(repeats)) for cfg, pts, seed in withdata]
     records = {u.rule: (reuse or {}).get(u.rule) for u in updates}
@@ -130,8 +180,15 @@ def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, 
         None if ev is None else bench.known_truth(ev, list(pts), seed, eval_runs)
         for ev, (_, pts, seed) in zip(evaluations, withdata)]
     means = [[records[u.rule][k]["mean"] for u in updates] for k in range(len(sjobs))]
-    out = bench.score_weights(sjobs, updates, [[np.log(np.maximum(w, 1e-300)) for w in row] for row in means], means,
-                              track, robot, eval_runs, known)
+    logs = [[np.log(np.maximum(w, 1e-300)) for w in row] for row in means]
+    if methods:
+        mine = [{n: d[n] for n in pts} for d, (_, pts, _) in zip(data, withdata)]
+        trusted = [store_trusted({n: d[n].kind for n in d}) for d in mine]
+        out = comparison.score_with_methods(sjobs, [bench.rule_entry(u) for u in updates], logs, means, methods, mine,
+                                            trusted, track, robot, eval_runs, known=known, force=force)
+        _with_rule_cost(out, updates, runs * repeats, "relearning runs", None)
+    else:
+        out = bench.score_weights(sjobs, updates, logs, means, track, robot, eval_runs, known)
     for k, seed in enumerate(out):
         for u in updates:
             rec = records[u.rule][k]
@@ -142,13 +199,18 @@ def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, 
     return out
 
 
-def rule_statistics(per_seed: Sequence[dict], rules: Sequence[str]) -> dict[str, dict]:
-    """Per rule, :func:`dwl_cli.core.benchmark.rule_statistics` over the seeds of one scenario (and, for the
-    paper scenario, the mean ranking agreement and chance level)."""
+def rule_statistics(per_seed: Sequence[dict], rules: Sequence[str], group: str = "rules") -> dict[str, dict]:
+    """Per rule (or, with ``group`` "methods", per weighting method), :func:`dwl_cli.core.benchmark.rule_statistics`
+    over the seeds of one scenario (and, for the paper scenario's rules, the mean ranking agreement and chance
+    level; where a cost was recorded, its mean over the seeds).  A method skipped in every seed is
+    ``{"skipped": reason, "n_seeds": n}``."""
     out = {}
     for rule in rules:
-        rows = [s["rules"][rule] for s in per_seed if rule in s["rules"]]
+        present = [s[group][rule] for s in per_seed if rule in s.get(group, {})]
+        rows = [r for r in present if "skipped" not in r]
         if not rows:
+            if present:
+                out[rule] = {"skipped": present[0]["skipped"], "n_seeds": len(present)}
             continue
         m = min(len(s["sources"]) for s in per_seed)
         st = bench.rule_statistics(rows, m)
@@ -158,10 +220,23 @@ def rule_statistics(per_seed: Sequence[dict], rules: Sequence[str]) -> dict[str,
             st["agreement_minus_chance"] = paired([r["ranking_agreement"] for r in rows],
                                                   [r["chance"] for r in rows], 1.0).as_dict()
         st["select"] = rows[0]["select"]
-        st["eta"] = rows[0]["eta"]
-        st["gamma"] = rows[0]["gamma"]
+        st["eta"] = rows[0].get("eta")
+        st["gamma"] = rows[0].get("gamma")
+        if all("cost" in r for r in rows):
+            st["cost"] = _mean_cost([r["cost"] for r in rows])
+        for key in ("oracle", "family", "needs"):
+            if key in rows[0]:
+                st[key] = rows[0][key]
         out[rule] = st
     return out
+
+
+def _mean_cost(costs: Sequence[dict]) -> dict:
+    """Per seed costs (evaluation runs, practice runs, what they are, seconds) as their means over the seeds."""
+    secs = [c["seconds"] for c in costs if c.get("seconds") is not None]
+    return {"evaluation_runs": float(np.mean([c["evaluation_runs"] for c in costs])),
+            "practice_runs": float(np.mean([c["practice_runs"] for c in costs])), "runs_are": costs[0]["runs_are"],
+            "seconds": float(np.mean(secs)) if len(secs) == len(costs) else None}
 
 
 def ground_truth_table(per_seed: Sequence[dict]) -> dict[str, dict]:

@@ -37,6 +37,9 @@ def command(
                                       "scenario compares the --rules."),
     rules: Optional[str] = typer.Option(None, "--rules", metavar="RULE,...|all", show_default=False,
                                         help="The update rules compared in each scenario (all: every rule) (default: all; with --scenario paper alone, the --update rule and the recommended softmax-mean)."),
+    methods: Optional[str] = typer.Option(None, "--methods", metavar="METHOD,...|all", show_default=False,
+                                          help="Weighting methods from the literature (`dwl weigh`) compared beside the rules in each scenario, on the same data and test runs (all: every method) (default: none)."),
+    force: bool = typer.Option(False, "--force", help="Let shapley run on more than 4 sources (its runs double with each source)."),
     teachers: str = typer.Option("expert,novice,sloppy", "--teachers", metavar="PROFILE,...", help="The teachers scenario's profiles (names in teachers/ or paths), one source each."),
     good_teacher: str = typer.Option("expert", "--good-teacher", metavar="PROFILE", help="The corrupted scenario's good source."),
     scenario_eval_runs: int = typer.Option(10, "--scenario-eval-runs", min=2, help="Test runs per condition in teachers and corrupted."),
@@ -64,7 +67,8 @@ def command(
                         relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update,
                         error_bars=error_bars, bandwidth=bandwidth, scenario=scenario,
                         rules=None if rules is None else split_rules(rules), teachers=tuple(t.strip() for t in teachers.split(",") if t.strip()),
-                        good_teacher=good_teacher, scenario_eval_runs=scenario_eval_runs, select=select, gamma=gamma)
+                        good_teacher=good_teacher, scenario_eval_runs=scenario_eval_runs, select=select, gamma=gamma,
+                        methods=split_methods(methods), force=force)
     summary = reproduce(out, seed=seed, seeds=seeds, settings=settings, progress=say, workers=workers,
                         scheduler=scheduler, shard=shard, shard_out=shard_out)
     if "shard_file" in summary:
@@ -82,19 +86,36 @@ def split_rules(text: str) -> tuple[str, ...]:
     return tuple(t.strip() for t in text.split(",") if t.strip())
 
 
+def split_methods(text: str | None) -> tuple[str, ...]:
+    """``--methods``: ``all`` -> every registered weighting method; else the comma-separated names (checked by the app)."""
+    if text is None:
+        return ()
+    if text.strip() == "all":
+        from dwl_cli.core.weighing import METHODS  # lazy: start-up time
+
+        return tuple(METHODS)
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
 def show_results(summary: dict, out: Path, as_json: bool) -> None:
     """The claims (the paper scenario) and the rules' table per scenario (of `dwl reproduce` or `dwl merge`)."""
     if all("claims" in r for r in summary["results"]):
         show_claims(summary, out, as_json)
     if summary.get("rules"):
         show_rules(summary, out, as_json)
+    if summary.get("methods"):
+        show_rules(summary, out, as_json, "methods")
 
 
-def show_rules(summary: dict, out: Path, as_json: bool) -> None:
-    """Per scenario and rule: rank correlation, worst lowest, learned - equal reward, gap (report.md has more)."""
+def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") -> None:
+    """Per scenario and rule (or weighting method, ``group`` "methods"): rank correlation, worst lowest, learned -
+    equal reward, gap, and the cost where recorded (report.md has more)."""
     rows = []
-    for rule, by_scenario in summary["rules"].items():
+    for rule, by_scenario in summary[group].items():
         for scenario, st in by_scenario.items():
+            if "skipped" in st:
+                rows.append({"scenario": scenario, "rule": rule, "select": "skipped: " + st["skipped"]})
+                continue
             d = st["d_reward"]
             ci = "" if d["ci_low"] is None else f" [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}]"
             row = {"scenario": scenario, "rule": rule, "select": st["select"], "rho": round(st["rho"]["mean"], 3),
@@ -102,11 +123,18 @@ def show_rules(summary: dict, out: Path, as_json: bool) -> None:
                    "gap": round(st["gap"]["mean"], 3)}
             if "ranking_agreement" in st:
                 row["agreement"] = f"{st['ranking_agreement']['mean']:.2f} (chance {st['chance']:.2f})"
+            if "cost" in st:
+                row["evaluation_runs"] = st["cost"]["evaluation_runs"]
+                row["seconds"] = st["cost"]["seconds"]
+            if st.get("oracle"):
+                row["rule"] = f"{rule} (oracle)"
             rows.append(row)
-    emit_rows(rows, as_json, f"rules by scenario ({out / 'report.md'})",
-              [("scenario", "Scenario"), ("rule", "Rule"), ("select", "Select"), ("rho", "rho"),
-               ("worst_lowest", "Worst lowest"), ("d_reward", "Learned - equal reward [95% CI]"), ("gap", "Gap"),
-               ("agreement", "Ranking agreement")])
+    columns = [("scenario", "Scenario"), ("rule", "Rule" if group == "rules" else "Method"), ("select", "Select"),
+               ("rho", "rho"), ("worst_lowest", "Worst lowest"), ("d_reward", "Learned - equal reward [95% CI]"),
+               ("gap", "Gap"), ("agreement", "Ranking agreement")]
+    if summary.get("methods"):
+        columns += [("evaluation_runs", "Evaluation runs"), ("seconds", "Seconds")]
+    emit_rows(rows, as_json, f"{group} by scenario ({out / 'report.md'})", columns)
 
 
 def show_claims(summary: dict, out: Path, as_json: bool) -> None:
