@@ -124,7 +124,8 @@ def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") ->
             if "ranking_agreement" in st:
                 row["agreement"] = f"{st['ranking_agreement']['mean']:.2f} (chance {st['chance']:.2f})"
             if "cost" in st:
-                row["evaluation_runs"] = st["cost"]["evaluation_runs"]
+                runs = st["cost"]["evaluation_runs"]
+                row["evaluation_runs"] = int(runs) if float(runs).is_integer() else runs
                 row["seconds"] = st["cost"]["seconds"]
             if st.get("oracle"):
                 row["rule"] = f"{rule} (oracle)"
