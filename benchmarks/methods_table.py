@@ -29,7 +29,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from rules_table import ci, seeds_label  # benchmarks/ is on sys.path when a script of it runs
 
+from dwl_cli.app.scenario_report import cost_cells
 from dwl_cli.app.scenarios import rule_statistics
 from dwl_cli.core.benchmark import SCENARIOS
 from dwl_cli.core.rules import RECOMMENDED
@@ -37,14 +39,6 @@ from dwl_cli.core.stats import paired
 
 ROWS_RULES = ("paper", RECOMMENDED, "exp3-task")
 """The DWL rules shown beside the methods: the paper's, the recommended one and the runner-up."""
-
-
-def ci(d: dict | None, digits: int = 3) -> str:
-    if d is None:
-        return "-"
-    if d.get("ci_low") is None:
-        return f"{d['mean']:+.{digits}f}"
-    return f"{d['mean']:+.{digits}f} [{d['ci_low']:+.{digits}f}, {d['ci_high']:+.{digits}f}]"
 
 
 def load(dirs: list[str]) -> list[tuple[str, dict]]:
@@ -63,18 +57,6 @@ def rows_of(summary: dict, sc: str) -> list[tuple[str, str, dict, list[dict]]]:
             if n in stats:
                 out.append((n, group, stats[n], [s[group].get(n, {}) for s in per_seed]))
     return out
-
-
-def cost(st: dict) -> tuple[str, str]:
-    c = st.get("cost") or {}
-    if not c:
-        return "-", "-"
-    runs = f"{c['evaluation_runs']:.0f}"
-    if c["practice_runs"]:
-        runs += f" (+{c['practice_runs']:.0f} {c['runs_are'].split()[0]})"
-    elif st.get("oracle"):
-        runs += " (test runs)"
-    return runs, "-" if c.get("seconds") is None else f"{c['seconds']:.2f}"
 
 
 def versus(rows: list[dict], ref: list[dict]) -> dict | None:
@@ -100,7 +82,7 @@ def tables(loaded: list[tuple[str, dict]]) -> tuple[list[str], dict]:
             rows = rows_of(s, sc)
             ref = next((r for n, g, _, r in rows if g == "rules" and n == RECOMMENDED), None)
             seeds = s["scenarios"][sc]["seeds"]
-            span = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else ",".join(map(str, seeds))
+            span = seeds_label(seeds)
             for name, group, st, per in rows:
                 label = f"`{name}`" + (" (DWL rule)" if group == "rules" else "") + (" (oracle)" if st.get("oracle") else "")
                 if "skipped" in st:
@@ -108,7 +90,7 @@ def tables(loaded: list[tuple[str, dict]]) -> tuple[list[str], dict]:
                     continue
                 n = st["n_seeds"]
                 vs = versus(per, ref) if ref is not None and name != RECOMMENDED else None
-                runs, secs = cost(st)
+                runs, secs = cost_cells(st)
                 needs = st.get("needs", "practice runs (online)") if group == "methods" else "practice runs (online)"
                 lines.append(f"| {track} | {span} | {label} | {needs} | {st['rho']['mean']:.2f} | {st['worst_lowest']}/{n} "
                              f"| {st['best_highest']}/{n} | {ci(st.get('d_reward_vs_step_equal'))} "

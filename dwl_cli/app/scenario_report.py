@@ -64,7 +64,7 @@ def _mean_ci(d: dict, digits: int = 2) -> str:
     return f"{d['mean']:.{digits}f} [{d['ci_low']:.{digits}f}, {d['ci_high']:.{digits}f}]"
 
 
-def _cost(st: dict) -> tuple[str, str]:
+def cost_cells(st: dict) -> tuple[str, str]:
     """(runs, seconds) cells: a method's evaluation runs (an oracle's are the test runs), a rule's practice runs."""
     c = st.get("cost")
     if c is None:
@@ -129,7 +129,7 @@ def rules_section(summary: dict) -> list[str]:
             if paper:
                 row += (f" {_mean_ci(st['ranking_agreement'])} ({st['chance']:.3f}) |" if "ranking_agreement" in st else " - |")
             if costed:
-                row += " {} | {} |".format(*_cost(st))
+                row += " {} | {} |".format(*cost_cells(st))
             lines.append(row)
         lines.append("")
     return lines
