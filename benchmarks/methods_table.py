@@ -75,9 +75,9 @@ def tables(loaded: list[tuple[str, dict]]) -> tuple[list[str], dict]:
             continue
         m = min(len(r["scenarios"][sc]["sources"]) for _, s in present for r in s["results"])
         lines += ["", f"*Scenario `{sc}`* (chance: rho 0, worst lowest / best highest 1/{m} of the seeds):", "",
-                  "| track | seeds | rule or method | needs | rho | worst lowest | best highest | vs the paper's policy: reward "
+                  "| track | seeds | rule or method | rho | worst lowest | best highest | vs the paper's policy: reward "
                   "| success | vs softmax-mean: reward | gap | evaluation runs | seconds |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for track, s in present:
             rows = rows_of(s, sc)
             ref = next((r for n, g, _, r in rows if g == "rules" and n == RECOMMENDED), None)
@@ -86,13 +86,12 @@ def tables(loaded: list[tuple[str, dict]]) -> tuple[list[str], dict]:
             for name, group, st, per in rows:
                 label = f"`{name}`" + (" (DWL rule)" if group == "rules" else "") + (" (oracle)" if st.get("oracle") else "")
                 if "skipped" in st:
-                    lines.append(f"| {track} | {span} | {label} | | skipped: {st['skipped']} |" + " |" * 8)
+                    lines.append(f"| {track} | {span} | {label} | skipped: {st['skipped']} |" + " |" * 8)
                     continue
                 n = st["n_seeds"]
                 vs = versus(per, ref) if ref is not None and name != RECOMMENDED else None
                 runs, secs = cost_cells(st)
-                needs = st.get("needs", "practice runs (online)") if group == "methods" else "practice runs (online)"
-                lines.append(f"| {track} | {span} | {label} | {needs} | {st['rho']['mean']:.2f} | {st['worst_lowest']}/{n} "
+                lines.append(f"| {track} | {span} | {label} | {st['rho']['mean']:.2f} | {st['worst_lowest']}/{n} "
                              f"| {st['best_highest']}/{n} | {ci(st.get('d_reward_vs_step_equal'))} "
                              f"| {ci(st.get('d_success_vs_step_equal'), 2)} | {ci(vs) if vs else '-'} "
                              f"| {st['gap']['mean']:.3f} | {runs} | {secs} |")
