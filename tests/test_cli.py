@@ -85,7 +85,7 @@ def test_help_lists_the_choices_of_a_choice_option():
     figure = _option_rows(r.stdout, "--figure")
     assert "".join(figure[:3]) == "|".join(FIGURES) and all(len(x) <= 20 for x in figure[:3]), figure
     assert _option_rows(r.stdout, "--error-bars")[0] == "|".join(ERROR_BARS)
-    assert _option_rows(dwl("evaluate", "--help").stdout, "--weights")[0] == "learned|equal"
+    assert "".join(_option_rows(dwl("evaluate", "--help").stdout, "--weights")).startswith("learned|equal|RECOR")  # or a record
 
 
 def test_merge_help_names_its_arguments_plainly():

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal, Mapping, Sequence
 
 import numpy as np
 
@@ -31,16 +31,27 @@ from dwl_cli.core.track import Track
 from dwl_cli.core.values import BadValue
 from dwl_cli.core.weights import normalized_weights
 
-WeightsKind = Literal["learned", "equal"]
+WeightsKind = Literal["learned", "equal", "record"]
 
 
 @dataclass(frozen=True)
 class Condition:
-    """An evaluation condition: which sources the policy may use, with which weights."""
+    """An evaluation condition: which sources the policy may use, with which weights: the store's learned
+    ones, equal ones, or (``record``) the ``given`` log-weights ((source, log w) pairs, -inf for weight 0) of a
+    weights record (`dwl weigh`)."""
 
     name: str
     sources: tuple[str, ...]
     weights: WeightsKind
+    given: tuple[tuple[str, float], ...] | None = None
+
+    def log_weight(self, source: str, learned: Mapping[str, float]) -> float:
+        """The log-weight this condition executes ``source`` with (-inf: not one of its sources)."""
+        if source not in self.sources:
+            return -np.inf
+        if self.weights == "record":
+            return dict(self.given or ())[source]
+        return learned[source] if self.weights == "learned" else 0.0
 
 
 def paper_conditions(names: Sequence[str]) -> list[Condition]:
@@ -67,8 +78,9 @@ def check_sources(points: Points, sources: Sequence[str]) -> None:
 
 @dataclass(frozen=True)
 class EvaluationJob:
-    """One store's evaluation: its policy config, points, learned log-weights, seed, conditions and the
-    source selection every condition runs with (the paper's, per step, unless told)."""
+    """One store's evaluation: its policy config, points, learned log-weights, seed, conditions, the
+    source selection every condition runs with (the paper's, per step, unless told) and the namespace of
+    its runs (:mod:`dwl_cli.core.sim`: test runs, or a weighting method's own)."""
 
     config: PolicyConfig
     points: Points
@@ -76,6 +88,7 @@ class EvaluationJob:
     seed: int
     conditions: Sequence[Condition]
     selection: SourceSelection = STEP
+    namespace: int = EVALUATION_RUNS
 
 
 def evaluate(
@@ -90,6 +103,7 @@ def evaluate(
     run_indices: Sequence[int],
     selection: SourceSelection = STEP,
     progress: Progress | None = None,
+    namespace: int = EVALUATION_RUNS,
 ) -> list[dict]:
     """Execute every condition once per run index; per condition its runs and statistics.
 
@@ -98,7 +112,7 @@ def evaluate(
     (log w = -inf), which selects exactly as a policy of its own sources would.
     ``progress(done, executions)`` as the batch goes on.
     """
-    job = EvaluationJob(config, points, learned, seed, conditions, selection)
+    job = EvaluationJob(config, points, learned, seed, conditions, selection, namespace)
     return evaluate_many([job], track, robot, run_indices=run_indices, progress=progress)[0]
 
 
@@ -118,11 +132,10 @@ def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[
         policy = KernelPolicy(job.config, {s: job.points[s] for s in names})
         rows, indices = [], []
         for cond in job.conditions:
-            lw = [(job.learned[s] if cond.weights == "learned" else 0.0) if s in cond.sources else -np.inf
-                  for s in names]
+            lw = [cond.log_weight(s, job.learned) for s in names]
             rows += [lw] * len(ix)
             indices += list(ix)
-        batches.append(Batch(policy, np.array(rows), job.seed, indices, EVALUATION_RUNS, job.selection, lean=True))
+        batches.append(Batch(policy, np.array(rows), job.seed, indices, job.namespace, job.selection, lean=True))
     return [_evaluation_results(job.conditions, ix, runs)
             for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, track, robot, progress))]
 
@@ -245,10 +258,11 @@ def relearn_stats(record: dict) -> dict:
 # ---------------------------------------------------------------- chunks (dwl_cli.app.parallel) and their merge
 def evaluate_chunk(config: PolicyConfig, points: Points, learned: dict[str, float], track: Track, robot: RobotConfig,
                    seed: int, conditions: Sequence[Condition], selection: SourceSelection,
-                   run_indices: Sequence[int], progress: Progress | None = None) -> list[dict]:
+                   run_indices: Sequence[int], namespace: int = EVALUATION_RUNS,
+                   progress: Progress | None = None) -> list[dict]:
     """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
     return evaluate(config, points, learned, track, robot, seed=seed, conditions=conditions, run_indices=run_indices,
-                    selection=selection, progress=progress)
+                    selection=selection, namespace=namespace, progress=progress)
 
 
 def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
