@@ -275,6 +275,25 @@ def test_sigint_while_workers_run_stops_them_and_writes_nothing(fresh: Path):
     assert fresh.read_bytes() == before
 
 
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
+def test_workers_end_when_their_parent_is_killed(fresh: Path, how: signal.Signals):
+    """A parent killed while its pool works (SIGTERM or SIGKILL run no cleanup) leaves no worker behind."""
+    before = fresh.read_bytes()
+    proc = start("evaluate", "--store", fresh, "--runs", 10_000, "--workers", 2, "--quiet")
+    deadline = time.monotonic() + 60
+    while len(pool_workers(proc.pid)) < 2:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    workers = pool_workers(proc.pid)
+    proc.send_signal(how)
+    proc.communicate(timeout=60)
+    deadline = time.monotonic() + 30
+    while [w for w in workers if alive(w)] and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [w for w in workers if alive(w)]
+    assert fresh.read_bytes() == before
+
+
 # ---------------------------------------------------------------- concurrent writers
 WRITERS = 8
 LONG_WAIT = 600

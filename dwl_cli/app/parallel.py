@@ -28,6 +28,7 @@ import itertools
 import multiprocessing
 import os
 import signal
+import threading
 import time
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -261,12 +262,30 @@ def _stop(futures: list) -> None:
         os.kill(child.pid, signal.SIGINT)
 
 
+ORPHAN_POLL = 1.0
+"""Seconds between a worker's looks at whether its parent is still there."""
+
+
 def _worker_start() -> None:
     """Worker start-up: one BLAS/OpenMP thread per process (processes, not threads, are the parallelism),
-    and a cooperative Ctrl-C (:mod:`dwl_cli.cancel`), which stops the worker's runs between two steps."""
+    a cooperative Ctrl-C (:mod:`dwl_cli.cancel`), which stops the worker's runs between two steps, and a
+    watch on its parent (:func:`_exit_with_parent`)."""
     for name in _THREAD_VARS:
         os.environ.setdefault(name, "1")
     cancel.install()
+    parent = multiprocessing.parent_process()  # the process that spawned this one, even if it has gone already
+    threading.Thread(target=_exit_with_parent, args=(parent.pid if parent else os.getppid(),), name="dwl-parent-watch",
+                     daemon=True).start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker once its parent has gone (killed, say, with SIGTERM or SIGKILL, which leave a pool's
+    processes behind, blocked on a result pipe nobody reads): nobody waits for its results any more.  What it
+    was writing is a transaction not yet committed, which a killed process leaves as it was
+    (:mod:`dwl_cli.store.commit`)."""
+    while os.getppid() == parent:
+        time.sleep(ORPHAN_POLL)
+    os._exit(1)
 
 
 def _results(futures: list, tally: _Tally | None = None) -> list[Any]:
