@@ -69,13 +69,14 @@ def _options(name: str) -> set[str]:
     return {opt for p in cmd.params for opt in getattr(p, "opts", [])}
 
 
-@pytest.mark.parametrize("name", ["demonstrate", "practice", "advise", "evaluate", "relearn-weights", "merge", "plot",
-                                  "info", "export", "check"])
+@pytest.mark.parametrize("name", ["demonstrate", "practice", "advise", "evaluate", "relearn-weights", "weigh", "merge",
+                                  "plot", "info", "export", "check"])
 def test_every_command_on_a_store_takes_store(name: str):
     assert "--store" in _options(name)
 
 
-@pytest.mark.parametrize("name", ["demonstrate", "practice", "evaluate", "relearn-weights", "reproduce", "export"])
+@pytest.mark.parametrize("name", ["demonstrate", "practice", "evaluate", "relearn-weights", "weigh", "reproduce",
+                                  "export"])
 def test_every_command_that_draws_random_numbers_takes_seed(name: str):
     assert "--seed" in _options(name)
 
