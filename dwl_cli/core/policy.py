@@ -137,10 +137,11 @@ class SourceKernel:
 
             def column(k: int) -> np.ndarray:
                 return (_column(x, k) - low[k]) / span[k]  # scale(x)[:, k], the same numbers
-        order = np.argsort(column(self._cut_dim), kind="stable") if cutoff else np.arange(n)
+        flags = column(self._cut_dim)  # read once: a column of a stored array is a read of the file
+        order = np.argsort(flags, kind="stable") if cutoff else np.arange(n)
         xs, acts = out if out is not None else (np.empty((d, n)), np.empty((self.q, n)))
         for k in range(d):
-            np.take(column(k), order, out=xs[k])
+            np.take(flags if k == self._cut_dim else column(k), order, out=xs[k])
         for k in range(self.q):
             np.take(_column(a, k), order, out=acts[k])
         self._x, self._a = xs, acts  # (d, n), (q, n)
