@@ -13,7 +13,9 @@ becomes), so every size has realistic runs and sources.
 the summary and every point (the learner's inputs), adds the run (the seed store's practice trace), its
 feedback points and record and the new weights, and reads the summary for the output row: the calls of
 :func:`dwl_cli.app.practice.practice`'s loop, with a finished :class:`~dwl_cli.core.practice.PracticeResult`.
-Also timed on its own: the whole-file part of it (reading the store's bytes into memory and writing them
+**A commit (copying)** is the same commit made by copying the store file (``DWL_COMMIT=copy``, the only
+protocol before commits in place), run alternately with it in this process, so that their ratio at each
+size is a side-by-side one.  Also timed on its own: the whole-file part of it (reading the store's bytes into memory and writing them
 to a temp file with fsync), which is O(the store's bytes) however the rest is done.
 
 **The practice commit as practice sees it**: one `dwl practice` run in this process (the library call,
@@ -114,6 +116,31 @@ def commit(path: Path, res) -> None:
         new_points = commit_feedback(tx, run_id, res.new_data, {"C": "confirmation", "A": "advice"}, res.log_weights)
         tx.put_record("feedback", dict(res.feedback, run=run_id))
         practice_row(tx, run_id, res.trace.episode, new_points)
+
+
+def commit_copying(path: Path, res) -> None:
+    """:func:`commit` made by copying the store file (``DWL_COMMIT=copy``: the protocol before commits in
+    place), to run alternately with it."""
+    before = os.environ.get("DWL_COMMIT")
+    os.environ["DWL_COMMIT"] = "copy"
+    try:
+        commit(path, res)
+    finally:
+        if before is None:
+            del os.environ["DWL_COMMIT"]
+        else:
+            os.environ["DWL_COMMIT"] = before
+
+
+def commit_how(d: Path) -> str:
+    """How this dwl commits to a store in ``d``: in place (with a journal) or by copying the file."""
+    try:
+        from dwl_cli.store import journal
+    except ImportError:
+        return "by copying the store file (this dwl has no journal)"
+    where = journal.file_system(d)
+    return (f"in place, with a rollback journal ({where})" if journal.in_place_allowed(d / "x.h5")
+            else f"by copying the store file ({where})")
 
 
 def practice_rest(path: Path) -> float:
@@ -220,7 +247,7 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=None, help="build the stores in a temp directory under DIR "
                     "(another file system: e.g. one that clones)")
     ap.add_argument("--only", nargs="+", default=None, metavar="TASK",
-                    help="time only these (commit, 'practice - its run', 'whole-file copy', check, export, info, 'info (process)')")
+                    help="time only these (commit, 'commit (copying)', 'practice - its run', 'whole-file copy', check, export, info, 'info (process)')")
     args = ap.parse_args()
     sizes, rounds = ([10, 100], 2) if args.quick else (sorted(args.sizes), args.repeat)
     import dwl_cli
@@ -238,8 +265,9 @@ def main() -> None:
               f"{sum(len(v[0]) for v in res.new_data.values())} feedback points a run)")
         for n, p in stores.items():
             print(f"  {n:5d} runs: {p.stat().st_size / 2**20:7.1f} MiB")
-        print(f"  a commit's copy of the store file: {copy_method(d)}")
-        tasks = {"commit": lambda p: commit(p, res), "practice - its run": practice_rest, "whole-file copy": whole_file,
+        print(f"  a commit here: {commit_how(d)}; a commit's copy of the store file: {copy_method(d)}")
+        tasks = {"commit": lambda p: commit(p, res), "commit (copying)": lambda p: commit_copying(p, res),
+                 "practice - its run": practice_rest, "whole-file copy": whole_file,
                  "check": check, "export (read)": export_read, "export": export, "info": info,
                  "info (process)": info_process}
         if args.only:
@@ -258,7 +286,12 @@ def main() -> None:
             print(f"{name:18s}" + "".join(f"{statistics.median(v):11.3f} ({min(v):6.3f})" for v in times[name].values()))
         small, big = sizes[0], sizes[-1]
         print()
-        for name in ("commit", "practice - its run"):
+        if "commit" in tasks and "commit (copying)" in tasks:
+            for n in sizes:
+                ratio = [a / b for a, b in zip(times["commit"][n], times["commit (copying)"][n])]
+                print(f"commit / commit (copying) at {n} runs, the two run alternately: {statistics.median(ratio):.2f}x "
+                      f"(min {min(ratio):.2f}x)")
+        for name in ("commit", "commit (copying)", "practice - its run"):
             if name in tasks:
                 ratio = [b / a for a, b in zip(times[name][small], times[name][big])]
                 print(f"{name} at {big} runs / at {small} runs: {statistics.median(ratio):.2f}x "

@@ -144,17 +144,48 @@ WRITERS: dict[str, Callable[[Path], list]] = {
 }
 TRANSACTION_CASES = ([("import", f) for f in FAULTS if f != "rename-fails"] + [("import", "rename-fails")]
                      + [(c, "write-enospc") for c in WRITERS if c != "import"] + [("demonstrate-new", "no-space")])
+COPY_ONLY = ("rename-fails", "no-temp-file")
+"""Faults only a commit that copies meets (a commit in place makes no temp file and renames nothing)."""
 
 
+@pytest.mark.parametrize("commit_mode", ["in-place", "copy"])
 @pytest.mark.parametrize("command, fault", TRANSACTION_CASES)
 def test_a_disk_fault_in_a_transaction_is_one_line_and_leaves_the_store(
-        command: str, fault: str, practiced: Path, copy_store, monkeypatch, tmp_path: Path):
+        command: str, fault: str, commit_mode: str, practiced: Path, copy_store, monkeypatch, tmp_path: Path):
+    if commit_mode == "in-place" and (fault in COPY_ONLY or command == "demonstrate-new"):
+        pytest.skip("a commit in place makes no temp file and renames nothing; a new store is always written whole")
+    monkeypatch.setenv("DWL_COMMIT", commit_mode)
     path = copy_store(practiced)
     before = listing(tmp_path)
     inject(monkeypatch, fault, tmp_path)
     one_line(dwl(*WRITERS[command](path)), 1, EXPECTED[fault])
     no_change(tmp_path, before, allowed=("dwl.h5.lock", "new.h5.lock"))
     assert store.temp_files(path) == []
+
+
+@pytest.mark.parametrize("fault", ["write", "fsync"])
+def test_a_fault_while_patching_the_store_in_place_puts_the_old_version_back(
+        fault: str, practiced: Path, copy_store, monkeypatch, tmp_path: Path):
+    """The journal is written; then the store file's own write or fsync fails: the old bytes go back,
+    the journal is removed, and the error says nothing was changed."""
+    monkeypatch.setenv("DWL_COMMIT", "in-place")
+    path = copy_store(practiced)
+    before = listing(tmp_path)
+    ino = path.stat().st_ino
+    real = getattr(os, fault)
+    failed = []
+
+    def failing(fd, *a):
+        if not failed and os.fstat(fd).st_ino == ino:  # the store file's first write (or fsync), after the journal's
+            failed.append(fd)
+            raise OSError(errno.EIO, os.strerror(errno.EIO))
+        return real(fd, *a)
+
+    monkeypatch.setattr(os, fault, failing)
+    one_line(dwl(*WRITERS["practice"](path)), 1, "Input/output error", "nothing was changed")
+    assert failed
+    no_change(tmp_path, before, allowed=("dwl.h5.lock",))
+    assert path.stat().st_ino == ino
 
 
 def test_the_space_check_comes_before_the_work_and_again_before_the_write(
@@ -178,19 +209,29 @@ def test_the_space_check_wants_the_store_size_plus_a_margin(demonstrated: Path, 
     assert dwl(*WRITERS["import"](path)).exit_code == 0
 
 
-def test_a_failed_directory_fsync_after_the_rename_says_the_change_was_made(
-        demonstrated: Path, copy_store, monkeypatch, tmp_path: Path):
+@pytest.mark.parametrize("commit_mode, failing, made", [("copy", {1}, True), ("in-place", {2}, True),
+                                                         ("in-place", {1}, False)])
+def test_a_failed_directory_fsync_says_whether_the_change_was_made(
+        commit_mode: str, failing: set[int], made: bool, demonstrated: Path, copy_store, monkeypatch, tmp_path: Path):
+    """Copying, the directory is fsynced once, after the rename.  In place, twice: after the journal is
+    made (a failure there: nothing was changed, the journal is removed) and after it is removed (the
+    change was made)."""
+    monkeypatch.setenv("DWL_COMMIT", commit_mode)
     path = copy_store(demonstrated)
     real_fsync = os.fsync
+    seen = []
 
     def fsync(fd):
         if stat.S_ISDIR(os.fstat(fd).st_mode) and _under(fd, tmp_path):
-            raise OSError(errno.EIO, os.strerror(errno.EIO))
+            seen.append(fd)
+            if len(seen) in failing:
+                raise OSError(errno.EIO, os.strerror(errno.EIO))
         return real_fsync(fd)
 
     monkeypatch.setattr(os, "fsync", fsync)
-    one_line(dwl(*WRITERS["import"](path)), 1, "was written, but may be lost")
-    assert "P" in store.read_summary(path).source_names and store.temp_files(path) == []
+    one_line(dwl(*WRITERS["import"](path)), 1, "was written, but may be lost" if made else "nothing was changed")
+    assert ("P" in store.read_summary(path).source_names) == made
+    assert store.temp_files(path) == [] and not any(p.name.endswith(".journal") for p in tmp_path.iterdir())
 
 
 # ---------------------------------------------------------------- output files under disk faults

@@ -24,6 +24,7 @@ import pytest
 from helpers import dwl, json_lines
 
 from dwl_cli import store
+from dwl_cli.store.journal import journal_path
 from dwl_cli.store.locking import store_lock
 
 SHORT_TRACK = """
@@ -110,19 +111,26 @@ def fresh(demo_store: Path, tmp_path: Path) -> Path:
 
 # ---------------------------------------------------------------- SIGKILL
 STAGES = store.TRANSACTION_STAGES
+COPY_STAGES = tuple(s for s in STAGES if s != "journaled")  # a commit that copies writes no journal
 # (stage of a commit, which commit of the process) for kills inside a transaction, and
 # (lines printed, then seconds) for kills at a moment of the work (startup, a run, a commit).
-COMMIT_KILLS = [(stage, n) for n in (1, 2) for stage in STAGES]
 TIMED_KILLS = [(0, 0.05), (0, 0.3), (1, 0.0), (1, 0.03), (2, 0.06), (1, 0.09), (2, 0.12), (1, 0.15), (3, 0.02), (2, 0.2)]
 
 
-def test_sigkill_at_20_moments_loses_nothing_and_shows_nothing_half_written(fresh: Path):
+@pytest.mark.parametrize("commit_mode", ["in-place", "copy"])
+def test_sigkill_at_every_stage_and_10_moments_loses_nothing_and_shows_nothing_half_written(fresh: Path, commit_mode: str):
+    """Killed at each stage of its first and second commit (and in place, at 10 timed moments), a practice loses no
+    committed run and leaves nothing half-written: in place, a killed commit's journal is put back by the
+    next reader; copying, its temp file is removed by the next writer."""
     reference = fresh.with_name("reference.h5")
     shutil.copyfile(fresh, reference)
-    plan = [("commit", k) for k in COMMIT_KILLS] + [("timed", k) for k in TIMED_KILLS]
+    stages = STAGES if commit_mode == "in-place" else COPY_STAGES
+    plan = [("commit", (stage, n)) for n in (1, 2) for stage in stages]
+    if commit_mode == "in-place":  # the default; copying was timed-killed as the default before
+        plan += [("timed", k) for k in TIMED_KILLS]
     plan = [plan[i] for i in np.random.default_rng(6).permutation(len(plan))]  # interleaved
-    assert len(plan) == 20
     marker = fresh.with_name("paused")
+    hot = journal_path(fresh)
     for how, (a, b) in plan:
         before = practice_ids(fresh)
         done = len(before)
@@ -130,18 +138,21 @@ def test_sigkill_at_20_moments_loses_nothing_and_shows_nothing_half_written(fres
         if how == "commit":
             marker.unlink(missing_ok=True)
             left_over = len(store.temp_files(fresh))  # by an earlier kill; removed under the next lock
-            proc = practice(fresh, TOTAL - done, pause=f"{a}:{b}:{marker}")
+            proc = practice(fresh, TOTAL - done, pause=f"{a}:{b}:{marker}", DWL_COMMIT=commit_mode)
             wait_for(marker, proc)
             proc.send_signal(signal.SIGKILL)
             out, _ = proc.communicate(timeout=30)
-            finished = b if a == "replaced" else b - 1  # renamed over the store = committed
+            finished = b if a == "replaced" else b - 1  # renamed over the store, or its journal removed = committed
             assert len(json_lines(out)) == b - 1
-            assert practice_ids(fresh) == list(range(2, 2 + done + finished)), (a, b)
+            assert hot.exists() == (commit_mode == "in-place" and a in ("journaled", "synced")), (a, b)  # killed in place
+            assert practice_ids(fresh) == list(range(2, 2 + done + finished)), (a, b)  # (the reader put it back)
+            assert not hot.exists()
             orphans = store.temp_files(fresh)
             kept = left_over if (a, b) == ("locked", 1) else 0
-            assert len(orphans) == kept + (a in ("copied", "written", "synced")), (a, b, orphans)
+            copying = commit_mode == "copy" and a in ("copied", "written", "synced")
+            assert len(orphans) == kept + copying, (a, b, orphans)
         else:
-            proc = practice(fresh, TOTAL - done, slow=0.05)  # runs take ms: keep it at work
+            proc = practice(fresh, TOTAL - done, slow=0.05, DWL_COMMIT=commit_mode)  # runs take ms: keep it at work
             watchdog = threading.Timer(60, proc.kill)
             watchdog.start()
             for _ in range(a):
@@ -157,7 +168,7 @@ def test_sigkill_at_20_moments_loses_nothing_and_shows_nothing_half_written(fres
         assert proc.returncode == -signal.SIGKILL
         assert_sound(fresh)
     # practice continues the numbering; the temp files of killed writers are gone
-    proc = practice(fresh, TOTAL - len(practice_ids(fresh)))
+    proc = practice(fresh, TOTAL - len(practice_ids(fresh)), DWL_COMMIT=commit_mode)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert practice_ids(fresh) == list(range(2, 2 + TOTAL))
@@ -371,7 +382,7 @@ def test_production_reads_no_test_hook_and_sets_no_stage_observer():
     package = Path(store.__file__).resolve().parents[1]
     assert not [p for p in package.rglob("*.py") if "DWL_TEST" in p.read_text()]
     assert commit.on_stage is None  # only tests/launch_dwl.py sets it, in its own process
-    assert store.TRANSACTION_STAGES == ("locked", "copied", "written", "synced", "replaced")
+    assert store.TRANSACTION_STAGES == ("locked", "copied", "written", "journaled", "synced", "replaced")
 
 
 def test_ctrl_c_while_dwl_starts_up_is_one_line_and_exit_130():

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ValidationError
 from dwl_cli import __version__
 from dwl_cli.errors import InputError, StoreError
 from dwl_cli.io.files import HDF5_SIGNATURE, read_signature
+from dwl_cli.store.journal import journal_path, read_lock
 from dwl_cli.store.schema import FORMAT, SUPPORTED_VERSIONS, Array, is_number_key
 from dwl_cli.store.seal import is_sealed
 from dwl_cli.store.values import (
@@ -61,26 +62,30 @@ def guard(path: Path) -> Iterator[None]:
 
 @contextmanager
 def opened(file: Path, mode: str, path: Path) -> Iterator[h5py.File]:
-    """``file`` (the store, or its temp copy) open and version-checked; errors name ``path``."""
+    """The store file ``file`` open and version-checked, under a shared lock that no commit in place
+    passes (:func:`~dwl_cli.store.journal.read_lock`); errors name ``path``."""
     check_path(file)
     try:
         head = read_signature(file)
     except OSError as e:
         raise StoreError(f"{path}: cannot be read ({e.strerror}).") from None
-    if head != HDF5_SIGNATURE:
+    if head != HDF5_SIGNATURE and not journal_path(Path(os.path.realpath(file))).exists():
         raise StoreError(f"{path}: not a dwl store (not an HDF5 file). Check the path or pass --store.")
-    with guard(path):
-        f = h5py.File(file, mode, locking=False)
-    with f:
+    with read_lock(Path(os.path.realpath(file)), path) as name:  # no commit patches it while it is open
+        if head != HDF5_SIGNATURE and read_signature(file) != HDF5_SIGNATURE:  # after a killed commit was put back
+            raise StoreError(f"{path}: not a dwl store (not an HDF5 file). Check the path or pass --store.")
         with guard(path):
-            if f.attrs.get("format") != FORMAT or "schema_version" not in f.attrs:
-                raise StoreError(f"{path}: not a dwl store (no schema_version attribute). Check the path or pass --store.")
-            if (v := int(f.attrs["schema_version"])) not in SUPPORTED_VERSIONS:
-                raise StoreError(
-                    f"{path}: the store has schema version {v}, but this dwl ({__version__}) reads schema versions "
-                    f"{', '.join(map(str, SUPPORTED_VERSIONS))}; use the dwl that wrote it, or start a new store."
-                )
-        yield f
+            f = h5py.File(name, mode, locking=False)
+        with f:
+            with guard(path):
+                if f.attrs.get("format") != FORMAT or "schema_version" not in f.attrs:
+                    raise StoreError(f"{path}: not a dwl store (no schema_version attribute). Check the path or pass --store.")
+                if (v := int(f.attrs["schema_version"])) not in SUPPORTED_VERSIONS:
+                    raise StoreError(
+                        f"{path}: the store has schema version {v}, but this dwl ({__version__}) reads schema versions "
+                        f"{', '.join(map(str, SUPPORTED_VERSIONS))}; use the dwl that wrote it, or start a new store."
+                    )
+            yield f
 
 
 def version_of(f: h5py.File) -> int:

@@ -3,12 +3,22 @@
 Writes happen only inside :func:`transaction`: under an inter-process lock
 (:mod:`dwl_cli.store.locking`) the store is opened through an :class:`~dwl_cli.store.overlay.Overlay`
 (HDF5 reads the store file; its writes are kept in memory, as the pages they change) and changed there
-(:class:`~dwl_cli.store.writer.Transaction`).  Meanwhile a temp file beside the store is made a copy
-of it (:class:`~dwl_cli.store.overlay.Copier`: the file system's clone where it has one, else a copy
-in the kernel) and fsynced; the changed pages are then written over the copy, which is fsynced again
-and ``os.replace``-d over the store, and the directory is fsynced.  A failed or killed command leaves
-the old store: the store file itself is never written.  Readers take no lock: they see the old or the
-new file, never a half-written one.  The last step seals the new file (:mod:`dwl_cli.store.seal`).
+(:class:`~dwl_cli.store.writer.Transaction`).  The changed pages then become the store in one of two ways:
+
+* **in place** (:mod:`dwl_cli.store.journal`), where no reader has the store open and the file system
+  is local: the old bytes of the pages go into a journal, fsynced; the pages are written into the store
+  file, fsynced; the journal is removed.  A writer killed in between leaves the journal, and whoever
+  opens the store next puts the old bytes back.  Readers hold a shared ``flock`` on the store file, and
+  the commit an exclusive one, taken without waiting: it never patches a file a reader has open.
+* **by copying**, where a reader has it open (or ``DWL_COMMIT=copy``, a network file system,
+  ``DWL_LOCK=lockfile``): a temp file beside the store is made a copy of it
+  (:class:`~dwl_cli.store.overlay.Copier`: the file system's clone where it has one, else a copy in the
+  kernel; begun on a thread at the start of the transaction when a reader is there then) and fsynced;
+  the changed pages are written over the copy, which is fsynced again and ``os.replace``-d over the
+  store, and the directory is fsynced.  The store file itself is not written: its readers read on.
+
+Either way a failed or killed command leaves the old store, and a reader sees the old or the new
+version, never a half-written one.  The last step seals the new file (:mod:`dwl_cli.store.seal`).
 
 A writer killed mid-transaction leaves its temporary file (``.<store>.XXXXXXXX.tmp``,
 :func:`temp_files`) behind: readers never look at it, and the next writer removes it under the lock
@@ -22,8 +32,8 @@ reads as it reads them, and everything it writes before it is written.  Any othe
 hand or by another tool, copied, of version 1) is checked in full before the transaction yields, as
 before: the summary from every run group (and the index against them), every point and every run, so
 damage is never carried into a new version of the store.  A version-1 store gets its run index there
-and becomes version 2.  A commit therefore costs what it reads and writes, plus the copy of the file,
-which costs nothing where the file system clones and is otherwise made while the transaction works.
+and becomes version 2.  A commit therefore costs what it reads and writes, plus (when it copies) the copy of the
+file, which costs nothing where the file system clones and is otherwise made while the transaction works.
 
 **Faults.**  HDF5 itself never writes to the disk: when a disk fills under it, HDF5 fails to close
 the file and may crash the process (SIGSEGV), so the store's new version is made in memory and
@@ -40,7 +50,7 @@ rename are those of the link's target, so the link stays a link to the new versi
 users expect (``os.replace`` on the link itself would turn it into a regular file and part the two
 paths silently).
 
-The protocol passes five stages (:data:`TRANSACTION_STAGES`); :data:`on_stage`, an observer that
+The protocol passes six stages (:data:`TRANSACTION_STAGES`; a commit that copies skips ``journaled``); :data:`on_stage`, an observer that
 only the crash tests set (``tests/launch_dwl.py``), is called with each.
 """
 
@@ -70,7 +80,7 @@ from dwl_cli.io.files import (
     write_all,
     write_failed,
 )
-from dwl_cli.store import index
+from dwl_cli.store import index, journal
 from dwl_cli.store.locking import store_lock
 from dwl_cli.store.overlay import Copier, Overlay, patch, release
 from dwl_cli.store.access import check_path, damaged, guard, opened, trusted, version_of
@@ -85,11 +95,13 @@ SPACE_MARGIN = 4 * 2**20
 """Free space a transaction needs beyond the store's size before it starts (4 MiB): a disk that cannot
 hold the store's new version is refused before any work is done."""
 
-TRANSACTION_STAGES = ("locked", "copied", "written", "synced", "replaced")
-"""The stages of a transaction, in order: ``locked`` (lock held, no temp file yet), ``copied`` (temp
-file made and its copy of the store begun, the store opened), ``written`` (changes made, the HDF5 file
-still open), ``synced`` (the new version written to the temp file and fsynced, not yet renamed),
-``replaced`` (renamed over the store, directory not yet fsynced, not yet sealed)."""
+TRANSACTION_STAGES = ("locked", "copied", "written", "journaled", "synced", "replaced")
+"""The stages of a transaction, in order: ``locked`` (lock held, no temp file yet), ``copied`` (the store
+opened; when copying, the temp file made and its copy of the store begun), ``written`` (changes made, the
+HDF5 file still open), ``journaled`` (in place only: the journal written and fsynced, the store not yet
+touched), ``synced`` (the new version written and fsynced: the temp file, not yet renamed; in place, the
+store file itself, its journal not yet removed), ``replaced`` (renamed over the store, directory not yet
+fsynced, not yet sealed; in place, the journal removed and the directory fsynced, not yet sealed)."""
 
 on_stage: Callable[[str], None] | None = None
 """Called with each stage name of :data:`TRANSACTION_STAGES` as a transaction reaches it, if set.
@@ -215,6 +227,15 @@ def _check_writable(path: Path, real: Path, exists: bool) -> None:
                         "or copy the store to a writable directory.")
 
 
+def _temp_file(real: Path, shown: Path) -> tuple[int, Path]:
+    """A new temp file beside the store (Ctrl-C cannot fall between making it and naming it)."""
+    with sigint_deferred():
+        try:
+            return temp_beside(real)
+        except OSError as e:
+            raise write_failed(shown, e, "the store's temp file") from None
+
+
 def _write_image(path: Path, fd: int, tmp: Path, image: memoryview, mode: int) -> None:
     """Write the finished store image into the temp file ``tmp`` (open as ``fd``), fsync it and give it
     ``mode``; a full disk is refused before a byte is written, when the file system says so."""
@@ -233,6 +254,7 @@ def remove(path: Path, *, lock_timeout: float = 30.0) -> None:
     real = _real_path(path)
     _check_writable(path, real, True)
     with store_lock(real, lock_timeout):
+        journal.recover(real, path)
         with opened(real, "r", path):  # a dwl store (its signature, format and version): nothing else is deleted
             pass
         _remove_orphans(real, path)
@@ -254,8 +276,9 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
     ``with`` block ends normally; an exception leaves the store byte-for-byte as it was.  The
     change is made in memory, over the store file opened read-only (HDF5 never writes to the disk
     itself: when a disk fills under it, HDF5 fails to close the file and may crash the process); the
-    changed pages are then written over the temp file's copy of the store, which is fsynced and
-    renamed over the store, and sealed.  Any OSError on the way (a full disk, a read-only or
+    changed pages are then written into the store file under a rollback journal, or, when a reader
+    has the store open, over a temp file's copy of it, which is fsynced and renamed over the store
+    (see the module docstring); then the store is sealed.  Any OSError on the way (a full disk, a read-only or
     immutable file or directory) is one :class:`WorkError` line, and the store is as it was.
     """
     path = Path(path)
@@ -271,20 +294,17 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
             _check_writable(path, real, True)  # replaced while we waited
         _stage("locked")
         _remove_orphans(real, path)
+        journal.recover(real, path)  # a killed writer's change made in place: undone first
         size = real.stat().st_size if exists else 0
         check_space(real.parent, size + SPACE_MARGIN, path, "the store's new version")
         tmp: Path | None = None
         fd = base = -1
         copier: Copier | None = None
         try:
-            with sigint_deferred():  # Ctrl-C cannot fall between making the temp file and naming it in tmp
-                try:
-                    fd, tmp = temp_beside(real)
-                except OSError as e:
-                    raise write_failed(path, e, "the store's temp file") from None
             st = None
             if create is not None and not exists:
                 mode = 0o666 & ~current_umask()  # mkstemp makes it 0600; a new store gets the usual mode
+                fd, tmp = _temp_file(real, path)
                 image: io.BytesIO | Overlay = io.BytesIO()
                 _init(image, *create)
             else:
@@ -292,12 +312,14 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
                 with opened(real, "r", path):  # the signature, the format and the schema version
                     pass
                 try:
-                    base = os.open(real, os.O_RDONLY)
+                    base = os.open(real, os.O_RDONLY | os.O_CLOEXEC)
                     st = os.fstat(base)
                 except OSError as e:
                     raise StoreError(f"{path}: cannot be read ({e.strerror}).") from None
-                copier = Copier(fd, base, st.st_size)
                 image = Overlay(base, st.st_size)
+                if not (journal.in_place_allowed(real) and journal.unread(base)):  # a reader: copy, beside the work
+                    fd, tmp = _temp_file(real, path)
+                    copier = Copier(fd, base, st.st_size)
             _stage("copied")
             with guard(path):
                 f = h5py.File(image, "r+", locking=False)
@@ -314,6 +336,14 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
                 yield Transaction(f, path, created=create is not None and not exists, runs=s.runs)
                 f.attrs["written_by"] = __version__
                 _stage("written")
+            if isinstance(image, Overlay) and copier is None:
+                if journal.commit(real, base, image, path, _stage):
+                    os.close(base)
+                    base = -1
+                    write_seal(real)
+                    return
+                fd, tmp = _temp_file(real, path)  # a reader opened the store meanwhile: copy it now
+                copier = Copier(fd, base, image.base_size)
             try:
                 if isinstance(image, Overlay):
                     assert copier is not None

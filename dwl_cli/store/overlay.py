@@ -44,6 +44,7 @@ class Overlay(io.RawIOBase):
         self._base = size
         """Bytes of the store file still part of this file (a truncation below the store's size lowers it)."""
         self._size = size
+        self._old = size
         self._pos = 0
         self._pages: dict[int, bytearray] = {}
         self._order: list[int] = []  # the changed pages' numbers, sorted
@@ -116,6 +117,11 @@ class Overlay(io.RawIOBase):
     def size(self) -> int:
         """The size of the new version."""
         return self._size
+
+    @property
+    def base_size(self) -> int:
+        """The size of the store file (the old version)."""
+        return self._old
 
     @property
     def kept(self) -> int:
