@@ -785,3 +785,18 @@ def test_the_copy_falls_back_where_the_file_system_cannot_clone(tmp_path: Path, 
         os.close(src)
         os.close(dst)
     assert (tmp_path / "b").read_bytes() == data
+
+
+@given(numbers=st.sets(st.integers(1, 999_999), max_size=40), track_order=st.booleans())
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_the_last_member_by_name_is_the_highest_record_number(tmp_path: Path, numbers: set[int], track_order: bool) -> None:
+    """put_record numbers the next record from the group's last name in HDF5's name index (read from its end,
+    not every name): for six-digit numbers that is the highest, whatever order they were made in."""
+    from dwl_cli.store.schema import number_key
+    from dwl_cli.store.values import last_member
+
+    with h5py.File(tmp_path / f"n{len(numbers)}.h5", "w", track_order=track_order) as f:
+        g = f.create_group("kind", track_order=track_order)
+        for n in sorted(numbers, key=lambda n: (n * 7919) % 1_000_003):  # not in order
+            g.create_group(number_key(n))
+        assert last_member(g) == (number_key(max(numbers)) if numbers else None)

@@ -234,6 +234,14 @@ def stored_of(ds: h5py.Dataset | h5py.h5d.DatasetID) -> Stored:
                   stored_bytes=dsid.get_storage_size(), compressed=chunked and dcpl.get_nfilters() > 0)
 
 
+def last_member(g: h5py.Group) -> str | None:
+    """The name of ``g``'s last member in name order (HDF5's name index, read from its end: not every
+    name), or None for an empty group."""
+    last: list[bytes] = []
+    g.id.links.iterate(lambda name: last.append(name) or 1, idx_type=h5py.h5.INDEX_NAME, order=h5py.h5.ITER_DEC)
+    return last[0].decode("utf-8", "surrogateescape") if last else None
+
+
 def member_of(g: h5py.Group, name: str) -> h5py.Group | h5py.Dataset | str | None:
     """Member ``name`` of ``g`` if it is a group or dataset linked by name in this file; else what it is, as
     text (a soft or external link, which is not followed); None if there is none.

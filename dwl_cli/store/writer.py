@@ -40,10 +40,11 @@ from dwl_cli.store.schema import (
     RUN_METRICS,
     RUN_SCALARS,
     SOURCE_KINDS,
+    is_number_key,
     next_number,
     number_key,
 )
-from dwl_cli.store.values import checked_array, checked_finite, checked_name, run_arrays
+from dwl_cli.store.values import checked_array, checked_finite, checked_name, last_member, run_arrays
 
 WEIGHT_FLOOR = 1e-300
 """Mean weights below this are saved as its log (a finite log-weight for a weight of 0)."""
@@ -176,6 +177,7 @@ class Transaction:
         except (TypeError, ValueError) as err:
             raise InputError(f"record '{kind}': payload is not JSON without NaN/infinity ({err}).") from None
         g = self._f["records"].require_group(kind)
-        n = next_number(g)
+        last = last_member(g)  # six-digit numbers: the last by name is the highest (every name read only if not)
+        n = 1 if last is None else int(last) + 1 if is_number_key(last) else next_number(g)
         g.create_group(number_key(n)).attrs[PAYLOAD] = text
         return n
