@@ -1,8 +1,9 @@
 """Reading a store: its summary, points, runs and records, and the raw view ``dwl check`` reads (the store
 opened and looked into through :mod:`dwl_cli.store.access`, every h5py call guarded).
 
-Readers take no lock: a transaction replaces the store file whole, so they see the old or the new
-file, never a half-written one.  Reading refuses what no dwl writer produces with a
+Readers hold a shared ``flock`` on the store file while it is open (:func:`~dwl_cli.store.journal.read_lock`,
+taken by :func:`~dwl_cli.store.access.opened`): a commit in place never patches a file a reader has open
+(it copies instead), so they see the old or the new version, never a half-written one.  Reading refuses what no dwl writer produces with a
 :class:`StoreError` naming the store and the field, so a hand-edited or damaged store fails as bad
 input, never deep inside a computation: a group or dataset missing, of the other kind, or not kept
 in the store file (a soft or external link, external storage, a virtual dataset); a shape, dtype or
