@@ -193,11 +193,16 @@ def test_a_killed_commit_on_a_read_only_store_is_one_clear_line(practiced: Path,
     assert "Traceback" not in msg
 
 
-def test_recovery_refuses_an_unreadable_journal_in_one_line(practiced: Path, copy_store) -> None:
+def test_an_unreadable_journal_is_one_line_for_readers_and_writers(practiced: Path, copy_store) -> None:
     path = copy_store(practiced)
+    before = path.read_bytes()
     journal_path(path).mkdir()  # not a file: cannot be read
     e = raised(StoreError, journal.recover, path, path)
     assert str(journal_path(path)) in str(e)
+    refused(dwl("info", "--store", path), str(journal_path(path)), "cannot be read", code=2)
+    refused(dwl("demonstrate", "--store", path, "--teacher-file", PAIRS, "--source", "P"), str(journal_path(path)),
+            "cannot be read", code=2)
+    assert path.read_bytes() == before
 
 
 # ---------------------------------------------------------------- where a commit copies

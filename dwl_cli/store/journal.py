@@ -46,7 +46,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dwl_cli.errors import InputError, LockTimeout, StoreError, WorkError
-from dwl_cli.io.files import check_space, discard, sync_directory, write_all, write_failed
+from dwl_cli.io.files import (
+    check_space,
+    discard,
+    sync_directory,
+    write_all,
+    write_failed,
+)
 from dwl_cli.store.locking import store_lock
 from dwl_cli.store.overlay import Overlay, patch
 
@@ -169,6 +175,16 @@ def read_journal(real: Path) -> tuple[bool, Journal | None]:
     return True, decode(b"".join(chunks))
 
 
+def _journal_of(real: Path, shown: Path) -> tuple[bool, Journal | None]:
+    """:func:`read_journal`, an OSError as one StoreError line."""
+    try:
+        return read_journal(real)
+    except OSError as e:
+        raise StoreError(f"{shown}: a dwl writer was killed while committing and its journal {journal_path(real)} "
+                         f"cannot be read ({e.strerror}); nothing was read. To fix: make it a readable file (or, if no "
+                         "dwl process uses the store, remove what is there) and run again.") from None
+
+
 def _write_journal(real: Path, j: Journal, shown: Path) -> None:
     """Write the journal, fsync it and its directory; on failure remove it (the store is untouched)."""
     where = journal_path(real)
@@ -215,11 +231,7 @@ def roll_back(fd: int, j: Journal) -> None:
 def recover(real: Path, shown: Path) -> bool:
     """With the store's lock held: put back what a killed writer's journal holds and remove it (a journal
     cut short is removed: its store was not touched).  Whether a journal was there."""
-    try:
-        there, j = read_journal(real)
-    except OSError as e:
-        raise StoreError(f"{shown}: a dwl writer was killed while committing and its journal {journal_path(real)} "
-                         f"cannot be read ({e.strerror}); nothing was read. To fix: make it readable and run again.") from None
+    there, j = _journal_of(real, shown)
     if not there:
         return False
     try:
@@ -278,17 +290,11 @@ def read_lock(real: Path, shown: Path) -> Iterator[str]:
             st, now = os.fstat(fd), os.stat(real)
             if (st.st_dev, st.st_ino) != (now.st_dev, now.st_ino):
                 continue  # a new version was renamed in between: read that one
-            there, j = read_journal(real)
+            _, j = _journal_of(real, shown)
             if j is not None:  # under a shared lock, a whole journal is a killed writer's: undo it first
                 os.close(fd)
                 fd = -1
-                try:
-                    with store_lock(real, _RECOVERY_TIMEOUT):
-                        recover(real, shown)
-                except LockTimeout:
-                    raise StoreError(f"{shown}: a dwl writer was killed while committing, and another dwl process has "
-                                     f"held the store's lock for more than {_RECOVERY_TIMEOUT:g} s since; nothing was "
-                                     "read. Run again when it has finished.") from None
+                _recover_for_reading(real, shown)
                 continue
             name = f"/proc/self/fd/{fd}"
             yield name if os.path.exists(name) else str(real)
@@ -298,6 +304,22 @@ def read_lock(real: Path, shown: Path) -> Iterator[str]:
                 os.close(fd)
     raise WorkError(f"{shown}: the store was replaced 100 times while it was being opened; nothing was read. "
                     "Run again.")
+
+
+def _recover_for_reading(real: Path, shown: Path) -> None:
+    """Put back a killed writer's journal for a reader: under the store's lock, taken in short tries while
+    the journal is there (a writer that takes the lock first puts it back itself)."""
+    deadline = time.monotonic() + _RECOVERY_TIMEOUT
+    while journal_path(real).exists():
+        try:
+            with store_lock(real, 0.05):
+                recover(real, shown)
+            return
+        except LockTimeout:
+            if time.monotonic() > deadline:
+                raise StoreError(f"{shown}: a dwl writer was killed while committing, and another dwl process has "
+                                 f"held the store's lock for more than {_RECOVERY_TIMEOUT:g} s since; nothing was "
+                                 "read. Run again when it has finished.") from None
 
 
 # ---------------------------------------------------------------- the commit
