@@ -75,6 +75,8 @@ def test_in_place_the_file_becomes_the_new_version_and_a_killed_commit_is_put_ba
         crash: dict[str, bytes] = {}
 
         def killed(stage: str) -> None:  # what the disk holds when the writer dies at this stage
+            if stage == "journaled":  # whoever may read the store may read its journal
+                assert os.stat(journal_path(real)).st_mode & 0o777 == os.stat(real).st_mode & 0o666
             if stage in ("journaled", "synced"):
                 crash[stage] = real.read_bytes()
                 crash[stage + " journal"] = journal_path(real).read_bytes()

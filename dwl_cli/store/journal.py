@@ -38,6 +38,7 @@ import errno
 import fcntl
 import hashlib
 import os
+import stat
 import struct
 import time
 from collections.abc import Callable, Iterator
@@ -185,8 +186,9 @@ def _journal_of(real: Path, shown: Path) -> tuple[bool, Journal | None]:
                          "dwl process uses the store, remove what is there) and run again.") from None
 
 
-def _write_journal(real: Path, j: Journal, shown: Path) -> None:
-    """Write the journal, fsync it and its directory; on failure remove it (the store is untouched)."""
+def _write_journal(real: Path, j: Journal, shown: Path, mode: int) -> None:
+    """Write the journal with the store file's ``mode`` (whoever may read the store may put it back), fsync
+    it and its directory; on failure remove it (the store is untouched)."""
     where = journal_path(real)
     data = encode(j)
     try:
@@ -196,6 +198,7 @@ def _write_journal(real: Path, j: Journal, shown: Path) -> None:
         raise write_failed(shown, e, "the store's journal") from None
     try:
         try:
+            os.fchmod(fd, mode)
             write_all(fd, data)
             os.fsync(fd)
         finally:
@@ -350,7 +353,7 @@ def commit(real: Path, base: int, overlay: Overlay, shown: Path, stage: Callable
             pages.append((overlay.kept, os.pread(base, old_size - overlay.kept, overlay.kept)))
         j = Journal(old_size, tuple(pages))
         check_space(real.parent, max(0, overlay.size - old_size) + len(encode(j)), shown, "the store's new version")
-        _write_journal(real, j, shown)
+        _write_journal(real, j, shown, stat.S_IMODE(os.fstat(base).st_mode) & 0o666)
         stage("journaled")
         try:
             patch(fd, overlay)
