@@ -4,11 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import ctypes
+
 import h5py
 import numpy as np
 import pytest
 
+from dwl_cli.io.formats import h5image
 from dwl_cli.io.formats.h5image import COMPACT_BYTES, H5Image
+from h5py import h5d, h5p
 
 RNG = np.random.default_rng(0)
 DATASETS = {
@@ -38,25 +42,74 @@ def read_all(path: Path) -> dict:
     return out
 
 
-def test_reads_back_as_the_high_level_api_writes_it(tmp_path: Path):
+TEXTS = {"text": np.array(["running", "success"], dtype=object), "same text": np.array(["running", "success"], dtype=object),
+         "one": np.array(["épisode"], dtype=object), "grid": np.array([["a", "b"], ["c", ""]], dtype=object),
+         "no text": np.array([], dtype=object)}
+
+
+@pytest.fixture(params=["libhdf5", "h5py"])
+def path(request, monkeypatch):
+    """Each way H5Image reaches libhdf5: directly (where the library is found) and through h5py's low-level API."""
+    if request.param == "h5py":
+        monkeypatch.setattr(h5image, "library", lambda: None)
+    else:
+        assert h5image.library() is not None  # found here: the direct calls are what the exports use
+    return request.param
+
+
+def test_reads_back_as_the_high_level_api_writes_it(tmp_path: Path, path: str):
     with h5py.File(tmp_path / "ref.h5", "w") as f:
         g = f.create_group("data/demo_0")
         g.attrs.update(ATTRS)
         for name, a in DATASETS.items():
             g.create_dataset(name, data=a)
-        f["data"].create_dataset("text", data=np.array(["running", "success"], dtype=h5py.string_dtype()))
+        for name, a in TEXTS.items():
+            f["data"].create_dataset(name, data=a.astype(h5py.string_dtype()))
     with H5Image() as img:
         data = img.group(img.root, "data")
         g = img.group(data, "demo_0")
         img.attrs(g, **ATTRS)
-        for name, a in DATASETS.items():
-            img.dataset(g, name, a)
-        img.dataset(data, "text", np.array(["running", "success"], dtype=object), strings=True)
+        img.datasets(g, DATASETS)
+        img.datasets(data, TEXTS)
+        img.end(g)
+        img.end(data)
         img.write(tmp_path / "img.h5")
     assert read_all(tmp_path / "img.h5") == read_all(tmp_path / "ref.h5")
+    with h5py.File(tmp_path / "img.h5", "r") as f:  # small datasets inside their object header, larger ones apart
+        layouts = {name: f["data/demo_0"][name].id.get_create_plist().get_layout() for name in DATASETS}
+    assert layouts == {"f8": h5d.COMPACT, "f8 large": h5d.CONTIGUOUS, "i8": h5d.COMPACT, "bool": h5d.COMPACT,
+                       "bytes": h5d.COMPACT, "empty bytes": h5d.CONTIGUOUS, "empty f8": h5d.CONTIGUOUS}
 
 
-def test_the_same_content_gives_the_same_bytes(tmp_path: Path):
+def test_the_direct_calls_reach_the_library_h5py_uses():
+    """The functions are h5py's libhdf5's (an id h5py made is valid there, one it did not is not), and the image
+    evicts objects from HDF5's metadata cache as they are closed."""
+    lib = h5image.library()
+    assert lib is not None
+    fapl = h5p.create(h5p.FILE_ACCESS)
+    assert lib.Iis_valid(fapl.id) > 0 and lib.Iis_valid(fapl.id + 10**6) <= 0
+    get = ctypes.PyDLL(h5py.h5.__file__).H5Pget_evict_on_close
+    get.argtypes, get.restype = (ctypes.c_int64, ctypes.POINTER(ctypes.c_bool)), ctypes.c_int
+    evict = ctypes.c_bool(False)
+    assert get(h5image.file_access().id, ctypes.byref(evict)) >= 0 and evict.value
+
+
+def test_a_failed_hdf5_call_is_an_oserror_naming_the_object(tmp_path: Path):
+    with H5Image() as img:
+        g = img.group(img.root, "data")
+        img.datasets(g, {"x": np.zeros(3)})
+        img.attrs(g, n=1)
+        for fail, name in ((lambda: img.group(img.root, "data"), "data"),
+                           (lambda: img.datasets(g, {"x": np.ones(2)}), "x"),
+                           (lambda: img.attrs(g, n=2), "n")):
+            with pytest.raises(OSError, match=f"HDF5 could not create the .* '{name}' in the file being built in memory"):
+                fail()
+        img.write(tmp_path / "img.h5")
+    with h5py.File(tmp_path / "img.h5", "r") as f:  # what was made stays as it was
+        assert f["data/x"][()].tolist() == [0, 0, 0] and f["data"].attrs["n"] == 1
+
+
+def test_the_same_content_gives_the_same_bytes(tmp_path: Path, path: str):
     """No time stamps: exporting the same store twice gives the same file."""
     for name in ("a.h5", "b.h5"):
         with H5Image(track_order=True) as img:

@@ -111,15 +111,15 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
             for i, e in enumerate(data.episodes):
                 g = f.group(f.root, f"episode_{i}")
                 f.attrs(g, id=i, total_steps=e.steps, source=e.source, kind=e.kind, run=e.run, start_step=e.start_step)
-                f.dataset(g, "observations", np.concatenate([e.obs, e.final_obs[None, :]]))
-                f.dataset(g, "actions", e.act)
-                f.dataset(g, "rewards", e.rewards)
                 last = np.arange(e.steps) == e.steps - 1
-                f.dataset(g, "terminations", last if e.terminated else np.zeros(e.steps, dtype=bool))
-                f.dataset(g, "truncations", np.zeros(e.steps, dtype=bool) if e.terminated else last)
+                never = np.zeros(e.steps, dtype=bool)
+                f.datasets(g, {"observations": np.concatenate([e.obs, e.final_obs[None, :]]), "actions": e.act,
+                               "rewards": e.rewards, "terminations": last if e.terminated else never,
+                               "truncations": never if e.terminated else last})
                 infos = f.group(g, "infos")
-                for key, values in e.infos().items():
-                    f.dataset(infos, key, values, strings=values.dtype == object)
+                f.datasets(infos, e.infos())
+                f.end(infos)
+                f.end(g)
             f.write(tmp / "data" / "main_data.hdf5")
         sources = ", ".join(f"{n} ({k})" for n, k in data.sources)
         metadata = {

@@ -139,16 +139,19 @@ def write(out: Path, data: ExportData, *, force: bool = False, valid_fraction: f
         for i, e in enumerate(data.episodes):
             d = f.group(g, f"demo_{i}")
             f.attrs(d, num_samples=e.steps, source=e.source, kind=e.kind, run=e.run, start_step=e.start_step)
-            f.dataset(f.group(d, "obs"), "z", e.obs)
-            f.dataset(f.group(d, "next_obs"), "z", _next_obs(e))
-            f.dataset(d, "actions", e.act)
-            f.dataset(d, "rewards", e.rewards)
+            for key, values in (("obs", e.obs), ("next_obs", _next_obs(e))):
+                o = f.group(d, key)
+                f.datasets(o, {"z": values})
+                f.end(o)
             dones = np.zeros(e.steps, dtype=np.int64)
             dones[-1:] = 1
-            f.dataset(d, "dones", dones)
+            f.datasets(d, {"actions": e.act, "rewards": e.rewards, "dones": dones})
+            f.end(d)
+        f.end(g)
         mask = f.group(f.root, "mask")
-        for key, numbers in {**demos, **splits}.items():
-            f.dataset(mask, key, np.array([f"demo_{n}" for n in numbers], dtype="S"))
+        f.datasets(mask, {key: np.array([f"demo_{n}" for n in numbers], dtype="S")
+                          for key, numbers in {**demos, **splits}.items()})
+        f.end(mask)
         f.write(tmp)
 
 
