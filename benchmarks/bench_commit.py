@@ -21,7 +21,7 @@ to a temp file with fsync), which is O(the store's bytes) however the rest is do
 what practice spends on the store around a run.  Its transaction holds the simulation, so the copy of the
 store file, made beside the transaction's work, costs it nothing where the simulation takes longer.
 
-`check`, `export` (robomimic, to a temp file) and `info` are the library calls behind the commands
+`check`, `export` (robomimic, to a temp file), `export (minari)` and `info` are the library calls behind the commands
 (:func:`~dwl_cli.app.check.check_store`, :func:`~dwl_cli.app.export.export`,
 :func:`~dwl_cli.app.info.info`), in this process; ``export (read)`` is export's reading alone (the store
 cut into episodes, about 14 per run here, each of which the robomimic file holds as a group of 5
@@ -160,13 +160,15 @@ def check(path: Path) -> None:
     assert report.runs >= 10, report
 
 
-def export(path: Path) -> None:
+def export(path: Path, fmt: str = "robomimic") -> None:
+    import shutil
+
     from dwl_cli.app.export import export as export_store
 
-    out = path.with_suffix(".robomimic.hdf5")
-    rows = export_store(path, fmt="robomimic", out=out, force=True)
+    out = path.with_suffix(f".{fmt}.out")
+    rows = export_store(path, fmt=fmt, out=out, force=True)
     assert sum(r.episodes for r in rows) > 0
-    out.unlink()
+    shutil.rmtree(out) if out.is_dir() else out.unlink()
 
 
 def export_read(path: Path) -> None:
@@ -216,11 +218,13 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="sizes 10 and 100, 2 rounds: a smoke run")
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--repeat", type=int, default=5, help="rounds (samples per figure)")
-    ap.add_argument("--keep", type=Path, default=None, help="build the stores in this directory and keep them")
+    ap.add_argument("--keep", type=Path, default=None, help="build the stores in this directory and keep them; "
+                    "stores kept there by an earlier run (seed.h5 and runsN.h5 of every size) are reused, not built again")
     ap.add_argument("--dir", type=Path, default=None, help="build the stores in a temp directory under DIR "
                     "(another file system: e.g. one that clones)")
     ap.add_argument("--only", nargs="+", default=None, metavar="TASK",
-                    help="time only these (commit, 'practice - its run', 'whole-file copy', check, export, info, 'info (process)')")
+                    help="time only these (commit, 'practice - its run', 'whole-file copy', check, 'export (read)', export, "
+                         "'export (minari)', info, 'info (process)')")
     args = ap.parse_args()
     sizes, rounds = ([10, 100], 2) if args.quick else (sorted(args.sizes), args.repeat)
     import dwl_cli
@@ -230,17 +234,21 @@ def main() -> None:
     d.mkdir(parents=True, exist_ok=True)
     try:
         t = time.perf_counter()
-        seed = seed_store(d)
+        kept = {n: d / f"runs{n}.h5" for n in sizes}
+        reuse = args.keep is not None and (d / "seed.h5").is_file() and all(p.is_file() for p in kept.values())
+        seed = d / "seed.h5" if reuse else seed_store(d)
         res = practice_result(seed)
-        stores = {n: grown(seed, d / f"runs{n}.h5", n, res) for n in sizes}
-        print(f"built stores of {', '.join(map(str, sizes))} runs in {time.perf_counter() - t:.1f} s "
+        stores = kept if reuse else {n: grown(seed, d / f"runs{n}.h5", n, res) for n in sizes}
+        print(f"{'reused the stores kept in ' + str(d) + ' of' if reuse else 'built stores of'} "
+              f"{', '.join(map(str, sizes))} runs in {time.perf_counter() - t:.1f} s "
               f"({res.trace.episode.steps} steps a run, "
               f"{sum(len(v[0]) for v in res.new_data.values())} feedback points a run)")
         for n, p in stores.items():
             print(f"  {n:5d} runs: {p.stat().st_size / 2**20:7.1f} MiB")
         print(f"  a commit's copy of the store file: {copy_method(d)}")
         tasks = {"commit": lambda p: commit(p, res), "practice - its run": practice_rest, "whole-file copy": whole_file,
-                 "check": check, "export (read)": export_read, "export": export, "info": info,
+                 "check": check, "export (read)": export_read, "export": export,
+                 "export (minari)": lambda p: export(p, "minari"), "info": info,
                  "info (process)": info_process}
         if args.only:
             tasks = {k: v for k, v in tasks.items() if k in args.only}
@@ -263,7 +271,7 @@ def main() -> None:
                 ratio = [b / a for a, b in zip(times[name][small], times[name][big])]
                 print(f"{name} at {big} runs / at {small} runs: {statistics.median(ratio):.2f}x "
                       f"(min {min(ratio):.2f}x); target within {TARGETS['commit ratio']:g}x")
-        for name in ("check", "export (read)", "export", "info", "info (process)"):
+        for name in ("check", "export (read)", "export", "export (minari)", "info", "info (process)"):
             if name in tasks:
                 m = statistics.median(times[name][big])
                 target = TARGETS[name.split()[0]]

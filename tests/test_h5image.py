@@ -130,3 +130,21 @@ def test_a_block_that_fails_writes_nothing(tmp_path: Path):
         (tmp_path / "x.h5").write_text("keep")
         H5Image().write(tmp_path / "x.h5")
     assert (tmp_path / "x.h5").read_text() == "keep"
+
+
+def test_datasets_keep_no_room_for_attributes_yet_take_them(tmp_path: Path, monkeypatch):
+    """Where libhdf5 is reached directly, datasets get minimized object headers (no room kept for attributes,
+    which the exports never give them): a smaller file, to which h5py can still add attributes."""
+    sizes = {}
+    for way in ("libhdf5", "h5py"):
+        if way == "h5py":
+            monkeypatch.setattr(h5image, "library", lambda: None)
+        with H5Image() as img:
+            img.datasets(img.root, {f"d{i}": np.arange(i + 1.0) for i in range(200)})
+            img.write(tmp_path / f"{way}.h5")
+        sizes[way] = (tmp_path / f"{way}.h5").stat().st_size
+    assert sizes["h5py"] - sizes["libhdf5"] > 200 * 100  # over 100 bytes a dataset
+    with h5py.File(tmp_path / "libhdf5.h5", "r+") as f:
+        f["d7"].attrs.update(note="added later", n=3)
+    with h5py.File(tmp_path / "libhdf5.h5", "r") as f:
+        assert dict(f["d7"].attrs) == {"note": "added later", "n": 3} and f["d7"][()].tolist() == list(range(8))

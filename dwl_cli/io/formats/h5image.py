@@ -61,6 +61,7 @@ _CALLS = {  # name: (result, arguments) of the libhdf5 functions called directly
     "H5Pset_evict_on_close": (_HERR, _HID, ctypes.c_bool),
     "H5Iis_valid": (_HERR, _HID),
 }
+_OPTIONAL = {"H5Pset_dset_no_attrs_hint": (_HERR, _HID, ctypes.c_bool)}  # HDF5 >= 1.10.5; None where missing
 
 
 @cache
@@ -80,11 +81,14 @@ def library() -> SimpleNamespace | None:
 
         handle = ctypes.PyDLL(h5py.h5.__file__)
         calls = {}
-        for name, (result, *args) in _CALLS.items():
-            fn = getattr(handle, name)
-            fn.restype, fn.argtypes = result, args
+        for name, (result, *args) in {**_CALLS, **_OPTIONAL}.items():
+            fn = getattr(handle, name, None)
+            if fn is None and name not in _OPTIONAL:
+                return None
+            if fn is not None:
+                fn.restype, fn.argtypes = result, args
             calls[name[2:]] = fn
-    except (ImportError, OSError, AttributeError):
+    except (ImportError, OSError):
         return None
     lib = SimpleNamespace(phil=phil, **calls)
     probe = h5p.create(h5p.FILE_ACCESS)
@@ -141,8 +145,11 @@ class H5Image:
         self._compact.set_layout(h5d.COMPACT)
         self._contiguous = h5p.create(h5p.DATASET_CREATE)
         self._contiguous.set_obj_track_times(False)
+        if self._lib is not None and self._lib.Pset_dset_no_attrs_hint is not None:
+            for dcpl in (self._compact, self._contiguous):  # no room kept for attributes: 15% smaller files
+                self._lib.Pset_dset_no_attrs_hint(dcpl.id, True)
         self._scalar = h5s.create(h5s.SCALAR)
-        self._layouts: dict[tuple, tuple[h5t.TypeID, h5s.SpaceID, h5p.PropDCID]] = {}
+        self._layouts: dict[tuple, tuple] = {}
         self._types: dict[np.dtype, h5t.TypeID] = {}
         self._str = h5t.py_create(_STR, logical=True)  # in the file: variable-length UTF-8
         self._str_mem = h5t.py_create(_STR)  # in memory, through h5py: the Python objects
@@ -151,9 +158,9 @@ class H5Image:
         self._cstr.set_cset(h5t.CSET_UTF8)
         self._texts: dict[object, object] = {}  # strings -> their value to write (C strings, or an object array)
         self._int, self._float = np.zeros(1, np.int64), np.zeros(1, np.float64)  # an attribute's value, written from here
-        self._int_type, self._float_type = self._type(self._int.dtype), self._type(self._float.dtype)
         self._int_at, self._float_at = self._int.ctypes.data, self._float.ctypes.data
-        self._gcpl_id, self._scalar_id, self._cstr_id = self._gcpl.id, self._scalar.id, self._cstr.id
+        self._int_id, self._float_id = self._type(self._int.dtype).id, self._type(self._float.dtype).id
+        self._gcpl_id, self._scalar_id, self._str_id, self._cstr_id = self._gcpl.id, self._scalar.id, self._str.id, self._cstr.id
 
     def _type(self, dtype: np.dtype) -> h5t.TypeID:
         t = self._types.get(dtype)
@@ -161,16 +168,17 @@ class H5Image:
             t = self._types[dtype] = h5t.py_create(dtype, logical=True)
         return t
 
-    def _layout(self, dtype: np.dtype | None, shape: tuple[int, ...]) -> tuple[h5t.TypeID, h5s.SpaceID, h5p.PropDCID]:
+    def _layout(self, dtype: np.dtype | None, shape: tuple[int, ...]) -> tuple:
         """The file type, dataspace and creation property list of a dataset of ``dtype`` (None: strings) and
-        ``shape``, made once for each."""
+        ``shape``, and their ids, made once for each."""
         key = (dtype, shape)
         out = self._layouts.get(key)
         if out is None:
             tid = self._str if dtype is None else self._type(dtype)
             nbytes = 0 if dtype is None else dtype.itemsize * int(np.prod(shape))  # strings: never compact
             dcpl = self._compact if 0 < nbytes <= COMPACT_BYTES else self._contiguous
-            out = self._layouts[key] = (tid, h5s.create_simple(shape), dcpl)
+            space = h5s.create_simple(shape)
+            out = self._layouts[key] = (tid, space, dcpl, tid.id, space.id, dcpl.id)
         return out
 
     def _text(self, values: tuple[str, ...]) -> object:
@@ -214,17 +222,19 @@ class H5Image:
             for name, data in arrays.items():
                 self._h5py_dataset(parent, name, data)
             return
-        create, write, close = lib.Dcreate2, lib.Dwrite, lib.Dclose
+        create, write, close, layouts = lib.Dcreate2, lib.Dwrite, lib.Dclose, self._layouts
         with lib.phil:
             for name, data in arrays.items():
-                if data.dtype == object:
-                    tid, space, dcpl = self._layout(None, data.shape)
-                    mem, where = self._cstr_id, ctypes.addressof(self._text(tuple(data.ravel().tolist()))) if data.size else None
+                if data.dtype.kind == "O":
+                    tid, mem = self._str_id, self._cstr_id
+                    lay = layouts.get((None, data.shape)) or self._layout(None, data.shape)
+                    where = ctypes.addressof(self._text(tuple(data.ravel().tolist()))) if data.size else None
                 else:
                     data = np.ascontiguousarray(data)
-                    tid, space, dcpl = self._layout(data.dtype, data.shape)
-                    mem, where = tid.id, _address(data) if data.size else None
-                d = create(parent, name.encode(), tid.id, space.id, _DEFAULT, dcpl.id, _DEFAULT)
+                    lay = layouts.get((data.dtype, data.shape)) or self._layout(data.dtype, data.shape)
+                    tid = mem = lay[3]
+                    where = _address(data) if data.size else None
+                d = create(parent, name.encode(), tid, lay[4], _DEFAULT, lay[5], _DEFAULT)
                 if d < 0:
                     raise _failed("create the dataset", name)
                 ok = where is None or write(d, mem, _ALL, _ALL, _DEFAULT, where) >= 0
@@ -234,10 +244,10 @@ class H5Image:
 
     def _h5py_dataset(self, parent: int, name: str, data: np.ndarray) -> None:
         """One dataset of :meth:`datasets` through h5py's low-level API."""
-        strings = data.dtype == object
+        strings = data.dtype.kind == "O"
         if not strings:
             data = np.ascontiguousarray(data)
-        tid, space, dcpl = self._layout(None if strings else data.dtype, data.shape)
+        tid, space, dcpl = self._layout(None if strings else data.dtype, data.shape)[:3]
         dset = h5d.create(self._open[parent], name.encode(), tid, space, dcpl=dcpl)
         if data.size:
             values = self._text(tuple(data.ravel().tolist())).reshape(data.shape) if strings else data
@@ -247,29 +257,35 @@ class H5Image:
         """Scalar attributes of ``obj``: an int as int64, a float as float64, a str as UTF-8 text
         (what ``obj.attrs[name] = value`` writes in h5py)."""
         lib = self._lib
-        for name, value in values.items():
-            if isinstance(value, str):
-                tid, data = self._str, self._text((value,))
-            else:
-                data = self._int if isinstance(value, (int, np.integer)) else self._float
-                data[0] = value
-                tid = self._int_type if data is self._int else self._float_type
-            if lib is None:
-                h5a.create(self._open[obj], name.encode(), tid, self._scalar).write(
-                    data.reshape(()), mtype=self._str_mem if tid is self._str else tid)
-                continue
-            if tid is self._str:
-                mem, where = self._cstr_id, ctypes.addressof(data)
-            else:
-                mem, where = tid.id, self._int_at if data is self._int else self._float_at
-            with lib.phil:
-                a = lib.Acreate2(obj, name.encode(), tid.id, self._scalar_id, _DEFAULT, _DEFAULT)
+        if lib is None:
+            for name, value in values.items():
+                if isinstance(value, str):
+                    tid, mem, data = self._str, self._str_mem, self._text((value,)).reshape(())
+                else:
+                    data = np.array(value, np.int64 if isinstance(value, (int, np.integer)) else np.float64)
+                    tid = mem = self._type(data.dtype)
+                h5a.create(self._open[obj], name.encode(), tid, self._scalar).write(data, mtype=mem)
+            return
+        create, write, close, number, real = lib.Acreate2, lib.Awrite, lib.Aclose, self._int, self._float
+        with lib.phil:
+            for name, value in values.items():
+                if isinstance(value, str):
+                    tid, mem, where = self._str_id, self._cstr_id, ctypes.addressof(self._text((value,)))
+                elif isinstance(value, (int, np.integer)):
+                    number[0] = value
+                    tid = mem = self._int_id
+                    where = self._int_at
+                else:
+                    real[0] = value
+                    tid = mem = self._float_id
+                    where = self._float_at
+                a = create(obj, name.encode(), tid, self._scalar_id, _DEFAULT, _DEFAULT)
                 if a < 0:
                     raise _failed("create the attribute", name)
-                ok = lib.Awrite(a, mem, where) >= 0
-                lib.Aclose(a)
-            if not ok:
-                raise _failed("write the attribute", name)
+                ok = write(a, mem, where) >= 0
+                close(a)
+                if not ok:
+                    raise _failed("write the attribute", name)
 
     def image(self) -> bytes:
         """The finished file's bytes (the file stays open)."""
