@@ -81,6 +81,14 @@ def test_reads_back_as_the_high_level_api_writes_it(tmp_path: Path, path: str):
                        "bytes": h5d.COMPACT, "empty bytes": h5d.CONTIGUOUS, "empty f8": h5d.CONTIGUOUS}
 
 
+def test_text_with_a_nul_is_refused_as_h5py_refuses_it(path: str):
+    with H5Image() as img:
+        for write in (lambda: img.attrs(img.root, name="a\0b"),
+                      lambda: img.datasets(img.root, {"t": np.array(["ok", "a\0b"], dtype=object)})):
+            with pytest.raises(ValueError, match="VLEN strings do not support embedded NULLs"):
+                write()
+
+
 def test_the_direct_calls_reach_the_library_h5py_uses():
     """The functions are h5py's libhdf5's (an id h5py made is valid there, one it did not is not), and the image
     evicts objects from HDF5's metadata cache as they are closed."""

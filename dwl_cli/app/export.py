@@ -42,9 +42,17 @@ def export_data(path: Path) -> ExportData:
     points = store.read_all_points(path)
     origins = store.read_point_origins(path)
     length, v_max = summary.track.length, summary.robot.v_max
-    cuts = [(src, [(s, e) for s, e in formats.stretches(*origins[src.name])]) for src in summary.sources]
-    wanted = sorted({int(origins[src.name][0][s]) for src, spans in cuts for s, e in spans
-                     if origins[src.name][0][s] >= 0 and origins[src.name][1][s:e].min() >= 0})
+    cuts = []  # per source: its stretches' [start, end), run, first and last step, and whether they come from a run
+    for src in summary.sources:
+        run_of, step_of = origins[src.name]
+        spans = formats.stretches(run_of, step_of)
+        starts = np.array([s for s, _ in spans], dtype=np.intp)
+        ends = np.array([e for _, e in spans], dtype=np.intp)
+        # a stretch's steps are consecutive where it has a run and steps, so its smallest step is its first
+        from_run = (run_of[starts] >= 0) & (np.minimum.reduceat(step_of, starts) >= 0) if spans else np.zeros(0, bool)
+        cuts.append((src, spans, run_of[starts].tolist(), step_of[starts].tolist(), step_of[ends - 1].tolist(),
+                     from_run.tolist()))
+    wanted = sorted({run for *_, run_ids, _, _, from_run in cuts for run, ok in zip(run_ids, from_run) if ok})
     runs: dict[int, tuple[Episode, np.ndarray, np.ndarray, np.ndarray]] = {}
     for run_id, (_, ep) in store.read_episodes(path, wanted).items():  # every run a stretch came from, one opening
         so_far = rewards_so_far(ep.progress, ep.speed, length, v_max)
@@ -53,22 +61,20 @@ def export_data(path: Path) -> ExportData:
         at_obs = np.concatenate([[0.0], ep.progress]), np.concatenate([[0.0], so_far])
         runs[run_id] = (ep, np.diff(so_far, prepend=0.0), *at_obs)
     episodes = []
-    for src, spans in cuts:
+    for src, spans, run_ids, firsts, lasts, from_run in cuts:
         obs, act = points[src.name]
-        run_of, step_of = origins[src.name]
-        for s, e in spans:
-            run_id, steps = int(run_of[s]), step_of[s:e]
-            if run_id < 0 or steps.min() < 0:
+        for (s, e), run_id, first, last, ok in zip(spans, run_ids, firsts, lasts, from_run):
+            if not ok:
                 nan = np.full(e - s + 1, np.nan)
                 episodes.append(ExportEpisode(src.name, src.kind, run_id, -1, obs[s:e], act[s:e], np.zeros(e - s),
-                                              obs[e - 1].copy(), False, nan, nan, UNKNOWN))
+                                              obs[e - 1], False, nan, nan, UNKNOWN))
                 continue
             episode, increments, progress, so_far = runs[run_id]
-            k, first, last = episode.steps, int(steps[0]), int(steps[-1])
-            final = episode.obs[last + 1] if last + 1 < k else obs[e - 1]
+            k = episode.steps
             ends = last == k - 1
             episodes.append(ExportEpisode(
-                src.name, src.kind, run_id, first, obs[s:e], act[s:e], increments[steps], final.copy(),
+                src.name, src.kind, run_id, first, obs[s:e], act[s:e], increments[first:last + 1],
+                obs[e - 1] if ends else episode.obs[last + 1],
                 ends and episode.outcome in ("success", "out_of_bounds"),
                 progress[first:last + 2], so_far[first:last + 2], episode.outcome if ends else RUNNING))
     return ExportData(tuple((s.name, s.kind) for s in summary.sources), tuple(episodes), summary.track, summary.robot)

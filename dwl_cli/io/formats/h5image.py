@@ -186,7 +186,10 @@ class H5Image:
         out = self._texts.get(values)
         if out is None:
             if self._lib is not None:
-                out = (ctypes.c_char_p * len(values))(*(v.encode() for v in values))
+                encoded = [v.encode() for v in values]
+                if any(b"\0" in v for v in encoded):
+                    raise ValueError("VLEN strings do not support embedded NULLs")  # as h5py says
+                out = (ctypes.c_char_p * len(values))(*encoded)
             else:
                 out = np.array(values, dtype=_STR)
             self._texts[values] = out
