@@ -12,9 +12,11 @@ objects), with everything that does not depend on the data made once through h5p
 lists (no time stamps, so the same content gives the same bytes), the dataspaces (one per shape), the
 types.  Strings are handed over as C strings (UTF-8), each distinct one encoded once.  Where that
 library cannot be reached (no ctypes handle to it on the platform), the same calls go through h5py's
-low-level API: the same file, three times slower.  Every object is evicted from HDF5's metadata cache
-when it is closed (``H5Pset_evict_on_close``), which saves a quarter of libhdf5's own time for a
-file of many small objects.
+low-level API: the same objects, two to three times slower.  Two properties h5py does not wrap are set
+through the same library: every object is evicted from HDF5's metadata cache when it is closed
+(``H5Pset_evict_on_close``: a quarter of libhdf5's own time saved for a file of many small objects),
+and datasets get minimized object headers (``H5Pset_dset_no_attrs_hint``: no room kept for the
+attributes they never get; 15-18% smaller exports).
 
 Small datasets (up to :data:`COMPACT_BYTES`) are stored *compact*, inside their object header, larger
 ones contiguous.  What h5py reads back is what its high-level API would have written: the same groups,
@@ -146,7 +148,7 @@ class H5Image:
         self._contiguous = h5p.create(h5p.DATASET_CREATE)
         self._contiguous.set_obj_track_times(False)
         if self._lib is not None and self._lib.Pset_dset_no_attrs_hint is not None:
-            for dcpl in (self._compact, self._contiguous):  # no room kept for attributes: 15% smaller files
+            for dcpl in (self._compact, self._contiguous):  # no room kept for attributes
                 self._lib.Pset_dset_no_attrs_hint(dcpl.id, True)
         self._scalar = h5s.create(h5s.SCALAR)
         self._layouts: dict[tuple, tuple] = {}
