@@ -12,7 +12,7 @@ objects), with everything that does not depend on the data made once through h5p
 lists (no time stamps, so the same content gives the same bytes), the dataspaces (one per shape), the
 types.  Strings are handed over as C strings (UTF-8), each distinct one encoded once.  Where that
 library cannot be reached (no ctypes handle to it on the platform), the same calls go through h5py's
-low-level API: the same objects, two to three times slower.  Two properties h5py does not wrap are set
+low-level API: the same objects, built about twice as slowly.  Two properties h5py does not wrap are set
 through the same library: every object is evicted from HDF5's metadata cache when it is closed
 (``H5Pset_evict_on_close``: a quarter of libhdf5's own time saved for a file of many small objects),
 and datasets get minimized object headers (``H5Pset_dset_no_attrs_hint``: no room kept for the
