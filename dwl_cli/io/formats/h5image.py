@@ -44,6 +44,11 @@ from h5py import h5a, h5d, h5f, h5g, h5p, h5s, h5t
 
 from dwl_cli.io.files import write_new
 
+try:
+    from h5py._objects import phil as _PHIL  # h5py's lock around its own libhdf5 calls
+except ImportError:  # an h5py without it: no direct calls (see library)
+    _PHIL = None
+
 COMPACT_BYTES = 16 * 1024
 """Datasets up to this many bytes are stored inside their object header (HDF5 allows < 64 KiB)."""
 
@@ -76,11 +81,9 @@ def library() -> SimpleNamespace | None:
     and take h5py's lock, as h5py's own calls do.  That it is the same library is checked: an
     identifier h5py made must be valid in it.
     """
-    if h5py.version.hdf5_version_tuple < (1, 10, 1):
+    if h5py.version.hdf5_version_tuple < (1, 10, 1) or _PHIL is None:
         return None
     try:
-        from h5py._objects import phil
-
         handle = ctypes.PyDLL(h5py.h5.__file__)
         calls = {}
         for name, (result, *args) in {**_CALLS, **_OPTIONAL}.items():
@@ -90,9 +93,9 @@ def library() -> SimpleNamespace | None:
             if fn is not None:
                 fn.restype, fn.argtypes = result, args
             calls[name[2:]] = fn
-    except (ImportError, OSError):
+    except OSError:
         return None
-    lib = SimpleNamespace(phil=phil, **calls)
+    lib = SimpleNamespace(phil=_PHIL, **calls)
     probe = h5p.create(h5p.FILE_ACCESS)
     return lib if lib.Iis_valid(probe.id) > 0 else None
 
