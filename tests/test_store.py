@@ -800,3 +800,27 @@ def test_the_last_member_by_name_is_the_highest_record_number(tmp_path: Path, nu
         for n in sorted(numbers, key=lambda n: (n * 7919) % 1_000_003):  # not in order
             g.create_group(number_key(n))
         assert last_member(g) == (number_key(max(numbers)) if numbers else None)
+
+
+def test_stored_of_says_what_h5py_says_of_every_layout(tmp_path: Path) -> None:
+    """stored_of reads no creation property list for a dataset whose data have an address in the file
+    (contiguous, in the file); every other layout is read from it: the same answers as h5py's own."""
+    from dwl_cli.store.values import stored_of
+
+    with h5py.File(tmp_path / "l.h5", "w") as f:
+        f.create_dataset("contiguous", data=np.arange(10.0))
+        f.create_dataset("empty", shape=(0, 5), dtype="f8")
+        f.create_dataset("chunked", data=np.arange(10.0), chunks=(5,), maxshape=(None,))
+        f.create_dataset("filtered", data=np.arange(10.0), chunks=(5,), compression="gzip")
+        f.create_dataset("external", shape=(4,), dtype="f8", external=[(str(tmp_path / "x.raw"), 0, h5py.h5f.UNLIMITED)])
+        dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+        dcpl.set_layout(h5py.h5d.COMPACT)
+        h5py.h5d.create(f.id, b"compact", h5py.h5t.IEEE_F64LE, h5py.h5s.create_simple((4,)), dcpl=dcpl)
+        layout = h5py.VirtualLayout(shape=(10,), dtype="f8")
+        layout[:] = h5py.VirtualSource(f["contiguous"])
+        f.create_virtual_dataset("virtual", layout)
+        for name, ds in f.items():
+            s = stored_of(ds)
+            assert (s.shape, s.chunked, s.maxshape) == (ds.shape, ds.chunks is not None, ds.maxshape), name
+            assert s.compressed == (ds.compression is not None), name
+            assert bool(s.outside) == (ds.is_virtual or bool(ds.external)), name

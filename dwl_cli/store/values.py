@@ -210,15 +210,19 @@ def _dtype_name_of(dt: np.dtype) -> str:
 def stored_of(ds: h5py.Dataset | h5py.h5d.DatasetID) -> Stored:
     """How the file keeps ``ds`` (a dataset, or its low-level id): its dtype, shape, chunking, the bytes it
     has, and whether its data are outside the file (what h5py's ``is_virtual``, ``external``, ``chunks``,
-    ``maxshape`` say, read with one creation property list; only a chunked or virtual dataset can have
-    a maxshape other than its shape, and only a chunked one filters)."""
+    ``maxshape`` say, read with one creation property list, or none for a dataset whose data have an
+    address in the file, which only a contiguous one in the file has; only a chunked or virtual dataset
+    can have a maxshape other than its shape, and only a chunked one filters)."""
     dsid = ds.id if isinstance(ds, h5py.Dataset) else ds
-    dcpl = dsid.get_create_plist()
-    layout = dcpl.get_layout()
-    n_external = dcpl.get_external_count() if layout == h5py.h5d.CONTIGUOUS else 0
-    outside = ("in the source files of a virtual dataset" if layout == h5py.h5d.VIRTUAL
-               else f"in external files ({', '.join(repr(os.fsdecode(dcpl.get_external(i)[0])) for i in range(n_external))})"
-               if n_external else "")
+    if dsid.get_offset() is not None:  # its data at an address in this file: contiguous, not external, unfiltered
+        dcpl, layout, outside = None, h5py.h5d.CONTIGUOUS, ""  # (the creation property list costs 3 times as much)
+    else:
+        dcpl = dsid.get_create_plist()
+        layout = dcpl.get_layout()
+        n_external = dcpl.get_external_count() if layout == h5py.h5d.CONTIGUOUS else 0
+        outside = ("in the source files of a virtual dataset" if layout == h5py.h5d.VIRTUAL
+                   else f"in external files ({', '.join(repr(os.fsdecode(dcpl.get_external(i)[0])) for i in range(n_external))})"
+                   if n_external else "")
     dt = dsid.dtype
     space = dsid.get_space()
     shape = space.shape
@@ -231,7 +235,7 @@ def stored_of(ds: h5py.Dataset | h5py.h5d.DatasetID) -> Stored:
     chunked = layout == h5py.h5d.CHUNKED
     return Stored(dtype=_dtype_name_of(dt), shape=shape, chunked=chunked, maxshape=maxshape, outside=outside,
                   nbytes=math.prod(shape) * dt.itemsize if shape is not None else 0,
-                  stored_bytes=dsid.get_storage_size(), compressed=chunked and dcpl.get_nfilters() > 0)
+                  stored_bytes=dsid.get_storage_size(), compressed=chunked and dcpl is not None and dcpl.get_nfilters() > 0)
 
 
 def last_member(g: h5py.Group) -> str | None:
