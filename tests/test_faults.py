@@ -148,12 +148,11 @@ COPY_ONLY = ("rename-fails", "no-temp-file")
 """Faults only a commit that copies meets (a commit in place makes no temp file and renames nothing)."""
 
 
-@pytest.mark.parametrize("commit_mode", ["in-place", "copy"])
-@pytest.mark.parametrize("command, fault", TRANSACTION_CASES)
+@pytest.mark.parametrize("command, fault, commit_mode", [
+    (c, f, mode) for c, f in TRANSACTION_CASES for mode in ("in-place", "copy")
+    if mode == "copy" or (f not in COPY_ONLY and c != "demonstrate-new")])  # a new store is always written whole
 def test_a_disk_fault_in_a_transaction_is_one_line_and_leaves_the_store(
         command: str, fault: str, commit_mode: str, practiced: Path, copy_store, monkeypatch, tmp_path: Path):
-    if commit_mode == "in-place" and (fault in COPY_ONLY or command == "demonstrate-new"):
-        pytest.skip("a commit in place makes no temp file and renames nothing; a new store is always written whole")
     monkeypatch.setenv("DWL_COMMIT", commit_mode)
     path = copy_store(practiced)
     before = listing(tmp_path)
