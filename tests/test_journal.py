@@ -3,6 +3,7 @@ a killed commit back, readers under a shared lock, and where a commit copies ins
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
 import shutil
@@ -184,15 +185,24 @@ def test_a_journal_cut_short_leaves_the_store_as_it_is_and_the_next_writer_remov
     assert not journal_path(path).exists() and "P" in store.read_summary(path).source_names
 
 
-def test_a_killed_commit_on_a_read_only_store_is_one_clear_line(practiced: Path, copy_store) -> None:
-    if os.geteuid() == 0:
-        pytest.skip("root may write a read-only file")
+def test_a_killed_commit_that_cannot_be_put_back_is_one_clear_line(practiced: Path, copy_store, monkeypatch) -> None:
+    """A reader who may not write the store (a read-only store: os.open for writing refused, as it is for
+    anyone but root) cannot put a killed commit back: one line saying who can, and nothing changed."""
     path = copy_store(practiced)
     journal_path(path).write_bytes(encode(Journal(path.stat().st_size, ((0, path.read_bytes()[:4096]),))))
-    path.chmod(0o444)
+    before = path.read_bytes()
+    real_open = os.open
+
+    def no_writing(p, flags, *a, **k):
+        if os.fspath(p) == str(path) and flags & (os.O_WRONLY | os.O_RDWR):
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(p))
+        return real_open(p, flags, *a, **k)
+
+    monkeypatch.setattr(os, "open", no_writing)
     msg = refused(dwl("info", "--store", path), "killed while committing", str(journal_path(path)),
-                  "as a user who may write it", code=2)
+                  "Permission denied", "as a user who may write it", code=2)
     assert "Traceback" not in msg
+    assert path.read_bytes() == before and journal_path(path).exists()
 
 
 def test_an_unreadable_journal_is_one_line_for_readers_and_writers(practiced: Path, copy_store) -> None:
