@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import hashlib
 import os
 import shutil
 import subprocess
@@ -50,6 +51,9 @@ def test_a_journal_decodes_to_what_was_encoded_and_a_cut_or_damaged_one_to_none(
         damaged = bytearray(data)
         damaged[-1] ^= 1
         assert decode(bytes(damaged)) is None
+    body = data[72:]  # a whole body whose header counts more entries than it holds: refused, not an error
+    assert decode(journal._HEAD.pack(journal.MAGIC, old_size, len(pages) + 1, len(body),
+                                     hashlib.blake2b(body, digest_size=32).digest()) + body) is None
 
 
 # ---------------------------------------------------------------- a commit in place, and putting one back

@@ -100,11 +100,14 @@ def decode(data: bytes) -> Journal | None:
     if magic != MAGIC or len(body) != length or hashlib.blake2b(body, digest_size=32).digest() != digest:
         return None
     pages, at = [], 0
-    for _ in range(count):
-        offset, n = _ENTRY.unpack_from(body, at)
-        at += _ENTRY.size
-        pages.append((offset, bytes(body[at:at + n])))
-        at += n
+    try:
+        for _ in range(count):
+            offset, n = _ENTRY.unpack_from(body, at)
+            at += _ENTRY.size
+            pages.append((offset, bytes(body[at:at + n])))
+            at += n
+    except struct.error:
+        return None
     return Journal(old_size, tuple(pages)) if at == length else None
 
 
@@ -278,7 +281,10 @@ def read_lock(real: Path, shown: Path) -> Iterator[str]:
     systems: whose writers never commit in place) the file is read unlocked, as before.
     """
     for _ in range(100):
-        fd = os.open(real, os.O_RDONLY | os.O_CLOEXEC)
+        try:
+            fd = os.open(real, os.O_RDONLY | os.O_CLOEXEC)
+        except OSError as e:
+            raise StoreError(f"{shown}: cannot be read ({e.strerror}).") from None
         try:
             try:
                 fcntl.flock(fd, fcntl.LOCK_SH)
@@ -290,7 +296,11 @@ def read_lock(real: Path, shown: Path) -> Iterator[str]:
             if not locked:
                 yield str(real)
                 return
-            st, now = os.fstat(fd), os.stat(real)
+            st = os.fstat(fd)
+            try:
+                now = os.stat(real)
+            except FileNotFoundError:  # removed meanwhile (`dwl reproduce --force`)
+                raise StoreError(f"{shown}: no such store (it was removed while it was being opened).") from None
             if (st.st_dev, st.st_ino) != (now.st_dev, now.st_ino):
                 continue  # a new version was renamed in between: read that one
             _, j = _journal_of(real, shown)
