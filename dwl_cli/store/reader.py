@@ -8,7 +8,7 @@ taken by :func:`~dwl_cli.store.access.opened`): a commit in place never patches 
 input, never deep inside a computation: a group or dataset missing, of the other kind, or not kept
 in the store file (a soft or external link, external storage, a virtual dataset); a shape, dtype or
 attribute type other than the schema's; NaN or infinity.  A store open for writing (a transaction's
-temp copy) must also be extendable: the datasets of the sources chunked with unlimited rows.  The checks
+overlay) must also be extendable: the datasets of the sources chunked with unlimited rows.  The checks
 are :mod:`dwl_cli.store.values`' (which ``dwl check`` applies too).
 
 **What is checked when.**  A store sealed by its last commit (:mod:`dwl_cli.store.seal`: nothing has

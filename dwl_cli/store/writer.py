@@ -51,7 +51,7 @@ WEIGHT_FLOOR = 1e-300
 
 
 class Transaction:
-    """The store open for writing inside :func:`transaction`; every write goes to a temp copy."""
+    """The store open for writing inside :func:`transaction`; every write is kept in memory (the overlay) until the commit."""
 
     def __init__(self, f: h5py.File, path: Path, created: bool = False,
                  runs: tuple[RunSummary, ...] | None = None) -> None:
