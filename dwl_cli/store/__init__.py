@@ -14,7 +14,8 @@ store) import h5py.  The package is cut by what each module owns:
 * :mod:`~dwl_cli.store.seal`: the seal of a commit, what lets a reader trust a store without checking every run;
 * :mod:`~dwl_cli.store.overlay`: the new version of a store made without reading or writing what does not change;
 * :mod:`~dwl_cli.store.writer`: :class:`Transaction`, the writes of one transaction;
-* :mod:`~dwl_cli.store.commit`: :func:`transaction`, the lock / copy / fsync / replace protocol;
+* :mod:`~dwl_cli.store.commit`: :func:`transaction`, the lock / change in memory / commit protocol;
+* :mod:`~dwl_cli.store.journal`: commits in place under a rollback journal, and the readers' shared lock;
 * :mod:`~dwl_cli.store.signals`: Ctrl-C held where the protocol must not be cut;
 * :mod:`~dwl_cli.store.locking`: the inter-process lock;
 * :mod:`~dwl_cli.store.verify`: the structural checks of ``dwl check`` on the raw store.
