@@ -824,3 +824,30 @@ def test_stored_of_says_what_h5py_says_of_every_layout(tmp_path: Path) -> None:
             assert (s.shape, s.chunked, s.maxshape) == (ds.shape, ds.chunks is not None, ds.maxshape), name
             assert s.compressed == (ds.compression is not None), name
             assert bool(s.outside) == (ds.is_virtual or bool(ds.external)), name
+
+
+def test_a_process_reuses_the_runs_its_last_commit_sealed_only_while_nothing_wrote_since(
+        practiced: Path, copy_store, tmp_path: Path) -> None:
+    """`dwl practice --runs N` commits N times: from the second on, a transaction takes the runs its
+    process's last commit sealed instead of parsing the run index, but only while the file has that
+    seal's stamp; what it takes is what parsing gives."""
+    from helpers import dwl
+
+    from dwl_cli.store import commit
+    from dwl_cli.store.seal import stamp_of
+
+    path = copy_store(practiced)
+    r = dwl("practice", "--store", path, "--runs", "3", "--seed", "5", "-q")
+    assert r.exit_code == 0, r.stderr
+    stamp, runs = commit._runs_sealed_here[path]
+    assert stamp == stamp_of(os.stat(path))
+    assert runs == read_summary(path).runs  # what the run index gives, parsed afresh
+    planted = runs[:-1]  # not the store's: seen only if the transaction takes the kept runs
+    commit._runs_sealed_here[path] = (stamp, planted)
+    with transaction(path) as tx:
+        assert tx.runs == planted
+    assert commit._runs_sealed_here[path][1] == planted  # (what that commit sealed)
+    commit._runs_sealed_here[path] = (stamp_of(os.stat(path)), planted)
+    os.utime(path, ns=(time.time_ns(), time.time_ns()))  # another program wrote to it since
+    with transaction(path) as tx:
+        assert tx.runs == runs  # parsed (and checked in full: the seal no longer matches either)

@@ -84,9 +84,9 @@ from dwl_cli.store import index, journal
 from dwl_cli.store.locking import store_lock
 from dwl_cli.store.overlay import Copier, Overlay, patch, release
 from dwl_cli.store.access import check_path, damaged, guard, opened, trusted, version_of
-from dwl_cli.store.reader import check_points, run_of, summary_of
+from dwl_cli.store.reader import RunSummary, check_points, run_of, summary_of
 from dwl_cli.store.schema import FORMAT, GROUPS, SCHEMA_VERSION, number_key
-from dwl_cli.store.seal import write_seal
+from dwl_cli.store.seal import stamp_of, write_seal
 from dwl_cli.store.signals import sigint_deferred
 from dwl_cli.store.values import attributes
 from dwl_cli.store.writer import Transaction
@@ -227,6 +227,23 @@ def _check_writable(path: Path, real: Path, exists: bool) -> None:
                         "or copy the store to a writable directory.")
 
 
+_runs_sealed_here: dict[Path, tuple[str, tuple[RunSummary, ...]]] = {}
+"""The runs of the store file this process's last commit to it sealed, with the seal's stamp: the next
+transaction of this process on a file still of that stamp (nothing has written to it since) takes them
+instead of parsing the run index again (`dwl practice --runs N` commits N times)."""
+_RUNS_KEPT = 4
+"""Stores whose runs :data:`_runs_sealed_here` keeps (the latest committed to)."""
+
+
+def _remember(real: Path, stamp: str | None, tx: Transaction) -> None:
+    """Keep the runs of the commit just sealed as ``stamp`` (forget the file's when it was not sealed)."""
+    _runs_sealed_here.pop(real, None)
+    if stamp is not None and tx.runs is not None:
+        _runs_sealed_here[real] = (stamp, tx.runs)
+        while len(_runs_sealed_here) > _RUNS_KEPT:  # a process that writes many stores keeps the last few
+            del _runs_sealed_here[next(iter(_runs_sealed_here))]
+
+
 def _temp_file(real: Path, shown: Path) -> tuple[int, Path]:
     """A new temp file beside the store (Ctrl-C cannot fall between making it and naming it)."""
     with sigint_deferred():
@@ -326,21 +343,24 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
             with f:
                 with guard(path):
                     sealed = trusted(f, real, st)
-                    s = summary_of(f, path, sealed=sealed)  # refuse a damaged store before any work is done:
+                    known = _runs_sealed_here.get(real) if sealed else None  # this process's last commit sealed it
+                    runs = known[1] if known is not None and st is not None and known[0] == stamp_of(st) else None
+                    s = summary_of(f, path, runs, sealed=sealed)  # refuse a damaged store before any work is done:
                     if not sealed:  # never copy NaN, infinity or wrong shapes on into a new version
                         _check_in_full(f, path)
                         if version_of(f) < SCHEMA_VERSION:
                             _migrate(f, path)
                 if create is not None and exists:
                     _made_meanwhile(path, s, create[0], create[1])
-                yield Transaction(f, path, created=create is not None and not exists, runs=s.runs)
+                tx = Transaction(f, path, created=create is not None and not exists, runs=s.runs)
+                yield tx
                 f.attrs["written_by"] = __version__
                 _stage("written")
             if isinstance(image, Overlay) and copier is None:
                 if journal.commit(real, base, image, path, _stage):
                     os.close(base)
                     base = -1
-                    write_seal(real)
+                    _remember(real, write_seal(real), tx)
                     return
                 fd, tmp = _temp_file(real, path)  # a reader opened the store meanwhile: copy it now
                 copier = Copier(fd, base, image.base_size)
@@ -375,7 +395,7 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
                 base = -1
             _stage("replaced")
             sync_directory(real.parent, path, "the store's new version")
-            write_seal(real)
+            _remember(real, write_seal(real), tx)
         except BaseException:
             if copier is not None:
                 copier.cancel()  # before its descriptors are closed

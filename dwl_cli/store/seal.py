@@ -69,8 +69,10 @@ def wait_past(st: os.stat_result) -> None:
         time.sleep(0.0005)
 
 
-def write_seal(real: Path) -> None:
-    """Seal the store file ``real`` as it is now (call with the store's lock held, after the rename).
+def write_seal(real: Path) -> str | None:
+    """Seal the store file ``real`` as it is now (call with the store's lock held, after the rename); the
+    seal's stamp of the file (what :func:`stamp_of` gives while nothing writes to it), or None when none
+    was written.
 
     Never raises: a seal that cannot be written (a read-only lock file, a full disk) costs the next
     command a full check, nothing more.
@@ -78,20 +80,28 @@ def write_seal(real: Path) -> None:
     try:
         st = os.stat(real)
         if st.st_ctime_ns % _COARSE_FS == 0 and st.st_mtime_ns % _COARSE_FS == 0:
-            return  # a file system that keeps times to 10 ms or coarser (FAT, ext3, some NFS servers): no seal
+            return None  # a file system that keeps times to 10 ms or coarser (FAT, ext3, some NFS servers): no seal
         wait_past(st)
         if _stamp(os.stat(real)) != _stamp(st):  # changed while we waited: leave it unsealed
-            return
+            return None
         fd = os.open(seal_path(real), os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o666)
         try:
-            if stat.S_ISREG(os.fstat(fd).st_mode):
-                line = _line(st)
-                os.ftruncate(fd, 0)
-                os.pwrite(fd, line, 0)
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                return None
+            line = _line(st)
+            os.ftruncate(fd, 0)
+            if os.pwrite(fd, line, 0) != len(line):
+                return None
         finally:
             os.close(fd)
+        return _stamp(st)
     except OSError:
-        pass
+        return None
+
+
+def stamp_of(st: os.stat_result) -> str:
+    """The seal's stamp of a file ``fstat`` gave as ``st`` (device, inode, size, modification and change times)."""
+    return _stamp(st)
 
 
 def is_sealed(real: Path, st: os.stat_result) -> bool:

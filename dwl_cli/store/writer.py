@@ -69,6 +69,11 @@ class Transaction:
         self._runs = s.runs
         return s
 
+    @property
+    def runs(self) -> tuple[RunSummary, ...] | None:
+        """Every run's summary as the transaction has them, its own runs added (None where it has not read them)."""
+        return self._runs
+
     def points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """``{source: (obs (n, 5), act (n, 2))}`` inside the transaction, in insertion order."""
         with guard(self._path):
