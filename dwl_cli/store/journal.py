@@ -256,18 +256,27 @@ def recover(real: Path, shown: Path) -> bool:
     return True
 
 
-def _wait_exclusive(fd: int, shown: Path) -> None:
+def _poll(attempt: Callable[[], bool], refusal: str) -> None:
+    """Call ``attempt`` until it returns True, every 10 ms; after :data:`_RECOVERY_TIMEOUT` s, a StoreError
+    ``refusal``."""
     deadline = time.monotonic() + _RECOVERY_TIMEOUT
-    while True:
+    while not attempt():
+        if time.monotonic() > deadline:
+            raise StoreError(refusal)
+        time.sleep(0.01)
+
+
+def _wait_exclusive(fd: int, shown: Path) -> None:
+    def attempt() -> bool:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return
+            return True
         except BlockingIOError:
-            if time.monotonic() > deadline:
-                raise StoreError(f"{shown}: a dwl writer was killed while committing, and another process has had the "
-                                 f"store open for more than {_RECOVERY_TIMEOUT:g} s since, so its old version cannot be "
-                                 "put back; close that process and run again.") from None
-            time.sleep(0.01)
+            return False
+
+    _poll(attempt, f"{shown}: a dwl writer was killed while committing, and another process has had the store open "
+                   f"for more than {_RECOVERY_TIMEOUT:g} s since, so its old version cannot be put back; close that "
+                   "process and run again.")
 
 
 # ---------------------------------------------------------------- reading under a shared lock
@@ -322,17 +331,19 @@ def read_lock(real: Path, shown: Path) -> Iterator[str]:
 def _recover_for_reading(real: Path, shown: Path) -> None:
     """Put back a killed writer's journal for a reader: under the store's lock, taken in short tries while
     the journal is there (a writer that takes the lock first puts it back itself)."""
-    deadline = time.monotonic() + _RECOVERY_TIMEOUT
-    while journal_path(real).exists():
+    def attempt() -> bool:
+        if not journal_path(real).exists():
+            return True
         try:
             with store_lock(real, 0.05):
                 recover(real, shown)
-            return
+            return True
         except LockTimeout:
-            if time.monotonic() > deadline:
-                raise StoreError(f"{shown}: a dwl writer was killed while committing, and another dwl process has "
-                                 f"held the store's lock for more than {_RECOVERY_TIMEOUT:g} s since; nothing was "
-                                 "read. Run again when it has finished.") from None
+            return False
+
+    _poll(attempt, f"{shown}: a dwl writer was killed while committing, and another dwl process has held the "
+                   f"store's lock for more than {_RECOVERY_TIMEOUT:g} s since; nothing was read. Run again when it "
+                   "has finished.")
 
 
 # ---------------------------------------------------------------- the commit

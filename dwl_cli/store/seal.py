@@ -44,12 +44,13 @@ def seal_path(real: Path) -> Path:
     return real.with_name(real.name + ".lock")
 
 
-def _stamp(st: os.stat_result) -> str:
+def stamp_of(st: os.stat_result) -> str:
+    """The seal's stamp of a file ``stat`` gave as ``st`` (device, inode, size, modification and change times)."""
     return f"{st.st_dev} {st.st_ino} {st.st_size} {st.st_mtime_ns} {st.st_ctime_ns}"
 
 
 def _line(st: os.stat_result) -> bytes:
-    return f"{MAGIC} {_stamp(st)}\n".encode()
+    return f"{MAGIC} {stamp_of(st)}\n".encode()
 
 
 def _now_coarse() -> int:
@@ -82,7 +83,7 @@ def write_seal(real: Path) -> str | None:
         if st.st_ctime_ns % _COARSE_FS == 0 and st.st_mtime_ns % _COARSE_FS == 0:
             return None  # a file system that keeps times to 10 ms or coarser (FAT, ext3, some NFS servers): no seal
         wait_past(st)
-        if _stamp(os.stat(real)) != _stamp(st):  # changed while we waited: leave it unsealed
+        if stamp_of(os.stat(real)) != stamp_of(st):  # changed while we waited: leave it unsealed
             return None
         fd = os.open(seal_path(real), os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o666)
         try:
@@ -94,14 +95,10 @@ def write_seal(real: Path) -> str | None:
                 return None
         finally:
             os.close(fd)
-        return _stamp(st)
+        return stamp_of(st)
     except OSError:
         return None
 
-
-def stamp_of(st: os.stat_result) -> str:
-    """The seal's stamp of a file ``fstat`` gave as ``st`` (device, inode, size, modification and change times)."""
-    return _stamp(st)
 
 
 def is_sealed(real: Path, st: os.stat_result) -> bool:
