@@ -225,3 +225,19 @@ def test_check_finds_a_run_driven_on_another_track(tmp_path: Path):
     assert r.exit_code == 1
     assert "run 2: recorded on track 'chicane', but the store's track is 'paper'" in r.stdout
     assert "outside the store's track 'paper'" in r.stdout and "not driven on this track" in r.stdout
+
+
+def test_poses_are_judged_by_where_they_lie_not_by_the_progress_recorded(copy: Path):
+    """The pose check clears a pose near the centerline point at the run's recorded progress, and locates
+    the rest: a run whose progress was rewritten (pointing far along the track) but whose poses lie on it
+    has a metric problem, and no pose problem; poses moved off the corridor are found whatever the progress."""
+    with h5py.File(copy, "r+") as f:
+        _replace("runs/000001/progress", lambda a: np.full_like(a, 5.0))(f)
+    r = dwl("check", "--store", copy)
+    assert r.exit_code == 1 and "run 1: distance is" in r.stdout, r.stdout
+    assert "outside the store's track" not in r.stdout
+    with h5py.File(copy, "r+") as f:
+        _replace("runs/000002/pose", lambda a: a + np.array([0.0, 30.0, 0.0]))(f)
+    r = dwl("check", "--store", copy)
+    assert r.exit_code == 1 and "run 2: " in r.stdout and "pose(s) lie outside the store's track" in r.stdout, r.stdout
+    assert "run 1: " in r.stdout and r.stdout.count("pose(s) lie outside") == 1

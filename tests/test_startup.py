@@ -29,3 +29,16 @@ def test_dwl_info_imports_neither_numba_scipy_nor_the_experiments(tmp_path: Path
     for args in (["info", "--store", str(store)], ["info", "--store", str(store), "--json"]):
         r = subprocess.run([sys.executable, "-c", CODE, *args], capture_output=True, text=True, cwd=ROOT, check=True)
         assert r.stdout.strip() and r.stderr.splitlines()[-1] == "heavy:", r.stderr
+
+
+def test_dwl_check_of_a_sound_store_loads_neither_numba_nor_scipy(tmp_path: Path):
+    """`dwl check` clears every pose of a sound store without the compiled locator (0.6 s to load numba
+    and its cache) and checks a shipped track's overlaps without scipy's KD-tree (0.2 s to import)."""
+    store = tmp_path / "s.h5"
+    assert dwl("demonstrate", "--store", store, "--runs", 1, "--bandwidth", 0.05).exit_code == 0
+    assert dwl("practice", "--store", store, "--runs", 1, "-q").exit_code == 0
+    r = subprocess.run([sys.executable, "-c", CODE, "check", "--store", str(store)], capture_output=True, text=True,
+                       cwd=ROOT, check=True)
+    assert r.stdout.strip().endswith("ok: the store is sound")
+    heavy = r.stderr.splitlines()[-1].split()[1:]
+    assert not [m for m in heavy if m.split(".")[0] in ("numba", "scipy")], heavy

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from dwl_cli.core.models import Arc, Straight, TrackConfig
@@ -309,3 +309,40 @@ def test_a_piece_type_is_its_primitives_and_the_track_is_built_from_them():
     assert a.piece_of.tolist() == [0, 1, 2] and b.piece_of.tolist() == [0, 1, 1]
     with pytest.raises(InputError, match=r"field 'pieces\[1\].radius'"):
         Track(bend.model_copy(update={"pieces": start + [SBend(type="s_bend", radius=0.2)]}))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(0, 300), r=st.floats(0.05, 2.0), seed=st.integers(0, 2**32 - 1))
+def test_close_pairs_pairwise_and_by_kd_tree_are_the_same_pairs_in_the_same_order(n, r, seed, monkeypatch):
+    """Short tracks are checked pairwise in numpy, long ones with scipy's KD-tree: the same pairs i < j at
+    most r apart, in lexicographic order, either way (so a refusal names the same pair)."""
+    from dwl_cli.core import track
+
+    x, y = np.random.default_rng(seed).uniform(0, 5, (2, n))
+    pairwise = track._close_pairs(x, y, r)
+    with monkeypatch.context() as m:
+        m.setattr(track, "PAIRWISE_POINTS", -1)
+        by_tree = track._close_pairs(x, y, r)
+    d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+    want = [(i, j) for i in range(n) for j in range(i + 1, n) if d[i, j] <= r * (1 - 1e-12)]
+    assert pairwise.shape[1] == 2 and np.array_equal(pairwise, by_tree)
+    assert set(map(tuple, pairwise.tolist())) >= set(want)
+    assert pairwise.tolist() == sorted(pairwise.tolist())
+
+
+def test_a_long_track_is_checked_by_kd_tree_and_refused_the_same_way():
+    """A track of more centerline points than PAIRWISE_POINTS goes to the KD-tree, and is refused or
+    accepted as a short one is: test_config's return leg (out along y = 0, a hairpin back along y = 1,
+    a 20-degree arc, then a straight descending towards the first leg), with an 80 m first leg."""
+    from dwl_cli.core import track
+
+    def leg(length):
+        return TrackConfig(name="long", width=0.8, pieces=[
+            Straight(type="straight", length=80.0),
+            Arc(type="arc", radius=0.5, angle_deg=180, direction="left"),
+            Arc(type="arc", radius=1.0, angle_deg=20, direction="left"),
+            Straight(type="straight", length=length)])
+
+    assert Track(leg(0.3)).length / 0.05 > track.PAIRWISE_POINTS  # accepted: 0.837 m from the first leg
+    with pytest.raises(InputError, match=r"overlaps itself: the centerline at \d+\.\d\d m and at \d+\.\d\d m"):
+        Track(leg(1.0), source="long.toml")  # 0.598 m from it at its end: refused

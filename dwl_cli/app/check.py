@@ -134,7 +134,7 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
     practice: list[tuple[int, np.ndarray, tuple]] = []
     previous: list[RunOutcome] = []
     rewards: list[float] = []
-    poses: list[tuple[str, np.ndarray]] = []
+    poses: list[tuple[str, np.ndarray, np.ndarray]] = []
     updates = 0
     for run_id in verify.run_ids(p, runs_g):
         g = runs_g.groups[number_key(run_id)]
@@ -152,7 +152,7 @@ def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackCon
             continue
         k = arrays["obs"].shape[0]
         _check_metrics(p, where, a, scalars, arrays, k, track, robot)
-        poses.append((where, arrays["pose"]))
+        poses.append((where, arrays["pose"], arrays["progress"]))
         opt = verify.learner_arrays(p, where, g, k, None if names is None else len(names))
         if kind == "practice":
             need = [n for n in LEARNER_ARRAYS if n not in opt]
@@ -198,16 +198,27 @@ def _geometry(track: TrackConfig | None) -> Track | None:
 POSE_TOLERANCE = 1e-6  # m past the corridor's border a recorded pose may lie (rounding)
 
 
-def _check_poses(p: Problems, poses: list[tuple[str, np.ndarray]], geometry: Track | None) -> None:
+def _check_poses(p: Problems, poses: list[tuple[str, np.ndarray, np.ndarray]], geometry: Track | None) -> None:
     """Every pose at which a run saw its observations lies inside the store's corridor (a run driven on
-    another track does not); ``poses`` are (where, pose (k, 3)) of the runs, located all at once."""
-    poses = [(where, pose) for where, pose in poses if len(pose) and pose.ndim == 2 and pose.shape[1] == 3]
+    another track does not); ``poses`` are (where, pose (k, 3), progress (k,)) of the runs, checked all at once.
+
+    A pose is cleared without locating it when it lies within the corridor's half-width of the centerline
+    point at the progress the run had reached before it (its distance to any centerline point bounds its
+    distance to the centerline): in a sound store every pose is, and no pose needs the compiled locator
+    (nor its 0.6 s of loading).  The others are located: the problems are those locating every pose gives.
+    """
+    poses = [(where, pose, progress) for where, pose, progress in poses
+             if len(pose) and pose.ndim == 2 and pose.shape[1] == 3 and progress.shape == (len(pose),)]
     if geometry is None or not poses:
         return
-    every = np.concatenate([pose for _, pose in poses])
-    off = geometry.locate(every[:, 0], every[:, 1]).offset - geometry.half_width
-    starts = np.cumsum([0] + [len(pose) for _, pose in poses])
-    for (where, _), a, b in zip(poses, starts[:-1], starts[1:]):
+    every = np.concatenate([pose for _, pose, _ in poses])
+    # the progress before each step: 0 at a run's start, then the progress after the step before
+    cx, cy, _ = geometry.point_at(np.concatenate([np.concatenate([[0.0], progress[:-1]]) for *_, progress in poses]))
+    off = np.hypot(every[:, 0] - cx, every[:, 1] - cy) - geometry.half_width  # >= each pose's distance past the border
+    if (rest := np.flatnonzero(off > POSE_TOLERANCE)).size:
+        off[rest] = geometry.locate(every[rest, 0], every[rest, 1]).offset - geometry.half_width
+    starts = np.cumsum([0] + [len(pose) for _, pose, _ in poses])
+    for (where, *_), a, b in zip(poses, starts[:-1], starts[1:]):
         if (bad := np.flatnonzero(off[a:b] > POSE_TOLERANCE)).size:
             t = int(bad[0])
             p.add(where, f"{bad.size} pose(s) lie outside the store's track '{geometry.name}', the first at step {t} "

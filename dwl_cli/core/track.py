@@ -46,6 +46,25 @@ def atan2_libm(y: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.array(list(map(math.atan2, y.ravel().tolist(), x.ravel().tolist())), dtype=float).reshape(y.shape)
 
 
+PAIRWISE_POINTS = 1024
+"""Up to this many centerline points, the overlap check compares every pair in numpy (8 MB at most);
+more go to scipy's KD-tree, which takes about 0.2 s to import (every shipped track is shorter)."""
+
+
+def _close_pairs(x: np.ndarray, y: np.ndarray, r: float) -> np.ndarray:
+    """(p, 2) int: the pairs i < j of points (x, y) ((n,) float64 each) at most ``r`` apart, in
+    lexicographic order (so a refusal names the same pair whichever way they were found)."""
+    if len(x) <= PAIRWISE_POINTS:
+        d2 = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
+        return np.argwhere(np.triu(d2 <= r * r, 1))
+    from scipy.spatial import (
+        cKDTree,  # lazy: start-up time (scipy.spatial is slow to import)
+    )
+
+    pairs = cKDTree(np.column_stack([x, y])).query_pairs(r, output_type="ndarray")
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))] if len(pairs) else pairs.reshape(0, 2)
+
+
 @dataclass(frozen=True)
 class Location:
     """Where B positions are relative to the centerline.
@@ -307,11 +326,7 @@ class Track:
         s = np.linspace(0.0, self.length, n)
         x, y, _ = self.point_at(s)
         gap = math.pi * self.width / 2 + 2 * step
-        from scipy.spatial import (
-            cKDTree,  # lazy: start-up time (scipy.spatial is slow to import)
-        )
-
-        pairs = cKDTree(np.column_stack([x, y])).query_pairs(self.width - 1e-9, output_type="ndarray")
+        pairs = _close_pairs(x, y, self.width - 1e-9)
         if len(pairs):
             far = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > gap
             if far.any():
