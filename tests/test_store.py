@@ -826,6 +826,48 @@ def test_stored_of_says_what_h5py_says_of_every_layout(tmp_path: Path) -> None:
             assert bool(s.outside) == (ds.is_virtual or bool(ds.external)), name
 
 
+@pytest.mark.parametrize("userblock", [0, 512])
+def test_values_read_from_the_file_descriptor_are_h5pys(tmp_path: Path, userblock: int) -> None:
+    """Given the file's descriptor, values_of reads a contiguous dataset's bytes where HDF5 says they lie
+    (past a user block too, in either byte order): the values h5py reads; every other layout is read by
+    HDF5 as before."""
+    from dwl_cli.store.values import stored_of, values_of
+
+    path = tmp_path / "v.h5"
+    rng = np.random.default_rng(3)
+    with h5py.File(path, "w", userblock_size=userblock) as f:
+        f.create_dataset("f8", data=rng.normal(size=(7, 5)))
+        f.create_dataset("big_endian", data=rng.normal(size=6).astype(">f8"))
+        f.create_dataset("i16", data=rng.integers(-5, 5, 9).astype(np.int16))
+        f.create_dataset("chunked", data=rng.normal(size=10), chunks=(4,), maxshape=(None,))
+        f.create_dataset("filtered", data=np.arange(10.0), chunks=(5,), compression="gzip")
+        f.create_dataset("scalar", data=2.5)
+    with h5py.File(path, "r") as f:
+        fd = f.id.get_vfd_handle()
+        for name, ds in f.items():
+            s = stored_of(ds)
+            assert (s.offset is not None) == (name in ("f8", "big_endian", "i16", "scalar")), name
+            got = values_of(ds, s, fd)
+            assert got.dtype == ds.dtype and np.array_equal(got, ds[()]), name
+            assert name == "scalar" or (got.flags.writeable and got.flags.c_contiguous)
+
+
+def test_a_short_read_from_the_descriptor_is_not_taken(tmp_path: Path) -> None:
+    """Fewer bytes from the descriptor than the dataset needs (here: an offset 8 bytes before the file's
+    end): values_of does not take them; HDF5 reads the dataset."""
+    import dataclasses
+
+    from dwl_cli.store.values import stored_of, values_of
+
+    path = tmp_path / "s.h5"
+    with h5py.File(path, "w") as f:
+        f.create_dataset("a", data=np.arange(100.0))
+    with h5py.File(path, "r") as f:
+        ds = f["a"]
+        s = dataclasses.replace(stored_of(ds), offset=path.stat().st_size - 8)
+        assert np.array_equal(values_of(ds, s, f.id.get_vfd_handle()), np.arange(100.0))
+
+
 def test_a_process_reuses_the_runs_its_last_commit_sealed_only_while_nothing_wrote_since(
         practiced: Path, copy_store, tmp_path: Path) -> None:
     """`dwl practice --runs N` commits N times: from the second on, a transaction takes the runs its

@@ -183,6 +183,10 @@ class Stored:
     stored_bytes: int = 0
     """The bytes the file has allocated to it."""
     compressed: bool = False
+    numpy_dtype: np.dtype | None = field(default=None, compare=False, repr=False)
+    """The dtype h5py reads it as (kept: reading it again costs about 16 us a dataset)."""
+    offset: int | None = field(default=None, compare=False, repr=False)
+    """Where in the file its data start, for a contiguous dataset the file holds (None otherwise)."""
 
     @property
     def readable(self) -> bool:
@@ -214,7 +218,7 @@ def stored_of(ds: h5py.Dataset | h5py.h5d.DatasetID) -> Stored:
     address in the file, which only a contiguous one in the file has; only a chunked or virtual dataset
     can have a maxshape other than its shape, and only a chunked one filters)."""
     dsid = ds.id if isinstance(ds, h5py.Dataset) else ds
-    if dsid.get_offset() is not None:  # its data at an address in this file: contiguous, not external, unfiltered
+    if (offset := dsid.get_offset()) is not None:  # its data at an address in this file: contiguous, not external, unfiltered
         dcpl, layout, outside = None, h5py.h5d.CONTIGUOUS, ""  # (the creation property list costs 3 times as much)
     else:
         dcpl = dsid.get_create_plist()
@@ -235,7 +239,8 @@ def stored_of(ds: h5py.Dataset | h5py.h5d.DatasetID) -> Stored:
     chunked = layout == h5py.h5d.CHUNKED
     return Stored(dtype=_dtype_name_of(dt), shape=shape, chunked=chunked, maxshape=maxshape, outside=outside,
                   nbytes=math.prod(shape) * dt.itemsize if shape is not None else 0,
-                  stored_bytes=dsid.get_storage_size(), compressed=chunked and dcpl is not None and dcpl.get_nfilters() > 0)
+                  stored_bytes=dsid.get_storage_size(), compressed=chunked and dcpl is not None and dcpl.get_nfilters() > 0,
+                  numpy_dtype=dt, offset=offset)
 
 
 def last_member(g: h5py.Group) -> str | None:
@@ -275,17 +280,26 @@ def has_member(g: h5py.Group, name: str) -> bool:
     return g.id.links.exists(name.encode("utf-8", "surrogateescape"))
 
 
-def values_of(ds: h5py.Dataset | h5py.h5d.DatasetID, s: Stored | None = None) -> np.ndarray:
+def values_of(ds: h5py.Dataset | h5py.h5d.DatasetID, s: Stored | None = None, fd: int | None = None) -> np.ndarray:
     """``ds[()]`` (``ds`` a dataset or its low-level id), the same values, read faster: strings as ``str``
-    objects, numbers straight into an array."""
+    objects, numbers straight into an array.
+
+    ``fd``: the descriptor of the file ``ds`` is in, open by HDF5's default (sec2) driver, whose bytes
+    are the file's.  A contiguous dataset's numbers are then read from it where HDF5 says they lie (its
+    offset, from the file's start), in the file's byte order, as HDF5 would read them: 3-5 us against
+    H5Dread's 25 us for a run's small arrays.  A short read (a file cut short) falls back to H5Dread,
+    which says what is wrong.
+    """
     dsid = ds.id if isinstance(ds, h5py.Dataset) else ds
-    s = stored_of(dsid) if s is None else s
+    s = stored_of(dsid) if s is None or s.numpy_dtype is None else s
     if s.dtype == "str":
         return np.array(h5py.Dataset(dsid).asstr()[()], dtype=object)
-    if not s.shape or not s.nbytes or dsid.dtype.kind not in "iuf":
+    dt = s.numpy_dtype
+    if not s.shape or not s.nbytes or dt.kind not in "iuf":
         return h5py.Dataset(dsid)[()]
-    out = np.empty(s.shape, dtype=dsid.dtype)
-    dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
+    out = np.empty(s.shape, dtype=dt)
+    if fd is None or s.offset is None or os.preadv(fd, [memoryview(out).cast("B")], s.offset) != s.nbytes:
+        dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
     return out
 
 

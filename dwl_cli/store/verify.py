@@ -93,7 +93,7 @@ class RawGroup:
     attr_error: str = ""
 
 
-def raw_group(g: h5py.Group, seen: dict[int, str] | None = None) -> RawGroup:
+def raw_group(g: h5py.Group, seen: dict[int, str] | None = None, fd: int | None = None) -> RawGroup:
     """``g`` as plain data (links not followed, each group read once: ``seen`` maps the groups read to their
     names); what cannot be read is said so.
 
@@ -101,7 +101,8 @@ def raw_group(g: h5py.Group, seen: dict[int, str] | None = None) -> RawGroup:
     and attributes): the high-level objects cost tens of microseconds each.  What is not a hard link to
     a group or dataset, and attributes of other types than dwl writes, are read as h5py reads them.
     """
-    seen = {} if seen is None else seen
+    if seen is None:  # the first group: its file's descriptor, to read numbers from (:func:`values_of`)
+        seen, fd = {}, g.file.id.get_vfd_handle() if g.file.driver == "sec2" else None
     seen[hash(g.id)] = g.name
     try:
         attrs, attr_error = attributes(g), ""
@@ -117,11 +118,11 @@ def raw_group(g: h5py.Group, seen: dict[int, str] | None = None) -> RawGroup:
                 if (first := seen.get(hash(obj))) is not None:
                     others[name] = f"another name of the group {first!r}"
                 else:
-                    groups[name] = raw_group(h5py.Group(obj), seen)
+                    groups[name] = raw_group(h5py.Group(obj), seen, fd)
             elif isinstance(obj, h5py.h5d.DatasetID):
                 s = stored_of(obj)
                 if s.readable:
-                    arrays[name] = values_of(obj, s)
+                    arrays[name] = values_of(obj, s, fd)
                 stored[name] = s
             else:
                 item = member_of(g, name)
