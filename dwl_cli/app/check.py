@@ -212,17 +212,21 @@ def _check_poses(p: Problems, poses: list[tuple[str, np.ndarray, np.ndarray]], g
     if geometry is None or not poses:
         return
     every = np.concatenate([pose for _, pose, _ in poses])
-    # the progress before each step: 0 at a run's start, then the progress after the step before
-    cx, cy, _ = geometry.point_at(np.concatenate([np.concatenate([[0.0], progress[:-1]]) for *_, progress in poses]))
-    off = np.hypot(every[:, 0] - cx, every[:, 1] - cy) - geometry.half_width  # >= each pose's distance past the border
-    if (rest := np.flatnonzero(off > POSE_TOLERANCE)).size:
-        off[rest] = geometry.locate(every[rest, 0], every[rest, 1]).offset - geometry.half_width
     starts = np.cumsum([0] + [len(pose) for _, pose, _ in poses])
-    for (where, *_), a, b in zip(poses, starts[:-1], starts[1:]):
-        if (bad := np.flatnonzero(off[a:b] > POSE_TOLERANCE)).size:
-            t = int(bad[0])
-            p.add(where, f"{bad.size} pose(s) lie outside the store's track '{geometry.name}', the first at step {t} "
-                         f"({off[a + t]:.3g} m past its border): the run was not driven on this track")
+    before = np.empty(len(every))  # the progress before each step: 0 at a run's start, else after the step before
+    before[1:] = np.concatenate([progress for *_, progress in poses])[:-1]
+    before[starts[:-1]] = 0.0
+    cx, cy, _ = geometry.point_at(before)
+    off = np.hypot(every[:, 0] - cx, every[:, 1] - cy) - geometry.half_width  # >= each pose's distance past the border
+    if not (rest := np.flatnonzero(off > POSE_TOLERANCE)).size:
+        return
+    off[rest] = geometry.locate(every[rest, 0], every[rest, 1]).offset - geometry.half_width
+    for i in np.unique(np.searchsorted(starts, rest[off[rest] > POSE_TOLERANCE], side="right") - 1):
+        (where, *_), a, b = poses[i], starts[i], starts[i + 1]
+        bad = np.flatnonzero(off[a:b] > POSE_TOLERANCE)
+        t = int(bad[0])
+        p.add(where, f"{bad.size} pose(s) lie outside the store's track '{geometry.name}', the first at step {t} "
+                     f"({off[a + t]:.3g} m past its border): the run was not driven on this track")
 
 
 def _check_metrics(p: Problems, where: str, a: dict, scalars: dict, arrays: dict, k: int,

@@ -211,6 +211,21 @@ def _dtype_name_of(dt: np.dtype) -> str:
     return name
 
 
+_PLAIN_TYPES = ((h5py.h5t.IEEE_F64LE, np.dtype("<f8")), (h5py.h5t.STD_I16LE, np.dtype("<i2")),
+                (h5py.h5t.STD_I64LE, np.dtype("<i8")))
+"""The HDF5 types of a store's arrays, and the dtypes h5py reads them as."""
+
+
+def _dtype_of(dsid: h5py.h5d.DatasetID) -> np.dtype:
+    """``dsid.dtype``: found by comparing its HDF5 type with a store's array types (7 us), else as h5py
+    converts it (16 us)."""
+    tid = dsid.get_type()
+    for plain, dt in _PLAIN_TYPES:
+        if tid == plain:
+            return dt
+    return dsid.dtype
+
+
 def stored_of(ds: h5py.Dataset | h5py.h5d.DatasetID) -> Stored:
     """How the file keeps ``ds`` (a dataset, or its low-level id): its dtype, shape, chunking, the bytes it
     has, and whether its data are outside the file (what h5py's ``is_virtual``, ``external``, ``chunks``,
@@ -227,7 +242,7 @@ def stored_of(ds: h5py.Dataset | h5py.h5d.DatasetID) -> Stored:
         outside = ("in the source files of a virtual dataset" if layout == h5py.h5d.VIRTUAL
                    else f"in external files ({', '.join(repr(os.fsdecode(dcpl.get_external(i)[0])) for i in range(n_external))})"
                    if n_external else "")
-    dt = dsid.dtype
+    dt = _dtype_of(dsid)
     space = dsid.get_space()
     shape = space.shape
     if shape is None:
