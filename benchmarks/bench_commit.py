@@ -27,8 +27,8 @@ store file, made beside the transaction's work, costs it nothing where the simul
 (:func:`~dwl_cli.app.check.check_store`, :func:`~dwl_cli.app.export.export`,
 :func:`~dwl_cli.app.info.info`), in this process; ``export (read)`` is export's reading alone (the store
 cut into episodes, about 14 per run here, each of which the robomimic file holds as a group of 5
-datasets); `info` is also timed as a fresh `dwl info --json`
-process (interpreter start and imports included).
+datasets); `check` and `info` are also timed as fresh `dwl check` and `dwl info --json` processes
+(interpreter start and imports included), as a user runs them.
 
 Every figure is the median (and min) of ``--repeat`` samples, the sizes measured in turn within each
 round, so a slow minute of the shared machine falls on all sizes alike; the targets (commit at 1,000 runs
@@ -211,9 +211,26 @@ def info(path: Path) -> None:
     assert info_of(path)["runs"]["total"] >= 10
 
 
+def _tree() -> Path:
+    """Where the dwl_cli this process imported lies: a child started there by ``python -m dwl_cli`` imports
+    the same one (``-m`` puts the working directory first on the path)."""
+    import dwl_cli
+
+    return Path(dwl_cli.__file__).resolve().parents[1]
+
+
+_TREE = _tree()
+
+
 def info_process(path: Path) -> None:
     subprocess.run([sys.executable, "-m", "dwl_cli", "info", "--store", str(path), "--json"], check=True,
-                   stdout=subprocess.DEVNULL)
+                   stdout=subprocess.DEVNULL, cwd=_TREE)
+
+
+def check_process(path: Path) -> None:
+    """`dwl check` as a user runs it: a fresh process (interpreter start, imports and loading included)."""
+    subprocess.run([sys.executable, "-m", "dwl_cli", "check", "--store", str(path)], check=True,
+                   stdout=subprocess.DEVNULL, cwd=_TREE)
 
 
 def seconds(fn, *args) -> float:
@@ -250,7 +267,7 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=None, help="build the stores in a temp directory under DIR "
                     "(another file system: e.g. one that clones)")
     ap.add_argument("--only", nargs="+", default=None, metavar="TASK",
-                    help="time only these (commit, 'commit (copying)', 'practice - its run', 'whole-file copy', check, "
+                    help="time only these (commit, 'commit (copying)', 'practice - its run', 'whole-file copy', check, 'check (process)', "
                          "'export (read)', export, 'export (minari)', info, 'info (process)')")
     args = ap.parse_args()
     sizes, rounds = ([10, 100], 2) if args.quick else (sorted(args.sizes), args.repeat)
@@ -275,7 +292,7 @@ def main() -> None:
         print(f"  a commit here: {commit_how(d)}; a commit's copy of the store file: {copy_method(d)}")
         tasks = {"commit": lambda p: commit(p, res), "commit (copying)": lambda p: commit_copying(p, res),
                  "practice - its run": practice_rest, "whole-file copy": whole_file,
-                 "check": check, "export (read)": export_read, "export": export,
+                 "check": check, "check (process)": check_process, "export (read)": export_read, "export": export,
                  "export (minari)": lambda p: export(p, "minari"), "info": info,
                  "info (process)": info_process}
         if args.only:
@@ -304,7 +321,7 @@ def main() -> None:
                 ratio = [b / a for a, b in zip(times[name][small], times[name][big])]
                 print(f"{name} at {big} runs / at {small} runs: {statistics.median(ratio):.2f}x "
                       f"(min {min(ratio):.2f}x); target within {TARGETS['commit ratio']:g}x")
-        for name in ("check", "export (read)", "export", "export (minari)", "info", "info (process)"):
+        for name in ("check", "check (process)", "export (read)", "export", "export (minari)", "info", "info (process)"):
             if name in tasks:
                 m = statistics.median(times[name][big])
                 target = TARGETS[name.split()[0]]
