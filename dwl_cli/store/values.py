@@ -376,8 +376,8 @@ def layout_problem(name: str, s: Stored, spec: Array, extendable: bool = False, 
     if not s.readable:
         return f"{name} claims shape {s.shape} ({s.nbytes} bytes) but holds {s.stored_bytes} bytes"
     shape = spec.shape_for(**lengths)
-    want = "(" + ", ".join("n" if d is None else str(d) for d in shape) + (",)" if len(shape) == 1 else ")")
     if len(s.shape) != len(shape) or any(d is not None and d != n for d, n in zip(shape, s.shape)):
+        want = "(" + ", ".join("n" if d is None else str(d) for d in shape) + (",)" if len(shape) == 1 else ")")
         return f"{name} has shape {s.shape}, expected {want}"
     if s.dtype != _dtype_name(spec):
         return f"{name} has dtype {s.dtype}, expected {_dtype_name(spec)}"
