@@ -1,23 +1,23 @@
 """A store's points read where they lie: for a policy over a big store, without a copy of every point.
 
-:func:`stored_points` opens the store and yields ``{source: (obs, act)}`` as :func:`read_all_points`
-does, but each array is a :class:`StoredArray`: a view of the dataset in the open file, read one
-column at a time (:meth:`StoredArray.column`) by the one reader that wants that, the kernel policy
+:meth:`Snapshot.stored_points <dwl_cli.store.snapshot.Snapshot.stored_points>` (and
+:func:`~dwl_cli.store.snapshot.stored_points`, its one-part use) gives ``{source: (obs, act)}`` as
+:func:`~dwl_cli.store.snapshot.read_all_points` does, but each array is a :class:`StoredArray`: a view
+of the dataset in the open file, read one column at a time (:meth:`StoredArray.column`) by the one
+reader that wants that, the kernel policy
 (:class:`~dwl_cli.core.policy.SourceKernel` scales and sorts its points a dimension at a time into
 its own arrays).  So a policy over N points costs its own copy and a column, not its copy and every
 point read first (at 5M points, 280 MB less).  Anything else gets the whole array, checked as
-:func:`~dwl_cli.store.reader.read_all_points` checks it: ``numpy.asarray`` of one, or pickling one
+:func:`~dwl_cli.store.snapshot.read_all_points` checks it: ``numpy.asarray`` of one, or pickling one
 (to a worker process), reads it.
 
-The file stays open (read-only) for the ``with`` block: the arrays read the version of the store
-that was there when it was opened, even if a writer replaces the store meanwhile (a reader's open
-file keeps its version), so every source's points come from one version.
+The arrays read the snapshot's open file: the version of the store that was there when the snapshot
+opened it, even if a writer replaces the store meanwhile (:mod:`dwl_cli.store.snapshot`), so every
+source's points come from one version, the version of everything else read from that snapshot.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ import h5py
 import numpy as np
 
 from dwl_cli.store.access import damaged, dataset, guard, stored_values
-from dwl_cli.store.reader import reading, source_groups
+from dwl_cli.store.reader import source_groups
 from dwl_cli.store.schema import POINT_SETS
 
 
@@ -62,16 +62,13 @@ class StoredArray:
         return (np.asarray, (np.asarray(self),))  # a worker gets the array itself
 
 
-@contextmanager
-def stored_points(path: Path) -> Iterator[dict[str, tuple[StoredArray, StoredArray]]]:
-    """``{source: (obs (n, 5), act (n, 2))}`` of every source, in insertion order, as :class:`StoredArray`
-    views of the store open for the ``with`` block (the datasets' layouts checked on opening)."""
-    path = Path(path)
-    with reading(path) as f:
-        out = {}
-        for name, g in source_groups(f, path):
-            where = f"source '{name}'"
-            obs = dataset(path, where, g, "obs", POINT_SETS["obs"])
-            act = dataset(path, where, g, "act", POINT_SETS["act"], n=obs.shape[0])
-            out[name] = (StoredArray(path, f"{where}: obs", obs), StoredArray(path, f"{where}: act", act))
-        yield out
+def views_of(f: h5py.File, path: Path) -> dict[str, tuple[StoredArray, StoredArray]]:
+    """``{source: (obs (n, 5), act (n, 2))}`` of every source of the open store ``f``, in insertion order, as
+    :class:`StoredArray` views (the datasets' layouts checked), valid while ``f`` is open."""
+    out = {}
+    for name, g in source_groups(f, path):
+        where = f"source '{name}'"
+        obs = dataset(path, where, g, "obs", POINT_SETS["obs"])
+        act = dataset(path, where, g, "act", POINT_SETS["act"], n=obs.shape[0])
+        out[name] = (StoredArray(path, f"{where}: obs", obs), StoredArray(path, f"{where}: act", act))
+    return out

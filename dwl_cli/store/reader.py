@@ -1,9 +1,12 @@
-"""Reading a store: its summary, points, runs and records, and the raw view ``dwl check`` reads (the store
-opened and looked into through :mod:`dwl_cli.store.access`, every h5py call guarded).
+"""The parts of an open store: its summary, points, where the points came from, runs and records, each
+read from an open file (looked into through :mod:`dwl_cli.store.access`) and checked.  The store is
+opened by :func:`~dwl_cli.store.snapshot.snapshot` (the public readers, ``read_summary`` and the
+others, are one part of a snapshot each) and, for writing, by :mod:`~dwl_cli.store.commit`.
 
 Readers hold a shared ``flock`` on the store file while it is open (:func:`~dwl_cli.store.journal.read_lock`,
 taken by :func:`~dwl_cli.store.access.opened`): a commit in place never patches a file a reader has open
-(it copies instead), so they see the old or the new version, never a half-written one.  Reading refuses what no dwl writer produces with a
+(it copies instead), so they see the old or the new version, never a half-written one; every part read
+from one snapshot is of one version.  Reading refuses what no dwl writer produces with a
 :class:`StoreError` naming the store and the field, so a hand-edited or damaged store fails as bad
 input, never deep inside a computation: a group or dataset missing, of the other kind, or not kept
 in the store file (a soft or external link, external storage, a virtual dataset); a shape, dtype or
@@ -18,7 +21,7 @@ checked when they are read.  Any other store (edited, copied, of version 1) is c
 summary reads every run group's attributes (and, in version 2, checks the index against them) and every
 record group, and a transaction also reads every point and every run before it yields
 (:mod:`~dwl_cli.store.commit`), so every writer refuses such a store before it writes anything.
-:func:`read_raw` reads the store without these checks, as plain data
+:func:`~dwl_cli.store.snapshot.read_raw` reads the store without these checks, as plain data
 (:func:`dwl_cli.store.verify.raw_group`), for ``dwl check`` (:mod:`dwl_cli.app.check`).
 
 HDF5's own file locking is off (``locking=False``): it fails on many cluster file systems, and the
@@ -28,9 +31,6 @@ store's protocol (:mod:`dwl_cli.store.commit`) does not need it.
 from __future__ import annotations
 
 import json
-import os
-from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,16 +49,12 @@ from dwl_cli.store.access import (
     damaged,
     dataset,
     group,
-    guard,
     has,
     json_attr,
     members,
     numbered,
-    opened,
-    opened_stat,
     refuse,
     stored_values,
-    trusted,
     version_of,
     want,
 )
@@ -80,14 +76,12 @@ from dwl_cli.store.values import (
     Problems,
     RunAttrs,
     attributes,
-    checked_name,
     root_schema,
     run_arrays,
     run_schema,
     source_schema,
     values_of,
 )
-from dwl_cli.store.verify import RawGroup, raw_group
 
 
 @dataclass(frozen=True)
@@ -149,20 +143,6 @@ class StoreSummary:
         return {s.name: s.log_weight for s in self.sources}
 
 
-# ---------------------------------------------------------------- opening for reading
-@contextmanager
-def reading(path: Path) -> Iterator[h5py.File]:
-    with opened(path, "r", path) as f, guard(path):
-        yield f
-
-
-@contextmanager
-def reading_trusted(path: Path) -> Iterator[tuple[h5py.File, bool]]:
-    """The store open for reading, and whether it is sealed (:func:`~dwl_cli.store.access.trusted`)."""
-    with reading(path) as f:
-        yield f, trusted(f, Path(os.path.realpath(path)), opened_stat(f))
-
-
 # ---------------------------------------------------------------- the parts of an open store
 def _sources(f: h5py.File, path: Path) -> list[tuple[str, h5py.Group, tuple]]:
     """(name, group, (kind, order, introduced_run, log_weight)) of every source, in insertion order."""
@@ -190,8 +170,9 @@ def source_group(f: h5py.File, name: str, path: Path) -> h5py.Group:
 def _run_attrs(f: h5py.File, g: h5py.Group, path: Path, run_id: int,
                rows: Any = None) -> tuple[dict[str, Any], RunAttrs]:
     """The attributes of run ``run_id`` (its row of the run index, from ``rows`` when the caller has read
-    them; in version 1, its group's attributes), their types checked (:func:`~dwl_cli.store.values.run_schema`)."""
-    if version_of(f) >= 2:
+    them, :func:`index_texts`: never in version 1; in version 1, its group's attributes), their types checked
+    (:func:`~dwl_cli.store.values.run_schema`)."""
+    if rows is not None or version_of(f) >= 2:
         if rows is not None:
             if not 1 <= run_id <= len(rows):
                 raise damaged(path, f"run {run_id}: no row in the run index, which has {len(rows)}")
@@ -205,7 +186,7 @@ def _run_attrs(f: h5py.File, g: h5py.Group, path: Path, run_id: int,
 
 def _index_row(f: h5py.File, path: Path, run_id: int) -> tuple[dict, RunAttrs]:
     """Run ``run_id``'s row of the run index, checked."""
-    texts = _index_texts(f, path)
+    texts = index_texts(f, path)
     if not 1 <= run_id <= len(texts):
         raise damaged(path, f"run {run_id}: no row in the run index, which has {len(texts)}")
     return _checked_row(path, run_id, texts[run_id - 1])
@@ -238,13 +219,13 @@ def _source_info(name: str, g: h5py.Group, attrs: tuple, path: Path, extendable:
 
 def _index_rows(f: h5py.File, path: Path) -> list[tuple[dict, RunAttrs]]:
     """The rows of the run index, each checked (:func:`~dwl_cli.store.index.row_problems`), in run order."""
-    return [_checked_row(path, i + 1, text) for i, text in enumerate(_index_texts(f, path))]
+    return [_checked_row(path, i + 1, text) for i, text in enumerate(index_texts(f, path))]
 
 
 def _sealed_runs(f: h5py.File, path: Path) -> tuple[RunSummary, ...]:
     """The summaries of every run from the run index of a sealed store, whose rows were checked as they were
     written: parsed in one go, only what cannot be read refused (a store damaged under its seal)."""
-    texts = _index_texts(f, path)
+    texts = index_texts(f, path)
     try:
         rows = json.loads(b"[" + b",".join(texts) + b"]")
         extras = json.loads("[" + ",".join(row["extra"] for row in rows) + "]")
@@ -382,7 +363,7 @@ def run_of(f: h5py.File, path: Path, run_id: int, rows: Any = None) -> RunTrace:
     return trace
 
 
-def _index_texts(f: h5py.File, path: Path) -> list[bytes] | None:
+def index_texts(f: h5py.File, path: Path) -> list[bytes] | None:
     """Every row of the run index, as stored (None in version 1): one read of its bytes, its lines split."""
     if version_of(f) < 2:
         return None
@@ -391,6 +372,30 @@ def _index_texts(f: h5py.File, path: Path) -> list[bytes] | None:
         return index.rows_of(data)
     except ValueError as e:
         raise damaged(path, f"run_index: not lines of UTF-8 text ({e})") from None
+
+
+def episode_of(f: h5py.File, path: Path, run_id: int, rows: Any = None) -> tuple[RunSummary, Episode]:
+    """The summary and episode (the arrays every run has, not the learner's) of run ``run_id``, checked as
+    :func:`run_of` checks them (``rows``: the run index, if the caller has read it)."""
+    g = _run_group(f, path, run_id)
+    s = _summary(*_run_attrs(f, g, path, run_id, rows))
+    episode = _episode(path, g, f"run {run_id}", s)
+    try:
+        run_arrays(RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
+                            track="", source=s.source, driver=s.driver))
+    except InputError as e:
+        raise _refused_run(path, run_id, e) from None
+    return s, episode
+
+
+def origins_of(f: h5py.File, path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{source: (origin_run (n,) int64, origin_step (n,) int64)}`` for every source, in insertion order."""
+    return {name: _origins(name, g, path) for name, g in source_groups(f, path)}
+
+
+def source_points(f: h5py.File, path: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The points of source ``name`` (obs (n, 5), act (n, 2)), checked; an InputError if there is none."""
+    return _points(name, source_group(f, name, path), path)
 
 
 def records_of(f: h5py.File, path: Path, kind: str) -> list[dict]:
@@ -402,85 +407,3 @@ def records_of(f: h5py.File, path: Path, kind: str) -> list[dict]:
             for n, g in numbered(path, want(path, "/records", records, kind, "group"), "record")]
 
 
-# ---------------------------------------------------------------- the public readers
-def store_exists(path: Path) -> bool:
-    """Whether ``path`` is an existing file (not checked to be a valid store)."""
-    return Path(path).is_file()
-
-
-def read_summary(path: Path) -> StoreSummary:
-    """Configs, sources and run summaries of the store at ``path``."""
-    with reading_trusted(Path(path)) as (f, sealed):
-        return summary_of(f, Path(path), sealed=sealed)
-
-
-def read_points(path: Path, source_name: str) -> tuple[np.ndarray, np.ndarray]:
-    """The points of ``source_name``: obs (n, 5) float64 and act (n, 2) float64."""
-    with reading(Path(path)) as f:
-        return _points(source_name, source_group(f, source_name, Path(path)), Path(path))
-
-
-def read_all_points(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """``{source: (obs (n, 5), act (n, 2))}`` for every source, in insertion order."""
-    with reading(Path(path)) as f:
-        return points_of(f, Path(path))
-
-
-def read_origins(path: Path) -> dict[str, np.ndarray]:
-    """``{source: origin_run (n,) int64}``: the run each point was taken from (-1 for none)."""
-    with reading(Path(path)) as f:
-        return {name: _origins(name, g, Path(path))[0] for name, g in source_groups(f, Path(path))}
-
-
-def read_point_origins(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """``{source: (origin_run (n,) int64, origin_step (n,) int64)}``: where each point was taken (-1 = none)."""
-    with reading(Path(path)) as f:
-        return {name: _origins(name, g, Path(path)) for name, g in source_groups(f, Path(path))}
-
-
-def read_run(path: Path, run_id: int) -> RunTrace:
-    """The full trace of run ``run_id``, as it was given to :meth:`Transaction.add_run`."""
-    with reading(Path(path)) as f:
-        return run_of(f, Path(path), run_id)
-
-
-def read_runs(path: Path, run_ids: Iterable[int]) -> dict[int, RunTrace]:
-    """The full traces of runs ``run_ids`` (each checked as :func:`read_run` checks it), read in one opening."""
-    with reading(Path(path)) as f:
-        rows = _index_texts(f, Path(path))
-        return {run_id: run_of(f, Path(path), run_id, rows) for run_id in dict.fromkeys(run_ids)}
-
-
-def read_episodes(path: Path, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
-    """The summary and episode (the arrays every run has, not the learner's) of runs ``run_ids``, each checked
-    as it is read, in one opening (what `dwl export` needs of the runs its stretches come from)."""
-    with reading(Path(path)) as f:
-        rows, out = _index_texts(f, Path(path)), {}
-        for run_id in dict.fromkeys(run_ids):
-            g = _run_group(f, Path(path), run_id)
-            s = _summary(*_run_attrs(f, g, Path(path), run_id, rows))
-            episode = _episode(Path(path), g, f"run {run_id}", s)
-            try:
-                run_arrays(RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
-                                    track="", source=s.source, driver=s.driver))
-            except InputError as e:
-                raise _refused_run(Path(path), run_id, e) from None
-            out[run_id] = (s, episode)
-        return out
-
-
-def read_records(path: Path, kind: str) -> list[dict]:
-    """The payloads of the records of ``kind``, in the order they were put (``[]`` if none)."""
-    checked_name("record kind", kind)
-    with reading(Path(path)) as f:
-        return records_of(f, Path(path), kind)
-
-
-def read_raw(path: Path) -> RawGroup:
-    """The whole store as plain data, without the checks of the other readers (for ``dwl check``).
-
-    Refuses (StoreError) only what cannot be read at all: a missing path, a directory, a file that
-    is not HDF5 or not a dwl store, a schema version this dwl does not read, unreadable HDF5.
-    """
-    with reading(Path(path)) as f:
-        return raw_group(f["/"])
