@@ -11,7 +11,10 @@ starts with the option (``--update: ...``) before the core is called:
 
 And the store look-ups more than one command makes: :func:`store_track`,
 :func:`same_domain`, :func:`source_data`, :func:`store_trusted`, and a weights record of `dwl weigh`
-(:func:`weights_record`, :func:`record_log_weights`).
+(:func:`weights_record`, :func:`record_log_weights`).  A look-up that is part of a bigger answer reads
+from the command's :func:`~dwl_cli.store.snapshot` of the store (a :class:`~dwl_cli.store.Snapshot`), so
+that every part of the answer comes from one version of the store, whatever another process commits
+meanwhile.
 """
 
 from __future__ import annotations
@@ -142,20 +145,21 @@ def last_run_id(s: store.StoreSummary) -> int:
     return max((r.run_id for r in s.runs), default=0)
 
 
-def same_domain(paths: Sequence[Path]) -> list[tuple[store.StoreSummary, dict]]:
-    """Each store's summary and points; refuses stores of different tracks or robots (they cannot step together)."""
-    out = [(store.read_summary(p), store.read_all_points(p)) for p in paths]
-    for p, (s, _) in zip(paths, out):
+def same_domain(snaps: Sequence[store.Snapshot]) -> list[tuple[store.StoreSummary, dict]]:
+    """Each store's summary and points (from its snapshot); refuses stores of different tracks or robots (they
+    cannot step together)."""
+    out = [(snap.summary(), snap.all_points()) for snap in snaps]
+    for snap, (s, _) in zip(snaps, out):
         if (s.track, s.robot) != (out[0][0].track, out[0][0].robot):
-            raise InputError(f"{p}: its track or robot differs from {paths[0]}'s; evaluate them separately.")
+            raise InputError(f"{snap.path}: its track or robot differs from {snaps[0].path}'s; evaluate them separately.")
     return out
 
 
-def source_data(path: Path, s: store.StoreSummary, points: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, SourceData]:
-    """A store's sources with data as the weighting methods read them (:mod:`dwl_cli.core.weighing`): their
-    points, kind and where each point came from (origin run and step)."""
-    origins = store.read_point_origins(path)
-    kinds = {src.name: src.kind for src in s.sources}
+def source_data(snap: store.Snapshot, points: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, SourceData]:
+    """A store's sources with data (``points``, read from ``snap``) as the weighting methods read them
+    (:mod:`dwl_cli.core.weighing`): their points, kind and where each point came from (origin run and step)."""
+    origins = snap.point_origins()
+    kinds = {src.name: src.kind for src in snap.summary().sources}
     return {n: SourceData(o, a, kinds[n], origins[n][0], origins[n][1]) for n, (o, a) in points.items() if len(o)}
 
 
@@ -165,10 +169,10 @@ def store_trusted(kinds: Mapping[str, str]) -> str | None:
     return teachers[0] if len(teachers) == 1 else None
 
 
-def weights_record(path: Path, text: str) -> tuple[int, dict]:
-    """``--weights RECORD``: a weights record by its number (as `dwl weigh` printed it) or by method name (its
-    latest record) -> (number, record)."""
-    records = store.read_records(path, WEIGHTS_RECORD)
+def weights_record(snap: store.Snapshot, text: str) -> tuple[int, dict]:
+    """``--weights RECORD``: a weights record of the store by its number (as `dwl weigh` printed it) or by method
+    name (its latest record) -> (number, record)."""
+    path, records = snap.path, snap.records(WEIGHTS_RECORD)
     if text.strip().isdigit():
         n = int(text)
         if not 1 <= n <= len(records):

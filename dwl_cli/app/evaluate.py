@@ -85,18 +85,20 @@ def evaluate(
     learned (:func:`learned_selection`), without exploration.  ``progress(done, total)`` as the runs go on.
     """
     check_count(runs, "--runs")
-    given = None if weights in WEIGHTS else weights_record(path, weights)
     sh = parallel_options(workers, scheduler, shard, shard_out)
-    s = store.read_summary(path)
-    if select is not None:
-        selection = check_selection(select)
-    elif given is not None:
-        selection = check_selection(given[1].get("select", "step"))
-    else:
-        selection = learned_selection(path, s)
-    # the points where they lie in the store: the policy reads them a column at a time into its own arrays
+    # every part read from one snapshot: the weights record, the summary, how the weights were learned and
+    # the points where they lie in the store, which the policy reads a column at a time into its own arrays
     # (store.points), so that a big store's evaluation holds one copy of its points, not two
-    with store.stored_points(path) as points:
+    with store.snapshot(path) as snap:
+        given = None if weights in WEIGHTS else weights_record(snap, weights)
+        s = snap.summary()
+        if select is not None:
+            selection = check_selection(select)
+        elif given is not None:
+            selection = check_selection(given[1].get("select", "step"))
+        else:
+            selection = learned_selection(snap)
+        points = snap.stored_points()
         with_data = [n for n, (o, _) in points.items() if len(o)]
         if not with_data:
             raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
@@ -133,10 +135,10 @@ def evaluate(
                             record, used)
 
 
-def learned_selection(path: Path, s: store.StoreSummary) -> SourceSelection:
+def learned_selection(snap: store.Snapshot) -> SourceSelection:
     """How the store's weights were learned (:func:`~dwl_cli.app.common.last_learning`: its last practice
     run, or a later saved relearning; per step if neither), deployed without exploration."""
-    how = last_learning(path, s)
+    how, path = last_learning(snap), snap.path
     text = how["select"] if how else "step"
     try:
         return SourceSelection(parse_hold(text))
@@ -171,19 +173,22 @@ def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 
 
     Each store gets the record :func:`evaluate` with ``conditions='paper'`` would give it, number for number.
     """
-    loaded = same_domain(paths)
-    jobs = [paper_job(p, s, points, seed) for p, seed, (s, points) in zip(paths, seeds, loaded)]
+    with store.snapshots(paths) as snaps:
+        loaded = same_domain(snaps)
+        jobs = [paper_job(snap, points, seed) for snap, seed, (_, points) in zip(snaps, seeds, loaded)]
     s0 = loaded[0][0]
     results = evaluate_many(jobs, Track(s0.track), s0.robot, run_indices=range(runs))
     return [save_paper_evaluation(p, s, job, runs, res, lock_timeout) for p, (s, _), res, job in zip(paths, loaded, results, jobs)]
 
 
-def paper_job(path: Path, s: store.StoreSummary, points: dict, seed: int) -> EvaluationJob:
-    """Fig. 5's conditions on a store (its summary ``s`` and ``points``), as `dwl evaluate --conditions paper` runs them."""
+def paper_job(snap: store.Snapshot, points: dict, seed: int) -> EvaluationJob:
+    """Fig. 5's conditions on a store (its snapshot, and ``points`` read from it), as `dwl evaluate --conditions
+    paper` runs them."""
     with_data = [n for n, (o, _) in points.items() if len(o)]
     if not with_data:
-        raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
-    return EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data), learned_selection(path, s))
+        raise InputError(f"{snap.path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
+    s = snap.summary()
+    return EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data), learned_selection(snap))
 
 
 def save_paper_evaluation(path: Path, s: store.StoreSummary, job: EvaluationJob, runs: int, results: list[dict],

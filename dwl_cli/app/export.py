@@ -36,14 +36,11 @@ class ExportRow:
     steps: int
 
 
-def export_data(path: Path) -> ExportData:
-    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.io.formats.common`), sources in store order."""
-    summary = store.read_summary(path)
-    points = store.read_all_points(path)
-    origins = store.read_point_origins(path)
-    length, v_max = summary.track.length, summary.robot.v_max
-    cuts = []  # per source: its stretches' [start, end), run, first and last step, and whether they come from a run
-    for src in summary.sources:
+def _cuts(sources: tuple[store.SourceInfo, ...], origins: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[list, list[int]]:
+    """Per source: its stretches' [start, end), run, first and last step, and whether they come from a run; and
+    the runs the stretches come from."""
+    cuts = []
+    for src in sources:
         run_of, step_of = origins[src.name]
         spans = formats.stretches(run_of, step_of)
         starts = np.array([s for s, _ in spans], dtype=np.intp)
@@ -52,9 +49,19 @@ def export_data(path: Path) -> ExportData:
         from_run = (run_of[starts] >= 0) & (np.minimum.reduceat(step_of, starts) >= 0) if spans else np.zeros(0, bool)
         cuts.append((src, spans, run_of[starts].tolist(), step_of[starts].tolist(), step_of[ends - 1].tolist(),
                      from_run.tolist()))
-    wanted = sorted({run for *_, run_ids, _, _, from_run in cuts for run, ok in zip(run_ids, from_run) if ok})
+    return cuts, sorted({run for *_, run_ids, _, _, from_run in cuts for run, ok in zip(run_ids, from_run) if ok})
+
+
+def export_data(path: Path) -> ExportData:
+    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.io.formats.common`), sources in store order;
+    its summary, points, their origins and the runs they come from read from one snapshot (one version)."""
+    with store.snapshot(path) as snap:
+        summary, points, origins = snap.summary(), snap.all_points(), snap.point_origins()
+        cuts, wanted = _cuts(summary.sources, origins)
+        episodes_of = snap.episodes(wanted)  # every run a stretch came from
+    length, v_max = summary.track.length, summary.robot.v_max
     runs: dict[int, tuple[Episode, np.ndarray, np.ndarray, np.ndarray]] = {}
-    for run_id, (_, ep) in store.read_episodes(path, wanted).items():  # every run a stretch came from, one opening
+    for run_id, (_, ep) in episodes_of.items():
         so_far = rewards_so_far(ep.progress, ep.speed, length, v_max)
         # at each observation t = 0 .. k (k: the one after the last step): progress and R_t; a run starts
         # where the centerline does, so its first observation's progress is 0 (the env's reset info too)

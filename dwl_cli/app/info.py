@@ -38,8 +38,14 @@ def info(path: Path) -> dict:
     """A summary of the store: track, robot, policy, sources with point counts and weights, runs.
 
     Each source's ``weight`` is its normalized weight w_i / sum_k w_k (from the store's log-weights; a source
-    at log w = -inf has 0): the factor of its support in the selection probability p_i(z) (Eq. 6)."""
-    s = store.read_summary(path)
+    at log w = -inf has 0): the factor of its support in the selection probability p_i(z) (Eq. 6).  Everything
+    is read from one snapshot of the store."""
+    with store.snapshot(path) as snap:
+        return _info(snap)
+
+
+def _info(snap: store.Snapshot) -> dict:
+    s, path = snap.summary(), snap.path
     weights = normalized_weights([src.log_weight for src in s.sources]) if s.sources else []
     by_kind: dict[str, int] = {}
     for r in s.runs:
@@ -67,21 +73,21 @@ def info(path: Path) -> dict:
             for src, w in zip(s.sources, weights)
         ],
         "runs": {"total": len(s.runs), **by_kind},
-        "learning": learning(path, s),
-        "weights_records": weights_records(path),
+        "learning": learning(snap),
+        "weights_records": weights_records(snap),
     }
 
 
-def weights_records(path: Path) -> list[dict]:
+def weights_records(snap: store.Snapshot) -> list[dict]:
     """The store's weights records (`dwl weigh`): number, method, whether an oracle, the weights, the last run then."""
     return [{"record": i, "method": r.get("method"), "oracle": bool(r.get("oracle")), "weights": {n: r["weights"][n] for n in r.get("sources", r.get("weights", {}))},
              "after_run": r.get("after_run")}
-            for i, r in enumerate(store.read_records(path, WEIGHTS_RECORD), start=1)]
+            for i, r in enumerate(snap.records(WEIGHTS_RECORD), start=1)]
 
 
-def learning(path: Path, s: store.StoreSummary) -> dict | None:
+def learning(snap: store.Snapshot) -> dict | None:
     """How the weights were last set (:func:`~dwl_cli.app.learning.last_learning`), with a ``text`` line."""
-    out = last_learning(path, s)
+    out = last_learning(snap)
     if out is None:
         return None
     out["text"] = (f"rule {out['rule']}, eta {out['eta']}, select {out['select']}"

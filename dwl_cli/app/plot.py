@@ -19,19 +19,19 @@ from dwl_cli.io.files import replaces
 def practice_history(path: Path) -> list[dict]:
     """Per practice run: its number among the practice runs (``run``: 1..N; a store's run 1 is the
     demonstration), its store run ID (``run_id``), the weights after it (normalized), each source's data
-    share, distance, mean speed and outcome."""
-    s = store.read_summary(path)
-    origins = store.read_origins(path)
-    practice_runs = [r for r in s.runs if r.kind == "practice"]
-    out = []
-    for k, r in enumerate(practice_runs, start=1):
-        t = store.read_run(path, r.run_id)
-        w = normalized_weights(np.asarray(t.log_weights_after))
-        counts = {n: int(np.sum(o <= r.run_id)) for n, o in origins.items()}
-        total = sum(counts.values()) or 1
-        out.append({"run": k, "run_id": r.run_id, "weights": dict(zip(t.source_names, map(float, w))),
-                    "share": {n: c / total for n, c in counts.items() if c}, "distance": r.distance,
-                    "mean_speed": r.mean_speed, "outcome": r.outcome})
+    share, distance, mean speed and outcome; all read from one snapshot of the store."""
+    with store.snapshot(path) as snap:
+        s, origins = snap.summary(), snap.origins()
+        practice_runs = [r for r in s.runs if r.kind == "practice"]
+        out = []
+        for k, r in enumerate(practice_runs, start=1):
+            t = snap.run(r.run_id)  # one at a time: a run's trace is read for its weights after it
+            w = normalized_weights(np.asarray(t.log_weights_after))
+            counts = {n: int(np.sum(o <= r.run_id)) for n, o in origins.items()}
+            total = sum(counts.values()) or 1
+            out.append({"run": k, "run_id": r.run_id, "weights": dict(zip(t.source_names, map(float, w))),
+                        "share": {n: c / total for n, c in counts.items() if c}, "distance": r.distance,
+                        "mean_speed": r.mean_speed, "outcome": r.outcome})
     return out
 
 
@@ -49,10 +49,10 @@ RECORD_FIGURES = {"evaluation": "evaluate", "relearn": "relearn-weights"}
 """The figures that draw one store record (Fig. 5, Fig. 6), with the command that makes their records."""
 
 
-def pick_record(path: Path, kind: str, number: int | None) -> dict:
+def pick_record(snap: store.Snapshot, kind: str, number: int | None) -> dict:
     """Record ``number`` (1, 2, ... in the order they were made, as the commands print them) of ``kind``, or
     the newest (None), with its ``record`` number; an InputError naming ``--record`` for one the store lacks."""
-    records = store.read_records(path, kind)
+    path, records = snap.path, snap.records(kind)
     if not records:
         raise InputError(f"{path}: no {kind} record yet; figure '{kind}' needs `dwl {RECORD_FIGURES[kind]}` first.")
     if number is None:
@@ -92,9 +92,10 @@ def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error
             raise InputError(f"{path}: no practice runs yet; figure '{figure}' needs `dwl practice` first.")
         (plots.plot_weights if figure == "weights" else plots.plot_performance)(history, Path(out))
     elif figure in RECORD_FIGURES:
-        chosen = pick_record(path, figure, record)
-        if figure == "evaluation":
-            s = store.read_summary(path)
+        with store.snapshot(path) as snap:  # the record and its bounds, of one version
+            chosen = pick_record(snap, figure, record)
+            s = snap.summary() if figure == "evaluation" else None
+        if s is not None:
             plots.plot_evaluation(chosen, Path(out), error_bars=error_bars,
                                   bounds={"distance": s.track.length, "mean_speed": s.robot.v_max})
         else:
@@ -102,6 +103,7 @@ def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error
     else:
         if run_id is None:
             raise InputError("--figure run needs --run ID.")
-        trace = store.read_run(path, run_id)
-        plots.plot_run(Track(store.read_summary(path).track), trace, Path(out))
+        with store.snapshot(path) as snap:
+            trace, track = snap.run(run_id), snap.summary().track
+        plots.plot_run(Track(track), trace, Path(out))
     return Path(out)

@@ -63,8 +63,8 @@ def relearn_weights(
     check_count(repeats, "--repeats")
     update = check_update(rule, eta, select=select, gamma=gamma)
     sh = parallel_options(workers, scheduler, shard, shard_out)
-    s = store.read_summary(path)
-    points = store.read_all_points(path)
+    with store.snapshot(path) as snap:
+        s, points = snap.summary(), snap.all_points()
     if not any(len(o) for o, _ in points.values()):
         raise InputError("relearn-weights: the store has no data points.")
     indices, out = shard_plan(sh, repeats, "repeats", path, shard_out)
@@ -99,7 +99,8 @@ def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 5
     check_count(runs, "--runs")
     check_count(repeats, "--repeats")
     update = check_update(rule, eta, select=select, gamma=gamma)
-    loaded = same_domain(paths)
+    with store.snapshots(paths) as snaps:
+        loaded = same_domain(snaps)
     jobs = [RelearnJob(s.policy, points, seed, range(repeats)) for seed, (s, points) in zip(seeds, loaded)]
     s0 = loaded[0][0]
     records = relearn_many(jobs, Track(s0.track), s0.robot, runs=runs, update=update)

@@ -217,12 +217,14 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Ph
 
     prepared = [_prepare_seed(d, s, settings, say, demonstrated) for d, s in zip(dirs, seeds)]
     paths = [p for p, _, _ in prepared]
-    loaded = same_domain(paths)  # each store read once, after its practice
     own, updates = settings.update, check_rules(settings.rules)
     relearned = [own, *(u for u in updates if u != own)]  # Fig. 6's update first, then the other rules'
-    works = [StoreWork(paper_job(p, s, points, seed), settings.eval_runs,
-                       tuple((RelearnJob(s.policy, points, seed, range(settings.relearn_repeats)), u) for u in relearned))
-             for p, seed, (s, points) in zip(paths, seeds, loaded)]
+    with store.snapshots(paths) as snaps:  # each store read once, after its practice, as one version
+        loaded = same_domain(snaps)
+        works = [StoreWork(paper_job(snap, points, seed), settings.eval_runs,
+                           tuple((RelearnJob(s.policy, points, seed, range(settings.relearn_repeats)), u) for u in relearned))
+                 for snap, seed, (s, points) in zip(snaps, seeds, loaded)]
+        sources = [source_data(snap, points) if settings.methods else None for snap, (_, points) in zip(snaps, loaded)]
     names = ", ".join(map(str, seeds))
     helper = helpers[0] if helpers else None
     share = helper is not None and helper.pays()  # decided once: ready, and a core spare for it meanwhile
@@ -245,15 +247,15 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Ph
     if bar is not None:
         bar(0, len(seeds))
     done, paper = [], []
-    for d, seed, (path, demo, prac), (s, points), work, (ev, records) in zip(dirs, seeds, prepared, loaded, works,
-                                                                          merge_work(works, parts)):
+    for d, seed, (path, demo, prac), (s, points), work, data, (ev, records) in zip(dirs, seeds, prepared, loaded, works,
+                                                                                sources, merge_work(works, parts)):
         evaluation = save_paper_evaluation(path, s, work.evaluation, settings.eval_runs, ev)
         relearn = save_relearn(path, records[0])
         done.append(_finish_seed(d, seed, path, demo, prac, evaluation, relearn, settings.error_bars, s))
         if bar is not None:
             bar(len(done), len(seeds))
         by_rule = {u.rule: records[relearned.index(u)] for u in updates}
-        paper.append(((s.policy, points, seed), by_rule, evaluation, source_data(path, s, points) if settings.methods else None))
+        paper.append(((s.policy, points, seed), by_rule, evaluation, data))
     return _with_scenarios(done, seeds, settings, say, paper, track, s0.robot)
 
 

@@ -40,16 +40,17 @@ def weigh(path: Path, *, method: str, runs: int = 20, seed: int = 0, trusted: st
     """
     with naming({"weighting method": "--method"}):
         m = get_method(method)
-    s = store.read_summary(path)
-    points = {n: v for n, v in store.read_all_points(path).items() if len(v[0])}
-    if not points:
-        raise InputError(f"{path}: the store has no data points to weigh. Run `dwl demonstrate` first.")
-    names = tuple(points)
-    if m.max_sources is not None and len(names) > m.max_sources and not force:
-        raise InputError(f"--method {m.name}: exact over all 2^m - 1 subsets, at most {m.max_sources} sources without "
-                         f"--force; {path} has {len(names)} sources with data ({', '.join(names)}). Give --force (it "
-                         f"costs {(2 ** len(names) - 1)} x --runs evaluation runs) or use leave-one-out.")
-    data = source_data(path, s, points)
+    with store.snapshot(path) as snap:  # the summary, points and their origins of one version
+        s = snap.summary()
+        points = {n: v for n, v in snap.all_points().items() if len(v[0])}
+        if not points:
+            raise InputError(f"{path}: the store has no data points to weigh. Run `dwl demonstrate` first.")
+        names = tuple(points)
+        if m.max_sources is not None and len(names) > m.max_sources and not force:
+            raise InputError(f"--method {m.name}: exact over all 2^m - 1 subsets, at most {m.max_sources} sources "
+                             f"without --force; {path} has {len(names)} sources with data ({', '.join(names)}). Give "
+                             f"--force (it costs {(2 ** len(names) - 1)} x --runs evaluation runs) or use leave-one-out.")
+        data = source_data(snap, points)
     who = _trusted(path, m.name, trusted, {n: d.kind for n, d in data.items()}) if m.needs.trusted else None
     executes = m.needs.singles or m.needs.subsets is not None
     if executes:
