@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any, Callable
 
@@ -20,6 +22,16 @@ ROOT = Path(__file__).resolve().parents[1]
 def dwl(*args, env: dict | None = None):
     """``dwl ARGS...`` through typer's CliRunner (arguments made strings; ``env`` added to the environment)."""
     return _runner.invoke(app, [str(a) for a in args], env=env)
+
+
+def commit_elsewhere(path: Path) -> None:
+    """A commit to the store ``path`` by another process: ``python -m dwl_cli demonstrate --seed 1`` of this tree
+    (a new run and its T points), with ``DWL_COMMIT=in-place``: it copies only where a reader holds the store."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH")))),
+           "DWL_COMMIT": "in-place"}
+    r = subprocess.run([sys.executable, "-m", "dwl_cli", "demonstrate", "--store", str(path), "--seed", "1", "-q"],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
 
 
 def refused(result_or_exc: Any, *fragments: str, code: int = 2) -> str:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from helpers import dist_info, dwl, json_lines, raised, refused
+from helpers import commit_elsewhere, dist_info, dwl, json_lines, raised, refused
 
 from dwl_cli import __version__, store
 from dwl_cli.app.export import export
@@ -314,6 +314,45 @@ def test_export_refuses_an_existing_output_unless_forced(tcap: Path, tmp_path: P
 def test_export_bad_options(tcap: Path, tmp_path: Path, args, words):
     refused(dwl("export", tmp_path / "o", "--store", tcap, *args), *words)
     assert not (tmp_path / "o").exists()
+
+
+def _datasets(path: Path) -> dict[str, np.ndarray]:
+    with h5py.File(path, "r") as f:
+        out: dict[str, np.ndarray] = {}
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+        return out
+
+
+def test_export_writes_one_version_of_the_store_while_another_process_commits(tcap: Path, tmp_path: Path,
+                                                                             copy_store, monkeypatch):
+    """The summary, points, origins and runs of an export come from one snapshot: a commit by another process
+    after the export has read the summary (a new run and its points) is not in the file, which is the old
+    version's export, byte for byte in every dataset."""
+    path, old = copy_store(tcap), copy_store(tcap, name="old.h5")
+    first, ino = store.Snapshot.summary, path.stat().st_ino
+    committed = []
+
+    def summary_then_commit(snap):
+        s = first(snap)
+        if not committed:
+            commit_elsewhere(snap.path)
+            committed.append(path.stat().st_ino)
+        return s
+
+    monkeypatch.setattr(store.Snapshot, "summary", summary_then_commit)
+    r = dwl("export", "--format", "robomimic", tmp_path / "o.hdf5", "--store", path, "--json")
+    monkeypatch.undo()
+    assert r.exit_code == 0, r.stderr
+    runs = len(store.read_summary(old).runs)
+    assert committed and committed[0] != ino and len(store.read_summary(path).runs) == runs + 1  # committed, by copying
+    want = dwl("export", "--format", "robomimic", tmp_path / "old.hdf5", "--store", old, "--json")
+    assert json_lines(r.stdout) == [{**row, "out": str(tmp_path / "o.hdf5")} for row in json_lines(want.stdout)]
+    got, expected = _datasets(tmp_path / "o.hdf5"), _datasets(tmp_path / "old.hdf5")
+    assert sorted(got) == sorted(expected) and "data/demo_0/actions" in got
+    for name, a in expected.items():
+        np.testing.assert_array_equal(got[name], a, err_msg=name)
+    now = dwl("export", "--format", "robomimic", tmp_path / "new.hdf5", "--store", path, "--json")
+    assert json_lines(now.stdout)[0]["episodes"] == json_lines(want.stdout)[0]["episodes"] + 1  # the new run's T stretch
 
 
 def test_export_of_a_missing_store(tmp_path: Path):

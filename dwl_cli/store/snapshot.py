@@ -56,21 +56,24 @@ class Snapshot:
     path: Path
     sealed: bool
 
-    def _f(self) -> h5py.File:
+    @contextmanager
+    def _reading(self) -> Iterator[h5py.File]:
+        """The open file, its reads guarded (:func:`~dwl_cli.store.access.guard`)."""
         if not self.file:
             raise RuntimeError(f"{self.path}: a store snapshot read after its `with` block")  # a caller's bug
-        return self.file
+        with guard(self.path):
+            yield self.file
 
     @cached_property
     def _rows(self) -> list[bytes] | None:
         """The run index's rows (None in version 1), read once for every run read from this snapshot."""
-        with guard(self.path):
-            return index_texts(self._f(), self.path)
+        with self._reading() as f:
+            return index_texts(f, self.path)
 
     @cached_property
     def _summary(self) -> StoreSummary:
-        with guard(self.path):
-            return summary_of(self._f(), self.path, sealed=self.sealed)
+        with self._reading() as f:
+            return summary_of(f, self.path, sealed=self.sealed)
 
     def summary(self) -> StoreSummary:
         """Configs, sources and run summaries (read once per snapshot)."""
@@ -78,24 +81,24 @@ class Snapshot:
 
     def points(self, source_name: str) -> tuple[np.ndarray, np.ndarray]:
         """The points of ``source_name``: obs (n, 5) float64 and act (n, 2) float64."""
-        with guard(self.path):
-            return source_points(self._f(), self.path, source_name)
+        with self._reading() as f:
+            return source_points(f, self.path, source_name)
 
     def all_points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """``{source: (obs (n, 5), act (n, 2))}`` for every source, in insertion order."""
-        with guard(self.path):
-            return points_of(self._f(), self.path)
+        with self._reading() as f:
+            return points_of(f, self.path)
 
     def stored_points(self) -> dict[str, tuple[StoredArray, StoredArray]]:
         """``{source: (obs (n, 5), act (n, 2))}`` as :class:`~dwl_cli.store.points.StoredArray` views of this
         snapshot's file, read where they lie while the snapshot is open (:mod:`dwl_cli.store.points`)."""
-        with guard(self.path):
-            return views_of(self._f(), self.path)
+        with self._reading() as f:
+            return views_of(f, self.path)
 
     def point_origins(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """``{source: (origin_run (n,) int64, origin_step (n,) int64)}``: where each point was taken (-1 = none)."""
-        with guard(self.path):
-            return origins_of(self._f(), self.path)
+        with self._reading() as f:
+            return origins_of(f, self.path)
 
     def origins(self) -> dict[str, np.ndarray]:
         """``{source: origin_run (n,) int64}``: the run each point was taken from (-1 for none)."""
@@ -103,8 +106,9 @@ class Snapshot:
 
     def run(self, run_id: int) -> RunTrace:
         """The full trace of run ``run_id``, as it was given to :meth:`Transaction.add_run`."""
-        with guard(self.path):
-            return run_of(self._f(), self.path, run_id, self._rows)
+        rows = self._rows
+        with self._reading() as f:
+            return run_of(f, self.path, run_id, rows)
 
     def runs(self, run_ids: Iterable[int]) -> dict[int, RunTrace]:
         """The full traces of runs ``run_ids`` (each checked as :meth:`run` checks it)."""
@@ -113,20 +117,20 @@ class Snapshot:
     def episodes(self, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
         """The summary and episode (the arrays every run has, not the learner's) of runs ``run_ids``, each
         checked as it is read (what `dwl export` needs of the runs its stretches come from)."""
-        with guard(self.path):
-            f, rows = self._f(), self._rows
+        rows = self._rows
+        with self._reading() as f:
             return {run_id: episode_of(f, self.path, run_id, rows) for run_id in dict.fromkeys(run_ids)}
 
     def records(self, kind: str) -> list[dict]:
         """The payloads of the records of ``kind``, in the order they were put (``[]`` if none)."""
         checked_name("record kind", kind)
-        with guard(self.path):
-            return records_of(self._f(), self.path, kind)
+        with self._reading() as f:
+            return records_of(f, self.path, kind)
 
     def raw(self) -> RawGroup:
         """The whole store as plain data, without the checks of the other readers (for ``dwl check``)."""
-        with guard(self.path):
-            return raw_group(self._f()["/"])
+        with self._reading() as f:
+            return raw_group(f["/"])
 
 
 @contextmanager
