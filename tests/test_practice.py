@@ -224,3 +224,23 @@ def test_practice_run_takes_an_advisor_and_the_older_judge_gives_the_same_run():
     assert new.feedback == old.feedback and new.new_sources == old.new_sources
     assert np.array_equal(new.trace.episode.act, old.trace.episode.act)
     assert run(advisor=NoAdvisor()).feedback.stretches == () == run().feedback.stretches
+
+
+def test_feedback_is_refused_for_a_source_another_process_gave_another_kind(tmp_path: Path):
+    """The feedback source's kind is checked again under the store's lock: a source named as
+    --advice-source that another process added as teacher data after practice's first look (here: inside
+    the transaction) refuses the commit, which writes nothing."""
+    import numpy as np
+
+    from dwl_cli.app.practice import commit_feedback
+    from dwl_cli.errors import InputError
+
+    path = tmp_path / "dwl.h5"
+    assert dwl("demonstrate", "--store", path, "--seed", "4", "-q").exit_code == 0
+    assert dwl("demonstrate", "--store", path, "--seed", "5", "--source", "A", "-q").exit_code == 0  # teacher data
+    before = path.read_bytes()
+    with pytest.raises(InputError, match="--advice-source: source 'A' is of kind 'teacher' in the store, not 'advice'"):
+        with store.transaction(path) as tx:
+            obs, act = np.zeros((2, 5)), np.zeros((2, 2))
+            commit_feedback(tx, 9, {"A": (obs, act, np.array([0, 1]))}, {"A": "advice"}, {"T": 0.0, "A": 0.0})
+    assert path.read_bytes() == before

@@ -57,8 +57,13 @@ def check_kind(s: store.StoreSummary, name: str, kind: str, option: str) -> None
 
 
 def commit_feedback(tx: store.Transaction, run_id: int, new_data: dict, kinds: dict[str, str], weights: dict[str, float]) -> dict[str, int]:
-    """Add the feedback points (creating sources as they are introduced) and the weights."""
+    """Add the feedback points (creating sources as they are introduced) and the weights.
+
+    A source of another kind than ``kinds`` says is refused here, under the store's lock, as before the
+    transaction: another process may have added it since (the transaction then writes nothing)."""
     present = set(tx.summary.source_names)
+    for name in new_data:
+        check_kind(tx.summary, name, kinds[name], _OPTIONS.get(kinds[name], "source"))
     for name, (obs, act, steps) in new_data.items():
         if name not in present:
             tx.add_source(name, kinds[name], _KIND_TEXT[kinds[name]], introduced_run=run_id, log_weight=weights[name])
@@ -66,6 +71,9 @@ def commit_feedback(tx: store.Transaction, run_id: int, new_data: dict, kinds: d
     tx.set_log_weights({k: v for k, v in weights.items() if k in set(tx.summary.source_names)})
     return {name: int(len(v[0])) for name, v in new_data.items()}
 
+
+_OPTIONS = {"confirmation": "--confirm-source", "advice": "--advice-source"}
+"""The option that names the source of each kind of feedback."""
 
 _KIND_TEXT = {
     "confirmation": "teacher-confirmed stretches of the learner's executions",
