@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,10 +37,22 @@ class ExportRow:
     steps: int
 
 
-def _cuts(sources: tuple[store.SourceInfo, ...], origins: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[list, list[int]]:
-    """Per source: its stretches' [start, end), run, first and last step, and whether they come from a run; and
-    the runs the stretches come from."""
-    cuts = []
+class _Stretch(NamedTuple):
+    """One stretch of a source's points: rows [start, end) of its points, the run and the steps first..last
+    of that run they were taken from, and whether they were (else run and steps say nothing)."""
+
+    start: int
+    end: int
+    run: int
+    first: int
+    last: int
+    from_run: bool
+
+
+def _stretches(sources: tuple[store.SourceInfo, ...],
+               origins: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, list[_Stretch]]:
+    """``{source: its stretches}`` (:func:`dwl_cli.io.formats.stretches`), sources in store order."""
+    out = {}
     for src in sources:
         run_of, step_of = origins[src.name]
         spans = formats.stretches(run_of, step_of)
@@ -47,9 +60,10 @@ def _cuts(sources: tuple[store.SourceInfo, ...], origins: dict[str, tuple[np.nda
         ends = np.array([e for _, e in spans], dtype=np.intp)
         # a stretch's steps are consecutive where it has a run and steps, so its smallest step is its first
         from_run = (run_of[starts] >= 0) & (np.minimum.reduceat(step_of, starts) >= 0) if spans else np.zeros(0, bool)
-        cuts.append((src, spans, run_of[starts].tolist(), step_of[starts].tolist(), step_of[ends - 1].tolist(),
-                     from_run.tolist()))
-    return cuts, sorted({run for *_, run_ids, _, _, from_run in cuts for run, ok in zip(run_ids, from_run) if ok})
+        out[src.name] = [_Stretch(*row) for row in zip(starts.tolist(), ends.tolist(), run_of[starts].tolist(),
+                                                       step_of[starts].tolist(), step_of[ends - 1].tolist(),
+                                                       from_run.tolist())]
+    return out
 
 
 def export_data(path: Path) -> ExportData:
@@ -57,8 +71,8 @@ def export_data(path: Path) -> ExportData:
     its summary, points, their origins and the runs they come from read from one snapshot (one version)."""
     with store.snapshot(path) as snap:
         summary, points, origins = snap.summary(), snap.all_points(), snap.point_origins()
-        cuts, wanted = _cuts(summary.sources, origins)
-        episodes_of = snap.episodes(wanted)  # every run a stretch came from
+        stretches = _stretches(summary.sources, origins)
+        episodes_of = snap.episodes(sorted({x.run for xs in stretches.values() for x in xs if x.from_run}))
     length, v_max = summary.track.length, summary.robot.v_max
     runs: dict[int, tuple[Episode, np.ndarray, np.ndarray, np.ndarray]] = {}
     for run_id, (_, ep) in episodes_of.items():
@@ -68,10 +82,10 @@ def export_data(path: Path) -> ExportData:
         at_obs = np.concatenate([[0.0], ep.progress]), np.concatenate([[0.0], so_far])
         runs[run_id] = (ep, np.diff(so_far, prepend=0.0), *at_obs)
     episodes = []
-    for src, spans, run_ids, firsts, lasts, from_run in cuts:
+    for src in summary.sources:
         obs, act = points[src.name]
-        for (s, e), run_id, first, last, ok in zip(spans, run_ids, firsts, lasts, from_run):
-            if not ok:
+        for s, e, run_id, first, last, from_run in stretches[src.name]:
+            if not from_run:
                 nan = np.full(e - s + 1, np.nan)
                 episodes.append(ExportEpisode(src.name, src.kind, run_id, -1, obs[s:e], act[s:e], np.zeros(e - s),
                                               obs[e - 1], False, nan, nan, UNKNOWN))
