@@ -893,3 +893,23 @@ def test_a_process_reuses_the_runs_its_last_commit_sealed_only_while_nothing_wro
     os.utime(path, ns=(time.time_ns(), time.time_ns()))  # another program wrote to it since
     with transaction(path) as tx:
         assert tx.runs == runs  # parsed (and checked in full: the seal no longer matches either)
+
+
+@pytest.mark.parametrize("locking", [None, True, "best-effort"])
+def test_a_store_a_python_user_holds_open_in_h5py_is_read_and_committed_beside_it(
+        demonstrated: Path, copy_store, locking) -> None:
+    """A notebook's ``h5py.File(store)`` (HDF5's file locking by default) left open in the process that calls
+    dwl: HDF5 opens a file once per process and refuses a second opening with other locking flags, which
+    once read as a damaged store. dwl reads it beside the handle, a practice commit copies (the handle's
+    lock is a reader's) and the handle keeps its version.  (A handle opened with ``locking=False`` holds no
+    lock: a commit then patches the file under it, as under a plain ``cp``; the README says so.)"""
+    from dwl_cli.app.practice import practice
+    from dwl_cli.store import read_summary
+
+    path = copy_store(demonstrated)
+    inode = path.stat().st_ino
+    with h5py.File(path, "r", **({} if locking is None else {"locking": locking})) as f:
+        assert [r.run_id for r in read_summary(path).runs] == [1]
+        assert [row.run for row in practice(path, runs=1, seed=3)] == [2]
+        assert path.stat().st_ino != inode and list(f["runs"]) == ["000001"]
+        assert [r.run_id for r in read_summary(path).runs] == [1, 2]

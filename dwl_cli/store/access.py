@@ -75,7 +75,7 @@ def opened(file: Path, mode: str, path: Path) -> Iterator[h5py.File]:
         if head != HDF5_SIGNATURE and read_signature(file) != HDF5_SIGNATURE:  # after a killed commit was put back
             raise StoreError(f"{path}: not a dwl store (not an HDF5 file). Check the path or pass --store.")
         with guard(path):
-            f = h5py.File(name, mode, locking=False)
+            f = _h5_open(name, mode)
         with f:
             with guard(path):
                 if f.attrs.get("format") != FORMAT or "schema_version" not in f.attrs:
@@ -86,6 +86,35 @@ def opened(file: Path, mode: str, path: Path) -> Iterator[h5py.File]:
                         f"{', '.join(map(str, SUPPORTED_VERSIONS))}; use the dwl that wrote it, or start a new store."
                     )
             yield f
+
+
+_SAME_FILE_OTHER_LOCKING = "flag values don't match"
+"""The end of HDF5's refusal to open a file again in a process that has it open with other file-locking
+flags ("file locking flag values don't match", "file locking 'ignore disabled locks' flag values don't match")."""
+
+_OTHER_LOCKINGS: tuple[bool | str | None, ...] = (None, True, "best-effort")
+"""h5py's file-locking settings but dwl's own (False): HDF5's default (None), on, on unless the file system
+has no locks."""
+
+
+def _h5_open(name: str | Path, mode: str) -> h5py.File:
+    """``name`` open by h5py without HDF5's own file locking (dwl's shared lock is held: :func:`opened`); or,
+    if this process has the file open already with HDF5's locking (a Python user's ``h5py.File(store)``
+    beside a dwl call), with that handle's settings: HDF5 opens a file once per process, and refuses a
+    second opening of it with other locking flags."""
+    try:
+        return h5py.File(name, mode, locking=False)
+    except OSError as e:
+        if _SAME_FILE_OTHER_LOCKING not in str(e):
+            raise
+        refusal = e
+    for locking in _OTHER_LOCKINGS:
+        try:
+            return h5py.File(name, mode, locking=locking)
+        except OSError as e:
+            if _SAME_FILE_OTHER_LOCKING not in str(e):
+                raise
+    raise refusal
 
 
 def version_of(f: h5py.File) -> int:
