@@ -198,12 +198,24 @@ def test_the_space_check_comes_before_the_work_and_again_before_the_write(
     assert store.temp_files(path) == [] and path.stat().st_size == size
 
 
-def test_the_space_check_wants_the_store_size_plus_a_margin(demonstrated: Path, copy_store, monkeypatch):
+@pytest.mark.parametrize("commit_mode", ["copy", "in-place"])
+def test_the_space_check_wants_a_margin_and_the_store_size_when_it_copies(
+        commit_mode: str, demonstrated: Path, copy_store, monkeypatch):
+    """Before any work: a commit that copies the store wants its size plus SPACE_MARGIN free, one in place
+    (its journal and what it adds: well under the margin here) the margin only."""
     path = copy_store(demonstrated)
     from dwl_cli.store import commit
 
-    monkeypatch.setattr(files, "free_bytes", lambda d: path.stat().st_size + commit.SPACE_MARGIN - 1)
+    monkeypatch.setenv("DWL_COMMIT", commit_mode)
+    size = path.stat().st_size
+    monkeypatch.setattr(files, "free_bytes", lambda d: commit.SPACE_MARGIN - 1)
     one_line(dwl(*WRITERS["practice"](path)), 1, "not enough free space")
+    monkeypatch.setattr(files, "free_bytes", lambda d: path.stat().st_size + commit.SPACE_MARGIN - 1)
+    if commit_mode == "copy":
+        one_line(dwl(*WRITERS["practice"](path)), 1, "not enough free space")
+        assert path.stat().st_size == size
+    else:
+        assert dwl(*WRITERS["practice"](path)).exit_code == 0
     monkeypatch.setattr(files, "free_bytes", lambda d: path.stat().st_size + commit.SPACE_MARGIN + (1 << 20))
     assert dwl(*WRITERS["import"](path)).exit_code == 0
 

@@ -40,8 +40,10 @@ the file and may crash the process (SIGSEGV), so the store's new version is made
 written with plain ``os.write`` (a new store: its whole image; an existing one: the changed pages).
 Before the lock is taken, a store path that exists and is not a
 regular file (``/dev/null``, a FIFO) is refused, and so are a read-only store and a read-only
-directory.  Before any work, the store's directory must have the store's size plus
-:data:`SPACE_MARGIN` free; before the changes are written, what they add.  Every OSError on the way (a
+directory.  Before any work, the store's directory must have :data:`SPACE_MARGIN` free, and, for a
+commit that will copy, the store's size too; before the changes are written, what they add (the journal
+and the growth in place; a commit in place that finds a reader at its end copies then, and a disk that
+cannot hold the copy refuses it there, with the store as it was).  Every OSError on the way (a
 full disk, an immutable file, a failed fsync) is one :class:`~dwl_cli.errors.WorkError` line (exit 1),
 and the store is as it was.
 
@@ -92,8 +94,8 @@ from dwl_cli.store.values import attributes
 from dwl_cli.store.writer import Transaction
 
 SPACE_MARGIN = 4 * 2**20
-"""Free space a transaction needs beyond the store's size before it starts (4 MiB): a disk that cannot
-hold the store's new version is refused before any work is done."""
+"""Free space a transaction needs before it starts (4 MiB; beyond the store's size for one that will copy
+the store): a disk that cannot hold the store's new version is refused before any work is done."""
 
 TRANSACTION_STAGES = ("locked", "copied", "written", "journaled", "synced", "replaced")
 """The stages of a transaction, in order: ``locked`` (lock held, no temp file yet), ``copied`` (the store
@@ -312,14 +314,13 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
         _stage("locked")
         _remove_orphans(real, path)
         journal.recover(real, path)  # a killed writer's change made in place: undone first
-        size = real.stat().st_size if exists else 0
-        check_space(real.parent, size + SPACE_MARGIN, path, "the store's new version")
         tmp: Path | None = None
         fd = base = -1
         copier: Copier | None = None
         try:
             st = None
             if create is not None and not exists:
+                check_space(real.parent, SPACE_MARGIN, path, "the store's new version")
                 mode = 0o666 & ~current_umask()  # mkstemp makes it 0600; a new store gets the usual mode
                 fd, tmp = _temp_file(real, path)
                 image: io.BytesIO | Overlay = io.BytesIO()
@@ -334,7 +335,10 @@ def transaction(path: Path, *, create: tuple[TrackConfig, RobotConfig, PolicyCon
                 except OSError as e:
                     raise StoreError(f"{path}: cannot be read ({e.strerror}).") from None
                 image = Overlay(base, st.st_size)
-                if not (journal.in_place_allowed(real) and journal.unread(base)):  # a reader: copy, beside the work
+                in_place = journal.in_place_allowed(real) and journal.unread(base)
+                # in place, a commit writes its journal and what it adds; copying, a copy of the store too
+                check_space(real.parent, (0 if in_place else st.st_size) + SPACE_MARGIN, path, "the store's new version")
+                if not in_place:  # a reader: copy, beside the work
                     fd, tmp = _temp_file(real, path)
                     copier = Copier(fd, base, st.st_size)
             _stage("copied")
