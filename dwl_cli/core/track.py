@@ -47,8 +47,8 @@ def atan2_libm(y: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 PAIRWISE_POINTS = 1024
-"""Up to this many centerline points, the overlap check compares every pair in numpy (8 MB at most);
-more go to scipy's KD-tree, which takes about 0.2 s to import (every shipped track is shorter)."""
+"""Up to this many centerline points, the overlap check compares every pair in numpy (arrays of 8 MB at
+most); more go to scipy's KD-tree, which takes about 0.2 s to import (every shipped track is shorter)."""
 
 
 def _close_pairs(x: np.ndarray, y: np.ndarray, r: float) -> np.ndarray:

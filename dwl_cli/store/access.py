@@ -93,8 +93,8 @@ _SAME_FILE_OTHER_LOCKING = "flag values don't match"
 flags ("file locking flag values don't match", "file locking 'ignore disabled locks' flag values don't match")."""
 
 _OTHER_LOCKINGS: tuple[bool | str | None, ...] = (None, True, "best-effort")
-"""h5py's file-locking settings but dwl's own (False): HDF5's default (None), on, on unless the file system
-has no locks."""
+"""h5py's file-locking settings other than dwl's own (False): HDF5's default (None), on (True), and on
+unless the file system has no locks ("best-effort")."""
 
 
 def _h5_open(name: str | Path, mode: str) -> h5py.File:

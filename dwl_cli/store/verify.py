@@ -101,8 +101,9 @@ def raw_group(g: h5py.Group, seen: dict[int, str] | None = None, fd: int | None 
     and attributes): the high-level objects cost tens of microseconds each.  What is not a hard link to
     a group or dataset, and attributes of other types than dwl writes, are read as h5py reads them.
     """
-    if seen is None:  # the first group: its file's descriptor, to read numbers from (:func:`values_of`)
-        seen, fd = {}, g.file.id.get_vfd_handle() if g.file.driver == "sec2" else None
+    if seen is None:  # the first group: its file's descriptor, to read numbers from (:func:`values_of`), if
+        # HDF5 holds nothing of the file unwritten (open read-only: not shared with a writing handle)
+        seen, fd = {}, g.file.id.get_vfd_handle() if g.file.driver == "sec2" and g.file.mode == "r" else None
     seen[hash(g.id)] = g.name
     try:
         attrs, attr_error = attributes(g), ""
