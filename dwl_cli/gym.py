@@ -72,10 +72,11 @@ from dwl_cli.core.sim import (
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.io.loaders import load_robot, load_track
+from dwl_cli.io.loaders import DEFAULT_TRACK, load_robot, load_track
 
 ENV_ID = "dwl/Racetrack-v0"
 _OUTCOMES = ("running", "success", "out_of_bounds", "time_limit")
+_OUTCOME_NAMES = np.array(_OUTCOMES, dtype=object)  # indexed by the sub-envs' outcome codes at once
 RENDER_MODES = ("rgb_array",)
 MAX_EPISODE_STEPS = RobotConfig().max_steps
 """The registration's ``max_episode_steps``: the default robot's time limit in steps (120 s / dt = 3600).
@@ -194,20 +195,24 @@ def _checked_actions(action: Any, robot: RobotConfig, n: int, where: str) -> np.
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):
         a = None
-    rows = "2 finite numbers" if n == 1 else f"({n}, 2) finite numbers, one row per sub-env"
-    expected = (f"expected {rows}: (v_target in [0, {robot.v_max}] m/s, omega in [-{robot.omega_max}, "
-                f"{robot.omega_max}] rad/s; values outside are clipped)")
     if a is None or a.size != 2 * n:
         size = "not numbers" if a is None else f"{a.size} number{'s' if a.size != 1 else ''}"
-        raise EnvArgumentError(f"{where}: got the action {action!r} ({size}); {expected}.")
+        raise EnvArgumentError(f"{where}: got the action {action!r} ({size}); {_expected_actions(robot, n)}.")
     a = a.reshape(n, 2)
     bad = ~np.isfinite(a).all(axis=1)
     if bad.any():
         what = (f"the action {a[0].tolist()} has" if n == 1 else
                 f"the actions of sub-env {', '.join(map(str, np.flatnonzero(bad)))} ({a[bad].tolist()}) have")
-        raise EnvArgumentError(f"{where}: {what} a NaN or infinite number; {expected}. "
+        raise EnvArgumentError(f"{where}: {what} a NaN or infinite number; {_expected_actions(robot, n)}. "
                                f"{'The env was not stepped' if n == 1 else 'No sub-env was stepped'}; check the policy's output.")
     return a
+
+
+def _expected_actions(robot: RobotConfig, n: int) -> str:
+    """What :func:`_checked_actions` expects, for its refusals (made only when it refuses: it runs every step)."""
+    rows = "2 finite numbers" if n == 1 else f"({n}, 2) finite numbers, one row per sub-env"
+    return (f"expected {rows}: (v_target in [0, {robot.v_max}] m/s, omega in [-{robot.omega_max}, "
+            f"{robot.omega_max}] rad/s; values outside are clipped)")
 
 
 def _dwl_generators(seed: Any, options: dict, n: int) -> list[np.random.Generator] | None:
@@ -235,7 +240,7 @@ class RacetrackEnv(gymnasium.Env):
 
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 30}
 
-    def __init__(self, track: str | Path | dict | TrackConfig = "paper",
+    def __init__(self, track: str | Path | dict | TrackConfig = DEFAULT_TRACK,
                  robot: str | Path | dict | RobotConfig | None = None, render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise EnvArgumentError(f"dwl/Racetrack-v0: unknown render_mode={render_mode!r}; expected None or one of "
@@ -305,7 +310,7 @@ class RacetrackVectorEnv(VectorEnv):
 
     metadata: dict[str, Any] = {"render_modes": [], "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, track: str | Path | dict | TrackConfig = "paper",
+    def __init__(self, num_envs: int = 1, track: str | Path | dict | TrackConfig = DEFAULT_TRACK,
                  robot: str | Path | dict | RobotConfig | None = None, render_mode: str | None = None,
                  max_episode_steps: int | None = None) -> None:
         if render_mode is not None:
@@ -366,7 +371,7 @@ class RacetrackVectorEnv(VectorEnv):
         r, mask = self._robots, np.ones(self.num_envs, dtype=bool)
         return {"progress": r.progress.copy(), "_progress": mask, "steps": r.t.copy(), "_steps": mask.copy(),
                 "execution_reward": r.so_far.copy(), "_execution_reward": mask.copy(),
-                "outcome": np.array([_OUTCOMES[o] for o in r.outcome], dtype=object), "_outcome": mask.copy()}
+                "outcome": _OUTCOME_NAMES[r.outcome], "_outcome": mask.copy()}
 
 
 if ENV_ID not in gymnasium.registry:

@@ -18,6 +18,7 @@ from dwl_cli.app.common import (
     Progress,
     check_count,
     check_source_name,
+    last_run_id,
     store_track,
 )
 from dwl_cli.core.bandwidth import GRID, CVData, select_bandwidth
@@ -319,7 +320,7 @@ def _drive(path: Path, summary: store.StoreSummary | None, geometry: Track, robo
            ) -> tuple[Demonstration, TeleopLog, Path]:
     """A run driven live and kept, its key log written (before the store is: a store that cannot be written
     then leaves the log to replay); :class:`~dwl_cli.errors.Aborted` for one aborted or not kept."""
-    run_index = (max((r.run_id for r in summary.runs), default=0) if summary else 0) + 1
+    run_index = (last_run_id(summary) if summary else 0) + 1
     out = Path(log) if log is not None else drive.default_log(path, run_index)
     if log is None:
         check_new_file(out, "--log", "a key log", path)

@@ -87,6 +87,7 @@ class DriveScreen:
 
     def __post_init__(self) -> None:
         self.drawing = TrackDrawing(self.track)
+        self.trail_style = Style(fg=source_colours([self.source])[self.source])
 
     def observe(self, t: int, obs: np.ndarray, state: np.ndarray, progress: float, setpoint: np.ndarray) -> None:
         self.t, self.obs, self.state, self.progress, self.setpoint = t, obs, state, progress, setpoint
@@ -103,7 +104,7 @@ class DriveScreen:
         canvas, view = self.drawing.canvas(cols, rows - 6)
         if self.trail:
             xy = np.array(self.trail)
-            canvas.polyline(*view.dots(xy[:, 0], xy[:, 1]), Style(fg=source_colours([self.source])[self.source]))
+            canvas.polyline(*view.dots(xy[:, 0], xy[:, 1]), self.trail_style)
         x, y, heading, v = (float(a) for a in self.state)
         if self.episode is None:
             for ang, rng in zip(r.sensor_angles_deg, self.obs[:3]):

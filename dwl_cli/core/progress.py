@@ -2,7 +2,7 @@
 
 ``done`` may be fractional (runs part-way through a lockstep simulation: :func:`dwl_cli.core.sim.simulate`)
 and never decreases; ``total`` is fixed for one piece of work.  The core calls it and knows nothing of how
-it is shown (the command line draws a bar on a terminal: :mod:`dwl_cli.cli.common`).  Every function that
+it is shown (the command line draws a bar on a terminal: :mod:`dwl_cli.cli.progress`).  Every function that
 takes one accepts None for "nobody is watching", at no cost.
 """
 

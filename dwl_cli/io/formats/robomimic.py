@@ -81,8 +81,10 @@ ROBOMIMIC_GYM_TYPE = 2  # robomimic.envs.env_base.EnvType.GYM_TYPE
 VALID_FRACTION = 0.1  # robomimic's split_train_val.py --ratio default
 SPLITS = ("train", "valid")
 SPLIT_KEY = 3
-"""The first spawn key of the split's generators: apart from the run generators' namespaces (0 store
-runs, 1 evaluation, 2 relearning: :func:`dwl_cli.core.sim.run_generators`)."""
+"""The first spawn key of the split's generators.  It is also the benchmark practice runs' namespace of
+:func:`dwl_cli.core.sim.run_generators`, but their streams cannot meet: a split's spawn key is
+``(3, i)``, a run's ``(namespace, run_index, stream)``, and SeedSequence keys of other lengths give
+other streams.  (Kept at 3: another value would change every export's split.)"""
 OBS_KEYS = ("z", "flat")
 _SUFFIXES = (".hdf5", ".h5", ".he5")
 
