@@ -143,6 +143,8 @@ def test_without_a_terminal_the_keyboard_teacher_names_the_way_for_scripts(tmp_p
     (["--pace", "2"], ["--pace", "only apply with --teacher keyboard"]),
     (["--log", "k.jsonl"], ["--log", "only apply with --teacher keyboard"]),
     (["--teacher", "keyboard", "--log", "nodir/k.jsonl"], ["--log", "nodir", "not a directory"]),
+    (["--teacher", "keyboard", "--source-keys", "expert"], ["--source-keys", "only applies to a robomimic file"]),
+    (["--source-keys", "expert"], ["--source-keys", "only applies to a robomimic file"]),
 ])
 def test_bad_keyboard_options_are_one_line_and_exit_2(tmp_path, monkeypatch, args, fragments):
     monkeypatch.chdir(tmp_path)

@@ -152,6 +152,8 @@ def demonstrate(
     if summary is not None and (robot_file is not None or bandwidth is not None):
         raise InputError(f"{path}: --robot and --bandwidth only apply when a store is created; this one exists.")
     keys = parse_source_keys(source_keys)
+    if keys is not None and teacher_file is None:  # the keyboard and the scripted teacher read no file
+        raise InputError("--source-keys: only applies to a robomimic file given as --teacher-file.")
     recorded = None  # a new store from a robomimic or Minari file takes the track and robot the file records
     if (summary is None and teacher_file is not None and (track is None or robot_file is None)
             and formats.detect(Path(teacher_file)) is not None):
@@ -352,8 +354,6 @@ def _load_teacher(teacher: str, profile: str, teacher_file: Path | None, policy:
                   source_keys: tuple[str, ...] | None = None):
     """('scripted', TeacherProfile) | ('teleop', TeleopLog) | ('pairs', (obs, act)) | ('dataset', Imported)."""
     if teacher_file is None:
-        if source_keys is not None:
-            raise InputError("--source-keys: only applies to a robomimic file given as --teacher-file.")
         if teacher != "scripted":
             raise InputError("--teacher file needs --teacher-file PATH.")
         return "scripted", load_profile(profile)
