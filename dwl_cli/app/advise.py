@@ -16,7 +16,7 @@ from dwl_cli.app.practice import (
     commit_feedback,
     practice_row,
 )
-from dwl_cli.app.screens import check_size
+from dwl_cli.app.screens import terminal_for
 from dwl_cli.core.advice import Feedback, Stretch
 from dwl_cli.core.advisors import make_advisor
 from dwl_cli.core.practice import Update, feedback_data, incorporate
@@ -26,7 +26,6 @@ from dwl_cli.errors import Aborted, DwlError, InputError
 from dwl_cli.io.advice import check_against_run, load_advice, stretch_json, write_advice
 from dwl_cli.io.files import check_new_file
 from dwl_cli.io.loaders import load_profile
-from dwl_cli.io.terminal import Terminal, require_terminal
 
 
 def advise(
@@ -78,9 +77,7 @@ def advise_interactive(
     if advice_file is not None:
         initial = load_advice(Path(advice_file), run_id)[run_id]
         check_against_run(initial, run_id, trace.episode.steps, Path(advice_file))
-    require_terminal("--interactive", "Scripts apply an advice file instead: dwl advise --run ID --file PATH.")
-    term = Terminal()
-    check_size(*term.size(), "--interactive")
+    term = terminal_for("--interactive", "Scripts apply an advice file instead: dwl advise --run ID --file PATH.")
     view = AdviceScreen(trace, Track(store.read_summary(path).track), run_id, initial)
     with term:
         stretches = advice_session(term, view)

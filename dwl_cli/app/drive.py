@@ -32,8 +32,8 @@ from dwl_cli.app.screens import (
     ROBOT,
     TITLE,
     TrackDrawing,
-    check_size,
     fits,
+    terminal_for,
     too_small,
 )
 from dwl_cli.core.models import RobotConfig
@@ -43,7 +43,7 @@ from dwl_cli.core.types import Episode
 from dwl_cli.errors import Aborted, InputError
 from dwl_cli.io.colours import source_colours
 from dwl_cli.io.screen import Line, Style, arrow, bar, frame, line
-from dwl_cli.io.terminal import Screen, Terminal, require_terminal
+from dwl_cli.io.terminal import Screen
 
 MAX_PACE = 1000.0
 KEYMAP = {"up": "up", "down": "down", "left": "left", "right": "right", "space": "stop"}
@@ -225,9 +225,7 @@ def drive_session(screen: Screen, view: DriveScreen, track: Track, robot: RobotC
 def drive(track: Track, robot: RobotConfig, seed: int, run_index: int, speed_step: float, turn_step: float,
           pace: float, title: str, source: str = "T") -> tuple[Demonstration, TeleopLog] | None:
     """:func:`drive_session` on the terminal of standard input (refused without one, or a small one)."""
-    require_terminal("--teacher keyboard", "Scripts replay a teleop key log instead: dwl demonstrate --teacher-file PATH.")
-    term = Terminal()
-    check_size(*term.size(), "--teacher keyboard")
+    term = terminal_for("--teacher keyboard", "Scripts replay a teleop key log instead: dwl demonstrate --teacher-file PATH.")
     view = DriveScreen(track, robot, speed_step, turn_step, title, source)
     with term:
         return drive_session(term, view, track, robot, seed, run_index, pace)

@@ -13,7 +13,7 @@ import numpy as np
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
 from dwl_cli.io.screen import Canvas, Line, Style, View, frame, line
-from dwl_cli.io.terminal import Screen
+from dwl_cli.io.terminal import Screen, Terminal, require_terminal
 
 MIN_COLS, MIN_ROWS = 80, 24
 """The smallest terminal the screens are laid out for (they grow with a larger one)."""
@@ -31,6 +31,15 @@ def check_size(cols: int, rows: int, what: str) -> None:
     if cols < MIN_COLS or rows < MIN_ROWS:
         raise InputError(f"{what}: the terminal is {cols}x{rows}; the screen needs at least {MIN_COLS}x{MIN_ROWS}. "
                          "Enlarge the window and run again.")
+
+
+def terminal_for(what: str, instead: str) -> Terminal:
+    """The terminal of standard input for a session of ``what`` (its option), refused without one (saying
+    what scripts do ``instead``) or when it is smaller than the screens need; enter it with ``with``."""
+    require_terminal(what, instead)
+    term = Terminal()
+    check_size(*term.size(), what)
+    return term
 
 
 def too_small(cols: int, rows: int) -> list[Line]:

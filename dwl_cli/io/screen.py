@@ -108,29 +108,30 @@ class Canvas:
             self.styles.append(style)
             return len(self.styles) - 1
 
-    def dots(self, dx: np.ndarray, dy: np.ndarray, style: Style = PLAIN) -> None:
+    def _set(self, dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Set the dots at dot coordinates (dx, dy) (arrays of one shape, rounded; those off the canvas are
-        left out) and give their cells ``style``."""
+        left out); returns the rows and columns of their cells and which of the dots (flattened) they are."""
         x = np.rint(np.asarray(dx, dtype=float)).ravel()
         y = np.rint(np.asarray(dy, dtype=float)).ravel()
         ok = np.isfinite(x) & np.isfinite(y) & (x >= 0) & (x < 2 * self.cols) & (y >= 0) & (y < 4 * self.rows)
         x, y = x[ok].astype(np.int64), y[ok].astype(np.int64)
         r, c = y // 4, x // 2
         np.bitwise_or.at(self.bits, (r, c), _BITS[y % 4, x % 2])
+        return r, c, ok
+
+    def dots(self, dx: np.ndarray, dy: np.ndarray, style: Style = PLAIN) -> None:
+        """Set the dots at dot coordinates (dx, dy) (arrays of one shape, rounded; those off the canvas are
+        left out) and give their cells ``style``."""
+        r, c, _ = self._set(dx, dy)
         self.style_of[r, c] = self._style_index(style)
 
     def dots_by(self, dx: np.ndarray, dy: np.ndarray, group: np.ndarray, styles: Sequence[Style]) -> None:
         """Set the dots (dx, dy) (n,), dot i of group ``group[i]`` (ints in [0, len(styles))); each cell takes
         the style of the group with most of its dots (the first such group on a tie)."""
-        x = np.rint(np.asarray(dx, dtype=float)).ravel()
-        y = np.rint(np.asarray(dy, dtype=float)).ravel()
-        g = np.asarray(group, dtype=np.int64).ravel()
-        ok = np.isfinite(x) & np.isfinite(y) & (x >= 0) & (x < 2 * self.cols) & (y >= 0) & (y < 4 * self.rows)
-        x, y, g = x[ok].astype(np.int64), y[ok].astype(np.int64), g[ok]
-        if not len(x):
+        r, c, ok = self._set(dx, dy)
+        g = np.asarray(group, dtype=np.int64).ravel()[ok]
+        if not len(r):
             return
-        r, c = y // 4, x // 2
-        np.bitwise_or.at(self.bits, (r, c), _BITS[y % 4, x % 2])
         counts = np.zeros((self.rows, self.cols, len(styles)), dtype=np.int64)
         np.add.at(counts, (r, c, g), 1)
         hit = counts.sum(axis=2) > 0
