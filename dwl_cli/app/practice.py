@@ -63,7 +63,7 @@ def commit_feedback(tx: store.Transaction, run_id: int, new_data: dict, kinds: d
     transaction: another process may have added it since (the transaction then writes nothing)."""
     present = set(tx.summary.source_names)
     for name in new_data:
-        check_kind(tx.summary, name, kinds[name], _OPTIONS.get(kinds[name], "source"))
+        check_kind(tx.summary, name, kinds[name], _OPTIONS[kinds[name]])
     for name, (obs, act, steps) in new_data.items():
         if name not in present:
             tx.add_source(name, kinds[name], _KIND_TEXT[kinds[name]], introduced_run=run_id, log_weight=weights[name])
