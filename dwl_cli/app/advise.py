@@ -116,7 +116,7 @@ def _apply(path: Path, run_id: int, stretches: list[Stretch] | None, label: Path
     """The feedback (``stretches``, named ``label`` in messages; or the scripted advisor's) on run ``run_id``
     added in one transaction, recorded as from ``advisor``."""
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
-    with store.transaction(path, lock_timeout=lock_timeout) as tx:
+    def change(tx: store.Transaction) -> PracticeRow:
         trace = tx.run(run_id)
         _check_advisable(trace, run_id, tx.records("feedback"))
         ep = trace.episode
@@ -134,3 +134,5 @@ def _apply(path: Path, run_id: int, stretches: list[Stretch] | None, label: Path
         new_points = commit_feedback(tx, run_id, new_data, kinds, weights)
         tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [stretch_json(x) for x in feedback.stretches]})
         return practice_row(tx, run_id, ep, new_points)
+
+    return store.transaction(path, change, timeout=lock_timeout)

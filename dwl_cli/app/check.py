@@ -1,35 +1,29 @@
-"""`dwl check`: verify that a store is sound and list every problem found (reads via :mod:`dwl_cli.store`).
+"""`dwl check`: verify that a store is sound and list every problem found.
 
-:func:`check_store` reads the whole store as plain data (:func:`dwl_cli.store.read_raw`). The
-structure is checked against the store's schema by :mod:`dwl_cli.store.verify`; this module checks
-what it means.  Together they check
+The integrity of the store is :func:`dwl_cli.store.verify`'s: every log entry against its checksum and the
+chain, every data file against its SHA-256 and the datasets the catalog says it holds.  This module checks
+what the values mean:
 
-* the root: format, schema version, the dwl versions that created and last wrote it, the
-  creation time, the track, robot and policy settings (the track's geometry too);
-* every source: its name, kind, description, order, entry run and finite log-weight; the shapes
-  and dtypes of its points (obs (n, 5) f8, act (n, 2) f8, origin_run / origin_step (n,) i8); finite
-  points within the policy's observation bounds and the robot's action bounds; that a point taken
-  from a run is that run's observation at that step (and, for teacher and confirmation data, its
-  action);
-* every run: numbering 1, 2, ... without gaps, each run's seed stream (run_index) its number; its
-  attributes (its row of the run index; in schema version 1, its group's) and their types; the shapes, dtypes and finiteness of its arrays; chosen sources and
-  selection probabilities (rows in [0, 1] summing to 1, the chosen source with p > 0); its
-  distance, mean speed and reward as they follow from the trace; for a practice run, that the
-  stored log-weights after the run follow from those before it by the weight update
-  (:func:`recomputed_log_weights`), and that the store's weights are the last practice run's
-  (unless relearned weights were saved since);
-* the run index (schema version 2): resizable, one row per run, each a JSON object;
-* every record: numbering, JSON payload without NaN or infinity; feedback names a practice run.
+* the settings: the track, robot and policy models, and the track's geometry;
+* every source: finite points within the policy's observation bounds and the robot's action bounds; that a
+  point taken from a run is that run's observation at that step (and, for teacher and confirmation data,
+  its action);
+* every run: its seed stream (run_index) its number; its arrays' shapes, dtypes and finite values; chosen
+  sources and selection probabilities; its distance, mean speed and reward as they follow from the trace;
+  that every pose lies on the store's track; for a practice run, that the stored log-weights after the run
+  follow from those before it by the weight update (:func:`recomputed_log_weights`), and that the store's
+  weights are the last practice run's (unless relearned weights were saved since);
+* every record: feedback names a practice run.
 
-A store that cannot be opened at all (missing, not HDF5, not a dwl store, another schema version)
-is refused with a :class:`~dwl_cli.errors.StoreError` as by every other command.
+``repair`` removes the garbage a killed writer left (files no version uses, older than
+:data:`dwl_cli.store.verify.GARBAGE_AGE`).
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -43,11 +37,8 @@ from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.core.weights import RULES, update_log_weights
-from dwl_cli.errors import DwlError
-from dwl_cli.store import verify
-from dwl_cli.store.schema import EXACT_ACTION_KINDS, LEARNER_ARRAYS, NO_RUN, number_key
-from dwl_cli.store.values import as_int
-from dwl_cli.store.verify import Problems, as_text, float_text, group, show
+from dwl_cli.errors import DwlError, StoreError
+from dwl_cli.store.schema import EXACT_ACTION_KINDS, LEARNER_ARRAYS, NO_RUN
 
 _METRIC_TOL = 1e-9
 _UPDATE_TOL = 1e-9
@@ -59,7 +50,8 @@ class CheckReport:
 
     path: Path
     schema_version: int
-    """0 if the root's attributes cannot be read (a problem then says so)."""
+    version: int
+    """The catalog's version (commits), 0 if the log cannot be read to its end."""
     dwl_version: str
     written_by: str
     sources: int
@@ -67,7 +59,10 @@ class CheckReport:
     runs: int
     records: int
     updates_checked: int
-    temp_files: int
+    garbage: int
+    """Files no version uses (a killed writer's leftovers) still in the store."""
+    removed: int
+    """Files of ``garbage`` that ``repair`` removed."""
     problems: tuple[str, ...]
 
     @property
@@ -101,18 +96,6 @@ def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome],
                               names=trace.source_names, history=list(history), selection=selection, q=q)
 
 
-def _check_root(p: Problems, raw: store.RawGroup) -> tuple[TrackConfig | None, RobotConfig | None, PolicyConfig | None]:
-    verify.unreadable(p, raw)
-    track, robot, policy = verify.root(p, raw)
-    if track is not None:
-        try:
-            Track(track, source="stored track")
-        except DwlError as e:
-            p.add("store", f"track geometry: {e}")
-    verify.groups(p, raw)
-    return track, robot, policy
-
-
 @dataclass(frozen=True)
 class _Run:
     """What the source and run checks need of a run that has sound arrays."""
@@ -123,69 +106,70 @@ class _Run:
     act: np.ndarray
 
 
-def _check_runs(p: Problems, raw: store.RawGroup, sources: dict, track: TrackConfig | None,
-                robot: RobotConfig | None, rows: list[dict | None] | None,
+def _check_runs(p: Problems, snap: store.Snapshot, track: TrackConfig, robot: RobotConfig
                 ) -> tuple[dict[int, _Run], int, list[tuple[int, np.ndarray, tuple]]]:
     """Returns the sound runs by id, the number of weight updates recomputed, and (id, log_weights_after,
-    source_names) of each practice run.  ``rows``: the run index, where the runs' attributes are (None in
-    version 1: on the run groups)."""
-    runs_g = group(raw, "runs")
+    source_names) of each practice run."""
     sound: dict[int, _Run] = {}
     practice: list[tuple[int, np.ndarray, tuple]] = []
     previous: list[RunOutcome] = []
     rewards: list[float] = []
     poses: list[tuple[str, np.ndarray, np.ndarray]] = []
     updates = 0
-    for run_id in verify.run_ids(p, runs_g):
-        g = runs_g.groups[number_key(run_id)]
-        where, a = f"run {run_id}", g.attrs
-        if rows is not None:
-            if g.attrs:
-                p.add(where, f"its group has attributes {sorted(g.attrs)[:4]}, which version 2 keeps in the run index")
-            if not (a := rows[run_id - 1] if run_id <= len(rows) else None):
-                p.add(where, "has no row in the run index (or its row is not a JSON object)")
-                continue
-        attrs = verify.run_attrs(p, where, a, run_id, sources)
-        kind, scalars, names, extra = attrs.kind, attrs.scalars, attrs.names, attrs.extra
-        arrays = verify.run_arrays(p, where, g)
-        if arrays is None:
+    for r in snap.summary().runs:
+        where = f"run {r.run_id}"
+        try:
+            trace = snap.run(r.run_id)
+        except StoreError as e:
+            p.add(where, str(e).split("damaged dwl store: ")[-1].split(". `dwl")[0])
             continue
-        k = arrays["obs"].shape[0]
-        _check_metrics(p, where, a, scalars, arrays, k, track, robot)
-        poses.append((where, arrays["pose"], arrays["progress"]))
-        opt = verify.learner_arrays(p, where, g, k, None if names is None else len(names))
-        if kind == "practice":
-            need = [n for n in LEARNER_ARRAYS if n not in opt]
-            rule, eta = (extra or {}).get("rule"), float_text((extra or {}).get("eta"))
+        ep = trace.episode
+        if r.run_index != r.run_id and r.kind in ("demonstration", "practice"):
+            p.add(where, f"run_index is {r.run_index}, expected its run id {r.run_id} (its seed stream)")
+        if trace.source is not None and trace.source not in snap.state.sources:
+            p.add(where, f"source '{trace.source}' is not a source of the store")
+        _check_metrics(p, where, trace, track, robot)
+        poses.append((where, ep.pose, ep.progress))
+        if trace.p is not None and len(trace.p):
+            if (trace.p < 0).any() or (trace.p > 1).any() or not np.allclose(trace.p.sum(axis=1), 1.0, atol=1e-9):
+                p.add(where, "p: expected rows of probabilities in [0, 1] summing to 1")
+            elif trace.chosen is not None:
+                k = np.flatnonzero(trace.chosen >= 0)
+                if (trace.p[k, trace.chosen[k]] <= 0).any():
+                    p.add(where, "chosen: a step chose a source its p gave no probability")
+        if r.kind == "practice":
+            need = [n for n in LEARNER_ARRAYS if getattr(trace, n) is None]
+            rule, eta = trace.extra.get("rule"), _float(trace.extra.get("eta"))
             if need:
                 p.add(where, f"a practice run needs datasets {', '.join(need)}, which are missing")
             elif rule not in RULES or eta is None or eta <= 0:
                 p.add(where, f"extra: expected the update rule (one of {', '.join(RULES)}) and a positive eta, "
-                             f"got rule {rule!r}, eta {show((extra or {}).get('eta'))}")
-            elif all(v is not None for v in opt.values()) and scalars["reward"] is not None:
-                outcome = str(a.get("outcome", ""))
-                trace = RunTrace(kind="practice", episode=Episode(outcome=outcome, **arrays, **scalars),  # type: ignore[arg-type]
-                                 seed=0, run_index=run_id, track="", chosen=opt["chosen"], p=opt["p"],
-                                 source_names=names, log_weights_before=opt["log_weights_before"],
-                                 log_weights_after=opt["log_weights_after"], extra=extra)
+                             f"got rule {rule!r}, eta {trace.extra.get('eta')!r}")
+            else:
                 try:
                     again = recomputed_log_weights(trace, previous, rewards)
                 except (DwlError, ValueError) as e:
                     p.add(where, f"extra: the recorded update cannot be recomputed ({e})")
                     again = trace.log_weights_after
                 updates += 1
-                if not np.allclose(again, trace.log_weights_after, rtol=1e-12, atol=_UPDATE_TOL):
-                    i = int(np.argmax(np.abs(again - trace.log_weights_after)))
-                    p.add(where, f"log_weights_after[{names[i]}] is {show(trace.log_weights_after[i])}, but the "
-                                 f"{rule} update of the stored trace gives {show(again[i])}")
-                practice.append((run_id, trace.log_weights_after, names))
-            if scalars["reward"] is not None:
-                previous.append(RunOutcome(scalars["reward"], str(a.get("outcome", "")) == "success",
-                                           (extra or {}).get("driver") or None))
-                rewards.append(scalars["reward"])
-        sound[run_id] = _Run(run_id, kind or "", arrays["obs"], arrays["act"])
+                after = trace.log_weights_after
+                if not np.allclose(again, after, rtol=1e-12, atol=_UPDATE_TOL):
+                    i = int(np.argmax(np.abs(again - after)))
+                    p.add(where, f"log_weights_after[{trace.source_names[i]}] is {after[i]!r}, but the "
+                                 f"{rule} update of the stored trace gives {again[i]!r}")
+                practice.append((r.run_id, after, trace.source_names))
+            previous.append(r.history_entry())
+            rewards.append(r.reward)
+        sound[r.run_id] = _Run(r.run_id, r.kind, ep.obs, ep.act)
     _check_poses(p, poses, _geometry(track))
     return sound, updates, practice
+
+
+def _float(v: object) -> float | None:
+    try:
+        return float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
 
 
 def _geometry(track: TrackConfig | None) -> Track | None:
@@ -229,57 +213,43 @@ def _check_poses(p: Problems, poses: list[tuple[str, np.ndarray, np.ndarray]], g
                      f"({off[a + t]:.3g} m past its border): the run was not driven on this track")
 
 
-def _check_metrics(p: Problems, where: str, a: dict, scalars: dict, arrays: dict, k: int,
-                   track: TrackConfig | None, robot: RobotConfig | None) -> None:
-    if track is not None and as_text(a.get("track")) not in (None, track.name):
-        p.add(where, f"recorded on track '{a.get('track')}', but the store's track is '{track.name}'")
-    r = scalars["reward"]
-    if r is not None and not 0 <= r <= 1:
-        p.add(where, f"reward is {r}, expected a number in [0, 1]")
-    if track is None or robot is None or as_text(a.get("track")) != track.name or any(v is None for v in scalars.values()):
+def _check_metrics(p: Problems, where: str, trace: RunTrace, track: TrackConfig, robot: RobotConfig) -> None:
+    e = trace.episode
+    if trace.track != track.name:
+        p.add(where, f"recorded on track '{trace.track}', but the store's track is '{track.name}'")
         return
-    distance = float(min(arrays["progress"][-1], track.length)) if k else 0.0
-    mean_speed = float(arrays["speed"].mean()) if k else 0.0
+    if not 0 <= e.reward <= 1:
+        p.add(where, f"reward is {e.reward}, expected a number in [0, 1]")
+    k = len(e.obs)
+    distance = float(min(e.progress[-1], track.length)) if k else 0.0
+    mean_speed = float(e.speed.mean()) if k else 0.0
     want = {"distance": distance, "mean_speed": mean_speed,
             "reward": reward_of(distance, mean_speed, track.length, robot.v_max)}
     for name, v in want.items():
-        if abs(scalars[name] - v) > _METRIC_TOL:
-            p.add(where, f"{name} is {scalars[name]!r}, but the trace gives {v!r}")
+        if abs(getattr(e, name) - v) > _METRIC_TOL:
+            p.add(where, f"{name} is {getattr(e, name)!r}, but the trace gives {v!r}")
 
 
-def _check_sources(p: Problems, raw: store.RawGroup, runs: dict[int, _Run], n_runs: int,
-                   policy: PolicyConfig | None, robot: RobotConfig | None) -> tuple[dict[str, str], dict[str, float], int]:
-    """Returns {name: kind}, {name: log_weight} and the number of points."""
-    kinds: dict[str, str] = {}
-    weights: dict[str, float] = {}
-    orders = []
-    total = 0
-    for name, g in group(raw, "sources").groups.items():
-        where = f"source '{name}'"
-        kind, order, w = verify.source_attrs(p, where, name, g.attrs, n_runs)
-        if kind is not None:
-            kinds[name] = kind
-        if order is not None:
-            orders.append(order)
-        if w is not None:
-            weights[name] = w
-        if (points := verify.point_arrays(p, where, g)) is None:
-            continue
-        obs, act, o_run, o_step = (points[n] for n in ("obs", "act", "origin_run", "origin_step"))
+def _check_sources(p: Problems, snap: store.Snapshot, runs: dict[int, _Run], policy: PolicyConfig,
+                   robot: RobotConfig) -> int:
+    """Returns the number of points."""
+    total, n_runs = 0, len(snap.state.runs)
+    origins = snap.point_origins()
+    for src in snap.summary().sources:
+        where = f"source '{src.name}'"
+        if src.introduced_run is not None and src.introduced_run > n_runs:
+            p.add(where, f"introduced_run {src.introduced_run} is not a stored run")
+        obs, act = snap.points(src.name)
+        o_run, o_step = origins[src.name]
         total += obs.shape[0]
-        if policy is not None:
-            low, high = np.array(policy.obs_low), np.array(policy.obs_high)
-            if ((obs < low) | (obs > high)).any():
-                p.add(where, f"obs: values outside the policy's observation bounds {list(low)}..{list(high)}")
-        if act is not None and robot is not None:
-            low, high = action_bounds(robot)
-            if ((act < low) | (act > high)).any():
-                p.add(where, f"act: values outside the robot's action bounds {list(low)}..{list(high)}")
-        if o_run is not None and o_step is not None:
-            _check_origins(p, where, kind, obs, act, o_run, o_step, runs, n_runs)
-    if sorted(orders) != list(range(len(orders))):
-        p.add("sources", f"attribute order is {sorted(orders)}, expected 0..{len(orders) - 1}, each once")
-    return kinds, weights, total
+        low, high = np.array(policy.obs_low), np.array(policy.obs_high)
+        if ((obs < low) | (obs > high)).any():
+            p.add(where, f"obs: values outside the policy's observation bounds {list(low)}..{list(high)}")
+        low, high = action_bounds(robot)
+        if ((act < low) | (act > high)).any():
+            p.add(where, f"act: values outside the robot's action bounds {list(low)}..{list(high)}")
+        _check_origins(p, where, src.kind, obs, act, o_run, o_step, runs, n_runs)
+    return total
 
 
 def _check_origins(p: Problems, where: str, kind: str | None, obs: np.ndarray, act: np.ndarray | None,
@@ -308,28 +278,58 @@ def _check_origins(p: Problems, where: str, kind: str | None, obs: np.ndarray, a
             p.add(where, f"act: points taken from run {run_id} differ from that run's actions at their steps")
 
 
-def check_store(path: Path) -> CheckReport:
-    """Check the store at ``path`` (see the module docstring); every problem found is listed."""
-    path = Path(path)
-    raw = store.read_raw(path)
-    p = Problems()
-    track, robot, policy = _check_root(p, raw)
-    n_runs = len(group(raw, "runs").groups)
-    kinds_pre = {name: as_text(g.attrs.get("kind")) for name, g in group(raw, "sources").groups.items()}
-    rows = verify.run_index(p, raw, n_runs) if as_int(raw.attrs.get("schema_version")) not in (None, 1) else None
-    runs, updates, practice = _check_runs(p, raw, kinds_pre, track, robot, rows)
-    _, weights, n_points = _check_sources(p, raw, runs, n_runs, policy, robot)
-    n_records, saved = verify.records(p, raw, {run_id for run_id, _, _ in practice})
+@dataclass
+class Problems:
+    """Every problem found, as ``"<where>: <text>"`` lines in the order found."""
+
+    items: list[str] = field(default_factory=list)
+
+    def add(self, where: str, text: str) -> None:
+        self.items.append(f"{where}: {text}")
+
+
+def _meaning(p: Problems, snap: store.Snapshot) -> tuple[int, int]:
+    """The checks of what the values mean (module docstring); returns the points and the updates checked."""
+    try:
+        s = snap.summary()
+        Track(s.track, source="stored track")
+    except DwlError as e:
+        p.add("settings", str(e).split("damaged dwl store: ")[-1].split(". `dwl")[0])
+        return 0, 0
+    runs, updates, practice = _check_runs(p, snap, s.track, s.robot)
+    try:
+        n_points = _check_sources(p, snap, runs, s.policy, s.robot)
+    except StoreError as e:
+        p.add("points", str(e).split("damaged dwl store: ")[-1].split(". `dwl")[0])
+        n_points = 0
+    practice_ids = {run_id for run_id, _, _ in practice}
+    for i, fb in enumerate(snap.records("feedback"), 1):
+        if fb.get("run") not in practice_ids:
+            p.add(f"record feedback {i}", f"run {fb.get('run')!r} is not a stored practice run")
+    saved = any(r.get("saved") for r in snap.records("relearn"))
     if practice and not saved:
         run_id, after, names = practice[-1]
         for name, lw in zip(names, after):
-            if name in weights and abs(weights[name] - float(lw)) > _UPDATE_TOL:
-                p.add(f"source '{name}'", f"log_weight is {show(weights[name])}, expected {show(float(lw))}, the weight after "
+            w = s.log_weights.get(name)
+            if w is not None and abs(w - float(lw)) > _UPDATE_TOL:
+                p.add(f"source '{name}'", f"log_weight is {w!r}, expected {float(lw)!r}, the weight after "
                                           f"the last practice run ({run_id})")
-    a = raw.attrs
+    return n_points, updates
+
+
+def check_store(path: Path, repair: bool = False) -> CheckReport:
+    """Check the store at ``path`` (see the module docstring); every problem found is listed.  ``repair``:
+    remove the garbage of killed writers."""
+    path = Path(path)
+    integrity = store.verify(path)
+    p = Problems(list(integrity.problems))
+    state, n_points, updates = integrity.state, 0, 0
+    if state is not None and not integrity.problems:
+        n_points, updates = _meaning(p, store.Snapshot(path, state))
+    removed = store.repair(path, integrity.garbage) if repair else []
     return CheckReport(
-        path=path, schema_version=int(a["schema_version"]) if "schema_version" in a else 0,
-        dwl_version=str(a.get("dwl_version", "")),
-        written_by=str(a.get("written_by", "")), sources=len(kinds_pre), points=n_points, runs=n_runs,
-        records=n_records, updates_checked=updates, temp_files=len(store.temp_files(path)), problems=tuple(p.items),
-    )
+        path=path, schema_version=3, version=0 if state is None else state.version,
+        dwl_version=str(state.settings.get("dwl_version", "")) if state else "",
+        written_by=state.dwl_version if state else "", sources=len(state.sources) if state else 0, points=n_points,
+        runs=len(state.runs) if state else 0, records=len(state.records) if state else 0, updates_checked=updates,
+        garbage=len(integrity.garbage) - len(removed), removed=len(removed), problems=tuple(p.items))

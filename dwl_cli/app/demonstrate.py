@@ -186,9 +186,9 @@ def _commit(path: Path, create, lock_timeout: float, kind: str, loaded, source: 
             track_name: str, robot_file: str | None, bandwidth: str | float | None, fixed: float | None,
             progress: Progress | None) -> list[DemoRow]:
     """The demonstrations recorded in one transaction (the store created with ``create`` if absent)."""
-    rows: list[DemoRow] = []
-    recorded_points: dict[str, list[CVData]] = {}
-    with store.transaction(path, create=create, lock_timeout=lock_timeout) as tx:
+    def change(tx: store.Transaction) -> list[DemoRow]:
+        rows: list[DemoRow] = []
+        recorded_points: dict[str, list[CVData]] = {}
         if create is not None and not tx.created and (robot_file is not None or bandwidth is not None):
             raise InputError(f"{path}: another process created this store while this one waited for its lock; "
                              "--robot and --bandwidth only apply when a store is created. Nothing was written.")
@@ -200,7 +200,9 @@ def _commit(path: Path, create, lock_timeout: float, kind: str, loaded, source: 
                               None if v[0].steps is None else np.concatenate([d.steps for d in v]))
                     for k, v in recorded_points.items()}
             tx.set_policy(choose_policy(robot, fixed, data))
-    return rows
+        return rows
+
+    return store.transaction(path, change, create=create, timeout=lock_timeout)
 
 
 def _record(tx: store.Transaction, kind: str, loaded, source: str, profile: str, teacher_file: Path | None, runs: int,

@@ -86,9 +86,7 @@ def evaluate(
     """
     check_count(runs, "--runs")
     sh = parallel_options(workers, scheduler, shard, shard_out)
-    # every part read from one snapshot: the weights record, the summary, how the weights were learned and
-    # the points where they lie in the store, which the policy reads a column at a time into its own arrays
-    # (store.points), so that a big store's evaluation holds one copy of its points, not two
+    # every part read from one snapshot: the weights record, the summary, how the weights were learned, the points
     with store.snapshot(path) as snap:
         given = None if weights in WEIGHTS else weights_record(snap, weights)
         s = snap.summary()
@@ -98,7 +96,7 @@ def evaluate(
             selection = check_selection(given[1].get("select", "step"))
         else:
             selection = learned_selection(snap)
-        points = snap.stored_points()
+        points = snap.all_points()
         with_data = [n for n, (o, _) in points.items() if len(o)]
         if not with_data:
             raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
@@ -162,8 +160,7 @@ def _save_evaluation(path: Path, track_name: str, seed: int, runs: int, results:
               "learned_log_weights": learned, **({"weights_record": weights_record} if weights_record else {})}
     if not keep:
         return {**record, "record": None}
-    with store.transaction(path, lock_timeout=lock_timeout) as tx:
-        record["record"] = tx.put_record("evaluation", record)
+    record["record"] = store.transaction(path, lambda tx: tx.put_record("evaluation", record), timeout=lock_timeout)
     return record
 
 

@@ -44,7 +44,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
             record = {**merge_relearn([{**f.results, **base} for f in files]), "saved": bool(p["save"])}
     except (KeyError, TypeError, ValueError) as err:
         raise _bad(files[0].path, f"parameters malformed: {type(err).__name__} {err}") from None
-    with store.transaction(store_path, lock_timeout=lock_timeout) as tx:
+    def change(tx: store.Transaction) -> None:
         if fingerprint(kind, store_identity(tx.summary, tx.points()), p) != files[0].fingerprint:
             raise InputError(f"{files[0].path}: these shards were made from another experiment than store {store_path} "
                              "(fingerprint differs: another store, or its data, weights or configs changed since); "
@@ -53,6 +53,8 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
             tx.save_mean_weights(record["sources"], record["mean"])
             record["after_run"] = last_run_id(tx.summary)
         record["record"] = tx.put_record(kind, record)
+
+    store.transaction(store_path, change, timeout=lock_timeout)
     return {"kind": kind, "record": record}
 
 

@@ -137,7 +137,7 @@ def practice(
         progress(0, runs)
     for _ in range(runs):
         cancel.check()
-        with store.transaction(path, lock_timeout=lock_timeout) as tx:
+        def change(tx: store.Transaction) -> PracticeRow:
             s, points, log_w = _learner_inputs(tx, path)
             run_id = tx.next_run_id()
             history = [r.history_entry() for r in s.runs if r.kind == "practice"]
@@ -149,7 +149,9 @@ def practice(
             assert got == run_id
             new_points = commit_feedback(tx, run_id, res.new_data, kinds, res.log_weights)
             tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [stretch_json(x) for x in res.feedback.stretches]})
-            row = practice_row(tx, run_id, res.trace.episode, new_points)
+            return practice_row(tx, run_id, res.trace.episode, new_points)
+
+        row = store.transaction(path, change, timeout=lock_timeout)
         rows.append(row)
         if on_run:
             on_run(row)

@@ -80,13 +80,15 @@ def relearn_weights(
 
 def save_relearn(path: Path, record: dict, save: bool = False, lock_timeout: float = 30.0) -> dict:
     """The relearn ``record`` kept as a store record (with ``save``, its mean weights become the store's)."""
-    with store.transaction(path, lock_timeout=lock_timeout) as tx:
+    def change(tx: store.Transaction) -> dict:
         if save:
             tx.save_mean_weights(record["sources"], record["mean"])
             record["after_run"] = last_run_id(tx.summary)
         record["saved"] = save
         record["record"] = tx.put_record("relearn", record)
-    return record
+        return record
+
+    return store.transaction(path, change, timeout=lock_timeout)
 
 
 def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 50, repeats: int = 10,

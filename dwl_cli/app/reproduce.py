@@ -132,7 +132,7 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Phases,
     """A seed's store in ``out``: one demonstration and the practice runs (sequential by nature);
     ``demonstrated()`` is called between them."""
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "dwl.h5"
+    path = out / "store"
     if path.exists():
         raise InputError(f"{path}: exists already; reproduce writes a new experiment. Use another --out or remove it.")
     bar = say(f"seed {seed}: demonstration ({settings.profile})")
@@ -326,7 +326,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     mine = shard_items(sh, range(seed, seed + seeds), "seeds") if sh else list(range(seed, seed + seeds))
     dirs = [out] if seeds == 1 and not sh else [out / f"seed-{s}" for s in mine]
     ends = [shard_out or out / f"{sh.tag}.json"] if sh else [out / "report.md", out / "summary.json"]
-    stores = [d / "dwl.h5" for d in dirs] if "paper" in settings.scenarios else []
+    stores = [d / "store" for d in dirs] if "paper" in settings.scenarios else []
     taken = [p for p in [*stores, *ends] if p.exists()]
     if taken and not force:
         raise InputError(f"--out: {taken[0]} exists already; reproduce writes a new experiment. "

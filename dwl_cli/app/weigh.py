@@ -79,8 +79,7 @@ def weigh(path: Path, *, method: str, runs: int = 20, seed: int = 0, trusted: st
                                    "weighing runs of --seed" if executes else "none",
                        "seconds": float(seconds)},
               "after_run": last_run_id(s), "points": {n: int(len(points[n][0])) for n in names}}
-    with store.transaction(path, lock_timeout=lock_timeout) as tx:
-        record["record"] = tx.put_record(WEIGHTS_RECORD, record)
+    record["record"] = store.transaction(path, lambda tx: tx.put_record(WEIGHTS_RECORD, record), timeout=lock_timeout)
     return record
 
 

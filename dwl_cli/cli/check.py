@@ -13,21 +13,24 @@ from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt
 from dwl_cli.errors import WorkError
 
 
-def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = QuietOpt) -> None:
-    """Verify a store: schema, shapes, dtypes, finite values, sources, weights, run numbering, every weight update."""
+def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = QuietOpt,
+            repair: bool = typer.Option(False, "--repair", help="Remove what killed writers left (files no version uses, "
+                                        "unchanged for an hour).")) -> None:
+    """Verify a store: every checksum, the log, shapes, dtypes, finite values, sources, weights, every weight update."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.check import check_store  # lazy: start-up time
 
-    r = check_store(store)
+    r = check_store(store, repair)
     if as_json:
         d = {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(r).items()}
         sys.stdout.write(json.dumps({**d, "ok": r.ok}) + "\n")
     else:
-        typer.echo(f"{r.path}: schema {r.schema_version}, created by dwl {r.dwl_version}"
+        typer.echo(f"{r.path}: schema {r.schema_version}, version {r.version}, created by dwl {r.dwl_version}"
                    + (f", last written by dwl {r.written_by}" if r.written_by else "")
                    + f"; {r.sources} sources, {r.points} points, {r.runs} runs, {r.records} records; "
                    f"{r.updates_checked} weight updates recomputed"
-                   + (f"; {r.temp_files} temp files of a killed writer (the next write removes them)" if r.temp_files else ""))
+                   + (f"; {r.removed} files of killed writers removed" if r.removed else "")
+                   + (f"; {r.garbage} files no version uses (`dwl check --repair` removes them)" if r.garbage else ""))
         for problem in r.problems:
             typer.echo(f"problem: {problem}")
         if r.ok:

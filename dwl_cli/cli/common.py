@@ -129,7 +129,7 @@ app = typer.Typer(
     add_completion=True,
 )
 
-StoreOpt = typer.Option(Path("dwl.h5"), "--store", envvar="DWL_STORE", help="The experiment's HDF5 store ($DWL_STORE).")
+StoreOpt = typer.Option(Path("dwl-store"), "--store", envvar="DWL_STORE", help="The experiment's store, a directory ($DWL_STORE).")
 JsonOpt = typer.Option(False, "--json", help="JSON Lines on stdout instead of a table.")
 QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bar on stderr (errors still go there). Every command takes it.")
 LockOpt = typer.Option(30.0, "--lock-timeout", min=0.0, help="Seconds to wait for another dwl process's lock.")

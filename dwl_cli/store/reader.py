@@ -1,87 +1,28 @@
-"""The parts of an open store: its summary, points, where the points came from, runs and records, each
-read from an open file (looked into through :mod:`dwl_cli.store.access`) and checked.  The store is
-opened by :func:`~dwl_cli.store.snapshot.snapshot` (the public readers, ``read_summary`` and the
-others, are one part of a snapshot each) and, for writing, by :mod:`~dwl_cli.store.commit`.
-
-Readers hold a shared ``flock`` on the store file while it is open (:func:`~dwl_cli.store.journal.read_lock`,
-taken by :func:`~dwl_cli.store.access.opened`): a commit in place never patches a file a reader has open
-(it copies instead), so they see the old or the new version, never a half-written one; every part read
-from one snapshot is of one version.  Reading refuses what no dwl writer produces with a
-:class:`StoreError` naming the store and the field, so a hand-edited or damaged store fails as bad
-input, never deep inside a computation: a group or dataset missing, of the other kind, or not kept
-in the store file (a soft or external link, external storage, a virtual dataset); a shape, dtype or
-attribute type other than the schema's; NaN or infinity.  A store open for writing (a transaction's
-overlay) must also be extendable: the datasets of the sources chunked with unlimited rows.  The checks
-are :mod:`dwl_cli.store.values`' (which ``dwl check`` applies too).
-
-**What is checked when.**  A store sealed by its last commit (:mod:`dwl_cli.store.seal`: nothing has
-written to the file since) is read as sound where it is not read: its summary is the root, the sources
-and the run index (:mod:`dwl_cli.store.index`), each checked; points, a run's arrays and records are
-checked when they are read.  Any other store (edited, copied, of version 1) is checked in full: its
-summary reads every run group's attributes (and, in version 2, checks the index against them) and every
-record group, and a transaction also reads every point and every run before it yields
-(:mod:`~dwl_cli.store.commit`), so every writer refuses such a store before it writes anything.
-:func:`~dwl_cli.store.snapshot.read_raw` reads the store without these checks, as plain data
-(:func:`dwl_cli.store.verify.raw_group`), for ``dwl check`` (:mod:`dwl_cli.app.check`).
-
-HDF5's own file locking is off (``locking=False``): it fails on many cluster file systems, and the
-store's protocol (:mod:`dwl_cli.store.commit`) does not need it.
+"""Reading a store: :func:`snapshot` reads the newest version's catalog once, and every part read from it
+(the summary, points, runs, records) is of that version, whatever writers commit meanwhile.  Readers take
+no lock and write nothing.  Each array read is checked against the schema (shape, dtype, finite values), so
+a damaged or hand-made store fails as one StoreError naming the file, never deep inside a computation.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
+from pydantic import BaseModel, ValidationError
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.rules.base import RunOutcome
 from dwl_cli.core.types import Episode, RunTrace
-from dwl_cli.errors import InputError, StoreError
-from dwl_cli.store import index
-from dwl_cli.store.access import (
-    array,
-    config,
-    damaged,
-    dataset,
-    group,
-    has,
-    json_attr,
-    members,
-    numbered,
-    refuse,
-    stored_values,
-    version_of,
-    want,
-)
-from dwl_cli.store.schema import (
-    CONFIGS,
-    GROUPS,
-    INDEX,
-    KEYS,
-    LEARNER_ARRAYS,
-    PAYLOAD,
-    POINT_SETS,
-    RUN_ARRAYS,
-    RUN_INDEX,
-    RUN_SCALARS,
-    number_key,
-)
-from dwl_cli.store.values import (
-    NOTHING_STORED,
-    Problems,
-    RunAttrs,
-    attributes,
-    root_schema,
-    run_arrays,
-    run_schema,
-    source_schema,
-    values_of,
-)
+from dwl_cli.errors import InputError
+from dwl_cli.store import data
+from dwl_cli.store.catalog import State, damaged, read_state
+from dwl_cli.store.schema import KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, RUN_SCALARS, Array, RunRow, number_key
 
 
 @dataclass(frozen=True)
@@ -98,7 +39,7 @@ class SourceInfo:
 
 @dataclass(frozen=True)
 class RunSummary:
-    """The scalars of one stored run (its arrays are read with :func:`read_run`)."""
+    """The scalars of one stored run (its arrays are read with :meth:`Snapshot.run`)."""
 
     run_id: int
     kind: str
@@ -111,7 +52,7 @@ class RunSummary:
     distance: float
     mean_speed: float
     reward: float
-    extra: dict[str, str] = field(default_factory=dict, compare=False)
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
     """A learner run's record of its update (rule, eta, entry, select, gamma; driver under run selection)."""
 
     def history_entry(self) -> RunOutcome:
@@ -133,6 +74,8 @@ class StoreSummary:
     sources: tuple[SourceInfo, ...]
     runs: tuple[RunSummary, ...]
     written_by: str = ""
+    version: int = 0
+    """The catalog version read (the number of commits)."""
 
     @property
     def source_names(self) -> tuple[str, ...]:
@@ -142,268 +85,210 @@ class StoreSummary:
     def log_weights(self) -> dict[str, float]:
         return {s.name: s.log_weight for s in self.sources}
 
-
-# ---------------------------------------------------------------- the parts of an open store
-def _sources(f: h5py.File, path: Path) -> list[tuple[str, h5py.Group, tuple]]:
-    """(name, group, (kind, order, introduced_run, log_weight)) of every source, in insertion order."""
-    out = []
-    for name, g in members(path, group(f, path, "sources")):
-        attrs = source_schema(p := Problems(), f"source '{name}'", attributes(g))
-        refuse(path, p)
-        out.append((name, g, attrs))
-    return sorted(out, key=lambda t: t[2][1])
+    @property
+    def weights(self) -> dict[str, float]:
+        """The sources' weights, normalised to sum 1 (``log_weights`` exponentiated)."""
+        lw = np.array(list(self.log_weights.values()), dtype=float)
+        w = np.exp(lw - lw.max()) if lw.size else lw
+        return dict(zip(self.log_weights, (w / w.sum()).tolist()))
 
 
-def source_groups(f: h5py.File, path: Path) -> list[tuple[str, h5py.Group]]:
-    """The source groups, in insertion order, their attributes checked."""
-    return [(name, g) for name, g, _ in _sources(f, path)]
+CONFIGS: dict[str, type[BaseModel]] = {"track": TrackConfig, "robot": RobotConfig, "policy": PolicyConfig}
 
 
-def source_group(f: h5py.File, name: str, path: Path) -> h5py.Group:
-    """The group of source ``name``; an InputError listing the sources if there is none."""
-    sources = group(f, path, "sources")
-    if not has(sources, name):
-        raise InputError(f"{path}: no source '{name}' (the store has: {', '.join(sources) or 'none'}).")
-    return want(path, "/sources", sources, name, "group")
+def run_summary(r: RunRow) -> RunSummary:
+    return RunSummary(r.run_id, r.kind, r.source, r.driver, r.seed, r.run_index, r.outcome, r.steps, r.distance,
+                      r.mean_speed, r.reward, dict(r.extra))
 
 
-def _run_attrs(f: h5py.File, g: h5py.Group, path: Path, run_id: int,
-               rows: Any = None) -> tuple[dict[str, Any], RunAttrs]:
-    """The attributes of run ``run_id`` (its row of the run index, from ``rows`` when the caller has read
-    them, :func:`index_texts`: never in version 1; in version 1, its group's attributes), their types checked
-    (:func:`~dwl_cli.store.values.run_schema`)."""
-    if rows is not None or version_of(f) >= 2:
-        if rows is not None:
-            if not 1 <= run_id <= len(rows):
-                raise damaged(path, f"run {run_id}: no row in the run index, which has {len(rows)}")
-            return _checked_row(path, run_id, rows[run_id - 1])
-        return _index_row(f, path, run_id)
-    a = attributes(g)
-    attrs = run_schema(p := Problems(), f"run {run_id}", a)
-    refuse(path, p)
-    return a, attrs
+def summary_of(path: Path, state: State) -> StoreSummary:
+    """The summary of ``state``, its settings checked against their models."""
+    configs = {}
+    for name, model in CONFIGS.items():
+        if name not in state.settings:
+            raise damaged(path, f"the catalog has no {name} settings")
+        try:
+            configs[name] = model.model_validate(state.settings[name])
+        except ValidationError as e:
+            raise damaged(path, f"{name} settings: {e.errors()[0]['msg']}") from None
+    counts = dict.fromkeys(state.sources, 0)
+    for p in state.points:
+        counts[p.source] += p.n
+    sources = tuple(SourceInfo(n, s.kind, s.description, s.introduced_run, counts[n], s.log_weight)
+                    for n, s in state.sources.items())
+    return StoreSummary(path=path, schema_version=3, dwl_version=str(state.settings.get("dwl_version", "")),
+                        created=str(state.settings.get("created", "")), sources=sources,
+                        runs=tuple(map(run_summary, state.runs)), written_by=state.dwl_version,
+                        version=state.version, **configs)  # type: ignore[arg-type]
 
 
-def _index_row(f: h5py.File, path: Path, run_id: int) -> tuple[dict, RunAttrs]:
-    """Run ``run_id``'s row of the run index, checked."""
-    texts = index_texts(f, path)
-    if not 1 <= run_id <= len(texts):
-        raise damaged(path, f"run {run_id}: no row in the run index, which has {len(texts)}")
-    return _checked_row(path, run_id, texts[run_id - 1])
+def _checked(path: Path, where: str, a: np.ndarray, spec: Array, **lengths: int | None) -> np.ndarray:
+    shape = spec.shape_for(**lengths)
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+        raise damaged(path, f"{where}: shape {a.shape}, expected {tuple('*' if s is None else s for s in shape)}")
+    if a.dtype != np.dtype(spec.dtype):
+        raise damaged(path, f"{where}: dtype {a.dtype}, expected {spec.dtype}")
+    if not spec.ints and not np.isfinite(a).all():
+        raise damaged(path, f"{where}: holds NaN or infinity")
+    return a
 
 
-def _checked_row(path: Path, run_id: int, text: Any) -> tuple[dict, RunAttrs]:
-    try:
-        row = index.parse_row(text)
-    except ValueError as e:
-        raise damaged(path, f"run_index row {run_id - 1}: not a JSON object ({e})") from None
-    attrs = index.row_problems(p := Problems(), run_id, row)
-    refuse(path, p)
-    return row, attrs
+class Snapshot:
+    """One version of the store at ``path`` (``state``, its catalog); each method reads one part of it."""
+
+    def __init__(self, path: Path, state: State):
+        self.path, self.state = Path(path), state
+        self._summary: StoreSummary | None = None
+
+    def summary(self) -> StoreSummary:
+        """Settings, sources and run summaries."""
+        if self._summary is None:
+            self._summary = summary_of(self.path, self.state)
+        return self._summary
+
+    def _segments(self, name: str, sets: Sequence[str]) -> list[np.ndarray]:
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in sets}
+        for p in self.state.points:
+            if p.source == name:
+                got = data.read(self.path, p.file, self.state.files[p.file], [f"points/{name}/{k}" for k in sets])
+                for k in sets:
+                    parts[k].append(_checked(self.path, f"{p.file}: points/{name}/{k}", got[f"points/{name}/{k}"],
+                                             POINT_SETS[k], n=p.n))
+        return [np.concatenate(parts[k]) if parts[k] else np.zeros(POINT_SETS[k].shape_for(n=0), POINT_SETS[k].dtype)
+                for k in sets]
+
+    def _source(self, name: str) -> None:
+        if name not in self.state.sources:
+            raise InputError(f"{self.path}: no source '{name}' (the store has: {', '.join(self.state.sources) or 'none'}).")
+
+    def points(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """The points of source ``name``: obs (n, 5) float64 and act (n, 2) float64."""
+        self._source(name)
+        obs, act = self._segments(name, ("obs", "act"))
+        return obs, act
+
+    def all_points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """``{source: (obs (n, 5), act (n, 2))}`` for every source, in insertion order."""
+        return {n: self.points(n) for n in self.state.sources}
+
+    def point_origins(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """``{source: (origin_run (n,) int64, origin_step (n,) int64)}``: where each point was taken (-1 = none)."""
+        return {n: tuple(self._segments(n, ("origin_run", "origin_step"))) for n in self.state.sources}  # type: ignore[misc]
+
+    def origins(self) -> dict[str, np.ndarray]:
+        """``{source: origin_run (n,) int64}``: the run each point was taken from (-1 for none)."""
+        return {name: run for name, (run, _) in self.point_origins().items()}
+
+    def _row(self, run_id: int) -> RunRow:
+        if not isinstance(run_id, int) or not 1 <= run_id <= len(self.state.runs):
+            raise InputError(f"{self.path}: no run {run_id} (the store has {len(self.state.runs)} runs). Check the run id.")
+        return self.state.runs[run_id - 1]
+
+    def _arrays(self, r: RunRow, names: Iterable[str]) -> dict[str, np.ndarray]:
+        g = f"runs/{number_key(r.run_id)}"
+        got = data.read(self.path, r.file, self.state.files[r.file], [f"{g}/{n}" for n in names])
+        return {k.rsplit("/", 1)[1]: v for k, v in got.items()}
+
+    def episode(self, run_id: int) -> Episode:
+        """The arrays every run has, and its outcome and metrics."""
+        r = self._row(run_id)
+        a = self._arrays(r, RUN_ARRAYS)
+        where = f"{r.file}: run {run_id}"
+        out = {n: _checked(self.path, f"{where}: {n}", a[n], spec, k=r.steps) for n, spec in RUN_ARRAYS.items()}
+        return Episode(**out, outcome=r.outcome, distance=r.distance, mean_speed=r.mean_speed,  # type: ignore[arg-type]
+                       reward=r.reward)
+
+    def run(self, run_id: int) -> RunTrace:
+        """The full trace of run ``run_id``, as it was given to :meth:`Transaction.add_run`."""
+        r = self._row(run_id)
+        episode = self.episode(run_id)
+        m, where = len(r.source_names), f"{r.file}: run {run_id}"
+        opt = {n: _checked(self.path, f"{where}: {n}", v, LEARNER_ARRAYS[n], k=r.steps, m=m)
+               for n, v in self._arrays(r, r.learner).items()}
+        keys = None
+        if r.keys:
+            raw = self._arrays(r, [KEYS])[KEYS]
+            try:
+                keys = tuple(json.loads(raw.tobytes().decode()))
+            except (ValueError, UnicodeDecodeError):
+                raise damaged(self.path, f"{where}: keys is not a JSON list") from None
+            if len(keys) != r.steps or not all(isinstance(k, str) for k in keys):
+                raise damaged(self.path, f"{where}: keys is not {r.steps} strings")
+        return RunTrace(kind=r.kind, episode=episode, seed=r.seed, run_index=r.run_index, track=r.track,
+                        source=r.source, driver=r.driver, source_names=r.source_names, extra=dict(r.extra),
+                        keys=keys, **opt)
+
+    def runs(self, run_ids: Iterable[int]) -> dict[int, RunTrace]:
+        """The full traces of runs ``run_ids``."""
+        return {i: self.run(i) for i in dict.fromkeys(run_ids)}
+
+    def episodes(self, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
+        """The summary and episode of runs ``run_ids`` (what `dwl export` needs)."""
+        return {i: (run_summary(self._row(i)), self.episode(i)) for i in dict.fromkeys(run_ids)}
+
+    def records(self, kind: str) -> list[dict]:
+        """The payloads of the records of ``kind``, in the order they were put (``[]`` if none)."""
+        return [p for k, p in self.state.records if k == kind]
 
 
-def _summary(a: dict[str, Any], attrs: RunAttrs) -> RunSummary:
-    return RunSummary(source=a["source"] or None, **{k: t(a[k]) for k, t in RUN_SCALARS.items()},
-                      extra=attrs.extra or {})
+@contextmanager
+def snapshot(path: Path) -> Iterator[Snapshot]:
+    """The newest version of the store at ``path``, for the ``with`` block.  Refuses (StoreError) a missing
+    path, a file, a directory that is not a store, a damaged catalog."""
+    yield Snapshot(Path(path), read_state(Path(path)))
 
 
-def _source_info(name: str, g: h5py.Group, attrs: tuple, path: Path, extendable: bool) -> SourceInfo:
-    where = f"source '{name}'"
-    n = dataset(path, where, g, "obs", POINT_SETS["obs"], extendable).shape[0]
-    for ds, spec in POINT_SETS.items():
-        dataset(path, where, g, ds, spec, extendable, n=n)
-    kind, _, intro, w = attrs
-    return SourceInfo(name=name, kind=kind, description=g.attrs["description"],
-                      introduced_run=None if intro < 0 else intro, n_points=int(n), log_weight=w)
+@contextmanager
+def snapshots(paths: Sequence[Path]) -> Iterator[list[Snapshot]]:
+    """A :func:`snapshot` of each store of ``paths``."""
+    yield [Snapshot(Path(p), read_state(Path(p))) for p in paths]
 
 
-def _index_rows(f: h5py.File, path: Path) -> list[tuple[dict, RunAttrs]]:
-    """The rows of the run index, each checked (:func:`~dwl_cli.store.index.row_problems`), in run order."""
-    return [_checked_row(path, i + 1, text) for i, text in enumerate(index_texts(f, path))]
+def store_exists(path: Path) -> bool:
+    """Whether ``path`` is a directory with a log (not checked to be a sound store)."""
+    return (Path(path) / "log").is_dir()
 
 
-def _sealed_runs(f: h5py.File, path: Path) -> tuple[RunSummary, ...]:
-    """The summaries of every run from the run index of a sealed store, whose rows were checked as they were
-    written: parsed in one go, only what cannot be read refused (a store damaged under its seal)."""
-    texts = index_texts(f, path)
-    try:
-        rows = json.loads(b"[" + b",".join(texts) + b"]")
-        extras = json.loads("[" + ",".join(row["extra"] for row in rows) + "]")
-        runs = tuple(RunSummary(row["run_id"], row["kind"], row["source"] or None, row["driver"], int(row["seed"]),
-                                row["run_index"], row["outcome"], row["steps"], float(row["distance"]),
-                                float(row["mean_speed"]), float(row["reward"]), extra)
-                     for row, extra in zip(rows, extras))
-        if not all(isinstance(x, dict) for x in extras):
-            raise TypeError("an extra is not a JSON object")
-    except (ValueError, KeyError, TypeError, AttributeError) as e:
-        raise damaged(path, f"run_index cannot be read ({type(e).__name__}: {e})") from None
-    if [r.run_id for r in runs] != list(range(1, len(runs) + 1)):
-        raise damaged(path, "run_index: rows not numbered 1, 2, ...")
-    return runs
+def read_summary(path: Path) -> StoreSummary:
+    with snapshot(path) as s:
+        return s.summary()
 
 
-def run_summaries(f: h5py.File, path: Path, sealed: bool = False) -> tuple[RunSummary, ...]:
-    """The summaries of every run, by id: the rows of the run index (in version 1, the run groups' attributes).
-
-    ``sealed`` (:func:`trusted`): from the run index alone, read in one go.  Otherwise every row is
-    checked as a run's attributes are, and so are the groups under /runs and the records' groups (what
-    add_run and put_record extend): groups named by six-digit numbers, the runs' 1, 2, ... one per row.
-    """
-    if sealed:
-        return _sealed_runs(f, path)
-    groups = numbered(path, f["runs"], "run")
-    for _, g in members(path, f["records"]):
-        numbered(path, g, "record")
-    if version_of(f) < 2:
-        return tuple(_summary(*_run_attrs(f, g, path, run_id)) for run_id, g in groups)
-    rows = _index_rows(f, path)
-    if (ids := [run_id for run_id, _ in groups]) != list(range(1, len(rows) + 1)):
-        raise damaged(path, f"/runs: runs {ids[:3]}...{ids[-3:]} for the {len(rows)} rows of the run index, "
-                            "expected runs 1, 2, ... one per row")
-    return tuple(_summary(row, attrs) for row, attrs in rows)
+def read_all_points(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    with snapshot(path) as s:
+        return s.all_points()
 
 
-def summary_of(f: h5py.File, path: Path, runs: tuple[RunSummary, ...] | None = None,
-               sealed: bool = False) -> StoreSummary:
-    """The store's summary; ``runs``, when given, stands for reading every run's attributes again.
-
-    Checks the layout against the schema first: the groups, every source's attributes and datasets,
-    and (unless ``runs`` is given) the runs as :func:`run_summaries` reads them (``sealed``: the run index
-    alone); in a store open for writing, that the sources' datasets can be extended.
-    """
-    root_schema(p := Problems(), dict(f.attrs))
-    refuse(path, p)
-    for name in GROUPS:
-        group(f, path, name)
-    extendable = f.mode != "r"
-    infos = tuple(_source_info(name, g, attrs, path, extendable) for name, g, attrs in _sources(f, path))
-    if runs is None:
-        runs = run_summaries(f, path, sealed)
-    track, robot, policy = (config(model, f, name, path) for name, model in CONFIGS.items())
-    return StoreSummary(
-        path=path, schema_version=int(f.attrs["schema_version"]), dwl_version=str(f.attrs["dwl_version"]),
-        created=str(f.attrs["created"]), track=track, robot=robot, policy=policy, sources=infos, runs=runs,
-        written_by=str(f.attrs.get("written_by", "")),
-    )
+def read_points(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]:
+    with snapshot(path) as s:
+        return s.points(source)
 
 
-def _points(name: str, g: h5py.Group, path: Path) -> tuple[np.ndarray, np.ndarray]:
-    where = f"source '{name}'"
-    obs = array(path, where, g, "obs", POINT_SETS["obs"])
-    act = array(path, where, g, "act", POINT_SETS["act"], n=obs.shape[0])
-    return (stored_values(path, f"{where}: obs", obs, POINT_SETS["obs"].shape_for()),
-            stored_values(path, f"{where}: act", act, POINT_SETS["act"].shape_for(n=obs.shape[0])))
+def read_origins(path: Path) -> dict[str, np.ndarray]:
+    with snapshot(path) as s:
+        return s.origins()
 
 
-def _origins(name: str, g: h5py.Group, path: Path) -> tuple[np.ndarray, np.ndarray]:
-    where = f"source '{name}'"
-    run = array(path, where, g, "origin_run", POINT_SETS["origin_run"])
-    return run, array(path, where, g, "origin_step", POINT_SETS["origin_step"], n=run.shape[0])
+def read_point_origins(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    with snapshot(path) as s:
+        return s.point_origins()
 
 
-def points_of(f: h5py.File, path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """``{source: (obs (n, 5), act (n, 2))}`` for every source, checked, in insertion order."""
-    return {name: _points(name, g, path) for name, g in source_groups(f, path)}
+def read_run(path: Path, run_id: int) -> RunTrace:
+    with snapshot(path) as s:
+        return s.run(run_id)
 
 
-_CHECK_ROWS = 1 << 16  # points read at a time by check_points
+def read_runs(path: Path, run_ids: Iterable[int]) -> dict[int, RunTrace]:
+    with snapshot(path) as s:
+        return s.runs(run_ids)
 
 
-def check_points(f: h5py.File, path: Path) -> None:
-    """Refuse what :func:`points_of` refuses (the same StoreError), reading at most ``_CHECK_ROWS`` points of
-    a source at a time instead of every point at once (for a transaction's check of a big store)."""
-    for name, g in source_groups(f, path):
-        where = f"source '{name}'"
-        obs = dataset(path, where, g, "obs", POINT_SETS["obs"])
-        act = dataset(path, where, g, "act", POINT_SETS["act"], n=obs.shape[0])
-        for lo in range(0, obs.shape[0], _CHECK_ROWS):
-            if not (np.isfinite(obs[lo : lo + _CHECK_ROWS]).all() and np.isfinite(act[lo : lo + _CHECK_ROWS]).all()):
-                _points(name, g, path)  # raises, naming the first bad value as it does
+def read_episodes(path: Path, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
+    with snapshot(path) as s:
+        return s.episodes(run_ids)
 
 
-def _run_group(f: h5py.File, path: Path, run_id: int) -> h5py.Group:
-    runs = group(f, path, "runs")
-    if not has(runs, key := number_key(run_id)):
-        raise InputError(f"{path}: no run {run_id} (the store has {len(runs)} runs). Check the run id.")
-    return want(path, "/runs", runs, key, "group")
-
-
-def _episode(path: Path, g: h5py.Group, where: str, s: RunSummary) -> Episode:
-    """The episode of a run group (the arrays every run has), each array checked as it is read."""
-    obs = array(path, where, g, "obs", RUN_ARRAYS["obs"])
-    k = obs.shape[0]
-    arrays = {"obs": obs} | {name: array(path, where, g, name, spec, k=k)
-                             for name, spec in RUN_ARRAYS.items() if name != "obs"}
-    return Episode(**arrays, outcome=s.outcome, distance=s.distance, mean_speed=s.mean_speed,  # type: ignore[arg-type]
-                   reward=s.reward)
-
-
-def _refused_run(path: Path, run_id: int, e: InputError) -> StoreError:
-    return damaged(path, f"stored run {run_id}: {str(e).removesuffix(NOTHING_STORED).rstrip('.')}")
-
-
-def run_of(f: h5py.File, path: Path, run_id: int, rows: Any = None) -> RunTrace:
-    """The full trace of run ``run_id``, checked as a writer checks it (``rows``: the run index, if the caller
-    has read it)."""
-    g, where = _run_group(f, path, run_id), f"run {run_id}"
-    a, attrs = _run_attrs(f, g, path, run_id, rows)
-    s = _summary(a, attrs)
-    episode = _episode(path, g, where, s)
-    k, names = episode.obs.shape[0], attrs.names or ()
-    opt = {name: array(path, where, g, name, spec, k=k, m=len(names))
-           for name, spec in LEARNER_ARRAYS.items() if has(g, name)}
-    keys = dataset(path, where, g, "keys", KEYS, k=k).asstr()[()] if has(g, "keys") else None
-    trace = RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
-                     track=a["track"], source=s.source, driver=s.driver, source_names=names, extra=attrs.extra or {},
-                     keys=None if keys is None else tuple(map(str, keys)), **opt)
-    try:
-        run_arrays(trace)  # what a writer checks, checked again on the way in
-    except InputError as e:
-        raise _refused_run(path, run_id, e) from None
-    return trace
-
-
-def index_texts(f: h5py.File, path: Path) -> list[bytes] | None:
-    """Every row of the run index, as stored (None in version 1): one read of its bytes, its lines split."""
-    if version_of(f) < 2:
-        return None
-    data = values_of(dataset(path, "store", f, RUN_INDEX, INDEX, f.mode != "r"))
-    try:
-        return index.rows_of(data)
-    except ValueError as e:
-        raise damaged(path, f"run_index: not lines of UTF-8 text ({e})") from None
-
-
-def episode_of(f: h5py.File, path: Path, run_id: int, rows: Any = None) -> tuple[RunSummary, Episode]:
-    """The summary and episode (the arrays every run has, not the learner's) of run ``run_id``, checked as
-    :func:`run_of` checks them (``rows``: the run index, if the caller has read it)."""
-    g = _run_group(f, path, run_id)
-    s = _summary(*_run_attrs(f, g, path, run_id, rows))
-    episode = _episode(path, g, f"run {run_id}", s)
-    try:
-        run_arrays(RunTrace(kind=s.kind, episode=episode, seed=s.seed, run_index=s.run_index,  # type: ignore[arg-type]
-                            track="", source=s.source, driver=s.driver))
-    except InputError as e:
-        raise _refused_run(path, run_id, e) from None
-    return s, episode
-
-
-def origins_of(f: h5py.File, path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """``{source: (origin_run (n,) int64, origin_step (n,) int64)}`` for every source, in insertion order."""
-    return {name: _origins(name, g, path) for name, g in source_groups(f, path)}
-
-
-def source_points(f: h5py.File, path: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """The points of source ``name`` (obs (n, 5), act (n, 2)), checked; an InputError if there is none."""
-    return _points(name, source_group(f, name, path), path)
-
-
-def records_of(f: h5py.File, path: Path, kind: str) -> list[dict]:
-    """The payloads of the records of ``kind``, in the order they were put."""
-    records = group(f, path, "records")
-    if not has(records, kind):
-        return []
-    return [json_attr(path, f"record {kind} {number_key(n)}: attribute {PAYLOAD}", g.attrs.get(PAYLOAD))
-            for n, g in numbered(path, want(path, "/records", records, kind, "group"), "record")]
-
-
+def read_records(path: Path, kind: str) -> list[dict]:
+    with snapshot(path) as s:
+        return s.records(kind)

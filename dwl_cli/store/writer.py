@@ -1,188 +1,345 @@
-"""The writes of a transaction: :class:`Transaction`, the store open for writing inside
-:func:`dwl_cli.store.transaction` (:mod:`dwl_cli.store.commit` makes it durable).
+"""Changing a store: :func:`transaction` runs a change on the newest version and commits it as the next one.
 
-Every write is checked (:mod:`dwl_cli.store.values`) before anything is written, so a refused write
-changes nothing; the layout written is :mod:`dwl_cli.store.schema`'s.  The store a transaction
-extends was checked against that layout when it was opened (:mod:`dwl_cli.store.reader`: a store its
-last commit sealed, as far as the transaction reads or extends it; any other store in full), so a
-damaged store is refused, never extended.  A run is written with its row of the run index
-(:mod:`dwl_cli.store.index`).
+A change is a function of a :class:`Transaction`.  Its writes are kept in memory; the commit writes them
+into one new data file (:mod:`dwl_cli.store.data`) and then creates the next log entry with put-if-absent
+(:mod:`dwl_cli.store.catalog`).  If another writer took that version first, the new file is discarded and
+the change runs again on the newer version, until ``timeout`` seconds have passed.  Writers need no lock;
+an exception in the change, or a kill at any moment, commits nothing.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
-from collections.abc import Sequence
+import random
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from datetime import datetime, timezone
 from pathlib import Path
+from typing import TypeVar
 
-import h5py
 import numpy as np
 
-from dwl_cli.core.models import PolicyConfig, to_json
-from dwl_cli.core.types import RunTrace
-from dwl_cli.errors import InputError
-from dwl_cli.store import index
-from dwl_cli.store.access import guard
-from dwl_cli.store.reader import (
-    RunSummary,
-    StoreSummary,
-    points_of,
-    records_of,
-    run_of,
-    source_group,
-    summary_of,
+from dwl_cli import __version__
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
+from dwl_cli.core.types import SOURCE_KINDS, RunTrace
+from dwl_cli.errors import InputError, LockTimeout, StoreError, WorkError
+from dwl_cli.store import data
+from dwl_cli.store.catalog import (
+    DATA,
+    LOG,
+    TMP,
+    State,
+    check_store_path,
+    damaged,
+    entry_name,
+    listing,
+    put,
+    read_file,
+    read_state,
+    seal,
 )
+from dwl_cli.store.reader import RunSummary, Snapshot, StoreSummary, summary_of
 from dwl_cli.store.schema import (
-    CHUNK,
+    CHECKPOINT_EVERY,
+    FORMAT,
     NO_RUN,
-    PAYLOAD,
+    PACK_FILES,
     POINT_SETS,
     RUN_METRICS,
-    RUN_SCALARS,
-    SOURCE_KINDS,
-    is_number_key,
-    next_number,
+    SCHEMA_VERSION,
+    Entry,
+    FileRow,
+    PointsRow,
+    RunRow,
+    SourceRow,
     number_key,
+    valid_source_name,
 )
-from dwl_cli.store.values import checked_array, checked_finite, checked_name, last_member, run_arrays
+from dwl_cli.store.values import checked_array, checked_finite, run_arrays
 
+T = TypeVar("T")
 WEIGHT_FLOOR = 1e-300
 """Mean weights below this are saved as its log (a finite log-weight for a weight of 0)."""
+_PENDING = "data/" + "0" * 32 + ".h5"  # what the rows of writes not yet in a file name
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
 class Transaction:
-    """The store open for writing inside :func:`transaction`; every write is kept in memory (the overlay) until the commit."""
+    """The store open for one change: reads see the version the change started on plus its own writes."""
 
-    def __init__(self, f: h5py.File, path: Path, created: bool = False,
-                 runs: tuple[RunSummary, ...] | None = None) -> None:
-        self._f = f
-        self._path = path
-        self.created = created
-        """This transaction makes the store (it did not exist when the lock was taken)."""
-        self._runs = runs  # the runs as the transaction was opened with them: they change only by add_run
+    def __init__(self, path: Path, base: State, created: bool):
+        self.path, self.base, self.created = path, base, created
+        """``created``: this transaction makes the store."""
+        self._snap = Snapshot(path, base)
+        self.entry: dict = {"settings": {}, "sources": {}, "log_weights": {}, "runs": [], "records": []}
+        self.arrays: dict[str, np.ndarray] = {}
+        self.new_points: dict[str, list[dict[str, np.ndarray]]] = {}
+        self._traces: dict[int, RunTrace] = {}
+        self._summary: StoreSummary | None = None
 
-    @property
-    def summary(self) -> StoreSummary:
-        """The state inside the transaction, including the writes made so far."""
-        with guard(self._path):
-            s = summary_of(self._f, self._path, self._runs)
-        self._runs = s.runs
+    # ---------------------------------------------------------------- reads
+    def _state(self) -> State:
+        s = State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
+                     for k, v in vars(self.base).items()})
+        e = self._entry(_PENDING, FileRow(sha256="0" * 64, size=0))
+        s.files[_PENDING] = FileRow(sha256="0" * 64, size=0)
+        s.apply(e, "0" * 64)
         return s
 
     @property
-    def runs(self) -> tuple[RunSummary, ...] | None:
-        """Every run's summary as the transaction has them, its own runs added (None where it has not read them)."""
-        return self._runs
+    def summary(self) -> StoreSummary:
+        """The store as this transaction sees it, its writes included."""
+        if self._summary is None:
+            self._summary = summary_of(self.path, self._state())
+        return self._summary
+
+    @property
+    def runs(self) -> tuple[RunSummary, ...]:
+        return self.summary.runs
 
     def points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """``{source: (obs (n, 5), act (n, 2))}`` inside the transaction, in insertion order."""
-        with guard(self._path):
-            return points_of(self._f, self._path)
+        """``{source: (obs (n, 5), act (n, 2))}`` with this transaction's points, in insertion order."""
+        out = {}
+        for name in (*self.base.sources, *self.entry["sources"]):
+            old = self._snap.points(name) if name in self.base.sources else (np.zeros((0, 5)), np.zeros((0, 2)))
+            new = self.new_points.get(name, [])
+            out[name] = (np.concatenate([old[0], *(p["obs"] for p in new)]),
+                         np.concatenate([old[1], *(p["act"] for p in new)]))
+        return out
 
     def run(self, run_id: int) -> RunTrace:
-        """The full trace of run ``run_id`` inside the transaction."""
-        with guard(self._path):
-            return run_of(self._f, self._path, run_id)
+        """The full trace of run ``run_id``."""
+        return self._traces[run_id] if run_id in self._traces else self._snap.run(run_id)
 
     def records(self, kind: str) -> list[dict]:
-        """The payloads of the records of ``kind`` inside the transaction."""
-        checked_name("record kind", kind)
-        with guard(self._path):
-            return records_of(self._f, self._path, kind)
+        return self._snap.records(kind) + [p for k, p in self.entry["records"] if k == kind]
 
     def next_run_id(self) -> int:
         """The id :meth:`add_run` gives the next run: one past the highest stored (1 in an empty store)."""
-        if self._runs is not None:
-            return max((r.run_id for r in self._runs), default=0) + 1
-        with guard(self._path):
-            return next_number(self._f["runs"])
+        return len(self.base.runs) + len(self.entry["runs"]) + 1
+
+    # ---------------------------------------------------------------- writes
+    def _changed(self) -> None:
+        self._summary = None
 
     def set_policy(self, policy: PolicyConfig) -> None:
-        """Record the policy settings: the command that creates the store, once its data are in (the
-        bandwidth chosen from them)."""
-        self._f.attrs["policy"] = to_json(policy)
+        """Record the policy settings (the command that creates the store, once the bandwidth is chosen)."""
+        self.entry["settings"]["policy"] = json.loads(to_json(policy))
+        self._changed()
 
     def add_source(self, name: str, kind: str, description: str = "", introduced_run: int | None = None,
                    log_weight: float = 0.0) -> None:
         """Add an empty source; a name already in the store is refused."""
-        if checked_name("source", name) in self._f["sources"]:
-            raise InputError(f"{self._path}: already has a source '{name}'; choose another source name.")
+        if not isinstance(name, str) or not valid_source_name(name):
+            raise InputError(f"source {name!r}: expected 1-64 letters, digits, '-', '_' or '.'.")
+        if name in self.base.sources or name in self.entry["sources"]:
+            raise InputError(f"{self.path}: already has a source '{name}'; choose another source name.")
         if kind not in SOURCE_KINDS:
             raise InputError(f"source '{name}': kind {kind!r} must be one of {', '.join(SOURCE_KINDS)}.")
         if introduced_run is not None and (not isinstance(introduced_run, int) or introduced_run < 0):
             raise InputError(f"source '{name}': introduced_run must be a run id (>= 0) or None.")
         w = checked_finite(f"source '{name}': log_weight", log_weight)
-        order = len(self._f["sources"])
-        g = self._f["sources"].create_group(name)
-        g.attrs.update(kind=kind, description=description, log_weight=w, order=order,
-                       introduced_run=NO_RUN if introduced_run is None else introduced_run)
-        for ds, spec in POINT_SETS.items():
-            g.create_dataset(ds, shape=spec.shape_for(n=0), maxshape=spec.shape_for(), chunks=spec.shape_for(n=CHUNK),
-                             dtype=spec.dtype)
+        self.entry["sources"][name] = SourceRow(kind=kind, description=description,  # type: ignore[arg-type]
+                                                introduced_run=introduced_run, log_weight=w)
+        self._changed()
 
     def add_points(self, source: str, obs: np.ndarray, act: np.ndarray, run_id: int | None = None,
                    steps: np.ndarray | None = None) -> None:
         """Append obs (n, 5) and act (n, 2) to ``source``, taken from run ``run_id`` at ``steps`` (n,)."""
-        g = source_group(self._f, source, self._path)
+        if source not in self.base.sources and source not in self.entry["sources"]:
+            raise InputError(f"{self.path}: no source '{source}'.")
         field = f"points of source '{source}'"
         o = checked_array(f"{field}: obs", obs, POINT_SETS["obs"].shape_for())
         n = o.shape[0]
+        if run_id is not None and not 1 <= run_id < self.next_run_id():
+            raise InputError(f"{field}: run_id {run_id} is not a stored run.")
         new = {"obs": o, "act": checked_array(f"{field}: act", act, POINT_SETS["act"].shape_for(n=n)),
                "origin_run": np.full(n, NO_RUN if run_id is None else run_id, np.int64),
                "origin_step": np.full(n, NO_RUN, np.int64) if steps is None
                else checked_array(f"{field}: steps", steps, POINT_SETS["origin_step"].shape_for(n=n), True)}
-        if run_id is not None and number_key(run_id) not in self._f["runs"]:
-            raise InputError(f"{field}: run_id {run_id} is not a stored run.")
-        for ds, values in new.items():
-            g[ds].resize(g[ds].shape[0] + n, axis=0)
-            g[ds][g[ds].shape[0] - n:] = values
+        if n:
+            self.new_points.setdefault(source, []).append(new)
+            self._changed()
 
     def add_run(self, trace: RunTrace) -> int:
         """Store ``trace`` as the next run (:meth:`next_run_id`); return its id."""
         arrays, e = run_arrays(trace), trace.episode
         scalars = {k: checked_finite(f"run: {k}", getattr(e, k)) for k in RUN_METRICS}
         try:
-            extra = json.dumps(dict(trace.extra), sort_keys=True)
+            extra = json.loads(json.dumps(dict(trace.extra), allow_nan=False))
         except (TypeError, ValueError) as err:
             raise InputError(f"run: extra is not JSON-serialisable ({err}).") from None
         run_id = self.next_run_id()
-        attrs = dict(run_id=run_id, kind=trace.kind, source=trace.source or "", driver=trace.driver,
-                     seed=str(int(trace.seed)), run_index=int(trace.run_index), track=trace.track,
-                     outcome=e.outcome, steps=int(arrays["obs"].shape[0]), extra=extra,
-                     source_names=json.dumps(list(trace.source_names)), **scalars)
-        row = index.row_text(attrs)
-        g = self._f["runs"].create_group(number_key(run_id))
-        index.append(self._f, row)  # the run's attributes: their one home
-        for name, values in arrays.items():
-            g.create_dataset(name, data=values)
+        g = f"runs/{number_key(run_id)}"
+        self.arrays |= {f"{g}/{k}": v for k, v in arrays.items()}
         if trace.keys is not None:
-            g.create_dataset("keys", data=list(trace.keys), dtype=h5py.string_dtype())
-        if self._runs is not None:  # what a reader makes of the attributes just written
-            self._runs = (*self._runs, RunSummary(source=attrs["source"] or None, extra=json.loads(extra),
-                                                  **{k: t(attrs[k]) for k, t in RUN_SCALARS.items()}))
+            self.arrays[f"{g}/keys"] = np.frombuffer(json.dumps(list(map(str, trace.keys))).encode(), np.uint8)
+        self.entry["runs"].append(dict(
+            run_id=run_id, kind=trace.kind, source=trace.source or None, driver=trace.driver, seed=int(trace.seed),
+            run_index=int(trace.run_index), track=trace.track, outcome=e.outcome, steps=int(arrays["obs"].shape[0]),
+            source_names=tuple(trace.source_names), extra=extra, keys=trace.keys is not None,
+            learner=tuple(k for k in ("chosen", "p", "log_weights_before", "log_weights_after") if k in arrays),
+            **scalars))
+        self._traces[run_id] = trace
+        self._changed()
         return run_id
 
     def set_log_weights(self, weights: dict[str, float]) -> None:
         """Set the log-weights of the named sources (the others keep theirs); all must be finite."""
-        groups = {n: source_group(self._f, n, self._path) for n in weights}
-        checked = {n: checked_finite(f"log-weight of source '{n}'", w) for n, w in weights.items()}
-        for n, w in checked.items():
-            groups[n].attrs["log_weight"] = w
+        for n in weights:
+            if n not in self.base.sources and n not in self.entry["sources"]:
+                raise InputError(f"{self.path}: no source '{n}' (the store has: {', '.join(self.summary.source_names)}).")
+        self.entry["log_weights"] |= {n: checked_finite(f"log-weight of source '{n}'", w) for n, w in weights.items()}
+        self._changed()
 
     def save_mean_weights(self, sources: Sequence[str], mean: Sequence[float]) -> None:
-        """Make the mean relearned weights (``mean[i]`` of ``sources[i]``, not logs) the store's:
-        log-weights log(max(w, :data:`WEIGHT_FLOOR`))."""
+        """Make the mean relearned weights (``mean[i]`` of ``sources[i]``, not logs) the store's."""
         self.set_log_weights({n: float(np.log(max(w, WEIGHT_FLOOR))) for n, w in zip(sources, mean)})
 
     def put_record(self, kind: str, payload: dict) -> int:
         """Store the JSON-serialisable ``payload`` as the next record of ``kind``; return its number."""
-        checked_name("record kind", kind)
+        if not isinstance(kind, str) or not kind or "/" in kind:
+            raise InputError(f"record kind {kind!r}: expected a non-empty name without '/'.")
         try:
-            text = json.dumps(payload, sort_keys=True, allow_nan=False)
+            payload = json.loads(json.dumps(payload, sort_keys=True, allow_nan=False))
         except (TypeError, ValueError) as err:
             raise InputError(f"record '{kind}': payload is not JSON without NaN/infinity ({err}).") from None
-        g = self._f["records"].require_group(kind)
-        last = last_member(g)  # six-digit numbers: the last by name is the highest (every name read only if not)
-        n = 1 if last is None else int(last) + 1 if is_number_key(last) else next_number(g)
-        g.create_group(number_key(n)).attrs[PAYLOAD] = text
-        return n
+        self.entry["records"].append((kind, payload))
+        self._changed()
+        return len(self.records(kind))
+
+    # ---------------------------------------------------------------- the commit
+    def _entry(self, file: str, row: FileRow | None, repack: list[PointsRow] | None = None) -> Entry:
+        points = repack if repack is not None else [
+            PointsRow(source=s, file=file, n=sum(len(p["obs"]) for p in parts)) for s, parts in self.new_points.items()]
+        return Entry(format=FORMAT, schema_version=SCHEMA_VERSION, version=self.base.version + 1, parent=self.base.sha,
+                     dwl_version=__version__, time=_now(), settings=self.entry["settings"],
+                     sources=self.entry["sources"], log_weights=self.entry["log_weights"],
+                     files={} if row is None else {file: row}, points=points, repack=repack is not None,
+                     runs=[RunRow(**r, file=file) for r in self.entry["runs"]], records=self.entry["records"])
+
+    def _pack(self) -> bool:
+        """Whether this commit packs every point into its file: at a checkpoint, if they lie in many files."""
+        files = {p.file for p in self.base.points}
+        return (self.base.version + 1) % CHECKPOINT_EVERY == 0 and len(files) + 1 > PACK_FILES
+
+    def commit(self) -> State:
+        """Write this transaction's data file and claim the next version; return the new state (None if another
+        writer took the version first: the file is discarded)."""
+        arrays = dict(self.arrays)
+        pack = self._pack()
+        for name in (*self.base.sources, *self.entry["sources"]) if pack else self.new_points:
+            old = [self._snap._segments(name, tuple(POINT_SETS))] if pack and name in self.base.sources else []
+            parts = [[p[k] for k in POINT_SETS] for p in self.new_points.get(name, [])]
+            merged = [np.concatenate(col) for col in zip(*old, *parts)]
+            if merged and len(merged[0]):
+                arrays |= {f"points/{name}/{k}": v for k, v in zip(POINT_SETS, merged)}
+        file, row = data.write(self.path, arrays) if arrays else (_PENDING, None)
+        repack = None
+        if pack:
+            repack = [PointsRow(source=k.split("/")[1], file=file, n=len(v))
+                      for k, v in arrays.items() if k.startswith("points/") and k.endswith("/obs")]
+        e = self._entry(file, row, repack)
+        body = e.model_dump_json().encode()
+        if not put(self.path, entry_name(e.version), seal(body)):
+            if row is not None:
+                data.discard(self.path / file)
+            return None  # type: ignore[return-value]
+        state = State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
+                         for k, v in vars(self.base).items()})
+        state.apply(e, hashlib.sha256(body).hexdigest())
+        if e.version % CHECKPOINT_EVERY == 0:
+            put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
+        return state
+
+
+_KNOWN: dict[str, State] = {}
+_SOUND: set[tuple[str, int, str]] = set()
+
+
+def _verified(path: Path, state: State) -> None:
+    """Refuse (StoreError) a store ``dwl check`` would call damaged: every log entry's checksum and every data
+    file's SHA-256 (each verified once in a process)."""
+    key = (str(path.resolve()), state.version, state.sha or "")
+    if key in _SOUND:
+        return
+    entries, _ = listing(path)
+    for v in entries:
+        if v <= state.version and (str(path.resolve()), v, "") not in _SOUND:
+            read_file(path, entry_name(v))
+            _SOUND.add((str(path.resolve()), v, ""))
+    used = {p.file for p in state.points} | {r.file for r in state.runs}
+    for name, row in state.files.items():
+        if name in used:
+            if (p := data.problem(path, name, row, deep=True)) is not None:
+                raise damaged(path, p)
+    _SOUND.add(key)
+
+
+def transaction(path: Path, change: Callable[[Transaction], T], *,
+                create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None, timeout: float = 30.0) -> T:
+    """Run ``change`` on the newest version of the store at ``path`` and commit what it writes, as one version;
+    return what ``change`` returns.  With ``create``, make the store if it does not exist.
+
+    ``change`` may run more than once (when another writer commits first), so it must only read and write
+    through its Transaction.  An exception in it commits nothing; so does a kill at any moment.
+    """
+    path = Path(path)
+    deadline, delay = time.monotonic() + timeout, 0.005
+    while True:
+        exists = (path / LOG).is_dir() and listing(path)[0] != []
+        if exists:
+            state = read_state(path, _KNOWN.get(str(path.resolve())))
+            _verified(path, state)
+        elif create is None:
+            check_store_path(path)
+            raise StoreError(f"{path}: not a dwl store (it has no log). Check --store.")
+        else:
+            if path.exists() and not path.is_dir():
+                check_store_path(path)
+            try:
+                for d in ("", LOG, DATA, TMP):
+                    (path / d).mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise WorkError(f"{path}: cannot create the store ({e.strerror}).") from None
+            state = State()
+        tx = Transaction(path, state, created=not exists)
+        if not exists:
+            track, robot, policy = create  # type: ignore[misc]
+            tx.entry["settings"] = {"created": _now(), "dwl_version": __version__,
+                                    **{k: json.loads(to_json(v)) for k, v in
+                                       (("track", track), ("robot", robot), ("policy", policy))}}
+        elif create is not None:
+            s = summary_of(path, state)
+            if s.track != create[0] or s.robot != create[1]:
+                raise InputError(f"{path}: another process created this store meanwhile, for another track or robot; "
+                                 "nothing was written. Use another --store.")
+        result = change(tx)
+        try:
+            new = tx.commit()
+        except OSError as e:
+            raise WorkError(f"{path}: the commit failed ({e.strerror or e}); nothing was committed.") from None
+        if new is not None:
+            _KNOWN[str(path.resolve())] = new
+            _SOUND.add((str(path.resolve()), new.version, new.sha or ""))
+            return result
+        if time.monotonic() > deadline:
+            raise LockTimeout(f"{path}: other writers kept committing for {timeout:g} s; nothing was written. "
+                              "Try again, or give the other job its own store and `dwl merge` them.")
+        time.sleep(delay * (1 + random.random()))
+        delay = min(delay * 2, 0.5)
+
+
+def remove(path: Path) -> None:
+    """Delete the store at ``path`` (`dwl reproduce --force`); anything that is not a dwl store is refused."""
+    path = Path(path)
+    read_state(path)
+    try:
+        shutil.rmtree(path)
+    except OSError as e:
+        raise WorkError(f"{path}: cannot remove the store ({e.strerror}).") from None

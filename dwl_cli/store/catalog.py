@@ -1,0 +1,247 @@
+"""The catalog: the log of commits that says which data files make up each version of a store.
+
+Version N is the entry ``log/<N:020d>.json``.  An entry is created whole, with put-if-absent (written to a
+temporary file, fsynced, then hard-linked to its name, which fails if the name exists), so exactly one of
+two writers gets version N, and a reader sees every entry complete or not at all.  An entry is a line of
+JSON and the SHA-256 of that line; it names the SHA-256 of the entry before it (``parent``), so the log is
+a chain that a damaged, planted or restored-out-of-order file breaks.  Every
+:data:`~dwl_cli.store.schema.CHECKPOINT_EVERY` versions a checkpoint holds the whole catalog, so a reader
+reads the newest checkpoint and the entries after it.  A reader opens only regular files of at most
+:data:`~dwl_cli.store.schema.ENTRY_LIMIT` bytes whose names are entries' names, and takes no lock.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import stat
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from dwl_cli.errors import StoreError
+from dwl_cli.io.files import HDF5_SIGNATURE, file_kind
+from dwl_cli.store.schema import ENTRY_LIMIT, Entry, FileRow, PointsRow, RunRow, SourceRow
+
+LOG, DATA, TMP = "log", "data", "tmp"
+_NAME = re.compile(r"^(\d{20})(\.checkpoint)?\.json$")
+
+
+def entry_name(version: int, checkpoint: bool = False) -> str:
+    return f"{LOG}/{version:020d}{'.checkpoint' if checkpoint else ''}.json"
+
+
+def damaged(path: Path, what: str) -> StoreError:
+    return StoreError(f"{path}: damaged dwl store: {what}. `dwl check --store {path}` lists its problems; "
+                      "restore the store from a backup.")
+
+
+@dataclass
+class State:
+    """The catalog at one version: what the entries up to it add up to."""
+
+    version: int = 0
+    sha: str | None = None
+    """The SHA-256 of this version's entry (the next entry's ``parent``)."""
+    settings: dict[str, Any] = field(default_factory=dict)
+    sources: dict[str, SourceRow] = field(default_factory=dict)
+    files: dict[str, FileRow] = field(default_factory=dict)
+    points: list[PointsRow] = field(default_factory=list)
+    runs: list[RunRow] = field(default_factory=list)
+    records: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+    dwl_version: str = ""
+
+    def apply(self, e: Entry, sha: str) -> None:
+        """Add entry ``e`` (whose line has SHA-256 ``sha``) to this state."""
+        if e.base:
+            self.__init__()  # type: ignore[misc]
+        self.version, self.sha, self.dwl_version = e.version, sha, e.dwl_version
+        self.settings |= e.settings
+        self.sources |= e.sources
+        for name, w in e.log_weights.items():
+            self.sources[name] = self.sources[name].model_copy(update={"log_weight": w})
+        self.files |= e.files
+        self.points = list(e.points) if e.repack else self.points + list(e.points)
+        self.runs += e.runs
+        self.records += e.records
+
+    def as_checkpoint(self, time: str) -> Entry:
+        """This state as one entry (a checkpoint), naming only the files the state uses."""
+        used = {p.file for p in self.points} | {r.file for r in self.runs}
+        return Entry(format="dwl-store", schema_version=3, version=self.version, parent=self.sha, base=True,
+                     dwl_version=self.dwl_version, time=time, settings=self.settings, sources=self.sources,
+                     files={k: v for k, v in self.files.items() if k in used}, points=self.points, repack=True,
+                     runs=self.runs, records=self.records)
+
+    def problem(self, e: Entry) -> str | None:
+        """What is wrong with ``e`` as the entry after this state (None: nothing)."""
+        if e.version != self.version + 1 and not e.base:
+            return f"version {e.version} follows version {self.version}"
+        if e.parent != self.sha:
+            return "its parent is not the entry before it"
+        names = set(self.sources) | set(e.sources)
+        if bad := [n for n in e.log_weights if n not in names] + [p.source for p in e.points if p.source not in names]:
+            return f"names source '{bad[0]}', which it does not have"
+        files = set(self.files) | set(e.files)
+        if bad := [x.file for x in (*e.points, *e.runs) if x.file not in files]:
+            return f"names the data file {bad[0]}, which no entry lists"
+        if any(r.run_id != len(self.runs) + i + 1 for i, r in enumerate(e.runs)):
+            return f"numbers its runs {[r.run_id for r in e.runs][:3]} after run {len(self.runs)}"
+        return None
+
+
+def seal(body: bytes) -> bytes:
+    """An entry's bytes: its JSON line, then that line's SHA-256."""
+    return body + b"\n" + hashlib.sha256(body).hexdigest().encode() + b"\n"
+
+
+def read_file(path: Path, name: str) -> tuple[Entry, str]:
+    """The entry in ``path/name`` and its SHA-256; a StoreError if it is not a regular file, too large,
+    or fails its checksum or the schema."""
+    full = path / name
+    try:
+        st = os.lstat(full)
+        if not stat.S_ISREG(st.st_mode):
+            raise damaged(path, f"{name} is {file_kind(st.st_mode)}, not a log entry")
+        if st.st_size > ENTRY_LIMIT:
+            raise damaged(path, f"{name} has {st.st_size} bytes, more than an entry may have")
+        fd = os.open(full, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise damaged(path, f"{name} is not a regular file")
+            with os.fdopen(os.dup(fd), "rb") as f:
+                data = f.read(ENTRY_LIMIT + 1)
+        finally:
+            os.close(fd)
+    except OSError as e:
+        raise StoreError(f"{path}: cannot read {name} ({e.strerror}).") from None
+    body, _, tail = data.rstrip(b"\n").rpartition(b"\n")
+    sha = hashlib.sha256(body).hexdigest()
+    if tail.decode("ascii", "replace") != sha:
+        raise damaged(path, f"{name} fails its checksum")
+    try:
+        return Entry.model_validate_json(body), sha
+    except ValidationError as e:
+        err = e.errors()[0]
+        raise damaged(path, f"{name}: {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
+
+
+def listing(path: Path) -> tuple[list[int], list[int]]:
+    """The versions of the entries and of the checkpoints in the log, each sorted."""
+    entries, checkpoints = [], []
+    try:
+        names = os.listdir(path / LOG)
+    except FileNotFoundError:
+        return [], []
+    except OSError as e:
+        raise StoreError(f"{path}: cannot list its log ({e.strerror}).") from None
+    for n in names:
+        if m := _NAME.match(n):
+            (checkpoints if m.group(2) else entries).append(int(m.group(1)))
+    return sorted(entries), sorted(checkpoints)
+
+
+def check_store_path(path: Path) -> None:
+    """Refuse a path that is not a store directory (a StoreError saying what it is)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise StoreError(f"{path}: no such store. Create one with `dwl demonstrate --store {path}`.") from None
+    except OSError as e:
+        raise StoreError(f"{path}: cannot be read ({e.strerror}).") from None
+    if stat.S_ISDIR(st.st_mode):
+        return
+    if stat.S_ISREG(st.st_mode):
+        with open(path, "rb") as f:
+            head = f.read(8)
+        if head == HDF5_SIGNATURE:
+            raise StoreError(f"{path}: a single-file store of an older dwl, which this dwl does not read; "
+                             "a store is now a directory: make a new one with `dwl demonstrate`.")
+    raise StoreError(f"{path}: is {file_kind(st.st_mode) if not stat.S_ISREG(st.st_mode) else 'a file'}, "
+                     "not a dwl store (a directory). Check --store.")
+
+
+def read_state(path: Path, known: State | None = None) -> State:
+    """The newest version's catalog.  ``known``, a state of this store read before, is extended by the entries
+    after it (when it is still the state of its version); otherwise the newest checkpoint is the start."""
+    check_store_path(path)
+    entries, checkpoints = listing(path)
+    if not entries:
+        raise StoreError(f"{path}: not a dwl store (its log/ has no entries). Check --store.")
+    last = entries[-1]
+    if entries != list(range(entries[0], last + 1)):
+        missing = sorted(set(range(entries[0], last + 1)) - set(entries))[0]
+        raise damaged(path, f"the log has no entry for version {missing}")
+    start: State | None = None
+    if known is not None and entries[0] <= known.version <= last:
+        e, sha = read_file(path, entry_name(known.version))
+        if sha == known.sha:
+            start = known
+    if start is None:
+        for v in reversed([c for c in checkpoints if entries[0] <= c <= last] or [0]):
+            if v == 0:
+                if entries[0] != 1:
+                    raise damaged(path, f"the log starts at version {entries[0]} without a checkpoint")
+                start = State()
+                break
+            try:
+                cp, cp_sha = read_file(path, entry_name(v, True))
+                _, sha = read_file(path, entry_name(v))
+            except StoreError:
+                continue  # a checkpoint is a shortcut: an earlier one, or the whole log, gives the same state
+            if cp.version == v and cp.base and cp.parent == sha:
+                start = State()
+                start.apply(cp, sha)
+                break
+        else:
+            raise damaged(path, "no checkpoint of the log can be read, and the log does not start at version 1")
+    state = start
+    for v in range(state.version + 1, last + 1):
+        e, sha = read_file(path, entry_name(v))
+        if (p := state.problem(e)) is not None:
+            raise damaged(path, f"{entry_name(v)}: {p}")
+        state.apply(e, sha)
+    return state
+
+
+def put(path: Path, name: str, data: bytes) -> bool:
+    """Create ``path/name`` holding ``data``, whole, only if the name is free (False if it is taken)."""
+    tmp = path / LOG / f".tmp-{uuid.uuid4().hex}"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    try:
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        try:
+            os.link(tmp, path / name)
+        except FileExistsError:
+            return False
+        sync_dir(path / LOG)
+        return True
+    finally:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+
+
+def sync_dir(d: Path) -> None:
+    """fsync directory ``d`` where the system can (not on Windows, where a directory cannot be opened)."""
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

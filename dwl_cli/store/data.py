@@ -1,0 +1,132 @@
+"""The data files of a store: HDF5 files of datasets, each with HDF5's fletcher32 checksum, written once
+through h5py (to ``tmp/``, fsynced, renamed into ``data/``) and never changed.  A file is named by a
+random id; the catalog (:mod:`dwl_cli.store.catalog`) lists it with its SHA-256 and size.  What is read
+from a file is cached in the process: a file never changes, so the cache is exact while the catalog names
+the file with the same SHA-256.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import stat
+import uuid
+from collections import OrderedDict
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from dwl_cli.errors import StoreError, WorkError
+from dwl_cli.io.files import file_kind
+from dwl_cli.store.catalog import DATA, TMP, damaged, sync_dir
+from dwl_cli.store.schema import FileRow
+
+_CACHE: OrderedDict[tuple[str, str, str], dict[str, np.ndarray]] = OrderedDict()
+_CACHE_BYTES = [0]
+CACHE_LIMIT = 512 * 2**20
+"""The most bytes of arrays the process keeps from data files it has read."""
+_VERIFIED: set[tuple[str, str, str, int, int]] = set()
+
+
+def sha256_of(p: Path) -> str:
+    h = hashlib.sha256()
+    with open(p, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write(path: Path, arrays: dict[str, np.ndarray]) -> tuple[str, FileRow]:
+    """A new data file of ``path`` holding ``arrays`` (by dataset path), placed in ``data/``: its name and row."""
+    name = f"{DATA}/{uuid.uuid4().hex}.h5"
+    tmp = path / TMP / Path(name).name
+    try:
+        (path / TMP).mkdir(exist_ok=True)
+        with h5py.File(tmp, "w", locking=False) as f:
+            for key, a in arrays.items():
+                f.create_dataset(key, data=a, fletcher32=True)
+        fd = os.open(tmp, os.O_RDWR | getattr(os, "O_BINARY", 0))
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        row = FileRow(sha256=sha256_of(tmp), size=os.stat(tmp).st_size)
+        os.replace(tmp, path / name)
+        sync_dir(path / DATA)
+    except OSError as e:
+        discard(tmp)
+        raise WorkError(f"{path}: cannot write a data file ({e.strerror or e}); nothing was committed. "
+                        "Check the free space and permissions of the store's directory.") from None
+    return name, row
+
+
+def discard(p: Path) -> None:
+    try:
+        os.unlink(p)
+    except OSError:
+        pass
+
+
+def problem(path: Path, name: str, row: FileRow, deep: bool) -> str | None:
+    """What is wrong with data file ``name`` for its catalog ``row`` (None: nothing): not a regular file, of
+    another size, or (``deep``) another SHA-256."""
+    full = path / name
+    try:
+        st = os.lstat(full)
+    except FileNotFoundError:
+        return f"{name} is missing"
+    except OSError as e:
+        return f"{name} cannot be read ({e.strerror})"
+    if not stat.S_ISREG(st.st_mode):
+        return f"{name} is {file_kind(st.st_mode)}"
+    if st.st_size != row.size:
+        return f"{name} has {st.st_size} bytes, the catalog says {row.size}"
+    key = (str(full.resolve()), name, row.sha256, st.st_ino, st.st_mtime_ns)
+    if deep and key not in _VERIFIED:
+        if sha256_of(full) != row.sha256:
+            return f"{name} fails its checksum"
+        _VERIFIED.add(key)
+    return None
+
+
+def read(path: Path, name: str, row: FileRow, keys: list[str]) -> dict[str, np.ndarray]:
+    """The datasets ``keys`` of data file ``name`` (listed in the catalog as ``row``), each as an array;
+    a StoreError naming the file if it is not as the catalog says or cannot be read."""
+    ck = (str(path.resolve()), name, row.sha256)
+    got = _CACHE.get(ck, {})
+    missing = [k for k in keys if k not in got]
+    if missing:
+        if (p := problem(path, name, row, deep=False)) is not None:
+            raise damaged(path, p)
+        try:
+            with h5py.File(path / name, "r", locking=False) as f:
+                new = {k: f[k][()] for k in missing}
+        except (OSError, KeyError, ValueError, TypeError, RuntimeError) as e:
+            raise damaged(path, f"{name} cannot be read ({type(e).__name__}: {e})") from None
+        got = {**got, **new}
+        _CACHE[ck] = got
+        _CACHE_BYTES[0] += sum(a.nbytes for a in new.values())
+        while _CACHE_BYTES[0] > CACHE_LIMIT and len(_CACHE) > 1:
+            _, old = _CACHE.popitem(last=False)
+            _CACHE_BYTES[0] -= sum(a.nbytes for a in old.values())
+    _CACHE.move_to_end(ck)
+    return {k: got[k] for k in keys}
+
+
+def members(path: Path, name: str) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Every dataset of data file ``name``: its shape and dtype (``dwl check``); a StoreError if unreadable."""
+    out: dict[str, tuple[tuple[int, ...], str]] = {}
+
+    def visit(key: str, obj: object) -> None:
+        if isinstance(obj, h5py.Dataset):
+            out[key] = (obj.shape, obj.dtype.str)
+        elif not isinstance(obj, h5py.Group):
+            out[key] = ((), "link")
+
+    try:
+        with h5py.File(path / name, "r", locking=False) as f:
+            f.visititems(visit)
+    except (OSError, ValueError, RuntimeError) as e:
+        raise StoreError(f"{name} cannot be read ({e})") from None
+    return out
