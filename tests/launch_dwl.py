@@ -2,7 +2,7 @@
 
     python tests/launch_dwl.py [--pause STAGE:N:MARKER [--hold]] [--slow SECONDS] -- DWL-ARGS...
 
-installs an observer as :data:`dwl_cli.store.commit.on_stage` (production never sets it) and then
+installs an observer as :data:`dwl_cli.store.writer.on_stage` (production never sets it) and then
 runs ``dwl DWL-ARGS...`` exactly as ``python -m dwl_cli`` does (:func:`dwl_cli.cli.main`):
 
 * ``--pause STAGE:N:MARKER``: the N-th transaction of this process that reaches STAGE (one of
@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dwl_cli import cancel
 from dwl_cli.cli import main
-from dwl_cli.store import TRANSACTION_STAGES, commit
+from dwl_cli.store import TRANSACTION_STAGES, writer
 
 
 def observer(pause: str | None, slow: float | None, hold: bool = False):
@@ -67,7 +67,7 @@ def launch(argv: list[str]) -> None:
     parser.add_argument("--slow", type=float, metavar="SECONDS")
     parser.add_argument("--hold", action="store_true")
     flags = parser.parse_args(argv[:split])
-    commit.on_stage = observer(flags.pause, flags.slow, flags.hold)
+    writer.on_stage = observer(flags.pause, flags.slow, flags.hold)
     sys.argv = ["dwl", *argv[split + 1:]]
     main()
 

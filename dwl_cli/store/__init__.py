@@ -31,9 +31,9 @@ from dwl_cli.store.reader import (
 )
 from dwl_cli.store.schema import SCHEMA_VERSION, SUPPORTED_VERSIONS, valid_source_name
 from dwl_cli.store.verify import Integrity, repair, verify
-from dwl_cli.store.writer import Transaction, remove, transaction
+from dwl_cli.store.writer import TRANSACTION_STAGES, Transaction, remove, transaction
 
-__all__ = ["SCHEMA_VERSION", "SUPPORTED_VERSIONS", "Integrity", "RunSummary", "Snapshot", "SourceInfo", "StoreSummary",
+__all__ = ["SCHEMA_VERSION", "TRANSACTION_STAGES", "SUPPORTED_VERSIONS", "Integrity", "RunSummary", "Snapshot", "SourceInfo", "StoreSummary",
            "Transaction", "read_all_points", "read_episodes", "read_origins", "read_point_origins", "read_points",
            "read_records", "read_run", "read_runs", "read_summary", "remove", "repair", "snapshot", "snapshots",
            "store_exists", "transaction", "valid_source_name", "verify"]

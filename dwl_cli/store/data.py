@@ -12,6 +12,7 @@ import os
 import stat
 import uuid
 from collections import OrderedDict
+from collections.abc import Callable
 from pathlib import Path
 
 import h5py
@@ -37,8 +38,9 @@ def sha256_of(p: Path) -> str:
     return h.hexdigest()
 
 
-def write(path: Path, arrays: dict[str, np.ndarray]) -> tuple[str, FileRow]:
-    """A new data file of ``path`` holding ``arrays`` (by dataset path), placed in ``data/``: its name and row."""
+def write(path: Path, arrays: dict[str, np.ndarray], stage: Callable[[str], None] = lambda _: None) -> tuple[str, FileRow]:
+    """A new data file of ``path`` holding ``arrays`` (by dataset path), placed in ``data/``: its name and row
+    (``stage`` is called with "written" and "placed" as the file reaches them)."""
     name = f"{DATA}/{uuid.uuid4().hex}.h5"
     tmp = path / TMP / Path(name).name
     try:
@@ -52,8 +54,10 @@ def write(path: Path, arrays: dict[str, np.ndarray]) -> tuple[str, FileRow]:
         finally:
             os.close(fd)
         row = FileRow(sha256=sha256_of(tmp), size=os.stat(tmp).st_size)
+        stage("written")
         os.replace(tmp, path / name)
         sync_dir(path / DATA)
+        stage("placed")
     except OSError as e:
         discard(tmp)
         raise WorkError(f"{path}: cannot write a data file ({e.strerror or e}); nothing was committed. "

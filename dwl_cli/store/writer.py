@@ -59,7 +59,19 @@ from dwl_cli.store.schema import (
 )
 from dwl_cli.store.values import checked_array, checked_finite, run_arrays
 
+__all__ = ["TRANSACTION_STAGES", "WEIGHT_FLOOR", "Transaction", "on_stage", "remove", "transaction"]
+
 T = TypeVar("T")
+TRANSACTION_STAGES = ("changed", "written", "placed", "committed")
+"""The stages of a commit: the change has run; its data file is written and fsynced in ``tmp/``; the file is
+renamed into ``data/``; the log entry is created (the commit is then visible)."""
+on_stage: Callable[[str], None] | None = None
+"""Called with each stage name as a commit reaches it, if set (for tests that kill a writer there)."""
+
+
+def _stage(name: str) -> None:
+    if on_stage is not None:
+        on_stage(name)
 WEIGHT_FLOOR = 1e-300
 """Mean weights below this are saved as its log (a finite log-weight for a weight of 0)."""
 _PENDING = "data/" + "0" * 32 + ".h5"  # what the rows of writes not yet in a file name
@@ -239,7 +251,7 @@ class Transaction:
             merged = [np.concatenate(col) for col in zip(*old, *parts)]
             if merged and len(merged[0]):
                 arrays |= {f"points/{name}/{k}": v for k, v in zip(POINT_SETS, merged)}
-        file, row = data.write(self.path, arrays) if arrays else (_PENDING, None)
+        file, row = data.write(self.path, arrays, _stage) if arrays else (_PENDING, None)
         repack = None
         if pack:
             repack = [PointsRow(source=k.split("/")[1], file=file, n=len(v))
@@ -250,6 +262,7 @@ class Transaction:
             if row is not None:
                 data.discard(self.path / file)
             return None  # type: ignore[return-value]
+        _stage("committed")
         state = State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
                          for k, v in vars(self.base).items()})
         state.apply(e, hashlib.sha256(body).hexdigest())
@@ -320,6 +333,7 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
                 raise InputError(f"{path}: another process created this store meanwhile, for another track or robot; "
                                  "nothing was written. Use another --store.")
         result = change(tx)
+        _stage("changed")
         try:
             new = tx.commit()
         except OSError as e:
