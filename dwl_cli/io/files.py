@@ -3,15 +3,14 @@ fsync, the one guarded way to read a user's input file, and the one way to write
 
 **Reading.**  A user's input (a track, a teacher file, an advice file, a shard, a store's first bytes)
 is opened by :func:`open_regular`: anything but a regular file (a FIFO, a device such as
-``/dev/zero``, a socket) is refused before it is read, and it is opened with ``O_NONBLOCK`` so that
-a FIFO cannot block the open.  :func:`read_input` also caps what is read (:data:`TEXT_LIMIT` for
+``/dev/zero``, a socket) is refused before it is read, and it is opened with ``O_NONBLOCK`` (where the
+system has it) so that a FIFO cannot block the open.  :func:`read_input` also caps what is read (:data:`TEXT_LIMIT` for
 text), so no input reads without bound.
 
 **Writing.**  An output file is written in full to a temporary file beside it (``.<name>.XXXXXXXX.tmp``,
 made with ``O_EXCL``, so never through a planted symlink), fsynced and renamed over the target
-(:func:`publish`): a failed write leaves no partial file.  Free space is checked first
-(:func:`check_space`), and every ``OSError`` on the way becomes one :class:`~dwl_cli.errors.WorkError`
-line naming the path, the reason and what to do (:func:`write_failed`).
+(:func:`publish`): a failed write leaves no partial file.  Every ``OSError`` on the way becomes one
+:class:`~dwl_cli.errors.WorkError` line naming the path, the reason and what to do (:func:`write_failed`).
 """
 
 from __future__ import annotations
@@ -20,6 +19,7 @@ import errno
 import os
 import stat
 import tempfile
+from contextlib import suppress
 from pathlib import Path
 
 from dwl_cli.errors import InputError, WorkError
@@ -54,12 +54,13 @@ def open_regular(path: Path, expected: str = "a regular file") -> int:
     st = os.stat(path)
     if not stat.S_ISREG(st.st_mode):
         raise not_regular(path, st.st_mode, expected)
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_BINARY", 0))
     try:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):  # replaced between the stat and the open
             raise not_regular(path, st.st_mode, expected)
-        os.set_blocking(fd, True)
+        if hasattr(os, "O_NONBLOCK"):
+            os.set_blocking(fd, True)
     except BaseException:
         os.close(fd)
         raise
@@ -122,33 +123,18 @@ def current_umask() -> int:
     return mask
 
 
-def fsync_path(p: Path, flags: int) -> None:
-    """fsync a file (``os.O_RDWR``) or a directory (``os.O_RDONLY``)."""
-    fd = os.open(p, flags)
+def fsync_dir(directory: Path) -> None:
+    """fsync ``directory`` after a rename or link into it, where the system can (not on Windows, where a
+    directory cannot be opened; nor on file systems that refuse it)."""
     try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def free_bytes(directory: Path) -> int | None:
-    """The bytes an unprivileged process may still write in ``directory``'s file system (``df``'s Avail),
-    or None when the file system does not say (it reports no blocks at all, as some FUSE mounts do)."""
-    st = os.statvfs(directory)
-    return st.f_bavail * st.f_frsize if st.f_blocks else None
-
-
-def check_space(directory: Path, need: int, target: Path, what: str) -> None:
-    """Refuse, before anything is written, to write ``what`` (about ``need`` bytes) for ``target`` when
-    ``directory`` has less free space; a file system that cannot say is not refused."""
-    try:
-        free = free_bytes(directory)
+        fd = os.open(directory, os.O_RDONLY)
     except OSError:
         return
-    if free is not None and free < need:
-        raise WorkError(f"{target}: not enough free space to write {what}: it needs about {_mib(need)} in "
-                        f"{os.path.abspath(directory)}, which has {_mib(free)} free. Nothing was changed; free some space "
-                        "(or use another directory) and run again.")
+    try:
+        with suppress(OSError):
+            os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 # ---------------------------------------------------------------- writing
@@ -184,27 +170,13 @@ def write_all(fd: int, data: bytes | bytearray | memoryview) -> None:
 
 def write_new(path: Path, data: bytes | bytearray | memoryview) -> None:
     """Create the file ``path`` (which must not exist: O_EXCL, so never through a symlink), write
-    ``data`` and fsync it; OSError passes.  For files inside a temporary directory (see
-    :func:`dwl_cli.io.formats.common.replacing`).  A file system with less free space than ``data``
-    is an OSError (ENOSPC) before anything is written."""
-    try:
-        free = free_bytes(Path(path).parent)
-    except OSError:
-        free = None
-    if free is not None and free < memoryview(data).nbytes:
-        raise OSError(errno.ENOSPC, f"not enough free space ({_mib(memoryview(data).nbytes)} needed, {_mib(free)} free)")
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o666)
+    ``data`` and fsync it; OSError passes."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_BINARY", 0), 0o666)
     try:
         write_all(fd, data)
         os.fsync(fd)
     finally:
         os.close(fd)
-
-
-def temp_beside(target: Path) -> tuple[int, Path]:
-    """A new temporary file beside ``target`` (``.<name>.XXXXXXXX.tmp``, created with O_EXCL), open for writing."""
-    fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    return fd, Path(name)
 
 
 def publish(out: Path, data: bytes | bytearray | memoryview, what: str, mode: int | None = None) -> None:
@@ -215,14 +187,14 @@ def publish(out: Path, data: bytes | bytearray | memoryview, what: str, mode: in
     out = Path(out)
     tmp: Path | None = None
     try:
-        check_space(out.parent, memoryview(data).nbytes, out, what)
-        fd, tmp = temp_beside(out)
+        fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+        tmp = Path(name)
         try:
             write_all(fd, data)
             os.fsync(fd)
-            os.fchmod(fd, (0o666 & ~current_umask()) if mode is None else mode)
         finally:
             os.close(fd)
+        os.chmod(tmp, (0o666 & ~current_umask()) if mode is None else mode)
         os.replace(tmp, out)
         tmp = None
     except OSError as e:
@@ -243,12 +215,6 @@ def discard(tmp: Path) -> None:
 
 
 def sync_directory(directory: Path, target: Path, what: str) -> None:
-    """fsync ``directory`` after a rename into it (a file system that cannot fsync a directory is let
-    be); a failure says that ``what`` was written but may not survive a crash."""
-    try:
-        fsync_path(directory, os.O_RDONLY)
-    except OSError as e:
-        if e.errno in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
-            return
-        raise write_failed(target, e, what, kept=f"{what} was written, but may be lost if the machine crashes "
-                           "now") from None
+    """fsync ``directory`` after a rename into it (``target`` and ``what`` name the file, for messages)."""
+    del target, what
+    fsync_dir(directory)

@@ -24,7 +24,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from dwl_cli.errors import StoreError
-from dwl_cli.io.files import HDF5_SIGNATURE, file_kind
+from dwl_cli.io.files import HDF5_SIGNATURE, file_kind, fsync_dir, write_all
 from dwl_cli.store.schema import ENTRY_LIMIT, Entry, FileRow, PointsRow, RunRow, SourceRow
 
 LOG, DATA, TMP = "log", "data", "tmp"
@@ -54,6 +54,10 @@ class State:
     runs: list[RunRow] = field(default_factory=list)
     records: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
     dwl_version: str = ""
+
+    def copy(self) -> State:
+        return State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
+                        for k, v in vars(self).items()})
 
     def apply(self, e: Entry, sha: str) -> None:
         """Add entry ``e`` (whose line has SHA-256 ``sha``) to this state."""
@@ -165,10 +169,29 @@ def check_store_path(path: Path) -> None:
                      "not a dwl store (a directory). Check --store.")
 
 
+def _extend(path: Path, state: State, last: int | None = None) -> State:
+    """``state`` with the entries after it applied: up to ``last``, or while there is a next one."""
+    v = state.version + 1
+    while (v <= last) if last is not None else os.path.lexists(path / entry_name(v)):
+        e, sha = read_file(path, entry_name(v))
+        if (p := state.problem(e)) is not None:
+            raise damaged(path, f"{entry_name(v)}: {p}")
+        state.apply(e, sha)
+        v += 1
+    return state
+
+
 def read_state(path: Path, known: State | None = None) -> State:
     """The newest version's catalog.  ``known``, a state of this store read before, is extended by the entries
-    after it (when it is still the state of its version); otherwise the newest checkpoint is the start."""
+    after it, if its entry is still the one of its version; otherwise the newest checkpoint is the start."""
     check_store_path(path)
+    if known is not None and known.version > 0:
+        try:
+            sha = read_file(path, entry_name(known.version))[1]
+        except StoreError:
+            sha = None
+        if sha == known.sha:
+            return _extend(path, known.copy())
     entries, checkpoints = listing(path)
     if not entries:
         raise StoreError(f"{path}: not a dwl store (its log/ has no entries). Check --store.")
@@ -176,36 +199,19 @@ def read_state(path: Path, known: State | None = None) -> State:
     if entries != list(range(entries[0], last + 1)):
         missing = sorted(set(range(entries[0], last + 1)) - set(entries))[0]
         raise damaged(path, f"the log has no entry for version {missing}")
-    start: State | None = None
-    if known is not None and entries[0] <= known.version <= last:
-        e, sha = read_file(path, entry_name(known.version))
-        if sha == known.sha:
-            start = known
-    if start is None:
-        for v in reversed([c for c in checkpoints if entries[0] <= c <= last] or [0]):
-            if v == 0:
-                if entries[0] != 1:
-                    raise damaged(path, f"the log starts at version {entries[0]} without a checkpoint")
-                start = State()
-                break
-            try:
-                cp, cp_sha = read_file(path, entry_name(v, True))
-                _, sha = read_file(path, entry_name(v))
-            except StoreError:
-                continue  # a checkpoint is a shortcut: an earlier one, or the whole log, gives the same state
-            if cp.version == v and cp.base and cp.parent == sha:
-                start = State()
-                start.apply(cp, sha)
-                break
-        else:
-            raise damaged(path, "no checkpoint of the log can be read, and the log does not start at version 1")
-    state = start
-    for v in range(state.version + 1, last + 1):
-        e, sha = read_file(path, entry_name(v))
-        if (p := state.problem(e)) is not None:
-            raise damaged(path, f"{entry_name(v)}: {p}")
-        state.apply(e, sha)
-    return state
+    for v in reversed([c for c in checkpoints if entries[0] <= c <= last]):
+        try:
+            cp, _ = read_file(path, entry_name(v, True))
+            sha = read_file(path, entry_name(v))[1]
+        except StoreError:
+            continue  # a checkpoint is a shortcut: an earlier one, or the whole log, gives the same state
+        if cp.version == v and cp.base and cp.parent == sha:
+            state = State()
+            state.apply(cp, sha)
+            return _extend(path, state, last)
+    if entries[0] != 1:
+        raise damaged(path, f"the log starts at version {entries[0]} without a checkpoint")
+    return _extend(path, State(), last)
 
 
 def put(path: Path, name: str, data: bytes) -> bool:
@@ -214,9 +220,7 @@ def put(path: Path, name: str, data: bytes) -> bool:
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
     try:
         try:
-            view = memoryview(data)
-            while view:
-                view = view[os.write(fd, view):]
+            write_all(fd, data)
             os.fsync(fd)
         finally:
             os.close(fd)
@@ -224,24 +228,10 @@ def put(path: Path, name: str, data: bytes) -> bool:
             os.link(tmp, path / name)
         except FileExistsError:
             return False
-        sync_dir(path / LOG)
+        fsync_dir(path / LOG)
         return True
     finally:
         try:
             os.unlink(tmp)
         except OSError:
             pass
-
-
-def sync_dir(d: Path) -> None:
-    """fsync directory ``d`` where the system can (not on Windows, where a directory cannot be opened)."""
-    try:
-        fd = os.open(d, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)

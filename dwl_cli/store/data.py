@@ -19,8 +19,8 @@ import h5py
 import numpy as np
 
 from dwl_cli.errors import StoreError, WorkError
-from dwl_cli.io.files import file_kind
-from dwl_cli.store.catalog import DATA, TMP, damaged, sync_dir
+from dwl_cli.io.files import file_kind, fsync_dir
+from dwl_cli.store.catalog import DATA, TMP, damaged
 from dwl_cli.store.schema import FileRow
 
 _CACHE: OrderedDict[tuple[str, str, str], dict[str, np.ndarray]] = OrderedDict()
@@ -54,9 +54,10 @@ def write(path: Path, arrays: dict[str, np.ndarray], stage: Callable[[str], None
         finally:
             os.close(fd)
         row = FileRow(sha256=sha256_of(tmp), size=os.stat(tmp).st_size)
+        _remember((os.path.abspath(path), name, row.sha256), dict(arrays))
         stage("written")
         os.replace(tmp, path / name)
-        sync_dir(path / DATA)
+        fsync_dir(path / DATA)
         stage("placed")
     except OSError as e:
         discard(tmp)
@@ -86,7 +87,7 @@ def problem(path: Path, name: str, row: FileRow, deep: bool) -> str | None:
         return f"{name} is {file_kind(st.st_mode)}"
     if st.st_size != row.size:
         return f"{name} has {st.st_size} bytes, the catalog says {row.size}"
-    key = (str(full.resolve()), name, row.sha256, st.st_ino, st.st_mtime_ns)
+    key = (os.path.abspath(full), name, row.sha256, st.st_ino, st.st_mtime_ns)
     if deep and key not in _VERIFIED:
         if sha256_of(full) != row.sha256:
             return f"{name} fails its checksum"
@@ -97,25 +98,32 @@ def problem(path: Path, name: str, row: FileRow, deep: bool) -> str | None:
 def read(path: Path, name: str, row: FileRow, keys: list[str]) -> dict[str, np.ndarray]:
     """The datasets ``keys`` of data file ``name`` (listed in the catalog as ``row``), each as an array;
     a StoreError naming the file if it is not as the catalog says or cannot be read."""
-    ck = (str(path.resolve()), name, row.sha256)
+    ck = (os.path.abspath(path), name, row.sha256)
     got = _CACHE.get(ck, {})
     missing = [k for k in keys if k not in got]
     if missing:
         if (p := problem(path, name, row, deep=False)) is not None:
+            if not (path / name).exists() and not os.path.lexists(path / name):
+                raise FileNotFoundError(p)
             raise damaged(path, p)
         try:
             with h5py.File(path / name, "r", locking=False) as f:
                 new = {k: f[k][()] for k in missing}
         except (OSError, KeyError, ValueError, TypeError, RuntimeError) as e:
             raise damaged(path, f"{name} cannot be read ({type(e).__name__}: {e})") from None
-        got = {**got, **new}
-        _CACHE[ck] = got
-        _CACHE_BYTES[0] += sum(a.nbytes for a in new.values())
-        while _CACHE_BYTES[0] > CACHE_LIMIT and len(_CACHE) > 1:
-            _, old = _CACHE.popitem(last=False)
-            _CACHE_BYTES[0] -= sum(a.nbytes for a in old.values())
+        got = _remember(ck, {**got, **new})
     _CACHE.move_to_end(ck)
     return {k: got[k] for k in keys}
+
+
+def _remember(key: tuple[str, str, str], arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Keep ``arrays`` of a data file (by the store, the file and its SHA-256) within :data:`CACHE_LIMIT`."""
+    _CACHE_BYTES[0] += sum(a.nbytes for a in arrays.values()) - sum(a.nbytes for a in _CACHE.get(key, {}).values())
+    _CACHE[key] = arrays
+    while _CACHE_BYTES[0] > CACHE_LIMIT and len(_CACHE) > 1:
+        _, old = _CACHE.popitem(last=False)
+        _CACHE_BYTES[0] -= sum(a.nbytes for a in old.values())
+    return arrays
 
 
 def members(path: Path, name: str) -> dict[str, tuple[tuple[int, ...], str]]:

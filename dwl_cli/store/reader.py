@@ -7,6 +7,7 @@ a damaged or hand-made store fails as one StoreError naming the file, never deep
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -22,7 +23,7 @@ from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError
 from dwl_cli.store import data
 from dwl_cli.store.catalog import State, damaged, read_state
-from dwl_cli.store.schema import KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, RUN_SCALARS, Array, RunRow, number_key
+from dwl_cli.store.schema import KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, Array, PointsRow, RunRow, number_key
 
 
 @dataclass(frozen=True)
@@ -96,13 +97,23 @@ class StoreSummary:
 CONFIGS: dict[str, type[BaseModel]] = {"track": TrackConfig, "robot": RobotConfig, "policy": PolicyConfig}
 
 
+_SUMMARIES: dict[int, tuple[RunRow, RunSummary]] = {}
+
+
 def run_summary(r: RunRow) -> RunSummary:
-    return RunSummary(r.run_id, r.kind, r.source, r.driver, r.seed, r.run_index, r.outcome, r.steps, r.distance,
-                      r.mean_speed, r.reward, dict(r.extra))
+    """The summary of run row ``r`` (made once for each row object)."""
+    got = _SUMMARIES.get(id(r))
+    if got is None or got[0] is not r:
+        if len(_SUMMARIES) > 1 << 20:
+            _SUMMARIES.clear()
+        got = _SUMMARIES[id(r)] = (r, RunSummary(r.run_id, r.kind, r.source, r.driver, r.seed, r.run_index, r.outcome,
+                                                 r.steps, r.distance, r.mean_speed, r.reward, dict(r.extra)))
+    return got[1]
 
 
-def summary_of(path: Path, state: State) -> StoreSummary:
-    """The summary of ``state``, its settings checked against their models."""
+def summary_of(path: Path, state: State, first: tuple[RunSummary, ...] = ()) -> StoreSummary:
+    """The summary of ``state``, its settings checked against their models (``first``: the summaries of its first
+    runs, when the caller has them)."""
     configs = {}
     for name, model in CONFIGS.items():
         if name not in state.settings:
@@ -118,7 +129,7 @@ def summary_of(path: Path, state: State) -> StoreSummary:
                     for n, s in state.sources.items())
     return StoreSummary(path=path, schema_version=3, dwl_version=str(state.settings.get("dwl_version", "")),
                         created=str(state.settings.get("created", "")), sources=sources,
-                        runs=tuple(map(run_summary, state.runs)), written_by=state.dwl_version,
+                        runs=first + tuple(map(run_summary, state.runs[len(first):])), written_by=state.dwl_version,
                         version=state.version, **configs)  # type: ignore[arg-type]
 
 
@@ -131,6 +142,11 @@ def _checked(path: Path, where: str, a: np.ndarray, spec: Array, **lengths: int 
     if not spec.ints and not np.isfinite(a).all():
         raise damaged(path, f"{where}: holds NaN or infinity")
     return a
+
+
+_POINTS: dict[tuple, tuple[tuple[PointsRow, ...], list[np.ndarray]]] = {}
+"""The points a snapshot read last, by store, source and point sets: the rows read and buffers holding them,
+with room to append the next version's points (which only ever grow)."""
 
 
 class Snapshot:
@@ -146,16 +162,42 @@ class Snapshot:
             self._summary = summary_of(self.path, self.state)
         return self._summary
 
-    def _segments(self, name: str, sets: Sequence[str]) -> list[np.ndarray]:
-        parts: dict[str, list[np.ndarray]] = {k: [] for k in sets}
-        for p in self.state.points:
-            if p.source == name:
-                got = data.read(self.path, p.file, self.state.files[p.file], [f"points/{name}/{k}" for k in sets])
-                for k in sets:
-                    parts[k].append(_checked(self.path, f"{p.file}: points/{name}/{k}", got[f"points/{name}/{k}"],
-                                             POINT_SETS[k], n=p.n))
-        return [np.concatenate(parts[k]) if parts[k] else np.zeros(POINT_SETS[k].shape_for(n=0), POINT_SETS[k].dtype)
-                for k in sets]
+    def segments(self, name: str, sets: Sequence[str], files: set[str] | None = None, again: bool = True) -> list[np.ndarray]:
+        """The point sets ``sets`` (of :data:`POINT_SETS`) of source ``name``, each concatenated over the points
+        rows of the catalog (only those in ``files``, if given)."""
+        rows = [p for p in self.state.points if p.source == name and (files is None or p.file in files)]
+        key = (os.path.abspath(self.path), name, tuple(sets), files is None)
+        have, bufs = _POINTS.get(key, ((), []))
+        if rows[:len(have)] != list(have) or not have:
+            have, bufs = (), [np.zeros(POINT_SETS[k].shape_for(n=0), POINT_SETS[k].dtype) for k in sets]
+        n = sum(p.n for p in have)
+        try:
+            parts = [self._rows(p, sets) for p in rows[len(have):]]
+        except FileNotFoundError as e:
+            if not again or files is not None:
+                raise damaged(self.path, str(e)) from None
+            # a writer packed these points into another file and removed this one: a source's points only ever
+            # grow, so this version's are the first ones of the newest version's
+            newest = Snapshot(self.path, read_state(self.path))
+            return [a[:sum(p.n for p in rows)] for a in newest.segments(name, sets, again=False)]
+        for part in parts:  # appended in place where the buffer has room (a view of the stored points stays as it is)
+            m = n + len(part[0])
+            if m > len(bufs[0]):
+                bufs = [np.concatenate([b[:n], np.empty((max(m, 2 * n), *b.shape[1:]), b.dtype)[: max(m, 2 * n) - n]])
+                        for b in bufs]
+            for b, a in zip(bufs, part):
+                b[n:m] = a
+            n = m
+        _POINTS[key] = (tuple(rows), bufs)
+        out = [b[:n] for b in bufs]
+        for a in out:
+            a.flags.writeable = False
+        return out
+
+    def _rows(self, p: PointsRow, sets: Sequence[str]) -> list[np.ndarray]:
+        keys = [f"points/{p.source}/{k}" for k in sets]
+        got = data.read(self.path, p.file, self.state.files[p.file], keys)
+        return [_checked(self.path, f"{p.file}: {key}", got[key], POINT_SETS[k], n=p.n) for k, key in zip(sets, keys)]
 
     def _source(self, name: str) -> None:
         if name not in self.state.sources:
@@ -164,7 +206,7 @@ class Snapshot:
     def points(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """The points of source ``name``: obs (n, 5) float64 and act (n, 2) float64."""
         self._source(name)
-        obs, act = self._segments(name, ("obs", "act"))
+        obs, act = self.segments(name, ("obs", "act"))
         return obs, act
 
     def all_points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -173,7 +215,7 @@ class Snapshot:
 
     def point_origins(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """``{source: (origin_run (n,) int64, origin_step (n,) int64)}``: where each point was taken (-1 = none)."""
-        return {n: tuple(self._segments(n, ("origin_run", "origin_step"))) for n in self.state.sources}  # type: ignore[misc]
+        return {n: tuple(self.segments(n, ("origin_run", "origin_step"))) for n in self.state.sources}  # type: ignore[misc]
 
     def origins(self) -> dict[str, np.ndarray]:
         """``{source: origin_run (n,) int64}``: the run each point was taken from (-1 for none)."""
@@ -186,7 +228,10 @@ class Snapshot:
 
     def _arrays(self, r: RunRow, names: Iterable[str]) -> dict[str, np.ndarray]:
         g = f"runs/{number_key(r.run_id)}"
-        got = data.read(self.path, r.file, self.state.files[r.file], [f"{g}/{n}" for n in names])
+        try:
+            got = data.read(self.path, r.file, self.state.files[r.file], [f"{g}/{n}" for n in names])
+        except FileNotFoundError as e:
+            raise damaged(self.path, str(e)) from None
         return {k.rsplit("/", 1)[1]: v for k, v in got.items()}
 
     def episode(self, run_id: int) -> Episode:

@@ -28,9 +28,8 @@ FORMAT = "dwl-store"
 SCHEMA_VERSION = 3
 SUPPORTED_VERSIONS = (3,)
 CHECKPOINT_EVERY = 64
-"""Every this many versions the committer also writes a checkpoint (and packs the points, if they lie in
-more than :data:`PACK_FILES` files)."""
-PACK_FILES = 64
+"""Every this many versions the committer also writes a checkpoint, packs the newest points into fewer files
+and removes old garbage."""
 ENTRY_LIMIT = 256 * 2**20
 """The most bytes a log entry or checkpoint may have; a larger file is refused unread."""
 
@@ -65,22 +64,15 @@ LEARNER_ARRAYS = {"chosen": Array(("k",), "i2"), "p": Array(("k", "m"), "f8"),
 """The optional datasets of a learner's run; a practice run has all four."""
 KEYS = "keys"
 """The optional dataset of a demonstration's teleop key log: a JSON list of strings as UTF-8 bytes."""
-RUN_SCALARS = {"run_id": int, "kind": str, "driver": str, "seed": int, "run_index": int, "outcome": str,
-               "steps": int, "distance": float, "mean_speed": float, "reward": float}
 RUN_METRICS = ("distance", "mean_speed", "reward")
 RUN_KINDS: tuple[str, ...] = get_args(RunKind)
 OUTCOMES: tuple[str, ...] = get_args(Outcome)
-RECORD_KINDS = {"import": "points imported from a file", "feedback": "advice on a practice run (``run``)",
-                "evaluation": "an evaluation of the learned weights",
-                "relearn": "relearned weights (``saved``: whether their mean became the store's)",
-                "weights": "source weights of a weighting method (`dwl weigh`; the store's own are unchanged)"}
 WEIGHTS_RECORD = "weights"
-NUMBER_DIGITS = 6
 
 
 def number_key(n: int) -> str:
     """The group name of run ``n`` in its data file."""
-    return f"{int(n):0{NUMBER_DIGITS}d}"
+    return f"{int(n):06d}"
 
 
 SOURCE_NAME_RULE = "1-64 letters, digits, '-', '_' or '.'"
@@ -170,10 +162,3 @@ class Entry(BaseModel):
     """``points`` replaces every earlier points row (the points packed into fewer files)."""
     runs: list[RunRow] = []
     records: list[tuple[str, dict[str, Any]]] = []
-
-
-SETTINGS = ("created", "track", "robot", "policy")
-__all__ = ["CHECKPOINT_EVERY", "ENTRY_LIMIT", "EXACT_ACTION_KINDS", "FORMAT", "KEYS", "LEARNER_ARRAYS", "NO_RUN",
-           "OUTCOMES", "PACK_FILES", "POINT_SETS", "RECORD_KINDS", "RUN_ARRAYS", "RUN_KINDS", "RUN_METRICS", "RUN_SCALARS",
-           "SCHEMA_VERSION", "SETTINGS", "SOURCE_KINDS", "SOURCE_NAME_RULE", "SUPPORTED_VERSIONS", "WEIGHTS_RECORD",
-           "Array", "Entry", "FileRow", "PointsRow", "RunRow", "SourceRow", "number_key", "valid_source_name"]

@@ -72,10 +72,8 @@ def verify(path: Path) -> Integrity:
                     problems.append(f"{entry_name(v, True)}: does not hold the catalog of version {v}")
             except StoreError as err:
                 problems.append(str(err).split("damaged dwl store: ")[-1].split(". `dwl")[0])
-    used: set[str] = set()
     if state is not None:
         for name, want in _expected(state).items():
-            used.add(name)
             if (p := data.problem(path, name, state.files[name], deep=True)) is not None:
                 problems.append(p)
                 continue
@@ -91,18 +89,22 @@ def verify(path: Path) -> Integrity:
                 elif got[1][1:] != dtype or len(got[0]) != len(shape) or any(
                         s is not None and s != g for s, g in zip(shape, got[0])):
                     problems.append(f"{name}: {key} is {got[1]} {got[0]}, expected {dtype} {shape}")
-    garbage: list[Path] = []
+    return Integrity(tuple(problems), state, tuple(garbage(path, state)))
+
+
+def garbage(path: Path, state: State | None) -> list[Path]:
+    """The files of the store that ``state`` (the newest version) does not use: data files no row names (none
+    if ``state`` is None: the log could not be read), and every file in ``tmp/`` or a temp file in ``log/``."""
+    used = set() if state is None else {p.file for p in state.points} | {r.file for r in state.runs}
+    out = []
     for d in (DATA, TMP, LOG):
         try:
             names = os.listdir(path / d)
         except OSError:
             continue
-        for n in names:
-            if d == DATA and f"{DATA}/{n}" not in used and state is not None:
-                garbage.append(path / d / n)
-            elif d == TMP or (d == LOG and n.startswith(".tmp-")):
-                garbage.append(path / d / n)
-    return Integrity(tuple(problems), state, tuple(garbage))
+        out += [path / d / n for n in names if (d == DATA and state is not None and f"{DATA}/{n}" not in used)
+                or d == TMP or (d == LOG and n.startswith(".tmp-"))]
+    return out
 
 
 def repair(path: Path, garbage: tuple[Path, ...], age: float = GARBAGE_AGE) -> list[Path]:

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import random
 import shutil
 import time
 from collections.abc import Callable, Sequence
+from contextlib import suppress
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import TypeVar
@@ -45,7 +47,6 @@ from dwl_cli.store.schema import (
     CHECKPOINT_EVERY,
     FORMAT,
     NO_RUN,
-    PACK_FILES,
     POINT_SETS,
     RUN_METRICS,
     SCHEMA_VERSION,
@@ -57,6 +58,7 @@ from dwl_cli.store.schema import (
     number_key,
     valid_source_name,
 )
+from dwl_cli.store.verify import garbage, repair
 from dwl_cli.store.values import checked_array, checked_finite, run_arrays
 
 __all__ = ["TRANSACTION_STAGES", "WEIGHT_FLOOR", "Transaction", "on_stage", "remove", "transaction"]
@@ -96,18 +98,15 @@ class Transaction:
 
     # ---------------------------------------------------------------- reads
     def _state(self) -> State:
-        s = State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
-                     for k, v in vars(self.base).items()})
-        e = self._entry(_PENDING, FileRow(sha256="0" * 64, size=0))
-        s.files[_PENDING] = FileRow(sha256="0" * 64, size=0)
-        s.apply(e, "0" * 64)
+        s = self.base.copy()
+        s.apply(self._entry(_PENDING, FileRow(sha256="0" * 64, size=0)), "0" * 64)
         return s
 
     @property
     def summary(self) -> StoreSummary:
         """The store as this transaction sees it, its writes included."""
         if self._summary is None:
-            self._summary = summary_of(self.path, self._state())
+            self._summary = summary_of(self.path, self._state(), self._snap.summary().runs if self.base.settings else ())
         return self._summary
 
     @property
@@ -118,10 +117,10 @@ class Transaction:
         """``{source: (obs (n, 5), act (n, 2))}`` with this transaction's points, in insertion order."""
         out = {}
         for name in (*self.base.sources, *self.entry["sources"]):
-            old = self._snap.points(name) if name in self.base.sources else (np.zeros((0, 5)), np.zeros((0, 2)))
-            new = self.new_points.get(name, [])
-            out[name] = (np.concatenate([old[0], *(p["obs"] for p in new)]),
-                         np.concatenate([old[1], *(p["act"] for p in new)]))
+            obs, act = self._snap.points(name) if name in self.base.sources else (np.zeros((0, 5)), np.zeros((0, 2)))
+            if new := self.new_points.get(name):
+                obs, act = np.concatenate([obs, *(p["obs"] for p in new)]), np.concatenate([act, *(p["act"] for p in new)])
+            out[name] = (obs, act)
         return out
 
     def run(self, run_id: int) -> RunTrace:
@@ -235,39 +234,55 @@ class Transaction:
                      files={} if row is None else {file: row}, points=points, repack=repack is not None,
                      runs=[RunRow(**r, file=file) for r in self.entry["runs"]], records=self.entry["records"])
 
-    def _pack(self) -> bool:
-        """Whether this commit packs every point into its file: at a checkpoint, if they lie in many files."""
-        files = {p.file for p in self.base.points}
-        return (self.base.version + 1) % CHECKPOINT_EVERY == 0 and len(files) + 1 > PACK_FILES
+    def _pack(self) -> list[str]:
+        """The files whose points this commit packs into its own file: none but at a checkpoint version; there,
+        the newest files whose points are together no more than those packed with them (so files hold about
+        twice the points of the next newer one, and a store of n points lies in about log2(n) files)."""
+        if (self.base.version + 1) % CHECKPOINT_EVERY:
+            return []
+        counts: dict[str, int] = {}
+        for p in self.base.points:
+            counts[p.file] = counts.get(p.file, 0) + p.n
+        acc, group = sum(len(x["obs"]) for parts in self.new_points.values() for x in parts), []
+        for f in reversed(counts):
+            if counts[f] > acc:
+                break
+            group.append(f)
+            acc += counts[f]
+        return group if len(group) > 1 else []
 
-    def commit(self) -> State:
+    def commit(self) -> State | None:
         """Write this transaction's data file and claim the next version; return the new state (None if another
-        writer took the version first: the file is discarded)."""
-        arrays = dict(self.arrays)
-        pack = self._pack()
-        for name in (*self.base.sources, *self.entry["sources"]) if pack else self.new_points:
-            old = [self._snap._segments(name, tuple(POINT_SETS))] if pack and name in self.base.sources else []
-            parts = [[p[k] for k in POINT_SETS] for p in self.new_points.get(name, [])]
-            merged = [np.concatenate(col) for col in zip(*old, *parts)]
+        writer took the version first: the file is then discarded)."""
+        arrays, group = dict(self.arrays), self._pack()
+        packed = set(group)
+        for name in dict.fromkeys([*self.new_points, *(p.source for p in self.base.points if p.file in packed)]):
+            old = [self._snap.segments(name, tuple(POINT_SETS), packed)] if packed else []
+            merged = [np.concatenate(col) for col in zip(*old, *([p[k] for k in POINT_SETS] for p in self.new_points.get(name, [])))]
             if merged and len(merged[0]):
                 arrays |= {f"points/{name}/{k}": v for k, v in zip(POINT_SETS, merged)}
         file, row = data.write(self.path, arrays, _stage) if arrays else (_PENDING, None)
         repack = None
-        if pack:
-            repack = [PointsRow(source=k.split("/")[1], file=file, n=len(v))
-                      for k, v in arrays.items() if k.startswith("points/") and k.endswith("/obs")]
+        if packed:
+            repack = [p for p in self.base.points if p.file not in packed] + [
+                PointsRow(source=k.split("/")[1], file=file, n=len(v))
+                for k, v in arrays.items() if k.startswith("points/") and k.endswith("/obs")]
         e = self._entry(file, row, repack)
         body = e.model_dump_json().encode()
         if not put(self.path, entry_name(e.version), seal(body)):
             if row is not None:
                 data.discard(self.path / file)
-            return None  # type: ignore[return-value]
+            return None
         _stage("committed")
-        state = State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
-                         for k, v in vars(self.base).items()})
+        state = self.base.copy()
         state.apply(e, hashlib.sha256(body).hexdigest())
         if e.version % CHECKPOINT_EVERY == 0:
             put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
+            used = {p.file for p in state.points} | {r.file for r in state.runs}
+            for f in packed - used:  # freshened, as git freshens objects: removed only GARBAGE_AGE after now
+                with suppress(OSError):
+                    os.utime(self.path / f)
+            repair(self.path, garbage(self.path, state))
         return state
 
 
@@ -278,14 +293,14 @@ _SOUND: set[tuple[str, int, str]] = set()
 def _verified(path: Path, state: State) -> None:
     """Refuse (StoreError) a store ``dwl check`` would call damaged: every log entry's checksum and every data
     file's SHA-256 (each verified once in a process)."""
-    key = (str(path.resolve()), state.version, state.sha or "")
+    root = os.path.abspath(path)
+    key = (root, state.version, state.sha or "")
     if key in _SOUND:
         return
-    entries, _ = listing(path)
-    for v in entries:
-        if v <= state.version and (str(path.resolve()), v, "") not in _SOUND:
+    for v in range(1, state.version + 1):
+        if (root, v, "") not in _SOUND:
             read_file(path, entry_name(v))
-            _SOUND.add((str(path.resolve()), v, ""))
+            _SOUND.add((root, v, ""))
     used = {p.file for p in state.points} | {r.file for r in state.runs}
     for name, row in state.files.items():
         if name in used:
@@ -305,9 +320,9 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
     path = Path(path)
     deadline, delay = time.monotonic() + timeout, 0.005
     while True:
-        exists = (path / LOG).is_dir() and listing(path)[0] != []
+        exists = os.path.abspath(path) in _KNOWN or ((path / LOG).is_dir() and listing(path)[0] != [])
         if exists:
-            state = read_state(path, _KNOWN.get(str(path.resolve())))
+            state = read_state(path, _KNOWN.get(os.path.abspath(path)))
             _verified(path, state)
         elif create is None:
             check_store_path(path)
@@ -339,8 +354,8 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
         except OSError as e:
             raise WorkError(f"{path}: the commit failed ({e.strerror or e}); nothing was committed.") from None
         if new is not None:
-            _KNOWN[str(path.resolve())] = new
-            _SOUND.add((str(path.resolve()), new.version, new.sha or ""))
+            _KNOWN[os.path.abspath(path)] = new
+            _SOUND.add((os.path.abspath(path), new.version, new.sha or ""))
             return result
         if time.monotonic() > deadline:
             raise LockTimeout(f"{path}: other writers kept committing for {timeout:g} s; nothing was written. "
@@ -353,6 +368,7 @@ def remove(path: Path) -> None:
     """Delete the store at ``path`` (`dwl reproduce --force`); anything that is not a dwl store is refused."""
     path = Path(path)
     read_state(path)
+    _KNOWN.pop(os.path.abspath(path), None)
     try:
         shutil.rmtree(path)
     except OSError as e:
