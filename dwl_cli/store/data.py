@@ -45,9 +45,9 @@ def write(path: Path, arrays: dict[str, np.ndarray], stage: Callable[[str], None
     tmp = path / TMP / Path(name).name
     try:
         (path / TMP).mkdir(exist_ok=True)
-        with h5py.File(tmp, "w", locking=False) as f:
-            for key, a in arrays.items():
-                f.create_dataset(key, data=a, fletcher32=True)
+        with h5py.File(tmp, "w", locking=False, libver="v110") as f:  # compact object headers: HDF5 1.10 and later
+            for key, a in arrays.items():  # one chunk an array: read whole, checked by fletcher32
+                f.create_dataset(key, data=a, fletcher32=True, chunks=a.shape if a.size else True)
         fd = os.open(tmp, os.O_RDWR | getattr(os, "O_BINARY", 0))
         try:
             os.fsync(fd)
