@@ -1,9 +1,19 @@
-"""`dwl check` (dwl_cli.app.check): a sound store passes; each kind of damage is found, named and exits 1."""
+"""`dwl check` (dwl_cli.app.check): a sound store passes; each kind of damage is found, named and exits 1.
+
+The semantic damage is made with valid checksums: a log entry is rewritten and re-sealed (its JSON line and
+the SHA-256 of that line, :func:`dwl_cli.store.catalog.seal`), the entries after it re-chained to it, and a
+data file is replaced by another valid HDF5 file whose SHA-256 and size the re-sealed catalog lists, so that
+only the checks of what the values mean can find it.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import shutil
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import h5py
@@ -13,39 +23,156 @@ from helpers import dwl, refused
 
 from dwl_cli import store
 from dwl_cli.app import check
-from dwl_cli.store import index
+from dwl_cli.store.catalog import seal
+
+SHORT_TRACK = """name = "short"
+width = 0.8
+[start]
+x = 0.0
+y = 0.0
+heading_deg = 0.0
+[[pieces]]
+type = "straight"
+length = 1.0
+[[pieces]]
+type = "arc"
+radius = 1.0
+angle_deg = 60.0
+direction = "left"
+[[pieces]]
+type = "straight"
+length = 0.5
+"""
 
 
+# ---------------------------------------------------------------- tampering with valid checksums
+def entry_path(path: Path, version: int) -> Path:
+    return path / "log" / f"{version:020d}.json"
+
+
+def last_version(path: Path) -> int:
+    return max(int(p.name.split(".")[0]) for p in (path / "log").glob("*.json") if ".checkpoint" not in p.name)
+
+
+def read_entry(path: Path, version: int) -> dict:
+    return json.loads(entry_path(path, version).read_bytes().split(b"\n")[0])
+
+
+def write_entry(path: Path, version: int, body: dict) -> str:
+    """Write entry ``version`` as ``body``, sealed; return the SHA-256 of its line."""
+    line = json.dumps(body, separators=(",", ":")).encode()
+    entry_path(path, version).write_bytes(seal(line))
+    return hashlib.sha256(line).hexdigest()
+
+
+def edit_entry(path: Path, version: int, edit: Callable[[dict], None]) -> None:
+    """Apply ``edit`` to the body of entry ``version``, re-seal it and re-chain the entries after it."""
+    assert not [p for p in (path / "log").glob("*.checkpoint.json") if int(p.name.split(".")[0]) >= version]
+    body = read_entry(path, version)
+    edit(body)
+    sha = write_entry(path, version, body)
+    for v in range(version + 1, last_version(path) + 1):
+        body = read_entry(path, v)
+        body["parent"] = sha
+        sha = write_entry(path, v, body)
+
+
+def datasets(file: Path) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    with h5py.File(file, "r") as f:
+        f.visititems(lambda k, o: out.__setitem__(k, o[()]) if isinstance(o, h5py.Dataset) else None)
+    return out
+
+
+def replace_data(path: Path, name: str, edit: Callable[[dict[str, np.ndarray]], None]) -> None:
+    """Replace data file ``name`` by a valid HDF5 file (fletcher32 on each dataset) of its datasets after
+    ``edit``, and list its SHA-256 and size in the (re-sealed) entry that lists the file."""
+    arrays = datasets(path / name)
+    edit(arrays)
+    (path / name).unlink()
+    with h5py.File(path / name, "w") as f:
+        for k, a in arrays.items():
+            f.create_dataset(k, data=a, fletcher32=True)
+    row = {"sha256": hashlib.sha256((path / name).read_bytes()).hexdigest(), "size": (path / name).stat().st_size}
+    version = next(v for v in range(1, last_version(path) + 1) if name in read_entry(path, v)["files"])
+    edit_entry(path, version, lambda e: e["files"][name].update(row))
+
+
+def run_file(path: Path, run_id: int) -> str:
+    with store.snapshot(path) as s:
+        return s.state.runs[run_id - 1].file
+
+
+def points_files(path: Path, source: str) -> list[str]:
+    with store.snapshot(path) as s:
+        return [p.file for p in s.state.points if p.source == source]
+
+
+def tree(path: Path) -> dict[str, bytes]:
+    """Every file under ``path`` (relative name -> bytes)."""
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+# ---------------------------------------------------------------- the stores
 @pytest.fixture(scope="module")
 def sound(tmp_path_factory) -> Path:
-    """A demonstration (run 1), a practice run without advice (2), advised, and two practice runs (3, 4)."""
-    path = tmp_path_factory.mktemp("c") / "dwl.h5"
-    assert dwl("demonstrate", "--store", path, "--seed", "5").exit_code == 0
-    assert dwl("practice", "--store", path, "--runs", "1", "--advisor", "none", "--seed", "5").exit_code == 0
-    assert dwl("advise", "--store", path, "--run", "2", "--advisor", "scripted").exit_code == 0
-    r = dwl("practice", "--store", path, "--runs", "2", "--seed", "5", "--update", "baseline")
-    assert r.exit_code == 0, r.stderr
+    """On a short track: a demonstration (run 1), a practice run without advice (2), advised, two practice runs
+    with the baseline update (3, 4; scripted advice), an evaluation and relearned weights (not saved)."""
+    d = tmp_path_factory.mktemp("c")
+    (d / "short.toml").write_text(SHORT_TRACK)
+    path = d / "store"
+    for args in (["demonstrate", "--track", d / "short.toml", "--seed", 5],
+                 ["practice", "--runs", 1, "--advisor", "none", "--seed", 5],
+                 ["advise", "--run", 2, "--advisor", "scripted"],
+                 ["practice", "--runs", 2, "--seed", 5, "--update", "baseline"],
+                 ["evaluate", "--runs", 1], ["relearn-weights", "--runs", 1, "--repeats", 1]):
+        r = dwl(args[0], "--store", path, *args[1:], "-q")
+        assert r.exit_code == 0, (args, r.stdout, r.stderr)
     return path
 
 
 @pytest.fixture
 def copy(sound: Path, tmp_path: Path) -> Path:
-    p = tmp_path / "copy.h5"
-    shutil.copyfile(sound, p)
+    p = tmp_path / "store"
+    shutil.copytree(sound, p)
     return p
 
 
+def problems_of(r) -> list[str]:
+    return [line.removeprefix("problem: ") for line in r.stdout.splitlines() if line.startswith("problem: ")]
+
+
+def found(path: Path, *words: str) -> list[str]:
+    """Run `dwl check`: it must exit 1 with one error line, list a problem holding all ``words``, and write nothing."""
+    before = tree(path)
+    r = dwl("check", "--store", path)
+    assert r.exit_code == 1, r.stdout + r.stderr
+    problems = problems_of(r)
+    assert any(all(w in line for w in words) for line in problems), (words, problems)
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("dwl: error: ") and f"{len(problems)} problem(s) found" in err[0], err
+    assert "ok: the store is sound" not in r.stdout
+    assert tree(path) == before  # check never writes
+    return problems
+
+
+# ---------------------------------------------------------------- a sound store
 def test_sound_store_passes(sound: Path):
+    before = tree(sound)
     r = dwl("check", "--store", sound, "--json")
     assert r.exit_code == 0, r.stdout + r.stderr
     d = json.loads(r.stdout)
     s = store.read_summary(sound)
-    assert d["ok"] and d["problems"] == []
-    assert (d["runs"], d["sources"], d["points"]) == (4, len(s.sources), sum(x.n_points for x in s.sources))
+    assert d["ok"] and d["problems"] == [] and d["garbage"] == d["removed"] == 0
+    assert (d["runs"], d["sources"], d["points"]) == (4, 3, sum(x.n_points for x in s.sources))
+    assert d["records"] == 4 + 1 + 1  # feedback on run 2 (none, then scripted), 3, 4; an evaluation; relearned weights
     assert d["updates_checked"] == 3  # runs 2, 3 and 4 recomputed
+    assert d["version"] == s.version == last_version(sound)
     assert d["schema_version"] == store.SCHEMA_VERSION and d["dwl_version"] == d["written_by"] == "0.1.0"
     r = dwl("check", "--store", sound)
     assert r.exit_code == 0 and r.stdout.strip().endswith("ok: the store is sound") and r.stderr == ""
+    assert f"version {s.version}" in r.stdout and "4 runs" in r.stdout and "3 weight updates recomputed" in r.stdout
+    assert tree(sound) == before
 
 
 def test_recomputed_update_is_what_practice_stored(sound: Path):
@@ -56,188 +183,208 @@ def test_recomputed_update_is_what_practice_stored(sound: Path):
         previous.append(run.history_entry())
 
 
-def _set(name: str, value):
-    def edit(f: h5py.File) -> None:
-        group, _, attr = name.rpartition("@")
-        f[group].attrs[attr] = value
+# ---------------------------------------------------------------- what the values mean (valid checksums)
+def _run_field(version: int, **values):
+    return lambda p: edit_entry(p, version, lambda e: e["runs"][0].update(values))
+
+
+def _weight(version: int, source: str, delta: float):
+    return lambda p: edit_entry(p, version, lambda e: e["log_weights"].__setitem__(source, e["log_weights"][source] + delta))
+
+
+def _feedback_run(run):
+    """The first feedback record (on run 2, by the advisor "none") made to name ``run``."""
+    def edit(p: Path) -> None:
+        v = next(v for v in range(1, last_version(p) + 1) if any(k == "feedback" for k, _ in read_entry(p, v)["records"]))
+        edit_entry(p, v, lambda e: e["records"][0][1].__setitem__("run", run))
     return edit
 
 
-def _replace(name: str, fn):
-    def edit(f: h5py.File) -> None:
-        data = fn(f[name][()])
-        del f[name]
-        f.create_dataset(name, data=data)
+def _run_array(run_id: int, name: str, fn):
+    def edit(p: Path) -> None:
+        key = f"runs/{run_id:06d}/{name}"
+        replace_data(p, run_file(p, run_id), lambda a: a.__setitem__(key, fn(a[key])))
     return edit
 
 
-def _external(name: str):
-    """Dataset ``name`` rewritten with its data in a raw file beside the store (h5py's ``external=``)."""
-    def edit(f: h5py.File) -> None:
-        data = f[name][()]
-        del f[name]
-        f.create_dataset(name, data=data, external=[(str(Path(f.filename).with_name("outside.raw")), 0, h5py.h5f.UNLIMITED)])
+def _points(source: str, name: str, fn):
+    """Array ``name`` of ``source``'s points in the first data file holding them, replaced by ``fn`` of it."""
+    def edit(p: Path) -> None:
+        key = f"points/{source}/{name}"
+        replace_data(p, points_files(p, source)[0], lambda a: a.__setitem__(key, fn(a[key])))
     return edit
 
 
-def _virtual(name: str):
-    """Dataset ``name`` made a virtual dataset over a copy of its values in another file."""
-    def edit(f: h5py.File) -> None:
-        data = f[name][()]
-        source = Path(f.filename).with_name("source.h5")
-        with h5py.File(source, "w") as s:
-            s.create_dataset("x", data=data)
-        layout = h5py.VirtualLayout(shape=data.shape, dtype=data.dtype)
-        layout[...] = h5py.VirtualSource(str(source), "x", shape=data.shape)
-        del f[name]
-        f.create_virtual_dataset(name, layout)
-    return edit
-
-
-def _linked(name: str, external: bool):
-    """Member ``name`` moved to another file (an external link in its place) or elsewhere in the store (a soft link)."""
-    def edit(f: h5py.File) -> None:
-        if external:
-            with h5py.File(Path(f.filename).with_name("other.h5"), "w") as o:
-                f.copy(f[name], o, "x")
-            del f[name]
-            f[name] = h5py.ExternalLink("other.h5", "x")
-        else:
-            f.move(name, "/elsewhere")
-            f[name] = h5py.SoftLink("/elsewhere")
-    return edit
-
-
-def _contiguous(name: str):
-    return _replace(name, lambda a: a)  # create_dataset without maxshape: not chunked, cannot grow
-
-
-def _index_row(i: int, text: str | None = None, **values):
-    """Row ``i`` of the run index with ``values`` instead of what it holds (or with ``text``)."""
-    def edit(f: h5py.File) -> None:
-        rows = index.rows(f)
-        rows[i] = (text or json.dumps({**json.loads(rows[i]), **values})).encode()
-        index.rewrite(f, rows)
-    return edit
-
-
-def _move_run(f: h5py.File) -> None:
-    f.move("runs/000003", "runs/000009")
-
-
-def _nan_at(a: np.ndarray) -> np.ndarray:
-    a = a.copy()
-    a.flat[7] = np.nan
-    return a
-
-
-def _shift(a: np.ndarray) -> np.ndarray:
-    a = a.copy()
-    a[0] += 0.01
-    return a
+def _set_first(value):
+    def fn(a: np.ndarray) -> np.ndarray:
+        a = a.copy()
+        a.flat[0] = value
+        return a
+    return fn
 
 
 @pytest.mark.parametrize(
     ("edit", "words"),
     [
-        (_replace("runs/000003/log_weights_after", lambda a: a + 0.01), ["run 3", "log_weights_after", "update of the stored trace gives"]),
-        (_replace("runs/000002/p", lambda a: a * 0.9), ["run 2", "p: expected probabilities", "summing to 1"]),
-        (_move_run, ["runs: numbered", "without gaps", "missing [3"]),
-        (_replace("runs/000001/obs", lambda a: a.astype(np.float32)), ["run 1", "obs has dtype float32, expected float64"]),
-        (_replace("runs/000001/speed", _nan_at), ["run 1", "speed contains NaN or infinity (first at index (7,))"]),
-        (_replace("runs/000001/act", lambda a: np.zeros((len(a), 3))), ["run 1", "act has shape", "expected (n, 2)"]),
-        (_index_row(3, reward=0.123), ["run 4", "reward is 0.123, but the trace gives"]),
-        (_index_row(3, run_index=7), ["run 4", "run_index is 7, expected the run number 4"]),
-        (_index_row(3, source_names='["T", "Z"]'), ["run 4", "source_names lists ['Z']"]),
-        (_set("sources/T@kind", "oracle"), ["source 'T'", "kind is 'oracle'"]),
-        (_set("sources/T@log_weight", 3.0), ["source 'T'", "log_weight is 3.0, expected", "last practice run (4)"]),
-        (_set("sources/T@log_weight", np.inf), ["source 'T'", "log_weight: expected a finite number, got inf"]),
-        (_replace("sources/T/obs", _shift), ["source 'T'", "points taken from run 1 differ from that run's observations"]),
-        (_replace("sources/T/act", lambda a: a * 0 + 5.0), ["source 'T'", "act: values outside the robot's action bounds"]),
-        (_set("records/feedback/000001@payload", '{"run": NaN}'), ["record feedback 000001", "NaN is not allowed"]),
-        (_set("/@policy", '{"bandwidth": -1}'), ["policy settings", "bandwidth"]),
-        # issue 15, item 6: what a writer refuses, check lists
-        (_external("sources/T/obs"), ["source 'T'", "obs keeps its data in external files", "outside.raw", "expected them in the store file"]),
-        (_virtual("runs/000001/speed"), ["run 1", "speed keeps its data in the source files of a virtual dataset"]),
-        (_linked("runs/000002/act", external=False), ["run 2", "act is a soft link to '/elsewhere', expected a dataset"]),
-        (_linked("sources/T/act", external=True), ["source 'T'", "act is an external link to 'x' in 'other.h5', expected a dataset"]),
-        (_linked("records", external=True), ["store", "/records is an external link to 'x' in 'other.h5', expected a group"]),
-        (_contiguous("sources/T/origin_step"), ["source 'T'", "origin_step is not chunked with unlimited rows", "resizable"]),
-        (_replace("sources/T/origin_run", lambda a: a.astype(np.float64)), ["source 'T'", "origin_run has dtype float64, expected int64"]),
-        (_replace("runs/000002/chosen", lambda a: a.astype(np.int64)), ["run 2", "chosen has dtype int64, expected int16"]),
-        (_set("sources/T@order", 0.0), ["source 'T'", "attribute order: expected an integer, got 0.0"]),
-        (_index_row(2, steps=12.0), ["run 3", "attribute steps: expected an integer, got 12.0"]),
-        (lambda f: f["runs"].create_dataset("000005", data=[1]), ["/runs", "000005 is a dataset, expected a group"]),
-        (lambda f: f["records"].__setitem__("feedback2", f["records/feedback"]), ["/records", "feedback2 is another name of the group '/records/feedback'"]),
-        (lambda f: f["runs"].__setitem__("000009", f["runs"]), ["/runs", "000009 is another name of the group '/runs'"]),  # a cycle
-        # issue 16, item 4: the run index, the runs' attributes
-        (_index_row(1, run_id=5), ["run 2", "attribute run_id is 5, expected 2"]),
-        (lambda f: index.rewrite(f, index.rows(f)[:3]), ["run_index", "has 3 rows for 4 runs"]),
-        (_index_row(0, "[1, 2]"), ["run_index row 0", "not a JSON object"]),
-        (lambda f: f["run_index"].resize((5,)), ["run_index", "expected lines of UTF-8 text"]),
-        (lambda f: f.__delitem__("run_index"), ["store", "dataset run_index is missing"]),
-        (_set("runs/000002@kind", "practice"), ["run 2", "its group has attributes ['kind']"]),
+        (_run_field(1, reward=0.123), ["run 1", "reward is 0.123, but the trace gives"]),
+        (_run_field(1, distance=9.0), ["run 1", "distance is 9.0, but the trace gives"]),
+        (_run_field(1, run_index=7), ["run 1", "run_index is 7, expected its run id 1"]),
+        (_run_field(1, track="chicane"), ["run 1", "recorded on track 'chicane', but the store's track is 'short'"]),
+        (_weight(5, "T", 0.5), ["source 'T'", "log_weight is", "the weight after the last practice run (4)"]),
+        (_run_array(3, "log_weights_after", lambda a: a + 0.01), ["run 3", "log_weights_after[T] is",
+                                                                  "but the baseline update of the stored trace gives"]),
+        (_run_array(3, "log_weights_before", lambda a: a - 0.01), ["run 3", "log_weights_after[", "update of the stored trace"]),
+        (_run_array(2, "p", lambda a: a * 0.9), ["run 2", "p: expected rows of probabilities in [0, 1] summing to 1"]),
+        (_run_array(2, "pose", lambda a: a + np.array([0.0, 30.0, 0.0])),
+         ["run 2", "pose(s) lie outside the store's track 'short'", "not driven on this track"]),
+        (_points("T", "origin_step", lambda a: np.where(a > 0, a - 1, a)),
+         ["source 'T'", "obs: points taken from run 1 differ from that run's observations at their steps"]),
+        (_points("T", "origin_run", lambda a: np.full_like(a, 9)), ["source 'T'", "origin_run names runs [9] that are not stored"]),
+        (_points("T", "origin_step", lambda a: a + 10_000), ["source 'T'", "origin_step: step", "is past the end of run 1"]),
+        (_points("C", "act", lambda a: a[::-1].copy()), ["source 'C'", "act: points taken from run", "differ from that run's actions"]),
+        (_points("A", "obs", _set_first(1e3)), ["source 'A'", "obs: values outside the policy's observation bounds"]),
+        (_points("A", "act", lambda a: a * 0 + 50.0), ["source 'A'", "act: values outside the robot's action bounds"]),
+        (_feedback_run(1), ["record feedback 1", "run 1 is not a stored practice run"]),
+        (_feedback_run(99), ["record feedback 1", "run 99 is not a stored practice run"]),
+        (lambda p: edit_entry(p, 1, lambda e: e["settings"]["policy"].__setitem__("bandwidth", -1.0)), ["settings", "policy settings"]),
     ],
 )
-def test_damage_is_found(copy: Path, edit, words):
-    with h5py.File(copy, "r+") as f:
-        edit(f)
-    before = copy.read_bytes()
-    r = dwl("check", "--store", copy)
-    assert r.exit_code == 1, r.stdout + r.stderr
-    problems = [line for line in r.stdout.splitlines() if line.startswith("problem: ")]
-    assert problems, r.stdout
-    assert any(all(w in line for w in words) for line in problems), (words, problems)
-    err = r.stderr.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("dwl: error: ") and f"{len(problems)} problem(s) found" in err[0]
-    assert copy.read_bytes() == before  # check never writes
+def test_semantic_damage_with_valid_checksums_is_found(copy: Path, edit, words):
+    edit(copy)
+    assert store.verify(copy).problems == ()  # every checksum and the chain are valid: only the meaning is wrong
+    found(copy, *words)
 
 
-def test_other_schema_version_refused(copy: Path):
-    other = max(store.SUPPORTED_VERSIONS) + 1
-    with h5py.File(copy, "r+") as f:
-        f.attrs["schema_version"] = other
-    r = dwl("check", "--store", copy)
-    refused(r, str(copy), f"schema version {other}", "reads schema versions 1, 2")
-
-
-def test_missing_and_not_a_store(tmp_path: Path):
-    refused(dwl("check", "--store", tmp_path / "none.h5"), "no such store")
-    (tmp_path / "x.h5").write_bytes(b"hello")
-    refused(dwl("check", "--store", tmp_path / "x.h5"), "not a dwl store")
-
-
-def test_check_finds_a_run_driven_on_another_track(tmp_path: Path):
-    """A run recorded on another track (as a lost create race once wrote): its track name and its poses off the corridor."""
+def test_a_run_driven_on_another_track_is_found_by_its_poses(copy: Path):
+    """A run committed through the public writer but driven on another track (as a lost create race once wrote)."""
     from dwl_cli.core.models import RobotConfig
     from dwl_cli.core.teachers import demonstrate_scripted
     from dwl_cli.core.track import Track
     from dwl_cli.core.types import RunTrace
     from dwl_cli.io.loaders import load_profile, load_track
 
-    path = tmp_path / "dwl.h5"
-    assert dwl("demonstrate", "--store", path, "--track", "paper", "--bandwidth", "0.05", "-q").exit_code == 0
     ep = demonstrate_scripted(load_profile("expert"), Track(load_track("chicane")), RobotConfig(), 0, [0])[0].episode
-    with store.transaction(path) as tx:
-        tx.add_run(RunTrace(kind="demonstration", episode=ep, seed=0, run_index=2, track="chicane", source="T",
-                            driver="scripted:expert"))
-    r = dwl("check", "--store", path)
-    assert r.exit_code == 1
-    assert "run 2: recorded on track 'chicane', but the store's track is 'paper'" in r.stdout
-    assert "outside the store's track 'paper'" in r.stdout and "not driven on this track" in r.stdout
+    run_id = store.transaction(copy, lambda tx: tx.add_run(RunTrace(
+        kind="evaluation", episode=ep, seed=0, run_index=0, track="chicane", driver="scripted:expert")))
+    found(copy, f"run {run_id}", "recorded on track 'chicane', but the store's track is 'short'")
+    found(copy, f"run {run_id}", "outside the store's track 'short'", "not driven on this track")
 
 
 def test_poses_are_judged_by_where_they_lie_not_by_the_progress_recorded(copy: Path):
-    """The pose check clears a pose near the centerline point at the run's recorded progress, and locates
-    the rest: a run whose progress was rewritten (pointing far along the track) but whose poses lie on it
-    has a metric problem, and no pose problem; poses moved off the corridor are found whatever the progress."""
-    with h5py.File(copy, "r+") as f:
-        _replace("runs/000001/progress", lambda a: np.full_like(a, 5.0))(f)
+    """A run whose progress was rewritten (pointing far along the track) but whose poses lie on it has a
+    metric problem and no pose problem."""
+    _run_array(1, "progress", lambda a: np.full_like(a, 2.5))(copy)
+    problems = found(copy, "run 1", "distance is")
+    assert not [x for x in problems if "outside the store's track" in x], problems
+
+
+# ---------------------------------------------------------------- checksums, the chain, the data files
+def _flip(rel: str, at: int = 40):
+    def edit(p: Path) -> None:
+        f = p / rel
+        b = bytearray(f.read_bytes())
+        b[at] ^= 0x20
+        f.write_bytes(bytes(b))
+    return edit
+
+
+def test_a_flipped_entry_byte_fails_its_checksum(copy: Path):
+    _flip("log/00000000000000000003.json")(copy)
+    found(copy, "log/00000000000000000003.json fails its checksum")
+
+
+def test_a_resealed_entry_that_is_not_rechained_breaks_the_chain(copy: Path):
+    body = read_entry(copy, 3)
+    body["time"] = "2000-01-01T00:00:00+00:00"
+    write_entry(copy, 3, body)
+    found(copy, "log/00000000000000000004.json", "its parent is not the entry before it")
+
+
+def test_a_missing_entry_is_found(copy: Path):
+    entry_path(copy, 3).unlink()
+    found(copy, "log/00000000000000000003.json")
+
+
+def test_an_entry_that_fails_the_schema_is_found(copy: Path):
+    edit_entry(copy, last_version(copy), lambda e: e.__setitem__("bogus", 1))
+    found(copy, f"log/{last_version(copy):020d}.json", "bogus")
+
+
+def test_a_data_file_with_the_right_sha_but_wrong_shapes_is_found(copy: Path):
+    name, key = run_file(copy, 1), "runs/000001/obs"
+    k = store.read_summary(copy).runs[0].steps
+    replace_data(copy, name, lambda a: a.__setitem__(key, a[key][:-1]))
+    found(copy, name, f"{key} is <f8 ({k - 1}, 5), expected f8 ({k}, 5)")
+    replace_data(copy, name, lambda a: a.__setitem__(key, np.zeros((k, 5), np.float32)))
+    found(copy, name, f"{key} is <f4 ({k}, 5), expected f8 ({k}, 5)")
+    replace_data(copy, name, lambda a: a.pop(key))
+    found(copy, name, f"has no dataset {key}")
+
+
+def test_a_changed_data_file_fails_its_checksum(copy: Path):
+    name = run_file(copy, 2)
+    _flip(name, 5000)(copy)
+    found(copy, f"{name} fails its checksum")
+    (copy / name).write_bytes((copy / name).read_bytes()[:-1])
+    found(copy, f"{name} has", "bytes, the catalog says")
+
+
+def test_a_missing_data_file_is_found(copy: Path):
+    name = run_file(copy, 4)
+    (copy / name).unlink()
+    found(copy, f"{name} is missing")
+
+
+# ---------------------------------------------------------------- garbage and --repair
+def test_garbage_is_counted_and_repaired(copy: Path):
+    """Files no version uses (a killed writer's): counted, not a problem; `--repair` removes those older than an
+    hour, `store.repair(..., age=0)` all of them; the store stays sound and unchanged otherwise."""
+    sound_tree = tree(copy)
+    junk = [copy / "tmp" / "0123456789abcdef0123456789abcdef.h5", copy / "data" / ("f" * 32 + ".h5"),
+            copy / "log" / ".tmp-0123"]
+    for p in junk:
+        p.write_bytes(b"left by a killed writer")
+    r = dwl("check", "--store", copy, "--json")
+    assert r.exit_code == 0, r.stdout
+    d = json.loads(r.stdout)
+    assert d["ok"] and d["garbage"] == 3 and d["removed"] == 0
     r = dwl("check", "--store", copy)
-    assert r.exit_code == 1 and "run 1: distance is" in r.stdout, r.stdout
-    assert "outside the store's track" not in r.stdout
-    with h5py.File(copy, "r+") as f:
-        _replace("runs/000002/pose", lambda a: a + np.array([0.0, 30.0, 0.0]))(f)
-    r = dwl("check", "--store", copy)
-    assert r.exit_code == 1 and "run 2: " in r.stdout and "pose(s) lie outside the store's track" in r.stdout, r.stdout
-    assert "run 1: " in r.stdout and r.stdout.count("pose(s) lie outside") == 1
+    assert r.exit_code == 0 and "3 files no version uses (`dwl check --repair` removes them)" in r.stdout
+    r = dwl("check", "--store", copy, "--repair", "--json")  # all younger than an hour: kept
+    assert r.exit_code == 0 and json.loads(r.stdout)["removed"] == 0 and all(p.exists() for p in junk)
+    old = time.time() - 2 * 3600
+    os.utime(junk[0], (old, old))
+    r = dwl("check", "--store", copy, "--repair")
+    assert r.exit_code == 0 and "1 files of killed writers removed" in r.stdout and "2 files no version uses" in r.stdout
+    assert not junk[0].exists()
+    integrity = store.verify(copy)
+    assert integrity.problems == () and sorted(integrity.garbage) == sorted(junk[1:])
+    assert sorted(store.repair(copy, integrity.garbage, age=0)) == sorted(junk[1:])
+    assert tree(copy) == sound_tree
+    assert json.loads(dwl("check", "--store", copy, "--json").stdout)["garbage"] == 0
+
+
+def test_json_lists_the_problems_and_exits_1(copy: Path):
+    _feedback_run(1)(copy)
+    _weight(5, "T", 0.5)(copy)
+    r = dwl("check", "--store", copy, "--json")
+    assert r.exit_code == 1
+    d = json.loads(r.stdout)
+    assert not d["ok"] and len(d["problems"]) == 2 and d["runs"] == 4 and d["path"] == str(copy)
+    assert any(x.startswith("record feedback 1: ") for x in d["problems"])
+    assert any(x.startswith("source 'T': log_weight is") for x in d["problems"])
+    assert "2 problem(s) found" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_what_is_not_a_store_is_refused_with_exit_2(tmp_path: Path):
+    refused(dwl("check", "--store", tmp_path / "none"), "no such store")
+    (tmp_path / "x.h5").write_bytes(b"hello")
+    refused(dwl("check", "--store", tmp_path / "x.h5"), "not a dwl store")
+    with h5py.File(tmp_path / "old.h5", "w") as f:
+        f.attrs["format"] = "dwl-store"
+    refused(dwl("check", "--store", tmp_path / "old.h5"), "single-file store of an older dwl")
+    (tmp_path / "empty").mkdir()
+    refused(dwl("check", "--store", tmp_path / "empty"), "not a dwl store")
+    (tmp_path / "empty" / "log").mkdir()
+    refused(dwl("check", "--store", tmp_path / "empty"), "not a dwl store", "no entries")
+    refused(dwl("check", "--store", tmp_path / "none", "--json"), "no such store")
