@@ -182,10 +182,11 @@ def read_state(path: Path, known: State | None = None) -> State:
         if sha == known.sha:
             start = known
     if start is None:
-        for v in reversed([c for c in checkpoints if entries[0] <= c <= last] or [0]):
+        for v in reversed([0] + [c for c in checkpoints if entries[0] <= c <= last]):
             if v == 0:
                 if entries[0] != 1:
-                    raise damaged(path, f"the log starts at version {entries[0]} without a checkpoint")
+                    raise damaged(path, "no checkpoint of the log can be read, and the log does not start at version 1"
+                                  if checkpoints else f"the log starts at version {entries[0]} without a checkpoint")
                 start = State()
                 break
             try:
@@ -197,8 +198,6 @@ def read_state(path: Path, known: State | None = None) -> State:
                 start = State()
                 start.apply(cp, sha)
                 break
-        else:
-            raise damaged(path, "no checkpoint of the log can be read, and the log does not start at version 1")
     state = start
     for v in range(state.version + 1, last + 1):
         e, sha = read_file(path, entry_name(v))
