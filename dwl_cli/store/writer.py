@@ -276,16 +276,16 @@ _SOUND: set[tuple[str, int, str]] = set()
 
 
 def _verified(path: Path, state: State) -> None:
-    """Refuse (StoreError) a store ``dwl check`` would call damaged: every log entry's checksum and every data
-    file's SHA-256 (each verified once in a process)."""
+    """Refuse (StoreError) a store ``dwl check`` would call damaged: every log entry's and checkpoint's checksum
+    and every data file's SHA-256 (each verified once in a process)."""
     key = (str(path.resolve()), state.version, state.sha or "")
     if key in _SOUND:
         return
-    entries, _ = listing(path)
-    for v in entries:
-        if v <= state.version and (str(path.resolve()), v, "") not in _SOUND:
-            read_file(path, entry_name(v))
-            _SOUND.add((str(path.resolve()), v, ""))
+    entries, checkpoints = listing(path)
+    for v, checkpoint in [(v, False) for v in entries] + [(v, True) for v in checkpoints]:
+        if v <= state.version and (str(path.resolve()), v, "checkpoint" if checkpoint else "") not in _SOUND:
+            read_file(path, entry_name(v, checkpoint))
+            _SOUND.add((str(path.resolve()), v, "checkpoint" if checkpoint else ""))
     used = {p.file for p in state.points} | {r.file for r in state.runs}
     for name, row in state.files.items():
         if name in used:
