@@ -142,13 +142,13 @@ def _check_runs(p: Problems, snap: store.Snapshot, track: TrackConfig, robot: Ro
             rule, eta = trace.extra.get("rule"), _float(trace.extra.get("eta"))
             if need:
                 p.add(where, f"a practice run needs datasets {', '.join(need)}, which are missing")
-            elif rule not in RULES or eta is None or eta <= 0:
+            elif not isinstance(rule, str) or rule not in RULES or eta is None or eta <= 0:
                 p.add(where, f"extra: expected the update rule (one of {', '.join(RULES)}) and a positive eta, "
                              f"got rule {rule!r}, eta {trace.extra.get('eta')!r}")
             else:
                 try:
                     again = recomputed_log_weights(trace, previous, rewards)
-                except (DwlError, ValueError) as e:
+                except (DwlError, ValueError, TypeError) as e:  # TypeError: a recorded value of another JSON type
                     p.add(where, f"extra: the recorded update cannot be recomputed ({e})")
                     again = trace.log_weights_after
                 updates += 1
@@ -304,7 +304,8 @@ def _meaning(p: Problems, snap: store.Snapshot) -> tuple[int, int]:
         n_points = 0
     practice_ids = {run_id for run_id, _, _ in practice}
     for i, fb in enumerate(snap.records("feedback"), 1):
-        if fb.get("run") not in practice_ids:
+        run = fb.get("run")
+        if type(run) is not int or run not in practice_ids:
             p.add(f"record feedback {i}", f"run {fb.get('run')!r} is not a stored practice run")
     saved = any(r.get("saved") for r in snap.records("relearn"))
     if practice and not saved:
@@ -323,7 +324,8 @@ def check_store(path: Path, repair: bool = False) -> CheckReport:
     path = Path(path)
     integrity = store.verify(path)
     p = Problems(list(integrity.problems))
-    state, n_points, updates = integrity.state, 0, 0
+    state, updates = integrity.state, 0
+    n_points = sum(x.n for x in state.points) if state is not None else 0
     if state is not None and not integrity.problems:
         n_points, updates = _meaning(p, store.Snapshot(path, state))
     removed = store.repair(path, integrity.garbage) if repair else []

@@ -25,10 +25,11 @@ def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = Quiet
         d = {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(r).items()}
         sys.stdout.write(json.dumps({**d, "ok": r.ok}) + "\n")
     else:
-        typer.echo(f"{r.path}: schema {r.schema_version}, version {r.version}, created by dwl {r.dwl_version}"
-                   + (f", last written by dwl {r.written_by}" if r.written_by else "")
-                   + f"; {r.sources} sources, {r.points} points, {r.runs} runs, {r.records} records; "
-                   f"{r.updates_checked} weight updates recomputed"
+        typer.echo(f"{r.path}: schema {r.schema_version}, "
+                   + ((f"version {r.version}, created by dwl {r.dwl_version}"
+                       + (f", last written by dwl {r.written_by}" if r.written_by else "")
+                       + f"; {r.sources} sources, {r.points} points, {r.runs} runs, {r.records} records; "
+                       f"{r.updates_checked} weight updates recomputed") if r.version else "its log cannot be read to its end")
                    + (f"; {r.removed} files of killed writers removed" if r.removed else "")
                    + (f"; {r.garbage} files no version uses (`dwl check --repair` removes them)" if r.garbage else ""))
         for problem in r.problems:
