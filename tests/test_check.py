@@ -246,6 +246,12 @@ def _set_first(value):
         (_points("A", "act", lambda a: a * 0 + 50.0), ["source 'A'", "act: values outside the robot's action bounds"]),
         (_feedback_run(1), ["record feedback 1", "run 1 is not a stored practice run"]),
         (_feedback_run(99), ["record feedback 1", "run 99 is not a stored practice run"]),
+        (_feedback_run(True), ["record feedback 1", "run True is not a stored practice run"]),
+        (_feedback_run([2]), ["record feedback 1", "run [2] is not a stored practice run"]),
+        (lambda p: edit_entry(p, 4, lambda e: e["runs"][0]["extra"].update(gamma=None)),
+         ["run 3", "extra: the recorded update cannot be recomputed"]),
+        (lambda p: edit_entry(p, 4, lambda e: e["runs"][0]["extra"].update(rule=["paper"])),
+         ["run 3", "extra: expected the update rule"]),
         (lambda p: edit_entry(p, 1, lambda e: e["settings"]["policy"].__setitem__("bandwidth", -1.0)), ["settings", "policy settings"]),
     ],
 )
@@ -333,6 +339,23 @@ def test_a_missing_data_file_is_found(copy: Path):
     name = run_file(copy, 4)
     (copy / name).unlink()
     found(copy, f"{name} is missing")
+
+
+def test_a_checkpoint_is_checked_against_the_log(copy: Path):
+    """A checkpoint (every 64 versions) that fails its checksum is a problem, and the store still reads (the log
+    gives the same state); one re-sealed with another catalog is a problem too."""
+    for i in range(last_version(copy), 64):
+        store.transaction(copy, lambda tx, i=i: tx.put_record("evaluation", {"commit": i}))
+    cp = copy / "log" / f"{64:020d}.checkpoint.json"
+    assert cp.is_file() and dwl("check", "--store", copy).exit_code == 0
+    summary, sound_cp = store.read_summary(copy), cp.read_bytes()
+    _flip(str(cp.relative_to(copy)), 100)(copy)
+    found(copy, f"{cp.relative_to(copy)} fails its checksum")
+    assert store.read_summary(copy) == summary
+    body = json.loads(sound_cp.split(b"\n")[0])
+    body["records"] = body["records"][:-1]
+    cp.write_bytes(seal(json.dumps(body).encode()))
+    found(copy, f"{cp.relative_to(copy)}: does not hold the catalog of version 64")
 
 
 # ---------------------------------------------------------------- garbage and --repair
