@@ -1,28 +1,37 @@
 """Bad input, fuzzed: malformed and adversarial track files, teacher profiles, teleop logs, recorded pairs,
-advice files and store files.
+advice files, and stores: paths that are not stores, log entries with garbage bodies, flipped bytes.
 
-Every example must give exit code 2 and one `dwl: error:` line naming the file, never a traceback,
-and leave the store byte-for-byte unchanged (``dwl check`` on a damaged store: exit 1 or 2, the
-store unchanged).  Each strategy makes only inputs that are wrong: random bytes, empty files, a
-directory, a cut inside a line, and a valid file with one field set to NaN, infinity, a huge
-number, a wrong type or an unknown key.
+Every bad input file must give exit code 2 and one `dwl: error:` line naming the file, never a traceback,
+and leave the store's directory byte-for-byte unchanged.  Each strategy makes only inputs that are wrong:
+random bytes, empty files, a directory, a cut inside a line, and a valid file with one field set to NaN,
+infinity, a huge number, a wrong type or an unknown key.  A store with one byte flipped anywhere is called
+damaged by ``dwl check`` (or reads exactly as before), and no writer adds to it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import itertools
 import json
 import math
+import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 from helpers import dwl, refused
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
+from dwl_cli import store
+from dwl_cli.app.check import check_store
+from dwl_cli.errors import InputError, StoreError
+from dwl_cli.store.catalog import seal
+from dwl_cli.store.schema import CHECKPOINT_EVERY, RECORD_KINDS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -44,19 +53,24 @@ _names = itertools.count()
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
-    """A directory with ``base.h5``: a demonstration (run 1) and an unadvised practice run (2) on a short track."""
+    """A directory with the store ``base``: a demonstration (run 1) and an unadvised practice run (2) on a short track."""
     d = tmp_path_factory.mktemp("fuzz")
     (d / "short.toml").write_text(to_toml(SHORT_TRACK))
-    base = d / "base.h5"
+    base = d / "base"
     assert dwl("demonstrate", "--store", base, "--track", d / "short.toml", "--seed", 1).exit_code == 0
     assert dwl("practice", "--store", base, "--runs", 1, "--advisor", "none").exit_code == 0
     return d
 
 
-def store_copy(work: Path) -> Path:
-    p = work / f"store-{next(_names)}.h5"
-    shutil.copyfile(work / "base.h5", p)
+def store_copy(work: Path, base: str = "base") -> Path:
+    p = work / f"store-{next(_names)}"
+    shutil.copytree(work / base, p)
     return p
+
+
+def tree(path: Path) -> dict[str, bytes]:
+    """Every file under ``path`` (relative name -> bytes); a directory holding none maps to {}."""
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
 
 
 def write_input(work: Path, content: bytes | None, suffix: str) -> Path:
@@ -71,12 +85,12 @@ def write_input(work: Path, content: bytes | None, suffix: str) -> Path:
 
 def assert_refused_unchanged(work: Path, args_fn, content: bytes | None, suffix: str) -> None:
     path = store_copy(work)
-    before = path.read_bytes()
+    before = tree(path)
     bad = write_input(work, content, suffix)
     r = dwl(*args_fn(path, bad))
     refused(r, str(bad))
-    assert path.read_bytes() == before
-    assert [p.name for p in work.iterdir() if p.name.endswith(".tmp")] == []
+    assert tree(path) == before
+    shutil.rmtree(path)
 
 
 # ---------------------------------------------------------------- generic garbage
@@ -294,129 +308,307 @@ def test_fuzzed_advice_files(work: Path, content):
     assert_refused_unchanged(work, lambda s, f: ["advise", "--store", s, "--run", 2, "--file", f], content, ".json")
 
 
-# ---------------------------------------------------------------- store files
+# ---------------------------------------------------------------- paths that are not stores
 COMMANDS = [["info"], ["practice", "--runs", 1], ["demonstrate"], ["evaluate", "--runs", 1],
-            ["relearn-weights", "--runs", 1, "--repeats", 1], ["advise", "--run", 2, "--advisor", "scripted"]]
+            ["relearn-weights", "--runs", 1, "--repeats", 1], ["advise", "--run", 2, "--advisor", "scripted"], ["check"]]
+NOT_STORES = ["random bytes", "a cut data file", "HDF5 signature, then garbage", "an empty file", "an entry of random bytes",
+              "a cut entry", "an entry that is a directory", "an entry that is a FIFO", "an entry past the size limit"]
 
 
-def _bytes_store(kind: str, n: int, base: bytes) -> bytes | None:
+def entry_name(version: int, checkpoint: bool = False) -> str:
+    return f"log/{version:020d}{'.checkpoint' if checkpoint else ''}.json"
+
+
+def not_a_store(work: Path, kind: str, n: int) -> Path:
+    """A path given as --store that is no sound store: a file, or a directory whose log's first entry is ``kind``."""
     rng = np.random.default_rng(n)
-    if kind == "random":
-        return rng.bytes(n % 5000 + 1)
-    if kind == "truncated":
-        return base[: n % (len(base) - 1)]
-    if kind == "hdf5-signature-then-garbage":
-        return base[:8] + rng.bytes(n % 3000 + 1)
-    return {"empty": b"", "directory": None}[kind]
-
-
-@FUZZ
-@given(kind=st.sampled_from(["random", "truncated", "hdf5-signature-then-garbage", "empty", "directory"]),
-       n=st.integers(0, 10**6), command=st.sampled_from(COMMANDS + [["check"]]))
-def test_fuzzed_store_bytes(work: Path, kind: str, n: int, command):
-    content = _bytes_store(kind, n, (work / "base.h5").read_bytes())
-    path = write_input(work, content, ".h5")
-    r = dwl(*command, "--store", path)
-    refused(r, str(path))
-    if content is not None:
-        assert path.read_bytes() == content
-    assert [p.name for p in work.iterdir() if p.name.endswith(".tmp")] == []
-
-
-def _tamper(f: h5py.File, kind: str, value, i: int) -> None:
-    if kind == "schema_version":
-        f.attrs["schema_version"] = value
-    elif kind == "log_weight":
-        f["sources/T"].attrs["log_weight"] = value
-    elif kind in ("obs", "act"):
-        a = f[f"sources/T/{kind}"][()]
-        if isinstance(value, float):
-            a.flat[i % a.size] = value
-        else:
-            a = a[:, :-1] if value == "short rows" else a[:-1] if value == "short column" else a.astype(np.float32).astype("S8")
-        del f[f"sources/T/{kind}"]
-        f.create_dataset(f"sources/T/{kind}", data=a)
-    elif kind == "run array":
-        a = f[f"runs/000002/{value}"]
-        a[i % a.shape[0]] = np.nan if i % 2 else -np.inf
-    elif kind == "missing attribute":
-        del (f["sources/T"] if value.startswith("source") else f).attrs[value.split(" ")[-1]]
-    elif kind == "JSON past the parser's limits":
-        f.attrs[value] = past_limits(toml=False)[i % 2].decode()
-
-
-TAMPERING = st.one_of(
-    st.tuples(st.just("schema_version"), st.sampled_from([0, 3, 99, -1])),  # versions this dwl does not read
-    st.tuples(st.just("log_weight"), st.sampled_from([math.nan, math.inf, -math.inf, "heavy"])),
-    st.tuples(st.sampled_from(["obs", "act"]), st.sampled_from([math.nan, math.inf, -math.inf, "short rows", "short column", "strings"])),
-    st.tuples(st.just("run array"), st.sampled_from(["obs", "act", "pose", "speed", "progress", "p", "log_weights_after"])),
-    st.tuples(st.just("missing attribute"), st.sampled_from(["source kind", "source log_weight", "store track", "store policy"])),
-    st.tuples(st.just("JSON past the parser's limits"), st.sampled_from(["track", "robot", "policy"])),
-)
-
-
-@FUZZ
-@given(tamper=TAMPERING, i=st.integers(0, 10**6), command=st.sampled_from(COMMANDS[1:4]))
-def test_fuzzed_store_contents(work: Path, tamper, i: int, command):
-    """Hand-edited values no dwl writes: refused by every command that reads them, and `dwl check` lists them."""
-    path = store_copy(work)
-    with h5py.File(path, "r+") as f:
-        _tamper(f, *tamper, i)
-    before = path.read_bytes()
-    r = dwl(*command, "--store", path)
-    refused(r, str(path))
-    r = dwl("check", "--store", path)
-    assert r.exit_code in (1, 2) and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    if r.exit_code == 1:
-        assert any(line.startswith("problem: ") for line in r.stdout.splitlines())
-    assert path.read_bytes() == before
-
-
-@pytest.fixture(scope="module")
-def small_store(tmp_path_factory) -> Path:
-    """A store made as ``work``'s base.h5 is, with chunks of 16 points instead of 4096: a 90 kB file that is
-    mostly HDF5's own structures (object headers, attributes, B-trees, heaps), so that random bytes hit them."""
-    d = tmp_path_factory.mktemp("small")
-    (d / "short.toml").write_text(to_toml(SHORT_TRACK))
-    path = d / "small.h5"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr("dwl_cli.store.writer.CHUNK", 16)
-        assert dwl("demonstrate", "--store", path, "--track", d / "short.toml", "--seed", 1).exit_code == 0
-        assert dwl("practice", "--store", path, "--runs", 1, "--advisor", "none").exit_code == 0
-    assert dwl("check", "--store", path).exit_code == 0 and path.stat().st_size < 150_000
+    base = work / "base"
+    data = next((base / "data").iterdir()).read_bytes()
+    entry = (base / entry_name(1)).read_bytes()
+    files = {"random bytes": rng.bytes(n % 5000 + 1), "a cut data file": data[: n % (len(data) - 1)],
+             "HDF5 signature, then garbage": data[:8] + rng.bytes(n % 3000 + 1), "an empty file": b""}
+    path = work / f"not-a-store-{next(_names)}"
+    if kind in files:
+        path.write_bytes(files[kind])
+        return path
+    (path / "log").mkdir(parents=True)
+    first = path / entry_name(1)
+    if kind == "an entry of random bytes":
+        first.write_bytes(rng.bytes(n % 5000))
+    elif kind == "a cut entry":
+        first.write_bytes(entry[: n % (len(entry) - 1)])
+    elif kind == "an entry that is a directory":
+        first.mkdir()
+    elif kind == "an entry that is a FIFO" and hasattr(os, "mkfifo"):
+        os.mkfifo(first)
+    else:  # one byte past the limit, as a sparse file (nothing is read)
+        with open(first, "wb") as f:
+            f.truncate(256 * 2**20 + 1)
     return path
 
 
-FLIPS = 40
+@FUZZ
+@given(kind=st.sampled_from(NOT_STORES), n=st.integers(0, 10**6), command=st.sampled_from(COMMANDS))
+def test_what_is_not_a_store_is_refused_by_every_command(work: Path, kind: str, n: int, command):
+    """Refused in one line naming the path (exit 2; `dwl check` may list the log's problem instead, exit 1), never
+    read whole, never hung on, never changed."""
+    path = not_a_store(work, kind, n)
+    before = state_of(path)
+    r = dwl(*command, "--store", path)
+    if command == ["check"] and r.exit_code == 1:  # a log it cannot read: the problem listed, one error line
+        assert [line for line in r.stdout.splitlines() if line.startswith("problem: log/")], r.stdout
+        assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("dwl: error: ") and str(path) in r.stderr
+    else:
+        refused(r, str(path))
+    assert state_of(path) == before
+    shutil.rmtree(path) if path.is_dir() else path.unlink()
 
 
-def test_check_and_info_never_crash_on_flipped_bytes(small_store: Path, tmp_path: Path):
-    """Issue 15, item 6: 32 random bytes at a random offset, 40 times (seeded): `dwl check` lists problems (exit 1)
-    or refuses the file in one line (exit 2), `dwl info` reads it or refuses it; neither ever raises."""
-    base = small_store.read_bytes()
-    rng = np.random.default_rng(15)
-    seen = set()
+def state_of(path: Path) -> dict[str, tuple]:
+    """Every file at or under ``path``: its kind, size and modification time, and its bytes if under 1 MB."""
+    out = {}
+    for p in [path, *sorted(path.rglob("*"))]:
+        st = p.lstat()
+        out[str(p.relative_to(path))] = (st.st_mode, st.st_size, st.st_mtime_ns,
+                                         p.read_bytes() if p.is_file() and not p.is_fifo() and st.st_size < 2**20 else None)
+    return out
+
+
+# ---------------------------------------------------------------- log entries with garbage bodies
+READ_ERRORS = (StoreError, InputError)
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.sampled_from([0, 1, -1, 2, 3, 10**6])
+    | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=12)
+    | st.sampled_from(["T", "C", "A", "practice", "demonstration", "paper", "data/" + "0" * 32 + ".h5", "0" * 64]),
+    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8) | st.sampled_from(["T", "run", "kind"]), c, max_size=4),
+    max_leaves=12)
+
+
+def paths_of(x, at: tuple = ()) -> list[tuple]:
+    """Every place in a JSON document: the keys and indices that lead to it."""
+    out = [at]
+    if isinstance(x, dict):
+        for k, v in x.items():
+            out += paths_of(v, (*at, k))
+    elif isinstance(x, list):
+        for i, v in enumerate(x):
+            out += paths_of(v, (*at, i))
+    return out
+
+
+def mutated(doc: dict, at: tuple, op: str, value):
+    """``doc`` with the value at ``at`` replaced by ``value``, deleted, or given a new key."""
+    doc = json.loads(json.dumps(doc))
+    if not at:
+        return value if op == "replace" else doc
+    node = doc
+    for key in at[:-1]:
+        node = node[key]
+    if op == "replace":
+        node[at[-1]] = value
+    elif op == "delete":
+        del node[at[-1]]
+    elif isinstance(node[at[-1]], dict):
+        node[at[-1]]["bogus"] = value
+    return doc
+
+
+def seal_entry(path: Path, version: int, body: bytes) -> str:
+    """Write entry ``version`` as ``body`` with its checksum; return the SHA-256 of ``body``."""
+    (path / entry_name(version)).write_bytes(seal(body))
+    return hashlib.sha256(body).hexdigest()
+
+
+def rechain(path: Path, version: int, sha: str) -> None:
+    """Re-seal the entries after ``version`` so that the chain holds from ``sha`` (the SHA-256 of ``version``'s body)."""
+    v = version + 1
+    while (path / entry_name(v)).exists():
+        doc = json.loads((path / entry_name(v)).read_bytes().split(b"\n")[0])
+        sha = seal_entry(path, v, json.dumps({**doc, "parent": sha}).encode())
+        v += 1
+
+
+def read_everything(path: Path) -> None:
+    """Every public reader on ``path``: each returns or raises StoreError or InputError."""
+    readers = [store.read_summary, store.read_all_points, store.read_origins, store.read_point_origins,
+               lambda p: [store.read_records(p, kind) for kind in RECORD_KINDS]]
+    try:
+        ids = [r.run_id for r in store.read_summary(path).runs]
+    except READ_ERRORS:
+        ids = [1, 2]
+    readers += [lambda p: store.read_runs(p, ids), lambda p: store.read_episodes(p, ids), lambda p: store.read_run(p, 0)]
+    for read in readers:
+        try:
+            read(path)
+        except READ_ERRORS:
+            pass
+
+
+@pytest.mark.slow
+@FUZZ
+@given(data=st.data(), version=st.sampled_from([1, 2]), how=st.sampled_from(["mutated", "mutated", "mutated", "bytes", "JSON"]),
+       op=st.sampled_from(["replace", "replace", "delete", "add"]), value=json_values)
+def test_readers_and_check_on_garbage_entry_bodies(work: Path, data, version: int, how: str, op: str, value):
+    """A log entry whose body is garbage but whose checksum and chain are valid: every reader returns or raises
+    StoreError/InputError, `check_store` reports (or refuses in one line), `dwl check` prints no traceback."""
+    path = store_copy(work)
+    doc = json.loads((path / entry_name(version)).read_bytes().split(b"\n")[0])
+    if how == "bytes":
+        body = data.draw(st.binary(max_size=300)).replace(b"\n", b" ")
+    elif how == "JSON":
+        body = json.dumps(value).encode()
+    else:
+        body = json.dumps(mutated(doc, data.draw(st.sampled_from(paths_of(doc))), op, value)).encode()
+    rechain(path, version, seal_entry(path, version, body))
+    read_everything(path)
+    try:
+        report = check_store(path)
+        assert isinstance(report.problems, tuple)
+    except StoreError:
+        pass
+    r = dwl("check", "--store", path)
+    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
+    assert r.exit_code in (0, 1, 2) and "Traceback" not in r.stderr and "internal error" not in r.stderr, r.stderr
+    assert r.exit_code == 0 or len(r.stderr.strip().splitlines()) == 1
+    shutil.rmtree(path)
+
+
+# ---------------------------------------------------------------- flipped bytes
+@pytest.fixture(scope="module")
+def tiny(work: Path) -> Path:
+    """``base``, then cheap commits (a record each) up to version 65: 65 log entries, a checkpoint (64), 2 data files."""
+    path = work / "tiny"
+    shutil.copytree(work / "base", path)
+    for i in range(store.read_summary(path).version + 1, CHECKPOINT_EVERY + 2):
+        store.transaction(path, lambda tx, i=i: tx.put_record("evaluation", {"commit": i}))
+    assert (path / entry_name(CHECKPOINT_EVERY, checkpoint=True)).is_file()
+    assert check_store(path).ok
+    return path
+
+
+def flat(x):
+    """``x`` (a reader's result) as nested tuples of exact values: arrays by dtype, shape and bytes."""
+    if isinstance(x, np.ndarray):
+        return ("array", x.dtype.str, x.shape, x.tobytes())
+    if dataclasses.is_dataclass(x):
+        return (type(x).__name__, tuple((f.name, flat(getattr(x, f.name))) for f in dataclasses.fields(x)))
+    if isinstance(x, dict):
+        return ("dict", tuple((k, flat(v)) for k, v in x.items()))
+    if isinstance(x, (list, tuple)):
+        return (type(x).__name__, tuple(flat(v) for v in x))
+    return repr(x)
+
+
+def content(path: Path):
+    """Everything the public readers give of the store at ``path``: summary, every run's trace, points, origins, records."""
+    with store.snapshot(path) as s:
+        summary = s.summary()
+        return flat((dataclasses.replace(summary, path=Path("store")), s.runs(r.run_id for r in summary.runs),
+                     s.all_points(), s.point_origins(), s.origins(), [s.records(k) for k in RECORD_KINDS]))
+
+
+def store_files(path: Path) -> dict[str, list[str]]:
+    names = [str(p.relative_to(path)) for p in sorted(path.rglob("*")) if p.is_file()]
+    return {"log entry": [n for n in names if n.startswith("log/") and "checkpoint" not in n],
+            "checkpoint": [n for n in names if "checkpoint" in n],
+            "data file": [n for n in names if n.startswith("data/")]}
+
+
+def flipped(src: Path, dst: Path, name: str, at: int, xor: int) -> Path:
+    shutil.copytree(src, dst)
+    b = bytearray((dst / name).read_bytes())
+    b[at] ^= xor
+    (dst / name).write_bytes(bytes(b))
+    return dst
+
+
+FLIPS = 200
+
+
+@pytest.mark.slow
+def test_no_flipped_byte_passes_as_sound_with_changed_data(tiny: Path, tmp_path: Path, capsys):
+    """Issue 27, item 3: 200 single-byte flips (seeded), each in a copy of the store: in a log entry, the checkpoint
+    or a data file (a kind chosen evenly, then a file, a byte and a nonzero XOR).  `check_store` reports a problem,
+    or everything the readers give is byte-identical to the original's; never sound with changed data."""
+    original, files = content(tiny), store_files(tiny)
+    kinds = list(files)
+    rng = np.random.default_rng(27)
+    counts = dict.fromkeys(["flipped", "detected", "unchanged and sound", "passed with changed data"], 0)
+    by_kind = dict.fromkeys(kinds, 0)
+    passed = []
     for i in range(FLIPS):
-        at = int(rng.integers(0, len(base) - 32))
-        content = base[:at] + rng.bytes(32) + base[at + 32:]
-        path = tmp_path / f"flip-{i}.h5"
-        path.write_bytes(content)
-        for command in ("check", "info"):
-            r = dwl(command, "--store", path)
-            where = (i, at, command, r.stderr)
-            assert r.exception is None or isinstance(r.exception, SystemExit), (*where, repr(r.exception))
-            assert r.exit_code in ((0, 1, 2) if command == "check" else (0, 2)), where
-            assert "Traceback" not in r.stderr and "internal error" not in r.stderr, where
-            if r.exit_code == 2:  # not a readable dwl store: one line naming it
-                refused(r, str(path))
-            elif r.exit_code == 1:  # check: the problems on stdout, one line on stderr
-                assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("dwl: error: "), where
-                assert any(line.startswith("problem: ") for line in r.stdout.splitlines()), where
-            seen.add((command, r.exit_code))
-        assert path.read_bytes() == content
-        path.unlink()
-    assert {("check", 1), ("check", 2), ("info", 2)} <= seen  # the flips reached more than the points
+        kind = kinds[int(rng.integers(len(kinds)))]
+        name = files[kind][int(rng.integers(len(files[kind])))]
+        at, xor = int(rng.integers((tiny / name).stat().st_size)), int(rng.integers(1, 256))
+        path = flipped(tiny, tmp_path / f"flip-{i}", name, at, xor)
+        counts["flipped"] += 1
+        by_kind[kind] += 1
+        try:
+            detected = not check_store(path).ok
+        except StoreError:
+            detected = True
+        if detected:
+            counts["detected"] += 1
+        else:
+            try:
+                same = content(path) == original
+            except READ_ERRORS:
+                same = False
+            counts["unchanged and sound" if same else "passed with changed data"] += 1
+            if not same:
+                passed.append((name, at, xor))
+        shutil.rmtree(path)
+    with capsys.disabled():
+        print(f"\nbyte flips: {counts}; flipped by kind of file: {by_kind}")
+    assert counts["flipped"] == FLIPS and counts["passed with changed data"] == 0, passed
 
+
+def _targets(tiny: Path) -> dict[str, str]:
+    files = store_files(tiny)
+    return {"first entry": entry_name(1), "middle entry": entry_name(33), "last entry": files["log entry"][-1],
+            "checkpoint": files["checkpoint"][0], **{f"data file {i + 1}": n for i, n in enumerate(files["data file"])}}
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH"))))}
+
+
+TRANSACTION = """
+import sys
+from dwl_cli import store
+from dwl_cli.errors import DwlError
+for p in sys.argv[1:]:
+    try:
+        store.transaction(p, lambda tx: tx.put_record("evaluation", {"x": 1}))
+        print("committed")
+    except DwlError as e:
+        print(type(e).__name__, e.exit_code, str(e).replace("\\n", " "))
+"""
+
+
+@pytest.mark.slow
+def test_writers_refuse_a_store_with_a_flipped_byte(tiny: Path, tmp_path: Path):
+    """Issue 27, item 3: one flipped byte in any log entry, the checkpoint or any data file, and `dwl practice`
+    (each in a fresh process) refuses in one line (exit 2) and `store.transaction` with a record raises a
+    StoreError; neither writes anything."""
+    targets = _targets(tiny)
+    paths = {what: flipped(tiny, tmp_path / what.replace(" ", "-"), name, (tiny / name).stat().st_size // 2, 0x01)
+             for what, name in targets.items()}
+    before = {what: tree(p) for what, p in paths.items()}
+    for what, path in paths.items():
+        assert not check_store(path).ok, what
+        r = subprocess.run([sys.executable, "-m", "dwl_cli", "practice", "--store", str(path), "--runs", "1", "-q"],
+                           env=_env(), capture_output=True, text=True, timeout=300)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("dwl: error: "), (what, r.returncode, r.stderr)
+        assert str(path) in lines[0] and "damaged dwl store" in lines[0], (what, lines)
+        assert tree(path) == before[what], what
+    r = subprocess.run([sys.executable, "-c", TRANSACTION, *map(str, paths.values())], env=_env(),
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    for (what, path), line in zip(paths.items(), r.stdout.splitlines(), strict=True):
+        assert line.startswith("StoreError 2 ") and "damaged dwl store" in line, (what, line)
+        assert tree(path) == before[what], what
 
 # ---------------------------------------------------------------- values past the models' sane bounds, and counts
 TINY_NUMBERS = [1e-12, 5e-324, 0.0099]
@@ -444,9 +636,9 @@ def test_a_press_rate_near_zero_is_refused_with_its_bound(work: Path, rate: floa
 ])
 def test_counts_past_what_one_command_runs_are_refused(work: Path, args: list):
     path = store_copy(work)
-    before = path.read_bytes()
+    before = tree(path)
     refused(dwl(args[0], "--store", path, *args[1:]), "expected")
-    assert path.read_bytes() == before
+    assert tree(path) == before
 
 
 def test_reproduce_refuses_counts_past_its_bound(tmp_path: Path):
