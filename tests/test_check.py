@@ -175,6 +175,29 @@ def test_sound_store_passes(sound: Path):
     assert tree(sound) == before
 
 
+def test_every_array_and_entry_carries_its_checksum(sound: Path):
+    """Issue 27, item 3: each dataset has HDF5's fletcher32 filter; the catalog lists each data file's SHA-256
+    and size; each log entry ends in its own SHA-256 and names its parent's."""
+    listed: dict[str, dict] = {}
+    parent = None
+    for v in range(1, last_version(sound) + 1):
+        line, sha, end = entry_path(sound, v).read_bytes().split(b"\n")
+        assert end == b"" and sha.decode() == hashlib.sha256(line).hexdigest()
+        body = json.loads(line)
+        assert body["version"] == v and body["parent"] == parent
+        parent = sha.decode()
+        listed |= body["files"]
+    files = sorted(str(p.relative_to(sound)) for p in (sound / "data").iterdir())
+    assert sorted(listed) == files
+    for name in files:
+        data = (sound / name).read_bytes()
+        assert listed[name] == {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+        with h5py.File(sound / name, "r") as f:
+            found_sets = []
+            f.visititems(lambda k, o: found_sets.append(o) if isinstance(o, h5py.Dataset) else None)
+            assert found_sets and all(d.fletcher32 for d in found_sets), name
+
+
 def test_recomputed_update_is_what_practice_stored(sound: Path):
     previous = []
     for run in (x for x in store.read_summary(sound).runs if x.kind == "practice"):
