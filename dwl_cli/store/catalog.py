@@ -210,7 +210,8 @@ def read_state(path: Path, known: State | None = None) -> State:
             state.apply(cp, sha)
             return _extend(path, state, last)
     if entries[0] != 1:
-        raise damaged(path, f"the log starts at version {entries[0]} without a checkpoint")
+        raise damaged(path, "no checkpoint of the log can be read, and the log does not start at version 1"
+                      if checkpoints else f"the log starts at version {entries[0]} without a checkpoint")
     return _extend(path, State(), last)
 
 

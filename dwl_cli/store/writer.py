@@ -291,16 +291,19 @@ _SOUND: set[tuple[str, int, str]] = set()
 
 
 def _verified(path: Path, state: State) -> None:
-    """Refuse (StoreError) a store ``dwl check`` would call damaged: every log entry's checksum and every data
-    file's SHA-256 (each verified once in a process)."""
+    """Refuse (StoreError) a store ``dwl check`` would call damaged: every log entry's and checkpoint's checksum
+    and every data file's SHA-256 (each verified once in a process)."""
     root = os.path.abspath(path)
     key = (root, state.version, state.sha or "")
     if key in _SOUND:
         return
-    for v in range(1, state.version + 1):
-        if (root, v, "") not in _SOUND:
-            read_file(path, entry_name(v))
-            _SOUND.add((root, v, ""))
+    names = [(v, False) for v in range(1, state.version + 1)] + [
+        (v, True) for v in range(CHECKPOINT_EVERY, state.version + 1, CHECKPOINT_EVERY)]
+    for v, checkpoint in names:
+        mark = (root, v, "checkpoint" if checkpoint else "")
+        if mark not in _SOUND and (not checkpoint or os.path.lexists(path / entry_name(v, True))):
+            read_file(path, entry_name(v, checkpoint))
+            _SOUND.add(mark)
     used = {p.file for p in state.points} | {r.file for r in state.runs}
     for name, row in state.files.items():
         if name in used:
