@@ -35,6 +35,7 @@ from dwl_cli.store.catalog import (
     State,
     check_store_path,
     damaged,
+    _extend,
     entry_name,
     listing,
     put,
@@ -290,25 +291,34 @@ _KNOWN: dict[str, State] = {}
 _SOUND: set[tuple[str, int, str]] = set()
 
 
+_REPLAYED: dict[str, State] = {}
+
+
 def _verified(path: Path, state: State) -> None:
-    """Refuse (StoreError) a store ``dwl check`` would call damaged: every log entry's and checkpoint's checksum
-    and every data file's SHA-256 (each verified once in a process)."""
+    """Refuse (StoreError) a store ``dwl check`` would call damaged by its checksums: the whole log replayed
+    from its first entry (each entry's checksum and chain), every checkpoint equal to the catalog the log
+    gives at its version, every data file's SHA-256; each done once in a process."""
     root = os.path.abspath(path)
     key = (root, state.version, state.sha or "")
     if key in _SOUND:
         return
-    names = [(v, False) for v in range(1, state.version + 1)] + [
-        (v, True) for v in range(CHECKPOINT_EVERY, state.version + 1, CHECKPOINT_EVERY)]
-    for v, checkpoint in names:
-        mark = (root, v, "checkpoint" if checkpoint else "")
-        if mark not in _SOUND and (not checkpoint or os.path.lexists(path / entry_name(v, True))):
-            read_file(path, entry_name(v, checkpoint))
-            _SOUND.add(mark)
+    replay = _REPLAYED.get(root)
+    if replay is None or replay.version > state.version or read_file(path, entry_name(replay.version))[1] != replay.sha:
+        replay = State()
+    while replay.version < state.version:
+        _extend(path, replay, replay.version + 1)
+        v = replay.version
+        if v % CHECKPOINT_EVERY == 0 and os.path.lexists(path / entry_name(v, True)):
+            cp = read_file(path, entry_name(v, True))[0]
+            if cp.model_dump(exclude={"time"}) != replay.as_checkpoint("").model_dump(exclude={"time"}):
+                raise damaged(path, f"{entry_name(v, True)} does not hold the catalog of version {v}")
+    if replay.sha != state.sha:
+        raise damaged(path, "the log read from its start and from its newest checkpoint differ")
+    _REPLAYED[root] = replay
     used = {p.file for p in state.points} | {r.file for r in state.runs}
     for name, row in state.files.items():
-        if name in used:
-            if (p := data.problem(path, name, row, deep=True)) is not None:
-                raise damaged(path, p)
+        if name in used and (p := data.problem(path, name, row, deep=True)) is not None:
+            raise damaged(path, p)
     _SOUND.add(key)
 
 
