@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import ast
 import json
+import re
 import shutil
 import types
 from pathlib import Path
@@ -25,12 +27,21 @@ from dwl_cli.io.formats.minari import MINARI_VERSION
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _copy(src: Path, to: Path) -> Path:
+    """A copy of the store directory ``src`` at ``to``, to write to."""
+    shutil.copytree(src, to)
+    return to
+
+
+def _files(path: Path) -> dict[str, bytes]:
+    """Every file under the store directory ``path`` (by its path inside it) with its bytes."""
+    return {p.relative_to(path).as_posix(): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
 def tcap(tmp_path_factory) -> Path:
     """A store with T (a demonstration), C and A (advice on a practice run) and P (pairs without a run)."""
-    path = tmp_path_factory.mktemp("interop") / "dwl.h5"
+    path = tmp_path_factory.mktemp("interop") / "store"
     for args in (("demonstrate", "--runs", "1", "--seed", "0"),
                  ("practice", "--runs", "1", "--advisor", "none", "--seed", "0"),
                  ("advise", "--run", "2", "--file", ROOT / "teachers" / "example-advice.json"),
@@ -266,9 +277,8 @@ def test_import_takes_sources_from_filter_keys(tmp_path: Path):
 
 
 def test_import_refusals_leave_the_store_untouched(tcap: Path, tmp_path: Path):
-    path = tmp_path / "s.h5"
-    shutil.copyfile(tcap, path)
-    before = path.read_bytes()
+    path = _copy(tcap, tmp_path / "store")
+    before = _files(path)
     overlap = _robomimic_file(tmp_path / "overlap.hdf5", {"all": ["demo_0", "demo_1"], "half": ["demo_1"]})
     refused(dwl("demonstrate", "--teacher-file", overlap, "--store", path), "overlap.hdf5", "mask/all", "demo_1",
             "disjoint", "--source-keys")
@@ -285,7 +295,7 @@ def test_import_refusals_leave_the_store_untouched(tcap: Path, tmp_path: Path):
     fake = tmp_path / "fake.hdf5"
     fake.write_text("not hdf5")
     refused(dwl("demonstrate", "--teacher-file", fake, "--store", path), "fake.hdf5", "not an HDF5 file", "robomimic")
-    assert path.read_bytes() == before
+    assert _files(path) == before
 
 
 def _minari_copy(tcap: Path, tmp_path: Path) -> Path:
@@ -324,19 +334,19 @@ def _datasets(path: Path) -> dict[str, np.ndarray]:
 
 
 def test_export_writes_one_version_of_the_store_while_another_process_commits(tcap: Path, tmp_path: Path,
-                                                                             copy_store, monkeypatch):
+                                                                             monkeypatch):
     """The summary, points, origins and runs of an export come from one snapshot: a commit by another process
     after the export has read the summary (a new run and its points) is not in the file, which is the old
     version's export, byte for byte in every dataset."""
-    path, old = copy_store(tcap), copy_store(tcap, name="old.h5")
-    first, ino = store.Snapshot.summary, path.stat().st_ino
+    path, old = _copy(tcap, tmp_path / "store"), _copy(tcap, tmp_path / "old")
+    first, version = store.Snapshot.summary, store.read_summary(path).version
     committed = []
 
     def summary_then_commit(snap):
         s = first(snap)
         if not committed:
+            committed.append(snap.path)
             commit_elsewhere(snap.path)
-            committed.append(path.stat().st_ino)
         return s
 
     monkeypatch.setattr(store.Snapshot, "summary", summary_then_commit)
@@ -344,7 +354,8 @@ def test_export_writes_one_version_of_the_store_while_another_process_commits(tc
     monkeypatch.undo()
     assert r.exit_code == 0, r.stderr
     runs = len(store.read_summary(old).runs)
-    assert committed and committed[0] != ino and len(store.read_summary(path).runs) == runs + 1  # committed, by copying
+    after = store.read_summary(path)
+    assert committed and after.version == version + 1 and len(after.runs) == runs + 1  # committed meanwhile
     want = dwl("export", "--format", "robomimic", tmp_path / "old.hdf5", "--store", old, "--json")
     assert json_lines(r.stdout) == [{**row, "out": str(tmp_path / "o.hdf5")} for row in json_lines(want.stdout)]
     got, expected = _datasets(tmp_path / "o.hdf5"), _datasets(tmp_path / "old.hdf5")
@@ -353,6 +364,32 @@ def test_export_writes_one_version_of_the_store_while_another_process_commits(tc
         np.testing.assert_array_equal(got[name], a, err_msg=name)
     now = dwl("export", "--format", "robomimic", tmp_path / "new.hdf5", "--store", path, "--json")
     assert json_lines(now.stdout)[0]["episodes"] == json_lines(want.stdout)[0]["episodes"] + 1  # the new run's T stretch
+
+
+def _imported_names(path: Path) -> list[tuple[int, str]]:
+    """(line, dotted name) of every module imported and every ``h5py.<name>`` used in the source ``path``."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            out += [(node.lineno, f"{node.module}.{a.name}") for a in node.names]
+        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "h5py":
+            out.append((node.lineno, f"h5py.{node.attr}"))
+    return out
+
+
+def test_the_package_uses_only_h5pys_high_level_api_and_no_ctypes():
+    """The exports and imports (and everything else) go through h5py.File, groups, datasets and attributes:
+    no ctypes, no private h5py name (h5py._objects), no low-level module (h5py.h5d, h5py.h5f, ...)."""
+    bad = []
+    for path in sorted((ROOT / "dwl_cli").rglob("*.py")):
+        for line, name in _imported_names(path):
+            top, _, rest = name.partition(".")
+            second = rest.split(".")[0]
+            if top == "ctypes" or (top == "h5py" and (second.startswith("_") or re.fullmatch(r"h5[a-z]*", second))):
+                bad.append(f"{path.relative_to(ROOT)}:{line}: {name}")
+    assert bad == []
 
 
 def test_export_of_a_missing_store(tmp_path: Path):
@@ -544,13 +581,12 @@ def test_robomimic_observations_as_flat_and_unknown_keys_refused(tmp_path: Path)
 
 def test_a_robomimic_file_of_another_env_is_refused(tmp_path: Path):
     lift = _robomimic_file(tmp_path / "lift.hdf5", {}, split_obs=False, env_name="Lift")
-    before = None
-    path = tmp_path / "s.h5"
+    path = tmp_path / "store"
     assert dwl("demonstrate", "--store", path).exit_code == 0
-    before = path.read_bytes()
+    before = _files(path)
     refused(dwl("demonstrate", "--teacher-file", lift, "--store", path), "lift.hdf5", "env_args", "'Lift'",
             "dwl/Racetrack-v0")
-    assert path.read_bytes() == before
+    assert _files(path) == before
 
 
 # ---------------------------------------------------------------- Minari: step infos, combining, other tools' datasets

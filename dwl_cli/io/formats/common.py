@@ -280,6 +280,10 @@ def replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
     (as ``mkdir -p``: Minari's datasets live in ``$MINARI_DATASETS_PATH/<namespace>/<name>``, which a
     fresh machine does not have).  A failure (an OSError becomes one :class:`~dwl_cli.errors.WorkError`
     line: a full disk, a read-only directory) removes the temporary path and leaves ``out`` as it was.
+
+    A format builds each HDF5 file in memory (``h5py.File(io.BytesIO(), "w")``) and writes its bytes into
+    the temporary path with :func:`~dwl_cli.io.files.write_new` (checked for space, fsynced), so that a
+    failing disk is a plain OSError there, not an HDF5 error in a half-written file.
     """
     out = Path(out)
     exists, link = os.path.lexists(out), out.is_symlink()

@@ -29,11 +29,13 @@ arguments (a track name, a path or a dict), which a new store takes as its track
 
 from __future__ import annotations
 
+import io
 import json
 import re
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 
 from dwl_cli import DISTRIBUTION, __version__
@@ -51,7 +53,6 @@ from dwl_cli.io.formats.common import (
     env_spec_json,
     replacing,
 )
-from dwl_cli.io.formats.h5image import H5Image
 from dwl_cli.io.formats.reading import (
     SourceGroups,
     attr_str,
@@ -107,20 +108,22 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
     obs_space, act_space = _spaces(data.robot)
     with replacing(out, force, directory=DIRECTORY) as tmp:
         (tmp / "data").mkdir()
-        with H5Image(track_order=True) as f:
+        image = io.BytesIO()
+        with h5py.File(image, "w", track_order=True) as f:
             for i, e in enumerate(data.episodes):
-                g = f.group(f.root, f"episode_{i}")
-                f.attrs(g, id=i, total_steps=e.steps, source=e.source, kind=e.kind, run=e.run, start_step=e.start_step)
+                g = f.create_group(f"episode_{i}")
+                g.attrs.update(id=i, total_steps=e.steps, source=e.source, kind=e.kind, run=e.run,
+                               start_step=e.start_step)
                 last = np.arange(e.steps) == e.steps - 1
                 never = np.zeros(e.steps, dtype=bool)
-                f.datasets(g, {"observations": np.concatenate([e.obs, e.final_obs[None, :]]), "actions": e.act,
-                               "rewards": e.rewards, "terminations": last if e.terminated else never,
-                               "truncations": never if e.terminated else last})
-                infos = f.group(g, "infos")
-                f.datasets(infos, e.infos())
-                f.end(infos)
-                f.end(g)
-            f.write(tmp / "data" / "main_data.hdf5")
+                arrays = {"observations": np.concatenate([e.obs, e.final_obs[None, :]]), "actions": e.act,
+                          "rewards": e.rewards, "terminations": last if e.terminated else never,
+                          "truncations": never if e.terminated else last,
+                          **{f"infos/{k}": v for k, v in e.infos().items()}}
+                for key, values in arrays.items():
+                    g.create_dataset(key, data=values, dtype=h5py.string_dtype() if values.dtype.kind == "O" else None)
+        main = image.getbuffer()
+        write_new(tmp / "data" / "main_data.hdf5", main)
         sources = ", ".join(f"{n} ({k})" for n, k in data.sources)
         metadata = {
             "total_episodes": len(data.episodes),
@@ -141,8 +144,7 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
             "minari_version": MINARI_VERSION,
             "dwl_sources": [{"name": n, "kind": k} for n, k in data.sources],
         }
-        size = (tmp / "data" / "main_data.hdf5").stat().st_size
-        metadata["dataset_size"] = round(size / 1e6, 1)
+        metadata["dataset_size"] = round(main.nbytes / 1e6, 1)
         write_new(tmp / "data" / "metadata.json", json.dumps(metadata).encode())
 
 

@@ -37,6 +37,7 @@ must be disjoint.
 
 from __future__ import annotations
 
+import io
 import json
 import re
 from pathlib import Path
@@ -48,7 +49,7 @@ from dwl_cli import __version__
 from dwl_cli.core.models import RobotConfig, TrackConfig
 from dwl_cli.core.spaces import OBS_NAMES
 from dwl_cli.errors import InputError
-from dwl_cli.io.files import HDF5_SIGNATURE, read_signature
+from dwl_cli.io.files import HDF5_SIGNATURE, read_signature, write_new
 from dwl_cli.io.formats.common import (
     ENV_ID,
     ExportData,
@@ -60,7 +61,6 @@ from dwl_cli.io.formats.common import (
     env_spec,
     replacing,
 )
-from dwl_cli.io.formats.h5image import H5Image
 from dwl_cli.io.formats.reading import (
     SourceGroups,
     attr_str,
@@ -134,27 +134,25 @@ def write(out: Path, data: ExportData, *, force: bool = False, valid_fraction: f
         raise InputError(f"source '{clash}': its filter key mask/{clash} would be a key of the train/valid split "
                          "(train, valid, <source>_train, <source>_valid); export with --valid-fraction 0 (no split).")
     env_args = {"env_name": ENV_ID, "type": ROBOMIMIC_GYM_TYPE, "env_kwargs": env_kwargs(data.track, data.robot)}
-    with replacing(out, force, directory=DIRECTORY) as tmp, H5Image() as f:
-        g = f.group(f.root, "data")
-        f.attrs(g, total=int(sum(e.steps for e in data.episodes)), env_args=json.dumps(env_args),
-                dwl_sources=json.dumps([{"name": n, "kind": k} for n, k in data.sources]), dwl_version=__version__)
-        for i, e in enumerate(data.episodes):
-            d = f.group(g, f"demo_{i}")
-            f.attrs(d, num_samples=e.steps, source=e.source, kind=e.kind, run=e.run, start_step=e.start_step)
-            for key, values in (("obs", e.obs), ("next_obs", _next_obs(e))):
-                o = f.group(d, key)
-                f.datasets(o, {"z": values})
-                f.end(o)
-            dones = np.zeros(e.steps, dtype=np.int64)
-            dones[-1:] = 1
-            f.datasets(d, {"actions": e.act, "rewards": e.rewards, "dones": dones})
-            f.end(d)
-        f.end(g)
-        mask = f.group(f.root, "mask")
-        f.datasets(mask, {key: np.array([f"demo_{n}" for n in numbers], dtype="S")
-                          for key, numbers in {**demos, **splits}.items()})
-        f.end(mask)
-        f.write(tmp)
+    with replacing(out, force, directory=DIRECTORY) as tmp:
+        image = io.BytesIO()
+        with h5py.File(image, "w") as f:
+            g = f.create_group("data")
+            g.attrs.update(total=sum(e.steps for e in data.episodes), env_args=json.dumps(env_args),
+                           dwl_sources=json.dumps([{"name": n, "kind": k} for n, k in data.sources]),
+                           dwl_version=__version__)
+            for i, e in enumerate(data.episodes):
+                d = g.create_group(f"demo_{i}")
+                d.attrs.update(num_samples=e.steps, source=e.source, kind=e.kind, run=e.run, start_step=e.start_step)
+                dones = np.zeros(e.steps, dtype=np.int64)
+                dones[-1:] = 1
+                for key, values in (("obs/z", e.obs), ("next_obs/z", _next_obs(e)), ("actions", e.act),
+                                    ("rewards", e.rewards), ("dones", dones)):
+                    d.create_dataset(key, data=values)
+            mask = f.create_group("mask")
+            for key, numbers in {**demos, **splits}.items():
+                mask.create_dataset(key, data=np.array([f"demo_{n}" for n in numbers], dtype="S"))
+        write_new(tmp, image.getbuffer())
 
 
 # ---------------------------------------------------------------- reading
