@@ -116,12 +116,14 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
                                start_step=e.start_step)
                 last = np.arange(e.steps) == e.steps - 1
                 never = np.zeros(e.steps, dtype=bool)
-                arrays = {"observations": np.concatenate([e.obs, e.final_obs[None, :]]), "actions": e.act,
-                          "rewards": e.rewards, "terminations": last if e.terminated else never,
-                          "truncations": never if e.terminated else last,
-                          **{f"infos/{k}": v for k, v in e.infos().items()}}
-                for key, values in arrays.items():
-                    g.create_dataset(key, data=values, dtype=h5py.string_dtype() if values.dtype.kind == "O" else None)
+                for key, values in (("observations", np.concatenate([e.obs, e.final_obs[None, :]])),
+                                    ("actions", e.act), ("rewards", e.rewards),
+                                    ("terminations", last if e.terminated else never),
+                                    ("truncations", never if e.terminated else last)):
+                    g.create_dataset(key, data=values)
+                infos = g.create_group("infos")
+                for key, values in e.infos().items():
+                    infos.create_dataset(key, data=values, dtype=h5py.string_dtype() if values.dtype.kind == "O" else None)
         main = image.getbuffer()
         write_new(tmp / "data" / "main_data.hdf5", main)
         sources = ", ".join(f"{n} ({k})" for n, k in data.sources)

@@ -146,8 +146,9 @@ def write(out: Path, data: ExportData, *, force: bool = False, valid_fraction: f
                 d.attrs.update(num_samples=e.steps, source=e.source, kind=e.kind, run=e.run, start_step=e.start_step)
                 dones = np.zeros(e.steps, dtype=np.int64)
                 dones[-1:] = 1
-                for key, values in (("obs/z", e.obs), ("next_obs/z", _next_obs(e)), ("actions", e.act),
-                                    ("rewards", e.rewards), ("dones", dones)):
+                d.create_group("obs").create_dataset("z", data=e.obs)
+                d.create_group("next_obs").create_dataset("z", data=_next_obs(e))
+                for key, values in (("actions", e.act), ("rewards", e.rewards), ("dones", dones)):
                     d.create_dataset(key, data=values)
             mask = f.create_group("mask")
             for key, numbers in {**demos, **splits}.items():
