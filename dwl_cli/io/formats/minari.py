@@ -109,7 +109,7 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
     with replacing(out, force, directory=DIRECTORY) as tmp:
         (tmp / "data").mkdir()
         image = io.BytesIO()
-        with h5py.File(image, "w", track_order=True) as f:
+        with h5py.File(image, "w", track_order=True, libver="v108") as f:  # compact headers: HDF5 1.8 and later
             for i, e in enumerate(data.episodes):
                 g = f.create_group(f"episode_{i}")
                 g.attrs.update(id=i, total_steps=e.steps, source=e.source, kind=e.kind, run=e.run,

@@ -136,7 +136,7 @@ def write(out: Path, data: ExportData, *, force: bool = False, valid_fraction: f
     env_args = {"env_name": ENV_ID, "type": ROBOMIMIC_GYM_TYPE, "env_kwargs": env_kwargs(data.track, data.robot)}
     with replacing(out, force, directory=DIRECTORY) as tmp:
         image = io.BytesIO()
-        with h5py.File(image, "w") as f:
+        with h5py.File(image, "w", libver="v108") as f:  # compact headers: HDF5 1.8 and later
             g = f.create_group("data")
             g.attrs.update(total=sum(e.steps for e in data.episodes), env_args=json.dumps(env_args),
                            dwl_sources=json.dumps([{"name": n, "kind": k} for n, k in data.sources]),
