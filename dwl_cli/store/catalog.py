@@ -28,7 +28,7 @@ from dwl_cli.io.files import HDF5_SIGNATURE, file_kind
 from dwl_cli.store.schema import ENTRY_LIMIT, Entry, FileRow, PointsRow, RunRow, SourceRow
 
 LOG, DATA, TMP = "log", "data", "tmp"
-_NAME = re.compile(r"^(\d{20})(\.checkpoint)?\.json$")
+_NAME = re.compile(r"([0-9]{20})(\.checkpoint)?\.json")
 
 
 def entry_name(version: int, checkpoint: bool = False) -> str:
@@ -140,7 +140,7 @@ def listing(path: Path) -> tuple[list[int], list[int]]:
     except OSError as e:
         raise StoreError(f"{path}: cannot list its log ({e.strerror}).") from None
     for n in names:
-        if m := _NAME.match(n):
+        if m := _NAME.fullmatch(n):
             (checkpoints if m.group(2) else entries).append(int(m.group(1)))
     return sorted(entries), sorted(checkpoints)
 
@@ -173,8 +173,8 @@ def read_state(path: Path, known: State | None = None) -> State:
     if not entries:
         raise StoreError(f"{path}: not a dwl store (its log/ has no entries). Check --store.")
     last = entries[-1]
-    if entries != list(range(entries[0], last + 1)):
-        missing = sorted(set(range(entries[0], last + 1)) - set(entries))[0]
+    if len(entries) != last - entries[0] + 1:  # (a planted name may be of any version: no range is built)
+        missing = next(a + 1 for a, b in zip(entries, entries[1:]) if b != a + 1)
         raise damaged(path, f"the log has no entry for version {missing}")
     start: State | None = None
     if known is not None and entries[0] <= known.version <= last:
