@@ -12,7 +12,7 @@ from pathlib import Path
 
 from dwl_cli.errors import StoreError
 from dwl_cli.store import data
-from dwl_cli.store.catalog import DATA, LOG, TMP, State, check_store_path, entry_name, listing, read_file
+from dwl_cli.store.catalog import _NAME, DATA, LOG, TMP, State, check_store_path, entry_name, listing, read_file
 from dwl_cli.store.schema import KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, number_key
 
 GARBAGE_AGE = 3600.0
@@ -46,6 +46,7 @@ def _expected(state: State) -> dict[str, dict[str, tuple]]:
 
 def verify(path: Path) -> Integrity:
     """Check the whole store at ``path`` (StoreError only if it is not a store at all)."""
+    path = Path(path)
     check_store_path(path)
     problems: list[str] = []
     entries, checkpoints = listing(path)
@@ -100,7 +101,7 @@ def verify(path: Path) -> Integrity:
         for n in names:
             if d == DATA and f"{DATA}/{n}" not in used and state is not None:
                 garbage.append(path / d / n)
-            elif d == TMP or (d == LOG and n.startswith(".tmp-")):
+            elif d == TMP or (d == LOG and not _NAME.fullmatch(n)):  # a temp file, or what is no entry
                 garbage.append(path / d / n)
     return Integrity(tuple(problems), state, tuple(garbage))
 
