@@ -222,8 +222,11 @@ def put(path: Path, name: str, data: bytes) -> bool:
             os.close(fd)
         try:
             os.link(tmp, path / name)
-        except FileExistsError:
-            return False
+        except OSError as e:  # on NFS a link that was made may still fail (a retried request): the count tells
+            if os.stat(tmp).st_nlink < 2:
+                if isinstance(e, FileExistsError):
+                    return False
+                raise
         sync_dir(path / LOG)
         return True
     finally:

@@ -258,7 +258,13 @@ class Transaction:
                       for k, v in arrays.items() if k.startswith("points/") and k.endswith("/obs")]
         e = self._entry(file, row, repack)
         body = e.model_dump_json().encode()
-        if not put(self.path, entry_name(e.version), seal(body)):
+        try:
+            claimed = put(self.path, entry_name(e.version), seal(body))
+        except OSError:  # the entry was not made (put raises only before it is): no entry names the file
+            if row is not None:
+                data.discard(self.path / file)
+            raise
+        if not claimed:
             if row is not None:
                 data.discard(self.path / file)
             return None  # type: ignore[return-value]
@@ -267,7 +273,10 @@ class Transaction:
                          for k, v in vars(self.base).items()})
         state.apply(e, hashlib.sha256(body).hexdigest())
         if e.version % CHECKPOINT_EVERY == 0:
-            put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
+            try:
+                put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
+            except OSError:
+                pass  # the commit is made; a checkpoint is only a shortcut (the log reads the same without it)
         return state
 
 
