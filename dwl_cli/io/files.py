@@ -92,15 +92,15 @@ def read_signature(path: Path, expected: str = "an HDF5 file (a dwl store or a d
 
 
 def replaces(out: Path, keep: Path) -> bool:
-    """Whether writing ``out`` would replace or remove ``keep``: the same file by any path (a symlink,
-    a hard link, ``./``) or a directory holding it."""
+    """Whether writing ``out`` would replace or remove ``keep`` or part of it: the same file by any path (a
+    symlink, a hard link, ``./``), a directory holding it, or a path inside it (a store is a directory)."""
     try:
         if os.path.exists(out) and os.path.exists(keep) and os.path.samefile(out, keep):
             return True
         real_out, real_keep = Path(out).resolve(), Path(keep).resolve()
     except (OSError, RuntimeError):  # a symlink loop: nothing to replace there
         return False
-    return real_out == real_keep or real_out in real_keep.parents
+    return real_out == real_keep or real_out in real_keep.parents or real_keep in real_out.parents
 
 
 def check_new_file(out: Path, option: str, what: str, keep: Path) -> None:
