@@ -53,7 +53,12 @@ def verify(path: Path) -> Integrity:
     if not entries:
         raise StoreError(f"{path}: not a dwl store (its log/ has no entries). Check --store.")
     state: State | None = State()
+    present = set(entries)
     for v in range(1, entries[-1] + 1):
+        if v not in present:
+            problems.append(f"the log has no entry for version {v}")
+            state = None
+            break
         try:
             e, sha = read_file(path, entry_name(v))
         except StoreError as err:
