@@ -21,7 +21,7 @@ from dwl_cli.core.rules.base import RunOutcome
 from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError
 from dwl_cli.store import data
-from dwl_cli.store.catalog import State, damaged, read_state
+from dwl_cli.store.catalog import State, damaged, listing, read_state
 from dwl_cli.store.schema import KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, RUN_SCALARS, Array, RunRow, number_key
 
 
@@ -245,8 +245,9 @@ def snapshots(paths: Sequence[Path]) -> Iterator[list[Snapshot]]:
 
 
 def store_exists(path: Path) -> bool:
-    """Whether ``path`` is a directory with a log (not checked to be a sound store)."""
-    return (Path(path) / "log").is_dir()
+    """Whether ``path`` is a directory with a log of at least one entry (not checked to be a sound store); a store
+    another process is creating exists once its first version is committed."""
+    return (Path(path) / "log").is_dir() and listing(Path(path))[0] != []
 
 
 def read_summary(path: Path) -> StoreSummary:
