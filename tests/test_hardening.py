@@ -1,254 +1,386 @@
-"""Crash safety and concurrent writers: SIGKILL at 20 moments of a practice, Ctrl-C, 8 writers at once, lock timeouts.
+"""Readers and writers of one store: readers (dwl's and plain h5py's) never fail or block while another process
+commits; writers serialize through the log (put-if-absent, the change run again on the newer version): 8 at once,
+creating a store at once, and on a file system where locks fail; the store needs no lock, fcntl or ctypes.
 
-Every subprocess runs ``sys.executable -m dwl_cli`` on a short track so that runs take a tenth of a
-second.  Kills inside a commit run dwl through the test launcher ``tests/launch_dwl.py``, which sets the
-store's stage observer (:data:`dwl_cli.store.commit.on_stage`): with ``--pause STAGE:N:MARKER`` the
-writer stops at a chosen stage of its n-th transaction and is killed there; with ``--slow S`` every
-commit takes S seconds more.
+Every subprocess runs ``sys.executable -m dwl_cli`` (or ``tests/launch_dwl.py`` with ``--trace``, to count how
+often each writer ran its change) on the short track.
 """
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import dwl, json_lines
+from crashkit import (
+    assert_exposes_only_committed,
+    assert_sound,
+    catalog,
+    child_env,
+    digest,
+    make_short_store,
+    practice_ids,
+    start,
+)
+from helpers import json_lines, raised, refused
 
 from dwl_cli import store
-from dwl_cli.store.journal import journal_path
-from dwl_cli.store.locking import store_lock
+from dwl_cli.errors import LockTimeout
 
-SHORT_TRACK = """
-name = "short"
-width = 0.8
-[[pieces]]
-type = "straight"
-length = 1.0
-[[pieces]]
-type = "arc"
-radius = 1.0
-angle_deg = 60
-direction = "left"
-[[pieces]]
-type = "straight"
-length = 0.5
-"""
-TOTAL = 30  # practice runs the killed practice must end up with
-
-
-
-
-def _env(**extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("DWL_")}
-    return {**env, "DWL_LOCK": "flock", **extra}
-
-
-LAUNCHER = Path(__file__).resolve().with_name("launch_dwl.py")
-
-
-def start(*args, pause: str | None = None, slow: float | None = None, hold: bool = False, **env: str) -> subprocess.Popen:
-    """``dwl ARGS...`` in a subprocess; with ``pause`` or ``slow``, through the launcher's stage observer."""
-    hooks = [*(["--pause", pause] if pause else []), *(["--hold"] if hold else []), *(["--slow", str(slow)] if slow else [])]
-    cmd = [sys.executable, str(LAUNCHER), *hooks, "--"] if hooks else [sys.executable, "-m", "dwl_cli"]
-    return subprocess.Popen([*cmd, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env=_env(**env), text=True, preexec_fn=_default_sigint)
-
-
-def _default_sigint() -> None:
-    """In the child: Ctrl-C acts, even when the test runner ignores SIGINT (a CI job in the background),
-    which every child would inherit and dwl respects."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
-def practice(path: Path, runs: int, **kw) -> subprocess.Popen:
-    return start("practice", "--store", path, "--runs", runs, "--seed", 3, "--json", "--quiet", **kw)
-
-
-def wait_for(p: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not p.exists():
-        assert proc.poll() is None, ("writer ended before the kill point", proc.communicate())
-        assert time.monotonic() < deadline, "kill point never reached"
-        time.sleep(0.005)
-
-
-def practice_ids(path: Path) -> list[int]:
-    return [r.run_id for r in store.read_summary(path).runs if r.kind == "practice"]
-
-
-def assert_sound(path: Path) -> None:
-    """`dwl check` passes, having recomputed the weight update of every practice run."""
-    r = dwl("check", "--store", path, "--json")
-    assert r.exit_code == 0, r.stdout + r.stderr
-    assert json.loads(r.stdout)["updates_checked"] == len(practice_ids(path))
+LONG_WAIT = 600
+"""The writers' --lock-timeout: how long each may keep losing the race to the others (never reached here)."""
 
 
 @pytest.fixture(scope="module")
-def demo_store(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("hard")
-    (d / "short.toml").write_text(SHORT_TRACK)
-    path = d / "base.h5"
-    r = dwl("demonstrate", "--store", path, "--track", d / "short.toml", "--seed", 3)
-    assert r.exit_code == 0, r.stderr
-    return path
+def base(tmp_path_factory) -> Path:
+    """One demonstration on the short track (run 1); the track is ``base.parent / "short.toml"``. Never modified."""
+    return make_short_store(tmp_path_factory.mktemp("hard"))
 
 
 @pytest.fixture
-def fresh(demo_store: Path, tmp_path: Path) -> Path:
-    path = tmp_path / "dwl.h5"
-    shutil.copyfile(demo_store, path)
+def fresh(base: Path, tmp_path: Path) -> Path:
+    path = tmp_path / "store"
+    shutil.copytree(base, path)
     return path
 
 
-# ---------------------------------------------------------------- SIGKILL
-STAGES = store.TRANSACTION_STAGES
-COPY_STAGES = tuple(s for s in STAGES if s != "journaled")  # a commit that copies writes no journal
-# (stage of a commit, which commit of the process) for kills inside a transaction, and
-# (lines printed, then seconds) for kills at a moment of the work (startup, a run, a commit).
-TIMED_KILLS = [(0, 0.05), (0, 0.3), (1, 0.0), (1, 0.03), (2, 0.06), (1, 0.09), (2, 0.12), (1, 0.15), (3, 0.02), (2, 0.2)]
+def finish(procs: list[subprocess.Popen], timeout: float = 2 * LONG_WAIT) -> list[str]:
+    outs = [p.communicate(timeout=timeout) for p in procs]
+    assert [p.returncode for p in procs] == [0] * len(procs), [e for _, e in outs]
+    return [o for o, _ in outs]
 
 
-@pytest.mark.parametrize("commit_mode", ["in-place", "copy"])
-def test_sigkill_at_every_stage_and_10_moments_loses_nothing_and_shows_nothing_half_written(fresh: Path, commit_mode: str):
-    """Killed at each stage of its first and second commit (and in place, at 10 timed moments), a practice loses no
-    committed run and leaves nothing half-written: in place, a killed commit's journal is put back by the
-    next reader; copying, its temp file is removed by the next writer."""
-    reference = fresh.with_name("reference.h5")
-    shutil.copyfile(fresh, reference)
-    stages = STAGES if commit_mode == "in-place" else COPY_STAGES
-    plan = [("commit", (stage, n)) for n in (1, 2) for stage in stages]
-    if commit_mode == "in-place":  # the default; copying was timed-killed as the default before
-        plan += [("timed", k) for k in TIMED_KILLS]
-    plan = [plan[i] for i in np.random.default_rng(6).permutation(len(plan))]  # interleaved
-    marker = fresh.with_name("paused")
-    hot = journal_path(fresh)
-    for how, (a, b) in plan:
-        before = practice_ids(fresh)
-        done = len(before)
-        assert before == list(range(2, 2 + done))
-        if how == "commit":
-            marker.unlink(missing_ok=True)
-            left_over = len(store.temp_files(fresh))  # by an earlier kill; removed under the next lock
-            proc = practice(fresh, TOTAL - done, pause=f"{a}:{b}:{marker}", DWL_COMMIT=commit_mode)
-            wait_for(marker, proc)
-            proc.send_signal(signal.SIGKILL)
-            out, _ = proc.communicate(timeout=30)
-            finished = b if a == "replaced" else b - 1  # renamed over the store, or its journal removed = committed
-            assert len(json_lines(out)) == b - 1
-            assert hot.exists() == (commit_mode == "in-place" and a in ("journaled", "synced")), (a, b)  # killed in place
-            assert practice_ids(fresh) == list(range(2, 2 + done + finished)), (a, b)  # (the reader put it back)
-            assert not hot.exists()
-            orphans = store.temp_files(fresh)
-            kept = left_over if (a, b) == ("locked", 1) else 0
-            copying = commit_mode == "copy" and a in ("copied", "written", "synced")
-            assert len(orphans) == kept + copying, (a, b, orphans)
-        else:
-            proc = practice(fresh, TOTAL - done, slow=0.05, DWL_COMMIT=commit_mode)  # runs take ms: keep it at work
-            watchdog = threading.Timer(60, proc.kill)
-            watchdog.start()
-            for _ in range(a):
-                assert proc.stdout.readline()
-            time.sleep(b)
-            proc.send_signal(signal.SIGKILL)
-            out, _ = proc.communicate(timeout=30)
-            watchdog.cancel()
-            printed = a + len(json_lines(out))
-            now = practice_ids(fresh)
-            # every run it printed is there, at most one more (committed, killed before printing)
-            assert now[: done + printed] == list(range(2, 2 + done + printed)) and len(now) - done - printed in (0, 1)
-        assert proc.returncode == -signal.SIGKILL
-        assert_sound(fresh)
-    # practice continues the numbering; the temp files of killed writers are gone
-    proc = practice(fresh, TOTAL - len(practice_ids(fresh)), DWL_COMMIT=commit_mode)
-    out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
-    assert practice_ids(fresh) == list(range(2, 2 + TOTAL))
-    assert store.temp_files(fresh) == []
+def changes_and_commits(traces: list[Path]) -> tuple[int, int]:
+    """How often the traced writers ran a change, and how many commits they made."""
+    seen = Counter(s for t in traces for s in t.read_text().split())
+    return seen["changed"], seen["committed"]
+
+
+# ---------------------------------------------------------------- readers while a writer commits
+READER = r"""
+import hashlib, json, os, sys
+import h5py
+import numpy as np
+from dwl_cli import store
+
+path, stop = sys.argv[1], sys.argv[2]
+opens = reads = 0
+failures, versions = [], set()
+
+def catalogued():
+    names = sorted(n for n in os.listdir(os.path.join(path, "log")) if len(n) == 25 and n.endswith(".json"))
+    files = set()
+    for n in names:
+        with open(os.path.join(path, "log", n), "rb") as f:
+            body, sha = f.read().rstrip(b"\n").rsplit(b"\n", 1)
+        assert hashlib.sha256(body).hexdigest().encode() == sha, n
+        files |= set(json.loads(body)["files"])
+    return files
+
+print("ready", flush=True)
+while not os.path.exists(stop):
+    try:
+        for name in sorted(catalogued()):
+            with h5py.File(os.path.join(path, name), "r") as f:  # HDF5's default file locking
+                f.visititems(lambda k, o: np.asarray(o[()]) if isinstance(o, h5py.Dataset) else None)
+            opens += 1
+        s = store.read_summary(path)
+        with store.snapshot(path) as snap:
+            snap.all_points()
+            snap.run(len(s.runs))
+        versions.add(s.version)
+        reads += 1
+    except Exception as e:
+        failures.append(f"{type(e).__name__}: {e}")
+print(json.dumps({"opens": opens, "reads": reads, "failures": failures, "versions": sorted(versions)}))
+"""
+
+
+@pytest.mark.slow
+def test_readers_never_fail_while_another_process_commits(fresh: Path, tmp_path: Path):
+    """A loop of plain h5py readers, opening every data file the catalog names and reading every dataset, and of
+    dwl readers (summary, every point, the newest run), while `dwl practice` commits 12 versions: no failure."""
+    stop = tmp_path / "stop"
+    reader = subprocess.Popen([sys.executable, "-c", READER, str(fresh), str(stop)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=child_env())
+    assert reader.stdout.readline() == "ready\n"
+    writer = start("practice", "--store", fresh, "--runs", 12, "--seed", 3, "--quiet")
+    finish([writer])
+    stop.touch()
+    out, err = reader.communicate(timeout=300)
+    assert reader.returncode == 0, err
+    got = json.loads(out)
+    assert got["failures"] == [] and got["opens"] > 0 and got["reads"] > 0
+    assert len(got["versions"]) > 1  # it read while the versions came
+    assert practice_ids(fresh) == list(range(2, 14))
+    assert_exposes_only_committed(fresh)
+    print(f"\n[readers] {got['opens']} plain h5py opens of catalogued data files and {got['reads']} dwl reads "
+          f"during 12 commits, versions {got['versions'][0]}..{got['versions'][-1]} seen: 0 failures")
+
+
+# ---------------------------------------------------------------- writers serialize through the log
+WRITERS = 8
+
+
+@pytest.mark.slow
+def test_8_concurrent_practices_each_commit_every_run_exactly_once(fresh: Path, tmp_path: Path):
+    """8 `dwl practice --runs 2` at once: runs 2..17 without a gap or a repeat, each printed by the writer that
+    committed it; every update chained on the weights the commit before it made (`dwl check` recomputes them all);
+    a writer that lost the race ran its change again and left nothing behind."""
+    traces = [tmp_path / f"trace{i}" for i in range(WRITERS)]
+    procs = [start("practice", "--store", fresh, "--runs", 2, "--seed", 3, "--json", "--quiet", "--lock-timeout",
+                   LONG_WAIT, trace=t) for t in traces]
+    outs = finish(procs)
+    printed = sorted(row["run"] for o in outs for row in json_lines(o))
+    assert printed == list(range(2, 2 + 2 * WRITERS))
+    assert practice_ids(fresh) == printed and catalog(fresh)["runs"] == [1, *printed]
+    assert store.verify(fresh).garbage == ()  # each lost attempt removed its data file
     assert_sound(fresh)
-    # and the store is the one an uninterrupted practice makes: same runs, weights and data
-    r = dwl("practice", "--store", reference, "--runs", TOTAL, "--seed", 3, "--json")
-    assert r.exit_code == 0, r.stderr
-    got, want = store.read_summary(fresh), store.read_summary(reference)
-    assert got.runs == want.runs and got.log_weights == want.log_weights
-    for (name, (o1, a1)), (name2, (o2, a2)) in zip(store.read_all_points(fresh).items(), store.read_all_points(reference).items()):
-        assert name == name2
-        np.testing.assert_array_equal(o1, o2)
-        np.testing.assert_array_equal(a1, a2)
+    changes, commits = changes_and_commits(traces)
+    assert commits == 2 * WRITERS and changes >= commits
+    print(f"\n[8 writers] {commits} commits, {changes - commits} changes run again after losing the race")
 
 
-def test_stale_lockfile_of_a_killed_writer_times_out_clearly_then_recovers(fresh: Path):
-    marker = fresh.with_name("paused")
-    proc = start("demonstrate", "--store", fresh, "--seed", 3, "--quiet", DWL_LOCK="lockfile",
-                 pause=f"written:1:{marker}")
-    wait_for(marker, proc)
-    proc.send_signal(signal.SIGKILL)
-    proc.communicate(timeout=30)
-    lck = fresh.with_name(fresh.name + ".lck")
-    assert lck.exists() and len(store.temp_files(fresh)) == 1
-    before = fresh.read_bytes()
-    later = start("demonstrate", "--store", fresh, "--lock-timeout", 0.3, "--quiet", DWL_LOCK="lockfile")
-    out, err = later.communicate(timeout=60)
-    assert later.returncode == 1 and out == ""
-    assert err.count("\n") == 1 and str(lck) in err and "delete the lock file" in err and "Traceback" not in err
-    assert fresh.read_bytes() == before
-    lck.unlink()
-    ok = start("demonstrate", "--store", fresh, "--quiet", DWL_LOCK="lockfile")
-    assert ok.wait(timeout=60) == 0
-    assert [r.run_id for r in store.read_summary(fresh).runs] == [1, 2] and store.temp_files(fresh) == []
-    assert_sound(fresh)
+@pytest.mark.slow
+def test_concurrent_demonstrations_create_one_store_and_the_others_append(base: Path, tmp_path: Path):
+    """4 `dwl demonstrate` creating one new store at once: exactly one creates it (the only entry with settings
+    is version 1's), the others append their run to it; each run its own seed stream."""
+    path = tmp_path / "new"
+    track = base.parent / "short.toml"
+    procs = [start("demonstrate", "--store", path, "--track", track, "--seed", 9, "--quiet", "--json",
+                   "--lock-timeout", LONG_WAIT) for _ in range(4)]
+    outs = finish(procs)
+    assert sorted(json_lines(o)[0]["run"] for o in outs) == [1, 2, 3, 4]
+    entries = [json.loads((path / "log" / f"{v:020d}.json").read_bytes().split(b"\n")[0]) for v in (1, 2, 3, 4)]
+    assert [("created" in e["settings"]) for e in entries] == [True, False, False, False]
+    s = store.read_summary(path)
+    assert [(r.run_id, r.run_index) for r in s.runs] == [(i, i) for i in (1, 2, 3, 4)]
+    assert s.track.name == "short"
+    assert store.verify(path).garbage == ()
+    assert_sound(path)
 
 
-# ---------------------------------------------------------------- Ctrl-C
-def test_sigint_during_a_run_exits_130_and_keeps_finished_runs(fresh: Path):
-    proc = practice(fresh, 2000)  # far more than it can finish before the signal, however loaded the machine
-    for _ in range(2):
-        assert proc.stdout.readline()
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
-    assert err == "dwl: interrupted; finished work was kept.\n"
-    printed = 2 + len(json_lines(out))
-    assert practice_ids(fresh)[:printed] == list(range(2, 2 + printed)) and len(practice_ids(fresh)) - printed in (0, 1)
-    assert store.temp_files(fresh) == []
-    assert_sound(fresh)
+@pytest.mark.slow
+def test_a_create_race_between_two_tracks_keeps_one_and_refuses_the_other_in_one_line(base: Path, tmp_path: Path):
+    """Two demonstrations creating one new store for different tracks, started together: whoever comes second,
+    before or after the store appears, is refused with one line naming the track; the store holds one run."""
+    short = base.parent / "short.toml"
+    for k in range(3):
+        path = tmp_path / f"new{k}"
+        procs = [start("demonstrate", "--store", path, "--track", t, "--seed", 9, "--quiet", "--json")
+                 for t in (short, "paper")]
+        outs = [p.communicate(timeout=300) for p in procs]
+        assert sorted(p.returncode for p in procs) == [0, 2], outs
+        (_, loser), = [(o, e) for p, (o, e) in zip(procs, outs) if p.returncode == 2]
+        assert loser.count("\n") == 1 and loser.startswith("dwl: error: ") and "track" in loser, loser
+        s = store.read_summary(path)
+        assert [r.run_id for r in s.runs] == [1] and store.read_run(path, 1).track == s.track.name
+        assert store.verify(path).garbage == ()
+        assert_sound(path)
 
 
-def test_sigint_inside_a_commit_lets_it_finish_then_stops(fresh: Path):
-    """Cooperative cancellation (dwl_cli.cancel): a run whose commit has begun is committed, and no later run starts."""
-    marker = fresh.with_name("paused")
-    proc = practice(fresh, TOTAL, pause=f"written:3:{marker}")
-    wait_for(marker, proc)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and err == "dwl: interrupted; finished work was kept.\n"
-    assert len(json_lines(out)) == 3 and practice_ids(fresh) == [2, 3, 4]
-    assert store.temp_files(fresh) == []
-    assert_sound(fresh)
+def test_a_change_runs_again_on_the_version_another_writer_committed_first(fresh: Path):
+    """A writer whose version was taken meanwhile discards its data file and runs its change again, on the
+    newer version: what it commits is computed from what the other writer committed."""
+    seen = []
+
+    def change(tx: store.Transaction) -> int:
+        seen.append(len(tx.records("note")))
+        if len(seen) == 1:  # another writer commits between this one's reading and its commit
+            store.transaction(fresh, lambda other: other.put_record("note", {"by": "other"}))
+        tx.add_source("P", "teacher")
+        tx.add_points("P", np.full((3, 5), 0.1 * len(seen)), np.zeros((3, 2)))
+        return tx.put_record("note", {"by": "me", "saw": seen[-1]})
+
+    assert store.transaction(fresh, change) == 2
+    assert seen == [0, 1]
+    assert store.read_records(fresh, "note") == [{"by": "other"}, {"by": "me", "saw": 1}]
+    assert store.read_points(fresh, "P")[0].tolist() == [[0.2] * 5] * 3  # the second run's points
+    assert store.verify(fresh).garbage == ()  # the first run's data file is gone
+    assert_exposes_only_committed(fresh)
 
 
-def test_a_second_sigint_inside_a_stuck_commit_leaves_the_store_before_it(fresh: Path):
-    marker = fresh.with_name("paused")
-    proc = practice(fresh, TOTAL, pause=f"written:3:{marker}", hold=True)
-    wait_for(marker, proc)
-    proc.send_signal(signal.SIGINT)
-    wait_for(marker.with_name("paused.interrupted"), proc)  # the first was seen: the commit goes on being stuck
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and err == "dwl: interrupted; finished work was kept.\n"
-    assert len(json_lines(out)) == 2 and practice_ids(fresh) == [2, 3]
-    assert store.temp_files(fresh) == []  # the interrupted transaction removed its temp file
-    assert_sound(fresh)
+def test_a_writer_that_keeps_losing_gives_up_after_its_timeout_in_one_line_having_written_nothing(fresh: Path):
+    def change(tx: store.Transaction) -> None:
+        store.transaction(fresh, lambda other: other.put_record("note", {"by": "other"}))  # always first
+        tx.put_record("note", {"by": "me"})
+
+    refused(raised(LockTimeout, store.transaction, fresh, change, timeout=0.2), "other writers kept committing",
+            "nothing was written", code=1)
+    notes = store.read_records(fresh, "note")
+    assert notes and {"by": "me"} not in notes
+    assert store.verify(fresh).garbage == ()
 
 
+# ---------------------------------------------------------------- no locks, no fcntl, no ctypes
+NO_LOCKS_PY = '''\
+"""Test-only sitecustomize: every lock of Python's fcntl module fails, as on a network file system without locks."""
+import errno
+import fcntl
+
+def _refuse(*args, **kwargs):
+    raise OSError(errno.ENOLCK, "No locks available (a test's file system without locks)")
+
+_real = fcntl.fcntl
+_LOCKS = {fcntl.F_SETLK, fcntl.F_SETLKW, fcntl.F_GETLK, *(getattr(fcntl, n) for n in
+          ("F_OFD_SETLK", "F_OFD_SETLKW", "F_OFD_GETLK") if hasattr(fcntl, n))}
+
+def _fcntl(fd, cmd, *args):
+    if cmd in _LOCKS:
+        _refuse()
+    return _real(fd, cmd, *args)
+
+fcntl.flock = fcntl.lockf = _refuse
+fcntl.fcntl = _fcntl
+'''
+NO_LOCKS_C = r"""
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <stdarg.h>
+#include <sys/types.h>
+
+/* Every lock of the C library fails with ENOLCK, as on a network file system without locks. */
+int flock(int fd, int op) { (void)fd; (void)op; errno = ENOLCK; return -1; }
+int lockf(int fd, int cmd, off_t len) { (void)fd; (void)cmd; (void)len; errno = ENOLCK; return -1; }
+int lockf64(int fd, int cmd, off_t len) { (void)fd; (void)cmd; (void)len; errno = ENOLCK; return -1; }
+
+static int is_lock(int cmd) {
+    return cmd == F_SETLK || cmd == F_SETLKW || cmd == F_GETLK
+        || cmd == F_OFD_SETLK || cmd == F_OFD_SETLKW || cmd == F_OFD_GETLK;
+}
+
+#define WRAP(name) \
+int name(int fd, int cmd, ...) { \
+    va_list ap; va_start(ap, cmd); void *arg = va_arg(ap, void *); va_end(ap); \
+    if (is_lock(cmd)) { errno = ENOLCK; return -1; } \
+    static int (*real)(int, int, ...); \
+    if (!real) real = (int (*)(int, int, ...))dlsym(RTLD_NEXT, #name); \
+    return real(fd, cmd, arg); \
+}
+WRAP(fcntl)
+WRAP(fcntl64)
+"""
+
+
+def no_lock_env(tmp_path: Path) -> tuple[dict[str, str], bool]:
+    """The environment of a process on a file system where every lock fails: Python's fcntl (a sitecustomize on
+    PYTHONPATH) and, where a C compiler is at hand, the C library's (an LD_PRELOAD library, which HDF5 meets too).
+    Returns it and whether the C library's locks fail as well."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(NO_LOCKS_PY)
+    env = child_env()
+    env["PYTHONPATH"] = os.pathsep.join([str(site), env["PYTHONPATH"]])
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc and sys.platform.startswith("linux"):
+        (tmp_path / "nolocks.c").write_text(NO_LOCKS_C)
+        lib = tmp_path / "nolocks.so"
+        if subprocess.run([cc, "-shared", "-fPIC", "-o", str(lib), str(tmp_path / "nolocks.c"), "-ldl"],
+                          capture_output=True).returncode == 0:
+            env["LD_PRELOAD"] = str(lib)
+    return env, "LD_PRELOAD" in env
+
+
+PROBE = r"""
+import errno, fcntl, os, sys
+import h5py
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT)
+try:
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    print("flock works")
+except OSError as e:
+    print("flock fails", errno.errorcode[e.errno])
+try:
+    h5py.File(sys.argv[2], "r").close()  # HDF5's own file locking (h5py's default), from C
+    print("hdf5 locking works")
+except OSError as e:
+    print("hdf5 locking fails")
+"""
+
+
+@pytest.mark.slow
+def test_writers_are_correct_where_every_lock_fails(fresh: Path, tmp_path: Path):
+    """On a file system where flock, lockf and fcntl's locks fail (NFS without a lock daemon gives ENOLCK): a probe
+    shows they fail there (Python's, and with LD_PRELOAD the C library's, so a plain h5py open with HDF5's default
+    locking fails); 4 concurrent writers and `dwl check` still work, and the store is what 4 writers make."""
+    env, c_level = no_lock_env(tmp_path)
+    data_file = fresh / sorted(catalog(fresh)["files"])[0]
+    probe = subprocess.run([sys.executable, "-c", PROBE, str(tmp_path / "probe"), str(data_file)], capture_output=True,
+                           text=True, env=env, timeout=120)
+    assert probe.returncode == 0, probe.stderr
+    assert "flock fails ENOLCK" in probe.stdout
+    assert ("hdf5 locking fails" in probe.stdout) == c_level, probe.stdout
+    procs = [start("practice", "--store", fresh, "--runs", 2, "--seed", 3, "--json", "--quiet", "--lock-timeout",
+                   LONG_WAIT, env=env) for _ in range(4)]
+    outs = finish(procs)
+    assert sorted(row["run"] for o in outs for row in json_lines(o)) == list(range(2, 10))
+    check = subprocess.run([sys.executable, "-m", "dwl_cli", "check", "--store", str(fresh), "--json"],
+                           capture_output=True, text=True, env=env, timeout=300)
+    assert check.returncode == 0 and json.loads(check.stdout)["updates_checked"] == 8, check.stdout + check.stderr
+    assert practice_ids(fresh) == list(range(2, 10))
+    assert_exposes_only_committed(fresh)
+    print(f"\n[no locks] 4 writers, 8 commits; locks refused in Python{' and in the C library' if c_level else ''}")
+
+
+BLOCKED = r"""
+import sys
+for name in ("fcntl", "ctypes", "msvcrt", "termios"):
+    sys.modules[name] = None  # `import fcntl` raises ImportError, as on a system without it
+from dwl_cli import store
+path = sys.argv[1]
+s = store.read_summary(path)
+with store.snapshot(path) as snap:
+    snap.all_points(), snap.point_origins(), snap.run(len(s.runs)), snap.records("feedback")
+store.transaction(path, lambda tx: tx.put_record("note", {"by": "a process without fcntl"}))
+integrity = store.verify(path)
+assert integrity.problems == () and integrity.garbage == (), integrity
+print(len(s.runs), store.read_summary(path).version)
+"""
+
+
+def test_the_store_is_read_and_written_without_fcntl_or_ctypes(fresh: Path):
+    """In a fresh process where fcntl, ctypes, msvcrt and termios cannot be imported (numpy and h5py do without
+    them), a store is read, written and verified.  (With them importable, numpy itself imports ctypes and h5py
+    imports subprocess, which imports fcntl, so their presence in sys.modules says nothing about dwl.)"""
+    r = subprocess.run([sys.executable, "-c", BLOCKED, str(fresh)], capture_output=True, text=True, env=child_env(),
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["1", "2"]
+
+
+def test_no_module_of_the_store_imports_a_lock_or_a_foreign_function_interface():
+    package = Path(store.__file__).resolve().parent
+    banned = {"fcntl", "ctypes", "msvcrt", "termios", "mmap"}
+    for f in [*package.glob("*.py"), package.parent / "io" / "files.py"]:
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            assert not {n.split(".")[0] for n in names} & banned, (f.name, names)
+
+
+def test_production_reads_no_test_hook_and_sets_no_stage_observer():
+    from dwl_cli.store import writer
+
+    package = Path(store.__file__).resolve().parents[1]
+    sources = {p: p.read_text() for p in package.rglob("*.py")}
+    for word in ("DWL_TEST", "DWL_COMMIT", "DWL_LOCK"):
+        assert not [p for p, text in sources.items() if word in text], word
+    assert writer.on_stage is None  # only tests/launch_dwl.py sets it, in its own process
+    assert store.TRANSACTION_STAGES == ("changed", "written", "placed", "committed")
+
+
+# ---------------------------------------------------------------- worker processes of a killed parent
 def pool_workers(pid: int) -> list[int]:
     """The live multiprocessing workers of process ``pid`` (not its resource tracker), read from /proc."""
     kids = [int(c) for t in Path(f"/proc/{pid}/task").iterdir() for c in proc_file(t / "children").split()]
@@ -268,146 +400,24 @@ def proc_file(p: Path) -> str:
         return ""
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc to see the worker processes")
-def test_sigint_while_workers_run_stops_them_and_writes_nothing(fresh: Path):
-    """The parent, waiting for its workers, passes the Ctrl-C on: they stop between two steps, all exit."""
-    before = fresh.read_bytes()
-    proc = start("evaluate", "--store", fresh, "--runs", 10_000, "--workers", 2, "--quiet")  # some 15 s of work
-    deadline = time.monotonic() + 60
-    while len(pool_workers(proc.pid)) < 2:  # the pool's two workers are up
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.05)
-    time.sleep(1.0)  # the workers are stepping runs
-    workers = pool_workers(proc.pid)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
-    assert (proc.returncode, out, err) == (130, "", "dwl: interrupted; finished work was kept.\n")
-    assert len(workers) == 2 and not [w for w in workers if alive(w)]
-    assert fresh.read_bytes() == before
-
-
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
 def test_workers_end_when_their_parent_is_killed(fresh: Path, how: signal.Signals):
-    """A parent killed while its pool works (SIGTERM or SIGKILL run no cleanup) leaves no worker behind."""
-    before = fresh.read_bytes()
+    """A parent killed while its pool works (SIGTERM or SIGKILL run no cleanup) leaves no worker behind, and the
+    store as it was."""
+    before = digest(fresh)
     proc = start("evaluate", "--store", fresh, "--runs", 10_000, "--workers", 2, "--quiet")
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120
     while len(pool_workers(proc.pid)) < 2:
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.05)
     workers = pool_workers(proc.pid)
     proc.send_signal(how)
     proc.communicate(timeout=60)
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 60
     while [w for w in workers if alive(w)] and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not [w for w in workers if alive(w)]
-    assert fresh.read_bytes() == before
+    assert digest(fresh) == before
 
-
-# ---------------------------------------------------------------- concurrent writers
-WRITERS = 8
-LONG_WAIT = 600
-"""The writers' --lock-timeout: each waits for the others' transactions (a practice holds the lock for its
-run), which on a loaded 2-core machine took more than the default 30 s for the eighth."""
-
-
-def test_8_concurrent_demonstrations_create_one_store_with_all_8(tmp_path: Path, demo_store: Path):
-    path = tmp_path / "new.h5"  # created by whichever writer gets the lock first
-    track = demo_store.with_name("short.toml")
-    procs = [start("demonstrate", "--store", path, "--track", track, "--seed", 9, "--quiet", "--json",
-                   "--lock-timeout", LONG_WAIT) for _ in range(WRITERS)]
-    outs = [p.communicate(timeout=2 * LONG_WAIT) for p in procs]
-    assert [p.returncode for p in procs] == [0] * WRITERS, [e for _, e in outs]
-    rows = [json_lines(o)[0] for o, _ in outs]
-    assert sorted(r["run"] for r in rows) == list(range(1, WRITERS + 1))
-    s = store.read_summary(path)
-    assert [r.run_id for r in s.runs] == list(range(1, WRITERS + 1))
-    assert [r.run_index for r in s.runs] == list(range(1, WRITERS + 1))  # each its own seed stream
-    assert s.source_names == ("T",) and s.sources[0].n_points == sum(r["points"] for r in rows)
-    assert store.temp_files(path) == []
-    assert_sound(path)
-
-
-def test_a_create_race_between_two_tracks_keeps_one_and_refuses_the_other(tmp_path: Path, demo_store: Path):
-    """Two demonstrations creating one new store for different tracks, started together (issue 15, item 1):
-    whoever comes second, before or after the store appears, is refused; the store holds one track's run."""
-    short = demo_store.with_name("short.toml")
-    for k in range(3):
-        path = tmp_path / f"new{k}.h5"
-        procs = [start("demonstrate", "--store", path, "--track", t, "--seed", 9, "--quiet", "--json") for t in (short, "paper")]
-        outs = [p.communicate(timeout=120) for p in procs]
-        codes = sorted(p.returncode for p in procs)
-        assert codes == [0, 2], outs
-        loser = next(e for p, (_, e) in zip(procs, outs) if p.returncode == 2)
-        assert loser.count("\n") == 1 and "track" in loser
-        s = store.read_summary(path)
-        assert len(s.runs) == 1 and s.runs[0].run_id == 1
-        assert store.read_run(path, 1).track == s.track.name
-        assert_sound(path)
-
-
-def test_8_concurrent_practices_with_lockfile_locks_all_commit(fresh: Path):
-    procs = [start("practice", "--store", fresh, "--runs", 1, "--quiet", "--json", "--lock-timeout", LONG_WAIT,
-                   DWL_LOCK="lockfile") for _ in range(WRITERS)]
-    outs = [p.communicate(timeout=2 * LONG_WAIT) for p in procs]
-    assert [p.returncode for p in procs] == [0] * WRITERS, [e for _, e in outs]
-    assert sorted(json_lines(o)[0]["run"] for o, _ in outs) == list(range(2, 2 + WRITERS))
-    assert practice_ids(fresh) == list(range(2, 2 + WRITERS))
-    assert not fresh.with_name(fresh.name + ".lck").exists()
-    assert_sound(fresh)  # each practice run's update chained on the weights the one before committed
-
-
-@pytest.mark.parametrize(("method", "suffix"), [("flock", ".lock"), ("lockfile", ".lck")])
-def test_lock_held_too_long_is_a_clear_error_and_no_change(fresh: Path, monkeypatch: pytest.MonkeyPatch,
-                                                            method: str, suffix: str):
-    monkeypatch.setenv("DWL_LOCK", method)
-    before = fresh.read_bytes()
-    with store_lock(fresh, 1.0):  # another dwl process, as far as the lock can tell
-        t0 = time.monotonic()
-        r = dwl("practice", "--store", fresh, "--runs", 1, "--lock-timeout", 0.4)
-        waited = time.monotonic() - t0
-    assert r.exit_code == 1 and r.stdout == ""
-    line = r.stderr.strip()
-    assert "\n" not in line and line.startswith("dwl: error: ") and str(fresh) in line
-    assert f"more than 0.4 s (lock file {fresh}{suffix})" in line and "raise --lock-timeout" in line
-    assert waited >= 0.4
-    assert fresh.read_bytes() == before and store.temp_files(fresh) == []
-
-
-# ---------------------------------------------------------------- the crash hooks stay in the tests
-def test_production_reads_no_test_hook_and_sets_no_stage_observer():
-    from dwl_cli.store import commit
-
-    package = Path(store.__file__).resolve().parents[1]
-    assert not [p for p in package.rglob("*.py") if "DWL_TEST" in p.read_text()]
-    assert commit.on_stage is None  # only tests/launch_dwl.py sets it, in its own process
-    assert store.TRANSACTION_STAGES == ("locked", "copied", "written", "journaled", "synced", "replaced")
-
-
-def test_ctrl_c_while_dwl_starts_up_is_one_line_and_exit_130():
-    """A Ctrl-C that lands while the command line is still being imported (issue 15, item 2): no traceback.
-    Deterministic: the import of dwl_cli.cli is made to raise KeyboardInterrupt, as a signal landing there would."""
-    code = ("import sys, importlib.abc\n"
-            "class Interrupt(importlib.abc.MetaPathFinder):\n"
-            "    def find_spec(self, name, path, target=None):\n"
-            "        if name == 'dwl_cli.cli':\n"
-            "            raise KeyboardInterrupt\n"
-            "sys.meta_path.insert(0, Interrupt())\n"
-            "from dwl_cli.entry import main\n"
-            "main()\n")
-    r = subprocess.run([sys.executable, "-c", code, "info"], capture_output=True, text=True, timeout=60, env=_env())
-    assert r.returncode == 130 and r.stderr == "dwl: interrupted before any work was done.\n" and r.stdout == ""
-
-
-def test_ctrl_c_while_the_command_line_is_parsed_is_one_line_and_exit_130(monkeypatch: pytest.MonkeyPatch):
-    """typer turns a Ctrl-C that lands while it parses (and lazily imports its own modules) into a silent exit
-    130; dwl says what happened, as at start-up."""
-    from typer.core import TyperGroup
-
-    def interrupted(self, *args, **kw):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(TyperGroup, "make_context", interrupted)
-    r = dwl("info")
-    assert (r.exit_code, r.stdout, r.stderr) == (130, "", "dwl: interrupted before any work was done.\n")
