@@ -19,13 +19,14 @@ def _counts(parts: dict) -> dict[str, int]:
 
 def test_a_snapshots_parts_are_of_the_version_it_opened_while_another_process_commits(practiced: Path,
                                                                                       copy_store) -> None:
+    """The parts of a snapshot are read after another process has committed a new version (run 4 and its points):
+    they are all of the version the snapshot opened; a snapshot opened afterwards reads the new one."""
     path = copy_store(practiced)
     points_before, feedback_before = store.read_all_points(path), store.read_records(path, "feedback")
-    ino = path.stat().st_ino
     with store.snapshot(path) as snap:
         s = snap.summary()
-        commit_elsewhere(path)  # run 4 and its points, committed while the snapshot holds its shared lock
-        assert path.stat().st_ino != ino  # so the commit copied and renamed a new version over the store
+        commit_elsewhere(path)  # run 4 and its points, committed while the snapshot is open
+        assert store.read_summary(path).version == s.version + 1
         points, origins = snap.all_points(), snap.point_origins()
         episodes, feedback = snap.episodes(r.run_id for r in s.runs), snap.records("feedback")
         traces = snap.runs([1, 3])
@@ -48,9 +49,8 @@ def test_a_snapshots_parts_are_of_the_version_it_opened_while_another_process_co
     grown = after.sources[0].n_points - s.sources[0].n_points
     assert grown == after.runs[3].steps and int((new_origins["T"] == 4).sum()) == grown
     assert store.read_run(path, 4).episode.steps == after.runs[3].steps
-    ino = path.stat().st_ino
-    commit_elsewhere(path)  # no reader now: the commit patches the store in place
-    assert path.stat().st_ino == ino and len(store.read_summary(path).runs) == 5
+    commit_elsewhere(path)
+    assert len(store.read_summary(path).runs) == 5
 
 
 def test_a_caller_error_in_the_block_is_its_own_and_a_snapshot_is_not_read_after_it(practiced: Path) -> None:
