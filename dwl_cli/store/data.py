@@ -62,6 +62,9 @@ def write(path: Path, arrays: dict[str, np.ndarray], stage: Callable[[str], None
         discard(tmp)
         raise WorkError(f"{path}: cannot write a data file ({e.strerror or e}); nothing was committed. "
                         "Check the free space and permissions of the store's directory.") from None
+    except BaseException:  # a second Ctrl-C while writing: nothing is committed, and the temp file goes too
+        discard(tmp)
+        raise
     return name, row
 
 
