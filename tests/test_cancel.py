@@ -1,26 +1,57 @@
 """Cooperative cancellation (dwl_cli.cancel): a Ctrl-C sets a flag that the loops check between runs and steps.
 
-In process and deterministic: the tests send SIGINT to their own process at a chosen moment (the k-th
-step of the simulator, a weakref callback, after a committed run), which Python delivers to the
-handler before the next bytecode.  The subprocess tests of a real Ctrl-C are in test_hardening.py.
+In process and deterministic, most tests send SIGINT to their own process at a chosen moment (the k-th step of
+the simulator, a weakref callback, after a committed run), which Python delivers to the handler before the next
+bytecode.  The others send a real Ctrl-C to a dwl subprocess (through ``tests/launch_dwl.py`` to land it inside a
+commit): finished runs are kept, the interrupted run is committed whole or not at all.
 """
 
 from __future__ import annotations
 
 import gc
 import os
+import shutil
 import signal
+import subprocess
+import sys
+import time
 import weakref
 from pathlib import Path
 
 import pytest
-from helpers import dwl
+from crashkit import (
+    assert_exposes_only_committed,
+    child_env,
+    digest,
+    make_short_store,
+    practice_ids,
+    start,
+    wait_for,
+)
+from crashkit import practice as practice_process
+from helpers import dwl, json_lines
 
 from dwl_cli import cancel, store
 from dwl_cli.app.practice import practice
 from dwl_cli.core import sim
 
 INTERRUPTED = "dwl: interrupted; finished work was kept.\n"
+TOTAL = 30
+
+
+@pytest.fixture(scope="module")
+def practiced(tmp_path_factory) -> Path:
+    """A demonstration on the short track (run 1) and `dwl practice --runs 2` (runs 2, 3). Never modified."""
+    path = make_short_store(tmp_path_factory.mktemp("cancel"))
+    assert dwl("practice", "--store", path, "--runs", 2, "--seed", 0, "-q").exit_code == 0
+    return path
+
+
+@pytest.fixture
+def fresh(practiced: Path, tmp_path: Path) -> Path:
+    path = tmp_path / "store"
+    shutil.copytree(practiced, path)
+    return path
 
 
 def ctrl_c() -> None:
@@ -119,17 +150,15 @@ def interrupt_at_step(monkeypatch: pytest.MonkeyPatch):
     ["evaluate", "--runs", "3"],
     ["relearn-weights", "--runs", "2", "--repeats", "2", "--save"],
 ], ids=lambda a: a[0])
-def test_a_ctrl_c_inside_a_run_stops_the_command_and_writes_nothing(practiced: Path, tmp_path: Path, interrupt_at_step,
-                                                                       args: list[str]):
-    path = tmp_path / "dwl.h5"
-    path.write_bytes(practiced.read_bytes())
-    before = path.read_bytes()
+def test_a_ctrl_c_inside_a_run_stops_the_command_and_writes_nothing(fresh: Path, interrupt_at_step, args: list[str]):
+    before = digest(fresh)
     interrupt_at_step(40)
-    r = dwl(*args, "--store", path, "-q")
+    r = dwl(*args, "--store", fresh, "-q")
     assert (r.exit_code, r.stdout, r.stderr) == (130, "", INTERRUPTED)
-    assert path.read_bytes() == before and store.temp_files(path) == []
+    assert digest(fresh) == before  # not a byte, not a temp file
 
 
+@pytest.mark.slow
 def test_reproduce_stops_inside_its_first_phase(tmp_path: Path, interrupt_at_step):
     interrupt_at_step(100)
     r = dwl("reproduce", "--out", tmp_path / "out", "--practice-runs", "2", "--eval-runs", "2",
@@ -138,9 +167,8 @@ def test_reproduce_stops_inside_its_first_phase(tmp_path: Path, interrupt_at_ste
     assert not (tmp_path / "out" / "summary.json").exists() and not (tmp_path / "out" / "report.md").exists()
 
 
-def test_practice_stops_between_runs_keeping_the_finished_ones(practiced: Path, tmp_path: Path):
-    path = tmp_path / "dwl.h5"
-    path.write_bytes(practiced.read_bytes())
+def test_practice_stops_between_runs_keeping_the_finished_ones(fresh: Path):
+    path = fresh
     rows = []
 
     def on_run(row) -> None:
@@ -153,6 +181,7 @@ def test_practice_stops_between_runs_keeping_the_finished_ones(practiced: Path, 
     assert rows == [4, 5]
     assert [r.run_id for r in store.read_summary(path).runs if r.kind == "practice"] == [2, 3, 4, 5]
     assert dwl("check", "--store", path).exit_code == 0
+    assert store.verify(path).garbage == ()
 
 
 def test_a_process_that_ignores_ctrl_c_goes_on_ignoring_it():
@@ -167,3 +196,119 @@ def test_a_process_that_ignores_ctrl_c_goes_on_ignoring_it():
         assert not cancel.requested() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+# ---------------------------------------------------------------- a real Ctrl-C to a dwl process
+@pytest.mark.slow
+def test_sigint_during_a_practice_exits_130_and_keeps_the_finished_runs(fresh: Path):
+    """A Ctrl-C lands in a run (or, rarely, in its commit): the runs printed are stored, the interrupted one is
+    stored whole (its commit had begun) or not at all, and nothing else is left."""
+    done = len(practice_ids(fresh))
+    proc = practice_process(fresh, 2000)  # far more than it can finish before the signal, however loaded the machine
+    for _ in range(2):
+        assert proc.stdout.readline()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert (proc.returncode, err) == (130, INTERRUPTED)
+    printed, stored = 2 + len(json_lines(out)), len(practice_ids(fresh)) - done
+    assert stored - printed in (0, 1)
+    assert practice_ids(fresh) == list(range(2, 2 + done + stored))
+    assert store.verify(fresh).garbage == ()
+    assert_exposes_only_committed(fresh)
+
+
+@pytest.mark.slow
+def test_sigint_inside_a_commit_lets_it_finish_then_stops(fresh: Path, tmp_path: Path):
+    """Cooperative cancellation (dwl_cli.cancel): a run whose commit has begun is committed, and no later run starts."""
+    done = len(practice_ids(fresh))
+    marker = tmp_path / "paused"
+    proc = practice_process(fresh, TOTAL, pause=f"written:3:{marker}")
+    wait_for(marker, proc)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert (proc.returncode, err) == (130, INTERRUPTED)
+    assert len(json_lines(out)) == 3 and practice_ids(fresh) == list(range(2, 2 + done + 3))
+    assert store.verify(fresh).garbage == ()
+    assert_exposes_only_committed(fresh)
+
+
+@pytest.mark.slow
+def test_a_second_sigint_inside_a_stuck_commit_leaves_the_store_before_it(fresh: Path, tmp_path: Path):
+    done = len(practice_ids(fresh))
+    marker = tmp_path / "paused"
+    proc = practice_process(fresh, TOTAL, pause=f"written:3:{marker}", hold=True)
+    wait_for(marker, proc)
+    proc.send_signal(signal.SIGINT)
+    wait_for(tmp_path / "paused.interrupted", proc)  # the first was seen: the commit goes on being stuck
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert (proc.returncode, err) == (130, INTERRUPTED)
+    assert len(json_lines(out)) == 2 and practice_ids(fresh) == list(range(2, 2 + done + 2))
+    assert store.verify(fresh).garbage == ()  # the interrupted commit removed its data file
+    assert_exposes_only_committed(fresh)
+
+
+def pool_workers(pid: int) -> list[int]:
+    """The live multiprocessing workers of process ``pid`` (not its resource tracker), read from /proc."""
+    kids = [int(c) for t in Path(f"/proc/{pid}/task").iterdir() for c in proc_file(t / "children").split()]
+    return [k for k in kids if alive(k) and "spawn_main" in proc_file(Path(f"/proc/{k}/cmdline"))]
+
+
+def alive(pid: int) -> bool:
+    status = proc_file(Path(f"/proc/{pid}/status"))
+    return bool(status) and "zombie" not in status
+
+
+def proc_file(p: Path) -> str:
+    """A /proc file's text, or "" for a process (or thread) that has gone meanwhile."""
+    try:
+        return p.read_bytes().decode(errors="replace")
+    except (FileNotFoundError, ProcessLookupError):
+        return ""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc to see the worker processes")
+def test_sigint_while_workers_run_stops_them_and_writes_nothing(fresh: Path):
+    """The parent, waiting for its workers, passes the Ctrl-C on: they stop between two steps, all exit."""
+    before = digest(fresh)
+    proc = start("evaluate", "--store", fresh, "--runs", 10_000, "--workers", 2, "--quiet")  # far more than it finishes
+    deadline = time.monotonic() + 120
+    while len(pool_workers(proc.pid)) < 2:  # the pool's two workers are up
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(1.0)  # the workers are stepping runs
+    workers = pool_workers(proc.pid)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert (proc.returncode, out, err) == (130, "", INTERRUPTED)
+    assert len(workers) == 2 and not [w for w in workers if alive(w)]
+    assert digest(fresh) == before
+
+
+def test_ctrl_c_while_dwl_starts_up_is_one_line_and_exit_130():
+    """A Ctrl-C that lands while the command line is still being imported: no traceback.  Deterministic: the
+    import of dwl_cli.cli is made to raise KeyboardInterrupt, as a signal landing there would."""
+    code = ("import sys, importlib.abc\n"
+            "class Interrupt(importlib.abc.MetaPathFinder):\n"
+            "    def find_spec(self, name, path, target=None):\n"
+            "        if name == 'dwl_cli.cli':\n"
+            "            raise KeyboardInterrupt\n"
+            "sys.meta_path.insert(0, Interrupt())\n"
+            "from dwl_cli.entry import main\n"
+            "main()\n")
+    r = subprocess.run([sys.executable, "-c", code, "info"], capture_output=True, text=True, timeout=120, env=child_env())
+    assert r.returncode == 130 and r.stderr == "dwl: interrupted before any work was done.\n" and r.stdout == ""
+
+
+def test_ctrl_c_while_the_command_line_is_parsed_is_one_line_and_exit_130(monkeypatch: pytest.MonkeyPatch):
+    """typer turns a Ctrl-C that lands while it parses (and lazily imports its own modules) into a silent exit
+    130; dwl says what happened, as at start-up."""
+    from typer.core import TyperGroup
+
+    def interrupted(self, *args, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(TyperGroup, "make_context", interrupted)
+    r = dwl("info")
+    assert (r.exit_code, r.stdout, r.stderr) == (130, "", "dwl: interrupted before any work was done.\n")
