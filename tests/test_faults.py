@@ -1,12 +1,12 @@
-"""Faults of the disk and of paths (issue 15, items 3 and 4): full disks, failed writes, read-only and
-immutable files, symlinks, special files and oversized inputs.
+"""Faults of the disk and of paths: full disks, failed writes, read-only stores, symlinks, special files and
+oversized inputs, and outputs that would replace the store.
 
-Each class of input is parametrized over the commands it reaches and the point where it strikes.  A
-refusal is always one ``dwl: error:`` line on stderr (exit 2: bad input, exit 1: failed work), never a
-traceback or an internal error; the store's bytes are unchanged; no partial output or temp file is
-left.  Faults of the disk are injected in-process (the test cannot fill the real disk): ``os.statvfs``
-reports no free space, or ``os.write``, ``os.fsync``, ``os.replace``/``os.rename`` or ``mkstemp``
-fails with the errno a full or read-only disk gives, only for files under the test's tmp_path.
+A refusal is always one ``dwl: error:`` line on stderr (exit 2: bad input, exit 1: failed work), never a
+traceback or an internal error; the store is unchanged to the byte (no data file, temp file or entry left);
+the next command works once the fault is gone.  A full disk is a real one where the test may mount a small
+tmpfs (as root); the faults of single calls are injected in-process: ``os.write``, ``os.fsync``, ``os.link``,
+``os.replace`` or h5py's file creation fails with the errno a full, failing or limited disk gives, only for
+files under the test's tmp_path.
 """
 
 from __future__ import annotations
@@ -21,7 +21,9 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
+import h5py
 import pytest
+from crashkit import assert_exposes_only_committed, catalog, digest, make_short_store
 from helpers import dwl, raised, refused
 
 from dwl_cli import store
@@ -30,33 +32,27 @@ from dwl_cli.io import files
 
 ROOT = Path(__file__).resolve().parents[1]
 PAIRS = ROOT / "teachers" / "example-pairs.csv"
-ADVICE = ROOT / "teachers" / "example-advice.json"
 
 
 # ---------------------------------------------------------------- helpers
-def listing(d: Path) -> dict[str, bytes | None]:
-    """Every entry under ``d`` (hidden ones too) with its bytes (None for a directory or a special file)."""
-    out: dict[str, bytes | None] = {}
-    for p in sorted(d.rglob("*")):
-        rel = str(p.relative_to(d))
-        out[rel] = p.read_bytes() if p.is_file() and not p.is_symlink() else None
-    return out
-
-
-def no_change(d: Path, before: dict[str, bytes | None], allowed: tuple[str, ...] = ()) -> None:
-    """``d`` holds what it held (a lock file named in ``allowed`` may have appeared)."""
-    after = listing(d)
-    for name in allowed:
-        after.pop(name, None)
-        before = {k: v for k, v in before.items() if k != name}
-    assert after == before, sorted(set(after) ^ set(before)) or "bytes differ"
-
-
 def one_line(r, code: int, *fragments: str) -> str:
     """A refusal: exit ``code``, one error line holding ``fragments``, no internal error."""
     msg = refused(r, *fragments, code=code)
     assert "internal error" not in msg and "Traceback" not in msg
     return msg
+
+
+def listing(d: Path) -> dict[str, bytes | None]:
+    """Every entry under ``d`` (hidden ones too) with its bytes (None for a directory or a special file)."""
+    out: dict[str, bytes | None] = {}
+    for p in sorted(d.rglob("*")):
+        out[str(p.relative_to(d))] = p.read_bytes() if p.is_file() and not p.is_symlink() else None
+    return out
+
+
+def no_change(d: Path, before: dict[str, bytes | None]) -> None:
+    after = listing(d)
+    assert after == before, sorted(set(after) ^ set(before)) or "bytes differ"
 
 
 def _under(fd_or_path, root: Path) -> bool:
@@ -74,267 +70,263 @@ def _regular_fd(fd: int) -> bool:
         return False
 
 
-FAULTS = ("no-space", "write-enospc", "fsync-eio", "rename-fails", "no-temp-file")
-"""Where the disk fails: statvfs says full; os.write gets ENOSPC; fsync gets EIO; the rename over the
-target fails; the temp file cannot be made (a read-only or full directory)."""
+@pytest.fixture(scope="module")
+def demonstrated(tmp_path_factory) -> Path:
+    """A demonstration on the short track (run 1). Never modified."""
+    return make_short_store(tmp_path_factory.mktemp("faults"))
 
 
-def inject(monkeypatch, fault: str, root: Path) -> None:
-    """Make ``fault`` strike every write dwl makes under ``root``."""
-    if fault == "no-space":
-        real = os.statvfs
-
-        def statvfs(p):
-            st = real(p)
-            if not _under(p, root):
-                return st
-            return os.statvfs_result((st.f_bsize, st.f_frsize, st.f_blocks, 0, 0, st.f_files, st.f_ffree,
-                                      st.f_favail, st.f_flag, st.f_namemax))
-
-        monkeypatch.setattr(os, "statvfs", statvfs)
-    elif fault == "write-enospc":
-        real_write = os.write
-
-        def write(fd, data):
-            if _under(fd, root) and _regular_fd(fd):
-                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-            return real_write(fd, data)
-
-        monkeypatch.setattr(os, "write", write)
-    elif fault == "fsync-eio":
-        real_fsync = os.fsync
-
-        def fsync(fd):
-            if _under(fd, root) and _regular_fd(fd):
-                raise OSError(errno.EIO, os.strerror(errno.EIO))
-            return real_fsync(fd)
-
-        monkeypatch.setattr(os, "fsync", fsync)
-    elif fault == "rename-fails":
-        for name in ("replace", "rename"):
-            real_move = getattr(os, name)
-
-            def move(src, dst, *a, _real=real_move, **k):
-                if _under(dst, root):
-                    raise OSError(errno.EXDEV, os.strerror(errno.EXDEV), str(dst))
-                return _real(src, dst, *a, **k)
-
-            monkeypatch.setattr(os, name, move)
-    elif fault == "no-temp-file":
-        for name in ("mkstemp", "mkdtemp"):
-            def refuse(*a, **k):
-                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(k.get("dir")))
-
-            monkeypatch.setattr(tempfile, name, refuse)
-    else:  # pragma: no cover
-        raise AssertionError(fault)
+@pytest.fixture(scope="module")
+def practiced(demonstrated: Path, tmp_path_factory) -> Path:
+    """``demonstrated`` and `dwl practice --runs 2` (runs 2, 3). Never modified."""
+    path = tmp_path_factory.mktemp("practiced") / "store"
+    shutil.copytree(demonstrated, path)
+    assert dwl("practice", "--store", path, "--runs", 2, "-q").exit_code == 0
+    return path
 
 
-EXPECTED = {"no-space": "not enough free space", "write-enospc": "No space left on device",
-            "fsync-eio": "Input/output error", "rename-fails": "cross-device", "no-temp-file": "Permission denied"}
+@pytest.fixture(scope="module")
+def unadvised(demonstrated: Path, tmp_path_factory) -> Path:
+    """``demonstrated`` and `dwl practice --runs 1 --advisor none`: practice run 2 awaits advice. Never modified."""
+    path = tmp_path_factory.mktemp("unadvised") / "store"
+    shutil.copytree(demonstrated, path)
+    assert dwl("practice", "--store", path, "--runs", 1, "--advisor", "none", "-q").exit_code == 0
+    return path
 
 
-# ---------------------------------------------------------------- store transactions under disk faults
+@pytest.fixture
+def fresh(practiced: Path, tmp_path: Path) -> Path:
+    path = tmp_path / "store"
+    shutil.copytree(practiced, path)
+    return path
+
+
 WRITERS: dict[str, Callable[[Path], list]] = {
     "import": lambda s: ["demonstrate", "--store", s, "--teacher-file", PAIRS, "--source", "P", "-q"],
-    "demonstrate-new": lambda s: ["demonstrate", "--store", s.with_name("new.h5"), "--runs", "1", "-q"],
+    "demonstrate-new": lambda s: ["demonstrate", "--store", s.with_name("new"), "--runs", "1", "-q"],
     "practice": lambda s: ["practice", "--store", s, "--runs", "1", "-q"],
     "evaluate": lambda s: ["evaluate", "--store", s, "--runs", "2", "-q"],
     "relearn-weights": lambda s: ["relearn-weights", "--store", s, "--runs", "1", "--repeats", "1", "-q"],
 }
-TRANSACTION_CASES = ([("import", f) for f in FAULTS if f != "rename-fails"] + [("import", "rename-fails")]
-                     + [(c, "write-enospc") for c in WRITERS if c != "import"] + [("demonstrate-new", "no-space")])
-COPY_ONLY = ("rename-fails", "no-temp-file")
-"""Faults only a commit that copies meets (a commit in place makes no temp file and renames nothing)."""
 
 
-@pytest.mark.parametrize("command, fault, commit_mode", [
-    (c, f, mode) for c, f in TRANSACTION_CASES for mode in ("in-place", "copy")
-    if mode == "copy" or (f not in COPY_ONLY and c != "demonstrate-new")])  # a new store is always written whole
-def test_a_disk_fault_in_a_transaction_is_one_line_and_leaves_the_store(
-        command: str, fault: str, commit_mode: str, practiced: Path, copy_store, monkeypatch, tmp_path: Path):
-    monkeypatch.setenv("DWL_COMMIT", commit_mode)
-    path = copy_store(practiced)
-    before = listing(tmp_path)
-    inject(monkeypatch, fault, tmp_path)
-    one_line(dwl(*WRITERS[command](path)), 1, EXPECTED[fault])
-    no_change(tmp_path, before, allowed=("dwl.h5.lock", "new.h5.lock"))
-    assert store.temp_files(path) == []
+# ---------------------------------------------------------------- a full disk, for real
+@pytest.fixture
+def small_disk(tmp_path: Path):
+    """A directory on a 8 MiB tmpfs of its own (mounting needs root: skipped elsewhere), unmounted at teardown."""
+    d = tmp_path / "disk"
+    d.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a small tmpfs needs root")
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(d)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        yield d
+    finally:
+        if subprocess.run(["umount", str(d)], capture_output=True).returncode:
+            subprocess.run(["umount", "-l", str(d)], capture_output=True)
 
 
-@pytest.mark.parametrize("fault", ["write", "fsync"])
-def test_a_fault_while_patching_the_store_in_place_puts_the_old_version_back(
-        fault: str, practiced: Path, copy_store, monkeypatch, tmp_path: Path):
-    """The journal is written; then the store file's own write or fsync fails: the old bytes go back,
-    the journal is removed, and the error says nothing was changed."""
-    monkeypatch.setenv("DWL_COMMIT", "in-place")
-    path = copy_store(practiced)
-    before = listing(tmp_path)
-    ino = path.stat().st_ino
-    real = getattr(os, fault)
-    failed = []
-
-    def failing(fd, *a):
-        if not failed and os.fstat(fd).st_ino == ino:  # the store file's first write (or fsync), after the journal's
-            failed.append(fd)
-            raise OSError(errno.EIO, os.strerror(errno.EIO))
-        return real(fd, *a)
-
-    monkeypatch.setattr(os, fault, failing)
-    one_line(dwl(*WRITERS["practice"](path)), 1, "Input/output error", "nothing was changed")
-    assert failed
-    no_change(tmp_path, before, allowed=("dwl.h5.lock",))
-    assert path.stat().st_ino == ino
+def fill(d: Path) -> Path:
+    """Fill the file system of ``d`` to the last byte with one file; return it (remove it to free the space)."""
+    filler = d / "filler"
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
+    try:
+        for size in (1 << 20, 1 << 12, 1):
+            try:
+                while True:
+                    os.write(fd, b"\0" * size)
+            except OSError as e:
+                assert e.errno == errno.ENOSPC
+    finally:
+        os.close(fd)
+    return filler
 
 
-def test_the_space_check_comes_before_the_work_and_again_before_the_write(
-        demonstrated: Path, copy_store, monkeypatch, tmp_path: Path):
-    path = copy_store(demonstrated)
-    size = path.stat().st_size
-    free = iter([size + (8 << 20), 0])  # enough to start, too little at the write
-    monkeypatch.setattr(files, "free_bytes", lambda d: next(free))
-    msg = one_line(dwl(*WRITERS["import"](path)), 1, "not enough free space", "Nothing was changed")
-    assert "0 bytes free" in msg
-    assert store.temp_files(path) == [] and path.stat().st_size == size
+@pytest.mark.parametrize("command", list(WRITERS))
+def test_a_full_disk_is_one_line_leaves_the_store_and_the_next_command_works(command: str, practiced: Path,
+                                                                            small_disk: Path):
+    path = small_disk / "store"
+    shutil.copytree(practiced, path)
+    before = digest(path)
+    filler = fill(small_disk)
+    one_line(dwl(*WRITERS[command](path)), 1, "No space left on device", "nothing was committed")
+    assert digest(path) == before
+    new = path.with_name("new")
+    if command == "demonstrate-new":  # its directories may have been made: not a store yet, nor in the way
+        assert not store.store_exists(new)
+    filler.unlink()
+    r = dwl(*WRITERS[command](path))
+    assert r.exit_code == 0, r.stderr
+    assert_exposes_only_committed(new if command == "demonstrate-new" else path)
 
 
-@pytest.mark.parametrize("commit_mode", ["copy", "in-place"])
-def test_the_space_check_wants_a_margin_and_the_store_size_when_it_copies(
-        commit_mode: str, demonstrated: Path, copy_store, monkeypatch):
-    """Before any work: a commit that copies the store wants its size plus SPACE_MARGIN free, one in place
-    (its journal and what it adds: well under the margin here) the margin only."""
-    path = copy_store(demonstrated)
-    from dwl_cli.store import commit
+# ---------------------------------------------------------------- one call of a commit fails
+def _failing(monkeypatch, name: str, err: int, when: Callable[..., bool]) -> None:
+    real = getattr(os, name)
 
-    monkeypatch.setenv("DWL_COMMIT", commit_mode)
-    size = path.stat().st_size
-    monkeypatch.setattr(files, "free_bytes", lambda d: commit.SPACE_MARGIN - 1)
-    one_line(dwl(*WRITERS["practice"](path)), 1, "not enough free space")
-    monkeypatch.setattr(files, "free_bytes", lambda d: path.stat().st_size + commit.SPACE_MARGIN - 1)
-    if commit_mode == "copy":
-        one_line(dwl(*WRITERS["practice"](path)), 1, "not enough free space")
-        assert path.stat().st_size == size
-    else:
-        assert dwl(*WRITERS["practice"](path)).exit_code == 0
-    monkeypatch.setattr(files, "free_bytes", lambda d: path.stat().st_size + commit.SPACE_MARGIN + (1 << 20))
-    assert dwl(*WRITERS["import"](path)).exit_code == 0
+    def call(*args, **kw):
+        if when(*args):
+            raise OSError(err, os.strerror(err))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(os, name, call)
 
 
-@pytest.mark.parametrize("commit_mode, failing, made", [("copy", {1}, True), ("in-place", {2}, True),
-                                                         ("in-place", {1}, False)])
-def test_a_failed_directory_fsync_says_whether_the_change_was_made(
-        commit_mode: str, failing: set[int], made: bool, demonstrated: Path, copy_store, monkeypatch, tmp_path: Path):
-    """Copying, the directory is fsynced once, after the rename.  In place, twice: after the journal is
-    made (a failure there: nothing was changed, the journal is removed) and after it is removed (the
-    change was made)."""
-    monkeypatch.setenv("DWL_COMMIT", commit_mode)
-    path = copy_store(demonstrated)
-    real_fsync = os.fsync
-    seen = []
+def inject(monkeypatch, fault: str, path: Path) -> None:
+    """Make ``fault`` strike the commits to the store ``path``."""
+    log, data, tmp = path / "log", path / "data", path / "tmp"
+    if fault == "entry-write-enospc":  # the log entry's temp file cannot be written: the disk filled up
+        _failing(monkeypatch, "write", errno.ENOSPC, lambda fd, *a: _regular_fd(fd) and _under(fd, log))
+    elif fault == "entry-fsync-eio":
+        _failing(monkeypatch, "fsync", errno.EIO, lambda fd: _regular_fd(fd) and _under(fd, log))
+    elif fault == "data-fsync-eio":
+        _failing(monkeypatch, "fsync", errno.EIO, lambda fd: _regular_fd(fd) and _under(fd, tmp))
+    elif fault == "no-hard-links":  # a file system that makes none (some FUSE and SMB mounts)
+        _failing(monkeypatch, "link", errno.EPERM, lambda src, dst, *a: _under(dst, log))
+    elif fault == "rename-fails":
+        _failing(monkeypatch, "replace", errno.EXDEV, lambda src, dst, *a: _under(dst, data))
+    elif fault == "hdf5-enospc":  # HDF5 cannot create the data file (its own writes go through no os call)
+        real = h5py.File
 
-    def fsync(fd):
-        if stat.S_ISDIR(os.fstat(fd).st_mode) and _under(fd, tmp_path):
-            seen.append(fd)
-            if len(seen) in failing:
-                raise OSError(errno.EIO, os.strerror(errno.EIO))
-        return real_fsync(fd)
+        def File(name, mode="r", *a, **k):
+            if mode == "w" and _under(name, tmp):
+                raise OSError(errno.ENOSPC, "Unable to synchronously create file (No space left on device)")
+            return real(name, mode, *a, **k)
 
-    monkeypatch.setattr(os, "fsync", fsync)
-    one_line(dwl(*WRITERS["import"](path)), 1, "was written, but may be lost" if made else "nothing was changed")
-    assert ("P" in store.read_summary(path).source_names) == made
-    assert store.temp_files(path) == [] and not any(p.name.endswith(".journal") for p in tmp_path.iterdir())
-
-
-# ---------------------------------------------------------------- output files under disk faults
-def _shard_out(s: Path, out: Path) -> list:
-    return ["evaluate", "--store", s, "--runs", "2", "--shard", "0/2", "--shard-out", out, "-q"]
+        monkeypatch.setattr(h5py, "File", File)
+    else:  # pragma: no cover
+        raise AssertionError(fault)
 
 
-OUTPUTS: dict[str, tuple[str, Callable[[Path, Path], list]]] = {
-    "plot": ("fig.png", lambda s, o: ["plot", "--store", s, "--figure", "weights", "--out", o]),
-    "export-robomimic": ("d.hdf5", lambda s, o: ["export", "--store", s, "--format", "robomimic", o]),
-    "export-minari": ("ds", lambda s, o: ["export", "--store", s, "--format", "minari", o]),
-    "shard-out": ("sh.json", _shard_out),
-}
+FAULTS = {"entry-write-enospc": "No space left on device", "entry-fsync-eio": "Input/output error",
+          "data-fsync-eio": "Input/output error", "no-hard-links": "Operation not permitted",
+          "rename-fails": "cross-device", "hdf5-enospc": "No space left on device"}
 
 
-@pytest.mark.parametrize("output, fault", [(o, f) for o in OUTPUTS for f in FAULTS])
-def test_a_disk_fault_while_writing_an_output_leaves_no_partial_file(
-        output: str, fault: str, practiced: Path, monkeypatch, tmp_path: Path):
-    name, args = OUTPUTS[output]
-    out_dir = tmp_path / "out"
-    out_dir.mkdir()
-    inject(monkeypatch, fault, out_dir)
-    one_line(dwl(*args(practiced, out_dir / name)), 1, EXPECTED[fault], name)
-    assert list(out_dir.iterdir()) == []  # no OUT, no temp file
+@pytest.mark.parametrize("command", ["import", "practice", "evaluate"])
+@pytest.mark.parametrize("fault", list(FAULTS))
+def test_a_failed_call_in_a_commit_is_one_line_leaves_no_file_and_the_next_command_works(
+        fault: str, command: str, fresh: Path, monkeypatch):
+    if command == "evaluate" and fault in ("data-fsync-eio", "rename-fails", "hdf5-enospc"):
+        pytest.skip("a record's commit writes no data file")
+    before = digest(fresh)
+    with monkeypatch.context() as m:
+        inject(m, fault, fresh)
+        one_line(dwl(*WRITERS[command](fresh)), 1, FAULTS[fault], "nothing was committed")
+    assert digest(fresh) == before  # no entry, no data file, no temp file
+    r = dwl(*WRITERS[command](fresh))
+    assert r.exit_code == 0, r.stderr
+    assert_exposes_only_committed(fresh)
 
 
-@pytest.mark.parametrize("output", ["plot", "export-robomimic", "export-minari"])
-def test_a_disk_fault_while_replacing_an_output_keeps_the_old_one(
-        output: str, practiced: Path, monkeypatch, tmp_path: Path):
-    name, args = OUTPUTS[output]
-    out = tmp_path / name
-    if output == "export-minari":
-        (out / "data").mkdir(parents=True)
-        (out / "data" / "old").write_bytes(b"old")
-    else:
-        out.write_bytes(b"old")
-    before = listing(tmp_path)
-    inject(monkeypatch, "write-enospc", tmp_path)
-    one_line(dwl(*args(practiced, out), "--force"), 1, "No space left on device")
-    no_change(tmp_path, before)
+def test_a_hard_link_made_but_reported_failed_is_a_commit_made(fresh: Path, monkeypatch):
+    """On NFS a link whose reply was lost is sent again and fails with EEXIST although it was made; the temp file's
+    link count says it was: the commit is kept, with its data file."""
+    real = os.link
+
+    def link(src, dst, *a, **k):
+        real(src, dst, *a, **k)
+        if _under(dst, fresh / "log"):
+            raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(dst))
+
+    monkeypatch.setattr(os, "link", link)
+    r = dwl(*WRITERS["practice"](fresh))
+    assert r.exit_code == 0, r.stderr
+    monkeypatch.undo()
+    assert [x.run_id for x in store.read_summary(fresh).runs] == [1, 2, 3, 4]
+    assert store.verify(fresh).garbage == ()
+    assert_exposes_only_committed(fresh)
 
 
-# ---------------------------------------------------------------- read-only and immutable stores
+def test_a_checkpoint_that_cannot_be_written_does_not_fail_the_commit_it_follows(fresh: Path, monkeypatch):
+    while store.read_summary(fresh).version < 63:
+        store.transaction(fresh, lambda tx: tx.put_record("note", {}))
+    _failing(monkeypatch, "link", errno.ENOSPC, lambda src, dst, *a: str(dst).endswith(".checkpoint.json"))
+    r = dwl(*WRITERS["practice"](fresh))
+    assert r.exit_code == 0, r.stderr
+    monkeypatch.undo()
+    assert store.read_summary(fresh).version == 64 and not (fresh / "log" / f"{64:020d}.checkpoint.json").exists()
+    assert store.verify(fresh).garbage == ()
+    assert_exposes_only_committed(fresh)
+
+
+# ---------------------------------------------------------------- read-only stores
 def _chattr(flag: str, p: Path) -> bool:
     return shutil.which("chattr") is not None and subprocess.run(
         ["chattr", flag, str(p)], check=False, capture_output=True).returncode == 0
 
 
 @pytest.fixture
-def read_only(tmp_path: Path, demonstrated: Path):
-    """``read_only(kind)``: a copy of ``demonstrated`` made read-only by ``kind``; undone at teardown."""
-    undo: list[Callable[[], None]] = []
+def read_only(tmp_path: Path, practiced: Path):
+    """``read_only(kind)``: a copy of ``practiced`` made read-only by ``kind``; ``read_only.undo()`` makes it
+    writable again (and teardown does)."""
+    writable: list[Callable[[], object]] = []
+    unmount: list[Callable[[], object]] = []
 
     def make(kind: str) -> Path:
         d = tmp_path / "ro"
         d.mkdir()
-        path = d / "dwl.h5"
-        shutil.copyfile(demonstrated, path)
-        target = path if kind in ("file-0444", "file-immutable") else d
-        if kind.endswith("immutable"):
-            if not _chattr("+i", target):
+        if kind == "read-only-mount":
+            if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(d)],
+                                                   capture_output=True).returncode:
+                pytest.skip("mounting a tmpfs needs root")
+            unmount.append(lambda: subprocess.run(["umount", "-l", str(d)], capture_output=True))
+        path = d / "store"
+        shutil.copytree(practiced, path)
+        dirs = [d, path, path / "log", path / "data", path / "tmp"]  # the directory holding it too
+        if kind == "immutable":
+            if not all(_chattr("+i", p) for p in dirs):
                 pytest.skip("chattr +i is not available here (not root, or a file system without it)")
-            undo.append(lambda: _chattr("-i", target))
+            writable.append(lambda: [_chattr("-i", p) for p in dirs])
+        elif kind == "read-only-mount":
+            assert subprocess.run(["mount", "-o", "remount,ro", str(d)], capture_output=True).returncode == 0
+            writable.append(lambda: subprocess.run(["mount", "-o", "remount,rw", str(d)], capture_output=True))
         else:
-            target.chmod(0o444 if target == path else 0o555)
-            undo.append(lambda: target.chmod(0o644 if target == path else 0o755))
+            if os.geteuid() == 0:
+                pytest.skip("the permission bits do not stop root")
+            for p in dirs:
+                p.chmod(0o555)
+            writable.append(lambda: [p.chmod(0o755) for p in dirs])
         return path
 
+    def undo() -> None:
+        while writable:
+            writable.pop()()
+
+    make.undo = undo  # type: ignore[attr-defined]
     yield make
-    for u in reversed(undo):
+    undo()
+    for u in unmount:
         u()
 
 
-READ_ONLY = ("file-0444", "dir-0555", "file-immutable", "dir-immutable")
-RO_CASES = [(c, k) for c in ("import", "practice") for k in READ_ONLY] + [
-    ("demonstrate-new", k) for k in READ_ONLY if k.startswith("dir")]  # a new store in a read-only directory
+READ_ONLY = {"immutable": "Operation not permitted", "read-only-mount": "Read-only file system",
+             "dir-0555": "Permission denied"}
 
 
-@pytest.mark.parametrize("command, kind", RO_CASES)
-def test_a_read_only_store_or_directory_is_read_only_not_damaged(command: str, kind: str, read_only, tmp_path: Path):
+@pytest.mark.parametrize("command", ["import", "practice"])
+@pytest.mark.parametrize("kind", list(READ_ONLY))
+def test_a_read_only_store_is_one_line_not_damaged_and_still_read(command: str, kind: str, read_only):
     path = read_only(kind)
-    before = listing(tmp_path)
-    msg = one_line(dwl(*WRITERS[command](path)), 1, "read-only")
+    before = digest(path)
+    msg = one_line(dwl(*WRITERS[command](path)), 1, READ_ONLY[kind], "nothing was committed")
     assert "damaged" not in msg and "backup" not in msg
-    no_change(tmp_path, before)  # no lock file either: refused before the lock
-
-
-@pytest.mark.parametrize("kind", READ_ONLY)
-def test_a_read_only_store_can_still_be_read(kind: str, read_only):
-    path = read_only(kind)
+    assert digest(path) == before
     r = dwl("info", "--store", path, "--json")
     assert r.exit_code == 0, r.stderr
+    read_only.undo()
+    r = dwl(*WRITERS[command](path))
+    assert r.exit_code == 0, r.stderr
+    assert_exposes_only_committed(path)
+
+
+@pytest.mark.parametrize("kind", list(READ_ONLY))
+def test_a_new_store_in_a_read_only_directory_is_one_line(kind: str, read_only):
+    path = read_only(kind)
+    before = listing(path.parent)
+    one_line(dwl(*WRITERS["demonstrate-new"](path)), 1, READ_ONLY[kind], "cannot create the store")
+    no_change(path.parent, before)
 
 
 # ---------------------------------------------------------------- symlinks
@@ -342,67 +334,20 @@ def test_a_symlinked_store_is_written_through_to_its_target(demonstrated: Path, 
     real_dir, link_dir = tmp_path / "real", tmp_path / "links"
     real_dir.mkdir()
     link_dir.mkdir()
-    real = real_dir / "real.h5"
-    shutil.copyfile(demonstrated, real)
-    link = link_dir / "link.h5"
+    real = real_dir / "store"
+    shutil.copytree(demonstrated, real)
+    link = link_dir / "link"
     link.symlink_to(os.path.relpath(real, link_dir))
     r = dwl(*WRITERS["import"](link))
     assert r.exit_code == 0, r.stderr
     assert link.is_symlink() and os.readlink(link) == os.path.relpath(real, link_dir)
     assert "P" in store.read_summary(real).source_names
     assert store.read_summary(link).source_names == store.read_summary(real).source_names
-    assert sorted(p.name for p in real_dir.iterdir()) == ["real.h5", "real.h5.lock"]  # locked and replaced there
-    assert sorted(p.name for p in link_dir.iterdir()) == ["link.h5"]
-    assert store.temp_files(link) == []
-
-
-def test_two_names_of_one_store_share_its_lock(demonstrated: Path, tmp_path: Path):
-    real = tmp_path / "real.h5"
-    shutil.copyfile(demonstrated, real)
-    (tmp_path / "link.h5").symlink_to("real.h5")
-    from dwl_cli.store.locking import store_lock
-
-    with store_lock(real, 1.0):
-        one_line(dwl(*WRITERS["import"](tmp_path / "link.h5"), "--lock-timeout", "0.2"), 1, "held the store's lock")
-
-
-@pytest.mark.parametrize("method, suffix", [("flock", ".lock"), ("lockfile", ".lck")])
-@pytest.mark.parametrize("target", ["missing", "existing"])
-def test_a_planted_lock_symlink_is_refused_never_followed(method: str, suffix: str, target: str,
-                                                          demonstrated: Path, copy_store, tmp_path: Path):
-    path = copy_store(demonstrated)
-    victim = tmp_path / "victim"
-    if target == "existing":
-        victim.write_bytes(b"keep")
-    (tmp_path / f"dwl.h5{suffix}").symlink_to(victim)
-    before = listing(tmp_path)
-    one_line(dwl(*WRITERS["import"](path), env={"DWL_LOCK": method}), 1, "symbolic link", f"dwl.h5{suffix}")
-    no_change(tmp_path, before)
-    assert victim.exists() == (target == "existing")
-
-
-@pytest.mark.parametrize("squatter", ["directory", "fifo", "symlink"])
-def test_something_else_on_a_temp_file_name_is_refused_not_deleted(squatter: str, demonstrated: Path,
-                                                                   copy_store, tmp_path: Path):
-    path = copy_store(demonstrated)
-    name = tmp_path / ".dwl.h5.ab12cd_9.tmp"
-    {"directory": name.mkdir, "fifo": lambda: os.mkfifo(name), "symlink": lambda: name.symlink_to(path)}[squatter]()
-    before = listing(tmp_path)
-    one_line(dwl(*WRITERS["import"](path)), 1, "name of a dwl temp file", "Move or remove it")
-    no_change(tmp_path, before, allowed=("dwl.h5.lock",))
-
-
-@pytest.mark.parametrize("method, suffix", [("flock", ".lock"), ("lockfile", ".lck")])
-@pytest.mark.parametrize("squatter", ["directory", "fifo"])
-def test_something_else_on_the_lock_file_name_is_refused(squatter: str, method: str, suffix: str,
-                                                         demonstrated: Path, copy_store, tmp_path: Path):
-    path = copy_store(demonstrated)
-    lock = tmp_path / f"dwl.h5{suffix}"
-    lock.mkdir() if squatter == "directory" else os.mkfifo(lock)
-    before = listing(tmp_path)
-    one_line(dwl(*WRITERS["import"](path), "--lock-timeout", "5", env={"DWL_LOCK": method}), 1,
-             "cannot take the store's lock", "remove it")
-    no_change(tmp_path, before)
+    r = dwl("practice", "--store", real, "--runs", 1, "-q")  # the versions of one log, by either name
+    assert r.exit_code == 0, r.stderr
+    assert store.read_summary(link).version == store.read_summary(real).version == 3
+    assert sorted(p.name for p in link_dir.iterdir()) == ["link"] and sorted(p.name for p in real_dir.iterdir()) == ["store"]
+    assert_exposes_only_committed(real)
 
 
 # ---------------------------------------------------------------- special files
@@ -441,6 +386,7 @@ def _special(kind: str, tmp_path: Path, name: str) -> Path:
 
 STORE_USES = {
     "info": lambda s: ["info", "--store", s],
+    "check": lambda s: ["check", "--store", s],
     "practice": lambda s: ["practice", "--store", s, "--runs", "1", "-q"],
     "demonstrate": lambda s: ["demonstrate", "--store", s, "--runs", "1", "-q"],
     "plot": lambda s: ["plot", "--store", s, "--figure", "weights", "--out", Path(tempfile.gettempdir()) / "never.png"],
@@ -449,25 +395,34 @@ STORE_USES = {
 
 @pytest.mark.parametrize("kind", ["fifo", "dev-null", "dev-zero"])
 @pytest.mark.parametrize("use", list(STORE_USES))
-def test_a_store_path_that_is_not_a_regular_file_is_refused_at_once(use: str, kind: str, tmp_path: Path):
-    p = _special(kind, tmp_path, "fifo.h5")
+def test_a_store_path_that_is_not_a_directory_is_refused_at_once(use: str, kind: str, tmp_path: Path):
+    p = _special(kind, tmp_path, "fifo")
     siblings = set(os.listdir(p.parent))
     unblock = Unblocker(p) if kind == "fifo" else None
     try:
-        msg = one_line(dwl(*STORE_USES[use](p)), 2, str(p), "not a regular file" if use in ("info", "practice", "plot")
-                       else "not a dwl store file")
+        msg = one_line(dwl(*STORE_USES[use](p)), 2, str(p), "not a dwl store")
     finally:
         if unblock:
             unblock.stop()
     assert not (unblock and unblock.fired), "dwl blocked on the FIFO"
-    assert set(os.listdir(p.parent)) == siblings, "a lock or temp file was made beside it"
+    assert set(os.listdir(p.parent)) == siblings, "a file was made beside it"
     assert "character device" in msg or "FIFO" in msg
 
 
+def test_a_single_file_store_of_an_older_dwl_is_refused_in_one_line(tmp_path: Path):
+    old = tmp_path / "dwl.h5"
+    with h5py.File(old, "w") as f:
+        f.attrs["format"] = "dwl-store"
+    before = old.read_bytes()
+    for use in STORE_USES.values():
+        one_line(dwl(*use(old)), 2, str(old), "single-file store of an older dwl")
+    assert old.read_bytes() == before and os.listdir(tmp_path) == ["dwl.h5"]
+
+
 INPUTS: dict[str, Callable[[Path, Path], list]] = {
-    "track": lambda s, f: ["demonstrate", "--store", s.with_name("new.h5"), "--track", f, "-q"],
-    "profile": lambda s, f: ["demonstrate", "--store", s.with_name("new.h5"), "--profile", f, "-q"],
-    "robot": lambda s, f: ["demonstrate", "--store", s.with_name("new.h5"), "--robot", f, "-q"],
+    "track": lambda s, f: ["demonstrate", "--store", s.with_name("new"), "--track", f, "-q"],
+    "profile": lambda s, f: ["demonstrate", "--store", s.with_name("new"), "--profile", f, "-q"],
+    "robot": lambda s, f: ["demonstrate", "--store", s.with_name("new"), "--robot", f, "-q"],
     "teacher-file": lambda s, f: ["demonstrate", "--store", s, "--teacher-file", f, "--source", "P", "-q"],
     "advice": lambda s, f: ["advise", "--store", s, "--run", "2", "--file", f],
     "shard": lambda s, f: ["merge", f, "--store", s],
@@ -477,9 +432,10 @@ INPUTS: dict[str, Callable[[Path, Path], list]] = {
 @pytest.mark.parametrize("kind", ["fifo", "dev-zero", "dev-urandom"])
 @pytest.mark.parametrize("what", list(INPUTS))
 def test_an_input_that_is_not_a_regular_file_is_refused_without_reading(what: str, kind: str, unadvised: Path,
-                                                                         copy_store, tmp_path: Path):
-    path = copy_store(unadvised)
-    before_store = path.read_bytes()
+                                                                         tmp_path: Path):
+    path = tmp_path / "store"
+    shutil.copytree(unadvised, path)
+    before = digest(path)
     p = _special(kind, tmp_path, "input.toml")
     unblock = Unblocker(p) if kind == "fifo" else None
     try:
@@ -488,14 +444,15 @@ def test_an_input_that_is_not_a_regular_file_is_refused_without_reading(what: st
         if unblock:
             unblock.stop()
     assert not (unblock and unblock.fired), "dwl blocked on the FIFO"
-    assert path.read_bytes() == before_store and not path.with_name("new.h5").exists()
+    assert digest(path) == before and not path.with_name("new").exists()
 
 
 @pytest.mark.parametrize("what, suffix", [("track", ".toml"), ("profile", ".toml"), ("teacher-file", ".csv"),
                                           ("advice", ".json"), ("shard", ".json")])
 def test_an_input_past_the_size_cap_is_refused_naming_the_bound(what: str, suffix: str, unadvised: Path,
-                                                                copy_store, tmp_path: Path):
-    path = copy_store(unadvised)
+                                                                tmp_path: Path):
+    path = tmp_path / "store"
+    shutil.copytree(unadvised, path)
     big = tmp_path / f"big{suffix}"
     with open(big, "wb") as fh:  # sparse: no disk used, nothing read
         fh.truncate(files.TEXT_LIMIT + 1)
@@ -509,27 +466,110 @@ def test_the_size_cap_is_exact(tmp_path: Path):
     assert files.read_input(p, "a TOML file", 100) == b"x" * 100
 
 
-# ---------------------------------------------------------------- outputs that are the store, or exist
-@pytest.mark.parametrize("how", ["itself", "dot-path", "symlink-to-store", "store-via-symlink", "hard-link",
-                                 "directory-holding-it"])
-def test_export_never_replaces_the_store(how: str, demonstrated: Path, copy_store, tmp_path: Path):
-    path = copy_store(demonstrated)
+# ---------------------------------------------------------------- outputs that are the store, or in it
+@pytest.mark.parametrize("how", ["itself", "dot-path", "symlink-to-store", "store-via-symlink", "a-data-file",
+                                 "in-tmp", "directory-holding-it", "minari-in-the-store"])
+def test_export_never_replaces_the_store_or_a_file_of_it(how: str, demonstrated: Path, tmp_path: Path):
+    path = tmp_path / "store"
+    shutil.copytree(demonstrated, path)
     fmt, out, store_arg = "robomimic", path, path
     if how == "dot-path":
-        out = tmp_path / "." / "dwl.h5"
+        out = tmp_path / "." / "store"
     elif how == "symlink-to-store":
         out = tmp_path / "out.h5"
         out.symlink_to(path)
     elif how == "store-via-symlink":
-        store_arg = tmp_path / "link.h5"
+        store_arg = tmp_path / "link"
         store_arg.symlink_to(path)
-    elif how == "hard-link":
-        out = tmp_path / "hard.h5"
-        os.link(path, out)
+    elif how == "a-data-file":
+        out = path / sorted(catalog(path)["files"])[0]
+    elif how == "in-tmp":
+        out = path / "tmp" / "export.hdf5"
     elif how == "directory-holding-it":
         fmt, out = "minari", tmp_path
+    elif how == "minari-in-the-store":
+        fmt, out = "minari", path / "data"
     before = listing(tmp_path)
     one_line(dwl("export", "--store", store_arg, "--format", fmt, "--force", out), 2, "would replace the store")
+    no_change(tmp_path, before)
+
+
+# ---------------------------------------------------------------- output files under disk faults
+OUT_FAULTS = ("no-space", "write-enospc", "fsync-eio", "rename-fails", "no-temp-file")
+"""Where the disk fails for an output: statvfs says full; os.write gets ENOSPC; fsync gets EIO; the rename over
+the target fails; the temp file cannot be made (a read-only or full directory)."""
+OUT_EXPECTED = {"no-space": "not enough free space", "write-enospc": "No space left on device",
+                "fsync-eio": "Input/output error", "rename-fails": "cross-device", "no-temp-file": "Permission denied"}
+
+
+def inject_output(monkeypatch, fault: str, root: Path) -> None:
+    """Make ``fault`` strike every write of an output under ``root``."""
+    if fault == "no-space":
+        real = os.statvfs
+
+        def statvfs(p):
+            st = real(p)
+            if not _under(p, root):
+                return st
+            return os.statvfs_result((st.f_bsize, st.f_frsize, st.f_blocks, 0, 0, st.f_files, st.f_ffree,
+                                      st.f_favail, st.f_flag, st.f_namemax))
+
+        monkeypatch.setattr(os, "statvfs", statvfs)
+    elif fault == "write-enospc":
+        _failing(monkeypatch, "write", errno.ENOSPC, lambda fd, *a: _under(fd, root) and _regular_fd(fd))
+    elif fault == "fsync-eio":
+        _failing(monkeypatch, "fsync", errno.EIO, lambda fd: _under(fd, root) and _regular_fd(fd))
+    elif fault == "rename-fails":
+        for name in ("replace", "rename"):
+            _failing(monkeypatch, name, errno.EXDEV, lambda src, dst, *a: _under(dst, root))
+    elif fault == "no-temp-file":
+        for name in ("mkstemp", "mkdtemp"):
+            def refuse(*a, **k):
+                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(k.get("dir")))
+
+            monkeypatch.setattr(tempfile, name, refuse)
+    else:  # pragma: no cover
+        raise AssertionError(fault)
+
+
+def _shard_out(s: Path, out: Path) -> list:
+    return ["evaluate", "--store", s, "--runs", "2", "--shard", "0/2", "--shard-out", out, "-q"]
+
+
+OUTPUTS: dict[str, tuple[str, Callable[[Path, Path], list]]] = {
+    "plot": ("fig.png", lambda s, o: ["plot", "--store", s, "--figure", "weights", "--out", o]),
+    "export-robomimic": ("d.hdf5", lambda s, o: ["export", "--store", s, "--format", "robomimic", o]),
+    "export-minari": ("ds", lambda s, o: ["export", "--store", s, "--format", "minari", o]),
+    "shard-out": ("sh.json", _shard_out),
+}
+
+
+@pytest.mark.parametrize("output, fault", [(o, f) for o in OUTPUTS for f in OUT_FAULTS])
+def test_a_disk_fault_while_writing_an_output_leaves_no_partial_file(
+        output: str, fault: str, practiced: Path, monkeypatch, tmp_path: Path):
+    name, args = OUTPUTS[output]
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    before = digest(practiced)
+    inject_output(monkeypatch, fault, out_dir)
+    one_line(dwl(*args(practiced, out_dir / name)), 1, OUT_EXPECTED[fault], name)
+    assert list(out_dir.iterdir()) == []  # no OUT, no temp file
+    assert digest(practiced) == before
+
+
+@pytest.mark.parametrize("output", ["plot", "export-robomimic", "export-minari"])
+def test_a_disk_fault_while_replacing_an_output_keeps_the_old_one(
+        output: str, practiced: Path, monkeypatch, tmp_path: Path):
+    name, args = OUTPUTS[output]
+    out = tmp_path / name
+    if output == "export-minari":
+        (out / "data").mkdir(parents=True)
+        (out / "data" / "old").write_bytes(b"old")
+    else:
+        out.write_bytes(b"old")
+    before = listing(tmp_path)
+    inject_output(monkeypatch, "write-enospc", tmp_path)
+    one_line(dwl(*args(practiced, out), "--force"), 1, "No space left on device")
     no_change(tmp_path, before)
 
 
@@ -559,14 +599,17 @@ def test_plot_refuses_an_existing_out_without_force(practiced: Path, tmp_path: P
     assert out.read_bytes()[:4] == b"\x89PNG" and sorted(p.name for p in tmp_path.iterdir()) == ["fig.png", "gone.png"]
 
 
-@pytest.mark.parametrize("how", ["store-named-png", "directory"])
-def test_plot_refuses_an_out_that_is_the_store_or_a_directory(how: str, practiced: Path, tmp_path: Path):
+@pytest.mark.parametrize("how", ["store-named-png", "in-the-store", "directory"])
+def test_plot_refuses_an_out_that_is_the_store_in_it_or_a_directory(how: str, practiced: Path, tmp_path: Path):
+    path = tmp_path / "store"
+    shutil.copytree(practiced, path)
     if how == "store-named-png":
-        path = tmp_path / "dwl.png"
-        shutil.copyfile(practiced, path)
-        out, fragment = path, "would replace the store"
+        path = path.rename(tmp_path / "dwl.png")
+        out, fragment = path, "is a directory"
+    elif how == "in-the-store":
+        out, fragment = path / "data" / "fig.png", "would replace the store"
     else:
-        path, out, fragment = practiced, tmp_path / "d.png", "is a directory"
+        out, fragment = tmp_path / "d.png", "is a directory"
         out.mkdir()
     before = listing(tmp_path)
     one_line(dwl("plot", "--store", path, "--figure", "weights", "--out", out, "--force"), 2, fragment)
