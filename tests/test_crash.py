@@ -13,6 +13,7 @@ killed-and-resumed practice is a prefix of the uninterrupted one, run for run an
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -28,7 +29,6 @@ import numpy as np
 import pytest
 from crashkit import (
     assert_exposes_only_committed,
-    assert_sound,
     catalog,
     check_json,
     child_env,
@@ -103,7 +103,7 @@ def repair_with_the_cli(path: Path) -> int:
         os.utime(f, (old, old), follow_symlinks=False)
     r = dwl("check", "--store", path, "--repair", "--json")
     assert r.exit_code == 0, r.stdout + r.stderr
-    assert '"removed": %d' % len(files) in r.stdout and '"garbage": 0' in r.stdout
+    assert f'"removed": {len(files)}' in r.stdout and '"garbage": 0' in r.stdout
     assert store.verify(path).garbage == ()
     return len(files)
 
@@ -185,8 +185,8 @@ def stages_reached(trace: Path) -> list[str]:
 @pytest.mark.slow
 def test_sigkill_at_50_random_moments_loses_nothing_and_exposes_nothing(base: Path, reference: Path, tmp_path: Path):
     """50 kills at moments drawn from a seeded generator, on 5 stores: 1 in 5 at a time after the writer started
-    (start-up, reading, the first runs), the others at a time after its first or second commit began (inside
-    the commit or the next run).  After each: every run the writer printed is stored, a run is stored exactly when
+    (start-up, reading, the first run; before its second commit), the others at a time after its first or second
+    commit began (inside the commit or the next run).  After each: every run the writer printed is stored, a run is stored exactly when
     its log entry was made (the trace says which stage the writer last reached), every catalogued file reads
     whole in h5py, `dwl check` is sound, and the store is a prefix of the uninterrupted practice."""
     rng = np.random.default_rng(27)
@@ -202,12 +202,15 @@ def test_sigkill_at_50_random_moments_loses_nothing_and_exposes_nothing(base: Pa
             after_start = rng.random() < 0.2
             nth, delay = int(rng.integers(1, 3)), float(rng.uniform(0, 2.0) if after_start else rng.uniform(0, 0.08))
             proc = practice(path, TOTAL - done, slow=SLOW, trace=trace)
-            if not after_start:
-                deadline = time.monotonic() + 120
+            started, deadline = time.monotonic(), time.monotonic() + 120
+            if after_start:  # but before its second commit begins: a writer commits at most two runs per kill
+                while time.monotonic() < started + delay and stages_reached(trace).count("changed") < 2:
+                    time.sleep(0.002)
+            else:
                 while stages_reached(trace).count("changed") < nth:
                     assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
                     time.sleep(0.002)
-            time.sleep(delay)
+                time.sleep(delay)
             out = kill(proc)
             seen = stages_reached(trace)
             landed[seen[-1] if seen else "start"] += 1
@@ -241,8 +244,6 @@ def info_runs(path: Path) -> int:
     r = subprocess.run([sys.executable, "-m", "dwl_cli", "info", "--store", str(path), "--json"], capture_output=True,
                        text=True, env=child_env(), timeout=120)
     assert r.returncode == 0, r.stderr
-    import json
-
     return json.loads(r.stdout)["runs"]["total"]
 
 
@@ -342,7 +343,7 @@ def next_entry(path: Path) -> Path:
 
 
 def a_data_file(path: Path) -> Path:
-    return path / sorted(catalog(path)["files"])[0]
+    return path / min(catalog(path)["files"])
 
 
 def huge(p: Path) -> None:

@@ -482,7 +482,7 @@ def test_export_never_replaces_the_store_or_a_file_of_it(how: str, demonstrated:
         store_arg = tmp_path / "link"
         store_arg.symlink_to(path)
     elif how == "a-data-file":
-        out = path / sorted(catalog(path)["files"])[0]
+        out = path / min(catalog(path)["files"])
     elif how == "in-tmp":
         out = path / "tmp" / "export.hdf5"
     elif how == "directory-holding-it":

@@ -315,7 +315,7 @@ def test_writers_are_correct_where_every_lock_fails(fresh: Path, tmp_path: Path)
     shows they fail there (Python's, and with LD_PRELOAD the C library's, so a plain h5py open with HDF5's default
     locking fails); 4 concurrent writers and `dwl check` still work, and the store is what 4 writers make."""
     env, c_level = no_lock_env(tmp_path)
-    data_file = fresh / sorted(catalog(fresh)["files"])[0]
+    data_file = fresh / min(catalog(fresh)["files"])
     probe = subprocess.run([sys.executable, "-c", PROBE, str(tmp_path / "probe"), str(data_file)], capture_output=True,
                            text=True, env=env, timeout=120)
     assert probe.returncode == 0, probe.stderr
