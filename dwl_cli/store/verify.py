@@ -12,7 +12,7 @@ from pathlib import Path
 
 from dwl_cli.errors import StoreError
 from dwl_cli.store import data
-from dwl_cli.store.catalog import DATA, LOG, TMP, State, check_store_path, entry_name, listing, read_file
+from dwl_cli.store.catalog import _NAME, DATA, LOG, TMP, State, check_store_path, entry_name, listing, read_file
 from dwl_cli.store.schema import KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, number_key
 
 GARBAGE_AGE = 3600.0
@@ -46,13 +46,19 @@ def _expected(state: State) -> dict[str, dict[str, tuple]]:
 
 def verify(path: Path) -> Integrity:
     """Check the whole store at ``path`` (StoreError only if it is not a store at all)."""
+    path = Path(path)
     check_store_path(path)
     problems: list[str] = []
     entries, checkpoints = listing(path)
     if not entries:
         raise StoreError(f"{path}: not a dwl store (its log/ has no entries). Check --store.")
     state: State | None = State()
+    present = set(entries)
     for v in range(1, entries[-1] + 1):
+        if v not in present:
+            problems.append(f"the log has no entry for version {v}")
+            state = None
+            break
         try:
             e, sha = read_file(path, entry_name(v))
         except StoreError as err:
@@ -103,7 +109,7 @@ def garbage(path: Path, state: State | None) -> list[Path]:
         except OSError:
             continue
         out += [path / d / n for n in names if (d == DATA and state is not None and f"{DATA}/{n}" not in used)
-                or d == TMP or (d == LOG and n.startswith(".tmp-"))]
+                or d == TMP or (d == LOG and not _NAME.fullmatch(n))]  # a temp file, or what is no entry
     return out
 
 

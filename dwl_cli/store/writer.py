@@ -270,7 +270,13 @@ class Transaction:
                 for k, v in arrays.items() if k.startswith("points/") and k.endswith("/obs")]
         e = self._entry(file, row, repack)
         body = e.model_dump_json().encode()
-        if not put(self.path, entry_name(e.version), seal(body)):
+        try:
+            claimed = put(self.path, entry_name(e.version), seal(body))
+        except OSError:  # the entry was not made (put raises only before it is): no entry names the file
+            if row is not None:
+                data.discard(self.path / file)
+            raise
+        if not claimed:
             if row is not None:
                 data.discard(self.path / file)
             return None
@@ -278,12 +284,19 @@ class Transaction:
         state = self.base.copy()
         state.apply(e, hashlib.sha256(body).hexdigest())
         if e.version % CHECKPOINT_EVERY == 0:
+<<<<<<< HEAD
             put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
             used = {p.file for p in state.points} | {r.file for r in state.runs}
             for f in packed - used:  # freshened, as git freshens objects: removed only GARBAGE_AGE after now
                 with suppress(OSError):
                     os.utime(self.path / f)
             repair(self.path, garbage(self.path, state))
+=======
+            try:
+                put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
+            except OSError:
+                pass  # the commit is made; a checkpoint is only a shortcut (the log reads the same without it)
+>>>>>>> i27-crash
         return state
 
 
