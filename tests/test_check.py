@@ -331,7 +331,7 @@ def test_a_resealed_entry_that_is_not_rechained_breaks_the_chain(copy: Path):
 
 def test_a_missing_entry_is_found(copy: Path):
     entry_path(copy, 3).unlink()
-    found(copy, "log/00000000000000000003.json")
+    found(copy, "the log has no entry for version 3")
 
 
 def test_an_entry_that_fails_the_schema_is_found(copy: Path):

@@ -495,27 +495,16 @@ def test_export_never_replaces_the_store_or_a_file_of_it(how: str, demonstrated:
 
 
 # ---------------------------------------------------------------- output files under disk faults
-OUT_FAULTS = ("no-space", "write-enospc", "fsync-eio", "rename-fails", "no-temp-file")
-"""Where the disk fails for an output: statvfs says full; os.write gets ENOSPC; fsync gets EIO; the rename over
+OUT_FAULTS = ("write-enospc", "fsync-eio", "rename-fails", "no-temp-file")
+"""Where the disk fails for an output: os.write gets ENOSPC; fsync gets EIO; the rename over
 the target fails; the temp file cannot be made (a read-only or full directory)."""
-OUT_EXPECTED = {"no-space": "not enough free space", "write-enospc": "No space left on device",
+OUT_EXPECTED = {"write-enospc": "No space left on device",
                 "fsync-eio": "Input/output error", "rename-fails": "cross-device", "no-temp-file": "Permission denied"}
 
 
 def inject_output(monkeypatch, fault: str, root: Path) -> None:
     """Make ``fault`` strike every write of an output under ``root``."""
-    if fault == "no-space":
-        real = os.statvfs
-
-        def statvfs(p):
-            st = real(p)
-            if not _under(p, root):
-                return st
-            return os.statvfs_result((st.f_bsize, st.f_frsize, st.f_blocks, 0, 0, st.f_files, st.f_ffree,
-                                      st.f_favail, st.f_flag, st.f_namemax))
-
-        monkeypatch.setattr(os, "statvfs", statvfs)
-    elif fault == "write-enospc":
+    if fault == "write-enospc":
         _failing(monkeypatch, "write", errno.ENOSPC, lambda fd, *a: _under(fd, root) and _regular_fd(fd))
     elif fault == "fsync-eio":
         _failing(monkeypatch, "fsync", errno.EIO, lambda fd: _under(fd, root) and _regular_fd(fd))

@@ -284,19 +284,14 @@ class Transaction:
         state = self.base.copy()
         state.apply(e, hashlib.sha256(body).hexdigest())
         if e.version % CHECKPOINT_EVERY == 0:
-<<<<<<< HEAD
-            put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
+            with suppress(OSError):  # the commit is made; a checkpoint is only a shortcut (the log reads the same)
+                put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
             used = {p.file for p in state.points} | {r.file for r in state.runs}
             for f in packed - used:  # freshened, as git freshens objects: removed only GARBAGE_AGE after now
                 with suppress(OSError):
                     os.utime(self.path / f)
-            repair(self.path, garbage(self.path, state))
-=======
-            try:
-                put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
-            except OSError:
-                pass  # the commit is made; a checkpoint is only a shortcut (the log reads the same without it)
->>>>>>> i27-crash
+            with suppress(OSError):
+                repair(self.path, garbage(self.path, state))
         return state
 
 
