@@ -12,7 +12,8 @@ import os
 import stat
 import uuid
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
@@ -65,6 +66,21 @@ def write(path: Path, arrays: dict[str, np.ndarray], stage: Callable[[str], None
     return name, row
 
 
+@contextmanager
+def opened(p: Path) -> Iterator[h5py.File]:
+    """Data file ``p`` open for reading, without HDF5's file lock.  If this process already has ``p`` open
+    with other locking settings (a user's ``h5py.File`` beside dwl), HDF5 refuses a second opening by name,
+    so the file is then opened through a Python file object."""
+    try:
+        f = h5py.File(p, "r", locking=False)
+    except OSError:
+        with open(p, "rb") as raw, h5py.File(raw, "r") as g:
+            yield g
+        return
+    with f:
+        yield f
+
+
 def discard(p: Path) -> None:
     try:
         os.unlink(p)
@@ -104,7 +120,7 @@ def read(path: Path, name: str, row: FileRow, keys: list[str]) -> dict[str, np.n
         if (p := problem(path, name, row, deep=False)) is not None:
             raise damaged(path, p)
         try:
-            with h5py.File(path / name, "r", locking=False) as f:
+            with opened(path / name) as f:
                 new = {k: f[k][()] for k in missing}
         except (OSError, KeyError, ValueError, TypeError, RuntimeError) as e:
             raise damaged(path, f"{name} cannot be read ({type(e).__name__}: {e})") from None
@@ -129,7 +145,7 @@ def members(path: Path, name: str) -> dict[str, tuple[tuple[int, ...], str]]:
             out[key] = ((), "link")
 
     try:
-        with h5py.File(path / name, "r", locking=False) as f:
+        with opened(path / name) as f:
             f.visititems(visit)
     except (OSError, ValueError, RuntimeError) as e:
         raise StoreError(f"{name} cannot be read ({e})") from None
