@@ -55,6 +55,11 @@ class State:
     records: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
     dwl_version: str = ""
 
+    def copy(self) -> State:
+        """A copy of this state that :meth:`apply` can extend without changing this one."""
+        return State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
+                        for k, v in vars(self).items()})
+
     def apply(self, e: Entry, sha: str) -> None:
         """Add entry ``e`` (whose line has SHA-256 ``sha``) to this state."""
         if e.base:
@@ -180,7 +185,7 @@ def read_state(path: Path, known: State | None = None) -> State:
     if known is not None and entries[0] <= known.version <= last:
         e, sha = read_file(path, entry_name(known.version))
         if sha == known.sha:
-            start = known
+            start = known.copy()  # known may be the base of a transaction still running
     if start is None:
         for v in reversed([c for c in checkpoints if entries[0] <= c <= last] or [0]):
             if v == 0:

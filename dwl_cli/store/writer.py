@@ -96,8 +96,7 @@ class Transaction:
 
     # ---------------------------------------------------------------- reads
     def _state(self) -> State:
-        s = State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
-                     for k, v in vars(self.base).items()})
+        s = self.base.copy()
         e = self._entry(_PENDING, FileRow(sha256="0" * 64, size=0))
         s.files[_PENDING] = FileRow(sha256="0" * 64, size=0)
         s.apply(e, "0" * 64)
@@ -263,8 +262,7 @@ class Transaction:
                 data.discard(self.path / file)
             return None  # type: ignore[return-value]
         _stage("committed")
-        state = State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
-                         for k, v in vars(self.base).items()})
+        state = self.base.copy()
         state.apply(e, hashlib.sha256(body).hexdigest())
         if e.version % CHECKPOINT_EVERY == 0:
             put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
