@@ -187,10 +187,10 @@ def read_state(path: Path, known: State | None = None) -> State:
         if sha == known.sha:
             start = known.copy()  # known may be the base of a transaction still running
     if start is None:
-        for v in reversed([c for c in checkpoints if entries[0] <= c <= last] or [0]):
-            if v == 0:
+        for v in reversed([0, *(c for c in checkpoints if entries[0] <= c <= last)]):
+            if v == 0:  # no checkpoint, or none that can be read: the whole log
                 if entries[0] != 1:
-                    raise damaged(path, f"the log starts at version {entries[0]} without a checkpoint")
+                    raise damaged(path, f"the log starts at version {entries[0]} without a checkpoint that can be read")
                 start = State()
                 break
             try:
@@ -202,8 +202,6 @@ def read_state(path: Path, known: State | None = None) -> State:
                 start = State()
                 start.apply(cp, sha)
                 break
-        else:
-            raise damaged(path, "no checkpoint of the log can be read, and the log does not start at version 1")
     state = start
     for v in range(state.version + 1, last + 1):
         e, sha = read_file(path, entry_name(v))
