@@ -18,16 +18,17 @@ def _run(*args) -> None:
     assert r.exit_code == 0, (args, r.stderr, r.exception)
 
 
-def _copy(src: Path, d: Path, name: str = "dwl.h5") -> Path:
+def _copy(src: Path, d: Path, name: str = "store") -> Path:
+    """A copy of the store (a directory) ``src`` as ``d/name``, as `cp -r` makes it."""
     d.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src, d / name)
+    shutil.copytree(src, d / name)
     return d / name
 
 
 @pytest.fixture(scope="session")
 def demonstrated(tmp_path_factory) -> Path:
     """`dwl demonstrate --seed 0`: one demonstration (run 1) by the novice profile on the paper track."""
-    path = tmp_path_factory.mktemp("demonstrated") / "dwl.h5"
+    path = tmp_path_factory.mktemp("demonstrated") / "store"
     _run("demonstrate", "--store", path, "--seed", "0", "-q")
     return path
 
@@ -51,12 +52,12 @@ def unadvised(demonstrated: Path, tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def expert_demonstrated(tmp_path_factory) -> Path:
     """`dwl demonstrate --profile expert --runs 2 --seed 3`: two successful demonstrations (runs 1, 2)."""
-    path = tmp_path_factory.mktemp("expert") / "dwl.h5"
+    path = tmp_path_factory.mktemp("expert") / "store"
     _run("demonstrate", "--store", path, "--profile", "expert", "--runs", "2", "--seed", "3", "-q")
     return path
 
 
 @pytest.fixture
 def copy_store(tmp_path: Path) -> Callable[..., Path]:
-    """``copy_store(src, name="dwl.h5")``: a copy of the store ``src`` in this test's tmp_path, to write to."""
-    return lambda src, name="dwl.h5": _copy(src, tmp_path, name)
+    """``copy_store(src, name="store")``: a copy of the store ``src`` in this test's tmp_path, to write to."""
+    return lambda src, name="store": _copy(src, tmp_path, name)

@@ -26,9 +26,8 @@ def dwl(*args, env: dict | None = None):
 
 def commit_elsewhere(path: Path) -> None:
     """A commit to the store ``path`` by another process: ``python -m dwl_cli demonstrate --seed 1`` of this tree
-    (a new run and its T points), with ``DWL_COMMIT=in-place``: it copies only where a reader holds the store."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH")))),
-           "DWL_COMMIT": "in-place"}
+    (a new run and its T points)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH"))))}
     r = subprocess.run([sys.executable, "-m", "dwl_cli", "demonstrate", "--store", str(path), "--seed", "1", "-q"],
                        env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

@@ -1,37 +1,44 @@
-"""The HDF5 store: round trips, atomic transactions, locking and refusing what is not a store."""
+"""The store: round trips, transactions (one version each, re-run when another writer commits first), the log's
+checkpoints and the packing of points, and refusing what is not a store or what no dwl writes."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
-import subprocess
-import sys
-import time
+import shutil
+import threading
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
-from helpers import raised, refused
+from helpers import dwl, raised, refused
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from dwl_cli import __version__
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError, LockTimeout, StoreError
 from dwl_cli.store import (
     SCHEMA_VERSION,
     read_all_points,
+    read_point_origins,
     read_points,
     read_records,
     read_run,
     read_summary,
+    remove,
+    snapshot,
     store_exists,
     transaction,
+    verify,
 )
-from dwl_cli.store.schema import LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, RUN_SCALARS
+from dwl_cli.store.catalog import seal
+from dwl_cli.store.schema import CHECKPOINT_EVERY, ENTRY_LIMIT, LEARNER_ARRAYS, PACK_FILES, POINT_SETS, RUN_ARRAYS
 
-REPO = Path(__file__).resolve().parents[1]
 TRACK = TrackConfig.model_validate({"name": "t", "width": 1.0, "pieces": [{"type": "straight", "length": 5.0}]})
 CREATE = (TRACK, RobotConfig(), PolicyConfig(bandwidth=0.1))
 
@@ -66,32 +73,86 @@ def assert_trace_equal(got: RunTrace, want: RunTrace) -> None:
         assert getattr(got, name) == getattr(want, name)
 
 
+def tree(path: Path) -> dict[str, bytes | None]:
+    """Every file under ``path`` by relative name, with its bytes (None for a directory)."""
+    return {str(p.relative_to(path)): None if p.is_dir() else p.read_bytes() for p in sorted(path.rglob("*"))}
+
+
+def entries(path: Path) -> list[Path]:
+    """The log entries of the store ``path`` (not its checkpoints), oldest first."""
+    return sorted(p for p in (path / "log").iterdir() if p.name[:20].isdigit() and p.name[20:] == ".json")
+
+
+def rewrite_log(path: Path, version: int, edit) -> None:
+    """Edit entry ``version`` of the log as JSON (``edit(dict)``) and seal it again with its checksum, and every
+    entry after it with its new parent, as a hand editor who knows the format would."""
+    parent = None
+    for p in entries(path)[version - 1:]:
+        e = json.loads(p.read_bytes().split(b"\n")[0])
+        if parent is None:
+            edit(e)
+        else:
+            e["parent"] = parent
+        body = json.dumps(e).encode()
+        p.write_bytes(seal(body))
+        parent = hashlib.sha256(body).hexdigest()
+
+
+def rewrite_data(path: Path, key: str, edit) -> str:
+    """Edit the data file holding dataset ``key`` with h5py (``edit(h5py.File)``) and give the catalog its new
+    SHA-256 and size: the store is then consistent, checksums and all.  Returns the file's name."""
+    for version, p in enumerate(entries(path), 1):
+        e = json.loads(p.read_bytes().split(b"\n")[0])
+        for name in e["files"]:
+            with h5py.File(path / name, "r") as f:
+                if key not in f:
+                    continue
+            with h5py.File(path / name, "r+") as f:
+                edit(f)
+            data = (path / name).read_bytes()
+
+            def update(e: dict, name: str = name, data: bytes = data) -> None:
+                e["files"][name] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+
+            rewrite_log(path, version, update)
+            return name
+    raise AssertionError(f"no data file holds {key}")
+
+
+def add_source(name: str = "alice", kind: str = "teacher", description: str = "expert teacher"):
+    return lambda tx: tx.add_source(name, kind, description)
+
+
 @pytest.fixture
 def store(tmp_path: Path) -> Path:
-    path = tmp_path / "dwl.h5"
-    with transaction(path, create=CREATE) as txn:
-        txn.add_source("alice", "teacher", "expert teacher")
+    path = tmp_path / "store"
+    transaction(path, add_source(), create=CREATE)
     return path
 
 
 def test_round_trip(tmp_path: Path) -> None:
-    path = tmp_path / "dwl.h5"
+    path = tmp_path / "store"
     rng = np.random.default_rng(0)
     obs, act = rng.normal(size=(6, 5)), rng.normal(size=(6, 2))
     full, plain = make_trace(4), make_trace(3, full=False)
     assert not store_exists(path)
-    with transaction(path, create=CREATE) as txn:
-        txn.add_source("alice", "teacher", "expert teacher")
-        txn.add_source("bob", "advice", "corrections", introduced_run=1, log_weight=-0.5)
-        assert txn.add_run(full) == 1
-        assert txn.add_run(plain) == 2
-        txn.add_points("alice", obs[:4], act[:4], run_id=1, steps=np.arange(4))
-        txn.add_points("alice", obs[4:], act[4:])
-        assert txn.summary.sources[0].n_points == 6
+
+    def change(tx) -> int:
+        assert tx.created
+        tx.add_source("alice", "teacher", "expert teacher")
+        tx.add_source("bob", "advice", "corrections", introduced_run=1, log_weight=-0.5)
+        assert tx.add_run(full) == 1
+        assert tx.add_run(plain) == 2
+        tx.add_points("alice", obs[:4], act[:4], run_id=1, steps=np.arange(4))
+        tx.add_points("alice", obs[4:], act[4:])
+        assert tx.summary.sources[0].n_points == 6
+        return 42
+
+    assert transaction(path, change, create=CREATE) == 42
     assert store_exists(path)
 
     s = read_summary(path)
-    assert (s.schema_version, s.track, s.robot, s.policy) == (SCHEMA_VERSION, TRACK, RobotConfig(), CREATE[2])
+    assert (s.schema_version, s.track, s.robot, s.policy, s.version) == (SCHEMA_VERSION, TRACK, RobotConfig(), CREATE[2], 1)
     assert s.source_names == ("alice", "bob")
     assert s.log_weights == {"alice": 0.0, "bob": -0.5}
     assert [(x.kind, x.description, x.introduced_run, x.n_points) for x in s.sources] == [
@@ -109,31 +170,34 @@ def test_round_trip(tmp_path: Path) -> None:
     assert list(everything) == ["alice", "bob"] and everything["bob"][0].shape == (0, 5)
     assert_trace_equal(read_run(path, 1), full)
     assert_trace_equal(read_run(path, 2), plain)
-    with h5py.File(path, "r") as f:
-        np.testing.assert_array_equal(f["sources/alice/origin_run"][()], [1, 1, 1, 1, -1, -1])
-        np.testing.assert_array_equal(f["sources/alice/origin_step"][()], [0, 1, 2, 3, -1, -1])
+    origin_run, origin_step = read_point_origins(path)["alice"]
+    np.testing.assert_array_equal(origin_run, [1, 1, 1, 1, -1, -1])
+    np.testing.assert_array_equal(origin_step, [0, 1, 2, 3, -1, -1])
 
 
 def test_run_ids_continue_and_weights_and_records(store: Path) -> None:
-    with transaction(store) as txn:
-        assert [txn.add_run(make_trace(2, full=False)) for _ in range(2)] == [1, 2]
-        assert txn.put_record("evaluation", {"mean": 1.5, "runs": [1, 2]}) == 1
-    with transaction(store, create=CREATE) as txn:  # create on an existing store just opens it
-        assert [r.run_id for r in txn.summary.runs] == [1, 2]
-        assert txn.add_run(make_trace(2, full=False)) == 3
-        assert [(r.run_id, r.steps) for r in txn.summary.runs] == [(1, 2), (2, 2), (3, 2)]  # the cache sees it
-        txn.set_log_weights({"alice": -2.25})
-        assert txn.summary.log_weights == {"alice": -2.25}
-        assert txn.put_record("evaluation", {"mean": 2.0}) == 2
+    def first(tx) -> None:
+        assert [tx.add_run(make_trace(2, full=False)) for _ in range(2)] == [1, 2]
+        assert tx.put_record("evaluation", {"mean": 1.5, "runs": [1, 2]}) == 1
+
+    def second(tx) -> None:
+        assert not tx.created
+        assert [r.run_id for r in tx.summary.runs] == [1, 2]
+        assert tx.add_run(make_trace(2, full=False)) == 3
+        assert [(r.run_id, r.steps) for r in tx.summary.runs] == [(1, 2), (2, 2), (3, 2)]  # its own writes seen
+        tx.set_log_weights({"alice": -2.25})
+        assert tx.summary.log_weights == {"alice": -2.25}
+        assert tx.put_record("evaluation", {"mean": 2.0}) == 2
+
+    transaction(store, first)
+    transaction(store, second, create=CREATE)  # create on an existing store of the same domain just opens it
     s = read_summary(store)
-    assert [r.run_id for r in s.runs] == [1, 2, 3]
+    assert [r.run_id for r in s.runs] == [1, 2, 3] and s.version == 3
     assert s.log_weights == {"alice": -2.25}
     assert read_records(store, "evaluation") == [{"mean": 1.5, "runs": [1, 2]}, {"mean": 2.0}]
     assert read_records(store, "relearn") == []
-    with pytest.raises(InputError, match="no run 4"):
-        read_run(store, 4)
-    with pytest.raises(InputError, match="no source 'carol'"):
-        read_points(store, "carol")
+    refused(raised(InputError, read_run, store, 4), "no run 4")
+    refused(raised(InputError, read_points, store, "carol"), "no source 'carol'")
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -143,25 +207,30 @@ def test_points_round_trip(store: Path, n: int, split: int, data: st.DataObject)
     obs = data.draw(arrays(np.float64, (n, 5), elements=finite))
     act = data.draw(arrays(np.float64, (n, 2), elements=finite))
     name = f"s{len(read_summary(store).sources)}"
-    with transaction(store) as txn:
-        txn.add_source(name, "confirmation")
-        txn.add_points(name, obs[:split], act[:split])
-        txn.add_points(name, obs[split:], act[split:])
+
+    def change(tx) -> None:
+        tx.add_source(name, "confirmation")
+        tx.add_points(name, obs[:split], act[:split])
+        tx.add_points(name, obs[split:], act[split:])
+
+    transaction(store, change)
     got_obs, got_act = read_points(store, name)
     np.testing.assert_array_equal(got_obs, obs)
     np.testing.assert_array_equal(got_act, act)
 
 
-def test_exception_leaves_store_identical(store: Path) -> None:
-    before = store.read_bytes()
+def test_an_exception_in_the_change_commits_nothing(store: Path) -> None:
+    before = tree(store)
+
+    def change(tx) -> None:
+        tx.add_source("bob", "advice")
+        tx.add_points("alice", np.ones((100, 5)), np.ones((100, 2)))
+        tx.add_run(make_trace())
+        raise RuntimeError("boom")
+
     with pytest.raises(RuntimeError, match="boom"):
-        with transaction(store) as txn:
-            txn.add_source("bob", "advice")
-            txn.add_points("alice", np.ones((100, 5)), np.ones((100, 2)))
-            txn.add_run(make_trace())
-            raise RuntimeError("boom")
-    assert store.read_bytes() == before
-    assert sorted(p.name for p in store.parent.iterdir()) == ["dwl.h5", "dwl.h5.lock"]
+        transaction(store, change)
+    assert tree(store) == before
 
 
 @pytest.mark.parametrize(
@@ -179,221 +248,407 @@ def test_exception_leaves_store_identical(store: Path) -> None:
     ],
 )
 def test_non_finite_refused_and_store_unchanged(store: Path, write, field: str) -> None:
-    before = store.read_bytes()
+    before = tree(store)
     with pytest.raises(InputError, match=field):
-        with transaction(store) as txn:
-            write(txn)
-    assert store.read_bytes() == before
+        transaction(store, write)
+    assert tree(store) == before
 
 
 def test_bad_writes_refused(store: Path) -> None:
-    with transaction(store) as txn:
-        with pytest.raises(InputError, match="already has a source 'alice'"):
-            txn.add_source("alice", "teacher")
-        with pytest.raises(InputError, match="kind"):
-            txn.add_source("bob", "oracle")
-        with pytest.raises(InputError, match=r"shape \(n, 5\)"):
-            txn.add_points("alice", np.zeros((3, 4)), np.zeros((3, 2)))
-        with pytest.raises(InputError, match="not a stored run"):
-            txn.add_points("alice", np.zeros((1, 5)), np.zeros((1, 2)), run_id=9)
-        with pytest.raises(InputError, match="no source 'bob'"):
-            txn.set_log_weights({"bob": 1.0})
+    def change(tx) -> None:
+        for fn, words in [
+            (lambda: tx.add_source("alice", "teacher"), "already has a source 'alice'"),
+            (lambda: tx.add_source("bob", "oracle"), "kind"),
+            (lambda: tx.add_source("../x", "teacher"), "expected 1-64 letters"),
+            (lambda: tx.add_points("alice", np.zeros((3, 4)), np.zeros((3, 2))), r"shape (n, 5)"),
+            (lambda: tx.add_points("alice", np.zeros((1, 5)), np.zeros((1, 2)), run_id=9), "not a stored run"),
+            (lambda: tx.set_log_weights({"bob": 1.0}), "no source 'bob'"),
+            (lambda: tx.put_record("a/b", {}), "without '/'"),
+        ]:
+            refused(raised(InputError, fn), words)
+
+    transaction(store, change)
+    assert read_summary(store).source_names == ("alice",)
 
 
-CHILD = """
-import sys
-from pathlib import Path
-from dwl_cli.store import transaction
-with transaction(Path(sys.argv[1])):
-    print("locked", flush=True)
-    sys.stdin.readline()
-"""
+# ---------------------------------------------------------------- writers racing
+def test_a_change_is_run_again_when_another_writer_commits_first(store: Path) -> None:
+    """The change's first run commits another transaction inside itself, so its own commit finds the version
+    taken: it runs again on the newer version, and each write lands once."""
+    calls = []
+
+    def change(tx) -> int:
+        calls.append(tx.next_run_id())
+        if len(calls) == 1:
+            transaction(store, lambda other: other.add_run(make_trace(2, full=False, seed=1)))
+        tx.put_record("evaluation", {"call": len(calls)})
+        return tx.add_run(make_trace(3, full=False, seed=2))
+
+    assert transaction(store, change) == 2
+    assert calls == [1, 2]
+    s = read_summary(store)
+    assert [(r.run_id, r.seed, r.steps) for r in s.runs] == [(1, 1, 2), (2, 2, 3)] and s.version == 3
+    assert read_records(store, "evaluation") == [{"call": 2}]
 
 
-@pytest.mark.parametrize(("method", "suffix"), [("flock", ".lock"), ("lockfile", ".lck")])
-def test_lock_held_by_another_process(store: Path, monkeypatch: pytest.MonkeyPatch, method: str, suffix: str) -> None:
-    monkeypatch.setenv("DWL_LOCK", method)
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(store)], stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE, env=env)
-    try:
-        assert child.stdout is not None and child.stdout.readline().strip() == b"locked"
-        t0 = time.monotonic()
-        with pytest.raises(LockTimeout, match=rf"more than 0.3 s \(lock file .*dwl.h5{suffix}\).*--lock-timeout"):
-            with transaction(store, lock_timeout=0.3):
-                pass
-        assert time.monotonic() - t0 >= 0.3
-    finally:
-        child.communicate(b"\n", timeout=20)
-    assert child.returncode == 0
-    with transaction(store, lock_timeout=1.0) as txn:  # released
-        txn.add_source("bob", "advice")
-    assert read_summary(store).source_names == ("alice", "bob")
-    assert (store.parent / f"dwl.h5{suffix}").exists() == (method == "flock")
+def test_writers_in_threads_each_commit_once(store: Path) -> None:
+    n = 6
+    errors: list[BaseException] = []
+
+    def writer(i: int) -> None:
+        def change(tx) -> None:
+            tx.add_run(make_trace(2, full=False, seed=100 + i))
+            tx.add_points("alice", np.full((1, 5), float(i)), np.zeros((1, 2)))
+            tx.put_record("evaluation", {"writer": i})
+        try:
+            transaction(store, change)
+        except BaseException as e:  # noqa: BLE001 (reported below)
+            errors.append(e)
+
+    threads = [threading.Thread(target=writer, args=(i,)) for i in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    s = read_summary(store)
+    assert [r.run_id for r in s.runs] == list(range(1, n + 1)) and s.version == n + 1
+    assert sorted(r.seed for r in s.runs) == [100 + i for i in range(n)]
+    assert sorted(r["writer"] for r in read_records(store, "evaluation")) == list(range(n))
+    obs, _ = read_points(store, "alice")
+    assert sorted(obs[:, 0]) == list(map(float, range(n)))
+    assert verify(store).problems == ()
 
 
+def test_a_writer_that_always_loses_gives_up_after_its_timeout_having_written_nothing(store: Path) -> None:
+    def change(tx) -> None:
+        transaction(store, lambda other: other.put_record("evaluation", {"by": "other"}))
+        tx.put_record("evaluation", {"by": "loser"})
+
+    refused(raised(LockTimeout, transaction, store, change, timeout=0.05), str(store), "other writers kept committing",
+            code=1)
+    assert {r["by"] for r in read_records(store, "evaluation")} == {"other"}
+
+
+# ---------------------------------------------------------------- what is not a store
 def _random_bytes(p: Path) -> None:
     p.write_bytes(np.random.default_rng(1).bytes(4096))
 
 
-def _hdf5_without_attrs(p: Path) -> None:
+def _old_single_file_store(p: Path) -> None:
     with h5py.File(p, "w") as f:
-        f.create_dataset("x", data=np.arange(3))
-
-
-def _version_99(p: Path) -> None:
-    with h5py.File(p, "w") as f:
-        f.attrs.update(format="dwl-store", schema_version=99)
-
-
-def _truncated(p: Path) -> None:
-    with transaction(p, create=CREATE) as txn:
-        txn.add_source("alice", "teacher")
-        txn.add_points("alice", np.ones((5000, 5)), np.ones((5000, 2)))
-    p.write_bytes(p.read_bytes()[:30000])
+        f.attrs.update(format="dwl-store", schema_version=2)
+        f.create_group("sources")
 
 
 @pytest.mark.parametrize(
     ("make", "words"),
     [
-        (_random_bytes, "not a dwl store (not an HDF5 file)"),
-        (Path.touch, "not a dwl store (not an HDF5 file)"),
-        (Path.mkdir, "is a directory"),
-        (_hdf5_without_attrs, "not a dwl store (no schema_version attribute)"),
-        (_version_99, "schema version 99, but this dwl (0.1.0) reads schema versions 1"),
-        (_truncated, "damaged dwl store"),
+        (_random_bytes, "is a file, not a dwl store (a directory)"),
+        (Path.touch, "is a file, not a dwl store (a directory)"),
+        (_old_single_file_store, "a single-file store of an older dwl, which this dwl does not read"),
     ],
 )
-def test_not_a_store(tmp_path: Path, make, words: str) -> None:
+def test_a_file_is_not_a_store(tmp_path: Path, make, words: str) -> None:
     path = tmp_path / "bad.h5"
     make(path)
-    before = None if path.is_dir() else path.read_bytes()
-    for attempt in (read_summary, lambda p: read_points(p, "alice"), lambda p: read_run(p, 1),
-                    lambda p: transaction(p).__enter__(), lambda p: transaction(p, create=CREATE).__enter__()):
-        with pytest.raises(StoreError) as err:
-            attempt(path)
-        assert words in str(err.value) and str(path) in str(err.value)
-    if before is not None:
-        assert path.read_bytes() == before
-    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    before = path.read_bytes()
+    for attempt in (read_summary, lambda p: read_points(p, "alice"), lambda p: read_run(p, 1), verify, remove,
+                    lambda p: transaction(p, add_source()), lambda p: transaction(p, add_source(), create=CREATE)):
+        refused(raised(StoreError, attempt, path), words, str(path))
+    assert path.read_bytes() == before and sorted(tmp_path.iterdir()) == [path]
+
+
+def test_an_old_single_file_store_given_to_store_is_refused_with_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "dwl.h5"
+    _old_single_file_store(path)
+    before = path.read_bytes()
+    for args in (["info"], ["practice", "--runs", 1], ["demonstrate"], ["check"], ["export", tmp_path / "x.hdf5", "--format", "robomimic"]):
+        refused(dwl(args[0], "--store", path, *args[1:], "-q"), str(path), "a single-file store of an older dwl")
+    assert path.read_bytes() == before
+
+
+def _three_commits(p: Path) -> None:
+    transaction(p, add_source(), create=CREATE)
+    transaction(p, lambda tx: tx.add_points("alice", np.zeros((2, 5)), np.zeros((2, 2))))
+    transaction(p, lambda tx: tx.put_record("evaluation", {}))
+
+
+def _committed_then(edit):
+    """A store of three versions made by this process under another name (a store this process did not write:
+    it reads the edited log afresh), then ``edit``."""
+    def make(p: Path) -> None:
+        made = p.with_name("made")
+        _three_commits(made)
+        shutil.copytree(made, p)
+        edit(p)
+    return make
+
+
+@pytest.mark.parametrize(
+    ("make", "words"),
+    [
+        (Path.mkdir, "not a dwl store"),
+        (lambda p: (p.mkdir(), (p / "notes.txt").write_text("mine")), "not a dwl store"),
+        (lambda p: (p.mkdir(), (p / "log").mkdir()), "not a dwl store"),
+        (_committed_then(lambda p: rewrite_log(p, 1, lambda e: e.update(schema_version=99))),
+         "log/00000000000000000001.json: schema_version: Input should be 3"),
+        (_committed_then(lambda p: rewrite_log(p, 1, lambda e: e.update(format="other"))),
+         "format: Input should be 'dwl-store'"),
+        (_committed_then(lambda p: entries(p)[0].write_bytes(entries(p)[0].read_bytes()[:50])),
+         "log/00000000000000000001.json fails its checksum"),
+        (_committed_then(lambda p: entries(p)[0].unlink()), "the log starts at version 2 without a checkpoint"),
+        (_committed_then(lambda p: entries(p)[1].unlink()), "the log has no entry for version 2"),
+        (_committed_then(lambda p: entries(p)[2].rename(p / "log" / f"{9:020d}.json")), "the log has no entry for version 3"),
+        (_committed_then(lambda p: (lambda e: (e.unlink(), e.mkdir()))(entries(p)[2])),
+         "log/00000000000000000003.json is a directory, not a log entry"),
+    ],
+)
+def test_a_directory_is_read_as_a_store_only_if_its_log_is_sound(tmp_path: Path, make, words: str) -> None:
+    path = tmp_path / "store"
+    make(path)
+    before = tree(path)
+    for attempt in (read_summary, read_all_points, lambda p: transaction(p, add_source("bob")), remove):
+        refused(raised(StoreError, attempt, path), words, str(path))
+    assert tree(path) == before
 
 
 def test_missing_store(tmp_path: Path) -> None:
-    path = tmp_path / "none.h5"
-    for attempt in (read_summary, lambda p: transaction(p).__enter__()):
-        with pytest.raises(StoreError, match="no such store. Create one with `dwl demonstrate --store"):
-            attempt(path)
+    path = tmp_path / "none"
+    for attempt in (read_summary, lambda p: transaction(p, add_source()), remove, verify):
+        refused(raised(StoreError, attempt, path), "no such store. Create one with `dwl demonstrate --store")
     assert list(tmp_path.iterdir()) == []
 
 
-def test_new_store_gets_the_usual_file_mode(tmp_path: Path) -> None:
-    path = tmp_path / "dwl.h5"
-    with transaction(path, create=CREATE):
-        pass
+def test_a_new_store_gets_the_usual_file_modes(tmp_path: Path) -> None:
+    path = tmp_path / "store"
+    transaction(path, lambda tx: (add_source()(tx), tx.add_run(make_trace())), create=CREATE)
     umask = os.umask(0)
     os.umask(umask)
-    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+    dirs = [path, *(p for p in path.rglob("*") if p.is_dir())]
+    files = [p for p in path.rglob("*") if not p.is_dir()]
+    assert sorted(p.name for p in dirs) == ["data", "log", "store", "tmp"]
+    assert {p.parent.name for p in files} == {"log", "data"}
+    assert {p.stat().st_mode & 0o777 for p in dirs} == {0o777 & ~umask}
+    assert {p.stat().st_mode & 0o777 for p in files} == {0o666 & ~umask}
 
 
-def test_orphaned_temp_files_ignored_by_readers_and_removed_by_the_next_writer(store: Path) -> None:
-    orphan = store.parent / ".dwl.h5.ab12cd_9.tmp"  # as mkstemp names them; a killed writer's
-    orphan.write_bytes(b"half-written")
-    other = store.parent / ".dwl.h5.x.ab12cd_9.tmp"  # another store's (dwl.h5.x), kept
-    other.write_bytes(b"not ours")
-    assert read_summary(store).source_names == ("alice",)
-    with transaction(store) as txn:
-        txn.add_source("bob", "advice")
-    assert not orphan.exists() and other.read_bytes() == b"not ours"
-    assert sorted(p.name for p in store.parent.iterdir()) == [".dwl.h5.x.ab12cd_9.tmp", "dwl.h5", "dwl.h5.lock"]
+def test_files_no_version_names_are_ignored_by_readers_and_writers(store: Path) -> None:
+    """A killed writer's leftovers: a half-written data file in tmp/ and in data/, a temporary entry in log/,
+    a stray name; readers and writers see the store as its log says, and `dwl check` lists them as garbage."""
+    transaction(store, lambda tx: tx.add_points("alice", np.ones((3, 5)), np.ones((3, 2))))
+    want = read_all_points(store)
+    for name in ("tmp/0123456789abcdef0123456789abcdef.h5", "data/0123456789abcdef0123456789abcdef.h5",
+                 "log/.tmp-0123456789abcdef", "log/notes.json", "log/00000000000000000009.json.bak"):
+        (store / name).write_bytes(b"half-written")
+    assert read_summary(store).version == 2
+    transaction(store, lambda tx: tx.add_points("alice", np.zeros((1, 5)), np.zeros((1, 2))))
+    got = read_all_points(store)["alice"][0]
+    np.testing.assert_array_equal(got, np.concatenate([want["alice"][0], np.zeros((1, 5))]))
+    integrity = verify(store)
+    assert integrity.problems == ()
+    assert {p.name for p in integrity.garbage} >= {"0123456789abcdef0123456789abcdef.h5", ".tmp-0123456789abcdef"}
 
 
 def test_every_write_records_the_dwl_version(store: Path) -> None:
-    with h5py.File(store, "r+") as f:
-        f.attrs["written_by"] = "0.0.1"
-    assert read_summary(store).written_by == "0.0.1"
-    with transaction(store):
-        pass
+    rewrite_log(store, 1, lambda e: e.update(dwl_version="0.0.1"))
     s = read_summary(store)
-    assert (s.dwl_version, s.written_by) == ("0.1.0", "0.1.0")
+    assert (s.dwl_version, s.written_by) == (__version__, "0.0.1")  # made by this dwl, last written by 0.0.1
+    transaction(store, lambda tx: None)
+    s = read_summary(store)
+    assert (s.dwl_version, s.written_by, s.version) == (__version__, __version__, 2)
+    assert all(json.loads(p.read_bytes().split(b"\n")[0])["dwl_version"] for p in entries(store))
 
 
-_SUMMARY = (read_summary, lambda p: transaction(p).__enter__())
+def _points_store(p: Path) -> None:
+    transaction(p, add_source(), create=CREATE)
+    transaction(p, lambda tx: (tx.add_points("alice", np.zeros((3, 5)), np.zeros((3, 2))), tx.add_run(make_trace())))
+
+
+_SUMMARY = (read_summary, lambda p: transaction(p, lambda tx: tx.summary))
+_POINTS = (read_all_points, lambda p: read_points(p, "alice"), lambda p: transaction(p, lambda tx: tx.points()))
 
 
 @pytest.mark.parametrize(
     ("edit", "readers", "words"),
     [
-        (lambda f: f["sources/alice"].attrs.__setitem__("log_weight", np.nan), _SUMMARY,
-         "source 'alice': attribute log_weight: expected a finite number, got nan"),
-        (lambda f: f["sources/alice"].attrs.__setitem__("log_weight", "heavy"), _SUMMARY,
-         "source 'alice': attribute log_weight: expected a finite number, got 'heavy'"),
-        (lambda f: f["sources/alice/obs"].resize((4, 5)), (*_SUMMARY, read_all_points),
-         "source 'alice': act"),
-        (lambda f: f["sources/alice/act"].__setitem__(1, np.inf), (read_all_points, lambda p: read_points(p, "alice")),
-         "source 'alice': act: contains NaN or infinity (first at index (1, 0))"),
+        (lambda p: rewrite_log(p, 1, lambda e: e["sources"]["alice"].update(log_weight=float("nan"))), _SUMMARY,
+         "sources.alice.log_weight: Input should be a finite number"),
+        (lambda p: rewrite_log(p, 1, lambda e: e["sources"]["alice"].update(log_weight="heavy")), _SUMMARY,
+         "sources.alice.log_weight: Input should be a valid number"),
+        (lambda p: rewrite_log(p, 1, lambda e: e["sources"]["alice"].update(kind="oracle")), _SUMMARY,
+         "sources.alice.kind: Input should be"),
+        (lambda p: rewrite_log(p, 2, lambda e: e["runs"][0].update(run_index=1.5)), _SUMMARY,
+         "runs.0.run_index: Input should be a valid integer"),
+        (lambda p: rewrite_log(p, 2, lambda e: e["runs"][0].update(run_id=7)), _SUMMARY, "numbers its runs [7] after run 0"),
+        (lambda p: rewrite_log(p, 2, lambda e: e.update(colour="red")), _SUMMARY, "colour: Extra inputs are not permitted"),
+        (lambda p: rewrite_log(p, 2, lambda e: e["points"][0].update(source="carol")), _SUMMARY,
+         "names source 'carol', which it does not have"),
+        (lambda p: rewrite_log(p, 2, lambda e: e.update(files={})), _SUMMARY, "which no entry lists"),
+        (lambda p: rewrite_log(p, 1, lambda e: e["settings"]["track"].update(width=-1)), _SUMMARY, "track settings"),
+        (lambda p: rewrite_log(p, 2, lambda e: e["points"][0].update(n=4)), _POINTS,
+         "points/alice/obs: shape (3, 5), expected (4, 5)"),
+        (lambda p: rewrite_data(p, "points/alice/act", lambda f: f["points/alice/act"].__setitem__(1, np.inf)), _POINTS,
+         "points/alice/act: holds NaN or infinity"),
+        (lambda p: rewrite_data(p, "runs/000001/speed", lambda f: f["runs/000001/speed"].__setitem__(2, np.nan)),
+         (lambda p: read_run(p, 1), lambda p: transaction(p, lambda tx: tx.run(1))), "run 1: speed: holds NaN or infinity"),
     ],
 )
-def test_reading_refuses_what_no_writer_writes(store: Path, edit, readers, words: str) -> None:
-    with transaction(store) as txn:
-        txn.add_points("alice", np.zeros((3, 5)), np.zeros((3, 2)))
-    with h5py.File(store, "r+") as f:
-        edit(f)
-    before = store.read_bytes()
-    for attempt in (*readers, lambda p: transaction(p).__enter__()):
-        with pytest.raises(StoreError, match="damaged dwl store") as err:
-            attempt(store)
-        assert str(store) in str(err.value) and "dwl check --store" in str(err.value) and words in str(err.value)
-    assert store.read_bytes() == before
+def test_reading_refuses_what_no_writer_writes(tmp_path: Path, edit, readers, words: str) -> None:
+    """Entries edited by hand and sealed again with their checksums, data files edited and listed again with
+    theirs: every reader refuses the store with one line naming it, the problem and `dwl check`, and
+    `dwl check` calls it damaged."""
+    from dwl_cli.app.check import check_store
+
+    path = tmp_path / "store"
+    _points_store(path)
+    edit(path)
+    before = tree(path)
+    for attempt in readers:
+        refused(raised(StoreError, attempt, path), str(path), "damaged dwl store", words, f"`dwl check --store {path}`")
+    assert tree(path) == before
+    assert check_store(path).problems
 
 
-def test_reading_a_run_refuses_nan(store: Path) -> None:
-    with transaction(store) as txn:
-        txn.add_run(make_trace())
-    with h5py.File(store, "r+") as f:
-        f["runs/000001/speed"][2] = np.nan
-    with pytest.raises(StoreError, match=r"stored run 1: .*speed: contains NaN or infinity \(first at index \(2,\)\)"):
-        read_run(store, 1)
-
-
-def test_ctrl_c_while_the_temp_file_is_made_arrives_after_it_is_named() -> None:
-    """The transaction's temp file is made with SIGINT held, so the cleanup always knows its name."""
-    import os
-    import signal
-
-    from dwl_cli.store.signals import sigint_deferred
-
-    reached = []
-    with pytest.raises(KeyboardInterrupt):
-        with sigint_deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)  # the signal is caught now, and held
-            reached.append("end of block")
-    assert reached == ["end of block"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-
-
-def test_a_store_another_process_created_meanwhile_is_appended_to_only_for_its_own_track(tmp_path: Path):
-    """The loser of a create race (issue 15, item 1) sees the winner's store: refused for another track or
-    robot, an append like any other for the same (and then it does not choose the store's policy)."""
+def test_a_store_another_process_created_meanwhile_is_appended_to_only_for_its_own_track(tmp_path: Path) -> None:
+    """The loser of a create race sees the winner's store: refused for another track or robot, an append like
+    any other for the same (and then it does not choose the store's policy)."""
     from dwl_cli.io.loaders import load_track
 
-    path = tmp_path / "new.h5"
+    path = tmp_path / "new"
     robot = RobotConfig()
     paper, chicane = load_track("paper"), load_track("chicane")
-    with transaction(path, create=(paper, robot, PolicyConfig(bandwidth=0.05))) as tx:  # the winner
-        assert tx.created
-    before = path.read_bytes()
+    assert transaction(path, lambda tx: tx.created, create=(paper, robot, PolicyConfig(bandwidth=0.05)))  # the winner
+    before = tree(path)
     for track, bot in ((chicane, robot), (paper, RobotConfig(v_max=2.0))):
-        with pytest.raises(InputError, match="another process created this store while this one waited") as e:
-            with transaction(path, create=(track, bot, PolicyConfig(bandwidth=0.05))):
-                pass
-        assert "track 'paper'" in str(e.value) and "\n" not in str(e.value)
-        assert path.read_bytes() == before
-    with transaction(path, create=(paper, robot, PolicyConfig(bandwidth=0.05))) as tx:  # the same domain: an append
-        assert not tx.created
+        refused(raised(InputError, transaction, path, add_source(), create=(track, bot, PolicyConfig(bandwidth=0.05))),
+                str(path), "another process created this store meanwhile, for another track or robot")
+        assert tree(path) == before
+    assert not transaction(path, lambda tx: tx.created, create=(paper, robot, PolicyConfig(bandwidth=0.2)))
+    assert read_summary(path).policy.bandwidth == 0.05
 
 
-# ---------------------------------------------------------------- a damaged store is refused by writers, not copied forward
+def test_a_processs_cached_state_is_not_reused_after_a_restore(store: Path, tmp_path: Path) -> None:
+    """A backup restored with a plain copy (of another history at the version this process last committed, then
+    of an older version) is what the next commit of this process builds on."""
+    backup, other = tmp_path / "backup", tmp_path / "other"
+    shutil.copytree(store, backup)  # version 1
+    shutil.copytree(store, other)
+    transaction(store, lambda tx: tx.add_run(make_trace(2, full=False, seed=1)))  # this process's version 2
+    transaction(other, lambda tx: tx.add_run(make_trace(5, full=False, seed=2)))  # another version 2
+    for restored in (other, backup):
+        shutil.rmtree(store)
+        shutil.copytree(restored, store)
+        want = read_summary(restored)
+        transaction(store, lambda tx: tx.put_record("evaluation", {"after": "restore"}))
+        s = read_summary(store)
+        assert s.runs == want.runs and s.version == want.version + 1
+        assert read_records(store, "evaluation") == [*read_records(restored, "evaluation"), {"after": "restore"}]
+        assert verify(store).problems == ()
+
+
+def test_a_store_a_python_user_holds_open_in_h5py_is_read_and_committed_beside_it(tmp_path: Path) -> None:
+    """A notebook's ``h5py.File`` on a data file (HDF5's file locking by default) left open in the process
+    that calls dwl: HDF5 refuses a second opening of a file with other locking flags; dwl reads it anyway,
+    commits beside it, and the handle keeps reading the same file."""
+    path = tmp_path / "store"
+    transaction(path, lambda tx: (add_source()(tx), tx.add_points("alice", np.ones((3, 5)), np.ones((3, 2)))),
+                create=CREATE)
+    (name,) = (path / "data").iterdir()
+    for locking in (None, True, "best-effort", False):
+        with h5py.File(name, "r", **({} if locking is None else {"locking": locking})) as f:
+            n = read_summary(path).sources[0].n_points
+            assert len(read_points(path, "alice")[0]) == n
+            transaction(path, lambda tx: tx.add_points("alice", np.ones((3, 5)), np.ones((3, 2))))
+            assert len(read_points(path, "alice")[0]) == n + 3 and f["points/alice/obs"].shape == (3, 5)
+    assert verify(path).problems == ()
+
+
+# ---------------------------------------------------------------- the log's checkpoints and the packing of points
+@pytest.mark.slow
+def test_a_checkpoint_is_a_shortcut_that_gives_the_same_state_as_the_log(store: Path) -> None:
+    """Every CHECKPOINT_EVERY versions the committer writes a checkpoint; a reader given a damaged one reads the
+    log instead, and the same state; without any checkpoint the log is read whole, and a writer continues it."""
+    for i in range(CHECKPOINT_EVERY + 5):  # records only: no data files
+        transaction(store, lambda tx, i=i: tx.put_record("evaluation", {"i": i}))
+    checkpoint = store / "log" / f"{CHECKPOINT_EVERY:020d}.checkpoint.json"
+    assert [p.name for p in (store / "log").glob("*.checkpoint.json")] == [checkpoint.name]
+
+    def state(p: Path):
+        with snapshot(p) as snap:
+            return snap.summary(), snap.records("evaluation")
+
+    want = state(store)
+    assert want[0].version == CHECKPOINT_EVERY + 6 and [r["i"] for r in want[1]] == list(range(CHECKPOINT_EVERY + 5))
+    good = checkpoint.read_bytes()
+    damages = {
+        "cut short": lambda: checkpoint.write_bytes(good[:100]),
+        "a value changed": lambda: checkpoint.write_bytes(good.replace(b'{"i":3}', b'{"i":4}', 1)),
+        "empty": lambda: checkpoint.write_bytes(b""),
+        "larger than an entry may be": lambda: os.truncate(checkpoint, ENTRY_LIMIT + 1),
+        "a directory": lambda: (checkpoint.unlink(), checkpoint.mkdir()),
+        "a FIFO": lambda: (checkpoint.unlink(), os.mkfifo(checkpoint)) if hasattr(os, "mkfifo") else None,
+        "another version's, sealed": lambda: checkpoint.write_bytes(
+            seal(good.split(b"\n")[0].replace(b'"version":64', b'"version":63', 1))),
+    }
+    assert b'{"i":3}' in good and b'"version":64' in good
+    for what, damage in damages.items():
+        damage()
+        assert state(store) == want, what
+        assert any(checkpoint.name in p for p in verify(store).problems), what
+        if checkpoint.is_dir():
+            checkpoint.rmdir()
+        else:
+            checkpoint.unlink()
+        checkpoint.write_bytes(good)
+    checkpoint.unlink()
+    assert state(store) == want
+    transaction(store, lambda tx: tx.put_record("evaluation", {"i": "last"}))
+    assert state(store)[0].version == want[0].version + 1 and verify(store).problems == ()
+
+
+@pytest.mark.slow
+def test_points_in_many_files_are_packed_into_one_at_a_checkpoint_and_read_the_same(store: Path) -> None:
+    """Every commit adds a few points in its own data file; the commit at the second checkpoint, with the points
+    in more than PACK_FILES files, writes them all into its file: the next version reads the same points, from
+    one file, and every earlier version's files become garbage."""
+    rng = np.random.default_rng(5)
+    transaction(store, lambda tx: tx.add_source("bob", "advice"))
+    for version in range(3, 2 * CHECKPOINT_EVERY):
+        obs, act = rng.random((3, 5)), rng.random((3, 2))
+        transaction(store, lambda tx, o=obs, a=act, v=version: tx.add_points(("alice", "bob")[v % 2], o, a))
+    before, origins = read_all_points(store), read_point_origins(store)
+    files_before = {p.file for p in verify(store).state.points}
+    assert len(files_before) > PACK_FILES
+    transaction(store, lambda tx: tx.add_points("alice", np.zeros((1, 5)), np.zeros((1, 2))))
+    integrity = verify(store)
+    assert integrity.problems == () and integrity.state.version == 2 * CHECKPOINT_EVERY
+    assert len({p.file for p in integrity.state.points}) == 1
+    assert {f"data/{p.name}" for p in integrity.garbage} >= files_before
+    after = read_all_points(store)
+    np.testing.assert_array_equal(after["alice"][0], np.concatenate([before["alice"][0], np.zeros((1, 5))]))
+    np.testing.assert_array_equal(after["bob"][0], before["bob"][0])
+    np.testing.assert_array_equal(after["bob"][1], before["bob"][1])
+    np.testing.assert_array_equal(read_point_origins(store)["bob"][0], origins["bob"][0])
+    for p in integrity.garbage:  # what `dwl check --repair` may remove: the store reads the same without it
+        p.unlink()
+    for name, (obs, act) in read_all_points(store).items():
+        np.testing.assert_array_equal(obs, after[name][0])
+
+
+# ---------------------------------------------------------------- removing a store
+def test_remove_deletes_a_store_and_refuses_what_is_not_one(store: Path, tmp_path: Path) -> None:
+    transaction(store, lambda tx: tx.add_run(make_trace()))
+    remove(store)
+    assert not store.exists() and sorted(tmp_path.iterdir()) == []
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("not a store")
+    refused(raised(StoreError, remove, mine), str(mine), "not a dwl store")
+    assert (mine / "thesis.tex").read_text() == "not a store"
+
+
+# ---------------------------------------------------------------- a damaged store is refused by writers, not added to
 SHORT_TRACK = """name = "short"
 width = 0.8
 [start]
@@ -418,98 +673,53 @@ length = 0.5
 def made(tmp_path_factory) -> Path:
     """Made by the command line on a short track: a demonstration by source T (run 1, with a key log) and a
     practice run without advice (run 2, with the learner's datasets) and its empty feedback record."""
-    from helpers import dwl
-
     d = tmp_path_factory.mktemp("made")
     (d / "short.toml").write_text(SHORT_TRACK)
-    path = d / "dwl.h5"
+    path = d / "store"
     assert dwl("demonstrate", "--store", path, "--track", d / "short.toml", "--seed", 1, "-q").exit_code == 0
     assert dwl("practice", "--store", path, "--runs", 1, "--advisor", "none", "-q").exit_code == 0
-    with h5py.File(path, "r") as f:
-        assert {"keys", "chosen", "p"} <= {*f["runs/000001"], *f["runs/000002"]} and "feedback" in f["records"]
+    assert [r.kind for r in read_summary(path).runs] == ["demonstration", "practice"]
     return path
 
 
 @pytest.fixture
-def damaged_copy(made: Path, tmp_path: Path):
-    """``damaged_copy(edit)``: a copy of ``made`` changed by ``edit(h5py.File)``, and its bytes."""
-    def make(edit) -> tuple[Path, bytes]:
-        path = tmp_path / "dwl.h5"
-        path.write_bytes(made.read_bytes())
-        with h5py.File(path, "r+") as f:
-            edit(f)
-        return path, path.read_bytes()
-    return make
+def made_copy(made: Path, tmp_path: Path) -> Path:
+    path = tmp_path / "store"
+    shutil.copytree(made, path)
+    return path
 
 
-def _retyped(name: str, dtype: str):
-    """Dataset ``name`` rewritten with another dtype, chunked and resizable as a writer makes it."""
-    def edit(f: h5py.File) -> None:
-        data = f[name][()]
-        del f[name]
-        data = np.zeros(data.shape) if data.dtype == object else data.astype(dtype)  # keys: numbers
-        f.create_dataset(name, data=data, chunks=True, maxshape=(None, *data.shape[1:]))
-    return edit
+def _data_file_of(path: Path, key: str) -> Path:
+    for p in sorted((path / "data").iterdir()):
+        with h5py.File(p, "r") as f:
+            if key in f:
+                return p
+    raise AssertionError(key)
 
 
-def _attr(group: str, name: str, value):
-    return lambda f: f[group].attrs.__setitem__(name, value)
+def _flip(p: Path, at: float = 0.5) -> None:
+    data = bytearray(p.read_bytes())
+    data[int(len(data) * at)] ^= 0x10
+    p.write_bytes(bytes(data))
 
 
-def set_run_attr(f: h5py.File, run_id: int, name: str, value) -> None:
-    """Set attribute ``name`` of run ``run_id`` (kept in its row of the run index) by hand."""
-    import json
-
-    from dwl_cli.store import index
-
-    rows = index.rows(f)
-    row = json.loads(rows[run_id - 1])
-    rows[run_id - 1] = json.dumps({**row, name: value(row[name]) if callable(value) else value}).encode()
-    index.rewrite(f, rows)
+def _damaged(edit, of: str | None = None):
+    """A damage: ``edit(file)`` of the data file holding dataset ``of`` (or of the store, if None); the damage's
+    words are the file's name in the store."""
+    def damage(p: Path) -> str:
+        f = _data_file_of(p, of) if of else p
+        edit(f)
+        return str(f.relative_to(p)) if of else ""
+    return damage
 
 
-def _run_attr(run_id: int, name: str, value):
-    return lambda f: set_run_attr(f, run_id, name, value)
-
-
-def _delete(name: str):
-    return lambda f: f.__delitem__(name)
-
-
-def _as_dataset(name: str):
-    def edit(f: h5py.File) -> None:
-        del f[name]
-        f.create_dataset(name, data=np.zeros(3))
-    return edit
-
-
-def _contiguous(name: str):
-    """Dataset ``name`` rewritten with the same values, not chunked (so it cannot grow)."""
-    def edit(f: h5py.File) -> None:
-        data = f[name][()]
-        del f[name]
-        f.create_dataset(name, data=data)
-    return edit
-
-
-def _external(name: str):
-    """Dataset ``name`` rewritten with its data in a raw file beside the store (h5py's ``external=``)."""
-    def edit(f: h5py.File) -> None:
-        data = f[name][()]
-        del f[name]
-        raw = Path(f.filename).with_name(name.replace("/", "_") + ".raw")
-        f.create_dataset(name, data=data, external=[(str(raw), 0, h5py.h5f.UNLIMITED)])
-    return edit
-
-
-def _soft_link(name: str):
-    """Dataset ``name`` moved to /elsewhere, with a soft link to it in its place."""
-    def edit(f: h5py.File) -> None:
-        f.move(name, "/elsewhere")
-        f[name] = h5py.SoftLink("/elsewhere")
-    return edit
-
-
+DAMAGE = {
+    "a byte of a data file flipped": _damaged(_flip, "runs/000002/p"),
+    "a data file missing": _damaged(Path.unlink, "runs/000001/obs"),
+    "a data file cut short": _damaged(lambda f: f.write_bytes(f.read_bytes()[:-100]), "runs/000001/obs"),
+    "a byte of a log entry flipped": lambda p: (_flip(entries(p)[0], 0.3), "log/00000000000000000001.json")[1],
+    "a log entry missing": lambda p: (entries(p)[0].unlink(), "the log starts at version 2 without a checkpoint")[1],
+}
 WRITERS = {
     "practice": ["practice", "--runs", 1, "-q"],
     "demonstrate": ["demonstrate", "-q"],
@@ -517,399 +727,44 @@ WRITERS = {
     "relearn-weights --save": ["relearn-weights", "--runs", 1, "--repeats", 1, "--save", "-q"],
     "evaluate": ["evaluate", "--runs", 1, "-q"],
 }
-DAMAGE = {
-    "point dataset of another dtype": (_retyped("sources/T/origin_run", "f8"),
-                                       "source 'T': origin_run has dtype float64, expected int64"),
-    "run dataset of another dtype": (_retyped("runs/000002/p", "f4"), "run 2: p has dtype float32, expected float64"),
-    "float where an integer attribute": (_attr("sources/T", "order", 0.0),
-                                         "source 'T': attribute order: expected an integer, got 0.0"),
-    "float run attribute": (_run_attr(1, "run_index", 1.0),
-                            "run 1: attribute run_index: expected an integer, got 1.0"),
-    "missing group": (_delete("records"), "store: group /records is missing"),
-    "group replaced by a dataset": (_as_dataset("sources"), "store: /sources is a dataset, expected a group"),
-    "points in external storage": (_external("sources/T/obs"), "source 'T': obs keeps its data in external files"),
-    "unchunked dataset a writer resizes": (_contiguous("sources/T/act"),
-                                           "source 'T': act is not chunked with unlimited rows"),
-    "soft link where a dataset should be": (_soft_link("runs/000001/obs"),
-                                            "run 1: obs is a soft link to '/elsewhere', expected a dataset"),
-}
 
 
 @pytest.mark.parametrize("damage", DAMAGE)
 @pytest.mark.parametrize("writer", WRITERS)
-def test_every_writer_refuses_a_damaged_store_and_leaves_it_as_it_was(damaged_copy, writer: str, damage: str) -> None:
-    """Issue 15, item 6: exit 2, one line naming the store and the field (and `dwl check`), nothing written."""
-    from helpers import dwl, refused
-
-    edit, words = DAMAGE[damage]
-    path, before = damaged_copy(edit)
-    refused(dwl(*WRITERS[writer][:1], "--store", path, *WRITERS[writer][1:]), str(path), "damaged dwl store", words,
-            f"`dwl check --store {path}`")
-    assert path.read_bytes() == before
-    assert not [p for p in path.parent.iterdir() if p.name.endswith(".tmp")]
+def test_every_writer_refuses_a_damaged_store_and_leaves_it_as_it_was(made_copy: Path, writer: str, damage: str) -> None:
+    """Exit 2, one line naming the store and the problem (and `dwl check`), nothing written."""
+    words = DAMAGE[damage](made_copy)
+    before = tree(made_copy)
+    refused(dwl(*WRITERS[writer][:1], "--store", made_copy, *WRITERS[writer][1:]), str(made_copy), "damaged dwl store",
+            words, f"`dwl check --store {made_copy}`")
+    assert tree(made_copy) == before
 
 
 def _dtype_elsewhere(name: str) -> str:
     return "f8" if name in ("origin_run", "origin_step", "chosen", "keys") else "f4"
 
 
-SCHEMA_DATASETS = [("sources/T", "source 'T'", n) for n in POINT_SETS] + [
-    ("runs/000002", "run 2", n) for n in (*RUN_ARRAYS, *LEARNER_ARRAYS)] + [("runs/000001", "run 1", "keys")]
+SCHEMA_DATASETS = [f"points/T/{n}" for n in POINT_SETS] + [
+    f"runs/000002/{n}" for n in (*RUN_ARRAYS, *LEARNER_ARRAYS)] + ["runs/000001/keys"]
 
 
-@pytest.mark.parametrize(("group", "where", "name"), SCHEMA_DATASETS, ids=[f"{g}/{n}" for g, _, n in SCHEMA_DATASETS])
-def test_every_dataset_of_the_schema_of_another_dtype_is_refused_and_listed_by_check(
-        damaged_copy, group: str, where: str, name: str) -> None:
-    """Every dataset of the schema (:mod:`dwl_cli.store.schema`), stored with another dtype: a transaction refuses
-    the store before it yields, and `dwl check` lists the same problem (the two share the check)."""
-    from helpers import refused
-
-    from dwl_cli.app.check import check_store
-
-    path, before = damaged_copy(_retyped(f"{group}/{name}", _dtype_elsewhere(name)))
-    with pytest.raises(StoreError) as err:
-        with transaction(path):
-            pytest.fail("the transaction yielded")
-    refused(err, str(path), f"{where}: {name} has dtype")
-    assert path.read_bytes() == before
-    problem = str(err.value).split("damaged dwl store: ")[1].split("; no dwl writes that")[0]
-    assert problem in check_store(path).problems
-
-
-INT_ATTRS = [("sources/T", "source 'T'", "order"), ("sources/T", "source 'T'", "introduced_run")] + [
-    ("runs/000001", "run 1", n) for n, t in RUN_SCALARS.items() if t is int and n != "seed"]  # a run's: its index row
-
-
-@pytest.mark.parametrize(("group", "where", "name"), INT_ATTRS, ids=[f"{g}@{n}" for g, _, n in INT_ATTRS])
-def test_a_float_where_the_schema_has_an_integer_attribute_is_refused_and_listed_by_check(
-        damaged_copy, group: str, where: str, name: str) -> None:
-    from helpers import refused
-
+@pytest.mark.parametrize("key", SCHEMA_DATASETS)
+def test_every_dataset_of_the_schema_of_another_dtype_is_refused_and_listed_by_check(made_copy: Path, key: str) -> None:
+    """Every dataset of the schema (:mod:`dwl_cli.store.schema`), rewritten with another dtype in a data file
+    the catalog then lists with its new checksum: the reader of that dataset refuses the store, and `dwl check`
+    lists the dataset."""
     from dwl_cli.app.check import check_store
 
     def edit(f: h5py.File) -> None:
-        if group.startswith("runs/"):
-            set_run_attr(f, int(group[5:]), name, float)
-        else:
-            f[group].attrs[name] = float(f[group].attrs[name])
+        data = f[key][()]
+        del f[key]
+        f.create_dataset(key, data=data.astype(_dtype_elsewhere(key.rsplit("/", 1)[1])), fletcher32=True)
 
-    path, before = damaged_copy(edit)
-    for attempt in (read_summary, lambda p: transaction(p).__enter__()):
-        refused(raised(StoreError, attempt, path), str(path), f"{where}: attribute {name}: expected an integer, got")
-    assert path.read_bytes() == before
-    assert any(p.startswith(f"{where}: attribute {name}: expected an integer") for p in check_store(path).problems)
-
-
-# ---------------------------------------------------------------- a commit costs what it reads and writes (issue 16, item 4)
-def _sealed(path: Path) -> bool:
-    """Whether readers trust ``path`` as its last commit left it (:mod:`dwl_cli.store.seal`)."""
-    from dwl_cli.store import access
-
-    with h5py.File(path, "r", locking=False) as f:
-        return access.trusted(f, Path(os.path.realpath(path)), os.fstat(f.id.get_vfd_handle()))
-
-
-def test_a_commit_seals_the_store_and_any_other_change_breaks_the_seal(store: Path, tmp_path: Path) -> None:
-    import shutil
-
-    assert _sealed(store) and (store.parent / "dwl.h5.lock").read_text().startswith("dwl-seal 1 ")
-    with h5py.File(store, "r+") as f:
-        f.attrs["written_by"] = f.attrs["written_by"]  # the same value, written by another program
-    assert not _sealed(store)
-    with transaction(store):
-        pass
-    assert _sealed(store)
-    copy = tmp_path / "copy.h5"
-    shutil.copyfile(store, copy)
-    assert not _sealed(copy)
-    os.chmod(store, 0o640)  # changes the file's ctime, as any write does
-    assert not _sealed(store)
-    with transaction(store):
-        pass
-    (store.parent / "dwl.h5.lock").write_text("dwl-seal 1 0 0 0 0 0\n")
-    assert not _sealed(store)
-
-
-def test_a_commit_on_a_sealed_store_reads_only_what_it_uses(store: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """No run group is opened for the summary of a sealed store, and a commit reads no run it does not ask
-    for; a store changed by another program is checked in full again, every run read."""
-    from dwl_cli.store import commit, reader
-
-    with transaction(store) as txn:
-        for i in range(5):
-            txn.add_run(make_trace(seed=i))
-    calls: list[str] = []
-    run_attrs, run_of = reader._run_attrs, commit.run_of
-    monkeypatch.setattr(reader, "_run_attrs", lambda *a: calls.append("attrs") or run_attrs(*a))
-    monkeypatch.setattr(commit, "run_of", lambda *a: calls.append("run") or run_of(*a))
-    assert [r.run_id for r in read_summary(store).runs] == [1, 2, 3, 4, 5]
-    with transaction(store) as txn:
-        assert txn.next_run_id() == 6 and len(txn.summary.runs) == 5
-        txn.put_record("evaluation", {"runs": 5})
-        txn.add_run(make_trace(seed=9))
-    assert calls == []
-    assert read_summary(store).runs[-1].run_id == 6 and read_records(store, "evaluation") == [{"runs": 5}]
-    with h5py.File(store, "r+") as f:
-        f.attrs["written_by"] = f.attrs["written_by"]
-    with transaction(store):
-        pass
-    assert calls.count("run") == 6 and calls.count("attrs") >= 6
-
-
-def test_the_run_index_holds_the_runs_attributes(store: Path) -> None:
-    """Version 2: a run's attributes are its row of the run index, and only there; a row edited by hand is
-    read as it says when no dwl writer refuses it, and refused (and listed by check) when no dwl writes it."""
-    import json
-
-    from dwl_cli.app.check import check_store
-    from dwl_cli.store import index
-
-    with transaction(store) as txn:
-        txn.add_run(make_trace())
-    with h5py.File(store, "r") as f:
-        row = json.loads(index.rows(f)[0])
-        assert dict(f["runs/000001"].attrs) == {}
-    assert row["seed"] == str(2**100 + 7) and row["reward"] == -3.5 and json.loads(row["extra"]) == {"note": "x"}
-    assert sorted(row) == sorted([*RUN_SCALARS, "extra", "source", "source_names", "track"])
-    with h5py.File(store, "r+") as f:
-        set_run_attr(f, 1, "reward", -3.25)
-    assert read_summary(store).runs[0].reward == read_run(store, 1).episode.reward == -3.25
-    with h5py.File(store, "r+") as f:
-        set_run_attr(f, 1, "steps", 4.0)
-        f["runs/000001"].attrs["steps"] = 4
-    before = store.read_bytes()
-    for attempt in (read_summary, lambda p: read_run(p, 1), lambda p: transaction(p).__enter__()):
-        refused(raised(StoreError, attempt, store), "damaged dwl store", "run 1: attribute steps: expected an integer, got 4.0")
-    assert store.read_bytes() == before
-    problems = check_store(store).problems
-    assert "run 1: attribute steps: expected an integer, got 4.0" in problems
-    assert "run 1: its group has attributes ['steps'], which version 2 keeps in the run index" in problems
-
-
-def _index_problems(problems) -> list[str]:
-    return [p for p in problems if p.startswith("run_index") or "run index" in p or "dataset run_index" in p]
-
-
-def test_a_version_1_store_is_read_and_gets_its_run_index_at_its_next_write(store: Path) -> None:
-    import json
-
-    from dwl_cli.app.check import check_store
-    from dwl_cli.store import index
-
-    with transaction(store) as txn:
-        txn.add_run(make_trace())
-        txn.add_run(make_trace(seed=8))
-    with h5py.File(store, "r+") as f:  # the store as a dwl of schema version 1 wrote it
-        for i, text in enumerate(index.rows(f)):
-            f[f"runs/{i + 1:06d}"].attrs.update(json.loads(text))
-        del f["run_index"]
-        f.attrs["schema_version"] = 1
-    s = read_summary(store)
-    assert s.schema_version == 1 and [r.run_id for r in s.runs] == [1, 2]
-    assert not _index_problems(check_store(store).problems)
-    with transaction(store) as txn:
-        assert txn.add_run(make_trace(seed=9)) == 3
-    s = read_summary(store)
-    assert s.schema_version == SCHEMA_VERSION == 2 and [r.run_id for r in s.runs] == [1, 2, 3] and _sealed(store)
-    assert not _index_problems(check_store(store).problems)
-    with h5py.File(store, "r") as f:
-        assert len(index.rows(f)) == 3 and f["run_index"].maxshape == (None,)
-        assert [dict(f[f"runs/{k}"].attrs) for k in f["runs"]] == [{}, {}, {}]  # the attributes moved
-
-
-_OPS = st.lists(st.one_of(
-    st.tuples(st.just("write"), st.integers(0, 30_000), st.binary(min_size=1, max_size=9000)),
-    st.tuples(st.just("read"), st.integers(0, 30_000), st.integers(0, 9000)),
-    st.tuples(st.just("truncate"), st.integers(0, 30_000), st.just(0)),
-), max_size=25)
-
-
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(base=st.binary(max_size=20_000), ops=_OPS)
-def test_the_overlay_is_the_store_file_with_the_writes_on_top(tmp_path: Path, base: bytes, ops) -> None:
-    """What HDF5 reads through the overlay is what a file would hold, and the commit's copy of the store file
-    with the overlay's pages written over it is that file (:mod:`dwl_cli.store.overlay`)."""
-    from dwl_cli.store.overlay import Copier, Overlay, patch
-
-    src, ref = tmp_path / "store", tmp_path / "reference"
-    src.write_bytes(base)
-    ref.write_bytes(base)
-    fd = os.open(src, os.O_RDONLY)
-    try:
-        over, want = Overlay(fd, len(base)), open(ref, "r+b", buffering=0)  # a file: truncate may extend it
-        for op, pos, arg in ops:
-            over.seek(pos)
-            want.seek(pos)
-            if op == "write":
-                assert over.write(arg) == want.write(arg)
-            elif op == "read":
-                buf = bytearray(arg)
-                n = over.readinto(buf)
-                assert bytes(buf[:n]) == want.read(arg)
-            else:
-                over.truncate(pos)
-                want.truncate(pos)
-            assert over.size == os.fstat(want.fileno()).st_size
-        want.close()
-        dst = tmp_path / "copy"
-        out = os.open(dst, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
-        try:
-            Copier(out, fd, len(base)).wait()
-            patch(out, over)
-        finally:
-            os.close(out)
-        assert dst.read_bytes() == ref.read_bytes() and src.read_bytes() == base
-    finally:
-        os.close(fd)
-
-
-@pytest.mark.parametrize("how", ["copy_file_range", "read/write"])
-def test_the_copy_falls_back_where_the_file_system_cannot_clone(tmp_path: Path, monkeypatch, how: str) -> None:
-    import errno
-
-    from dwl_cli.store import overlay
-
-    data = np.random.default_rng(1).bytes(3 * overlay._STEP // 2)
-    (tmp_path / "a").write_bytes(data)
-    monkeypatch.setattr(overlay, "_clone", lambda dst, src: False)
-    if how == "read/write":
-        def no_range(*a):
-            raise OSError(errno.EXDEV, os.strerror(errno.EXDEV))
-
-        monkeypatch.setattr(os, "copy_file_range", no_range)
-    src = os.open(tmp_path / "a", os.O_RDONLY)
-    dst = os.open(tmp_path / "b", os.O_RDWR | os.O_CREAT, 0o600)
-    try:
-        assert overlay.Copier(dst, src, len(data)).wait() == how
-    finally:
-        os.close(src)
-        os.close(dst)
-    assert (tmp_path / "b").read_bytes() == data
-
-
-@given(numbers=st.sets(st.integers(1, 999_999), max_size=40), track_order=st.booleans())
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-def test_the_last_member_by_name_is_the_highest_record_number(tmp_path: Path, numbers: set[int], track_order: bool) -> None:
-    """put_record numbers the next record from the group's last name in HDF5's name index (read from its end,
-    not every name): for six-digit numbers that is the highest, whatever order they were made in."""
-    from dwl_cli.store.schema import number_key
-    from dwl_cli.store.values import last_member
-
-    with h5py.File(tmp_path / f"n{len(numbers)}.h5", "w", track_order=track_order) as f:
-        g = f.create_group("kind", track_order=track_order)
-        for n in sorted(numbers, key=lambda n: (n * 7919) % 1_000_003):  # not in order
-            g.create_group(number_key(n))
-        assert last_member(g) == (number_key(max(numbers)) if numbers else None)
-
-
-def test_stored_of_says_what_h5py_says_of_every_layout(tmp_path: Path) -> None:
-    """stored_of reads no creation property list for a dataset whose data have an address in the file
-    (contiguous, in the file); every other layout is read from it: the same answers as h5py's own."""
-    from dwl_cli.store.values import stored_of
-
-    with h5py.File(tmp_path / "l.h5", "w") as f:
-        f.create_dataset("contiguous", data=np.arange(10.0))
-        f.create_dataset("empty", shape=(0, 5), dtype="f8")
-        f.create_dataset("chunked", data=np.arange(10.0), chunks=(5,), maxshape=(None,))
-        f.create_dataset("filtered", data=np.arange(10.0), chunks=(5,), compression="gzip")
-        f.create_dataset("external", shape=(4,), dtype="f8", external=[(str(tmp_path / "x.raw"), 0, h5py.h5f.UNLIMITED)])
-        dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
-        dcpl.set_layout(h5py.h5d.COMPACT)
-        h5py.h5d.create(f.id, b"compact", h5py.h5t.IEEE_F64LE, h5py.h5s.create_simple((4,)), dcpl=dcpl)
-        layout = h5py.VirtualLayout(shape=(10,), dtype="f8")
-        layout[:] = h5py.VirtualSource(f["contiguous"])
-        f.create_virtual_dataset("virtual", layout)
-        for name, ds in f.items():
-            s = stored_of(ds)
-            assert (s.shape, s.chunked, s.maxshape) == (ds.shape, ds.chunks is not None, ds.maxshape), name
-            assert s.compressed == (ds.compression is not None), name
-            assert bool(s.outside) == (ds.is_virtual or bool(ds.external)), name
-
-
-@pytest.mark.parametrize("userblock", [0, 512])
-def test_values_read_from_the_file_descriptor_are_h5pys(tmp_path: Path, userblock: int) -> None:
-    """Given the file's descriptor, values_of reads a contiguous dataset's bytes where HDF5 says they lie
-    (past a user block too, in either byte order): the values h5py reads; every other layout is read by
-    HDF5 as before."""
-    from dwl_cli.store.values import stored_of, values_of
-
-    path = tmp_path / "v.h5"
-    rng = np.random.default_rng(3)
-    with h5py.File(path, "w", userblock_size=userblock) as f:
-        f.create_dataset("f8", data=rng.normal(size=(7, 5)))
-        f.create_dataset("big_endian", data=rng.normal(size=6).astype(">f8"))
-        f.create_dataset("i16", data=rng.integers(-5, 5, 9).astype(np.int16))
-        f.create_dataset("chunked", data=rng.normal(size=10), chunks=(4,), maxshape=(None,))
-        f.create_dataset("filtered", data=np.arange(10.0), chunks=(5,), compression="gzip")
-        f.create_dataset("scalar", data=2.5)
-    with h5py.File(path, "r") as f:
-        fd = f.id.get_vfd_handle()
-        for name, ds in f.items():
-            s = stored_of(ds)
-            assert (s.offset is not None) == (name in ("f8", "big_endian", "i16", "scalar")), name
-            got = values_of(ds, s, fd)
-            assert got.dtype == ds.dtype and np.array_equal(got, ds[()]), name
-            assert name == "scalar" or (got.flags.writeable and got.flags.c_contiguous)
-
-
-def test_a_short_read_from_the_descriptor_is_not_taken(tmp_path: Path) -> None:
-    """Fewer bytes from the descriptor than the dataset needs (here: an offset 8 bytes before the file's
-    end): values_of does not take them; HDF5 reads the dataset."""
-    import dataclasses
-
-    from dwl_cli.store.values import stored_of, values_of
-
-    path = tmp_path / "s.h5"
-    with h5py.File(path, "w") as f:
-        f.create_dataset("a", data=np.arange(100.0))
-    with h5py.File(path, "r") as f:
-        ds = f["a"]
-        s = dataclasses.replace(stored_of(ds), offset=path.stat().st_size - 8)
-        assert np.array_equal(values_of(ds, s, f.id.get_vfd_handle()), np.arange(100.0))
-
-
-def test_a_process_reuses_the_runs_its_last_commit_sealed_only_while_nothing_wrote_since(
-        practiced: Path, copy_store, tmp_path: Path) -> None:
-    """`dwl practice --runs N` commits N times: from the second on, a transaction takes the runs its
-    process's last commit sealed instead of parsing the run index, but only while the file has that
-    seal's stamp; what it takes is what parsing gives."""
-    from helpers import dwl
-
-    from dwl_cli.store import commit
-    from dwl_cli.store.seal import stamp_of
-
-    path = copy_store(practiced)
-    r = dwl("practice", "--store", path, "--runs", "3", "--seed", "5", "-q")
-    assert r.exit_code == 0, r.stderr
-    stamp, runs = commit._runs_sealed_here[path]
-    assert stamp == stamp_of(os.stat(path))
-    assert runs == read_summary(path).runs  # what the run index gives, parsed afresh
-    planted = runs[:-1]  # not the store's: seen only if the transaction takes the kept runs
-    commit._runs_sealed_here[path] = (stamp, planted)
-    with transaction(path) as tx:
-        assert tx.runs == planted
-    assert commit._runs_sealed_here[path][1] == planted  # (what that commit sealed)
-    commit._runs_sealed_here[path] = (stamp_of(os.stat(path)), planted)
-    os.utime(path, ns=(time.time_ns(), time.time_ns()))  # another program wrote to it since
-    with transaction(path) as tx:
-        assert tx.runs == runs  # parsed (and checked in full: the seal no longer matches either)
-
-
-@pytest.mark.parametrize("locking", [None, True, "best-effort"])
-def test_a_store_a_python_user_holds_open_in_h5py_is_read_and_committed_beside_it(
-        demonstrated: Path, copy_store, locking) -> None:
-    """A notebook's ``h5py.File(store)`` (HDF5's file locking by default) left open in the process that calls
-    dwl: HDF5 opens a file once per process and refuses a second opening with other locking flags, which
-    once read as a damaged store. dwl reads it beside the handle, a practice commit copies (the handle's
-    lock is a reader's) and the handle keeps its version.  (A handle opened with ``locking=False`` holds no
-    lock: a commit then patches the file under it, as under a plain ``cp``; the README says so.)"""
-    from dwl_cli.app.practice import practice
-    from dwl_cli.store import read_summary
-
-    path = copy_store(demonstrated)
-    inode = path.stat().st_ino
-    with h5py.File(path, "r", **({} if locking is None else {"locking": locking})) as f:
-        assert [r.run_id for r in read_summary(path).runs] == [1]
-        assert [row.run for row in practice(path, runs=1, seed=3)] == [2]
-        assert path.stat().st_ino != inode and list(f["runs"]) == ["000001"]
-        assert [r.run_id for r in read_summary(path).runs] == [1, 2]
+    file = rewrite_data(made_copy, key, edit)
+    before = tree(made_copy)
+    read = (lambda p: read_point_origins(p) and read_all_points(p)) if key.startswith("points/") else \
+        (lambda p: read_run(p, int(key.split("/")[1])))
+    refused(raised(StoreError, read, made_copy), str(made_copy), "damaged dwl store", file)
+    assert tree(made_copy) == before
+    problems = check_store(made_copy).problems
+    assert any(key in p and file in p for p in problems), problems

@@ -1,127 +1,81 @@
-"""Reading a store's points (dwl_cli.store.reader): no second copy, and the check a writer can make a block at a time."""
+"""Reading a store's points: arrays of their own, equal to what was written, whatever the number of commits
+and rows they were written in."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
-from dwl_cli.errors import StoreError
-from dwl_cli.store import read_all_points, read_points, reader, transaction
+from dwl_cli.store import read_all_points, read_point_origins, read_points, transaction
 
 TRACK = TrackConfig.model_validate({"name": "t", "width": 1.0, "pieces": [{"type": "straight", "length": 5.0}]})
 CREATE = (TRACK, RobotConfig(), PolicyConfig(bandwidth=0.1))
+SOURCES = (("alice", 50), ("empty", 0), ("bob", 23))
 
 
 @pytest.fixture
-def store(tmp_path: Path) -> Path:
-    path = tmp_path / "dwl.h5"
+def store(tmp_path: Path) -> tuple[Path, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """A store of three sources (one empty) and the points written to it, in two commits."""
+    path = tmp_path / "store"
     rng = np.random.default_rng(0)
-    with transaction(path, create=CREATE) as txn:
-        for name, n in (("alice", 50), ("empty", 0), ("bob", 23)):
-            txn.add_source(name, "teacher")
-            if n:
-                txn.add_points(name, rng.random((n, 5)), rng.random((n, 2)))
-    return path
+    written = {name: (rng.random((n, 5)), rng.random((n, 2))) for name, n in SOURCES}
+
+    def first(tx) -> None:
+        for name, _ in SOURCES:
+            tx.add_source(name, "teacher")
+        tx.add_points("alice", written["alice"][0][:20], written["alice"][1][:20])
+
+    def second(tx) -> None:
+        tx.add_points("alice", written["alice"][0][20:], written["alice"][1][20:])
+        tx.add_points("bob", *written["bob"])
+
+    transaction(path, first, create=CREATE)
+    transaction(path, second)
+    return path, written
 
 
-def test_points_are_read_as_float64_arrays_the_reader_owns(store: Path):
-    pts = read_all_points(store)
+def test_points_are_read_as_float64_arrays_the_reader_owns(store):
+    path, written = store
+    pts = read_all_points(path)
     assert [(k, o.shape, a.shape) for k, (o, a) in pts.items()] == [
         ("alice", (50, 5), (50, 2)), ("empty", (0, 5), (0, 2)), ("bob", (23, 5), (23, 2))]
-    for o, a in pts.values():
-        assert o.dtype == a.dtype == np.float64 and o.flags.owndata and o.flags.writeable and o.flags.c_contiguous
-    o, a = read_points(store, "bob")
+    for name, (o, a) in pts.items():
+        assert o.dtype == a.dtype == np.float64 and o.flags.writeable and o.flags.c_contiguous
+        np.testing.assert_array_equal(o, written[name][0])
+        np.testing.assert_array_equal(a, written[name][1])
+    o, a = read_points(path, "bob")
     np.testing.assert_array_equal(o, pts["bob"][0])
     np.testing.assert_array_equal(a, pts["bob"][1])
+    o[:] = -1.0  # the caller's to change: a later read is what was written
+    np.testing.assert_array_equal(read_points(path, "bob")[0], written["bob"][0])
 
 
-@pytest.mark.parametrize("rows", [1, 7, 1 << 16])
-@pytest.mark.parametrize(("edit", "words"), [
-    (lambda f: f["sources/bob/obs"].__setitem__((22, 4), np.nan), "bob': obs: contains NaN or infinity (first at index (22, 4))"),
-    (lambda f: f["sources/alice/act"].__setitem__((31, 1), -np.inf), "(first at index (31, 1))"),
-    (lambda f: (f["sources/alice/act"].__setitem__((3, 0), np.inf), f["sources/alice/obs"].__setitem__((40, 2), np.nan)),
-     "source 'alice': obs: contains NaN or infinity (first at index (40, 2))"),
-    (lambda f: f["sources/alice/obs"].resize((49, 5)), "source 'alice': act"),
-    (lambda f: None, None),
-])
-def test_check_points_refuses_what_points_of_refuses_reading_a_block_at_a_time(store: Path, monkeypatch, rows, edit,
-                                                                               words):
-    monkeypatch.setattr(reader, "_CHECK_ROWS", rows)
-    with h5py.File(store, "r+") as f:
-        edit(f)
-    with h5py.File(store, "r") as f:
-        outcomes = []
-        for check in (reader.points_of, reader.check_points):
-            try:
-                check(f, store)
-                outcomes.append(None)
-            except StoreError as e:
-                outcomes.append(str(e))
-    assert outcomes[0] == outcomes[1]
-    assert outcomes[0] is None if words is None else words in outcomes[0]
+@pytest.mark.slow
+def test_big_points_round_trip(tmp_path: Path):
+    """A million points of one source, in one commit and then a second: read back equal, origins and all."""
+    path = tmp_path / "store"
+    rng = np.random.default_rng(1)
+    n = 1 << 20
+    obs, act = rng.normal(size=(n, 5)), rng.normal(size=(n, 2))
+    transaction(path, lambda tx: (tx.add_source("big", "teacher"), tx.add_points("big", obs, act)), create=CREATE)
+    transaction(path, lambda tx: tx.add_points("big", obs[:10], act[:10], steps=None))
+    got_obs, got_act = read_points(path, "big")
+    np.testing.assert_array_equal(got_obs, np.concatenate([obs, obs[:10]]))
+    np.testing.assert_array_equal(got_act, np.concatenate([act, act[:10]]))
+    origin_run, origin_step = read_point_origins(path)["big"]
+    assert origin_run.shape == origin_step.shape == (n + 10,) and set(np.unique(origin_run)) == {-1}
 
 
-# ---------------------------------------------------------------- points where they lie (store.points)
-EDITS = [
-    (lambda f: f["sources/bob/obs"].__setitem__((22, 4), np.nan), "bob': obs: contains NaN or infinity (first at index (22, 4))"),
-    (lambda f: f["sources/alice/act"].__setitem__((31, 1), -np.inf), "alice': act: contains NaN or infinity (first at index (31, 1))"),
-    (lambda f: None, None),
-]
-
-
-def test_stored_points_read_a_column_or_the_whole_array_as_read_all_points_does(store: Path):
-    import pickle
-
-    from dwl_cli.store import StoredArray, stored_points
-
-    pts = read_all_points(store)
-    with stored_points(store) as lazy:
-        assert list(lazy) == list(pts)
-        for name, (o, a) in lazy.items():
-            assert isinstance(o, StoredArray) and (o.shape, a.shape, len(o)) == (pts[name][0].shape, pts[name][1].shape,
-                                                                                 len(pts[name][0]))
-            np.testing.assert_array_equal(np.asarray(o), pts[name][0])
-            np.testing.assert_array_equal(pickle.loads(pickle.dumps(a)), pts[name][1])  # a worker gets the array
-            for k in range(5):
-                np.testing.assert_array_equal(o.column(k), pts[name][0][:, k])
-
-
-@pytest.mark.parametrize(("edit", "words"), EDITS)
-def test_stored_points_refuse_what_read_all_points_refuses(store: Path, edit, words):
-    from dwl_cli.store import stored_points
-
-    with h5py.File(store, "r+") as f:
-        edit(f)
-    try:
-        read_all_points(store)
-        expected = None
-    except StoreError as e:
-        expected = str(e)
-    assert expected is None if words is None else words in expected
-    got = []
-    with stored_points(store) as lazy:
-        for o, a in lazy.values():
-            for read in [*(lambda k=k: o.column(k) for k in range(5)), *(lambda k=k: a.column(k) for k in range(2)),
-                         lambda: np.asarray(o), lambda: np.asarray(a)]:
-                try:
-                    read()
-                except StoreError as e:
-                    got.append(str(e))
-    assert set(got) == ({expected} if expected else set())
-
-
-def test_a_policy_over_stored_points_is_the_policy_over_read_points(store: Path):
+def test_a_policy_over_stored_points_is_the_policy_over_the_written_points(store):
     from dwl_cli.core.policy import KernelPolicy
-    from dwl_cli.store import stored_points
 
+    path, written = store
     config = CREATE[2]
     queries = np.random.default_rng(1).random((40, 5))
     queries[:, 4] = np.round(queries[:, 4] * 2) / 2
-    want = KernelPolicy(config, read_all_points(store)).predict(queries)
-    with stored_points(store) as lazy:
-        got = KernelPolicy(config, lazy).predict(queries)
+    want = KernelPolicy(config, written).predict(queries)
+    got = KernelPolicy(config, read_all_points(path)).predict(queries)
     assert want.act.tobytes() == got.act.tobytes() and want.log_support.tobytes() == got.log_support.tobytes()
