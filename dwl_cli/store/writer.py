@@ -301,7 +301,7 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
     through its Transaction.  An exception in it commits nothing; so does a kill at any moment.
     """
     path = Path(path)
-    deadline, delay = time.monotonic() + timeout, 0.005
+    deadline, delay, made = time.monotonic() + timeout, 0.005, []
     while True:
         exists = (path / LOG).is_dir() and listing(path)[0] != []
         if exists:
@@ -313,6 +313,7 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
         else:
             if path.exists() and not path.is_dir():
                 check_store_path(path)
+            made += [path / d for d in ("", LOG, DATA, TMP) if not (path / d).exists()]
             try:
                 for d in ("", LOG, DATA, TMP):
                     (path / d).mkdir(parents=True, exist_ok=True)
@@ -330,12 +331,20 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
             if s.track != create[0] or s.robot != create[1]:
                 raise InputError(f"{path}: another process created this store meanwhile, for another track or robot; "
                                  "nothing was written. Use another --store.")
-        result = change(tx)
-        _stage("changed")
         try:
-            new = tx.commit()
-        except OSError as e:
-            raise WorkError(f"{path}: the commit failed ({e.strerror or e}); nothing was committed.") from None
+            result = change(tx)
+            _stage("changed")
+            try:
+                new = tx.commit()
+            except OSError as e:
+                raise WorkError(f"{path}: the commit failed ({e.strerror or e}); nothing was committed.") from None
+        except BaseException:
+            for d in reversed(made):  # a store this call began to make and did not commit: not made
+                try:
+                    d.rmdir()
+                except OSError:
+                    pass
+            raise
         if new is not None:
             _KNOWN[str(path.resolve())] = new
             _SOUND.add((str(path.resolve()), new.version, new.sha or ""))
