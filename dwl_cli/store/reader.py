@@ -110,7 +110,8 @@ def summary_of(path: Path, state: State) -> StoreSummary:
         try:
             configs[name] = model.model_validate(state.settings[name])
         except ValidationError as e:
-            raise damaged(path, f"{name} settings: {e.errors()[0]['msg']}") from None
+            err = e.errors()[0]
+            raise damaged(path, f"{name} settings: {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
     counts = dict.fromkeys(state.sources, 0)
     for p in state.points:
         counts[p.source] += p.n
