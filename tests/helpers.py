@@ -69,6 +69,37 @@ def raised(expected: type[DwlError], fn: Callable[..., Any], *args: Any, **kw: A
 
 
 
+def store_bytes(path: Path) -> dict[str, bytes | None]:
+    """Every file under the store (a directory) ``path`` by relative name, with its bytes (None for a
+    directory): equal before and after a command = the command left the store as it was."""
+    path = Path(path)
+    return {p.relative_to(path).as_posix(): None if p.is_dir() else p.read_bytes() for p in sorted(path.rglob("*"))}
+
+
+def log_entries(path: Path) -> list[Path]:
+    """The log entries of the store ``path`` (not its checkpoints), oldest first."""
+    return sorted(p for p in (Path(path) / "log").iterdir() if p.name[:20].isdigit() and p.name[20:] == ".json")
+
+
+def rewrite_log(path: Path, version: int, edit: Callable[[dict], Any]) -> None:
+    """Edit entry ``version`` of the store's log as JSON (``edit(dict)``) and seal it again with its checksum,
+    and every entry after it with its new parent, as a hand editor who knows the format would."""
+    import hashlib
+
+    from dwl_cli.store.catalog import seal
+
+    parent = None
+    for p in log_entries(path)[version - 1:]:
+        e = json.loads(p.read_bytes().split(b"\n")[0])
+        if parent is None:
+            edit(e)
+        else:
+            e["parent"] = parent
+        body = json.dumps(e).encode()
+        p.write_bytes(seal(body))
+        parent = hashlib.sha256(body).hexdigest()
+
+
 def json_lines(text: str) -> list[dict]:
     """Every line of ``text`` parsed as JSON."""
     return [json.loads(line) for line in text.splitlines()]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import dwl, refused
+from helpers import dwl, refused, store_bytes
 
 from dwl_cli import store
 from dwl_cli.app.advice_screen import PICKS, AdviceScreen, advice_session
@@ -170,9 +170,9 @@ def test_the_session_applies_on_enter_and_quits_on_q(run2):
 # ---------------------------------------------------------------- the command line, without a terminal
 def test_interactive_advice_without_a_terminal_names_the_way_for_scripts(unadvised, copy_store):
     path = copy_store(unadvised)
-    before = path.read_bytes()
+    before = store_bytes(path)
     refused(dwl("advise", "--store", path, "--run", "2", "--interactive"), "--interactive", "not a terminal", "--file PATH")
-    assert path.read_bytes() == before
+    assert store_bytes(path) == before
 
 
 @pytest.mark.parametrize("args,fragments", [
@@ -184,9 +184,9 @@ def test_interactive_advice_without_a_terminal_names_the_way_for_scripts(unadvis
 def test_bad_interactive_options_are_one_line_and_exit_2(unadvised, copy_store, tmp_path, monkeypatch, args, fragments):
     path = copy_store(unadvised)
     monkeypatch.chdir(tmp_path)
-    before = path.read_bytes()
+    before = store_bytes(path)
     refused(dwl("advise", "--store", path, *args), *fragments)
-    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["dwl.h5"]
+    assert store_bytes(path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["store"]
 
 
 def test_interactive_advice_is_refused_on_an_advised_run_before_the_screen(practiced, copy_store):

@@ -7,10 +7,9 @@ import json
 import math
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
-from helpers import dwl, refused
+from helpers import dwl, refused, rewrite_log, store_bytes
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -170,7 +169,7 @@ def test_nothing_to_cross_validate_is_a_bad_value():
 # ---------------------------------------------------------------- the command line
 
 def test_auto_is_the_default_and_is_recorded(tmp_path: Path):
-    path = tmp_path / "s.h5"
+    path = tmp_path / "s"
     r = dwl("demonstrate", "--store", path, "--profile", "expert", "--seed", 100, "-q", "--json")
     assert r.exit_code == 0, r.stderr
     pol = store.read_summary(path).policy
@@ -181,8 +180,7 @@ def test_auto_is_the_default_and_is_recorded(tmp_path: Path):
     np.testing.assert_array_equal(sel.curve, curve)  # the JSON round trip keeps every bit
     assert used == sel.points == sel.sources["T"].points == len(obs)
     assert pol.bandwidth == GRID[int(np.argmin(curve))] == sel.sources["T"].argmin and 0.01 <= pol.bandwidth < 0.05
-    with h5py.File(path, "r") as f:
-        assert PolicyConfig.model_validate(json.loads(f.attrs["policy"])) == pol
+    assert PolicyConfig.model_validate(store.verify(path).state.settings["policy"]) == pol  # as the log holds it
     assert dwl("check", "--store", path).exit_code == 0
     info = json.loads(dwl("info", "--store", path, "--json").stdout)["policy"]
     assert info["bandwidth"] == pol.bandwidth and info["selection"]["method"] == "cv"
@@ -194,7 +192,7 @@ def test_auto_is_the_default_and_is_recorded(tmp_path: Path):
 
 
 def test_several_runs_are_left_out_run_by_run(tmp_path: Path):
-    path = tmp_path / "s.h5"
+    path = tmp_path / "s"
     assert dwl("demonstrate", "--store", path, "--profile", "expert", "--runs", 2, "-q").exit_code == 0
     sel = store.read_summary(path).policy.selection
     assert sel.sources["T"].window == "run"
@@ -202,7 +200,7 @@ def test_several_runs_are_left_out_run_by_run(tmp_path: Path):
 
 
 def test_a_fixed_bandwidth_still_works(tmp_path: Path):
-    path = tmp_path / "s.h5"
+    path = tmp_path / "s"
     assert dwl("demonstrate", "--store", path, "--bandwidth", "0.15", "-q").exit_code == 0
     pol = store.read_summary(path).policy
     assert pol.bandwidth == 0.15 and pol.selection.method == "fixed"
@@ -211,7 +209,7 @@ def test_a_fixed_bandwidth_still_works(tmp_path: Path):
 
 
 def test_imported_pairs_are_cross_validated_in_file_order(tmp_path: Path):
-    path = tmp_path / "s.h5"
+    path = tmp_path / "s"
     f = ROOT / "teachers" / "example-pairs.jsonl"
     assert dwl("demonstrate", "--store", path, "--teacher-file", f, "-q").exit_code == 0
     pol = store.read_summary(path).policy
@@ -222,7 +220,7 @@ def test_imported_pairs_are_cross_validated_in_file_order(tmp_path: Path):
 
 @pytest.mark.parametrize("value", ["0", "-1", "inf", "nan", "abc", "1e9"])
 def test_bad_bandwidths_are_refused_and_no_store_is_made(tmp_path: Path, value: str):
-    path = tmp_path / "s.h5"
+    path = tmp_path / "s"
     refused(dwl("demonstrate", "--store", path, "--bandwidth", value), "--bandwidth", value)
     assert not path.exists()
     refused(dwl("reproduce", "--out", tmp_path / "r", "--bandwidth", value), "--bandwidth", value)
@@ -230,24 +228,21 @@ def test_bad_bandwidths_are_refused_and_no_store_is_made(tmp_path: Path, value: 
 
 
 def test_auto_on_a_single_point_is_refused(tmp_path: Path):
-    path, pairs = tmp_path / "s.h5", tmp_path / "one.jsonl"
+    path, pairs = tmp_path / "s", tmp_path / "one.jsonl"
     pairs.write_text(json.dumps({"z": [1.0, 1.0, 1.0, 1.0, 0.5], "a": [0.5, 0.0]}) + "\n")
     refused(dwl("demonstrate", "--store", path, "--teacher-file", pairs), "--bandwidth", "nothing to cross-validate")
-    assert not path.exists() and not list(tmp_path.glob(".*.tmp"))  # no store, no half-written temp file
+    assert not path.exists()  # no store, not even its directory
     assert dwl("demonstrate", "--store", path, "--teacher-file", pairs, "--bandwidth", "0.05").exit_code == 0
 
 
 def test_a_store_without_its_bandwidth_is_refused(tmp_path: Path):
-    path = tmp_path / "s.h5"
+    path = tmp_path / "s"
     assert dwl("demonstrate", "--store", path, "--bandwidth", "0.15", "-q").exit_code == 0
-    with h5py.File(path, "r+") as f:
-        cfg = json.loads(f.attrs["policy"])
-        del cfg["bandwidth"]
-        f.attrs["policy"] = json.dumps(cfg)
-    before = path.read_bytes()
+    rewrite_log(path, 1, lambda e: e["settings"]["policy"].pop("bandwidth"))
+    before = store_bytes(path)
     for args in (("info",), ("evaluate", "--runs", 1), ("demonstrate",)):
         refused(dwl(*args, "--store", path), str(path), "policy", "bandwidth", "Field required")
-    assert path.read_bytes() == before
+    assert store_bytes(path) == before
 
 
 # ---------------------------------------------------------------- the property
@@ -265,7 +260,7 @@ def test_a_policy_from_one_expert_demonstration_drives_its_track(tmp_path: Path,
     """Held-out seed 100, h by cross-validation: >= 9/10 runs complete, within 10% of the teacher's speed."""
     from dwl_cli.app.evaluate import evaluate
 
-    path = tmp_path / "s.h5"
+    path = tmp_path / "s"
     demo = _expert_demo(path, track)
     assert store.read_summary(path).policy.selection.method == "cv"
     res = evaluate(path, sources="T", runs=10, seed=100)["conditions"][0]

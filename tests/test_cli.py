@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import dwl, raised, refused
+from helpers import dwl, raised, refused, store_bytes
 
 from dwl_cli import __version__, store
 from dwl_cli.app.common import (
@@ -238,21 +238,20 @@ def _bad(tmp_path: Path, name: str, text: str) -> Path:
     ],
 )
 def test_bad_input_leaves_store_untouched(demo_store: Path, tmp_path: Path, args_fn, words):
-    before = demo_store.read_bytes()
+    before = store_bytes(demo_store)
     r = dwl("demonstrate", "--store", demo_store, *args_fn(tmp_path))
     refused(r, *words)
-    assert demo_store.read_bytes() == before
-    assert sorted(p.name for p in demo_store.parent.iterdir() if p.name.startswith(".")) == []
+    assert store_bytes(demo_store) == before
 
 
 def test_bad_input_creates_no_store(tmp_path: Path):
-    r = dwl("demonstrate", "--store", tmp_path / "new.h5", "--track", "nosuch")
+    r = dwl("demonstrate", "--store", tmp_path / "new", "--track", "nosuch")
     refused(r, "nosuch")
-    assert not (tmp_path / "new.h5").exists()
+    assert not (tmp_path / "new").exists()
 
 
 def test_missing_store_and_not_a_store(tmp_path: Path):
-    refused(dwl("info", "--store", tmp_path / "none.h5"), "none.h5", "no such store")
+    refused(dwl("info", "--store", tmp_path / "none"), "none", "no such store")
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"\x89HDF\r\n garbage" * 10)
     before = junk.read_bytes()

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import dwl, json_lines, refused
+from helpers import dwl, json_lines, refused, store_bytes
 
 from dwl_cli import store
 from dwl_cli.app import parallel
@@ -55,9 +55,9 @@ RELEARN_KEYS = {"source", "mean", "var", "std", "runs", "repeats", "rule", "rank
 
 
 
-def _copy(src: Path, dst_dir: Path, name: str = "dwl.h5") -> Path:
+def _copy(src: Path, dst_dir: Path, name: str = "store") -> Path:
     dst = dst_dir / name
-    shutil.copyfile(src, dst)
+    shutil.copytree(src, dst)
     return dst
 
 
@@ -65,7 +65,7 @@ def _copy(src: Path, dst_dir: Path, name: str = "dwl.h5") -> Path:
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
     """demonstrate --seed 0, practice --runs 3 --seed 0: sources T, A (and C for some seeds). Never modified."""
-    path = tmp_path_factory.mktemp("base") / "dwl.h5"
+    path = tmp_path_factory.mktemp("base") / "store"
     r = dwl("demonstrate", "--store", path, "--seed", "0", "--bandwidth", "0.15")
     assert r.exit_code == 0, r.stderr
     r = dwl("practice", "--store", path, "--runs", "3", "--seed", "0", "--json", "--quiet")
@@ -407,21 +407,22 @@ def test_evaluate_table_output(base: Path, tmp_path: Path):
 
 
 def test_evaluate_no_record_leaves_the_store_byte_for_byte(base: Path, tmp_path: Path):
-    """--no-record: the same numbers as a recorded evaluation, printed only; the store file, its mtime and its
-    directory stay as they were (no record, no lock or temporary file)."""
+    """--no-record: the same numbers as a recorded evaluation, printed only; the store's files, their mtimes and
+    its directory stay as they were (no record, no temporary file)."""
     path = _copy(base, tmp_path)
-    before, stat, listing = path.read_bytes(), path.stat(), sorted(tmp_path.iterdir())
+    before, listing = store_bytes(path), sorted(tmp_path.iterdir())
+    stat = {p: p.stat().st_mtime_ns for p in path.rglob("*")}
     r = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "2", "--no-record", "--json")
     assert r.exit_code == 0, r.stderr
     (row,) = json_lines(r.stdout)
     assert row["record"] is None and row["n"] == 2
     table = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "2", "--no-record")
     assert table.exit_code == 0 and "evaluation (not recorded) on paper" in table.stdout
-    assert path.read_bytes() == before and path.stat().st_mtime_ns == stat.st_mtime_ns
+    assert store_bytes(path) == before and {p: p.stat().st_mtime_ns for p in path.rglob("*")} == stat
     assert sorted(tmp_path.iterdir()) == listing and store.read_records(path, "evaluation") == []
     recorded = dwl("evaluate", "--store", path, "--sources", "T,A", "--runs", "2", "--json")
     assert {**json_lines(recorded.stdout)[0], "record": None} == row  # the same numbers, kept this time
-    assert len(store.read_records(path, "evaluation")) == 1 and path.read_bytes() != before
+    assert len(store.read_records(path, "evaluation")) == 1 and store_bytes(path) != before
 
 
 def test_relearn_table_shows_the_std(base: Path, tmp_path: Path):
@@ -474,8 +475,7 @@ def test_relearn_weights_save_sets_the_store_weights(base: Path, tmp_path: Path,
 
 def test_relearn_skips_a_source_without_data(base: Path, tmp_path: Path, names):
     path = _copy(base, tmp_path)
-    with store.transaction(path) as tx:
-        tx.add_source("E", "advice")
+    store.transaction(path, lambda tx: tx.add_source("E", "advice"))
     r = dwl("relearn-weights", "--store", path, "--runs", "1", "--repeats", "1", "--json")
     assert r.exit_code == 0, r.stderr
     assert [row["source"] for row in json_lines(r.stdout)] == list(names)
@@ -526,14 +526,14 @@ def test_plot_record_picks_the_evaluation(two_evaluations: Path, tmp_path: Path,
     (["--figure", "weights", "--record", "1"], ["--record", "only --figure evaluation or relearn", "'weights'"]),
 ])
 def test_plot_record_refusals(two_evaluations: Path, tmp_path: Path, args: list[str], words: list[str]):
-    before = two_evaluations.read_bytes()
+    before = store_bytes(two_evaluations)
     refused(dwl("plot", "--store", two_evaluations, *args, "--out", tmp_path / "f.png"), *words)
-    assert two_evaluations.read_bytes() == before and not (tmp_path / "f.png").exists()
+    assert store_bytes(two_evaluations) == before and not (tmp_path / "f.png").exists()
 
 
 @pytest.fixture(scope="module")
 def demo_only(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("demo") / "dwl.h5"
+    path = tmp_path_factory.mktemp("demo") / "store"
     r = dwl("demonstrate", "--store", path, "--seed", "0", "--bandwidth", "0.15")
     assert r.exit_code == 0, r.stderr
     return path
@@ -554,10 +554,10 @@ def demo_only(tmp_path_factory) -> Path:
     ],
 )
 def test_plot_refusals(demo_only: Path, tmp_path: Path, args: list[str], words: list[str]):
-    before = demo_only.read_bytes()
+    before = store_bytes(demo_only)
     r = dwl("plot", "--store", demo_only, *[a.format(d=tmp_path) for a in args])
     refused(r, *words)
-    assert demo_only.read_bytes() == before
+    assert store_bytes(demo_only) == before
     assert not (tmp_path / "f.png").exists() and not (tmp_path / "f.txt").exists()
 
 
@@ -565,16 +565,15 @@ def test_plot_refusals(demo_only: Path, tmp_path: Path, args: list[str], words: 
 @pytest.fixture(scope="module")
 def with_empty_source(base: Path, tmp_path_factory) -> Path:
     path = _copy(base, tmp_path_factory.mktemp("empty"))
-    with store.transaction(path) as tx:
-        tx.add_source("E", "advice", "no points")
+    store.transaction(path, lambda tx: tx.add_source("E", "advice", "no points"))
     return path
 
 
 @pytest.fixture(scope="module")
 def no_data(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("nodata") / "dwl.h5"
-    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig(bandwidth=0.15))) as tx:
-        tx.add_source("T", "teacher", "never demonstrated")
+    path = tmp_path_factory.mktemp("nodata") / "store"
+    store.transaction(path, lambda tx: tx.add_source("T", "teacher", "never demonstrated"),
+                      create=(load_track("paper"), RobotConfig(), PolicyConfig(bandwidth=0.15)))
     return path
 
 
@@ -600,10 +599,10 @@ def no_data(tmp_path_factory) -> Path:
 def test_bad_input_exit_2_store_unchanged(with_empty_source: Path, no_data: Path, tmp_path: Path,
                                           which: str, args: list[str], words: list[str]):
     path = with_empty_source if which == "empty" else no_data
-    before = path.read_bytes()
+    before = store_bytes(path)
     r = dwl(args[0], "--store", path, *[a.format(d=tmp_path) for a in args[1:]])
     refused(r, *words)
-    assert path.read_bytes() == before
+    assert store_bytes(path) == before
     assert not [p.name for p in path.parent.iterdir() if p.name.startswith(".")]  # no temp copy left behind
 
 
@@ -615,7 +614,7 @@ def test_missing_store_is_refused(tmp_path: Path):
 
 @pytest.mark.parametrize("eta", ["-5", "0", "nan"])
 def test_relearn_refuses_a_bad_eta(with_empty_source: Path, eta: str):
-    before = with_empty_source.read_bytes()
+    before = store_bytes(with_empty_source)
     r = dwl("relearn-weights", "--store", with_empty_source, "--runs", "2", "--repeats", "1", "--eta", eta)
-    assert with_empty_source.read_bytes() == before
+    assert store_bytes(with_empty_source) == before
     refused(r, "--eta")

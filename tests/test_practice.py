@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import dwl, json_lines
+from helpers import dwl, json_lines, store_bytes
 
 from dwl_cli import store
 from dwl_cli.app.check import recomputed_log_weights
@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def practised(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("p") / "dwl.h5"
+    path = tmp_path_factory.mktemp("p") / "store"
     assert dwl("demonstrate", "--store", path, "--seed", "4").exit_code == 0
     r = dwl("practice", "--store", path, "--runs", "4", "--seed", "4", "--json")
     assert r.exit_code == 0, r.stderr
@@ -107,10 +107,10 @@ def test_human_in_the_loop_advise_from_file(tmp_path: Path):
     first = next(e for e in advice if e.get("confirm"))
     np.testing.assert_array_equal(obs_c[: first["end"] - first["start"]], trace.episode.obs[first["start"]:first["end"]])
     # advising the same run twice would add its data twice: refused, store untouched
-    before = path.read_bytes()
+    before = store_bytes(path)
     r = dwl("advise", "--store", path, "--run", "2", "--advisor", "scripted")
     assert r.exit_code == 2 and "already has feedback" in r.stderr
-    assert path.read_bytes() == before
+    assert store_bytes(path) == before
 
 
 def test_advise_with_scripted_advisor(tmp_path: Path):
@@ -148,31 +148,30 @@ def _advice(tmp_path: Path, entries) -> Path:
     ],
 )
 def test_advise_bad_input(unadvised: Path, tmp_path: Path, make_args, words):
-    before = unadvised.read_bytes()
+    before = store_bytes(unadvised)
     r = dwl("advise", "--store", unadvised, *make_args(tmp_path))
     assert r.exit_code == 2, (r.stdout, r.stderr)
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     for w in words:
         assert w in r.stderr
-    assert unadvised.read_bytes() == before
+    assert store_bytes(unadvised) == before
 
 
 def test_practice_on_a_store_without_data(tmp_path: Path):
-    path = tmp_path / "empty.h5"
-    with store.transaction(path, create=(load_track("paper"), RobotConfig(), PolicyConfig(bandwidth=0.15))):
-        pass
-    before = path.read_bytes()
+    path = tmp_path / "empty"
+    store.transaction(path, lambda tx: None, create=(load_track("paper"), RobotConfig(), PolicyConfig(bandwidth=0.15)))
+    before = store_bytes(path)
     r = dwl("practice", "--store", path, "--runs", "1")
     assert r.exit_code == 2 and "no demonstration data" in r.stderr
-    assert path.read_bytes() == before
+    assert store_bytes(path) == before
 
 
 def test_practice_bad_options(unadvised: Path):
-    before = unadvised.read_bytes()
+    before = store_bytes(unadvised)
     for args in (["--runs", "0"], ["--eta", "-1"], ["--judge", "nosuch"], ["--confirm-source", "T"]):
         r = dwl("practice", "--store", unadvised, *args)
         assert r.exit_code == 2, (args, r.stderr)
-    assert unadvised.read_bytes() == before
+    assert store_bytes(unadvised) == before
 
 
 def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
@@ -227,7 +226,7 @@ def test_practice_run_takes_an_advisor_and_the_older_judge_gives_the_same_run():
 
 
 def test_feedback_is_refused_for_a_source_another_process_gave_another_kind(tmp_path: Path):
-    """The feedback source's kind is checked again under the store's lock: a source named as
+    """The feedback source's kind is checked again in the transaction: a source named as
     --advice-source that another process added as teacher data after practice's first look (here: inside
     the transaction) refuses the commit, which writes nothing."""
     import numpy as np
@@ -235,12 +234,12 @@ def test_feedback_is_refused_for_a_source_another_process_gave_another_kind(tmp_
     from dwl_cli.app.practice import commit_feedback
     from dwl_cli.errors import InputError
 
-    path = tmp_path / "dwl.h5"
+    path = tmp_path / "store"
     assert dwl("demonstrate", "--store", path, "--seed", "4", "-q").exit_code == 0
     assert dwl("demonstrate", "--store", path, "--seed", "5", "--source", "A", "-q").exit_code == 0  # teacher data
-    before = path.read_bytes()
+    before = store_bytes(path)
+    obs, act = np.zeros((2, 5)), np.zeros((2, 2))
     with pytest.raises(InputError, match="--advice-source: source 'A' is of kind 'teacher' in the store, not 'advice'"):
-        with store.transaction(path) as tx:
-            obs, act = np.zeros((2, 5)), np.zeros((2, 2))
-            commit_feedback(tx, 9, {"A": (obs, act, np.array([0, 1]))}, {"A": "advice"}, {"T": 0.0, "A": 0.0})
-    assert path.read_bytes() == before
+        store.transaction(path, lambda tx: commit_feedback(tx, 9, {"A": (obs, act, np.array([0, 1]))}, {"A": "advice"},
+                                                           {"T": 0.0, "A": 0.0}))
+    assert store_bytes(path) == before

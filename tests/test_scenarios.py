@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
-from helpers import dwl, refused
+from helpers import dwl, refused, store_bytes
 
 from dwl_cli import store
 
@@ -50,7 +50,7 @@ def test_all_scenarios_go_to_summary_rules_and_report(benchmarked: Path):
                      "| `softmax-mean` | run |", "ranking agreement (chance)",
                      "vs the paper's policy"):
         assert fragment in text
-    assert (benchmarked / "seed-0" / "dwl.h5").exists()  # the paper scenario's stores
+    assert (benchmarked / "seed-0" / "store").is_dir()  # the paper scenario's stores
 
 
 @pytest.fixture(scope="module")
@@ -161,8 +161,8 @@ def test_reproduce_refuses_bad_scenario_input_and_writes_nothing(tmp_path: Path,
     assert not (tmp_path / "r").exists()
 
 
-def _snapshot(path: Path) -> bytes:
-    return path.read_bytes()
+def _snapshot(path: Path) -> dict:
+    return store_bytes(path)
 
 
 @pytest.mark.parametrize("cmd, args, words", [

@@ -13,7 +13,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import dwl, raised, refused
+from helpers import dwl, log_entries, raised, refused, rewrite_log
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -78,30 +78,10 @@ def tree(path: Path) -> dict[str, bytes | None]:
     return {str(p.relative_to(path)): None if p.is_dir() else p.read_bytes() for p in sorted(path.rglob("*"))}
 
 
-def entries(path: Path) -> list[Path]:
-    """The log entries of the store ``path`` (not its checkpoints), oldest first."""
-    return sorted(p for p in (path / "log").iterdir() if p.name[:20].isdigit() and p.name[20:] == ".json")
-
-
-def rewrite_log(path: Path, version: int, edit) -> None:
-    """Edit entry ``version`` of the log as JSON (``edit(dict)``) and seal it again with its checksum, and every
-    entry after it with its new parent, as a hand editor who knows the format would."""
-    parent = None
-    for p in entries(path)[version - 1:]:
-        e = json.loads(p.read_bytes().split(b"\n")[0])
-        if parent is None:
-            edit(e)
-        else:
-            e["parent"] = parent
-        body = json.dumps(e).encode()
-        p.write_bytes(seal(body))
-        parent = hashlib.sha256(body).hexdigest()
-
-
 def rewrite_data(path: Path, key: str, edit) -> str:
     """Edit the data file holding dataset ``key`` with h5py (``edit(h5py.File)``) and give the catalog its new
     SHA-256 and size: the store is then consistent, checksums and all.  Returns the file's name."""
-    for version, p in enumerate(entries(path), 1):
+    for version, p in enumerate(log_entries(path), 1):
         e = json.loads(p.read_bytes().split(b"\n")[0])
         for name in e["files"]:
             with h5py.File(path / name, "r") as f:
@@ -231,6 +211,18 @@ def test_an_exception_in_the_change_commits_nothing(store: Path) -> None:
     with pytest.raises(RuntimeError, match="boom"):
         transaction(store, change)
     assert tree(store) == before
+
+
+def test_a_store_whose_creating_change_fails_is_not_made(tmp_path: Path) -> None:
+    def change(tx) -> None:
+        tx.add_source("alice", "teacher")
+        raise InputError("refused")
+
+    (tmp_path / "empty").mkdir()
+    for path in (tmp_path / "store", tmp_path / "empty"):
+        with pytest.raises(InputError, match="refused"):
+            transaction(path, change, create=CREATE)
+    assert [p.name for p in tmp_path.iterdir()] == ["empty"] and list((tmp_path / "empty").iterdir()) == []
 
 
 @pytest.mark.parametrize(
@@ -395,12 +387,12 @@ def _committed_then(edit):
          "log/00000000000000000001.json: schema_version: Input should be 3"),
         (_committed_then(lambda p: rewrite_log(p, 1, lambda e: e.update(format="other"))),
          "format: Input should be 'dwl-store'"),
-        (_committed_then(lambda p: entries(p)[0].write_bytes(entries(p)[0].read_bytes()[:50])),
+        (_committed_then(lambda p: log_entries(p)[0].write_bytes(log_entries(p)[0].read_bytes()[:50])),
          "log/00000000000000000001.json fails its checksum"),
-        (_committed_then(lambda p: entries(p)[0].unlink()), "the log starts at version 2 without a checkpoint"),
-        (_committed_then(lambda p: entries(p)[1].unlink()), "the log has no entry for version 2"),
-        (_committed_then(lambda p: entries(p)[2].rename(p / "log" / f"{9:020d}.json")), "the log has no entry for version 3"),
-        (_committed_then(lambda p: (lambda e: (e.unlink(), e.mkdir()))(entries(p)[2])),
+        (_committed_then(lambda p: log_entries(p)[0].unlink()), "the log starts at version 2 without a checkpoint"),
+        (_committed_then(lambda p: log_entries(p)[1].unlink()), "the log has no entry for version 2"),
+        (_committed_then(lambda p: log_entries(p)[2].rename(p / "log" / f"{9:020d}.json")), "the log has no entry for version 3"),
+        (_committed_then(lambda p: (lambda e: (e.unlink(), e.mkdir()))(log_entries(p)[2])),
          "log/00000000000000000003.json is a directory, not a log entry"),
     ],
 )
@@ -457,7 +449,7 @@ def test_every_write_records_the_dwl_version(store: Path) -> None:
     transaction(store, lambda tx: None)
     s = read_summary(store)
     assert (s.dwl_version, s.written_by, s.version) == (__version__, __version__, 2)
-    assert all(json.loads(p.read_bytes().split(b"\n")[0])["dwl_version"] for p in entries(store))
+    assert all(json.loads(p.read_bytes().split(b"\n")[0])["dwl_version"] for p in log_entries(store))
 
 
 def _points_store(p: Path) -> None:
@@ -717,8 +709,8 @@ DAMAGE = {
     "a byte of a data file flipped": _damaged(_flip, "runs/000002/p"),
     "a data file missing": _damaged(Path.unlink, "runs/000001/obs"),
     "a data file cut short": _damaged(lambda f: f.write_bytes(f.read_bytes()[:-100]), "runs/000001/obs"),
-    "a byte of a log entry flipped": lambda p: (_flip(entries(p)[0], 0.3), "log/00000000000000000001.json")[1],
-    "a log entry missing": lambda p: (entries(p)[0].unlink(), "the log starts at version 2 without a checkpoint")[1],
+    "a byte of a log entry flipped": lambda p: (_flip(log_entries(p)[0], 0.3), "log/00000000000000000001.json")[1],
+    "a log entry missing": lambda p: (log_entries(p)[0].unlink(), "the log starts at version 2 without a checkpoint")[1],
 }
 WRITERS = {
     "practice": ["practice", "--runs", 1, "-q"],

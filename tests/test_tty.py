@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import dwl
+from helpers import dwl, store_bytes
 
 from dwl_cli import store
 from dwl_cli.io.terminal import LEAVE
@@ -166,7 +166,7 @@ def test_a_drive_typed_at_the_keyboard_is_the_run_its_key_log_replays(pty_run, t
 
 def test_a_drive_not_kept_stores_nothing(pty_run, tmp_path, demonstrated, copy_store):
     path = copy_store(demonstrated)
-    before = path.read_bytes()
+    before = store_bytes(path)
     (tmp_path / "robot.toml").write_text(ROBOT)
     p = pty_run("demonstrate", "--teacher", "keyboard", "--store", path, "--pace", "50", "--speed-step", "0.5")
     p.wait_for("press an arrow key to start")
@@ -175,14 +175,14 @@ def test_a_drive_not_kept_stores_nothing(pty_run, tmp_path, demonstrated, copy_s
     p.send(b"n", pause=0)
     assert p.finish() == 1
     assert "demonstration not kept (run 2 driven); nothing was stored." in p.text
-    assert path.read_bytes() == before and not (tmp_path / "dwl-run2.teleop.jsonl").exists()
+    assert store_bytes(path) == before and not (tmp_path / "dwl-run2.teleop.jsonl").exists()
     assert termios.tcgetattr(p.slave) == p.before
 
 
 @pytest.mark.parametrize("command", ["demonstrate", "advise"])
 def test_ctrl_c_gives_the_terminal_back_and_leaves_the_store(pty_run, tmp_path, unadvised, copy_store, command):
     path = copy_store(unadvised)
-    before = path.read_bytes()
+    before = store_bytes(path)
     if command == "demonstrate":
         p = pty_run("demonstrate", "--teacher", "keyboard", "--store", path)
         p.wait_for("press an arrow key to start")
@@ -196,7 +196,7 @@ def test_ctrl_c_gives_the_terminal_back_and_leaves_the_store(pty_run, tmp_path, 
     assert termios.tcgetattr(p.slave) == p.before
     assert p.text.rstrip().endswith("dwl: interrupted; finished work was kept.")
     assert p.text.rindex(LEAVE) > p.text.rindex("\x1b[?1049h")  # the normal screen back, the cursor shown
-    assert path.read_bytes() == before and sorted(x.name for x in tmp_path.iterdir()) == ["dwl.h5"]
+    assert store_bytes(path) == before and sorted(x.name for x in tmp_path.iterdir()) == ["store"]
 
 
 @pytest.mark.parametrize("command", [["demonstrate", "--teacher", "keyboard"], ["advise", "--run", "2", "--interactive"]])

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import dwl, json_lines, refused
+from helpers import dwl, json_lines, refused, store_bytes
 
 from dwl_cli import store
 
@@ -22,13 +22,17 @@ def ok(r) -> str:
 
 
 def digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    """The SHA-256 of every file of the store (a directory) ``path``, with their names."""
+    h = hashlib.sha256()
+    for name, data in store_bytes(path).items():
+        h.update(name.encode() + b"\0" + (b"dir" if data is None else hashlib.sha256(data).digest()))
+    return h.hexdigest()
 
 
 @pytest.fixture(scope="module")
 def five_sources(tmp_path_factory) -> Path:
     """Five teacher-kind sources P1..P5, each the 40 recorded pairs of teachers/example-pairs.csv."""
-    path = tmp_path_factory.mktemp("five") / "dwl.h5"
+    path = tmp_path_factory.mktemp("five") / "store"
     for i in range(1, 6):
         ok(dwl("demonstrate", "--store", path, "--teacher", "file", "--teacher-file", PAIRS, "--source", f"P{i}",
                *(["--bandwidth", "0.05"] if i == 1 else []), "-q"))
