@@ -14,7 +14,7 @@ from pathlib import Path
 
 import helpers
 import pytest
-from helpers import refused
+from helpers import refused, store_bytes
 
 from dwl_cli import store
 from dwl_cli.app import parallel
@@ -37,9 +37,9 @@ def ok(r) -> str:
     return r.stdout
 
 
-def copy(src: Path, d: Path, name: str = "dwl.h5") -> Path:
+def copy(src: Path, d: Path, name: str = "store") -> Path:
     d.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src, d / name)
+    shutil.copytree(src, d / name)
     return d / name
 
 
@@ -232,11 +232,11 @@ def test_unreachable_scheduler_is_a_work_error(base: Path, tmp_path: Path, monke
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     path = copy(base, tmp_path)
-    before = path.read_bytes()
+    before = store_bytes(path)
     refused(dwl(*EVAL, "--store", path, "--scheduler", f"tcp://127.0.0.1:{port}"), "--scheduler",
             "cannot reach the Dask scheduler", f"127.0.0.1:{port}", code=1)
     refused(dwl(*EVAL, "--store", path, "--scheduler", "nohost"), "--scheduler", "'nohost'", "tcp://host:8786")
-    assert path.read_bytes() == before
+    assert store_bytes(path) == before
 
 
 # ---------------------------------------------------------------- --shard and merge: evaluation, relearn
@@ -244,14 +244,14 @@ def test_unreachable_scheduler_is_a_work_error(base: Path, tmp_path: Path, monke
 def sharded(base: Path, tmp_path_factory) -> dict:
     """evaluate in 3 shards (one from a Slurm array's environment), relearn in 2; not merged yet."""
     path = copy(base, tmp_path_factory.mktemp("sharded"))
-    before = path.read_bytes()
+    before = store_bytes(path)
     outs = [ok(dwl(*EVAL, "--store", path, "--shard", "0/3")),
             ok(dwl(*EVAL, "--store", path, env={"SLURM_ARRAY_TASK_ID": "1", "SLURM_ARRAY_TASK_COUNT": "3"})),
             ok(dwl(*EVAL, "--store", path, "--shard", "2/3", "--workers", "2"))]
     rl = [ok(dwl(*RELEARN, "--store", path, "--shard", f"{i}/2", "--shard-out", path.parent / f"rl-{i}.json"))
           for i in range(2)]
-    assert path.read_bytes() == before  # a shard never writes the store
-    return {"path": path, "eval": [path.parent / f"dwl.h5.shard-{i}-of-3.json" for i in range(3)],
+    assert store_bytes(path) == before  # a shard never writes the store
+    return {"path": path, "eval": [path.parent / f"store.shard-{i}-of-3.json" for i in range(3)],
             "relearn": [path.parent / f"rl-{i}.json" for i in range(2)], "eval_out": outs, "relearn_out": rl}
 
 
@@ -298,9 +298,9 @@ def _edit(src: Path, dst: Path, change) -> Path:
 @pytest.mark.parametrize("case, words", [
     ("missing", ["shard 1 of 3 is missing", "--shard 1/3"]),
     ("missing two", ["shards 0, 2 of 3 are missing"]),
-    ("duplicate", ["copy.json", "dwl.h5.shard-1-of-3.json", "both shard 1/3"]),
-    ("twice", ["dwl.h5.shard-1-of-3.json is given twice"]),
-    ("mixed N", ["dwl.h5.shard-0-of-3.json is shard 0/3", "half.json is 1/2"]),
+    ("duplicate", ["copy.json", "store.shard-1-of-3.json", "both shard 1/3"]),
+    ("twice", ["store.shard-1-of-3.json is given twice"]),
+    ("mixed N", ["store.shard-0-of-3.json is shard 0/3", "half.json is 1/2"]),
     ("mixed kinds", ["kind evaluation", "r.json is of kind relearn"]),
     ("other experiment", ["different experiments"]),
     ("other store", ["another experiment than store"]),
@@ -333,8 +333,7 @@ def test_merge_refusals_leave_the_store_untouched(case: str, words: list[str], s
     elif case == "other experiment":
         files = [_edit(e[0], tmp_path / "e0.json", lambda d: d.update(fingerprint="0" * 64)), e[1], e[2]]
     elif case == "other store":
-        with store.transaction(path) as tx:
-            tx.set_log_weights({"T": 0.5})
+        store.transaction(path, lambda tx: tx.set_log_weights({"T": 0.5}))
         files = e
     elif case == "not json":
         (tmp_path / "bad.json").write_text("{not json")
@@ -352,10 +351,9 @@ def test_merge_refusals_leave_the_store_untouched(case: str, words: list[str], s
         files = [tmp_path / "nothing.json"]
     else:
         files, extra = e, ["--out", tmp_path]
-    before = path.read_bytes()
+    before = store_bytes(path)
     refused(dwl("merge", *files, "--store", path, *extra), *words)
-    assert path.read_bytes() == before
-    assert not [p.name for p in path.parent.iterdir() if p.name.startswith(".")]
+    assert store_bytes(path) == before
 
 
 # ---------------------------------------------------------------- bad options
@@ -372,16 +370,16 @@ def test_merge_refusals_leave_the_store_untouched(case: str, words: list[str], s
 @pytest.mark.parametrize("cmd", [["evaluate", "--runs", "4"], ["relearn-weights", "--runs", "1", "--repeats", "4"]])
 def test_bad_parallel_options_exit_2(base: Path, tmp_path: Path, cmd: list[str], args: list[str], words: list[str]):
     path = copy(base, tmp_path)
-    before = path.read_bytes()
+    before = store_bytes(path)
     refused(dwl(*cmd, "--store", path, *[a.format(d=tmp_path) for a in args]), *words)
-    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["dwl.h5"]
+    assert store_bytes(path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["store"]
 
 
 def test_a_shard_file_is_never_overwritten(base: Path, tmp_path: Path):
     path = copy(base, tmp_path)
-    (tmp_path / "dwl.h5.shard-0-of-2.json").write_text("old")
+    (tmp_path / "store.shard-0-of-2.json").write_text("old")
     refused(dwl("evaluate", "--store", path, "--runs", "2", "--shard", "0/2"), "shard-0-of-2.json", "exists already")
-    assert (tmp_path / "dwl.h5.shard-0-of-2.json").read_text() == "old"
+    assert (tmp_path / "store.shard-0-of-2.json").read_text() == "old"
 
 
 @pytest.mark.parametrize("args, words", [(["--workers", "0"], ["--workers"]), (["--shard", "3/2"], ["--shard"]),
@@ -413,8 +411,8 @@ def test_reproduce_seeds_on_workers_and_dask_equal_serial(reproduced: Path, clus
         assert _summary(out) == _summary(reproduced)
         assert (out / "report.md").read_text() == (reproduced / "report.md").read_text()
         for k in (0, 1):
-            assert store.read_records(out / f"seed-{k}" / "dwl.h5", "evaluation") == \
-                store.read_records(reproduced / f"seed-{k}" / "dwl.h5", "evaluation")
+            assert store.read_records(out / f"seed-{k}" / "store", "evaluation") == \
+                store.read_records(reproduced / f"seed-{k}" / "store", "evaluation")
 
 
 def test_reproduce_shards_merge_into_the_serial_report(reproduced: Path, tmp_path: Path):

@@ -101,7 +101,8 @@ def resolve(text: str | None, environ: Mapping[str, str] = os.environ) -> Shard 
 
 
 def default_out(base: Path, shard: Shard) -> Path:
-    """``<store>.shard-I-of-N.json`` beside the store."""
+    """``<store>.shard-I-of-N.json`` beside the store (a directory; ``--store .`` is named by its full path)."""
+    base = base if base.name else base.resolve()
     return base.with_name(f"{base.name}.{shard.tag}.json")
 
 
