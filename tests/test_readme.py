@@ -51,7 +51,7 @@ def test_the_human_in_the_loop_block_works_as_written_from_an_empty_directory(tm
     monkeypatch.delenv("DWL_STORE", raising=False)
     ran = _run(_block("### The human in the loop"), tmp_path)
     assert any(c.startswith("dwl advise --run 2 --file") for c in ran)
-    path = tmp_path / "dwl.h5"
+    path = tmp_path / "dwl-store"  # the default --store
     s = store.read_summary(path)
     assert [r.kind for r in s.runs] == ["demonstration", "practice", "practice"]
     points = {src.name: src.n_points for src in s.sources}

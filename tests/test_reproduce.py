@@ -66,14 +66,15 @@ def test_reproduce_writes_store_figures_report_and_summary(single: dict):
     out, r = single["out"], single["r"]
     assert r.stderr == ""  # --quiet
     assert "claims" in r.stdout and str(out / "report.md") in r.stdout
-    for name in ("dwl.h5", *FIGS, "report.md", "summary.json"):
+    assert (out / "store").is_dir()
+    for name in (*FIGS, "report.md", "summary.json"):
         assert (out / name).is_file(), name
     for name in FIGS:
         assert (out / name).read_bytes()[:8] == PNG
-    s = store.read_summary(out / "dwl.h5")
+    s = store.read_summary(out / "store")
     assert [x.kind for x in s.runs] == ["demonstration"] + ["practice"] * 3
-    assert len(store.read_records(out / "dwl.h5", "evaluation")) == 1
-    assert len(store.read_records(out / "dwl.h5", "relearn")) == 1
+    assert len(store.read_records(out / "store", "evaluation")) == 1
+    assert len(store.read_records(out / "store", "relearn")) == 1
 
 
 def test_summary_json_holds_the_numbers_and_claims(single: dict):
@@ -96,11 +97,11 @@ def test_summary_json_holds_the_numbers_and_claims(single: dict):
     assert all(c["n"] == 3 for c in ev["conditions"])
     assert rl["runs"] == 2 and rl["n_repeats"] == 2 and sum(rl["mean"]) == pytest.approx(1.0)
     # the numbers are the store's records, and the claims follow from them
-    (stored_ev,) = store.read_records(out / "dwl.h5", "evaluation")
-    (stored_rl,) = store.read_records(out / "dwl.h5", "relearn")
+    (stored_ev,) = store.read_records(out / "store", "evaluation")
+    (stored_rl,) = store.read_records(out / "store", "relearn")
     assert stored_ev["conditions"] == ev["conditions"]
     assert stored_rl["final_weights"] == rl["final_weights"]
-    s = store.read_summary(out / "dwl.h5")
+    s = store.read_summary(out / "store")
     assert (res["track_length"], res["v_max"]) == (s.track.length, s.robot.v_max)
     assert claim_mod.claims(ev, rl, s.track.length, s.robot.v_max) == claims
     # claim (d) is the relearn record's agreement against its chance level (m = 3 sources, R = 2 repeats: 7/12)
@@ -167,7 +168,7 @@ def test_summary_and_report_carry_the_statistics(single: dict):
 
 
 def test_practice_axis_counts_practice_runs_not_store_ids(single: dict):
-    history = practice_history(single["out"] / "dwl.h5")
+    history = practice_history(single["out"] / "store")
     assert [h["run"] for h in history] == [1, 2, 3]  # store run 1 is the demonstration
     assert [h["run_id"] for h in history] == [2, 3, 4]
     assert "at practice run" in single["report"]
@@ -191,7 +192,7 @@ def test_reproduce_again_into_the_same_dir_is_refused(single: dict):
     out = single["out"]
     before = snapshot(out)
     r = dwl("reproduce", "--out", out, *SMALL)
-    refused(r, "dwl.h5", "exists already")
+    refused(r, str(out / "store"), "exists already")
     assert snapshot(out) == before
 
 
@@ -199,7 +200,7 @@ def test_reproduce_force_replaces_the_experiment_and_nothing_but_a_dwl_store(sin
     out = tmp_path / "again"
     shutil.copytree(single["out"], out)
     (out / "fig3-weights.png").write_bytes(b"an old figure")
-    old_inode = (out / "dwl.h5").stat().st_ino
+    (out / "store" / "tmp" / "left-by-the-old-store").write_text("x")
     r = dwl("reproduce", "--out", out, *SMALL, "--force")
     assert r.exit_code == 0, (r.stderr, r.exception)
     def numbers(d: Path) -> dict:
@@ -209,16 +210,19 @@ def test_reproduce_force_replaces_the_experiment_and_nothing_but_a_dwl_store(sin
     assert numbers(out) == numbers(single["out"])  # the same seed, anew
     assert (out / "report.md").read_text() == single["report"]
     assert (out / "fig3-weights.png").read_bytes().startswith(b"\x89PNG")
-    assert (out / "dwl.h5").stat().st_ino != old_inode
-    assert store.read_summary(out / "dwl.h5").runs == store.read_summary(single["out"] / "dwl.h5").runs
+    assert not (out / "store" / "tmp" / "left-by-the-old-store").exists()  # the old store went, whole
+    assert store.read_summary(out / "store").runs == store.read_summary(single["out"] / "store").runs
     # --force deletes only a dwl store: another file under the store's name is refused, and kept
-    other = tmp_path / "other"
-    other.mkdir()
-    (other / "dwl.h5").write_text("my notes, not a store")
-    (other / "report.md").write_text("my report")
-    refused(dwl("reproduce", "--out", other, *SMALL, "--force"), "dwl.h5")
-    assert (other / "dwl.h5").read_text() == "my notes, not a store"
-    assert (other / "report.md").read_text() == "my report"
+    for mine in ("a file", "a directory"):
+        other = tmp_path / f"other {mine}"
+        other.mkdir()
+        notes = other / "store" if mine == "a file" else other / "store" / "notes.txt"
+        notes.parent.mkdir(exist_ok=True)
+        notes.write_text("my notes, not a store")
+        (other / "report.md").write_text("my report")
+        refused(dwl("reproduce", "--out", other, *SMALL, "--force"), str(other / "store"), "not a dwl store")
+        assert notes.read_text() == "my notes, not a store"
+        assert (other / "report.md").read_text() == "my report"
 
 
 def test_reproduce_refuses_a_file_and_zero_seeds(tmp_path: Path):
@@ -250,7 +254,8 @@ def test_seeds_write_one_directory_each_and_count_claims(multi: dict, single: di
     out, summary, report = multi["out"], multi["summary"], multi["report"]
     assert sorted(p.name for p in out.iterdir()) == ["report.md", "seed-0", "seed-1", "summary.json"]
     for seed in (0, 1):
-        for name in ("dwl.h5", *FIGS):
+        assert (out / f"seed-{seed}" / "store").is_dir()
+        for name in FIGS:
             assert (out / f"seed-{seed}" / name).is_file()
     assert summary["seeds"] == [0, 1]
     assert [r["dir"] for r in summary["results"]] == [str(out / "seed-0"), str(out / "seed-1")]
@@ -489,14 +494,14 @@ def test_library_reproduce_refuses_zero_seeds(tmp_path: Path):
 
 
 def test_dwl_plot_error_bars_option(single: dict, tmp_path: Path):
-    h5 = single["out"] / "dwl.h5"
+    path = single["out"] / "store"
     before = snapshot(single["out"])
-    r = dwl("plot", "--store", h5, "--figure", "evaluation", "--error-bars", "ci", "--out", tmp_path / "e.png", "--json")
+    r = dwl("plot", "--store", path, "--figure", "evaluation", "--error-bars", "ci", "--out", tmp_path / "e.png", "--json")
     assert r.exit_code == 0, (r.stderr, r.exception)
     assert json.loads(r.stdout) == {"figure": "evaluation", "run": None, "record": None, "error_bars": "ci",
                                     "out": str(tmp_path / "e.png")}
     assert (tmp_path / "e.png").read_bytes()[:8] == PNG
-    refused(dwl("plot", "--store", h5, "--figure", "relearn", "--error-bars", "sem", "--out", tmp_path / "r.png"),
+    refused(dwl("plot", "--store", path, "--figure", "relearn", "--error-bars", "sem", "--out", tmp_path / "r.png"),
             "--error-bars", "sem")
     assert not (tmp_path / "r.png").exists() and snapshot(single["out"]) == before
 
@@ -513,8 +518,8 @@ def test_reproduce_runs_on_every_shipped_track_with_the_same_defaults(track: str
     (res,) = summary["results"]
     assert summary["settings"]["track"] == track and summary["settings"]["bandwidth"] == "auto"
     assert res["demo"]["outcome"] == "success" and [c["claim"] for c in res["claims"]] == ["a", "b", "c", "d"]
-    assert store.read_summary(out / "dwl.h5").track.name == track
-    assert store.read_summary(out / "dwl.h5").policy.selection.method == "cv"
+    assert store.read_summary(out / "store").track.name == track
+    assert store.read_summary(out / "store").policy.selection.method == "cv"
 
 
 def test_every_phase_reports_its_progress_and_changes_no_number(single: dict, tmp_path: Path):

@@ -364,7 +364,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
 
 
 def _remove_experiment(stores: list[Path], ends: list[Path], dirs: list[Path]) -> None:
-    """``--force``: the stores (each under its lock), the report, summary or shard file and the figures
+    """``--force``: the stores (each only if it is a dwl store), the report, summary or shard file and the figures
     where this reproduction writes its own."""
     for p in stores:
         if p.exists():
