@@ -1,5 +1,5 @@
-"""One version of a store read in one opening (dwl_cli/store/snapshot.py): a snapshot's parts all come from the
-version it opened, whatever another process commits meanwhile; the next snapshot sees the new version."""
+"""One version of a store (store.snapshot): a snapshot's parts all come from the version it read, whatever
+another process commits meanwhile; the next snapshot sees the new version."""
 
 from __future__ import annotations
 
@@ -53,16 +53,20 @@ def test_a_snapshots_parts_are_of_the_version_it_opened_while_another_process_co
     assert path.stat().st_ino == ino and len(store.read_summary(path).runs) == 5
 
 
-def test_a_caller_error_in_the_block_is_its_own_and_a_snapshot_is_not_read_after_it(practiced: Path) -> None:
-    """The reads are guarded (a damaged file is one StoreError), the caller's code is not: its KeyError stays one."""
+def test_a_caller_error_in_the_block_is_its_own_and_a_snapshot_stays_its_version(practiced: Path, copy_store) -> None:
+    """The reads are guarded (a damaged file is one StoreError), the caller's code is not: its KeyError stays one.
+    A snapshot is one version: read after its block, or after another commit, it gives that version."""
     with pytest.raises(KeyError, match="not the store's"):
         with store.snapshot(practiced) as snap:
             snap.summary()
             raise KeyError("not the store's")
-    with store.snapshot(practiced) as snap:
-        pass
-    with pytest.raises(RuntimeError, match="after its `with` block"):
-        snap.all_points()
+    path = copy_store(practiced)
+    with store.snapshot(path) as snap:
+        runs = snap.summary().runs
+    store.transaction(path, lambda tx: tx.put_record("evaluation", {"after": "the snapshot"}))
+    assert snap.summary().runs == runs and snap.records("evaluation") == store.read_records(practiced, "evaluation")
+    assert _counts(snap.all_points()) == _counts(store.read_all_points(path))
+    assert store.read_records(path, "evaluation")[-1] == {"after": "the snapshot"}
 
 
 def test_snapshots_open_each_store_and_same_domain_reads_each_from_its_own(practiced: Path, demonstrated: Path) -> None:
