@@ -6,6 +6,8 @@
   numba (and its llvmlite) only in core/jit.py, the compiled loops.
 * No import cycle among dwl_cli's modules, counting function-local imports.
 * A function-local import exists only for start-up time, and says so in a comment.
+* Nothing imports ctypes or fcntl, or h5py's private or low-level names; the store (and every module of
+  dwl_cli it imports) imports no POSIX-only module, so a store can be read and written on any system.
 """
 
 from __future__ import annotations
@@ -33,8 +35,10 @@ LAYERS = {  # layer -> the layers it may import from (besides BASE)
     "entry": {"cli"},  # dwl_cli/entry.py: the script's entry point, above the command line
 }
 LAZY_REASON = re.compile(r"start-?up", re.IGNORECASE)
-# Imports in modules other helpers of issue 12 own, not yet moved; the lead removes an entry when merging
-# their change (a listed import that is gone fails the test, so that the list only shrinks).
+NOWHERE = {"ctypes", "fcntl"}
+POSIX_ONLY = {"fcntl", "termios", "resource", "pwd", "grp", "posix", "tty", "pty"}
+
+
 def module_name(path: Path) -> str:
     parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
@@ -145,3 +149,35 @@ def test_no_import_cycles():
     for m in sorted(graph):
         if m not in state:
             walk(m)
+
+
+@pytest.mark.parametrize("path", MODULES, ids=rel)
+def test_nothing_imports_ctypes_or_fcntl_or_h5pys_private_or_low_level_names(path: Path):
+    for name, node, _ in imports(path):
+        assert name.split(".")[0] not in NOWHERE, f"dwl_cli/{rel(path)}:{node.lineno} imports {name}"
+        parts = name.split(".")
+        assert not (parts[0] == "h5py" and len(parts) > 1), f"dwl_cli/{rel(path)}:{node.lineno} imports {name}"
+        if isinstance(node, ast.ImportFrom) and name == "h5py":
+            names = [a.name for a in node.names]
+            assert not [n for n in names if n.startswith("_") or n.startswith("h5")], \
+                f"dwl_cli/{rel(path)}:{node.lineno} imports {names} from h5py"
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "h5py":
+            assert not (node.attr.startswith("_") or node.attr.startswith("h5")), \
+                f"dwl_cli/{rel(path)}:{node.lineno} uses h5py.{node.attr}"
+
+
+def test_the_store_imports_nothing_posix_only():
+    """Every module under dwl_cli/store, and every module of dwl_cli they import (directly or not, lazily or
+    not): no POSIX-only module, so the store reads and writes on Windows too."""
+    by_name = {module_name(p): p for p in MODULES}
+    todo = [m for m in by_name if m.startswith("dwl_cli.store")]
+    seen = set(todo)
+    while todo:
+        m = todo.pop()
+        for name, node, _ in imports(by_name[m]):
+            assert name.split(".")[0] not in POSIX_ONLY, f"dwl_cli/{rel(by_name[m])}:{node.lineno} imports {name}"
+            if name in by_name and name not in seen:
+                seen.add(name)
+                todo.append(name)
+    assert "dwl_cli.store.catalog" in seen and "dwl_cli.io.files" in seen
