@@ -13,7 +13,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import dwl, log_entries, raised, refused, rewrite_log
+from helpers import dwl, log_entries, raised, refused, rewrite_log, store_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -71,11 +71,6 @@ def assert_trace_equal(got: RunTrace, want: RunTrace) -> None:
             np.testing.assert_array_equal(g, w)
     for name in ("kind", "seed", "run_index", "track", "source", "driver", "source_names", "keys", "extra"):
         assert getattr(got, name) == getattr(want, name)
-
-
-def tree(path: Path) -> dict[str, bytes | None]:
-    """Every file under ``path`` by relative name, with its bytes (None for a directory)."""
-    return {str(p.relative_to(path)): None if p.is_dir() else p.read_bytes() for p in sorted(path.rglob("*"))}
 
 
 def rewrite_data(path: Path, key: str, edit) -> str:
@@ -200,7 +195,7 @@ def test_points_round_trip(store: Path, n: int, split: int, data: st.DataObject)
 
 
 def test_an_exception_in_the_change_commits_nothing(store: Path) -> None:
-    before = tree(store)
+    before = store_bytes(store)
 
     def change(tx) -> None:
         tx.add_source("bob", "advice")
@@ -210,7 +205,7 @@ def test_an_exception_in_the_change_commits_nothing(store: Path) -> None:
 
     with pytest.raises(RuntimeError, match="boom"):
         transaction(store, change)
-    assert tree(store) == before
+    assert store_bytes(store) == before
 
 
 def test_a_store_whose_creating_change_fails_is_not_made(tmp_path: Path) -> None:
@@ -240,10 +235,10 @@ def test_a_store_whose_creating_change_fails_is_not_made(tmp_path: Path) -> None
     ],
 )
 def test_non_finite_refused_and_store_unchanged(store: Path, write, field: str) -> None:
-    before = tree(store)
+    before = store_bytes(store)
     with pytest.raises(InputError, match=field):
         transaction(store, write)
-    assert tree(store) == before
+    assert store_bytes(store) == before
 
 
 def test_bad_writes_refused(store: Path) -> None:
@@ -399,10 +394,10 @@ def _committed_then(edit):
 def test_a_directory_is_read_as_a_store_only_if_its_log_is_sound(tmp_path: Path, make, words: str) -> None:
     path = tmp_path / "store"
     make(path)
-    before = tree(path)
+    before = store_bytes(path)
     for attempt in (read_summary, read_all_points, lambda p: transaction(p, add_source("bob")), remove):
         refused(raised(StoreError, attempt, path), words, str(path))
-    assert tree(path) == before
+    assert store_bytes(path) == before
 
 
 def test_missing_store(tmp_path: Path) -> None:
@@ -495,10 +490,10 @@ def test_reading_refuses_what_no_writer_writes(tmp_path: Path, edit, readers, wo
     path = tmp_path / "store"
     _points_store(path)
     edit(path)
-    before = tree(path)
+    before = store_bytes(path)
     for attempt in readers:
         refused(raised(StoreError, attempt, path), str(path), "damaged dwl store", words, f"`dwl check --store {path}`")
-    assert tree(path) == before
+    assert store_bytes(path) == before
     assert check_store(path).problems
 
 
@@ -511,16 +506,16 @@ def test_a_store_another_process_created_meanwhile_is_appended_to_only_for_its_o
     robot = RobotConfig()
     paper, chicane = load_track("paper"), load_track("chicane")
     assert transaction(path, lambda tx: tx.created, create=(paper, robot, PolicyConfig(bandwidth=0.05)))  # the winner
-    before = tree(path)
+    before = store_bytes(path)
     for track, bot in ((chicane, robot), (paper, RobotConfig(v_max=2.0))):
         refused(raised(InputError, transaction, path, add_source(), create=(track, bot, PolicyConfig(bandwidth=0.05))),
                 str(path), "another process created this store meanwhile, for another track or robot")
-        assert tree(path) == before
+        assert store_bytes(path) == before
     assert not transaction(path, lambda tx: tx.created, create=(paper, robot, PolicyConfig(bandwidth=0.2)))
     assert read_summary(path).policy.bandwidth == 0.05
 
 
-def test_a_processs_cached_state_is_not_reused_after_a_restore(store: Path, tmp_path: Path) -> None:
+def test_a_restored_backup_is_what_the_next_commit_of_a_process_builds_on(store: Path, tmp_path: Path) -> None:
     """A backup restored with a plain copy (of another history at the version this process last committed, then
     of an older version) is what the next commit of this process builds on."""
     backup, other = tmp_path / "backup", tmp_path / "other"
@@ -726,10 +721,10 @@ WRITERS = {
 def test_every_writer_refuses_a_damaged_store_and_leaves_it_as_it_was(made_copy: Path, writer: str, damage: str) -> None:
     """Exit 2, one line naming the store and the problem (and `dwl check`), nothing written."""
     words = DAMAGE[damage](made_copy)
-    before = tree(made_copy)
+    before = store_bytes(made_copy)
     refused(dwl(*WRITERS[writer][:1], "--store", made_copy, *WRITERS[writer][1:]), str(made_copy), "damaged dwl store",
             words, f"`dwl check --store {made_copy}`")
-    assert tree(made_copy) == before
+    assert store_bytes(made_copy) == before
 
 
 def _dtype_elsewhere(name: str) -> str:
@@ -753,10 +748,10 @@ def test_every_dataset_of_the_schema_of_another_dtype_is_refused_and_listed_by_c
         f.create_dataset(key, data=data.astype(_dtype_elsewhere(key.rsplit("/", 1)[1])), fletcher32=True)
 
     file = rewrite_data(made_copy, key, edit)
-    before = tree(made_copy)
+    before = store_bytes(made_copy)
     read = (lambda p: read_point_origins(p) and read_all_points(p)) if key.startswith("points/") else \
         (lambda p: read_run(p, int(key.split("/")[1])))
     refused(raised(StoreError, read, made_copy), str(made_copy), "damaged dwl store", file)
-    assert tree(made_copy) == before
+    assert store_bytes(made_copy) == before
     problems = check_store(made_copy).problems
     assert any(key in p and file in p for p in problems), problems
