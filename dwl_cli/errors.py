@@ -32,7 +32,7 @@ class StoreError(InputError):
 
 
 class LockTimeout(DwlError):
-    """Another process held the store's lock longer than the timeout (exit 1)."""
+    """Other writers kept committing first for longer than the timeout, so nothing was written (exit 1)."""
 
     exit_code = 1
 

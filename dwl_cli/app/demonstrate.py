@@ -190,7 +190,7 @@ def _commit(path: Path, create, lock_timeout: float, kind: str, loaded, source: 
         rows: list[DemoRow] = []
         recorded_points: dict[str, list[CVData]] = {}
         if create is not None and not tx.created and (robot_file is not None or bandwidth is not None):
-            raise InputError(f"{path}: another process created this store while this one waited for its lock; "
+            raise InputError(f"{path}: another process created this store meanwhile; "
                              "--robot and --bandwidth only apply when a store is created. Nothing was written.")
         rows += _record(tx, kind, loaded, source, profile, teacher_file, runs, seed, retry_failed, geometry, robot,
                         track_name, recorded_points, progress)

@@ -25,7 +25,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
     written unless every shard is present, well-formed and of the store's experiment.
     """
     if not paths:
-        raise InputError("merge: give the shard files to merge, e.g. `dwl merge dwl.h5.shard-*.json`.")
+        raise InputError("merge: give the shard files to merge, e.g. `dwl merge dwl-store.shard-*.json`.")
     files = sorted((read(p) for p in paths), key=lambda f: f.shard.index)
     check_set(files)
     kind, p = files[0].kind, files[0].params

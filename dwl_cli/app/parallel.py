@@ -282,7 +282,7 @@ def _exit_with_parent(parent: int) -> None:
     """End this worker once its parent has gone (killed, say, with SIGTERM or SIGKILL, which leave a pool's
     processes behind, blocked on a result pipe nobody reads): nobody waits for its results any more.  What it
     was writing is a transaction not yet committed, which a killed process leaves as it was
-    (:mod:`dwl_cli.store.commit`)."""
+    (:func:`dwl_cli.store.transaction`)."""
     while os.getppid() == parent:
         time.sleep(ORPHAN_POLL)
     os._exit(1)

@@ -59,8 +59,8 @@ def check_kind(s: store.StoreSummary, name: str, kind: str, option: str) -> None
 def commit_feedback(tx: store.Transaction, run_id: int, new_data: dict, kinds: dict[str, str], weights: dict[str, float]) -> dict[str, int]:
     """Add the feedback points (creating sources as they are introduced) and the weights.
 
-    A source of another kind than ``kinds`` says is refused here, under the store's lock, as before the
-    transaction: another process may have added it since (the transaction then writes nothing)."""
+    A source of another kind than ``kinds`` says is refused here, in the transaction, as before it: another
+    process may have added it since (the transaction then writes nothing)."""
     present = set(tx.summary.source_names)
     for name in new_data:
         check_kind(tx.summary, name, kinds[name], _OPTIONS[kinds[name]])

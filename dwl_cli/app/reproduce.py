@@ -305,8 +305,8 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     """Section V for seeds ``seed .. seed + seeds - 1`` into ``out``; writes report.md and summary.json.
 
     An experiment already in ``out`` (a store, report.md, summary.json or a shard file where this one
-    writes its own) is refused, unless ``force``: then it is deleted first, with its figures (a store
-    under its lock, and only a dwl store), once the settings have been checked.
+    writes its own) is refused, unless ``force``: then it is deleted first, with its figures (a store only
+    if it is a dwl store), once the settings have been checked.
 
     Several seeds run in parallel over ``workers`` processes or a Dask ``scheduler``
     (whose workers must see ``out``); one seed spreads its evaluation and

@@ -132,7 +132,7 @@ app = typer.Typer(
 StoreOpt = typer.Option(Path("dwl-store"), "--store", envvar="DWL_STORE", help="The experiment's store, a directory ($DWL_STORE).")
 JsonOpt = typer.Option(False, "--json", help="JSON Lines on stdout instead of a table.")
 QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bar on stderr (errors still go there). Every command takes it.")
-LockOpt = typer.Option(30.0, "--lock-timeout", min=0.0, help="Seconds to wait for another dwl process's lock.")
+LockOpt = typer.Option(30.0, "--lock-timeout", min=0.0, help="Seconds to keep retrying a commit while other dwl processes commit first.")
 SeedOpt = typer.Option(0, "--seed", min=0, help="Seed; run i draws its numbers from (seed, i).")
 WorkersOpt = typer.Option(1, "--workers", help="Local processes to spread the independent runs over (same numbers).")
 SchedulerOpt = typer.Option(None, "--scheduler", help="Send the runs to a Dask scheduler, e.g. tcp://host:8786 "

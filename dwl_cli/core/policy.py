@@ -115,8 +115,7 @@ class SourceKernel:
     (:func:`scale`'s numbers, without a scaled (n, d) copy), and ``out`` (x (d, n), a (q, n)) are the
     arrays to keep the sorted points in (views of the policy's side-by-side arrays).  ``points`` and
     ``actions`` may also be read a column at a time: any object with ``shape`` (n, d) and ``column(k)``
-    -> (n,) float64 (a store's points where they lie, :mod:`dwl_cli.store.points`), so that the policy's
-    copy is the only one.
+    -> (n,) float64, so that the policy's copy is the only one.
     """
 
     def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True, *,
