@@ -94,6 +94,7 @@ def test_rule_statistics_count_and_pair_over_seeds():
     assert st["rho"]["mean"] == 1.0
 
 
+@pytest.mark.slow
 def test_the_recommended_rule_separates_a_good_source_from_its_corrupted_copy(paper):
     """Issue 14, item 4: on a small fixed scenario (corrupted, paper track, seed 0 of the tuning seeds, h = 0.016,
     8 practice runs) softmax-mean ends with nearly all the weight on G, having tried X, while the paper's
@@ -107,6 +108,7 @@ def test_the_recommended_rule_separates_a_good_source_from_its_corrupted_copy(pa
     assert set(pap["drivers"]) == {None}  # per step, no source drives a whole run
 
 
+@pytest.mark.slow
 def test_the_benchmark_scores_every_rule_on_the_same_runs(paper):
     track, robot = paper
     pts = bench.corrupted_sources(load_profile("expert"), track, robot, 1)
@@ -121,6 +123,7 @@ def test_the_benchmark_scores_every_rule_on_the_same_runs(paper):
     assert alone["rules"]["softmax-mean"] == sm  # a rule's numbers do not depend on the rules beside it
 
 
+@pytest.mark.slow
 def test_the_ground_truth_takes_fig5s_runs_where_they_are_its_own(paper):
     """Fig. 5's conditions (each source alone, all with equal weights) on the same store, seed and runs are the
     ground truth's own runs: score_weights given them (known_truth) measures the rest and gives the same scores, ==."""

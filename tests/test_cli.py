@@ -135,6 +135,7 @@ def test_demonstrate_appends_and_continues_numbering(demo_store: Path):
     assert [x.name for x in s.sources] == ["T", "S"]
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers(tmp_path: Path):
     outs = []
     for name in ("a.h5", "b.h5"):

@@ -135,6 +135,7 @@ print(compiled.kernels() is None, "numba" in sys.modules, digest.hexdigest())
 """
 
 
+@pytest.mark.slow
 def test_whole_episodes_are_the_same_bits_with_dwl_numba_0():
     """Demonstrations and learner runs (two tracks, two bandwidths, two selections) in a process with the
     compiled loops and one with DWL_NUMBA=0: the same digest of every array; the second never imports numba."""
@@ -147,6 +148,7 @@ def test_whole_episodes_are_the_same_bits_with_dwl_numba_0():
     assert out[0][2] == out[1][2]
 
 
+@pytest.mark.slow
 def test_short_commands_do_not_import_numba():
     code = ("import sys\nfrom dwl_cli.cli import main\nsys.argv = ['dwl'] + sys.argv[1:]\ntry:\n    main()\n"
             "except SystemExit:\n    pass\nprint('numba' in sys.modules, 'dwl_cli.core.jit' in sys.modules, file=sys.stderr)")

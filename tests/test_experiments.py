@@ -271,6 +271,7 @@ def test_rules_relearned_together_give_each_rules_own_numbers(inputs):
     assert [r["rule"] for r in together] == ["paper", "softmax-mean", "exp3-task", "softmax-mean"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chunks", [1, 2, 3, 7])
 def test_a_stores_evaluation_and_relearnings_in_chunks_are_the_whole(inputs, names, chunks):
     """work_items split into any number of contiguous chunks, run apart and merged: the records one call of

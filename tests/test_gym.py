@@ -250,6 +250,7 @@ def test_rgb_array_frames_show_the_robot_where_it_is():
     assert plain.render() is None  # no render mode: None (and Gymnasium's warning), as Gymnasium's envs
 
 
+@pytest.mark.slow
 def test_record_video_writes_an_episode_of_frames(tmp_path):
     """RecordVideo (needs moviepy, in the test extra) writes one video per episode: 1 + 30 frames at 30 fps."""
     pytest.importorskip("moviepy")

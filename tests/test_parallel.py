@@ -192,6 +192,7 @@ def test_merge_relearn_of_interleaved_repeats_is_the_whole(base: Path):
 
 
 # ---------------------------------------------------------------- --workers
+@pytest.mark.slow
 def test_workers_give_the_serial_numbers(base: Path, serial: dict, tmp_path: Path):
     path = copy(base, tmp_path)
     _same_as_serial(path, serial, ok(dwl(*EVAL, "--store", path, "--workers", "3")),
@@ -218,6 +219,7 @@ def test_dask_scheduler_gives_the_serial_numbers(base: Path, serial: dict, clust
                     ok(dwl(*RELEARN, "--store", path, "--scheduler", cluster, "--workers", "3")))
 
 
+@pytest.mark.slow
 def test_dask_worker_processes_give_the_serial_numbers(base: Path, serial: dict, tmp_path: Path):
     with local_cluster(processes=True) as c:
         assert c.scheduler_address.startswith("tcp://127.0.0.1:")
@@ -404,6 +406,7 @@ def reproduced(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_reproduce_seeds_on_workers_and_dask_equal_serial(reproduced: Path, cluster: str, tmp_path: Path):
     for name, extra in (("workers", ["--workers", "2"]), ("dask", ["--scheduler", cluster])):
         out = tmp_path / name
@@ -415,6 +418,7 @@ def test_reproduce_seeds_on_workers_and_dask_equal_serial(reproduced: Path, clus
                 store.read_records(reproduced / f"seed-{k}" / "store", "evaluation")
 
 
+@pytest.mark.slow
 def test_reproduce_shards_merge_into_the_serial_report(reproduced: Path, tmp_path: Path):
     out = tmp_path / "sharded"
     printed = [json.loads(ok(dwl("reproduce", "--out", out, *SMALL, "--shard", f"{i}/2", "--json"))) for i in (1, 0)]
@@ -435,6 +439,7 @@ def test_reproduce_shards_merge_into_the_serial_report(reproduced: Path, tmp_pat
     refused(dwl("merge", shard_files[0], other / "shard-1-of-2.json", "--out", tmp_path), "different experiments")
 
 
+@pytest.mark.slow
 def test_one_seed_spreads_its_evaluation_and_relearning(tmp_path: Path, monkeypatch):
     """One seed on 2 workers: a helper started after the demonstration (if a core is spare) shares the evaluation
     and relearning when it pays; forced to share (waiting for the helper), or left with no core to spare (no
@@ -482,6 +487,7 @@ def _scenario_summary(out: Path) -> dict:
     return s
 
 
+@pytest.mark.slow
 def test_scenarios_give_the_same_numbers_however_split(cluster: str, tmp_path: Path):
     """Serial, on 2 workers, on a Dask cluster and in 3 shards merged: the same summary.json and report.md."""
     outs = {}
@@ -504,6 +510,7 @@ def _without_seconds(d):
     return [_without_seconds(v) for v in d] if isinstance(d, list) else d
 
 
+@pytest.mark.slow
 def test_methods_give_the_same_numbers_however_split(tmp_path: Path):
     """--methods (issue 19): serial and 2 shards merged give the same summary but for the seconds, which are timed."""
     args = ["--scenario", "corrupted", "--rules", "softmax-mean", "--seeds", "3", "--practice-runs", "2",

@@ -72,6 +72,7 @@ def test_every_data_command_prints_only_json_lines(name: str, copy: Path, tmp_pa
     assert r.stderr == ""  # no progress bar off a terminal, no logs
 
 
+@pytest.mark.slow
 def test_reproduce_prints_only_json_lines(tmp_path: Path):
     r = dwl("reproduce", "--out", tmp_path / "res", "--practice-runs", "1", "--eval-runs", "2",
             "--relearn-runs", "1", "--relearn-repeats", "1", "--json", "-q")
@@ -79,6 +80,7 @@ def test_reproduce_prints_only_json_lines(tmp_path: Path):
     assert {"claim", "held"} <= set(only_json_lines(r.stdout)[0])
 
 
+@pytest.mark.slow
 def test_evaluate_json_piped_into_a_json_parser(base: Path):
     """`dwl evaluate --json | python -c 'parse every line'` in real processes, as in a shell pipeline."""
     parse = ("import json, sys\n"

@@ -174,6 +174,7 @@ def test_practice_bad_options(unadvised: Path):
     assert store_bytes(unadvised) == before
 
 
+@pytest.mark.slow
 def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
     """README 'Practice': from one novice demonstration, 23 practice runs with the scripted advisor,
     at the default bandwidth (cross-validated on the demonstration: h = 0.0158 for seed 3).

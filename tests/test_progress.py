@@ -137,6 +137,7 @@ def _on_a_pty(args: list[str]) -> tuple[str, str, int]:
     return out, seen.decode(errors="replace"), proc.returncode
 
 
+@pytest.mark.slow
 def test_the_bar_goes_to_a_terminal_stderr_only_and_stdout_stays_clean(practiced: Path, copy_store):
     """stderr a terminal, stdout a pipe: the bar is drawn on stderr and ends at 100%; stdout holds exactly the
     JSON Lines a run without a terminal prints; -q draws nothing; CliRunner (no terminal) shows no bar."""
@@ -155,6 +156,7 @@ def _tmux(socket: str, *args: str) -> str:
     return subprocess.run(["tmux", "-L", socket, *args], capture_output=True, text=True, check=True).stdout
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
 @pytest.mark.parametrize("width", [80, 200])
 def test_practice_lines_are_never_cut_by_the_bar_in_a_real_terminal(width: int, demonstrated: Path, copy_store):

@@ -250,6 +250,7 @@ def _reproduce_alone(out: Path, seed: str) -> Path:
     return out / "summary.json"
 
 
+@pytest.mark.slow
 def test_seeds_write_one_directory_each_and_count_claims(multi: dict, single: dict):
     out, summary, report = multi["out"], multi["summary"], multi["report"]
     assert sorted(p.name for p in out.iterdir()) == ["report.md", "seed-0", "seed-1", "summary.json"]
@@ -506,6 +507,7 @@ def test_dwl_plot_error_bars_option(single: dict, tmp_path: Path):
     assert not (tmp_path / "r.png").exists() and snapshot(single["out"]) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("track", ["paper-mirrored", "chicane"])
 def test_reproduce_runs_on_every_shipped_track_with_the_same_defaults(track: str, tmp_path: Path):
     """`dwl reproduce --track NAME` on the other shipped tracks, at the default (cross-validated) bandwidth:
@@ -522,6 +524,7 @@ def test_reproduce_runs_on_every_shipped_track_with_the_same_defaults(track: str
     assert store.read_summary(out / "store").policy.selection.method == "cv"
 
 
+@pytest.mark.slow
 def test_every_phase_reports_its_progress_and_changes_no_number(single: dict, tmp_path: Path):
     """progress(message) announces each phase and its callback runs monotonically to the phase's total; the
     summary is the one `dwl reproduce` without a watcher wrote (the same settings: SMALL)."""

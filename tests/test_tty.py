@@ -137,6 +137,7 @@ def _same_runs(a: Path, b: Path) -> None:
     assert store.read_summary(a).policy == store.read_summary(b).policy  # the same h, chosen by CV on the same data
 
 
+@pytest.mark.slow
 def test_a_drive_typed_at_the_keyboard_is_the_run_its_key_log_replays(pty_run, tmp_path):
     (tmp_path / "robot.toml").write_text(ROBOT)
     p = pty_run("demonstrate", "--teacher", "keyboard", "--store", "drive.h5", "--robot", "robot.toml", "--seed", "5",
@@ -164,6 +165,7 @@ def test_a_drive_typed_at_the_keyboard_is_the_run_its_key_log_replays(pty_run, t
     _same_runs(tmp_path / "drive.h5", tmp_path / "replay.h5")
 
 
+@pytest.mark.slow
 def test_a_drive_not_kept_stores_nothing(pty_run, tmp_path, demonstrated, copy_store):
     path = copy_store(demonstrated)
     before = store_bytes(path)
@@ -179,6 +181,7 @@ def test_a_drive_not_kept_stores_nothing(pty_run, tmp_path, demonstrated, copy_s
     assert termios.tcgetattr(p.slave) == p.before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["demonstrate", "advise"])
 def test_ctrl_c_gives_the_terminal_back_and_leaves_the_store(pty_run, tmp_path, unadvised, copy_store, command):
     path = copy_store(unadvised)
@@ -269,6 +272,7 @@ def _wait_file(p: Path, timeout: float = 90.0) -> str:
     return p.read_text().strip()
 
 
+@pytest.mark.slow
 def test_two_stretches_marked_on_the_screen_give_the_data_of_the_advice_file(tmux, tmp_path, unadvised, copy_store):
     marked = copy_store(unadvised, "marked.h5")
     filed = copy_store(unadvised, "filed.h5")
