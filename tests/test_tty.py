@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import dwl
+from helpers import dwl, store_bytes
 
 from dwl_cli import store
 from dwl_cli.io.terminal import LEAVE
@@ -137,6 +137,7 @@ def _same_runs(a: Path, b: Path) -> None:
     assert store.read_summary(a).policy == store.read_summary(b).policy  # the same h, chosen by CV on the same data
 
 
+@pytest.mark.slow
 def test_a_drive_typed_at_the_keyboard_is_the_run_its_key_log_replays(pty_run, tmp_path):
     (tmp_path / "robot.toml").write_text(ROBOT)
     p = pty_run("demonstrate", "--teacher", "keyboard", "--store", "drive.h5", "--robot", "robot.toml", "--seed", "5",
@@ -164,9 +165,10 @@ def test_a_drive_typed_at_the_keyboard_is_the_run_its_key_log_replays(pty_run, t
     _same_runs(tmp_path / "drive.h5", tmp_path / "replay.h5")
 
 
+@pytest.mark.slow
 def test_a_drive_not_kept_stores_nothing(pty_run, tmp_path, demonstrated, copy_store):
     path = copy_store(demonstrated)
-    before = path.read_bytes()
+    before = store_bytes(path)
     (tmp_path / "robot.toml").write_text(ROBOT)
     p = pty_run("demonstrate", "--teacher", "keyboard", "--store", path, "--pace", "50", "--speed-step", "0.5")
     p.wait_for("press an arrow key to start")
@@ -175,14 +177,15 @@ def test_a_drive_not_kept_stores_nothing(pty_run, tmp_path, demonstrated, copy_s
     p.send(b"n", pause=0)
     assert p.finish() == 1
     assert "demonstration not kept (run 2 driven); nothing was stored." in p.text
-    assert path.read_bytes() == before and not (tmp_path / "dwl-run2.teleop.jsonl").exists()
+    assert store_bytes(path) == before and not (tmp_path / "dwl-run2.teleop.jsonl").exists()
     assert termios.tcgetattr(p.slave) == p.before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["demonstrate", "advise"])
 def test_ctrl_c_gives_the_terminal_back_and_leaves_the_store(pty_run, tmp_path, unadvised, copy_store, command):
     path = copy_store(unadvised)
-    before = path.read_bytes()
+    before = store_bytes(path)
     if command == "demonstrate":
         p = pty_run("demonstrate", "--teacher", "keyboard", "--store", path)
         p.wait_for("press an arrow key to start")
@@ -196,7 +199,7 @@ def test_ctrl_c_gives_the_terminal_back_and_leaves_the_store(pty_run, tmp_path, 
     assert termios.tcgetattr(p.slave) == p.before
     assert p.text.rstrip().endswith("dwl: interrupted; finished work was kept.")
     assert p.text.rindex(LEAVE) > p.text.rindex("\x1b[?1049h")  # the normal screen back, the cursor shown
-    assert path.read_bytes() == before and sorted(x.name for x in tmp_path.iterdir()) == ["dwl.h5"]
+    assert store_bytes(path) == before and sorted(x.name for x in tmp_path.iterdir()) == ["store"]
 
 
 @pytest.mark.parametrize("command", [["demonstrate", "--teacher", "keyboard"], ["advise", "--run", "2", "--interactive"]])
@@ -269,6 +272,7 @@ def _wait_file(p: Path, timeout: float = 90.0) -> str:
     return p.read_text().strip()
 
 
+@pytest.mark.slow
 def test_two_stretches_marked_on_the_screen_give_the_data_of_the_advice_file(tmux, tmp_path, unadvised, copy_store):
     marked = copy_store(unadvised, "marked.h5")
     filed = copy_store(unadvised, "filed.h5")

@@ -305,8 +305,8 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     """Section V for seeds ``seed .. seed + seeds - 1`` into ``out``; writes report.md and summary.json.
 
     An experiment already in ``out`` (a store, report.md, summary.json or a shard file where this one
-    writes its own) is refused, unless ``force``: then it is deleted first, with its figures (a store
-    under its lock, and only a dwl store), once the settings have been checked.
+    writes its own) is refused, unless ``force``: then it is deleted first, with its figures (a store only
+    if it is a dwl store), once the settings have been checked.
 
     Several seeds run in parallel over ``workers`` processes or a Dask ``scheduler``
     (whose workers must see ``out``); one seed spreads its evaluation and
@@ -364,7 +364,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
 
 
 def _remove_experiment(stores: list[Path], ends: list[Path], dirs: list[Path]) -> None:
-    """``--force``: the stores (each under its lock), the report, summary or shard file and the figures
+    """``--force``: the stores (each only if it is a dwl store), the report, summary or shard file and the figures
     where this reproduction writes its own."""
     for p in stores:
         if p.exists():

@@ -56,6 +56,7 @@ class State:
     dwl_version: str = ""
 
     def copy(self) -> State:
+        """A copy of this state that :meth:`apply` can extend without changing this one."""
         return State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
                         for k, v in vars(self).items()})
 
