@@ -37,7 +37,7 @@ from dwl_cli.store import (
     verify,
 )
 from dwl_cli.store.catalog import seal
-from dwl_cli.store.schema import CHECKPOINT_EVERY, ENTRY_LIMIT, LEARNER_ARRAYS, PACK_FILES, POINT_SETS, RUN_ARRAYS
+from dwl_cli.store.schema import CHECKPOINT_EVERY, ENTRY_LIMIT, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS
 
 TRACK = TrackConfig.model_validate({"name": "t", "width": 1.0, "pieces": [{"type": "straight", "length": 5.0}]})
 CREATE = (TRACK, RobotConfig(), PolicyConfig(bandwidth=0.1))
@@ -595,10 +595,10 @@ def test_a_checkpoint_is_a_shortcut_that_gives_the_same_state_as_the_log(store: 
 
 
 @pytest.mark.slow
-def test_points_in_many_files_are_packed_into_one_at_a_checkpoint_and_read_the_same(store: Path) -> None:
-    """Every commit adds a few points in its own data file; the commit at the second checkpoint, with the points
-    in more than PACK_FILES files, writes them all into its file: the next version reads the same points, from
-    one file, and every earlier version's files become garbage."""
+def test_points_in_many_files_are_packed_at_a_checkpoint_and_read_the_same(store: Path) -> None:
+    """Every commit adds a few points in its own data file; the commit at a checkpoint packs the newest files'
+    points (those no bigger than what is packed with them) into its own file: the next version reads the same
+    points from a few files, and the files it no longer uses become garbage."""
     rng = np.random.default_rng(5)
     transaction(store, lambda tx: tx.add_source("bob", "advice"))
     for version in range(3, 2 * CHECKPOINT_EVERY):
@@ -606,12 +606,13 @@ def test_points_in_many_files_are_packed_into_one_at_a_checkpoint_and_read_the_s
         transaction(store, lambda tx, o=obs, a=act, v=version: tx.add_points(("alice", "bob")[v % 2], o, a))
     before, origins = read_all_points(store), read_point_origins(store)
     files_before = {p.file for p in verify(store).state.points}
-    assert len(files_before) > PACK_FILES
+    assert len(files_before) >= CHECKPOINT_EVERY - 1
     transaction(store, lambda tx: tx.add_points("alice", np.zeros((1, 5)), np.zeros((1, 2))))
     integrity = verify(store)
+    files_after = {p.file for p in integrity.state.points}
     assert integrity.problems == () and integrity.state.version == 2 * CHECKPOINT_EVERY
-    assert len({p.file for p in integrity.state.points}) == 1
-    assert {f"data/{p.name}" for p in integrity.garbage} >= files_before
+    assert len(files_after) <= 2
+    assert {f"data/{p.name}" for p in integrity.garbage} >= files_before - files_after
     after = read_all_points(store)
     np.testing.assert_array_equal(after["alice"][0], np.concatenate([before["alice"][0], np.zeros((1, 5))]))
     np.testing.assert_array_equal(after["bob"][0], before["bob"][0])

@@ -237,8 +237,9 @@ class Transaction:
 
     def _pack(self) -> list[str]:
         """The files whose points this commit packs into its own file: none but at a checkpoint version; there,
-        the newest files whose points are together no more than those packed with them (so files hold about
-        twice the points of the next newer one, and a store of n points lies in about log2(n) files)."""
+        the newest file and every older one holding no more points than the newer ones and this commit together
+        (so each file holds about as many points as all newer ones: a store lies in about log2(n) files, and a
+        point is rewritten about log2(n) times)."""
         if (self.base.version + 1) % CHECKPOINT_EVERY:
             return []
         counts: dict[str, int] = {}
@@ -246,7 +247,7 @@ class Transaction:
             counts[p.file] = counts.get(p.file, 0) + p.n
         acc, group = sum(len(x["obs"]) for parts in self.new_points.values() for x in parts), []
         for f in reversed(counts):
-            if counts[f] > acc:
+            if group and counts[f] > acc:
                 break
             group.append(f)
             acc += counts[f]
