@@ -98,4 +98,4 @@ def test_the_python_api_block_runs_as_a_doctest(tmp_path: Path, monkeypatch):
     runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
     runner.run(test)
     assert runner.summarize(verbose=False).failed == 0
-    assert (tmp_path / "api.h5").exists()
+    assert (tmp_path / "api-store").exists()

@@ -37,19 +37,22 @@ def store(tmp_path: Path) -> tuple[Path, dict[str, tuple[np.ndarray, np.ndarray]
     return path, written
 
 
-def test_points_are_read_as_float64_arrays_the_reader_owns(store):
+def test_points_are_read_as_read_only_float64_arrays(store):
     path, written = store
     pts = read_all_points(path)
     assert [(k, o.shape, a.shape) for k, (o, a) in pts.items()] == [
         ("alice", (50, 5), (50, 2)), ("empty", (0, 5), (0, 2)), ("bob", (23, 5), (23, 2))]
     for name, (o, a) in pts.items():
-        assert o.dtype == a.dtype == np.float64 and o.flags.writeable and o.flags.c_contiguous
+        assert o.dtype == a.dtype == np.float64 and not o.flags.writeable and o.flags.c_contiguous
         np.testing.assert_array_equal(o, written[name][0])
         np.testing.assert_array_equal(a, written[name][1])
     o, a = read_points(path, "bob")
     np.testing.assert_array_equal(o, pts["bob"][0])
     np.testing.assert_array_equal(a, pts["bob"][1])
-    o[:] = -1.0  # the caller's to change: a later read is what was written
+    with pytest.raises(ValueError, match="read-only"):
+        o[:] = -1.0  # shared with later reads: a caller copies what it changes
+    mine = o.copy()
+    mine[:] = -1.0
     np.testing.assert_array_equal(read_points(path, "bob")[0], written["bob"][0])
 
 

@@ -205,7 +205,7 @@ class Snapshot:
             raise InputError(f"{self.path}: no source '{name}' (the store has: {', '.join(self.state.sources) or 'none'}).")
 
     def points(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """The points of source ``name``: obs (n, 5) float64 and act (n, 2) float64."""
+        """The points of source ``name``: obs (n, 5) float64 and act (n, 2) float64, read-only (copy to change them)."""
         self._source(name)
         obs, act = self.segments(name, ("obs", "act"))
         return obs, act
