@@ -388,7 +388,7 @@ def _committed_then(edit):
         (_committed_then(lambda p: log_entries(p)[1].unlink()), "the log has no entry for version 2"),
         (_committed_then(lambda p: log_entries(p)[2].rename(p / "log" / f"{9:020d}.json")), "the log has no entry for version 3"),
         (_committed_then(lambda p: (lambda e: (e.unlink(), e.mkdir()))(log_entries(p)[2])),
-         "log/00000000000000000003.json is a directory, not a log entry"),
+         "log/00000000000000000003.json: is a directory, not a regular file"),
     ],
 )
 def test_a_directory_is_read_as_a_store_only_if_its_log_is_sound(tmp_path: Path, make, words: str) -> None:

@@ -9,7 +9,7 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app.advice_screen import AdviceScreen, advice_session
-from dwl_cli.app.common import check_source_name
+from dwl_cli.app.common import check_new_file, check_source_name
 from dwl_cli.app.practice import (
     PracticeRow,
     check_kind,
@@ -24,7 +24,6 @@ from dwl_cli.core.track import Track
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import Aborted, DwlError, InputError
 from dwl_cli.io.advice import check_against_run, load_advice, stretch_json, write_advice
-from dwl_cli.io.files import check_new_file
 from dwl_cli.io.loaders import load_profile
 
 

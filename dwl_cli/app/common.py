@@ -19,6 +19,7 @@ meanwhile.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Callable, Mapping, Sequence, get_args, get_type_hints
 
@@ -202,3 +203,27 @@ def record_log_weights(n: int, record: dict, sources: tuple[str, ...]) -> tuple[
                          "give --sources with some weight.")
     with np.errstate(divide="ignore"):
         return tuple((s, float(np.log(w[s]))) for s in sources)
+
+
+# ---------------------------------------------------------------- output paths a command writes
+def replaces(out: Path, keep: Path) -> bool:
+    """Whether writing ``out`` would replace or remove ``keep`` or part of it: the same file by any path (a
+    symlink, a hard link, ``./``), a directory holding it, or a path inside it (a store is a directory)."""
+    try:
+        if os.path.exists(out) and os.path.exists(keep) and os.path.samefile(out, keep):
+            return True
+        real_out, real_keep = Path(out).resolve(), Path(keep).resolve()
+    except (OSError, RuntimeError):  # a symlink loop: nothing to replace there
+        return False
+    return real_out == real_keep or real_out in real_keep.parents or real_keep in real_out.parents
+
+
+def check_new_file(out: Path, option: str, what: str, keep: Path) -> None:
+    """Refuse ``out`` (given as ``option``) as the path of a new file ``what`` that a person's session
+    writes: an existing path (such a file is never replaced), a missing directory, or the store ``keep``."""
+    if os.path.lexists(out):
+        raise InputError(f"{option}: {out} already exists; {what} is never replaced. Choose another path or delete it.")
+    if not Path(out).parent.is_dir():
+        raise InputError(f"{option}: {Path(out).parent} is not a directory; {what} is written in an existing directory.")
+    if replaces(out, keep):
+        raise InputError(f"{option}: {out} is the store {keep}. Choose another path.")

@@ -17,6 +17,7 @@ from dwl_cli.app import drive
 from dwl_cli.app.common import (
     Progress,
     check_count,
+    check_new_file,
     check_source_name,
     last_run_id,
     store_track,
@@ -29,7 +30,6 @@ from dwl_cli.core.types import SOURCE_KINDS, RunTrace
 from dwl_cli.core.values import naming
 from dwl_cli.errors import Aborted, DwlError, InputError, WorkError
 from dwl_cli.io import formats
-from dwl_cli.io.files import check_new_file
 from dwl_cli.io.loaders import load_profile, load_robot
 from dwl_cli.io.teleop import load_pairs, load_teleop_log, write_teleop_log
 from dwl_cli.store.schema import valid_source_name

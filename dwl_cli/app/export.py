@@ -13,11 +13,11 @@ from typing import NamedTuple
 import numpy as np
 
 from dwl_cli import store
+from dwl_cli.app.common import replaces
 from dwl_cli.core.sim import rewards_so_far
 from dwl_cli.core.types import Episode
 from dwl_cli.errors import InputError
 from dwl_cli.io import formats
-from dwl_cli.io.files import replaces
 from dwl_cli.io.formats import ExportData, ExportEpisode
 from dwl_cli.io.formats.common import RUNNING, UNKNOWN
 

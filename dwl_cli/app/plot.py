@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from dwl_cli import store
+from dwl_cli.app.common import replaces
 from dwl_cli.core.stats import ERROR_BARS
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
 from dwl_cli.io import figures as plots
-from dwl_cli.io.files import replaces
 
 
 def practice_history(path: Path) -> list[dict]:

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
+
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
+from dwl_cli.core.rules.base import RunOutcome
 
 Outcome = Literal["success", "out_of_bounds", "time_limit"]
 RunKind = Literal["demonstration", "practice", "evaluation", "relearn"]
@@ -63,3 +67,72 @@ class RunTrace:
     log_weights_after: np.ndarray | None = None
     keys: tuple[str, ...] | None = None
     extra: dict[str, str] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------- what a store holds, but its arrays
+@dataclass(frozen=True)
+class SourceInfo:
+    """A data source: ``n_points`` stored points and its current (finite) log-weight."""
+
+    name: str
+    kind: str
+    description: str
+    introduced_run: int | None
+    n_points: int
+    log_weight: float
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """The scalars of one stored run (its arrays are read with :meth:`Snapshot.run`)."""
+
+    run_id: int
+    kind: str
+    source: str | None
+    driver: str
+    seed: int
+    run_index: int
+    outcome: str
+    steps: int
+    distance: float
+    mean_speed: float
+    reward: float
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+    """A learner run's record of its update (rule, eta, entry, select, gamma; driver under run selection)."""
+
+    def history_entry(self) -> RunOutcome:
+        """This run as a weight rule's history sees it (:class:`~dwl_cli.core.rules.RunOutcome`)."""
+        return RunOutcome(self.reward, self.outcome == "success", self.extra.get("driver") or None)
+
+
+@dataclass(frozen=True)
+class StoreSummary:
+    """Everything in a store except the arrays: sources in insertion order, runs by id."""
+
+    path: Path
+    schema_version: int
+    dwl_version: str
+    created: str
+    track: TrackConfig
+    robot: RobotConfig
+    policy: PolicyConfig
+    sources: tuple[SourceInfo, ...]
+    runs: tuple[RunSummary, ...]
+    written_by: str = ""
+    version: int = 0
+    """The catalog version read (the number of commits)."""
+
+    @property
+    def source_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.sources)
+
+    @property
+    def log_weights(self) -> dict[str, float]:
+        return {s.name: s.log_weight for s in self.sources}
+
+    @property
+    def weights(self) -> dict[str, float]:
+        """The sources' weights, normalised to sum 1 (``log_weights`` exponentiated)."""
+        lw = np.array(list(self.log_weights.values()), dtype=float)
+        w = np.exp(lw - lw.max()) if lw.size else lw
+        return dict(zip(self.log_weights, (w / w.sum()).tolist()))

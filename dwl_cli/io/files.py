@@ -1,17 +1,7 @@
-"""Small facts about files shared by every writer and reader: the HDF5 signature, the process umask,
-fsync, the one guarded way to read a user's input file, and the one way to write an output file.
-
-**Reading.**  A user's input (a track, a teacher file, an advice file, a shard, a store's first bytes)
-is opened by :func:`open_regular`: anything but a regular file (a FIFO, a device such as
-``/dev/zero``, a socket) is refused before it is read, and it is opened with ``O_NONBLOCK`` (where the
-system has it) so that a FIFO cannot block the open.  :func:`read_input` also caps what is read (:data:`TEXT_LIMIT` for
-text), so no input reads without bound.
-
-**Writing.**  An output file is written in full to a temporary file beside it (``.<name>.XXXXXXXX.tmp``,
-made with ``O_EXCL``, so never through a planted symlink), fsynced and renamed over the target
-(:func:`publish`): a failed write leaves no partial file.  Every ``OSError`` on the way becomes one
-:class:`~dwl_cli.errors.WorkError` line naming the path, the reason and what to do (:func:`write_failed`).
-"""
+"""Files a user gives and files dwl writes: a user's input is read only if it is a regular file (a FIFO never
+blocks the open) and at most :data:`TEXT_LIMIT` bytes; an output is written whole to a temporary file beside
+it, fsynced and renamed over the target (:func:`publish`); an ``OSError`` on the way is one WorkError line
+naming the path, the reason and what to do (:func:`write_failed`)."""
 
 from __future__ import annotations
 
@@ -90,29 +80,6 @@ def read_signature(path: Path, expected: str = "an HDF5 file (a dwl store or a d
     non-regular file (a FIFO, a device) is an InputError, other OSErrors pass."""
     with os.fdopen(open_regular(path, expected), "rb") as fh:
         return fh.read(len(HDF5_SIGNATURE))
-
-
-def replaces(out: Path, keep: Path) -> bool:
-    """Whether writing ``out`` would replace or remove ``keep`` or part of it: the same file by any path (a
-    symlink, a hard link, ``./``), a directory holding it, or a path inside it (a store is a directory)."""
-    try:
-        if os.path.exists(out) and os.path.exists(keep) and os.path.samefile(out, keep):
-            return True
-        real_out, real_keep = Path(out).resolve(), Path(keep).resolve()
-    except (OSError, RuntimeError):  # a symlink loop: nothing to replace there
-        return False
-    return real_out == real_keep or real_out in real_keep.parents or real_keep in real_out.parents
-
-
-def check_new_file(out: Path, option: str, what: str, keep: Path) -> None:
-    """Refuse ``out`` (given as ``option``) as the path of a new file ``what`` that a person's session
-    writes: an existing path (such a file is never replaced), a missing directory, or the store ``keep``."""
-    if os.path.lexists(out):
-        raise InputError(f"{option}: {out} already exists; {what} is never replaced. Choose another path or delete it.")
-    if not Path(out).parent.is_dir():
-        raise InputError(f"{option}: {Path(out).parent} is not a directory; {what} is written in an existing directory.")
-    if replaces(out, keep):
-        raise InputError(f"{option}: {out} is the store {keep}. Choose another path.")
 
 
 # ---------------------------------------------------------------- facts of the process and the disk
@@ -202,19 +169,11 @@ def publish(out: Path, data: bytes | bytearray | memoryview, what: str, mode: in
     finally:
         if tmp is not None:
             discard(tmp)
-    sync_directory(out.parent, out, what)
+    fsync_dir(out.parent)
 
 
 def discard(tmp: Path) -> None:
-    """Remove a temporary file after a failure; one that cannot be removed is left (and named by the
-    error being raised), so that the cleanup never hides that error."""
-    try:
-        tmp.unlink(missing_ok=True)
-    except OSError:
-        pass
-
-
-def sync_directory(directory: Path, target: Path, what: str) -> None:
-    """fsync ``directory`` after a rename into it (``target`` and ``what`` name the file, for messages)."""
-    del target, what
-    fsync_dir(directory)
+    """Remove a temporary file after a failure; one that cannot be removed is left, so that the cleanup never
+    hides the error being raised."""
+    with suppress(OSError):
+        os.unlink(tmp)

@@ -1,14 +1,8 @@
-"""The store of one experiment: a directory of immutable HDF5 data files and a log of commits.
+"""The store of one experiment: a directory of immutable HDF5 data files and a log of commits (README, "The
+store").  Modules: schema (the layout), catalog (the log), data (the files), reader (:func:`snapshot`, the
+``read_*`` functions), writer (:func:`transaction`), values (checks before writing), verify (``dwl check``).
 
-* :mod:`~dwl_cli.store.schema`: the layout, defined once;
-* :mod:`~dwl_cli.store.catalog`: the log, which says which files make up each version;
-* :mod:`~dwl_cli.store.data`: the data files;
-* :mod:`~dwl_cli.store.reader`: :func:`snapshot` and the ``read_*`` functions;
-* :mod:`~dwl_cli.store.writer`: :func:`transaction`, one change committed as one version;
-* :mod:`~dwl_cli.store.verify`: the integrity checks of ``dwl check``.
-
-``from dwl_cli import store; store.read_summary(path)``; ``with store.snapshot(path) as snap: ...``;
-``store.transaction(path, lambda tx: tx.add_run(trace))``.
+``store.read_summary(path)``; ``with store.snapshot(path) as snap: ...``; ``store.transaction(path, change)``.
 """
 
 from dwl_cli.store.reader import (

@@ -1,13 +1,6 @@
-"""The catalog: the log of commits that says which data files make up each version of a store.
-
-Version N is the entry ``log/<N:020d>.json``.  An entry is created whole, with put-if-absent (written to a
-temporary file, fsynced, then hard-linked to its name, which fails if the name exists), so exactly one of
-two writers gets version N, and a reader sees every entry complete or not at all.  An entry is a line of
-JSON and the SHA-256 of that line; it names the SHA-256 of the entry before it (``parent``), so the log is
-a chain that a damaged, planted or restored-out-of-order file breaks.  Every
-:data:`~dwl_cli.store.schema.CHECKPOINT_EVERY` versions a checkpoint holds the whole catalog, so a reader
-reads the newest checkpoint and the entries after it.  A reader opens only regular files of at most
-:data:`~dwl_cli.store.schema.ENTRY_LIMIT` bytes whose names are entries' names, and takes no lock.
+"""The catalog: the log of commits that says which data files make up each version of a store (the layout is
+:mod:`dwl_cli.store.schema`'s; what a commit guarantees, the README's "What a commit guarantees").  A reader
+opens only regular files of at most :data:`~dwl_cli.store.schema.ENTRY_LIMIT` bytes that bear entries' names.
 """
 
 from __future__ import annotations
@@ -17,14 +10,15 @@ import os
 import re
 import stat
 import uuid
+from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
-from dwl_cli.errors import StoreError
-from dwl_cli.io.files import HDF5_SIGNATURE, file_kind, fsync_dir, write_all
+from dwl_cli.errors import InputError, StoreError
+from dwl_cli.io.files import HDF5_SIGNATURE, file_kind, fsync_dir, read_input, read_signature, write_all
 from dwl_cli.store.schema import ENTRY_LIMIT, Entry, FileRow, PointsRow, RunRow, SourceRow
 
 LOG, DATA, TMP = "log", "data", "tmp"
@@ -74,9 +68,14 @@ class State:
         self.runs += e.runs
         self.records += e.records
 
+    @property
+    def used(self) -> set[str]:
+        """The data files this state's points and runs lie in."""
+        return {p.file for p in self.points} | {r.file for r in self.runs}
+
     def as_checkpoint(self, time: str) -> Entry:
         """This state as one entry (a checkpoint), naming only the files the state uses."""
-        used = {p.file for p in self.points} | {r.file for r in self.runs}
+        used = self.used
         return Entry(format="dwl-store", schema_version=3, version=self.version, parent=self.sha, base=True,
                      dwl_version=self.dwl_version, time=time, settings=self.settings, sources=self.sources,
                      files={k: v for k, v in self.files.items() if k in used}, points=self.points, repack=True,
@@ -107,21 +106,10 @@ def seal(body: bytes) -> bytes:
 def read_file(path: Path, name: str) -> tuple[Entry, str]:
     """The entry in ``path/name`` and its SHA-256; a StoreError if it is not a regular file, too large,
     or fails its checksum or the schema."""
-    full = path / name
     try:
-        st = os.lstat(full)
-        if not stat.S_ISREG(st.st_mode):
-            raise damaged(path, f"{name} is {file_kind(st.st_mode)}, not a log entry")
-        if st.st_size > ENTRY_LIMIT:
-            raise damaged(path, f"{name} has {st.st_size} bytes, more than an entry may have")
-        fd = os.open(full, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
-        try:
-            if not stat.S_ISREG(os.fstat(fd).st_mode):
-                raise damaged(path, f"{name} is not a regular file")
-            with os.fdopen(os.dup(fd), "rb") as f:
-                data = f.read(ENTRY_LIMIT + 1)
-        finally:
-            os.close(fd)
+        data = read_input(path / name, "a log entry", ENTRY_LIMIT)
+    except InputError as e:  # not a regular file, or too large: never read whole
+        raise damaged(path, f"{name}: {str(e).split(': ', 1)[1].split('; expected')[0].split(', more than')[0]}") from None
     except OSError as e:
         raise StoreError(f"{path}: cannot read {name} ({e.strerror}).") from None
     body, _, tail = data.rstrip(b"\n").rpartition(b"\n")
@@ -160,12 +148,9 @@ def check_store_path(path: Path) -> None:
         raise StoreError(f"{path}: cannot be read ({e.strerror}).") from None
     if stat.S_ISDIR(st.st_mode):
         return
-    if stat.S_ISREG(st.st_mode):
-        with open(path, "rb") as f:
-            head = f.read(8)
-        if head == HDF5_SIGNATURE:
-            raise StoreError(f"{path}: a single-file store of an older dwl, which this dwl does not read; "
-                             "a store is now a directory: make a new one with `dwl demonstrate`.")
+    if stat.S_ISREG(st.st_mode) and read_signature(path) == HDF5_SIGNATURE:
+        raise StoreError(f"{path}: a single-file store of an older dwl, which this dwl does not read; "
+                         "a store is now a directory: make a new one with `dwl demonstrate`.")
     raise StoreError(f"{path}: is {file_kind(st.st_mode) if not stat.S_ISREG(st.st_mode) else 'a file'}, "
                      "not a dwl store (a directory). Check --store.")
 
@@ -182,17 +167,28 @@ def _extend(path: Path, state: State, last: int | None = None) -> State:
     return state
 
 
-def read_state(path: Path, known: State | None = None) -> State:
-    """The newest version's catalog.  ``known``, a state of this store read before, is extended by the entries
+KNOWN: dict[str, State] = {}
+"""The newest state this process read or committed of each store (by absolute path), never changed in place."""
+
+
+def read_state(path: Path) -> State:
+    """The newest version's catalog.  The state this process knows of the store is extended by the entries
     after it, if its entry is still the one of its version; otherwise the newest checkpoint is the start."""
     check_store_path(path)
+    known = KNOWN.get(root := os.path.abspath(path))
     if known is not None and known.version > 0:
         try:
             sha = read_file(path, entry_name(known.version))[1]
         except StoreError:
             sha = None
         if sha == known.sha:
-            return _extend(path, known.copy())
+            KNOWN[root] = _extend(path, known.copy())
+            return KNOWN[root]
+    KNOWN[root] = _read_state(path)
+    return KNOWN[root]
+
+
+def _read_state(path: Path) -> State:
     entries, checkpoints = listing(path)
     if not entries:
         raise StoreError(f"{path}: not a dwl store (its log/ has no entries). Check --store.")
@@ -236,7 +232,5 @@ def put(path: Path, name: str, data: bytes) -> bool:
         fsync_dir(path / LOG)
         return True
     finally:
-        try:
+        with suppress(OSError):
             os.unlink(tmp)
-        except OSError:
-            pass

@@ -1,9 +1,6 @@
-"""The data files of a store: HDF5 files of datasets, each with HDF5's fletcher32 checksum, written once
-through h5py (to ``tmp/``, fsynced, renamed into ``data/``) and never changed.  A file is named by a
-random id; the catalog (:mod:`dwl_cli.store.catalog`) lists it with its SHA-256 and size.  What is read
-from a file is cached in the process: a file never changes, so the cache is exact while the catalog names
-the file with the same SHA-256.
-"""
+"""The data files of a store: HDF5 files of datasets, each with HDF5's fletcher32 checksum, written once through
+h5py (to ``tmp/``, fsynced, renamed into ``data/``) and never changed; the catalog lists each with its SHA-256
+and size."""
 
 from __future__ import annotations
 
@@ -11,7 +8,6 @@ import hashlib
 import os
 import stat
 import uuid
-from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -20,15 +16,11 @@ import h5py
 import numpy as np
 
 from dwl_cli.errors import StoreError, WorkError
-from dwl_cli.io.files import file_kind, fsync_dir
+from dwl_cli.io.files import discard, file_kind, fsync_dir
 from dwl_cli.store.catalog import DATA, TMP, damaged
 from dwl_cli.store.schema import FileRow
 
-_CACHE: OrderedDict[tuple[str, str, str], dict[str, np.ndarray]] = OrderedDict()
-_CACHE_BYTES = [0]
-CACHE_LIMIT = 512 * 2**20
-"""The most bytes of arrays the process keeps from data files it has read."""
-_VERIFIED: set[tuple[str, str, str, int, int]] = set()
+_VERIFIED: set[tuple[str, str, int, int]] = set()
 
 
 def sha256_of(p: Path) -> str:
@@ -54,8 +46,9 @@ def write(path: Path, arrays: dict[str, np.ndarray], stage: Callable[[str], None
             os.fsync(fd)
         finally:
             os.close(fd)
-        row = FileRow(sha256=sha256_of(tmp), size=os.stat(tmp).st_size)
-        _remember((os.path.abspath(path), name, row.sha256), dict(arrays))
+        st = os.stat(tmp)
+        row = FileRow(sha256=sha256_of(tmp), size=st.st_size)
+        _VERIFIED.add((os.path.abspath(path / name), row.sha256, st.st_ino, st.st_mtime_ns))
         stage("written")
         os.replace(tmp, path / name)
         fsync_dir(path / DATA)
@@ -85,19 +78,11 @@ def opened(p: Path) -> Iterator[h5py.File]:
         yield f
 
 
-def discard(p: Path) -> None:
-    try:
-        os.unlink(p)
-    except OSError:
-        pass
-
-
 def problem(path: Path, name: str, row: FileRow, deep: bool) -> str | None:
-    """What is wrong with data file ``name`` for its catalog ``row`` (None: nothing): not a regular file, of
-    another size, or (``deep``) another SHA-256."""
-    full = path / name
+    """What is wrong with data file ``name`` for its catalog ``row`` (None: nothing): missing, not a regular
+    file, of another size, or (``deep``) of another SHA-256 (each file verified once in a process)."""
     try:
-        st = os.lstat(full)
+        st = os.lstat(path / name)
     except FileNotFoundError:
         return f"{name} is missing"
     except OSError as e:
@@ -106,54 +91,35 @@ def problem(path: Path, name: str, row: FileRow, deep: bool) -> str | None:
         return f"{name} is {file_kind(st.st_mode)}"
     if st.st_size != row.size:
         return f"{name} has {st.st_size} bytes, the catalog says {row.size}"
-    key = (os.path.abspath(full), name, row.sha256, st.st_ino, st.st_mtime_ns)
+    key = (os.path.abspath(path / name), row.sha256, st.st_ino, st.st_mtime_ns)
     if deep and key not in _VERIFIED:
-        if sha256_of(full) != row.sha256:
+        if sha256_of(path / name) != row.sha256:
             return f"{name} fails its checksum"
         _VERIFIED.add(key)
     return None
 
 
 def read(path: Path, name: str, row: FileRow, keys: list[str]) -> dict[str, np.ndarray]:
-    """The datasets ``keys`` of data file ``name`` (listed in the catalog as ``row``), each as an array;
-    a StoreError naming the file if it is not as the catalog says or cannot be read."""
-    ck = (os.path.abspath(path), name, row.sha256)
-    got = _CACHE.get(ck, {})
-    missing = [k for k in keys if k not in got]
-    if missing:
-        if (p := problem(path, name, row, deep=False)) is not None:
-            if not (path / name).exists() and not os.path.lexists(path / name):
-                raise FileNotFoundError(p)
-            raise damaged(path, p)
-        try:
-            with opened(path / name) as f:
-                new = {k: f[k][()] for k in missing}
-        except (OSError, KeyError, ValueError, TypeError, RuntimeError) as e:
-            raise damaged(path, f"{name} cannot be read ({type(e).__name__}: {e})") from None
-        got = _remember(ck, {**got, **new})
-    _CACHE.move_to_end(ck)
-    return {k: got[k] for k in keys}
-
-
-def _remember(key: tuple[str, str, str], arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Keep ``arrays`` of a data file (by the store, the file and its SHA-256) within :data:`CACHE_LIMIT`."""
-    _CACHE_BYTES[0] += sum(a.nbytes for a in arrays.values()) - sum(a.nbytes for a in _CACHE.get(key, {}).values())
-    _CACHE[key] = arrays
-    while _CACHE_BYTES[0] > CACHE_LIMIT and len(_CACHE) > 1:
-        _, old = _CACHE.popitem(last=False)
-        _CACHE_BYTES[0] -= sum(a.nbytes for a in old.values())
-    return arrays
+    """The datasets ``keys`` of data file ``name`` (listed in the catalog as ``row``); a StoreError naming the
+    file if it is not as the catalog says or cannot be read, FileNotFoundError if it is gone."""
+    if (p := problem(path, name, row, deep=False)) is not None:
+        if not os.path.lexists(path / name):
+            raise FileNotFoundError(p)
+        raise damaged(path, p)
+    try:
+        with opened(path / name) as f:
+            return {k: f[k][()] for k in keys}
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as e:
+        raise damaged(path, f"{name} cannot be read ({type(e).__name__}: {e})") from None
 
 
 def members(path: Path, name: str) -> dict[str, tuple[tuple[int, ...], str]]:
-    """Every dataset of data file ``name``: its shape and dtype (``dwl check``); a StoreError if unreadable."""
+    """Every dataset of data file ``name``, with its shape and dtype (for ``dwl check``)."""
     out: dict[str, tuple[tuple[int, ...], str]] = {}
 
     def visit(key: str, obj: object) -> None:
-        if isinstance(obj, h5py.Dataset):
-            out[key] = (obj.shape, obj.dtype.str)
-        elif not isinstance(obj, h5py.Group):
-            out[key] = ((), "link")
+        if not isinstance(obj, h5py.Group):
+            out[key] = (obj.shape, obj.dtype.str) if isinstance(obj, h5py.Dataset) else ((), "link")
 
     try:
         with opened(path / name) as f:

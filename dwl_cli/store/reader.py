@@ -1,114 +1,34 @@
-"""Reading a store: :func:`snapshot` reads the newest version's catalog once, and every part read from it
-(the summary, points, runs, records) is of that version, whatever writers commit meanwhile.  Readers take
-no lock and write nothing.  Each array read is checked against the schema (shape, dtype, finite values), so
-a damaged or hand-made store fails as one StoreError naming the file, never deep inside a computation.
-"""
+"""Reading a store: :func:`snapshot` reads the newest version's catalog once, and every part read from it is of
+that version.  Each array read is checked against the schema (shape, dtype, finite values), so a damaged or
+hand-made store fails as one StoreError naming the file, never deep inside a computation."""
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
-from dwl_cli.core.rules.base import RunOutcome
-from dwl_cli.core.types import Episode, RunTrace
+from dwl_cli.core.types import Episode, RunSummary, RunTrace, SourceInfo, StoreSummary
 from dwl_cli.errors import InputError
 from dwl_cli.store import data
 from dwl_cli.store.catalog import State, damaged, listing, read_state
 from dwl_cli.store.schema import KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, Array, PointsRow, RunRow, number_key
 
 
-@dataclass(frozen=True)
-class SourceInfo:
-    """A data source: ``n_points`` stored points and its current (finite) log-weight."""
-
-    name: str
-    kind: str
-    description: str
-    introduced_run: int | None
-    n_points: int
-    log_weight: float
-
-
-@dataclass(frozen=True)
-class RunSummary:
-    """The scalars of one stored run (its arrays are read with :meth:`Snapshot.run`)."""
-
-    run_id: int
-    kind: str
-    source: str | None
-    driver: str
-    seed: int
-    run_index: int
-    outcome: str
-    steps: int
-    distance: float
-    mean_speed: float
-    reward: float
-    extra: dict[str, Any] = field(default_factory=dict, compare=False)
-    """A learner run's record of its update (rule, eta, entry, select, gamma; driver under run selection)."""
-
-    def history_entry(self) -> RunOutcome:
-        """This run as a weight rule's history sees it (:class:`~dwl_cli.core.rules.RunOutcome`)."""
-        return RunOutcome(self.reward, self.outcome == "success", self.extra.get("driver") or None)
-
-
-@dataclass(frozen=True)
-class StoreSummary:
-    """Everything in a store except the arrays: sources in insertion order, runs by id."""
-
-    path: Path
-    schema_version: int
-    dwl_version: str
-    created: str
-    track: TrackConfig
-    robot: RobotConfig
-    policy: PolicyConfig
-    sources: tuple[SourceInfo, ...]
-    runs: tuple[RunSummary, ...]
-    written_by: str = ""
-    version: int = 0
-    """The catalog version read (the number of commits)."""
-
-    @property
-    def source_names(self) -> tuple[str, ...]:
-        return tuple(s.name for s in self.sources)
-
-    @property
-    def log_weights(self) -> dict[str, float]:
-        return {s.name: s.log_weight for s in self.sources}
-
-    @property
-    def weights(self) -> dict[str, float]:
-        """The sources' weights, normalised to sum 1 (``log_weights`` exponentiated)."""
-        lw = np.array(list(self.log_weights.values()), dtype=float)
-        w = np.exp(lw - lw.max()) if lw.size else lw
-        return dict(zip(self.log_weights, (w / w.sum()).tolist()))
-
-
+T = TypeVar("T")
 CONFIGS: dict[str, type[BaseModel]] = {"track": TrackConfig, "robot": RobotConfig, "policy": PolicyConfig}
 
 
-_SUMMARIES: dict[int, tuple[RunRow, RunSummary]] = {}
-
-
 def run_summary(r: RunRow) -> RunSummary:
-    """The summary of run row ``r`` (made once for each row object)."""
-    got = _SUMMARIES.get(id(r))
-    if got is None or got[0] is not r:
-        if len(_SUMMARIES) > 1 << 20:
-            _SUMMARIES.clear()
-        got = _SUMMARIES[id(r)] = (r, RunSummary(r.run_id, r.kind, r.source, r.driver, r.seed, r.run_index, r.outcome,
-                                                 r.steps, r.distance, r.mean_speed, r.reward, dict(r.extra)))
-    return got[1]
+    return RunSummary(r.run_id, r.kind, r.source, r.driver, r.seed, r.run_index, r.outcome, r.steps, r.distance,
+                      r.mean_speed, r.reward, dict(r.extra))
 
 
 def summary_of(path: Path, state: State, first: tuple[RunSummary, ...] = ()) -> StoreSummary:
@@ -116,13 +36,12 @@ def summary_of(path: Path, state: State, first: tuple[RunSummary, ...] = ()) -> 
     runs, when the caller has them)."""
     configs = {}
     for name, model in CONFIGS.items():
-        if name not in state.settings:
-            raise damaged(path, f"the catalog has no {name} settings")
         try:
-            configs[name] = model.model_validate(state.settings[name])
+            configs[name] = model.model_validate(state.settings.get(name))
         except ValidationError as e:
             err = e.errors()[0]
-            raise damaged(path, f"{name} settings: {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
+            where = ".".join(map(str, err["loc"])) or "missing"
+            raise damaged(path, f"{name} settings: {where}: {err['msg']}") from None
     counts = dict.fromkeys(state.sources, 0)
     for p in state.points:
         counts[p.source] += p.n
@@ -200,13 +119,10 @@ class Snapshot:
         got = data.read(self.path, p.file, self.state.files[p.file], keys)
         return [_checked(self.path, f"{p.file}: {key}", got[key], POINT_SETS[k], n=p.n) for k, key in zip(sets, keys)]
 
-    def _source(self, name: str) -> None:
-        if name not in self.state.sources:
-            raise InputError(f"{self.path}: no source '{name}' (the store has: {', '.join(self.state.sources) or 'none'}).")
-
     def points(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """The points of source ``name``: obs (n, 5) float64 and act (n, 2) float64, read-only (copy to change them)."""
-        self._source(name)
+        if name not in self.state.sources:
+            raise InputError(f"{self.path}: no source '{name}' (the store has: {', '.join(self.state.sources) or 'none'}).")
         obs, act = self.segments(name, ("obs", "act"))
         return obs, act
 
@@ -228,41 +144,40 @@ class Snapshot:
         return self.state.runs[run_id - 1]
 
     def _arrays(self, r: RunRow, names: Iterable[str]) -> dict[str, np.ndarray]:
-        g = f"runs/{number_key(r.run_id)}"
+        """Run ``r``'s datasets ``names``, each checked as its spec (or, ``keys``, as it is)."""
+        g, m = f"runs/{number_key(r.run_id)}", len(r.source_names)
         try:
             got = data.read(self.path, r.file, self.state.files[r.file], [f"{g}/{n}" for n in names])
         except FileNotFoundError as e:
             raise damaged(self.path, str(e)) from None
-        return {k.rsplit("/", 1)[1]: v for k, v in got.items()}
+        specs = RUN_ARRAYS | LEARNER_ARRAYS
+        return {n: v if n == KEYS else _checked(self.path, f"{r.file}: run {r.run_id}: {n}", v, specs[n], k=r.steps, m=m)
+                for n, v in zip(names, got.values())}
+
+    def _episode(self, r: RunRow, a: dict[str, np.ndarray]) -> Episode:
+        return Episode(**{n: a[n] for n in RUN_ARRAYS}, outcome=r.outcome, distance=r.distance,  # type: ignore[arg-type]
+                       mean_speed=r.mean_speed, reward=r.reward)
 
     def episode(self, run_id: int) -> Episode:
         """The arrays every run has, and its outcome and metrics."""
         r = self._row(run_id)
-        a = self._arrays(r, RUN_ARRAYS)
-        where = f"{r.file}: run {run_id}"
-        out = {n: _checked(self.path, f"{where}: {n}", a[n], spec, k=r.steps) for n, spec in RUN_ARRAYS.items()}
-        return Episode(**out, outcome=r.outcome, distance=r.distance, mean_speed=r.mean_speed,  # type: ignore[arg-type]
-                       reward=r.reward)
+        return self._episode(r, self._arrays(r, RUN_ARRAYS))
 
     def run(self, run_id: int) -> RunTrace:
         """The full trace of run ``run_id``, as it was given to :meth:`Transaction.add_run`."""
         r = self._row(run_id)
-        episode = self.episode(run_id)
-        m, where = len(r.source_names), f"{r.file}: run {run_id}"
-        opt = {n: _checked(self.path, f"{where}: {n}", v, LEARNER_ARRAYS[n], k=r.steps, m=m)
-               for n, v in self._arrays(r, r.learner).items()}
+        a = self._arrays(r, [*RUN_ARRAYS, *r.learner, *([KEYS] if r.keys else [])])
         keys = None
         if r.keys:
-            raw = self._arrays(r, [KEYS])[KEYS]
             try:
-                keys = tuple(json.loads(raw.tobytes().decode()))
+                keys = tuple(json.loads(a[KEYS].tobytes().decode()))
             except (ValueError, UnicodeDecodeError):
-                raise damaged(self.path, f"{where}: keys is not a JSON list") from None
-            if len(keys) != r.steps or not all(isinstance(k, str) for k in keys):
-                raise damaged(self.path, f"{where}: keys is not {r.steps} strings")
-        return RunTrace(kind=r.kind, episode=episode, seed=r.seed, run_index=r.run_index, track=r.track,
+                keys = None
+            if keys is None or len(keys) != r.steps or not all(isinstance(k, str) for k in keys):
+                raise damaged(self.path, f"{r.file}: run {run_id}: keys is not a JSON list of {r.steps} strings")
+        return RunTrace(kind=r.kind, episode=self._episode(r, a), seed=r.seed, run_index=r.run_index, track=r.track,
                         source=r.source, driver=r.driver, source_names=r.source_names, extra=dict(r.extra),
-                        keys=keys, **opt)
+                        keys=keys, **{n: a[n] for n in r.learner})
 
     def runs(self, run_ids: Iterable[int]) -> dict[int, RunTrace]:
         """The full traces of runs ``run_ids``."""
@@ -296,46 +211,42 @@ def store_exists(path: Path) -> bool:
     return (Path(path) / "log").is_dir() and listing(Path(path))[0] != []
 
 
-def read_summary(path: Path) -> StoreSummary:
+def _read(path: Path, part: Callable[[Snapshot], T]) -> T:
     with snapshot(path) as s:
-        return s.summary()
+        return part(s)
+
+
+def read_summary(path: Path) -> StoreSummary:
+    return _read(path, Snapshot.summary)
 
 
 def read_all_points(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    with snapshot(path) as s:
-        return s.all_points()
+    return _read(path, Snapshot.all_points)
 
 
 def read_points(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]:
-    with snapshot(path) as s:
-        return s.points(source)
+    return _read(path, lambda s: s.points(source))
 
 
 def read_origins(path: Path) -> dict[str, np.ndarray]:
-    with snapshot(path) as s:
-        return s.origins()
+    return _read(path, Snapshot.origins)
 
 
 def read_point_origins(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    with snapshot(path) as s:
-        return s.point_origins()
+    return _read(path, Snapshot.point_origins)
 
 
 def read_run(path: Path, run_id: int) -> RunTrace:
-    with snapshot(path) as s:
-        return s.run(run_id)
+    return _read(path, lambda s: s.run(run_id))
 
 
 def read_runs(path: Path, run_ids: Iterable[int]) -> dict[int, RunTrace]:
-    with snapshot(path) as s:
-        return s.runs(run_ids)
+    return _read(path, lambda s: s.runs(run_ids))
 
 
 def read_episodes(path: Path, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
-    with snapshot(path) as s:
-        return s.episodes(run_ids)
+    return _read(path, lambda s: s.episodes(run_ids))
 
 
 def read_records(path: Path, kind: str) -> list[dict]:
-    with snapshot(path) as s:
-        return s.records(kind)
+    return _read(path, lambda s: s.records(kind))

@@ -1,19 +1,7 @@
-"""The layout of a dwl store (schema version 3), defined once: what the writer writes, what the reader
-and ``dwl check`` expect.
-
-A store is a directory::
-
-    log/00000000000000000001.json       one commit each: a line of JSON (an :class:`Entry`), then the
-    log/00000000000000000002.json ...   SHA-256 of that line; created whole with put-if-absent
-    log/00000000000000000064.checkpoint.json   the whole catalog at that version (a reading shortcut)
-    data/<id>.h5                        the arrays of one commit, written once, never changed
-    tmp/                                files being written (garbage once their writer is gone)
-
-A data file holds only datasets, each with HDF5's fletcher32 checksum: ``runs/<run_id:06d>/<name>`` (the
-arrays of :data:`RUN_ARRAYS`, :data:`LEARNER_ARRAYS`, and ``keys`` as UTF-8 JSON bytes) and
-``points/<source>/<name>`` (:data:`POINT_SETS`).  Everything else (the settings, the sources, the
-weights, the runs' scalars, the records) is in the log.
-"""
+"""The layout of a dwl store (schema version 3), defined once (the README's "The store" draws it): a directory
+of ``log/`` entries (:class:`Entry`: a JSON line and its SHA-256; every :data:`CHECKPOINT_EVERY` versions a
+checkpoint), ``data/`` files of datasets only (``runs/<run_id:06d>/<name>`` of :data:`RUN_ARRAYS`,
+:data:`LEARNER_ARRAYS` and :data:`KEYS`; ``points/<source>/<name>`` of :data:`POINT_SETS`) and ``tmp/``."""
 
 from __future__ import annotations
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from dwl_cli.errors import StoreError
 from dwl_cli.store import data
 from dwl_cli.store.catalog import _NAME, DATA, LOG, TMP, State, check_store_path, entry_name, listing, read_file
-from dwl_cli.store.schema import KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, number_key
+from dwl_cli.store.schema import CHECKPOINT_EVERY, KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, number_key
 
 GARBAGE_AGE = 3600.0
 """Seconds a file nobody uses must be old before ``--repair`` removes it (a writer may be about to commit it)."""
@@ -44,64 +44,66 @@ def _expected(state: State) -> dict[str, dict[str, tuple]]:
     return out
 
 
-def verify(path: Path) -> Integrity:
-    """Check the whole store at ``path`` (StoreError only if it is not a store at all)."""
-    path = Path(path)
-    check_store_path(path)
-    problems: list[str] = []
-    entries, checkpoints = listing(path)
-    if not entries:
-        raise StoreError(f"{path}: not a dwl store (its log/ has no entries). Check --store.")
-    state: State | None = State()
-    present = set(entries)
-    for v in range(1, entries[-1] + 1):
-        if v not in present:
-            problems.append(f"the log has no entry for version {v}")
-            state = None
-            break
+def _why(err: StoreError) -> str:
+    return str(err).split(": ", 1)[1].removeprefix("damaged dwl store: ").split(". `dwl")[0]
+
+
+def replayed(path: Path, state: State, last: int, problems: list[str]) -> State | None:
+    """``state`` (of version 1 or later, or empty) extended entry by entry to version ``last``, every checksum,
+    link of the chain and checkpoint on the way checked; None, with the first problem in ``problems``, if
+    the log cannot be read to ``last``.  (Each problem with a checkpoint is listed; the log reads without it.)"""
+    for v in range(state.version + 1, last + 1):
         try:
             e, sha = read_file(path, entry_name(v))
         except StoreError as err:
-            problems.append(str(err).split(": ", 1)[1].removeprefix("damaged dwl store: ").split(". `dwl")[0])
-            state = None
-            break
-        assert state is not None
+            problems.append(f"the log has no entry for version {v}" if not os.path.lexists(path / entry_name(v))
+                            else _why(err))
+            return None
         if (p := state.problem(e)) is not None:
             problems.append(f"{entry_name(v)}: {p}")
-            state = None
-            break
+            return None
         state.apply(e, sha)
-        if v in checkpoints:
+        if v % CHECKPOINT_EVERY == 0 and os.path.lexists(path / entry_name(v, True)):
             try:
                 cp, _ = read_file(path, entry_name(v, True))
                 if cp.model_dump(exclude={"time"}) != state.as_checkpoint("").model_dump(exclude={"time"}):
                     problems.append(f"{entry_name(v, True)}: does not hold the catalog of version {v}")
             except StoreError as err:
-                problems.append(str(err).split("damaged dwl store: ")[-1].split(". `dwl")[0])
-    if state is not None:
-        for name, want in _expected(state).items():
-            if (p := data.problem(path, name, state.files[name], deep=True)) is not None:
-                problems.append(p)
-                continue
-            try:
-                have = data.members(path, name)
-            except StoreError as err:
-                problems.append(str(err))
-                continue
-            for key, (shape, dtype) in want.items():
-                got = have.get(key)
-                if got is None:
-                    problems.append(f"{name}: has no dataset {key}")
-                elif got[1][1:] != dtype or len(got[0]) != len(shape) or any(
-                        s is not None and s != g for s, g in zip(shape, got[0])):
-                    problems.append(f"{name}: {key} is {got[1]} {got[0]}, expected {dtype} {shape}")
+                problems.append(_why(err))
+    return state
+
+
+def verify(path: Path) -> Integrity:
+    """Check the whole store at ``path`` (StoreError only if it is not a store at all)."""
+    path = Path(path)
+    check_store_path(path)
+    entries, _ = listing(path)
+    if not entries:
+        raise StoreError(f"{path}: not a dwl store (its log/ has no entries). Check --store.")
+    problems: list[str] = []
+    state = replayed(path, State(), entries[-1], problems)
+    for name, want in _expected(state).items() if state is not None else ():
+        if (p := data.problem(path, name, state.files[name], deep=True)) is not None:
+            problems.append(p)
+            continue
+        try:
+            have = data.members(path, name)
+        except StoreError as err:
+            problems.append(str(err))
+            continue
+        for key, (shape, dtype) in want.items():
+            if (got := have.get(key)) is None:
+                problems.append(f"{name}: has no dataset {key}")
+            elif got[1][1:] != dtype or len(got[0]) != len(shape) or any(
+                    s is not None and s != g for s, g in zip(shape, got[0])):
+                problems.append(f"{name}: {key} is {got[1]} {got[0]}, expected {dtype} {shape}")
     return Integrity(tuple(problems), state, tuple(garbage(path, state)))
 
 
 def garbage(path: Path, state: State | None) -> list[Path]:
     """The files of the store that ``state`` (the newest version) does not use: data files no row names (none
     if ``state`` is None: the log could not be read), and every file in ``tmp/`` or a temp file in ``log/``."""
-    used = set() if state is None else {p.file for p in state.points} | {r.file for r in state.runs}
+    used = set() if state is None else state.used
     out = []
     for d in (DATA, TMP, LOG):
         try:

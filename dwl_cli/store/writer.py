@@ -1,11 +1,7 @@
-"""Changing a store: :func:`transaction` runs a change on the newest version and commits it as the next one.
-
-A change is a function of a :class:`Transaction`.  Its writes are kept in memory; the commit writes them
-into one new data file (:mod:`dwl_cli.store.data`) and then creates the next log entry with put-if-absent
-(:mod:`dwl_cli.store.catalog`).  If another writer took that version first, the new file is discarded and
-the change runs again on the newer version, until ``timeout`` seconds have passed.  Writers need no lock;
-an exception in the change, or a kill at any moment, commits nothing.
-"""
+"""Changing a store: :func:`transaction` runs a change on the newest version and commits it as the next one
+(README, "What a commit guarantees").  The change's writes are kept in memory; the commit writes them into one
+new data file, then claims the next log entry.  If another writer claimed it first, the file is discarded and
+the change runs again on the newer version."""
 
 from __future__ import annotations
 
@@ -27,54 +23,30 @@ from dwl_cli import __version__
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
 from dwl_cli.core.types import SOURCE_KINDS, RunTrace
 from dwl_cli.errors import InputError, LockTimeout, StoreError, WorkError
+from dwl_cli.io.files import discard
 from dwl_cli.store import data
-from dwl_cli.store.catalog import (
-    DATA,
-    LOG,
-    TMP,
-    State,
-    check_store_path,
-    damaged,
-    _extend,
-    entry_name,
-    listing,
-    put,
-    read_file,
-    read_state,
-    seal,
-)
-from dwl_cli.store.reader import RunSummary, Snapshot, StoreSummary, summary_of
-from dwl_cli.store.schema import (
-    CHECKPOINT_EVERY,
-    FORMAT,
-    NO_RUN,
-    POINT_SETS,
-    RUN_METRICS,
-    SCHEMA_VERSION,
-    Entry,
-    FileRow,
-    PointsRow,
-    RunRow,
-    SourceRow,
-    number_key,
-    valid_source_name,
-)
-from dwl_cli.store.verify import garbage, repair
+from dwl_cli.store.catalog import (DATA, KNOWN, LOG, TMP, State, check_store_path, damaged, entry_name, listing,
+                                   put, read_file, read_state, seal)
+from dwl_cli.store.reader import Snapshot, StoreSummary, summary_of
+from dwl_cli.store.schema import (CHECKPOINT_EVERY, FORMAT, NO_RUN, POINT_SETS, RUN_METRICS, SCHEMA_VERSION, Entry, FileRow,
+                                  PointsRow, RunRow, SourceRow, number_key, valid_source_name)
 from dwl_cli.store.values import checked_array, checked_finite, run_arrays
+from dwl_cli.store.verify import garbage, repair, replayed
 
 __all__ = ["TRANSACTION_STAGES", "WEIGHT_FLOOR", "Transaction", "on_stage", "remove", "transaction"]
 
 T = TypeVar("T")
 TRANSACTION_STAGES = ("changed", "written", "placed", "committed")
-"""The stages of a commit: the change has run; its data file is written and fsynced in ``tmp/``; the file is
-renamed into ``data/``; the log entry is created (the commit is then visible)."""
+"""A commit's stages: the change ran; its data file is fsynced in ``tmp/``; renamed into ``data/``; its entry made."""
 on_stage: Callable[[str], None] | None = None
-"""Called with each stage name as a commit reaches it, if set (for tests that kill a writer there)."""
+"""Called with each stage's name as a commit reaches it, if set (tests kill a writer there)."""
 
 
 def _stage(name: str) -> None:
     if on_stage is not None:
         on_stage(name)
+
+
 WEIGHT_FLOOR = 1e-300
 """Mean weights below this are saved as its log (a finite log-weight for a weight of 0)."""
 _PENDING = "data/" + "0" * 32 + ".h5"  # what the rows of writes not yet in a file name
@@ -110,10 +82,6 @@ class Transaction:
             self._summary = summary_of(self.path, self._state(), self._snap.summary().runs if self.base.settings else ())
         return self._summary
 
-    @property
-    def runs(self) -> tuple[RunSummary, ...]:
-        return self.summary.runs
-
     def points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """``{source: (obs (n, 5), act (n, 2))}`` with this transaction's points, in insertion order."""
         out = {}
@@ -136,20 +104,20 @@ class Transaction:
         return len(self.base.runs) + len(self.entry["runs"]) + 1
 
     # ---------------------------------------------------------------- writes
-    def _changed(self) -> None:
-        self._summary = None
+    def _has(self, source: str) -> bool:
+        return source in self.base.sources or source in self.entry["sources"]
 
     def set_policy(self, policy: PolicyConfig) -> None:
         """Record the policy settings (the command that creates the store, once the bandwidth is chosen)."""
         self.entry["settings"]["policy"] = json.loads(to_json(policy))
-        self._changed()
+        self._summary = None
 
     def add_source(self, name: str, kind: str, description: str = "", introduced_run: int | None = None,
                    log_weight: float = 0.0) -> None:
         """Add an empty source; a name already in the store is refused."""
         if not isinstance(name, str) or not valid_source_name(name):
             raise InputError(f"source {name!r}: expected 1-64 letters, digits, '-', '_' or '.'.")
-        if name in self.base.sources or name in self.entry["sources"]:
+        if self._has(name):
             raise InputError(f"{self.path}: already has a source '{name}'; choose another source name.")
         if kind not in SOURCE_KINDS:
             raise InputError(f"source '{name}': kind {kind!r} must be one of {', '.join(SOURCE_KINDS)}.")
@@ -158,12 +126,12 @@ class Transaction:
         w = checked_finite(f"source '{name}': log_weight", log_weight)
         self.entry["sources"][name] = SourceRow(kind=kind, description=description,  # type: ignore[arg-type]
                                                 introduced_run=introduced_run, log_weight=w)
-        self._changed()
+        self._summary = None
 
     def add_points(self, source: str, obs: np.ndarray, act: np.ndarray, run_id: int | None = None,
                    steps: np.ndarray | None = None) -> None:
         """Append obs (n, 5) and act (n, 2) to ``source``, taken from run ``run_id`` at ``steps`` (n,)."""
-        if source not in self.base.sources and source not in self.entry["sources"]:
+        if not self._has(source):
             raise InputError(f"{self.path}: no source '{source}'.")
         field = f"points of source '{source}'"
         o = checked_array(f"{field}: obs", obs, POINT_SETS["obs"].shape_for())
@@ -176,7 +144,7 @@ class Transaction:
                else checked_array(f"{field}: steps", steps, POINT_SETS["origin_step"].shape_for(n=n), True)}
         if n:
             self.new_points.setdefault(source, []).append(new)
-            self._changed()
+            self._summary = None
 
     def add_run(self, trace: RunTrace) -> int:
         """Store ``trace`` as the next run (:meth:`next_run_id`); return its id."""
@@ -198,16 +166,15 @@ class Transaction:
             learner=tuple(k for k in ("chosen", "p", "log_weights_before", "log_weights_after") if k in arrays),
             **scalars))
         self._traces[run_id] = trace
-        self._changed()
+        self._summary = None
         return run_id
 
     def set_log_weights(self, weights: dict[str, float]) -> None:
         """Set the log-weights of the named sources (the others keep theirs); all must be finite."""
-        for n in weights:
-            if n not in self.base.sources and n not in self.entry["sources"]:
-                raise InputError(f"{self.path}: no source '{n}' (the store has: {', '.join(self.summary.source_names)}).")
+        if bad := [n for n in weights if not self._has(n)]:
+            raise InputError(f"{self.path}: no source '{bad[0]}' (the store has: {', '.join(self.summary.source_names)}).")
         self.entry["log_weights"] |= {n: checked_finite(f"log-weight of source '{n}'", w) for n, w in weights.items()}
-        self._changed()
+        self._summary = None
 
     def save_mean_weights(self, sources: Sequence[str], mean: Sequence[float]) -> None:
         """Make the mean relearned weights (``mean[i]`` of ``sources[i]``, not logs) the store's."""
@@ -222,7 +189,7 @@ class Transaction:
         except (TypeError, ValueError) as err:
             raise InputError(f"record '{kind}': payload is not JSON without NaN/infinity ({err}).") from None
         self.entry["records"].append((kind, payload))
-        self._changed()
+        self._summary = None
         return len(self.records(kind))
 
     # ---------------------------------------------------------------- the commit
@@ -271,15 +238,13 @@ class Transaction:
                 for k, v in arrays.items() if k.startswith("points/") and k.endswith("/obs")]
         e = self._entry(file, row, repack)
         body = e.model_dump_json().encode()
+        claimed = False
         try:
             claimed = put(self.path, entry_name(e.version), seal(body))
-        except OSError:  # the entry was not made (put raises only before it is): no entry names the file
-            if row is not None:
-                data.discard(self.path / file)
-            raise
+        finally:  # not claimed, or failed before the entry was made: no entry names the file
+            if row is not None and not claimed:
+                discard(self.path / file)
         if not claimed:
-            if row is not None:
-                data.discard(self.path / file)
             return None
         _stage("committed")
         state = self.base.copy()
@@ -287,8 +252,7 @@ class Transaction:
         if e.version % CHECKPOINT_EVERY == 0:
             with suppress(OSError):  # the commit is made; a checkpoint is only a shortcut (the log reads the same)
                 put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
-            used = {p.file for p in state.points} | {r.file for r in state.runs}
-            for f in packed - used:  # freshened, as git freshens objects: removed only GARBAGE_AGE after now
+            for f in packed - state.used:  # freshened, as git freshens objects: removed only GARBAGE_AGE after now
                 with suppress(OSError):
                     os.utime(self.path / f)
             with suppress(OSError):
@@ -296,37 +260,26 @@ class Transaction:
         return state
 
 
-_KNOWN: dict[str, State] = {}
 _SOUND: set[tuple[str, int, str]] = set()
-
-
 _REPLAYED: dict[str, State] = {}
 
 
 def _verified(path: Path, state: State) -> None:
-    """Refuse (StoreError) a store ``dwl check`` would call damaged by its checksums: the whole log replayed
-    from its first entry (each entry's checksum and chain), every checkpoint equal to the catalog the log
-    gives at its version, every data file's SHA-256; each done once in a process."""
+    """Refuse (StoreError) a store ``dwl check`` would call damaged by its checksums: the log replayed from its
+    first entry to ``state`` (:func:`~dwl_cli.store.verify.replayed`), every data file's SHA-256; each once in
+    a process."""
     root = os.path.abspath(path)
-    key = (root, state.version, state.sha or "")
-    if key in _SOUND:
+    if (key := (root, state.version, state.sha or "")) in _SOUND:
         return
-    replay = _REPLAYED.get(root)
+    replay, problems = _REPLAYED.get(root), []
     if replay is None or replay.version > state.version or read_file(path, entry_name(replay.version))[1] != replay.sha:
         replay = State()
-    while replay.version < state.version:
-        _extend(path, replay, replay.version + 1)
-        v = replay.version
-        if v % CHECKPOINT_EVERY == 0 and os.path.lexists(path / entry_name(v, True)):
-            cp = read_file(path, entry_name(v, True))[0]
-            if cp.model_dump(exclude={"time"}) != replay.as_checkpoint("").model_dump(exclude={"time"}):
-                raise damaged(path, f"{entry_name(v, True)} does not hold the catalog of version {v}")
-    if replay.sha != state.sha:
-        raise damaged(path, "the log read from its start and from its newest checkpoint differ")
+    replay = replayed(path, replay, state.version, problems)
+    if problems or replay is None or replay.sha != state.sha:
+        raise damaged(path, problems[0] if problems else "the log read from its start and from its newest checkpoint differ")
     _REPLAYED[root] = replay
-    used = {p.file for p in state.points} | {r.file for r in state.runs}
-    for name, row in state.files.items():
-        if name in used and (p := data.problem(path, name, row, deep=True)) is not None:
+    for name in state.used:
+        if (p := data.problem(path, name, state.files[name], deep=True)) is not None:
             raise damaged(path, p)
     _SOUND.add(key)
 
@@ -342,9 +295,9 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
     path = Path(path)
     deadline, delay, made = time.monotonic() + timeout, 0.005, []
     while True:
-        exists = os.path.abspath(path) in _KNOWN or ((path / LOG).is_dir() and listing(path)[0] != [])
+        exists = os.path.abspath(path) in KNOWN or ((path / LOG).is_dir() and listing(path)[0] != [])
         if exists:
-            state = read_state(path, _KNOWN.get(os.path.abspath(path)))
+            state = read_state(path)
             _verified(path, state)
         elif create is None:
             check_store_path(path)
@@ -379,13 +332,11 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
                 raise WorkError(f"{path}: the commit failed ({e.strerror or e}); nothing was committed.") from None
         except BaseException:
             for d in reversed(made):  # a store this call began to make and did not commit: not made
-                try:
+                with suppress(OSError):
                     d.rmdir()
-                except OSError:
-                    pass
             raise
         if new is not None:
-            _KNOWN[os.path.abspath(path)] = new
+            KNOWN[os.path.abspath(path)] = new
             _SOUND.add((os.path.abspath(path), new.version, new.sha or ""))
             return result
         if time.monotonic() > deadline:
@@ -399,7 +350,7 @@ def remove(path: Path) -> None:
     """Delete the store at ``path`` (`dwl reproduce --force`); anything that is not a dwl store is refused."""
     path = Path(path)
     read_state(path)
-    _KNOWN.pop(os.path.abspath(path), None)
+    KNOWN.pop(os.path.abspath(path), None)
     try:
         shutil.rmtree(path)
     except OSError as e:

@@ -43,7 +43,7 @@ from pydantic import ValidationError
 
 from dwl_cli.core.models import RobotConfig, TrackConfig
 from dwl_cli.errors import InputError
-from dwl_cli.io.files import current_umask, sync_directory, write_failed
+from dwl_cli.io.files import current_umask, fsync_dir, write_failed
 from dwl_cli.io.loaders import DEFAULT_TRACK, load_robot, load_track, validation_message
 
 ENV_ID = "dwl/Racetrack-v0"
@@ -310,7 +310,7 @@ def replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
             _swap_directory(tmp, out, exists and not link)
         else:
             os.replace(target, out)  # over a file or a symlink: atomic
-        sync_directory(out.parent, out, what)
+        fsync_dir(out.parent)
     except OSError as e:
         raise write_failed(out, e, what) from None
     finally:
