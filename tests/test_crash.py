@@ -77,9 +77,9 @@ def assert_prefix_of(path: Path, ref: Path) -> None:
     got, want = store.read_summary(path), store.read_summary(ref)
     k = len(got.runs)
     assert got.runs == want.runs[:k]
-    points, ref_points, ref_origins = store.read_all_points(path), store.read_all_points(ref), store.read_origins(ref)
+    points, ref_points, ref_origins = store.read_all_points(path), store.read_all_points(ref), store.read_point_origins(ref)
     for name, (obs, act) in ref_points.items():
-        keep = ref_origins[name] <= k
+        keep = ref_origins[name][0] <= k
         if name not in points:
             assert not keep.any(), name
             continue

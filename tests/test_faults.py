@@ -512,6 +512,7 @@ def inject_output(monkeypatch, fault: str, root: Path) -> None:
         for name in ("replace", "rename"):
             _failing(monkeypatch, name, errno.EXDEV, lambda src, dst, *a: _under(dst, root))
     elif fault == "no-temp-file":
+        _failing(monkeypatch, "open", errno.EACCES, lambda path, flags, *a: bool(flags & os.O_CREAT) and _under(path, root))
         for name in ("mkstemp", "mkdtemp"):
             def refuse(*a, **k):
                 raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(k.get("dir")))

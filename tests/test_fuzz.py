@@ -432,13 +432,13 @@ def rechain(path: Path, version: int, sha: str) -> None:
 
 def read_everything(path: Path) -> None:
     """Every public reader on ``path``: each returns or raises StoreError or InputError."""
-    readers = [store.read_summary, store.read_all_points, store.read_origins, store.read_point_origins,
+    readers = [store.read_summary, store.read_all_points, store.read_point_origins,
                lambda p: [store.read_records(p, kind) for kind in RECORD_KINDS]]
     try:
         ids = [r.run_id for r in store.read_summary(path).runs]
     except READ_ERRORS:
         ids = [1, 2]
-    readers += [lambda p: store.read_runs(p, ids), lambda p: store.read_episodes(p, ids), lambda p: store.read_run(p, 0)]
+    readers += [lambda p: [store.read_run(p, i) for i in ids], lambda p: store.read_run(p, 0)]
     for read in readers:
         try:
             read(path)
@@ -505,8 +505,8 @@ def content(path: Path):
     """Everything the public readers give of the store at ``path``: summary, every run's trace, points, origins, records."""
     with store.snapshot(path) as s:
         summary = s.summary()
-        return flat((dataclasses.replace(summary, path=Path("store")), s.runs(r.run_id for r in summary.runs),
-                     s.all_points(), s.point_origins(), s.origins(), [s.records(k) for k in RECORD_KINDS]))
+        return flat((dataclasses.replace(summary, path=Path("store")), [s.run(r.run_id) for r in summary.runs],
+                     s.all_points(), s.point_origins(), [s.records(k) for k in RECORD_KINDS]))
 
 
 def store_files(path: Path) -> dict[str, list[str]]:

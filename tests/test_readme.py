@@ -56,7 +56,7 @@ def test_the_human_in_the_loop_block_works_as_written_from_an_empty_directory(tm
     assert [r.kind for r in s.runs] == ["demonstration", "practice", "practice"]
     points = {src.name: src.n_points for src in s.sources}
     assert list(points) == ["T", "C", "A"] and points["A"] > 0
-    origins = store.read_origins(path)
+    origins = {n: run for n, (run, _) in store.read_point_origins(path).items()}
     assert (origins["C"] == 2).sum() == 120  # the confirmed stretch of run 2: steps 0 to 119 (the end is excluded)
     assert {2, 3} <= set(origins["A"].tolist())  # the advice file's operators on run 2, the scripted advisor's on 3
     assert (tmp_path / "run2.png").read_bytes().startswith(b"\x89PNG")

@@ -29,7 +29,7 @@ def test_a_snapshots_parts_are_of_the_version_it_opened_while_another_process_co
         assert store.read_summary(path).version == s.version + 1
         points, origins = snap.all_points(), snap.point_origins()
         episodes, feedback = snap.episodes(r.run_id for r in s.runs), snap.records("feedback")
-        traces = snap.runs([1, 3])
+        traces = {i: snap.run(i) for i in (1, 3)}
         refused(raised(InputError, snap.run, 4), "no run 4 (the store has 3 runs)")
         assert snap.summary() is s  # read once per snapshot
     # every part is the old version's, and they agree with each other
@@ -44,10 +44,10 @@ def test_a_snapshots_parts_are_of_the_version_it_opened_while_another_process_co
     assert feedback == feedback_before and len(feedback) == 2
     # after the block, a new read sees the new version: one run more, T's points of run 4
     after = store.read_summary(path)
-    new_origins = store.read_origins(path)
+    new_origins = store.read_point_origins(path)
     assert [r.run_id for r in after.runs] == [1, 2, 3, 4] and after.runs[3].kind == "demonstration"
     grown = after.sources[0].n_points - s.sources[0].n_points
-    assert grown == after.runs[3].steps and int((new_origins["T"] == 4).sum()) == grown
+    assert grown == after.runs[3].steps and int((new_origins["T"][0] == 4).sum()) == grown
     assert store.read_run(path, 4).episode.steps == after.runs[3].steps
     commit_elsewhere(path)
     assert len(store.read_summary(path).runs) == 5

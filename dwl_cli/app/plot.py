@@ -21,7 +21,7 @@ def practice_history(path: Path) -> list[dict]:
     demonstration), its store run ID (``run_id``), the weights after it (normalized), each source's data
     share, distance, mean speed and outcome; all read from one snapshot of the store."""
     with store.snapshot(path) as snap:
-        s, origins = snap.summary(), snap.origins()
+        s, origins = snap.summary(), {n: run for n, (run, _) in snap.point_origins().items()}
         practice_runs = [r for r in s.runs if r.kind == "practice"]
         out = []
         for k, r in enumerate(practice_runs, start=1):

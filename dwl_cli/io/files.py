@@ -8,7 +8,7 @@ from __future__ import annotations
 import errno
 import os
 import stat
-import tempfile
+import uuid
 from contextlib import suppress
 from pathlib import Path
 
@@ -146,29 +146,18 @@ def write_new(path: Path, data: bytes | bytearray | memoryview) -> None:
         os.close(fd)
 
 
-def publish(out: Path, data: bytes | bytearray | memoryview, what: str, mode: int | None = None) -> None:
-    """Write ``data`` as the file ``out`` all at once: a temporary file beside it, written, fsynced,
-    given ``mode`` (default: 0666 less the umask) and renamed over ``out`` (a symlink ``out`` is
-    replaced, never written through).  On any failure the temporary file is removed and ``out`` is as
-    it was; an OSError is one WorkError line (see :func:`write_failed`)."""
+def publish(out: Path, data: bytes | bytearray | memoryview, what: str) -> None:
+    """Write ``data`` as the file ``out`` (mode 0666 less the umask) all at once: a temporary file beside it,
+    written, fsynced and renamed over ``out`` (a symlink ``out`` is replaced, never written through).  On any
+    failure the temporary file is removed and ``out`` is as it was; an OSError is one WorkError line."""
     out = Path(out)
-    tmp: Path | None = None
+    tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.tmp"
     try:
-        fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-        tmp = Path(name)
-        try:
-            write_all(fd, data)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.chmod(tmp, (0o666 & ~current_umask()) if mode is None else mode)
+        write_new(tmp, data)
         os.replace(tmp, out)
-        tmp = None
     except OSError as e:
+        discard(tmp)
         raise write_failed(out, e, what) from None
-    finally:
-        if tmp is not None:
-            discard(tmp)
     fsync_dir(out.parent)
 
 

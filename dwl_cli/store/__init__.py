@@ -11,13 +11,10 @@ from dwl_cli.store.reader import (
     SourceInfo,
     StoreSummary,
     read_all_points,
-    read_episodes,
-    read_origins,
     read_point_origins,
     read_points,
     read_records,
     read_run,
-    read_runs,
     read_summary,
     snapshot,
     snapshots,
@@ -28,6 +25,6 @@ from dwl_cli.store.verify import Integrity, repair, verify
 from dwl_cli.store.writer import TRANSACTION_STAGES, Transaction, remove, transaction
 
 __all__ = ["SCHEMA_VERSION", "TRANSACTION_STAGES", "SUPPORTED_VERSIONS", "Integrity", "RunSummary", "Snapshot", "SourceInfo", "StoreSummary",
-           "Transaction", "read_all_points", "read_episodes", "read_origins", "read_point_origins", "read_points",
-           "read_records", "read_run", "read_runs", "read_summary", "remove", "repair", "snapshot", "snapshots",
+           "Transaction", "read_all_points", "read_point_origins", "read_points",
+           "read_records", "read_run", "read_summary", "remove", "repair", "snapshot", "snapshots",
            "store_exists", "transaction", "valid_source_name", "verify"]

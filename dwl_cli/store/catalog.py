@@ -18,8 +18,8 @@ from typing import Any
 from pydantic import ValidationError
 
 from dwl_cli.errors import InputError, StoreError
-from dwl_cli.io.files import HDF5_SIGNATURE, file_kind, fsync_dir, read_input, read_signature, write_all
-from dwl_cli.store.schema import ENTRY_LIMIT, Entry, FileRow, PointsRow, RunRow, SourceRow
+from dwl_cli.io.files import HDF5_SIGNATURE, file_kind, fsync_dir, read_input, read_signature, write_new
+from dwl_cli.store.schema import ENTRY_LIMIT, FORMAT, SCHEMA_VERSION, Entry, FileRow, PointsRow, RunRow, SourceRow
 
 LOG, DATA, TMP = "log", "data", "tmp"
 _NAME = re.compile(r"([0-9]{20})(\.checkpoint)?\.json")
@@ -76,7 +76,7 @@ class State:
     def as_checkpoint(self, time: str) -> Entry:
         """This state as one entry (a checkpoint), naming only the files the state uses."""
         used = self.used
-        return Entry(format="dwl-store", schema_version=3, version=self.version, parent=self.sha, base=True,
+        return Entry(format=FORMAT, schema_version=SCHEMA_VERSION, version=self.version, parent=self.sha, base=True,
                      dwl_version=self.dwl_version, time=time, settings=self.settings, sources=self.sources,
                      files={k: v for k, v in self.files.items() if k in used}, points=self.points, repack=True,
                      runs=self.runs, records=self.records)
@@ -215,13 +215,8 @@ def _read_state(path: Path) -> State:
 def put(path: Path, name: str, data: bytes) -> bool:
     """Create ``path/name`` holding ``data``, whole, only if the name is free (False if it is taken)."""
     tmp = path / LOG / f".tmp-{uuid.uuid4().hex}"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
     try:
-        try:
-            write_all(fd, data)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        write_new(tmp, data)
         try:
             os.link(tmp, path / name)
         except OSError as e:  # on NFS a link that was made may still fail (a retried request): the count tells

@@ -41,11 +41,8 @@ def write(path: Path, arrays: dict[str, np.ndarray], stage: Callable[[str], None
         with h5py.File(tmp, "w", locking=False, libver="v110") as f:  # compact object headers: HDF5 1.10 and later
             for key, a in arrays.items():  # one chunk an array: read whole, checked by fletcher32
                 f.create_dataset(key, data=a, fletcher32=True, chunks=a.shape if a.size else True)
-        fd = os.open(tmp, os.O_RDWR | getattr(os, "O_BINARY", 0))
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
         st = os.stat(tmp)
         row = FileRow(sha256=sha256_of(tmp), size=st.st_size)
         _VERIFIED.add((os.path.abspath(path / name), row.sha256, st.st_ino, st.st_mtime_ns))

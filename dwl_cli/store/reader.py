@@ -19,7 +19,7 @@ from dwl_cli.core.types import Episode, RunSummary, RunTrace, SourceInfo, StoreS
 from dwl_cli.errors import InputError
 from dwl_cli.store import data
 from dwl_cli.store.catalog import State, damaged, listing, read_state
-from dwl_cli.store.schema import KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, Array, PointsRow, RunRow, number_key
+from dwl_cli.store.schema import KEYS, SCHEMA_VERSION, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, Array, PointsRow, RunRow, number_key
 
 
 T = TypeVar("T")
@@ -47,7 +47,7 @@ def summary_of(path: Path, state: State, first: tuple[RunSummary, ...] = ()) -> 
         counts[p.source] += p.n
     sources = tuple(SourceInfo(n, s.kind, s.description, s.introduced_run, counts[n], s.log_weight)
                     for n, s in state.sources.items())
-    return StoreSummary(path=path, schema_version=3, dwl_version=str(state.settings.get("dwl_version", "")),
+    return StoreSummary(path=path, schema_version=SCHEMA_VERSION, dwl_version=str(state.settings.get("dwl_version", "")),
                         created=str(state.settings.get("created", "")), sources=sources,
                         runs=first + tuple(map(run_summary, state.runs[len(first):])), written_by=state.dwl_version,
                         version=state.version, **configs)  # type: ignore[arg-type]
@@ -134,10 +134,6 @@ class Snapshot:
         """``{source: (origin_run (n,) int64, origin_step (n,) int64)}``: where each point was taken (-1 = none)."""
         return {n: tuple(self.segments(n, ("origin_run", "origin_step"))) for n in self.state.sources}  # type: ignore[misc]
 
-    def origins(self) -> dict[str, np.ndarray]:
-        """``{source: origin_run (n,) int64}``: the run each point was taken from (-1 for none)."""
-        return {name: run for name, (run, _) in self.point_origins().items()}
-
     def _row(self, run_id: int) -> RunRow:
         if not isinstance(run_id, int) or not 1 <= run_id <= len(self.state.runs):
             raise InputError(f"{self.path}: no run {run_id} (the store has {len(self.state.runs)} runs). Check the run id.")
@@ -178,10 +174,6 @@ class Snapshot:
         return RunTrace(kind=r.kind, episode=self._episode(r, a), seed=r.seed, run_index=r.run_index, track=r.track,
                         source=r.source, driver=r.driver, source_names=r.source_names, extra=dict(r.extra),
                         keys=keys, **{n: a[n] for n in r.learner})
-
-    def runs(self, run_ids: Iterable[int]) -> dict[int, RunTrace]:
-        """The full traces of runs ``run_ids``."""
-        return {i: self.run(i) for i in dict.fromkeys(run_ids)}
 
     def episodes(self, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
         """The summary and episode of runs ``run_ids`` (what `dwl export` needs)."""
@@ -228,24 +220,12 @@ def read_points(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]:
     return _read(path, lambda s: s.points(source))
 
 
-def read_origins(path: Path) -> dict[str, np.ndarray]:
-    return _read(path, Snapshot.origins)
-
-
 def read_point_origins(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return _read(path, Snapshot.point_origins)
 
 
 def read_run(path: Path, run_id: int) -> RunTrace:
     return _read(path, lambda s: s.run(run_id))
-
-
-def read_runs(path: Path, run_ids: Iterable[int]) -> dict[int, RunTrace]:
-    return _read(path, lambda s: s.runs(run_ids))
-
-
-def read_episodes(path: Path, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
-    return _read(path, lambda s: s.episodes(run_ids))
 
 
 def read_records(path: Path, kind: str) -> list[dict]:

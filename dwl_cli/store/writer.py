@@ -303,8 +303,11 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
             check_store_path(path)
             raise StoreError(f"{path}: not a dwl store (it has no log). Check --store.")
         else:
-            if path.exists() and not path.is_dir():
+            if path.exists():
                 check_store_path(path)
+                if extra := sorted(set(os.listdir(path)) - {LOG, DATA, TMP}):
+                    raise InputError(f"{path}: is a directory that is not a dwl store (it holds {extra[0]!r}); "
+                                     "nothing was written. Give --store a new or empty directory.")
             made += [path / d for d in ("", LOG, DATA, TMP) if not (path / d).exists()]
             try:
                 for d in ("", LOG, DATA, TMP):
