@@ -256,6 +256,7 @@ def _expert_demo(path: Path, track: str, seed: int = 100):
 
 
 @pytest.mark.parametrize("track", shipped_names("tracks"))
+@pytest.mark.slow
 def test_a_policy_from_one_expert_demonstration_drives_its_track(tmp_path: Path, track: str):
     """Held-out seed 100, h by cross-validation: >= 9/10 runs complete, within 10% of the teacher's speed."""
     from dwl_cli.app.evaluate import evaluate

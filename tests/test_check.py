@@ -278,6 +278,7 @@ def _set_first(value):
         (lambda p: edit_entry(p, 1, lambda e: e["settings"]["policy"].__setitem__("bandwidth", -1.0)), ["settings", "policy settings"]),
     ],
 )
+@pytest.mark.slow
 def test_semantic_damage_with_valid_checksums_is_found(copy: Path, edit, words):
     edit(copy)
     assert store.verify(copy).problems == ()  # every checksum and the chain are valid: only the meaning is wrong

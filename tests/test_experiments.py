@@ -259,6 +259,7 @@ def test_relearn_is_bit_identical_across_batches(batched_relearns):
     assert whole["final_weights"] == a["final_weights"] + b["final_weights"]
 
 
+@pytest.mark.slow
 def test_rules_relearned_together_give_each_rules_own_numbers(inputs):
     """relearn_tasks steps several (store, rule) pairs together: each record is the one relearn gives alone, ==."""
     s, points, track = inputs
@@ -485,6 +486,7 @@ def test_relearn_skips_a_source_without_data(base: Path, tmp_path: Path, names):
 # ---------------------------------------------------------------- CLI: plot
 @pytest.mark.parametrize("figure, extra", [("weights", []), ("performance", []), ("evaluation", []),
                                            ("relearn", []), ("run", ["--run", "2"])])
+@pytest.mark.slow
 def test_plot_writes_a_png(experimented: dict, tmp_path: Path, figure: str, extra: list[str]):
     out = tmp_path / f"{figure}.png"
     r = dwl("plot", "--store", experimented["path"], "--figure", figure, "--out", out, *extra)

@@ -144,6 +144,7 @@ def fill(d: Path) -> Path:
 
 
 @pytest.mark.parametrize("command", list(WRITERS))
+@pytest.mark.slow
 def test_a_full_disk_is_one_line_leaves_the_store_and_the_next_command_works(command: str, practiced: Path,
                                                                             small_disk: Path):
     path = small_disk / "store"
@@ -206,6 +207,7 @@ FAULTS = {"entry-write-enospc": "No space left on device", "entry-fsync-eio": "I
 
 @pytest.mark.parametrize("command", ["import", "practice", "evaluate"])
 @pytest.mark.parametrize("fault", list(FAULTS))
+@pytest.mark.slow
 def test_a_failed_call_in_a_commit_is_one_line_leaves_no_file_and_the_next_command_works(
         fault: str, command: str, fresh: Path, monkeypatch):
     if command == "evaluate" and fault in ("data-fsync-eio", "rename-fails", "hdf5-enospc"):
@@ -307,6 +309,7 @@ READ_ONLY = {"immutable": "Operation not permitted", "read-only-mount": "Read-on
 
 @pytest.mark.parametrize("command", ["import", "practice"])
 @pytest.mark.parametrize("kind", list(READ_ONLY))
+@pytest.mark.slow
 def test_a_read_only_store_is_one_line_not_damaged_and_still_read(command: str, kind: str, read_only):
     path = read_only(kind)
     before = digest(path)
@@ -535,6 +538,7 @@ OUTPUTS: dict[str, tuple[str, Callable[[Path, Path], list]]] = {
 
 
 @pytest.mark.parametrize("output, fault", [(o, f) for o in OUTPUTS for f in OUT_FAULTS])
+@pytest.mark.slow
 def test_a_disk_fault_while_writing_an_output_leaves_no_partial_file(
         output: str, fault: str, practiced: Path, monkeypatch, tmp_path: Path):
     name, args = OUTPUTS[output]

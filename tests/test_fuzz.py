@@ -185,6 +185,7 @@ bad_track = st.one_of(
 
 @FUZZ
 @given(content=bad_track)
+@pytest.mark.slow
 def test_fuzzed_track_files(work: Path, content):
     assert_refused_unchanged(work, lambda s, f: ["demonstrate", "--store", s, "--track", f], content, ".toml")
 
@@ -201,12 +202,14 @@ bad_profile = st.one_of(
 
 @FUZZ
 @given(content=bad_profile)
+@pytest.mark.slow
 def test_fuzzed_teacher_profiles(work: Path, content):
     assert_refused_unchanged(work, lambda s, f: ["demonstrate", "--store", s, "--profile", f], content, ".toml")
 
 
 @FUZZ
 @given(content=bad_profile)
+@pytest.mark.slow
 def test_fuzzed_judge_profiles(work: Path, content):
     assert_refused_unchanged(work, lambda s, f: ["practice", "--store", s, "--runs", 1, "--judge", f], content, ".toml")
 
@@ -237,6 +240,7 @@ bad_teleop = st.one_of(
 
 @FUZZ
 @given(content=bad_teleop)
+@pytest.mark.slow
 def test_fuzzed_teleop_logs(work: Path, content):
     assert_refused_unchanged(work, lambda s, f: ["demonstrate", "--store", s, "--teacher", "file", "--teacher-file", f],
                              content, ".jsonl")
@@ -256,6 +260,7 @@ bad_pairs = st.one_of(
 
 @FUZZ
 @given(content=bad_pairs)
+@pytest.mark.slow
 def test_fuzzed_recorded_pairs_jsonl(work: Path, content):
     assert_refused_unchanged(work, lambda s, f: ["demonstrate", "--store", s, "--teacher", "file", "--teacher-file", f],
                              content, ".jsonl")
@@ -283,6 +288,7 @@ bad_csv = st.one_of(
 
 @FUZZ
 @given(content=bad_csv)
+@pytest.mark.slow
 def test_fuzzed_recorded_pairs_csv(work: Path, content):
     assert_refused_unchanged(work, lambda s, f: ["demonstrate", "--store", s, "--teacher", "file", "--teacher-file", f],
                              content, ".csv")
@@ -306,6 +312,7 @@ bad_advice = st.one_of(
 
 @FUZZ
 @given(content=bad_advice)
+@pytest.mark.slow
 def test_fuzzed_advice_files(work: Path, content):
     assert_refused_unchanged(work, lambda s, f: ["advise", "--store", s, "--run", 2, "--file", f], content, ".json")
 
@@ -351,6 +358,7 @@ def not_a_store(work: Path, kind: str, n: int) -> Path:
 
 @FUZZ
 @given(kind=st.sampled_from(NOT_STORES), n=st.integers(0, 10**6), command=st.sampled_from(COMMANDS))
+@pytest.mark.slow
 def test_what_is_not_a_store_is_refused_by_every_command(work: Path, kind: str, n: int, command):
     """Refused in one line naming the path (exit 2; `dwl check` may list the log's problem instead, exit 1), never
     read whole, never hung on, never changed."""

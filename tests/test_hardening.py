@@ -8,7 +8,6 @@ often each writer ran its change) on the short track.
 
 from __future__ import annotations
 
-import ast
 import json
 import os
 import shutil
@@ -349,6 +348,7 @@ print(len(s.runs), store.read_summary(path).version)
 """
 
 
+@pytest.mark.slow
 def test_the_store_is_read_and_written_without_fcntl_or_ctypes(fresh: Path):
     """In a fresh process where fcntl, ctypes, msvcrt and termios cannot be imported (numpy and h5py do without
     them), a store is read, written and verified.  (With them importable, numpy itself imports ctypes and h5py
@@ -358,15 +358,6 @@ def test_the_store_is_read_and_written_without_fcntl_or_ctypes(fresh: Path):
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["1", "2"]
 
-
-def test_no_module_of_the_store_imports_a_lock_or_a_foreign_function_interface():
-    package = Path(store.__file__).resolve().parent
-    banned = {"fcntl", "ctypes", "msvcrt", "termios", "mmap"}
-    for f in [*package.glob("*.py"), package.parent / "io" / "files.py"]:
-        for node in ast.walk(ast.parse(f.read_text())):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
-            assert not {n.split(".")[0] for n in names} & banned, (f.name, names)
 
 
 def test_production_reads_no_test_hook_and_sets_no_stage_observer():

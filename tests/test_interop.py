@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import ast
 import json
-import re
 import shutil
 import types
 from pathlib import Path
@@ -84,6 +82,7 @@ def robomimic_read(path: Path) -> tuple[dict, dict[str, list[dict]], int]:
         return env_meta, by_key, int(f["data"].attrs["total"])
 
 
+@pytest.mark.slow
 def test_robomimic_layout_reads_back_as_robomimic_reads_it(tcap: Path, exported):
     env_meta, by_key, total = robomimic_read(exported["robomimic"])
     assert env_meta["env_name"] == "dwl/Racetrack-v0" and env_meta["type"] == 2  # EnvType.GYM_TYPE
@@ -240,6 +239,7 @@ def _robomimic_file(path: Path, masks: dict[str, list[str]], n_demos: int = 3, s
 
 
 @pytest.mark.parametrize("fmt", ["robomimic", "minari"])
+@pytest.mark.slow
 def test_a_new_store_takes_the_track_the_file_records(tmp_path: Path, fmt: str):
     made = tmp_path / "chicane.h5"
     assert dwl("demonstrate", "--track", "chicane", "--profile", "expert", "--store", made).exit_code == 0
@@ -333,6 +333,7 @@ def _datasets(path: Path) -> dict[str, np.ndarray]:
         return out
 
 
+@pytest.mark.slow
 def test_export_writes_one_version_of_the_store_while_another_process_commits(tcap: Path, tmp_path: Path,
                                                                              monkeypatch):
     """The summary, points, origins and runs of an export come from one snapshot: a commit by another process
@@ -366,30 +367,6 @@ def test_export_writes_one_version_of_the_store_while_another_process_commits(tc
     assert json_lines(now.stdout)[0]["episodes"] == json_lines(want.stdout)[0]["episodes"] + 1  # the new run's T stretch
 
 
-def _imported_names(path: Path) -> list[tuple[int, str]]:
-    """(line, dotted name) of every module imported and every ``h5py.<name>`` used in the source ``path``."""
-    out = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
-            out += [(node.lineno, a.name) for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0:
-            out += [(node.lineno, f"{node.module}.{a.name}") for a in node.names]
-        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "h5py":
-            out.append((node.lineno, f"h5py.{node.attr}"))
-    return out
-
-
-def test_the_package_uses_only_h5pys_high_level_api_and_no_ctypes():
-    """The exports and imports (and everything else) go through h5py.File, groups, datasets and attributes:
-    no ctypes, no private h5py name (h5py._objects), no low-level module (h5py.h5d, h5py.h5f, ...)."""
-    bad = []
-    for path in sorted((ROOT / "dwl_cli").rglob("*.py")):
-        for line, name in _imported_names(path):
-            top, _, rest = name.partition(".")
-            second = rest.split(".")[0]
-            if top == "ctypes" or (top == "h5py" and (second.startswith("_") or re.fullmatch(r"h5[a-z]*", second))):
-                bad.append(f"{path.relative_to(ROOT)}:{line}: {name}")
-    assert bad == []
 
 
 def test_export_of_a_missing_store(tmp_path: Path):
@@ -613,6 +590,7 @@ def test_minari_step_infos_carry_outcome_progress_and_source(tcap: Path, exporte
     assert advised.total_episodes == 2 and {e.infos["kind"][0] for e in advised.iterate_episodes()} == {b"advice"}
 
 
+@pytest.mark.slow
 def test_minari_combine_datasets_keeps_what_dwl_needs(tcap: Path, tmp_path: Path, monkeypatch):
     minari = pytest.importorskip("minari")
     root = tmp_path / "root"

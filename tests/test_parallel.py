@@ -120,6 +120,7 @@ def _slow_sum(chunk):
     return sum(chunk)
 
 
+@pytest.mark.slow
 def test_helpers_share_work_when_it_pays_and_else_do_none(monkeypatch):
     """Helpers started ahead: one chunk here and one on each helper when they are ready and a core is spare
     (forced here); all of it here when not (the same results either way)."""
@@ -213,6 +214,7 @@ def test_scheduler_without_dask_says_what_to_install(base: Path, tmp_path: Path,
 
 
 # ---------------------------------------------------------------- --scheduler (Dask)
+@pytest.mark.slow
 def test_dask_scheduler_gives_the_serial_numbers(base: Path, serial: dict, cluster: str, tmp_path: Path):
     path = copy(base, tmp_path)
     _same_as_serial(path, serial, ok(dwl(*EVAL, "--store", path, "--scheduler", cluster)),
@@ -227,6 +229,7 @@ def test_dask_worker_processes_give_the_serial_numbers(base: Path, serial: dict,
         _same_as_serial(path, serial, None, ok(dwl(*RELEARN, "--store", path, "--scheduler", c.scheduler_address)))
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_is_a_work_error(base: Path, tmp_path: Path, monkeypatch):
     pytest.importorskip("distributed")
     monkeypatch.setattr(parallel, "CONNECT_TIMEOUT", "1s")
@@ -257,6 +260,7 @@ def sharded(base: Path, tmp_path_factory) -> dict:
             "relearn": [path.parent / f"rl-{i}.json" for i in range(2)], "eval_out": outs, "relearn_out": rl}
 
 
+@pytest.mark.slow
 def test_shard_files_hold_their_share(sharded: dict):
     for i, (f, printed) in enumerate(zip(sharded["eval"], sharded["eval_out"])):
         doc = json.loads(f.read_text())
@@ -272,6 +276,7 @@ def test_shard_files_hold_their_share(sharded: dict):
     assert doc["kind"] == "relearn" and doc["results"]["repeats"] == [1]
 
 
+@pytest.mark.slow
 def test_merge_equals_the_unsharded_record(sharded: dict, serial: dict, tmp_path: Path):
     path = copy(sharded["path"], tmp_path)
     ev = ok(dwl("merge", *reversed(sharded["eval"]), "--store", path, "--json"))

@@ -65,6 +65,7 @@ DATA_COMMANDS = {
 
 
 @pytest.mark.parametrize("name", list(DATA_COMMANDS))
+@pytest.mark.slow
 def test_every_data_command_prints_only_json_lines(name: str, copy: Path, tmp_path: Path):
     r = dwl(*DATA_COMMANDS[name](copy, tmp_path), "--json")
     assert r.exit_code == 0, (r.stdout, r.stderr)
@@ -129,6 +130,7 @@ def test_every_command_takes_quiet_and_json():
     assert r.exit_code == 2 and "No such option" not in r.stderr
 
 
+@pytest.mark.slow
 def test_shell_completion():
     r = dwl("--help")
     assert "--install-completion" in r.stdout and "--show-completion" in r.stdout

@@ -102,6 +102,7 @@ def _png_size(path: Path) -> tuple[int, int]:
 # ---------------------------------------------------------------- every figure, every format
 @pytest.mark.parametrize("suffix", sorted(MAGIC))
 @pytest.mark.parametrize("name", sorted(FIGURES))
+@pytest.mark.slow
 def test_each_figure_in_each_format(tmp_path, name, suffix):
     out = tmp_path / f"{name}{suffix}"
     assert FIGURES[name](out) is None
@@ -203,6 +204,7 @@ def _bar_ends(ax) -> list[tuple[float, float]]:
 
 
 @pytest.mark.parametrize("kind, label", [("std", "± 1 std"), ("ci", "95% CI of the mean"), ("var", "± variance")])
+@pytest.mark.slow
 def test_evaluation_error_bars_are_what_their_label_says(tmp_path, figures, kind, label):
     plots.plot_evaluation(_evaluation(), tmp_path / "e.svg", error_bars=kind, bounds={"distance": 10.34, "mean_speed": 1.0})
     speed, distance = figures[0].axes
@@ -282,6 +284,7 @@ EVALUATIONS = {
 
 
 @pytest.mark.parametrize("case", sorted(EVALUATIONS))
+@pytest.mark.slow
 def test_evaluation_labels_are_not_clipped(tmp_path, figures, case):
     record = {"track": "a-track-with-a-rather-long-name-v2", "runs": 20, "conditions": EVALUATIONS[case], "record": 12}
     plots.plot_evaluation(record, tmp_path / "e.png")
@@ -290,6 +293,7 @@ def test_evaluation_labels_are_not_clipped(tmp_path, figures, case):
 
 
 @pytest.mark.parametrize("names", [["T"], ["T", "C", "A"], [*LONG, "T", "C", "A"]])
+@pytest.mark.slow
 def test_relearn_labels_are_not_clipped(tmp_path, figures, names):
     m = len(names)
     rec = {"sources": names, "mean": [1 / m] * m, "var": [0.01] * m, "runs": 50, "repeats": 10, "rule": "softmax-mean",

@@ -129,6 +129,7 @@ def _expert_points():
 
 @pytest.mark.parametrize("h", [0.0126, 0.05, 0.15])
 @pytest.mark.parametrize("twin", [False, True], ids=["compiled", "numpy"])
+@pytest.mark.slow
 def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, h, twin):
     """Batches of 1 to 33 queries give each query exactly its own result (shards and workers rely on it).
 
@@ -297,6 +298,7 @@ def test_a_query_far_from_its_side_falls_back_to_the_dense_kernel():
     assert logs[0] == pytest.approx(-50.0)
 
 
+@pytest.mark.slow
 def test_importing_policy_changes_no_process_state_and_probes_nothing():
     """The BLAS thread limit happens on the first computation, not at import; numba only then too."""
     import subprocess

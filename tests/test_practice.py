@@ -28,6 +28,7 @@ def practised(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_practice_prints_one_json_line_per_run(practised: Path):
     s = store.read_summary(practised)
     practice = [r for r in s.runs if r.kind == "practice"]
@@ -69,6 +70,7 @@ def test_weight_update_recomputed_from_the_stored_trace(practised: Path):
         assert s.log_weights[name] == pytest.approx(lw)
 
 
+@pytest.mark.slow
 def test_same_seed_same_practice(tmp_path: Path):
     out = []
     for name in ("a.h5", "b.h5"):
@@ -78,6 +80,7 @@ def test_same_seed_same_practice(tmp_path: Path):
 
 
 @pytest.mark.parametrize("rule", ["baseline", "normalized"])
+@pytest.mark.slow
 def test_other_rules_run_and_are_recorded(tmp_path: Path, rule: str):
     path = tmp_path / "s.h5"
     dwl("demonstrate", "--store", path)
@@ -147,6 +150,7 @@ def _advice(tmp_path: Path, entries) -> Path:
         (lambda d: ["--run", "2"], ["exactly one of --file"]),
     ],
 )
+@pytest.mark.slow
 def test_advise_bad_input(unadvised: Path, tmp_path: Path, make_args, words):
     before = store_bytes(unadvised)
     r = dwl("advise", "--store", unadvised, *make_args(tmp_path))

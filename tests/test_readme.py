@@ -46,6 +46,7 @@ def _run(block: str, cwd: Path) -> list[str]:
     return ran
 
 
+@pytest.mark.slow
 def test_the_human_in_the_loop_block_works_as_written_from_an_empty_directory(tmp_path: Path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("DWL_STORE", raising=False)

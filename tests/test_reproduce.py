@@ -62,6 +62,7 @@ def single(tmp_path_factory) -> dict:
             "report": (out / "report.md").read_text()}
 
 
+@pytest.mark.slow
 def test_reproduce_writes_store_figures_report_and_summary(single: dict):
     out, r = single["out"], single["r"]
     assert r.stderr == ""  # --quiet
@@ -77,6 +78,7 @@ def test_reproduce_writes_store_figures_report_and_summary(single: dict):
     assert len(store.read_records(out / "store", "relearn")) == 1
 
 
+@pytest.mark.slow
 def test_summary_json_holds_the_numbers_and_claims(single: dict):
     summary, out = single["summary"], single["out"]
     assert summary["seeds"] == [0]
@@ -174,6 +176,7 @@ def test_practice_axis_counts_practice_runs_not_store_ids(single: dict):
     assert "at practice run" in single["report"]
 
 
+@pytest.mark.slow
 def test_error_bars_option_reaches_the_settings_and_report(tmp_path: Path):
     out = tmp_path / "var"
     r = dwl("reproduce", "--out", out, "--error-bars", "var", "--practice-runs", "1", "--eval-runs", "2",
@@ -196,6 +199,7 @@ def test_reproduce_again_into_the_same_dir_is_refused(single: dict):
     assert snapshot(out) == before
 
 
+@pytest.mark.slow
 def test_reproduce_force_replaces_the_experiment_and_nothing_but_a_dwl_store(single: dict, tmp_path: Path):
     out = tmp_path / "again"
     shutil.copytree(single["out"], out)
@@ -301,6 +305,7 @@ def _ci(vals: list[float], digits: int, low: float = -math.inf, high: float = ma
     return f"{d['mean']:.{digits}f} [{d['ci_low']:.{digits}f}, {d['ci_high']:.{digits}f}]"
 
 
+@pytest.mark.slow
 def test_multi_seed_tables_match_conditions_and_sources_by_name(multi: dict):
     """Seeds can end with different sources: rows pair conditions and sources by name.
 

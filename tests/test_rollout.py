@@ -34,6 +34,7 @@ def _arrays(ex):
 
 
 @pytest.mark.parametrize("group", [1, 2, 3, 7])
+@pytest.mark.slow
 def test_runs_stepped_in_groups_are_the_runs_stepped_together(setting, monkeypatch, group):
     track, robot, batches = setting
     together = execute_batches(batches, track, robot)

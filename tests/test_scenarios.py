@@ -28,6 +28,7 @@ def benchmarked(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_all_scenarios_go_to_summary_rules_and_report(benchmarked: Path):
     s = json.loads((benchmarked / "summary.json").read_text())
     assert list(s["scenarios"]) == ["paper", "teachers", "corrupted"] and list(s["rules"]) == ["paper", "softmax-mean"]
@@ -68,6 +69,7 @@ def _without_cost(d):
     return [_without_cost(v) for v in d] if isinstance(d, list) else d
 
 
+@pytest.mark.slow
 def test_methods_sit_beside_the_rules_without_changing_a_rules_number(benchmarked: Path, weighed: Path):
     """The methods meet the same demonstrations and test runs: the rules' numbers are the same with or without them."""
     with_m = json.loads((weighed / "summary.json").read_text())

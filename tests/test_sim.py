@@ -291,6 +291,7 @@ def sloppy_batch():
     return demonstrate_scripted(load_profile("sloppy"), PAPER, ROBOT, 11, list(range(6)))
 
 
+@pytest.mark.slow
 def test_batch_equals_each_run_alone(sloppy_batch):
     prof = load_profile("sloppy")
     assert len({d.episode.steps for d in sloppy_batch}) > 1

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from helpers import dwl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,6 +25,7 @@ print('heavy:', *sorted(m for m in sys.modules if m.split('.')[0] in ('numba', '
 """
 
 
+@pytest.mark.slow
 def test_dwl_info_imports_neither_numba_scipy_nor_the_experiments(tmp_path: Path):
     store = tmp_path / "s.h5"
     assert dwl("demonstrate", "--store", store, "--runs", 1, "--bandwidth", 0.05).exit_code == 0
@@ -31,6 +34,7 @@ def test_dwl_info_imports_neither_numba_scipy_nor_the_experiments(tmp_path: Path
         assert r.stdout.strip() and r.stderr.splitlines()[-1] == "heavy:", r.stderr
 
 
+@pytest.mark.slow
 def test_dwl_check_of_a_sound_store_loads_neither_numba_nor_scipy(tmp_path: Path):
     """`dwl check` clears every pose of a sound store without the compiled locator (0.6 s to load numba
     and its cache) and checks a shipped track's overlaps without scipy's KD-tree (0.2 s to import)."""

@@ -719,6 +719,7 @@ WRITERS = {
 
 @pytest.mark.parametrize("damage", DAMAGE)
 @pytest.mark.parametrize("writer", WRITERS)
+@pytest.mark.slow
 def test_every_writer_refuses_a_damaged_store_and_leaves_it_as_it_was(made_copy: Path, writer: str, damage: str) -> None:
     """Exit 2, one line naming the store and the problem (and `dwl check`), nothing written."""
     words = DAMAGE[damage](made_copy)

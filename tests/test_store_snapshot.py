@@ -17,6 +17,7 @@ def _counts(parts: dict) -> dict[str, int]:
     return {name: len(first) for name, (first, _) in parts.items()}
 
 
+@pytest.mark.slow
 def test_a_snapshots_parts_are_of_the_version_it_opened_while_another_process_commits(practiced: Path,
                                                                                       copy_store) -> None:
     """The parts of a snapshot are read after another process has committed a new version (run 4 and its points):

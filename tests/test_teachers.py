@@ -46,6 +46,7 @@ def summary(demos):
 # ---------------------------------------------------------------- profiles on tracks
 @pytest.mark.parametrize("track", shipped_names("tracks"))
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow
 def test_expert_completes_every_run(track, seed, paper_demos):
     tr = Track(load_track(track))
     demos = paper_demos["expert"] if (track, seed) == ("paper", 0) else demonstrate_scripted(
@@ -217,6 +218,7 @@ def held_out():
 
 
 @pytest.mark.parametrize("track", shipped_names("tracks"))
+@pytest.mark.slow
 def test_novice_completes_every_track_slower_and_coarser_than_the_expert(track, held_out):
     novice, expert = held_out["novice", track], held_out["expert", track]
     assert sum(d.episode.outcome == "success" for d in novice) >= 9
@@ -509,6 +511,7 @@ _JSON = [
 
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
+@pytest.mark.slow
 def test_pairs_read_a_block_at_a_time_as_they_were_read_whole(tmp_path_factory, data):
     """The same arrays, or the same refusal (message and all), as the whole-file reader, on fuzzed CSV and
     JSON Lines files: line ends of every kind, byte-order marks, quoted cells, blocks of 1 to 4 pairs

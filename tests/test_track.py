@@ -257,6 +257,7 @@ SEGS = {name: border_segments(tr) for name, tr in BRUTE.items()}
 @pytest.mark.parametrize("name", sorted(BRUTE))
 @settings(max_examples=150, deadline=None)
 @given(frac=st.floats(0.0, 1.0), lat=st.floats(-0.95, 0.95), ang=st.floats(-PI, PI))
+@pytest.mark.slow
 def test_cast_matches_brute_force_polyline(name, frac, lat, ang):
     tr = BRUTE[name]
     s, d = frac * tr.length, lat * tr.half_width
@@ -313,6 +314,7 @@ def test_a_piece_type_is_its_primitives_and_the_track_is_built_from_them():
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(n=st.integers(0, 300), r=st.floats(0.05, 2.0), seed=st.integers(0, 2**32 - 1))
+@pytest.mark.slow
 def test_close_pairs_pairwise_and_by_kd_tree_are_the_same_pairs_in_the_same_order(n, r, seed, monkeypatch):
     """Short tracks are checked pairwise in numpy, long ones with scipy's KD-tree: the same pairs i < j at
     most r apart, in lexicographic order, either way (so a refusal names the same pair)."""

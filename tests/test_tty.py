@@ -203,6 +203,7 @@ def test_ctrl_c_gives_the_terminal_back_and_leaves_the_store(pty_run, tmp_path, 
 
 
 @pytest.mark.parametrize("command", [["demonstrate", "--teacher", "keyboard"], ["advise", "--run", "2", "--interactive"]])
+@pytest.mark.slow
 def test_a_terminal_too_small_is_one_line_and_exit_2(pty_run, unadvised, copy_store, command):
     path = copy_store(unadvised)
     p = pty_run(*command, "--store", path, cols=60, rows=20)
@@ -211,6 +212,7 @@ def test_a_terminal_too_small_is_one_line_and_exit_2(pty_run, unadvised, copy_st
     assert len(lines) == 1 and "the terminal is 60x20; the screen needs at least 80x24" in lines[0], p.text
 
 
+@pytest.mark.slow
 def test_without_a_terminal_stdin_the_keyboard_teacher_is_one_line_naming_teacher_file(tmp_path):
     r = subprocess.run([*DWL, "demonstrate", "--teacher", "keyboard", "--store", tmp_path / "s.h5"],
                        stdin=subprocess.DEVNULL, capture_output=True, text=True, env=_env(), timeout=60)
