@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -13,7 +13,8 @@ from dwl_cli.core.rules.base import RunOutcome
 
 Outcome = Literal["success", "out_of_bounds", "time_limit"]
 RunKind = Literal["demonstration", "practice", "evaluation", "relearn"]
-SOURCE_KINDS: tuple[str, ...] = ("teacher", "confirmation", "advice")
+SourceKind = Literal["teacher", "confirmation", "advice"]
+SOURCE_KINDS: tuple[str, ...] = get_args(SourceKind)
 """The kinds of a source (DESIGN §2): teacher demonstrations, confirmed stretches, advice-corrected stretches."""
 
 

@@ -10,7 +10,7 @@ from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from dwl_cli.core.types import SOURCE_KINDS, Outcome, RunKind
+from dwl_cli.core.types import Outcome, RunKind, SourceKind
 
 FORMAT = "dwl-store"
 SCHEMA_VERSION = 3
@@ -88,7 +88,7 @@ class SourceRow(BaseModel):
     """A source: its kind, description, the run that introduced it (None: none) and its log-weight."""
 
     model_config = _STRICT
-    kind: Literal["teacher", "confirmation", "advice"]
+    kind: SourceKind
     description: str = ""
     introduced_run: int | None = Field(default=None, ge=0)
     log_weight: float = 0.0
