@@ -220,6 +220,14 @@ def test_a_store_whose_creating_change_fails_is_not_made(tmp_path: Path) -> None
     assert [p.name for p in tmp_path.iterdir()] == ["empty"] and list((tmp_path / "empty").iterdir()) == []
 
 
+def test_a_store_is_not_made_in_a_directory_holding_other_files(tmp_path: Path) -> None:
+    mine = tmp_path / "results"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    refused(dwl("demonstrate", "--store", mine, "-q"), str(mine), "not a dwl store", "'notes.txt'", "new or empty directory")
+    assert [p.name for p in mine.iterdir()] == ["notes.txt"]
+
+
 @pytest.mark.parametrize(
     ("write", "field"),
     [
