@@ -411,7 +411,7 @@ CASES = {  # name: (plant(store) -> the planted paths [, where the file it repla
     "old journal": (plant_old_journal, "ignored", None),
     "junk": (plant_junk, "garbage", None),
     "truncated next entry": (truncated_next_entry, "refused", "fails its checksum"),
-    "huge next entry": (made(huge, next_entry), "refused", "more than an entry may have"),
+    "huge next entry": (made(huge, next_entry), "refused", "MiB dwl reads from a log entry"),
     "FIFO at the next entry": (made(os.mkfifo, next_entry), "refused", "named pipe (FIFO)"),
     "entry of version 10**9": (made(junk, lambda s: s / "log" / f"{10**9:020d}.json"), "refused",
                                "the log has no entry for version"),

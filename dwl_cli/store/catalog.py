@@ -109,7 +109,7 @@ def read_file(path: Path, name: str) -> tuple[Entry, str]:
     try:
         data = read_input(path / name, "a log entry", ENTRY_LIMIT)
     except InputError as e:  # not a regular file, or too large: never read whole
-        raise damaged(path, f"{name}: {str(e).split(': ', 1)[1].split('; expected')[0].split(', more than')[0]}") from None
+        raise damaged(path, f"{name}: {str(e).split(': ', 1)[1].split('; expected')[0].split('. Check')[0]}") from None
     except OSError as e:
         raise StoreError(f"{path}: cannot read {name} ({e.strerror}).") from None
     body, _, tail = data.rstrip(b"\n").rpartition(b"\n")
