@@ -20,27 +20,12 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from helpers import dwl
+from helpers import SHORT_TRACK, dwl
 
 from dwl_cli import store
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCHER = Path(__file__).resolve().with_name("launch_dwl.py")
-SHORT_TRACK = """
-name = "short"
-width = 0.8
-[[pieces]]
-type = "straight"
-length = 1.0
-[[pieces]]
-type = "arc"
-radius = 1.0
-angle_deg = 60
-direction = "left"
-[[pieces]]
-type = "straight"
-length = 0.5
-"""
 
 
 def make_short_store(d: Path, name: str = "store") -> Path:
@@ -186,3 +171,22 @@ def assert_exposes_only_committed(path: Path) -> tuple[int, int]:
     report = assert_sound(path)
     assert report["garbage"] == len(integrity.garbage) and report["runs"] == len(cat["runs"])
     return len(cat["files"]), len(integrity.garbage)
+
+
+def pool_workers(pid: int) -> list[int]:
+    """The live multiprocessing workers of process ``pid`` (not its resource tracker), read from /proc."""
+    kids = [int(c) for t in Path(f"/proc/{pid}/task").iterdir() for c in proc_file(t / "children").split()]
+    return [k for k in kids if alive(k) and "spawn_main" in proc_file(Path(f"/proc/{k}/cmdline"))]
+
+
+def alive(pid: int) -> bool:
+    status = proc_file(Path(f"/proc/{pid}/status"))
+    return bool(status) and "zombie" not in status
+
+
+def proc_file(p: Path) -> str:
+    """A /proc file's text, or "" for a process (or thread) that has gone meanwhile."""
+    try:
+        return p.read_bytes().decode(errors="replace")
+    except (FileNotFoundError, ProcessLookupError):
+        return ""

@@ -19,6 +19,24 @@ _runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
 
 
+SHORT_TRACK = """
+name = "short"
+width = 0.8
+[[pieces]]
+type = "straight"
+length = 1.0
+[[pieces]]
+type = "arc"
+radius = 1.0
+angle_deg = 60
+direction = "left"
+[[pieces]]
+type = "straight"
+length = 0.5
+"""
+"""A short track (a straight, a 60-degree arc, a straight) on which a practice run takes a tenth of a second."""
+
+
 def dwl(*args, env: dict | None = None):
     """``dwl ARGS...`` through typer's CliRunner (arguments made strings; ``env`` added to the environment)."""
     return _runner.invoke(app, [str(a) for a in args], env=env)

@@ -20,10 +20,12 @@ from pathlib import Path
 
 import pytest
 from crashkit import (
+    alive,
     assert_exposes_only_committed,
     child_env,
     digest,
     make_short_store,
+    pool_workers,
     practice_ids,
     start,
     wait_for,
@@ -246,25 +248,6 @@ def test_a_second_sigint_inside_a_stuck_commit_leaves_the_store_before_it(fresh:
     assert len(json_lines(out)) == 2 and practice_ids(fresh) == list(range(2, 2 + done + 2))
     assert store.verify(fresh).garbage == ()  # the interrupted commit removed its data file
     assert_exposes_only_committed(fresh)
-
-
-def pool_workers(pid: int) -> list[int]:
-    """The live multiprocessing workers of process ``pid`` (not its resource tracker), read from /proc."""
-    kids = [int(c) for t in Path(f"/proc/{pid}/task").iterdir() for c in proc_file(t / "children").split()]
-    return [k for k in kids if alive(k) and "spawn_main" in proc_file(Path(f"/proc/{k}/cmdline"))]
-
-
-def alive(pid: int) -> bool:
-    status = proc_file(Path(f"/proc/{pid}/status"))
-    return bool(status) and "zombie" not in status
-
-
-def proc_file(p: Path) -> str:
-    """A /proc file's text, or "" for a process (or thread) that has gone meanwhile."""
-    try:
-        return p.read_bytes().decode(errors="replace")
-    except (FileNotFoundError, ProcessLookupError):
-        return ""
 
 
 @pytest.mark.slow

@@ -19,31 +19,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import dwl, refused
+from helpers import SHORT_TRACK, dwl, refused
 
 from dwl_cli import store
 from dwl_cli.app import check
 from dwl_cli.store.catalog import seal
-
-SHORT_TRACK = """name = "short"
-width = 0.8
-[start]
-x = 0.0
-y = 0.0
-heading_deg = 0.0
-[[pieces]]
-type = "straight"
-length = 1.0
-[[pieces]]
-type = "arc"
-radius = 1.0
-angle_deg = 60.0
-direction = "left"
-[[pieces]]
-type = "straight"
-length = 0.5
-"""
-
 
 # ---------------------------------------------------------------- tampering with valid checksums
 def entry_path(path: Path, version: int) -> Path:

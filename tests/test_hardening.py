@@ -21,12 +21,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from crashkit import (
+    alive,
     assert_exposes_only_committed,
     assert_sound,
     catalog,
     child_env,
     digest,
     make_short_store,
+    pool_workers,
     practice_ids,
     start,
 )
@@ -372,25 +374,6 @@ def test_production_reads_no_test_hook_and_sets_no_stage_observer():
 
 
 # ---------------------------------------------------------------- worker processes of a killed parent
-def pool_workers(pid: int) -> list[int]:
-    """The live multiprocessing workers of process ``pid`` (not its resource tracker), read from /proc."""
-    kids = [int(c) for t in Path(f"/proc/{pid}/task").iterdir() for c in proc_file(t / "children").split()]
-    return [k for k in kids if alive(k) and "spawn_main" in proc_file(Path(f"/proc/{k}/cmdline"))]
-
-
-def alive(pid: int) -> bool:
-    status = proc_file(Path(f"/proc/{pid}/status"))
-    return bool(status) and "zombie" not in status
-
-
-def proc_file(p: Path) -> str:
-    """A /proc file's text, or "" for a process (or thread) that has gone meanwhile."""
-    try:
-        return p.read_bytes().decode(errors="replace")
-    except (FileNotFoundError, ProcessLookupError):
-        return ""
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc to see the worker processes")
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])

@@ -13,7 +13,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import dwl, log_entries, raised, refused, rewrite_log, store_bytes
+from helpers import SHORT_TRACK, dwl, log_entries, raised, refused, rewrite_log, store_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -645,26 +645,6 @@ def test_remove_deletes_a_store_and_refuses_what_is_not_one(store: Path, tmp_pat
 
 
 # ---------------------------------------------------------------- a damaged store is refused by writers, not added to
-SHORT_TRACK = """name = "short"
-width = 0.8
-[start]
-x = 0.0
-y = 0.0
-heading_deg = 0.0
-[[pieces]]
-type = "straight"
-length = 1.0
-[[pieces]]
-type = "arc"
-radius = 1.0
-angle_deg = 60.0
-direction = "left"
-[[pieces]]
-type = "straight"
-length = 0.5
-"""
-
-
 @pytest.fixture(scope="module")
 def made(tmp_path_factory) -> Path:
     """Made by the command line on a short track: a demonstration by source T (run 1, with a key log) and a

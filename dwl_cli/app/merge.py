@@ -10,6 +10,7 @@ from dwl_cli import store
 from dwl_cli.app.common import last_run_id
 from dwl_cli.app.report import _json, report, summarize
 from dwl_cli.core.experiments import merge_evaluations, merge_relearn
+from dwl_cli.core.weights import mean_log_weights
 from dwl_cli.errors import InputError
 from dwl_cli.io.files import publish
 from dwl_cli.io.shards import _bad, check_set, fingerprint, read, store_identity
@@ -50,7 +51,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
                              "(fingerprint differs: another store, or its data, weights or configs changed since); "
                              "merge into the store the shards were run on.")
         if kind == "relearn" and record["saved"]:
-            tx.save_mean_weights(record["sources"], record["mean"])
+            tx.set_log_weights(mean_log_weights(record["sources"], record["mean"]))
             record["after_run"] = last_run_id(tx.summary)
         record["record"] = tx.put_record(kind, record)
 

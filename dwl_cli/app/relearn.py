@@ -27,6 +27,7 @@ from dwl_cli.core.experiments import (
     relearn_many,
 )
 from dwl_cli.core.track import Track
+from dwl_cli.core.weights import mean_log_weights
 from dwl_cli.errors import InputError
 from dwl_cli.io import shards
 
@@ -82,7 +83,7 @@ def save_relearn(path: Path, record: dict, save: bool = False, lock_timeout: flo
     """The relearn ``record`` kept as a store record (with ``save``, its mean weights become the store's)."""
     def change(tx: store.Transaction) -> dict:
         if save:
-            tx.save_mean_weights(record["sources"], record["mean"])
+            tx.set_log_weights(mean_log_weights(record["sources"], record["mean"]))
             record["after_run"] = last_run_id(tx.summary)
         record["saved"] = save
         record["record"] = tx.put_record("relearn", record)

@@ -92,3 +92,12 @@ def normalized_weights(log_weights: np.ndarray) -> np.ndarray:
         return np.zeros_like(lw)
     e = np.exp(lw - lw[np.isfinite(lw)].max())
     return e / e.sum()
+
+
+WEIGHT_FLOOR = 1e-300
+"""Mean weights below this are saved as its log (a finite log-weight for a weight of 0)."""
+
+
+def mean_log_weights(sources: Sequence[str], mean: Sequence[float]) -> dict[str, float]:
+    """The log-weights that make the mean relearned weights ``mean[i]`` of ``sources[i]`` (not logs) a store's."""
+    return {n: float(np.log(max(w, WEIGHT_FLOOR))) for n, w in zip(sources, mean)}

@@ -48,6 +48,8 @@ class State:
     runs: list[RunRow] = field(default_factory=list)
     records: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
     dwl_version: str = ""
+    time: str = ""
+    """When this version's entry was made."""
 
     def copy(self) -> State:
         """A copy of this state that :meth:`apply` can extend without changing this one."""
@@ -58,7 +60,7 @@ class State:
         """Add entry ``e`` (whose line has SHA-256 ``sha``) to this state."""
         if e.base:
             self.__init__()  # type: ignore[misc]
-        self.version, self.sha, self.dwl_version = e.version, sha, e.dwl_version
+        self.version, self.sha, self.dwl_version, self.time = e.version, sha, e.dwl_version, e.time
         self.settings |= e.settings
         self.sources |= e.sources
         for name, w in e.log_weights.items():
@@ -73,13 +75,15 @@ class State:
         """The data files this state's points and runs lie in."""
         return {p.file for p in self.points} | {r.file for r in self.runs}
 
-    def as_checkpoint(self, time: str) -> Entry:
-        """This state as one entry (a checkpoint), naming only the files the state uses."""
+    def as_checkpoint(self) -> bytes:
+        """This state as the bytes of one entry (a checkpoint: its file is nothing else), naming only the files
+        the state uses."""
         used = self.used
-        return Entry(format=FORMAT, schema_version=SCHEMA_VERSION, version=self.version, parent=self.sha, base=True,
-                     dwl_version=self.dwl_version, time=time, settings=self.settings, sources=self.sources,
+        e = Entry(format=FORMAT, schema_version=SCHEMA_VERSION, version=self.version, parent=self.sha, base=True,
+                     dwl_version=self.dwl_version, time=self.time, settings=self.settings, sources=self.sources,
                      files={k: v for k, v in self.files.items() if k in used}, points=self.points, repack=True,
                      runs=self.runs, records=self.records)
+        return seal(e.model_dump_json().encode())
 
     def problem(self, e: Entry) -> str | None:
         """What is wrong with ``e`` as the entry after this state (None: nothing)."""
@@ -103,19 +107,30 @@ def seal(body: bytes) -> bytes:
     return body + b"\n" + hashlib.sha256(body).hexdigest().encode() + b"\n"
 
 
-def read_file(path: Path, name: str) -> tuple[Entry, str]:
-    """The entry in ``path/name`` and its SHA-256; a StoreError if it is not a regular file, too large,
-    or fails its checksum or the schema."""
+def read_bytes(path: Path, name: str) -> bytes:
+    """The bytes of the entry ``path/name``; a StoreError if it is not a regular file or is too large."""
     try:
-        data = read_input(path / name, "a log entry", ENTRY_LIMIT)
+        return read_input(path / name, "a log entry", ENTRY_LIMIT)
     except InputError as e:  # not a regular file, or too large: never read whole
         raise damaged(path, f"{name}: {str(e).split(': ', 1)[1].split('; expected')[0].split('. Check')[0]}") from None
     except OSError as e:
         raise StoreError(f"{path}: cannot read {name} ({e.strerror}).") from None
+
+
+def unseal(path: Path, name: str, data: bytes) -> tuple[bytes, str]:
+    """The JSON line of the entry bytes ``data`` (of ``path/name``) and its SHA-256; a StoreError if it fails
+    its checksum."""
     body, _, tail = data.rstrip(b"\n").rpartition(b"\n")
     sha = hashlib.sha256(body).hexdigest()
     if tail.decode("ascii", "replace") != sha:
         raise damaged(path, f"{name} fails its checksum")
+    return body, sha
+
+
+def read_file(path: Path, name: str) -> tuple[Entry, str]:
+    """The entry in ``path/name`` and its SHA-256; a StoreError if it is not a regular file, too large,
+    or fails its checksum or the schema."""
+    body, sha = unseal(path, name, read_bytes(path, name))
     try:
         return Entry.model_validate_json(body), sha
     except ValidationError as e:

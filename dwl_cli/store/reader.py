@@ -31,9 +31,20 @@ def run_summary(r: RunRow) -> RunSummary:
                       r.mean_speed, r.reward, dict(r.extra))
 
 
-def summary_of(path: Path, state: State, first: tuple[RunSummary, ...] = ()) -> StoreSummary:
+_RUNS: dict[str, tuple[RunRow, tuple[RunSummary, ...]]] = {}
+"""The run summaries this process made last of each store, and the row of the last (runs are only appended)."""
+
+
+def summary_of(path: Path, state: State, first: tuple[RunSummary, ...] | None = None) -> StoreSummary:
     """The summary of ``state``, its settings checked against their models (``first``: the summaries of its first
-    runs, when the caller has them)."""
+    runs, when the caller has them; else those this process made before are reused)."""
+    if first is None:
+        last, first = _RUNS.get(key := os.path.abspath(path), (None, ()))
+        if not first or len(first) > len(state.runs) or state.runs[len(first) - 1] is not last:
+            first = ()
+        first += tuple(map(run_summary, state.runs[len(first):]))
+        if state.runs:
+            _RUNS[key] = (state.runs[-1], first)
     configs = {}
     for name, model in CONFIGS.items():
         try:
@@ -154,11 +165,6 @@ class Snapshot:
         return Episode(**{n: a[n] for n in RUN_ARRAYS}, outcome=r.outcome, distance=r.distance,  # type: ignore[arg-type]
                        mean_speed=r.mean_speed, reward=r.reward)
 
-    def episode(self, run_id: int) -> Episode:
-        """The arrays every run has, and its outcome and metrics."""
-        r = self._row(run_id)
-        return self._episode(r, self._arrays(r, RUN_ARRAYS))
-
     def run(self, run_id: int) -> RunTrace:
         """The full trace of run ``run_id``, as it was given to :meth:`Transaction.add_run`."""
         r = self._row(run_id)
@@ -176,8 +182,9 @@ class Snapshot:
                         keys=keys, **{n: a[n] for n in r.learner})
 
     def episodes(self, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
-        """The summary and episode of runs ``run_ids`` (what `dwl export` needs)."""
-        return {i: (run_summary(self._row(i)), self.episode(i)) for i in dict.fromkeys(run_ids)}
+        """The summary and episode (the arrays every run has, its outcome and metrics) of runs ``run_ids``."""
+        rows = {i: self._row(i) for i in dict.fromkeys(run_ids)}
+        return {i: (run_summary(r), self._episode(r, self._arrays(r, RUN_ARRAYS))) for i, r in rows.items()}
 
     def records(self, kind: str) -> list[dict]:
         """The payloads of the records of ``kind``, in the order they were put (``[]`` if none)."""

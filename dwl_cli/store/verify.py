@@ -12,7 +12,8 @@ from pathlib import Path
 
 from dwl_cli.errors import StoreError
 from dwl_cli.store import data
-from dwl_cli.store.catalog import _NAME, DATA, LOG, TMP, State, check_store_path, entry_name, listing, read_file
+from dwl_cli.store.catalog import (_NAME, DATA, LOG, TMP, State, check_store_path, entry_name, listing, read_bytes,
+                                   read_file, unseal)
 from dwl_cli.store.schema import CHECKPOINT_EVERY, KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, number_key
 
 GARBAGE_AGE = 3600.0
@@ -65,8 +66,8 @@ def replayed(path: Path, state: State, last: int, problems: list[str]) -> State 
         state.apply(e, sha)
         if v % CHECKPOINT_EVERY == 0 and os.path.lexists(path / entry_name(v, True)):
             try:
-                cp, _ = read_file(path, entry_name(v, True))
-                if cp.model_dump(exclude={"time"}) != state.as_checkpoint("").model_dump(exclude={"time"}):
+                if (got := read_bytes(path, entry_name(v, True))) != state.as_checkpoint():
+                    unseal(path, entry_name(v, True), got)
                     problems.append(f"{entry_name(v, True)}: does not hold the catalog of version {v}")
             except StoreError as err:
                 problems.append(_why(err))

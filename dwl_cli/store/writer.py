@@ -11,7 +11,7 @@ import os
 import random
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from contextlib import suppress
 from datetime import datetime, timezone
 from pathlib import Path
@@ -33,7 +33,7 @@ from dwl_cli.store.schema import (CHECKPOINT_EVERY, FORMAT, NO_RUN, POINT_SETS, 
 from dwl_cli.store.values import checked_array, checked_finite, run_arrays
 from dwl_cli.store.verify import garbage, repair, replayed
 
-__all__ = ["TRANSACTION_STAGES", "WEIGHT_FLOOR", "Transaction", "on_stage", "remove", "transaction"]
+__all__ = ["TRANSACTION_STAGES", "Transaction", "on_stage", "remove", "transaction"]
 
 T = TypeVar("T")
 TRANSACTION_STAGES = ("changed", "written", "placed", "committed")
@@ -47,8 +47,6 @@ def _stage(name: str) -> None:
         on_stage(name)
 
 
-WEIGHT_FLOOR = 1e-300
-"""Mean weights below this are saved as its log (a finite log-weight for a weight of 0)."""
 _PENDING = "data/" + "0" * 32 + ".h5"  # what the rows of writes not yet in a file name
 
 
@@ -176,10 +174,6 @@ class Transaction:
         self.entry["log_weights"] |= {n: checked_finite(f"log-weight of source '{n}'", w) for n, w in weights.items()}
         self._summary = None
 
-    def save_mean_weights(self, sources: Sequence[str], mean: Sequence[float]) -> None:
-        """Make the mean relearned weights (``mean[i]`` of ``sources[i]``, not logs) the store's."""
-        self.set_log_weights({n: float(np.log(max(w, WEIGHT_FLOOR))) for n, w in zip(sources, mean)})
-
     def put_record(self, kind: str, payload: dict) -> int:
         """Store the JSON-serialisable ``payload`` as the next record of ``kind``; return its number."""
         if not isinstance(kind, str) or not kind or "/" in kind:
@@ -251,7 +245,7 @@ class Transaction:
         state.apply(e, hashlib.sha256(body).hexdigest())
         if e.version % CHECKPOINT_EVERY == 0:
             with suppress(OSError):  # the commit is made; a checkpoint is only a shortcut (the log reads the same)
-                put(self.path, entry_name(e.version, True), seal(state.as_checkpoint(_now()).model_dump_json().encode()))
+                put(self.path, entry_name(e.version, True), state.as_checkpoint())
             for f in packed - state.used:  # freshened, as git freshens objects: removed only GARBAGE_AGE after now
                 with suppress(OSError):
                     os.utime(self.path / f)
