@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -49,7 +50,9 @@ path, n, seed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 robot = RobotConfig()
 policy = PolicyConfig.for_robot(robot, 0.05)
 rng = np.random.default_rng(seed)
-with store.transaction(__import__("pathlib").Path(path), create=(load_track("paper"), robot, policy)) as tx:
+
+
+def change(tx):
     for name, kind, share in (("T", "teacher", 0.6), ("C", "confirmation", 0.2), ("A", "advice", 0.2)):
         tx.add_source(name, kind, "synthetic points (benchmarks/bench_memory.py)", log_weight=0.0)
         m = int(n * share)
@@ -58,6 +61,9 @@ with store.transaction(__import__("pathlib").Path(path), create=(load_track("pap
         obs[:, 4] = rng.integers(0, 3, m) / 2.0
         act = np.column_stack([rng.random(m) * robot.v_max, (2 * rng.random(m) - 1) * robot.omega_max])
         tx.add_points(name, obs, act)
+
+
+store.transaction(__import__("pathlib").Path(path), change, create=(load_track("paper"), robot, policy))
 """
 
 
@@ -110,7 +116,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         where = args.dir or Path(tmp)
         where.mkdir(parents=True, exist_ok=True)
-        big, csv = where / f"points-{points}.h5", where / f"pairs-{pairs}.csv"
+        big, csv = where / f"points-{points}", where / f"pairs-{pairs}.csv"
         if not big.exists():
             subprocess.run([sys.executable, "-c", _BUILD, str(big), str(points), "0"], check=True, env=env)
         if not csv.exists():
@@ -120,7 +126,7 @@ def main() -> None:
                             ("import dwl_cli.core.jit", "import dwl_cli.core.jit")):
             rss, _ = peak([sys.executable, "-c", code], env)
             print(f"{label:<38} peak RSS {mb(rss):>9}")
-        tiny = where / "one-demonstration.h5"
+        tiny = where / "one-demonstration"
         if not tiny.exists():
             subprocess.run([*DWL, "demonstrate", "--store", str(tiny), "--bandwidth", "0.05"], check=True, env=env,
                            stdout=subprocess.DEVNULL)
@@ -128,18 +134,17 @@ def main() -> None:
             rss, _ = peak([*DWL, "evaluate", "--store", str(tiny), "--runs", str(args.runs), "--json"], {**env, **extra})
             print(f"{label:<38} peak RSS {mb(rss):>9}")
 
-        size = big.stat().st_size
+        size = sum(f.stat().st_size for f in big.rglob("*") if f.is_file())
         rss, secs = peak([*DWL, "evaluate", "--store", str(big), "--runs", str(args.runs), "--json"], env)
         print(f"\n1. dwl evaluate --runs {args.runs}, {points:,} points: store {mb(size)} on disk, "
               f"peak RSS {mb(rss)} ({secs:.0f} s)")
         print(f"   peak RSS / store size: {rss / size:.2f}x  (target: within 2x)")
 
-        out = where / f"import-{pairs}.h5"
-        for p in (out, out.with_name(out.name + ".lock")):
-            p.unlink(missing_ok=True)
+        out = where / f"import-{pairs}"
+        shutil.rmtree(out, ignore_errors=True)
         rss, secs = peak([*DWL, "demonstrate", "--store", str(out), "--teacher", "file", "--teacher-file", str(csv)],
                          env)
-        out.unlink(missing_ok=True)
+        shutil.rmtree(out, ignore_errors=True)
         print(f"\n2. dwl demonstrate --teacher-file of {pairs:,} CSV pairs ({mb(csv.stat().st_size)}): "
               f"peak RSS {mb(rss)} ({secs:.0f} s)  (target: under 500 MB, {rss / 500e6:.2f}x of it)")
 

@@ -60,7 +60,7 @@ def phase_times(quick: bool = False) -> dict[str, float]:
 
     s = Settings(practice_runs=3, eval_runs=2, relearn_runs=5, relearn_repeats=2) if quick else Settings()
     tmp = Path(tempfile.mkdtemp(prefix="dwl-bench-"))
-    path = tmp / "store.h5"
+    path = tmp / "store"
     times = {}
     try:
         t = time.perf_counter()

@@ -52,11 +52,11 @@ def main() -> None:
     runs = args.runs or (3 if args.quick else 10)
     print(f"bench_startup.py: {machine()}")
     with tempfile.TemporaryDirectory() as tmp:
-        small = Path(tmp) / "small.h5"
+        small = Path(tmp) / "small"
         subprocess.run([*DWL, "demonstrate", "--store", str(small), "--runs", "1", "--bandwidth", "0.05"],
                        stdout=subprocess.DEVNULL, check=True)
         info = [*DWL, "info", "--store", str(small)]
-        cmds = {"dwl --help": HELP, "dwl info --store small.h5": info, "python -c 'import numpy'": NUMPY}
+        cmds = {"dwl --help": HELP, "dwl info --store small": info, "python -c 'import numpy'": NUMPY}
         times: dict[str, list[float]] = {k: [] for k in cmds}
         for cmd in cmds.values():  # warm the file cache
             seconds(cmd)
@@ -66,7 +66,7 @@ def main() -> None:
         for label, ts in times.items():
             print(f"{label:<28} min {min(ts):.3f} s   median {statistics.median(ts):.3f} s")
         base = times["python -c 'import numpy'"]
-        for label, target in (("dwl --help", 4), ("dwl info --store small.h5", 5)):
+        for label, target in (("dwl --help", 4), ("dwl info --store small", 5)):
             ts = times[label]
             print(f"{label + ' / import numpy':<43} min {min(ts) / min(base):.2f}x  "
                   f"median {statistics.median(ts) / statistics.median(base):.2f}x  (target: within {target}x)")

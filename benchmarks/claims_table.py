@@ -109,7 +109,7 @@ def main(dirs: list[str]) -> None:
         print(claims_row(s))
     print()
     for x, s in zip(dirs, summaries):
-        bw = [store.read_summary(Path(x) / Path(r["dir"]).name / "dwl.h5").policy.bandwidth for r in s["results"]]
+        bw = [store.read_summary(Path(x) / Path(r["dir"]).name / "store").policy.bandwidth for r in s["results"]]
         print(f"{s['settings']['track']}: bandwidth h per seed (median {np.median(bw):.4f}): " + ", ".join(f"{v:.4f}" for v in bw))
 
 

@@ -5,9 +5,9 @@
 Per seed S in 0..N-1, the README's protocol through the library functions the
 CLI calls (``dwl_cli.app``), each seed in its own temporary store:
 
-    dwl demonstrate --store s.h5 --seed S --retry-failed 10   # one novice demonstration
-    dwl practice --store s.h5 --runs 23 --seed S              # scripted advisor
-    dwl evaluate --store s.h5 --sources T --runs 20 --seed S  # the T-only policy alone
+    dwl demonstrate --store s --seed S --retry-failed 10   # one novice demonstration
+    dwl practice --store s --runs 23 --seed S              # scripted advisor
+    dwl evaluate --store s --sources T --runs 20 --seed S  # the T-only policy alone
 
 and then the claims: A data enters before C data (both must enter), and the
 mean distance and the mean speed of the last 5 practice runs are higher than
