@@ -80,9 +80,9 @@ class State:
         the state uses."""
         used = self.used
         e = Entry(format=FORMAT, schema_version=SCHEMA_VERSION, version=self.version, parent=self.sha, base=True,
-                     dwl_version=self.dwl_version, time=self.time, settings=self.settings, sources=self.sources,
-                     files={k: v for k, v in self.files.items() if k in used}, points=self.points, repack=True,
-                     runs=self.runs, records=self.records)
+                  dwl_version=self.dwl_version, time=self.time, settings=self.settings, sources=self.sources,
+                  files={k: v for k, v in self.files.items() if k in used}, points=self.points, repack=True,
+                  runs=self.runs, records=self.records)
         return seal(e.model_dump_json().encode())
 
     def problem(self, e: Entry) -> str | None:
