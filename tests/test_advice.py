@@ -111,6 +111,7 @@ ALL_OPS = [(op, d) for op, dirs in OPERATORS.items() for d in dirs]
     v=hnp.arrays(float, st.integers(1, 8), elements=st.floats(0.0, 1.0)),
     data=st.data(),
 )
+@pytest.mark.slow
 def test_corrections_are_bounded_and_within_the_action_bounds(op, v, data):
     k = v.shape[0]
     w = data.draw(hnp.arrays(float, k, elements=st.floats(-0.52, 0.52)))
@@ -184,6 +185,7 @@ def check_shape(fb: Feedback, k: int) -> None:
     assert all(a.end <= b.start for a, b in zip(s, s[1:])), "sorted and disjoint"
 
 
+@pytest.mark.slow
 def test_the_expert_judged_by_itself_gets_nothing_to_correct(paper, expert):
     ep = demonstrate_scripted(expert, paper, ROBOT, 0, [1])[0].episode
     assert ep.outcome == "success"

@@ -199,6 +199,7 @@ def batched_evaluations(inputs, names):
             for ix in ([0, 1, 2, 3], [0, 1], [2, 3])]
 
 
+@pytest.mark.slow
 def test_evaluate_is_independent_of_batching(batched_evaluations, inputs, names):
     whole, first, second = batched_evaluations
     assert [c["name"] for c in whole] == [*names, "all-equal", "all-learned"]
@@ -328,6 +329,7 @@ def test_relearn_paper_rule_from_equal_weights_first_update_by_hand(inputs, name
 
 
 # ---------------------------------------------------------------- CLI: evaluate
+@pytest.mark.slow
 def test_evaluate_paper_conditions_json(experimented: dict, names):
     r = experimented["eval"]
     rows = json_lines(r.stdout)  # every stdout line is JSON

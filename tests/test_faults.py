@@ -434,6 +434,7 @@ INPUTS: dict[str, Callable[[Path, Path], list]] = {
 
 @pytest.mark.parametrize("kind", ["fifo", "dev-zero", "dev-urandom"])
 @pytest.mark.parametrize("what", list(INPUTS))
+@pytest.mark.slow
 def test_an_input_that_is_not_a_regular_file_is_refused_without_reading(what: str, kind: str, unadvised: Path,
                                                                          tmp_path: Path):
     path = tmp_path / "store"

@@ -126,6 +126,7 @@ def test_bad_options_are_refused():
         dgym.RacetrackVectorEnv(2, render_mode="rgb_array")
 
 
+@pytest.mark.slow
 def test_dwl_imports_without_gymnasium():
     """Importing dwl and its CLI never imports gymnasium (gym.py is for users only)."""
     code = ("import sys; sys.modules['gymnasium'] = None; import dwl_cli, dwl_cli.cli, dwl_cli.io.formats, "

@@ -118,6 +118,7 @@ def test_robomimic_layout_reads_back_as_robomimic_reads_it(tcap: Path, exported)
     np.testing.assert_array_equal(c["next_obs"]["z"][-1], practice.episode.obs[s + n])
 
 
+@pytest.mark.slow
 def test_robomimic_env_args_make_the_env(exported):
     gym = pytest.importorskip("gymnasium")
     import dwl_cli.gym  # noqa: F401

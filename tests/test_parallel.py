@@ -284,6 +284,7 @@ def test_merge_equals_the_unsharded_record(sharded: dict, serial: dict, tmp_path
     _same_as_serial(path, serial, ev, rl)
 
 
+@pytest.mark.slow
 def test_merge_with_save_sets_the_same_weights(base: Path, sharded: dict, tmp_path: Path):
     one = copy(base, tmp_path / "one")
     ok(dwl(*RELEARN, "--store", one, "--save"))
@@ -319,6 +320,7 @@ def _edit(src: Path, dst: Path, change) -> Path:
     ("no file", ["no such shard file"]),
     ("reproduce out", ["--out", "only reproduce shards"]),
 ])
+@pytest.mark.slow
 def test_merge_refusals_leave_the_store_untouched(case: str, words: list[str], sharded: dict, tmp_path: Path):
     path = copy(sharded["path"], tmp_path)
     e = sharded["eval"]

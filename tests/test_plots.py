@@ -167,6 +167,7 @@ def test_source_missing_from_early_entries_is_zero_there(tmp_path, figures):
     assert list(lines[0].get_xdata()) == [1, 2, 3, 4, 5]
 
 
+@pytest.mark.slow
 def test_running_mean_is_the_cumulative_average(tmp_path, figures):
     plots.plot_performance(_history(), tmp_path / "p.svg")
     distance_axis = figures[0].axes[1]
@@ -228,6 +229,7 @@ def test_distance_bar_is_clipped_at_the_track_length(tmp_path, figures):
 
 
 @pytest.mark.parametrize("kind", ["std", "ci", "var"])
+@pytest.mark.slow
 def test_relearn_error_bars_stay_inside_0_1_and_say_what_they_are(tmp_path, figures, kind):
     rec = {**_relearn(), "mean": [0.9, 0.08, 0.02], "var": [0.04, 0.01, 0.0025]}
     plots.plot_relearn(rec, tmp_path / "r.svg", error_bars=kind)

@@ -226,6 +226,7 @@ flag_points = st.integers(2, 60).flatmap(
 @given(data=flag_points, q=arrays(np.float64, (6, 4), elements=st.floats(-0.5, 1.5)),
        qflag=arrays(np.float64, (6,), elements=st.sampled_from([0.0, 0.5, 1.0, 0.3]) | st.floats(-0.2, 1.2)),
        h=st.floats(0.01, 0.4))
+@pytest.mark.slow
 def test_cutoff_is_within_its_stated_bound_of_the_dense_kernel(data, q, qflag, h):
     from dwl_cli.core.policy import CUTOFF_BOUND
 

@@ -39,6 +39,7 @@ def test_practice_prints_one_json_line_per_run(practised: Path):
             assert src.introduced_run in (2, 3, 4, 5)
 
 
+@pytest.mark.slow
 def test_practice_continues_numbering_and_json_is_clean(tmp_path: Path):
     path = tmp_path / "s.h5"
     dwl("demonstrate", "--store", path, "--seed", "1")
@@ -52,6 +53,7 @@ def test_practice_continues_numbering_and_json_is_clean(tmp_path: Path):
         assert sum(row["share"].values()) == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_weight_update_recomputed_from_the_stored_trace(practised: Path):
     s = store.read_summary(practised)
     previous = []

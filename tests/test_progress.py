@@ -72,6 +72,7 @@ def _counted(chunk: list, progress=None) -> int:
     return sum(chunk)
 
 
+@pytest.mark.slow
 def test_run_chunks_reports_the_chunk_here_as_it_goes_and_the_others_when_done():
     from dwl_cli.app import parallel
 

@@ -113,6 +113,7 @@ def test_summary_json_holds_the_numbers_and_claims(single: dict):
     assert claims[3]["held"] == (d["p"] < 0.05 and d["spread"]["separated"])
 
 
+@pytest.mark.slow
 def test_report_has_the_claims_and_tables(single: dict):
     report, res = single["report"], single["summary"]["results"][0]
     assert report.startswith("# dwl reproduce: Argall, Browning & Veloso (ICRA 2009), Section V")

@@ -104,6 +104,7 @@ def test_methods_sit_beside_the_rules_without_changing_a_rules_number(benchmarke
         assert fragment in text, fragment
 
 
+@pytest.mark.slow
 def test_a_method_without_what_it_needs_is_skipped_in_that_scenario(tmp_path: Path):
     out = tmp_path / "t"
     ok(dwl("reproduce", "--out", out, "--scenario", "teachers", "--teachers", "novice,sloppy", "--rules", "softmax-mean",
@@ -133,6 +134,7 @@ def test_the_default_rules_are_every_rule_except_for_the_paper_scenario_alone():
     assert Settings(rules=["baseline"]).rules == ("baseline",)
 
 
+@pytest.mark.slow
 def test_a_scenario_without_paper_writes_no_store(tmp_path: Path):
     out = tmp_path / "c"
     printed = ok(dwl("reproduce", "--out", out, "--scenario", "corrupted", "--rules", "softmax-mean", *TINY, "--json"))
