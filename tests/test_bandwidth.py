@@ -297,3 +297,36 @@ def test_a_large_source_is_cross_validated_on_evenly_spaced_queries_and_referenc
             errs.append(np.sum(((w @ act[keep] / w.sum() - act[i]) / [1.0, 0.52]) ** 2))
         want.append(np.mean(errs))
     assert used == 8 and np.allclose(got, want, rtol=1e-10, atol=0)
+
+
+def test_a_cv_minimum_at_the_grids_edge_is_said_so_and_an_interior_one_is_not():
+    from dwl_cli.app.info import selection
+    from dwl_cli.core.models import BandwidthSelection
+
+    def said(curve: tuple[float, ...]) -> dict:
+        sel = BandwidthSelection(method="cv", grid=(0.01, 0.02, 0.04), curve=curve, points=10)
+        return selection(PolicyConfig.for_robot(RobotConfig(), 0.01, sel))
+
+    low, mid, high = said((1.0, 2.0, 3.0)), said((2.0, 1.0, 3.0)), said((3.0, 2.0, 1.0))
+    assert (low["edge"], mid["edge"], high["edge"]) == ("lower", None, "upper")
+    assert "h 0.01 is the grid's lower edge: the CV minimum may lie below it" in low["text"]
+    assert "h 0.04 is the grid's upper edge: the CV minimum may lie above it" in high["text"]
+    assert "edge" not in mid["text"]
+
+
+@pytest.mark.parametrize("h", ["1e-200", "1e-155", "0", "-1", "101", "nan", "inf"])
+def test_a_bandwidth_outside_the_kernels_domain_is_refused_before_anything_is_written(tmp_path: Path, h: str):
+    path = tmp_path / "s"
+    refused(dwl("demonstrate", "--store", path, "--bandwidth", h, "-q"), "--bandwidth", "[1e-150, 100]", h)
+    assert not path.exists()
+    with pytest.raises(ValueError):
+        PolicyConfig.for_robot(RobotConfig(), float(h))  # nor read from a store (its settings are validated)
+
+
+@pytest.mark.slow
+def test_the_smallest_bandwidth_drives_practises_and_checks(tmp_path: Path):
+    path = tmp_path / "s"
+    assert dwl("demonstrate", "--store", path, "--bandwidth", "1e-150", "-q").exit_code == 0
+    assert dwl("practice", "--store", path, "--runs", 2, "-q").exit_code == 0
+    assert dwl("check", "--store", path).exit_code == 0
+    assert store.read_summary(path).policy.bandwidth == 1e-150

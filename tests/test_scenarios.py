@@ -152,7 +152,7 @@ def test_a_scenario_without_paper_writes_no_store(tmp_path: Path):
     (["--scenario", "teachers", "--teachers", "expert,nobody"], ["nobody"]),
     (["--update", "softmax-mean", "--select", "step"], ["--select: the softmax-mean rule credits the source that "
                                                          "drove a whole run", "got step"]),
-    (["--select", "segment:0"], ["--select:", "segment:N with N >= 1", "segment:0"]),
+    (["--select", "segment:0"], ["--select:", "segment:N with 1 <= N <= 2147483647", "segment:0"]),
     (["--gamma", "1.5"], ["--gamma: expected a number in [0, 1)"]),
     (["--scenario", "all", "--teachers", f"expert,{EXPERT_FILE}"], ["--teachers:", "both be source 'expert'"]),
     (["--profile", "nobody"], ["nobody"]),
@@ -170,12 +170,12 @@ def _snapshot(path: Path) -> dict:
 
 
 @pytest.mark.parametrize("cmd, args, words", [
-    ("practice", ["--select", "segment:0"], ["--select:", "segment:N with N >= 1"]),
+    ("practice", ["--select", "segment:0"], ["--select:", "segment:N with 1 <= N <= 2147483647"]),
     ("practice", ["--update", "nope"], ["--update", "nope"]),
     ("practice", ["--update", "exp3-task", "--select", "segment:30"], ["--select: the exp3-task rule", "got segment:30"]),
     ("relearn-weights", ["--select", "walk"], ["--select: expected step, segment:N (N >= 1 steps) or run, got 'walk'"]),
     ("relearn-weights", ["--update", "softmax-mean", "--gamma", "-1"], ["--gamma:"]),
-    ("evaluate", ["--select", "segment:0"], ["--select:", "segment:N with N >= 1"]),
+    ("evaluate", ["--select", "segment:0"], ["--select:", "segment:N with 1 <= N <= 2147483647"]),
 ])
 def test_store_commands_refuse_a_bad_selection_and_leave_the_store(practiced: Path, copy_store, cmd, args, words):
     path = copy_store(practiced)

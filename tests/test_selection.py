@@ -19,6 +19,7 @@ from dwl_cli.io.loaders import load_profile, load_track
 def test_the_three_forms_parse_to_a_hold_and_print_back():
     assert parse_hold("step") == 1 and parse_hold("run") == 0 and parse_hold("segment:30") == 30
     assert parse_hold(" Segment:1 ") == 1
+    assert parse_hold("segment:2147483647") == 2**31 - 1
     for text in ("step", "run", "segment:7"):
         assert parse_selection(text).label == text
     assert parse_selection("run", 0.3) == SourceSelection(0, 0.3)
@@ -26,9 +27,10 @@ def test_the_three_forms_parse_to_a_hold_and_print_back():
     assert SourceSelection(0, 0.3).deployed() == SourceSelection(0, 0.0)
 
 
-@pytest.mark.parametrize("text, fragment", [("segment:0", "at least 1 step"), ("segment:-2", "at least 1 step"),
-                                            ("segment:x", "at least 1 step"), ("episode", "step, segment:N"),
-                                            ("", "step, segment:N")])
+@pytest.mark.parametrize("text, fragment", [("segment:0", "1 <= N <= 2147483647"), ("segment:-2", "1 <= N <= 2147483647"),
+                                            ("segment:x", "1 <= N <= 2147483647"), ("segment:2147483648", "1 to 2147483647 steps"),
+                                            ("segment:99999999999999999999", "1 to 2147483647 steps"),
+                                            ("episode", "step, segment:N"), ("", "step, segment:N")])
 def test_a_bad_selection_is_refused_as_a_value(text, fragment):
     e = raised(BadValue, parse_hold, text)
     refused(e, "source selection:", fragment)

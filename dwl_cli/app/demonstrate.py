@@ -23,7 +23,7 @@ from dwl_cli.app.common import (
     store_track,
 )
 from dwl_cli.core.bandwidth import GRID, CVData, select_bandwidth
-from dwl_cli.core.models import BandwidthSelection, PolicyConfig, RobotConfig
+from dwl_cli.core.models import BANDWIDTH_MAX, BANDWIDTH_MIN, BandwidthSelection, PolicyConfig, RobotConfig
 from dwl_cli.core.teachers import Demonstration, TeleopLog, demonstrate_scripted, replay_teleop
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import SOURCE_KINDS, RunTrace
@@ -45,15 +45,16 @@ AUTO = "auto"
 
 
 def parse_bandwidth(value: str | float | None) -> float | None:
-    """``--bandwidth``: None (not given) or "auto" -> None (cross-validation); else a positive finite h <= 100."""
+    """``--bandwidth``: None (not given) or "auto" -> None (cross-validation); else h in [BANDWIDTH_MIN, BANDWIDTH_MAX]."""
     if value is None or (isinstance(value, str) and value.strip().lower() == AUTO):
         return None
     try:
         h = float(value)
     except (TypeError, ValueError):
         h = math.nan
-    if not (math.isfinite(h) and 0 < h <= 100):
-        raise InputError(f"--bandwidth: expected 'auto' or a number in (0, 100], got '{value}'.")
+    if not (math.isfinite(h) and BANDWIDTH_MIN <= h <= BANDWIDTH_MAX):
+        raise InputError(f"--bandwidth: expected 'auto' or a number in [{BANDWIDTH_MIN:g}, {BANDWIDTH_MAX:g}] (below "
+                         f"{BANDWIDTH_MIN:g} the kernel's h^2 underflows), got '{value}'.")
     return h
 
 

@@ -30,7 +30,12 @@ def selection(policy: PolicyConfig) -> dict:
     text = (f"auto: CV over {len(sel.grid)} values in [{min(sel.grid):.3g}, {max(sel.grid):.3g}], "
             f"{' / '.join(windows)}, {sel.points} points, CV minimum {cv_min:.4g}; per-source argmin "
             + ", ".join(f"{n} {c.argmin:.4g}" for n, c in sel.sources.items()))
-    return {"method": "cv", "text": text, "grid": list(sel.grid), "curve": list(sel.curve), "cv_min": cv_min,
+    best = sel.grid[sel.curve.index(cv_min)]
+    edge = "lower" if best == min(sel.grid) else "upper" if best == max(sel.grid) else None
+    if edge is not None:
+        text += (f"; h {best:.3g} is the grid's {edge} edge: the CV minimum may lie {'below' if edge == 'lower' else 'above'}"
+                 " it (give --bandwidth to choose another)")
+    return {"method": "cv", "text": text, "edge": edge, "grid": list(sel.grid), "curve": list(sel.curve), "cv_min": cv_min,
             "points": sel.points, "windows": windows, "sources": per}
 
 

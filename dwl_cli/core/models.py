@@ -124,6 +124,13 @@ class BandwidthSelection(BaseModel):
     points: int = Field(strict=True, default=0, ge=0)
 
 
+BANDWIDTH_MIN = 1e-150
+"""The smallest bandwidth h: the kernel's exponent -d^2 / (2 h^2) needs h^2 a normal float (it underflows to 0
+below about 1.5e-154) and 1 / (2 h^2) finite."""
+BANDWIDTH_MAX = 100.0
+"""The largest bandwidth h (observations are scaled to [0, 1]: any h above 1 is already nearly a constant kernel)."""
+
+
 class PolicyConfig(ObsScaling):
     """Kernel regression settings kept in the store: bandwidth ``h`` on observations scaled to [0, 1].
 
@@ -134,7 +141,7 @@ class PolicyConfig(ObsScaling):
     make any learner fail: a policy from one complete expert demonstration drives its track.
     """
 
-    bandwidth: float = Field(strict=True, gt=0, le=100)
+    bandwidth: float = Field(strict=True, ge=BANDWIDTH_MIN, le=BANDWIDTH_MAX)
     selection: BandwidthSelection | None = None
 
     @classmethod

@@ -56,6 +56,10 @@ STEP = SourceSelection()
 """The paper's selection: a source sampled from p(z) at every step, no mixing."""
 
 
+MAX_HOLD = 2**31 - 1
+"""The longest segment, in steps (a step count is a 32-bit integer on every platform)."""
+
+
 def parse_hold(text: str) -> int:
     """``step`` -> 1, ``segment:N`` -> N (N >= 1), ``run`` -> 0; a :class:`BadValue` about the ``source selection``."""
     t = str(text).strip().lower()
@@ -69,9 +73,10 @@ def parse_hold(text: str) -> int:
             hold = int(n)
         except ValueError:
             hold = 0
-        if hold >= 1:
+        if 1 <= hold <= MAX_HOLD:
             return hold
-        raise BadValue("source selection", f"a segment is at least 1 step: expected segment:N with N >= 1, got '{text}'.")
+        raise BadValue("source selection", f"a segment is 1 to {MAX_HOLD} steps (one longer than a run is `run`): "
+                       f"expected segment:N with 1 <= N <= {MAX_HOLD}, got '{text}'.")
     raise BadValue("source selection", f"expected {FORMS}, got '{text}'.")
 
 
