@@ -210,6 +210,18 @@ def _run_array(run_id: int, name: str, fn):
     return edit
 
 
+def _p_away_from_chosen(run_id: int):
+    """Run ``run_id``'s p made one-hot on a source other than the one each step chose (rows still sum to 1)."""
+    def edit(p: Path) -> None:
+        g = f"runs/{run_id:06d}"
+
+        def move(a: dict) -> None:
+            probs, chosen = a[f"{g}/p"], a[f"{g}/chosen"].astype(np.int64)
+            a[f"{g}/p"] = np.eye(probs.shape[1])[(chosen + 1) % probs.shape[1]]
+        replace_data(p, run_file(p, run_id), move)
+    return edit
+
+
 def _points(source: str, name: str, fn):
     """Array ``name`` of ``source``'s points in the first data file holding them, replaced by ``fn`` of it."""
     def edit(p: Path) -> None:
@@ -238,6 +250,7 @@ def _set_first(value):
                                                                   "but the baseline update of the stored trace gives"]),
         (_run_array(3, "log_weights_before", lambda a: a - 0.01), ["run 3", "log_weights_after[", "update of the stored trace"]),
         (_run_array(2, "p", lambda a: a * 0.9), ["run 2", "p: expected rows of probabilities in [0, 1] summing to 1"]),
+        (_p_away_from_chosen(4), ["run 4", "chosen: a draw chose a source its p gave no probability"]),
         (_run_array(2, "pose", lambda a: a + np.array([0.0, 30.0, 0.0])),
          ["run 2", "pose(s) lie outside the store's track 'short'", "not driven on this track"]),
         (_points("T", "origin_step", lambda a: np.where(a > 0, a - 1, a)),
@@ -415,3 +428,18 @@ def test_what_is_not_a_store_is_refused_with_exit_2(tmp_path: Path):
     (tmp_path / "empty" / "log").mkdir()
     refused(dwl("check", "--store", tmp_path / "empty"), "not a dwl store", "no entries")
     refused(dwl("check", "--store", tmp_path / "none", "--json"), "no such store")
+
+
+@pytest.mark.slow
+def test_a_draw_from_the_exploration_mixture_is_sound_where_p_gives_the_source_nothing(tmp_path: Path):
+    """With gamma > 0 a draw is from q = (1 - gamma) p + gamma / m': a huge eta drives p of every source but the
+    best to exactly 0, and exploration still draws them (the run is as practice made it, so check calls it sound)."""
+    path = tmp_path / "store"
+    assert dwl("demonstrate", "--store", path, "-q").exit_code == 0  # the paper track
+    r = dwl("practice", "--store", path, "--runs", 3, "--update", "softmax-mean", "--eta", "1e308", "--select", "run",
+            "--gamma", "0.3", "-q")
+    assert r.exit_code == 0, r.stderr
+    runs = [store.read_run(path, i) for i in range(2, 5)]
+    assert any((t.p[np.arange(len(t.chosen)), t.chosen] == 0).any() for t in runs)  # a draw p gave nothing
+    r = dwl("check", "--store", path)
+    assert r.exit_code == 0, r.stdout

@@ -35,7 +35,7 @@ from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.sim import reward as reward_of
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
-from dwl_cli.core.types import Episode, RunTrace
+from dwl_cli.core.types import RunTrace
 from dwl_cli.core.weights import RULES, update_log_weights
 from dwl_cli.errors import DwlError, StoreError
 from dwl_cli.store.schema import EXACT_ACTION_KINDS, LEARNER_ARRAYS, NO_RUN
@@ -133,10 +133,10 @@ def _check_runs(p: Problems, snap: store.Snapshot, track: TrackConfig, robot: Ro
         if trace.p is not None and len(trace.p):
             if (trace.p < 0).any() or (trace.p > 1).any() or not np.allclose(trace.p.sum(axis=1), 1.0, atol=1e-9):
                 p.add(where, "p: expected rows of probabilities in [0, 1] summing to 1")
-            elif trace.chosen is not None:
-                k = np.flatnonzero(trace.chosen >= 0)
-                if (trace.p[k, trace.chosen[k]] <= 0).any():
-                    p.add(where, "chosen: a step chose a source its p gave no probability")
+            elif trace.chosen is not None and (drawn := _drawn_from_p(trace)) is not None:
+                k, at = drawn
+                if (trace.p[at, trace.chosen[k]] <= 0).any():
+                    p.add(where, "chosen: a draw chose a source its p gave no probability")
         if r.kind == "practice":
             need = [n for n in LEARNER_ARRAYS if getattr(trace, n) is None]
             rule, eta = trace.extra.get("rule"), _float(trace.extra.get("eta"))
@@ -163,6 +163,20 @@ def _check_runs(p: Problems, snap: store.Snapshot, track: TrackConfig, robot: Ro
         sound[r.run_id] = _Run(r.run_id, r.kind, ep.obs, ep.act)
     _check_poses(p, poses, _geometry(track))
     return sound, updates, practice
+
+
+def _drawn_from_p(trace: RunTrace) -> tuple[np.ndarray, np.ndarray] | None:
+    """(the steps that chose a source, the step of the draw that chose it) when each draw was from p itself:
+    under the run's recorded selection without exploration (with gamma > 0 a draw is from the mixture
+    q = (1 - gamma) p + gamma / m', positive for every source with data); None otherwise."""
+    try:
+        sel = SourceSelection(parse_hold(trace.extra.get("select", "step")), float(trace.extra.get("gamma", "0.0")))
+    except (DwlError, ValueError, TypeError):
+        return None  # an unreadable selection: the update's recomputation says so
+    if sel.gamma > 0:
+        return None
+    k = np.flatnonzero(trace.chosen >= 0)
+    return k, (np.zeros_like(k) if sel.hold == 0 else k - k % sel.hold)
 
 
 def _float(v: object) -> float | None:
