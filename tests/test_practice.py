@@ -250,3 +250,15 @@ def test_feedback_is_refused_for_a_source_another_process_gave_another_kind(tmp_
         store.transaction(path, lambda tx: commit_feedback(tx, 9, {"A": (obs, act, np.array([0, 1]))}, {"A": "advice"},
                                                            {"T": 0.0, "A": 0.0}))
     assert store_bytes(path) == before
+
+
+@pytest.mark.slow
+def test_an_update_that_overflows_is_refused_naming_eta_and_the_runs_before_it_stay(tmp_path: Path):
+    path = tmp_path / "s"
+    assert dwl("demonstrate", "--store", path, "-q").exit_code == 0
+    r = dwl("practice", "--store", path, "--runs", 3, "--update", "exp3-task", "--eta", "1e308", "-q")
+    assert r.exit_code == 2 and len(r.stdout.strip().splitlines()) == 1 + 2  # the header and the two runs before it
+    assert r.stderr.strip() == ("dwl: error: --eta: the exp3-task update with eta 1e+308 overflows (a log-weight "
+                                "becomes -inf): expected a smaller eta.")
+    assert [x.kind for x in store.read_summary(path).runs] == ["demonstration", "practice", "practice"]
+    assert dwl("check", "--store", path).exit_code == 0

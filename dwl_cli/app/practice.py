@@ -18,6 +18,7 @@ from dwl_cli.core.advisors import ADVISORS as advisor_registry
 from dwl_cli.core.advisors import make_advisor, needs_judge
 from dwl_cli.core.practice import practice_run
 from dwl_cli.core.track import Track
+from dwl_cli.core.values import naming
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
 from dwl_cli.io.advice import stretch_json
@@ -151,7 +152,8 @@ def practice(
             tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [stretch_json(x) for x in res.feedback.stretches]})
             return practice_row(tx, run_id, res.trace.episode, new_points)
 
-        row = store.transaction(path, change, timeout=lock_timeout)
+        with naming({"eta": "--eta"}):  # an update that overflows: said of the option
+            row = store.transaction(path, change, timeout=lock_timeout)
         rows.append(row)
         if on_run:
             on_run(row)
