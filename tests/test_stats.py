@@ -171,3 +171,26 @@ def test_a_bounded_interval_always_holds_its_mean(mean: float, half: float, high
     lo, hi = stats.bounded_interval(mean, half, 0.0, high)
     assert lo <= mean <= hi
     assert lo >= min(0.0, mean) and hi <= max(high, mean)
+
+
+def test_no_interval_is_printed_for_values_that_are_all_the_same():
+    from dwl_cli.core.claims import fmt_paired
+
+    same = stats.paired([1.0, 1.0, 1.0], [0.0, 0.0, 0.0]).as_dict()
+    assert stats.constant(same) and stats.with_interval(same, 2, signed=True) == "+1.00 (all 3 equal)"
+    assert fmt_paired(same, "reward") == "+1.000 in all 3 (sign p 0.25)"  # the count, no t test
+    varied = stats.paired([1.0, 2.0, 1.5], [0.0, 0.0, 0.0]).as_dict()
+    assert not stats.constant(varied) and stats.with_interval(varied, 2, signed=True) == "+1.50 [+0.26, +2.74]"
+    assert stats.with_interval(stats.describe([0.5]), 3) == "0.500"  # one value: no interval
+    assert stats.with_interval(stats.describe([0.5, 0.5]), 3) == "0.500 (all 2 equal)"
+    assert not stats.constant(stats.describe([0.4, 0.6], 0.0, 1.0))  # clipped at both bounds, not zero width
+
+
+@given(st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=20))
+@settings(max_examples=200, deadline=None)
+def test_an_interval_is_zero_width_when_and_only_when_the_values_do_not_vary(xs):
+    d = stats.describe(xs)
+    if max(xs) == min(xs):
+        assert stats.constant(d)
+    if stats.constant(d):  # (or they vary by less than the mean's last digit)
+        assert d["std"] <= 1e-12 * (abs(d["mean"]) + 1.0)

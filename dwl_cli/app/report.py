@@ -24,7 +24,7 @@ from dwl_cli.core.claims import (
     mean_of,
 )
 from dwl_cli.app.scenario_report import method_summary, rules_section, scenario_summary
-from dwl_cli.core.stats import ERROR_BAR_LABELS, describe, wilson
+from dwl_cli.core.stats import ERROR_BAR_LABELS, constant, describe, wilson, with_interval
 
 FIGURE_FILES = {"weights": "fig3-weights.png", "performance": "fig4-performance.png",
                 "evaluation": "fig5-evaluation.png", "relearn": "fig6-relearn.png"}
@@ -48,10 +48,7 @@ def summarize(settings: dict, results: list[dict]) -> dict:
 
 def _fmt(vals: list[float], digits: int = 3, low: float = -math.inf, high: float = math.inf) -> str:
     """A mean, with its 95% interval across the values (seeds) kept inside [low, high] when there are several."""
-    d = describe(vals, low, high)
-    if d["ci_low"] is None:
-        return f"{d['mean']:.{digits}f}"
-    return f"{d['mean']:.{digits}f} [{d['ci_low']:.{digits}f}, {d['ci_high']:.{digits}f}]"
+    return with_interval(describe(vals, low, high), digits)
 
 
 def _union(groups) -> list[str]:
@@ -73,8 +70,9 @@ def _paired_table(diffs: dict, unit: str) -> list[str]:
              "|---|---|---|---|---|---|"]
     for k in MEASURES:
         d, n = diffs[k], DIGITS[k]
-        ci = "n/a" if d["ci_low"] is None else f"[{d['ci_low']:+.{n}f}, {d['ci_high']:+.{n}f}]"
-        t_p = "n/a" if d["t_p"] is None else f"{d['t_p']:.2g}"
+        ci = ("n/a" if d["ci_low"] is None else f"none: all {d['n']} equal" if constant(d)
+              else f"[{d['ci_low']:+.{n}f}, {d['ci_high']:+.{n}f}]")
+        t_p = "n/a" if d["t_p"] is None or constant(d) else f"{d['t_p']:.2g}"
         lines.append(f"| {LABELS[k]} | {d['mean']:+.{n}f} | {ci} | {t_p} | {d['sign_p']:.2g} | "
                      f"{d['wins']} / {d['ties']} / {d['losses']} |")
     return lines
@@ -137,7 +135,7 @@ def _detail(res: list[dict], st: dict) -> list[str]:
             c = cs[0]
             r = describe([x["reward"] for x in c["per_run"]], 0.0, 1.0)
             lo, hi = wilson(round(c["success_rate"] * c["n"]), c["n"])
-            rew = f"{r['mean']:.3f}" if r["ci_low"] is None else f"{r['mean']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}]"
+            rew = with_interval(r, 3)
             lines.append(f"| {label} | {rew} | {c['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] |")
         else:
             lines.append(f"| {label} | {_fmt([mean_of(c, 'reward') for c in cs], 3, 0, 1)} | "

@@ -15,6 +15,7 @@ from typing import Sequence
 
 from dwl_cli.app.scenarios import ground_truth_table, rule_statistics
 from dwl_cli.core.benchmark import SCENARIOS
+from dwl_cli.core.stats import with_interval
 
 SCENARIO_TEXT = {
     "paper": "the reproduction's store per seed (T demonstration, C and A from 23 practice runs); each rule relearns "
@@ -53,15 +54,11 @@ def scenario_summary(results: Sequence[dict], rules: Sequence[str]) -> tuple[dic
 
 
 def _ci(d: dict, digits: int = 3) -> str:
-    if d.get("ci_low") is None:
-        return f"{d['mean']:+.{digits}f}"
-    return f"{d['mean']:+.{digits}f} [{d['ci_low']:+.{digits}f}, {d['ci_high']:+.{digits}f}]"
+    return with_interval(d, digits, signed=True)
 
 
 def _mean_ci(d: dict, digits: int = 2) -> str:
-    if d.get("ci_low") is None:
-        return f"{d['mean']:.{digits}f}"
-    return f"{d['mean']:.{digits}f} [{d['ci_low']:.{digits}f}, {d['ci_high']:.{digits}f}]"
+    return with_interval(d, digits)
 
 
 def cost_cells(st: dict) -> tuple[str, str]:

@@ -27,6 +27,7 @@ from typing import Sequence
 import numpy as np
 
 from dwl_cli.core.stats import (
+    constant,
     describe,
     paired,
     ranking_agreement_p,
@@ -96,6 +97,8 @@ def _p(p: float | None) -> str:
 def fmt_paired(d: dict, key: str) -> str:
     """'+0.012 [-0.003, +0.027], t p 0.11, sign p 0.29' of a :func:`paired` dict."""
     k = DIGITS[key]
+    if constant(d):  # no interval and no t test on differences that are all the same
+        return f"{_f(d['mean'], k)} in all {d['n']} (sign p {_p(d['sign_p'])})"
     ci = "" if d["ci_low"] is None else f" [{_f(d['ci_low'], k)}, {_f(d['ci_high'], k)}]"
     return f"{_f(d['mean'], k)}{ci} (t p {_p(d['t_p'])}, sign p {_p(d['sign_p'])})"
 

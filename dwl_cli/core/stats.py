@@ -12,7 +12,7 @@ import math
 from dataclasses import asdict, dataclass
 from fractions import Fraction
 from functools import lru_cache
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 from scipy import stats
@@ -93,6 +93,24 @@ def describe(x: Sequence[float], low: float = -math.inf, high: float = math.inf)
     sd = float(a.std(ddof=1)) if a.size > 1 else 0.0
     lo, hi = bounded_interval(m, h, low, high) if a.size > 1 else (None, None)
     return {"n": int(a.size), "mean": m, "std": sd, "ci_low": lo, "ci_high": hi}
+
+
+def constant(d: Mapping) -> bool:
+    """Whether a :func:`describe` or :func:`paired` dict is of two or more values that are all the same (its
+    interval has zero width: no interval is printed for it, only the count)."""
+    return d.get("ci_low") is not None and d["ci_low"] == d["ci_high"] and d.get("n", 2) > 1
+
+
+def with_interval(d: Mapping, digits: int = 3, signed: bool = False) -> str:
+    """'mean [lo, hi]' of a :func:`describe` or :func:`paired` dict; the mean alone for one value, and
+    'mean (all n equal)' where the values are constant (:func:`constant`)."""
+    def f(x: float) -> str:
+        return f"{x:+.{digits}f}" if signed else f"{x:.{digits}f}"
+    if d.get("ci_low") is None:
+        return f(d["mean"])
+    if constant(d):
+        return f"{f(d['mean'])} (all {d['n']} equal)"
+    return f"{f(d['mean'])} [{f(d['ci_low'])}, {f(d['ci_high'])}]"
 
 
 def bounded_interval(mean: float, half: float, low: float, high: float) -> tuple[float, float]:
