@@ -194,3 +194,8 @@ def test_an_interval_is_zero_width_when_and_only_when_the_values_do_not_vary(xs)
         assert stats.constant(d)
     if stats.constant(d):  # (or they vary by less than the mean's last digit)
         assert d["std"] <= 1e-12 * (abs(d["mean"]) + 1.0)
+
+
+def test_a_count_over_seeds_carries_its_binomial_interval():
+    assert stats.count_text(3, 10) == "3/10 [0.11, 0.60]"
+    assert stats.count_text(0, 10) == "0/10 [0.00, 0.28]" and stats.count_text(10, 10) == "10/10 [0.72, 1.00]"

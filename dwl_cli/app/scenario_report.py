@@ -15,7 +15,7 @@ from typing import Sequence
 
 from dwl_cli.app.scenarios import ground_truth_table, rule_statistics
 from dwl_cli.core.benchmark import SCENARIOS
-from dwl_cli.core.stats import with_interval
+from dwl_cli.core.stats import count_text, with_interval
 
 SCENARIO_TEXT = {
     "paper": "the reproduction's store per seed (T demonstration, C and A from 23 practice runs); each rule relearns "
@@ -85,7 +85,8 @@ def rules_section(summary: dict) -> list[str]:
              "Ground truth: each source alone, ranked by success rate, then mean reward, on the same seeds. "
              "rho: Spearman correlation of the final weights with that ranking (for two sources, +1 when the "
              "better source has the larger weight); chance level 0. Worst lowest / best highest: seeds where the "
-             "worst source ends with the lowest weight / the best with the highest; chance 1/m of the seeds. "
+             "worst source ends with the lowest weight / the best with the highest, with the Wilson 95% interval of the "
+             "rate; chance 1/m of the seeds. A value that is the same in every seed is given with its count, not an interval. "
              "Learned - equal: the learned weights against equal weights, both executed in the rule's own source "
              "selection without exploration, paired over seeds (95% t CI); per step: both per step (Eq. 6); "
              "vs the paper's policy: the learned weights in the rule's own selection against equal weights per step. "
@@ -120,8 +121,8 @@ def rules_section(summary: dict) -> list[str]:
             n, chance = st["n_seeds"], st["chance_lowest"]
             step = _ci(st["d_reward_step"]) if "d_reward_step" in st else "-"
             vs = _ci(st["d_reward_vs_step_equal"]) if "d_reward_vs_step_equal" in st else "-"
-            row = (f"| {label} | {st['select']} | {_mean_ci(st['rho'])} | {st['worst_lowest']}/{n} (chance {chance:.2f}) "
-                   f"| {st['best_highest']}/{n} | {_ci(st['d_reward'])} | {_ci(st['d_success'], 2)} "
+            row = (f"| {label} | {st['select']} | {_mean_ci(st['rho'])} | {count_text(st['worst_lowest'], n)} (chance "
+                   f"{chance:.2f}) | {count_text(st['best_highest'], n)} | {_ci(st['d_reward'])} | {_ci(st['d_success'], 2)} "
                    f"| {st['gap']['mean']:.3f} | {step} | {vs} |")
             if paper:
                 row += (f" {_mean_ci(st['ranking_agreement'])} ({st['chance']:.3f}) |" if "ranking_agreement" in st else " - |")

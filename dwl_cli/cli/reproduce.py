@@ -110,7 +110,7 @@ def show_results(summary: dict, out: Path, as_json: bool) -> None:
 def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") -> None:
     """Per scenario and rule (or weighting method, ``group`` "methods"): rank correlation, worst lowest, learned -
     equal reward, gap, and the cost where recorded (report.md has more)."""
-    from dwl_cli.core.stats import with_interval  # here: `dwl --help` does not import scipy
+    from dwl_cli.core.stats import count_text, with_interval  # here: `dwl --help` does not import scipy
 
     rows = []
     for rule, by_scenario in summary[group].items():
@@ -120,7 +120,7 @@ def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") ->
                 continue
             d = st["d_reward"]
             row = {"scenario": scenario, "rule": rule, "select": st["select"], "rho": round(st["rho"]["mean"], 3),
-                   "worst_lowest": f"{st['worst_lowest']}/{st['n_seeds']}", "d_reward": with_interval(d, 3, signed=True),
+                   "worst_lowest": count_text(st["worst_lowest"], st["n_seeds"]), "d_reward": with_interval(d, 3, signed=True),
                    "gap": round(st["gap"]["mean"], 3)}
             if "ranking_agreement" in st:
                 row["agreement"] = f"{st['ranking_agreement']['mean']:.2f} (chance {st['chance']:.2f})"

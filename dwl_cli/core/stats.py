@@ -132,6 +132,12 @@ def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
     return (0.0 if successes == 0 else lo), (1.0 if successes == n else hi)  # exact at the ends
 
 
+def count_text(k: int, n: int) -> str:
+    """'k/n [lo, hi]': a count over ``n`` seeds (or runs) with the Wilson 95% interval of its rate."""
+    lo, hi = wilson(k, n)
+    return f"{k}/{n} [{lo:.2f}, {hi:.2f}]"
+
+
 # ---------------------------------------------------------------- error bars of the figures
 ERROR_BARS = ("std", "ci", "var")
 """``--error-bars``: one standard deviation (default), the 95% t interval of the mean, or the variance (the paper's)."""
