@@ -302,8 +302,7 @@ def test_seeds_write_one_directory_each_and_count_claims(multi: dict, single: di
 
 
 def _ci(vals: list[float], digits: int, low: float = -math.inf, high: float = math.inf) -> str:
-    d = claim_stats.describe(vals, low, high)
-    return f"{d['mean']:.{digits}f} [{d['ci_low']:.{digits}f}, {d['ci_high']:.{digits}f}]"
+    return claim_stats.with_interval(claim_stats.describe(vals, low, high), digits)  # its interval, or its count
 
 
 @pytest.mark.slow

@@ -110,7 +110,7 @@ def show_results(summary: dict, out: Path, as_json: bool) -> None:
 def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") -> None:
     """Per scenario and rule (or weighting method, ``group`` "methods"): rank correlation, worst lowest, learned -
     equal reward, gap, and the cost where recorded (report.md has more)."""
-    from dwl_cli.core.stats import count_text, with_interval  # here: `dwl --help` does not import scipy
+    from dwl_cli.core.stats import count_text, with_interval  # lazy: start-up time (`dwl --help` imports no scipy)
 
     rows = []
     for rule, by_scenario in summary[group].items():

@@ -81,7 +81,7 @@ def paired(a: Sequence[float], b: Sequence[float], bound: float = math.inf) -> P
 def mean_ci(x: Sequence[float]) -> tuple[float, float]:
     """Mean and the half-width of its 95% t confidence interval (0 for one value)."""
     a = np.asarray(x, dtype=float)
-    if a.size < 2:
+    if a.size < 2 or a.min() == a.max():  # (equal values: exactly 0, not the rounding of their mean)
         return float(a.mean()), 0.0
     return float(a.mean()), t975(a.size - 1) * float(a.std(ddof=1)) / math.sqrt(a.size)
 
@@ -90,7 +90,7 @@ def describe(x: Sequence[float], low: float = -math.inf, high: float = math.inf)
     """n, mean, std and the 95% t interval of the mean of ``x`` kept inside [low, high] (None for one value)."""
     a = np.asarray(x, dtype=float)
     m, h = mean_ci(a)
-    sd = float(a.std(ddof=1)) if a.size > 1 else 0.0
+    sd = float(a.std(ddof=1)) if a.size > 1 and a.min() != a.max() else 0.0
     lo, hi = bounded_interval(m, h, low, high) if a.size > 1 else (None, None)
     return {"n": int(a.size), "mean": m, "std": sd, "ci_low": lo, "ci_high": hi}
 
