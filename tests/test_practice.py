@@ -253,6 +253,7 @@ def test_feedback_is_refused_for_a_source_another_process_gave_another_kind(tmp_
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("error")  # the overflow is said once, not also as numpy's RuntimeWarning
 def test_an_update_that_overflows_is_refused_naming_eta_and_the_runs_before_it_stay(tmp_path: Path):
     path = tmp_path / "s"
     assert dwl("demonstrate", "--store", path, "-q").exit_code == 0

@@ -109,11 +109,12 @@ def adapt(
     given the earlier executions' ``history`` (oldest first)."""
     lw = np.array([log_weights[n] for n in names] if isinstance(log_weights, dict) else log_weights, dtype=float)
     ep = execution.episode
-    after = update_log_weights(
-        lw, execution.chosen, execution.p, ep.reward, previous_rewards=[o.reward for o in history],
-        rule=update.rule, eta=update.eta, progress=ep.progress, success=ep.outcome == "success", names=names,
-        history=history, selection=update.selection, q=execution.q,
-    )
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused below, in one line
+        after = update_log_weights(
+            lw, execution.chosen, execution.p, ep.reward, previous_rewards=[o.reward for o in history],
+            rule=update.rule, eta=update.eta, progress=ep.progress, success=ep.outcome == "success", names=names,
+            history=history, selection=update.selection, q=execution.q,
+        )
     if not np.isfinite(after).all():  # eta times a credit past the largest float
         raise BadValue("eta", f"the {update.rule} update with eta {update.eta:g} overflows (a log-weight becomes "
                               f"{after[~np.isfinite(after)][0]}): expected a smaller eta.")
