@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -40,6 +41,13 @@ length = 0.5
 def dwl(*args, env: dict | None = None):
     """``dwl ARGS...`` through typer's CliRunner (arguments made strings; ``env`` added to the environment)."""
     return _runner.invoke(app, [str(a) for a in args], env=env)
+
+
+def copy_store(src: Path, tmp_path: Path) -> Path:
+    """A copy of the store ``src`` as ``tmp_path/store`` (for a test that changes it)."""
+    path = tmp_path / "store"
+    shutil.copytree(src, path)
+    return path
 
 
 def commit_elsewhere(path: Path) -> None:

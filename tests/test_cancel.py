@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import gc
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -31,7 +30,7 @@ from crashkit import (
     wait_for,
 )
 from crashkit import practice as practice_process
-from helpers import dwl, json_lines
+from helpers import copy_store, dwl, json_lines
 
 from dwl_cli import cancel, store
 from dwl_cli.app.practice import practice
@@ -51,9 +50,7 @@ def practiced(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def fresh(practiced: Path, tmp_path: Path) -> Path:
-    path = tmp_path / "store"
-    shutil.copytree(practiced, path)
-    return path
+    return copy_store(practiced, tmp_path)
 
 
 def ctrl_c() -> None:

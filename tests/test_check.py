@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -19,7 +18,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import SHORT_TRACK, dwl, refused
+from helpers import SHORT_TRACK, copy_store, dwl, refused
 
 from dwl_cli import store
 from dwl_cli.app import check
@@ -113,9 +112,7 @@ def sound(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def copy(sound: Path, tmp_path: Path) -> Path:
-    p = tmp_path / "store"
-    shutil.copytree(sound, p)
-    return p
+    return copy_store(sound, tmp_path)
 
 
 def problems_of(r) -> list[str]:

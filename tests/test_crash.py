@@ -38,7 +38,7 @@ from crashkit import (
     practice_ids,
     wait_for,
 )
-from helpers import dwl, json_lines
+from helpers import copy_store, dwl, json_lines
 
 from dwl_cli import store
 from dwl_cli.store.schema import number_key
@@ -66,9 +66,7 @@ def reference(base: Path, tmp_path_factory) -> Path:
 
 @pytest.fixture
 def fresh(base: Path, tmp_path: Path) -> Path:
-    path = tmp_path / "store"
-    shutil.copytree(base, path)
-    return path
+    return copy_store(base, tmp_path)
 
 
 def assert_prefix_of(path: Path, ref: Path) -> None:

@@ -24,7 +24,7 @@ from pathlib import Path
 import h5py
 import pytest
 from crashkit import assert_exposes_only_committed, catalog, digest, make_short_store
-from helpers import dwl, raised, refused
+from helpers import copy_store, dwl, raised, refused
 
 from dwl_cli import store
 from dwl_cli.errors import InputError
@@ -96,9 +96,7 @@ def unadvised(demonstrated: Path, tmp_path_factory) -> Path:
 
 @pytest.fixture
 def fresh(practiced: Path, tmp_path: Path) -> Path:
-    path = tmp_path / "store"
-    shutil.copytree(practiced, path)
-    return path
+    return copy_store(practiced, tmp_path)
 
 
 WRITERS: dict[str, Callable[[Path], list]] = {

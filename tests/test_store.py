@@ -13,7 +13,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import SHORT_TRACK, dwl, log_entries, raised, refused, rewrite_log, store_bytes
+from helpers import SHORT_TRACK, copy_store, dwl, log_entries, raised, refused, rewrite_log, store_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -660,9 +660,7 @@ def made(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def made_copy(made: Path, tmp_path: Path) -> Path:
-    path = tmp_path / "store"
-    shutil.copytree(made, path)
-    return path
+    return copy_store(made, tmp_path)
 
 
 def _data_file_of(path: Path, key: str) -> Path:
