@@ -164,7 +164,7 @@ def test_the_core_speaks_of_values_and_the_caller_names_its_option():
     from dwl_cli.core.practice import Update
     from dwl_cli.core.values import BadValue, naming
 
-    for kw, message in (({"rule": "x"}, "update rule: expected one of paper, baseline, normalized, softmax-mean, exp3-task, got 'x'."),
+    for kw, message in (({"rule": "x"}, "update rule: expected one of paper, baseline, normalized, softmax-mean, exp3-task, explore-commit, local, got 'x'."),
                         ({"eta": 0.0}, "eta: expected a positive finite number, got 0.0."),
                         ({"entry": "x"}, "entry weight: expected mean or one, got 'x'.")):
         with pytest.raises(BadValue) as e:

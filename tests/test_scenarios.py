@@ -145,7 +145,7 @@ def test_a_scenario_without_paper_writes_no_store(tmp_path: Path):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--scenario", "nope"], ["--scenario: expected one of paper, teachers, corrupted, all", "got 'nope'"]),
+    (["--scenario", "nope"], ["--scenario: expected one of paper, teachers, corrupted, regional, complement, all", "got 'nope'"]),
     (["--rules", "paper,nope"], ["--rules: expected rules among", "got 'nope'"]),
     (["--rules", "paper,paper"], ["--rules: a rule is named twice"]),
     (["--scenario", "teachers", "--teachers", "expert"], ["--teachers:", "at least 2 teacher profiles", "got 1"]),

@@ -57,7 +57,7 @@ def test_unused_source_and_eta():
     lw = update_log_weights(np.array([0.0, 0.0, -1.0]), chosen, P, 1.0, eta=0.5)
     assert lw[2] == -1.0
     assert lw[:2] == pytest.approx([0.5 * 0.5 / 0.5, 0.5 * 0.5 / 0.2875])
-    with pytest.raises(InputError, match="^update rule: expected one of paper, baseline, normalized, softmax-mean, exp3-task, got 'bogus'"):
+    with pytest.raises(InputError, match="^update rule: expected one of paper, baseline, normalized, softmax-mean, exp3-task, explore-commit, local, got 'bogus'"):
         credited_reward(1.0, [], "bogus")
 
 
@@ -78,7 +78,7 @@ def test_normalized_weights_sum_to_one_and_ignore_shifts(lw, shift):
 def test_the_rules_registry_names_each_rule_and_update_log_weights_applies_it():
     from dwl_cli.core.rules import RULES, RuleInput, RunOutcome
 
-    assert list(RULES) == ["paper", "baseline", "normalized", "softmax-mean", "exp3-task"]
+    assert list(RULES) == ["paper", "baseline", "normalized", "softmax-mean", "exp3-task", "explore-commit", "local"]
     names, history = ("a", "b", "c"), (RunOutcome(0.6, True, "a"), RunOutcome(0.7, False, "b"))
     for name, rule in RULES.items():
         assert rule.name == name and rule.summary and rule.eta > 0

@@ -30,7 +30,8 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
-from dwl_cli.core.rules import RunOutcome
+from dwl_cli.core.rules import RunOutcome, get_rule
+from dwl_cli.core.rules.local import credit_sums, step_credits
 from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.sim import reward as reward_of
 from dwl_cli.core.spaces import action_bounds
@@ -71,7 +72,7 @@ class CheckReport:
 
 
 def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome],
-                           previous_rewards: Sequence[float] | None = None) -> np.ndarray:
+                           previous_rewards: Sequence[float] | None = None, robot: RobotConfig | None = None) -> np.ndarray:
     """The log-weights (m,) after a practice run, recomputed from its stored trace.
 
     Applies the rule, eta and source selection the run recorded (``extra``) to its log-weights
@@ -90,10 +91,19 @@ def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome],
             raise ValueError(f"recorded q {x['q']!r} is not one probability per source")
         q = np.broadcast_to(q0, trace.p.shape)
     rewards = [o.reward for o in history] if previous_rewards is None else previous_rewards
+    credit = trace_credit(trace, robot or RobotConfig()) if getattr(get_rule(x["rule"]), "by_state", False) else ()
     return update_log_weights(trace.log_weights_before, trace.chosen, trace.p, trace.episode.reward,
                               previous_rewards=rewards, rule=x["rule"], eta=float(x["eta"]),
                               progress=trace.episode.progress, success=trace.episode.outcome == "success",
-                              names=trace.source_names, history=list(history), selection=selection, q=q)
+                              names=trace.source_names, history=list(history), selection=selection, q=q, credit=credit)
+
+
+def trace_credit(trace: RunTrace, robot: RobotConfig) -> tuple[tuple[str, float, int], ...]:
+    """A practice trace's steps' credits per source, (name, sum, steps), recomputed from its chosen sources,
+    speeds and outcome (:func:`~dwl_cli.core.rules.local.step_credits`)."""
+    ep = trace.episode
+    c = step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max)
+    return credit_sums(np.asarray(trace.chosen), c, trace.source_names)
 
 
 @dataclass(frozen=True)
@@ -147,7 +157,10 @@ def _check_runs(p: Problems, snap: store.Snapshot, track: TrackConfig, robot: Ro
                              f"got rule {rule!r}, eta {trace.extra.get('eta')!r}")
             else:
                 try:
-                    again = recomputed_log_weights(trace, previous, rewards)
+                    again = recomputed_log_weights(trace, previous, rewards, robot)
+                    if "credit" in trace.extra and not _same_credit(json.loads(trace.extra["credit"]), trace_credit(trace, robot)):
+                        p.add(where, "extra: the recorded credit differs from the credit of the stored steps "
+                                     f"({trace.extra['credit']} vs {json.dumps([list(c) for c in trace_credit(trace, robot)])})")
                 except (DwlError, ValueError, TypeError) as e:  # TypeError: a recorded value of another JSON type
                     p.add(where, f"extra: the recorded update cannot be recomputed ({e})")
                     again = trace.log_weights_after
@@ -177,6 +190,16 @@ def _drawn_from_p(trace: RunTrace) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     k = np.flatnonzero(trace.chosen >= 0)
     return k, (np.zeros_like(k) if sel.hold == 0 else k - k % sel.hold)
+
+
+def _same_credit(recorded: list, again: Sequence[tuple[str, float, int]]) -> bool:
+    """Whether a recorded credit ``[[name, sum, steps], ...]`` is the recomputed one (sums to 1e-9)."""
+    try:
+        return len(recorded) == len(again) and all(
+            str(n) == m and int(k) == j and abs(float(c) - d) <= 1e-9 * max(1.0, abs(d))
+            for (n, c, k), (m, d, j) in zip(recorded, again))
+    except (TypeError, ValueError):
+        return False
 
 
 def _float(v: object) -> float | None:

@@ -30,9 +30,10 @@ from dwl_cli.app import parallel
 from dwl_cli.app.learning import last_learning  # noqa: F401 - re-exported: the commands import it from here
 from dwl_cli.core.experiments import check_sources as core_check_sources
 from dwl_cli.core.models import TrackConfig, to_json
-from dwl_cli.core.practice import Update
+from dwl_cli.core.practice import Update, trace_steps, trust_of
 from dwl_cli.core.progress import Progress  # noqa: F401 - re-exported: the commands' progress callbacks
 from dwl_cli.core.rules import get_rule
+from dwl_cli.core.rules.local import PlaceTrust
 from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.sim import MAX_RUNS
 from dwl_cli.core.weighing import METHODS, SourceData
@@ -227,3 +228,14 @@ def check_new_file(out: Path, option: str, what: str, keep: Path) -> None:
         raise InputError(f"{option}: {Path(out).parent} is not a directory; {what} is written in an existing directory.")
     if replaces(out, keep):
         raise InputError(f"{option}: {out} is the store {keep}. Choose another path.")
+
+
+def store_trust(snap, summary: store.StoreSummary, update: Update, names: Sequence[str]) -> PlaceTrust | None:
+    """The state-dependent trust ``update``'s rule has learned from a store's practice runs (``snap``: a snapshot
+    or transaction that reads runs; ``summary`` its summary), over the sources ``names``; None for a rule whose
+    weights do not depend on the state (:func:`dwl_cli.core.practice.trust_of`)."""
+    if not getattr(get_rule(update.rule), "by_state", False):
+        return None
+    runs = [r.run_id for r in summary.runs if r.kind == "practice"]
+    steps = [trace_steps(snap.run(i), names, summary.policy, summary.robot) for i in runs]
+    return trust_of(update, names, steps)

@@ -20,6 +20,7 @@ from dwl_cli.app.common import (
     record_log_weights,
     same_domain,
     shard_plan,
+    store_trust,
     weights_record,
 )
 from dwl_cli.core.experiments import (
@@ -32,6 +33,8 @@ from dwl_cli.core.experiments import (
     paper_conditions,
 )
 from dwl_cli.core.models import to_json
+from dwl_cli.core.practice import Update
+from dwl_cli.core.rules import RULES
 from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
@@ -117,7 +120,8 @@ def evaluate(
         test_track = load_track(track) if track else s.track
         check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
         indices, out = shard_plan(sh, runs, "runs", path, shard_out)
-        job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds, selection)
+        job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds, selection,
+               learned_trust(snap, s, points))
         results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job,
                                                         progress=progress))
         used = None if given is None else {"record": given[0], "method": given[1].get("method"),
@@ -143,6 +147,16 @@ def learned_selection(snap: store.Snapshot) -> SourceSelection:
     except DwlError:
         raise InputError(f"{path}: {how['from'] if how else 'the store'} recorded select '{text}', expected step, "
                          "segment:N or run; give --select.") from None
+
+
+def learned_trust(snap: store.Snapshot, s: store.StoreSummary, points: dict) -> object:
+    """The state-dependent trust the store's last practice rule learned (``local``), which its learned weights
+    are executed with; None for any other rule (:func:`~dwl_cli.app.common.store_trust`)."""
+    how = last_learning(snap)
+    if not how or not how["from"].startswith("practice") or how.get("rule") not in RULES:
+        return None
+    update = Update(how["rule"], float(how["eta"]), selection=SourceSelection(parse_hold(how["select"]), 0.0))
+    return store_trust(snap, s, update, tuple(points))
 
 
 def check_selection(text: str) -> SourceSelection:
@@ -185,7 +199,8 @@ def paper_job(snap: store.Snapshot, points: dict, seed: int) -> EvaluationJob:
     if not with_data:
         raise InputError(f"{snap.path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
     s = snap.summary()
-    return EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data), learned_selection(snap))
+    return EvaluationJob(s.policy, points, s.log_weights, seed, paper_conditions(with_data), learned_selection(snap),
+                         trust=learned_trust(snap, s, points))
 
 
 def save_paper_evaluation(path: Path, s: store.StoreSummary, job: EvaluationJob, runs: int, results: list[dict],

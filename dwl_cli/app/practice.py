@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 
 from dwl_cli import cancel, store
-from dwl_cli.app.common import Progress, check_count, check_source_name, check_update
+from dwl_cli.app.common import Progress, check_count, check_source_name, check_update, store_trust
 from dwl_cli.core.advisors import ADVISORS as advisor_registry
 from dwl_cli.core.advisors import make_advisor, needs_judge
 from dwl_cli.core.practice import practice_run
@@ -145,6 +145,7 @@ def practice(
             res = practice_run(
                 s.policy, points, log_w, geometry, s.robot, seed=seed, run_index=run_id, advisor=advice_giver,
                 history=history, update=update, confirm_source=confirm_source, advice_source=advice_source,
+                trust=store_trust(tx, s, update, tuple(points)),
             )
             got = tx.add_run(res.trace)
             assert got == run_id

@@ -66,7 +66,7 @@ class Settings:
     rules: tuple[str, ...] | None = None  # the rules compared in every scenario (None: default_rules)
     teachers: tuple[str, ...] = TEACHERS  # the teachers scenario's profiles, one source each
     good_teacher: str = "expert"  # the corrupted scenario's good source G
-    scenario_eval_runs: int = 10  # evaluation runs per condition in teachers and corrupted
+    scenario_eval_runs: int = 50  # evaluation runs per condition in the scenarios but paper
     select: str | None = None  # the reproduction's source selection (None: the rule's own)
     gamma: float | None = None
     methods: tuple[str, ...] = ()  # the weighting methods compared beside the rules (dwl_cli.core.weighing)

@@ -20,10 +20,15 @@ from dwl_cli.core.stats import count_text, with_interval
 SCENARIO_TEXT = {
     "paper": "the reproduction's store per seed (T demonstration, C and A from 23 practice runs); each rule relearns "
              "the weights from equal ones on the same final data (Fig. 6), and its mean relearned weights are scored",
-    "teachers": "one scripted demonstration by each teacher profile, each its own source; each rule practises from "
-                "equal weights with no advisor",
+    "teachers": "one scripted demonstration by each teacher profile (its first run that completes the track), each its "
+                "own source; each rule practises from equal weights with no advisor",
     "corrupted": "G, a good teacher's demonstration, and X, a copy with the turn sign flipped on 20% of its "
                  "15-step blocks; each rule practises from equal weights with no advisor",
+    "regional": "X, a good teacher's demonstration with the turn sign flipped wherever the centre ray meets the left "
+                "border first, and S, the same demonstration clean at 0.75 of its speed; each rule practises from equal "
+                "weights with no advisor",
+    "complement": "A and B, copies of a good teacher's demonstration, A with the turn sign flipped where the centre ray "
+                  "meets the right border first and B everywhere else: neither is clean, a mixture by place is",
 }
 
 
@@ -82,15 +87,16 @@ def rules_section(summary: dict) -> list[str]:
     if not scenarios:
         return []
     lines = ["## Which source to trust: the rules on scenarios with a known answer", "",
-             "Ground truth: each source alone, ranked by success rate, then mean reward, on the same seeds. "
-             "rho: Spearman correlation of the final weights with that ranking (for two sources, +1 when the "
-             "better source has the larger weight); chance level 0. Worst lowest / best highest: seeds where the "
-             "worst source ends with the lowest weight / the best with the highest, with the Wilson 95% interval of the "
-             "rate; chance 1/m of the seeds. A value that is the same in every seed is given with its count, not an interval. "
-             "Learned - equal: the learned weights against equal weights, both executed in the rule's own source "
-             "selection without exploration, paired over seeds (95% t CI); per step: both per step (Eq. 6); "
-             "vs the paper's policy: the learned weights in the rule's own selection against equal weights per step. "
-             "Gap: the shortfall of the learned weights' reward from the best single source's, as a fraction.", ""]
+             "Ground truth: each source alone on every seed's test runs, ranked by success rate, then mean reward; its "
+             "success carries the Wilson 95% interval over all its runs, its reward the 95% t interval over seeds. "
+             "The primary baseline is the paper's own policy: equal weights, a source drawn at every step (Eq. 6). "
+             "Each row's learned weights are executed in its own source selection, sampled (each draw from p) and greedy "
+             "(the most probable source at each draw), and compared with that baseline, paired over seeds (95% t CI). "
+             "TOST: the p of the two one-sided tests that the difference lies within +-0.005; only below 0.05 is a row "
+             "said to do the same as the baseline. rho: Spearman correlation of the final weights with the ranking "
+             "(for two sources +1, 0 or -1), given as the seeds at each value; chance 0. Worst lowest / best highest: "
+             "seeds where the worst source ends with the lowest weight / the best with the highest, with the Wilson 95% "
+             "interval; chance 1/m. A value that is the same in every seed is given as its count, not an interval.", ""]
     if methods:
         lines += ["Weighting methods (`--methods`, dwl_cli/core/weighing): each method's weights for the same sources, "
                   "executed per step on the same test runs. Evaluation runs: the executions a method spends on its own "
@@ -105,25 +111,37 @@ def rules_section(summary: dict) -> list[str]:
         for name, g in info["ground_truth"].items():
             best = "-" if g["best_in"] is None else f"{g['best_in']}/{g['seeds']}"
             worst = "-" if g["worst_in"] is None else f"{g['worst_in']}/{g['seeds']}"
-            lines.append(f"| {name} | {g['success_rate']:.2f} | {g['reward']:.3f} | {best} | {worst} |")
+            succ = (count_text(g["successes"], g["runs"]) if g.get("runs") else f"{g['success_rate']:.2f}")
+            reward = _mean_ci(g["reward_ci"], 3) if "reward_ci" in g else f"{g['reward']:.3f}"
+            lines.append(f"| {name} | {succ} | {reward} | {best} | {worst} |")
         paper = sc == "paper"
         costed = any(sc in by for by in methods.values())
-        head = ("| rule | selection | rho [95% CI] | worst lowest | best highest | learned - equal reward | "
-                "learned - equal success | gap | learned - equal reward, per step | learned - equal reward, vs the paper's policy |")
-        lines += ["", head + (" ranking agreement (chance) |" if paper else "") + (" evaluation runs | seconds |" if costed else ""),
-                  "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if paper else "") + ("---|---|" if costed else "")]
         rows = [(f"`{r}`", by[sc]) for r, by in rules.items() if sc in by]
         rows += [(f"`{m}`" + (" (oracle)" if by[sc].get("oracle") else ""), by[sc]) for m, by in methods.items() if sc in by]
+        base = next((st["equal_step"] for _, st in rows if "equal_step" in st), None)
+        if base is not None:
+            lines += ["", f"Equal weights per step (the primary baseline): reward {_mean_ci(base['reward'], 3)}, "
+                          f"success {_mean_ci(base['success'])}."]
+        head = ("| row | selection | reward, sampled | - baseline | TOST p | reward, greedy | - baseline | "
+                "success sampled / greedy | rho (seeds) | worst lowest | best highest |")
+        lines += ["", head + (" ranking agreement (chance) |" if paper else "") + (" evaluation runs | seconds |" if costed else ""),
+                  "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if paper else "") + ("---|---|" if costed else "")]
         for label, st in rows:
             if "skipped" in st:
-                lines.append(f"| {label} | skipped: {st['skipped']} |" + " |" * (8 + paper + 2 * costed))
+                lines.append(f"| {label} | skipped: {st['skipped']} |" + " |" * (9 + paper + 2 * costed))
                 continue
             n, chance = st["n_seeds"], st["chance_lowest"]
-            step = _ci(st["d_reward_step"]) if "d_reward_step" in st else "-"
-            vs = _ci(st["d_reward_vs_step_equal"]) if "d_reward_vs_step_equal" in st else "-"
-            row = (f"| {label} | {st['select']} | {_mean_ci(st['rho'])} | {count_text(st['worst_lowest'], n)} (chance "
-                   f"{chance:.2f}) | {count_text(st['best_highest'], n)} | {_ci(st['d_reward'])} | {_ci(st['d_success'], 2)} "
-                   f"| {st['gap']['mean']:.3f} | {step} | {vs} |")
+            cells = [label, st["select"]]
+            for name in ("sampled", "greedy"):
+                d = st.get(f"deployed_{name}")
+                cells += ([_mean_ci(d["reward"], 3), _ci(d["vs_step_equal"])] if d else ["-", "-"])
+                if name == "sampled":
+                    cells.append(f"{d['tost_p']:.3f}" if d else "-")
+            ds, dg = st.get("deployed_sampled"), st.get("deployed_greedy")
+            cells.append(f"{ds['success']['mean']:.2f} / {dg['success']['mean']:.2f}" if ds and dg else "-")
+            cells.append(", ".join(f"{v}: {k}" for v, k in st.get("rho_values", {}).items()) or "-")
+            cells += [f"{count_text(st['worst_lowest'], n)} (chance {chance:.2f})", count_text(st["best_highest"], n)]
+            row = "| " + " | ".join(cells) + " |"
             if paper:
                 row += (f" {_mean_ci(st['ranking_agreement'])} ({st['chance']:.3f}) |" if "ranking_agreement" in st else " - |")
             if costed:

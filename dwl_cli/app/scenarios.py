@@ -101,7 +101,7 @@ def _config(robot: RobotConfig, bandwidth: str | float, points: dict, cv_sources
 
 def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, *, teachers: dict,
                   good_teacher: str, bandwidth: str | float, progress: Progress | None = None) -> list[bench.ScenarioJob]:
-    """Per seed, the sources of ``scenario`` (teachers or corrupted) and their policy config; ``progress(done,
+    """Per seed, the sources of ``scenario`` (:data:`~dwl_cli.core.benchmark.SCENARIOS` but paper) and their policy config; ``progress(done,
     seeds)``."""
     jobs = []
     for k, seed in enumerate(seeds):
@@ -109,8 +109,16 @@ def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: Robo
             pts = bench.teachers_sources({source_name(k): v for k, v in teachers.items()}, track, robot, seed)
             cv = list(pts)
         else:
-            pts = bench.corrupted_sources(load_profile(good_teacher), track, robot, seed)
-            cv = ["G"]  # X is G's own observations with corrupted actions
+            make = {"corrupted": bench.corrupted_sources, "regional": bench.regional_sources,
+                    "complement": bench.complement_sources}[scenario]
+            profile = load_profile(good_teacher)
+            pts = make(profile, track, robot, seed)
+            # every source is the good teacher's demonstration with other actions: h is chosen on that demonstration
+            clean = bench.full_demonstration(profile, track, robot, seed, "good teacher")
+            jobs.append(bench.ScenarioJob(_config(robot, bandwidth, {"clean": (clean.obs, clean.act)}, ["clean"]), pts, seed))
+            if progress is not None:
+                progress(k + 1, len(seeds))
+            continue
         jobs.append(bench.ScenarioJob(_config(robot, bandwidth, pts, cv), pts, seed))
         if progress is not None:
             progress(k + 1, len(seeds))
@@ -137,7 +145,8 @@ def run_scenario(scenario: str, seeds: Sequence[int], track: Track, robot: Robot
     data = [{n: SourceData(o, a, "teacher") for n, (o, a) in job.points.items()} for job in jobs]
     trusted = [scenario_trusted(scenario, list(job.points), good_teacher) for job in jobs]
     out = comparison.score_with_methods(jobs, [bench.rule_entry(u) for u in updates], *bench.practised_weights(practised),
-                                        methods, data, trusted, track, robot, eval_runs, force=force)
+                                        methods, data, trusted, track, robot, eval_runs, force=force,
+                                        trusts=bench.practised_trusts(practised))
     return _with_rule_cost(bench.with_practice(out, updates, practised), updates, practice_runs, "practice runs", seconds)
 
 
@@ -147,6 +156,8 @@ def scenario_trusted(scenario: str, names: Sequence[str], good_teacher: str) -> 
     none: the method is skipped).  The paper scenario's is its one teacher-kind source (:func:`store_trusted`)."""
     if scenario == "corrupted":
         return "G"
+    if scenario in ("regional", "complement"):
+        return None  # no source is clean everywhere
     name = source_name(good_teacher)
     return name if name in names else None
 
@@ -257,9 +268,14 @@ def ground_truth_table(per_seed: Sequence[dict]) -> dict[str, dict]:
     out = {}
     for n in names:
         rows = [s for s in per_seed if n in s["ground_truth"]["single"]]
+        succ = [s["ground_truth"]["single"][n]["success_rate"] for s in rows]
+        runs = [s.get("eval_runs") for s in rows]
         out[n] = {"seeds": len(rows),
-                  "success_rate": float(np.mean([s["ground_truth"]["single"][n]["success_rate"] for s in rows])),
+                  "success_rate": float(np.mean(succ)),
                   "reward": float(np.mean([s["ground_truth"]["single"][n]["reward"] for s in rows])),
+                  "reward_ci": describe([s["ground_truth"]["single"][n]["reward"] for s in rows], 0.0, 1.0),
+                  "runs": int(sum(runs)) if None not in runs else None,
+                  "successes": int(round(sum(x * r for x, r in zip(succ, runs)))) if None not in runs else None,
                   "best_in": sum(s["ground_truth"]["ranking"][0] == n for s in rows),
                   "worst_in": sum(s["ground_truth"]["ranking"][-1] == n for s in rows)}
     for label in dict.fromkeys(k for s in per_seed for k in s["ground_truth"]["equal"]):

@@ -30,18 +30,19 @@ def command(
     update: str = UpdateOpt,
     select: Optional[str] = SelectOpt,
     gamma: Optional[float] = GammaOpt,
-    scenario: str = typer.Option("paper", "--scenario", metavar="paper|teachers|corrupted|all",
+    scenario: str = typer.Option("paper", "--scenario", metavar="paper|teachers|corrupted|regional|complement|all",
                                  help="paper: Section V; teachers: several teacher profiles as sources; corrupted: a good "
-                                      "source and a corrupted copy; all: the three (or several, comma-separated). Every "
-                                      "scenario compares the --rules."),
+                                      "source and a corrupted copy; regional: a source bad in one region and a clean slower "
+                                      "one; complement: two sources each bad where the other is good; all: every one (or "
+                                      "several, comma-separated). Every scenario compares the --rules."),
     rules: Optional[str] = typer.Option(None, "--rules", metavar="RULE,...|all", show_default=False,
                                         help="The update rules compared in each scenario (all: every rule) (default: all; with --scenario paper alone, the --update rule and the recommended softmax-mean)."),
     methods: Optional[str] = typer.Option(None, "--methods", metavar="METHOD,...|all", show_default=False,
                                           help="Weighting methods from the literature (`dwl weigh`) compared beside the rules in each scenario, on the same data and test runs (all: every method) (default: none)."),
     force_methods: bool = typer.Option(False, "--force-methods", help="Let shapley run on more than 4 sources (its runs double with each source)."),
     teachers: str = typer.Option("expert,novice,sloppy", "--teachers", metavar="PROFILE,...", help="The teachers scenario's profiles (names in teachers/ or paths), one source each."),
-    good_teacher: str = typer.Option("expert", "--good-teacher", metavar="PROFILE", help="The corrupted scenario's good source."),
-    scenario_eval_runs: int = typer.Option(10, "--scenario-eval-runs", min=2, help="Test runs per condition in teachers and corrupted."),
+    good_teacher: str = typer.Option("expert", "--good-teacher", metavar="PROFILE", help="The good teacher whose demonstration the corrupted, regional and complement sources copy."),
+    scenario_eval_runs: int = typer.Option(50, "--scenario-eval-runs", min=2, help="Test runs per condition (and per source for the ground truth) in the scenarios but paper."),
     profile: str = typer.Option("novice", "--profile", help="Teacher profile of the demonstration."),
     track: str = typer.Option("paper", "--track", help="Track (a name in tracks/ or a path)."),
     practice_runs: int = typer.Option(23, "--practice-runs", min=1, help="Practice runs (paper: 23)."),
@@ -108,8 +109,9 @@ def show_results(summary: dict, out: Path, as_json: bool) -> None:
 
 
 def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") -> None:
-    """Per scenario and rule (or weighting method, ``group`` "methods"): rank correlation, worst lowest, learned -
-    equal reward, gap, and the cost where recorded (report.md has more)."""
+    """Per scenario and rule (or weighting method, ``group`` "methods"): the learned weights, sampled and greedy,
+    against the paper's policy (equal weights per step), success, rank correlation, worst lowest, and the cost
+    where recorded (report.md has more)."""
     from dwl_cli.core.stats import count_text, with_interval  # lazy: start-up time (`dwl --help` imports no scipy)
 
     rows = []
@@ -119,7 +121,12 @@ def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") ->
                 rows.append({"scenario": scenario, "rule": rule, "select": "skipped: " + st["skipped"]})
                 continue
             d = st["d_reward"]
-            row = {"scenario": scenario, "rule": rule, "select": st["select"], "rho": round(st["rho"]["mean"], 3),
+            ds, dg = st.get("deployed_sampled"), st.get("deployed_greedy")
+            row = {"scenario": scenario, "rule": rule, "select": st["select"],
+                   "vs_paper": with_interval(ds["vs_step_equal"], 3, signed=True) if ds else "-",
+                   "greedy_vs_paper": with_interval(dg["vs_step_equal"], 3, signed=True) if dg else "-",
+                   "success": f"{ds['success']['mean']:.2f} / {dg['success']['mean']:.2f}" if ds and dg else "-",
+                   "rho": ", ".join(f"{v}: {k}" for v, k in st.get("rho_values", {}).items()),
                    "worst_lowest": count_text(st["worst_lowest"], st["n_seeds"]), "d_reward": with_interval(d, 3, signed=True),
                    "gap": round(st["gap"]["mean"], 3)}
             if "ranking_agreement" in st:
@@ -132,8 +139,9 @@ def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") ->
                 row["rule"] = f"{rule} (oracle)"
             rows.append(row)
     columns = [("scenario", "Scenario"), ("rule", "Rule" if group == "rules" else "Method"), ("select", "Select"),
-               ("rho", "rho"), ("worst_lowest", "Worst lowest"), ("d_reward", "Learned - equal reward [95% CI]"),
-               ("gap", "Gap"), ("agreement", "Ranking agreement")]
+               ("vs_paper", "Sampled - paper policy [95% CI]"), ("greedy_vs_paper", "Greedy - paper policy"),
+               ("success", "Success s/g"), ("rho", "rho (seeds)"), ("worst_lowest", "Worst lowest"),
+               ("agreement", "Ranking agreement")]
     if summary.get("methods"):
         columns += [("evaluation_runs", "Evaluation runs"), ("seconds", "Seconds")]
     emit_rows(rows, as_json, f"{group} by scenario ({out / 'report.md'})", columns)

@@ -1,4 +1,4 @@
-"""A benchmark whose answer is known (issue 14): sources of measured reliability, and how well each
+"""A benchmark whose answer is known: sources of measured reliability, and how well each
 weight rule learns to rank them from practice alone.
 
 Scenarios (:data:`SCENARIOS`; ``paper`` is the reproduction itself, :mod:`dwl_cli.app.reproduce`):
@@ -10,6 +10,17 @@ Scenarios (:data:`SCENARIOS`; ``paper`` is the reproduction itself, :mod:`dwl_cl
   command omega changes sign on blocks of :data:`CORRUPT_BLOCK` consecutive steps, each block flipped
   with probability :data:`CORRUPT_FRACTION` (generator ``default_rng([seed, 14])``).  Both have the same
   support, so selection tells them apart by weight alone.
+* ``regional``   ``X``, the good teacher's demonstration with omega flipped in one region of the state
+  space (where the centre ray meets the left border first), and ``S``, the same demonstration clean but
+  at :data:`SLOW` x its speed: X is better everywhere but in its region.
+* ``complement`` ``A`` and ``B``, copies of it each flipped in a region the other is clean in (right
+  border first / elsewhere): no source is clean, and only a mixture by place completes the track.
+
+Every source's demonstration is a full run (:func:`full_demonstration`): the sources differ in the
+quality of their actions, not in how much of the track they cover.  The regions are regions of the
+observation z (its border-side flag), not stretches of progress: a policy over z cannot tell apart two
+places whose z are alike, so a corruption defined by progress leaks into the places that look like it
+(docs/design.md).
 
 The ground truth is measured, not assumed: each source alone, ``eval_runs`` evaluation runs, ranked by
 success rate first and mean reward second (:func:`ranking`).  Each rule then practises ``practice_runs``
@@ -30,35 +41,54 @@ from scipy import stats as sp_stats
 from dwl_cli.core.experiments import Condition, EvaluationJob, evaluate_many
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.policy import KernelPolicy
-from dwl_cli.core.practice import Points, Update, adapt, outcome_of
+from dwl_cli.core.practice import Points, Update, adapt, outcome_of, run_steps, trust_of
 from dwl_cli.core.progress import Progress, scaled, stages
 from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.rules import get_rule
 from dwl_cli.core.selection import STEP, SourceSelection, parse_hold
 from dwl_cli.core.sim import BENCHMARK_RUNS
-from dwl_cli.core.stats import describe, paired
+from dwl_cli.core.stats import describe, paired, tost
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import BadValue
 from dwl_cli.core.weights import normalized_weights
 
-SCENARIOS: tuple[str, ...] = ("paper", "teachers", "corrupted")
+SCENARIOS: tuple[str, ...] = ("paper", "teachers", "corrupted", "regional", "complement")
 """``dwl reproduce --scenario``'s values (and ``all``)."""
 TEACHERS: tuple[str, ...] = ("expert", "novice", "sloppy")
 """The teachers scenario's default profiles."""
+EQUIVALENCE_MARGIN = 0.005
+"""The margin (reward) of the TOST that must pass before two rows are said to do the same."""
 CORRUPT_FRACTION = 0.2
 CORRUPT_BLOCK = 15
 CORRUPT_STREAM = 14
+FULL_RUN_TRIES = 50
+"""A source's demonstration is the first of this many runs of its teacher that completes the track."""
+SLOW = 0.75
+"""The regional scenario's clean source drives at this fraction of the good teacher's target speed."""
+FLAG_LEFT, FLAG_RIGHT = 1.0, 0.0
+"""The observation's border-side flag: the centre ray meets the left / the right border first (0.5: nothing in range)."""
 
 
 # ---------------------------------------------------------------- scenarios
+def full_demonstration(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int, who: str = "teacher"):
+    """The first of runs 0..FULL_RUN_TRIES-1 of ``profile`` on ``seed`` that completes the track (an Episode), so that
+    every source covers the whole track; a :class:`BadValue` about ``who`` if none does."""
+    for start in range(0, FULL_RUN_TRIES, 10):
+        for demo in demonstrate_scripted(profile, track, robot, seed, range(start, start + 10)):
+            if demo.episode.outcome == "success":
+                return demo.episode
+    raise BadValue(who, f"profile '{profile.name}' completed none of runs 0-{FULL_RUN_TRIES - 1} of seed {seed} on "
+                        f"track '{track.name}'; a scenario source needs a full run: expected a teacher that completes it.")
+
+
 def teachers_sources(profiles: Mapping[str, TeacherProfile], track: Track, robot: RobotConfig, seed: int) -> Points:
-    """``{name: (obs (n, 5), act (n, 2))}``: one scripted demonstration per profile (run 0 of ``seed``)."""
+    """``{name: (obs (n, 5), act (n, 2))}``: one full-run scripted demonstration per profile (:func:`full_demonstration`)."""
     if len(profiles) < 2:
         raise BadValue("teachers", f"the teachers scenario compares at least 2 teacher profiles, got {len(profiles)}.")
     out = {}
     for name, profile in profiles.items():
-        ep = demonstrate_scripted(profile, track, robot, seed, [0])[0].episode
+        ep = full_demonstration(profile, track, robot, seed, "teachers")
         out[name] = (ep.obs, ep.act)
     return out
 
@@ -68,16 +98,39 @@ def corrupt_turns(act: np.ndarray, rng: np.random.Generator, fraction: float = C
     """(act' (n, 2), flipped (n,) bool): omega's sign flipped on blocks of ``block`` steps, each w.p. ``fraction``."""
     n = len(act)
     flipped = np.repeat(rng.random(-(-n // block)) < fraction, block)[:n]
+    return flip_turns(act, flipped), flipped
+
+
+def flip_turns(act: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """act (n, 2) with omega's sign flipped at the steps ``where`` (n,) bool."""
     out = np.array(act, dtype=float)
-    out[flipped, 1] = -out[flipped, 1]
-    return out, flipped
+    out[where, 1] = -out[where, 1]
+    return out
 
 
 def corrupted_sources(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int) -> Points:
-    """``{"G": demonstration, "X": its corrupted copy}`` (:func:`corrupt_turns`, generator [seed, 14])."""
-    ep = demonstrate_scripted(profile, track, robot, seed, [0])[0].episode
+    """``{"G": a full demonstration, "X": its corrupted copy}`` (:func:`corrupt_turns`, generator [seed, 14])."""
+    ep = full_demonstration(profile, track, robot, seed, "good teacher")
     act, _ = corrupt_turns(ep.act, np.random.default_rng([seed, CORRUPT_STREAM]))
     return {"G": (ep.obs, ep.act), "X": (ep.obs.copy(), act)}
+
+
+def regional_sources(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int) -> Points:
+    """``{"X": a full demonstration with omega flipped wherever the centre ray meets the left border first,
+    "S": the same demonstration, clean, at SLOW x its target speed}``: X is good everywhere but one region of the
+    state space (flag 1), S is clean but slower.  Both have the same observations."""
+    ep = full_demonstration(profile, track, robot, seed, "good teacher")
+    slow = np.array(ep.act, dtype=float)
+    slow[:, 0] *= SLOW
+    return {"X": (ep.obs, flip_turns(ep.act, ep.obs[:, 4] == FLAG_LEFT)), "S": (ep.obs.copy(), slow)}
+
+
+def complement_sources(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int) -> Points:
+    """``{"A": omega flipped where the centre ray meets the right border first, "B": flipped everywhere else}``, both
+    copies of one full demonstration: each is corrupted in a region the other is clean in, and neither is clean."""
+    ep = full_demonstration(profile, track, robot, seed, "good teacher")
+    right = ep.obs[:, 4] == FLAG_RIGHT
+    return {"A": (ep.obs, flip_turns(ep.act, right)), "B": (ep.obs.copy(), flip_turns(ep.act, ~right))}
 
 
 # ---------------------------------------------------------------- ground truth and scores
@@ -157,6 +210,19 @@ def rule_statistics(per_seed: Sequence[dict], m: int) -> dict:
         out["d_reward_vs_step_equal"] = paired(learned, [s["equal_step"]["reward"] for s in per_seed], 1.0).as_dict()
         out["d_success_vs_step_equal"] = paired([s["learned"]["success_rate"] for s in per_seed],
                                                 [s["equal_step"]["success_rate"] for s in per_seed], 1.0).as_dict()
+    if all("learned_greedy" in s and "equal_step" in s for s in per_seed):
+        equal = [s["equal_step"]["reward"] for s in per_seed]
+        for key, name in (("learned", "sampled"), ("learned_greedy", "greedy")):
+            mine = [s[key]["reward"] for s in per_seed]
+            out[f"deployed_{name}"] = {
+                "reward": describe(mine, 0.0, 1.0),
+                "success": describe([s[key]["success_rate"] for s in per_seed], 0.0, 1.0),
+                "vs_step_equal": paired(mine, equal, 1.0).as_dict(),
+                "tost_p": tost(mine, equal, EQUIVALENCE_MARGIN)}
+        out["d_reward_greedy_vs_step_equal"] = out["deployed_greedy"]["vs_step_equal"]
+        out["equal_step"] = {"reward": describe(equal, 0.0, 1.0),
+                             "success": describe([s["equal_step"]["success_rate"] for s in per_seed], 0.0, 1.0)}
+    out["rho_values"] = {f"{v:+.2f}": int(k) for v, k in zip(*np.unique(get("rho"), return_counts=True))}
     return out
 
 
@@ -178,19 +244,25 @@ def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track
     policies = [KernelPolicy(job.config, job.points) for job in jobs]
     state = [[np.zeros(len(job.points)) for _ in updates] for job in jobs]
     history: list[list[list]] = [[[] for _ in updates] for _ in jobs]
+    steps: list[list[list]] = [[[] for _ in updates] for _ in jobs]
+    trust = [[trust_of(u, tuple(job.points), []) for u in updates] for job in jobs]
     for j in range(runs):
         batches = [Batch(policies[a], state[a][b], job.seed, [j], BENCHMARK_RUNS, u.selection,
-                         lean=get_rule(u.rule).per_run)
+                         lean=get_rule(u.rule).per_run, trust=trust[a][b])
                    for a, job in enumerate(jobs) for b, u in enumerate(updates)]
         done = execute_batches(batches, track, robot, scaled(progress, j, 1, runs))
         for k, ex in enumerate(done):
             a, b = divmod(k, len(updates))
             names = tuple(jobs[a].points)
-            state[a][b] = adapt(names, state[a][b], ex[0], history[a][b], updates[b])
-            history[a][b].append(outcome_of(ex[0], names, updates[b].selection))
+            state[a][b] = adapt(names, state[a][b], ex[0], history[a][b], updates[b], robot)
+            history[a][b].append(outcome_of(ex[0], names, updates[b].selection, robot))
+            if trust[a][b] is not None:
+                steps[a][b].append(run_steps(ex[0], jobs[a].config, robot))
+                trust[a][b] = trust_of(updates[b], names, steps[a][b])
     return [[{"log_weights": state[a][b].tolist(), "final_weights": normalized_weights(state[a][b]).tolist(),
               "rewards": [o.reward for o in history[a][b]], "successes": [o.success for o in history[a][b]],
-              "drivers": [o.driver for o in history[a][b]]} for b in range(len(updates))] for a in range(len(jobs))]
+              "drivers": [o.driver for o in history[a][b]], "trust": trust[a][b]}
+             for b in range(len(updates))] for a in range(len(jobs))]
 
 
 def condition_means(result: dict) -> dict[str, float]:
@@ -224,12 +296,14 @@ def known_truth(evaluation: dict, names: Sequence[str], seed: int, eval_runs: in
 
 def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.ndarray]], selections: Sequence[SourceSelection],
                      track: Track, robot: RobotConfig, eval_runs: int, known: Sequence[Known | None] | None = None,
-                     progress: Progress | None = None) -> tuple[list[dict], list[list[dict]]]:
+                     progress: Progress | None = None,
+                     trusts: Sequence[Sequence[object]] | None = None) -> tuple[list[dict], list[list[dict]]]:
     """Per job: each source alone and (per selection's holding) equal weights; per job and entry of
     ``learned`` (log-weights (m,), with ``selections[b]``): the learned weights.  All in one batch,
     on evaluation runs 0..eval_runs-1, deployed without exploration.  ``known[k]``: what job k's ground
     truth has measured already on the same runs (:data:`Known`); only the rest is run.  ``progress`` as the
-    batch goes on."""
+    batch goes on.  ``trusts[k][b]``: the state-dependent trust entry b's weights are executed with (or None;
+    :mod:`dwl_cli.core.rules.local`).  A selection's ``greedy`` is kept (:meth:`SourceSelection.deployed`)."""
     holds = sorted({s.hold for s in selections} | {1})
     ev_jobs: list[EvaluationJob] = []
     keys: list[tuple] = []
@@ -250,7 +324,8 @@ def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.
         names = tuple(job.points)
         for b, (lw, sel) in enumerate(zip(rows, selections)):
             ev_jobs.append(EvaluationJob(job.config, job.points, dict(zip(names, map(float, lw))), job.seed,
-                                         [Condition("learned", names, "learned")], sel.deployed()))
+                                         [Condition("learned", names, "learned")], sel.deployed(sel.greedy),
+                                         trust=None if trusts is None else trusts[k][b]))
             keys.append((k, "learned", b))
     res = dict(zip(keys, evaluate_many(ev_jobs, track, robot, run_indices=range(eval_runs), progress=progress)))
     per_job, learned_out = [], []
@@ -294,7 +369,8 @@ def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Tra
     practising, scoring = stages(progress, [practice_runs * len(updates),
                                             eval_runs * (m + 2 + 2 * len(updates))])  # executions per job
     practised = practise_rules(jobs, updates, track, robot, practice_runs, practising)
-    out = score_weights(jobs, updates, *practised_weights(practised), track, robot, eval_runs, progress=scoring)
+    out = score_weights(jobs, updates, *practised_weights(practised), track, robot, eval_runs, progress=scoring,
+                        trusts=practised_trusts(practised))
     return with_practice(out, updates, practised)
 
 
@@ -302,6 +378,11 @@ def practised_weights(practised: Sequence[Sequence[dict]]) -> tuple[list[list[np
     """(log-weights, weights) per job and rule of :func:`practise_rules`' results, as :func:`score_weights` takes them."""
     return ([[np.asarray(p["log_weights"]) for p in row] for row in practised],
             [[p["final_weights"] for p in row] for row in practised])
+
+
+def practised_trusts(practised: Sequence[Sequence[dict]]) -> list[list[object]]:
+    """The state-dependent trust (or None) per job and rule of :func:`practise_rules`' results."""
+    return [[p.get("trust") for p in row] for row in practised]
 
 
 def with_practice(out: list[dict], updates: Sequence[Update], practised: Sequence[Sequence[dict]]) -> list[dict]:
@@ -316,28 +397,34 @@ def with_practice(out: list[dict], updates: Sequence[Update], practised: Sequenc
 def score_weights(jobs: Sequence[ScenarioJob], entries: Sequence[Entry | Update], log_weights: Sequence[Sequence[np.ndarray]],
                   weights: Sequence[Sequence[Sequence[float]]], track: Track, robot: RobotConfig,
                   eval_runs: int, known: Sequence[Known | None] | None = None,
-                  progress: Progress | None = None) -> list[dict]:
+                  progress: Progress | None = None, trusts: Sequence[Sequence[object]] | None = None) -> list[dict]:
     """Per job (seed): its ground truth and, per entry (an :class:`Entry`, or an update rule: :func:`rule_entry`),
-    :func:`score_rule` of ``weights[k][b]`` ((m,), summing to 1), executed as ``log_weights[k][b]`` in the entry's
-    selection and, if that holds a source, per step too; each under the entry's group ("rules" or "methods").
-    ``known``: the ground truth measured already (:func:`evaluate_weights`).  ``progress`` as the evaluation
-    goes on."""
+    :func:`score_rule` of ``weights[k][b]`` ((m,), summing to 1), executed as ``log_weights[k][b]`` (with the
+    state-dependent ``trusts[k][b]``, if any) in the entry's selection, sampled and greedy, and, if that holds a
+    source, per step too; each under the entry's group ("rules" or "methods").  ``known``: the ground truth
+    measured already (:func:`evaluate_weights`).  ``progress`` as the evaluation goes on."""
     entries = [e if isinstance(e, Entry) else rule_entry(e) for e in entries]
+    n = len(entries)
     selections = [e.selection for e in entries]
-    step_eval = [s.hold != 1 for s in selections]
-    all_sel = selections + [STEP for s in step_eval if s]
-    all_learned = [list(lw) + [x for x, s in zip(lw, step_eval) if s] for lw in log_weights]
-    truth, learned_eval = evaluate_weights(jobs, all_learned, all_sel, track, robot, eval_runs, known, progress)
+    step_eval = [b for b, s in enumerate(selections) if s.hold != 1]
+    deploy = ([(b, s.deployed()) for b, s in enumerate(selections)] + [(b, s.deployed(True)) for b, s in enumerate(selections)]
+              + [(b, STEP) for b in step_eval])
+    all_learned = [[lw[b] for b, _ in deploy] for lw in log_weights]
+    all_trusts = None if trusts is None else [[tr[b] for b, _ in deploy] for tr in trusts]
+    truth, learned_eval = evaluate_weights(jobs, all_learned, [d for _, d in deploy], track, robot, eval_runs, known,
+                                           progress, all_trusts)
     out = []
     for job, gt, w, ev in zip(jobs, truth, weights, learned_eval):
         names = list(job.points)
         groups: dict[str, dict] = {"rules": {}}
-        extra = iter(ev[len(entries):])
-        for e, wb, own, s in zip(entries, w, ev, step_eval):
-            step = next(extra) if s else own
+        step_of = dict(zip(step_eval, ev[2 * n:]))
+        for b, (e, wb) in enumerate(zip(entries, w)):
+            own, greedy = ev[b], ev[n + b]
+            step = step_of.get(b, own)
             scores = score_rule(names, wb, gt["single"], own, gt["equal"][e.selection.hold], step, gt["equal"][1])
+            scores.update(learned_greedy=dict(greedy), d_reward_greedy_vs_step_equal=greedy["reward"] - gt["equal"][1]["reward"])
             groups.setdefault(e.group, {})[e.name] = {**dict(e.meta), **scores}
-        out.append({"seed": job.seed, "sources": names, "bandwidth": job.config.bandwidth,
+        out.append({"seed": job.seed, "sources": names, "bandwidth": job.config.bandwidth, "eval_runs": eval_runs,
                     "points": {n: int(len(o)) for n, (o, _) in job.points.items()},
                     "ground_truth": {"single": gt["single"], "ranking": ranking(gt["single"]),
                                      "equal": {SourceSelection(h).label: v for h, v in gt["equal"].items()}},

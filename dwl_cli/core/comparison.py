@@ -92,7 +92,7 @@ def score_with_methods(jobs: Sequence[ScenarioJob], rules: Sequence[Entry], rule
                        rule_weights: Sequence[Sequence[Sequence[float]]], methods: Sequence[Method],
                        data: Sequence[Mapping[str, SourceData]], trusted: Sequence[str | None], track: Track,
                        robot: RobotConfig, eval_runs: int, *, known: Sequence[Known | None] | None = None,
-                       force: bool = False) -> list[dict]:
+                       force: bool = False, trusts: Sequence[Sequence[object]] | None = None) -> list[dict]:
     """:func:`~dwl_cli.core.benchmark.score_weights` of the rules' weights and of each method's, per job:
     each seed's ``rules`` as without methods (the same numbers) and ``methods``: per method its scores, weights,
     detail and cost, or ``{"skipped": reason}`` (:func:`skipped_reason`, decided per scenario from job 0)."""
@@ -108,7 +108,8 @@ def score_with_methods(jobs: Sequence[ScenarioJob], rules: Sequence[Entry], rule
     entries = list(rules) + [Entry(m.name, STEP, {"select": STEP.label}, group="methods") for m in run]
     lw = [list(r) + [_log(w[m.name]["weights"]) for m in run] for r, w in zip(rule_log_weights, weighed)]
     ws = [list(r) + [w[m.name]["weights"] for m in run] for r, w in zip(rule_weights, weighed)]
-    out = score_weights(jobs, entries, lw, ws, track, robot, eval_runs, truth)
+    tr = None if trusts is None else [list(t) + [None] * len(run) for t in trusts]
+    out = score_weights(jobs, entries, lw, ws, track, robot, eval_runs, truth, trusts=tr)
     for seed, w in zip(out, weighed):
         got = seed.setdefault("methods", {})
         for m in methods:

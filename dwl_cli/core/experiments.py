@@ -21,7 +21,7 @@ import numpy as np
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
-from dwl_cli.core.practice import Points, Update, adapt, outcome_of
+from dwl_cli.core.practice import Points, Update, adapt, outcome_of, run_steps, trust_of
 from dwl_cli.core.progress import Progress, scaled, stages
 from dwl_cli.core.rules import get_rule
 from dwl_cli.core.rollout import Batch, execute_batches
@@ -89,6 +89,8 @@ class EvaluationJob:
     conditions: Sequence[Condition]
     selection: SourceSelection = STEP
     namespace: int = EVALUATION_RUNS
+    trust: object = None
+    """The state-dependent trust the ``learned`` condition runs with (:mod:`dwl_cli.core.rules.local`; None: none)."""
 
 
 def evaluate(
@@ -104,15 +106,17 @@ def evaluate(
     selection: SourceSelection = STEP,
     progress: Progress | None = None,
     namespace: int = EVALUATION_RUNS,
+    trust: object = None,
 ) -> list[dict]:
-    """Execute every condition once per run index; per condition its runs and statistics.
+    """Execute every condition once per run index; per condition its runs and statistics (the ``learned``
+    condition with the state-dependent ``trust`` of the rule that learned it, if any).
 
     All conditions are stepped together as one batch over the union of their
     sources: a condition's rows give the sources it may not use weight 0
     (log w = -inf), which selects exactly as a policy of its own sources would.
     ``progress(done, executions)`` as the batch goes on.
     """
-    job = EvaluationJob(config, points, learned, seed, conditions, selection, namespace)
+    job = EvaluationJob(config, points, learned, seed, conditions, selection, namespace, trust)
     return evaluate_many([job], track, robot, run_indices=run_indices, progress=progress)[0]
 
 
@@ -130,12 +134,14 @@ def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[
         names = tuple(dict.fromkeys(s for c in job.conditions for s in c.sources))
         check_sources(job.points, names)
         policy = KernelPolicy(job.config, {s: job.points[s] for s in names})
-        rows, indices = [], []
+        rows, indices, trust = [], [], []
         for cond in job.conditions:
             lw = [cond.log_weight(s, job.learned) for s in names]
             rows += [lw] * len(ix)
             indices += list(ix)
-        batches.append(Batch(policy, np.array(rows), job.seed, indices, job.namespace, job.selection, lean=True))
+            trust += [job.trust if cond.weights == "learned" else None] * len(ix)
+        batches.append(Batch(policy, np.array(rows), job.seed, indices, job.namespace, job.selection, lean=True,
+                             trust=trust if job.trust is not None else None))
     return [_evaluation_results(job.conditions, ix, runs)
             for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, track, robot, progress))]
 
@@ -219,15 +225,21 @@ def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robo
             policies[key] = KernelPolicy(job.config, {n: job.points[n] for n in names})
         lw = np.zeros((len(job.repeats), len(names)))
         states.append((names, policies[key], lw, [[] for _ in job.repeats], [normalized_rows(lw)]))
+    # a rule whose weights depend on the state: each repeat's trust, from its own runs' steps
+    steps = [[[] for _ in job.repeats] for job, _ in tasks]
+    trusts = [[trust_of(u, names, []) for _ in job.repeats] for (job, u), (names, *_) in zip(tasks, states)]
     for j in range(runs):
         batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS, update.selection,
-                         lean=get_rule(update.rule).per_run)
-                   for (job, update), (_, policy, lw, _, _) in zip(tasks, states)]
+                         lean=get_rule(update.rule).per_run, trust=tr if tr[0] is not None else None)
+                   for (job, update), (_, policy, lw, _, _), tr in zip(tasks, states, trusts)]
         executed = execute_batches(batches, track, robot, scaled(progress, j, 1, runs))
-        for (_, update), (names, _, lw, history, trajectory), ex in zip(tasks, states, executed):
+        for (job, update), (names, _, lw, history, trajectory), ex, st, tr in zip(tasks, states, executed, steps, trusts):
             for b, e in enumerate(ex):
-                lw[b] = adapt(names, lw[b], e, history[b], update)
-                history[b].append(outcome_of(e, names, update.selection))
+                lw[b] = adapt(names, lw[b], e, history[b], update, robot)
+                history[b].append(outcome_of(e, names, update.selection, robot))
+                if tr[b] is not None:
+                    st[b].append(run_steps(e, job.config, robot))
+                    tr[b] = trust_of(update, names, st[b])
             trajectory.append(normalized_rows(lw))
     return [relearn_stats({
         "sources": list(names), "runs": runs, "seed": job.seed, "rule": update.rule, "eta": update.eta,
@@ -257,12 +269,12 @@ def relearn_stats(record: dict) -> dict:
 
 # ---------------------------------------------------------------- chunks (dwl_cli.app.parallel) and their merge
 def evaluate_chunk(config: PolicyConfig, points: Points, learned: dict[str, float], track: Track, robot: RobotConfig,
-                   seed: int, conditions: Sequence[Condition], selection: SourceSelection,
+                   seed: int, conditions: Sequence[Condition], selection: SourceSelection, trust: object,
                    run_indices: Sequence[int], namespace: int = EVALUATION_RUNS,
                    progress: Progress | None = None) -> list[dict]:
     """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
     return evaluate(config, points, learned, track, robot, seed=seed, conditions=conditions, run_indices=run_indices,
-                    selection=selection, namespace=namespace, progress=progress)
+                    selection=selection, namespace=namespace, progress=progress, trust=trust)
 
 
 def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:

@@ -331,8 +331,9 @@ class DwlDriver:
     _CHUNK = 256
 
     def __init__(self, policy: KernelPolicy, log_weights: np.ndarray, rngs: list[np.random.Generator],
-                 selection: SourceSelection = STEP, lean: bool = False):
+                 selection: SourceSelection = STEP, lean: bool = False, trust: Sequence[Any] | None = None):
         self.policy = policy
+        self.trust = None if trust is None else list(trust)  # per robot: a state-dependent trust, or None
         self.selection = selection
         self.lean = lean
         B, m = len(rngs), len(policy.names)
@@ -363,15 +364,23 @@ class DwlDriver:
             self._pick = np.concatenate([self._pick, np.zeros_like(self._pick)])
             self._p = np.concatenate([self._p, np.zeros_like(self._p)])
         u = self._u[ix, t % self._CHUNK]
+        lw = self.log_weights[ix]
+        if self.trust is not None and (decide or not self.lean):
+            lw = self._trusted(rows, obs, lw)
+        greedy = decide and self.selection.greedy
         jit = compiled.kernels() if np.shape(obs)[-1] == 5 else None
         if jit is not None:  # the whole step in one compiled call: the same bits as the numpy path below
             pol = self.policy
             held = self._held if isinstance(ix, slice) else self._held[ix]  # every robot: drawn in place
             p, a = np.empty((len(rows), len(pol.names))), np.empty((len(rows), 2))
-            ok = jit.drive(np.ascontiguousarray(obs, dtype=float), self._obs_low, self._obs_high, pol._x_all,
-                           pol._a_all, pol._flags_all, pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need),
-                           CUTOFF_BOUND, np.ascontiguousarray(self.log_weights[ix]), np.ascontiguousarray(self._need[ix]),
-                           np.ascontiguousarray(u), float(gamma), bool(decide), held, p, a)
+            args = (np.ascontiguousarray(obs, dtype=float), self._obs_low, self._obs_high, pol._x_all,
+                    pol._a_all, pol._flags_all, pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need),
+                    CUTOFF_BOUND, np.ascontiguousarray(lw), np.ascontiguousarray(self._need[ix]),
+                    np.ascontiguousarray(u), float(gamma))
+            ok = jit.drive(*args, bool(decide and not greedy), held, p, a)
+            if ok and greedy:  # p first, then the most probable source's action
+                held[:] = np.argmax(p, axis=1)
+                ok = jit.drive(*args, False, held, p, a)
             single_blas_thread()
             if not ok:
                 raise ValueError(NO_SOURCE)
@@ -379,8 +388,10 @@ class DwlDriver:
                 self._held[ix] = held
         else:
             pred = self.policy.predict(obs, need=need)
-            p = selection_probabilities(self.log_weights[ix], pred.log_support)
-            if decide:
+            p = selection_probabilities(lw, pred.log_support)
+            if greedy:
+                self._held[ix] = np.argmax(p, axis=1)
+            elif decide:
                 q = self._mixed(p, self._need[ix]) if gamma > 0 else p
                 self._held[ix] = np.minimum((np.cumsum(q, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
             a = pred.act[np.arange(len(rows)), self._held[ix]]
@@ -388,6 +399,16 @@ class DwlDriver:
         self._p[t, ix] = p
         self._steps[ix] += 1
         return a
+
+    def _trusted(self, rows: np.ndarray, obs: np.ndarray, lw: np.ndarray) -> np.ndarray:
+        """The log-weights (len(rows), m) at these observations: each robot's trust's where it has one."""
+        z = scale(np.atleast_2d(obs), self.policy.config)
+        out = np.array(lw, dtype=float)
+        trusts = [self.trust[b] for b in rows]
+        for tr in {id(x): x for x in trusts if x is not None}.values():
+            sel = np.flatnonzero([x is tr for x in trusts])
+            out[sel] = np.where(np.isfinite(lw[sel]), tr.log_weights(z[sel]), -np.inf)
+        return out
 
     @property
     def chosen(self) -> list[np.ndarray]:

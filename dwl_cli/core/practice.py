@@ -19,9 +19,10 @@ import numpy as np
 from dwl_cli.core.advice import Feedback
 from dwl_cli.core.advisors import Advisor, NoAdvisor, ScriptedAdvisor
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
-from dwl_cli.core.policy import KernelPolicy
+from dwl_cli.core.policy import KernelPolicy, scale
 from dwl_cli.core.rollout import Execution, execute
 from dwl_cli.core.rules import RunOutcome, get_rule
+from dwl_cli.core.rules.local import PlaceTrust, credit_sums, place_trust, step_credits
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode, RunKind, RunTrace
@@ -67,11 +68,51 @@ class Update:
                 "gamma": repr(self.selection.gamma)}
 
 
-def outcome_of(execution: Execution, names: Sequence[str], selection: SourceSelection) -> RunOutcome:
-    """An execution as the next one's rule history sees it (its driver only under run selection)."""
+def run_credit(execution: Execution, names: Sequence[str], robot: RobotConfig) -> tuple[tuple[str, float, int], ...]:
+    """Its steps' credits per source that drove one, (name, sum, steps) (:func:`~dwl_cli.core.rules.local.step_credits`)."""
+    ep = execution.episode
+    c = step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max)
+    return credit_sums(execution.chosen, c, names)
+
+
+def run_steps(execution: Execution, config: PolicyConfig, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What a state-dependent trust learns from an execution of k steps: scaled obs (k, 5), chosen (k,), credits (k,)."""
+    ep = execution.episode
+    return (scale(ep.obs, config), np.asarray(execution.chosen),
+            step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max))
+
+
+def trace_steps(trace: RunTrace, names: Sequence[str], config: PolicyConfig,
+                robot: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`run_steps` of a stored practice trace, its chosen sources renumbered to ``names`` (-1: not one of them)."""
+    ep = trace.episode
+    where = {n: i for i, n in enumerate(names)}
+    index = np.array([where.get(n, -1) for n in trace.source_names], dtype=np.int64)
+    chosen = index[np.asarray(trace.chosen, dtype=np.int64)] if len(trace.source_names) else np.zeros(0, np.int64)
+    return (scale(ep.obs, config), chosen, step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max))
+
+
+def credit_record(update: Update, credit: Sequence[tuple[str, float, int]]) -> dict[str, str]:
+    """What a trace records of its steps' credits (JSON ``[[name, sum, steps], ...]``), for a rule that reads them."""
+    return {"credit": json.dumps([list(c) for c in credit])} if getattr(get_rule(update.rule), "by_state", False) else {}
+
+
+def trust_of(update: Update, names: Sequence[str], steps: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> PlaceTrust | None:
+    """The state-dependent trust an update's rule learns from the practice runs' ``steps`` (:func:`run_steps`);
+    None for a rule whose weights do not depend on the state."""
+    if not getattr(get_rule(update.rule), "by_state", False):
+        return None
+    return place_trust(names, steps, update.eta)
+
+
+def outcome_of(execution: Execution, names: Sequence[str], selection: SourceSelection,
+               robot: RobotConfig | None = None) -> RunOutcome:
+    """An execution as the next one's rule history sees it (its driver only under run selection; its
+    steps' credits with ``robot``)."""
     ep = execution.episode
     driver = names[execution.driver] if selection.per_run and execution.driver >= 0 else None
-    return RunOutcome(float(ep.reward), ep.outcome == "success", driver)
+    credit = run_credit(execution, names, robot) if robot is not None else ()
+    return RunOutcome(float(ep.reward), ep.outcome == "success", driver, credit)
 
 
 @dataclass(frozen=True)
@@ -104,9 +145,11 @@ def adapt(
     execution: Execution,
     history: Sequence[RunOutcome],
     update: Update,
+    robot: RobotConfig | None = None,
 ) -> np.ndarray:
     """The log-weights (m,) over ``names`` after ``execution`` (Eq. 3-5, 7, or the update's rule),
-    given the earlier executions' ``history`` (oldest first)."""
+    given the earlier executions' ``history`` (oldest first); ``robot``: for the rules that credit
+    steps (``local``), whose history then needs the same (:func:`outcome_of`)."""
     lw = np.array([log_weights[n] for n in names] if isinstance(log_weights, dict) else log_weights, dtype=float)
     ep = execution.episode
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused below, in one line
@@ -114,6 +157,7 @@ def adapt(
             lw, execution.chosen, execution.p, ep.reward, previous_rewards=[o.reward for o in history],
             rule=update.rule, eta=update.eta, progress=ep.progress, success=ep.outcome == "success", names=names,
             history=history, selection=update.selection, q=execution.q,
+            credit=run_credit(execution, names, robot) if robot is not None else (),
         )
     if not np.isfinite(after).all():  # eta times a credit past the largest float
         raise BadValue("eta", f"the {update.rule} update with eta {update.eta:g} overflows (a log-weight becomes "
@@ -157,12 +201,14 @@ def practice_run(
     confirm_source: str = "C",
     advice_source: str = "A",
     kind: RunKind = "practice",
+    trust: PlaceTrust | None = None,
 ) -> PracticeResult:
     """One iteration of Fig. 1 on the current data, with ``advisor``'s feedback on the execution.
 
     ``judge`` is the older spelling of ``advisor=ScriptedAdvisor(judge)``; with neither, there is
     no feedback (as ``advisor=NoAdvisor()``).  ``history`` holds the store's earlier practice runs
-    (:func:`outcome_of`), oldest first; the source is selected as ``update.selection`` says.
+    (:func:`outcome_of`), oldest first; the source is selected as ``update.selection`` says, with the
+    state-dependent ``trust`` of a rule that learns one (:func:`trust_of`).
     """
     if advisor is None:
         advisor = NoAdvisor() if judge is None else ScriptedAdvisor(judge)
@@ -171,9 +217,9 @@ def practice_run(
     names = tuple(points)
     policy = KernelPolicy(config, points)
     before = np.array([log_weights[n] for n in names], dtype=float)
-    ex = execute(policy, before, track, robot, seed, [run_index], selection=update.selection)[0]
+    ex = execute(policy, before, track, robot, seed, [run_index], selection=update.selection, trust=trust)[0]
     ep = ex.episode
-    after = adapt(names, log_weights, ex, history, update)
+    after = adapt(names, log_weights, ex, history, update, robot)
     feedback = advisor.feedback(ep, track, robot)
     new_data = feedback_data(feedback, ep, robot, confirm_source, advice_source)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
@@ -181,7 +227,8 @@ def practice_run(
     trace = RunTrace(
         kind=kind, episode=ep, seed=seed, run_index=run_index, track=track.name, driver="dwl",
         chosen=ex.chosen, p=ex.p, source_names=names, log_weights_before=before, log_weights_after=after,
-        extra={**update.record, **drive_record(ex, names, update.selection)},
+        extra={**update.record, **drive_record(ex, names, update.selection),
+               **credit_record(update, run_credit(ex, names, robot))},
     )
     return PracticeResult(trace, feedback, new_data, entering, weights)
 

@@ -53,6 +53,17 @@ class Batch:
     namespace: int = 0
     selection: SourceSelection = STEP
     lean: bool = False  # p(z_t) computed only where a source is drawn (see DwlDriver): the same runs, cheaper
+    trust: object = None
+    """State-dependent log-weights (``PlaceTrust.log_weights(z)``, :mod:`dwl_cli.core.rules.local`) used instead of
+    ``log_weights`` where a source has data: one for every run, or a sequence of one per run (None: none)."""
+
+    def trusts(self, js: Sequence[int]) -> list | None:
+        """The trust of each run at positions ``js`` of ``run_indices`` (None: no run has one)."""
+        if self.trust is None:
+            return None
+        if isinstance(self.trust, (list, tuple)):
+            return [self.trust[j] for j in js]
+        return [self.trust] * len(js)
 
 
 MAX_LOCKSTEP = 1024
@@ -84,7 +95,7 @@ def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig,
             lw = np.asarray(bt.log_weights, dtype=float)
             if lw.ndim == 2 and len(lw) == len(bt.run_indices):  # one row per run: this group's rows
                 lw = lw[js[0] : js[-1] + 1]
-            drivers.append(DwlDriver(bt.policy, lw, [x[1] for x in gens], bt.selection, bt.lean))
+            drivers.append(DwlDriver(bt.policy, lw, [x[1] for x in gens], bt.selection, bt.lean, bt.trusts(js)))
             sim_rngs += [x[0] for x in gens]
         driver = drivers[0] if len(drivers) == 1 else GroupedDriver(drivers)
         episodes = simulate(track, robot, driver, sim_rngs, progress=group_progress)
@@ -109,10 +120,11 @@ def execute(
     run_indices: Sequence[int],
     namespace: int = 0,
     selection: SourceSelection = STEP,
+    trust: object = None,
 ) -> list[Execution]:
     """Execute the policy once per run index, all runs stepped together as one batch.
 
     ``log_weights`` (m,) or (B, m) follows ``policy.names``; a source with -inf
     is never chosen.  Run ``i`` draws its numbers from (seed, namespace, i).
     """
-    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace, selection)], track, robot)[0]
+    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace, selection, trust=trust)], track, robot)[0]

@@ -30,6 +30,8 @@ class SourceSelection:
 
     hold: int = 1
     gamma: float = 0.0
+    greedy: bool = False
+    """Each draw takes the most probable source (argmax p) instead of sampling (a deployment, never practice)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.hold, bool) or not isinstance(self.hold, int) or self.hold < 0:
@@ -47,9 +49,10 @@ class SourceSelection:
         """One source drives each whole run."""
         return self.hold == 0
 
-    def deployed(self) -> SourceSelection:
-        """The same holding without exploration (how learned weights are executed to be evaluated)."""
-        return SourceSelection(self.hold, 0.0)
+    def deployed(self, greedy: bool = False) -> SourceSelection:
+        """The same holding without exploration (how learned weights are executed to be evaluated): each draw
+        sampled from p, or with ``greedy`` the most probable source."""
+        return SourceSelection(self.hold, 0.0, greedy)
 
 
 STEP = SourceSelection()

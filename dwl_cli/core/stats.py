@@ -238,3 +238,19 @@ def weight_spread(final_weights: Sequence[Sequence[float]], names: Sequence[str]
                          "separated": bool(se is not None and diff > 2 * se)})
     return {"order": [names[i] for i in order], "range": float(mean.max() - mean.min()) if mean.size else 0.0,
             "adjacent": adjacent, "separated": bool(adjacent) and all(a["separated"] for a in adjacent)}
+
+
+def tost(a: Sequence[float], b: Sequence[float], margin: float) -> float:
+    """p of the paired two one-sided tests (Schuirmann 1987) that a - b lies within (-margin, +margin):
+    the larger of the two one-sided t tests' p.  Below 0.05 the two are equivalent at that margin; a
+    failure to reject a difference is not evidence of none.  n < 2: 1.0."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    n = len(d)
+    if n < 2:
+        return 1.0
+    se = float(np.std(d, ddof=1)) / math.sqrt(n)
+    mean = float(np.mean(d))
+    if se == 0:
+        return 0.0 if abs(mean) < margin else 1.0
+    t_low, t_high = (mean + margin) / se, (mean - margin) / se
+    return float(max(stats.t.sf(t_low, n - 1), stats.t.cdf(t_high, n - 1)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
@@ -103,7 +104,8 @@ class RunSummary:
 
     def history_entry(self) -> RunOutcome:
         """This run as a weight rule's history sees it (:class:`~dwl_cli.core.rules.RunOutcome`)."""
-        return RunOutcome(self.reward, self.outcome == "success", self.extra.get("driver") or None)
+        credit = tuple((str(n), float(c), int(k)) for n, c, k in json.loads(self.extra.get("credit", "[]")))
+        return RunOutcome(self.reward, self.outcome == "success", self.extra.get("driver") or None, credit)
 
 
 @dataclass(frozen=True)

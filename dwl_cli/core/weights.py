@@ -58,15 +58,16 @@ def update_log_weights(
     history: Sequence[RunOutcome] = (),
     selection: SourceSelection = STEP,
     q: np.ndarray | None = None,
+    credit: Sequence[tuple[str, float, int]] = (),
 ) -> np.ndarray:
     """The log-weights (m,) after one execution (chosen (k,), p (k, m)) under the rule named ``rule``.
 
     ``progress`` (k,) per-step progress, ``success``, the sources' ``names`` (m,), the earlier
     executions' ``history``, the ``selection`` the execution ran with and its draws' probabilities
-    ``q`` (k, m), for the rules that use them (:class:`~dwl_cli.core.rules.base.RuleInput`).  See the module docstring.
+    ``q`` (k, m) and its steps' ``credit`` per source, for the rules that use them (:class:`~dwl_cli.core.rules.base.RuleInput`).  See the module docstring.
     """
     run = RuleInput(chosen, p, reward, previous_rewards, eta, progress, bool(success), tuple(names),
-                    tuple(history), selection, q)
+                    tuple(history), selection, q, tuple(credit))
     return get_rule(rule).update(log_weights, run)
 
 

@@ -11,12 +11,12 @@ records all read :data:`RULES`.
 
 from __future__ import annotations
 
-from dwl_cli.core.rules import bandit, baseline, normalized, paper
+from dwl_cli.core.rules import bandit, baseline, commit, local, normalized, paper
 from dwl_cli.core.rules.base import Rule, RuleInput, RunOutcome
 from dwl_cli.core.values import BadValue
 
 RULES: dict[str, Rule] = {r.name: r for r in (paper.RULE, baseline.RULE, normalized.RULE,
-                                              bandit.SOFTMAX_MEAN, bandit.EXP3_TASK)}
+                                              bandit.SOFTMAX_MEAN, bandit.EXP3_TASK, commit.RULE, local.RULE)}
 
 RECOMMENDED = bandit.SOFTMAX_MEAN.name
 """The rule the README recommends for learning which source to trust (issue 14)."""

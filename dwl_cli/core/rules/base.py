@@ -31,6 +31,8 @@ class RuleInput:
     selection:        the :class:`~dwl_cli.core.selection.SourceSelection` the execution ran with
     q:                (k, m)     float64 the probabilities of the draw that chose each step's source
                                  (None: not recorded; a rule then derives them from p and the selection)
+    credit:           per source that drove a step, (name, sum of its steps' credits, steps)
+                                 (:func:`dwl_cli.core.rules.local.step_credits`)
 
     Fields are only ever added (with defaults), so a rule written against these keeps working.
     """
@@ -46,6 +48,7 @@ class RuleInput:
     history: Sequence[RunOutcome] = ()
     selection: SourceSelection = STEP
     q: Optional[np.ndarray] = None
+    credit: tuple[tuple[str, float, int], ...] = ()
 
     @property
     def driver(self) -> str | None:
@@ -57,22 +60,29 @@ class RuleInput:
     @property
     def outcome(self) -> RunOutcome:
         """This execution as the next one's history sees it."""
-        return RunOutcome(float(self.reward), bool(self.success), self.driver)
+        return RunOutcome(float(self.reward), bool(self.success), self.driver, tuple(self.credit))
+
+
+UTILITY_REWARD = 1.0
+"""The reward's share of a run's utility u (1: u = r + 1[success]; 0: success alone, a utility that is not the
+ranking metric, for the study of docs/measured.md)."""
 
 
 @dataclass(frozen=True)
 class RunOutcome:
     """What a rule remembers of an earlier execution: its reward r, whether it completed the track,
-    and the source that drove all of it (``driver``; None unless one source drove the whole run)."""
+    the source that drove all of it (``driver``; None unless one source drove the whole run) and its
+    steps' credits per source (``credit``: (name, sum, steps), :mod:`dwl_cli.core.rules.local`)."""
 
     reward: float
     success: bool = False
     driver: str | None = None
+    credit: tuple[tuple[str, float, int], ...] = ()
 
     @property
     def utility(self) -> float:
-        """u = r + 1[success]: completion first, then reward (r is in [0, 1])."""
-        return float(self.reward) + (1.0 if self.success else 0.0)
+        """u = UTILITY_REWARD r + 1[success]: completion first, then reward (r is in [0, 1])."""
+        return UTILITY_REWARD * float(self.reward) + (1.0 if self.success else 0.0)
 
 
 class Rule(Protocol):

@@ -1,0 +1,197 @@
+"""Issue 28's comparison: every row against the paper's per-step equal-weight policy, per track and scenario.
+
+    python benchmarks/trust_by_place.py --seeds 10-29 --out /tmp/tbp            # the held-out table
+    python benchmarks/trust_by_place.py --seeds 10-29 --practice-runs 5 --tracks paper --out /tmp/tbp5
+    python benchmarks/trust_by_place.py --seeds 10-29 --tracks paper --alt-utility --out /tmp/tbpu
+    python benchmarks/trust_by_place.py --seeds 10-19 --tracks paper --rules local --local 100,0.1,0.1 --out /tmp/s1
+
+``--alt-utility``: the rules learn from success alone (u = 1[success]; local's credit from failures alone),
+not the reward the ground truth ranks by.  ``--local ETA,GAMMA,H`` / ``--softmax ETA,GAMMA``: other
+parameters for those rules (the sensitivity study).  ``--curves FILE``: the learning curves as a figure.
+
+Rows: the rules paper, softmax-mean, exp3-task, local, explore-commit (each practising 23 runs from equal
+weights in its own selection) and the method leave-one-out (static weights, per step).  Each is deployed
+sampled (its own selection, gamma 0) and greedy (the most probable source at each draw); the primary
+comparator is equal weights per step.  Differences are paired over seeds (95% t interval); a difference
+said to be "none" must pass a TOST at the stated margin.  Every seed's results are saved as JSON in --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from dwl_cli.app.scenarios import run_scenario
+from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.practice import Update
+from dwl_cli.core.selection import SourceSelection
+from dwl_cli.core.stats import count_text, paired, tost, wilson
+from dwl_cli.core.track import Track
+from dwl_cli.core.weighing import METHODS
+from dwl_cli.io.loaders import load_profile, load_track
+
+RULES = ["paper", "softmax-mean", "exp3-task", "local", "explore-commit"]
+SCENARIOS = ("teachers", "corrupted", "regional", "complement")
+MARGIN = 0.005
+
+
+def seeds_of(text: str) -> list[int]:
+    lo, _, hi = text.partition("-")
+    return list(range(int(lo), int(hi or lo) + 1))
+
+
+def table(per_seed: list[dict], scenario: str, track: str) -> str:
+    eq = [s["ground_truth"]["equal"]["step"]["reward"] for s in per_seed]
+    eq_succ = [s["ground_truth"]["equal"]["step"]["success_rate"] for s in per_seed]
+    n = len(per_seed)
+    lines = [f"### {track} / {scenario} ({n} seeds)", "",
+             f"Equal weights per step (the primary baseline): reward {np.mean(eq):.3f}, success {np.mean(eq_succ):.2f}.", "",
+             "Ground truth (each source alone, 50 runs per seed; success with its Wilson 95% interval over all runs):", ""]
+    for name in per_seed[0]["sources"]:
+        succ = [s["ground_truth"]["single"][name]["success_rate"] for s in per_seed]
+        rew = [s["ground_truth"]["single"][name]["reward"] for s in per_seed]
+        k = int(round(sum(succ) * 50))
+        lo, hi = wilson(k, 50 * n)
+        best = sum(s["ground_truth"]["ranking"][0] == name for s in per_seed)
+        lines.append(f"- {name}: success {np.mean(succ):.2f} [{lo:.2f}, {hi:.2f}], reward {np.mean(rew):.3f}, best in {best}/{n} seeds")
+    lines += ["", "| row | deploy | reward | success | reward - equal per step [95% CI] | wins/ties/losses | TOST p (±0.005) |",
+              "|---|---|---|---|---|---|---|"]
+    rows = [("rules", r) for r in RULES] + [("methods", m) for m in sorted({m for s in per_seed for m in s.get("methods", {})})]
+    for group, name in rows:
+        res = [s[group][name] for s in per_seed if name in s.get(group, {}) and "skipped" not in s[group][name]]
+        if len(res) < n:
+            lines.append(f"| {name} | - | skipped | | | | |")
+            continue
+        for deploy, key in (("sampled", "learned"), ("greedy", "learned_greedy")):
+            if group == "methods" and deploy == "greedy":
+                key = "learned_greedy"
+            r = [x[key]["reward"] for x in res]
+            sc = [x[key]["success_rate"] for x in res]
+            pc = paired(r, eq, 1.0)
+            lines.append(f"| {name} | {deploy} ({res[0].get('select', 'step')}) | {np.mean(r):.3f} | {np.mean(sc):.2f} | "
+                         f"{pc.mean:+.4f} [{pc.ci_low:+.4f}, {pc.ci_high:+.4f}] | {pc.wins}/{pc.ties}/{pc.losses} | "
+                         f"{tost(r, eq, MARGIN):.3f} |")
+    never = {r: sum(len({d for d in s["rules"][r].get("practice_drivers", []) if d}) < len(s["sources"]) for s in per_seed)
+             for r in ("softmax-mean", "exp3-task", "explore-commit") if r in RULES}
+    lines += ["", "Seeds in which a run rule never tried some source: " +
+              ", ".join(f"{r} {count_text(k, n)}" for r, k in never.items()), ""]
+    return "\n".join(lines)
+
+
+def curves(per_seed: list[dict], scenario: str, track: str) -> tuple[str, dict]:
+    """The practice rewards by run (mean and 95% CI over seeds) and the cumulative regret against the best single
+    source of each seed, per run rule."""
+    n = len(per_seed)
+    best = np.array([max(v["reward"] for v in s["ground_truth"]["single"].values()) for s in per_seed])
+    lines = [f"Practice (learning curves, {track} / {scenario}): mean practice reward at runs 1, 5, 10 and the last, and "
+             "the cumulative regret against each seed's best single source (its reward minus the run's, summed), 95% t CI "
+             "over seeds.", "", "| rule | run 1 | run 5 | run 10 | last run | regret after 5 | regret at the end |",
+             "|---|---|---|---|---|---|---|"]
+    data = {}
+    for rule in RULES:
+        rs = [s["rules"][rule]["practice_rewards"] for s in per_seed if rule in s.get("rules", {})]
+        if len(rs) < n:
+            continue
+        r = np.array(rs)
+        regret = np.cumsum(best[:, None] - r, axis=1)
+        data[rule] = (r, regret)
+        cell = lambda x: "{:.3f} [{:.3f}, {:.3f}]".format(*mean_and_ci(x))  # noqa: E731
+        at = [j for j in (0, 4, 9) if j < r.shape[1]]
+        lines.append(f"| {rule} | " + " | ".join(cell(r[:, j]) for j in at) + " | " * (3 - len(at)) +
+                     f" | {cell(r[:, -1])} | {cell(regret[:, min(4, r.shape[1] - 1)])} | {cell(regret[:, -1])} |")
+    return "\n".join(lines + [""]), data
+
+
+def mean_and_ci(x) -> tuple[float, float, float]:
+    x = np.asarray(x, dtype=float)
+    m = float(x.mean())
+    if len(x) < 2 or x.std() == 0:
+        return m, m, m
+    from scipy import stats
+    h = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
+    return m, m - h, m + h
+
+
+def plot_curves(all_curves: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    keys = list(all_curves)
+    fig, axes = plt.subplots(2, len(keys), figsize=(3.2 * len(keys), 5.5), squeeze=False)
+    for c, key in enumerate(keys):
+        for rule, (r, regret) in all_curves[key].items():
+            x = np.arange(1, r.shape[1] + 1)
+            for row, y in enumerate((r, regret)):
+                m = y.mean(axis=0)
+                h = 1.96 * y.std(axis=0, ddof=1) / np.sqrt(len(y))
+                axes[row, c].plot(x, m, label=rule)
+                axes[row, c].fill_between(x, m - h, m + h, alpha=0.2)
+        axes[0, c].set_title(key, fontsize=9)
+        axes[1, c].set_xlabel("practice run")
+    axes[0, 0].set_ylabel("practice reward")
+    axes[1, 0].set_ylabel("cumulative regret vs best source")
+    axes[0, -1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", default="10-29")
+    ap.add_argument("--tracks", default="paper,paper-mirrored,chicane")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--practice-runs", type=int, default=23)
+    ap.add_argument("--eval-runs", type=int, default=50)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--rules", default=",".join(RULES))  # the rows (RULES becomes them)
+    ap.add_argument("--methods", default="leave-one-out")
+    ap.add_argument("--alt-utility", action="store_true")
+    ap.add_argument("--local", default=None, help="ETA,GAMMA,H of the local rule")
+    ap.add_argument("--softmax", default=None, help="ETA,GAMMA of softmax-mean")
+    ap.add_argument("--curves", type=Path, default=None)
+    a = ap.parse_args()
+    a.out.mkdir(parents=True, exist_ok=True)
+    robot = RobotConfig()
+    teachers = {n: load_profile(n) for n in ("expert", "novice", "sloppy")}
+    if a.alt_utility:
+        from dwl_cli.core.rules import base, local
+        base.UTILITY_REWARD, local.SPEED_CREDIT = 0.0, 0.0
+    updates = []
+    for r in a.rules.split(","):
+        if r == "local" and a.local:
+            eta, gamma, h = map(float, a.local.split(","))
+            from dwl_cli.core.rules import local
+            local.TRUST_BANDWIDTH = h
+            updates.append(Update(r, eta, selection=SourceSelection(1, gamma)))
+        elif r == "softmax-mean" and a.softmax:
+            eta, gamma = map(float, a.softmax.split(","))
+            updates.append(Update(r, eta, selection=SourceSelection(0, gamma)))
+        else:
+            updates.append(Update(r))
+    RULES[:] = a.rules.split(",")
+    methods = [METHODS[m] for m in a.methods.split(",") if m]
+    report, all_curves = [], {}
+    for tn in a.tracks.split(","):
+        track = Track(load_track(tn))
+        for sc in a.scenarios.split(","):
+            f = a.out / f"{tn}-{sc}.json"
+            if f.exists():
+                per_seed = json.loads(f.read_text())
+            else:
+                per_seed = run_scenario(sc, seeds_of(a.seeds), track, robot, updates, teachers=teachers,
+                                        good_teacher="expert", bandwidth="auto", practice_runs=a.practice_runs,
+                                        eval_runs=a.eval_runs, methods=methods)
+                f.write_text(json.dumps(per_seed, default=lambda o: None))
+            text, all_curves[f"{tn} / {sc}"] = curves(per_seed, sc, tn)
+            report += [table(per_seed, sc, tn), text]
+            print(report[-2], report[-1], sep="\n", flush=True)
+    (a.out / "report.md").write_text("\n".join(report))
+    if a.curves:
+        plot_curves(all_curves, a.curves)
+
+
+if __name__ == "__main__":
+    main()
