@@ -3,10 +3,10 @@
     python benchmarks/trust_by_place.py --seeds 10-29 --out /tmp/tbp            # the held-out table
     python benchmarks/trust_by_place.py --seeds 10-29 --practice-runs 5 --tracks paper --out /tmp/tbp5
     python benchmarks/trust_by_place.py --seeds 10-29 --tracks paper --alt-utility --out /tmp/tbpu
-    python benchmarks/trust_by_place.py --seeds 10-19 --tracks paper --rules local --local 100,0.1,0.1 --out /tmp/s1
+    python benchmarks/trust_by_place.py --seeds 10-19 --tracks paper --rules local --local 10,100,0.1,0.2 --out /tmp/s1
 
 ``--alt-utility``: the rules learn from success alone (u = 1[success]; local's credit from failures alone),
-not the reward the ground truth ranks by.  ``--local ETA,GAMMA,H`` / ``--softmax ETA,GAMMA``: other
+not the reward the ground truth ranks by.  ``--local HOLD,ETA,GAMMA,H`` / ``--softmax ETA,GAMMA``: other
 parameters for those rules (the sensitivity study).  ``--curves FILE``: the learning curves as a figure.
 
 Rows: the rules paper, softmax-mean, exp3-task, local, explore-commit (each practising 23 runs from equal
@@ -149,7 +149,7 @@ def main() -> None:
     ap.add_argument("--rules", default=",".join(RULES))  # the rows (RULES becomes them)
     ap.add_argument("--methods", default="leave-one-out")
     ap.add_argument("--alt-utility", action="store_true")
-    ap.add_argument("--local", default=None, help="ETA,GAMMA,H of the local rule")
+    ap.add_argument("--local", default=None, help="HOLD,ETA,GAMMA,H of the local rule")
     ap.add_argument("--softmax", default=None, help="ETA,GAMMA of softmax-mean")
     ap.add_argument("--curves", type=Path, default=None)
     a = ap.parse_args()
@@ -162,10 +162,10 @@ def main() -> None:
     updates = []
     for r in a.rules.split(","):
         if r == "local" and a.local:
-            eta, gamma, h = map(float, a.local.split(","))
+            hold, eta, gamma, h = map(float, a.local.split(","))
             from dwl_cli.core.rules import local
             local.TRUST_BANDWIDTH = h
-            updates.append(Update(r, eta, selection=SourceSelection(1, gamma)))
+            updates.append(Update(r, eta, selection=SourceSelection(int(hold), gamma)))
         elif r == "softmax-mean" and a.softmax:
             eta, gamma = map(float, a.softmax.split(","))
             updates.append(Update(r, eta, selection=SourceSelection(0, gamma)))

@@ -143,3 +143,17 @@ def test_local_practice_is_recorded_recomputed_by_check_and_deployed(tmp_path):
     assert "3 weight updates recomputed" in dwl("check", "--store", str(s)).output
     ev = dwl("evaluate", "--store", str(s), "--runs", "2", "--json")
     assert ev.exit_code == 0, ev.output
+
+
+def test_evaluate_deploys_greedy_or_sampled_and_refuses_anything_else(tmp_path):
+    (tmp_path / "short.toml").write_text(SHORT_TRACK)
+    s = tmp_path / "s"
+    assert dwl("demonstrate", "--store", str(s), "--track", str(tmp_path / "short.toml"), "--runs", "1").exit_code == 0
+    assert dwl("practice", "--store", str(s), "--runs", "1", "--advisor", "scripted").exit_code == 0
+    greedy = dwl("evaluate", "--store", str(s), "--runs", "2", "--deploy", "greedy", "--json")
+    assert greedy.exit_code == 0, greedy.output
+    with store.snapshot(s) as snap:
+        rec = snap.records("evaluation")[-1]
+    assert rec["deploy"] == "greedy"
+    from helpers import refused
+    refused(dwl("evaluate", "--store", str(s), "--deploy", "best"), "--deploy: expected one of sampled, greedy", "'best'")

@@ -87,7 +87,7 @@ def test_summary_json_holds_the_numbers_and_claims(single: dict):
                                    "bandwidth": "0.15", "scenario": "paper",
                                    "rules": ["paper", "softmax-mean"],
                                    "teachers": ["expert", "novice", "sloppy"], "good_teacher": "expert",
-                                   "scenario_eval_runs": 10, "select": None, "gamma": None, "methods": [], "force_methods": False}
+                                   "scenario_eval_runs": 50, "select": None, "gamma": None, "methods": [], "force_methods": False}
     (res,) = summary["results"]
     assert res["seed"] == 0 and len(res["practice"]) == 3
     claims = res["claims"]

@@ -66,6 +66,7 @@ def evaluate(
     track: str | None = None,
     seed: int = 0,
     select: str | None = None,
+    deploy: str = "sampled",
     workers: int = 1,
     scheduler: str | None = None,
     shard: str | None = None,
@@ -85,9 +86,12 @@ def evaluate(
     ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
     shard file is written instead of the record (:mod:`dwl_cli.io.shards`).  ``select`` (step,
     segment:N or run) says how the policy picks its source; by default as the store's weights were
-    learned (:func:`learned_selection`), without exploration.  ``progress(done, total)`` as the runs go on.
+    learned (:func:`learned_selection`), without exploration; ``deploy`` "greedy" takes the most probable
+    source at each draw instead of sampling it.  ``progress(done, total)`` as the runs go on.
     """
     check_count(runs, "--runs")
+    if deploy not in DEPLOY:
+        raise InputError(f"--deploy: expected one of {', '.join(DEPLOY)}, got '{deploy}'.")
     sh = parallel_options(workers, scheduler, shard, shard_out)
     # every part read from one snapshot: the weights record, the summary, how the weights were learned, the points
     with store.snapshot(path) as snap:
@@ -99,6 +103,7 @@ def evaluate(
             selection = check_selection(given[1].get("select", "step"))
         else:
             selection = learned_selection(snap)
+        selection = selection.deployed(deploy == "greedy")
         points = snap.all_points()
         with_data = [n for n, (o, _) in points.items() if len(o)]
         if not with_data:
@@ -129,12 +134,16 @@ def evaluate(
         if sh:
             params = {"seed": seed, "runs": runs, "track": to_json(test_track), "track_name": test_track.name,
                       "conditions": [{"name": c.name, "sources": list(c.sources), "weights": c.weights} for c in conds],
-                      "learned_log_weights": s.log_weights, "select": selection.label,
+                      "learned_log_weights": s.log_weights, "select": selection.label, "deploy": deploy,
                       **({"weights_record": used} if used else {})}
             per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
             return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
     return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout, selection.label,
-                            record, used)
+                            record, used, deploy)
+
+
+DEPLOY = ("sampled", "greedy")
+"""``--deploy``'s values: each draw sampled from p(z), or the most probable source."""
 
 
 def learned_selection(snap: store.Snapshot) -> SourceSelection:
@@ -167,10 +176,11 @@ def check_selection(text: str) -> SourceSelection:
 
 def _save_evaluation(path: Path, track_name: str, seed: int, runs: int, results: list[dict],
                      learned: dict[str, float], lock_timeout: float, select: str = "step", keep: bool = True,
-                     weights_record: dict | None = None) -> dict:
+                     weights_record: dict | None = None, deploy: str = "sampled") -> dict:
     """The evaluation record, kept in the store (its number in ``record``) unless not ``keep`` (``record`` None);
     ``weights_record``: the `dwl weigh` record executed, if one was."""
-    record = {"track": track_name, "seed": seed, "runs": runs, "select": select, "conditions": results,
+    record = {"track": track_name, "seed": seed, "runs": runs, "select": select,
+              **({"deploy": deploy} if deploy != "sampled" else {}), "conditions": results,
               "learned_log_weights": learned, **({"weights_record": weights_record} if weights_record else {})}
     if not keep:
         return {**record, "record": None}

@@ -37,6 +37,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
     try:
         if kind == "evaluation":
             record = {"track": p["track_name"], "seed": p["seed"], "runs": p["runs"], "select": p.get("select", "step"),
+                      **({"deploy": p["deploy"]} if p.get("deploy", "sampled") != "sampled" else {}),
                       "conditions": merge_evaluations([f.results for f in files]),
                       "learned_log_weights": p["learned_log_weights"],
                       **({"weights_record": p["weights_record"]} if "weights_record" in p else {})}

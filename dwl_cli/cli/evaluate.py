@@ -34,6 +34,8 @@ def command(
     seed: int = SeedOpt,
     select: Optional[str] = typer.Option(None, "--select", metavar="step|segment:N|run", show_default=False,
                                          help="When the policy draws its source (default: as the store's weights were learned (its last practice run), else step)."),
+    deploy: str = typer.Option("sampled", "--deploy", metavar="sampled|greedy",
+                               help="At each draw: sample the source from p(z), or take the most probable one."),
     workers: int = WorkersOpt,
     scheduler: Optional[str] = SchedulerOpt,
     shard: Optional[str] = ShardOpt,
@@ -51,7 +53,7 @@ def command(
 
     with progress_bar("evaluating", quiet) as bar:
         rec = evaluate(store, sources=sources, weights=weights, conditions=conditions, runs=runs, track=track, seed=seed,
-                       select=select, workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out,
+                       select=select, deploy=deploy, workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out,
                        lock_timeout=lock_timeout, record=record, progress=bar.progress)
     (show_shard if "shard_file" in rec else show_evaluation)(rec, as_json)
 

@@ -326,6 +326,8 @@ class DwlDriver:
     the paper's selection this draws exactly the numbers it always has.  ``lean``: between draws only
     the held source's prediction is computed, so that ``probs`` there is 1 for it and 0 elsewhere
     rather than p(z_t); the robots do exactly the same (for callers that use p only at the draws).
+    ``trust[b]``: robot b's state-dependent log-weights (``log_weights(z)``, :mod:`dwl_cli.core.rules.local`),
+    evaluated at each draw and kept until the next, in place of ``log_weights`` where a source has data.
     """
 
     _CHUNK = 256
@@ -334,6 +336,7 @@ class DwlDriver:
                  selection: SourceSelection = STEP, lean: bool = False, trust: Sequence[Any] | None = None):
         self.policy = policy
         self.trust = None if trust is None else list(trust)  # per robot: a state-dependent trust, or None
+        self._trust_lw = None if trust is None else np.zeros((len(rngs), len(policy.names)))
         self.selection = selection
         self.lean = lean
         B, m = len(rngs), len(policy.names)
@@ -365,8 +368,10 @@ class DwlDriver:
             self._p = np.concatenate([self._p, np.zeros_like(self._p)])
         u = self._u[ix, t % self._CHUNK]
         lw = self.log_weights[ix]
-        if self.trust is not None and (decide or not self.lean):
-            lw = self._trusted(rows, obs, lw)
+        if self.trust is not None:  # the state-dependent weights at the draw, kept until the next one
+            if decide:
+                self._trust_lw[ix] = self._trusted(rows, obs, lw)
+            lw = self._trust_lw[ix]
         greedy = decide and self.selection.greedy
         jit = compiled.kernels() if np.shape(obs)[-1] == 5 else None
         if jit is not None:  # the whole step in one compiled call: the same bits as the numpy path below

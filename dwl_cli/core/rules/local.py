@@ -39,7 +39,7 @@ BLAME_SECONDS = 2.0
 """A failure is blamed on the steps of the last this many seconds before it."""
 SPEED_CREDIT = 0.1
 """How much of a safe step's credit its speed decides (the rest: that no failure followed it)."""
-TRUST_BANDWIDTH = 0.1
+TRUST_BANDWIDTH = 0.2
 """The trust kernel's bandwidth on observations scaled to [0, 1]."""
 KAPPA = 1.0
 """The prior's weight, in points at distance 0."""
@@ -94,7 +94,7 @@ class Local:
 
     name = "local"
     summary = "trust by state: log w_i(z) = eta x kernel mean over z of the credits of the steps i drove"
-    eta = 30.0
+    eta = 300.0
     selection = SEGMENT
     per_run = False
     by_state = True
