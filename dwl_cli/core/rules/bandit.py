@@ -51,6 +51,15 @@ class RunRule:
             raise ValueError(f"the {self.name} rule credits the source that drove a whole run; it needs run "
                              f"selection, got {run.selection.label}")
 
+    def driven(self, log_weights: np.ndarray, run: RuleInput) -> tuple[np.ndarray, list[list[float]], np.ndarray]:
+        """(the sources with a finite log-weight (m',), per one of them the utilities u of the runs it drove, the u
+        of every run so far), the execution itself the newest; checks the selection."""
+        self.check(run)
+        outcomes = [*run.history, run.outcome]
+        u = np.array([o.utility for o in outcomes])
+        live = np.flatnonzero(np.isfinite(log_weights))
+        return live, [[x for x, o in zip(u, outcomes) if o.driver == run.names[j]] for j in live], u
+
 
 class SoftmaxMean(RunRule):
     """log w_i = eta * (mean u of the runs source i drove); an untried source: the mean u of all runs.
@@ -68,13 +77,9 @@ class SoftmaxMean(RunRule):
         lw = np.array(log_weights, dtype=float)
         if not len(run.chosen):
             return lw
-        self.check(run)
-        outcomes = [*run.history, run.outcome]
-        u = np.array([o.utility for o in outcomes])
-        drove = [o.driver for o in outcomes]
-        for j in np.flatnonzero(np.isfinite(lw)):
-            mine = [x for x, d in zip(u, drove) if d == run.names[j]]
-            lw[j] = run.eta * (np.mean(mine) if mine else u.mean())
+        live, mine, u = self.driven(lw, run)
+        for j, x in zip(live, mine):
+            lw[j] = run.eta * (np.mean(x) if x else u.mean())
         return lw
 
 

@@ -34,10 +34,7 @@ class ExploreCommit(RunRule):
         lw = np.array(log_weights, dtype=float)
         if not len(run.chosen):
             return lw
-        self.check(run)
-        outcomes = [*run.history, run.outcome]
-        live = np.flatnonzero(np.isfinite(lw))
-        tried = [[o.utility for o in outcomes if o.driver == run.names[j]] for j in live]
+        live, tried, _ = self.driven(lw, run)
         fewest = min(len(t) for t in tried)
         if fewest < TRIES:
             pick = next(j for j, t in zip(live, tried) if len(t) == fewest)
