@@ -7,6 +7,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dwl_cli import store
 from dwl_cli.core import benchmark as bench
@@ -19,7 +21,7 @@ from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.stats import tost
 from dwl_cli.core.track import Track
 from dwl_cli.io.loaders import load_profile, load_track
-from helpers import SHORT_TRACK, dwl
+from helpers import SHORT_TRACK, dwl, refused
 
 
 def test_step_credits_blame_the_last_seconds_before_a_failure():
@@ -155,5 +157,14 @@ def test_evaluate_deploys_greedy_or_sampled_and_refuses_anything_else(tmp_path):
     with store.snapshot(s) as snap:
         rec = snap.records("evaluation")[-1]
     assert rec["deploy"] == "greedy"
-    from helpers import refused
     refused(dwl("evaluate", "--store", str(s), "--deploy", "best"), "--deploy: expected one of sampled, greedy", "'best'")
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 30), st.integers(0, 2**31 - 1), st.floats(0.01, 1.0))
+def test_trust_stays_between_the_least_and_the_most_credit(n, seed, h):
+    rng = np.random.default_rng(seed)
+    z, chosen, credit = rng.random((n, 5)), rng.integers(0, 2, n), rng.random(n)
+    trust = local.place_trust(("a", "b"), [(z, chosen, credit)], eta=5.0, bandwidth=h)
+    lw = trust.log_weights(rng.random((7, 5))) / 5.0
+    assert np.all(lw >= credit.min() - 1e-12) and np.all(lw <= credit.max() + 1e-12)
