@@ -36,6 +36,8 @@ from dwl_cli.io.loaders import load_profile, load_track
 RULES = ["paper", "softmax-mean", "exp3-task", "local", "explore-commit"]
 SCENARIOS = ("teachers", "corrupted", "regional", "complement")
 MARGIN = 0.005
+NEW = "local"
+"""The rule every other row is compared with, paired over seeds."""
 
 
 def seeds_of(text: str) -> list[int]:
@@ -57,8 +59,10 @@ def table(per_seed: list[dict], scenario: str, track: str) -> str:
         lo, hi = wilson(k, 50 * n)
         best = sum(s["ground_truth"]["ranking"][0] == name for s in per_seed)
         lines.append(f"- {name}: success {np.mean(succ):.2f} [{lo:.2f}, {hi:.2f}], reward {np.mean(rew):.3f}, best in {best}/{n} seeds")
-    lines += ["", "| row | deploy | reward | success | reward - equal per step [95% CI] | wins/ties/losses | TOST p (±0.005) |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "| row | deploy | reward | success | reward - equal per step [95% CI] | wins/ties/losses | TOST p (±0.005) "
+              f"| {NEW} (sampled) - row [95% CI] |", "|---|---|---|---|---|---|---|---|"]
+    mine = ([s["rules"][NEW]["learned"]["reward"] for s in per_seed]
+            if all(NEW in s.get("rules", {}) for s in per_seed) else None)
     rows = [("rules", r) for r in RULES] + [("methods", m) for m in sorted({m for s in per_seed for m in s.get("methods", {})})]
     for group, name in rows:
         res = [s[group][name] for s in per_seed if name in s.get(group, {}) and "skipped" not in s[group][name]]
@@ -71,14 +75,83 @@ def table(per_seed: list[dict], scenario: str, track: str) -> str:
             r = [x[key]["reward"] for x in res]
             sc = [x[key]["success_rate"] for x in res]
             pc = paired(r, eq, 1.0)
+            vs = "-"
+            if mine is not None and not (name == NEW and deploy == "sampled"):
+                d = paired(mine, r, 1.0)
+                vs = f"{d.mean:+.4f} [{d.ci_low:+.4f}, {d.ci_high:+.4f}]"
             lines.append(f"| {name} | {deploy} ({res[0].get('select', 'step')}) | {np.mean(r):.3f} | {np.mean(sc):.2f} | "
                          f"{pc.mean:+.4f} [{pc.ci_low:+.4f}, {pc.ci_high:+.4f}] | {pc.wins}/{pc.ties}/{pc.losses} | "
-                         f"{tost(r, eq, MARGIN):.3f} |")
-    never = {r: sum(len({d for d in s["rules"][r].get("practice_drivers", []) if d}) < len(s["sources"]) for s in per_seed)
-             for r in ("softmax-mean", "exp3-task", "explore-commit") if r in RULES}
-    lines += ["", "Seeds in which a run rule never tried some source: " +
-              ", ".join(f"{r} {count_text(k, n)}" for r, k in never.items()), ""]
+                         f"{tost(r, eq, MARGIN):.3f} | {vs} |")
+    lines += ["", target_line(per_seed, scenario, rows)]
+    SUMMARY.append(summary_line(per_seed, scenario, track, rows))
+    never = {r: sum(len({d for d in s["rules"][r]["practice_drivers"] if d}) < len(s["sources"]) for s in per_seed)
+             for r in ("softmax-mean", "exp3-task", "explore-commit")
+             if all("practice_drivers" in s.get("rules", {}).get(r, {}) for s in per_seed)}
+    if never:
+        lines += ["", "Seeds in which a run rule never tried some source: " +
+                  ", ".join(f"{r} {count_text(k, n)}" for r, k in never.items())]
+    lines.append("")
     return "\n".join(lines)
+
+
+SUMMARY: list[str] = []
+"""One line per table: the summary.md beside report.md."""
+
+
+def summary_line(per_seed: list[dict], scenario: str, track: str, rows: list[tuple[str, str]]) -> str:
+    """track | scenario | equal per step | the best other row | NEW sampled | NEW - best [CI] | NEW success | target."""
+    n = len(per_seed)
+    eq = [s["ground_truth"]["equal"]["step"]["reward"] for s in per_seed]
+    if not all(NEW in s.get("rules", {}) for s in per_seed):
+        return ""
+    mine = [s["rules"][NEW]["learned"]["reward"] for s in per_seed]
+    others = {"equal per step": eq}
+    for group, name in rows:
+        res = [s[group][name] for s in per_seed if name in s.get(group, {}) and "skipped" not in s[group][name]]
+        if len(res) == n and name != NEW and not res[0].get("oracle"):
+            for deploy, key in (("sampled", "learned"), ("greedy", "learned_greedy")):
+                others[f"{name} {deploy}"] = [x[key]["reward"] for x in res]
+    best = max(others, key=lambda k: np.mean(others[k]))
+    d = paired(mine, others[best], 1.0)
+    succ = np.mean([s["rules"][NEW]["learned"]["success_rate"] for s in per_seed])
+    verdict = "met" if ": met" in target_line(per_seed, scenario, rows) else "NOT met"
+    if scenario == "complement" and "success" in target_line(per_seed, scenario, rows):
+        verdict += "; success " + ("met" if "(target >= 0.9: met)" in target_line(per_seed, scenario, rows) else "NOT met")
+    return (f"| {track} | {scenario} | {np.mean(eq):.3f} | {best} {np.mean(others[best]):.3f} | {np.mean(mine):.3f} | "
+            f"{d.mean:+.4f} [{d.ci_low:+.4f}, {d.ci_high:+.4f}] | {succ:.2f} | {verdict} |")
+
+
+def target_line(per_seed: list[dict], scenario: str, rows: list[tuple[str, str]]) -> str:
+    """Issue 28's target for the new rule (sampled, its default) in this scenario, against every other rule's or
+    method's row (sampled and greedy) and equal weights per step."""
+    n = len(per_seed)
+    if not all(NEW in s.get("rules", {}) for s in per_seed):
+        return ""
+    mine = [s["rules"][NEW]["learned"]["reward"] for s in per_seed]
+    others = {}
+    for group, name in rows:
+        res = [s[group][name] for s in per_seed if name in s.get(group, {}) and "skipped" not in s[group][name]]
+        if len(res) < n or res[0].get("oracle"):
+            continue
+        for deploy, key in (("sampled", "learned"), ("greedy", "learned_greedy")):
+            if name != NEW:  # the rule's own other deployment is not another row
+                others[f"{name} {deploy}"] = [x[key]["reward"] for x in res]
+    others["equal per step"] = [s["ground_truth"]["equal"]["step"]["reward"] for s in per_seed]
+    best = max(others, key=lambda k: np.mean(others[k]))
+    d = paired(mine, others[best], 1.0)
+    if scenario in ("regional", "complement"):
+        worst = min((paired(mine, v, 1.0) for v in others.values()), key=lambda x: x.ci_low)
+        ok = worst.ci_low > 0
+        text = (f"Target ({scenario}): {NEW} above every other row, paired 95% CI above 0: "
+                f"{'met' if ok else 'NOT met'} (closest: {best}, {d.mean:+.4f} [{d.ci_low:+.4f}, {d.ci_high:+.4f}]; "
+                f"smallest lower bound {worst.ci_low:+.4f})")
+        if scenario == "complement":
+            succ = float(np.mean([s["rules"][NEW]["learned"]["success_rate"] for s in per_seed]))
+            text += f"; success {succ:.2f} (target >= 0.9: {'met' if succ >= 0.9 else 'NOT met'})"
+        return text + "."
+    ok = d.ci_low > -MARGIN
+    return (f"Target ({scenario}): {NEW} not worse than the best other row by more than {MARGIN}: "
+            f"{'met' if ok else 'NOT met'} (best row: {best}; {NEW} - it {d.mean:+.4f} [{d.ci_low:+.4f}, {d.ci_high:+.4f}]).")
 
 
 def curves(per_seed: list[dict], scenario: str, track: str) -> tuple[str, dict]:
@@ -152,6 +225,8 @@ def main() -> None:
     ap.add_argument("--local", default=None, help="HOLD,ETA,GAMMA,H of the local rule")
     ap.add_argument("--softmax", default=None, help="ETA,GAMMA of softmax-mean")
     ap.add_argument("--curves", type=Path, default=None)
+    ap.add_argument("--from-reproduce", type=Path, nargs="*", default=[],
+                    help="summary.json of `dwl reproduce --scenario paper` runs: their paper scenario's table too")
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     robot = RobotConfig()
@@ -188,7 +263,17 @@ def main() -> None:
             text, all_curves[f"{tn} / {sc}"] = curves(per_seed, sc, tn)
             report += [table(per_seed, sc, tn), text]
             print(report[-2], report[-1], sep="\n", flush=True)
+    for f in a.from_reproduce:
+        summary = json.loads(f.read_text())
+        per_seed = [r["scenarios"]["paper"] for r in summary["results"]]
+        tn = summary["settings"]["track"]
+        text, all_curves[f"{tn} / paper"] = "", {}
+        report += [table(per_seed, "paper", tn)]
+        print(report[-1], flush=True)
     (a.out / "report.md").write_text("\n".join(report))
+    (a.out / "summary.md").write_text("\n".join([
+        f"| track | scenario | equal per step | best other row | {NEW} (sampled) | {NEW} - best other [95% CI] | "
+        f"{NEW} success | target |", "|---|---|---|---|---|---|---|---|", *SUMMARY]) + "\n")
     if a.curves:
         plot_curves(all_curves, a.curves)
 

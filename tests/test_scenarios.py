@@ -31,13 +31,16 @@ def benchmarked(tmp_path_factory) -> Path:
 @pytest.mark.slow
 def test_all_scenarios_go_to_summary_rules_and_report(benchmarked: Path):
     s = json.loads((benchmarked / "summary.json").read_text())
-    assert list(s["scenarios"]) == ["paper", "teachers", "corrupted"] and list(s["rules"]) == ["paper", "softmax-mean"]
+    assert list(s["scenarios"]) == ["paper", "teachers", "corrupted", "regional", "complement"] and list(s["rules"]) == ["paper", "softmax-mean"]
     for by_scenario in s["rules"].values():
-        assert list(by_scenario) == ["paper", "teachers", "corrupted"]
+        assert list(by_scenario) == ["paper", "teachers", "corrupted", "regional", "complement"]
         for st in by_scenario.values():
             assert st["n_seeds"] == 2 and {"rho", "worst_lowest", "best_highest", "d_reward", "d_success", "gap"} <= set(st)
             assert st["d_reward"]["ci_low"] <= st["d_reward"]["mean"] <= st["d_reward"]["ci_high"]
             assert {"d_reward_step", "d_reward_vs_step_equal", "d_success_vs_step_equal"} <= set(st)
+            for deployed in (st["deployed_sampled"], st["deployed_greedy"]):  # against the paper's policy, with a TOST
+                assert 0 <= deployed["tost_p"] <= 1 and deployed["vs_step_equal"]["n"] == 2
+            assert sum(st["rho_values"].values()) == 2  # rho as the seeds at each value
         assert 0 <= by_scenario["paper"]["chance"] <= 1 and "ranking_agreement" in by_scenario["paper"]
     assert s["rules"]["softmax-mean"]["teachers"]["select"] == "run" and s["rules"]["paper"]["teachers"]["select"] == "step"
     gt = s["scenarios"]["teachers"]["ground_truth"]
@@ -45,11 +48,14 @@ def test_all_scenarios_go_to_summary_rules_and_report(benchmarked: Path):
     assert sum(g["worst_in"] for n, g in gt.items() if n in ("expert", "novice", "sloppy")) == 2
     seed0 = s["results"][0]["scenarios"]["corrupted"]
     assert seed0["sources"] == ["G", "X"] and seed0["bandwidth"] == 0.05
+    assert s["results"][0]["scenarios"]["regional"]["sources"] == ["X", "S"]
+    assert s["results"][0]["scenarios"]["complement"]["sources"] == ["A", "B"]
+    assert s["scenarios"]["regional"]["ground_truth"]["X"]["runs"] == 2 * 2  # 2 test runs on each of 2 seeds
     assert seed0["rules"]["softmax-mean"]["practice_drivers"][0] in ("G", "X")
     text = (benchmarked / "report.md").read_text()
     for fragment in ("## Which source to trust", "### Scenario `teachers`", "### Scenario `corrupted`",
-                     "| `softmax-mean` | run |", "ranking agreement (chance)",
-                     "vs the paper's policy"):
+                     "### Scenario `regional`", "### Scenario `complement`",
+                     "| `softmax-mean` | run |", "ranking agreement (chance)", "(the primary baseline)", "TOST p"):
         assert fragment in text
     assert (benchmarked / "seed-0" / "store").is_dir()  # the paper scenario's stores
 
@@ -76,14 +82,17 @@ def test_methods_sit_beside_the_rules_without_changing_a_rules_number(benchmarke
     without = json.loads((benchmarked / "summary.json").read_text())
     assert _without_cost(with_m["rules"]) == without["rules"] and with_m["scenarios"] == without["scenarios"]
     for a, b in zip(with_m["results"], without["results"]):
-        for sc in ("paper", "teachers", "corrupted"):
+        for sc in ("paper", "teachers", "corrupted", "regional", "complement"):
             assert _without_cost(a["scenarios"][sc]["rules"]) == b["scenarios"][sc]["rules"]
             assert a["scenarios"][sc]["ground_truth"] == b["scenarios"][sc]["ground_truth"]
     methods = with_m["methods"]
     assert list(methods) == ["uniform", "proportional", "best-single", "leave-one-out", "shapley", "sirius", "noise-em", "dwbc"]
     for name, by_sc in methods.items():
-        assert list(by_sc) == ["paper", "teachers", "corrupted"], name
+        assert list(by_sc) == ["paper", "teachers", "corrupted", "regional", "complement"], name
         for sc, st in by_sc.items():
+            if "skipped" in st:  # dwbc needs a trusted source; regional and complement have none
+                assert name == "dwbc" and sc in ("regional", "complement"), (name, sc)
+                continue
             assert st["n_seeds"] == 2 and st["select"] == "step" and {"rho", "worst_lowest", "d_reward", "gap"} <= set(st)
     corrupted = methods["best-single"]["corrupted"]
     assert corrupted["oracle"] and corrupted["best_highest"] == 2 and corrupted["cost"]["evaluation_runs"] == 2 * 2
