@@ -28,7 +28,7 @@ from dwl_cli.app.scenarios import run_scenario
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.practice import Update
 from dwl_cli.core.selection import SourceSelection
-from dwl_cli.core.stats import count_text, paired, tost, wilson
+from dwl_cli.core.stats import count_text, paired, tost
 from dwl_cli.core.track import Track
 from dwl_cli.core.weighing import METHODS
 from dwl_cli.io.loaders import load_profile, load_track
@@ -51,14 +51,14 @@ def table(per_seed: list[dict], scenario: str, track: str) -> str:
     n = len(per_seed)
     lines = [f"### {track} / {scenario} ({n} seeds)", "",
              f"Equal weights per step (the primary baseline): reward {np.mean(eq):.3f}, success {np.mean(eq_succ):.2f}.", "",
-             "Ground truth (each source alone, 50 runs per seed; success with its Wilson 95% interval over all runs):", ""]
+             "Ground truth (each source alone on every seed's test runs; success with its Wilson 95% interval over all runs):", ""]
     for name in per_seed[0]["sources"]:
         succ = [s["ground_truth"]["single"][name]["success_rate"] for s in per_seed]
         rew = [s["ground_truth"]["single"][name]["reward"] for s in per_seed]
-        k = int(round(sum(succ) * 50))
-        lo, hi = wilson(k, 50 * n)
+        runs = per_seed[0].get("eval_runs", 50)
+        k = int(round(sum(succ) * runs))
         best = sum(s["ground_truth"]["ranking"][0] == name for s in per_seed)
-        lines.append(f"- {name}: success {np.mean(succ):.2f} [{lo:.2f}, {hi:.2f}], reward {np.mean(rew):.3f}, best in {best}/{n} seeds")
+        lines.append(f"- {name}: success {count_text(k, runs * n)} of its runs, reward {np.mean(rew):.3f}, best in {best}/{n} seeds")
     lines += ["", "| row | deploy | reward | success | reward - equal per step [95% CI] | wins/ties/losses | TOST p (±0.005) "
               f"| {NEW} (sampled) - row [95% CI] |", "|---|---|---|---|---|---|---|---|"]
     mine = ([s["rules"][NEW]["learned"]["reward"] for s in per_seed]
@@ -189,26 +189,30 @@ def mean_and_ci(x) -> tuple[float, float, float]:
 
 
 def plot_curves(all_curves: dict, path: Path) -> None:
+    """Practice reward and cumulative regret by run: a column per scenario, two rows per track."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    keys = list(all_curves)
-    fig, axes = plt.subplots(2, len(keys), figsize=(3.2 * len(keys), 5.5), squeeze=False)
-    for c, key in enumerate(keys):
-        for rule, (r, regret) in all_curves[key].items():
+    tracks = list(dict.fromkeys(k.split(" / ")[0] for k in all_curves))
+    scens = list(dict.fromkeys(k.split(" / ")[1] for k in all_curves))
+    fig, axes = plt.subplots(2 * len(tracks), len(scens), figsize=(3.3 * len(scens), 2.4 * 2 * len(tracks)), squeeze=False)
+    for key, by_rule in all_curves.items():
+        t, sc = key.split(" / ")
+        r0, c = 2 * tracks.index(t), scens.index(sc)
+        for rule, (r, regret) in by_rule.items():
             x = np.arange(1, r.shape[1] + 1)
             for row, y in enumerate((r, regret)):
                 m = y.mean(axis=0)
                 h = 1.96 * y.std(axis=0, ddof=1) / np.sqrt(len(y))
-                axes[row, c].plot(x, m, label=rule)
-                axes[row, c].fill_between(x, m - h, m + h, alpha=0.2)
-        axes[0, c].set_title(key, fontsize=9)
-        axes[1, c].set_xlabel("practice run")
-    axes[0, 0].set_ylabel("practice reward")
-    axes[1, 0].set_ylabel("cumulative regret vs best source")
-    axes[0, -1].legend(fontsize=7)
+                axes[r0 + row, c].plot(x, m, label=rule, lw=1)
+                axes[r0 + row, c].fill_between(x, m - h, m + h, alpha=0.15)
+        axes[r0, c].set_title(key, fontsize=8)
+        axes[r0, c].set_ylabel("practice reward", fontsize=7)
+        axes[r0 + 1, c].set_ylabel("regret vs best source", fontsize=7)
+        axes[r0 + 1, c].set_xlabel("practice run", fontsize=7)
+    axes[0, -1].legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
 
 
 def main() -> None:

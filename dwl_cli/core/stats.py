@@ -133,9 +133,13 @@ def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def count_text(k: int, n: int) -> str:
-    """'k/n [lo, hi]': a count over ``n`` seeds (or runs) with the Wilson 95% interval of its rate."""
+    """'k/n [lo, hi]': a count over ``n`` seeds (or runs) with the Wilson 95% interval of its rate, with as many
+    decimals (2 or more) as it takes for the interval not to print as a point."""
     lo, hi = wilson(k, n)
-    return f"{k}/{n} [{lo:.2f}, {hi:.2f}]"
+    digits = 2
+    while digits < 6 and f"{lo:.{digits}f}" == f"{hi:.{digits}f}":
+        digits += 1
+    return f"{k}/{n} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 # ---------------------------------------------------------------- error bars of the figures
