@@ -255,7 +255,7 @@ def main() -> None:
     report, all_curves = [], {}
     for tn in a.tracks.split(","):
         track = Track(load_track(tn))
-        for sc in a.scenarios.split(","):
+        for sc in [x for x in a.scenarios.split(",") if x]:
             f = a.out / f"{tn}-{sc}.json"
             if f.exists():
                 per_seed = json.loads(f.read_text())
