@@ -168,3 +168,21 @@ def test_trust_stays_between_the_least_and_the_most_credit(n, seed, h):
     trust = local.place_trust(("a", "b"), [(z, chosen, credit)], eta=5.0, bandwidth=h)
     lw = trust.log_weights(rng.random((7, 5))) / 5.0
     assert np.all(lw >= credit.min() - 1e-12) and np.all(lw <= credit.max() + 1e-12)
+
+
+def test_check_names_a_recorded_credit_that_is_not_one(tmp_path):
+    from helpers import rewrite_log
+    (tmp_path / "short.toml").write_text(SHORT_TRACK)
+    s = tmp_path / "s"
+    assert dwl("demonstrate", "--store", str(s), "--track", str(tmp_path / "short.toml"), "--runs", "1").exit_code == 0
+    assert dwl("practice", "--store", str(s), "--runs", "1", "--update", "local").exit_code == 0
+    with store.snapshot(s) as snap:
+        version = snap.summary().version
+
+    def edit(entry):
+        for run in entry["runs"] if "runs" in entry else []:
+            if run.get("extra", {}).get("credit"):
+                run["extra"]["credit"] = "[[1, 2]"
+    rewrite_log(s, version, edit)
+    r = dwl("check", "--store", str(s))
+    assert r.exit_code == 1 and "recorded credit" in r.output, r.output

@@ -171,7 +171,11 @@ def _check_runs(p: Problems, snap: store.Snapshot, track: TrackConfig, robot: Ro
                     p.add(where, f"log_weights_after[{trace.source_names[i]}] is {after[i]!r}, but the "
                                  f"{rule} update of the stored trace gives {again[i]!r}")
                 practice.append((r.run_id, after, trace.source_names))
-            previous.append(r.history_entry())
+            try:
+                previous.append(r.history_entry())
+            except DwlError as e:  # a recorded credit that is not one: said, and the run's outcome kept without it
+                p.add(where, f"extra: {e}".split("; run `dwl check`")[0])
+                previous.append(RunOutcome(r.reward, r.outcome == "success", r.extra.get("driver") or None))
             rewards.append(r.reward)
         sound[r.run_id] = _Run(r.run_id, r.kind, ep.obs, ep.act)
     _check_poses(p, poses, _geometry(track))

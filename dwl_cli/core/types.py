@@ -11,6 +11,7 @@ import numpy as np
 
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.rules.base import RunOutcome
+from dwl_cli.core.values import BadValue
 
 Outcome = Literal["success", "out_of_bounds", "time_limit"]
 RunKind = Literal["demonstration", "practice", "evaluation", "relearn"]
@@ -104,7 +105,11 @@ class RunSummary:
 
     def history_entry(self) -> RunOutcome:
         """This run as a weight rule's history sees it (:class:`~dwl_cli.core.rules.RunOutcome`)."""
-        credit = tuple((str(n), float(c), int(k)) for n, c, k in json.loads(self.extra.get("credit", "[]")))
+        try:
+            credit = tuple((str(n), float(c), int(k)) for n, c, k in json.loads(self.extra.get("credit", "[]")))
+        except (TypeError, ValueError):
+            raise BadValue("credit", f"run {self.run_id}'s recorded credit {self.extra.get('credit')!r} is not a list of "
+                                     "[source, sum, steps]; run `dwl check` on the store.") from None
         return RunOutcome(self.reward, self.outcome == "success", self.extra.get("driver") or None, credit)
 
 
