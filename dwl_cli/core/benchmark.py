@@ -50,6 +50,7 @@ from dwl_cli.core.sim import BENCHMARK_RUNS
 from dwl_cli.core.stats import describe, paired, tost
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
+from dwl_cli.core.types import Episode
 from dwl_cli.core.values import BadValue
 from dwl_cli.core.weights import normalized_weights
 
@@ -71,7 +72,8 @@ FLAG_LEFT, FLAG_RIGHT = 1.0, 0.0
 
 
 # ---------------------------------------------------------------- scenarios
-def full_demonstration(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int, who: str = "teacher"):
+def full_demonstration(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int,
+                       who: str = "teacher") -> Episode:
     """The first of runs 0..FULL_RUN_TRIES-1 of ``profile`` on ``seed`` that completes the track (an Episode), so that
     every source covers the whole track; a :class:`BadValue` about ``who`` if none does."""
     for start in range(0, FULL_RUN_TRIES, 10):
