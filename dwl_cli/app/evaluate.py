@@ -162,9 +162,13 @@ def learned_trust(snap: store.Snapshot, s: store.StoreSummary, points: dict) -> 
     """The state-dependent trust the store's last practice rule learned (``local``), which its learned weights
     are executed with; None for any other rule (:func:`~dwl_cli.app.common.store_trust`)."""
     how = last_learning(snap)
-    if not how or not how["from"].startswith("practice") or how.get("rule") not in RULES:
+    if not how or not how["from"].startswith("practice") or not getattr(RULES.get(how.get("rule")), "by_state", False):
         return None
-    update = Update(how["rule"], float(how["eta"]), selection=SourceSelection(parse_hold(how["select"]), 0.0))
+    try:
+        update = Update(how["rule"], float(how["eta"]), selection=SourceSelection(parse_hold(how["select"]), 0.0))
+    except (DwlError, TypeError, ValueError):
+        raise InputError(f"{snap.path}: {how['from']} recorded eta {how.get('eta')!r} and select {how.get('select')!r}, "
+                         "which are not an update's; run `dwl check` on the store.") from None
     return store_trust(snap, s, update, tuple(points))
 
 
