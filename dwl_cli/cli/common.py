@@ -186,7 +186,7 @@ UpdateOpt = choice("paper", "--update", names=_rules, metavar="RULE",
                    help="Weight update rule: paper (Eq. 3-7, the reproduction), baseline, normalized, "
                         "softmax-mean (recommended: learns which source to trust), exp3-task, explore-commit (each source tried, then the best), "
                         "local (trust that depends on the state). `dwl reproduce --scenario all` compares them.")
-EtaOpt = typer.Option(None, "--eta", show_default=False, help="Learning rate of the weight update (default: the rule's own: 1 for paper, baseline and normalized, 30 for softmax-mean and local, 2 for exp3-task; explore-commit ignores it).")
+EtaOpt = typer.Option(None, "--eta", show_default=False, help="Learning rate of the weight update (default: the rule's own: 1 for paper, baseline and normalized, 30 for softmax-mean, 300 for local, 2 for exp3-task; explore-commit ignores it).")
 SelectOpt = typer.Option(None, "--select", metavar="step|segment:N|run", show_default=False,
                          help="When the policy draws the source that acts: every step (paper), every N steps, or once per run (default: the rule's own: run for softmax-mean, exp3-task and explore-commit, else step).")
 GammaOpt = typer.Option(None, "--gamma", show_default=False, help="Exp3 exploration mixed into each draw, in [0, 1) (default: the rule's own: 0.3 for softmax-mean and exp3-task, 0.1 for local, else 0).")

@@ -1,10 +1,10 @@
 """The ``local`` rule: trust that depends on the state, w_i(z), learned from practice.
 
-A source is drawn every ``segment:N`` steps (Exp3's gamma-mixing, as the run rules).  Each step of
-a practice run is credited to the source that drove it:
+A source is drawn at every step, as in the paper, with Exp3's gamma-mixing (``--select`` may hold it
+longer).  Each step of a practice run is credited to the source that drove it:
 
-    c_t = 0                          if the run left the track within BLAME_SECONDS after step t
-    c_t = (1 + v_t / v_max) / 2      otherwise (v_t the executed speed)
+    c_t = 0                                  if the run left the track within BLAME_SECONDS after step t
+    c_t = 1 - SPEED_CREDIT (1 - v_t / v_max)  otherwise (v_t the executed speed)
 
 so blame for a failure goes to the sources that drove in the seconds before it (the blame window
 of a contextual bandit; Lu, Pál & Pál 2010, "Contextual multi-armed bandits", AISTATS, and the
@@ -46,7 +46,7 @@ KAPPA = 1.0
 PRIOR = 0.5
 """The mean credit before any step."""
 SEGMENT = SourceSelection(hold=1, gamma=0.1)
-"""The rule's default selection: a source drawn every 10 steps, gamma 0.2."""
+"""The rule's default selection: a source drawn at every step, gamma 0.1."""
 
 
 def step_credits(speed: np.ndarray, failed: bool, dt: float, v_max: float) -> np.ndarray:
@@ -89,7 +89,7 @@ class Local:
     """log w_i = eta * ḡ_i, the global part of the state-dependent trust (module docstring).
 
     Reads each run's credits (``run.credit`` and ``run.history[j].credit``: (name, sum, steps)); any
-    selection is accepted (a segment of N steps by default, :data:`SEGMENT`).
+    selection is accepted (per step by default, :data:`SEGMENT`).
     """
 
     name = "local"
