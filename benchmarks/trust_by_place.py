@@ -98,19 +98,25 @@ SUMMARY: list[str] = []
 """One line per table: the summary.md beside report.md."""
 
 
-def summary_line(per_seed: list[dict], scenario: str, track: str, rows: list[tuple[str, str]]) -> str:
-    """track | scenario | equal per step | the best other row | NEW sampled | NEW - best [CI] | NEW success | target."""
-    n = len(per_seed)
-    eq = [s["ground_truth"]["equal"]["step"]["reward"] for s in per_seed]
-    if not all(NEW in s.get("rules", {}) for s in per_seed):
-        return ""
-    mine = [s["rules"][NEW]["learned"]["reward"] for s in per_seed]
-    others = {"equal per step": eq}
+def other_rows(per_seed: list[dict], rows: list[tuple[str, str]]) -> dict[str, list[float]]:
+    """Every other rule's or method's reward per seed (sampled and greedy; not NEW's, nor an oracle's), and
+    equal weights per step."""
+    n, others = len(per_seed), {"equal per step": [s["ground_truth"]["equal"]["step"]["reward"] for s in per_seed]}
     for group, name in rows:
         res = [s[group][name] for s in per_seed if name in s.get(group, {}) and "skipped" not in s[group][name]]
         if len(res) == n and name != NEW and not res[0].get("oracle"):
             for deploy, key in (("sampled", "learned"), ("greedy", "learned_greedy")):
                 others[f"{name} {deploy}"] = [x[key]["reward"] for x in res]
+    return others
+
+
+def summary_line(per_seed: list[dict], scenario: str, track: str, rows: list[tuple[str, str]]) -> str:
+    """track | scenario | equal per step | the best other row | NEW sampled | NEW - best [CI] | NEW success | target."""
+    eq = [s["ground_truth"]["equal"]["step"]["reward"] for s in per_seed]
+    if not all(NEW in s.get("rules", {}) for s in per_seed):
+        return ""
+    mine = [s["rules"][NEW]["learned"]["reward"] for s in per_seed]
+    others = other_rows(per_seed, rows)
     best = max(others, key=lambda k: np.mean(others[k]))
     d = paired(mine, others[best], 1.0)
     succ = np.mean([s["rules"][NEW]["learned"]["success_rate"] for s in per_seed])
@@ -124,19 +130,10 @@ def summary_line(per_seed: list[dict], scenario: str, track: str, rows: list[tup
 def target_line(per_seed: list[dict], scenario: str, rows: list[tuple[str, str]]) -> str:
     """Issue 28's target for the new rule (sampled, its default) in this scenario, against every other rule's or
     method's row (sampled and greedy) and equal weights per step."""
-    n = len(per_seed)
     if not all(NEW in s.get("rules", {}) for s in per_seed):
         return ""
     mine = [s["rules"][NEW]["learned"]["reward"] for s in per_seed]
-    others = {}
-    for group, name in rows:
-        res = [s[group][name] for s in per_seed if name in s.get(group, {}) and "skipped" not in s[group][name]]
-        if len(res) < n or res[0].get("oracle"):
-            continue
-        for deploy, key in (("sampled", "learned"), ("greedy", "learned_greedy")):
-            if name != NEW:  # the rule's own other deployment is not another row
-                others[f"{name} {deploy}"] = [x[key]["reward"] for x in res]
-    others["equal per step"] = [s["ground_truth"]["equal"]["step"]["reward"] for s in per_seed]
+    others = other_rows(per_seed, rows)
     best = max(others, key=lambda k: np.mean(others[k]))
     d = paired(mine, others[best], 1.0)
     if scenario in ("regional", "complement"):

@@ -337,6 +337,10 @@ class DwlDriver:
         self.policy = policy
         self.trust = None if trust is None else list(trust)  # per robot: a state-dependent trust, or None
         self._trust_lw = None if trust is None else np.zeros((len(rngs), len(policy.names)))
+        # per robot, the index of its trust among the distinct ones (-1: none): grouped once, not at every draw
+        self._trusts = list({id(x): x for x in self.trust or () if x is not None}.values())
+        index = {id(x): k for k, x in enumerate(self._trusts)}
+        self._group = np.array([index.get(id(x), -1) for x in self.trust or ()], dtype=np.int64)
         self.selection = selection
         self.lean = lean
         B, m = len(rngs), len(policy.names)
@@ -409,10 +413,10 @@ class DwlDriver:
         """The log-weights (len(rows), m) at these observations: each robot's trust's where it has one."""
         z = scale(np.atleast_2d(obs), self.policy.config)
         out = np.array(lw, dtype=float)
-        trusts = [self.trust[b] for b in rows]
-        for tr in {id(x): x for x in trusts if x is not None}.values():
-            sel = np.flatnonzero([x is tr for x in trusts])
-            out[sel] = np.where(np.isfinite(lw[sel]), tr.log_weights(z[sel]), -np.inf)
+        group = self._group[rows]
+        for k in np.unique(group[group >= 0]):
+            sel = np.flatnonzero(group == k)
+            out[sel] = np.where(np.isfinite(lw[sel]), self._trusts[k].log_weights(z[sel]), -np.inf)
         return out
 
     @property

@@ -68,18 +68,21 @@ class Update:
                 "gamma": repr(self.selection.gamma)}
 
 
+def episode_credits(ep: Episode, robot: RobotConfig) -> np.ndarray:
+    """c (k,) of an episode's k steps (:func:`~dwl_cli.core.rules.local.step_credits`: blamed if it left the track)."""
+    return step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max)
+
+
 def run_credit(execution: Execution, names: Sequence[str], robot: RobotConfig) -> tuple[tuple[str, float, int], ...]:
     """Its steps' credits per source that drove one, (name, sum, steps) (:func:`~dwl_cli.core.rules.local.step_credits`)."""
-    ep = execution.episode
-    c = step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max)
-    return credit_sums(execution.chosen, c, names)
+    return credit_sums(execution.chosen, episode_credits(execution.episode, robot), names)
 
 
 def run_steps(execution: Execution, config: PolicyConfig, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """What a state-dependent trust learns from an execution of k steps: scaled obs (k, 5), chosen (k,), credits (k,)."""
     ep = execution.episode
     return (scale(ep.obs, config), np.asarray(execution.chosen),
-            step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max))
+            episode_credits(ep, robot))
 
 
 def trace_steps(trace: RunTrace, names: Sequence[str], config: PolicyConfig,
@@ -89,7 +92,7 @@ def trace_steps(trace: RunTrace, names: Sequence[str], config: PolicyConfig,
     where = {n: i for i, n in enumerate(names)}
     index = np.array([where.get(n, -1) for n in trace.source_names], dtype=np.int64)
     chosen = index[np.asarray(trace.chosen, dtype=np.int64)] if len(trace.source_names) else np.zeros(0, np.int64)
-    return (scale(ep.obs, config), chosen, step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max))
+    return scale(ep.obs, config), chosen, episode_credits(ep, robot)
 
 
 def credit_record(update: Update, credit: Sequence[tuple[str, float, int]]) -> dict[str, str]:
