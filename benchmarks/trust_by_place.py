@@ -110,19 +110,25 @@ def other_rows(per_seed: list[dict], rows: list[tuple[str, str]]) -> dict[str, l
     return others
 
 
-def summary_line(per_seed: list[dict], scenario: str, track: str, rows: list[tuple[str, str]]) -> str:
-    """track | scenario | equal per step | the best other row | NEW sampled | NEW - best [CI] | NEW success | target."""
-    eq = [s["ground_truth"]["equal"]["step"]["reward"] for s in per_seed]
-    if not all(NEW in s.get("rules", {}) for s in per_seed):
-        return ""
+def best_other(per_seed: list[dict], rows: list[tuple[str, str]]):
+    """(NEW's sampled rewards, :func:`other_rows`, the best of them by mean, NEW minus it paired over seeds)."""
     mine = [s["rules"][NEW]["learned"]["reward"] for s in per_seed]
     others = other_rows(per_seed, rows)
     best = max(others, key=lambda k: np.mean(others[k]))
-    d = paired(mine, others[best], 1.0)
+    return mine, others, best, paired(mine, others[best], 1.0)
+
+
+def summary_line(per_seed: list[dict], scenario: str, track: str, rows: list[tuple[str, str]]) -> str:
+    """track | scenario | equal per step | the best other row | NEW sampled | NEW - best [CI] | NEW success | target."""
+    if not all(NEW in s.get("rules", {}) for s in per_seed):
+        return ""
+    eq = [s["ground_truth"]["equal"]["step"]["reward"] for s in per_seed]
+    mine, others, best, d = best_other(per_seed, rows)
     succ = np.mean([s["rules"][NEW]["learned"]["success_rate"] for s in per_seed])
-    verdict = "met" if ": met" in target_line(per_seed, scenario, rows) else "NOT met"
-    if scenario == "complement" and "success" in target_line(per_seed, scenario, rows):
-        verdict += "; success " + ("met" if "(target >= 0.9: met)" in target_line(per_seed, scenario, rows) else "NOT met")
+    text = target_line(per_seed, scenario, rows)
+    verdict = "met" if ": met" in text else "NOT met"
+    if scenario == "complement":
+        verdict += "; success " + ("met" if "(target >= 0.9: met)" in text else "NOT met")
     return (f"| {track} | {scenario} | {np.mean(eq):.3f} | {best} {np.mean(others[best]):.3f} | {np.mean(mine):.3f} | "
             f"{d.mean:+.4f} [{d.ci_low:+.4f}, {d.ci_high:+.4f}] | {succ:.2f} | {verdict} |")
 
@@ -132,10 +138,7 @@ def target_line(per_seed: list[dict], scenario: str, rows: list[tuple[str, str]]
     method's row (sampled and greedy) and equal weights per step."""
     if not all(NEW in s.get("rules", {}) for s in per_seed):
         return ""
-    mine = [s["rules"][NEW]["learned"]["reward"] for s in per_seed]
-    others = other_rows(per_seed, rows)
-    best = max(others, key=lambda k: np.mean(others[k]))
-    d = paired(mine, others[best], 1.0)
+    mine, others, best, d = best_other(per_seed, rows)
     if scenario in ("regional", "complement"):
         worst = min((paired(mine, v, 1.0) for v in others.values()), key=lambda x: x.ci_low)
         ok = worst.ci_low > 0
