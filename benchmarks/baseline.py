@@ -258,7 +258,7 @@ def check() -> None:  # pragma: no cover - a script
     from dwl_cli.core.policy import KernelPolicy, selection_probabilities
     from dwl_cli.core.rollout import execute
     from dwl_cli.core.track import Track
-    from dwl_cli.io.loaders import load_track
+    from dwl_cli.files.loaders import load_track
 
     robot = RobotConfig()
     assert (robot.dt, robot.v_max, robot.omega_max, robot.accel, robot.max_range, robot.ratio_max) == (

@@ -7,7 +7,7 @@
    demonstrations, jittered), at bandwidth h, three programs run alternately in this process
    (``sidebyside``: one BLAS thread, ``--rounds`` rounds):
 
-   * dwl: ``dwl_cli.core.experiments.evaluate`` of every condition and run as one batch (what
+   * dwl: ``dwl_cli.experiments.evaluation.evaluate`` of every condition and run as one batch (what
      `dwl evaluate` does);
    * the baseline (``benchmarks/baseline.py``): each condition's policy of its own sources, each
      run one at a time, on the same random numbers (so the same runs, to rounding: the robot-steps
@@ -32,11 +32,11 @@ import sys
 
 import baseline as plain
 
-from dwl_cli.core.experiments import evaluate, paper_conditions
+from dwl_cli.experiments.evaluation import evaluate, paper_conditions
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.sim import EVALUATION_RUNS
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_track
+from dwl_cli.files.loaders import load_track
 
 
 def programs(points: dict, track: Track, robot: RobotConfig, runs: int, config: PolicyConfig,

@@ -45,7 +45,7 @@ import sys
 import numpy as np
 from dwl_cli import store
 from dwl_cli.core.models import PolicyConfig, RobotConfig
-from dwl_cli.io.loaders import load_track
+from dwl_cli.files.loaders import load_track
 path, n, seed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 robot = RobotConfig()
 policy = PolicyConfig.for_robot(robot, 0.05)

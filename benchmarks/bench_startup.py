@@ -27,7 +27,7 @@ DWL = [sys.executable, "-m", "dwl_cli"]
 HELP = [*DWL, "--help"]
 NUMPY = [sys.executable, "-c", "import numpy"]
 HEAVY_HELP = ("numpy", "scipy", "h5py", "matplotlib", "pydantic", "dwl_cli.store", "dwl_cli.core.policy")
-HEAVY_INFO = ("scipy", "matplotlib", "numba", "dwl_cli.core.policy", "dwl_cli.core.sim", "dwl_cli.core.experiments")
+HEAVY_INFO = ("scipy", "matplotlib", "numba", "dwl_cli.core.policy", "dwl_cli.core.sim", "dwl_cli.experiments.evaluation")
 
 
 def seconds(cmd: list[str]) -> float:

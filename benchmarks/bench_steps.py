@@ -47,7 +47,7 @@ from dwl_cli.core.policy import DwlDriver, KernelPolicy, scale
 from dwl_cli.core.rollout import execute
 from dwl_cli.core.sim import observe, step
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_track
+from dwl_cli.files.loaders import load_track
 
 BLOCK = 32  # queries or steps per call of a timed program
 SIM_TARGET_US = 20.0

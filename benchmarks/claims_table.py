@@ -12,7 +12,7 @@ Every figure is over the seeds in each directory's summary.json (printed beside 
   expert teacher on the same seeds, whether advice (A) enters before confirmation (C), and the mean
   distance and speed of the first 5 and last 5 practice runs (paired over seeds).
 * The claims table: the four claims across seeds, from summary.json's ``statistics`` (see
-  :mod:`dwl_cli.core.claims`), with each one's test and its chance level where it has one.
+  :mod:`dwl_cli.experiments.claims`), with each one's test and its chance level where it has one.
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.core.models import RobotConfig
-from dwl_cli.core.stats import paired
+from dwl_cli.experiments.stats import paired
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files.loaders import load_profile, load_track
 
 
 def ci(d: dict, digits: int = 3, sign: str = "") -> str:
@@ -100,7 +100,7 @@ def main(dirs: list[str]) -> None:
     print("|---|---|---|---|---|---|---|")
     for s in summaries:
         print(story_row(s))
-    print("\nThe claims across seeds (dwl_cli.core.claims; rule: " + ", ".join(sorted({s['settings']['rule'] for s in summaries}))
+    print("\nThe claims across seeds (dwl_cli.experiments.claims; rule: " + ", ".join(sorted({s['settings']['rule'] for s in summaries}))
           + ")\n")
     print("| track | seeds | (a) sources unequal | (b) learned > equal | (c) within 5% of the best single source | "
           "(d) relearned ranking consistent |")

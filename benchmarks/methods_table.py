@@ -7,7 +7,7 @@ outputs, one directory per track.
     python benchmarks/methods_table.py heldout/paper heldout/paper-mirrored heldout/chicane
 
 Everything is recomputed from each summary.json's per-seed results with the code's own statistics
-(:func:`dwl_cli.app.scenarios.rule_statistics`, :func:`dwl_cli.core.stats.paired`), so a table always matches
+(:func:`dwl_cli.app.scenarios.rule_statistics`, :func:`dwl_cli.experiments.stats.paired`), so a table always matches
 the code that prints it.  Per scenario and track, one row per DWL rule shown (``ROWS_RULES``) and per
 weighting method:
 
@@ -33,9 +33,9 @@ from rules_table import ci, seeds_label  # benchmarks/ is on sys.path when a scr
 
 from dwl_cli.app.scenario_report import cost_cells
 from dwl_cli.app.scenarios import rule_statistics
-from dwl_cli.core.benchmark import SCENARIOS
+from dwl_cli.experiments.benchmark import SCENARIOS
 from dwl_cli.core.rules import RECOMMENDED
-from dwl_cli.core.stats import paired
+from dwl_cli.experiments.stats import paired
 
 ROWS_RULES = ("paper", RECOMMENDED, "exp3-task")
 """The DWL rules shown beside the methods: the paper's, the recommended one and the runner-up."""

@@ -30,7 +30,7 @@ from dwl_cli.app.practice import practice
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files.loaders import load_profile, load_track
 
 
 def one_seed(path: Path, seed: int, runs: int, eval_runs: int, window: int) -> dict:

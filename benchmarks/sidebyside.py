@@ -94,7 +94,7 @@ def sources(n: int, profile: str, track, names: str = "TAC", seed: int = 0) -> d
     source, repeated to n points and jittered by 1% in observation space."""
     from dwl_cli.core.models import RobotConfig
     from dwl_cli.core.teachers import demonstrate_scripted
-    from dwl_cli.io.loaders import load_profile
+    from dwl_cli.files.loaders import load_profile
 
     demos = demonstrate_scripted(load_profile(profile), track, RobotConfig(), seed, range(1, 1 + len(names)))
     rng = np.random.default_rng(seed)

@@ -20,7 +20,7 @@ import numpy as np
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.teachers import Demonstration, demonstrate_scripted
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_profile, load_track, shipped_names
+from dwl_cli.files.loaders import load_profile, load_track, shipped_names
 
 PROFILES = ("expert", "novice", "cautious", "sloppy")
 RUN = 1  # the run index of a new store's first demonstration (store.Transaction.next_run_id)

@@ -28,10 +28,10 @@ from dwl_cli.app.scenarios import run_scenario
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.practice import Update
 from dwl_cli.core.selection import SourceSelection
-from dwl_cli.core.stats import count_text, paired, tost
+from dwl_cli.experiments.stats import count_text, paired, tost
 from dwl_cli.core.track import Track
-from dwl_cli.core.weighing import METHODS
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.experiments.weighing import METHODS
+from dwl_cli.files.loaders import load_profile, load_track
 
 RULES = ["paper", "softmax-mean", "exp3-task", "local", "explore-commit"]
 SCENARIOS = ("teachers", "corrupted", "regional", "complement")

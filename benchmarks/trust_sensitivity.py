@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dwl_cli.core.stats import paired
+from dwl_cli.experiments.stats import paired
 
 
 def main() -> None:

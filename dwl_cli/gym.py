@@ -72,7 +72,7 @@ from dwl_cli.core.sim import (
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.io.loaders import DEFAULT_TRACK, load_robot, load_track
+from dwl_cli.files.loaders import DEFAULT_TRACK, load_robot, load_track
 
 ENV_ID = "dwl/Racetrack-v0"
 _OUTCOMES = ("running", "success", "out_of_bounds", "time_limit")
@@ -232,7 +232,7 @@ class RacetrackEnv(gymnasium.Env):
     ``paper``); robot: a robot TOML path, a dict or a RobotConfig (default DESIGN §1).
 
     ``render_mode="rgb_array"``: :meth:`render` returns the image (H, W, 3) uint8 of the track and
-    the robot as ``dwl plot --figure run`` draws them (:class:`dwl_cli.io.figures.RunFrames`: the path
+    the robot as ``dwl plot --figure run`` draws them (:class:`dwl_cli.plots.figures.RunFrames`: the path
     since the reset, the robot as a triangle along its heading, the outcome's marker and a caption
     once the episode is over), 640 pixels along the track's longer side; ``render_fps`` is 1/dt
     (30).  About 3 ms a frame.
@@ -285,7 +285,7 @@ class RacetrackEnv(gymnasium.Env):
         if not self._path:
             raise gymnasium.error.ResetNeeded("RacetrackEnv.render(): call reset() before render().")
         if self._frames is None:
-            from dwl_cli.io.figures import RunFrames  # lazy: start-up time (matplotlib), only when rendering
+            from dwl_cli.plots.figures import RunFrames  # lazy: start-up time (matplotlib), only when rendering
 
             self._frames = RunFrames(self.track)
         r, info = self._robots, self._robots.info(0)

@@ -29,8 +29,8 @@ from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.io.advice import check_against_run, load_advice
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files.advice import check_against_run, load_advice
+from dwl_cli.files.loaders import load_profile, load_track
 
 ROBOT = RobotConfig()
 C_V, C_W = 0.25, 0.13

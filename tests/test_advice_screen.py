@@ -17,8 +17,8 @@ from dwl_cli.app.advice_screen import PICKS, AdviceScreen, advice_session
 from dwl_cli.core.advice import OPERATORS, Stretch
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.io.advice import advice_text, load_advice
-from dwl_cli.io.screen import plain, width_of
+from dwl_cli.files.advice import advice_text, load_advice
+from dwl_cli.ui.screen import plain, width_of
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ from dwl_cli.core.bandwidth import (
 from dwl_cli.core.models import ObsScaling, PolicyConfig, RobotConfig
 from dwl_cli.core.policy import SourceKernel, kernel_regression, scale
 from dwl_cli.core.values import BadValue
-from dwl_cli.io.loaders import shipped_names
+from dwl_cli.files.loaders import shipped_names
 
 UNIT = ObsScaling(obs_low=(0.0,) * 5, obs_high=(1.0,) * 5)
 S = (1.0, 0.52)

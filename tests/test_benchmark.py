@@ -9,12 +9,12 @@ from helpers import raised, refused
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dwl_cli.core import benchmark as bench
+from dwl_cli.experiments import benchmark as bench
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.practice import Update
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import BadValue
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files.loaders import load_profile, load_track
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +127,7 @@ def test_the_benchmark_scores_every_rule_on_the_same_runs(paper):
 def test_the_ground_truth_takes_fig5s_runs_where_they_are_its_own(paper):
     """Fig. 5's conditions (each source alone, all with equal weights) on the same store, seed and runs are the
     ground truth's own runs: score_weights given them (known_truth) measures the rest and gives the same scores, ==."""
-    from dwl_cli.core.experiments import evaluate, paper_conditions
+    from dwl_cli.experiments.evaluation import evaluate, paper_conditions
     from dwl_cli.core.selection import SourceSelection
 
     track, robot = paper

@@ -281,7 +281,7 @@ def test_a_run_driven_on_another_track_is_found_by_its_poses(copy: Path):
     from dwl_cli.core.teachers import demonstrate_scripted
     from dwl_cli.core.track import Track
     from dwl_cli.core.types import RunTrace
-    from dwl_cli.io.loaders import load_profile, load_track
+    from dwl_cli.files.loaders import load_profile, load_track
 
     ep = demonstrate_scripted(load_profile("expert"), Track(load_track("chicane")), RobotConfig(), 0, [0])[0].episode
     run_id = store.transaction(copy, lambda tx: tx.add_run(RunTrace(

@@ -22,7 +22,7 @@ from dwl_cli.app.common import (
 )
 from dwl_cli.cli import COMMANDS, app
 from dwl_cli.errors import InputError
-from dwl_cli.io.shards import Shard
+from dwl_cli.files.shards import Shard
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -79,7 +79,7 @@ def _option_rows(text: str, option: str) -> list[str]:
 
 def test_help_lists_the_choices_of_a_choice_option():
     from dwl_cli.app.plot import FIGURES
-    from dwl_cli.core.stats import ERROR_BARS
+    from dwl_cli.experiments.stats import ERROR_BARS
 
     r = dwl("plot", "--help", env={"COLUMNS": "80"})
     figure = _option_rows(r.stdout, "--figure")

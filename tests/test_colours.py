@@ -1,8 +1,8 @@
-"""The sources' colours (dwl_cli/io/colours.py): the same in the figures and on the terminal screens."""
+"""The sources' colours (dwl_cli/ui/colours.py): the same in the figures and on the terminal screens."""
 
 from __future__ import annotations
 
-from dwl_cli.io.colours import CORE_COLOURS, EXTRA_COLOURS, ordered_sources, source_colours
+from dwl_cli.ui.colours import CORE_COLOURS, EXTRA_COLOURS, ordered_sources, source_colours
 
 
 def test_palette_is_fixed_for_core_names_and_ordered_for_others():

@@ -22,7 +22,7 @@ from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import DwlDriver, KernelPolicy, SourceKernel
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_track, shipped_names
+from dwl_cli.files.loaders import load_track, shipped_names
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = ("progress", "lateral", "offset", "tangent", "piece")
@@ -115,7 +115,7 @@ from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files.loaders import load_profile, load_track
 digest = hashlib.sha256()
 for name in ("paper", "chicane"):
     track, robot = Track(load_track(name)), RobotConfig(time_limit=12.0)

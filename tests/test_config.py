@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from dwl_cli.core.models import Arc, RobotConfig, Straight, TeacherProfile, TrackConfig
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.io.loaders import load_profile, load_robot, load_track, shipped_names
+from dwl_cli.files.loaders import load_profile, load_robot, load_track, shipped_names
 
 GOOD_TRACK = """\
 name = "mine"

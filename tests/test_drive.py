@@ -15,15 +15,15 @@ from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.teachers import replay_teleop
 from dwl_cli.core.track import Track
 from dwl_cli.errors import Aborted, InputError
-from dwl_cli.io.loaders import load_track
-from dwl_cli.io.screen import plain, width_of
+from dwl_cli.files.loaders import load_track
+from dwl_cli.ui.screen import plain, width_of
 
 PAPER = Track(load_track("paper"))
 SHORT = RobotConfig(time_limit=2.0)  # 60 steps
 
 
 class ScriptedScreen:
-    """A :class:`~dwl_cli.io.terminal.Screen` that types ``script[t]`` while the drive waits before step t,
+    """A :class:`~dwl_cli.ui.terminal.Screen` that types ``script[t]`` while the drive waits before step t,
     then ``answer`` at the question; it records every frame."""
 
     def __init__(self, view: DriveScreen, script: dict[int, list[str]], answer: list[str], size=(80, 24)):

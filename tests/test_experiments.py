@@ -18,7 +18,7 @@ from helpers import dwl, json_lines, refused, store_bytes
 
 from dwl_cli import store
 from dwl_cli.app import parallel
-from dwl_cli.core.experiments import (
+from dwl_cli.experiments.evaluation import (
     Condition,
     EvaluationJob,
     RelearnJob,
@@ -45,7 +45,7 @@ from dwl_cli.core.sim import RELEARN_RUNS
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
-from dwl_cli.io.loaders import load_track
+from dwl_cli.files.loaders import load_track
 
 PNG = b"\x89PNG\r\n\x1a\n"
 EVAL_KEYS = {"condition", "sources", "weights", "n", "success_rate", "distance_mean", "distance_var", "distance_std",
@@ -510,7 +510,7 @@ def two_evaluations(base: Path, tmp_path_factory) -> Path:
 @pytest.mark.parametrize("number, runs, conditions", [(None, 2, ["T,A (equal)"]), (1, 3, ["T"]), (2, 2, ["T,A (equal)"])])
 def test_plot_record_picks_the_evaluation(two_evaluations: Path, tmp_path: Path, monkeypatch, number, runs, conditions):
     """--record N draws evaluation record N (default: the newest); the title says which."""
-    from dwl_cli.io import figures
+    from dwl_cli.plots import figures
 
     drawn = []
     monkeypatch.setattr(figures, "_save", lambda fig, out: drawn.append(fig))

@@ -28,7 +28,7 @@ from helpers import copy_store, dwl, raised, refused
 
 from dwl_cli import store
 from dwl_cli.errors import InputError
-from dwl_cli.io import files
+from dwl_cli.files import fs as files
 
 ROOT = Path(__file__).resolve().parents[1]
 PAIRS = ROOT / "teachers" / "example-pairs.csv"

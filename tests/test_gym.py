@@ -17,7 +17,7 @@ import dwl_cli.gym as dgym  # noqa: E402
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.teachers import demonstrate_scripted  # noqa: E402
 from dwl_cli.core.track import Track  # noqa: E402
-from dwl_cli.io.loaders import load_profile, load_track  # noqa: E402
+from dwl_cli.files.loaders import load_profile, load_track  # noqa: E402
 
 SHORT = {"time_limit": 1.0}  # 30 steps: quick truncations
 
@@ -129,7 +129,7 @@ def test_bad_options_are_refused():
 @pytest.mark.slow
 def test_dwl_imports_without_gymnasium():
     """Importing dwl and its CLI never imports gymnasium (gym.py is for users only)."""
-    code = ("import sys; sys.modules['gymnasium'] = None; import dwl_cli, dwl_cli.cli, dwl_cli.io.formats, "
+    code = ("import sys; sys.modules['gymnasium'] = None; import dwl_cli, dwl_cli.cli, dwl_cli.formats, "
             "dwl_cli.app; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr

@@ -1,4 +1,4 @@
-"""dwl_cli.io.formats (registry, robomimic, minari) and `dwl export`: files written, read back by their tools, imported."""
+"""dwl_cli.formats (registry, robomimic, minari) and `dwl export`: files written, read back by their tools, imported."""
 
 from __future__ import annotations
 
@@ -17,10 +17,10 @@ from helpers import commit_elsewhere, dist_info, dwl, json_lines, raised, refuse
 from dwl_cli import __version__, store
 from dwl_cli.app.export import export
 from dwl_cli.errors import InputError
-from dwl_cli.io import formats
-from dwl_cli.io.formats import detect, stretches
-from dwl_cli.io.formats.common import box_json
-from dwl_cli.io.formats.minari import MINARI_VERSION
+import dwl_cli.formats as formats
+from dwl_cli.formats import detect, stretches
+from dwl_cli.formats.common import box_json
+from dwl_cli.formats.minari import MINARI_VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -452,7 +452,7 @@ def test_robomimic_export_writes_a_seeded_split_per_source(tcap: Path, tmp_path:
 @settings(max_examples=60, deadline=None)
 @given(sizes=st.lists(st.integers(0, 30), min_size=1, max_size=4), fraction=st.floats(0, 0.99), seed=st.integers(0, 2**32))
 def test_the_split_covers_each_source_once_with_robomimics_count(sizes, fraction, seed):
-    from dwl_cli.io.formats.robomimic import split
+    from dwl_cli.formats.robomimic import split
 
     starts = np.concatenate([[0], np.cumsum(sizes)])
     demos = {f"s{i}": list(range(starts[i], starts[i + 1])) for i in range(len(sizes))}
@@ -469,7 +469,7 @@ def test_the_split_covers_each_source_once_with_robomimics_count(sizes, fraction
 
 
 def test_the_split_follows_the_seed():
-    from dwl_cli.io.formats.robomimic import split
+    from dwl_cli.formats.robomimic import split
 
     demos = {"A": list(range(0, 40)), "B": list(range(40, 47)), "E": []}
     keys = split(demos, 0.25, seed=0)
@@ -678,7 +678,7 @@ def test_a_minari_dataset_of_another_env_is_refused(tcap: Path, tmp_path: Path):
 
 def test_a_recorded_env_names_its_track_and_robot_as_gym_make_takes_them(tmp_path: Path):
     from dwl_cli.core.models import RobotConfig
-    from dwl_cli.io.formats.common import env_from_spec
+    from dwl_cli.formats.common import env_from_spec
 
     where = tmp_path / "metadata.json"
     track, robot = env_from_spec({"id": "dwl/Racetrack-v0", "kwargs": {"track": "chicane"}}, where, "env_spec")

@@ -2,7 +2,7 @@
 
 * The layers point down: core < io < store < app < cli (gym.py uses core and io only); ``dwl_cli``,
   ``dwl_cli.errors`` sit below every layer.
-* h5py only in store/ and io/formats/; typer, rich and click only in cli/; gymnasium only in gym.py;
+* h5py only in store/ and formats/; typer, rich and click only in cli/; gymnasium only in gym.py;
   numba (and its llvmlite) only in core/jit.py, the compiled loops.
 * No import cycle among dwl_cli's modules, counting function-local imports.
 * A function-local import exists only for start-up time, and says so in a comment.
@@ -21,19 +21,14 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "dwl_cli"
 MODULES = sorted(PACKAGE.rglob("*.py"))
-ALLOWED = {"typer": ("cli",), "rich": ("cli",), "click": ("cli",), "h5py": ("store", "io/formats"),
+ALLOWED = {"typer": ("cli",), "rich": ("cli",), "click": ("cli",), "h5py": ("store", "formats"),
            "gymnasium": ("gym.py",), "minari": (), "numba": ("core/jit.py",), "llvmlite": ("core/jit.py",)}
 BASE = {"dwl_cli", "dwl_cli.errors", "dwl_cli.cancel"}  # below every layer
-LAYERS = {  # layer -> the layers it may import from (besides BASE)
-    "core": {"core"},
-    "io": {"core", "io"},
-    "store": {"core", "io", "store"},
-    "app": {"core", "io", "store", "app"},
-    "cli": {"core", "io", "store", "app", "cli"},
-    "gym": {"core", "io", "gym"},
-    "main": {"cli", "entry"},
-    "entry": {"cli"},  # dwl_cli/entry.py: the script's entry point, above the command line
-}
+ORDER = ("core", "experiments", "files", "formats", "ui", "plots", "store", "app", "cli")
+LAYERS = {name: set(ORDER[: i + 1]) for i, name in enumerate(ORDER)}  # layer -> the layers it may import from
+LAYERS |= {"gym": {"core", "files", "plots", "gym"},
+           "main": {"cli", "entry"},
+           "entry": {"cli"}}  # dwl_cli/entry.py: the script's entry point, above the command line
 LAZY_REASON = re.compile(r"start-?up", re.IGNORECASE)
 NOWHERE = {"ctypes", "fcntl"}
 POSIX_ONLY = {"fcntl", "termios", "resource", "pwd", "grp", "posix", "tty", "pty"}
@@ -99,35 +94,35 @@ def rel(path: Path) -> str:
     return path.relative_to(PACKAGE).as_posix()
 
 
-@pytest.mark.parametrize("path", MODULES, ids=rel)
-def test_heavy_imports_stay_in_their_module(path: Path):
-    for name, node, _ in imports(path):
-        top = name.split(".")[0]
-        if top in ALLOWED:
-            assert any(rel(path).startswith(h) for h in ALLOWED[top]), f"dwl_cli/{rel(path)}:{node.lineno} imports {name}"
+def test_heavy_imports_stay_in_their_module():
+    for path in MODULES:
+        for name, node, _ in imports(path):
+            top = name.split(".")[0]
+            if top in ALLOWED:
+                assert any(rel(path).startswith(h) for h in ALLOWED[top]), f"dwl_cli/{rel(path)}:{node.lineno} imports {name}"
 
 
-@pytest.mark.parametrize("path", MODULES, ids=rel)
-def test_layers_point_down(path: Path):
-    me = layer(module_name(path))
-    for name, node, _ in imports(path):
-        if not name.startswith("dwl_cli") or name in BASE:
-            continue
-        if me is None:
-            pytest.fail(f"dwl_cli/{rel(path)}:{node.lineno} imports {name}; it sits below every layer")
-        assert layer(name) in LAYERS[me], f"dwl_cli/{rel(path)}:{node.lineno} ({me}) imports {name} ({layer(name)})"
+def test_layers_point_down():
+    for path in MODULES:
+        me = layer(module_name(path))
+        for name, node, _ in imports(path):
+            if not name.startswith("dwl_cli") or name in BASE:
+                continue
+            if me is None:
+                pytest.fail(f"dwl_cli/{rel(path)}:{node.lineno} imports {name}; it sits below every layer")
+            assert layer(name) in LAYERS[me], f"dwl_cli/{rel(path)}:{node.lineno} ({me}) imports {name} ({layer(name)})"
 
 
-@pytest.mark.parametrize("path", MODULES, ids=rel)
-def test_every_function_local_import_says_it_is_for_start_up_time(path: Path):
-    lines = path.read_text().splitlines()
-    for name, node, in_function in imports(path):
-        if not in_function:
-            continue
-        near = lines[max(0, node.lineno - 2): node.end_lineno]  # the statement and the line above it
-        assert any(LAZY_REASON.search(line) for line in near), (
-            f"dwl_cli/{rel(path)}:{node.lineno}: a function-local import without a comment saying it is for "
-            "start-up time (e.g. '# lazy: start-up time'); import it at the top of the module")
+def test_every_function_local_import_says_it_is_for_start_up_time():
+    for path in MODULES:
+        lines = path.read_text().splitlines()
+        for name, node, in_function in imports(path):
+            if not in_function:
+                continue
+            near = lines[max(0, node.lineno - 2): node.end_lineno]  # the statement and the line above it
+            assert any(LAZY_REASON.search(line) for line in near), (
+                f"dwl_cli/{rel(path)}:{node.lineno}: a function-local import without a comment saying it is for "
+                "start-up time (e.g. '# lazy: start-up time'); import it at the top of the module")
 
 
 def test_no_import_cycles():
@@ -151,20 +146,20 @@ def test_no_import_cycles():
             walk(m)
 
 
-@pytest.mark.parametrize("path", MODULES, ids=rel)
-def test_nothing_imports_ctypes_or_fcntl_or_h5pys_private_or_low_level_names(path: Path):
-    for name, node, _ in imports(path):
-        assert name.split(".")[0] not in NOWHERE, f"dwl_cli/{rel(path)}:{node.lineno} imports {name}"
-        parts = name.split(".")
-        assert not (parts[0] == "h5py" and len(parts) > 1), f"dwl_cli/{rel(path)}:{node.lineno} imports {name}"
-        if isinstance(node, ast.ImportFrom) and name == "h5py":
-            names = [a.name for a in node.names]
-            assert not [n for n in names if n.startswith("_") or n.startswith("h5")], \
-                f"dwl_cli/{rel(path)}:{node.lineno} imports {names} from h5py"
-    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "h5py":
-            assert not (node.attr.startswith("_") or node.attr.startswith("h5")), \
-                f"dwl_cli/{rel(path)}:{node.lineno} uses h5py.{node.attr}"
+def test_nothing_imports_ctypes_or_fcntl_or_h5pys_private_or_low_level_names():
+    for path in MODULES:
+        for name, node, _ in imports(path):
+            assert name.split(".")[0] not in NOWHERE, f"dwl_cli/{rel(path)}:{node.lineno} imports {name}"
+            parts = name.split(".")
+            assert not (parts[0] == "h5py" and len(parts) > 1), f"dwl_cli/{rel(path)}:{node.lineno} imports {name}"
+            if isinstance(node, ast.ImportFrom) and name == "h5py":
+                names = [a.name for a in node.names]
+                assert not [n for n in names if n.startswith("_") or n.startswith("h5")], \
+                    f"dwl_cli/{rel(path)}:{node.lineno} imports {names} from h5py"
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "h5py":
+                assert not (node.attr.startswith("_") or node.attr.startswith("h5")), \
+                    f"dwl_cli/{rel(path)}:{node.lineno} uses h5py.{node.attr}"
 
 
 def test_the_store_imports_nothing_posix_only():
@@ -180,4 +175,4 @@ def test_the_store_imports_nothing_posix_only():
             if name in by_name and name not in seen:
                 seen.add(name)
                 todo.append(name)
-    assert "dwl_cli.store.catalog" in seen and "dwl_cli.io.files" in seen
+    assert "dwl_cli.store.catalog" in seen and "dwl_cli.files.fs" in seen

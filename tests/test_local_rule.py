@@ -11,16 +11,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dwl_cli import store
-from dwl_cli.core import benchmark as bench
+from dwl_cli.experiments import benchmark as bench
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.rollout import execute
 from dwl_cli.core.rules import RULES, RuleInput, RunOutcome
 from dwl_cli.core.rules import local
 from dwl_cli.core.selection import SourceSelection
-from dwl_cli.core.stats import tost
+from dwl_cli.experiments.stats import tost
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files.loaders import load_profile, load_track
 from helpers import SHORT_TRACK, dwl, refused
 
 

@@ -19,7 +19,7 @@ from helpers import refused, store_bytes
 from dwl_cli import store
 from dwl_cli.app import parallel
 from dwl_cli.errors import InputError
-from dwl_cli.io import shards
+from dwl_cli.files import shards
 
 NO_SLURM = {"SLURM_ARRAY_TASK_ID": None, "SLURM_ARRAY_TASK_COUNT": None}
 EVAL = ["evaluate", "--conditions", "paper", "--runs", "4", "--json"]
@@ -184,7 +184,7 @@ def test_fingerprint_follows_the_experiment(base: Path):
 
 
 def test_merge_relearn_of_interleaved_repeats_is_the_whole(base: Path):
-    from dwl_cli.core.experiments import merge_relearn, relearn
+    from dwl_cli.experiments.evaluation import merge_relearn, relearn
     from dwl_cli.core.track import Track
 
     s, points = store.read_summary(base), store.read_all_points(base)

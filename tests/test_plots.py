@@ -13,9 +13,9 @@ from matplotlib.colors import to_hex
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode, RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.io import figures as plots
-from dwl_cli.io.colours import CORE_COLOURS, NEUTRAL
-from dwl_cli.io.loaders import load_track
+from dwl_cli.plots import figures as plots
+from dwl_cli.ui.colours import CORE_COLOURS, NEUTRAL
+from dwl_cli.files.loaders import load_track
 
 MAGIC = {".png": (b"\x89PNG",), ".svg": (b"<?xml", b"<svg"), ".pdf": (b"%PDF",)}
 TRACK = Track(load_track("paper"))

@@ -120,7 +120,7 @@ def _expert_points():
     from dwl_cli.core.models import RobotConfig
     from dwl_cli.core.teachers import demonstrate_scripted
     from dwl_cli.core.track import Track
-    from dwl_cli.io.loaders import load_profile, load_track
+    from dwl_cli.files.loaders import load_profile, load_track
 
     demos = demonstrate_scripted(load_profile("expert"), Track(load_track("paper")), RobotConfig(), 0, range(1, 5))
     obs = np.concatenate([d.episode.obs for d in demos])

@@ -12,7 +12,7 @@ from helpers import dwl, json_lines, store_bytes
 from dwl_cli import store
 from dwl_cli.app.check import recomputed_log_weights
 from dwl_cli.core.models import PolicyConfig, RobotConfig
-from dwl_cli.io.loaders import load_track
+from dwl_cli.files.loaders import load_track
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -217,7 +217,7 @@ def test_practice_run_takes_an_advisor_and_the_older_judge_gives_the_same_run():
     from dwl_cli.core.practice import practice_run
     from dwl_cli.core.teachers import demonstrate_scripted
     from dwl_cli.core.track import Track
-    from dwl_cli.io.loaders import load_profile
+    from dwl_cli.files.loaders import load_profile
 
     track, robot, expert = Track(load_track("paper")), RobotConfig(), load_profile("expert")
     ep = demonstrate_scripted(load_profile("novice"), track, robot, 0, [1])[0].episode

@@ -14,9 +14,9 @@ from helpers import dwl, refused
 from dwl_cli import store
 from dwl_cli.app import reproduce as rp
 from dwl_cli.app.plot import practice_history
-from dwl_cli.core import claims as claim_mod
-from dwl_cli.core import stats as claim_stats
-from dwl_cli.core.experiments import relearn_stats, with_stats
+from dwl_cli.experiments import claims as claim_mod
+from dwl_cli.experiments import stats as claim_stats
+from dwl_cli.experiments.evaluation import relearn_stats, with_stats
 from dwl_cli.errors import InputError
 
 PNG = b"\x89PNG\r\n\x1a\n"

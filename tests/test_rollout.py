@@ -12,7 +12,7 @@ from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files.loaders import load_profile, load_track
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Text frames (dwl_cli/io/screen.py): lines cut and padded to the terminal, the braille canvas, the view."""
+"""Text frames (dwl_cli/ui/screen.py): lines cut and padded to the terminal, the braille canvas, the view."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dwl_cli.io.screen import (
+from dwl_cli.ui.screen import (
     BRAILLE,
     PLAIN,
     Canvas,

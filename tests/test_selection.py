@@ -13,7 +13,7 @@ from dwl_cli.core.selection import STEP, SourceSelection, parse_hold, parse_sele
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import BadValue
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files.loaders import load_profile, load_track
 
 
 def test_the_three_forms_parse_to_a_hold_and_print_back():

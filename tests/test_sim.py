@@ -20,7 +20,7 @@ from dwl_cli.core.sim import (
 )
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files.loaders import load_profile, load_track
 
 PI = math.pi
 R2 = math.sqrt(2.0)

@@ -20,8 +20,8 @@ try:
 except SystemExit:
     pass
 print('heavy:', *sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'scipy', 'matplotlib')
-              or m.startswith(('dwl_cli.core.experiments', 'dwl_cli.core.policy', 'dwl_cli.core.sim',
-                               'dwl_cli.core.rollout', 'dwl_cli.core.teachers', 'dwl_cli.io.shards'))), file=sys.stderr)
+              or m.startswith(('dwl_cli.experiments.evaluation', 'dwl_cli.core.policy', 'dwl_cli.core.sim',
+                               'dwl_cli.core.rollout', 'dwl_cli.core.teachers', 'dwl_cli.files.shards'))), file=sys.stderr)
 """
 
 

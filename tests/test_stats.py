@@ -1,4 +1,4 @@
-"""The statistics of the claims (dwl_cli.core.stats): hand-worked numbers and the invariants of every interval."""
+"""The statistics of the claims (dwl_cli.experiments.stats): hand-worked numbers and the invariants of every interval."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dwl_cli.core import stats
+from dwl_cli.experiments import stats
 from dwl_cli.core.values import BadValue
 
 Z = stats.Z95
@@ -174,7 +174,7 @@ def test_a_bounded_interval_always_holds_its_mean(mean: float, half: float, high
 
 
 def test_no_interval_is_printed_for_values_that_are_all_the_same():
-    from dwl_cli.core.claims import fmt_paired
+    from dwl_cli.experiments.claims import fmt_paired
 
     same = stats.paired([1.0, 1.0, 1.0], [0.0, 0.0, 0.0]).as_dict()
     assert stats.constant(same) and stats.with_interval(same, 2, signed=True) == "+1.00 (all 3 equal)"

@@ -508,7 +508,7 @@ def test_reading_refuses_what_no_writer_writes(tmp_path: Path, edit, readers, wo
 def test_a_store_another_process_created_meanwhile_is_appended_to_only_for_its_own_track(tmp_path: Path) -> None:
     """The loser of a create race sees the winner's store: refused for another track or robot, an append like
     any other for the same (and then it does not choose the store's policy)."""
-    from dwl_cli.io.loaders import load_track
+    from dwl_cli.files.loaders import load_track
 
     path = tmp_path / "new"
     robot = RobotConfig()

@@ -23,8 +23,8 @@ from dwl_cli.core.teachers import (
 )
 from dwl_cli.core.track import Location, Track
 from dwl_cli.errors import InputError
-from dwl_cli.io.loaders import load_profile, load_track, shipped_names
-from dwl_cli.io.teleop import load_pairs, load_teleop_log, teleop_log_text, write_teleop_log
+from dwl_cli.files.loaders import load_profile, load_track, shipped_names
+from dwl_cli.files.teleop import load_pairs, load_teleop_log, teleop_log_text, write_teleop_log
 
 ROBOT = RobotConfig()
 POLICY = PolicyConfig.for_robot(ROBOT, 0.15)
@@ -442,7 +442,7 @@ def _load_pairs_whole(path, policy, robot):
     import io
 
     from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
-    from dwl_cli.io.teleop import _json_line, _lines
+    from dwl_cli.files.teleop import _json_line, _lines
 
     lines = _lines(path)
     rows = []
@@ -516,7 +516,7 @@ def test_pairs_read_a_block_at_a_time_as_they_were_read_whole(tmp_path_factory, 
     """The same arrays, or the same refusal (message and all), as the whole-file reader, on fuzzed CSV and
     JSON Lines files: line ends of every kind, byte-order marks, quoted cells, blocks of 1 to 4 pairs
     and of 1 to 40 characters of text."""
-    from dwl_cli.io import teleop
+    from dwl_cli.files import teleop
 
     csv_file = data.draw(st.booleans())
     if csv_file:
@@ -542,7 +542,7 @@ def test_pairs_read_a_block_at_a_time_as_they_were_read_whole(tmp_path_factory, 
 
 @pytest.mark.parametrize("size", [1, 2, 3, 5, 8, 13, 1 << 20])
 def test_pairs_files_are_split_into_lines_a_block_at_a_time_as_splitlines_does(monkeypatch, size):
-    from dwl_cli.io import teleop
+    from dwl_cli.files import teleop
 
     monkeypatch.setattr(teleop, "_TEXT_BLOCK", size)
     for text in ("a\r\nb\rc\n\nd\u2028e\x85" * 5 + "f\r" + "\n" * 3 + "g", "\n", "x", "\r\n\r\n", "ab\r"):

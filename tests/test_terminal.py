@@ -1,4 +1,4 @@
-"""The terminal of a session (dwl_cli/io/terminal.py): key decoding, styles to escape sequences, and the
+"""The terminal of a session (dwl_cli/ui/terminal.py): key decoding, styles to escape sequences, and the
 terminal taken and given back, through a real pseudo-terminal."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import termios
 import pytest
 
 from dwl_cli.errors import InputError
-from dwl_cli.io.screen import Style, line
-from dwl_cli.io.terminal import ENTER, LEAVE, Terminal, decode, paint, require_terminal, sgr
+from dwl_cli.ui.screen import Style, line
+from dwl_cli.ui.terminal import ENTER, LEAVE, Terminal, decode, paint, require_terminal, sgr
 
 
 @pytest.mark.parametrize("data,keys,rest", [

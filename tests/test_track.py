@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from dwl_cli.core.models import Arc, Straight, TrackConfig
 from dwl_cli.core.track import Track, wrap_angle
 from dwl_cli.errors import InputError
-from dwl_cli.io.loaders import load_track, shipped_names
+from dwl_cli.files.loaders import load_track, shipped_names
 
 PI = math.pi
 R2 = math.sqrt(2.0)

@@ -33,7 +33,7 @@ import pytest
 from helpers import dwl, store_bytes
 
 from dwl_cli import store
-from dwl_cli.io.terminal import LEAVE
+from dwl_cli.ui.terminal import LEAVE
 
 ROOT = Path(__file__).resolve().parents[1]
 DWL = [sys.executable, "-m", "dwl_cli"]

@@ -1,4 +1,4 @@
-"""The weighting methods of the literature (dwl_cli/core/weighing, issue 19) against numbers worked by hand."""
+"""The weighting methods of the literature (dwl_cli/experiments/weighing, issue 19) against numbers worked by hand."""
 
 from __future__ import annotations
 
@@ -10,19 +10,19 @@ from scipy.optimize import brentq
 
 from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.values import BadValue
-from dwl_cli.core.weighing import METHODS, SourceData, WeighInput, get_method
-from dwl_cli.core.weighing.base import all_subsets, values_to_weights, without_each
-from dwl_cli.core.weighing.discriminator import (
+from dwl_cli.experiments.weighing import METHODS, SourceData, WeighInput, get_method
+from dwl_cli.experiments.weighing.base import all_subsets, values_to_weights, without_each
+from dwl_cli.experiments.weighing.discriminator import (
     discriminate,
     dwbc,
     logistic_regression,
     sample_weights,
 )
-from dwl_cli.core.weighing.kernel import KernelSums, loo_kernel_sums
-from dwl_cli.core.weighing.labels import class_shares, sirius
-from dwl_cli.core.weighing.marginal import leave_one_out, shapley, shapley_values
-from dwl_cli.core.weighing.noise import inverse_variance_em
-from dwl_cli.core.weighing.oracle import best_single
+from dwl_cli.experiments.weighing.kernel import KernelSums, loo_kernel_sums
+from dwl_cli.experiments.weighing.labels import class_shares, sirius
+from dwl_cli.experiments.weighing.marginal import leave_one_out, shapley, shapley_values
+from dwl_cli.experiments.weighing.noise import inverse_variance_em
+from dwl_cli.experiments.weighing.oracle import best_single
 
 UNIT = PolicyConfig(obs_low=(0.0,) * 5, obs_high=(1.0,) * 5, bandwidth=0.1)
 

@@ -121,7 +121,7 @@ def test_the_papers_credit_factor_has_expectation_one_for_every_source():
     from dwl_cli.core.rollout import execute
     from dwl_cli.core.teachers import demonstrate_scripted
     from dwl_cli.core.track import Track
-    from dwl_cli.io.loaders import load_profile, load_track
+    from dwl_cli.files.loaders import load_profile, load_track
 
     track, robot = Track(load_track("paper")), RobotConfig()
     points = {}

@@ -11,10 +11,10 @@ picks its operator again, ``x`` (or Delete) removes it; Enter applies the stretc
 without applying (asking first if any are marked).  Esc cancels a mark, a pick or a question.
 
 Every stretch is checked as it is marked, with the functions that check an advice file
-(:func:`dwl_cli.io.advice.advice_from_json`, :func:`~dwl_cli.io.advice.check_against_run`): one that
+(:func:`dwl_cli.files.advice.advice_from_json`, :func:`~dwl_cli.files.advice.check_against_run`): one that
 overlaps another, or leaves the run, is refused on the screen with the file's message.
 :class:`AdviceScreen` is pure (keys in, frames out); :func:`advice_session` runs it on a
-:class:`~dwl_cli.io.terminal.Screen`.
+:class:`~dwl_cli.ui.terminal.Screen`.
 """
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ from dwl_cli.core.advice import OPERATORS, Stretch
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.io.advice import advice_entries, advice_from_json, check_against_run
-from dwl_cli.io.colours import NEUTRAL, source_colours
-from dwl_cli.io.screen import Line, Style, arrow, frame, line
-from dwl_cli.io.terminal import Screen
+from dwl_cli.files.advice import advice_entries, advice_from_json, check_against_run
+from dwl_cli.ui.colours import NEUTRAL, source_colours
+from dwl_cli.ui.screen import Line, Style, arrow, frame, line
+from dwl_cli.ui.terminal import Screen
 
 PICKS: tuple[tuple[str | None, str | None], ...] = ((None, None),) + tuple(
     (op, d) for op, dirs in OPERATORS.items() for d in dirs)
@@ -102,7 +102,7 @@ class AdviceScreen:
 
     # -------------------------------------------------------- keys
     def press(self, key: str) -> str | None:
-        """Act on one key (names of :func:`dwl_cli.io.terminal.decode`); "apply", "quit" or None."""
+        """Act on one key (names of :func:`dwl_cli.ui.terminal.decode`); "apply", "quit" or None."""
         if self.asking_quit:
             if key in ("y", "Y", "q"):
                 return "quit"

@@ -23,8 +23,8 @@ from dwl_cli.core.practice import Update, feedback_data, incorporate
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import Aborted, DwlError, InputError
-from dwl_cli.io.advice import check_against_run, load_advice, stretch_json, write_advice
-from dwl_cli.io.loaders import load_profile
+from dwl_cli.files.advice import check_against_run, load_advice, stretch_json, write_advice
+from dwl_cli.files.loaders import load_profile
 
 
 def advise(

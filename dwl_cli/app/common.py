@@ -28,7 +28,7 @@ import numpy as np
 from dwl_cli import store
 from dwl_cli.app import parallel
 from dwl_cli.app.learning import last_learning  # noqa: F401 - re-exported: the commands import it from here
-from dwl_cli.core.experiments import check_sources as core_check_sources
+from dwl_cli.experiments.evaluation import check_sources as core_check_sources
 from dwl_cli.core.models import TrackConfig, to_json
 from dwl_cli.core.practice import Update, trace_steps, trust_of
 from dwl_cli.core.progress import Progress  # noqa: F401 - re-exported: the commands' progress callbacks
@@ -36,11 +36,11 @@ from dwl_cli.core.rules import get_rule
 from dwl_cli.core.rules.local import PlaceTrust
 from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.sim import MAX_RUNS
-from dwl_cli.core.weighing import METHODS, SourceData
+from dwl_cli.experiments.weighing import METHODS, SourceData
 from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
-from dwl_cli.io import shards
-from dwl_cli.io.loaders import DEFAULT_TRACK, load_track
+from dwl_cli.files import shards
+from dwl_cli.files.loaders import DEFAULT_TRACK, load_track
 from dwl_cli.store.schema import SOURCE_NAME_RULE, WEIGHTS_RECORD, valid_source_name
 
 Phases = Callable[[str], Progress | None]
@@ -159,7 +159,7 @@ def same_domain(snaps: Sequence[store.Snapshot]) -> list[tuple[store.StoreSummar
 
 def source_data(snap: store.Snapshot, points: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, SourceData]:
     """A store's sources with data (``points``, read from ``snap``) as the weighting methods read them
-    (:mod:`dwl_cli.core.weighing`): their points, kind and where each point came from (origin run and step)."""
+    (:mod:`dwl_cli.experiments.weighing`): their points, kind and where each point came from (origin run and step)."""
     origins = snap.point_origins()
     kinds = {src.name: src.kind for src in snap.summary().sources}
     return {n: SourceData(o, a, kinds[n], origins[n][0], origins[n][1]) for n, (o, a) in points.items() if len(o)}

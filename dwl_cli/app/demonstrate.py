@@ -29,9 +29,9 @@ from dwl_cli.core.track import Track
 from dwl_cli.core.types import SOURCE_KINDS, RunTrace
 from dwl_cli.core.values import naming
 from dwl_cli.errors import Aborted, DwlError, InputError, WorkError
-from dwl_cli.io import formats
-from dwl_cli.io.loaders import load_profile, load_robot
-from dwl_cli.io.teleop import load_pairs, load_teleop_log, write_teleop_log
+import dwl_cli.formats as formats
+from dwl_cli.files.loaders import load_profile, load_robot
+from dwl_cli.files.teleop import load_pairs, load_teleop_log, write_teleop_log
 from dwl_cli.store.schema import valid_source_name
 
 Teacher = Literal["scripted", "keyboard", "file"]
@@ -137,7 +137,7 @@ def demonstrate(
     The store is not locked while the person drives.
 
     ``source_keys`` (a robomimic file only): "K1,K2", the filter keys that name sources (default:
-    every key but the train/valid splits; see :mod:`dwl_cli.io.formats.robomimic`).  A new store
+    every key but the train/valid splits; see :mod:`dwl_cli.formats.robomimic`).  A new store
     made from a robomimic or Minari file takes the track and robot it records, unless ``track`` /
     ``robot_file`` are given.
     """

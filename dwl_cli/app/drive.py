@@ -9,7 +9,7 @@ step (:class:`~dwl_cli.core.teachers.LiveTeleop`), so the key log replayed by `d
 
 The screen (:class:`DriveScreen`) is pure: the track, the robot (an arrow for its heading), its three
 range rays as it sees them, its path so far, the set-points as gauges, and the outcome with the
-question "keep it?" at the end.  :func:`drive` runs it on a :class:`~dwl_cli.io.terminal.Screen`.
+question "keep it?" at the end.  :func:`drive` runs it on a :class:`~dwl_cli.ui.terminal.Screen`.
 """
 
 from __future__ import annotations
@@ -41,9 +41,9 @@ from dwl_cli.core.teachers import Demonstration, TeleopLog, drive_teleop
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode
 from dwl_cli.errors import Aborted, InputError
-from dwl_cli.io.colours import source_colours
-from dwl_cli.io.screen import Line, Style, arrow, bar, frame, line
-from dwl_cli.io.terminal import Screen
+from dwl_cli.ui.colours import source_colours
+from dwl_cli.ui.screen import Line, Style, arrow, bar, frame, line
+from dwl_cli.ui.terminal import Screen
 
 MAX_PACE = 1000.0
 KEYMAP = {"up": "up", "down": "down", "left": "left", "right": "right", "space": "stop"}

@@ -23,7 +23,7 @@ from dwl_cli.app.common import (
     store_trust,
     weights_record,
 )
-from dwl_cli.core.experiments import (
+from dwl_cli.experiments.evaluation import (
     Condition,
     EvaluationJob,
     WeightsKind,
@@ -39,8 +39,8 @@ from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.errors import DwlError, InputError
-from dwl_cli.io import shards
-from dwl_cli.io.loaders import load_track
+from dwl_cli.files import shards
+from dwl_cli.files.loaders import load_track
 
 WEIGHTS: tuple[str, ...] = tuple(w for w in get_args(WeightsKind) if w != "record")
 """``--weights``'s names: the store's learned weights, or equal weights (or else a weights record, `dwl weigh`)."""
@@ -84,7 +84,7 @@ def evaluate(
     unless ``select`` says otherwise.  The run indices
     are spread over ``workers`` processes or a Dask ``scheduler``; with ``shard``
     ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
-    shard file is written instead of the record (:mod:`dwl_cli.io.shards`).  ``select`` (step,
+    shard file is written instead of the record (:mod:`dwl_cli.files.shards`).  ``select`` (step,
     segment:N or run) says how the policy picks its source; by default as the store's weights were
     learned (:func:`learned_selection`), without exploration; ``deploy`` "greedy" takes the most probable
     source at each draw instead of sampling it.  ``progress(done, total)`` as the runs go on.

@@ -1,6 +1,6 @@
 """`dwl export`: a store's sources cut into episodes and written in a registered format.
 
-The formats (robomimic, Minari, ...) are :data:`dwl_cli.io.formats.REGISTRY`'s; this module
+The formats (robomimic, Minari, ...) are :data:`dwl_cli.formats.REGISTRY`'s; this module
 asks the registry and names no format.
 """
 
@@ -17,9 +17,9 @@ from dwl_cli.app.common import replaces
 from dwl_cli.core.sim import rewards_so_far
 from dwl_cli.core.types import Episode
 from dwl_cli.errors import InputError
-from dwl_cli.io import formats
-from dwl_cli.io.formats import ExportData, ExportEpisode
-from dwl_cli.io.formats.common import RUNNING, UNKNOWN
+import dwl_cli.formats as formats
+from dwl_cli.formats import ExportData, ExportEpisode
+from dwl_cli.formats.common import RUNNING, UNKNOWN
 
 FORMATS: tuple[str, ...] = formats.FORMATS
 """``--format``: the export formats the format registry knows."""
@@ -51,7 +51,7 @@ class _Stretch(NamedTuple):
 
 def _stretches(sources: tuple[store.SourceInfo, ...],
                origins: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, list[_Stretch]]:
-    """``{source: its stretches}`` (:func:`dwl_cli.io.formats.stretches`), sources in store order."""
+    """``{source: its stretches}`` (:func:`dwl_cli.formats.stretches`), sources in store order."""
     out = {}
     for src in sources:
         run_of, step_of = origins[src.name]
@@ -67,7 +67,7 @@ def _stretches(sources: tuple[store.SourceInfo, ...],
 
 
 def export_data(path: Path) -> ExportData:
-    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.io.formats.common`), sources in store order;
+    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.formats.common`), sources in store order;
     its summary, points, their origins and the runs they come from read from one snapshot (one version)."""
     with store.snapshot(path) as snap:
         summary, points, origins = snap.summary(), snap.all_points(), snap.point_origins()
@@ -102,7 +102,7 @@ def export_data(path: Path) -> ExportData:
 
 
 def export(path: Path, *, fmt: str, out: Path, force: bool = False, **options: object) -> list[ExportRow]:
-    """Write the store's sources to ``out`` as ``fmt`` (a name of :data:`dwl_cli.io.formats.FORMATS`),
+    """Write the store's sources to ``out`` as ``fmt`` (a name of :data:`dwl_cli.formats.FORMATS`),
     atomically (a temporary beside ``out``, then renamed); one row per source.  An existing ``out`` is
     refused unless ``force`` (a symlink ``out`` is then replaced, not written through); an ``out`` that
     is the store, or a directory holding it, is always refused.

@@ -9,11 +9,11 @@ from pathlib import Path
 from dwl_cli import store
 from dwl_cli.app.common import last_run_id
 from dwl_cli.app.report import _json, report, summarize
-from dwl_cli.core.experiments import merge_evaluations, merge_relearn
+from dwl_cli.experiments.evaluation import merge_evaluations, merge_relearn
 from dwl_cli.core.weights import mean_log_weights
 from dwl_cli.errors import InputError
-from dwl_cli.io.files import publish
-from dwl_cli.io.shards import _bad, check_set, fingerprint, read, store_identity
+from dwl_cli.files.fs import publish
+from dwl_cli.files.shards import _bad, check_set, fingerprint, read, store_identity
 
 
 # ---------------------------------------------------------------- merging

@@ -9,11 +9,11 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app.common import replaces
-from dwl_cli.core.stats import ERROR_BARS
+from dwl_cli.experiments.stats import ERROR_BARS
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
-from dwl_cli.io import figures as plots
+from dwl_cli.plots import figures as plots
 
 
 def practice_history(path: Path) -> list[dict]:
@@ -40,7 +40,7 @@ FIGURES = ("weights", "performance", "evaluation", "relearn", "run")
 
 
 def check_error_bars(error_bars: str) -> None:
-    """Refuse an ``--error-bars`` that is not one of :data:`dwl_cli.core.stats.ERROR_BARS`."""
+    """Refuse an ``--error-bars`` that is not one of :data:`dwl_cli.experiments.stats.ERROR_BARS`."""
     if error_bars not in ERROR_BARS:
         raise InputError(f"--error-bars: expected one of {', '.join(ERROR_BARS)}, got '{error_bars}'.")
 
@@ -70,7 +70,7 @@ def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error
 
     An existing ``out`` (a symlink too) is refused unless ``force``; with it, ``out`` is replaced (a
     symlink itself, never written through); the store itself is always refused.  The figure is
-    written whole or not at all (see :mod:`dwl_cli.io.figures`).
+    written whole or not at all (see :mod:`dwl_cli.plots.figures`).
 
     ``error_bars`` (Figs. 5 and 6): std (default), ci (95% interval of the mean) or var (the paper's);
     every bar is kept inside its quantity's bounds (distance: [0, track length], speed: [0, v_max], weights: [0, 1]).

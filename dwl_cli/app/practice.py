@@ -21,8 +21,8 @@ from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
-from dwl_cli.io.advice import stretch_json
-from dwl_cli.io.loaders import load_profile
+from dwl_cli.files.advice import stretch_json
+from dwl_cli.files.loaders import load_profile
 
 ADVISORS: tuple[str, ...] = tuple(advisor_registry)
 """``--advisor``: the names of the advisor registry (:data:`dwl_cli.core.advisors.ADVISORS`)."""

@@ -20,7 +20,7 @@ from dwl_cli.app.common import (
     same_domain,
     shard_plan,
 )
-from dwl_cli.core.experiments import (
+from dwl_cli.experiments.evaluation import (
     RelearnJob,
     merge_relearn,
     relearn_chunk,
@@ -29,7 +29,7 @@ from dwl_cli.core.experiments import (
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import mean_log_weights
 from dwl_cli.errors import InputError
-from dwl_cli.io import shards
+from dwl_cli.files import shards
 
 
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)

@@ -2,7 +2,7 @@
 
 summary.json (:func:`summarize`): ``settings``, ``seeds``, ``results`` (per seed: its numbers and its
 ``claims``, each with machine-readable ``stats`` paired over the seed's shared test runs) and
-``statistics`` (the claims across seeds, paired over seeds: :func:`dwl_cli.core.claims.across_seeds`).
+``statistics`` (the claims across seeds, paired over seeds: :func:`dwl_cli.experiments.claims.across_seeds`).
 report.md (:func:`report`) shows the same as tables, each saying which seeds it comes from.
 """
 
@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from dwl_cli import __version__
-from dwl_cli.core.claims import (
+from dwl_cli.experiments.claims import (
     DIGITS,
     LABELS,
     MARGIN,
@@ -24,7 +24,7 @@ from dwl_cli.core.claims import (
     mean_of,
 )
 from dwl_cli.app.scenario_report import method_summary, rules_section, scenario_summary
-from dwl_cli.core.stats import ERROR_BAR_LABELS, constant, describe, wilson, with_interval
+from dwl_cli.experiments.stats import ERROR_BAR_LABELS, constant, describe, wilson, with_interval
 
 FIGURE_FILES = {"weights": "fig3-weights.png", "performance": "fig4-performance.png",
                 "evaluation": "fig5-evaluation.png", "relearn": "fig6-relearn.png"}

@@ -3,7 +3,7 @@
 Per seed: one demonstration by the default profile, 23 practice runs with the
 scripted advisor, Fig. 5's five conditions x 20 test runs, relearning x 50
 executions (10 repeats); the four figures; and, for each claim of the paper,
-its test over the seed's shared test runs (:mod:`dwl_cli.core.claims`).  With
+its test over the seed's shared test runs (:mod:`dwl_cli.experiments.claims`).  With
 several seeds, the report adds the same tests paired over seeds, with 95%
 confidence intervals (summary.json's ``statistics``).
 """
@@ -33,17 +33,17 @@ from dwl_cli.app.scenarios import (
     paper_rules,
     run_scenario,
 )
-from dwl_cli.core.claims import claims
-from dwl_cli.core.benchmark import TEACHERS
-from dwl_cli.core.experiments import RelearnJob, StoreWork, merge_work, warm_up, work_chunk, work_items, work_weights
+from dwl_cli.experiments.claims import claims
+from dwl_cli.experiments.benchmark import TEACHERS
+from dwl_cli.experiments.evaluation import RelearnJob, StoreWork, merge_work, warm_up, work_chunk, work_items, work_weights
 from dwl_cli.core.models import RobotConfig, to_json
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RECOMMENDED, RULES
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError, WorkError
-from dwl_cli.io import shards
-from dwl_cli.io.files import publish
-from dwl_cli.io.loaders import load_profile, load_track
+from dwl_cli.files import shards
+from dwl_cli.files.fs import publish
+from dwl_cli.files.loaders import load_profile, load_track
 
 DEMO_RETRIES = 10  # a teacher redoes a demonstration that went off the track
 _NO_SHARD = shards.NONE  # a seed's own evaluation and relearning are never sharded
@@ -61,7 +61,7 @@ class Settings:
     relearn_repeats: int = 10
     rule: str = "paper"
     bandwidth: str | float = "auto"  # h of each seed's new store: "auto" (cross-validation) or a number
-    error_bars: str = "std"  # of the figures: std, ci or var (dwl_cli.core.stats.ERROR_BARS)
+    error_bars: str = "std"  # of the figures: std, ci or var (dwl_cli.experiments.stats.ERROR_BARS)
     scenario: str = "paper"  # paper, teachers, corrupted, all (or several, comma-separated)
     rules: tuple[str, ...] | None = None  # the rules compared in every scenario (None: default_rules)
     teachers: tuple[str, ...] = TEACHERS  # the teachers scenario's profiles, one source each
@@ -69,7 +69,7 @@ class Settings:
     scenario_eval_runs: int = 50  # evaluation runs per condition in the scenarios but paper
     select: str | None = None  # the reproduction's source selection (None: the rule's own)
     gamma: float | None = None
-    methods: tuple[str, ...] = ()  # the weighting methods compared beside the rules (dwl_cli.core.weighing)
+    methods: tuple[str, ...] = ()  # the weighting methods compared beside the rules (dwl_cli.experiments.weighing)
     force_methods: bool = False  # let a method past its most sources (shapley beyond 4): --force-methods
 
     def __post_init__(self) -> None:
@@ -208,7 +208,7 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Ph
     (Fig. 6) and with every other rule the paper scenario scores (one lockstep), spread over ``workers`` /
     ``scheduler`` / the helpers ``start_helpers`` gives after the first demonstration; then the figures, and the
     paper scenario's scores, which take the Fig. 5 runs that are their own ground truth's
-    (:func:`dwl_cli.core.benchmark.known_truth`)."""
+    (:func:`dwl_cli.experiments.benchmark.known_truth`)."""
     helpers: list[parallel.Helpers | None] = []
 
     def demonstrated() -> None:
@@ -266,7 +266,7 @@ def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Sett
 
     ``paper`` (the paper scenario): per seed, its store's (config, points, seed), the relearn record of each
     rule of ``settings.rules`` by name, its Fig. 5 evaluation record and (with ``settings.methods``) its sources'
-    :class:`~dwl_cli.core.weighing.SourceData`; ``paper_track`` and ``robot`` the stores'.
+    :class:`~dwl_cli.experiments.weighing.SourceData`; ``paper_track`` and ``robot`` the stores'.
     """
     results = [results] if isinstance(results, dict) else results
     track = Track(load_track(settings.track))

@@ -6,7 +6,7 @@
   source; in ``paper`` also the relearned ranking's agreement beside its chance level.
 * ``scenarios.<scenario>``: its seeds and ground truth (each source alone, mean over seeds, best / worst in n seeds).
 * ``methods.<name>.<scenario>`` (`--methods`, issue 19): each weighting method's scores, the same as a rule's, and
-  its cost; the rules' rows then carry their cost too (:mod:`dwl_cli.core.comparison`).
+  its cost; the rules' rows then carry their cost too (:mod:`dwl_cli.experiments.comparison`).
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from __future__ import annotations
 from typing import Sequence
 
 from dwl_cli.app.scenarios import ground_truth_table, rule_statistics
-from dwl_cli.core.benchmark import SCENARIOS
-from dwl_cli.core.stats import count_text, with_interval
+from dwl_cli.experiments.benchmark import SCENARIOS
+from dwl_cli.experiments.stats import count_text, with_interval
 
 SCENARIO_TEXT = {
     "paper": "the reproduction's store per seed (T demonstration, C and A from 23 practice runs); each rule relearns "
@@ -98,7 +98,7 @@ def rules_section(summary: dict) -> list[str]:
              "seeds where the worst source ends with the lowest weight / the best with the highest, with the Wilson 95% "
              "interval; chance 1/m. A value that is the same in every seed is given as its count, not an interval.", ""]
     if methods:
-        lines += ["Weighting methods (`--methods`, dwl_cli/core/weighing): each method's weights for the same sources, "
+        lines += ["Weighting methods (`--methods`, dwl_cli/experiments/weighing): each method's weights for the same sources, "
                   "executed per step on the same test runs. Evaluation runs: the executions a method spends on its own "
                   "estimates, per seed (an oracle's are the test runs it is scored on); a rule spends none, and learns "
                   "from the practice or relearning runs in brackets. Seconds: per seed, a method's arithmetic plus its "

@@ -1,6 +1,6 @@
 """`dwl reproduce --scenario`: the benchmark whose answer is known, and the rules compared on it (issue 14).
 
-* ``teachers`` / ``corrupted``: sources built in memory per seed (:mod:`dwl_cli.core.benchmark`), each
+* ``teachers`` / ``corrupted``: sources built in memory per seed (:mod:`dwl_cli.experiments.benchmark`), each
   rule practising from equal weights in its own selection, scored against each source alone.
 * ``paper``: the reproduction's own store per seed; each rule relearns the weights (Fig. 6) from its
   final data, so every rule sees the same data, and its mean relearned weights are scored likewise
@@ -19,19 +19,19 @@ import numpy as np
 
 from dwl_cli.app.common import Progress, check_update, store_trusted
 from dwl_cli.app.demonstrate import choose_policy, parse_bandwidth
-from dwl_cli.core import benchmark as bench
-from dwl_cli.core import comparison
+from dwl_cli.experiments import benchmark as bench
+from dwl_cli.experiments import comparison
 from dwl_cli.core.bandwidth import CVData
-from dwl_cli.core.experiments import RelearnJob, relearn_tasks
+from dwl_cli.experiments.evaluation import RelearnJob, relearn_tasks
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.practice import Update
 from dwl_cli.core.progress import stages
 from dwl_cli.core.rules import RULES
-from dwl_cli.core.stats import describe, paired, ranking_chance_level
+from dwl_cli.experiments.stats import describe, paired, ranking_chance_level
 from dwl_cli.core.track import Track
-from dwl_cli.core.weighing import METHODS, Method, SourceData
+from dwl_cli.experiments.weighing import METHODS, Method, SourceData
 from dwl_cli.errors import InputError
-from dwl_cli.io.loaders import load_profile
+from dwl_cli.files.loaders import load_profile
 
 CHOICES: tuple[str, ...] = (*bench.SCENARIOS, "all")
 """``--scenario``'s values."""
@@ -39,7 +39,7 @@ CHOICES: tuple[str, ...] = (*bench.SCENARIOS, "all")
 
 def check_scenarios(text: str) -> tuple[str, ...]:
     """``--scenario``: one of :data:`CHOICES`, or several joined by commas -> the scenarios, in the order of
-    :data:`~dwl_cli.core.benchmark.SCENARIOS`."""
+    :data:`~dwl_cli.experiments.benchmark.SCENARIOS`."""
     asked = [t.strip() for t in str(text).split(",") if t.strip()]
     bad = [t for t in asked if t not in CHOICES]
     if bad or not asked:
@@ -63,7 +63,7 @@ def check_rules(names: Sequence[str]) -> tuple[Update, ...]:
 
 
 def check_methods(names: Sequence[str]) -> tuple[Method, ...]:
-    """``--methods``: the weighting methods compared beside the rules (:mod:`dwl_cli.core.weighing`); refuses an
+    """``--methods``: the weighting methods compared beside the rules (:mod:`dwl_cli.experiments.weighing`); refuses an
     unknown or repeated one."""
     if len(set(names)) != len(names):
         raise InputError(f"--methods: a method is named twice in '{','.join(names)}'; name each once.")
@@ -101,7 +101,7 @@ def _config(robot: RobotConfig, bandwidth: str | float, points: dict, cv_sources
 
 def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, *, teachers: dict,
                   good_teacher: str, bandwidth: str | float, progress: Progress | None = None) -> list[bench.ScenarioJob]:
-    """Per seed, the sources of ``scenario`` (:data:`~dwl_cli.core.benchmark.SCENARIOS` but paper) and their policy config; ``progress(done,
+    """Per seed, the sources of ``scenario`` (:data:`~dwl_cli.experiments.benchmark.SCENARIOS` but paper) and their policy config; ``progress(done,
     seeds)``."""
     jobs = []
     for k, seed in enumerate(seeds):
@@ -129,8 +129,8 @@ def run_scenario(scenario: str, seeds: Sequence[int], track: Track, robot: Robot
                  teachers: dict, good_teacher: str, bandwidth: str | float, practice_runs: int,
                  eval_runs: int, methods: Sequence[Method] = (), force: bool = False,
                  progress: Progress | None = None) -> list[dict]:
-    """Per seed, :func:`dwl_cli.core.benchmark.benchmark` of ``scenario``: ground truth and each rule's scores;
-    with ``methods``, each method's too (:func:`dwl_cli.core.comparison.score_with_methods`), on the same
+    """Per seed, :func:`dwl_cli.experiments.benchmark.benchmark` of ``scenario``: ground truth and each rule's scores;
+    with ``methods``, each method's too (:func:`dwl_cli.experiments.comparison.score_with_methods`), on the same
     demonstrations and test runs, and every rule's and method's cost.  ``progress``: the sources'
     demonstrations (and bandwidths), then the benchmark (the larger share; with ``methods``, its practice)."""
     building, running = stages(progress, [1, 4])
@@ -164,7 +164,7 @@ def scenario_trusted(scenario: str, names: Sequence[str], good_teacher: str) -> 
 
 def _with_rule_cost(per_seed: list[dict], updates: Sequence[Update], runs: int, what: str,
                     seconds: float | None) -> list[dict]:
-    """Each rule's cost beside the methods' (:mod:`dwl_cli.core.comparison`): no evaluation runs of its own,
+    """Each rule's cost beside the methods' (:mod:`dwl_cli.experiments.comparison`): no evaluation runs of its own,
     ``runs`` executions while it learns (``what``), and its share of their batch's seconds (None: not timed)."""
     for seed in per_seed:
         for u in updates:
@@ -179,14 +179,14 @@ def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, 
                 methods: Sequence[Method] = (), data: Sequence[Mapping[str, SourceData]] | None = None,
                 force: bool = False, progress: Progress | None = None) -> list[dict]:
     """Per store (config, points, seed): each rule's relearning from its final data and equal weights (runs x
-    repeats, RELEARN_RUNS namespace), scored as :func:`dwl_cli.core.benchmark.score_rule` with the mean
+    repeats, RELEARN_RUNS namespace), scored as :func:`dwl_cli.experiments.benchmark.score_rule` with the mean
     relearned weights, plus the ranking agreement and its chance level.  ``reuse[rule]`` gives relearn
     records already made with that rule's own update (the reproduction's Fig. 6; the rules without one
-    relearn together, :func:`~dwl_cli.core.experiments.relearn_tasks`).  ``evaluations[k]``: store k's Fig. 5
+    relearn together, :func:`~dwl_cli.experiments.evaluation.relearn_tasks`).  ``evaluations[k]``: store k's Fig. 5
     evaluation record, whose runs the ground truth takes where they are its own
-    (:func:`~dwl_cli.core.benchmark.known_truth`).  With ``methods``, each method weighs store k's sources
+    (:func:`~dwl_cli.experiments.benchmark.known_truth`).  With ``methods``, each method weighs store k's sources
     ``data[k]`` (their points, kinds and origins) and is scored beside the rules
-    (:func:`dwl_cli.core.comparison.score_with_methods`).  ``progress``: the relearnings still to do, then the
+    (:func:`dwl_cli.experiments.comparison.score_with_methods`).  ``progress``: the relearnings still to do, then the
     evaluation of every rule's weights (without ``methods``), in proportion to their executions."""
     withdata = [(cfg, {n: v for n, v in pts.items() if len(v[0])}, seed) for cfg, pts, seed in stores]
     jobs = [RelearnJob(cfg, pts, seed, range(repeats)) for cfg, pts, seed in withdata]
@@ -223,7 +223,7 @@ def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, 
 
 
 def rule_statistics(per_seed: Sequence[dict], rules: Sequence[str], group: str = "rules") -> dict[str, dict]:
-    """Per rule (or, with ``group`` "methods", per weighting method), :func:`dwl_cli.core.benchmark.rule_statistics`
+    """Per rule (or, with ``group`` "methods", per weighting method), :func:`dwl_cli.experiments.benchmark.rule_statistics`
     over the seeds of one scenario (and, for the paper scenario's rules, the mean ranking agreement and chance
     level; where a cost was recorded, its mean over the seeds).  A method skipped in every seed is
     ``{"skipped": reason, "n_seeds": n}``."""

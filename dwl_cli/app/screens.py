@@ -1,7 +1,7 @@
 """What the two full-screen sessions share: the smallest terminal, the track drawn on a canvas, the styles.
 
 The keyboard teacher (:mod:`dwl_cli.app.drive`) and the interactive advice (:mod:`dwl_cli.app.advice_screen`)
-lay out frames of :mod:`dwl_cli.io.screen` lines for any terminal of at least :data:`MIN_COLS` x
+lay out frames of :mod:`dwl_cli.ui.screen` lines for any terminal of at least :data:`MIN_COLS` x
 :data:`MIN_ROWS`; a larger one gives the track more room.  A window made smaller than that during a
 session shows :func:`too_small` until it is enlarged.
 """
@@ -12,8 +12,8 @@ import numpy as np
 
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.io.screen import Canvas, Line, Style, View, frame, line
-from dwl_cli.io.terminal import Screen, Terminal, require_terminal
+from dwl_cli.ui.screen import Canvas, Line, Style, View, frame, line
+from dwl_cli.ui.terminal import Screen, Terminal, require_terminal
 
 MIN_COLS, MIN_ROWS = 80, 24
 """The smallest terminal the screens are laid out for (they grow with a larger one)."""

@@ -1,7 +1,7 @@
 """`dwl weigh --method NAME`: source weights from a store by a weighting method of the literature (issue 19),
 kept as a ``weights`` record; `dwl evaluate --weights RECORD` executes them.
 
-The methods are :mod:`dwl_cli.core.weighing`'s (each module's docstring: equation, citation, what it needs,
+The methods are :mod:`dwl_cli.experiments.weighing`'s (each module's docstring: equation, citation, what it needs,
 the adaptation).  This module checks the options, measures what a method needs (each source alone on the
 test runs for the ``best-single`` oracle; subsets' values on the weighing namespace for ``leave-one-out``
 and ``shapley``), calls the method and stores its record:
@@ -20,12 +20,12 @@ from time import perf_counter
 
 from dwl_cli import store
 from dwl_cli.app.common import check_count, last_run_id, source_data, store_trusted
-from dwl_cli.core.benchmark import condition_means
-from dwl_cli.core.experiments import Condition, evaluate
+from dwl_cli.experiments.benchmark import condition_means
+from dwl_cli.experiments.evaluation import Condition, evaluate
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
-from dwl_cli.core.weighing import WeighInput, get_method
-from dwl_cli.core.weighing.values import ValueJob, measure_values, subset_label
+from dwl_cli.experiments.weighing import WeighInput, get_method
+from dwl_cli.experiments.weighing.values import ValueJob, measure_values, subset_label
 from dwl_cli.errors import InputError
 from dwl_cli.store.schema import WEIGHTS_RECORD
 

@@ -19,7 +19,7 @@ def _figures() -> tuple[str, ...]:
 
 
 def _error_bars() -> tuple[str, ...]:
-    from dwl_cli.core.stats import ERROR_BARS  # lazy: start-up time
+    from dwl_cli.experiments.stats import ERROR_BARS  # lazy: start-up time
 
     return ERROR_BARS
 

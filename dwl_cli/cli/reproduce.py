@@ -92,7 +92,7 @@ def split_methods(text: str | None) -> tuple[str, ...]:
     if text is None:
         return ()
     if text.strip() == "all":
-        from dwl_cli.core.weighing import METHODS  # lazy: start-up time
+        from dwl_cli.experiments.weighing import METHODS  # lazy: start-up time
 
         return tuple(METHODS)
     return tuple(t.strip() for t in text.split(",") if t.strip())
@@ -112,7 +112,7 @@ def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") ->
     """Per scenario and rule (or weighting method, ``group`` "methods"): the learned weights, sampled and greedy,
     against the paper's policy (equal weights per step), success, rank correlation, worst lowest, and the cost
     where recorded (report.md has more)."""
-    from dwl_cli.core.stats import count_text, with_interval  # lazy: start-up time (`dwl --help` imports no scipy)
+    from dwl_cli.experiments.stats import count_text, with_interval  # lazy: start-up time (`dwl --help` imports no scipy)
 
     rows = []
     for rule, by_scenario in summary[group].items():

@@ -19,7 +19,7 @@ from dwl_cli.cli.common import (
 
 
 def _methods() -> tuple[str, ...]:
-    from dwl_cli.core.weighing import METHODS  # lazy: start-up time
+    from dwl_cli.experiments.weighing import METHODS  # lazy: start-up time
 
     return tuple(METHODS)
 
@@ -27,7 +27,7 @@ def _methods() -> tuple[str, ...]:
 def command(
     method: str = choice(..., "--method", names=_methods, metavar="METHOD",
                          help="uniform, proportional, best-single (an ORACLE: reads the test runs), leave-one-out, shapley, "
-                              "sirius, noise-em or dwbc (each one's equation, citation and needs: dwl_cli/core/weighing)."),
+                              "sirius, noise-em or dwbc (each one's equation, citation and needs: dwl_cli/experiments/weighing)."),
     store: Path = StoreOpt,
     runs: int = typer.Option(20, "--runs", help="Evaluation runs per condition, for the methods that execute (best-single, leave-one-out, shapley)."),
     seed: int = SeedOpt,

@@ -4,7 +4,7 @@ Files: track (TOML, ``tracks/``; its piece types live in :mod:`dwl_cli.core.piec
 profile (TOML, ``teachers/``), robot settings (TOML, optional).  NaN and infinity are refused
 everywhere (``allow_inf_nan=False``); unknown keys too.  Reading and finding the files, and
 turning a validation failure into one message naming the file and the field, is
-:mod:`dwl_cli.io.loaders`' job.
+:mod:`dwl_cli.files.loaders`' job.
 """
 
 from __future__ import annotations

@@ -65,7 +65,7 @@ def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.ra
     batching, worker or shard.  Namespaces keep kinds of runs apart: the store's
     own runs (0), evaluation runs (1), relearning runs (2), the benchmark's practice runs (3) and the
     evaluation runs a weighting method spends on its own estimates (4: `dwl weigh`,
-    :mod:`dwl_cli.core.weighing`), which are never the test runs that score it.  (The robomimic export's
+    :mod:`dwl_cli.experiments.weighing`), which are never the test runs that score it.  (The robomimic export's
     train/valid split draws from keys ``(3, i)``: two elements, so never a run's three.)
     """
     cancel.check()  # made per run, tens of thousands at a time: a Ctrl-C stops here too

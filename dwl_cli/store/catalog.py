@@ -18,7 +18,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from dwl_cli.errors import InputError, StoreError
-from dwl_cli.io.files import HDF5_SIGNATURE, file_kind, fsync_dir, read_input, read_signature, write_new
+from dwl_cli.files.fs import HDF5_SIGNATURE, file_kind, fsync_dir, read_input, read_signature, write_new
 from dwl_cli.store.schema import ENTRY_LIMIT, FORMAT, SCHEMA_VERSION, Entry, FileRow, PointsRow, RunRow, SourceRow
 
 LOG, DATA, TMP = "log", "data", "tmp"

@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 
 from dwl_cli.errors import StoreError, WorkError
-from dwl_cli.io.files import discard, file_kind, fsync_dir
+from dwl_cli.files.fs import discard, file_kind, fsync_dir
 from dwl_cli.store.catalog import DATA, TMP, damaged
 from dwl_cli.store.schema import FileRow
 

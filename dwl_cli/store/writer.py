@@ -23,7 +23,7 @@ from dwl_cli import __version__
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
 from dwl_cli.core.types import SOURCE_KINDS, RunTrace
 from dwl_cli.errors import InputError, LockTimeout, StoreError, WorkError
-from dwl_cli.io.files import discard
+from dwl_cli.files.fs import discard
 from dwl_cli.store import data
 from dwl_cli.store.catalog import (DATA, KNOWN, LOG, TMP, State, check_store_path, damaged, entry_name, listing,
                                    put, read_file, read_state, seal)

@@ -1,0 +1,136 @@
+"""The weighting methods of the literature beside the DWL rules, on the benchmark whose answer is known
+(issue 19; the methods: :mod:`dwl_cli.experiments.weighing`, the benchmark: :mod:`dwl_cli.experiments.benchmark`).
+
+For each seed, every method weighs the same sources the rules practise with (the same demonstrations),
+and its weights are executed per step (Eq. 6: the methods set static weights for DWL's selection) on the
+same test runs as the rules' and the ground truth's, and scored by the same
+:func:`~dwl_cli.experiments.benchmark.score_rule` (common random numbers).  The ground truth is measured first,
+since ``best-single`` (the oracle) reads it; the methods that need executions of their own measure
+them on the weighing namespace (:mod:`dwl_cli.experiments.weighing.values`), with as many runs per subset as
+the test has per condition.
+
+**Cost.**  ``evaluation_runs``: the executions a method spends on its own estimates (an oracle's are
+the test runs themselves); ``practice_runs``: a rule's executions while it learns (online, the robot's
+own practice: DWL needs no separate evaluation).  ``seconds``: a method's own arithmetic, timed, plus its
+evaluation runs at the mean time per run of the batch they stepped in (the runs of every seed and
+method step together, so a run's time is the batch's share); the one number here that differs between
+machines, batchings and shards.
+"""
+
+from __future__ import annotations
+
+from time import perf_counter
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from dwl_cli.experiments.benchmark import (
+    Entry,
+    Known,
+    ScenarioJob,
+    evaluate_weights,
+    score_weights,
+)
+from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.selection import STEP, SourceSelection
+from dwl_cli.core.track import Track
+from dwl_cli.experiments.weighing import Method, SourceData, WeighInput
+from dwl_cli.experiments.weighing.values import (
+    ValueJob,
+    measure_values,
+    subset_label,
+    subsets_needed,
+)
+
+
+def skipped_reason(method: Method, names: Sequence[str], trusted: str | None, force: bool) -> str | None:
+    """Why ``method`` cannot weigh the sources ``names`` (None: it can): no trusted source, or too many sources."""
+    if method.needs.trusted and trusted is None:
+        return "needs a trusted source; this scenario has none"
+    if method.max_sources is not None and len(names) > method.max_sources and not force:
+        return f"{len(names)} sources > {method.max_sources} without --force"
+    return None
+
+
+def weigh_jobs(jobs: Sequence[ScenarioJob], data: Sequence[Mapping[str, SourceData]], methods: Sequence[Method],
+               singles: Sequence[Mapping[str, Mapping[str, float]]], trusted: Sequence[str | None], track: Track,
+               robot: RobotConfig, runs: int, truth_seconds_per_run: float | None = None) -> list[dict[str, dict]]:
+    """Per job, per method: ``weights`` (m,), ``detail``, ``oracle``, ``family``, ``needs`` and ``cost``
+    (module docstring).  ``singles[k]``: job k's ground truth, each source alone (the oracle's input);
+    ``truth_seconds_per_run``: the ground truth's time per run (an oracle's seconds)."""
+    vjobs = [ValueJob(job.config, job.points, job.seed, subsets_needed(methods, list(job.points))) for job in jobs]
+    start = perf_counter()
+    values = measure_values(vjobs, track, robot, runs)
+    n_value_runs = sum(len(v.subsets) for v in vjobs) * runs
+    per_run = (perf_counter() - start) / n_value_runs if n_value_runs else None
+    out = []
+    for k, job in enumerate(jobs):
+        names = tuple(job.points)
+        mine = {}
+        for m in methods:
+            inp = WeighInput(names, data[k], job.config, (robot.v_max, robot.omega_max),
+                             values={s: v["u"] for s, v in values[k].items()}, singles=singles[k], trusted=trusted[k])
+            t0 = perf_counter()
+            res = m.fn(inp)
+            seconds = perf_counter() - t0
+            own = len(m.subsets(names)) * runs
+            oracle_runs = len(names) * runs if m.needs.singles else 0
+            seconds += own * (per_run or 0.0) + oracle_runs * (truth_seconds_per_run or 0.0)
+            detail = dict(res.detail)
+            if own:
+                detail["subset_values"] = {subset_label(s, names): values[k][s] for s in m.subsets(names)}
+            mine[m.name] = {"weights": [float(x) for x in res.weights], "detail": detail, "oracle": m.oracle,
+                            "family": m.family, "needs": m.needs.text(),
+                            "cost": {"evaluation_runs": own + oracle_runs, "practice_runs": 0,
+                                     "runs_are": "test runs (oracle)" if oracle_runs else "weighing runs" if own else "none",
+                                     "seconds": float(seconds)}}
+        out.append(mine)
+    return out
+
+
+def score_with_methods(jobs: Sequence[ScenarioJob], rules: Sequence[Entry], rule_log_weights: Sequence[Sequence[np.ndarray]],
+                       rule_weights: Sequence[Sequence[Sequence[float]]], methods: Sequence[Method],
+                       data: Sequence[Mapping[str, SourceData]], trusted: Sequence[str | None], track: Track,
+                       robot: RobotConfig, eval_runs: int, *, known: Sequence[Known | None] | None = None,
+                       force: bool = False, trusts: Sequence[Sequence[object]] | None = None) -> list[dict]:
+    """:func:`~dwl_cli.experiments.benchmark.score_weights` of the rules' weights and of each method's, per job:
+    each seed's ``rules`` as without methods (the same numbers) and ``methods``: per method its scores, weights,
+    detail and cost, or ``{"skipped": reason}`` (:func:`skipped_reason`, decided per scenario from job 0)."""
+    names0 = list(jobs[0].points)
+    skipped = {m.name: r for m in methods if (r := skipped_reason(m, names0, trusted[0], force)) is not None}
+    run = [m for m in methods if m.name not in skipped]
+    selections: list[SourceSelection] = [e.selection for e in rules] + [STEP]
+    start = perf_counter()
+    truth, _ = evaluate_weights(jobs, [[] for _ in jobs], selections, track, robot, eval_runs, known)
+    truth_runs = _truth_runs(jobs, selections, known) * eval_runs
+    weighed = weigh_jobs(jobs, data, run, [t["single"] for t in truth], trusted, track, robot, eval_runs,
+                         (perf_counter() - start) / truth_runs if truth_runs else None)
+    entries = list(rules) + [Entry(m.name, STEP, {"select": STEP.label}, group="methods") for m in run]
+    lw = [list(r) + [_log(w[m.name]["weights"]) for m in run] for r, w in zip(rule_log_weights, weighed)]
+    ws = [list(r) + [w[m.name]["weights"] for m in run] for r, w in zip(rule_weights, weighed)]
+    tr = None if trusts is None else [list(t) + [None] * len(run) for t in trusts]
+    out = score_weights(jobs, entries, lw, ws, track, robot, eval_runs, truth, trusts=tr)
+    for seed, w in zip(out, weighed):
+        got = seed.setdefault("methods", {})
+        for m in methods:
+            got[m.name] = ({"skipped": skipped[m.name]} if m.name in skipped else
+                           {**got[m.name], **{k: v for k, v in w[m.name].items() if k != "weights"}})
+    return out
+
+
+def _truth_runs(jobs: Sequence[ScenarioJob], selections: Sequence[SourceSelection], known: Sequence[Known | None] | None) -> int:
+    """The conditions :func:`~dwl_cli.experiments.benchmark.evaluate_weights` executes for the ground truth: each
+    source alone and equal weights per holding, less what ``known`` has measured already."""
+    holds = {s.hold for s in selections} | {1}
+    n = 0
+    for k, job in enumerate(jobs):
+        have = (known[k] if known is not None else None) or {}
+        n += (len(job.points) if have.get("single") is None else 0) + sum(h not in have.get("equal", {}) for h in holds)
+    return n
+
+
+def _log(weights: Sequence[float]) -> np.ndarray:
+    """Log-weights of weights (m,): -inf for a weight of 0 (that source is never selected)."""
+    w = np.asarray(weights, dtype=float)
+    with np.errstate(divide="ignore"):
+        return np.log(w)

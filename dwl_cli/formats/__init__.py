@@ -1,0 +1,114 @@
+"""The dataset formats dwl writes and reads (robomimic, Minari): a registry, name -> format module.
+
+In the spirit of Minari's storage registry (``minari/dataset/_storages/__init__.py``: a dict
+``{"hdf5": HDF5Storage, "arrow": ArrowStorage}``): :data:`REGISTRY` maps each ``--format``
+name to the module that implements :class:`~dwl_cli.formats.common.Format`, and everything
+else asks through it: :data:`FORMATS` (what the CLI's enum is built from), :func:`writer`
+(export), :func:`detect`, :func:`read_dataset` and :func:`recorded_env` (import).  Nothing
+outside this registry tests a format's name.
+
+**A new format is one new module plus one registration line.**  Write
+``dwl_cli/formats/<name>.py`` with the names of the ``Format`` protocol (``NAME``,
+``WHAT``, ``DIRECTORY``, ``LAYOUT``, ``OUT``, ``OPTIONS``, ``READ_OPTIONS``, ``check_options``,
+``write``, ``sniff``, ``read``, ``recorded_env``), using the shared types and helpers of
+:mod:`~dwl_cli.formats.common` and :mod:`~dwl_cli.formats.reading` (:class:`ExportData`, :func:`replacing`, :class:`SourceGroups`,
+...), and add its line to :data:`REGISTRY` below (with its import).  A write option
+(``OPTIONS``, e.g. Minari's ``dataset_id``) reaches ``write`` as a keyword; the command refuses
+it for the formats that do not list it; a read option (``READ_OPTIONS``, robomimic's
+``source_keys``) reaches ``read`` the same way.  Only this package and the store import h5py.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from dwl_cli.core.models import RobotConfig, TrackConfig
+from dwl_cli.errors import InputError
+from dwl_cli.formats import minari, robomimic
+from dwl_cli.formats.common import (
+    ExportData,
+    ExportEpisode,
+    Format,
+    Imported,
+    SourcePoints,
+    stretches,
+)
+from dwl_cli.formats.reading import (
+    check_ranges,
+)
+
+REGISTRY: dict[str, Format] = {
+    robomimic.NAME: robomimic,
+    minari.NAME: minari,
+}
+"""name -> format, in the order :func:`detect` tries them (the first whose ``sniff`` says yes)."""
+
+FORMATS: tuple[str, ...] = tuple(REGISTRY)
+
+__all__ = ["FORMATS", "REGISTRY", "ExportData", "ExportEpisode", "Format", "Imported", "SourcePoints",
+           "check_ranges", "detect", "format_help", "out_help", "read_dataset", "recorded_env", "stretches",
+           "taking", "writer"]
+
+
+def _either(words: list[str]) -> str:
+    """'a', 'a or b', 'a, b or c'."""
+    return " or ".join([", ".join(words[:-1]), words[-1]] if len(words) > 1 else words)
+
+
+def writer(name: str) -> Format:
+    """The format called ``name``; an unknown name is refused."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise InputError(f"'{name}' is not one of {', '.join(FORMATS)}.") from None
+
+
+def taking(option: str, reading: bool = False) -> list[str]:
+    """The names of the formats whose ``write`` (``reading``: ``read``) takes ``option``."""
+    return [name for name, f in REGISTRY.items() if option in (f.READ_OPTIONS if reading else f.OPTIONS)]
+
+
+def format_help() -> str:
+    """Each format with its layout, for ``--format``'s help: 'robomimic (data/demo_N, ...) or minari (...)'."""
+    return _either([f"{name} ({f.LAYOUT})" for name, f in REGISTRY.items()]) + "."
+
+
+def out_help() -> str:
+    """What OUT is for each format, for the export command's help."""
+    return "; ".join(f"{name}: {f.OUT}" for name, f in REGISTRY.items()) + "."
+
+
+# ---------------------------------------------------------------- reading
+def detect(path: Path) -> str | None:
+    """The name of the first format whose ``sniff`` takes ``path``, else None (a teleop log, pairs,
+    ...); a file that claims a format by its name but is not in it is refused."""
+    path = Path(path)
+    return next((name for name, f in REGISTRY.items() if f.sniff(path)), None)
+
+
+def read_dataset(path: Path, **options: object) -> Imported:
+    """The points per source of a file in one of the formats (not yet range-checked: :func:`check_ranges`).
+
+    ``options``: the format's read options (robomimic's ``source_keys``), None = not given; one given
+    for a file of a format that does not take it is refused, naming its option (``--source-keys``)."""
+    path = Path(path)
+    name = detect(path)
+    if name is None:
+        raise InputError(f"{path}: not {_either([f.WHAT for f in REGISTRY.values()])}.")
+    fmt = REGISTRY[name]
+    given = {key: value for key, value in options.items() if value is not None}
+    for key in given:
+        if key not in fmt.READ_OPTIONS:
+            takers = [REGISTRY[t].WHAT for t in taking(key, reading=True)]
+            raise InputError(f"--{key.replace('_', '-')}: only applies to {_either(takers) if takers else 'no file'}; "
+                             f"{path} is {fmt.WHAT}.")
+    return fmt.read(path, **given)
+
+
+def recorded_env(path: Path, *, track: bool = True,
+                 robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
+    """The track and robot a dataset file records (as dwl's exports and Gymnasium's env spec write
+    them), or None when it records none or is in no format; ``track`` / ``robot`` False: that part is
+    not wanted, not read (None in its place)."""
+    name = detect(Path(path))
+    return None if name is None else REGISTRY[name].recorded_env(Path(path), track=track, robot=robot)

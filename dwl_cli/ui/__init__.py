@@ -1,0 +1,1 @@
+"""Terminal screens: text frames and a braille canvas (pure), colours, and raw terminal I/O."""
