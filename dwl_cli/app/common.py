@@ -19,6 +19,7 @@ meanwhile.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Callable, Mapping, Sequence, get_args, get_type_hints
@@ -29,7 +30,7 @@ from dwl_cli import store
 from dwl_cli.app import parallel
 from dwl_cli.app.learning import last_learning  # noqa: F401 - re-exported: the commands import it from here
 from dwl_cli.experiments.evaluation import check_sources as core_check_sources
-from dwl_cli.core.models import TrackConfig, to_json
+from dwl_cli.core.models import BANDWIDTH_MAX, BANDWIDTH_MIN, TrackConfig, to_json
 from dwl_cli.core.practice import Update, trace_steps, trust_of
 from dwl_cli.core.progress import Progress  # noqa: F401 - re-exported: the commands' progress callbacks
 from dwl_cli.core.rules import get_rule
@@ -49,6 +50,24 @@ returns the phase's :data:`~dwl_cli.core.progress.Progress` callback, or None if
 
 ENTRY_WEIGHTS: tuple[str, ...] = get_args(get_type_hints(Update)["entry"])
 """``--entry-weight`` (the core's :class:`Update` names them): how a source entering the data is weighted."""
+
+
+AUTO = "auto"
+"""``--bandwidth auto``: h by cross-validation on the data the creating command records (the default)."""
+
+
+def parse_bandwidth(value: str | float | None) -> float | None:
+    """``--bandwidth``: None (not given) or "auto" -> None (cross-validation); else h in [BANDWIDTH_MIN, BANDWIDTH_MAX]."""
+    if value is None or (isinstance(value, str) and value.strip().lower() == AUTO):
+        return None
+    try:
+        h = float(value)
+    except (TypeError, ValueError):
+        h = math.nan
+    if not (math.isfinite(h) and BANDWIDTH_MIN <= h <= BANDWIDTH_MAX):
+        raise InputError(f"--bandwidth: expected 'auto' or a number in [{BANDWIDTH_MIN:g}, {BANDWIDTH_MAX:g}] (below "
+                         f"{BANDWIDTH_MIN:g} the kernel's h^2 underflows), got '{value}'.")
+    return h
 
 
 # ---------------------------------------------------------------- option checks

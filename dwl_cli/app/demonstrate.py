@@ -15,6 +15,8 @@ import numpy as np
 from dwl_cli import cancel, store
 from dwl_cli.app import drive
 from dwl_cli.app.common import (
+    AUTO,
+    parse_bandwidth,
     Progress,
     check_count,
     check_new_file,
@@ -23,7 +25,7 @@ from dwl_cli.app.common import (
     store_track,
 )
 from dwl_cli.core.bandwidth import GRID, CVData, select_bandwidth
-from dwl_cli.core.models import BANDWIDTH_MAX, BANDWIDTH_MIN, BandwidthSelection, PolicyConfig, RobotConfig
+from dwl_cli.core.models import BandwidthSelection, PolicyConfig, RobotConfig
 from dwl_cli.core.teachers import Demonstration, TeleopLog, demonstrate_scripted, replay_teleop
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import SOURCE_KINDS, RunTrace
@@ -40,24 +42,6 @@ TEACHERS: tuple[str, ...] = get_args(Teacher)
 (:mod:`dwl_cli.app.drive`), or a file (``--teacher-file``)."""
 
 _BATCH = 32
-AUTO = "auto"
-"""``--bandwidth auto``: h by cross-validation on the data the creating command records (the default)."""
-
-
-def parse_bandwidth(value: str | float | None) -> float | None:
-    """``--bandwidth``: None (not given) or "auto" -> None (cross-validation); else h in [BANDWIDTH_MIN, BANDWIDTH_MAX]."""
-    if value is None or (isinstance(value, str) and value.strip().lower() == AUTO):
-        return None
-    try:
-        h = float(value)
-    except (TypeError, ValueError):
-        h = math.nan
-    if not (math.isfinite(h) and BANDWIDTH_MIN <= h <= BANDWIDTH_MAX):
-        raise InputError(f"--bandwidth: expected 'auto' or a number in [{BANDWIDTH_MIN:g}, {BANDWIDTH_MAX:g}] (below "
-                         f"{BANDWIDTH_MIN:g} the kernel's h^2 underflows), got '{value}'.")
-    return h
-
-
 def choose_policy(robot: RobotConfig, fixed: float | None, data: dict[str, CVData]) -> PolicyConfig:
     """The new store's policy: h given (``fixed``) or chosen by cross-validation on ``data``."""
     if fixed is not None:

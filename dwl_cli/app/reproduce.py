@@ -19,7 +19,8 @@ from typing import Callable
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
 from dwl_cli.app.common import Phases, check_count, check_update, parallel_options, same_domain, shard_items, source_data
-from dwl_cli.app.demonstrate import demonstrate, parse_bandwidth
+from dwl_cli.app.common import parse_bandwidth
+from dwl_cli.app.demonstrate import demonstrate
 from dwl_cli.app.evaluate import paper_job, save_paper_evaluation
 from dwl_cli.app.plot import check_error_bars, plot
 from dwl_cli.app.practice import practice

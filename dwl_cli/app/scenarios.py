@@ -18,7 +18,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from dwl_cli.app.common import Progress, check_update, store_trusted
-from dwl_cli.app.demonstrate import choose_policy, parse_bandwidth
+from dwl_cli.app.common import parse_bandwidth
+from dwl_cli.app.demonstrate import choose_policy
 from dwl_cli.experiments import benchmark as bench
 from dwl_cli.experiments import comparison
 from dwl_cli.core.bandwidth import CVData
