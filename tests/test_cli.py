@@ -96,12 +96,14 @@ def test_merge_help_names_its_arguments_plainly():
 
 
 def test_help_imports_neither_the_core_nor_the_store():
-    """`dwl --help` starts fast: the command modules import their app module inside the command."""
+    """`dwl --help` starts fast: the command modules import their app module inside the command (all but the
+    settings, which import only the standard library)."""
     code = ("import sys\nfrom dwl_cli.cli import main\nsys.argv = ['dwl', '--help']\ntry:\n    main()\n"
             "except SystemExit:\n    pass\nprint(' '.join(sorted(sys.modules)), file=sys.stderr)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     loaded = set(r.stderr.split())
-    heavy = {"numpy", "scipy", "h5py", "matplotlib", "pydantic", "dwl_cli.store", "dwl_cli.core.policy", "dwl_cli.app"}
+    heavy = {"numpy", "scipy", "h5py", "matplotlib", "pydantic", "dwl_cli.store", "dwl_cli.core.policy"}
+    heavy |= {m for m in loaded if m.startswith("dwl_cli.app.") and m != "dwl_cli.app.settings"}  # settings: stdlib only
     assert "dwl_cli.cli" in loaded and not heavy & loaded, sorted(heavy & loaded)
 
 

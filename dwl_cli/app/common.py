@@ -22,12 +22,13 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Callable, Mapping, Sequence, get_args, get_type_hints
+from typing import Any, Callable, Mapping, Sequence, TypeVar, get_args, get_type_hints
 
 import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app import parallel
+from dwl_cli.app.settings import LearnerSettings
 from dwl_cli.app.learning import last_learning  # noqa: F401 - re-exported: the commands import it from here
 from dwl_cli.experiments.evaluation import check_sources as core_check_sources
 from dwl_cli.core.models import BANDWIDTH_MAX, BANDWIDTH_MIN, TrackConfig, to_json
@@ -48,6 +49,7 @@ Phases = Callable[[str], Progress | None]
 """``phases(message)``: a long command's next phase begins (`dwl reproduce`: "seed 0: 23 practice runs");
 returns the phase's :data:`~dwl_cli.core.progress.Progress` callback, or None if nobody draws it."""
 
+S = TypeVar("S")
 ENTRY_WEIGHTS: tuple[str, ...] = get_args(get_type_hints(Update)["entry"])
 """``--entry-weight`` (the core's :class:`Update` names them): how a source entering the data is weighted."""
 
@@ -86,6 +88,21 @@ def check_source_name(name: str, option: str = "--source") -> str:
     if not valid_source_name(name):
         raise InputError(f"{option}: '{name}' is not a valid source name; expected {SOURCE_NAME_RULE}.")
     return name
+
+
+def settings_of(kind: type[S], settings: S | None, options: Mapping[str, Any]) -> S:
+    """A command's settings: ``settings``, or a ``kind`` built from ``options`` (its field names; another
+    name is a TypeError, as for any Python call)."""
+    if settings is None:
+        return kind(**options)
+    if options:
+        raise TypeError(f"give {kind.__name__} or its fields as keywords, not both (got {sorted(options)})")
+    return settings
+
+
+def learner_update(s: LearnerSettings) -> Update:
+    """The core's :class:`Update` of ``--update``, ``--eta``, ``--entry-weight``, ``--select``, ``--gamma``."""
+    return check_update(s.update, s.eta, s.entry_weight, s.select, s.gamma)
 
 
 def check_update(rule: str = "paper", eta: float | None = None, entry: str = "mean", select: str | None = None,

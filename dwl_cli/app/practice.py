@@ -8,12 +8,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
 from dwl_cli import cancel, store
-from dwl_cli.app.common import Progress, check_count, check_source_name, check_update, store_trust
+from dwl_cli.app.common import Progress, check_count, check_source_name, learner_update, settings_of, store_trust
+from dwl_cli.app.settings import PracticeSettings
 from dwl_cli.core.advisors import ADVISORS as advisor_registry
 from dwl_cli.core.advisors import make_advisor, needs_judge
 from dwl_cli.core.practice import practice_run
@@ -95,34 +96,27 @@ def practice_row(tx: store.Transaction, run_id: int, ep, new_points: dict[str, i
 
 
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
-def practice(
-    path: Path,
-    *,
-    runs: int = 23,
-    advisor: str = "scripted",
-    judge: str = "expert",
-    seed: int = 0,
-    rule: str = "paper",
-    eta: float | None = None,
-    entry: str = "mean",
-    select: str | None = None,
-    gamma: float | None = None,
-    confirm_source: str = "C",
-    advice_source: str = "A",
-    lock_timeout: float = 30.0,
-    progress: Progress | None = None,
-    on_run: Callable[[PracticeRow], None] | None = None,
-) -> list[PracticeRow]:
-    """Practice ``runs`` times (paper Fig. 1), committing each run as it finishes.
+def practice(path: Path, settings: PracticeSettings | None = None, /, *, progress: Progress | None = None,
+             on_run: Callable[[PracticeRow], None] | None = None, **options: Any) -> list[PracticeRow]:
+    """Practice ``settings.runs`` times (paper Fig. 1), committing each run as it finishes.
 
-    An interrupted practice keeps its finished runs; running it again continues
-    the numbering.  Run ``i`` of the store draws its numbers from (``seed``, ``i``).  ``eta``,
-    ``select`` and ``gamma`` left at None are the rule's own (:mod:`dwl_cli.core.rules`).
+    Parameters
+    ----------
+    path : the store.
+    settings : a :class:`PracticeSettings`, or its fields as keyword ``options`` (``runs=2, update="local"``).
+    progress : called with (runs done, runs) as the practice goes.
+    on_run : called with each run's row once it is committed.
+
+    An interrupted practice keeps its finished runs; running it again continues the numbering.  Run ``i``
+    of the store draws its numbers from (``seed``, ``i``).
     """
+    settings = settings_of(PracticeSettings, settings, options)
+    runs, advisor, seed = settings.runs, settings.advisor, settings.seed
+    confirm_source, advice_source = settings.confirm_source, settings.advice_source
     check_count(runs, "--runs")
     if advisor not in ADVISORS:
         raise InputError(f"--advisor: expected one of {', '.join(ADVISORS)}, got '{advisor}'.")
-    update = check_update(rule, eta, entry, select, gamma)
+    update = learner_update(settings)
     check_source_name(confirm_source, "--confirm-source")
     check_source_name(advice_source, "--advice-source")
     if confirm_source == advice_source:
@@ -130,7 +124,7 @@ def practice(
     s0 = store.read_summary(path)
     check_kind(s0, confirm_source, "confirmation", "--confirm-source")
     check_kind(s0, advice_source, "advice", "--advice-source")
-    advice_giver = make_advisor(advisor, load_profile(judge) if needs_judge(advisor) else None)
+    advice_giver = make_advisor(advisor, load_profile(settings.judge) if needs_judge(advisor) else None)
     geometry = Track(s0.track)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     rows: list[PracticeRow] = []
@@ -154,7 +148,7 @@ def practice(
             return practice_row(tx, run_id, res.trace.episode, new_points)
 
         with naming({"eta": "--eta"}):  # an update that overflows: said of the option
-            row = store.transaction(path, change, timeout=lock_timeout)
+            row = store.transaction(path, change, timeout=settings.lock_timeout)
         rows.append(row)
         if on_run:
             on_run(row)

@@ -142,7 +142,7 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Phases,
     if demonstrated is not None:
         demonstrated()
     bar = say(f"seed {seed}: {settings.practice_runs} practice runs")
-    practised = practice(path, runs=settings.practice_runs, seed=seed, rule=settings.rule, select=settings.select,
+    practised = practice(path, runs=settings.practice_runs, seed=seed, update=settings.rule, select=settings.select,
                          gamma=settings.gamma, progress=bar)
     return path, demo, practised
 

@@ -7,11 +7,16 @@ command first needs them, so that `dwl --help` imports neither the core nor the 
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import functools
+import inspect
 import json
 import math
 import sys
+import typing
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Mapping, TypeVar
 
 import typer
 from rich.console import Console
@@ -193,6 +198,52 @@ GammaOpt = typer.Option(None, "--gamma", show_default=False, help="Exp3 explorat
 JudgeOpt = typer.Option("expert", "--judge", help="Profile whose eye the scripted advisor judges with.")
 ConfirmSourceOpt = typer.Option("C", "--confirm-source", help="Source tag of confirmed data.")
 AdviceSourceOpt = typer.Option("A", "--advice-source", help="Source tag of advice-corrected data.")
+
+
+F = TypeVar("F", bound=Callable[..., None])
+
+
+def option(*decls: str, **kw: Any) -> Any:
+    """A typer option whose default is the settings field's (:func:`takes` fills it in)."""
+    return typer.Option(None, *decls, **kw)
+
+
+def takes(settings: type, options: Mapping[str, Any], **others: tuple[Any, Any]) -> Callable[[F], F]:
+    """Declare a command ``fn(settings, **others)`` that takes one frozen dataclass of :mod:`dwl_cli.app.settings`.
+
+    ``options`` maps each field of ``settings`` to its typer option (:func:`option`, :func:`choice` or one of
+    the shared options above); the option's type and default are the field's.  ``others`` are the options
+    that are not settings (the store, ``--json``, ``--quiet``): name -> (type, typer option or argument); the
+    store and arguments come first in `--help`, the others last.  typer reads the signature made here; the command is called with ``settings(**fields)`` and the others.
+    """
+    fields = {f.name: f for f in dataclasses.fields(settings)}
+    hints = typing.get_type_hints(settings)
+    missing = set(fields) - set(options)
+    if missing:
+        raise TypeError(f"{settings.__name__}: no option for {sorted(missing)}")
+
+    def decorate(fn: F) -> F:
+        def param(name: str, info: Any, kind: Any) -> inspect.Parameter:
+            return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=kind)
+
+        lead = [n for n, (_, info) in others.items() if n == "store" or isinstance(info, typer.models.ArgumentInfo)]
+        params = [param(n, others[n][1], others[n][0]) for n in lead]
+        for name, info in options.items():
+            info = copy.copy(info)
+            info.default = fields[name].default
+            params.append(param(name, info, hints[name]))
+        params += [param(n, info, kind) for n, (kind, info) in others.items() if n not in lead]
+
+        @functools.wraps(fn)
+        def command(**values: Any) -> None:
+            fn(settings(**{n: values.pop(n) for n in options}), **values)
+
+        command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+        command.__annotations__ = {}
+        del command.__wrapped__  # typer reads the signature above, not fn's
+        return command  # type: ignore[return-value]
+
+    return decorate
 
 
 def _version(value: bool) -> None:

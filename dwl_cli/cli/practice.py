@@ -9,7 +9,7 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Optional
+from typing import TYPE_CHECKING, Any
 
 import typer
 
@@ -27,7 +27,10 @@ from dwl_cli.cli.common import (
     StoreOpt,
     UpdateOpt,
     choice,
+    option,
+    takes,
 )
+from dwl_cli.app.settings import PracticeSettings
 
 if TYPE_CHECKING:
     from dwl_cli.app.practice import PracticeRow
@@ -61,23 +64,24 @@ def practice_line(row: PracticeRow, as_json: bool, header: bool) -> None:
                + "  ".join(f"{row.weights[n]:>7.3f} {row.share.get(n, 0.0):>5.2f}" for n in names) + f"  {new}")
 
 
-def command(
-    store: Path = StoreOpt,
-    runs: int = typer.Option(23, "--runs", min=1, help="Number of practice runs."),
-    advisor: str = choice("scripted", "--advisor", names=advisors, help="scripted: the teacher's feedback after each run; none: add no data (advise later)."),
-    judge: str = JudgeOpt,
-    update: str = UpdateOpt,
-    eta: Optional[float] = EtaOpt,
-    select: Optional[str] = SelectOpt,
-    gamma: Optional[float] = GammaOpt,
-    entry: str = choice("mean", "--entry-weight", names=_entry_weights, help="Weight of a source entering the data: mean of the others, or one."),
-    confirm_source: str = ConfirmSourceOpt,
-    advice_source: str = AdviceSourceOpt,
-    seed: int = SeedOpt,
-    lock_timeout: float = LockOpt,
-    as_json: bool = JsonOpt,
-    quiet: bool = QuietOpt,
-) -> None:
+OPTIONS = {
+    "runs": option("--runs", min=1, help="Number of practice runs."),
+    "advisor": choice(None, "--advisor", names=advisors, help="scripted: the teacher's feedback after each run; none: add no data (advise later)."),
+    "judge": JudgeOpt,
+    "update": UpdateOpt,
+    "eta": EtaOpt,
+    "select": SelectOpt,
+    "gamma": GammaOpt,
+    "entry_weight": choice(None, "--entry-weight", names=_entry_weights, help="Weight of a source entering the data: mean of the others, or one."),
+    "confirm_source": ConfirmSourceOpt,
+    "advice_source": AdviceSourceOpt,
+    "seed": SeedOpt,
+    "lock_timeout": LockOpt,
+}
+
+
+@takes(PracticeSettings, OPTIONS, store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: PracticeSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Practice: execute, advisor feedback, adapt the weights, add the data (paper Fig. 1)."""
     from dwl_cli.app.practice import practice  # lazy: start-up time
     from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
@@ -90,8 +94,4 @@ def command(
                 practice_line(row, as_json, list(row.weights) != shown[0])
             shown[0] = list(row.weights)
 
-        practice(
-            store, runs=runs, advisor=advisor, judge=judge, seed=seed, rule=update, eta=eta,
-            select=select, gamma=gamma, entry=entry, confirm_source=confirm_source, advice_source=advice_source,
-            lock_timeout=lock_timeout, progress=bar.progress, on_run=line,
-        )
+        practice(store, settings, progress=bar.progress, on_run=line)
