@@ -1,15 +1,10 @@
-"""dwl: Demonstration Weight Learning (Argall, Browning and Veloso, ICRA 2009).
-
-A simulated unicycle robot learns to drive a racetrack from demonstration data
-of several sources of unequal reliability, and learns how much to trust each
-source from its own practice runs.
-"""
+"""dwl: Demonstration Weight Learning (Argall, Browning and Veloso, ICRA 2009): a simulated robot learns a
+racetrack from demonstrations by sources of unequal reliability, and how much to trust each from practice."""
 
 __version__ = "0.1.0"
 
 DISTRIBUTION = "dwl-lfd"
-"""The distribution's name (pyproject.toml, ``importlib.metadata``); ``dwl`` on the package index is
-another project.  The command is ``dwl``, the import package ``dwl_cli``."""
+"""The distribution's name (``dwl`` on the package index is another project); the command is ``dwl``."""
 
 
 def install_extra(extra: str) -> str:

@@ -1,4 +1,4 @@
-"""`python -m dwl_cli`: the same as the `dwl` command (its entry point, :mod:`dwl_cli.entry`)."""
+"""`python -m dwl_cli`: the `dwl` command."""
 
 from dwl_cli.entry import main
 

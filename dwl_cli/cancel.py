@@ -1,18 +1,7 @@
-"""Cooperative cancellation: a Ctrl-C (SIGINT) sets a flag that the long loops check between runs and steps.
-
-Inside :func:`cooperative` (practice, demonstrate, evaluate, relearn-weights and reproduce run their
-work there) the first SIGINT raises nothing where it lands: it only sets a flag.  The simulator's step
-loop (:func:`dwl_cli.core.sim.simulate`), the commands' run loops and the wait for worker processes
-call :func:`check`, which raises :class:`Cancelled` once the flag is set.  So a Ctrl-C is never lost in
-a place that swallows exceptions (an h5py weakref callback prints "Exception ignored in ..." and
-carries on), and never cuts a store's commit in half: a run being committed is committed, the run
-being computed is dropped with its transaction, and the command stops.  A second Ctrl-C raises
-:class:`KeyboardInterrupt` at once, as Python does by default, for a loop that does not check in time.
-
-:class:`Cancelled` is a :class:`KeyboardInterrupt`: everything that cleans up after a Ctrl-C (the
-store's transaction, the command line's one line and exit code 130) handles it unchanged.  Outside
-:func:`cooperative` (the library called from Python, the short commands) a Ctrl-C is Python's own, and a
-process that ignores SIGINT (started by ``nohup`` or as a background job of a shell) goes on ignoring it.
+"""Cooperative cancellation: inside :func:`cooperative`, a first Ctrl-C only sets a flag, and the long loops'
+:func:`check` raises :class:`Cancelled` (a :class:`KeyboardInterrupt`) between steps; a second one raises at once.
+Outside it, and where SIGINT is ignored (``nohup``), Ctrl-C behaves as Python's default.  See "Cancellation"
+in docs/design.md.
 """
 
 from __future__ import annotations
@@ -57,7 +46,7 @@ def _on_sigint(signum: int, frame: FrameType | None) -> None:
 
 
 def install() -> None:
-    """Make Ctrl-C cooperative for the rest of the process (a worker process's start-up), unless it is ignored."""
+    """Make Ctrl-C cooperative for the rest of the process (worker start-up), unless SIGINT is ignored."""
     global _requested
     _requested = False
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
@@ -66,10 +55,9 @@ def install() -> None:
 
 @contextmanager
 def cooperative() -> Iterator[None]:
-    """Ctrl-C sets the flag instead of raising, for the block (main thread only; a nested block is the outer one's).
+    """Ctrl-C sets the flag instead of raising, for the block (main thread only; nesting is a no-op).
 
-    A block that ends normally after a Ctrl-C that no :func:`check` saw raises :class:`Cancelled` at
-    its end: the work finished, and the command still reports the interruption (exit 130).
+    Raises :class:`Cancelled` at the block's end after a Ctrl-C that no :func:`check` saw.
     """
     global _requested
     current = signal.getsignal(signal.SIGINT) if threading.current_thread() is threading.main_thread() else None

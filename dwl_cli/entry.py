@@ -1,6 +1,4 @@
-"""The `dwl` script's entry point (and `python -m dwl_cli`'s): a Ctrl-C that lands while dwl is still
-starting up (importing the command line, numpy, h5py) is one line on stderr and exit 130, as one
-during a command is, never a traceback."""
+"""The `dwl` script's entry point: a Ctrl-C during start-up is one line on stderr and exit 130, not a traceback."""
 
 from __future__ import annotations
 

@@ -1,9 +1,5 @@
-"""One error base for everything a user can get wrong or that can fail.
-
-Every message names the file (or option), the field, what was expected and
-what to do next.  The CLI prints ``str(err)`` as one line on stderr and exits
-with ``err.exit_code``: 2 for bad input or usage, 1 for work that failed.
-"""
+"""dwl's errors: each message names the file or option, the field, what was expected and what to do next;
+the CLI prints it as one line on stderr and exits with ``exit_code`` (2 bad input, 1 failed work)."""
 
 from __future__ import annotations
 
@@ -32,7 +28,7 @@ class StoreError(InputError):
 
 
 class LockTimeout(DwlError):
-    """Other writers kept committing first for longer than the timeout, so nothing was written (exit 1)."""
+    """Other writers held the store for longer than the timeout; nothing was written (exit 1)."""
 
     exit_code = 1
 

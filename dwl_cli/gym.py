@@ -1,43 +1,8 @@
-"""dwl's racetrack as a Gymnasium environment, ``dwl/Racetrack-v0`` (registered on import).
+"""dwl's racetrack as a Gymnasium environment, ``dwl/Racetrack-v0``, registered on import (extra ``gym``).  ::
 
-Needs the optional extra ``gym`` (``pip install '.[gym]'`` from a clone of dwl); nothing else in dwl imports this module, so
-dwl works without gymnasium.  ::
-
-    import gymnasium as gym
-    import dwl_cli.gym  # registers dwl/Racetrack-v0
-
-    env = gym.make("dwl/Racetrack-v0", track="paper")          # a shipped name, a path or a track dict
-    obs, info = env.reset(seed=0)
-    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-    envs = gym.make_vec("dwl/Racetrack-v0", num_envs=8, vectorization_mode="vector_entry_point")
-
-The physics is the project's one simulator: every step calls :func:`dwl_cli.core.sim.step` (the
-step :func:`dwl_cli.core.sim.simulate` takes) and :func:`dwl_cli.core.sim.observe` on a batch of
-robots (B = 1 for :class:`RacetrackEnv`, B = ``num_envs`` for :class:`RacetrackVectorEnv`; both
-use :class:`_Robots`), drawing each robot's noise in the same chunks as ``simulate``.
-
-Spaces (DESIGN §1, from the robot settings): observation ``Box((5,), float64)`` = (lr, cr, rr in
-[0, max_range], lr/rr in [0, ratio_max], flag in [0, 1]); action ``Box((2,), float64)`` =
-(v_target in [0, v_max], omega in [-omega_max, omega_max]); actions outside are clipped, as in
-dwl.  An episode terminates on success (progress reaches the track length) or leaving the
-corridor, and is truncated at the robot's time limit (120 s = 3600 steps by default).
-
-Reward: DESIGN gives one reward per execution, r = 0.5 distance/length + 0.5 mean_speed/v_max.
-The step reward is its increment, ``R_t - R_{t-1}``, where ``R_t`` is that formula for the
-execution as if it ended after step t (distance = progress so far, capped at the length; mean
-speed of the t executed speeds) and ``R_0 = 0``.  So the rewards of an episode sum to dwl's
-execution reward (``info["execution_reward"]`` is ``R_t``); a step's reward can be negative when
-the mean speed falls.
-
-Seeds: ``reset(seed=s)`` seeds ``env.np_random`` the Gymnasium way,
-``Generator(PCG64(SeedSequence(s)))``, and the noise is drawn from it; ``reset()`` without a seed
-goes on with the same generator.  dwl's own runs draw from
-``SeedSequence(s, spawn_key=(namespace, i, 0))`` (:func:`dwl_cli.core.sim.run_generators`), so the two
-streams differ; ``reset(seed=s, options={"run_index": i})`` (optionally ``"namespace"``: 0 store
-runs, 1 evaluation, 2 relearning) draws from dwl's generator of run ``i`` instead, and the same
-actions then give exactly the observations dwl recorded for that run.  ``options={"track": ...}``
-switches the track at a reset.  The vector env seeds sub-env b with ``s + b`` (as Gymnasium's
-``SyncVectorEnv``) or with dwl's run ``i + b`` under ``options={"run_index": i}``.
+    import gymnasium, dwl_cli.gym
+    env = gymnasium.make("dwl/Racetrack-v0", track="paper")
+    envs = gymnasium.make_vec("dwl/Racetrack-v0", num_envs=8, vectorization_mode="vector_entry_point")
 """
 
 from __future__ import annotations
@@ -79,16 +44,13 @@ _OUTCOMES = ("running", "success", "out_of_bounds", "time_limit")
 _OUTCOME_NAMES = np.array(_OUTCOMES, dtype=object)  # indexed by the sub-envs' outcome codes at once
 RENDER_MODES = ("rgb_array",)
 MAX_EPISODE_STEPS = RobotConfig().max_steps
-"""The registration's ``max_episode_steps``: the default robot's time limit in steps (120 s / dt = 3600).
-A robot of another time limit truncates its episodes itself; pass ``max_episode_steps=`` to
-``gym.make`` too, or Gymnasium's TimeLimit truncates at 3600."""
+"""The registration's ``max_episode_steps`` (the default robot's 3600); pass ``max_episode_steps=`` with another robot."""
 
 __all__ = ["ENV_ID", "EnvArgumentError", "RacetrackEnv", "RacetrackVectorEnv", "env_kwargs", "spaces_for"]
 
 
 class EnvArgumentError(InputError, ValueError):
-    """A bad argument to the env (an action, a render mode, reset options): a ValueError to Gymnasium
-    code, an InputError to dwl's."""
+    """A bad action, render mode or reset option: both a ValueError and an InputError."""
 
 
 def _track(track: str | Path | dict | TrackConfig) -> Track:
@@ -123,12 +85,10 @@ def env_kwargs(track: TrackConfig, robot: RobotConfig) -> dict[str, Any]:
 
 
 class _Robots:
-    """B robots on one track, stepped as arrays; robot b draws its noise from its own generator.
+    """B robots on one track stepped as arrays, robot b drawing noise from its own generator.
 
-    state (B, 4) (x, y, heading, v); noise (B, CHUNK, 5) the current chunk of each robot;
-    t (B,) steps taken; speed_sum (B,) sum of executed speeds; so_far (B,) execution reward R_t.
-    An episode is truncated after ``limit`` steps: the robot's time limit in steps (outcome
-    ``time_limit``), or ``max_steps`` if that is smaller (outcome ``running``, as under TimeLimit).
+    state (B, 4) (x, y, heading, v); noise (B, CHUNK, 5); t (B,) steps; so_far (B,) execution reward R_t.
+    Truncates after ``limit`` steps: the robot's time limit, or a smaller ``max_steps`` (outcome ``running``).
     """
 
     def __init__(self, track: Track, robot: RobotConfig, n: int, max_steps: int | None = None) -> None:
@@ -162,8 +122,7 @@ class _Robots:
         return observe(self.track, self.robot, self.state[rows], self.noise[rows, self.t[rows] % CHUNK, 2:])
 
     def step(self, rows: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """One step of ``rows`` (b,) with actions (b, 2): (observations (b, 5), rewards (b,),
-        terminated (b,) bool, truncated (b,) bool)."""
+        """Step ``rows`` (b,) with actions (b, 2): observations (b, 5), rewards (b,), terminated, truncated (b,) bool."""
         r = self.robot
         a = np.asarray(action, dtype=np.float64).reshape(len(rows), 2)
         noise = self.noise[rows, self.t[rows] % CHUNK]
@@ -189,8 +148,7 @@ class _Robots:
 
 
 def _checked_actions(action: Any, robot: RobotConfig, n: int, where: str) -> np.ndarray:
-    """``action`` as (n, 2) float64 actions, refusing another size or a NaN or infinite number (values
-    outside the bounds are clipped later, as in dwl; NaN cannot be, and would poison the episode)."""
+    """``action`` as (n, 2) float64; raises EnvArgumentError for another size or a non-finite number."""
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):
@@ -209,7 +167,7 @@ def _checked_actions(action: Any, robot: RobotConfig, n: int, where: str) -> np.
 
 
 def _expected_actions(robot: RobotConfig, n: int) -> str:
-    """What :func:`_checked_actions` expects, for its refusals (made only when it refuses: it runs every step)."""
+    """What :func:`_checked_actions` expects, for its messages."""
     rows = "2 finite numbers" if n == 1 else f"({n}, 2) finite numbers, one row per sub-env"
     return (f"expected {rows}: (v_target in [0, {robot.v_max}] m/s, omega in [-{robot.omega_max}, "
             f"{robot.omega_max}] rad/s; values outside are clipped)")
@@ -226,16 +184,36 @@ def _dwl_generators(seed: Any, options: dict, n: int) -> list[np.random.Generato
 
 
 class RacetrackEnv(gymnasium.Env):
-    """One robot on a dwl track (see the module docstring for spaces, reward and seeds).
+    """One robot on a dwl track, moved by dwl's own simulator (:func:`dwl_cli.core.sim.step`).
 
-    track: a shipped track name, a path to a track TOML, a track dict or a TrackConfig (default
-    ``paper``); robot: a robot TOML path, a dict or a RobotConfig (default DESIGN §1).
+    ## Description
+    A unicycle robot drives an open track from start to finish, sensing the borders with three range finders
+    (the model in docs/design.md, "The model, in short").
 
-    ``render_mode="rgb_array"``: :meth:`render` returns the image (H, W, 3) uint8 of the track and
-    the robot as ``dwl plot --figure run`` draws them (:class:`dwl_cli.plots.figures.RunFrames`: the path
-    since the reset, the robot as a triangle along its heading, the outcome's marker and a caption
-    once the episode is over), 640 pixels along the track's longer side; ``render_fps`` is 1/dt
-    (30).  About 3 ms a frame.
+    ## Action Space
+    ``Box((2,), float64)``: (v_target in [0, v_max] m/s, omega in [-omega_max, omega_max] rad/s); values outside
+    are clipped; a wrong size or a non-finite number raises :class:`EnvArgumentError`.
+
+    ## Observation Space
+    ``Box((5,), float64)``: (lr, cr, rr in [0, max_range] m, lr/rr in [0, ratio_max], flag in [0, 1]).
+
+    ## Rewards
+    The increment R_t - R_{t-1} of R_t = 0.5 distance/length + 0.5 mean_speed/v_max over the steps so far
+    (R_0 = 0), so an episode's rewards sum to dwl's execution reward (``info["execution_reward"]``).
+
+    ## Starting State
+    At rest at the track's start pose, offset by the robot's ``start_lateral_std`` and ``start_heading_std_deg``.
+
+    ## Episode End
+    Terminated when progress reaches the track length or the robot leaves the corridor; truncated at the
+    robot's time limit (3600 steps by default).  ``info["outcome"]`` names which.
+
+    ## Arguments
+    ``track``: a shipped name, a track TOML path, a dict or a TrackConfig (default ``paper``); ``robot``: a
+    robot TOML path, a dict or a RobotConfig; ``render_mode``: None or ``"rgb_array"`` ((H, W, 3) uint8 frames
+    as ``dwl plot --figure run`` draws).  ``reset(seed=s)`` seeds ``np_random``; ``options={"run_index": i}``
+    (and ``"namespace"``) draws from dwl's generator of run i instead, so dwl's recorded actions replay its
+    observations; ``options={"track": ...}`` switches the track.
     """
 
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 30}
@@ -276,8 +254,7 @@ class RacetrackEnv(gymnasium.Env):
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._robots.info(0)
 
     def render(self) -> np.ndarray | None:
-        """The current frame (H, W, 3) uint8 under ``render_mode="rgb_array"``; None (with Gymnasium's
-        warning) without a render mode."""
+        """The current frame (H, W, 3) uint8, or None (with a warning) without a render mode."""
         if self.render_mode is None:
             gymnasium.logger.warn("RacetrackEnv.render() without a render mode: make the env with "
                                   "render_mode='rgb_array'.")
@@ -290,22 +267,17 @@ class RacetrackEnv(gymnasium.Env):
             self._frames = RunFrames(self.track)
         r, info = self._robots, self._robots.info(0)
         outcome = info["outcome"]
-        # a caption only once the episode is over: text is most of a frame's cost (6 of 9 ms for 34 characters)
+        # a caption only once the episode is over: text is most of a frame's cost
         caption = "" if outcome == "running" else (f"{outcome.replace('_', ' ')} at step {info['steps']}: "
                                                    f"{info['progress']:.2f} of {self.track.length:.2f} m")
         return self._frames.frame(np.array(self._path), float(r.state[0, 2]), outcome, caption)
 
 
 class RacetrackVectorEnv(VectorEnv):
-    """``num_envs`` robots on one track stepped as arrays by the batched simulator.
+    """``num_envs`` robots, each as a :class:`RacetrackEnv`, stepped as arrays; sub-env b is seeded ``s + b``.
 
-    Autoreset mode ``NEXT_STEP`` (Gymnasium's default): the step after a sub-env terminates or is
-    truncated resets it (its action is ignored, reward 0, not terminated or truncated) and
-    returns its first observation.  Sub-env b gives the numbers of a :class:`RacetrackEnv` reset
-    with seed ``s + b`` and stepped with the same actions.  ``max_episode_steps`` (``gym.make_vec``
-    passes the registration's, 3600) truncates an episode earlier than the robot's time limit would
-    (None or -1: the robot's alone) and leaves its outcome ``running``, as Gymnasium's TimeLimit
-    does to :class:`RacetrackEnv`.
+    Autoreset mode ``NEXT_STEP``.  ``max_episode_steps`` (None or -1: the robot's time limit alone) truncates
+    earlier, with outcome ``running``, as Gymnasium's TimeLimit does.
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}

@@ -1,19 +1,6 @@
-"""File-supplied advice: a JSON list of stretches of stored runs, checked against the runs.
-
-Each entry is one stretch of one stored run (``end`` exclusive, steps counted from 0; entries
-are counted from 1 in error messages)::
-
-    [
-      {"run": 2, "start": 0, "end": 120, "confirm": true},
-      {"run": 2, "start": 150, "end": 200, "operator": "curve", "direction": "less"}
-    ]
-
-No other keys are allowed; the stretches of one run must not overlap, and
-:func:`check_against_run` checks them against the run's length.  The interactive advice screen
-(`dwl advise --interactive`) checks the stretches a person marks with the same functions
-(:func:`advice_from_json`, :func:`check_against_run`) and writes them as such a file
-(:func:`advice_text`).
-"""
+"""Advice files (docs/file-formats.md): a JSON list of non-overlapping stretches of stored runs, ``end``
+exclusive, e.g. ``[{"run": 2, "start": 0, "end": 120, "confirm": true}, {"run": 2, "start": 150, "end": 200,
+"operator": "curve", "direction": "less"}]``; entries are counted from 1 in messages."""
 
 from __future__ import annotations
 
@@ -91,10 +78,7 @@ def _read_json(path: Path) -> object:
 
 
 def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Stretch]]:
-    """The stretches of an advice file by run, each run's sorted by start (format: module docstring).
-
-    With ``run_id``, only that run's entries (an error if it has none).
-    """
+    """The stretches of an advice file by run, sorted by start; with ``run_id``, only that run's (InputError if none)."""
     path = Path(path)
     return advice_from_json(_read_json(path), path, run_id)
 
@@ -136,7 +120,7 @@ def check_against_run(stretches: list[Stretch], run_id: int, steps: int, path: P
 
 
 def stretch_json(x: Stretch) -> dict:
-    """The fields of an advice entry that say what a stretch is: start, end and confirm, or operator and direction."""
+    """An advice entry's fields of a stretch: start, end and confirm, or operator and direction."""
     d: dict = {"start": int(x.start), "end": int(x.end)}
     if x.kind == "confirm":
         d["confirm"] = True
@@ -151,11 +135,11 @@ def advice_entries(run_id: int, stretches: list[Stretch]) -> list[dict]:
 
 
 def advice_text(run_id: int, stretches: list[Stretch]) -> str:
-    """An advice file of run ``run_id``'s ``stretches``, one entry a line, which :func:`load_advice` reads back."""
+    """The advice file of run ``run_id``'s ``stretches``, one entry a line."""
     rows = [json.dumps(e) for e in advice_entries(run_id, stretches)]
     return "[\n" + ",\n".join(f"  {r}" for r in rows) + "\n]\n" if rows else "[]\n"
 
 
 def write_advice(path: Path, run_id: int, stretches: list[Stretch]) -> None:
-    """Write :func:`advice_text` as the file ``path``, whole or not at all (:func:`dwl_cli.files.fs.publish`)."""
+    """Write :func:`advice_text` as ``path``, whole or not at all."""
     publish(Path(path), advice_text(run_id, stretches).encode(), "the advice file")

@@ -1,7 +1,5 @@
-"""Files a user gives and files dwl writes: a user's input is read only if it is a regular file (a FIFO never
-blocks the open) and at most :data:`TEXT_LIMIT` bytes; an output is written whole to a temporary file beside
-it, fsynced and renamed over the target (:func:`publish`); an ``OSError`` on the way is one WorkError line
-naming the path, the reason and what to do (:func:`write_failed`)."""
+"""File-system plumbing: reading a user's regular files (at most :data:`TEXT_LIMIT` bytes), writing outputs
+whole (:func:`publish`), and one WorkError line for an OSError on the way (:func:`write_failed`)."""
 
 from __future__ import annotations
 
@@ -15,10 +13,10 @@ from pathlib import Path
 from dwl_cli.errors import InputError, WorkError
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
-"""The first eight bytes of every HDF5 file (at offset 0, where h5py writes it)."""
+"""The first eight bytes of an HDF5 file as h5py writes it."""
 
 TEXT_LIMIT = 256 * 2**20
-"""The most bytes dwl reads from a text input (TOML, JSON, JSON Lines, CSV): 256 MiB."""
+"""The most bytes dwl reads from a text input (TOML, JSON, JSON Lines, CSV)."""
 
 
 # ---------------------------------------------------------------- reading a user's file
@@ -38,8 +36,7 @@ def not_regular(path: Path, mode: int, expected: str) -> InputError:
 
 
 def open_regular(path: Path, expected: str = "a regular file") -> int:
-    """A read-only file descriptor of ``path``, which must be a regular file (checked before and after
-    the open, which does not block on a FIFO); a non-regular file is an InputError, other OSErrors pass."""
+    """A read-only descriptor of the regular file ``path`` (never blocks on a FIFO); InputError if not regular."""
     path = Path(path)
     st = os.stat(path)
     if not stat.S_ISREG(st.st_mode):
@@ -62,8 +59,7 @@ def _mib(n: int) -> str:
 
 
 def read_input(path: Path, expected: str, limit: int = TEXT_LIMIT) -> bytes:
-    """The bytes of a user's input file ``path``, at most ``limit`` of them: a non-regular or larger
-    file is an InputError naming the path and the bound; other OSErrors pass."""
+    """The bytes of a user's input file; InputError if it is not regular or has more than ``limit`` bytes."""
     path = Path(path)
     fd = open_regular(path, expected)
     with os.fdopen(fd, "rb") as fh:
@@ -76,23 +72,21 @@ def read_input(path: Path, expected: str, limit: int = TEXT_LIMIT) -> bytes:
 
 
 def read_signature(path: Path, expected: str = "an HDF5 file (a dwl store or a dataset)") -> bytes:
-    """The first bytes of ``path``, as many as the HDF5 signature has (fewer for a short file); a
-    non-regular file (a FIFO, a device) is an InputError, other OSErrors pass."""
+    """The first ``len(HDF5_SIGNATURE)`` bytes of ``path`` (fewer if short); InputError if not a regular file."""
     with os.fdopen(open_regular(path, expected), "rb") as fh:
         return fh.read(len(HDF5_SIGNATURE))
 
 
 # ---------------------------------------------------------------- facts of the process and the disk
 def current_umask() -> int:
-    """The process umask (read by setting and restoring it), for files made 0600 by mkstemp that should get the usual mode."""
+    """The process umask."""
     mask = os.umask(0)
     os.umask(mask)
     return mask
 
 
 def fsync_dir(directory: Path) -> None:
-    """fsync ``directory`` after a rename or link into it, where the system can (not on Windows, where a
-    directory cannot be opened; nor on file systems that refuse it)."""
+    """fsync ``directory`` after a rename into it, where the system allows it."""
     try:
         fd = os.open(directory, os.O_RDONLY)
     except OSError:
@@ -120,8 +114,7 @@ _HINTS = {
 
 
 def write_failed(target: Path, err: OSError, what: str, kept: str = "nothing was changed") -> WorkError:
-    """One line for an OSError while writing ``what`` for ``target``: the path, the reason, what was kept
-    and what to do."""
+    """The WorkError for an OSError while writing ``what`` for ``target``: path, reason, what was kept, a fix."""
     reason = err.strerror or type(err).__name__
     where = f" ({err.filename})" if err.filename and Path(str(err.filename)).name != Path(target).name else ""
     hint = _HINTS.get(err.errno or 0, "check the disk and the path and run again")
@@ -136,8 +129,7 @@ def write_all(fd: int, data: bytes | bytearray | memoryview) -> None:
 
 
 def write_new(path: Path, data: bytes | bytearray | memoryview) -> None:
-    """Create the file ``path`` (which must not exist: O_EXCL, so never through a symlink), write
-    ``data`` and fsync it; OSError passes."""
+    """Create the new file ``path`` (O_EXCL: never through a symlink), write ``data`` and fsync it."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_BINARY", 0), 0o666)
     try:
         write_all(fd, data)
@@ -147,9 +139,10 @@ def write_new(path: Path, data: bytes | bytearray | memoryview) -> None:
 
 
 def publish(out: Path, data: bytes | bytearray | memoryview, what: str) -> None:
-    """Write ``data`` as the file ``out`` (mode 0666 less the umask) all at once: a temporary file beside it,
-    written, fsynced and renamed over ``out`` (a symlink ``out`` is replaced, never written through).  On any
-    failure the temporary file is removed and ``out`` is as it was; an OSError is one WorkError line."""
+    """Write ``data`` as ``out`` at once (a temporary file, fsynced and renamed over it; a symlink is replaced).
+
+    Raises WorkError on an OSError, leaving ``out`` as it was.
+    """
     out = Path(out)
     tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.tmp"
     try:
@@ -162,7 +155,6 @@ def publish(out: Path, data: bytes | bytearray | memoryview, what: str) -> None:
 
 
 def discard(tmp: Path) -> None:
-    """Remove a temporary file after a failure; one that cannot be removed is left, so that the cleanup never
-    hides the error being raised."""
+    """Remove a temporary file after a failure, if it can be (the cleanup never hides the error)."""
     with suppress(OSError):
         os.unlink(tmp)

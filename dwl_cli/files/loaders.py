@@ -1,10 +1,5 @@
-"""Loading the files a user writes: tracks, teacher profiles, robot settings (TOML).
-
-Every loader turns a parse or validation failure into one :class:`~dwl_cli.errors.InputError` line naming the
-file, the field, what was expected and what to do.  Shipped files are found by name (``paper``, ``expert``) in
-the package data of an installed wheel, or in the source tree's ``tracks/`` and ``teachers/``; any other value
-is taken as a path to the user's own file.
-"""
+"""Loading tracks, teacher profiles and robot settings (TOML), shipped by name (``paper``, ``expert``) or a user's
+by path; a parse or validation failure is one InputError line naming the file and the field."""
 
 from __future__ import annotations
 
@@ -54,9 +49,7 @@ def validation_message(source: str, exc: ValidationError) -> str:
 
 
 def read_text(path: Path, expected: str = "a text file") -> str:
-    """The UTF-8 text of a user's input file ``path`` (the one home of reading one, over
-    :func:`dwl_cli.files.fs.read_input`): a directory, a missing, unreadable, binary or non-regular file
-    (a FIFO, ``/dev/zero``) or one past :data:`~dwl_cli.files.fs.TEXT_LIMIT` is an InputError."""
+    """The UTF-8 text of a user's input file; InputError if missing, unreadable, not text, not regular or too big."""
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{path}: is a directory, expected {expected}.")
@@ -71,8 +64,7 @@ def read_text(path: Path, expected: str = "a text file") -> str:
 
 
 def parser_limit(err: BaseException) -> str | None:
-    """What a parser ran into that no valid dwl file needs, said for a user, or None for another error:
-    nesting past Python's recursion limit, or an integer past its digit limit."""
+    """For a user, a parser's RecursionError or integer-digit-limit ValueError; None for another error."""
     if isinstance(err, RecursionError):
         return "is nested too deeply to parse (no dwl file nests more than a few levels)"
     if isinstance(err, ValueError) and "digits" in str(err) and "limit" in str(err):
@@ -107,11 +99,7 @@ def shipped_names(kind: str, suffix: str = ".toml") -> list[str]:
 
 
 def resolve(kind: str, name_or_path: str, suffix: str = ".toml", what: str | None = None) -> Path:
-    """A shipped file by name, or a user's file by path.
-
-    A value with a path separator or a suffix, or naming an existing file, is
-    a path; otherwise it is looked up among the shipped files of ``kind``.
-    """
+    """A user's file by path (an existing file, or a value with a separator or suffix), else a shipped one of ``kind``."""
     p = Path(name_or_path)
     if p.is_file() or "/" in name_or_path or "\\" in name_or_path or p.suffix:
         if not p.exists():

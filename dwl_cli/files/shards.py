@@ -1,22 +1,8 @@
-"""Shards for job arrays: `--shard I/N` writes a shard file, `dwl merge` combines them (DESIGN §5, §7).
-
-A shared store is never written by several jobs at once.  A sharded command
-runs only its share (evaluation: run indices ``i % N == I``; relearning: repeats
-``r % N == I``; reproduce: the ``I``-th, ``I + N``-th, ... seeds) and writes a
-JSON shard file::
+"""Shard files: `--shard I/N` runs items ``k % N == I`` (runs, repeats or seeds) and writes one instead of the
+store; `dwl merge` combines them (README, "Many seeds, many cores, a cluster").  A shard file is JSON::
 
     {"format": "dwl-shard", "version": 1, "kind": "evaluation" | "relearn" | "reproduce",
-     "shard": [I, N], "fingerprint": "<sha256>", "params": {...}, "results": ...}
-
-The fingerprint is a sha256 of the experiment: the store's track, robot and
-policy configs, its sources with their point counts (and a digest of the
-points), its log-weights, and the command's parameters (seed, runs,
-conditions / repeats, rule, eta; for reproduce, its settings with the track and
-profile they name).  :func:`merge` refuses shards of different experiments, of
-another store, duplicates, missing shards, mixed kinds or counts, and files
-that are not shards, before it writes anything; it then recomputes the
-statistics from the per-run results in run order, so the merged record equals
-the unsharded one exactly.
+     "shard": [I, N], "fingerprint": "<sha256 of the store's identity and the params>", "params": {...}, "results": ...}
 """
 
 from __future__ import annotations
@@ -79,10 +65,7 @@ def parse(text: str, option: str = "--shard") -> Shard:
 
 
 def resolve(text: str | None, environ: Mapping[str, str] = os.environ) -> Shard | None:
-    """The shard from ``--shard``, else from a Slurm job array's environment, else None (no sharding).
-
-    ``--shard none`` runs everything whatever the environment.
-    """
+    """The shard from ``--shard``, else from a Slurm job array's environment, else None; ``none``: None."""
     if text == NONE:
         return None
     if text is not None:
@@ -101,7 +84,7 @@ def resolve(text: str | None, environ: Mapping[str, str] = os.environ) -> Shard 
 
 
 def default_out(base: Path, shard: Shard) -> Path:
-    """``<store>.shard-I-of-N.json`` beside the store (a directory; ``--store .`` is named by its full path)."""
+    """``<store>.shard-I-of-N.json`` beside the store directory ``base``."""
     base = base if base.name else base.resolve()
     return base.with_name(f"{base.name}.{shard.tag}.json")
 
@@ -134,7 +117,7 @@ def fingerprint(kind: str, identity: dict, params: dict) -> str:
 
 
 def write(out: Path, kind: str, shard: Shard, identity: dict, params: dict, results: Any) -> dict:
-    """Write the shard file atomically (temp file, fsync, rename); returns what the CLI prints."""
+    """Write the shard file atomically; returns what the CLI prints."""
     out = check_out(out)
     doc = {"format": FORMAT, "version": VERSION, "kind": kind, "shard": [shard.index, shard.count],
            "fingerprint": fingerprint(kind, identity, params), "params": params, "results": results}
@@ -203,7 +186,7 @@ def read(path: Path) -> ShardFile:
 
 
 def _count(p: dict, key: str) -> int:
-    """A shard's run, repeat or seed count, within what one command runs (:data:`~dwl_cli.core.sim.MAX_RUNS`)."""
+    """A shard's run, repeat or seed count, checked to be in 1..MAX_RUNS."""
     n = int(p[key])
     if not 1 <= n <= MAX_RUNS:
         raise ValueError(f"'{key}' is {n}, expected 1 to {MAX_RUNS}")

@@ -1,13 +1,5 @@
-"""File-supplied demonstrations: teleop logs (JSON Lines) and recorded (z, a) pairs (JSON Lines or CSV).
-
-* a *teleop log*: an optional header line
-  ``{"format": "dwl-teleop", "speed_step": 0.05, "turn_step": 0.05}`` and then
-  one line per step, ``{"keys": ["up", "left"]}`` (keys of :data:`~dwl_cli.core.teachers.KEYS`; a line
-  may also hold the step's number, ``"step"``, or time, ``"t"``, which are not read), replayed in the
-  simulator; :func:`write_teleop_log` writes one (the keyboard teacher's);
-* *recorded pairs*: JSON Lines ``{"z": [5 numbers], "a": [2 numbers]}`` or CSV
-  with the header ``lr,cr,rr,ratio,flag,v_target,omega``, imported as they are.
-"""
+"""Teleop logs (JSON Lines of ``{"keys": ["up", "left"]}``, an optional ``dwl-teleop`` header first) and recorded
+(z, a) pairs (JSON Lines ``{"z": [5], "a": [2]}`` or CSV ``lr,cr,rr,ratio,flag,v_target,omega``); docs/file-formats.md."""
 
 from __future__ import annotations
 
@@ -62,7 +54,7 @@ def _positive(path: Path, n: int, obj: dict, key: str, default: float) -> float:
 
 
 def load_teleop_log(path: Path) -> TeleopLog:
-    """Parse a teleop log (JSON Lines); see the module docstring for the format."""
+    """Parse a teleop log; InputError naming the line for a malformed one."""
     keys: list[tuple[str, ...]] = []
     speed_step, turn_step = 0.05, 0.05
     header = False
@@ -96,15 +88,13 @@ def load_teleop_log(path: Path) -> TeleopLog:
 
 
 def teleop_log_text(log: TeleopLog) -> str:
-    """The JSON Lines of ``log``: the header with its press steps, then one line per step with its keys and
-    its number, ``{"keys": ["up"], "step": 12}``.  :func:`load_teleop_log` reads back the same log (the
-    steps are written with ``repr``, which round-trips every float exactly)."""
+    """The JSON Lines of ``log`` (header, then ``{"keys": ["up"], "step": 12}`` a step), read back exactly."""
     head = json.dumps({"format": FORMAT, "speed_step": log.speed_step, "turn_step": log.turn_step})
     return "\n".join([head, *(json.dumps({"keys": list(k), "step": t}) for t, k in enumerate(log.keys))]) + "\n"
 
 
 def write_teleop_log(path: Path, log: TeleopLog) -> None:
-    """Write ``log`` as the file ``path``, whole or not at all (:func:`dwl_cli.files.fs.publish`)."""
+    """Write ``log`` as ``path``, whole or not at all."""
     publish(Path(path), teleop_log_text(log).encode(), "the teleop key log")
 
 
@@ -113,10 +103,7 @@ _TEXT_BLOCK = 1 << 20  # characters of a pairs file split into lines at a time
 
 
 def _split_lines(text: str) -> Iterator[str]:
-    """``text.splitlines()``, a block at a time: the same lines without a list of all of them at once.
-
-    A block ends just after a ``\\n`` (so a ``\\r\\n`` is never cut), after which splitlines of the
-    rest starts a new line, as it does in the whole text."""
+    """``text.splitlines()`` a block at a time (a block ends after a ``\\n``, so a ``\\r\\n`` is never cut)."""
     pos, size = 0, len(text)
     while pos < size:
         end = text.find("\n", min(pos + _TEXT_BLOCK, size - 1))
@@ -190,13 +177,10 @@ def _as_floats(vals: list[object]) -> list[float]:
 
 
 def load_pairs(path: Path, policy: PolicyConfig, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Recorded (z, a) pairs from JSON Lines or CSV: obs (n, 5) float64, act (n, 2) float64.
+    """Recorded (z, a) pairs: obs (n, 5), act (n, 2) float64.
 
-    Observations must lie within the policy's observation bounds and actions
-    within the robot's action bounds.  Every line is parsed first (the first malformed one is
-    refused), then the values are checked (the first bad one, in file order, is refused).  The pairs
-    are kept as float64 arrays a block at a time, not as Python objects: a million pairs take tens
-    of MB beside the file's text.
+    Raises InputError for the first malformed line, else the first value outside the policy's observation
+    or the robot's action bounds.
     """
     text = read_text(path, "a JSON Lines or CSV file")
     if not text or text.isspace():

@@ -1,22 +1,6 @@
-"""The dataset formats dwl writes and reads (robomimic, Minari): a registry, name -> format module.
-
-In the spirit of Minari's storage registry (``minari/dataset/_storages/__init__.py``: a dict
-``{"hdf5": HDF5Storage, "arrow": ArrowStorage}``): :data:`REGISTRY` maps each ``--format``
-name to the module that implements :class:`~dwl_cli.formats.common.Format`, and everything
-else asks through it: :data:`FORMATS` (what the CLI's enum is built from), :func:`writer`
-(export), :func:`detect`, :func:`read_dataset` and :func:`recorded_env` (import).  Nothing
-outside this registry tests a format's name.
-
-**A new format is one new module plus one registration line.**  Write
-``dwl_cli/formats/<name>.py`` with the names of the ``Format`` protocol (``NAME``,
-``WHAT``, ``DIRECTORY``, ``LAYOUT``, ``OUT``, ``OPTIONS``, ``READ_OPTIONS``, ``check_options``,
-``write``, ``sniff``, ``read``, ``recorded_env``), using the shared types and helpers of
-:mod:`~dwl_cli.formats.common` and :mod:`~dwl_cli.formats.reading` (:class:`ExportData`, :func:`replacing`, :class:`SourceGroups`,
-...), and add its line to :data:`REGISTRY` below (with its import).  A write option
-(``OPTIONS``, e.g. Minari's ``dataset_id``) reaches ``write`` as a keyword; the command refuses
-it for the formats that do not list it; a read option (``READ_OPTIONS``, robomimic's
-``source_keys``) reaches ``read`` the same way.  Only this package and the store import h5py.
-"""
+"""The dataset formats (robomimic, Minari): :data:`REGISTRY`, ``--format`` name -> module; nothing else tests a
+name.  A new format is a module ``formats/<name>.py`` with the names of :class:`~dwl_cli.formats.common.Format`
+plus its line in :data:`REGISTRY`."""
 
 from __future__ import annotations
 
@@ -80,17 +64,15 @@ def out_help() -> str:
 
 # ---------------------------------------------------------------- reading
 def detect(path: Path) -> str | None:
-    """The name of the first format whose ``sniff`` takes ``path``, else None (a teleop log, pairs,
-    ...); a file that claims a format by its name but is not in it is refused."""
+    """The name of the first format whose ``sniff`` takes ``path``, else None; InputError from ``sniff``."""
     path = Path(path)
     return next((name for name, f in REGISTRY.items() if f.sniff(path)), None)
 
 
 def read_dataset(path: Path, **options: object) -> Imported:
-    """The points per source of a file in one of the formats (not yet range-checked: :func:`check_ranges`).
+    """The points per source of a dataset file, not yet range-checked (:func:`check_ranges`).
 
-    ``options``: the format's read options (robomimic's ``source_keys``), None = not given; one given
-    for a file of a format that does not take it is refused, naming its option (``--source-keys``)."""
+    ``options``: the format's read options, None = not given; InputError for one the format does not take."""
     path = Path(path)
     name = detect(path)
     if name is None:
@@ -107,8 +89,6 @@ def read_dataset(path: Path, **options: object) -> Imported:
 
 def recorded_env(path: Path, *, track: bool = True,
                  robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
-    """The track and robot a dataset file records (as dwl's exports and Gymnasium's env spec write
-    them), or None when it records none or is in no format; ``track`` / ``robot`` False: that part is
-    not wanted, not read (None in its place)."""
+    """The (track, robot) a dataset file records, or None; ``track`` / ``robot`` False: not read (None)."""
     name = detect(Path(path))
     return None if name is None else REGISTRY[name].recorded_env(Path(path), track=track, robot=robot)

@@ -1,29 +1,5 @@
 """What every dataset format shares: the episode types, the :class:`Format` protocol, cutting episodes,
-what the files record of the env and writing atomically (reading: :mod:`~dwl_cli.formats.reading`).
-
-Nothing here knows a format by name; :mod:`dwl_cli.formats` registers the format modules
-(:mod:`~dwl_cli.formats.robomimic`, :mod:`~dwl_cli.formats.minari`) and dispatches to them.
-Nothing here touches a store either: :mod:`dwl_cli.app.export` turns a store into
-:class:`ExportEpisode` s and :mod:`dwl_cli.app.demonstrations` adds what is read to one.
-
-**Episodes.**  A source's points are cut into episodes where they stop being consecutive steps of
-one stored run (:func:`stretches`): a demonstration run is one episode, each confirmed or advised
-stretch of a practice run is one, and points imported without a run form one episode per block.
-An episode of n points has the points' observations (n, 5) and actions (n, 2) (for advice data,
-the corrected actions), the per-step rewards of the run it was taken from (the increments of
-:func:`dwl_cli.core.sim.rewards_so_far`, so a whole run's sum to its reward; 0 without a run), and
-a final observation: the run's next one, or, when the episode ends the run (the simulator keeps no
-observation after the last step) or has no run, its last observation repeated.  It *terminates*
-when it ends a run that succeeded or left the corridor, and is *truncated* otherwise.
-
-Beside each of its n + 1 observations an episode keeps what the Gymnasium env's ``info`` says
-there (:mod:`dwl_cli.gym`): the progress along the centerline (m), the steps taken in the run and
-the execution reward so far, and the outcome: ``running`` until the observation after a run's
-last step, which has the run's outcome (``success``, ``out_of_bounds``, ``time_limit``).  Points
-without a run have progress and reward NaN, steps -1 and outcome ``unknown``.
-
-An :class:`ExportEpisode` is such a stretch of points, not a simulated run: that is
-:class:`dwl_cli.core.types.Episode`, whose run an exported episode may be cut from.
+the recorded env and atomic writing.  What an exported episode holds: docs/interop.md, "Exports".
 """
 
 from __future__ import annotations
@@ -54,13 +30,10 @@ RUNNING, UNKNOWN = "running", "unknown"
 # ---------------------------------------------------------------- the types
 @dataclass(frozen=True)
 class ExportEpisode:
-    """One exported episode: n consecutive points of one source (a stretch, not a simulated run).
+    """n consecutive points of one source (a stretch, not a simulated run: that is ``core.types.Episode``).
 
-    obs (n, 5) f8, act (n, 2) f8, rewards (n,) f8, final_obs (5,) f8 (the observation after the
-    last step); run: the stored run the points were taken from (-1 = none), start_step its step
-    of the first point (-1 = none).  At each of the n + 1 observations (the final one last):
-    progress (n + 1,) f8 and so_far (n + 1,) f8, the execution reward so far (NaN without a run);
-    outcome: the outcome at the final observation (see the module docstring), ``running`` before it.
+    obs (n, 5), act (n, 2), rewards (n,), final_obs (5,), progress and so_far (n + 1,) float64 (NaN without
+    a run); run, start_step: where the points were taken from (-1 = none); outcome: at final_obs.
     """
 
     source: str
@@ -81,9 +54,7 @@ class ExportEpisode:
         return int(self.obs.shape[0])
 
     def infos(self) -> dict[str, np.ndarray]:
-        """The env's ``info`` at each of the n + 1 observations, key -> (n + 1,) array (outcome: str),
-        with the episode's ``source``, ``kind`` and ``run``, so that tools that keep step infos and
-        drop attributes (``minari.combine_datasets``) keep them too."""
+        """The env's ``info`` at each of the n + 1 observations, key -> (n + 1,) array, plus source, kind, run."""
         n = self.steps
         steps = np.full(n + 1, -1, np.int64) if self.start_step < 0 else self.start_step + np.arange(n + 1)
         outcome = np.array([UNKNOWN if self.start_step < 0 else RUNNING] * n + [self.outcome], dtype=object)
@@ -94,10 +65,7 @@ class ExportEpisode:
 
 @dataclass(frozen=True)
 class ExportData:
-    """Everything an export writes: the episodes in store order and the store's configs.
-
-    sources: (name, kind) of every source in insertion order, including those with no points.
-    """
+    """Everything an export writes; sources: (name, kind) of every source in insertion order, even empty ones."""
 
     sources: tuple[tuple[str, str], ...]
     episodes: tuple[ExportEpisode, ...]
@@ -107,10 +75,7 @@ class ExportData:
 
 @dataclass(frozen=True)
 class SourcePoints:
-    """Points read from a file for one source: obs (n, 5) f8, act (n, 2) f8.
-
-    name None = the caller's default source; kind None = not said by the file (teacher).
-    """
+    """Points read for one source: obs (n, 5), act (n, 2) float64; name / kind None: not said by the file."""
 
     name: str | None
     kind: str | None
@@ -121,10 +86,7 @@ class SourcePoints:
 
 @dataclass(frozen=True)
 class Imported:
-    """What a format's ``read`` found: its format and the points per source, in file order.
-
-    named_by: where the file names each episode's source ('filter keys', 'episodes'), for messages.
-    """
+    """What a format's ``read`` found, per source in file order; named_by: where the file names sources."""
 
     path: Path
     format: str
@@ -133,15 +95,10 @@ class Imported:
 
 
 class Format(Protocol):
-    """A dataset format: one module under ``formats/`` with these names, registered in
-    :data:`dwl_cli.formats.REGISTRY`.
+    """A dataset format: a module under ``formats/`` with these names, registered in ``formats.REGISTRY``.
 
-    NAME: the ``--format`` value; WHAT: what a file of it is, for messages ('a robomimic HDF5
-    file'); DIRECTORY: whether it is written as a directory (else one file); LAYOUT: a few words
-    of its layout, for help texts; OUT: what ``OUT`` is for it, for help texts; OPTIONS: the
-    keyword options its ``write`` takes beyond ``out``, ``data`` and ``force`` (``dataset_id``
-    -> ``--dataset-id``); READ_OPTIONS: the keyword options its ``read`` takes beyond ``path``
-    (``source_keys`` -> ``--source-keys``).
+    NAME: the ``--format`` value; WHAT: what a file of it is ('a robomimic HDF5 file'); DIRECTORY: written
+    as a directory; LAYOUT, OUT: help texts; OPTIONS / READ_OPTIONS: extra keywords of ``write`` / ``read``.
     """
 
     NAME: str
@@ -159,12 +116,10 @@ class Format(Protocol):
         """Write ``data`` to ``out`` atomically (see :func:`replacing`); ``out`` exists: refused unless ``force``."""
 
     def sniff(self, path: Path) -> bool:
-        """Whether ``path`` is in this format (cheap: a signature, a directory); InputError when it
-        claims to be (by its name) but is not."""
+        """Whether ``path`` is in this format; InputError when its name claims it but it is not."""
 
     def read(self, path: Path, **options: Any) -> Imported:
-        """The points per source of ``path`` (not yet range-checked: see :func:`check_ranges`); a file
-        recorded in another environment is refused (:func:`check_env_name`)."""
+        """The points per source of ``path``, not yet range-checked; InputError for another env's file."""
 
     def recorded_env(self, path: Path, *, track: bool = True,
                      robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
@@ -173,11 +128,7 @@ class Format(Protocol):
 
 # ---------------------------------------------------------------- cutting a source into episodes
 def stretches(origin_run: np.ndarray, origin_step: np.ndarray) -> list[tuple[int, int]]:
-    """``[start, end)`` index ranges of consecutive steps of one run, from (n,) origin arrays.
-
-    A new range starts where the run changes or the step is not the previous step + 1; points
-    without a run (-1) that follow each other form one range.
-    """
+    """``[start, end)`` ranges of consecutive steps of one run, from (n,) origin arrays (run -1: one range)."""
     n = len(origin_run)
     if n == 0:
         return []
@@ -213,8 +164,7 @@ def env_spec_json(track: TrackConfig, robot: RobotConfig) -> str:
 
 
 def env_spec(text: Any) -> dict | None:
-    """A recorded env as a dict: JSON ``text`` (robomimic's ``env_args``, Gymnasium's ``EnvSpec.to_json``),
-    None when absent or not a JSON object."""
+    """A recorded env's JSON ``text`` (``env_args``, ``EnvSpec.to_json``) as a dict, None if not a JSON object."""
     if isinstance(text, bytes):
         text = text.decode(errors="replace")
     try:
@@ -236,11 +186,10 @@ def check_env_name(name: Any, where: Path, field_name: str, what: str) -> None:
 
 def env_from_spec(spec: dict | None, where: Path, field_name: str, *, track: bool = True,
                   robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
-    """The track and robot of a recorded env (:func:`env_spec`): ``env_kwargs`` (robomimic) or ``kwargs``
-    (Gymnasium's EnvSpec) holding ``track`` and ``robot`` as ``gym.make(ENV_ID, ...)`` takes them (a dict,
-    a shipped name or a path; absent: the env's defaults, track paper).  None when the spec records no
-    dwl env (no env name and no track).  ``track`` / ``robot`` False: that part is not wanted (the
-    caller has --track / --robot), so it is neither read nor checked (None in its place)."""
+    """The (track, robot) in a spec's ``env_kwargs`` / ``kwargs``, as ``gym.make(ENV_ID, ...)`` takes them.
+
+    None when the spec records no dwl env; ``track`` / ``robot`` False: not read (None); InputError if invalid.
+    """
     if spec is None:
         return None
     named = (spec.get("env_name") or spec.get("id")) == ENV_ID
@@ -273,17 +222,11 @@ def _recorded(model: type, load: Any, value: Any) -> Any:
 # ---------------------------------------------------------------- writing (atomically)
 @contextmanager
 def replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
-    """A temporary path beside ``out``, put in its place when the block ends normally.
+    """A temporary path beside ``out``, put in its place (never written through a symlink) when the block ends.
 
-    ``out`` existing (a symlink too, even a dangling one) is refused unless ``force``; with it, ``out``
-    is replaced, a symlink itself (never written through).  Missing parent directories are created
-    (as ``mkdir -p``: Minari's datasets live in ``$MINARI_DATASETS_PATH/<namespace>/<name>``, which a
-    fresh machine does not have).  A failure (an OSError becomes one :class:`~dwl_cli.errors.WorkError`
-    line: a full disk, a read-only directory) removes the temporary path and leaves ``out`` as it was.
-
-    A format builds each HDF5 file in memory (``h5py.File(io.BytesIO(), "w")``) and writes its bytes into
-    the temporary path with :func:`~dwl_cli.files.fs.write_new` (checked for space, fsynced), so that a
-    failing disk is a plain OSError there, not an HDF5 error in a half-written file.
+    An existing ``out`` raises InputError unless ``force``; missing parents are created; an OSError raises
+    WorkError and leaves ``out`` as it was.  Formats write HDF5 bytes built in memory (docs/design.md,
+    "Design choices").
     """
     out = Path(out)
     exists, link = os.path.lexists(out), out.is_symlink()
@@ -319,8 +262,7 @@ def replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
 
 
 def _swap_directory(new: Path, out: Path, old_is_dir: bool) -> None:
-    """Rename the directory ``new`` to ``out``; an old directory ``out`` is moved aside first (and put
-    back if the rename fails) and removed after; a symlink ``out`` is removed."""
+    """Rename the directory ``new`` to ``out``, an old ``out`` moved aside (and back if the rename fails)."""
     if not os.path.lexists(out):
         os.rename(new, out)
         return

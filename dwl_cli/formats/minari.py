@@ -1,30 +1,12 @@
-"""The Minari format: a dataset directory (metadata.json + main_data.hdf5), written from a store and read into one.
+"""The Minari format: a dataset directory as ``minari.create_dataset_from_buffers`` 0.5.4 writes it (HDF5).
 
-Layout (what ``minari.create_dataset_from_buffers`` of minari 0.5.4 writes, HDF5 format;
-episodes as in :mod:`dwl_cli.formats.common`)::
+Import rules and Minari's tools on it: docs/interop.md ("Exports", "Import").  Layout::
 
-    DIR/data/metadata.json    dataset_id, total_episodes, total_steps, data_format "hdf5",
-                              observation_space, action_space (minari's JSON of a Box),
-                              env_spec (JSON, so that recover_environment() makes the env),
-                              minari_version, author, algorithm_name, description, ...
+    DIR/data/metadata.json    dataset_id, total_episodes, total_steps, data_format "hdf5", observation_space,
+                              action_space, env_spec (JSON), minari_version, dwl_sources, ...
     DIR/data/main_data.hdf5   episode_N  attrs: id, total_steps, source, kind, run, start_step
         observations (n+1,5) f8  actions (n,2) f8  rewards (n,) f8  terminations (n,) b  truncations (n,) b
-        infos/  (n+1,) each: progress f8, steps i8, execution_reward f8, outcome str (the env's
-                info, as ``DataCollector(..., record_infos=True)`` records it), source str, kind str, run i8
-
-``minari.MinariDataset("DIR/data")`` loads it; exported to ``$MINARI_DATASETS_PATH/<dataset_id>``
-(missing directories are made), ``minari.load_dataset(dataset_id)`` does.  The one option,
-``dataset_id``, defaults to ``dwl/<track name>-v0``.  The step infos carry each episode's source
-too, so Minari's own tools select by it (``dataset.filter_episodes(lambda ep: ep.infos["source"][0]
-== b"A")``) and ``minari.combine_datasets``, which keeps step infos but not episode attributes or
-dwl's metadata, keeps it.
-
-**Import**: a dataset with Box (5,) observations and Box (2,) actions whose ``env_spec`` (if any)
-is dwl/Racetrack-v0 (another env is refused), the final observation dropped.  Each episode's source
-is its ``source`` attribute, else its ``infos/source`` (a combined dataset), else the caller's
-default; its kind likewise (``dwl_sources``, ``kind``, ``infos/kind``).  A dataset recorded with
-``minari.DataCollector(gym.make("dwl/Racetrack-v0", track=...))`` records the env's keyword
-arguments (a track name, a path or a dict), which a new store takes as its track and robot.
+        infos/  (n+1,) each: progress f8, steps i8, execution_reward f8, outcome str, source str, kind str, run i8
 """
 
 from __future__ import annotations
@@ -102,8 +84,7 @@ def _spaces(robot: RobotConfig) -> tuple[str, str]:
 
 
 def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str | None = None) -> None:
-    """Write ``data`` as the Minari dataset directory ``out`` (``out/data/...``); ``dataset_id``
-    None = :func:`default_dataset_id` of the store's track."""
+    """Write ``data`` as the dataset directory ``out``; ``dataset_id`` None: :func:`default_dataset_id`."""
     dataset_id = check_dataset_id(dataset_id or default_dataset_id(data.track))
     obs_space, act_space = _spaces(data.robot)
     with replacing(out, force, directory=DIRECTORY) as tmp:
@@ -196,8 +177,7 @@ def _metadata(path: Path) -> tuple[Path, dict]:
 
 
 def _named(main: Path, ep: str, g: Any, key: str) -> str | None:
-    """An episode's source or kind: its attribute ``key``, else its step infos' ``key`` (one value for
-    every step: what ``minari.combine_datasets`` keeps), else None."""
+    """An episode's attribute ``key``, else its step infos' one value of ``key``, else None."""
     name = attr_str(g.attrs, key)
     if name is not None or "infos" not in g or key not in g["infos"]:
         return name
@@ -236,8 +216,7 @@ def read(path: Path) -> Imported:
 
 def recorded_env(path: Path, *, track: bool = True,
                  robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
-    """The track and robot metadata.json's ``env_spec`` records (its ``kwargs``: as dwl's export and
-    ``DataCollector`` write them), or None."""
+    """The (track, robot) metadata.json's ``env_spec`` records in its ``kwargs``, or None."""
     where = _data_dir(Path(path)) / "metadata.json"
     try:
         spec = env_spec(json.loads(read_input(where, "a Minari metadata.json")).get("env_spec"))

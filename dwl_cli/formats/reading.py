@@ -1,8 +1,4 @@
-"""Reading a dataset file's points: opening it, checking its arrays, grouping its episodes by source.
-
-Shared by the format modules' ``read`` (:mod:`~dwl_cli.formats.robomimic`,
-:mod:`~dwl_cli.formats.minari`); the types they return are :mod:`~dwl_cli.formats.common`'s.
-"""
+"""Helpers of the formats' ``read``: opening a file, checking its arrays, grouping its episodes by source."""
 
 from __future__ import annotations
 
@@ -24,8 +20,7 @@ from dwl_cli.formats.common import Imported, SourcePoints
 # ---------------------------------------------------------------- reading
 @contextmanager
 def open_h5(path: Path, what: str) -> Iterator[h5py.File]:
-    """``path`` opened read-only; a file that cannot be opened, or whose layout fails while the
-    block reads it, is refused as ``what`` (e.g. 'a robomimic file')."""
+    """``path`` opened read-only; InputError naming ``what`` if it cannot be opened or read in the block."""
     try:
         f = h5py.File(path, "r", locking=False)
     except OSError as e:
@@ -65,8 +60,7 @@ def source_kinds(text: Any) -> dict[str, str]:
 
 
 class SourceGroups:
-    """The points read so far, per source in file order: first the sources the file lists (even
-    those with no points), then the others as their first episode comes."""
+    """The points read so far per source: first those the file lists, then others as their first episode comes."""
 
     def __init__(self, kinds: dict[str, str]):
         self._sources: dict[str | None, dict] = {n: {"kind": k, "obs": [], "act": []} for n, k in kinds.items()}

@@ -1,38 +1,12 @@
-"""The robomimic format: one HDF5 file of demos, written from a store and read into one.
+"""The robomimic format: one HDF5 file of demos.  Split and import rules: docs/interop.md ("Exports", "Import").
 
-Layout (``robomimic/utils/file_utils.py``, ``SequenceDataset``; episodes as in
-:mod:`dwl_cli.formats.common`)::
+Layout::
 
-    data            attrs: total (samples), env_args (JSON: env_name "dwl/Racetrack-v0", type 2 =
-                    robomimic's EnvType.GYM_TYPE, env_kwargs {track, robot} for gym.make),
+    data            attrs: total, env_args (JSON {env_name, type 2, env_kwargs {track, robot}}),
                     dwl_sources (JSON [{name, kind}]), dwl_version
     data/demo_N     attrs: num_samples, source, kind, run (-1 = none), start_step (-1 = none)
-        obs/z (n,5) f8   next_obs/z (n,5) f8   actions (n,2) f8   rewards (n,) f8   dones (n,) i8
-    mask/<source>   (demos,) bytes: the demos of each source; the sources' masks are disjoint
-    mask/train, mask/valid, mask/<source>_train, mask/<source>_valid
-                    a seeded split, as robomimic's ``split_train_val.py`` writes it (with and
-                    without ``--filter_key <source>``)
-
-``dones`` is 1 at the last sample of every demo (robomimic's "done at the end of the trajectory"
-convention); the Minari export keeps termination and truncation apart.
-
-**The split** (``valid_fraction``, default 0.1 as ``split_train_val.py``'s ``--ratio``; ``seed``,
-default 0): each source's demos are split apart, ``int(valid_fraction * n)`` of its n demos (the
-count ``split_train_val.py`` takes) chosen for ``<source>_valid`` by a numpy Generator derived from
-``SeedSequence(seed, spawn_key=(SPLIT_KEY, i))`` for the i-th source, the rest ``<source>_train``;
-``train`` and ``valid`` are their unions, so each source is split in the same proportion (a source
-of fewer than 1 / valid_fraction demos has none in ``valid``).  ``valid_fraction`` 0 writes no
-split keys.  A source whose name is a split key (``train``, or ``A_valid`` beside a source ``A``)
-is refused: export with ``valid_fraction`` 0 then.
-
-**Import**: observations ``obs/z`` (n, 5), ``obs/flat`` (n, 5: robomimic's key for a gym env's
-flat observation) or ``obs/lr``, ``cr``, ``rr``, ``ratio``, ``flag``; any other observation key is
-refused (the file holds another robot's observations).  Actions (n, 2).  A file whose ``env_args``
-names another environment (robosuite's ``Lift``, ...) is refused.  Each demo's source is the
-*source key* that lists it, else its ``source`` attribute, else the caller's default.  The source
-keys are ``source_keys`` when given (``--source-keys``), else every filter key but the splits:
-``train``, ``valid`` and ``<key>_train`` / ``<key>_valid`` beside a key ``<key>``.  Source keys
-must be disjoint.
+        obs/z (n,5) f8   next_obs/z (n,5) f8   actions (n,2) f8   rewards (n,) f8   dones (n,) i8 (1 at the end)
+    mask/<source>   (demos,) bytes, disjoint; mask/train, mask/valid, mask/<source>_train, mask/<source>_valid
 """
 
 from __future__ import annotations
@@ -81,10 +55,7 @@ ROBOMIMIC_GYM_TYPE = 2  # robomimic.envs.env_base.EnvType.GYM_TYPE
 VALID_FRACTION = 0.1  # robomimic's split_train_val.py --ratio default
 SPLITS = ("train", "valid")
 SPLIT_KEY = 3
-"""The first spawn key of the split's generators.  It is also the benchmark practice runs' namespace of
-:func:`dwl_cli.core.sim.run_generators`, but their streams cannot meet: a split's spawn key is
-``(3, i)``, a run's ``(namespace, run_index, stream)``, and SeedSequence keys of other lengths give
-other streams.  (Kept at 3: another value would change every export's split.)"""
+"""The first spawn key of the split's generators, ``(3, i)``: fixed, as it decides every export's split."""
 OBS_KEYS = ("z", "flat")
 _SUFFIXES = (".hdf5", ".h5", ".he5")
 
@@ -104,9 +75,10 @@ def _next_obs(e: ExportEpisode) -> np.ndarray:
 
 
 def split(demos: dict[str, list[int]], valid_fraction: float, seed: int) -> dict[str, list[int]]:
-    """The split filter keys: ``{<source>_train, <source>_valid, ..., train, valid}`` -> demo numbers
-    (ascending), from each source's demo numbers ``demos`` (see the module docstring); {} for
-    ``valid_fraction`` 0."""
+    """The split's filter keys (``<source>_train``, ``<source>_valid``, ``train``, ``valid``) -> ascending demo numbers.
+
+    Each source's ``int(valid_fraction * n)`` valid demos are drawn by its own generator; {} for fraction 0.
+    """
     if valid_fraction == 0:
         return {}
     keys: dict[str, list[int]] = {"train": [], "valid": []}
@@ -175,8 +147,7 @@ def sniff(path: Path) -> bool:
 
 
 def is_split(key: str, keys: set[str]) -> bool:
-    """Whether filter key ``key`` is a train/valid split (``train``, ``valid``, ``<k>_train`` /
-    ``<k>_valid`` for a key ``<k>`` in ``keys``) rather than a source."""
+    """Whether filter key ``key`` is a split (``train``, ``valid``, ``<k>_train`` / ``<k>_valid`` beside ``<k>``)."""
     if key in SPLITS:
         return True
     base, _, tail = key.rpartition("_")

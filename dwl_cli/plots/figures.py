@@ -1,14 +1,7 @@
-"""Headless figures of the paper's Section V (Figs. 3-6) and of single runs.
+"""Headless figures (matplotlib's Agg canvas, no pyplot) of the paper's Section V (Figs. 3-6) and of single runs.
 
-Every function takes plain data (the shapes other modules produce), writes
-exactly the file ``out`` and returns None (:class:`RunFrames` instead returns
-images of a robot driving, for the Gymnasium env's ``rgb_array`` rendering): rendered in memory, then written to a
-temporary file beside ``out`` and renamed over it (an existing ``out`` is
-replaced; ``dwl plot`` refuses one without ``--force``).  The format follows the suffix of
-``out`` (.png at 150 dpi, .svg, .pdf); the parent directory must exist.
-Figures use matplotlib's object-oriented API on an Agg canvas: no pyplot and
-no global state.  Each source name keeps one colour in every figure (and on the
-terminal screens): :mod:`dwl_cli.ui.colours`.
+Each ``plot_*`` writes exactly ``out`` at once (replacing it), in the format of its suffix (.png at 150 dpi,
+.svg, .pdf), into an existing directory; InputError otherwise.  :class:`RunFrames` returns images instead.
 """
 
 from __future__ import annotations
@@ -64,8 +57,7 @@ def _new_figure(width: float, height: float) -> Figure:
 
 
 def _save(fig: Figure, out: Path) -> None:
-    """Render ``fig`` in memory and write it as ``out`` all at once (:func:`dwl_cli.files.fs.publish`:
-    a temporary file beside it, renamed over it), so a failed write leaves no partial figure."""
+    """Render ``fig`` in memory and write it as ``out`` at once (no partial figure on failure)."""
     image = io.BytesIO()
     fig.savefig(image, format=out.suffix.lower()[1:], dpi=DPI)
     publish(out, image.getbuffer(), "the figure")
@@ -79,8 +71,7 @@ def _style(ax: Axes) -> None:
 
 
 _TOKENS = re.compile(r"[^,\s]+,?\s*|,\s*|\s+")
-"""The pieces :func:`_fit` wraps between: words, each with the comma and spaces after it ("T,C,A (learned)"
--> "T,", "C,", "A ", "(learned)")."""
+"""The pieces :func:`_fit` wraps between: words with the comma and spaces after them ("T,", "C,", "A ")."""
 
 
 def _inches(text: str, fontsize: float) -> float:
@@ -90,9 +81,7 @@ def _inches(text: str, fontsize: float) -> float:
 
 
 def _fit(text: str, inches: float, fontsize: float) -> str:
-    """``text`` with each line wrapped (between words, or after a comma) to at most ``inches`` at ``fontsize``
-    points where it can be, so that a title or label is not cut at the figure's edge nor drawn over its
-    neighbour's; a word wider than ``inches`` keeps a line of its own."""
+    """``text`` with each line wrapped between words or after commas to at most ``inches`` at ``fontsize`` points."""
     out = []
     for part in text.split("\n"):
         line = ""
@@ -126,9 +115,7 @@ def _require(items: list, out: Path, what: str) -> None:
 def plot_weights(history: list[dict], out: Path) -> None:
     """Fig. 3: each source's normalized weight (solid) and data share (dashed) per practice run.
 
-    ``history[i]["run"]`` is the practice run's number, 1..N (not its store run ID).
-
-    A source missing from an entry is not yet introduced there: weight 0, share 0.
+    ``history[i]``: ``run`` (1..N, not the store's run ID), ``weights`` and ``share`` by source (absent: 0).
     """
     out = check_out(out)
     _require(history, out, "the practice history")
@@ -191,14 +178,9 @@ def _bars(mean: list[float], std: list[float], n: list[int], kind: str, high: fl
 
 
 def plot_evaluation(record: dict, out: Path, error_bars: str = "std", bounds: dict | None = None) -> None:
-    """Fig. 5: mean speed (top) and distance (bottom) per test condition, with error bars of ``error_bars``
-    (std, ci or var: :data:`dwl_cli.experiments.stats.ERROR_BARS`) kept inside ``bounds`` ({"distance": track
-    length, "mean_speed": v_max}; 0 below), and each condition's success rate with its Wilson 95% interval.
+    """Fig. 5: mean speed and distance per test condition, and each condition's success rate (Wilson 95%).
 
-    Single-source conditions are solid bars in the source's colour; multi-source
-    conditions are hatched: grey "//" for equal weights, white "\\\\" for learned, sand "xx" for the
-    weights of a `dwl weigh` record.  The title names the record's ``record`` number if it has one; the
-    title, tick labels and legend are wrapped to the figure.
+    ``error_bars``: std, ci or var, kept inside [0, ``bounds[key]``] (keys ``distance``, ``mean_speed``).
     """
     out = check_out(out)
     conds = record["conditions"]
@@ -250,8 +232,7 @@ def plot_evaluation(record: dict, out: Path, error_bars: str = "std", bounds: di
 
 
 def plot_relearn(record: dict, out: Path, error_bars: str = "std") -> None:
-    """Fig. 6: the mean relearned weight of each source over the repeats, with error bars of ``error_bars``
-    (std, ci or var) kept inside [0, 1]."""
+    """Fig. 6: each source's mean relearned weight over the repeats, ``error_bars`` (std, ci or var) in [0, 1]."""
     out = check_out(out)
     names, mean, var = record["sources"], record["mean"], record["var"]
     _require(names, out, "the list of sources")
@@ -284,8 +265,7 @@ def plot_relearn(record: dict, out: Path, error_bars: str = "std") -> None:
 
 # ---------------------------------------------------------------- one run on the track
 def _extent(track: Track, xy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The lower-left and upper-right corners (2,) of the track's borders and the points ``xy`` (n, 2),
-    with a margin of 0.2 m."""
+    """The lower-left and upper-right corners (2,) of the borders and points ``xy`` (n, 2), 0.2 m margin."""
     _, left, right = track.borders()
     pts = np.vstack([left, right] if xy is None else [left, right, xy])
     return pts.min(axis=0) - 0.2, pts.max(axis=0) + 0.2
@@ -326,12 +306,7 @@ def _step_colours(trace: RunTrace, out: Path) -> tuple[np.ndarray, list[Line2D]]
 
 
 def plot_run(track: Track, trace: RunTrace, out: Path, every: int = 30) -> None:
-    """One run's path on the track, coloured by the source chosen at each step.
-
-    Steps (counted from 0, as in advice files) are marked every ``every`` steps;
-    the start is a white circle, the end a marker for the outcome.  A
-    demonstration (``chosen`` is None) is drawn in the colour of its source.
-    """
+    """One run's path on the track, coloured by the source chosen at each step, step numbers every ``every``."""
     out = check_out(out)
     if every < 1:
         raise InputError(f"{out}: the step-mark interval must be at least 1, not {every}.")
@@ -376,15 +351,10 @@ def plot_run(track: Track, trace: RunTrace, out: Path, every: int = 30) -> None:
 
 # ---------------------------------------------------------------- frames of a robot driving (Gymnasium's rgb_array)
 class RunFrames:
-    """Images of one robot driving ``track``, drawn as :func:`plot_run` draws a run: the corridor,
-    borders, centerline and start and finish lines, the path so far (grey, as a run without a source)
-    with a dot every ``every`` steps, the start as a white circle, the end marker of the outcome once
-    the run is over, and the robot itself as a triangle pointing along its heading; the track's name
-    top left and a caption top right.
+    """Images of one robot driving ``track`` as :func:`plot_run` draws a run, the robot a triangle along its heading.
 
-    The track is drawn once on an Agg canvas; each :meth:`frame` restores that background and draws
-    only the moving parts (blitting).  Frames are ``size`` pixels along the track's longer side and
-    both sides are multiples of 16 (what video encoders want), e.g. 640 x 384 for the paper track.
+    Frames are ``size`` pixels along the track's longer side, both sides multiples of 16 (for video encoders);
+    the track is drawn once and each :meth:`frame` redraws only the moving parts.
     """
 
     def __init__(self, track: Track, size: int = 640, every: int = 30, dpi: int = 100) -> None:
@@ -422,8 +392,7 @@ class RunFrames:
         self._background = self._canvas.copy_from_bbox(fig.bbox)
 
     def frame(self, path: np.ndarray, heading: float, outcome: str = "running", caption: str = "") -> np.ndarray:
-        """The image (H, W, 3) uint8 of a robot at the last point of ``path`` (k, 2) (the positions
-        from the start, k >= 1) heading ``heading`` (rad), after a run of ``outcome``."""
+        """The image (H, W, 3) uint8 of the robot at the end of ``path`` (k >= 1, 2) m, heading ``heading`` rad."""
         xy = np.asarray(path, dtype=float).reshape(-1, 2)
         self._canvas.restore_region(self._background)
         self._path.set_data(xy[:, 0], xy[:, 1])

@@ -1,9 +1,5 @@
-"""The store of one experiment: a directory of immutable HDF5 data files and a log of commits (README, "The
-store").  Modules: schema (the layout), catalog (the log), data (the files), reader (:func:`snapshot`, the
-``read_*`` functions), writer (:func:`transaction`), values (checks before writing), verify (``dwl check``).
-
-``store.read_summary(path)``; ``with store.snapshot(path) as snap: ...``; ``store.transaction(path, change)``.
-"""
+"""The store of one experiment (README, "The store"): ``read_summary(path)``; ``with snapshot(path) as snap:
+...``; ``transaction(path, change)``; ``verify(path)``."""
 
 from dwl_cli.store.reader import (RunSummary, Snapshot, SourceInfo, StoreSummary, read_all_points, read_point_origins,
                                   read_points, read_records, read_run, read_summary, snapshot, snapshots, store_exists)

@@ -1,7 +1,4 @@
-"""The catalog: the log of commits that says which data files make up each version of a store (the layout is
-:mod:`dwl_cli.store.schema`'s; what a commit guarantees, the README's "What a commit guarantees").  A reader
-opens only regular files of at most :data:`~dwl_cli.store.schema.ENTRY_LIMIT` bytes that bear entries' names.
-"""
+"""The catalog: the log of commits naming the data files of each version (README, "What a commit guarantees")."""
 
 from __future__ import annotations
 
@@ -76,8 +73,7 @@ class State:
         return {p.file for p in self.points} | {r.file for r in self.runs}
 
     def as_checkpoint(self) -> bytes:
-        """This state as the bytes of one entry (a checkpoint: its file is nothing else), naming only the files
-        the state uses."""
+        """This state as the bytes of a checkpoint entry, naming only the files it uses."""
         used = self.used
         e = Entry(format=FORMAT, schema_version=SCHEMA_VERSION, version=self.version, parent=self.sha, base=True,
                   dwl_version=self.dwl_version, time=self.time, settings=self.settings, sources=self.sources,
@@ -118,8 +114,7 @@ def read_bytes(path: Path, name: str) -> bytes:
 
 
 def unseal(path: Path, name: str, data: bytes) -> tuple[bytes, str]:
-    """The JSON line of the entry bytes ``data`` (of ``path/name``) and its SHA-256; a StoreError if it fails
-    its checksum."""
+    """The JSON line of entry bytes ``data`` and its SHA-256; StoreError if it fails its checksum."""
     body, _, tail = data.rstrip(b"\n").rpartition(b"\n")
     sha = hashlib.sha256(body).hexdigest()
     if tail.decode("ascii", "replace") != sha:
@@ -128,8 +123,7 @@ def unseal(path: Path, name: str, data: bytes) -> tuple[bytes, str]:
 
 
 def read_file(path: Path, name: str) -> tuple[Entry, str]:
-    """The entry in ``path/name`` and its SHA-256; a StoreError if it is not a regular file, too large,
-    or fails its checksum or the schema."""
+    """The entry in ``path/name`` and its SHA-256; StoreError if unreadable, too large or invalid."""
     body, sha = unseal(path, name, read_bytes(path, name))
     try:
         return Entry.model_validate_json(body), sha
@@ -187,8 +181,7 @@ KNOWN: dict[str, State] = {}
 
 
 def read_state(path: Path) -> State:
-    """The newest version's catalog.  The state this process knows of the store is extended by the entries
-    after it, if its entry is still the one of its version; otherwise the newest checkpoint is the start."""
+    """The newest version's catalog, extended from this process's last state (or the newest checkpoint)."""
     check_store_path(path)
     known = KNOWN.get(root := os.path.abspath(path))
     if known is not None and known.version > 0:

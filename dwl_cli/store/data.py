@@ -1,6 +1,4 @@
-"""The data files of a store: HDF5 files of datasets, each with HDF5's fletcher32 checksum, written once through
-h5py (to ``tmp/``, fsynced, renamed into ``data/``) and never changed; the catalog lists each with its SHA-256
-and size."""
+"""A store's data files: HDF5 datasets with fletcher32, written once (``tmp/``, fsynced, renamed into ``data/``)."""
 
 from __future__ import annotations
 
@@ -32,8 +30,10 @@ def sha256_of(p: Path) -> str:
 
 
 def write(path: Path, arrays: dict[str, np.ndarray], stage: Callable[[str], None] = lambda _: None) -> tuple[str, FileRow]:
-    """A new data file of ``path`` holding ``arrays`` (by dataset path), placed in ``data/``: its name and row
-    (``stage`` is called with "written" and "placed" as the file reaches them)."""
+    """Write ``arrays`` (by dataset path) as a new data file of store ``path``; its name and row.
+
+    ``stage`` is called with "written" and "placed"; raises WorkError on an OSError.
+    """
     name = f"{DATA}/{uuid.uuid4().hex}.h5"
     tmp = path / TMP / Path(name).name
     try:
@@ -62,9 +62,7 @@ def write(path: Path, arrays: dict[str, np.ndarray], stage: Callable[[str], None
 
 @contextmanager
 def opened(p: Path) -> Iterator[h5py.File]:
-    """Data file ``p`` open for reading, without HDF5's file lock.  If this process already has ``p`` open
-    with other locking settings (a user's ``h5py.File`` beside dwl), HDF5 refuses a second opening by name,
-    so the file is then opened through a Python file object."""
+    """Data file ``p`` open for reading without HDF5's lock (through a file object if already open otherwise)."""
     try:
         f = h5py.File(p, "r", locking=False)
     except OSError:
@@ -76,8 +74,7 @@ def opened(p: Path) -> Iterator[h5py.File]:
 
 
 def problem(path: Path, name: str, row: FileRow, deep: bool) -> str | None:
-    """What is wrong with data file ``name`` for its catalog ``row`` (None: nothing): missing, not a regular
-    file, of another size, or (``deep``) of another SHA-256 (each file verified once in a process)."""
+    """What is wrong with data file ``name`` for its ``row`` (None: nothing); ``deep`` also checks its SHA-256."""
     try:
         st = os.lstat(path / name)
     except FileNotFoundError:
@@ -97,8 +94,7 @@ def problem(path: Path, name: str, row: FileRow, deep: bool) -> str | None:
 
 
 def read(path: Path, name: str, row: FileRow, keys: list[str]) -> dict[str, np.ndarray]:
-    """The datasets ``keys`` of data file ``name`` (listed in the catalog as ``row``); a StoreError naming the
-    file if it is not as the catalog says or cannot be read, FileNotFoundError if it is gone."""
+    """The datasets ``keys`` of data file ``name``; StoreError if it differs from ``row``, FileNotFoundError if gone."""
     if (p := problem(path, name, row, deep=False)) is not None:
         if not os.path.lexists(path / name):
             raise FileNotFoundError(p)

@@ -1,6 +1,5 @@
-"""Reading a store: :func:`snapshot` reads the newest version's catalog once, and every part read from it is of
-that version.  Each array read is checked against the schema (shape, dtype, finite values), so a damaged or
-hand-made store fails as one StoreError naming the file, never deep inside a computation."""
+"""Reading a store: a :func:`snapshot` reads one version; every array read is checked against the schema
+(StoreError naming the file)."""
 
 from __future__ import annotations
 
@@ -36,8 +35,7 @@ _RUNS: dict[str, tuple[RunRow, tuple[RunSummary, ...]]] = {}
 
 
 def summary_of(path: Path, state: State, first: tuple[RunSummary, ...] | None = None) -> StoreSummary:
-    """The summary of ``state``, its settings checked against their models (``first``: the summaries of its first
-    runs, when the caller has them; else those this process made before are reused)."""
+    """The summary of ``state``, its settings validated (``first``: its first runs' summaries, if known)."""
     if first is None:
         last, first = _RUNS.get(key := os.path.abspath(path), (None, ()))
         if not first or len(first) > len(state.runs) or state.runs[len(first) - 1] is not last:
@@ -76,8 +74,7 @@ def _checked(path: Path, where: str, a: np.ndarray, spec: Array, **lengths: int 
 
 
 _POINTS: dict[tuple, tuple[tuple[PointsRow, ...], list[np.ndarray]]] = {}
-"""The points a snapshot read last, by store, source and point sets: the rows read and buffers holding them,
-with room to append the next version's points (which only ever grow)."""
+"""The points a snapshot read last, by store, source and point sets: the rows read and growable buffers."""
 
 
 class Snapshot:
@@ -94,8 +91,7 @@ class Snapshot:
         return self._summary
 
     def segments(self, name: str, sets: Sequence[str], files: set[str] | None = None, again: bool = True) -> list[np.ndarray]:
-        """The point sets ``sets`` (of :data:`POINT_SETS`) of source ``name``, each concatenated over the points
-        rows of the catalog (only those in ``files``, if given)."""
+        """The point sets ``sets`` of source ``name``, concatenated over its points rows (only in ``files``, if given)."""
         rows = [p for p in self.state.points if p.source == name and (files is None or p.file in files)]
         key = (os.path.abspath(self.path), name, tuple(sets), files is None)
         have, bufs = _POINTS.get(key, ((), []))
@@ -193,8 +189,7 @@ class Snapshot:
 
 @contextmanager
 def snapshot(path: Path) -> Iterator[Snapshot]:
-    """The newest version of the store at ``path``, for the ``with`` block.  Refuses (StoreError) a missing
-    path, a file, a directory that is not a store, a damaged catalog."""
+    """The newest version of the store at ``path`` for the ``with`` block; StoreError if not a sound store."""
     yield Snapshot(Path(path), read_state(Path(path)))
 
 
@@ -205,8 +200,7 @@ def snapshots(paths: Sequence[Path]) -> Iterator[list[Snapshot]]:
 
 
 def store_exists(path: Path) -> bool:
-    """Whether ``path`` is a directory with a log of at least one entry (not checked to be a sound store); a store
-    another process is creating exists once its first version is committed."""
+    """Whether ``path`` has a log of at least one entry (not checked to be a sound store)."""
     return (Path(path) / "log").is_dir() and listing(Path(path))[0] != []
 
 

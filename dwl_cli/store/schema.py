@@ -1,7 +1,5 @@
-"""The layout of a dwl store (schema version 3), defined once (the README's "The store" draws it): a directory
-of ``log/`` entries (:class:`Entry`: a JSON line and its SHA-256; every :data:`CHECKPOINT_EVERY` versions a
-checkpoint), ``data/`` files of datasets only (``runs/<run_id:06d>/<name>`` of :data:`RUN_ARRAYS`,
-:data:`LEARNER_ARRAYS` and :data:`KEYS`; ``points/<source>/<name>`` of :data:`POINT_SETS`) and ``tmp/``."""
+"""The layout of a dwl store (schema version 3; README, "The store"): ``log/`` entries (:class:`Entry`), ``data/``
+files of datasets (``runs/<run_id:06d>/<name>``, ``points/<source>/<name>``) and ``tmp/``."""
 
 from __future__ import annotations
 
@@ -16,16 +14,14 @@ FORMAT = "dwl-store"
 SCHEMA_VERSION = 3
 SUPPORTED_VERSIONS = (3,)
 CHECKPOINT_EVERY = 64
-"""Every this many versions the committer also writes a checkpoint, packs the newest points into fewer files
-and removes old garbage."""
+"""Every this many versions a commit also writes a checkpoint, packs points and removes old garbage."""
 ENTRY_LIMIT = 256 * 2**20
 """The most bytes a log entry or checkpoint may have; a larger file is refused unread."""
 
 
 @dataclass(frozen=True)
 class Array:
-    """A dataset: its shape, with symbols for the lengths (``n`` points, ``k`` steps, ``m`` sources) and
-    its dtype (``f8``, ``i8``, ``i2``)."""
+    """A dataset's shape (symbols ``n`` points, ``k`` steps, ``m`` sources for lengths) and dtype (``f8``, ``i2``)."""
 
     shape: tuple[int | str, ...]
     dtype: str
@@ -67,7 +63,7 @@ SOURCE_NAME_RULE = "1-64 letters, digits, '-', '_' or '.'"
 
 
 def valid_source_name(name: str) -> bool:
-    """Whether ``name`` is a source name dwl writes: 1-64 letters, digits, '-', '_' or '.', not starting with '.'."""
+    """Whether ``name`` is :data:`SOURCE_NAME_RULE` and does not start with '.'."""
     return bool(name) and len(name) <= 64 and all(c.isalnum() or c in "-_." for c in name) and not name.startswith(".")
 
 

@@ -1,5 +1,4 @@
-"""Values checked before they are written: finite arrays of the right shape and dtype, and the arrays of a
-run (:mod:`dwl_cli.store.schema`).  A refused value is an InputError and nothing is written."""
+"""Checks of values before they are written (finite, of the schema's shape and dtype); InputError if refused."""
 
 from __future__ import annotations
 

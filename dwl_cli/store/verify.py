@@ -1,7 +1,5 @@
-"""The integrity checks of ``dwl check``: every log entry and checkpoint against its checksum and the chain,
-every data file the catalog uses against its SHA-256 and the schema's datasets, and what is garbage (files
-that no version uses: a killed writer's leftovers), which ``dwl check --repair`` removes.
-"""
+"""The integrity checks of ``dwl check``: log entries, checkpoints and data files against their checksums and
+the schema, and the garbage (files no version uses) that ``--repair`` removes."""
 
 from __future__ import annotations
 
@@ -22,8 +20,7 @@ GARBAGE_AGE = 3600.0
 
 @dataclass(frozen=True)
 class Integrity:
-    """What :func:`verify` found: ``problems`` (lines), the ``state`` replayed from the whole log (None if the
-    log cannot be read to its end), and ``garbage``, files that no version uses."""
+    """What :func:`verify` found: ``problems``, the replayed ``state`` (None if the log breaks), ``garbage``."""
 
     problems: tuple[str, ...]
     state: State | None
@@ -50,9 +47,10 @@ def _why(err: StoreError) -> str:
 
 
 def replayed(path: Path, state: State, last: int, problems: list[str]) -> State | None:
-    """``state`` (of version 1 or later, or empty) extended entry by entry to version ``last``, every checksum,
-    link of the chain and checkpoint on the way checked; None, with the first problem in ``problems``, if
-    the log cannot be read to ``last``.  (Each problem with a checkpoint is listed; the log reads without it.)"""
+    """``state`` extended entry by entry to version ``last``, checking each checksum, link and checkpoint.
+
+    Problems are appended to ``problems``; None if the log cannot be read to ``last`` (a bad checkpoint is skipped).
+    """
     for v in range(state.version + 1, last + 1):
         try:
             e, sha = read_file(path, entry_name(v))
@@ -102,8 +100,7 @@ def verify(path: Path) -> Integrity:
 
 
 def garbage(path: Path, state: State | None) -> list[Path]:
-    """The files of the store that ``state`` (the newest version) does not use: data files no row names (none
-    if ``state`` is None: the log could not be read), and every file in ``tmp/`` or a temp file in ``log/``."""
+    """Files the newest ``state`` does not use (data files only if ``state`` is known), in ``tmp/`` and ``log/``."""
     used = set() if state is None else state.used
     out = []
     for d in (DATA, TMP, LOG):

@@ -1,7 +1,5 @@
 """Changing a store: :func:`transaction` runs a change on the newest version and commits it as the next one
-(README, "What a commit guarantees").  The change's writes are kept in memory; the commit writes them into one
-new data file, then claims the next log entry.  If another writer claimed it first, the file is discarded and
-the change runs again on the newer version."""
+(README, "What a commit guarantees")."""
 
 from __future__ import annotations
 
@@ -197,10 +195,7 @@ class Transaction:
                      runs=[RunRow(**r, file=file) for r in self.entry["runs"]], records=self.entry["records"])
 
     def _pack(self) -> list[str]:
-        """The files whose points this commit packs into its own file: none but at a checkpoint version; there,
-        the newest file and every older one holding no more points than the newer ones and this commit together
-        (so each file holds about as many points as all newer ones: a store lies in about log2(n) files, and a
-        point is rewritten about log2(n) times)."""
+        """The files whose points this commit repacks into its own: only at a checkpoint (docs/design.md, "Design choices")."""
         if (self.base.version + 1) % CHECKPOINT_EVERY:
             return []
         counts: dict[str, int] = {}
@@ -215,8 +210,7 @@ class Transaction:
         return group if len(group) > 1 else []
 
     def commit(self) -> State | None:
-        """Write this transaction's data file and claim the next version; return the new state (None if another
-        writer took the version first: the file is then discarded)."""
+        """Write the data file and claim the next version: the new state, or None if another writer took it."""
         arrays, group = dict(self.arrays), self._pack()
         packed = set(group)
         for name in dict.fromkeys([*self.new_points, *(p.source for p in self.base.points if p.file in packed)]):
@@ -259,9 +253,7 @@ _REPLAYED: dict[str, State] = {}
 
 
 def _verified(path: Path, state: State) -> None:
-    """Refuse (StoreError) a store ``dwl check`` would call damaged by its checksums: the log replayed from its
-    first entry to ``state`` (:func:`~dwl_cli.store.verify.replayed`), every data file's SHA-256; each once in
-    a process."""
+    """StoreError if the log up to ``state`` or a data file fails its checksums (checked once a process)."""
     root = os.path.abspath(path)
     if (key := (root, state.version, state.sha or "")) in _SOUND:
         return
@@ -280,11 +272,11 @@ def _verified(path: Path, state: State) -> None:
 
 def transaction(path: Path, change: Callable[[Transaction], T], *,
                 create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None, timeout: float = 30.0) -> T:
-    """Run ``change`` on the newest version of the store at ``path`` and commit what it writes, as one version;
-    return what ``change`` returns.  With ``create``, make the store if it does not exist.
+    """Run ``change`` on the newest version of the store at ``path``, commit its writes as one version, return
+    its result; ``create``: make the store if missing.
 
-    ``change`` may run more than once (when another writer commits first), so it must only read and write
-    through its Transaction.  An exception in it commits nothing; so does a kill at any moment.
+    ``change`` may run again when another writer commits first, so it must act only through its Transaction.
+    An exception in it commits nothing.
     """
     path = Path(path)
     deadline, delay, made = time.monotonic() + timeout, 0.005, []

@@ -1,14 +1,5 @@
-"""Full-screen text frames, pure: styled lines and a braille canvas for drawing a track in a terminal.
-
-A frame is a list of :data:`Line`, one per terminal row, each a tuple of :data:`Span` (text, :class:`Style`).
-Nothing here touches a terminal (:mod:`dwl_cli.ui.terminal` writes frames to one), so every screen
-can be laid out and checked in a test as plain text (:func:`plain`).
-
-:class:`Canvas` draws on braille characters: a cell of the terminal holds 2 x 4 dots, so a canvas of
-``cols`` x ``rows`` cells has ``2 cols`` x ``4 rows`` dots, about square on a terminal whose cells are
-twice as tall as wide.  Each cell has one style (the last drawn over it) and may hold a glyph or
-text instead of its dots.  :class:`View` maps metres (x right, y up) onto a canvas's dots.
-"""
+"""Full-screen text frames, pure (no terminal): a frame is a list of :data:`Line`, one per row, each a tuple of
+:data:`Span` (text, :class:`Style`); :class:`Canvas` draws braille dots, :class:`View` maps metres onto them."""
 
 from __future__ import annotations
 
@@ -47,7 +38,7 @@ def plain(lines: Sequence[Line]) -> list[str]:
 
 
 def width_of(ln: Line) -> int:
-    """The number of columns ``ln`` takes (one a character: the screens draw no wide characters)."""
+    """The number of columns ``ln`` takes (one per character)."""
     return sum(len(t) for t, _ in ln)
 
 
@@ -78,11 +69,9 @@ _CELL_CHARS = np.array([" "] + [chr(BRAILLE + b) for b in range(1, 256)], dtype=
 
 
 class Canvas:
-    """A ``cols`` x ``rows`` cell canvas of braille dots (``2 cols`` x ``4 rows``), glyphs and text.
+    """A ``cols`` x ``rows`` cell canvas of braille dots (``2 cols`` x ``4 rows``, (0, 0) top left), glyphs and text.
 
-    Dot (0, 0) is the top left.  :meth:`dots` sets dots and gives their cells a style; :meth:`glyph` and
-    :meth:`text` put characters in cells, over the dots.  :meth:`lines` renders it: the cells in a row
-    with the same style form one span.
+    Each cell has one style, the last drawn over it; a glyph hides the cell's dots.
     """
 
     def __init__(self, cols: int, rows: int) -> None:
@@ -109,8 +98,7 @@ class Canvas:
             return len(self.styles) - 1
 
     def _set(self, dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Set the dots at dot coordinates (dx, dy) (arrays of one shape, rounded; those off the canvas are
-        left out); returns the rows and columns of their cells and which of the dots (flattened) they are."""
+        """Set the dots (dx, dy), rounded, those off the canvas left out; their cells' rows, cols and the kept mask."""
         x = np.rint(np.asarray(dx, dtype=float)).ravel()
         y = np.rint(np.asarray(dy, dtype=float)).ravel()
         ok = np.isfinite(x) & np.isfinite(y) & (x >= 0) & (x < 2 * self.cols) & (y >= 0) & (y < 4 * self.rows)
@@ -120,14 +108,12 @@ class Canvas:
         return r, c, ok
 
     def dots(self, dx: np.ndarray, dy: np.ndarray, style: Style = PLAIN) -> None:
-        """Set the dots at dot coordinates (dx, dy) (arrays of one shape, rounded; those off the canvas are
-        left out) and give their cells ``style``."""
+        """Set the dots (dx, dy) (arrays of one shape, rounded; off the canvas: left out) in ``style``."""
         r, c, _ = self._set(dx, dy)
         self.style_of[r, c] = self._style_index(style)
 
     def dots_by(self, dx: np.ndarray, dy: np.ndarray, group: np.ndarray, styles: Sequence[Style]) -> None:
-        """Set the dots (dx, dy) (n,), dot i of group ``group[i]`` (ints in [0, len(styles))); each cell takes
-        the style of the group with most of its dots (the first such group on a tie)."""
+        """Set the dots (dx, dy) (n,) of groups ``group`` (n,) int; a cell takes its majority group's style."""
         r, c, ok = self._set(dx, dy)
         g = np.asarray(group, dtype=np.int64).ravel()[ok]
         if not len(r):
@@ -191,11 +177,7 @@ class Canvas:
 
 @dataclass(frozen=True)
 class View:
-    """Metres (x right, y up) onto a canvas's dots: one scale for both axes, the area centred.
-
-    ``x0``, ``y0``: the world point at dot (0, bottom); ``scale``: dots per metre; ``dots_h``: the
-    canvas's height in dots.
-    """
+    """Metres (x right, y up) onto a canvas's dots: (x0, y0) m at dot (0, bottom), ``scale`` dots per metre."""
 
     x0: float
     y0: float
@@ -238,8 +220,7 @@ def arrow(heading: float) -> str:
 
 
 def bar(value: float, low: float, high: float, width: int, centre: bool = False) -> str:
-    """A text gauge of ``width`` cells for ``value`` in [low, high]: filled from the left (``#``), or with
-    ``centre`` from the middle (``|``) towards the value's side."""
+    """A ``width``-cell gauge of ``value`` in [low, high], filled from the left, or with ``centre`` from the middle."""
     if width < 1:
         return ""
     f = 0.0 if high <= low else min(max((value - low) / (high - low), 0.0), 1.0)

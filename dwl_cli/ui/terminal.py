@@ -1,17 +1,5 @@
-"""The terminal of a full-screen session: keys in (termios / tty), frames out (ANSI), on Unix.
-
-:class:`Terminal` takes the terminal on standard input for a session: echo and line mode off
-(Ctrl-C still sends SIGINT), the alternate screen, the cursor hidden; on leaving — normally, by an
-exception or a Ctrl-C — it puts every one of them back as it found them.  Ctrl-Z suspends the
-session with the terminal restored and takes it again on ``fg``; a resized window is redrawn
-whole.  Frames (:mod:`dwl_cli.ui.screen`) are drawn in place, line over line, in one write, and only
-when they change: no clearing, no flicker.
-
-:func:`decode` turns the bytes a terminal sends into key names (``up``, ``enter``, ``q``...), and
-:func:`sgr` a :class:`~dwl_cli.ui.screen.Style` into the escape sequence that draws it (256 colours;
-none with ``$NO_COLOR``): both pure, for tests.  The screens take a :class:`Screen`, which a
-:class:`Terminal` is.
-"""
+"""The terminal of a full-screen session on Unix: keys in (termios), frames out (ANSI, 256 colours, none with
+``$NO_COLOR``).  :func:`decode` and :func:`sgr` are pure; the screens take any :class:`Screen`."""
 
 from __future__ import annotations
 
@@ -41,11 +29,9 @@ KEY_NAMES = {
 
 
 def decode(data: bytes) -> tuple[list[str], bytes]:
-    """The keys in ``data`` and the bytes left over (the start of an escape sequence cut by the read).
+    """The key names in ``data`` (``up``, ``q``, ``ctrl-x``, ``esc``) and the bytes left over (a cut escape sequence).
 
-    Arrows and the other keys of :data:`KEY_NAMES` by name (an arrow with a modifier, ``ESC [1;2A``, is the
-    arrow); a printable character as itself (``q``, ``1``, ``Q``); Ctrl-letter as ``ctrl-x``; a lone ESC
-    (nothing after it in the read) as ``esc``.  Other escape sequences and bytes are skipped.
+    Unknown escape sequences and bytes are skipped.
     """
     keys: list[str] = []
     i, n = 0, len(data)
@@ -116,8 +102,7 @@ def sgr(style: Style, colour: bool = True) -> str:
 
 
 def paint(lines: Sequence[Line], colour: bool = True) -> str:
-    """The escape sequences that draw ``lines`` from the top left corner, each line over the old one
-    (the rest of a line and of the screen below cleared), in one string."""
+    """The escape sequences that draw ``lines`` from the top left, over the old frame, in one string."""
     out = ["\x1b[H"]
     for r, ln in enumerate(lines):
         if r:
@@ -151,8 +136,7 @@ _ESC_WAIT = 0.03  # s to wait for the rest of an escape sequence cut by a read
 
 
 def require_terminal(what: str, instead: str) -> None:
-    """Refuse a session when standard input is not a terminal: ``what`` needs one; ``instead`` is the
-    way for scripts."""
+    """InputError naming ``what`` and suggesting ``instead`` when standard input is not a terminal."""
     try:
         ok = os.isatty(sys.stdin.fileno())
     except (AttributeError, OSError, ValueError):  # no stdin, or one without a file descriptor
@@ -162,10 +146,10 @@ def require_terminal(what: str, instead: str) -> None:
 
 
 class Terminal:
-    """The terminal on standard input, for one full-screen session (a context manager; see the module).
+    """The terminal on standard input for one full-screen session: a context manager and a :class:`Screen`.
 
-    ``size()`` is the window's (columns, rows); ``keys(timeout)`` the keys pressed; ``draw(lines)`` shows a
-    frame, all of it after a resize or a resume, else only when it changed.
+    It restores the terminal on leaving (also by an exception or Ctrl-C) and on Ctrl-Z; ``draw`` writes a
+    frame only when it changed, whole after a resize or resume.
     """
 
     def __init__(self) -> None:
@@ -257,8 +241,7 @@ class Terminal:
             self._last = text
 
     def keys(self, timeout: float) -> list[str]:
-        """The keys pressed within ``timeout`` s (returns at the first read); a Ctrl-C raises
-        :class:`~dwl_cli.cancel.Cancelled` here inside :func:`dwl_cli.cancel.cooperative` blocks."""
+        """The keys pressed within ``timeout`` s; raises :class:`~dwl_cli.cancel.Cancelled` after a cooperative Ctrl-C."""
         cancel.check()
         ready, _, _ = select.select([self.fd], [], [], max(0.0, timeout))
         cancel.check()
