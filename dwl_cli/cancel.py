@@ -1,7 +1,6 @@
 """Cooperative cancellation: inside :func:`cooperative`, a first Ctrl-C only sets a flag, and the long loops'
 :func:`check` raises :class:`Cancelled` (a :class:`KeyboardInterrupt`) between steps; a second one raises at once.
-Outside it, and where SIGINT is ignored (``nohup``), Ctrl-C behaves as Python's default.  See "Cancellation"
-in docs/design.md.
+Outside it, and where SIGINT is ignored (``nohup``), Ctrl-C is Python's default (docs/design.md, "Design choices").
 """
 
 from __future__ import annotations
@@ -27,7 +26,6 @@ _requested = False
 
 
 def requested() -> bool:
-    """Whether a Ctrl-C has asked the current :func:`cooperative` block to stop."""
     return _requested
 
 
@@ -55,10 +53,7 @@ def install() -> None:
 
 @contextmanager
 def cooperative() -> Iterator[None]:
-    """Ctrl-C sets the flag instead of raising, for the block (main thread only; nesting is a no-op).
-
-    Raises :class:`Cancelled` at the block's end after a Ctrl-C that no :func:`check` saw.
-    """
+    """In the block, Ctrl-C sets the flag (main thread; nesting: no-op); Cancelled at its end if no check saw it."""
     global _requested
     current = signal.getsignal(signal.SIGINT) if threading.current_thread() is threading.main_thread() else None
     if current in (None, _on_sigint, signal.SIG_IGN):  # not the main thread; nested; or Ctrl-C ignored (nohup, &)

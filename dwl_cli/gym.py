@@ -118,7 +118,6 @@ class _Robots:
         return self.observe(rows)
 
     def observe(self, rows: np.ndarray) -> np.ndarray:
-        """Observations (b, 5) of ``rows`` with their current noise rows."""
         return observe(self.track, self.robot, self.state[rows], self.noise[rows, self.t[rows] % CHUNK, 2:])
 
     def step(self, rows: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -167,7 +166,6 @@ def _checked_actions(action: Any, robot: RobotConfig, n: int, where: str) -> np.
 
 
 def _expected_actions(robot: RobotConfig, n: int) -> str:
-    """What :func:`_checked_actions` expects, for its messages."""
     rows = "2 finite numbers" if n == 1 else f"({n}, 2) finite numbers, one row per sub-env"
     return (f"expected {rows}: (v_target in [0, {robot.v_max}] m/s, omega in [-{robot.omega_max}, "
             f"{robot.omega_max}] rad/s; values outside are clipped)")
@@ -187,8 +185,8 @@ class RacetrackEnv(gymnasium.Env):
     """One robot on a dwl track, moved by dwl's own simulator (:func:`dwl_cli.core.sim.step`).
 
     ## Description
-    A unicycle robot drives an open track from start to finish, sensing the borders with three range finders
-    (the model in docs/design.md, "The model, in short").
+    A unicycle robot drives an open track, sensing its borders with three range finders (docs/design.md,
+    "The model, in short").
 
     ## Action Space
     ``Box((2,), float64)``: (v_target in [0, v_max] m/s, omega in [-omega_max, omega_max] rad/s); values outside
@@ -202,18 +200,15 @@ class RacetrackEnv(gymnasium.Env):
     (R_0 = 0), so an episode's rewards sum to dwl's execution reward (``info["execution_reward"]``).
 
     ## Starting State
-    At rest at the track's start pose, offset by the robot's ``start_lateral_std`` and ``start_heading_std_deg``.
+    At rest at the track's start pose, offset by normal noise of std ``start_lateral_std`` and ``start_heading_std_deg``.
 
     ## Episode End
-    Terminated when progress reaches the track length or the robot leaves the corridor; truncated at the
-    robot's time limit (3600 steps by default).  ``info["outcome"]`` names which.
+    Terminated at the track's end or off the corridor; truncated at the robot's time limit (3600 steps by default).
 
     ## Arguments
-    ``track``: a shipped name, a track TOML path, a dict or a TrackConfig (default ``paper``); ``robot``: a
-    robot TOML path, a dict or a RobotConfig; ``render_mode``: None or ``"rgb_array"`` ((H, W, 3) uint8 frames
-    as ``dwl plot --figure run`` draws).  ``reset(seed=s)`` seeds ``np_random``; ``options={"run_index": i}``
-    (and ``"namespace"``) draws from dwl's generator of run i instead, so dwl's recorded actions replay its
-    observations; ``options={"track": ...}`` switches the track.
+    ``track``: a shipped name, a TOML path, a dict or a TrackConfig (default ``paper``); ``robot``: a TOML path,
+    a dict or a RobotConfig; ``render_mode``: None or ``"rgb_array"`` ((H, W, 3) uint8).  Reset options:
+    ``run_index`` (and ``namespace``) draws from dwl's generator of that run; ``track`` switches the track.
     """
 
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 30}

@@ -65,7 +65,6 @@ def _entry_stretch(path: Path | str, i: int, obj: object, fix: str = FIX) -> tup
 
 
 def _read_json(path: Path) -> object:
-    """The parsed JSON of ``path`` (NaN and Infinity parse to floats, refused per entry)."""
     text = read_text(path, "a JSON advice file")
     try:
         return json.loads(text)
@@ -130,7 +129,6 @@ def stretch_json(x: Stretch) -> dict:
 
 
 def advice_entries(run_id: int, stretches: list[Stretch]) -> list[dict]:
-    """The advice file's entries of run ``run_id``'s ``stretches``, in order."""
     return [{"run": int(run_id), **stretch_json(x)} for x in stretches]
 
 

@@ -31,7 +31,6 @@ def file_kind(mode: int) -> str:
 
 
 def not_regular(path: Path, mode: int, expected: str) -> InputError:
-    """The refusal of a path that exists and is not a regular file."""
     return InputError(f"{path}: is {file_kind(mode)}, not a regular file; expected {expected}. Check the path.")
 
 
@@ -79,7 +78,6 @@ def read_signature(path: Path, expected: str = "an HDF5 file (a dwl store or a d
 
 # ---------------------------------------------------------------- facts of the process and the disk
 def current_umask() -> int:
-    """The process umask."""
     mask = os.umask(0)
     os.umask(mask)
     return mask
@@ -122,7 +120,6 @@ def write_failed(target: Path, err: OSError, what: str, kept: str = "nothing was
 
 
 def write_all(fd: int, data: bytes | bytearray | memoryview) -> None:
-    """Write every byte of ``data`` to ``fd`` (os.write may write fewer at a time)."""
     view = memoryview(data).cast("B")
     while view:
         view = view[os.write(fd, view):]
@@ -139,10 +136,7 @@ def write_new(path: Path, data: bytes | bytearray | memoryview) -> None:
 
 
 def publish(out: Path, data: bytes | bytearray | memoryview, what: str) -> None:
-    """Write ``data`` as ``out`` at once (a temporary file, fsynced and renamed over it; a symlink is replaced).
-
-    Raises WorkError on an OSError, leaving ``out`` as it was.
-    """
+    """Write ``data`` as ``out`` at once (temp file, fsync, rename: never through a symlink); WorkError on OSError."""
     out = Path(out)
     tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.tmp"
     try:

@@ -186,7 +186,6 @@ def read(path: Path) -> ShardFile:
 
 
 def _count(p: dict, key: str) -> int:
-    """A shard's run, repeat or seed count, checked to be in 1..MAX_RUNS."""
     n = int(p[key])
     if not 1 <= n <= MAX_RUNS:
         raise ValueError(f"'{key}' is {n}, expected 1 to {MAX_RUNS}")

@@ -125,7 +125,6 @@ def _csv_lines(text: str) -> Iterator[str]:
 
 
 def _pair_rows(path: Path, text: str) -> Iterator[tuple[int, list[object]]]:
-    """(line, 7 values) of every data line of a pairs file, in order; a malformed line is an InputError."""
     if path.suffix.lower() == ".csv":
         reader = csv.reader(_csv_lines(text))
         header = [h.strip() for h in next(reader, [])]  # [] for a file of byte-order marks only
@@ -155,7 +154,6 @@ def _pair_rows(path: Path, text: str) -> Iterator[tuple[int, list[object]]]:
 
 
 def _check_values(path: Path, n: int, vals: list[object], low: np.ndarray, high: np.ndarray) -> None:
-    """Refuse a pair's value that is not a number, not finite or out of bounds (the first, in field order)."""
     for name, v, lo, hi in zip(OBS_NAMES + ACT_NAMES, vals, low, high):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise InputError(f"{path}: line {n}: field '{name}': expected a number, got {v!r}.")
@@ -166,7 +164,6 @@ def _check_values(path: Path, n: int, vals: list[object], low: np.ndarray, high:
 
 
 def _as_floats(vals: list[object]) -> list[float]:
-    """The values as floats; NaN for any that is not a plain number (refused later, in file order)."""
     out = []
     for v in vals:
         try:

@@ -1,6 +1,5 @@
-"""The dataset formats (robomimic, Minari): :data:`REGISTRY`, ``--format`` name -> module; nothing else tests a
-name.  A new format is a module ``formats/<name>.py`` with the names of :class:`~dwl_cli.formats.common.Format`
-plus its line in :data:`REGISTRY`."""
+"""The dataset formats: :data:`REGISTRY`, ``--format`` name -> module; nothing else tests a name.  A new format
+is a module ``formats/<name>.py`` with the names of :class:`~dwl_cli.formats.common.Format` and a line here."""
 
 from __future__ import annotations
 
@@ -35,7 +34,6 @@ __all__ = ["FORMATS", "REGISTRY", "ExportData", "ExportEpisode", "Format", "Impo
 
 
 def _either(words: list[str]) -> str:
-    """'a', 'a or b', 'a, b or c'."""
     return " or ".join([", ".join(words[:-1]), words[-1]] if len(words) > 1 else words)
 
 
@@ -58,7 +56,6 @@ def format_help() -> str:
 
 
 def out_help() -> str:
-    """What OUT is for each format, for the export command's help."""
     return "; ".join(f"{name}: {f.OUT}" for name, f in REGISTRY.items()) + "."
 
 

@@ -1,6 +1,5 @@
-"""What every dataset format shares: the episode types, the :class:`Format` protocol, cutting episodes,
-the recorded env and atomic writing.  What an exported episode holds: docs/interop.md, "Exports".
-"""
+"""What every dataset format shares: the episode types, the :class:`Format` protocol, cutting episodes, the
+recorded env and atomic writing.  What an exported episode holds: docs/interop.md, "Exports"."""
 
 from __future__ import annotations
 
@@ -32,9 +31,8 @@ RUNNING, UNKNOWN = "running", "unknown"
 class ExportEpisode:
     """n consecutive points of one source (a stretch, not a simulated run: that is ``core.types.Episode``).
 
-    obs (n, 5), act (n, 2), rewards (n,), final_obs (5,), progress and so_far (n + 1,) float64 (NaN without
-    a run); run, start_step: where the points were taken from (-1 = none); outcome: at final_obs.
-    """
+    obs (n, 5), act (n, 2), rewards (n,), final_obs (5,), progress and so_far (n + 1,) float64 (NaN without a
+    run); run, start_step: where the points were taken from (-1 = none); outcome: at final_obs."""
 
     source: str
     kind: str
@@ -188,8 +186,7 @@ def env_from_spec(spec: dict | None, where: Path, field_name: str, *, track: boo
                   robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
     """The (track, robot) in a spec's ``env_kwargs`` / ``kwargs``, as ``gym.make(ENV_ID, ...)`` takes them.
 
-    None when the spec records no dwl env; ``track`` / ``robot`` False: not read (None); InputError if invalid.
-    """
+    None when the spec records no dwl env; ``track`` / ``robot`` False: not read (None); InputError if invalid."""
     if spec is None:
         return None
     named = (spec.get("env_name") or spec.get("id")) == ENV_ID
@@ -209,7 +206,6 @@ def env_from_spec(spec: dict | None, where: Path, field_name: str, *, track: boo
 
 
 def _recorded(model: type, load: Any, value: Any) -> Any:
-    """A recorded track or robot: a dict validated as ``model``, a name or path loaded by ``load``, None = defaults."""
     if isinstance(value, dict):
         return model.model_validate(value)
     if value is None and model is RobotConfig:
@@ -224,10 +220,7 @@ def _recorded(model: type, load: Any, value: Any) -> Any:
 def replacing(out: Path, force: bool, directory: bool) -> Iterator[Path]:
     """A temporary path beside ``out``, put in its place (never written through a symlink) when the block ends.
 
-    An existing ``out`` raises InputError unless ``force``; missing parents are created; an OSError raises
-    WorkError and leaves ``out`` as it was.  Formats write HDF5 bytes built in memory (docs/design.md,
-    "Design choices").
-    """
+    InputError for an existing ``out`` without ``force``; missing parents are made; WorkError on an OSError."""
     out = Path(out)
     exists, link = os.path.lexists(out), out.is_symlink()
     if exists and not force:

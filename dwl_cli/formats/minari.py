@@ -2,8 +2,7 @@
 
 Import rules and Minari's tools on it: docs/interop.md ("Exports", "Import").  Layout::
 
-    DIR/data/metadata.json    dataset_id, total_episodes, total_steps, data_format "hdf5", observation_space,
-                              action_space, env_spec (JSON), minari_version, dwl_sources, ...
+    DIR/data/metadata.json    dataset_id, data_format "hdf5", observation_space, action_space, env_spec, ...
     DIR/data/main_data.hdf5   episode_N  attrs: id, total_steps, source, kind, run, start_step
         observations (n+1,5) f8  actions (n,2) f8  rewards (n,) f8  terminations (n,) b  truncations (n,) b
         infos/  (n+1,) each: progress f8, steps i8, execution_reward f8, outcome str, source str, kind str, run i8
@@ -156,7 +155,6 @@ def _box(path: Path, field: str, text: Any, width: int) -> None:
 
 
 def _metadata(path: Path) -> tuple[Path, dict]:
-    """The data directory and its metadata.json, checked to be HDF5 with dwl's spaces."""
     data = _data_dir(path)
     meta_file = data / "metadata.json"
     if not meta_file.is_file():

@@ -46,7 +46,6 @@ def text(v: Any) -> str:
 
 
 def attr_str(attrs: h5py.AttributeManager, key: str) -> str | None:
-    """An HDF5 attribute as text (bytes decoded), None when absent."""
     v = attrs.get(key)
     return None if v is None else text(v)
 

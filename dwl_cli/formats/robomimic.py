@@ -1,6 +1,4 @@
-"""The robomimic format: one HDF5 file of demos.  Split and import rules: docs/interop.md ("Exports", "Import").
-
-Layout::
+"""The robomimic format: one HDF5 file of demos; split and import rules in docs/interop.md ("Exports", "Import")::
 
     data            attrs: total, env_args (JSON {env_name, type 2, env_kwargs {track, robot}}),
                     dwl_sources (JSON [{name, kind}]), dwl_version
@@ -70,15 +68,13 @@ def check_options(*, valid_fraction: float | None = None, seed: int | None = Non
 
 
 def _next_obs(e: ExportEpisode) -> np.ndarray:
-    """(n, 5): observation after each step, the final one last."""
     return np.concatenate([e.obs[1:], e.final_obs[None, :]])
 
 
 def split(demos: dict[str, list[int]], valid_fraction: float, seed: int) -> dict[str, list[int]]:
     """The split's filter keys (``<source>_train``, ``<source>_valid``, ``train``, ``valid``) -> ascending demo numbers.
 
-    Each source's ``int(valid_fraction * n)`` valid demos are drawn by its own generator; {} for fraction 0.
-    """
+    Each source's ``int(valid_fraction * n)`` valid demos are drawn by its own generator; {} for fraction 0."""
     if valid_fraction == 0:
         return {}
     keys: dict[str, list[int]] = {"train": [], "valid": []}

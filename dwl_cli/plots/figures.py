@@ -57,7 +57,6 @@ def _new_figure(width: float, height: float) -> Figure:
 
 
 def _save(fig: Figure, out: Path) -> None:
-    """Render ``fig`` in memory and write it as ``out`` at once (no partial figure on failure)."""
     image = io.BytesIO()
     fig.savefig(image, format=out.suffix.lower()[1:], dpi=DPI)
     publish(out, image.getbuffer(), "the figure")
@@ -75,7 +74,6 @@ _TOKENS = re.compile(r"[^,\s]+,?\s*|,\s*|\s+")
 
 
 def _inches(text: str, fontsize: float) -> float:
-    """The width of ``text`` (one line) in the figures' font at ``fontsize`` points, in inches."""
     width, _, _ = TextToPath().get_text_width_height_descent(text, FontProperties(size=fontsize), ismath=False)
     return width / 72
 
@@ -96,7 +94,6 @@ def _fit(text: str, inches: float, fontsize: float) -> str:
 
 
 def _legend_columns(labels: list[str], inches: float, fontsize: float) -> int:
-    """How many legend entries (a patch and its label each) fit side by side in ``inches``."""
     used, n = 0.0, 0
     for label in labels:
         used += 0.6 + _inches(label, fontsize)  # the patch and the gaps, then the text
@@ -272,7 +269,6 @@ def _extent(track: Track, xy: np.ndarray | None = None) -> tuple[np.ndarray, np.
 
 
 def _draw_track(ax: Axes, track: Track) -> None:
-    """The corridor (filled), its borders, the dashed centerline and the start and finish lines."""
     centre, left, right = track.borders()
     ax.fill(np.r_[left[:, 0], right[::-1, 0]], np.r_[left[:, 1], right[::-1, 1]], color="#f2f2f2", zorder=0)
     for border in (left, right):

@@ -49,12 +49,10 @@ class State:
     """When this version's entry was made."""
 
     def copy(self) -> State:
-        """A copy of this state that :meth:`apply` can extend without changing this one."""
         return State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
                         for k, v in vars(self).items()})
 
     def apply(self, e: Entry, sha: str) -> None:
-        """Add entry ``e`` (whose line has SHA-256 ``sha``) to this state."""
         if e.base:
             self.__init__()  # type: ignore[misc]
         self.version, self.sha, self.dwl_version, self.time = e.version, sha, e.dwl_version, e.time
@@ -69,7 +67,6 @@ class State:
 
     @property
     def used(self) -> set[str]:
-        """The data files this state's points and runs lie in."""
         return {p.file for p in self.points} | {r.file for r in self.runs}
 
     def as_checkpoint(self) -> bytes:
@@ -133,7 +130,6 @@ def read_file(path: Path, name: str) -> tuple[Entry, str]:
 
 
 def listing(path: Path) -> tuple[list[int], list[int]]:
-    """The versions of the entries and of the checkpoints in the log, each sorted."""
     entries, checkpoints = [], []
     try:
         names = os.listdir(path / LOG)

@@ -85,7 +85,6 @@ class Snapshot:
         self._summary: StoreSummary | None = None
 
     def summary(self) -> StoreSummary:
-        """Settings, sources and run summaries."""
         if self._summary is None:
             self._summary = summary_of(self.path, self.state)
         return self._summary
@@ -147,7 +146,6 @@ class Snapshot:
         return self.state.runs[run_id - 1]
 
     def _arrays(self, r: RunRow, names: Iterable[str]) -> dict[str, np.ndarray]:
-        """Run ``r``'s datasets ``names``, each checked as its spec (or, ``keys``, as it is)."""
         g, m = f"runs/{number_key(r.run_id)}", len(r.source_names)
         try:
             got = data.read(self.path, r.file, self.state.files[r.file], [f"{g}/{n}" for n in names])
@@ -195,7 +193,6 @@ def snapshot(path: Path) -> Iterator[Snapshot]:
 
 @contextmanager
 def snapshots(paths: Sequence[Path]) -> Iterator[list[Snapshot]]:
-    """A :func:`snapshot` of each store of ``paths``."""
     yield [Snapshot(Path(p), read_state(Path(p))) for p in paths]
 
 

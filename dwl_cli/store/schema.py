@@ -55,7 +55,6 @@ WEIGHTS_RECORD = "weights"
 
 
 def number_key(n: int) -> str:
-    """The group name of run ``n`` in its data file."""
     return f"{int(n):06d}"
 
 

@@ -36,7 +36,6 @@ def checked_array(field: str, a: Any, shape: tuple[int | None, ...], ints: bool 
 
 
 def checked_finite(field: str, x: Any) -> float:
-    """``x`` as a finite float."""
     return float(checked_array(field, x, ()))
 
 

@@ -73,7 +73,6 @@ class Transaction:
 
     @property
     def summary(self) -> StoreSummary:
-        """The store as this transaction sees it, its writes included."""
         if self._summary is None:
             self._summary = summary_of(self.path, self._state(), self._snap.summary().runs if self.base.settings else ())
         return self._summary
@@ -89,7 +88,6 @@ class Transaction:
         return out
 
     def run(self, run_id: int) -> RunTrace:
-        """The full trace of run ``run_id``."""
         return self._traces[run_id] if run_id in self._traces else self._snap.run(run_id)
 
     def records(self, kind: str) -> list[dict]:
@@ -272,11 +270,19 @@ def _verified(path: Path, state: State) -> None:
 
 def transaction(path: Path, change: Callable[[Transaction], T], *,
                 create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None, timeout: float = 30.0) -> T:
-    """Run ``change`` on the newest version of the store at ``path``, commit its writes as one version, return
-    its result; ``create``: make the store if missing.
+    """Run ``change`` on the newest version of the store at ``path`` and commit its writes as one version.
 
-    ``change`` may run again when another writer commits first, so it must act only through its Transaction.
-    An exception in it commits nothing.
+    ``change`` runs again when another writer commits first, so it must act only through its Transaction;
+    an exception in it commits nothing.
+
+    Parameters
+    ----------
+    create : (track, robot, policy) to make the store with if it does not exist; None: it must exist.
+    timeout : seconds to keep retrying while other writers commit first, then LockTimeout.
+
+    Returns
+    -------
+    What ``change`` returns.
     """
     path = Path(path)
     deadline, delay, made = time.monotonic() + timeout, 0.005, []

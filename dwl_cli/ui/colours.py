@@ -1,8 +1,4 @@
-"""The colour of each source, the same in every figure and on every terminal screen.
-
-T, C and A have fixed colours; other source names take the next colours of :data:`EXTRA_COLOURS` in the
-order they first appear.  Colours are ``#rrggbb`` strings.
-"""
+"""The colour (``#rrggbb``) of each source, the same in every figure and on every terminal screen."""
 
 from __future__ import annotations
 

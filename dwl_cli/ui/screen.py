@@ -33,12 +33,10 @@ def line(*parts: str | Span) -> Line:
 
 
 def plain(lines: Sequence[Line]) -> list[str]:
-    """The text of each line, without styles."""
     return ["".join(t for t, _ in ln) for ln in lines]
 
 
 def width_of(ln: Line) -> int:
-    """The number of columns ``ln`` takes (one per character)."""
     return sum(len(t) for t, _ in ln)
 
 
@@ -69,10 +67,8 @@ _CELL_CHARS = np.array([" "] + [chr(BRAILLE + b) for b in range(1, 256)], dtype=
 
 
 class Canvas:
-    """A ``cols`` x ``rows`` cell canvas of braille dots (``2 cols`` x ``4 rows``, (0, 0) top left), glyphs and text.
-
-    Each cell has one style, the last drawn over it; a glyph hides the cell's dots.
-    """
+    """A ``cols`` x ``rows`` cell canvas of braille dots (``2 cols`` x ``4 rows``, (0, 0) top left) and glyphs;
+    each cell has one style, the last drawn over it."""
 
     def __init__(self, cols: int, rows: int) -> None:
         if cols < 1 or rows < 1:
@@ -84,7 +80,6 @@ class Canvas:
         self.style_of = np.zeros((rows, cols), dtype=np.int32)
 
     def copy(self) -> Canvas:
-        """A canvas with the same dots, glyphs and styles, drawn on independently."""
         c = Canvas(self.cols, self.rows)
         c.bits, c.style_of = self.bits.copy(), self.style_of.copy()
         c.chars, c.styles = dict(self.chars), list(self.styles)
@@ -162,7 +157,6 @@ class Canvas:
             self.glyph(col + i, row, ch, style)
 
     def lines(self) -> list[Line]:
-        """The canvas as ``rows`` lines of ``cols`` columns."""
         chars = _CELL_CHARS[self.bits]
         for (r, c), ch in self.chars.items():
             chars[r, c] = ch
@@ -195,13 +189,11 @@ class View:
         return cls(x0, y0, scale, dots_h)
 
     def dots(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Dot coordinates (dx, dy) of the points (x, y) m (arrays of one shape)."""
         dx = (np.asarray(x, dtype=float) - self.x0) * self.scale
         dy = (self.dots_h - 1) - (np.asarray(y, dtype=float) - self.y0) * self.scale
         return dx, dy
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
-        """The cell (col, row) of the point (x, y) m."""
         cols, rows = self.cells(np.array([x]), np.array([y]))
         return int(cols[0]), int(rows[0])
 

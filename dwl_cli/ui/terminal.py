@@ -29,10 +29,7 @@ KEY_NAMES = {
 
 
 def decode(data: bytes) -> tuple[list[str], bytes]:
-    """The key names in ``data`` (``up``, ``q``, ``ctrl-x``, ``esc``) and the bytes left over (a cut escape sequence).
-
-    Unknown escape sequences and bytes are skipped.
-    """
+    """The key names in ``data`` (``up``, ``q``, ``ctrl-x``, ``esc``; others skipped) and the cut bytes left over."""
     keys: list[str] = []
     i, n = 0, len(data)
     while i < n:
@@ -182,7 +179,6 @@ class Terminal:
         self._give_back()
 
     def _take(self) -> None:
-        """Echo and line mode off (signals on), the alternate screen, the cursor hidden."""
         assert self._saved is not None
         mode = termios.tcgetattr(self.fd)
         mode[3] &= ~(termios.ECHO | termios.ICANON)  # lflag
@@ -193,7 +189,6 @@ class Terminal:
         self._last = None
 
     def _give_back(self) -> None:
-        """The terminal as it was: the normal screen, the cursor, echo and line mode."""
         if self._out is not None:
             try:
                 self._write(LEAVE)
@@ -212,7 +207,6 @@ class Terminal:
         self._last = None  # the next draw is whole
 
     def _on_suspend(self, signum: int, frame: FrameType | None) -> None:
-        """Ctrl-Z: give the terminal back, then stop as the shell expects."""
         self._write(LEAVE)
         if self._saved is not None:
             termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
