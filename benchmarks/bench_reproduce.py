@@ -56,9 +56,9 @@ def phase_times(quick: bool = False) -> dict[str, float]:
     from dwl_cli.app.evaluate import evaluate
     from dwl_cli.app.practice import practice
     from dwl_cli.app.relearn import relearn_weights
-    from dwl_cli.app.reproduce import Settings
+    from dwl_cli.app.settings import ReproduceSettings
 
-    s = Settings(practice_runs=3, eval_runs=2, relearn_runs=5, relearn_repeats=2) if quick else Settings()
+    s = ReproduceSettings(practice_runs=3, eval_runs=2, relearn_runs=5, relearn_repeats=2) if quick else ReproduceSettings()
     tmp = Path(tempfile.mkdtemp(prefix="dwl-bench-"))
     path = tmp / "store"
     times = {}

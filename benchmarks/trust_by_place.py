@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dwl_cli.app.scenarios import run_scenario
+from dwl_cli.app.scenarios import Compared, ScenarioSources, run_scenario
+from dwl_cli.experiments.benchmark import Scoring
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.practice import Update
 from dwl_cli.core.selection import SourceSelection
@@ -260,9 +261,9 @@ def main() -> None:
             if f.exists():
                 per_seed = json.loads(f.read_text())
             else:
-                per_seed = run_scenario(sc, seeds_of(a.seeds), track, robot, updates, teachers=teachers,
-                                        good_teacher="expert", bandwidth="auto", practice_runs=a.practice_runs,
-                                        eval_runs=a.eval_runs, methods=methods)
+                per_seed = run_scenario(sc, seeds_of(a.seeds), Compared(updates, methods),
+                                        ScenarioSources(teachers, "expert", "auto"), Scoring(track, robot, a.eval_runs),
+                                        a.practice_runs)
                 f.write_text(json.dumps(per_seed, default=lambda o: None))
             text, all_curves[f"{tn} / {sc}"] = curves(per_seed, sc, tn)
             report += [table(per_seed, sc, tn), text]

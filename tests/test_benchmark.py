@@ -143,12 +143,12 @@ def test_the_ground_truth_takes_fig5s_runs_where_they_are_its_own(paper):
                          run_indices=range(runs), selection=selection)
         return {"seed": seed, "runs": runs, "select": selection.label, "conditions": conds}
 
-    whole = bench.score_weights([job], updates, lw, w, track, robot, 3)
+    whole = bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(track, robot, 3))
     known = bench.known_truth(fig5(), ["G", "X"], 2, 3)
     assert set(known["single"]) == {"G", "X"} and set(known["equal"]) == {1}
-    assert bench.score_weights([job], updates, lw, w, track, robot, 3, [known]) == whole
+    assert bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(track, robot, 3), [known]) == whole
     by_run = bench.known_truth(fig5(selection=SourceSelection(0)), ["G", "X"], 2, 3)  # alone per step only
     assert by_run["single"] is None and set(by_run["equal"]) == {0}
-    assert bench.score_weights([job], updates, lw, w, track, robot, 3, [by_run]) == whole
+    assert bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(track, robot, 3), [by_run]) == whole
     assert bench.known_truth(fig5(seed=3), ["G", "X"], 2, 3) is None  # other runs: nothing is the same
     assert bench.known_truth(fig5(runs=2), ["G", "X"], 2, 3) is None

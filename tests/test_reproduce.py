@@ -13,6 +13,7 @@ from helpers import dwl, refused
 
 from dwl_cli import store
 from dwl_cli.app import reproduce as rp
+from dwl_cli.app.settings import ReproduceSettings
 from dwl_cli.app.plot import practice_history
 from dwl_cli.experiments import claims as claim_mod
 from dwl_cli.experiments import stats as claim_stats
@@ -188,7 +189,7 @@ def test_error_bars_option_reaches_the_settings_and_report(tmp_path: Path):
     refused(dwl("reproduce", "--out", tmp_path / "bad", "--error-bars", "sem", *SMALL), "--error-bars", "sem")
     assert not (tmp_path / "bad").exists()
     with pytest.raises(InputError, match="--error-bars: expected one of std, ci, var"):
-        rp.reproduce(tmp_path / "bad2", settings=rp.Settings(error_bars="sem"))
+        rp.reproduce(tmp_path / "bad2", ReproduceSettings(error_bars="sem"))
     assert not (tmp_path / "bad2").exists()
 
 
@@ -539,8 +540,8 @@ def test_every_phase_reports_its_progress_and_changes_no_number(single: dict, tm
         phases.append((message, []))
         return lambda done, total: phases[-1][1].append((done, total))
 
-    settings = rp.Settings(practice_runs=3, eval_runs=3, relearn_runs=2, relearn_repeats=2, bandwidth=0.15)
-    summary = rp.reproduce(tmp_path / "r", settings=settings, progress=phase)
+    settings = ReproduceSettings(practice_runs=3, eval_runs=3, relearn_runs=2, relearn_repeats=2, bandwidth="0.15")
+    summary = rp.reproduce(tmp_path / "r", settings, progress=phase)
     assert [m for m, _ in phases] == [
         "seed 0: demonstration (novice)", "seed 0: 3 practice runs",
         "seed 0: evaluation, 5 conditions x 3 runs; relearning, 2 runs x 2 repeats, with each of 2 rules",

@@ -133,14 +133,16 @@ def test_shapley_on_five_teachers_needs_force(tmp_path: Path):
 
 
 def test_the_default_rules_are_every_rule_except_for_the_paper_scenario_alone():
-    from dwl_cli.app.reproduce import Settings
+    from dwl_cli.app.reproduce import rules_of
+    from dwl_cli.app.settings import ReproduceSettings as S
     from dwl_cli.core.rules import RULES
 
-    assert Settings().rules == ("paper", "softmax-mean")
-    assert Settings(rule="exp3-task").rules == ("exp3-task", "softmax-mean")
-    assert Settings(rule="softmax-mean").rules == ("softmax-mean",)
-    assert Settings(scenario="all").rules == Settings(scenario="paper,corrupted").rules == tuple(RULES)
-    assert Settings(rules=["baseline"]).rules == ("baseline",)
+    assert rules_of(S()) == ("paper", "softmax-mean")
+    assert rules_of(S(update="exp3-task")) == ("exp3-task", "softmax-mean")
+    assert rules_of(S(update="softmax-mean")) == ("softmax-mean",)
+    assert rules_of(S(scenario="all")) == rules_of(S(scenario="paper,corrupted")) == tuple(RULES)
+    assert rules_of(S(rules="baseline")) == ("baseline",) == rules_of(S(rules=["baseline"]))
+    assert rules_of(S(rules="all")) == tuple(RULES)
 
 
 @pytest.mark.slow

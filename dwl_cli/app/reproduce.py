@@ -1,11 +1,7 @@
 """`dwl reproduce`: the paper's Section V end to end, on the embedded defaults, with a report.
 
-Per seed: one demonstration by the default profile, 23 practice runs with the
-scripted advisor, Fig. 5's five conditions x 20 test runs, relearning x 50
-executions (10 repeats); the four figures; and, for each claim of the paper,
-its test over the seed's shared test runs (:mod:`dwl_cli.experiments.claims`).  With
-several seeds, the report adds the same tests paired over seeds, with 95%
-confidence intervals (summary.json's ``statistics``).
+Per seed: a demonstration, the practice runs, Fig. 5's conditions, the relearning (Fig. 6), the four figures
+and each claim's test (:mod:`dwl_cli.experiments.claims`); then the ``--scenario`` benchmarks.
 """
 
 from __future__ import annotations
@@ -14,11 +10,11 @@ import json
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, Sequence
 
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
-from dwl_cli.app.common import Phases, check_count, check_update, parallel_options, same_domain, shard_items, source_data
+from dwl_cli.app.common import Phases, check_count, check_update, parallel_options, same_domain, settings_of, shard_items, source_data
 from dwl_cli.app.common import parse_bandwidth
 from dwl_cli.app.demonstrate import demonstrate
 from dwl_cli.app.evaluate import paper_job, save_paper_evaluation
@@ -27,6 +23,9 @@ from dwl_cli.app.practice import practice
 from dwl_cli.app.relearn import save_relearn
 from dwl_cli.app.report import FIGURE_FILES, _json, report, summarize
 from dwl_cli.app.scenarios import (
+    Compared,
+    PaperSeed,
+    ScenarioSources,
     check_methods,
     check_rules,
     check_scenarios,
@@ -34,9 +33,11 @@ from dwl_cli.app.scenarios import (
     paper_rules,
     run_scenario,
 )
+from dwl_cli.app.settings import ReproduceSettings
 from dwl_cli.experiments.claims import claims
-from dwl_cli.experiments.benchmark import TEACHERS
+from dwl_cli.experiments.benchmark import Scoring
 from dwl_cli.experiments.evaluation import RelearnJob, StoreWork, merge_work, warm_up, work_chunk, work_items, work_weights
+from dwl_cli.experiments.weighing import METHODS
 from dwl_cli.core.models import RobotConfig, to_json
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RECOMMENDED, RULES
@@ -50,88 +51,100 @@ DEMO_RETRIES = 10  # a teacher redoes a demonstration that went off the track
 _NO_SHARD = shards.NONE  # a seed's own evaluation and relearning are never sharded
 
 
-@dataclass(frozen=True)
-class Settings:
-    """What one reproduction runs (the paper's numbers by default)."""
-
-    profile: str = "novice"
-    track: str = "paper"
-    practice_runs: int = 23
-    eval_runs: int = 20
-    relearn_runs: int = 50
-    relearn_repeats: int = 10
-    rule: str = "paper"
-    bandwidth: str | float = "auto"  # h of each seed's new store: "auto" (cross-validation) or a number
-    error_bars: str = "std"  # of the figures: std, ci or var (dwl_cli.experiments.stats.ERROR_BARS)
-    scenario: str = "paper"  # paper, teachers, corrupted, all (or several, comma-separated)
-    rules: tuple[str, ...] | None = None  # the rules compared in every scenario (None: default_rules)
-    teachers: tuple[str, ...] = TEACHERS  # the teachers scenario's profiles, one source each
-    good_teacher: str = "expert"  # the corrupted scenario's good source G
-    scenario_eval_runs: int = 50  # evaluation runs per condition in the scenarios but paper
-    select: str | None = None  # the reproduction's source selection (None: the rule's own)
-    gamma: float | None = None
-    methods: tuple[str, ...] = ()  # the weighting methods compared beside the rules (dwl_cli.experiments.weighing)
-    force_methods: bool = False  # let a method past its most sources (shapley beyond 4): --force-methods
-
-    def __post_init__(self) -> None:
-        if self.rules is None:
-            object.__setattr__(self, "rules", default_rules(self.scenario, self.rule))
-        else:
-            object.__setattr__(self, "rules", tuple(self.rules))
-        object.__setattr__(self, "methods", tuple(self.methods))
-
-    @property
-    def scenarios(self) -> tuple[str, ...]:
-        return check_scenarios(self.scenario)
-
-    @property
-    def update(self) -> Update:
-        """The reproduction's own update (``--update``, ``--select``, ``--gamma``)."""
-        return check_update(self.rule, None, "mean", self.select, self.gamma)
-
-    def check(self) -> None:
-        """Refuse bad settings before anything is written (an InputError naming the option)."""
-        parse_bandwidth(self.bandwidth)
-        check_error_bars(self.error_bars)
-        load_track(self.track)
-        load_profile(self.profile)
-        scenarios = self.scenarios
-        self.update  # noqa: B018 (checks --update, --select, --gamma)
-        check_rules(self.rules)
-        methods = check_methods(self.methods)
-        if "teachers" in scenarios:
-            check_teachers(self.teachers)
-            for m in methods:
-                if m.max_sources is not None and len(self.teachers) > m.max_sources and not self.force_methods:
-                    raise InputError(f"--methods: {m.name} takes at most {m.max_sources} sources (its runs double with each "
-                                     f"source); the teachers scenario has {len(self.teachers)} (--teachers). Give --force-methods "
-                                     f"to run it anyway, or leave {m.name} out.")
-        if "corrupted" in scenarios:
-            load_profile(self.good_teacher)
-        check_count(self.scenario_eval_runs, "--scenario-eval-runs", least=2)
-        for n, option in ((self.practice_runs, "--practice-runs"), (self.eval_runs, "--eval-runs"),
-                          (self.relearn_runs, "--relearn-runs"), (self.relearn_repeats, "--relearn-repeats")):
-            check_count(n, option)
+def _names(text: str | Sequence[str] | None, every: Sequence[str]) -> tuple[str, ...]:
+    """Comma-separated names (or a sequence of them); ``all`` is ``every``."""
+    if text is None:
+        return ()
+    if not isinstance(text, str):
+        return tuple(text)
+    if text.strip() == "all":
+        return tuple(every)
+    return tuple(t.strip() for t in text.split(",") if t.strip())
 
 
-def default_rules(scenario: str, rule: str) -> tuple[str, ...]:
-    """``--rules`` left out: every rule when teachers or corrupted runs; for the paper scenario alone (the
-    default reproduction, which relearns once per rule) the reproduction's rule and the recommended one."""
+def scenarios_of(s: ReproduceSettings) -> tuple[str, ...]:
+    return check_scenarios(s.scenario)
+
+
+def rules_of(s: ReproduceSettings) -> tuple[str, ...]:
+    """``--rules``, or :func:`default_rules`."""
+    return default_rules(s.scenario, s.update) if s.rules is None else _names(s.rules, RULES)
+
+
+def methods_of(s: ReproduceSettings) -> tuple[str, ...]:
+    return _names(s.methods, METHODS)
+
+
+def teachers_of(s: ReproduceSettings) -> tuple[str, ...]:
+    return _names(s.teachers, ())
+
+
+def own_update(s: ReproduceSettings) -> Update:
+    """The reproduction's own update (``--update``, ``--select``, ``--gamma``)."""
+    return check_update(s.update, None, "mean", s.select, s.gamma)
+
+
+def recorded(s: ReproduceSettings) -> dict[str, Any]:
+    """summary.json's ``settings``: what the experiment ran (not how it was spread over processes)."""
+    return {"profile": s.profile, "track": s.track, "practice_runs": s.practice_runs, "eval_runs": s.eval_runs,
+            "relearn_runs": s.relearn_runs, "relearn_repeats": s.relearn_repeats, "rule": s.update,
+            "bandwidth": s.bandwidth, "error_bars": s.error_bars, "scenario": s.scenario, "rules": rules_of(s),
+            "teachers": teachers_of(s), "good_teacher": s.good_teacher, "scenario_eval_runs": s.scenario_eval_runs,
+            "select": s.select, "gamma": s.gamma, "methods": methods_of(s), "force_methods": s.force_methods}
+
+
+def check_settings(s: ReproduceSettings) -> None:
+    """Refuse bad settings before anything is written (an InputError naming the option)."""
+    check_count(s.seeds, "--seeds")
+    parse_bandwidth(s.bandwidth)
+    check_error_bars(s.error_bars)
+    load_track(s.track)
+    load_profile(s.profile)
+    scenarios = scenarios_of(s)
+    own_update(s)
+    check_rules(rules_of(s))
+    methods = check_methods(methods_of(s))
+    teachers = teachers_of(s)
+    if "teachers" in scenarios:
+        check_teachers(teachers)
+        for m in methods:
+            if m.max_sources is not None and len(teachers) > m.max_sources and not s.force_methods:
+                raise InputError(f"--methods: {m.name} takes at most {m.max_sources} sources (its runs double with each "
+                                 f"source); the teachers scenario has {len(teachers)} (--teachers). Give --force-methods "
+                                 f"to run it anyway, or leave {m.name} out.")
+    if "corrupted" in scenarios:
+        load_profile(s.good_teacher)
+    check_count(s.scenario_eval_runs, "--scenario-eval-runs", least=2)
+    for n, option in ((s.practice_runs, "--practice-runs"), (s.eval_runs, "--eval-runs"),
+                      (s.relearn_runs, "--relearn-runs"), (s.relearn_repeats, "--relearn-repeats")):
+        check_count(n, option)
+
+
+def default_rules(scenario: str, update: str) -> tuple[str, ...]:
+    """``--rules`` left out: every rule, or for the paper scenario alone ``update`` and the recommended rule."""
     try:
         alone = check_scenarios(scenario) == ("paper",)
     except InputError:
-        return tuple(RULES)  # the bad --scenario is refused by Settings.check
-    return tuple(dict.fromkeys([rule, RECOMMENDED])) if alone else tuple(RULES)
+        return tuple(RULES)  # the bad --scenario is refused by check_settings
+    return tuple(dict.fromkeys([update, RECOMMENDED])) if alone else tuple(RULES)
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A seed's store after its practice: its ``path``, the demonstration's and the practice runs' rows."""
+
+    path: Path
+    demo: list
+    practice: list
 
 
 LOCKSTEP_SEEDS = 8
 """Seeds whose evaluations and relearning step together in one batch (memory grows with the batch)."""
 
 
-def _prepare_seed(out: Path, seed: int, settings: Settings, say: Phases,
-                  demonstrated: Callable[[], None] | None = None) -> tuple[Path, list, list]:
-    """A seed's store in ``out``: one demonstration and the practice runs (sequential by nature);
-    ``demonstrated()`` is called between them."""
+def _prepare_seed(out: Path, seed: int, settings: ReproduceSettings, say: Phases,
+                  demonstrated: Callable[[], None] | None = None) -> _Prepared:
+    """A seed's store in ``out``: one demonstration, ``demonstrated()``, then the practice runs."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "store"
     if path.exists():
@@ -142,35 +155,33 @@ def _prepare_seed(out: Path, seed: int, settings: Settings, say: Phases,
     if demonstrated is not None:
         demonstrated()
     bar = say(f"seed {seed}: {settings.practice_runs} practice runs")
-    practised = practice(path, runs=settings.practice_runs, seed=seed, update=settings.rule, select=settings.select,
+    practised = practice(path, runs=settings.practice_runs, seed=seed, update=settings.update, select=settings.select,
                          gamma=settings.gamma, progress=bar)
-    return path, demo, practised
+    return _Prepared(path, demo, practised)
 
 
-def _finish_seed(out: Path, seed: int, path: Path, demo: list, practice: list, evaluation: dict, relearn: dict,
-                 error_bars: str, s: store.StoreSummary) -> dict:
-    """A seed's figures, numbers and claims (and the bounds of its distance and speed: track length, v_max;
-    ``s`` its store's summary)."""
+def _finish_seed(out: Path, seed: int, prepared: _Prepared, evaluation: dict, relearn: dict, error_bars: str,
+                 s: store.StoreSummary) -> dict:
+    """A seed's figures, numbers and claims (``s``: its store's summary)."""
     for figure, name in FIGURE_FILES.items():
-        plot(path, figure=figure, out=out / name, error_bars=error_bars)
+        plot(prepared.path, figure=figure, out=out / name, error_bars=error_bars)
     length = s.track.length
-    return {"seed": seed, "dir": str(out), "demo": demo[0].__dict__, "practice": [r.__dict__ for r in practice],
-            "evaluation": evaluation, "relearn": relearn, "claims": claims(evaluation, relearn, length, s.robot.v_max),
+    return {"seed": seed, "dir": str(out), "demo": prepared.demo[0].__dict__,
+            "practice": [r.__dict__ for r in prepared.practice], "evaluation": evaluation, "relearn": relearn,
+            "claims": claims(evaluation, relearn, length, s.robot.v_max),
             "track_length": float(length), "v_max": float(s.robot.v_max)}
 
 
-def run_seed(out: Path, seed: int, settings: Settings, progress: Phases | None = None, workers: int = 1,
-             scheduler: str | None = None) -> dict:
-    """One seed's reproduction into ``out`` (a store and four figures) and its scenarios; returns its
-    numbers, claims and, per scenario, each rule's scores.
+def run_seed(out: Path, seed: int, settings: ReproduceSettings, progress: Phases | None = None) -> dict:
+    """One seed's reproduction into ``out`` (a store and four figures) and its scenarios.
 
-    ``workers`` / ``scheduler`` spread its evaluation runs and relearning repeats.  Local workers: if a core
-    was spare during the demonstration, ``workers - 1`` processes are started then (their start-up overlaps
-    the practice) and share that work with this one if they are ready for it and a core was spare meanwhile
-    (:meth:`~dwl_cli.app.parallel.Helpers.pays`); else this process does it all, as with one worker.
+    ``settings.workers`` / ``settings.scheduler`` spread its evaluation runs and relearning repeats; local
+    helper processes start after the demonstration if a core is spare, and share the work only if they pay
+    (:meth:`~dwl_cli.app.parallel.Helpers.pays`).
     """
     say = progress or (lambda msg: None)
-    if "paper" not in settings.scenarios:
+    workers, scheduler = settings.workers, settings.scheduler
+    if "paper" not in scenarios_of(settings):
         return _with_scenarios({"seed": seed, "dir": str(out)}, [seed], settings, say, None)[0]
     if workers == 1 or scheduler is not None:
         return _paper_group([out], [seed], settings, say, workers, scheduler)[0]
@@ -184,16 +195,14 @@ def run_seed(out: Path, seed: int, settings: Settings, progress: Phases | None =
         return _paper_group([out], [seed], settings, say, workers, None, start)[0]
 
 
-def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: Phases | None = None) -> list[dict]:
-    """Several seeds' reproductions: each seed's practice in turn, then the evaluations of up to
-    :data:`LOCKSTEP_SEEDS` seeds stepped together as one batch, and their relearning likewise; then
-    the scenarios, the seeds' executions again stepped together.
-    Every number is the one :func:`run_seed` gives the seed alone."""
+def run_seeds(dirs: list[Path], seeds: list[int], settings: ReproduceSettings, progress: Phases | None = None) -> list[dict]:
+    """Several seeds' reproductions, up to :data:`LOCKSTEP_SEEDS` stepped together; each seed's numbers are
+    :func:`run_seed`'s."""
     say = progress or (lambda msg: None)
     results = []
     for k in range(0, len(seeds), LOCKSTEP_SEEDS):
         group, where = seeds[k : k + LOCKSTEP_SEEDS], dirs[k : k + LOCKSTEP_SEEDS]
-        if "paper" not in settings.scenarios:
+        if "paper" not in scenarios_of(settings):
             results += _with_scenarios([{"seed": s, "dir": str(d)} for d, s in zip(where, group)], group, settings,
                                        say, None)
             continue
@@ -201,15 +210,12 @@ def run_seeds(dirs: list[Path], seeds: list[int], settings: Settings, progress: 
     return results
 
 
-def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Phases, workers: int = 1,
-               scheduler: str | None = None,
-               start_helpers: Callable[[], parallel.Helpers | None] | None = None) -> list[dict]:
-    """Some seeds' reproductions, the paper scenario with them: each seed's demonstration and practice in turn;
-    then every seed's Fig. 5 evaluation runs (one batch) and its relearning with the reproduction's rule
-    (Fig. 6) and with every other rule the paper scenario scores (one lockstep), spread over ``workers`` /
-    ``scheduler`` / the helpers ``start_helpers`` gives after the first demonstration; then the figures, and the
-    paper scenario's scores, which take the Fig. 5 runs that are their own ground truth's
-    (:func:`dwl_cli.experiments.benchmark.known_truth`)."""
+def _paper_group(dirs: list[Path], seeds: list[int], settings: ReproduceSettings, say: Phases, workers: int = 1,
+                 scheduler: str | None = None,
+                 start_helpers: Callable[[], parallel.Helpers | None] | None = None) -> list[dict]:
+    """Some seeds' reproductions with the paper scenario: each seed's demonstration and practice; then every
+    seed's Fig. 5 runs and its relearning with each rule, in one batch over ``workers`` / ``scheduler`` / the
+    helpers ``start_helpers()`` gives; then the figures and the paper scenario's scores."""
     helpers: list[parallel.Helpers | None] = []
 
     def demonstrated() -> None:
@@ -217,15 +223,15 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Ph
             helpers.append(start_helpers())
 
     prepared = [_prepare_seed(d, s, settings, say, demonstrated) for d, s in zip(dirs, seeds)]
-    paths = [p for p, _, _ in prepared]
-    own, updates = settings.update, check_rules(settings.rules)
+    paths = [p.path for p in prepared]
+    own, updates = own_update(settings), check_rules(rules_of(settings))
     relearned = [own, *(u for u in updates if u != own)]  # Fig. 6's update first, then the other rules'
     with store.snapshots(paths) as snaps:  # each store read once, after its practice, as one version
         loaded = same_domain(snaps)
         works = [StoreWork(paper_job(snap, points, seed), settings.eval_runs,
                            tuple((RelearnJob(s.policy, points, seed, range(settings.relearn_repeats)), u) for u in relearned))
                  for snap, seed, (s, points) in zip(snaps, seeds, loaded)]
-        sources = [source_data(snap, points) if settings.methods else None for snap, (_, points) in zip(snaps, loaded)]
+        sources = [source_data(snap, points) if methods_of(settings) else None for snap, (_, points) in zip(snaps, loaded)]
     names = ", ".join(map(str, seeds))
     helper = helpers[0] if helpers else None
     share = helper is not None and helper.pays()  # decided once: ready, and a core spare for it meanwhile
@@ -248,103 +254,96 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: Settings, say: Ph
     if bar is not None:
         bar(0, len(seeds))
     done, paper = [], []
-    for d, seed, (path, demo, prac), (s, points), work, data, (ev, records) in zip(dirs, seeds, prepared, loaded, works,
-                                                                                sources, merge_work(works, parts)):
-        evaluation = save_paper_evaluation(path, s, work.evaluation, settings.eval_runs, ev)
-        relearn = save_relearn(path, records[0])
-        done.append(_finish_seed(d, seed, path, demo, prac, evaluation, relearn, settings.error_bars, s))
+    for d, seed, prep, (s, points), work, data, (ev, records) in zip(dirs, seeds, prepared, loaded, works,
+                                                                      sources, merge_work(works, parts)):
+        evaluation = save_paper_evaluation(prep.path, s, work.evaluation, settings.eval_runs, ev)
+        relearn = save_relearn(prep.path, records[0])
+        done.append(_finish_seed(d, seed, prep, evaluation, relearn, settings.error_bars, s))
         if bar is not None:
             bar(len(done), len(seeds))
         by_rule = {u.rule: records[relearned.index(u)] for u in updates}
-        paper.append(((s.policy, points, seed), by_rule, evaluation, data))
+        paper.append(PaperSeed(s.policy, points, seed, by_rule, evaluation, data))
     return _with_scenarios(done, seeds, settings, say, paper, track, s0.robot)
 
 
-def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: Settings, say: Phases,
-                    paper: list[tuple[tuple, dict, dict]] | None, paper_track: Track | None = None,
+def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: ReproduceSettings, say: Phases,
+                    paper: list[PaperSeed] | None, paper_track: Track | None = None,
                     robot: RobotConfig | None = None) -> list[dict]:
-    """The seeds' results with ``scenarios``: per scenario, the seed's ground truth and each rule's scores.
-
-    ``paper`` (the paper scenario): per seed, its store's (config, points, seed), the relearn record of each
-    rule of ``settings.rules`` by name, its Fig. 5 evaluation record and (with ``settings.methods``) its sources'
-    :class:`~dwl_cli.experiments.weighing.SourceData`; ``paper_track`` and ``robot`` the stores'.
-    """
+    """The seeds' results with, per scenario, the ground truth and each rule's scores (``paper``: the paper
+    scenario's stores, on ``paper_track`` with ``robot``)."""
     results = [results] if isinstance(results, dict) else results
     track = Track(load_track(settings.track))
-    updates, methods = check_rules(settings.rules), check_methods(settings.methods)
+    updates, methods = check_rules(rules_of(settings)), check_methods(methods_of(settings))
+    compared = Compared(updates, methods, settings.force_methods)
     names = ", ".join(map(str, seeds))
     also = f" and {len(methods)} weighting methods" if methods else ""
     for r in results:
         r["scenarios"] = {}
     if paper is not None:
         bar = say(f"seeds {names}: paper scenario, scoring each of {len(updates)} rules{also}")
-        per_seed = paper_rules([job for job, _, _, _ in paper], paper_track, robot, updates,
-                               runs=settings.relearn_runs, repeats=settings.relearn_repeats,
-                               eval_runs=settings.eval_runs,
-                               reuse={u.rule: [rules[u.rule] for _, rules, _, _ in paper] for u in updates},
-                               evaluations=[ev for _, _, ev, _ in paper], methods=methods,
-                               data=[d for _, _, _, d in paper], force=settings.force_methods, progress=bar)
+        per_seed = paper_rules(paper, compared, Scoring(paper_track, robot, settings.eval_runs),
+                               settings.relearn_runs, settings.relearn_repeats, progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"]["paper"] = x
     robot = robot or RobotConfig()
-    teachers = check_teachers(settings.teachers) if "teachers" in settings.scenarios else {}
-    for scenario in (s for s in settings.scenarios if s != "paper"):
+    scenarios = scenarios_of(settings)
+    teachers = check_teachers(teachers_of(settings)) if "teachers" in scenarios else {}
+    sources = ScenarioSources(teachers, settings.good_teacher, settings.bandwidth)
+    for scenario in (s for s in scenarios if s != "paper"):
         bar = say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs{also}")
-        per_seed = run_scenario(scenario, seeds, track, robot, updates, teachers=teachers,
-                                good_teacher=settings.good_teacher, bandwidth=settings.bandwidth,
-                                practice_runs=settings.practice_runs, eval_runs=settings.scenario_eval_runs,
-                                methods=methods, force=settings.force_methods, progress=bar)
+        per_seed = run_scenario(scenario, seeds, compared, sources, Scoring(track, robot, settings.scenario_eval_runs),
+                                settings.practice_runs, progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"][scenario] = x
     return results
 
 
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
-def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = Settings(),
-              progress: Phases | None = None, workers: int = 1, scheduler: str | None = None,
-              shard: str | None = None, shard_out: Path | None = None, force: bool = False) -> dict:
+def reproduce(out: Path, settings: ReproduceSettings | None = None, /, *, progress: Phases | None = None,
+              **options: Any) -> dict:
     """Section V for seeds ``seed .. seed + seeds - 1`` into ``out``; writes report.md and summary.json.
 
-    An experiment already in ``out`` (a store, report.md, summary.json or a shard file where this one
-    writes its own) is refused, unless ``force``: then it is deleted first, with its figures (a store only
-    if it is a dwl store), once the settings have been checked.
+    Parameters
+    ----------
+    out : the experiment's directory.
+    settings : a :class:`ReproduceSettings`, or its fields as keyword ``options`` (``seeds=2, rules="all"``).
+    progress : called with each phase's message; returns that phase's progress callback, or None
+        (:data:`~dwl_cli.app.common.Phases`).
 
-    Several seeds run in parallel over ``workers`` processes or a Dask ``scheduler``
-    (whose workers must see ``out``); one seed spreads its evaluation and
-    relearning instead.  With ``shard`` ("I/N", or a Slurm array's environment)
-    only the I-th, (I+N)-th, ... seeds run, into ``out/seed-K``, and
-    ``out/shard-I-of-N.json`` is written instead of the report (`dwl merge` makes it).
-    ``progress(message)`` announces each phase (a seed's demonstration, its practice, the evaluation and
-    relearning, the figures, each scenario) and returns that phase's progress callback, or None
-    (:data:`~dwl_cli.app.common.Phases`).
+    An experiment already in ``out`` is refused unless ``force`` (then deleted first, a store only if it is a
+    dwl store).  Several seeds run in parallel over ``workers`` or a Dask ``scheduler`` (whose workers must see
+    ``out``).  With ``shard`` ("I/N") only the I-th, (I+N)-th, ... seeds run, into ``out/seed-K``, and a shard
+    file for `dwl merge` is written instead of the report.
     """
-    check_count(seeds, "--seeds")
-    settings.check()  # bad settings are refused before any store is made
-    sh = parallel_options(workers, scheduler, shard, shard_out)
+    settings = settings_of(ReproduceSettings, settings, options)
+    seed, seeds, workers, scheduler = settings.seed, settings.seeds, settings.workers, settings.scheduler
+    check_settings(settings)  # bad settings are refused before any store is made
+    sh = parallel_options(workers, scheduler, settings.shard, settings.shard_out)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out: {out} is a file, expected a directory.")
     mine = shard_items(sh, range(seed, seed + seeds), "seeds") if sh else list(range(seed, seed + seeds))
     dirs = [out] if seeds == 1 and not sh else [out / f"seed-{s}" for s in mine]
-    ends = [shard_out or out / f"{sh.tag}.json"] if sh else [out / "report.md", out / "summary.json"]
-    stores = [d / "store" for d in dirs] if "paper" in settings.scenarios else []
+    ends = [settings.shard_out or out / f"{sh.tag}.json"] if sh else [out / "report.md", out / "summary.json"]
+    scenarios = scenarios_of(settings)
+    stores = [d / "store" for d in dirs] if "paper" in scenarios else []
     taken = [p for p in [*stores, *ends] if p.exists()]
-    if taken and not force:
+    if taken and not settings.force:
         raise InputError(f"--out: {taken[0]} exists already; reproduce writes a new experiment. "
                          "Use another --out, remove the old one, or pass --force to replace it.")
     if sh and not Path(ends[0]).parent.is_dir() and Path(ends[0]).parent != out:
         raise InputError(f"--shard-out: directory {Path(ends[0]).parent} does not exist; create it or pick another.")
     if sh:
-        params = {"settings": settings.__dict__, "seed": seed, "seeds": seeds, "track": to_json(load_track(settings.track)),
-                  "profile": to_json(load_profile(settings.profile)),
-                  **({"teachers": {n: to_json(load_profile(n)) for n in settings.teachers}}
-                     if "teachers" in settings.scenarios else {}),
+        params = {"settings": recorded(settings), "seed": seed, "seeds": seeds,
+                  "track": to_json(load_track(settings.track)), "profile": to_json(load_profile(settings.profile)),
+                  **({"teachers": {n: to_json(load_profile(n)) for n in teachers_of(settings)}}
+                     if "teachers" in scenarios else {}),
                   **({"good_teacher": to_json(load_profile(settings.good_teacher))}
-                     if "corrupted" in settings.scenarios else {})}
+                     if "corrupted" in scenarios else {})}
     if taken:
         _remove_experiment(stores, ends, dirs)
     if len(mine) == 1:
-        results = [run_seed(dirs[0], mine[0], settings, progress, workers, scheduler)]
+        results = [run_seed(dirs[0], mine[0], settings, progress)]
     elif workers == 1 and scheduler is None:
         results = run_seeds(dirs, mine, settings, progress)
     else:
@@ -358,7 +357,7 @@ def reproduce(out: Path, *, seed: int = 0, seeds: int = 1, settings: Settings = 
     out.mkdir(parents=True, exist_ok=True)
     if sh:
         return shards.write(Path(ends[0]), "reproduce", sh, {}, params, json.loads(_json(results)))
-    summary = summarize(settings.__dict__, results)
+    summary = summarize(recorded(settings), results)
     publish(out / "summary.json", _json(summary).encode(), "the summary")  # whole or not at all; OSError: one line
     publish(out / "report.md", report(summary).encode(), "the report")
     return summary
@@ -379,8 +378,6 @@ def _remove_experiment(stores: list[Path], ends: list[Path], dirs: list[Path]) -
                             "Remove it yourself, or use another --out.") from None
 
 
-def _run_seeds(settings: Settings, jobs: list[tuple[str, int]]) -> list[dict]:
+def _run_seeds(settings: ReproduceSettings, jobs: list[tuple[str, int]]) -> list[dict]:
     """Some seeds' reproductions (a chunk for :func:`dwl_cli.app.parallel.run_chunks`), stepped together."""
     return run_seeds([Path(d) for d, _ in jobs], [s for _, s in jobs], settings)
-
-

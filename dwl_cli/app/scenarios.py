@@ -12,6 +12,7 @@ merged runs give the same numbers.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from time import perf_counter
 from typing import Mapping, Sequence
 
@@ -24,7 +25,7 @@ from dwl_cli.experiments import benchmark as bench
 from dwl_cli.experiments import comparison
 from dwl_cli.core.bandwidth import CVData
 from dwl_cli.experiments.evaluation import RelearnJob, relearn_tasks
-from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.practice import Update
 from dwl_cli.core.progress import stages
 from dwl_cli.core.rules import RULES
@@ -100,61 +101,89 @@ def _config(robot: RobotConfig, bandwidth: str | float, points: dict, cv_sources
     return choose_policy(robot, parse_bandwidth(bandwidth), data)
 
 
-def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, *, teachers: dict,
-                  good_teacher: str, bandwidth: str | float, progress: Progress | None = None) -> list[bench.ScenarioJob]:
-    """Per seed, the sources of ``scenario`` (:data:`~dwl_cli.experiments.benchmark.SCENARIOS` but paper) and their policy config; ``progress(done,
-    seeds)``."""
+@dataclass(frozen=True)
+class ScenarioSources:
+    """What a scenario's sources are made from: the ``teachers`` scenario's profiles (name -> profile), the
+    ``good_teacher`` the other scenarios copy, and the policy's ``bandwidth`` ("auto" or h)."""
+
+    teachers: Mapping[str, TeacherProfile]
+    good_teacher: str
+    bandwidth: str | float = "auto"
+
+
+@dataclass(frozen=True)
+class Compared:
+    """What a scenario compares: the update rules and the weighting methods (``force``: a method past its
+    most sources)."""
+
+    updates: Sequence[Update]
+    methods: Sequence[Method] = ()
+    force: bool = False
+
+
+@dataclass(frozen=True)
+class PaperSeed:
+    """One seed's store for :func:`paper_rules`: its policy ``config``, ``points`` and ``seed``; the relearn
+    records made already, by rule; its Fig. 5 ``evaluation`` record; its sources' ``data`` (for the methods)."""
+
+    config: PolicyConfig
+    points: dict
+    seed: int
+    relearned: Mapping[str, dict] = field(default_factory=dict)
+    evaluation: dict | None = None
+    data: Mapping[str, SourceData] | None = None
+
+
+def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, sources: ScenarioSources,
+                  progress: Progress | None = None) -> list[bench.ScenarioJob]:
+    """Per seed, the sources of ``scenario`` (not paper) and their policy config."""
     jobs = []
     for k, seed in enumerate(seeds):
         if scenario == "teachers":
-            pts = bench.teachers_sources({source_name(k): v for k, v in teachers.items()}, track, robot, seed)
+            pts = bench.teachers_sources({source_name(k): v for k, v in sources.teachers.items()}, track, robot, seed)
             cv = list(pts)
         else:
             make = {"corrupted": bench.corrupted_sources, "regional": bench.regional_sources,
                     "complement": bench.complement_sources}[scenario]
-            profile = load_profile(good_teacher)
+            profile = load_profile(sources.good_teacher)
             pts = make(profile, track, robot, seed)
             # every source is the good teacher's demonstration with other actions: h is chosen on that demonstration
             clean = bench.full_demonstration(profile, track, robot, seed, "good teacher")
-            jobs.append(bench.ScenarioJob(_config(robot, bandwidth, {"clean": (clean.obs, clean.act)}, ["clean"]), pts, seed))
+            jobs.append(bench.ScenarioJob(_config(robot, sources.bandwidth, {"clean": (clean.obs, clean.act)}, ["clean"]),
+                                          pts, seed))
             if progress is not None:
                 progress(k + 1, len(seeds))
             continue
-        jobs.append(bench.ScenarioJob(_config(robot, bandwidth, pts, cv), pts, seed))
+        jobs.append(bench.ScenarioJob(_config(robot, sources.bandwidth, pts, cv), pts, seed))
         if progress is not None:
             progress(k + 1, len(seeds))
     return jobs
 
 
-def run_scenario(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, updates: Sequence[Update], *,
-                 teachers: dict, good_teacher: str, bandwidth: str | float, practice_runs: int,
-                 eval_runs: int, methods: Sequence[Method] = (), force: bool = False,
-                 progress: Progress | None = None) -> list[dict]:
-    """Per seed, :func:`dwl_cli.experiments.benchmark.benchmark` of ``scenario``: ground truth and each rule's scores;
-    with ``methods``, each method's too (:func:`dwl_cli.experiments.comparison.score_with_methods`), on the same
-    demonstrations and test runs, and every rule's and method's cost.  ``progress``: the sources'
-    demonstrations (and bandwidths), then the benchmark (the larger share; with ``methods``, its practice)."""
+def run_scenario(scenario: str, seeds: Sequence[int], compared: Compared, sources: ScenarioSources,
+                 scoring: bench.Scoring, practice_runs: int, progress: Progress | None = None) -> list[dict]:
+    """Per seed, ``scenario``'s ground truth and each rule's (and method's) scores and cost
+    (:func:`dwl_cli.experiments.benchmark.benchmark`, :func:`dwl_cli.experiments.comparison.score_with_methods`)."""
+    track, robot, updates = scoring.track, scoring.robot, compared.updates
     building, running = stages(progress, [1, 4])
-    jobs = scenario_jobs(scenario, seeds, track, robot, teachers=teachers, good_teacher=good_teacher,
-                         bandwidth=bandwidth, progress=building)
-    if not methods:
-        return bench.benchmark(jobs, updates, track, robot, practice_runs=practice_runs, eval_runs=eval_runs,
+    jobs = scenario_jobs(scenario, seeds, track, robot, sources, progress=building)
+    if not compared.methods:
+        return bench.benchmark(jobs, updates, track, robot, practice_runs=practice_runs, eval_runs=scoring.eval_runs,
                                progress=running)
     start = perf_counter()
     practised = bench.practise_rules(jobs, updates, track, robot, practice_runs, running)
     seconds = (perf_counter() - start) / (len(jobs) * len(updates))
     data = [{n: SourceData(o, a, "teacher") for n, (o, a) in job.points.items()} for job in jobs]
-    trusted = [scenario_trusted(scenario, list(job.points), good_teacher) for job in jobs]
-    out = comparison.score_with_methods(jobs, [bench.rule_entry(u) for u in updates], *bench.practised_weights(practised),
-                                        methods, data, trusted, track, robot, eval_runs, force=force,
-                                        trusts=bench.practised_trusts(practised))
+    trusted = [scenario_trusted(scenario, list(job.points), sources.good_teacher) for job in jobs]
+    weighing = comparison.Weighing(compared.methods, data, trusted, compared.force)
+    out = comparison.score_with_methods(jobs, [bench.rule_entry(u) for u in updates], bench.practised_weights(practised),
+                                        weighing, scoring)
     return _with_rule_cost(bench.with_practice(out, updates, practised), updates, practice_runs, "practice runs", seconds)
 
 
 def scenario_trusted(scenario: str, names: Sequence[str], good_teacher: str) -> str | None:
-    """The source a method that needs a trusted one (``dwbc``) is given: in ``corrupted`` G (the demonstration
-    X is a corrupted copy of), in ``teachers`` the ``--good-teacher`` profile if it is one of the teachers (else
-    none: the method is skipped).  The paper scenario's is its one teacher-kind source (:func:`store_trusted`)."""
+    """The trusted source a method such as ``dwbc`` is given: G in ``corrupted``, the ``good_teacher`` in
+    ``teachers`` if it is one of them, else None (the method is skipped)."""
     if scenario == "corrupted":
         return "G"
     if scenario in ("regional", "complement"):
@@ -165,8 +194,7 @@ def scenario_trusted(scenario: str, names: Sequence[str], good_teacher: str) -> 
 
 def _with_rule_cost(per_seed: list[dict], updates: Sequence[Update], runs: int, what: str,
                     seconds: float | None) -> list[dict]:
-    """Each rule's cost beside the methods' (:mod:`dwl_cli.experiments.comparison`): no evaluation runs of its own,
-    ``runs`` executions while it learns (``what``), and its share of their batch's seconds (None: not timed)."""
+    """Each rule's cost beside the methods': no evaluation runs, ``runs`` executions while it learns (``what``)."""
     for seed in per_seed:
         for u in updates:
             seed["rules"][u.rule]["cost"] = {"evaluation_runs": 0, "practice_runs": runs, "runs_are": what,
@@ -174,45 +202,38 @@ def _with_rule_cost(per_seed: list[dict], updates: Sequence[Update], runs: int, 
     return per_seed
 
 
-def paper_rules(stores: Sequence[tuple[PolicyConfig, dict, int]], track: Track, robot: RobotConfig,
-                updates: Sequence[Update], *, runs: int, repeats: int, eval_runs: int,
-                reuse: dict[str, list[dict]] | None = None, evaluations: Sequence[dict | None] | None = None,
-                methods: Sequence[Method] = (), data: Sequence[Mapping[str, SourceData]] | None = None,
-                force: bool = False, progress: Progress | None = None) -> list[dict]:
-    """Per store (config, points, seed): each rule's relearning from its final data and equal weights (runs x
-    repeats, RELEARN_RUNS namespace), scored as :func:`dwl_cli.experiments.benchmark.score_rule` with the mean
-    relearned weights, plus the ranking agreement and its chance level.  ``reuse[rule]`` gives relearn
-    records already made with that rule's own update (the reproduction's Fig. 6; the rules without one
-    relearn together, :func:`~dwl_cli.experiments.evaluation.relearn_tasks`).  ``evaluations[k]``: store k's Fig. 5
-    evaluation record, whose runs the ground truth takes where they are its own
-    (:func:`~dwl_cli.experiments.benchmark.known_truth`).  With ``methods``, each method weighs store k's sources
-    ``data[k]`` (their points, kinds and origins) and is scored beside the rules
-    (:func:`dwl_cli.experiments.comparison.score_with_methods`).  ``progress``: the relearnings still to do, then the
-    evaluation of every rule's weights (without ``methods``), in proportion to their executions."""
-    withdata = [(cfg, {n: v for n, v in pts.items() if len(v[0])}, seed) for cfg, pts, seed in stores]
+def paper_rules(stores: Sequence[PaperSeed], compared: Compared, scoring: bench.Scoring, runs: int, repeats: int,
+                progress: Progress | None = None) -> list[dict]:
+    """Per store: each rule's relearning (``runs`` x ``repeats``) from its data and equal weights, its mean
+    weights scored as :func:`dwl_cli.experiments.benchmark.score_rule`, with the ranking agreement and its
+    chance level.  A rule whose records every store has already is not relearned; the ground truth takes the
+    stores' Fig. 5 runs where they are its own (:func:`~dwl_cli.experiments.benchmark.known_truth`)."""
+    track, robot, eval_runs, updates = scoring.track, scoring.robot, scoring.eval_runs, compared.updates
+    withdata = [(st.config, {n: v for n, v in st.points.items() if len(v[0])}, st.seed) for st in stores]
     jobs = [RelearnJob(cfg, pts, seed, range(repeats)) for cfg, pts, seed in withdata]
-    records = {u.rule: (reuse or {}).get(u.rule) for u in updates}
+    records = {u.rule: [st.relearned[u.rule] for st in stores] if all(u.rule in st.relearned for st in stores) else None
+               for u in updates}
     todo = [u for u in updates if records[u.rule] is None]
     m = max((len(pts) for _, pts, _ in withdata), default=1)
-    relearning, scoring = stages(progress, [runs * repeats * len(todo), eval_runs * (m + 2 + 2 * len(updates))])
+    relearning, scoring_bar = stages(progress, [runs * repeats * len(todo), eval_runs * (m + 2 + 2 * len(updates))])
     done = relearn_tasks([(job, u) for u in todo for job in jobs], track, robot, runs=runs,
                          progress=relearning) if todo else []
     for b, u in enumerate(todo):
         records[u.rule] = done[b * len(jobs) : (b + 1) * len(jobs)]
     sjobs = [bench.ScenarioJob(cfg, pts, seed) for cfg, pts, seed in withdata]
-    known = None if evaluations is None else [
-        None if ev is None else bench.known_truth(ev, list(pts), seed, eval_runs)
-        for ev, (_, pts, seed) in zip(evaluations, withdata)]
+    known = [None if st.evaluation is None else bench.known_truth(st.evaluation, list(pts), seed, eval_runs)
+             for st, (_, pts, seed) in zip(stores, withdata)]
     means = [[records[u.rule][k]["mean"] for u in updates] for k in range(len(sjobs))]
-    logs = [[np.log(np.maximum(w, 1e-300)) for w in row] for row in means]
-    if methods:
-        mine = [{n: d[n] for n in pts} for d, (_, pts, _) in zip(data, withdata)]
+    learned = bench.Learned([[np.log(np.maximum(w, 1e-300)) for w in row] for row in means], means)
+    if compared.methods:
+        mine = [{n: st.data[n] for n in pts} for st, (_, pts, _) in zip(stores, withdata)]
         trusted = [store_trusted({n: d[n].kind for n in d}) for d in mine]
-        out = comparison.score_with_methods(sjobs, [bench.rule_entry(u) for u in updates], logs, means, methods, mine,
-                                            trusted, track, robot, eval_runs, known=known, force=force)
+        weighing = comparison.Weighing(compared.methods, mine, trusted, compared.force)
+        out = comparison.score_with_methods(sjobs, [bench.rule_entry(u) for u in updates], learned, weighing, scoring,
+                                            known=known)
         _with_rule_cost(out, updates, runs * repeats, "relearning runs", None)
     else:
-        out = bench.score_weights(sjobs, updates, logs, means, track, robot, eval_runs, known, progress=scoring)
+        out = bench.score_weights(sjobs, updates, learned, scoring, known, progress=scoring_bar)
     for k, seed in enumerate(out):
         for u in updates:
             rec = records[u.rule][k]

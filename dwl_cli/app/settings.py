@@ -10,6 +10,7 @@ standard library, so that the command line reads the fields at start-up.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 
 @dataclass(frozen=True)
@@ -37,3 +38,38 @@ class PracticeSettings(LearnerSettings):
     advice_source: str = "A"
     seed: int = 0
     lock_timeout: float = 30.0
+
+
+@dataclass(frozen=True)
+class ReproduceSettings:
+    """`dwl reproduce`: the paper's Section V and the ``scenario`` benchmarks, for seeds ``seed .. seed + seeds - 1``.
+
+    ``rules``, ``methods`` and ``teachers`` are comma-separated names (``all``: every rule or method); ``rules``
+    left at None is every rule, or for the paper scenario alone ``update`` and the recommended rule.
+    """
+
+    seed: int = 0
+    seeds: int = 1
+    update: str = "paper"
+    select: str | None = None
+    gamma: float | None = None
+    scenario: str = "paper"
+    rules: str | None = None
+    methods: str | None = None
+    force_methods: bool = False
+    teachers: str = "expert,novice,sloppy"
+    good_teacher: str = "expert"
+    scenario_eval_runs: int = 50
+    profile: str = "novice"
+    track: str = "paper"
+    practice_runs: int = 23
+    eval_runs: int = 20
+    relearn_runs: int = 50
+    relearn_repeats: int = 10
+    bandwidth: str = "auto"
+    error_bars: str = "std"
+    workers: int = 1
+    scheduler: str | None = None
+    shard: str | None = None
+    shard_out: Path | None = None
+    force: bool = False

@@ -214,7 +214,7 @@ def takes(settings: type, options: Mapping[str, Any], **others: tuple[Any, Any])
     ``options`` maps each field of ``settings`` to its typer option (:func:`option`, :func:`choice` or one of
     the shared options above); the option's type and default are the field's.  ``others`` are the options
     that are not settings (the store, ``--json``, ``--quiet``): name -> (type, typer option or argument); the
-    store and arguments come first in `--help`, the others last.  typer reads the signature made here; the command is called with ``settings(**fields)`` and the others.
+    store (or ``out``) and arguments come first in `--help`, the others last.  typer reads the signature made here; the command is called with ``settings(**fields)`` and the others.
     """
     fields = {f.name: f for f in dataclasses.fields(settings)}
     hints = typing.get_type_hints(settings)
@@ -226,7 +226,7 @@ def takes(settings: type, options: Mapping[str, Any], **others: tuple[Any, Any])
         def param(name: str, info: Any, kind: Any) -> inspect.Parameter:
             return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=kind)
 
-        lead = [n for n, (_, info) in others.items() if n == "store" or isinstance(info, typer.models.ArgumentInfo)]
+        lead = [n for n, (_, info) in others.items() if n in ("store", "out") or isinstance(info, typer.models.ArgumentInfo)]
         params = [param(n, others[n][1], others[n][0]) for n in lead]
         for name, info in options.items():
             info = copy.copy(info)

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
+from dwl_cli.app.settings import ReproduceSettings
 from dwl_cli.cli.common import (
     GammaOpt,
     JsonOpt,
@@ -18,84 +18,60 @@ from dwl_cli.cli.common import (
     UpdateOpt,
     WorkersOpt,
     emit_rows,
+    option,
     show_shard,
+    takes,
 )
 from dwl_cli.cli.plot import ErrorBarsOpt
 
+OPTIONS = {
+    "seed": SeedOpt,
+    "seeds": option("--seeds", help="Repeat the whole experiment over this many seeds (seed, seed+1, ...)."),
+    "update": UpdateOpt,
+    "select": SelectOpt,
+    "gamma": GammaOpt,
+    "scenario": option("--scenario", metavar="paper|teachers|corrupted|regional|complement|all",
+                       help="paper: Section V; teachers: several teacher profiles as sources; corrupted: a good "
+                            "source and a corrupted copy; regional: a source bad in one region and a clean slower "
+                            "one; complement: two sources each bad where the other is good; all: every one (or "
+                            "several, comma-separated). Every scenario compares the --rules."),
+    "rules": option("--rules", metavar="RULE,...|all", show_default=False,
+                    help="The update rules compared in each scenario (all: every rule) (default: all; with --scenario paper alone, the --update rule and the recommended softmax-mean)."),
+    "methods": option("--methods", metavar="METHOD,...|all", show_default=False,
+                      help="Weighting methods from the literature (`dwl weigh`) compared beside the rules in each scenario, on the same data and test runs (all: every method) (default: none)."),
+    "force_methods": option("--force-methods", help="Let shapley run on more than 4 sources (its runs double with each source)."),
+    "teachers": option("--teachers", metavar="PROFILE,...", help="The teachers scenario's profiles (names in teachers/ or paths), one source each."),
+    "good_teacher": option("--good-teacher", metavar="PROFILE", help="The good teacher whose demonstration the corrupted, regional and complement sources copy."),
+    "scenario_eval_runs": option("--scenario-eval-runs", min=2, help="Test runs per condition (and per source for the ground truth) in the scenarios but paper."),
+    "profile": option("--profile", help="Teacher profile of the demonstration."),
+    "track": option("--track", help="Track (a name in tracks/ or a path)."),
+    "practice_runs": option("--practice-runs", min=1, help="Practice runs (paper: 23)."),
+    "eval_runs": option("--eval-runs", min=2, help="Test runs per condition (paper: 20)."),
+    "relearn_runs": option("--relearn-runs", min=1, help="Relearning executions (paper: 50)."),
+    "relearn_repeats": option("--relearn-repeats", min=1, help="Relearning repeats."),
+    "bandwidth": option("--bandwidth", metavar="auto|H", help="Kernel bandwidth h of each seed's store: auto (cross-validation on its demonstration) or a number."),
+    "error_bars": ErrorBarsOpt,
+    "workers": WorkersOpt,
+    "scheduler": SchedulerOpt,
+    "shard": ShardOpt,
+    "shard_out": option("--shard-out", help="The shard file to write (default: <out>/shard-I-of-N.json)."),
+    "force": option("--force", help="Replace an experiment already in --out: its stores, figures, report.md and summary.json are deleted first."),
+}
+OutOpt = typer.Option(Path("results"), "--out", help="Directory for the store(s), figures, report.md and summary.json.")
 
-def command(
-    out: Path = typer.Option(Path("results"), "--out", help="Directory for the store(s), figures, report.md and summary.json."),
-    seed: int = SeedOpt,
-    seeds: int = typer.Option(1, "--seeds", help="Repeat the whole experiment over this many seeds (seed, seed+1, ...)."),
-    update: str = UpdateOpt,
-    select: Optional[str] = SelectOpt,
-    gamma: Optional[float] = GammaOpt,
-    scenario: str = typer.Option("paper", "--scenario", metavar="paper|teachers|corrupted|regional|complement|all",
-                                 help="paper: Section V; teachers: several teacher profiles as sources; corrupted: a good "
-                                      "source and a corrupted copy; regional: a source bad in one region and a clean slower "
-                                      "one; complement: two sources each bad where the other is good; all: every one (or "
-                                      "several, comma-separated). Every scenario compares the --rules."),
-    rules: Optional[str] = typer.Option(None, "--rules", metavar="RULE,...|all", show_default=False,
-                                        help="The update rules compared in each scenario (all: every rule) (default: all; with --scenario paper alone, the --update rule and the recommended softmax-mean)."),
-    methods: Optional[str] = typer.Option(None, "--methods", metavar="METHOD,...|all", show_default=False,
-                                          help="Weighting methods from the literature (`dwl weigh`) compared beside the rules in each scenario, on the same data and test runs (all: every method) (default: none)."),
-    force_methods: bool = typer.Option(False, "--force-methods", help="Let shapley run on more than 4 sources (its runs double with each source)."),
-    teachers: str = typer.Option("expert,novice,sloppy", "--teachers", metavar="PROFILE,...", help="The teachers scenario's profiles (names in teachers/ or paths), one source each."),
-    good_teacher: str = typer.Option("expert", "--good-teacher", metavar="PROFILE", help="The good teacher whose demonstration the corrupted, regional and complement sources copy."),
-    scenario_eval_runs: int = typer.Option(50, "--scenario-eval-runs", min=2, help="Test runs per condition (and per source for the ground truth) in the scenarios but paper."),
-    profile: str = typer.Option("novice", "--profile", help="Teacher profile of the demonstration."),
-    track: str = typer.Option("paper", "--track", help="Track (a name in tracks/ or a path)."),
-    practice_runs: int = typer.Option(23, "--practice-runs", min=1, help="Practice runs (paper: 23)."),
-    eval_runs: int = typer.Option(20, "--eval-runs", min=2, help="Test runs per condition (paper: 20)."),
-    relearn_runs: int = typer.Option(50, "--relearn-runs", min=1, help="Relearning executions (paper: 50)."),
-    relearn_repeats: int = typer.Option(10, "--relearn-repeats", min=1, help="Relearning repeats."),
-    bandwidth: str = typer.Option("auto", "--bandwidth", metavar="auto|H", help="Kernel bandwidth h of each seed's store: auto (cross-validation on its demonstration) or a number."),
-    error_bars: str = ErrorBarsOpt,
-    workers: int = WorkersOpt,
-    scheduler: Optional[str] = SchedulerOpt,
-    shard: Optional[str] = ShardOpt,
-    shard_out: Optional[Path] = typer.Option(None, "--shard-out", help="The shard file to write (default: <out>/shard-I-of-N.json)."),
-    force: bool = typer.Option(False, "--force", help="Replace an experiment already in --out: its stores, figures, report.md and summary.json are deleted first."),
-    quiet: bool = QuietOpt,
-    as_json: bool = JsonOpt,
-) -> None:
+
+@takes(ReproduceSettings, OPTIONS, out=(Path, OutOpt), quiet=(bool, QuietOpt), as_json=(bool, JsonOpt))
+def command(settings: ReproduceSettings, out: Path, quiet: bool, as_json: bool) -> None:
     """The paper's Section V end to end on the embedded defaults: store, figures and report.md."""
-    from dwl_cli.app.reproduce import Settings, reproduce  # lazy: start-up time
+    from dwl_cli.app.reproduce import reproduce  # lazy: start-up time
     from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    settings = Settings(profile=profile, track=track, practice_runs=practice_runs, eval_runs=eval_runs,
-                        relearn_runs=relearn_runs, relearn_repeats=relearn_repeats, rule=update,
-                        error_bars=error_bars, bandwidth=bandwidth, scenario=scenario,
-                        rules=None if rules is None else split_rules(rules), teachers=tuple(t.strip() for t in teachers.split(",") if t.strip()),
-                        good_teacher=good_teacher, scenario_eval_runs=scenario_eval_runs, select=select, gamma=gamma,
-                        methods=split_methods(methods), force_methods=force_methods)
     with progress_bar(None, quiet, log="dwl reproduce") as bar:
-        summary = reproduce(out, seed=seed, seeds=seeds, settings=settings, progress=bar.phase, workers=workers,
-                            scheduler=scheduler, shard=shard, shard_out=shard_out, force=force)
+        summary = reproduce(out, settings, progress=bar.phase)
     if "shard_file" in summary:
         show_shard(summary, as_json)
     else:
         show_results(summary, out, as_json)
-
-
-def split_rules(text: str) -> tuple[str, ...]:
-    """``--rules``: ``all`` -> every registered rule; else the comma-separated names (checked by the app)."""
-    if text.strip() == "all":
-        from dwl_cli.core.rules import RULES  # lazy: start-up time
-
-        return tuple(RULES)
-    return tuple(t.strip() for t in text.split(",") if t.strip())
-
-
-def split_methods(text: str | None) -> tuple[str, ...]:
-    """``--methods``: ``all`` -> every registered weighting method; else the comma-separated names (checked by the app)."""
-    if text is None:
-        return ()
-    if text.strip() == "all":
-        from dwl_cli.experiments.weighing import METHODS  # lazy: start-up time
-
-        return tuple(METHODS)
-    return tuple(t.strip() for t in text.split(",") if t.strip())
 
 
 def show_results(summary: dict, out: Path, as_json: bool) -> None:

@@ -238,6 +238,25 @@ class ScenarioJob:
     seed: int
 
 
+@dataclass(frozen=True)
+class Scoring:
+    """Where weights are tested: on ``track`` by ``robot``, evaluation runs 0..eval_runs-1 of each job's seed."""
+
+    track: Track
+    robot: RobotConfig
+    eval_runs: int
+
+
+@dataclass(frozen=True)
+class Learned:
+    """Weights to score, per job k and entry b: ``log_weights[k][b]`` (m,) as executed, ``weights[k][b]`` (m,)
+    summing to 1, and ``trusts[k][b]`` the state-dependent trust executed with them (None: none)."""
+
+    log_weights: Sequence[Sequence[np.ndarray]]
+    weights: Sequence[Sequence[Sequence[float]]]
+    trusts: Sequence[Sequence[object]] | None = None
+
+
 def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig,
                    runs: int, progress: Progress | None = None) -> list[list[dict]]:
     """Per job, per update: ``runs`` practice executions from equal weights (no new data) in the update's
@@ -297,15 +316,14 @@ def known_truth(evaluation: dict, names: Sequence[str], seed: int, eval_runs: in
 
 
 def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.ndarray]], selections: Sequence[SourceSelection],
-                     track: Track, robot: RobotConfig, eval_runs: int, known: Sequence[Known | None] | None = None,
-                     progress: Progress | None = None,
+                     scoring: Scoring, known: Sequence[Known | None] | None = None, progress: Progress | None = None,
                      trusts: Sequence[Sequence[object]] | None = None) -> tuple[list[dict], list[list[dict]]]:
-    """Per job: each source alone and (per selection's holding) equal weights; per job and entry of
-    ``learned`` (log-weights (m,), with ``selections[b]``): the learned weights.  All in one batch,
-    on evaluation runs 0..eval_runs-1, deployed without exploration.  ``known[k]``: what job k's ground
-    truth has measured already on the same runs (:data:`Known`); only the rest is run.  ``progress`` as the
-    batch goes on.  ``trusts[k][b]``: the state-dependent trust entry b's weights are executed with (or None;
-    :mod:`dwl_cli.core.rules.local`).  A selection's ``greedy`` is kept (:meth:`SourceSelection.deployed`)."""
+    """(ground truth per job, condition means per job and entry), in one batch on the evaluation runs.
+
+    The ground truth is each source alone and equal weights per holding of ``selections``, less what
+    ``known[k]`` has measured already.  ``learned[k][b]`` (m,) are log-weights executed in ``selections[b]``
+    (deployed: no exploration, its ``greedy`` kept) with the trust ``trusts[k][b]`` (or None).
+    """
     holds = sorted({s.hold for s in selections} | {1})
     ev_jobs: list[EvaluationJob] = []
     keys: list[tuple] = []
@@ -329,7 +347,8 @@ def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.
                                          [Condition("learned", names, "learned")], sel.deployed(sel.greedy),
                                          trust=None if trusts is None else trusts[k][b]))
             keys.append((k, "learned", b))
-    res = dict(zip(keys, evaluate_many(ev_jobs, track, robot, run_indices=range(eval_runs), progress=progress)))
+    res = dict(zip(keys, evaluate_many(ev_jobs, scoring.track, scoring.robot, run_indices=range(scoring.eval_runs),
+                                        progress=progress)))
     per_job, learned_out = [], []
     for k, job in enumerate(jobs):
         have = (known[k] if known is not None else None) or {}
@@ -371,20 +390,15 @@ def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Tra
     practising, scoring = stages(progress, [practice_runs * len(updates),
                                             eval_runs * (m + 2 + 2 * len(updates))])  # executions per job
     practised = practise_rules(jobs, updates, track, robot, practice_runs, practising)
-    out = score_weights(jobs, updates, *practised_weights(practised), track, robot, eval_runs, progress=scoring,
-                        trusts=practised_trusts(practised))
+    out = score_weights(jobs, updates, practised_weights(practised), Scoring(track, robot, eval_runs), progress=scoring)
     return with_practice(out, updates, practised)
 
 
-def practised_weights(practised: Sequence[Sequence[dict]]) -> tuple[list[list[np.ndarray]], list[list[list[float]]]]:
-    """(log-weights, weights) per job and rule of :func:`practise_rules`' results, as :func:`score_weights` takes them."""
-    return ([[np.asarray(p["log_weights"]) for p in row] for row in practised],
-            [[p["final_weights"] for p in row] for row in practised])
-
-
-def practised_trusts(practised: Sequence[Sequence[dict]]) -> list[list[object]]:
-    """The state-dependent trust (or None) per job and rule of :func:`practise_rules`' results."""
-    return [[p.get("trust") for p in row] for row in practised]
+def practised_weights(practised: Sequence[Sequence[dict]]) -> Learned:
+    """The final weights and trusts per job and rule of :func:`practise_rules`' results."""
+    return Learned([[np.asarray(p["log_weights"]) for p in row] for row in practised],
+                   [[p["final_weights"] for p in row] for row in practised],
+                   [[p.get("trust") for p in row] for row in practised])
 
 
 def with_practice(out: list[dict], updates: Sequence[Update], practised: Sequence[Sequence[dict]]) -> list[dict]:
@@ -396,27 +410,23 @@ def with_practice(out: list[dict], updates: Sequence[Update], practised: Sequenc
     return out
 
 
-def score_weights(jobs: Sequence[ScenarioJob], entries: Sequence[Entry | Update], log_weights: Sequence[Sequence[np.ndarray]],
-                  weights: Sequence[Sequence[Sequence[float]]], track: Track, robot: RobotConfig,
-                  eval_runs: int, known: Sequence[Known | None] | None = None,
-                  progress: Progress | None = None, trusts: Sequence[Sequence[object]] | None = None) -> list[dict]:
-    """Per job (seed): its ground truth and, per entry (an :class:`Entry`, or an update rule: :func:`rule_entry`),
-    :func:`score_rule` of ``weights[k][b]`` ((m,), summing to 1), executed as ``log_weights[k][b]`` (with the
-    state-dependent ``trusts[k][b]``, if any) in the entry's selection, sampled and greedy, and, if that holds a
-    source, per step too; each under the entry's group ("rules" or "methods").  ``known``: the ground truth
-    measured already (:func:`evaluate_weights`).  ``progress`` as the evaluation goes on."""
+def score_weights(jobs: Sequence[ScenarioJob], entries: Sequence[Entry | Update], learned: Learned, scoring: Scoring,
+                  known: Sequence[Known | None] | None = None, progress: Progress | None = None) -> list[dict]:
+    """Per job (seed): its ground truth and, per entry (an :class:`Entry` or an update rule), :func:`score_rule`
+    of its ``learned`` weights in the entry's selection, sampled and greedy, and per step if it holds a
+    source; each under the entry's group ("rules" or "methods")."""
     entries = [e if isinstance(e, Entry) else rule_entry(e) for e in entries]
     n = len(entries)
     selections = [e.selection for e in entries]
     step_eval = [b for b, s in enumerate(selections) if s.hold != 1]
     deploy = ([(b, s.deployed()) for b, s in enumerate(selections)] + [(b, s.deployed(True)) for b, s in enumerate(selections)]
               + [(b, STEP) for b in step_eval])
-    all_learned = [[lw[b] for b, _ in deploy] for lw in log_weights]
+    all_learned = [[lw[b] for b, _ in deploy] for lw in learned.log_weights]
+    trusts = learned.trusts
     all_trusts = None if trusts is None else [[tr[b] for b, _ in deploy] for tr in trusts]
-    truth, learned_eval = evaluate_weights(jobs, all_learned, [d for _, d in deploy], track, robot, eval_runs, known,
-                                           progress, all_trusts)
+    truth, learned_eval = evaluate_weights(jobs, all_learned, [d for _, d in deploy], scoring, known, progress, all_trusts)
     out = []
-    for job, gt, w, ev in zip(jobs, truth, weights, learned_eval):
+    for job, gt, w, ev in zip(jobs, truth, learned.weights, learned_eval):
         names = list(job.points)
         groups: dict[str, dict] = {"rules": {}}
         step_of = dict(zip(step_eval, ev[2 * n:]))
@@ -426,7 +436,7 @@ def score_weights(jobs: Sequence[ScenarioJob], entries: Sequence[Entry | Update]
             scores = score_rule(names, wb, gt["single"], own, gt["equal"][e.selection.hold], step, gt["equal"][1])
             scores.update(learned_greedy=dict(greedy), d_reward_greedy_vs_step_equal=greedy["reward"] - gt["equal"][1]["reward"])
             groups.setdefault(e.group, {})[e.name] = {**dict(e.meta), **scores}
-        out.append({"seed": job.seed, "sources": names, "bandwidth": job.config.bandwidth, "eval_runs": eval_runs,
+        out.append({"seed": job.seed, "sources": names, "bandwidth": job.config.bandwidth, "eval_runs": scoring.eval_runs,
                     "points": {n: int(len(o)) for n, (o, _) in job.points.items()},
                     "ground_truth": {"single": gt["single"], "ranking": ranking(gt["single"]),
                                      "equal": {SourceSelection(h).label: v for h, v in gt["equal"].items()}},

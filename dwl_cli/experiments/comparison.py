@@ -19,6 +19,7 @@ machines, batchings and shards.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
 from time import perf_counter
 from typing import Mapping, Sequence
 
@@ -27,13 +28,13 @@ import numpy as np
 from dwl_cli.experiments.benchmark import (
     Entry,
     Known,
+    Learned,
     ScenarioJob,
+    Scoring,
     evaluate_weights,
     score_weights,
 )
-from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.selection import STEP, SourceSelection
-from dwl_cli.core.track import Track
 from dwl_cli.experiments.weighing import Method, SourceData, WeighInput
 from dwl_cli.experiments.weighing.values import (
     ValueJob,
@@ -52,12 +53,25 @@ def skipped_reason(method: Method, names: Sequence[str], trusted: str | None, fo
     return None
 
 
-def weigh_jobs(jobs: Sequence[ScenarioJob], data: Sequence[Mapping[str, SourceData]], methods: Sequence[Method],
-               singles: Sequence[Mapping[str, Mapping[str, float]]], trusted: Sequence[str | None], track: Track,
-               robot: RobotConfig, runs: int, truth_seconds_per_run: float | None = None) -> list[dict[str, dict]]:
-    """Per job, per method: ``weights`` (m,), ``detail``, ``oracle``, ``family``, ``needs`` and ``cost``
-    (module docstring).  ``singles[k]``: job k's ground truth, each source alone (the oracle's input);
-    ``truth_seconds_per_run``: the ground truth's time per run (an oracle's seconds)."""
+@dataclass(frozen=True)
+class Weighing:
+    """The weighting methods scored beside the rules and, per job k, the sources' ``data[k]`` they weigh and
+    the ``trusted[k]`` source (or None); ``force`` lets a method past its most sources."""
+
+    methods: Sequence[Method]
+    data: Sequence[Mapping[str, SourceData]]
+    trusted: Sequence[str | None]
+    force: bool = False
+
+
+def weigh_jobs(jobs: Sequence[ScenarioJob], weighing: Weighing, singles: Sequence[Mapping[str, Mapping[str, float]]],
+               scoring: Scoring, truth_seconds_per_run: float | None = None) -> list[dict[str, dict]]:
+    """Per job, per method: ``weights`` (m,), ``detail``, ``oracle``, ``family``, ``needs`` and ``cost``.
+
+    ``singles[k]``: job k's ground truth, each source alone (the oracle's input); ``truth_seconds_per_run``:
+    its time per run (an oracle's seconds)."""
+    methods, data, trusted = weighing.methods, weighing.data, weighing.trusted
+    track, robot, runs = scoring.track, scoring.robot, scoring.eval_runs
     vjobs = [ValueJob(job.config, job.points, job.seed, subsets_needed(methods, list(job.points))) for job in jobs]
     start = perf_counter()
     values = measure_values(vjobs, track, robot, runs)
@@ -88,28 +102,26 @@ def weigh_jobs(jobs: Sequence[ScenarioJob], data: Sequence[Mapping[str, SourceDa
     return out
 
 
-def score_with_methods(jobs: Sequence[ScenarioJob], rules: Sequence[Entry], rule_log_weights: Sequence[Sequence[np.ndarray]],
-                       rule_weights: Sequence[Sequence[Sequence[float]]], methods: Sequence[Method],
-                       data: Sequence[Mapping[str, SourceData]], trusted: Sequence[str | None], track: Track,
-                       robot: RobotConfig, eval_runs: int, *, known: Sequence[Known | None] | None = None,
-                       force: bool = False, trusts: Sequence[Sequence[object]] | None = None) -> list[dict]:
-    """:func:`~dwl_cli.experiments.benchmark.score_weights` of the rules' weights and of each method's, per job:
-    each seed's ``rules`` as without methods (the same numbers) and ``methods``: per method its scores, weights,
-    detail and cost, or ``{"skipped": reason}`` (:func:`skipped_reason`, decided per scenario from job 0)."""
+def score_with_methods(jobs: Sequence[ScenarioJob], rules: Sequence[Entry], learned: Learned, weighing: Weighing,
+                       scoring: Scoring, *, known: Sequence[Known | None] | None = None) -> list[dict]:
+    """:func:`~dwl_cli.experiments.benchmark.score_weights` of the rules' ``learned`` weights and of each method's:
+    per seed ``rules`` (the same numbers as without methods) and ``methods``, each its scores, weights, detail
+    and cost, or ``{"skipped": reason}`` (decided from job 0)."""
+    methods, trusted = weighing.methods, weighing.trusted
     names0 = list(jobs[0].points)
-    skipped = {m.name: r for m in methods if (r := skipped_reason(m, names0, trusted[0], force)) is not None}
+    skipped = {m.name: r for m in methods if (r := skipped_reason(m, names0, trusted[0], weighing.force)) is not None}
     run = [m for m in methods if m.name not in skipped]
     selections: list[SourceSelection] = [e.selection for e in rules] + [STEP]
     start = perf_counter()
-    truth, _ = evaluate_weights(jobs, [[] for _ in jobs], selections, track, robot, eval_runs, known)
-    truth_runs = _truth_runs(jobs, selections, known) * eval_runs
-    weighed = weigh_jobs(jobs, data, run, [t["single"] for t in truth], trusted, track, robot, eval_runs,
+    truth, _ = evaluate_weights(jobs, [[] for _ in jobs], selections, scoring, known)
+    truth_runs = _truth_runs(jobs, selections, known) * scoring.eval_runs
+    weighed = weigh_jobs(jobs, replace(weighing, methods=run), [t["single"] for t in truth], scoring,
                          (perf_counter() - start) / truth_runs if truth_runs else None)
     entries = list(rules) + [Entry(m.name, STEP, {"select": STEP.label}, group="methods") for m in run]
-    lw = [list(r) + [_log(w[m.name]["weights"]) for m in run] for r, w in zip(rule_log_weights, weighed)]
-    ws = [list(r) + [w[m.name]["weights"] for m in run] for r, w in zip(rule_weights, weighed)]
-    tr = None if trusts is None else [list(t) + [None] * len(run) for t in trusts]
-    out = score_weights(jobs, entries, lw, ws, track, robot, eval_runs, truth, trusts=tr)
+    lw = [list(r) + [_log(w[m.name]["weights"]) for m in run] for r, w in zip(learned.log_weights, weighed)]
+    ws = [list(r) + [w[m.name]["weights"] for m in run] for r, w in zip(learned.weights, weighed)]
+    tr = None if learned.trusts is None else [list(t) + [None] * len(run) for t in learned.trusts]
+    out = score_weights(jobs, entries, Learned(lw, ws, tr), scoring, truth)
     for seed, w in zip(out, weighed):
         got = seed.setdefault("methods", {})
         for m in methods:
