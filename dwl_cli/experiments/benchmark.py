@@ -1,34 +1,5 @@
-"""A benchmark whose answer is known: sources of measured reliability, and how well each
-weight rule learns to rank them from practice alone.
-
-Scenarios (:data:`SCENARIOS`; ``paper`` is the reproduction itself, :mod:`dwl_cli.app.reproduce`):
-
-* ``teachers``   one scripted demonstration by each of several teacher profiles (default
-  :data:`TEACHERS`: expert, novice, sloppy), each its own source: the same amount of data each
-  (one run, store-run namespace, run 0); no advisor.
-* ``corrupted``  ``G``, one demonstration by a good teacher, and ``X``, a copy of it whose turn
-  command omega changes sign on blocks of :data:`CORRUPT_BLOCK` consecutive steps, each block flipped
-  with probability :data:`CORRUPT_FRACTION` (generator ``default_rng([seed, 14])``).  Both have the same
-  support, so selection tells them apart by weight alone.
-* ``regional``   ``X``, the good teacher's demonstration with omega flipped in one region of the state
-  space (where the centre ray meets the left border first), and ``S``, the same demonstration clean but
-  at :data:`SLOW` x its speed: X is better everywhere but in its region.
-* ``complement`` ``A`` and ``B``, copies of it each flipped in a region the other is clean in (right
-  border first / elsewhere): no source is clean, and only a mixture by place completes the track.
-
-Every source's demonstration is a full run (:func:`full_demonstration`): the sources differ in the
-quality of their actions, not in how much of the track they cover.  The regions are regions of the
-observation z (its border-side flag), not stretches of progress: a policy over z cannot tell apart two
-places whose z are alike, so a corruption defined by progress leaks into the places that look like it
-(docs/design.md).
-
-The ground truth is measured, not assumed: each source alone, ``eval_runs`` evaluation runs, ranked by
-success rate first and mean reward second (:func:`ranking`).  Each rule then practises ``practice_runs``
-times from equal weights (no new data; run ``j`` draws from (seed, :data:`BENCHMARK_RUNS`, j)), in its
-own source selection, and its final weights are scored against the ground truth
-(:func:`score_rule`).  Every rule and every condition meets the same demonstrations and the same
-evaluation runs (common random numbers), so that differences come from the rule alone.
-"""
+"""A benchmark whose answer is known: scenarios of sources of measured reliability (:data:`SCENARIOS`,
+``*_sources``), the ground truth each source alone (:func:`ranking`), and each rule's weights scored against it."""
 
 from __future__ import annotations
 
@@ -74,8 +45,7 @@ FLAG_LEFT, FLAG_RIGHT = 1.0, 0.0
 # ---------------------------------------------------------------- scenarios
 def full_demonstration(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int,
                        who: str = "teacher") -> Episode:
-    """The first of runs 0..FULL_RUN_TRIES-1 of ``profile`` on ``seed`` that completes the track (an Episode), so that
-    every source covers the whole track; a :class:`BadValue` about ``who`` if none does."""
+    """The first run of ``profile`` on ``seed`` that completes the track (else a :class:`BadValue` about ``who``)."""
     for start in range(0, FULL_RUN_TRIES, 10):
         for demo in demonstrate_scripted(profile, track, robot, seed, range(start, start + 10)):
             if demo.episode.outcome == "success":
@@ -85,7 +55,7 @@ def full_demonstration(profile: TeacherProfile, track: Track, robot: RobotConfig
 
 
 def teachers_sources(profiles: Mapping[str, TeacherProfile], track: Track, robot: RobotConfig, seed: int) -> Points:
-    """``{name: (obs (n, 5), act (n, 2))}``: one full-run scripted demonstration per profile (:func:`full_demonstration`)."""
+    """``{name: (obs (n, 5), act (n, 2))}``: one full demonstration per profile."""
     if len(profiles) < 2:
         raise BadValue("teachers", f"the teachers scenario compares at least 2 teacher profiles, got {len(profiles)}.")
     out = {}
@@ -104,23 +74,21 @@ def corrupt_turns(act: np.ndarray, rng: np.random.Generator, fraction: float = C
 
 
 def flip_turns(act: np.ndarray, where: np.ndarray) -> np.ndarray:
-    """act (n, 2) with omega's sign flipped at the steps ``where`` (n,) bool."""
+    """act (n, 2) with omega's sign flipped where ``where`` (n,) bool."""
     out = np.array(act, dtype=float)
     out[where, 1] = -out[where, 1]
     return out
 
 
 def corrupted_sources(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int) -> Points:
-    """``{"G": a full demonstration, "X": its corrupted copy}`` (:func:`corrupt_turns`, generator [seed, 14])."""
+    """``{"G": a full demonstration, "X": its corrupted copy}`` (generator [seed, CORRUPT_STREAM])."""
     ep = full_demonstration(profile, track, robot, seed, "good teacher")
     act, _ = corrupt_turns(ep.act, np.random.default_rng([seed, CORRUPT_STREAM]))
     return {"G": (ep.obs, ep.act), "X": (ep.obs.copy(), act)}
 
 
 def regional_sources(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int) -> Points:
-    """``{"X": a full demonstration with omega flipped wherever the centre ray meets the left border first,
-    "S": the same demonstration, clean, at SLOW x its target speed}``: X is good everywhere but one region of the
-    state space (flag 1), S is clean but slower.  Both have the same observations."""
+    """``{"X": omega flipped where the border flag is left, "S": clean at SLOW x the speed}``."""
     ep = full_demonstration(profile, track, robot, seed, "good teacher")
     slow = np.array(ep.act, dtype=float)
     slow[:, 0] *= SLOW
@@ -128,8 +96,7 @@ def regional_sources(profile: TeacherProfile, track: Track, robot: RobotConfig, 
 
 
 def complement_sources(profile: TeacherProfile, track: Track, robot: RobotConfig, seed: int) -> Points:
-    """``{"A": omega flipped where the centre ray meets the right border first, "B": flipped everywhere else}``, both
-    copies of one full demonstration: each is corrupted in a region the other is clean in, and neither is clean."""
+    """``{"A": omega flipped where the border flag is right, "B": flipped elsewhere}``."""
     ep = full_demonstration(profile, track, robot, seed, "good teacher")
     right = ep.obs[:, 4] == FLAG_RIGHT
     return {"A": (ep.obs, flip_turns(ep.act, right)), "B": (ep.obs.copy(), flip_turns(ep.act, ~right))}
@@ -137,16 +104,12 @@ def complement_sources(profile: TeacherProfile, track: Track, robot: RobotConfig
 
 # ---------------------------------------------------------------- ground truth and scores
 def ranking(single: Mapping[str, Mapping[str, float]]) -> list[str]:
-    """Source names best first: by success rate, then mean reward (``single[name]`` has both)."""
+    """Source names best first: by success rate, then mean reward."""
     return sorted(single, key=lambda n: (-single[n]["success_rate"], -single[n]["reward"]))
 
 
 def rank_correlation(weights: Sequence[float], order: Sequence[int]) -> float:
-    """Spearman's rho of the weights (m,) with the ground truth, ``order[i]`` = source i's place (0 best).
-
-    For two sources it is +1 if the better source has the larger weight, -1 if the smaller, 0 on a tie;
-    an undefined rho (all weights equal) is 0.
-    """
+    """Spearman's rho of ``weights`` (m,) with the places ``order`` (0 best); for two sources, the sign; 0 if undefined."""
     w, quality = np.asarray(weights, dtype=float), -np.asarray(order, dtype=float)
     if len(w) == 2:
         return float(np.sign((w[0] - w[1]) * (quality[0] - quality[1])))
@@ -159,12 +122,8 @@ def rank_correlation(weights: Sequence[float], order: Sequence[int]) -> float:
 def score_rule(names: Sequence[str], weights: Sequence[float], single: Mapping[str, Mapping[str, float]],
                learned: Mapping[str, float], equal: Mapping[str, float], learned_step: Mapping[str, float] | None = None,
                equal_step: Mapping[str, float] | None = None) -> dict:
-    """One seed's scores of a rule's final ``weights`` (m,) over ``names``.
-
-    ``single``: each source alone (success_rate, reward); ``learned`` / ``equal``: the learned and the
-    equal weights executed in the rule's own selection; ``*_step``: the same under per-step selection.
-    Worst lowest / best highest need the source's weight to be the lowest / highest alone (a tie is neither).
-    """
+    """One seed's scores of a rule's final ``weights`` (m,) over ``names`` against ``single`` (each source
+    alone), ``learned`` / ``equal`` (in the rule's selection) and ``*_step`` (per step)."""
     best_first = ranking(single)
     order = [best_first.index(n) for n in names]
     w = np.asarray(weights, dtype=float)
@@ -183,19 +142,12 @@ def score_rule(names: Sequence[str], weights: Sequence[float], single: Mapping[s
 
 
 def _alone_at(w: np.ndarray, i: int, extreme) -> bool:
-    """Whether w[i] is the ``extreme`` (np.min or np.max) of the weights w (m,) and no other weight ties it
-    (a method that gives two sources weight 0 has not put either lowest)."""
+    """Whether w[i] is the ``extreme`` (np.min or np.max) of w and no other weight ties it."""
     return bool(w[i] == extreme(w) and np.sum(w == w[i]) == 1)
 
 
 def rule_statistics(per_seed: Sequence[dict], m: int) -> dict:
-    """A rule's scores over seeds (``per_seed``: :func:`score_rule` dicts), with the chance levels of m sources.
-
-    Learned minus equal is paired over seeds (95% t interval, sign test): in the rule's own selection
-    (``d_reward``, ``d_success``), per step (``d_reward_step``), and the learned weights in the rule's
-    own selection against equal weights per step, the paper's policy (``d_reward_vs_step_equal``).
-    The rank correlation and the gap are described by their mean and 95% interval.
-    """
+    """A rule's :func:`score_rule` dicts over seeds (m sources): learned - equal paired over seeds, rho and gap described."""
     n = len(per_seed)
     get = lambda k: [float(s[k]) for s in per_seed]  # noqa: E731
     out = {"n_seeds": n, "sources": m, "rho": describe(get("rho"), -1.0, 1.0),
@@ -240,7 +192,7 @@ class ScenarioJob:
 
 @dataclass(frozen=True)
 class Scoring:
-    """Where weights are tested: on ``track`` by ``robot``, evaluation runs 0..eval_runs-1 of each job's seed."""
+    """Where weights are tested: ``track``, ``robot``, and each job's evaluation runs 0..eval_runs-1."""
 
     track: Track
     robot: RobotConfig
@@ -249,8 +201,7 @@ class Scoring:
 
 @dataclass(frozen=True)
 class Learned:
-    """Weights to score, per job k and entry b: ``log_weights[k][b]`` (m,) as executed, ``weights[k][b]`` (m,)
-    summing to 1, and ``trusts[k][b]`` the state-dependent trust executed with them (None: none)."""
+    """Per job k and entry b: ``log_weights[k][b]`` (m,) as executed, ``weights[k][b]`` (m,) summing to 1, trusts."""
 
     log_weights: Sequence[Sequence[np.ndarray]]
     weights: Sequence[Sequence[Sequence[float]]]
@@ -259,9 +210,7 @@ class Learned:
 
 def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig,
                    runs: int, progress: Progress | None = None) -> list[list[dict]]:
-    """Per job, per update: ``runs`` practice executions from equal weights (no new data) in the update's
-    selection.  Run ``j`` of every (job, update) steps in one batch.  Each entry has the final
-    normalized weights (m,) and the runs' rewards, outcomes and drivers.  ``progress(done, runs)``."""
+    """Per job, per update: ``runs`` practice runs from equal weights (no new data), run j of all in one batch."""
     policies = [KernelPolicy(job.config, job.points) for job in jobs]
     state = [[np.zeros(len(job.points)) for _ in updates] for job in jobs]
     history: list[list[list]] = [[[] for _ in updates] for _ in jobs]
@@ -287,7 +236,7 @@ def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track
 
 
 def condition_means(result: dict) -> dict[str, float]:
-    """An evaluated condition's success rate and mean reward (what the ground truth and the scores use)."""
+    """An evaluated condition's success rate and mean reward."""
     return {"success_rate": float(result["success_rate"]),
             "reward": float(np.mean([r["reward"] for r in result["per_run"]]))}
 
@@ -298,10 +247,7 @@ name, or None) and ``equal`` (by hold: equal weights), as :func:`evaluate_weight
 
 
 def known_truth(evaluation: dict, names: Sequence[str], seed: int, eval_runs: int) -> Known | None:
-    """What an evaluation record of Fig. 5's conditions (`dwl evaluate --conditions paper`: each source alone and
-    all with equal weights, in the record's ``select``) has measured of the ground truth of the same store's
-    sources ``names``, when it ran ``seed``'s evaluation runs 0..eval_runs-1: the same runs, so the same numbers.
-    Each source alone only if it ran per step (the ground truth's selection); None if nothing is the same."""
+    """What a Fig. 5 record measured of the ground truth of ``names`` on runs 0..eval_runs-1 (:data:`Known`), else None."""
     conds = evaluation.get("conditions", [])
     if evaluation.get("seed") != seed or evaluation.get("runs") != eval_runs or not conds or any(
             [r["run"] for r in c["per_run"]] != list(range(eval_runs)) for c in conds):
@@ -318,12 +264,8 @@ def known_truth(evaluation: dict, names: Sequence[str], seed: int, eval_runs: in
 def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.ndarray]], selections: Sequence[SourceSelection],
                      scoring: Scoring, known: Sequence[Known | None] | None = None, progress: Progress | None = None,
                      trusts: Sequence[Sequence[object]] | None = None) -> tuple[list[dict], list[list[dict]]]:
-    """(ground truth per job, condition means per job and entry), in one batch on the evaluation runs.
-
-    The ground truth is each source alone and equal weights per holding of ``selections``, less what
-    ``known[k]`` has measured already.  ``learned[k][b]`` (m,) are log-weights executed in ``selections[b]``
-    (deployed: no exploration, its ``greedy`` kept) with the trust ``trusts[k][b]`` (or None).
-    """
+    """(ground truth per job, means per job and entry) in one batch: each source alone and equal weights per
+    holding (less ``known[k]``), and log-weights ``learned[k][b]`` (m,) deployed in ``selections[b]``."""
     holds = sorted({s.hold for s in selections} | {1})
     ev_jobs: list[EvaluationJob] = []
     keys: list[tuple] = []
@@ -363,9 +305,7 @@ def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.
 
 @dataclass(frozen=True)
 class Entry:
-    """What :func:`score_weights` scores: a ``name``, the ``selection`` its weights are deployed in, what the
-    tables say of it (``meta``), and the ``group`` of each seed's results it goes to ("rules": a DWL rule,
-    "methods": a weighting method, :mod:`dwl_cli.experiments.comparison`)."""
+    """What :func:`score_weights` scores: ``name``, deployed ``selection``, table ``meta``, ``group`` (rules or methods)."""
 
     name: str
     selection: SourceSelection
@@ -374,18 +314,12 @@ class Entry:
 
 
 def rule_entry(u: Update) -> Entry:
-    """A rule's :class:`Entry`: its own selection, and its select, gamma and eta for the tables."""
     return Entry(u.rule, u.selection, {"select": u.selection.label, "gamma": u.selection.gamma, "eta": u.eta})
 
 
 def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig, *,
               practice_runs: int = 23, eval_runs: int = 10, progress: Progress | None = None) -> list[dict]:
-    """Per job (seed): its ground truth and, per update rule, the practised weights and their scores.
-
-    Each rule's learned weights are evaluated in the rule's own selection (deployed, gamma 0) and
-    per step (Eq. 6, the paper's policy), each against equal weights in the same selection.
-    ``progress``: the practice, then the evaluation, in proportion to their executions.
-    """
+    """Per job (seed): the ground truth and each rule's practised weights' scores (:func:`score_weights`)."""
     m = max((len(job.points) for job in jobs), default=1)
     practising, scoring = stages(progress, [practice_runs * len(updates),
                                             eval_runs * (m + 2 + 2 * len(updates))])  # executions per job
@@ -395,14 +329,12 @@ def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Tra
 
 
 def practised_weights(practised: Sequence[Sequence[dict]]) -> Learned:
-    """The final weights and trusts per job and rule of :func:`practise_rules`' results."""
     return Learned([[np.asarray(p["log_weights"]) for p in row] for row in practised],
                    [[p["final_weights"] for p in row] for row in practised],
                    [[p.get("trust") for p in row] for row in practised])
 
 
 def with_practice(out: list[dict], updates: Sequence[Update], practised: Sequence[Sequence[dict]]) -> list[dict]:
-    """:func:`score_weights`' per-seed results with each rule's practice runs (rewards, successes, drivers)."""
     for seed, prac in zip(out, practised):
         for u, p in zip(updates, prac):
             seed["rules"][u.rule].update(practice_rewards=p["rewards"], practice_successes=p["successes"],
@@ -412,9 +344,8 @@ def with_practice(out: list[dict], updates: Sequence[Update], practised: Sequenc
 
 def score_weights(jobs: Sequence[ScenarioJob], entries: Sequence[Entry | Update], learned: Learned, scoring: Scoring,
                   known: Sequence[Known | None] | None = None, progress: Progress | None = None) -> list[dict]:
-    """Per job (seed): its ground truth and, per entry (an :class:`Entry` or an update rule), :func:`score_rule`
-    of its ``learned`` weights in the entry's selection, sampled and greedy, and per step if it holds a
-    source; each under the entry's group ("rules" or "methods")."""
+    """Per job (seed): its ground truth and, per entry (an :class:`Entry` or a rule), :func:`score_rule` of
+    its ``learned`` weights in its selection, sampled and greedy, and per step where it holds a source."""
     entries = [e if isinstance(e, Entry) else rule_entry(e) for e in entries]
     n = len(entries)
     selections = [e.selection for e in entries]

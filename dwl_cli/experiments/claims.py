@@ -1,23 +1,10 @@
-"""The paper's four claims (Section V) tested on one seed and across seeds, with the statistics of :mod:`dwl_cli.experiments.stats`.
+"""The paper's four claims (Section V), tested on one seed (paired over its shared test runs) and across seeds.
 
-* (a) the sources are unequally reliable: best vs worst single source by reward, a paired t test
-  (Bonferroni over the m(m-1)/2 pairs, so the chance of a false alarm is at most 5% although the pair
-  is chosen by the data) and a sign test;
-* (b) learned weights beat equal weights: learned - equal in reward, mean speed, distance and success,
-  its 95% interval, paired t and sign test; held if the reward interval lies above 0;
-* (c) learned weights perform close to the best single source: the best is the one with the highest
-  success rate, then reward, among those that complete at least once (a source with no success is never
-  "best"; if none completes the comparison is with the best by reward and flagged); held if the 95%
-  interval of learned - best in reward lies above -5% of the best's reward (non-inferiority);
-* (d) relearned weights rank the sources consistently: the agreement (share of repeats with the most
-  common ranking) against its exact chance level for m sources and R repeats, and the spread of the
-  weights (adjacent ranks separated by more than twice their standard error); held if the agreement
-  beats chance (p < 0.05) and every adjacent pair is separated.
-
-Within one seed the units are the test runs: run i of every evaluation condition draws from
-(seed, EVALUATION_RUNS, i) (:mod:`dwl_cli.experiments.evaluation`), so the conditions share their runs' noise
-and compare paired over runs.  Across seeds the units are the seeds (per-seed means), paired over seeds.
-"""
+(a) best vs worst single source by reward (paired t, Bonferroni over the m(m-1)/2 pairs; sign test);
+(b) learned - equal weights: held if the reward interval lies above 0;
+(c) learned - best single source (the most successful, then by reward): held if the reward interval lies above
+-MARGIN x the best's reward; (d) the relearned ranking's agreement beats its chance level (p < 0.05) and
+every adjacent pair of weights is separated."""
 
 from __future__ import annotations
 
@@ -53,7 +40,7 @@ TEXT = {
 
 # ---------------------------------------------------------------- per-run values
 def per_run(cond: dict, key: str) -> np.ndarray:
-    """A condition's values of ``key`` (a :data:`MEASURES` name) in run order: (n,) float64 (success as 0 / 1)."""
+    """A condition's values of ``key`` (a :data:`MEASURES` name) in run order: (n,) float64."""
     runs = sorted(cond["per_run"], key=lambda r: r["run"])
     if key == "success":
         return np.array([r["outcome"] == "success" for r in runs], dtype=float)
@@ -65,7 +52,7 @@ def mean_of(cond: dict, key: str) -> float:
 
 
 def bounds(length: float = math.inf, v_max: float = math.inf) -> dict[str, float]:
-    """The upper bound of each measure (all are >= 0): reward and success 1, distance the track's length, speed v_max."""
+    """Each measure's upper bound: 1, the track's ``length`` (m) or ``v_max`` (m/s)."""
     return {"reward": 1.0, "success": 1.0, "distance": float(length), "mean_speed": float(v_max)}
 
 
@@ -77,8 +64,7 @@ def _pair_runs(a: dict, b: dict, key: str, bound: dict[str, float]):
 
 
 def best_single(single: Sequence[dict]) -> tuple[dict, bool]:
-    """The best single source: highest success rate, then mean reward, among sources that complete at least
-    once; if none completes, the best by reward and True (flagged)."""
+    """The best single source among those that complete at least once, and whether none does (then by reward)."""
     completing = [c for c in single if c["success_rate"] > 0]
     if completing:
         return max(completing, key=lambda c: (c["success_rate"], mean_of(c, "reward"))), False
@@ -109,9 +95,8 @@ def _bonferroni(p: float | None, pairs: int) -> float | None:
 
 # ---------------------------------------------------------------- one seed
 def claims(evaluation: dict, relearn: dict, length: float, v_max: float = math.inf) -> list[dict]:
-    """The four claims on one seed's evaluation and relearn records: claim, text, held, numbers (a line) and
-    stats (machine-readable, paired over the shared test runs).  ``length`` (m) and ``v_max`` (m/s) bound
-    the intervals of distance and speed differences."""
+    """The four claims on one seed's evaluation and relearn records: claim, text, held, numbers, stats
+    (``length`` m and ``v_max`` m/s bound the intervals)."""
     conds = {c["name"]: c for c in evaluation["conditions"]}
     single = [c for c in evaluation["conditions"] if len(c["sources"]) == 1]
     eq, le = conds["all-equal"], conds["all-learned"]
@@ -187,8 +172,7 @@ def _claim_d(relearn: dict) -> dict:
 
 # ---------------------------------------------------------------- across seeds
 def across_seeds(results: Sequence[dict]) -> dict:
-    """The four claims across seeds (units: seeds), from per-seed results with "seed", "evaluation",
-    "relearn" and "claims".  Per claim: text, held (None with one seed), held_per_seed and the statistics."""
+    """The four claims over per-seed results (units: seeds): text, held (None with one seed), held_per_seed, stats."""
     seeds = [r["seed"] for r in results]
     evs = [{c["name"]: c for c in r["evaluation"]["conditions"]} for r in results]
     b = bounds(min(r.get("track_length", math.inf) for r in results), min(r.get("v_max", math.inf) for r in results))

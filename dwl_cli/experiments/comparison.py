@@ -1,21 +1,9 @@
-"""The weighting methods of the literature beside the DWL rules, on the benchmark whose answer is known
-(issue 19; the methods: :mod:`dwl_cli.experiments.weighing`, the benchmark: :mod:`dwl_cli.experiments.benchmark`).
+"""The weighting methods (:mod:`dwl_cli.experiments.weighing`) scored beside the DWL rules on the benchmark.
 
-For each seed, every method weighs the same sources the rules practise with (the same demonstrations),
-and its weights are executed per step (Eq. 6: the methods set static weights for DWL's selection) on the
-same test runs as the rules' and the ground truth's, and scored by the same
-:func:`~dwl_cli.experiments.benchmark.score_rule` (common random numbers).  The ground truth is measured first,
-since ``best-single`` (the oracle) reads it; the methods that need executions of their own measure
-them on the weighing namespace (:mod:`dwl_cli.experiments.weighing.values`), with as many runs per subset as
-the test has per condition.
-
-**Cost.**  ``evaluation_runs``: the executions a method spends on its own estimates (an oracle's are
-the test runs themselves); ``practice_runs``: a rule's executions while it learns (online, the robot's
-own practice: DWL needs no separate evaluation).  ``seconds``: a method's own arithmetic, timed, plus its
-evaluation runs at the mean time per run of the batch they stepped in (the runs of every seed and
-method step together, so a run's time is the batch's share); the one number here that differs between
-machines, batchings and shards.
-"""
+Each method weighs the rules' sources; its weights run per step on the same test runs and are scored by
+:func:`~dwl_cli.experiments.benchmark.score_rule`.  Cost: ``evaluation_runs`` a method spends on its own
+estimates, ``practice_runs`` a rule's while it learns, ``seconds`` its arithmetic plus its runs at the
+batch's mean time per run."""
 
 from __future__ import annotations
 
@@ -45,7 +33,7 @@ from dwl_cli.experiments.weighing.values import (
 
 
 def skipped_reason(method: Method, names: Sequence[str], trusted: str | None, force: bool) -> str | None:
-    """Why ``method`` cannot weigh the sources ``names`` (None: it can): no trusted source, or too many sources."""
+    """Why ``method`` cannot weigh ``names`` (None: it can)."""
     if method.needs.trusted and trusted is None:
         return "needs a trusted source; this scenario has none"
     if method.max_sources is not None and len(names) > method.max_sources and not force:
@@ -55,8 +43,7 @@ def skipped_reason(method: Method, names: Sequence[str], trusted: str | None, fo
 
 @dataclass(frozen=True)
 class Weighing:
-    """The weighting methods scored beside the rules and, per job k, the sources' ``data[k]`` they weigh and
-    the ``trusted[k]`` source (or None); ``force`` lets a method past its most sources."""
+    """The methods scored and, per job k, the sources' ``data[k]`` and ``trusted[k]`` source; ``force``: past max_sources."""
 
     methods: Sequence[Method]
     data: Sequence[Mapping[str, SourceData]]
@@ -66,10 +53,8 @@ class Weighing:
 
 def weigh_jobs(jobs: Sequence[ScenarioJob], weighing: Weighing, singles: Sequence[Mapping[str, Mapping[str, float]]],
                scoring: Scoring, truth_seconds_per_run: float | None = None) -> list[dict[str, dict]]:
-    """Per job, per method: ``weights`` (m,), ``detail``, ``oracle``, ``family``, ``needs`` and ``cost``.
-
-    ``singles[k]``: job k's ground truth, each source alone (the oracle's input); ``truth_seconds_per_run``:
-    its time per run (an oracle's seconds)."""
+    """Per job, per method: ``weights`` (m,), ``detail``, ``oracle``, ``family``, ``needs`` and ``cost``
+    (``singles[k]``: job k's sources alone, the oracle's input)."""
     methods, data, trusted = weighing.methods, weighing.data, weighing.trusted
     track, robot, runs = scoring.track, scoring.robot, scoring.eval_runs
     vjobs = [ValueJob(job.config, job.points, job.seed, subsets_needed(methods, list(job.points))) for job in jobs]
@@ -104,9 +89,8 @@ def weigh_jobs(jobs: Sequence[ScenarioJob], weighing: Weighing, singles: Sequenc
 
 def score_with_methods(jobs: Sequence[ScenarioJob], rules: Sequence[Entry], learned: Learned, weighing: Weighing,
                        scoring: Scoring, *, known: Sequence[Known | None] | None = None) -> list[dict]:
-    """:func:`~dwl_cli.experiments.benchmark.score_weights` of the rules' ``learned`` weights and of each method's:
-    per seed ``rules`` (the same numbers as without methods) and ``methods``, each its scores, weights, detail
-    and cost, or ``{"skipped": reason}`` (decided from job 0)."""
+    """:func:`~dwl_cli.experiments.benchmark.score_weights` of the rules' ``learned`` weights and each method's:
+    per seed ``rules`` as without methods, and ``methods`` (or ``{"skipped": reason}``, decided from job 0)."""
     methods, trusted = weighing.methods, weighing.trusted
     names0 = list(jobs[0].points)
     skipped = {m.name: r for m in methods if (r := skipped_reason(m, names0, trusted[0], weighing.force)) is not None}
@@ -131,8 +115,7 @@ def score_with_methods(jobs: Sequence[ScenarioJob], rules: Sequence[Entry], lear
 
 
 def _truth_runs(jobs: Sequence[ScenarioJob], selections: Sequence[SourceSelection], known: Sequence[Known | None] | None) -> int:
-    """The conditions :func:`~dwl_cli.experiments.benchmark.evaluate_weights` executes for the ground truth: each
-    source alone and equal weights per holding, less what ``known`` has measured already."""
+    """The ground truth's conditions :func:`~dwl_cli.experiments.benchmark.evaluate_weights` executes."""
     holds = {s.hold for s in selections} | {1}
     n = 0
     for k, job in enumerate(jobs):
@@ -142,7 +125,7 @@ def _truth_runs(jobs: Sequence[ScenarioJob], selections: Sequence[SourceSelectio
 
 
 def _log(weights: Sequence[float]) -> np.ndarray:
-    """Log-weights of weights (m,): -inf for a weight of 0 (that source is never selected)."""
+    """Log-weights (m,) of weights: -inf for 0."""
     w = np.asarray(weights, dtype=float)
     with np.errstate(divide="ignore"):
         return np.log(w)

@@ -1,10 +1,4 @@
-"""Statistics a reviewer accepts (pure functions): paired comparisons with 95% t intervals and sign tests,
-the chance level of a ranking's agreement, intervals kept inside a quantity's bounds, error bars.
-
-The paper's claims built from these live in :mod:`dwl_cli.experiments.claims`.  Every interval is a two-sided
-95% interval and every p value two-sided.  Results are plain floats (or None where a statistic does not
-exist, e.g. the interval of one value), so that they go into summary.json as they are.
-"""
+"""Statistics of the claims and tables (two-sided 95% intervals and p values; plain floats, None where undefined)."""
 
 from __future__ import annotations
 
@@ -24,20 +18,18 @@ TIE = 1e-12  # a difference within this of 0 is a tie
 
 
 def t975(df: int) -> float:
-    """The 97.5% point of Student's t with ``df`` degrees of freedom."""
     return float(stats.t.ppf(0.975, df))
 
 
 def sign_test(wins: int, losses: int) -> float:
-    """Two-sided exact sign test of ``wins`` against ``losses`` (ties left out): binomial(n, 1/2) p value."""
+    """Two-sided exact sign test p of ``wins`` against ``losses`` (ties left out)."""
     n = wins + losses
     return float(stats.binomtest(wins, n, 0.5).pvalue) if n else 1.0
 
 
 @dataclass(frozen=True)
 class PairedComparison:
-    """a - b over paired units (seeds, or runs that share their noise): n, mean difference, its 95% t
-    interval, paired-t p, sign-test p and wins / ties / losses of a.  ci_low / ci_high / t_p are None for n < 2."""
+    """a - b over paired units: mean, 95% t interval, t and sign-test p, wins / ties / losses (None for n < 2)."""
 
     n: int
     mean: float
@@ -54,12 +46,7 @@ class PairedComparison:
 
 
 def paired(a: Sequence[float], b: Sequence[float], bound: float = math.inf) -> PairedComparison:
-    """Paired comparison of ``a`` and ``b`` ((n,) each, one value per unit): t interval, t test and sign test of a - b.
-
-    A difference within :data:`TIE` of 0 is a tie (left out of the sign test).  With all differences
-    equal the interval is the point and the t test's p is 1 if they are 0, else 0.  The interval is kept
-    inside [-bound, bound] (a difference of two values in [0, bound] lies there).
-    """
+    """Paired comparison of ``a`` and ``b`` ((n,) each): a - b, ties within :data:`TIE`, interval inside [-bound, bound]."""
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
     if d.shape != np.shape(b) or d.ndim != 1 or not d.size:
         raise BadValue("paired", f"expected two equally long, non-empty lists of numbers, got {np.shape(a)} and {np.shape(b)}.")
@@ -79,7 +66,7 @@ def paired(a: Sequence[float], b: Sequence[float], bound: float = math.inf) -> P
 
 
 def mean_ci(x: Sequence[float]) -> tuple[float, float]:
-    """Mean and the half-width of its 95% t confidence interval (0 for one value)."""
+    """Mean and the half-width of its 95% t interval (0 for one value or equal values)."""
     a = np.asarray(x, dtype=float)
     if a.size < 2 or a.min() == a.max():  # (equal values: exactly 0, not the rounding of their mean)
         return float(a.mean()), 0.0
@@ -87,7 +74,7 @@ def mean_ci(x: Sequence[float]) -> tuple[float, float]:
 
 
 def describe(x: Sequence[float], low: float = -math.inf, high: float = math.inf) -> dict:
-    """n, mean, std and the 95% t interval of the mean of ``x`` kept inside [low, high] (None for one value)."""
+    """n, mean, std and the mean's 95% t interval inside [low, high] (None for one value)."""
     a = np.asarray(x, dtype=float)
     m, h = mean_ci(a)
     sd = float(a.std(ddof=1)) if a.size > 1 and a.min() != a.max() else 0.0
@@ -96,14 +83,12 @@ def describe(x: Sequence[float], low: float = -math.inf, high: float = math.inf)
 
 
 def constant(d: Mapping) -> bool:
-    """Whether a :func:`describe` or :func:`paired` dict is of two or more values that are all the same (its
-    interval has zero width: no interval is printed for it, only the count)."""
+    """Whether a :func:`describe` / :func:`paired` dict is of two or more equal values."""
     return d.get("ci_low") is not None and d["ci_low"] == d["ci_high"] and d.get("n", 2) > 1
 
 
 def with_interval(d: Mapping, digits: int = 3, signed: bool = False) -> str:
-    """'mean [lo, hi]' of a :func:`describe` or :func:`paired` dict; the mean alone for one value, and
-    'mean (all n equal)' where the values are constant (:func:`constant`)."""
+    """'mean [lo, hi]' of a :func:`describe` / :func:`paired` dict (the mean alone for one value)."""
     def f(x: float) -> str:
         return f"{x:+.{digits}f}" if signed else f"{x:.{digits}f}"
     if d.get("ci_low") is None:
@@ -114,14 +99,12 @@ def with_interval(d: Mapping, digits: int = 3, signed: bool = False) -> str:
 
 
 def bounded_interval(mean: float, half: float, low: float, high: float) -> tuple[float, float]:
-    """The interval mean ± half clipped to a quantity's bounds [low, high]; it always contains the mean
-    (a mean a rounding past its bound, e.g. a distance 1e-9 m over a track length computed another
-    way, keeps a bar of length 0 on that side, never a negative one)."""
+    """mean ± half clipped to [low, high], always containing the mean."""
     return min(mean, max(low, mean - half)), max(mean, min(high, mean + half))
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score 95% interval of a success rate ``successes`` / ``n`` (inside [0, 1] by construction)."""
+    """Wilson score 95% interval of ``successes`` / ``n``."""
     if n == 0:
         return 0.0, 1.0
     p = successes / n
@@ -133,8 +116,7 @@ def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def count_text(k: int, n: int) -> str:
-    """'k/n [lo, hi]': a count over ``n`` seeds (or runs) with the Wilson 95% interval of its rate, with as many
-    decimals (2 or more) as it takes for the interval not to print as a point."""
+    """'k/n [lo, hi]' with the Wilson interval, with enough decimals that it is not a point."""
     lo, hi = wilson(k, n)
     digits = 2
     while digits < 6 and f"{lo:.{digits}f}" == f"{hi:.{digits}f}":
@@ -144,7 +126,7 @@ def count_text(k: int, n: int) -> str:
 
 # ---------------------------------------------------------------- error bars of the figures
 ERROR_BARS = ("std", "ci", "var")
-"""``--error-bars``: one standard deviation (default), the 95% t interval of the mean, or the variance (the paper's)."""
+"""``--error-bars``: one standard deviation, the mean's 95% t interval, or the variance (the paper's)."""
 
 ERROR_BAR_LABELS = {"std": "mean ± 1 standard deviation", "ci": "mean with its 95% confidence interval",
                     "var": "mean ± variance (the paper's bars)"}
@@ -152,10 +134,7 @@ ERROR_BAR_LABELS = {"std": "mean ± 1 standard deviation", "ci": "mean with its 
 
 def error_bar(mean: float, std: float, n: int, kind: str, low: float = -math.inf,
               high: float = math.inf) -> tuple[float, float]:
-    """The ends of an error bar of ``kind`` (:data:`ERROR_BARS`) around ``mean``, inside [low, high].
-
-    ``std`` is the sample standard deviation of the ``n`` values the mean is of.
-    """
+    """The ends of an error bar of ``kind`` (:data:`ERROR_BARS`) around ``mean``, ``std`` of ``n`` values, inside [low, high]."""
     if kind not in ERROR_BARS:
         raise BadValue("error_bars", f"expected one of {', '.join(ERROR_BARS)}, got '{kind}'.")
     half = {"std": std, "var": std * std, "ci": t975(n - 1) * std / math.sqrt(n) if n > 1 else 0.0}[kind]
@@ -164,8 +143,7 @@ def error_bar(mean: float, std: float, n: int, kind: str, low: float = -math.inf
 
 # ---------------------------------------------------------------- rankings
 def _p_max_at_most(k: int, r: int, c: int) -> Fraction:
-    """P(the largest count <= c) when ``r`` draws fall uniformly into ``k`` cells:
-    r! / k^r [x^r] (sum_{j<=c} x^j / j!)^k, exactly."""
+    """P(largest count <= c) for ``r`` uniform draws into ``k`` cells, exactly: r! / k^r [x^r] (sum_{j<=c} x^j / j!)^k."""
     if c >= r:
         return Fraction(1)
     base = [Fraction(1, math.factorial(j)) for j in range(c + 1)]
@@ -197,12 +175,7 @@ def _check_ranking(m: int, repeats: int) -> None:
 
 @lru_cache(maxsize=256)
 def ranking_chance_level(m: int, repeats: int) -> float:
-    """The ranking agreement (share of ``repeats`` that give the most common ranking) expected when each
-    repeat ranks ``m`` sources by an independent uniform draw from the m! orders: E[max count] / repeats.
-
-    Exact: E[max] = sum_{c=0}^{R-1} (1 - P(max <= c)) (see :func:`_p_max_at_most`).  It lies in
-    [1/m!, 1] (at least one repeat agrees with itself).  m = 2, R = 10: 0.623046875; m = 3, R = 10: 0.3445.
-    """
+    """E[max count] / ``repeats`` of uniform random rankings of ``m`` sources, exact: in [1/m!, 1]."""
     _check_ranking(m, repeats)
     k = math.factorial(m)
     if k == 1:
@@ -213,8 +186,7 @@ def ranking_chance_level(m: int, repeats: int) -> float:
 
 @lru_cache(maxsize=1024)
 def ranking_agreement_p(m: int, repeats: int, count: int) -> float:
-    """P(the most common of ``repeats`` uniform rankings of ``m`` sources occurs ``count`` times or more):
-    the exact p value of an observed agreement against chance (1 for one source)."""
+    """Exact p that the most common of ``repeats`` uniform rankings of ``m`` sources occurs ``count`` times or more."""
     _check_ranking(m, repeats)
     k = math.factorial(m)
     if k == 1 or count <= 1:
@@ -223,13 +195,8 @@ def ranking_agreement_p(m: int, repeats: int, count: int) -> float:
 
 
 def weight_spread(final_weights: Sequence[Sequence[float]], names: Sequence[str]) -> dict:
-    """How far apart the relearned weights are: ``final_weights`` (R, m), one row of weights per repeat.
-
-    The mean weights' range, and for each pair of adjacent ranks (by mean weight) their difference and its
-    standard error over the repeats (paired: both weights come from the same repeat); a pair is separated if
-    the difference is more than twice its standard error (about a 95% interval that excludes 0).  A ranking
-    whose adjacent weights are not separated is not a ranking.
-    """
+    """Relearned weights (R, m): the means' range, and per adjacent pair its paired difference, standard
+    error and whether it exceeds twice that."""
     w = np.asarray(final_weights, dtype=float)
     mean = w.mean(axis=0)
     order = np.argsort(-mean, kind="stable")
@@ -245,9 +212,7 @@ def weight_spread(final_weights: Sequence[Sequence[float]], names: Sequence[str]
 
 
 def tost(a: Sequence[float], b: Sequence[float], margin: float) -> float:
-    """p of the paired two one-sided tests (Schuirmann 1987) that a - b lies within (-margin, +margin):
-    the larger of the two one-sided t tests' p.  Below 0.05 the two are equivalent at that margin; a
-    failure to reject a difference is not evidence of none.  n < 2: 1.0."""
+    """p of the paired two one-sided tests that a - b lies within (-margin, margin) (1.0 for n < 2)."""
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
     n = len(d)
     if n < 2:

@@ -1,32 +1,7 @@
-"""``dwbc``: weights from a discriminator between a trusted source and the rest -- DWBC (Xu, Zhan, Yin &
-Qin, "Discriminator-Weighted Offline Imitation Learning from Suboptimal Demonstrations", ICML 2022),
-with a plain logistic-regression discriminator (numpy and scipy; no deep learning).
+"""``dwbc``: weights from a discriminator between a trusted source and the rest (DWBC, Xu et al., ICML 2022).
 
-DWBC has a small expert set D_e and a larger set D_o of unknown quality.  A discriminator d(s, a, log pi(a|s))
-is trained to tell D_e from D_o, and the policy's behaviour-cloning loss weights each sample by d
-(the authors' code, github.com/ryanxhr/DWBC, ``algos/DWBC.py``; equal batches from D_e and D_o, so each
-term is a mean over its set):
-
-    L_d  = mean_e[-log d] + mean_o[-log(1 - d)]                        (the default, pu_learning off)
-    L_pi = alpha mean_e[-log pi] - mean_e[-log pi (eta / (d (1 - d)) + 1)] + mean_o[-log pi (1 / (1 - d) - 1)]
-
-with d clipped to [0.1, 0.9], a D_o sample's weight set to 0 where d < 0.5, alpha = 10 and eta = 0.5
-(the code's defaults).  So a D_e sample weighs alpha - eta / (d (1 - d)) - 1 and a D_o sample
-d / (1 - d) (0 below d = 0.5).
-
-**Adapted to dwl.**  D_e is the trusted source's points, D_o every other source's.  pi is the trusted
-source's own kernel policy (Eq. 1 over its points; each trusted point predicted leaving itself and its
-near-copies out, :mod:`.kernel`), and log pi(a|z) enters as the squared scaled residual
-||a/s - pi_T(z)||^2 (a Gaussian log-density up to its scale and sign, which the linear discriminator absorbs).
-The discriminator is logistic regression on [S z (5), a/s (2), that residual] (standardised), fitted
-by L-BFGS with an L2 penalty of :data:`L2` on the standardised coefficients (only so that separable data
-has a finite optimum; clipping d makes the outputs the same).  A source's DWL weight is its share of the
-weighted loss (:mod:`dwl_cli.experiments.weighing.base`): the trusted source mean_e[alpha - eta / (d (1 - d)) - 1],
-source i of D_o (1 / n_o) sum_{j in i} d_j / (1 - d_j) [d_j >= 0.5].
-
-Needs: a trusted source (``--trusted``, default the store's only ``teacher``-kind source).  No evaluation
-runs.  It measures how much a source looks like the trusted one; it is only as good as that trust.
-"""
+d: a logistic regression on [S z, a/s, ||a/s - pi_T(z)||^2] clipped to :data:`D_CLIP`; a trusted sample weighs
+alpha - eta / (d (1 - d)) - 1, another d / (1 - d) if d >= 0.5; a source's weight is its share of that loss."""
 
 from __future__ import annotations
 
@@ -42,8 +17,8 @@ L2 = 1e-6
 
 
 def logistic_regression(X: np.ndarray, y: np.ndarray, sample_weight: np.ndarray, l2: float = L2) -> np.ndarray:
-    """theta (d + 1,): the weighted L2-penalised logistic regression of y (n,) in {0, 1} on X (n, d),
-    coefficients of the standardised features then the intercept (:func:`discriminate` applies it)."""
+    """theta (d + 1,): the weighted L2-penalised logistic regression of y (n,) in {0, 1} on X (n, d)
+    (standardised coefficients, then the intercept)."""
     from scipy.optimize import (
         minimize,  # lazy: start-up time (half a second; every command imports the registry)
     )
@@ -74,21 +49,19 @@ def _standardise(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def discriminate(X: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """d (n,) = sigmoid of the fitted logistic regression ``theta`` on X (n, d) (standardised as it was fitted)."""
+    """d (n,): the sigmoid of ``theta`` on X (n, d), standardised as fitted."""
     Z, _, _ = _standardise(X)
     f = np.hstack([Z, np.ones((len(Z), 1))]) @ theta
     return 0.5 * (1.0 + np.tanh(0.5 * f))
 
 
 def sample_weights(d: np.ndarray, expert: np.ndarray, alpha: float = ALPHA, eta: float = ETA) -> np.ndarray:
-    """DWBC's per-sample loss weights from d (n,) (clipped to :data:`D_CLIP`): alpha - eta / (d (1 - d)) - 1 for
-    a trusted sample (``expert`` True), d / (1 - d) for another with d >= 0.5, else 0."""
+    """DWBC's per-sample loss weights from d (n,), ``expert`` (n,) bool marking the trusted samples."""
     dc = np.clip(np.asarray(d, dtype=float), *D_CLIP)
     return np.where(expert, alpha - eta / (dc * (1.0 - dc)) - 1.0, np.where(dc >= 0.5, dc / (1.0 - dc), 0.0))
 
 
 def dwbc(inp: WeighInput) -> Weighing:
-    """The module docstring's weights: the trusted source's and each other source's share of DWBC's weighted loss."""
     if inp.trusted is None or inp.trusted not in inp.names:
         raise ValueError("dwbc needs a trusted source among the names")
     t = inp.names.index(inp.trusted)

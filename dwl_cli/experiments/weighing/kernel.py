@@ -1,20 +1,6 @@
-"""Leave-one-out kernel sums over every source's points: what ``noise-em`` and ``dwbc`` predict actions by.
-
-For the N points of all sources (stacked in the order of the names), x_j = S z_j (the policy's scaling),
-l_jk = -||x_j - x_k||^2 / (2 h^2) (dwl's log-kernel, Eq. 1, with the store's h), and per source i:
-
-    c_ji       = max_{k in i, k not in N(j)} l_jk                    (-inf: no point of i kept)
-    mass_ji    = sum_{k in i, k not in N(j)} e^(l_jk - c_ji)
-    act_sum_ji = sum_{k in i, k not in N(j)} e^(l_jk - c_ji) a_k / s  (s = (v_max, omega_max))
-
-N(j) are the points left out with j: only of j's own source, by the bandwidth's cross-validation rule
-(:func:`dwl_cli.core.bandwidth.left_out`: the same run, within +-1 step for a single-run source, the
-whole run when the source has several), so that a point is never predicted by itself or its near-copies
-at 30 Hz.  Each source's sums are relative to its own nearest kept point (a log-sum-exp), so that a
-prediction far from a source's data tends to its nearest point's action, as Eq. 1 does, never 0/0.
-A weighted pooled prediction combines them (:meth:`KernelSums.pooled`).  Cost: N x n_i kernel values per
-source, in blocks of about ``_BLOCK_VALUES``.
-"""
+"""Leave-one-out kernel sums, by which ``noise-em`` and ``dwbc`` predict actions: for the N stacked points and
+each source i, over its points k not left out with j (:func:`dwl_cli.core.bandwidth.left_out`), with
+l_jk = -||S z_j - S z_k||^2 / (2 h^2): c_ji = max l_jk, mass_ji = sum e^(l_jk - c_ji), act_sum_ji = sum e^(l_jk - c_ji) a_k / s."""
 
 from __future__ import annotations
 
@@ -33,8 +19,7 @@ _BLOCK_VALUES = 1 << 19  # kernel values computed at a time (4 MiB per temporary
 
 @dataclass(frozen=True)
 class KernelSums:
-    """owner (N,) int64 the source of each point; x (N, 5) scaled observations; act (N, 2) scaled actions a/s;
-    log_top, mass (N, m) and act_sum (N, m, 2) as in the module docstring."""
+    """owner (N,) int64; x (N, 5) and act (N, 2) scaled; log_top, mass (N, m), act_sum (N, m, 2) (module docstring)."""
 
     owner: np.ndarray
     x: np.ndarray
@@ -44,9 +29,8 @@ class KernelSums:
     act_sum: np.ndarray
 
     def pooled(self, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(prediction (N, 2), ok (N,) bool): the leave-one-out Nadaraya-Watson prediction of every point from
-        all sources' kept points, source i's kernels weighted by ``weights[i]`` (>= 0); ok is False where no
-        kept point has weight."""
+        """(prediction (N, 2), ok (N,) bool): each point predicted from every source's kept points, source i's
+        weighted by ``weights[i]``; ok is False where no kept point has weight."""
         w = np.asarray(weights, dtype=float)
         lt = np.where(w[None, :] > 0, self.log_top, -np.inf)
         top = lt.max(axis=1)
@@ -60,7 +44,7 @@ class KernelSums:
         return pred, ok
 
     def of_source(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """(prediction (N, 2), ok (N,)): every point predicted by source i's kept points alone (Eq. 1)."""
+        """(prediction (N, 2), ok (N,)): each point predicted by source i's kept points alone (Eq. 1)."""
         ok = np.isfinite(self.log_top[:, i])
         pred = np.zeros_like(self.act)
         pred[ok] = self.act_sum[ok, i] / self.mass[ok, i, None]
@@ -69,7 +53,6 @@ class KernelSums:
 
 def loo_kernel_sums(names: Sequence[str], sources: Mapping[str, SourceData], config: PolicyConfig,
                     act_scale: Sequence[float]) -> KernelSums:
-    """The :class:`KernelSums` of the sources ``names`` (module docstring)."""
     s = np.asarray(act_scale, dtype=float)
     xs = [scale(sources[n].obs, config) for n in names]
     acts = [np.asarray(sources[n].act, dtype=float) / s for n in names]

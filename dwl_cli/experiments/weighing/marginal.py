@@ -1,25 +1,8 @@
-"""The marginal value of each source, measured by executions: ``leave-one-out`` and exact ``shapley``.
+"""The marginal value of each source, measured by executions (u: :mod:`~dwl_cli.experiments.weighing.base`):
 
-With u(S) the value of the DWL policy of the sources S (equal weights, per step; success rate + mean
-reward over R evaluation runs, u({}) = 0: :mod:`dwl_cli.experiments.weighing.base`), N the m sources:
-
-* ``leave-one-out``  phi_i = u(N) - u(N \\ {i})                                       (m + 1 subsets)
-  The leave-one-out influence of a training set (Cook, "Detection of influential observation in linear
-  regression", Technometrics 1977), here of a whole source.
-* ``shapley``        phi_i = sum_{S in N \\ {i}} |S|! (m - |S| - 1)! / m! [u(S + {i}) - u(S)]   (2^m - 1 subsets)
-  The Shapley value of the game u (Shapley, "A value for n-person games", 1953), as Data Shapley uses it
-  to value training data (Ghorbani & Zou, ICML 2019), computed exactly over every subset: m <= 4 sources
-  (15 subsets) unless forced, since the cost doubles with each source.
-
-Weights: w_i = max(phi_i, 0) / sum_k max(phi_k, 0) -- a source whose presence does not add value gets
-none; if no phi_i is positive, the sources of the largest phi share the weight
-(:func:`~dwl_cli.experiments.weighing.base.values_to_weights`).  This map is ours (the papers rank or drop data by
-value); it keeps the sign's meaning and the order, and has no free parameter.
-
-Needs: R evaluation runs per subset, on the weighing namespace of ``--seed`` (never the test runs that
-score the weights): (m + 1) R and (2^m - 1) R runs.  Both share the subsets they have in common, so they
-meet the same numbers.
-"""
+``leave-one-out`` phi_i = u(N) - u(N \\ {i}) (Cook 1977); ``shapley`` phi_i, the exact Shapley value of u over
+every subset (Data Shapley, Ghorbani & Zou, ICML 2019).  w_i = max(phi_i, 0) / sum_k max(phi_k, 0)
+(:func:`~dwl_cli.experiments.weighing.base.values_to_weights`)."""
 
 from __future__ import annotations
 
@@ -48,14 +31,13 @@ def _values(inp: WeighInput) -> dict:
 
 
 def leave_one_out(inp: WeighInput) -> Weighing:
-    """phi_i = u(N) - u(N without i); w from phi (module docstring)."""
     u, full = _values(inp), frozenset(inp.names)
     phi = [value(u, full) - value(u, full - {n}) for n in inp.names]
     return Weighing(values_to_weights(phi), {"phi": dict(zip(inp.names, phi)), "u_all": value(u, full)})
 
 
 def shapley_values(names: tuple[str, ...], u) -> list[float]:
-    """Exact Shapley values of the game ``u(subset) -> float`` over ``names`` (u of the empty set is u(frozenset()))."""
+    """Exact Shapley values of the game ``u(frozenset) -> float`` over ``names``."""
     m = len(names)
     out = []
     for n in names:
@@ -69,7 +51,6 @@ def shapley_values(names: tuple[str, ...], u) -> list[float]:
 
 
 def shapley(inp: WeighInput) -> Weighing:
-    """Exact Shapley values of u over the sources; w from phi (module docstring)."""
     u = _values(inp)
     phi = shapley_values(inp.names, lambda s: value(u, s))
     return Weighing(values_to_weights(phi), {"phi": dict(zip(inp.names, phi)),

@@ -1,11 +1,5 @@
-"""What the methods that need executions are given: the value u(S) of subsets of the sources, measured.
-
-u(S) (:func:`~dwl_cli.experiments.weighing.base.utility`) is the success rate plus the mean reward of the DWL
-policy of the sources S at equal weights, per step (Eq. 6), over runs 0..R-1 of the *weighing*
-namespace of the seed (:data:`~dwl_cli.core.sim.WEIGHING_RUNS`): never the test runs that score the
-weights.  Every subset of a seed meets the same runs (common random numbers), and so every method that
-shares a subset shares its value.  The runs of all the jobs and subsets step together as one batch.
-"""
+"""The value u(S) of subsets of the sources, for the methods that need executions: runs 0..R-1 of the
+seed's weighing namespace (:data:`~dwl_cli.core.sim.WEIGHING_RUNS`, never the test runs), all in one batch."""
 
 from __future__ import annotations
 
@@ -24,7 +18,7 @@ from dwl_cli.experiments.weighing.base import Method, utility
 
 @dataclass(frozen=True)
 class ValueJob:
-    """One seed's subsets to value: its policy config, points, seed and the subsets (each a frozenset of names)."""
+    """One seed's subsets to value: its policy config, points, seed and the subsets."""
 
     config: PolicyConfig
     points: Points
@@ -33,7 +27,7 @@ class ValueJob:
 
 
 def subsets_needed(methods: Sequence[Method], names: Sequence[str]) -> list[frozenset]:
-    """The union of the subsets the ``methods`` value, in a fixed order (smallest first, then by the names' order)."""
+    """The union of the subsets the ``methods`` value, smallest first, then in the names' order."""
     order = {n: i for i, n in enumerate(names)}
     found = {s for m in methods for s in m.subsets(names)}
     return sorted(found, key=lambda s: (len(s), sorted(order[n] for n in s)))
@@ -45,8 +39,7 @@ def subset_label(subset: frozenset, names: Sequence[str]) -> str:
 
 
 def measure_values(jobs: Sequence[ValueJob], track: Track, robot: RobotConfig, runs: int) -> list[dict[frozenset, dict]]:
-    """Per job, per subset: ``u`` (success rate + mean reward), ``success_rate``, ``reward`` and ``runs``, over
-    runs 0..runs-1 of the weighing namespace (module docstring)."""
+    """Per job, per subset: ``u``, ``success_rate``, ``reward`` and ``runs``."""
     ev_jobs = []
     for job in jobs:
         names = tuple(job.points)
