@@ -1,8 +1,5 @@
-"""`dwl reproduce`: the paper's Section V end to end, on the embedded defaults, with a report.
-
-Per seed: a demonstration, the practice runs, Fig. 5's conditions, the relearning (Fig. 6), the four figures
-and each claim's test (:mod:`dwl_cli.experiments.claims`); then the ``--scenario`` benchmarks.
-"""
+"""`dwl reproduce`: the paper's Section V per seed (store, figures, claims), then the ``--scenario`` benchmarks;
+report.md and summary.json."""
 
 from __future__ import annotations
 
@@ -173,12 +170,8 @@ def _finish_seed(out: Path, seed: int, prepared: _Prepared, evaluation: dict, re
 
 
 def run_seed(out: Path, seed: int, settings: ReproduceSettings, progress: Phases | None = None) -> dict:
-    """One seed's reproduction into ``out`` (a store and four figures) and its scenarios.
-
-    ``settings.workers`` / ``settings.scheduler`` spread its evaluation runs and relearning repeats; local
-    helper processes start after the demonstration if a core is spare, and share the work only if they pay
-    (:meth:`~dwl_cli.app.parallel.Helpers.pays`).
-    """
+    """One seed's reproduction into ``out`` and its scenarios; with ``settings.workers`` local helpers start
+    after the demonstration if a core is spare (:meth:`~dwl_cli.app.parallel.Helpers.pays`)."""
     say = progress or (lambda msg: None)
     workers, scheduler = settings.workers, settings.scheduler
     if "paper" not in scenarios_of(settings):
@@ -196,8 +189,7 @@ def run_seed(out: Path, seed: int, settings: ReproduceSettings, progress: Phases
 
 
 def run_seeds(dirs: list[Path], seeds: list[int], settings: ReproduceSettings, progress: Phases | None = None) -> list[dict]:
-    """Several seeds' reproductions, up to :data:`LOCKSTEP_SEEDS` stepped together; each seed's numbers are
-    :func:`run_seed`'s."""
+    """Several seeds' reproductions, up to :data:`LOCKSTEP_SEEDS` stepped together (the numbers :func:`run_seed` gives)."""
     say = progress or (lambda msg: None)
     results = []
     for k in range(0, len(seeds), LOCKSTEP_SEEDS):
@@ -213,9 +205,8 @@ def run_seeds(dirs: list[Path], seeds: list[int], settings: ReproduceSettings, p
 def _paper_group(dirs: list[Path], seeds: list[int], settings: ReproduceSettings, say: Phases, workers: int = 1,
                  scheduler: str | None = None,
                  start_helpers: Callable[[], parallel.Helpers | None] | None = None) -> list[dict]:
-    """Some seeds' reproductions with the paper scenario: each seed's demonstration and practice; then every
-    seed's Fig. 5 runs and its relearning with each rule, in one batch over ``workers`` / ``scheduler`` / the
-    helpers ``start_helpers()`` gives; then the figures and the paper scenario's scores."""
+    """Some seeds' demonstrations and practice; then their Fig. 5 runs and relearning with each rule in one
+    batch; then the figures and the scenarios."""
     helpers: list[parallel.Helpers | None] = []
 
     def demonstrated() -> None:
@@ -269,8 +260,7 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: ReproduceSettings
 def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: ReproduceSettings, say: Phases,
                     paper: list[PaperSeed] | None, paper_track: Track | None = None,
                     robot: RobotConfig | None = None) -> list[dict]:
-    """The seeds' results with, per scenario, the ground truth and each rule's scores (``paper``: the paper
-    scenario's stores, on ``paper_track`` with ``robot``)."""
+    """The seeds' results with each scenario's scores (``paper``: the paper scenario's stores)."""
     results = [results] if isinstance(results, dict) else results
     track = Track(load_track(settings.track))
     updates, methods = check_rules(rules_of(settings)), check_methods(methods_of(settings))
@@ -303,18 +293,9 @@ def reproduce(out: Path, settings: ReproduceSettings | None = None, /, *, progre
               **options: Any) -> dict:
     """Section V for seeds ``seed .. seed + seeds - 1`` into ``out``; writes report.md and summary.json.
 
-    Parameters
-    ----------
-    out : the experiment's directory.
-    settings : a :class:`ReproduceSettings`, or its fields as keyword ``options`` (``seeds=2, rules="all"``).
-    progress : called with each phase's message; returns that phase's progress callback, or None
-        (:data:`~dwl_cli.app.common.Phases`).
-
-    An experiment already in ``out`` is refused unless ``force`` (then deleted first, a store only if it is a
-    dwl store).  Several seeds run in parallel over ``workers`` or a Dask ``scheduler`` (whose workers must see
-    ``out``).  With ``shard`` ("I/N") only the I-th, (I+N)-th, ... seeds run, into ``out/seed-K``, and a shard
-    file for `dwl merge` is written instead of the report.
-    """
+    ``settings``: a :class:`ReproduceSettings`, or its fields as keyword ``options``; ``progress(message)`` announces
+    each phase and returns its progress callback, or None.  An experiment in ``out`` is refused unless ``force``.
+    With ``shard`` ("I/N") only every N-th seed runs, into ``out/seed-K``, and a shard file replaces the report."""
     settings = settings_of(ReproduceSettings, settings, options)
     seed, seeds, workers, scheduler = settings.seed, settings.seeds, settings.workers, settings.scheduler
     check_settings(settings)  # bad settings are refused before any store is made
@@ -364,8 +345,7 @@ def reproduce(out: Path, settings: ReproduceSettings | None = None, /, *, progre
 
 
 def _remove_experiment(stores: list[Path], ends: list[Path], dirs: list[Path]) -> None:
-    """``--force``: the stores (each only if it is a dwl store), the report, summary or shard file and the figures
-    where this reproduction writes its own."""
+    """``--force``: the stores (only dwl stores), the report, summary or shard file and the figures."""
     for p in stores:
         if p.exists():
             store.remove(p)

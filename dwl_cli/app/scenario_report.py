@@ -1,13 +1,5 @@
-"""summary.json's ``rules`` and ``scenarios``, and report.md's tables of them (`dwl reproduce --scenario`).
-
-* ``rules.<name>.<scenario>``: the rule's scores over the seeds (:func:`dwl_cli.app.scenarios.rule_statistics`):
-  rank correlation with the ground truth, worst lowest / best highest (with the chance level 1/m), learned
-  minus equal weights in reward and success (paired over seeds, 95% CI), the gap to the best single
-  source; in ``paper`` also the relearned ranking's agreement beside its chance level.
-* ``scenarios.<scenario>``: its seeds and ground truth (each source alone, mean over seeds, best / worst in n seeds).
-* ``methods.<name>.<scenario>`` (`--methods`, issue 19): each weighting method's scores, the same as a rule's, and
-  its cost; the rules' rows then carry their cost too (:mod:`dwl_cli.experiments.comparison`).
-"""
+"""summary.json's ``rules``, ``scenarios`` and ``methods`` (per name and scenario: scores over the seeds), and
+report.md's tables of them."""
 
 from __future__ import annotations
 
@@ -33,8 +25,7 @@ SCENARIO_TEXT = {
 
 
 def method_summary(results: Sequence[dict], methods: Sequence[str]) -> dict:
-    """summary.json's ``methods``: per method and scenario, :func:`dwl_cli.app.scenarios.rule_statistics` of its
-    per-seed scores (or why it was skipped)."""
+    """summary.json's ``methods``: per method and scenario, its statistics (or why it was skipped)."""
     present = {k for r in results for k in r.get("scenarios", {})}
     by_method: dict[str, dict] = {m: {} for m in methods}
     for sc in (sc for sc in SCENARIOS if sc in present):
@@ -67,7 +58,7 @@ def _mean_ci(d: dict, digits: int = 2) -> str:
 
 
 def cost_cells(st: dict) -> tuple[str, str]:
-    """(runs, seconds) cells: a method's evaluation runs (an oracle's are the test runs), a rule's practice runs."""
+    """(runs, seconds) cells: a method's evaluation runs, a rule's practice runs."""
     c = st.get("cost")
     if c is None:
         return "-", "-"
@@ -80,8 +71,7 @@ def cost_cells(st: dict) -> tuple[str, str]:
 
 
 def rules_section(summary: dict) -> list[str]:
-    """report.md's "Which source to trust" section: per scenario, the ground truth and one row per rule (and, with
-    `--methods`, per weighting method, with every row's cost)."""
+    """report.md's "Which source to trust" section: per scenario, the ground truth and a row per rule and method."""
     rules, scenarios = summary.get("rules", {}), summary.get("scenarios", {})
     methods = summary.get("methods", {})
     if not scenarios:

@@ -1,14 +1,7 @@
-"""`dwl reproduce --scenario`: the benchmark whose answer is known, and the rules compared on it (issue 14).
+"""`dwl reproduce --scenario`: the rules (and weighting methods) compared on the benchmark whose answer is known.
 
-* ``teachers`` / ``corrupted``: sources built in memory per seed (:mod:`dwl_cli.experiments.benchmark`), each
-  rule practising from equal weights in its own selection, scored against each source alone.
-* ``paper``: the reproduction's own store per seed; each rule relearns the weights (Fig. 6) from its
-  final data, so every rule sees the same data, and its mean relearned weights are scored likewise
-  against Fig. 5's single-source conditions, with the ranking agreement beside its chance level.
-
-Every function returns per-seed dicts that do not depend on which seeds ran together, so sharded and
-merged runs give the same numbers.
-"""
+In ``paper`` each rule relearns the weights from the reproduction's store; in the others it practises from
+equal weights on sources built per seed.  Per-seed results do not depend on which seeds ran together."""
 
 from __future__ import annotations
 
@@ -40,8 +33,7 @@ CHOICES: tuple[str, ...] = (*bench.SCENARIOS, "all")
 
 
 def check_scenarios(text: str) -> tuple[str, ...]:
-    """``--scenario``: one of :data:`CHOICES`, or several joined by commas -> the scenarios, in the order of
-    :data:`~dwl_cli.experiments.benchmark.SCENARIOS`."""
+    """``--scenario``: names from :data:`CHOICES`, comma-separated -> the scenarios, in their order."""
     asked = [t.strip() for t in str(text).split(",") if t.strip()]
     bad = [t for t in asked if t not in CHOICES]
     if bad or not asked:
@@ -65,8 +57,7 @@ def check_rules(names: Sequence[str]) -> tuple[Update, ...]:
 
 
 def check_methods(names: Sequence[str]) -> tuple[Method, ...]:
-    """``--methods``: the weighting methods compared beside the rules (:mod:`dwl_cli.experiments.weighing`); refuses an
-    unknown or repeated one."""
+    """``--methods``: the weighting methods; refuses an unknown or repeated one."""
     if len(set(names)) != len(names):
         raise InputError(f"--methods: a method is named twice in '{','.join(names)}'; name each once.")
     bad = [n for n in names if n not in METHODS]
@@ -103,8 +94,7 @@ def _config(robot: RobotConfig, bandwidth: str | float, points: dict, cv_sources
 
 @dataclass(frozen=True)
 class ScenarioSources:
-    """What a scenario's sources are made from: the ``teachers`` scenario's profiles (name -> profile), the
-    ``good_teacher`` the other scenarios copy, and the policy's ``bandwidth`` ("auto" or h)."""
+    """What a scenario's sources are made from: the ``teachers`` profiles, the ``good_teacher``, the ``bandwidth``."""
 
     teachers: Mapping[str, TeacherProfile]
     good_teacher: str
@@ -113,8 +103,7 @@ class ScenarioSources:
 
 @dataclass(frozen=True)
 class Compared:
-    """What a scenario compares: the update rules and the weighting methods (``force``: a method past its
-    most sources)."""
+    """What a scenario compares: the update rules and the weighting methods (``force``: past max_sources)."""
 
     updates: Sequence[Update]
     methods: Sequence[Method] = ()
@@ -123,8 +112,8 @@ class Compared:
 
 @dataclass(frozen=True)
 class PaperSeed:
-    """One seed's store for :func:`paper_rules`: its policy ``config``, ``points`` and ``seed``; the relearn
-    records made already, by rule; its Fig. 5 ``evaluation`` record; its sources' ``data`` (for the methods)."""
+    """One seed's store for :func:`paper_rules`: config, points, seed, the relearn records made already by
+    rule, its Fig. 5 ``evaluation`` record and its sources' ``data``."""
 
     config: PolicyConfig
     points: dict
@@ -162,8 +151,7 @@ def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: Robo
 
 def run_scenario(scenario: str, seeds: Sequence[int], compared: Compared, sources: ScenarioSources,
                  scoring: bench.Scoring, practice_runs: int, progress: Progress | None = None) -> list[dict]:
-    """Per seed, ``scenario``'s ground truth and each rule's (and method's) scores and cost
-    (:func:`dwl_cli.experiments.benchmark.benchmark`, :func:`dwl_cli.experiments.comparison.score_with_methods`)."""
+    """Per seed, ``scenario``'s ground truth and each rule's (and method's) scores and cost."""
     track, robot, updates = scoring.track, scoring.robot, compared.updates
     building, running = stages(progress, [1, 4])
     jobs = scenario_jobs(scenario, seeds, track, robot, sources, progress=building)
@@ -182,8 +170,7 @@ def run_scenario(scenario: str, seeds: Sequence[int], compared: Compared, source
 
 
 def scenario_trusted(scenario: str, names: Sequence[str], good_teacher: str) -> str | None:
-    """The trusted source a method such as ``dwbc`` is given: G in ``corrupted``, the ``good_teacher`` in
-    ``teachers`` if it is one of them, else None (the method is skipped)."""
+    """The trusted source a method such as ``dwbc`` is given: G in corrupted, the good teacher if a teacher."""
     if scenario == "corrupted":
         return "G"
     if scenario in ("regional", "complement"):
@@ -204,10 +191,8 @@ def _with_rule_cost(per_seed: list[dict], updates: Sequence[Update], runs: int, 
 
 def paper_rules(stores: Sequence[PaperSeed], compared: Compared, scoring: bench.Scoring, runs: int, repeats: int,
                 progress: Progress | None = None) -> list[dict]:
-    """Per store: each rule's relearning (``runs`` x ``repeats``) from its data and equal weights, its mean
-    weights scored as :func:`dwl_cli.experiments.benchmark.score_rule`, with the ranking agreement and its
-    chance level.  A rule whose records every store has already is not relearned; the ground truth takes the
-    stores' Fig. 5 runs where they are its own (:func:`~dwl_cli.experiments.benchmark.known_truth`)."""
+    """Per store: each rule's relearning (runs x repeats, unless every store has it), its mean weights scored
+    against the ground truth (taken from Fig. 5's runs where they are its own), and its ranking agreement."""
     track, robot, eval_runs, updates = scoring.track, scoring.robot, scoring.eval_runs, compared.updates
     withdata = [(st.config, {n: v for n, v in st.points.items() if len(v[0])}, st.seed) for st in stores]
     jobs = [RelearnJob(cfg, pts, seed, range(repeats)) for cfg, pts, seed in withdata]
@@ -245,10 +230,8 @@ def paper_rules(stores: Sequence[PaperSeed], compared: Compared, scoring: bench.
 
 
 def rule_statistics(per_seed: Sequence[dict], rules: Sequence[str], group: str = "rules") -> dict[str, dict]:
-    """Per rule (or, with ``group`` "methods", per weighting method), :func:`dwl_cli.experiments.benchmark.rule_statistics`
-    over the seeds of one scenario (and, for the paper scenario's rules, the mean ranking agreement and chance
-    level; where a cost was recorded, its mean over the seeds).  A method skipped in every seed is
-    ``{"skipped": reason, "n_seeds": n}``."""
+    """Per rule (or method, ``group`` "methods"): :func:`dwl_cli.experiments.benchmark.rule_statistics` over
+    one scenario's seeds, with the ranking agreement and mean cost where recorded."""
     out = {}
     for rule in rules:
         present = [s[group][rule] for s in per_seed if rule in s.get(group, {})]
@@ -277,7 +260,6 @@ def rule_statistics(per_seed: Sequence[dict], rules: Sequence[str], group: str =
 
 
 def _mean_cost(costs: Sequence[dict]) -> dict:
-    """Per seed costs (evaluation runs, practice runs, what they are, seconds) as their means over the seeds."""
     secs = [c["seconds"] for c in costs if c.get("seconds") is not None]
     return {"evaluation_runs": float(np.mean([c["evaluation_runs"] for c in costs])),
             "practice_runs": float(np.mean([c["practice_runs"] for c in costs])), "runs_are": costs[0]["runs_are"],

@@ -85,9 +85,7 @@ def show_results(summary: dict, out: Path, as_json: bool) -> None:
 
 
 def show_rules(summary: dict, out: Path, as_json: bool, group: str = "rules") -> None:
-    """Per scenario and rule (or weighting method, ``group`` "methods"): the learned weights, sampled and greedy,
-    against the paper's policy (equal weights per step), success, rank correlation, worst lowest, and the cost
-    where recorded (report.md has more)."""
+    """Per scenario and rule (or method, ``group`` "methods"): the weights' scores against the paper's policy."""
     from dwl_cli.experiments.stats import count_text, with_interval  # lazy: start-up time (`dwl --help` imports no scipy)
 
     rows = []
