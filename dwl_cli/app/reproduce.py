@@ -48,13 +48,13 @@ DEMO_RETRIES = 10  # a teacher redoes a demonstration that went off the track
 _NO_SHARD = shards.NONE  # a seed's own evaluation and relearning are never sharded
 
 
-def _names(text: str | Sequence[str] | None, every: Sequence[str]) -> tuple[str, ...]:
-    """Comma-separated names (or a sequence of them); ``all`` is ``every``."""
+def _names(text: str | Sequence[str] | None, every: Sequence[str] | None = None) -> tuple[str, ...]:
+    """Comma-separated names (or a sequence of them); ``all`` is ``every`` where given."""
     if text is None:
         return ()
     if not isinstance(text, str):
         return tuple(text)
-    if text.strip() == "all":
+    if every is not None and text.strip() == "all":
         return tuple(every)
     return tuple(t.strip() for t in text.split(",") if t.strip())
 
@@ -73,7 +73,7 @@ def methods_of(s: ReproduceSettings) -> tuple[str, ...]:
 
 
 def teachers_of(s: ReproduceSettings) -> tuple[str, ...]:
-    return _names(s.teachers, ())
+    return _names(s.teachers)
 
 
 def own_update(s: ReproduceSettings) -> Update:
