@@ -11,8 +11,7 @@
    child process: its peak resident memory.  Target: under 500 MB.
 3. For scale: the peak resident memory of ``python -c 'import numpy'``, of ``import numba``, of
    importing dwl's compiled loops (``dwl_cli.core.jit``), and of ``dwl evaluate --runs 20`` on a store
-   of one demonstration with the compiled loops and with ``DWL_NUMBA=0``: the floor every evaluation
-   pays, whatever the store's size.
+   of one demonstration: the floor every evaluation pays, whatever the store's size.
 
 The points are uniform within the observation and action bounds (the flag 0, 0.5 or 1), so a run
 ends within a few seconds of simulated time (the robot drives about the mean action and leaves the
@@ -130,9 +129,8 @@ def main() -> None:
         if not tiny.exists():
             subprocess.run([*DWL, "demonstrate", "--store", str(tiny), "--bandwidth", "0.05"], check=True, env=env,
                            stdout=subprocess.DEVNULL)
-        for label, extra in (("dwl evaluate, one demonstration", {}), ("the same, DWL_NUMBA=0", {"DWL_NUMBA": "0"})):
-            rss, _ = peak([*DWL, "evaluate", "--store", str(tiny), "--runs", str(args.runs), "--json"], {**env, **extra})
-            print(f"{label:<38} peak RSS {mb(rss):>9}")
+        rss, _ = peak([*DWL, "evaluate", "--store", str(tiny), "--runs", str(args.runs), "--json"], env)
+        print(f"{'dwl evaluate, one demonstration':<38} peak RSS {mb(rss):>9}")
 
         size = sum(f.stat().st_size for f in big.rglob("*") if f.is_file())
         rss, secs = peak([*DWL, "evaluate", "--store", str(big), "--runs", str(args.runs), "--json"], env)

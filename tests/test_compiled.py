@@ -1,32 +1,32 @@
-"""The compiled loops (dwl_cli.core.jit) against their numpy twins: the same bits, step by step and run by run.
+"""The compiled loops (dwl_cli.core.jit) against the numpy reference (tests/reference.py): the same bits.
 
 Per step on random states and observations (every shipped track, far off the track too), per query on
-random sources (cut-off, dense, far from every point), and on whole episodes through the user-facing
-switch ``DWL_NUMBA=0`` in a fresh process.  Also: the weights' exponential against numpy's, and that
-nothing that starts fast imports numba.
+random sources (cut-off, dense, far from every point, observations of 1 to 7 dimensions and 1 to 3
+actions), per driver step.  Also: the weights' exponential against numpy's, and that nothing that
+starts fast imports numba.
 """
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import reference
+from reference import exp_weights
 
-from dwl_cli.core import compiled, sim
-from dwl_cli.core.kernel_math import UNDERFLOW, exp_weights
+from dwl_cli.core import sim
+from dwl_cli.core.kernel_math import UNDERFLOW
 from dwl_cli.core.models import PolicyConfig, RobotConfig
-from dwl_cli.core.policy import DwlDriver, KernelPolicy, SourceKernel
+from dwl_cli.core.policy import DwlDriver, KernelPolicy, SourceKernel, selection_probabilities
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.track import Track
 from dwl_cli.files.loaders import load_track, shipped_names
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = ("progress", "lateral", "offset", "tangent", "piece")
-pytestmark = pytest.mark.skipif(compiled.kernels() is None, reason="numba is not importable (or DWL_NUMBA=0)")
 
 
 def test_the_weights_exponential_is_within_2_ulp_of_numpys():
@@ -46,14 +46,14 @@ def test_a_step_and_an_observation_are_the_same_bits(name: str):
     x, y = x + rng.normal(0, 0.4, n), y + rng.normal(0, 0.4, n)  # inside, near and off the corridor
     state = np.column_stack([x, y, h + rng.normal(0, 1.5, n), rng.uniform(0, 1.2, n)])
     action, noise = rng.uniform(-1.5, 1.5, (n, 2)), rng.standard_normal((n, 5))
-    got, want = track.locate(x, y), track._locate_numpy(x, y)
+    got, want = track.locate(x, y), reference.locate(track, x, y)
     for f in FIELDS:
         assert np.array_equal(getattr(got, f), getattr(want, f)), f
     angle = rng.uniform(-7, 7, (n, 3))
-    for a, b in zip(track.cast(x, y, angle, 3.0), track._cast_numpy(x, y, angle, 3.0)):
+    for a, b in zip(track.cast(x, y, angle, 3.0), reference.cast(track, x, y, angle, 3.0)):
         assert np.array_equal(a, b)
-    assert np.array_equal(sim.observe(track, robot, state, noise[:, 2:]), sim._observe_numpy(track, robot, state, noise[:, 2:]))
-    got, want = sim.step(track, robot, state, action, noise[:, :2]), sim._step_numpy(track, robot, state, action, noise[:, :2])
+    assert np.array_equal(sim.observe(track, robot, state, noise[:, 2:]), reference.observe(track, robot, state, noise[:, 2:]))
+    got, want = sim.step(track, robot, state, action, noise[:, :2]), reference.step(track, robot, state, action, noise[:, :2])
     for f in ("state", "action", "v_exec", "won", "lost"):
         assert np.array_equal(getattr(got, f), getattr(want, f)), f
     for f in FIELDS:
@@ -72,80 +72,56 @@ def test_a_query_is_the_same_bits(h: float):
         z[:, 4] = rng.choice([0.0, 0.5, 1.0, 0.3], len(z))
         for cutoff in (True, False):
             kern = SourceKernel(x, a, h, cutoff=cutoff)
-            for u, v in zip(kern.predict(z), kern._predict_numpy(z)):
+            for u, v in zip(kern.predict(z), reference.source_predict(x, a, h, z, cutoff)):
                 assert np.array_equal(u, v)
 
 
-def _policy(h: float) -> KernelPolicy:
+@pytest.mark.parametrize("d, q", [(1, 1), (3, 2), (4, 3), (5, 1), (7, 2)])
+def test_a_query_of_any_dimensions_is_the_same_bits(d: int, q: int):
+    rng = np.random.default_rng(10 * d + q)
+    for h in (0.02, 0.3):
+        n = int(rng.integers(1, 700))
+        x = rng.random((n, d))
+        x[:, min(d - 1, 4)] = rng.choice([0.0, 0.5, 1.0], n)
+        a, z = rng.normal(size=(n, q)), rng.uniform(-0.5, 1.5, (9, d))
+        for cutoff in (True, False):
+            for u, v in zip(SourceKernel(x, a, h, cutoff=cutoff).predict(z), reference.source_predict(x, a, h, z, cutoff)):
+                assert u.shape == v.shape and np.array_equal(u, v)
+
+
+def test_selection_probabilities_are_the_same_bits():
+    rng = np.random.default_rng(4)
+    ls = np.where(rng.random((50, 4)) < 0.2, -np.inf, rng.uniform(-900, 0, (50, 4)))
+    ls[:, 2] = rng.uniform(-50, 0, 50)
+    lw = np.log(rng.random(4))
+    assert np.array_equal(selection_probabilities(lw, ls), reference.selection_probabilities(lw, ls))
+
+
+def _sources():
     rng = np.random.default_rng(1)
     obs = lambda k: np.column_stack([rng.uniform(0, 3, (k, 3)), rng.uniform(0, 10, k), rng.choice([0, 0.5, 1], k)])
-    return KernelPolicy(PolicyConfig(bandwidth=h), {"T": (obs(900), rng.normal(size=(900, 2))),
-                                                    "A": (obs(300), rng.normal(size=(300, 2))),
-                                                    "C": (np.zeros((0, 5)), np.zeros((0, 2)))})
+    return {"T": (obs(900), rng.normal(size=(900, 2))), "A": (obs(300), rng.normal(size=(300, 2))),
+            "C": (np.zeros((0, 5)), np.zeros((0, 2)))}
 
 
-@pytest.mark.parametrize("selection", [SourceSelection(), SourceSelection(4, 0.2), SourceSelection(0, 0.1)],
-                         ids=["step", "segment", "run"])
+@pytest.mark.parametrize("selection", [SourceSelection(), SourceSelection(4, 0.2), SourceSelection(0, 0.1),
+                                       SourceSelection(3, greedy=True)], ids=["step", "segment", "run", "greedy"])
 @pytest.mark.parametrize("lean", [False, True])
-def test_a_drivers_step_is_the_same_bits(monkeypatch, selection: SourceSelection, lean: bool):
-    """DwlDriver.act in one compiled call (jit.drive) against its numpy path, for 7 robots over 40 steps."""
-    pol = _policy(0.05)
+def test_a_drivers_step_is_the_same_bits(selection: SourceSelection, lean: bool):
+    """DwlDriver.act in one compiled call (jit.drive) against the reference, for 7 robots over 40 steps."""
+    cfg, src = PolicyConfig(bandwidth=0.05), _sources()
     lw = np.array([[0.0, -0.4, 0.0], [0.0, -np.inf, 0.0], [-np.inf, 0.1, 0.0]] * 2 + [[0.2, 0.0, 0.0]])
     obs = np.column_stack([np.random.default_rng(2).uniform(0, 3, (40, 7, 3)).reshape(-1, 3),
                            np.random.default_rng(3).uniform(0, 10, 280), np.tile([0.0, 0.5, 1.0, 0.5], 70)]).reshape(40, 7, 5)
-    runs = []
-    for twin in (False, True):
-        if twin:
-            monkeypatch.setattr(compiled, "kernels", lambda: None)
-        drv = DwlDriver(pol, lw, [np.random.default_rng(i) for i in range(7)], selection, lean)
-        acts = [drv.act(np.arange(7), t, obs[t], np.zeros((7, 4)), None) for t in range(40)]
-        runs.append((acts, drv.chosen, drv.probs))
-    for u, v in zip(*runs):
-        assert all(np.array_equal(a, b) for a, b in zip(u, v))
+    drv = DwlDriver(KernelPolicy(cfg, src), lw, [np.random.default_rng(i) for i in range(7)], selection, lean)
+    ref = reference.ReferenceDriver(cfg, src, lw, [np.random.default_rng(i) for i in range(7)], selection, lean)
+    for t in range(40):
+        assert np.array_equal(drv.act(np.arange(7), t, obs[t], np.zeros((7, 4)), None), ref.act(t, obs[t]))
+    assert all(np.array_equal(u, v) for u, v in zip(drv.chosen, np.array(ref.chosen).T))
+    assert all(np.array_equal(u, v) for u, v in zip(drv.probs, np.array(ref.probs).transpose(1, 0, 2)))
     with pytest.raises(ValueError, match="no source"):
-        DwlDriver(pol, np.array([-np.inf, -np.inf, 0.0]), [np.random.default_rng(0)]).act(np.arange(1), 0, obs[0, :1], None, None)
-
-
-EPISODES = """
-import hashlib, sys, numpy as np
-from dwl_cli.core import compiled
-from dwl_cli.core.models import PolicyConfig, RobotConfig
-from dwl_cli.core.policy import KernelPolicy
-from dwl_cli.core.rollout import Batch, execute_batches
-from dwl_cli.core.selection import SourceSelection
-from dwl_cli.core.teachers import demonstrate_scripted
-from dwl_cli.core.track import Track
-from dwl_cli.files.loaders import load_profile, load_track
-digest = hashlib.sha256()
-for name in ("paper", "chicane"):
-    track, robot = Track(load_track(name)), RobotConfig(time_limit=12.0)
-    demos = demonstrate_scripted(load_profile("novice"), track, robot, 3, range(2))
-    for d in demos:
-        digest.update(d.episode.obs.tobytes() + d.episode.act.tobytes())
-    src = {"T": (demos[0].episode.obs, demos[0].episode.act), "A": (demos[1].episode.obs[::2], 0.9 * demos[1].episode.act[::2])}
-    for h in (0.0126, 0.15):
-        pol = KernelPolicy(PolicyConfig(bandwidth=h), src)
-        for runs in execute_batches([Batch(pol, np.array([0.0, -0.3]), 7, range(3)),
-                                     Batch(pol, np.zeros(2), 8, range(2), selection=SourceSelection(5, 0.2))], track, robot):
-            for ex in runs:
-                ep = ex.episode
-                for arr in (ep.obs, ep.act, ep.pose, ep.speed, ep.progress, ex.chosen, ex.p, np.array([ep.reward])):
-                    digest.update(np.ascontiguousarray(arr).tobytes())
-print(compiled.kernels() is None, "numba" in sys.modules, digest.hexdigest())
-"""
-
-
-@pytest.mark.slow
-def test_whole_episodes_are_the_same_bits_with_dwl_numba_0():
-    """Demonstrations and learner runs (two tracks, two bandwidths, two selections) in a process with the
-    compiled loops and one with DWL_NUMBA=0: the same digest of every array; the second never imports numba."""
-    out = []
-    for env in ({}, {compiled.ENV: "0"}):
-        r = subprocess.run([sys.executable, "-c", EPISODES], capture_output=True, text=True, cwd=ROOT,
-                           env={**os.environ, **env}, check=True)
-        out.append(r.stdout.split())
-    assert out[0][:2] == ["False", "True"] and out[1][:2] == ["True", "False"]
-    assert out[0][2] == out[1][2]
+        DwlDriver(KernelPolicy(cfg, src), np.array([-np.inf, -np.inf, 0.0]),
+                  [np.random.default_rng(0)]).act(np.arange(1), 0, obs[0, :1], None, None)
 
 
 @pytest.mark.slow

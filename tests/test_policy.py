@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import reference
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -70,7 +71,7 @@ def test_prediction_is_a_convex_combination(pts, acts, q, h):
 
 
 def test_a_slice_is_summed_in_lanes_whatever_its_length():
-    """Sources of 1 to 200 points (partial blocks of 64): compiled and numpy agree bit for bit, and with a
+    """Sources of 1 to 200 points (partial blocks of 64): compiled and the numpy reference agree bit for bit, and with a
     plain sum to rounding."""
     from dwl_cli.core.policy import SourceKernel
 
@@ -79,7 +80,7 @@ def test_a_slice_is_summed_in_lanes_whatever_its_length():
         x, a, q = rng.random((n, 5)), rng.random((n, 2)), rng.random((7, 5))
         kern = SourceKernel(x, a, 0.3, cutoff=False)
         got, logs = kern.predict(q)
-        twin, twin_logs = kern._predict_numpy(q)
+        twin, twin_logs = reference.source_predict(x, a, 0.3, q, cutoff=False)
         assert np.array_equal(got, twin) and np.array_equal(logs, twin_logs)
         w = np.exp(-((q[:, None, :] - x[None]) ** 2).sum(axis=2) / (2 * 0.09))
         np.testing.assert_allclose(got, (w @ a) / w.sum(axis=1, keepdims=True), rtol=1e-13, atol=1e-14)
@@ -128,20 +129,19 @@ def _expert_points():
 
 
 @pytest.mark.parametrize("h", [0.0126, 0.05, 0.15])
-@pytest.mark.parametrize("twin", [False, True], ids=["compiled", "numpy"])
+@pytest.mark.parametrize("twin", [False, True], ids=["compiled", "reference"])
 @pytest.mark.slow
-def test_a_query_gets_the_same_bits_whatever_the_batch(monkeypatch, h, twin):
+def test_a_query_gets_the_same_bits_whatever_the_batch(h, twin):
     """Batches of 1 to 33 queries give each query exactly its own result (shards and workers rely on it).
 
-    Compiled and numpy (whose chunks of queries are made small here, so that a batch spans several).
+    Compiled and the numpy reference (whose chunks of queries are made small, so a batch spans several).
     """
     from dwl_cli.core import policy
 
-    monkeypatch.setattr(policy, "_CHUNK_VALUES", 3 * 500)
     x, act = _expert_points()
     queries = x[::41][:40] + 1e-3
     kern = policy.SourceKernel(x, act, h)
-    run = kern._predict_numpy if twin else kern.predict
+    run = (lambda z: reference.source_predict(x, act, h, z, chunk=3 * 500)) if twin else kern.predict
     alone = [run(queries[i : i + 1]) for i in range(len(queries))]
     for size in (2, 3, 4, 5, 8, 9, 13, 17, 33):
         for start in range(0, len(queries) - size, 5):

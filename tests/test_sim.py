@@ -11,12 +11,12 @@ from hypothesis import strategies as st
 
 from dwl_cli.core.models import RobotConfig, Straight, TrackConfig
 from dwl_cli.core.sim import (
-    dynamics,
     observe,
     reward,
     run_generators,
     simulate,
     start_state,
+    step,
 )
 from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
@@ -48,6 +48,12 @@ def st_(x=0.0, y=0.0, h=0.0, v=0.0):
 
 
 # ---------------------------------------------------------------- dynamics
+def dynamics(state, action, noise, robot):
+    """The next states and executed speeds of sim.step (on the paper track, whose location is not needed)."""
+    res = step(PAPER, robot, state, action, noise)
+    return res.state, res.v_exec
+
+
 def test_dynamics_from_rest_by_hand():
     s2, v_exec = dynamics(st_(), np.array([[1.0, 0.3]]), np.zeros((1, 2)), ROBOT)
     # speed moves by accel*dt = 0.6/30 = 0.02; heading by omega*dt = 0.01; position along the mid heading

@@ -1,16 +1,10 @@
-"""The compiled inner loops (numba): the simulator's step and observation, and the kernel sums.
+"""The compiled inner loops (numba): the simulator's step and observation, the track's locate and
+cast, and the kernel sums.
 
-Imported only through :func:`dwl_cli.core.compiled.kernels` (lazily: numba takes about half a
-second to import, and ``dwl --help`` or ``dwl info`` never need it).  Every function here is the
-compiled twin of a numpy function that states the same computation (named in its docstring), and
-does the same float64 operations in the same order: numba's ``fastmath`` is off (no fused
-multiply-add, no reassociation), ``cos``, ``sin``, ``atan2``, ``hypot`` and ``sqrt`` are libm's as
-numpy's are, and every sum is taken in the order its numpy twin takes it.  So the two give the
-same bits, which tests/test_compiled.py checks with ``==`` on random inputs and whole episodes.
-
-``cache=True``: a function is compiled on its first call and the machine code kept beside this file
-(``__pycache__``), or in numba's cache directory (``NUMBA_CACHE_DIR``) when that is not writable, so
-later processes load it in milliseconds.  Only the functions a command calls are compiled.
+Imported lazily (numba is slow to import).  ``fastmath`` is off (no fused multiply-add, no
+reassociation) and ``cos``, ``sin``, ``atan2``, ``hypot``, ``sqrt`` are libm's, so the numbers are
+those of the numpy reference in tests/reference.py, bit for bit.  Compiled on first call and cached
+on disk (``__pycache__`` or ``NUMBA_CACHE_DIR``).
 """
 
 from __future__ import annotations
@@ -51,7 +45,7 @@ _exp_reduced = numba.njit(inline="always", fastmath=False)(kernel_math.exp_reduc
 
 @numba.njit(inline="always", fastmath=False)
 def exp_weight(x):
-    """e^x for x <= 0: :func:`dwl_cli.core.kernel_math.exp_weights`, one scalar at a time."""
+    """e^x for x <= 0 by :func:`dwl_cli.core.kernel_math.exp_reduced` (0 below UNDERFLOW)."""
     kf, p = _exp_reduced(x if x >= CLAMP else CLAMP)
     scale = _float_from_bits((np.int64(kf) + 1023) << 52)
     return 0.0 if x < UNDERFLOW else p * scale
@@ -60,47 +54,42 @@ def exp_weight(x):
 # ------------------------------------------------------------------ kernel sums
 @_njit
 def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
-    """:func:`dwl_cli.core.kernel_math.slice_sums` over points lo..hi-1, for the policy's shapes (X (5, n)
-    observations, A (2, n) actions): the lane sums of [w a_0, w a_1, w], w = exp(l - shift), into
-    ``lanes`` (3, LANES); returns max_j l_j (-inf for no point).  lb, mx (LANES,) scratch.  A block
-    of LANES points none of whose l - shift reaches the underflow would add only zeros (w = 0), so it
-    is skipped: the same sums.  Both loops over a block are elementwise, and their indices unsigned: a
-    signed index makes numba wrap negative ones around, a select at every access that keeps the compiler
-    from vectorizing the loops (the same operations, a third faster)."""
+    """Over points lo..hi-1 of X (d, n), A (q, n): the LANES running sums of [w a_0, ..., w a_{q-1}, w],
+    w = exp_weight(l - shift), into ``lanes`` (q + 1, LANES); returns max_j l_j (-inf for no point).
+
+    l_j = ((x_0j - z_0)^2 + (x_1j - z_1)^2 + ...) * c, added in dimension order; point j goes to lane
+    j mod LANES.  A block of LANES points whose weights all underflow is skipped.  lb, mx (LANES,)
+    scratch.  Indices are unsigned so that the loops vectorize."""
     lanes[:] = 0.0
     mx[:] = -np.inf
-    x0, x1, x2, x3, x4 = X[0], X[1], X[2], X[3], X[4]
-    z0, z1, z2, z3, z4 = z[0], z[1], z[2], z[3], z[4]
-    a0, a1 = A[0], A[1]
-    l0, l1, lw = lanes[0], lanes[1], lanes[2]
+    d, q = X.shape[0], A.shape[0]
     for m0 in range(lo, hi, LANES):
         cnt = np.uint64(min(LANES, hi - m0))
         base = np.uint64(m0)
+        z0 = z[0]
+        for p in range(cnt):
+            e = X[0, base + p] - z0
+            lb[p] = e * e
+        for k in range(1, d):
+            zk = z[k]
+            for p in range(cnt):
+                e = X[k, base + p] - zk
+                lb[p] = lb[p] + e * e
         alive = 0
         for p in range(cnt):
-            j = base + p
-            e = x0[j] - z0
-            s = e * e
-            e = x1[j] - z1
-            s = s + e * e
-            e = x2[j] - z2
-            s = s + e * e
-            e = x3[j] - z3
-            s = s + e * e
-            e = x4[j] - z4
-            s = s + e * e
-            v = s * c
+            v = lb[p] * c
             lb[p] = v
             mx[p] = v if v > mx[p] else mx[p]
             alive += 1 if v - shift >= UNDERFLOW else 0
         if alive == 0:
             continue
         for p in range(cnt):
-            j = base + p
             w = exp_weight(lb[p] - shift)
-            l0[p] = l0[p] + w * a0[j]
-            l1[p] = l1[p] + w * a1[j]
-            lw[p] = lw[p] + w
+            lb[p] = w
+            lanes[q, p] = lanes[q, p] + w
+        for k in range(q):
+            for p in range(cnt):
+                lanes[k, p] = lanes[k, p] + lb[p] * A[k, base + p]
     top = -np.inf
     for p in range(LANES):
         top = mx[p] if mx[p] > top else top
@@ -109,7 +98,7 @@ def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _fold(lanes, tot):
-    """tot[a] = the sum of lane row a, by halves (:func:`dwl_cli.core.kernel_math.fold_lanes`); lanes is overwritten."""
+    """tot[a] = the sum of lane row a, added by halves; lanes is overwritten."""
     for a in range(lanes.shape[0]):
         row = lanes[a]
         w = LANES
@@ -122,8 +111,8 @@ def _fold(lanes, tot):
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot, act, logs, b, i):
-    """One query z of one source, the columns off..off+n-1 of X and A (flags (n,) its own): act[b, i]
-    (q,) and logs[b, i] (:meth:`dwl_cli.core.policy.SourceKernel._predict_numpy` is its numpy twin)."""
+    """One query z of one source, the columns off..off+n-1 of X and A (flags (n,) its own): writes
+    act[b, i] (q,) and logs[b, i] (:class:`dwl_cli.core.policy.SourceKernel`)."""
     n, q = flags.shape[0], A.shape[0]
     lo, hi = 0, n
     if cut:
@@ -144,6 +133,38 @@ def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, l
     for a in range(q):
         act[b, i, a] = tot[a] / tot[q]
     logs[b, i] = top if top <= 0.0 else 0.0
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _probabilities(lw, ls, e, p):
+    """p = softmax(lw + ls), the log-space Eq. 6, for one query: lw, ls, scratch e, out p (m,).
+    Returns False when no source has both data and weight."""
+    m = lw.shape[0]
+    top = -np.inf
+    for i in range(m):
+        e[i] = lw[i] + ls[i]
+        top = e[i] if e[i] > top else top
+    if not np.isfinite(top):
+        return False
+    for i in range(m):
+        e[i] = exp_weight(e[i] - top)
+    s = e[0]
+    for i in range(1, m):
+        s = s + e[i]
+    for i in range(m):
+        p[i] = e[i] / s
+    return True
+
+
+@_njit
+def selection(log_weights, log_support, p):
+    """:func:`dwl_cli.core.policy.selection_probabilities`: log_weights, log_support (B, m) -> p (B, m).
+    Returns False when a row has no source with both data and weight."""
+    e = np.empty(p.shape[1])
+    for b in range(p.shape[0]):
+        if not _probabilities(log_weights[b], log_support[b], e, p[b]):
+            return False
+    return True
 
 
 @_njit
@@ -171,7 +192,7 @@ def policy_predict(X, A, flags, offsets, params, cut, Z, need, bound, act, logs)
 @_njit
 def drive(obs, low, high, X, A, flags, offsets, params, cut, need, bound, log_weights, avail, u, gamma, decide,
           held, p, act):
-    """One step of :meth:`dwl_cli.core.policy.DwlDriver.act` for B robots (numpy twin: its numpy path).
+    """One step of :meth:`dwl_cli.core.policy.DwlDriver.act` for B robots.
 
     obs (B, d) observations, scaled here by low, high (d,); the sources as in :func:`policy_predict`;
     need (B, m) the sources to compute; log_weights (B, m); avail (B, m) the sources with data and
@@ -196,20 +217,8 @@ def drive(obs, low, high, X, A, flags, offsets, params, cut, need, bound, log_we
                 off = offsets[i]
                 _query(X, A, off, flags[off : offsets[i + 1]], z[0], params[i, 0], cut[i], np.int64(params[i, 1]),
                        params[i, 2], params[i, 3], params[i, 4], bound, lanes, lb, mx, tot, pa, ls, 0, i)
-        # selection_probabilities
-        top = -np.inf
-        for i in range(m):
-            e[i] = log_weights[b, i] + ls[0, i]
-            top = e[i] if e[i] > top else top
-        if not np.isfinite(top):
+        if not _probabilities(log_weights[b], ls[0], e, p[b]):
             return False
-        for i in range(m):
-            e[i] = exp_weight(e[i] - top)
-        s = e[0]
-        for i in range(1, m):
-            s = s + e[i]
-        for i in range(m):
-            p[b, i] = e[i] / s
         if decide:  # the draw: the number of cumulative q below u
             navail = 0
             for i in range(m):
@@ -279,7 +288,7 @@ def _locate_one(x, y, T, last):
 
 @_njit
 def locate(xs, ys, T, progress, lateral, offset, tangent, piece):
-    """:meth:`dwl_cli.core.track.Track.locate` (numpy: ``Track._locate_numpy``): xs, ys (B,) -> the outputs (B,)."""
+    """:meth:`dwl_cli.core.track.Track.locate`: xs, ys (B,) -> the outputs (B,)."""
     last = T.shape[1] - 1
     for b in range(xs.shape[0]):
         progress[b], lateral[b], offset[b], tangent[b], piece[b] = _locate_one(xs[b], ys[b], T, last)
@@ -335,7 +344,7 @@ def _cast_one(ox, oy, ang, seg, arc, max_range):
 
 @_njit
 def cast(ox, oy, angle, seg, arc, max_range, dist, side):
-    """:meth:`dwl_cli.core.track.Track.cast` (numpy: ``Track._cast_numpy``): ox, oy (B,), angle (B, R) -> dist, side (B, R)."""
+    """:meth:`dwl_cli.core.track.Track.cast`: ox, oy (B,), angle (B, R) -> dist, side (B, R)."""
     for b in range(angle.shape[0]):
         for j in range(angle.shape[1]):
             dist[b, j], side[b, j] = _cast_one(ox[b], oy[b], angle[b, j], seg, arc, max_range)
@@ -344,7 +353,7 @@ def cast(ox, oy, angle, seg, arc, max_range, dist, side):
 # ------------------------------------------------------------------ simulator
 @_njit
 def observe(state, noise, rad, seg, arc, max_range, sensor_noise, ratio_max, z):
-    """:func:`dwl_cli.core.sim.observe` (numpy: ``sim._observe_numpy``): state (B, 4), noise (B, R) -> z (B, 5)."""
+    """:func:`dwl_cli.core.sim.observe`: state (B, 4), noise (B, R) -> z (B, 5)."""
     R = rad.shape[0]
     for b in range(state.shape[0]):
         x, y, h = state[b, 0], state[b, 1], state[b, 2]
@@ -359,7 +368,7 @@ def observe(state, noise, rad, seg, arc, max_range, sensor_noise, ratio_max, z):
 @_njit
 def step(state, action, noise, v_max, omega_max, dt, accel, speed_noise, turn_noise, T, length, half_width,
          out, act, v_exec, progress, lateral, offset, tangent, piece, won, lost):
-    """:func:`dwl_cli.core.sim.step` (numpy: ``sim._step_numpy``): clip, move, locate, end, for B robots.
+    """:func:`dwl_cli.core.sim.step`: clip, move, locate, end, for B robots.
 
     state (B, 4), action (B, 2), noise (B, 2); the action bounds [0, v_max] x [-omega_max, omega_max]
     (:func:`dwl_cli.core.spaces.action_bounds`); T the track's piece table.  Writes the next states ``out`` (B, 4), the clipped actions ``act`` (B, 2) and the rest (B,).

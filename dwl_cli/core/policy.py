@@ -1,48 +1,17 @@
 """Per-source kernel regression, source support and source selection (paper Eq. 1 and 6).
 
-For a query z and a source i with points (z_j, a_j):
+For a query z and a source i with points (z_j, a_j), S scaling each observation dimension to [0, 1]:
 
-* log-kernel  l_j = -||S (z_j - z)||^2 / (2 h^2), S scaling each observation
-  dimension to [0, 1] by the policy's fixed bounds, h the bandwidth;
-* prediction  a_i(z) = sum_j softmax(l)_j a_j  (Eq. 1, Nadaraya-Watson); the
-  kernels are summed as they are while the nearest point's is above e^-600, and
-  relative to the nearest point's beyond (a log-sum-exp), so that far from all
-  data it tends to the nearest point's action and is never 0/0;
-* support     log support_i(z) = max_j l_j  (the kernel of the nearest point: the
-  paper's "min_j h_j" of Eq. 6);
-* selection   p_i(z) = w_i support_i(z) / sum_k w_k support_k(z), evaluated
-  in log space (log w_i + log support_i, softmax over i).  A source with no data
-  or weight 0 (log w = -inf) is never selected.
+* log-kernel  l_j = -||S (z_j - z)||^2 / (2 h^2), h the bandwidth;
+* prediction  a_i(z) = sum_j softmax(l)_j a_j  (Eq. 1, Nadaraya-Watson), the weights taken relative
+  to the nearest point's when it is below e^-600 (never 0/0);
+* support     log support_i(z) = max_j l_j  (Eq. 6's "min_j h_j");
+* selection   p_i(z) = softmax_i(log w_i + log support_i); a source without data or weight is never chosen.
 
-Each source is prepared once (:class:`SourceKernel`): its points sorted by the border-side flag
-(observation dimension 4) and stored by dimension.  The sums are defined operation by operation in
-:mod:`dwl_cli.core.kernel_math` (the direct difference x_j - z for l_j, the weight's exponential,
-the order of the sums) and computed by compiled loops (:func:`dwl_cli.core.jit.source_predict`) or
-their numpy twin (:meth:`SourceKernel._predict_numpy`), which give the same bits
-(:mod:`dwl_cli.core.compiled`).  A query's numbers are computed from its own points alone, so they
-are the same whatever else is in its batch.
-
-A **cut-off** on the flag skips the points whose flag alone puts them so far from the query that
-their total kernel mass is below ``CUTOFF_BOUND`` times the mass kept.  The stated bound: a cut-off
-prediction differs from the dense one by at most ``CUTOFF_BOUND`` x (max - min of the source's
-actions) per component; a query for which this cannot be guaranteed (far from every point on its
-side) is computed densely.  Each l_j is computed the same way whatever slice it is in, so a cut-off
-log-support is the dense one, bit for bit (the nearest point is always kept).  At h = 0.05 a flag
-mismatch of 0.5 weighs e^-50 per point, so a query only visits the points on its own side of the
-track (about 3x fewer), and more so at the h of 0.01-0.02 that cross-validation picks; at h = 0.15
-it weighs e^-5.6, the flag never separates points by enough, and every query is dense.  At those
-small h most points' weights are below e^-708, which counts as 0 (:mod:`dwl_cli.core.kernel_math`),
-and the compiled loop skips every block of 64 points whose weights all are.
-
-Rounding: l_j = fl(sum_k fl(fl(x_jk - z_k)^2)) * c is within (d + 3) u |l_j| of the exact log-kernel
-of the scaled points, u = 2^-53 (a relative error: none of the cancellation of the expanded dot
-product z.x_j - ||x_j||^2/2 - ||z||^2/2 that a BLAS product needs, which reached 1e-10 at h = 0.01),
-and each weight within 2 ulp of e^l.
-
-Importing this module changes no process-wide state (``dwl --help`` and the modules that only name
-these classes stay fast and leave the caller's BLAS alone).  The first computation limits BLAS to
-one thread for the process (:func:`single_blas_thread`): dwl's other BLAS products (the bandwidth's
-cross-validation) round differently on several threads, and dwl's parallelism is over processes.
+The sums run in :mod:`dwl_cli.core.jit`.  A cut-off on the border-side flag skips points whose
+total kernel mass is below ``CUTOFF_BOUND`` times the mass kept (a prediction then differs from the
+dense one by at most ``CUTOFF_BOUND`` x the actions' range; the log-support is the dense one).  A
+query's numbers depend on its own points alone, not on the rest of its batch.
 """
 
 from __future__ import annotations
@@ -54,8 +23,6 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from dwl_cli.core import compiled
-from dwl_cli.core.kernel_math import SHIFT_BELOW, exp_weights, slice_sums
 from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.selection import STEP, SourceSelection
 
@@ -64,16 +31,11 @@ CUTOFF_BOUND = 1e-12
 FLAG_DIM = 4
 """The observation dimension the cut-off sorts a source by (the border-side flag)."""
 _MIN_KEPT_LOG = math.log(1e-3)  # the cut-off is sized for queries whose kept mass is at least this
-_CHUNK_VALUES = 1 << 17  # the numpy twin computes at most about this many log-kernels at a time (1 MiB)
 
 
 @functools.cache
 def single_blas_thread() -> None:
-    """Limit BLAS to one thread, process-wide, once (the first computation calls it, not the import).
-
-    How BLAS splits a product between threads changes its rounding, and dwl's parallelism is
-    over processes (--workers, Dask, shards), not threads.
-    """
+    """Limit BLAS to one thread, process-wide, once: its rounding depends on the threads (first computation)."""
     from threadpoolctl import (
         threadpool_limits,  # lazy: start-up time, and no process-wide change at import
     )
@@ -155,13 +117,11 @@ class SourceKernel:
 
     def predict(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predictions (B, q) and log-supports max_j l_j (B,) for scaled queries (B, d)."""
+        from dwl_cli.core import jit  # lazy: start-up time (numba)
+
         z = np.ascontiguousarray(queries, dtype=float)
-        jit = compiled.kernels() if self._x.shape[0] == 5 and self.q == 2 else None  # the compiled loop's shapes
-        if jit is None:
-            single_blas_thread()
-            return self._predict_numpy(z)
         B = z.shape[0]
-        act, logs = np.empty((B, 1, 2)), np.empty((B, 1))
+        act, logs = np.empty((B, 1, self.q)), np.empty((B, 1))
         x, a = np.ascontiguousarray(self._x), np.ascontiguousarray(self._a)  # a copy only for a policy's kernel
         jit.policy_predict(x, a, self._flags, np.array([0, self.n]), self._params()[None, :], np.array([self._cut]), z,
                            np.ones((B, 1), dtype=bool), CUTOFF_BOUND, act, logs)
@@ -171,43 +131,6 @@ class SourceKernel:
     def _params(self) -> np.ndarray:
         """(5,) float64: c, the flag's dimension, the cut-off's delta, log_edge and edge (jit.policy_predict's row)."""
         return np.array([self._c, self._cut_dim, self._delta, self._log_edge, self._edge])
-
-    def _sums(self, z: np.ndarray, lo: int, hi: int, shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(B, q + 1) sums of [w a, w] over points lo..hi-1 and the (B,) largest log-kernel, in chunks of queries."""
-        per = max(1, _CHUNK_VALUES // max(1, hi - lo))
-        x, a = self._x[:, lo:hi], self._a[:, lo:hi]
-        parts = [slice_sums(z[k : k + per], x, a, self._c, None if shift is None else shift[k : k + per])
-                 for k in range(0, len(z), per)]
-        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
-
-    def _predict_numpy(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`predict` in numpy (the twin of :func:`dwl_cli.core.jit.source_predict`)."""
-        B, n = z.shape[0], self.n
-        if self._cut:
-            f = z[:, self._cut_dim]
-            lo = np.searchsorted(self._flags, f - self._delta, side="left")
-            hi = np.searchsorted(self._flags, f + self._delta, side="right")
-        else:
-            lo, hi = np.zeros(B, dtype=np.int64), np.full(B, n, dtype=np.int64)
-
-        def by_slice(rows: np.ndarray, shift: np.ndarray | None = None) -> None:
-            keys = lo[rows] * (n + 1) + hi[rows]
-            for key in np.unique(keys):
-                r = rows[keys == key]
-                acc[r], top[r] = self._sums(z[r], *divmod(int(key), n + 1), None if shift is None else shift[r])
-
-        acc, top = np.empty((B, self.q + 1)), np.empty(B)
-        by_slice(np.arange(B))
-        if self._cut:  # the bound: each neglected point weighs at most e^log_edge
-            ok = (top >= self._log_edge) & ((n - (hi - lo)) * self._edge <= CUTOFF_BOUND * acc[:, -1])
-            dense = np.flatnonzero(~ok & ((hi - lo) < n))
-            if dense.size:
-                lo[dense], hi[dense] = 0, n
-                by_slice(dense)
-        far = np.flatnonzero(top < SHIFT_BELOW)
-        if far.size:  # far from every point: weights relative to the nearest
-            by_slice(far, top.copy())
-        return acc[:, :-1] / acc[:, -1:], np.minimum(top, 0.0)
 
 
 def kernel_regression(
@@ -265,27 +188,16 @@ class KernelPolicy:
         """
         zq = np.ascontiguousarray(scale(np.atleast_2d(obs), self.config))
         B, m = zq.shape[0], len(self.names)
-        act = np.zeros((B, m, 2))
+        act = np.zeros((B, m, self._a_all.shape[0]))
         logs = np.full((B, m), -np.inf)
-        jit = compiled.kernels() if zq.shape[1] == 5 and m else None  # the compiled loop's shapes (and 2 actions)
-        if jit is not None:
+        if m:
+            from dwl_cli.core import jit  # lazy: start-up time (numba)
+
             has = self.has_data
             pairs = np.broadcast_to(has, (B, m)) if need is None else (need & has)
             jit.policy_predict(self._x_all, self._a_all, self._flags_all, self._offsets, self._params, self._cuts, zq,
                                np.ascontiguousarray(pairs), CUTOFF_BOUND, act, logs)
             single_blas_thread()
-            return SourcePrediction(act, logs)
-        every = some = [True] * m
-        if need is not None:
-            every, some = np.logical_and.reduce(need, axis=0).tolist(), np.logical_or.reduce(need, axis=0).tolist()
-        for i, kern in enumerate(self._kernels):
-            if kern is None or not some[i]:
-                continue
-            if every[i]:
-                act[:, i], logs[:, i] = kern.predict(zq)
-            else:
-                rows = np.flatnonzero(need[:, i])
-                act[rows, i], logs[rows, i] = kern.predict(zq[rows])
         return SourcePrediction(act, logs)
 
 
@@ -298,15 +210,14 @@ def selection_probabilities(log_weights: np.ndarray, log_support: np.ndarray) ->
     log_weights: (m,) or (B, m) float64 (-inf for a source without weight);
     log_support: (B, m) float64.  Returns (B, m) float64 rows summing to 1.
     """
-    s = np.asarray(log_weights, dtype=float) + log_support
-    top = np.maximum.reduce(s, axis=1)[:, None]
-    if not np.all(np.isfinite(top)):
+    from dwl_cli.core import jit  # lazy: start-up time (numba)
+
+    log_support = np.ascontiguousarray(log_support, dtype=float)
+    lw = np.ascontiguousarray(np.broadcast_to(np.asarray(log_weights, dtype=float), log_support.shape))
+    p = np.empty(log_support.shape)
+    if not jit.selection(lw, log_support, p):
         raise ValueError(NO_SOURCE)
-    e = exp_weights(s - top)  # the kernel weights' exponential, so that the compiled jit.drive gives the same bits
-    total = e[:, 0]
-    for i in range(1, e.shape[1]):  # added in source order, as jit.drive does
-        total = total + e[:, i]
-    return e / total[:, None]
+    return p
 
 
 class DwlDriver:
@@ -377,33 +288,24 @@ class DwlDriver:
                 self._trust_lw[ix] = self._trusted(rows, obs, lw)
             lw = self._trust_lw[ix]
         greedy = decide and self.selection.greedy
-        jit = compiled.kernels() if np.shape(obs)[-1] == 5 else None
-        if jit is not None:  # the whole step in one compiled call: the same bits as the numpy path below
-            pol = self.policy
-            held = self._held if isinstance(ix, slice) else self._held[ix]  # every robot: drawn in place
-            p, a = np.empty((len(rows), len(pol.names))), np.empty((len(rows), 2))
-            args = (np.ascontiguousarray(obs, dtype=float), self._obs_low, self._obs_high, pol._x_all,
-                    pol._a_all, pol._flags_all, pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need),
-                    CUTOFF_BOUND, np.ascontiguousarray(lw), np.ascontiguousarray(self._need[ix]),
-                    np.ascontiguousarray(u), float(gamma))
-            ok = jit.drive(*args, bool(decide and not greedy), held, p, a)
-            if ok and greedy:  # p first, then the most probable source's action
-                held[:] = np.argmax(p, axis=1)
-                ok = jit.drive(*args, False, held, p, a)
-            single_blas_thread()
-            if not ok:
-                raise ValueError(NO_SOURCE)
-            if held is not self._held:
-                self._held[ix] = held
-        else:
-            pred = self.policy.predict(obs, need=need)
-            p = selection_probabilities(lw, pred.log_support)
-            if greedy:
-                self._held[ix] = np.argmax(p, axis=1)
-            elif decide:
-                q = self._mixed(p, self._need[ix]) if gamma > 0 else p
-                self._held[ix] = np.minimum((np.cumsum(q, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
-            a = pred.act[np.arange(len(rows)), self._held[ix]]
+        from dwl_cli.core import jit  # lazy: start-up time (numba)
+
+        pol = self.policy
+        held = self._held if isinstance(ix, slice) else self._held[ix]  # every robot: drawn in place
+        p, a = np.empty((len(rows), len(pol.names))), np.empty((len(rows), pol._a_all.shape[0]))
+        args = (np.ascontiguousarray(obs, dtype=float), self._obs_low, self._obs_high, pol._x_all,
+                pol._a_all, pol._flags_all, pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need),
+                CUTOFF_BOUND, np.ascontiguousarray(lw), np.ascontiguousarray(self._need[ix]),
+                np.ascontiguousarray(u), float(gamma))
+        ok = jit.drive(*args, bool(decide and not greedy), held, p, a)
+        if ok and greedy:  # p first, then the most probable source's action
+            held[:] = np.argmax(p, axis=1)
+            ok = jit.drive(*args, False, held, p, a)
+        single_blas_thread()
+        if not ok:
+            raise ValueError(NO_SOURCE)
+        if held is not self._held:
+            self._held[ix] = held
         self._pick[t, ix] = self._held[ix]
         self._p[t, ix] = p
         self._steps[ix] += 1

@@ -1,32 +1,21 @@
-"""The racetrack simulator, batched over B robots (B = 1 is one run).
-
-Spec (DESIGN §1; every number comes from :class:`~dwl_cli.core.models.RobotConfig`):
+"""The racetrack simulator, batched over B robots (B = 1 is one run); numbers from
+:class:`~dwl_cli.core.models.RobotConfig`, loops in :mod:`dwl_cli.core.jit`.
 
 * State ``(x, y, heading, v)``; action ``(v_target, omega)`` clipped to
   ``[0, v_max] x [-omega_max, omega_max]``.
-* Each step of ``dt``: the speed moves toward ``v_target`` by at most
-  ``accel * dt``; the executed speed is that speed times ``1 + speed_noise * n1``
-  (never negative); the heading changes by ``omega * dt * (1 + turn_noise * n2)``;
-  the robot moves at the executed speed along the mean of the old and new heading.
-* Sensors: three range finders at ``sensor_angles_deg`` (left, centre, right)
-  of the heading, cast exactly against the borders, times
-  ``1 + sensor_noise * n``, clipped to ``[0, max_range]``.
-* Observation ``z = (lr, cr, rr, clip(lr / rr, 0, ratio_max), flag)``, flag 1 if
-  the centre ray first hits the left border, 0 the right, 0.5 nothing in range.
-* End: success when progress reaches the track length; out of bounds when the
-  distance to the centerline exceeds half the width; time limit otherwise.
-* Metrics: distance = progress at the end (m, at most the length); mean speed =
-  mean executed speed; reward = 0.5 distance/length + 0.5 mean_speed/v_max.
+* Step of ``dt``: v moves toward v_target by at most ``accel * dt``; executed speed
+  ``max(v (1 + speed_noise n1), 0)``; heading += ``omega dt (1 + turn_noise n2)``; the robot moves
+  along the mean of the old and new heading.
+* Sensors: three rays at ``sensor_angles_deg`` of the heading, cast against the borders, times
+  ``1 + sensor_noise n``, clipped to ``[0, max_range]``.
+* Observation ``z = (lr, cr, rr, clip(lr / rr, 0, ratio_max), flag)``, flag 1 if the centre ray
+  first hits the left border, 0 the right, 0.5 nothing in range.
+* End: success when progress reaches the track length; out of bounds when the distance to the
+  centerline exceeds half the width; else the time limit.
+* Reward: 0.5 distance/length + 0.5 mean_speed/v_max.
 
-One step (:func:`step`: clip the action once, move, locate, end?) serves both :func:`simulate`
-and the Gymnasium env (``dwl_cli.gym``), so the two cannot drift apart.  :func:`step` and
-:func:`observe` run compiled loops (:func:`dwl_cli.core.jit.step`, :func:`dwl_cli.core.jit.observe`)
-or their numpy twins (``_step_numpy``, ``_observe_numpy``: :func:`dynamics`, ``Track.locate``,
-``Track.cast``), which give the same bits (:mod:`dwl_cli.core.compiled`).
-
-Randomness: run ``i`` of seed ``s`` draws its noise from its own generator
-(:func:`run_generators`), in chunks of whole steps, so a robot's numbers do not
-depend on which or how many robots are stepped with it.
+Run ``i`` of seed ``s`` draws its noise from its own generator (:func:`run_generators`), so a
+robot's numbers do not depend on the others in its batch.
 """
 
 from __future__ import annotations
@@ -39,10 +28,8 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from dwl_cli import cancel
-from dwl_cli.core import compiled
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.progress import Progress
-from dwl_cli.core.spaces import clip_action
 from dwl_cli.core.track import Location, Track
 from dwl_cli.core.types import Episode, Outcome
 
@@ -75,45 +62,13 @@ def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.ra
     )
 
 
-def dynamics(state: np.ndarray, action: np.ndarray, noise: np.ndarray, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
-    """One step of the unicycle for a batch, any action clipped to the robot's bounds first.
-
-    state: (B, 4) float64 (x, y, heading, v); action: (B, 2) float64 (v_target, omega);
-    noise: (B, 2) float64 standard normals (speed, turn).
-    Returns the next state (B, 4) and the executed speed (B,).
-    """
-    return _move(state, clip_action(action, robot), noise, robot)
-
-
-def _move(state: np.ndarray, action: np.ndarray, noise: np.ndarray, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`dynamics` of an action already within the bounds (the one clip is the caller's)."""
-    v_target, omega = action[:, 0], action[:, 1]
-    dv_max = robot.accel * robot.dt
-    v = state[:, 3] + (v_target - state[:, 3]).clip(-dv_max, dv_max)
-    v_exec = np.maximum(v * (1.0 + robot.speed_noise * noise[:, 0]), 0.0)
-    dtheta = omega * robot.dt * (1.0 + robot.turn_noise * noise[:, 1])
-    mid = state[:, 2] + 0.5 * dtheta
-    out = np.empty_like(state)
-    out[:, 0] = state[:, 0] + v_exec * robot.dt * np.cos(mid)
-    out[:, 1] = state[:, 1] + v_exec * robot.dt * np.sin(mid)
-    out[:, 2] = state[:, 2] + dtheta
-    out[:, 3] = v
-    return out, v_exec
-
-
-def episode_end(track: Track, loc: Location) -> tuple[np.ndarray, np.ndarray]:
-    """(won, lost) of a batch after a step, each (B,) bool: the track's end reached; off the corridor."""
-    won = loc.progress >= track.length
-    return won, ~won & (loc.offset > track.half_width)
-
-
 @dataclass(frozen=True)
 class StepResult:
     """One step of b robots (:func:`step`).
 
     state:  (b, 4) float64 the next states;  action: (b, 2) float64 the action executed (clipped);
     v_exec: (b,) float64 the executed speeds; loc: the next states' :class:`Location`;
-    won, lost: (b,) bool the track's end reached; off the corridor (:func:`episode_end`).
+    won, lost: (b,) bool the track's end reached; off the corridor.
     """
 
     state: np.ndarray
@@ -130,9 +85,8 @@ def step(track: Track, robot: RobotConfig, state: np.ndarray, action: np.ndarray
     state (b, 4), action (b, 2) (clipped here, once), noise (b, 2) standard normals (speed, turn)
     -> the :class:`StepResult`: the new states, where they are and whether each run ended.
     """
-    jit = compiled.kernels()
-    if jit is None:
-        return _step_numpy(track, robot, state, action, noise)
+    from dwl_cli.core import jit  # lazy: start-up time (numba)
+
     state = np.ascontiguousarray(state, dtype=float)
     B = state.shape[0]
     s2, a = np.empty((B, 4)), np.empty((B, 2))
@@ -145,20 +99,10 @@ def step(track: Track, robot: RobotConfig, state: np.ndarray, action: np.ndarray
     return StepResult(s2, a, f[0], Location(f[1], f[2], f[3], f[4], piece), won, lost)
 
 
-def _step_numpy(track: Track, robot: RobotConfig, state: np.ndarray, action: np.ndarray, noise: np.ndarray) -> StepResult:
-    """:func:`step` in numpy."""
-    a = clip_action(action, robot)
-    s2, v_exec = _move(state, a, noise, robot)
-    loc = track._locate_numpy(s2[:, 0], s2[:, 1])
-    won, lost = episode_end(track, loc)
-    return StepResult(s2, a, v_exec, loc, won, lost)
-
-
 def observe(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarray) -> np.ndarray:
     """The 5-D observation of a batch: state (B, 4), noise (B, 3) standard normals -> z (B, 5)."""
-    jit = compiled.kernels()
-    if jit is None:
-        return _observe_numpy(track, robot, state, noise)
+    from dwl_cli.core import jit  # lazy: start-up time (numba)
+
     z = np.empty((state.shape[0], 5))
     jit.observe(np.ascontiguousarray(state, dtype=float), np.ascontiguousarray(noise, dtype=float),
                 _sensor_radians(robot.sensor_angles_deg), track._seg_table, track._arc_table, float(robot.max_range),
@@ -168,22 +112,10 @@ def observe(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarr
 
 @functools.lru_cache(maxsize=16)
 def _sensor_radians(degrees: tuple[float, ...]) -> np.ndarray:
-    """The sensors' angles from the heading, (R,) float64 rad, as :func:`_observe_numpy` computes them (read only)."""
+    """The sensors' angles from the heading, (R,) float64 rad (read only)."""
     out = np.radians(np.asarray(degrees))
     out.setflags(write=False)
     return out
-
-
-def _observe_numpy(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarray) -> np.ndarray:
-    """:func:`observe` in numpy."""
-    angles = state[:, 2:3] + np.radians(np.asarray(robot.sensor_angles_deg))[None, :]
-    dist, side = track._cast_numpy(state[:, 0], state[:, 1], angles, robot.max_range)
-    ranges = (dist * (1.0 + robot.sensor_noise * noise)).clip(0.0, robot.max_range)
-    z = np.empty((state.shape[0], 5))
-    z[:, :3] = ranges
-    z[:, 3] = (ranges[:, 0] / np.maximum(ranges[:, 2], 1e-9)).clip(0.0, robot.ratio_max)
-    z[:, 4] = side[:, 1]
-    return z
 
 
 def reward(distance: float, mean_speed: float, length: float, v_max: float) -> float:

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dwl_cli.core import compiled
 from dwl_cli.core.models import TrackConfig
 from dwl_cli.core.pieces import ArcPrimitive
 from dwl_cli.errors import InputError
@@ -34,16 +33,6 @@ MAX_CHECK_POINTS = 4_000_000
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped to [-pi, pi)."""
     return (a + math.pi) % TWO_PI - math.pi
-
-
-def atan2_libm(y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """atan2 of arrays as the C library computes it (math.atan2, and the compiled loops'), same shape.
-
-    ``numpy.arctan2`` has SIMD loops of its own that differ from libm's in the last bit for about 8%
-    of arguments; the compiled :func:`dwl_cli.core.jit.locate` calls libm, so its numpy twin does too.
-    """
-    y, x = np.broadcast_arrays(np.asarray(y, dtype=float), np.asarray(x, dtype=float))
-    return np.array(list(map(math.atan2, y.ravel().tolist(), x.ravel().tolist())), dtype=float).reshape(y.shape)
 
 
 PAIRWISE_POINTS = 1024
@@ -136,12 +125,10 @@ class Track:
         self.cx = np.where(is_arc, px - sign * np.where(is_arc, radius, 0) * np.sin(th), 0.0)
         self.cy = np.where(is_arc, py + sign * np.where(is_arc, radius, 0) * np.cos(th), 0.0)
         self.phi0 = th - sign * (math.pi / 2)
-        # per-piece constants of locate(): heading cos / sin, half sweep, radius (1 for straights)
-        self._locate_cols = (np.cos(th), np.sin(th), 0.5 * sweep, np.where(is_arc, radius, 1.0))
         self._build_borders()
-        # the compiled locate()'s piece table (16, P), rows as in jit._locate_one
+        # jit.locate's piece table (16, P), rows as in jit._locate_one (radius 1 for straights)
         self._piece_table = np.ascontiguousarray(np.vstack([
-            px, py, *self._locate_cols[:2], self._locate_cols[2], self._locate_cols[3], self.cx, self.cy, sign,
+            px, py, np.cos(th), np.sin(th), 0.5 * sweep, np.where(is_arc, radius, 1.0), self.cx, self.cy, sign,
             self.phi0, is_arc.astype(float), length, self._end_x, self._end_y, s0, th]))
         self._check_overlap(source)
 
@@ -168,14 +155,9 @@ class Track:
         return np.where(self.is_arc[i], self.sign[i] / self.radius[i], 0.0)
 
     def locate(self, x: np.ndarray, y: np.ndarray) -> Location:
-        """Project positions ``x, y`` ((B,) float64) onto the nearest piece of the centerline.
+        """Project positions ``x, y`` ((B,) float64) onto the nearest piece of the centerline."""
+        from dwl_cli.core import jit  # lazy: start-up time (numba)
 
-        Compiled (:func:`dwl_cli.core.jit.locate`) or numpy (:meth:`_locate_numpy`), the same bits
-        (:mod:`dwl_cli.core.compiled`).
-        """
-        jit = compiled.kernels()
-        if jit is None:
-            return self._locate_numpy(x, y)
         x = np.ascontiguousarray(x, dtype=float)
         y = np.ascontiguousarray(y, dtype=float)
         B = x.shape[0]
@@ -183,40 +165,6 @@ class Track:
         piece = np.empty(B, dtype=np.int64)
         jit.locate(x, y, self._piece_table, out[0], out[1], out[2], out[3], piece)
         return Location(out[0], out[1], out[2], out[3], piece)
-
-    def _locate_numpy(self, x: np.ndarray, y: np.ndarray) -> Location:
-        """:meth:`locate` in numpy: every position against every piece at once."""
-        x = np.asarray(x, dtype=float)[:, None]
-        y = np.asarray(y, dtype=float)[:, None]
-        L = self.piece_length[None, :]
-        c, s, half, r = self._locate_cols
-        # straight pieces: local frame at the start point
-        dx, dy = x - self.px, y - self.py
-        s_str = dx * c + dy * s
-        lat_str = -dx * s + dy * c
-        # arcs: angle swept from the start angle, in the turning direction
-        fx, fy = x - self.cx, y - self.cy
-        rho = np.hypot(fx, fy)
-        alpha = atan2_libm(fy, fx)
-        delta = wrap_angle(self.sign * (alpha - self.phi0) - half) + half
-        s_arc = r * delta
-        lat_arc = self.sign * (r - rho)
-        s_loc = np.where(self.is_arc, s_arc, s_str)
-        lat = np.where(self.is_arc, lat_arc, lat_str)
-        inside = (s_loc >= 0.0) & (s_loc <= L)
-        # outside a piece's extent: distance to its nearer end point
-        ex, ey = self._end_x, self._end_y
-        d_start = np.hypot(dx, dy)
-        d_end = np.hypot(x - ex, y - ey)
-        dist = np.where(inside, np.abs(lat), np.minimum(d_start, d_end))
-        k = np.argmin(dist, axis=1)
-        rows = np.arange(x.shape[0])
-        sl = s_loc[rows, k]
-        last = len(self.s0) - 1
-        sl = np.where(k == last, np.maximum(sl, 0.0), sl.clip(0.0, self.piece_length[k]))
-        progress = np.maximum(self.s0[k] + sl, 0.0)
-        tangent = self.heading0[k] + np.where(self.is_arc[k], self.sign[k] * sl.clip(0, self.piece_length[k]) / r[k], 0.0)
-        return Location(progress, lat[rows, k], dist[rows, k], tangent, k)
 
     # ------------------------------------------------------------ borders and rays
     def _build_borders(self) -> None:
@@ -238,16 +186,14 @@ class Track:
                     seg.append((ax, ay, dx, dy, side))
         self._seg = np.array(seg, dtype=float).reshape(-1, 5)
         self._arc = np.array(arcs, dtype=float).reshape(-1, 6)
-        # per-border constants of cast(), as contiguous rows
-        self._seg_cols = tuple(np.ascontiguousarray(self._seg[:, j]) for j in range(5))
-        cx, cy, r, phi0, sw, sd = (np.ascontiguousarray(self._arc[:, j]) for j in range(6))
+        cx, cy, r, phi0, sw, sd = (np.ascontiguousarray(c) for c in self._arc.T)  # numpy's SIMD cos: contiguous
         # a point h (from the centre) on the circle is on the arc iff its angle from the arc's middle
         # direction m is at most half the sweep: h . m >= r cos(half), less a margin that keeps the
         # end points (where the next border starts) inside
         mid = phi0 + 0.5 * sw
         lim = r * np.cos(0.5 * np.abs(sw)) - 1e-12 * r
-        self._arc_cols = (cx, cy, r * r, np.cos(mid), np.sin(mid), lim, sd)
-        self._arc_table = np.ascontiguousarray(np.column_stack(self._arc_cols)).reshape(-1, 7)  # for jit.cast
+        # jit.cast's tables: segments (S, 5) (x, y, dx, dy, side), arcs (A, 7) (cx, cy, r^2, m, lim, side)
+        self._arc_table = np.ascontiguousarray(np.column_stack([cx, cy, r * r, np.cos(mid), np.sin(mid), lim, sd])).reshape(-1, 7)
         self._seg_table = np.ascontiguousarray(self._seg)
 
     def cast(self, ox: np.ndarray, oy: np.ndarray, angle: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
@@ -256,57 +202,15 @@ class Track:
         ox, oy: (B,) float64 ray origins; angle: (B, R) float64 absolute ray headings.
         Returns ``dist`` (B, R) float64, the distance to the first border hit, capped at
         ``max_range``; and ``side`` (B, R) float64: 1 if that hit is on the left
-        border, 0 on the right, 0.5 if nothing is within range.  Compiled
-        (:func:`dwl_cli.core.jit.cast`) or numpy (:meth:`_cast_numpy`), the same bits.
+        border, 0 on the right, 0.5 if nothing is within range.
         """
-        jit = compiled.kernels()
-        if jit is None:
-            return self._cast_numpy(ox, oy, angle, max_range)
+        from dwl_cli.core import jit  # lazy: start-up time (numba)
+
         angle = np.ascontiguousarray(angle, dtype=float)
         dist, side = np.empty(angle.shape), np.empty(angle.shape)
         jit.cast(np.ascontiguousarray(ox, dtype=float), np.ascontiguousarray(oy, dtype=float), angle,
                  self._seg_table, self._arc_table, float(max_range), dist, side)
         return dist, side
-
-    def _cast_numpy(self, ox: np.ndarray, oy: np.ndarray, angle: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`cast` in numpy: every ray against every border at once."""
-        ux, uy = np.cos(angle)[..., None], np.sin(angle)[..., None]  # (B,R,1)
-        oxe, oye = ox[:, None, None], oy[:, None, None]
-        best = np.full(angle.shape, np.inf)
-        side = np.full(angle.shape, 0.5)
-        if len(self._seg):
-            ax, ay, dx, dy, sd = self._seg_cols
-            wx, wy = ax - oxe, ay - oye
-            den = ux * dy - uy * dx
-            ok = np.abs(den) > 1e-12
-            den = np.where(ok, den, 1.0)
-            t = (wx * dy - wy * dx) / den
-            u = (wx * uy - wy * ux) / den
-            t = np.where(ok & (t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
-            k = np.argmin(t, axis=-1)
-            best = np.minimum.reduce(t, axis=-1)
-            side = np.where(best < np.inf, sd[k], side)
-        if len(self._arc):
-            cx, cy, r2, mx, my, lim, sd = self._arc_cols
-            fx, fy = oxe - cx, oye - cy  # (B,1,A)
-            b = ux * fx + uy * fy
-            disc = b * b - (fx * fx + fy * fy - r2)
-            sq = np.sqrt(np.maximum(disc, 0.0))
-            # along the ray h = f + t u, so h . m = f . m + t (u . m)
-            fm, um = fx * mx + fy * my, ux * mx + uy * my
-            miss = disc < 0
-            t = np.empty((2,) + disc.shape)
-            np.subtract(-b, sq, out=t[0])
-            np.subtract(sq, b, out=t[1])
-            t[miss | (t < 0) | (fm + t * um < lim)] = np.inf
-            t = np.minimum(t[0], t[1])
-            k = np.argmin(t, axis=-1)
-            tmin = np.minimum.reduce(t, axis=-1)
-            better = tmin < best
-            best = np.where(better, tmin, best)
-            side = np.where(better, sd[k], side)
-        far = best > max_range
-        return np.where(far, max_range, best), np.where(far, 0.5, side)
 
     # ------------------------------------------------------------ validation
     def _check_overlap(self, source: str) -> None:
