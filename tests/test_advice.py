@@ -21,6 +21,7 @@ from dwl_cli.core.advice import (
     OPERATORS,
     Feedback,
     Stretch,
+    Tolerances,
     apply_operator,
     judge_actions,
     scripted_advice,
@@ -176,7 +177,7 @@ def expert():
 
 
 def advise(ep, track, judge):
-    return scripted_advice(ep.obs, ep.act, ep.pose, ep.speed, ep.outcome, track, ROBOT, judge)
+    return scripted_advice(ep, track, ROBOT, judge)
 
 
 def check_shape(fb: Feedback, k: int) -> None:
@@ -225,7 +226,7 @@ def test_a_failing_run_gets_corrections_before_the_failure_and_no_confirmation(p
 def test_advisor_tolerances_are_checked(paper, expert):
     ep = demonstrate_scripted(expert, paper, ROBOT, 0, [1])[0].episode
     with pytest.raises(InputError, match="good_tol"):
-        scripted_advice(ep.obs, ep.act, ep.pose, ep.speed, ep.outcome, paper, ROBOT, expert, good_tol=0.2, bad_tol=0.1)
+        scripted_advice(ep, paper, ROBOT, expert, Tolerances(good_tol=0.2, bad_tol=0.1))
 
 
 # ---------------------------------------------------------------- advice files

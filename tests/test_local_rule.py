@@ -14,7 +14,7 @@ from dwl_cli import store
 from dwl_cli.experiments import benchmark as bench
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
-from dwl_cli.core.rollout import execute
+from dwl_cli.core.rollout import Batch, execute, execute_batches
 from dwl_cli.core.rules import RULES, RuleInput, RunOutcome
 from dwl_cli.core.rules import local
 from dwl_cli.core.selection import SourceSelection
@@ -121,7 +121,8 @@ def test_a_state_dependent_trust_and_greedy_draws_decide_each_step(place_sources
     track, robot, demo, _, complement = place_sources
     pol = KernelPolicy(PolicyConfig.for_robot(robot, 0.015), complement)
     # complement: A is clean where B is not.  The trust by place completes; equal weights do not
-    by_place = execute(pol, np.zeros(2), track, robot, 0, [0], selection=SourceSelection(1, 0.0, True), trust=_ByFlag())[0]
+    by_place = execute_batches([Batch(pol, np.zeros(2), 0, [0], selection=SourceSelection(1, 0.0, True), trust=_ByFlag())],
+                               track, robot)[0][0]
     equal = execute(pol, np.zeros(2), track, robot, 0, [0])[0]
     assert by_place.episode.outcome == "success" and equal.episode.outcome != "success"
     flags = by_place.episode.obs[:, 4]

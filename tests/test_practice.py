@@ -212,9 +212,9 @@ def test_paper_practice_behaviour_pinned_for_one_seed(tmp_path: Path):
     assert json_lines(r.stdout)[0]["success_rate"] == pytest.approx(1.0)
 
 
-def test_practice_run_takes_an_advisor_and_the_older_judge_gives_the_same_run():
+def test_practice_run_takes_an_advisor_and_none_by_default():
     from dwl_cli.core.advisors import NoAdvisor, ScriptedAdvisor
-    from dwl_cli.core.practice import practice_run
+    from dwl_cli.core.practice import Learner, Teaching, practice_run
     from dwl_cli.core.teachers import demonstrate_scripted
     from dwl_cli.core.track import Track
     from dwl_cli.files.loaders import load_profile
@@ -224,12 +224,11 @@ def test_practice_run_takes_an_advisor_and_the_older_judge_gives_the_same_run():
     points, lw = {"T": (ep.obs, ep.act)}, {"T": 0.0}
 
     def run(**kw):
-        return practice_run(PolicyConfig(bandwidth=0.15), points, lw, track, robot, seed=3, run_index=2, **kw)
+        return practice_run(Learner(PolicyConfig(bandwidth=0.15), points, lw), track, robot, seed=3, run_index=2, **kw)
 
-    new, old = run(advisor=ScriptedAdvisor(expert)), run(judge=expert)
-    assert new.feedback == old.feedback and new.new_sources == old.new_sources
-    assert np.array_equal(new.trace.episode.act, old.trace.episode.act)
-    assert run(advisor=NoAdvisor()).feedback.stretches == () == run().feedback.stretches
+    advised = run(teaching=Teaching(ScriptedAdvisor(expert)))
+    assert advised.feedback.stretches and {n for n, _ in advised.new_sources} <= {"C", "A"}
+    assert run(teaching=Teaching(NoAdvisor())).feedback.stretches == () == run().feedback.stretches
 
 
 def test_feedback_is_refused_for_a_source_another_process_gave_another_kind(tmp_path: Path):

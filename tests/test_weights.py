@@ -10,6 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from dwl_cli.core.weights import (
+    RuleInput,
     credited_reward,
     entry_log_weight,
     execution_stats,
@@ -32,21 +33,21 @@ def test_execution_stats():
 
 def test_paper_rule_hand_worked():
     # r_i = 0.8 * (2, 1, 1) / 4 = (0.4, 0.2, 0.2); delta = r_i / P_i
-    lw = update_log_weights(np.zeros(3), CHOSEN, P, R)
+    lw = update_log_weights(np.zeros(3), RuleInput(CHOSEN, P, R))
     assert lw == pytest.approx([0.4 / 0.5, 0.2 / 0.2875, 0.2 / 0.2125])
     assert lw == pytest.approx([0.8, 0.6956522, 0.9411765], abs=1e-7)
 
 
 def test_baseline_rule_hand_worked():
     # r' = 0.8 - mean(0.6, 0.7) = 0.15
-    lw = update_log_weights(np.ones(3), CHOSEN, P, R, previous_rewards=[0.6, 0.7], rule="baseline")
+    lw = update_log_weights(np.ones(3), RuleInput(CHOSEN, P, R, [0.6, 0.7]), "baseline")
     assert lw == pytest.approx(1 + np.array([0.075 / 0.5, 0.0375 / 0.2875, 0.0375 / 0.2125]))
-    assert update_log_weights(np.ones(3), CHOSEN, P, R, rule="baseline") == pytest.approx(np.ones(3))
+    assert update_log_weights(np.ones(3), RuleInput(CHOSEN, P, R), "baseline") == pytest.approx(np.ones(3))
 
 
 def test_normalized_rule_hand_worked():
     # r' = (0.8 - 0.65) / std(0.6, 0.7) = 0.15 / 0.05 = 3
-    lw = update_log_weights(np.zeros(3), CHOSEN, P, R, previous_rewards=[0.6, 0.7], rule="normalized")
+    lw = update_log_weights(np.zeros(3), RuleInput(CHOSEN, P, R, [0.6, 0.7]), "normalized")
     assert lw == pytest.approx([1.5 / 0.5, 0.75 / 0.2875, 0.75 / 0.2125])
     assert credited_reward(R, [0.6], "normalized") == 0.0
     assert credited_reward(0.7, [0.7, 0.7], "normalized") == 0.0
@@ -54,7 +55,7 @@ def test_normalized_rule_hand_worked():
 
 def test_unused_source_and_eta():
     chosen = np.array([0, 0, 1, 1])
-    lw = update_log_weights(np.array([0.0, 0.0, -1.0]), chosen, P, 1.0, eta=0.5)
+    lw = update_log_weights(np.array([0.0, 0.0, -1.0]), RuleInput(chosen, P, 1.0, eta=0.5))
     assert lw[2] == -1.0
     assert lw[:2] == pytest.approx([0.5 * 0.5 / 0.5, 0.5 * 0.5 / 0.2875])
     with pytest.raises(InputError, match="^update rule: expected one of paper, baseline, normalized, softmax-mean, exp3-task, explore-commit, local, got 'bogus'"):
@@ -76,15 +77,14 @@ def test_normalized_weights_sum_to_one_and_ignore_shifts(lw, shift):
 
 
 def test_the_rules_registry_names_each_rule_and_update_log_weights_applies_it():
-    from dwl_cli.core.rules import RULES, RuleInput, RunOutcome
+    from dwl_cli.core.rules import RULES, RunOutcome
 
     assert list(RULES) == ["paper", "baseline", "normalized", "softmax-mean", "exp3-task", "explore-commit", "local"]
     names, history = ("a", "b", "c"), (RunOutcome(0.6, True, "a"), RunOutcome(0.7, False, "b"))
     for name, rule in RULES.items():
         assert rule.name == name and rule.summary and rule.eta > 0
         run = RuleInput(CHOSEN, P, R, (0.6, 0.7), 0.5, names=names, history=history, selection=rule.selection)
-        ref = update_log_weights(np.ones(3), CHOSEN, P, R, previous_rewards=[0.6, 0.7], rule=name, eta=0.5,
-                                 names=names, history=history, selection=rule.selection)
+        ref = update_log_weights(np.ones(3), run, name)
         assert np.array_equal(rule.update(np.ones(3), run), ref)
 
 
@@ -101,12 +101,12 @@ def test_a_new_rule_is_one_object_in_the_registry(monkeypatch):
             return lw
 
     monkeypatch.setitem(rules.RULES, "furthest", Furthest())
-    lw = update_log_weights(np.zeros(3), CHOSEN, P, R, rule="furthest", progress=np.array([0.1, 0.4, 0.3, 0.2]))
+    lw = update_log_weights(np.zeros(3), RuleInput(CHOSEN, P, R, progress=np.array([0.1, 0.4, 0.3, 0.2])), "furthest")
     assert lw.tolist() == [1.0, 0.0, 0.0]
 
 
 def test_the_papers_credit_factor_has_expectation_one_for_every_source():
-    """Why the paper's rule cannot rank sources (DESIGN §3, issue 14): with per-step selection a step
+    """Why the paper's rule cannot rank sources (docs/design.md): with per-step selection a step
     chooses source i with probability p_i(z_t), so E[k_i] = E[sum_t p_i(z_t)] and the credited factor
     (k_i/k)/P_i of Eq. 5 and 7 is 1 in expectation for every used source, good or bad.
 

@@ -38,7 +38,7 @@ from dwl_cli.core.sim import reward as reward_of
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import RunTrace
-from dwl_cli.core.weights import RULES, update_log_weights
+from dwl_cli.core.weights import RULES, RuleInput, update_log_weights
 from dwl_cli.errors import DwlError, StoreError
 from dwl_cli.store.schema import EXACT_ACTION_KINDS, LEARNER_ARRAYS, NO_RUN
 
@@ -93,10 +93,9 @@ def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome],
         q = np.broadcast_to(q0, trace.p.shape)
     rewards = [o.reward for o in history] if previous_rewards is None else previous_rewards
     credit = trace_credit(trace, robot or RobotConfig()) if getattr(get_rule(x["rule"]), "by_state", False) else ()
-    return update_log_weights(trace.log_weights_before, trace.chosen, trace.p, trace.episode.reward,
-                              previous_rewards=rewards, rule=x["rule"], eta=float(x["eta"]),
-                              progress=trace.episode.progress, success=trace.episode.outcome == "success",
-                              names=trace.source_names, history=list(history), selection=selection, q=q, credit=credit)
+    return update_log_weights(trace.log_weights_before, RuleInput(
+        trace.chosen, trace.p, trace.episode.reward, rewards, float(x["eta"]), trace.episode.progress,
+        trace.episode.outcome == "success", tuple(trace.source_names), tuple(history), selection, q, tuple(credit)), x["rule"])
 
 
 def trace_credit(trace: RunTrace, robot: RobotConfig) -> tuple[tuple[str, float, int], ...]:

@@ -17,7 +17,7 @@ from dwl_cli.app.common import Progress, check_count, check_source_name, learner
 from dwl_cli.app.settings import PracticeSettings
 from dwl_cli.core.advisors import ADVISORS as advisor_registry
 from dwl_cli.core.advisors import make_advisor, needs_judge
-from dwl_cli.core.practice import practice_run
+from dwl_cli.core.practice import Learner, Teaching, practice_run
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.core.weights import normalized_weights
@@ -137,9 +137,8 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
             run_id = tx.next_run_id()
             history = [r.history_entry() for r in s.runs if r.kind == "practice"]
             res = practice_run(
-                s.policy, points, log_w, geometry, s.robot, seed=seed, run_index=run_id, advisor=advice_giver,
-                history=history, update=update, confirm_source=confirm_source, advice_source=advice_source,
-                trust=store_trust(tx, s, update, tuple(points)),
+                Learner(s.policy, points, log_w, history, store_trust(tx, s, update, tuple(points))), geometry, s.robot,
+                seed=seed, run_index=run_id, teaching=Teaching(advice_giver, confirm_source, advice_source), update=update,
             )
             got = tx.add_run(res.trace)
             assert got == run_id

@@ -1,4 +1,4 @@
-"""Advice: advice operators, the scripted advisor and file-supplied advice (DESIGN §2).
+"""Advice: advice operators, the scripted advisor and file-supplied advice (docs/design.md).
 
 After a learner execution the teacher marks stretches of it (paper §IV-B):
 
@@ -24,23 +24,11 @@ curve      more       tighter: turn more, and ``v_target - c_v / 2``
 curve      less       wider: turn less, and ``v_target + c_v / 2``
 =========  =========  ======================================================
 
-The **scripted advisor** (:func:`scripted_advice`) compares the executed
-actions with a judge profile's key-press set-points at the same true states,
-confirms what went well in a successful run and advises what went badly,
-always including the last steps before a failure.
+The scripted advisor (:func:`scripted_advice`) judges against a profile's key-press set-points.
+File-supplied advice: a JSON list of stretches of stored runs (``end`` exclusive, steps from 0)::
 
-**File-supplied advice** is a JSON file holding a list of entries, each one
-stretch of one stored run (``end`` exclusive, steps counted from 0; entries
-are counted from 1 in error messages)::
-
-    [
-      {"run": 2, "start": 0, "end": 120, "confirm": true},
-      {"run": 2, "start": 150, "end": 200, "operator": "curve", "direction": "less"},
-      {"run": 2, "start": 260, "end": 300, "operator": "speed", "direction": "more"}
-    ]
-
-No other keys are allowed; the stretches of one run must not overlap, and
-:func:`check_against_run` checks them against the run's length.
+    [{"run": 2, "start": 0, "end": 120, "confirm": true},
+     {"run": 2, "start": 150, "end": 200, "operator": "curve", "direction": "less"}]
 """
 
 from __future__ import annotations
@@ -54,7 +42,7 @@ from dwl_cli.core.models import RobotConfig, TeacherProfile
 from dwl_cli.core.spaces import clip_action
 from dwl_cli.core.teachers import ScriptedTeacher, press_keys
 from dwl_cli.core.track import Track, wrap_angle
-from dwl_cli.core.types import Outcome
+from dwl_cli.core.types import Episode
 from dwl_cli.errors import InputError
 
 ADVICE_STEP = 0.25  # correction bound, as a fraction of the action range
@@ -89,11 +77,7 @@ def _turn(omega: np.ndarray, direction: str, c_w: float) -> np.ndarray:
 def apply_operator(
     operator: str, direction: str, act: np.ndarray, speed: np.ndarray, robot: RobotConfig, step: float = ADVICE_STEP
 ) -> np.ndarray:
-    """Corrected actions of an executed stretch (see the table in the module docstring).
-
-    act: (k, 2) float64 executed (v_target, omega); speed: (k,) float64 executed
-    speeds. Returns (k, 2) float64 within ``[0, v_max] x [-omega_max, omega_max]``.
-    """
+    """Corrected actions (k, 2), within the action bounds, of executed act (k, 2) at speeds (k,) (module table)."""
     check_operator(operator, direction)
     act = np.asarray(act, dtype=float)
     c_v, c_w = step * robot.v_max, step * robot.omega_max
@@ -114,11 +98,8 @@ def apply_operator(
 # ---------------------------------------------------------------- feedback
 @dataclass(frozen=True)
 class Stretch:
-    """Steps ``start <= t < end`` of one execution, confirmed or advised.
-
-    ``entry`` is the 1-based entry of the advice file it came from (for
-    messages; not part of equality), ``None`` for a scripted advisor's.
-    """
+    """Steps ``start <= t < end`` of one execution, confirmed or advised; ``entry``: the advice file's
+    1-based entry it came from (messages only), None for a scripted advisor's."""
 
     start: int
     end: int
@@ -155,13 +136,8 @@ class Feedback:
         object.__setattr__(self, "stretches", s)
 
     def data(self, obs: np.ndarray, act: np.ndarray, speed: np.ndarray, robot: RobotConfig) -> tuple[Data, Data]:
-        """The new C and A data of an execution of k steps.
-
-        obs (k, 5), act (k, 2), speed (k,) float64 as executed. Returns
-        ``((obs_C (n, 5), act_C (n, 2), steps_C (n,) int64), (obs_A, act_A, steps_A))``:
-        C the executed pairs of the confirm stretches, A the pairs of the
-        advice stretches with their actions corrected by the operator.
-        """
+        """The new C and A data of obs (k, 5), act (k, 2), speed (k,):
+        ``((obs_C (n, 5), act_C (n, 2), steps_C (n,) int64), (obs_A, act_A, steps_A))``, A corrected."""
         k = obs.shape[0]
         out: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {kind: ([], []) for kind in KINDS}
         for s in self.stretches:
@@ -182,18 +158,8 @@ class Feedback:
 
 # ---------------------------------------------------------------- scripted advisor
 def judge_actions(pose: np.ndarray, speed: np.ndarray, track: Track, robot: RobotConfig, judge: TeacherProfile) -> np.ndarray:
-    """The judge's key-press set-points along an executed trajectory: (k, 2) float64.
-
-    pose (k, 3) true (x, y, heading) and speed (k,) executed speed of each step.
-    At each step the judge wants ``ScriptedTeacher.desired`` of the true state
-    (no reaction delay or perception noise: it judges in hindsight), and moves
-    its set-points toward it as its own keyboard would (``speed_step``,
-    ``turn_step``, ``press_rate``; a press when the gap passes half a step, as
-    in ``ScriptedTeacher.act``), starting at rest.  Judged against its
-    instantaneous wish, the expert's own runs on the paper track had six bad
-    stretches each (the start and every turn entry) and 65% of steps within
-    0.08; against its set-points, none and at least 96%.
-    """
+    """The judge's key-press set-points (k, 2) along poses (k, 3) at speeds (k,): its keyboard moving
+    from rest toward ``ScriptedTeacher.desired`` of each true state (no delay, no noise)."""
     teacher = ScriptedTeacher(judge, track, robot, rngs=[])
     loc = track.locate(pose[:, 0], pose[:, 1])
     want = teacher.desired(loc.progress, loc.lateral, wrap_angle(pose[:, 2] - loc.tangent), np.asarray(speed, float))
@@ -231,10 +197,8 @@ _SPEEDING = {("speed", "more"), ("curve", "less")}
 def _best_operator(
     act: np.ndarray, speed: np.ndarray, target: np.ndarray, robot: RobotConfig, exclude: set[tuple[str, str]] = set()
 ) -> tuple[str, str] | None:
-    """The (operator, direction) whose correction of act (k, 2) comes closest to target (k, 2), if any improves.
-
-    ``exclude`` leaves some pairs out (before a failure: none that speeds up).
-    """
+    """The (operator, direction) not in ``exclude`` whose correction of act (k, 2) comes closest to
+    target (k, 2), or None if none improves."""
     scale = np.array([robot.v_max, robot.omega_max])
 
     def err(a: np.ndarray) -> float:
@@ -251,47 +215,32 @@ def _best_operator(
     return best
 
 
-def scripted_advice(
-    obs: np.ndarray,
-    act: np.ndarray,
-    pose: np.ndarray,
-    speed: np.ndarray,
-    outcome: Outcome,
-    track: Track,
-    robot: RobotConfig,
-    judge: TeacherProfile,
-    *,
-    good_tol: float = 0.1,
-    bad_tol: float = 0.12,
-    min_len: int = 10,
-    fail_window: int = 45,
-    confirm_min: float = 0.25,
-) -> Feedback:
-    """The scripted advisor's feedback on one execution of k steps, judged with ``judge``'s eye.
+@dataclass(frozen=True)
+class Tolerances:
+    """The scripted advisor's thresholds: discrepancies ``good`` <= ``bad``, stretches of at least
+    ``min_len`` steps, the last ``fail_window`` steps before a failure, ``confirm_min`` good steps."""
 
-    obs (k, 5), act (k, 2), pose (k, 3), speed (k,) as the simulator recorded
-    them. The discrepancy of step t is ``e_t = max(|v_t - v*_t| / v_max,
-    |w_t - w*_t| / (2 omega_max))`` against the judge's set-points
-    (:func:`judge_actions`).
+    good_tol: float = 0.1
+    bad_tol: float = 0.12
+    min_len: int = 10
+    fail_window: int = 45
+    confirm_min: float = 0.25
 
-    * Bad: maximal runs of ``e_t > bad_tol`` of at least ``min_len`` steps, and,
-      after an ``out_of_bounds`` end, the last ``fail_window`` steps (merged
-      with any bad run they touch). Each gets the operator whose correction is
-      closest to the judge (mean squared error scaled by the action ranges;
-      before a failure, none that speeds the robot up), or nothing if no
-      operator improves on the executed actions.
-    * Good: maximal runs of ``e_t <= good_tol`` of at least ``min_len`` steps,
-      confirmed only in a run that ended in ``success`` with ``e_t <= good_tol``
-      on at least ``confirm_min`` of its steps: the learner must drive well
-      enough overall to earn confirmation (so confirmations never come near a
-      failure, and cannot overlap a bad run since ``good_tol <= bad_tol``).
-      ``confirm_min`` = 0.25 was chosen on seeds 0-9 of the paper track (issue 3,
-      then at h = 0.15: at 0.35, in 3 of 10 seeds no practice run was ever
-      confirmed) and is kept as it was.  It makes "advice before confirmation"
-      a property of this advisor, not a finding of the learner.
-    * A success with no bad run and ``e_t <= good_tol`` on at least 95% of the
-      steps gets no feedback: the teacher has nothing to add.
+
+def scripted_advice(ep: Episode, track: Track, robot: RobotConfig, judge: TeacherProfile,
+                    tol: Tolerances = Tolerances()) -> Feedback:
+    """The scripted advisor's feedback on an execution of k steps, judged with ``judge``'s eye.
+
+    e_t = max(|v_t - v*_t| / v_max, |w_t - w*_t| / (2 omega_max)) against :func:`judge_actions`.
+    Bad: runs of e_t > bad_tol of >= min_len steps, plus the last fail_window steps of an
+    out_of_bounds run, each advised with the operator closest to the judge (none that speeds up
+    before a failure).  Good: runs of e_t <= good_tol of >= min_len steps, confirmed only in a
+    success with e_t <= good_tol on >= confirm_min of its steps.  A success with no bad run and
+    e_t <= good_tol on 95% of its steps gets no feedback.
     """
+    obs, act, pose, speed, outcome = ep.obs, ep.act, ep.pose, ep.speed, ep.outcome
+    good_tol, bad_tol, min_len = tol.good_tol, tol.bad_tol, tol.min_len
+    fail_window, confirm_min = tol.fail_window, tol.confirm_min
     if not 0 <= good_tol <= bad_tol:
         raise InputError(f"advisor tolerances: expected 0 <= good_tol <= bad_tol, got {good_tol} and {bad_tol}.")
     if min_len < 1 or fail_window < 0:

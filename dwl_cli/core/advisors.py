@@ -48,8 +48,7 @@ class ScriptedAdvisor:
     needs_judge: ClassVar[bool] = True
 
     def feedback(self, episode: Episode, track: Track, robot: RobotConfig) -> Feedback:
-        ep = episode
-        return scripted_advice(ep.obs, ep.act, ep.pose, ep.speed, ep.outcome, track, robot, self.judge)
+        return scripted_advice(episode, track, robot, self.judge)
 
 
 @dataclass(frozen=True)

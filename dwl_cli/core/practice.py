@@ -17,11 +17,11 @@ from typing import Literal, Sequence
 import numpy as np
 
 from dwl_cli.core.advice import Feedback
-from dwl_cli.core.advisors import Advisor, NoAdvisor, ScriptedAdvisor
-from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
+from dwl_cli.core.advisors import Advisor, NoAdvisor
+from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy, scale
-from dwl_cli.core.rollout import Execution, execute
-from dwl_cli.core.rules import RunOutcome, get_rule
+from dwl_cli.core.rollout import Batch, Execution, execute_batches
+from dwl_cli.core.rules import RuleInput, RunOutcome, get_rule
 from dwl_cli.core.rules.local import PlaceTrust, credit_sums, place_trust, step_credits
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.track import Track
@@ -155,13 +155,11 @@ def adapt(
     steps (``local``), whose history then needs the same (:func:`outcome_of`)."""
     lw = np.array([log_weights[n] for n in names] if isinstance(log_weights, dict) else log_weights, dtype=float)
     ep = execution.episode
+    run = RuleInput(execution.chosen, execution.p, ep.reward, [o.reward for o in history], update.eta, ep.progress,
+                    ep.outcome == "success", tuple(names), tuple(history), update.selection, execution.q,
+                    run_credit(execution, names, robot) if robot is not None else ())
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused below, in one line
-        after = update_log_weights(
-            lw, execution.chosen, execution.p, ep.reward, previous_rewards=[o.reward for o in history],
-            rule=update.rule, eta=update.eta, progress=ep.progress, success=ep.outcome == "success", names=names,
-            history=history, selection=update.selection, q=execution.q,
-            credit=run_credit(execution, names, robot) if robot is not None else (),
-        )
+        after = update_log_weights(lw, run, update.rule)
     if not np.isfinite(after).all():  # eta times a credit past the largest float
         raise BadValue("eta", f"the {update.rule} update with eta {update.eta:g} overflows (a log-weight becomes "
                               f"{after[~np.isfinite(after)][0]}): expected a smaller eta.")
@@ -188,42 +186,40 @@ def incorporate(
     return weights, tuple(entering)
 
 
-def practice_run(
-    config: PolicyConfig,
-    points: Points,
-    log_weights: dict[str, float],
-    track: Track,
-    robot: RobotConfig,
-    *,
-    seed: int,
-    run_index: int,
-    advisor: Advisor | None = None,
-    judge: TeacherProfile | None = None,
-    history: Sequence[RunOutcome] = (),
-    update: Update = Update(),
-    confirm_source: str = "C",
-    advice_source: str = "A",
-    kind: RunKind = "practice",
-    trust: PlaceTrust | None = None,
-) -> PracticeResult:
-    """One iteration of Fig. 1 on the current data, with ``advisor``'s feedback on the execution.
+@dataclass(frozen=True)
+class Learner:
+    """What a practice run starts from: the policy's settings, the data, the log-weights, the earlier
+    practice runs (:func:`outcome_of`, oldest first) and a rule's state-dependent trust (:func:`trust_of`)."""
 
-    ``judge`` is the older spelling of ``advisor=ScriptedAdvisor(judge)``; with neither, there is
-    no feedback (as ``advisor=NoAdvisor()``).  ``history`` holds the store's earlier practice runs
-    (:func:`outcome_of`), oldest first; the source is selected as ``update.selection`` says, with the
-    state-dependent ``trust`` of a rule that learns one (:func:`trust_of`).
-    """
-    if advisor is None:
-        advisor = NoAdvisor() if judge is None else ScriptedAdvisor(judge)
-    elif judge is not None:
-        raise TypeError("practice_run: give an advisor or a judge, not both")
+    config: PolicyConfig
+    points: Points
+    log_weights: dict[str, float]
+    history: Sequence[RunOutcome] = ()
+    trust: PlaceTrust | None = None
+
+
+@dataclass(frozen=True)
+class Teaching:
+    """Who gives feedback on a practice run and the sources its confirmed and advised points go to."""
+
+    advisor: Advisor = NoAdvisor()
+    confirm_source: str = "C"
+    advice_source: str = "A"
+
+
+def practice_run(learner: Learner, track: Track, robot: RobotConfig, *, seed: int, run_index: int,
+                 teaching: Teaching = Teaching(), update: Update = Update(), kind: RunKind = "practice") -> PracticeResult:
+    """One iteration of Fig. 1 on the learner's data, the source selected as ``update.selection`` says."""
+    config, points, log_weights, history = learner.config, learner.points, learner.log_weights, learner.history
+    confirm_source, advice_source = teaching.confirm_source, teaching.advice_source
     names = tuple(points)
     policy = KernelPolicy(config, points)
     before = np.array([log_weights[n] for n in names], dtype=float)
-    ex = execute(policy, before, track, robot, seed, [run_index], selection=update.selection, trust=trust)[0]
+    batch = Batch(policy, before, seed, [run_index], selection=update.selection, trust=learner.trust)
+    ex = execute_batches([batch], track, robot)[0][0]
     ep = ex.episode
     after = adapt(names, log_weights, ex, history, update, robot)
-    feedback = advisor.feedback(ep, track, robot)
+    feedback = teaching.advisor.feedback(ep, track, robot)
     new_data = feedback_data(feedback, ep, robot, confirm_source, advice_source)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     weights, entering = incorporate(names, after, points, new_data, kinds, update)

@@ -120,11 +120,10 @@ def execute(
     run_indices: Sequence[int],
     namespace: int = 0,
     selection: SourceSelection = STEP,
-    trust: object = None,
 ) -> list[Execution]:
     """Execute the policy once per run index, all runs stepped together as one batch.
 
     ``log_weights`` (m,) or (B, m) follows ``policy.names``; a source with -inf
     is never chosen.  Run ``i`` draws its numbers from (seed, namespace, i).
     """
-    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace, selection, trust=trust)], track, robot)[0]
+    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace, selection)], track, robot)[0]

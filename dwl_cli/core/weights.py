@@ -29,7 +29,6 @@ import numpy as np
 from dwl_cli.core.rules import RULES, Rule, RuleInput, RunOutcome, get_rule
 from dwl_cli.core.rules.base import CreditedRewardRule, ExecutionStats, execution_stats
 from dwl_cli.core.rules.normalized import STD_FLOOR
-from dwl_cli.core.selection import STEP, SourceSelection
 
 __all__ = ["RULES", "STD_FLOOR", "ExecutionStats", "Rule", "RuleInput", "RunOutcome", "credited_reward", "entry_log_weight",
            "execution_stats", "normalized_weights", "update_log_weights"]
@@ -43,31 +42,8 @@ def credited_reward(reward: float, previous: Sequence[float], rule: str) -> floa
     return r.credited(reward, previous)
 
 
-def update_log_weights(
-    log_weights: np.ndarray,
-    chosen: np.ndarray,
-    p: np.ndarray,
-    reward: float,
-    *,
-    previous_rewards: Sequence[float] = (),
-    rule: str = "paper",
-    eta: float = 1.0,
-    progress: np.ndarray | None = None,
-    success: bool = False,
-    names: Sequence[str] = (),
-    history: Sequence[RunOutcome] = (),
-    selection: SourceSelection = STEP,
-    q: np.ndarray | None = None,
-    credit: Sequence[tuple[str, float, int]] = (),
-) -> np.ndarray:
-    """The log-weights (m,) after one execution (chosen (k,), p (k, m)) under the rule named ``rule``.
-
-    ``progress`` (k,) per-step progress, ``success``, the sources' ``names`` (m,), the earlier
-    executions' ``history``, the ``selection`` the execution ran with and its draws' probabilities
-    ``q`` (k, m) and its steps' ``credit`` per source, for the rules that use them (:class:`~dwl_cli.core.rules.base.RuleInput`).  See the module docstring.
-    """
-    run = RuleInput(chosen, p, reward, previous_rewards, eta, progress, bool(success), tuple(names),
-                    tuple(history), selection, q, tuple(credit))
+def update_log_weights(log_weights: np.ndarray, run: RuleInput, rule: str = "paper") -> np.ndarray:
+    """The log-weights (m,) after one execution ``run`` under the rule named ``rule``."""
     return get_rule(rule).update(log_weights, run)
 
 
