@@ -1,35 +1,9 @@
-"""Advice: advice operators, the scripted advisor and file-supplied advice (docs/design.md).
-
-After a learner execution the teacher marks stretches of it (paper §IV-B):
-
-* a **confirm** stretch went well: its executed (z, a) become C data;
-* an **advice** stretch went badly: an *advice operator* rewrites its executed
-  actions with a bounded correction and the corrected (z, a') become A data.
-
-Operators (``c_v = step * v_max``, ``c_w = step * omega_max``, ``step`` =
-:data:`ADVICE_STEP` unless given), applied per step and clipped to the action
-bounds, so no component moves by more than ``2 c``:
-
-=========  =========  ======================================================
-operator   direction  correction of (v_target, omega)
-=========  =========  ======================================================
-turn       more       ``|omega| + c_w``, sign kept (an omega of 0 takes the
-                      sign of the stretch's mean omega; unchanged if that is 0)
-turn       less       ``|omega| - min(c_w, |omega|)``
-turn       none       omega toward 0 by at most ``2 c_w``
-speed      more       ``v_target + c_v``
-speed      less       ``v_target - c_v`` (not below 0)
-speed      none       v_target toward that step's executed speed by at most ``c_v``
-curve      more       tighter: turn more, and ``v_target - c_v / 2``
-curve      less       wider: turn less, and ``v_target + c_v / 2``
-=========  =========  ======================================================
-
-The scripted advisor (:func:`scripted_advice`) judges against a profile's key-press set-points.
-File-supplied advice: a JSON list of stretches of stored runs (``end`` exclusive, steps from 0)::
-
-    [{"run": 2, "start": 0, "end": 120, "confirm": true},
-     {"run": 2, "start": 150, "end": 200, "operator": "curve", "direction": "less"}]
-"""
+"""Advice (paper §IV-B): confirmed stretches become C data; advised stretches, their actions
+corrected by an operator (c_v = ADVICE_STEP v_max, c_w = ADVICE_STEP omega_max, clipped), A data:
+turn more/less/none |omega| + c_w / - c_w / toward 0 by 2 c_w; speed more/less/none v + c_v / - c_v /
+toward the executed speed; curve more/less: turn more and v - c_v / 2, turn less and v + c_v / 2.
+File-supplied advice is a JSON list ``[{"run": 2, "start": 0, "end": 120, "confirm": true},
+{"run": 2, "start": 150, "end": 200, "operator": "curve", "direction": "less"}]`` (end exclusive)."""
 
 from __future__ import annotations
 
@@ -56,7 +30,6 @@ _VALID = "; ".join(f"{op}: {', '.join(dirs)}" for op, dirs in OPERATORS.items())
 
 
 def check_operator(operator: object, direction: object) -> None:
-    """Refuse an (operator, direction) pair that is not in :data:`OPERATORS`."""
     if operator not in OPERATORS or direction not in OPERATORS[operator]:  # type: ignore[index]
         raise InputError(
             f"unknown advice operator '{operator}' with direction '{direction}': expected one of ({_VALID})."
@@ -65,7 +38,6 @@ def check_operator(operator: object, direction: object) -> None:
 
 # ---------------------------------------------------------------- operators
 def _turn(omega: np.ndarray, direction: str, c_w: float) -> np.ndarray:
-    """omega (k,) after turning ``direction`` by the bound ``c_w``."""
     mag = np.abs(omega)
     if direction == "more":
         mean_sign = np.sign(omega.mean()) if omega.size else 0.0
@@ -172,13 +144,11 @@ def judge_actions(pose: np.ndarray, speed: np.ndarray, track: Track, robot: Robo
 
 
 def _runs(mask: np.ndarray, min_len: int) -> list[tuple[int, int]]:
-    """Maximal runs [start, end) of True in mask (k,) bool, of length >= min_len."""
     edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_len]
 
 
 def _merge(spans: list[tuple[int, int]]) -> list[tuple[int, int]]:
-    """Sorted spans [start, end) with overlapping or touching ones merged."""
     out: list[tuple[int, int]] = []
     for a, b in sorted(spans):
         if out and a <= out[-1][1]:
@@ -217,8 +187,6 @@ def _best_operator(
 
 @dataclass(frozen=True)
 class Tolerances:
-    """The scripted advisor's thresholds: discrepancies ``good`` <= ``bad``, stretches of at least
-    ``min_len`` steps, the last ``fail_window`` steps before a failure, ``confirm_min`` good steps."""
 
     good_tol: float = 0.1
     bad_tol: float = 0.12
@@ -229,15 +197,9 @@ class Tolerances:
 
 def scripted_advice(ep: Episode, track: Track, robot: RobotConfig, judge: TeacherProfile,
                     tol: Tolerances = Tolerances()) -> Feedback:
-    """The scripted advisor's feedback on an execution of k steps, judged with ``judge``'s eye.
-
-    e_t = max(|v_t - v*_t| / v_max, |w_t - w*_t| / (2 omega_max)) against :func:`judge_actions`.
-    Bad: runs of e_t > bad_tol of >= min_len steps, plus the last fail_window steps of an
-    out_of_bounds run, each advised with the operator closest to the judge (none that speeds up
-    before a failure).  Good: runs of e_t <= good_tol of >= min_len steps, confirmed only in a
-    success with e_t <= good_tol on >= confirm_min of its steps.  A success with no bad run and
-    e_t <= good_tol on 95% of its steps gets no feedback.
-    """
+    """The scripted advisor's feedback, judged against :func:`judge_actions`: e_t = max(|v_t - v*_t| / v_max,
+    |w_t - w*_t| / (2 omega_max)); runs of e_t > bad_tol (and a failure's last fail_window steps) advised
+    by the closest operator; runs of e_t <= good_tol confirmed in a success good on >= confirm_min of it."""
     obs, act, pose, speed, outcome = ep.obs, ep.act, ep.pose, ep.speed, ep.outcome
     good_tol, bad_tol, min_len = tol.good_tol, tol.bad_tol, tol.min_len
     fail_window, confirm_min = tol.fail_window, tol.confirm_min

@@ -1,18 +1,5 @@
-"""Advisors: who gives feedback on a learner's execution, as an extension point.
-
-An :class:`Advisor` looks at one executed :class:`~dwl_cli.core.types.Episode` on a track and
-returns its :class:`~dwl_cli.core.advice.Feedback` (confirmed and advised stretches).  The
-registry :data:`ADVISORS` maps the names users give (``dwl practice --advisor NAME``, the
-``advisor`` of the stores' feedback records) to factories; :func:`make_advisor` builds one.
-
-* ``scripted``: :func:`~dwl_cli.core.advice.scripted_advice` with a judge profile's eye;
-* ``none``: no feedback (the run adds no data; advise it later).
-
-To add an advisor, write a class with ``name``, ``needs_judge`` and ``feedback(episode, track,
-robot) -> Feedback`` (in a module of its own if it is more than a few lines) and add it to
-:data:`ADVISORS`.  A factory is called with the keyword ``judge`` (a
-:class:`~dwl_cli.core.models.TeacherProfile`, or None when its ``needs_judge`` is false).
-"""
+"""Advisors: who gives feedback on a learner's execution; :data:`ADVISORS` maps ``--advisor`` names to
+factories called with ``judge`` (a profile or None)."""
 
 from __future__ import annotations
 
@@ -27,11 +14,7 @@ from dwl_cli.core.values import BadValue
 
 
 class Advisor(Protocol):
-    """Feedback on one execution: ``feedback(episode, track, robot) -> Feedback``.
-
-    ``episode`` is the execution as the simulator recorded it (obs (k, 5), act (k, 2), pose
-    (k, 3), speed (k,), outcome); every stretch of the feedback must lie within its k steps.
-    """
+    """Feedback on one execution: ``feedback(episode, track, robot) -> Feedback``, stretches within its steps."""
 
     name: str
 
@@ -67,13 +50,11 @@ ADVISORS: dict[str, Callable[..., Advisor]] = {"scripted": ScriptedAdvisor, "non
 
 
 def needs_judge(name: str) -> bool:
-    """Whether the advisor called ``name`` judges with a teacher profile (so the caller loads one)."""
     return bool(getattr(_factory(name), "needs_judge", False))
 
 
 def make_advisor(name: str, judge: TeacherProfile | None = None) -> Advisor:
-    """The advisor called ``name``; a :class:`BadValue` about the ``advisor`` for an unknown name, or
-    about the ``judge`` when it needs one and gets none."""
+    """The advisor called ``name``; BadValue about the ``advisor`` (unknown) or the ``judge`` (missing)."""
     factory = _factory(name)
     if getattr(factory, "needs_judge", False) and judge is None:
         raise BadValue("judge", f"the {name} advisor needs a judge profile, got none.")

@@ -1,42 +1,6 @@
-"""The kernel bandwidth h chosen from the data: cross-validation of dwl's own Eq. 1 prediction.
-
-For a source with points (z_j, a_j), j = 1..n, x_j = S z_j the policy's scaling
-(:func:`dwl_cli.core.policy.scale`), and N(i) the points left out with point i::
-
-    l_ij        = -||x_i - x_j||^2 / (2 h^2)                       (dwl's log-kernel, Eq. 1)
-    a_hat_-i(h) = sum_{j not in N(i)} e^(l_ij - m_i) a_j / sum_{j not in N(i)} e^(l_ij - m_i),
-                  m_i = max_{j not in N(i)} l_ij                   (relative to the nearest kept point:
-                                                                    a log-sum-exp, never 0/0)
-    CV(h)       = 1/n' sum_i [((v_hat - v)/v_max)^2 + ((omega_hat - omega)/omega_max)^2]
-
-the mean over the n' points that have any point left to be predicted from.  The
-neighbours of a point are nearly copies of it (consecutive steps at 30 Hz), so
-N(i) leaves them out with it:
-
-* **leave-one-run-out** when the source has points from 2 or more runs (the
-  store's ``origin_run``): N(i) is point i's whole run;
-* otherwise the **+-1 step** window (``WINDOW``): N(i) = {j : |t_j - t_i| <= 1},
-  t the step in the run (``origin_step``), or the file order for imported points.
-
-The grid is ``GRID`` = ``np.geomspace(0.01, 0.5, 18)``.  **One global h** is the
-argmin of the point-weighted mean of the sources' curves (Eq. 6 compares kernel
-values across sources, so they share h); each source's own curve and argmin are
-recorded too.  Cost: O(q x r x len(GRID)) per source, in blocks of about ``_BLOCK_VALUES``
-kernel values: every point is predicted (q = n) from every point (r = n) up to
-``MAX_QUERIES`` = 1000 points; a larger source is cross-validated on ``MAX_QUERIES``
-evenly spaced query points (an unbiased estimate of the same CV(h)), predicted from at most
-``MAX_REFERENCES`` = 20000 evenly spaced points (thinning a very large source's references
-biases h a little upward; a few seconds however large the source).  One demonstration has
-600-900 points, so its CV is exact.
-
-How the window and grid were chosen: on seeds 0-9 of the paper track only
-(study of issue 13, ``method_choice.txt``), by the regret of the chosen h against
-the error on a fresh demonstration by the same teacher (what CV should
-estimate): +-1 step had the lowest regret for the expert and novice (0.4%,
-15.2%; plain leave-one-out 0.8%, 16.1%; +-15 steps 114%, 26%).  Not on any
-reported result.  Wide windows remove the only data of a stretch of track and
-pick h ~ 0.1-0.16, which blurs the hairpin.
-"""
+"""The kernel bandwidth h by cross-validating Eq. 1, leaving out with each point its run (2+ runs) or
++-``WINDOW`` steps: CV(h) = mean_i [((v_hat - v)/v_max)^2 + ((omega_hat - omega)/omega_max)^2].  One global
+h minimises the point-weighted mean curve over ``GRID`` (large sources: ``MAX_QUERIES``, ``MAX_REFERENCES``)."""
 
 from __future__ import annotations
 
@@ -50,7 +14,7 @@ from dwl_cli.core.policy import scale
 from dwl_cli.core.values import BadValue
 
 GRID: tuple[float, ...] = tuple(float(h) for h in np.geomspace(0.01, 0.5, 18))
-"""The bandwidths tried (chosen on paper seeds 0-9, see the module docstring)."""
+"""The bandwidths tried."""
 WINDOW = 1
 """Steps left out either side of a point when its source has a single run."""
 MAX_QUERIES = 1000
@@ -62,11 +26,7 @@ _BLOCK_VALUES = 1 << 19  # kernel values computed at a time (4 MiB per temporary
 
 @dataclass(frozen=True)
 class CVData:
-    """One source's points for cross-validation.
-
-    obs (n, 5), act (n, 2) float64; runs (n,) int64 run labels or None (one run); steps (n,) int64
-    the step within the run, or None (the order within each run).
-    """
+    """One source's points: obs (n, 5), act (n, 2); runs (n,) int64 or None (one run); steps (n,) or None."""
 
     obs: np.ndarray
     act: np.ndarray
@@ -75,8 +35,7 @@ class CVData:
 
 
 def point_labels(n: int, runs: np.ndarray | None, steps: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """(run label (n,) int64, step (n,) int64) of n points: ``runs`` (None: one run) and ``steps`` (None or
-    negative: the order within each run)."""
+    """(run label (n,), step (n,)) int64; steps None or negative: the order within each run."""
     g = np.zeros(n, np.int64) if runs is None else np.asarray(runs, np.int64)
     if steps is None or np.any(np.asarray(steps) < 0):
         t = np.empty(n, np.int64)
@@ -89,7 +48,6 @@ def point_labels(n: int, runs: np.ndarray | None, steps: np.ndarray | None) -> t
 
 
 def _evenly(n: int, most: int) -> np.ndarray:
-    """Indices of ``min(n, most)`` evenly spaced points of ``n`` (all of them when n <= most), (k,) int64."""
     if n <= most:
         return np.arange(n)
     return np.unique(np.linspace(0, n - 1, most).round().astype(np.int64))
@@ -101,9 +59,7 @@ def window_of(runs: np.ndarray | None) -> str | int:
 
 
 def left_out(gq: np.ndarray, tq: np.ndarray, gr: np.ndarray, tr: np.ndarray, window: str | int) -> np.ndarray:
-    """(b, r) bool: reference point k is left out with query point j (N(j) of the module docstring) -- the
-    same run, and with ``window`` an int k also within +-k steps; ``gq``, ``tq`` (b,) and ``gr``, ``tr`` (r,)
-    run labels and steps of the same source (:func:`point_labels`)."""
+    """(b, r) bool: reference k is in N(j) of query j (same run, and within +-window steps for an int)."""
     out = gq[:, None] == gr[None, :]
     if window != "run":
         out &= np.abs(tq[:, None] - tr[None, :]) <= int(window)
@@ -112,10 +68,7 @@ def left_out(gq: np.ndarray, tq: np.ndarray, gr: np.ndarray, tr: np.ndarray, win
 
 def cv_curve(data: CVData, scaling: ObsScaling, act_scale: Sequence[float], grid: Sequence[float] = GRID,
              window: str | int | None = None) -> tuple[np.ndarray, int]:
-    """(CV(h) for each h of ``grid``: (G,) float64, n' the points predicted); n' = 0 gives NaNs.
-
-    ``window``: "run", an int k (+-k steps of the same run), or None (:func:`window_of`).
-    """
+    """(CV(h) (G,) over ``grid``, n' the points predicted; NaNs if none); window None: :func:`window_of`."""
     x = scale(data.obs, scaling)
     a = np.asarray(data.act, dtype=float)
     n = len(x)
@@ -148,11 +101,8 @@ def cv_curve(data: CVData, scaling: ObsScaling, act_scale: Sequence[float], grid
 
 def select_bandwidth(sources: Mapping[str, CVData], scaling: ObsScaling, act_scale: Sequence[float],
                      grid: Sequence[float] = GRID) -> tuple[float, BandwidthSelection]:
-    """(h, how): the global CV bandwidth over ``sources`` and its record (curves, argmins, windows).
-
-    A source none of whose points has data left to be predicted from (a single point, or one
-    run of 2 points within +-1 step) is left out; BadValue when every source is.
-    """
+    """(h, its record): the global CV bandwidth; a source with nothing to predict from is left out,
+    BadValue when every source is."""
     grid = tuple(float(h) for h in grid)
     per: dict[str, SourceCurve] = {}
     total, n = np.zeros(len(grid)), 0

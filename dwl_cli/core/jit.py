@@ -1,11 +1,5 @@
-"""The compiled inner loops (numba): the simulator's step and observation, the track's locate and
-cast, and the kernel sums.
-
-Imported lazily (numba is slow to import).  ``fastmath`` is off (no fused multiply-add, no
-reassociation) and ``cos``, ``sin``, ``atan2``, ``hypot``, ``sqrt`` are libm's, so the numbers are
-those of the numpy reference in tests/reference.py, bit for bit.  Compiled on first call and cached
-on disk (``__pycache__`` or ``NUMBA_CACHE_DIR``).
-"""
+"""The compiled inner loops (numba, imported lazily), ``fastmath`` off and libm's functions: the same
+bits as the numpy reference in tests/reference.py.  Cached on disk."""
 
 from __future__ import annotations
 
@@ -24,7 +18,6 @@ _TWO_PI = 2.0 * math.pi
 
 
 def _njit(fn):
-    """Compiled lazily on the first call, cached on disk where numba finds a writable place, else not cached."""
     options = dict(fastmath=False, error_model="numpy", nogil=True)
     try:
         return numba.njit(cache=True, **options)(fn)
@@ -34,7 +27,6 @@ def _njit(fn):
 
 @intrinsic
 def _float_from_bits(typingctx, bits):
-    """The float64 whose IEEE bits are the int64 ``bits``."""
     def codegen(context, builder, signature, args):
         return builder.bitcast(args[0], ir.DoubleType())
     return types.float64(types.int64), codegen
@@ -45,7 +37,7 @@ _exp_reduced = numba.njit(inline="always", fastmath=False)(kernel_math.exp_reduc
 
 @numba.njit(inline="always", fastmath=False)
 def exp_weight(x):
-    """e^x for x <= 0 by :func:`dwl_cli.core.kernel_math.exp_reduced` (0 below UNDERFLOW)."""
+    """e^x for x <= 0 by :func:`dwl_cli.core.kernel_math.exp_reduced`, 0 below UNDERFLOW."""
     kf, p = _exp_reduced(x if x >= CLAMP else CLAMP)
     scale = _float_from_bits((np.int64(kf) + 1023) << 52)
     return 0.0 if x < UNDERFLOW else p * scale
@@ -54,12 +46,8 @@ def exp_weight(x):
 # ------------------------------------------------------------------ kernel sums
 @_njit
 def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
-    """Over points lo..hi-1 of X (d, n), A (q, n): the LANES running sums of [w a_0, ..., w a_{q-1}, w],
-    w = exp_weight(l - shift), into ``lanes`` (q + 1, LANES); returns max_j l_j (-inf for no point).
-
-    l_j = ((x_0j - z_0)^2 + (x_1j - z_1)^2 + ...) * c, added in dimension order; point j goes to lane
-    j mod LANES.  A block of LANES points whose weights all underflow is skipped.  lb, mx (LANES,)
-    scratch.  Indices are unsigned so that the loops vectorize."""
+    """Lane sums (q + 1, LANES) of [w a, w] over points lo..hi-1 of X (d, n), A (q, n), w = e^(l - shift),
+    l_j = ((x_0j - z_0)^2 + ... ) c in dimension order, point j in lane j mod LANES; returns max_j l_j."""
     lanes[:] = 0.0
     mx[:] = -np.inf
     d, q = X.shape[0], A.shape[0]
@@ -98,7 +86,6 @@ def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _fold(lanes, tot):
-    """tot[a] = the sum of lane row a, added by halves; lanes is overwritten."""
     for a in range(lanes.shape[0]):
         row = lanes[a]
         w = LANES
@@ -111,8 +98,7 @@ def _fold(lanes, tot):
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot, act, logs, b, i):
-    """One query z of one source, the columns off..off+n-1 of X and A (flags (n,) its own): writes
-    act[b, i] (q,) and logs[b, i] (:class:`dwl_cli.core.policy.SourceKernel`)."""
+    """One query z of the source at columns off.. of X, A: writes act[b, i] (q,) and logs[b, i]."""
     n, q = flags.shape[0], A.shape[0]
     lo, hi = 0, n
     if cut:
@@ -137,8 +123,7 @@ def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, l
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _probabilities(lw, ls, e, p):
-    """p = softmax(lw + ls), the log-space Eq. 6, for one query: lw, ls, scratch e, out p (m,).
-    Returns False when no source has both data and weight."""
+    """p (m,) = softmax(lw + ls), Eq. 6 for one query; False when no source has data and weight."""
     m = lw.shape[0]
     top = -np.inf
     for i in range(m):
@@ -158,8 +143,7 @@ def _probabilities(lw, ls, e, p):
 
 @_njit
 def selection(log_weights, log_support, p):
-    """:func:`dwl_cli.core.policy.selection_probabilities`: log_weights, log_support (B, m) -> p (B, m).
-    Returns False when a row has no source with both data and weight."""
+    """p (B, m) of log_weights, log_support (B, m); False when a row has no source with data and weight."""
     e = np.empty(p.shape[1])
     for b in range(p.shape[0]):
         if not _probabilities(log_weights[b], log_support[b], e, p[b]):
@@ -169,13 +153,8 @@ def selection(log_weights, log_support, p):
 
 @_njit
 def policy_predict(X, A, flags, offsets, params, cut, Z, need, bound, act, logs):
-    """:meth:`dwl_cli.core.policy.KernelPolicy.predict` (and ``SourceKernel.predict``, a policy of one
-    source): every needed (query, source) pair in one call.
-
-    The m sources' arrays side by side: source i is columns offsets[i]..offsets[i+1]-1 of X (d, N),
-    A (q, N) and flags (N,); params (m, 5): c, cut_dim, delta, log_edge, edge; cut (m,) bool.
-    Z (B, d); need (B, m) bool.  Writes act (B, m, q) and logs (B, m) of the needed pairs.
-    """
+    """Every needed (query, source) pair: source i is columns offsets[i]..offsets[i+1]-1 of X (d, N), A (q, N),
+    flags (N,); params (m, 5) c, cut_dim, delta, log_edge, edge; Z (B, d); writes act (B, m, q), logs (B, m)."""
     q = A.shape[0]
     lanes = np.empty((q + 1, LANES))
     lb, mx, tot = np.empty(LANES), np.empty(LANES), np.empty(q + 1)
@@ -192,14 +171,8 @@ def policy_predict(X, A, flags, offsets, params, cut, Z, need, bound, act, logs)
 @_njit
 def drive(obs, low, high, X, A, flags, offsets, params, cut, need, bound, log_weights, avail, u, gamma, decide,
           held, p, act):
-    """One step of :meth:`dwl_cli.core.policy.DwlDriver.act` for B robots.
-
-    obs (B, d) observations, scaled here by low, high (d,); the sources as in :func:`policy_predict`;
-    need (B, m) the sources to compute; log_weights (B, m); avail (B, m) the sources with data and
-    weight; u (B,) this step's uniforms; gamma the exploration; at a ``decide`` step held (B,) is
-    drawn anew from q = (1 - gamma) p + gamma avail / #avail.  Writes p (B, m) and the actions act
-    (B, q) of the held sources.  Returns False if a robot has no source with both data and weight.
-    """
+    """:meth:`dwl_cli.core.policy.DwlDriver.act` for B robots: writes p (B, m), act (B, q) and, at a
+    ``decide`` step, held (B,); False if a robot has no source with data and weight."""
     B, m, d, q = obs.shape[0], log_weights.shape[1], obs.shape[1], A.shape[0]
     lanes = np.empty((q + 1, LANES))
     lb, mx, tot = np.empty(LANES), np.empty(LANES), np.empty(q + 1)
@@ -255,7 +228,6 @@ def _clip(x, lo, hi):
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _locate_one(x, y, T, last):
-    """One position's (progress, lateral, offset, tangent, piece) against the piece table T (16, P)."""
     P = T.shape[1]
     best, k = np.inf, 0
     best_s, best_lat = 0.0, 0.0
@@ -296,7 +268,6 @@ def locate(xs, ys, T, progress, lateral, offset, tangent, piece):
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _cast_one(ox, oy, ang, seg, arc, max_range):
-    """One ray's (distance, side) (:meth:`dwl_cli.core.track.Track.cast`)."""
     ux, uy = math.cos(ang), math.sin(ang)
     best, side = np.inf, 0.5
     if seg.shape[0]:
@@ -368,11 +339,7 @@ def observe(state, noise, rad, seg, arc, max_range, sensor_noise, ratio_max, z):
 @_njit
 def step(state, action, noise, v_max, omega_max, dt, accel, speed_noise, turn_noise, T, length, half_width,
          out, act, v_exec, progress, lateral, offset, tangent, piece, won, lost):
-    """:func:`dwl_cli.core.sim.step`: clip, move, locate, end, for B robots.
-
-    state (B, 4), action (B, 2), noise (B, 2); the action bounds [0, v_max] x [-omega_max, omega_max]
-    (:func:`dwl_cli.core.spaces.action_bounds`); T the track's piece table.  Writes the next states ``out`` (B, 4), the clipped actions ``act`` (B, 2) and the rest (B,).
-    """
+    """:func:`dwl_cli.core.sim.step` for B robots: writes ``out`` (B, 4), ``act`` (B, 2) and the rest (B,)."""
     dv_max = accel * dt
     last = T.shape[1] - 1
     for b in range(state.shape[0]):

@@ -1,13 +1,6 @@
-"""The kernel weights' exponential and constants, shared by :mod:`dwl_cli.core.jit` and the policy.
-
-    k = round(x / ln 2)        (by adding and subtracting 1.5 * 2^52)
-    r = (x - k ln2_hi) - k ln2_lo                       |r| <= ln 2 / 2 (Cody and Waite)
-    p = sum_{i <= 13} r^i / i!                          (Estrin's scheme, as written below)
-    e^x = p * 2^k              (2^k built from its bits), and 0 for x < ``UNDERFLOW``
-
-Plain float64 operations in a fixed order, so every machine gives the same bits (``numpy.exp`` does
-not); at most 2 ulp from ``numpy.exp`` on [-708, 0].
-"""
+"""The kernel weights' exponential, e^x = p 2^k: k = round(x / ln 2), r = (x - k ln2_hi) - k ln2_lo,
+p = sum_{i <= 13} r^i / i! (Estrin), 0 below ``UNDERFLOW``; fixed float64 operations, so the same
+bits on every machine (within 2 ulp of ``numpy.exp``).  Shared by :mod:`dwl_cli.core.jit` and the policy."""
 
 from __future__ import annotations
 

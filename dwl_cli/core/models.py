@@ -1,11 +1,5 @@
-"""Pydantic models of every file and setting a user writes: track, teacher profile, robot, policy.
-
-Files: track (TOML, ``tracks/``; its piece types live in :mod:`dwl_cli.core.pieces`), teacher
-profile (TOML, ``teachers/``), robot settings (TOML, optional).  NaN and infinity are refused
-everywhere (``allow_inf_nan=False``); unknown keys too.  Reading and finding the files, and
-turning a validation failure into one message naming the file and the field, is
-:mod:`dwl_cli.files.loaders`' job.
-"""
+"""Pydantic models of the files and settings a user writes: track, teacher profile, robot, policy.
+NaN, infinity and unknown keys are refused; :mod:`dwl_cli.files.loaders` reads the files."""
 
 from __future__ import annotations
 
@@ -51,7 +45,7 @@ class TrackConfig(BaseModel):
 
 # ---------------------------------------------------------------- robot
 class RobotConfig(BaseModel):
-    """The robot, its sensors and the episode rules (DESIGN §1 defaults)."""
+    """The robot, its sensors and the episode rules (defaults: docs/design.md)."""
 
     model_config = _STRICT
     dt: float = Field(strict=True, default=1 / 30, gt=0, le=1)
@@ -82,7 +76,7 @@ class RobotConfig(BaseModel):
 
 # ---------------------------------------------------------------- policy
 class ObsScaling(BaseModel):
-    """The fixed bounds S scales each observation dimension by, to [0, 1] (DESIGN §3)."""
+    """The fixed bounds S scales each observation dimension by, to [0, 1]."""
 
     model_config = _STRICT
     obs_low: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
@@ -95,11 +89,7 @@ class ObsScaling(BaseModel):
 
 
 class SourceCurve(BaseModel):
-    """One source's cross-validation curve: CV(h) on the selection's grid, its argmin, how it left points out.
-
-    ``window`` is "run" (leave-one-run-out) or the half-width k of the +-k steps left out around a point;
-    ``points`` the number of points that had data left to be predicted from (the weight of the curve).
-    """
+    """One source's CV curve on the grid, its argmin, ``window`` ("run" or k steps) and the points predicted."""
 
     model_config = _STRICT
     curve: tuple[float, ...]
@@ -109,12 +99,8 @@ class SourceCurve(BaseModel):
 
 
 class BandwidthSelection(BaseModel):
-    """How the store's bandwidth was chosen (:mod:`dwl_cli.core.bandwidth`).
-
-    ``method`` "cv": h is the argmin over ``grid`` of ``curve``, the point-weighted mean of the
-    ``sources``' CV curves (one h for all sources: Eq. 6 compares their kernel values); ``points``
-    the points predicted.  "fixed": given by the user (``--bandwidth FLOAT``); no curve.
-    """
+    """How the bandwidth was chosen: "cv" (h the argmin over ``grid`` of the point-weighted ``curve``)
+    or "fixed" (given; no curve)."""
 
     model_config = _STRICT
     method: Literal["cv", "fixed"]
@@ -132,14 +118,8 @@ BANDWIDTH_MAX = 100.0
 
 
 class PolicyConfig(ObsScaling):
-    """Kernel regression settings kept in the store: bandwidth ``h`` on observations scaled to [0, 1].
-
-    ``bandwidth`` has no default: a store records the h its policy uses, chosen when the store
-    was created either by cross-validation on the demonstration that created it (``--bandwidth
-    auto``, the default; :mod:`dwl_cli.core.bandwidth`) or given (``--bandwidth FLOAT``), and
-    ``selection`` records how (None: not recorded, e.g. a config made in code).  h is not tuned to
-    make any learner fail: a policy from one complete expert demonstration drives its track.
-    """
+    """Kernel regression settings kept in the store: bandwidth h on observations scaled to [0, 1]
+    (no default), and ``selection`` how it was chosen (None: not recorded)."""
 
     bandwidth: float = Field(strict=True, ge=BANDWIDTH_MIN, le=BANDWIDTH_MAX)
     selection: BandwidthSelection | None = None
@@ -152,13 +132,8 @@ class PolicyConfig(ObsScaling):
 
 # ---------------------------------------------------------------- teachers
 class TeacherProfile(BaseModel):
-    """A scripted teleoperating teacher: how it sees, decides and presses keys.
-
-    The teacher steers towards the centerline from the (possibly delayed and
-    noisy) true state and holds speed set-points; it can only press keys, each
-    press moving a set-point by ``speed_step`` or ``turn_step``, at most
-    ``press_rate`` presses per second per axis.
-    """
+    """A scripted teleoperating teacher: it steers toward the centerline from the (delayed, noisy) state
+    with key presses of ``speed_step`` / ``turn_step``, at most ``press_rate`` per second per axis."""
 
     model_config = _STRICT
     name: str = Field(min_length=1, max_length=100)
@@ -177,5 +152,4 @@ class TeacherProfile(BaseModel):
 
 
 def to_json(model: BaseModel) -> str:
-    """Canonical JSON of a model (sorted keys), as kept in the store."""
     return json.dumps(model.model_dump(mode="json"), sort_keys=True)

@@ -1,18 +1,7 @@
-"""Per-source kernel regression, source support and source selection (paper Eq. 1 and 6).
-
-For a query z and a source i with points (z_j, a_j), S scaling each observation dimension to [0, 1]:
-
-* log-kernel  l_j = -||S (z_j - z)||^2 / (2 h^2), h the bandwidth;
-* prediction  a_i(z) = sum_j softmax(l)_j a_j  (Eq. 1, Nadaraya-Watson), the weights taken relative
-  to the nearest point's when it is below e^-600 (never 0/0);
-* support     log support_i(z) = max_j l_j  (Eq. 6's "min_j h_j");
-* selection   p_i(z) = softmax_i(log w_i + log support_i); a source without data or weight is never chosen.
-
-The sums run in :mod:`dwl_cli.core.jit`.  A cut-off on the border-side flag skips points whose
-total kernel mass is below ``CUTOFF_BOUND`` times the mass kept (a prediction then differs from the
-dense one by at most ``CUTOFF_BOUND`` x the actions' range; the log-support is the dense one).  A
-query's numbers depend on its own points alone, not on the rest of its batch.
-"""
+"""Per-source kernel regression, support and selection (paper Eq. 1, 6), S scaling observations to [0, 1]:
+l_j = -||S (z_j - z)||^2 / (2 h^2), a_i(z) = sum_j softmax(l)_j a_j, log support_i(z) = max_j l_j,
+p_i(z) = softmax_i(log w_i + log support_i).  A cut-off on the border-side flag skips points whose
+mass is below ``CUTOFF_BOUND`` of the kept (a prediction moves by at most that x the actions' range)."""
 
 from __future__ import annotations
 
@@ -45,11 +34,7 @@ def single_blas_thread() -> None:
 
 @dataclass(frozen=True)
 class SourcePrediction:
-    """Predictions of every source for B queries.
-
-    act:         (B, m, 2) float64 each source's Eq. 1 prediction (0 for a source without data)
-    log_support: (B, m)    float64 log of each source's support (-inf without data)
-    """
+    """Every source's predictions for B queries: act (B, m, q) (0 without data), log_support (B, m) (-inf)."""
 
     act: np.ndarray
     log_support: np.ndarray
@@ -62,23 +47,12 @@ def scale(obs: np.ndarray, config: PolicyConfig) -> np.ndarray:
 
 
 def _column(x: Any, k: int) -> np.ndarray:
-    """Column ``k`` of an (n, d) array, or of an object read a column at a time (``column(k)``)."""
     return x.column(k) if hasattr(x, "column") else x[:, k]
 
 
 class SourceKernel:
-    """One source's points, prepared for Eq. 1 and Eq. 6 queries in batches.
-
-    points: (n, d) float64 scaled observations, n >= 1; actions: (n, q) float64.  Kept sorted by
-    the flag (stable), by dimension: x (d, n), a (q, n); c = -1 / (2 h^2) the log-kernel's factor.
-
-    For :class:`KernelPolicy`, which keeps one copy of the points (a big store's points are most of
-    its memory): ``config`` says the points are raw observations, scaled here one dimension at a time
-    (:func:`scale`'s numbers, without a scaled (n, d) copy), and ``out`` (x (d, n), a (q, n)) are the
-    arrays to keep the sorted points in (views of the policy's side-by-side arrays).  ``points`` and
-    ``actions`` may also be read a column at a time: any object with ``shape`` (n, d) and ``column(k)``
-    -> (n,) float64, so that the policy's copy is the only one.
-    """
+    """One source's points for Eq. 1 and 6: points (n, d) scaled (raw with ``config``), actions (n, q),
+    n >= 1; read by ``column(k)`` if they have one; ``out`` (x (d, n), a (q, n)) the arrays to keep them in."""
 
     def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True, *,
                  config: PolicyConfig | None = None, out: tuple[np.ndarray, np.ndarray] | None = None):
@@ -129,29 +103,18 @@ class SourceKernel:
         return act[:, 0], logs[:, 0]
 
     def _params(self) -> np.ndarray:
-        """(5,) float64: c, the flag's dimension, the cut-off's delta, log_edge and edge (jit.policy_predict's row)."""
         return np.array([self._c, self._cut_dim, self._delta, self._log_edge, self._edge])
 
 
 def kernel_regression(
     queries: np.ndarray, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Nadaraya-Watson regression with a Gaussian kernel, in scaled coordinates.
-
-    queries: (B, d), points: (n, d) with n >= 1, actions: (n, q).
-    Returns the predictions (B, q) and the log-support max_j l_j (B,).
-    ``cutoff=False`` is the dense reference; with the cut-off a prediction is
-    within CUTOFF_BOUND x the actions' range of it.  See :class:`SourceKernel`.
-    """
+    """Eq. 1 of queries (B, d) on points (n, d), actions (n, q): predictions (B, q), log-supports (B,)."""
     return SourceKernel(points, actions, bandwidth, cutoff=cutoff).predict(queries)
 
 
 class KernelPolicy:
-    """The DWL policy over named sources, fit once and queried for batches.
-
-    ``sources`` maps a source name to (obs (n, 5), act (n, 2)); the order of the
-    names is the order of every per-source axis (``names``).
-    """
+    """The DWL policy over named sources: ``sources`` maps a name to (obs (n, 5), act (n, 2)), in ``names`` order."""
 
     def __init__(self, config: PolicyConfig, sources: dict[str, tuple[np.ndarray, np.ndarray]]):
         self.config = config
@@ -180,12 +143,8 @@ class KernelPolicy:
         return np.array([k is not None for k in self._kernels], dtype=bool)
 
     def predict(self, obs: np.ndarray, need: np.ndarray | None = None) -> SourcePrediction:
-        """Every source's prediction and support for observations (B, 5).
-
-        ``need``: (B, m) bool, the (query, source) pairs to compute (default all); a
-        pair left out gets act 0 and log-support -inf, as a source without data.  A
-        query's results do not depend on the other pairs computed.
-        """
+        """Every source's prediction for observations (B, 5); ``need`` (B, m) bool: the pairs to compute
+        (default all; the others as a source without data)."""
         zq = np.ascontiguousarray(scale(np.atleast_2d(obs), self.config))
         B, m = zq.shape[0], len(self.names)
         act = np.zeros((B, m, self._a_all.shape[0]))
@@ -205,11 +164,7 @@ NO_SOURCE = "no source has both data and a weight"
 
 
 def selection_probabilities(log_weights: np.ndarray, log_support: np.ndarray) -> np.ndarray:
-    """p_i(z) = w_i support_i / sum_k w_k support_k (Eq. 6, normalised), in log space.
-
-    log_weights: (m,) or (B, m) float64 (-inf for a source without weight);
-    log_support: (B, m) float64.  Returns (B, m) float64 rows summing to 1.
-    """
+    """p (B, m), Eq. 6 in log space: log_weights (m,) or (B, m) (-inf: no weight), log_support (B, m)."""
     from dwl_cli.core import jit  # lazy: start-up time (numba)
 
     log_support = np.ascontiguousarray(log_support, dtype=float)
@@ -221,25 +176,9 @@ def selection_probabilities(log_weights: np.ndarray, log_support: np.ndarray) ->
 
 
 class DwlDriver:
-    """Drives a batch with the DWL policy: at each step sample a source from p(z), execute its prediction.
-
-    ``rngs[b]`` samples robot ``b``'s sources (uniforms drawn in chunks of
-    ``_CHUNK`` steps, the same numbers as one draw a step); ``log_weights`` is
-    (m,) for all robots or (B, m), one row per robot.  All robots start at step
-    0, so a robot's k steps are steps 0..k-1 of the batch; after the run
-    ``chosen[b]`` ((k,) int16) and ``probs[b]`` ((k, m) float64) hold robot b's
-    choices and p(z_t).
-
-    ``selection`` (:class:`~dwl_cli.core.selection.SourceSelection`) says when a source is drawn: at
-    every step (the paper), every N steps, or once per run, each draw from
-    q(z) = (1 - gamma) p(z) + gamma / m' over the m' sources with data and weight.
-    ``decision_probs[b]`` ((k, m)) holds, at each step, the q of the draw that chose its source.  With
-    the paper's selection this draws exactly the numbers it always has.  ``lean``: between draws only
-    the held source's prediction is computed, so that ``probs`` there is 1 for it and 0 elsewhere
-    rather than p(z_t); the robots do exactly the same (for callers that use p only at the draws).
-    ``trust[b]``: robot b's state-dependent log-weights (``log_weights(z)``, :mod:`dwl_cli.core.rules.local`),
-    evaluated at each draw and kept until the next, in place of ``log_weights`` where a source has data.
-    """
+    """Drives a batch with the DWL policy: each draw from q(z) = (1 - gamma) p(z) + gamma / m' as
+    ``selection`` says; ``lean``: between draws only the held source is computed; ``trust[b]``: robot b's
+    state-dependent log-weights.  Afterwards ``chosen[b]`` (k,) int16, ``probs[b]`` (k, m) p(z_t)."""
 
     _CHUNK = 256
 
@@ -312,7 +251,6 @@ class DwlDriver:
         return a
 
     def _trusted(self, rows: np.ndarray, obs: np.ndarray, lw: np.ndarray) -> np.ndarray:
-        """The log-weights (len(rows), m) at these observations: each robot's trust's where it has one."""
         z = scale(np.atleast_2d(obs), self.policy.config)
         out = np.array(lw, dtype=float)
         group = self._group[rows]
@@ -332,14 +270,12 @@ class DwlDriver:
         return [self._p[: k, b].copy() for b, k in enumerate(self._steps)]
 
     def _mixed(self, p: np.ndarray, avail: np.ndarray) -> np.ndarray:
-        """q = (1 - gamma) p + gamma / m' over the m' available sources: p, avail (B, m)."""
         g = self.selection.gamma
         return (1 - g) * p + g * avail / avail.sum(axis=1, keepdims=True)
 
     @property
     def decision_probs(self) -> list[np.ndarray]:
-        """Per robot, the q(z) of the draw that chose each step's source: (k, m) float64 (p(z_t) per step
-        under the paper's selection).  Derived from p at the draws, so the step loop keeps no copy of it."""
+        """Per robot, the q(z) (k, m) of the draw that chose each step's source."""
         hold, out = self.selection.hold, []
         for b, k in enumerate(self._steps):
             t = np.arange(k)
@@ -349,13 +285,7 @@ class DwlDriver:
 
 
 class GroupedDriver:
-    """Drives one batch whose rows belong to several :class:`DwlDriver` s in turn (one policy each).
-
-    Rows ``0 .. b0-1`` are the first driver's robots, the next ``b1`` the second's, and
-    so on.  Each driver sees only its own rows, renumbered from 0, and a query's
-    prediction does not depend on the rest of its batch, so each robot does exactly
-    what it would do in its driver's batch alone: several seeds' policies step together.
-    """
+    """Drives one batch whose consecutive rows belong to several :class:`DwlDriver` s, each as if alone."""
 
     def __init__(self, drivers: Sequence[DwlDriver]):
         self.drivers = list(drivers)

@@ -1,12 +1,5 @@
-"""Learner executions and the practice loop of the paper's Fig. 1 (returns data, never writes).
-
-One practice run: execute the DWL policy (sample a source from p(z), per step or
-as the update's selection says, execute its prediction) -> an advisor's feedback (:mod:`dwl_cli.core.advisors`:
-confirmed stretches become C data, advice-corrected stretches A data) -> adapt the
-weights (also when no data is added) -> add the new data (a new source enters at
-the entry weight).  The caller commits the result and rederives the policy from
-the store.
-"""
+"""One practice run of the paper's Fig. 1: execute the DWL policy, an advisor's feedback, adapt the
+weights, add the C and A data (a new source enters at the entry weight).  Returns data, never writes."""
 
 from __future__ import annotations
 
@@ -34,13 +27,8 @@ Points = dict[str, tuple[np.ndarray, np.ndarray]]
 
 @dataclass(frozen=True)
 class Update:
-    """How the weights are adapted after a run, checked on construction: a
-    :class:`~dwl_cli.core.values.BadValue` about the ``update rule``, the ``eta``, the ``entry weight``
-    or the ``source selection``.
-
-    ``eta`` and ``selection`` left at None become the rule's own (its ``eta`` and ``selection``).
-    A rule that credits whole runs (``per_run``) refuses any selection but run.
-    """
+    """How the weights are adapted after a run: ``eta`` and ``selection`` None take the rule's own; a
+    BadValue about the ``update rule``, ``eta``, ``entry weight`` or ``source selection``."""
 
     rule: str = "paper"
     eta: float | None = None
@@ -63,7 +51,6 @@ class Update:
 
     @property
     def record(self) -> dict[str, str]:
-        """What a practice run records of its update (a run trace's ``extra``)."""
         return {"rule": self.rule, "eta": repr(self.eta), "entry": self.entry, "select": self.selection.label,
                 "gamma": repr(self.selection.gamma)}
 
@@ -101,8 +88,7 @@ def credit_record(update: Update, credit: Sequence[tuple[str, float, int]]) -> d
 
 
 def trust_of(update: Update, names: Sequence[str], steps: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> PlaceTrust | None:
-    """The state-dependent trust an update's rule learns from the practice runs' ``steps`` (:func:`run_steps`);
-    None for a rule whose weights do not depend on the state."""
+    """The state-dependent trust an update's rule learns from ``steps`` (:func:`run_steps`), or None."""
     if not getattr(get_rule(update.rule), "by_state", False):
         return None
     return place_trust(names, steps, update.eta)
@@ -110,8 +96,7 @@ def trust_of(update: Update, names: Sequence[str], steps: Sequence[tuple[np.ndar
 
 def outcome_of(execution: Execution, names: Sequence[str], selection: SourceSelection,
                robot: RobotConfig | None = None) -> RunOutcome:
-    """An execution as the next one's rule history sees it (its driver only under run selection; its
-    steps' credits with ``robot``)."""
+    """An execution as the next one's rule history sees it (credits only with ``robot``)."""
     ep = execution.episode
     driver = names[execution.driver] if selection.per_run and execution.driver >= 0 else None
     credit = run_credit(execution, names, robot) if robot is not None else ()
@@ -120,12 +105,7 @@ def outcome_of(execution: Execution, names: Sequence[str], selection: SourceSele
 
 @dataclass(frozen=True)
 class PracticeResult:
-    """A finished practice run, ready to commit.
-
-    ``new_data`` maps a source name to (obs (n, 5), act (n, 2), steps (n,) int);
-    ``new_sources`` lists (name, kind) of sources that enter the data with this run;
-    ``log_weights`` holds every source's log-weight after the run.
-    """
+    """A finished practice run: trace, feedback, ``new_data`` name -> (obs, act, steps), entering sources, log-weights."""
 
     trace: RunTrace
     feedback: Feedback
@@ -135,8 +115,7 @@ class PracticeResult:
 
 
 def drive_record(execution: Execution, names: Sequence[str], selection: SourceSelection) -> dict[str, str]:
-    """Under run selection, what a trace records of the draw: the ``driver`` and its probabilities ``q``
-    (JSON, over ``names``), from which `dwl check` recomputes a run rule's update."""
+    """Under run selection, the draw's ``driver`` and its ``q`` (JSON over ``names``), for `dwl check`."""
     if not selection.per_run or execution.driver < 0 or execution.q is None:
         return {}
     return {"driver": names[execution.driver], "q": json.dumps(execution.q[0].tolist())}
@@ -150,9 +129,7 @@ def adapt(
     update: Update,
     robot: RobotConfig | None = None,
 ) -> np.ndarray:
-    """The log-weights (m,) over ``names`` after ``execution`` (Eq. 3-5, 7, or the update's rule),
-    given the earlier executions' ``history`` (oldest first); ``robot``: for the rules that credit
-    steps (``local``), whose history then needs the same (:func:`outcome_of`)."""
+    """The log-weights (m,) over ``names`` after ``execution`` under the update's rule."""
     lw = np.array([log_weights[n] for n in names] if isinstance(log_weights, dict) else log_weights, dtype=float)
     ep = execution.episode
     run = RuleInput(execution.chosen, execution.p, ep.reward, [o.reward for o in history], update.eta, ep.progress,
@@ -188,8 +165,7 @@ def incorporate(
 
 @dataclass(frozen=True)
 class Learner:
-    """What a practice run starts from: the policy's settings, the data, the log-weights, the earlier
-    practice runs (:func:`outcome_of`, oldest first) and a rule's state-dependent trust (:func:`trust_of`)."""
+    """What a practice run starts from: settings, data, log-weights, earlier runs, a rule's trust."""
 
     config: PolicyConfig
     points: Points
@@ -235,7 +211,6 @@ def practice_run(learner: Learner, track: Track, robot: RobotConfig, *, seed: in
 def feedback_data(
     feedback: Feedback, ep: Episode, robot: RobotConfig, confirm_source: str, advice_source: str
 ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """The feedback's C and A points keyed by source name, only the non-empty ones."""
     (oc, ac, sc), (oa, aa, sa) = feedback.data(ep.obs, ep.act, ep.speed, robot)
     out = {}
     if len(oc):

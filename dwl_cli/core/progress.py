@@ -1,10 +1,5 @@
-"""Progress of long work as a plain callback: ``progress(done, total)``, called as the work goes on.
-
-``done`` may be fractional (runs part-way through a lockstep simulation: :func:`dwl_cli.core.sim.simulate`)
-and never decreases; ``total`` is fixed for one piece of work.  The core calls it and knows nothing of how
-it is shown (the command line draws a bar on a terminal: :mod:`dwl_cli.cli.progress`).  Every function that
-takes one accepts None for "nobody is watching", at no cost.
-"""
+"""Progress of long work as a callback ``progress(done, total)``: ``done`` may be fractional and never
+decreases; None means nobody is watching."""
 
 from __future__ import annotations
 
@@ -15,9 +10,7 @@ Progress = Callable[[float, float], None]
 
 
 def stages(progress: Progress | None, sizes: Sequence[float]) -> list[Progress | None]:
-    """One callback per consecutive stage of a piece of work, stage ``k`` of size ``sizes[k]``: stage k's
-    ``(d, t)`` is reported as ``progress(sizes[0] + ... + sizes[k-1] + sizes[k] * d / t, sum(sizes))``.
-    All None when ``progress`` is."""
+    """One callback per consecutive stage, stage k of size ``sizes[k]`` (all None when ``progress`` is)."""
     total = float(sum(sizes))
     return [scaled(progress, float(sum(sizes[:k])), float(size), total) for k, size in enumerate(sizes)]
 

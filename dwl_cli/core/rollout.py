@@ -1,8 +1,5 @@
-"""Lockstep execution of DWL policies: several policies' runs stepped together in one simulation.
-
-Each run samples a source from p(z) (every step, or as its selection says) and executes its prediction; a run gives the same numbers
-whatever the batch it is stepped in (its generators come from (seed, namespace, run index)).
-"""
+"""Lockstep execution of DWL policies: several policies' runs stepped together in one simulation; a run
+gives the same numbers whatever its batch (its generators come from (seed, namespace, run index))."""
 
 from __future__ import annotations
 
@@ -22,9 +19,7 @@ from dwl_cli.core.types import Episode
 
 @dataclass(frozen=True)
 class Execution:
-    """A learner execution: the episode, each step's chosen source (k,) int16, p(z_t) (k, m) float64 and
-    q (k, m) float64, the probabilities of the draw that chose each step's source (p itself under the
-    paper's selection; :mod:`dwl_cli.core.selection`)."""
+    """A learner execution: the episode, chosen (k,) int16, p (k, m) p(z_t), q (k, m) the draw's probabilities."""
 
     episode: Episode
     chosen: np.ndarray
@@ -40,11 +35,7 @@ class Execution:
 
 @dataclass(frozen=True)
 class Batch:
-    """One policy's runs in a lockstep execution (see :func:`execute_batches`).
-
-    log_weights: (m,) or (b, m) float64 following ``policy.names``; run ``i`` of
-    ``run_indices`` draws its numbers from (seed, namespace, i); ``selection`` says when a source is drawn.
-    """
+    """One policy's runs: log_weights (m,) or (b, m) over ``policy.names``; run i draws from (seed, namespace, i)."""
 
     policy: KernelPolicy
     log_weights: np.ndarray
@@ -58,7 +49,6 @@ class Batch:
     ``log_weights`` where a source has data: one for every run, or a sequence of one per run (None: none)."""
 
     def trusts(self, js: Sequence[int]) -> list | None:
-        """The trust of each run at positions ``js`` of ``run_indices`` (None: no run has one)."""
         if self.trust is None:
             return None
         if isinstance(self.trust, (list, tuple)):
@@ -74,13 +64,7 @@ in flight stay bounded however many runs a command executes."""
 
 def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig,
                     progress: Progress | None = None) -> list[list[Execution]]:
-    """Every batch's runs stepped together in one simulation (in groups of :data:`MAX_LOCKSTEP` runs);
-    per batch, its executions in order.
-
-    Batches of different policies (several seeds' stores) share the simulator's
-    steps; a run gives the same numbers as in its batch alone.  ``progress(done, runs)`` as the runs go on
-    (:func:`~dwl_cli.core.sim.simulate`'s measure).
-    """
+    """Every batch's runs stepped together (in groups of :data:`MAX_LOCKSTEP`): per batch, its executions."""
     rows = [(k, j) for k, bt in enumerate(batches) for j in range(len(bt.run_indices))]
     out: list[list[Execution]] = [[] for _ in batches]
     for g in range(0, len(rows), MAX_LOCKSTEP):
@@ -121,9 +105,5 @@ def execute(
     namespace: int = 0,
     selection: SourceSelection = STEP,
 ) -> list[Execution]:
-    """Execute the policy once per run index, all runs stepped together as one batch.
-
-    ``log_weights`` (m,) or (B, m) follows ``policy.names``; a source with -inf
-    is never chosen.  Run ``i`` draws its numbers from (seed, namespace, i).
-    """
+    """One batch: the policy executed once per run index; log_weights (m,) or (B, m), -inf never chosen."""
     return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace, selection)], track, robot)[0]

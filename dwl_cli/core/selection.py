@@ -1,16 +1,5 @@
-"""How the DWL policy picks the source that acts (``--select``, ``--gamma``; issue 14).
-
-The paper samples a source at every step from p(z) ∝ w_i support_i(z) (Eq. 6).  A rule that credits
-whole runs needs the source held longer, so that a run's outcome is caused by the source that drove
-it.  :class:`SourceSelection` says when a new source is drawn and how much the draw explores:
-
-* ``step``       a new source at every step (``hold`` = 1, the paper);
-* ``segment:N``  a new source at steps 0, N, 2N, ..., kept for N steps (``hold`` = N);
-* ``run``        one source drawn at step 0 and kept for the whole run (``hold`` = 0).
-
-At a decision step the source is drawn from q(z) = (1 - gamma) p(z) + gamma / m', Exp3's uniform
-mixing over the m' sources that have data and weight (Auer, Cesa-Bianchi, Freund, Schapire 2002).
-"""
+"""When the DWL policy draws the source that acts (``--select``: ``step``, ``segment:N``, ``run``),
+each draw from q(z) = (1 - gamma) p(z) + gamma / m' over the m' sources with data and weight (Exp3)."""
 
 from __future__ import annotations
 
@@ -24,9 +13,7 @@ FORMS = "step, segment:N (N >= 1 steps) or run"
 
 @dataclass(frozen=True)
 class SourceSelection:
-    """When a source is drawn (``hold``: 1 every step, N every N steps, 0 once a run) and the
-    exploration ``gamma`` in [0, 1) mixed into each draw; a :class:`BadValue` about the
-    ``source selection`` or the ``gamma`` on construction."""
+    """``hold`` (1 every step, N every N steps, 0 once a run) and ``gamma`` in [0, 1); BadValue otherwise."""
 
     hold: int = 1
     gamma: float = 0.0
@@ -41,17 +28,15 @@ class SourceSelection:
 
     @property
     def label(self) -> str:
-        """``step``, ``segment:N`` or ``run``: how ``--select`` spells it."""
+        """How ``--select`` spells it."""
         return "run" if self.hold == 0 else "step" if self.hold == 1 else f"segment:{self.hold}"
 
     @property
     def per_run(self) -> bool:
-        """One source drives each whole run."""
         return self.hold == 0
 
     def deployed(self, greedy: bool = False) -> SourceSelection:
-        """The same holding without exploration (how learned weights are executed to be evaluated): each draw
-        sampled from p, or with ``greedy`` the most probable source."""
+        """The same holding without exploration (sampled from p, or ``greedy`` argmax), for evaluation."""
         return SourceSelection(self.hold, 0.0, greedy)
 
 

@@ -1,22 +1,14 @@
-"""The racetrack simulator, batched over B robots (B = 1 is one run); numbers from
-:class:`~dwl_cli.core.models.RobotConfig`, loops in :mod:`dwl_cli.core.jit`.
+"""The racetrack simulator, batched over B robots (numbers: :class:`~dwl_cli.core.models.RobotConfig`).
 
-* State ``(x, y, heading, v)``; action ``(v_target, omega)`` clipped to
-  ``[0, v_max] x [-omega_max, omega_max]``.
-* Step of ``dt``: v moves toward v_target by at most ``accel * dt``; executed speed
-  ``max(v (1 + speed_noise n1), 0)``; heading += ``omega dt (1 + turn_noise n2)``; the robot moves
-  along the mean of the old and new heading.
-* Sensors: three rays at ``sensor_angles_deg`` of the heading, cast against the borders, times
-  ``1 + sensor_noise n``, clipped to ``[0, max_range]``.
-* Observation ``z = (lr, cr, rr, clip(lr / rr, 0, ratio_max), flag)``, flag 1 if the centre ray
-  first hits the left border, 0 the right, 0.5 nothing in range.
-* End: success when progress reaches the track length; out of bounds when the distance to the
-  centerline exceeds half the width; else the time limit.
-* Reward: 0.5 distance/length + 0.5 mean_speed/v_max.
-
-Run ``i`` of seed ``s`` draws its noise from its own generator (:func:`run_generators`), so a
-robot's numbers do not depend on the others in its batch.
-"""
+* State ``(x, y, heading, v)``; action ``(v_target, omega)`` clipped to ``[0, v_max] x [-omega_max, omega_max]``.
+* Step of ``dt``: v moves toward v_target by at most ``accel dt``; executed speed
+  ``max(v (1 + speed_noise n1), 0)``; heading += ``omega dt (1 + turn_noise n2)``, moving along the
+  mean of the old and new heading.
+* Observation ``(lr, cr, rr, clip(lr / rr, 0, ratio_max), flag)``: three rays at ``sensor_angles_deg``
+  times ``1 + sensor_noise n``, clipped to ``[0, max_range]``; flag 1 if the centre ray hits the
+  left border first, 0 the right, 0.5 nothing in range.
+* End: success at the track's length; out of bounds beyond half the width; else the time limit.
+* Reward: 0.5 distance/length + 0.5 mean_speed/v_max."""
 
 from __future__ import annotations
 
@@ -45,16 +37,8 @@ MAX_RUNS = 10_000
 
 
 def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.random.Generator, np.random.Generator]:
-    """The (simulator noise, driver) generators of run ``run_index`` under ``seed``.
-
-    Derived with ``SeedSequence(seed, spawn_key=(namespace, run_index, stream))`` so
-    that a run's numbers depend only on (seed, namespace, run index), whatever the
-    batching, worker or shard.  Namespaces keep kinds of runs apart: the store's
-    own runs (0), evaluation runs (1), relearning runs (2), the benchmark's practice runs (3) and the
-    evaluation runs a weighting method spends on its own estimates (4: `dwl weigh`,
-    :mod:`dwl_cli.experiments.weighing`), which are never the test runs that score it.  (The robomimic export's
-    train/valid split draws from keys ``(3, i)``: two elements, so never a run's three.)
-    """
+    """A run's (simulator noise, driver) generators, ``SeedSequence(seed, spawn_key=(namespace, run_index,
+    stream))``; namespaces: store 0, evaluation 1, relearning 2, benchmark 3, weighting methods 4."""
     cancel.check()  # made per run, tens of thousands at a time: a Ctrl-C stops here too
     return tuple(  # type: ignore[return-value]
         np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(namespace, run_index, k))))
@@ -64,12 +48,7 @@ def run_generators(seed: int, run_index: int, namespace: int = 0) -> tuple[np.ra
 
 @dataclass(frozen=True)
 class StepResult:
-    """One step of b robots (:func:`step`).
-
-    state:  (b, 4) float64 the next states;  action: (b, 2) float64 the action executed (clipped);
-    v_exec: (b,) float64 the executed speeds; loc: the next states' :class:`Location`;
-    won, lost: (b,) bool the track's end reached; off the corridor.
-    """
+    """One step of b robots: next state (b, 4), executed action (b, 2), v_exec (b,), loc, won and lost (b,) bool."""
 
     state: np.ndarray
     action: np.ndarray
@@ -80,11 +59,7 @@ class StepResult:
 
 
 def step(track: Track, robot: RobotConfig, state: np.ndarray, action: np.ndarray, noise: np.ndarray) -> StepResult:
-    """The one step of the simulator, shared by :func:`simulate` and the Gymnasium env.
-
-    state (b, 4), action (b, 2) (clipped here, once), noise (b, 2) standard normals (speed, turn)
-    -> the :class:`StepResult`: the new states, where they are and whether each run ended.
-    """
+    """The simulator's one step: state (b, 4), action (b, 2) (clipped here), noise (b, 2) -> :class:`StepResult`."""
     from dwl_cli.core import jit  # lazy: start-up time (numba)
 
     state = np.ascontiguousarray(state, dtype=float)
@@ -112,7 +87,6 @@ def observe(track: Track, robot: RobotConfig, state: np.ndarray, noise: np.ndarr
 
 @functools.lru_cache(maxsize=16)
 def _sensor_radians(degrees: tuple[float, ...]) -> np.ndarray:
-    """The sensors' angles from the heading, (R,) float64 rad (read only)."""
     out = np.radians(np.asarray(degrees))
     out.setflags(write=False)
     return out
@@ -124,16 +98,11 @@ def reward(distance: float, mean_speed: float, length: float, v_max: float) -> f
 
 
 def rewards(distance: np.ndarray, mean_speed: np.ndarray, length: float, v_max: float) -> np.ndarray:
-    """:func:`reward` of a batch: distance (B,), mean_speed (B,) -> (B,) (the same numbers)."""
     return 0.5 * np.minimum(distance / length, 1.0) + 0.5 * np.minimum(mean_speed / v_max, 1.0)
 
 
 def rewards_so_far(progress: np.ndarray, speed: np.ndarray, length: float, v_max: float) -> np.ndarray:
-    """R_t of a k-step execution: the reward it would get had it ended after step t, (k,).
-
-    progress (k,) after each step, speed (k,) executed speeds.  The per-step rewards of the
-    Gymnasium env and of the exports are its increments (R_0 = 0), so they sum to the reward.
-    """
+    """R_t (k,): the reward had the run ended after step t, from progress (k,) and speed (k,)."""
     steps = np.arange(1, len(speed) + 1)
     return rewards(np.minimum(progress, length), np.cumsum(speed) / steps, length, v_max)
 
@@ -182,18 +151,8 @@ def simulate(
     max_steps: int | None = None,
     progress: Progress | None = None,
 ) -> list[Episode]:
-    """Run B = ``len(noise_rngs)`` robots from the start until each one ends.
-
-    ``progress(done, B)`` is called every :data:`PROGRESS_STEPS` steps and at the end: a robot that has
-    ended counts 1, one still running the larger of its share of the track and of the time limit.
-
-    Robot ``b`` draws its noise from ``noise_rngs[b]`` only; the driver sees the
-    active robots' rows, observations, true states and locations.
-
-    The recording is time-major, in blocks of ``CHUNK`` steps of the robots still running when the
-    block starts (the memory of the steps taken, not of B x the longest run), and the episodes'
-    arrays are views of one array per field holding every robot's steps one after another (:func:`_episodes`).
-    """
+    """Run B = ``len(noise_rngs)`` robots from the start until each ends; robot b draws its noise from
+    ``noise_rngs[b]`` only.  ``progress(done, B)`` is called every :data:`PROGRESS_STEPS` steps."""
     B = len(noise_rngs)
     T = robot.max_steps if max_steps is None else int(max_steps)
     state = start_states(track, robot, noise_rngs)
@@ -265,11 +224,6 @@ def simulate(
 
 
 def _episodes(blocks: list[tuple[np.ndarray, np.ndarray]], steps: np.ndarray) -> list[tuple[np.ndarray, ...]]:
-    """Each robot's (obs (k, 5), act (k, 2), pose (k, 3), speed (k,), progress (k,)) from the time-major blocks.
-
-    The robots' steps go one after another into one array per field (robot b's at ``offsets[b]``), a block
-    at a time, each block dropped once copied; each robot's arrays are contiguous views of them.
-    """
     offsets = np.concatenate([[0], np.cumsum(steps)])
     total = int(offsets[-1])
     fields = [np.empty((total, hi - lo) if hi - lo > 1 else total) for lo, hi in _RECORD]

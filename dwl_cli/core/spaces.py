@@ -1,10 +1,4 @@
-"""The observation and action spaces: their names, their bounds, and the one clip of an action.
-
-An observation z is ``(lr, cr, rr, ratio, flag)`` within the policy's ``[obs_low, obs_high]``; an
-action a is ``(v_target, omega)`` within ``[0, v_max] x [-omega_max, omega_max]`` of the robot.
-Every module that bounds, clips or describes these (the simulator, the teachers, the advice
-operators, the file readers, the exports, ``dwl check`` and the Gymnasium env) asks here.
-"""
+"""The observation and action spaces: names, bounds and the one clip of an action."""
 
 from __future__ import annotations
 

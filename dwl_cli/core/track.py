@@ -1,17 +1,6 @@
-"""Track geometry: centerline primitives -> borders, progress, curvature, ray casting.
-
-A track is an open corridor of constant ``width`` around a centerline made of
-straight lines and circular arcs, joined with a continuous heading: the
-``primitives()`` of its pieces (:mod:`dwl_cli.core.pieces`; one per piece for
-the shipped ``straight`` and ``arc``).  Every border is a line segment or a
-circular arc, so a ray meets it in closed form (a 2x2 solve or a quadratic) and
-a position projects onto a primitive exactly.  The per-"piece" arrays below
-(``s0``, ``piece_length``, ``is_arc``, ... and ``Location.piece``) are indexed
-by primitive; ``piece_of`` maps a primitive to its piece in the track file.
-
-Conventions: positions in metres, headings in radians counter-clockwise from
-+x, the lateral offset is positive to the left of the centerline.
-"""
+"""Track geometry: a corridor of constant ``width`` around a centerline of lines and arcs (the pieces'
+primitives; the per-piece arrays and ``Location.piece`` index primitives, ``piece_of`` maps them to
+pieces).  Metres; headings in radians counter-clockwise from +x; lateral offset positive to the left."""
 
 from __future__ import annotations
 
@@ -41,8 +30,6 @@ most); more go to scipy's KD-tree, which takes about 0.2 s to import (every ship
 
 
 def _close_pairs(x: np.ndarray, y: np.ndarray, r: float) -> np.ndarray:
-    """(p, 2) int: the pairs i < j of points (x, y) ((n,) float64 each) at most ``r`` apart, in
-    lexicographic order (so a refusal names the same pair whichever way they were found)."""
     if len(x) <= PAIRWISE_POINTS:
         d2 = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
         return np.argwhere(np.triu(d2 <= r * r, 1))
@@ -56,14 +43,8 @@ def _close_pairs(x: np.ndarray, y: np.ndarray, r: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Location:
-    """Where B positions are relative to the centerline.
-
-    progress: (B,) float64  arc length along the centerline of the nearest point, m (clipped at 0)
-    lateral:  (B,) float64  signed offset from the centerline, positive to the left, m
-    offset:   (B,) float64  distance to the centerline (|lateral| inside a piece), m
-    tangent:  (B,) float64  heading of the centerline at the nearest point, rad
-    piece:    (B,) int64    index of the nearest primitive (``Track.piece_of`` gives its piece)
-    """
+    """Where B positions are: progress (B,) m along the centerline (>= 0), lateral (B,) m signed (left +),
+    offset (B,) m to the centerline, tangent (B,) rad, piece (B,) int64 the nearest primitive."""
 
     progress: np.ndarray
     lateral: np.ndarray
@@ -73,11 +54,8 @@ class Location:
 
 
 class Track:
-    """The geometry of a :class:`~dwl_cli.core.models.TrackConfig`, validated on construction.
-
-    Raises :class:`InputError` (naming ``source``) for an arc tighter than half
-    the width or a corridor that overlaps itself.
-    """
+    """The geometry of a :class:`~dwl_cli.core.models.TrackConfig`; InputError (naming ``source``) for an
+    arc tighter than half the width or a corridor that overlaps itself."""
 
     def __init__(self, config: TrackConfig, source: str = "track") -> None:
         self.config = config
@@ -197,13 +175,8 @@ class Track:
         self._seg_table = np.ascontiguousarray(self._seg)
 
     def cast(self, ox: np.ndarray, oy: np.ndarray, angle: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
-        """Cast rays against the borders.
-
-        ox, oy: (B,) float64 ray origins; angle: (B, R) float64 absolute ray headings.
-        Returns ``dist`` (B, R) float64, the distance to the first border hit, capped at
-        ``max_range``; and ``side`` (B, R) float64: 1 if that hit is on the left
-        border, 0 on the right, 0.5 if nothing is within range.
-        """
+        """Rays from ox, oy (B,) at headings angle (B, R): ``dist`` (B, R) to the first border (at most
+        ``max_range``) and ``side`` (B, R): 1 left border, 0 right, 0.5 nothing in range."""
         from dwl_cli.core import jit  # lazy: start-up time (numba)
 
         angle = np.ascontiguousarray(angle, dtype=float)
@@ -214,11 +187,7 @@ class Track:
 
     # ------------------------------------------------------------ validation
     def _check_overlap(self, source: str) -> None:
-        """Refuse a corridor that overlaps itself away from its own bends.
-
-        Two centerline points further apart along the track than a half circle
-        of radius width/2 (pi * width / 2) must be at least one width apart.
-        """
+        """Refuse centerline points more than pi width / 2 apart along the track but less than a width apart."""
         step = min(0.05, self.width / 4)
         n = max(2, int(math.ceil(self.length / step)) + 1)
         if n > MAX_CHECK_POINTS:
@@ -243,8 +212,7 @@ class Track:
                 )
 
     def borders(self, ds: float = 0.02) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Centerline, left and right border, each (n, 2) float64, from the centerline sampled every ``ds``
-        m (for drawing: the figures and the terminal screens)."""
+        """Centerline, left and right border, each (n, 2), sampled every ``ds`` m (for drawing)."""
         x, y = self.polyline(ds)
         heading = np.arctan2(np.gradient(y), np.gradient(x))
         centre = np.column_stack([x, y])

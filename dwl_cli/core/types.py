@@ -17,19 +17,13 @@ Outcome = Literal["success", "out_of_bounds", "time_limit"]
 RunKind = Literal["demonstration", "practice", "evaluation", "relearn"]
 SourceKind = Literal["teacher", "confirmation", "advice"]
 SOURCE_KINDS: tuple[str, ...] = get_args(SourceKind)
-"""The kinds of a source (DESIGN §2): teacher demonstrations, confirmed stretches, advice-corrected stretches."""
+"""The kinds of a source: teacher demonstrations, confirmed stretches, advice-corrected stretches."""
 
 
 @dataclass(frozen=True)
 class Episode:
-    """One robot's execution, as the simulator records it (k steps).
-
-    obs:      (k, 5) float64  observation z_t seen before step t (lr, cr, rr, ratio, flag)
-    act:      (k, 2) float64  action a_t executed at step t (v_target, omega), clipped to bounds
-    pose:     (k, 3) float64  true pose (x, y, heading) at which z_t was seen
-    speed:    (k,)   float64  executed (noisy) speed during step t, m/s
-    progress: (k,)   float64  progress along the centerline after step t, m
-    """
+    """One robot's execution of k steps: obs (k, 5) seen before each step, act (k, 2) executed (clipped),
+    pose (k, 3) true (x, y, heading), speed (k,) m/s executed, progress (k,) m after each step."""
 
     obs: np.ndarray
     act: np.ndarray
@@ -48,13 +42,8 @@ class Episode:
 
 @dataclass(frozen=True)
 class RunTrace:
-    """A stored run: the episode plus who drove it and with which seed.
-
-    Learner runs (issue 3) also fill ``chosen`` ((k,) int16 index into
-    ``source_names``, -1 for none), ``p`` ((k, m) float64 selection
-    probabilities over ``source_names``) and the log-weights before and after.
-    ``keys`` is the teleop key log of a demonstration ((k,) strings), if any.
-    """
+    """A stored run: the episode, driver, seed; a learner's chosen (k,) int16 into ``source_names``
+    (-1: none), p (k, m) and log-weights before and after; ``keys`` a teleop key log."""
 
     kind: RunKind
     episode: Episode

@@ -1,13 +1,5 @@
-"""Errors about values: the core says which value is wrong and why; the app layer names the option.
-
-A :class:`BadValue` is an :class:`~dwl_cli.errors.InputError` whose ``subject`` names the value
-("eta", "update rule", "sources"), never a command-line option, and reads ``"<subject>:
-<problem>"``.  The layer that knows where the value came from restates it for its option with
-:meth:`BadValue.named` or, for several values at once, :func:`naming`::
-
-    with naming({"update rule": "--update", "eta": "--eta"}):
-        update = Update(rule=rule, eta=eta)        # "--eta: expected a positive finite number, got 0.0."
-"""
+"""Errors about values: a :class:`BadValue` names the value ("eta", "update rule"), never an option;
+the layer that knows the option restates it (:meth:`BadValue.named`, :func:`naming`)."""
 
 from __future__ import annotations
 
@@ -28,7 +20,6 @@ class BadValue(InputError):
         return (type(self), (self.subject, self.problem))
 
     def named(self, option: str) -> InputError:
-        """The same problem, said of ``option`` (e.g. ``--eta: expected a positive finite number, got 0.0.``)."""
         return InputError(f"{option}: {self.problem}")
 
 

@@ -1,24 +1,5 @@
-"""The DWL weight update as pure functions on arrays: apply a rule, the entry weight, normalise.
-
-After an execution of k steps with reward r, for each source i (paper Eq. 3-5 and 7):
-
-* k_i = number of steps that chose i;           r_i = r' * k_i / k       (Eq. 5)
-* P_i = mean over the steps of p_i(z_t)                                  (Eq. 7)
-* for each source with k_i > 0:  log w_i += eta * r_i / P_i              (Eq. 3, 4)
-
-where r' is the reward the rule credits (the rules and their registry: :mod:`dwl_cli.core.rules`):
-
-* ``paper``      r' = r (the paper, the default);
-* ``baseline``   r' = r - mean of the previous rewards (0 before any);
-* ``normalized`` r' = (r - mean) / std of the previous rewards (0 before two;
-  the std is floored at ``STD_FLOOR``).
-
-The run-level rules (``softmax-mean``, ``exp3-task``: :mod:`dwl_cli.core.rules.bandit`) credit the
-source that drove a whole run instead.
-
-Weights live in log space; a source without data has log w = -inf.  Adding the
-same constant to every log-weight changes no probability.
-"""
+"""The DWL weight update on arrays: apply a rule (:mod:`dwl_cli.core.rules`), the entry weight, normalise.
+Log-weights; a source without data has -inf; a constant added to all changes no probability."""
 
 from __future__ import annotations
 
@@ -48,12 +29,8 @@ def update_log_weights(log_weights: np.ndarray, run: RuleInput, rule: str = "pap
 
 
 def entry_log_weight(log_weights: np.ndarray, has_data: np.ndarray, how: Literal["mean", "one"] = "mean") -> float:
-    """The log-weight a source entering the data starts at.
-
-    ``mean``: the mean weight of the sources that have data (log of the
-    arithmetic mean of their weights); ``one``: w = 1 as at the start
-    (log w = 0).  With no other source it is 0 either way.
-    """
+    """The log-weight an entering source starts at: ``mean`` the log of the mean weight of the sources
+    with data, ``one`` 0 (also with no other source)."""
     lw = np.asarray(log_weights, dtype=float)[np.asarray(has_data, dtype=bool)]
     lw = lw[np.isfinite(lw)]
     if how == "one" or lw.size == 0:

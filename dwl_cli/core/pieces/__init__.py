@@ -1,12 +1,5 @@
-"""The track piece types, by their ``type`` tag: the registry :data:`PIECES` and the union :data:`Piece`.
-
-A track file's ``[[pieces]]`` are validated against :data:`Piece`, the discriminated union of
-the registered models, and :class:`~dwl_cli.core.track.Track` is built from their
-``primitives()`` (:mod:`dwl_cli.core.pieces.base`: lines and circular arcs only, so rays are cast
-exactly).  To add a piece type, write a module here with a pydantic model (``model_config =
-STRICT``, a ``type: Literal["tag"]`` field, its own fields, ``primitives()``) assigned to
-``PIECE``, and add the module to the import and the tuple below.
-"""
+"""The track piece types by ``type`` tag: the registry :data:`PIECES` and the union :data:`Piece`.  A new
+type is a module here with a STRICT pydantic model (``type: Literal["tag"]``, ``primitives()``) as ``PIECE``."""
 
 from __future__ import annotations
 

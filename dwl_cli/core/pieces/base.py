@@ -1,11 +1,5 @@
-"""What a track piece is made of: the two centerline primitives a track is built from.
-
-Every piece type is a pydantic model (a ``type`` tag, its own fields) whose ``primitives()``
-gives the exact stretches of centerline it is made of, in order, each a :class:`LinePrimitive`
-or an :class:`ArcPrimitive` that starts where the previous one ends, with the same heading.  The
-borders are then offset lines and concentric circular arcs, which a ray meets in closed form,
-so a piece type that cannot be written as lines and circular arcs does not belong here.
-"""
+"""What a track piece is made of: lines and circular arcs (so rays meet the borders in closed form),
+each starting where the previous ends, with its heading."""
 
 from __future__ import annotations
 

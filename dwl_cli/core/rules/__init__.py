@@ -1,13 +1,5 @@
-"""The weight rules, by name: the registry :data:`RULES` (``--update``'s values, in this order).
-
-A rule adapts the source log-weights after one execution (:class:`~dwl_cli.core.rules.base.Rule`:
-``update(log_weights (m,), run: RuleInput) -> (m,)``).  To add one, write a module here with a
-rule object that has a ``name``, a ``summary`` and ``update`` (subclass
-:class:`~dwl_cli.core.rules.base.CreditedRewardRule` if it only changes the credited reward), and
-add it to the import and the tuple below.  A rule also names its default ``eta`` and source
-``selection`` (:mod:`dwl_cli.core.selection`), and ``per_run`` if it needs one source per run.  The CLI's choices, ``dwl check`` and the stores'
-records all read :data:`RULES`.
-"""
+"""The weight rules by name: :data:`RULES` (``--update``'s values, in this order).  A new rule is a
+module here with a :class:`~dwl_cli.core.rules.base.Rule` object, added to the tuple below."""
 
 from __future__ import annotations
 
@@ -19,7 +11,7 @@ RULES: dict[str, Rule] = {r.name: r for r in (paper.RULE, baseline.RULE, normali
                                               bandit.SOFTMAX_MEAN, bandit.EXP3_TASK, commit.RULE, local.RULE)}
 
 RECOMMENDED = bandit.SOFTMAX_MEAN.name
-"""The rule the README recommends for learning which source to trust (issue 14)."""
+"""The rule the README recommends for learning which source to trust."""
 
 __all__ = ["RECOMMENDED", "RULES", "Rule", "RuleInput", "RunOutcome", "get_rule"]
 

@@ -1,26 +1,6 @@
-"""Run-level bandit rules (issue 14): one source drives each whole execution, and the execution's
-outcome is credited to that source alone.
-
-Why: the paper's rule spreads one scalar per execution over the sources in proportion to their use,
-and E[k_i | trajectory] = k P_i, so the credited factor (k_i / k) / P_i has expectation 1 for every
-source whatever it did (DESIGN §3; ``tests/test_weights.py``).  When one source drives a run
-(``--select run``), the run's outcome measures that source: a multi-armed bandit with the sources
-as arms and executions as pulls.
-
-Both rules score an execution by its utility u = r + 1[success] (r in [0, 1], so a completed run
-always beats an incomplete one: the task's own order) and draw the run's source at its start
-observation z_0 from Exp3's mixture q_i = (1 - gamma) p_i(z_0) + gamma / m', with
-p_i(z_0) ∝ w_i support_i(z_0) (Eq. 6) over the m' sources with data (Auer, Cesa-Bianchi, Freund,
-Schapire 2002, "The nonstochastic multiarmed bandit problem", SIAM J. Comput. 32(1)).
-
-* ``softmax-mean`` (recommended)   log w_i = eta * mean{u_t : source i drove run t}
-  with a source not yet tried at the mean u of all runs so far: Boltzmann (softmax) exploration over
-  empirical means (Sutton & Barto 2018, *Reinforcement Learning*, §2.3; Cesa-Bianchi, Gentile,
-  Lugosi, Neu 2017, "Boltzmann exploration done right", NeurIPS), with Exp3's gamma-mixing.
-* ``exp3-task``                     log w_i += eta * (u - ubar) / q_i      for the source i that drove
-  (ubar = the mean u of the earlier runs; no change before any): Exp3's importance-weighted update
-  on advantages, a baseline subtracted as in REINFORCE (Williams 1992).
-"""
+"""Run-level bandit rules: one source drives each run, drawn at z_0 from Exp3's q (Auer et al. 2002),
+and the run's utility u = r + 1[success] is credited to it alone: ``softmax-mean`` log w_i = eta
+mean{u : i drove}; ``exp3-task`` log w_i += eta (u - ubar) / q_i."""
 
 from __future__ import annotations
 
@@ -30,7 +10,7 @@ from dwl_cli.core.rules.base import RuleInput
 from dwl_cli.core.selection import SourceSelection
 
 RUN = SourceSelection(hold=0, gamma=0.3)
-"""Both rules' default selection: one source per run, gamma = 0.3 (chosen on the paper track, seeds 0-9)."""
+"""Both rules' default selection: one source per run, gamma = 0.3."""
 
 
 def decision_probabilities(p0: np.ndarray, log_weights: np.ndarray, gamma: float) -> np.ndarray:
@@ -52,8 +32,6 @@ class RunRule:
                              f"selection, got {run.selection.label}")
 
     def driven(self, log_weights: np.ndarray, run: RuleInput) -> tuple[np.ndarray, list[list[float]], np.ndarray]:
-        """(the sources with a finite log-weight (m',), per one of them the utilities u of the runs it drove, the u
-        of every run so far), the execution itself the newest; checks the selection."""
         self.check(run)
         outcomes = [*run.history, run.outcome]
         u = np.array([o.utility for o in outcomes])
@@ -62,12 +40,7 @@ class RunRule:
 
 
 class SoftmaxMean(RunRule):
-    """log w_i = eta * (mean u of the runs source i drove); an untried source: the mean u of all runs.
-
-    u = r + 1[success].  Needs run selection (``per_run``): ``run.history`` holds the earlier runs'
-    outcomes and drivers, and the execution itself is the newest.  The weights depend on the runs
-    only through each source's mean, so the order of the runs does not matter.
-    """
+    """log w_i = eta * (mean u of the runs source i drove); an untried source: the mean u of all runs."""
 
     name = "softmax-mean"
     summary = "one source per run; log w_i = eta x the mean of r + 1[success] over the runs i drove"
@@ -84,12 +57,8 @@ class SoftmaxMean(RunRule):
 
 
 class Exp3Task(RunRule):
-    """log w_i += eta (u - ubar) / q_i for the source i that drove the run (Exp3 on advantages).
-
-    u = r + 1[success]; ubar the mean u of ``run.history`` (no change before any); q the draw's
-    probabilities at the run's start (``run.q[0]``; when not recorded, :func:`decision_probabilities`
-    with the run's gamma).
-    """
+    """log w_i += eta (u - ubar) / q_i for the driver i, ubar the earlier runs' mean u, q the draw's
+    probabilities at the start (recorded, or :func:`decision_probabilities`)."""
 
     name = "exp3-task"
     summary = "one source per run; Exp3: log w_i += eta (u - mean u) / q_i, u = r + 1[success]"

@@ -1,9 +1,5 @@
-"""What a weight rule is: its input (:class:`RuleInput`), its interface (:class:`Rule`) and the
-shared maths of the paper's update (Eq. 3-5 and 7), which the credited-reward rules reuse.
-
-Weights live in log space; a source without data has log w = -inf.  Adding the same constant
-to every log-weight changes no probability.
-"""
+"""What a weight rule is (:class:`RuleInput`, :class:`Rule`) and the paper's update (Eq. 3-5, 7).
+Log-weights; a source without data has -inf."""
 
 from __future__ import annotations
 
@@ -17,25 +13,8 @@ from dwl_cli.core.selection import STEP, SourceSelection
 
 @dataclass(frozen=True)
 class RuleInput:
-    """What a rule may use to update the weights after one execution of k steps over m sources.
-
-    chosen:           (k,) int   the source chosen at each step, in [0, m)
-    p:                (k, m)     float64 p(z_t) at each step (Eq. 6)
-    reward:           float      the execution's reward r
-    previous_rewards: (j,)       float64 the rewards of the earlier executions, oldest first
-    eta:              float      the step size (> 0)
-    progress:         (k,)       float64 progress after each step, m (None when the caller has none)
-    success:          bool       the execution completed the track
-    names:            (m,)       str the sources' names, in the order of the weights
-    history:          (j,)       :class:`RunOutcome` of the earlier executions, oldest first
-    selection:        the :class:`~dwl_cli.core.selection.SourceSelection` the execution ran with
-    q:                (k, m)     float64 the probabilities of the draw that chose each step's source
-                                 (None: not recorded; a rule then derives them from p and the selection)
-    credit:           per source that drove a step, (name, sum of its steps' credits, steps)
-                                 (:func:`dwl_cli.core.rules.local.step_credits`)
-
-    Fields are only ever added (with defaults), so a rule written against these keeps working.
-    """
+    """One execution over m sources as a rule sees it: chosen (k,), p (k, m), reward, earlier rewards and
+    ``history`` (oldest first), eta, progress (k,), names (m,), selection, q (k, m) or None, credit."""
 
     chosen: np.ndarray
     p: np.ndarray
@@ -52,14 +31,12 @@ class RuleInput:
 
     @property
     def driver(self) -> str | None:
-        """The name of the source that drove the whole execution (run selection), else None."""
         if not self.selection.per_run or not len(self.chosen) or not self.names:
             return None
         return self.names[int(self.chosen[0])]
 
     @property
     def outcome(self) -> RunOutcome:
-        """This execution as the next one's history sees it."""
         return RunOutcome(float(self.reward), bool(self.success), self.driver, tuple(self.credit))
 
 
@@ -70,9 +47,7 @@ ranking metric, for the study of docs/measured.md)."""
 
 @dataclass(frozen=True)
 class RunOutcome:
-    """What a rule remembers of an earlier execution: its reward r, whether it completed the track,
-    the source that drove all of it (``driver``; None unless one source drove the whole run) and its
-    steps' credits per source (``credit``: (name, sum, steps), :mod:`dwl_cli.core.rules.local`)."""
+    """An earlier execution: reward r, success, the source that drove all of it (or None), credit per source."""
 
     reward: float
     success: bool = False
@@ -86,11 +61,8 @@ class RunOutcome:
 
 
 class Rule(Protocol):
-    """A weight rule: ``name`` (the value users give, e.g. ``--update paper``), a one-line
-    ``summary``, its default step size ``eta`` and source ``selection`` (the ``--eta`` and
-    ``--select`` / ``--gamma`` it runs with unless told), ``per_run`` (True: it credits the source
-    that drove a whole run, so it needs run selection, and reads p only at the run's first step), and
-    ``update(log_weights (m,), run) -> new log-weights (m,)`` (a new array)."""
+    """A weight rule: its ``--update`` name, summary, default eta and selection, ``per_run`` (it needs
+    one source per run) and ``update(log_weights (m,), run) -> new (m,)``."""
 
     name: str
     summary: str
@@ -104,7 +76,6 @@ class Rule(Protocol):
 
 @dataclass(frozen=True)
 class ExecutionStats:
-    """k_i (m,) int64, k, P_i (m,) float64 of one execution."""
 
     k_i: np.ndarray
     k: int
@@ -120,14 +91,8 @@ def execution_stats(chosen: np.ndarray, p: np.ndarray) -> ExecutionStats:
 
 
 class CreditedRewardRule:
-    """The paper's update with a reward r' that a subclass credits (:meth:`credited`).
-
-    * k_i = number of steps that chose i;           r_i = r' * k_i / k       (Eq. 5)
-    * P_i = mean over the steps of p_i(z_t)                                  (Eq. 7)
-    * for each source with k_i > 0:  log w_i += eta * r_i / P_i              (Eq. 3, 4)
-
-    An execution of no steps changes nothing.
-    """
+    """The paper's update, log w_i += eta (r' k_i / k) / P_i for each chosen i (Eq. 3-5, 7), with the
+    reward r' a subclass credits (:meth:`credited`)."""
 
     name: str = ""
     summary: str = ""
@@ -136,7 +101,6 @@ class CreditedRewardRule:
     per_run: bool = False
 
     def credited(self, reward: float, previous: Sequence[float]) -> float:
-        """The reward r' credited, given the rewards of the earlier executions."""
         raise NotImplementedError
 
     def update(self, log_weights: np.ndarray, run: RuleInput) -> np.ndarray:

@@ -1,12 +1,5 @@
-"""The ``explore-commit`` rule: try each source ``TRIES`` whole runs, then keep the best one.
-
-Explore-then-commit (Garivier, Lattimore & Kaufmann 2016, "On explore-then-commit strategies",
-NeurIPS; Lattimore & Szepesvári 2020, *Bandit Algorithms*, ch. 6), with no oracle: while a source
-with data has driven fewer than ``TRIES`` runs, the next run goes to the least tried (the first in
-source order on a tie); after that, to the source of the highest mean u = r + 1[success] over the
-runs it drove (the first on a tie).  The chosen source gets log w = 0, the others ``-GAP``, so that
-it is selected wherever it has any support at all.  ``eta`` is not used.
-"""
+"""The ``explore-commit`` rule (Garivier et al. 2016): the least tried source drives until each has
+driven ``TRIES`` runs, then the best mean u = r + 1[success] gets log w = 0, the others ``-GAP``."""
 
 from __future__ import annotations
 

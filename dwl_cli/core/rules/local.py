@@ -1,29 +1,6 @@
-"""The ``local`` rule: trust that depends on the state, w_i(z), learned from practice.
-
-A source is drawn at every step, as in the paper, with Exp3's gamma-mixing (``--select`` may hold it
-longer).  Each step of a practice run is credited to the source that drove it:
-
-    c_t = 0                                  if the run left the track within BLAME_SECONDS after step t
-    c_t = 1 - SPEED_CREDIT (1 - v_t / v_max)  otherwise (v_t the executed speed)
-
-so blame for a failure goes to the sources that drove in the seconds before it (the blame window
-of a contextual bandit; Lu, Pál & Pál 2010, "Contextual multi-armed bandits", AISTATS, and the
-eligibility trace of Sutton & Barto 2018, §12), and among safe stretches the faster source is
-credited more.  The trust in source i at z is the Nadaraya-Watson mean of its credits near z,
-shrunk toward its mean credit ḡ_i over all its steps with a prior of ``KAPPA`` points:
-
-    m_i(z) = (sum_t K(z, z_t) c_t + KAPPA ḡ_i) / (sum_t K(z, z_t) + KAPPA)      (t: steps i drove)
-    log w_i(z) = eta * m_i(z)
-
-K is the Gaussian kernel of the policy's scaled observations with bandwidth :data:`TRUST_BANDWIDTH`
-(a per-source estimate of where its runs fail, in the spirit of the per-point credit of A-OPI:
-Argall, Browning & Veloso 2008, "Learning robot motion control with demonstration and advice-operators",
-IROS).  A source never tried has ḡ = the mean credit of all steps so far (0.5 before any).
-
-The store's log-weights are the global part, eta * ḡ_i (:meth:`Local.update`); the state-dependent
-part is rebuilt from the practice runs' steps (:func:`place_trust`) wherever the weights are
-executed.  The parameters were chosen on the paper track, seeds 0-9 (docs/design.md).
-"""
+"""The ``local`` rule: state-dependent trust log w_i(z) = eta m_i(z), over the steps t source i drove,
+m_i(z) = (sum_t K(z, z_t) c_t + KAPPA ḡ_i) / (sum_t K(z, z_t) + KAPPA); c_t = 0 within BLAME_SECONDS
+before a failure, else 1 - SPEED_CREDIT (1 - v_t / v_max); ḡ_i the mean credit; K Gaussian (TRUST_BANDWIDTH)."""
 
 from __future__ import annotations
 
@@ -50,10 +27,7 @@ SEGMENT = SourceSelection(hold=1, gamma=0.1)
 
 
 def step_credits(speed: np.ndarray, failed: bool, dt: float, v_max: float) -> np.ndarray:
-    """c (k,) float64 in [0, 1] of a run's k steps: 0 within BLAME_SECONDS of a failure, else
-    1 - SPEED_CREDIT (1 - v/v_max).
-
-    speed: (k,) executed speeds; failed: the run left the track at its end."""
+    """c (k,) in [0, 1] of a run's steps at speeds (k,); ``failed``: the run left the track at its end."""
     v = np.clip(np.asarray(speed, dtype=float) / v_max, 0.0, 1.0)
     c = 1.0 - SPEED_CREDIT * (1.0 - v)
     if failed:
@@ -86,11 +60,7 @@ def mean_credits(names: Sequence[str], history: Sequence[Sequence[tuple[str, flo
 
 
 class Local:
-    """log w_i = eta * ḡ_i, the global part of the state-dependent trust (module docstring).
-
-    Reads each run's credits (``run.credit`` and ``run.history[j].credit``: (name, sum, steps)); any
-    selection is accepted (per step by default, :data:`SEGMENT`).
-    """
+    """log w_i = eta * ḡ_i, the global part of the trust, from the runs' credits; any selection."""
 
     name = "local"
     summary = "trust by state: log w_i(z) = eta x kernel mean over z of the credits of the steps i drove"
@@ -114,10 +84,7 @@ RULE = Local()
 
 @dataclass(frozen=True)
 class PlaceTrust:
-    """The state-dependent log-weights of the ``local`` rule over m sources.
-
-    points[i]: (n_i, 5) scaled observations of the steps source i drove; credits[i]: (n_i,) their
-    credits; mean: (m,) ḡ; eta the step size.  :meth:`log_weights` evaluates eta * m_i(z)."""
+    """The ``local`` rule's trust: per source the scaled observations (n_i, 5) and credits (n_i,) of its steps."""
 
     points: tuple[np.ndarray, ...]
     credits: tuple[np.ndarray, ...]
@@ -143,8 +110,7 @@ class PlaceTrust:
 
 def place_trust(names: Sequence[str], steps: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], eta: float,
                 bandwidth: float | None = None, kappa: float | None = None) -> PlaceTrust:
-    """The trust after practice runs ``steps``: per run (scaled obs (k, 5), chosen (k,) int, credits (k,));
-    ``bandwidth`` and ``kappa`` default to :data:`TRUST_BANDWIDTH` and :data:`KAPPA`."""
+    """The trust after practice runs ``steps``: per run (scaled obs (k, 5), chosen (k,), credits (k,))."""
     bandwidth = TRUST_BANDWIDTH if bandwidth is None else bandwidth
     kappa = KAPPA if kappa is None else kappa
     m = len(names)
