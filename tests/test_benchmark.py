@@ -127,7 +127,7 @@ def test_the_benchmark_scores_every_rule_on_the_same_runs(paper):
 def test_the_ground_truth_takes_fig5s_runs_where_they_are_its_own(paper):
     """Fig. 5's conditions (each source alone, all with equal weights) on the same store, seed and runs are the
     ground truth's own runs: score_weights given them (known_truth) measures the rest and gives the same scores, ==."""
-    from dwl_cli.experiments.evaluation import evaluate, paper_conditions
+    from dwl_cli.experiments.evaluation import EvaluationJob, evaluate, paper_conditions
     from dwl_cli.core.selection import SourceSelection
 
     track, robot = paper
@@ -139,8 +139,8 @@ def test_the_ground_truth_takes_fig5s_runs_where_they_are_its_own(paper):
     w = [[[0.3, 0.7], [0.6, 0.4]]]
 
     def fig5(seed=2, runs=3, selection=SourceSelection()):
-        conds = evaluate(config, pts, {"G": 0.1, "X": -0.2}, track, robot, seed=seed, conditions=paper_conditions(["G", "X"]),
-                         run_indices=range(runs), selection=selection)
+        job = EvaluationJob(config, pts, {"G": 0.1, "X": -0.2}, seed, paper_conditions(["G", "X"]), selection)
+        conds = evaluate(job, track, robot, run_indices=range(runs))
         return {"seed": seed, "runs": runs, "select": selection.label, "conditions": conds}
 
     whole = bench.score_weights([job], updates, lw, w, track, robot, 3)

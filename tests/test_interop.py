@@ -390,10 +390,10 @@ def test_a_registered_format_is_exported_through_the_registry(tcap: Path, tmp_pa
         sniff=lambda p: False, read=None, recorded_env=None)
     monkeypatch.setitem(formats.REGISTRY, "fake", fake)
     monkeypatch.setattr(formats, "FORMATS", (*formats.FORMATS, "fake"))
-    rows = export(tcap, fmt="fake", out=tmp_path / "o", level="3", dataset_id=None)
+    rows = export(tcap, format="fake", out=tmp_path / "o", format_options={"level": "3"}, dataset_id=None)
     assert [r.source for r in rows] == ["T", "C", "A", "P"] and written == {"level": "3", "n": sum(r.episodes for r in rows)}
     with pytest.raises(InputError, match="--level: only applies to --format fake"):
-        export(tcap, fmt="robomimic", out=tmp_path / "o.hdf5", level="3")
+        export(tcap, format="robomimic", out=tmp_path / "o.hdf5", format_options={"level": "3"})
     assert formats.format_help().endswith(" or fake (x).")
 
 

@@ -4,19 +4,22 @@ stored practice run."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app.advice_screen import AdviceScreen, advice_session
-from dwl_cli.app.common import check_new_file, check_source_name
+from dwl_cli.app.common import check_new_file, check_source_name, settings_of
 from dwl_cli.app.practice import (
+    ADVISORS,
     PracticeRow,
     check_kind,
     commit_feedback,
     practice_row,
 )
 from dwl_cli.app.screens import terminal_for
+from dwl_cli.app.settings import AdviseSettings
 from dwl_cli.core.advice import Feedback, Stretch
 from dwl_cli.core.advisors import make_advisor
 from dwl_cli.core.practice import Update, feedback_data, incorporate
@@ -27,46 +30,43 @@ from dwl_cli.files.advice import check_against_run, load_advice, stretch_json, w
 from dwl_cli.files.loaders import load_profile
 
 
-def advise(
-    path: Path,
-    *,
-    run_id: int,
-    advice_file: Path | None = None,
-    judge: str = "expert",
-    confirm_source: str = "C",
-    advice_source: str = "A",
-    lock_timeout: float = 30.0,
-) -> PracticeRow:
-    """Apply a person's advice file (or the scripted advisor) to stored practice run ``run_id``.
+def advise(path: Path, settings: AdviseSettings | None = None, /, **options: Any) -> PracticeRow:
+    """Apply advice to stored practice run ``run`` and add the resulting C and A data: a person's advice
+    ``file``, the stretches marked on the terminal (``interactive``, :func:`advise_interactive`) or the
+    scripted ``advisor``'s.  ``settings``: an :class:`AdviseSettings`, or its fields as keyword ``options``.
 
-    Adds the resulting C and A data; the weights were already adapted when the
-    run was practised, so only sources entering the data get a weight.
+    The weights were already adapted when the run was practised, so only sources entering the data get a weight.
     """
-    _check_sources(path, confirm_source, advice_source)
-    stretches = load_advice(Path(advice_file), run_id)[run_id] if advice_file is not None else None
-    judge_profile = load_profile(judge) if advice_file is None else None
-    return _apply(path, run_id, stretches, advice_file, "file" if advice_file else "scripted", judge_profile,
-                  confirm_source, advice_source, lock_timeout)
+    settings = settings_of(AdviseSettings, settings, options)
+    if settings.advisor is not None and settings.advisor not in ADVISORS:
+        raise InputError(f"--advisor: expected one of {', '.join(ADVISORS)}, got '{settings.advisor}'.")
+    scripted = settings.advisor not in (None, "none")
+    if settings.interactive:
+        if scripted:
+            raise InputError("advise: --interactive is your own advice; leave out --advisor.")
+        return advise_interactive(path, settings)
+    if settings.save is not None:
+        raise InputError("--save: only applies with --interactive (an advice file is already a file).")
+    if (settings.file is None) == (not scripted):
+        raise InputError("advise: give exactly one of --file PATH, --interactive or --advisor scripted.")
+    run_id, file = settings.run, settings.file
+    _check_sources(path, settings)
+    stretches = load_advice(Path(file), run_id)[run_id] if file is not None else None
+    judge_profile = load_profile(settings.judge) if file is None else None
+    return _apply(path, settings, stretches, file, "file" if file else "scripted", judge_profile)
 
 
-def advise_interactive(
-    path: Path,
-    *,
-    run_id: int,
-    advice_file: Path | None = None,
-    save: Path | None = None,
-    confirm_source: str = "C",
-    advice_source: str = "A",
-    lock_timeout: float = 30.0,
-) -> PracticeRow:
-    """A person marks the stretches of practice run ``run_id`` on the terminal (:mod:`dwl_cli.app.advice_screen`),
-    starting from ``advice_file``'s if given; Enter applies them exactly as :func:`advise` applies a file's,
-    after writing them as the advice file ``save`` (if given), which `dwl advise --file` replays.
+def advise_interactive(path: Path, settings: AdviseSettings | None = None, /, **options: Any) -> PracticeRow:
+    """A person marks the stretches of practice run ``run`` on the terminal (:mod:`dwl_cli.app.advice_screen`),
+    starting from ``file``'s if given; Enter applies them as :func:`advise` applies a file's, after writing
+    them as the advice file ``save`` (if given).
 
-    Nothing is written if the person quits (:class:`~dwl_cli.errors.Aborted`).  The store is not locked
-    while the person looks.
+    Nothing is written if the person quits (:class:`~dwl_cli.errors.Aborted`); the store is not locked while
+    the person looks.
     """
-    _check_sources(path, confirm_source, advice_source)
+    settings = settings_of(AdviseSettings, settings, options)
+    run_id, advice_file, save = settings.run, settings.file, settings.save
+    _check_sources(path, settings)
     if save is not None:
         save = Path(save)
         check_new_file(save, "--save", "an advice file", path)
@@ -85,20 +85,19 @@ def advise_interactive(
     if save is not None:
         write_advice(save, run_id, stretches)
     try:
-        return _apply(path, run_id, stretches, save or "the marked stretches", "interactive", None, confirm_source,
-                      advice_source, lock_timeout)
+        return _apply(path, settings, stretches, save or "the marked stretches", "interactive", None)
     except DwlError as e:
         if save is not None:  # the marks are not lost
             e.args = (f"{e} The stretches are in {save}; `dwl advise --run {run_id} --file {save}` applies them.",)
         raise
 
 
-def _check_sources(path: Path, confirm_source: str, advice_source: str) -> None:
-    check_source_name(confirm_source, "--confirm-source")
-    check_source_name(advice_source, "--advice-source")
+def _check_sources(path: Path, settings: AdviseSettings) -> None:
+    check_source_name(settings.confirm_source, "--confirm-source")
+    check_source_name(settings.advice_source, "--advice-source")
     s0 = store.read_summary(path)
-    check_kind(s0, confirm_source, "confirmation", "--confirm-source")
-    check_kind(s0, advice_source, "advice", "--advice-source")
+    check_kind(s0, settings.confirm_source, "confirmation", "--confirm-source")
+    check_kind(s0, settings.advice_source, "advice", "--advice-source")
 
 
 def _check_advisable(trace: RunTrace, run_id: int, feedback: list[dict]) -> None:
@@ -110,10 +109,11 @@ def _check_advisable(trace: RunTrace, run_id: int, feedback: list[dict]) -> None
         raise InputError(f"--run: run {run_id} already has feedback ({len(done[0]['stretches'])} stretches); advising it again would add its data twice.")
 
 
-def _apply(path: Path, run_id: int, stretches: list[Stretch] | None, label: Path | str | None, advisor: str,
-           judge_profile, confirm_source: str, advice_source: str, lock_timeout: float) -> PracticeRow:
-    """The feedback (``stretches``, named ``label`` in messages; or the scripted advisor's) on run ``run_id``
+def _apply(path: Path, settings: AdviseSettings, stretches: list[Stretch] | None, label: Path | str | None,
+           advisor: str, judge_profile) -> PracticeRow:
+    """The feedback (``stretches``, named ``label`` in messages; or the scripted advisor's) on run ``settings.run``
     added in one transaction, recorded as from ``advisor``."""
+    run_id, confirm_source, advice_source = settings.run, settings.confirm_source, settings.advice_source
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     def change(tx: store.Transaction) -> PracticeRow:
         trace = tx.run(run_id)
@@ -134,4 +134,4 @@ def _apply(path: Path, run_id: int, stretches: list[Stretch] | None, label: Path
         tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [stretch_json(x) for x in feedback.stretches]})
         return practice_row(tx, run_id, ep, new_points)
 
-    return store.transaction(path, change, timeout=lock_timeout)
+    return store.transaction(path, change, timeout=settings.lock_timeout)

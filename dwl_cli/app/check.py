@@ -25,10 +25,13 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from dwl_cli import store
+from dwl_cli.app.common import settings_of
+from dwl_cli.app.settings import CheckSettings
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.rules import RunOutcome, get_rule
 from dwl_cli.core.practice import episode_credits
@@ -280,7 +283,6 @@ def _check_sources(p: Problems, snap: store.Snapshot, runs: dict[int, _Run], pol
         if src.introduced_run is not None and src.introduced_run > n_runs:
             p.add(where, f"introduced_run {src.introduced_run} is not a stored run")
         obs, act = snap.points(src.name)
-        o_run, o_step = origins[src.name]
         total += obs.shape[0]
         low, high = np.array(policy.obs_low), np.array(policy.obs_high)
         if ((obs < low) | (obs > high)).any():
@@ -288,13 +290,15 @@ def _check_sources(p: Problems, snap: store.Snapshot, runs: dict[int, _Run], pol
         low, high = action_bounds(robot)
         if ((act < low) | (act > high)).any():
             p.add(where, f"act: values outside the robot's action bounds {list(low)}..{list(high)}")
-        _check_origins(p, where, src.kind, obs, act, o_run, o_step, runs, n_runs)
+        _check_origins(p, where, src.kind, obs, act, origins[src.name], runs, n_runs)
     return total
 
 
 def _check_origins(p: Problems, where: str, kind: str | None, obs: np.ndarray, act: np.ndarray | None,
-                   o_run: np.ndarray, o_step: np.ndarray, runs: dict[int, _Run], n_runs: int) -> None:
-    """Points taken from a run (origin_run (n,), origin_step (n,)) are that run's observations (and actions)."""
+                   origins: tuple[np.ndarray, np.ndarray], runs: dict[int, _Run], n_runs: int) -> None:
+    """Points taken from a run (``origins``: origin_run (n,), origin_step (n,)) are that run's observations (and
+    actions)."""
+    o_run, o_step = origins
     bad = np.unique(o_run[(o_run != NO_RUN) & ((o_run < 1) | (o_run > n_runs))]).tolist()
     if bad:
         p.add(where, f"origin_run names runs {bad[:5]} that are not stored")
@@ -358,9 +362,10 @@ def _meaning(p: Problems, snap: store.Snapshot) -> tuple[int, int]:
     return n_points, updates
 
 
-def check_store(path: Path, repair: bool = False) -> CheckReport:
-    """Check the store at ``path`` (see the module docstring); every problem found is listed.  ``repair``:
-    remove the garbage of killed writers."""
+def check_store(path: Path, settings: CheckSettings | None = None, /, **options: Any) -> CheckReport:
+    """Check the store at ``path`` (see the module docstring); every problem found is listed.  ``settings``: a
+    :class:`CheckSettings`, or its fields as keyword ``options`` (``repair``)."""
+    settings = settings_of(CheckSettings, settings, options)
     path = Path(path)
     integrity = store.verify(path)
     p = Problems(list(integrity.problems))
@@ -368,7 +373,7 @@ def check_store(path: Path, repair: bool = False) -> CheckReport:
     n_points = sum(x.n for x in state.points) if state is not None else 0
     if state is not None and not integrity.problems:
         n_points, updates = _meaning(p, store.Snapshot(path, state))
-    removed = store.repair(path, integrity.garbage) if repair else []
+    removed = store.repair(path, integrity.garbage) if settings.repair else []
     return CheckReport(
         path=path, schema_version=3, version=0 if state is None else state.version,
         dwl_version=str(state.settings.get("dwl_version", "")) if state else "",

@@ -1,13 +1,9 @@
-"""`dwl evaluate`: test executions per condition (paper Fig. 5), no data added; kept as a store record.
-
-:func:`evaluate` is one store's evaluation (spread over workers, a Dask scheduler or shards);
-:func:`evaluate_stores` steps several stores' evaluations together as one batch (`dwl reproduce --seeds`).
-"""
+"""`dwl evaluate`: test executions per condition (paper Fig. 5), no data added; kept as a store record."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence, get_args
+from typing import Any, Sequence, get_args
 
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
@@ -19,10 +15,12 @@ from dwl_cli.app.common import (
     parallel_options,
     record_log_weights,
     same_domain,
+    settings_of,
     shard_plan,
     store_trust,
     weights_record,
 )
+from dwl_cli.app.settings import EvaluateSettings
 from dwl_cli.experiments.evaluation import (
     Condition,
     EvaluationJob,
@@ -56,79 +54,46 @@ def _parse_sources(text: str) -> tuple[str, ...]:
 
 
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
-def evaluate(
-    path: Path,
-    *,
-    sources: str | None = None,
-    weights: str = "learned",
-    conditions: str | None = None,
-    runs: int = 20,
-    track: str | None = None,
-    seed: int = 0,
-    select: str | None = None,
-    deploy: str = "sampled",
-    workers: int = 1,
-    scheduler: str | None = None,
-    shard: str | None = None,
-    shard_out: Path | None = None,
-    lock_timeout: float = 30.0,
-    record: bool = True,
-    progress: Progress | None = None,
-) -> dict:
-    """Test executions (no data added) per condition; the evaluation is kept as a store record, or with
-    ``record=False`` only returned (its ``record`` None; the store is not written at all).
+def evaluate(path: Path, settings: EvaluateSettings | None = None, /, *, progress: Progress | None = None,
+             **options: Any) -> dict:
+    """Test executions (no data added) per condition, kept as a store record (``record=False``: only returned,
+    its ``record`` None).
 
-    ``conditions='paper'`` runs Fig. 5's conditions; otherwise one condition of
-    ``sources`` (default: all) with ``weights`` learned, equal, or a weights record of `dwl weigh` (its number,
-    or a method's name for its latest record: :func:`~dwl_cli.app.common.weights_record`), executed per step
-    unless ``select`` says otherwise.  The run indices
-    are spread over ``workers`` processes or a Dask ``scheduler``; with ``shard``
-    ("I/N", or a Slurm array's environment) only runs ``i % N == I`` run and a
-    shard file is written instead of the record (:mod:`dwl_cli.files.shards`).  ``select`` (step,
-    segment:N or run) says how the policy picks its source; by default as the store's weights were
-    learned (:func:`learned_selection`), without exploration; ``deploy`` "greedy" takes the most probable
-    source at each draw instead of sampling it.  ``progress(done, total)`` as the runs go on.
+    Parameters
+    ----------
+    settings : an :class:`EvaluateSettings`, or its fields as keyword ``options``: ``conditions='paper'`` (Fig. 5's),
+        or one condition of ``sources`` with ``weights`` learned, equal or a `dwl weigh` record
+        (:func:`~dwl_cli.app.common.weights_record`); ``select`` by default as the weights were learned.
+    progress : called with (runs done, runs).
+
+    With ``shard`` ("I/N") a shard file is written instead of the record (:mod:`dwl_cli.files.shards`).
     """
+    settings = settings_of(EvaluateSettings, settings, options)
+    runs, seed, deploy, shard_out = settings.runs, settings.seed, settings.deploy, settings.shard_out
     check_count(runs, "--runs")
     if deploy not in DEPLOY:
         raise InputError(f"--deploy: expected one of {', '.join(DEPLOY)}, got '{deploy}'.")
-    sh = parallel_options(workers, scheduler, shard, shard_out)
+    sh = parallel_options(settings.workers, settings.scheduler, settings.shard, shard_out)
     # every part read from one snapshot: the weights record, the summary, how the weights were learned, the points
     with store.snapshot(path) as snap:
-        given = None if weights in WEIGHTS else weights_record(snap, weights)
+        given = None if settings.weights in WEIGHTS else weights_record(snap, settings.weights)
         s = snap.summary()
-        if select is not None:
-            selection = check_selection(select)
+        if settings.select is not None:
+            selection = check_selection(settings.select)
         elif given is not None:
             selection = check_selection(given[1].get("select", "step"))
         else:
             selection = learned_selection(snap)
         selection = selection.deployed(deploy == "greedy")
         points = snap.all_points()
-        with_data = [n for n, (o, _) in points.items() if len(o)]
-        if not with_data:
-            raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
-        if conditions is not None:
-            if conditions not in CONDITIONS:
-                raise InputError(f"--conditions: the only named set is 'paper', got '{conditions}'.")
-            conds = paper_conditions(with_data)
-        else:
-            names = _parse_sources(sources) if sources is not None else tuple(with_data)
-            if given is not None:
-                n, rec = given
-                check_sources(points, names)
-                conds = [Condition(f"{','.join(names)} (weights {n}: {rec.get('method')})", names, "record",
-                                   record_log_weights(n, rec, names))]
-            else:
-                label = ",".join(names) + ("" if len(names) == 1 else f" ({weights})")
-                conds = [Condition(label, names, weights)]  # type: ignore[arg-type]
-        test_track = load_track(track) if track else s.track
+        conds = _conditions(path, settings, points, given)
+        test_track = load_track(settings.track) if settings.track else s.track
         check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
         indices, out = shard_plan(sh, runs, "runs", path, shard_out)
-        job = (s.policy, points, s.log_weights, Track(test_track), s.robot, seed, conds, selection,
-               learned_trust(snap, s, points))
-        results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, workers, scheduler, args=job,
-                                                        progress=progress))
+        job = EvaluationJob(s.policy, points, s.log_weights, seed, conds, selection,
+                            trust=learned_trust(snap, s, points))
+        results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, settings.workers, settings.scheduler,
+                                                        args=(job, Track(test_track), s.robot), progress=progress))
         used = None if given is None else {"record": given[0], "method": given[1].get("method"),
                                            "oracle": bool(given[1].get("oracle")), "weights": given[1].get("weights")}
         if sh:
@@ -138,8 +103,27 @@ def evaluate(
                       **({"weights_record": used} if used else {})}
             per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
             return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
-    return _save_evaluation(path, test_track.name, seed, runs, results, s.log_weights, lock_timeout, selection.label,
-                            record, used, deploy)
+    record = _record(test_track.name, seed, runs, results, s.log_weights, selection.label, used, deploy)
+    return _save_evaluation(path, record, settings.lock_timeout) if settings.record else {**record, "record": None}
+
+
+def _conditions(path: Path, settings: EvaluateSettings, points: dict, given: tuple[int, dict] | None) -> list[Condition]:
+    """The conditions ``--conditions``, ``--sources`` and ``--weights`` ask for."""
+    with_data = [n for n, (o, _) in points.items() if len(o)]
+    if not with_data:
+        raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
+    if settings.conditions is not None:
+        if settings.conditions not in CONDITIONS:
+            raise InputError(f"--conditions: the only named set is 'paper', got '{settings.conditions}'.")
+        return paper_conditions(with_data)
+    names = _parse_sources(settings.sources) if settings.sources is not None else tuple(with_data)
+    if given is not None:
+        n, rec = given
+        check_sources(points, names)
+        return [Condition(f"{','.join(names)} (weights {n}: {rec.get('method')})", names, "record",
+                          record_log_weights(n, rec, names))]
+    label = ",".join(names) + ("" if len(names) == 1 else f" ({settings.weights})")
+    return [Condition(label, names, settings.weights)]  # type: ignore[arg-type]
 
 
 DEPLOY = ("sampled", "greedy")
@@ -178,16 +162,16 @@ def check_selection(text: str) -> SourceSelection:
         return SourceSelection(parse_hold(text))
 
 
-def _save_evaluation(path: Path, track_name: str, seed: int, runs: int, results: list[dict],
-                     learned: dict[str, float], lock_timeout: float, select: str = "step", keep: bool = True,
-                     weights_record: dict | None = None, deploy: str = "sampled") -> dict:
-    """The evaluation record, kept in the store (its number in ``record``) unless not ``keep`` (``record`` None);
-    ``weights_record``: the `dwl weigh` record executed, if one was."""
-    record = {"track": track_name, "seed": seed, "runs": runs, "select": select,
-              **({"deploy": deploy} if deploy != "sampled" else {}), "conditions": results,
-              "learned_log_weights": learned, **({"weights_record": weights_record} if weights_record else {})}
-    if not keep:
-        return {**record, "record": None}
+def _record(track_name: str, seed: int, runs: int, results: list[dict], learned: dict[str, float],
+            select: str = "step", weights_record: dict | None = None, deploy: str = "sampled") -> dict:
+    """The evaluation record (``weights_record``: the `dwl weigh` record executed, if one was)."""
+    return {"track": track_name, "seed": seed, "runs": runs, "select": select,
+            **({"deploy": deploy} if deploy != "sampled" else {}), "conditions": results,
+            "learned_log_weights": learned, **({"weights_record": weights_record} if weights_record else {})}
+
+
+def _save_evaluation(path: Path, record: dict, lock_timeout: float) -> dict:
+    """``record`` kept in the store, its number in ``record``."""
     record["record"] = store.transaction(path, lambda tx: tx.put_record("evaluation", record), timeout=lock_timeout)
     return record
 
@@ -219,5 +203,6 @@ def paper_job(snap: store.Snapshot, points: dict, seed: int) -> EvaluationJob:
 
 def save_paper_evaluation(path: Path, s: store.StoreSummary, job: EvaluationJob, runs: int, results: list[dict],
                           lock_timeout: float = 30.0) -> dict:
-    """:func:`paper_job`'s results over runs 0..runs-1 kept as the store's evaluation record (as `dwl evaluate` keeps it)."""
-    return _save_evaluation(path, s.track.name, job.seed, runs, results, s.log_weights, lock_timeout, job.selection.label)
+    """:func:`paper_job`'s results over runs 0..runs-1 kept as the store's evaluation record."""
+    record = _record(s.track.name, job.seed, runs, results, s.log_weights, job.selection.label)
+    return _save_evaluation(path, record, lock_timeout)

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.app.common import replaces
+from dwl_cli.app.common import replaces, settings_of
+from dwl_cli.app.settings import ExportSettings
 from dwl_cli.core.sim import rewards_so_far
 from dwl_cli.core.types import Episode
 from dwl_cli.errors import InputError
@@ -101,25 +102,28 @@ def export_data(path: Path) -> ExportData:
     return ExportData(tuple((s.name, s.kind) for s in summary.sources), tuple(episodes), summary.track, summary.robot)
 
 
-def export(path: Path, *, fmt: str, out: Path, force: bool = False, **options: object) -> list[ExportRow]:
-    """Write the store's sources to ``out`` as ``fmt`` (a name of :data:`dwl_cli.formats.FORMATS`),
-    atomically (a temporary beside ``out``, then renamed); one row per source.  An existing ``out`` is
-    refused unless ``force`` (a symlink ``out`` is then replaced, not written through); an ``out`` that
-    is the store, or a directory holding it, is always refused.
+def export(path: Path, settings: ExportSettings | None = None, /, *, format_options: Mapping[str, object] | None = None,
+           **options: Any) -> list[ExportRow]:
+    """Write the store's sources to ``out`` as ``format`` (of :data:`dwl_cli.formats.FORMATS`), atomically;
+    one row per source.
 
-    ``options``: the format's own write options (Minari's ``dataset_id``; robomimic's ``valid_fraction``
-    and ``seed`` of its train/valid split), None = not given; one given to a format that does not take
-    it is refused, naming its option (``--dataset-id``).
+    ``settings``: an :class:`ExportSettings`, or its fields as keyword ``options``.  An existing ``out`` is
+    refused unless ``force`` (a symlink is then replaced, not written through); the store, or a directory
+    holding it, always.  The format's own options (``dataset_id``, ``valid_fraction``, ``seed``; a registered
+    format's others in ``format_options``), None = not given, are refused by a format that does not take them.
     """
+    settings = settings_of(ExportSettings, settings, options)
+    fmt, out, force = settings.format, settings.out, settings.force
     if fmt not in formats.FORMATS:
         raise InputError(f"--format: '{fmt}' is not one of {', '.join(formats.FORMATS)}.")
     target = formats.writer(fmt)
-    given = {key: value for key, value in options.items() if value is not None}
+    own = {"dataset_id": settings.dataset_id, "valid_fraction": settings.valid_fraction, "seed": settings.seed}
+    given = {key: value for key, value in {**own, **(format_options or {})}.items() if value is not None}
     for key in given:
         if key not in target.OPTIONS:
             takers = formats.taking(key)
             if not takers:
-                raise TypeError(f"export() got an unexpected keyword argument '{key}'")
+                raise TypeError(f"export() got an unexpected format option '{key}'")
             raise InputError(f"--{key.replace('_', '-')}: only applies to --format {' or '.join(takers)}.")
     target.check_options(**given)
     if replaces(out, path):

@@ -6,8 +6,8 @@ from pathlib import Path
 
 from dwl_cli import store
 from dwl_cli.app.learning import last_learning  # not from app.common: start-up time
+from dwl_cli.app.settings import InfoSettings
 from dwl_cli.core.models import PolicyConfig
-from dwl_cli.core.weights import normalized_weights
 from dwl_cli.store.schema import WEIGHTS_RECORD
 
 
@@ -39,19 +39,17 @@ def selection(policy: PolicyConfig) -> dict:
             "points": sel.points, "windows": windows, "sources": per}
 
 
-def info(path: Path) -> dict:
-    """A summary of the store: track, robot, policy, sources with point counts and weights, runs.
-
-    Each source's ``weight`` is its normalized weight w_i / sum_k w_k (from the store's log-weights; a source
-    at log w = -inf has 0): the factor of its support in the selection probability p_i(z) (Eq. 6).  Everything
-    is read from one snapshot of the store."""
+def info(path: Path, settings: InfoSettings | None = None, /) -> dict:
+    """A summary of the store, read from one snapshot: track, robot, policy, sources with point counts and
+    weights (``weight``: normalized, :attr:`~dwl_cli.core.types.StoreSummary.weights`), runs."""
+    del settings  # `dwl info` has no options
     with store.snapshot(path) as snap:
         return _info(snap)
 
 
 def _info(snap: store.Snapshot) -> dict:
     s, path = snap.summary(), snap.path
-    weights = normalized_weights([src.log_weight for src in s.sources]) if s.sources else []
+    weights = s.weights.values()
     by_kind: dict[str, int] = {}
     for r in s.runs:
         by_kind[r.kind] = by_kind.get(r.kind, 0) + 1

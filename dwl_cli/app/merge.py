@@ -5,10 +5,12 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from dwl_cli import store
 from dwl_cli.app.common import last_run_id
 from dwl_cli.app.report import _json, report, summarize
+from dwl_cli.app.settings import MergeSettings
 from dwl_cli.experiments.evaluation import merge_evaluations, merge_relearn
 from dwl_cli.core.weights import mean_log_weights
 from dwl_cli.errors import InputError
@@ -17,14 +19,16 @@ from dwl_cli.files.shards import _bad, check_set, fingerprint, read, store_ident
 
 
 # ---------------------------------------------------------------- merging
-def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, lock_timeout: float = 30.0,
-          force: bool = False) -> dict:
-    """Combine shard files: evaluation / relearn into one record of ``store_path``; reproduce into ``out``.
+def merge(store_path: Path, settings: MergeSettings | None = None, /, **options: Any) -> dict:
+    """Combine shard ``files``: evaluation / relearn into one record of ``store_path``; reproduce into ``out``.
 
-    Returns ``{"kind": ..., "record": ...}`` (``"summary"`` for reproduce; an old report.md and
-    summary.json in ``out`` are refused unless ``force``, then replaced).  Nothing is
-    written unless every shard is present, well-formed and of the store's experiment.
+    ``settings``: a :class:`MergeSettings`, or its fields as keyword ``options``.  Returns ``{"kind": ...,
+    "record": ...}`` (``"summary"`` for reproduce; an old report.md and summary.json in ``out`` are replaced
+    only with ``force``).  Nothing is written unless every shard is present, well-formed and of the store's
+    experiment.
     """
+    settings = settings_of(MergeSettings, settings, options)
+    paths, out, force = settings.files, settings.out, settings.force
     if not paths:
         raise InputError("merge: give the shard files to merge, e.g. `dwl merge dwl-store.shard-*.json`.")
     files = sorted((read(p) for p in paths), key=lambda f: f.shard.index)
@@ -56,7 +60,7 @@ def merge(paths: Sequence[Path], *, store_path: Path, out: Path | None = None, l
             record["after_run"] = last_run_id(tx.summary)
         record["record"] = tx.put_record(kind, record)
 
-    store.transaction(store_path, change, timeout=lock_timeout)
+    store.transaction(store_path, change, timeout=settings.lock_timeout)
     return {"kind": kind, "record": record}
 
 

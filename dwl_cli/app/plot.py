@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.app.common import replaces
+from dwl_cli.app.common import replaces, settings_of
+from dwl_cli.app.settings import PlotSettings
 from dwl_cli.experiments.stats import ERROR_BARS
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import normalized_weights
@@ -17,9 +19,8 @@ from dwl_cli.plots import figures as plots
 
 
 def practice_history(path: Path) -> list[dict]:
-    """Per practice run: its number among the practice runs (``run``: 1..N; a store's run 1 is the
-    demonstration), its store run ID (``run_id``), the weights after it (normalized), each source's data
-    share, distance, mean speed and outcome; all read from one snapshot of the store."""
+    """Per practice run: its number among them (``run``: 1..N), its store run ID (``run_id``), the normalized
+    weights after it, each source's data share, distance, mean speed and outcome."""
     with store.snapshot(path) as snap:
         s, origins = snap.summary(), {n: run for n, (run, _) in snap.point_origins().items()}
         practice_runs = [r for r in s.runs if r.kind == "practice"]
@@ -40,7 +41,6 @@ FIGURES = ("weights", "performance", "evaluation", "relearn", "run")
 
 
 def check_error_bars(error_bars: str) -> None:
-    """Refuse an ``--error-bars`` that is not one of :data:`dwl_cli.experiments.stats.ERROR_BARS`."""
     if error_bars not in ERROR_BARS:
         raise InputError(f"--error-bars: expected one of {', '.join(ERROR_BARS)}, got '{error_bars}'.")
 
@@ -50,8 +50,8 @@ RECORD_FIGURES = {"evaluation": "evaluate", "relearn": "relearn-weights"}
 
 
 def pick_record(snap: store.Snapshot, kind: str, number: int | None) -> dict:
-    """Record ``number`` (1, 2, ... in the order they were made, as the commands print them) of ``kind``, or
-    the newest (None), with its ``record`` number; an InputError naming ``--record`` for one the store lacks."""
+    """Record ``number`` (1, 2, ... as the commands print them) of ``kind``, or the newest (None), with its
+    ``record`` number."""
     path, records = snap.path, snap.records(kind)
     if not records:
         raise InputError(f"{path}: no {kind} record yet; figure '{kind}' needs `dwl {RECORD_FIGURES[kind]}` first.")
@@ -64,18 +64,15 @@ def pick_record(snap: store.Snapshot, kind: str, number: int | None) -> dict:
     return {**records[number - 1], "record": number}
 
 
-def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error_bars: str = "std",
-         force: bool = False, record: int | None = None) -> Path:
-    """Draw one of the paper's figures (or one run on the track) from the store into ``out``.
+def plot(path: Path, settings: PlotSettings | None = None, /, **options: Any) -> Path:
+    """Draw one of the paper's figures (or one run on the track) from the store into ``out``, whole or not at all.
 
-    An existing ``out`` (a symlink too) is refused unless ``force``; with it, ``out`` is replaced (a
-    symlink itself, never written through); the store itself is always refused.  The figure is
-    written whole or not at all (see :mod:`dwl_cli.plots.figures`).
-
-    ``error_bars`` (Figs. 5 and 6): std (default), ci (95% interval of the mean) or var (the paper's);
-    every bar is kept inside its quantity's bounds (distance: [0, track length], speed: [0, v_max], weights: [0, 1]).
-    ``record`` (Figs. 5 and 6): the evaluation or relearn record to draw (:func:`pick_record`; default the newest).
+    ``settings``: a :class:`PlotSettings`, or its fields as keyword ``options``.  An existing ``out`` is refused
+    unless ``force`` (a symlink is then replaced, not written through); the store always.  ``error_bars``
+    (Figs. 5 and 6) are kept inside their quantity's bounds; ``record``: see :func:`pick_record`.
     """
+    settings = settings_of(PlotSettings, settings, options)
+    figure, out, record, error_bars = settings.figure, settings.out, settings.record, settings.error_bars
     if figure not in FIGURES:
         raise InputError(f"--figure: expected one of {', '.join(FIGURES)}, got '{figure}'.")
     if record is not None and figure not in RECORD_FIGURES:
@@ -84,7 +81,7 @@ def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error
     plots.check_out(Path(out))
     if replaces(out, path):
         raise InputError(f"--out: {out} is the store {path}; drawing there would replace the store. Choose another path.")
-    if os.path.lexists(out) and not force:
+    if os.path.lexists(out) and not settings.force:
         raise InputError(f"{out}: already exists; pass --force to replace it, or choose another path.")
     if figure in ("weights", "performance"):
         history = practice_history(path)
@@ -101,9 +98,9 @@ def plot(path: Path, *, figure: str, out: Path, run_id: int | None = None, error
         else:
             plots.plot_relearn(chosen, Path(out), error_bars=error_bars)
     else:
-        if run_id is None:
+        if settings.run is None:
             raise InputError("--figure run needs --run ID.")
         with store.snapshot(path) as snap:
-            trace, track = snap.run(run_id), snap.summary().track
+            trace, track = snap.run(settings.run), snap.summary().track
         plots.plot_run(Track(track), trace, Path(out))
     return Path(out)

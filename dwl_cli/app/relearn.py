@@ -1,13 +1,9 @@
-"""`dwl relearn-weights`: relearn the weights from the final data and equal weights, adding no data (Fig. 6).
-
-:func:`relearn_weights` is one store's relearning (spread over workers, a Dask scheduler or shards);
-:func:`relearn_stores` steps several stores' relearning together (`dwl reproduce --seeds`).
-"""
+"""`dwl relearn-weights`: relearn the weights from the final data and equal weights, adding no data (Fig. 6)."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 from dwl_cli import cancel, store
 from dwl_cli.app import parallel
@@ -18,14 +14,17 @@ from dwl_cli.app.common import (
     last_run_id,
     parallel_options,
     same_domain,
+    settings_of,
     shard_plan,
 )
+from dwl_cli.app.settings import RelearnSettings
 from dwl_cli.experiments.evaluation import (
     RelearnJob,
     merge_relearn,
     relearn_chunk,
     relearn_many,
 )
+from dwl_cli.core.practice import Update
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import mean_log_weights
 from dwl_cli.errors import InputError
@@ -33,50 +32,41 @@ from dwl_cli.files import shards
 
 
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
-def relearn_weights(
-    path: Path,
-    *,
-    runs: int = 50,
-    repeats: int = 10,
-    seed: int = 0,
-    rule: str = "paper",
-    eta: float | None = None,
-    select: str | None = None,
-    gamma: float | None = None,
-    save: bool = False,
-    workers: int = 1,
-    scheduler: str | None = None,
-    shard: str | None = None,
-    shard_out: Path | None = None,
-    lock_timeout: float = 30.0,
-    progress: Progress | None = None,
-) -> dict:
-    """Relearn the weights from the store's data with equal initial weights and no new data.
+def relearn_weights(path: Path, settings: RelearnSettings | None = None, /, *, progress: Progress | None = None,
+                    **options: Any) -> dict:
+    """Relearn the weights from the store's data with equal initial weights and no new data, kept as a store
+    record (with ``save`` its mean weights become the store's).
 
-    Kept as a store record; with ``save`` the mean relearned weights become the
-    store's weights.  The repeats are spread over ``workers`` / a Dask
-    ``scheduler``; with ``shard`` only repeats ``r % N == I`` run, into a shard
-    file (``save`` then happens at `dwl merge`).  ``progress(done, total)`` as the repeats' runs go on.
+    ``settings``: a :class:`RelearnSettings`, or its fields as keyword ``options``; ``progress`` is called with
+    (runs done, runs).  With ``shard`` a shard file is written instead (``save`` then happens at `dwl merge`).
     """
-    if runs < 1 or repeats < 1:
-        raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
-    check_count(runs, "--runs")
-    check_count(repeats, "--repeats")
-    update = check_update(rule, eta, select=select, gamma=gamma)
-    sh = parallel_options(workers, scheduler, shard, shard_out)
+    settings = settings_of(RelearnSettings, settings, options)
+    runs, repeats, seed, shard_out = settings.runs, settings.repeats, settings.seed, settings.shard_out
+    update = _check(runs, repeats, settings)
+    sh = parallel_options(settings.workers, settings.scheduler, settings.shard, shard_out)
     with store.snapshot(path) as snap:
         s, points = snap.summary(), snap.all_points()
     if not any(len(o) for o, _ in points.values()):
         raise InputError("relearn-weights: the store has no data points.")
     indices, out = shard_plan(sh, repeats, "repeats", path, shard_out)
-    job = (s.policy, points, Track(s.track), s.robot, seed, runs, update)
-    record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, workers, scheduler, args=job, progress=progress))
+    args = (RelearnJob(s.policy, points, seed, range(repeats)), Track(s.track), s.robot, runs, update)
+    record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, settings.workers, settings.scheduler, args=args,
+                                               progress=progress))
     if sh:
-        params = {"seed": seed, "runs": runs, "repeats": repeats, "rule": rule, "eta": update.eta,
-                  "select": update.selection.label, "gamma": update.selection.gamma, "save": save}
+        params = {"seed": seed, "runs": runs, "repeats": repeats, "rule": settings.update, "eta": update.eta,
+                  "select": update.selection.label, "gamma": update.selection.gamma, "save": settings.save}
         results = {k: record[k] for k in ("sources", "repeats", "final_weights", "rewards", "trajectory")}
         return shards.write(out, "relearn", sh, shards.store_identity(s, points), params, results)
-    return save_relearn(path, record, save, lock_timeout)
+    return save_relearn(path, record, settings.save, settings.lock_timeout)
+
+
+def _check(runs: int, repeats: int, settings: RelearnSettings) -> Update:
+    """Check ``--runs`` and ``--repeats``; the update of ``--update``, ``--eta``, ``--select`` and ``--gamma``."""
+    if runs < 1 or repeats < 1:
+        raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
+    check_count(runs, "--runs")
+    check_count(repeats, "--repeats")
+    return check_update(settings.update, settings.eta, select=settings.select, gamma=settings.gamma)
 
 
 def save_relearn(path: Path, record: dict, save: bool = False, lock_timeout: float = 30.0) -> dict:
@@ -92,19 +82,15 @@ def save_relearn(path: Path, record: dict, save: bool = False, lock_timeout: flo
     return store.transaction(path, change, timeout=lock_timeout)
 
 
-def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 50, repeats: int = 10,
-                   rule: str = "paper", eta: float | None = None, select: str | None = None,
-                   gamma: float | None = None, lock_timeout: float = 30.0) -> list[dict]:
-    """:func:`relearn_weights` on several stores (one seed each) at once: run j of every repeat of every
-    store steps together.  Each store gets the record relearn_weights would give it, number for number."""
-    if runs < 1 or repeats < 1:
-        raise InputError(f"--runs and --repeats: expected at least 1, got {runs} and {repeats}.")
-    check_count(runs, "--runs")
-    check_count(repeats, "--repeats")
-    update = check_update(rule, eta, select=select, gamma=gamma)
+def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], settings: RelearnSettings | None = None, /,
+                   **options: Any) -> list[dict]:
+    """:func:`relearn_weights` on several stores (one seed each, not ``settings.seed``) at once, number for number;
+    run j of every repeat of every store steps together."""
+    settings = settings_of(RelearnSettings, settings, options)
+    update = _check(settings.runs, settings.repeats, settings)
     with store.snapshots(paths) as snaps:
         loaded = same_domain(snaps)
-    jobs = [RelearnJob(s.policy, points, seed, range(repeats)) for seed, (s, points) in zip(seeds, loaded)]
+    jobs = [RelearnJob(s.policy, points, seed, range(settings.repeats)) for seed, (s, points) in zip(seeds, loaded)]
     s0 = loaded[0][0]
-    records = relearn_many(jobs, Track(s0.track), s0.robot, runs=runs, update=update)
-    return [save_relearn(p, rec, False, lock_timeout) for p, rec in zip(paths, records)]
+    records = relearn_many(jobs, Track(s0.track), s0.robot, runs=settings.runs, update=update)
+    return [save_relearn(p, rec, False, settings.lock_timeout) for p, rec in zip(paths, records)]

@@ -10,6 +10,7 @@ standard library, so that the command line reads the fields at start-up.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 
 @dataclass(frozen=True)
@@ -37,3 +38,115 @@ class PracticeSettings(LearnerSettings):
     advice_source: str = "A"
     seed: int = 0
     lock_timeout: float = 30.0
+
+
+@dataclass(frozen=True)
+class EvaluateSettings:
+    """`dwl evaluate`: test executions per condition (paper Fig. 5), adding no data."""
+
+    sources: str | None = None
+    weights: str = "learned"
+    conditions: str | None = None
+    runs: int = 20
+    track: str | None = None
+    seed: int = 0
+    select: str | None = None
+    deploy: str = "sampled"
+    workers: int = 1
+    scheduler: str | None = None
+    shard: str | None = None
+    shard_out: Path | None = None
+    lock_timeout: float = 30.0
+    record: bool = True
+
+
+@dataclass(frozen=True)
+class RelearnSettings:
+    """`dwl relearn-weights`: weights relearned from equal ones, ``repeats`` times over ``runs`` runs (Fig. 6)."""
+
+    runs: int = 50
+    repeats: int = 10
+    update: str = "paper"
+    eta: float | None = None
+    select: str | None = None
+    gamma: float | None = None
+    save: bool = False
+    seed: int = 0
+    workers: int = 1
+    scheduler: str | None = None
+    shard: str | None = None
+    shard_out: Path | None = None
+    lock_timeout: float = 30.0
+
+
+@dataclass(frozen=True)
+class WeighSettings:
+    """`dwl weigh`: source weights by a weighting ``method`` of the literature."""
+
+    method: str
+    runs: int = 20
+    seed: int = 0
+    trusted: str | None = None
+    force: bool = False
+    lock_timeout: float = 30.0
+
+
+@dataclass(frozen=True)
+class AdviseSettings:
+    """`dwl advise`: advice on practice run ``run``, from a ``file``, marked ``interactive``ly or by the ``advisor``."""
+
+    run: int
+    file: Path | None = None
+    advisor: str | None = None
+    interactive: bool = False
+    save: Path | None = None
+    judge: str = "expert"
+    confirm_source: str = "C"
+    advice_source: str = "A"
+    lock_timeout: float = 30.0
+
+
+@dataclass(frozen=True)
+class ExportSettings:
+    """`dwl export`: the store's sources written to ``out`` in ``format``."""
+
+    out: Path
+    format: str
+    dataset_id: str | None = None
+    valid_fraction: float | None = None
+    seed: int | None = None
+    force: bool = False
+
+
+@dataclass(frozen=True)
+class PlotSettings:
+    """`dwl plot`: ``figure`` drawn into ``out``."""
+
+    figure: str
+    out: Path
+    run: int | None = None
+    record: int | None = None
+    error_bars: str = "std"
+    force: bool = False
+
+
+@dataclass(frozen=True)
+class MergeSettings:
+    """`dwl merge`: the shard ``files`` of one sharded command combined."""
+
+    files: list[Path]
+    out: Path | None = None
+    force: bool = False
+    lock_timeout: float = 30.0
+
+
+@dataclass(frozen=True)
+class InfoSettings:
+    """`dwl info`: it has no options beyond the store."""
+
+
+@dataclass(frozen=True)
+class CheckSettings:
+    """`dwl check`: verify a store (``repair``: remove what killed writers left)."""
+
+    repair: bool = False

@@ -1,27 +1,23 @@
-"""`dwl weigh --method NAME`: source weights from a store by a weighting method of the literature (issue 19),
-kept as a ``weights`` record; `dwl evaluate --weights RECORD` executes them.
+"""`dwl weigh --method NAME`: source weights by a weighting method of :mod:`dwl_cli.experiments.weighing`,
+kept as a ``weights`` record (the store's own weights are not changed); `dwl evaluate --weights RECORD`
+executes them.
 
-The methods are :mod:`dwl_cli.experiments.weighing`'s (each module's docstring: equation, citation, what it needs,
-the adaptation).  This module checks the options, measures what a method needs (each source alone on the
-test runs for the ``best-single`` oracle; subsets' values on the weighing namespace for ``leave-one-out``
-and ``shapley``), calls the method and stores its record:
-
-``method``, ``family``, ``summary``, ``oracle``, ``needs``; ``sources`` and ``weights`` (name -> weight,
-summing to 1; 0 means never selected); ``detail`` (the method's intermediate numbers); ``seed``, ``runs``
-(evaluation runs per condition), ``trusted``; ``cost`` (evaluation runs and seconds); ``select`` ("step":
-static weights for Eq. 6); ``after_run`` (the store's last run then) and ``points`` per source.  The store's
-own weights are not changed.
+The record: ``method``, ``family``, ``summary``, ``oracle``, ``needs``; ``sources`` and ``weights`` (name ->
+weight, summing to 1); ``detail``; ``seed``, ``runs``, ``trusted``; ``cost``; ``select`` ("step");
+``after_run`` and ``points`` per source.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 from time import perf_counter
+from typing import Any
 
 from dwl_cli import store
-from dwl_cli.app.common import check_count, last_run_id, source_data, store_trusted
+from dwl_cli.app.common import check_count, last_run_id, settings_of, source_data, store_trusted
+from dwl_cli.app.settings import WeighSettings
 from dwl_cli.experiments.benchmark import condition_means
-from dwl_cli.experiments.evaluation import Condition, evaluate
+from dwl_cli.experiments.evaluation import Condition, EvaluationJob, evaluate
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.experiments.weighing import WeighInput, get_method
@@ -30,14 +26,14 @@ from dwl_cli.errors import InputError
 from dwl_cli.store.schema import WEIGHTS_RECORD
 
 
-def weigh(path: Path, *, method: str, runs: int = 20, seed: int = 0, trusted: str | None = None, force: bool = False,
-          lock_timeout: float = 30.0) -> dict:
+def weigh(path: Path, settings: WeighSettings | None = None, /, **options: Any) -> dict:
     """Weigh the store's sources with ``method`` and keep the result as a ``weights`` record (module docstring).
 
-    ``runs``: evaluation runs per condition for the methods that execute (best-single, leave-one-out,
-    shapley), of ``seed``; ``trusted``: the trusted source (dwbc; default the store's only teacher-kind
-    source); ``force``: let shapley run on more than 4 sources.  Bad input is refused before any run.
+    ``settings``: a :class:`WeighSettings`, or its fields as keyword ``options``.  Bad input is refused before
+    any run.
     """
+    settings = settings_of(WeighSettings, settings, options)
+    method, runs, seed, force = settings.method, settings.runs, settings.seed, settings.force
     with naming({"weighting method": "--method"}):
         m = get_method(method)
     with store.snapshot(path) as snap:  # the summary, points and their origins of one version
@@ -51,7 +47,7 @@ def weigh(path: Path, *, method: str, runs: int = 20, seed: int = 0, trusted: st
                              f"without --force; {path} has {len(names)} sources with data ({', '.join(names)}). Give "
                              f"--force (it costs {(2 ** len(names) - 1)} x --runs evaluation runs) or use leave-one-out.")
         data = source_data(snap, points)
-    who = _trusted(path, m.name, trusted, {n: d.kind for n, d in data.items()}) if m.needs.trusted else None
+    who = _trusted(path, m.name, settings.trusted, {n: d.kind for n, d in data.items()}) if m.needs.trusted else None
     executes = m.needs.singles or m.needs.subsets is not None
     if executes:
         check_count(runs, "--runs")
@@ -64,8 +60,8 @@ def weigh(path: Path, *, method: str, runs: int = 20, seed: int = 0, trusted: st
         values = {k: v["u"] for k, v in got.items()}
         measured = {subset_label(k, names): v for k, v in got.items()}
     if m.needs.singles:
-        res = evaluate(s.policy, points, {n: 0.0 for n in names}, track, s.robot, seed=seed,
-                       conditions=[Condition(n, (n,), "equal") for n in names], run_indices=range(runs))
+        job = EvaluationJob(s.policy, points, {n: 0.0 for n in names}, seed, [Condition(n, (n,), "equal") for n in names])
+        res = evaluate(job, track, s.robot, run_indices=range(runs))
         singles = {c["name"]: condition_means(c) for c in res}
     inp = WeighInput(names, data, s.policy, (s.robot.v_max, s.robot.omega_max), values, singles, who)
     out = m.fn(inp)
@@ -79,12 +75,12 @@ def weigh(path: Path, *, method: str, runs: int = 20, seed: int = 0, trusted: st
                                    "weighing runs of --seed" if executes else "none",
                        "seconds": float(seconds)},
               "after_run": last_run_id(s), "points": {n: int(len(points[n][0])) for n in names}}
-    record["record"] = store.transaction(path, lambda tx: tx.put_record(WEIGHTS_RECORD, record), timeout=lock_timeout)
+    record["record"] = store.transaction(path, lambda tx: tx.put_record(WEIGHTS_RECORD, record),
+                                         timeout=settings.lock_timeout)
     return record
 
 
 def _trusted(path: Path, method: str, given: str | None, kinds: dict[str, str]) -> str:
-    """The trusted source: ``--trusted`` if it is a source with data, else the store's only teacher-kind source."""
     if given is not None:
         if given not in kinds:
             raise InputError(f"--trusted: no source '{given}' with data in {path} (it has {', '.join(kinds)}).")

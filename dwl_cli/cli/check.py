@@ -9,18 +9,20 @@ from pathlib import Path
 
 import typer
 
-from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt
+from dwl_cli.app.settings import CheckSettings
+from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, option, takes
 from dwl_cli.errors import WorkError
 
 
-def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = QuietOpt,
-            repair: bool = typer.Option(False, "--repair", help="Remove what killed writers left (files no version uses, "
-                                        "unchanged for an hour).")) -> None:
+@takes(CheckSettings, {"repair": option("--repair", help="Remove what killed writers left (files no version uses, "
+                                                           "unchanged for an hour).")},
+       ("store", "as_json", "quiet", "repair"), store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: CheckSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Verify a store: every checksum, the log, shapes, dtypes, finite values, sources, weights, every weight update."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.check import check_store  # lazy: start-up time
 
-    r = check_store(store, repair)
+    r = check_store(store, settings)
     if as_json:
         d = {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(r).items()}
         sys.stdout.write(json.dumps({**d, "ok": r.ok}) + "\n")

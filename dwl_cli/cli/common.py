@@ -208,7 +208,8 @@ def option(*decls: str, **kw: Any) -> Any:
     return typer.Option(None, *decls, **kw)
 
 
-def takes(settings: type, options: Mapping[str, Any], **others: tuple[Any, Any]) -> Callable[[F], F]:
+def takes(settings: type, options: Mapping[str, Any], order: tuple[str, ...] = (),
+          **others: tuple[Any, Any]) -> Callable[[F], F]:
     """Declare a command ``fn(settings, **others)`` that takes one frozen dataclass of :mod:`dwl_cli.app.settings`.
 
     ``options`` maps each field of ``settings`` to its typer option (:func:`option`, :func:`choice` or one of
@@ -230,9 +231,12 @@ def takes(settings: type, options: Mapping[str, Any], **others: tuple[Any, Any])
         params = [param(n, others[n][1], others[n][0]) for n in lead]
         for name, info in options.items():
             info = copy.copy(info)
-            info.default = fields[name].default
+            if fields[name].default is not dataclasses.MISSING:  # a required field keeps the option's ...
+                info.default = fields[name].default
             params.append(param(name, info, hints[name]))
         params += [param(n, info, kind) for n, (kind, info) in others.items() if n not in lead]
+        if order:  # ``order``: every parameter's name, in another order for `--help`
+            params.sort(key=lambda p: order.index(p.name))
 
         @functools.wraps(fn)
         def command(**values: Any) -> None:

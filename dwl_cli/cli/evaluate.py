@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
-import typer
-
+from dwl_cli.app.settings import EvaluateSettings
 from dwl_cli.cli.common import (
     JsonOpt,
     LockOpt,
@@ -19,50 +17,49 @@ from dwl_cli.cli.common import (
     StoreOpt,
     WorkersOpt,
     emit_rows,
+    option,
     show_shard,
+    takes,
 )
 
 
-def command(
-    store: Path = StoreOpt,
-    sources: Optional[str] = typer.Option(None, "--sources", help="Comma-separated sources the policy may use (default: all)."),
-    weights: str = typer.Option("learned", "--weights", metavar="learned|equal|RECORD",
-                                help="The store's learned weights, equal weights, or a weights record of `dwl weigh` (its number, or a method's name for its latest record; executed per step unless --select)."),
-    conditions: Optional[str] = typer.Option(None, "--conditions", help="'paper': each source alone, all equal, all learned (Fig. 5)."),
-    runs: int = typer.Option(20, "--runs", help="Test executions per condition."),
-    track: Optional[str] = typer.Option(None, "--track", help="Evaluate on another track (a name in tracks/ or a path)."),
-    seed: int = SeedOpt,
-    select: Optional[str] = typer.Option(None, "--select", metavar="step|segment:N|run", show_default=False,
-                                         help="When the policy draws its source (default: as the store's weights were learned (its last practice run), else step)."),
-    deploy: str = typer.Option("sampled", "--deploy", metavar="sampled|greedy",
-                               help="At each draw: sample the source from p(z), or take the most probable one."),
-    workers: int = WorkersOpt,
-    scheduler: Optional[str] = SchedulerOpt,
-    shard: Optional[str] = ShardOpt,
-    shard_out: Optional[Path] = ShardOutOpt,
-    lock_timeout: float = LockOpt,
-    record: bool = typer.Option(True, "--record/--no-record",
-                                help="Keep the evaluation as a store record (for `dwl plot --figure evaluation`); "
-                                     "--no-record only prints it and leaves the store as it was, byte for byte."),
-    as_json: bool = JsonOpt,
-    quiet: bool = QuietOpt,
-) -> None:
+OPTIONS = {
+    "sources": option("--sources", help="Comma-separated sources the policy may use (default: all)."),
+    "weights": option("--weights", metavar="learned|equal|RECORD",
+                      help="The store's learned weights, equal weights, or a weights record of `dwl weigh` (its number, or a method's name for its latest record; executed per step unless --select)."),
+    "conditions": option("--conditions", help="'paper': each source alone, all equal, all learned (Fig. 5)."),
+    "runs": option("--runs", help="Test executions per condition."),
+    "track": option("--track", help="Evaluate on another track (a name in tracks/ or a path)."),
+    "seed": SeedOpt,
+    "select": option("--select", metavar="step|segment:N|run", show_default=False,
+                     help="When the policy draws its source (default: as the store's weights were learned (its last practice run), else step)."),
+    "deploy": option("--deploy", metavar="sampled|greedy",
+                     help="At each draw: sample the source from p(z), or take the most probable one."),
+    "workers": WorkersOpt,
+    "scheduler": SchedulerOpt,
+    "shard": ShardOpt,
+    "shard_out": ShardOutOpt,
+    "lock_timeout": LockOpt,
+    "record": option("--record/--no-record",
+                     help="Keep the evaluation as a store record (for `dwl plot --figure evaluation`); "
+                          "--no-record only prints it and leaves the store as it was, byte for byte."),
+}
+
+
+@takes(EvaluateSettings, OPTIONS, store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: EvaluateSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Test executions per condition (no data added): distance, speed, success (Fig. 5)."""
     from dwl_cli.app.evaluate import evaluate  # lazy: start-up time
     from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
     with progress_bar("evaluating", quiet) as bar:
-        rec = evaluate(store, sources=sources, weights=weights, conditions=conditions, runs=runs, track=track, seed=seed,
-                       select=select, deploy=deploy, workers=workers, scheduler=scheduler, shard=shard, shard_out=shard_out,
-                       lock_timeout=lock_timeout, record=record, progress=bar.progress)
+        rec = evaluate(store, settings, progress=bar.progress)
     (show_shard if "shard_file" in rec else show_evaluation)(rec, as_json)
 
 
 def show_evaluation(rec: dict, as_json: bool) -> None:
-    """An evaluation record (of `dwl evaluate` or `dwl merge`): one row per condition.
-
-    The table shows each mean with its standard deviation over the runs (in the mean's unit; --json has the
-    variances too): a variance of speeds is about 1e-5 (m/s)^2, nothing at the table's three decimals."""
+    """An evaluation record (of `dwl evaluate` or `dwl merge`): one row per condition, each mean with its
+    standard deviation (--json has the variances too)."""
     rows = [
         {"condition": c["name"], "sources": ",".join(c["sources"]), "weights": c["weights"], "n": c["n"],
          "success_rate": c["success_rate"], "distance_mean": c["distance"]["mean"], "distance_var": c["distance"]["var"],

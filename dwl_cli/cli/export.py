@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Optional
-
 import typer
 
-from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, choice, emit_rows
+from dwl_cli.app.settings import ExportSettings
+from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, choice, emit_rows, option, takes
 
 
 def _formats() -> tuple[str, ...]:
@@ -17,21 +16,23 @@ def _formats() -> tuple[str, ...]:
     return FORMATS
 
 
-def command(
-    out: Path = typer.Argument(..., metavar="OUT", help="robomimic: the HDF5 file to write; minari: the dataset directory (OUT/data/...)."),
-    fmt: str = choice(..., "--format", names=_formats, help="robomimic (data/demo_N, mask/<source>, mask/train|valid) or minari (metadata.json, main_data.hdf5)."),
-    store: Path = StoreOpt,
-    dataset_id: Optional[str] = typer.Option(None, "--dataset-id", help="Minari dataset id (default: dwl/<track>-v0)."),
-    valid_fraction: Optional[float] = typer.Option(None, "--valid-fraction", metavar="F", help="robomimic: the share of each source's demos in mask/valid (default 0.1, as split_train_val.py; 0: no split keys)."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="robomimic: seed of the train/valid split (default 0)."),
-    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
-    as_json: bool = JsonOpt,
-    quiet: bool = QuietOpt,
-) -> None:
+OPTIONS = {
+    "out": typer.Argument(..., metavar="OUT", help="robomimic: the HDF5 file to write; minari: the dataset directory (OUT/data/...)."),
+    "format": choice(..., "--format", names=_formats, help="robomimic (data/demo_N, mask/<source>, mask/train|valid) or minari (metadata.json, main_data.hdf5)."),
+    "dataset_id": option("--dataset-id", help="Minari dataset id (default: dwl/<track>-v0)."),
+    "valid_fraction": option("--valid-fraction", metavar="F", help="robomimic: the share of each source's demos in mask/valid (default 0.1, as split_train_val.py; 0: no split keys)."),
+    "seed": option("--seed", help="robomimic: seed of the train/valid split (default 0)."),
+    "force": option("--force", help="Replace OUT if it exists."),
+}
+
+
+@takes(ExportSettings, OPTIONS, ("out", "format", "store", *list(OPTIONS)[2:], "as_json", "quiet"),
+       store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: ExportSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Export the store's sources for robomimic or Minari: one episode per stretch of a source's points."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.export import export  # lazy: start-up time
 
-    rows = export(store, fmt=fmt, out=out, dataset_id=dataset_id, valid_fraction=valid_fraction, seed=seed, force=force)
-    emit_rows([dataclasses.asdict(r) for r in rows], as_json, f"{fmt} export -> {out}",
+    rows = export(store, settings)
+    emit_rows([dataclasses.asdict(r) for r in rows], as_json, f"{settings.format} export -> {settings.out}",
               [("source", "Source"), ("kind", "Kind"), ("episodes", "Episodes"), ("steps", "Steps")])

@@ -6,17 +6,19 @@ import json
 import sys
 from pathlib import Path
 
-from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, stdout_console
+from dwl_cli.app.settings import InfoSettings
+from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, stdout_console, takes
 
 
-def command(store: Path = StoreOpt, as_json: bool = JsonOpt, quiet: bool = QuietOpt) -> None:
+@takes(InfoSettings, {}, store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: InfoSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Summarise a store: track, sources with point counts, log-weights and normalized weights, runs."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from rich.table import Table  # lazy: start-up time
 
     from dwl_cli.app.info import info  # lazy: start-up time
 
-    s = info(store)
+    s = info(store, settings)
     if as_json:
         sys.stdout.write(json.dumps(s) + "\n")
         return

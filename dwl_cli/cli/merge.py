@@ -3,33 +3,34 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
-
 import typer
 
-from dwl_cli.cli.common import JsonOpt, LockOpt, QuietOpt, StoreOpt
+from dwl_cli.app.settings import MergeSettings
+from dwl_cli.cli.common import JsonOpt, LockOpt, QuietOpt, StoreOpt, option, takes
 from dwl_cli.cli.evaluate import show_evaluation
 from dwl_cli.cli.relearn import show_relearn
 from dwl_cli.cli.reproduce import show_results
 
 
-def command(
-    files: list[Path] = typer.Argument(..., metavar="SHARD...", help="The shard files of one sharded command, all N of them."),
-    store: Path = StoreOpt,
-    out: Optional[Path] = typer.Option(None, "--out", help="For reproduce shards: where report.md and summary.json go (default: the shards' directory)."),
-    force: bool = typer.Option(False, "--force", help="For reproduce shards: replace a report.md and summary.json already in --out."),
-    lock_timeout: float = LockOpt,
-    as_json: bool = JsonOpt,
-    quiet: bool = QuietOpt,
-) -> None:
+OPTIONS = {
+    "files": typer.Argument(..., metavar="SHARD...", help="The shard files of one sharded command, all N of them."),
+    "out": option("--out", help="For reproduce shards: where report.md and summary.json go (default: the shards' directory)."),
+    "force": option("--force", help="For reproduce shards: replace a report.md and summary.json already in --out."),
+    "lock_timeout": LockOpt,
+}
+
+
+@takes(MergeSettings, OPTIONS, ("files", "store", *list(OPTIONS)[1:], "as_json", "quiet"),
+       store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: MergeSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Combine the shard files of `--shard I/N` runs into one store record (or reproduce's report)."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.merge import merge  # lazy: start-up time
 
-    res = merge(files, store_path=store, out=out, lock_timeout=lock_timeout, force=force)
+    res = merge(store, settings)
     if res["kind"] == "evaluation":
         show_evaluation(res["record"], as_json)
     elif res["kind"] == "relearn":
         show_relearn(res["record"], as_json)
     else:
-        show_results(res["summary"], out or files[0].parent, as_json)
+        show_results(res["summary"], settings.out or settings.files[0].parent, as_json)

@@ -5,11 +5,10 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Optional
-
 import typer
 
-from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, choice
+from dwl_cli.app.settings import PlotSettings
+from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, choice, option, takes
 
 
 def _figures() -> tuple[str, ...]:
@@ -29,26 +28,27 @@ ErrorBarsOpt = choice("std", "--error-bars", names=_error_bars,
                            "or var (variance, the paper's choice).")
 
 
-def command(
-    store: Path = StoreOpt,
-    figure: str = choice(..., "--figure", names=_figures, help="weights (Fig. 3), performance (Fig. 4), evaluation (Fig. 5), relearn (Fig. 6), or run."),
-    out: Path = typer.Option(..., "--out", help="Output file: .png, .svg or .pdf."),
-    run: Optional[int] = typer.Option(None, "--run", help="With --figure run: the run to draw."),
-    record: Optional[int] = typer.Option(None, "--record", metavar="N", show_default=False,
-                                         help="With --figure evaluation or relearn: the record to draw, 1, 2, ... as "
-                                              "`dwl evaluate` / `dwl relearn-weights` numbered it (default: the newest)."),
-    error_bars: str = ErrorBarsOpt,
-    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
-    as_json: bool = JsonOpt,
-    quiet: bool = QuietOpt,
-) -> None:
+OPTIONS = {
+    "figure": choice(..., "--figure", names=_figures, help="weights (Fig. 3), performance (Fig. 4), evaluation (Fig. 5), relearn (Fig. 6), or run."),
+    "out": typer.Option(..., "--out", help="Output file: .png, .svg or .pdf."),
+    "run": option("--run", help="With --figure run: the run to draw."),
+    "record": option("--record", metavar="N", show_default=False,
+                     help="With --figure evaluation or relearn: the record to draw, 1, 2, ... as "
+                          "`dwl evaluate` / `dwl relearn-weights` numbered it (default: the newest)."),
+    "error_bars": ErrorBarsOpt,
+    "force": option("--force", help="Replace OUT if it exists."),
+}
+
+
+@takes(PlotSettings, OPTIONS, store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: PlotSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Draw a figure of the paper from the store, or one run on the track."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.plot import plot  # lazy: start-up time
 
-    written = plot(store, figure=figure, out=out, run_id=run, error_bars=error_bars, force=force, record=record)
+    written = plot(store, settings)
     if as_json:
-        sys.stdout.write(json.dumps({"figure": figure, "run": run, "record": record, "error_bars": error_bars,
-                                     "out": str(written)}) + "\n")
+        sys.stdout.write(json.dumps({"figure": settings.figure, "run": settings.run, "record": settings.record,
+                                     "error_bars": settings.error_bars, "out": str(written)}) + "\n")
         return
     typer.echo(str(written))

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
-import typer
-
+from dwl_cli.app.settings import RelearnSettings
 from dwl_cli.cli.common import (
     EtaOpt,
     GammaOpt,
@@ -23,36 +21,37 @@ from dwl_cli.cli.common import (
     UpdateOpt,
     WorkersOpt,
     emit_rows,
+    option,
     show_shard,
+    takes,
 )
 
 
-def command(
-    store: Path = StoreOpt,
-    runs: int = typer.Option(50, "--runs", help="Executions per repeat."),
-    repeats: int = typer.Option(10, "--repeats", help="Independent repeats from equal weights."),
-    update: str = UpdateOpt,
-    eta: Optional[float] = EtaOpt,
-    select: Optional[str] = SelectOpt,
-    gamma: Optional[float] = GammaOpt,
-    save: bool = typer.Option(False, "--save", help="Make the mean relearned weights the store's weights."),
-    seed: int = SeedOpt,
-    workers: int = WorkersOpt,
-    scheduler: Optional[str] = SchedulerOpt,
-    shard: Optional[str] = ShardOpt,
-    shard_out: Optional[Path] = ShardOutOpt,
-    lock_timeout: float = LockOpt,
-    as_json: bool = JsonOpt,
-    quiet: bool = QuietOpt,
-) -> None:
+OPTIONS = {
+    "runs": option("--runs", help="Executions per repeat."),
+    "repeats": option("--repeats", help="Independent repeats from equal weights."),
+    "update": UpdateOpt,
+    "eta": EtaOpt,
+    "select": SelectOpt,
+    "gamma": GammaOpt,
+    "save": option("--save", help="Make the mean relearned weights the store's weights."),
+    "seed": SeedOpt,
+    "workers": WorkersOpt,
+    "scheduler": SchedulerOpt,
+    "shard": ShardOpt,
+    "shard_out": ShardOutOpt,
+    "lock_timeout": LockOpt,
+}
+
+
+@takes(RelearnSettings, OPTIONS, store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: RelearnSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Relearn the weights from the final data and equal weights, adding no data (Fig. 6)."""
     from dwl_cli.app.relearn import relearn_weights  # lazy: start-up time
     from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
     with progress_bar("relearning", quiet) as bar:
-        rec = relearn_weights(store, runs=runs, repeats=repeats, seed=seed, rule=update, eta=eta, select=select,
-                              gamma=gamma, save=save, workers=workers, scheduler=scheduler, shard=shard,
-                              shard_out=shard_out, lock_timeout=lock_timeout, progress=bar.progress)
+        rec = relearn_weights(store, settings, progress=bar.progress)
     (show_shard if "shard_file" in rec else show_relearn)(rec, as_json)
 
 

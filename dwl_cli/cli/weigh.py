@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
-import typer
-
+from dwl_cli.app.settings import WeighSettings
 from dwl_cli.cli.common import (
     JsonOpt,
     LockOpt,
@@ -15,6 +13,8 @@ from dwl_cli.cli.common import (
     StoreOpt,
     choice,
     emit_rows,
+    option,
+    takes,
 )
 
 
@@ -24,26 +24,27 @@ def _methods() -> tuple[str, ...]:
     return tuple(METHODS)
 
 
-def command(
-    method: str = choice(..., "--method", names=_methods, metavar="METHOD",
-                         help="uniform, proportional, best-single (an ORACLE: reads the test runs), leave-one-out, shapley, "
-                              "sirius, noise-em or dwbc (each one's equation, citation and needs: dwl_cli/experiments/weighing)."),
-    store: Path = StoreOpt,
-    runs: int = typer.Option(20, "--runs", help="Evaluation runs per condition, for the methods that execute (best-single, leave-one-out, shapley)."),
-    seed: int = SeedOpt,
-    trusted: Optional[str] = typer.Option(None, "--trusted", metavar="SOURCE", show_default=False,
-                                          help="The trusted source of dwbc (default: the store's only teacher-kind source)."),
-    force: bool = typer.Option(False, "--force", help="Let shapley run on more than 4 sources (its runs double with each source)."),
-    lock_timeout: float = LockOpt,
-    as_json: bool = JsonOpt,
-    quiet: bool = QuietOpt,
-) -> None:
+OPTIONS = {
+    "method": choice(..., "--method", names=_methods, metavar="METHOD",
+                     help="uniform, proportional, best-single (an ORACLE: reads the test runs), leave-one-out, shapley, "
+                          "sirius, noise-em or dwbc (each one's equation, citation and needs: dwl_cli/experiments/weighing)."),
+    "runs": option("--runs", help="Evaluation runs per condition, for the methods that execute (best-single, leave-one-out, shapley)."),
+    "seed": SeedOpt,
+    "trusted": option("--trusted", metavar="SOURCE", show_default=False,
+                      help="The trusted source of dwbc (default: the store's only teacher-kind source)."),
+    "force": option("--force", help="Let shapley run on more than 4 sources (its runs double with each source)."),
+    "lock_timeout": LockOpt,
+}
+
+
+@takes(WeighSettings, OPTIONS, ("method", "store", *list(OPTIONS)[1:], "as_json", "quiet"), store=(Path, StoreOpt),
+       as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: WeighSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Weigh the sources by a method from the literature; kept as a weights record (`dwl evaluate --weights N`)."""
     del quiet  # one batch, no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.weigh import weigh  # lazy: start-up time
 
-    rec = weigh(store, method=method, runs=runs, seed=seed, trusted=trusted, force=force, lock_timeout=lock_timeout)
-    show_weighing(rec, as_json)
+    show_weighing(weigh(store, settings), as_json)
 
 
 def show_weighing(rec: dict, as_json: bool) -> None:

@@ -12,6 +12,7 @@ import numpy as np
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.rules.base import RunOutcome
 from dwl_cli.core.values import BadValue
+from dwl_cli.core.weights import normalized_weights
 
 Outcome = Literal["success", "out_of_bounds", "time_limit"]
 RunKind = Literal["demonstration", "practice", "evaluation", "relearn"]
@@ -140,7 +141,5 @@ class StoreSummary:
 
     @property
     def weights(self) -> dict[str, float]:
-        """The sources' weights, normalised to sum 1 (``log_weights`` exponentiated)."""
-        lw = np.array(list(self.log_weights.values()), dtype=float)
-        w = np.exp(lw - lw.max()) if lw.size else lw
-        return dict(zip(self.log_weights, (w / w.sum()).tolist()))
+        """The sources' normalized weights by name, as `dwl info` prints them (0 for log w = -inf)."""
+        return dict(zip(self.source_names, normalized_weights([s.log_weight for s in self.sources]).tolist()))

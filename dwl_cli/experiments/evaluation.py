@@ -1,20 +1,13 @@
-"""The paper's Section V experiments as pure functions: evaluation conditions and relearning.
+"""The paper's Section V experiments as pure functions: evaluation conditions (Fig. 5) and relearning (Fig. 6).
 
-* :func:`evaluate`: test executions with a subset of the sources and learned or
-  equal weights, adding no data (Fig. 5).  Every condition runs the same run
-  indices, so the conditions meet the same noise (common random numbers).
-* :func:`relearn`: from the final data and equal weights, no new data, the
-  weights learned over ``runs`` executions, repeated ``repeats`` times (Fig. 6).
-  The repeats are stepped together as one batch, each with its own weights.
-
-Run ``i`` draws its numbers from (seed, namespace, i) with the namespaces of
-:mod:`dwl_cli.core.sim`, so a result does not depend on batching or sharding.
+Run ``i`` draws its numbers from (seed, namespace, i) (:mod:`dwl_cli.core.sim`), so every condition meets
+the same noise and a result does not depend on batching or sharding.
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal, Mapping, Sequence
 
 import numpy as np
@@ -36,9 +29,8 @@ WeightsKind = Literal["learned", "equal", "record"]
 
 @dataclass(frozen=True)
 class Condition:
-    """An evaluation condition: which sources the policy may use, with which weights: the store's learned
-    ones, equal ones, or (``record``) the ``given`` log-weights ((source, log w) pairs, -inf for weight 0) of a
-    weights record (`dwl weigh`)."""
+    """The sources the policy may use, with the learned, equal or (``record``) ``given`` log-weights
+    ((source, log w) pairs of a `dwl weigh` record, -inf for weight 0)."""
 
     name: str
     sources: tuple[str, ...]
@@ -46,7 +38,6 @@ class Condition:
     given: tuple[tuple[str, float], ...] | None = None
 
     def log_weight(self, source: str, learned: Mapping[str, float]) -> float:
-        """The log-weight this condition executes ``source`` with (-inf: not one of its sources)."""
         if source not in self.sources:
             return -np.inf
         if self.weights == "record":
@@ -61,7 +52,6 @@ def paper_conditions(names: Sequence[str]) -> list[Condition]:
 
 
 def summary_stats(x: Sequence[float]) -> dict[str, float]:
-    """Mean, sample variance and standard deviation (0 for a single value)."""
     a = np.asarray(x, dtype=float)
     var = float(a.var(ddof=1)) if a.size > 1 else 0.0
     return {"mean": float(a.mean()), "var": var, "std": float(np.sqrt(var))}
@@ -78,9 +68,9 @@ def check_sources(points: Points, sources: Sequence[str]) -> None:
 
 @dataclass(frozen=True)
 class EvaluationJob:
-    """One store's evaluation: its policy config, points, learned log-weights, seed, conditions, the
-    source selection every condition runs with (the paper's, per step, unless told) and the namespace of
-    its runs (:mod:`dwl_cli.core.sim`: test runs, or a weighting method's own)."""
+    """What one store's evaluation runs: its policy, points and learned log-weights, the conditions, the
+    selection they run with, the namespace of the runs (:mod:`dwl_cli.core.sim`) and the state-dependent
+    ``trust`` of the ``learned`` condition (:mod:`dwl_cli.core.rules.local`; None: none)."""
 
     config: PolicyConfig
     points: Points
@@ -90,45 +80,26 @@ class EvaluationJob:
     selection: SourceSelection = STEP
     namespace: int = EVALUATION_RUNS
     trust: object = None
-    """The state-dependent trust the ``learned`` condition runs with (:mod:`dwl_cli.core.rules.local`; None: none)."""
 
 
-def evaluate(
-    config: PolicyConfig,
-    points: Points,
-    learned: dict[str, float],
-    track: Track,
-    robot: RobotConfig,
-    *,
-    seed: int,
-    conditions: Sequence[Condition],
-    run_indices: Sequence[int],
-    selection: SourceSelection = STEP,
-    progress: Progress | None = None,
-    namespace: int = EVALUATION_RUNS,
-    trust: object = None,
-) -> list[dict]:
-    """Execute every condition once per run index; per condition its runs and statistics (the ``learned``
-    condition with the state-dependent ``trust`` of the rule that learned it, if any).
+def evaluate(job: EvaluationJob, track: Track, robot: RobotConfig, *, run_indices: Sequence[int],
+             progress: Progress | None = None) -> list[dict]:
+    """Execute every condition of ``job`` once per run index; per condition its runs and statistics.
 
-    All conditions are stepped together as one batch over the union of their
-    sources: a condition's rows give the sources it may not use weight 0
-    (log w = -inf), which selects exactly as a policy of its own sources would.
-    ``progress(done, executions)`` as the batch goes on.
+    The conditions step together as one batch; a source a condition may not use has log w = -inf there.
     """
-    job = EvaluationJob(config, points, learned, seed, conditions, selection, namespace, trust)
     return evaluate_many([job], track, robot, run_indices=run_indices, progress=progress)[0]
 
 
 def evaluate_many(jobs: Sequence[EvaluationJob], track: Track, robot: RobotConfig, *,
                   run_indices: Sequence[int], progress: Progress | None = None) -> list[list[dict]]:
-    """:func:`evaluate` for several stores (seeds) at once, all their runs stepped together as one batch."""
+    """:func:`evaluate` for several stores (seeds) at once, as one batch."""
     return evaluate_runs(jobs, [run_indices] * len(jobs), track, robot, progress)
 
 
 def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[int]], track: Track,
                   robot: RobotConfig, progress: Progress | None = None) -> list[list[dict]]:
-    """:func:`evaluate_many` with each job's own run indices (``run_indices[k]`` for ``jobs[k]``)."""
+    """:func:`evaluate_many` with ``run_indices[k]`` for ``jobs[k]``."""
     batches = []
     for job, ix in zip(jobs, run_indices):
         names = tuple(dict.fromkeys(s for c in job.conditions for s in c.sources))
@@ -160,7 +131,7 @@ def _evaluation_results(conditions: Sequence[Condition], run_indices: Sequence[i
 
 
 def with_stats(result: dict) -> dict:
-    """A condition's result with n, success rate and distance / speed statistics from its runs."""
+    """A condition's result with n, success rate and distance / speed statistics of its runs."""
     runs = sorted(result["per_run"], key=lambda r: r["run"])
     return {
         **result, "per_run": runs, "n": len(runs),
@@ -172,7 +143,7 @@ def with_stats(result: dict) -> dict:
 
 @dataclass(frozen=True)
 class RelearnJob:
-    """One store's relearning: its policy config, points, seed and repeat indices."""
+    """What one store's relearning runs: its policy, points, seed and repeat indices."""
 
     config: PolicyConfig
     points: Points
@@ -180,41 +151,25 @@ class RelearnJob:
     repeats: Sequence[int]
 
 
-def relearn(
-    config: PolicyConfig,
-    points: Points,
-    track: Track,
-    robot: RobotConfig,
-    *,
-    seed: int,
-    runs: int,
-    repeats: Sequence[int],
-    update: Update = Update(),
-    progress: Progress | None = None,
-) -> dict:
-    """Relearn the weights from equal ones over ``runs`` executions, once per repeat index.
+def relearn(job: RelearnJob, track: Track, robot: RobotConfig, *, runs: int, update: Update = Update(),
+            progress: Progress | None = None) -> dict:
+    """Relearn the weights from equal ones over ``runs`` executions, once per repeat of ``job``.
 
-    Returns the source names, each repeat's final normalized weights and reward
-    history, and the statistics over the repeats (:func:`relearn_stats`).  ``progress(done, runs)``
-    as the runs go on.
+    Returns the sources, each repeat's final normalized weights and rewards, and :func:`relearn_stats`.
     """
-    return relearn_many([RelearnJob(config, points, seed, repeats)], track, robot, runs=runs, update=update,
-                        progress=progress)[0]
+    return relearn_many([job], track, robot, runs=runs, update=update, progress=progress)[0]
 
 
 def relearn_many(jobs: Sequence[RelearnJob], track: Track, robot: RobotConfig, *, runs: int,
                  update: Update = Update(), progress: Progress | None = None) -> list[dict]:
-    """:func:`relearn` for several stores (seeds) at once: run j of every repeat of every store is one batch."""
+    """:func:`relearn` for several stores (seeds) at once: run j of every repeat is one batch."""
     return relearn_tasks([(job, update) for job in jobs], track, robot, runs=runs, progress=progress)
 
 
 def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robot: RobotConfig, *,
                   runs: int, progress: Progress | None = None) -> list[dict]:
-    """:func:`relearn` of several (store, update) pairs at once, one record each: run j of every repeat of
-    every pair is one batch, so that several rules' relearnings of one store step together (each pair's
-    runs give the numbers they give alone: :func:`~dwl_cli.core.rollout.execute_batches`).  Pairs of one
-    store (the same config and points objects) share its policy.  ``progress(done, runs)``: run j is
-    done when its batch is (fractions while it runs)."""
+    """:func:`relearn` of several (store, update) pairs at once, one record each, with the numbers each
+    gives alone; pairs of one store (the same config and points objects) share its policy."""
     states, policies = [], {}
     for job, update in tasks:
         names = tuple(n for n, (o, _) in job.points.items() if len(o))
@@ -250,7 +205,7 @@ def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robo
 
 
 def normalized_rows(lw: np.ndarray) -> np.ndarray:
-    """Each row of log-weights (R, m) as weights summing to 1."""
+    """Each row of log-weights (R, m) as weights summing to 1 (R, m)."""
     return np.array([normalized_weights(row) for row in lw])
 
 
@@ -268,21 +223,14 @@ def relearn_stats(record: dict) -> dict:
 
 
 # ---------------------------------------------------------------- chunks (dwl_cli.app.parallel) and their merge
-def evaluate_chunk(config: PolicyConfig, points: Points, learned: dict[str, float], track: Track, robot: RobotConfig,
-                   seed: int, conditions: Sequence[Condition], selection: SourceSelection, trust: object,
-                   run_indices: Sequence[int], namespace: int = EVALUATION_RUNS,
+def evaluate_chunk(job: EvaluationJob, track: Track, robot: RobotConfig, run_indices: Sequence[int],
                    progress: Progress | None = None) -> list[dict]:
     """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
-    return evaluate(config, points, learned, track, robot, seed=seed, conditions=conditions, run_indices=run_indices,
-                    selection=selection, namespace=namespace, progress=progress, trust=trust)
+    return evaluate(job, track, robot, run_indices=run_indices, progress=progress)
 
 
 def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
-    """Per condition, the runs of every part together (in run order) with their statistics recomputed.
-
-    Bit-identical to one :func:`evaluate` over all the run indices: each run's
-    numbers do not depend on the batch, and the statistics see them in run order.
-    """
+    """Per condition, the runs of every part in run order with their statistics: one :func:`evaluate`'s."""
     out = []
     for c, cond in enumerate(parts[0]):
         if any(part[c]["name"] != cond["name"] for part in parts):
@@ -292,11 +240,10 @@ def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
     return out
 
 
-def relearn_chunk(config: PolicyConfig, points: Points, track: Track, robot: RobotConfig, seed: int, runs: int,
-                  update: Update, repeats: Sequence[int], progress: Progress | None = None) -> dict:
-    """:func:`relearn` over some repeat indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
-    return relearn(config, points, track, robot, seed=seed, runs=runs, repeats=repeats, update=update,
-                   progress=progress)
+def relearn_chunk(job: RelearnJob, track: Track, robot: RobotConfig, runs: int, update: Update,
+                  repeats: Sequence[int], progress: Progress | None = None) -> dict:
+    """:func:`relearn` of ``job`` over some of its repeats, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
+    return relearn(replace(job, repeats=repeats), track, robot, runs=runs, update=update, progress=progress)
 
 
 def merge_relearn(parts: Sequence[dict]) -> dict:
@@ -314,8 +261,8 @@ def merge_relearn(parts: Sequence[dict]) -> dict:
 # ---------------------------------------------------------------- a store's Fig. 5 and Fig. 6 work, in chunks
 @dataclass(frozen=True)
 class StoreWork:
-    """One store's evaluation (Fig. 5: ``evaluation`` on runs 0..eval_runs-1) and relearnings (Fig. 6 and the
-    paper scenario's rules: ``tasks``, each (job with every repeat, update)), to be split into chunks."""
+    """One store's evaluation (on runs 0..eval_runs-1) and relearnings (``tasks``: (job, update)), to be split
+    into chunks."""
 
     evaluation: EvaluationJob
     eval_runs: int
@@ -323,14 +270,12 @@ class StoreWork:
 
 
 WorkItem = tuple[int, int, int]
-"""(store, task, index): task -1 is the store's evaluation and index a run index; task t >= 0 is its relearning
-``tasks[t]`` and index a repeat."""
+"""(store, task, index): task -1 is the evaluation (index: a run), task t >= 0 ``tasks[t]`` (index: a repeat)."""
 
 
 def work_items(works: Sequence[StoreWork]) -> list[WorkItem]:
-    """Every evaluation run and relearning repeat of ``works``: per store its evaluation runs, then its tasks'
-    repeats, the cheaper tasks first (:func:`work_weights`), so that a chunk of near-equal weight cut from the
-    list (:func:`dwl_cli.app.parallel.split`) splits at most the dearest task's repeats."""
+    """Every evaluation run and relearning repeat of ``works``, per store the cheaper tasks first (so that a
+    chunk of near-equal weight splits at most the dearest task)."""
     items = []
     for w, work in enumerate(works):
         items += [(w, -1, i) for i in range(work.eval_runs)]
@@ -341,9 +286,7 @@ def work_items(works: Sequence[StoreWork]) -> list[WorkItem]:
 
 
 def work_weights(works: Sequence[StoreWork], items: Sequence[WorkItem], runs: int) -> list[float]:
-    """Each item's estimated cost, in episodes x sources predicted per step: an evaluation run executes each
-    condition once, a relearning repeat ``runs`` times; a per-step draw predicts every source it may draw at
-    every step, a held source alone is predicted between draws (``lean``)."""
+    """Each item's estimated cost, in episodes x sources predicted per step."""
     out = []
     for w, t, _ in items:
         work = works[w]
@@ -356,7 +299,6 @@ def work_weights(works: Sequence[StoreWork], items: Sequence[WorkItem], runs: in
 
 
 def _per_step(work: StoreWork, t: int) -> int:
-    """Sources that task t's relearning predicts at a step: all with data, or one between draws (lean)."""
     job, update = work.tasks[t]
     m = sum(1 for o, _ in job.points.values() if len(o))
     return 1 if get_rule(update.rule).per_run and update.selection.hold != 1 else m
@@ -365,10 +307,8 @@ def _per_step(work: StoreWork, t: int) -> int:
 def work_chunk(works: Sequence[StoreWork], track: Track, robot: RobotConfig, runs: int,
                items: Sequence[WorkItem], progress: Progress | None = None
                ) -> tuple[dict[int, list[dict]], dict[tuple[int, int], dict]]:
-    """Some of ``works``' items (for :func:`dwl_cli.app.parallel.run_chunks`): every evaluation run among them in
-    one batch, every relearning repeat in one lockstep of ``runs`` runs (:func:`relearn_tasks`).  Returns the
-    evaluations by store (:func:`evaluate`'s results over its runs here) and the relearn records by (store, task).
-    ``progress`` goes through the two stages in proportion to their items' :func:`work_weights`."""
+    """Some of ``works``' items (for :func:`dwl_cli.app.parallel.run_chunks`): the evaluations by store and the
+    relearn records by (store, task)."""
     runs_of: dict[int, list[int]] = {}
     reps_of: dict[tuple[int, int], list[int]] = {}
     for w, t, i in items:
@@ -386,8 +326,7 @@ def work_chunk(works: Sequence[StoreWork], track: Track, robot: RobotConfig, run
 
 
 def merge_work(works: Sequence[StoreWork], parts: Sequence[tuple[dict, dict]]) -> list[tuple[list[dict], list[dict]]]:
-    """Per store, its evaluation (:func:`merge_evaluations`) and its tasks' relearn records (:func:`merge_relearn`)
-    from the chunks' ``parts`` (in chunk order), each the record one chunk of everything would give."""
+    """Per store, its evaluation and its tasks' relearn records merged from the chunks' ``parts`` (in chunk order)."""
     out = []
     for w, work in enumerate(works):
         evaluation = merge_evaluations([p[0][w] for p in parts if w in p[0]])
@@ -397,8 +336,7 @@ def merge_work(works: Sequence[StoreWork], parts: Sequence[tuple[dict, dict]]) -
 
 
 def warm_up(track: Track, robot: RobotConfig) -> None:
-    """Two steps of a toy relearning and evaluation on ``track``: loads the compiled loops (their on-disk cache)
-    that a process's relearning and evaluation run, so that a worker started ahead does it before its work."""
+    """Two steps of a toy relearning and evaluation: loads the compiled loops before a worker's work."""
     rng = np.random.default_rng(0)
     config = PolicyConfig(bandwidth=0.05)
     low, high = np.asarray(config.obs_low), np.asarray(config.obs_high)
@@ -406,5 +344,5 @@ def warm_up(track: Track, robot: RobotConfig) -> None:
     short = robot.model_copy(update={"time_limit": 2 * robot.dt})
     job = RelearnJob(config, points, 0, [0])
     relearn_tasks([(job, Update())], track, short, runs=1)
-    evaluate(job.config, points, {"a": 0.0, "b": 0.0}, track, short, seed=0, conditions=paper_conditions(["a", "b"]),
+    evaluate(EvaluationJob(job.config, points, {"a": 0.0, "b": 0.0}, 0, paper_conditions(["a", "b"])), track, short,
              run_indices=[0])
