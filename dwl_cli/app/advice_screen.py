@@ -1,20 +1,10 @@
 """Interactive advice (`dwl advise --interactive`): a person advises a practice run by looking at it.
 
-The screen shows the run's path on the track, each stretch of it in the colour of the source that
-chose its steps (as `dwl plot --figure run` draws it), with step numbers; a cursor on one step, with
-that step's observation, action, chosen source and p(z); and the list of marked stretches.
-
-Keys: left / right move the cursor a step, PgUp / PgDn by the step-number interval, Home / End
-to the first / last step; ``s`` marks a stretch's first step and ``e`` its last (either order), then
-a digit picks Confirm or an operator (:data:`PICKS`); up / down select a stretch of the list, ``o``
-picks its operator again, ``x`` (or Delete) removes it; Enter applies the stretches, ``q`` quits
-without applying (asking first if any are marked).  Esc cancels a mark, a pick or a question.
-
-Every stretch is checked as it is marked, with the functions that check an advice file
-(:func:`dwl_cli.files.advice.advice_from_json`, :func:`~dwl_cli.files.advice.check_against_run`): one that
-overlaps another, or leaves the run, is refused on the screen with the file's message.
-:class:`AdviceScreen` is pure (keys in, frames out); :func:`advice_session` runs it on a
-:class:`~dwl_cli.ui.terminal.Screen`.
+The screen shows the run's path coloured by the source that chose each step, a cursor step (its observation,
+action, source and p(z)) and the marked stretches, each checked as an advice file's is.  Keys: arrows, PgUp /
+PgDn, Home / End move; ``s`` / ``e`` mark a stretch, a digit picks its operator (:data:`PICKS`); ``o``
+re-picks, ``x`` removes; Enter applies, ``q`` quits, Esc cancels.  :class:`AdviceScreen` is pure (keys in,
+frames out); :func:`advice_session` runs it on a :class:`~dwl_cli.ui.terminal.Screen`.
 """
 
 from __future__ import annotations
@@ -56,11 +46,8 @@ def describe(s: Stretch) -> str:
 
 @dataclass
 class AdviceScreen:
-    """The session's state (cursor, pending mark, stretches, selection, the question or pick open) and frames.
-
-    :meth:`press` takes one key and returns ``"apply"`` or ``"quit"`` when the session ends, else None;
-    :meth:`frame` lays out the screen.  ``stretches`` is kept sorted by start and valid for the run.
-    """
+    """The session's state and frames: :meth:`press` a key (``"apply"`` or ``"quit"`` ends it), :meth:`frame`
+    the screen; ``stretches`` are kept sorted by start and valid for the run."""
 
     trace: RunTrace
     track: Track

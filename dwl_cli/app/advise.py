@@ -31,12 +31,9 @@ from dwl_cli.files.loaders import load_profile
 
 
 def advise(path: Path, settings: AdviseSettings | None = None, /, **options: Any) -> PracticeRow:
-    """Apply advice to stored practice run ``run`` and add the resulting C and A data: a person's advice
-    ``file``, the stretches marked on the terminal (``interactive``, :func:`advise_interactive`) or the
-    scripted ``advisor``'s.  ``settings``: an :class:`AdviseSettings`, or its fields as keyword ``options``.
-
-    The weights were already adapted when the run was practised, so only sources entering the data get a weight.
-    """
+    """Apply a ``file``'s, the terminal's (``interactive``) or the scripted ``advisor``'s advice to practice run
+    ``run`` and add the resulting C and A data (only a source entering the data gets a weight).  ``settings``:
+    an :class:`AdviseSettings`, or its fields as keyword ``options``."""
     settings = settings_of(AdviseSettings, settings, options)
     if settings.advisor is not None and settings.advisor not in ADVISORS:
         raise InputError(f"--advisor: expected one of {', '.join(ADVISORS)}, got '{settings.advisor}'.")
@@ -57,13 +54,8 @@ def advise(path: Path, settings: AdviseSettings | None = None, /, **options: Any
 
 
 def advise_interactive(path: Path, settings: AdviseSettings | None = None, /, **options: Any) -> PracticeRow:
-    """A person marks the stretches of practice run ``run`` on the terminal (:mod:`dwl_cli.app.advice_screen`),
-    starting from ``file``'s if given; Enter applies them as :func:`advise` applies a file's, after writing
-    them as the advice file ``save`` (if given).
-
-    Nothing is written if the person quits (:class:`~dwl_cli.errors.Aborted`); the store is not locked while
-    the person looks.
-    """
+    """A person marks the stretches of run ``run`` on the terminal (starting from ``file``'s); Enter applies them
+    (after writing them to ``save``, if given), ``q`` writes nothing (:class:`~dwl_cli.errors.Aborted`)."""
     settings = settings_of(AdviseSettings, settings, options)
     run_id, advice_file, save = settings.run, settings.file, settings.save
     _check_sources(path, settings)

@@ -1,22 +1,9 @@
 """`dwl check`: verify that a store is sound and list every problem found.
 
-The integrity of the store is :func:`dwl_cli.store.verify`'s: every log entry against its checksum and the
-chain, every data file against its SHA-256 and the datasets the catalog says it holds.  This module checks
-what the values mean:
-
-* the settings: the track, robot and policy models, and the track's geometry;
-* every source: finite points within the policy's observation bounds and the robot's action bounds; that a
-  point taken from a run is that run's observation at that step (and, for teacher and confirmation data,
-  its action);
-* every run: its seed stream (run_index) its number; its arrays' shapes, dtypes and finite values; chosen
-  sources and selection probabilities; its distance, mean speed and reward as they follow from the trace;
-  that every pose lies on the store's track; for a practice run, that the stored log-weights after the run
-  follow from those before it by the weight update (:func:`recomputed_log_weights`), and that the store's
-  weights are the last practice run's (unless relearned weights were saved since);
-* every record: feedback names a practice run.
-
-``repair`` removes the garbage a killed writer left (files no version uses, older than
-:data:`dwl_cli.store.verify.GARBAGE_AGE`).
+The integrity (checksums, the log's chain, the datasets) is :func:`dwl_cli.store.verify`'s; this module
+checks what the values mean: the settings and the track's geometry; every source's points (bounds, and
+those taken from a run equal that run's); every run's arrays, metrics and poses, and for a practice run its
+weight update (:func:`recomputed_log_weights`); the store's weights; every record.
 """
 
 from __future__ import annotations
@@ -77,13 +64,8 @@ class CheckReport:
 
 def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome],
                            previous_rewards: Sequence[float] | None = None, robot: RobotConfig | None = None) -> np.ndarray:
-    """The log-weights (m,) after a practice run, recomputed from its stored trace.
-
-    Applies the rule, eta and source selection the run recorded (``extra``) to its log-weights
-    before (m,), chosen sources (k,) and selection probabilities (k, m), with ``history`` the
-    store's earlier practice runs (reward, success, driver), in order (``previous_rewards``: their
-    rewards, when the caller keeps them).
-    """
+    """The log-weights (m,) after a practice run, recomputed from its stored trace by the update it recorded,
+    with ``history`` the store's earlier practice runs in order (``previous_rewards``: their rewards, if kept)."""
     if trace.chosen is None or trace.p is None or trace.log_weights_before is None:
         raise ValueError("a practice trace needs chosen, p and log_weights_before")
     x = trace.extra
@@ -103,8 +85,7 @@ def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome],
 
 
 def trace_credit(trace: RunTrace, robot: RobotConfig) -> tuple[tuple[str, float, int], ...]:
-    """A practice trace's steps' credits per source, (name, sum, steps), recomputed from its chosen sources,
-    speeds and outcome (:func:`~dwl_cli.core.rules.local.step_credits`)."""
+    """A practice trace's credits per source, (name, sum, steps), recomputed from the trace."""
     return credit_sums(np.asarray(trace.chosen), episode_credits(trace.episode, robot), trace.source_names)
 
 
@@ -185,9 +166,8 @@ def _check_runs(p: Problems, snap: store.Snapshot, track: TrackConfig, robot: Ro
 
 
 def _drawn_from_p(trace: RunTrace) -> tuple[np.ndarray, np.ndarray] | None:
-    """(the steps that chose a source, the step of the draw that chose it) when each draw was from p itself:
-    under the run's recorded selection without exploration (with gamma > 0 a draw is from the mixture
-    q = (1 - gamma) p + gamma / m', positive for every source with data); None otherwise."""
+    """(the steps that chose a source, the step of the draw that chose it) when each draw was from p itself
+    (no exploration); None otherwise."""
     try:
         sel = SourceSelection(parse_hold(trace.extra.get("select", "step")), float(trace.extra.get("gamma", "0.0")))
     except (DwlError, ValueError, TypeError):
@@ -226,13 +206,10 @@ POSE_TOLERANCE = 1e-6  # m past the corridor's border a recorded pose may lie (r
 
 
 def _check_poses(p: Problems, poses: list[tuple[str, np.ndarray, np.ndarray]], geometry: Track | None) -> None:
-    """Every pose at which a run saw its observations lies inside the store's corridor (a run driven on
-    another track does not); ``poses`` are (where, pose (k, 3), progress (k,)) of the runs, checked all at once.
+    """Every pose of the runs lies inside the store's corridor; ``poses``: (where, pose (k, 3), progress (k,)).
 
-    A pose is cleared without locating it when it lies within the corridor's half-width of the centerline
-    point at the progress the run had reached before it (its distance to any centerline point bounds its
-    distance to the centerline): in a sound store every pose is, and no pose needs the compiled locator
-    (nor its 0.6 s of loading).  The others are located: the problems are those locating every pose gives.
+    A pose within the half-width of the centerline point at the progress before it is cleared without the
+    compiled locator; the others are located.
     """
     poses = [(where, pose, progress) for where, pose, progress in poses
              if len(pose) and pose.ndim == 2 and pose.shape[1] == 3 and progress.shape == (len(pose),)]

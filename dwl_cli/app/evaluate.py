@@ -57,16 +57,10 @@ def _parse_sources(text: str) -> tuple[str, ...]:
 def evaluate(path: Path, settings: EvaluateSettings | None = None, /, *, progress: Progress | None = None,
              **options: Any) -> dict:
     """Test executions (no data added) per condition, kept as a store record (``record=False``: only returned,
-    its ``record`` None).
+    its ``record`` None; with ``shard`` a shard file is written instead).
 
-    Parameters
-    ----------
-    settings : an :class:`EvaluateSettings`, or its fields as keyword ``options``: ``conditions='paper'`` (Fig. 5's),
-        or one condition of ``sources`` with ``weights`` learned, equal or a `dwl weigh` record
-        (:func:`~dwl_cli.app.common.weights_record`); ``select`` by default as the weights were learned.
-    progress : called with (runs done, runs).
-
-    With ``shard`` ("I/N") a shard file is written instead of the record (:mod:`dwl_cli.files.shards`).
+    ``settings``: an :class:`EvaluateSettings`, or its fields as keyword ``options``; ``progress`` is called
+    with (runs done, runs).
     """
     settings = settings_of(EvaluateSettings, settings, options)
     runs, seed, deploy, shard_out = settings.runs, settings.seed, settings.deploy, settings.shard_out
@@ -108,7 +102,6 @@ def evaluate(path: Path, settings: EvaluateSettings | None = None, /, *, progres
 
 
 def _conditions(path: Path, settings: EvaluateSettings, points: dict, given: tuple[int, dict] | None) -> list[Condition]:
-    """The conditions ``--conditions``, ``--sources`` and ``--weights`` ask for."""
     with_data = [n for n, (o, _) in points.items() if len(o)]
     if not with_data:
         raise InputError(f"{path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")
@@ -131,8 +124,7 @@ DEPLOY = ("sampled", "greedy")
 
 
 def learned_selection(snap: store.Snapshot) -> SourceSelection:
-    """How the store's weights were learned (:func:`~dwl_cli.app.common.last_learning`: its last practice
-    run, or a later saved relearning; per step if neither), deployed without exploration."""
+    """The selection the store's weights were learned with (:func:`~dwl_cli.app.common.last_learning`), without exploration."""
     how, path = last_learning(snap), snap.path
     text = how["select"] if how else "step"
     try:
@@ -143,8 +135,7 @@ def learned_selection(snap: store.Snapshot) -> SourceSelection:
 
 
 def learned_trust(snap: store.Snapshot, s: store.StoreSummary, points: dict) -> object:
-    """The state-dependent trust the store's last practice rule learned (``local``), which its learned weights
-    are executed with; None for any other rule (:func:`~dwl_cli.app.common.store_trust`)."""
+    """The state-dependent trust the store's last practice rule learned; None for a rule without one."""
     how = last_learning(snap)
     if not how or not how["from"].startswith("practice") or not getattr(RULES.get(how.get("rule")), "by_state", False):
         return None
@@ -164,24 +155,19 @@ def check_selection(text: str) -> SourceSelection:
 
 def _record(track_name: str, seed: int, runs: int, results: list[dict], learned: dict[str, float],
             select: str = "step", weights_record: dict | None = None, deploy: str = "sampled") -> dict:
-    """The evaluation record (``weights_record``: the `dwl weigh` record executed, if one was)."""
     return {"track": track_name, "seed": seed, "runs": runs, "select": select,
             **({"deploy": deploy} if deploy != "sampled" else {}), "conditions": results,
             "learned_log_weights": learned, **({"weights_record": weights_record} if weights_record else {})}
 
 
 def _save_evaluation(path: Path, record: dict, lock_timeout: float) -> dict:
-    """``record`` kept in the store, its number in ``record``."""
     record["record"] = store.transaction(path, lambda tx: tx.put_record("evaluation", record), timeout=lock_timeout)
     return record
 
 
 def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 20,
                     lock_timeout: float = 30.0) -> list[dict]:
-    """Fig. 5's conditions on several stores (one seed each) at once: all their runs step together as one batch.
-
-    Each store gets the record :func:`evaluate` with ``conditions='paper'`` would give it, number for number.
-    """
+    """Fig. 5's conditions on several stores (one seed each) as one batch; each store gets :func:`evaluate`'s record."""
     with store.snapshots(paths) as snaps:
         loaded = same_domain(snaps)
         jobs = [paper_job(snap, points, seed) for snap, seed, (_, points) in zip(snaps, seeds, loaded)]
@@ -191,8 +177,7 @@ def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 
 
 
 def paper_job(snap: store.Snapshot, points: dict, seed: int) -> EvaluationJob:
-    """Fig. 5's conditions on a store (its snapshot, and ``points`` read from it), as `dwl evaluate --conditions
-    paper` runs them."""
+    """Fig. 5's conditions on a store (``points`` read from ``snap``), as `dwl evaluate --conditions paper` runs them."""
     with_data = [n for n, (o, _) in points.items() if len(o)]
     if not with_data:
         raise InputError(f"{snap.path}: the store has no data points to evaluate. Run `dwl demonstrate` first.")

@@ -1,8 +1,4 @@
-"""`dwl export`: a store's sources cut into episodes and written in a registered format.
-
-The formats (robomimic, Minari, ...) are :data:`dwl_cli.formats.REGISTRY`'s; this module
-asks the registry and names no format.
-"""
+"""`dwl export`: a store's sources cut into episodes and written in a format of :data:`dwl_cli.formats.REGISTRY`."""
 
 from __future__ import annotations
 
@@ -22,13 +18,11 @@ import dwl_cli.formats as formats
 from dwl_cli.formats import ExportData, ExportEpisode
 from dwl_cli.formats.common import RUNNING, UNKNOWN
 
-FORMATS: tuple[str, ...] = formats.FORMATS
-"""``--format``: the export formats the format registry knows."""
+FORMATS: tuple[str, ...] = formats.FORMATS  # --format
 
 
 @dataclass(frozen=True)
 class ExportRow:
-    """One line of `dwl export` output: what was written of one source."""
 
     format: str
     out: str
@@ -52,7 +46,6 @@ class _Stretch(NamedTuple):
 
 def _stretches(sources: tuple[store.SourceInfo, ...],
                origins: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, list[_Stretch]]:
-    """``{source: its stretches}`` (:func:`dwl_cli.formats.stretches`), sources in store order."""
     out = {}
     for src in sources:
         run_of, step_of = origins[src.name]
@@ -68,8 +61,7 @@ def _stretches(sources: tuple[store.SourceInfo, ...],
 
 
 def export_data(path: Path) -> ExportData:
-    """The store at ``path`` cut into episodes (see :mod:`dwl_cli.formats.common`), sources in store order;
-    its summary, points, their origins and the runs they come from read from one snapshot (one version)."""
+    """The store at ``path`` (one snapshot) cut into episodes (:mod:`dwl_cli.formats.common`), sources in store order."""
     with store.snapshot(path) as snap:
         summary, points, origins = snap.summary(), snap.all_points(), snap.point_origins()
         stretches = _stretches(summary.sources, origins)

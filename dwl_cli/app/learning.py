@@ -1,8 +1,4 @@
-"""How a store's weights were last set (its last practice run or a saved relearning), from the store alone.
-
-Apart from :mod:`dwl_cli.app.common` so that `dwl info` reads it without importing the experiments,
-the policy and the simulator (start-up time); :mod:`dwl_cli.app.common` re-exports it.
-"""
+"""How a store's weights were last set; apart from :mod:`dwl_cli.app.common` for `dwl info`'s start-up time."""
 
 from __future__ import annotations
 
@@ -10,9 +6,8 @@ from dwl_cli import store
 
 
 def last_learning(snap: store.Snapshot) -> dict | None:
-    """How the store's weights were last set: by its last practice run (rule, eta, select, gamma from the
-    run's record) or by a later `relearn-weights --save`; None if neither happened.  ``from`` says which.
-    The runs and the relearn records are read from one snapshot of the store."""
+    """Rule, eta, select and gamma of the store's last practice run or later saved relearning (``from`` says
+    which); None if neither happened."""
     best = None
     practised = [r for r in snap.summary().runs if r.kind == "practice"]
     if practised:

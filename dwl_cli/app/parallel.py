@@ -1,25 +1,11 @@
-"""Spread independent chunks of work over local processes or a Dask cluster (DESIGN §7).
+"""Spread independent chunks of work over local processes or a Dask cluster (docs/design.md).
 
-:func:`run_chunks` is the one way every command parallelises: it splits the
-items (run indices, repeat indices or seeds) into contiguous chunks, calls
-``fn(*args, chunk)`` once per chunk and returns the results in chunk order.
-
-* ``workers=1`` and no scheduler: one chunk, run in this process (no pickling).
-* ``workers=N``: up to N chunks over a :class:`~concurrent.futures.ProcessPoolExecutor`
-  of fresh (``spawn``) processes, so nothing of the parent's threads or open
-  files is inherited.
-* ``scheduler=ADDRESS``: the chunks go to a running Dask distributed scheduler
-  (the ``dask`` extra: ``pip install '.[dask]'`` from a clone), as many as the cluster has threads (or
-  ``workers``, whichever is larger).  The cluster's workers must be able to
-  import ``dwl_cli`` and, for ``reproduce``, to reach the output directory.
-
-A run draws its numbers from (seed, namespace, run index) only, so the merged
-result is bit-identical to the serial one whatever the executor or chunking.
-``fn`` must be a top-level (picklable) function.
-
-Given a ``progress`` callback (:mod:`dwl_cli.core.progress`), :func:`run_chunks` reports in units of the
-items' weights (one each by default): the chunk running in this process as it reports itself (``fn`` is
-then called with ``progress=``), a chunk running elsewhere whole when it has finished.
+:func:`run_chunks` splits the items (run indices, repeats or seeds) into contiguous chunks, calls
+``fn(*args, chunk)`` once per chunk (``fn``: a top-level, picklable function) and returns the results in
+chunk order: in this process (``workers=1``), over fresh ``spawn`` processes (``workers=N``) or on a Dask
+``scheduler`` (the ``dask`` extra).  A run's numbers depend on (seed, namespace, run index) only, so the
+result is the serial one whatever the chunking.  ``progress`` is reported in units of the items' weights:
+the chunk running here as it goes (``fn(..., progress=)``), a chunk elsewhere when it has finished.
 """
 
 from __future__ import annotations
@@ -52,8 +38,7 @@ def check_workers(workers: int) -> int:
 
 
 def split(items: Sequence[T], parts: int, weights: Sequence[float] | None = None) -> list[list[T]]:
-    """``items`` as at most ``parts`` contiguous, non-empty chunks of near-equal size (or, given ``weights``, one
-    per item, of near-equal total weight), in order."""
+    """``items`` as at most ``parts`` contiguous, non-empty chunks of near-equal size (or total ``weights``)."""
     items = list(items)
     parts = max(1, min(parts, len(items)))
     if weights is not None:
@@ -79,11 +64,8 @@ def split(items: Sequence[T], parts: int, weights: Sequence[float] | None = None
 def run_chunks(fn: Callable[..., Any], items: Sequence[Any], workers: int = 1, scheduler: str | None = None,
                args: tuple = (), helpers: Helpers | None = None, weights: Sequence[float] | None = None,
                progress: Progress | None = None) -> list[Any]:
-    """``[fn(*args, chunk) for chunk in chunks]``, the chunks of ``items`` (contiguous; of near-equal total
-    ``weights`` if given, one per item) run on the chosen executor.
-
-    With ``helpers`` (processes started ahead, :class:`Helpers`) instead of ``workers``: one chunk here and one
-    on each helper if :meth:`Helpers.pays`, else all of it here.  ``progress``: see the module's docstring."""
+    """``[fn(*args, chunk) for chunk in split(items, ...)]`` on the chosen executor (module docstring); with
+    ``helpers`` instead of ``workers``, one chunk here and one on each helper if :meth:`Helpers.pays`."""
     check_workers(workers)
     items = list(items)
     if not items:
@@ -105,13 +87,11 @@ def run_chunks(fn: Callable[..., Any], items: Sequence[Any], workers: int = 1, s
 
 
 def _here(fn: Callable[..., Any], args: tuple, chunk: list, progress: Progress | None) -> Any:
-    """``fn(*args, chunk)`` in this process, reporting to ``progress`` if there is one."""
     return fn(*args, chunk) if progress is None else fn(*args, chunk, progress=progress)
 
 
 class _Tally:
-    """The progress of chunks of work, in units of their items' weights: a chunk that runs elsewhere counts when
-    its future is done (:meth:`report`, called while waiting), the chunk that runs here as it reports (:meth:`here`)."""
+    """The progress of chunks of work, in units of their items' weights."""
 
     def __init__(self, chunks: list[list], weights: Sequence[float] | None, progress: Progress | None):
         ends = list(itertools.accumulate(len(c) for c in chunks))  # the chunks are contiguous (split)
@@ -123,12 +103,10 @@ class _Tally:
         self._mine = 0.0  # units done by the chunk running here
 
     def watch(self, futures: list, first: int = 0) -> list:
-        """Count ``futures`` (of chunks ``first``, ``first + 1``, ...) when they are done; returns them."""
         self._futures = [(first + k, f) for k, f in enumerate(futures)]
         return futures
 
     def here(self, k: int) -> Progress | None:
-        """The progress callback for chunk ``k`` running in this process."""
         if self._progress is None:
             return None
 
@@ -148,30 +126,25 @@ def _died(workers: int) -> WorkError:
                      "nothing was written. Retry with fewer --workers.")
 
 
-SPARE = 0.5
-"""How much of one core other programs may have used, on average, for this process and its helpers to have a
-core each: processes that take turns on a core do the work of one, and a split's own cost is a loss."""
+SPARE = 0.5  # of one core, that other programs may use with this process and its helpers still having a core each
 
 
 class CpuMeter:
-    """How much CPU the machine's other programs have used since the meter was made, in cores: the machine's
-    busy time (``/proc/stat``; Linux) less this process's and its helpers' own, over the time passed."""
+    """The cores the machine's other programs have used since the meter was made (``/proc/stat``; Linux)."""
 
     def __init__(self, sample: Callable[[], tuple[float | None, float, float]] | None = None) -> None:
         self._sample = sample or _sample  # (machine busy s, this process's CPU s, a clock's s)
         self._start = self._sample()
 
     def others(self, helpers_cpu: float = 0.0) -> float | None:
-        """Cores used by other programs on average since the meter was made (``helpers_cpu``: the CPU seconds
-        of this process's helpers in that time); None where it cannot be measured."""
+        """Cores used by other programs (``helpers_cpu``: the helpers' CPU seconds); None where unmeasurable."""
         busy, own, t = self._sample()
         if busy is None or self._start[0] is None or t <= self._start[2]:
             return None
         return max(0.0, (busy - self._start[0]) - (own - self._start[1]) - helpers_cpu) / (t - self._start[2])
 
     def spare(self, processes: int, helpers_cpu: float = 0.0) -> bool:
-        """Whether the machine has had a core for each of ``processes`` (other programs' use at most
-        cores - processes + :data:`SPARE`); True where it cannot tell."""
+        """Whether the machine has had a core for each of ``processes``; True where it cannot tell."""
         others = self.others(helpers_cpu)
         return others is None or others <= (os.cpu_count() or 1) - processes + SPARE
 
@@ -181,7 +154,6 @@ def _sample() -> tuple[float | None, float, float]:
 
 
 def _busy_seconds() -> float | None:
-    """The machine's busy CPU time so far, in seconds over all cores (``/proc/stat``); None without it."""
     try:
         with open("/proc/stat", "rb") as f:
             fields = f.readline().split()
@@ -194,11 +166,8 @@ def _busy_seconds() -> float | None:
 
 
 class Helpers:
-    """``count`` local worker processes (``spawn``) started ahead of the work they will share: each imports dwl
-    and runs ``warm`` (e.g. a tiny run that loads the compiled loops) while this process goes on with its own
-    work, so that their start-up (about 1 s each) is not waited for.  :func:`run_chunks` with ``helpers`` runs
-    one chunk in this process and one on each helper when that pays (:meth:`pays`).  A context manager:
-    leaving it stops the processes."""
+    """``count`` local worker processes (``spawn``) started ahead of the work they will share, each running
+    ``warm`` meanwhile; a context manager (leaving it stops them)."""
 
     def __init__(self, count: int, warm: tuple[Callable[..., Any], tuple] | None = None):
         self.count = count
@@ -215,18 +184,15 @@ class Helpers:
         self.close()
 
     def ready(self) -> bool:
-        """Whether every helper has started and warmed up (a failed warm-up counts as not ready)."""
         return all(f.done() and not f.cancelled() and f.exception() is None for f in self._warm)
 
     def pays(self) -> bool:
-        """Whether sharing work now pays: every helper is ready (waiting for a start-up would not pay), and the
-        machine has had a core for each process since they started (:meth:`CpuMeter.spare`)."""
+        """Whether sharing work now pays: every helper is ready and the machine has had a core for each process."""
         return self.ready() and self._meter.spare(self.count + 1, sum(f.result() for f in self._warm))
 
     def run(self, fn: Callable[..., Any], items: list, args: tuple = (),
             weights: Sequence[float] | None = None, progress: Progress | None = None) -> list[Any]:
-        """``fn(*args, chunk)`` of ``count + 1`` chunks of ``items`` (:func:`split`): the first here, the others on
-        the helpers.  ``progress``: see the module's docstring."""
+        """``fn(*args, chunk)`` of ``count + 1`` chunks of ``items``: the first here, the others on the helpers."""
         chunks = split(items, self.count + 1, weights)
         tally = _Tally(chunks, weights, progress)
         try:
@@ -249,27 +215,22 @@ def _nothing() -> None:
 
 
 def _warm(fn: Callable[..., Any], args: tuple) -> float:
-    """A helper's warm-up: ``fn(*args)``; returns the helper's CPU seconds so far (its start-up)."""
     fn(*args)
     return time.process_time()
 
 
 def _stop(futures: list) -> None:
-    """Cancel the futures not started and tell the workers to stop (a cooperative Ctrl-C: between two steps)."""
     for f in futures:
         f.cancel()
     for child in multiprocessing.active_children():
         os.kill(child.pid, signal.SIGINT)
 
 
-ORPHAN_POLL = 1.0
-"""Seconds between a worker's looks at whether its parent is still there."""
+ORPHAN_POLL = 1.0  # seconds between a worker's looks at whether its parent is still there
 
 
 def _worker_start() -> None:
-    """Worker start-up: one BLAS/OpenMP thread per process (processes, not threads, are the parallelism),
-    a cooperative Ctrl-C (:mod:`dwl_cli.cancel`), which stops the worker's runs between two steps, and a
-    watch on its parent (:func:`_exit_with_parent`)."""
+    """Worker start-up: one BLAS/OpenMP thread, a cooperative Ctrl-C (:mod:`dwl_cli.cancel`), a watch on its parent."""
     for name in _THREAD_VARS:
         os.environ.setdefault(name, "1")
     cancel.install()
@@ -279,19 +240,15 @@ def _worker_start() -> None:
 
 
 def _exit_with_parent(parent: int) -> None:
-    """End this worker once its parent has gone (killed, say, with SIGTERM or SIGKILL, which leave a pool's
-    processes behind, blocked on a result pipe nobody reads): nobody waits for its results any more.  What it
-    was writing is a transaction not yet committed, which a killed process leaves as it was
-    (:func:`dwl_cli.store.transaction`)."""
+    """End this worker once its parent has gone (a killed parent leaves a pool's processes behind); what it was
+    writing is a transaction not yet committed."""
     while os.getppid() == parent:
         time.sleep(ORPHAN_POLL)
     os._exit(1)
 
 
 def _results(futures: list, tally: _Tally | None = None) -> list[Any]:
-    """The local workers' results in order (each reported to ``tally`` as it is done).  A Ctrl-C while waiting
-    is passed on to the workers, which stop between two steps (a store they are committing is committed
-    first); then it is raised here."""
+    """The local workers' results in order; a Ctrl-C while waiting is passed on to the workers, then raised."""
     try:
         while wait(futures, timeout=_POLL, return_when=FIRST_EXCEPTION).not_done:
             cancel.check()
@@ -311,7 +268,7 @@ def _call(fn: Callable[..., Any], args: tuple, chunk: list) -> Any:
 
 
 def check_scheduler(address: str) -> str:
-    """Refuse a scheduler address that is not ``[scheme://]host:port``, or dask not being installed."""
+    """Refuse a scheduler address that is not ``[scheme://]host:port``, or Dask not installed."""
     try:
         from distributed.comm import (  # lazy: optional, and slow at start-up time
             parse_address,

@@ -35,9 +35,8 @@ def _json(obj) -> str:
 
 
 def summarize(settings: dict, results: list[dict]) -> dict:
-    """summary.json's content: the settings, the seeds, each seed's results, the claims across seeds
-    (the paper scenario) and, per rule and scenario, the rules' scores (and with ``--methods`` the weighting
-    methods': :mod:`dwl_cli.app.scenario_report`)."""
+    """summary.json's content: the settings, the seeds, each seed's results, the claims across seeds and the
+    rules' (and methods') scores per scenario."""
     paper = all("claims" in r for r in results)
     rules, scenarios = scenario_summary(results, settings.get("rules", ()))
     methods = method_summary(results, settings.get("methods") or ())

@@ -1,10 +1,5 @@
-"""What the two full-screen sessions share: the smallest terminal, the track drawn on a canvas, the styles.
-
-The keyboard teacher (:mod:`dwl_cli.app.drive`) and the interactive advice (:mod:`dwl_cli.app.advice_screen`)
-lay out frames of :mod:`dwl_cli.ui.screen` lines for any terminal of at least :data:`MIN_COLS` x
-:data:`MIN_ROWS`; a larger one gives the track more room.  A window made smaller than that during a
-session shows :func:`too_small` until it is enlarged.
-"""
+"""What the full-screen sessions (:mod:`dwl_cli.app.drive`, :mod:`dwl_cli.app.advice_screen`) share: the
+smallest terminal, the track drawn on a canvas, the styles."""
 
 from __future__ import annotations
 
@@ -15,8 +10,7 @@ from dwl_cli.errors import InputError
 from dwl_cli.ui.screen import Canvas, Line, Style, View, frame, line
 from dwl_cli.ui.terminal import Screen, Terminal, require_terminal
 
-MIN_COLS, MIN_ROWS = 80, 24
-"""The smallest terminal the screens are laid out for (they grow with a larger one)."""
+MIN_COLS, MIN_ROWS = 80, 24  # the smallest terminal the screens are laid out for
 
 BORDER = Style(fg="#d0d0d0")
 FINISH = Style(fg="#ffffff", bold=True)
@@ -27,15 +21,14 @@ GOOD, BAD, ASK = Style(fg="#5faf5f", bold=True), Style(fg="#d75f5f", bold=True),
 
 
 def check_size(cols: int, rows: int, what: str) -> None:
-    """Refuse a terminal smaller than :data:`MIN_COLS` x :data:`MIN_ROWS` (before a session starts)."""
     if cols < MIN_COLS or rows < MIN_ROWS:
         raise InputError(f"{what}: the terminal is {cols}x{rows}; the screen needs at least {MIN_COLS}x{MIN_ROWS}. "
                          "Enlarge the window and run again.")
 
 
 def terminal_for(what: str, instead: str) -> Terminal:
-    """The terminal of standard input for a session of ``what`` (its option), refused without one (saying
-    what scripts do ``instead``) or when it is smaller than the screens need; enter it with ``with``."""
+    """The terminal of standard input for a session of ``what`` (its option); refused without one (saying what
+    scripts do ``instead``) or when too small."""
     require_terminal(what, instead)
     term = Terminal()
     check_size(*term.size(), what)
@@ -43,7 +36,6 @@ def terminal_for(what: str, instead: str) -> Terminal:
 
 
 def too_small(cols: int, rows: int) -> list[Line]:
-    """The frame shown while a window is smaller than the screens need (the session waits)."""
     msg = [line((f"window {cols}x{rows}: enlarge it to {MIN_COLS}x{MIN_ROWS}", ASK)), line(("q quits", HELP))]
     return frame(msg, cols, rows)
 
@@ -58,10 +50,7 @@ def fits(screen: Screen) -> tuple[int, int] | None:
 
 
 class TrackDrawing:
-    """A track drawn on a canvas (the last size asked for kept): its borders, start and finish lines.
-
-    ``extra`` (n, 2) m: points that must be in view too (a run's path, which may leave the track).
-    """
+    """A track's borders, start and finish on a canvas; ``extra`` (n, 2) m: points to keep in view too."""
 
     def __init__(self, track: Track, extra: np.ndarray | None = None) -> None:
         self.track = track

@@ -46,7 +46,7 @@ class Condition:
 
 
 def paper_conditions(names: Sequence[str]) -> list[Condition]:
-    """Fig. 5's conditions: each source alone, all with equal weights, all with learned weights."""
+    """Fig. 5's conditions: each source alone, all equal, all learned."""
     out = [Condition(n, (n,), "equal") for n in names]
     return out + [Condition("all-equal", tuple(names), "equal"), Condition("all-learned", tuple(names), "learned")]
 
@@ -58,7 +58,6 @@ def summary_stats(x: Sequence[float]) -> dict[str, float]:
 
 
 def check_sources(points: Points, sources: Sequence[str]) -> None:
-    """Refuse an unknown source or one without data: a :class:`BadValue` about the ``sources``."""
     for s in sources:
         if s not in points:
             raise BadValue("sources", f"no source '{s}' in the store (it has {', '.join(points) or 'none'}).")
@@ -84,10 +83,7 @@ class EvaluationJob:
 
 def evaluate(job: EvaluationJob, track: Track, robot: RobotConfig, *, run_indices: Sequence[int],
              progress: Progress | None = None) -> list[dict]:
-    """Execute every condition of ``job`` once per run index; per condition its runs and statistics.
-
-    The conditions step together as one batch; a source a condition may not use has log w = -inf there.
-    """
+    """Execute every condition of ``job`` once per run index, as one batch; per condition its runs and statistics."""
     return evaluate_many([job], track, robot, run_indices=run_indices, progress=progress)[0]
 
 
@@ -153,10 +149,8 @@ class RelearnJob:
 
 def relearn(job: RelearnJob, track: Track, robot: RobotConfig, *, runs: int, update: Update = Update(),
             progress: Progress | None = None) -> dict:
-    """Relearn the weights from equal ones over ``runs`` executions, once per repeat of ``job``.
-
-    Returns the sources, each repeat's final normalized weights and rewards, and :func:`relearn_stats`.
-    """
+    """Relearn the weights from equal ones over ``runs`` executions, once per repeat of ``job``: the sources,
+    each repeat's final normalized weights and rewards, and :func:`relearn_stats`."""
     return relearn_many([job], track, robot, runs=runs, update=update, progress=progress)[0]
 
 
@@ -210,7 +204,6 @@ def normalized_rows(lw: np.ndarray) -> np.ndarray:
 
 
 def relearn_stats(record: dict) -> dict:
-    """Mean, variance and ranking agreement of the final weights over the repeats."""
     w = np.asarray(record["final_weights"], dtype=float)
     names = record["sources"]
     ranks = [tuple(names[i] for i in np.argsort(-row, kind="stable")) for row in w]
