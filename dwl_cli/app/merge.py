@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from dwl_cli import store
-from dwl_cli.app.common import last_run_id
+from dwl_cli.app.common import last_run_id, settings_of
 from dwl_cli.app.report import _json, report, summarize
 from dwl_cli.app.settings import MergeSettings
 from dwl_cli.experiments.evaluation import merge_evaluations, merge_relearn
