@@ -222,13 +222,11 @@ def drive_session(screen: Screen, view: DriveScreen, track: Track, robot: RobotC
                 return None
 
 
-def drive(track: Track, robot: RobotConfig, seed: int, run_index: int, speed_step: float, turn_step: float,
-          pace: float, title: str, source: str = "T") -> tuple[Demonstration, TeleopLog] | None:
-    """:func:`drive_session` on the terminal of standard input (refused without one, or a small one)."""
+def drive(view: DriveScreen, seed: int, run_index: int, pace: float) -> tuple[Demonstration, TeleopLog] | None:
+    """:func:`drive_session` of ``view`` on the terminal of standard input (refused without one, or a small one)."""
     term = terminal_for("--teacher keyboard", "Scripts replay a teleop key log instead: dwl demonstrate --teacher-file PATH.")
-    view = DriveScreen(track, robot, speed_step, turn_step, title, source)
     with term:
-        return drive_session(term, view, track, robot, seed, run_index, pace)
+        return drive_session(term, view, view.track, view.robot, seed, run_index, pace)
 
 
 def default_log(store_path: Path, run_id: int) -> Path:

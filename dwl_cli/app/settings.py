@@ -186,3 +186,29 @@ class CheckSettings:
     """`dwl check`: verify a store (``repair``: remove what killed writers left)."""
 
     repair: bool = False
+
+
+@dataclass(frozen=True)
+class DemonstrateSettings:
+    """`dwl demonstrate`: demonstrations of ``teacher`` as source ``source``, the store created when absent.
+
+    ``robot`` and ``bandwidth`` ("auto" or h; a float also does) apply to a new store only; ``pace``,
+    ``log``, ``speed_step`` and ``turn_step`` to the keyboard teacher; ``source_keys`` to a robomimic file.
+    """
+
+    source: str = "T"
+    teacher: str = "scripted"
+    profile: str = "novice"
+    teacher_file: Path | None = None
+    runs: int = 1
+    track: str | None = None
+    seed: int = 0
+    robot: str | None = None
+    bandwidth: str | None = None
+    retry_failed: int = 0
+    pace: float | None = None
+    log: Path | None = None
+    speed_step: float | None = None
+    turn_step: float | None = None
+    source_keys: str | None = None
+    lock_timeout: float = 30.0

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Optional
 
 import typer
 
+from dwl_cli.app.settings import DemonstrateSettings
 from dwl_cli.cli.common import (
     JsonOpt,
     LockOpt,
@@ -16,54 +16,52 @@ from dwl_cli.cli.common import (
     StoreOpt,
     choice,
     emit_rows,
+    option,
+    takes,
 )
 
 
 def _teachers() -> tuple[str, ...]:
-    from dwl_cli.app.demonstrate import TEACHERS  # lazy: start-up time
+    from dwl_cli.app.teachers import CHOICES  # lazy: start-up time
 
-    return TEACHERS
+    return CHOICES
 
 
-def command(
-    store: Path = StoreOpt,
-    source: str = typer.Option("T", "--source", help="Source tag of the demonstration data."),
-    teacher: str = choice("scripted", "--teacher", names=_teachers,
-                          help="scripted; keyboard (you drive, live in this terminal: arrow keys, space stops, q aborts); "
-                               "or file (with --teacher-file)."),
-    profile: str = typer.Option("novice", "--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file (with --teacher keyboard: its press steps)."),
-    teacher_file: Optional[Path] = typer.Option(None, "--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV), a robomimic HDF5 file or a Minari dataset directory to import."),
-    runs: int = typer.Option(1, "--runs", min=1, help="Number of demonstration runs."),
-    track: Optional[str] = typer.Option(None, "--track", help="Track: a name in tracks/ or a path (default: the store's, or paper)."),
-    seed: int = SeedOpt,
-    robot: Optional[str] = typer.Option(None, "--robot", help="Robot settings TOML, when the store is created."),
-    bandwidth: Optional[str] = typer.Option(None, "--bandwidth", metavar="auto|H", help="Kernel bandwidth h when the store is created: auto (default: cross-validation on the data recorded) or a number."),
-    retry_failed: int = typer.Option(0, "--retry-failed", min=0, help="Redo up to this many runs that fail (kept as discarded runs, without data)."),
-    pace: Optional[float] = typer.Option(None, "--pace", show_default=False, help="--teacher keyboard: simulated seconds per second (default 1: real time, 30 steps a second; 0.5 for slower hands; up to 1000)."),
-    log: Optional[Path] = typer.Option(None, "--log", help="--teacher keyboard: where the key log (a teleop JSONL file for --teacher-file) is written (default: <store>-run<ID>.teleop.jsonl beside the store)."),
-    speed_step: Optional[float] = typer.Option(None, "--speed-step", show_default=False, help="--teacher keyboard: m/s per up/down press (default: the profile's)."),
-    turn_step: Optional[float] = typer.Option(None, "--turn-step", show_default=False, help="--teacher keyboard: rad/s per left/right press (default: the profile's)."),
-    source_keys: Optional[str] = typer.Option(None, "--source-keys", metavar="K1,K2", help="robomimic file: the filter keys that are sources (default: all but train, valid and <key>_train/<key>_valid)."),
-    lock_timeout: float = LockOpt,
-    as_json: bool = JsonOpt,
-    quiet: bool = QuietOpt,
-) -> None:
+OPTIONS = {
+    "source": option("--source", help="Source tag of the demonstration data."),
+    "teacher": choice(None, "--teacher", names=_teachers,
+                      help="scripted; keyboard (you drive, live in this terminal: arrow keys, space stops, q aborts); "
+                           "or file (with --teacher-file)."),
+    "profile": option("--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file (with --teacher keyboard: its press steps)."),
+    "teacher_file": option("--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV), a robomimic HDF5 file or a Minari dataset directory to import."),
+    "runs": option("--runs", min=1, help="Number of demonstration runs."),
+    "track": option("--track", help="Track: a name in tracks/ or a path (default: the store's, or paper)."),
+    "seed": SeedOpt,
+    "robot": option("--robot", help="Robot settings TOML, when the store is created."),
+    "bandwidth": option("--bandwidth", metavar="auto|H", help="Kernel bandwidth h when the store is created: auto (default: cross-validation on the data recorded) or a number."),
+    "retry_failed": option("--retry-failed", min=0, help="Redo up to this many runs that fail (kept as discarded runs, without data)."),
+    "pace": option("--pace", show_default=False, help="--teacher keyboard: simulated seconds per second (default 1: real time, 30 steps a second; 0.5 for slower hands; up to 1000)."),
+    "log": option("--log", help="--teacher keyboard: where the key log (a teleop JSONL file for --teacher-file) is written (default: <store>-run<ID>.teleop.jsonl beside the store)."),
+    "speed_step": option("--speed-step", show_default=False, help="--teacher keyboard: m/s per up/down press (default: the profile's)."),
+    "turn_step": option("--turn-step", show_default=False, help="--teacher keyboard: rad/s per left/right press (default: the profile's)."),
+    "source_keys": option("--source-keys", metavar="K1,K2", help="robomimic file: the filter keys that are sources (default: all but train, valid and <key>_train/<key>_valid)."),
+    "lock_timeout": LockOpt,
+}
+
+
+@takes(DemonstrateSettings, OPTIONS, store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
+def command(settings: DemonstrateSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Record teacher demonstrations into the store (created when absent)."""
     from dwl_cli.app.demonstrate import demonstrate  # lazy: start-up time
     from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    live = teacher == "keyboard"
+    live = settings.teacher == "keyboard"
     with progress_bar("demonstrating", quiet or live, unit="runs") as bar:  # no bar over the live screen
-        rows = demonstrate(
-            store, source=source, teacher=teacher, profile=profile, teacher_file=teacher_file, runs=runs,
-            track=track, seed=seed, robot_file=robot, bandwidth=bandwidth, retry_failed=retry_failed,
-            source_keys=source_keys, lock_timeout=lock_timeout, progress=bar.progress, pace=pace, log=log,
-            speed_step=speed_step, turn_step=turn_step,
-        )
+        rows = demonstrate(store, settings, progress=bar.progress)
     if live and not quiet:
         from dwl_cli.app.drive import default_log  # lazy: start-up time
 
-        written = log if log is not None else default_log(store, rows[0].run)
+        written = settings.log if settings.log is not None else default_log(store, rows[0].run)
         typer.echo(f"key log -> {written}; `dwl demonstrate --teacher-file {written}` replays the run.", err=True)
     emit_rows(
         [dataclasses.asdict(r) for r in rows], as_json, f"demonstrations -> {store}",

@@ -1,0 +1,51 @@
+"""The teachers of `dwl demonstrate`, by name: the registry :data:`TEACHERS`.
+
+A teacher (:class:`~dwl_cli.app.teachers.base.Teacher`) turns a :class:`~dwl_cli.app.teachers.base.Lesson`
+into demonstration :class:`~dwl_cli.app.teachers.base.Runs` or imported
+:class:`~dwl_cli.app.teachers.base.Points`.  To add one, write a module here with one teacher object
+(``name``, ``named``: its ``--teacher``, or ``file`` for a ``--teacher-file`` it ``sniff``-s; ``only``:
+the settings fields only it takes; ``check``, ``teach`` and for a file ``recorded``) and add it to the
+import and the tuple below.  The file teachers are asked in the tuple's order, the first that sniffs
+the file reads it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from dwl_cli.app.settings import DemonstrateSettings
+from dwl_cli.app.teachers import keyboard, minari, pairs, robomimic, scripted, teleop
+from dwl_cli.app.teachers.base import FILE, Lesson, Points, Runs, Teacher
+from dwl_cli.errors import InputError
+
+TEACHERS: dict[str, Teacher] = {t.name: t for t in (scripted.TEACHER, keyboard.TEACHER, robomimic.TEACHER,
+                                                    minari.TEACHER, pairs.TEACHER, teleop.TEACHER)}
+
+CHOICES: tuple[str, ...] = tuple(dict.fromkeys(t.named for t in TEACHERS.values()))
+"""``--teacher``'s values: scripted, keyboard, file."""
+
+__all__ = ["CHOICES", "FILE", "TEACHERS", "Lesson", "Points", "Runs", "Teacher", "check", "pick"]
+
+
+def check(s: DemonstrateSettings, path: Path) -> None:
+    """Refuse ``s.teacher`` unknown, another teacher's options, or what the teacher it names refuses."""
+    if s.teacher not in CHOICES:
+        raise InputError(f"--teacher: expected one of {', '.join(CHOICES)}, got '{s.teacher}'.")
+    for t in TEACHERS.values():
+        given = [f"--{o.replace('_', '-')}" for o in t.only if getattr(s, o) is not None]
+        if given and t.named != s.teacher:
+            raise InputError(f"{', '.join(given)}: only apply with --teacher {t.named}.")
+    for t in TEACHERS.values():
+        if t.named == s.teacher:
+            t.check(s, path)
+
+
+def pick(s: DemonstrateSettings) -> Teacher:
+    """The teacher of ``s``: the first file teacher that sniffs ``--teacher-file``, else the one ``--teacher`` names."""
+    if s.teacher_file is not None:
+        p = Path(s.teacher_file)
+        return next(t for t in TEACHERS.values() if t.sniff(p))
+    t = next((t for t in TEACHERS.values() if t.named == s.teacher != FILE), None)
+    if t is None:
+        raise InputError(f"--teacher {s.teacher} needs --teacher-file PATH.")
+    return t
