@@ -88,15 +88,9 @@ def demonstrate(path: Path, settings: DemonstrateSettings | None = None, /, *, p
                 **options: Any) -> list[DemoRow]:
     """Record demonstrations as source ``settings.source`` in the store at ``path`` (created when absent).
 
-    Parameters
-    ----------
-    settings : a :class:`DemonstrateSettings`, or its fields as keyword ``options`` (``profile="expert"``).
-    progress : called with (runs kept, runs) as the demonstration goes.
-
-    Run ``i`` of the store draws its noise from (``seed``, ``i``).  With ``retry_failed`` R, up to R runs
-    that fail are stored as discarded (without points) and replaced by a new run.  A new store takes h
-    from ``bandwidth``, or by cross-validation on the points recorded (:mod:`dwl_cli.core.bandwidth`),
-    and the track and robot a robomimic or Minari file records unless ``track`` / ``robot`` are given.
+    ``settings``: a :class:`DemonstrateSettings`, or its fields as keyword ``options``; ``progress(kept, runs)``.
+    Run ``i`` of the store draws its noise from (``seed``, ``i``); up to ``retry_failed`` failed runs are
+    stored as discarded and redone.  A new store's h is ``bandwidth`` or cross-validated on the points recorded.
     """
     s = settings_of(DemonstrateSettings, settings, options)
     teachers.check(s, path)
@@ -135,7 +129,8 @@ def demonstrate(path: Path, settings: DemonstrateSettings | None = None, /, *, p
 
 def _commit(path: Path, lesson: Lesson, taught: Runs | tuple[Points, ...], new: NewStore | None,
             progress: Progress | None) -> list[DemoRow]:
-    """The demonstrations recorded in one transaction (the store created as ``new`` if absent)."""
+    """The demonstrations recorded in one transaction (the store created as ``new`` if absent); every point
+    added is also in ``recorded``, for a new store's h."""
     def change(tx: store.Transaction) -> list[DemoRow]:
         recorded: dict[str, list[CVData]] = {}
         if new is not None and not tx.created and new.asked:
@@ -159,7 +154,6 @@ def _commit(path: Path, lesson: Lesson, taught: Runs | tuple[Points, ...], new: 
 
 def _record_runs(tx: store.Transaction, lesson: Lesson, taught: Runs, recorded: dict[str, list[CVData]],
                  progress: Progress | None) -> list[DemoRow]:
-    """Drive and store ``--runs`` runs; every point added is also appended to ``recorded``."""
     s, rows = lesson.settings, []
     _ensure_source(tx, s.source, "teacher", taught.description)
     next_index = tx.next_run_id()
@@ -193,7 +187,6 @@ def _record_runs(tx: store.Transaction, lesson: Lesson, taught: Runs, recorded: 
 
 def _import(tx: store.Transaction, taught: tuple[Points, ...], recorded: dict[str, list[CVData]],
             progress: Progress | None) -> list[DemoRow]:
-    """Add each source's points as they are; every point added is also appended to ``recorded``."""
     rows = []
     for p in taught:
         if p.refused is not None:

@@ -1,15 +1,8 @@
-"""The keyboard teacher (`dwl demonstrate --teacher keyboard`): a person drives the robot live in the terminal.
+"""The keyboard teacher's session (`dwl demonstrate --teacher keyboard`): a person drives live in the terminal.
 
-The arrow keys press the teleop log's keys (:data:`dwl_cli.core.teachers.KEYS`): up / down move the
-speed set-point by ``speed_step``, left / right the turn set-point by ``turn_step``; space is ``stop``
-(both set-points to 0); q aborts.  The simulation advances at ``pace`` times real time (30 steps a
-second at pace 1).  A key takes effect at the first step after it is read, and is logged with that
-step (:class:`~dwl_cli.core.teachers.LiveTeleop`), so the key log replayed by `dwl demonstrate
---teacher-file` is the same run, bit for bit, however the wall clock went.
-
-The screen (:class:`DriveScreen`) is pure: the track, the robot (an arrow for its heading), its three
-range rays as it sees them, its path so far, the set-points as gauges, and the outcome with the
-question "keep it?" at the end.  :func:`drive` runs it on a :class:`~dwl_cli.ui.terminal.Screen`.
+Arrow keys move the set-points (:data:`dwl_cli.core.teachers.KEYS`), space stops, q aborts; the simulation
+runs at ``pace`` x real time.  Each key is logged with the step it acted at, so the key log replays as
+the same run.  :class:`DriveScreen` draws the frames (pure); :func:`drive` runs it on the terminal.
 """
 
 from __future__ import annotations
@@ -64,11 +57,8 @@ def check_pace(pace: float) -> float:
 # ---------------------------------------------------------------- the drive's screen
 @dataclass
 class DriveScreen:
-    """The state the drive's frames show, and the frames (pure).
-
-    ``observe`` records the robot before each step; ``waiting`` is true until the first key starts the run;
-    ``finish`` records the episode at the end, after which the frame asks whether to keep the run.
-    """
+    """The drive's state and its frames (pure): ``observe`` before each step, ``finish`` at the end (the frame
+    then asks whether to keep the run); ``waiting`` until the first key."""
 
     track: Track
     robot: RobotConfig
@@ -130,7 +120,6 @@ class DriveScreen:
         return frame(lines, cols, rows)
 
     def _bottom(self) -> list[Line]:
-        """The keys and the state of the drive; at the end, the outcome and the question."""
         ep = self.episode
         if ep is not None:
             seconds = ep.steps * self.robot.dt
@@ -145,9 +134,7 @@ class DriveScreen:
 
 # ---------------------------------------------------------------- the session
 class Pacer:
-    """Step t's wall-clock deadline at ``pace`` (one step every dt / pace s); a session that falls behind
-    (a slow terminal, a suspended process, a window too small) starts counting again from now, never
-    racing to catch up."""
+    """Each step's wall-clock deadline, one every dt / pace s; a session that falls behind restarts from now."""
 
     def __init__(self, dt: float, pace: float, clock: Callable[[], float] = time.monotonic) -> None:
         self.period, self.clock = dt / pace, clock
@@ -167,9 +154,8 @@ class Pacer:
 
 def drive_session(screen: Screen, view: DriveScreen, track: Track, robot: RobotConfig, seed: int, run_index: int,
                   pace: float, clock: Callable[[], float] = time.monotonic) -> tuple[Demonstration, TeleopLog] | None:
-    """Drive run ``run_index`` live on ``screen``; the demonstration and its key log if the person keeps it,
-    None if not.  The run starts at the first drive key (it acts at step 0); ``q`` raises
-    :class:`~dwl_cli.errors.Aborted`."""
+    """Run ``run_index`` driven on ``screen`` from the first key: (demonstration, key log) if kept, else None;
+    ``q`` raises :class:`~dwl_cli.errors.Aborted`."""
     pacer = Pacer(robot.dt, pace, clock)
     frame_gap = 1.0 / 30  # at most 30 frames a second of the wall clock, whatever the pace
     last_draw = -math.inf
@@ -182,7 +168,7 @@ def drive_session(screen: Screen, view: DriveScreen, track: Track, robot: RobotC
                 pressed.append(KEYMAP[k])
 
     def fitting() -> tuple[int, int] | None:
-        """The window's size, or None after showing that it is too small (the run waits meanwhile)."""
+        """The window's size, or None (too small: said, and the run waits)."""
         if (size := fits(screen)) is None:
             pacer.rebase()
         return size
@@ -230,6 +216,6 @@ def drive(view: DriveScreen, seed: int, run_index: int, pace: float) -> tuple[De
 
 
 def default_log(store_path: Path, run_id: int) -> Path:
-    """Where the key log of run ``run_id`` goes without ``--log``: beside the store, ``<store>-run<ID>.teleop.jsonl``."""
+    """Run ``run_id``'s key log without ``--log``: ``<store>-run<ID>.teleop.jsonl`` beside the store."""
     p = Path(store_path)
     return p.with_name(f"{p.stem}-run{run_id}.teleop.jsonl")

@@ -1,23 +1,6 @@
-"""Teachers: the scripted teleoperating teacher and file-supplied demonstrations.
-
-The paper's teacher drives by keyboard: it can only press speed up/down and
-turn left/right, each press moving a set-point by a fixed step, and the
-recorded action is the current set-points.  :class:`ScriptedTeacher` does the
-same from the true state (lateral offset, heading error, curvature ahead,
-braking before tight turns), through the reaction delay, perception noise,
-press rate and press steps of a :class:`~dwl_cli.core.models.TeacherProfile`;
-it plans its turn rate within reach of the turns ahead (issue 13, see
-:meth:`ScriptedTeacher.desired`).
-
-File-supplied demonstrations:
-
-* a *teleop log* (JSON Lines): an optional header line
-  ``{"format": "dwl-teleop", "speed_step": 0.05, "turn_step": 0.05}`` and then
-  one line per step, ``{"keys": ["up", "left"]}``, replayed in the simulator
-  (:class:`ReplayTeleop`; :class:`LiveTeleop` writes one as a person drives);
-* *recorded pairs* (JSON Lines ``{"z": [5 numbers], "a": [2 numbers]}`` or CSV
-  with the header ``lr,cr,rr,ratio,flag,v_target,omega``), imported as they are.
-"""
+"""Keyboard teachers, as the paper's: a press moves a set-point (the recorded action) by a fixed step.
+:class:`ScriptedTeacher` presses as a :class:`~dwl_cli.core.models.TeacherProfile` does,
+:class:`ReplayTeleop` replays a teleop key log, :class:`LiveTeleop` records one as a person drives."""
 
 from __future__ import annotations
 
@@ -37,9 +20,8 @@ from dwl_cli.core.track import Location, Track, wrap_angle
 from dwl_cli.core.types import Episode
 
 KEYS = ("up", "down", "left", "right", "stop")
-"""The keys of a teleop log.  Each press of up / down moves the speed set-point by ``speed_step``, of
-left / right the turn set-point by ``turn_step``; ``stop`` sets both to 0 (the keyboard teacher's space
-bar).  A step's keys act in order, and the set-points are then clipped to the action bounds once."""
+"""A teleop log's keys: up / down move the speed set-point by ``speed_step``, left / right the turn set-point
+by ``turn_step``, stop sets both to 0; a step's keys act in order, then the set-points are clipped once."""
 _PRESS = {"up": (0, 1.0), "down": (0, -1.0), "left": (1, 1.0), "right": (1, -1.0)}
 _AHEAD = np.linspace(0.0, 1.0, 11)  # fractions of the braking horizon sampled for curvature
 _PREVIEW = np.linspace(0.0, 1.0, 21)[1:]  # fractions (1/20 .. 1) of one full turn-rate slew's time, sampled ahead
@@ -51,11 +33,7 @@ def press_interval(profile: TeacherProfile, robot: RobotConfig) -> int:
 
 
 def press_keys(setpoint: np.ndarray, want: np.ndarray, profile: TeacherProfile, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
-    """One round of key presses: each axis moves one press step toward ``want`` if the gap exceeds half a step.
-
-    setpoint, want: (b, 2) float64 (v_target, omega).  Returns the new set-points
-    (b, 2), clipped to the action bounds, and the presses (b, 2) in {-1, 0, 1}.
-    """
+    """One press per axis toward ``want`` (b, 2) past half a step: the set-points (b, 2), presses in {-1, 0, 1}."""
     step = np.array([profile.speed_step, profile.turn_step])
     gap = want - setpoint
     press = np.where(np.abs(gap) > 0.5 * step, np.sign(gap), 0.0)
@@ -64,11 +42,7 @@ def press_keys(setpoint: np.ndarray, want: np.ndarray, profile: TeacherProfile, 
 
 
 class ScriptedTeacher:
-    """A keyboard teleoperator for a batch of robots, each with its own generator.
-
-    ``rngs[b]`` drives robot ``b``'s perception noise.  ``keys[b]`` collects the
-    keys pressed at each of its steps ("" when none), the teleop log of the run.
-    """
+    """A batch of teleoperators: ``rngs[b]`` is robot b's perception noise, ``keys[b]`` its keys per step."""
 
     def __init__(self, profile: TeacherProfile, track: Track, robot: RobotConfig, rngs: Sequence[np.random.Generator]):
         self.p, self.track, self.robot, self.rngs = profile, track, robot, list(rngs)
@@ -80,14 +54,7 @@ class ScriptedTeacher:
         self.keys: list[list[str]] = [[] for _ in range(B)]
 
     def desired(self, progress: np.ndarray, lateral: np.ndarray, heading_err: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Desired (v_target, omega) of a perceived state; each input (b,) -> (b, 2).
-
-        The perceived state is ``reaction_delay`` old, so the teacher looks ahead from where the
-        robot is now, ``now`` = perceived progress + delay x speed, for its braking and its turn
-        feed-forward alike.  Its speed: the slowest of the curve speeds ahead, each raised by what
-        braking can shed before it.  Its turn rate: the feed-forward of :meth:`feed_forward` plus
-        the heading and lateral corrections.
-        """
+        """Desired (v_target, omega) (b, 2) of a perceived state (b,) each, looking ahead from progress + delay x v."""
         p, r, tr = self.p, self.robot, self.track
         v_top = p.speed_factor * r.v_max
         brake = 0.8 * r.accel
@@ -102,32 +69,8 @@ class ScriptedTeacher:
         return np.column_stack([v_des, np.clip(omega, -r.omega_max, r.omega_max)])
 
     def feed_forward(self, now: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The feed-forward turn rate (b,) at true progress ``now`` (b,) and speed ``v`` (b,), > 0.
-
-        The turn rate the track asks for at progress s is w_req(s) = curvature(s) x v.  The
-        teacher's set-point moves at most ``slew`` = turn_step / press interval (rad/s per
-        second), so a change of curvature cannot be met when the robot gets there; the teacher
-        plans its turn rate as it plans its speed.  Its wish, the turn rate ``lookahead`` seconds
-        ahead, is kept within reach of every upcoming requirement: for the point t seconds ahead,
-        |omega - w_req| <= 2 slew t, i.e. the set-point is at least half-way there when the robot
-        arrives.  The points are sampled every 1/20 of T = omega_max / slew up to T.  When the
-        bounds contradict each other (a reversal of the curvature closer than the slew allows)
-        it takes the middle of the tightest lower and upper bound: about zero one sample (T/20)
-        before a symmetric reversal.  Without a change of curvature within v T the wish is unchanged.
-
-        Issue 13, the defect this fixes: the novice (slew 0.08 x 6 = 0.48 rad/s^2, 0.3 s late)
-        steered into the curvature at perceived progress + 0.3 s x v, i.e. about where the robot
-        already was, so it began to reverse its turn only at the chicane's S-bend reversal, needed
-        2 s to swing from -0.48 to +0.48 rad/s and left the track just after it (it completed
-        0/10 chicane demonstrations of seeds 100-109); its braking had the same stale position.
-        The fix was chosen on seeds 0-9 of the paper track (novice: 9/10 -> 10/10 completed, mean
-        |lateral| 0.052 -> 0.014 m; expert's speed unchanged) and the diagnosis of one chicane
-        demonstration (seed 1), with the profiles unchanged.  The study's version also bounded
-        the turn rate at t = 0 (|omega - w_req(now)| <= 0), which pins the wish to w_req(now) and
-        leaves ``lookahead`` without effect; sampling from T/20 keeps it (on those seeds every
-        profile's mean |lateral| is smaller than with the study's version, and sloppy completes
-        8/10, not 7/10).
-        """
+        """The turn rate (b,) ``lookahead`` ahead of ``now``, within 2 slew t of each curvature x ``v`` t s ahead
+        (t = T/20 .. T, T = omega_max / slew); the bounds' middle where they contradict."""
         p, r, tr = self.p, self.robot, self.track
         slew = p.turn_step / (self.interval * r.dt)
         t = (r.omega_max / slew) * _PREVIEW  # (k,) seconds ahead
@@ -165,8 +108,7 @@ class ScriptedTeacher:
 
 
 class ReplayTeleop:
-    """Replays a teleop key log: each step's keys move the set-points (:data:`KEYS`); after the log ends
-    they are held."""
+    """Replays a teleop key log (:data:`KEYS`); after its end the set-points are held."""
 
     def __init__(self, keys: Sequence[Sequence[str]], speed_step: float, turn_step: float, robot: RobotConfig):
         self.keys, self.robot = keys, robot
@@ -186,21 +128,14 @@ class ReplayTeleop:
 
 
 class KeysAt(Protocol):
-    """Where a live drive's keys come from: called once before each step of one robot."""
+    """Step t's keys (of :data:`KEYS`) from z_t (5,), state (4,), progress (m), set-points (2,); may block."""
 
     def __call__(self, t: int, obs: np.ndarray, state: np.ndarray, progress: float, setpoint: np.ndarray) -> Sequence[str]:
-        """The keys (of :data:`KEYS`) that take effect at step ``t``, seen z_t (5,), true state (4,), progress
-        (m) and the set-points (2,) before the step; may block (a person's time) or raise (an abort)."""
         ...
 
 
 class LiveTeleop(ReplayTeleop):
-    """A teleop log written as it is driven (one robot): before step t, ``keys_at`` gives step t's keys,
-    appended to :attr:`keys`, and the step is driven exactly as :class:`ReplayTeleop` drives that log.
-
-    So the log replayed (:func:`replay_teleop`, the same run's noise) gives the same run, bit for bit,
-    whenever and however fast the keys came: each key is stamped with the step it took effect at.
-    """
+    """A teleop log written as one robot is driven by ``keys_at``; it replays as the same run, bit for bit."""
 
     def __init__(self, keys_at: KeysAt, speed_step: float, turn_step: float, robot: RobotConfig):
         super().__init__([], speed_step, turn_step, robot)
@@ -216,7 +151,7 @@ class LiveTeleop(ReplayTeleop):
 
 @dataclass(frozen=True)
 class Demonstration:
-    """One demonstration run: the episode, its generator index and its key log."""
+    """One demonstration run: its episode, run index and key log."""
 
     episode: Episode
     run_index: int
@@ -252,8 +187,7 @@ def replay_teleop(log: TeleopLog, track: Track, robot: RobotConfig, seed: int, r
 
 def drive_teleop(keys_at: KeysAt, speed_step: float, turn_step: float, track: Track, robot: RobotConfig, seed: int,
                  run_index: int) -> tuple[Demonstration, TeleopLog]:
-    """A live drive with run ``run_index``'s noise (:class:`LiveTeleop`): the demonstration and its key log,
-    one line per step, which :func:`replay_teleop` (same seed and run index) turns into the same run."""
+    """A live drive with run ``run_index``'s noise (:class:`LiveTeleop`): the demonstration and its key log."""
     noise, _ = run_generators(seed, run_index)
     driver = LiveTeleop(keys_at, speed_step, turn_step, robot)
     ep = simulate(track, robot, driver, [noise])[0]
@@ -262,7 +196,6 @@ def drive_teleop(keys_at: KeysAt, speed_step: float, turn_step: float, track: Tr
 
 
 def _flat_keys(keys: Sequence[Sequence[str]], steps: int) -> tuple[str, ...]:
-    """A run's stored key log, (steps,) strings: each step's keys joined by '+' ('' for none, and after the log)."""
     flat = tuple("+".join(k) for k in keys[:steps])
     return flat + ("",) * (steps - len(flat))
 

@@ -1,12 +1,8 @@
 """The teachers of `dwl demonstrate`, by name: the registry :data:`TEACHERS`.
 
-A teacher (:class:`~dwl_cli.app.teachers.base.Teacher`) turns a :class:`~dwl_cli.app.teachers.base.Lesson`
-into demonstration :class:`~dwl_cli.app.teachers.base.Runs` or imported
-:class:`~dwl_cli.app.teachers.base.Points`.  To add one, write a module here with one teacher object
-(``name``, ``named``: its ``--teacher``, or ``file`` for a ``--teacher-file`` it ``sniff``-s; ``only``:
-the settings fields only it takes; ``check``, ``teach`` and for a file ``recorded``) and add it to the
-import and the tuple below.  The file teachers are asked in the tuple's order, the first that sniffs
-the file reads it.
+To add one, write a module here with one :class:`~dwl_cli.app.teachers.base.Teacher` object, which turns a
+``Lesson`` into ``Runs`` or ``Points``, and add it to the import and the tuple below.  A ``--teacher-file``
+is read by the first teacher in the tuple that sniffs it.
 """
 
 from __future__ import annotations

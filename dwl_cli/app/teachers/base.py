@@ -60,26 +60,24 @@ class Points:
 
 
 class Teacher:
-    """A teacher: ``name`` (its registry key), ``named`` (the ``--teacher`` that picks it, :data:`FILE` for
-    a file teacher), ``only`` (the settings fields no other teacher takes) and the methods below."""
+    """A teacher: ``name`` (its key), ``named`` (the ``--teacher`` that picks it), ``only`` (the settings no
+    other teacher takes); ``check`` its settings before the store is read, ``sniff`` a ``--teacher-file``
+    (file teachers), ``recorded``: the track and robot the file records, ``teach``: runs or points."""
 
     name: ClassVar[str]
     named: ClassVar[str] = FILE
     only: ClassVar[tuple[str, ...]] = ()
 
     def check(self, settings: DemonstrateSettings, path: Path) -> None:
-        """Refuse its bad settings before the store ``path`` is read."""
+        return None
 
     def sniff(self, path: Path) -> bool:
-        """Whether it reads the ``--teacher-file`` ``path`` (the registry asks the file teachers in order)."""
         return False
 
     def recorded(self, path: Path, *, track: bool, robot: bool) -> tuple[TrackConfig | None, RobotConfig | None] | None:
-        """The track and robot the file records (for a new store), or None."""
         return None
 
     def teach(self, lesson: Lesson) -> Runs | tuple[Points, ...]:
-        """Its demonstrations: runs, or points per source."""
         raise NotImplementedError
 
 
