@@ -20,6 +20,8 @@ from dwl_cli.app.common import (
     parallel_options,
     shard_items,
 )
+from dwl_cli.app.demonstrate import demonstrate
+from dwl_cli.app.settings import DemonstrateSettings
 from dwl_cli.cli import COMMANDS, app
 from dwl_cli.errors import InputError
 from dwl_cli.files.shards import Shard
@@ -135,6 +137,18 @@ def test_demonstrate_appends_and_continues_numbering(demo_store: Path):
     assert json.loads(r.stdout)["run"] == 3
     s = store.read_summary(demo_store)
     assert [x.name for x in s.sources] == ["T", "S"]
+
+
+def test_demonstrate_takes_its_settings_or_their_fields(tmp_path: Path):
+    a = demonstrate(tmp_path / "a", DemonstrateSettings(profile="expert", seed=1, bandwidth="0.15"))
+    b = demonstrate(tmp_path / "b", profile="expert", seed=1, bandwidth=0.15)
+    assert a == b and a[0].driver == "scripted:expert"
+    assert store.read_summary(tmp_path / "b").policy.bandwidth == 0.15
+    with pytest.raises(TypeError):
+        demonstrate(tmp_path / "c", DemonstrateSettings(), runs=2)
+    with pytest.raises(TypeError):
+        demonstrate(tmp_path / "c", robot_file="robot.toml")
+    assert not (tmp_path / "c").exists()
 
 
 @pytest.mark.slow

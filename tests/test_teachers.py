@@ -1,15 +1,19 @@
-"""Teachers: the scripted teleoperator, its profiles, teleop logs and recorded pairs."""
+"""Teachers: the scripted teleoperator, its profiles, teleop logs, recorded pairs and the registry of `dwl demonstrate`."""
 
 from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import dwl_cli.formats as formats
+from dwl_cli.app.settings import DemonstrateSettings
+from dwl_cli.app.teachers import CHOICES, FILE, TEACHERS, pick
 from dwl_cli.core.models import Arc, PolicyConfig, RobotConfig, Straight, TrackConfig
 from dwl_cli.core.sim import run_generators, simulate
 from dwl_cli.core.teachers import (
@@ -26,6 +30,7 @@ from dwl_cli.errors import InputError
 from dwl_cli.files.loaders import load_profile, load_track, shipped_names
 from dwl_cli.files.teleop import load_pairs, load_teleop_log, teleop_log_text, write_teleop_log
 
+ROOT = Path(__file__).resolve().parents[1]
 ROBOT = RobotConfig()
 POLICY = PolicyConfig.for_robot(ROBOT, 0.15)
 PAPER = Track(load_track("paper"))
@@ -575,3 +580,31 @@ def test_teleop_header_with_an_unknown_field_is_refused(tmp_path):
                   header={"format": "dwl-teleop", "speed_step": 0.1, "turn_stpe": 0.1})
     with pytest.raises(InputError, match="turn_stpe"):
         load_teleop_log(p)
+
+
+# ---------------------------------------------------------------- the registry of `dwl demonstrate`
+def test_the_teacher_registry_gives_the_teacher_choices_and_a_teacher_per_format():
+    assert CHOICES == ("scripted", "keyboard", "file")
+    assert all(t.name == name for name, t in TEACHERS.items())
+    readers = [name for name, t in TEACHERS.items() if t.named == FILE]
+    assert [n for n in readers if n in formats.REGISTRY] == list(formats.FORMATS)  # in detect's order
+    assert readers[-1] == "teleop"  # sniffs every file: asked last
+
+
+@pytest.mark.parametrize("options,name", [
+    ({}, "scripted"),
+    ({"teacher": "keyboard"}, "keyboard"),
+    ({"teacher_file": "teachers/example-teleop.jsonl"}, "teleop"),
+    ({"teacher_file": "teachers/example-pairs.jsonl"}, "pairs"),
+    ({"teacher": "file", "teacher_file": "teachers/example-pairs.csv"}, "pairs"),
+    ({"teacher": "scripted", "teacher_file": "teachers/example-pairs.csv"}, "pairs"),  # a file is read as a file
+])
+def test_the_teacher_is_the_one_named_or_the_first_that_sniffs_the_file(options, name):
+    if "teacher_file" in options:
+        options = {**options, "teacher_file": ROOT / options["teacher_file"]}
+    assert pick(DemonstrateSettings(**options)).name == name
+
+
+def test_a_file_teacher_without_a_file_is_refused():
+    with pytest.raises(InputError, match=r"--teacher file needs --teacher-file PATH\."):
+        pick(DemonstrateSettings(teacher="file"))
