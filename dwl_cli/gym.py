@@ -182,33 +182,17 @@ def _dwl_generators(seed: Any, options: dict, n: int) -> list[np.random.Generato
 
 
 class RacetrackEnv(gymnasium.Env):
-    """One robot on a dwl track, moved by dwl's own simulator (:func:`dwl_cli.core.sim.step`).
+    """One robot on a dwl track, moved by dwl's own simulator (:func:`dwl_cli.core.sim.step`; docs/design.md).
 
-    ## Description
-    A unicycle robot drives an open track, sensing its borders with three range finders (docs/design.md,
-    "The model, in short").
+    Action ``Box((2,))``: (v_target in [0, v_max] m/s, omega in [-omega_max, omega_max] rad/s), clipped; a wrong
+    size or a non-finite number raises :class:`EnvArgumentError`.  Observation ``Box((5,))``: (lr, cr, rr in
+    [0, max_range] m, lr/rr in [0, ratio_max], flag in [0, 1]).  Reward: the increment of R_t = 0.5
+    distance/length + 0.5 mean_speed/v_max, so an episode's rewards sum to ``info["execution_reward"]``.
+    Terminated at the track's end or off the corridor; truncated at the robot's time limit.
 
-    ## Action Space
-    ``Box((2,), float64)``: (v_target in [0, v_max] m/s, omega in [-omega_max, omega_max] rad/s); values outside
-    are clipped; a wrong size or a non-finite number raises :class:`EnvArgumentError`.
-
-    ## Observation Space
-    ``Box((5,), float64)``: (lr, cr, rr in [0, max_range] m, lr/rr in [0, ratio_max], flag in [0, 1]).
-
-    ## Rewards
-    The increment R_t - R_{t-1} of R_t = 0.5 distance/length + 0.5 mean_speed/v_max over the steps so far
-    (R_0 = 0), so an episode's rewards sum to dwl's execution reward (``info["execution_reward"]``).
-
-    ## Starting State
-    At rest at the track's start pose, offset by normal noise of std ``start_lateral_std`` and ``start_heading_std_deg``.
-
-    ## Episode End
-    Terminated at the track's end or off the corridor; truncated at the robot's time limit (3600 steps by default).
-
-    ## Arguments
-    ``track``: a shipped name, a TOML path, a dict or a TrackConfig (default ``paper``); ``robot``: a TOML path,
-    a dict or a RobotConfig; ``render_mode``: None or ``"rgb_array"`` ((H, W, 3) uint8).  Reset options:
-    ``run_index`` (and ``namespace``) draws from dwl's generator of that run; ``track`` switches the track.
+    ``track``: a shipped name, a TOML path, a dict or a TrackConfig; ``robot``: a TOML path, a dict or a
+    RobotConfig; ``render_mode``: None or ``"rgb_array"``.  Reset options: ``run_index`` (and ``namespace``)
+    draws from dwl's generator of that run; ``track`` switches the track.
     """
 
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 30}

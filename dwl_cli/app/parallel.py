@@ -247,16 +247,14 @@ def _exit_with_parent(parent: int) -> None:
     os._exit(1)
 
 
-def _results(futures: list, tally: _Tally | None = None) -> list[Any]:
+def _results(futures: list, tally: _Tally) -> list[Any]:
     """The local workers' results in order; a Ctrl-C while waiting is passed on to the workers, then raised."""
     try:
         while wait(futures, timeout=_POLL, return_when=FIRST_EXCEPTION).not_done:
             cancel.check()
-            if tally is not None:
-                tally.report()
-        cancel.check()
-        if tally is not None:
             tally.report()
+        cancel.check()
+        tally.report()
     except KeyboardInterrupt:
         _stop(futures)
         raise

@@ -140,7 +140,7 @@ LOCKSTEP_SEEDS = 8
 
 
 def _prepare_seed(out: Path, seed: int, settings: ReproduceSettings, say: Phases,
-                  demonstrated: Callable[[], None] | None = None) -> _Prepared:
+                  demonstrated: Callable[[], None]) -> _Prepared:
     """A seed's store in ``out``: one demonstration, ``demonstrated()``, then the practice runs."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "store"
@@ -149,8 +149,7 @@ def _prepare_seed(out: Path, seed: int, settings: ReproduceSettings, say: Phases
     bar = say(f"seed {seed}: demonstration ({settings.profile})")
     demo = [d for d in demonstrate(path, profile=settings.profile, runs=1, seed=seed, track=settings.track,
                                   retry_failed=DEMO_RETRIES, bandwidth=settings.bandwidth, progress=bar) if d.points]
-    if demonstrated is not None:
-        demonstrated()
+    demonstrated()
     bar = say(f"seed {seed}: {settings.practice_runs} practice runs")
     practised = practice(path, runs=settings.practice_runs, seed=seed, update=settings.update, select=settings.select,
                          gamma=settings.gamma, progress=bar)

@@ -13,10 +13,6 @@ import numpy as np
 
 from dwl_cli.core.models import PolicyConfig
 
-Subset = frozenset
-"""A set of source names (a coalition)."""
-
-
 @dataclass(frozen=True)
 class SourceData:
     """One source's points: obs (n, 5), act (n, 2) float64, ``kind``, and each point's run and step (n,) int64 or None."""
