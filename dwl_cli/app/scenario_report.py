@@ -24,37 +24,31 @@ SCENARIO_TEXT = {
 }
 
 
+def _per_scenario(results: Sequence[dict]) -> dict[str, list[dict]]:
+    """Per scenario present, in :data:`SCENARIOS`' order (a merged shard's keys come sorted): its per-seed results."""
+    present = {k for r in results for k in r.get("scenarios", {})}
+    return {sc: [r["scenarios"][sc] for r in results if sc in r.get("scenarios", {})] for sc in SCENARIOS if sc in present}
+
+
+def _by_name(results: Sequence[dict], names: Sequence[str], group: str) -> dict:
+    """Per name of ``group`` (rules or methods) and scenario: its statistics (or why it was skipped)."""
+    by_name: dict[str, dict] = {n: {} for n in names}
+    for sc, per_seed in _per_scenario(results).items():
+        for name, st in rule_statistics(per_seed, names, group).items():
+            by_name[name][sc] = st
+    return {k: v for k, v in by_name.items() if v}
+
+
 def method_summary(results: Sequence[dict], methods: Sequence[str]) -> dict:
     """summary.json's ``methods``: per method and scenario, its statistics (or why it was skipped)."""
-    present = {k for r in results for k in r.get("scenarios", {})}
-    by_method: dict[str, dict] = {m: {} for m in methods}
-    for sc in (sc for sc in SCENARIOS if sc in present):
-        per_seed = [r["scenarios"][sc] for r in results if sc in r.get("scenarios", {})]
-        for name, st in rule_statistics(per_seed, methods, "methods").items():
-            by_method[name][sc] = st
-    return {k: v for k, v in by_method.items() if v}
+    return _by_name(results, methods, "methods")
 
 
 def scenario_summary(results: Sequence[dict], rules: Sequence[str]) -> tuple[dict, dict]:
     """(``rules``, ``scenarios``) of summary.json from the seeds' ``scenarios`` results."""
-    present = {k for r in results for k in r.get("scenarios", {})}
-    names = [sc for sc in SCENARIOS if sc in present]  # in their own order (a merged shard's keys come sorted)
-    by_rule: dict[str, dict] = {rule: {} for rule in rules}
-    scenarios = {}
-    for sc in names:
-        per_seed = [r["scenarios"][sc] for r in results if sc in r.get("scenarios", {})]
-        scenarios[sc] = {"seeds": [p["seed"] for p in per_seed], "ground_truth": ground_truth_table(per_seed)}
-        for rule, st in rule_statistics(per_seed, rules).items():
-            by_rule[rule][sc] = st
-    return {k: v for k, v in by_rule.items() if v}, scenarios
-
-
-def _ci(d: dict, digits: int = 3) -> str:
-    return with_interval(d, digits, signed=True)
-
-
-def _mean_ci(d: dict, digits: int = 2) -> str:
-    return with_interval(d, digits)
+    scenarios = {sc: {"seeds": [p["seed"] for p in per_seed], "ground_truth": ground_truth_table(per_seed)}
+                 for sc, per_seed in _per_scenario(results).items()}
+    return _by_name(results, rules, "rules"), scenarios
 
 
 def cost_cells(st: dict) -> tuple[str, str]:
@@ -102,7 +96,7 @@ def rules_section(summary: dict) -> list[str]:
             best = "-" if g["best_in"] is None else f"{g['best_in']}/{g['seeds']}"
             worst = "-" if g["worst_in"] is None else f"{g['worst_in']}/{g['seeds']}"
             succ = (count_text(g["successes"], g["runs"]) if g.get("runs") else f"{g['success_rate']:.2f}")
-            reward = _mean_ci(g["reward_ci"], 3) if "reward_ci" in g else f"{g['reward']:.3f}"
+            reward = with_interval(g["reward_ci"], 3) if "reward_ci" in g else f"{g['reward']:.3f}"
             lines.append(f"| {name} | {succ} | {reward} | {best} | {worst} |")
         paper = sc == "paper"
         costed = any(sc in by for by in methods.values())
@@ -110,8 +104,8 @@ def rules_section(summary: dict) -> list[str]:
         rows += [(f"`{m}`" + (" (oracle)" if by[sc].get("oracle") else ""), by[sc]) for m, by in methods.items() if sc in by]
         base = next((st["equal_step"] for _, st in rows if "equal_step" in st), None)
         if base is not None:
-            lines += ["", f"Equal weights per step (the primary baseline): reward {_mean_ci(base['reward'], 3)}, "
-                          f"success {_mean_ci(base['success'])}."]
+            lines += ["", f"Equal weights per step (the primary baseline): reward {with_interval(base['reward'], 3)}, "
+                          f"success {with_interval(base['success'], 2)}."]
         head = ("| row | selection | reward, sampled | - baseline | TOST p | reward, greedy | - baseline | "
                 "success sampled / greedy | rho (seeds) | worst lowest | best highest |")
         lines += ["", head + (" ranking agreement (chance) |" if paper else "") + (" evaluation runs | seconds |" if costed else ""),
@@ -124,7 +118,8 @@ def rules_section(summary: dict) -> list[str]:
             cells = [label, st["select"]]
             for name in ("sampled", "greedy"):
                 d = st.get(f"deployed_{name}")
-                cells += ([_mean_ci(d["reward"], 3), _ci(d["vs_step_equal"])] if d else ["-", "-"])
+                cells += ([with_interval(d["reward"], 3), with_interval(d["vs_step_equal"], 3, signed=True)]
+                          if d else ["-", "-"])
                 if name == "sampled":
                     cells.append(f"{d['tost_p']:.3f}" if d else "-")
             ds, dg = st.get("deployed_sampled"), st.get("deployed_greedy")
@@ -133,7 +128,7 @@ def rules_section(summary: dict) -> list[str]:
             cells += [f"{count_text(st['worst_lowest'], n)} (chance {chance:.2f})", count_text(st["best_highest"], n)]
             row = "| " + " | ".join(cells) + " |"
             if paper:
-                row += (f" {_mean_ci(st['ranking_agreement'])} ({st['chance']:.3f}) |" if "ranking_agreement" in st else " - |")
+                row += (f" {with_interval(st['ranking_agreement'], 2)} ({st['chance']:.3f}) |" if "ranking_agreement" in st else " - |")
             if costed:
                 row += " {} | {} |".format(*cost_cells(st))
             lines.append(row)

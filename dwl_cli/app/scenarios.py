@@ -86,10 +86,9 @@ def source_name(profile: str) -> str:
     return stem.rsplit(".", 1)[0] if stem.endswith(".toml") else stem
 
 
-def _config(robot: RobotConfig, bandwidth: str | float, points: dict, cv_sources: Sequence[str]) -> PolicyConfig:
-    """The scenario's policy: h given, or cross-validated on ``cv_sources``' demonstrations (one run each)."""
-    data = {n: CVData(*points[n]) for n in cv_sources}
-    return choose_policy(robot, parse_bandwidth(bandwidth), data)
+def _config(robot: RobotConfig, bandwidth: str | float, points: dict) -> PolicyConfig:
+    """The scenario's policy: h given, or cross-validated on ``points``' demonstrations (one run each)."""
+    return choose_policy(robot, parse_bandwidth(bandwidth), {n: CVData(*p) for n, p in points.items()})
 
 
 @dataclass(frozen=True)
@@ -129,8 +128,8 @@ def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: Robo
     jobs = []
     for k, seed in enumerate(seeds):
         if scenario == "teachers":
-            pts = bench.teachers_sources({source_name(k): v for k, v in sources.teachers.items()}, track, robot, seed)
-            cv = list(pts)
+            pts = bench.teachers_sources({source_name(n): v for n, v in sources.teachers.items()}, track, robot, seed)
+            cv_points = pts
         else:
             make = {"corrupted": bench.corrupted_sources, "regional": bench.regional_sources,
                     "complement": bench.complement_sources}[scenario]
@@ -138,12 +137,8 @@ def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: Robo
             pts = make(profile, track, robot, seed)
             # every source is the good teacher's demonstration with other actions: h is chosen on that demonstration
             clean = bench.full_demonstration(profile, track, robot, seed, "good teacher")
-            jobs.append(bench.ScenarioJob(_config(robot, sources.bandwidth, {"clean": (clean.obs, clean.act)}, ["clean"]),
-                                          pts, seed))
-            if progress is not None:
-                progress(k + 1, len(seeds))
-            continue
-        jobs.append(bench.ScenarioJob(_config(robot, sources.bandwidth, pts, cv), pts, seed))
+            cv_points = {"clean": (clean.obs, clean.act)}
+        jobs.append(bench.ScenarioJob(_config(robot, sources.bandwidth, cv_points), pts, seed))
         if progress is not None:
             progress(k + 1, len(seeds))
     return jobs

@@ -205,13 +205,9 @@ def _across_a(evs: list[dict]) -> dict:
             "t_p_adjusted": p_adj, "sign_p_adjusted": _bonferroni(d["sign_p"], pairs), "false_alarm": ALPHA}
 
 
-def _seed_means(evs: list[dict], pick, key: str) -> list[float]:
-    return [mean_of(pick(ev), key) for ev in evs]
-
-
 def _across_b(evs: list[dict], bound: dict[str, float]) -> dict:
-    diff = {k: paired(_seed_means(evs, lambda ev: ev["all-learned"], k),
-                      _seed_means(evs, lambda ev: ev["all-equal"], k), bound[k]).as_dict() for k in MEASURES}
+    diff = {k: paired([mean_of(ev["all-learned"], k) for ev in evs],
+                      [mean_of(ev["all-equal"], k) for ev in evs], bound[k]).as_dict() for k in MEASURES}
     lo = diff["reward"]["ci_low"]
     return {"held": lo is not None and lo > 0, "learned_minus_equal": diff}
 
