@@ -37,9 +37,8 @@ from dwl_cli.core.sim import (
 from dwl_cli.core.spaces import action_bounds
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
-from dwl_cli.files.loaders import DEFAULT_TRACK, load_robot, load_track
+from dwl_cli.files.loaders import DEFAULT_TRACK, ENV_ID, env_kwargs, load_robot, load_track
 
-ENV_ID = "dwl/Racetrack-v0"
 _OUTCOMES = ("running", "success", "out_of_bounds", "time_limit")
 _OUTCOME_NAMES = np.array(_OUTCOMES, dtype=object)  # indexed by the sub-envs' outcome codes at once
 RENDER_MODES = ("rgb_array",)
@@ -77,11 +76,6 @@ def spaces_for(robot: RobotConfig) -> tuple[spaces.Box, spaces.Box]:
     obs = spaces.Box(np.array(policy.obs_low), np.array(policy.obs_high), dtype=np.float64)
     act = spaces.Box(*action_bounds(robot), dtype=np.float64)
     return obs, act
-
-
-def env_kwargs(track: TrackConfig, robot: RobotConfig) -> dict[str, Any]:
-    """JSON-able ``gym.make`` keyword arguments that rebuild exactly this track and robot."""
-    return {"track": track.model_dump(mode="json"), "robot": robot.model_dump(mode="json")}
 
 
 class _Robots:

@@ -174,7 +174,7 @@ def run_seed(out: Path, seed: int, settings: ReproduceSettings, progress: Phases
     say = progress or (lambda msg: None)
     workers, scheduler = settings.workers, settings.scheduler
     if "paper" not in scenarios_of(settings):
-        return _with_scenarios({"seed": seed, "dir": str(out)}, [seed], settings, say, None)[0]
+        return _with_scenarios([{"seed": seed, "dir": str(out)}], [seed], settings, say, None)[0]
     if workers == 1 or scheduler is not None:
         return _paper_group([out], [seed], settings, say, workers, scheduler)[0]
     meter = parallel.CpuMeter()
@@ -256,11 +256,10 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: ReproduceSettings
     return _with_scenarios(done, seeds, settings, say, paper, track, s0.robot)
 
 
-def _with_scenarios(results: dict | list[dict], seeds: list[int], settings: ReproduceSettings, say: Phases,
+def _with_scenarios(results: list[dict], seeds: list[int], settings: ReproduceSettings, say: Phases,
                     paper: list[PaperSeed] | None, paper_track: Track | None = None,
                     robot: RobotConfig | None = None) -> list[dict]:
     """The seeds' results with each scenario's scores (``paper``: the paper scenario's stores)."""
-    results = [results] if isinstance(results, dict) else results
     track = Track(load_track(settings.track))
     updates, methods = check_rules(rules_of(settings)), check_methods(methods_of(settings))
     compared = Compared(updates, methods, settings.force_methods)

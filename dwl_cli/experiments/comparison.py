@@ -66,9 +66,9 @@ def weigh_jobs(jobs: Sequence[ScenarioJob], weighing: Weighing, singles: Sequenc
     for k, job in enumerate(jobs):
         names = tuple(job.points)
         mine = {}
+        inp = WeighInput(names, data[k], job.config, (robot.v_max, robot.omega_max),
+                         values={s: v["u"] for s, v in values[k].items()}, singles=singles[k], trusted=trusted[k])
         for m in methods:
-            inp = WeighInput(names, data[k], job.config, (robot.v_max, robot.omega_max),
-                             values={s: v["u"] for s, v in values[k].items()}, singles=singles[k], trusted=trusted[k])
             t0 = perf_counter()
             res = m.fn(inp)
             seconds = perf_counter() - t0

@@ -125,6 +125,12 @@ def _load_model(model: type[BaseModel], path: Path, data: dict[str, Any]) -> Any
 
 DEFAULT_TRACK = "paper"
 """The track of a new store, and of ``gym.make("dwl/Racetrack-v0")``, when none is named."""
+ENV_ID = "dwl/Racetrack-v0"  # dwl's Gymnasium environment (dwl_cli.gym), as exported datasets record it
+
+
+def env_kwargs(track: TrackConfig, robot: RobotConfig) -> dict[str, Any]:
+    """JSON-able ``gym.make(ENV_ID, ...)`` keyword arguments that rebuild exactly this track and robot."""
+    return {"track": track.model_dump(mode="json"), "robot": robot.model_dump(mode="json")}
 
 
 def load_track(name_or_path: str) -> TrackConfig:

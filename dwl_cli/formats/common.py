@@ -19,9 +19,8 @@ from pydantic import ValidationError
 from dwl_cli.core.models import RobotConfig, TrackConfig
 from dwl_cli.errors import InputError
 from dwl_cli.files.fs import current_umask, fsync_dir, write_failed
-from dwl_cli.files.loaders import DEFAULT_TRACK, load_robot, load_track, validation_message
+from dwl_cli.files.loaders import DEFAULT_TRACK, ENV_ID, env_kwargs, load_robot, load_track, validation_message
 
-ENV_ID = "dwl/Racetrack-v0"
 RUNNING, UNKNOWN = "running", "unknown"
 """The outcome info of an observation before a run's end, and of points without a run."""
 
@@ -144,11 +143,6 @@ def box_json(low: np.ndarray, high: np.ndarray) -> str:
     low, high = np.asarray(low, float), np.asarray(high, float)
     return json.dumps({"type": "Box", "dtype": "float64", "shape": list(low.shape),
                        "low": low.tolist(), "high": high.tolist()})
-
-
-def env_kwargs(track: TrackConfig, robot: RobotConfig) -> dict[str, Any]:
-    """The keyword arguments of ``gym.make(ENV_ID, ...)`` for this track and robot."""
-    return {"track": track.model_dump(mode="json"), "robot": robot.model_dump(mode="json")}
 
 
 def env_spec_json(track: TrackConfig, robot: RobotConfig) -> str:
