@@ -22,7 +22,7 @@ from dwl_cli.app.common import (
 )
 from dwl_cli.app.demonstrate import demonstrate
 from dwl_cli.app.settings import DemonstrateSettings
-from dwl_cli.cli import COMMANDS, app
+from dwl_cli.cli import COMMANDS
 from dwl_cli.errors import InputError
 from dwl_cli.files.shards import Shard
 
@@ -44,27 +44,12 @@ def test_version_and_help_list_every_command():
     assert [n for n in listed if n in dict(COMMANDS)] == [name for name, _ in COMMANDS]
 
 
-def test_the_registry_is_every_command():
-    import typer
-
-    group = typer.main.get_command(app)
-    assert list(group.commands) == [name for name, _ in COMMANDS]
-
-
-@pytest.mark.parametrize("name", [name for name, _ in COMMANDS])
-def test_every_registered_command_takes_help_quiet_and_json(name: str):
-    r = dwl(name, "--help")
-    assert r.exit_code == 0, r.stderr
-    for option in ("--quiet", "--json", "--help"):
-        assert option in r.stdout, (name, option)
-
-
-@pytest.mark.parametrize("name", [None] + [name for name, _ in COMMANDS])
-def test_help_shows_no_type_for_flags(name: str | None):
-    """A flag takes no value: --json, --quiet, --force, --help ... show no ``<bool>`` in the type column."""
-    r = dwl(*([name] if name else []), "--help")
+def test_help_shows_no_type_for_flags():
+    """A flag takes no value: --version, --help show no ``<bool>`` in the type column (each command's help:
+    test_contracts)."""
+    r = dwl("--help")
     assert r.exit_code == 0 and "--help" in r.stdout
-    assert "<bool>" not in r.stdout, name
+    assert "<bool>" not in r.stdout
 
 
 def _option_rows(text: str, option: str) -> list[str]:
