@@ -284,8 +284,7 @@ def test_a_large_source_is_cross_validated_on_evenly_spaced_queries_and_referenc
     monkeypatch.setattr(bandwidth, "MAX_QUERIES", 8)
     monkeypatch.setattr(bandwidth, "MAX_REFERENCES", 20)
     got, used = bandwidth.cv_curve(bandwidth.CVData(obs, act), ObsScaling(), (1.0, 0.52), grid=(0.05, 0.2))
-    q, r = bandwidth._evenly(40, 8), bandwidth._evenly(40, 20)
-    assert len(q) == 8 and len(r) == 20 and q[0] == r[0] == 0 and q[-1] == r[-1] == 39
+    q, r = (np.linspace(0, 39, k).round().astype(int) for k in (8, 20))  # evenly spaced, the first and the last
     x = scale(obs, ObsScaling())
     want = []
     for h in (0.05, 0.2):

@@ -508,10 +508,10 @@ def two_evaluations(base: Path, tmp_path_factory) -> Path:
 @pytest.mark.parametrize("number, runs, conditions", [(None, 2, ["T,A (equal)"]), (1, 3, ["T"]), (2, 2, ["T,A (equal)"])])
 def test_plot_record_picks_the_evaluation(two_evaluations: Path, tmp_path: Path, monkeypatch, number, runs, conditions):
     """--record N draws evaluation record N (default: the newest); the title says which."""
-    from dwl_cli.plots import figures
+    from matplotlib.figure import Figure
 
     drawn = []
-    monkeypatch.setattr(figures, "_save", lambda fig, out: drawn.append(fig))
+    monkeypatch.setattr(Figure, "savefig", lambda fig, *args, **kw: drawn.append(fig))
     extra = [] if number is None else ["--record", number]
     r = dwl("plot", "--store", two_evaluations, "--figure", "evaluation", "--out", tmp_path / "e.png", *extra, "--json")
     assert r.exit_code == 0, r.stderr

@@ -97,14 +97,14 @@ def test_vector_env_equals_single_envs_and_autoresets_next_step():
         obs, reward, terminated, truncated, info = venv.step(a)
         for b, s in enumerate(singles):
             if done[b]:
-                want, r, te, tu = s.reset()[0], 0.0, False, False
+                (want, single), r, te, tu = s.reset(), 0.0, False, False
                 resets += 1
             else:
-                want, r, te, tu, _ = s.step(a[b])
+                want, r, te, tu, single = s.step(a[b])
             done[b] = te or tu
             np.testing.assert_array_equal(obs[b], want)
             assert (reward[b], terminated[b], truncated[b]) == (r, te, tu)
-            assert info["outcome"][b] == s._robots.info(0)["outcome"]
+            assert info["outcome"][b] == single["outcome"]
     assert resets >= n  # every sub-env was truncated at 30 steps and reset at least once
     assert info["steps"].shape == (n,)
 
@@ -211,35 +211,42 @@ def test_a_non_finite_action_in_the_vector_env_names_the_sub_env_and_steps_none(
     with pytest.raises(dgym.EnvArgumentError, match=r"the actions of sub-env 1 \(\[\[nan, 0.5\]\]\) have a NaN "
                                                      r"or infinite number; expected \(3, 2\) finite numbers.*No sub-env was stepped"):
         venv.step(bad)
-    np.testing.assert_array_equal(venv.step(a)[0], twin.step(a)[0])
-    np.testing.assert_array_equal(venv._robots.t, [1, 1, 1])
+    stepped, twin_stepped = venv.step(a), twin.step(a)
+    np.testing.assert_array_equal(stepped[0], twin_stepped[0])
+    np.testing.assert_array_equal(stepped[4]["steps"], [1, 1, 1])
     with pytest.raises(ValueError, match=r"\(4 numbers\); expected \(3, 2\)"):
         venv.step(np.zeros((2, 2)))
 
 
 # ---------------------------------------------------------------- rgb_array rendering
-def _pixel(frames, xy: np.ndarray) -> tuple[int, int]:
-    """(row, column) of the point ``xy`` (2,) (metres) in a frame of ``frames``."""
+def _robot_at(frame: np.ndarray, other: np.ndarray, frames) -> np.ndarray:
+    """(x, y) m: the centre of the robot's triangle (figures.INK) in ``frame``, the ink pixels ``other`` lacks."""
+    rows, cols = np.nonzero(np.all(frame == (51, 51, 51), axis=2) & ~np.all(other == (51, 51, 51), axis=2))
+    assert len(rows) > 20, "a triangle, not a stray pixel"
     (x0, y0), (x1, y1) = frames.view
-    return int((y1 - xy[1]) / (y1 - y0) * frames.height), int((xy[0] - x0) / (x1 - x0) * frames.width)
+    return np.array([x0 + (cols.mean() + 0.5) / frames.width * (x1 - x0), y1 - (rows.mean() + 0.5) / frames.height * (y1 - y0)])
 
 
 def test_rgb_array_frames_show_the_robot_where_it_is():
+    """The triangle drawn is at the progress along the track the env's info gives, at the start and 45 steps on."""
+    from dwl_cli.plots.figures import RunFrames
+
     env = gym.make(dgym.ENV_ID, render_mode="rgb_array")
     assert env.metadata["render_modes"] == ["rgb_array"] and env.metadata["render_fps"] == 30
-    env.reset(seed=0)
+    _, start_info = env.reset(seed=0)
     first = env.render()
     u = env.unwrapped
-    start = u._robots.state[0, :2].copy()
     assert first.shape == (384, 640, 3) and first.dtype == np.uint8  # paper track, 640 px its longer side
     for _ in range(45):
-        env.step(np.array([1.0, 0.0]))
+        info = env.step(np.array([1.0, 0.0]))[4]
     frame = env.render()
-    here = u._robots.state[0, :2]
+    frames = RunFrames(u.track)  # the env's frames: the same view of the same track
+    start, here = _robot_at(first, frame, frames), _robot_at(frame, first, frames)
     assert np.linalg.norm(here - start) > 0.5
-    ink = (51, 51, 51)  # the robot's triangle (figures.INK)
-    assert tuple(frame[_pixel(u._frames, here)]) == ink and tuple(first[_pixel(u._frames, here)]) != ink
-    assert tuple(first[_pixel(u._frames, start)]) == ink
+    for xy, said in ((start, start_info), (here, info)):
+        loc = u.track.locate(xy[:1], xy[1:])
+        # the triangle's centre is 0.08 half-widths behind the robot; a pixel is 0.016 m
+        assert abs(loc.progress[0] - said["progress"]) < 0.06 and abs(loc.lateral[0]) < u.track.half_width
     np.testing.assert_array_equal(env.render(), frame)  # rendering twice draws the same
     again = gym.make(dgym.ENV_ID, render_mode="rgb_array")
     again.reset(seed=0)

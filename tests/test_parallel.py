@@ -113,7 +113,9 @@ def test_cpu_meter_counts_other_programs_only(monkeypatch):
     assert not meter.spare(2, helpers_cpu=0.0)  # others used 1 core: none for a second process
     blind = parallel.CpuMeter(lambda: (None, 1.0, 1.0))
     assert blind.others() is None and blind.spare(2)
-    assert parallel.CpuMeter().others() is None or parallel._busy_seconds() > 0  # the real one reads /proc/stat
+    real = parallel.CpuMeter()  # the real one reads /proc/stat: it measures where that file is
+    sum(range(10**5))
+    assert (real.others() is None) == (not Path("/proc/stat").is_file())
 
 
 def _slow_sum(chunk):

@@ -84,14 +84,16 @@ FIGURES = {
 @pytest.fixture
 def figures(monkeypatch) -> list:
     """The figures saved during a test, in order."""
+    from matplotlib.figure import Figure
+
     saved = []
-    real = plots._save
+    real = Figure.savefig
 
-    def keep(fig, out):
+    def keep(fig, *args, **kw):
         saved.append(fig)
-        real(fig, out)
+        return real(fig, *args, **kw)
 
-    monkeypatch.setattr(plots, "_save", keep)
+    monkeypatch.setattr(Figure, "savefig", keep)
     return saved
 
 

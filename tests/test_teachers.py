@@ -447,9 +447,25 @@ def _load_pairs_whole(path, policy, robot):
     import io
 
     from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES, action_bounds, obs_bounds
-    from dwl_cli.files.teleop import _json_line, _lines
+    from dwl_cli.files.loaders import parser_limit, read_text
 
-    lines = _lines(path)
+    def json_line(n: int, line: str) -> object:
+        def refuse(c: str) -> float:
+            raise InputError(f"{path}: line {n}: {c} is not allowed, expected finite numbers.")
+
+        try:
+            return json.loads(line, parse_constant=refuse)
+        except json.JSONDecodeError as e:
+            raise InputError(f"{path}: line {n}: not valid JSON ({e.msg}).") from None
+        except (RecursionError, ValueError) as e:
+            if (why := parser_limit(e)) is None:
+                raise
+            raise InputError(f"{path}: line {n}: {why}.") from None
+
+    text = read_text(path, "a JSON Lines or CSV file")
+    if not text or text.isspace():
+        raise InputError(f"{path}: is empty, expected at least one line.")
+    lines = text.splitlines()
     rows = []
     if path.suffix.lower() == ".csv":
         reader = csv.reader(io.StringIO("\n".join(lines).lstrip("\ufeff")))
@@ -470,7 +486,7 @@ def _load_pairs_whole(path, policy, robot):
         for n, line in enumerate(lines, start=1):
             if not line.strip():
                 continue
-            obj = _json_line(path, n, line)
+            obj = json_line(n, line)
             if not isinstance(obj, dict) or set(obj) != {"z", "a"}:
                 raise InputError(f"{path}: line {n}: expected an object {{\"z\": [5 numbers], \"a\": [2 numbers]}}.")
             z, a = obj["z"], obj["a"]

@@ -306,7 +306,9 @@ def test_a_piece_type_is_its_primitives_and_the_track_is_built_from_them():
                                        pieces=start + [SBend(type="s_bend", radius=1.0)])
     a, b = Track(written), Track(bend)
     assert bend.length == written.length == a.length == b.length
-    assert np.array_equal(a._seg, b._seg) and np.array_equal(a._arc, b._arc) and a.end == b.end
+    assert a.end == b.end and all(np.array_equal(u, v) for u, v in zip(a.borders(), b.borders()))
+    ox, oy, angle = np.full(16, 0.5), np.linspace(-0.2, 0.2, 16), np.linspace(-3.0, 3.0, 48).reshape(16, 3)
+    assert all(np.array_equal(u, v) for u, v in zip(a.cast(ox, oy, angle, 3.0), b.cast(ox, oy, angle, 3.0)))
     assert a.piece_of.tolist() == [0, 1, 2] and b.piece_of.tolist() == [0, 1, 1]
     with pytest.raises(InputError, match=r"field 'pieces\[1\].radius'"):
         Track(bend.model_copy(update={"pieces": start + [SBend(type="s_bend", radius=0.2)]}))
