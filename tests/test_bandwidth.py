@@ -191,17 +191,23 @@ def test_auto_is_the_default_and_is_recorded(tmp_path: Path):
     assert "auto: CV over 18 values in [0.01, 0.5], +-1 step" in text and f"T {pol.bandwidth:.4g}" in text
 
 
-def test_several_runs_are_left_out_run_by_run(tmp_path: Path):
-    path = tmp_path / "s"
-    assert dwl("demonstrate", "--store", path, "--profile", "expert", "--runs", 2, "-q").exit_code == 0
+def test_several_runs_are_left_out_run_by_run(expert_demonstrated: Path):
+    path = expert_demonstrated  # two expert demonstrations
     sel = store.read_summary(path).policy.selection
     assert sel.sources["T"].window == "run"
     assert "leave-one-run-out" in dwl("info", "--store", path).stdout
 
 
-def test_a_fixed_bandwidth_still_works(tmp_path: Path):
-    path = tmp_path / "s"
+@pytest.fixture(scope="module")
+def fixed(tmp_path_factory) -> Path:
+    """`dwl demonstrate --bandwidth 0.15`."""
+    path = tmp_path_factory.mktemp("fixed") / "s"
     assert dwl("demonstrate", "--store", path, "--bandwidth", "0.15", "-q").exit_code == 0
+    return path
+
+
+def test_a_fixed_bandwidth_still_works(fixed: Path):
+    path = fixed
     pol = store.read_summary(path).policy
     assert pol.bandwidth == 0.15 and pol.selection.method == "fixed"
     assert "bandwidth chosen: fixed" in dwl("info", "--store", path).stdout
@@ -235,9 +241,8 @@ def test_auto_on_a_single_point_is_refused(tmp_path: Path):
     assert dwl("demonstrate", "--store", path, "--teacher-file", pairs, "--bandwidth", "0.05").exit_code == 0
 
 
-def test_a_store_without_its_bandwidth_is_refused(tmp_path: Path):
-    path = tmp_path / "s"
-    assert dwl("demonstrate", "--store", path, "--bandwidth", "0.15", "-q").exit_code == 0
+def test_a_store_without_its_bandwidth_is_refused(fixed: Path, copy_store):
+    path = copy_store(fixed)
     rewrite_log(path, 1, lambda e: e["settings"]["policy"].pop("bandwidth"))
     before = store_bytes(path)
     for args in (("info",), ("evaluate", "--runs", 1), ("demonstrate",)):

@@ -116,7 +116,14 @@ def test_a_rule_practises_and_the_store_checks(name, two_teachers, tmp_path):
     ok("practice", "--store", path, "--runs", "2", "--update", name, "-q")
     summary = store.read_summary(path)
     assert len(summary.runs) == 4 and all(math.isfinite(s.log_weight) for s in summary.sources)
-    ok("check", "--store", path)
+    rule = RULES[name]
+    for run in summary.runs[2:]:  # each practice run records the rule it ran with, with the rule's own defaults
+        assert (run.extra["rule"], run.extra["eta"], run.extra["select"], run.extra["gamma"]) == (
+            name, str(rule.eta), rule.selection.label, str(rule.selection.gamma))
+        if rule.selection.per_run:  # one source drove the whole run
+            chosen = store.read_run(path, run.run_id).chosen
+            assert (chosen == chosen[0]).all()
+    ok("check", "--store", path)  # the updates, recomputed from the stored traces, agree
 
 
 # ---------------------------------------------------------------- weighting methods

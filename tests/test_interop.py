@@ -201,6 +201,7 @@ def test_minari_export_matches_what_minari_itself_writes(exported, tmp_path, mon
 
 
 # ---------------------------------------------------------------- import and round trips
+@pytest.mark.slow  # its contract: test_contracts (faster, every rule / format)
 @pytest.mark.parametrize("fmt", ["robomimic", "minari"])
 def test_export_then_import_gives_the_same_points_per_source(tcap: Path, exported, tmp_path, fmt):
     back = tmp_path / "back.h5"

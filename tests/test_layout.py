@@ -63,12 +63,17 @@ def resolve(path: Path, node: ast.ImportFrom) -> str:
 
 
 @cache
+def parsed(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(), filename=str(path))
+
+
+@cache
 def imports(path: Path) -> tuple[tuple[str, ast.stmt, bool], ...]:
     """Every import in ``path``: (imported module, statement, inside a function?).
 
     ``from pkg import name`` imports the module ``pkg.name`` when that is a module of dwl_cli, else ``pkg``.
     """
-    tree = ast.parse(path.read_text(), filename=str(path))
+    tree = parsed(path)
     out = []
 
     def visit(node: ast.AST, in_function: bool) -> None:
@@ -156,7 +161,7 @@ def test_nothing_imports_ctypes_or_fcntl_or_h5pys_private_or_low_level_names():
                 names = [a.name for a in node.names]
                 assert not [n for n in names if n.startswith("_") or n.startswith("h5")], \
                     f"dwl_cli/{rel(path)}:{node.lineno} imports {names} from h5py"
-        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        for node in ast.walk(parsed(path)):
             if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "h5py":
                 assert not (node.attr.startswith("_") or node.attr.startswith("h5")), \
                     f"dwl_cli/{rel(path)}:{node.lineno} uses h5py.{node.attr}"

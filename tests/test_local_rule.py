@@ -131,6 +131,7 @@ def test_a_state_dependent_trust_and_greedy_draws_decide_each_step(place_sources
     assert np.array_equal(by_place.chosen, np.argmax(by_place.p, axis=1))
 
 
+@pytest.mark.slow  # its contract: test_contracts (faster, every rule / format)
 def test_local_practice_is_recorded_recomputed_by_check_and_deployed(tmp_path):
     (tmp_path / "short.toml").write_text(SHORT_TRACK)
     s = tmp_path / "s"

@@ -195,6 +195,7 @@ def test_store_commands_refuse_a_bad_selection_and_leave_the_store(practiced: Pa
     assert _snapshot(path) == before
 
 
+@pytest.mark.slow  # its contract: test_contracts (faster, every rule / format)
 def test_practice_with_the_recommended_rule_holds_a_source_per_run_and_checks(demonstrated: Path, copy_store):
     path = copy_store(demonstrated)
     out = ok(dwl("practice", "--store", path, "--runs", "3", "--advisor", "none", "--update", "softmax-mean", "--json"))
@@ -227,6 +228,7 @@ def test_relearn_with_a_run_rule_records_its_selection(practiced: Path, copy_sto
     assert "softmax-mean" in json.loads(ok(dwl("info", "--store", path, "--json")))["learning"]["text"]
 
 
+@pytest.mark.slow  # its contract: test_contracts (faster, every rule / format)
 def test_exp3_task_practice_records_its_draw_and_checks(demonstrated: Path, copy_store):
     path = copy_store(demonstrated)
     ok(dwl("practice", "--store", path, "--runs", "3", "--advisor", "scripted", "--update", "exp3-task", "-q"))
