@@ -558,10 +558,9 @@ def test_robomimic_observations_as_flat_and_unknown_keys_refused(tmp_path: Path)
     assert not (tmp_path / "x.h5").exists()
 
 
-def test_a_robomimic_file_of_another_env_is_refused(tmp_path: Path):
+def test_a_robomimic_file_of_another_env_is_refused(tmp_path: Path, demonstrated: Path, copy_store):
     lift = _robomimic_file(tmp_path / "lift.hdf5", {}, split_obs=False, env_name="Lift")
-    path = tmp_path / "store"
-    assert dwl("demonstrate", "--store", path).exit_code == 0
+    path = copy_store(demonstrated)
     before = _files(path)
     refused(dwl("demonstrate", "--teacher-file", lift, "--store", path), "lift.hdf5", "env_args", "'Lift'",
             "dwl/Racetrack-v0")

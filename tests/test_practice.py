@@ -118,10 +118,8 @@ def test_human_in_the_loop_advise_from_file(tmp_path: Path):
     assert store_bytes(path) == before
 
 
-def test_advise_with_scripted_advisor(tmp_path: Path):
-    path = tmp_path / "h.h5"
-    dwl("demonstrate", "--store", path)
-    dwl("practice", "--store", path, "--runs", "1", "--advisor", "none")
+def test_advise_with_scripted_advisor(unadvised: Path):
+    path = unadvised
     r = dwl("advise", "--store", path, "--run", "2", "--advisor", "scripted", "--json")
     assert r.exit_code == 0, r.stderr
     assert sum(json.loads(r.stdout)["new_points"].values()) > 0
@@ -129,11 +127,9 @@ def test_advise_with_scripted_advisor(tmp_path: Path):
 
 # ---------------------------------------------------------------- bad input
 @pytest.fixture
-def unadvised(tmp_path: Path) -> Path:
-    path = tmp_path / "u.h5"
-    dwl("demonstrate", "--store", path)
-    dwl("practice", "--store", path, "--runs", "1", "--advisor", "none")
-    return path
+def unadvised(unadvised: Path, copy_store) -> Path:
+    """The session's ``unadvised`` store (run 2 awaits advice), copied for the test."""
+    return copy_store(unadvised, "u")
 
 
 def _advice(tmp_path: Path, entries) -> Path:
