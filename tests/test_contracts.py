@@ -30,6 +30,7 @@ from dwl_cli.core.teachers import demonstrate_scripted
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
 from dwl_cli.experiments.weighing import METHODS, SourceData, WeighInput, get_method
+from dwl_cli.experiments.weighing.base import all_subsets
 from dwl_cli.files.loaders import load_profile, load_track, shipped_names
 from dwl_cli.formats import REGISTRY, detect, read_dataset, recorded_env
 
@@ -131,9 +132,10 @@ SOURCES = ("T", "C", "A")
 KINDS = {"T": "teacher", "C": "confirmation", "A": "advice"}
 
 
-def weigh_input(method, kinds=KINDS, trusted="T", seed=0) -> WeighInput:
-    """Three sources of 30 points each, and what ``method`` declares it needs (and nothing else)."""
-    rng = np.random.default_rng(seed)
+def weigh_input(method, kinds=KINDS, everything=False) -> WeighInput:
+    """Three sources of 30 points each, and what ``method`` declares it needs (``everything``: all a method may
+    be given, needed or not)."""
+    rng = np.random.default_rng(0)
     cfg = PolicyConfig(bandwidth=0.1)
     low, high = np.asarray(cfg.obs_low), np.asarray(cfg.obs_high)
     sources = {}
@@ -142,12 +144,12 @@ def weigh_input(method, kinds=KINDS, trusted="T", seed=0) -> WeighInput:
         act = np.c_[rng.uniform(0.2, 1.0, 30), rng.uniform(-0.5, 0.5, 30) * (1 + i)]
         sources[n] = SourceData(obs, act, kinds[n], np.zeros(30, np.int64), np.arange(30))
     needs = method.needs
-    subsets = method.subsets(SOURCES)
+    subsets = all_subsets(SOURCES) if everything else method.subsets(SOURCES)
     return WeighInput(SOURCES, sources, cfg, (ROBOT.v_max, ROBOT.omega_max),
                       values={s: 0.1 * len(s) + 0.3 * ("T" in s) for s in subsets} if subsets else None,
                       singles={n: {"success_rate": 1.0 - 0.2 * i, "reward": 0.5} for i, n in enumerate(SOURCES)}
-                      if needs.singles else None,
-                      trusted=trusted if needs.trusted else None)
+                      if everything or needs.singles else None,
+                      trusted="T" if everything or needs.trusted else None)
 
 
 @pytest.mark.parametrize("name", list(METHODS))
@@ -165,15 +167,14 @@ def test_a_method_gives_one_weight_per_source_summing_to_one(name):
 
 @pytest.mark.parametrize("name", list(METHODS))
 def test_a_method_reads_nothing_it_does_not_declare(name):
-    """The sources' kinds only if it needs labels; a trusted source, singles, subsets' values only if declared."""
+    """Given more than its Needs (a trusted source, singles, every subset's value), or without the sources' kinds
+    when it does not need labels, a method gives the same weights."""
     method = METHODS[name]
     w = method.fn(weigh_input(method)).weights
+    np.testing.assert_array_equal(method.fn(weigh_input(method, everything=True)).weights, w)
     if not method.needs.labels:
         unlabelled = method.fn(weigh_input(method, kinds=dict.fromkeys(SOURCES, "teacher"))).weights
         np.testing.assert_array_equal(unlabelled, w)
-    if method.needs.trusted:
-        other = method.fn(weigh_input(method, trusted="A")).weights
-        assert np.all(np.isfinite(other)) and other.sum() == pytest.approx(1.0)
     assert (method.evaluation_runs(3, 10) > 0) == bool(method.subsets(SOURCES) or method.needs.singles)
     assert method.oracle == method.needs.singles
 
