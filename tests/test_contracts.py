@@ -3,11 +3,13 @@
 
 Registries: weight rules (``core.rules.RULES``), weighting methods (``experiments.weighing.METHODS``),
 dataset formats (``formats.REGISTRY``), advisors (``core.advisors.ADVISORS``), track pieces
-(``core.pieces.PIECES``) and commands (``cli.COMMANDS``).
+(``core.pieces.PIECES``), teachers of `dwl demonstrate` (``app.teachers.TEACHERS``) and commands
+(``cli.COMMANDS``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -15,10 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import typer
-from helpers import SHORT_TRACK, copy_store, dwl
+from helpers import ROOT, SHORT_TRACK, copy_store, dwl
 
 from dwl_cli import store
 from dwl_cli.app.export import export_data
+from dwl_cli.app.settings import DemonstrateSettings
+from dwl_cli.app.teachers import CHOICES, FILE, TEACHERS, check, pick
 from dwl_cli.cli import COMMANDS, app
 from dwl_cli.core.advice import Feedback
 from dwl_cli.core.advisors import ADVISORS, make_advisor, needs_judge
@@ -283,6 +287,51 @@ def test_a_piece_is_lines_and_arcs_and_a_track_of_it_loads(tag):
         assert track.piece_of.tolist() == [0] + [1] * len(prims)
         again = TrackConfig.model_validate(config.model_dump())
         assert again == config  # a track file round-trips it
+
+
+# ---------------------------------------------------------------- teachers of `dwl demonstrate`
+def teacher_file(name: str, advised: Path, d: Path) -> Path | None:
+    """A file the file teacher ``name`` reads: an export in its format, else the shipped teachers/example-NAME.*."""
+    if name in REGISTRY:
+        REGISTRY[name].write(d / name, export_data(advised))
+        return d / name
+    return next(iter(sorted((ROOT / "teachers").glob(f"example-{name}.*"))), None)
+
+
+@pytest.mark.parametrize("name", list(TEACHERS))
+def test_a_teacher_is_picked_by_its_name_or_by_its_file(name, advised, tmp_path):
+    teacher = TEACHERS[name]
+    assert teacher.name == name and teacher.named in CHOICES
+    assert set(teacher.only) <= {f.name for f in dataclasses.fields(DemonstrateSettings)}
+    if teacher.named != FILE:
+        assert pick(DemonstrateSettings(teacher=teacher.named)) is teacher
+        return
+    f = teacher_file(name, advised, tmp_path)
+    assert f is not None, f"the {name} teacher ships teachers/example-{name}.* or is a format's"
+    assert teacher.sniff(f) and pick(DemonstrateSettings(teacher_file=f)) is teacher  # no earlier teacher takes it
+
+
+@pytest.mark.parametrize("name", [n for n, t in TEACHERS.items() if t.only])
+def test_a_teachers_own_options_are_refused_with_another_teacher(name, tmp_path):
+    teacher = TEACHERS[name]
+    other = next(c for c in CHOICES if c != teacher.named)
+    for option in teacher.only:
+        with pytest.raises(InputError, match=f"--{option.replace('_', '-')}: only apply with --teacher {teacher.named}"):
+            check(DemonstrateSettings(teacher=other, **{option: 1}), tmp_path / "s")
+
+
+@pytest.mark.parametrize("name", [n for n in TEACHERS if n != "keyboard"])  # keyboard drives live: test_drive
+def test_a_teachers_demonstrations_make_a_store_that_checks(name, advised, tmp_path):
+    teacher = TEACHERS[name]
+    path = tmp_path / "store"
+    if teacher.named == FILE:
+        ok("demonstrate", "--store", path, "--teacher-file", teacher_file(name, advised, tmp_path), "-q")
+    else:
+        (tmp_path / "short.toml").write_text(SHORT_TRACK)
+        ok("demonstrate", "--store", path, "--teacher", teacher.named, "--track", tmp_path / "short.toml",
+           "--bandwidth", "0.05", "-q")
+    assert store.read_summary(path).sources
+    ok("check", "--store", path)
 
 
 # ---------------------------------------------------------------- commands
