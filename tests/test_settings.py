@@ -34,3 +34,12 @@ def test_the_summarys_weights_are_the_ones_dwl_info_prints(practiced: Path):
     weights = store.read_summary(practiced).weights
     assert weights == {src["name"]: src["weight"] for src in info(practiced)["sources"]}
     assert sum(weights.values()) == pytest.approx(1.0)
+
+
+def test_reproduce_refuses_one_eval_run_from_python_as_the_cli_does(tmp_path):
+    from dwl_cli.app.reproduce import reproduce
+    from dwl_cli.errors import InputError
+
+    with pytest.raises(InputError, match="--eval-runs: expected at least 2, got 1"):
+        reproduce(tmp_path / "out", eval_runs=1)
+    assert not (tmp_path / "out").exists()

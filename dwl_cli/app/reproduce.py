@@ -112,8 +112,9 @@ def check_settings(s: ReproduceSettings) -> None:
     if "corrupted" in scenarios:
         load_profile(s.good_teacher)
     check_count(s.scenario_eval_runs, "--scenario-eval-runs", least=2)
-    for n, option in ((s.practice_runs, "--practice-runs"), (s.eval_runs, "--eval-runs"),
-                      (s.relearn_runs, "--relearn-runs"), (s.relearn_repeats, "--relearn-repeats")):
+    check_count(s.eval_runs, "--eval-runs", least=2)  # a standard deviation needs two runs
+    for n, option in ((s.practice_runs, "--practice-runs"), (s.relearn_runs, "--relearn-runs"),
+                      (s.relearn_repeats, "--relearn-repeats")):
         check_count(n, option)
 
 
