@@ -262,7 +262,7 @@ def main() -> None:
                 per_seed = json.loads(f.read_text())
             else:
                 per_seed = run_scenario(sc, seeds_of(a.seeds), Compared(updates, methods),
-                                        ScenarioSources(teachers, "expert", "auto"), Scoring(track, robot, a.eval_runs),
+                                        ScenarioSources(teachers, "expert"), Scoring(track, robot, a.eval_runs),
                                         a.practice_runs)
                 f.write_text(json.dumps(per_seed, default=lambda o: None))
             text, all_curves[f"{tn} / {sc}"] = curves(per_seed, sc, tn)

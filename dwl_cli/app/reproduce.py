@@ -277,7 +277,7 @@ def _with_scenarios(results: list[dict], seeds: list[int], settings: ReproduceSe
     robot = robot or RobotConfig()
     scenarios = scenarios_of(settings)
     teachers = check_teachers(teachers_of(settings)) if "teachers" in scenarios else {}
-    sources = ScenarioSources(teachers, settings.good_teacher, settings.bandwidth)
+    sources = ScenarioSources(teachers, settings.good_teacher, parse_bandwidth(settings.bandwidth))
     for scenario in (s for s in scenarios if s != "paper"):
         bar = say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs{also}")
         per_seed = run_scenario(scenario, seeds, compared, sources, Scoring(track, robot, settings.scenario_eval_runs),

@@ -12,7 +12,6 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from dwl_cli.app.common import Progress, check_update, store_trusted
-from dwl_cli.app.common import parse_bandwidth
 from dwl_cli.app.demonstrate import choose_policy
 from dwl_cli.experiments import benchmark as bench
 from dwl_cli.experiments import comparison
@@ -86,18 +85,19 @@ def source_name(profile: str) -> str:
     return stem.rsplit(".", 1)[0] if stem.endswith(".toml") else stem
 
 
-def _config(robot: RobotConfig, bandwidth: str | float, points: dict) -> PolicyConfig:
-    """The scenario's policy: h given, or cross-validated on ``points``' demonstrations (one run each)."""
-    return choose_policy(robot, parse_bandwidth(bandwidth), {n: CVData(*p) for n, p in points.items()})
+def _config(robot: RobotConfig, bandwidth: float | None, points: dict) -> PolicyConfig:
+    """The scenario's policy: h given, or (None) cross-validated on ``points``' demonstrations (one run each)."""
+    return choose_policy(robot, bandwidth, {n: CVData(*p) for n, p in points.items()})
 
 
 @dataclass(frozen=True)
 class ScenarioSources:
-    """What a scenario's sources are made from: the ``teachers`` profiles, the ``good_teacher``, the ``bandwidth``."""
+    """What a scenario's sources are made from: the ``teachers`` profiles, the ``good_teacher``, the ``bandwidth``
+    (h, or None: cross-validated; :func:`dwl_cli.app.common.parse_bandwidth` of ``--bandwidth``)."""
 
     teachers: Mapping[str, TeacherProfile]
     good_teacher: str
-    bandwidth: str | float = "auto"
+    bandwidth: float | None = None
 
 
 @dataclass(frozen=True)
