@@ -46,38 +46,64 @@ def exp_weight(x):
 # ------------------------------------------------------------------ kernel sums
 @_njit
 def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
-    """Lane sums (q + 1, LANES) of [w a, w] over points lo..hi-1 of X (d, n), A (q, n), w = e^(l - shift),
-    l_j = ((x_0j - z_0)^2 + ... ) c in dimension order, point j in lane j mod LANES; returns max_j l_j."""
+    """Lane sums of [w a, w] over points lo..hi-1 of X (d, n), d >= 5, A (q, n), w = e^(l - shift),
+    l_j = ((x_0j - z_0)^2 + ... ) c in dimension order, point j in lane j mod LANES: action k in row
+    k + 1 of lanes (q + 2, LANES), w in row q + 1, row 0 scratch; returns max_j l_j.  lb (LANES,),
+    mx (2 LANES,) scratch."""
     lanes[:] = 0.0
     mx[:] = -np.inf
     d, q = X.shape[0], A.shape[0]
+    more = d > 5  # dims 0..4 fused, then (c 1.0, the max discarded) the rest added in order
+    mf = mx[LANES:] if more else mx[:LANES]
+    cf = 1.0 if more else c
+    x0, x1, x2, x3, x4 = X[0], X[1], X[2], X[3], X[4]
+    z0, z1, z2, z3, z4 = z[0], z[1], z[2], z[3], z[4]
+    b0, b1 = A[max(q - 2, 0)], A[q - 1]
+    s0, s1, lw = lanes[q - 1], lanes[q], lanes[q + 1]
     for m0 in range(lo, hi, LANES):
         cnt = np.uint64(min(LANES, hi - m0))
         base = np.uint64(m0)
-        z0 = z[0]
-        for p in range(cnt):
-            e = X[0, base + p] - z0
-            lb[p] = e * e
-        for k in range(1, d):
-            zk = z[k]
-            for p in range(cnt):
-                e = X[k, base + p] - zk
-                lb[p] = lb[p] + e * e
         alive = 0
         for p in range(cnt):
-            v = lb[p] * c
+            j = base + p
+            e = x0[j] - z0
+            s = e * e
+            e = x1[j] - z1
+            s = s + e * e
+            e = x2[j] - z2
+            s = s + e * e
+            e = x3[j] - z3
+            s = s + e * e
+            e = x4[j] - z4
+            s = s + e * e
+            v = s * cf
             lb[p] = v
-            mx[p] = v if v > mx[p] else mx[p]
+            mf[p] = v if v > mf[p] else mf[p]
             alive += 1 if v - shift >= UNDERFLOW else 0
+        if more:
+            for k in range(5, d):
+                zk, xk = z[k], X[k]
+                for p in range(cnt):
+                    e = xk[base + p] - zk
+                    lb[p] = lb[p] + e * e
+            alive = 0
+            for p in range(cnt):
+                v = lb[p] * c
+                lb[p] = v
+                mx[p] = v if v > mx[p] else mx[p]
+                alive += 1 if v - shift >= UNDERFLOW else 0
         if alive == 0:
             continue
         for p in range(cnt):
+            j = base + p
             w = exp_weight(lb[p] - shift)
-            lb[p] = w
-            lanes[q, p] = lanes[q, p] + w
-        for k in range(q):
+            lw[p] = lw[p] + w
+            s0[p] = s0[p] + w * b0[j]
+            s1[p] = s1[p] + w * b1[j]
+        for k in range(q - 2):
+            lk, ak = lanes[k + 1], A[k]
             for p in range(cnt):
-                lanes[k, p] = lanes[k, p] + lb[p] * A[k, base + p]
+                lk[p] = lk[p] + exp_weight(lb[p] - shift) * ak[base + p]
     top = -np.inf
     for p in range(LANES):
         top = mx[p] if mx[p] > top else top
@@ -86,8 +112,9 @@ def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _fold(lanes, tot):
-    for a in range(lanes.shape[0]):
-        row = lanes[a]
+    """tot[a] = the sum of lanes row a + 1 by halves; lanes is overwritten."""
+    for a in range(lanes.shape[0] - 1):
+        row = lanes[a + 1]
         w = LANES
         while w > 1:
             w //= 2
@@ -98,7 +125,7 @@ def _fold(lanes, tot):
 
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
 def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot, act, logs, b, i):
-    """One query z of the source at columns off.. of X, A: writes act[b, i] (q,) and logs[b, i]."""
+    """One query z (d,) of the source at columns off.. of X (d, N), A: writes act[b, i] (q,) and logs[b, i]."""
     n, q = flags.shape[0], A.shape[0]
     lo, hi = 0, n
     if cut:
@@ -154,10 +181,15 @@ def selection(log_weights, log_support, p):
 @_njit
 def policy_predict(X, A, flags, offsets, params, cut, Z, need, bound, act, logs):
     """Every needed (query, source) pair: source i is columns offsets[i]..offsets[i+1]-1 of X (d, N), A (q, N),
-    flags (N,); params (m, 5) c, cut_dim, delta, log_edge, edge; Z (B, d); writes act (B, m, q), logs (B, m)."""
+    flags (N,); params (m, 5) c, cut_dim, delta, log_edge, edge; Z (B, d), zeros after its d if X has more
+    rows; writes act (B, m, q), logs (B, m)."""
     q = A.shape[0]
-    lanes = np.empty((q + 1, LANES))
-    lb, mx, tot = np.empty(LANES), np.empty(LANES), np.empty(q + 1)
+    lanes = np.empty((q + 2, LANES))
+    lb, mx, tot = np.empty(LANES), np.empty(2 * LANES), np.empty(q + 1)
+    if Z.shape[1] < X.shape[0]:
+        Zp = np.zeros((Z.shape[0], X.shape[0]))
+        Zp[:, : Z.shape[1]] = Z
+        Z = Zp
     for i in range(offsets.shape[0] - 1):
         off = offsets[i]
         fl = flags[off : offsets[i + 1]]
@@ -174,9 +206,9 @@ def drive(obs, low, high, X, A, flags, offsets, params, cut, need, bound, log_we
     """:meth:`dwl_cli.core.policy.DwlDriver.act` for B robots: writes p (B, m), act (B, q) and, at a
     ``decide`` step, held (B,); False if a robot has no source with data and weight."""
     B, m, d, q = obs.shape[0], log_weights.shape[1], obs.shape[1], A.shape[0]
-    lanes = np.empty((q + 1, LANES))
-    lb, mx, tot = np.empty(LANES), np.empty(LANES), np.empty(q + 1)
-    z = np.empty((1, d))
+    lanes = np.empty((q + 2, LANES))
+    lb, mx, tot = np.empty(LANES), np.empty(2 * LANES), np.empty(q + 1)
+    z = np.zeros((1, X.shape[0]))  # zeros after its d, as X's rows
     pa = np.zeros((1, m, q))
     ls = np.empty((1, m))
     e = np.empty(m)

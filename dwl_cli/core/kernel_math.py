@@ -14,6 +14,8 @@ UNDERFLOW = -708.0
 """Below this argument a weight is 0 (e^-708 is about 3e-308, the smallest normal doubles)."""
 LANES = 64
 """Running partial sums of the kernel sums (the order a compiled loop can vectorize)."""
+MIN_ROWS = 5
+"""The compiled kernel's points have at least this many rows: fewer dimensions are padded with zero rows."""
 SHIFT_BELOW = -600.0
 """A query whose nearest point's log-kernel is below this has its weights taken relative to that point's."""
 CLAMP = -720.0  # arguments are clamped here first, so that 2^k's bits stay in range before the select

@@ -12,6 +12,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from dwl_cli.core.kernel_math import MIN_ROWS
 from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.selection import STEP, SourceSelection
 
@@ -52,7 +53,8 @@ def _column(x: Any, k: int) -> np.ndarray:
 
 class SourceKernel:
     """One source's points for Eq. 1 and 6: points (n, d) scaled (raw with ``config``), actions (n, q),
-    n >= 1; read by ``column(k)`` if they have one; ``out`` (x (d, n), a (q, n)) the arrays to keep them in."""
+    n >= 1; read by ``column(k)`` if they have one; ``out`` (x (max(d, MIN_ROWS), n), a (q, n)) the arrays to keep
+    them in, x's rows after d set to zero."""
 
     def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True, *,
                  config: PolicyConfig | None = None, out: tuple[np.ndarray, np.ndarray] | None = None):
@@ -74,12 +76,13 @@ class SourceKernel:
                 return (_column(x, k) - low[k]) / span[k]  # scale(x)[:, k], the same numbers
         flags = column(self._cut_dim)  # read once: a column of a stored array is a read of the file
         order = np.argsort(flags, kind="stable") if cutoff else np.arange(n)
-        xs, acts = out if out is not None else (np.empty((d, n)), np.empty((self.q, n)))
+        xs, acts = out if out is not None else (np.empty((max(d, MIN_ROWS), n)), np.empty((self.q, n)))
         for k in range(d):
             np.take(flags if k == self._cut_dim else column(k), order, out=xs[k])
+        xs[d:] = 0.0  # padding: a zero term (x - z)^2 for a zero z, the same sums
         for k in range(self.q):
             np.take(_column(a, k), order, out=acts[k])
-        self._x, self._a = xs, acts  # (d, n), (q, n)
+        self._x, self._a = xs, acts  # (max(d, MIN_ROWS), n), (q, n)
         self._flags = xs[self._cut_dim]  # a row: contiguous
         self._c = -0.5 / (self.bandwidth * self.bandwidth)
         # the cut-off half-width: n e^(-delta^2 / 2h^2) <= CUTOFF_BOUND * e^_MIN_KEPT_LOG
@@ -128,7 +131,8 @@ class KernelPolicy:
         (dx, da), = dims or {((5,), (2,))}
         d, q = (dx[0] if len(dx) == 1 else 0), (da[0] if len(da) == 1 else 0)  # else SourceKernel refuses them
         self._offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        self._x_all, self._a_all = np.empty((d, self._offsets[-1])), np.empty((q, self._offsets[-1]))
+        self._x_all = np.empty((max(d, MIN_ROWS), self._offsets[-1]))  # padded as SourceKernel says
+        self._a_all = np.empty((q, self._offsets[-1]))
         self._kernels = [SourceKernel(o, a, config.bandwidth, config=config,
                                       out=(self._x_all[:, lo:hi], self._a_all[:, lo:hi])) if len(o) else None
                          for (o, a), lo, hi in zip(sources.values(), self._offsets[:-1], self._offsets[1:])]
