@@ -75,7 +75,6 @@ class ReproduceSettings:
     force: bool = False
 
 
-
 @dataclass(frozen=True)
 class EvaluateSettings:
     """`dwl evaluate`: test executions per condition (paper Fig. 5), adding no data."""
