@@ -41,7 +41,18 @@ class PracticeSettings(LearnerSettings):
 
 
 @dataclass(frozen=True)
-class ReproduceSettings:
+class ParallelSettings:
+    """Where a command's independent runs go: ``workers`` local processes or a Dask ``scheduler``; ``shard``
+    ("I/N", or "none" to ignore $SLURM_ARRAY_TASK_ID) runs one part and writes a shard file (``shard_out``)."""
+
+    workers: int = 1
+    scheduler: str | None = None
+    shard: str | None = None
+    shard_out: Path | None = None
+
+
+@dataclass(frozen=True)
+class ReproduceSettings(ParallelSettings):
     """`dwl reproduce`: the paper's Section V and the ``scenario`` benchmarks, for seeds ``seed .. seed + seeds - 1``.
 
     ``rules``, ``methods`` and ``teachers`` are comma-separated names (``all``: every rule or method); ``rules``
@@ -68,15 +79,11 @@ class ReproduceSettings:
     relearn_repeats: int = 10
     bandwidth: str = "auto"
     error_bars: str = "std"
-    workers: int = 1
-    scheduler: str | None = None
-    shard: str | None = None
-    shard_out: Path | None = None
     force: bool = False
 
 
 @dataclass(frozen=True)
-class EvaluateSettings:
+class EvaluateSettings(ParallelSettings):
     """`dwl evaluate`: test executions per condition (paper Fig. 5), adding no data."""
 
     sources: str | None = None
@@ -87,16 +94,12 @@ class EvaluateSettings:
     seed: int = 0
     select: str | None = None
     deploy: str = "sampled"
-    workers: int = 1
-    scheduler: str | None = None
-    shard: str | None = None
-    shard_out: Path | None = None
     lock_timeout: float = 30.0
     record: bool = True
 
 
 @dataclass(frozen=True)
-class RelearnSettings:
+class RelearnSettings(ParallelSettings):
     """`dwl relearn-weights`: weights relearned from equal ones, ``repeats`` times over ``runs`` runs (Fig. 6)."""
 
     runs: int = 50
@@ -107,10 +110,6 @@ class RelearnSettings:
     gamma: float | None = None
     save: bool = False
     seed: int = 0
-    workers: int = 1
-    scheduler: str | None = None
-    shard: str | None = None
-    shard_out: Path | None = None
     lock_timeout: float = 30.0
 
 
