@@ -123,15 +123,265 @@ def _fold(lanes, tot):
         tot[a] = row[0]
 
 
+# ------------------------------------------------------------------ the grid index over a source's points
+_DEBRUIJN = np.uint64(0x022FDD63CC95386D)
+_DEBRUIJN_BIT = np.array([0, 1, 2, 53, 3, 7, 54, 27, 4, 38, 41, 8, 34, 55, 48, 28, 62, 5, 39, 46, 44, 42, 22, 9,
+                          24, 35, 59, 56, 49, 18, 29, 11, 63, 52, 6, 26, 37, 40, 33, 47, 61, 45, 43, 21, 23, 58,
+                          17, 10, 51, 25, 36, 32, 60, 20, 57, 16, 50, 31, 19, 15, 30, 14, 13, 12], dtype=np.int64)
+
+
 @numba.njit(inline="always", fastmath=False, error_model="numpy")
-def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot, act, logs, b, i):
-    """One query z (d,) of the source at columns off.. of X (d, N), A: writes act[b, i] (q,) and logs[b, i]."""
+def _cell(v, low, side, m):
+    """The cell (0..m-1) of coordinate v: floor((v - low) / side), clamped; non-decreasing in v."""
+    u = np.floor((v - low) / side)
+    if not u > 0.0:  # also NaN
+        return np.int64(0)
+    return np.int64(u) if u < m else np.int64(m - 1)
+
+
+@_njit
+def index_build(X, off, n, grid, starts, cols):
+    """Points off..off+n-1 of X (d, N) by grid cell (``grid`` (kernel_math.GRID_ROW,)): starts (cells + 1,) the first entry
+    of each cell in cols (n,) int32, which holds each cell's columns (0..n-1), ascending (a counting sort)."""
+    m0, m1, m2 = np.int64(grid[6]), np.int64(grid[10]), np.int64(grid[14])
+    k0, k1, k2 = np.int64(grid[3]), np.int64(grid[7]), np.int64(grid[11])
+    cell = np.empty(n, np.int64)
+    starts[:] = 0
+    for j in range(n):
+        c = ((_cell(X[k0, off + j], grid[4], grid[5], m0) * m1 + _cell(X[k1, off + j], grid[8], grid[9], m1)) * m2
+             + _cell(X[k2, off + j], grid[12], grid[13], m2))
+        cell[j] = c
+        starts[c + 1] += 1
+    for c in range(starts.shape[0] - 1):
+        starts[c + 1] += starts[c]
+    fill = starts[:-1].copy()
+    for j in range(n):
+        c = cell[j]
+        cols[fill[c]] = j
+        fill[c] += 1
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _cell_range(z, g, r, gp):
+    k, low, side, m = np.int64(gp[3 + 4 * g]), gp[4 + 4 * g], gp[5 + 4 * g], gp[6 + 4 * g]
+    return _cell(z[k] - r, low, side, m), _cell(z[k] + r, low, side, m)
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _gap(z, g, c, gp):
+    """The distance along grid dimension g from z to cell c (its edge cells reach to infinity)."""
+    k, low, side, m = np.int64(gp[3 + 4 * g]), gp[4 + 4 * g], gp[5 + 4 * g], gp[6 + 4 * g]
+    v = z[k]
+    below = low + c * side
+    above = low + (c + 1) * side
+    if c > 0 and v < below:
+        return below - v
+    if c < m - 1 and v > above:
+        return v - above
+    return 0.0
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _mark(z, lo, hi, gp, starts, cols, bits, mark):
+    """Every point of columns lo..hi-1 in a cell within the radius gp[0] of z: their count and (with ``mark``)
+    bit j - lo of bits set; returns (count, first word, last word)."""
+    r = gp[0]
+    rr = r * r * (1.0 + 1e-9)
+    a0, b0 = _cell_range(z, 0, r, gp)
+    a1, b1 = _cell_range(z, 1, r, gp)
+    a2, b2 = _cell_range(z, 2, r, gp)
+    m1, m2 = np.int64(gp[10]), np.int64(gp[14])
+    count, wlo, whi = 0, np.int64(bits.shape[0]), np.int64(-1)
+    for c0 in range(a0, b0 + 1):
+        g0 = _gap(z, 0, c0, gp)
+        g0 = g0 * g0
+        for c1 in range(a1, b1 + 1):
+            g1 = _gap(z, 1, c1, gp)
+            g1 = g0 + g1 * g1
+            if g1 > rr:
+                continue
+            for c2 in range(a2, b2 + 1):
+                g2 = _gap(z, 2, c2, gp)
+                if g1 + g2 * g2 > rr:
+                    continue
+                cell = (c0 * m1 + c1) * m2 + c2
+                s, e = starts[cell], starts[cell + 1]
+                if s == e:
+                    continue
+                s, e = s + np.searchsorted(cols[s:e], lo), s + np.searchsorted(cols[s:e], hi)
+                count += e - s
+                if mark and e > s:
+                    for t in range(s, e):
+                        j = np.int64(cols[t]) - lo
+                        bits[j >> 6] |= np.uint64(1) << np.uint64(j & 63)
+                    w = (np.int64(cols[s]) - lo) >> 6
+                    wlo = w if w < wlo else wlo
+                    w = (np.int64(cols[e - 1]) - lo) >> 6
+                    whi = w if w > whi else whi
+    return count, wlo, whi
+
+
+DENSE_WORD = 12
+"""A word of the index's marks with at least this many bits is summed as a whole block of LANES points."""
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _popcount(w):
+    w = w - ((w >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    w = (w & np.uint64(0x3333333333333333)) + ((w >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    w = (w + (w >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return np.int64((w * np.uint64(0x0101010101010101)) >> np.uint64(56))
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _index_sums(X, A, z, c, base, end, bits, wlo, whi, lanes, lb, mx, pos):
+    """:func:`_slice_sums` (shift 0) over the marked points of columns base..end-1 (and every point of a word
+    with DENSE_WORD marks or more): bit p of word k is column base + 64 k + p, in lane p, added in ascending
+    column order; the words are cleared.  Returns (max_j l_j, the points summed).  pos (LANES,) int64 scratch."""
+    lanes[:] = 0.0
+    mx[:] = -np.inf
+    d, q = X.shape[0], A.shape[0]
+    x0, x1, x2, x3, x4 = X[0], X[1], X[2], X[3], X[4]
+    z0, z1, z2, z3, z4 = z[0], z[1], z[2], z[3], z[4]
+    b0, b1 = A[max(q - 2, 0)], A[q - 1]
+    s0, s1, lw = lanes[q - 1], lanes[q], lanes[q + 1]
+    kept = 0
+    for k in range(wlo, whi + 1):
+        word = bits[k]
+        if word == 0:
+            continue
+        bits[k] = 0
+        m0 = base + 64 * k
+        if _popcount(word) >= DENSE_WORD:  # the whole block, as _slice_sums sums it (contiguous: vectorized)
+            cnt = min(LANES, end - m0)
+            kept += cnt
+            for p in range(cnt):
+                j = m0 + p
+                e = x0[j] - z0
+                s = e * e
+                e = x1[j] - z1
+                s = s + e * e
+                e = x2[j] - z2
+                s = s + e * e
+                e = x3[j] - z3
+                s = s + e * e
+                e = x4[j] - z4
+                s = s + e * e
+                lb[p] = s
+            for r in range(5, d):
+                zr, xr = z[r], X[r]
+                for p in range(cnt):
+                    e = xr[m0 + p] - zr
+                    lb[p] = lb[p] + e * e
+            for p in range(cnt):
+                v = lb[p] * c
+                lb[p] = v
+                mx[p] = v if v > mx[p] else mx[p]
+            for p in range(cnt):
+                j = m0 + p
+                w = exp_weight(lb[p])
+                lw[p] = lw[p] + w
+                s0[p] = s0[p] + w * b0[j]
+                s1[p] = s1[p] + w * b1[j]
+            for r in range(q - 2):
+                lk, ak = lanes[r + 1], A[r]
+                for p in range(cnt):
+                    lk[p] = lk[p] + exp_weight(lb[p]) * ak[m0 + p]
+            continue
+        cnt = 0  # else the marked points alone, by their columns
+        while word != 0:
+            low = word & (~word + np.uint64(1))
+            pos[cnt] = m0 + _DEBRUIJN_BIT[np.int64((low * _DEBRUIJN) >> np.uint64(58))]
+            word ^= low
+            cnt += 1
+        kept += cnt
+        for t in range(cnt):
+            j = pos[t]
+            e = x0[j] - z0
+            s = e * e
+            e = x1[j] - z1
+            s = s + e * e
+            e = x2[j] - z2
+            s = s + e * e
+            e = x3[j] - z3
+            s = s + e * e
+            e = x4[j] - z4
+            s = s + e * e
+            lb[t] = s
+        for r in range(5, d):
+            zr, xr = z[r], X[r]
+            for t in range(cnt):
+                e = xr[pos[t]] - zr
+                lb[t] = lb[t] + e * e
+        for t in range(cnt):
+            v = lb[t] * c
+            p = pos[t] - m0
+            mx[p] = v if v > mx[p] else mx[p]
+            w = exp_weight(v)
+            j = pos[t]
+            lw[p] = lw[p] + w
+            s0[p] = s0[p] + w * b0[j]
+            s1[p] = s1[p] + w * b1[j]
+            for r in range(q - 2):
+                lanes[r + 1, p] = lanes[r + 1, p] + w * A[r, j]
+    top = -np.inf
+    for p in range(LANES):
+        top = mx[p] if mx[p] > top else top
+    return top, kept
+
+
+@_njit
+def index_share(X, off, flags, cut, cut_dim, delta, gp, starts, cols, Z):
+    """The mean over queries Z (B, d) of the share of the points in the cut-off window that the index visits."""
+    n = flags.shape[0]
+    bits = np.zeros(1, np.uint64)
+    share = 0.0
+    for b in range(Z.shape[0]):
+        lo, hi = 0, n
+        if cut:
+            lo = np.searchsorted(flags, Z[b, cut_dim] - delta, side="left")
+            hi = np.searchsorted(flags, Z[b, cut_dim] + delta, side="right")
+        if hi > lo:
+            share += _mark(Z[b], lo, hi, gp, starts, cols, bits, False)[0] / (hi - lo)
+    return share / max(Z.shape[0], 1)
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def scratch_words(offsets):
+    """The bit words :func:`_query` needs for the largest source of ``offsets``: (words,) uint64, zero."""
+    most = 0
+    for i in range(offsets.shape[0] - 1):
+        most = max(most, offsets[i + 1] - offsets[i])
+    return np.zeros(most // 64 + 1, np.uint64)
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _query(X, A, off, flags, z, c, cut, cut_dim, delta, log_edge, edge, bound, gp, starts, cols, bits, pos, lanes,
+           lb, mx, tot, act, logs, b, i):
+    """One query z (d,) of the source at columns off.. of X (d, N), A: writes act[b, i] (q,) and logs[b, i].
+    With an index (gp[0] > 0; its cells' starts and cols; bits (words,) zero and pos (LANES,) int64 scratch),
+    the points within its radius first: kept when the bound holds (exact: every other point weighs 0), else
+    as without."""
     n, q = flags.shape[0], A.shape[0]
     lo, hi = 0, n
     if cut:
         f = z[cut_dim]
         lo = np.searchsorted(flags, f - delta, side="left")
         hi = np.searchsorted(flags, f + delta, side="right")
+    if gp[0] > 0.0 and hi > lo:
+        _, wlo, whi = _mark(z, lo, hi, gp, starts, cols, bits, True)
+        top, kept = _index_sums(X, A, z, c, off + lo, off + hi, bits, wlo, whi, lanes, lb, mx, pos)
+        _fold(lanes, tot)
+        if gp[1] != 0.0:  # every point outside weighs 0: the window's sums
+            kept = hi - lo
+        ok = top >= SHIFT_BELOW
+        if ok and (cut or gp[1] == 0.0):
+            ok = (top >= log_edge) and ((n - kept) * edge <= bound * tot[q])
+        if ok:
+            for a in range(q):
+                act[b, i, a] = tot[a] / tot[q]
+            logs[b, i] = top if top <= 0.0 else 0.0
+            return
     top = _slice_sums(X, A, z, c, off + lo, off + hi, 0.0, lanes, lb, mx)
     _fold(lanes, tot)
     if cut:  # the bound: each neglected point weighs at most e^log_edge
@@ -179,11 +429,13 @@ def selection(log_weights, log_support, p):
 
 
 @_njit
-def policy_predict(X, A, flags, offsets, params, cut, Z, need, bound, act, logs):
+def policy_predict(X, A, flags, offsets, params, cut, grids, starts, cols, Z, need, bound, act, logs):
     """Every needed (query, source) pair: source i is columns offsets[i]..offsets[i+1]-1 of X (d, N), A (q, N),
-    flags (N,); params (m, 5) c, cut_dim, delta, log_edge, edge; Z (B, d), zeros after its d if X has more
-    rows; writes act (B, m, q), logs (B, m)."""
+    flags (N,); params (m, 5) c, cut_dim, delta, log_edge, edge; its index grids[i] (kernel_math.GRID_ROW,), its cells'
+    starts from grids[i, 2] in starts, its cols at offsets[i].. of cols (N,); Z (B, d), zeros after its d if
+    X has more rows; writes act (B, m, q), logs (B, m)."""
     q = A.shape[0]
+    bits, pos = scratch_words(offsets), np.empty(LANES, np.int64)
     lanes = np.empty((q + 2, LANES))
     lb, mx, tot = np.empty(LANES), np.empty(2 * LANES), np.empty(q + 1)
     if Z.shape[1] < X.shape[0]:
@@ -192,17 +444,18 @@ def policy_predict(X, A, flags, offsets, params, cut, Z, need, bound, act, logs)
         Z = Zp
     for i in range(offsets.shape[0] - 1):
         off = offsets[i]
-        fl = flags[off : offsets[i + 1]]
+        fl, cl = flags[off : offsets[i + 1]], cols[off : offsets[i + 1]]
+        st = starts[np.int64(grids[i, 2]) :]
         c, cut_dim, delta, log_edge, edge = params[i, 0], np.int64(params[i, 1]), params[i, 2], params[i, 3], params[i, 4]
         for b in range(Z.shape[0]):
             if need[b, i]:
-                _query(X, A, off, fl, Z[b], c, cut[i], cut_dim, delta, log_edge, edge, bound, lanes, lb, mx, tot,
-                       act, logs, b, i)
+                _query(X, A, off, fl, Z[b], c, cut[i], cut_dim, delta, log_edge, edge, bound, grids[i], st, cl, bits,
+                       pos, lanes, lb, mx, tot, act, logs, b, i)
 
 
 @_njit
-def drive(obs, low, high, X, A, flags, offsets, params, cut, need, bound, log_weights, avail, u, gamma, decide,
-          held, p, act):
+def drive(obs, low, high, X, A, flags, offsets, params, cut, grids, starts, cols, need, bound, log_weights, avail, u,
+          gamma, decide, held, p, act):
     """:meth:`dwl_cli.core.policy.DwlDriver.act` for B robots: writes p (B, m), act (B, q) and, at a
     ``decide`` step, held (B,); False if a robot has no source with data and weight."""
     B, m, d, q = obs.shape[0], log_weights.shape[1], obs.shape[1], A.shape[0]
@@ -212,6 +465,7 @@ def drive(obs, low, high, X, A, flags, offsets, params, cut, need, bound, log_we
     pa = np.zeros((1, m, q))
     ls = np.empty((1, m))
     e = np.empty(m)
+    bits, pos = scratch_words(offsets), np.empty(LANES, np.int64)
     for b in range(B):
         for k in range(d):
             z[0, k] = (obs[b, k] - low[k]) / (high[k] - low[k])  # policy.scale
@@ -221,7 +475,8 @@ def drive(obs, low, high, X, A, flags, offsets, params, cut, need, bound, log_we
             if need[b, i]:
                 off = offsets[i]
                 _query(X, A, off, flags[off : offsets[i + 1]], z[0], params[i, 0], cut[i], np.int64(params[i, 1]),
-                       params[i, 2], params[i, 3], params[i, 4], bound, lanes, lb, mx, tot, pa, ls, 0, i)
+                       params[i, 2], params[i, 3], params[i, 4], bound, grids[i], starts[np.int64(grids[i, 2]) :],
+                       cols[off : offsets[i + 1]], bits, pos, lanes, lb, mx, tot, pa, ls, 0, i)
         if not _probabilities(log_weights[b], ls[0], e, p[b]):
             return False
         if decide:  # the draw: the number of cumulative q below u

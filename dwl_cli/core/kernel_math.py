@@ -16,6 +16,11 @@ LANES = 64
 """Running partial sums of the kernel sums (the order a compiled loop can vectorize)."""
 MIN_ROWS = 5
 """The compiled kernel's points have at least this many rows: fewer dimensions are padded with zero rows."""
+GRID_DIMS = 3
+"""A source's grid index has this many dimensions (unused ones a single cell)."""
+GRID_ROW = 3 + 4 * GRID_DIMS
+"""A source's grid index as a row: radius (0: none), exact (1.0: beyond the radius every weight is 0), its
+first cell's entry among the cell starts, then per grid dimension its dimension, low edge, cell side and cells."""
 SHIFT_BELOW = -600.0
 """A query whose nearest point's log-kernel is below this has its weights taken relative to that point's."""
 CLAMP = -720.0  # arguments are clamped here first, so that 2^k's bits stay in range before the select

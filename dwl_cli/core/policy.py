@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from dwl_cli.core.kernel_math import MIN_ROWS
+from dwl_cli.core.kernel_math import GRID_DIMS, GRID_ROW, MIN_ROWS, UNDERFLOW
 from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.selection import STEP, SourceSelection
 
@@ -21,6 +21,15 @@ CUTOFF_BOUND = 1e-12
 FLAG_DIM = 4
 """The observation dimension the cut-off sorts a source by (the border-side flag)."""
 _MIN_KEPT_LOG = math.log(1e-3)  # the cut-off is sized for queries whose kept mass is at least this
+INDEX_MAX_SHARE = 0.3
+"""A source's grid index is used when it visits at most this share of the cut-off window's points
+(measured: docs/benchmarks.md); else the window is summed densely."""
+INDEX_CELL_SPLIT = 2
+"""A grid cell's side is about the index radius over this (a query visits about 2 x this + 1 cells a dimension)."""
+INDEX_MAX_CELLS = 1 << 20
+"""A source's grid has at most this many cells (and at most one a point)."""
+_INDEX_PROBES = 32  # the source's own points the share is estimated at
+_EXACT_LOG = UNDERFLOW - 1.0  # beyond the exact radius, l < this: every weight is 0, with room for rounding
 
 
 @functools.cache
@@ -53,11 +62,18 @@ def _column(x: Any, k: int) -> np.ndarray:
 
 class SourceKernel:
     """One source's points for Eq. 1 and 6: points (n, d) scaled (raw with ``config``), actions (n, q),
-    n >= 1; read by ``column(k)`` if they have one; ``out`` (x (max(d, MIN_ROWS), n), a (q, n)) the arrays to keep
-    them in, x's rows after d set to zero."""
+    n >= 1; read by ``column(k)`` if they have one; ``out`` (x (max(d, MIN_ROWS), n), a (q, n), cols (n,) int32)
+    the arrays to keep them in, x's rows after d set to zero.
+
+    With the cut-off, a grid index over up to GRID_DIMS other dimensions (cells sorted by column in ``_cols``,
+    ``_starts`` (cells + 1,), its row ``_grid`` (GRID_ROW,)) visits only the window's points within a radius:
+    the radius beyond which every weight is 0 (the same sums), or else the cut-off's half-width (the bound
+    checked per query); the first that visits at most INDEX_MAX_SHARE of the window, else none.  ``index``
+    "exact", "bound" or False forces one or none."""
 
     def __init__(self, points: np.ndarray, actions: np.ndarray, bandwidth: float, cutoff: bool = True, *,
-                 config: PolicyConfig | None = None, out: tuple[np.ndarray, np.ndarray] | None = None):
+                 config: PolicyConfig | None = None, out: tuple[np.ndarray, ...] | None = None,
+                 index: str | bool | None = None):
         x = points if hasattr(points, "column") else np.asarray(points, dtype=float)
         a = actions if hasattr(actions, "column") else np.asarray(actions, dtype=float)
         if x.ndim != 2 or x.shape[0] < 1 or a.ndim != 2 or a.shape[0] != x.shape[0]:
@@ -76,7 +92,8 @@ class SourceKernel:
                 return (_column(x, k) - low[k]) / span[k]  # scale(x)[:, k], the same numbers
         flags = column(self._cut_dim)  # read once: a column of a stored array is a read of the file
         order = np.argsort(flags, kind="stable") if cutoff else np.arange(n)
-        xs, acts = out if out is not None else (np.empty((max(d, MIN_ROWS), n)), np.empty((self.q, n)))
+        xs, acts, cols = out if out is not None and len(out) == 3 else (
+            *(out or (np.empty((max(d, MIN_ROWS), n)), np.empty((self.q, n)))), np.empty(n, np.int32))
         for k in range(d):
             np.take(flags if k == self._cut_dim else column(k), order, out=xs[k])
         xs[d:] = 0.0  # padding: a zero term (x - z)^2 for a zero z, the same sums
@@ -91,6 +108,28 @@ class SourceKernel:
         self._edge = math.exp(log_edge)
         self._delta = self.bandwidth * math.sqrt(-2.0 * log_edge)
         self._cut = bool(cutoff and (self._flags[-1] - self._flags[0]) > self._delta)
+        self._cols, self._grid, self._starts = cols, np.zeros(GRID_ROW), np.zeros(2, np.int64)
+        self.index_share = 1.0  # the share of the window's points a query visits, estimated
+        if cutoff and d > 1 and index is not False:
+            self._index(d, index)
+
+    def _index(self, d: int, force: str | bool | None) -> None:
+        from dwl_cli.core import jit  # lazy: start-up time (numba)
+
+        probes = self._x[:, np.unique(np.linspace(0, self.n - 1, _INDEX_PROBES).astype(np.int64))].T.copy()
+        lows, highs = self._x[:d].min(axis=1), self._x[:d].max(axis=1)
+        for kind, radius in (("exact", self.bandwidth * math.sqrt(-2.0 * _EXACT_LOG)), ("bound", self._delta)):
+            if force not in (None, kind):
+                continue
+            grid = _grid(lows, highs, self._cut_dim, radius, min(INDEX_MAX_CELLS, self.n))
+            grid[1] = 1.0 if kind == "exact" else 0.0
+            starts = np.empty(int(np.prod(grid[6::4])) + 1, np.int64)
+            jit.index_build(self._x, 0, self.n, grid, starts, self._cols)
+            share = jit.index_share(self._x, 0, self._flags, self._cut, self._cut_dim, self._delta, grid, starts,
+                                    self._cols, probes)
+            if grid[6] * grid[10] * grid[14] > 1 and (force or share <= INDEX_MAX_SHARE):
+                self._grid, self._starts, self.index_share = grid, starts, share
+                return
 
     def predict(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predictions (B, q) and log-supports max_j l_j (B,) for scaled queries (B, d)."""
@@ -100,13 +139,37 @@ class SourceKernel:
         B = z.shape[0]
         act, logs = np.empty((B, 1, self.q)), np.empty((B, 1))
         x, a = np.ascontiguousarray(self._x), np.ascontiguousarray(self._a)  # a copy only for a policy's kernel
-        jit.policy_predict(x, a, self._flags, np.array([0, self.n]), self._params()[None, :], np.array([self._cut]), z,
-                           np.ones((B, 1), dtype=bool), CUTOFF_BOUND, act, logs)
+        jit.policy_predict(x, a, self._flags, np.array([0, self.n]), self._params()[None, :], np.array([self._cut]),
+                           self._grid[None, :], self._starts, self._cols, z, np.ones((B, 1), dtype=bool), CUTOFF_BOUND,
+                           act, logs)
         single_blas_thread()  # after numba's first call, which loads scipy's own BLAS: limited too
         return act[:, 0], logs[:, 0]
 
     def _params(self) -> np.ndarray:
         return np.array([self._c, self._cut_dim, self._delta, self._log_edge, self._edge])
+
+    @property
+    def indexed(self) -> bool:
+        """Whether queries visit the grid index (else the cut-off window, densely)."""
+        return bool(self._grid[0] > 0)
+
+
+def _grid(lows: np.ndarray, highs: np.ndarray, skip: int, radius: float, most: int) -> np.ndarray:
+    """A grid row (GRID_ROW,) over the GRID_DIMS dimensions (but ``skip``) of the most cells of side about
+    radius / INDEX_CELL_SPLIT within lows..highs (d,), at most ``most`` cells; unused dimensions 1 cell."""
+    span = highs - lows
+    cells = np.where(span > 0, np.floor(np.minimum(span * INDEX_CELL_SPLIT / radius, 1e9)), 1.0).clip(1.0)
+    cells[skip] = 0.0
+    dims = [int(k) for k in np.argsort(-cells, kind="stable")[:GRID_DIMS] if cells[k] > 1]
+    m = np.array([cells[k] for k in dims])
+    while m.size and np.prod(m) > max(most, 1):
+        m = np.maximum(np.floor(m * (max(most, 1) / np.prod(m)) ** (1 / m.size)), 1.0)
+    grid = np.zeros(GRID_ROW)
+    grid[0] = radius
+    for g in range(GRID_DIMS):
+        k, mk = (dims[g], m[g]) if g < len(dims) else (0, 1.0)
+        grid[3 + 4 * g: 7 + 4 * g] = (k, lows[k], span[k] / mk if mk > 1 else 1.0, mk)
+    return grid
 
 
 def kernel_regression(
@@ -133,13 +196,20 @@ class KernelPolicy:
         self._offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self._x_all = np.empty((max(d, MIN_ROWS), self._offsets[-1]))  # padded as SourceKernel says
         self._a_all = np.empty((q, self._offsets[-1]))
+        self._cols_all = np.empty(self._offsets[-1], np.int32)  # each source's grid index: its columns by cell
         self._kernels = [SourceKernel(o, a, config.bandwidth, config=config,
-                                      out=(self._x_all[:, lo:hi], self._a_all[:, lo:hi])) if len(o) else None
+                                      out=(self._x_all[:, lo:hi], self._a_all[:, lo:hi], self._cols_all[lo:hi]))
+                         if len(o) else None
                          for (o, a), lo, hi in zip(sources.values(), self._offsets[:-1], self._offsets[1:])]
         ks = [k for k in self._kernels if k is not None]
         self._flags_all = self._x_all[ks[0]._cut_dim] if ks else np.zeros(0)  # each kernel's flags, side by side
         self._params = np.array([np.zeros(5) if k is None else k._params() for k in self._kernels]).reshape(-1, 5)
         self._cuts = np.array([k is not None and k._cut for k in self._kernels], dtype=bool)
+        # the grid rows (m, GRID_ROW), each pointing (column 2) at its cells' starts, side by side in _starts_all
+        starts = [np.zeros(2, np.int64) if k is None else k._starts for k in self._kernels]
+        self._starts_all = np.concatenate(starts or [np.zeros(2, np.int64)])
+        self._grids = np.array([np.zeros(GRID_ROW) if k is None else k._grid for k in self._kernels]).reshape(-1, GRID_ROW)
+        self._grids[:, 2] = np.concatenate([[0], np.cumsum([len(s) for s in starts])])[:-1]
 
     @property
     def has_data(self) -> np.ndarray:
@@ -158,8 +228,9 @@ class KernelPolicy:
 
             has = self.has_data
             pairs = np.broadcast_to(has, (B, m)) if need is None else (need & has)
-            jit.policy_predict(self._x_all, self._a_all, self._flags_all, self._offsets, self._params, self._cuts, zq,
-                               np.ascontiguousarray(pairs), CUTOFF_BOUND, act, logs)
+            jit.policy_predict(self._x_all, self._a_all, self._flags_all, self._offsets, self._params, self._cuts,
+                               self._grids, self._starts_all, self._cols_all, zq, np.ascontiguousarray(pairs),
+                               CUTOFF_BOUND, act, logs)
             single_blas_thread()
         return SourcePrediction(act, logs)
 
@@ -237,7 +308,8 @@ class DwlDriver:
         held = self._held if isinstance(ix, slice) else self._held[ix]  # every robot: drawn in place
         p, a = np.empty((len(rows), len(pol.names))), np.empty((len(rows), pol._a_all.shape[0]))
         args = (np.ascontiguousarray(obs, dtype=float), self._obs_low, self._obs_high, pol._x_all,
-                pol._a_all, pol._flags_all, pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need),
+                pol._a_all, pol._flags_all, pol._offsets, pol._params, pol._cuts, pol._grids, pol._starts_all,
+                pol._cols_all, np.ascontiguousarray(need),
                 CUTOFF_BOUND, np.ascontiguousarray(lw), np.ascontiguousarray(self._need[ix]),
                 np.ascontiguousarray(u), float(gamma))
         ok = jit.drive(*args, bool(decide and not greedy), held, p, a)
