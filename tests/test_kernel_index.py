@@ -61,9 +61,9 @@ def test_the_rule_indexes_a_sparse_source_and_leaves_a_dense_one():
     rng = np.random.default_rng(3)
     x = np.column_stack([rng.random((20000, 4)), rng.choice([0.0, 0.5, 1.0], 20000)])
     a = rng.normal(size=(20000, 2))
-    assert SourceKernel(x, a, 0.01).indexed  # a few points within 0.1 of a query
+    assert SourceKernel(x, a, 0.005).indexed  # a few points within 0.05 of a query
     assert not SourceKernel(x, a, 0.2).indexed  # most of them
-    assert not SourceKernel(x, a, 0.01, cutoff=False).indexed
+    assert not SourceKernel(x, a, 0.005, cutoff=False).indexed
 
 
 index_points = st.integers(1, 300).flatmap(
@@ -96,7 +96,7 @@ def test_random_points_queries_and_bandwidths_give_the_dense_numbers(data, q, qf
 def test_a_policy_and_a_driver_give_each_sources_own_indexed_numbers():
     """KernelPolicy's side-by-side index arrays give each source what its own kernel gives; DwlDriver too."""
     rng = np.random.default_rng(11)
-    cfg = PolicyConfig(bandwidth=0.01)
+    cfg = PolicyConfig(bandwidth=0.005)
     lo, hi = np.asarray(cfg.obs_low), np.asarray(cfg.obs_high)
 
     def obs(k):

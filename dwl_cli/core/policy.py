@@ -21,7 +21,7 @@ CUTOFF_BOUND = 1e-12
 FLAG_DIM = 4
 """The observation dimension the cut-off sorts a source by (the border-side flag)."""
 _MIN_KEPT_LOG = math.log(1e-3)  # the cut-off is sized for queries whose kept mass is at least this
-INDEX_MAX_SHARE = 0.3
+INDEX_MAX_SHARE = 0.01
 """A source's grid index is used when it visits at most this share of the cut-off window's points
 (measured: docs/benchmarks.md); else the window is summed densely."""
 INDEX_CELL_SPLIT = 2
