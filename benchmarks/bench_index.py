@@ -70,6 +70,7 @@ def curve(sizes: list[int], rounds: int) -> None:
 
         rule_share = policy.INDEX_MAX_SHARE
         kern = policy.SourceKernel(policy.scale(points["T"][0], config), points["T"][1], h)
+        share = policy.SourceKernel(policy.scale(points["T"][0], config), points["T"][1], h, index="bound").index_share
         t0 = time.perf_counter()
         policy.SourceKernel(policy.scale(points["T"][0], config), points["T"][1], h, index=False)
         t1 = time.perf_counter()
@@ -77,8 +78,8 @@ def curve(sizes: list[int], rounds: int) -> None:
         t2 = time.perf_counter()
         t = sbs.alternate({"dense": run(-1.0, "dense"), "rule": run(rule_share, "rule")}, rounds, sample=0.0)
         policy.INDEX_MAX_SHARE = rule_share
-        rows[n] = (h, kern.indexed, kern.index_share, t, (t2 - t1) / (t1 - t0), steps["rule"])
-        print(f"  {n:,} points: h = {h:.4f}, T indexed {kern.indexed} (share {kern.index_share:.2f}), "
+        rows[n] = (h, kern.indexed, share, t, (t2 - t1) / (t1 - t0), steps["rule"])
+        print(f"  {n:,} points: h = {h:.4f}, T indexed {kern.indexed} (bound radius share {share:.2f}), "
               f"{steps['rule']} robot-steps, index build / kernel build {rows[n][4]:.2f}", flush=True)
     ref = rows.get(100_000)
     print("\n| points | h (CV) | indexed | share | dense s / robot-step | rule s / robot-step | rule / dense "
