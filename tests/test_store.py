@@ -194,6 +194,106 @@ def test_points_round_trip(store: Path, n: int, split: int, data: st.DataObject)
     np.testing.assert_array_equal(got_act, act)
 
 
+class _Abort(Exception):
+    """Raised at the end of a change to commit nothing."""
+
+
+_WRITE = st.one_of(
+    st.tuples(st.just("source"), st.sampled_from(["teacher", "confirmation", "advice"]), st.floats(-3, 3),
+              st.none() | st.integers(0, 3)),
+    st.tuples(st.just("points"), st.integers(0, 5), st.integers(1, 4), st.booleans()),
+    st.tuples(st.just("run"), st.booleans(), st.integers(1, 4)),
+    st.tuples(st.just("weights"), st.integers(0, 5), st.floats(-5, 5)),
+    st.tuples(st.just("record"), st.sampled_from(["feedback", "evaluation"])),
+    st.tuples(st.just("policy"), st.floats(0.01, 0.5)),
+)
+
+
+def _write(tx, op: tuple, i: int, names: list[str]) -> None:
+    """Write ``op`` (a draw of ``_WRITE``, the ``i``th of its change) through ``tx``; ``names``: the sources so far."""
+    kind, *a = op
+    if kind == "source":
+        names.append(f"x{tx.next_run_id()}_{len(names)}_{i}")
+        tx.add_source(names[-1], a[0], f"source {i}", introduced_run=a[2], log_weight=a[1])
+    elif kind == "points":
+        rng = np.random.default_rng(i)
+        runs = tx.next_run_id() - 1
+        tx.add_points(names[a[0] % len(names)], rng.random((a[1], 5)), rng.random((a[1], 2)),
+                      run_id=runs if a[2] and runs else None, steps=np.arange(a[1]) if a[2] and runs else None)
+    elif kind == "run":
+        tx.add_run(make_trace(a[1], full=a[0], seed=i))
+    elif kind == "weights":
+        tx.set_log_weights({names[a[0] % len(names)]: a[1], names[0]: a[1] / 2})
+    elif kind == "record":
+        tx.put_record(a[0], {"i": i})
+    else:
+        tx.set_policy(PolicyConfig(bandwidth=a[0]))
+
+
+def _summaries(store: Path, writes: list, read_between: bool) -> list:
+    """The transaction's summary after each write (``read_between``) or once after them all (a fresh read
+    of the same writes), the change aborted: nothing committed."""
+    got, names = [], list(read_summary(store).source_names)
+
+    def change(tx):
+        got.append(tx.summary) if read_between else None
+        for i, op in enumerate(writes):
+            _write(tx, op, i, names)
+            got.append(tx.summary) if read_between else None
+        got.append(tx.summary) if not read_between else None
+        raise _Abort
+
+    with pytest.raises(_Abort):
+        transaction(store, change)
+    return got
+
+
+def _same(a, b) -> None:
+    assert a == b
+    assert [r.extra for r in a.runs] == [r.extra for r in b.runs]  # (not compared by ==)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(writes=st.lists(_WRITE, max_size=7))
+def test_a_transactions_summary_after_each_write_is_a_fresh_reads_and_the_committed_one(
+        store: Path, writes: list) -> None:
+    kept = _summaries(store, writes, read_between=True)
+    for k in range(len(writes) + 1):
+        _same(kept[k], _summaries(store, writes[:k], read_between=False)[0])
+    final, names = [], list(read_summary(store).source_names)
+
+    def change(tx):
+        tx.summary  # read before the writes: kept through them
+        for i, op in enumerate(writes):
+            _write(tx, op, i, names)
+        final.append(tx.summary)
+
+    transaction(store, change)
+    _same(final[0], read_summary(store))
+
+
+def test_a_transaction_reads_its_summary_once_through_its_writes(store: Path, monkeypatch) -> None:
+    from dwl_cli.store import reader, writer
+
+    reads = []
+    for module in (reader, writer):
+        real = module.summary_of
+        monkeypatch.setattr(module, "summary_of", lambda *a, real=real, **k: reads.append(1) or real(*a, **k))
+    writes = [("run", True, 4), ("source", "advice", 0.5, 1), ("points", 1, 3, True), ("points", 0, 2, False),
+              ("weights", 1, -0.5), ("record", "feedback")]
+    names = ["alice"]
+
+    def change(tx):
+        for i, op in enumerate(writes):
+            tx.summary
+            _write(tx, op, i, names)
+        return tx.summary
+
+    s = transaction(store, change)
+    assert len(reads) == 2  # the version it started on, and its own (then kept up to date)
+    _same(s, read_summary(store))
+
+
 def test_an_exception_in_the_change_commits_nothing(store: Path) -> None:
     before = store_bytes(store)
 

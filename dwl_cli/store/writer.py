@@ -11,6 +11,7 @@ import shutil
 import time
 from collections.abc import Callable
 from contextlib import suppress
+from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import TypeVar
@@ -19,13 +20,13 @@ import numpy as np
 
 from dwl_cli import __version__
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
-from dwl_cli.core.types import SOURCE_KINDS, RunTrace
+from dwl_cli.core.types import SOURCE_KINDS, RunTrace, SourceInfo
 from dwl_cli.errors import InputError, LockTimeout, StoreError, WorkError
 from dwl_cli.files.fs import discard
 from dwl_cli.store import data
 from dwl_cli.store.catalog import (DATA, KNOWN, LOG, TMP, State, check_store_path, damaged, entry_name, listing,
                                    put, read_file, read_state, seal)
-from dwl_cli.store.reader import Snapshot, StoreSummary, summary_of
+from dwl_cli.store.reader import Snapshot, StoreSummary, run_summary, summary_of
 from dwl_cli.store.schema import (CHECKPOINT_EVERY, FORMAT, NO_RUN, POINT_SETS, RUN_METRICS, SCHEMA_VERSION, Entry, FileRow,
                                   PointsRow, RunRow, SourceRow, number_key, valid_source_name)
 from dwl_cli.store.values import checked_array, checked_finite, run_arrays
@@ -73,9 +74,16 @@ class Transaction:
 
     @property
     def summary(self) -> StoreSummary:
+        """The summary of the version this transaction would commit: read once, then kept up to date by each write."""
         if self._summary is None:
             self._summary = summary_of(self.path, self._state(), self._snap.summary().runs if self.base.settings else ())
         return self._summary
+
+    def _sources_changed(self, change: Callable[[SourceInfo], SourceInfo], names: set[str]) -> None:
+        """The kept summary with ``change`` applied to the sources ``names`` (nothing kept: nothing to do)."""
+        if self._summary is not None:
+            self._summary = replace(self._summary, sources=tuple(change(x) if x.name in names else x
+                                                                 for x in self._summary.sources))
 
     def points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """``{source: (obs (n, 5), act (n, 2))}`` with this transaction's points, in insertion order."""
@@ -104,7 +112,7 @@ class Transaction:
     def set_policy(self, policy: PolicyConfig) -> None:
         """Record the policy settings (the command that creates the store, once the bandwidth is chosen)."""
         self.entry["settings"]["policy"] = json.loads(to_json(policy))
-        self._summary = None
+        self._summary = None  # read again, validated as a fresh read validates it (once, at a store's creation)
 
     def add_source(self, name: str, kind: str, description: str = "", introduced_run: int | None = None,
                    log_weight: float = 0.0) -> None:
@@ -118,9 +126,11 @@ class Transaction:
         if introduced_run is not None and (not isinstance(introduced_run, int) or introduced_run < 0):
             raise InputError(f"source '{name}': introduced_run must be a run id (>= 0) or None.")
         w = checked_finite(f"source '{name}': log_weight", log_weight)
-        self.entry["sources"][name] = SourceRow(kind=kind, description=description,  # type: ignore[arg-type]
-                                                introduced_run=introduced_run, log_weight=w)
-        self._summary = None
+        row = self.entry["sources"][name] = SourceRow(kind=kind, description=description,  # type: ignore[arg-type]
+                                                      introduced_run=introduced_run, log_weight=w)
+        if self._summary is not None:
+            self._summary = replace(self._summary, sources=(*self._summary.sources, SourceInfo(
+                name, row.kind, row.description, row.introduced_run, 0, row.log_weight)))
 
     def add_points(self, source: str, obs: np.ndarray, act: np.ndarray, run_id: int | None = None,
                    steps: np.ndarray | None = None) -> None:
@@ -138,7 +148,7 @@ class Transaction:
                else checked_array(f"{field}: steps", steps, POINT_SETS["origin_step"].shape_for(n=n), True)}
         if n:
             self.new_points.setdefault(source, []).append(new)
-            self._summary = None
+            self._sources_changed(lambda x: replace(x, n_points=x.n_points + n), {source})
 
     def add_run(self, trace: RunTrace) -> int:
         """Store ``trace`` as the next run (:meth:`next_run_id`); return its id."""
@@ -160,15 +170,18 @@ class Transaction:
             learner=tuple(k for k in ("chosen", "p", "log_weights_before", "log_weights_after") if k in arrays),
             **scalars))
         self._traces[run_id] = trace
-        self._summary = None
+        if self._summary is not None:
+            row = RunRow(**self.entry["runs"][-1], file=_PENDING)
+            self._summary = replace(self._summary, runs=(*self._summary.runs, run_summary(row)))
         return run_id
 
     def set_log_weights(self, weights: dict[str, float]) -> None:
         """Set the log-weights of the named sources (the others keep theirs); all must be finite."""
         if bad := [n for n in weights if not self._has(n)]:
             raise InputError(f"{self.path}: no source '{bad[0]}' (the store has: {', '.join(self.summary.source_names)}).")
-        self.entry["log_weights"] |= {n: checked_finite(f"log-weight of source '{n}'", w) for n, w in weights.items()}
-        self._summary = None
+        checked = {n: checked_finite(f"log-weight of source '{n}'", w) for n, w in weights.items()}
+        self.entry["log_weights"] |= checked
+        self._sources_changed(lambda x: replace(x, log_weight=checked[x.name]), set(checked))
 
     def put_record(self, kind: str, payload: dict) -> int:
         """Store the JSON-serialisable ``payload`` as the next record of ``kind``; return its number."""
@@ -178,8 +191,7 @@ class Transaction:
             payload = json.loads(json.dumps(payload, sort_keys=True, allow_nan=False))
         except (TypeError, ValueError) as err:
             raise InputError(f"record '{kind}': payload is not JSON without NaN/infinity ({err}).") from None
-        self.entry["records"].append((kind, payload))
-        self._summary = None
+        self.entry["records"].append((kind, payload))  # a summary holds no records: the kept one stays true
         return len(self.records(kind))
 
     # ---------------------------------------------------------------- the commit
