@@ -1,7 +1,7 @@
 """What a store costs as it grows: a practice commit, reading for practice, `dwl check` and `dwl info` at
 10 and 1,000 stored runs, the sizes measured alternately.
 
-    python benchmarks/bench_commit.py [--sizes 10 1000] [--repeat 5] [--keep DIR]
+    python benchmarks/bench_commit.py [--sizes 10 1000] [--repeat 5] [--keep DIR] [--trees NAME=CHECKOUT ...]
 
 The stores are built fast, not practised: a seed store is made by `dwl demonstrate` and one `dwl practice`
 run (the paper's track); a store of N runs is the seed store with its practice run, feedback points and
@@ -17,6 +17,11 @@ as a practised store has).
 * **check (process)**, **info (process)**: `dwl check` and `dwl info --json` as a user runs them.
 
 Every figure is the median (and min) of ``--repeat`` rounds; each round measures every size in turn.
+
+With ``--trees`` (two or more checkouts, say the main branch and this one) the script instead measures the
+trees side by side on a copy of the smallest store, in turn, one fresh process each a round: the **commit**
+above (the median of 5 in the process, after a first one), **practice - its run**, and how many times a
+commit builds a store summary from its catalog (``summary_of``, counted by a wrapper).
 """
 
 from __future__ import annotations
@@ -136,6 +141,69 @@ def in_child(task: str, path: Path, seed: Path) -> float:
     return float(out.stdout.split()[-1])
 
 
+_SIDE = """
+import json, shutil, statistics, sys, time
+from pathlib import Path
+sys.path.insert(0, {bench!r})
+import bench_commit
+from dwl_cli.store import reader, writer
+reads, spent = [0], [0.0]
+for module in (reader, writer):
+    def counted(*a, real=module.summary_of, **k):
+        reads[0] += 1
+        t = time.perf_counter()
+        try:
+            return real(*a, **k)
+        finally:
+            spent[0] += time.perf_counter() - t
+    module.summary_of = counted
+p = Path({path!r})
+res = bench_commit.practice_result(Path({seed!r}))
+bench_commit.commit(p, res)
+times = []
+reads[0], spent[0] = 0, 0.0
+for _ in range(5):
+    t = time.perf_counter()
+    bench_commit.commit(p, res)
+    times.append(time.perf_counter() - t)
+per_commit, in_summaries = reads[0] / 5, spent[0] / 5
+rest = bench_commit.practice_rest(p)
+print(json.dumps({{"commit": statistics.median(times), "reads": per_commit, "summaries": in_summaries, "rest": rest}}))
+"""
+
+
+def side_by_side(trees: dict[str, Path], store: Path, seed: Path, rounds: int) -> None:
+    """The commit of each tree in ``trees``, in turn, one fresh process a tree a round, on copies of ``store``."""
+    import json
+    import os
+
+    got: dict[str, list[dict]] = {t: [] for t in trees}
+    loads = []
+    for r in range(rounds):
+        for t in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
+            work = store.parent / "side"
+            shutil.rmtree(work, ignore_errors=True)
+            shutil.copytree(store, work)
+            code = _SIDE.format(bench=str(Path(__file__).parent), path=str(work), seed=str(seed))
+            env = dict(os.environ, PYTHONPATH=str(trees[t]))
+            out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, env=env,
+                                 cwd=store.parent)
+            got[t].append(json.loads(out.stdout.splitlines()[-1]))
+            shutil.rmtree(work, ignore_errors=True)
+        loads.append(os.getloadavg()[0])
+    print(f"\n{rounds} rounds, the trees in turn; load {min(loads):.2f}-{max(loads):.2f}\n")
+    for t, v in got.items():
+        print(f"{t:10s} summaries built a commit {v[0]['reads']:.1f}, in {statistics.median(x['summaries'] for x in v):.5f} s; "
+              f"commit {statistics.median(x['commit'] for x in v):.4f} s, "
+              f"practice - its run {statistics.median(x['rest'] for x in v):.4f} s (medians)")
+    names = list(trees)
+    for other in names[1:]:
+        for k, label in (("summaries", "building summaries"), ("commit", "commit"), ("rest", "practice - its run")):
+            q = [a[k] / b[k] for a, b in zip(got[names[0]], got[other])]
+            print(f"{label}: {names[0]} / {other} {statistics.median(q):.2f}x ({min(q):.2f}-{max(q):.2f}), "
+                  f"each round's pair")
+
+
 def process(*args: str) -> float:
     t = time.perf_counter()
     subprocess.run([sys.executable, "-m", "dwl_cli", *args], check=True, stdout=subprocess.DEVNULL, cwd=TREE)
@@ -147,6 +215,7 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 1000])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--keep", type=Path, default=None, help="build the stores here and keep them (reused if there)")
+    ap.add_argument("--trees", nargs="+", default=None, help="NAME=CHECKOUT ...: measure these side by side")
     args = ap.parse_args()
     import dwl_cli
 
@@ -164,6 +233,10 @@ def main() -> None:
         for n, p in stores.items():
             size = sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
             print(f"  {n:5d} runs: {size / 2**20:7.1f} MiB in {sum(1 for _ in (p / 'data').iterdir())} data files")
+        if args.trees:
+            trees = {k: Path(v).resolve() for k, v in (t.split("=", 1) for t in args.trees)}
+            side_by_side(trees, stores[sizes[0]], seed, args.repeat)
+            return
         tasks = {"commit": lambda p: commit(p, res), "commit (process)": lambda p: in_child("commit", p, seed),
                  "practice - its run": practice_rest, "read for practice (process)": lambda p: in_child("read", p, seed),
                  "check (process)": lambda p: process("check", "--store", str(p)),

@@ -290,7 +290,7 @@ def test_a_transaction_reads_its_summary_once_through_its_writes(store: Path, mo
         return tx.summary
 
     s = transaction(store, change)
-    assert len(reads) == 2  # the version it started on, and its own (then kept up to date)
+    assert len(reads) == 1  # read once, then kept up to date
     _same(s, read_summary(store))
 
 

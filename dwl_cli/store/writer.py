@@ -75,8 +75,9 @@ class Transaction:
     @property
     def summary(self) -> StoreSummary:
         """The summary of the version this transaction would commit: read once, then kept up to date by each write."""
-        if self._summary is None:
-            self._summary = summary_of(self.path, self._state(), self._snap.summary().runs if self.base.settings else ())
+        if self._summary is None:  # its runs before its own: as the reader last summarised them, if they are these
+            first = None if not self.entry["runs"] else self._snap.summary().runs if self.base.settings else ()
+            self._summary = summary_of(self.path, self._state(), first)
         return self._summary
 
     def _sources_changed(self, change: Callable[[SourceInfo], SourceInfo], names: set[str]) -> None:
