@@ -18,6 +18,9 @@ cost **per run**, split by timers wrapped around the tree's own functions:
 * **simulate**: the rest of ``practice_run`` (the episode's steps, the advisor, the update);
 * **store**: everything else: the transaction (summary, points, trust), the commit and its data file.
 
+For scale, each child also times **copy floor**: one copy of every point (obs and act into one (7, n)
+array, as a policy that keeps the points side by side must make if it is built again each run).
+
 The trees and the sizes are measured alternately (``--rounds`` rounds); every figure is a ratio of the
 medians over rounds, with the load average.
 """
@@ -106,7 +109,19 @@ for m in marks:
     total, build, inside = m[0] - last[0], m[1]["build"] - last[1]["build"], m[1]["run"] - last[1]["run"]
     runs.append({"total": total, "build": build, "simulate": inside - build, "store": total - inside, "steps": m[2]})
     last = m
-print(json.dumps({"imports": t - t0, "runs": runs}))
+import numpy as np
+from dwl_cli import store
+points = store.read_all_points(Path(sys.argv[1]))
+n = sum(len(o) for o, _ in points.values())
+floor = []
+for _ in range(3):
+    t1 = time.perf_counter()
+    out, lo = np.empty((7, n)), 0
+    for o, a in points.values():
+        out[:5, lo:lo + len(o)], out[5:, lo:lo + len(o)] = o.T, a.T
+        lo += len(o)
+    floor.append(time.perf_counter() - t1)
+print(json.dumps({"imports": t - t0, "runs": runs, "floor": min(floor)}))
 """
 
 
@@ -131,6 +146,7 @@ def measure(store_dir: Path, runs: int, tree: Path, scratch: Path) -> dict:
 
 
 PARTS = ("total", "store", "build", "simulate")
+EXTRA = ("first store", "copy floor")
 
 
 def per_run(got: dict) -> dict[str, float]:
@@ -139,6 +155,7 @@ def per_run(got: dict) -> dict[str, float]:
     out = {k: statistics.mean(r[k] for r in later) for k in PARTS}
     out["steps"] = statistics.mean(r["steps"] for r in later)
     out["first store"] = got["runs"][0]["store"]
+    out["copy floor"] = got["floor"]
     return out
 
 
@@ -168,17 +185,22 @@ def main() -> None:
             loads.append(os.getloadavg()[0])
             print(f"round {r + 1}/{args.rounds} done, load {loads[-1]:.2f}", flush=True)
         print(f"\nseconds per run (runs 2-{args.runs} of each child), median over {args.rounds} rounds; "
-              f"load {min(loads):.2f}-{max(loads):.2f}\n")
-        print(f"{'tree':8s} {'points':>9s} {'steps':>6s}" + "".join(f"{k:>10s}" for k in (*PARTS, "first store")))
+              f"load {min(loads):.2f}-{max(loads):.2f}\n(first store: the first run's store part, which verifies "
+              f"the store; copy floor: one copy of every point)\n")
+        print(f"{'tree':8s} {'points':>9s} {'steps':>6s}" + "".join(f"{k:>12s}" for k in (*PARTS, *EXTRA)))
         for (t, n), v in res.items():
             print(f"{t:8s} {n:9d} {statistics.median(x['steps'] for x in v):6.0f}"
-                  + "".join(f"{statistics.median(x[k] for x in v):10.4f}" for k in (*PARTS, "first store")))
+                  + "".join(f"{statistics.median(x[k] for x in v):12.4f}" for k in (*PARTS, *EXTRA)))
         small, big = sizes[0], sizes[-1]
         print(f"\nper run at {big} points / at {small}, each round's pair (median, min-max):")
         for t in trees:
-            for k in PARTS:
+            for k in (*PARTS, "copy floor"):
                 q = [b[k] / a[k] for a, b in zip(res[t, small], res[t, big]) if a[k] > 0]
-                print(f"  {t:8s} {k:9s} {statistics.median(q):6.2f}x ({min(q):.2f}-{max(q):.2f})")
+                print(f"  {t:8s} {k:10s} {statistics.median(q):6.2f}x ({min(q):.2f}-{max(q):.2f})")
+            print(f"  {t:8s} at {big} points, each part / the whole run at {small}, each round's pair (median, min-max):")
+            for k in (*PARTS, "copy floor"):
+                q = [b[k] / a["total"] for a, b in zip(res[t, small], res[t, big])]
+                print(f"  {t:8s} {k:10s} {statistics.median(q):6.2f}x ({min(q):.2f}-{max(q):.2f})")
         names = list(trees)
         for other in names[1:]:
             print(f"\n{names[0]} / {other}, per run, same size and round (median, min-max):")
