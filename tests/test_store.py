@@ -236,11 +236,11 @@ def _summaries(store: Path, writes: list, read_between: bool) -> list:
     got, names = [], list(read_summary(store).source_names)
 
     def change(tx):
-        got.append(tx.summary) if read_between else None
-        for i, op in enumerate(writes):
-            _write(tx, op, i, names)
-            got.append(tx.summary) if read_between else None
-        got.append(tx.summary) if not read_between else None
+        for i, op in enumerate([None, *writes]):
+            if op is not None:
+                _write(tx, op, i - 1, names)
+            if read_between or i == len(writes):
+                got.append(tx.summary)
         raise _Abort
 
     with pytest.raises(_Abort):
