@@ -4,6 +4,7 @@ or, with ``--tree``, several source trees side by side.
     python benchmarks/bench_reproduce.py [--quick] [--workers 1 2] [--repeat 1]
     python benchmarks/bench_reproduce.py --tree before=/tmp/wt-before --tree new=. [--workers 1 2] [--rounds 3]
                                          [--seed 0]
+    python benchmarks/bench_reproduce.py --floor [--rounds 3]
 
 Each timing is a fresh `dwl reproduce --out DIR --workers W` process (interpreter
 start and imports included), on the embedded defaults, into a temporary
@@ -21,6 +22,12 @@ output path, so that their summary.json and report.md can be compared byte for b
 tree's are the reference; the output says whether each is identical).  Printed per tree and worker
 count: the median and min wall time, the median CPU time (the process and its workers), and each
 median's ratio to the first's.  Run each tree once before (numba compiles on a tree's first run).
+
+``--floor``: the default `dwl reproduce` (``--workers 1``) against the floor its own compiled arithmetic sets:
+the same process with every compiled kernel and simulator call (``dwl_cli.core.jit``'s public functions:
+the episode loop, the batch steps, observations, kernel queries, locate and ray casts) timed, their sum the
+floor.  Printed per round: the wall time, the floor, their ratio, and the wall time of a plain run made
+alternately with it (the timers' own cost).
 """
 
 from __future__ import annotations
@@ -117,6 +124,57 @@ def side_by_side(trees: list[tuple[str, str]], workers: list[int], rounds: int, 
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+_PROBE = """
+import sys, time, atexit
+from dwl_cli.core import jit
+spent = [0.0]
+def timed(f):
+    def call(*a):
+        t = time.perf_counter()
+        try:
+            return f(*a)
+        finally:
+            spent[0] += time.perf_counter() - t
+    return call
+for name in ("episode", "drive", "step", "observe", "policy_predict", "selection", "locate", "cast"):
+    setattr(jit, name, timed(getattr(jit, name)))
+atexit.register(lambda: open(sys.argv.pop(1), "w").write(repr(spent[0])))
+from dwl_cli.cli import main
+sys.argv = ["dwl", *sys.argv[2:]]
+main()
+"""
+
+
+def floor(rounds: int) -> None:
+    """The default reproduce's wall time against the time spent in its compiled calls, and a plain run's."""
+    tmp = Path(tempfile.mkdtemp(prefix="dwl-bench-"))
+    args = ["reproduce", "--out", str(tmp / "results"), "--workers", "1", "--quiet", "--json"]
+    ratios, overhead = [], []
+    try:
+        for r in range(rounds):
+            for probe in (True, False) if r % 2 == 0 else (False, True):
+                shutil.rmtree(tmp / "results", ignore_errors=True)
+                spent = tmp / "spent"
+                cmd = [sys.executable, "-c", _PROBE, str(spent), *args] if probe else [sys.executable, "-m", "dwl_cli", *args]
+                t0 = time.perf_counter()
+                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=tmp)
+                wall = time.perf_counter() - t0
+                if probe:
+                    compiled = float(spent.read_text())
+                    ratios.append(wall / compiled)
+                    print(f"  round {r + 1}: timed run {wall:.1f} s wall, compiled calls {compiled:.1f} s, "
+                          f"ratio {wall / compiled:.2f} (load average {os.getloadavg()[0]:.1f})", flush=True)
+                    probed = wall
+                else:
+                    plain = wall
+                    print(f"  round {r + 1}: plain run {wall:.1f} s wall", flush=True)
+            overhead.append(probed / plain)
+        print(f"\ndwl reproduce (one seed) / its compiled calls: median {statistics.median(ratios):.2f} "
+              f"(min {min(ratios):.2f}) over {rounds} rounds; timed run / plain run: median {statistics.median(overhead):.2f}")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
@@ -126,8 +184,12 @@ def main() -> None:
                     help="a source tree to run side by side with the others (twice or more)")
     ap.add_argument("--rounds", type=int, default=3, help="with --tree: rounds of alternate runs")
     ap.add_argument("--seed", type=int, default=0, help="with --tree: the seed reproduced")
+    ap.add_argument("--floor", action="store_true", help="the default reproduce against its compiled calls' time")
     args = ap.parse_args()
     print(f"bench_reproduce.py{' --quick' if args.quick else ''}: {machine()}")
+    if args.floor:
+        floor(args.rounds)
+        return
     if args.tree:
         trees = [tuple(t.split("=", 1)) for t in args.tree]
         if len(trees) < 2 or any(len(t) != 2 for t in trees):

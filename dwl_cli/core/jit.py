@@ -200,44 +200,60 @@ def policy_predict(X, A, flags, offsets, params, cut, Z, need, bound, act, logs)
                        act, logs, b, i)
 
 
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _drive_one(obs, low, high, X, A, flags, offsets, params, cut, need, bound, lw, avail, u, gamma, decide, greedy,
+               held, z, pa, ls, e, lanes, lb, mx, tot, p, act):
+    """One robot of :func:`drive`: obs (d,), lw, avail, need (m,) -> p (m,), act (q,); returns (ok, held)."""
+    m, q = lw.shape[0], A.shape[0]
+    for k in range(obs.shape[0]):
+        z[0, k] = (obs[k] - low[k]) / (high[k] - low[k])  # policy.scale
+    for i in range(m):
+        pa[0, i] = 0.0
+        ls[0, i] = -np.inf
+        if need[i]:
+            off = offsets[i]
+            _query(X, A, off, flags[off : offsets[i + 1]], z[0], params[i, 0], cut[i], np.int64(params[i, 1]),
+                   params[i, 2], params[i, 3], params[i, 4], bound, lanes, lb, mx, tot, pa, ls, 0, i)
+    if not _probabilities(lw, ls[0], e, p):
+        return False, held
+    if decide and greedy:  # the most probable source (numpy.argmax: the first)
+        held = 0
+        for i in range(1, m):
+            held = i if p[i] > p[held] else held
+    elif decide:  # the draw: the number of cumulative q below u
+        navail = 0
+        for i in range(m):
+            navail += 1 if avail[i] else 0
+        count, c = 0, 0.0
+        for i in range(m):
+            qi = p[i]
+            if gamma > 0:
+                qi = (1.0 - gamma) * qi + (gamma * (1.0 if avail[i] else 0.0)) / navail
+            c = qi if i == 0 else c + qi
+            count += 1 if c < u else 0
+        held = count if count < m - 1 else m - 1
+    for k in range(q):
+        act[k] = pa[0, held, k]
+    return True, held
+
+
 @_njit
 def drive(obs, low, high, X, A, flags, offsets, params, cut, need, bound, log_weights, avail, u, gamma, decide,
-          held, p, act):
+          greedy, held, p, act):
     """:meth:`dwl_cli.core.policy.DwlDriver.act` for B robots: writes p (B, m), act (B, q) and, at a
-    ``decide`` step, held (B,); False if a robot has no source with data and weight."""
-    B, m, d, q = obs.shape[0], log_weights.shape[1], obs.shape[1], A.shape[0]
+    ``decide`` step, held (B,) (drawn, or the most probable source if ``greedy``); False if a robot has no
+    source with data and weight."""
+    B, m, q = obs.shape[0], log_weights.shape[1], A.shape[0]
     lanes = np.empty((q + 2, LANES))
     lb, mx, tot = np.empty(LANES), np.empty(2 * LANES), np.empty(q + 1)
     z = np.zeros((1, X.shape[0]))  # zeros after its d, as X's rows
-    pa = np.zeros((1, m, q))
-    ls = np.empty((1, m))
-    e = np.empty(m)
+    pa, ls, e = np.zeros((1, m, q)), np.empty((1, m)), np.empty(m)
     for b in range(B):
-        for k in range(d):
-            z[0, k] = (obs[b, k] - low[k]) / (high[k] - low[k])  # policy.scale
-        for i in range(m):
-            pa[0, i] = 0.0
-            ls[0, i] = -np.inf
-            if need[b, i]:
-                off = offsets[i]
-                _query(X, A, off, flags[off : offsets[i + 1]], z[0], params[i, 0], cut[i], np.int64(params[i, 1]),
-                       params[i, 2], params[i, 3], params[i, 4], bound, lanes, lb, mx, tot, pa, ls, 0, i)
-        if not _probabilities(log_weights[b], ls[0], e, p[b]):
+        ok, held[b] = _drive_one(obs[b], low, high, X, A, flags, offsets, params, cut, need[b], bound, log_weights[b],
+                                 avail[b], u[b], gamma, decide, greedy, held[b], z, pa, ls, e, lanes, lb, mx, tot,
+                                 p[b], act[b])
+        if not ok:
             return False
-        if decide:  # the draw: the number of cumulative q below u
-            navail = 0
-            for i in range(m):
-                navail += 1 if avail[b, i] else 0
-            count, c = 0, 0.0
-            for i in range(m):
-                qi = p[b, i]
-                if gamma > 0:
-                    qi = (1.0 - gamma) * qi + (gamma * (1.0 if avail[b, i] else 0.0)) / navail
-                c = qi if i == 0 else c + qi
-                count += 1 if c < u[b] else 0
-            held[b] = count if count < m - 1 else m - 1
-        for k in range(q):
-            act[b, k] = pa[0, held[b], k]
     return True
 
 
@@ -354,40 +370,117 @@ def cast(ox, oy, angle, seg, arc, max_range, dist, side):
 
 
 # ------------------------------------------------------------------ simulator
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _observe_one(x, y, h, noise, rad, seg, arc, max_range, sensor_noise, ratio_max, z):
+    """One robot of :func:`observe`: pose x, y, h, noise (R,) -> z (5,)."""
+    for j in range(rad.shape[0]):
+        dist, side = _cast_one(x, y, h + rad[j], seg, arc, max_range)
+        z[j] = _clip(dist * (1.0 + sensor_noise * noise[j]), 0.0, max_range)
+        if j == 1:
+            z[4] = side
+    z[3] = _clip(z[0] / _max(z[2], 1e-9), 0.0, ratio_max)
+
+
 @_njit
 def observe(state, noise, rad, seg, arc, max_range, sensor_noise, ratio_max, z):
     """:func:`dwl_cli.core.sim.observe`: state (B, 4), noise (B, R) -> z (B, 5)."""
-    R = rad.shape[0]
     for b in range(state.shape[0]):
-        x, y, h = state[b, 0], state[b, 1], state[b, 2]
-        for j in range(R):
-            dist, side = _cast_one(x, y, h + rad[j], seg, arc, max_range)
-            z[b, j] = _clip(dist * (1.0 + sensor_noise * noise[b, j]), 0.0, max_range)
-            if j == 1:
-                z[b, 4] = side
-        z[b, 3] = _clip(z[b, 0] / _max(z[b, 2], 1e-9), 0.0, ratio_max)
+        _observe_one(state[b, 0], state[b, 1], state[b, 2], noise[b], rad, seg, arc, max_range, sensor_noise,
+                     ratio_max, z[b])
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _step_one(state, action, noise, v_max, omega_max, dt, accel, speed_noise, turn_noise, T, out, act):
+    """One robot of :func:`step`: state (4,), action (2,), noise (2,) -> out (4,), act (2,); returns
+    (v_exec, progress, lateral, offset, tangent, piece)."""
+    dv_max = accel * dt
+    vt = _clip(action[0], 0.0, v_max)
+    om = _clip(action[1], -omega_max, omega_max)
+    act[0], act[1] = vt, om
+    v0 = state[3]
+    v = v0 + _clip(vt - v0, -dv_max, dv_max)
+    ve = _max(v * (1.0 + speed_noise * noise[0]), 0.0)
+    dth = om * dt * (1.0 + turn_noise * noise[1])
+    mid = state[2] + 0.5 * dth
+    x = state[0] + ve * dt * math.cos(mid)
+    y = state[1] + ve * dt * math.sin(mid)
+    out[0], out[1], out[2], out[3] = x, y, state[2] + dth, v
+    p, lat, off, tan, k = _locate_one(x, y, T, T.shape[1] - 1)
+    return ve, p, lat, off, tan, k
 
 
 @_njit
 def step(state, action, noise, v_max, omega_max, dt, accel, speed_noise, turn_noise, T, length, half_width,
          out, act, v_exec, progress, lateral, offset, tangent, piece, won, lost):
     """:func:`dwl_cli.core.sim.step` for B robots: writes ``out`` (B, 4), ``act`` (B, 2) and the rest (B,)."""
-    dv_max = accel * dt
-    last = T.shape[1] - 1
     for b in range(state.shape[0]):
-        vt = _clip(action[b, 0], 0.0, v_max)
-        om = _clip(action[b, 1], -omega_max, omega_max)
-        act[b, 0], act[b, 1] = vt, om
-        v0 = state[b, 3]
-        v = v0 + _clip(vt - v0, -dv_max, dv_max)
-        ve = _max(v * (1.0 + speed_noise * noise[b, 0]), 0.0)
-        dth = om * dt * (1.0 + turn_noise * noise[b, 1])
-        mid = state[b, 2] + 0.5 * dth
-        x = state[b, 0] + ve * dt * math.cos(mid)
-        y = state[b, 1] + ve * dt * math.sin(mid)
-        out[b, 0], out[b, 1], out[b, 2], out[b, 3] = x, y, state[b, 2] + dth, v
-        v_exec[b] = ve
-        p, lat, off, tan, k = _locate_one(x, y, T, last)
-        progress[b], lateral[b], offset[b], tangent[b], piece[b] = p, lat, off, tan, k
-        won[b] = p >= length
-        lost[b] = (not won[b]) and off > half_width
+        v_exec[b], progress[b], lateral[b], offset[b], tangent[b], piece[b] = _step_one(
+            state[b], action[b], noise[b], v_max, omega_max, dt, accel, speed_noise, turn_noise, T, out[b], act[b])
+        won[b] = progress[b] >= length
+        lost[b] = (not won[b]) and offset[b] > half_width
+
+
+# ------------------------------------------------------------------ episode
+RUNNING, SUCCESS, OUT_OF_BOUNDS = 0, 1, 2
+NO_SOURCE = -1
+
+
+@_njit
+def episode(state, noise, steps, code, prog, rec, col, rec_t0, robot, rad, seg, arc, T,
+            X, A, flags, offsets, params, cut, low, high, bound, log_weights, need, u, selection, held, pick, P, first,
+            b0, b1, t0, t1):
+    """Steps t0..t1-1 of robots b0..b1-1 (rows of the simulator's arrays) that are still running, each step
+    observe, drive (the rows' policy, its robots from row ``first``), clip, step and record in one loop.
+
+    Simulator: state (B, 4), noise (B, CHUNK, 5), steps (B,) int64, code (B,) int8 (RUNNING, SUCCESS,
+    OUT_OF_BOUNDS), prog (B,) progress, rec (L, c, 12) the record of steps rec_t0.., col (B,) each row's column
+    of rec; robot (11,) v_max, omega_max, dt, accel, speed_noise, turn_noise, sensor_noise, max_range,
+    ratio_max, length, half_width.  Driver (rows first..): log_weights, need (b, m), u (b, CHUNK), selection (4,)
+    hold, gamma, lean, greedy, held (b,), pick (cap, b) int16, P (cap, b, m).  Returns 0, or NO_SOURCE."""
+    B, m, q = state.shape[0], log_weights.shape[1], A.shape[0]
+    chunk = noise.shape[1]
+    v_max, omega_max, dt, accel = robot[0], robot[1], robot[2], robot[3]
+    speed_noise, turn_noise, sensor_noise, max_range = robot[4], robot[5], robot[6], robot[7]
+    ratio_max, length, half_width = robot[8], robot[9], robot[10]
+    hold, gamma, lean, greedy = np.int64(selection[0]), selection[1], selection[2] != 0.0, selection[3] != 0.0
+    lanes = np.empty((q + 2, LANES))
+    lb, mx, tot = np.empty(LANES), np.empty(2 * LANES), np.empty(q + 1)
+    zs = np.zeros((1, X.shape[0]))
+    pa, ls, e = np.zeros((1, m, q)), np.empty((1, m)), np.empty(m)
+    z, a, a2, s2 = np.empty(5), np.empty(q), np.empty(2), np.empty(4)
+    pairs = np.empty(m, dtype=np.bool_)
+    for b in range(b0, b1):
+        r = b - first
+        for t in range(t0, t1):
+            if code[b] != RUNNING:
+                break
+            nz = noise[b, t % chunk]
+            _observe_one(state[b, 0], state[b, 1], state[b, 2], nz[2:], rad, seg, arc, max_range, sensor_noise,
+                         ratio_max, z)
+            decide = (t == 0) if hold == 0 else (t % hold == 0)
+            for i in range(m):
+                pairs[i] = need[r, i] if (decide or not lean) else (i == held[r])
+            ok, h = _drive_one(z, low, high, X, A, flags, offsets, params, cut, pairs, bound, log_weights[r],
+                               need[r], u[r, t % chunk], gamma, decide, greedy, held[r], zs, pa, ls, e, lanes, lb,
+                               mx, tot, P[t, r], a)
+            if not ok:
+                return NO_SOURCE
+            held[r] = h
+            pick[t, r] = h
+            ve, pr, lat, off, tan, k = _step_one(state[b], a, nz, v_max, omega_max, dt, accel, speed_noise,
+                                                 turn_noise, T, s2, a2)
+            row = rec[t - rec_t0, col[b]]
+            for j in range(5):
+                row[j] = z[j]
+            row[5], row[6] = a2[0], a2[1]
+            row[7], row[8], row[9] = state[b, 0], state[b, 1], state[b, 2]
+            row[10], row[11] = ve, pr
+            for j in range(4):
+                state[b, j] = s2[j]
+            steps[b] = t + 1
+            prog[b] = pr
+            if pr >= length:
+                code[b] = SUCCESS
+            elif off > half_width:
+                code[b] = OUT_OF_BOUNDS
+    return 0

@@ -236,14 +236,10 @@ class DwlDriver:
         pol = self.policy
         held = self._held if isinstance(ix, slice) else self._held[ix]  # every robot: drawn in place
         p, a = np.empty((len(rows), len(pol.names))), np.empty((len(rows), pol._a_all.shape[0]))
-        args = (np.ascontiguousarray(obs, dtype=float), self._obs_low, self._obs_high, pol._x_all,
-                pol._a_all, pol._flags_all, pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need),
-                CUTOFF_BOUND, np.ascontiguousarray(lw), np.ascontiguousarray(self._need[ix]),
-                np.ascontiguousarray(u), float(gamma))
-        ok = jit.drive(*args, bool(decide and not greedy), held, p, a)
-        if ok and greedy:  # p first, then the most probable source's action
-            held[:] = np.argmax(p, axis=1)
-            ok = jit.drive(*args, False, held, p, a)
+        ok = jit.drive(np.ascontiguousarray(obs, dtype=float), self._obs_low, self._obs_high, pol._x_all,
+                       pol._a_all, pol._flags_all, pol._offsets, pol._params, pol._cuts, np.ascontiguousarray(need),
+                       CUTOFF_BOUND, np.ascontiguousarray(lw), np.ascontiguousarray(self._need[ix]),
+                       np.ascontiguousarray(u), float(gamma), bool(decide), bool(greedy), held, p, a)
         single_blas_thread()
         if not ok:
             raise ValueError(NO_SOURCE)
@@ -253,6 +249,57 @@ class DwlDriver:
         self._p[t, ix] = p
         self._steps[ix] += 1
         return a
+
+    def compiled_parts(self) -> list[tuple[int, DwlDriver]]:
+        """The drivers of the compiled episode (:func:`dwl_cli.core.sim.simulate`): this one, from row 0."""
+        return [(0, self)]
+
+    @property
+    def size(self) -> int:
+        return len(self.rngs)
+
+    @property
+    def trusted(self) -> bool:
+        return self.trust is not None
+
+    def next_decision(self, t: int) -> int:
+        """The first step after t at which a source is drawn (the last step + 1 if none)."""
+        hold = self.selection.hold
+        return np.iinfo(np.int64).max if hold == 0 else (t // hold + 1) * hold
+
+    def decides(self, t: int) -> bool:
+        hold = self.selection.hold
+        return (t == 0) if hold == 0 else (t % hold == 0)
+
+    def begin_chunk(self, rows: np.ndarray, t: int) -> None:
+        """At step t (a multiple of the chunk): the next draws of robots ``rows`` (b,), room for the steps."""
+        for b in rows:
+            self._u[b] = self.rngs[b].random(self._CHUNK)
+        while t + self._CHUNK > len(self._pick):
+            self._pick = np.concatenate([self._pick, np.zeros_like(self._pick)])
+            self._p = np.concatenate([self._p, np.zeros_like(self._p)])
+
+    def set_trust(self, rows: np.ndarray, obs: np.ndarray) -> None:
+        """At a draw: robots ``rows`` (b,)' state-dependent log-weights at observations obs (b, 5)."""
+        self._trust_lw[rows] = self._trusted(rows, obs, self.log_weights[rows])
+
+    def advance(self, sim: Any, first: int, rows: tuple[int, int], t0: int, t1: int) -> None:
+        """Steps t0..t1-1 of the running robots of simulator rows ``rows`` (b0, b1), this driver's from ``first``,
+        in one compiled loop (``sim``: :class:`dwl_cli.core.sim.EpisodeArrays`)."""
+        from dwl_cli.core import jit  # lazy: start-up time (numba)
+
+        pol, sel = self.policy, self.selection
+        lw = self.log_weights if self.trust is None else self._trust_lw
+        selection = np.array([sel.hold, sel.gamma, self.lean, sel.greedy], dtype=float)
+        rc = jit.episode(sim.state, sim.noise, sim.steps, sim.code, sim.prog, sim.rec, sim.col, sim.rec_t0,
+                         sim.robot, sim.rad, sim.seg, sim.arc, sim.table, pol._x_all, pol._a_all, pol._flags_all,
+                         pol._offsets, pol._params, pol._cuts, self._obs_low, self._obs_high, CUTOFF_BOUND, lw,
+                         self._need, self._u, selection, self._held, self._pick, self._p, first, rows[0], rows[1],
+                         t0, t1)
+        single_blas_thread()
+        if rc == jit.NO_SOURCE:
+            raise ValueError(NO_SOURCE)
+        self._steps[rows[0] - first : rows[1] - first] = sim.steps[rows[0] : rows[1]]
 
     def _trusted(self, rows: np.ndarray, obs: np.ndarray, lw: np.ndarray) -> np.ndarray:
         z = scale(np.atleast_2d(obs), self.policy.config)
@@ -296,6 +343,9 @@ class GroupedDriver:
         sizes = [len(d.rngs) for d in self.drivers]
         self._offset = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self._group = np.repeat(np.arange(len(sizes)), sizes)
+
+    def compiled_parts(self) -> list[tuple[int, DwlDriver]]:
+        return [(int(off), d) for off, d in zip(self._offset, self.drivers)]
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
         out = np.empty((len(rows), 2))

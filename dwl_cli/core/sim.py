@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import time
 from dataclasses import dataclass
 from typing import Protocol, Sequence
 
@@ -152,9 +153,13 @@ def simulate(
     progress: Progress | None = None,
 ) -> list[Episode]:
     """Run B = ``len(noise_rngs)`` robots from the start until each ends; robot b draws its noise from
-    ``noise_rngs[b]`` only.  ``progress(done, B)`` is called every :data:`PROGRESS_STEPS` steps."""
-    B = len(noise_rngs)
+    ``noise_rngs[b]`` only.  ``progress(done, B)`` is called every :data:`PROGRESS_STEPS` steps.  A driver
+    with ``compiled_parts()`` (:class:`~dwl_cli.core.policy.DwlDriver`) runs whole stretches of steps in one
+    compiled loop; any other is asked for each step's actions."""
     T = robot.max_steps if max_steps is None else int(max_steps)
+    if hasattr(driver, "compiled_parts"):
+        return _simulate_compiled(track, robot, driver.compiled_parts(), noise_rngs, T, progress)
+    B = len(noise_rngs)
     state = start_states(track, robot, noise_rngs)
     loc = track.locate(state[:, 0], state[:, 1])
     blocks: list[tuple[np.ndarray, np.ndarray]] = []  # (robots, record (steps, robots, 12)) per CHUNK steps
@@ -207,6 +212,11 @@ def simulate(
     if progress is not None:
         progress(B, B)
     rec = row = None  # the blocks are _episodes' to drop, one at a time
+    return _finish(track, robot, blocks, steps, outcome)
+
+
+def _finish(track: Track, robot: RobotConfig, blocks: list[tuple[np.ndarray, np.ndarray]], steps: np.ndarray,
+            outcome: list[Outcome]) -> list[Episode]:
     episodes = []
     for b, (obs, act, pose, speed, prog) in enumerate(_episodes(blocks, steps)):
         cancel.check()
@@ -221,6 +231,97 @@ def simulate(
             )
         )
     return episodes
+
+
+@dataclass
+class EpisodeArrays:
+    """The compiled episode's simulator state (``jit.episode``): state (B, 4), noise (B, CHUNK, 5), steps (B,),
+    code (B,) int8, prog (B,), the record rec (L, c, 12) of steps rec_t0.. with col (B,) each row's column; the
+    robot's numbers (11,) and the track's tables."""
+
+    state: np.ndarray
+    noise: np.ndarray
+    steps: np.ndarray
+    code: np.ndarray
+    prog: np.ndarray
+    robot: np.ndarray
+    rad: np.ndarray
+    seg: np.ndarray
+    arc: np.ndarray
+    table: np.ndarray
+    rec: np.ndarray
+    col: np.ndarray
+    rec_t0: int = 0
+
+
+CALL_SECONDS = 0.05
+"""About how long one compiled call runs, so that a Ctrl-C is honoured and progress reported between calls."""
+_OUTCOMES: tuple[Outcome, ...] = ("time_limit", "success", "out_of_bounds")  # by jit's RUNNING, SUCCESS, OUT_OF_BOUNDS
+
+
+def _simulate_compiled(track: Track, robot: RobotConfig, parts: list, noise_rngs: Sequence[np.random.Generator],
+                       T: int, progress: Progress | None) -> list[Episode]:
+    """:func:`simulate` with drivers ``parts`` [(first row, driver)] stepping in ``jit.episode``."""
+    B = len(noise_rngs)
+    state = start_states(track, robot, noise_rngs)
+    sim = EpisodeArrays(
+        state=np.ascontiguousarray(state), noise=np.zeros((B, CHUNK, NOISE_PER_STEP)), steps=np.zeros(B, dtype=np.int64),
+        code=np.zeros(B, dtype=np.int8), prog=np.array(track.locate(state[:, 0], state[:, 1]).progress, dtype=float),
+        robot=np.array([robot.v_max, robot.omega_max, robot.dt, robot.accel, robot.speed_noise, robot.turn_noise,
+                        robot.sensor_noise, robot.max_range, robot.ratio_max, track.length, track.half_width], dtype=float),
+        rad=_sensor_radians(robot.sensor_angles_deg), seg=track._seg_table, arc=track._arc_table,
+        table=track._piece_table, rec=np.empty((0, 0, 12)), col=np.full(B, -1, dtype=np.int64))
+    blocks: list[tuple[np.ndarray, np.ndarray]] = []
+    per_step = 1e-5  # seconds per robot-step, measured as the calls run
+    done, t = 0.0, 0
+    while t < T:
+        active = np.flatnonzero(sim.code == 0)
+        if active.size == 0:
+            break
+        cancel.check()
+        if t % CHUNK == 0:
+            for b in active:
+                cancel.check()
+                sim.noise[b] = draw_noise(noise_rngs[b])
+            for first, part in parts:
+                part.begin_chunk(_rows_of(active, first, part.size) - first, t)
+            sim.rec, sim.rec_t0 = np.empty((min(CHUNK, T - t), active.size, 12)), t
+            sim.col[active] = np.arange(active.size)
+            blocks.append((active, sim.rec))
+        t1 = min(T, (t // CHUNK + 1) * CHUNK)
+        if progress is not None:
+            t1 = min(t1, (t // PROGRESS_STEPS + 1) * PROGRESS_STEPS)
+        for first, part in parts:
+            if part.trusted:  # its state-dependent weights at a draw: from the observations there
+                t1 = min(t1, part.next_decision(t))
+                rows = _rows_of(active, first, part.size)
+                if part.decides(t) and rows.size:
+                    part.set_trust(rows - first, observe(track, robot, sim.state[rows], sim.noise[rows, t % CHUNK, 2:]))
+        for first, part in parts:
+            rows = _rows_of(active, first, part.size)
+            group = max(1, int(CALL_SECONDS / (per_step * (t1 - t))))
+            for g in range(0, rows.size, group):
+                cancel.check()
+                b0, b1 = int(rows[g]), int(rows[min(g + group, rows.size) - 1]) + 1
+                started = time.perf_counter()
+                part.advance(sim, first, (b0, b1), t, t1)
+                took = time.perf_counter() - started
+                per_step = max(took / ((min(g + group, rows.size) - g) * (t1 - t)), 1e-7)
+        t = t1
+        if progress is not None and t % PROGRESS_STEPS == 0 and (sim.steps == t).any():  # a robot ran step t - 1
+            running = sim.code == 0
+            done = max(done, B - int(running.sum()) + float(np.minimum(
+                np.maximum(sim.prog[running] / track.length, t / T), 1.0).sum()))
+            progress(done, B)
+    if progress is not None:
+        progress(B, B)
+    sim.rec = np.empty((0, 0, 12))  # the blocks are _finish's to drop, one at a time
+    return _finish(track, robot, blocks, sim.steps, [_OUTCOMES[c] for c in sim.code])
+
+
+def _rows_of(active: np.ndarray, first: int, size: int) -> np.ndarray:
+    """The rows of ``active`` (sorted) in first..first+size-1."""
+    return active[np.searchsorted(active, first) : np.searchsorted(active, first + size)]
 
 
 def _episodes(blocks: list[tuple[np.ndarray, np.ndarray]], steps: np.ndarray) -> list[tuple[np.ndarray, ...]]:
