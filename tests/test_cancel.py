@@ -127,18 +127,29 @@ def test_a_ctrl_c_in_a_weakref_callback_is_not_lost():
 
 @pytest.fixture
 def interrupt_at_step(monkeypatch: pytest.MonkeyPatch):
-    """Send a Ctrl-C at the simulator's k-th step from now (the step function is wrapped, not changed)."""
+    """Send a Ctrl-C when the simulator reaches its k-th step from now: the step function and the compiled
+    episode loop (whose last two arguments are its steps t0, t1) are wrapped, not changed."""
+    from dwl_cli.core import jit
+
     def arm(k: int) -> None:
         count = [0]
-        real = sim.step
+        real_step, real_episode = sim.step, jit.episode
+
+        def advance(n: int) -> None:
+            if count[0] < k <= count[0] + n:
+                ctrl_c()
+            count[0] += n
 
         def step(*a, **kw):
-            count[0] += 1
-            if count[0] == k:
-                ctrl_c()
-            return real(*a, **kw)
+            advance(1)
+            return real_step(*a, **kw)
+
+        def episode(*a):
+            advance(a[-1] - a[-2])
+            return real_episode(*a)
 
         monkeypatch.setattr(sim, "step", step)
+        monkeypatch.setattr(jit, "episode", episode)
 
     return arm
 
