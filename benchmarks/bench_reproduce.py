@@ -127,20 +127,23 @@ def side_by_side(trees: list[tuple[str, str]], workers: list[int], rounds: int, 
 _PROBE = """
 import sys, time, atexit
 from dwl_cli.core import jit
-spent = [0.0]
+spent = [0.0, 0.0]
 def timed(f):
     def call(*a):
         t = time.perf_counter()
         try:
             return f(*a)
         finally:
-            spent[0] += time.perf_counter() - t
+            took = time.perf_counter() - t
+            spent[0] += took
+            spent[1] = max(spent[1], took)
     return call
 for name in ("episode", "drive", "step", "observe", "policy_predict", "selection", "locate", "cast"):
     setattr(jit, name, timed(getattr(jit, name)))
-atexit.register(lambda: open(sys.argv.pop(1), "w").write(repr(spent[0])))
+out = sys.argv.pop(1)
+atexit.register(lambda: open(out, "w").write(repr(spent)))
 from dwl_cli.cli import main
-sys.argv = ["dwl", *sys.argv[2:]]
+sys.argv = ["dwl", *sys.argv[1:]]
 main()
 """
 
@@ -160,10 +163,11 @@ def floor(rounds: int) -> None:
                 subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=tmp)
                 wall = time.perf_counter() - t0
                 if probe:
-                    compiled = float(spent.read_text())
+                    compiled, longest = eval(spent.read_text())
                     ratios.append(wall / compiled)
-                    print(f"  round {r + 1}: timed run {wall:.1f} s wall, compiled calls {compiled:.1f} s, "
-                          f"ratio {wall / compiled:.2f} (load average {os.getloadavg()[0]:.1f})", flush=True)
+                    print(f"  round {r + 1}: timed run {wall:.1f} s wall, compiled calls {compiled:.1f} s "
+                          f"(the longest {1000 * longest:.0f} ms), ratio {wall / compiled:.2f} "
+                          f"(load average {os.getloadavg()[0]:.1f})", flush=True)
                     probed = wall
                 else:
                     plain = wall

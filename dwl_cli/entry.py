@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import sys
 
 from dwl_cli.cancel import BEFORE_WORK
@@ -15,3 +16,5 @@ def main() -> None:
     except KeyboardInterrupt:
         print(BEFORE_WORK, file=sys.stderr)
         sys.exit(130)
+    finally:  # the command's objects (numba's among them) need no collection at exit: the process ends
+        gc.freeze()

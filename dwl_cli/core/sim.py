@@ -272,7 +272,7 @@ def _simulate_compiled(track: Track, robot: RobotConfig, parts: list, noise_rngs
         rad=_sensor_radians(robot.sensor_angles_deg), seg=track._seg_table, arc=track._arc_table,
         table=track._piece_table, rec=np.empty((0, 0, 12)), col=np.full(B, -1, dtype=np.int64))
     blocks: list[tuple[np.ndarray, np.ndarray]] = []
-    per_step = 1e-5  # seconds per robot-step, measured as the calls run
+    per_step = 1e-3  # seconds per robot-step: a cautious guess, then measured as the calls run
     done, t = 0.0, 0
     while t < T:
         active = np.flatnonzero(sim.code == 0)
@@ -288,7 +288,7 @@ def _simulate_compiled(track: Track, robot: RobotConfig, parts: list, noise_rngs
             sim.rec, sim.rec_t0 = np.empty((min(CHUNK, T - t), active.size, 12)), t
             sim.col[active] = np.arange(active.size)
             blocks.append((active, sim.rec))
-        t1 = min(T, (t // CHUNK + 1) * CHUNK)
+        t1 = min(T, (t // CHUNK + 1) * CHUNK, t + max(1, int(CALL_SECONDS / per_step)))
         if progress is not None:
             t1 = min(t1, (t // PROGRESS_STEPS + 1) * PROGRESS_STEPS)
         for first, part in parts:
