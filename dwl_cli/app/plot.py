@@ -11,7 +11,7 @@ import numpy as np
 from dwl_cli import store
 from dwl_cli.app.common import replaces, settings_of
 from dwl_cli.app.settings import PlotSettings
-from dwl_cli.experiments.stats import ERROR_BARS
+from dwl_cli.experiments.error_bars import ERROR_BARS
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError

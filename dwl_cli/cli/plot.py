@@ -9,6 +9,7 @@ import typer
 
 from dwl_cli.app.settings import PlotSettings
 from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, choice, option, takes
+from dwl_cli.experiments.error_bars import ERROR_BARS
 
 
 def _figures() -> tuple[str, ...]:
@@ -17,13 +18,7 @@ def _figures() -> tuple[str, ...]:
     return FIGURES
 
 
-def _error_bars() -> tuple[str, ...]:
-    from dwl_cli.experiments.stats import ERROR_BARS  # lazy: start-up time
-
-    return ERROR_BARS
-
-
-ErrorBarsOpt = choice("std", "--error-bars", names=_error_bars,
+ErrorBarsOpt = choice("std", "--error-bars", names=lambda: ERROR_BARS,
                       help="Error bars of Figs. 5 and 6: std (one standard deviation), ci (95% interval of the mean) "
                            "or var (variance, the paper's choice).")
 

@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numpy as np
-from scipy import stats as sp_stats
 
 from dwl_cli.experiments.evaluation import Condition, EvaluationJob, evaluate_many
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
@@ -115,6 +114,8 @@ def rank_correlation(weights: Sequence[float], order: Sequence[int]) -> float:
         return float(np.sign((w[0] - w[1]) * (quality[0] - quality[1])))
     if np.ptp(w) == 0 or np.ptp(quality) == 0:
         return 0.0
+    from scipy import stats as sp_stats  # lazy: start-up time
+
     rho = sp_stats.spearmanr(w, quality).statistic
     return float(rho) if np.isfinite(rho) else 0.0
 

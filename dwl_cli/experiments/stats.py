@@ -9,20 +9,24 @@ from functools import lru_cache
 from typing import Mapping, Sequence
 
 import numpy as np
-from scipy import stats
 
 from dwl_cli.core.values import BadValue
+from dwl_cli.experiments.error_bars import ERROR_BARS
 
 Z95 = 1.959963984540054  # the standard normal's 97.5% point
 TIE = 1e-12  # a difference within this of 0 is a tie
 
 
 def t975(df: int) -> float:
+    from scipy import stats  # lazy: start-up time
+
     return float(stats.t.ppf(0.975, df))
 
 
 def sign_test(wins: int, losses: int) -> float:
     """Two-sided exact sign test p of ``wins`` against ``losses`` (ties left out)."""
+    from scipy import stats  # lazy: start-up time
+
     n = wins + losses
     return float(stats.binomtest(wins, n, 0.5).pvalue) if n else 1.0
 
@@ -58,6 +62,8 @@ def paired(a: Sequence[float], b: Sequence[float], bound: float = math.inf) -> P
     sd = float(d.std(ddof=1))
     if sd <= TIE:
         return PairedComparison(n, m, m, m, 1.0 if abs(m) <= TIE else 0.0, sign_p, wins, n - wins - losses, losses)
+    from scipy import stats  # lazy: start-up time
+
     se = sd / math.sqrt(n)
     h = t975(n - 1) * se
     t_p = float(2 * stats.t.sf(abs(m) / se, n - 1))
@@ -125,9 +131,6 @@ def count_text(k: int, n: int) -> str:
 
 
 # ---------------------------------------------------------------- error bars of the figures
-ERROR_BARS = ("std", "ci", "var")
-"""``--error-bars``: one standard deviation, the mean's 95% t interval, or the variance (the paper's)."""
-
 ERROR_BAR_LABELS = {"std": "mean ± 1 standard deviation", "ci": "mean with its 95% confidence interval",
                     "var": "mean ± variance (the paper's bars)"}
 
@@ -221,5 +224,7 @@ def tost(a: Sequence[float], b: Sequence[float], margin: float) -> float:
     mean = float(np.mean(d))
     if se == 0:
         return 0.0 if abs(mean) < margin else 1.0
+    from scipy import stats  # lazy: start-up time
+
     t_low, t_high = (mean + margin) / se, (mean - margin) / se
     return float(max(stats.t.sf(t_low, n - 1), stats.t.cdf(t_high, n - 1)))

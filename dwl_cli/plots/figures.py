@@ -165,7 +165,7 @@ def plot_performance(history: list[dict], out: Path) -> None:
 
 # ---------------------------------------------------------------- Figs. 5 and 6: evaluation, relearning
 BAR_NAMES = {"std": "± 1 std", "ci": "95% CI of the mean", "var": "± variance"}
-"""Short names of the error bars (:data:`dwl_cli.experiments.stats.ERROR_BARS`) for axis labels and titles."""
+"""Short names of the error bars (:data:`dwl_cli.experiments.error_bars.ERROR_BARS`) for axis labels and titles."""
 
 
 def _bars(mean: list[float], std: list[float], n: list[int], kind: str, high: float) -> np.ndarray:
