@@ -59,11 +59,11 @@ def serial(base: Path, tmp_path_factory) -> dict:
             "relearn": store.read_records(path, "relearn")}
 
 
-def local_cluster(processes: bool):
-    """One worker with one thread; the scheduler, worker and their HTTP servers on 127.0.0.1 only."""
+def local_cluster(processes: bool, n_workers: int = 1):
+    """``n_workers`` workers with one thread each; the scheduler, workers and their HTTP servers on 127.0.0.1 only."""
     distributed = pytest.importorskip("distributed")
     loopback = "127.0.0.1:0"  # a free port on the loopback interface (None would still bind port 8787)
-    return distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=processes, protocol="tcp",
+    return distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes, protocol="tcp",
                                     host="127.0.0.1", dashboard_address=loopback, worker_dashboard_address=loopback)
 
 
@@ -72,6 +72,7 @@ def cluster():
     with local_cluster(processes=False) as c:
         assert c.scheduler_address.startswith("tcp://127.0.0.1:")
         yield c.scheduler_address
+        parallel.close_sessions()
 
 
 def _same_as_serial(path: Path, serial: dict, ev: str | None, rl: str | None) -> None:
@@ -229,6 +230,32 @@ def test_dask_worker_processes_give_the_serial_numbers(base: Path, serial: dict,
         assert c.scheduler_address.startswith("tcp://127.0.0.1:")
         path = copy(base, tmp_path)
         _same_as_serial(path, serial, None, ok(dwl(*RELEARN, "--store", path, "--scheduler", c.scheduler_address)))
+        parallel.close_sessions()
+
+
+def _chunk_sum(points: list, chunk: list) -> tuple[list, int]:
+    return chunk, len(points)
+
+
+def test_a_dask_session_sends_each_argument_to_every_worker_once():
+    """Two calls on the same points: one scatter, held by both workers; a third on other points releases them."""
+    with local_cluster(processes=False, n_workers=2) as c:
+        try:
+            points = list(range(1000))
+            first = parallel.run_chunks(_chunk_sum, range(20), scheduler=c.scheduler_address, args=(points,))
+            session = parallel._SESSIONS[c.scheduler_address]
+            (key,) = [f.key for f in session.shared.values()]
+            held = session.client.has_what()
+            assert len(held) == 2 and all(key in keys for keys in held.values())  # broadcast
+            again = parallel.run_chunks(_chunk_sum, range(20), scheduler=c.scheduler_address, args=(points,))
+            assert [f.key for f in session.shared.values()] == [key] and again == first
+            assert [i for chunk, _ in first for i in chunk] == list(range(20))
+            assert len(first) == parallel.CHUNKS_PER_THREAD * 2  # several chunks per thread, for work stealing
+            parallel.run_chunks(_chunk_sum, range(3), scheduler=c.scheduler_address, args=(points[:10],))
+            assert key not in {f.key for f in session.shared.values()}
+        finally:
+            parallel.close_sessions()
+        assert parallel._SESSIONS == {}
 
 
 @pytest.mark.slow

@@ -4,12 +4,15 @@
 ``fn(*args, chunk)`` once per chunk (``fn``: a top-level, picklable function) and returns the results in
 chunk order: in this process (``workers=1``), over fresh ``spawn`` processes (``workers=N``) or on a Dask
 ``scheduler`` (the ``dask`` extra).  A run's numbers depend on (seed, namespace, run index) only, so the
-result is the serial one whatever the chunking.  ``progress`` is reported in units of the items' weights:
+result is the serial one whatever the chunking.  On Dask, a process keeps one session per scheduler, its
+arguments sent to every worker once (not once per chunk or per call on the same points), and splits the items
+into several chunks per worker thread, so that a thread done early steals from a slow one.  ``progress`` is reported in units of the items' weights:
 the chunk running here as it goes (``fn(..., progress=)``), a chunk elsewhere when it has finished.
 """
 
 from __future__ import annotations
 
+import atexit
 import itertools
 import multiprocessing
 import os
@@ -285,23 +288,87 @@ def check_scheduler(address: str) -> str:
     return address
 
 
-def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, args: tuple,
-             weights: Sequence[float] | None = None, progress: Progress | None = None) -> list[Any]:
-    check_scheduler(address)
+CHUNKS_PER_THREAD = 4
+"""Chunks per Dask worker thread: enough that a thread done early steals another's, few enough that each chunk
+still steps its runs together."""
+
+
+class _Session:
+    """This process's connection to one Dask scheduler, and the arguments its workers already hold (by token)."""
+
+    def __init__(self, client: Any) -> None:
+        self.client = client
+        self.shared: dict[str, Any] = {}  # dask token -> the future of a scattered argument
+
+    def share(self, args: tuple) -> list[Any]:
+        """A future per argument, scattered to every worker (``broadcast``) unless the previous call had an
+        equal one: the workers keep the latest call's arguments (and only those), so a run of calls on the
+        same points ships them to each worker once."""
+        from dask.base import tokenize  # lazy: optional, and slow at start-up time
+
+        tokens = [tokenize(a) for a in args]
+        self.shared = {t: f for t, f in self.shared.items() if t in tokens}  # the others are released
+        missing = [k for k, t in enumerate(tokens) if t not in self.shared or self.shared[t].status != "finished"]
+        if missing:
+            futures = self.client.scatter([args[k] for k in missing], broadcast=True, hash=False)
+            self.shared.update((tokens[k], f) for k, f in zip(missing, futures))
+        return [self.shared[t] for t in tokens]
+
+    def forget(self) -> None:
+        """Release what the workers hold for this session."""
+        self.shared.clear()
+
+
+_SESSIONS: dict[str, _Session] = {}
+
+
+def _session(address: str) -> _Session:
+    """The session with the scheduler at ``address``: made on first use, kept until :func:`close_sessions`
+    (or the end of the process), made again if its connection was lost."""
     from distributed import Client  # lazy: optional, and slow at start-up time
 
+    session = _SESSIONS.get(address)
+    if session is not None and session.client.status == "running":
+        return session
+    if session is not None:
+        _close(_SESSIONS.pop(address))
     try:
         client = Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
     except (OSError, TimeoutError) as err:
         raise WorkError(f"--scheduler: cannot reach the Dask scheduler at {address} ({err}); "
                         "start it (`dask scheduler`) or check the address.") from None
+    if not _SESSIONS:
+        atexit.register(close_sessions)
+    _SESSIONS[address] = _Session(client)
+    return _SESSIONS[address]
+
+
+def _close(session: _Session) -> None:
+    session.forget()
+    try:
+        session.client.close(timeout=CONNECT_TIMEOUT)
+    except (OSError, TimeoutError):  # the scheduler has gone: nothing left to release
+        pass
+
+
+def close_sessions() -> None:
+    """Close every Dask session of this process (the workers then drop the arguments they hold for it)."""
+    while _SESSIONS:
+        _close(_SESSIONS.popitem()[1])
+
+
+def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, args: tuple,
+             weights: Sequence[float] | None = None, progress: Progress | None = None) -> list[Any]:
+    check_scheduler(address)
+    session = _session(address)
+    client = session.client
     try:
         threads = sum(client.nthreads().values())
         if not threads:
             raise WorkError(f"--scheduler: the Dask scheduler at {address} has no workers; start some "
                             f"(`dask worker {address}`) and retry.")
-        chunks = split(items, max(workers, threads), weights)
-        shared = client.scatter(list(args), hash=False) if args else []
+        chunks = split(items, max(workers, CHUNKS_PER_THREAD * threads), weights)
+        shared = session.share(args) if args else []
         futures = client.map(_call, [fn] * len(chunks), [shared] * len(chunks), chunks, pure=False)
         tally = _Tally(chunks, weights, progress)
         tally.watch(futures)
@@ -321,7 +388,6 @@ def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, ar
         raise WorkError(f"--scheduler: a Dask worker at {address} cannot import dwl ({err}); install the same "
                         "dwl version on every worker.") from None
     except (OSError, TimeoutError) as err:
+        _close(_SESSIONS.pop(address, session))
         raise WorkError(f"--scheduler: lost the Dask scheduler at {address} ({err}); nothing was written. "
                         "Retry when it is back.") from None
-    finally:
-        client.close()
