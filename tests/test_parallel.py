@@ -7,6 +7,7 @@ never with a tolerance.  Dask runs on a LocalCluster bound to 127.0.0.1 only.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import socket
@@ -20,6 +21,7 @@ from dwl_cli import store
 from dwl_cli.app import parallel
 from dwl_cli.errors import InputError
 from dwl_cli.files import shards
+
 
 NO_SLURM = {"SLURM_ARRAY_TASK_ID": None, "SLURM_ARRAY_TASK_COUNT": None}
 EVAL = ["evaluate", "--conditions", "paper", "--runs", "4", "--json"]
@@ -233,26 +235,41 @@ def test_dask_worker_processes_give_the_serial_numbers(base: Path, serial: dict,
         parallel.close_sessions()
 
 
-def _chunk_sum(points: list, chunk: list) -> tuple[list, int]:
-    return chunk, len(points)
+@dataclasses.dataclass(frozen=True)
+class _Job:
+    points: list
+    seed: int
 
 
-def test_a_dask_session_sends_each_argument_to_every_worker_once():
-    """Two calls on the same points: one scatter, held by both workers; a third on other points releases them."""
+def _chunk_sum(job: _Job, chunk: list) -> tuple[list, int, int]:
+    return chunk, len(job.points), job.seed
+
+
+def test_a_dask_session_sends_the_points_to_every_worker_once():
+    """Calls of one session on the same points (another seed): one scatter of the points, held by both
+    workers; a call on other points lets them go; a new session sends them again."""
+    tokenize = pytest.importorskip("dask.base").tokenize
     with local_cluster(processes=False, n_workers=2) as c:
+        address = c.scheduler_address
         try:
             points = list(range(1000))
-            first = parallel.run_chunks(_chunk_sum, range(20), scheduler=c.scheduler_address, args=(points,))
-            session = parallel._SESSIONS[c.scheduler_address]
-            (key,) = [f.key for f in session.shared.values()]
+            first = parallel.run_chunks(_chunk_sum, range(20), scheduler=address, args=(_Job(points, 0),))
+            assert [i for chunk, _, _ in first for i in chunk] == list(range(20))
+            assert {(n, s) for _, n, s in first} == {(1000, 0)}
+            assert len(first) == parallel.CHUNKS_PER_THREAD * 2  # several chunks per thread, for work stealing
+            session = parallel._SESSIONS[address]
+            key = session.shared[tokenize(points)].key
             held = session.client.has_what()
             assert len(held) == 2 and all(key in keys for keys in held.values())  # broadcast
-            again = parallel.run_chunks(_chunk_sum, range(20), scheduler=c.scheduler_address, args=(points,))
-            assert [f.key for f in session.shared.values()] == [key] and again == first
-            assert [i for chunk, _ in first for i in chunk] == list(range(20))
-            assert len(first) == parallel.CHUNKS_PER_THREAD * 2  # several chunks per thread, for work stealing
-            parallel.run_chunks(_chunk_sum, range(3), scheduler=c.scheduler_address, args=(points[:10],))
+            again = parallel.run_chunks(_chunk_sum, range(20), scheduler=address, args=(_Job(points, 1),))
+            assert {(n, s) for _, n, s in again} == {(1000, 1)} and session.shared[tokenize(points)].key == key
+            other = parallel.run_chunks(_chunk_sum, range(3), scheduler=address, args=(_Job(points[:10], 2),))
+            assert {(n, s) for _, n, s in other} == {(10, 2)}
             assert key not in {f.key for f in session.shared.values()}
+            parallel.close_sessions()  # the next command
+            third = parallel.run_chunks(_chunk_sum, range(4), scheduler=address, args=(_Job(points, 2),))
+            assert {(n, s) for _, n, s in third} == {(1000, 2)}
+            assert parallel._SESSIONS[address].shared[tokenize(points)].key != key
         finally:
             parallel.close_sessions()
         assert parallel._SESSIONS == {}

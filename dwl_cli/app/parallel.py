@@ -13,6 +13,7 @@ the chunk running here as it goes (``fn(..., progress=)``), a chunk elsewhere wh
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import itertools
 import multiprocessing
 import os
@@ -293,26 +294,53 @@ CHUNKS_PER_THREAD = 4
 still steps its runs together."""
 
 
+def _layout(arg: Any) -> tuple[type, tuple[str, ...]] | None:
+    """How an argument travels: a dataclass field by field (its class and field names), anything else whole (None)."""
+    if dataclasses.is_dataclass(arg) and not isinstance(arg, type) and all(f.init for f in dataclasses.fields(arg)):
+        return type(arg), tuple(f.name for f in dataclasses.fields(arg))
+    return None
+
+
+def _parts(arg: Any, layout: tuple[type, tuple[str, ...]] | None) -> list[Any]:
+    return [arg] if layout is None else [getattr(arg, name) for name in layout[1]]
+
+
+def _rebuilt(layout: tuple[type, tuple[str, ...]] | None, parts: list[Any]) -> Any:
+    return parts[0] if layout is None else layout[0](**dict(zip(layout[1], parts)))
+
+
+def _call_shared(fn: Callable[..., Any], layouts: list, parts: list[list[Any]], chunk: list) -> Any:
+    """A chunk on a Dask worker: the arguments rebuilt from their parts (the futures already resolved)."""
+    return fn(*(_rebuilt(lay, p) for lay, p in zip(layouts, parts)), chunk)
+
+
 class _Session:
-    """This process's connection to one Dask scheduler, and the arguments its workers already hold (by token)."""
+    """This process's connection to one Dask scheduler, and the arguments its workers hold (by dask token)."""
 
     def __init__(self, client: Any) -> None:
         self.client = client
-        self.shared: dict[str, Any] = {}  # dask token -> the future of a scattered argument
+        self.shared: dict[str, Any] = {}  # dask token -> the future of a scattered value
 
-    def share(self, args: tuple) -> list[Any]:
-        """A future per argument, scattered to every worker (``broadcast``) unless the previous call had an
-        equal one: the workers keep the latest call's arguments (and only those), so a run of calls on the
-        same points ships them to each worker once."""
+    def share(self, args: tuple) -> tuple[list, list[list[Any]]]:
+        """``args`` for :func:`_call_shared`: each argument's layout, and its parts as futures.
+
+        A dataclass argument travels field by field, anything else whole.  A part is scattered to every worker
+        (``broadcast``) unless the previous call of this session had an equal one (same dask token); the
+        workers keep the latest call's parts, and only those.  So the store's points reach each worker once
+        while the calls use the same points (another seed, other conditions, evaluating then relearning)."""
         from dask.base import tokenize  # lazy: optional, and slow at start-up time
 
-        tokens = [tokenize(a) for a in args]
-        self.shared = {t: f for t, f in self.shared.items() if t in tokens}  # the others are released
-        missing = [k for k, t in enumerate(tokens) if t not in self.shared or self.shared[t].status != "finished"]
+        layouts = [_layout(a) for a in args]
+        parts = [_parts(a, lay) for a, lay in zip(args, layouts)]
+        tokens = [[tokenize(v) for v in p] for p in parts]
+        values = {t: v for p, ts in zip(parts, tokens) for v, t in zip(p, ts)}
+        held = {t: f for t, f in self.shared.items() if t in values and f.status == "finished"}
+        missing = [t for t in values if t not in held]
         if missing:
-            futures = self.client.scatter([args[k] for k in missing], broadcast=True, hash=False)
-            self.shared.update((tokens[k], f) for k, f in zip(missing, futures))
-        return [self.shared[t] for t in tokens]
+            futures = self.client.scatter([values[t] for t in missing], broadcast=True, hash=False)
+            held.update(zip(missing, futures))
+        self.shared = held  # the parts of earlier calls are released
+        return layouts, [[held[t] for t in ts] for ts in tokens]
 
     def forget(self) -> None:
         """Release what the workers hold for this session."""
@@ -368,8 +396,9 @@ def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, ar
             raise WorkError(f"--scheduler: the Dask scheduler at {address} has no workers; start some "
                             f"(`dask worker {address}`) and retry.")
         chunks = split(items, max(workers, CHUNKS_PER_THREAD * threads), weights)
-        shared = session.share(args) if args else []
-        futures = client.map(_call, [fn] * len(chunks), [shared] * len(chunks), chunks, pure=False)
+        layouts, parts = session.share(args)
+        n = len(chunks)
+        futures = client.map(_call_shared, [fn] * n, [layouts] * n, [parts] * n, chunks, pure=False)
         tally = _Tally(chunks, weights, progress)
         tally.watch(futures)
         try:

@@ -1,0 +1,113 @@
+"""Dask against serial: Fig. 5's evaluation on a real ``LocalCluster`` of 2 worker processes (one thread each).
+
+    python benchmarks/bench_dask.py [--points 100000] [--runs 20] [--rounds 5]
+
+One source of ``--points`` points (a novice demonstration, jittered; ``sidebyside.sources``) at bandwidth
+0.05, ``--runs`` test runs of every condition, through ``dwl_cli.app.parallel.run_chunks`` (what `dwl
+evaluate` calls) three ways, alternately (``--rounds`` rounds, the order reversed every other round):
+
+* serial: ``workers=1``, in this process;
+* dask, new session: on the cluster, the session closed first, so the call connects and ships its arguments
+  again (what one `dwl evaluate --scheduler` command does);
+* dask, same session: on the cluster, the session of the previous call kept (a library caller's, or a
+  command's later calls on the same points).
+
+Printed: the wall-time ratios dask / serial (median and min over the rounds), the results' equality with
+serial, and the bytes each worker process read (``/proc/PID/io`` rchar: its sockets, so the scattered
+arguments, the tasks and the scheduler's messages) in one call of each kind, after a warm-up call.  Runs on
+the tree on ``PYTHONPATH`` (run it with another tree's dwl first on the path to compare).
+"""
+
+from __future__ import annotations
+
+import sidebyside as sbs  # first: one BLAS thread, before numpy is imported
+
+# isort: split
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import dwl_cli
+from dwl_cli.app import parallel
+from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.track import Track
+from dwl_cli.experiments.evaluation import EvaluationJob, evaluate_chunk, paper_conditions
+from dwl_cli.files.loaders import load_track
+
+
+def _rchar(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/io").read_text().splitlines():
+        if line.startswith("rchar:"):
+            return int(line.split()[1])
+    raise ValueError(f"no rchar for {pid}")
+
+
+def _new_session(address: str) -> None:
+    close = getattr(parallel, "close_sessions", None)  # a tree without sessions opens a client per call anyway
+    if close is not None:
+        close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=100_000)
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--rounds", type=int, default=5)
+    args = ap.parse_args()
+    import distributed  # the dask extra
+
+    sbs.header(f"bench_dask.py: dwl from {Path(dwl_cli.__file__).parent.parent}, {args.points} points, "
+               f"{args.runs} runs x 1 condition")
+    track, robot = Track(load_track("paper")), RobotConfig()
+    data = sbs.sources(args.points, "novice", track, names="T")
+    job = EvaluationJob(PolicyConfig(bandwidth=0.05), data, {"T": 0.0}, 0, paper_conditions(["T"])[:1])
+    call = (evaluate_chunk, range(args.runs))
+    shipped = (job, track, robot)
+    loopback = "127.0.0.1:0"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=loopback, worker_dashboard_address=loopback) as cluster:
+        address = cluster.scheduler_address
+        with distributed.Client(address) as probe:
+            pids = probe.run(lambda: __import__("os").getpid())
+
+        def serial() -> list:
+            return parallel.run_chunks(*call, args=shipped)
+
+        def fresh() -> list:
+            _new_session(address)
+            return parallel.run_chunks(*call, scheduler=address, args=shipped)
+
+        def kept() -> list:
+            return parallel.run_chunks(*call, scheduler=address, args=shipped)
+
+        programs = {"serial": serial, "dask, new session": fresh, "dask, same session": kept}
+        from dwl_cli.experiments.evaluation import merge_evaluations
+
+        reference = merge_evaluations(serial())
+        for label, prog in programs.items():  # warm up (imports and compiled loops on the workers); check the numbers
+            assert merge_evaluations(prog()) == reference, f"{label} differs from serial"
+        print("results: dask equal to serial (new and same session)")
+        for label in ("dask, new session", "dask, same session"):
+            before = {a: _rchar(p) for a, p in pids.items()}
+            programs[label]()
+            after = {a: _rchar(p) for a, p in pids.items()}
+            per = [after[a] - before[a] for a in pids]
+            print(f"bytes read per worker, one call, {label}: " + ", ".join(f"{b / 1e6:.2f} MB" for b in per))
+        times: dict[str, list[float]] = {k: [] for k in programs}
+        for r in range(args.rounds):
+            for label, prog in (programs.items() if r % 2 == 0 else reversed(programs.items())):
+                t = time.perf_counter()
+                prog()
+                times[label].append(time.perf_counter() - t)
+        _new_session(address)
+    for label, ts in times.items():
+        print(f"{label:<20} median {statistics.median(ts):.3f} s   min {min(ts):.3f} s")
+    for label in ("dask, new session", "dask, same session"):
+        ratios = [a / b for a, b in zip(times[label], times["serial"])]
+        print(f"{label + ' / serial':<29} median {statistics.median(ratios):.2f}x   min {min(ratios):.2f}x")
+
+
+if __name__ == "__main__":
+    main()
