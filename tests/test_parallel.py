@@ -22,7 +22,6 @@ from dwl_cli.app import parallel
 from dwl_cli.errors import InputError
 from dwl_cli.files import shards
 
-
 NO_SLURM = {"SLURM_ARRAY_TASK_ID": None, "SLURM_ARRAY_TASK_COUNT": None}
 EVAL = ["evaluate", "--conditions", "paper", "--runs", "4", "--json"]
 RELEARN = ["relearn-weights", "--runs", "2", "--repeats", "3", "--json", "--quiet"]
