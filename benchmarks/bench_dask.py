@@ -7,14 +7,17 @@ One source of ``--points`` points (a novice demonstration, jittered; ``sidebysid
 evaluate` calls) three ways, alternately (``--rounds`` rounds, the order reversed every other round):
 
 * serial: ``workers=1``, in this process;
-* dask, new session: on the cluster, the session closed first, so the call connects and ships its arguments
-  again (what one `dwl evaluate --scheduler` command does);
+* dask, new session: on the cluster, the session closed first, so the call connects again (what one more
+  `dwl evaluate --scheduler` command on the same store does);
 * dask, same session: on the cluster, the session of the previous call kept (a library caller's, or a
-  command's later calls on the same points).
+  command's later calls on the same points);
+* dask, 1 chunk/thread: the same session, the runs split into one chunk per worker thread (no work stealing,
+  the most runs stepped together per chunk), for comparison.
 
 Printed: the wall-time ratios dask / serial (median and min over the rounds), the results' equality with
-serial, and the bytes each worker process read (``/proc/PID/io`` rchar: its sockets, so the scattered
-arguments, the tasks and the scheduler's messages) in one call of each kind, after a warm-up call.  Runs on
+serial, and the bytes each worker process received over TCP in one call of each kind (and of one on points the workers have not seen), after a warm-up call
+(``ss -tinp``, the kernel's bytes_received of the worker's open connections: the scattered arguments, the
+tasks and the scheduler's messages; Linux).  Runs on
 the tree on ``PYTHONPATH`` (run it with another tree's dwl first on the path to compare).
 """
 
@@ -25,8 +28,11 @@ import sidebyside as sbs  # first: one BLAS thread, before numpy is imported
 # isort: split
 
 import argparse
+import re
 import statistics
+import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import dwl_cli
@@ -37,11 +43,18 @@ from dwl_cli.experiments.evaluation import EvaluationJob, evaluate_chunk, paper_
 from dwl_cli.files.loaders import load_track
 
 
-def _rchar(pid: int) -> int:
-    for line in Path(f"/proc/{pid}/io").read_text().splitlines():
-        if line.startswith("rchar:"):
-            return int(line.split()[1])
-    raise ValueError(f"no rchar for {pid}")
+def received() -> dict[int, int]:
+    """Bytes received on the open TCP connections of each process (``ss -tinp``: the kernel's counters)."""
+    out = subprocess.run(["ss", "-tinpH"], capture_output=True, text=True, check=True).stdout
+    totals: dict[int, int] = {}
+    pids: list[int] = []
+    for line in out.splitlines():
+        if "users:(" in line:
+            pids = [int(p) for p in re.findall(r"pid=(\d+)", line)]
+        elif m := re.search(r"bytes_received:(\d+)", line):
+            for p in pids:
+                totals[p] = totals.get(p, 0) + int(m.group(1))
+    return totals
 
 
 def _new_session(address: str) -> None:
@@ -82,18 +95,35 @@ def main() -> None:
         def kept() -> list:
             return parallel.run_chunks(*call, scheduler=address, args=shipped)
 
+        def one_chunk() -> list:
+            parallel.CHUNKS_PER_THREAD, per = 1, parallel.CHUNKS_PER_THREAD
+            try:
+                return kept()
+            finally:
+                parallel.CHUNKS_PER_THREAD = per
+
         programs = {"serial": serial, "dask, new session": fresh, "dask, same session": kept}
+        if hasattr(parallel, "CHUNKS_PER_THREAD"):
+            programs["dask, 1 chunk/thread"] = one_chunk
         from dwl_cli.experiments.evaluation import merge_evaluations
 
         reference = merge_evaluations(serial())
         for label, prog in programs.items():  # warm up (imports and compiled loops on the workers); check the numbers
             assert merge_evaluations(prog()) == reference, f"{label} differs from serial"
         print("results: dask equal to serial (new and same session)")
-        for label in ("dask, new session", "dask, same session"):
-            before = {a: _rchar(p) for a, p in pids.items()}
-            programs[label]()
-            after = {a: _rchar(p) for a, p in pids.items()}
-            per = [after[a] - before[a] for a in pids]
+        def cold() -> list:  # points the workers have not seen: the first command on a store
+            _new_session(address)
+            obs, act = data["T"]
+            fresh_points = {"T": (obs.copy(), act.copy())}
+            fresh_points["T"][0][0, 0] += 1e-9
+            return parallel.run_chunks(*call, scheduler=address, args=(replace(job, points=fresh_points), track, robot))
+
+        for label, prog in (("dask, points new to the workers", cold), ("dask, new session", fresh),
+                            ("dask, same session", kept)):
+            before = received()
+            prog()
+            after = received()
+            per = [after.get(p, 0) - before.get(p, 0) for p in pids.values()]
             print(f"bytes read per worker, one call, {label}: " + ", ".join(f"{b / 1e6:.2f} MB" for b in per))
         times: dict[str, list[float]] = {k: [] for k in programs}
         for r in range(args.rounds):
@@ -104,7 +134,7 @@ def main() -> None:
         _new_session(address)
     for label, ts in times.items():
         print(f"{label:<20} median {statistics.median(ts):.3f} s   min {min(ts):.3f} s")
-    for label in ("dask, new session", "dask, same session"):
+    for label in [k for k in times if k != "serial"]:
         ratios = [a / b for a, b in zip(times[label], times["serial"])]
         print(f"{label + ' / serial':<29} median {statistics.median(ratios):.2f}x   min {min(ratios):.2f}x")
 
