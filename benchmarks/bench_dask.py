@@ -11,8 +11,9 @@ evaluate` calls) three ways, alternately (``--rounds`` rounds, the order reverse
   `dwl evaluate --scheduler` command on the same store does);
 * dask, same session: on the cluster, the session of the previous call kept (a library caller's, or a
   command's later calls on the same points);
-* dask, 1 chunk/thread: the same session, the runs split into one chunk per worker thread (no work stealing,
-  the most runs stepped together per chunk), for comparison.
+* dask, K chunks/thread (``--compare``, default 1 and 2): the same session, the runs split into K chunks per
+  worker thread instead of ``parallel.CHUNKS_PER_THREAD`` (1: no work stealing, the most runs stepped
+  together per chunk), for comparison.
 
 Printed: the wall-time ratios dask / serial (median and min over the rounds), the results' equality with
 serial, and the bytes each worker process received over TCP in one call of each kind (and of one on points the workers have not seen), after a warm-up call
@@ -68,6 +69,8 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=100_000)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--compare", type=int, nargs="*", default=[1, 2],
+                    help="chunks per worker thread to time too (same session)")
     args = ap.parse_args()
     import distributed  # the dask extra
 
@@ -95,16 +98,19 @@ def main() -> None:
         def kept() -> list:
             return parallel.run_chunks(*call, scheduler=address, args=shipped)
 
-        def one_chunk() -> list:
-            parallel.CHUNKS_PER_THREAD, per = 1, parallel.CHUNKS_PER_THREAD
-            try:
-                return kept()
-            finally:
-                parallel.CHUNKS_PER_THREAD = per
+        def chunks_per_thread(k: int):
+            def run() -> list:
+                parallel.CHUNKS_PER_THREAD, per = k, parallel.CHUNKS_PER_THREAD
+                try:
+                    return kept()
+                finally:
+                    parallel.CHUNKS_PER_THREAD = per
+            return run
 
         programs = {"serial": serial, "dask, new session": fresh, "dask, same session": kept}
-        if hasattr(parallel, "CHUNKS_PER_THREAD"):
-            programs["dask, 1 chunk/thread"] = one_chunk
+        for k in args.compare:
+            if getattr(parallel, "CHUNKS_PER_THREAD", k) != k:
+                programs[f"dask, {k} chunks/thread"] = chunks_per_thread(k)
         from dwl_cli.experiments.evaluation import merge_evaluations
 
         reference = merge_evaluations(serial())
@@ -133,10 +139,10 @@ def main() -> None:
                 times[label].append(time.perf_counter() - t)
         _new_session(address)
     for label, ts in times.items():
-        print(f"{label:<20} median {statistics.median(ts):.3f} s   min {min(ts):.3f} s")
+        print(f"{label:<24} median {statistics.median(ts):.3f} s   min {min(ts):.3f} s")
     for label in [k for k in times if k != "serial"]:
         ratios = [a / b for a, b in zip(times[label], times["serial"])]
-        print(f"{label + ' / serial':<29} median {statistics.median(ratios):.2f}x   min {min(ratios):.2f}x")
+        print(f"{label + ' / serial':<33} median {statistics.median(ratios):.2f}x   min {min(ratios):.2f}x")
 
 
 if __name__ == "__main__":

@@ -292,7 +292,7 @@ def check_scheduler(address: str) -> str:
     return address
 
 
-CHUNKS_PER_THREAD = 4
+CHUNKS_PER_THREAD = 2
 """Chunks per Dask worker thread: enough that a thread done early steals another's, few enough that each chunk
 still steps its runs together."""
 
