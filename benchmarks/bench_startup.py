@@ -6,7 +6,8 @@ Targets: `dwl --help` within 4x of ``import numpy`` (issue 12); `dwl info --stor
 within 5x (issue 16, item 6); `dwl evaluate --store S --runs 1` within 6x (issue 30, item 2).  The
 store is made first (one scripted demonstration, not timed).  The commands run side by side, in turn
 (the order reversed every other round), ``--runs`` times each (fresh processes, output discarded), and
-the min and median wall seconds of each and their ratios to ``import numpy`` are printed.  With
+the min and median wall seconds of each and their ratios to ``import numpy`` are printed, and the ratios
+of their CPU seconds (user + system; less moved by other programs on a busy machine).  With
 ``--other DIR``, `dwl evaluate` of the dwl source tree DIR (on ``PYTHONPATH``, with a store it made)
 runs in the same rounds, and the ratio of this tree's evaluate to it is printed too.
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -38,6 +40,7 @@ HELP = [*DWL, "--help"]
 NUMPY = [sys.executable, "-c", "import numpy"]
 HEAVY_HELP = ("numpy", "scipy", "h5py", "matplotlib", "pydantic", "dwl_cli.store", "dwl_cli.core.policy")
 HEAVY_INFO = ("scipy", "matplotlib", "numba", "dwl_cli.core.policy", "dwl_cli.core.sim", "dwl_cli.experiments.evaluation")
+NUMPY_LABEL = "python -c 'import numpy'"
 HEAVY_EVALUATE = ("scipy.stats", "matplotlib", "dask", "distributed", "pandas", "dwl_cli.plots")
 
 
@@ -49,10 +52,19 @@ def environment(tree: Path, pycache: Path) -> dict[str, str]:
     return env
 
 
-def seconds(cmd: list[str], env: dict[str, str]) -> float:
+CPU: dict[str, list[float]] = {}  # label -> the CPU seconds (user + system) of each timed run
+
+
+def seconds(cmd: list[str], env: dict[str, str], label: str | None = None) -> float:
+    """Wall seconds of ``cmd``; its CPU seconds go to :data:`CPU` under ``label``."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True, env=env)
-    return time.perf_counter() - t
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if label is not None:
+        CPU.setdefault(label, []).append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
+    return wall
 
 
 def heavy_imports(cmd: list[str], heavy: tuple[str, ...], env: dict[str, str]) -> list[str]:
@@ -82,6 +94,7 @@ def main() -> None:
     runs = args.runs or (3 if args.quick else 10)
     print(f"bench_startup.py: {machine()} (the commands below keep their bytecode either way)")
     with tempfile.TemporaryDirectory() as tmp:
+        os.chdir(tmp)  # `python -m dwl_cli` puts the working directory first on sys.path: no tree there
         env = environment(ROOT, Path(tmp) / "pycache")
         small = small_store(Path(tmp) / "small", env)
         info = [*DWL, "info", "--store", str(small)]
@@ -97,16 +110,18 @@ def main() -> None:
             seconds(cmd, e)
         for r in range(runs):
             for label, (cmd, e) in (cmds.items() if r % 2 == 0 else reversed(cmds.items())):
-                times[label].append(seconds(cmd, e))
+                times[label].append(seconds(cmd, e, label))
         for label, ts in times.items():
             print(f"{label:<40} min {min(ts):.3f} s   median {statistics.median(ts):.3f} s")
-        base = times["python -c 'import numpy'"]
+        base = times[NUMPY_LABEL]
         for label, target in (("dwl --help", 4), ("dwl info --store small", 5), ("dwl evaluate --runs 1", 6)):
             print(f"{label + ' / import numpy':<43} {ratio(times[label], base)}  (target: within {target}x)")
+            print(f"{'  the same in CPU seconds':<43} {ratio(CPU[label], CPU[NUMPY_LABEL])}")
         if args.other is not None:
             label = f"evaluate of {args.other}"
             print(f"{label + ' / import numpy':<43} {ratio(times[label], base)}")
             print(f"{'dwl evaluate / ' + label:<43} {ratio(times['dwl evaluate --runs 1'], times[label])}")
+            print(f"{'  the same in CPU seconds':<43} {ratio(CPU['dwl evaluate --runs 1'], CPU[label])}")
         print(f"load after: {os.getloadavg()[0]:.2f}" if hasattr(os, "getloadavg") else "")
         for label, cmd, heavy in (("dwl --help", HELP, HEAVY_HELP), ("dwl info", info, HEAVY_INFO),
                                   ("dwl evaluate", evaluate, HEAVY_EVALUATE)):
