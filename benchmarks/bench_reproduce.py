@@ -25,7 +25,7 @@ median's ratio to the first's.  Run each tree once before (numba compiles on a t
 
 ``--floor``: the default `dwl reproduce` (``--workers 1``) against the floor its own compiled arithmetic sets:
 the same process with every compiled kernel and simulator call (``dwl_cli.core.jit``'s public functions:
-the episode loop, the batch steps, observations, kernel queries, locate and ray casts) timed, their sum the
+the episode loops, the batch steps, observations, kernel queries, locate and ray casts) timed, their sum the
 floor.  Printed per round: the wall time, the floor, their ratio, and the wall time of a plain run made
 alternately with it (the timers' own cost).
 """
@@ -138,7 +138,7 @@ def timed(f):
             spent[0] += took
             spent[1] = max(spent[1], took)
     return call
-for name in ("episode", "drive", "step", "observe", "policy_predict", "selection", "locate", "cast"):
+for name in ("episode", "teach", "drive", "step", "observe", "policy_predict", "selection", "locate", "cast"):
     setattr(jit, name, timed(getattr(jit, name)))
 out = sys.argv.pop(1)
 atexit.register(lambda: open(out, "w").write(repr(spent)))

@@ -128,12 +128,12 @@ def test_a_ctrl_c_in_a_weakref_callback_is_not_lost():
 @pytest.fixture
 def interrupt_at_step(monkeypatch: pytest.MonkeyPatch):
     """Send a Ctrl-C when the simulator reaches its k-th step from now: the step function and the compiled
-    episode loop (whose last two arguments are its steps t0, t1) are wrapped, not changed."""
+    episode loops (whose last two arguments are their steps t0, t1) are wrapped, not changed."""
     from dwl_cli.core import jit
 
     def arm(k: int) -> None:
         count = [0]
-        real_step, real_episode = sim.step, jit.episode
+        real_step = sim.step
 
         def advance(n: int) -> None:
             if count[0] < k <= count[0] + n:
@@ -144,12 +144,15 @@ def interrupt_at_step(monkeypatch: pytest.MonkeyPatch):
             advance(1)
             return real_step(*a, **kw)
 
-        def episode(*a):
-            advance(a[-1] - a[-2])
-            return real_episode(*a)
+        def looped(real):
+            def loop(*a):
+                advance(a[-1] - a[-2])
+                return real(*a)
+            return loop
 
         monkeypatch.setattr(sim, "step", step)
-        monkeypatch.setattr(jit, "episode", episode)
+        for name in ("episode", "teach"):
+            monkeypatch.setattr(jit, name, looped(getattr(jit, name)))
 
     return arm
 

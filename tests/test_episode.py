@@ -10,7 +10,7 @@ from dwl_cli.core.policy import DwlDriver, GroupedDriver, KernelPolicy
 from dwl_cli.core.rules import local
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.sim import run_generators, simulate
-from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.teachers import ScriptedTeacher, demonstrate_scripted
 from dwl_cli.core.track import Track
 from dwl_cli.files.loaders import load_profile, load_track
 
@@ -105,3 +105,18 @@ def test_a_long_episode_spans_chunks_and_zero_steps_give_empty_runs(sources):
     _, _, gens, make = _drivers(sources, SourceSelection(), False, 2, 5)
     empty = simulate(PAPER, ROBOT, make(), [g[0] for g in gens], max_steps=0)
     assert [e.steps for e in empty] == [0, 0]
+
+
+@pytest.mark.parametrize("track", ["paper", "paper-mirrored", "chicane"])
+@pytest.mark.parametrize("profile", ["expert", "cautious", "sloppy", "novice"])
+def test_the_scripted_teacher_in_the_compiled_loop_is_the_same_bits(track, profile):
+    """Runs, keys and outcomes of the compiled teacher equal those of its act() step by step."""
+    tr, prof = Track(load_track(track)), load_profile(profile)
+    out = []
+    for wrap in (lambda d: d, StepByStep):
+        gens = [run_generators(7, i) for i in range(5)]
+        teacher = ScriptedTeacher(prof, tr, ROBOT, [g[1] for g in gens])
+        out.append((simulate(tr, ROBOT, wrap(teacher), [g[0] for g in gens]), teacher.keys))
+    (a, ka), (b, kb) = out
+    _same(a, b)
+    assert ka == kb and [len(k) for k in ka] == [e.steps for e in a]

@@ -693,7 +693,8 @@ def episode(state, noise, steps, code, prog, rec, col, rec_t0, robot, rad, seg, 
     Simulator: state (B, 4), noise (B, CHUNK, 5), steps (B,) int64, code (B,) int8 (RUNNING, SUCCESS,
     OUT_OF_BOUNDS), prog (B,) progress, rec (L, c, 12) the record of steps rec_t0.., col (B,) each row's column
     of rec; robot (11,) v_max, omega_max, dt, accel, speed_noise, turn_noise, sensor_noise, max_range,
-    ratio_max, length, half_width.  Driver (rows first..): log_weights, need (b, m), u (b, CHUNK), selection (4,)
+    ratio_max, length, half_width.  Driver (rows first..): log_weights, need (b, m), u (b, c) its numbers of
+    steps t mod c, selection (4,)
     hold, gamma, lean, greedy, held (b,), pick (cap, b) int16, P (cap, b, m).  Returns 0, or NO_SOURCE."""
     B, m, q = state.shape[0], log_weights.shape[1], A.shape[0]
     chunk = noise.shape[1]
@@ -721,7 +722,7 @@ def episode(state, noise, steps, code, prog, rec, col, rec_t0, robot, rad, seg, 
             decide = (t == 0) if hold == 0 else (t % hold == 0)
             for i in range(m):
                 pairs[i] = need[r, i] if (decide or not lean) else (i == held[r])
-            ok, h = _drive_one(z, low, high, pol, pairs, bound, log_weights[r], need[r], u[r, t % chunk], gamma,
+            ok, h = _drive_one(z, low, high, pol, pairs, bound, log_weights[r], need[r], u[r, t % u.shape[1]], gamma,
                                decide, greedy, held[r], work, P[t, r], a)
             if not ok:
                 return NO_SOURCE
@@ -739,6 +740,105 @@ def episode(state, noise, steps, code, prog, rec, col, rec_t0, robot, rad, seg, 
                 state[b, j] = s2[j]
             steps[b] = t + 1
             prog[b] = pr
+            if pr >= length:
+                code[b] = SUCCESS
+            elif off > half_width:
+                code[b] = OUT_OF_BOUNDS
+    return 0
+
+
+# ------------------------------------------------------------------ the scripted teacher
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _curvature(s, curv, length):
+    """:meth:`dwl_cli.core.track.Track.curvature_at` of one arc length; curv (4, P) s0, is_arc, sign, radius."""
+    s = _clip(s, 0.0, length)
+    i = np.searchsorted(curv[0], s, side="right") - 1
+    i = 0 if i < 0 else (curv.shape[1] - 1 if i > curv.shape[1] - 1 else i)
+    return curv[2, i] / curv[3, i] if curv[1, i] != 0.0 else 0.0
+
+
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _desired(progress, lateral, heading_err, v, k, ahead, preview, band, curv, length, out):
+    """:meth:`dwl_cli.core.teachers.ScriptedTeacher.desired` of one perceived state -> out (2,); k (14,) the
+    profile's numbers (see :func:`teach`), ahead (11,) horizon x fractions, preview (20,) seconds ahead,
+    band (20,) 2 slew t."""
+    v_top, two_brake, delay_dt, bd, cfom, om_max = k[0], k[1], k[2], k[3], k[4], k[5]
+    hg, lg, lookahead = k[6], k[7], k[8]
+    now = progress + delay_dt * _max(v, 0.0)
+    v_des = np.inf
+    for j in range(ahead.shape[0]):
+        kappa = abs(_curvature(now + ahead[j], curv, length))
+        vc = _min(v_top, cfom / _max(kappa, 1e-9))
+        dist_to = _max(ahead[j] - bd, 0.0)
+        w = math.sqrt(vc * vc + two_brake * dist_to)
+        v_des = w if j == 0 else _min(v_des, w)
+    vv = _max(v, 0.05)
+    lo, hi = -np.inf, np.inf
+    for j in range(preview.shape[0]):
+        w_req = _curvature(now + vv * preview[j], curv, length) * vv
+        lo = w_req - band[j] if j == 0 else _max(lo, w_req - band[j])
+        hi = w_req + band[j] if j == 0 else _min(hi, w_req + band[j])
+    wish = _curvature(now + lookahead * _max(vv, 0.2), curv, length) * vv
+    ff = _min(_max(wish, lo), hi) if lo <= hi else 0.5 * (lo + hi)
+    omega = ff - hg * heading_err - lg * lateral
+    out[0], out[1] = v_des, _min(_max(omega, -om_max), om_max)
+
+
+@_njit
+def teach(state, noise, steps, code, prog, lat, tan, rec, col, rec_t0, robot, rad, seg, arc, T,
+          k, ahead, preview, band, curv, seen, eps, setpoint, press, first, b0, b1, t0, t1):
+    """:class:`dwl_cli.core.teachers.ScriptedTeacher` driving steps t0..t1-1 of robots b0..b1-1 in one loop, as
+    :func:`episode` (its simulator arrays, and lat, tan (B,) the lateral offset and tangent now).  Teacher
+    (rows first..): k (14,) v_top, 2 brake, delay dt, brake_distance, corner_factor omega_max, omega_max,
+    heading_gain, lateral_gain, lookahead, noise, speed_step, turn_step, delay, interval; seen (b, delay + 1,
+    4), eps (b, c, 2) its perception noise of steps t mod c, setpoint (b, 2), press (cap, b, 2) int8 the presses."""
+    chunk = noise.shape[1]
+    v_max, omega_max, dt, accel = robot[0], robot[1], robot[2], robot[3]
+    speed_noise, turn_noise, sensor_noise, max_range = robot[4], robot[5], robot[6], robot[7]
+    ratio_max, length, half_width = robot[8], robot[9], robot[10]
+    pnoise, steps_sv, delay, interval = k[9], k[10:12], np.int64(k[12]), np.int64(k[13])
+    z, a2, s2, want, sn, now = np.empty(5), np.empty(2), np.empty(4), np.empty(2), np.empty(4), np.empty(4)
+    lows, highs = np.array([0.0, -omega_max]), np.array([v_max, omega_max])
+    for b in range(b0, b1):
+        r = b - first
+        for t in range(t0, t1):
+            if code[b] != RUNNING:
+                break
+            nz = noise[b, t % chunk]
+            _observe_one(state[b, 0], state[b, 1], state[b, 2], nz[2:], rad, seg, arc, max_range, sensor_noise,
+                         ratio_max, z)
+            now[0], now[1] = prog[b], lat[b]
+            now[2] = (state[b, 2] - tan[b] + math.pi) % _TWO_PI - math.pi  # track.wrap_angle
+            now[3] = state[b, 3]
+            if t == 0:
+                for j in range(delay + 1):
+                    seen[r, j] = now
+            seen[r, t % (delay + 1)] = now
+            for j in range(4):
+                sn[j] = seen[r, (t + 1) % (delay + 1), j] if delay else now[j]
+            if pnoise > 0:
+                sn[1] = sn[1] + pnoise * eps[r, t % eps.shape[1], 0]
+                sn[2] = sn[2] + pnoise * eps[r, t % eps.shape[1], 1]
+            _desired(sn[0], sn[1], sn[2], sn[3], k, ahead, preview, band, curv, length, want)
+            press[t, r, 0], press[t, r, 1] = 0, 0
+            if t % interval == 0:  # teachers.press_keys
+                for j in range(2):
+                    gap = want[j] - setpoint[r, j]
+                    pj = (1.0 if gap > 0 else -1.0) if abs(gap) > 0.5 * steps_sv[j] else 0.0
+                    setpoint[r, j] = _min(_max(setpoint[r, j] + pj * steps_sv[j], lows[j]), highs[j])
+                    press[t, r, j] = np.int8(pj)
+            ve, pr, la, off, tn, kk = _step_one(state[b], setpoint[r], nz, v_max, omega_max, dt, accel, speed_noise,
+                                                turn_noise, T, s2, a2)
+            row = rec[t - rec_t0, col[b]]
+            for j in range(5):
+                row[j] = z[j]
+            row[5], row[6] = a2[0], a2[1]
+            row[7], row[8], row[9] = state[b, 0], state[b, 1], state[b, 2]
+            row[10], row[11] = ve, pr
+            for j in range(4):
+                state[b, j] = s2[j]
+            steps[b] = t + 1
+            prog[b], lat[b], tan[b] = pr, la, tn
             if pr >= length:
                 code[b] = SUCCESS
             elif off > half_width:

@@ -334,6 +334,11 @@ class DwlDriver:
     def trusted(self) -> bool:
         return self.trust is not None
 
+    @property
+    def chunk(self) -> int:
+        """The steps whose draws are made at a time (the same numbers whatever it is)."""
+        return self._CHUNK
+
     def next_decision(self, t: int) -> int:
         """The first step after t at which a source is drawn (the last step + 1 if none)."""
         hold = self.selection.hold
@@ -344,7 +349,7 @@ class DwlDriver:
         return (t == 0) if hold == 0 else (t % hold == 0)
 
     def begin_chunk(self, rows: np.ndarray, t: int) -> None:
-        """At step t (a multiple of the chunk): the next draws of robots ``rows`` (b,), room for the steps."""
+        """At step t (a multiple of :attr:`chunk`): the next draws of robots ``rows`` (b,), room for the steps."""
         for b in rows:
             self._u[b] = self.rngs[b].random(self._CHUNK)
         while t + self._CHUNK > len(self._pick):

@@ -154,8 +154,8 @@ def simulate(
 ) -> list[Episode]:
     """Run B = ``len(noise_rngs)`` robots from the start until each ends; robot b draws its noise from
     ``noise_rngs[b]`` only.  ``progress(done, B)`` is called every :data:`PROGRESS_STEPS` steps.  A driver
-    with ``compiled_parts()`` (:class:`~dwl_cli.core.policy.DwlDriver`) runs whole stretches of steps in one
-    compiled loop; any other is asked for each step's actions."""
+    with ``compiled_parts()`` (:class:`~dwl_cli.core.policy.DwlDriver`, the scripted teacher) runs whole
+    stretches of steps in one compiled loop; any other is asked for each step's actions."""
     T = robot.max_steps if max_steps is None else int(max_steps)
     if hasattr(driver, "compiled_parts"):
         return _simulate_compiled(track, robot, driver.compiled_parts(), noise_rngs, T, progress)
@@ -235,15 +235,17 @@ def _finish(track: Track, robot: RobotConfig, blocks: list[tuple[np.ndarray, np.
 
 @dataclass
 class EpisodeArrays:
-    """The compiled episode's simulator state (``jit.episode``): state (B, 4), noise (B, CHUNK, 5), steps (B,),
-    code (B,) int8, prog (B,), the record rec (L, c, 12) of steps rec_t0.. with col (B,) each row's column; the
-    robot's numbers (11,) and the track's tables."""
+    """The compiled episode's simulator state (``jit.episode``, ``jit.teach``): state (B, 4), noise (B, CHUNK, 5),
+    steps (B,), code (B,) int8, the location now prog, lat, tan (B,), the record rec (L, c, 12) of steps
+    rec_t0.. with col (B,) each row's column; the robot's numbers (11,) and the track's tables."""
 
     state: np.ndarray
     noise: np.ndarray
     steps: np.ndarray
     code: np.ndarray
     prog: np.ndarray
+    lat: np.ndarray
+    tan: np.ndarray
     robot: np.ndarray
     rad: np.ndarray
     seg: np.ndarray
@@ -264,9 +266,11 @@ def _simulate_compiled(track: Track, robot: RobotConfig, parts: list, noise_rngs
     """:func:`simulate` with drivers ``parts`` [(first row, driver)] stepping in ``jit.episode``."""
     B = len(noise_rngs)
     state = start_states(track, robot, noise_rngs)
+    loc = track.locate(state[:, 0], state[:, 1])
     sim = EpisodeArrays(
         state=np.ascontiguousarray(state), noise=np.zeros((B, CHUNK, NOISE_PER_STEP)), steps=np.zeros(B, dtype=np.int64),
-        code=np.zeros(B, dtype=np.int8), prog=np.array(track.locate(state[:, 0], state[:, 1]).progress, dtype=float),
+        code=np.zeros(B, dtype=np.int8), prog=np.array(loc.progress, dtype=float),
+        lat=np.array(loc.lateral, dtype=float), tan=np.array(loc.tangent, dtype=float),
         robot=np.array([robot.v_max, robot.omega_max, robot.dt, robot.accel, robot.speed_noise, robot.turn_noise,
                         robot.sensor_noise, robot.max_range, robot.ratio_max, track.length, track.half_width], dtype=float),
         rad=_sensor_radians(robot.sensor_angles_deg), seg=track._seg_table, arc=track._arc_table,
@@ -283,12 +287,14 @@ def _simulate_compiled(track: Track, robot: RobotConfig, parts: list, noise_rngs
             for b in active:
                 cancel.check()
                 sim.noise[b] = draw_noise(noise_rngs[b])
-            for first, part in parts:
-                part.begin_chunk(_rows_of(active, first, part.size) - first, t)
             sim.rec, sim.rec_t0 = np.empty((min(CHUNK, T - t), active.size, 12)), t
             sim.col[active] = np.arange(active.size)
             blocks.append((active, sim.rec))
         t1 = min(T, (t // CHUNK + 1) * CHUNK, t + max(1, int(CALL_SECONDS / per_step)))
+        for first, part in parts:  # each driver's own numbers, drawn a chunk of its own at a time
+            if t % part.chunk == 0:
+                part.begin_chunk(_rows_of(active, first, part.size) - first, t)
+            t1 = min(t1, (t // part.chunk + 1) * part.chunk)
         if progress is not None:
             t1 = min(t1, (t // PROGRESS_STEPS + 1) * PROGRESS_STEPS)
         for first, part in parts:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol, Sequence
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 
@@ -51,7 +51,62 @@ class ScriptedTeacher:
         self.interval = press_interval(profile, robot)
         self.setpoint = np.zeros((B, 2))
         self.seen = np.zeros((B, self.delay + 1, 4))  # ring buffer of (progress, lateral, heading error, v)
-        self.keys: list[list[str]] = [[] for _ in range(B)]
+        self._keys: list[list[str]] = [[] for _ in range(B)]
+        self._press: np.ndarray | None = None  # (steps, B, 2) int8: the compiled loop's presses, until keys is read
+        self._eps = np.zeros((B, self.chunk, 2))
+        self._steps = np.zeros(B, dtype=np.int64)
+
+    @property
+    def keys(self) -> list[list[str]]:
+        """Per robot, the keys pressed at each of its steps."""
+        if self._press is not None:
+            names = (("down", "", "up"), ("right", "", "left"))
+            for b, k in enumerate(self._steps):
+                self._keys[b] += ["+".join(n for n in (names[0][pv + 1], names[1][pw + 1]) if n)
+                                  for pv, pw in self._press[len(self._keys[b]) : k, b].tolist()]
+        return self._keys
+
+    def compiled_parts(self) -> list[tuple[int, ScriptedTeacher]]:
+        """The drivers of the compiled episode (:func:`dwl_cli.core.sim.simulate`): this one, from row 0."""
+        return [(0, self)]
+
+    @property
+    def size(self) -> int:
+        return len(self.rngs)
+
+    trusted = False
+    chunk = 256
+    """The compiled loop draws each robot's perception noise this many steps at a time (the same numbers)."""
+
+    def begin_chunk(self, rows: np.ndarray, t: int) -> None:
+        """At step t (a multiple of the chunk): robots ``rows`` (b,)' next perception noise, room for the steps."""
+        if self.p.noise > 0:
+            for b in rows:
+                self._eps[b] = self.rngs[b].standard_normal((self.chunk, 2))
+        if self._press is None:
+            self._press = np.zeros((self.chunk, len(self.rngs), 2), dtype=np.int8)
+        while t + self.chunk > len(self._press):
+            self._press = np.concatenate([self._press, np.zeros_like(self._press)])
+
+    def advance(self, sim: Any, first: int, rows: tuple[int, int], t0: int, t1: int) -> None:
+        """Steps t0..t1-1 of the running robots of simulator rows ``rows`` (b0, b1), in one compiled loop."""
+        from dwl_cli.core import jit  # lazy: start-up time (numba)
+
+        p, r, tr = self.p, self.robot, self.track
+        brake = 0.8 * r.accel
+        v_top = p.speed_factor * r.v_max
+        horizon = v_top**2 / (2 * brake) + p.brake_distance
+        slew = p.turn_step / (self.interval * r.dt)
+        preview = (r.omega_max / slew) * _PREVIEW
+        k = np.array([v_top, 2 * brake, self.delay * r.dt, p.brake_distance, p.corner_factor * r.omega_max,
+                      r.omega_max, p.heading_gain, p.lateral_gain, p.lookahead, p.noise, p.speed_step, p.turn_step,
+                      self.delay, self.interval])
+        curv = np.array([tr.s0, tr.is_arc, tr.sign, np.where(tr.is_arc, tr.radius, 1.0)], dtype=float)
+        jit.teach(sim.state, sim.noise, sim.steps, sim.code, sim.prog, sim.lat, sim.tan, sim.rec, sim.col,
+                  sim.rec_t0, sim.robot, sim.rad, sim.seg, sim.arc, sim.table, k, horizon * _AHEAD, preview,
+                  2.0 * slew * preview, curv, self.seen, self._eps, self.setpoint, self._press, first, rows[0],
+                  rows[1], t0, t1)
+        self._steps[rows[0] - first : rows[1] - first] = sim.steps[rows[0] : rows[1]]
 
     def desired(self, progress: np.ndarray, lateral: np.ndarray, heading_err: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Desired (v_target, omega) (b, 2) of a perceived state (b,) each, looking ahead from progress + delay x v."""
@@ -103,7 +158,7 @@ class ScriptedTeacher:
                 "+".join(k for k in (names[0][int(pv) + 1], names[1][int(pw) + 1]) if k) for pv, pw in press
             ]
         for b, k in zip(rows, pressed):
-            self.keys[b].append(k)
+            self._keys[b].append(k)
         return sp.copy()
 
 
