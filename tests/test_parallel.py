@@ -244,19 +244,10 @@ def _chunk_sum(job: _Job, chunk: list) -> tuple[list, int, int]:
     return chunk, len(job.points), job.seed
 
 
-_LIES: list[list[str]] = []
-
-
-def _lying_held_tokens() -> list[str]:
-    return _LIES.pop() if _LIES else list(parallel._HELD)
-
-
-def test_dask_workers_get_the_points_once_and_keep_them_for_the_next_calls(monkeypatch):
-    """Calls on the same points (another seed, the next command): the points are scattered once, the
-    workers keep them; a worker that turns out not to hold them is sent them; other points replace them."""
+def test_a_dask_session_sends_the_points_to_every_worker_once():
+    """Calls of one session on the same points (another seed): one scatter of the points, held by both
+    workers; a call on other points lets them go; a new session sends them again."""
     tokenize = pytest.importorskip("dask.base").tokenize
-    monkeypatch.setattr(parallel, "_HELD", {})
-    monkeypatch.setattr(parallel, "_RECENT", [])
     with local_cluster(processes=False, n_workers=2) as c:
         address = c.scheduler_address
         try:
@@ -265,24 +256,19 @@ def test_dask_workers_get_the_points_once_and_keep_them_for_the_next_calls(monke
             assert [i for chunk, _, _ in first for i in chunk] == list(range(20))
             assert {(n, s) for _, n, s in first} == {(1000, 0)}
             assert len(first) == parallel.CHUNKS_PER_THREAD * 2  # several chunks per thread, for work stealing
-            assert tokenize(points) in parallel._HELD  # kept by the workers
+            session = parallel._SESSIONS[address]
+            key = session.shared[tokenize(points)].key
+            held = session.client.has_what()
+            assert len(held) == 2 and all(key in keys for keys in held.values())  # broadcast
             again = parallel.run_chunks(_chunk_sum, range(20), scheduler=address, args=(_Job(points, 1),))
-            assert {(n, s) for _, n, s in again} == {(1000, 1)}
-            assert tokenize(points) not in parallel._SESSIONS[address].shared  # not sent again (the seed is)
+            assert {(n, s) for _, n, s in again} == {(1000, 1)} and session.shared[tokenize(points)].key == key
+            other = parallel.run_chunks(_chunk_sum, range(3), scheduler=address, args=(_Job(points[:10], 2),))
+            assert {(n, s) for _, n, s in other} == {(10, 2)}
+            assert key not in {f.key for f in session.shared.values()}
             parallel.close_sessions()  # the next command
             third = parallel.run_chunks(_chunk_sum, range(4), scheduler=address, args=(_Job(points, 2),))
             assert {(n, s) for _, n, s in third} == {(1000, 2)}
-            assert tokenize(points) not in parallel._SESSIONS[address].shared
-            held = dict(parallel._HELD)
-            parallel._HELD.clear()  # the workers say they hold the points, but have lost them
-            _LIES[:] = [list(held), list(held)]  # one per worker, then the truth
-            monkeypatch.setattr(parallel, "_held_tokens", _lying_held_tokens)
-            lost = parallel.run_chunks(_chunk_sum, range(4), scheduler=address, args=(_Job(points, 2),))
-            assert lost == third and tokenize(points) in parallel._HELD
-            other = parallel.run_chunks(_chunk_sum, range(3), scheduler=address, args=(_Job(points[:10], 2),))
-            assert {(n, s) for _, n, s in other} == {(10, 2)} and tokenize(points) in parallel._HELD
-            parallel.run_chunks(_chunk_sum, range(3), scheduler=address, args=(_Job(points[:20], 2),))
-            assert tokenize(points) not in parallel._HELD  # kept for KEEP_CALLS calls only
+            assert parallel._SESSIONS[address].shared[tokenize(points)].key != key
         finally:
             parallel.close_sessions()
         assert parallel._SESSIONS == {}

@@ -4,13 +4,10 @@
 ``fn(*args, chunk)`` once per chunk (``fn``: a top-level, picklable function) and returns the results in
 chunk order: in this process (``workers=1``), over fresh ``spawn`` processes (``workers=N``) or on a Dask
 ``scheduler`` (the ``dask`` extra).  A run's numbers depend on (seed, namespace, run index) only, so the
-result is the serial one whatever the chunking.  ``progress`` is reported in units of the items' weights:
+result is the serial one whatever the chunking.  On Dask, a process keeps one session per scheduler, its
+arguments sent to every worker once (not once per chunk or per call on the same points), and splits the items
+into several chunks per worker thread, so that a thread done early steals from a slow one.  ``progress`` is reported in units of the items' weights:
 the chunk running here as it goes (``fn(..., progress=)``), a chunk elsewhere when it has finished.
-
-On Dask, a process keeps one session per scheduler; each worker process keeps the arguments of its latest
-calls (the store's points), so that they reach it once, not once per chunk, call or command on the same
-points (:meth:`_Session.share`); and the items go in several chunks per worker thread, so that a thread
-done early steals from a slow one.
 """
 
 from __future__ import annotations
@@ -312,86 +309,41 @@ def _rebuilt(layout: tuple[type, tuple[str, ...]] | None, parts: list[Any]) -> A
     return parts[0] if layout is None else layout[0](**dict(zip(layout[1], parts)))
 
 
-class NotHeld(Exception):
-    """A Dask worker was given a chunk whose arguments it does not hold (it joined, or lost them, meanwhile)."""
-
-
-_HELD: dict[str, Any] = {}  # on a Dask worker process: dask token -> a part of the arguments of recent calls
-_RECENT: list[frozenset[str]] = []  # the token sets of the latest calls seen here, the newest last
-_HELD_LOCK = threading.Lock()
-KEEP_CALLS = 2
-"""How many calls' arguments a Dask worker process keeps (e.g. evaluating and relearning on the same points)."""
-
-
-def _held_tokens() -> list[str]:
-    """The tokens this worker process holds (run on each worker by :meth:`_Session.share`)."""
-    with _HELD_LOCK:
-        return list(_HELD)
-
-
-def _prime(tokens: list[str], values: list[Any]) -> None:
-    """Keep ``values`` in this worker process's cache, by token (a task pinned to one worker)."""
-    with _HELD_LOCK:
-        _HELD.update(zip(tokens, values))
-
-
-def _part(token: str) -> Any:
-    with _HELD_LOCK:
-        if token not in _HELD:
-            raise NotHeld(token)
-        return _HELD[token]
-
-
-def _call_held(fn: Callable[..., Any], layouts: list, tokens: list[list[str]], chunk: list) -> Any:
-    """A chunk on a Dask worker: the arguments rebuilt from their parts in this process's cache (kept for
-    the next :data:`KEEP_CALLS` calls)."""
-    args = [_rebuilt(lay, [_part(t) for t in ts]) for lay, ts in zip(layouts, tokens)]
-    now = frozenset(t for ts in tokens for t in ts)
-    with _HELD_LOCK:
-        if not _RECENT or _RECENT[-1] != now:
-            others = [s for s in _RECENT if s != now]
-            _RECENT[:] = others[max(0, len(others) - KEEP_CALLS + 1):] + [now]
-            for t in set(_HELD) - set().union(*_RECENT):
-                del _HELD[t]
-    return fn(*args, chunk)
+def _call_shared(fn: Callable[..., Any], layouts: list, parts: list[list[Any]], chunk: list) -> Any:
+    """A chunk on a Dask worker: the arguments rebuilt from their parts (the futures already resolved)."""
+    return fn(*(_rebuilt(lay, p) for lay, p in zip(layouts, parts)), chunk)
 
 
 class _Session:
-    """This process's connection to one Dask scheduler, and the futures of the arguments it scattered."""
+    """This process's connection to one Dask scheduler, and the arguments its workers hold (by dask token)."""
 
     def __init__(self, client: Any) -> None:
         self.client = client
-        self.shared: dict[str, Any] = {}  # dask token -> the future of a scattered part
+        self.shared: dict[str, Any] = {}  # dask token -> the future of a scattered value
 
-    def share(self, args: tuple) -> tuple[list, list[list[str]]]:
-        """``args`` for :func:`_call_held`: each argument's layout and its parts' tokens, every part now in
-        the cache of every worker process.
+    def share(self, args: tuple) -> tuple[list, list[list[Any]]]:
+        """``args`` for :func:`_call_shared`: each argument's layout, and its parts as futures.
 
-        A dataclass argument travels field by field, anything else whole, each part named by its dask token.
-        A part that no worker holds is scattered once (to one worker); each worker that lacks a part gets it
-        by a task pinned to it (from the worker that has it) and keeps it (:data:`KEEP_CALLS`).  So the
-        store's points reach each worker once while the calls use the same points: another seed, other
-        conditions, relearning after evaluating, the next command."""
+        A dataclass argument travels field by field, anything else whole.  A part is scattered to every worker
+        (``broadcast``) unless the previous call of this session had an equal one (same dask token); the
+        workers keep the latest call's parts, and only those.  So the store's points reach each worker once
+        while the calls use the same points (another seed, other conditions, evaluating then relearning)."""
         from dask.base import tokenize  # lazy: optional, and slow at start-up time
 
         layouts = [_layout(a) for a in args]
         parts = [_parts(a, lay) for a, lay in zip(args, layouts)]
         tokens = [[tokenize(v) for v in p] for p in parts]
         values = {t: v for p, ts in zip(parts, tokens) for v, t in zip(p, ts)}
-        lacking = {w: [t for t in values if t not in set(ts)] for w, ts in self.client.run(_held_tokens).items()}
-        needed = {t for ts in lacking.values() for t in ts}
-        live = {t: f for t, f in self.shared.items() if t in needed and f.status == "finished"}
-        missing = [t for t in needed if t not in live]
+        held = {t: f for t, f in self.shared.items() if t in values and f.status == "finished"}
+        missing = [t for t in values if t not in held]
         if missing:
-            live.update(zip(missing, self.client.scatter([values[t] for t in missing], hash=False)))
-        self.shared = live  # the parts of earlier calls are released (the workers' caches keep theirs)
-        primed = [self.client.submit(_prime, ts, [live[t] for t in ts], workers=[w], allow_other_workers=False,
-                                     pure=False) for w, ts in lacking.items() if ts]
-        self.client.gather(primed)
-        return layouts, tokens
+            futures = self.client.scatter([values[t] for t in missing], broadcast=True, hash=False)
+            held.update(zip(missing, futures))
+        self.shared = held  # the parts of earlier calls are released
+        return layouts, [[held[t] for t in ts] for ts in tokens]
 
     def forget(self) -> None:
-        """Release what the cluster holds for this session (the workers' caches keep theirs)."""
+        """Release what the workers hold for this session."""
         self.shared.clear()
 
 
@@ -433,19 +385,6 @@ def close_sessions() -> None:
         _close(_SESSIONS.popitem()[1])
 
 
-def _wait(client: Any, futures: list, tally: _Tally) -> None:
-    """Until every future is done; a Ctrl-C meanwhile cancels them."""
-    try:
-        while not all(f.done() for f in futures):
-            cancel.check()
-            tally.report()
-            time.sleep(_POLL)
-        tally.report()
-    except KeyboardInterrupt:
-        client.cancel(futures)
-        raise
-
-
 def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, args: tuple,
              weights: Sequence[float] | None = None, progress: Progress | None = None) -> list[Any]:
     check_scheduler(address)
@@ -457,17 +396,20 @@ def _on_dask(fn: Callable[..., Any], items: list, workers: int, address: str, ar
             raise WorkError(f"--scheduler: the Dask scheduler at {address} has no workers; start some "
                             f"(`dask worker {address}`) and retry.")
         chunks = split(items, max(workers, CHUNKS_PER_THREAD * threads), weights)
-        tally = _Tally(chunks, weights, progress)
-        layouts, tokens = session.share(args)
+        layouts, parts = session.share(args)
         n = len(chunks)
-        futures = client.map(_call_held, [fn] * n, [layouts] * n, [tokens] * n, chunks, pure=False)
-        _wait(client, tally.watch(futures), tally)
-        again = [k for k, f in enumerate(futures) if f.status == "error" and isinstance(f.exception(), NotHeld)]
-        if again:  # a worker joined, or lost its cache, meanwhile: send it what it lacks, then run those again
-            session.share(args)
-            for k in again:
-                futures[k] = client.submit(_call_held, fn, layouts, tokens, chunks[k], pure=False)
-            _wait(client, tally.watch(futures), tally)
+        futures = client.map(_call_shared, [fn] * n, [layouts] * n, [parts] * n, chunks, pure=False)
+        tally = _Tally(chunks, weights, progress)
+        tally.watch(futures)
+        try:
+            while not all(f.done() for f in futures):
+                cancel.check()
+                tally.report()
+                time.sleep(_POLL)
+            tally.report()
+        except KeyboardInterrupt:
+            client.cancel(futures)
+            raise
         return client.gather(futures)
     except DwlError:
         raise
