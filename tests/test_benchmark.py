@@ -152,3 +152,20 @@ def test_the_ground_truth_takes_fig5s_runs_where_they_are_its_own(paper):
     assert bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(track, robot, 3), [by_run]) == whole
     assert bench.known_truth(fig5(seed=3), ["G", "X"], 2, 3) is None  # other runs: nothing is the same
     assert bench.known_truth(fig5(runs=2), ["G", "X"], 2, 3) is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 0.1, 0.25, 0.5, 1.0, 2.0]), min_size=3, max_size=8), st.randoms())
+def test_rank_correlation_is_scipys_spearman_rho(weights, rnd):
+    """Spearman's rho without scipy.stats: the same number, bit for bit, ties and all."""
+    from scipy import stats as sp
+
+    order = list(range(len(weights)))
+    rnd.shuffle(order)
+    w, q = np.asarray(weights), -np.asarray(order, dtype=float)
+    got = bench.rank_correlation(weights, order)
+    if np.ptp(w) == 0:
+        assert got == 0.0
+    else:
+        assert got == float(sp.spearmanr(w, q).statistic)
+    assert np.array_equal(bench.average_ranks(w), sp.rankdata(w))

@@ -199,3 +199,19 @@ def test_an_interval_is_zero_width_when_and_only_when_the_values_do_not_vary(xs)
 def test_a_count_over_seeds_carries_its_binomial_interval():
     assert stats.count_text(3, 10) == "3/10 [0.11, 0.60]"
     assert stats.count_text(0, 10) == "0/10 [0.00, 0.28]" and stats.count_text(10, 10) == "10/10 [0.72, 1.00]"
+
+
+def test_the_t_and_sign_tests_are_scipys():
+    """t975 and t_sf are scipy.stats.t's (the same scipy.special functions, bit for bit); the exact sign test
+    agrees with scipy.stats.binomtest to 1e-12 (it sums exact integers; scipy sums floats)."""
+    from scipy import stats as sp
+
+    from dwl_cli.experiments.stats import sign_test, t975, t_sf
+
+    for df in (1, 2, 5, 9, 19, 29, 99, 999):
+        assert t975(df) == float(sp.t.ppf(0.975, df))
+        for x in (-3.0, -0.5, 0.0, 0.7, 2.1, 8.0):
+            assert t_sf(x, df) == float(sp.t.sf(x, df)) and t_sf(-x, df) == float(sp.t.cdf(x, df))
+    for wins, losses in [(0, 0), (1, 0), (0, 3), (5, 5), (7, 3), (2, 18), (40, 60), (300, 200), (0, 1000), (4990, 5010)]:
+        want = float(sp.binomtest(wins, wins + losses, 0.5).pvalue) if wins + losses else 1.0
+        assert sign_test(wins, losses) == pytest.approx(want, rel=1e-12, abs=1e-300)

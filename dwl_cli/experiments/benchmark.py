@@ -112,12 +112,23 @@ def rank_correlation(weights: Sequence[float], order: Sequence[int]) -> float:
     w, quality = np.asarray(weights, dtype=float), -np.asarray(order, dtype=float)
     if len(w) == 2:
         return float(np.sign((w[0] - w[1]) * (quality[0] - quality[1])))
-    if np.ptp(w) == 0 or np.ptp(quality) == 0:
+    if np.isnan(w).any() or np.ptp(w) == 0 or np.ptp(quality) == 0:
         return 0.0
-    from scipy import stats as sp_stats  # lazy: start-up time
+    rho = np.corrcoef(np.column_stack((average_ranks(w), average_ranks(quality))), rowvar=False)[1, 0]
+    return float(rho) if np.isfinite(rho) else 0.0  # scipy.stats.spearmanr's statistic, the same operations
 
-    rho = sp_stats.spearmanr(w, quality).statistic
-    return float(rho) if np.isfinite(rho) else 0.0
+
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 1..n of x (n,), ties given their mean rank (``scipy.stats.rankdata``): (n,) float64."""
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(len(x))
+    xs = x[order]
+    start = 0
+    for end in range(1, len(x) + 1):
+        if end == len(x) or xs[end] != xs[start]:
+            ranks[order[start:end]] = 0.5 * (start + end + 1)
+            start = end
+    return ranks
 
 
 def score_rule(names: Sequence[str], weights: Sequence[float], single: Mapping[str, Mapping[str, float]],

@@ -18,17 +18,27 @@ TIE = 1e-12  # a difference within this of 0 is a tie
 
 
 def t975(df: int) -> float:
-    from scipy import stats  # lazy: start-up time
+    """Student's t 97.5% point with ``df`` degrees of freedom (``scipy.stats.t.ppf(0.975, df)``)."""
+    from scipy import special  # lazy: start-up time (scipy.stats is several times slower to import)
 
-    return float(stats.t.ppf(0.975, df))
+    return float(special.stdtrit(df, 0.975))
+
+
+def t_sf(x: float, df: int) -> float:
+    """P(T > x) of Student's t with ``df`` degrees of freedom (``scipy.stats.t.sf``)."""
+    from scipy import special  # lazy: start-up time
+
+    return float(special.stdtr(df, -x))
 
 
 def sign_test(wins: int, losses: int) -> float:
-    """Two-sided exact sign test p of ``wins`` against ``losses`` (ties left out)."""
-    from scipy import stats  # lazy: start-up time
-
+    """Two-sided exact sign test p of ``wins`` against ``losses`` (ties left out): twice the smaller tail of
+    Binomial(n, 1/2), at most 1 (``scipy.stats.binomtest(wins, n).pvalue``), in exact integers."""
     n = wins + losses
-    return float(stats.binomtest(wins, n, 0.5).pvalue) if n else 1.0
+    k = min(wins, losses)
+    if not n or 2 * k == n:
+        return 1.0
+    return min(1.0, float(Fraction(2 * sum(math.comb(n, i) for i in range(k + 1)), 2**n)))
 
 
 @dataclass(frozen=True)
@@ -62,11 +72,9 @@ def paired(a: Sequence[float], b: Sequence[float], bound: float = math.inf) -> P
     sd = float(d.std(ddof=1))
     if sd <= TIE:
         return PairedComparison(n, m, m, m, 1.0 if abs(m) <= TIE else 0.0, sign_p, wins, n - wins - losses, losses)
-    from scipy import stats  # lazy: start-up time
-
     se = sd / math.sqrt(n)
     h = t975(n - 1) * se
-    t_p = float(2 * stats.t.sf(abs(m) / se, n - 1))
+    t_p = 2 * t_sf(abs(m) / se, n - 1)
     lo, hi = bounded_interval(m, h, -bound, bound)
     return PairedComparison(n, m, lo, hi, t_p, sign_p, wins, n - wins - losses, losses)
 
@@ -224,7 +232,5 @@ def tost(a: Sequence[float], b: Sequence[float], margin: float) -> float:
     mean = float(np.mean(d))
     if se == 0:
         return 0.0 if abs(mean) < margin else 1.0
-    from scipy import stats  # lazy: start-up time
-
     t_low, t_high = (mean + margin) / se, (mean - margin) / se
-    return float(max(stats.t.sf(t_low, n - 1), stats.t.cdf(t_high, n - 1)))
+    return max(t_sf(t_low, n - 1), t_sf(-t_high, n - 1))
