@@ -14,7 +14,8 @@ checkout's ``dwl_cli`` by ``PYTHONPATH``; default this checkout). Its first run 
 store (every data file's SHA-256, once a process) and is reported apart; the later runs give the
 cost **per run**, split by timers wrapped around the tree's own functions:
 
-* **kernel build**: ``KernelPolicy(config, points)``, the policy built from every point (core/policy.py);
+* **build**: the policy's construction, ``KernelPolicy(config, points)`` from every point, or its
+  extension by the last run's points (``KernelPolicy.extended``, core/policy.py), wherever it is called;
 * **simulate**: the rest of ``practice_run`` (the episode's steps, the advisor, the update);
 * **store**: everything else: the transaction (summary, points, trust), the commit and its data file.
 
@@ -80,7 +81,7 @@ from pathlib import Path
 t0 = time.perf_counter()
 from dwl_cli.app import practice as app
 from dwl_cli.core import practice as core
-clock = {"build": 0.0, "run": 0.0}
+clock = {"build": 0.0, "run": 0.0, "build in run": 0.0}
 marks = []
 
 
@@ -94,8 +95,37 @@ def timed(fn, key):
     return wrapper
 
 
-core.KernelPolicy = timed(core.KernelPolicy, "build")
-app.practice_run = timed(app.practice_run, "run")
+from dwl_cli.core import policy
+depth = [0]
+
+
+def built(fn):
+    def wrapper(*a, **k):  # the outermost construction or extension of a policy: nested ones are in it
+        depth[0] += 1
+        t = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            depth[0] -= 1
+            if not depth[0]:
+                clock["build"] += time.perf_counter() - t
+    return wrapper
+
+
+policy.KernelPolicy.__init__ = built(policy.KernelPolicy.__init__)
+if hasattr(policy.KernelPolicy, "extended"):
+    policy.KernelPolicy.extended = built(policy.KernelPolicy.extended)
+def run_timed(fn):
+    def wrapper(*a, **k):  # the practice run, and the part of the build inside it
+        b = clock["build"]
+        try:
+            return timed(fn, "run")(*a, **k)
+        finally:
+            clock["build in run"] += clock["build"] - b
+    return wrapper
+
+
+app.practice_run = run_timed(app.practice_run)
 
 
 def on_run(row):
@@ -104,10 +134,12 @@ def on_run(row):
 
 t = time.perf_counter()
 app.practice(Path(sys.argv[1]), runs=int(sys.argv[2]), seed=1, on_run=on_run)
-runs, last = [], (t, {"build": 0.0, "run": 0.0}, 0)
+runs, last = [], (t, dict.fromkeys(clock, 0.0), 0)
 for m in marks:
     total, build, inside = m[0] - last[0], m[1]["build"] - last[1]["build"], m[1]["run"] - last[1]["run"]
-    runs.append({"total": total, "build": build, "simulate": inside - build, "store": total - inside, "steps": m[2]})
+    built_in = m[1]["build in run"] - last[1]["build in run"]
+    runs.append({"total": total, "build": build, "simulate": inside - built_in, "store": total - inside - (build - built_in),
+                 "steps": m[2]})
     last = m
 import numpy as np
 from dwl_cli import store

@@ -17,7 +17,7 @@ from dwl_cli.app.common import Progress, check_count, check_source_name, learner
 from dwl_cli.app.settings import PracticeSettings
 from dwl_cli.core.advisors import ADVISORS as advisor_registry
 from dwl_cli.core.advisors import make_advisor, needs_judge
-from dwl_cli.core.practice import Learner, Teaching, practice_run
+from dwl_cli.core.practice import Learner, Teaching, policy_of, practice_run
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.core.weights import normalized_weights
@@ -128,6 +128,7 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
     geometry = Track(s0.track)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     rows: list[PracticeRow] = []
+    held: dict[tuple, tuple] = {}  # the store's identity -> the last run's policy and the points it added
     if progress:
         progress(0, runs)
     for _ in range(runs):
@@ -136,18 +137,22 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
             s, points, log_w = _learner_inputs(tx, path)
             run_id = tx.next_run_id()
             history = [r.history_entry() for r in s.runs if r.kind == "practice"]
+            # the policy of the last run, grown by its points; built again if another writer added some
+            policy = policy_of(s.policy, points, held.get((s.created, s.dwl_version)))
             res = practice_run(
-                Learner(s.policy, points, log_w, history, store_trust(tx, s, update, tuple(points))), geometry, s.robot,
-                seed=seed, run_index=run_id, teaching=Teaching(advice_giver, confirm_source, advice_source), update=update,
+                Learner(s.policy, points, log_w, history, store_trust(tx, s, update, tuple(points)), policy), geometry,
+                s.robot, seed=seed, run_index=run_id, teaching=Teaching(advice_giver, confirm_source, advice_source),
+                update=update,
             )
             got = tx.add_run(res.trace)
             assert got == run_id
             new_points = commit_feedback(tx, run_id, res.new_data, kinds, res.log_weights)
             tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [stretch_json(x) for x in res.feedback.stretches]})
-            return practice_row(tx, run_id, res.trace.episode, new_points)
+            return practice_row(tx, run_id, res.trace.episode, new_points), (s.created, s.dwl_version), (policy, res.new_data)
 
         with naming({"eta": "--eta"}):  # an update that overflows: said of the option
-            row = store.transaction(path, change, timeout=settings.lock_timeout)
+            row, key, last = store.transaction(path, change, timeout=settings.lock_timeout)
+        held = {key: last}  # committed: the next run's points are these and the feedback's, unless another writer's
         rows.append(row)
         if on_run:
             on_run(row)

@@ -5,6 +5,7 @@ mass is below ``CUTOFF_BOUND`` of the kept (a prediction moves by at most that x
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from dataclasses import dataclass
@@ -79,7 +80,7 @@ class SourceKernel:
         if x.ndim != 2 or x.shape[0] < 1 or a.ndim != 2 or a.shape[0] != x.shape[0]:
             raise ValueError(f"points {x.shape} and actions {a.shape} must be (n, d) and (n, q) with n >= 1")
         n, d = x.shape
-        self.n, self.q, self.bandwidth = n, a.shape[1], float(bandwidth)
+        self.n, self.d, self.q, self.bandwidth = n, d, a.shape[1], float(bandwidth)
         self._cut_dim = FLAG_DIM if d > FLAG_DIM else d - 1
         if config is None:
             def column(k: int) -> np.ndarray:
@@ -99,6 +100,11 @@ class SourceKernel:
         xs[d:] = 0.0  # padding: a zero term (x - z)^2 for a zero z, the same sums
         for k in range(self.q):
             np.take(_column(a, k), order, out=acts[k])
+        self._sorted(xs, acts, cols, cutoff, index)
+
+    def _sorted(self, xs: np.ndarray, acts: np.ndarray, cols: np.ndarray, cutoff: bool, index: str | bool | None) -> None:
+        """The kernel of its n points sorted by flag, in xs (rows, n), acts (q, n), cols (n,): the cut-off and the index."""
+        n, d = self.n, self.d
         self._x, self._a = xs, acts  # (max(d, MIN_ROWS), n), (q, n)
         self._flags = xs[self._cut_dim]  # a row: contiguous
         self._c = -0.5 / (self.bandwidth * self.bandwidth)
@@ -112,6 +118,37 @@ class SourceKernel:
         self.index_share = 1.0  # the share of the window's points a query visits, estimated
         if cutoff and d > 1 and index is not False:
             self._index(d, index)
+
+    def _moved(self, out: tuple[np.ndarray, np.ndarray, np.ndarray]) -> SourceKernel:
+        """This kernel with its arrays copied into ``out`` (x, a, cols as the constructor's)."""
+        k = copy.copy(self)
+        for dst, src in zip(out, (self._x, self._a, self._cols)):
+            dst[...] = src
+        k._x, k._a, k._cols = out
+        k._flags = k._x[k._cut_dim]
+        return k
+
+    def _grown(self, points: np.ndarray, actions: np.ndarray, config: PolicyConfig,
+               out: tuple[np.ndarray, np.ndarray, np.ndarray]) -> SourceKernel:
+        """This cut-off kernel (of raw points scaled by ``config``) with raw points (k, d), actions (k, q) appended,
+        in ``out`` (x (rows, n + k), a (q, n + k), cols (n + k,)): the numbers of a kernel built of all n + k."""
+        z, a = scale(points, config), np.asarray(actions, dtype=float)
+        if z.shape[1:] != (self.d,) or a.shape != (len(z), self.q):
+            raise ValueError(f"points {z.shape} and actions {a.shape} must be (k, {self.d}) and (k, {self.q})")
+        order = np.argsort(z[:, self._cut_dim], kind="stable")
+        z, a = z[order], a[order]
+        # a stable sort of all n + k puts each new point after every old one of an equal flag
+        at = np.searchsorted(self._flags, z[:, self._cut_dim], side="right") + np.arange(len(z))
+        old = np.ones(self.n + len(z), dtype=bool)
+        old[at] = False
+        xs, acts, cols = out
+        xs[: self.d, at], xs[: self.d, old] = z.T, self._x[: self.d]
+        xs[self.d:] = 0.0
+        acts[:, at], acts[:, old] = a.T, self._a
+        k = copy.copy(self)
+        k.n = self.n + len(z)
+        k._sorted(xs, acts, cols, True, None)
+        return k
 
     def _index(self, d: int, force: str | bool | None) -> None:
         from dwl_cli.core import jit  # lazy: start-up time (numba)
@@ -185,22 +222,29 @@ class KernelPolicy:
     def __init__(self, config: PolicyConfig, sources: dict[str, tuple[np.ndarray, np.ndarray]]):
         self.config = config
         self.names: tuple[str, ...] = tuple(sources)
-        # the sources side by side, for one compiled call a step (jit.policy_predict); a source without data is
-        # empty.  The points are kept once: each source's kernel holds views of these arrays.
-        sizes = [len(o) for o, _ in sources.values()]
         dims = {(np.shape(o)[1:], np.shape(a)[1:]) for o, a in sources.values() if len(o)}
         if len(dims) > 1:
             raise ValueError(f"every source's points must have the same dimensions, got {sorted(dims)}")
         (dx, da), = dims or {((5,), (2,))}
         d, q = (dx[0] if len(dx) == 1 else 0), (da[0] if len(da) == 1 else 0)  # else SourceKernel refuses them
+        self._allocate([len(o) for o, _ in sources.values()], d, q)
+        self._kernels = [SourceKernel(o, a, config.bandwidth, config=config, out=self._out(i)) if len(o) else None
+                         for i, (o, a) in enumerate(sources.values())]
+        self._gather()
+
+    def _allocate(self, sizes: Sequence[int], d: int, q: int) -> None:
+        # the sources side by side, for one compiled call a step (jit.policy_predict); a source without data is
+        # empty.  The points are kept once: each source's kernel holds views of these arrays.
         self._offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self._x_all = np.empty((max(d, MIN_ROWS), self._offsets[-1]))  # padded as SourceKernel says
         self._a_all = np.empty((q, self._offsets[-1]))
         self._cols_all = np.empty(self._offsets[-1], np.int32)  # each source's grid index: its columns by cell
-        self._kernels = [SourceKernel(o, a, config.bandwidth, config=config,
-                                      out=(self._x_all[:, lo:hi], self._a_all[:, lo:hi], self._cols_all[lo:hi]))
-                         if len(o) else None
-                         for (o, a), lo, hi in zip(sources.values(), self._offsets[:-1], self._offsets[1:])]
+
+    def _out(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        lo, hi = self._offsets[i], self._offsets[i + 1]
+        return self._x_all[:, lo:hi], self._a_all[:, lo:hi], self._cols_all[lo:hi]
+
+    def _gather(self) -> None:
         ks = [k for k in self._kernels if k is not None]
         self._flags_all = self._x_all[ks[0]._cut_dim] if ks else np.zeros(0)  # each kernel's flags, side by side
         self._params = np.array([np.zeros(5) if k is None else k._params() for k in self._kernels]).reshape(-1, 5)
@@ -210,6 +254,39 @@ class KernelPolicy:
         self._starts_all = np.concatenate(starts or [np.zeros(2, np.int64)])
         self._grids = np.array([np.zeros(GRID_ROW) if k is None else k._grid for k in self._kernels]).reshape(-1, GRID_ROW)
         self._grids[:, 2] = np.concatenate([[0], np.cumsum([len(s) for s in starts])])[:-1]
+
+    @property
+    def sizes(self) -> dict[str, int]:
+        """Each source's number of points, in ``names`` order."""
+        return dict(zip(self.names, map(int, np.diff(self._offsets))))
+
+    def extended(self, new: dict[str, tuple[np.ndarray, np.ndarray]]) -> KernelPolicy:
+        """This policy with new points (obs (k, 5), act (k, 2)) appended to sources, a name it lacks a new source
+        after its own (in ``new``'s order): the numbers of ``KernelPolicy`` of the points concatenated.  A
+        source without new points keeps its order and index; a grown one merges its new points in."""
+        names = self.names + tuple(n for n in new if n not in self.names)
+        grow = {n: v for n, v in new.items() if len(v[0])}
+        if not any(k is not None for k in self._kernels):
+            return KernelPolicy(self.config, {n: grow.get(n, (np.zeros((0, 5)), np.zeros((0, 2)))) for n in names})
+        sizes = [n + len(grow[name][0]) if name in grow else n for name, n in
+                 zip(names, [*np.diff(self._offsets), *[0] * (len(names) - len(self.names))])]
+        ks = [k for k in self._kernels if k is not None]
+        out = KernelPolicy.__new__(KernelPolicy)
+        out.config, out.names = self.config, names
+        out._allocate(sizes, ks[0].d, ks[0].q)
+        kernels = []
+        for i, name in enumerate(names):
+            old = self._kernels[i] if i < len(self._kernels) else None
+            if old is None:
+                o, a = grow.get(name, ((), ()))
+                kernels.append(SourceKernel(o, a, self.config.bandwidth, config=self.config, out=out._out(i))
+                               if len(o) else None)
+            else:
+                kernels.append(old._grown(*grow[name], self.config, out._out(i)) if name in grow else
+                               old._moved(out._out(i)))
+        out._kernels = kernels
+        out._gather()
+        return out
 
     @property
     def has_data(self) -> np.ndarray:

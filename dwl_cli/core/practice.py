@@ -172,6 +172,21 @@ class Learner:
     log_weights: dict[str, float]
     history: Sequence[RunOutcome] = ()
     trust: PlaceTrust | None = None
+    policy: KernelPolicy | None = None
+    """The policy of ``points`` if the caller holds it (:func:`policy_of`); None: built here."""
+
+
+def policy_of(config: PolicyConfig, points: Points, held: tuple[KernelPolicy, Points] | None = None) -> KernelPolicy:
+    """The policy of ``points``: ``held`` (the policy of their first points, and the points added since, as
+    ``PracticeResult.new_data`` gives them) extended, if it adds up to each source of ``points``; else built
+    from every point.  The caller vouches that ``held`` is of the same points (sources only grow)."""
+    if held is not None:
+        policy, new = held
+        sizes = {**{n: k + len(new[n][0]) if n in new else k for n, k in policy.sizes.items()},
+                 **{n: len(v[0]) for n, v in new.items() if n not in policy.names}}
+        if list(sizes.items()) == [(n, len(o)) for n, (o, _) in points.items()] and policy.config == config:
+            return policy.extended({n: (o, a) for n, (o, a, *_) in new.items()})
+    return KernelPolicy(config, points)
 
 
 @dataclass(frozen=True)
@@ -189,7 +204,7 @@ def practice_run(learner: Learner, track: Track, robot: RobotConfig, *, seed: in
     config, points, log_weights, history = learner.config, learner.points, learner.log_weights, learner.history
     confirm_source, advice_source = teaching.confirm_source, teaching.advice_source
     names = tuple(points)
-    policy = KernelPolicy(config, points)
+    policy = KernelPolicy(config, points) if learner.policy is None else learner.policy
     before = np.array([log_weights[n] for n in names], dtype=float)
     batch = Batch(policy, before, seed, [run_index], selection=update.selection, trust=learner.trust)
     ex = execute_batches([batch], track, robot)[0][0]
