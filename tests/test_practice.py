@@ -258,3 +258,38 @@ def test_an_update_that_overflows_is_refused_naming_eta_and_the_runs_before_it_s
                                 "becomes -inf): expected a smaller eta.")
     assert [x.kind for x in store.read_summary(path).runs] == ["demonstration", "practice", "practice"]
     assert dwl("check", "--store", path).exit_code == 0
+
+
+def test_one_practice_of_several_runs_is_several_practices_of_one_even_with_another_writer(tmp_path: Path, monkeypatch):
+    """The policy held across runs (grown by each run's points) drives as the policy built from the store's
+    points; points another writer adds between two runs are seen (the policy is built again)."""
+    from dwl_cli.app.demonstrate import demonstrate
+    from dwl_cli.app.practice import practice
+    from dwl_cli.core.policy import KernelPolicy
+
+    extended = []
+    original = KernelPolicy.extended
+    monkeypatch.setattr(KernelPolicy, "extended", lambda self, new: extended.append(1) or original(self, new))
+
+    def other_writer(path: Path, run: int) -> None:
+        if run == 2:
+            o, a = store.read_points(path, "T")
+            store.transaction(path, lambda tx: tx.add_points("T", o[:7] * 0.999, a[:7]))
+
+    rows = {}
+    for name, runs in (("one", [4]), ("each", [1, 1, 1, 1])):
+        path = tmp_path / name
+        demonstrate(path, seed=4)
+        rows[name] = []
+        for n in runs:
+            def on_run(row, path=path):
+                rows[name].append(row)
+                other_writer(path, row.run)
+            practice(path, runs=n, seed=4, advisor="scripted", on_run=on_run)
+        if name == "one":
+            assert len(extended) == 2  # runs 2 and 4; run 3 follows the other writer's points
+    assert rows["one"] == rows["each"] and any(r.new_points for r in rows["one"])
+    assert store.read_all_points(tmp_path / "one").keys() == store.read_all_points(tmp_path / "each").keys()
+    for (o, a), (o2, a2) in zip(store.read_all_points(tmp_path / "one").values(),
+                                store.read_all_points(tmp_path / "each").values()):
+        assert o.tobytes() == o2.tobytes() and a.tobytes() == a2.tobytes()

@@ -141,10 +141,13 @@ class SourceKernel:
         at = np.searchsorted(self._flags, z[:, self._cut_dim], side="right") + np.arange(len(z))
         old = np.ones(self.n + len(z), dtype=bool)
         old[at] = False
+        take = np.empty(self.n + len(z), np.int64)  # column j of the merged: column take[j] of old then new
+        take[old], take[at] = np.arange(self.n), self.n + np.arange(len(z))
         xs, acts, cols = out
-        xs[: self.d, at], xs[: self.d, old] = z.T, self._x[: self.d]
+        for dst, was, add in ((xs, self._x, z), (acts, self._a, a)):
+            for r in range(add.shape[1]):
+                np.take(np.concatenate([was[r], add[:, r]]), take, out=dst[r])
         xs[self.d:] = 0.0
-        acts[:, at], acts[:, old] = a.T, self._a
         k = copy.copy(self)
         k.n = self.n + len(z)
         k._sorted(xs, acts, cols, True, None)
