@@ -165,7 +165,7 @@ def incorporate(
 
 @dataclass(frozen=True)
 class Learner:
-    """What a practice run starts from: settings, data, log-weights, earlier runs, a rule's trust."""
+    """What a practice run starts from: settings, data, log-weights, earlier runs, a rule's trust, the policy."""
 
     config: PolicyConfig
     points: Points
@@ -176,7 +176,8 @@ class Learner:
     """The policy of ``points`` if the caller holds it (:func:`policy_of`); None: built here."""
 
 
-def policy_of(config: PolicyConfig, points: Points, held: tuple[KernelPolicy, Points] | None = None) -> KernelPolicy:
+def policy_of(config: PolicyConfig, points: Points,
+              held: tuple[KernelPolicy, dict[str, tuple[np.ndarray, ...]]] | None = None) -> KernelPolicy:
     """The policy of ``points``: ``held`` (the policy of their first points, and the points added since, as
     ``PracticeResult.new_data`` gives them) extended, if it adds up to each source of ``points``; else built
     from every point.  The caller vouches that ``held`` is of the same points (sources only grow)."""
