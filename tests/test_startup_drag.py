@@ -39,11 +39,13 @@ def test_the_plot_command_lists_its_error_bars_without_numpy():
     assert not {m for m in mods if m.split(".")[0] in ("numpy", "scipy", "matplotlib")}
 
 
-def test_the_statistics_import_scipy_stats_only_when_they_compute():
+def test_the_statistics_import_no_scipy_stats():
     mods = _modules("import dwl_cli.experiments.stats, dwl_cli.experiments.benchmark")
-    assert "scipy.stats" not in mods
-    mods = _modules("from dwl_cli.experiments.stats import paired\npaired([1.0, 2.0, 4.0], [0.0, 1.5, 2.0])")
-    assert "scipy.stats" in mods
+    assert "scipy.stats" not in mods and "scipy.special" not in mods
+    mods = _modules("from dwl_cli.experiments.stats import paired, tost\nfrom dwl_cli.experiments.benchmark import "
+                    "rank_correlation\npaired([1.0, 2.0, 4.0], [0.0, 1.5, 2.0])\ntost([1.0, 2.0], [0.5, 1.0], 1.0)\n"
+                    "rank_correlation([0.5, 0.2, 0.3], [0, 1, 2])")
+    assert "scipy.stats" not in mods and "scipy.special" in mods
 
 
 CODE = """
