@@ -3,9 +3,12 @@
     python benchmarks/bench_cancel.py [--points 1000000] [--rounds 3] [--after 6] [--dir DIR]
 
 The store is bench_practice.py's (tiled demonstrations with 1% noise, h by cross-validation).  Each
-round starts ``dwl evaluate --runs 40`` and ``dwl practice --runs 20`` in turn, sends SIGINT ``--after``
+round starts ``dwl evaluate --runs 40`` and ``dwl practice --runs 60`` in turn, sends SIGINT ``--after``
 seconds later (imports and the store's reading done, the runs stepping), and times the signal to the
-process's exit; the exit code must be 130.  Printed: every latency, their median and maximum.
+process's exit; the exit code must be 130.  Printed: every latency, their median and maximum.  The
+commands get Ctrl-C's default disposition even where this script runs with SIGINT ignored (started with
+``&`` from a script, or ``nohup``), whose children would otherwise inherit it and, as dwl does there,
+ignore the signal.
 """
 
 from __future__ import annotations
@@ -24,13 +27,14 @@ from bench_practice import build
 from machine import machine
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMANDS = (["evaluate", "--runs", "40"], ["practice", "--runs", "20"])
+COMMANDS = (["evaluate", "--runs", "40"], ["practice", "--runs", "60"])
 
 
 def latency(store: Path, args: list[str], after: float) -> tuple[float, int]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "dwl_cli", *args, "--store", str(store), "-q"], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=store.parent)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=store.parent,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(after)
     t = time.perf_counter()
     proc.send_signal(signal.SIGINT)

@@ -309,10 +309,10 @@ def _simulate_compiled(track: Track, robot: RobotConfig, parts: list, noise_rngs
             for g in range(0, rows.size, group):
                 cancel.check()
                 b0, b1 = int(rows[g]), int(rows[min(g + group, rows.size) - 1]) + 1
-                started = time.perf_counter()
+                before, started = int(sim.steps[b0:b1].sum()), time.perf_counter()
                 part.advance(sim, first, (b0, b1), t, t1)
                 took = time.perf_counter() - started
-                per_step = max(took / ((min(g + group, rows.size) - g) * (t1 - t)), 1e-7)
+                per_step = max(took / max(int(sim.steps[b0:b1].sum()) - before, 1), 1e-7)  # the steps taken
         t = t1
         if progress is not None and t % PROGRESS_STEPS == 0 and (sim.steps == t).any():  # a robot ran step t - 1
             running = sim.code == 0
