@@ -127,8 +127,8 @@ def side_by_side(trees: list[tuple[str, str]], workers: list[int], rounds: int, 
 _PROBE = """
 import sys, time, atexit
 from dwl_cli.core import jit
-spent = [0.0, 0.0]
-def timed(f):
+spent = [0.0, 0.0, ""]
+def timed(f, name):
     def call(*a):
         t = time.perf_counter()
         try:
@@ -136,10 +136,11 @@ def timed(f):
         finally:
             took = time.perf_counter() - t
             spent[0] += took
-            spent[1] = max(spent[1], took)
+            if took > spent[1]:
+                spent[1:] = [took, name]
     return call
 for name in ("episode", "teach", "drive", "step", "observe", "policy_predict", "selection", "locate", "cast"):
-    setattr(jit, name, timed(getattr(jit, name)))
+    setattr(jit, name, timed(getattr(jit, name), name))
 out = sys.argv.pop(1)
 atexit.register(lambda: open(out, "w").write(repr(spent)))
 from dwl_cli.cli import main
@@ -163,10 +164,10 @@ def floor(rounds: int) -> None:
                 subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=tmp)
                 wall = time.perf_counter() - t0
                 if probe:
-                    compiled, longest = eval(spent.read_text())
+                    compiled, longest, which = eval(spent.read_text())
                     ratios.append(wall / compiled)
                     print(f"  round {r + 1}: timed run {wall:.1f} s wall, compiled calls {compiled:.1f} s "
-                          f"(the longest {1000 * longest:.0f} ms), ratio {wall / compiled:.2f} "
+                          f"(the longest {1000 * longest:.0f} ms, jit.{which}), ratio {wall / compiled:.2f} "
                           f"(load average {os.getloadavg()[0]:.1f})", flush=True)
                     probed = wall
                 else:
