@@ -140,7 +140,8 @@ def timed(f, name):
                 spent[1:] = [took, name]
     return call
 for name in ("episode", "teach", "drive", "step", "observe", "policy_predict", "selection", "locate", "cast"):
-    setattr(jit, name, timed(getattr(jit, name), name))
+    if hasattr(jit, name):  # an older tree has fewer
+        setattr(jit, name, timed(getattr(jit, name), name))
 out = sys.argv.pop(1)
 atexit.register(lambda: open(out, "w").write(repr(spent)))
 from dwl_cli.cli import main
