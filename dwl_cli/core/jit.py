@@ -44,6 +44,21 @@ def exp_weight(x):
 
 
 # ------------------------------------------------------------------ kernel sums
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _sq5(x0, x1, x2, x3, x4, z0, z1, z2, z3, z4, j):
+    """(x0[j] - z0)^2 + ... + (x4[j] - z4)^2, summed in dimension order."""
+    e = x0[j] - z0
+    s = e * e
+    e = x1[j] - z1
+    s = s + e * e
+    e = x2[j] - z2
+    s = s + e * e
+    e = x3[j] - z3
+    s = s + e * e
+    e = x4[j] - z4
+    return s + e * e
+
+
 @_njit
 def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
     """Lane sums of [w a, w] over points lo..hi-1 of X (d, n), d >= 5, A (q, n), w = e^(l - shift),
@@ -66,17 +81,7 @@ def _slice_sums(X, A, z, c, lo, hi, shift, lanes, lb, mx):
         alive = 0
         for p in range(cnt):
             j = base + p
-            e = x0[j] - z0
-            s = e * e
-            e = x1[j] - z1
-            s = s + e * e
-            e = x2[j] - z2
-            s = s + e * e
-            e = x3[j] - z3
-            s = s + e * e
-            e = x4[j] - z4
-            s = s + e * e
-            v = s * cf
+            v = _sq5(x0, x1, x2, x3, x4, z0, z1, z2, z3, z4, j) * cf
             lb[p] = v
             mf[p] = v if v > mf[p] else mf[p]
             alive += 1 if v - shift >= UNDERFLOW else 0
@@ -256,18 +261,7 @@ def _index_sums(X, A, z, c, base, end, bits, wlo, whi, lanes, lb, mx, pos):
             cnt = min(LANES, end - m0)
             kept += cnt
             for p in range(cnt):
-                j = m0 + p
-                e = x0[j] - z0
-                s = e * e
-                e = x1[j] - z1
-                s = s + e * e
-                e = x2[j] - z2
-                s = s + e * e
-                e = x3[j] - z3
-                s = s + e * e
-                e = x4[j] - z4
-                s = s + e * e
-                lb[p] = s
+                lb[p] = _sq5(x0, x1, x2, x3, x4, z0, z1, z2, z3, z4, m0 + p)
             for r in range(5, d):
                 zr, xr = z[r], X[r]
                 for p in range(cnt):
@@ -296,18 +290,7 @@ def _index_sums(X, A, z, c, base, end, bits, wlo, whi, lanes, lb, mx, pos):
             cnt += 1
         kept += cnt
         for t in range(cnt):
-            j = pos[t]
-            e = x0[j] - z0
-            s = e * e
-            e = x1[j] - z1
-            s = s + e * e
-            e = x2[j] - z2
-            s = s + e * e
-            e = x3[j] - z3
-            s = s + e * e
-            e = x4[j] - z4
-            s = s + e * e
-            lb[t] = s
+            lb[t] = _sq5(x0, x1, x2, x3, x4, z0, z1, z2, z3, z4, pos[t])
         for r in range(5, d):
             zr, xr = z[r], X[r]
             for t in range(cnt):
