@@ -38,7 +38,11 @@ def sign_test(wins: int, losses: int) -> float:
     k = min(wins, losses)
     if not n or 2 * k == n:
         return 1.0
-    return min(1.0, float(Fraction(2 * sum(math.comb(n, i) for i in range(k + 1)), 2**n)))
+    term = tail = 1  # C(n, 0); then C(n, i) = C(n, i - 1) (n - i + 1) / i
+    for i in range(1, k + 1):
+        term = term * (n - i + 1) // i
+        tail += term
+    return min(1.0, float(Fraction(2 * tail, 2**n)))
 
 
 @dataclass(frozen=True)
