@@ -263,7 +263,7 @@ _OUTCOMES: tuple[Outcome, ...] = ("time_limit", "success", "out_of_bounds")  # b
 
 def _simulate_compiled(track: Track, robot: RobotConfig, parts: list, noise_rngs: Sequence[np.random.Generator],
                        T: int, progress: Progress | None) -> list[Episode]:
-    """:func:`simulate` with drivers ``parts`` [(first row, driver)] stepping in ``jit.episode``."""
+    """:func:`simulate` with drivers ``parts`` [(first row, driver)], each stepping its rows in its compiled loop."""
     B = len(noise_rngs)
     state = start_states(track, robot, noise_rngs)
     loc = track.locate(state[:, 0], state[:, 1])

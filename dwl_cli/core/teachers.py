@@ -53,7 +53,7 @@ class ScriptedTeacher:
         self.seen = np.zeros((B, self.delay + 1, 4))  # ring buffer of (progress, lateral, heading error, v)
         self._keys: list[list[str]] = [[] for _ in range(B)]
         self._press: np.ndarray | None = None  # (steps, B, 2) int8: the compiled loop's presses, until keys is read
-        self._eps = np.zeros((B, self.chunk, 2))
+        self._eps = np.zeros((B, self.chunk if profile.noise > 0 else 1, 2))  # perception noise, if any
         self._steps = np.zeros(B, dtype=np.int64)
 
     @property
