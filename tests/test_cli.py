@@ -289,3 +289,12 @@ def test_usage_errors_are_one_line(tmp_path: Path, args, words):
 ])
 def test_the_app_layer_names_the_option(call, words):
     refused(raised(InputError, call), *words)
+
+
+@pytest.mark.parametrize("args, where", [(["--badopt"], "dwl"), (["info", "--badopt"], "dwl info"),
+                                         (["nosuchcommand"], "dwl")])
+def test_a_usage_error_is_one_line_and_exit_2_at_every_level(args, where):
+    r = dwl(*args)
+    assert r.exit_code == 2 and r.stdout == ""
+    assert r.stderr.startswith("dwl: error: ") and r.stderr.count("\n") == 1 and f"(see '{where} --help')" in r.stderr
+    assert "╭" not in r.stderr

@@ -16,7 +16,7 @@ import math
 import sys
 import typing
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, TypeVar
+from typing import Any, Callable, Iterable, Mapping, NoReturn, TypeVar
 
 import typer
 from rich.console import Console
@@ -107,10 +107,7 @@ class _Group(_Plain, TyperGroup):
             typer.echo(f"dwl: error: {e}", err=True)
             raise typer.Exit(e.exit_code) from None
         except _UsageError as e:  # a bad option of a command: one line too, not a framed box
-            where = f"dwl {e.ctx.info_name}" if e.ctx is not None and e.ctx.parent is not None else "dwl"
-            message = " ".join(e.format_message().split())
-            typer.echo(f"dwl: error: {message} (see '{where} --help')", err=True)
-            raise typer.Exit(2) from None
+            _usage_line(e)
         except KeyboardInterrupt:
             typer.echo(WORK_KEPT, err=True)
             raise typer.Exit(130) from None
@@ -121,9 +118,20 @@ class _Group(_Plain, TyperGroup):
         where typer would exit 130 without a word."""
         try:
             return super().make_context(info_name, args, parent=parent, **extra)
+        except _UsageError as e:  # a bad option of `dwl` itself (`dwl --badopt`): the same one line
+            _usage_line(e)
         except KeyboardInterrupt:
             typer.echo(BEFORE_WORK, err=True)
             raise typer.Exit(130) from None
+
+
+def _usage_line(e: Exception) -> NoReturn:
+    """A usage error as one stderr line naming the help to read, and exit 2."""
+    ctx = getattr(e, "ctx", None)
+    where = f"dwl {ctx.info_name}" if ctx is not None and ctx.parent is not None else "dwl"
+    message = " ".join(e.format_message().split())  # type: ignore[attr-defined]
+    typer.echo(f"dwl: error: {message} (see '{where} --help')", err=True)
+    raise typer.Exit(2) from None
 
 
 app = typer.Typer(
