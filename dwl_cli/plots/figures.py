@@ -56,9 +56,12 @@ def _new_figure(width: float, height: float) -> Figure:
     return fig
 
 
-def _save(fig: Figure, out: Path) -> None:
+def _save(fig: Figure, out: Path, tight: bool = False) -> None:
+    """Write ``fig`` to ``out``; ``tight``: the image cut to what is drawn (an equal-aspect axes that the
+    constrained layout cannot shrink would otherwise lose its labels at the edge)."""
     image = io.BytesIO()
-    fig.savefig(image, format=out.suffix.lower()[1:], dpi=DPI)
+    cut = {"bbox_inches": "tight", "pad_inches": 0.15} if tight else {}
+    fig.savefig(image, format=out.suffix.lower()[1:], dpi=DPI, **cut)
     publish(out, image.getbuffer(), "the figure")
 
 
@@ -342,7 +345,7 @@ def plot_run(track: Track, trace: RunTrace, out: Path, every: int = 30) -> None:
         f"distance {ep.distance:.2f} m of {track.length:.2f} m, mean speed {ep.mean_speed:.2f} m/s, {ep.steps} steps"
     )
     _style(ax)
-    _save(fig, out)
+    _save(fig, out, tight=True)
 
 
 # ---------------------------------------------------------------- frames of a robot driving (Gymnasium's rgb_array)
