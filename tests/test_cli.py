@@ -189,10 +189,19 @@ def test_teleop_log_replay_and_pairs_import(tmp_path: Path):
     assert r.exit_code == 0, r.stderr
     row = json.loads(r.stdout)
     assert row["driver"] == "teleop:example-teleop.jsonl" and row["outcome"] == "success"
+    assert row["episodes"] == 1 and row["steps"] == row["points"] > 0 and row["reward"] > 0
+    r = dwl("demonstrate", "--store", path, "--teacher-file", ROOT / "teachers/example-teleop.jsonl", "--source", "T2")
+    assert r.exit_code == 0 and all(h in r.stdout for h in ("Run", "Outcome", "Steps", "Reward"))  # a run's table
     for f, src in (("example-pairs.jsonl", "P1"), ("example-pairs.csv", "P2")):
         r = dwl("demonstrate", "--store", path, "--teacher-file", ROOT / "teachers" / f, "--source", src, "--json")
         assert r.exit_code == 0, r.stderr
-        assert json.loads(r.stdout)["points"] == 40
+        row = json.loads(r.stdout)  # the file records no episodes; one step per pair; nothing was run
+        assert (row["points"], row["steps"], row["episodes"], row["run"], row["reward"]) == (40, 40, None, None, None)
+    r = dwl("demonstrate", "--store", path, "--teacher-file", ROOT / "teachers/example-pairs.csv", "--source", "P3")
+    assert r.exit_code == 0 and r.stdout.startswith(f"imported -> {path}\n")
+    head, row = r.stdout.splitlines()[2], r.stdout.splitlines()[4]
+    assert [c.strip() for c in head.split("┃")[1:-1]] == ["Source", "From", "Episodes", "Steps", "Points"]
+    assert [c.strip() for c in row.split("│")[1:-1]] == ["P3", "file:example-pairs.csv", "-", "40", "40"]
     obs1, act1 = store.read_points(path, "P1")
     obs2, act2 = store.read_points(path, "P2")
     assert obs1.shape == (40, 5) and act1.shape == (40, 2)

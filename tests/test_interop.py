@@ -263,13 +263,38 @@ def test_a_recorded_track_that_is_not_valid_is_refused(tmp_path: Path):
     assert not (tmp_path / "s.h5").exists()
 
 
+@pytest.mark.parametrize("fmt", ["robomimic", "minari"])
+def test_import_reports_each_sources_episodes_steps_and_points(tcap: Path, exported, tmp_path: Path, fmt: str):
+    """What the export wrote per source (its --json) is what the import reports, in --json and in the table,
+    which has no run, distance or reward columns."""
+    r = dwl("export", "--format", fmt, tmp_path / "again", "--store", tcap, "--json")
+    wrote = {row["source"]: (row["episodes"], row["steps"]) for row in json_lines(r.stdout)}
+    points = {s.name: s.n_points for s in store.read_summary(tcap).sources}
+    r = dwl("demonstrate", "--teacher-file", exported[fmt], "--store", tmp_path / "j.h5", "--json")
+    assert r.exit_code == 0, r.stderr
+    rows = json_lines(r.stdout)
+    assert {row["source"]: (row["episodes"], row["steps"]) for row in rows} == wrote
+    assert {row["source"]: row["points"] for row in rows} == points
+    assert all(row["run"] is None and row["reward"] is None and row["distance"] is None for row in rows)
+    r = dwl("demonstrate", "--teacher-file", exported[fmt], "--store", tmp_path / "t.h5")
+    assert r.exit_code == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == f"imported -> {tmp_path / 't.h5'}"
+    head = lines[2]
+    assert all(h in head for h in ("Source", "From", "Episodes", "Steps", "Points"))
+    assert not any(h in head for h in ("Run", "Reward", "Distance", "Outcome"))
+    for name, (episodes, steps) in wrote.items():
+        cells = next(line for line in lines if line.split("│")[1:2] == [f" {name:<6} "]).split("│")
+        assert [c.strip() for c in cells[3:6]] == [str(episodes), str(steps), str(points[name])]
+
+
 def test_import_takes_sources_from_filter_keys(tmp_path: Path):
     src = _robomimic_file(tmp_path / "other.hdf5", {"expert": ["demo_0", "demo_2"], "novice": ["demo_1"]}, n_demos=4)
     path = tmp_path / "s.h5"
     r = dwl("demonstrate", "--teacher-file", src, "--store", path, "--source", "rest", "--json")
     assert r.exit_code == 0, r.stderr
-    rows = {row["source"]: row["points"] for row in json_lines(r.stdout)}
-    assert rows == {"expert": 8, "novice": 4, "rest": 4}  # demo_3 has no filter key: --source
+    rows = {row["source"]: (row["episodes"], row["steps"], row["points"]) for row in json_lines(r.stdout)}
+    assert rows == {"expert": (2, 8, 8), "novice": (1, 4, 4), "rest": (1, 4, 4)}  # demo_3 has no filter key: --source
     s = store.read_summary(path)
     assert {x.name: x.kind for x in s.sources} == {"expert": "teacher", "novice": "teacher", "rest": "teacher"}
     with h5py.File(src, "r") as f:

@@ -45,17 +45,19 @@ def choose_policy(robot: RobotConfig, fixed: float | None, data: dict[str, CVDat
 
 @dataclass(frozen=True)
 class DemoRow:
-    """One line of `dwl demonstrate` output."""
+    """One line of `dwl demonstrate` output: a run (episodes 1), or a source imported (outcome "imported", run,
+    distance, mean speed and reward None; episodes None: the file records none, as recorded pairs)."""
 
     run: int | None
     source: str
     driver: str
     outcome: str
+    episodes: int | None
     steps: int
     points: int
-    distance: float
-    mean_speed: float
-    reward: float
+    distance: float | None
+    mean_speed: float | None
+    reward: float | None
 
 
 @dataclass(frozen=True)
@@ -178,7 +180,7 @@ def _record_runs(tx: store.Transaction, lesson: Lesson, taught: Runs, recorded: 
                 recorded.setdefault(s.source, []).append(
                     CVData(ep.obs, ep.act, np.full(ep.steps, run_id, np.int64), np.arange(ep.steps)))
                 kept += 1
-            rows.append(DemoRow(run_id, s.source, taught.driver, ep.outcome, ep.steps, 0 if discard else ep.steps,
+            rows.append(DemoRow(run_id, s.source, taught.driver, ep.outcome, 1, ep.steps, 0 if discard else ep.steps,
                                 ep.distance, ep.mean_speed, ep.reward))
             if progress:
                 progress(kept, s.runs)
@@ -195,7 +197,7 @@ def _import(tx: store.Transaction, taught: tuple[Points, ...], recorded: dict[st
         tx.add_points(p.source, p.obs, p.act)
         recorded.setdefault(p.source, []).append(CVData(p.obs, p.act))  # no run labels: +-1 step in file order
         tx.put_record("import", p.record)
-        rows.append(DemoRow(None, p.source, p.driver, "imported", 0, len(p.obs), 0.0, 0.0, 0.0))
+        rows.append(DemoRow(None, p.source, p.driver, "imported", p.episodes, len(p.act), len(p.obs), None, None, None))
     if progress:
         progress(1, 1)
     return rows

@@ -63,8 +63,11 @@ def command(settings: DemonstrateSettings, store: Path, as_json: bool, quiet: bo
 
         written = settings.log if settings.log is not None else default_log(store, rows[0].run)
         typer.echo(f"key log -> {written}; `dwl demonstrate --teacher-file {written}` replays the run.", err=True)
-    emit_rows(
-        [dataclasses.asdict(r) for r in rows], as_json, f"demonstrations -> {store}",
-        [("run", "Run"), ("source", "Source"), ("driver", "Driver"), ("outcome", "Outcome"), ("steps", "Steps"),
-         ("distance", "Distance m"), ("mean_speed", "Mean speed m/s"), ("reward", "Reward")],
-    )
+    if rows and all(r.outcome == "imported" for r in rows):  # points per source: no run, distance or reward
+        title, columns = f"imported -> {store}", [("source", "Source"), ("driver", "From"), ("episodes", "Episodes"),
+                                                  ("steps", "Steps"), ("points", "Points")]
+    else:
+        title, columns = f"demonstrations -> {store}", [
+            ("run", "Run"), ("source", "Source"), ("driver", "Driver"), ("outcome", "Outcome"), ("steps", "Steps"),
+            ("distance", "Distance m"), ("mean_speed", "Mean speed m/s"), ("reward", "Reward")]
+    emit_rows([dataclasses.asdict(r) for r in rows], as_json, title, columns)

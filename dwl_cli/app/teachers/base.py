@@ -47,7 +47,8 @@ class Runs:
 @dataclass(frozen=True)
 class Points:
     """One source's points imported as they are: obs (n, 5), act (n, 2) float64; ``record`` is the
-    store's "import" record; ``refused``: why the source cannot be stored (raised when it is reached)."""
+    store's "import" record; ``refused``: why the source cannot be stored (raised when it is reached);
+    ``episodes``: how many the file holds for it (None: it records none)."""
 
     source: str
     kind: str
@@ -57,6 +58,7 @@ class Points:
     act: np.ndarray
     record: dict[str, Any] = field(default_factory=dict)
     refused: str | None = None
+    episodes: int | None = None
 
 
 class Teacher:

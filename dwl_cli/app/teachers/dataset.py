@@ -46,4 +46,4 @@ def _points(data: formats.Imported, s: formats.SourcePoints, default: str) -> Po
         refused = f"{data.path}: source '{name}': kind '{kind}' is not one of {', '.join(SOURCE_KINDS)}."
     return Points(name, kind, f"imported from {data.format} {data.path}", f"{data.format}:{data.path.name}",
                   s.obs, s.act, {"source": name, "file": str(data.path), "format": data.format,
-                                 "episodes": s.episodes, "points": int(len(s.obs))}, refused)
+                                 "episodes": s.episodes, "points": int(len(s.obs))}, refused, s.episodes)
