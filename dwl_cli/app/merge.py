@@ -34,7 +34,7 @@ def merge(store_path: Path, settings: MergeSettings | None = None, /, **options:
     check_set(files)
     kind, p = files[0].kind, files[0].params
     if kind == "reproduce":
-        return {"kind": kind, "summary": merge_shards([f.results for f in files], p, out, [f.path for f in files], force)}
+        return {"kind": kind, **merge_shards([f.results for f in files], p, out, [f.path for f in files], force)}
     if out is not None:
         raise InputError(f"--out: only reproduce shards merge into a directory; {kind} shards merge into --store.")
     try:
@@ -49,7 +49,12 @@ def merge(store_path: Path, settings: MergeSettings | None = None, /, **options:
             record = {**merge_relearn([{**f.results, **base} for f in files]), "saved": bool(p["save"])}
     except (KeyError, TypeError, ValueError) as err:
         raise _bad(files[0].path, f"parameters malformed: {type(err).__name__} {err}") from None
+    record["shards"] = [f.sha256 for f in files]
+
     def change(tx: store.Transaction) -> None:
+        for number, old in enumerate(tx.records(kind), 1):
+            if old.get("shards") == record["shards"]:  # merged before (a retried job): commit nothing
+                raise _Merged({**old, "record": number})
         if fingerprint(kind, store_identity(tx.summary, tx.points()), p) != files[0].fingerprint:
             raise InputError(f"{files[0].path}: these shards were made from another experiment than store {store_path} "
                              "(fingerprint differs: another store, or its data, weights or configs changed since); "
@@ -59,12 +64,24 @@ def merge(store_path: Path, settings: MergeSettings | None = None, /, **options:
             record["after_run"] = last_run_id(tx.summary)
         record["record"] = tx.put_record(kind, record)
 
-    store.transaction(store_path, change, timeout=settings.lock_timeout)
-    return {"kind": kind, "record": record}
+    try:
+        store.transaction(store_path, change, timeout=settings.lock_timeout)
+    except _Merged as m:
+        return {"kind": kind, "record": m.record, "already_merged": True}
+    return {"kind": kind, "record": record, "already_merged": False}
+
+
+class _Merged(Exception):
+    """Raised in the transaction to leave the store as it is: ``record`` holds these shards already."""
+
+    def __init__(self, record: dict) -> None:
+        super().__init__(record.get("record"))
+        self.record = record
 
 
 def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths: list[Path], force: bool = False) -> dict:
-    """The report.md and summary.json of reproduce shards (checked by :func:`merge`) in ``out``."""
+    """The report.md and summary.json of reproduce shards (checked by :func:`merge`) in ``out``: ``{"summary",
+    "out", "already_merged"}``; when ``out`` holds these very bytes already, nothing is written."""
     parents = {Path(p).resolve().parent for p in paths}
     if out is None:
         if len(parents) > 1:
@@ -73,14 +90,25 @@ def merge_shards(parts: list[list[dict]], params: dict, out: Path | None, paths:
     out = Path(out)
     if not out.is_dir():
         raise InputError(f"--out: {out} is not a directory; give the directory the shards ran into.")
-    taken = [p for p in (out / "report.md", out / "summary.json") if p.exists()]
-    if taken and not force:
-        raise InputError(f"--out: {taken[0]} exists already; merge writes a new report. Remove it, use another --out, "
-                         "or pass --force to replace it.")
     results = sorted((r for part in parts for r in part), key=lambda r: r["seed"])
     summary = summarize(params["settings"], results)
     rel = os.path.relpath(results[0]["dir"], out)
-    text = report(summary, fig_dir="" if rel == "." else rel.replace(os.sep, "/") + "/")
-    publish(out / "summary.json", _json(summary).encode(), "the summary")  # whole or not at all; OSError: one line
-    publish(out / "report.md", text.encode(), "the report")
-    return summary
+    files = {out / "summary.json": _json(summary).encode(),
+             out / "report.md": report(summary, fig_dir="" if rel == "." else rel.replace(os.sep, "/") + "/").encode()}
+    if all(_holds(p, b) for p, b in files.items()):  # merged before (a retried job): the same bytes
+        return {"summary": summary, "out": out, "already_merged": True}
+    taken = [p for p in (out / "report.md", out / "summary.json") if p.exists()]
+    if taken and not force:
+        raise InputError(f"--out: {taken[0]} exists already; merge writes a new report. "
+                         "Remove it, use another --out, or pass --force to replace it.")
+    for p, b in files.items():
+        publish(p, b, f"the {'summary' if p.suffix == '.json' else 'report'}")  # whole or not at all; OSError: one line
+    return {"summary": summary, "out": out, "already_merged": False}
+
+
+def _holds(path: Path, data: bytes) -> bool:
+    """Whether ``path`` is a file of exactly ``data``."""
+    try:
+        return path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data
+    except OSError:
+        return False

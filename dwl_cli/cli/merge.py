@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
+
 import typer
 
 from dwl_cli.app.settings import MergeSettings
@@ -28,9 +31,25 @@ def command(settings: MergeSettings, store: Path, as_json: bool, quiet: bool) ->
     from dwl_cli.app.merge import merge  # lazy: start-up time
 
     res = merge(store, settings)
-    if res["kind"] == "evaluation":
+    if res["already_merged"]:
+        show_already_merged(res, store, len(settings.files), as_json)
+    elif res["kind"] == "evaluation":
         show_evaluation(res["record"], as_json)
     elif res["kind"] == "relearn":
         show_relearn(res["record"], as_json)
     else:
-        show_results(res["summary"], settings.out or settings.files[0].parent, as_json)
+        show_results(res["summary"], res["out"], as_json)
+
+
+def show_already_merged(res: dict, store: Path, n: int, as_json: bool) -> None:
+    """One line: these shards were merged before (a retried job), and nothing was written."""
+    kind = res["kind"]
+    if as_json:
+        where = {"out": str(res["out"])} if kind == "reproduce" else {"store": str(store), "record": res["record"]["record"]}
+        sys.stdout.write(json.dumps({"kind": kind, "already_merged": True, **where}) + "\n")
+    elif kind == "reproduce":
+        typer.echo(f"already merged: {res['out']} holds the report.md and summary.json of these {n} shards; "
+                   "nothing was written.")
+    else:
+        typer.echo(f"already merged as {kind} record {res['record']['record']} of {store} (the same {n} shards); "
+                   "nothing was written.")

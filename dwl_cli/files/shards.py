@@ -3,6 +3,9 @@ store; `dwl merge` combines them (README, "Many seeds, many cores, a cluster"). 
 
     {"format": "dwl-shard", "version": 1, "kind": "evaluation" | "relearn" | "reproduce",
      "shard": [I, N], "fingerprint": "<sha256 of the store's identity and the params>", "params": {...}, "results": ...}
+
+A shard's identity is the SHA-256 of that JSON with sorted keys (``ShardFile.sha256``; the bytes :func:`write`
+writes).  A merged store record keeps its shards' digests as ``shards``: merging the same shards again is recognized.
 """
 
 from __future__ import annotations
@@ -144,6 +147,7 @@ class ShardFile:
     fingerprint: str
     params: dict
     results: Any
+    sha256: str  # of the document's JSON with sorted keys (as written), whatever the file's layout
 
 
 def _bad(path: Path, what: str) -> InputError:
@@ -175,7 +179,8 @@ def read(path: Path) -> ShardFile:
         raise _bad(path, f"'shard' {sh!r} is not [I, N] with 0 <= I < N")
     if not isinstance(doc.get("fingerprint"), str) or not isinstance(doc.get("params"), dict) or "results" not in doc:
         raise _bad(path, "'fingerprint', 'params' or 'results' missing")
-    f = ShardFile(path, kind, Shard(*sh), doc["fingerprint"], doc["params"], doc["results"])
+    sha = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()  # = the written bytes' digest
+    f = ShardFile(path, kind, Shard(*sh), doc["fingerprint"], doc["params"], doc["results"], sha)
     if kind == "reproduce" and fingerprint(kind, {}, f.params) != f.fingerprint:
         raise _bad(path, "its fingerprint does not match its parameters")
     try:
