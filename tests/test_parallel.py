@@ -8,6 +8,7 @@ never with a tolerance.  Dask runs on a LocalCluster bound to 127.0.0.1 only.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import shutil
 import socket
@@ -76,13 +77,18 @@ def cluster():
         parallel.close_sessions()
 
 
+def _records(path: Path, kind: str) -> list[dict]:
+    """The records of ``kind`` but for the ``shards`` digests a merged one keeps."""
+    return [{k: v for k, v in r.items() if k != "shards"} for r in store.read_records(path, kind)]
+
+
 def _same_as_serial(path: Path, serial: dict, ev: str | None, rl: str | None) -> None:
     if ev is not None:
         assert ev == serial["eval_out"]
-        assert store.read_records(path, "evaluation") == serial["evaluation"]
+        assert _records(path, "evaluation") == serial["evaluation"]
     if rl is not None:
         assert rl == serial["relearn_out"]
-        assert store.read_records(path, "relearn") == serial["relearn"]
+        assert _records(path, "relearn") == serial["relearn"]
 
 
 # ---------------------------------------------------------------- the helpers
@@ -327,6 +333,42 @@ def test_merge_equals_the_unsharded_record(sharded: dict, serial: dict, tmp_path
     ev = ok(dwl("merge", *reversed(sharded["eval"]), "--store", path, "--json"))
     rl = ok(dwl("merge", *sharded["relearn"], "--store", path, "--json"))
     _same_as_serial(path, serial, ev, rl)
+    for kind, files in (("evaluation", sharded["eval"]), ("relearn", sharded["relearn"])):  # what each shard file is
+        assert store.read_records(path, kind)[-1]["shards"] == [hashlib.sha256(f.read_bytes()).hexdigest() for f in files]
+
+
+def _one_line(r) -> str:
+    assert r.exit_code == 0 and r.stderr == "", (r.exit_code, r.stderr, r.exception)
+    assert len(r.stdout.splitlines()) == 1, r.stdout
+    return r.stdout
+
+
+@pytest.mark.slow
+def test_merging_the_same_shards_again_writes_nothing(sharded: dict, tmp_path: Path):
+    """A retried merge job: the same shards (in any order, from a copy, or laid out anew) are recognized and the
+    store stays byte for byte; another split of the same experiment is another merge."""
+    path = copy(sharded["path"], tmp_path)
+    e, r = sharded["eval"], sharded["relearn"]
+    ok(dwl("merge", *e, "--store", path))
+    ok(dwl("merge", *r, "--store", path))
+    before = store_bytes(path)
+    pretty = tmp_path / "pretty.json"
+    pretty.write_text(json.dumps(json.loads(e[1].read_text()), indent=2))
+    for files in (e, [e[2], e[0], e[1]], [e[0], pretty, shutil.copyfile(e[2], tmp_path / "copy.json")]):
+        assert _one_line(dwl("merge", *files, "--store", path)) == \
+            f"already merged as evaluation record 1 of {path} (the same 3 shards); nothing was written.\n"
+    assert json.loads(_one_line(dwl("merge", *r, "--store", path, "--json"))) == \
+        {"kind": "relearn", "already_merged": True, "store": str(path), "record": 1}
+    assert store_bytes(path) == before
+    # the same runs in 2 shards are other shards: a second record, with the same numbers
+    halves = [json.loads(ok(dwl(*EVAL, "--store", path, "--shard", f"{i}/2", "--shard-out", tmp_path / f"h{i}.json")))
+              ["shard_file"] for i in range(2)]
+    assert "evaluation 2 " in ok(dwl("merge", *halves, "--store", path))
+    one, two = _records(path, "evaluation")
+    assert one == two
+    before = store_bytes(path)
+    assert "as evaluation record 2" in _one_line(dwl("merge", *halves, "--store", path))
+    assert store_bytes(path) == before
 
 
 @pytest.mark.slow
@@ -336,9 +378,14 @@ def test_merge_with_save_sets_the_same_weights(base: Path, sharded: dict, tmp_pa
     two = copy(base, tmp_path / "two")
     files = [ok(dwl(*RELEARN, "--store", two, "--save", "--shard", f"{i}/3")) for i in range(3)]
     assert store.read_summary(two).log_weights == store.read_summary(base).log_weights
-    ok(dwl("merge", *[json.loads(f)["shard_file"] for f in files], "--store", two))
+    shard_files = [json.loads(f)["shard_file"] for f in files]
+    ok(dwl("merge", *shard_files, "--store", two))
     assert store.read_summary(two).log_weights == store.read_summary(one).log_weights != store.read_summary(base).log_weights
-    assert store.read_records(two, "relearn") == store.read_records(one, "relearn")
+    assert _records(two, "relearn") == store.read_records(one, "relearn")
+    # merged again (a retried job): recognized although the saved weights changed the store's experiment
+    before = store_bytes(two)
+    assert "already merged as relearn record 1" in _one_line(dwl("merge", *shard_files, "--store", two))
+    assert store_bytes(two) == before
 
 
 def _edit(src: Path, dst: Path, change) -> Path:
@@ -481,8 +528,15 @@ def test_reproduce_shards_merge_into_the_serial_report(reproduced: Path, tmp_pat
     assert "claims" in ok(dwl("merge", *shard_files))
     assert _summary(out) == _summary(reproduced)
     assert (out / "report.md").read_text() == (reproduced / "report.md").read_text()
+    written = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    for extra in ([], ["--out", out]):  # merged again (a retried job): the same files, byte for byte
+        assert _one_line(dwl("merge", *shard_files, *extra)) == \
+            f"already merged: {out} holds the report.md and summary.json of these 2 shards; nothing was written.\n"
+    assert json.loads(_one_line(dwl("merge", *shard_files, "--json"))) == \
+        {"kind": "reproduce", "already_merged": True, "out": str(out)}
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == written
+    (out / "report.md").write_text("an old report")  # not this merge's: refused as before, replaced with --force
     refused(dwl("merge", *shard_files), "report.md", "exists already")
-    (out / "report.md").write_text("an old report")
     assert "claims" in ok(dwl("merge", *shard_files, "--force"))
     assert (out / "report.md").read_text() == (reproduced / "report.md").read_text()
     # a shard of a reproduction with other settings is another experiment
