@@ -666,6 +666,25 @@ RUNNING, SUCCESS, OUT_OF_BOUNDS = 0, 1, 2
 NO_SOURCE = -1
 
 
+@numba.njit(inline="always", fastmath=False, error_model="numpy")
+def _advance(state, b, row, z, a2, s2, ve, pr, off, length, half_width, steps, prog, code, t):
+    """Record robot b's step t in ``row`` (12,) (z, the executed action, the pose before, v_exec, progress),
+    move it to ``s2`` and mark its outcome."""
+    for j in range(5):
+        row[j] = z[j]
+    row[5], row[6] = a2[0], a2[1]
+    row[7], row[8], row[9] = state[b, 0], state[b, 1], state[b, 2]
+    row[10], row[11] = ve, pr
+    for j in range(4):
+        state[b, j] = s2[j]
+    steps[b] = t + 1
+    prog[b] = pr
+    if pr >= length:
+        code[b] = SUCCESS
+    elif off > half_width:
+        code[b] = OUT_OF_BOUNDS
+
+
 @_njit
 def episode(state, noise, steps, code, prog, rec, col, rec_t0, robot, rad, seg, arc, T,
             X, A, flags, offsets, params, cut, grids, starts, cols, low, high, bound, log_weights, need, u, selection,
@@ -713,20 +732,8 @@ def episode(state, noise, steps, code, prog, rec, col, rec_t0, robot, rad, seg, 
             pick[t, r] = h
             ve, pr, lat, off, tan, k = _step_one(state[b], a, nz, v_max, omega_max, dt, accel, speed_noise,
                                                  turn_noise, T, s2, a2)
-            row = rec[t - rec_t0, col[b]]
-            for j in range(5):
-                row[j] = z[j]
-            row[5], row[6] = a2[0], a2[1]
-            row[7], row[8], row[9] = state[b, 0], state[b, 1], state[b, 2]
-            row[10], row[11] = ve, pr
-            for j in range(4):
-                state[b, j] = s2[j]
-            steps[b] = t + 1
-            prog[b] = pr
-            if pr >= length:
-                code[b] = SUCCESS
-            elif off > half_width:
-                code[b] = OUT_OF_BOUNDS
+            _advance(state, b, rec[t - rec_t0, col[b]], z, a2, s2, ve, pr, off, length, half_width, steps, prog, code,
+                     t)
     return 0
 
 
@@ -812,18 +819,7 @@ def teach(state, noise, steps, code, prog, lat, tan, rec, col, rec_t0, robot, ra
                     press[t, r, j] = np.int8(pj)
             ve, pr, la, off, tn, kk = _step_one(state[b], setpoint[r], nz, v_max, omega_max, dt, accel, speed_noise,
                                                 turn_noise, T, s2, a2)
-            row = rec[t - rec_t0, col[b]]
-            for j in range(5):
-                row[j] = z[j]
-            row[5], row[6] = a2[0], a2[1]
-            row[7], row[8], row[9] = state[b, 0], state[b, 1], state[b, 2]
-            row[10], row[11] = ve, pr
-            for j in range(4):
-                state[b, j] = s2[j]
-            steps[b] = t + 1
-            prog[b], lat[b], tan[b] = pr, la, tn
-            if pr >= length:
-                code[b] = SUCCESS
-            elif off > half_width:
-                code[b] = OUT_OF_BOUNDS
+            _advance(state, b, rec[t - rec_t0, col[b]], z, a2, s2, ve, pr, off, length, half_width, steps, prog, code,
+                     t)
+            lat[b], tan[b] = la, tn
     return 0
