@@ -291,20 +291,19 @@ def _simulate_compiled(track: Track, robot: RobotConfig, parts: list, noise_rngs
             sim.col[active] = np.arange(active.size)
             blocks.append((active, sim.rec))
         t1 = min(T, (t // CHUNK + 1) * CHUNK, t + max(1, int(CALL_SECONDS / per_step)))
-        for first, part in parts:  # each driver's own numbers, drawn a chunk of its own at a time
+        mine = [_rows_of(active, first, part.size) for first, part in parts]  # each driver's running rows
+        for (first, part), rows in zip(parts, mine):  # each driver's own numbers, drawn a chunk of its own at a time
             if t % part.chunk == 0:
-                part.begin_chunk(_rows_of(active, first, part.size) - first, t)
+                part.begin_chunk(rows - first, t)
             t1 = min(t1, (t // part.chunk + 1) * part.chunk)
         if progress is not None:
             t1 = min(t1, (t // PROGRESS_STEPS + 1) * PROGRESS_STEPS)
-        for first, part in parts:
+        for (first, part), rows in zip(parts, mine):
             if part.trusted:  # its state-dependent weights at a draw: from the observations there
                 t1 = min(t1, part.next_decision(t))
-                rows = _rows_of(active, first, part.size)
                 if part.decides(t) and rows.size:
                     part.set_trust(rows - first, observe(track, robot, sim.state[rows], sim.noise[rows, t % CHUNK, 2:]))
-        for first, part in parts:
-            rows = _rows_of(active, first, part.size)
+        for (first, part), rows in zip(parts, mine):
             group = max(1, int(CALL_SECONDS / (per_step * (t1 - t))))
             for g in range(0, rows.size, group):
                 cancel.check()

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol, Sequence
@@ -92,6 +93,15 @@ class ScriptedTeacher:
         """Steps t0..t1-1 of the running robots of simulator rows ``rows`` (b0, b1), in one compiled loop."""
         from dwl_cli.core import jit  # lazy: start-up time (numba)
 
+        jit.teach(sim.state, sim.noise, sim.steps, sim.code, sim.prog, sim.lat, sim.tan, sim.rec, sim.col,
+                  sim.rec_t0, sim.robot, sim.rad, sim.seg, sim.arc, sim.table, *self._compiled_numbers, self.seen,
+                  self._eps, self.setpoint, self._press, first, rows[0], rows[1], t0, t1)
+        self._steps[rows[0] - first : rows[1] - first] = sim.steps[rows[0] : rows[1]]
+
+    @functools.cached_property
+    def _compiled_numbers(self) -> tuple[np.ndarray, ...]:
+        """``jit.teach``'s k (14,), ahead (11,), preview (20,), band (20,) and curv (4, P), as :meth:`desired`
+        and :meth:`feed_forward` compute them."""
         p, r, tr = self.p, self.robot, self.track
         brake = 0.8 * r.accel
         v_top = p.speed_factor * r.v_max
@@ -102,11 +112,7 @@ class ScriptedTeacher:
                       r.omega_max, p.heading_gain, p.lateral_gain, p.lookahead, p.noise, p.speed_step, p.turn_step,
                       self.delay, self.interval])
         curv = np.array([tr.s0, tr.is_arc, tr.sign, np.where(tr.is_arc, tr.radius, 1.0)], dtype=float)
-        jit.teach(sim.state, sim.noise, sim.steps, sim.code, sim.prog, sim.lat, sim.tan, sim.rec, sim.col,
-                  sim.rec_t0, sim.robot, sim.rad, sim.seg, sim.arc, sim.table, k, horizon * _AHEAD, preview,
-                  2.0 * slew * preview, curv, self.seen, self._eps, self.setpoint, self._press, first, rows[0],
-                  rows[1], t0, t1)
-        self._steps[rows[0] - first : rows[1] - first] = sim.steps[rows[0] : rows[1]]
+        return k, horizon * _AHEAD, preview, 2.0 * slew * preview, curv
 
     def desired(self, progress: np.ndarray, lateral: np.ndarray, heading_err: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Desired (v_target, omega) (b, 2) of a perceived state (b,) each, looking ahead from progress + delay x v."""
