@@ -65,7 +65,7 @@ def phase_times(quick: bool = False) -> dict[str, float]:
     from dwl_cli.app.relearn import relearn_weights
     from dwl_cli.app.settings import ReproduceSettings
 
-    s = ReproduceSettings(practice_runs=3, eval_runs=2, relearn_runs=5, relearn_repeats=2) if quick else ReproduceSettings()
+    s = ReproduceSettings(practice_runs=3, evaluate_runs=2, relearn_runs=5, relearn_repeats=2) if quick else ReproduceSettings()
     tmp = Path(tempfile.mkdtemp(prefix="dwl-bench-"))
     path = tmp / "store"
     times = {}
@@ -77,8 +77,8 @@ def phase_times(quick: bool = False) -> dict[str, float]:
         practice(path, runs=s.practice_runs, seed=0)
         times[f"practice ({s.practice_runs} runs)"] = time.perf_counter() - t
         t = time.perf_counter()
-        evaluate(path, conditions="paper", runs=s.eval_runs, seed=0)
-        times[f"evaluate (5 conditions x {s.eval_runs} runs)"] = time.perf_counter() - t
+        evaluate(path, conditions="paper", runs=s.evaluate_runs, seed=0)
+        times[f"evaluate (5 conditions x {s.evaluate_runs} runs)"] = time.perf_counter() - t
         t = time.perf_counter()
         relearn_weights(path, runs=s.relearn_runs, repeats=s.relearn_repeats, seed=0)
         times[f"relearn ({s.relearn_repeats} repeats x {s.relearn_runs} runs)"] = time.perf_counter() - t

@@ -174,7 +174,7 @@ def test_a_ctrl_c_inside_a_run_stops_the_command_and_writes_nothing(fresh: Path,
 @pytest.mark.slow
 def test_reproduce_stops_inside_its_first_phase(tmp_path: Path, interrupt_at_step):
     interrupt_at_step(100)
-    r = dwl("reproduce", "--out", tmp_path / "out", "--practice-runs", "2", "--eval-runs", "2",
+    r = dwl("reproduce", "--out", tmp_path / "out", "--practice-runs", "2", "--evaluate-runs", "2",
             "--relearn-runs", "2", "--relearn-repeats", "1", "-q")
     assert (r.exit_code, r.stderr) == (130, INTERRUPTED)
     assert not (tmp_path / "out" / "summary.json").exists() and not (tmp_path / "out" / "report.md").exists()

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import dwl, json_lines, refused, store_bytes
+from helpers import SHORT_TRACK, dwl, json_lines, refused, store_bytes
 
 from dwl_cli import store
 from dwl_cli.app import parallel
@@ -50,7 +50,7 @@ from dwl_cli.files.loaders import load_track
 PNG = b"\x89PNG\r\n\x1a\n"
 EVAL_KEYS = {"condition", "sources", "weights", "n", "success_rate", "distance_mean", "distance_var", "distance_std",
              "speed_mean", "speed_var", "speed_std", "track", "record"}
-RELEARN_KEYS = {"source", "mean", "var", "std", "runs", "repeats", "rule", "ranking", "ranking_agreement", "saved", "record"}
+RELEARN_KEYS = {"source", "mean", "var", "std", "runs", "repeats", "rule", "modal_ranking", "mean_ranking", "ranking_agreement", "saved", "record"}
 
 
 
@@ -452,7 +452,8 @@ def test_relearn_weights_json_and_store_unchanged_without_save(experimented: dic
     for i, row in enumerate(rows):
         assert set(row) >= RELEARN_KEYS
         assert row["runs"] == 4 and row["repeats"] == 3 and row["rule"] == "paper" and row["saved"] is False
-        assert row["record"] == 1 and row["ranking"] == ranking
+        assert row["record"] == 2 and row["modal_ranking"] == ranking  # record 1 is the fixture's evaluation
+        assert row["mean_ranking"] == ">".join(n for _, n in sorted(zip(rec["mean"], rec["sources"]), key=lambda x: -x[0]))
         assert row["mean"] == pytest.approx(w[:, i].mean())
         assert row["var"] == pytest.approx(w[:, i].var(ddof=1), abs=1e-15)
         assert row["std"] == pytest.approx(math.sqrt(row["var"]), abs=1e-12)
@@ -523,7 +524,7 @@ def test_plot_record_picks_the_evaluation(two_evaluations: Path, tmp_path: Path,
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--figure", "evaluation", "--record", "3"], ["--record", "evaluation records 1 to 2, not 3", "dwl evaluate"]),
+    (["--figure", "evaluation", "--record", "3"], ["--record", "evaluation records 1, 2, not 3", "dwl evaluate"]),
     (["--figure", "evaluation", "--record", "0"], ["--record", "not 0"]),
     (["--figure", "relearn", "--record", "1"], ["no relearn record yet", "dwl relearn-weights"]),
     (["--figure", "weights", "--record", "1"], ["--record", "only --figure evaluation or relearn", "'weights'"]),
@@ -621,3 +622,50 @@ def test_relearn_refuses_a_bad_eta(with_empty_source: Path, eta: str):
     r = dwl("relearn-weights", "--store", with_empty_source, "--runs", "2", "--repeats", "1", "--eta", eta)
     assert store_bytes(with_empty_source) == before
     refused(r, "--eta")
+
+
+# ---------------------------------------------------------------- one numbering of the records a user names
+def test_records_share_one_numbering_across_kinds(tmp_path):
+    """weights, evaluation and relearn records are numbered 1, 2, ... in one sequence; a number of another
+    kind is refused with what it is; feedback and import records take no number."""
+    path, track = tmp_path / "store", tmp_path / "short.toml"
+    track.write_text(SHORT_TRACK)
+
+    def ok(r):
+        assert r.exit_code == 0, (r.stdout, r.stderr)
+        return r
+
+    ok(dwl("demonstrate", "--store", path, "--runs", "1", "--track", track, "-q"))
+    ok(dwl("practice", "--store", path, "--runs", "1", "-q"))  # a feedback record: no number
+    weigh = json_lines(ok(dwl("weigh", "--store", path, "--method", "uniform", "--json")).stdout)
+    assert {r["record"] for r in weigh} == {1}
+    ev = json_lines(ok(dwl("evaluate", "--store", path, "--runs", "2", "--json")).stdout)
+    assert {r["record"] for r in ev} == {2}
+    rel = json_lines(ok(dwl("relearn-weights", "--store", path, "--runs", "1", "--repeats", "2", "--json")).stdout)
+    assert {r["record"] for r in rel} == {3}
+    import json
+
+    assert [w["record"] for w in json.loads(ok(dwl("info", "--store", path, "--json")).stdout)["weights_records"]] == [1]
+    before = store_bytes(path)
+    refused(dwl("evaluate", "--store", path, "--weights", "2", "--runs", "2"), "--weights 2", "weights records 1",
+            "record 2 is an evaluation record")
+    refused(dwl("plot", "--store", path, "--figure", "relearn", "--record", "1", "--out", tmp_path / "f.png"),
+            "relearn record 3, not 1", "record 1 is a weights record")
+    assert store_bytes(path) == before
+    ok(dwl("plot", "--store", path, "--figure", "evaluation", "--record", "2", "--out", tmp_path / "e.png"))
+
+
+def test_old_option_names_are_hidden_aliases(tmp_path):
+    """--eval-runs and --scenario-eval-runs are still taken as --evaluate-runs and --scenario-evaluate-runs,
+    with or without '=', and `--help` shows only the new names."""
+    from dwl_cli.cli.common import renamed
+
+    names = {"--evaluate-runs", "--scenario-evaluate-runs", "--runs"}
+    assert renamed(["--eval-runs", "3", "--scenario-eval-runs=4", "--", "--eval-runs"], names) == [
+        "--evaluate-runs", "3", "--scenario-evaluate-runs=4", "--", "--eval-runs"]
+    assert renamed(["--eval-runs", "3"], {"--runs"}) == ["--eval-runs", "3"]  # a command without it: no change
+    for old in (["--eval-runs", "1"], ["--eval-runs=1"]):
+        refused(dwl("reproduce", "--out", tmp_path / "r", *old), "--evaluate-runs", code=2)
+    assert not (tmp_path / "r").exists()
+    text = dwl("reproduce", "--help", env={"COLUMNS": "200"}).stdout
+    assert "--evaluate-runs" in text and "--scenario-evaluate-runs" in text and "eval-runs" not in text

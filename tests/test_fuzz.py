@@ -652,6 +652,6 @@ def test_counts_past_what_one_command_runs_are_refused(work: Path, args: list):
 
 
 def test_reproduce_refuses_counts_past_its_bound(tmp_path: Path):
-    for option in ("--seeds", "--practice-runs", "--eval-runs", "--relearn-runs", "--relearn-repeats"):
+    for option in ("--seeds", "--practice-runs", "--evaluate-runs", "--relearn-runs", "--relearn-repeats"):
         refused(dwl("reproduce", "--out", tmp_path / "r", option, 10**7), option, "expected at most 10000")
     assert not (tmp_path / "r").exists()

@@ -195,16 +195,16 @@ def test_a_change_runs_again_on_the_version_another_writer_committed_first(fresh
     seen = []
 
     def change(tx: store.Transaction) -> int:
-        seen.append(len(tx.records("note")))
+        seen.append(len(tx.records("evaluation")))
         if len(seen) == 1:  # another writer commits between this one's reading and its commit
-            store.transaction(fresh, lambda other: other.put_record("note", {"by": "other"}))
+            store.transaction(fresh, lambda other: other.put_record("evaluation", {"by": "other"}))
         tx.add_source("P", "teacher")
         tx.add_points("P", np.full((3, 5), 0.1 * len(seen)), np.zeros((3, 2)))
-        return tx.put_record("note", {"by": "me", "saw": seen[-1]})
+        return tx.put_record("evaluation", {"by": "me", "saw": seen[-1]})
 
     assert store.transaction(fresh, change) == 2
     assert seen == [0, 1]
-    assert store.read_records(fresh, "note") == [{"by": "other"}, {"by": "me", "saw": 1}]
+    assert store.read_records(fresh, "evaluation") == [{"by": "other"}, {"by": "me", "saw": 1}]
     assert store.read_points(fresh, "P")[0].tolist() == [[0.2] * 5] * 3  # the second run's points
     assert store.verify(fresh).garbage == ()  # the first run's data file is gone
     assert_exposes_only_committed(fresh)

@@ -26,7 +26,7 @@ from dwl_cli.files import shards
 NO_SLURM = {"SLURM_ARRAY_TASK_ID": None, "SLURM_ARRAY_TASK_COUNT": None}
 EVAL = ["evaluate", "--conditions", "paper", "--runs", "4", "--json"]
 RELEARN = ["relearn-weights", "--runs", "2", "--repeats", "3", "--json", "--quiet"]
-SMALL = ["--seeds", "2", "--practice-runs", "1", "--eval-runs", "2", "--relearn-runs", "1", "--relearn-repeats", "2",
+SMALL = ["--seeds", "2", "--practice-runs", "1", "--evaluate-runs", "2", "--relearn-runs", "1", "--relearn-repeats", "2",
          "--quiet"]
 
 
@@ -86,8 +86,8 @@ def _same_as_serial(path: Path, serial: dict, ev: str | None, rl: str | None) ->
     if ev is not None:
         assert ev == serial["eval_out"]
         assert _records(path, "evaluation") == serial["evaluation"]
-    if rl is not None:
-        assert rl == serial["relearn_out"]
+    if rl is not None:  # without the evaluation before it, the relearn record is number 1, not 2
+        assert rl == (serial["relearn_out"] if ev is not None else serial["relearn_out"].replace('"record": 2', '"record": 1'))
         assert _records(path, "relearn") == serial["relearn"]
 
 
@@ -358,16 +358,16 @@ def test_merging_the_same_shards_again_writes_nothing(sharded: dict, tmp_path: P
         assert _one_line(dwl("merge", *files, "--store", path)) == \
             f"already merged as evaluation record 1 of {path} (the same 3 shards); nothing was written.\n"
     assert json.loads(_one_line(dwl("merge", *r, "--store", path, "--json"))) == \
-        {"kind": "relearn", "already_merged": True, "store": str(path), "record": 1}
+        {"kind": "relearn", "already_merged": True, "store": str(path), "record": 2}  # after evaluation 1
     assert store_bytes(path) == before
-    # the same runs in 2 shards are other shards: a second record, with the same numbers
+    # the same runs in 2 shards are other shards: a second record, with the same numbers (record 3: relearn is 2)
     halves = [json.loads(ok(dwl(*EVAL, "--store", path, "--shard", f"{i}/2", "--shard-out", tmp_path / f"h{i}.json")))
               ["shard_file"] for i in range(2)]
-    assert "evaluation 2 " in ok(dwl("merge", *halves, "--store", path))
+    assert "evaluation 3 " in ok(dwl("merge", *halves, "--store", path))
     one, two = _records(path, "evaluation")
     assert one == two
     before = store_bytes(path)
-    assert "as evaluation record 2" in _one_line(dwl("merge", *halves, "--store", path))
+    assert "as evaluation record 3" in _one_line(dwl("merge", *halves, "--store", path))
     assert store_bytes(path) == before
 
 
@@ -550,7 +550,7 @@ def test_one_seed_spreads_its_evaluation_and_relearning(tmp_path: Path, monkeypa
     """One seed on 2 workers: a helper started after the demonstration (if a core is spare) shares the evaluation
     and relearning when it pays; forced to share (waiting for the helper), or left with no core to spare (no
     helper is started), the same numbers as serial."""
-    one = ["--seeds", "1", *SMALL[2:4], "--eval-runs", "3", "--relearn-runs", "2", "--relearn-repeats", "3", "--quiet"]
+    one = ["--seeds", "1", *SMALL[2:4], "--evaluate-runs", "3", "--relearn-runs", "2", "--relearn-repeats", "3", "--quiet"]
     shared, started = [], []
     pays, init = parallel.Helpers.pays, parallel.Helpers.__init__
 
@@ -583,7 +583,7 @@ def test_one_seed_spreads_its_evaluation_and_relearning(tmp_path: Path, monkeypa
 
 # ---------------------------------------------------------------- reproduce --scenario (issue 14)
 SCENARIOS = ["--scenario", "teachers,corrupted", "--rules", "paper,softmax-mean", "--seeds", "3", "--practice-runs", "2",
-             "--scenario-eval-runs", "2", "--bandwidth", "0.05", "--quiet"]
+             "--scenario-evaluate-runs", "2", "--bandwidth", "0.05", "--quiet"]
 
 
 def _scenario_summary(out: Path) -> dict:
@@ -620,7 +620,7 @@ def _without_seconds(d):
 def test_methods_give_the_same_numbers_however_split(tmp_path: Path):
     """--methods (issue 19): serial and 2 shards merged give the same summary but for the seconds, which are timed."""
     args = ["--scenario", "corrupted", "--rules", "softmax-mean", "--seeds", "3", "--practice-runs", "2",
-            "--scenario-eval-runs", "2", "--bandwidth", "0.05", "--quiet", "--methods", "uniform,leave-one-out,noise-em,dwbc"]
+            "--scenario-evaluate-runs", "2", "--bandwidth", "0.05", "--quiet", "--methods", "uniform,leave-one-out,noise-em,dwbc"]
     ok(dwl("reproduce", "--out", tmp_path / "serial", *args))
     sharded = tmp_path / "sharded"
     for i in (1, 0):

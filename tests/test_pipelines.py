@@ -75,7 +75,7 @@ def test_every_data_command_prints_only_json_lines(name: str, copy: Path, tmp_pa
 
 @pytest.mark.slow
 def test_reproduce_prints_only_json_lines(tmp_path: Path):
-    r = dwl("reproduce", "--out", tmp_path / "res", "--practice-runs", "1", "--eval-runs", "2",
+    r = dwl("reproduce", "--out", tmp_path / "res", "--practice-runs", "1", "--evaluate-runs", "2",
             "--relearn-runs", "1", "--relearn-repeats", "1", "--json", "-q")
     assert r.exit_code == 0, r.stderr
     assert {"claim", "held"} <= set(only_json_lines(r.stdout)[0])

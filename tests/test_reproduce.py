@@ -22,7 +22,7 @@ from dwl_cli.errors import InputError
 
 PNG = b"\x89PNG\r\n\x1a\n"
 FIGS = ("fig3-weights.png", "fig4-performance.png", "fig5-evaluation.png", "fig6-relearn.png")
-SMALL = ["--practice-runs", "3", "--eval-runs", "3", "--relearn-runs", "2", "--relearn-repeats", "2", "--quiet",
+SMALL = ["--practice-runs", "3", "--evaluate-runs", "3", "--relearn-runs", "2", "--relearn-repeats", "2", "--quiet",
          "--bandwidth", "0.15"]  # the numbers pinned below are at h = 0.15 (test_parallel reproduces at auto)
 T975_2 = 4.302652729749462  # t(0.975, 2 degrees of freedom)
 
@@ -181,7 +181,7 @@ def test_practice_axis_counts_practice_runs_not_store_ids(single: dict):
 @pytest.mark.slow
 def test_error_bars_option_reaches_the_settings_and_report(tmp_path: Path):
     out = tmp_path / "var"
-    r = dwl("reproduce", "--out", out, "--error-bars", "var", "--practice-runs", "1", "--eval-runs", "2",
+    r = dwl("reproduce", "--out", out, "--error-bars", "var", "--practice-runs", "1", "--evaluate-runs", "2",
             "--relearn-runs", "1", "--relearn-repeats", "1", "--quiet")
     assert r.exit_code == 0, (r.stderr, r.exception)
     assert json.loads((out / "summary.json").read_text())["settings"]["error_bars"] == "var"
@@ -342,7 +342,7 @@ def test_reproduce_never_overwrites_a_previous_report(single: dict, tmp_path: Pa
     out = tmp_path / "results"
     shutil.copytree(single["out"], out)
     before = snapshot(out)
-    r = dwl("reproduce", "--out", out, "--seeds", "2", "--practice-runs", "1", "--eval-runs", "2",
+    r = dwl("reproduce", "--out", out, "--seeds", "2", "--practice-runs", "1", "--evaluate-runs", "2",
             "--relearn-runs", "1", "--relearn-repeats", "1", "--quiet")
     assert r.exit_code == 2
     assert snapshot(out) == before
@@ -519,7 +519,7 @@ def test_reproduce_runs_on_every_shipped_track_with_the_same_defaults(track: str
     """`dwl reproduce --track NAME` on the other shipped tracks, at the default (cross-validated) bandwidth:
     the novice's demonstration completes, every claim is checked and the report names the track."""
     out = tmp_path / track
-    r = dwl("reproduce", "--track", track, "--seed", "100", "--out", out, "--practice-runs", "2", "--eval-runs", "2",
+    r = dwl("reproduce", "--track", track, "--seed", "100", "--out", out, "--practice-runs", "2", "--evaluate-runs", "2",
             "--relearn-runs", "2", "--relearn-repeats", "2", "--quiet", "--json")
     assert r.exit_code == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -540,7 +540,7 @@ def test_every_phase_reports_its_progress_and_changes_no_number(single: dict, tm
         phases.append((message, []))
         return lambda done, total: phases[-1][1].append((done, total))
 
-    settings = ReproduceSettings(practice_runs=3, eval_runs=3, relearn_runs=2, relearn_repeats=2, bandwidth="0.15")
+    settings = ReproduceSettings(practice_runs=3, evaluate_runs=3, relearn_runs=2, relearn_repeats=2, bandwidth="0.15")
     summary = rp.reproduce(tmp_path / "r", settings, progress=phase)
     assert [m for m, _ in phases] == [
         "seed 0: demonstration (novice)", "seed 0: 3 practice runs",

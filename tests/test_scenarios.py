@@ -12,7 +12,7 @@ from helpers import dwl, refused, store_bytes
 from dwl_cli import store
 
 EXPERT_FILE = Path(__file__).resolve().parents[1] / "teachers" / "expert.toml"
-TINY = ["--practice-runs", "2", "--scenario-eval-runs", "2", "--eval-runs", "2", "--relearn-runs", "2",
+TINY = ["--practice-runs", "2", "--scenario-evaluate-runs", "2", "--evaluate-runs", "2", "--relearn-runs", "2",
         "--relearn-repeats", "2", "--bandwidth", "0.05", "--quiet"]
 
 

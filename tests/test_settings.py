@@ -40,6 +40,6 @@ def test_reproduce_refuses_one_eval_run_from_python_as_the_cli_does(tmp_path):
     from dwl_cli.app.reproduce import reproduce
     from dwl_cli.errors import InputError
 
-    with pytest.raises(InputError, match="--eval-runs: expected at least 2, got 1"):
-        reproduce(tmp_path / "out", eval_runs=1)
+    with pytest.raises(InputError, match="--evaluate-runs: expected at least 2, got 1"):
+        reproduce(tmp_path / "out", evaluate_runs=1)
     assert not (tmp_path / "out").exists()

@@ -28,7 +28,7 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app import parallel
-from dwl_cli.app.settings import LearnerSettings
+from dwl_cli.app.settings import RENAMED, LearnerSettings
 from dwl_cli.app.learning import last_learning  # noqa: F401 - re-exported: the commands import it from here
 from dwl_cli.experiments.evaluation import check_sources as core_check_sources
 from dwl_cli.core.models import BANDWIDTH_MAX, BANDWIDTH_MIN, TrackConfig, to_json
@@ -91,10 +91,10 @@ def check_source_name(name: str, option: str = "--source") -> str:
 
 
 def settings_of(kind: type[S], settings: S | None, options: Mapping[str, Any]) -> S:
-    """A command's settings: ``settings``, or a ``kind`` built from ``options`` (its field names; another
-    name is a TypeError, as for any Python call)."""
+    """A command's settings: ``settings``, or a ``kind`` built from ``options`` (its field names, or their old
+    names in :data:`~dwl_cli.app.settings.RENAMED`; another name is a TypeError, as for any Python call)."""
     if settings is None:
-        return kind(**options)
+        return kind(**{RENAMED.get(k, k): v for k, v in options.items()})
     if options:
         raise TypeError(f"give {kind.__name__} or its fields as keywords, not both (got {sorted(options)})")
     return settings
@@ -210,21 +210,28 @@ def store_trusted(kinds: Mapping[str, str]) -> str | None:
 def weights_record(snap: store.Snapshot, text: str) -> tuple[int, dict]:
     """``--weights RECORD``: a weights record of the store by its number (as `dwl weigh` printed it) or by method
     name (its latest record) -> (number, record)."""
-    path, records = snap.path, snap.records(WEIGHTS_RECORD)
+    path, records = snap.path, {n: r for n, k, r in snap.numbered() if k == WEIGHTS_RECORD}
     if text.strip().isdigit():
         n = int(text)
-        if not 1 <= n <= len(records):
-            have = f"weights records 1-{len(records)}" if records else "no weights record"
-            raise InputError(f"--weights {text}: {path} has {have}; make one with `dwl weigh --method NAME`.")
-        return n, records[n - 1]
+        if n not in records:
+            have = f"weights records {', '.join(map(str, records))}" if records else "no weights record"
+            raise InputError(f"--weights {text}: {path} has {have}{record_is(snap, n)}; make one with "
+                             "`dwl weigh --method NAME`.")
+        return n, records[n]
     if text in METHODS:
-        mine = [i for i, r in enumerate(records, start=1) if r.get("method") == text]
+        mine = [n for n, r in records.items() if r.get("method") == text]
         if not mine:
             raise InputError(f"--weights {text}: {path} has no weights record of method {text}; make one with "
                              f"`dwl weigh --method {text}`.")
-        return mine[-1], records[mine[-1] - 1]
+        return mine[-1], records[mine[-1]]
     raise InputError(f"--weights: expected learned, equal, a weights record's number or a method of `dwl weigh` "
                      f"({', '.join(METHODS)}), got '{text}'.")
+
+
+def record_is(snap: store.Snapshot, n: int) -> str:
+    """`` (record N is an evaluation record)`` if record ``n`` of the store is of some kind, else ``""``."""
+    kind = next((k for i, k, _ in snap.numbered() if i == n), None)
+    return "" if kind is None else f" (record {n} is {'an' if kind[0] in 'aeiou' else 'a'} {kind} record)"
 
 
 def record_log_weights(n: int, record: dict, sources: tuple[str, ...]) -> tuple[tuple[str, float], ...]:

@@ -85,7 +85,7 @@ def weights_records(snap: store.Snapshot) -> list[dict]:
     """The store's weights records (`dwl weigh`): number, method, whether an oracle, the weights, the last run then."""
     return [{"record": i, "method": r.get("method"), "oracle": bool(r.get("oracle")), "weights": {n: r["weights"][n] for n in r.get("sources", r.get("weights", {}))},
              "after_run": r.get("after_run")}
-            for i, r in enumerate(snap.records(WEIGHTS_RECORD), start=1)]
+            for i, k, r in snap.numbered() if k == WEIGHTS_RECORD]
 
 
 def learning(snap: store.Snapshot) -> dict | None:

@@ -14,8 +14,8 @@ def last_learning(snap: store.Snapshot) -> dict | None:
         r = practised[-1]
         best = {"from": f"practice run {r.run_id}", "after_run": r.run_id, "rule": r.extra.get("rule"),
                 "eta": r.extra.get("eta"), "select": r.extra.get("select") or "step", "gamma": r.extra.get("gamma")}
-    for i, rec in enumerate(snap.records("relearn"), start=1):
-        if rec.get("saved") and rec.get("after_run", -1) >= (best["after_run"] if best else -1):
+    for i, kind, rec in snap.numbered():
+        if kind == "relearn" and rec.get("saved") and rec.get("after_run", -1) >= (best["after_run"] if best else -1):
             best = {"from": f"relearn record {i} (saved)", "after_run": rec["after_run"], "rule": rec.get("rule"),
                     "eta": repr(rec.get("eta")), "select": rec.get("select") or "step", "gamma": repr(rec.get("gamma", 0.0))}
     return best

@@ -52,8 +52,8 @@ def merge(store_path: Path, settings: MergeSettings | None = None, /, **options:
     record["shards"] = [f.sha256 for f in files]
 
     def change(tx: store.Transaction) -> None:
-        for number, old in enumerate(tx.records(kind), 1):
-            if old.get("shards") == record["shards"]:  # merged before (a retried job): commit nothing
+        for number, k, old in tx.numbered():
+            if k == kind and old.get("shards") == record["shards"]:  # merged before (a retried job): commit nothing
                 raise _Merged({**old, "record": number})
         if fingerprint(kind, store_identity(tx.summary, tx.points()), p) != files[0].fingerprint:
             raise InputError(f"{files[0].path}: these shards were made from another experiment than store {store_path} "

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.app.common import replaces, settings_of
+from dwl_cli.app.common import record_is, replaces, settings_of
 from dwl_cli.app.settings import PlotSettings
 from dwl_cli.experiments.error_bars import ERROR_BARS
 from dwl_cli.core.track import Track
@@ -52,16 +52,16 @@ RECORD_FIGURES = {"evaluation": "evaluate", "relearn": "relearn-weights"}
 def pick_record(snap: store.Snapshot, kind: str, number: int | None) -> dict:
     """Record ``number`` (1, 2, ... as the commands print them) of ``kind``, or the newest (None), with its
     ``record`` number."""
-    path, records = snap.path, snap.records(kind)
+    path, records = snap.path, {n: r for n, k, r in snap.numbered() if k == kind}
     if not records:
         raise InputError(f"{path}: no {kind} record yet; figure '{kind}' needs `dwl {RECORD_FIGURES[kind]}` first.")
     if number is None:
-        number = len(records)
-    elif not 1 <= number <= len(records):
-        have = "1" if len(records) == 1 else f"1 to {len(records)}"
-        raise InputError(f"--record: {path} has {kind} record{'s' if len(records) > 1 else ''} {have}, not {number}; "
-                         f"pick one of them (`dwl {RECORD_FIGURES[kind]}` prints the number of the record it makes).")
-    return {**records[number - 1], "record": number}
+        number = max(records)
+    elif number not in records:
+        raise InputError(f"--record: {path} has {kind} record{'s' if len(records) > 1 else ''} "
+                         f"{', '.join(map(str, records))}, not {number}{record_is(snap, number)}; pick one of them "
+                         f"(`dwl {RECORD_FIGURES[kind]}` prints the number of the record it makes).")
+    return {**records[number], "record": number}
 
 
 def plot(path: Path, settings: PlotSettings | None = None, /, **options: Any) -> Path:

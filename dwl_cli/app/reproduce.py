@@ -83,10 +83,10 @@ def own_update(s: ReproduceSettings) -> Update:
 
 def recorded(s: ReproduceSettings) -> dict[str, Any]:
     """summary.json's ``settings``: what the experiment ran (not how it was spread over processes)."""
-    return {"profile": s.profile, "track": s.track, "practice_runs": s.practice_runs, "eval_runs": s.eval_runs,
+    return {"profile": s.profile, "track": s.track, "practice_runs": s.practice_runs, "eval_runs": s.evaluate_runs,
             "relearn_runs": s.relearn_runs, "relearn_repeats": s.relearn_repeats, "rule": s.update,
             "bandwidth": s.bandwidth, "error_bars": s.error_bars, "scenario": s.scenario, "rules": rules_of(s),
-            "teachers": teachers_of(s), "good_teacher": s.good_teacher, "scenario_eval_runs": s.scenario_eval_runs,
+            "teachers": teachers_of(s), "good_teacher": s.good_teacher, "scenario_eval_runs": s.scenario_evaluate_runs,
             "select": s.select, "gamma": s.gamma, "methods": methods_of(s), "force_methods": s.force_methods}
 
 
@@ -111,8 +111,8 @@ def check_settings(s: ReproduceSettings) -> None:
                                  f"to run it anyway, or leave {m.name} out.")
     if "corrupted" in scenarios:
         load_profile(s.good_teacher)
-    check_count(s.scenario_eval_runs, "--scenario-eval-runs", least=2)
-    check_count(s.eval_runs, "--eval-runs", least=2)  # a standard deviation needs two runs
+    check_count(s.scenario_evaluate_runs, "--scenario-evaluate-runs", least=2)
+    check_count(s.evaluate_runs, "--evaluate-runs", least=2)  # a standard deviation needs two runs
     for n, option in ((s.practice_runs, "--practice-runs"), (s.relearn_runs, "--relearn-runs"),
                       (s.relearn_repeats, "--relearn-repeats")):
         check_count(n, option)
@@ -219,7 +219,7 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: ReproduceSettings
     relearned = [own, *(u for u in updates if u != own)]  # Fig. 6's update first, then the other rules'
     with store.snapshots(paths) as snaps:  # each store read once, after its practice, as one version
         loaded = same_domain(snaps)
-        works = [StoreWork(paper_job(snap, points, seed), settings.eval_runs,
+        works = [StoreWork(paper_job(snap, points, seed), settings.evaluate_runs,
                            tuple((RelearnJob(s.policy, points, seed, range(settings.relearn_repeats)), u) for u in relearned))
                  for snap, seed, (s, points) in zip(snaps, seeds, loaded)]
         sources = [source_data(snap, points) if methods_of(settings) else None for snap, (_, points) in zip(snaps, loaded)]
@@ -229,7 +229,7 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: ReproduceSettings
     where = (f" shared with {helper.count} helper process(es)" if share else
              " in this process (no spare core for a helper)" if start_helpers is not None else
              " on the Dask scheduler" if scheduler else "")
-    bar = say(f"seed{'s' if len(seeds) > 1 else ''} {names}: evaluation, 5 conditions x {settings.eval_runs} runs; "
+    bar = say(f"seed{'s' if len(seeds) > 1 else ''} {names}: evaluation, 5 conditions x {settings.evaluate_runs} runs; "
               f"relearning, {settings.relearn_runs} runs x {settings.relearn_repeats} repeats, with each of "
               f"{len(relearned)} rules{where}")
     s0 = loaded[0][0]
@@ -247,7 +247,7 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: ReproduceSettings
     done, paper = [], []
     for d, seed, prep, (s, points), work, data, (ev, records) in zip(dirs, seeds, prepared, loaded, works,
                                                                       sources, merge_work(works, parts)):
-        evaluation = save_paper_evaluation(prep.path, s, work.evaluation, settings.eval_runs, ev)
+        evaluation = save_paper_evaluation(prep.path, s, work.evaluation, settings.evaluate_runs, ev)
         relearn = save_relearn(prep.path, records[0])
         done.append(_finish_seed(d, seed, prep, evaluation, relearn, settings.error_bars, s))
         if bar is not None:
@@ -270,7 +270,7 @@ def _with_scenarios(results: list[dict], seeds: list[int], settings: ReproduceSe
         r["scenarios"] = {}
     if paper is not None:
         bar = say(f"seeds {names}: paper scenario, scoring each of {len(updates)} rules{also}")
-        per_seed = paper_rules(paper, compared, Scoring(paper_track, robot, settings.eval_runs),
+        per_seed = paper_rules(paper, compared, Scoring(paper_track, robot, settings.evaluate_runs),
                                settings.relearn_runs, settings.relearn_repeats, progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"]["paper"] = x
@@ -280,7 +280,7 @@ def _with_scenarios(results: list[dict], seeds: list[int], settings: ReproduceSe
     sources = ScenarioSources(teachers, settings.good_teacher, parse_bandwidth(settings.bandwidth))
     for scenario in (s for s in scenarios if s != "paper"):
         bar = say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs{also}")
-        per_seed = run_scenario(scenario, seeds, compared, sources, Scoring(track, robot, settings.scenario_eval_runs),
+        per_seed = run_scenario(scenario, seeds, compared, sources, Scoring(track, robot, settings.scenario_evaluate_runs),
                                 settings.practice_runs, progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"][scenario] = x

@@ -70,16 +70,22 @@ class ReproduceSettings(ParallelSettings):
     force_methods: bool = False
     teachers: str = "expert,novice,sloppy"
     good_teacher: str = "expert"
-    scenario_eval_runs: int = 50
+    scenario_evaluate_runs: int = 50
     profile: str = "novice"
     track: str = "paper"
     practice_runs: int = 23
-    eval_runs: int = 20
+    evaluate_runs: int = 20
     relearn_runs: int = 50
     relearn_repeats: int = 10
     bandwidth: str = "auto"
     error_bars: str = "std"
     force: bool = False
+
+
+RENAMED: dict[str, str] = {"eval_runs": "evaluate_runs", "scenario_eval_runs": "scenario_evaluate_runs"}
+"""Fields (and options) renamed so that reproduce's counts are named as their commands' (``--evaluate-runs``
+is `dwl evaluate`'s ``--runs``): old name -> new.  The old names are still taken, as keywords of the library
+calls and as hidden options of the command line."""
 
 
 @dataclass(frozen=True)

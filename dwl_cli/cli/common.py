@@ -23,6 +23,7 @@ from rich.console import Console
 from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from dwl_cli import __version__, install_extra
+from dwl_cli.app.settings import RENAMED
 from dwl_cli.cancel import BEFORE_WORK, WORK_KEPT
 from dwl_cli.errors import DwlError
 
@@ -91,7 +92,29 @@ class _Plain:
 
 
 class Command(_Plain, TyperCommand):
-    """Every dwl command's class (:data:`dwl_cli.cli.COMMANDS` registers them with it)."""
+    """Every dwl command's class (:data:`dwl_cli.cli.COMMANDS` registers them with it).  It takes an option's
+    old name (:data:`ALIASES`) as the new one; `--help` shows the new name alone."""
+
+    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:
+        names = {o for p in self.params for o in getattr(p, "opts", ())}
+        return super().parse_args(ctx, renamed(args, names))
+
+
+ALIASES: dict[str, str] = {f"--{old.replace('_', '-')}": f"--{new.replace('_', '-')}" for old, new in RENAMED.items()}
+"""Old option names -> new (:data:`dwl_cli.app.settings.RENAMED`), still taken but not shown."""
+
+
+def renamed(args: list[str], names: set[str]) -> list[str]:
+    """``args`` with each old option name (``--eval-runs`` or ``--eval-runs=5``) before a ``--`` written as
+    its new one, where the command has the new one (``names``: its option names)."""
+    out = list(args)
+    for i, a in enumerate(out):
+        if a == "--":
+            break
+        name, eq, value = a.partition("=")
+        if name in ALIASES and ALIASES[name] in names:
+            out[i] = ALIASES[name] + eq + value
+    return out
 
 
 class _Group(_Plain, TyperGroup):

@@ -57,12 +57,15 @@ def command(settings: RelearnSettings, store: Path, as_json: bool, quiet: bool) 
 
 def show_relearn(rec: dict, as_json: bool) -> None:
     """A relearn record (of `dwl relearn-weights` or `dwl merge`): one row per source, its mean weight over the
-    repeats with their standard deviation (--json has the variance too)."""
+    repeats with their standard deviation (--json has the variance too).  Two rankings, which can differ: the
+    modal one (the most common ranking among the repeats, in ``ranking_agreement`` of them) and the order of
+    the mean weights."""
     runs, repeats = rec["runs"], rec["n_repeats"]
+    by_mean = ">".join(n for _, n in sorted(zip(rec["mean"], rec["sources"]), key=lambda x: -x[0]))
     rows = [{"source": n, "mean": m, "var": v, "std": s, "runs": runs, "repeats": repeats, "rule": rec["rule"],
-             "ranking": ">".join(rec["ranking"]), "ranking_agreement": rec["ranking_agreement"], "saved": rec["saved"],
-             "record": rec["record"]}
+             "modal_ranking": ">".join(rec["ranking"]), "ranking_agreement": rec["ranking_agreement"],
+             "mean_ranking": by_mean, "saved": rec["saved"], "record": rec["record"]}
             for n, m, v, s in zip(rec["sources"], rec["mean"], rec["var"], rec["std"])]
     emit_rows(rows, as_json, f"relearned weights, record {rec['record']} ({runs} runs x {repeats} repeats, rule {rec['rule']}, {rec.get('select', 'step')}; "
-              f"ranking {'>'.join(rec['ranking'])} in {rec['ranking_agreement']:.0%} of repeats)",
+              f"modal ranking {'>'.join(rec['ranking'])} in {rec['ranking_agreement']:.0%} of repeats)",
               [("source", "Source"), ("mean", "Mean weight"), ("std", "± std", STD)])

@@ -18,7 +18,8 @@ from dwl_cli.core.types import Episode, RunSummary, RunTrace, SourceInfo, StoreS
 from dwl_cli.errors import InputError
 from dwl_cli.store import data
 from dwl_cli.store.catalog import State, damaged, listing, read_state
-from dwl_cli.store.schema import KEYS, SCHEMA_VERSION, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, Array, PointsRow, RunRow, number_key
+from dwl_cli.store.schema import (KEYS, SCHEMA_VERSION, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, Array, PointsRow, RunRow,
+                                  number_key, numbered)
 
 
 T = TypeVar("T")
@@ -183,6 +184,10 @@ class Snapshot:
     def records(self, kind: str) -> list[dict]:
         """The payloads of the records of ``kind``, in the order they were put (``[]`` if none)."""
         return [p for k, p in self.state.records if k == kind]
+
+    def numbered(self) -> list[tuple[int, str, dict]]:
+        """The (number, kind, payload) of the records users name by number (:data:`~dwl_cli.store.schema.NUMBERED_RECORDS`)."""
+        return numbered(self.state.records)
 
 
 @contextmanager

@@ -4,7 +4,7 @@ files of datasets (``runs/<run_id:06d>/<name>``, ``points/<source>/<name>``) and
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal, get_args
+from typing import Any, Iterable, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -52,6 +52,15 @@ RUN_METRICS = ("distance", "mean_speed", "reward")
 RUN_KINDS: tuple[str, ...] = get_args(RunKind)
 OUTCOMES: tuple[str, ...] = get_args(Outcome)
 WEIGHTS_RECORD = "weights"
+NUMBERED_RECORDS = (WEIGHTS_RECORD, "evaluation", "relearn")
+"""The kinds of record a user names by number (`dwl evaluate --weights N`, `dwl plot --record N`): one numbering
+across them, 1, 2, ... in the order they were put; the others (feedback, import) have no number."""
+
+
+def numbered(records: Iterable[tuple[str, Any]]) -> list[tuple[int, str, Any]]:
+    """The (number, kind, payload) of each record of a :data:`NUMBERED_RECORDS` kind in ``records``, in order."""
+    kept = [(k, p) for k, p in records if k in NUMBERED_RECORDS]
+    return [(i, k, p) for i, (k, p) in enumerate(kept, start=1)]
 
 
 def number_key(n: int) -> str:

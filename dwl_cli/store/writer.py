@@ -28,7 +28,7 @@ from dwl_cli.store.catalog import (DATA, KNOWN, LOG, TMP, State, check_store_pat
                                    put, read_file, read_state, seal)
 from dwl_cli.store.reader import Snapshot, StoreSummary, run_summary, summary_of
 from dwl_cli.store.schema import (CHECKPOINT_EVERY, FORMAT, NO_RUN, POINT_SETS, RUN_METRICS, SCHEMA_VERSION, Entry, FileRow,
-                                  PointsRow, RunRow, SourceRow, number_key, valid_source_name)
+                                  NUMBERED_RECORDS, PointsRow, RunRow, SourceRow, number_key, numbered, valid_source_name)
 from dwl_cli.store.values import checked_array, checked_finite, run_arrays
 from dwl_cli.store.verify import garbage, repair, replayed
 
@@ -101,6 +101,10 @@ class Transaction:
 
     def records(self, kind: str) -> list[dict]:
         return self._snap.records(kind) + [p for k, p in self.entry["records"] if k == kind]
+
+    def numbered(self) -> list[tuple[int, str, dict]]:
+        """As :meth:`Snapshot.numbered`, with this transaction's records."""
+        return numbered([*self.base.records, *self.entry["records"]])
 
     def next_run_id(self) -> int:
         """The id :meth:`add_run` gives the next run: one past the highest stored (1 in an empty store)."""
@@ -184,8 +188,9 @@ class Transaction:
         self.entry["log_weights"] |= checked
         self._sources_changed(lambda x: replace(x, log_weight=checked[x.name]), set(checked))
 
-    def put_record(self, kind: str, payload: dict) -> int:
-        """Store the JSON-serialisable ``payload`` as the next record of ``kind``; return its number."""
+    def put_record(self, kind: str, payload: dict) -> int | None:
+        """Store the JSON-serialisable ``payload`` as the next record of ``kind``; return its number (None for a
+        kind without numbers: :data:`~dwl_cli.store.schema.NUMBERED_RECORDS`)."""
         if not isinstance(kind, str) or not kind or "/" in kind:
             raise InputError(f"record kind {kind!r}: expected a non-empty name without '/'.")
         try:
@@ -193,7 +198,7 @@ class Transaction:
         except (TypeError, ValueError) as err:
             raise InputError(f"record '{kind}': payload is not JSON without NaN/infinity ({err}).") from None
         self.entry["records"].append((kind, payload))  # a summary holds no records: the kept one stays true
-        return len(self.records(kind))
+        return self.numbered()[-1][0] if kind in NUMBERED_RECORDS else None
 
     # ---------------------------------------------------------------- the commit
     def _entry(self, file: str, row: FileRow | None, repack: list[PointsRow] | None = None) -> Entry:
