@@ -4,7 +4,13 @@
 from __future__ import annotations
 
 import importlib.metadata as md
+import json
+import os
+import subprocess
 import sys
+import tarfile
+
+import pytest
 
 from helpers import ROOT, dist_info
 
@@ -46,3 +52,43 @@ def test_no_file_shows_the_old_distribution_name():
     said = [f"{p.relative_to(ROOT)}:{i}" for p in files if p.name != "test_distribution.py"
             for i, line in enumerate(p.read_text().splitlines(), 1) if "dwl[" in line or "dwl\\[" in line]
     assert said == []
+
+
+@pytest.mark.slow
+def test_the_wheel_built_from_the_sdist_installs_and_runs(tmp_path):
+    """What a user of the package index gets: the sdist of this tree, a wheel built from that sdist alone, the
+    wheel installed (no network, no dependencies: this venv has them) and its own `dwl` script run from another
+    directory: `--help`, and a short demonstrate on the shipped paper track and novice profile (data files of
+    the wheel)."""
+    build = pytest.importorskip("hatchling.build")
+    here = os.getcwd()
+    try:
+        os.chdir(ROOT)
+        sdist = tmp_path / build.build_sdist(str(tmp_path))
+        with tarfile.open(sdist) as tar:
+            safe = {"filter": "data"} if hasattr(tarfile, "data_filter") else {}  # Python 3.10 before .12 has no filters
+            tar.extractall(tmp_path / "src", **safe)
+        (tree,) = (tmp_path / "src").iterdir()
+        os.chdir(tree)
+        wheel = tmp_path / build.build_wheel(str(tmp_path))
+    finally:
+        os.chdir(here)
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-index", "--target", str(target),
+                    str(wheel)], check=True)
+    env = {**os.environ, "PYTHONPATH": str(target), "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    work = tmp_path / "work"
+    work.mkdir()
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([str(target / "bin" / "dwl"), *args], cwd=work, env=env, capture_output=True, text=True)
+
+    r = run("--help")
+    assert r.returncode == 0 and "demonstrate" in r.stdout, r.stderr
+    where = subprocess.run([sys.executable, "-c", "import dwl_cli; print(dwl_cli.__file__)"], cwd=work, env=env,
+                           capture_output=True, text=True).stdout
+    assert where.startswith(str(target)), where  # the installed copy, not this tree
+    r = run("demonstrate", "--store", "s", "--runs", "1", "--profile", "novice", "--track", "paper", "--json")
+    assert r.returncode == 0, r.stderr
+    (row,) = [json.loads(x) for x in r.stdout.splitlines()]
+    assert row["source"] == "T" and row["steps"] > 0 and (work / "s" / "log").is_dir()
