@@ -9,7 +9,7 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.app.common import replaces, settings_of
+from dwl_cli.app.common import replaces, settings_of, weights_record
 from dwl_cli.app.settings import ExportSettings
 from dwl_cli.core.sim import rewards_so_far
 from dwl_cli.core.types import Episode
@@ -94,6 +94,28 @@ def export_data(path: Path) -> ExportData:
     return ExportData(tuple((s.name, s.kind) for s in summary.sources), tuple(episodes), summary.track, summary.robot)
 
 
+def source_weights(path: Path, text: str) -> dict[str, float]:
+    """``--weights``: each source's sample weight, w / (the largest w), from the store's learned weights
+    (``learned``), equal ones (``equal``: 1) or a weights record of `dwl weigh` (its number or method)."""
+    with store.snapshot(path) as snap:
+        names = snap.summary().source_names
+        if text == "equal":
+            return dict.fromkeys(names, 1.0)
+        if text == "learned":
+            log_w = np.array([snap.summary().log_weights[n] for n in names], dtype=np.float64)
+        else:
+            n, record = weights_record(snap, text)
+            w = record.get("weights", {})
+            if missing := [s for s in names if s not in w]:
+                raise InputError(f"--weights {text}: weights record {n} ({record.get('method')}) weighs "
+                                 f"{', '.join(w)}, not {', '.join(missing)}; weigh again with `dwl weigh`, or "
+                                 "pass --weights learned.")
+            with np.errstate(divide="ignore"):
+                log_w = np.log(np.array([float(w[s]) for s in names], dtype=np.float64))
+    top = np.max(log_w) if np.isfinite(log_w).any() else 0.0
+    return dict(zip(names, np.exp(log_w - top).tolist()))
+
+
 def export(path: Path, settings: ExportSettings | None = None, /, *, format_options: Mapping[str, object] | None = None,
            **options: Any) -> list[ExportRow]:
     """Write the store's sources to ``out`` as ``format`` (of :data:`dwl_cli.formats.FORMATS`), atomically;
@@ -101,7 +123,7 @@ def export(path: Path, settings: ExportSettings | None = None, /, *, format_opti
 
     ``settings``: an :class:`ExportSettings`, or its fields as keyword ``options``.  An existing ``out`` is
     refused unless ``force`` (a symlink is then replaced, not written through); the store, or a directory
-    holding it, always.  The format's own options (``dataset_id``, ``valid_fraction``, ``seed``; a registered
+    holding it, always.  The format's own options (``dataset_id``, ``valid_fraction``, ``seed``, ``weights``; a registered
     format's others in ``format_options``), None = not given, are refused by a format that does not take them.
     """
     settings = settings_of(ExportSettings, settings, options)
@@ -109,7 +131,8 @@ def export(path: Path, settings: ExportSettings | None = None, /, *, format_opti
     if fmt not in formats.FORMATS:
         raise InputError(f"--format: '{fmt}' is not one of {', '.join(formats.FORMATS)}.")
     target = formats.writer(fmt)
-    own = {"dataset_id": settings.dataset_id, "valid_fraction": settings.valid_fraction, "seed": settings.seed}
+    own = {"dataset_id": settings.dataset_id, "valid_fraction": settings.valid_fraction, "seed": settings.seed,
+           "weights": settings.weights}
     given = {key: value for key, value in {**own, **(format_options or {})}.items() if value is not None}
     for key in given:
         if key not in target.OPTIONS:
@@ -121,6 +144,8 @@ def export(path: Path, settings: ExportSettings | None = None, /, *, format_opti
     if replaces(out, path):
         raise InputError(f"{out}: is the store {path}{' or holds it' if target.DIRECTORY else ''}; exporting there "
                          "would replace the store. Choose another OUT.")
+    if "weights" in given:
+        given["weights"] = source_weights(path, str(given["weights"]))
     data = export_data(path)
     if not data.episodes:
         raise InputError(f"{path}: the store has no points to export; record some with `dwl demonstrate` first.")

@@ -156,6 +156,7 @@ class ExportSettings:
     valid_fraction: float | None = None
     seed: int | None = None
     force: bool = False
+    weights: str | None = None
 
 
 @dataclass(frozen=True)

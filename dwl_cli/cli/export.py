@@ -1,4 +1,4 @@
-"""`dwl export`: the store's sources in the layouts of robomimic and Minari (over :mod:`dwl_cli.app.export`)."""
+"""`dwl export`: the store's sources in the layouts of robomimic, Minari and LeRobot (over :mod:`dwl_cli.app.export`)."""
 
 from __future__ import annotations
 
@@ -17,19 +17,21 @@ def _formats() -> tuple[str, ...]:
 
 
 OPTIONS = {
-    "out": typer.Argument(..., metavar="OUT", help="robomimic: the HDF5 file to write; minari: the dataset directory (OUT/data/...)."),
-    "format": choice(..., "--format", names=_formats, help="robomimic (data/demo_N, mask/<source>, mask/train|valid) or minari (metadata.json, main_data.hdf5)."),
+    "out": typer.Argument(..., metavar="OUT", help="robomimic: the HDF5 file to write; minari: the dataset directory (OUT/data/...); lerobot: the dataset directory (OUT/meta, OUT/data)."),
+    "format": choice(..., "--format", names=_formats, help="robomimic (data/demo_N, mask/<source>, mask/train|valid), minari (metadata.json, main_data.hdf5) or lerobot (v3.0: meta/info.json, data/chunk-000/file-000.parquet)."),
     "dataset_id": option("--dataset-id", help="Minari dataset id (default: dwl/<track>-v0)."),
     "valid_fraction": option("--valid-fraction", metavar="F", help="robomimic: the share of each source's demos in mask/valid (default 0.1, as split_train_val.py; 0: no split keys)."),
     "seed": option("--seed", help="robomimic: seed of the train/valid split (default 0)."),
     "force": option("--force", help="Replace OUT if it exists."),
+    "weights": option("--weights", metavar="learned|RECORD",
+                      help="lerobot: a per-frame sample weight column, its source's weight (w / the largest w): the store's learned weights, or a weights record of `dwl weigh` (its number or method)."),
 }
 
 
 @takes(ExportSettings, OPTIONS, ("out", "format", "store", *list(OPTIONS)[2:], "as_json", "quiet"),
        store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
 def command(settings: ExportSettings, store: Path, as_json: bool, quiet: bool) -> None:
-    """Export the store's sources for robomimic or Minari: one episode per stretch of a source's points."""
+    """Export the store's sources for robomimic, Minari or LeRobot: one episode per stretch of a source's points."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.export import export  # lazy: start-up time
 

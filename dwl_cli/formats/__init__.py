@@ -7,7 +7,7 @@ from pathlib import Path
 
 from dwl_cli.core.models import RobotConfig, TrackConfig
 from dwl_cli.errors import InputError
-from dwl_cli.formats import minari, robomimic
+from dwl_cli.formats import lerobot, minari, robomimic
 from dwl_cli.formats.common import (
     ExportData,
     ExportEpisode,
@@ -22,6 +22,7 @@ from dwl_cli.formats.reading import (
 
 REGISTRY: dict[str, Format] = {
     robomimic.NAME: robomimic,
+    lerobot.NAME: lerobot,  # before minari, which takes any directory
     minari.NAME: minari,
 }
 """name -> format, in the order :func:`detect` tries them (the first whose ``sniff`` says yes)."""

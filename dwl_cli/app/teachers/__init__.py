@@ -10,12 +10,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from dwl_cli.app.settings import DemonstrateSettings
-from dwl_cli.app.teachers import keyboard, minari, pairs, robomimic, scripted, teleop
+from dwl_cli.app.teachers import keyboard, lerobot, minari, pairs, robomimic, scripted, teleop
 from dwl_cli.app.teachers.base import FILE, Lesson, Points, Runs, Teacher
 from dwl_cli.errors import InputError
 
 TEACHERS: dict[str, Teacher] = {t.name: t for t in (scripted.TEACHER, keyboard.TEACHER, robomimic.TEACHER,
-                                                    minari.TEACHER, pairs.TEACHER, teleop.TEACHER)}
+                                                    lerobot.TEACHER, minari.TEACHER, pairs.TEACHER, teleop.TEACHER)}
 
 CHOICES: tuple[str, ...] = tuple(dict.fromkeys(t.named for t in TEACHERS.values()))
 """``--teacher``'s values: scripted, keyboard, file."""
