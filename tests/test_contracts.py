@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from importlib.util import find_spec
 from pathlib import Path
 
 import numpy as np
@@ -184,6 +185,15 @@ def test_a_method_reads_nothing_it_does_not_declare(name):
 
 
 # ---------------------------------------------------------------- formats
+MISSING = {"lerobot": "pyarrow"}
+"""A format or file teacher -> the package of its extra, skipped where that is not installed."""
+
+
+def installed(names) -> list:
+    return [pytest.param(n, marks=pytest.mark.skipif(n in MISSING and find_spec(MISSING[n]) is None,
+                                                      reason=f"needs {MISSING.get(n)}")) for n in names]
+
+
 @pytest.mark.parametrize("name", list(REGISTRY))
 def test_a_format_declares_its_names(name):
     fmt = REGISTRY[name]
@@ -194,7 +204,7 @@ def test_a_format_declares_its_names(name):
     assert fmt.check_options() is None
 
 
-@pytest.mark.parametrize("name", list(REGISTRY))
+@pytest.mark.parametrize("name", installed(REGISTRY))
 def test_a_format_writes_sniffs_and_reads_back_a_stores_points(name, advised, tmp_path):
     fmt = REGISTRY[name]
     out = tmp_path / ("out" if fmt.DIRECTORY else "out.data")
@@ -218,11 +228,11 @@ def test_a_format_writes_sniffs_and_reads_back_a_stores_points(name, advised, tm
     assert detect(out) == name
 
 
-@pytest.mark.parametrize("name", list(REGISTRY))
+@pytest.mark.parametrize("name", installed(REGISTRY))
 def test_a_format_is_not_sniffed_in_another_formats_file(name, advised, tmp_path):
     data = export_data(advised)
     for other, fmt in REGISTRY.items():
-        if other != name:
+        if other != name and not (other in MISSING and find_spec(MISSING[other]) is None):
             out = tmp_path / other
             fmt.write(out, data)
             assert not REGISTRY[name].sniff(out)
@@ -298,7 +308,7 @@ def teacher_file(name: str, advised: Path, d: Path) -> Path | None:
     return next(iter(sorted((ROOT / "teachers").glob(f"example-{name}.*"))), None)
 
 
-@pytest.mark.parametrize("name", list(TEACHERS))
+@pytest.mark.parametrize("name", installed(TEACHERS))
 def test_a_teacher_is_picked_by_its_name_or_by_its_file(name, advised, tmp_path):
     teacher = TEACHERS[name]
     assert teacher.name == name and teacher.named in CHOICES
@@ -320,7 +330,7 @@ def test_a_teachers_own_options_are_refused_with_another_teacher(name, tmp_path)
             check(DemonstrateSettings(teacher=other, **{option: 1}), tmp_path / "s")
 
 
-@pytest.mark.parametrize("name", [n for n in TEACHERS if n != "keyboard"])  # keyboard drives live: test_drive
+@pytest.mark.parametrize("name", installed(n for n in TEACHERS if n != "keyboard"))  # keyboard drives live: test_drive
 def test_a_teachers_demonstrations_make_a_store_that_checks(name, advised, tmp_path):
     teacher = TEACHERS[name]
     path = tmp_path / "store"

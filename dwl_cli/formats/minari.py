@@ -132,8 +132,8 @@ def write(out: Path, data: ExportData, *, force: bool = False, dataset_id: str |
 
 # ---------------------------------------------------------------- reading
 def sniff(path: Path) -> bool:
-    """A directory (read then names what is missing in it)."""
-    return Path(path).is_dir()
+    """A directory (read then names what is missing in it), but a LeRobot dataset's (meta/info.json)."""
+    return Path(path).is_dir() and not (Path(path) / "meta" / "info.json").is_file()
 
 
 def _data_dir(path: Path) -> Path:
