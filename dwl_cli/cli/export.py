@@ -23,8 +23,8 @@ OPTIONS = {
     "valid_fraction": option("--valid-fraction", metavar="F", help="robomimic: the share of each source's demos in mask/valid (default 0.1, as split_train_val.py; 0: no split keys)."),
     "seed": option("--seed", help="robomimic: seed of the train/valid split (default 0)."),
     "force": option("--force", help="Replace OUT if it exists."),
-    "weights": option("--weights", metavar="learned|RECORD",
-                      help="lerobot: a per-frame sample weight column, its source's weight (w / the largest w): the store's learned weights, or a weights record of `dwl weigh` (its number or method)."),
+    "weights": option("--weights", metavar="learned|equal|RECORD",
+                      help="lerobot: a per-frame sample weight column, its source's weight (w / the largest w): the store's learned weights, equal ones (1), or a weights record of `dwl weigh` (its number or method)."),
 }
 
 
