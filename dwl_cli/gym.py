@@ -3,6 +3,8 @@
     import gymnasium, dwl_cli.gym
     env = gymnasium.make("dwl/Racetrack-v0", track="paper")
     envs = gymnasium.make_vec("dwl/Racetrack-v0", num_envs=8, vectorization_mode="vector_entry_point")
+
+Works with gymnasium 0.29 and 1.x; the native vector env (``RacetrackVectorEnv``) needs 1.x.
 """
 
 from __future__ import annotations
@@ -16,12 +18,23 @@ from dwl_cli import install_extra
 
 try:
     import gymnasium
-    from gymnasium import spaces
-    from gymnasium.utils import seeding
-    from gymnasium.vector import AutoresetMode, VectorEnv
-    from gymnasium.vector.utils import batch_space
-except ImportError as e:  # pragma: no cover - exercised only without the extra
+except ModuleNotFoundError as e:  # pragma: no cover - exercised only without the extra
+    if e.name != "gymnasium":
+        raise
     raise ImportError(f"dwl_cli.gym needs gymnasium: {install_extra('gym')}, or pip install gymnasium") from e
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import VectorEnv
+from gymnasium.vector.utils import batch_space
+
+try:
+    from gymnasium.vector import AutoresetMode  # gymnasium 1.1+ names the vector env's autoreset in its metadata
+    _AUTORESET: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+except ImportError:
+    _AUTORESET = {}  # gymnasium 1.0 autoresets on the next step only and has no name for it
+
+GYMNASIUM_1 = int(gymnasium.__version__.split(".")[0]) >= 1
+"""Whether the installed gymnasium has the 1.x ``VectorEnv`` API (0.29's is the older step_async/step_wait one)."""
 
 from dwl_cli.core.models import ObsScaling, RobotConfig, TrackConfig
 from dwl_cli.core.sim import (
@@ -45,11 +58,15 @@ RENDER_MODES = ("rgb_array",)
 MAX_EPISODE_STEPS = RobotConfig().max_steps
 """The registration's ``max_episode_steps`` (the default robot's 3600); pass ``max_episode_steps=`` with another robot."""
 
-__all__ = ["ENV_ID", "EnvArgumentError", "RacetrackEnv", "RacetrackVectorEnv", "env_kwargs", "spaces_for"]
+__all__ = ["ENV_ID", "EnvArgumentError", "GymnasiumVersionError", "RacetrackEnv", "RacetrackVectorEnv", "env_kwargs", "spaces_for"]
 
 
 class EnvArgumentError(InputError, ValueError):
     """A bad action, render mode or reset option: both a ValueError and an InputError."""
+
+
+class GymnasiumVersionError(InputError, ImportError):
+    """A feature the installed gymnasium is too old for: both an ImportError and an InputError."""
 
 
 def _track(track: str | Path | dict | TrackConfig) -> Track:
@@ -250,14 +267,20 @@ class RacetrackVectorEnv(VectorEnv):
     """``num_envs`` robots, each as a :class:`RacetrackEnv`, stepped as arrays; sub-env b is seeded ``s + b``.
 
     Autoreset mode ``NEXT_STEP``.  ``max_episode_steps`` (None or -1: the robot's time limit alone) truncates
-    earlier, with outcome ``running``, as Gymnasium's TimeLimit does.
+    earlier, with outcome ``running``, as Gymnasium's TimeLimit does.  Needs gymnasium 1.x: with 0.29 it raises
+    :class:`GymnasiumVersionError` (0.29's ``make_vec(..., vectorization_mode="sync")`` vectorizes RacetrackEnv).
     """
 
-    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 30, **_AUTORESET}
 
     def __init__(self, num_envs: int = 1, track: str | Path | dict | TrackConfig = DEFAULT_TRACK,
                  robot: str | Path | dict | RobotConfig | None = None, render_mode: str | None = None,
                  max_episode_steps: int | None = None) -> None:
+        if not GYMNASIUM_1:
+            raise GymnasiumVersionError(
+                f"RacetrackVectorEnv needs gymnasium>=1.0 (its VectorEnv API), not the installed "
+                f"{gymnasium.__version__}: pip install 'gymnasium>=1.0', or with {gymnasium.__version__} use "
+                f"gymnasium.make_vec('{ENV_ID}', num_envs={num_envs}, vectorization_mode='sync').")
         if render_mode is not None:
             raise EnvArgumentError(f"RacetrackVectorEnv has no render modes (got render_mode={render_mode!r}); "
                                    "render sub-envs with gym.make_vec(..., vectorization_mode='sync', "

@@ -20,6 +20,7 @@ from dwl_cli.core.track import Track  # noqa: E402
 from dwl_cli.files.loaders import load_profile, load_track  # noqa: E402
 
 SHORT = {"time_limit": 1.0}  # 30 steps: quick truncations
+needs_1 = pytest.mark.skipif(not dgym.GYMNASIUM_1, reason="the native vector env needs gymnasium 1.x")
 
 
 def test_registered_and_passes_the_env_checker():
@@ -82,11 +83,13 @@ def test_leaving_the_corridor_terminates():
     assert terminated and info["outcome"] == "out_of_bounds"
 
 
+@needs_1
 def test_vector_env_equals_single_envs_and_autoresets_next_step():
     n = 3
     venv = gym.make_vec(dgym.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", robot=SHORT)
     assert isinstance(venv.unwrapped, dgym.RacetrackVectorEnv)
-    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    if hasattr(gym.vector, "AutoresetMode"):  # gymnasium 1.1+ (1.0 knows only next-step autoresets)
+        assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
     assert venv.observation_space.shape == (n, 5) and venv.action_space.shape == (n, 2)
     singles = [dgym.RacetrackEnv(robot=SHORT) for _ in range(n)]
     obs, _ = venv.reset(seed=7)
@@ -109,6 +112,7 @@ def test_vector_env_equals_single_envs_and_autoresets_next_step():
     assert info["steps"].shape == (n,)
 
 
+@needs_1
 def test_vector_env_with_dwl_run_indices_matches_dwl_runs():
     venv = dgym.RacetrackVectorEnv(2)
     obs, _ = venv.reset(seed=4, options={"run_index": 10})
@@ -122,20 +126,39 @@ def test_bad_options_are_refused():
         dgym.RacetrackEnv().reset(options={"run_index": 1})
     with pytest.raises(ValueError, match="render_mode='human'.*rgb_array"):
         dgym.RacetrackEnv(render_mode="human")
+
+
+@needs_1
+def test_the_vector_env_refuses_a_render_mode():
     with pytest.raises(ValueError, match="no render modes.*sync"):
         dgym.RacetrackVectorEnv(2, render_mode="rgb_array")
 
 
+@pytest.mark.skipif(dgym.GYMNASIUM_1, reason="gymnasium 0.29 only")
+def test_on_gymnasium_029_the_vector_env_names_the_version_it_needs_and_sync_vectorizes():
+    with pytest.raises(dgym.GymnasiumVersionError, match=r"^RacetrackVectorEnv needs gymnasium>=1.0 .*not the installed "
+                                                         r"0\.29.*vectorization_mode='sync'\)\.$") as caught:
+        gym.make_vec(dgym.ENV_ID, num_envs=2, vectorization_mode="custom")
+    assert isinstance(caught.value, ImportError) and caught.value.exit_code == 2
+    venv = gym.make_vec(dgym.ENV_ID, num_envs=2, vectorization_mode="sync", robot=SHORT)
+    obs, _ = venv.reset(seed=7)
+    np.testing.assert_array_equal(obs, [dgym.RacetrackEnv(robot=SHORT).reset(seed=7 + b)[0] for b in range(2)])
+    *_, info = venv.step(np.full((2, 2), 0.5))
+    assert list(info["outcome"]) == ["running", "running"]
+
+
 @pytest.mark.slow
 def test_dwl_imports_without_gymnasium():
-    """Importing dwl and its CLI never imports gymnasium (gym.py is for users only)."""
+    """Importing dwl and its CLI never imports gymnasium (gym.py is for users only); dwl_cli.gym says to install it."""
     code = ("import sys; sys.modules['gymnasium'] = None; import dwl_cli, dwl_cli.cli, dwl_cli.formats, "
-            "dwl_cli.app; print('ok')")
+            "dwl_cli.app; print('ok')\ntry:\n import dwl_cli.gym\nexcept ImportError as e:\n print(e)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+    assert r.returncode == 0 and r.stdout.splitlines()[0] == "ok", r.stderr
+    assert r.stdout.splitlines()[1].startswith("dwl_cli.gym needs gymnasium: pip install '.[gym]'")
 
 
 # ---------------------------------------------------------------- the time limit in the spec
+@needs_1
 def test_max_episode_steps_in_the_spec_and_both_envs_truncate_alike():
     """The registration's max_episode_steps is the time limit in steps; a smaller one given to gym.make
     (TimeLimit) and to gym.make_vec (the native vector env) truncates both at the same step, outcome running."""
@@ -159,6 +182,7 @@ def test_max_episode_steps_in_the_spec_and_both_envs_truncate_alike():
     assert tu and info["outcome"] == "time_limit"
 
 
+@needs_1
 def test_native_vector_infos_equal_sync_vector_envs_including_outcome():
     kw = dict(num_envs=3, robot={"time_limit": 2.0})  # 60 steps: resets inside the loop
     sync = gym.make_vec(dgym.ENV_ID, vectorization_mode="sync", **kw)
@@ -201,6 +225,7 @@ def test_a_non_finite_action_is_refused_and_the_episode_goes_on_untouched(bad):
         env.step([0.5])
 
 
+@needs_1
 def test_a_non_finite_action_in_the_vector_env_names_the_sub_env_and_steps_none():
     venv, twin = dgym.RacetrackVectorEnv(3), dgym.RacetrackVectorEnv(3)
     venv.reset(seed=4)
