@@ -647,7 +647,7 @@ def test_records_share_one_numbering_across_kinds(tmp_path):
 
     assert [w["record"] for w in json.loads(ok(dwl("info", "--store", path, "--json")).stdout)["weights_records"]] == [1]
     before = store_bytes(path)
-    refused(dwl("evaluate", "--store", path, "--weights", "2", "--runs", "2"), "--weights 2", "weights records 1",
+    refused(dwl("evaluate", "--store", path, "--weights", "2", "--runs", "2"), "--weights 2", "weights record 1 (",
             "record 2 is an evaluation record")
     refused(dwl("plot", "--store", path, "--figure", "relearn", "--record", "1", "--out", tmp_path / "f.png"),
             "relearn record 3, not 1", "record 1 is a weights record")

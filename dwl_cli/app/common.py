@@ -214,7 +214,8 @@ def weights_record(snap: store.Snapshot, text: str) -> tuple[int, dict]:
     if text.strip().isdigit():
         n = int(text)
         if n not in records:
-            have = f"weights records {', '.join(map(str, records))}" if records else "no weights record"
+            have = (f"weights record{'s' if len(records) > 1 else ''} {', '.join(map(str, records))}" if records
+                    else "no weights record")
             raise InputError(f"--weights {text}: {path} has {have}{record_is(snap, n)}; make one with "
                              "`dwl weigh --method NAME`.")
         return n, records[n]
