@@ -14,6 +14,7 @@ import inspect
 import json
 import math
 import sys
+import textwrap
 import typing
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, NoReturn, TypeVar
@@ -39,9 +40,11 @@ class _Option(TyperOption):
         if self.is_flag:
             return None
         names = getattr(getattr(self.type_descriptor, "parameter_info", None), "parser", None)
+        narrow = 1 if Console().width < 80 else 20  # a narrow help: one name a line
         if isinstance(names, Names) and self.metavar is None:
-            return _lines("|".join(names.names), "|")
-        return super().display_type_rich(ctx)
+            return _lines("|".join(names.names), "|", narrow)
+        shown = super().display_type_rich(ctx)
+        return _lines(shown, "|", narrow) if self.metavar and shown else shown
 
 
 def _lines(text: str, sep: str, width: int = 20) -> str:
@@ -83,12 +86,55 @@ def _shown_plainly(params: Iterable[Any]) -> None:
 
 class _Plain:
     """Help of a command or of the group: its options and arguments (--help and typer's completion options
-    too) shown by :func:`_shown_plainly`."""
+    too) shown by :func:`_shown_plainly`, in tables that never cut a name (:func:`_whole_names`)."""
 
     def get_params(self, ctx: typer.Context) -> list[Any]:
         params = super().get_params(ctx)  # type: ignore[misc]
         _shown_plainly(params)
         return params
+
+    def format_help(self, ctx: typer.Context, formatter: Any) -> None:
+        from typer import rich_utils  # lazy: start-up time
+
+        table = getattr(rich_utils, "Table", None)
+        if table is None:  # another typer: its own help
+            return super().format_help(ctx, formatter)  # type: ignore[misc]
+        rich_utils.Table = _whole_names(table)
+        try:
+            return super().format_help(ctx, formatter)  # type: ignore[misc]
+        finally:
+            rich_utils.Table = table
+
+
+def _whole_names(table: type) -> type:
+    """typer's help table (``rich.table.Table``) made to keep names whole at any width: its empty columns are
+    dropped, every column but the last two (the option names) is as wide as its widest line, the next to last
+    (the types) too unless the help text would get fewer than :data:`HELP_MIN` cells (then it wraps between
+    its words), and the last (the help text) wraps in the rest."""
+    from rich.measure import Measurement  # lazy: start-up time
+
+    class Whole(table):  # type: ignore[misc, valid-type]
+        def __rich_console__(self, console: Any, options: Any) -> Any:
+            if self.rows and not self.show_header and len(self.columns) > 1:
+                self.columns = [c for c in self.columns if any(str(x).strip() for x in c._cells)]
+                spans = [[Measurement.get(console, options, x) for x in c._cells] for c in self.columns]
+                for i, (c, m) in enumerate(zip(self.columns, spans)):
+                    c._index, c.width = i, max(x.maximum for x in m)
+                pads = sum(self._get_padding_width(i) for i in range(len(self.columns)))
+                types, help_ = self.columns[-2], self.columns[-1]
+                rest = options.max_width - pads - sum(c.width for c in self.columns[:-1])
+                if rest < HELP_MIN:
+                    types.width = max(max(x.minimum for x in spans[-2]), types.width - (HELP_MIN - rest))
+                for c in self.columns[:-2]:
+                    c.no_wrap = True
+                help_.width = None
+            return super().__rich_console__(console, options)
+
+    return Whole
+
+
+HELP_MIN = 24
+"""The fewest cells `--help` leaves an option's help text before it wraps the types column."""
 
 
 class Command(_Plain, TyperCommand):
@@ -301,27 +347,106 @@ def plain(v: Any) -> Any:
     return v
 
 
+WRAP = "wrap"
+"""A column of :func:`emit_rows` (its third element) or :func:`print_table` that is long text (a description):
+it wraps between words in the width the other columns leave it."""
+
+WRAP_MIN = 16
+"""The narrowest a :data:`WRAP` column gets in a table (narrower, the table is stacked)."""
+
+
 def emit_rows(rows: list[dict], as_json: bool, title: str, columns: list[tuple[str, ...]]) -> None:
-    """Rows to stdout: JSON Lines (every key of each row), or a rich table of ``columns``: (key, header) or
-    (key, header, format spec of its numbers; default :func:`cell`'s)."""
+    """Rows to stdout: JSON Lines (every key of each row), or a table of ``columns`` (:func:`print_table`):
+    (key, header) or (key, header, format spec of its numbers; default :func:`cell`'s, or :data:`WRAP`)."""
     if as_json:
         for r in rows:
             sys.stdout.write(json.dumps({k: plain(v) for k, v in r.items()}) + "\n")
         return
-    from rich.table import Table  # lazy: start-up time
-
-    table = Table(title=title, title_justify="left")
-    for key, head, *_ in columns:
+    kinds = []
+    for key, _, *spec in columns:
         numeric = bool(rows) and isinstance(rows[0].get(key), (int, float))
-        table.add_column(head, justify="right" if numeric else "left")
+        kinds.append(WRAP if spec == [WRAP] else "number" if numeric else "name")
+    print_table(title, [head for _, head, *_ in columns],
+                [[cell(r.get(key), *(s for s in spec if s != WRAP)) for key, _, *spec in columns] for r in rows], kinds)
+
+
+def print_table(title: str, heads: list[str], rows: list[list[str]], kinds: list[str]) -> None:
+    """A titled table on stdout that never cuts a value: ``kinds[i]`` is "number" (right-aligned), "name" or
+    :data:`WRAP`.
+
+    The one rule of every dwl table: numbers and names are shown whole on one line (their columns are as
+    wide as their widest value); when the terminal is narrower than the table, first the :data:`WRAP` columns
+    wrap (down to :data:`WRAP_MIN`), then the headers wrap between their words; if the table is still too
+    wide, it is stacked: each row a block of "Header: value" lines (a "± std" column joins the line before it).
+    """
+    from rich.table import Column, Table  # lazy: start-up time
+    from rich.text import Text  # lazy: start-up time
+
+    out = stdout_console()
+    out.print(Text(title, style="table.title"))
+    widths = fit_columns(out.width, heads, rows, [k == WRAP for k in kinds])
+    if widths is None:
+        for line in stacked(heads, rows, out.width):
+            out.print(line, markup=False, highlight=False, soft_wrap=True)
+        return
+    table = Table(*(Column(Text(h, style="table.header"), width=w, overflow="fold",
+                           justify="right" if k == "number" else "left")
+                    for h, w, k in zip(heads, widths, kinds)))
     for r in rows:
-        table.add_row(*(cell(r.get(key), *spec) for key, _, *spec in columns))
-    stdout_console().print(table)
+        table.add_row(*(Text(v) for v in r))
+    out.print(table)
+
+
+def fit_columns(width: int, heads: list[str], rows: list[list[str]], wrap: list[bool]) -> list[int] | None:
+    """The widths of a table's columns within ``width`` terminal cells (borders and padding included), by
+    :func:`print_table`'s rule; None when the table must be stacked."""
+    from rich.cells import cell_len  # lazy: start-up time
+
+    def longest(texts: Iterable[str], words: bool) -> int:
+        return max((cell_len(w) for t in texts for w in (t.split() if words else [t])), default=1)
+
+    natural = [max(longest([h], False), longest((r[i] for r in rows), False)) for i, h in enumerate(heads)]
+    least = [min(natural[i], max(WRAP_MIN, longest([h, *(r[i] for r in rows)], True))) if wrap[i]
+             else max(longest([h], True), longest((r[i] for r in rows), False)) for i, h in enumerate(heads)]
+    widths = list(natural)
+    excess = sum(widths) + 3 * len(widths) + 1 - width
+    order = [i for i in range(len(heads)) if wrap[i]]
+    order += sorted((i for i in range(len(heads)) if not wrap[i]), key=lambda i: least[i] - natural[i])
+    for i in order:
+        take = max(0, min(excess, widths[i] - least[i]))
+        widths[i] -= take
+        excess -= take
+    return None if excess > 0 else widths
+
+
+def stacked(heads: list[str], rows: list[list[str]], width: int) -> list[str]:
+    """A table too wide for ``width`` as lines of "Header: value", one block per row (the first line of a block
+    unindented), each wrapped between words within ``width``; a header starting with "±" joins the line before it."""
+    lines: list[str] = []
+    for r in rows:
+        block: list[str] = []
+        for head, value in zip(heads, r):
+            if head.startswith("±") and block:
+                block[-1] += f" ± {value}"
+            else:
+                block.append(f"{'  ' if block else ''}{head}: {value}")
+        for line in block:
+            indent = " " * (len(line) - len(line.lstrip()) + 4)
+            lines += textwrap.wrap(line, width, subsequent_indent=indent, break_on_hyphens=False,
+                                   drop_whitespace=True) or [line]
+    return lines
+
+
+def terminal_width() -> int | None:
+    """The width of the terminal stdout is (lines that break between their fields fit it), None when piped."""
+    c = Console()
+    return c.width if c.is_terminal else None
 
 
 def stdout_console() -> Console:
-    """stdout for tables: the terminal's width, or wide enough not to cut cells when piped."""
-    c = Console(soft_wrap=True)
+    """stdout for tables and text: the terminal's width (text wraps between words), or wide enough not to cut
+    cells when piped (and text lines not wrapped)."""
+    c = Console()
     return c if c.is_terminal else Console(soft_wrap=True, width=160)
 
 

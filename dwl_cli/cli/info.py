@@ -7,15 +7,13 @@ import sys
 from pathlib import Path
 
 from dwl_cli.app.settings import InfoSettings
-from dwl_cli.cli.common import JsonOpt, QuietOpt, StoreOpt, stdout_console, takes
+from dwl_cli.cli.common import WRAP, JsonOpt, QuietOpt, StoreOpt, print_table, stdout_console, takes
 
 
 @takes(InfoSettings, {}, store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
 def command(settings: InfoSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Summarise a store: track, sources with point counts, log-weights and normalized weights, runs."""
     del quiet  # no progress to hide; taken so that scripts can pass -q to every command
-    from rich.table import Table  # lazy: start-up time
-
     from dwl_cli.app.info import info  # lazy: start-up time
 
     s = info(store, settings)
@@ -31,14 +29,10 @@ def command(settings: InfoSettings, store: Path, as_json: bool, quiet: bool) -> 
     out.print(f"runs: {s['runs']['total']} ({runs})")
     if s["learning"]:
         out.print(f"weights last adapted: {s['learning']['text']}", markup=False)
-    table = Table(title="sources", title_justify="left")
-    for head, justify in (("Source", "left"), ("Kind", "left"), ("Points", "right"), ("Share", "right"), ("log w", "right"),
-                          ("Weight", "right"), ("Description", "left")):
-        table.add_column(head, justify=justify)  # type: ignore[arg-type]
-    for src in s["sources"]:
-        table.add_row(src["name"], src["kind"], str(src["points"]), f"{src['share']:.2f}", f"{src['log_weight']:.3f}",
-                      f"{src['weight']:.3f}", src["description"])
-    out.print(table)
+    print_table("sources", ["Source", "Kind", "Points", "Share", "log w", "Weight", "Description"],
+                [[src["name"], src["kind"], str(src["points"]), f"{src['share']:.2f}", f"{src['log_weight']:.3f}",
+                  f"{src['weight']:.3f}", src["description"]] for src in s["sources"]],
+                ["name", "name", "number", "number", "number", "number", WRAP])
     for w in s["weights_records"]:
         weights = ", ".join(f"{n} {v:.3f}" for n, v in w["weights"].items())
         out.print(f"weights record {w['record']}: {w['method']}{' (oracle)' if w['oracle'] else ''}: {weights} "

@@ -29,6 +29,7 @@ from dwl_cli.cli.common import (
     choice,
     option,
     takes,
+    terminal_width,
 )
 from dwl_cli.app.settings import PracticeSettings
 
@@ -56,12 +57,34 @@ def practice_line(row: PracticeRow, as_json: bool, header: bool) -> None:
         sys.stdout.flush()
         return
     names = list(row.weights)
+    width = terminal_width()
     if header:
-        typer.echo(f"{'run':>4} {'outcome':<13} {'dist m':>7} {'speed':>6} {'reward':>6}  "
-                   + "  ".join(f"{'w ' + n:>7} {'share':>5}" for n in names) + "  new points")
-    new = ", ".join(f"{k} +{v}" for k, v in row.new_points.items()) or "-"
-    typer.echo(f"{row.run:>4} {row.outcome:<13} {row.distance:>7.3f} {row.mean_speed:>6.3f} {row.reward:>6.3f}  "
-               + "  ".join(f"{row.weights[n]:>7.3f} {row.share.get(n, 0.0):>5.2f}" for n in names) + f"  {new}")
+        for line in _fit([f"{'run':>4} {'outcome':<13} {'dist m':>7} {'speed':>6} {'reward':>6}",
+                          *(f"{'w ' + n:>7} {'share':>5}" for n in names), "new points"], width):
+            typer.echo(line)
+    new = [f"{k} +{v}," for k, v in row.new_points.items()] or ["-"]
+    new[-1] = new[-1].rstrip(",")
+    fields = [f"{row.run:>4} {row.outcome:<13} {row.distance:>7.3f} {row.mean_speed:>6.3f} {row.reward:>6.3f}",
+              *(f"{row.weights[n]:>7.3f} {row.share.get(n, 0.0):>5.2f}" for n in names), " ".join(new)]
+    for line in _fit(fields, width, new):
+        typer.echo(line)
+
+
+def _fit(fields: list[str], width: int | None, last: list[str] | None = None) -> list[str]:
+    """``fields`` joined by two spaces into one line, or, when that is wider than ``width``, into lines of at
+    most ``width`` that break only between fields (continuation lines indented by 5); the last field, given as
+    its ``last`` pieces, may itself break between them."""
+    line = "  ".join(fields)
+    if width is None or len(line) <= width:
+        return [line]
+    lines = [fields[0]]
+    pieces = [(f, "  ") for f in fields[1:-1]] + [(p, "  " if i == 0 else " ") for i, p in enumerate(last or fields[-1:])]
+    for piece, sep in pieces:
+        if len(lines[-1]) + len(sep) + len(piece) <= width:
+            lines[-1] += sep + piece
+        else:
+            lines.append("     " + piece)
+    return lines
 
 
 OPTIONS = {

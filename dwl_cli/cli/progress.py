@@ -26,6 +26,7 @@ from typing import Any, Iterator
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, ProgressColumn, Task, TextColumn, TimeElapsedColumn
+from rich.table import Column
 from rich.text import Text
 
 from dwl_cli.core.progress import Progress as Report  # a progress callback; rich's Progress is the display
@@ -101,7 +102,9 @@ def progress_bar(label: str | None, quiet: bool, unit: str | None = None, log: s
             bar.phase(label, unit)
         yield bar
         return
-    columns = [TextColumn("{task.description}"), BarColumn(), _Count(), TimeElapsedColumn(), _Left()]
+    whole = Column(no_wrap=True)  # at a narrow terminal only the bar shrinks: a label, count or time is never cut
+    columns = [TextColumn("{task.description}", table_column=whole), BarColumn(), _Count(table_column=whole),
+               TimeElapsedColumn(table_column=whole), _Left(table_column=whole)]
     live = Progress(*columns, console=console, transient=True, redirect_stdout=False, redirect_stderr=False)
     bar = Bar(console, live, log)
     with live:
