@@ -18,6 +18,7 @@ from dwl_cli.cli.common import (
     StoreOpt,
     choice,
     option,
+    say,
     takes,
 )
 from dwl_cli.cli.practice import advisors, practice_line
@@ -44,6 +45,6 @@ def command(settings: AdviseSettings, store: Path, as_json: bool, quiet: bool) -
 
     row = advise(store, settings)
     if settings.interactive and settings.save is not None:
-        typer.echo(f"advice file -> {settings.save}; `dwl advise --run {settings.run} --file {settings.save}` replays it.",
-                   err=True)
+        say(f"advice file -> {settings.save}; `dwl advise --run {settings.run} --file {settings.save}` replays it.",
+            err=True)
     practice_line(row, as_json, True)

@@ -112,23 +112,38 @@ def _whole_names(table: type) -> type:
     (the types) too unless the help text would get fewer than :data:`HELP_MIN` cells (then it wraps between
     its words), and the last (the help text) wraps in the rest."""
     from rich.measure import Measurement  # lazy: start-up time
+    from rich.text import Text  # lazy: start-up time
 
     class Whole(table):  # type: ignore[misc, valid-type]
         def __rich_console__(self, console: Any, options: Any) -> Any:
             if self.rows and not self.show_header and len(self.columns) > 1:
                 self.columns = [c for c in self.columns if any(str(x).strip() for x in c._cells)]
-                spans = [[Measurement.get(console, options, x) for x in c._cells] for c in self.columns]
-                for i, (c, m) in enumerate(zip(self.columns, spans)):
-                    c._index, c.width = i, max(x.maximum for x in m)
-                pads = sum(self._get_padding_width(i) for i in range(len(self.columns)))
-                types, help_ = self.columns[-2], self.columns[-1]
-                rest = options.max_width - pads - sum(c.width for c in self.columns[:-1])
-                if rest < HELP_MIN:
-                    types.width = max(max(x.minimum for x in spans[-2]), types.width - (HELP_MIN - rest))
+                if self._rest(console, options) < HELP_MIN:  # the option's other names below its first
+                    names = [c for c in self.columns[:-2] if any(str(x).startswith("-") for x in c._cells)]
+                    for i in range(len(names[0]._cells) if len(names) > 1 else 0):
+                        names[0]._cells[i] = Text("\n").join(c._cells[i] for c in names if str(c._cells[i]).strip())
+                    self.columns = [c for c in self.columns if c not in names[1:]]
+                    rest = self._rest(console, options)
+                    if rest < HELP_MIN:
+                        types = self.columns[-2]
+                        least = max(Measurement.get(console, options, x).minimum for x in types._cells)
+                        types.width = max(least, types.width - (HELP_MIN - rest))
                 for c in self.columns[:-2]:
                     c.no_wrap = True
-                help_.width = None
+                help_ = self.columns[-1]
+                help_.width, help_.overflow = None, "fold"
+                for x in help_._cells:  # typer's help cell: rich Columns of Text, which would end a long word in "…"
+                    for piece in getattr(x, "renderables", []):
+                        if isinstance(piece, Text) and piece.overflow is None:
+                            piece.overflow = "fold"
             return super().__rich_console__(console, options)
+
+        def _rest(self, console: Any, options: Any) -> int:
+            """The columns but the last set to their widest line; the cells left to the last."""
+            for i, c in enumerate(self.columns):
+                c._index, c.width = i, max(Measurement.get(console, options, x).maximum for x in c._cells)
+            pads = sum(self._get_padding_width(i) for i in range(len(self.columns)))
+            return options.max_width - pads - sum(c.width for c in self.columns[:-1])
 
     return Whole
 
@@ -220,7 +235,7 @@ WorkersOpt = typer.Option(1, "--workers", help="Local processes to spread the in
 SchedulerOpt = typer.Option(None, "--scheduler", help="Send the runs to a Dask scheduler, e.g. tcp://host:8786 "
                             f"(needs {install_extra('dask')})".replace("[", "\\[") + ".")
 ShardOpt = typer.Option(None, "--shard", help="Run only shard I/N and write a shard file for `dwl merge` "
-                        "(default: $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT; 'none' ignores them).")
+                        "(default: I = $SLURM_ARRAY_TASK_ID, N = $SLURM_ARRAY_TASK_COUNT; 'none' ignores them).")
 ShardOutOpt = typer.Option(None, "--shard-out", help="The shard file to write (default: <store>.shard-I-of-N.json).")
 
 
@@ -441,6 +456,13 @@ def terminal_width() -> int | None:
     """The width of the terminal stdout is (lines that break between their fields fit it), None when piped."""
     c = Console()
     return c.width if c.is_terminal else None
+
+
+def say(text: str, err: bool = False) -> None:
+    """A message line on stdout (or stderr): on a terminal broken between words to fit its width, else one line."""
+    c = Console(stderr=err)
+    typer.echo("\n".join(textwrap.wrap(text, c.width, break_long_words=False, break_on_hyphens=False))
+               if c.is_terminal else text, err=err)
 
 
 def stdout_console() -> Console:

@@ -5,8 +5,6 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import typer
-
 from dwl_cli.app.settings import DemonstrateSettings
 from dwl_cli.cli.common import (
     JsonOpt,
@@ -17,6 +15,7 @@ from dwl_cli.cli.common import (
     choice,
     emit_rows,
     option,
+    say,
     takes,
 )
 
@@ -62,7 +61,7 @@ def command(settings: DemonstrateSettings, store: Path, as_json: bool, quiet: bo
         from dwl_cli.app.drive import default_log  # lazy: start-up time
 
         written = settings.log if settings.log is not None else default_log(store, rows[0].run)
-        typer.echo(f"key log -> {written}; `dwl demonstrate --teacher-file {written}` replays the run.", err=True)
+        say(f"key log -> {written}; `dwl demonstrate --teacher-file {written}` replays the run.", err=True)
     if rows and all(r.outcome == "imported" for r in rows):  # points per source: no run, distance or reward
         title, columns = f"imported -> {store}", [("source", "Source"), ("driver", "From"), ("episodes", "Episodes"),
                                                   ("steps", "Steps"), ("points", "Points")]
