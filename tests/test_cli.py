@@ -38,7 +38,7 @@ def demo_store(expert_demonstrated: Path, copy_store) -> Path:
 def test_version_and_help_list_every_command():
     r = dwl("--version")
     assert r.exit_code == 0 and r.stdout.strip() == f"dwl {__version__}"
-    r = dwl("--help")
+    r = dwl("--help", env={"COLUMNS": "120"})  # typer's rich panels (plain help below 100 columns: test_widths)
     assert r.exit_code == 0
     listed = [line.split()[1] for line in r.stdout.splitlines() if line.startswith("│ ") and len(line.split()) > 2]
     assert [n for n in listed if n in dict(COMMANDS)] == [name for name, _ in COMMANDS]
@@ -68,11 +68,11 @@ def test_help_lists_the_choices_of_a_choice_option():
     from dwl_cli.app.plot import FIGURES
     from dwl_cli.experiments.stats import ERROR_BARS
 
-    r = dwl("plot", "--help", env={"COLUMNS": "80"})
+    r = dwl("plot", "--help", env={"COLUMNS": "120"})
     figure = _option_rows(r.stdout, "--figure")
     assert "".join(figure[:3]) == "|".join(FIGURES) and all(len(x) <= 20 for x in figure[:3]), figure
     assert _option_rows(r.stdout, "--error-bars")[0] == "|".join(ERROR_BARS)
-    assert "".join(_option_rows(dwl("evaluate", "--help").stdout, "--weights")).startswith("learned|equal|RECOR")  # or a record
+    assert "".join(_option_rows(dwl("evaluate", "--help", env={"COLUMNS": "120"}).stdout, "--weights")).startswith("learned|equal|RECOR")  # or a record
 
 
 def test_merge_help_names_its_arguments_plainly():

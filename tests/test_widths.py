@@ -25,7 +25,7 @@ from helpers import SHORT_TRACK, dwl, json_lines
 
 from dwl_cli import store as dwl_store
 from dwl_cli.cli import app
-from dwl_cli.cli.common import Names
+from dwl_cli.cli.common import PLAIN_HELP_BELOW, Names
 
 ROOT = Path(__file__).resolve().parents[1]
 WIDTHS = [60, 80, 120]
@@ -112,10 +112,15 @@ def stores(tmp_path_factory) -> Path:
 
 
 def test_rich_sees_the_pty_width():
+    """Help fills the pty's width: typer's rich panels from PLAIN_HELP_BELOW columns, click's plain help below."""
     for cols in WIDTHS:
         text = on_pty(["--help"], cols)
-        borders = [x for x in lines_of(text) if x.startswith("╭")]
-        assert borders and all(len(x) == cols for x in borders), (cols, borders)
+        if cols >= PLAIN_HELP_BELOW:
+            borders = [x for x in lines_of(text) if x.startswith("╭")]
+            assert borders and all(len(x) == cols for x in borders), (cols, borders)
+        else:
+            widths = [len(x) for x in lines_of(text)]
+            assert "╭" not in text and cols - 12 <= max(widths) <= cols, (cols, max(widths))
 
 
 @pytest.mark.parametrize("cols", SOME)
@@ -218,7 +223,22 @@ def test_help_keeps_option_and_choice_names_whole(cols, commands):
     commands = list(group.commands) if commands is None else commands
     for name in [None, *commands]:
         cmd = group if name is None else group.commands[name]
-        rows = [x for x in fits(on_pty([*filter(None, [name]), "--help"], cols), cols).splitlines() if x.startswith("│")]
+        text = fits(on_pty([*filter(None, [name]), "--help"], cols), cols)
+        if cols < PLAIN_HELP_BELOW:  # click's plain help: "  -q, --quiet METAVAR  help", the names first
+            heads = {x.split("  ")[1].strip(): x for x in text.splitlines() if re.match(r"  -", x)}
+            for p in cmd.params:
+                if p.param_type_name != "option":
+                    continue
+                head = next((h for h in heads if p.opts[0] in re.split(r"[ ,/]+", h)), None)
+                assert head is not None, (name, cols, p.opts)
+                assert set(p.opts + p.secondary_opts) <= set(re.split(r"[ ,/]+", head)), (name, cols, head)
+                parser = getattr(getattr(getattr(p, "type_descriptor", None), "parameter_info", None), "parser", None)
+                if isinstance(parser, Names) and p.metavar is None:  # in the head, or listed in the text
+                    row = " ".join(text.split(heads[head], 1)[1].split("\n  -", 1)[0].split())
+                    listed = f"One of: {', '.join(parser.names)}." in " ".join(heads[head].split()[len(head.split()):] + [row])
+                    assert "|".join(parser.names) in head.split() or listed, (name, cols, head, row)
+            continue
+        rows = [x for x in text.splitlines() if x.startswith("│")]
         leading = {w for x in rows for w in x.split()[1:4]}
         for p in cmd.params:
             names = [*p.opts, *p.secondary_opts] if p.param_type_name == "option" else [p.metavar or p.name.upper()]

@@ -40,11 +40,25 @@ class _Option(TyperOption):
         if self.is_flag:
             return None
         names = getattr(getattr(self.type_descriptor, "parameter_info", None), "parser", None)
-        narrow = 1 if Console().width < 80 else 20  # a narrow help: one name a line
+        split = _lines if getattr(ctx.command, "rich_markup_mode", None) is not None else (lambda text, sep: text)
         if isinstance(names, Names) and self.metavar is None:
-            return _lines("|".join(names.names), "|", narrow)
+            return split("|".join(names.names), "|")
         shown = super().display_type_rich(ctx)
-        return _lines(shown, "|", narrow) if self.metavar and shown else shown
+        return split(shown, "|") if self.metavar and shown else shown
+
+
+    def get_help_record(self, ctx: typer.Context) -> tuple[str, str] | None:
+        """click's plain help (:meth:`_Plain.format_help`): rich markup's escaped ``\\[`` as a plain ``[``; a
+        choice whose names would make the option's head wider than the terminal lists them in its text."""
+        record = super().get_help_record(ctx)
+        if record is None:
+            return None
+        head, text = record[0], record[1].replace("\\[", "[")
+        shown = head.split()[-1]
+        if "|" in shown and len(head) + 2 > Console().width:  # too wide a head: the names lead the help text
+            head = head[: -len(shown)] + (self.name or "value").upper()
+            text = f"One of: {', '.join(shown.split('|'))}. {text}"
+        return head, text
 
 
 def _lines(text: str, sep: str, width: int = 20) -> str:
@@ -86,7 +100,7 @@ def _shown_plainly(params: Iterable[Any]) -> None:
 
 class _Plain:
     """Help of a command or of the group: its options and arguments (--help and typer's completion options
-    too) shown by :func:`_shown_plainly`, in tables that never cut a name (:func:`_whole_names`)."""
+    too) shown by :func:`_shown_plainly`."""
 
     def get_params(self, ctx: typer.Context) -> list[Any]:
         params = super().get_params(ctx)  # type: ignore[misc]
@@ -94,62 +108,19 @@ class _Plain:
         return params
 
     def format_help(self, ctx: typer.Context, formatter: Any) -> None:
-        from typer import rich_utils  # lazy: start-up time
-
-        table = getattr(rich_utils, "Table", None)
-        if table is None:  # another typer: its own help
+        """Below :data:`PLAIN_HELP_BELOW` columns, click's plain help (names whole, text wrapped between words)
+        instead of typer's rich panels, whose table cuts names it cannot fit."""
+        if Console().width >= PLAIN_HELP_BELOW:
             return super().format_help(ctx, formatter)  # type: ignore[misc]
-        rich_utils.Table = _whole_names(table)
+        mode, self.rich_markup_mode = self.rich_markup_mode, None  # type: ignore[attr-defined]
         try:
             return super().format_help(ctx, formatter)  # type: ignore[misc]
         finally:
-            rich_utils.Table = table
+            self.rich_markup_mode = mode  # type: ignore[attr-defined]
 
 
-def _whole_names(table: type) -> type:
-    """typer's help table (``rich.table.Table``) made to keep names whole at any width: its empty columns are
-    dropped, every column but the last two (the option names) is as wide as its widest line, the next to last
-    (the types) too unless the help text would get fewer than :data:`HELP_MIN` cells (then it wraps between
-    its words), and the last (the help text) wraps in the rest."""
-    from rich.measure import Measurement  # lazy: start-up time
-    from rich.text import Text  # lazy: start-up time
-
-    class Whole(table):  # type: ignore[misc, valid-type]
-        def __rich_console__(self, console: Any, options: Any) -> Any:
-            if self.rows and not self.show_header and len(self.columns) > 1:
-                self.columns = [c for c in self.columns if any(str(x).strip() for x in c._cells)]
-                if self._rest(console, options) < HELP_MIN:  # the option's other names below its first
-                    names = [c for c in self.columns[:-2] if any(str(x).startswith("-") for x in c._cells)]
-                    for i in range(len(names[0]._cells) if len(names) > 1 else 0):
-                        names[0]._cells[i] = Text("\n").join(c._cells[i] for c in names if str(c._cells[i]).strip())
-                    self.columns = [c for c in self.columns if c not in names[1:]]
-                    rest = self._rest(console, options)
-                    if rest < HELP_MIN:
-                        types = self.columns[-2]
-                        least = max(Measurement.get(console, options, x).minimum for x in types._cells)
-                        types.width = max(least, types.width - (HELP_MIN - rest))
-                for c in self.columns[:-2]:
-                    c.no_wrap = True
-                help_ = self.columns[-1]
-                help_.width, help_.overflow = None, "fold"
-                for x in help_._cells:  # typer's help cell: rich Columns of Text, which would end a long word in "…"
-                    for piece in getattr(x, "renderables", []):
-                        if isinstance(piece, Text) and piece.overflow is None:
-                            piece.overflow = "fold"
-            return super().__rich_console__(console, options)
-
-        def _rest(self, console: Any, options: Any) -> int:
-            """The columns but the last set to their widest line; the cells left to the last."""
-            for i, c in enumerate(self.columns):
-                c._index, c.width = i, max(Measurement.get(console, options, x).maximum for x in c._cells)
-            pads = sum(self._get_padding_width(i) for i in range(len(self.columns)))
-            return options.max_width - pads - sum(c.width for c in self.columns[:-1])
-
-    return Whole
-
-
-HELP_MIN = 24
-"""The fewest cells `--help` leaves an option's help text before it wraps the types column."""
+PLAIN_HELP_BELOW = 100
+"""The terminal width below which `--help` is click's plain help."""
 
 
 class Command(_Plain, TyperCommand):
