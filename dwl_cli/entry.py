@@ -9,11 +9,12 @@ exit are frozen too, so the interpreter's last collection does not scan them eit
 
 from __future__ import annotations
 
-import gc
 import sys
-import threading
 
-from dwl_cli.cancel import BEFORE_WORK
+TYPE_CHECKING = False  # typing's own flag, without importing typing before main's try (start-up time)
+if TYPE_CHECKING:
+    from collections.abc import Callable
+    from types import ModuleType
 
 SETTLE = 1.0
 """Seconds of start-up without cyclic garbage collection (what garbage forms meanwhile waits until exit)."""
@@ -21,22 +22,60 @@ SETTLE = 1.0
 
 def settle() -> None:
     """Freeze every object made so far and turn the cyclic garbage collector back on."""
+    import gc  # lazy: start-up time (main imported it)
+
     gc.freeze()
     gc.enable()
 
 
 def main() -> None:
-    gc.disable()
-    timer = threading.Timer(SETTLE, settle)
-    timer.daemon = True
-    timer.start()
-    try:
+    """Run the command line; a Ctrl-C ends the process at once after its one line (:func:`_interrupted`)."""
+    timer = None
+    try:  # everything inside: a Ctrl-C while this module's own imports run is answered too
+        import gc  # lazy: start-up time (a Ctrl-C may land while importing)
+        import threading  # lazy: start-up time
+
+        gc.disable()
+        timer = threading.Timer(SETTLE, settle)
+        timer.daemon = True
+        timer.start()
         from dwl_cli.cli import main as run  # lazy: start-up time (a Ctrl-C may land while importing it)
 
         run()
     except KeyboardInterrupt:
-        print(BEFORE_WORK, file=sys.stderr)
-        sys.exit(130)
+        _interrupted(lambda cancel: cancel.interrupted(before_work=True))
+    except SystemExit as e:
+        if e.code == 130:  # a Ctrl-C: the command said what it left on disk, or typer exited without a word
+            _interrupted(lambda cancel: None if cancel.told() else cancel.interrupted())
+        raise
     finally:  # the command's objects (numba's among them) need no collection at exit: the process ends
-        timer.cancel()
-        gc.freeze()
+        _ended(timer)
+
+
+def _interrupted(line: Callable[[ModuleType], str | None]) -> None:
+    """Exit 130 now, after ``line(dwl_cli.cancel)`` unless None: the store is safe (its commits are whole or not
+    made), and the interpreter's teardown (numba's, the pools') would delay the answer on a loaded machine."""
+    import os  # lazy: start-up time (imported already by Python's start-up)
+
+    try:
+        from dwl_cli import cancel  # lazy: start-up time (imported already unless the Ctrl-C landed there)
+
+        said = line(cancel)
+        if said is not None:
+            print(said, file=sys.stderr)
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+    except BaseException:  # noqa: BLE001 - a closed stream or a second Ctrl-C: exit all the same
+        pass
+    os._exit(130)
+
+
+def _ended(timer: object) -> None:
+    """The command has ended (its output written): a Ctrl-C no longer interrupts the exit."""
+    import gc  # lazy: start-up time (imported already)
+    import signal  # lazy: start-up time (imported already)
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if timer is not None:
+        timer.cancel()  # type: ignore[attr-defined]
+    gc.freeze()

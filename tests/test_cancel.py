@@ -1,4 +1,5 @@
-"""Cooperative cancellation (dwl_cli.cancel): a Ctrl-C sets a flag that the loops check between runs and steps.
+"""Cooperative cancellation (dwl_cli.cancel): a Ctrl-C raises at once, except inside a commit, where it sets a flag
+that the loops check between runs and steps; every command's Ctrl-C line says what it left on disk.
 
 In process and deterministic, most tests send SIGINT to their own process at a chosen moment (the k-th step of
 the simulator, a weakref callback, after a committed run), which Python delivers to the handler before the next
@@ -36,7 +37,14 @@ from dwl_cli import cancel, store
 from dwl_cli.app.practice import practice
 from dwl_cli.core import sim
 
-INTERRUPTED = "dwl: interrupted; finished work was kept.\n"
+NOTHING = "dwl: interrupted; nothing was written.\n"
+
+
+def kept(n: int) -> str:
+    """A practice's Ctrl-C line after ``n`` committed runs."""
+    return f"dwl: interrupted; the {n} finished run{'s were' if n != 1 else ' was'} kept.\n"
+
+
 TOTAL = 30
 
 
@@ -65,18 +73,27 @@ def pythons_own_sigint():
     signal.signal(signal.SIGINT, before)
 
 
-def test_a_first_ctrl_c_only_sets_the_flag_and_check_raises():
+def test_a_first_ctrl_c_raises_at_once_outside_a_commit():
     with pytest.raises(cancel.Cancelled):
         with cancel.cooperative():
             ctrl_c()
-            assert cancel.requested()
+            pytest.fail("not reached: the Ctrl-C raises where it lands")
+    assert not cancel.requested() and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_inside_a_commit_a_first_ctrl_c_only_sets_the_flag_and_check_raises():
+    with pytest.raises(cancel.Cancelled):
+        with cancel.cooperative():
+            with cancel.held():
+                ctrl_c()
+                assert cancel.requested()
             cancel.check()
     assert not cancel.requested() and signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_a_second_ctrl_c_raises_at_once():
     with pytest.raises(KeyboardInterrupt) as ei:
-        with cancel.cooperative():
+        with cancel.cooperative(), cancel.held():
             ctrl_c()
             ctrl_c()
             pytest.fail("not reached: the second Ctrl-C raises where it lands")
@@ -87,7 +104,8 @@ def test_a_block_that_ends_after_an_unchecked_ctrl_c_reports_it():
     done = []
     with pytest.raises(cancel.Cancelled):
         with cancel.cooperative():
-            ctrl_c()
+            with cancel.held():
+                ctrl_c()
             done.append(1)
     assert done == [1]
 
@@ -103,7 +121,7 @@ def test_outside_a_cooperative_block_ctrl_c_is_pythons_own():
 def test_nested_blocks_share_the_outer_handler():
     with pytest.raises(cancel.Cancelled):
         with cancel.cooperative():
-            with cancel.cooperative():
+            with cancel.cooperative(), cancel.held():
                 ctrl_c()
             assert cancel.requested()  # the inner block's end neither raised nor cleared the flag
             cancel.check()
@@ -167,7 +185,9 @@ def test_a_ctrl_c_inside_a_run_stops_the_command_and_writes_nothing(fresh: Path,
     before = digest(fresh)
     interrupt_at_step(40)
     r = dwl(*args, "--store", fresh, "-q")
-    assert (r.exit_code, r.stdout, r.stderr) == (130, "", INTERRUPTED)
+    assert (r.exit_code, r.stdout, r.stderr) == (130, "", "dwl: interrupted; no run had finished; nothing was written.\n"
+                                                 if args[0] == "practice" else
+                                                 "dwl: interrupted; nothing was stored.\n" if args[0] == "demonstrate" else NOTHING)
     assert digest(fresh) == before  # not a byte, not a temp file
 
 
@@ -176,8 +196,18 @@ def test_reproduce_stops_inside_its_first_phase(tmp_path: Path, interrupt_at_ste
     interrupt_at_step(100)
     r = dwl("reproduce", "--out", tmp_path / "out", "--practice-runs", "2", "--evaluate-runs", "2",
             "--relearn-runs", "2", "--relearn-repeats", "1", "-q")
-    assert (r.exit_code, r.stderr) == (130, INTERRUPTED)
-    assert not (tmp_path / "out" / "summary.json").exists() and not (tmp_path / "out" / "report.md").exists()
+    assert (r.exit_code, r.stderr) == (130, NOTHING)  # inside the first store's first demonstrations
+    assert not [p for p in (tmp_path / "out").rglob("*") if p.is_file()]
+
+
+@pytest.mark.slow
+def test_reproduce_stopped_later_says_it_kept_its_stores(tmp_path: Path, interrupt_at_step):
+    interrupt_at_step(3000)  # past the demonstrations: the store is committed
+    r = dwl("reproduce", "--out", tmp_path / "out", "--practice-runs", "4", "--eval-runs", "2",
+            "--relearn-runs", "2", "--relearn-repeats", "1", "-q")
+    assert (r.exit_code, r.stderr) == (130, f"dwl: interrupted; what the unfinished experiment wrote to {tmp_path / 'out'} "
+                                            "was kept (no report.md); `--force` starts it again.\n")
+    assert (tmp_path / "out" / "store").is_dir() and not (tmp_path / "out" / "report.md").exists()
 
 
 def test_practice_stops_between_runs_keeping_the_finished_ones(fresh: Path):
@@ -222,8 +252,8 @@ def test_sigint_during_a_practice_exits_130_and_keeps_the_finished_runs(fresh: P
         assert proc.stdout.readline()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
-    assert (proc.returncode, err) == (130, INTERRUPTED)
     printed, stored = 2 + len(json_lines(out)), len(practice_ids(fresh)) - done
+    assert (proc.returncode, err) == (130, kept(stored))
     assert stored - printed in (0, 1)
     assert practice_ids(fresh) == list(range(2, 2 + done + stored))
     assert store.verify(fresh).garbage == ()
@@ -239,7 +269,7 @@ def test_sigint_inside_a_commit_lets_it_finish_then_stops(fresh: Path, tmp_path:
     wait_for(marker, proc)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
-    assert (proc.returncode, err) == (130, INTERRUPTED)
+    assert (proc.returncode, err) == (130, kept(3))
     assert len(json_lines(out)) == 3 and practice_ids(fresh) == list(range(2, 2 + done + 3))
     assert store.verify(fresh).garbage == ()
     assert_exposes_only_committed(fresh)
@@ -255,7 +285,7 @@ def test_a_second_sigint_inside_a_stuck_commit_leaves_the_store_before_it(fresh:
     wait_for(tmp_path / "paused.interrupted", proc)  # the first was seen: the commit goes on being stuck
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
-    assert (proc.returncode, err) == (130, INTERRUPTED)
+    assert (proc.returncode, err) == (130, kept(2))
     assert len(json_lines(out)) == 2 and practice_ids(fresh) == list(range(2, 2 + done + 2))
     assert store.verify(fresh).garbage == ()  # the interrupted commit removed its data file
     assert_exposes_only_committed(fresh)
@@ -275,7 +305,7 @@ def test_sigint_while_workers_run_stops_them_and_writes_nothing(fresh: Path):
     workers = pool_workers(proc.pid)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
-    assert (proc.returncode, out, err) == (130, "", INTERRUPTED)
+    assert (proc.returncode, out, err) == (130, "", NOTHING)
     assert len(workers) == 2 and not [w for w in workers if alive(w)]
     assert digest(fresh) == before
 

@@ -197,7 +197,8 @@ def test_ctrl_c_gives_the_terminal_back_and_leaves_the_store(pty_run, tmp_path, 
     p.send(b"\x03", pause=0)
     assert p.finish() == 130
     assert termios.tcgetattr(p.slave) == p.before
-    assert p.text.rstrip().endswith("dwl: interrupted; finished work was kept.")
+    said = "nothing was stored" if command == "demonstrate" else "nothing was written"
+    assert p.text.rstrip().endswith(f"dwl: interrupted; {said}.")  # what is on disk: nothing
     assert p.text.rindex(LEAVE) > p.text.rindex("\x1b[?1049h")  # the normal screen back, the cursor shown
     assert store_bytes(path) == before and sorted(x.name for x in tmp_path.iterdir()) == ["store"]
 

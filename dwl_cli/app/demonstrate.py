@@ -95,6 +95,7 @@ def demonstrate(path: Path, settings: DemonstrateSettings | None = None, /, *, p
     stored as discarded and redone.  A new store's h is ``bandwidth`` or cross-validated on the points recorded.
     """
     s = settings_of(DemonstrateSettings, settings, options)
+    cancel.saying(lambda n: "the demonstrations were stored" if n else "nothing was stored")
     teachers.check(s, path)
     if s.retry_failed < 0:
         raise InputError(f"--retry-failed: expected 0 or more, got {s.retry_failed}.")

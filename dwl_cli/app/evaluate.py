@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any, Sequence, get_args
 
 from dwl_cli import cancel, store
+from dwl_cli.cancel import NOTHING
 from dwl_cli.app import parallel
 from dwl_cli.app.common import (
     Progress,
@@ -63,6 +64,7 @@ def evaluate(path: Path, settings: EvaluateSettings | None = None, /, *, progres
     with (runs done, runs).
     """
     settings = settings_of(EvaluateSettings, settings, options)
+    cancel.saying(lambda n: "the evaluation record was kept" if n else NOTHING)
     runs, seed, deploy, shard_out = settings.runs, settings.seed, settings.deploy, settings.shard_out
     check_count(runs, "--runs")
     if deploy not in DEPLOY:

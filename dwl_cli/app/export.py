@@ -8,7 +8,7 @@ from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
-from dwl_cli import store
+from dwl_cli import cancel, store
 from dwl_cli.app.common import replaces, settings_of, weights_record
 from dwl_cli.app.settings import ExportSettings
 from dwl_cli.core.sim import rewards_so_far
@@ -149,6 +149,8 @@ def export(path: Path, settings: ExportSettings | None = None, /, *, format_opti
     data = export_data(path)
     if not data.episodes:
         raise InputError(f"{path}: the store has no points to export; record some with `dwl demonstrate` first.")
-    target.write(out, data, force=force, **given)
+    with cancel.held():  # a Ctrl-C meanwhile says OUT is written only once it is
+        target.write(out, data, force=force, **given)
+        cancel.saying(lambda n: f"{out} was written")
     return [ExportRow(fmt, str(out), name, kind, sum(e.source == name for e in data.episodes),
                       sum(e.steps for e in data.episodes if e.source == name)) for name, kind in data.sources]

@@ -6,7 +6,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from dwl_cli import store
+from dwl_cli import cancel, store
+from dwl_cli.cancel import NOTHING
 from dwl_cli.app.common import last_run_id, settings_of
 from dwl_cli.app.report import _json, report, summarize
 from dwl_cli.app.settings import MergeSettings
@@ -64,6 +65,7 @@ def merge(store_path: Path, settings: MergeSettings | None = None, /, **options:
             record["after_run"] = last_run_id(tx.summary)
         record["record"] = tx.put_record(kind, record)
 
+    cancel.saying(lambda n: f"the merged {kind} record was kept" if n else NOTHING)
     try:
         store.transaction(store_path, change, timeout=settings.lock_timeout)
     except _Merged as m:

@@ -128,6 +128,8 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
     geometry = Track(s0.track)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     rows: list[PracticeRow] = []
+    cancel.saying(lambda n: f"the {n} finished run{'s were' if n != 1 else ' was'} kept" if n
+                  else "no run had finished; nothing was written")
     held: dict[tuple, tuple] = {}  # the store's identity -> the last run's policy and the points it added
     if progress:
         progress(0, runs)

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from dwl_cli import cancel, store
+from dwl_cli.cancel import NOTHING
 from dwl_cli.app import parallel
 from dwl_cli.app.common import (
     Progress,
@@ -41,6 +42,7 @@ def relearn_weights(path: Path, settings: RelearnSettings | None = None, /, *, p
     (runs done, runs).  With ``shard`` a shard file is written instead (``save`` then happens at `dwl merge`).
     """
     settings = settings_of(RelearnSettings, settings, options)
+    cancel.saying(lambda n: "the relearn record was kept" if n else NOTHING)
     runs, repeats, seed, shard_out = settings.runs, settings.repeats, settings.seed, settings.shard_out
     update = _check(runs, repeats, settings)
     sh = parallel_options(settings.workers, settings.scheduler, settings.shard, shard_out)

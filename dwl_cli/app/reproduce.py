@@ -320,6 +320,7 @@ def reproduce(out: Path, settings: ReproduceSettings | None = None, /, *, progre
                      if "teachers" in scenarios else {}),
                   **({"good_teacher": to_json(load_profile(settings.good_teacher))}
                      if "corrupted" in scenarios else {})}
+    cancel.saying(lambda n: _left(out, bool(taken)))
     if taken:
         _remove_experiment(stores, ends, dirs)
     if len(mine) == 1:
@@ -341,6 +342,13 @@ def reproduce(out: Path, settings: ReproduceSettings | None = None, /, *, progre
     publish(out / "summary.json", _json(summary).encode(), "the summary")  # whole or not at all; OSError: one line
     publish(out / "report.md", report(summary).encode(), "the report")
     return summary
+
+
+def _left(out: Path, removed: bool) -> str:
+    """What an interrupted reproduce leaves in ``out`` (``removed``: --force removed the old experiment first)."""
+    if out.is_dir() and any(out.iterdir()):
+        return f"what the unfinished experiment wrote to {out} was kept (no report.md); `--force` starts it again"
+    return "the old experiment was removed (--force); nothing new was written" if removed else "nothing was written"
 
 
 def _remove_experiment(stores: list[Path], ends: list[Path], dirs: list[Path]) -> None:

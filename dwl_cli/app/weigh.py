@@ -13,7 +13,8 @@ from pathlib import Path
 from time import perf_counter
 from typing import Any
 
-from dwl_cli import store
+from dwl_cli import cancel, store
+from dwl_cli.cancel import NOTHING
 from dwl_cli.app.common import check_count, last_run_id, settings_of, source_data, store_trusted
 from dwl_cli.app.settings import WeighSettings
 from dwl_cli.experiments.benchmark import condition_means
@@ -75,6 +76,7 @@ def weigh(path: Path, settings: WeighSettings | None = None, /, **options: Any) 
                                    "weighing runs of --seed" if executes else "none",
                        "seconds": float(seconds)},
               "after_run": last_run_id(s), "points": {n: int(len(points[n][0])) for n in names}}
+    cancel.saying(lambda n: "the weights record was kept" if n else NOTHING)
     record["record"] = store.transaction(path, lambda tx: tx.put_record(WEIGHTS_RECORD, record),
                                          timeout=settings.lock_timeout)
     return record

@@ -24,8 +24,8 @@ from rich.console import Console
 from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from dwl_cli import __version__, install_extra
+from dwl_cli import cancel
 from dwl_cli.app.settings import RENAMED
-from dwl_cli.cancel import BEFORE_WORK, WORK_KEPT
 from dwl_cli.errors import DwlError
 
 _UsageError = typer.BadParameter.__mro__[1]  # click's UsageError (typer's own click), which typer does not export by name
@@ -156,6 +156,7 @@ class _Group(_Plain, TyperGroup):
         return list(self.commands)
 
     def invoke(self, ctx: typer.Context) -> Any:
+        cancel.started()
         try:
             return super().invoke(ctx)
         except DwlError as e:
@@ -164,7 +165,7 @@ class _Group(_Plain, TyperGroup):
         except _UsageError as e:  # a bad option of a command: one line too, not a framed box
             _usage_line(e)
         except KeyboardInterrupt:
-            typer.echo(WORK_KEPT, err=True)
+            typer.echo(cancel.interrupted(), err=True)
             raise typer.Exit(130) from None
 
     def make_context(self, info_name: str | None, args: list[str], parent: typer.Context | None = None,
@@ -176,7 +177,7 @@ class _Group(_Plain, TyperGroup):
         except _UsageError as e:  # a bad option of `dwl` itself (`dwl --badopt`): the same one line
             _usage_line(e)
         except KeyboardInterrupt:
-            typer.echo(BEFORE_WORK, err=True)
+            typer.echo(cancel.interrupted(before_work=True), err=True)
             raise typer.Exit(130) from None
 
 

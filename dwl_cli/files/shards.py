@@ -19,6 +19,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from dwl_cli import cancel
 from dwl_cli.core.models import to_json
 from dwl_cli.core.sim import MAX_RUNS
 from dwl_cli.core.values import listing
@@ -125,7 +126,9 @@ def write(out: Path, kind: str, shard: Shard, identity: dict, params: dict, resu
     doc = {"format": FORMAT, "version": VERSION, "kind": kind, "shard": [shard.index, shard.count],
            "fingerprint": fingerprint(kind, identity, params), "params": params, "results": results}
     text = json.dumps(doc, sort_keys=True, allow_nan=False)
-    publish(out, text.encode(), "the shard file")  # temp file, fsync, rename; an OSError is one WorkError line
+    with cancel.held():  # a Ctrl-C meanwhile says the file is there only once it is
+        publish(out, text.encode(), "the shard file")  # temp file, fsync, rename; an OSError is one WorkError line
+        cancel.saying(lambda n: f"the shard file {out} was written")
     return {"shard_file": str(out), "kind": kind, "shard": [shard.index, shard.count],
             "fingerprint": doc["fingerprint"], ITEMS[kind]: _items(kind, results)}
 

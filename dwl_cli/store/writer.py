@@ -18,7 +18,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from dwl_cli import __version__
+from dwl_cli import __version__, cancel
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig, to_json
 from dwl_cli.core.types import SOURCE_KINDS, RunTrace, SourceInfo
 from dwl_cli.errors import InputError, LockTimeout, StoreError, WorkError
@@ -340,7 +340,10 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
             result = change(tx)
             _stage("changed")
             try:
-                new = tx.commit()
+                with cancel.held():  # a first Ctrl-C lets the commit finish and be counted (dwl_cli.cancel)
+                    new = tx.commit()
+                    if new is not None:
+                        cancel.committed()
             except OSError as e:
                 raise WorkError(f"{path}: the commit failed ({e.strerror or e}); nothing was committed.") from None
         except BaseException:

@@ -7,6 +7,7 @@ import math
 import os
 from pathlib import Path
 
+from dwl_cli import cancel
 from dwl_cli.app import drive
 from dwl_cli.app.common import check_new_file, last_run_id
 from dwl_cli.app.settings import DemonstrateSettings
@@ -54,7 +55,10 @@ class Keyboard(Teacher):
             raise Aborted(f"demonstration not kept (run {run_index} driven); nothing was stored.")
         if os.path.lexists(out):  # made while the person drove
             raise InputError(f"--log: {out} appeared while you drove; nothing was stored. Move it away and drive again.")
-        write_teleop_log(out, kept[1])
+        with cancel.held():  # a Ctrl-C meanwhile names the key log only once it is written
+            write_teleop_log(out, kept[1])
+            cancel.saying(lambda n: "the demonstration was stored" if n else
+                          f"nothing was stored; your key log is {out} (`dwl demonstrate --teacher-file {out}` stores it)")
         demo = kept[0]
 
         def runs(store: Path, chunk: list[int]) -> list[Demonstration]:
