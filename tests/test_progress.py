@@ -182,3 +182,41 @@ def test_practice_lines_are_never_cut_by_the_bar_in_a_real_terminal(width: int, 
     assert screen[-1] == "EXIT=0", screen
     assert screen[:-2] == [line.rstrip() for line in expected], screen
     assert re.fullmatch(r"practising ━+ 3/3 runs \d:\d\d:\d\d", screen[-2]), screen[-2]
+
+
+@pytest.mark.parametrize("method", ["uniform", "sirius", "noise-em", "dwbc", "leave-one-out"])
+def test_weigh_reports_progress_for_every_method_and_gives_the_same_weights(practiced, copy_store, method):
+    from dwl_cli.app.weigh import weigh
+
+    rec = Recorder()
+    watched = weigh(copy_store(practiced), method=method, runs=2,
+                    progress=rec)
+    rec.check()
+    if method in ("noise-em", "leave-one-out"):
+        assert len(rec.calls) > 2  # the kernel sums, the EM's iterations, the evaluation runs report as they go
+    unwatched = weigh(copy_store(practiced, "again"), method=method, runs=2)
+    assert watched["weights"] == unwatched["weights"] and watched["detail"] == unwatched["detail"]
+
+
+def test_export_reports_progress_and_writes_the_same_file(practiced, copy_store, tmp_path):
+    from dwl_cli.app.export import export
+
+    rec = Recorder()
+    path = copy_store(practiced)
+    export(path, out=tmp_path / "a.hdf5", format="robomimic", progress=rec)
+    rec.check()
+    export(path, out=tmp_path / "b.hdf5", format="robomimic")
+    assert (tmp_path / "a.hdf5").read_bytes() == (tmp_path / "b.hdf5").read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("args", [["weigh", "--method", "shapley", "--runs", "2"],
+                                  ["export", "OUT", "--format", "minari"]], ids=lambda a: a[0])
+def test_weigh_and_export_draw_the_bar_on_a_terminal(practiced: Path, copy_store, tmp_path: Path, args: list[str]):
+    path = copy_store(practiced)
+    args = [str(tmp_path / "out") if a == "OUT" else a for a in args]
+    out, terminal, code = _on_a_pty([*args, "--store", str(path)])
+    assert code == 0 and out
+    assert ("weighing" if args[0] == "weigh" else "exporting") in terminal and "100%" in terminal
+    out, terminal, code = _on_a_pty([*args, "--store", str(copy_store(practiced, "quiet")), "-q", "--force"])
+    assert code == 0 and terminal == ""

@@ -11,6 +11,7 @@ import numpy as np
 from dwl_cli import cancel, store
 from dwl_cli.app.common import replaces, settings_of, weights_record
 from dwl_cli.app.settings import ExportSettings
+from dwl_cli.core.progress import Progress, stages
 from dwl_cli.core.sim import rewards_so_far
 from dwl_cli.core.types import Episode
 from dwl_cli.errors import InputError
@@ -60,15 +61,21 @@ def _stretches(sources: tuple[store.SourceInfo, ...],
     return out
 
 
-def export_data(path: Path) -> ExportData:
-    """The store at ``path`` (one snapshot) cut into episodes (:mod:`dwl_cli.formats.common`), sources in store order."""
+def export_data(path: Path, progress: Progress | None = None) -> ExportData:
+    """The store at ``path`` (one snapshot) cut into episodes (:mod:`dwl_cli.formats.common`), sources in store order;
+    ``progress(done, total)``: the store read (1 of 2), then its runs."""
+    reading, cutting = stages(progress, [1, 1])
     with store.snapshot(path) as snap:
         summary, points, origins = snap.summary(), snap.all_points(), snap.point_origins()
         stretches = _stretches(summary.sources, origins)
         episodes_of = snap.episodes(sorted({x.run for xs in stretches.values() for x in xs if x.from_run}))
     length, v_max = summary.track.length, summary.robot.v_max
+    if reading:
+        reading(1, 1)
     runs: dict[int, tuple[Episode, np.ndarray, np.ndarray, np.ndarray]] = {}
-    for run_id, (_, ep) in episodes_of.items():
+    for k, (run_id, (_, ep)) in enumerate(episodes_of.items()):
+        if cutting:
+            cutting(k, len(episodes_of))
         so_far = rewards_so_far(ep.progress, ep.speed, length, v_max)
         # at each observation t = 0 .. k (k: the one after the last step): progress and R_t; a run starts
         # where the centerline does, so its first observation's progress is 0 (the env's reset info too)
@@ -117,7 +124,7 @@ def source_weights(path: Path, text: str) -> dict[str, float]:
 
 
 def export(path: Path, settings: ExportSettings | None = None, /, *, format_options: Mapping[str, object] | None = None,
-           **options: Any) -> list[ExportRow]:
+           progress: Progress | None = None, **options: Any) -> list[ExportRow]:
     """Write the store's sources to ``out`` as ``format`` (of :data:`dwl_cli.formats.FORMATS`), atomically;
     one row per source.
 
@@ -125,6 +132,7 @@ def export(path: Path, settings: ExportSettings | None = None, /, *, format_opti
     refused unless ``force`` (a symlink is then replaced, not written through); the store, or a directory
     holding it, always.  The format's own options (``dataset_id``, ``valid_fraction``, ``seed``, ``weights``; a registered
     format's others in ``format_options``), None = not given, are refused by a format that does not take them.
+    ``progress(done, total)``: the store read and cut into episodes, then the file written.
     """
     settings = settings_of(ExportSettings, settings, options)
     fmt, out, force = settings.format, settings.out, settings.force
@@ -146,11 +154,14 @@ def export(path: Path, settings: ExportSettings | None = None, /, *, format_opti
                          "would replace the store. Choose another OUT.")
     if "weights" in given:
         given["weights"] = source_weights(path, str(given["weights"]))
-    data = export_data(path)
+    reading, writing = stages(progress, [1, 1])
+    data = export_data(path, reading)
     if not data.episodes:
         raise InputError(f"{path}: the store has no points to export; record some with `dwl demonstrate` first.")
     with cancel.held():  # a Ctrl-C meanwhile says OUT is written only once it is
         target.write(out, data, force=force, **given)
         cancel.saying(lambda n: f"{out} was written")
+    if writing:
+        writing(1, 1)
     return [ExportRow(fmt, str(out), name, kind, sum(e.source == name for e in data.episodes),
                       sum(e.steps for e in data.episodes if e.source == name)) for name, kind in data.sources]

@@ -19,6 +19,7 @@ from dwl_cli.app.common import check_count, last_run_id, settings_of, source_dat
 from dwl_cli.app.settings import WeighSettings
 from dwl_cli.experiments.benchmark import condition_means
 from dwl_cli.experiments.evaluation import Condition, EvaluationJob, evaluate
+from dwl_cli.core.progress import Progress, stages
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.experiments.weighing import WeighInput, get_method
@@ -27,11 +28,12 @@ from dwl_cli.errors import InputError
 from dwl_cli.store.schema import WEIGHTS_RECORD
 
 
-def weigh(path: Path, settings: WeighSettings | None = None, /, **options: Any) -> dict:
+def weigh(path: Path, settings: WeighSettings | None = None, /, *, progress: Progress | None = None,
+          **options: Any) -> dict:
     """Weigh the store's sources with ``method`` and keep the result as a ``weights`` record (module docstring).
 
     ``settings``: a :class:`WeighSettings`, or its fields as keyword ``options``.  Bad input is refused before
-    any run.
+    any run.  ``progress(done, total)``: the evaluation runs of the methods that execute, then the method's own work.
     """
     settings = settings_of(WeighSettings, settings, options)
     method, runs, seed, force = settings.method, settings.runs, settings.seed, settings.force
@@ -55,17 +57,20 @@ def weigh(path: Path, settings: WeighSettings | None = None, /, **options: Any) 
     track = Track(s.track)
     start = perf_counter()
     values, singles, measured = None, None, {}
+    running, own = stages(progress, [m.evaluation_runs(len(names), runs) if executes else 0, 1])
     if m.needs.subsets is not None:
         subsets = m.subsets(names)
-        got = measure_values([ValueJob(s.policy, points, seed, subsets)], track, s.robot, runs)[0]
+        got = measure_values([ValueJob(s.policy, points, seed, subsets)], track, s.robot, runs, running)[0]
         values = {k: v["u"] for k, v in got.items()}
         measured = {subset_label(k, names): v for k, v in got.items()}
     if m.needs.singles:
         job = EvaluationJob(s.policy, points, {n: 0.0 for n in names}, seed, [Condition(n, (n,), "equal") for n in names])
-        res = evaluate(job, track, s.robot, run_indices=range(runs))
+        res = evaluate(job, track, s.robot, run_indices=range(runs), progress=running)
         singles = {c["name"]: condition_means(c) for c in res}
-    inp = WeighInput(names, data, s.policy, (s.robot.v_max, s.robot.omega_max), values, singles, who)
+    inp = WeighInput(names, data, s.policy, (s.robot.v_max, s.robot.omega_max), values, singles, who, own)
     out = m.fn(inp)
+    if own:
+        own(1, 1)
     seconds = perf_counter() - start
     detail = {**out.detail, **({"subset_values": measured} if measured else {})}
     record = {"method": m.name, "family": m.family, "summary": m.summary, "oracle": m.oracle, "needs": m.needs.text(),

@@ -32,9 +32,10 @@ OPTIONS = {
        store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
 def command(settings: ExportSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Export the store's sources for robomimic, Minari or LeRobot: one episode per stretch of a source's points."""
-    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.export import export  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    rows = export(store, settings)
+    with progress_bar("exporting", quiet) as bar:
+        rows = export(store, settings, progress=bar.progress)
     emit_rows([dataclasses.asdict(r) for r in rows], as_json, f"{settings.format} export -> {settings.out}",
               [("source", "Source"), ("kind", "Kind"), ("episodes", "Episodes"), ("steps", "Steps")])

@@ -41,10 +41,12 @@ OPTIONS = {
        as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
 def command(settings: WeighSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Weigh the sources by a method from the literature; kept as a weights record (`dwl evaluate --weights N`)."""
-    del quiet  # one batch, no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.weigh import weigh  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    show_weighing(weigh(store, settings), as_json)
+    with progress_bar("weighing", quiet) as bar:
+        rec = weigh(store, settings, progress=bar.progress)
+    show_weighing(rec, as_json)
 
 
 def show_weighing(rec: dict, as_json: bool) -> None:

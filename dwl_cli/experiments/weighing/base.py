@@ -12,6 +12,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from dwl_cli.core.models import PolicyConfig
+from dwl_cli.core.progress import Progress
 
 @dataclass(frozen=True)
 class SourceData:
@@ -31,7 +32,8 @@ class SourceData:
 @dataclass(frozen=True)
 class WeighInput:
     """What a method may read: the sources (``names`` in order), the policy config, the action scale, and
-    what its :class:`Needs` asked for (``values`` u(S) by subset, ``singles``, the ``trusted`` source)."""
+    what its :class:`Needs` asked for (``values`` u(S) by subset, ``singles``, the ``trusted`` source); a long
+    method reports to ``progress(done, total)`` (None: nobody watches)."""
 
     names: tuple[str, ...]
     sources: Mapping[str, SourceData]
@@ -40,6 +42,7 @@ class WeighInput:
     values: Mapping[frozenset, float] | None = None
     singles: Mapping[str, Mapping[str, float]] | None = None
     trusted: str | None = None
+    progress: Progress | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,7 @@ def dwbc(inp: WeighInput) -> Weighing:
     if inp.trusted is None or inp.trusted not in inp.names:
         raise ValueError("dwbc needs a trusted source among the names")
     t = inp.names.index(inp.trusted)
-    sums = loo_kernel_sums(inp.names, inp.sources, inp.config, inp.act_scale)
+    sums = loo_kernel_sums(inp.names, inp.sources, inp.config, inp.act_scale, inp.progress)
     pred, ok = sums.of_source(t)
     r2 = np.sum((sums.act - pred) ** 2, axis=1)
     r2 = np.where(ok, r2, r2[ok].max() if ok.any() else 0.0)  # no trusted prediction: as unlike it as any

@@ -12,6 +12,7 @@ import numpy as np
 from dwl_cli.core.bandwidth import left_out, point_labels, window_of
 from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.policy import scale
+from dwl_cli.core.progress import Progress
 from dwl_cli.experiments.weighing.base import SourceData
 
 _BLOCK_VALUES = 1 << 19  # kernel values computed at a time (4 MiB per temporary)
@@ -52,7 +53,8 @@ class KernelSums:
 
 
 def loo_kernel_sums(names: Sequence[str], sources: Mapping[str, SourceData], config: PolicyConfig,
-                    act_scale: Sequence[float]) -> KernelSums:
+                    act_scale: Sequence[float], progress: Progress | None = None) -> KernelSums:
+    """The sums of every point against every source's kept points (module docstring); ``progress(rows done, rows)``."""
     s = np.asarray(act_scale, dtype=float)
     xs = [scale(sources[n].obs, config) for n in names]
     acts = [np.asarray(sources[n].act, dtype=float) / s for n in names]
@@ -83,4 +85,6 @@ def loo_kernel_sums(names: Sequence[str], sources: Mapping[str, SourceData], con
             log_top[q, i] = top
             mass[q, i] = e.sum(axis=1)
             act_sum[q, i] = e @ ar
+            if progress:
+                progress(i * N + q[-1] + 1, m * N)
     return KernelSums(owner, x_all, a_all, log_top, mass, act_sum)

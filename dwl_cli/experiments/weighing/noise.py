@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dwl_cli.core.progress import Progress, stages
 from dwl_cli.experiments.weighing.base import Method, Weighing, WeighInput
 from dwl_cli.experiments.weighing.kernel import KernelSums, loo_kernel_sums
 
@@ -15,9 +16,10 @@ VAR_FLOOR = 1e-12
 
 
 def inverse_variance_em(sums: KernelSums, m: int, *, tolerance: float = TOLERANCE,
-                        max_iter: int = MAX_ITER) -> dict:
+                        max_iter: int = MAX_ITER, progress: Progress | None = None) -> dict:
     """The EM on the kernel ``sums`` of m sources: ``weights`` (m,), ``sigma2`` (m,), ``iterations``,
-    ``converged`` and ``residual_points`` (m,) (a source without any keeps the others' mean variance)."""
+    ``converged`` and ``residual_points`` (m,) (a source without any keeps the others' mean variance);
+    ``progress(iterations, max_iter)``."""
     q = sums.act.shape[1]
     w = np.full(m, 1.0 / m)
     sigma2 = np.ones(m)
@@ -36,6 +38,8 @@ def inverse_variance_em(sums: KernelSums, m: int, *, tolerance: float = TOLERANC
         new = (1.0 / sigma2) / np.sum(1.0 / sigma2)
         step = float(np.max(np.abs(np.log(new) - np.log(w))))
         w = new
+        if progress:
+            progress(it, max_iter)
         if step < tolerance:
             converged = True
             break
@@ -43,8 +47,9 @@ def inverse_variance_em(sums: KernelSums, m: int, *, tolerance: float = TOLERANC
 
 
 def noise_em(inp: WeighInput) -> Weighing:
-    sums = loo_kernel_sums(inp.names, inp.sources, inp.config, inp.act_scale)
-    out = inverse_variance_em(sums, len(inp.names))
+    kernel, em = stages(inp.progress, [1, 1])
+    sums = loo_kernel_sums(inp.names, inp.sources, inp.config, inp.act_scale, kernel)
+    out = inverse_variance_em(sums, len(inp.names), progress=em)
     return Weighing(out["weights"], {"sigma2": dict(zip(inp.names, map(float, out["sigma2"]))),
                                      "iterations": out["iterations"], "converged": out["converged"],
                                      "residual_points": dict(zip(inp.names, map(int, out["residual_points"])))})
