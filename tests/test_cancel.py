@@ -9,6 +9,7 @@ commit): finished runs are kept, the interrupted run is committed whole or not a
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import os
 import signal
@@ -31,7 +32,7 @@ from crashkit import (
     wait_for,
 )
 from crashkit import practice as practice_process
-from helpers import copy_store, dwl, json_lines
+from helpers import copy_store, dwl, json_lines, store_bytes
 
 from dwl_cli import cancel, store
 from dwl_cli.app.practice import practice
@@ -225,6 +226,78 @@ def test_practice_stops_between_runs_keeping_the_finished_ones(fresh: Path):
     assert [r.run_id for r in store.read_summary(path).runs if r.kind == "practice"] == [2, 3, 4, 5]
     assert dwl("check", "--store", path).exit_code == 0
     assert store.verify(path).garbage == ()
+
+
+@pytest.fixture
+def ctrl_c_after_commit(monkeypatch: pytest.MonkeyPatch):
+    """``arm(k)``: a Ctrl-C lands inside the k-th commit from now, once it is made and counted."""
+    def arm(k: int) -> None:
+        count = [0]
+        real = cancel.committed
+
+        def counted() -> None:
+            real()
+            count[0] += 1
+            if count[0] == k:
+                ctrl_c()
+
+        monkeypatch.setattr(cancel, "committed", counted)
+    return arm
+
+
+def test_practice_says_how_many_finished_runs_it_kept(fresh: Path, ctrl_c_after_commit):
+    done = practice_ids(fresh)
+    ctrl_c_after_commit(2)
+    r = dwl("practice", "--store", fresh, "--runs", 5, "-q")
+    assert (r.exit_code, r.stderr) == (130, kept(2))
+    assert practice_ids(fresh) == [*done, done[-1] + 1, done[-1] + 2]
+
+
+@pytest.mark.parametrize("args, said", [
+    (["weigh", "--method", "uniform"], "the weights record was kept"),
+    (["evaluate", "--runs", "2"], "the evaluation record was kept"),
+    (["relearn-weights", "--runs", "2", "--repeats", "1"], "the relearn record was kept"),
+], ids=lambda a: a[0] if isinstance(a, list) else "")
+def test_a_ctrl_c_inside_the_last_commit_says_the_record_was_kept(fresh: Path, ctrl_c_after_commit, args, said):
+    before = store_bytes(fresh)
+    ctrl_c_after_commit(1)
+    r = dwl(*args, "--store", fresh, "-q")
+    assert (r.exit_code, r.stdout, r.stderr) == (130, "", f"dwl: interrupted; {said}.\n")
+    assert store_bytes(fresh) != before and dwl("check", "--store", fresh).exit_code == 0  # the record, whole
+
+
+@pytest.mark.parametrize("command", ["weigh", "export"])
+def test_a_ctrl_c_before_anything_is_written_says_so_and_the_store_is_unchanged(fresh: Path, tmp_path: Path,
+                                                                              monkeypatch: pytest.MonkeyPatch, command):
+    if command == "weigh":
+        from dwl_cli.experiments.weighing import METHODS
+
+        def interrupted(inp):
+            raise KeyboardInterrupt
+
+        monkeypatch.setitem(METHODS, "noise-em", dataclasses.replace(METHODS["noise-em"], fn=interrupted))
+        args = ["weigh", "--method", "noise-em"]
+    else:
+        import dwl_cli.formats as formats
+
+        real = formats.writer
+
+        def writer(fmt):
+            class Interrupted:
+                OPTIONS, DIRECTORY = real(fmt).OPTIONS, real(fmt).DIRECTORY
+                check_options = staticmethod(real(fmt).check_options)
+
+                @staticmethod
+                def write(*a, **kw):
+                    raise KeyboardInterrupt
+            return Interrupted
+
+        monkeypatch.setattr(formats, "writer", writer)
+        args = ["export", tmp_path / "out.hdf5", "--format", "robomimic"]
+    before = store_bytes(fresh)
+    r = dwl(*args, "--store", fresh, "-q")
+    assert (r.exit_code, r.stdout, r.stderr) == (130, "", NOTHING)
+    assert store_bytes(fresh) == before and not (tmp_path / "out.hdf5").exists()
 
 
 def test_a_process_that_ignores_ctrl_c_goes_on_ignoring_it():

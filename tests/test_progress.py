@@ -209,14 +209,24 @@ def test_export_reports_progress_and_writes_the_same_file(practiced, copy_store,
     assert (tmp_path / "a.hdf5").read_bytes() == (tmp_path / "b.hdf5").read_bytes()
 
 
+def test_check_reports_progress_and_finds_the_same(practiced):
+    from dwl_cli.app.check import check_store
+
+    rec = Recorder()
+    assert check_store(practiced, progress=rec) == check_store(practiced)
+    rec.check()
+    assert len(rec.calls) > 3  # the checksums, then every run
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("args", [["weigh", "--method", "shapley", "--runs", "2"],
-                                  ["export", "OUT", "--format", "minari"]], ids=lambda a: a[0])
+                                  ["export", "OUT", "--format", "minari"], ["check"]], ids=lambda a: a[0])
 def test_weigh_and_export_draw_the_bar_on_a_terminal(practiced: Path, copy_store, tmp_path: Path, args: list[str]):
     path = copy_store(practiced)
     args = [str(tmp_path / "out") if a == "OUT" else a for a in args]
     out, terminal, code = _on_a_pty([*args, "--store", str(path)])
     assert code == 0 and out
-    assert ("weighing" if args[0] == "weigh" else "exporting") in terminal and "100%" in terminal
-    out, terminal, code = _on_a_pty([*args, "--store", str(copy_store(practiced, "quiet")), "-q", "--force"])
+    assert {"weigh": "weighing", "export": "exporting", "check": "checking"}[args[0]] in terminal and "100%" in terminal
+    again = ["--force"] if args[0] == "export" else []  # OUT is there
+    out, terminal, code = _on_a_pty([*args, "--store", str(copy_store(practiced, "quiet")), "-q", *again])
     assert code == 0 and terminal == ""

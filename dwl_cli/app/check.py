@@ -19,6 +19,7 @@ import numpy as np
 from dwl_cli import store
 from dwl_cli.app.common import settings_of
 from dwl_cli.app.settings import CheckSettings
+from dwl_cli.core.progress import Progress, stages
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.rules import RunOutcome, get_rule
 from dwl_cli.core.practice import episode_credits
@@ -98,17 +99,20 @@ class _Run:
     act: np.ndarray
 
 
-def _check_runs(p: Problems, snap: store.Snapshot, track: TrackConfig, robot: RobotConfig
-                ) -> tuple[dict[int, _Run], int, list[tuple[int, np.ndarray, tuple]]]:
+def _check_runs(p: Problems, snap: store.Snapshot, track: TrackConfig, robot: RobotConfig,
+                progress: Progress | None = None) -> tuple[dict[int, _Run], int, list[tuple[int, np.ndarray, tuple]]]:
     """Returns the sound runs by id, the number of weight updates recomputed, and (id, log_weights_after,
-    source_names) of each practice run."""
+    source_names) of each practice run; ``progress(runs checked, runs)``."""
     sound: dict[int, _Run] = {}
     practice: list[tuple[int, np.ndarray, tuple]] = []
     previous: list[RunOutcome] = []
     rewards: list[float] = []
     poses: list[tuple[str, np.ndarray, np.ndarray]] = []
     updates = 0
-    for r in snap.summary().runs:
+    all_runs = snap.summary().runs
+    for k, r in enumerate(all_runs):
+        if progress:
+            progress(k, len(all_runs))
         where = f"run {r.run_id}"
         try:
             trace = snap.run(r.run_id)
@@ -308,7 +312,7 @@ class Problems:
         self.items.append(f"{where}: {text}")
 
 
-def _meaning(p: Problems, snap: store.Snapshot) -> tuple[int, int]:
+def _meaning(p: Problems, snap: store.Snapshot, progress: Progress | None = None) -> tuple[int, int]:
     """The checks of what the values mean (module docstring); returns the points and the updates checked."""
     try:
         s = snap.summary()
@@ -316,7 +320,7 @@ def _meaning(p: Problems, snap: store.Snapshot) -> tuple[int, int]:
     except DwlError as e:
         p.add("settings", str(e).split("damaged dwl store: ")[-1].split(". `dwl")[0])
         return 0, 0
-    runs, updates, practice = _check_runs(p, snap, s.track, s.robot)
+    runs, updates, practice = _check_runs(p, snap, s.track, s.robot, progress)
     try:
         n_points = _check_sources(p, snap, runs, s.policy, s.robot)
     except StoreError as e:
@@ -338,17 +342,24 @@ def _meaning(p: Problems, snap: store.Snapshot) -> tuple[int, int]:
     return n_points, updates
 
 
-def check_store(path: Path, settings: CheckSettings | None = None, /, **options: Any) -> CheckReport:
+def check_store(path: Path, settings: CheckSettings | None = None, /, *, progress: Progress | None = None,
+                **options: Any) -> CheckReport:
     """Check the store at ``path`` (see the module docstring); every problem found is listed.  ``settings``: a
-    :class:`CheckSettings`, or its fields as keyword ``options`` (``repair``)."""
+    :class:`CheckSettings`, or its fields as keyword ``options`` (``repair``); ``progress(done, total)``: the
+    checksums, then the runs."""
     settings = settings_of(CheckSettings, settings, options)
     path = Path(path)
+    sums, meaning = stages(progress, [1, 3])
     integrity = store.verify(path)
+    if sums:
+        sums(1, 1)
     p = Problems(list(integrity.problems))
     state, updates = integrity.state, 0
     n_points = sum(x.n for x in state.points) if state is not None else 0
     if state is not None and not integrity.problems:
-        n_points, updates = _meaning(p, store.Snapshot(path, state))
+        n_points, updates = _meaning(p, store.Snapshot(path, state), meaning)
+    if meaning:
+        meaning(1, 1)
     removed = store.repair(path, integrity.garbage) if settings.repair else []
     return CheckReport(
         path=path, schema_version=3, version=0 if state is None else state.version,

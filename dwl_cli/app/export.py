@@ -8,7 +8,7 @@ from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
-from dwl_cli import cancel, store
+from dwl_cli import store
 from dwl_cli.app.common import replaces, settings_of, weights_record
 from dwl_cli.app.settings import ExportSettings
 from dwl_cli.core.progress import Progress, stages
@@ -158,9 +158,7 @@ def export(path: Path, settings: ExportSettings | None = None, /, *, format_opti
     data = export_data(path, reading)
     if not data.episodes:
         raise InputError(f"{path}: the store has no points to export; record some with `dwl demonstrate` first.")
-    with cancel.held():  # a Ctrl-C meanwhile says OUT is written only once it is
-        target.write(out, data, force=force, **given)
-        cancel.saying(lambda n: f"{out} was written")
+    target.write(out, data, force=force, **given)
     if writing:
         writing(1, 1)
     return [ExportRow(fmt, str(out), name, kind, sum(e.source == name for e in data.episodes),

@@ -19,6 +19,7 @@ from dwl_cli.files.shards import _bad, check_set, fingerprint, read, store_ident
 
 
 # ---------------------------------------------------------------- merging
+@cancel.cooperative()  # Ctrl-C never inside the commit (dwl_cli.cancel)
 def merge(store_path: Path, settings: MergeSettings | None = None, /, **options: Any) -> dict:
     """Combine shard ``files``: evaluation / relearn into one record of ``store_path``; reproduce into ``out``.
 

@@ -28,6 +28,7 @@ from dwl_cli.errors import InputError
 from dwl_cli.store.schema import WEIGHTS_RECORD
 
 
+@cancel.cooperative()  # Ctrl-C stops between runs and steps, never inside the commit (dwl_cli.cancel)
 def weigh(path: Path, settings: WeighSettings | None = None, /, *, progress: Progress | None = None,
           **options: Any) -> dict:
     """Weigh the store's sources with ``method`` and keep the result as a ``weights`` record (module docstring).

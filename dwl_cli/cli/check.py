@@ -19,10 +19,11 @@ from dwl_cli.errors import WorkError
        ("store", "as_json", "quiet", "repair"), store=(Path, StoreOpt), as_json=(bool, JsonOpt), quiet=(bool, QuietOpt))
 def command(settings: CheckSettings, store: Path, as_json: bool, quiet: bool) -> None:
     """Verify a store: every checksum, the log, shapes, dtypes, finite values, sources, weights, every weight update."""
-    del quiet  # no progress to hide; taken so that scripts can pass -q to every command
     from dwl_cli.app.check import check_store  # lazy: start-up time
+    from dwl_cli.cli.progress import progress_bar  # lazy: start-up time
 
-    r = check_store(store, settings)
+    with progress_bar("checking", quiet) as bar:
+        r = check_store(store, settings, progress=bar.progress)
     if as_json:
         d = {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(r).items()}
         sys.stdout.write(json.dumps({**d, "ok": r.ok}) + "\n")
