@@ -129,6 +129,7 @@ def main() -> None:
     print(f"bench_cancel.py: {machine()}")
     d = args.dir or Path(tempfile.mkdtemp(prefix="dwl-bench-"))
     d.mkdir(parents=True, exist_ok=True)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # `timeout` ends it: the load processes end too
     load = [multiprocessing.Process(target=busy, daemon=True) for _ in range(args.load)]
     for p in load:
         p.start()
