@@ -123,9 +123,49 @@ PLAIN_HELP_BELOW = 100
 """The terminal width below which `--help` is click's plain help."""
 
 
+class _HelpFormatter(typer.Context.formatter_class):  # type: ignore[misc, name-defined]
+    """click's plain help, wrapped between words only: a name with a hyphen (``softmax-mean``,
+    ``--teacher-file``) is never split across lines, and a word is broken only if longer than its column."""
+
+    def write_text(self, text: str) -> None:
+        width, indent = max(self.width - self.current_indent, 11), " " * self.current_indent
+        for i, para in enumerate(p for p in text.split("\n\n") if p.strip()):
+            self.write("\n" if i else "")
+            self.write("".join(f"{line}\n" for line in _wrap(" ".join(para.split()), width, indent, indent)))
+
+    def write_dl(self, rows: Any, col_max: int = 30, col_spacing: int = 2) -> None:
+        rows = list(rows)
+        col_max = min(col_max, max(self.width // 3, 16))  # a narrow terminal: more room for the text
+        first = min(max((len(r[0]) for r in rows), default=0), col_max) + col_spacing
+        pad = " " * (first + self.current_indent)
+        for name, text in rows:
+            self.write(f"{'':>{self.current_indent}}{name}")
+            if not text:
+                self.write("\n")
+                continue
+            lines = _wrap(" ".join(text.split()), max(self.width - first - 2, 10), "", pad)
+            lead = " " * (first - len(name)) if len(name) <= first - col_spacing else "\n" + pad
+            self.write(lead + "".join(f"{line}\n" for line in lines))
+
+
+def _wrap(text: str, width: int, first: str, rest: str) -> list[str]:
+    """``text`` in lines of ``width`` cells after their indent (``first`` on the first line, ``rest`` on the
+    others), broken between words only, never at a hyphen."""
+    lines = textwrap.wrap(text, width, break_on_hyphens=False)
+    return [(first if i == 0 else rest) + line for i, line in enumerate(lines)]
+
+
+class _Context(typer.Context):
+    """Every dwl command's context: its plain help is :class:`_HelpFormatter`'s."""
+
+    formatter_class = _HelpFormatter
+
+
 class Command(_Plain, TyperCommand):
     """Every dwl command's class (:data:`dwl_cli.cli.COMMANDS` registers them with it).  It takes an option's
     old name (:data:`ALIASES`) as the new one; `--help` shows the new name alone."""
+
+    context_class = _Context
 
     def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:
         names = {o for p in self.params for o in getattr(p, "opts", ())}
@@ -151,6 +191,8 @@ def renamed(args: list[str], names: set[str]) -> list[str]:
 
 class _Group(_Plain, TyperGroup):
     """Turns dwl errors into one stderr line and an exit code; lists commands in definition order."""
+
+    context_class = _Context
 
     def list_commands(self, ctx: typer.Context) -> list[str]:
         return list(self.commands)
