@@ -140,4 +140,4 @@ def test_shell_completion():
     env = {**os.environ, "_DWL_COMPLETE": "complete_bash", "COMP_WORDS": "dwl export --format ", "COMP_CWORD": "3"}
     script = Path(sys.executable).parent / "dwl"
     r = subprocess.run([str(script)], capture_output=True, text=True, env=env)
-    assert r.returncode == 0 and r.stdout.split() == ["robomimic", "minari"], (r.stdout, r.stderr)
+    assert r.returncode == 0 and r.stdout.split() == ["robomimic", "lerobot", "minari"], (r.stdout, r.stderr)

@@ -162,7 +162,8 @@ def _tmux(socket: str, *args: str) -> str:
 @pytest.mark.parametrize("width", [80, 200])
 def test_practice_lines_are_never_cut_by_the_bar_in_a_real_terminal(width: int, demonstrated: Path, copy_store):
     """`dwl practice` in tmux, stdout and stderr on the terminal: after the run, the screen (wrapped lines
-    joined) is the header, one line per run exactly as printed without a terminal, then the finished bar."""
+    joined, and a line broken between its fields joined) is the header, one line per run with the fields
+    printed without a terminal, then the finished bar."""
     expected = dwl("practice", "--store", copy_store(demonstrated, "piped.h5"), "--runs", 3).stdout.splitlines()
     path = copy_store(demonstrated)
     socket = f"dwl-test-{os.getpid()}-{width}"
@@ -180,7 +181,13 @@ def test_practice_lines_are_never_cut_by_the_bar_in_a_real_terminal(width: int, 
     finally:
         subprocess.run(["tmux", "-L", socket, "kill-server"], capture_output=True)
     assert screen[-1] == "EXIT=0", screen
-    assert screen[:-2] == [line.rstrip() for line in expected], screen
+    rows: list[list[str]] = []
+    for line in screen[:-2]:  # a line too wide for the terminal goes on, indented, on the next ones
+        if line.startswith("     ") and rows:
+            rows[-1] += line.split()
+        else:
+            rows.append(line.split())
+    assert rows == [line.split() for line in expected], screen
     assert re.fullmatch(r"practising ━+ 3/3 runs \d:\d\d:\d\d", screen[-2]), screen[-2]
 
 

@@ -152,7 +152,7 @@ def test_a_drive_typed_at_the_keyboard_is_the_run_its_key_log_replays(pty_run, t
     p.send(b"y", pause=0)
     assert p.finish() == 0, p.text[-2000:]
     assert termios.tcgetattr(p.slave) == p.before  # echo and line mode back
-    assert "replays the run." in p.text and LEAVE in p.text
+    assert "replays the run." in " ".join(p.text.split()) and LEAVE in p.text  # the line wraps between words
     log = [json.loads(x) for x in (tmp_path / "keys.jsonl").read_text().splitlines()]
     assert log[0] == {"format": "dwl-teleop", "speed_step": 0.1, "turn_step": 0.08}  # the novice's press steps
     pressed = [x for x in log[1:] if x["keys"]]
