@@ -254,6 +254,7 @@ def check() -> None:  # pragma: no cover - a script
     queries, and whole executions on the same random numbers."""
     import sidebyside  # noqa: F401  (one BLAS thread, as in the benchmarks)
 
+    from dwl_cli.core.domain import RacetrackDomain
     from dwl_cli.core.models import PolicyConfig, RobotConfig
     from dwl_cli.core.policy import KernelPolicy, selection_probabilities
     from dwl_cli.core.rollout import execute
@@ -313,7 +314,7 @@ def check() -> None:  # pragma: no cover - a script
     same, first_diff, worst, worst_act = 0, [], 0.0, 0.0
     runs = 10
     for run in range(runs):
-        ex = execute(theirs, np.zeros(3), track, robot, 0, [run], namespace=1)[0]
+        ex = execute(theirs, np.zeros(3), RacetrackDomain(track, robot), 0, [run], namespace=1)[0]
         ep = run_episode(mine, plain_track, *generators(0, run, 1))
         k = min(ep["steps"], ex.episode.steps)
         dz = np.abs(ep["obs"][:k] - ex.episode.obs[:k]).max(axis=1)

@@ -42,6 +42,7 @@ import time
 import baseline as plain
 import numpy as np
 
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import DwlDriver, KernelPolicy, scale
 from dwl_cli.core.rollout import execute
@@ -120,7 +121,7 @@ def fastest_floor(data: dict, config: PolicyConfig, queries: np.ndarray, rounds:
 
 def recorded_run(policy: KernelPolicy, track: Track, robot: RobotConfig):
     """One execution of the policy: its episode (observations, poses, speeds, actions) for realistic inputs."""
-    return execute(policy, np.zeros(3), track, robot, 12345, [0])[0].episode
+    return execute(policy, np.zeros(3), RacetrackDomain(track, robot), 12345, [0])[0].episode
 
 
 def spread(ep) -> np.ndarray:
@@ -183,7 +184,7 @@ def full_programs(policy: KernelPolicy, mine: plain.PlainPolicy, track: Track, p
     ended = {"dwl": 0, "baseline": 0}
 
     def dwl() -> int:
-        runs = execute(policy, np.zeros(3), track, robot, 0, range(B))
+        runs = execute(policy, np.zeros(3), RacetrackDomain(track, robot), 0, range(B))
         ended["dwl"] = sum(r.episode.steps < steps for r in runs)
         return sum(r.episode.steps for r in runs)
 
@@ -235,7 +236,7 @@ class Breakdown:
         try:
             t, steps = time.perf_counter(), 0
             for i in range(runs):
-                steps += execute(self.policy, np.zeros(3), self.track, self.robot, 0, [i])[0].episode.steps
+                steps += execute(self.policy, np.zeros(3), RacetrackDomain(self.track, self.robot), 0, [i])[0].episode.steps
             self.spent["whole"] = time.perf_counter() - t
         finally:
             sim.observe, sim.step, DwlDriver.act, KernelPolicy.predict = saved

@@ -37,6 +37,7 @@ from dwl_cli.experiments.evaluation import (
     work_items,
     work_weights,
 )
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.practice import Update
@@ -314,7 +315,7 @@ def test_relearn_paper_rule_from_equal_weights_first_update_by_hand(inputs, name
     # repeat r's execution j is run r * runs + j of the relearn namespace; recompute each first update by hand
     policy = KernelPolicy(s.policy, {n: points[n] for n in names})
     for r in (0, 1):
-        ex = execute(policy, np.zeros(m), track, s.robot, 0, [r * runs], RELEARN_RUNS)[0]
+        ex = execute(policy, np.zeros(m), RacetrackDomain(track, s.robot), 0, [r * runs], RELEARN_RUNS)[0]
         k = len(ex.chosen)
         k_i = np.bincount(ex.chosen, minlength=m)
         P = ex.p.mean(axis=0)

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from dwl_cli import store
 from dwl_cli.experiments import benchmark as bench
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.rollout import Batch, execute, execute_batches
@@ -122,8 +123,8 @@ def test_a_state_dependent_trust_and_greedy_draws_decide_each_step(place_sources
     pol = KernelPolicy(PolicyConfig.for_robot(robot, 0.015), complement)
     # complement: A is clean where B is not.  The trust by place completes; equal weights do not
     by_place = execute_batches([Batch(pol, np.zeros(2), 0, [0], selection=SourceSelection(1, 0.0, True), trust=_ByFlag())],
-                               track, robot)[0][0]
-    equal = execute(pol, np.zeros(2), track, robot, 0, [0])[0]
+                               RacetrackDomain(track, robot))[0][0]
+    equal = execute(pol, np.zeros(2), RacetrackDomain(track, robot), 0, [0])[0]
     assert by_place.episode.outcome == "success" and equal.episode.outcome != "success"
     flags = by_place.episode.obs[:, 4]
     assert np.array_equal(by_place.chosen, np.where(flags == 0.0, 1, 0))  # B where A is corrupted, A elsewhere

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from dwl_cli.core import rollout
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.rollout import Batch, execute_batches
@@ -37,9 +38,9 @@ def _arrays(ex):
 @pytest.mark.slow
 def test_runs_stepped_in_groups_are_the_runs_stepped_together(setting, monkeypatch, group):
     track, robot, batches = setting
-    together = execute_batches(batches, track, robot)
+    together = execute_batches(batches, RacetrackDomain(track, robot))
     monkeypatch.setattr(rollout, "MAX_LOCKSTEP", group)
-    grouped = execute_batches(batches, track, robot)
+    grouped = execute_batches(batches, RacetrackDomain(track, robot))
     assert [len(r) for r in grouped] == [len(r) for r in together] == [5, 3, 2, 0]
     for a_runs, b_runs in zip(together, grouped):
         for a, b in zip(a_runs, b_runs):
@@ -52,6 +53,6 @@ def test_runs_stepped_in_groups_are_the_runs_stepped_together(setting, monkeypat
 
 def test_per_step_q_is_p(setting):
     track, robot, batches = setting
-    step, segment = execute_batches(batches[1:3], track, robot)
+    step, segment = execute_batches(batches[1:3], RacetrackDomain(track, robot))
     assert all(ex.q is ex.p for ex in step)
     assert all(ex.q is not ex.p for ex in segment)

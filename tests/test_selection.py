@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from helpers import raised, refused
 
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.rollout import execute
@@ -54,8 +55,8 @@ def two_teachers():
 def test_step_selection_draws_what_the_paper_driver_always_drew(two_teachers):
     """The default selection is the paper's: q = p at every step, and the same choices as before issue 14."""
     policy, track, robot = two_teachers
-    a = execute(policy, np.zeros(2), track, robot, 4, [0, 1])
-    b = execute(policy, np.zeros(2), track, robot, 4, [0, 1], selection=SourceSelection(1, 0.0))
+    a = execute(policy, np.zeros(2), RacetrackDomain(track, robot), 4, [0, 1])
+    b = execute(policy, np.zeros(2), RacetrackDomain(track, robot), 4, [0, 1], selection=SourceSelection(1, 0.0))
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x.chosen, y.chosen)
         np.testing.assert_array_equal(x.q, x.p)
@@ -64,7 +65,7 @@ def test_step_selection_draws_what_the_paper_driver_always_drew(two_teachers):
 
 def test_run_selection_holds_one_source_and_records_the_mixed_draw(two_teachers):
     policy, track, robot = two_teachers
-    runs = execute(policy, np.zeros(2), track, robot, 4, range(6), selection=SourceSelection(0, 0.3))
+    runs = execute(policy, np.zeros(2), RacetrackDomain(track, robot), 4, range(6), selection=SourceSelection(0, 0.3))
     for ex in runs:
         assert (ex.chosen == ex.chosen[0]).all() and ex.driver == ex.chosen[0]
         want = 0.7 * ex.p[0] + 0.3 / 2
@@ -74,7 +75,7 @@ def test_run_selection_holds_one_source_and_records_the_mixed_draw(two_teachers)
 
 def test_segment_selection_redraws_every_n_steps(two_teachers):
     policy, track, robot = two_teachers
-    ex = execute(policy, np.zeros(2), track, robot, 4, [0], selection=SourceSelection(25, 0.0))[0]
+    ex = execute(policy, np.zeros(2), RacetrackDomain(track, robot), 4, [0], selection=SourceSelection(25, 0.0))[0]
     blocks = [ex.chosen[i : i + 25] for i in range(0, len(ex.chosen), 25)]
     assert all((b == b[0]).all() for b in blocks)
     assert len({int(b[0]) for b in blocks}) == 2
@@ -85,8 +86,8 @@ def test_segment_selection_redraws_every_n_steps(two_teachers):
 def test_a_run_gives_the_same_numbers_whatever_its_batch(two_teachers):
     policy, track, robot = two_teachers
     sel = SourceSelection(0, 0.3)
-    alone = execute(policy, np.zeros(2), track, robot, 9, [3], selection=sel)[0]
-    batch = execute(policy, np.zeros(2), track, robot, 9, [0, 1, 2, 3], selection=sel)[3]
+    alone = execute(policy, np.zeros(2), RacetrackDomain(track, robot), 9, [3], selection=sel)[0]
+    batch = execute(policy, np.zeros(2), RacetrackDomain(track, robot), 9, [0, 1, 2, 3], selection=sel)[3]
     np.testing.assert_array_equal(alone.chosen, batch.chosen)
     np.testing.assert_array_equal(alone.episode.progress, batch.episode.progress)
 
@@ -97,7 +98,7 @@ def test_lean_execution_does_the_same_runs_and_skips_p_between_draws(two_teacher
 
     policy, track, robot = two_teachers
     for sel in (SourceSelection(0, 0.3), SourceSelection(20, 0.0), STEP):
-        full, lean = (execute_batches([Batch(policy, np.zeros(2), 5, range(3), 1, sel, lean=x)], track, robot)[0]
+        full, lean = (execute_batches([Batch(policy, np.zeros(2), 5, range(3), 1, sel, lean=x)], RacetrackDomain(track, robot))[0]
                       for x in (False, True))
         for a, b in zip(full, lean):
             np.testing.assert_array_equal(a.chosen, b.chosen)

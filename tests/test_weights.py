@@ -116,6 +116,7 @@ def test_the_papers_credit_factor_has_expectation_one_for_every_source():
     of 0.  The factor does not follow the run's reward either (|correlation| < 0.5)."""
     from scipy import stats
 
+    from dwl_cli.core.domain import RacetrackDomain
     from dwl_cli.core.models import PolicyConfig, RobotConfig
     from dwl_cli.core.policy import KernelPolicy
     from dwl_cli.core.rollout import execute
@@ -129,7 +130,7 @@ def test_the_papers_credit_factor_has_expectation_one_for_every_source():
         ep = demonstrate_scripted(load_profile(name), track, robot, 0, [0])[0].episode
         points[name] = (ep.obs, ep.act)
     policy = KernelPolicy(PolicyConfig.for_robot(robot, 0.016), points)
-    runs = execute(policy, np.zeros(3), track, robot, seed=0, run_indices=range(40), namespace=3)
+    runs = execute(policy, np.zeros(3), RacetrackDomain(track, robot), seed=0, run_indices=range(40), namespace=3)
     ratio = np.full((len(runs), 3), np.nan)
     mart = np.zeros((len(runs), 3))
     for r, ex in enumerate(runs):

@@ -506,10 +506,11 @@ class GroupedDriver:
         return [(int(off), d) for off, d in zip(self._offset, self.drivers)]
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
-        out = np.empty((len(rows), 2))
+        out = np.empty((len(rows), self.drivers[0].policy._a_all.shape[0]))
         group = self._group[rows]
         for k, drv in enumerate(self.drivers):
             sel = np.flatnonzero(group == k)
             if sel.size:
-                out[sel] = drv.act(rows[sel] - self._offset[k], t, obs[sel], state[sel], None)
+                mine = None if state is None else state[sel]  # a stepped domain has no racetrack state
+                out[sel] = drv.act(rows[sel] - self._offset[k], t, obs[sel], mine, None)
         return out

@@ -11,6 +11,7 @@ import numpy as np
 
 from dwl_cli.core.advice import Feedback
 from dwl_cli.core.advisors import Advisor, NoAdvisor
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy, scale
 from dwl_cli.core.rollout import Batch, Execution, execute_batches
@@ -208,7 +209,7 @@ def practice_run(learner: Learner, track: Track, robot: RobotConfig, *, seed: in
     policy = KernelPolicy(config, points) if learner.policy is None else learner.policy
     before = np.array([log_weights[n] for n in names], dtype=float)
     batch = Batch(policy, before, seed, [run_index], selection=update.selection, trust=learner.trust)
-    ex = execute_batches([batch], track, robot)[0][0]
+    ex = execute_batches([batch], RacetrackDomain(track, robot))[0][0]
     ep = ex.episode
     after = adapt(names, log_weights, ex, history, update, robot)
     feedback = teaching.advisor.feedback(ep, track, robot)

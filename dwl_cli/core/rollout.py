@@ -8,12 +8,11 @@ from typing import Sequence
 
 import numpy as np
 
-from dwl_cli.core.models import RobotConfig
+from dwl_cli.core.domain import Domain
 from dwl_cli.core.policy import DwlDriver, GroupedDriver, KernelPolicy
 from dwl_cli.core.progress import Progress, scaled
 from dwl_cli.core.selection import STEP, SourceSelection
-from dwl_cli.core.sim import run_generators, simulate
-from dwl_cli.core.track import Track
+from dwl_cli.core.sim import run_generators
 from dwl_cli.core.types import Episode
 
 
@@ -62,9 +61,10 @@ MAX_LOCKSTEP = 1024
 in flight stay bounded however many runs a command executes."""
 
 
-def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig,
+def execute_batches(batches: Sequence[Batch], domain: Domain,
                     progress: Progress | None = None) -> list[list[Execution]]:
-    """Every batch's runs stepped together (in groups of :data:`MAX_LOCKSTEP`): per batch, its executions."""
+    """Every batch's runs stepped together in ``domain`` (in groups of :data:`MAX_LOCKSTEP`): per batch, its
+    executions."""
     rows = [(k, j) for k, bt in enumerate(batches) for j in range(len(bt.run_indices))]
     out: list[list[Execution]] = [[] for _ in batches]
     for g in range(0, len(rows), MAX_LOCKSTEP):
@@ -82,7 +82,7 @@ def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig,
             drivers.append(DwlDriver(bt.policy, lw, [x[1] for x in gens], bt.selection, bt.lean, bt.trusts(js)))
             sim_rngs += [x[0] for x in gens]
         driver = drivers[0] if len(drivers) == 1 else GroupedDriver(drivers)
-        episodes = simulate(track, robot, driver, sim_rngs, progress=group_progress)
+        episodes = domain.run(driver, sim_rngs, progress=group_progress)
         start = 0
         for (k, js), drv in zip(parts.items(), drivers):
             mine = episodes[start : start + len(js)]
@@ -98,12 +98,11 @@ def execute_batches(batches: Sequence[Batch], track: Track, robot: RobotConfig,
 def execute(
     policy: KernelPolicy,
     log_weights: np.ndarray,
-    track: Track,
-    robot: RobotConfig,
+    domain: Domain,
     seed: int,
     run_indices: Sequence[int],
     namespace: int = 0,
     selection: SourceSelection = STEP,
 ) -> list[Execution]:
-    """One batch: the policy executed once per run index; log_weights (m,) or (B, m), -inf never chosen."""
-    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace, selection)], track, robot)[0]
+    """One batch: the policy executed in ``domain`` once per run index; log_weights (m,) or (B, m), -inf never chosen."""
+    return execute_batches([Batch(policy, log_weights, seed, run_indices, namespace, selection)], domain)[0]

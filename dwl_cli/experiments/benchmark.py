@@ -9,6 +9,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from dwl_cli.experiments.evaluation import Condition, EvaluationJob, evaluate_many
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.practice import Points, Update, adapt, outcome_of, run_steps, trust_of
@@ -228,11 +229,12 @@ def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track
     history: list[list[list]] = [[[] for _ in updates] for _ in jobs]
     steps: list[list[list]] = [[[] for _ in updates] for _ in jobs]
     trust = [[trust_of(u, tuple(job.points), []) for u in updates] for job in jobs]
+    domain = RacetrackDomain(track, robot)
     for j in range(runs):
         batches = [Batch(policies[a], state[a][b], job.seed, [j], BENCHMARK_RUNS, u.selection,
                          lean=get_rule(u.rule).per_run, trust=trust[a][b])
                    for a, job in enumerate(jobs) for b, u in enumerate(updates)]
-        done = execute_batches(batches, track, robot, scaled(progress, j, 1, runs))
+        done = execute_batches(batches, domain, scaled(progress, j, 1, runs))
         for k, ex in enumerate(done):
             a, b = divmod(k, len(updates))
             names = tuple(jobs[a].points)

@@ -12,6 +12,7 @@ from typing import Literal, Mapping, Sequence
 
 import numpy as np
 
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.policy import KernelPolicy
 from dwl_cli.core.practice import Points, Update, adapt, outcome_of, run_steps, trust_of
@@ -110,7 +111,7 @@ def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[
         batches.append(Batch(policy, np.array(rows), job.seed, indices, job.namespace, job.selection, lean=True,
                              trust=trust if job.trust is not None else None))
     return [_evaluation_results(job.conditions, ix, runs)
-            for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, track, robot, progress))]
+            for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, RacetrackDomain(track, robot), progress))]
 
 
 def _evaluation_results(conditions: Sequence[Condition], run_indices: Sequence[int], runs: list) -> list[dict]:
@@ -177,11 +178,12 @@ def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robo
     # a rule whose weights depend on the state: each repeat's trust, from its own runs' steps
     steps = [[[] for _ in job.repeats] for job, _ in tasks]
     trusts = [[trust_of(u, names, []) for _ in job.repeats] for (job, u), (names, *_) in zip(tasks, states)]
+    domain = RacetrackDomain(track, robot)
     for j in range(runs):
         batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS, update.selection,
                          lean=get_rule(update.rule).per_run, trust=tr if tr[0] is not None else None)
                    for (job, update), (_, policy, lw, _, _), tr in zip(tasks, states, trusts)]
-        executed = execute_batches(batches, track, robot, scaled(progress, j, 1, runs))
+        executed = execute_batches(batches, domain, scaled(progress, j, 1, runs))
         for (job, update), (names, _, lw, history, trajectory), ex, st, tr in zip(tasks, states, executed, steps, trusts):
             for b, e in enumerate(ex):
                 lw[b] = adapt(names, lw[b], e, history[b], update, robot)
