@@ -155,7 +155,8 @@ class SteppedDomain:
 
     def run(self, driver: Driver, rngs: Sequence[np.random.Generator], max_steps: int | None = None,
             progress: Progress | None = None) -> list[Episode]:
-        """B = ``len(rngs)`` episodes of ``driver`` (asked for each step's actions), robot b drawing from ``rngs[b]``."""
+        """B = ``len(rngs)`` episodes of ``driver``, asked for each step's actions with no racetrack state or
+        location (None), robot b drawing from ``rngs[b]``."""
         T = self.max_steps if max_steps is None else int(max_steps)
         B = len(rngs)
         state, first = self.reset(rngs)
