@@ -2,7 +2,8 @@
 
 * The layers point down: core < io < store < app < cli (gym.py uses core and io only); ``dwl_cli``,
   ``dwl_cli.errors`` sit below every layer.
-* h5py only in store/ and formats/; typer, rich and click only in cli/; gymnasium only in gym.py;
+* h5py only in store/ and formats/; typer, rich and click only in cli/; gymnasium only in gym.py and envs/
+  (the Gymnasium domains, above core, so that the core never needs gymnasium);
   numba (and its llvmlite) only in core/jit.py, the compiled loops.
 * No import cycle among dwl_cli's modules, counting function-local imports.
 * A function-local import exists only for start-up time, and says so in a comment.
@@ -22,11 +23,12 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "dwl_cli"
 MODULES = sorted(PACKAGE.rglob("*.py"))
 ALLOWED = {"typer": ("cli",), "rich": ("cli",), "click": ("cli",), "h5py": ("store", "formats"),
-           "gymnasium": ("gym.py",), "minari": (), "numba": ("core/jit.py",), "llvmlite": ("core/jit.py",)}
+           "gymnasium": ("gym.py", "envs/"), "minari": (), "numba": ("core/jit.py",), "llvmlite": ("core/jit.py",)}
 BASE = {"dwl_cli", "dwl_cli.errors", "dwl_cli.cancel"}  # below every layer
 ORDER = ("core", "experiments", "files", "formats", "ui", "plots", "store", "app", "cli")
 LAYERS = {name: set(ORDER[: i + 1]) for i, name in enumerate(ORDER)}  # layer -> the layers it may import from
 LAYERS |= {"gym": {"core", "files", "plots", "gym"},
+           "envs": {"core", "envs"},  # dwl_cli/envs: Gymnasium envs as domains; gymnasium stays out of the core
            "main": {"cli", "entry"},
            "entry": {"cli"}}  # dwl_cli/entry.py: the script's entry point, above the command line
 LAZY_REASON = re.compile(r"start-?up", re.IGNORECASE)
