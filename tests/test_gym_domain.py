@@ -5,6 +5,7 @@ graded source's mean return falls as its noise grows."""
 from __future__ import annotations
 
 import json
+import pickle
 import textwrap
 
 import numpy as np
@@ -50,7 +51,7 @@ def test_a_run_is_the_same_in_a_batch_of_8_and_alone(env_id):
         _same(together[i], alone[0])
         assert ret8[i] == ret1[0]
     assert len({ep.obs[0, 0] for ep in together}) == 8  # each run its own start
-    again, _ = graded_runs(GymDomain(env_id, **SETTINGS[env_id]), source, 5, [3])  # a fresh domain, fresh envs
+    again, _ = graded_runs(pickle.loads(pickle.dumps(dom)), source, 5, [3])  # a copy, as a worker gets: fresh envs
     _same(together[3], again[0])
 
 
@@ -91,7 +92,7 @@ def test_on_pendulum_trusting_the_expert_beats_equal_weights_which_beat_the_shak
 
 def test_the_record_names_the_env_its_versions_spaces_and_rules():
     dom = domain_of("Pendulum-v1")
-    rec = json.loads(json.dumps(dom.record(), allow_nan=False))
+    rec = json.loads(json.dumps(pickle.loads(pickle.dumps(dom)).record(), allow_nan=False))
     assert rec["kind"] == "gym" and rec["env_id"] == "Pendulum-v1" and rec["kwargs"] == {}
     assert rec["spec"]["id"] == "Pendulum-v1" and rec["max_steps"] == 200
     assert set(rec["versions"]) >= {"dwl", "gymnasium", "numpy"}
@@ -151,8 +152,12 @@ def test_what_the_domain_refuses():
         GymDomain("Pendulum-v1", threshold=-400.0)
     with pytest.raises(InputError, match="env 'NoSuchEnv-v0': gymnasium cannot make it"):
         GymDomain("NoSuchEnv-v0", reward_bounds=(0.0, 1.0))
-    with pytest.raises(InputError, match="cannot import 'Nope' from module 'json'"):
-        GymDomain("json:Nope", reward_bounds=(0.0, 1.0))
+    with pytest.raises(InputError, match="env 'json:Nope-v0': gymnasium cannot make it"):
+        GymDomain("json:Nope-v0", reward_bounds=(0.0, 1.0))  # Gymnasium's module:EnvId, an id json does not register
+    with pytest.raises(InputError, match="cannot import the module 'no_such_module_e4'"):
+        GymDomain("no_such_module_e4:Env", reward_bounds=(0.0, 1.0))
+    with pytest.raises(InputError, match="env 'Pendulum-v1': gymnasium cannot make it .*wind"):
+        GymDomain("Pendulum-v1", {"wind": 1.0}, threshold=-400.0, reward_bounds=(-1500.0, 0.0))
     no_rule = GymDomain("Pendulum-v1", reward_bounds=(-1500.0, 0.0))
     with pytest.raises(InputError, match="no info\\['is_success'\\] .* give a threshold"):
         graded_runs(no_rule, graded(no_rule, pendulum), 0, [0])

@@ -47,30 +47,32 @@ def package_versions() -> dict[str, str]:
 
 def _box(env_id: str, which: str, space: Any) -> BoxSpace:
     if not isinstance(space, spaces.Box) or len(space.shape) != 1:
-        raise InputError(f"env {env_id!r}: its {which} space is {space}, and dwl needs a flat Box (n,); "
-                         "wrap the env in gymnasium.wrappers.FlattenObservation or choose a continuous env")
+        fix = ("wrap the env in gymnasium.wrappers.FlattenObservation" if which == "observation"
+               else "choose an env with continuous actions")
+        raise InputError(f"env {env_id!r}: its {which} space is {space}, and dwl needs a flat Box (n,); {fix}")
     letter = "obs" if which == "observation" else "act"
     return BoxSpace(space.low.astype(float), space.high.astype(float), tuple(f"{letter}{i}" for i in range(space.shape[0])))
 
 
 def make_env(env_id: str, kwargs: dict, max_steps: int | None = None) -> gymnasium.Env:
     """``gymnasium.make(env_id, **kwargs)``; ``module:Class`` (a gymnasium.Env subclass in the user's module) is
-    made from an :class:`EnvSpec` with that entry point.  ``max_steps`` overrides the spec's step limit."""
+    made from an :class:`EnvSpec` with that entry point, and ``module:EnvId`` as Gymnasium does (the module
+    imported, then the id it registers).  ``max_steps`` overrides the spec's step limit."""
     limit = {} if max_steps is None else {"max_episode_steps": int(max_steps)}
     target: Any = env_id
     if ":" in env_id and "/" not in env_id:
         module, _, attr = env_id.partition(":")
         try:
-            found = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as e:
-            raise InputError(f"env {env_id!r}: cannot import {attr!r} from module {module!r} ({e}); "
-                             "put the module on PYTHONPATH or give a registered env id") from e
+            found = getattr(importlib.import_module(module), attr, None)
+        except ImportError as e:
+            raise InputError(f"env {env_id!r}: cannot import the module {module!r} ({e}); put it on "
+                             "PYTHONPATH or give a registered env id") from e
         if isinstance(found, type) and issubclass(found, gymnasium.Env):
             target = EnvSpec(id=env_id, entry_point=env_id, **limit)
             limit = {}
     try:
         return gymnasium.make(target, **limit, **kwargs)
-    except gymnasium.error.Error as e:
+    except (gymnasium.error.Error, TypeError) as e:
         raise InputError(f"env {env_id!r}: gymnasium cannot make it ({e}); check the id with "
                          "gymnasium.pprint_registry() and the kwargs") from e
 
