@@ -24,7 +24,8 @@ SOURCE_KINDS: tuple[str, ...] = get_args(SourceKind)
 @dataclass(frozen=True)
 class Episode:
     """One robot's execution of k steps: obs (k, 5) seen before each step, act (k, 2) executed (clipped),
-    pose (k, 3) true (x, y, heading), speed (k,) m/s executed, progress (k,) m after each step."""
+    pose (k, 3) true (x, y, heading), speed (k,) m/s executed, progress (k,) m after each step (a domain that is not
+    the racetrack: pose (k, 0), the others zero); ``ret`` the raw return and ``metrics`` the domain's own, if any."""
 
     obs: np.ndarray
     act: np.ndarray
@@ -35,6 +36,8 @@ class Episode:
     distance: float
     mean_speed: float
     reward: float
+    ret: float | None = None
+    metrics: dict[str, float] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -87,11 +90,14 @@ class RunSummary:
     run_index: int
     outcome: str
     steps: int
-    distance: float
-    mean_speed: float
+    distance: float | None
+    """A racetrack run's distance and mean speed (None: a run of another domain)."""
+    mean_speed: float | None
     reward: float
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
     """A learner run's record of its update (rule, eta, entry, select, gamma; driver under run selection)."""
+    ret: float | None = None
+    metrics: dict[str, float] = field(default_factory=dict, compare=False)
 
     def history_entry(self) -> RunOutcome:
         """This run as a weight rule's history sees it (:class:`~dwl_cli.core.rules.RunOutcome`)."""
@@ -111,14 +117,17 @@ class StoreSummary:
     schema_version: int
     dwl_version: str
     created: str
-    track: TrackConfig
-    robot: RobotConfig
+    track: TrackConfig | None
+    """The racetrack's track and robot (None in a store of another domain)."""
+    robot: RobotConfig | None
     policy: PolicyConfig
     sources: tuple[SourceInfo, ...]
     runs: tuple[RunSummary, ...]
     written_by: str = ""
     version: int = 0
     """The catalog version read (the number of commits)."""
+    domain: dict[str, Any] | None = field(default=None, compare=False)
+    """The store's ``settings.domain`` as stored (None: the racetrack of ``track`` and ``robot``)."""
 
     @property
     def source_names(self) -> tuple[str, ...]:

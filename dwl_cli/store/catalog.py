@@ -16,7 +16,8 @@ from pydantic import ValidationError
 
 from dwl_cli.errors import InputError, StoreError
 from dwl_cli.files.fs import HDF5_SIGNATURE, file_kind, fsync_dir, read_input, read_signature, write_new
-from dwl_cli.store.schema import ENTRY_LIMIT, FORMAT, SCHEMA_VERSION, Entry, FileRow, PointsRow, RunRow, SourceRow
+from dwl_cli.store.schema import (ENTRY_LIMIT, FORMAT, SCHEMA_VERSION, SUPPORTED_VERSIONS, Entry, FileRow, PointsRow,
+                                  RunRow, SourceRow)
 
 LOG, DATA, TMP = "log", "data", "tmp"
 _NAME = re.compile(r"([0-9]{20})(\.checkpoint)?\.json")
@@ -29,6 +30,10 @@ def entry_name(version: int, checkpoint: bool = False) -> str:
 def damaged(path: Path, what: str) -> StoreError:
     return StoreError(f"{path}: damaged dwl store: {what}. `dwl check --store {path}` lists its problems; "
                       "restore the store from a backup.")
+
+
+class NewerStore(StoreError):
+    """A log entry of a schema newer than this dwl reads."""
 
 
 @dataclass
@@ -47,6 +52,8 @@ class State:
     dwl_version: str = ""
     time: str = ""
     """When this version's entry was made."""
+    schema_version: int = SCHEMA_VERSION
+    """The schema of the store's entries (3: a racetrack store; 4: another domain's)."""
 
     def copy(self) -> State:
         return State(**{k: (list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v)
@@ -56,6 +63,7 @@ class State:
         if e.base:
             self.__init__()  # type: ignore[misc]
         self.version, self.sha, self.dwl_version, self.time = e.version, sha, e.dwl_version, e.time
+        self.schema_version = e.schema_version
         self.settings |= e.settings
         self.sources |= e.sources
         for name, w in e.log_weights.items():
@@ -72,7 +80,7 @@ class State:
     def as_checkpoint(self) -> bytes:
         """This state as the bytes of a checkpoint entry, naming only the files it uses."""
         used = self.used
-        e = Entry(format=FORMAT, schema_version=SCHEMA_VERSION, version=self.version, parent=self.sha, base=True,
+        e = Entry(format=FORMAT, schema_version=self.schema_version, version=self.version, parent=self.sha, base=True,
                   dwl_version=self.dwl_version, time=self.time, settings=self.settings, sources=self.sources,
                   files={k: v for k, v in self.files.items() if k in used}, points=self.points, repack=True,
                   runs=self.runs, records=self.records)
@@ -84,6 +92,8 @@ class State:
             return f"version {e.version} follows version {self.version}"
         if e.parent != self.sha:
             return "its parent is not the entry before it"
+        if self.version and e.schema_version != self.schema_version:
+            return f"is schema {e.schema_version} in a store of schema {self.schema_version}"
         names = set(self.sources) | set(e.sources)
         if bad := [n for n in e.log_weights if n not in names] + [p.source for p in e.points if p.source not in names]:
             return f"names source '{bad[0]}', which it does not have"
@@ -125,6 +135,11 @@ def read_file(path: Path, name: str) -> tuple[Entry, str]:
     try:
         return Entry.model_validate_json(body), sha
     except ValidationError as e:
+        for err in e.errors():
+            v = err.get("input")
+            if err["loc"] == ("schema_version",) and isinstance(v, int) and v > max(SUPPORTED_VERSIONS):
+                raise NewerStore(f"{path}: {name} was made by a newer dwl (schema {v}); upgrade dwl to read "
+                                 "this store.") from None
         err = e.errors()[0]
         raise damaged(path, f"{name}: {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
 

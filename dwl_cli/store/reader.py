@@ -18,17 +18,29 @@ from dwl_cli.core.types import Episode, RunSummary, RunTrace, SourceInfo, StoreS
 from dwl_cli.errors import InputError
 from dwl_cli.store import data
 from dwl_cli.store.catalog import State, damaged, listing, read_state
-from dwl_cli.store.schema import (KEYS, SCHEMA_VERSION, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, Array, PointsRow, RunRow,
+from dwl_cli.store.schema import (KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, Array, Layout, PointsRow, RunRow, layout_of,
                                   number_key, numbered)
 
 
 T = TypeVar("T")
 CONFIGS: dict[str, type[BaseModel]] = {"track": TrackConfig, "robot": RobotConfig, "policy": PolicyConfig}
+RACETRACK_CONFIGS = ("track", "robot")
+"""The settings only a racetrack store has."""
 
 
 def run_summary(r: RunRow) -> RunSummary:
     return RunSummary(r.run_id, r.kind, r.source, r.driver, r.seed, r.run_index, r.outcome, r.steps, r.distance,
-                      r.mean_speed, r.reward, dict(r.extra))
+                      r.mean_speed, r.reward, dict(r.extra), r.ret, dict(r.metrics))
+
+
+def domain_of(settings: dict) -> dict:
+    """The store's domain as JSON (``settings.domain``; a store without one: the racetrack of its track and robot)."""
+    if (d := settings.get("domain")) is not None:
+        return d
+    from dwl_cli.core.domain import RacetrackDomain  # lazy: start-up time
+    from dwl_cli.core.track import Track  # lazy: start-up time
+    return RacetrackDomain(Track(TrackConfig.model_validate(settings["track"])),
+                           RobotConfig.model_validate(settings["robot"])).record()
 
 
 _RUNS: dict[str, tuple[RunRow, tuple[RunSummary, ...]]] = {}
@@ -44,23 +56,30 @@ def summary_of(path: Path, state: State, first: tuple[RunSummary, ...] | None = 
         first += tuple(map(run_summary, state.runs[len(first):]))
         if state.runs:
             _RUNS[key] = (state.runs[-1], first)
-    configs = {}
+    configs: dict[str, BaseModel | None] = {}
+    racetrack = layout_of(state.settings).racetrack
     for name, model in CONFIGS.items():
+        if not racetrack and name in RACETRACK_CONFIGS:
+            configs[name] = None
+            continue
         try:
             configs[name] = model.model_validate(state.settings.get(name))
         except ValidationError as e:
             err = e.errors()[0]
             where = ".".join(map(str, err["loc"])) or "missing"
             raise damaged(path, f"{name} settings: {where}: {err['msg']}") from None
+    if racetrack and (d := state.settings.get("domain")) is not None and (
+            d["track"] != state.settings["track"] or d["robot"] != state.settings["robot"]):
+        raise damaged(path, "domain settings: its track or robot is not the track and robot settings")
     counts = dict.fromkeys(state.sources, 0)
     for p in state.points:
         counts[p.source] += p.n
     sources = tuple(SourceInfo(n, s.kind, s.description, s.introduced_run, counts[n], s.log_weight)
                     for n, s in state.sources.items())
-    return StoreSummary(path=path, schema_version=SCHEMA_VERSION, dwl_version=str(state.settings.get("dwl_version", "")),
+    return StoreSummary(path=path, schema_version=state.schema_version, dwl_version=str(state.settings.get("dwl_version", "")),
                         created=str(state.settings.get("created", "")), sources=sources,
                         runs=first + tuple(map(run_summary, state.runs[len(first):])), written_by=state.dwl_version,
-                        version=state.version, **configs)  # type: ignore[arg-type]
+                        version=state.version, domain=state.settings.get("domain"), **configs)  # type: ignore[arg-type]
 
 
 def _checked(path: Path, where: str, a: np.ndarray, spec: Array, **lengths: int | None) -> np.ndarray:
@@ -84,11 +103,17 @@ class Snapshot:
     def __init__(self, path: Path, state: State):
         self.path, self.state = Path(path), state
         self._summary: StoreSummary | None = None
+        self.layout: Layout = layout_of(state.settings)
+        """The observation and action dimensions d, q of its points and runs, and whether its runs are racetrack runs."""
 
     def summary(self) -> StoreSummary:
         if self._summary is None:
             self._summary = summary_of(self.path, self.state)
         return self._summary
+
+    def domain(self) -> dict:
+        """The store's domain as JSON (:func:`domain_of`)."""
+        return domain_of(self.state.settings)
 
     def segments(self, name: str, sets: Sequence[str], files: set[str] | None = None, again: bool = True) -> list[np.ndarray]:
         """The point sets ``sets`` of source ``name``, concatenated over its points rows (only in ``files``, if given)."""
@@ -96,7 +121,8 @@ class Snapshot:
         key = (os.path.abspath(self.path), name, tuple(sets), files is None)
         have, bufs = _POINTS.get(key, ((), []))
         if rows[:len(have)] != list(have) or not have:
-            have, bufs = (), [np.zeros(POINT_SETS[k].shape_for(n=0), POINT_SETS[k].dtype) for k in sets]
+            lay = self.layout
+            have, bufs = (), [np.zeros(POINT_SETS[k].shape_for(n=0, d=lay.d, q=lay.q), POINT_SETS[k].dtype) for k in sets]
         n = sum(p.n for p in have)
         try:
             parts = [self._rows(p, sets) for p in rows[len(have):]]
@@ -124,17 +150,19 @@ class Snapshot:
     def _rows(self, p: PointsRow, sets: Sequence[str]) -> list[np.ndarray]:
         keys = [f"points/{p.source}/{k}" for k in sets]
         got = data.read(self.path, p.file, self.state.files[p.file], keys)
-        return [_checked(self.path, f"{p.file}: {key}", got[key], POINT_SETS[k], n=p.n) for k, key in zip(sets, keys)]
+        d, q = self.layout.d, self.layout.q
+        return [_checked(self.path, f"{p.file}: {key}", got[key], POINT_SETS[k], n=p.n, d=d, q=q)
+                for k, key in zip(sets, keys)]
 
     def points(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """The points of source ``name``: obs (n, 5) float64 and act (n, 2) float64, read-only (copy to change them)."""
+        """The points of source ``name``: obs (n, d) float64 and act (n, q) float64, read-only (copy to change them)."""
         if name not in self.state.sources:
             raise InputError(f"{self.path}: no source '{name}' (the store has: {', '.join(self.state.sources) or 'none'}).")
         obs, act = self.segments(name, ("obs", "act"))
         return obs, act
 
     def all_points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """``{source: (obs (n, 5), act (n, 2))}`` for every source, in insertion order."""
+        """``{source: (obs (n, d), act (n, q))}`` for every source, in insertion order."""
         return {n: self.points(n) for n in self.state.sources}
 
     def point_origins(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -152,18 +180,26 @@ class Snapshot:
             got = data.read(self.path, r.file, self.state.files[r.file], [f"{g}/{n}" for n in names])
         except FileNotFoundError as e:
             raise damaged(self.path, str(e)) from None
-        specs = RUN_ARRAYS | LEARNER_ARRAYS
-        return {n: v if n == KEYS else _checked(self.path, f"{r.file}: run {r.run_id}: {n}", v, specs[n], k=r.steps, m=m)
+        specs, d, q = RUN_ARRAYS | LEARNER_ARRAYS, self.layout.d, self.layout.q
+        return {n: v if n == KEYS else _checked(self.path, f"{r.file}: run {r.run_id}: {n}", v, specs[n], k=r.steps, m=m,
+                                                d=d, q=q)
                 for n, v in zip(names, got.values())}
 
     def _episode(self, r: RunRow, a: dict[str, np.ndarray]) -> Episode:
-        return Episode(**{n: a[n] for n in RUN_ARRAYS}, outcome=r.outcome, distance=r.distance,  # type: ignore[arg-type]
-                       mean_speed=r.mean_speed, reward=r.reward)
+        """The episode of run ``r`` from its arrays ``a`` (a run of another domain than the racetrack: pose (k, 0),
+        speed and progress zero, as :class:`~dwl_cli.core.domain.SteppedDomain` gives them)."""
+        if not self.layout.racetrack:
+            k = r.steps
+            a = {**a, "pose": np.zeros((k, 0)), "speed": np.zeros(k), "progress": np.zeros(k)}
+        return Episode(**{n: a[n] for n in RUN_ARRAYS}, outcome=r.outcome,  # type: ignore[arg-type]
+                       distance=0.0 if r.distance is None else r.distance,
+                       mean_speed=0.0 if r.mean_speed is None else r.mean_speed, reward=r.reward, ret=r.ret,
+                       metrics=dict(r.metrics))
 
     def run(self, run_id: int) -> RunTrace:
         """The full trace of run ``run_id``, as it was given to :meth:`Transaction.add_run`."""
         r = self._row(run_id)
-        a = self._arrays(r, [*RUN_ARRAYS, *r.learner, *([KEYS] if r.keys else [])])
+        a = self._arrays(r, [*self.layout.run_arrays, *r.learner, *([KEYS] if r.keys else [])])
         keys = None
         if r.keys:
             try:
@@ -179,7 +215,7 @@ class Snapshot:
     def episodes(self, run_ids: Iterable[int]) -> dict[int, tuple[RunSummary, Episode]]:
         """The summary and episode (the arrays every run has, its outcome and metrics) of runs ``run_ids``."""
         rows = {i: self._row(i) for i in dict.fromkeys(run_ids)}
-        return {i: (run_summary(r), self._episode(r, self._arrays(r, RUN_ARRAYS))) for i, r in rows.items()}
+        return {i: (run_summary(r), self._episode(r, self._arrays(r, self.layout.run_arrays))) for i, r in rows.items()}
 
     def records(self, kind: str) -> list[dict]:
         """The payloads of the records of ``kind``, in the order they were put (``[]`` if none)."""

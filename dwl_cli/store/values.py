@@ -8,7 +8,7 @@ import numpy as np
 
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import InputError
-from dwl_cli.store.schema import LEARNER_ARRAYS, OUTCOMES, RUN_ARRAYS, RUN_KINDS
+from dwl_cli.store.schema import LEARNER_ARRAYS, OUTCOMES, RUN_ARRAYS, RUN_KINDS, Layout
 
 NOTHING_STORED = "; nothing was stored."
 
@@ -39,16 +39,17 @@ def checked_finite(field: str, x: Any) -> float:
     return float(checked_array(field, x, ()))
 
 
-def run_arrays(t: RunTrace) -> dict[str, np.ndarray]:
-    """The checked arrays of a run by dataset name (obs (k,5), act (k,2), ...; ``keys`` aside)."""
+def run_arrays(t: RunTrace, layout: Layout) -> dict[str, np.ndarray]:
+    """The checked arrays of a run by dataset name (obs (k, d), act (k, q), and those of ``layout.run_arrays``;
+    ``keys`` aside)."""
     f, e, m = f"run ({t.kind}, seed {t.seed}, index {t.run_index})", t.episode, len(t.source_names)
     if t.kind not in RUN_KINDS or e.outcome not in OUTCOMES:
         raise InputError(f"{f}: kind must be one of {RUN_KINDS} and outcome one of {OUTCOMES}.")
-    out = {"obs": checked_array(f"{f}: obs", e.obs, RUN_ARRAYS["obs"].shape_for())}
+    out = {"obs": checked_array(f"{f}: obs", e.obs, RUN_ARRAYS["obs"].shape_for(d=layout.d))}
     k = out["obs"].shape[0]
-    for name, spec in RUN_ARRAYS.items():
+    for name in layout.run_arrays:
         if name != "obs":
-            out[name] = checked_array(f"{f}: {name}", getattr(e, name), spec.shape_for(k=k))
+            out[name] = checked_array(f"{f}: {name}", getattr(e, name), RUN_ARRAYS[name].shape_for(k=k, q=layout.q))
     for name, spec in LEARNER_ARRAYS.items():
         if not spec.ints and getattr(t, name) is not None:
             out[name] = checked_array(f"{f}: {name}", getattr(t, name), spec.shape_for(k=k, m=m))

@@ -10,9 +10,9 @@ from pathlib import Path
 
 from dwl_cli.errors import StoreError
 from dwl_cli.store import data
-from dwl_cli.store.catalog import (_NAME, DATA, LOG, TMP, State, check_store_path, entry_name, listing, read_bytes,
-                                   read_file, unseal)
-from dwl_cli.store.schema import CHECKPOINT_EVERY, KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, number_key
+from dwl_cli.store.catalog import (_NAME, DATA, LOG, TMP, NewerStore, State, check_store_path, entry_name, listing,
+                                   read_bytes, read_file, unseal)
+from dwl_cli.store.schema import CHECKPOINT_EVERY, KEYS, LEARNER_ARRAYS, POINT_SETS, RUN_ARRAYS, layout_of, number_key
 
 GARBAGE_AGE = 3600.0
 """Seconds a file nobody uses must be old before ``--repair`` removes it (a writer may be about to commit it)."""
@@ -30,11 +30,14 @@ class Integrity:
 def _expected(state: State) -> dict[str, dict[str, tuple]]:
     """The datasets (shape with None for any length, dtype) each data file used by ``state`` must hold."""
     out: dict[str, dict[str, tuple]] = {}
+    lay = layout_of(state.settings)
     for p in state.points:
-        out.setdefault(p.file, {}).update({f"points/{p.source}/{k}": (a.shape_for(n=p.n), a.dtype) for k, a in POINT_SETS.items()})
+        out.setdefault(p.file, {}).update({f"points/{p.source}/{k}": (a.shape_for(n=p.n, d=lay.d, q=lay.q), a.dtype)
+                                           for k, a in POINT_SETS.items()})
     for r in state.runs:
         g, m = f"runs/{number_key(r.run_id)}", len(r.source_names)
-        want = {f"{g}/{k}": (a.shape_for(k=r.steps), a.dtype) for k, a in RUN_ARRAYS.items()}
+        want = {f"{g}/{k}": (RUN_ARRAYS[k].shape_for(k=r.steps, d=lay.d, q=lay.q), RUN_ARRAYS[k].dtype)
+                for k in lay.run_arrays}
         want |= {f"{g}/{k}": (LEARNER_ARRAYS[k].shape_for(k=r.steps, m=m), LEARNER_ARRAYS[k].dtype) for k in r.learner}
         if r.keys:
             want[f"{g}/{KEYS}"] = ((None,), "u1")
@@ -54,6 +57,8 @@ def replayed(path: Path, state: State, last: int, problems: list[str]) -> State 
     for v in range(state.version + 1, last + 1):
         try:
             e, sha = read_file(path, entry_name(v))
+        except NewerStore:
+            raise
         except StoreError as err:
             problems.append(f"the log has no entry for version {v}" if not os.path.lexists(path / entry_name(v))
                             else _why(err))

@@ -27,8 +27,9 @@ from dwl_cli.store import data
 from dwl_cli.store.catalog import (DATA, KNOWN, LOG, TMP, State, check_store_path, damaged, entry_name, listing,
                                    put, read_file, read_state, seal)
 from dwl_cli.store.reader import Snapshot, StoreSummary, run_summary, summary_of
-from dwl_cli.store.schema import (CHECKPOINT_EVERY, FORMAT, NO_RUN, POINT_SETS, RUN_METRICS, SCHEMA_VERSION, Entry, FileRow,
-                                  NUMBERED_RECORDS, PointsRow, RunRow, SourceRow, number_key, numbered, valid_source_name)
+from dwl_cli.store.schema import (CHECKPOINT_EVERY, FORMAT, NO_RUN, POINT_SETS, RACETRACK_METRICS, Entry, FileRow,
+                                  NUMBERED_RECORDS, Layout, PointsRow, RunRow, SourceRow, domain_problem, layout_of,
+                                  number_key, numbered, valid_source_name)
 from dwl_cli.store.values import checked_array, checked_finite, run_arrays
 from dwl_cli.store.verify import garbage, repair, replayed
 
@@ -67,6 +68,11 @@ class Transaction:
         self._summary: StoreSummary | None = None
 
     # ---------------------------------------------------------------- reads
+    @property
+    def layout(self) -> Layout:
+        """The store's observation and action dimensions d, q and whether its runs are racetrack runs."""
+        return layout_of(self.base.settings | self.entry["settings"])
+
     def _state(self) -> State:
         s = self.base.copy()
         s.apply(self._entry(_PENDING, FileRow(sha256="0" * 64, size=0)), "0" * 64)
@@ -87,10 +93,10 @@ class Transaction:
                                                                  for x in self._summary.sources))
 
     def points(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """``{source: (obs (n, 5), act (n, 2))}`` with this transaction's points, in insertion order."""
-        out = {}
+        """``{source: (obs (n, d), act (n, q))}`` with this transaction's points, in insertion order."""
+        out, lay = {}, self.layout
         for name in (*self.base.sources, *self.entry["sources"]):
-            obs, act = self._snap.points(name) if name in self.base.sources else (np.zeros((0, 5)), np.zeros((0, 2)))
+            obs, act = self._snap.points(name) if name in self.base.sources else (np.zeros((0, lay.d)), np.zeros((0, lay.q)))
             if new := self.new_points.get(name):
                 obs, act = np.concatenate([obs, *(p["obs"] for p in new)]), np.concatenate([act, *(p["act"] for p in new)])
             out[name] = (obs, act)
@@ -139,15 +145,15 @@ class Transaction:
 
     def add_points(self, source: str, obs: np.ndarray, act: np.ndarray, run_id: int | None = None,
                    steps: np.ndarray | None = None) -> None:
-        """Append obs (n, 5) and act (n, 2) to ``source``, taken from run ``run_id`` at ``steps`` (n,)."""
+        """Append obs (n, d) and act (n, q) to ``source``, taken from run ``run_id`` at ``steps`` (n,)."""
         if not self._has(source):
             raise InputError(f"{self.path}: no source '{source}'.")
-        field = f"points of source '{source}'"
-        o = checked_array(f"{field}: obs", obs, POINT_SETS["obs"].shape_for())
+        field, lay = f"points of source '{source}'", self.layout
+        o = checked_array(f"{field}: obs", obs, POINT_SETS["obs"].shape_for(d=lay.d))
         n = o.shape[0]
         if run_id is not None and not 1 <= run_id < self.next_run_id():
             raise InputError(f"{field}: run_id {run_id} is not a stored run.")
-        new = {"obs": o, "act": checked_array(f"{field}: act", act, POINT_SETS["act"].shape_for(n=n)),
+        new = {"obs": o, "act": checked_array(f"{field}: act", act, POINT_SETS["act"].shape_for(n=n, q=lay.q)),
                "origin_run": np.full(n, NO_RUN if run_id is None else run_id, np.int64),
                "origin_step": np.full(n, NO_RUN, np.int64) if steps is None
                else checked_array(f"{field}: steps", steps, POINT_SETS["origin_step"].shape_for(n=n), True)}
@@ -156,9 +162,18 @@ class Transaction:
             self._sources_changed(lambda x: replace(x, n_points=x.n_points + n), {source})
 
     def add_run(self, trace: RunTrace) -> int:
-        """Store ``trace`` as the next run (:meth:`next_run_id`); return its id."""
-        arrays, e = run_arrays(trace), trace.episode
-        scalars = {k: checked_finite(f"run: {k}", getattr(e, k)) for k in RUN_METRICS}
+        """Store ``trace`` as the next run (:meth:`next_run_id`); return its id.  In a store of another domain than
+        the racetrack, its racetrack arrays and metrics (distance, mean speed) are not stored."""
+        lay = self.layout
+        arrays, e = run_arrays(trace, lay), trace.episode
+        scalars = {k: checked_finite(f"run: {k}", getattr(e, k)) for k in (*RACETRACK_METRICS, "reward")
+                   if lay.racetrack or k == "reward"}
+        if e.ret is not None:
+            scalars["ret"] = checked_finite("run: ret", e.ret)
+        if e.metrics:
+            if bad := [k for k in e.metrics if not isinstance(k, str) or not k]:
+                raise InputError(f"run: metrics: name {bad[0]!r} is not a non-empty string.")
+            scalars["metrics"] = {k: checked_finite(f"run: metrics: {k}", v) for k, v in e.metrics.items()}
         try:
             extra = json.loads(json.dumps(dict(trace.extra), allow_nan=False))
         except (TypeError, ValueError) as err:
@@ -204,7 +219,7 @@ class Transaction:
     def _entry(self, file: str, row: FileRow | None, repack: list[PointsRow] | None = None) -> Entry:
         points = repack if repack is not None else [
             PointsRow(source=s, file=file, n=sum(len(p["obs"]) for p in parts)) for s, parts in self.new_points.items()]
-        return Entry(format=FORMAT, schema_version=SCHEMA_VERSION, version=self.base.version + 1, parent=self.base.sha,
+        return Entry(format=FORMAT, schema_version=self.layout.schema_version, version=self.base.version + 1, parent=self.base.sha,
                      dwl_version=__version__, time=_now(), settings=self.entry["settings"],
                      sources=self.entry["sources"], log_weights=self.entry["log_weights"],
                      files={} if row is None else {file: row}, points=points, repack=repack is not None,
@@ -286,8 +301,29 @@ def _verified(path: Path, state: State) -> None:
     _SOUND.add(key)
 
 
+Create = tuple[TrackConfig, RobotConfig, PolicyConfig] | tuple[dict, PolicyConfig]
+"""What a store is made with: a racetrack's (track, robot, policy), or (domain, policy) with a domain's
+``record()`` (:data:`~dwl_cli.store.schema.DomainRecord`)."""
+
+
+def _created(create: Create) -> dict:
+    """The settings a store made with ``create`` starts with (InputError naming a bad domain field)."""
+    if len(create) == 2:
+        domain, policy = create  # type: ignore[misc]
+        if (p := domain_problem(domain)) is not None:
+            raise InputError(f"{p}; nothing was written. Check the domain's record.")
+        domain = json.loads(json.dumps(domain, allow_nan=False))
+        racetrack = {k: domain[k] for k in ("track", "robot")} if domain["kind"] == "racetrack" else {}
+        return {**racetrack, "policy": json.loads(to_json(policy)), "domain": domain}
+    track, robot, policy = create  # type: ignore[misc]
+    from dwl_cli.core.domain import RacetrackDomain  # lazy: start-up time
+    from dwl_cli.core.track import Track  # lazy: start-up time
+    return {**{k: json.loads(to_json(v)) for k, v in (("track", track), ("robot", robot), ("policy", policy))},
+            "domain": RacetrackDomain(Track(track), robot).record()}
+
+
 def transaction(path: Path, change: Callable[[Transaction], T], *,
-                create: tuple[TrackConfig, RobotConfig, PolicyConfig] | None = None, timeout: float = 30.0) -> T:
+                create: Create | None = None, timeout: float = 30.0) -> T:
     """Run ``change`` on the newest version of the store at ``path`` and commit its writes as one version.
 
     ``change`` runs again when another writer commits first, so it must act only through its Transaction;
@@ -295,7 +331,8 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
 
     Parameters
     ----------
-    create : (track, robot, policy) to make the store with if it does not exist; None: it must exist.
+    create : (track, robot, policy), or (domain record, policy), to make the store with if it does not exist;
+        None: it must exist.
     timeout : seconds to keep retrying while other writers commit first, then LockTimeout.
 
     Returns
@@ -304,6 +341,7 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
     """
     path = Path(path)
     deadline, delay, made = time.monotonic() + timeout, 0.005, []
+    settings = None if create is None else _created(create)
     while True:
         exists = os.path.abspath(path) in KNOWN or ((path / LOG).is_dir() and listing(path)[0] != [])
         if exists:
@@ -327,14 +365,14 @@ def transaction(path: Path, change: Callable[[Transaction], T], *,
             state = State()
         tx = Transaction(path, state, created=not exists)
         if not exists:
-            track, robot, policy = create  # type: ignore[misc]
-            tx.entry["settings"] = {"created": _now(), "dwl_version": __version__,
-                                    **{k: json.loads(to_json(v)) for k, v in
-                                       (("track", track), ("robot", robot), ("policy", policy))}}
+            tx.entry["settings"] = {"created": _now(), "dwl_version": __version__, **settings}  # type: ignore[dict-item]
         elif create is not None:
             s = summary_of(path, state)
-            if s.track != create[0] or s.robot != create[1]:
-                raise InputError(f"{path}: another process created this store meanwhile, for another track or robot; "
+            same = (s.track == create[0] and s.robot == create[1]) if len(create) == 3 else (
+                Snapshot(path, state).domain() == settings["domain"])  # type: ignore[index]
+            if not same:
+                what = "track or robot" if len(create) == 3 else "domain"
+                raise InputError(f"{path}: another process created this store meanwhile, for another {what}; "
                                  "nothing was written. Use another --store.")
         try:
             result = change(tx)
