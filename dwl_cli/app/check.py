@@ -3,7 +3,8 @@
 The integrity (checksums, the log's chain, the datasets) is :func:`dwl_cli.store.verify`'s; this module
 checks what the values mean: the settings and the track's geometry; every source's points (bounds, and
 those taken from a run equal that run's); every run's arrays, metrics and poses, and for a practice run its
-weight update (:func:`recomputed_log_weights`); the store's weights; every record.
+weight update (:func:`recomputed_log_weights`); the store's weights; every record.  A store of another domain
+than the racetrack gets the integrity checks only.
 """
 
 from __future__ import annotations
@@ -356,13 +357,13 @@ def check_store(path: Path, settings: CheckSettings | None = None, /, *, progres
     p = Problems(list(integrity.problems))
     state, updates = integrity.state, 0
     n_points = sum(x.n for x in state.points) if state is not None else 0
-    if state is not None and not integrity.problems:
-        n_points, updates = _meaning(p, store.Snapshot(path, state), meaning)
+    if state is not None and not integrity.problems and (snap := store.Snapshot(path, state)).layout.racetrack:
+        n_points, updates = _meaning(p, snap, meaning)
     if meaning:
         meaning(1, 1)
     removed = store.repair(path, integrity.garbage) if settings.repair else []
     return CheckReport(
-        path=path, schema_version=3, version=0 if state is None else state.version,
+        path=path, schema_version=store.SCHEMA_VERSION if state is None else state.schema_version, version=0 if state is None else state.version,
         dwl_version=str(state.settings.get("dwl_version", "")) if state else "",
         written_by=state.dwl_version if state else "", sources=len(state.sources) if state else 0, points=n_points,
         runs=len(state.runs) if state else 0, records=len(state.records) if state else 0, updates_checked=updates,
