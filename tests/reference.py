@@ -80,12 +80,14 @@ def slice_sums(z, x, a, c, shift=None):
     return fold_lanes(lane_sums(w, a)), top
 
 
-def source_predict(points, actions, bandwidth, queries, cutoff=True, chunk=CHUNK_VALUES):
-    """SourceKernel(points, actions, bandwidth, cutoff).predict(queries): (B, q), (B,)."""
+def source_predict(points, actions, bandwidth, queries, cutoff=True, chunk=CHUNK_VALUES, cut_dim=None):
+    """SourceKernel(points, actions, bandwidth, cutoff).predict(queries): (B, q), (B,); cut_dim None: FLAG_DIM
+    (d - 1 for d <= FLAG_DIM), as a config without one."""
     x, a = np.asarray(points, dtype=float), np.asarray(actions, dtype=float)
     n, d = x.shape
     h = float(bandwidth)
-    cut_dim = FLAG_DIM if d > FLAG_DIM else d - 1
+    if cut_dim is None:
+        cut_dim = FLAG_DIM if d > FLAG_DIM else d - 1
     order = np.argsort(x[:, cut_dim], kind="stable") if cutoff else np.arange(n)
     X, A = np.ascontiguousarray(x[order].T), np.ascontiguousarray(a[order].T)
     flags, c = X[cut_dim], -0.5 / (h * h)
@@ -130,12 +132,13 @@ def policy_predict(config: PolicyConfig, sources: dict, obs: np.ndarray, need: n
     """KernelPolicy(config, sources).predict(obs, need): act (B, m, q), log_support (B, m)."""
     z = scale(np.atleast_2d(obs), config)
     B, m = z.shape[0], len(sources)
-    q = next((np.shape(a)[1] for o, a in sources.values() if len(o)), 2)
+    q = next((np.shape(a)[1] for o, a in sources.values() if len(o) or np.ndim(a) == 2), 1)
     act, logs = np.zeros((B, m, q)), np.full((B, m), -np.inf)
     for i, (o, a) in enumerate(sources.values()):
         rows = np.arange(B) if need is None else np.flatnonzero(need[:, i])
         if len(o) and rows.size:
-            act[rows, i], logs[rows, i] = source_predict(scale(o, config), a, config.bandwidth, z[rows])
+            act[rows, i], logs[rows, i] = source_predict(scale(o, config), a, config.bandwidth, z[rows],
+                                                         cut_dim=config.cut_dim)
     return act, logs
 
 

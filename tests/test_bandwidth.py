@@ -17,9 +17,11 @@ from hypothesis.extra.numpy import arrays
 from dwl_cli import store
 from dwl_cli.core.bandwidth import (
     GRID,
+    STANDARDIZED_GRID,
     WINDOW,
     CVData,
     cv_curve,
+    grid_for,
     select_bandwidth,
     window_of,
 )
@@ -334,3 +336,42 @@ def test_the_smallest_bandwidth_drives_practises_and_checks(tmp_path: Path):
     assert dwl("practice", "--store", path, "--runs", 2, "-q").exit_code == 0
     assert dwl("check", "--store", path).exit_code == 0
     assert store.read_summary(path).policy.bandwidth == 1e-150
+
+
+def _smooth_8d(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(raw obs (n, 8) of spreads 0.1..5, their standard x (n, 8), f(x) (n, 2)): a known smooth function of 5 dims."""
+    spread = np.linspace(0.1, 5.0, 8)
+    x = rng.normal(size=(n, 8))
+    f = np.column_stack([np.sin(1.5 * x[:, 0]) + 0.5 * x[:, 1] * x[:, 2], 10 * np.cos(x[:, 3] - x[:, 4])])
+    return x * spread + 3.0, x, f
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_cv_finds_the_bandwidth_region_of_least_true_error_in_8_dimensions(seed):
+    """Standardized 8-D observations, actions of scales 1 and 10: CV's h is within a grid step of the h whose
+    prediction is nearest the noiseless function on fresh points, and far better there than the grid's ends."""
+    rng = np.random.default_rng(seed)
+    raw, _, f = _smooth_8d(2000, rng)
+    act = f + rng.normal(0.0, 0.3, f.shape) * [1.0, 10.0]
+    scaling = ObsScaling.standardized(raw)
+    h, how = select_bandwidth({"T": CVData(raw, act)}, scaling, (1.0, 10.0))
+    assert how.grid == STANDARDIZED_GRID == tuple(np.geomspace(0.03, 3.0, 18))
+    test_raw, _, test_f = _smooth_8d(500, rng)
+    true = np.array([np.mean(np.sum(((kernel_regression(scale(test_raw, scaling), scale(raw, scaling), act, g)[0]
+                                      - test_f) / [1.0, 10.0]) ** 2, axis=1)) for g in how.grid])
+    k = how.grid.index(h)
+    assert 0 < k < len(how.grid) - 1 and abs(k - int(np.argmin(true))) <= 1
+    assert true[k] < 0.6 * min(true[0], true[-1]) and how.curve[k] < 0.7 * min(how.curve[0], how.curve[-1])
+
+
+def test_the_action_scale_is_per_dimension_and_the_grid_follows_the_scaling():
+    rng = np.random.default_rng(3)
+    obs, act = rng.normal(size=(300, 3)), rng.normal(size=(300, 3))
+    s = ObsScaling.standardized(obs)
+    curve, _ = cv_curve(CVData(obs, act), s, (1.0, 2.0, 0.5))
+    stretched, _ = cv_curve(CVData(obs, act * [3.0, 1.0, 7.0]), s, (3.0, 2.0, 3.5))
+    assert np.allclose(curve, stretched, rtol=1e-12) and len(curve) == len(STANDARDIZED_GRID)
+    assert grid_for(s) == STANDARDIZED_GRID and grid_for(UNIT) == GRID
+    for bad in ((1.0, 2.0), (1.0, 0.0, 1.0)):
+        with pytest.raises(ValueError, match="3 positive numbers, one per action dimension"):
+            cv_curve(CVData(obs, act), s, bad)

@@ -1,6 +1,7 @@
 """The kernel bandwidth h by cross-validating Eq. 1, leaving out with each point its run (2+ runs) or
-+-``WINDOW`` steps: CV(h) = mean_i [((v_hat - v)/v_max)^2 + ((omega_hat - omega)/omega_max)^2].  One global
-h minimises the point-weighted mean curve over ``GRID`` (large sources: ``MAX_QUERIES``, ``MAX_REFERENCES``)."""
++-``WINDOW`` steps: CV(h) = mean_i sum_k ((a_hat_ik - a_ik) / s_k)^2, s (q,) the action scale per dimension
+(the racetrack's (v_max, omega_max)).  One global h minimises the point-weighted mean curve over the grid of
+the scaling (``GRID`` for bounds, ``STANDARDIZED_GRID``; large sources: ``MAX_QUERIES``, ``MAX_REFERENCES``)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ from dwl_cli.core.policy import scale
 from dwl_cli.core.values import BadValue
 
 GRID: tuple[float, ...] = tuple(float(h) for h in np.geomspace(0.01, 0.5, 18))
-"""The bandwidths tried."""
+"""The bandwidths tried on observations scaled by their bounds to [0, 1]."""
+STANDARDIZED_GRID: tuple[float, ...] = tuple(float(h) for h in np.geomspace(0.03, 3.0, 18))
+"""The bandwidths tried on standardized observations (unit std per dimension)."""
 WINDOW = 1
 """Steps left out either side of a point when its source has a single run."""
 MAX_QUERIES = 1000
@@ -26,7 +29,7 @@ _BLOCK_VALUES = 1 << 19  # kernel values computed at a time (4 MiB per temporary
 
 @dataclass(frozen=True)
 class CVData:
-    """One source's points: obs (n, 5), act (n, 2); runs (n,) int64 or None (one run); steps (n,) or None."""
+    """One source's points: obs (n, d), act (n, q); runs (n,) int64 or None (one run); steps (n,) or None."""
 
     obs: np.ndarray
     act: np.ndarray
@@ -66,15 +69,29 @@ def left_out(gq: np.ndarray, tq: np.ndarray, gr: np.ndarray, tr: np.ndarray, win
     return out
 
 
-def cv_curve(data: CVData, scaling: ObsScaling, act_scale: Sequence[float], grid: Sequence[float] = GRID,
+def grid_for(scaling: ObsScaling) -> tuple[float, ...]:
+    """The bandwidths tried for observations scaled by ``scaling``: GRID (bounds) or STANDARDIZED_GRID."""
+    return STANDARDIZED_GRID if scaling.method == "standardize" else GRID
+
+
+def _act_scale(act_scale: Sequence[float], q: int) -> np.ndarray:
+    s = np.asarray(act_scale, dtype=float)
+    if s.shape != (q,) or not np.all(np.isfinite(s) & (s > 0)):
+        raise ValueError(f"the action scale must be {q} positive numbers, one per action dimension, got {s.tolist()}")
+    return s
+
+
+def cv_curve(data: CVData, scaling: ObsScaling, act_scale: Sequence[float], grid: Sequence[float] | None = None,
              window: str | int | None = None) -> tuple[np.ndarray, int]:
-    """(CV(h) (G,) over ``grid``, n' the points predicted; NaNs if none); window None: :func:`window_of`."""
+    """(CV(h) (G,) over ``grid`` (None: :func:`grid_for`), n' the points predicted; NaNs if none); ``act_scale``
+    (q,) s_k per action dimension; window None: :func:`window_of`."""
     x = scale(data.obs, scaling)
     a = np.asarray(data.act, dtype=float)
     n = len(x)
     win = window_of(data.runs) if window is None else window
     g, t = point_labels(n, data.runs, data.steps)
-    s = np.asarray(act_scale, dtype=float)
+    s = _act_scale(act_scale, a.shape[1])
+    grid = grid_for(scaling) if grid is None else grid
     h2 = 2.0 * np.asarray(grid, dtype=float) ** 2
     sse, used = np.zeros(len(h2)), 0
     qi, ri = _evenly(n, MAX_QUERIES), _evenly(n, MAX_REFERENCES)
@@ -100,10 +117,10 @@ def cv_curve(data: CVData, scaling: ObsScaling, act_scale: Sequence[float], grid
 
 
 def select_bandwidth(sources: Mapping[str, CVData], scaling: ObsScaling, act_scale: Sequence[float],
-                     grid: Sequence[float] = GRID) -> tuple[float, BandwidthSelection]:
-    """(h, its record): the global CV bandwidth; a source with nothing to predict from is left out,
-    BadValue when every source is."""
-    grid = tuple(float(h) for h in grid)
+                     grid: Sequence[float] | None = None) -> tuple[float, BandwidthSelection]:
+    """(h, its record): the global CV bandwidth over ``grid`` (None: :func:`grid_for` the scaling), ``act_scale``
+    (q,) per action dimension; a source with nothing to predict from is left out, BadValue when every source is."""
+    grid = tuple(float(h) for h in (grid_for(scaling) if grid is None else grid))
     per: dict[str, SourceCurve] = {}
     total, n = np.zeros(len(grid)), 0
     for name, data in sources.items():

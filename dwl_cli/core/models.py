@@ -5,16 +5,17 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, Field, field_validator
+import numpy as np
+from pydantic import BaseModel, Field, SerializerFunctionWrapHandler, field_validator, model_serializer, model_validator
 
 from dwl_cli.core.pieces import STRICT, Arc, Piece, Straight
 
 _STRICT = STRICT
 
-__all__ = ["Arc", "BandwidthSelection", "ObsScaling", "Piece", "PolicyConfig", "RobotConfig", "SourceCurve",
-           "StartPose", "Straight", "TeacherProfile", "TrackConfig", "to_json"]
+__all__ = ["Arc", "BandwidthSelection", "ObsScaling", "Piece", "PolicyConfig", "RobotConfig", "ScalingMethod",
+           "SourceCurve", "StartPose", "Straight", "TeacherProfile", "TrackConfig", "to_json"]
 
 
 # ---------------------------------------------------------------- tracks
@@ -75,17 +76,61 @@ class RobotConfig(BaseModel):
 
 
 # ---------------------------------------------------------------- policy
+ScalingMethod = Literal["bounds", "standardize"]
+
+_OMITTED = {"method": "bounds", "cut_dim": None}  # left out of the JSON at these values: a racetrack config's bytes
+
+
 class ObsScaling(BaseModel):
-    """The fixed bounds S scales each observation dimension by, to [0, 1]."""
+    """S scales each observation dimension k to (x_k - low_k) / (high_k - low_k), any dimension d >= 1.
+    ``method`` "bounds": low, high the configured bounds (the racetrack's, to [0, 1]); "standardize": low the
+    mean and high the mean + std of the stored points per dimension (std 0: 1)."""
 
     model_config = _STRICT
-    obs_low: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
-    obs_high: tuple[float, float, float, float, float] = (3.0, 3.0, 3.0, 10.0, 1.0)
+    obs_low: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    obs_high: tuple[float, ...] = (3.0, 3.0, 3.0, 10.0, 1.0)
+    method: ScalingMethod = "bounds"
+
+    @model_validator(mode="after")
+    def _bounds(self) -> ObsScaling:
+        if not self.obs_low or len(self.obs_low) != len(self.obs_high):
+            raise ValueError(f"obs_low and obs_high must have the same length >= 1, got {len(self.obs_low)} "
+                             f"and {len(self.obs_high)}")
+        if any(not h > lo for lo, h in zip(self.obs_low, self.obs_high)):
+            raise ValueError("each obs_high must be above its obs_low")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        return {k: v for k, v in handler(self).items() if k not in _OMITTED or v != _OMITTED[k]}
+
+    @property
+    def dim(self) -> int:
+        """The observation dimension d."""
+        return len(self.obs_low)
 
     @classmethod
     def for_robot(cls, robot: RobotConfig) -> ObsScaling:
         r = robot.max_range
         return cls(obs_high=(r, r, r, robot.ratio_max, 1.0))
+
+    @classmethod
+    def standardized(cls, points: Any) -> ObsScaling:
+        """The "standardize" scaling of points (n, d), n >= 1, finite: low the mean, high the mean + std (std 0: 1)."""
+        low, high = standard_bounds(points)
+        return cls(obs_low=low, obs_high=high, method="standardize")
+
+
+def standard_bounds(points: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(mean, mean + std) per dimension of points (n, d), a std of 0 taken as 1; ValueError unless n >= 1, finite."""
+    x = np.asarray(points, dtype=float)
+    if x.ndim != 2 or x.shape[0] < 1 or x.shape[1] < 1 or not np.all(np.isfinite(x)):
+        raise ValueError(f"points to standardize must be finite (n, d) with n, d >= 1, got shape {x.shape}")
+    mean = x.mean(axis=0)
+    std = x.std(axis=0)
+    high = mean + np.where(std > 0, std, 1.0)
+    high = np.where(high > mean, high, mean + 1.0)  # a std below the mean's rounding: a unit scale
+    return tuple(map(float, mean)), tuple(map(float, high))
 
 
 class SourceCurve(BaseModel):
@@ -114,20 +159,40 @@ BANDWIDTH_MIN = 1e-150
 """The smallest bandwidth h: the kernel's exponent -d^2 / (2 h^2) needs h^2 a normal float (it underflows to 0
 below about 1.5e-154) and 1 / (2 h^2) finite."""
 BANDWIDTH_MAX = 100.0
-"""The largest bandwidth h (observations are scaled to [0, 1]: any h above 1 is already nearly a constant kernel)."""
+"""The largest bandwidth h (observations are scaled to [0, 1] or to unit std: any h above a few is already nearly
+a constant kernel)."""
 
 
 class PolicyConfig(ObsScaling):
-    """Kernel regression settings kept in the store: bandwidth h on observations scaled to [0, 1]
-    (no default), and ``selection`` how it was chosen (None: not recorded)."""
+    """Kernel regression settings kept in the store: bandwidth h on observations scaled by S (no default),
+    ``selection`` how it was chosen (None: not recorded), ``cut_dim`` the scaled dimension the cut-off sorts
+    each source by (None: the racetrack's border-side flag, dimension 4, or d - 1 if d <= 4)."""
 
     bandwidth: float = Field(strict=True, ge=BANDWIDTH_MIN, le=BANDWIDTH_MAX)
     selection: BandwidthSelection | None = None
+    cut_dim: int | None = Field(strict=True, default=None, ge=0)
+
+    @model_validator(mode="after")
+    def _cut(self) -> PolicyConfig:
+        if self.cut_dim is not None and self.cut_dim >= len(self.obs_low):
+            raise ValueError(f"cut_dim {self.cut_dim} must be below the observation dimension {len(self.obs_low)}")
+        return self
 
     @classmethod
     def for_robot(cls, robot: RobotConfig, bandwidth: float,  # type: ignore[override]
                   selection: BandwidthSelection | None = None) -> PolicyConfig:
         return cls(obs_high=ObsScaling.for_robot(robot).obs_high, bandwidth=bandwidth, selection=selection)
+
+    @classmethod
+    def standardized(cls, points: Any, bandwidth: float = 1.0,  # type: ignore[override]
+                     selection: BandwidthSelection | None = None) -> PolicyConfig:
+        """The "standardize" config of points (n, d): S from their mean and std, ``cut_dim`` the dimension of
+        the widest scaled range (the cut-off's window then holds the fewest points)."""
+        low, high = standard_bounds(points)
+        z = (np.asarray(points, dtype=float) - np.array(low)) / (np.array(high) - np.array(low))
+        cut = int(np.argmax(z.max(axis=0) - z.min(axis=0)))
+        return cls(obs_low=low, obs_high=high, method="standardize", bandwidth=bandwidth, selection=selection,
+                   cut_dim=cut)
 
 
 # ---------------------------------------------------------------- teachers

@@ -1,7 +1,8 @@
 """Per-source kernel regression, support and selection (paper Eq. 1, 6), S scaling observations to [0, 1]:
 l_j = -||S (z_j - z)||^2 / (2 h^2), a_i(z) = sum_j softmax(l)_j a_j, log support_i(z) = max_j l_j,
-p_i(z) = softmax_i(log w_i + log support_i).  A cut-off on the border-side flag skips points whose
-mass is below ``CUTOFF_BOUND`` of the kept (a prediction moves by at most that x the actions' range)."""
+p_i(z) = softmax_i(log w_i + log support_i), for observations of any dimension d and actions of any q.  A cut-off
+on one scaled dimension (the racetrack's border-side flag; ``PolicyConfig.cut_dim``) skips points whose mass is
+below ``CUTOFF_BOUND`` of the kept (a prediction moves by at most that x the actions' range)."""
 
 from __future__ import annotations
 
@@ -14,13 +15,14 @@ from typing import Any, Sequence
 import numpy as np
 
 from dwl_cli.core.kernel_math import GRID_DIMS, GRID_ROW, MIN_ROWS, UNDERFLOW
-from dwl_cli.core.models import PolicyConfig
+from dwl_cli.core.models import ObsScaling, PolicyConfig
 from dwl_cli.core.selection import STEP, SourceSelection
 
 CUTOFF_BOUND = 1e-12
 """The cut-off neglects at most this fraction of a query's kernel mass."""
 FLAG_DIM = 4
-"""The observation dimension the cut-off sorts a source by (the border-side flag)."""
+"""The observation dimension the cut-off sorts a source by when its config names none (the racetrack's
+border-side flag; d - 1 for d <= 4)."""
 _MIN_KEPT_LOG = math.log(1e-3)  # the cut-off is sized for queries whose kept mass is at least this
 INDEX_MAX_SHARE = 0.01
 """A source's grid index is used when it visits at most this share of the cut-off window's points
@@ -51,8 +53,16 @@ class SourcePrediction:
     log_support: np.ndarray
 
 
-def scale(obs: np.ndarray, config: PolicyConfig) -> np.ndarray:
-    """Observations (n, 5) scaled by S to [0, 1] per dimension: (n, 5) float64."""
+def cut_dim_of(d: int, config: PolicyConfig | None = None) -> int:
+    """The scaled dimension the cut-off sorts d-dimensional points by: the config's ``cut_dim``, else FLAG_DIM
+    (d - 1 for d <= FLAG_DIM)."""
+    if config is not None and config.cut_dim is not None:
+        return config.cut_dim
+    return FLAG_DIM if d > FLAG_DIM else d - 1
+
+
+def scale(obs: np.ndarray, config: ObsScaling) -> np.ndarray:
+    """Observations (n, d) scaled by S per dimension, (x - low) / (high - low): (n, d) float64."""
     low = np.asarray(config.obs_low)
     return (np.asarray(obs, dtype=float) - low) / (np.asarray(config.obs_high) - low)
 
@@ -81,7 +91,9 @@ class SourceKernel:
             raise ValueError(f"points {x.shape} and actions {a.shape} must be (n, d) and (n, q) with n >= 1")
         n, d = x.shape
         self.n, self.d, self.q, self.bandwidth = n, d, a.shape[1], float(bandwidth)
-        self._cut_dim = FLAG_DIM if d > FLAG_DIM else d - 1
+        self._cut_dim = cut_dim_of(d, config)
+        if self._cut_dim >= d:
+            raise ValueError(f"the cut-off dimension {self._cut_dim} must be below the points' dimension {d}")
         if config is None:
             def column(k: int) -> np.ndarray:
                 return _column(x, k)
@@ -220,7 +232,8 @@ def kernel_regression(
 
 
 class KernelPolicy:
-    """The DWL policy over named sources: ``sources`` maps a name to (obs (n, 5), act (n, 2)), in ``names`` order."""
+    """The DWL policy over named sources: ``sources`` maps a name to (obs (n, d), act (n, q)), in ``names`` order;
+    without any point, d is the config's and q an empty source's (n = 0, 2-D) or 1."""
 
     def __init__(self, config: PolicyConfig, sources: dict[str, tuple[np.ndarray, np.ndarray]]):
         self.config = config
@@ -228,8 +241,12 @@ class KernelPolicy:
         dims = {(np.shape(o)[1:], np.shape(a)[1:]) for o, a in sources.values() if len(o)}
         if len(dims) > 1:
             raise ValueError(f"every source's points must have the same dimensions, got {sorted(dims)}")
-        (dx, da), = dims or {((5,), (2,))}
+        empty = [np.shape(a)[1:] for _, a in sources.values() if np.ndim(a) == 2]
+        (dx, da), = dims or {((config.dim,), empty[0] if empty else (1,))}
         d, q = (dx[0] if len(dx) == 1 else 0), (da[0] if len(da) == 1 else 0)  # else SourceKernel refuses them
+        if dims and d != config.dim:
+            raise ValueError(f"the points have {d} observation dimensions but the policy's scaling has {config.dim}")
+        self.d, self.q = d, q
         self._allocate([len(o) for o, _ in sources.values()], d, q)
         self._kernels = [SourceKernel(o, a, config.bandwidth, config=config, out=self._out(i)) if len(o) else None
                          for i, (o, a) in enumerate(sources.values())]
@@ -264,18 +281,19 @@ class KernelPolicy:
         return dict(zip(self.names, map(int, np.diff(self._offsets))))
 
     def extended(self, new: dict[str, tuple[np.ndarray, np.ndarray]]) -> KernelPolicy:
-        """This policy with new points (obs (k, 5), act (k, 2)) appended to sources, a name it lacks a new source
+        """This policy with new points (obs (k, d), act (k, q)) appended to sources, a name it lacks a new source
         after its own (in ``new``'s order): the numbers of ``KernelPolicy`` of the points concatenated.  A
         source without new points keeps its order and index; a grown one merges its new points in."""
         names = self.names + tuple(n for n in new if n not in self.names)
         grow = {n: v for n, v in new.items() if len(v[0])}
         if not any(k is not None for k in self._kernels):
-            return KernelPolicy(self.config, {n: grow.get(n, (np.zeros((0, 5)), np.zeros((0, 2)))) for n in names})
+            return KernelPolicy(self.config, {n: grow.get(n, (np.zeros((0, self.d)), np.zeros((0, self.q))))
+                                              for n in names})
         sizes = [n + len(grow[name][0]) if name in grow else n for name, n in
                  zip(names, [*np.diff(self._offsets), *[0] * (len(names) - len(self.names))])]
         ks = [k for k in self._kernels if k is not None]
         out = KernelPolicy.__new__(KernelPolicy)
-        out.config, out.names = self.config, names
+        out.config, out.names, out.d, out.q = self.config, names, self.d, self.q
         out._allocate(sizes, ks[0].d, ks[0].q)
         kernels = []
         for i, name in enumerate(names):
@@ -297,7 +315,7 @@ class KernelPolicy:
         return np.array([k is not None for k in self._kernels], dtype=bool)
 
     def predict(self, obs: np.ndarray, need: np.ndarray | None = None) -> SourcePrediction:
-        """Every source's prediction for observations (B, 5); ``need`` (B, m) bool: the pairs to compute
+        """Every source's prediction for observations (B, d); ``need`` (B, m) bool: the pairs to compute
         (default all; the others as a source without data)."""
         zq = np.ascontiguousarray(scale(np.atleast_2d(obs), self.config))
         B, m = zq.shape[0], len(self.names)
@@ -437,7 +455,7 @@ class DwlDriver:
             self._p = np.concatenate([self._p, np.zeros_like(self._p)])
 
     def set_trust(self, rows: np.ndarray, obs: np.ndarray) -> None:
-        """At a draw: robots ``rows`` (b,)' state-dependent log-weights at observations obs (b, 5)."""
+        """At a draw: robots ``rows`` (b,)' state-dependent log-weights at observations obs (b, d)."""
         self._trust_lw[rows] = self._trusted(rows, obs, self.log_weights[rows])
 
     def advance(self, sim: Any, first: int, rows: tuple[int, int], t0: int, t1: int) -> None:
