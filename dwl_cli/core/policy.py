@@ -1,4 +1,4 @@
-"""Per-source kernel regression, support and selection (paper Eq. 1, 6), S scaling observations to [0, 1]:
+"""Per-source kernel regression, support and selection (paper Eq. 1, 6), S scaling each observation dimension:
 l_j = -||S (z_j - z)||^2 / (2 h^2), a_i(z) = sum_j softmax(l)_j a_j, log support_i(z) = max_j l_j,
 p_i(z) = softmax_i(log w_i + log support_i), for observations of any dimension d and actions of any q.  A cut-off
 on one scaled dimension (the racetrack's border-side flag; ``PolicyConfig.cut_dim``) skips points whose mass is
