@@ -115,8 +115,7 @@ def point_mass():
     dom = PointMass()
     obs = rng.uniform(dom.observation.low, dom.observation.high, (300, 3))
     good = np.clip(2.0 * (1.0 - obs[:, :1]) - 1.5 * obs[:, 1:2] - obs[:, 2:], -1, 1)
-    # the racetrack's 5-long scaling until the policy is dimension-generic; the driver reads its first d
-    config = PolicyConfig(obs_low=(-1.0, -2.0, -0.3, 0.0, 0.0), obs_high=(1.0, 2.0, 0.3, 1.0, 1.0), bandwidth=0.1)
+    config = PolicyConfig(obs_low=(-1.0, -2.0, -0.3), obs_high=(1.0, 2.0, 0.3), bandwidth=0.1)
     policy = KernelPolicy(config, {"good": (obs, good), "bad": (obs[::2], -good[::2])})
     return dom, policy
 
