@@ -60,8 +60,7 @@ def _pendulum_policy(dom: GymDomain, episodes: int, bandwidth: float) -> KernelP
     bad, _ = graded_runs(dom, graded(dom, pendulum, noise=2.0, corrupt=0.5), 0, range(100, 100 + episodes))
     sources = {name: (np.concatenate([e.obs for e in eps]), np.concatenate([e.act for e in eps]))
                for name, eps in (("expert", good), ("shaky", bad))}
-    # the racetrack's 5-long scaling until the policy is dimension-generic; the driver reads its first d
-    config = PolicyConfig(obs_low=(-1.0, -1.0, -8.0, 0.0, 0.0), obs_high=(1.0, 1.0, 8.0, 1.0, 1.0), bandwidth=bandwidth)
+    config = PolicyConfig(obs_low=(-1.0, -1.0, -8.0), obs_high=(1.0, 1.0, 8.0), bandwidth=bandwidth)  # the env's bounds
     return KernelPolicy(config, sources)
 
 
