@@ -3,12 +3,15 @@ corrected by an operator (c_v = ADVICE_STEP v_max, c_w = ADVICE_STEP omega_max, 
 turn more/less/none |omega| + c_w / - c_w / toward 0 by 2 c_w; speed more/less/none v + c_v / - c_v /
 toward the executed speed; curve more/less: turn more and v - c_v / 2, turn less and v + c_v / 2.
 File-supplied advice is a JSON list ``[{"run": 2, "start": 0, "end": 120, "confirm": true},
-{"run": 2, "start": 150, "end": 200, "operator": "curve", "direction": "less"}]`` (end exclusive)."""
+{"run": 2, "start": 150, "end": 200, "operator": "curve", "direction": "less"}]`` (end exclusive).
+
+Any domain (obs (k, d), act (k, q)): :func:`confirm_run` confirms a whole successful run; :func:`relabel` corrects
+stretches by a teacher's own actions on the run's states, as DAgger does (the operator :data:`RELABEL`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Optional
+from typing import Callable, Literal, Optional, Sequence
 
 import numpy as np
 
@@ -26,6 +29,8 @@ OPERATORS: dict[str, tuple[str, ...]] = {
     "curve": ("less", "more"),
 }
 KINDS = ("confirm", "advice")
+RELABEL = "relabel"
+"""The operator of a stretch whose corrected actions are a teacher's, carried by the stretch."""
 _VALID = "; ".join(f"{op}: {', '.join(dirs)}" for op, dirs in OPERATORS.items())
 
 
@@ -71,7 +76,8 @@ def apply_operator(
 @dataclass(frozen=True)
 class Stretch:
     """Steps ``start <= t < end`` of one execution, confirmed or advised; ``entry``: the advice file's
-    1-based entry it came from (messages only), None for a scripted advisor's."""
+    1-based entry it came from (messages only), None for a scripted advisor's.  A :data:`RELABEL` stretch
+    (no direction) carries its corrected ``actions`` (end - start, q), read-only and not compared."""
 
     start: int
     end: int
@@ -79,16 +85,34 @@ class Stretch:
     operator: Optional[str] = None
     direction: Optional[str] = None
     entry: Optional[int] = field(default=None, compare=False)
+    actions: Optional[np.ndarray] = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if not 0 <= self.start < self.end:
             raise InputError(f"stretch {self.start}-{self.end}: expected 0 <= start < end.")
         if self.kind not in KINDS:
             raise InputError(f"stretch kind '{self.kind}': expected one of {', '.join(KINDS)}.")
+        if self.kind == "advice" and self.operator == RELABEL:
+            self._check_actions()
+            return
+        if self.actions is not None:
+            raise InputError(f"stretch {self.start}-{self.end}: only a {RELABEL} stretch carries actions.")
         if self.kind == "advice":
             check_operator(self.operator, self.direction)
         elif self.operator is not None or self.direction is not None:
             raise InputError(f"stretch {self.start}-{self.end}: a confirmation takes no operator or direction.")
+
+    def _check_actions(self) -> None:
+        where = f"{RELABEL} stretch {self.start}-{self.end}"
+        if self.direction is not None:
+            raise InputError(f"{where}: takes no direction, got '{self.direction}'.")
+        if self.actions is None:
+            raise InputError(f"{where}: expected its actions ({self.end - self.start}, q), got none.")
+        a = np.array(self.actions, dtype=float)
+        if a.ndim != 2 or a.shape[0] != self.end - self.start or not np.isfinite(a).all():
+            raise InputError(f"{where}: expected finite actions ({self.end - self.start}, q), got shape {a.shape}.")
+        a.setflags(write=False)
+        object.__setattr__(self, "actions", a)
 
 
 Data = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -107,25 +131,61 @@ class Feedback:
                 raise InputError(f"stretches {a.start}-{a.end} and {b.start}-{b.end} overlap: expected disjoint stretches.")
         object.__setattr__(self, "stretches", s)
 
-    def data(self, obs: np.ndarray, act: np.ndarray, speed: np.ndarray, robot: RobotConfig) -> tuple[Data, Data]:
-        """The new C and A data of obs (k, 5), act (k, 2), speed (k,):
-        ``((obs_C (n, 5), act_C (n, 2), steps_C (n,) int64), (obs_A, act_A, steps_A))``, A corrected."""
-        k = obs.shape[0]
+    def data(self, obs: np.ndarray, act: np.ndarray, speed: np.ndarray, robot: RobotConfig | None) -> tuple[Data, Data]:
+        """The new C and A data of obs (k, d), act (k, q), speed (k,):
+        ``((obs_C (n, d), act_C (n, q), steps_C (n,) int64), (obs_A, act_A, steps_A))``, A corrected by its
+        operator (the racetrack's need ``robot``) or, for :data:`RELABEL`, the stretch's own actions."""
+        k, q = act.shape
         out: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {kind: ([], []) for kind in KINDS}
         for s in self.stretches:
             if s.end > k:
                 raise InputError(f"stretch {s.start}-{s.end} is past the end of the execution ({k} steps).")
             a = act[s.start : s.end]
-            if s.kind == "advice":
+            if s.actions is not None:
+                if s.actions.shape[1] != q:
+                    raise InputError(f"{RELABEL} stretch {s.start}-{s.end}: its actions have {s.actions.shape[1]} "
+                                     f"dimensions, the execution's {q}.")
+                a = s.actions.copy()
+            elif s.kind == "advice":
+                if robot is None:
+                    raise InputError(f"stretch {s.start}-{s.end}: the {s.operator} operator is the racetrack's and "
+                                     "needs its robot; on another domain use relabel.")
                 a = apply_operator(s.operator, s.direction, a, speed[s.start : s.end], robot)  # type: ignore[arg-type]
             out[s.kind][0].append(np.arange(s.start, s.end))
             out[s.kind][1].append(a)
 
         def pack(steps: list[np.ndarray], acts: list[np.ndarray]) -> Data:
             t = np.concatenate(steps) if steps else np.zeros(0, dtype=np.int64)
-            return obs[t].copy(), (np.concatenate(acts) if acts else np.zeros((0, 2))), t.astype(np.int64)
+            return obs[t].copy(), (np.concatenate(acts) if acts else np.zeros((0, q))), t.astype(np.int64)
 
         return pack(*out["confirm"]), pack(*out["advice"])
+
+
+# ---------------------------------------------------------------- any domain
+def confirm_run(ep: Episode, min_reward: float | None = None) -> Feedback:
+    """The whole run (0, k) confirmed if it succeeded, or if its reward in [0, 1] is at least ``min_reward``;
+    else no feedback."""
+    good = ep.outcome == "success" or (min_reward is not None and ep.reward >= min_reward)
+    return Feedback((Stretch(0, ep.steps, "confirm"),) if good and ep.steps else ())
+
+
+def relabel(ep: Episode, teacher: Callable[[np.ndarray], np.ndarray],
+            spans: Sequence[tuple[int, int]] | None = None) -> Feedback:
+    """The run's states on ``spans`` [(start, end), ...] (default all its steps) relabelled by ``teacher``,
+    obs (d,) -> action (q,): one :data:`RELABEL` stretch per span, its actions (end - start, q) the teacher's."""
+    k, q = ep.act.shape
+    spans = [(0, k)] if spans is None and k else list(spans or [])
+    stretches = []
+    for a, b in spans:
+        if b > k:
+            raise InputError(f"relabel span {a}-{b} is past the end of the execution ({k} steps).")
+        acts = [np.asarray(teacher(ep.obs[t]), dtype=float).reshape(-1) for t in range(a, b)]
+        if any(x.shape != (q,) for x in acts):
+            bad = next(x for x in acts if x.shape != (q,))
+            raise InputError(f"relabel: the teacher returned an action of shape {bad.shape}; expected ({q},), "
+                             "the domain's action dimension.")
+        stretches.append(Stretch(int(a), int(b), "advice", RELABEL, actions=np.array(acts).reshape(b - a, q)))
+    return Feedback(tuple(stretches))
 
 
 # ---------------------------------------------------------------- scripted advisor

@@ -1,12 +1,15 @@
 """Advisors: who gives feedback on a learner's execution; :data:`ADVISORS` maps ``--advisor`` names to
-factories called with ``judge`` (a profile or None)."""
+factories called with ``judge`` (a profile or None).  :class:`RelabelAdvisor` is for any domain, made with its
+teacher (not in the registry)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Callable, ClassVar, Protocol
 
-from dwl_cli.core.advice import Feedback, scripted_advice
+import numpy as np
+
+from dwl_cli.core.advice import Feedback, confirm_run, relabel, scripted_advice
 from dwl_cli.core.models import RobotConfig, TeacherProfile
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode
@@ -44,6 +47,24 @@ class NoAdvisor:
 
     def feedback(self, episode: Episode, track: Track, robot: RobotConfig) -> Feedback:
         return Feedback(())
+
+
+@dataclass(frozen=True)
+class RelabelAdvisor:
+    """Any domain's advisor: a run that :func:`~dwl_cli.core.advice.confirm_run` confirms (success, or a
+    reward of at least ``min_reward``) is confirmed whole, and any other run relabelled whole by ``teacher``
+    (obs (d,) -> action (q,)) with :func:`~dwl_cli.core.advice.relabel`; ``confirm=False`` relabels every run,
+    as DAgger does.  The racetrack's ``track`` and ``robot`` are not used."""
+
+    teacher: Callable[[np.ndarray], np.ndarray]
+    min_reward: float | None = None
+    confirm: bool = True
+    name: ClassVar[str] = "relabel"
+    needs_judge: ClassVar[bool] = False
+
+    def feedback(self, episode: Episode, track: object = None, robot: object = None) -> Feedback:
+        confirmed = confirm_run(episode, self.min_reward) if self.confirm else Feedback(())
+        return confirmed if confirmed.stretches else relabel(episode, self.teacher)
 
 
 ADVISORS: dict[str, Callable[..., Advisor]] = {"scripted": ScriptedAdvisor, "none": NoAdvisor}
