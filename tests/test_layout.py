@@ -4,7 +4,7 @@
   ``dwl_cli.errors`` sit below every layer.
 * h5py only in store/ and formats/; typer, rich and click only in cli/; gymnasium only in gym.py and envs/
   (the Gymnasium domains, above core, so that the core never needs gymnasium);
-  numba (and its llvmlite) only in core/jit.py, the compiled loops.
+  numba (and its llvmlite) only in core/jit.py, the compiled loops; app imports envs only inside a function.
 * No import cycle among dwl_cli's modules, counting function-local imports.
 * A function-local import exists only for start-up time, and says so in a comment.
 * Nothing imports ctypes or fcntl, or h5py's private or low-level names; the store (and every module of
@@ -31,6 +31,8 @@ LAYERS |= {"gym": {"core", "files", "plots", "gym"},
            "envs": {"core", "envs"},  # dwl_cli/envs: Gymnasium envs as domains; gymnasium stays out of the core
            "main": {"cli", "entry"},
            "entry": {"cli"}}  # dwl_cli/entry.py: the script's entry point, above the command line
+LAZY_ONLY = {("app", "envs")}  # app runs a policy in a Gymnasium env (`dwl demonstrate --env`): lazily, so
+# that gymnasium is imported only by a command that runs an env, never at start-up or by the racetrack's path
 LAZY_REASON = re.compile(r"start-?up", re.IGNORECASE)
 NOWHERE = {"ctypes", "fcntl"}
 POSIX_ONLY = {"fcntl", "termios", "resource", "pwd", "grp", "posix", "tty", "pty"}
@@ -112,11 +114,13 @@ def test_heavy_imports_stay_in_their_module():
 def test_layers_point_down():
     for path in MODULES:
         me = layer(module_name(path))
-        for name, node, _ in imports(path):
+        for name, node, in_function in imports(path):
             if not name.startswith("dwl_cli") or name in BASE:
                 continue
             if me is None:
                 pytest.fail(f"dwl_cli/{rel(path)}:{node.lineno} imports {name}; it sits below every layer")
+            if in_function and (me, layer(name)) in LAZY_ONLY:
+                continue
             assert layer(name) in LAYERS[me], f"dwl_cli/{rel(path)}:{node.lineno} ({me}) imports {name} ({layer(name)})"
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from dwl_cli.app.common import (
     store_track,
 )
 from dwl_cli.app.settings import DemonstrateSettings
+
+if TYPE_CHECKING:
+    from dwl_cli.app.env_demonstrate import EnvRow
 from dwl_cli.app.teachers import Lesson, Points, Runs
 from dwl_cli.core.bandwidth import GRID, CVData, select_bandwidth
 from dwl_cli.core.models import BandwidthSelection, PolicyConfig, RobotConfig, TrackConfig
@@ -87,7 +90,7 @@ def _ensure_source(tx: store.Transaction, name: str, kind: str, description: str
 
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
 def demonstrate(path: Path, settings: DemonstrateSettings | None = None, /, *, progress: Progress | None = None,
-                **options: Any) -> list[DemoRow]:
+                **options: Any) -> list[DemoRow] | list[EnvRow]:
     """Record demonstrations as source ``settings.source`` in the store at ``path`` (created when absent).
 
     ``settings``: a :class:`DemonstrateSettings`, or its fields as keyword ``options``; ``progress(kept, runs)``.
@@ -96,6 +99,12 @@ def demonstrate(path: Path, settings: DemonstrateSettings | None = None, /, *, p
     """
     s = settings_of(DemonstrateSettings, settings, options)
     cancel.saying(lambda n: "the demonstrations were stored" if n else "nothing was stored")
+    if s.env is not None or s.teacher.startswith("policy:"):
+        if s.env is None:
+            raise InputError(f"--teacher {s.teacher}: a policy runs in a Gymnasium env; give --env ID.")
+        from dwl_cli.app.env_demonstrate import env_demonstrate  # lazy: start-up time (gymnasium)
+
+        return env_demonstrate(path, s, progress)  # type: ignore[return-value]
     teachers.check(s, path)
     if s.retry_failed < 0:
         raise InputError(f"--retry-failed: expected 0 or more, got {s.retry_failed}.")

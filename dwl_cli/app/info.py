@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from dwl_cli import store
 from dwl_cli.app.learning import last_learning  # not from app.common: start-up time
 from dwl_cli.app.settings import InfoSettings
@@ -60,7 +62,9 @@ def _info(snap: store.Snapshot) -> dict:
         "dwl_version": s.dwl_version,
         "written_by": s.written_by or s.dwl_version,
         "created": s.created,
-        "track": {"name": s.track.name, "length_m": round(s.track.length, 6), "width_m": s.track.width},
+        "track": None if s.track is None else {"name": s.track.name, "length_m": round(s.track.length, 6),
+                                               "width_m": s.track.width},
+        **({} if s.track is not None else {"env": env(snap)}),
         "policy": {"bandwidth": s.policy.bandwidth, "selection": selection(s.policy)},
         "sources": [
             {
@@ -79,6 +83,30 @@ def _info(snap: store.Snapshot) -> dict:
         "learning": learning(snap),
         "weights_records": weights_records(snap),
     }
+
+
+WEAK = 0.5
+"""The kernel is weak where its CV error at the chosen h is above this fraction of the actions' variance."""
+
+
+def env(snap: store.Snapshot) -> dict:
+    """A store of a Gymnasium env: its id, kwargs, spaces' dimensions, success rule, return bounds, and the
+    kernel's CV error at h beside the actions' variance (per source about its mean, scaled as the CV's, summed
+    over action dimensions, point-weighted over the sources the CV ran on); ``weak`` when the error is not below :data:`WEAK` times it."""
+    d, policy = snap.domain(), snap.summary().policy
+    low, high = np.array(d["action"]["low"], dtype=float), np.array(d["action"]["high"], dtype=float)
+    half = (high - low) / 2
+    scale = np.where(np.isfinite(half) & (half > 0), half, 1.0)
+    sel = policy.selection
+    used = None if sel is None or not sel.sources else set(sel.sources)
+    acts = [a / scale for name, (_, a) in snap.all_points().items() if len(a) and (used is None or name in used)]
+    variance = (sum(float(a.var(axis=0).sum()) * len(a) for a in acts) / sum(len(a) for a in acts)) if acts else None
+    cv = None if sel is None or sel.method != "cv" else float(sel.curve[sel.grid.index(policy.bandwidth)])
+    weak = None if cv is None or not variance else bool(cv >= WEAK * variance)
+    return {"env_id": d.get("env_id"), "kwargs": d.get("kwargs", {}), "versions": d.get("versions", {}),
+            "observation_dim": len(d["observation"]["names"]), "action_dim": len(d["action"]["names"]),
+            "max_steps": d["max_steps"], "success": d.get("success"), "reward_bounds": d.get("reward_bounds"),
+            "scaling": policy.method, "cv_at_h": cv, "action_variance": variance, "weak": weak}
 
 
 def weights_records(snap: store.Snapshot) -> list[dict]:

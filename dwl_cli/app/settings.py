@@ -198,7 +198,8 @@ class DemonstrateSettings:
     """`dwl demonstrate`: demonstrations of ``teacher`` as source ``source``, the store created when absent.
 
     ``robot`` and ``bandwidth`` ("auto" or h; a float also does) apply to a new store only; ``pace``,
-    ``log``, ``speed_step`` and ``turn_step`` to the keyboard teacher; ``source_keys`` to a robomimic file.
+    ``log``, ``speed_step`` and ``turn_step`` to the keyboard teacher; ``source_keys`` to a robomimic file;
+    ``env`` (with ``env_kwargs`` JSON, ``success_return``, ``return_bounds`` "LO,HI") to a policy:MODULE:ATTR teacher.
     """
 
     source: str = "T"
@@ -216,4 +217,8 @@ class DemonstrateSettings:
     speed_step: float | None = None
     turn_step: float | None = None
     source_keys: str | None = None
+    env: str | None = None
+    env_kwargs: str | None = None
+    success_return: float | None = None
+    return_bounds: str | None = None
     lock_timeout: float = 30.0

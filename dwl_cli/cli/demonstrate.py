@@ -5,14 +5,16 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import typer
+
 from dwl_cli.app.settings import DemonstrateSettings
 from dwl_cli.cli.common import (
     JsonOpt,
     LockOpt,
+    Names,
     QuietOpt,
     SeedOpt,
     StoreOpt,
-    choice,
     emit_rows,
     option,
     say,
@@ -26,12 +28,25 @@ def _teachers() -> tuple[str, ...]:
     return CHOICES
 
 
+class _TeacherNames(Names):
+    """A teacher's name, or ``policy:MODULE:ATTR`` (checked by the app when it imports it)."""
+
+    def __call__(self, value: str) -> str:
+        return value if value.startswith("policy:") else super().__call__(value)
+
+
+_TEACHER = _TeacherNames(_teachers)
+
+
 OPTIONS = {
     "source": option("--source", help="Source tag of the demonstration data."),
-    "teacher": choice(None, "--teacher", names=_teachers,
-                      help="scripted; keyboard (you drive, live in this terminal: arrow keys, space stops, q aborts); "
-                           "or file (with --teacher-file)."),
-    "profile": option("--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file (with --teacher keyboard: its press steps)."),
+    "teacher": typer.Option(None, "--teacher", parser=_TEACHER, autocompletion=_TEACHER.complete,
+                            metavar="scripted|keyboard|file|policy:MODULE:ATTR",
+                            help="scripted; keyboard (you drive, live in this terminal: arrow keys, space stops, q aborts); "
+                                 "file (with --teacher-file); or, with --env, policy:MODULE:ATTR, a Python function "
+                                 "observation (d,) -> action (q,) (shipped experts: policy:dwl_cli.envs.experts:pendulum, "
+                                 ":lunar_lander, :inverted_pendulum)."),
+    "profile": option("--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file (with --teacher keyboard: its press steps); with --env: noise=X,lag=N,corrupt=F grades the policy (action noise std, steps of lag, fraction of 10-step blocks of random actions)."),
     "teacher_file": option("--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV), a robomimic HDF5 file or a Minari dataset directory to import."),
     "runs": option("--runs", min=1, help="Number of demonstration runs."),
     "track": option("--track", help="Track: a name in tracks/ or a path (default: the store's, or paper)."),
@@ -44,6 +59,10 @@ OPTIONS = {
     "speed_step": option("--speed-step", show_default=False, help="--teacher keyboard: m/s per up/down press (default: the profile's)."),
     "turn_step": option("--turn-step", show_default=False, help="--teacher keyboard: rad/s per left/right press (default: the profile's)."),
     "source_keys": option("--source-keys", metavar="K1,K2", help="robomimic file: the filter keys that are sources (default: all but train, valid and <key>_train/<key>_valid)."),
+    "env": option("--env", metavar="ID", help="A Gymnasium env id (or module:Class of your own gymnasium.Env) to run --teacher policy:MODULE:ATTR in; the store records it."),
+    "env_kwargs": option("--env-kwargs", metavar="JSON", help="--env: its kwargs as a JSON object."),
+    "success_return": option("--success-return", metavar="X", show_default=False, help="--env: a run succeeds where its return reaches X (when the env gives no info['is_success']; default the spec's reward_threshold)."),
+    "return_bounds": option("--return-bounds", metavar="LO,HI", help="--env, when the store is created (required): the returns of a poor and a good run, scaling a return to a reward in [0, 1]."),
     "lock_timeout": LockOpt,
 }
 
@@ -62,7 +81,11 @@ def command(settings: DemonstrateSettings, store: Path, as_json: bool, quiet: bo
 
         written = settings.log if settings.log is not None else default_log(store, rows[0].run)
         say(f"key log -> {written}; `dwl demonstrate --teacher-file {written}` replays the run.", err=True)
-    if rows and all(r.outcome == "imported" for r in rows):  # points per source: no run, distance or reward
+    if rows and hasattr(rows[0], "ret"):  # runs in a Gymnasium env: a return, no distance or speed
+        title, columns = f"demonstrations -> {store}", [
+            ("run", "Run"), ("source", "Source"), ("driver", "Driver"), ("outcome", "Outcome"), ("steps", "Steps"),
+            ("reward", "Reward"), ("ret", "Return")]
+    elif rows and all(r.outcome == "imported" for r in rows):  # points per source: no run, distance or reward
         title, columns = f"imported -> {store}", [("source", "Source"), ("driver", "From"), ("episodes", "Episodes"),
                                                   ("steps", "Steps"), ("points", "Points")]
     else:
