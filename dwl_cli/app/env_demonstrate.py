@@ -6,9 +6,10 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -112,7 +113,7 @@ def _probe(env_id: str, kwargs: dict, fn: Callable, teacher: str, q: int, seed: 
     """Whether the env gives info["is_success"], from one step of the teacher (its action's shape checked)."""
     from dwl_cli.envs.gym_domain import make_env  # lazy: start-up time (gymnasium)
 
-    env = make_env(env_id, kwargs)
+    env = make_env(env_id, kwargs, 1)
     try:
         env.np_random = np.random.default_rng(seed)
         obs, info = env.reset()
@@ -145,11 +146,29 @@ def _check_same(path: Path, have: dict, want: dict, option_of: dict[str, str]) -
                              f"leave {option} out to use the store's.")
 
 
+def _domain(env_id: str, kwargs: dict, threshold: float | None, bounds: tuple[float, float],
+            max_steps: int | None) -> Any:
+    from dwl_cli.envs.gym_domain import GymDomain  # lazy: start-up time (gymnasium)
+
+    with make_refusal("--max-steps", "has no step limit"):
+        return GymDomain(env_id, kwargs, threshold=threshold, reward_bounds=bounds, max_steps=max_steps)
+
+
+@contextmanager
+def make_refusal(option: str, says: str) -> Iterator[None]:
+    """An InputError that ``says`` this restated as one for ``option``."""
+    try:
+        yield
+    except InputError as e:
+        if says in str(e):
+            raise InputError(f"{option}: {str(e).split(';')[0]}; give {option} N.") from None
+        raise
+
+
 def env_demonstrate(path: Path, s: DemonstrateSettings, progress: Progress | None = None) -> list[EnvRow]:
     """Runs of ``s.teacher`` (graded by ``s.profile``) in ``s.env`` as source ``s.source``; the store created with
     the env's record and a standardized policy, h ``s.bandwidth`` or cross-validated on the points."""
     from dwl_cli.envs.experts import Graded, graded_runs  # lazy: start-up time (gymnasium)
-    from dwl_cli.envs.gym_domain import GymDomain  # lazy: start-up time (gymnasium)
 
     _refuse_racetrack_options(s)
     check_source_name(s.source)
@@ -169,11 +188,14 @@ def env_demonstrate(path: Path, s: DemonstrateSettings, progress: Progress | Non
         if s.bandwidth is not None:
             raise InputError(f"{path}: --bandwidth only applies when a store is created; this one exists.")
         bounds = tuple(have["reward_bounds"])  # type: ignore[assignment]
+        if s.max_steps is not None and s.max_steps != have["max_steps"]:
+            raise InputError(f"--max-steps: this store records {have['max_steps']}; leave --max-steps out to use it.")
     elif bounds is None:
         raise InputError("--return-bounds: required when a store of an env is created: LO,HI, the returns of a poor "
                          "and of a good episode (e.g. -1500,0 for Pendulum-v1), to scale a return to [0, 1].")
     threshold = s.success_return if have is None else have["success"].get("threshold")
-    domain = GymDomain(s.env, kwargs, threshold=threshold, reward_bounds=bounds)  # type: ignore[arg-type]
+    steps = s.max_steps if have is None else have["max_steps"]
+    domain = _domain(s.env, kwargs, threshold, bounds, steps)  # type: ignore[arg-type]
     q = domain.action.dim
     by_info = _probe(s.env, kwargs, fn, s.teacher, q, s.seed)
     if not by_info and domain.threshold is None:

@@ -199,7 +199,7 @@ class DemonstrateSettings:
 
     ``robot`` and ``bandwidth`` ("auto" or h; a float also does) apply to a new store only; ``pace``,
     ``log``, ``speed_step`` and ``turn_step`` to the keyboard teacher; ``source_keys`` to a robomimic file;
-    ``env`` (with ``env_kwargs`` JSON, ``success_return``, ``return_bounds`` "LO,HI") to a policy:MODULE:ATTR teacher.
+    ``env`` (with ``env_kwargs`` JSON, ``success_return``, ``return_bounds`` "LO,HI", ``max_steps``) to a policy:MODULE:ATTR teacher.
     """
 
     source: str = "T"
@@ -221,4 +221,5 @@ class DemonstrateSettings:
     env_kwargs: str | None = None
     success_return: float | None = None
     return_bounds: str | None = None
+    max_steps: int | None = None
     lock_timeout: float = 30.0

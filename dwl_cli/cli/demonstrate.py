@@ -63,6 +63,7 @@ OPTIONS = {
     "env_kwargs": option("--env-kwargs", metavar="JSON", help="--env: its kwargs as a JSON object."),
     "success_return": option("--success-return", metavar="X", show_default=False, help="--env: a run succeeds where its return reaches X (when the env gives no info['is_success']; default the spec's reward_threshold)."),
     "return_bounds": option("--return-bounds", metavar="LO,HI", help="--env, when the store is created (required): the returns of a poor and a good run, scaling a return to a reward in [0, 1]."),
+    "max_steps": option("--max-steps", min=1, show_default=False, help="--env, when the store is created: steps per run (default the spec's max_episode_steps; needed for a module:Class env without one)."),
     "lock_timeout": LockOpt,
 }
 
