@@ -39,6 +39,7 @@ from pathlib import Path
 import dwl_cli
 from dwl_cli.app import parallel
 from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.experiments.evaluation import EvaluationJob, evaluate_chunk, paper_conditions
 from dwl_cli.files.loaders import load_track
@@ -80,7 +81,7 @@ def main() -> None:
     data = sbs.sources(args.points, "novice", track, names="T")
     job = EvaluationJob(PolicyConfig(bandwidth=0.05), data, {"T": 0.0}, 0, paper_conditions(["T"])[:1])
     call = (evaluate_chunk, range(args.runs))
-    shipped = (job, track, robot)
+    shipped = (job, RacetrackDomain(track, robot))
     loopback = "127.0.0.1:0"
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, protocol="tcp", host="127.0.0.1",
                                   dashboard_address=loopback, worker_dashboard_address=loopback) as cluster:

@@ -35,6 +35,7 @@ import baseline as plain
 from dwl_cli.experiments.evaluation import EvaluationJob, evaluate, paper_conditions
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.sim import EVALUATION_RUNS
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.files.loaders import load_track
 
@@ -49,7 +50,7 @@ def programs(points: dict, track: Track, robot: RobotConfig, runs: int, config: 
     steps: dict[str, int] = {}
 
     def batched() -> int:
-        res = evaluate(EvaluationJob(config, points, learned, 0, conds), track, robot, run_indices=range(runs))
+        res = evaluate(EvaluationJob(config, points, learned, 0, conds), RacetrackDomain(track, robot), run_indices=range(runs))
         steps["dwl"] = sum(r["steps"] for c in res for r in c["per_run"])
         return steps["dwl"]
 
@@ -59,7 +60,7 @@ def programs(points: dict, track: Track, robot: RobotConfig, runs: int, config: 
         return steps["baseline"]
 
     def single() -> int:
-        res = [evaluate(EvaluationJob(config, points, learned, 0, [c]), track, robot, run_indices=[i])[0]
+        res = [evaluate(EvaluationJob(config, points, learned, 0, [c]), RacetrackDomain(track, robot), run_indices=[i])[0]
                for c in conds for i in range(runs)]
         steps["dwl one at a time"] = sum(r["steps"] for c in res for r in c["per_run"])
         return steps["dwl one at a time"]
@@ -73,7 +74,7 @@ def programs(points: dict, track: Track, robot: RobotConfig, runs: int, config: 
 def peak_memory_child(points: int, config: PolicyConfig) -> None:
     track, robot = Track(load_track("paper")), RobotConfig(time_limit=2.0)
     data = sbs.sources(points, "novice", track, names="T")
-    evaluate(EvaluationJob(config, data, {"T": 0.0}, 0, paper_conditions(["T"])[:1]), track, robot, run_indices=range(20))
+    evaluate(EvaluationJob(config, data, {"T": 0.0}, 0, paper_conditions(["T"])[:1]), RacetrackDomain(track, robot), run_indices=range(20))
     print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from dwl_cli.core import policy
 from dwl_cli.core.bandwidth import CVData, select_bandwidth
 from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.experiments.evaluation import EvaluationJob, evaluate, paper_conditions
 from dwl_cli.files.loaders import load_track
@@ -63,7 +64,7 @@ def curve(sizes: list[int], rounds: int) -> None:
         def run(share: float, label: str):
             def go() -> int:
                 policy.INDEX_MAX_SHARE = share
-                res = evaluate(job, track, robot, run_indices=range(4))
+                res = evaluate(job, RacetrackDomain(track, robot), run_indices=range(4))
                 steps[label] = sum(r["steps"] for c in res for r in c["per_run"])
                 return steps[label]
             return go

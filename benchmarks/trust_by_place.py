@@ -30,6 +30,7 @@ from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.practice import Update
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.experiments.stats import count_text, paired, tost
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.experiments.weighing import METHODS
 from dwl_cli.files.loaders import load_profile, load_track
@@ -262,7 +263,7 @@ def main() -> None:
                 per_seed = json.loads(f.read_text())
             else:
                 per_seed = run_scenario(sc, seeds_of(a.seeds), Compared(updates, methods),
-                                        ScenarioSources(teachers, "expert"), Scoring(track, robot, a.eval_runs),
+                                        ScenarioSources(teachers, "expert"), Scoring(RacetrackDomain(track, robot), a.eval_runs),
                                         a.practice_runs)
                 f.write_text(json.dumps(per_seed, default=lambda o: None))
             text, all_curves[f"{tn} / {sc}"] = curves(per_seed, sc, tn)

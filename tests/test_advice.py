@@ -28,6 +28,7 @@ from dwl_cli.core.advice import (
 )
 from dwl_cli.core.models import RobotConfig
 from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
 from dwl_cli.files.advice import check_against_run, load_advice
@@ -321,9 +322,9 @@ def test_advisors_registry_scripted_wraps_the_scripted_advice_and_none_gives_not
     assert list(ADVISORS) == ["scripted", "none"]
     assert needs_judge("scripted") and not needs_judge("none")
     ep = demonstrate_scripted(load_profile("cautious"), paper, ROBOT, 0, [1])[0].episode
-    assert make_advisor("scripted", expert).feedback(ep, paper, ROBOT).stretches
-    assert make_advisor("scripted", expert).feedback(ep, paper, ROBOT) == advise(ep, paper, expert)
-    assert make_advisor("none").feedback(ep, paper, ROBOT) == Feedback(())
+    assert make_advisor("scripted", expert).feedback(ep, RacetrackDomain(paper, ROBOT)).stretches
+    assert make_advisor("scripted", expert).feedback(ep, RacetrackDomain(paper, ROBOT)) == advise(ep, paper, expert)
+    assert make_advisor("none").feedback(ep, RacetrackDomain(paper, ROBOT)) == Feedback(())
     with pytest.raises(InputError, match="^advisor: expected one of scripted, none, got 'oracle'"):
         make_advisor("oracle")
     with pytest.raises(InputError, match="^judge: the scripted advisor needs a judge profile"):

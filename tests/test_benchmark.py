@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from dwl_cli.experiments import benchmark as bench
 from dwl_cli.core.models import PolicyConfig, RobotConfig
 from dwl_cli.core.practice import Update
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import BadValue
 from dwl_cli.files.loaders import load_profile, load_track
@@ -102,7 +103,7 @@ def test_the_recommended_rule_separates_a_good_source_from_its_corrupted_copy(pa
     track, robot = paper
     pts = bench.corrupted_sources(load_profile("expert"), track, robot, 0)
     job = bench.ScenarioJob(PolicyConfig.for_robot(robot, 0.016), pts, 0)
-    rec, pap = bench.practise_rules([job], [Update("softmax-mean"), Update("paper")], track, robot, 8)[0]
+    rec, pap = bench.practise_rules([job], [Update("softmax-mean"), Update("paper")], RacetrackDomain(track, robot), 8)[0]
     assert "X" in rec["drivers"] and rec["final_weights"][0] > 0.99
     assert abs(pap["final_weights"][0] - 0.5) < 0.2
     assert set(pap["drivers"]) == {None}  # per step, no source drives a whole run
@@ -113,13 +114,13 @@ def test_the_benchmark_scores_every_rule_on_the_same_runs(paper):
     track, robot = paper
     pts = bench.corrupted_sources(load_profile("expert"), track, robot, 1)
     job = bench.ScenarioJob(PolicyConfig.for_robot(robot, 0.05), pts, 1)
-    one = bench.benchmark([job], [Update("paper"), Update("softmax-mean")], track, robot, practice_runs=3, eval_runs=2)[0]
+    one = bench.benchmark([job], [Update("paper"), Update("softmax-mean")], RacetrackDomain(track, robot), practice_runs=3, eval_runs=2)[0]
     assert set(one["rules"]) == {"paper", "softmax-mean"} and one["ground_truth"]["ranking"][0] in ("G", "X")
     assert set(one["ground_truth"]["equal"]) == {"step", "run"}
     sm = one["rules"]["softmax-mean"]
     assert sm["select"] == "run" and sm["equal"] == one["ground_truth"]["equal"]["run"]
     assert one["rules"]["paper"]["equal"] == one["ground_truth"]["equal"]["step"] == sm["equal_step"]
-    alone = bench.benchmark([job], [Update("softmax-mean")], track, robot, practice_runs=3, eval_runs=2)[0]
+    alone = bench.benchmark([job], [Update("softmax-mean")], RacetrackDomain(track, robot), practice_runs=3, eval_runs=2)[0]
     assert alone["rules"]["softmax-mean"] == sm  # a rule's numbers do not depend on the rules beside it
 
 
@@ -140,16 +141,16 @@ def test_the_ground_truth_takes_fig5s_runs_where_they_are_its_own(paper):
 
     def fig5(seed=2, runs=3, selection=SourceSelection()):
         job = EvaluationJob(config, pts, {"G": 0.1, "X": -0.2}, seed, paper_conditions(["G", "X"]), selection)
-        conds = evaluate(job, track, robot, run_indices=range(runs))
+        conds = evaluate(job, RacetrackDomain(track, robot), run_indices=range(runs))
         return {"seed": seed, "runs": runs, "select": selection.label, "conditions": conds}
 
-    whole = bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(track, robot, 3))
+    whole = bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(RacetrackDomain(track, robot), 3))
     known = bench.known_truth(fig5(), ["G", "X"], 2, 3)
     assert set(known["single"]) == {"G", "X"} and set(known["equal"]) == {1}
-    assert bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(track, robot, 3), [known]) == whole
+    assert bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(RacetrackDomain(track, robot), 3), [known]) == whole
     by_run = bench.known_truth(fig5(selection=SourceSelection(0)), ["G", "X"], 2, 3)  # alone per step only
     assert by_run["single"] is None and set(by_run["equal"]) == {0}
-    assert bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(track, robot, 3), [by_run]) == whole
+    assert bench.score_weights([job], updates, bench.Learned(lw, w), bench.Scoring(RacetrackDomain(track, robot), 3), [by_run]) == whole
     assert bench.known_truth(fig5(seed=3), ["G", "X"], 2, 3) is None  # other runs: nothing is the same
     assert bench.known_truth(fig5(runs=2), ["G", "X"], 2, 3) is None
 

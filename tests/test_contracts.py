@@ -32,6 +32,7 @@ from dwl_cli.core.pieces import PIECES, ArcPrimitive, LinePrimitive, Straight
 from dwl_cli.core.rules import RULES, RuleInput, RunOutcome, get_rule
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.teachers import demonstrate_scripted
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError
 from dwl_cli.experiments.weighing import METHODS, SourceData, WeighInput, get_method
@@ -255,10 +256,10 @@ def test_an_advisors_feedback_lies_within_the_execution(name, executions):
     advisor = make_advisor(name, judge)
     assert advisor.name == name
     for ep in eps:
-        fb = advisor.feedback(ep, track, ROBOT)
+        fb = advisor.feedback(ep, RacetrackDomain(track, ROBOT))
         assert isinstance(fb, Feedback)
         assert all(0 <= s.start < s.end <= ep.steps for s in fb.stretches)
-        assert fb == advisor.feedback(ep, track, ROBOT)
+        assert fb == advisor.feedback(ep, RacetrackDomain(track, ROBOT))
         (obs_c, act_c, t_c), (obs_a, act_a, t_a) = fb.data(ep.obs, ep.act, ep.speed, ROBOT)
         assert len(t_c) + len(t_a) == sum(s.end - s.start for s in fb.stretches)
         assert np.all(np.isfinite(act_a))

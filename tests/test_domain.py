@@ -12,6 +12,7 @@ from dwl_cli.core.domain import BoxSpace, RacetrackDomain, SteppedDomain, Transi
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.policy import DwlDriver, KernelPolicy
 from dwl_cli.core.practice import episode_credits
+from dwl_cli.core.rules.local import step_credits
 from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.selection import SourceSelection
 from dwl_cli.core.sim import run_generators, simulate
@@ -71,7 +72,9 @@ def test_the_racetrack_domain_describes_itself(racetrack):
     assert TrackConfig.model_validate_json(json.dumps(rec["track"])) == track.config
     assert RobotConfig.model_validate_json(json.dumps(rec["robot"])) == robot
     ep = demonstrate_scripted(load_profile("novice"), track, robot, 5, [0])[0].episode
-    np.testing.assert_array_equal(domain.step_credits(ep), episode_credits(ep, robot))
+    credits = step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max)
+    np.testing.assert_array_equal(domain.step_credits(ep), credits)
+    np.testing.assert_array_equal(episode_credits(ep, domain), credits)
 
 
 def test_a_box_space_needs_a_name_per_dimension():

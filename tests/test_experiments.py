@@ -196,7 +196,7 @@ def _same_runs(a: list[dict], b: list[dict], rel: float = 1e-12) -> None:
 def batched_evaluations(inputs, names):
     s, points, track = inputs
     job = EvaluationJob(s.policy, points, s.log_weights, 0, paper_conditions(names))
-    return [evaluate(job, track, s.robot, run_indices=ix) for ix in ([0, 1, 2, 3], [0, 1], [2, 3])]
+    return [evaluate(job, RacetrackDomain(track, s.robot), run_indices=ix) for ix in ([0, 1, 2, 3], [0, 1], [2, 3])]
 
 
 @pytest.mark.slow
@@ -212,7 +212,7 @@ def test_evaluate_is_independent_of_batching(batched_evaluations, inputs, names)
             assert merged[key]["var"] == pytest.approx(w[key]["var"], rel=1e-6, abs=1e-15)
     # a different seed meets different noise
     s, points, track = inputs
-    other = evaluate(EvaluationJob(s.policy, points, s.log_weights, 1, paper_conditions(names)[:1]), track, s.robot,
+    other = evaluate(EvaluationJob(s.policy, points, s.log_weights, 1, paper_conditions(names)[:1]), RacetrackDomain(track, s.robot),
                      run_indices=[0, 1])
     assert [r["mean_speed"] for r in other[0]["per_run"]] != pytest.approx([r["mean_speed"] for r in first[0]["per_run"]])
 
@@ -227,7 +227,7 @@ def test_conditions_share_noise(inputs, names):
     s, points, track = inputs
     same = [Condition("x", names, "equal"), Condition("y", names, "equal"),
             Condition("T", ("T",), "equal"), Condition("T learned", ("T",), "learned")]
-    res = evaluate(EvaluationJob(s.policy, points, s.log_weights, 0, same), track, s.robot, run_indices=[0, 1, 2])
+    res = evaluate(EvaluationJob(s.policy, points, s.log_weights, 0, same), RacetrackDomain(track, s.robot), run_indices=[0, 1, 2])
     _same_runs(res[0]["per_run"], res[1]["per_run"])
     assert res[0]["distance"]["mean"] == pytest.approx(res[1]["distance"]["mean"], rel=1e-12)
     assert res[0]["mean_speed"]["mean"] == pytest.approx(res[1]["mean_speed"]["mean"], rel=1e-12)
@@ -241,7 +241,7 @@ def test_conditions_share_noise(inputs, names):
 @pytest.fixture(scope="module")
 def batched_relearns(inputs):
     s, points, track = inputs
-    return [relearn(RelearnJob(s.policy, points, 0, rep), track, s.robot, runs=3) for rep in ([0, 1, 2], [0], [1, 2])]
+    return [relearn(RelearnJob(s.policy, points, 0, rep), RacetrackDomain(track, s.robot), runs=3) for rep in ([0, 1, 2], [0], [1, 2])]
 
 
 def test_relearn_is_independent_of_batching(batched_relearns, names):
@@ -267,8 +267,8 @@ def test_rules_relearned_together_give_each_rules_own_numbers(inputs):
     rules = [Update("paper"), Update("softmax-mean"), Update("exp3-task")]
     job = RelearnJob(s.policy, points, 0, [0, 1])
     other = RelearnJob(s.policy, points, 5, [2])
-    together = relearn_tasks([(job, u) for u in rules] + [(other, rules[1])], track, s.robot, runs=3)
-    alone = [relearn_many([j], track, s.robot, runs=3, update=u)[0] for j, u in [(job, u) for u in rules] + [(other, rules[1])]]
+    together = relearn_tasks([(job, u) for u in rules] + [(other, rules[1])], RacetrackDomain(track, s.robot), runs=3)
+    alone = [relearn_many([j], RacetrackDomain(track, s.robot), runs=3, update=u)[0] for j, u in [(job, u) for u in rules] + [(other, rules[1])]]
     assert together == alone
     assert [r["rule"] for r in together] == ["paper", "softmax-mean", "exp3-task", "softmax-mean"]
 
@@ -289,22 +289,22 @@ def test_a_stores_evaluation_and_relearnings_in_chunks_are_the_whole(inputs, nam
     assert weights[:3] == [len(names) * 2 + len(names)] * 3  # an evaluation run: Fig. 5's conditions, once each
     assert set(weights[3:6]) == {2.0} and set(weights[6:9]) == {2.0 * len(names)}  # a held source; every source
     for split in (parallel.split(items, chunks), parallel.split(items, chunks, weights)):
-        parts = [work_chunk(works, track, s.robot, 2, c) for c in split]
+        parts = [work_chunk(works, RacetrackDomain(track, s.robot), 2, c) for c in split]
         _whole(works, merge_work(works, parts), points, track, s, rules)
 
 
 def _whole(works, got, points, track, s, rules):
     for work, (ev, records) in zip(works, got):
         job = work.evaluation
-        assert ev == evaluate(job, track, s.robot, run_indices=range(3))
-        assert records == [relearn(RelearnJob(s.policy, points, job.seed, range(3)), track, s.robot, runs=2, update=u)
+        assert ev == evaluate(job, RacetrackDomain(track, s.robot), run_indices=range(3))
+        assert records == [relearn(RelearnJob(s.policy, points, job.seed, range(3)), RacetrackDomain(track, s.robot), runs=2, update=u)
                            for u in rules]
 
 
 def test_relearn_paper_rule_from_equal_weights_first_update_by_hand(inputs, names):
     s, points, track = inputs
     runs, m = 3, len(names)
-    rec = relearn(RelearnJob(s.policy, points, 0, [0, 1]), track, s.robot, runs=runs, update=Update(rule="paper"))
+    rec = relearn(RelearnJob(s.policy, points, 0, [0, 1]), RacetrackDomain(track, s.robot), runs=runs, update=Update(rule="paper"))
     traj = np.asarray(rec["trajectory"])
     assert traj.shape == (2, runs + 1, m)
     np.testing.assert_allclose(traj[:, 0], 1 / m)  # from equal weights

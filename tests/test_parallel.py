@@ -195,10 +195,11 @@ def test_fingerprint_follows_the_experiment(base: Path):
 
 def test_merge_relearn_of_interleaved_repeats_is_the_whole(base: Path):
     from dwl_cli.experiments.evaluation import RelearnJob, merge_relearn, relearn
+    from dwl_cli.core.domain import RacetrackDomain
     from dwl_cli.core.track import Track
 
     s, points = store.read_summary(base), store.read_all_points(base)
-    run = lambda reps: relearn(RelearnJob(s.policy, points, 3, reps), Track(s.track), s.robot, runs=2)  # noqa: E731
+    run = lambda reps: relearn(RelearnJob(s.policy, points, 3, reps), RacetrackDomain(Track(s.track), s.robot), runs=2)  # noqa: E731
     assert merge_relearn([run([1]), run([0, 2])]) == run([0, 1, 2])
 
 

@@ -212,6 +212,7 @@ def test_practice_run_takes_an_advisor_and_none_by_default():
     from dwl_cli.core.advisors import NoAdvisor, ScriptedAdvisor
     from dwl_cli.core.practice import Learner, Teaching, practice_run
     from dwl_cli.core.teachers import demonstrate_scripted
+    from dwl_cli.core.domain import RacetrackDomain
     from dwl_cli.core.track import Track
     from dwl_cli.files.loaders import load_profile
 
@@ -220,7 +221,7 @@ def test_practice_run_takes_an_advisor_and_none_by_default():
     points, lw = {"T": (ep.obs, ep.act)}, {"T": 0.0}
 
     def run(**kw):
-        return practice_run(Learner(PolicyConfig(bandwidth=0.15), points, lw), track, robot, seed=3, run_index=2, **kw)
+        return practice_run(Learner(PolicyConfig(bandwidth=0.15), points, lw), RacetrackDomain(track, robot), seed=3, run_index=2, **kw)
 
     advised = run(teaching=Teaching(ScriptedAdvisor(expert)))
     assert advised.feedback.stretches and {n for n, _ in advised.new_sources} <= {"C", "A"}

@@ -23,6 +23,7 @@ from dwl_cli.app.settings import AdviseSettings
 from dwl_cli.core.advice import Feedback, Stretch
 from dwl_cli.core.advisors import make_advisor
 from dwl_cli.core.practice import Update, feedback_data, incorporate
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import Aborted, DwlError, InputError
@@ -116,8 +117,8 @@ def _apply(path: Path, settings: AdviseSettings, stretches: list[Stretch] | None
             check_against_run(stretches, run_id, ep.steps, label)  # type: ignore[arg-type]
             feedback = Feedback(tuple(stretches))
         else:
-            feedback = make_advisor("scripted", judge_profile).feedback(ep, Track(s.track), s.robot)
-        new_data = feedback_data(feedback, ep, s.robot, confirm_source, advice_source)
+            feedback = make_advisor("scripted", judge_profile).feedback(ep, RacetrackDomain(Track(s.track), s.robot))
+        new_data = feedback_data(feedback, ep, RacetrackDomain(Track(s.track), s.robot), confirm_source, advice_source)
         points = tx.points()
         names = s.source_names
         lw = np.array([s.log_weights[n] for n in names])

@@ -23,8 +23,7 @@ from dwl_cli.app.settings import CheckSettings
 from dwl_cli.core.progress import Progress, stages
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TrackConfig
 from dwl_cli.core.rules import RunOutcome, get_rule
-from dwl_cli.core.practice import episode_credits
-from dwl_cli.core.rules.local import credit_sums
+from dwl_cli.core.rules.local import credit_sums, step_credits
 from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.sim import reward as reward_of
 from dwl_cli.core.spaces import action_bounds
@@ -87,7 +86,9 @@ def recomputed_log_weights(trace: RunTrace, history: Sequence[RunOutcome],
 
 def trace_credit(trace: RunTrace, robot: RobotConfig) -> tuple[tuple[str, float, int], ...]:
     """A practice trace's credits per source, (name, sum, steps), recomputed from the trace."""
-    return credit_sums(np.asarray(trace.chosen), episode_credits(trace.episode, robot), trace.source_names)
+    ep = trace.episode
+    credits = step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max)
+    return credit_sums(np.asarray(trace.chosen), credits, trace.source_names)
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from dwl_cli.app import parallel
 from dwl_cli.app.settings import RENAMED, LearnerSettings
 from dwl_cli.app.learning import last_learning  # noqa: F401 - re-exported: the commands import it from here
 from dwl_cli.experiments.evaluation import check_sources as core_check_sources
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.models import BANDWIDTH_MAX, BANDWIDTH_MIN, TrackConfig, to_json
 from dwl_cli.core.practice import Update, trace_steps, trust_of
 from dwl_cli.core.progress import Progress  # noqa: F401 - re-exported: the commands' progress callbacks
@@ -38,6 +39,7 @@ from dwl_cli.core.rules import get_rule
 from dwl_cli.core.rules.local import PlaceTrust
 from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.sim import MAX_RUNS
+from dwl_cli.core.track import Track
 from dwl_cli.experiments.weighing import METHODS, SourceData
 from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
@@ -281,5 +283,6 @@ def store_trust(snap, summary: store.StoreSummary, update: Update, names: Sequen
     if not getattr(get_rule(update.rule), "by_state", False):
         return None
     runs = [r.run_id for r in summary.runs if r.kind == "practice"]
-    steps = [trace_steps(snap.run(i), names, summary.policy, summary.robot) for i in runs]
+    domain = RacetrackDomain(Track(summary.track), summary.robot)
+    steps = [trace_steps(snap.run(i), names, summary.policy, domain) for i in runs]
     return trust_of(update, names, steps)

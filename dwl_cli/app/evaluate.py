@@ -35,6 +35,7 @@ from dwl_cli.core.models import to_json
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RULES
 from dwl_cli.core.selection import SourceSelection, parse_hold
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.errors import DwlError, InputError
@@ -89,7 +90,7 @@ def evaluate(path: Path, settings: EvaluateSettings | None = None, /, *, progres
         job = EvaluationJob(s.policy, points, s.log_weights, seed, conds, selection,
                             trust=learned_trust(snap, s, points))
         results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, settings.workers, settings.scheduler,
-                                                        args=(job, Track(test_track), s.robot), progress=progress))
+                                                        args=(job, RacetrackDomain(Track(test_track), s.robot)), progress=progress))
         used = None if given is None else {"record": given[0], "method": given[1].get("method"),
                                            "oracle": bool(given[1].get("oracle")), "weights": given[1].get("weights")}
         if sh:
@@ -174,7 +175,7 @@ def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 
         loaded = same_domain(snaps)
         jobs = [paper_job(snap, points, seed) for snap, seed, (_, points) in zip(snaps, seeds, loaded)]
     s0 = loaded[0][0]
-    results = evaluate_many(jobs, Track(s0.track), s0.robot, run_indices=range(runs))
+    results = evaluate_many(jobs, RacetrackDomain(Track(s0.track), s0.robot), run_indices=range(runs))
     return [save_paper_evaluation(p, s, job, runs, res, lock_timeout) for p, (s, _), res, job in zip(paths, loaded, results, jobs)]
 
 

@@ -18,6 +18,7 @@ from dwl_cli.app.settings import PracticeSettings
 from dwl_cli.core.advisors import ADVISORS as advisor_registry
 from dwl_cli.core.advisors import make_advisor, needs_judge
 from dwl_cli.core.practice import Learner, Teaching, policy_of, practice_run
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.core.weights import normalized_weights
@@ -142,8 +143,8 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
             # the policy of the last run, grown by its points; built again if another writer added some
             policy = policy_of(s.policy, points, held.get((s.created, s.dwl_version)))
             res = practice_run(
-                Learner(s.policy, points, log_w, history, store_trust(tx, s, update, tuple(points)), policy), geometry,
-                s.robot, seed=seed, run_index=run_id, teaching=Teaching(advice_giver, confirm_source, advice_source),
+                Learner(s.policy, points, log_w, history, store_trust(tx, s, update, tuple(points)), policy),
+                RacetrackDomain(geometry, s.robot), seed=seed, run_index=run_id, teaching=Teaching(advice_giver, confirm_source, advice_source),
                 update=update,
             )
             got = tx.add_run(res.trace)

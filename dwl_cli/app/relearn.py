@@ -26,6 +26,7 @@ from dwl_cli.experiments.evaluation import (
     relearn_many,
 )
 from dwl_cli.core.practice import Update
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.core.weights import mean_log_weights
 from dwl_cli.errors import InputError
@@ -51,7 +52,7 @@ def relearn_weights(path: Path, settings: RelearnSettings | None = None, /, *, p
     if not any(len(o) for o, _ in points.values()):
         raise InputError("relearn-weights: the store has no data points.")
     indices, out = shard_plan(sh, repeats, "repeats", path, shard_out)
-    args = (RelearnJob(s.policy, points, seed, range(repeats)), Track(s.track), s.robot, runs, update)
+    args = (RelearnJob(s.policy, points, seed, range(repeats)), RacetrackDomain(Track(s.track), s.robot), runs, update)
     record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, settings.workers, settings.scheduler, args=args,
                                                progress=progress))
     if sh:
@@ -94,5 +95,5 @@ def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], settings: Relear
         loaded = same_domain(snaps)
     jobs = [RelearnJob(s.policy, points, seed, range(settings.repeats)) for seed, (s, points) in zip(seeds, loaded)]
     s0 = loaded[0][0]
-    records = relearn_many(jobs, Track(s0.track), s0.robot, runs=settings.runs, update=update)
+    records = relearn_many(jobs, RacetrackDomain(Track(s0.track), s0.robot), runs=settings.runs, update=update)
     return [save_relearn(p, rec, False, settings.lock_timeout) for p, rec in zip(paths, records)]

@@ -38,6 +38,7 @@ from dwl_cli.experiments.weighing import METHODS
 from dwl_cli.core.models import RobotConfig, to_json
 from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RECOMMENDED, RULES
+from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.errors import InputError, WorkError
 from dwl_cli.files import shards
@@ -184,7 +185,7 @@ def run_seed(out: Path, seed: int, settings: ReproduceSettings, progress: Phases
             if not meter.spare(workers):
                 return None
             track = Track(load_track(settings.track))  # the store's: demonstrate made it for this track
-            return stack.enter_context(parallel.Helpers(workers - 1, (warm_up, (track, RobotConfig()))))
+            return stack.enter_context(parallel.Helpers(workers - 1, (warm_up, (RacetrackDomain(track, RobotConfig()),))))
         return _paper_group([out], [seed], settings, say, workers, None, start)[0]
 
 
@@ -235,7 +236,7 @@ def _paper_group(dirs: list[Path], seeds: list[int], settings: ReproduceSettings
     s0 = loaded[0][0]
     track = Track(s0.track)
     items = work_items(works)
-    args, weights = (works, track, s0.robot, settings.relearn_runs), work_weights(works, items, settings.relearn_runs)
+    args, weights = (works, RacetrackDomain(track, s0.robot), settings.relearn_runs), work_weights(works, items, settings.relearn_runs)
     if share:
         parts = helper.run(work_chunk, items, args, weights, progress=bar)
     else:  # one chunk here, or a scheduler's (the helpers, if any, were not worth it)
@@ -270,7 +271,7 @@ def _with_scenarios(results: list[dict], seeds: list[int], settings: ReproduceSe
         r["scenarios"] = {}
     if paper is not None:
         bar = say(f"seeds {names}: paper scenario, scoring each of {len(updates)} rules{also}")
-        per_seed = paper_rules(paper, compared, Scoring(paper_track, robot, settings.evaluate_runs),
+        per_seed = paper_rules(paper, compared, Scoring(RacetrackDomain(paper_track, robot), settings.evaluate_runs),
                                settings.relearn_runs, settings.relearn_repeats, progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"]["paper"] = x
@@ -280,7 +281,7 @@ def _with_scenarios(results: list[dict], seeds: list[int], settings: ReproduceSe
     sources = ScenarioSources(teachers, settings.good_teacher, parse_bandwidth(settings.bandwidth))
     for scenario in (s for s in scenarios if s != "paper"):
         bar = say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs{also}")
-        per_seed = run_scenario(scenario, seeds, compared, sources, Scoring(track, robot, settings.scenario_evaluate_runs),
+        per_seed = run_scenario(scenario, seeds, compared, sources, Scoring(RacetrackDomain(track, robot), settings.scenario_evaluate_runs),
                                 settings.practice_runs, progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"][scenario] = x

@@ -147,14 +147,14 @@ def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: Robo
 def run_scenario(scenario: str, seeds: Sequence[int], compared: Compared, sources: ScenarioSources,
                  scoring: bench.Scoring, practice_runs: int, progress: Progress | None = None) -> list[dict]:
     """Per seed, ``scenario``'s ground truth and each rule's (and method's) scores and cost."""
-    track, robot, updates = scoring.track, scoring.robot, compared.updates
+    track, robot, updates = scoring.domain.track, scoring.domain.robot, compared.updates
     building, running = stages(progress, [1, 4])
     jobs = scenario_jobs(scenario, seeds, track, robot, sources, progress=building)
     if not compared.methods:
-        return bench.benchmark(jobs, updates, track, robot, practice_runs=practice_runs, eval_runs=scoring.eval_runs,
+        return bench.benchmark(jobs, updates, scoring.domain, practice_runs=practice_runs, eval_runs=scoring.eval_runs,
                                progress=running)
     start = perf_counter()
-    practised = bench.practise_rules(jobs, updates, track, robot, practice_runs, running)
+    practised = bench.practise_rules(jobs, updates, scoring.domain, practice_runs, running)
     seconds = (perf_counter() - start) / (len(jobs) * len(updates))
     data = [{n: SourceData(o, a, "teacher") for n, (o, a) in job.points.items()} for job in jobs]
     trusted = [scenario_trusted(scenario, list(job.points), sources.good_teacher) for job in jobs]
@@ -188,7 +188,7 @@ def paper_rules(stores: Sequence[PaperSeed], compared: Compared, scoring: bench.
                 progress: Progress | None = None) -> list[dict]:
     """Per store: each rule's relearning (runs x repeats, unless every store has it), its mean weights scored
     against the ground truth (taken from Fig. 5's runs where they are its own), and its ranking agreement."""
-    track, robot, eval_runs, updates = scoring.track, scoring.robot, scoring.eval_runs, compared.updates
+    eval_runs, updates = scoring.eval_runs, compared.updates
     withdata = [(st.config, {n: v for n, v in st.points.items() if len(v[0])}, st.seed) for st in stores]
     jobs = [RelearnJob(cfg, pts, seed, range(repeats)) for cfg, pts, seed in withdata]
     records = {u.rule: [st.relearned[u.rule] for st in stores] if all(u.rule in st.relearned for st in stores) else None
@@ -196,7 +196,7 @@ def paper_rules(stores: Sequence[PaperSeed], compared: Compared, scoring: bench.
     todo = [u for u in updates if records[u.rule] is None]
     m = max((len(pts) for _, pts, _ in withdata), default=1)
     relearning, scoring_bar = stages(progress, [runs * repeats * len(todo), eval_runs * (m + 2 + 2 * len(updates))])
-    done = relearn_tasks([(job, u) for u in todo for job in jobs], track, robot, runs=runs,
+    done = relearn_tasks([(job, u) for u in todo for job in jobs], scoring.domain, runs=runs,
                          progress=relearning) if todo else []
     for b, u in enumerate(todo):
         records[u.rule] = done[b * len(jobs) : (b + 1) * len(jobs)]

@@ -10,18 +10,18 @@ from typing import Callable, ClassVar, Protocol
 import numpy as np
 
 from dwl_cli.core.advice import Feedback, confirm_run, relabel, scripted_advice
-from dwl_cli.core.models import RobotConfig, TeacherProfile
-from dwl_cli.core.track import Track
+from dwl_cli.core.domain import Domain, racetrack_of
+from dwl_cli.core.models import TeacherProfile
 from dwl_cli.core.types import Episode
 from dwl_cli.core.values import BadValue
 
 
 class Advisor(Protocol):
-    """Feedback on one execution: ``feedback(episode, track, robot) -> Feedback``, stretches within its steps."""
+    """Feedback on one execution in a domain: ``feedback(episode, domain) -> Feedback``, stretches within its steps."""
 
     name: str
 
-    def feedback(self, episode: Episode, track: Track, robot: RobotConfig) -> Feedback:
+    def feedback(self, episode: Episode, domain: Domain) -> Feedback:
         ...
 
 
@@ -33,8 +33,10 @@ class ScriptedAdvisor:
     name: ClassVar[str] = "scripted"
     needs_judge: ClassVar[bool] = True
 
-    def feedback(self, episode: Episode, track: Track, robot: RobotConfig) -> Feedback:
-        return scripted_advice(episode, track, robot, self.judge)
+    def feedback(self, episode: Episode, domain: Domain) -> Feedback:
+        """:func:`scripted_advice` on the racetrack (an InputError on another domain)."""
+        race = racetrack_of(domain, "the scripted advisor")
+        return scripted_advice(episode, race.track, race.robot, self.judge)
 
 
 @dataclass(frozen=True)
@@ -45,7 +47,7 @@ class NoAdvisor:
     name: ClassVar[str] = "none"
     needs_judge: ClassVar[bool] = False
 
-    def feedback(self, episode: Episode, track: Track, robot: RobotConfig) -> Feedback:
+    def feedback(self, episode: Episode, domain: Domain) -> Feedback:
         return Feedback(())
 
 
@@ -54,7 +56,7 @@ class RelabelAdvisor:
     """Any domain's advisor: a run that :func:`~dwl_cli.core.advice.confirm_run` confirms (success, or a
     reward of at least ``min_reward``) is confirmed whole, and any other run relabelled whole by ``teacher``
     (obs (d,) -> action (q,)) with :func:`~dwl_cli.core.advice.relabel`; ``confirm=False`` relabels every run,
-    as DAgger does.  The racetrack's ``track`` and ``robot`` are not used."""
+    as DAgger does.  The domain is not used."""
 
     teacher: Callable[[np.ndarray], np.ndarray]
     min_reward: float | None = None
@@ -62,7 +64,7 @@ class RelabelAdvisor:
     name: ClassVar[str] = "relabel"
     needs_judge: ClassVar[bool] = False
 
-    def feedback(self, episode: Episode, track: object = None, robot: object = None) -> Feedback:
+    def feedback(self, episode: Episode, domain: Domain | None = None) -> Feedback:
         confirmed = confirm_run(episode, self.min_reward) if self.confirm else Feedback(())
         return confirmed if confirmed.stretches else relabel(episode, self.teacher)
 

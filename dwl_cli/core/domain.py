@@ -14,6 +14,7 @@ import numpy as np
 
 from dwl_cli import cancel
 from dwl_cli.core.models import ObsScaling, RobotConfig
+from dwl_cli.errors import InputError
 from dwl_cli.core.progress import Progress
 from dwl_cli.core.rules.local import step_credits
 from dwl_cli.core.sim import PROGRESS_STEPS, Driver, simulate
@@ -79,6 +80,21 @@ class Domain(Protocol):
     def record(self) -> dict:
         """What a store keeps of the domain, as JSON."""
         ...
+
+
+def domain_name(domain: object) -> str:
+    """What a run's record calls its domain: the track's name, an env's id, else the domain's class."""
+    if isinstance(domain, RacetrackDomain):
+        return domain.track.name
+    return str(getattr(domain, "env_id", None) or type(domain).__name__)
+
+
+def racetrack_of(domain: object, what: str) -> RacetrackDomain:
+    """``domain`` if it is the racetrack, else an InputError saying that ``what`` needs the racetrack."""
+    if not isinstance(domain, RacetrackDomain):
+        raise InputError(f"{what} needs the racetrack (its track and robot), and the domain is "
+                         f"{domain_name(domain)}: expected a racetrack store, or another advisor or rule.")
+    return domain
 
 
 @dataclass(frozen=True)

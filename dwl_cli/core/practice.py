@@ -11,14 +11,13 @@ import numpy as np
 
 from dwl_cli.core.advice import Feedback
 from dwl_cli.core.advisors import Advisor, NoAdvisor
-from dwl_cli.core.domain import RacetrackDomain
-from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.domain import Domain, domain_name
+from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.policy import KernelPolicy, scale
 from dwl_cli.core.rollout import Batch, Execution, execute_batches
 from dwl_cli.core.rules import RuleInput, RunOutcome, get_rule
-from dwl_cli.core.rules.local import PlaceTrust, credit_sums, place_trust, step_credits
+from dwl_cli.core.rules.local import PlaceTrust, credit_sums, place_trust
 from dwl_cli.core.selection import SourceSelection
-from dwl_cli.core.track import Track
 from dwl_cli.core.types import Episode, RunKind, RunTrace
 from dwl_cli.core.values import BadValue
 from dwl_cli.core.weights import entry_log_weight, update_log_weights
@@ -56,31 +55,49 @@ class Update:
                 "gamma": repr(self.selection.gamma)}
 
 
-def episode_credits(ep: Episode, robot: RobotConfig) -> np.ndarray:
-    """c (k,) of an episode's k steps (:func:`~dwl_cli.core.rules.local.step_credits`: blamed if it left the track)."""
-    return step_credits(ep.speed, ep.outcome == "out_of_bounds", robot.dt, robot.v_max)
+def has_credits(domain: Domain | None) -> bool:
+    """Whether ``domain`` credits each step of a run (``step_credits``), as the ``local`` rule needs."""
+    return callable(getattr(domain, "step_credits", None))
 
 
-def run_credit(execution: Execution, names: Sequence[str], robot: RobotConfig) -> tuple[tuple[str, float, int], ...]:
-    """Its steps' credits per source that drove one, (name, sum, steps) (:func:`~dwl_cli.core.rules.local.step_credits`)."""
-    return credit_sums(execution.chosen, episode_credits(execution.episode, robot), names)
+def check_credits(update: Update, domain: Domain) -> None:
+    """A BadValue about the ``update rule`` if it learns from step credits and ``domain`` gives none."""
+    if getattr(get_rule(update.rule), "by_state", False) and not has_credits(domain):
+        raise BadValue("update rule", f"the {update.rule} rule credits each step by the racetrack's speed and "
+                                      f"failures, and the domain {domain_name(domain)} has no step credits: "
+                                      "expected a rule that reads only the run's reward, e.g. softmax-mean.")
 
 
-def run_steps(execution: Execution, config: PolicyConfig, robot: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """What a state-dependent trust learns from an execution of k steps: scaled obs (k, 5), chosen (k,), credits (k,)."""
+def episode_credits(ep: Episode, domain: Domain) -> np.ndarray:
+    """c (k,) of an episode's k steps (the domain's ``step_credits``; the racetrack's blame the steps before
+    it left the track); a BadValue if the domain gives none."""
+    if not has_credits(domain):
+        raise BadValue("domain", f"{domain_name(domain)} has no step credits: expected the racetrack.")
+    return domain.step_credits(ep)  # type: ignore[attr-defined]
+
+
+def run_credit(execution: Execution, names: Sequence[str], domain: Domain) -> tuple[tuple[str, float, int], ...]:
+    """Its steps' credits per source that drove one, (name, sum, steps); () on a domain without step credits."""
+    if not has_credits(domain):
+        return ()
+    return credit_sums(execution.chosen, episode_credits(execution.episode, domain), names)
+
+
+def run_steps(execution: Execution, config: PolicyConfig, domain: Domain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What a state-dependent trust learns from an execution of k steps: scaled obs (k, d), chosen (k,), credits (k,)."""
     ep = execution.episode
     return (scale(ep.obs, config), np.asarray(execution.chosen),
-            episode_credits(ep, robot))
+            episode_credits(ep, domain))
 
 
 def trace_steps(trace: RunTrace, names: Sequence[str], config: PolicyConfig,
-                robot: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                domain: Domain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`run_steps` of a stored practice trace, its chosen sources renumbered to ``names`` (-1: not one of them)."""
     ep = trace.episode
     where = {n: i for i, n in enumerate(names)}
     index = np.array([where.get(n, -1) for n in trace.source_names], dtype=np.int64)
     chosen = index[np.asarray(trace.chosen, dtype=np.int64)] if len(trace.source_names) else np.zeros(0, np.int64)
-    return scale(ep.obs, config), chosen, episode_credits(ep, robot)
+    return scale(ep.obs, config), chosen, episode_credits(ep, domain)
 
 
 def credit_record(update: Update, credit: Sequence[tuple[str, float, int]]) -> dict[str, str]:
@@ -96,11 +113,11 @@ def trust_of(update: Update, names: Sequence[str], steps: Sequence[tuple[np.ndar
 
 
 def outcome_of(execution: Execution, names: Sequence[str], selection: SourceSelection,
-               robot: RobotConfig | None = None) -> RunOutcome:
-    """An execution as the next one's rule history sees it (credits only with ``robot``)."""
+               domain: Domain | None = None) -> RunOutcome:
+    """An execution as the next one's rule history sees it (credits only with a ``domain`` that gives them)."""
     ep = execution.episode
     driver = names[execution.driver] if selection.per_run and execution.driver >= 0 else None
-    credit = run_credit(execution, names, robot) if robot is not None else ()
+    credit = run_credit(execution, names, domain) if domain is not None else ()
     return RunOutcome(float(ep.reward), ep.outcome == "success", driver, credit)
 
 
@@ -128,14 +145,14 @@ def adapt(
     execution: Execution,
     history: Sequence[RunOutcome],
     update: Update,
-    robot: RobotConfig | None = None,
+    domain: Domain | None = None,
 ) -> np.ndarray:
     """The log-weights (m,) over ``names`` after ``execution`` under the update's rule."""
     lw = np.array([log_weights[n] for n in names] if isinstance(log_weights, dict) else log_weights, dtype=float)
     ep = execution.episode
     run = RuleInput(execution.chosen, execution.p, ep.reward, [o.reward for o in history], update.eta, ep.progress,
                     ep.outcome == "success", tuple(names), tuple(history), update.selection, execution.q,
-                    run_credit(execution, names, robot) if robot is not None else ())
+                    run_credit(execution, names, domain) if domain is not None else ())
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused below, in one line
         after = update_log_weights(lw, run, update.rule)
     if not np.isfinite(after).all():  # eta times a credit past the largest float
@@ -200,35 +217,37 @@ class Teaching:
     advice_source: str = "A"
 
 
-def practice_run(learner: Learner, track: Track, robot: RobotConfig, *, seed: int, run_index: int,
+def practice_run(learner: Learner, domain: Domain, *, seed: int, run_index: int,
                  teaching: Teaching = Teaching(), update: Update = Update(), kind: RunKind = "practice") -> PracticeResult:
-    """One iteration of Fig. 1 on the learner's data, the source selected as ``update.selection`` says."""
+    """One iteration of Fig. 1 on the learner's data in ``domain``, the source selected as ``update.selection`` says."""
+    check_credits(update, domain)
     config, points, log_weights, history = learner.config, learner.points, learner.log_weights, learner.history
     confirm_source, advice_source = teaching.confirm_source, teaching.advice_source
     names = tuple(points)
     policy = KernelPolicy(config, points) if learner.policy is None else learner.policy
     before = np.array([log_weights[n] for n in names], dtype=float)
     batch = Batch(policy, before, seed, [run_index], selection=update.selection, trust=learner.trust)
-    ex = execute_batches([batch], RacetrackDomain(track, robot))[0][0]
+    ex = execute_batches([batch], domain)[0][0]
     ep = ex.episode
-    after = adapt(names, log_weights, ex, history, update, robot)
-    feedback = teaching.advisor.feedback(ep, track, robot)
-    new_data = feedback_data(feedback, ep, robot, confirm_source, advice_source)
+    after = adapt(names, log_weights, ex, history, update, domain)
+    feedback = teaching.advisor.feedback(ep, domain)
+    new_data = feedback_data(feedback, ep, domain, confirm_source, advice_source)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     weights, entering = incorporate(names, after, points, new_data, kinds, update)
     trace = RunTrace(
-        kind=kind, episode=ep, seed=seed, run_index=run_index, track=track.name, driver="dwl",
+        kind=kind, episode=ep, seed=seed, run_index=run_index, track=domain_name(domain), driver="dwl",
         chosen=ex.chosen, p=ex.p, source_names=names, log_weights_before=before, log_weights_after=after,
         extra={**update.record, **drive_record(ex, names, update.selection),
-               **credit_record(update, run_credit(ex, names, robot))},
+               **credit_record(update, run_credit(ex, names, domain))},
     )
     return PracticeResult(trace, feedback, new_data, entering, weights)
 
 
 def feedback_data(
-    feedback: Feedback, ep: Episode, robot: RobotConfig, confirm_source: str, advice_source: str
+    feedback: Feedback, ep: Episode, domain: Domain, confirm_source: str, advice_source: str
 ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    (oc, ac, sc), (oa, aa, sa) = feedback.data(ep.obs, ep.act, ep.speed, robot)
+    """The feedback's new C and A data of an episode in ``domain``, by the sources they go to (empty ones left out)."""
+    (oc, ac, sc), (oa, aa, sa) = feedback.data(ep.obs, ep.act, ep.speed, getattr(domain, "robot", None))
     out = {}
     if len(oc):
         out[confirm_source] = (oc, ac, sc)

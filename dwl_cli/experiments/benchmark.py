@@ -9,10 +9,10 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from dwl_cli.experiments.evaluation import Condition, EvaluationJob, evaluate_many
-from dwl_cli.core.domain import RacetrackDomain
+from dwl_cli.core.domain import Domain
 from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.policy import KernelPolicy
-from dwl_cli.core.practice import Points, Update, adapt, outcome_of, run_steps, trust_of
+from dwl_cli.core.practice import Points, Update, adapt, check_credits, outcome_of, run_steps, trust_of
 from dwl_cli.core.progress import Progress, scaled, stages
 from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.rules import get_rule
@@ -205,10 +205,9 @@ class ScenarioJob:
 
 @dataclass(frozen=True)
 class Scoring:
-    """Where weights are tested: ``track``, ``robot``, and each job's evaluation runs 0..eval_runs-1."""
+    """Where weights are tested: the ``domain``, and each job's evaluation runs 0..eval_runs-1."""
 
-    track: Track
-    robot: RobotConfig
+    domain: Domain
     eval_runs: int
 
 
@@ -221,15 +220,17 @@ class Learned:
     trusts: Sequence[Sequence[object]] | None = None
 
 
-def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig,
+def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], domain: Domain,
                    runs: int, progress: Progress | None = None) -> list[list[dict]]:
-    """Per job, per update: ``runs`` practice runs from equal weights (no new data), run j of all in one batch."""
+    """Per job, per update: ``runs`` practice runs in ``domain`` from equal weights (no new data), run j of all
+    in one batch."""
+    for u in updates:
+        check_credits(u, domain)
     policies = [KernelPolicy(job.config, job.points) for job in jobs]
     state = [[np.zeros(len(job.points)) for _ in updates] for job in jobs]
     history: list[list[list]] = [[[] for _ in updates] for _ in jobs]
     steps: list[list[list]] = [[[] for _ in updates] for _ in jobs]
     trust = [[trust_of(u, tuple(job.points), []) for u in updates] for job in jobs]
-    domain = RacetrackDomain(track, robot)
     for j in range(runs):
         batches = [Batch(policies[a], state[a][b], job.seed, [j], BENCHMARK_RUNS, u.selection,
                          lean=get_rule(u.rule).per_run, trust=trust[a][b])
@@ -238,10 +239,10 @@ def practise_rules(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track
         for k, ex in enumerate(done):
             a, b = divmod(k, len(updates))
             names = tuple(jobs[a].points)
-            state[a][b] = adapt(names, state[a][b], ex[0], history[a][b], updates[b], robot)
-            history[a][b].append(outcome_of(ex[0], names, updates[b].selection, robot))
+            state[a][b] = adapt(names, state[a][b], ex[0], history[a][b], updates[b], domain)
+            history[a][b].append(outcome_of(ex[0], names, updates[b].selection, domain))
             if trust[a][b] is not None:
-                steps[a][b].append(run_steps(ex[0], jobs[a].config, robot))
+                steps[a][b].append(run_steps(ex[0], jobs[a].config, domain))
                 trust[a][b] = trust_of(updates[b], names, steps[a][b])
     return [[{"log_weights": state[a][b].tolist(), "final_weights": normalized_weights(state[a][b]).tolist(),
               "rewards": [o.reward for o in history[a][b]], "successes": [o.success for o in history[a][b]],
@@ -303,7 +304,7 @@ def evaluate_weights(jobs: Sequence[ScenarioJob], learned: Sequence[Sequence[np.
                                          [Condition("learned", names, "learned")], sel.deployed(sel.greedy),
                                          trust=None if trusts is None else trusts[k][b]))
             keys.append((k, "learned", b))
-    res = dict(zip(keys, evaluate_many(ev_jobs, scoring.track, scoring.robot, run_indices=range(scoring.eval_runs),
+    res = dict(zip(keys, evaluate_many(ev_jobs, scoring.domain, run_indices=range(scoring.eval_runs),
                                         progress=progress)))
     per_job, learned_out = [], []
     for k, job in enumerate(jobs):
@@ -331,14 +332,14 @@ def rule_entry(u: Update) -> Entry:
     return Entry(u.rule, u.selection, {"select": u.selection.label, "gamma": u.selection.gamma, "eta": u.eta})
 
 
-def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], track: Track, robot: RobotConfig, *,
+def benchmark(jobs: Sequence[ScenarioJob], updates: Sequence[Update], domain: Domain, *,
               practice_runs: int = 23, eval_runs: int = 10, progress: Progress | None = None) -> list[dict]:
-    """Per job (seed): the ground truth and each rule's practised weights' scores (:func:`score_weights`)."""
+    """Per job (seed): the ground truth and each rule's practised weights' scores (:func:`score_weights`) in ``domain``."""
     m = max((len(job.points) for job in jobs), default=1)
     practising, scoring = stages(progress, [practice_runs * len(updates),
                                             eval_runs * (m + 2 + 2 * len(updates))])  # executions per job
-    practised = practise_rules(jobs, updates, track, robot, practice_runs, practising)
-    out = score_weights(jobs, updates, practised_weights(practised), Scoring(track, robot, eval_runs), progress=scoring)
+    practised = practise_rules(jobs, updates, domain, practice_runs, practising)
+    out = score_weights(jobs, updates, practised_weights(practised), Scoring(domain, eval_runs), progress=scoring)
     return with_practice(out, updates, practised)
 
 

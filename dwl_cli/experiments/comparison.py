@@ -56,17 +56,17 @@ def weigh_jobs(jobs: Sequence[ScenarioJob], weighing: Weighing, singles: Sequenc
     """Per job, per method: ``weights`` (m,), ``detail``, ``oracle``, ``family``, ``needs`` and ``cost``
     (``singles[k]``: job k's sources alone, the oracle's input)."""
     methods, data, trusted = weighing.methods, weighing.data, weighing.trusted
-    track, robot, runs = scoring.track, scoring.robot, scoring.eval_runs
+    domain, runs = scoring.domain, scoring.eval_runs
     vjobs = [ValueJob(job.config, job.points, job.seed, subsets_needed(methods, list(job.points))) for job in jobs]
     start = perf_counter()
-    values = measure_values(vjobs, track, robot, runs)
+    values = measure_values(vjobs, domain, runs)
     n_value_runs = sum(len(v.subsets) for v in vjobs) * runs
     per_run = (perf_counter() - start) / n_value_runs if n_value_runs else None
     out = []
     for k, job in enumerate(jobs):
         names = tuple(job.points)
         mine = {}
-        inp = WeighInput(names, data[k], job.config, (robot.v_max, robot.omega_max),
+        inp = WeighInput(names, data[k], job.config, tuple(map(float, domain.act_scale)),
                          values={s: v["u"] for s, v in values[k].items()}, singles=singles[k], trusted=trusted[k])
         for m in methods:
             t0 = perf_counter()

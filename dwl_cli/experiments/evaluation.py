@@ -12,16 +12,15 @@ from typing import Literal, Mapping, Sequence
 
 import numpy as np
 
-from dwl_cli.core.domain import RacetrackDomain
-from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.domain import Domain, RacetrackDomain
+from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.policy import KernelPolicy
-from dwl_cli.core.practice import Points, Update, adapt, outcome_of, run_steps, trust_of
+from dwl_cli.core.practice import Points, Update, adapt, check_credits, outcome_of, run_steps, trust_of
 from dwl_cli.core.progress import Progress, scaled, stages
 from dwl_cli.core.rules import get_rule
 from dwl_cli.core.rollout import Batch, execute_batches
 from dwl_cli.core.selection import STEP, SourceSelection
 from dwl_cli.core.sim import EVALUATION_RUNS, RELEARN_RUNS
-from dwl_cli.core.track import Track
 from dwl_cli.core.values import BadValue
 from dwl_cli.core.weights import normalized_weights
 
@@ -82,20 +81,21 @@ class EvaluationJob:
     trust: object = None
 
 
-def evaluate(job: EvaluationJob, track: Track, robot: RobotConfig, *, run_indices: Sequence[int],
+def evaluate(job: EvaluationJob, domain: Domain, *, run_indices: Sequence[int],
              progress: Progress | None = None) -> list[dict]:
-    """Execute every condition of ``job`` once per run index, as one batch; per condition its runs and statistics."""
-    return evaluate_many([job], track, robot, run_indices=run_indices, progress=progress)[0]
+    """Execute every condition of ``job`` in ``domain`` once per run index, as one batch; per condition its
+    runs and statistics."""
+    return evaluate_many([job], domain, run_indices=run_indices, progress=progress)[0]
 
 
-def evaluate_many(jobs: Sequence[EvaluationJob], track: Track, robot: RobotConfig, *,
+def evaluate_many(jobs: Sequence[EvaluationJob], domain: Domain, *,
                   run_indices: Sequence[int], progress: Progress | None = None) -> list[list[dict]]:
     """:func:`evaluate` for several stores (seeds) at once, as one batch."""
-    return evaluate_runs(jobs, [run_indices] * len(jobs), track, robot, progress)
+    return evaluate_runs(jobs, [run_indices] * len(jobs), domain, progress)
 
 
-def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[int]], track: Track,
-                  robot: RobotConfig, progress: Progress | None = None) -> list[list[dict]]:
+def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[int]], domain: Domain,
+                  progress: Progress | None = None) -> list[list[dict]]:
     """:func:`evaluate_many` with ``run_indices[k]`` for ``jobs[k]``."""
     batches = []
     for job, ix in zip(jobs, run_indices):
@@ -111,7 +111,7 @@ def evaluate_runs(jobs: Sequence[EvaluationJob], run_indices: Sequence[Sequence[
         batches.append(Batch(policy, np.array(rows), job.seed, indices, job.namespace, job.selection, lean=True,
                              trust=trust if job.trust is not None else None))
     return [_evaluation_results(job.conditions, ix, runs)
-            for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, RacetrackDomain(track, robot), progress))]
+            for job, ix, runs in zip(jobs, run_indices, execute_batches(batches, domain, progress))]
 
 
 def _evaluation_results(conditions: Sequence[Condition], run_indices: Sequence[int], runs: list) -> list[dict]:
@@ -148,24 +148,26 @@ class RelearnJob:
     repeats: Sequence[int]
 
 
-def relearn(job: RelearnJob, track: Track, robot: RobotConfig, *, runs: int, update: Update = Update(),
+def relearn(job: RelearnJob, domain: Domain, *, runs: int, update: Update = Update(),
             progress: Progress | None = None) -> dict:
-    """Relearn the weights from equal ones over ``runs`` executions, once per repeat of ``job``: the sources,
-    each repeat's final normalized weights and rewards, and :func:`relearn_stats`."""
-    return relearn_many([job], track, robot, runs=runs, update=update, progress=progress)[0]
+    """Relearn the weights from equal ones over ``runs`` executions in ``domain``, once per repeat of ``job``:
+    the sources, each repeat's final normalized weights and rewards, and :func:`relearn_stats`."""
+    return relearn_many([job], domain, runs=runs, update=update, progress=progress)[0]
 
 
-def relearn_many(jobs: Sequence[RelearnJob], track: Track, robot: RobotConfig, *, runs: int,
+def relearn_many(jobs: Sequence[RelearnJob], domain: Domain, *, runs: int,
                  update: Update = Update(), progress: Progress | None = None) -> list[dict]:
     """:func:`relearn` for several stores (seeds) at once: run j of every repeat is one batch."""
-    return relearn_tasks([(job, update) for job in jobs], track, robot, runs=runs, progress=progress)
+    return relearn_tasks([(job, update) for job in jobs], domain, runs=runs, progress=progress)
 
 
-def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robot: RobotConfig, *,
+def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], domain: Domain, *,
                   runs: int, progress: Progress | None = None) -> list[dict]:
     """:func:`relearn` of several (store, update) pairs at once, one record each, with the numbers each
     gives alone; pairs of one store (the same config and points objects) share its policy."""
     states, policies = [], {}
+    for _, update in tasks:
+        check_credits(update, domain)
     for job, update in tasks:
         names = tuple(n for n, (o, _) in job.points.items() if len(o))
         if not names:
@@ -178,7 +180,6 @@ def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robo
     # a rule whose weights depend on the state: each repeat's trust, from its own runs' steps
     steps = [[[] for _ in job.repeats] for job, _ in tasks]
     trusts = [[trust_of(u, names, []) for _ in job.repeats] for (job, u), (names, *_) in zip(tasks, states)]
-    domain = RacetrackDomain(track, robot)
     for j in range(runs):
         batches = [Batch(policy, lw, job.seed, [r * runs + j for r in job.repeats], RELEARN_RUNS, update.selection,
                          lean=get_rule(update.rule).per_run, trust=tr if tr[0] is not None else None)
@@ -186,10 +187,10 @@ def relearn_tasks(tasks: Sequence[tuple[RelearnJob, Update]], track: Track, robo
         executed = execute_batches(batches, domain, scaled(progress, j, 1, runs))
         for (job, update), (names, _, lw, history, trajectory), ex, st, tr in zip(tasks, states, executed, steps, trusts):
             for b, e in enumerate(ex):
-                lw[b] = adapt(names, lw[b], e, history[b], update, robot)
-                history[b].append(outcome_of(e, names, update.selection, robot))
+                lw[b] = adapt(names, lw[b], e, history[b], update, domain)
+                history[b].append(outcome_of(e, names, update.selection, domain))
                 if tr[b] is not None:
-                    st[b].append(run_steps(e, job.config, robot))
+                    st[b].append(run_steps(e, job.config, domain))
                     tr[b] = trust_of(update, names, st[b])
             trajectory.append(normalized_rows(lw))
     return [relearn_stats({
@@ -218,10 +219,10 @@ def relearn_stats(record: dict) -> dict:
 
 
 # ---------------------------------------------------------------- chunks (dwl_cli.app.parallel) and their merge
-def evaluate_chunk(job: EvaluationJob, track: Track, robot: RobotConfig, run_indices: Sequence[int],
+def evaluate_chunk(job: EvaluationJob, domain: Domain, run_indices: Sequence[int],
                    progress: Progress | None = None) -> list[dict]:
     """:func:`evaluate` over some run indices, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
-    return evaluate(job, track, robot, run_indices=run_indices, progress=progress)
+    return evaluate(job, domain, run_indices=run_indices, progress=progress)
 
 
 def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
@@ -235,10 +236,10 @@ def merge_evaluations(parts: Sequence[Sequence[dict]]) -> list[dict]:
     return out
 
 
-def relearn_chunk(job: RelearnJob, track: Track, robot: RobotConfig, runs: int, update: Update,
+def relearn_chunk(job: RelearnJob, domain: Domain, runs: int, update: Update,
                   repeats: Sequence[int], progress: Progress | None = None) -> dict:
     """:func:`relearn` of ``job`` over some of its repeats, positionally (for :func:`dwl_cli.app.parallel.run_chunks`)."""
-    return relearn(replace(job, repeats=repeats), track, robot, runs=runs, update=update, progress=progress)
+    return relearn(replace(job, repeats=repeats), domain, runs=runs, update=update, progress=progress)
 
 
 def merge_relearn(parts: Sequence[dict]) -> dict:
@@ -299,7 +300,7 @@ def _per_step(work: StoreWork, t: int) -> int:
     return 1 if get_rule(update.rule).per_run and update.selection.hold != 1 else m
 
 
-def work_chunk(works: Sequence[StoreWork], track: Track, robot: RobotConfig, runs: int,
+def work_chunk(works: Sequence[StoreWork], domain: Domain, runs: int,
                items: Sequence[WorkItem], progress: Progress | None = None
                ) -> tuple[dict[int, list[dict]], dict[tuple[int, int], dict]]:
     """Some of ``works``' items (for :func:`dwl_cli.app.parallel.run_chunks`): the evaluations by store and the
@@ -312,12 +313,12 @@ def work_chunk(works: Sequence[StoreWork], track: Track, robot: RobotConfig, run
     evaluating, relearning = stages(progress, [sum(x for x, (_, t, _) in zip(weights, items) if t < 0),
                                                sum(x for x, (_, t, _) in zip(weights, items) if t >= 0)])
     evaluated = dict(zip(runs_of, evaluate_runs([works[w].evaluation for w in runs_of], list(runs_of.values()),
-                                                track, robot, evaluating))) if runs_of else {}
+                                                domain, evaluating))) if runs_of else {}
     tasks = []
     for (w, t), reps in reps_of.items():
         job, update = works[w].tasks[t]
         tasks.append((RelearnJob(job.config, job.points, job.seed, reps), update))
-    return evaluated, dict(zip(reps_of, relearn_tasks(tasks, track, robot, runs=runs, progress=relearning)))
+    return evaluated, dict(zip(reps_of, relearn_tasks(tasks, domain, runs=runs, progress=relearning)))
 
 
 def merge_work(works: Sequence[StoreWork], parts: Sequence[tuple[dict, dict]]) -> list[tuple[list[dict], list[dict]]]:
@@ -330,14 +331,39 @@ def merge_work(works: Sequence[StoreWork], parts: Sequence[tuple[dict, dict]]) -
     return out
 
 
-def warm_up(track: Track, robot: RobotConfig) -> None:
-    """Two steps of a toy relearning and evaluation: loads the compiled loops before a worker's work."""
+@dataclass(frozen=True)
+class Shortened:
+    """``domain`` with its runs cut at ``steps`` steps (its other attributes, such as step credits, its own)."""
+
+    domain: Domain
+    steps: int
+
+    def __getattr__(self, name: str):
+        if name in ("domain", "steps"):  # not set yet (while unpickling)
+            raise AttributeError(name)
+        return getattr(self.domain, name)
+
+    def run(self, driver, rngs, max_steps: int | None = None, progress: Progress | None = None) -> list:
+        return self.domain.run(driver, rngs, self.steps, progress)
+
+
+def warm_up(domain: Domain) -> None:
+    """Two steps of a toy relearning and evaluation in ``domain``: loads the compiled loops before a worker's work."""
     rng = np.random.default_rng(0)
-    config = PolicyConfig(bandwidth=0.05)
+    if isinstance(domain, RacetrackDomain):
+        config = PolicyConfig(bandwidth=0.05)
+        short: Domain = RacetrackDomain(domain.track, domain.robot.model_copy(
+            update={"time_limit": 2 * domain.robot.dt}))
+    else:
+        space = domain.observation
+        finite = np.isfinite(space.low) & np.isfinite(space.high) & (space.high > space.low)
+        config = PolicyConfig(obs_low=tuple(map(float, np.where(finite, space.low, 0.0))),
+                              obs_high=tuple(map(float, np.where(finite, space.high, 1.0))), bandwidth=0.05)
+        short = Shortened(domain, 2)
     low, high = np.asarray(config.obs_low), np.asarray(config.obs_high)
-    points = {n: (low + rng.random((8, len(low))) * (high - low), rng.random((8, 2))) for n in ("a", "b")}
-    short = robot.model_copy(update={"time_limit": 2 * robot.dt})
+    q = domain.action.dim
+    points = {n: (low + rng.random((8, len(low))) * (high - low), rng.random((8, q))) for n in ("a", "b")}
     job = RelearnJob(config, points, 0, [0])
-    relearn_tasks([(job, Update())], track, short, runs=1)
-    evaluate(EvaluationJob(job.config, points, {"a": 0.0, "b": 0.0}, 0, paper_conditions(["a", "b"])), track, short,
+    relearn_tasks([(job, Update())], short, runs=1)
+    evaluate(EvaluationJob(job.config, points, {"a": 0.0, "b": 0.0}, 0, paper_conditions(["a", "b"])), short,
              run_indices=[0])

@@ -8,12 +8,12 @@ from typing import Sequence
 
 from dwl_cli.experiments.benchmark import condition_means
 from dwl_cli.experiments.evaluation import Condition, EvaluationJob, evaluate_many
-from dwl_cli.core.models import PolicyConfig, RobotConfig
+from dwl_cli.core.domain import Domain
+from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.practice import Points
 from dwl_cli.core.progress import Progress
 from dwl_cli.core.selection import STEP
 from dwl_cli.core.sim import WEIGHING_RUNS
-from dwl_cli.core.track import Track
 from dwl_cli.experiments.weighing.base import Method, utility
 
 
@@ -39,16 +39,16 @@ def subset_label(subset: frozenset, names: Sequence[str]) -> str:
     return ",".join(n for n in names if n in subset)
 
 
-def measure_values(jobs: Sequence[ValueJob], track: Track, robot: RobotConfig, runs: int,
+def measure_values(jobs: Sequence[ValueJob], domain: Domain, runs: int,
                    progress: Progress | None = None) -> list[dict[frozenset, dict]]:
-    """Per job, per subset: ``u``, ``success_rate``, ``reward`` and ``runs``; ``progress(runs done, runs)``."""
+    """Per job, per subset, executed in ``domain``: ``u``, ``success_rate``, ``reward`` and ``runs``; ``progress(runs done, runs)``."""
     ev_jobs = []
     for job in jobs:
         names = tuple(job.points)
         conds = [Condition(subset_label(s, names), tuple(n for n in names if n in s), "equal") for s in job.subsets]
         ev_jobs.append(EvaluationJob(job.config, job.points, {n: 0.0 for n in names}, job.seed, conds, STEP, WEIGHING_RUNS))
     live = [k for k, j in enumerate(ev_jobs) if j.conditions]
-    res = evaluate_many([ev_jobs[k] for k in live], track, robot, run_indices=range(runs), progress=progress) if live else []
+    res = evaluate_many([ev_jobs[k] for k in live], domain, run_indices=range(runs), progress=progress) if live else []
     out: list[dict[frozenset, dict]] = [{} for _ in jobs]
     for k, results in zip(live, res):
         for s, r in zip(jobs[k].subsets, results):
