@@ -130,7 +130,7 @@ def test_the_advisor_confirms_a_success_and_relabels_the_rest():
     good, bad = episode(outcome="success", seed=1), episode(outcome="out_of_bounds", seed=2)
     adv = RelabelAdvisor(teacher)
     assert adv.feedback(good).stretches == (Stretch(0, good.steps, "confirm"),)
-    new = feedback_data(adv.feedback(bad, None, None), bad, None, "C", "A")
+    new = feedback_data(adv.feedback(bad, None), bad, None, "C", "A")
     assert list(new) == ["A"]
     np.testing.assert_array_equal(new["A"][1], np.array([teacher(o) for o in bad.obs]))
     dagger = RelabelAdvisor(teacher, confirm=False).feedback(good)
