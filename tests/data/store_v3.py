@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE.parent))  # tests/: helpers' SHORT_TRACK when run as a script
+from helpers import SHORT_TRACK  # noqa: E402
 STORE, READING = HERE / "store-v3", HERE / "store-v3.json"
 
 
@@ -46,23 +48,6 @@ def reading(path: Path) -> dict:
         out["runs"] = runs
         out["records"] = [s.records(k) for k in ("weights", "feedback")]
     return out
-
-
-SHORT_TRACK = """
-name = "short"
-width = 0.8
-[[pieces]]
-type = "straight"
-length = 1.0
-[[pieces]]
-type = "arc"
-radius = 1.0
-angle_deg = 60
-direction = "left"
-[[pieces]]
-type = "straight"
-length = 0.5
-"""
 
 
 def make(path: Path) -> None:
