@@ -10,7 +10,7 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app.advice_screen import AdviceScreen, advice_session
-from dwl_cli.app.common import check_new_file, check_source_name, settings_of
+from dwl_cli.app.common import check_new_file, env_refusal, check_source_name, settings_of
 from dwl_cli.app.practice import (
     ADVISORS,
     PracticeRow,
@@ -89,6 +89,7 @@ def _check_sources(path: Path, settings: AdviseSettings) -> None:
     check_source_name(settings.confirm_source, "--confirm-source")
     check_source_name(settings.advice_source, "--advice-source")
     s0 = store.read_summary(path)
+    env_refusal(s0, path, "advise")
     check_kind(s0, settings.confirm_source, "confirmation", "--confirm-source")
     check_kind(s0, settings.advice_source, "advice", "--advice-source")
 

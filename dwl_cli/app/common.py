@@ -180,6 +180,26 @@ def store_track(path: Path, track_arg: str | None) -> tuple[store.StoreSummary |
     return summary, summary.track
 
 
+def domain_of(s: store.StoreSummary) -> Any:
+    """The domain a store's runs step in: the racetrack of its track and robot, or the Gymnasium env its
+    domain record names (id, kwargs, step limit, success rule and return bounds)."""
+    d = s.domain
+    if d is None or d.get("kind") == "racetrack":
+        return RacetrackDomain(Track(s.track), s.robot)
+    from dwl_cli.envs.gym_domain import GymDomain  # lazy: start-up time (gymnasium)
+    return GymDomain(d["env_id"], d["kwargs"], threshold=d["success"].get("threshold"),
+                     reward_bounds=tuple(d["reward_bounds"]), max_steps=d["max_steps"])
+
+
+def env_refusal(s: store.StoreSummary, path: Path, command: str) -> None:
+    """Refuse ``command`` on a store of a Gymnasium env (it runs on the racetrack only)."""
+    d = s.domain
+    if d is not None and d.get("kind") == "gym":
+        raise InputError(f"{path}: this store is of env '{d['env_id']}', and `dwl {command}` runs on a racetrack store "
+                         f"only; on this store use demonstrate --env, practice --advisor none, evaluate, "
+                         f"relearn-weights, weigh, info, check or plot --figure weights|performance|relearn.")
+
+
 def last_run_id(s: store.StoreSummary) -> int:
     """The store's newest run id (0 with no run)."""
     return max((r.run_id for r in s.runs), default=0)
@@ -283,6 +303,6 @@ def store_trust(snap, summary: store.StoreSummary, update: Update, names: Sequen
     if not getattr(get_rule(update.rule), "by_state", False):
         return None
     runs = [r.run_id for r in summary.runs if r.kind == "practice"]
-    domain = RacetrackDomain(Track(summary.track), summary.robot)
+    domain = domain_of(summary)
     steps = [trace_steps(snap.run(i), names, summary.policy, domain) for i in runs]
     return trust_of(update, names, steps)

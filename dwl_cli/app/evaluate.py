@@ -36,6 +36,7 @@ from dwl_cli.core.practice import Update
 from dwl_cli.core.rules import RULES
 from dwl_cli.core.selection import SourceSelection, parse_hold
 from dwl_cli.core.domain import RacetrackDomain
+from dwl_cli.app.common import domain_of
 from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.errors import DwlError, InputError
@@ -84,13 +85,19 @@ def evaluate(path: Path, settings: EvaluateSettings | None = None, /, *, progres
         selection = selection.deployed(deploy == "greedy")
         points = snap.all_points()
         conds = _conditions(path, settings, points, given)
+        env = (s.domain or {}).get("env_id") if s.track is None else None
+        if env is not None and (settings.track or sh):
+            why = "which has no track" if settings.track else "and an env store is evaluated in one process (no shards)"
+            raise InputError(f"--{'track' if settings.track else 'shard'}: {path} is a store of env '{env}', {why}; "
+                             "leave the option out.")
         test_track = load_track(settings.track) if settings.track else s.track
+        domain = domain_of(s) if env is not None or not settings.track else RacetrackDomain(Track(test_track), s.robot)
         check_sources(points, tuple(dict.fromkeys(n for c in conds for n in c.sources)))
         indices, out = shard_plan(sh, runs, "runs", path, shard_out)
         job = EvaluationJob(s.policy, points, s.log_weights, seed, conds, selection,
                             trust=learned_trust(snap, s, points))
         results = merge_evaluations(parallel.run_chunks(evaluate_chunk, indices, settings.workers, settings.scheduler,
-                                                        args=(job, RacetrackDomain(Track(test_track), s.robot)), progress=progress))
+                                                        args=(job, domain), progress=progress))
         used = None if given is None else {"record": given[0], "method": given[1].get("method"),
                                            "oracle": bool(given[1].get("oracle")), "weights": given[1].get("weights")}
         if sh:
@@ -100,7 +107,9 @@ def evaluate(path: Path, settings: EvaluateSettings | None = None, /, *, progres
                       **({"weights_record": used} if used else {})}
             per_run = [{k: c[k] for k in ("name", "sources", "weights", "per_run")} for c in results]
             return shards.write(out, "evaluation", sh, shards.store_identity(s, points), params, per_run)
-    record = _record(test_track.name, seed, runs, results, s.log_weights, selection.label, used, deploy)
+    record = _record(None if env else test_track.name, seed, runs, results, s.log_weights, selection.label, used, deploy)
+    if env is not None:
+        record = {**record, "env": env}
     return _save_evaluation(path, record, settings.lock_timeout) if settings.record else {**record, "record": None}
 
 

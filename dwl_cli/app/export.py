@@ -9,7 +9,7 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.app.common import replaces, settings_of, weights_record
+from dwl_cli.app.common import env_refusal, replaces, settings_of, weights_record
 from dwl_cli.app.settings import ExportSettings
 from dwl_cli.core.progress import Progress, stages
 from dwl_cli.core.sim import rewards_so_far
@@ -66,7 +66,9 @@ def export_data(path: Path, progress: Progress | None = None) -> ExportData:
     ``progress(done, total)``: the store read (1 of 2), then its runs."""
     reading, cutting = stages(progress, [1, 1])
     with store.snapshot(path) as snap:
-        summary, points, origins = snap.summary(), snap.all_points(), snap.point_origins()
+        summary = snap.summary()
+        env_refusal(summary, path, "export")
+        points, origins = snap.all_points(), snap.point_origins()
         stretches = _stretches(summary.sources, origins)
         episodes_of = snap.episodes(sorted({x.run for xs in stretches.values() for x in xs if x.from_run}))
     length, v_max = summary.track.length, summary.robot.v_max

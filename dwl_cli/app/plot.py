@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from dwl_cli import store
-from dwl_cli.app.common import record_is, replaces, settings_of
+from dwl_cli.app.common import env_refusal, record_is, replaces, settings_of
 from dwl_cli.app.settings import PlotSettings
 from dwl_cli.experiments.error_bars import ERROR_BARS
 from dwl_cli.core.track import Track
@@ -83,6 +83,8 @@ def plot(path: Path, settings: PlotSettings | None = None, /, **options: Any) ->
         raise InputError(f"--out: {out} is the store {path}; drawing there would replace the store. Choose another path.")
     if os.path.lexists(out) and not settings.force:
         raise InputError(f"{out}: already exists; pass --force to replace it, or choose another path.")
+    if figure in ("evaluation", "run"):
+        env_refusal(store.read_summary(path), path, f"plot --figure {figure}")
     if figure in ("weights", "performance"):
         history = practice_history(path)
         if not history:

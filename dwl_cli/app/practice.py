@@ -13,13 +13,11 @@ from typing import Any, Callable
 import numpy as np
 
 from dwl_cli import cancel, store
-from dwl_cli.app.common import Progress, check_count, check_source_name, learner_update, settings_of, store_trust
+from dwl_cli.app.common import Progress, check_count, check_source_name, domain_of, learner_update, settings_of, store_trust
 from dwl_cli.app.settings import PracticeSettings
 from dwl_cli.core.advisors import ADVISORS as advisor_registry
 from dwl_cli.core.advisors import make_advisor, needs_judge
 from dwl_cli.core.practice import Learner, Teaching, policy_of, practice_run
-from dwl_cli.core.domain import RacetrackDomain
-from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.core.weights import normalized_weights
 from dwl_cli.errors import InputError
@@ -126,7 +124,7 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
     check_kind(s0, confirm_source, "confirmation", "--confirm-source")
     check_kind(s0, advice_source, "advice", "--advice-source")
     advice_giver = make_advisor(advisor, load_profile(settings.judge) if needs_judge(advisor) else None)
-    geometry = Track(s0.track)
+    domain = domain_of(s0)
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     rows: list[PracticeRow] = []
     cancel.saying(lambda n: f"the {n} finished run{'s were' if n != 1 else ' was'} kept" if n
@@ -144,7 +142,7 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
             policy = policy_of(s.policy, points, held.get((s.created, s.dwl_version)))
             res = practice_run(
                 Learner(s.policy, points, log_w, history, store_trust(tx, s, update, tuple(points)), policy),
-                RacetrackDomain(geometry, s.robot), seed=seed, run_index=run_id, teaching=Teaching(advice_giver, confirm_source, advice_source),
+                domain, seed=seed, run_index=run_id, teaching=Teaching(advice_giver, confirm_source, advice_source),
                 update=update,
             )
             got = tx.add_run(res.trace)

@@ -8,6 +8,7 @@ from typing import Any, Sequence
 from dwl_cli import cancel, store
 from dwl_cli.cancel import NOTHING
 from dwl_cli.app import parallel
+from dwl_cli.app.common import domain_of
 from dwl_cli.app.common import (
     Progress,
     check_count,
@@ -51,8 +52,11 @@ def relearn_weights(path: Path, settings: RelearnSettings | None = None, /, *, p
         s, points = snap.summary(), snap.all_points()
     if not any(len(o) for o, _ in points.values()):
         raise InputError("relearn-weights: the store has no data points.")
+    if sh and s.track is None:
+        raise InputError(f"--shard: {path} is a store of env '{(s.domain or {}).get('env_id')}', and an env store is "
+                         "relearned in one process (no shards); leave the option out.")
     indices, out = shard_plan(sh, repeats, "repeats", path, shard_out)
-    args = (RelearnJob(s.policy, points, seed, range(repeats)), RacetrackDomain(Track(s.track), s.robot), runs, update)
+    args = (RelearnJob(s.policy, points, seed, range(repeats)), domain_of(s), runs, update)
     record = merge_relearn(parallel.run_chunks(relearn_chunk, indices, settings.workers, settings.scheduler, args=args,
                                                progress=progress))
     if sh:

@@ -15,13 +15,11 @@ from typing import Any
 
 from dwl_cli import cancel, store
 from dwl_cli.cancel import NOTHING
-from dwl_cli.app.common import check_count, last_run_id, settings_of, source_data, store_trusted
+from dwl_cli.app.common import check_count, domain_of, last_run_id, settings_of, source_data, store_trusted
 from dwl_cli.app.settings import WeighSettings
 from dwl_cli.experiments.benchmark import condition_means
 from dwl_cli.experiments.evaluation import Condition, EvaluationJob, evaluate
 from dwl_cli.core.progress import Progress, stages
-from dwl_cli.core.domain import RacetrackDomain
-from dwl_cli.core.track import Track
 from dwl_cli.core.values import naming
 from dwl_cli.experiments.weighing import WeighInput, get_method
 from dwl_cli.experiments.weighing.values import ValueJob, measure_values, subset_label
@@ -56,20 +54,20 @@ def weigh(path: Path, settings: WeighSettings | None = None, /, *, progress: Pro
     executes = m.needs.singles or m.needs.subsets is not None
     if executes:
         check_count(runs, "--runs")
-    track = Track(s.track)
+    domain = domain_of(s)
     start = perf_counter()
     values, singles, measured = None, None, {}
     running, own = stages(progress, [m.evaluation_runs(len(names), runs) if executes else 0, 1])
     if m.needs.subsets is not None:
         subsets = m.subsets(names)
-        got = measure_values([ValueJob(s.policy, points, seed, subsets)], RacetrackDomain(track, s.robot), runs, running)[0]
+        got = measure_values([ValueJob(s.policy, points, seed, subsets)], domain, runs, running)[0]
         values = {k: v["u"] for k, v in got.items()}
         measured = {subset_label(k, names): v for k, v in got.items()}
     if m.needs.singles:
         job = EvaluationJob(s.policy, points, {n: 0.0 for n in names}, seed, [Condition(n, (n,), "equal") for n in names])
-        res = evaluate(job, RacetrackDomain(track, s.robot), run_indices=range(runs), progress=running)
+        res = evaluate(job, domain, run_indices=range(runs), progress=running)
         singles = {c["name"]: condition_means(c) for c in res}
-    inp = WeighInput(names, data, s.policy, (s.robot.v_max, s.robot.omega_max), values, singles, who, own)
+    inp = WeighInput(names, data, s.policy, tuple(map(float, domain.act_scale)), values, singles, who, own)
     out = m.fn(inp)
     if own:
         own(1, 1)

@@ -68,7 +68,7 @@ def show_evaluation(rec: dict, as_json: bool) -> None:
         for c in rec["conditions"]
     ]
     number = "(not recorded)" if rec["record"] is None else rec["record"]
-    emit_rows(rows, as_json, f"evaluation {number} on {rec['track']} ({rec['runs']} runs per condition, seed {rec['seed']}{_selection(rec)})",
+    emit_rows(rows, as_json, f"evaluation {number} on {rec['track'] or 'env ' + str(rec.get('env'))} ({rec['runs']} runs per condition, seed {rec['seed']}{_selection(rec)})",
               [("condition", "Condition"), ("weights", "Weights"), ("n", "Runs"), ("success_rate", "Success"),
                ("distance_mean", "Distance m"), ("distance_std", "± std", STD), ("speed_mean", "Speed m/s"),
                ("speed_std", "± std", STD)])
