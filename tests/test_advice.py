@@ -196,6 +196,7 @@ def test_the_expert_judged_by_itself_gets_nothing_to_correct(paper, expert):
     assert all(s.kind == "confirm" for s in fb.stretches)
 
 
+@pytest.mark.slow
 def test_the_judge_holds_its_own_set_points_along_its_own_run(paper, expert):
     ep = demonstrate_scripted(expert, paper, ROBOT, 0, [1])[0].episode
     target = judge_actions(ep.pose, ep.speed, paper, ROBOT, expert)

@@ -346,6 +346,7 @@ def _smooth_8d(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray
     return x * spread + 3.0, x, f
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_cv_finds_the_bandwidth_region_of_least_true_error_in_8_dimensions(seed):
     """Standardized 8-D observations, actions of scales 1 and 10: CV's h is within a grid step of the h whose

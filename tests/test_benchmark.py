@@ -155,6 +155,7 @@ def test_the_ground_truth_takes_fig5s_runs_where_they_are_its_own(paper):
     assert bench.known_truth(fig5(runs=2), ["G", "X"], 2, 3) is None
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.sampled_from([0.0, 0.1, 0.25, 0.5, 1.0, 2.0]), min_size=3, max_size=8), st.randoms())
 def test_rank_correlation_is_scipys_spearman_rho(weights, rnd):

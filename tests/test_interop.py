@@ -516,6 +516,7 @@ def test_export_split_options_are_checked(tcap: Path, tmp_path: Path, args, word
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_a_source_named_like_a_split_key_needs_no_split(tmp_path: Path):
     path = tmp_path / "s.h5"
     assert dwl("demonstrate", "--store", path, "--source", "train").exit_code == 0

@@ -103,6 +103,7 @@ def rel(path: Path) -> str:
     return path.relative_to(PACKAGE).as_posix()
 
 
+@pytest.mark.slow
 def test_heavy_imports_stay_in_their_module():
     for path in MODULES:
         for name, node, _ in imports(path):

@@ -251,6 +251,7 @@ def _chunk_sum(job: _Job, chunk: list) -> tuple[list, int, int]:
     return chunk, len(job.points), job.seed
 
 
+@pytest.mark.slow
 def test_a_dask_session_sends_the_points_to_every_worker_once():
     """Calls of one session on the same points (another seed): one scatter of the points, held by both
     workers; a call on other points lets them go; a new session sends them again."""

@@ -243,6 +243,7 @@ def test_relearn_error_bars_stay_inside_0_1_and_say_what_they_are(tmp_path, figu
         assert _bar_ends(ax)[0] == (pytest.approx(0.7), pytest.approx(1.0))
 
 
+@pytest.mark.slow
 def test_practice_axes_count_practice_runs(tmp_path, figures):
     plots.plot_weights(_history(), tmp_path / "w.svg")
     plots.plot_performance(_history(), tmp_path / "p.svg")

@@ -61,6 +61,7 @@ def joined(before: dict, new: dict) -> dict:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("forced", [False, True])
 @settings(max_examples=60, deadline=None)
 @given(case=growth(), bandwidth=st.sampled_from([0.01, 0.05, 0.5]))

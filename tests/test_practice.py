@@ -261,6 +261,7 @@ def test_an_update_that_overflows_is_refused_naming_eta_and_the_runs_before_it_s
     assert dwl("check", "--store", path).exit_code == 0
 
 
+@pytest.mark.slow
 def test_one_practice_of_several_runs_is_several_practices_of_one_even_with_another_writer(tmp_path: Path, monkeypatch):
     """The policy held across runs (grown by each run's points) drives as the policy built from the store's
     points; points another writer adds between two runs are seen (the policy is built again)."""

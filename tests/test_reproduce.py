@@ -138,6 +138,7 @@ def test_report_has_the_claims_and_tables(single: dict):
         assert f"]({name})" in report
 
 
+@pytest.mark.slow
 def test_summary_and_report_carry_the_statistics(single: dict):
     """Per seed (paired over the shared runs) and across seeds: n, mean, ci_low, ci_high, p values, chance, spread."""
     summary, report = single["summary"], single["report"]
@@ -500,6 +501,7 @@ def test_library_reproduce_refuses_zero_seeds(tmp_path: Path):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 def test_dwl_plot_error_bars_option(single: dict, tmp_path: Path):
     path = single["out"] / "store"
     before = snapshot(single["out"])

@@ -39,6 +39,7 @@ def test_the_plot_command_lists_its_error_bars_without_numpy():
     assert not {m for m in mods if m.split(".")[0] in ("numpy", "scipy", "matplotlib")}
 
 
+@pytest.mark.slow
 def test_the_statistics_import_no_scipy_stats():
     mods = _modules("import dwl_cli.experiments.stats, dwl_cli.experiments.benchmark")
     assert "scipy.stats" not in mods and "scipy.special" not in mods

@@ -253,6 +253,7 @@ def _same(a, b) -> None:
     assert [r.extra for r in a.runs] == [r.extra for r in b.runs]  # (not compared by ==)
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(writes=st.lists(_WRITE, max_size=7))
 def test_a_transactions_summary_after_each_write_is_a_fresh_reads_and_the_committed_one(

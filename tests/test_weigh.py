@@ -58,6 +58,7 @@ def test_weigh_keeps_a_weights_record_and_changes_no_weight(practiced: Path, cop
     assert ok(dwl("check", "--store", path))
 
 
+@pytest.mark.slow
 def test_evaluate_executes_a_weights_record(practiced: Path, copy_store):
     path = copy_store(practiced)
     ok(dwl("weigh", "--store", path, "--method", "uniform", "-q"))

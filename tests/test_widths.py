@@ -111,6 +111,7 @@ def stores(tmp_path_factory) -> Path:
     return where
 
 
+@pytest.mark.slow
 def test_rich_sees_the_pty_width():
     """Help fills the pty's width: typer's rich panels from PLAIN_HELP_BELOW columns, click's plain help below."""
     for cols in WIDTHS:
@@ -147,6 +148,7 @@ def _practice_numbers(text: str, rows: list[dict]) -> None:
               *(f"+{v}" for v in r["new_points"].values()))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cols", SOME)
 def test_practice_lines_and_bar_break_between_fields(stores, tmp_path, cols):
     """The bar too (stderr on the terminal): its label and count whole."""
@@ -213,6 +215,7 @@ def _choices(rows: list[str], opt: str) -> str:
 FEW = ["practice", "evaluate"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cols, commands", [(60, FEW), pytest.param(60, None, marks=SLOW),
                                             pytest.param(80, FEW, marks=SLOW),
                                             pytest.param(120, FEW, marks=SLOW)])
