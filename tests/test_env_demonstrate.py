@@ -5,6 +5,9 @@ each refusal is one line, exit 2, the store untouched."""
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import textwrap
 from pathlib import Path
 
@@ -157,3 +160,18 @@ def test_refusals_are_one_line_and_touch_no_store(tmp_path: Path, mymod: str, pe
     other = refused_env(pendulum_store, *own, "--teacher", f"policy:{mymod}:policy")
     assert "made for env 'Pendulum-v1'" in other and "another --store" in other
     assert "--return-bounds" in refused_env(pendulum_store, *PENDULUM[:4], "--return-bounds=-1000,0")
+
+
+def test_a_module_in_the_current_directory_is_found_as_python_would(tmp_path: Path) -> None:
+    """The `dwl` script (which, unlike `python -m`, does not put the current directory on sys.path) finds the
+    user's module in the current directory, for --env and for --teacher policy:."""
+    script = Path(sys.executable).parent / "dwl"
+    if not script.exists():
+        pytest.skip("no dwl script beside this Python (not an installed venv)")
+    (tmp_path / "herenv.py").write_text(textwrap.dedent(MYMOD))
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    r = subprocess.run([str(script), "demonstrate", "--store", "s", "--env", "herenv:MyEnv", "--teacher",
+                        "policy:herenv:policy", "--return-bounds=-20,0", "--max-steps", "60", "--runs", "1", "--json"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["outcome"] == "success" and read_summary(tmp_path / "s").domain["env_id"] == "herenv:MyEnv"

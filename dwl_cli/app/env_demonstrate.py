@@ -4,7 +4,6 @@ store of that env (created when absent, with the env's domain record and a stand
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import json
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -13,7 +12,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from dwl_cli import store
+from dwl_cli import store, user_module
 from dwl_cli.app.common import Progress, check_count, check_source_name, parse_bandwidth
 from dwl_cli.app.settings import DemonstrateSettings
 from dwl_cli.core.bandwidth import CVData, select_bandwidth
@@ -47,9 +46,9 @@ def load_policy(teacher: str) -> Callable[[np.ndarray], Any]:
     if not module or not attr:
         raise InputError(f"--teacher: expected policy:MODULE:ATTR (e.g. policy:dwl_cli.envs.experts:pendulum), got '{teacher}'.")
     try:
-        found = importlib.import_module(module)
+        found = user_module(module)
     except ImportError as e:
-        raise InputError(f"--teacher {teacher}: cannot import the module '{module}' ({e}); put it on PYTHONPATH.") from None
+        raise InputError(f"--teacher {teacher}: cannot import the module '{module}' ({e}); put it in the current directory or on PYTHONPATH.") from None
     fn = getattr(found, attr, None)
     if not callable(fn):
         raise InputError(f"--teacher {teacher}: module '{module}' has no callable '{attr}'; give a function obs -> action.")

@@ -9,7 +9,6 @@ Each episode's randomness is dwl's per-episode Generator, given to the env throu
 
 from __future__ import annotations
 
-import importlib
 import json
 from dataclasses import dataclass
 from importlib import metadata
@@ -17,7 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from dwl_cli import __version__, install_extra
+from dwl_cli import __version__, install_extra, user_module
 from dwl_cli.core.domain import BoxSpace, SteppedDomain, Transition
 from dwl_cli.errors import InputError
 
@@ -63,10 +62,10 @@ def make_env(env_id: str, kwargs: dict, max_steps: int | None = None) -> gymnasi
     if ":" in env_id and "/" not in env_id:
         module, _, attr = env_id.partition(":")
         try:
-            found = getattr(importlib.import_module(module), attr, None)
+            found = getattr(user_module(module), attr, None)
         except ImportError as e:
-            raise InputError(f"env {env_id!r}: cannot import the module {module!r} ({e}); put it on "
-                             "PYTHONPATH or give a registered env id") from e
+            raise InputError(f"env {env_id!r}: cannot import the module {module!r} ({e}); put it in "
+                             "the current directory or on PYTHONPATH, or give a registered env id") from e
         if isinstance(found, type) and issubclass(found, gymnasium.Env):
             target = EnvSpec(id=env_id, entry_point=env_id, **limit)
             limit = {}
