@@ -10,7 +10,7 @@ import numpy as np
 
 from dwl_cli import store
 from dwl_cli.app.advice_screen import AdviceScreen, advice_session
-from dwl_cli.app.common import check_new_file, env_refusal, check_source_name, settings_of
+from dwl_cli.app.common import check_new_file, check_source_name, domain_of, env_refusal, settings_of
 from dwl_cli.app.practice import (
     ADVISORS,
     PracticeRow,
@@ -23,7 +23,6 @@ from dwl_cli.app.settings import AdviseSettings
 from dwl_cli.core.advice import Feedback, Stretch
 from dwl_cli.core.advisors import make_advisor
 from dwl_cli.core.practice import Update, feedback_data, incorporate
-from dwl_cli.core.domain import RacetrackDomain
 from dwl_cli.core.track import Track
 from dwl_cli.core.types import RunTrace
 from dwl_cli.errors import Aborted, DwlError, InputError
@@ -114,12 +113,13 @@ def _apply(path: Path, settings: AdviseSettings, stretches: list[Stretch] | None
         _check_advisable(trace, run_id, tx.records("feedback"))
         ep = trace.episode
         s = tx.summary
+        domain = domain_of(s)
         if stretches is not None:
             check_against_run(stretches, run_id, ep.steps, label)  # type: ignore[arg-type]
             feedback = Feedback(tuple(stretches))
         else:
-            feedback = make_advisor("scripted", judge_profile).feedback(ep, RacetrackDomain(Track(s.track), s.robot))
-        new_data = feedback_data(feedback, ep, RacetrackDomain(Track(s.track), s.robot), confirm_source, advice_source)
+            feedback = make_advisor("scripted", judge_profile).feedback(ep, domain)
+        new_data = feedback_data(feedback, ep, domain, confirm_source, advice_source)
         points = tx.points()
         names = s.source_names
         lw = np.array([s.log_weights[n] for n in names])

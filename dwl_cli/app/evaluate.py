@@ -184,7 +184,7 @@ def evaluate_stores(paths: Sequence[Path], seeds: Sequence[int], *, runs: int = 
         loaded = same_domain(snaps)
         jobs = [paper_job(snap, points, seed) for snap, seed, (_, points) in zip(snaps, seeds, loaded)]
     s0 = loaded[0][0]
-    results = evaluate_many(jobs, RacetrackDomain(Track(s0.track), s0.robot), run_indices=range(runs))
+    results = evaluate_many(jobs, domain_of(s0), run_indices=range(runs))
     return [save_paper_evaluation(p, s, job, runs, res, lock_timeout) for p, (s, _), res, job in zip(paths, loaded, results, jobs)]
 
 

@@ -27,8 +27,6 @@ from dwl_cli.experiments.evaluation import (
     relearn_many,
 )
 from dwl_cli.core.practice import Update
-from dwl_cli.core.domain import RacetrackDomain
-from dwl_cli.core.track import Track
 from dwl_cli.core.weights import mean_log_weights
 from dwl_cli.errors import InputError
 from dwl_cli.files import shards
@@ -99,5 +97,5 @@ def relearn_stores(paths: Sequence[Path], seeds: Sequence[int], settings: Relear
         loaded = same_domain(snaps)
     jobs = [RelearnJob(s.policy, points, seed, range(settings.repeats)) for seed, (s, points) in zip(seeds, loaded)]
     s0 = loaded[0][0]
-    records = relearn_many(jobs, RacetrackDomain(Track(s0.track), s0.robot), runs=settings.runs, update=update)
+    records = relearn_many(jobs, domain_of(s0), runs=settings.runs, update=update)
     return [save_relearn(p, rec, False, settings.lock_timeout) for p, rec in zip(paths, records)]

@@ -33,7 +33,7 @@ def run_summary(r: RunRow) -> RunSummary:
                       r.mean_speed, r.reward, dict(r.extra), r.ret, dict(r.metrics))
 
 
-def domain_of(settings: dict) -> dict:
+def _domain_record(settings: dict) -> dict:
     """The store's domain as JSON (``settings.domain``; a store without one: the racetrack of its track and robot)."""
     if (d := settings.get("domain")) is not None:
         return d
@@ -112,8 +112,8 @@ class Snapshot:
         return self._summary
 
     def domain(self) -> dict:
-        """The store's domain as JSON (:func:`domain_of`)."""
-        return domain_of(self.state.settings)
+        """The store's domain as JSON (:func:`_domain_record`)."""
+        return _domain_record(self.state.settings)
 
     def segments(self, name: str, sets: Sequence[str], files: set[str] | None = None, again: bool = True) -> list[np.ndarray]:
         """The point sets ``sets`` of source ``name``, concatenated over its points rows (only in ``files``, if given)."""
