@@ -19,7 +19,7 @@ TIE = 1e-12  # a difference within this of 0 is a tie
 
 def t975(df: int) -> float:
     """Student's t 97.5% point with ``df`` degrees of freedom (``scipy.stats.t.ppf(0.975, df)``)."""
-    from scipy import special  # lazy: start-up time (scipy.stats is several times slower to import)
+    from scipy import special  # lazy: start-up time (not scipy.stats, which imports much more)
 
     return float(special.stdtrit(df, 0.975))
 
