@@ -149,6 +149,14 @@ def test_without_pyarrow_lerobot_is_refused_with_the_extra_to_install(practiced,
 
 
 @needs_arrow
+def test_without_pandas_the_export_is_refused_with_the_extra_to_install(practiced, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pandas", None)  # import pandas raises ImportError
+    out = tmp_path / "ds"
+    refused(raised(InputError, export, practiced, format="lerobot", out=out), "pandas", "pip install 'dwl-lfd[lerobot]'")
+    assert not out.exists()
+
+
+@needs_arrow
 def test_a_dataset_of_other_shapes_or_versions_is_refused_with_one_line(exported, tmp_path):
     for edit, fragments in (
         (lambda i: i["features"]["observation.state"].update(shape=[6]), ("features.observation.state", "shape [5]")),

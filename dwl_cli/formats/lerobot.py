@@ -3,7 +3,7 @@
 
     DIR/meta/info.json          codebase_version v3.0, fps, total_*, splits, data_path, features
     DIR/meta/stats.json         per feature: min, max, mean, std, count, q01 q10 q50 q90 q99
-    DIR/meta/tasks.parquet      task (the pandas index), task_index
+    DIR/meta/tasks.parquet      task (the pandas index, written by pandas), task_index
     DIR/meta/episodes/chunk-000/file-000.parquet   episode_index, tasks, length, data/chunk_index,
                                 data/file_index, dataset_from_index, dataset_to_index, stats/<feature>/<stat>,
                                 meta/episodes/chunk_index, meta/episodes/file_index
@@ -139,17 +139,15 @@ def _parquet(pa: Any, table: Any) -> bytes:
 
 
 def _tasks_table(pa: Any, task: str) -> Any:
-    """tasks.parquet as pandas writes ``DataFrame({"task_index": [0]}, index=Index([task], name="task"))``."""
-    pandas = {"index_columns": ["task"],
-              "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                                  "metadata": {"encoding": "UTF-8"}}],
-              "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
-                           "numpy_type": "int64", "metadata": None},
-                          {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object",
-                           "metadata": None}],
-              "creator": {"library": "pyarrow", "version": pa.__version__}, "pandas_version": "2.2.3"}
-    table = pa.table({"task_index": pa.array([0], pa.int64()), "task": pa.array([task], pa.string())})
-    return table.replace_schema_metadata({b"pandas": json.dumps(pandas).encode()})
+    """tasks.parquet as LeRobot writes it: pandas' ``DataFrame({"task_index": [0]}, index=Index([task], name="task"))``
+    (its index is the task, which LeRobot's loader reads back with pandas)."""
+    try:
+        import pandas  # lazy: start-up time, and pandas is in the optional extra 'lerobot'
+    except ImportError:
+        raise InputError(f"LeRobot datasets need pandas for meta/tasks.parquet, which is not installed; run `{INSTALL}` "
+                         "(from a clone: pip install '.[lerobot]').") from None
+    frame = pandas.DataFrame({"task_index": pandas.array([0], dtype="int64")}, index=pandas.Index([task], name="task"))
+    return pa.Table.from_pandas(frame)
 
 
 def _episodes_table(pa: Any, cols: dict[str, np.ndarray], feats: dict[str, dict], steps: np.ndarray, task: str) -> Any:
