@@ -202,12 +202,19 @@ def _ranking(res: list[dict], st: dict) -> list[str]:
     return lines
 
 
+def where_run(settings: dict) -> str:
+    """The track, or the env with its expert, the scenarios ran in."""
+    if "env" in settings:
+        return f"env `{settings['env']}`, expert `{settings['expert']}`"
+    return f"track `{settings['track']}`"
+
+
 def report(summary: dict, fig_dir: str | None = None) -> str:
     """report.md: the claims with their tests, practice, evaluation and relearning tables, and the figures (in ``fig_dir``)."""
     res, st = summary["results"], summary["settings"]
     if not all("claims" in r for r in res):
         return "\n".join(["# dwl reproduce: which source to trust", "",
-                           f"dwl {__version__}; track `{st['track']}`; scenarios {', '.join(summary.get('scenarios', {}))}; "
+                           f"dwl {__version__}; {where_run(st)}; scenarios {', '.join(summary.get('scenarios', {}))}; "
                            f"{st['practice_runs']} practice runs per rule; {st.get('scenario_eval_runs', 10)} test runs "
                            f"per condition; {_seeds(res)}.", "", *rules_section(summary)]) + "\n"
     stats = summary.get("statistics") or across_seeds(res)

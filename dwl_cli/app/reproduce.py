@@ -60,13 +60,22 @@ def _names(text: str | Sequence[str] | None, every: Sequence[str] | None = None)
     return tuple(t.strip() for t in text.split(",") if t.strip())
 
 
+def scenario_text(s: ReproduceSettings) -> str:
+    """``--scenario`` as given, or its default: paper, or with ``--env`` all (every scenario but paper)."""
+    return s.scenario if s.scenario is not None else "all" if s.env else "paper"
+
+
 def scenarios_of(s: ReproduceSettings) -> tuple[str, ...]:
-    return check_scenarios(s.scenario)
+    asked = check_scenarios(scenario_text(s))
+    return tuple(x for x in asked if x != "paper") if s.env and "all" in scenario_text(s) else asked
 
 
 def rules_of(s: ReproduceSettings) -> tuple[str, ...]:
-    """``--rules``, or :func:`default_rules`."""
-    return default_rules(s.scenario, s.update) if s.rules is None else _names(s.rules, RULES)
+    """``--rules``, or :func:`default_rules` (with ``--env``, those that need no step credits)."""
+    if s.rules is not None:
+        return _names(s.rules, RULES)
+    rules = default_rules(scenario_text(s), s.update)
+    return tuple(r for r in rules if not getattr(RULES[r], "by_state", False)) if s.env else rules
 
 
 def methods_of(s: ReproduceSettings) -> tuple[str, ...]:
@@ -83,12 +92,18 @@ def own_update(s: ReproduceSettings) -> Update:
 
 
 def recorded(s: ReproduceSettings) -> dict[str, Any]:
-    """summary.json's ``settings``: what the experiment ran (not how it was spread over processes)."""
-    return {"profile": s.profile, "track": s.track, "practice_runs": s.practice_runs, "eval_runs": s.evaluate_runs,
-            "relearn_runs": s.relearn_runs, "relearn_repeats": s.relearn_repeats, "rule": s.update,
-            "bandwidth": s.bandwidth, "error_bars": s.error_bars, "scenario": s.scenario, "rules": rules_of(s),
-            "teachers": teachers_of(s), "good_teacher": s.good_teacher, "scenario_eval_runs": s.scenario_evaluate_runs,
-            "select": s.select, "gamma": s.gamma, "methods": methods_of(s), "force_methods": s.force_methods}
+    """summary.json's ``settings``: what the experiment ran (not how it was spread over processes); with
+    ``--env``, the env's benchmark in place of the racetrack's track, profiles and teachers."""
+    out = {"profile": s.profile, "track": s.track, "practice_runs": s.practice_runs, "eval_runs": s.evaluate_runs,
+           "relearn_runs": s.relearn_runs, "relearn_repeats": s.relearn_repeats, "rule": s.update,
+           "bandwidth": s.bandwidth, "error_bars": s.error_bars, "scenario": scenario_text(s), "rules": rules_of(s),
+           "teachers": teachers_of(s), "good_teacher": s.good_teacher, "scenario_eval_runs": s.scenario_evaluate_runs,
+           "select": s.select, "gamma": s.gamma, "methods": methods_of(s), "force_methods": s.force_methods}
+    if s.env:
+        for key in ("profile", "track", "good_teacher"):
+            del out[key]
+        out.update(env_benchmark(s).settings(), teachers=tuple(env_benchmark(s).teachers))
+    return out
 
 
 def check_settings(s: ReproduceSettings) -> None:
@@ -96,27 +111,62 @@ def check_settings(s: ReproduceSettings) -> None:
     check_count(s.seeds, "--seeds")
     parse_bandwidth(s.bandwidth)
     check_error_bars(s.error_bars)
-    load_track(s.track)
-    load_profile(s.profile)
+    if not s.env:
+        load_track(s.track)
+        load_profile(s.profile)
+        refuse_env_options(s)
     scenarios = scenarios_of(s)
     own_update(s)
     check_rules(rules_of(s))
     methods = check_methods(methods_of(s))
-    teachers = teachers_of(s)
+    if s.env:
+        check_env_settings(s, scenarios)
+    teachers = teachers_of(s) if not s.env else tuple(env_benchmark(s).teachers)
     if "teachers" in scenarios:
-        check_teachers(teachers)
+        if not s.env:
+            check_teachers(teachers)
         for m in methods:
             if m.max_sources is not None and len(teachers) > m.max_sources and not s.force_methods:
                 raise InputError(f"--methods: {m.name} takes at most {m.max_sources} sources (its runs double with each "
                                  f"source); the teachers scenario has {len(teachers)} (--teachers). Give --force-methods "
                                  f"to run it anyway, or leave {m.name} out.")
-    if "corrupted" in scenarios:
+    if "corrupted" in scenarios and not s.env:
         load_profile(s.good_teacher)
     check_count(s.scenario_evaluate_runs, "--scenario-evaluate-runs", least=2)
     check_count(s.evaluate_runs, "--evaluate-runs", least=2)  # a standard deviation needs two runs
     for n, option in ((s.practice_runs, "--practice-runs"), (s.relearn_runs, "--relearn-runs"),
                       (s.relearn_repeats, "--relearn-repeats")):
         check_count(n, option)
+
+
+ENV_OPTIONS = ("env_kwargs", "expert", "return_bounds", "success_return")
+
+
+def refuse_env_options(s: ReproduceSettings) -> None:
+    given = [f"--{n.replace('_', '-')}" for n in ENV_OPTIONS if getattr(s, n) is not None]
+    if given:
+        raise InputError(f"{', '.join(given)}: given without --env; they describe a Gymnasium env's benchmark. "
+                         "Give --env ID, or leave them out.")
+
+
+def check_env_settings(s: ReproduceSettings, scenarios: Sequence[str]) -> None:
+    """With ``--env``: no paper scenario, no rule that needs the racetrack's step credits; the env's benchmark
+    made (its expert loaded, its env made)."""
+    if "paper" in scenarios:
+        raise InputError("--scenario: paper is Section V on the racetrack; with --env give teachers, corrupted, "
+                         "regional, complement or all (every one of these).")
+    credits = [r for r in rules_of(s) if getattr(RULES[r], "by_state", False)]
+    if credits:
+        raise InputError(f"--rules: {credits[0]} credits each step by the racetrack's speed and failures, and a "
+                         "Gymnasium env gives no step credits; leave it out with --env.")
+    env_benchmark(s)
+
+
+def env_benchmark(s: ReproduceSettings) -> Any:
+    """The :class:`~dwl_cli.envs.benchmarks.EnvBenchmark` of ``--env`` (and its options), cached per settings."""
+    from dwl_cli.app.env_benchmark import benchmark_of  # lazy: start-up time (gymnasium)
+
+    return benchmark_of(s.env, s.env_kwargs, s.expert, s.return_bounds, s.success_return)
 
 
 def default_rules(scenario: str, update: str) -> tuple[str, ...]:
@@ -262,7 +312,6 @@ def _with_scenarios(results: list[dict], seeds: list[int], settings: ReproduceSe
                     paper: list[PaperSeed] | None, paper_track: Track | None = None,
                     robot: RobotConfig | None = None) -> list[dict]:
     """The seeds' results with each scenario's scores (``paper``: the paper scenario's stores)."""
-    track = Track(load_track(settings.track))
     updates, methods = check_rules(rules_of(settings)), check_methods(methods_of(settings))
     compared = Compared(updates, methods, settings.force_methods)
     names = ", ".join(map(str, seeds))
@@ -275,13 +324,18 @@ def _with_scenarios(results: list[dict], seeds: list[int], settings: ReproduceSe
                                settings.relearn_runs, settings.relearn_repeats, progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"]["paper"] = x
-    robot = robot or RobotConfig()
     scenarios = scenarios_of(settings)
-    teachers = check_teachers(teachers_of(settings)) if "teachers" in scenarios else {}
-    sources = ScenarioSources(teachers, settings.good_teacher, parse_bandwidth(settings.bandwidth))
+    if settings.env:
+        bench = env_benchmark(settings)
+        sources = ScenarioSources({}, "expert", parse_bandwidth(settings.bandwidth), bench)
+        domain = bench.domain()
+    else:
+        teachers = check_teachers(teachers_of(settings)) if "teachers" in scenarios else {}
+        sources = ScenarioSources(teachers, settings.good_teacher, parse_bandwidth(settings.bandwidth))
+        domain = RacetrackDomain(Track(load_track(settings.track)), robot or RobotConfig())
     for scenario in (s for s in scenarios if s != "paper"):
         bar = say(f"seeds {names}: {scenario} scenario, {len(updates)} rules x {settings.practice_runs} practice runs{also}")
-        per_seed = run_scenario(scenario, seeds, compared, sources, Scoring(RacetrackDomain(track, robot), settings.scenario_evaluate_runs),
+        per_seed = run_scenario(scenario, seeds, compared, sources, Scoring(domain, settings.scenario_evaluate_runs),
                                 settings.practice_runs, progress=bar)
         for r, x in zip(results, per_seed):
             r["scenarios"][scenario] = x
@@ -314,7 +368,9 @@ def reproduce(out: Path, settings: ReproduceSettings | None = None, /, *, progre
                          "Use another --out, remove the old one, or pass --force to replace it.")
     if sh and not Path(ends[0]).parent.is_dir() and Path(ends[0]).parent != out:
         raise InputError(f"--shard-out: directory {Path(ends[0]).parent} does not exist; create it or pick another.")
-    if sh:
+    if sh and settings.env:
+        params = {"settings": recorded(settings), "seed": seed, "seeds": seeds}
+    elif sh:
         params = {"settings": recorded(settings), "seed": seed, "seeds": seeds,
                   "track": to_json(load_track(settings.track)), "profile": to_json(load_profile(settings.profile)),
                   **({"teachers": {n: to_json(load_profile(n)) for n in teachers_of(settings)}}

@@ -24,6 +24,20 @@ SCENARIO_TEXT = {
 }
 
 
+ENV_SCENARIO_TEXT = {
+    "teachers": "the env's expert and graded copies of it (Gaussian action noise; a lag), each demonstrating its own "
+                "episodes as its own source (summary.json's settings.graded); each rule practises from equal weights "
+                "with no advisor",
+    "corrupted": "G, the expert's episodes, and X, a copy with the action mirrored (a -> low + high - a) on 20% of its "
+                 "15-step blocks; each rule practises from equal weights with no advisor",
+    "regional": "X, the expert's episodes with the action mirrored wherever one observation dimension "
+                "(settings.region_dim) is above its median, and S, the same episodes clean with the action at 0.75 of "
+                "its distance from the action space's centre; each rule practises from equal weights with no advisor",
+    "complement": "A and B, copies of the expert's episodes, A mirrored where the region dimension is above its median "
+                  "and B everywhere else: neither is clean, a mixture by place is",
+}
+
+
 def _per_scenario(results: Sequence[dict]) -> dict[str, list[dict]]:
     """Per scenario present, in :data:`SCENARIOS`' order (a merged shard's keys come sorted): its per-seed results."""
     present = {k for r in results for k in r.get("scenarios", {})}
@@ -90,7 +104,8 @@ def rules_section(summary: dict) -> list[str]:
     for sc, info in scenarios.items():
         seeds = info["seeds"]
         span = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} seeds)"
-        lines += [f"### Scenario `{sc}`", "", f"{SCENARIO_TEXT.get(sc, sc)}. From {span}.", "",
+        text = (ENV_SCENARIO_TEXT if "env" in summary.get("settings", {}) else SCENARIO_TEXT).get(sc, sc)
+        lines += [f"### Scenario `{sc}`", "", f"{text}. From {span}.", "",
                   "| source alone | success | reward | best in | worst in |", "|---|---|---|---|---|"]
         for name, g in info["ground_truth"].items():
             best = "-" if g["best_in"] is None else f"{g['best_in']}/{g['seeds']}"

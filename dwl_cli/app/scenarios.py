@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from time import perf_counter
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -15,9 +15,10 @@ from dwl_cli.app.common import Progress, check_update, store_trusted
 from dwl_cli.app.demonstrate import choose_policy
 from dwl_cli.experiments import benchmark as bench
 from dwl_cli.experiments import comparison
-from dwl_cli.core.bandwidth import CVData
+from dwl_cli.core.bandwidth import CVData, select_bandwidth
+from dwl_cli.core.domain import Domain
 from dwl_cli.experiments.evaluation import RelearnJob, relearn_tasks
-from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
+from dwl_cli.core.models import BandwidthSelection, PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.practice import Update
 from dwl_cli.core.progress import stages
 from dwl_cli.core.rules import RULES
@@ -93,11 +94,13 @@ def _config(robot: RobotConfig, bandwidth: float | None, points: dict) -> Policy
 @dataclass(frozen=True)
 class ScenarioSources:
     """What a scenario's sources are made from: the ``teachers`` profiles, the ``good_teacher``, the ``bandwidth``
-    (h, or None: cross-validated; :func:`dwl_cli.app.common.parse_bandwidth` of ``--bandwidth``)."""
+    (h, or None: cross-validated; :func:`dwl_cli.app.common.parse_bandwidth` of ``--bandwidth``), or an ``env``."""
 
     teachers: Mapping[str, TeacherProfile]
     good_teacher: str
     bandwidth: float | None = None
+    env: Any = None
+    """An env's :class:`~dwl_cli.envs.benchmarks.EnvBenchmark`: its scenarios' sources instead of the racetrack's."""
 
 
 @dataclass(frozen=True)
@@ -122,9 +125,12 @@ class PaperSeed:
     data: Mapping[str, SourceData] | None = None
 
 
-def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: RobotConfig, sources: ScenarioSources,
+def scenario_jobs(scenario: str, seeds: Sequence[int], domain: Domain, sources: ScenarioSources,
                   progress: Progress | None = None) -> list[bench.ScenarioJob]:
-    """Per seed, the sources of ``scenario`` (not paper) and their policy config."""
+    """Per seed, the sources of ``scenario`` (not paper) in ``domain`` and their policy config."""
+    if sources.env is not None:
+        return env_jobs(scenario, seeds, domain, sources, progress)
+    track, robot = domain.track, domain.robot
     jobs = []
     for k, seed in enumerate(seeds):
         if scenario == "teachers":
@@ -144,12 +150,38 @@ def scenario_jobs(scenario: str, seeds: Sequence[int], track: Track, robot: Robo
     return jobs
 
 
+def env_jobs(scenario: str, seeds: Sequence[int], domain: Domain, sources: ScenarioSources,
+             progress: Progress | None = None) -> list[bench.ScenarioJob]:
+    """Per seed, the env scenario's sources (:func:`dwl_cli.envs.benchmarks.scenario_points`) and a standardized
+    policy: h ``sources.bandwidth`` or cross-validated on every source's points (teachers) or the expert's."""
+    from dwl_cli.envs.benchmarks import expert_points, scenario_points  # lazy: start-up time (gymnasium)
+
+    jobs = []
+    for k, seed in enumerate(seeds):
+        pts = scenario_points(scenario, sources.env, domain, seed)
+        cv = pts if scenario == "teachers" else {"clean": expert_points(sources.env, domain, seed)}
+        jobs.append(bench.ScenarioJob(standardized_policy(cv, domain.act_scale, sources.bandwidth), pts, seed))
+        if progress is not None:
+            progress(k + 1, len(seeds))
+    return jobs
+
+
+def standardized_policy(points: Mapping[str, tuple], act_scale: np.ndarray, bandwidth: float | None) -> PolicyConfig:
+    """The standardized policy of ``points`` ({source: (obs (n, d), act (n, q))}): h ``bandwidth``, or (None) by
+    leave-one-out CV over the sources (each source's points one run)."""
+    obs = np.concatenate([o for o, _ in points.values()])
+    if bandwidth is not None:
+        return PolicyConfig.standardized(obs, bandwidth, BandwidthSelection(method="fixed"))
+    h, how = select_bandwidth({n: CVData(o, a) for n, (o, a) in points.items()}, PolicyConfig.standardized(obs), act_scale)
+    return PolicyConfig.standardized(obs, h, how)
+
+
 def run_scenario(scenario: str, seeds: Sequence[int], compared: Compared, sources: ScenarioSources,
                  scoring: bench.Scoring, practice_runs: int, progress: Progress | None = None) -> list[dict]:
     """Per seed, ``scenario``'s ground truth and each rule's (and method's) scores and cost."""
-    track, robot, updates = scoring.domain.track, scoring.domain.robot, compared.updates
+    updates = compared.updates
     building, running = stages(progress, [1, 4])
-    jobs = scenario_jobs(scenario, seeds, track, robot, sources, progress=building)
+    jobs = scenario_jobs(scenario, seeds, scoring.domain, sources, progress=building)
     if not compared.methods:
         return bench.benchmark(jobs, updates, scoring.domain, practice_runs=practice_runs, eval_runs=scoring.eval_runs,
                                progress=running)
@@ -157,7 +189,8 @@ def run_scenario(scenario: str, seeds: Sequence[int], compared: Compared, source
     practised = bench.practise_rules(jobs, updates, scoring.domain, practice_runs, running)
     seconds = (perf_counter() - start) / (len(jobs) * len(updates))
     data = [{n: SourceData(o, a, "teacher") for n, (o, a) in job.points.items()} for job in jobs]
-    trusted = [scenario_trusted(scenario, list(job.points), sources.good_teacher) for job in jobs]
+    trusted = [scenario_trusted(scenario, list(job.points), sources.good_teacher if sources.env is None else "expert")
+               for job in jobs]
     weighing = comparison.Weighing(compared.methods, data, trusted, compared.force)
     out = comparison.score_with_methods(jobs, [bench.rule_entry(u) for u in updates], bench.practised_weights(practised),
                                         weighing, scoring)

@@ -56,7 +56,8 @@ class ReproduceSettings(ParallelSettings):
     """`dwl reproduce`: the paper's Section V and the ``scenario`` benchmarks, for seeds ``seed .. seed + seeds - 1``.
 
     ``rules``, ``methods`` and ``teachers`` are comma-separated names (``all``: every rule or method); ``rules``
-    left at None is every rule, or for the paper scenario alone ``update`` and the recommended rule.
+    left at None is every rule, or for the paper scenario alone ``update`` and the recommended rule.  ``scenario``
+    None is paper, or with ``env`` (a Gymnasium env id, run with ``expert``) every scenario but paper.
     """
 
     seed: int = 0
@@ -64,7 +65,7 @@ class ReproduceSettings(ParallelSettings):
     update: str = "paper"
     select: str | None = None
     gamma: float | None = None
-    scenario: str = "paper"
+    scenario: str | None = None
     rules: str | None = None
     methods: str | None = None
     force_methods: bool = False
@@ -80,6 +81,11 @@ class ReproduceSettings(ParallelSettings):
     bandwidth: str = "auto"
     error_bars: str = "std"
     force: bool = False
+    env: str | None = None
+    env_kwargs: str | None = None
+    expert: str | None = None
+    return_bounds: str | None = None
+    success_return: float | None = None
 
 
 RENAMED: dict[str, str] = {"eval_runs": "evaluate_runs", "scenario_eval_runs": "scenario_evaluate_runs"}

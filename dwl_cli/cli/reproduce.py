@@ -30,11 +30,12 @@ OPTIONS = {
     "update": UpdateOpt,
     "select": SelectOpt,
     "gamma": GammaOpt,
-    "scenario": option("--scenario", metavar="paper|teachers|corrupted|regional|complement|all",
+    "scenario": option("--scenario", metavar="paper|teachers|corrupted|regional|complement|all", show_default=False,
                        help="paper: Section V; teachers: several teacher profiles as sources; corrupted: a good "
                             "source and a corrupted copy; regional: a source bad in one region and a clean slower "
                             "one; complement: two sources each bad where the other is good; all: every one (or "
-                            "several, comma-separated). Every scenario compares the --rules."),
+                            "several, comma-separated). Every scenario compares the --rules. (default: paper; with "
+                            "--env, all)"),
     "rules": option("--rules", metavar="RULE,...|all", show_default=False,
                     help="The update rules compared in each scenario (all: every rule) (default: all; with --scenario paper alone, the --update rule and the recommended softmax-mean)."),
     "methods": option("--methods", metavar="METHOD,...|all", show_default=False,
@@ -56,6 +57,11 @@ OPTIONS = {
     "shard": ShardOpt,
     "shard_out": option("--shard-out", help="The shard file to write (default: <out>/shard-I-of-N.json)."),
     "force": option("--force", help="Replace an experiment already in --out: its stores, figures, report.md and summary.json are deleted first."),
+    "env": option("--env", metavar="ID", show_default=False, help="Run the scenarios (all but paper) in a Gymnasium env: Pendulum-v1, LunarLanderContinuous-v3 and InvertedPendulum-v5 come with an expert; for another env (an id, or module:Class of your own) give --expert and --return-bounds."),
+    "env_kwargs": option("--env-kwargs", metavar="JSON", show_default=False, help="--env: its kwargs as a JSON object."),
+    "expert": option("--expert", metavar="policy:MODULE:ATTR", show_default=False, help="--env: the expert the scenarios' sources are made from, a Python function obs -> action."),
+    "return_bounds": option("--return-bounds", metavar="LO,HI", show_default=False, help="--env: the returns of a poor and a good run, scaling a return to a reward in [0, 1]."),
+    "success_return": option("--success-return", metavar="X", show_default=False, help="--env: a run succeeds where its return reaches X (default the spec's reward_threshold)."),
 }
 OutOpt = typer.Option(Path("results"), "--out", help="Directory for the store(s), figures, report.md and summary.json.")
 
