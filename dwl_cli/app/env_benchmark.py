@@ -7,7 +7,7 @@ import dataclasses
 from functools import lru_cache
 from typing import Any
 
-from dwl_cli.app.env_demonstrate import POLICY_PREFIX, _parse_bounds, _parse_kwargs, checked, load_policy, make_refusal
+from dwl_cli.app.env_demonstrate import POLICY_PREFIX, _parse_bounds, _parse_kwargs, _probe, checked, load_policy
 from dwl_cli.errors import InputError
 
 
@@ -32,15 +32,21 @@ def benchmark_of(env: str, env_kwargs: str | None, expert: str | None, return_bo
     if success_return is not None:
         changes["threshold"] = float(success_return)
     bench = dataclasses.replace(base, **changes)
-    with make_refusal("--success-return", "no reward_threshold"):
+    try:
         domain = bench.domain()
+    except InputError as e:
+        if "has no step limit" not in str(e):
+            raise
+        raise InputError(f"--env {env}: it has no step limit; register it with gymnasium.register(id, entry_point, "
+                         "max_episode_steps=N) in your module and give --env MODULE:ID.") from None
     if expert is not None:
         bench = dataclasses.replace(bench, expert=checked(load_policy(expert), expert, domain.action.dim),
                                     expert_name=expert.removeprefix(POLICY_PREFIX))
-    if domain.threshold is None:
-        raise InputError(f"--success-return: env '{env}' has no reward_threshold in its spec; give --success-return X, "
-                         "the return of a successful episode.")
-    bench = dataclasses.replace(bench, threshold=float(domain.threshold))
+    if domain.threshold is not None:
+        bench = dataclasses.replace(bench, threshold=float(domain.threshold))
+    elif not _probe(env, kwargs, bench.expert, expert or env, domain.action.dim, 0):
+        raise InputError(f"--success-return: env '{env}' gives no info['is_success'] and its spec no reward_threshold; "
+                         "give --success-return X, the return of a successful episode.")
     if not 0 <= bench.region_dim < domain.observation.dim:
         bench = dataclasses.replace(bench, region_dim=0)
     return bench

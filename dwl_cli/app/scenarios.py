@@ -23,7 +23,6 @@ from dwl_cli.core.practice import Update
 from dwl_cli.core.progress import stages
 from dwl_cli.core.rules import RULES
 from dwl_cli.experiments.stats import describe, paired, ranking_chance_level
-from dwl_cli.core.track import Track
 from dwl_cli.experiments.weighing import METHODS, Method, SourceData
 from dwl_cli.errors import InputError
 from dwl_cli.files.loaders import load_profile
