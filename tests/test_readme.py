@@ -100,3 +100,26 @@ def test_the_python_api_block_runs_as_a_doctest(tmp_path: Path, monkeypatch):
     runner.run(test)
     assert runner.summarize(verbose=False).failed == 0
     assert (tmp_path / "api-store").exists()
+
+
+@pytest.mark.slow
+def test_the_your_own_environment_example_works_as_written_from_an_empty_directory(tmp_path: Path):
+    """The env in the README's mymod.py, then its shell block run by bash with the installed `dwl` script."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("gymnasium")
+    text = README.read_text()
+    rest = text[text.index("## Your own environment"):]
+    (tmp_path / "mymod.py").write_text(re.search(r"```python\n(.*?)```", rest, re.S).group(1))
+    env = {k: v for k, v in os.environ.items() if k not in ("DWL_STORE", "PYTHONPATH")}
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    r = subprocess.run(["bash", "-euc", _block("## Your own environment")], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert re.search(r"expert\s*│\s*1\.000", r.stdout) and re.search(r"shaky\s*│\s*0\.000", r.stdout)
+    summary = json.loads((tmp_path / "mine" / "summary.json").read_text())
+    assert summary["settings"]["env"] == "mymod:MyEnv-v0"
+    assert list(summary["scenarios"]) == ["teachers", "corrupted", "regional", "complement"]
