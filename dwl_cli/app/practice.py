@@ -16,7 +16,8 @@ from dwl_cli import cancel, store
 from dwl_cli.app.common import Progress, check_count, check_source_name, domain_of, learner_update, settings_of, store_trust
 from dwl_cli.app.settings import PracticeSettings
 from dwl_cli.core.advisors import ADVISORS as advisor_registry
-from dwl_cli.core.advisors import make_advisor, needs_judge
+from dwl_cli.core.advisors import Advisor, ConfirmAdvisor, RelabelAdvisor, make_advisor, needs_judge
+from dwl_cli.core.domain import Domain
 from dwl_cli.core.practice import Learner, Teaching, policy_of, practice_run
 from dwl_cli.core.values import naming
 from dwl_cli.core.weights import normalized_weights
@@ -24,8 +25,12 @@ from dwl_cli.errors import InputError
 from dwl_cli.files.advice import stretch_json
 from dwl_cli.files.loaders import load_profile
 
+GENERIC = ("relabel", "confirm")
+"""The advisors of any domain: relabel each run by ``--teacher``'s actions (A), confirm a good run (C)."""
 ADVISORS: tuple[str, ...] = tuple(advisor_registry)
-"""``--advisor``: the names of the advisor registry (:data:`dwl_cli.core.advisors.ADVISORS`)."""
+"""`dwl advise`'s ``--advisor``: the names of the advisor registry (:data:`dwl_cli.core.advisors.ADVISORS`)."""
+PRACTICE_ADVISORS: tuple[str, ...] = (*ADVISORS, *GENERIC)
+"""`dwl practice`'s ``--advisor``: :data:`ADVISORS` and :data:`GENERIC`."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,8 @@ class PracticeRow:
     weights: dict[str, float]
     share: dict[str, float]
     new_points: dict[str, int]
+    ret: float | None = None
+    """The run's raw return, on a domain that gives one (then distance and speed are not the domain's)."""
 
 
 def _learner_inputs(tx: store.Transaction, path: Path) -> tuple[store.StoreSummary, dict, dict[str, float]]:
@@ -90,8 +97,43 @@ def practice_row(tx: store.Transaction, run_id: int, ep, new_points: dict[str, i
     total = sum(x.n_points for x in s.sources) or 1
     return PracticeRow(
         run_id, ep.outcome, ep.steps, ep.distance, ep.mean_speed, ep.reward,
-        dict(zip(names, map(float, w))), {x.name: x.n_points / total for x in s.sources}, new_points,
+        dict(zip(names, map(float, w))), {x.name: x.n_points / total for x in s.sources}, new_points, ep.ret,
     )
+
+
+def _advisor(settings: PracticeSettings, domain: Domain) -> tuple[Advisor, dict]:
+    """The advisor ``settings`` name and what its feedback record says of it beside its name."""
+    advisor, teacher, min_reward = settings.advisor, settings.teacher, settings.confirm_reward
+    if teacher is not None and advisor != "relabel":
+        raise InputError(f"--teacher: only the relabel advisor takes a teacher, not the {advisor} advisor; "
+                         "leave --teacher out or give --advisor relabel.")
+    if min_reward is not None and advisor != "confirm":
+        raise InputError(f"--confirm-reward: only the confirm advisor takes it, not the {advisor} advisor; "
+                         "leave it out or give --advisor confirm.")
+    if advisor == "confirm":
+        if min_reward is not None and not (isinstance(min_reward, (int, float)) and 0 <= min_reward <= 1):
+            raise InputError(f"--confirm-reward: expected a reward in [0, 1], got {min_reward}.")
+        return ConfirmAdvisor(min_reward), {} if min_reward is None else {"confirm_reward": float(min_reward)}
+    if advisor == "relabel":
+        if teacher is None:
+            raise InputError("--teacher: the relabel advisor needs a teacher, policy:MODULE:ATTR (e.g. "
+                             "policy:dwl_cli.envs.experts:pendulum); give --teacher.")
+        from dwl_cli.app.env_demonstrate import checked, load_policy  # lazy: start-up time
+
+        act = checked(load_policy(teacher), teacher, domain.action.dim)
+
+        def relabelled(obs: np.ndarray) -> np.ndarray:
+            """The teacher's action (q,) on obs (d,), clipped to the domain's action bounds."""
+            try:
+                return domain.action.clip(act(obs))
+            except InputError:
+                raise
+            except Exception as e:  # the user's own function: said in one line
+                raise InputError(f"--teacher {teacher}: raised {type(e).__name__} ({e}) on an observation of shape "
+                                 f"{np.shape(obs)}; fix the policy.") from None
+
+        return RelabelAdvisor(relabelled, confirm=False), {"teacher": teacher}
+    return make_advisor(advisor, load_profile(settings.judge) if needs_judge(advisor) else None), {}
 
 
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
@@ -113,8 +155,8 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
     runs, advisor, seed = settings.runs, settings.advisor, settings.seed
     confirm_source, advice_source = settings.confirm_source, settings.advice_source
     check_count(runs, "--runs")
-    if advisor not in ADVISORS:
-        raise InputError(f"--advisor: expected one of {', '.join(ADVISORS)}, got '{advisor}'.")
+    if advisor not in PRACTICE_ADVISORS:
+        raise InputError(f"--advisor: expected one of {', '.join(PRACTICE_ADVISORS)}, got '{advisor}'.")
     update = learner_update(settings)
     check_source_name(confirm_source, "--confirm-source")
     check_source_name(advice_source, "--advice-source")
@@ -123,8 +165,9 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
     s0 = store.read_summary(path)
     check_kind(s0, confirm_source, "confirmation", "--confirm-source")
     check_kind(s0, advice_source, "advice", "--advice-source")
-    advice_giver = make_advisor(advisor, load_profile(settings.judge) if needs_judge(advisor) else None)
     domain = domain_of(s0)
+    advice_giver, about = _advisor(settings, domain)
+    teacher = about.get("teacher")
     kinds = {confirm_source: "confirmation", advice_source: "advice"}
     rows: list[PracticeRow] = []
     cancel.saying(lambda n: f"the {n} finished run{'s were' if n != 1 else ' was'} kept" if n
@@ -148,7 +191,8 @@ def practice(path: Path, settings: PracticeSettings | None = None, /, *, progres
             got = tx.add_run(res.trace)
             assert got == run_id
             new_points = commit_feedback(tx, run_id, res.new_data, kinds, res.log_weights)
-            tx.put_record("feedback", {"run": run_id, "advisor": advisor, "stretches": [stretch_json(x) for x in res.feedback.stretches]})
+            tx.put_record("feedback", {"run": run_id, "advisor": advisor, **about,
+                                       "stretches": [stretch_json(x, teacher) for x in res.feedback.stretches]})
             return practice_row(tx, run_id, res.trace.episode, new_points), (s.created, s.dwl_version), (policy, res.new_data)
 
         with naming({"eta": "--eta"}):  # an update that overflows: said of the option

@@ -29,11 +29,14 @@ class LearnerSettings:
 
 @dataclass(frozen=True)
 class PracticeSettings(LearnerSettings):
-    """`dwl practice`: ``runs`` practice runs (paper Fig. 1), each committed as it finishes."""
+    """`dwl practice`: ``runs`` practice runs (paper Fig. 1), each committed as it finishes; ``teacher``
+    (policy:MODULE:ATTR) relabels for the relabel advisor, ``confirm_reward`` is the confirm advisor's criterion."""
 
     runs: int = 23
     advisor: str = "scripted"
     judge: str = "expert"
+    teacher: str | None = None
+    confirm_reward: float | None = None
     confirm_source: str = "C"
     advice_source: str = "A"
     seed: int = 0

@@ -43,6 +43,12 @@ def advisors() -> tuple[str, ...]:
     return ADVISORS
 
 
+def _practice_advisors() -> tuple[str, ...]:
+    from dwl_cli.app.practice import PRACTICE_ADVISORS  # lazy: start-up time
+
+    return PRACTICE_ADVISORS
+
+
 def _entry_weights() -> tuple[str, ...]:
     from dwl_cli.app.common import ENTRY_WEIGHTS  # lazy: start-up time
 
@@ -52,6 +58,9 @@ def _entry_weights() -> tuple[str, ...]:
 def practice_line(row: PracticeRow, as_json: bool, header: bool) -> None:
     """One practice run as a JSON line, or an aligned text line (with a header before the first)."""
     d = dataclasses.asdict(row)
+    env = row.ret is not None  # a domain with a return: it, not the racetrack's distance and speed
+    for key in ("distance", "mean_speed") if env else ("ret",):
+        del d[key]
     if as_json:
         sys.stdout.write(json.dumps(d) + "\n")
         sys.stdout.flush()
@@ -59,12 +68,14 @@ def practice_line(row: PracticeRow, as_json: bool, header: bool) -> None:
     names = list(row.weights)
     width = terminal_width()
     if header:
-        for line in _fit([f"{'run':>4} {'outcome':<13} {'dist m':>7} {'speed':>6} {'reward':>6}",
+        head = f"{'return':>9}" if env else f"{'dist m':>7} {'speed':>6}"
+        for line in _fit([f"{'run':>4} {'outcome':<13} {head} {'reward':>6}",
                           *(f"{'w ' + n:>7} {'share':>5}" for n in names), "new points"], width):
             typer.echo(line)
     new = [f"{k} +{v}," for k, v in row.new_points.items()] or ["-"]
     new[-1] = new[-1].rstrip(",")
-    fields = [f"{row.run:>4} {row.outcome:<13} {row.distance:>7.3f} {row.mean_speed:>6.3f} {row.reward:>6.3f}",
+    metrics = f"{row.ret:>9.2f}" if env else f"{row.distance:>7.3f} {row.mean_speed:>6.3f}"
+    fields = [f"{row.run:>4} {row.outcome:<13} {metrics} {row.reward:>6.3f}",
               *(f"{row.weights[n]:>7.3f} {row.share.get(n, 0.0):>5.2f}" for n in names), " ".join(new)]
     for line in _fit(fields, width, new):
         typer.echo(line)
@@ -89,8 +100,10 @@ def _fit(fields: list[str], width: int | None, last: list[str] | None = None) ->
 
 OPTIONS = {
     "runs": option("--runs", min=1, help="Number of practice runs."),
-    "advisor": choice(None, "--advisor", names=advisors, help="scripted: the teacher's feedback after each run; none: add no data (advise later)."),
+    "advisor": choice(None, "--advisor", names=_practice_advisors, help="scripted: the teacher's feedback after each run; none: add no data (advise later); relabel: each run's states with --teacher's actions (A), as DAgger does; confirm: a successful run (or one of reward >= --confirm-reward) whole (C)."),
     "judge": JudgeOpt,
+    "teacher": option("--teacher", help="With --advisor relabel: policy:MODULE:ATTR, a Python function obs -> action whose actions relabel each run."),
+    "confirm_reward": option("--confirm-reward", help="With --advisor confirm: also confirm a failed run whose reward in [0, 1] is at least this."),
     "update": UpdateOpt,
     "eta": EtaOpt,
     "select": SelectOpt,

@@ -1,6 +1,6 @@
 """Advisors: who gives feedback on a learner's execution; :data:`ADVISORS` maps ``--advisor`` names to
-factories called with ``judge`` (a profile or None).  :class:`RelabelAdvisor` is for any domain, made with its
-teacher (not in the registry)."""
+factories called with ``judge`` (a profile or None).  :class:`RelabelAdvisor` and :class:`ConfirmAdvisor` are for
+any domain, made with their teacher or reward criterion (not in the registry)."""
 
 from __future__ import annotations
 
@@ -67,6 +67,19 @@ class RelabelAdvisor:
     def feedback(self, episode: Episode, domain: Domain | None = None) -> Feedback:
         confirmed = confirm_run(episode, self.min_reward) if self.confirm else Feedback(())
         return confirmed if confirmed.stretches else relabel(episode, self.teacher)
+
+
+@dataclass(frozen=True)
+class ConfirmAdvisor:
+    """Any domain's confirming advisor: :func:`~dwl_cli.core.advice.confirm_run` confirms a run whole if it
+    succeeded, or if its reward in [0, 1] is at least ``min_reward``; no other feedback."""
+
+    min_reward: float | None = None
+    name: ClassVar[str] = "confirm"
+    needs_judge: ClassVar[bool] = False
+
+    def feedback(self, episode: Episode, domain: Domain | None = None) -> Feedback:
+        return confirm_run(episode, self.min_reward)
 
 
 ADVISORS: dict[str, Callable[..., Advisor]] = {"scripted": ScriptedAdvisor, "none": NoAdvisor}

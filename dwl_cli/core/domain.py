@@ -210,4 +210,4 @@ class SteppedDomain:
         obs = np.array(seen, dtype=float).reshape(k, self.observation.dim)
         act = np.array(did, dtype=float).reshape(k, self.action.dim)
         return Episode(obs=obs, act=act, pose=np.zeros((k, 0)), speed=np.zeros(k), progress=np.zeros(k),
-                       outcome=outcome, distance=0.0, mean_speed=0.0, reward=self.episode_reward(ret))
+                       outcome=outcome, distance=0.0, mean_speed=0.0, reward=self.episode_reward(ret), ret=ret)

@@ -10,7 +10,7 @@ from typing import Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from dwl_cli.core.advice import _VALID, OPERATORS, Stretch
+from dwl_cli.core.advice import _VALID, OPERATORS, RELABEL, Stretch
 from dwl_cli.core.values import listing
 from dwl_cli.errors import InputError
 from dwl_cli.files.fs import publish
@@ -118,11 +118,14 @@ def check_against_run(stretches: list[Stretch], run_id: int, steps: int, path: P
             )
 
 
-def stretch_json(x: Stretch) -> dict:
-    """An advice entry's fields of a stretch: start, end and confirm, or operator and direction."""
+def stretch_json(x: Stretch, teacher: str | None = None) -> dict:
+    """An advice entry's fields of a stretch: start, end and confirm, or operator and direction, or (a relabel
+    stretch) the ``teacher`` whose actions it carries as ``relabel``."""
     d: dict = {"start": int(x.start), "end": int(x.end)}
     if x.kind == "confirm":
         d["confirm"] = True
+    elif x.operator == RELABEL:
+        d["relabel"] = teacher
     else:
         d.update(operator=x.operator, direction=x.direction)
     return d
