@@ -60,18 +60,21 @@ def command(settings: EvaluateSettings, store: Path, as_json: bool, quiet: bool)
 def show_evaluation(rec: dict, as_json: bool) -> None:
     """An evaluation record (of `dwl evaluate` or `dwl merge`): one row per condition, each mean with its
     standard deviation (--json has the variances too)."""
+    by_return = bool(rec["conditions"]) and all("return" in c for c in rec["conditions"])
+    metrics = (("return", "return", "Return"), ("reward", "reward", "Reward")) if by_return else \
+        (("distance", "distance", "Distance m"), ("mean_speed", "speed", "Speed m/s"))
     rows = [
         {"condition": c["name"], "sources": ",".join(c["sources"]), "weights": c["weights"], "n": c["n"],
-         "success_rate": c["success_rate"], "distance_mean": c["distance"]["mean"], "distance_var": c["distance"]["var"],
-         "distance_std": c["distance"]["std"], "speed_mean": c["mean_speed"]["mean"], "speed_var": c["mean_speed"]["var"],
-         "speed_std": c["mean_speed"]["std"], "track": rec["track"], "record": rec["record"]}
+         "success_rate": c["success_rate"],
+         **{f"{name}_{stat}": c[key][stat] for key, name, _ in metrics for stat in ("mean", "var", "std")},
+         "track": rec["track"], "record": rec["record"]}
         for c in rec["conditions"]
     ]
     number = "(not recorded)" if rec["record"] is None else rec["record"]
     emit_rows(rows, as_json, f"evaluation {number} on {rec['track'] or 'env ' + str(rec.get('env'))} ({rec['runs']} runs per condition, seed {rec['seed']}{_selection(rec)})",
               [("condition", "Condition"), ("weights", "Weights"), ("n", "Runs"), ("success_rate", "Success"),
-               ("distance_mean", "Distance m"), ("distance_std", "± std", STD), ("speed_mean", "Speed m/s"),
-               ("speed_std", "± std", STD)])
+               *((f"{name}_{stat}", *((title,) if stat == "mean" else ("± std", STD)))
+                 for _, name, title in metrics for stat in ("mean", "std"))])
 
 
 def _selection(rec: dict) -> str:

@@ -120,7 +120,8 @@ def _evaluation_results(conditions: Sequence[Condition], run_indices: Sequence[i
         mine = runs[c * len(run_indices) : (c + 1) * len(run_indices)]
         per_run = [
             {"run": int(i), "outcome": ex.episode.outcome, "steps": ex.episode.steps, "distance": ex.episode.distance,
-             "mean_speed": ex.episode.mean_speed, "reward": ex.episode.reward}
+             "mean_speed": ex.episode.mean_speed, "reward": ex.episode.reward,
+             **({} if ex.episode.ret is None else {"ret": ex.episode.ret})}
             for i, ex in zip(run_indices, mine)
         ]
         results.append({"name": cond.name, "sources": list(cond.sources), "weights": cond.weights, "per_run": per_run})
@@ -128,13 +129,18 @@ def _evaluation_results(conditions: Sequence[Condition], run_indices: Sequence[i
 
 
 def with_stats(result: dict) -> dict:
-    """A condition's result with n, success rate and distance / speed statistics of its runs."""
+    """A condition's result with n, success rate and distance / speed statistics of its runs; runs that all
+    have a return (``ret``, a domain's other than the racetrack) add return and reward statistics."""
     runs = sorted(result["per_run"], key=lambda r: r["run"])
+    returns = [r["ret"] for r in runs if r.get("ret") is not None]
+    by_return = {"return": summary_stats(returns), "reward": summary_stats([r["reward"] for r in runs])} \
+        if runs and len(returns) == len(runs) else {}
     return {
         **result, "per_run": runs, "n": len(runs),
         "success_rate": float(np.mean([r["outcome"] == "success" for r in runs])),
         "distance": summary_stats([r["distance"] for r in runs]),
         "mean_speed": summary_stats([r["mean_speed"] for r in runs]),
+        **by_return,
     }
 
 
