@@ -105,3 +105,45 @@ def test_practice_lines_and_the_evaluate_table_show_the_return(env_store: Path, 
     per_run = rec["conditions"][0]["per_run"]
     assert got["return_mean"] == pytest.approx(np.mean([x["ret"] for x in per_run]))
     assert got["reward_mean"] == pytest.approx(np.mean([x["reward"] for x in per_run]))
+
+
+def practised(env_store: Path, tmp_path: Path) -> Path:
+    path = copy_store(env_store, tmp_path)
+    rows(dwl(*PRACTICE, "--store", path, "--runs", 1, "--advisor", "none", "--json"))
+    return path
+
+
+def test_an_advice_files_relabel_and_confirm_entries_apply_to_an_env_run(env_store: Path, tmp_path: Path) -> None:
+    path = practised(env_store, tmp_path)
+    file = tmp_path / "a.json"
+    file.write_text(json.dumps([{"run": 3, "start": 10, "end": 50, "relabel": EXPERT},
+                                {"run": 3, "start": 60, "end": 80, "confirm": True}]))
+    got = rows(dwl("advise", "--store", path, "--run", 3, "--file", file, "--json"))
+    assert got[0]["new_points"] == {"C": 20, "A": 40} and "ret" in got[0]
+    ep = read_run(path, 3).episode
+    a_obs, a_act = read_points(path, "A")
+    assert np.array_equal(a_obs, ep.obs[10:50]) and np.array_equal(a_act, np.array([pendulum(o) for o in ep.obs[10:50]]))
+    c_obs, c_act = read_points(path, "C")
+    assert np.array_equal(c_obs, ep.obs[60:80]) and np.array_equal(c_act, ep.act[60:80])
+    none, rec = read_records(path, "feedback")
+    assert none["stretches"] == [] and rec["advisor"] == "file" and rec["stretches"] == [{"start": 10, "end": 50, "relabel": EXPERT},
+                                                             {"start": 60, "end": 80, "confirm": True}]
+    r = dwl("check", "--store", path)
+    assert r.exit_code == 0 and "ok: the store is sound" in r.stdout
+
+
+def test_an_advice_file_that_cannot_apply_to_an_env_run_is_refused(env_store: Path, tmp_path: Path) -> None:
+    path = practised(env_store, tmp_path)
+    before = store_bytes(path)
+    for i, (entry, says) in enumerate([
+        ({"operator": "turn", "direction": "more"}, "the turn operator is the racetrack's"),
+        ({"relabel": "policy:no_such_module_k3:f"}, "field 'relabel' policy:no_such_module_k3:f: cannot import"),
+        ({"relabel": EXPERT, "confirm": True}, "field 'relabel': expected it alone"),
+        ({"relabel": EXPERT, "end": 201}, "end 201 is past the end of run 3"),
+    ]):
+        file = tmp_path / f"bad{i}.json"
+        file.write_text(json.dumps([{"run": 3, "start": 0, "end": 50, **entry}]))
+        assert str(file) in refused(dwl("advise", "--store", path, "--run", 3, "--file", file), "entry 1", says)
+        assert store_bytes(path) == before, entry
+    refused(dwl("advise", "--store", path, "--run", 3, "--advisor", "scripted"), "racetrack store only")
+    assert store_bytes(path) == before

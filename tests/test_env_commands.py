@@ -80,7 +80,6 @@ def test_what_needs_the_racetrack_refuses_an_env_store_in_one_line(env_store: Pa
         (("practice", "--advisor", "scripted"), "the scripted advisor needs the racetrack"),
         (("practice", "--advisor", "none", "--update", "local"), "Pendulum-v1 has no step credits"),
         (("advise", "--run", 1, "--advisor", "scripted"), env_only),
-        (("advise", "--run", 1, "--file", tmp_path / "a.json"), env_only),
         (("export", "--format", "minari", tmp_path / "m"), env_only),
         (("export", "--format", "lerobot", tmp_path / "l"), env_only),
         (("plot", "--figure", "run", "--run", 1, "--out", tmp_path / "r.png"), env_only),

@@ -196,7 +196,7 @@ def env_refusal(s: store.StoreSummary, path: Path, command: str) -> None:
     d = s.domain
     if d is not None and d.get("kind") == "gym":
         raise InputError(f"{path}: this store is of env '{d['env_id']}', and `dwl {command}` runs on a racetrack store "
-                         f"only; on this store use demonstrate --env, practice --advisor none|relabel|confirm, evaluate, "
+                         f"only; on this store use demonstrate --env, practice --advisor none|relabel|confirm, advise --file, evaluate, "
                          f"relearn-weights, weigh, info, check or plot --figure weights|performance|relearn.")
 
 

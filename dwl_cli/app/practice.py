@@ -101,6 +101,31 @@ def practice_row(tx: store.Transaction, run_id: int, ep, new_points: dict[str, i
     )
 
 
+def teacher_actions(teacher: str, domain: Domain, where: str = "--teacher") -> Callable[[np.ndarray], np.ndarray]:
+    """``teacher`` (policy:MODULE:ATTR) as a function obs (d,) -> action (q,) clipped to the domain's action bounds;
+    what it does wrong (it does not import, raises, returns another shape) an InputError said of ``where``."""
+    from dwl_cli.app.env_demonstrate import checked, load_policy  # lazy: start-up time
+
+    def said(e: InputError) -> InputError:
+        return InputError(str(e).replace("--teacher", where, 1))
+
+    try:
+        act = checked(load_policy(teacher), teacher, domain.action.dim)
+    except InputError as e:
+        raise said(e) from None
+
+    def relabelled(obs: np.ndarray) -> np.ndarray:
+        try:
+            return domain.action.clip(act(obs))
+        except InputError as e:
+            raise said(e) from None
+        except Exception as e:  # the user's own function: said in one line
+            raise InputError(f"{where} {teacher}: raised {type(e).__name__} ({e}) on an observation of shape "
+                             f"{np.shape(obs)}; fix the policy.") from None
+
+    return relabelled
+
+
 def _advisor(settings: PracticeSettings, domain: Domain) -> tuple[Advisor, dict]:
     """The advisor ``settings`` name and what its feedback record says of it beside its name."""
     advisor, teacher, min_reward = settings.advisor, settings.teacher, settings.confirm_reward
@@ -118,21 +143,7 @@ def _advisor(settings: PracticeSettings, domain: Domain) -> tuple[Advisor, dict]
         if teacher is None:
             raise InputError("--teacher: the relabel advisor needs a teacher, policy:MODULE:ATTR (e.g. "
                              "policy:dwl_cli.envs.experts:pendulum); give --teacher.")
-        from dwl_cli.app.env_demonstrate import checked, load_policy  # lazy: start-up time
-
-        act = checked(load_policy(teacher), teacher, domain.action.dim)
-
-        def relabelled(obs: np.ndarray) -> np.ndarray:
-            """The teacher's action (q,) on obs (d,), clipped to the domain's action bounds."""
-            try:
-                return domain.action.clip(act(obs))
-            except InputError:
-                raise
-            except Exception as e:  # the user's own function: said in one line
-                raise InputError(f"--teacher {teacher}: raised {type(e).__name__} ({e}) on an observation of shape "
-                                 f"{np.shape(obs)}; fix the policy.") from None
-
-        return RelabelAdvisor(relabelled, confirm=False), {"teacher": teacher}
+        return RelabelAdvisor(teacher_actions(teacher, domain), confirm=False), {"teacher": teacher}
     return make_advisor(advisor, load_profile(settings.judge) if needs_judge(advisor) else None), {}
 
 

@@ -1,12 +1,15 @@
 """Advice files (docs/file-formats.md): a JSON list of non-overlapping stretches of stored runs, ``end``
 exclusive, e.g. ``[{"run": 2, "start": 0, "end": 120, "confirm": true}, {"run": 2, "start": 150, "end": 200,
-"operator": "curve", "direction": "less"}]``; entries are counted from 1 in messages."""
+"operator": "curve", "direction": "less"}, {"run": 3, "start": 0, "end": 50, "relabel": "policy:MODULE:ATTR"}]``
+(a relabel entry: the stretch's states relabelled by that teacher, obs -> action, on any domain); entries are
+counted from 1 in messages."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Literal, Optional
+from dataclasses import dataclass, field
+from typing import Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -28,13 +31,30 @@ class AdviceEntry(BaseModel):
     operator: Optional[Literal["turn", "speed", "curve"]] = None
     direction: Optional[Literal["less", "more", "none"]] = None
     confirm: Optional[bool] = None  # strict: only true or false; false is refused
+    relabel: Optional[str] = None  # a teacher, policy:MODULE:ATTR
+
+
+@dataclass(frozen=True)
+class Relabel:
+    """A relabel entry: steps ``start <= t < end`` of a run to relabel by ``teacher`` (policy:MODULE:ATTR), made a
+    :data:`~dwl_cli.core.advice.RELABEL` stretch once the run's states are read; ``entry`` as a :class:`Stretch`'s."""
+
+    start: int
+    end: int
+    teacher: str
+    entry: Optional[int] = field(default=None, compare=False)
+    kind: Literal["advice"] = "advice"
+
+
+Entry = Union[Stretch, Relabel]
+"""What an advice file's entry gives: a stretch, or a stretch to relabel."""
 
 
 FIX = "Fix the file and run again."
 """What an advice file's refusal says to do."""
 
 
-def _entry_stretch(path: Path | str, i: int, obj: object, fix: str = FIX) -> tuple[int, Stretch]:
+def _entry_stretch(path: Path | str, i: int, obj: object, fix: str = FIX) -> tuple[int, Entry]:
     """(run, stretch) of entry ``i`` (1-based) of an advice file, or an InputError naming it."""
     where = f"{path}: entry {i}"
 
@@ -53,6 +73,10 @@ def _entry_stretch(path: Path | str, i: int, obj: object, fix: str = FIX) -> tup
         raise refuse("field 'confirm': expected true (leave it out for advice), got false.")
     if m.confirm and (m.operator is not None or m.direction is not None):
         raise refuse('expected either "confirm": true or an operator and a direction, not both.')
+    if m.relabel is not None:
+        if m.confirm or m.operator is not None or m.direction is not None:
+            raise refuse('field \'relabel\': expected it alone, without "confirm", an operator or a direction.')
+        return m.run, Relabel(m.start, m.end, m.relabel, entry=i)
     if m.confirm:
         return m.run, Stretch(m.start, m.end, "confirm", entry=i)
     for key in ("operator", "direction"):
@@ -76,19 +100,19 @@ def _read_json(path: Path) -> object:
         raise InputError(f"{path}: {why}. Fix the file and run again.") from None
 
 
-def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Stretch]]:
+def load_advice(path: Path, run_id: int | None = None) -> dict[int, list[Entry]]:
     """The stretches of an advice file by run, sorted by start; with ``run_id``, only that run's (InputError if none)."""
     path = Path(path)
     return advice_from_json(_read_json(path), path, run_id)
 
 
-def advice_from_json(data: object, path: Path | str, run_id: int | None = None, fix: str = FIX) -> dict[int, list[Stretch]]:
+def advice_from_json(data: object, path: Path | str, run_id: int | None = None, fix: str = FIX) -> dict[int, list[Entry]]:
     """:func:`load_advice` of the parsed JSON ``data``; ``path`` names it in messages, which end with ``fix``."""
     if not isinstance(data, list):
         raise InputError(
             f"{path}: expected a JSON list of advice entries, got a {type(data).__name__}. See teachers/example-advice.json."
         )
-    runs: dict[int, list[Stretch]] = {}
+    runs: dict[int, list[Entry]] = {}
     for i, obj in enumerate(data, start=1):
         run, s = _entry_stretch(path, i, obj, fix)
         runs.setdefault(run, []).append(s)
@@ -108,7 +132,7 @@ def advice_from_json(data: object, path: Path | str, run_id: int | None = None, 
     return {run_id: runs[run_id]}
 
 
-def check_against_run(stretches: list[Stretch], run_id: int, steps: int, path: Path | str,
+def check_against_run(stretches: list[Entry], run_id: int, steps: int, path: Path | str,
                       fix: str = "Check the run number and the steps.") -> None:
     """Refuse a stretch of an advice file that ends after run ``run_id``'s ``steps`` steps."""
     for s in stretches:
