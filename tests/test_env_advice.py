@@ -147,3 +147,21 @@ def test_an_advice_file_that_cannot_apply_to_an_env_run_is_refused(env_store: Pa
         assert store_bytes(path) == before, entry
     refused(dwl("advise", "--store", path, "--run", 3, "--advisor", "scripted"), "racetrack store only")
     assert store_bytes(path) == before
+
+
+def steady(obs: np.ndarray) -> np.ndarray:
+    """A racetrack teacher for the test: 0.3 m/s straight on, whatever it sees."""
+    return np.array([0.3, 0.0])
+
+
+def test_the_generic_advisors_work_on_a_racetrack_store_too(tmp_path: Path) -> None:
+    path = tmp_path / "r"
+    assert dwl("demonstrate", "--store", path, "-q", "--profile", "expert", "--runs", 1, "--track", "paper",
+               "--source", "T").exit_code == 0
+    (c,) = rows(dwl(*PRACTICE, "--store", path, "--runs", 1, "--advisor", "confirm", "--json"))
+    assert c["outcome"] != "success" or c["new_points"] == {"C": c["steps"]}
+    assert "distance" in c and "ret" not in c
+    (a,) = rows(dwl(*PRACTICE, "--store", path, "--runs", 1, "--advisor", "relabel", "--teacher",
+                    "policy:test_env_advice:steady", "--json"))
+    _, act = read_points(path, "A")
+    assert a["new_points"] == {"A": a["steps"]} and np.array_equal(act, np.tile([0.3, 0.0], (a["steps"], 1)))
