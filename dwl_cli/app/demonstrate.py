@@ -99,6 +99,11 @@ def demonstrate(path: Path, settings: DemonstrateSettings | None = None, /, *, p
     """
     s = settings_of(DemonstrateSettings, settings, options)
     cancel.saying(lambda n: "the demonstrations were stored" if n else "nothing was stored")
+    if s.teacher_file is not None:
+        from dwl_cli.app.env_import import env_import, foreign_file  # lazy: start-up time (gymnasium)
+
+        if foreign_file(s):
+            return env_import(path, s, progress)
     if s.env is not None or s.teacher.startswith("policy:"):
         if s.env is None:
             raise InputError(f"--teacher {s.teacher}: a policy runs in a Gymnasium env; give --env ID.")

@@ -164,18 +164,12 @@ def make_refusal(option: str, says: str) -> Iterator[None]:
         raise
 
 
-def env_demonstrate(path: Path, s: DemonstrateSettings, progress: Progress | None = None) -> list[EnvRow]:
-    """Runs of ``s.teacher`` (graded by ``s.profile``) in ``s.env`` as source ``s.source``; the store created with
-    the env's record and a standardized policy, h ``s.bandwidth`` or cross-validated on the points."""
-    from dwl_cli.envs.experts import Graded, graded_runs  # lazy: start-up time (gymnasium)
-
-    _refuse_racetrack_options(s)
-    check_source_name(s.source)
-    check_count(s.runs, "--runs")
-    fixed = parse_bandwidth(s.bandwidth)
-    grade = parse_grade(s.profile)
-    kwargs, bounds = _parse_kwargs(s.env_kwargs), _parse_bounds(s.return_bounds)
-    fn = load_policy(s.teacher)
+def domain_for(path: Path, s: DemonstrateSettings, kwargs: dict, probe: Callable[[Any], bool],
+               no_bounds: str) -> tuple[Any, dict]:
+    """Env ``s.env``'s domain and store record: the store's (``s``'s options checked against it), or a new
+    store's from ``s.return_bounds`` (InputError ``no_bounds`` without), its success rule by ``probe(domain)``:
+    whether the env gives info["is_success"]."""
+    bounds = _parse_bounds(s.return_bounds)
     summary = store.read_summary(path) if store.store_exists(path) else None
     have = summary.domain if summary is not None else None
     if summary is not None:
@@ -190,18 +184,36 @@ def env_demonstrate(path: Path, s: DemonstrateSettings, progress: Progress | Non
         if s.max_steps is not None and s.max_steps != have["max_steps"]:
             raise InputError(f"--max-steps: this store records {have['max_steps']}; leave --max-steps out to use it.")
     elif bounds is None:
-        raise InputError("--return-bounds: required when a store of an env is created: LO,HI, the returns of a poor "
-                         "and of a good episode (e.g. -1500,0 for Pendulum-v1), to scale a return to [0, 1].")
+        raise InputError(no_bounds)
     threshold = s.success_return if have is None else have["success"].get("threshold")
     steps = s.max_steps if have is None else have["max_steps"]
     domain = _domain(s.env, kwargs, threshold, bounds, steps)  # type: ignore[arg-type]
-    q = domain.action.dim
-    by_info = _probe(s.env, kwargs, fn, s.teacher, q, s.seed)
+    by_info = probe(domain)
     if not by_info and domain.threshold is None:
         raise InputError(f"--success-return: env '{s.env}' gives no info['is_success'] and its spec no "
                          "reward_threshold; give --success-return X, the return of a successful episode.")
     record = {k: v for k, v in domain.record().items() if k != "spec"}
     record["success"] = {"by": "is_success"} if by_info else {"by": "return", "threshold": float(domain.threshold)}
+    return domain, record
+
+
+def env_demonstrate(path: Path, s: DemonstrateSettings, progress: Progress | None = None) -> list[EnvRow]:
+    """Runs of ``s.teacher`` (graded by ``s.profile``) in ``s.env`` as source ``s.source``; the store created with
+    the env's record and a standardized policy, h ``s.bandwidth`` or cross-validated on the points."""
+    from dwl_cli.envs.experts import Graded, graded_runs  # lazy: start-up time (gymnasium)
+
+    _refuse_racetrack_options(s)
+    check_source_name(s.source)
+    check_count(s.runs, "--runs")
+    fixed = parse_bandwidth(s.bandwidth)
+    grade = parse_grade(s.profile)
+    kwargs = _parse_kwargs(s.env_kwargs)
+    _parse_bounds(s.return_bounds)
+    fn = load_policy(s.teacher)
+    domain, record = domain_for(path, s, kwargs, lambda d: _probe(s.env, kwargs, fn, s.teacher, d.action.dim, s.seed),
+                                "--return-bounds: required when a store of an env is created: LO,HI, the returns of a "
+                                "poor and of a good episode (e.g. -1500,0 for Pendulum-v1), to scale a return to [0, 1].")
+    q = domain.action.dim
     source = Graded(checked(fn, s.teacher, q), domain.action.low, domain.action.high, **grade)  # type: ignore[arg-type]
     description = s.teacher + (f" graded {s.profile}" if grade else "")
 

@@ -11,12 +11,15 @@ from dwl_cli.formats import lerobot, minari, robomimic
 from dwl_cli.formats.common import (
     ExportData,
     ExportEpisode,
+    Foreign,
     Format,
     Imported,
+    NamedEnv,
     SourcePoints,
     stretches,
 )
 from dwl_cli.formats.reading import (
+    check_bounds,
     check_ranges,
 )
 
@@ -29,8 +32,8 @@ REGISTRY: dict[str, Format] = {
 
 FORMATS: tuple[str, ...] = tuple(REGISTRY)
 
-__all__ = ["FORMATS", "REGISTRY", "ExportData", "ExportEpisode", "Format", "Imported", "SourcePoints",
-           "check_ranges", "detect", "format_help", "out_help", "read_dataset", "recorded_env", "stretches",
+__all__ = ["FORMATS", "REGISTRY", "ExportData", "ExportEpisode", "Foreign", "Format", "Imported", "NamedEnv",
+           "SourcePoints", "check_bounds", "check_ranges", "recorded_env_id", "detect", "format_help", "out_help", "read_dataset", "recorded_env", "stretches",
            "taking", "writer"]
 
 
@@ -67,10 +70,11 @@ def detect(path: Path) -> str | None:
     return next((name for name, f in REGISTRY.items() if f.sniff(path)), None)
 
 
-def read_dataset(path: Path, **options: object) -> Imported:
+def read_dataset(path: Path, foreign: Foreign | None = None, **options: object) -> Imported:
     """The points per source of a dataset file, not yet range-checked (:func:`check_ranges`).
 
-    ``options``: the format's read options, None = not given; InputError for one the format does not take."""
+    ``foreign``: read as a file of that env; ``options``: the format's read options, None = not given;
+    InputError for one the format does not take."""
     path = Path(path)
     name = detect(path)
     if name is None:
@@ -82,7 +86,7 @@ def read_dataset(path: Path, **options: object) -> Imported:
             takers = [REGISTRY[t].WHAT for t in taking(key, reading=True)]
             raise InputError(f"--{key.replace('_', '-')}: only applies to {_either(takers) if takers else 'no file'}; "
                              f"{path} is {fmt.WHAT}.")
-    return fmt.read(path, **given)
+    return fmt.read(path, **given) if foreign is None else fmt.read(path, foreign=foreign, **given)
 
 
 def recorded_env(path: Path, *, track: bool = True,
@@ -90,3 +94,12 @@ def recorded_env(path: Path, *, track: bool = True,
     """The (track, robot) a dataset file records, or None; ``track`` / ``robot`` False: not read (None)."""
     name = detect(Path(path))
     return None if name is None else REGISTRY[name].recorded_env(Path(path), track=track, robot=robot)
+
+
+def recorded_env_id(path: Path) -> NamedEnv | None:
+    """The env a dataset file's metadata names (id, kwargs), or None: not a dataset file, or it names none."""
+    try:
+        name = detect(Path(path))
+    except InputError:
+        return None  # read names the problem
+    return None if name is None else REGISTRY[name].recorded_env_id(Path(path))

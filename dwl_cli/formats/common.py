@@ -82,6 +82,40 @@ class SourcePoints:
 
 
 @dataclass(frozen=True)
+class Foreign:
+    """A Gymnasium env other than dwl's racetrack that a file is read in: its id, observation width d and
+    action width q (the file's points are then (n, d) and (n, q))."""
+
+    env_id: str
+    obs_dim: int
+    act_dim: int
+
+
+@dataclass(frozen=True)
+class NamedEnv:
+    """The env a file's metadata names: its id, kwargs ({} when none) and where (file: field) it says so."""
+
+    env_id: str
+    kwargs: dict
+    where: str
+
+
+def widths(foreign: Foreign | None) -> tuple[int, int]:
+    """(d, q): dwl's (5, 2), or the foreign env's."""
+    return (5, 2) if foreign is None else (foreign.obs_dim, foreign.act_dim)
+
+
+def named_env(spec: dict | None, where: Path, field_name: str, id_key: str, kwargs_key: str) -> NamedEnv | None:
+    """The env id and kwargs a recorded spec names, or None when it names none."""
+    name = spec.get(id_key) if spec else None
+    if not isinstance(name, str) or not name:
+        return None
+    kwargs = spec.get(kwargs_key) if spec else None  # type: ignore[union-attr]
+    kwargs = {k: v for k, v in kwargs.items() if k != "render_mode"} if isinstance(kwargs, dict) else {}
+    return NamedEnv(name, kwargs, f"{where}: {field_name}")
+
+
+@dataclass(frozen=True)
 class Imported:
     """What a format's ``read`` found, per source in file order; named_by: where the file names sources."""
 
@@ -116,11 +150,15 @@ class Format(Protocol):
         """Whether ``path`` is in this format; InputError when its name claims it but it is not."""
 
     def read(self, path: Path, **options: Any) -> Imported:
-        """The points per source of ``path``, not yet range-checked; InputError for another env's file."""
+        """The points per source of ``path``, not yet range-checked; InputError for another env's file
+        (``foreign``: a :class:`Foreign` env's file, read at its widths)."""
 
     def recorded_env(self, path: Path, *, track: bool = True,
                      robot: bool = True) -> tuple[TrackConfig | None, RobotConfig | None] | None:
         """The track and robot ``path`` records (see :func:`env_from_spec`), or None."""
+
+    def recorded_env_id(self, path: Path) -> NamedEnv | None:
+        """The env id and kwargs ``path``'s metadata names, or None (read then names any problem)."""
 
 
 # ---------------------------------------------------------------- cutting a source into episodes
@@ -166,8 +204,14 @@ def env_spec(text: Any) -> dict | None:
     return spec if isinstance(spec, dict) else None
 
 
-def check_env_name(name: Any, where: Path, field_name: str, what: str) -> None:
-    """Refuse a file recorded in another environment than dwl's (``name`` not empty and not ENV_ID)."""
+def check_env_name(name: Any, where: Path, field_name: str, what: str, foreign: Foreign | None = None) -> None:
+    """Refuse a file recorded in another environment than dwl's (``name`` not empty and not ENV_ID), or than
+    ``foreign``'s when given."""
+    if foreign is not None:
+        if name not in (None, "", foreign.env_id):
+            raise InputError(f"{where}: {field_name}: the file was recorded in the environment '{str(name)[:80]}', "
+                             f"not '{foreign.env_id}' (--env); give --env {str(name)[:80]} or leave --env out.")
+        return
     if name not in (None, "", ENV_ID):
         raise InputError(
             f"{where}: {field_name}: the file was recorded in the environment '{str(name)[:80]}', not {ENV_ID}, so its "

@@ -31,12 +31,16 @@ from dwl_cli.files.fs import read_input, write_new
 from dwl_cli.files.loaders import parser_limit
 from dwl_cli.formats.common import (
     ExportData,
+    Foreign,
     Imported,
+    NamedEnv,
     check_env_name,
     env_from_spec,
     env_spec,
     env_spec_json,
+    named_env,
     replacing,
+    widths,
 )
 from dwl_cli.formats.reading import SourceGroups, source_kinds
 
@@ -218,7 +222,7 @@ def _json(path: Path, what: str) -> Any:
         raise InputError(f"{path}: {parser_limit(e) or f'not readable JSON ({e})'}.") from None
 
 
-def _info(path: Path) -> dict:
+def _info(path: Path, foreign: Foreign | None = None) -> dict:
     where = path / "meta" / "info.json"
     info = _json(where, "a LeRobot meta/info.json")
     if not isinstance(info, dict) or not str(info.get("codebase_version", "")).startswith("v3."):
@@ -226,9 +230,13 @@ def _info(path: Path) -> dict:
         raise InputError(f"{where}: codebase_version: expected LeRobot's v3.0 format, got {str(got)[:40]!r}; "
                          "convert it with lerobot's convert_dataset_v21_to_v30.")
     feats = info.get("features") if isinstance(info.get("features"), dict) else {}
-    for key, width, what in ((STATE, 5, "observations"), (ACTION, 2, "actions")):
+    d, q = widths(foreign)
+    for key, width, what in ((STATE, d, "observations"), (ACTION, q, "actions")):
         ft = feats.get(key)
         shape = ft.get("shape") if isinstance(ft, dict) else None
+        if shape != [width] and foreign is not None:
+            raise InputError(f"{where}: features.{key}: expected shape [{width}] (env '{foreign.env_id}''s {what}), "
+                             f"got {'no such feature' if ft is None else shape}; check --env.")
         if shape != [width]:
             raise InputError(f"{where}: features.{key}: expected shape [{width}] (dwl's {what}), got "
                              f"{'no such feature' if ft is None else shape}; import a dataset recorded on dwl's racetrack.")
@@ -264,20 +272,23 @@ def _frames(path: Path) -> Any:
         raise InputError(f"{path}: the data files cannot be read as parquet ({str(e)[:120]}).") from None
 
 
-def read(path: Path) -> Imported:
-    """The points per source of a LeRobot dataset directory: its ``source`` column, else one default source."""
+def read(path: Path, *, foreign: Foreign | None = None) -> Imported:
+    """The points per source of a LeRobot dataset directory: its ``source`` column, else one default source;
+    ``foreign``: of that env (info.json names none: ``--env``)."""
     path = Path(path)
-    _info(path)
+    _info(path, foreign)
+    d, q = widths(foreign)
     dwl = _dwl(path)
     spec = env_spec(dwl.get("env_spec"))
-    check_env_name(spec.get("id") if spec else None, path / "meta" / "dwl.json", "env_spec id", "LeRobot datasets")
+    check_env_name(spec.get("id") if spec else None, path / "meta" / "dwl.json", "env_spec id", "LeRobot datasets",
+                   foreign)
     table = _frames(path)
     names = set(table.column_names)
     for key in ("episode_index", STATE, ACTION):
         if key not in names:
             raise InputError(f"{path}: the data files have no column '{key}'; expected a LeRobot v3.0 dataset.")
-    obs = _matrix(path, table, EXACT_STATE if EXACT_STATE in names else STATE, 5)
-    act = _matrix(path, table, EXACT_ACTION if EXACT_ACTION in names else ACTION, 2)
+    obs = _matrix(path, table, EXACT_STATE if EXACT_STATE in names else STATE, d)
+    act = _matrix(path, table, EXACT_ACTION if EXACT_ACTION in names else ACTION, q)
     episode = np.asarray(table.column("episode_index").to_numpy(), dtype=np.int64)
     source = table.column("source").to_pylist() if "source" in names else [None] * len(episode)
     kind = table.column("kind").to_pylist() if "kind" in names else [None] * len(episode)
@@ -301,3 +312,12 @@ def recorded_env(path: Path, *, track: bool = True,
     except InputError:
         return None  # read names the problem
     return env_from_spec(spec, Path(path) / "meta" / "dwl.json", "env_spec", track=track, robot=robot)
+
+
+def recorded_env_id(path: Path) -> NamedEnv | None:
+    """The env meta/dwl.json's ``env_spec`` names (dwl's own exports; LeRobot's info.json names none), or None."""
+    try:
+        spec = env_spec(_dwl(Path(path)).get("env_spec"))
+    except InputError:
+        return None  # read names the problem
+    return named_env(spec, Path(path) / "meta" / "dwl.json", "env_spec id", "id", "kwargs")

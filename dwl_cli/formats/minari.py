@@ -26,13 +26,17 @@ from dwl_cli.errors import InputError
 from dwl_cli.files.fs import read_input, write_new
 from dwl_cli.formats.common import (
     ExportData,
+    Foreign,
     Imported,
+    NamedEnv,
     box_json,
     check_env_name,
     env_from_spec,
     env_spec,
     env_spec_json,
+    named_env,
     replacing,
+    widths,
 )
 from dwl_cli.formats.reading import (
     SourceGroups,
@@ -141,12 +145,15 @@ def _data_dir(path: Path) -> Path:
     return path / "data" if (path / "data" / "metadata.json").is_file() else path
 
 
-def _box(path: Path, field: str, text: Any, width: int) -> None:
+def _box(path: Path, field: str, text: Any, width: int, foreign: Foreign | None = None) -> None:
     try:
         space = json.loads(text) if isinstance(text, str) else text
         ok = space["type"] == "Box" and list(space["shape"]) == [width]
     except (ValueError, TypeError, KeyError, RecursionError):
         ok = False
+    if not ok and foreign is not None:
+        raise InputError(f"{path}: metadata.json: {field}: expected a Box of shape ({width},) (env "
+                         f"'{foreign.env_id}''s), got {str(text)[:80]}.")
     if not ok:
         raise InputError(
             f"{path}: metadata.json: {field}: expected a Box of shape ({width},) (dwl's "
@@ -154,7 +161,7 @@ def _box(path: Path, field: str, text: Any, width: int) -> None:
         )
 
 
-def _metadata(path: Path) -> tuple[Path, dict]:
+def _metadata(path: Path, foreign: Foreign | None = None) -> tuple[Path, dict]:
     data = _data_dir(path)
     meta_file = data / "metadata.json"
     if not meta_file.is_file():
@@ -168,9 +175,10 @@ def _metadata(path: Path) -> tuple[Path, dict]:
         raise InputError(f"{meta_file}: data_format: expected 'hdf5', got {meta.get('data_format') if isinstance(meta, dict) else meta!r}; "
                          "re-create the dataset with data_format='hdf5'.")
     spec = env_spec(meta.get("env_spec"))
-    check_env_name(spec.get("id") if spec else None, meta_file, "env_spec id", "Minari datasets")
-    _box(meta_file, "observation_space", meta.get("observation_space"), 5)
-    _box(meta_file, "action_space", meta.get("action_space"), 2)
+    check_env_name(spec.get("id") if spec else None, meta_file, "env_spec id", "Minari datasets", foreign)
+    d, q = widths(foreign)
+    _box(meta_file, "observation_space", meta.get("observation_space"), d, foreign)
+    _box(meta_file, "action_space", meta.get("action_space"), q, foreign)
     return data, meta
 
 
@@ -186,10 +194,11 @@ def _named(main: Path, ep: str, g: Any, key: str) -> str | None:
     return values.pop() if values else None
 
 
-def read(path: Path) -> Imported:
-    """The points per source of a Minari dataset directory (see the module docstring)."""
+def read(path: Path, *, foreign: Foreign | None = None) -> Imported:
+    """The points per source of a Minari dataset directory (see the module docstring); ``foreign``: of that env."""
     path = Path(path)
-    data, meta = _metadata(path)
+    data, meta = _metadata(path, foreign)
+    d, q = widths(foreign)
     kinds = source_kinds(meta.get("dwl_sources"))
     main = data / "main_data.hdf5"
     if not main.is_file():
@@ -201,8 +210,8 @@ def read(path: Path) -> Imported:
             g = f[ep]
             if "observations" not in g or "actions" not in g:
                 raise InputError(f"{main}: {ep}: expected datasets 'observations' and 'actions'.")
-            obs = rows(main, f"{ep}/observations", g["observations"][()], 5)
-            act = rows(main, f"{ep}/actions", g["actions"][()], 2)
+            obs = rows(main, f"{ep}/observations", g["observations"][()], d)
+            act = rows(main, f"{ep}/actions", g["actions"][()], q)
             if len(obs) != len(act) + 1:
                 raise InputError(f"{main}: {ep}: {len(obs)} observations for {len(act)} actions; expected one more "
                                  "observation than actions (the final one).")
@@ -221,3 +230,13 @@ def recorded_env(path: Path, *, track: bool = True,
     except (OSError, ValueError, AttributeError, InputError, RecursionError):
         return None  # read names the problem
     return env_from_spec(spec, where, "env_spec", track=track, robot=robot)
+
+
+def recorded_env_id(path: Path) -> NamedEnv | None:
+    """The env metadata.json's ``env_spec`` names (``id``, ``kwargs``, as ``recover_environment`` makes it), or None."""
+    where = _data_dir(Path(path)) / "metadata.json"
+    try:
+        spec = env_spec(json.loads(read_input(where, "a Minari metadata.json")).get("env_spec"))
+    except (OSError, ValueError, AttributeError, InputError, RecursionError):
+        return None  # read names the problem
+    return named_env(spec, where, "env_spec id", "id", "kwargs")

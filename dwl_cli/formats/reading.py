@@ -83,7 +83,11 @@ def check_ranges(imported: Imported, policy: PolicyConfig, robot: RobotConfig) -
     """Refuse (naming the file, source, row and field) values that are not finite or out of bounds."""
     low = np.concatenate([obs_bounds(policy)[0], action_bounds(robot)[0]])
     high = np.concatenate([obs_bounds(policy)[1], action_bounds(robot)[1]])
-    names = OBS_NAMES + ACT_NAMES
+    check_bounds(imported, low, high, OBS_NAMES + ACT_NAMES)
+
+
+def check_bounds(imported: Imported, low: np.ndarray, high: np.ndarray, names: tuple[str, ...]) -> None:
+    """Refuse values not finite or outside [low, high] (d + q,), observation then action fields ``names``."""
     for s in imported.sources:
         both = np.column_stack([s.obs, s.act])
         bad = ~np.isfinite(both) | (both < low) | (both > high)

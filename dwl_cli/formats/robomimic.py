@@ -26,12 +26,16 @@ from dwl_cli.formats.common import (
     ENV_ID,
     ExportData,
     ExportEpisode,
+    Foreign,
     Imported,
+    NamedEnv,
     check_env_name,
     env_from_spec,
     env_kwargs,
     env_spec,
+    named_env,
     replacing,
+    widths,
 )
 from dwl_cli.formats.reading import (
     SourceGroups,
@@ -199,19 +203,31 @@ def _obs(path: Path, demo: str, obs_g: h5py.Group, n: int) -> np.ndarray:
     )
 
 
+def _flat(path: Path, demo: str, obs_g: h5py.Group, width: int) -> np.ndarray:
+    """(n, width): ``obs/flat`` or ``obs/z`` of a foreign env's file."""
+    for key in ("flat", "z"):
+        if key in obs_g:
+            return rows(path, f"data/{demo}/obs/{key}", obs_g[key][()], width)
+    raise InputError(f"{path}: data/{demo}/obs: expected a dataset 'flat' of shape (n, {width}) (robomimic's gym "
+                     f"observations); found {', '.join(obs_g) or 'none'}.")
+
+
 def _env_spec(path: Path, f: h5py.File) -> dict | None:
     data = f["data"] if "data" in f and isinstance(f["data"], h5py.Group) else None
     return None if data is None else env_spec(data.attrs.get("env_args"))
 
 
-def read(path: Path, *, source_keys: tuple[str, ...] | None = None) -> Imported:
-    """The points per source of a robomimic file (see the module docstring)."""
+def read(path: Path, *, source_keys: tuple[str, ...] | None = None, foreign: Foreign | None = None) -> Imported:
+    """The points per source of a robomimic file (see the module docstring); ``foreign``: of that env, whose
+    observations are ``obs/flat`` (robomimic's EnvGym) or ``obs/z`` (n, d)."""
     path = Path(path)
+    d_obs, d_act = widths(foreign)
     with open_h5(path, "a robomimic file") as f:
         if "data" not in f or not isinstance(f["data"], h5py.Group):
             raise InputError(f"{path}: no 'data' group; expected a robomimic file (data/demo_N) or a Minari dataset directory.")
         spec = _env_spec(path, f)
-        check_env_name(spec.get("env_name") if spec else None, path, "data.attrs['env_args'] env_name", "robomimic files")
+        check_env_name(spec.get("env_name") if spec else None, path, "data.attrs['env_args'] env_name", "robomimic files",
+                       foreign)
         demos = sorted((k for k in f["data"] if re.fullmatch(r"demo_\d+", k)), key=lambda k: int(k[5:]))
         if not demos:
             raise InputError(f"{path}: 'data' has no demo_N groups; expected a robomimic file.")
@@ -222,8 +238,8 @@ def read(path: Path, *, source_keys: tuple[str, ...] | None = None) -> Imported:
             d = f["data"][demo]
             if "actions" not in d or "obs" not in d:
                 raise InputError(f"{path}: data/{demo}: expected datasets 'actions' and 'obs/...'.")
-            act = rows(path, f"data/{demo}/actions", d["actions"][()], 2)
-            obs = _obs(path, demo, d["obs"], len(act))
+            act = rows(path, f"data/{demo}/actions", d["actions"][()], d_act)
+            obs = _obs(path, demo, d["obs"], len(act)) if foreign is None else _flat(path, demo, d["obs"], d_obs)
             if len(obs) != len(act):
                 raise InputError(f"{path}: data/{demo}: {len(obs)} observations for {len(act)} actions; expected as many.")
             name = by_mask.get(demo) or attr_str(d.attrs, "source")
@@ -239,3 +255,14 @@ def recorded_env(path: Path, *, track: bool = True,
     with open_h5(path, "a robomimic file") as f:
         spec = _env_spec(path, f)
     return env_from_spec(spec, path, "data.attrs['env_args']", track=track, robot=robot)
+
+
+def recorded_env_id(path: Path) -> NamedEnv | None:
+    """The env ``data.attrs['env_args']`` names (``env_name``, ``env_kwargs``), or None."""
+    path = Path(path)
+    try:
+        with open_h5(path, "a robomimic file") as f:
+            spec = _env_spec(path, f)
+    except InputError:
+        return None  # read names the problem
+    return named_env(spec, path, "data.attrs['env_args'] env_name", "env_name", "env_kwargs")
