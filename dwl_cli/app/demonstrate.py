@@ -20,6 +20,7 @@ from dwl_cli.app.common import (
     settings_of,
     store_track,
 )
+from dwl_cli.app.demo_rows import DemoRow, ensure_source, parse_source_keys
 from dwl_cli.app.settings import DemonstrateSettings
 
 if TYPE_CHECKING:
@@ -47,23 +48,6 @@ def choose_policy(robot: RobotConfig, fixed: float | None, data: dict[str, CVDat
 
 
 @dataclass(frozen=True)
-class DemoRow:
-    """One line of `dwl demonstrate` output: a run (episodes 1), or a source imported (outcome "imported", run,
-    distance, mean speed and reward None; episodes None: the file records none, as recorded pairs)."""
-
-    run: int | None
-    source: str
-    driver: str
-    outcome: str
-    episodes: int | None
-    steps: int
-    points: int
-    distance: float | None
-    mean_speed: float | None
-    reward: float | None
-
-
-@dataclass(frozen=True)
 class NewStore:
     """The store to create: its track, robot and first policy; h (None: cross-validated on the points
     recorded); ``asked``: --robot or --bandwidth given (they apply to a new store only)."""
@@ -73,19 +57,6 @@ class NewStore:
     policy: PolicyConfig
     bandwidth: float | None
     asked: bool
-
-
-def _ensure_source(tx: store.Transaction, name: str, kind: str, description: str) -> None:
-    current = {s.name: s for s in tx.summary.sources}
-    if name in current:
-        if current[name].kind != kind:
-            raise InputError(
-                f"--source: source '{name}' in the store is of kind '{current[name].kind}', not '{kind}'. "
-                "Pick another source name."
-            )
-        return
-    others = [s.log_weight for s in current.values() if s.n_points > 0]
-    tx.add_source(name, kind, description, log_weight=float(np.mean(others)) if others else 0.0)
 
 
 @cancel.cooperative()  # Ctrl-C stops between runs and steps (dwl_cli.cancel)
@@ -172,7 +143,7 @@ def _commit(path: Path, lesson: Lesson, taught: Runs | tuple[Points, ...], new: 
 def _record_runs(tx: store.Transaction, lesson: Lesson, taught: Runs, recorded: dict[str, list[CVData]],
                  progress: Progress | None) -> list[DemoRow]:
     s, rows = lesson.settings, []
-    _ensure_source(tx, s.source, "teacher", taught.description)
+    ensure_source(tx, s.source, "teacher", taught.description)
     next_index = tx.next_run_id()
     kept, retries = 0, s.retry_failed
     if progress:
@@ -208,7 +179,7 @@ def _import(tx: store.Transaction, taught: tuple[Points, ...], recorded: dict[st
     for p in taught:
         if p.refused is not None:
             raise InputError(p.refused)
-        _ensure_source(tx, p.source, p.kind, p.description)
+        ensure_source(tx, p.source, p.kind, p.description)
         tx.add_points(p.source, p.obs, p.act)
         recorded.setdefault(p.source, []).append(CVData(p.obs, p.act))  # no run labels: +-1 step in file order
         tx.put_record("import", p.record)
@@ -216,13 +187,3 @@ def _import(tx: store.Transaction, taught: tuple[Points, ...], recorded: dict[st
     if progress:
         progress(1, 1)
     return rows
-
-
-def parse_source_keys(value: str | None) -> tuple[str, ...] | None:
-    """``--source-keys K1,K2`` -> ("K1", "K2"); None when not given."""
-    if value is None:
-        return None
-    keys = tuple(k.strip() for k in value.split(",") if k.strip())
-    if not keys:
-        raise InputError(f"--source-keys: expected filter keys separated by commas (e.g. expert,novice), got '{value}'.")
-    return keys

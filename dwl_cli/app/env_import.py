@@ -13,7 +13,7 @@ import numpy as np
 import dwl_cli.formats as formats
 from dwl_cli import store
 from dwl_cli.app.common import Progress, check_source_name, parse_bandwidth
-from dwl_cli.app.demonstrate import DemoRow, _ensure_source, parse_source_keys
+from dwl_cli.app.demo_rows import DemoRow, ensure_source, parse_source_keys
 from dwl_cli.app.env_demonstrate import _check_same, _parse_kwargs, domain_for
 from dwl_cli.app.settings import DemonstrateSettings
 from dwl_cli.app.teachers.dataset import _points
@@ -87,6 +87,11 @@ def env_import(path: Path, s: DemonstrateSettings, progress: Progress | None = N
     file = Path(s.teacher_file)  # type: ignore[arg-type]
     keys = parse_source_keys(s.source_keys)
     env_id, kwargs, named = _env_of(s, file)
+    formats.check_read_options(file, source_keys=keys)
+    if store.store_exists(path) and (store.read_summary(path).domain or {}).get("kind") != "gym":
+        said = f"{named.where}: the file was recorded in" if named else f"--env {env_id}: the file is of"
+        raise InputError(f"{said} the environment '{env_id[:80]}', not {ENV_ID}, and {path} is a racetrack store; "
+                         "import it into another --store (a new one of that env).")
     hint = (f"{named.where}: the file was recorded in the environment '{env_id[:80]}', not {ENV_ID}"
             if named else f"--env {env_id}: a store of that env is created")
     s = dataclasses.replace(s, env=env_id)
@@ -107,7 +112,7 @@ def env_import(path: Path, s: DemonstrateSettings, progress: Progress | None = N
         for p in taught:
             if p.refused is not None:
                 raise InputError(p.refused)
-            _ensure_source(tx, p.source, p.kind, p.description)
+            ensure_source(tx, p.source, p.kind, p.description)
             tx.add_points(p.source, p.obs, p.act)
             recorded.setdefault(p.source, []).append(CVData(p.obs, p.act))  # no run labels: +-1 step in file order
             tx.put_record("import", dict(p.record, env_id=env_id))

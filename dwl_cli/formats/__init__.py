@@ -33,7 +33,7 @@ REGISTRY: dict[str, Format] = {
 FORMATS: tuple[str, ...] = tuple(REGISTRY)
 
 __all__ = ["FORMATS", "REGISTRY", "ExportData", "ExportEpisode", "Foreign", "Format", "Imported", "NamedEnv",
-           "SourcePoints", "check_bounds", "check_ranges", "recorded_env_id", "detect", "format_help", "out_help", "read_dataset", "recorded_env", "stretches",
+           "SourcePoints", "check_bounds", "check_ranges", "check_read_options", "recorded_env_id", "detect", "format_help", "out_help", "read_dataset", "recorded_env", "stretches",
            "taking", "writer"]
 
 
@@ -70,12 +70,9 @@ def detect(path: Path) -> str | None:
     return next((name for name, f in REGISTRY.items() if f.sniff(path)), None)
 
 
-def read_dataset(path: Path, foreign: Foreign | None = None, **options: object) -> Imported:
-    """The points per source of a dataset file, not yet range-checked (:func:`check_ranges`).
-
-    ``foreign``: read as a file of that env; ``options``: the format's read options, None = not given;
-    InputError for one the format does not take."""
-    path = Path(path)
+def check_read_options(path: Path, **options: object) -> tuple[Format, dict[str, object]]:
+    """The format of ``path`` and the read ``options`` given (None left out); InputError for a file of no
+    format or an option its format does not take."""
     name = detect(path)
     if name is None:
         raise InputError(f"{path}: not {_either([f.WHAT for f in REGISTRY.values()])}.")
@@ -86,6 +83,16 @@ def read_dataset(path: Path, foreign: Foreign | None = None, **options: object) 
             takers = [REGISTRY[t].WHAT for t in taking(key, reading=True)]
             raise InputError(f"--{key.replace('_', '-')}: only applies to {_either(takers) if takers else 'no file'}; "
                              f"{path} is {fmt.WHAT}.")
+    return fmt, given
+
+
+def read_dataset(path: Path, foreign: Foreign | None = None, **options: object) -> Imported:
+    """The points per source of a dataset file, not yet range-checked (:func:`check_ranges`).
+
+    ``foreign``: read as a file of that env; ``options``: the format's read options, None = not given;
+    InputError for one the format does not take."""
+    path = Path(path)
+    fmt, given = check_read_options(path, **options)
     return fmt.read(path, **given) if foreign is None else fmt.read(path, foreign=foreign, **given)
 
 
