@@ -1,6 +1,7 @@
 """`dwl demonstrate --teacher-file` of a Gymnasium env other than the racetrack: a Minari dataset (written by
-minari itself) or a robomimic file of Pendulum-v1 makes a store of that env, or extends one; into a racetrack
-store, with the wrong --env, or as pairs with --env it is refused in one line, the store untouched."""
+minari itself), a robomimic file or a LeRobot dataset (with --env) of Pendulum-v1 makes a store of that env,
+or extends one; into a racetrack or another env's store, with the wrong --env, or as pairs or a teleop log with
+--env it is refused in one line, the store untouched."""
 
 from __future__ import annotations
 
@@ -120,6 +121,34 @@ def test_a_pendulum_robomimic_file_makes_a_store_of_that_env(tmp_path: Path) -> 
 
 def test_pairs_and_teleop_logs_are_the_racetracks_only(tmp_path: Path) -> None:
     pairs = ROOT / "teachers" / "example-pairs.jsonl"
-    refused(dwl("demonstrate", "--teacher-file", pairs, "--store", tmp_path / "s", "--env", "Pendulum-v1", BOUNDS),
-            "--env", "racetrack")
+    for f in (pairs, ROOT / "teachers" / "example-teleop.jsonl"):
+        refused(dwl("demonstrate", "--teacher-file", f, "--store", tmp_path / "s", "--env", "Pendulum-v1", BOUNDS),
+                "--env", "racetrack")
     assert not (tmp_path / "s").exists()
+
+
+def test_a_lerobot_dataset_names_no_env_so_it_takes_env(tmp_path: Path) -> None:
+    """LeRobot v3's info.json names no env: a Pendulum-v1 dataset imports with --env, is refused without."""
+    pa = pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    eps = _episodes(2, 10)
+    root = tmp_path / "lr"
+    (root / "meta").mkdir(parents=True)
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    feats = {"observation.state": {"dtype": "float32", "shape": [3]}, "action": {"dtype": "float32", "shape": [1]},
+             "episode_index": {"dtype": "int64", "shape": [1]}}
+    (root / "meta" / "info.json").write_text(json.dumps({"codebase_version": "v3.0", "features": feats}))
+    obs = np.concatenate([e[0][:-1] for e in eps]).astype(np.float32)
+    act = np.concatenate([e[1] for e in eps]).astype(np.float32)
+    table = pa.table({"observation.state": pa.array(list(obs), pa.list_(pa.float32(), 3)),
+                      "action": pa.array(list(act), pa.list_(pa.float32(), 1)),
+                      "episode_index": pa.array(np.repeat([0, 1], 10), pa.int64())})
+    pq.write_table(table, root / "data" / "chunk-000" / "file-000.parquet")
+    refused(dwl("demonstrate", "--teacher-file", root, "--store", tmp_path / "n"), "info.json", "--env")
+    path = tmp_path / "p"
+    r = dwl("demonstrate", "--teacher-file", root, "--store", path, "--env", "Pendulum-v1", BOUNDS,
+            "--success-return=-400")
+    assert r.exit_code == 0, r.stderr
+    assert read_summary(path).domain["env_id"] == "Pendulum-v1"
+    np.testing.assert_array_equal(read_points(path, "T")[0], obs.astype(float))

@@ -59,7 +59,7 @@ OPTIONS = {
     "speed_step": option("--speed-step", show_default=False, help="--teacher keyboard: m/s per up/down press (default: the profile's)."),
     "turn_step": option("--turn-step", show_default=False, help="--teacher keyboard: rad/s per left/right press (default: the profile's)."),
     "source_keys": option("--source-keys", metavar="K1,K2", help="robomimic file: the filter keys that are sources (default: all but train, valid and <key>_train/<key>_valid)."),
-    "env": option("--env", metavar="ID", help="A Gymnasium env id (or module:Class of your own gymnasium.Env) to run --teacher policy:MODULE:ATTR in; the store records it."),
+    "env": option("--env", metavar="ID", help="A Gymnasium env id (or module:Class of your own gymnasium.Env) to run --teacher policy:MODULE:ATTR in, or that a --teacher-file was recorded in (needed where it names none); the store records it."),
     "env_kwargs": option("--env-kwargs", metavar="JSON", help="--env: its kwargs as a JSON object."),
     "success_return": option("--success-return", metavar="X", show_default=False, help="--env: a run succeeds where its return reaches X (when the env gives no info['is_success']; default the spec's reward_threshold)."),
     "return_bounds": option("--return-bounds", metavar="LO,HI", help="--env, when the store is created (required): the returns of a poor and a good run, scaling a return to a reward in [0, 1]."),

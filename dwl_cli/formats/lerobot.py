@@ -239,7 +239,8 @@ def _info(path: Path, foreign: Foreign | None = None) -> dict:
                              f"got {'no such feature' if ft is None else shape}; check --env.")
         if shape != [width]:
             raise InputError(f"{where}: features.{key}: expected shape [{width}] (dwl's {what}), got "
-                             f"{'no such feature' if ft is None else shape}; import a dataset recorded on dwl's racetrack.")
+                             f"{'no such feature' if ft is None else shape}; import a dataset recorded on dwl's racetrack, or give "
+                             "--env ID, the env it was recorded in.")
     return info
 
 
