@@ -16,7 +16,7 @@ from dwl_cli.app.common import Progress, check_source_name, parse_bandwidth
 from dwl_cli.app.demo_rows import DemoRow, ensure_source, parse_source_keys
 from dwl_cli.app.env_demonstrate import _check_same, _parse_kwargs, domain_for
 from dwl_cli.app.settings import DemonstrateSettings
-from dwl_cli.app.teachers.dataset import _points
+from dwl_cli.app.teachers.dataset import source_points
 from dwl_cli.core.bandwidth import CVData, select_bandwidth
 from dwl_cli.core.models import BandwidthSelection, PolicyConfig
 from dwl_cli.core.values import naming
@@ -69,13 +69,18 @@ def _refuse_options(s: DemonstrateSettings) -> None:
 def _probe(domain: Any, seed: int) -> bool:
     """Whether the env gives info["is_success"], from one step with the middle of the action bounds (0 where
     a bound is infinite)."""
-    env = domain._env(0)
-    env.np_random = np.random.default_rng(seed)
-    obs, info = env.reset()
-    low, high = domain.action.low, domain.action.high
-    mid = np.where(np.isfinite(low) & np.isfinite(high), (low + high) / 2, np.clip(0.0, low, high))
-    _, _, _, _, info2 = env.step(mid.astype(env.action_space.dtype))
-    return "is_success" in info or "is_success" in info2
+    from dwl_cli.envs.gym_domain import make_env  # lazy: start-up time (gymnasium)
+
+    env = make_env(domain.env_id, domain.kwargs, 1)
+    try:
+        env.np_random = np.random.default_rng(seed)
+        obs, info = env.reset()
+        low, high = domain.action.low, domain.action.high
+        mid = np.where(np.isfinite(low) & np.isfinite(high), (low + high) / 2, np.clip(0.0, low, high))
+        _, _, _, _, info2 = env.step(mid.astype(env.action_space.dtype))
+        return "is_success" in info or "is_success" in info2
+    finally:
+        env.close()
 
 
 def env_import(path: Path, s: DemonstrateSettings, progress: Progress | None = None) -> list[DemoRow]:
@@ -103,7 +108,7 @@ def env_import(path: Path, s: DemonstrateSettings, progress: Progress | None = N
     formats.check_bounds(data, np.concatenate([domain.observation.low, domain.action.low]),
                          np.concatenate([domain.observation.high, domain.action.high]),
                          domain.observation.names + domain.action.names)
-    taught = [_points(data, x, s.source) for x in data.sources]
+    taught = [source_points(data, x, s.source) for x in data.sources]
 
     def change(tx: store.Transaction) -> list[DemoRow]:
         if not tx.created:

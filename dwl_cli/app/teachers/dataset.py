@@ -33,10 +33,11 @@ class Dataset(Teacher):
     def teach(self, lesson: Lesson) -> tuple[Points, ...]:
         data = formats.read_dataset(Path(lesson.settings.teacher_file), source_keys=lesson.source_keys)  # type: ignore[arg-type]
         formats.check_ranges(data, lesson.policy, lesson.robot)
-        return tuple(_points(data, s, lesson.settings.source) for s in data.sources)
+        return tuple(source_points(data, s, lesson.settings.source) for s in data.sources)
 
 
-def _points(data: formats.Imported, s: formats.SourcePoints, default: str) -> Points:
+def source_points(data: formats.Imported, s: formats.SourcePoints, default: str) -> Points:
+    """Source ``s`` of ``data`` as :class:`Points` (unnamed: ``default``), ``refused`` where its name or kind is bad."""
     name, kind = s.name or default, s.kind or "teacher"
     refused = None
     if s.name is not None and not valid_source_name(s.name):
