@@ -75,7 +75,7 @@ def demonstrate(path: Path, settings: DemonstrateSettings | None = None, /, *, p
 
         if foreign_file(s):
             return env_import(path, s, progress)
-    if s.env is not None or s.teacher.startswith("policy:"):
+    if s.env is not None or s.teacher.startswith(("policy:", "sb3:")):
         if s.env is None:
             raise InputError(f"--teacher {s.teacher}: a policy runs in a Gymnasium env; give --env ID.")
         from dwl_cli.app.env_demonstrate import env_demonstrate  # lazy: start-up time (gymnasium)

@@ -1,4 +1,4 @@
-"""`dwl demonstrate --env ID --teacher policy:MODULE:ATTR`: a Python policy's runs in a Gymnasium env into a
+"""`dwl demonstrate --env ID --teacher policy:MODULE:ATTR` (or ``sb3:[ALGO:]PATH.zip``): a policy's runs in a Gymnasium env into a
 store of that env (created when absent, with the env's domain record and a standardized policy)."""
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
 
 POLICY_PREFIX = "policy:"
+SB3_PREFIX = "sb3:"
 _BATCH = 32
 _GRADES = {"noise": float, "lag": int, "corrupt": float}
 
@@ -103,9 +104,9 @@ def _refuse_racetrack_options(s: DemonstrateSettings) -> None:
                                                    "turn_step", "source_keys") if getattr(s, n) is not None]
     if given:
         raise InputError(f"{', '.join(given)}: the racetrack's; they do not apply with --env.")
-    if not s.teacher.startswith(POLICY_PREFIX):
+    if not s.teacher.startswith((POLICY_PREFIX, SB3_PREFIX)):
         raise InputError(f"--teacher {s.teacher}: with --env, give a policy as --teacher policy:MODULE:ATTR "
-                         "(e.g. policy:dwl_cli.envs.experts:pendulum).")
+                         "(e.g. policy:dwl_cli.envs.experts:pendulum) or a stable-baselines3 model as sb3:PATH.zip.")
 
 
 def _probe(env_id: str, kwargs: dict, fn: Callable, teacher: str, q: int, seed: int) -> bool:
@@ -209,8 +210,21 @@ def env_demonstrate(path: Path, s: DemonstrateSettings, progress: Progress | Non
     grade = parse_grade(s.profile)
     kwargs = _parse_kwargs(s.env_kwargs)
     _parse_bounds(s.return_bounds)
-    fn = load_policy(s.teacher)
-    domain, record = domain_for(path, s, kwargs, lambda d: _probe(s.env, kwargs, fn, s.teacher, d.action.dim, s.seed),
+    model = None
+    if s.teacher.startswith(SB3_PREFIX):
+        from dwl_cli.envs import sb3  # lazy: start-up time (torch)
+
+        model = sb3.load(s.teacher)
+        fn = model.act
+    else:
+        fn = load_policy(s.teacher)
+
+    def probe(d: Any) -> bool:
+        if model is not None:
+            sb3.check_spaces(s.teacher, model, s.env, d.observation, d.action)
+        return _probe(s.env, kwargs, fn, s.teacher, d.action.dim, s.seed)
+
+    domain, record = domain_for(path, s, kwargs, probe,
                                 "--return-bounds: required when a store of an env is created: LO,HI, the returns of a "
                                 "poor and of a good episode (e.g. -1500,0 for Pendulum-v1), to scale a return to [0, 1].")
     q = domain.action.dim

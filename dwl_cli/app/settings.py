@@ -208,7 +208,7 @@ class DemonstrateSettings:
 
     ``robot`` and ``bandwidth`` ("auto" or h; a float also does) apply to a new store only; ``pace``,
     ``log``, ``speed_step`` and ``turn_step`` to the keyboard teacher; ``source_keys`` to a robomimic file;
-    ``env`` (with ``env_kwargs`` JSON, ``success_return``, ``return_bounds`` "LO,HI", ``max_steps``) to a policy:MODULE:ATTR teacher.
+    ``env`` (with ``env_kwargs`` JSON, ``success_return``, ``return_bounds`` "LO,HI", ``max_steps``) to a policy:MODULE:ATTR or sb3:PATH.zip teacher.
     """
 
     source: str = "T"

@@ -29,10 +29,10 @@ def _teachers() -> tuple[str, ...]:
 
 
 class _TeacherNames(Names):
-    """A teacher's name, or ``policy:MODULE:ATTR`` (checked by the app when it imports it)."""
+    """A teacher's name, ``policy:MODULE:ATTR`` or ``sb3:[ALGO:]PATH.zip`` (checked by the app when it loads it)."""
 
     def __call__(self, value: str) -> str:
-        return value if value.startswith("policy:") else super().__call__(value)
+        return value if value.startswith(("policy:", "sb3:")) else super().__call__(value)
 
 
 _TEACHER = _TeacherNames(_teachers)
@@ -41,11 +41,12 @@ _TEACHER = _TeacherNames(_teachers)
 OPTIONS = {
     "source": option("--source", help="Source tag of the demonstration data."),
     "teacher": typer.Option(None, "--teacher", parser=_TEACHER, autocompletion=_TEACHER.complete,
-                            metavar="scripted|keyboard|file|policy:MODULE:ATTR",
+                            metavar="scripted|keyboard|file|policy:MODULE:ATTR|sb3:PATH.zip",
                             help="scripted; keyboard (you drive, live in this terminal: arrow keys, space stops, q aborts); "
                                  "file (with --teacher-file); or, with --env, policy:MODULE:ATTR, a Python function "
                                  "observation (d,) -> action (q,) (shipped experts: policy:dwl_cli.envs.experts:pendulum, "
-                                 ":lunar_lander, :inverted_pendulum)."),
+                                 ":lunar_lander, :inverted_pendulum); or sb3:[ALGO:]PATH.zip, a stable-baselines3 model's deterministic "
+                                 "predict (the sb3 extra; ALGO one of PPO, A2C, SAC, TD3, DDPG, else read from the zip)."),
     "profile": option("--profile", help="Teacher profile: a name in teachers/ or a path to a TOML file (with --teacher keyboard: its press steps); with --env: noise=X,lag=N,corrupt=F grades the policy (action noise std, steps of lag, fraction of 10-step blocks of random actions)."),
     "teacher_file": option("--teacher-file", help="A teleop log (JSON Lines) to replay, or recorded (z, a) pairs (JSON Lines or CSV), a robomimic HDF5 file or a Minari dataset directory to import."),
     "runs": option("--runs", min=1, help="Number of demonstration runs."),
@@ -59,7 +60,7 @@ OPTIONS = {
     "speed_step": option("--speed-step", show_default=False, help="--teacher keyboard: m/s per up/down press (default: the profile's)."),
     "turn_step": option("--turn-step", show_default=False, help="--teacher keyboard: rad/s per left/right press (default: the profile's)."),
     "source_keys": option("--source-keys", metavar="K1,K2", help="robomimic file: the filter keys that are sources (default: all but train, valid and <key>_train/<key>_valid)."),
-    "env": option("--env", metavar="ID", help="A Gymnasium env id (or module:Class of your own gymnasium.Env) to run --teacher policy:MODULE:ATTR in, or that a --teacher-file was recorded in (needed where it names none); the store records it."),
+    "env": option("--env", metavar="ID", help="A Gymnasium env id (or module:Class of your own gymnasium.Env) to run --teacher policy:MODULE:ATTR or sb3:PATH.zip in, or that a --teacher-file was recorded in (needed where it names none); the store records it."),
     "env_kwargs": option("--env-kwargs", metavar="JSON", help="--env: its kwargs as a JSON object."),
     "success_return": option("--success-return", metavar="X", show_default=False, help="--env: a run succeeds where its return reaches X (when the env gives no info['is_success']; default the spec's reward_threshold)."),
     "return_bounds": option("--return-bounds", metavar="LO,HI", help="--env, when the store is created (required): the returns of a poor and a good run, scaling a return to a reward in [0, 1]."),
