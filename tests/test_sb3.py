@@ -76,8 +76,21 @@ def test_an_sb3_model_demonstrates_its_deterministic_predictions_into_a_new_stor
     assert read_summary(graded).sources[0].description == f"{teacher} graded noise=0.5"
 
 
+WEAK = """
+import gymnasium as gym
+import numpy as np
+
+
+class Weak(gym.Env):
+    observation_space = gym.spaces.Box(np.float32([-1, -1, -8]), np.float32([1, 1, 8]))
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+"""
+"""Pendulum's observation space, half its torque."""
+
+
 @pytest.mark.slow
-def test_a_file_that_is_no_model_or_a_model_of_other_spaces_is_refused(tmp_path: Path, model) -> None:
+def test_a_file_that_is_no_model_or_a_model_of_other_spaces_is_refused(tmp_path: Path, model,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     zip_path, _ = model
     new = tmp_path / "new"
     assert "no file" in refused_new(new, "Pendulum-v1", f"sb3:{tmp_path / 'none.zip'}")
@@ -91,6 +104,10 @@ def test_a_file_that_is_no_model_or_a_model_of_other_spaces_is_refused(tmp_path:
     assert "PPO-family policy" in refused_new(new, "Pendulum-v1", f"sb3:SAC:{zip_path}")
     msg = refused_new(new, "MountainCarContinuous-v0", f"sb3:{zip_path}")
     assert "the model's observation space is Box" in msg and "'MountainCarContinuous-v0''s is Box(" in msg
+    (tmp_path / "weak_pendulum.py").write_text(WEAK)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    msg = refused_new(new, "weak_pendulum:Weak", f"sb3:{zip_path}", "--max-steps", 5)
+    assert "the model's action space is Box(-2.0, 2.0, (1,), float32)" in msg and "Box([-1.], [1.], (1,))" in msg
 
 
 def test_without_stable_baselines3_the_extra_is_named(tmp_path: Path) -> None:

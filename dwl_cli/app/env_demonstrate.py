@@ -1,5 +1,5 @@
-"""`dwl demonstrate --env ID --teacher policy:MODULE:ATTR` (or ``sb3:[ALGO:]PATH.zip``): a policy's runs in a Gymnasium env into a
-store of that env (created when absent, with the env's domain record and a standardized policy)."""
+"""`dwl demonstrate --env ID --teacher policy:MODULE:ATTR` (or ``sb3:[ALGO:]PATH.zip``): a policy's runs in a
+Gymnasium env into a store of that env (created when absent, with the env's domain record and a standardized policy)."""
 
 from __future__ import annotations
 
