@@ -6,7 +6,7 @@ feedback source's kind and the commit of feedback data.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -48,6 +48,14 @@ class PracticeRow:
     new_points: dict[str, int]
     ret: float | None = None
     """The run's raw return, on a domain that gives one (then distance and speed are not the domain's)."""
+
+    def as_json(self) -> dict:
+        """The row as JSON: with its return and no distance or speed on a domain that gives a return, else
+        the racetrack's fields alone."""
+        d = asdict(self)
+        for key in ("distance", "mean_speed") if self.ret is not None else ("ret",):
+            del d[key]
+        return d
 
 
 def _learner_inputs(tx: store.Transaction, path: Path) -> tuple[store.StoreSummary, dict, dict[str, float]]:

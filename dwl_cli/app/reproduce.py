@@ -215,7 +215,7 @@ def _finish_seed(out: Path, seed: int, prepared: _Prepared, evaluation: dict, re
         plot(prepared.path, figure=figure, out=out / name, error_bars=error_bars)
     length = s.track.length
     return {"seed": seed, "dir": str(out), "demo": prepared.demo[0].__dict__,
-            "practice": [r.__dict__ for r in prepared.practice], "evaluation": evaluation, "relearn": relearn,
+            "practice": [r.as_json() for r in prepared.practice], "evaluation": evaluation, "relearn": relearn,
             "claims": claims(evaluation, relearn, length, s.robot.v_max),
             "track_length": float(length), "v_max": float(s.robot.v_max)}
 

@@ -5,7 +5,6 @@ Also the line format of a practice run and the ``--advisor`` choice, which `dwl 
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -57,12 +56,9 @@ def _entry_weights() -> tuple[str, ...]:
 
 def practice_line(row: PracticeRow, as_json: bool, header: bool) -> None:
     """One practice run as a JSON line, or an aligned text line (with a header before the first)."""
-    d = dataclasses.asdict(row)
     env = row.ret is not None  # a domain with a return: it, not the racetrack's distance and speed
-    for key in ("distance", "mean_speed") if env else ("ret",):
-        del d[key]
     if as_json:
-        sys.stdout.write(json.dumps(d) + "\n")
+        sys.stdout.write(json.dumps(row.as_json()) + "\n")
         sys.stdout.flush()
         return
     names = list(row.weights)
