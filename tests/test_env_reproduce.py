@@ -96,7 +96,7 @@ def test_the_sources_of_each_scenario_are_the_experts_episodes_changed_where_the
 
 
 @pytest.mark.slow
-def test_reproduce_on_a_users_own_env_writes_every_scenario_and_gives_each_seed_the_numbers_it_gets_alone(
+def test_reproduce_on_a_users_own_env_writes_every_scenario_and_gives_each_seed_its_numbers_alone_or_in_shards(
         in_user_dir: Path) -> None:
     r = dwl("reproduce", *USER, "--seeds", 2, "--out", "both", *SMALL)
     assert r.exit_code == 0, r.stderr
@@ -119,6 +119,13 @@ def test_reproduce_on_a_users_own_env_writes_every_scenario_and_gives_each_seed_
                 for sc, x in result["scenarios"].items()}
 
     assert numbers(summary["results"][1]) == numbers(one["results"][0])
+    for i in (0, 1):  # the same seeds in two shards, merged
+        shard = dwl("reproduce", *USER, "--seeds", 2, "--out", "sh", "--shard", f"{i}/2", *SMALL)
+        assert shard.exit_code == 0, shard.stderr
+    merged = dwl("merge", "sh/shard-0-of-2.json", "sh/shard-1-of-2.json", "--out", "sh", "--quiet")
+    assert merged.exit_code == 0, merged.stderr
+    both = json.loads((in_user_dir / "sh" / "summary.json").read_text())
+    assert [numbers(r) for r in both["results"]] == [numbers(r) for r in summary["results"]]
 
 
 @pytest.mark.slow

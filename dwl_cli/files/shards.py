@@ -229,7 +229,7 @@ def _check_results(f: ShardFile) -> None:
         if [r["seed"] for r in res] != mine:
             raise ValueError(f"seeds other than {listing(mine)}")
         scenarios = [x.strip() for x in str(p["settings"].get("scenario", "paper")).split(",")]
-        paper = "paper" in scenarios or "all" in scenarios
+        paper = ("paper" in scenarios or "all" in scenarios) and "env" not in p["settings"]  # --env: all but paper
         for r in res:
             if paper and not all(isinstance(x, list) for x in (r["claims"], r["practice"], r["evaluation"]["conditions"],
                                                                r["relearn"]["sources"])):
