@@ -57,6 +57,15 @@ def expert_demonstrated(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope="session")
+def env_store(tmp_path_factory) -> Path:
+    """A store of Pendulum-v1 (:func:`helpers.pendulum_store`: sources E and N, one run each); tests copy it."""
+    pytest.importorskip("gymnasium")
+    from helpers import pendulum_store
+
+    return pendulum_store(tmp_path_factory.mktemp("envstore") / "p")
+
+
 @pytest.fixture
 def copy_store(tmp_path: Path) -> Callable[..., Path]:
     """``copy_store(src, name="store")``: a copy of the store ``src`` in this test's tmp_path, to write to."""

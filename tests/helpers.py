@@ -142,3 +142,22 @@ def dist_info(where: Path) -> Path:
         return Path(where) / build.prepare_metadata_for_build_wheel(str(where))
     finally:
         os.chdir(here)
+
+
+PENDULUM_EXPERT = "policy:dwl_cli.envs.experts:pendulum"
+PENDULUM = ("--env", "Pendulum-v1", "--teacher", PENDULUM_EXPERT, "--return-bounds=-1500,0", "--success-return=-400")
+"""`dwl demonstrate`'s options for a store of Pendulum-v1 taught by the shipped expert."""
+
+
+def ok_rows(r) -> list[dict]:
+    """The JSON lines of a result that exited 0."""
+    assert r.exit_code == 0, r.stderr
+    return [json.loads(line) for line in r.stdout.splitlines()]
+
+
+def pendulum_store(path: Path) -> Path:
+    """A store of Pendulum-v1 at ``path``: one run of the expert (source E), one graded (N, noise 0.5, lag 2), seed 3."""
+    ok_rows(dwl("demonstrate", "--store", path, "-q", *PENDULUM, "--runs", 1, "--seed", 3, "--source", "E", "--json"))
+    ok_rows(dwl("demonstrate", "--store", path, "-q", *PENDULUM[:4], "--runs", 1, "--seed", 3, "--source", "N",
+                "--profile", "noise=0.5,lag=2", "--json"))
+    return path

@@ -10,30 +10,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import copy_store, dwl, refused, store_bytes
+from helpers import PENDULUM_EXPERT, copy_store, dwl, ok_rows, refused, store_bytes
 
 pytest.importorskip("gymnasium")
 
 from dwl_cli.envs.experts import pendulum  # noqa: E402
 from dwl_cli.store import read_points, read_records, read_run  # noqa: E402
 
-EXPERT = "policy:dwl_cli.envs.experts:pendulum"
-PENDULUM = ("--env", "Pendulum-v1", "--teacher", EXPERT, "--return-bounds=-1500,0", "--success-return=-400")
+EXPERT = PENDULUM_EXPERT
 PRACTICE = ("practice", "-q", "--update", "softmax-mean")
+rows = ok_rows
 
-
-def rows(r) -> list[dict]:
-    assert r.exit_code == 0, r.stderr
-    return [json.loads(line) for line in r.stdout.splitlines()]
-
-
-@pytest.fixture(scope="module")
-def env_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("envadvice") / "p"
-    rows(dwl("demonstrate", "--store", path, "-q", *PENDULUM, "--runs", 1, "--seed", 3, "--source", "E", "--json"))
-    rows(dwl("demonstrate", "--store", path, "-q", *PENDULUM[:4], "--runs", 1, "--seed", 3, "--source", "N",
-             "--profile", "noise=0.5,lag=2", "--json"))
-    return path
 
 
 def test_relabel_adds_the_runs_states_with_the_teachers_actions_to_a(env_store: Path, tmp_path: Path) -> None:

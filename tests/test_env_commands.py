@@ -4,32 +4,17 @@ the store in one line, exit 2, the store untouched; `dwl check` still checks it.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
-from helpers import copy_store, dwl, refused, store_bytes
+from helpers import copy_store, dwl, ok_rows, refused, store_bytes
 
 pytest.importorskip("gymnasium")
 
 from dwl_cli.store import read_records, read_summary  # noqa: E402
 
-PENDULUM = ("--env", "Pendulum-v1", "--teacher", "policy:dwl_cli.envs.experts:pendulum", "--return-bounds=-1500,0",
-            "--success-return=-400")
+rows = ok_rows
 
-
-def rows(r) -> list[dict]:
-    assert r.exit_code == 0, r.stderr
-    return [json.loads(line) for line in r.stdout.splitlines()]
-
-
-@pytest.fixture(scope="module")
-def env_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("envcmd") / "p"
-    rows(dwl("demonstrate", "--store", path, "-q", *PENDULUM, "--runs", 1, "--seed", 3, "--source", "E", "--json"))
-    rows(dwl("demonstrate", "--store", path, "-q", *PENDULUM[:4], "--runs", 1, "--seed", 3, "--source", "N",
-             "--profile", "noise=0.5,lag=2", "--json"))
-    return path
 
 
 def test_practice_with_no_advisor_stores_its_runs_and_moves_the_weights(env_store: Path, tmp_path: Path) -> None:

@@ -1,11 +1,11 @@
 """`dwl reproduce --env ID`: the scenarios with a known answer in a Gymnasium env, their sources made from an
-expert (dwl_cli/envs/benchmarks.py): the sources' hand-checked construction, the command end to end on a
-user's own env and on Pendulum-v1, the same numbers whatever the seeds run with, and the refusals."""
+expert (dwl_cli/envs/benchmarks.py): the sources' hand-checked construction, the command end to end on the
+README's own env and on Pendulum-v1, the same numbers whatever the seeds run with, and the refusals."""
 
 from __future__ import annotations
 
 import json
-import textwrap
+import re
 from pathlib import Path
 
 import numpy as np
@@ -23,39 +23,16 @@ from dwl_cli.envs.benchmarks import (  # noqa: E402
     scenario_points,
 )
 
-MYMOD = '''
-import gymnasium as gym
-import numpy as np
-
-class MyEnv(gym.Env):
-    def __init__(self, start=1.0):
-        self.observation_space = gym.spaces.Box(-5.0, 5.0, (2,), np.float64)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self.start = start
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.x, self.v = self.start * self.np_random.uniform(0.5, 1.0), 0.0
-        return np.array([self.x, self.v]), {}
-
-    def step(self, action):
-        self.v = 0.8 * self.v + 0.1 * float(action[0])
-        self.x += self.v
-        done = abs(self.x) < 0.05 and abs(self.v) < 0.05
-        return np.array([self.x, self.v]), -abs(self.x), done, False, {"is_success": done}
-
-gym.register("MyEnv-v0", entry_point=MyEnv, max_episode_steps=60)
-
-def expert(obs):
-    return np.array([np.clip(-2.0 * obs[0] - 6.0 * obs[1], -1.0, 1.0)])
-'''
+README = Path(__file__).resolve().parents[1] / "README.md"
+MYMOD = re.search(r"```python\n(.*?)```", README.read_text().split("## Your own environment", 1)[1], re.S).group(1)
+"""The README's own env (mymod:MyEnv-v0, with is_success and a step limit) and its expert."""
 USER = ("--env", "mymod:MyEnv-v0", "--expert", "policy:mymod:expert", "--return-bounds=-30,0")
 SMALL = ("--rules", "softmax-mean", "--practice-runs", 3, "--scenario-evaluate-runs", 2, "--quiet")
 
 
 @pytest.fixture
 def in_user_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    (tmp_path / "mymod.py").write_text(textwrap.dedent(MYMOD))
+    (tmp_path / "mymod.py").write_text(MYMOD)
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
     return tmp_path

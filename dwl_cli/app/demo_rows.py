@@ -4,10 +4,14 @@ parsing --source-keys."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
 from dwl_cli import store
+from dwl_cli.app.common import Progress
+from dwl_cli.app.teachers import Points
+from dwl_cli.core.bandwidth import CVData
 from dwl_cli.errors import InputError
 
 
@@ -50,3 +54,21 @@ def parse_source_keys(value: str | None) -> tuple[str, ...] | None:
     if not keys:
         raise InputError(f"--source-keys: expected filter keys separated by commas (e.g. expert,novice), got '{value}'.")
     return keys
+
+
+def import_points(tx: store.Transaction, taught: Sequence[Points], recorded: dict[str, list[CVData]],
+                  progress: Progress | None, also: dict | None = None) -> list[DemoRow]:
+    """Each imported source's points added (its source made if new), its "import" record put (with ``also``),
+    its points appended to ``recorded[source]`` for the policy's CV: the output rows."""
+    rows = []
+    for p in taught:
+        if p.refused is not None:
+            raise InputError(p.refused)
+        ensure_source(tx, p.source, p.kind, p.description)
+        tx.add_points(p.source, p.obs, p.act)
+        recorded.setdefault(p.source, []).append(CVData(p.obs, p.act))  # no run labels: +-1 step in file order
+        tx.put_record("import", dict(p.record, **(also or {})))
+        rows.append(DemoRow(None, p.source, p.driver, "imported", p.episodes, len(p.act), len(p.obs), None, None, None))
+    if progress:
+        progress(1, 1)
+    return rows

@@ -20,7 +20,7 @@ from dwl_cli.app.common import (
     settings_of,
     store_track,
 )
-from dwl_cli.app.demo_rows import DemoRow, ensure_source, parse_source_keys
+from dwl_cli.app.demo_rows import DemoRow, ensure_source, import_points, parse_source_keys
 from dwl_cli.app.settings import DemonstrateSettings
 
 if TYPE_CHECKING:
@@ -127,7 +127,7 @@ def _commit(path: Path, lesson: Lesson, taught: Runs | tuple[Points, ...], new: 
         if isinstance(taught, Runs):
             rows = _record_runs(tx, lesson, taught, recorded, progress)
         else:
-            rows = _import(tx, taught, recorded, progress)
+            rows = import_points(tx, taught, recorded, progress)
         if tx.created:  # a store another process made meanwhile keeps its own h
             data = {k: CVData(np.concatenate([d.obs for d in v]), np.concatenate([d.act for d in v]),
                               None if v[0].runs is None else np.concatenate([d.runs for d in v]),
@@ -173,17 +173,3 @@ def _record_runs(tx: store.Transaction, lesson: Lesson, taught: Runs, recorded: 
     return rows
 
 
-def _import(tx: store.Transaction, taught: tuple[Points, ...], recorded: dict[str, list[CVData]],
-            progress: Progress | None) -> list[DemoRow]:
-    rows = []
-    for p in taught:
-        if p.refused is not None:
-            raise InputError(p.refused)
-        ensure_source(tx, p.source, p.kind, p.description)
-        tx.add_points(p.source, p.obs, p.act)
-        recorded.setdefault(p.source, []).append(CVData(p.obs, p.act))  # no run labels: +-1 step in file order
-        tx.put_record("import", p.record)
-        rows.append(DemoRow(None, p.source, p.driver, "imported", p.episodes, len(p.act), len(p.obs), None, None, None))
-    if progress:
-        progress(1, 1)
-    return rows

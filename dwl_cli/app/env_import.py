@@ -13,7 +13,7 @@ import numpy as np
 import dwl_cli.formats as formats
 from dwl_cli import store
 from dwl_cli.app.common import Progress, check_source_name, parse_bandwidth
-from dwl_cli.app.demo_rows import DemoRow, ensure_source, parse_source_keys
+from dwl_cli.app.demo_rows import DemoRow, import_points, parse_source_keys
 from dwl_cli.app.env_demonstrate import _check_same, _parse_kwargs, domain_for
 from dwl_cli.app.settings import DemonstrateSettings
 from dwl_cli.app.teachers.dataset import source_points
@@ -113,16 +113,8 @@ def env_import(path: Path, s: DemonstrateSettings, progress: Progress | None = N
     def change(tx: store.Transaction) -> list[DemoRow]:
         if not tx.created:
             _check_same(path, tx.summary.domain or {"kind": "racetrack"}, record, {})
-        rows, recorded = [], {}
-        for p in taught:
-            if p.refused is not None:
-                raise InputError(p.refused)
-            ensure_source(tx, p.source, p.kind, p.description)
-            tx.add_points(p.source, p.obs, p.act)
-            recorded.setdefault(p.source, []).append(CVData(p.obs, p.act))  # no run labels: +-1 step in file order
-            tx.put_record("import", dict(p.record, env_id=env_id))
-            rows.append(DemoRow(None, p.source, p.driver, "imported", p.episodes, len(p.act), len(p.obs),
-                                None, None, None))
+        recorded: dict[str, list[CVData]] = {}
+        rows = import_points(tx, taught, recorded, None, {"env_id": env_id})
         if tx.created:
             tx.set_policy(_policy(recorded, domain.act_scale, fixed))
         if progress:
