@@ -3,7 +3,6 @@ Gymnasium env into a store of that env (created when absent, with the env's doma
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -15,8 +14,8 @@ import numpy as np
 from dwl_cli import store, user_module
 from dwl_cli.app.common import Progress, check_count, check_source_name, parse_bandwidth
 from dwl_cli.app.settings import DemonstrateSettings
-from dwl_cli.core.bandwidth import CVData, select_bandwidth
-from dwl_cli.core.models import BandwidthSelection, PolicyConfig
+from dwl_cli.core.bandwidth import CVData, standardized_policy
+from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.types import RunTrace
 from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
@@ -111,17 +110,9 @@ def _refuse_racetrack_options(s: DemonstrateSettings) -> None:
 
 def _probe(env_id: str, kwargs: dict, fn: Callable, teacher: str, q: int, seed: int) -> bool:
     """Whether the env gives info["is_success"], from one step of the teacher (its action's shape checked)."""
-    from dwl_cli.envs.gym_domain import make_env  # lazy: start-up time (gymnasium)
+    from dwl_cli.envs.gym_domain import gives_is_success  # lazy: start-up time (gymnasium)
 
-    env = make_env(env_id, kwargs, 1)
-    try:
-        env.np_random = np.random.default_rng(seed)
-        obs, info = env.reset()
-        act = checked(fn, teacher, q)(np.asarray(obs, dtype=float))
-        _, _, _, _, info2 = env.step(act.astype(env.action_space.dtype))
-        return "is_success" in info or "is_success" in info2
-    finally:
-        env.close()
+    return gives_is_success(env_id, kwargs, checked(fn, teacher, q), seed)
 
 
 def checked(fn: Callable, teacher: str, q: int) -> Callable[[np.ndarray], np.ndarray]:
@@ -248,7 +239,6 @@ def env_demonstrate(path: Path, s: DemonstrateSettings, progress: Progress | Non
             ids = list(range(first + lo, first + min(s.runs, lo + _BATCH)))
             episodes, returns = graded_runs(domain, source, s.seed, ids)
             for i, ep, ret in zip(ids, episodes, returns):
-                ep = dataclasses.replace(ep, ret=float(ret))
                 run_id = tx.add_run(RunTrace(kind="demonstration", episode=ep, seed=s.seed, run_index=i,
                                              track=f"gym:{s.env}", source=s.source, driver=s.teacher))
                 tx.add_points(s.source, ep.obs, ep.act, run_id=run_id, steps=np.arange(ep.steps))
@@ -267,9 +257,5 @@ def _policy(recorded: list[CVData], act_scale: np.ndarray, fixed: float | None, 
     """The new store's standardized policy: h ``fixed`` or by leave-one-out CV on the points recorded."""
     data = CVData(np.concatenate([d.obs for d in recorded]), np.concatenate([d.act for d in recorded]),
                   np.concatenate([d.runs for d in recorded]), np.concatenate([d.steps for d in recorded]))
-    if fixed is not None:
-        return PolicyConfig.standardized(data.obs, fixed, BandwidthSelection(method="fixed"))
-    scaling = PolicyConfig.standardized(data.obs)
     with naming({"bandwidth": "--bandwidth"}):
-        h, how = select_bandwidth({source: data}, scaling, act_scale)
-    return PolicyConfig.standardized(data.obs, h, how)
+        return standardized_policy({source: data}, act_scale, fixed)

@@ -17,8 +17,8 @@ from dwl_cli.app.demo_rows import DemoRow, import_points, parse_source_keys
 from dwl_cli.app.env_demonstrate import _check_same, _parse_kwargs, domain_for
 from dwl_cli.app.settings import DemonstrateSettings
 from dwl_cli.app.teachers.dataset import source_points
-from dwl_cli.core.bandwidth import CVData, select_bandwidth
-from dwl_cli.core.models import BandwidthSelection, PolicyConfig
+from dwl_cli.core.bandwidth import CVData, standardized_policy
+from dwl_cli.core.models import PolicyConfig
 from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
 from dwl_cli.files.loaders import ENV_ID
@@ -69,18 +69,11 @@ def _refuse_options(s: DemonstrateSettings) -> None:
 def _probe(domain: Any, seed: int) -> bool:
     """Whether the env gives info["is_success"], from one step with the middle of the action bounds (0 where
     a bound is infinite)."""
-    from dwl_cli.envs.gym_domain import make_env  # lazy: start-up time (gymnasium)
+    from dwl_cli.envs.gym_domain import gives_is_success  # lazy: start-up time (gymnasium)
 
-    env = make_env(domain.env_id, domain.kwargs, 1)
-    try:
-        env.np_random = np.random.default_rng(seed)
-        obs, info = env.reset()
-        low, high = domain.action.low, domain.action.high
-        mid = np.where(np.isfinite(low) & np.isfinite(high), (low + high) / 2, np.clip(0.0, low, high))
-        _, _, _, _, info2 = env.step(mid.astype(env.action_space.dtype))
-        return "is_success" in info or "is_success" in info2
-    finally:
-        env.close()
+    low, high = domain.action.low, domain.action.high
+    mid = np.where(np.isfinite(low) & np.isfinite(high), (low + high) / 2, np.clip(0.0, low, high))
+    return gives_is_success(domain.env_id, domain.kwargs, lambda obs: mid, seed)
 
 
 def env_import(path: Path, s: DemonstrateSettings, progress: Progress | None = None) -> list[DemoRow]:
@@ -127,9 +120,5 @@ def env_import(path: Path, s: DemonstrateSettings, progress: Progress | None = N
 def _policy(recorded: dict[str, list[CVData]], act_scale: np.ndarray, fixed: float | None) -> PolicyConfig:
     """The new store's standardized policy on all the points imported: h ``fixed`` or by leave-one-out CV."""
     data = {k: CVData(np.concatenate([d.obs for d in v]), np.concatenate([d.act for d in v])) for k, v in recorded.items()}
-    obs = np.concatenate([x.obs for x in data.values()])
-    if fixed is not None:
-        return PolicyConfig.standardized(obs, fixed, BandwidthSelection(method="fixed"))
     with naming({"bandwidth": "--bandwidth"}):
-        h, how = select_bandwidth(data, PolicyConfig.standardized(obs), act_scale)
-    return PolicyConfig.standardized(obs, h, how)
+        return standardized_policy(data, act_scale, fixed)

@@ -15,10 +15,10 @@ from dwl_cli.app.common import Progress, check_update, store_trusted
 from dwl_cli.app.demonstrate import choose_policy
 from dwl_cli.experiments import benchmark as bench
 from dwl_cli.experiments import comparison
-from dwl_cli.core.bandwidth import CVData, select_bandwidth
+from dwl_cli.core.bandwidth import CVData, standardized_policy
 from dwl_cli.core.domain import Domain
 from dwl_cli.experiments.evaluation import RelearnJob, relearn_tasks
-from dwl_cli.core.models import BandwidthSelection, PolicyConfig, RobotConfig, TeacherProfile
+from dwl_cli.core.models import PolicyConfig, RobotConfig, TeacherProfile
 from dwl_cli.core.practice import Update
 from dwl_cli.core.progress import stages
 from dwl_cli.core.rules import RULES
@@ -159,20 +159,11 @@ def env_jobs(scenario: str, seeds: Sequence[int], domain: Domain, sources: Scena
     for k, seed in enumerate(seeds):
         pts = scenario_points(scenario, sources.env, domain, seed)
         cv = pts if scenario == "teachers" else {"clean": expert_points(sources.env, domain, seed)}
-        jobs.append(bench.ScenarioJob(standardized_policy(cv, domain.act_scale, sources.bandwidth), pts, seed))
+        config = standardized_policy({n: CVData(o, a) for n, (o, a) in cv.items()}, domain.act_scale, sources.bandwidth)
+        jobs.append(bench.ScenarioJob(config, pts, seed))
         if progress is not None:
             progress(k + 1, len(seeds))
     return jobs
-
-
-def standardized_policy(points: Mapping[str, tuple], act_scale: np.ndarray, bandwidth: float | None) -> PolicyConfig:
-    """The standardized policy of ``points`` ({source: (obs (n, d), act (n, q))}): h ``bandwidth``, or (None) by
-    leave-one-out CV over the sources (each source's points one run)."""
-    obs = np.concatenate([o for o, _ in points.values()])
-    if bandwidth is not None:
-        return PolicyConfig.standardized(obs, bandwidth, BandwidthSelection(method="fixed"))
-    h, how = select_bandwidth({n: CVData(o, a) for n, (o, a) in points.items()}, PolicyConfig.standardized(obs), act_scale)
-    return PolicyConfig.standardized(obs, h, how)
 
 
 def run_scenario(scenario: str, seeds: Sequence[int], compared: Compared, sources: ScenarioSources,

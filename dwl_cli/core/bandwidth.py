@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dwl_cli.core.models import BandwidthSelection, ObsScaling, SourceCurve
+from dwl_cli.core.models import BandwidthSelection, ObsScaling, PolicyConfig, SourceCurve
 from dwl_cli.core.policy import scale
 from dwl_cli.core.values import BadValue
 
@@ -140,3 +140,14 @@ def select_bandwidth(sources: Mapping[str, CVData], scaling: ObsScaling, act_sca
     curve = total / n
     h = grid[int(np.argmin(curve))]
     return h, BandwidthSelection(method="cv", grid=grid, curve=tuple(map(float, curve)), sources=per, points=n)
+
+
+def standardized_policy(sources: Mapping[str, CVData], act_scale: Sequence[float],
+                        bandwidth: float | None = None) -> PolicyConfig:
+    """The "standardize" policy of the sources' points: S from all their observations, h ``bandwidth`` (fixed)
+    or, for None, :func:`select_bandwidth` over the sources with ``act_scale`` (q,)."""
+    obs = np.concatenate([d.obs for d in sources.values()])
+    if bandwidth is not None:
+        return PolicyConfig.standardized(obs, bandwidth, BandwidthSelection(method="fixed"))
+    h, how = select_bandwidth(sources, PolicyConfig.standardized(obs), act_scale)
+    return PolicyConfig.standardized(obs, h, how)

@@ -524,7 +524,7 @@ class GroupedDriver:
         return [(int(off), d) for off, d in zip(self._offset, self.drivers)]
 
     def act(self, rows: np.ndarray, t: int, obs: np.ndarray, state: np.ndarray, loc) -> np.ndarray:
-        out = np.empty((len(rows), self.drivers[0].policy._a_all.shape[0]))
+        out = np.empty((len(rows), self.drivers[0].policy.q))
         group = self._group[rows]
         for k, drv in enumerate(self.drivers):
             sel = np.flatnonzero(group == k)

@@ -118,7 +118,8 @@ def graded_runs(domain: GymDomain, source: Graded, seed: int, run_indices: Seque
     returns (B,)."""
     gens = [run_generators(seed, i, namespace) for i in run_indices]
     driver = GradedDriver(source, [g[1] for g in gens], domain.max_steps)
-    return domain.run_returns(driver, [g[0] for g in gens])
+    episodes = domain.run(driver, [g[0] for g in gens])
+    return episodes, np.array([e.ret for e in episodes], dtype=float)
 
 
 def graded(domain: GymDomain, expert: Expert, noise: float = 0.0, lag: int = 0, corrupt: float = 0.0) -> Graded:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from importlib import metadata
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -74,6 +74,19 @@ def make_env(env_id: str, kwargs: dict, max_steps: int | None = None) -> gymnasi
     except (gymnasium.error.Error, TypeError) as e:
         raise InputError(f"env {env_id!r}: gymnasium cannot make it ({e}); check the id with "
                          "gymnasium.pprint_registry() and the kwargs") from e
+
+
+def gives_is_success(env_id: str, kwargs: dict, act: Callable[[np.ndarray], np.ndarray], seed: int) -> bool:
+    """Whether the env puts ``is_success`` in its info, from its reset and one step of ``act`` (obs (d,) ->
+    action (q,)) in a fresh env seeded by ``seed``."""
+    env = make_env(env_id, kwargs, 1)
+    try:
+        env.np_random = np.random.default_rng(seed)
+        obs, info = env.reset()
+        _, _, _, _, after = env.step(np.asarray(act(np.asarray(obs, dtype=float))).astype(env.action_space.dtype))
+        return "is_success" in info or "is_success" in after
+    finally:
+        env.close()
 
 
 @dataclass
@@ -169,13 +182,6 @@ class GymDomain(SteppedDomain):
         """B = ``len(rngs)`` episodes of at most ``max_steps`` (never more than the env's limit)."""
         limit = self.max_steps if max_steps is None else min(int(max_steps), self.max_steps)
         return super().run(driver, rngs, limit, progress)
-
-    def run_returns(self, driver: Any, rngs: Sequence[np.random.Generator],
-                    max_steps: int | None = None) -> tuple[list, np.ndarray]:
-        """:meth:`run`'s episodes and their returns (B,), the sums of the env's rewards."""
-        episodes = self.run(driver, rngs, max_steps)
-        assert self._rows is not None
-        return episodes, self._rows.ret.copy()
 
     def record(self) -> dict:
         """The domain as JSON: env id, kwargs, spec, package versions, spaces, step limit, success rule, reward bounds."""
