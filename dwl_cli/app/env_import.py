@@ -19,6 +19,7 @@ from dwl_cli.app.settings import DemonstrateSettings
 from dwl_cli.app.teachers.dataset import source_points
 from dwl_cli.core.bandwidth import CVData, standardized_policy
 from dwl_cli.core.models import PolicyConfig
+from dwl_cli.core.spaces import box_centre
 from dwl_cli.core.values import naming
 from dwl_cli.errors import InputError
 from dwl_cli.files.loaders import ENV_ID
@@ -71,8 +72,7 @@ def _probe(domain: Any, seed: int) -> bool:
     a bound is infinite)."""
     from dwl_cli.envs.gym_domain import gives_is_success  # lazy: start-up time (gymnasium)
 
-    low, high = domain.action.low, domain.action.high
-    mid = np.where(np.isfinite(low) & np.isfinite(high), (low + high) / 2, np.clip(0.0, low, high))
+    mid = box_centre(domain.action.low, domain.action.high)
     return gives_is_success(domain.env_id, domain.kwargs, lambda obs: mid, seed)
 
 

@@ -10,6 +10,7 @@ from dwl_cli import store
 from dwl_cli.app.learning import last_learning  # not from app.common: start-up time
 from dwl_cli.app.settings import InfoSettings
 from dwl_cli.core.models import PolicyConfig
+from dwl_cli.core.spaces import box_scale
 from dwl_cli.store.schema import WEIGHTS_RECORD
 
 
@@ -95,8 +96,7 @@ def env(snap: store.Snapshot) -> dict:
     over action dimensions, point-weighted over the sources the CV ran on); ``weak`` when the error is not below :data:`WEAK` times it."""
     d, policy = snap.domain(), snap.summary().policy
     low, high = np.array(d["action"]["low"], dtype=float), np.array(d["action"]["high"], dtype=float)
-    half = (high - low) / 2
-    scale = np.where(np.isfinite(half) & (half > 0), half, 1.0)
+    scale = box_scale(low, high)
     sel = policy.selection
     used = None if sel is None or not sel.sources else set(sel.sources)
     acts = [a / scale for name, (_, a) in snap.all_points().items() if len(a) and (used is None or name in used)]

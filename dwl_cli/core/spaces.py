@@ -27,3 +27,15 @@ def clip_action(action: np.ndarray, robot: RobotConfig) -> np.ndarray:
     """Actions (..., 2) clipped to the robot's bounds, as a new float64 array of the same shape."""
     low, high = action_bounds(robot)
     return np.asarray(action, dtype=float).clip(low, high)
+
+
+def box_centre(low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """(n,) the middle of each dimension of a box (n,); where a bound is infinite, 0 clipped into the bounds."""
+    low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    return np.where(np.isfinite(low) & np.isfinite(high), (low + high) / 2, np.clip(0.0, low, high))
+
+
+def box_scale(low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """(n,) half the range of each dimension of a box (n,) where it is finite and positive, else 1."""
+    half = (np.asarray(high, dtype=float) - np.asarray(low, dtype=float)) / 2
+    return np.where(np.isfinite(half) & (half > 0), half, 1.0)

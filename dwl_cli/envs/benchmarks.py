@@ -20,6 +20,7 @@ from typing import Mapping
 import numpy as np
 
 from dwl_cli.core.sim import STORE_RUNS
+from dwl_cli.core.spaces import box_centre
 from dwl_cli.envs.experts import EXPERTS, Expert, Graded, graded_runs
 from dwl_cli.envs.gym_domain import GymDomain
 
@@ -80,8 +81,9 @@ table of graded sources (their own mean return well below the expert's, above a 
 
 
 def mirrored(act: np.ndarray, where: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """act (n, q) with a -> low + high - a where ``where`` (n,) bool (-a on an infinite bound)."""
-    centre = np.where(np.isfinite(low) & np.isfinite(high), (low + high) / 2, 0.0)
+    """act (n, q) with a -> 2 c - a where ``where`` (n,) bool: c the box's centre, (low + high) / 2, or 0 on an
+    unbounded dimension (:func:`~dwl_cli.core.spaces.box_centre`)."""
+    centre = box_centre(low, high)
     out = np.array(act, dtype=float)
     out[where] = 2 * centre - out[where]
     return out
@@ -116,7 +118,7 @@ def scenario_points(scenario: str, bench: EnvBenchmark, domain: GymDomain, seed:
         return {"G": (obs, act), "X": (obs.copy(), mirrored(act, where, low, high))}
     region = obs[:, bench.region_dim] > np.median(obs[:, bench.region_dim])
     if scenario == "regional":
-        centre = np.where(np.isfinite(low) & np.isfinite(high), (low + high) / 2, 0.0)
+        centre = box_centre(low, high)
         return {"X": (obs, mirrored(act, region, low, high)), "S": (obs.copy(), centre + SHRINK * (act - centre))}
     if scenario == "complement":
         return {"A": (obs, mirrored(act, region, low, high)), "B": (obs.copy(), mirrored(act, ~region, low, high))}

@@ -18,6 +18,7 @@ import numpy as np
 
 from dwl_cli import __version__, install_extra, user_module
 from dwl_cli.core.domain import BoxSpace, SteppedDomain, Transition
+from dwl_cli.core.spaces import box_scale
 from dwl_cli.errors import InputError
 
 try:
@@ -132,8 +133,7 @@ class GymDomain(SteppedDomain):
     @property
     def act_scale(self) -> np.ndarray:
         """(q,) half the action range where it is finite, else 1."""
-        half = (self.action.high - self.action.low) / 2
-        return np.where(np.isfinite(half) & (half > 0), half, 1.0)
+        return box_scale(self.action.low, self.action.high)
 
     def _env(self, b: int) -> gymnasium.Env:
         while len(self._envs) <= b:
