@@ -123,8 +123,3 @@ def scenario_points(scenario: str, bench: EnvBenchmark, domain: GymDomain, seed:
     if scenario == "complement":
         return {"A": (obs, mirrored(act, region, low, high)), "B": (obs.copy(), mirrored(act, ~region, low, high))}
     raise ValueError(f"no env scenario {scenario!r}")
-
-
-def trusted(scenario: str) -> str | None:
-    """The source known to be clean, given to a method such as dwbc: G in corrupted, the expert in teachers."""
-    return {"corrupted": "G", "teachers": "expert"}.get(scenario)
