@@ -17,6 +17,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from dwl_cli.core.models import RobotConfig, TrackConfig
+from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES
 from dwl_cli.errors import InputError
 from dwl_cli.files.fs import current_umask, fsync_dir, write_failed
 from dwl_cli.files.loaders import DEFAULT_TRACK, ENV_ID, env_kwargs, load_robot, load_track, validation_message
@@ -101,8 +102,8 @@ class NamedEnv:
 
 
 def widths(foreign: Foreign | None) -> tuple[int, int]:
-    """(d, q): dwl's (5, 2), or the foreign env's."""
-    return (5, 2) if foreign is None else (foreign.obs_dim, foreign.act_dim)
+    """(d, q): the racetrack's (5, 2), or the foreign env's."""
+    return (len(OBS_NAMES), len(ACT_NAMES)) if foreign is None else (foreign.obs_dim, foreign.act_dim)
 
 
 def named_env(spec: dict | None, where: Path, field_name: str, id_key: str, kwargs_key: str) -> NamedEnv | None:

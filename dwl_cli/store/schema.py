@@ -9,6 +9,7 @@ from typing import Annotated, Any, Iterable, Literal, Union, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_serializer, model_validator
 
+from dwl_cli.core.spaces import ACT_NAMES, OBS_NAMES
 from dwl_cli.core.types import Outcome, RunKind, SourceKind
 
 FORMAT = "dwl-store"
@@ -170,7 +171,7 @@ class RacetrackDomainRecord(BaseModel):
 DomainRecord = Annotated[Union[GymDomainRecord, RacetrackDomainRecord], Field(discriminator="kind")]
 DOMAIN = TypeAdapter(DomainRecord)
 """Validates a ``settings.domain``: ``DOMAIN.validate_python(d)``."""
-RACETRACK_DIMS = (5, 2)
+RACETRACK_DIMS = (len(OBS_NAMES), len(ACT_NAMES))
 """The observation and action dimensions of the racetrack (a store without ``settings.domain``)."""
 
 
