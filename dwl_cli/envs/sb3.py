@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import json
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -46,14 +44,18 @@ def parse(teacher: str) -> tuple[str | None, Path]:
 
 
 def _algo_of(teacher: str, path: Path, named: str | None) -> str:
-    """The algorithm of the zip ``path``, from its ``data`` JSON's policy class (``named`` checked against it)."""
+    """The algorithm of the zip ``path``, from the module of the policy class its data names (read by SB3's
+    ``load_from_zip_file``; ``named`` checked against it)."""
+    from stable_baselines3.common.save_util import load_from_zip_file  # lazy: start-up time (torch)
+
     try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data").decode())
-        module = data["policy_class"]["__module__"]
-    except (OSError, zipfile.BadZipFile, KeyError, ValueError, TypeError):
+        data, _, _ = load_from_zip_file(path, device="cpu")
+    except (OSError, ValueError, KeyError, TypeError, EOFError, RuntimeError):
+        data = None
+    module = getattr((data or {}).get("policy_class"), "__module__", None)
+    if not isinstance(module, str):
         raise InputError(f"--teacher {teacher}: {path} is not a stable-baselines3 model zip (no readable 'data' "
-                         "with a policy_class); give a file saved by model.save().") from None
+                         "with a policy_class); give a file saved by model.save().")
     found = _FAMILY.get(module)
     if named is None and found is None:
         raise InputError(f"--teacher {teacher}: {path} holds a policy of '{module}', not of a known algorithm; "
